@@ -1,0 +1,13 @@
+"""morphnet: morphology of soft continuum robots.
+
+Batched pseudo-rigid-body statics, topology-inspired (Morse) shape descriptors, labelled equilibrium
+datasets, learned surrogates and morphology control.
+"""
+
+from morphnet import loads
+from morphnet.robot import Magnet, Robot
+from morphnet.scene import Scene
+
+__version__ = "0.1.0"
+
+__all__ = ["Magnet", "Robot", "Scene", "__version__", "loads"]

@@ -1,0 +1,179 @@
+"""Kinematics of the PRB chain and the assembly of generalised forces and Hessians from loads.
+
+Loads act on *elements*: material points ``y`` and material vectors ``m`` (magnetic moments) attached
+to links. A load returns ``f = ∂V/∂y`` and ``h = ∂V/∂m``; the chain turns them into the joint gradient
+with the virtual-work identity (a rotation ``a`` at joint ``j`` moves distal points by ``a × (y − q_j)``
+and distal vectors by ``a × m``):
+
+    g_j = Z_jᵀ Σ_{e distal of j} [(y_e − q_j) × f_e + m_e × h_e],      Z_j = R_j J_r(θ_j)
+
+and into the part of the Hessian that comes from the curvature of the kinematics (``f``, ``h`` held
+fixed): for joints ``i < j`` the block is ``Z_iᵀ (P_j − tr P_j I) Z_j`` with
+``P_j = Σ_{e distal of j} (y_e − q_j) f_eᵀ + m_e h_eᵀ``, and the diagonal block is the Hessian of
+``tr(Exp(θ_j) R_jᵀ P_j R_{j−1})``. Loads whose ``f``, ``h`` depend on the configuration (dipole fields,
+tendons) add ``JᵀQJ`` through :meth:`Chain.point_jacobian` / :meth:`Chain.vector_jacobian`.
+
+The planar chain (rotations about +y) is the same algebra with ``Z_j = e_y``: all joint axes commute,
+so the Hessian is ``s_{max(i, j)}`` with ``s_j = −Σ_{e distal of j} (y_e − q_j)·f_e + m_e·h_e``
+(in-plane components).
+
+Lengths are in units of the robot length ``L`` (non-dimensional) throughout.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+from morphnet.so3 import exp_map, exp_trace_derivatives, planar_rotation, right_jacobian, skew
+
+__all__ = ["Chain", "Pose"]
+
+
+@dataclass
+class Pose:
+    """Configuration-dependent kinematic quantities of a batch.
+
+    Attributes:
+        theta: joint coordinates ``(B, N, d)``.
+        frames: link frames ``(B, N + 1, 3, 3)`` (columns: body x, y, tangent in world coordinates).
+        points: link base points followed by the tip ``(B, N + 2, 3)``; joint ``j`` sits at
+            ``points[:, j]``.
+        axes: ``Z_j = R_j J_r(θ_j)`` for ``j = 1..N``, ``(B, N, 3, 3)`` (spatial chains only).
+    """
+
+    theta: Tensor
+    frames: Tensor
+    points: Tensor
+    axes: Tensor | None
+
+    @property
+    def tangents(self) -> Tensor:
+        """Link tangents ``(B, N + 1, 3)``."""
+        return self.frames[..., 2]
+
+
+def _distal_sum(per_link: Tensor) -> Tensor:
+    """Sum over links ``k ≥ j`` for each joint ``j = 1..N``: ``(B, N+1, ...) -> (B, N, ...)``."""
+    return per_link.flip(1).cumsum(1).flip(1)[:, 1:]
+
+
+def _per_link(values: Tensor, links: Tensor, n_links: int) -> Tensor:
+    """Scatter element values ``(B, n, ...)`` onto links ``(B, K, ...)`` by summation."""
+    out = values.new_zeros((values.shape[0], n_links, *values.shape[2:]))
+    return out.index_add_(1, links, values)
+
+
+class Chain:
+    """Serial chain of ``N + 1`` rigid links (link 0 clamped) joined by ``N`` elastic joints.
+
+    Args:
+        link_lengths: ``(N + 1,)`` lengths in units of L.
+        planar: one rotation about +y per joint (``d = 1``) or an exp-map rotation vector (``d = 3``).
+    """
+
+    def __init__(self, link_lengths: Tensor, planar: bool) -> None:
+        self.link_lengths = link_lengths
+        self.planar = planar
+        self.n_joints = link_lengths.shape[0] - 1
+        self.dof = 1 if planar else 3
+        n = self.n_joints
+        idx = torch.arange(n, device=link_lengths.device)
+        self._max_index = torch.maximum(idx[:, None], idx[None, :])
+        self._upper = idx[:, None] < idx[None, :]
+
+    # ------------------------------------------------------------------ kinematics
+    def pose(self, theta: Tensor, with_axes: bool = True) -> Pose:
+        """Link frames, points and (spatial) joint axes for joint coordinates ``theta (B, N, d)``."""
+        b = theta.shape[0]
+        if self.planar:
+            phi = torch.cat((theta.new_zeros(b, 1), theta[..., 0].cumsum(1)), dim=1)
+            frames = planar_rotation(phi)
+            axes = None
+        else:
+            local = exp_map(theta)
+            eye = torch.eye(3, dtype=theta.dtype, device=theta.device).expand(b, 3, 3)
+            rot = [eye]
+            for k in range(self.n_joints):
+                rot.append(rot[-1] @ local[:, k])
+            frames = torch.stack(rot, dim=1)
+            axes = frames[:, 1:] @ right_jacobian(theta) if with_axes else None
+        steps = frames[..., 2] * self.link_lengths[:, None]
+        points = torch.cat((theta.new_zeros(b, 1, 3), steps.cumsum(1)), dim=1)
+        return Pose(theta=theta, frames=frames, points=points, axes=axes)
+
+    def attach_points(self, pose: Pose, links: Tensor, offsets: Tensor) -> Tensor:
+        """World positions ``(B, n, 3)`` of points with body offsets ``(n, 3)`` from their link's base."""
+        r = pose.frames[:, links]
+        return pose.points[:, links] + (r @ offsets[None, :, :, None])[..., 0]
+
+    def attach_vectors(self, pose: Pose, links: Tensor, body: Tensor) -> Tensor:
+        """World components ``(B, n, 3)`` of body-fixed vectors ``(n, 3)``."""
+        return (pose.frames[:, links] @ body[None, :, :, None])[..., 0]
+
+    # ------------------------------------------------------------------ assembly
+    def gradient(
+        self, pose: Pose, point_links: Tensor, y: Tensor, f: Tensor, vector_links: Tensor, m: Tensor, h: Tensor
+    ) -> Tensor:
+        """Joint gradient ``(B, N·d)`` of load energies with element gradients ``f``, ``h``."""
+        k = self.n_joints + 1
+        moment = _per_link(torch.linalg.cross(y, f, dim=-1), point_links, k)
+        moment = moment + _per_link(torch.linalg.cross(m, h, dim=-1), vector_links, k)
+        force = _distal_sum(_per_link(f, point_links, k))
+        c = _distal_sum(moment) - torch.linalg.cross(pose.points[:, 1:-1], force, dim=-1)
+        if self.planar:
+            return c[..., 1]
+        assert pose.axes is not None
+        return (pose.axes.transpose(-1, -2) @ c[..., None])[..., 0].reshape(c.shape[0], -1)
+
+    def geometric_hessian(
+        self, pose: Pose, point_links: Tensor, y: Tensor, f: Tensor, vector_links: Tensor, m: Tensor, h: Tensor
+    ) -> Tensor:
+        """Hessian ``(B, N·d, N·d)`` of load energies at fixed element gradients ``f``, ``h``."""
+        k = self.n_joints + 1
+        q = pose.points[:, 1:-1]
+        force = _distal_sum(_per_link(f, point_links, k))
+        if self.planar:
+            dot = _per_link((y * f)[..., 0::2].sum(-1), point_links, k)
+            dot = dot + _per_link((m * h)[..., 0::2].sum(-1), vector_links, k)
+            s = -(_distal_sum(dot) - (q * force)[..., 0::2].sum(-1))
+            return s[:, self._max_index]
+        outer = _per_link(y[..., :, None] * f[..., None, :], point_links, k)
+        outer = outer + _per_link(m[..., :, None] * h[..., None, :], vector_links, k)
+        p = _distal_sum(outer) - q[..., :, None] * force[..., None, :]
+        eye = torch.eye(3, dtype=p.dtype, device=p.device)
+        mj = p - p.diagonal(dim1=-2, dim2=-1).sum(-1)[..., None, None] * eye
+        assert pose.axes is not None
+        z = pose.axes
+        w = mj @ z  # (B, N, 3, 3)
+        blocks = torch.einsum("bika,bjkc->bijac", z, w)
+        blocks = blocks * self._upper[None, :, :, None, None].to(blocks.dtype)
+        a = pose.frames[:, 1:].transpose(-1, -2) @ p @ pose.frames[:, :-1]
+        _, diag = exp_trace_derivatives(pose.theta, a)
+        n = self.n_joints
+        idx = torch.arange(n, device=p.device)
+        blocks = blocks + blocks.transpose(1, 2).transpose(-1, -2)
+        blocks[:, idx, idx] = diag
+        return blocks.permute(0, 1, 3, 2, 4).reshape(-1, 3 * n, 3 * n)
+
+    def point_jacobian(self, pose: Pose, links: Tensor, y: Tensor) -> Tensor:
+        """``∂y/∂θ`` for points on ``links (n,)`` at positions ``y (B, n, 3)``: ``(B, n, 3, N·d)``."""
+        r = y[:, :, None, :] - pose.points[:, None, 1:-1, :]  # (B, n, N, 3)
+        return self._jacobian(pose, links, r)
+
+    def vector_jacobian(self, pose: Pose, links: Tensor, m: Tensor) -> Tensor:
+        """``∂m/∂θ`` for vectors on ``links (n,)`` with world components ``m (B, n, 3)``: ``(B, n, 3, N·d)``."""
+        return self._jacobian(pose, links, m[:, :, None, :].expand(-1, -1, self.n_joints, -1))
+
+    def _jacobian(self, pose: Pose, links: Tensor, r: Tensor) -> Tensor:
+        n = self.n_joints
+        ancestor = (torch.arange(1, n + 1, device=links.device)[None, :] <= links[:, None]).to(r.dtype)
+        if self.planar:  # e_y × r = (r_z, 0, −r_x)
+            col = torch.stack((r[..., 2], torch.zeros_like(r[..., 0]), -r[..., 0]), dim=-1)
+            return (col * ancestor[None, :, :, None]).transpose(-1, -2)
+        assert pose.axes is not None
+        blocks = -skew(r) @ pose.axes[:, None]  # (B, n, N, 3, 3)
+        blocks = blocks * ancestor[None, :, :, None, None]
+        return blocks.permute(0, 1, 3, 2, 4).reshape(r.shape[0], r.shape[1], 3, 3 * n)

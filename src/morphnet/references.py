@@ -1,0 +1,862 @@
+"""Independent continuum / analytic reference solutions (pure numpy + scipy).
+
+This module is deliberately self-contained: it imports nothing from the rest of ``morphnet`` and does not
+use torch, so that the pseudo-rigid-body (PRB) solver can be tested against solutions computed by
+completely separate code (see ``PHYSICS.md`` §7).
+
+Conventions (shared by every function here)
+-------------------------------------------
+* Planar rod in the x–z plane, clamped at the origin, undeformed along +z.
+* Arc length ``s`` in ``[0, L]``; tangent angle ``theta(s)`` measured from +z toward +x, so the unit
+  tangent is ``t = (sin theta, 0, cos theta)``.  ``theta(0) = 0`` (clamp).
+* A positive couple about +y bends the rod toward +x (it increases ``theta``).  For two in-plane vectors
+  ``a, b`` the y-component of the cross product is ``(a x b)_y = a_z b_x - a_x b_z``.
+* SI units throughout: lengths in m, forces in N, couples in N·m, bending stiffness ``EI`` in N·m²,
+  magnetic moments in A·m², flux densities in T.
+* Kirchhoff rod: inextensible, unshearable, linear constitutive law ``M = EI theta'``.
+* Dimensionless groups (PHYSICS.md §5): ``beta = m B L / EI`` (tip magnet), ``alpha = F L² / EI`` (tip
+  force), ``T r L / EI`` (tendon).
+
+Contents
+--------
+1. Tip magnet in a uniform field: :func:`tip_magnet_tip_angles`, :func:`tip_magnet_is_stable`,
+   :func:`tip_magnet_continuation_angle`, :func:`arc_tip_position`.
+2. Large-deflection cantilever under a dead tip force (elastica, Bisshopp–Drucker):
+   :func:`elastica_tip_force` (exact elliptic-integral solution and an independent shooting solution).
+3. Buckling: :func:`euler_buckling_alpha`, :func:`prb_buckling_alpha`, :func:`hencky_layout`,
+   :func:`uniform_layout`.
+4. Tendon at constant offset: :func:`tendon_arc`.
+5. Linear (small-deflection) cantilever: :func:`cantilever_small_deflection`.
+6. Point-dipole field, gradient and force: :func:`dipole_field`, :func:`dipole_field_gradient`,
+   :func:`dipole_force` (constant :data:`MU0`).
+7. Continuum cantilever with a tip magnet in the field of an external permanent magnet (EPM):
+   :func:`kirchhoff_epm_planar` (``scipy.integrate.solve_bvp`` with continuation, polished and checked by
+   an independent shooting formulation).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, NamedTuple
+
+import numpy as np
+from scipy import integrate, linalg, optimize, special
+
+__all__ = [
+    "MU0",
+    "SmallDeflection",
+    "arc_tip_position",
+    "cantilever_small_deflection",
+    "dipole_field",
+    "dipole_field_gradient",
+    "dipole_force",
+    "elastica_tip_force",
+    "euler_buckling_alpha",
+    "hencky_layout",
+    "kirchhoff_epm_planar",
+    "prb_buckling_alpha",
+    "tendon_arc",
+    "tip_magnet_continuation_angle",
+    "tip_magnet_is_stable",
+    "tip_magnet_tip_angles",
+    "uniform_layout",
+]
+
+#: Vacuum permeability in T·m/A, the exact pre-2019 value 4π·10⁻⁷ (used by every dipole formula here).
+MU0: float = 4.0e-7 * math.pi
+
+
+# ----------------------------------------------------------------------------------------------------------
+# argument validation helpers
+# ----------------------------------------------------------------------------------------------------------
+def _finite(name: str, value: Any) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name} must be a finite real number, got {value!r}") from exc
+    if not math.isfinite(v):
+        raise ValueError(f"{name} must be finite, got {value!r}")
+    return v
+
+
+def _positive(name: str, value: Any) -> float:
+    v = _finite(name, value)
+    if v <= 0.0:
+        raise ValueError(f"{name} must be positive, got {value!r}")
+    return v
+
+
+def _nonnegative(name: str, value: Any) -> float:
+    v = _finite(name, value)
+    if v < 0.0:
+        raise ValueError(f"{name} must be non-negative, got {value!r}")
+    return v
+
+
+def _finite_array(name: str, value: Any, shape: tuple[int, ...] | None = None) -> np.ndarray:
+    a = np.asarray(value, dtype=float)
+    if shape is not None and a.shape != shape:
+        raise ValueError(f"{name} must have shape {shape}, got {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"{name} must be finite")
+    return a
+
+
+# ----------------------------------------------------------------------------------------------------------
+# 1. tip magnet in a uniform field (PHYSICS.md §7.1)
+# ----------------------------------------------------------------------------------------------------------
+def _tip_magnet_residual(theta: float, beta: float, phi: float) -> float:
+    return theta - beta * math.sin(phi - theta)
+
+
+def tip_magnet_tip_angles(beta: float, phi: float) -> np.ndarray:
+    """All equilibrium tip angles of a cantilever with an axial tip magnet in a uniform field.
+
+    A rod of length ``L`` and stiffness ``EI`` carries at its tip a point magnet whose moment ``m`` is along
+    the tip tangent; the uniform field ``B`` makes the angle ``phi`` (rad) with the undeformed tangent +z,
+    measured toward +x, i.e. ``B = |B| (sin phi, 0, cos phi)``.  The only load is the tip couple
+    ``tau_y = (m x B)_y = m |B| sin(phi - theta_L)``, so the internal moment is constant, the shape is a
+    circular arc of total turning ``theta_L`` and the equilibrium condition (stationarity of the
+    dimensionless energy ``u = theta²/2 - beta cos(phi - theta)``) is::
+
+        f(theta) = theta - beta * sin(phi - theta) = 0,       beta = m |B| L / EI   (dimensionless)
+
+    Every root satisfies ``|theta| <= |beta|``.  The roots are found exactly-bracketed: the critical points of
+    ``f`` (where ``f' = 1 + beta cos(phi - theta) = 0``) are known in closed form, ``f`` is strictly monotone
+    between consecutive critical points, so each such interval holds at most one simple root, which is found
+    with ``brentq`` (``xtol = 1e-15``).  A critical point at which ``|f| <= 1e-12 (1 + |beta|)`` is a double
+    root (fold) and is reported once, unless a simple root was already found within ``1e-6`` of it.
+
+    Parameters
+    ----------
+    beta : float
+        ``m |B| L / EI`` (dimensionless, any finite sign; negative ``beta`` is equivalent to ``phi + pi``).
+    phi : float
+        Field angle from +z toward +x (rad).
+
+    Returns
+    -------
+    numpy.ndarray
+        Sorted 1-D array of all tip angles ``theta_L`` (rad).  ``beta = 0`` gives ``[0.0]``.
+    """
+    beta = _finite("beta", beta)
+    phi = _finite("phi", phi)
+    if beta == 0.0:
+        return np.zeros(1)
+    ab = abs(beta)
+    lo, hi = -ab - 1.0, ab + 1.0  # f(lo) <= -1 < 0 < 1 <= f(hi)
+    crit: list[float] = []
+    if ab >= 1.0:
+        a = math.acos(max(-1.0, min(1.0, -1.0 / beta)))
+        for sgn in (1.0, -1.0):
+            base = phi - sgn * a  # theta = phi -/+ a - 2 pi k
+            kmin = math.floor((base - hi) / (2 * math.pi)) - 1
+            kmax = math.ceil((base - lo) / (2 * math.pi)) + 1
+            for k in range(kmin, kmax + 1):
+                t = base - 2 * math.pi * k
+                if lo < t < hi:
+                    crit.append(t)
+    nodes = np.unique(np.concatenate([[lo, hi], np.asarray(crit, dtype=float)]))
+    fvals = np.array([_tip_magnet_residual(t, beta, phi) for t in nodes])
+    roots: list[float] = []
+    for i in range(len(nodes) - 1):
+        a_, b_ = nodes[i], nodes[i + 1]
+        fa, fb = fvals[i], fvals[i + 1]
+        if fa == 0.0:
+            roots.append(float(a_))
+        elif fa * fb < 0.0:
+            r = optimize.brentq(_tip_magnet_residual, a_, b_, args=(beta, phi), xtol=1e-15, rtol=1e-15,
+                                maxiter=200)
+            roots.append(float(r))
+    tol = 1e-12 * (1.0 + ab)
+    for t, ft in zip(nodes[1:-1], fvals[1:-1], strict=True):
+        if abs(ft) <= tol and not any(abs(r - t) < 1e-6 for r in roots):
+            roots.append(float(t))
+    roots.sort()
+    out: list[float] = []
+    for r in roots:
+        if not out or abs(r - out[-1]) > 1e-12 * (1.0 + abs(r)):
+            out.append(r)
+    return np.asarray(out, dtype=float)
+
+
+def tip_magnet_is_stable(theta_L: float, beta: float, phi: float) -> bool:
+    """Stability of a tip-magnet equilibrium (see :func:`tip_magnet_tip_angles`).
+
+    The second variation of the continuum energy, minimised over perturbations with a given tip rotation,
+    reduces to ``d²u/dtheta² = 1 + beta cos(phi - theta_L)``; the equilibrium is (strictly) stable iff this
+    is ``> 0``.  Returns a Python ``bool``.  ``theta_L`` and ``phi`` in rad, ``beta`` dimensionless.
+    """
+    theta_L = _finite("theta_L", theta_L)
+    beta = _finite("beta", beta)
+    phi = _finite("phi", phi)
+    return bool(1.0 + beta * math.cos(phi - theta_L) > 0.0)
+
+
+def tip_magnet_continuation_angle(beta: float, phi: float, n: int = 1000) -> float:
+    """Tip angle reached by ramping the field quasi-statically from zero (PHYSICS.md §5 default branch).
+
+    ``beta`` is ramped linearly ``beta_k = beta k / n``, ``k = 1..n`` at fixed ``phi``, starting from the
+    straight rest state ``theta = 0``.  At every step all equilibria are computed with
+    :func:`tip_magnet_tip_angles` and the **stable** one nearest to the previous angle is taken; this follows
+    the branch continuously while it exists and, if it ends at a fold, jumps to the remaining stable root
+    nearest to the last angle (snap-through).  Tie-break: if two stable roots are equidistant to within
+    ``1e-9`` rad (the symmetric pitchfork of an exactly anti-parallel field, ``phi = pi``, ``|beta| > 1``)
+    the larger angle, i.e. bending toward +x, is chosen (this is the limit ``phi -> pi⁻``).  If no stable
+    root exists at a step (only possible exactly at a degenerate point) the nearest root is kept.
+
+    For ``phi`` in ``(0, pi)`` the branch from rest has no folds and is the unique root in ``(0, phi)``.
+
+    Parameters
+    ----------
+    beta : float
+        Final ``m |B| L / EI`` (dimensionless).
+    phi : float
+        Field angle from +z toward +x (rad).
+    n : int
+        Number of ramp steps (default 1000).
+
+    Returns
+    -------
+    float
+        Tip angle ``theta_L`` (rad).
+    """
+    beta = _finite("beta", beta)
+    phi = _finite("phi", phi)
+    if int(n) != n or n < 1:
+        raise ValueError(f"n must be a positive integer, got {n!r}")
+    n = int(n)
+    theta = 0.0
+    for k in range(1, n + 1):
+        b = beta * k / n
+        roots = tip_magnet_tip_angles(b, phi)
+        stable = np.array([r for r in roots if 1.0 + b * math.cos(phi - r) > 0.0])
+        cand = stable if stable.size else roots
+        d = np.abs(cand - theta)
+        near = cand[d <= d.min() + 1e-9]
+        theta = float(near.max())
+    return theta
+
+
+def arc_tip_position(theta_L: Any, L: float) -> tuple[Any, Any]:
+    """Tip position of a circular arc of length ``L`` (m) and total turning ``theta_L`` (rad).
+
+    ``x = L (1 - cos theta_L) / theta_L``, ``z = L sin theta_L / theta_L`` (transverse, axial), evaluated as
+    ``x = L (theta_L/2) sinc²(theta_L/2)``, ``z = L sinc(theta_L)`` (``sinc u = sin u / u``), which is exact
+    and smooth through ``theta_L = 0`` (straight rod: ``(0, L)``).  Vectorised over ``theta_L``; returns
+    ``(x, z)`` in m (floats for scalar input).
+    """
+    L = _positive("L", L)
+    th = np.asarray(theta_L, dtype=float)
+    if not np.all(np.isfinite(th)):
+        raise ValueError("theta_L must be finite")
+    x = L * 0.5 * th * np.sinc(th / (2.0 * np.pi)) ** 2
+    z = L * np.sinc(th / np.pi)
+    if th.ndim == 0:
+        return float(x), float(z)
+    return x, z
+
+
+# ----------------------------------------------------------------------------------------------------------
+# 2. elastica: cantilever with a dead tip force (PHYSICS.md §7.2)
+# ----------------------------------------------------------------------------------------------------------
+def _reduce_force_angle(psi: float) -> tuple[float, float]:
+    """Map psi to (psi_r, sign) with psi_r in [0, pi]; sign = -1 means the mirror image x -> -x."""
+    s, c = math.sin(psi), math.cos(psi)
+    if abs(s) <= 1e-12:
+        return (0.0 if c > 0 else math.pi), 1.0
+    p = math.atan2(s, c)  # (-pi, pi]
+    return (p, 1.0) if p > 0 else (-p, -1.0)
+
+
+def _elastica_straight(n_samples: int, psi_r: float, method: str) -> dict[str, Any]:
+    s = np.linspace(0.0, 1.0, n_samples)
+    return {
+        "theta_L": 0.0, "x_L": 0.0, "z_L": 1.0, "kappa0": 0.0,
+        "s": s, "theta": np.zeros_like(s), "x": np.zeros_like(s), "z": s.copy(),
+        "method": method, "psi_reduced": psi_r, "straight": True,
+    }
+
+
+def _elastica_elliptic(alpha: float, psi: float, s: np.ndarray) -> dict[str, Any] | None:
+    """Primary elastica for psi in (0, pi]; returns None if only the straight solution exists."""
+    sa = math.sqrt(alpha)
+    c_half = 0.0 if psi == math.pi else math.cos(psi / 2.0)  # k >= cos(psi/2): sin(phi0) <= 1
+
+    def parts(chi_L: float) -> tuple[float, float, float]:
+        k = math.cos(chi_L / 2.0)
+        m = k * k
+        p = math.sin(chi_L / 2.0) ** 2  # 1 - m, computed without cancellation
+        phi0 = math.asin(min(1.0, c_half / k))
+        return k, m, special.ellipkm1(p) - special.ellipkinc(phi0, m)
+
+    def g(chi_L: float) -> float:
+        return parts(chi_L)[2] - sa
+
+    # chi_L = psi - theta_L in (0, psi): g -> +inf as chi_L -> 0, g(psi) = -sqrt(alpha) (psi < pi) or
+    # K(0) - sqrt(alpha) = pi/2 - sqrt(alpha) (psi = pi: buckling iff alpha > pi^2/4).
+    hi = psi
+    if g(hi) >= 0.0:
+        return None
+    lo = psi
+    while g(lo) <= 0.0:
+        lo *= 0.5
+        if lo < 1e-300:
+            raise RuntimeError("elastica: failed to bracket the elliptic modulus (alpha too large)")
+    chi_L = optimize.brentq(g, lo, hi, xtol=1e-300, rtol=1e-15, maxiter=500)
+    k, m, _ = parts(chi_L)
+    phi0 = math.asin(min(1.0, c_half / k))
+    F0 = special.ellipkinc(phi0, m)
+    E0 = special.ellipeinc(phi0, m)
+    u = sa * s + F0
+    sn, cn, dn, ph = special.ellipj(u, m)
+    eta = 2.0 * np.arctan2(k * sn, dn)  # sin(eta/2) = k sn, cos(eta/2) = dn
+    theta = eta - math.pi + psi
+    a_F = s - (2.0 / sa) * (special.ellipeinc(ph, m) - E0)  # displacement along the force direction
+    a_n = (2.0 * k / sa) * (math.cos(phi0) - cn)  # displacement along e_n = (-cos psi, sin psi)
+    x = a_F * math.sin(psi) - a_n * math.cos(psi)
+    z = a_F * math.cos(psi) + a_n * math.sin(psi)
+    # tip values from the closed forms (exact at s = 1)
+    EL = special.ellipe(m)
+    aF_L = 1.0 - (2.0 / sa) * (EL - E0)
+    an_L = (2.0 * k / sa) * math.cos(phi0)
+    return {
+        "theta_L": psi - chi_L,
+        "x_L": aF_L * math.sin(psi) - an_L * math.cos(psi),
+        "z_L": aF_L * math.cos(psi) + an_L * math.sin(psi),
+        "kappa0": 2.0 * sa * k * math.cos(phi0),
+        "s": s, "theta": theta, "x": x, "z": z, "k": k,
+    }
+
+
+def _elastica_ivp(alpha: float, psi: float, kappa0: float, s_eval: np.ndarray | None = None):
+    def rhs(_s, y):
+        th, w, _x, _z = y
+        return [w, -alpha * math.sin(psi - th), math.sin(th), math.cos(th)]
+
+    return integrate.solve_ivp(rhs, (0.0, 1.0), [0.0, kappa0, 0.0, 0.0], method="DOP853", rtol=1e-12,
+                               atol=1e-14, t_eval=s_eval)
+
+
+def _elastica_shooting(alpha: float, psi: float, s: np.ndarray) -> dict[str, Any] | None:
+    """Shooting on the initial curvature kappa0 = theta'(0) L with residual theta'(1) = 0."""
+    # First integral: kappa0^2 = 2 alpha (cos chi_L - cos psi) with chi_L = psi - theta_L in (0, psi) on the
+    # primary (monotone) branch, so kappa0 in (0, kmax).  The residual theta'(1) is > 0 for kappa0 -> kmax
+    # (the rod has not yet reached its turning point at s = 1) and the primary root is the largest root.
+    kmax = math.sqrt(2.0 * alpha * (1.0 - math.cos(psi)))
+
+    def kap(q: float) -> float:  # q = chi_L / psi in (0, 1]
+        return math.sqrt(max(0.0, 2.0 * alpha * (math.cos(q * psi) - math.cos(psi))))
+
+    def r(q: float) -> float:
+        return float(_elastica_ivp(alpha, psi, kap(q)).y[1, -1])
+
+    grid = np.concatenate([np.geomspace(1e-12, 1e-2, 21)[:-1], np.linspace(1e-2, 1.0, 60)])
+    prev_q, prev_r = None, None
+    bracket = None
+    for q in grid:
+        rq = r(q) if q < 1.0 else (-1.0 if psi < math.pi else r(1.0 - 1e-9))
+        if prev_r is not None and prev_r > 0.0 >= rq:
+            bracket = (prev_q, q)
+            break
+        prev_q, prev_r = q, rq
+    if bracket is None:
+        if prev_r is not None and prev_r > 0.0 and psi >= math.pi:
+            return None  # axial compression below the buckling load: only the straight state
+        raise RuntimeError(f"elastica shooting: no bracket found (alpha={alpha}, psi={psi}, kmax={kmax})")
+    q_root = optimize.brentq(r, bracket[0], bracket[1], xtol=1e-16, rtol=1e-15, maxiter=500)
+    k0 = kap(q_root)
+    sol_tip = _elastica_ivp(alpha, psi, k0)
+    sol = _elastica_ivp(alpha, psi, k0, s_eval=s)
+    return {
+        "theta_L": float(sol_tip.y[0, -1]), "x_L": float(sol_tip.y[2, -1]), "z_L": float(sol_tip.y[3, -1]),
+        "kappa0": k0, "s": s, "theta": sol.y[0], "x": sol.y[2], "z": sol.y[3],
+        "residual": float(sol_tip.y[1, -1]),
+    }
+
+
+def elastica_tip_force(alpha: float, psi: float = math.pi / 2, *, branch: str = "primary",
+                       method: str = "elliptic", n_samples: int = 101) -> dict[str, Any]:
+    """Large-deflection Kirchhoff cantilever under a dead (fixed-direction) tip force.
+
+    The force ``F = |F| (sin psi, 0, cos psi)`` acts at the tip; ``psi`` (rad) is measured from +z toward +x
+    (``psi = pi/2``: perpendicular load, the Bisshopp–Drucker problem; ``psi = pi``: axial compression,
+    Euler's elastica; ``psi = 0``: tension).  With ``ŝ = s/L`` and ``alpha = |F| L²/EI`` the moment balance
+    ``EI theta'(s) = [(p(L) - p(s)) x F]_y`` differentiates to the pendulum equation::
+
+        theta''(ŝ) = -alpha sin(psi - theta),     theta(0) = 0,   theta'(1) = 0,
+        x'(ŝ) = sin theta,   z'(ŝ) = cos theta,   x(0) = z(0) = 0.
+
+    Methods (both return the same branch; tests require agreement to 1e-8):
+
+    ``"elliptic"``
+        Exact solution.  With ``chi = psi - theta`` (angle from the tangent to the force) and
+        ``eta = pi - chi`` the problem is the pendulum ``eta'' = -alpha sin eta`` with turning point at the
+        tip.  Put ``k = cos(chi_L/2)``, ``sin(eta/2) = k sin(phi)``, ``sin(phi0) = cos(psi/2)/k``; then::
+
+            sqrt(alpha) = K(k) - F(phi0, k)                                  (solved for chi_L by brentq)
+            a_F = 1 - (2/sqrt(alpha)) [E(k) - E(phi0, k)]                    (tip offset along F)
+            a_n = 2 k cos(phi0) / sqrt(alpha) = kappa0 / alpha               (along (-cos psi, sin psi))
+            theta(ŝ) = psi - pi + 2 am-based angle: sin(eta/2) = k sn(u), u = sqrt(alpha) ŝ + F(phi0, k)
+
+        (``F, E``: incomplete elliptic integrals of the first/second kind, ``K, E``: complete, modulus ``k``;
+        scipy's parameter is ``m = k²``).  For ``psi = pi/2`` this is Bisshopp & Drucker (1945):
+        ``k² = (1 + sin theta_L)/2``, ``z_L/L = sqrt(2 sin theta_L / alpha)``,
+        ``x_L/L = 1 - (2/sqrt(alpha)) [E(k) - E(phi0, k)]``, ``sin phi0 = 1/(k sqrt 2)``.  For ``psi = pi``:
+        ``sqrt(alpha) = K(k)``, ``k = sin(theta_L/2)``, ``x_L/L = 2k/K``, ``z_L/L = 2E/K - 1``.
+        (Unlike the original brief, the elliptic method is implemented for every ``psi``.)
+
+    ``"shooting"``
+        Independent numerical solution: ``solve_ivp`` (DOP853, rtol 1e-12) from the clamp with initial
+        curvature ``kappa0 = theta'(0) L`` and ``brentq`` on the residual ``theta'(1) = 0``.  The search range
+        ``0 < kappa0 < sqrt(2 alpha (1 - cos psi))`` comes from the first integral; the primary root is the
+        largest one (no inflection / turning point inside the rod).
+
+    Branch
+    ------
+    ``branch="primary"`` (default): the monotone solution with ``theta_L`` between 0 and ``psi`` (reduced to
+    ``(-pi, pi]``), which is the stable branch reached by ramping the load quasi-statically from zero.  For
+    an exactly axial compressive load (``|sin psi| <= 1e-12``) it is the straight rod for
+    ``alpha <= pi²/4`` and, above the buckling load, the buckled shape bending toward **+x** (tie-break,
+    the limit ``psi -> pi⁻``).  ``branch="straight"`` returns the trivial solution, which exists only for
+    axial loads (``sin psi = 0``) or ``alpha = 0`` (it is unstable for compression above ``pi²/4``).
+    For ``psi`` outside ``[0, pi]`` the mirror image (``x -> -x``, ``theta -> -theta``) is returned.
+
+    Parameters
+    ----------
+    alpha : float
+        ``|F| L² / EI`` (dimensionless, >= 0).
+    psi : float
+        Force direction from +z toward +x (rad).
+    branch, method : str
+        See above.
+    n_samples : int
+        Number of uniformly spaced samples of the profile in ``ŝ in [0, 1]`` (>= 2).
+
+    Returns
+    -------
+    dict
+        ``theta_L`` (rad), ``x_L``, ``z_L`` (tip position divided by ``L``), ``kappa0`` (``theta'(0) L``,
+        equal to the base moment divided by ``EI/L``), ``s`` (``ŝ`` samples), ``theta``, ``x``, ``z``
+        (profile, positions divided by ``L``), ``method``, ``psi_reduced`` and ``straight`` (bool); the
+        elliptic method adds ``k`` (modulus), the shooting method ``residual`` (``theta'(1)``).
+    """
+    alpha = _nonnegative("alpha", alpha)
+    psi = _finite("psi", psi)
+    if method not in ("elliptic", "shooting"):
+        raise ValueError(f"method must be 'elliptic' or 'shooting', got {method!r}")
+    if branch not in ("primary", "straight"):
+        raise ValueError(f"branch must be 'primary' or 'straight', got {branch!r}")
+    if int(n_samples) != n_samples or n_samples < 2:
+        raise ValueError(f"n_samples must be an integer >= 2, got {n_samples!r}")
+    psi_r, sign = _reduce_force_angle(psi)
+    axial = psi_r in (0.0, math.pi)
+    if branch == "straight":
+        if not (axial or alpha == 0.0):
+            raise ValueError("branch='straight' exists only for axial loads (sin psi = 0) or alpha = 0")
+        return _elastica_straight(int(n_samples), psi_r, method)
+    if alpha == 0.0 or psi_r == 0.0:
+        return _elastica_straight(int(n_samples), psi_r, method)
+    s = np.linspace(0.0, 1.0, int(n_samples))
+    res = _elastica_elliptic(alpha, psi_r, s) if method == "elliptic" else _elastica_shooting(alpha, psi_r, s)
+    if res is None:
+        return _elastica_straight(int(n_samples), psi_r, method)
+    if sign < 0:
+        res["theta_L"] = -res["theta_L"]
+        res["x_L"] = -res["x_L"]
+        res["kappa0"] = -res["kappa0"]
+        res["theta"] = -res["theta"]
+        res["x"] = -res["x"]
+    res.update(method=method, psi_reduced=psi_r, straight=False)
+    return res
+
+
+# ----------------------------------------------------------------------------------------------------------
+# 3. buckling of the continuum and of a discrete PRB chain
+# ----------------------------------------------------------------------------------------------------------
+def euler_buckling_alpha() -> float:
+    """Critical load ``alpha_c = F_c L² / EI = pi²/4`` of a clamped–free continuum column (Euler case 1)."""
+    return math.pi**2 / 4.0
+
+
+def hencky_layout(N: int, L: float) -> tuple[np.ndarray, np.ndarray]:
+    """Hencky (trapezoid) PRB layout with ``N`` joints on a rod of length ``L`` (m).
+
+    Joints at ``s_k = (k - 1/2) l``, ``k = 1..N``, ``l = L/N``; ``N + 1`` links ``[l/2, l, ..., l, l/2]``.
+    Returns ``(joint_s, link_lengths)`` in m.  With joint stiffness ``EI/l`` the buckling load of this chain is
+    ``alpha_N = 4 N² sin²(pi/(4N)) = pi²/4 - pi⁴/(192 N²) + O(N⁻⁴)``.
+    """
+    if int(N) != N or N < 1:
+        raise ValueError(f"N must be a positive integer, got {N!r}")
+    N = int(N)
+    L = _positive("L", L)
+    l = L / N
+    joint_s = (np.arange(1, N + 1) - 0.5) * l
+    links = np.full(N + 1, l)
+    links[0] = links[-1] = 0.5 * l
+    return joint_s, links
+
+
+def uniform_layout(N: int, L: float) -> tuple[np.ndarray, np.ndarray]:
+    """Uniform PRB layout: ``N`` equal links, a joint at the proximal end of each.
+
+    Joints at ``s_k = (k - 1) l``, ``k = 1..N``, ``l = L/N``; ``N + 1`` links ``[0, l, ..., l]`` (the first,
+    from the clamp to joint 1, has zero length).  Returns ``(joint_s, link_lengths)`` in m.  With joint
+    stiffness ``EI/l`` the buckling load is ``alpha_N = 4 N² sin²(pi/(2(2N+1)))`` (first-order convergence).
+    """
+    if int(N) != N or N < 1:
+        raise ValueError(f"N must be a positive integer, got {N!r}")
+    N = int(N)
+    L = _positive("L", L)
+    l = L / N
+    joint_s = np.arange(N) * l
+    links = np.full(N + 1, l)
+    links[0] = 0.0
+    return joint_s, links
+
+
+def prb_buckling_alpha(joint_s: Any, link_lengths: Any, stiffness: Any, L: float, EI: float = 1.0) -> float:
+    """Critical dead compressive tip load of a discrete serial chain (planar PRB), as ``F_c L² / EI``.
+
+    The straight chain is clamped at the base, joint ``i`` sits at arc length ``s_i`` with rotational
+    stiffness ``k_i`` (N·m/rad), links are rigid, and a dead force ``F`` acts at the tip along -z.  With link
+    absolute angles ``phi_j = sum_{i: s_i < link j} theta_i`` the tip height is ``z_tip = sum_j l_j cos phi_j``;
+    the load potential is ``-F·p_tip = +F z_tip``, whose second-order expansion gives the total Hessian at the
+    straight state::
+
+        H = K - F G,   K = diag(k_i),   G_ij = sum of the lengths of the links distal to both joints
+                                             = L - max(s_i, s_j)
+
+    ``F_c`` is the smallest positive generalized eigenvalue of ``K x = F G x`` (``scipy.linalg.eigh``; ``G``
+    is symmetric positive definite for distinct joints with ``s_i < L``).
+
+    Parameters
+    ----------
+    joint_s : array_like, shape (N,)
+        Joint arc lengths in m (strictly increasing, in ``[0, L)``).
+    link_lengths : array_like, shape (N + 1,)
+        Link lengths in m: base-to-joint-1, between joints, last-joint-to-tip; must be consistent with
+        ``joint_s`` and sum to ``L`` (checked to 1e-9 L).  ``G`` is assembled from the link lengths.
+    stiffness : array_like, shape (N,) or scalar
+        Joint stiffnesses in N·m/rad (> 0).  For a rod of bending stiffness ``EI`` the Hencky/uniform chain
+        uses ``EI / (L/N)`` at every joint.
+    L : float
+        Total length in m.
+    EI : float
+        Bending stiffness in N·m² used only to non-dimensionalise the result (default 1.0, in which case the
+        return value is ``F_c L²`` in N·m²).
+
+    Returns
+    -------
+    float
+        ``alpha_c = F_c L² / EI``.
+    """
+    L = _positive("L", L)
+    EI = _positive("EI", EI)
+    s = _finite_array("joint_s", joint_s).reshape(-1)
+    N = s.size
+    if N < 1:
+        raise ValueError("joint_s must contain at least one joint")
+    links = _finite_array("link_lengths", link_lengths).reshape(-1)
+    if links.size != N + 1:
+        raise ValueError(f"link_lengths must have N + 1 = {N + 1} entries, got {links.size}")
+    if np.any(links < 0):
+        raise ValueError("link_lengths must be non-negative")
+    k = np.broadcast_to(_finite_array("stiffness", stiffness), (N,)).astype(float)
+    if np.any(k <= 0):
+        raise ValueError("stiffness must be positive")
+    if np.any(np.diff(s) <= 0) or s[0] < 0 or s[-1] >= L:
+        raise ValueError("joint_s must be strictly increasing in [0, L)")
+    tol = 1e-9 * L
+    if abs(links.sum() - L) > tol:
+        raise ValueError(f"link_lengths must sum to L (sum={links.sum()}, L={L})")
+    if np.max(np.abs(np.cumsum(links)[:-1] - s)) > tol:
+        raise ValueError("link_lengths are inconsistent with joint_s (joint i must sit at sum of links[:i+1])")
+    # distal length of joint i: sum of links i+1..N (links[j] lies between joint j-1 and joint j)
+    distal = np.cumsum(links[::-1])[::-1][1:]  # distal[i] = sum(links[i+1:])
+    G = np.minimum.outer(distal, distal)  # = L - max(s_i, s_j)
+    K = np.diag(k)
+    w = linalg.eigh(K, G, eigvals_only=True)
+    w = w[w > 0]
+    if w.size == 0:
+        raise RuntimeError("no positive buckling eigenvalue")
+    return float(w.min() * L**2 / EI)
+
+
+# ----------------------------------------------------------------------------------------------------------
+# 4. tendon, 5. small deflection
+# ----------------------------------------------------------------------------------------------------------
+def tendon_arc(T: float, r: float, EI: float, L: float, n_samples: int = 101) -> dict[str, Any]:
+    """Kirchhoff rod bent by a frictionless tendon at constant offset ``r``, terminated at the tip.
+
+    A tendon of tension ``T`` (N, >= 0) routed parallel to the centreline at signed offset ``r`` (m) along the
+    body x-axis and anchored at the tip produces a constant internal moment ``T r`` (the tendon's distributed
+    contact forces and its tip anchor force ``-T t`` cancel except for this couple), so the rod is an exact
+    circular arc with curvature ``kappa = T r / EI`` (1/m), bending toward the tendon (toward +x for
+    ``r > 0``).  Tip angle ``theta_L = kappa L``, tip position from :func:`arc_tip_position`.
+
+    Returns a dict with ``kappa`` (1/m), ``theta_L`` (rad), ``x_L``, ``z_L`` (m), and the profile ``s`` (m),
+    ``theta`` (rad), ``x``, ``z`` (m) at ``n_samples`` uniformly spaced points.
+    """
+    T = _nonnegative("T", T)
+    r = _finite("r", r)
+    EI = _positive("EI", EI)
+    L = _positive("L", L)
+    kappa = T * r / EI
+    s = np.linspace(0.0, L, int(n_samples))
+    theta = kappa * s
+    x = 0.5 * kappa * s**2 * np.sinc(theta / (2 * np.pi)) ** 2
+    z = s * np.sinc(theta / np.pi)
+    xL, zL = arc_tip_position(kappa * L, L)
+    return {"kappa": kappa, "theta_L": kappa * L, "x_L": xL, "z_L": zL, "s": s, "theta": theta, "x": x, "z": z}
+
+
+class SmallDeflection(NamedTuple):
+    """Result of :func:`cantilever_small_deflection`: ``theta_L`` (rad) and ``delta`` (m)."""
+
+    theta_L: float
+    delta: float
+
+
+def cantilever_small_deflection(L: float, EI: float, M: float = 0.0, F: float = 0.0,
+                                w: float = 0.0) -> SmallDeflection:
+    """Linear (Euler–Bernoulli, small-deflection) clamped–free cantilever.
+
+    Loads, all transverse toward +x: tip couple ``M`` (N·m, about +y), tip force ``F`` (N), uniform
+    distributed load ``w`` (N/m).  Superposition of the textbook cases::
+
+        theta_L = M L/EI + F L²/(2 EI) + w L³/(6 EI)
+        delta   = M L²/(2 EI) + F L³/(3 EI) + w L⁴/(8 EI)
+
+    Returns ``SmallDeflection(theta_L, delta)`` (a NamedTuple: unpack as ``theta_L, delta = ...``); ``delta``
+    is the tip deflection along +x in m.
+    """
+    L = _positive("L", L)
+    EI = _positive("EI", EI)
+    M = _finite("M", M)
+    F = _finite("F", F)
+    w = _finite("w", w)
+    theta_L = M * L / EI + F * L**2 / (2 * EI) + w * L**3 / (6 * EI)
+    delta = M * L**2 / (2 * EI) + F * L**3 / (3 * EI) + w * L**4 / (8 * EI)
+    return SmallDeflection(float(theta_L), float(delta))
+
+
+# ----------------------------------------------------------------------------------------------------------
+# 6. point dipole (PHYSICS.md §3)
+# ----------------------------------------------------------------------------------------------------------
+def _dipole_prep(r: Any, *vecs: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[np.ndarray]]:
+    r = np.asarray(r, dtype=float)
+    arrs = [np.asarray(v, dtype=float) for v in vecs]
+    for name, a in zip(["r", *(f"moment{i}" for i in range(len(arrs)))], [r, *arrs], strict=True):
+        if a.shape[-1:] != (3,):
+            raise ValueError(f"{name} must have a trailing dimension of size 3, got shape {a.shape}")
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"{name} must be finite")
+    d = np.linalg.norm(r, axis=-1, keepdims=True)
+    if np.any(d == 0.0):
+        raise ValueError("r must be non-zero (the dipole field is singular at the source)")
+    return r, d, r / d, arrs
+
+
+def dipole_field(r: Any, m_src: Any) -> np.ndarray:
+    """Flux density of a point dipole: ``B = mu0/(4 pi |r|³) (3 r̂ (r̂·m_src) - m_src)`` in T.
+
+    ``r = x - p_source`` (m), ``m_src`` the source moment (A·m²); both ``(..., 3)``, broadcast together.
+    Returns ``(..., 3)``.  On the axis ``|B| = mu0 m / (2 pi |r|³)`` (e.g. 22.5 mT for 112.5 A·m² at 0.1 m).
+    """
+    r, d, rh, (m,) = _dipole_prep(r, m_src)
+    rm = np.sum(rh * m, axis=-1, keepdims=True)
+    return MU0 / (4 * np.pi * d**3) * (3 * rh * rm - m)
+
+
+def dipole_field_gradient(r: Any, m_src: Any) -> np.ndarray:
+    """Spatial gradient ``G_ij = dB_i/dx_j`` of the point-dipole field, in T/m, shape ``(..., 3, 3)``.
+
+    ``G = 3 mu0/(4 pi |r|⁴) [ (r̂·m) I + r̂ mᵀ + m r̂ᵀ - 5 (r̂·m) r̂ r̂ᵀ ]`` — symmetric (curl B = 0) and
+    traceless (div B = 0).  ``r = x - p_source`` (m), ``m_src`` (A·m²), both ``(..., 3)``.
+    """
+    r, d, rh, (m,) = _dipole_prep(r, m_src)
+    rh, m = np.broadcast_arrays(rh, m)
+    rm = np.sum(rh * m, axis=-1)[..., None, None]
+    eye = np.eye(3)
+    outer_rm = rh[..., :, None] * m[..., None, :]
+    outer_rr = rh[..., :, None] * rh[..., None, :]
+    pref = (3 * MU0 / (4 * np.pi * d[..., 0] ** 4))[..., None, None]
+    return pref * (rm * eye + outer_rm + np.swapaxes(outer_rm, -1, -2) - 5 * rm * outer_rr)
+
+
+def dipole_force(r: Any, m: Any, m_src: Any) -> np.ndarray:
+    """Force ``F = grad(m·B)`` (N) on a point dipole ``m`` (A·m², held fixed) in the field of ``m_src``.
+
+    ``F = 3 mu0/(4 pi |r|⁴) [ (m_src·r̂) m + (m·r̂) m_src + (m_src·m) r̂ - 5 (m_src·r̂)(m·r̂) r̂ ]``,
+    ``r = x - p_source`` (m).  All arguments ``(..., 3)``, broadcast together; returns ``(..., 3)``.
+    """
+    r, d, rh, (mm, ms) = _dipole_prep(r, m, m_src)
+    a = np.sum(ms * rh, axis=-1, keepdims=True)
+    b = np.sum(mm * rh, axis=-1, keepdims=True)
+    c = np.sum(ms * mm, axis=-1, keepdims=True)
+    return 3 * MU0 / (4 * np.pi * d**4) * (a * mm + b * ms + c * rh - 5 * a * b * rh)
+
+
+# ----------------------------------------------------------------------------------------------------------
+# 7. continuum cantilever with a tip magnet in the field of an external permanent magnet
+# ----------------------------------------------------------------------------------------------------------
+def _epm_tip_loads(pL: np.ndarray, thL: float, m_tip: float, p_epm: np.ndarray, m_epm: np.ndarray):
+    """Tip force (Fx, Fz) [N], couple tau_y [N·m] and field (Bx, Bz) [T] for tip position pL=(x,z) [m]."""
+    r = np.array([pL[0] - p_epm[0], 0.0, pL[1] - p_epm[1]])
+    ms = np.array([m_epm[0], 0.0, m_epm[1]])
+    m = m_tip * np.array([math.sin(thL), 0.0, math.cos(thL)])
+    B = dipole_field(r, ms)
+    F = dipole_force(r, m, ms)
+    tau_y = m[2] * B[0] - m[0] * B[2]
+    return np.array([F[0], F[2]]), float(tau_y), np.array([B[0], B[2]])
+
+
+def kirchhoff_epm_planar(L: float, EI: float, m_tip: float, p_epm: Any, m_epm: Any, *, n_nodes: int = 41,
+                         initial: dict[str, Any] | None = None, n_steps: int = 20,
+                         n_samples: int = 101, tol: float = 1e-9) -> dict[str, Any]:
+    """Continuum reference: planar Kirchhoff cantilever with a tip magnet in the field of a point-dipole EPM.
+
+    Model.  Rod of length ``L`` (m) and stiffness ``EI`` (N·m²), clamped at the origin along +z.  A point
+    magnet at the tip has world moment ``m = m_tip (sin theta_L, 0, cos theta_L)`` (A·m², along the tip
+    tangent; a negative ``m_tip`` points backwards).  The external permanent magnet is a point dipole at
+    ``p_epm = (x, z)`` (m, in the plane y = 0) with in-plane moment ``m_epm = (m_x, m_z)`` (A·m²).  With
+    ``r = p_tip - p_epm`` the full 3-D formulas of :func:`dipole_field` / :func:`dipole_force` give the tip
+    loads ``F = grad(m·B)`` (N, in-plane) and ``tau_y = (m x B)_y`` (N·m); there is no other load.  The
+    internal moment of a rod loaded only at its tip gives the first-order BVP (``' = d/ds``)::
+
+        EI theta'(s) = tau_y + [(p_tip - p(s)) x F]_y = tau_y + (z_L - z) F_x - (x_L - x) F_z
+        x'(s) = sin theta,   z'(s) = cos theta
+        theta(0) = x(0) = z(0) = 0,   x(L) = x_L,   z(L) = z_L,   theta(L) = theta_L
+
+    with the unknown parameters ``(x_L, z_L, theta_L)`` (on which ``F`` and ``tau_y`` depend).  It is solved
+    non-dimensionally (lengths / L, loads by EI/L and EI/L²) with ``scipy.integrate.solve_bvp``.
+
+    Branch.  Without ``initial`` the EPM moment is ramped ``m_epm · j / n_steps``, ``j = 1..n_steps``, from
+    the straight rest state, each solve starting from the previous solution, so the returned equilibrium is
+    the one reached quasi-statically (it is not checked for stability; a snap-through at a fold along the
+    ramp would show up as a failed or jumping solve).  With ``initial`` (a dict returned by a previous call,
+    e.g. for a nearby EPM pose) a single solve at the full moment starts from that shape.
+
+    Verification.  The BVP solution is polished by an independent shooting formulation — for given
+    ``(x_L, z_L, theta_L)`` the equations above are an initial-value problem from the clamp (``solve_ivp``,
+    DOP853, rtol 1e-12); ``scipy.optimize.root`` makes its end state equal the parameters — and both
+    residuals are returned.  The returned shape is the polished one.
+
+    Parameters
+    ----------
+    L, EI : float
+        Length (m) and bending stiffness (N·m²), positive.
+    m_tip : float
+        Tip magnet moment magnitude along the tangent (A·m²).
+    p_epm, m_epm : array_like, shape (2,)
+        EPM position ``(x, z)`` in m and moment ``(m_x, m_z)`` in A·m².
+    n_nodes : int
+        Initial mesh size of solve_bvp (default 41).
+    initial : dict, optional
+        A previous result used as the initial guess (skips the ramp).
+    n_steps : int
+        Number of continuation steps (default 20).
+    n_samples : int
+        Number of uniformly spaced output samples in ``s``.
+    tol : float
+        solve_bvp tolerance (default 1e-9).
+
+    Returns
+    -------
+    dict
+        ``theta_L`` (rad), ``x_L``, ``z_L`` (m), ``s`` (m), ``theta`` (rad), ``x``, ``z`` (m) (profile),
+        ``tip_force`` (``(F_x, F_z)``, N), ``tip_couple`` (``tau_y``, N·m), ``B_tip`` (``(B_x, B_z)``, T),
+        ``bvp_rms_residual`` (max relative collocation residual of the last solve_bvp call),
+        ``bvp_bc_residual``, ``shooting_residual`` (max |end state - parameters|, dimensionless),
+        ``bvp_shooting_diff`` (max difference of the dimensionless tip parameters between the two
+        formulations) and ``n_continuation`` (number of solves).
+    """
+    L = _positive("L", L)
+    EI = _positive("EI", EI)
+    m_tip = _finite("m_tip", m_tip)
+    p_epm = _finite_array("p_epm", p_epm, (2,))
+    m_epm = _finite_array("m_epm", m_epm, (2,))
+    if int(n_nodes) != n_nodes or n_nodes < 5:
+        raise ValueError(f"n_nodes must be an integer >= 5, got {n_nodes!r}")
+    if int(n_steps) != n_steps or n_steps < 1:
+        raise ValueError(f"n_steps must be a positive integer, got {n_steps!r}")
+    tol = _positive("tol", tol)
+
+    def loads(p: np.ndarray, lam: float):
+        """Dimensionless tip force (f_x, f_z) = F L²/EI and couple t = tau L/EI for parameters p."""
+        F, tau, _ = _epm_tip_loads(p[:2] * L, float(p[2]), m_tip, p_epm, lam * m_epm)
+        return F * (L**2 / EI), tau * (L / EI)
+
+    def make_fun(lam: float):
+        def fun(xi, y, p):
+            f, t = loads(p, lam)
+            th, X, Z = y
+            dth = t + (p[1] - Z) * f[0] - (p[0] - X) * f[1]
+            return np.vstack([dth, np.sin(th), np.cos(th)])
+        return fun
+
+    def bc(ya, yb, p):
+        return np.array([ya[0], ya[1], ya[2], yb[1] - p[0], yb[2] - p[1], yb[0] - p[2]])
+
+    xi = np.linspace(0.0, 1.0, int(n_nodes))
+    if initial is None:
+        y = np.vstack([np.zeros_like(xi), np.zeros_like(xi), xi])
+        p = np.array([0.0, 1.0, 0.0])
+        lams = np.arange(1, int(n_steps) + 1) / int(n_steps)
+    else:
+        try:
+            s0 = np.asarray(initial["s"], dtype=float) / L
+            y = np.vstack([np.interp(xi, s0, np.asarray(initial[k], dtype=float) / (1.0 if k == "theta" else L))
+                           for k in ("theta", "x", "z")])
+            p = np.array([initial["x_L"] / L, initial["z_L"] / L, initial["theta_L"]], dtype=float)
+        except (KeyError, TypeError) as exc:
+            raise ValueError("initial must be a dict returned by kirchhoff_epm_planar") from exc
+        lams = np.array([1.0])
+    sol = None
+    for lam in lams:
+        sol = integrate.solve_bvp(make_fun(float(lam)), bc, xi, y, p=p, tol=tol, bc_tol=tol, max_nodes=20000)
+        if not sol.success:
+            raise RuntimeError(f"kirchhoff_epm_planar: solve_bvp failed at ramp factor {lam}: {sol.message}")
+        xi, y, p = sol.x, sol.y, sol.p
+    assert sol is not None
+    p_bvp = np.array(sol.p, dtype=float)
+    bc_res = float(np.max(np.abs(bc(sol.y[:, 0], sol.y[:, -1], sol.p))))
+    rms = float(np.max(sol.rms_residuals))
+
+    # --- independent shooting polish ----------------------------------------------------------------
+    fun_full = make_fun(1.0)
+
+    def ivp(pp: np.ndarray, t_eval=None):
+        return integrate.solve_ivp(lambda s_, yy: fun_full(s_, yy[:, None], pp)[:, 0], (0.0, 1.0),
+                                   [0.0, 0.0, 0.0], method="DOP853", rtol=1e-12, atol=1e-14, t_eval=t_eval)
+
+    def shoot(pp: np.ndarray) -> np.ndarray:
+        e = ivp(pp).y[:, -1]
+        return np.array([e[1] - pp[0], e[2] - pp[1], e[0] - pp[2]])
+
+    rt = optimize.root(shoot, p_bvp, method="hybr", options={"xtol": 1e-14})
+    p_fin = np.array(rt.x, dtype=float)
+    shoot_res = float(np.max(np.abs(shoot(p_fin))))
+    if not np.isfinite(shoot_res) or shoot_res > 1e-8:
+        raise RuntimeError(f"kirchhoff_epm_planar: shooting polish failed (residual {shoot_res:.3e})")
+    xi_out = np.linspace(0.0, 1.0, int(n_samples))
+    prof = ivp(p_fin, t_eval=xi_out)
+    F, tau, B = _epm_tip_loads(p_fin[:2] * L, float(p_fin[2]), m_tip, p_epm, m_epm)
+    return {
+        "theta_L": float(p_fin[2]),
+        "x_L": float(p_fin[0] * L),
+        "z_L": float(p_fin[1] * L),
+        "s": xi_out * L,
+        "theta": prof.y[0],
+        "x": prof.y[1] * L,
+        "z": prof.y[2] * L,
+        "tip_force": F,
+        "tip_couple": tau,
+        "B_tip": B,
+        "bvp_rms_residual": rms,
+        "bvp_bc_residual": bc_res,
+        "shooting_residual": shoot_res,
+        "bvp_shooting_diff": float(np.max(np.abs(p_fin - p_bvp))),
+        "n_continuation": len(lams),
+    }

@@ -1,0 +1,288 @@
+"""Robot description (geometry, material, magnets) and its pseudo-rigid-body discretisation.
+
+A robot of length ``L`` with ``N`` elastic joints becomes a chain of ``N + 1`` rigid links: link 0 is
+clamped at the base (identity orientation), joint ``i`` (1..N) sits between links ``i - 1`` and ``i``.
+
+* ``layout="hencky"`` (default): joints at ``s_k = (k - ½) l``, links ``[l/2, l, …, l, l/2]``,
+  ``l = L/N`` — tip position error O(1/N²).
+* ``layout="uniform"``: joints at ``s_k = (k - 1) l`` (joint 1 at the clamp), links ``[0, l, …, l]`` —
+  error O(1/N).
+
+Rigid magnet segments (``Magnet(length > 0)``) remove the joints they cover: each elastic section
+between them is discretised on its own with the chosen layout ("extended" PRB), with the joints shared
+among sections in proportion to their lengths.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["MU0", "Discretisation", "Magnet", "Robot", "magnet_moment"]
+
+MU0 = 4e-7 * math.pi
+"""Vacuum permeability (T·m/A)."""
+
+StiffnessLike = float | Sequence[float] | np.ndarray | Callable[[np.ndarray], np.ndarray]
+
+
+def _positive(name: str, value: float) -> float:
+    value = float(value)
+    if not math.isfinite(value) or value <= 0:
+        raise ValueError(f"{name} must be a positive finite number, got {value!r}")
+    return value
+
+
+def magnet_moment(remanence: float, diameter: float, length: float) -> float:
+    """Dipole moment ``|m| = B_r V / μ0`` (A·m²) of a cylindrical magnet.
+
+    Example: N52 (``B_r = 1.44 T``), Ø1×2 mm gives 1.8e-3 A·m².
+    """
+    volume = math.pi * _positive("diameter", diameter) ** 2 / 4 * _positive("length", length)
+    return _positive("remanence", remanence) * volume / MU0
+
+
+@dataclass(frozen=True)
+class Magnet:
+    """A permanent magnet embedded in the robot.
+
+    Args:
+        s: arc length (m) of the magnet's centre, in ``(0, L]`` (a point magnet at ``s = L`` is a tip
+            magnet).
+        moment: body-frame dipole moment ``(x, y, tangent)`` in A·m² (planar scenes use x and tangent).
+        length: length (m) of a rigid magnet segment centred at ``s``; 0 for a point magnet.
+        mass: mass (kg), used by gravity.
+    """
+
+    s: float
+    moment: tuple[float, float, float]
+    length: float = 0.0
+    mass: float = 0.0
+
+    def __post_init__(self) -> None:
+        moment = tuple(float(m) for m in np.asarray(self.moment, dtype=float).reshape(-1))
+        if len(moment) != 3 or not all(math.isfinite(m) for m in moment):
+            raise ValueError(f"Magnet.moment must be 3 finite numbers (x, y, tangent), got {self.moment!r}")
+        object.__setattr__(self, "moment", moment)
+        for name in ("s", "length", "mass"):
+            v = float(getattr(self, name))
+            if not math.isfinite(v) or v < 0:
+                raise ValueError(f"Magnet.{name} must be finite and non-negative, got {v!r}")
+            object.__setattr__(self, name, v)
+
+
+@dataclass(frozen=True)
+class Discretisation:
+    """The PRB chain of a robot (SI units, numpy arrays).
+
+    Attributes:
+        joint_s: arc length of each joint, ``(N,)``.
+        link_lengths: rigid link lengths, ``(N + 1,)`` (they sum to ``L``).
+        link_start: arc length where each link begins, ``(N + 1,)``.
+        stiffness: joint stiffness ``(N, d)`` in N·m/rad (``EI/l`` bending, ``GJ/l`` torsion).
+        rest_angles: pre-curvature joint angles ``θ̄`` ``(N, d)``.
+        link_mass: mass of each link (kg), ``(N + 1,)``.
+    """
+
+    joint_s: np.ndarray
+    link_lengths: np.ndarray
+    link_start: np.ndarray
+    stiffness: np.ndarray
+    rest_angles: np.ndarray
+    link_mass: np.ndarray
+
+    @property
+    def n_joints(self) -> int:
+        return int(self.joint_s.shape[0])
+
+    def link_of(self, s: float) -> int:
+        """Index of the link that holds arc length ``s`` (a point on a joint belongs to the proximal link)."""
+        return int(np.searchsorted(self.joint_s, s, side="left"))
+
+
+def _section_joints(a: float, b: float, n: int, layout: str) -> tuple[np.ndarray, np.ndarray]:
+    """Joint positions and the length each joint represents for one elastic section ``[a, b]``."""
+    h = (b - a) / n
+    k = np.arange(n, dtype=float)
+    s = a + (k + 0.5) * h if layout == "hencky" else a + k * h
+    return s, np.full(n, h)
+
+
+def _share_joints(lengths: list[float], n: int) -> list[int]:
+    """Split ``n`` joints among sections in proportion to length (largest remainder, ≥ 1 each)."""
+    if n < len(lengths):
+        raise ValueError(f"n_joints={n} is smaller than the number of elastic sections ({len(lengths)})")
+    total = sum(lengths)
+    raw = [n * x / total for x in lengths]
+    counts = [max(1, math.floor(r)) for r in raw]
+    order = sorted(range(len(raw)), key=lambda i: raw[i] - math.floor(raw[i]), reverse=True)
+    i = 0
+    while sum(counts) < n:
+        counts[order[i % len(order)]] += 1
+        i += 1
+    while sum(counts) > n:
+        j = max(range(len(counts)), key=lambda q: counts[q] - raw[q])
+        counts[j] -= 1
+    return counts
+
+
+@dataclass(frozen=True)
+class Robot:
+    """A slender elastic robot clamped at its base, undeformed along +z.
+
+    Stiffness is given either directly (``EI``, ``GJ``; scalars, per-joint arrays of length
+    ``n_joints`` or callables of arc length) or from material and section (``youngs_modulus``,
+    ``poisson``, ``outer_diameter``, ``inner_diameter``).
+
+    Args:
+        length: robot length ``L`` (m).
+        n_joints: number of elastic joints ``N`` (≥ 1).
+        EI: bending stiffness (N·m²).
+        GJ: torsional stiffness (N·m²); default ``EI / (1 + ν)`` (circular section, ``J = 2I``).
+        youngs_modulus, poisson, outer_diameter, inner_diameter: material and section, used when
+            ``EI`` is not given.
+        density: mass density (kg/m³) for gravity; 0 disables link masses.
+        precurvature: rest curvature (1/m): a scalar (planar, about +y) or ``(κ_x, κ_y, τ)``,
+            or a callable of arc length returning such values; joint rest angles are curvature × the
+            length each joint represents.
+        planar: one DoF per joint (bending in the x–z plane) instead of three (exp map with torsion).
+        layout: ``"hencky"`` or ``"uniform"``.
+    """
+
+    length: float
+    n_joints: int
+    EI: StiffnessLike | None = None
+    GJ: StiffnessLike | None = None
+    youngs_modulus: float | None = None
+    poisson: float = 0.5
+    outer_diameter: float | None = None
+    inner_diameter: float = 0.0
+    density: float = 0.0
+    precurvature: float | Sequence[float] | Callable[[np.ndarray], np.ndarray] = 0.0
+    planar: bool = True
+    layout: str = "hencky"
+
+    def __post_init__(self) -> None:
+        _positive("Robot.length", self.length)
+        if not isinstance(self.n_joints, int | np.integer) or self.n_joints < 1:
+            raise ValueError(f"Robot.n_joints must be an integer >= 1, got {self.n_joints!r}")
+        if self.layout not in ("hencky", "uniform"):
+            raise ValueError(f"Robot.layout must be 'hencky' or 'uniform', got {self.layout!r}")
+        if self.EI is None:
+            if self.youngs_modulus is None or self.outer_diameter is None:
+                raise ValueError("Robot needs EI or (youngs_modulus and outer_diameter)")
+            _positive("Robot.youngs_modulus", self.youngs_modulus)
+            _positive("Robot.outer_diameter", self.outer_diameter)
+            if not 0 <= self.inner_diameter < self.outer_diameter:
+                raise ValueError(
+                    f"Robot.inner_diameter must lie in [0, outer_diameter), got {self.inner_diameter!r}"
+                )
+        if not -1 < self.poisson <= 0.5:
+            raise ValueError(f"Robot.poisson must lie in (-1, 0.5], got {self.poisson!r}")
+        if not math.isfinite(self.density) or self.density < 0:
+            raise ValueError(f"Robot.density must be finite and non-negative, got {self.density!r}")
+
+    @property
+    def dof_per_joint(self) -> int:
+        return 1 if self.planar else 3
+
+    @property
+    def area(self) -> float:
+        if self.outer_diameter is None:
+            return 0.0
+        return math.pi * (self.outer_diameter**2 - self.inner_diameter**2) / 4
+
+    @property
+    def nominal_EI(self) -> float:
+        """Reference bending stiffness (N·m²): the mean over the robot, used for non-dimensionalisation."""
+        return float(np.mean(self._field("EI", self._ei_default(), np.linspace(0, self.length, 101))))
+
+    def _ei_default(self) -> StiffnessLike:
+        if self.EI is not None:
+            return self.EI
+        assert self.youngs_modulus is not None and self.outer_diameter is not None
+        inertia = math.pi * (self.outer_diameter**4 - self.inner_diameter**4) / 64
+        return self.youngs_modulus * inertia
+
+    def _field(self, name: str, value: StiffnessLike, s: np.ndarray) -> np.ndarray:
+        """Evaluate a scalar/per-joint/callable stiffness at arc lengths ``s``."""
+        if callable(value):
+            out = np.asarray(value(s), dtype=float).reshape(-1)
+            if out.shape != s.shape:
+                out = np.broadcast_to(out, s.shape).copy()
+        else:
+            arr = np.asarray(value, dtype=float).reshape(-1)
+            if arr.size == 1:
+                out = np.full(s.shape, float(arr[0]))
+            elif arr.size == s.size:
+                out = arr.copy()
+            else:
+                raise ValueError(f"Robot.{name} must be a scalar, a callable or have n_joints={s.size} entries")
+        if not np.all(np.isfinite(out)) or np.any(out <= 0):
+            raise ValueError(f"Robot.{name} must be positive and finite everywhere, got min {out.min()!r}")
+        return out
+
+    def discretise(self, magnets: Sequence[Magnet] = ()) -> Discretisation:
+        """Build the PRB chain, with rigid segments for magnets of finite length."""
+        L = self.length
+        for j, mag in enumerate(magnets):
+            if not 0 < mag.s <= L:
+                raise ValueError(f"magnets[{j}].s = {mag.s!r} lies outside the robot (0, L={L}]")
+            if mag.length > 0 and (mag.s - mag.length / 2 < 0 or mag.s + mag.length / 2 > L + 1e-12 * L):
+                raise ValueError(
+                    f"magnets[{j}] segment [{mag.s - mag.length / 2}, {mag.s + mag.length / 2}] "
+                    f"leaves the robot [0, {L}]"
+                )
+        rigid = sorted((m.s - m.length / 2, min(m.s + m.length / 2, L)) for m in magnets if m.length > 0)
+        sections: list[tuple[float, float]] = []
+        cursor = 0.0
+        for a, b in rigid:
+            if a < cursor - 1e-12 * L:
+                raise ValueError("rigid magnet segments overlap")
+            if a > cursor:
+                sections.append((cursor, a))
+            cursor = max(cursor, b)
+        if cursor < L:
+            sections.append((cursor, L))
+        if not sections:
+            raise ValueError("rigid magnet segments cover the whole robot: no elastic joint left")
+        counts = _share_joints([b - a for a, b in sections], int(self.n_joints))
+        joint_s, represented = zip(
+            *(_section_joints(a, b, n, self.layout) for (a, b), n in zip(sections, counts, strict=True)),
+            strict=True,
+        )
+        s = np.concatenate(joint_s)
+        h = np.concatenate(represented)
+        edges = np.concatenate(([0.0], s, [L]))
+        link_lengths = np.diff(edges)
+        ei = self._field("EI", self._ei_default(), s)
+        gj = self._field("GJ", self.GJ, s) if self.GJ is not None else ei / (1 + self.poisson)
+        if self.planar:
+            stiffness = (ei / h)[:, None]
+        else:
+            stiffness = np.stack((ei / h, ei / h, gj / h), axis=1)
+        kappa = self.precurvature(s) if callable(self.precurvature) else self.precurvature
+        kappa = np.asarray(kappa, dtype=float)
+        d = self.dof_per_joint
+        if kappa.size == 1 or (self.planar and kappa.shape == s.shape):
+            kappa3 = np.zeros((s.size, 3))
+            kappa3[:, 1] = kappa.reshape(-1)
+        elif kappa.shape[-1:] == (3,) and kappa.size in (3, 3 * s.size):
+            kappa3 = np.broadcast_to(kappa.reshape(-1, 3), (s.size, 3))
+        else:
+            raise ValueError(f"Robot.precurvature must be a scalar, (κx, κy, τ) or per joint; got {kappa.shape}")
+        if not np.all(np.isfinite(kappa3)):
+            raise ValueError("Robot.precurvature must be finite")
+        rest = (kappa3 * h[:, None])[:, 1:2] if d == 1 else kappa3 * h[:, None]
+        link_mass = self.density * self.area * link_lengths
+        return Discretisation(
+            joint_s=s,
+            link_lengths=link_lengths,
+            link_start=edges[:-1],
+            stiffness=stiffness,
+            rest_angles=np.ascontiguousarray(rest, dtype=float),
+            link_mass=link_mass,
+        )

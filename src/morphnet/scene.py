@@ -1,0 +1,355 @@
+"""A scene: a robot, its magnets and the loads acting on it; total energy, gradient and Hessian.
+
+Internally everything is non-dimensional (lengths / L, energies / (EI_ref/L)); the public
+:meth:`Scene.energy`, :meth:`Scene.gradient` and :meth:`Scene.hessian` return SI values (J, N·m,
+N·m/rad). The actuation vector ``u`` concatenates the loads' actuations in order
+(:attr:`Scene.actuation_names`); fixed loads such as gravity have none.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from morphnet.chain import Chain, Pose
+from morphnet.loads.base import BoundElements, Load, LoadContext
+from morphnet.robot import Discretisation, Magnet, Robot
+
+if TYPE_CHECKING:
+    from morphnet.equilibrium import Equilibrium
+
+__all__ = ["Scene"]
+
+
+@dataclass
+class _Slot:
+    """Where a bound load's elements and actuation live in the scene-wide arrays."""
+
+    load: Load
+    points: slice
+    vectors: slice
+    actuation: slice
+
+
+@dataclass
+class _Tensors:
+    """Scene constants as tensors of one dtype/device."""
+
+    chain: Chain
+    stiffness: Tensor  # (N·d,) non-dimensional
+    rest: Tensor  # (N·d,)
+    point_links: Tensor
+    point_offsets: Tensor
+    vector_links: Tensor
+    vector_body: Tensor
+
+
+def _numbered(names: list[str]) -> list[str]:
+    """Make repeated actuation names unique by numbering them: ``T, T, T -> T_1, T_2, T_3``."""
+    counts = {n: names.count(n) for n in names}
+    seen: dict[str, int] = {}
+    out = []
+    for n in names:
+        if counts[n] > 1:
+            seen[n] = seen.get(n, 0) + 1
+            out.append(f"{n}_{seen[n]}")
+        else:
+            out.append(n)
+    return out
+
+
+class Scene:
+    """Robot + magnets + loads.
+
+    Args:
+        robot: the robot.
+        magnets: embedded magnets.
+        loads: energy terms (``morphnet.loads``).
+        bounds: optional override of the actuation box ``(lower, upper)``, each of length
+            ``actuation_dim``.
+        name: a label (e.g. the config name).
+    """
+
+    def __init__(
+        self,
+        robot: Robot,
+        magnets: Sequence[Magnet] = (),
+        loads: Sequence[Load] = (),
+        bounds: tuple[Sequence[float], Sequence[float]] | None = None,
+        name: str = "scene",
+    ) -> None:
+        self.robot = robot
+        self.magnets = tuple(magnets)
+        self.loads = tuple(loads)
+        self.name = name
+        self.planar = robot.planar
+        self.discretisation: Discretisation = robot.discretise(self.magnets)
+        self.length = float(robot.length)
+        self.ei_ref = robot.nominal_EI
+        self.energy_scale = self.ei_ref / self.length
+        disc = self.discretisation
+        links = np.array([disc.link_of(m.s) for m in self.magnets], dtype=np.int64)
+        offsets = np.array([m.s - disc.link_start[k] for m, k in zip(self.magnets, links, strict=True)])
+        ctx = LoadContext(
+            planar=self.planar,
+            length=self.length,
+            energy_scale=self.energy_scale,
+            chain=disc,
+            magnets=self.magnets,
+            magnet_links=links,
+            magnet_offsets=offsets,
+        )
+        self.magnet_links = links
+        self._slots: list[_Slot] = []
+        elements: list[BoundElements] = []
+        names: list[str] = []
+        n_p = n_v = n_u = 0
+        for load in self.loads:
+            if not isinstance(load, Load):
+                raise ValueError(f"loads must be morphnet.loads objects, got {type(load).__name__}")
+            el = load.bind(ctx)
+            own = list(load.actuation_names(self.planar))
+            width = 1 if load.fixed else len(own)
+            self._slots.append(
+                _Slot(
+                    load,
+                    slice(n_p, n_p + el.point_links.size),
+                    slice(n_v, n_v + el.vector_links.size),
+                    slice(n_u, n_u + width),
+                )
+            )
+            names.extend(own)
+            elements.append(el)
+            n_p += el.point_links.size
+            n_v += el.vector_links.size
+            n_u += width
+        names = _numbered(names)
+        self._elements = elements
+        self._public_index = [
+            i for slot in self._slots if not slot.load.fixed for i in range(slot.actuation.start, slot.actuation.stop)
+        ]
+        self._internal_width = n_u
+        self.actuation_names: tuple[str, ...] = tuple(names)
+        lo = [slot.load.bounds(self.planar)[0] for slot in self._slots if not slot.load.fixed]
+        hi = [slot.load.bounds(self.planar)[1] for slot in self._slots if not slot.load.fixed]
+        lower = np.concatenate(lo) if lo else np.zeros(0)
+        upper = np.concatenate(hi) if hi else np.zeros(0)
+        if bounds is not None:
+            lower, upper = (np.asarray(b, dtype=float).reshape(-1) for b in bounds)
+            if lower.shape != (self.actuation_dim,) or upper.shape != (self.actuation_dim,):
+                raise ValueError(f"bounds must have actuation_dim={self.actuation_dim} entries each")
+            if np.any(lower > upper):
+                raise ValueError("bounds: lower exceeds upper")
+        self.bounds: tuple[np.ndarray, np.ndarray] = (lower, upper)
+        self._cache: dict[tuple[torch.dtype, torch.device], _Tensors] = {}
+
+    # ------------------------------------------------------------------ description
+    @property
+    def actuation_dim(self) -> int:
+        return len(self.actuation_names)
+
+    @property
+    def n_joints(self) -> int:
+        return self.discretisation.n_joints
+
+    @property
+    def dof(self) -> int:
+        """Degrees of freedom per joint (1 planar, 3 spatial)."""
+        return self.robot.dof_per_joint
+
+    @property
+    def field_max(self) -> float | None:
+        """Bound on the uniform-field magnitude, when the scene has one."""
+        from morphnet.loads.field import UniformField
+
+        for slot in self._slots:
+            if isinstance(slot.load, UniformField):
+                return slot.load.max_magnitude
+        return None
+
+    def actuation_slices(self) -> dict[str, slice]:
+        """Public actuation columns of each non-fixed load, keyed by load class name (first wins)."""
+        out: dict[str, slice] = {}
+        start = 0
+        for slot in self._slots:
+            if slot.load.fixed:
+                continue
+            width = slot.actuation.stop - slot.actuation.start
+            out.setdefault(type(slot.load).__name__, slice(start, start + width))
+            start += width
+        return out
+
+    def __repr__(self) -> str:
+        kind = "planar" if self.planar else "spatial"
+        return (
+            f"Scene({self.name!r}, {kind}, N={self.n_joints}, magnets={len(self.magnets)}, "
+            f"loads={[type(s.load).__name__ for s in self._slots]}, actuation={self.actuation_names})"
+        )
+
+    # ------------------------------------------------------------------ tensors
+    def tensors(self, dtype: torch.dtype, device: torch.device | str) -> _Tensors:
+        """Scene constants for a dtype/device (cached)."""
+        device = torch.device(device)
+        key = (dtype, device)
+        if key not in self._cache:
+            disc = self.discretisation
+            kw: dict[str, Any] = {"dtype": dtype, "device": device}
+
+            def cat(arrays: list[np.ndarray], width: int | None) -> np.ndarray:
+                if width is None:
+                    return np.concatenate(arrays) if arrays else np.zeros(0, dtype=np.int64)
+                return np.concatenate(arrays) if arrays else np.zeros((0, width))
+
+            self._cache[key] = _Tensors(
+                chain=Chain(torch.as_tensor(disc.link_lengths / self.length, **kw), self.planar),
+                stiffness=torch.as_tensor(disc.stiffness.reshape(-1) / self.energy_scale, **kw),
+                rest=torch.as_tensor(disc.rest_angles.reshape(-1), **kw),
+                point_links=torch.as_tensor(cat([e.point_links for e in self._elements], None), device=device),
+                point_offsets=torch.as_tensor(cat([e.point_offsets for e in self._elements], 3), **kw),
+                vector_links=torch.as_tensor(cat([e.vector_links for e in self._elements], None), device=device),
+                vector_body=torch.as_tensor(cat([e.vector_body for e in self._elements], 3), **kw),
+            )
+        return self._cache[key]
+
+    # ------------------------------------------------------------------ actuation handling
+    def check_actuation(self, u: Tensor | np.ndarray | Sequence[float], dtype: torch.dtype = torch.float64,
+                        device: torch.device | str = "cpu") -> Tensor:
+        """Validate an actuation batch and return it as a ``(B, actuation_dim)`` tensor."""
+        t = torch.as_tensor(np.asarray(u) if not isinstance(u, Tensor) else u).to(dtype=dtype, device=device)
+        if t.ndim == 1:
+            t = t[None]
+        if t.ndim != 2 or t.shape[1] != self.actuation_dim:
+            raise ValueError(
+                f"actuation must have shape (B, {self.actuation_dim}) for {self.actuation_names}, "
+                f"got {tuple(t.shape)}"
+            )
+        bad = ~torch.isfinite(t)
+        if bool(bad.any()):
+            col = int(bad.any(0).nonzero()[0, 0])
+            row = int(bad[:, col].nonzero()[0, 0])
+            raise ValueError(f"actuation {self.actuation_names[col]} is not finite (sample {row})")
+        start = 0
+        for slot in self._slots:
+            if slot.load.fixed:
+                continue
+            width = slot.actuation.stop - slot.actuation.start
+            slot.load.validate(t[:, start : start + width], self.actuation_names[start : start + width])
+            start += width
+        return t
+
+    def internal_actuation(self, u: Tensor, lam: Tensor | float = 1.0, fixed: Tensor | float = 1.0) -> Tensor:
+        """Internal actuation ``(B, n_internal)`` at ramp parameter ``lam`` and fixed-load factor ``fixed``."""
+        b = u.shape[0]
+        lam_t = torch.as_tensor(lam, dtype=u.dtype, device=u.device).reshape(-1, 1).expand(b, 1)
+        fixed_t = torch.as_tensor(fixed, dtype=u.dtype, device=u.device).reshape(-1, 1).expand(b, 1)
+        parts = []
+        start = 0
+        for slot in self._slots:
+            if slot.load.fixed:
+                parts.append(fixed_t)
+                continue
+            width = slot.actuation.stop - slot.actuation.start
+            parts.append(slot.load.ramp(u[:, start : start + width], lam_t))
+            start += width
+        return torch.cat(parts, dim=1) if parts else u.new_zeros(b, 0)
+
+    # ------------------------------------------------------------------ energy
+    def evaluate(self, theta: Tensor, u_internal: Tensor, order: int = 2) -> tuple[Tensor, Tensor | None, Tensor | None]:
+        """Non-dimensional energy ``(B,)``, gradient ``(B, N·d)`` and Hessian ``(B, N·d, N·d)``.
+
+        Args:
+            theta: joint coordinates ``(B, N, d)``.
+            u_internal: internal actuation from :meth:`internal_actuation`.
+            order: 0 energy only, 1 with the gradient, 2 with the Hessian.
+        """
+        c = self.tensors(theta.dtype, theta.device)
+        chain = c.chain
+        pose = chain.pose(theta, with_axes=order > 0)
+        x = theta.reshape(theta.shape[0], -1) - c.rest
+        energy = 0.5 * (c.stiffness * x * x).sum(-1)
+        y = chain.attach_points(pose, c.point_links, c.point_offsets)
+        m = chain.attach_vectors(pose, c.vector_links, c.vector_body)
+        f = torch.zeros_like(y) if order else None
+        h = torch.zeros_like(m) if order else None
+        for slot in self._slots:
+            terms = slot.load.evaluate(y[:, slot.points], m[:, slot.vectors], u_internal[:, slot.actuation], order)
+            energy = energy + terms.energy
+            if order:
+                assert f is not None and h is not None
+                if terms.f is not None:
+                    f[:, slot.points] += terms.f
+                if terms.h is not None:
+                    h[:, slot.vectors] += terms.h
+        if order == 0:
+            return energy, None, None
+        assert f is not None and h is not None
+        grad = c.stiffness * x + chain.gradient(pose, c.point_links, y, f, c.vector_links, m, h)
+        if order == 1:
+            return energy, grad, None
+        hess = chain.geometric_hessian(pose, c.point_links, y, f, c.vector_links, m, h)
+        hess = hess + torch.diag_embed(c.stiffness.expand_as(grad))
+        for slot in self._slots:
+            if slot.load.coupled:
+                hess = hess + self._coupled_hessian(slot, pose, c, y, m, u_internal)
+        return energy, grad, hess
+
+    def _coupled_hessian(self, slot: _Slot, pose: Pose, c: _Tensors, y: Tensor, m: Tensor, u: Tensor) -> Tensor:
+        ys, ms = y[:, slot.points], m[:, slot.vectors]
+        jy = c.chain.point_jacobian(pose, c.point_links[slot.points], ys)
+        jm = c.chain.vector_jacobian(pose, c.vector_links[slot.vectors], ms)
+        return slot.load.hessian(ys, ms, u[:, slot.actuation], jy, jm)
+
+    def _prepare(self, theta: Tensor | np.ndarray, u: Tensor | np.ndarray) -> tuple[Tensor, Tensor]:
+        th = torch.as_tensor(theta)
+        if not th.is_floating_point():
+            th = th.to(torch.float64)
+        if th.ndim == 2:
+            th = th[..., None] if self.planar else th.reshape(th.shape[0], -1, 3)
+        if th.shape[1:] != (self.n_joints, self.dof):
+            raise ValueError(f"theta must have shape (B, {self.n_joints}, {self.dof}), got {tuple(th.shape)}")
+        ut = self.check_actuation(u, dtype=th.dtype, device=th.device)
+        if ut.shape[0] != th.shape[0]:
+            ut = ut.expand(th.shape[0], -1)
+        return th, self.internal_actuation(ut)
+
+    def energy(self, theta: Tensor | np.ndarray, u: Tensor | np.ndarray) -> Tensor:
+        """Total potential energy (J), ``(B,)``."""
+        th, ui = self._prepare(theta, u)
+        return self.evaluate(th, ui, 0)[0] * self.energy_scale
+
+    def gradient(self, theta: Tensor | np.ndarray, u: Tensor | np.ndarray) -> Tensor:
+        """``∇_θ U`` (N·m), ``(B, N, d)``."""
+        th, ui = self._prepare(theta, u)
+        g = self.evaluate(th, ui, 1)[1]
+        assert g is not None
+        return g.reshape(th.shape) * self.energy_scale
+
+    def hessian(self, theta: Tensor | np.ndarray, u: Tensor | np.ndarray) -> Tensor:
+        """``∇²_θ U`` (N·m/rad), ``(B, N·d, N·d)``."""
+        th, ui = self._prepare(theta, u)
+        h = self.evaluate(th, ui, 2)[2]
+        assert h is not None
+        return h * self.energy_scale
+
+    def pose(self, theta: Tensor) -> Pose:
+        """Kinematics of joint coordinates ``(B, N, d)`` (positions in metres via ``pose.points * L``)."""
+        return self.tensors(theta.dtype, theta.device).chain.pose(theta, with_axes=False)
+
+    # ------------------------------------------------------------------ solving
+    def solve(self, u: Tensor | np.ndarray | Sequence[float], **options: Any) -> Equilibrium:
+        """Static equilibria for a batch of actuations; see :func:`morphnet.equilibrium.solve`."""
+        from morphnet.equilibrium import solve
+
+        return solve(self, u, **options)
+
+    @classmethod
+    def from_config(cls, cfg: Mapping[str, Any] | str) -> Scene:
+        """Build a scene from a mapping (e.g. a Hydra ``scene`` node) or a shipped scene's name."""
+        from morphnet.config import scene_from_config
+
+        return scene_from_config(cfg)

@@ -1,0 +1,166 @@
+"""Batched SO(3) helpers: skew matrices, the exponential map, its right Jacobian and second derivatives.
+
+All functions are pure and act on the trailing dimensions, so any leading batch shape works.
+Small angles switch to Taylor series (``SERIES_BELOW``) instead of clamping, which keeps values and
+derivatives accurate to double precision at and around the identity.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+__all__ = [
+    "exp_map",
+    "exp_trace_derivatives",
+    "planar_rotation",
+    "right_jacobian",
+    "skew",
+]
+
+SERIES_BELOW = 0.25
+"""Rotation angle (rad) below which the radial coefficients use Taylor series (error < 1e-13)."""
+
+
+def skew(w: Tensor) -> Tensor:
+    """Skew-symmetric matrix ``[w]×`` with ``[w]× x = w × x``.
+
+    Args:
+        w: vectors, shape ``(..., 3)``.
+
+    Returns:
+        matrices, shape ``(..., 3, 3)``.
+    """
+    x, y, z = w.unbind(-1)
+    o = torch.zeros_like(x)
+    return torch.stack((o, -z, y, z, o, -x, -y, x, o), dim=-1).reshape(*w.shape[:-1], 3, 3)
+
+
+def _series(t2: Tensor, coefficients: tuple[float, ...]) -> Tensor:
+    out = torch.full_like(t2, coefficients[-1])
+    for c in reversed(coefficients[:-1]):
+        out = out * t2 + c
+    return out
+
+
+def _radial(t: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor, Tensor]:
+    """Radial coefficients of ``Exp`` and their derivatives for angles ``t = |w|``.
+
+    ``a0 = sin t / t``, ``b0 = (1 - cos t)/t²`` (so ``Exp(w) = I + a0 [w]× + b0 [w]×²``) and
+    ``a1 = a0'/t``, ``a2 = a1'/t``, ``b1 = b0'/t``, ``b2 = b1'/t``.
+    """
+    t2 = t * t
+    small = t < SERIES_BELOW
+    ts = torch.where(small, torch.ones_like(t), t)  # safe denominator for the closed forms
+    s, c = torch.sin(ts), torch.cos(ts)
+    closed = (
+        s / ts,
+        (1 - c) / ts**2,
+        (ts * c - s) / ts**3,
+        (3 * s - 3 * ts * c - ts**2 * s) / ts**5,
+        (ts * s - 2 + 2 * c) / ts**4,
+        (ts**2 * c - 5 * ts * s + 8 - 8 * c) / ts**6,
+    )
+    series = (
+        _series(t2, (1.0, -1 / 6, 1 / 120, -1 / 5040, 1 / 362880)),
+        _series(t2, (1 / 2, -1 / 24, 1 / 720, -1 / 40320, 1 / 3628800)),
+        _series(t2, (-1 / 3, 1 / 30, -1 / 840, 1 / 45360, -1 / 3991680)),
+        _series(t2, (1 / 15, -1 / 210, 1 / 7560, -1 / 498960)),
+        _series(t2, (-1 / 12, 1 / 180, -1 / 6720, 1 / 453600, -1 / 47900160)),
+        _series(t2, (1 / 90, -1 / 1680, 1 / 75600, -1 / 5987520)),
+    )
+    a0, b0, a1, a2, b1, b2 = (torch.where(small, sr, cl) for sr, cl in zip(series, closed, strict=True))
+    return a0, b0, a1, a2, b1, b2
+
+
+def exp_map(w: Tensor) -> Tensor:
+    """Rodrigues' formula ``Exp(w) = I + sin|w|/|w| [w]× + (1 - cos|w|)/|w|² [w]×²``.
+
+    Args:
+        w: rotation vectors, shape ``(..., 3)``.
+
+    Returns:
+        rotation matrices, shape ``(..., 3, 3)``.
+    """
+    t = torch.linalg.vector_norm(w, dim=-1)
+    a0, b0, *_ = _radial(t)
+    k = skew(w)
+    eye = torch.eye(3, dtype=w.dtype, device=w.device)
+    return eye + a0[..., None, None] * k + b0[..., None, None] * (k @ k)
+
+
+def right_jacobian(w: Tensor) -> Tensor:
+    """Right Jacobian ``J_r(w) = I - (1 - cos|w|)/|w|² [w]× + (|w| - sin|w|)/|w|³ [w]×²``.
+
+    It satisfies ``Exp(w + δ) ≈ Exp(w) Exp(J_r(w) δ)``.
+
+    Args:
+        w: rotation vectors, shape ``(..., 3)``.
+
+    Returns:
+        Jacobians, shape ``(..., 3, 3)``.
+    """
+    t = torch.linalg.vector_norm(w, dim=-1)
+    a0, b0, *_ = _radial(t)
+    # (t - sin t)/t³ = (1 - a0)/t²; use the series of b0' relation: (1 - a0)/t² = 1/6 - t²/120 + ...
+    small = t < SERIES_BELOW
+    ts = torch.where(small, torch.ones_like(t), t)
+    c_closed = (ts - torch.sin(ts)) / ts**3
+    c_series = _series(t * t, (1 / 6, -1 / 120, 1 / 5040, -1 / 362880))
+    c = torch.where(small, c_series, c_closed)
+    k = skew(w)
+    eye = torch.eye(3, dtype=w.dtype, device=w.device)
+    return eye - b0[..., None, None] * k + c[..., None, None] * (k @ k)
+
+
+def exp_trace_derivatives(w: Tensor, a: Tensor) -> tuple[Tensor, Tensor]:
+    """Gradient and Hessian of ``f(w) = tr(Exp(w) A)`` with respect to ``w``.
+
+    With ``Exp(w) = I + a0 [w]× + b0 [w]×²`` one has ``f = tr A + a0 (w·c) + b0 (wᵀAw - |w|² tr A)``
+    where ``c`` is the axial vector with ``tr([w]× A) = w·c``; the radial coefficients are
+    differentiated in closed form (series near zero).
+
+    Args:
+        w: rotation vectors, shape ``(..., 3)``.
+        a: matrices, shape ``(..., 3, 3)``.
+
+    Returns:
+        ``(grad (..., 3), hess (..., 3, 3))``.
+    """
+    t = torch.linalg.vector_norm(w, dim=-1)
+    a0, b0, a1, a2, b1, b2 = (x[..., None] for x in _radial(t))
+    c = torch.stack(
+        (a[..., 1, 2] - a[..., 2, 1], a[..., 2, 0] - a[..., 0, 2], a[..., 0, 1] - a[..., 1, 0]), dim=-1
+    )
+    tr = (a[..., 0, 0] + a[..., 1, 1] + a[..., 2, 2])[..., None]
+    a_sym = a + a.transpose(-1, -2)
+    wc = (w * c).sum(-1, keepdim=True)
+    q = (w * (a @ w[..., None])[..., 0]).sum(-1, keepdim=True) - (w * w).sum(-1, keepdim=True) * tr
+    dq = (a_sym @ w[..., None])[..., 0] - 2 * tr * w
+    grad = a0 * c + a1 * wc * w + b0 * dq + b1 * q * w
+
+    eye = torch.eye(3, dtype=w.dtype, device=w.device)
+    ww = w[..., :, None] * w[..., None, :]
+    m = a1[..., None]
+    hess = (
+        m * (c[..., :, None] * w[..., None, :] + w[..., :, None] * c[..., None, :])
+        + wc[..., None] * (m * eye + a2[..., None] * ww)
+        + b0[..., None] * (a_sym - 2 * tr[..., None] * eye)
+        + b1[..., None] * (dq[..., :, None] * w[..., None, :] + w[..., :, None] * dq[..., None, :])
+        + q[..., None] * (b1[..., None] * eye + b2[..., None] * ww)
+    )
+    return grad, hess
+
+
+def planar_rotation(phi: Tensor) -> Tensor:
+    """Rotation about +y by ``phi``: maps +z to ``(sin phi, 0, cos phi)``.
+
+    Args:
+        phi: angles, shape ``(...)``.
+
+    Returns:
+        rotation matrices, shape ``(..., 3, 3)``.
+    """
+    s, c = torch.sin(phi), torch.cos(phi)
+    o, one = torch.zeros_like(phi), torch.ones_like(phi)
+    return torch.stack((c, o, s, o, one, o, -s, o, c), dim=-1).reshape(*phi.shape, 3, 3)
