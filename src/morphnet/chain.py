@@ -38,21 +38,40 @@ class Pose:
 
     Attributes:
         theta: joint coordinates ``(B, N, d)``.
-        frames: link frames ``(B, N + 1, 3, 3)`` (columns: body x, y, tangent in world coordinates).
         points: link base points followed by the tip ``(B, N + 2, 3)``; joint ``j`` sits at
             ``points[:, j]``.
+        rotations: link frames ``(B, N + 1, 3, 3)`` (spatial chains; planar ones build them on demand).
+        phi: absolute link angles ``(B, N + 1)`` (planar chains only).
         axes: ``Z_j = R_j J_r(θ_j)`` for ``j = 1..N``, ``(B, N, 3, 3)`` (spatial chains only).
     """
 
     theta: Tensor
-    frames: Tensor
     points: Tensor
-    axes: Tensor | None
+    rotations: Tensor | None = None
+    phi: Tensor | None = None
+    axes: Tensor | None = None
+
+    @property
+    def frames(self) -> Tensor:
+        """Link frames ``(B, N + 1, 3, 3)`` (columns: body x, y, tangent in world coordinates)."""
+        if self.rotations is None:
+            assert self.phi is not None
+            self.rotations = planar_rotation(self.phi)
+        return self.rotations
 
     @property
     def tangents(self) -> Tensor:
         """Link tangents ``(B, N + 1, 3)``."""
+        if self.phi is not None:
+            return _planar_vector(self.phi, 0.0, 0.0, 1.0)
         return self.frames[..., 2]
+
+
+def _planar_vector(phi: Tensor, x: Tensor | float, y: Tensor | float, z: Tensor | float) -> Tensor:
+    """Rotate body vectors ``(x, y, z)`` about +y by ``phi``: ``(x c + z s, y, −x s + z c)``."""
+    c, s = torch.cos(phi), torch.sin(phi)
+    y_t = torch.as_tensor(y, dtype=phi.dtype, device=phi.device).expand_as(phi)
+    return torch.stack((x * c + z * s, y_t, z * c - x * s), dim=-1)
 
 
 def _distal_sum(per_link: Tensor) -> Tensor:
@@ -90,27 +109,29 @@ class Chain:
         b = theta.shape[0]
         if self.planar:
             phi = torch.cat((theta.new_zeros(b, 1), theta[..., 0].cumsum(1)), dim=1)
-            frames = planar_rotation(phi)
-            axes = None
-        else:
-            local = exp_map(theta)
-            eye = torch.eye(3, dtype=theta.dtype, device=theta.device).expand(b, 3, 3)
-            rot = [eye]
-            for k in range(self.n_joints):
-                rot.append(rot[-1] @ local[:, k])
-            frames = torch.stack(rot, dim=1)
-            axes = frames[:, 1:] @ right_jacobian(theta) if with_axes else None
+            steps = torch.stack((torch.sin(phi), torch.zeros_like(phi), torch.cos(phi)), -1)
+            steps = steps * self.link_lengths[:, None]
+            points = torch.cat((theta.new_zeros(b, 1, 3), steps.cumsum(1)), dim=1)
+            return Pose(theta=theta, points=points, phi=phi)
+        local = exp_map(theta)
+        eye = torch.eye(3, dtype=theta.dtype, device=theta.device).expand(b, 3, 3)
+        rot = [eye]
+        for k in range(self.n_joints):
+            rot.append(rot[-1] @ local[:, k])
+        frames = torch.stack(rot, dim=1)
+        axes = frames[:, 1:] @ right_jacobian(theta) if with_axes else None
         steps = frames[..., 2] * self.link_lengths[:, None]
         points = torch.cat((theta.new_zeros(b, 1, 3), steps.cumsum(1)), dim=1)
-        return Pose(theta=theta, frames=frames, points=points, axes=axes)
+        return Pose(theta=theta, points=points, rotations=frames, axes=axes)
 
     def attach_points(self, pose: Pose, links: Tensor, offsets: Tensor) -> Tensor:
         """World positions ``(B, n, 3)`` of points with body offsets ``(n, 3)`` from their link's base."""
-        r = pose.frames[:, links]
-        return pose.points[:, links] + (r @ offsets[None, :, :, None])[..., 0]
+        return pose.points[:, links] + self.attach_vectors(pose, links, offsets)
 
     def attach_vectors(self, pose: Pose, links: Tensor, body: Tensor) -> Tensor:
         """World components ``(B, n, 3)`` of body-fixed vectors ``(n, 3)``."""
+        if pose.phi is not None:
+            return _planar_vector(pose.phi[:, links], body[:, 0], body[:, 1], body[:, 2])
         return (pose.frames[:, links] @ body[None, :, :, None])[..., 0]
 
     # ------------------------------------------------------------------ assembly
@@ -128,18 +149,26 @@ class Chain:
         assert pose.axes is not None
         return (pose.axes.transpose(-1, -2) @ c[..., None])[..., 0].reshape(c.shape[0], -1)
 
+    def planar_geometric(
+        self, pose: Pose, point_links: Tensor, y: Tensor, f: Tensor, vector_links: Tensor, m: Tensor, h: Tensor
+    ) -> Tensor:
+        """``s_j = −Σ_{e distal of j} (y_e − q_j)·f_e + m_e·h_e`` (in-plane) of a planar chain, ``(B, N)``."""
+        k = self.n_joints + 1
+        q = pose.points[:, 1:-1]
+        force = _distal_sum(_per_link(f, point_links, k))
+        dot = _per_link((y * f)[..., 0::2].sum(-1), point_links, k)
+        dot = dot + _per_link((m * h)[..., 0::2].sum(-1), vector_links, k)
+        return -(_distal_sum(dot) - (q * force)[..., 0::2].sum(-1))
+
     def geometric_hessian(
         self, pose: Pose, point_links: Tensor, y: Tensor, f: Tensor, vector_links: Tensor, m: Tensor, h: Tensor
     ) -> Tensor:
         """Hessian ``(B, N·d, N·d)`` of load energies at fixed element gradients ``f``, ``h``."""
+        if self.planar:
+            return self.planar_geometric(pose, point_links, y, f, vector_links, m, h)[:, self._max_index]
         k = self.n_joints + 1
         q = pose.points[:, 1:-1]
         force = _distal_sum(_per_link(f, point_links, k))
-        if self.planar:
-            dot = _per_link((y * f)[..., 0::2].sum(-1), point_links, k)
-            dot = dot + _per_link((m * h)[..., 0::2].sum(-1), vector_links, k)
-            s = -(_distal_sum(dot) - (q * force)[..., 0::2].sum(-1))
-            return s[:, self._max_index]
         outer = _per_link(y[..., :, None] * f[..., None, :], point_links, k)
         outer = outer + _per_link(m[..., :, None] * h[..., None, :], vector_links, k)
         p = _distal_sum(outer) - q[..., :, None] * force[..., None, :]

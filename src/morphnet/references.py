@@ -330,9 +330,12 @@ def _elastica_elliptic(alpha: float, psi: float, s: np.ndarray) -> dict[str, Any
 
 
 def _elastica_ivp(alpha: float, psi: float, kappa0: float, s_eval: np.ndarray | None = None):
+    # sin(psi - th) = sin psi cos th - cos psi sin th, with exact (0, -1) for axial compression psi = pi
+    sp, cp = (0.0, -1.0) if psi == math.pi else (math.sin(psi), math.cos(psi))
+
     def rhs(_s, y):
         th, w, _x, _z = y
-        return [w, -alpha * math.sin(psi - th), math.sin(th), math.cos(th)]
+        return [w, -alpha * (sp * math.cos(th) - cp * math.sin(th)), math.sin(th), math.cos(th)]
 
     return integrate.solve_ivp(rhs, (0.0, 1.0), [0.0, kappa0, 0.0, 0.0], method="DOP853", rtol=1e-12,
                                atol=1e-14, t_eval=s_eval)
@@ -345,17 +348,22 @@ def _elastica_shooting(alpha: float, psi: float, s: np.ndarray) -> dict[str, Any
     # (the rod has not yet reached its turning point at s = 1) and the primary root is the largest root.
     kmax = math.sqrt(2.0 * alpha * (1.0 - math.cos(psi)))
 
-    def kap(q: float) -> float:  # q = chi_L / psi in (0, 1]
-        return math.sqrt(max(0.0, 2.0 * alpha * (math.cos(q * psi) - math.cos(psi))))
+    def kap(q: float) -> float:  # q = chi_L / psi in (0, 1];  cos chi - cos psi without cancellation
+        d = 2.0 * math.sin(0.5 * psi * (1.0 + q)) * math.sin(0.5 * psi * (1.0 - q))
+        return math.sqrt(max(0.0, 2.0 * alpha * d))
 
     def r(q: float) -> float:
         return float(_elastica_ivp(alpha, psi, kap(q)).y[1, -1])
 
-    grid = np.concatenate([np.geomspace(1e-12, 1e-2, 21)[:-1], np.linspace(1e-2, 1.0, 60)])
+    # For psi < pi the last point q = 1 (kappa0 = 0) has theta'(1) < 0.  For psi = pi, kappa0 -> 0 is the
+    # straight state; the last point q = 1 - 1e-10 is in the linear range where theta'(1) ~ kappa0 cos(sqrt
+    # alpha), so no sign change up to there means no buckled primary branch (alpha <= pi^2/4).
+    q_max = 1.0 if psi < math.pi else 1.0 - 1e-10
+    grid = np.concatenate([np.geomspace(1e-12, 1e-2, 21)[:-1], np.linspace(1e-2, q_max, 60)])
     prev_q, prev_r = None, None
     bracket = None
     for q in grid:
-        rq = r(q) if q < 1.0 else (-1.0 if psi < math.pi else r(1.0 - 1e-9))
+        rq = r(q)
         if prev_r is not None and prev_r > 0.0 >= rq:
             bracket = (prev_q, q)
             break
@@ -397,20 +405,25 @@ def elastica_tip_force(alpha: float, psi: float = math.pi / 2, *, branch: str = 
             sqrt(alpha) = K(k) - F(phi0, k)                                  (solved for chi_L by brentq)
             a_F = 1 - (2/sqrt(alpha)) [E(k) - E(phi0, k)]                    (tip offset along F)
             a_n = 2 k cos(phi0) / sqrt(alpha) = kappa0 / alpha               (along (-cos psi, sin psi))
-            theta(ŝ) = psi - pi + 2 am-based angle: sin(eta/2) = k sn(u), u = sqrt(alpha) ŝ + F(phi0, k)
+            theta(ŝ) = eta - pi + psi,  sin(eta/2) = k sn(u | k²),  cos(eta/2) = dn(u | k²),
+                                         u = sqrt(alpha) ŝ + F(phi0, k)
 
         (``F, E``: incomplete elliptic integrals of the first/second kind, ``K, E``: complete, modulus ``k``;
         scipy's parameter is ``m = k²``).  For ``psi = pi/2`` this is Bisshopp & Drucker (1945):
         ``k² = (1 + sin theta_L)/2``, ``z_L/L = sqrt(2 sin theta_L / alpha)``,
         ``x_L/L = 1 - (2/sqrt(alpha)) [E(k) - E(phi0, k)]``, ``sin phi0 = 1/(k sqrt 2)``.  For ``psi = pi``:
         ``sqrt(alpha) = K(k)``, ``k = sin(theta_L/2)``, ``x_L/L = 2k/K``, ``z_L/L = 2E/K - 1``.
-        (Unlike the original brief, the elliptic method is implemented for every ``psi``.)
+        The elliptic method covers every ``psi`` (not only the perpendicular load).
 
     ``"shooting"``
         Independent numerical solution: ``solve_ivp`` (DOP853, rtol 1e-12) from the clamp with initial
         curvature ``kappa0 = theta'(0) L`` and ``brentq`` on the residual ``theta'(1) = 0``.  The search range
-        ``0 < kappa0 < sqrt(2 alpha (1 - cos psi))`` comes from the first integral; the primary root is the
-        largest one (no inflection / turning point inside the rod).
+        ``0 < kappa0 < sqrt(2 alpha (1 - cos psi))`` comes from the first integral; ``kappa0`` is scanned
+        through the monotone reparametrisation ``kappa0² = 2 alpha (cos(q psi) - cos psi)``, ``q in (0, 1]``
+        (geometric grid down to ``q = 1e-12``), and the primary root is the largest ``kappa0`` (no turning
+        point inside the rod).  The tip values are those of the integrated IVP.  It agrees with the elliptic
+        solution to ~1e-10 up to ``alpha ~ 200`` (1e-7 at 500; for larger ``alpha`` the shooting problem is
+        too ill-conditioned — use the elliptic method).
 
     Branch
     ------
@@ -483,8 +496,8 @@ def hencky_layout(N: int, L: float) -> tuple[np.ndarray, np.ndarray]:
     """Hencky (trapezoid) PRB layout with ``N`` joints on a rod of length ``L`` (m).
 
     Joints at ``s_k = (k - 1/2) l``, ``k = 1..N``, ``l = L/N``; ``N + 1`` links ``[l/2, l, ..., l, l/2]``.
-    Returns ``(joint_s, link_lengths)`` in m.  With joint stiffness ``EI/l`` the buckling load of this chain is
-    ``alpha_N = 4 N² sin²(pi/(4N)) = pi²/4 - pi⁴/(192 N²) + O(N⁻⁴)``.
+    Returns ``(joint_s, link_lengths)`` in m.  With joint stiffness ``EI/l`` the buckling load of this chain
+    is ``alpha_N = 4 N² sin²(pi/(4N)) = pi²/4 - pi⁴/(192 N²) + O(N⁻⁴)``.
     """
     if int(N) != N or N < 1:
         raise ValueError(f"N must be a positive integer, got {N!r}")
@@ -519,10 +532,10 @@ def prb_buckling_alpha(joint_s: Any, link_lengths: Any, stiffness: Any, L: float
     """Critical dead compressive tip load of a discrete serial chain (planar PRB), as ``F_c L² / EI``.
 
     The straight chain is clamped at the base, joint ``i`` sits at arc length ``s_i`` with rotational
-    stiffness ``k_i`` (N·m/rad), links are rigid, and a dead force ``F`` acts at the tip along -z.  With link
-    absolute angles ``phi_j = sum_{i: s_i < link j} theta_i`` the tip height is ``z_tip = sum_j l_j cos phi_j``;
-    the load potential is ``-F·p_tip = +F z_tip``, whose second-order expansion gives the total Hessian at the
-    straight state::
+    stiffness ``k_i`` (N·m/rad), links are rigid, and a dead force ``F`` acts at the tip along -z.  With
+    link absolute angles ``phi_j = sum_{i: s_i < link j} theta_i`` the tip height is
+    ``z_tip = sum_j l_j cos phi_j``; the load potential is ``-F·p_tip = +F z_tip``, whose second-order
+    expansion (``cos phi ~ 1 - phi²/2``) gives the total Hessian at the straight state::
 
         H = K - F G,   K = diag(k_i),   G_ij = sum of the lengths of the links distal to both joints
                                              = L - max(s_i, s_j)
@@ -571,7 +584,7 @@ def prb_buckling_alpha(joint_s: Any, link_lengths: Any, stiffness: Any, L: float
     if abs(links.sum() - L) > tol:
         raise ValueError(f"link_lengths must sum to L (sum={links.sum()}, L={L})")
     if np.max(np.abs(np.cumsum(links)[:-1] - s)) > tol:
-        raise ValueError("link_lengths are inconsistent with joint_s (joint i must sit at sum of links[:i+1])")
+        raise ValueError("link_lengths are inconsistent with joint_s (joint i must sit at sum(links[:i+1]))")
     # distal length of joint i: sum of links i+1..N (links[j] lies between joint j-1 and joint j)
     distal = np.cumsum(links[::-1])[::-1][1:]  # distal[i] = sum(links[i+1:])
     G = np.minimum.outer(distal, distal)  # = L - max(s_i, s_j)
@@ -608,7 +621,8 @@ def tendon_arc(T: float, r: float, EI: float, L: float, n_samples: int = 101) ->
     x = 0.5 * kappa * s**2 * np.sinc(theta / (2 * np.pi)) ** 2
     z = s * np.sinc(theta / np.pi)
     xL, zL = arc_tip_position(kappa * L, L)
-    return {"kappa": kappa, "theta_L": kappa * L, "x_L": xL, "z_L": zL, "s": s, "theta": theta, "x": x, "z": z}
+    return {"kappa": kappa, "theta_L": kappa * L, "x_L": xL, "z_L": zL,
+            "s": s, "theta": theta, "x": x, "z": z}
 
 
 class SmallDeflection(NamedTuple):
@@ -712,9 +726,188 @@ def _epm_tip_loads(pL: np.ndarray, thL: float, m_tip: float, p_epm: np.ndarray, 
     return np.array([F[0], F[2]]), float(tau_y), np.array([B[0], B[2]])
 
 
+class _EpmRod:
+    """Dimensionless planar EPM rod problem (lengths / L, forces * L²/EI, couples * L/EI, energy / (EI/L)).
+
+    Parameters ``p = (X_L, Z_L, theta_L)``; ``lam`` scales the EPM moment (continuation parameter).
+    """
+
+    def __init__(self, L: float, EI: float, m_tip: float, p_epm: np.ndarray, m_epm: np.ndarray):
+        self.L, self.EI, self.m_tip, self.p_epm, self.m_epm = L, EI, m_tip, p_epm, m_epm
+
+    # -- loads ---------------------------------------------------------------------------------------
+    def loads(self, p: np.ndarray, lam: float) -> tuple[np.ndarray, float]:
+        F, tau, _ = _epm_tip_loads(np.asarray(p[:2]) * self.L, float(p[2]), self.m_tip, self.p_epm,
+                                   lam * self.m_epm)
+        return F * (self.L**2 / self.EI), tau * (self.L / self.EI)
+
+    def loads_jac(self, p: np.ndarray, lam: float) -> tuple[np.ndarray, np.ndarray]:
+        """Central differences: d(f_x, f_z)/dp (2x3) and dt/dp (3,)."""
+        df = np.zeros((2, 3))
+        dt = np.zeros(3)
+        for j in range(3):
+            h = 1e-6 * max(1.0, abs(p[j]))
+            pp, pm = np.array(p, dtype=float), np.array(p, dtype=float)
+            pp[j] += h
+            pm[j] -= h
+            fp, tp = self.loads(pp, lam)
+            fm, tm = self.loads(pm, lam)
+            df[:, j] = (fp - fm) / (2 * h)
+            dt[j] = (tp - tm) / (2 * h)
+        return df, dt
+
+    # -- BVP (solve_bvp) ------------------------------------------------------------------------------
+    def bvp_fun(self, lam: float):
+        def fun(_xi, y, p):
+            f, t = self.loads(p, lam)
+            th, X, Z = y
+            return np.vstack([t + (p[1] - Z) * f[0] - (p[0] - X) * f[1], np.sin(th), np.cos(th)])
+
+        def fun_jac(_xi, y, p):
+            f, _t = self.loads(p, lam)
+            df, dt = self.loads_jac(p, lam)
+            th, X, Z = y
+            n = th.size
+            dfdy = np.zeros((3, 3, n))
+            dfdy[0, 1] = f[1]
+            dfdy[0, 2] = -f[0]
+            dfdy[1, 0] = np.cos(th)
+            dfdy[2, 0] = -np.sin(th)
+            dfdp = np.zeros((3, 3, n))
+            for j in range(3):
+                dfdp[0, j] = dt[j] + (p[1] - Z) * df[0, j] - (p[0] - X) * df[1, j]
+            dfdp[0, 0] += -f[1]
+            dfdp[0, 1] += f[0]
+            return dfdy, dfdp
+
+        return fun, fun_jac
+
+    @staticmethod
+    def bc(ya, yb, p):
+        return np.array([ya[0], ya[1], ya[2], yb[1] - p[0], yb[2] - p[1], yb[0] - p[2]])
+
+    @staticmethod
+    def bc_jac(_ya, _yb, _p):
+        dya = np.zeros((6, 3))
+        dyb = np.zeros((6, 3))
+        dp = np.zeros((6, 3))
+        dya[0, 0] = dya[1, 1] = dya[2, 2] = 1.0
+        dyb[3, 1] = dyb[4, 2] = dyb[5, 0] = 1.0
+        dp[3, 0] = dp[4, 1] = dp[5, 2] = -1.0
+        return dya, dyb, dp
+
+    # -- shooting (independent IVP formulation) -------------------------------------------------------
+    def multiple_shooting(self, p0: np.ndarray, lam: float, xi0: np.ndarray, y0: np.ndarray, K: int,
+                          xi_eval: tuple[np.ndarray, ...] = ()):
+        """Polish (X_L, Z_L, theta_L) by multiple shooting on K equal segments (initial states from y0(xi0)).
+
+        Unknowns: p and the states at the interior segment starts; residuals: continuity at the segment
+        ends and end state = p (``solve_ivp`` DOP853, rtol 1e-12, per segment; ``optimize.root``).  K = 1 is
+        simple shooting from the clamp.  Returns ``(p, max residual, [states (3, n) at each xi_eval])``.
+        """
+        edges = np.linspace(0.0, 1.0, K + 1)
+        starts = np.vstack([np.interp(edges[1:-1], xi0, y0[i]) for i in range(3)]).T  # (K-1, 3)
+
+        def seg(pp, y_start, a, b, dense=False):
+            f, t = self.loads(pp, lam)
+            fx, fz, t, XL, ZL = float(f[0]), float(f[1]), float(t), float(pp[0]), float(pp[1])
+
+            def rhs(_s, yy):
+                return [t + (ZL - yy[2]) * fx - (XL - yy[1]) * fz, math.sin(yy[0]), math.cos(yy[0])]
+
+            return integrate.solve_ivp(rhs, (a, b), y_start, method="DOP853", rtol=1e-12, atol=1e-14,
+                                       dense_output=dense)
+
+        def unpack(u):
+            return u[:3], np.vstack([np.zeros(3), u[3:].reshape(K - 1, 3)])
+
+        def resid(u):
+            pp, ys = unpack(u)
+            out = []
+            for k in range(K):
+                e = seg(pp, ys[k], edges[k], edges[k + 1]).y[:, -1]
+                out.append(e - (ys[k + 1] if k < K - 1 else np.array([pp[2], pp[0], pp[1]])))
+            return np.concatenate(out)
+
+        u0 = np.concatenate([p0, starts.reshape(-1)])
+        rt = optimize.root(resid, u0, method="hybr", options={"xtol": 1e-14})
+        res = float(np.max(np.abs(resid(rt.x))))
+        pp, ys = unpack(rt.x)
+        sols = [seg(pp, ys[k], edges[k], edges[k + 1], dense=True).sol for k in range(K)]
+        evals = []
+        for xe in xi_eval:
+            k_of = np.clip(np.searchsorted(edges, xe, side="right") - 1, 0, K - 1)
+            ye = np.zeros((3, xe.size))
+            for k in range(K):
+                sel = k_of == k
+                if np.any(sel):
+                    ye[:, sel] = sols[k](xe[sel])
+            evals.append(ye)
+        return np.asarray(pp, dtype=float), res, evals
+
+    # -- discretised energy (only used to choose the basin after a snap and as a stability check) -----
+    def energy_and_grad(self, th_int: np.ndarray, lam: float, M: int) -> tuple[float, np.ndarray]:
+        h = 1.0 / M
+        th = np.concatenate([[0.0], th_int])
+        w = np.full(M + 1, h)
+        w[0] = w[-1] = 0.5 * h
+        X, Z = float(np.sum(w * np.sin(th))), float(np.sum(w * np.cos(th)))
+        r = np.array([X * self.L - self.p_epm[0], 0.0, Z * self.L - self.p_epm[1]])
+        ms = lam * np.array([self.m_epm[0], 0.0, self.m_epm[1]])
+        m = self.m_tip * np.array([math.sin(th[-1]), 0.0, math.cos(th[-1])])
+        B = dipole_field(r, ms)
+        F = dipole_force(r, m, ms)
+        d = np.diff(th)
+        U = 0.5 * float(np.sum(d * d)) / h - float(m @ B) * self.L / self.EI
+        g = np.zeros(M + 1)
+        g[1:] += d / h
+        g[:-1] -= d / h
+        f = F * (self.L**2 / self.EI)
+        g -= w * (f[0] * np.cos(th) - f[2] * np.sin(th))
+        g[-1] -= (m[2] * B[0] - m[0] * B[2]) * self.L / self.EI
+        return U, g[1:]
+
+    def energy_minimise(self, th_int0: np.ndarray, lam: float, M: int) -> np.ndarray:
+        res = optimize.minimize(self.energy_and_grad, th_int0, args=(lam, M), jac=True, method="BFGS",
+                                options={"gtol": 1e-10, "maxiter": 20000})
+        return np.asarray(res.x)
+
+    def hessian_min_eig(self, th_int: np.ndarray, lam: float, M: int) -> float:
+        """Smallest eigenvalue ``mu`` of the discretised energy Hessian, ``H v = mu W v`` (W: quadrature).
+
+        ``th_int`` are the nodal angles ``theta(i/M)``, ``i = 1..M``.  The magnetic energy depends on the
+        angles only through ``q = (X_L, Z_L, theta_L)``, so ``H = H_el + J_qᵀ Q J_q + diag(w (f_x sin theta +
+        f_z cos theta))`` with ``Q = -d(f_x, f_z, t)/dq`` (central differences of the loads) — exact for the
+        discretised energy.  Normalised so that the unloaded rod gives ~ pi²/4; a negative value means the
+        equilibrium is unstable (only the sign is meaningful for modes dominated by the tip couple).
+        """
+        h = 1.0 / M
+        th = np.concatenate([[0.0], th_int])
+        w = np.full(M + 1, h)
+        w[0] = w[-1] = 0.5 * h
+        X, Z = float(np.sum(w * np.sin(th))), float(np.sum(w * np.cos(th)))
+        q = np.array([X, Z, th[-1]])
+        f, _t = self.loads(q, lam)
+        df, dt = self.loads_jac(q, lam)
+        Q = -np.vstack([df, dt])
+        Q = 0.5 * (Q + Q.T)
+        n = M
+        H = np.zeros((n, n))
+        idx = np.arange(n)
+        H[idx, idx] = 2.0 / h
+        H[n - 1, n - 1] = 1.0 / h
+        H[idx[:-1], idx[:-1] + 1] = H[idx[:-1] + 1, idx[:-1]] = -1.0 / h
+        Jq = np.zeros((3, n))
+        Jq[0] = w[1:] * np.cos(th[1:])
+        Jq[1] = -w[1:] * np.sin(th[1:])
+        Jq[2, -1] = 1.0
+        H += Jq.T @ Q @ Jq + np.diag(w[1:] * (f[0] * np.sin(th[1:]) + f[1] * np.cos(th[1:])))
+        return float(linalg.eigh(H, np.diag(w[1:]), eigvals_only=True)[0])
+
+
 def kirchhoff_epm_planar(L: float, EI: float, m_tip: float, p_epm: Any, m_epm: Any, *, n_nodes: int = 41,
                          initial: dict[str, Any] | None = None, n_steps: int = 20,
-                         n_samples: int = 101, tol: float = 1e-9) -> dict[str, Any]:
+                         n_samples: int = 101, tol: float = 1e-8) -> dict[str, Any]:
     """Continuum reference: planar Kirchhoff cantilever with a tip magnet in the field of a point-dipole EPM.
 
     Model.  Rod of length ``L`` (m) and stiffness ``EI`` (N·m²), clamped at the origin along +z.  A point
@@ -722,33 +915,51 @@ def kirchhoff_epm_planar(L: float, EI: float, m_tip: float, p_epm: Any, m_epm: A
     tangent; a negative ``m_tip`` points backwards).  The external permanent magnet is a point dipole at
     ``p_epm = (x, z)`` (m, in the plane y = 0) with in-plane moment ``m_epm = (m_x, m_z)`` (A·m²).  With
     ``r = p_tip - p_epm`` the full 3-D formulas of :func:`dipole_field` / :func:`dipole_force` give the tip
-    loads ``F = grad(m·B)`` (N, in-plane) and ``tau_y = (m x B)_y`` (N·m); there is no other load.  The
-    internal moment of a rod loaded only at its tip gives the first-order BVP (``' = d/ds``)::
+    loads ``F = grad(m·B)`` (N, in-plane) and ``tau_y = (m x B)_y`` (N·m); there is no other load (no
+    gravity).  The internal moment of a rod loaded only at its tip gives the first-order BVP
+    (``' = d/ds``)::
 
         EI theta'(s) = tau_y + [(p_tip - p(s)) x F]_y = tau_y + (z_L - z) F_x - (x_L - x) F_z
         x'(s) = sin theta,   z'(s) = cos theta
         theta(0) = x(0) = z(0) = 0,   x(L) = x_L,   z(L) = z_L,   theta(L) = theta_L
 
     with the unknown parameters ``(x_L, z_L, theta_L)`` (on which ``F`` and ``tau_y`` depend).  It is solved
-    non-dimensionally (lengths / L, loads by EI/L and EI/L²) with ``scipy.integrate.solve_bvp``.
+    non-dimensionally (lengths / L, forces * L²/EI, couples * L/EI) with ``scipy.integrate.solve_bvp``
+    (analytic Jacobians in the states, central differences of the loads in the parameters).  The loads are
+    conservative (potential ``-m·B(p_tip)``), so solutions are stationary points of
+    ``U = ∫ EI theta'²/2 ds - m·B(p_tip)``.
 
-    Branch.  Without ``initial`` the EPM moment is ramped ``m_epm · j / n_steps``, ``j = 1..n_steps``, from
-    the straight rest state, each solve starting from the previous solution, so the returned equilibrium is
-    the one reached quasi-statically (it is not checked for stability; a snap-through at a fold along the
-    ramp would show up as a failed or jumping solve).  With ``initial`` (a dict returned by a previous call,
-    e.g. for a nearby EPM pose) a single solve at the full moment starts from that shape.
+    Branch (continuation).  Without ``initial`` the EPM moment is ramped ``lam * m_epm`` with ``lam`` from 0
+    to 1 in ``n_steps`` nominal steps from the straight rest state, each solve starting from the previous
+    solution.  A step is accepted when solve_bvp converges, the tip parameters move by at most 0.15
+    (dimensionless) and the equilibrium is stable (smallest eigenvalue of the discretised energy Hessian,
+    below, > 0); otherwise the step is halved, down to 1/64 of the nominal step (and grown again after
+    success).  If even the smallest step fails, the branch has ended at a fold (or lost stability at a
+    bifurcation) and the rod **snaps**: the discretised total energy (64 segments, trapezoid positions,
+    analytic gradient) is minimised with BFGS at the new ``lam``, starting from the last accepted shape
+    plus the perturbation ``1e-3 s/L`` toward +x (the deterministic tie-break for symmetric bifurcations,
+    e.g. an EPM on the rod axis with its field anti-parallel to the tip magnet), and the continuum BVP is
+    re-solved from that minimiser.  The ramp factors at which this happened are returned in ``snaps``.
+    The energy discretisation only selects the basin; the returned solution is the continuum one.
+    With ``initial`` (a dict returned by a previous call, e.g. for a nearby EPM pose) a single solve at the
+    full moment starts from that shape (same acceptance test and snap fallback, no jump limit).
 
-    Verification.  The BVP solution is polished by an independent shooting formulation — for given
-    ``(x_L, z_L, theta_L)`` the equations above are an initial-value problem from the clamp (``solve_ivp``,
-    DOP853, rtol 1e-12); ``scipy.optimize.root`` makes its end state equal the parameters — and both
-    residuals are returned.  The returned shape is the polished one.
+    Verification.  The accepted BVP solution is polished by an independent formulation: for given
+    ``(x_L, z_L, theta_L)`` the equations above are an initial-value problem from the clamp; simple shooting
+    (``solve_ivp``, DOP853, rtol 1e-12, ``scipy.optimize.root`` on the end-state mismatch) is tried first
+    and, when it is too ill-conditioned (strong loads make the IVP grow exponentially), multiple shooting on
+    8 and then 32 segments.  The polish must converge (max residual <= 1e-8) and agree with solve_bvp to
+    1e-5 in the tip parameters, else ``RuntimeError``.  The returned shape and tip values are the polished
+    ones.  Stability: ``hessian_min_eig`` is the smallest eigenvalue ``mu`` of ``H v = mu W v`` for the
+    discretised energy (exact Hessian of the discretisation, ``W`` the quadrature weights), at the
+    solution; it is normalised so that an unloaded rod gives ~ pi²/4.
 
     Parameters
     ----------
     L, EI : float
         Length (m) and bending stiffness (N·m²), positive.
     m_tip : float
-        Tip magnet moment magnitude along the tangent (A·m²).
+        Tip magnet moment along the tip tangent (A·m²).
     p_epm, m_epm : array_like, shape (2,)
         EPM position ``(x, z)`` in m and moment ``(m_x, m_z)`` in A·m².
     n_nodes : int
@@ -756,11 +967,11 @@ def kirchhoff_epm_planar(L: float, EI: float, m_tip: float, p_epm: Any, m_epm: A
     initial : dict, optional
         A previous result used as the initial guess (skips the ramp).
     n_steps : int
-        Number of continuation steps (default 20).
+        Number of nominal continuation steps (default 20).
     n_samples : int
         Number of uniformly spaced output samples in ``s``.
     tol : float
-        solve_bvp tolerance (default 1e-9).
+        solve_bvp tolerance (default 1e-8; the returned answer comes from the shooting polish).
 
     Returns
     -------
@@ -770,7 +981,9 @@ def kirchhoff_epm_planar(L: float, EI: float, m_tip: float, p_epm: Any, m_epm: A
         ``bvp_rms_residual`` (max relative collocation residual of the last solve_bvp call),
         ``bvp_bc_residual``, ``shooting_residual`` (max |end state - parameters|, dimensionless),
         ``bvp_shooting_diff`` (max difference of the dimensionless tip parameters between the two
-        formulations) and ``n_continuation`` (number of solves).
+        formulations), ``shooting_segments`` (1 = simple shooting), ``hessian_min_eig``, ``stable``
+        (``hessian_min_eig > 0``), ``snaps`` (list of ramp factors where the branch snapped) and
+        ``n_solves`` (number of accepted BVP solves).
     """
     L = _positive("L", L)
     EI = _positive("EI", EI)
@@ -781,82 +994,113 @@ def kirchhoff_epm_planar(L: float, EI: float, m_tip: float, p_epm: Any, m_epm: A
         raise ValueError(f"n_nodes must be an integer >= 5, got {n_nodes!r}")
     if int(n_steps) != n_steps or n_steps < 1:
         raise ValueError(f"n_steps must be a positive integer, got {n_steps!r}")
+    if int(n_samples) != n_samples or n_samples < 2:
+        raise ValueError(f"n_samples must be an integer >= 2, got {n_samples!r}")
     tol = _positive("tol", tol)
+    if np.hypot(*p_epm) <= L * (1.0 + 1e-9) and np.any(m_epm != 0):
+        # the rod could reach the source, where the dipole field is singular
+        raise ValueError("p_epm must lie farther than L from the clamp (the rod could touch the dipole)")
+    prob = _EpmRod(L, EI, m_tip, p_epm, m_epm)
+    M_E = 64  # segments of the discretised energy used for snaps and the stability check
+    xi_E = np.linspace(0.0, 1.0, M_E + 1)
 
-    def loads(p: np.ndarray, lam: float):
-        """Dimensionless tip force (f_x, f_z) = F L²/EI and couple t = tau L/EI for parameters p."""
-        F, tau, _ = _epm_tip_loads(p[:2] * L, float(p[2]), m_tip, p_epm, lam * m_epm)
-        return F * (L**2 / EI), tau * (L / EI)
+    def attempt(lam: float, xi, y, p, p_ref):
+        """One solve_bvp at ramp factor lam; None unless converged, close to p_ref and stable."""
+        fun, fun_jac = prob.bvp_fun(lam)
+        try:
+            sol = integrate.solve_bvp(fun, prob.bc, xi, y, p=p, fun_jac=fun_jac, bc_jac=prob.bc_jac, tol=tol,
+                                      bc_tol=tol, max_nodes=5000)
+        except (ValueError, np.linalg.LinAlgError, FloatingPointError):
+            return None
+        if not sol.success or not np.all(np.isfinite(sol.p)):
+            return None
+        if p_ref is not None and np.max(np.abs(sol.p - p_ref)) > 0.15:
+            return None
+        mu = prob.hessian_min_eig(sol.sol(xi_E)[0, 1:], lam, M_E)
+        if mu <= 0.0:
+            return None
+        return sol
 
-    def make_fun(lam: float):
-        def fun(xi, y, p):
-            f, t = loads(p, lam)
-            th, X, Z = y
-            dth = t + (p[1] - Z) * f[0] - (p[0] - X) * f[1]
-            return np.vstack([dth, np.sin(th), np.cos(th)])
-        return fun
-
-    def bc(ya, yb, p):
-        return np.array([ya[0], ya[1], ya[2], yb[1] - p[0], yb[2] - p[1], yb[0] - p[2]])
+    def snap(lam: float, xi, y):
+        th0 = np.interp(xi_E, xi, y[0])[1:] + 1e-3 * xi_E[1:]
+        th = np.concatenate([[0.0], prob.energy_minimise(th0, lam, M_E)])
+        X = integrate.cumulative_trapezoid(np.sin(th), xi_E, initial=0.0)
+        Z = integrate.cumulative_trapezoid(np.cos(th), xi_E, initial=0.0)
+        return xi_E.copy(), np.vstack([th, X, Z]), np.array([X[-1], Z[-1], th[-1]])
 
     xi = np.linspace(0.0, 1.0, int(n_nodes))
     if initial is None:
         y = np.vstack([np.zeros_like(xi), np.zeros_like(xi), xi])
         p = np.array([0.0, 1.0, 0.0])
-        lams = np.arange(1, int(n_steps) + 1) / int(n_steps)
+        dlam_nom = 1.0 / int(n_steps)
+        dlam_min = dlam_nom / 64
     else:
         try:
             s0 = np.asarray(initial["s"], dtype=float) / L
-            y = np.vstack([np.interp(xi, s0, np.asarray(initial[k], dtype=float) / (1.0 if k == "theta" else L))
+            scale = {"theta": 1.0, "x": L, "z": L}
+            y = np.vstack([np.interp(xi, s0, np.asarray(initial[k], dtype=float) / scale[k])
                            for k in ("theta", "x", "z")])
             p = np.array([initial["x_L"] / L, initial["z_L"] / L, initial["theta_L"]], dtype=float)
         except (KeyError, TypeError) as exc:
             raise ValueError("initial must be a dict returned by kirchhoff_epm_planar") from exc
-        lams = np.array([1.0])
+        dlam_nom = dlam_min = 1.0
+    lam = 0.0
+    snaps: list[float] = []
+    n_solves = 0
     sol = None
-    for lam in lams:
-        sol = integrate.solve_bvp(make_fun(float(lam)), bc, xi, y, p=p, tol=tol, bc_tol=tol, max_nodes=20000)
-        if not sol.success:
-            raise RuntimeError(f"kirchhoff_epm_planar: solve_bvp failed at ramp factor {lam}: {sol.message}")
+    dlam = dlam_nom
+    while lam < 1.0 - 1e-15:
+        lam_new = min(1.0, lam + dlam)
+        sol = attempt(lam_new, xi, y, p, p if initial is None else None)
+        if sol is None and dlam > dlam_min * (1 + 1e-12):
+            dlam *= 0.5
+            continue
+        if sol is None:  # the branch ended (fold) or lost stability (bifurcation): snap
+            xs, ys, ps = snap(lam_new, xi, y)
+            sol = attempt(lam_new, xs, ys, ps, None)
+            if sol is None:
+                raise RuntimeError(f"kirchhoff_epm_planar: no stable equilibrium found after a snap at ramp "
+                                   f"factor {lam_new}")
+            snaps.append(lam_new)
         xi, y, p = sol.x, sol.y, sol.p
+        lam = lam_new
+        n_solves += 1
+        dlam = min(dlam_nom, 2 * dlam)
     assert sol is not None
-    p_bvp = np.array(sol.p, dtype=float)
-    bc_res = float(np.max(np.abs(bc(sol.y[:, 0], sol.y[:, -1], sol.p))))
-    rms = float(np.max(sol.rms_residuals))
-
-    # --- independent shooting polish ----------------------------------------------------------------
-    fun_full = make_fun(1.0)
-
-    def ivp(pp: np.ndarray, t_eval=None):
-        return integrate.solve_ivp(lambda s_, yy: fun_full(s_, yy[:, None], pp)[:, 0], (0.0, 1.0),
-                                   [0.0, 0.0, 0.0], method="DOP853", rtol=1e-12, atol=1e-14, t_eval=t_eval)
-
-    def shoot(pp: np.ndarray) -> np.ndarray:
-        e = ivp(pp).y[:, -1]
-        return np.array([e[1] - pp[0], e[2] - pp[1], e[0] - pp[2]])
-
-    rt = optimize.root(shoot, p_bvp, method="hybr", options={"xtol": 1e-14})
-    p_fin = np.array(rt.x, dtype=float)
-    shoot_res = float(np.max(np.abs(shoot(p_fin))))
-    if not np.isfinite(shoot_res) or shoot_res > 1e-8:
-        raise RuntimeError(f"kirchhoff_epm_planar: shooting polish failed (residual {shoot_res:.3e})")
+    # independent (multiple-)shooting polish at the full load: simple shooting first; when the IVP from the
+    # clamp is too ill-conditioned (strong, tension-like loads) use 8 and then 32 segments
     xi_out = np.linspace(0.0, 1.0, int(n_samples))
-    prof = ivp(p_fin, t_eval=xi_out)
+    for K in (1, 8, 32):
+        p_fin, shoot_res, (prof, prof_E) = prob.multiple_shooting(np.array(sol.p, dtype=float), 1.0, sol.x,
+                                                                  sol.y, K, (xi_out, xi_E))
+        if np.isfinite(shoot_res) and shoot_res <= 1e-8 and np.max(np.abs(p_fin - sol.p)) <= 1e-5:
+            break
+    else:
+        raise RuntimeError(f"kirchhoff_epm_planar: shooting polish disagrees with solve_bvp (residual "
+                           f"{shoot_res:.3e}, difference {np.max(np.abs(p_fin - sol.p)):.3e})")
+    n_segments = K
+    bc_res = float(np.max(np.abs(prob.bc(sol.y[:, 0], sol.y[:, -1], sol.p))))
+    rms = float(np.max(sol.rms_residuals))
+    lam_min = prob.hessian_min_eig(prof_E[0, 1:], 1.0, M_E)
     F, tau, B = _epm_tip_loads(p_fin[:2] * L, float(p_fin[2]), m_tip, p_epm, m_epm)
     return {
         "theta_L": float(p_fin[2]),
         "x_L": float(p_fin[0] * L),
         "z_L": float(p_fin[1] * L),
         "s": xi_out * L,
-        "theta": prof.y[0],
-        "x": prof.y[1] * L,
-        "z": prof.y[2] * L,
+        "theta": prof[0],
+        "x": prof[1] * L,
+        "z": prof[2] * L,
         "tip_force": F,
         "tip_couple": tau,
         "B_tip": B,
         "bvp_rms_residual": rms,
         "bvp_bc_residual": bc_res,
         "shooting_residual": shoot_res,
-        "bvp_shooting_diff": float(np.max(np.abs(p_fin - p_bvp))),
-        "n_continuation": len(lams),
+        "bvp_shooting_diff": float(np.max(np.abs(p_fin - sol.p))),
+        "shooting_segments": n_segments,
+        "hessian_min_eig": lam_min,
+        "stable": bool(lam_min > 0.0),
+        "snaps": snaps,
+        "n_solves": n_solves,
     }

@@ -17,6 +17,7 @@ import torch
 from torch import Tensor
 
 from morphnet.chain import Chain, Pose
+from morphnet.hessian import ChainHessian, DenseHessian, HessianOperator
 from morphnet.loads.base import BoundElements, Load, LoadContext
 from morphnet.robot import Discretisation, Magnet, Robot
 
@@ -163,6 +164,11 @@ class Scene:
         return self.robot.dof_per_joint
 
     @property
+    def has_fixed_loads(self) -> bool:
+        """Whether the scene has loads without actuation (switched on before the actuation ramp)."""
+        return any(slot.load.fixed for slot in self._slots)
+
+    @property
     def field_max(self) -> float | None:
         """Bound on the uniform-field magnitude, when the scene has one."""
         from morphnet.loads.field import UniformField
@@ -258,9 +264,30 @@ class Scene:
             start += width
         return torch.cat(parts, dim=1) if parts else u.new_zeros(b, 0)
 
+    def intensity(self, u: Tensor, fixed: bool = False) -> Tensor:
+        """Dimensionless load level ``(B,)`` of the actuation (``fixed=True``: of the fixed loads)."""
+        total = u.new_zeros(u.shape[0])
+        ones = u.new_ones(u.shape[0], 1)
+        start = 0
+        for slot in self._slots:
+            if slot.load.fixed:
+                level = slot.load.intensity(ones) if fixed else None
+            else:
+                width = slot.actuation.stop - slot.actuation.start
+                level = None if fixed else slot.load.intensity(u[:, start : start + width])
+                start += width
+            if level is not None:
+                total = total + level
+        return total
+
     # ------------------------------------------------------------------ energy
-    def evaluate(self, theta: Tensor, u_internal: Tensor, order: int = 2) -> tuple[Tensor, Tensor | None, Tensor | None]:
-        """Non-dimensional energy ``(B,)``, gradient ``(B, N·d)`` and Hessian ``(B, N·d, N·d)``.
+    def evaluate(
+        self, theta: Tensor, u_internal: Tensor, order: int = 2
+    ) -> tuple[Tensor, Tensor | None, HessianOperator | None]:
+        """Non-dimensional energy ``(B,)``, gradient ``(B, N·d)`` and Hessian operator (``(B, N·d, N·d)``).
+
+        The Hessian of a planar scene without coupled loads is returned in its O(N) structured form
+        (:class:`~morphnet.hessian.ChainHessian`), otherwise dense.
 
         Args:
             theta: joint coordinates ``(B, N, d)``.
@@ -291,12 +318,15 @@ class Scene:
         grad = c.stiffness * x + chain.gradient(pose, c.point_links, y, f, c.vector_links, m, h)
         if order == 1:
             return energy, grad, None
+        coupled = [slot for slot in self._slots if slot.load.coupled]
+        if self.planar and not coupled:
+            s = chain.planar_geometric(pose, c.point_links, y, f, c.vector_links, m, h)
+            return energy, grad, ChainHessian(c.stiffness, s)
         hess = chain.geometric_hessian(pose, c.point_links, y, f, c.vector_links, m, h)
-        hess = hess + torch.diag_embed(c.stiffness.expand_as(grad))
-        for slot in self._slots:
-            if slot.load.coupled:
-                hess = hess + self._coupled_hessian(slot, pose, c, y, m, u_internal)
-        return energy, grad, hess
+        hess = hess + torch.diag(c.stiffness)
+        for slot in coupled:
+            hess = hess + self._coupled_hessian(slot, pose, c, y, m, u_internal)
+        return energy, grad, DenseHessian(hess)
 
     def _coupled_hessian(self, slot: _Slot, pose: Pose, c: _Tensors, y: Tensor, m: Tensor, u: Tensor) -> Tensor:
         ys, ms = y[:, slot.points], m[:, slot.vectors]
@@ -334,7 +364,7 @@ class Scene:
         th, ui = self._prepare(theta, u)
         h = self.evaluate(th, ui, 2)[2]
         assert h is not None
-        return h * self.energy_scale
+        return h.dense() * self.energy_scale
 
     def pose(self, theta: Tensor) -> Pose:
         """Kinematics of joint coordinates ``(B, N, d)`` (positions in metres via ``pose.points * L``)."""

@@ -135,6 +135,14 @@ class Load(ABC):
         """``JᵀQJ`` ``(B, n_dof, n_dof)`` of a coupled load from element Jacobians ``jy``, ``jm``."""
         raise NotImplementedError
 
+    def intensity(self, u: Tensor) -> Tensor | None:
+        """Dimensionless load level ``(B,)`` (e.g. ``Σ|m||B|s/EI``) that sizes continuation steps.
+
+        A level below 1 is, for the loads that define it, within the known uniqueness bound of the
+        equilibrium. None when the load does not define one.
+        """
+        return None
+
     def ramp(self, u: Tensor, lam: Tensor) -> Tensor:
         """Actuation at ramp parameter ``lam (B, 1)`` in [0, 1] of a quasi-static switch-on."""
         return u * lam

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 import torch
@@ -51,6 +52,10 @@ class UniformField(Load):
 
     def _elements(self, ctx: LoadContext) -> BoundElements:
         return _magnet_elements(ctx, points=False)
+
+    def intensity(self, u: Tensor) -> Tensor:
+        lever = sum(np.linalg.norm(m.moment) * m.s for m in self.ctx.magnets)
+        return torch.linalg.vector_norm(u, dim=-1) * (lever / (self.ctx.energy_scale * self.ctx.length))
 
     def evaluate(self, y: Tensor, m: Tensor, u: Tensor, order: int) -> LoadTerms:
         field = in_plane(u, self.ctx.planar)[:, None, :] / self.ctx.energy_scale
@@ -107,7 +112,8 @@ class DipoleField(Load):
 
     Args:
         max_moment: bound on the EPM moment components (A·m²).
-        position_bounds: ``(lower, upper)`` per coordinate (m), applied to every position component.
+        position_bounds: ``(lower, upper)`` of the position (m): scalars for every component or one
+            value per in-scene coordinate (``(x, z)`` planar, ``(x, y, z)`` spatial).
         min_distance: an EPM closer than this (m) to the base is rejected as inside the workspace.
     """
 
@@ -116,7 +122,7 @@ class DipoleField(Load):
     def __init__(
         self,
         max_moment: float | None = None,
-        position_bounds: tuple[float, float] | None = None,
+        position_bounds: tuple[float | Sequence[float], float | Sequence[float]] | None = None,
         min_distance: float = 0.0,
     ) -> None:
         super().__init__()
@@ -131,11 +137,26 @@ class DipoleField(Load):
     def bounds(self, planar: bool) -> tuple[np.ndarray, np.ndarray]:
         n = 2 if planar else 3
         lo_p, hi_p = self.position_bounds if self.position_bounds is not None else (-np.inf, np.inf)
+        lo = np.broadcast_to(np.asarray(lo_p, dtype=float), (n,))
+        hi = np.broadcast_to(np.asarray(hi_p, dtype=float), (n,))
         mm = self.max_moment if self.max_moment is not None else np.inf
-        return np.r_[np.full(n, lo_p), np.full(n, -mm)], np.r_[np.full(n, hi_p), np.full(n, mm)]
+        return np.r_[lo, np.full(n, -mm)], np.r_[hi, np.full(n, mm)]
 
     def _elements(self, ctx: LoadContext) -> BoundElements:
         return _magnet_elements(ctx, points=True)
+
+    def intensity(self, u: Tensor) -> Tensor:
+        ctx = self.ctx
+        pos, src = self._split(u)
+        s = torch.as_tensor([m.s for m in ctx.magnets], dtype=u.dtype, device=u.device)
+        moment = torch.as_tensor([float(np.linalg.norm(m.moment)) for m in ctx.magnets], dtype=u.dtype)
+        straight = torch.zeros(s.shape[0], 3, dtype=u.dtype, device=u.device)
+        straight[:, 2] = s
+        r = straight[None] - pos[:, None, :]
+        srcx = src[:, None, :].expand_as(r)
+        b = torch.linalg.vector_norm(dipole_field(r, srcx), dim=-1)
+        gb = torch.linalg.matrix_norm(dipole_field_gradient(r, srcx), ord=2)
+        return (moment * (b * s + gb * s * s)).sum(-1) / (ctx.energy_scale * ctx.length)
 
     def _split(self, u: Tensor) -> tuple[Tensor, Tensor]:
         n = u.shape[-1] // 2

@@ -55,6 +55,12 @@ class Gravity(Load):
             point_offsets=np.concatenate(offsets) / ctx.length,
         )
 
+    def intensity(self, u: Tensor) -> Tensor:
+        disc = self.ctx.chain
+        arm = np.r_[disc.link_start + disc.link_lengths / 2, [m.s for m in self.ctx.magnets]]
+        level = float((self._mass * arm).sum() * np.linalg.norm(self.g)) / self.ctx.energy_scale
+        return u[:, 0].abs() * level
+
     def evaluate(self, y: Tensor, m: Tensor, u: Tensor, order: int) -> LoadTerms:
         ctx = self.ctx
         weight = torch.as_tensor(self._mass, dtype=y.dtype, device=y.device)[:, None] * torch.as_tensor(

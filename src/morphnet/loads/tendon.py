@@ -75,6 +75,9 @@ class Tendon(Load):
         if bool((u < 0).any()):
             raise ValueError(f"{names[0]}: tendon tension must be non-negative")
 
+    def intensity(self, u: Tensor) -> Tensor:
+        return u[:, 0].abs() * (self.offset / self.ctx.energy_scale)
+
     def _chords(self, y: Tensor) -> tuple[Tensor, Tensor]:
         d = y[:, 1:] - y[:, :-1]
         return d, torch.linalg.vector_norm(d, dim=-1, keepdim=True)

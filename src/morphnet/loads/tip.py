@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import torch
 from torch import Tensor
 
 from morphnet.loads.base import BoundElements, Load, LoadContext, LoadTerms, in_plane
@@ -39,6 +40,9 @@ class TipForce(Load):
         last = ctx.chain.link_lengths.size - 1
         offset = np.array([[0.0, 0.0, ctx.chain.link_lengths[last] / ctx.length]])
         return BoundElements(point_links=np.array([last], dtype=np.int64), point_offsets=offset)
+
+    def intensity(self, u: Tensor) -> Tensor:
+        return torch.linalg.vector_norm(u, dim=-1) * (self.ctx.length / self.ctx.energy_scale)
 
     def evaluate(self, y: Tensor, m: Tensor, u: Tensor, order: int) -> LoadTerms:
         ctx = self.ctx

@@ -1,0 +1,121 @@
+"""Hessian representations used by the Newton solver: dense, and the structured planar chain.
+
+The Newton step needs ``(H + μ K)⁻¹ g`` with a positive-definiteness verdict, ``vᵀ H v`` and, rarely
+(indefinite samples, final eigenvalue), the dense matrix. A planar scene whose loads do not couple
+elements (uniform field, tip force, gravity) has ``H = K + Lᵀ diag(σ) L`` with ``L`` the lower
+triangular matrix of ones (``H_ij = K_i δ_ij + s_{max(i, j)}``, ``σ_k = s_k − s_{k+1}``); with
+``z = L x`` the system becomes symmetric tridiagonal,
+``(L⁻ᵀ K L⁻¹ + diag σ) z = L⁻ᵀ b``, solved in O(N) by an LDLᵀ sweep whose pivots decide
+positive-definiteness (``H`` and the tridiagonal matrix are congruent).
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+__all__ = ["ChainHessian", "DenseHessian", "HessianOperator"]
+
+
+class HessianOperator:
+    """Interface of a batch of symmetric Hessians ``(B, n, n)``."""
+
+    def solve_shifted(self, rhs: Tensor, shift: Tensor, k: Tensor) -> tuple[Tensor, Tensor]:
+        """Solve ``(H + shift_b diag(k)) x = rhs``; returns ``(x (B, n), positive_definite (B,))``."""
+        raise NotImplementedError
+
+    def quadratic(self, v: Tensor) -> Tensor:
+        """``vᵀ H v`` per sample ``(B,)``."""
+        raise NotImplementedError
+
+    def dense(self) -> Tensor:
+        """The matrices ``(B, n, n)``."""
+        raise NotImplementedError
+
+    def select(self, index: Tensor) -> HessianOperator:
+        """The samples ``index``."""
+        raise NotImplementedError
+
+    def isfinite(self) -> Tensor:
+        """Per-sample finiteness ``(B,)``."""
+        raise NotImplementedError
+
+
+class DenseHessian(HessianOperator):
+    """Dense matrices, Cholesky-factored."""
+
+    def __init__(self, matrix: Tensor) -> None:
+        self.matrix = matrix
+
+    def solve_shifted(self, rhs: Tensor, shift: Tensor, k: Tensor) -> tuple[Tensor, Tensor]:
+        shifted = self.matrix + torch.diag_embed(shift[:, None] * k)
+        chol, info = torch.linalg.cholesky_ex(shifted)
+        return torch.cholesky_solve(rhs[..., None], chol)[..., 0], info == 0
+
+    def quadratic(self, v: Tensor) -> Tensor:
+        return (v * (self.matrix @ v[..., None])[..., 0]).sum(-1)
+
+    def dense(self) -> Tensor:
+        return self.matrix
+
+    def select(self, index: Tensor) -> DenseHessian:
+        return DenseHessian(self.matrix[index])
+
+    def isfinite(self) -> Tensor:
+        return torch.isfinite(self.matrix).all(-1).all(-1)
+
+
+class ChainHessian(HessianOperator):
+    """``H = diag(k) + Lᵀ diag(σ) L`` for a planar chain without coupled loads.
+
+    Args:
+        k: joint stiffness ``(n,)``.
+        s: ``s_j`` of the geometric term, ``H_ij = k_i δ_ij + s_{max(i, j)}``, ``(B, n)``.
+    """
+
+    def __init__(self, k: Tensor, s: Tensor) -> None:
+        self.k = k
+        self.s = s
+
+    @property
+    def sigma(self) -> Tensor:
+        return self.s - torch.cat((self.s[:, 1:], torch.zeros_like(self.s[:, :1])), dim=1)
+
+    def solve_shifted(self, rhs: Tensor, shift: Tensor, k: Tensor) -> tuple[Tensor, Tensor]:
+        stiff = self.k[None, :] + shift[:, None] * k[None, :]  # (B, n)
+        nxt = torch.cat((stiff[:, 1:], torch.zeros_like(stiff[:, :1])), dim=1)
+        diag = stiff + nxt + self.sigma
+        off = -nxt[:, :-1]  # coupling of z_i and z_{i+1}
+        c = rhs - torch.cat((rhs[:, 1:], torch.zeros_like(rhs[:, :1])), dim=1)  # L⁻ᵀ b
+        n = rhs.shape[1]
+        pivots = [diag[:, 0]]
+        ratios = []
+        y = [c[:, 0]]
+        for i in range(1, n):
+            r = off[:, i - 1] / pivots[-1]
+            ratios.append(r)
+            pivots.append(diag[:, i] - r * off[:, i - 1])
+            y.append(c[:, i] - r * y[-1])
+        piv = torch.stack(pivots, dim=1)
+        pd = (piv > 0).all(-1)
+        z = [y[-1] / pivots[-1]]
+        for i in range(n - 2, -1, -1):
+            z.append(y[i] / pivots[i] - ratios[i] * z[-1])
+        zt = torch.stack(z[::-1], dim=1)
+        x = zt - torch.cat((torch.zeros_like(zt[:, :1]), zt[:, :-1]), dim=1)  # L⁻¹ z
+        return x, pd
+
+    def quadratic(self, v: Tensor) -> Tensor:
+        z = v.cumsum(1)
+        return (self.k * v * v).sum(-1) + (self.sigma * z * z).sum(-1)
+
+    def dense(self) -> Tensor:
+        n = self.s.shape[1]
+        idx = torch.arange(n, device=self.s.device)
+        return self.s[:, torch.maximum(idx[:, None], idx[None, :])] + torch.diag(self.k)
+
+    def select(self, index: Tensor) -> ChainHessian:
+        return ChainHessian(self.k, self.s[index])
+
+    def isfinite(self) -> Tensor:
+        return torch.isfinite(self.s).all(-1)
