@@ -13,7 +13,9 @@ Algorithm (per sample, vectorised over the batch; only unconverged samples keep 
   (planar: the tip turns toward +x). Saddles are therefore never returned as converged.
 * Steps are clamped to ``max_step`` rad per joint and accepted by a backtracking Armijo line search with
   a curvature term; below the energy's round-off level a positive-definite Newton step is taken as is.
-* Converged: ``Ĥ`` positive definite and the Newton correction ``max_i |Δθ_i| ≤ tol`` (rad).
+* Converged: ``Ĥ`` positive definite and the Newton correction ``max_i |Δθ_i| ≤ tol`` (rad), or the
+  residual torque is negligible (``max_i |g_i|/K_i ≤ 10⁻³ tol``) at a positive-definite or degenerate
+  (``λ_min > −stability_tol``, never a saddle) Hessian; the final status comes from ``λ_min``.
 * Branch rule (default ``method="continuation"``): the quasi-static ramp from the rest state — fixed
   loads (gravity) are switched on first, then the actuation is ramped ``u(λ) = ramp(u, λ)`` in
   ``steps`` increments, each solved from the previous equilibrium; a step that fails is halved (per
@@ -44,7 +46,8 @@ class Status(IntEnum):
     CONVERGED = 0
     """Stationary (Newton correction below ``tol``) with a positive-definite Hessian."""
     UNSTABLE = 1
-    """Stationary but the Hessian is not safely positive definite (``λ_min ≤ stability_tol``)."""
+    """Stationary but the Hessian is not safely positive definite (``λ_min ≤ stability_tol``): a saddle
+    or a degenerate (neutral) equilibrium, e.g. on a symmetry orbit; ``min_eigenvalue`` tells which."""
     MAX_ITER = 2
     """Not converged within the iteration budget."""
     FAILED = 3
@@ -217,12 +220,16 @@ def _newton(
         mu_a = mu[active]
         dtheta, pd = hess.solve_shifted(-grad, mu_a, k)
         newton = pd & (mu_a == 0)
-        done = newton & (dtheta.abs().amax(-1) <= tol)
+        small_gradient = (grad.abs() / k).amax(-1) <= 1e-3 * tol
+        polish = newton & (dtheta.abs().amax(-1) <= tol)  # converged; the last tiny step is applied
+        done = polish | (pd & small_gradient)
         indefinite = (~pd).nonzero()[:, 0]
         if indefinite.numel():
-            dtheta[indefinite] = _negative_curvature_step(
+            dtheta[indefinite], lowest = _negative_curvature_step(
                 hess.select(indefinite).dense(), grad[indefinite], mu_a[indefinite], inv_sk
             )
+            # stationary and degenerate (not a saddle): a symmetry orbit or a bifurcation point
+            done[indefinite] = small_gradient[indefinite] & (lowest > -opts.stability_tol)
         scale = torch.clamp(opts.max_step / dtheta.abs().amax(-1).clamp_min(1e-300), max=1.0)
         dtheta = dtheta * scale[:, None]
         slope = (grad * dtheta).sum(-1)
@@ -243,7 +250,7 @@ def _newton(
             accepted[idx[ok]] = True
             searching[idx[ok]] = False
             alpha[idx[~ok]] = a[~ok] * 0.5
-        move = accepted | done
+        move = (accepted & ~done) | polish
         step = torch.where(move, alpha, torch.zeros_like(alpha))[:, None] * dtheta
         theta[active] = th + step.reshape(-1, n_j, d)
         full = accepted & (alpha == 1)
@@ -254,8 +261,8 @@ def _newton(
     return _NewtonResult(theta, iterations, converged, failed)
 
 
-def _negative_curvature_step(hess: Tensor, grad: Tensor, mu: Tensor, inv_sk: Tensor) -> Tensor:
-    """Descent step for samples whose (damped) Hessian is not positive definite, ``(B, n)``.
+def _negative_curvature_step(hess: Tensor, grad: Tensor, mu: Tensor, inv_sk: Tensor) -> tuple[Tensor, Tensor]:
+    """Descent step ``(B, n)`` for samples whose (damped) Hessian is not positive definite, and ``λ_min(Ĥ)``.
 
     Shifted Newton step on the stiffness-scaled Hessian ``Ĥ + (−λ_min + δ) I``, plus — near a
     stationary point — a move of 0.1 rad (largest joint) along the lowest eigenvector.
@@ -271,7 +278,7 @@ def _negative_curvature_step(hess: Tensor, grad: Tensor, mu: Tensor, inv_sk: Ten
     sign = _tie_break_sign(v, coeff[:, 0], inv_sk)
     radius = 0.1 / (v * inv_sk).abs().amax(-1)
     step = step + near_stationary[:, None] * (sign * radius)[:, None] * v
-    return step * inv_sk
+    return step * inv_sk, lam[:, 0]
 
 
 def _continuation(scene: Scene, u: Tensor, theta: Tensor, opts: SolverOptions) -> tuple[Tensor, Tensor]:

@@ -57,6 +57,8 @@ DISTAL_EPS = 1e-9
 
 _TOP_CANDIDATES = 8  # maximising vertex-cell candidates realised per sample for the margin choice
 _PRESELECT = 4  # ... of _PRESELECT times as many ranked by wedge opening, then by vertex clearance
+_VERTEX_CHUNK = 64  # curves per block of the vertex sign tests (keeps the blocks in cache)
+_FLOAT32_SLACK = 1e-5  # bound on |float32 − float64| of a dot product of unit vectors, with room
 _ARC_FRACTIONS = (0.125, 0.25, 0.375, 0.5, 0.625, 0.75, 0.875)
 _REFINE_ITERS = 6
 _BLOCK_ELEMENTS = 1 << 21  # elements per (curves × links × directions) block of a direction scan
@@ -358,6 +360,13 @@ def _wedge_counts_fast(pos: Tensor, neg: Tensor, nbr: Tensor, ok: Tensor, adjace
     return torch.stack([a_pos + b_pos, a_pos + b_neg + adjacent, a_neg + b_pos + adjacent, a_neg + b_neg], 1)
 
 
+def _cross_cf(x: Tensor, y: Tensor) -> Tensor:
+    """Cross products of ``(B, 3, P)`` component-first vectors (contiguous rows, unlike dim -1)."""
+    x0, x1, x2 = x[:, 0], x[:, 1], x[:, 2]
+    y0, y1, y2 = y[:, 0], y[:, 1], y[:, 2]
+    return torch.stack([x1 * y2 - x2 * y1, x2 * y0 - x0 * y2, x0 * y1 - x1 * y0], 1)
+
+
 def _wedge_counts_general(
     t: Tensor, n: Tensor, ta: Tensor, tb: Tensor, nt: Tensor, off_vertex: Tensor
 ) -> Tensor:
@@ -369,17 +378,17 @@ def _wedge_counts_general(
 
     Args:
         t: ``(B, K, 3)`` tangents.
-        n: ``(B, P, 3)`` unit vertex directions.
-        ta: ``(B, P, 3)`` tangent ``t_a`` of each pair.
-        tb: ``(B, P, 3)`` tangent ``t_b``.
+        n: ``(B, 3, P)`` unit vertex directions (component-first).
+        ta: ``(B, 3, P)`` tangent ``t_a`` of each pair.
+        tb: ``(B, 3, P)`` tangent ``t_b``.
         nt: ``(B, K, P)`` ``t_c·n``.
         off_vertex: ``(B, K, P)`` bool, True where circle ``c`` misses the vertex.
 
     Returns:
         ``(B, 4, P)`` int16 counts in wedge order ``++, +-, -+, --``.
     """
-    ra = torch.bmm(t, torch.linalg.cross(tb, n).transpose(1, 2))  # (B, K, P)
-    rb = torch.bmm(t, torch.linalg.cross(n, ta).transpose(1, 2))
+    ra = torch.bmm(t, _cross_cf(tb, n))  # (B, K, P)
+    rb = torch.bmm(t, _cross_cf(n, ta))
     sn = nt.sign()
     counts = []
     for s1, s2 in zip(_SIGMA1, _SIGMA2, strict=True):
@@ -427,6 +436,49 @@ def _realise(
     return v, count, torch.asin(small.clamp(max=1.0))
 
 
+def _vertex_counts(
+    t: Tensor, n: Tensor, ta: Tensor, tb: Tensor, thr: Tensor, valid: Tensor, single: bool = True
+) -> Tensor:
+    """Counts of the four cells at every vertex ``+n_ab``.
+
+    The sign tests run in float32 first: a float32 dot product is within ``_FLOAT32_SLACK`` of the
+    float64 one, so a circle with ``|n·t_c| > thr + _FLOAT32_SLACK`` in float32 misses the vertex in
+    float64 too, with the same sign. Samples where a valid vertex has another circle within that slack
+    are redone in float64, and those with a circle through a vertex there (``|n·t_c| ≤ thr``) by
+    :func:`_wedge_counts_general`.
+
+    Args:
+        t: ``(B, K, 3)`` unit tangents.
+        n: ``(B, 3, P)`` unit vertices (component-first).
+        ta: ``(B, 3, P)`` tangent ``t_a`` of every pair.
+        tb: ``(B, 3, P)`` tangent ``t_b``.
+        thr: ``(B, P)`` concurrency thresholds.
+        valid: ``(B, P)`` bool, pairs that are not parallel.
+        single: use the float32 first pass.
+
+    Returns:
+        ``(B, 4, P)`` int16 counts in wedge order ``++, +-, -+, --`` (meaningless where not valid).
+    """
+    _, nbr, ok, adjacent = _pair_tables(t.shape[1], t.device)[1:]
+    if single:
+        nt = torch.bmm(t.to(torch.float32), n.to(torch.float32))  # (B, K, P)
+        lim = (thr + _FLOAT32_SLACK).to(torch.float32)[:, None]
+    else:
+        nt = torch.bmm(t, n)
+        lim = thr[:, None]
+    pos, neg = nt > lim, nt < -lim
+    counts = _wedge_counts_fast(pos, neg, nbr, ok, adjacent)
+    off_vertex = pos | neg
+    redo = ((off_vertex.sum(1, dtype=torch.int16) < t.shape[1] - 2) & valid).any(-1)
+    if bool(redo.any()):
+        i = redo.nonzero()[:, 0]
+        if single:
+            counts[i] = _vertex_counts(t[i], n[i], ta[i], tb[i], thr[i], valid[i], single=False)
+        else:
+            counts[i] = _wedge_counts_general(t[i], n[i], ta[i], tb[i], nt[i], off_vertex[i])
+    return counts
+
+
 def _general_candidates(
     t: Tensor, ta: Tensor, tb: Tensor, cross: Tensor, size: Tensor, keep: int | None
 ) -> tuple[Tensor, Tensor, Tensor]:
@@ -437,14 +489,14 @@ def _general_candidates(
     wedges of some pair ``(a, b)`` through that vertex; by the antipodal symmetry of the count only
     ``+n_ab`` is needed. The wedge counts are exact limits (:func:`_wedge_counts_fast`, or
     :func:`_wedge_counts_general` for samples with more than two circles through a vertex). The
-    maximising wedges are ranked by a margin proxy (vertex clearance × wedge opening) and the best
-    ``keep`` (all when None) are realised by :func:`_realise`.
+    maximising wedges are ranked by a margin proxy (wedge opening, then vertex clearance × opening)
+    and the best ``keep`` (all when None) are realised by :func:`_realise`.
 
     Args:
         t: ``(B, K, 3)`` unit tangents.
-        ta: ``(B, P, 3)`` tangent ``t_a`` of every pair.
-        tb: ``(B, P, 3)`` tangent ``t_b``.
-        cross: ``(B, P, 3)`` ``t_a × t_b``.
+        ta: ``(B, 3, P)`` tangent ``t_a`` of every pair (component-first).
+        tb: ``(B, 3, P)`` tangent ``t_b``.
+        cross: ``(B, 3, P)`` ``t_a × t_b``.
         size: ``(B, P)`` ``|t_a × t_b|``.
         keep: number of maximising wedges realised per sample, or None for all of them.
 
@@ -452,24 +504,19 @@ def _general_candidates(
         ``(B, C, 3)`` directions, ``(B, C)`` counts (float, -1 on padding), ``(B, C)`` margins.
     """
     n_links = t.shape[1]
-    _, nbr, ok, adjacent = _pair_tables(n_links, t.device)[1:]
-    n_pairs = nbr.shape[1]
+    n_pairs = size.shape[1]
     valid = size > PARALLEL_EPS
     safe = size.clamp(min=PARALLEL_EPS)
-    n = cross / safe[..., None]
+    n = cross / safe[:, None]
     thr = CONCURRENT_ABS + CONCURRENT_REL / safe  # (B, P)
-    nt = torch.bmm(t, n.transpose(1, 2))  # (B, K, P)
-    pos, neg = nt > thr[:, None], nt < -thr[:, None]
-    counts = _wedge_counts_fast(pos, neg, nbr, ok, adjacent)
-    off_vertex = pos | neg
-    crowded = ((off_vertex.sum(1, dtype=torch.int16) < n_links - 2) & valid).any(-1)
-    if bool(crowded.any()):
-        i = crowded.nonzero()[:, 0]
-        counts[i] = _wedge_counts_general(t[i], n[i], ta[i], tb[i], nt[i], off_vertex[i])
+    counts = torch.empty(t.shape[0], 4, n_pairs, dtype=torch.int16, device=t.device)
+    for c0 in range(0, t.shape[0], _VERTEX_CHUNK):  # cache-sized blocks of (curves × links × pairs)
+        c = slice(c0, c0 + _VERTEX_CHUNK)
+        counts[c] = _vertex_counts(t[c], n[c], ta[c], tb[c], thr[c], valid[c])
     counts = torch.where(valid[:, None], counts, -1).flatten(1)  # (B, 4P)
     is_max = counts == counts.amax(-1, keepdim=True)
     # Margin proxy of a wedge: sin(opening / 2), refined below by the vertex clearance.
-    dot = (ta * tb).sum(-1)
+    dot = (ta * tb).sum(1)
     same = torch.sqrt(((1.0 + dot) / 2).clamp(min=0.0))  # σ_a σ_b = +1
     diff = torch.sqrt(((1.0 - dot) / 2).clamp(min=0.0))
     half = torch.cat([same, diff, diff, same], -1)  # (B, 4P)
@@ -478,15 +525,14 @@ def _general_candidates(
     top, idx = torch.where(is_max, half, -1.0).topk(k_pre, dim=-1)
     pair = idx % n_pairs
     if k_pre > k:
-        near = nt.gather(2, pair[:, None].expand(-1, n_links, -1)).abs()  # (B, K, k_pre)
+        near = torch.bmm(t, n.gather(2, pair[:, None].expand(-1, 3, -1))).abs()  # (B, K, k_pre)
         far = near > thr.gather(1, pair)[:, None]
         clearance = torch.where(far, near, 1.0).amin(1)
         top, sub = torch.where(top >= 0, clearance * top / (1.0 + top), -1.0).topk(k, dim=-1)
         idx, pair = idx.gather(1, sub), pair.gather(1, sub)
-    take = pair[..., None].expand(*pair.shape, 3)
-    v, count, margin = _realise(
-        t, n.gather(1, take), ta.gather(1, take), tb.gather(1, take), thr.gather(1, pair)[..., None], idx // n_pairs
-    )
+    take = pair[:, None].expand(-1, 3, -1)
+    n, ta, tb = (x.gather(2, take).transpose(1, 2) for x in (n, ta, tb))
+    v, count, margin = _realise(t, n, ta, tb, thr.gather(1, pair)[..., None], idx // n_pairs)
     return v, torch.where(top >= 0, count, -1.0), margin
 
 
@@ -596,12 +642,13 @@ def _group_candidates(t: Tensor, keep: int | None) -> list[tuple[Tensor, Tensor,
     empty = t.new_zeros(t.shape[0], 0, 3)
     if a.numel() == 0:
         return [(everyone, empty, empty[..., 0], empty[..., 0])]
-    ta, tb = t[:, a], t[:, b]
-    cross = torch.linalg.cross(ta, tb)
-    size = torch.linalg.vector_norm(cross, dim=-1)  # (B, P)
+    tcf = t.transpose(1, 2).contiguous()  # (B, 3, K)
+    ta, tb = tcf.index_select(2, a), tcf.index_select(2, b)  # (B, 3, P)
+    cross = _cross_cf(ta, tb)
+    size = torch.sqrt(cross[:, 0] ** 2 + cross[:, 1] ** 2 + cross[:, 2] ** 2)  # (B, P)
     s_max, p_max = size.max(-1)
     safe = s_max.clamp(min=PARALLEL_EPS)
-    normal = cross.gather(1, p_max[:, None, None].expand(-1, 1, 3))[:, 0] / safe[:, None]
+    normal = cross.gather(2, p_max[:, None, None].expand(-1, 3, 1))[..., 0] / safe[:, None]
     off_plane = torch.bmm(t, normal[..., None])[..., 0].abs().amax(-1)
     spread = s_max > PARALLEL_EPS
     planar = spread & (off_plane <= CONCURRENT_ABS + CONCURRENT_REL / safe)
@@ -612,8 +659,11 @@ def _group_candidates(t: Tensor, keep: int | None) -> list[tuple[Tensor, Tensor,
     i = planar.nonzero()[:, 0]
     if i.numel() > 0:
         groups.append((i, *_planar_candidates(t[i], normal[i])))
-    i = (spread & ~planar).nonzero()[:, 0]
-    if i.numel() > 0:
+    general = spread & ~planar
+    if bool(general.all()):
+        groups.append((everyone, *_general_candidates(t, ta, tb, cross, size, keep)))
+    elif bool(general.any()):
+        i = general.nonzero()[:, 0]
         groups.append((i, *_general_candidates(t[i], ta[i], tb[i], cross[i], size[i], keep)))
     return groups
 
@@ -648,8 +698,9 @@ def _exact_max(t: Tensor, chunk_size: int, return_max_set: bool) -> tuple[Tensor
         tc = t[c0 : c0 + chunk_size]
         picked = []
         for i, v, count, margin in _group_candidates(tc, None if return_max_set else _TOP_CANDIDATES):
-            pick, v, count, margin = _select(tc[i], v, count, margin)
-            chosen[c0 + i] = _refine_margin(tc[i], pick)
+            ti = tc if i.numel() == tc.shape[0] else tc[i]
+            pick, v, count, margin = _select(ti, v, count, margin)
+            chosen[c0 + i] = _refine_margin(ti, pick)
             count = torch.where(margin > ROBUST_MARGIN, count, -1.0)
             is_max = count == count.amax(-1, keepdim=True)
             picked.append((i, v, is_max))

@@ -329,7 +329,8 @@ def _elastica_elliptic(alpha: float, psi: float, s: np.ndarray) -> dict[str, Any
     }
 
 
-def _elastica_ivp(alpha: float, psi: float, kappa0: float, s_eval: np.ndarray | None = None):
+def _elastica_ivp(alpha: float, psi: float, kappa0: float, s_eval: np.ndarray | None = None,
+                  stop_at_turning_point: bool = False):
     # sin(psi - th) = sin psi cos th - cos psi sin th, with exact (0, -1) for axial compression psi = pi
     sp, cp = (0.0, -1.0) if psi == math.pi else (math.sin(psi), math.cos(psi))
 
@@ -337,42 +338,43 @@ def _elastica_ivp(alpha: float, psi: float, kappa0: float, s_eval: np.ndarray | 
         th, w, _x, _z = y
         return [w, -alpha * (sp * math.cos(th) - cp * math.sin(th)), math.sin(th), math.cos(th)]
 
+    def turning_point(_s, y):
+        return y[1]
+
+    turning_point.terminal = True  # type: ignore[attr-defined]
+    turning_point.direction = -1  # type: ignore[attr-defined]
     return integrate.solve_ivp(rhs, (0.0, 1.0), [0.0, kappa0, 0.0, 0.0], method="DOP853", rtol=1e-12,
-                               atol=1e-14, t_eval=s_eval)
+                               atol=1e-14, t_eval=s_eval, events=turning_point if stop_at_turning_point else None)
 
 
 def _elastica_shooting(alpha: float, psi: float, s: np.ndarray) -> dict[str, Any] | None:
     """Shooting on the initial curvature kappa0 = theta'(0) L with residual theta'(1) = 0."""
     # First integral: kappa0^2 = 2 alpha (cos chi_L - cos psi) with chi_L = psi - theta_L in (0, psi) on the
-    # primary (monotone) branch, so kappa0 in (0, kmax).  The residual theta'(1) is > 0 for kappa0 -> kmax
-    # (the rod has not yet reached its turning point at s = 1) and the primary root is the largest root.
+    # primary (monotone) branch, so kappa0 in (0, kmax).  Residual rho: theta'(1) if theta' > 0 on [0, 1]
+    # (the rod has not reached its turning point), else s* - 1 < 0 with s* the first turning point.  rho is
+    # continuous, > 0 for kappa0 -> kmax and < 0 for kappa0 -> 0 (psi < pi), and its root is the primary
+    # solution (s* = 1); solutions with interior turning points (higher modes) are excluded by construction.
     kmax = math.sqrt(2.0 * alpha * (1.0 - math.cos(psi)))
 
     def kap(q: float) -> float:  # q = chi_L / psi in (0, 1];  cos chi - cos psi without cancellation
         d = 2.0 * math.sin(0.5 * psi * (1.0 + q)) * math.sin(0.5 * psi * (1.0 - q))
         return math.sqrt(max(0.0, 2.0 * alpha * d))
 
-    def r(q: float) -> float:
-        return float(_elastica_ivp(alpha, psi, kap(q)).y[1, -1])
+    def rho(q: float) -> float:
+        sol = _elastica_ivp(alpha, psi, kap(q), stop_at_turning_point=True)
+        if sol.t_events[0].size:
+            return float(sol.t_events[0][0]) - 1.0
+        return float(sol.y[1, -1])
 
-    # For psi < pi the last point q = 1 (kappa0 = 0) has theta'(1) < 0.  For psi = pi, kappa0 -> 0 is the
-    # straight state; the last point q = 1 - 1e-10 is in the linear range where theta'(1) ~ kappa0 cos(sqrt
-    # alpha), so no sign change up to there means no buckled primary branch (alpha <= pi^2/4).
-    q_max = 1.0 if psi < math.pi else 1.0 - 1e-10
-    grid = np.concatenate([np.geomspace(1e-12, 1e-2, 21)[:-1], np.linspace(1e-2, q_max, 60)])
-    prev_q, prev_r = None, None
-    bracket = None
-    for q in grid:
-        rq = r(q)
-        if prev_r is not None and prev_r > 0.0 >= rq:
-            bracket = (prev_q, q)
-            break
-        prev_q, prev_r = q, rq
-    if bracket is None:
-        if prev_r is not None and prev_r > 0.0 and psi >= math.pi:
-            return None  # axial compression below the buckling load: only the straight state
+    # q_max = 1 - 1e-10: kappa0 tiny.  For psi < pi the rod turns back at once (rho ~ -1).  For psi = pi this
+    # is the linear range, theta ~ sin(sqrt(alpha) s): rho > 0 iff sqrt(alpha) < pi/2 (no buckled branch).
+    q_min, q_max = 1e-12, 1.0 - 1e-10
+    r_lo, r_hi = rho(q_min), rho(q_max)
+    if r_hi > 0.0 and psi >= math.pi:
+        return None  # axial compression below the buckling load: only the straight state
+    if not (r_lo > 0.0 > r_hi):
         raise RuntimeError(f"elastica shooting: no bracket found (alpha={alpha}, psi={psi}, kmax={kmax})")
-    q_root = optimize.brentq(r, bracket[0], bracket[1], xtol=1e-16, rtol=1e-15, maxiter=500)
+    q_root = optimize.brentq(rho, q_min, q_max, xtol=1e-16, rtol=1e-15, maxiter=500)
     k0 = kap(q_root)
     sol_tip = _elastica_ivp(alpha, psi, k0)
     sol = _elastica_ivp(alpha, psi, k0, s_eval=s)
@@ -418,10 +420,11 @@ def elastica_tip_force(alpha: float, psi: float = math.pi / 2, *, branch: str = 
     ``"shooting"``
         Independent numerical solution: ``solve_ivp`` (DOP853, rtol 1e-12) from the clamp with initial
         curvature ``kappa0 = theta'(0) L`` and ``brentq`` on the residual ``theta'(1) = 0``.  The search range
-        ``0 < kappa0 < sqrt(2 alpha (1 - cos psi))`` comes from the first integral; ``kappa0`` is scanned
-        through the monotone reparametrisation ``kappa0² = 2 alpha (cos(q psi) - cos psi)``, ``q in (0, 1]``
-        (geometric grid down to ``q = 1e-12``), and the primary root is the largest ``kappa0`` (no turning
-        point inside the rod).  The tip values are those of the integrated IVP.  It agrees with the elliptic
+        ``0 < kappa0 < sqrt(2 alpha (1 - cos psi))`` comes from the first integral; ``kappa0`` is searched
+        through the monotone reparametrisation ``kappa0² = 2 alpha (cos(q psi) - cos psi)``,
+        ``q in [1e-12, 1 - 1e-10]``, with the residual replaced by ``s* - 1`` when the tangent turns back at
+        ``s* < 1`` (this brackets exactly the primary root, the one without a turning point inside the
+        rod).  The tip values are those of the integrated IVP.  It agrees with the elliptic
         solution to ~1e-10 up to ``alpha ~ 200`` (1e-7 at 500; for larger ``alpha`` the shooting problem is
         too ill-conditioned — use the elliptic method).
 

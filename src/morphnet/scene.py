@@ -226,7 +226,7 @@ class Scene:
     def check_actuation(self, u: Tensor | np.ndarray | Sequence[float], dtype: torch.dtype = torch.float64,
                         device: torch.device | str = "cpu") -> Tensor:
         """Validate an actuation batch and return it as a ``(B, actuation_dim)`` tensor."""
-        t = torch.as_tensor(np.asarray(u) if not isinstance(u, Tensor) else u).to(dtype=dtype, device=device)
+        t = torch.as_tensor(np.array(u, dtype=float) if not isinstance(u, Tensor) else u).to(dtype=dtype, device=device)
         if t.ndim == 1:
             t = t[None]
         if t.ndim != 2 or t.shape[1] != self.actuation_dim:

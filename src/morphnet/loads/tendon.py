@@ -21,6 +21,11 @@ class Tendon(Load):
     straight chords between consecutive holes; the chords inside a link are rigid and omitted. The
     actuation is the tension ``T ≥ 0`` (N). In a planar scene ``psi`` must be 0 (+x side) or π.
 
+    Against the continuum arc ``κ = T r/EI`` the tip error is second order in N with a sizeable constant
+    (≈ 8 L/N² at κL ≈ 1): the chords between link centres shorten when a joint bends even at zero
+    offset, which adds a compressive, curvature-increasing couple ``T l θ/4`` per joint that vanishes
+    as the links shrink.
+
     Args:
         offset: routing offset r (m).
         psi: routing angle about the tangent (rad).

@@ -1,0 +1,39 @@
+"""Shared fixtures: small scenes built in code (independent of the shipped YAML files)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from morphnet import Magnet, Robot, Scene
+from morphnet.loads import UniformField
+
+torch.set_num_threads(min(2, torch.get_num_threads()))
+
+L = 0.05
+D = 2e-3
+E = 1e6
+EI = E * math.pi * D**4 / 64
+M_TIP = 1.8e-3
+
+
+def rod(n: int = 20, planar: bool = True, **kw) -> Robot:
+    return Robot(length=L, n_joints=n, youngs_modulus=E, outer_diameter=D, planar=planar, **kw)
+
+
+def tip_magnet_scene(n: int = 20, planar: bool = True, layout: str = "hencky") -> Scene:
+    return Scene(rod(n, planar, layout=layout), [Magnet(L, (0.0, 0.0, M_TIP))], [UniformField()])
+
+
+def field_for(beta: float, phi: float, planar: bool = True) -> np.ndarray:
+    """Uniform field of dimensionless strength β = mBL/EI at angle φ from +z (toward +x)."""
+    b = beta * EI / (M_TIP * L)
+    return np.array([b * math.sin(phi), b * math.cos(phi)] if planar else [b * math.sin(phi), 0.0, b * math.cos(phi)])
+
+
+@pytest.fixture
+def rng() -> np.random.Generator:
+    return np.random.default_rng(1234)

@@ -1,0 +1,214 @@
+"""The PRB solver against analytic and continuum references (PHYSICS.md §7)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from morphnet import Magnet, Robot, Scene
+from morphnet import references as ref
+from morphnet.equilibrium import Status
+from morphnet.loads import DipoleField, Gravity, Tendon, TipForce, UniformField
+from tests.conftest import EI, L, field_for, rod, tip_magnet_scene
+
+
+def _tip_angle(eq) -> np.ndarray:
+    t = eq.tangents[:, -1]
+    return torch.atan2(t[:, 0], t[:, 2]).numpy()
+
+
+@pytest.mark.parametrize("n", [1, 2, 5, 20])
+@pytest.mark.parametrize("layout", ["hencky", "uniform"])
+def test_tip_magnet_tip_angle_is_exact_for_any_n(n: int, layout: str) -> None:
+    cases = [(0.5, 0.7), (1.0, math.pi / 2), (2.0, 2.0), (3.0, math.pi / 2), (6.0, 2.5), (0.9, math.pi)]
+    scene = tip_magnet_scene(n, layout=layout)
+    eq = scene.solve(np.stack([field_for(b, p) for b, p in cases]))
+    assert bool(eq.converged.all())
+    for k, (beta, phi) in enumerate(cases):
+        expected = ref.tip_magnet_continuation_angle(beta, phi)
+        total = float(eq.theta[k].sum())
+        assert total == pytest.approx(expected, abs=1e-9)
+
+
+def test_bistable_tip_magnet_both_branches_and_the_saddle() -> None:
+    beta, phi = 3.0, math.pi / 2
+    roots = ref.tip_magnet_tip_angles(beta, phi)
+    stable = [r for r in roots if ref.tip_magnet_is_stable(r, beta, phi)]
+    assert sorted(np.round(stable, 2)) == [-2.94, 1.17]
+    scene = tip_magnet_scene(20)
+    u = field_for(beta, phi)[None]
+    # default branch rule: ramp from rest → the 1.17 rad arc
+    assert float(scene.solve(u).theta.sum()) == pytest.approx(1.17012095, abs=1e-7)
+    # warm start near the other arc → the other stable branch
+    lower = scene.solve(u, theta0=torch.full((1, 20, 1), -2.9 / 20, dtype=torch.float64))
+    assert bool(lower.converged.all()) and float(lower.theta.sum()) == pytest.approx(min(stable), abs=1e-8)
+    # warm start exactly on the unstable arc: never reported converged there
+    saddle = [r for r in roots if not ref.tip_magnet_is_stable(r, beta, phi)][0]
+    eq = scene.solve(u, theta0=torch.full((1, 20, 1), saddle / 20, dtype=torch.float64))
+    assert bool(eq.converged.all()) and bool(eq.stable.all())
+    assert min(abs(float(eq.theta.sum()) - s) for s in stable) < 1e-8
+
+
+@pytest.mark.parametrize("planar", [True, False])
+def test_antiparallel_pitchfork(planar: bool) -> None:
+    scene = tip_magnet_scene(10, planar=planar)
+    betas = np.array([0.5, 0.9, 1.1, 2.0, 4.0])
+    u = np.stack([field_for(b, math.pi, planar) for b in betas])
+    eq = scene.solve(u)
+    assert bool(eq.converged[:2].all())
+    if planar:
+        assert bool(eq.converged.all())
+    else:  # axisymmetric: the buckled states form a circle of equilibria → neutral (λ_min = 0)
+        assert bool((eq.status[2:] == Status.UNSTABLE).all())
+        assert eq.min_eigenvalue[2:].abs().max() < 1e-6
+    assert float(eq.residual.max()) < 1e-9
+    bend = torch.linalg.vector_norm(eq.theta.reshape(len(betas), -1), dim=-1).numpy()
+    assert np.all(bend[:2] < 1e-12)  # straight and stable below β = 1 …
+    assert eq.min_eigenvalue[:2].numpy() == pytest.approx(1 - betas[:2], abs=1e-9)  # λ_min = 1 − β
+    for k in range(2, len(betas)):  # … buckled beyond, on the root of θ = β sin θ
+        expected = max(ref.tip_magnet_tip_angles(betas[k], math.pi))
+        t = eq.tangents[k, -1]
+        angle = math.atan2(math.hypot(float(t[0]), float(t[1])), float(t[2]))
+        assert angle == pytest.approx(expected, abs=1e-8)
+    if planar:  # documented tie-break: the tip turns toward +x
+        assert bool((eq.theta[2:].sum((1, 2)) > 0).all())
+    # the straight state beyond β = 1 is a saddle: from exactly straight the solver must leave it
+    straight = torch.zeros(1, 10, scene.dof, dtype=torch.float64)
+    eq2 = scene.solve(u[3:4], theta0=straight)
+    assert float(eq2.residual[0]) < 1e-9 and float(torch.linalg.vector_norm(eq2.theta)) > 0.1
+    energy0 = float(scene.energy(straight, u[3:4]))
+    assert float(eq2.energy[0]) < energy0
+
+
+def test_uniformly_magnetised_rod_equals_tip_force_and_bisshopp_drucker() -> None:
+    n = 20
+    robot = rod(n)
+    disc = robot.discretise()
+    ma_b = 1.0 * EI / L**2  # alpha = F L²/EI = 1 with F = M A B
+    # one magnet per link, moment ∝ link length (uniform magnetisation M A along the tangent)
+    magnets = [Magnet(float(s0 + 0.5 * ll), (0.0, 0.0, float(ll / L))) for s0, ll in
+               zip(disc.link_start[1:], disc.link_lengths[1:], strict=True)]
+    b = ma_b * L  # |B| so that M A |B| = F with M A = 1/L per metre
+    magnetised = Scene(robot, magnets, [UniformField()])
+    force = Scene(robot, [], [TipForce()])
+    eq_m = magnetised.solve(np.array([[b, 0.0]]))
+    eq_f = force.solve(np.array([[ma_b, 0.0]]))
+    assert torch.allclose(eq_m.theta, eq_f.theta, atol=1e-10)
+    expected = ref.elastica_tip_force(1.0, math.pi / 2)
+    tip = eq_f.positions[0, -1].numpy() / L
+    assert tip[0] == pytest.approx(expected["x_L"], abs=2e-3)  # Bisshopp–Drucker δ/L = 0.30172
+    assert tip[2] == pytest.approx(expected["z_L"], abs=2e-3)
+
+
+def test_tip_force_elastica_converges_second_order() -> None:
+    alpha = 2.0
+    expected = ref.elastica_tip_force(alpha, math.pi / 2)
+    errors = []
+    for n in (10, 20, 40):
+        eq = Scene(rod(n), [], [TipForce()]).solve(np.array([[alpha * EI / L**2, 0.0]]))
+        tip = eq.positions[0, -1].numpy() / L
+        errors.append(math.hypot(tip[0] - expected["x_L"], tip[2] - expected["z_L"]))
+    assert errors[-1] < 1e-3
+    assert errors[0] / errors[1] == pytest.approx(4.0, rel=0.15)
+    assert errors[1] / errors[2] == pytest.approx(4.0, rel=0.15)
+
+
+@pytest.mark.parametrize("n", [5, 20])
+def test_discrete_and_continuum_euler_buckling(n: int) -> None:
+    robot = rod(n)
+    disc = robot.discretise()
+    alpha_c = ref.prb_buckling_alpha(disc.joint_s, disc.link_lengths, disc.stiffness[:, 0], L, EI)
+    assert alpha_c == pytest.approx(math.pi**2 / 4, rel=1.5 / n**2)
+    scene = Scene(robot, [], [TipForce()])
+    f = np.array([[0.0, -0.99 * alpha_c * EI / L**2], [0.0, -1.01 * alpha_c * EI / L**2]])
+    eq = scene.solve(f)
+    assert bool(eq.converged.all())
+    assert float(torch.linalg.vector_norm(eq.theta[0])) < 1e-12  # straight below the critical load
+    assert float(eq.min_eigenvalue[0]) > 0
+    assert float(torch.linalg.vector_norm(eq.theta[1])) > 1e-2  # buckled just above it
+    straight = torch.zeros(2, n, 1, dtype=torch.float64)
+    k = torch.as_tensor(disc.stiffness[:, 0])
+    scaled = scene.hessian(straight, f) / torch.sqrt(k[:, None] * k[None, :])
+    lowest = torch.linalg.eigvalsh(scaled)[:, 0]
+    assert float(lowest[0]) > 0 > float(lowest[1])  # the straight state turns into a saddle at α_c
+
+
+def test_prb_buckling_load_converges_second_order() -> None:
+    errs = []
+    for n in (5, 10, 20, 40):
+        disc = rod(n).discretise()
+        a = ref.prb_buckling_alpha(disc.joint_s, disc.link_lengths, disc.stiffness[:, 0], L, EI)
+        errs.append(abs(a - math.pi**2 / 4))
+    ratios = np.array(errs[:-1]) / np.array(errs[1:])
+    assert np.all(np.abs(ratios - 4) < 0.4)
+
+
+@pytest.mark.parametrize("planar", [True, False])
+def test_tendon_bends_an_arc_of_curvature_tr_over_ei(planar: bool) -> None:
+    r, tension = 8e-4, 0.02
+    expected = ref.tendon_arc(tension, r, EI, L)
+    errors = []
+    for n in (10, 20, 40):
+        loads = [Tendon(r, 0.0)] if planar else [Tendon(r, 0.0), Tendon(r, 2 * math.pi / 3)]
+        u = np.array([[tension]] if planar else [[tension, 0.0]])
+        eq = Scene(rod(n, planar), [], loads).solve(u)
+        assert bool(eq.converged.all())
+        tip = eq.positions[0, -1].numpy()
+        errors.append(math.hypot(tip[0] - expected["x_L"], tip[2] - expected["z_L"]) / L)
+        # the robot bends toward the tendon (+x) and stays in its plane
+        assert tip[0] > 0 and abs(tip[1]) < 1e-12
+    # chords between link centres cut the corners of the arc: the error is second order with a
+    # large constant (≈ 8/N²), not a modelling mismatch
+    assert errors[-1] < 6e-3
+    rates = np.log2(np.array(errors[:-1]) / np.array(errors[1:]))
+    assert np.all(np.abs(rates[1:] - 2) < 0.1), rates
+
+
+def test_epm_against_kirchhoff_bvp() -> None:
+    m_tip = 7.2e-3
+    p_epm, m_epm = (0.03, 0.12), (0.0, 100.0)
+    expected = ref.kirchhoff_epm_planar(L, EI, m_tip, p_epm, m_epm)
+    errors = []
+    for n in (10, 20, 40):
+        scene = Scene(rod(n), [Magnet(L, (0.0, 0.0, m_tip))], [DipoleField()])
+        eq = scene.solve(np.array([[*p_epm, *m_epm]]))
+        assert bool(eq.converged.all())
+        tip = eq.positions[0, -1].numpy()
+        errors.append(math.hypot(tip[0] - expected["x_L"], tip[2] - expected["z_L"]) / L)
+        assert _tip_angle(eq)[0] == pytest.approx(expected["theta_L"], abs=5e-3 * 20 / n)
+    assert errors[-1] < 1e-3
+    assert errors[0] / errors[2] > 8  # second order: ≈ 16 from N = 10 to 40
+
+
+def test_small_deflection_tip_load_and_self_weight() -> None:
+    f = 1e-5
+    small = ref.cantilever_small_deflection(L, EI, F=f)
+    eq = Scene(rod(40), [], [TipForce()]).solve(np.array([[f, 0.0]]))
+    assert float(eq.positions[0, -1, 0]) == pytest.approx(small.delta, rel=2e-3)
+    robot = Robot(length=L, n_joints=40, youngs_modulus=1e6, outer_diameter=2e-3, density=1.0)
+    w = 1.0 * robot.area * 9.81
+    eq = Scene(robot, [], [Gravity((-9.81, 0.0, 0.0))]).solve(np.zeros((1, 0)))
+    expected = ref.cantilever_small_deflection(L, EI, w=w).delta
+    assert float(-eq.positions[0, -1, 0]) == pytest.approx(expected, rel=2e-3)
+
+
+def test_hencky_second_order_uniform_first_order() -> None:
+    beta, phi = 2.0, math.pi / 2
+    theta_l = ref.tip_magnet_continuation_angle(beta, phi)
+    x, z = ref.arc_tip_position(theta_l, L)
+    for layout, order in (("hencky", 2), ("uniform", 1)):
+        errs = []
+        for n in (10, 20, 40, 80):
+            eq = tip_magnet_scene(n, layout=layout).solve(field_for(beta, phi)[None])
+            tip = eq.positions[0, -1].numpy()
+            errs.append(math.hypot(tip[0] - x, tip[2] - z) / L)
+        rates = np.log2(np.array(errs[:-1]) / np.array(errs[1:]))
+        assert np.all(np.abs(rates - order) < 0.1), (layout, rates)
+    # the leading error terms of PHYSICS.md §1
+    n = 40
+    eq = tip_magnet_scene(n).solve(field_for(beta, phi)[None])
+    err = math.hypot(float(eq.positions[0, -1, 0]) - x, float(eq.positions[0, -1, 2]) - z)
+    assert err == pytest.approx(L * theta_l * math.sin(theta_l / 2) / (6 * n**2), rel=0.2)
