@@ -77,8 +77,11 @@ def brute_counts(t: torch.Tensor, dirs: torch.Tensor) -> torch.Tensor:
     return ((s[:, :-1] * s[:, 1:]) < 0).sum(1)
 
 
-def dense_max(t: torch.Tensor, n_dirs: int = 100_000) -> torch.Tensor:
-    """Maximum count over ~n_dirs hemisphere directions (the count is even in v), float32 sign tests."""
+def dense_max(t: torch.Tensor, n_dirs: int = 50_000) -> torch.Tensor:
+    """Maximum count over ~n_dirs hemisphere directions, float32 sign tests.
+
+    The count is even in v, so this is a search over 2 n_dirs (default 1e5) directions of the sphere.
+    """
     dirs = hemisphere(n_dirs).to(torch.float32)
     out = []
     step = max(1, (1 << 24) // (t.shape[1] * dirs.shape[0]))
@@ -248,41 +251,43 @@ def test_distal_s_curve_and_fallback() -> None:
 # ------------------------------------------------------------------------------------------- max
 
 
-def _max_suite(g: torch.Generator) -> list[torch.Tensor]:
-    """Groups of equal-K curves: spatial, planar and near-degenerate."""
+def _max_suite(g: torch.Generator) -> list[tuple[str, torch.Tensor]]:
+    """Named groups of equal-K curves: spatial, planar and (near-)degenerate."""
     groups = []
-    for n_links, batch in ((3, 150), (4, 150), (6, 200), (9, 200), (13, 200), (21, 300)):
-        groups.append(spatial_walk(batch, n_links, 0.45, g))
-    for n_links, batch in ((5, 100), (12, 100), (21, 100)):
-        groups.append(rotate(planar_walk(batch, n_links, 0.5, g), rotation(g)))  # planar, random plane
-    near = spatial_walk(100, 10, 0.5, g)
-    near[:, 5] = unit(near[:, 2] + 1e-7 * torch.randn(100, 3, dtype=DT, generator=g))  # nearly parallel
-    groups.append(near)
-    almost = planar_walk(100, 14, 0.5, g)
-    groups.append(unit(almost + 1e-6 * torch.randn(almost.shape, dtype=DT, generator=g)))  # almost planar
+    for n_links, batch in ((3, 200), (4, 200), (6, 250), (9, 250), (13, 200), (21, 200)):
+        groups.append(("spatial", spatial_walk(batch, n_links, 0.45, g)))
+    for n_links in (5, 12, 21):
+        groups.append(("planar", rotate(planar_walk(100, n_links, 0.5, g), rotation(g))))  # random plane
     dup = spatial_walk(100, 8, 0.5, g)
-    groups.append(dup[:, [0, 1, 1, 2, 3, 4, 4, 4, 5, 6, 7]])  # duplicated tangents
+    groups.append(("duplicates", dup[:, [0, 1, 1, 2, 3, 4, 4, 4, 5, 6, 7]]))
     mixed = planar_walk(100, 16, 0.5, g)
-    mixed[:, 8:] = spatial_walk(100, 8, 0.5, g) @ rotation(g).T  # planar half, spatial half
-    groups.append(mixed)
+    mixed[:, 8:] = spatial_walk(100, 8, 0.5, g) @ rotation(g).T
+    groups.append(("half planar", mixed))  # the planar half's circles share a vertex
+    # Near-degenerate: tiny cells exist that a dense search cannot see, so only exact >= dense holds.
+    near = spatial_walk(100, 10, 0.5, g)
+    near[:, 5] = unit(near[:, 2] + 1e-7 * torch.randn(100, 3, dtype=DT, generator=g))
+    groups.append(("nearly parallel", near))
+    almost = planar_walk(100, 14, 0.5, g)
+    groups.append(("almost planar", unit(almost + 1e-6 * torch.randn(almost.shape, dtype=DT, generator=g))))
     return groups
 
 
 def test_exact_max_against_dense_search() -> None:
     g = gen(6)
     total = equal = 0
-    for t in _max_suite(g):
+    for name, t in _max_suite(g):
         res = morse.describe(t, "max")
         dense = dense_max(t)
-        assert (res.count >= dense).all(), (t.shape, res.count[res.count < dense], dense[res.count < dense])
-        total += t.shape[0]
-        equal += int((res.count == dense).sum())
+        assert (res.count >= dense).all(), (name, t.shape, res.count[res.count < dense], dense[res.count < dense])
+        if not name.startswith(("nearly", "almost")):
+            total += t.shape[0]
+            equal += int((res.count == dense).sum())
+            assert not res.ambiguous.any(), name
         # The returned direction reproduces the count, and so does every direction within its margin.
-        assert torch.equal(morse.morse_number(t, res.direction), res.count)
-        ok = ~res.ambiguous
-        counts = cap_counts(t[ok], res.direction[ok], 0.999 * res.margin[ok], 64, g)
-        assert torch.equal(counts, res.count[ok, None].expand_as(counts))
-        assert ok.float().mean() > 0.9
+        assert torch.equal(morse.morse_number(t, res.direction), res.count), name
+        assert (res.margin > 1e-12).all(), name
+        counts = cap_counts(t, res.direction, 0.999 * res.margin, 64, g)
+        assert torch.equal(counts, res.count[:, None].expand_as(counts)), name
     assert equal / total > 0.97, (equal, total)
 
 

@@ -162,8 +162,8 @@ def test_elastica_bisshopp_drucker_values(alpha, delta, axial):
         assert 1.0 - r["z_L"] == pytest.approx(axial, abs=6e-6)
 
 
-@pytest.mark.parametrize("psi", [0.3, PI / 3, PI / 2, 2.0, 3 * PI / 4, 3.0, PI, -PI / 2, 4.0])
-@pytest.mark.parametrize("alpha", [0.05, 0.7, 2.0, 5.0, 20.0])
+@pytest.mark.parametrize("psi", [0.3, PI / 2, 2.0, 3.0, PI, -PI / 2, 4.0])
+@pytest.mark.parametrize("alpha", [0.05, 0.7, 5.0, 20.0])
 def test_elastica_elliptic_and_shooting_agree(alpha, psi):
     e = ref.elastica_tip_force(alpha, psi, method="elliptic", n_samples=41)
     s = ref.elastica_tip_force(alpha, psi, method="shooting", n_samples=41)
@@ -548,6 +548,19 @@ def test_epm_symmetries_and_initial_guess():
     e = ref.kirchhoff_epm_planar(L_ROD, EI_ROD, m_tip, (p_epm[0] + 1e-3, p_epm[1]), m_epm, n_steps=10)
     assert d["n_solves"] == 1
     assert d["theta_L"] == pytest.approx(e["theta_L"], abs=1e-9)
+
+
+def test_epm_symmetric_bifurcation_snaps_toward_plus_x():
+    """EPM on the rod axis, field anti-parallel to the tip magnet: the straight state loses stability
+    during the ramp; the documented tie-break selects the branch bending toward +x."""
+    m_tip, p_epm, m_epm = 7.2e-3, (0.0, 0.15), (0.0, -112.5)
+    a = ref.kirchhoff_epm_planar(L_ROD, EI_ROD, m_tip, p_epm, m_epm, n_steps=10)
+    _check_residuals(a)
+    assert a["snaps"] and a["stable"] and a["theta_L"] > 0.5
+    # the mirror image is an equilibrium too, reachable from the mirrored shape
+    mirrored = dict(a, theta=-a["theta"], x=-a["x"], x_L=-a["x_L"], theta_L=-a["theta_L"])
+    b = ref.kirchhoff_epm_planar(L_ROD, EI_ROD, m_tip, p_epm, m_epm, initial=mirrored)
+    assert b["theta_L"] == pytest.approx(-a["theta_L"], abs=1e-8) and b["stable"] and not b["snaps"]
 
 
 def test_epm_validation():

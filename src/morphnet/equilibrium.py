@@ -288,7 +288,7 @@ def _continuation(scene: Scene, u: Tensor, theta: Tensor, opts: SolverOptions) -
     stages = (["fixed"] if scene.has_fixed_loads else []) + ["actuation"]
     for stage in stages:
         lam = u.new_zeros(b)
-        level = scene.intensity(u, fixed=stage == "fixed")
+        level = torch.nan_to_num(scene.intensity(u, fixed=stage == "fixed"), nan=math.inf)
         first = 1.0 / torch.clamp(torch.ceil(level / opts.step_load), 1, opts.steps)
         dlam = first.clone()
         while True:

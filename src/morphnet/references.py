@@ -719,14 +719,28 @@ def dipole_force(r: Any, m: Any, m_src: Any) -> np.ndarray:
 # 7. continuum cantilever with a tip magnet in the field of an external permanent magnet
 # ----------------------------------------------------------------------------------------------------------
 def _epm_tip_loads(pL: np.ndarray, thL: float, m_tip: float, p_epm: np.ndarray, m_epm: np.ndarray):
-    """Tip force (Fx, Fz) [N], couple tau_y [N·m] and field (Bx, Bz) [T] for tip position pL=(x,z) [m]."""
-    r = np.array([pL[0] - p_epm[0], 0.0, pL[1] - p_epm[1]])
-    ms = np.array([m_epm[0], 0.0, m_epm[1]])
-    m = m_tip * np.array([math.sin(thL), 0.0, math.cos(thL)])
-    B = dipole_field(r, ms)
-    F = dipole_force(r, m, ms)
-    tau_y = m[2] * B[0] - m[0] * B[2]
-    return np.array([F[0], F[2]]), float(tau_y), np.array([B[0], B[2]])
+    """Tip force (Fx, Fz) [N], couple tau_y [N·m] and field (Bx, Bz) [T] for tip position pL=(x,z) [m].
+
+    Scalar fast path of :func:`dipole_field` / :func:`dipole_force` restricted to y = 0 (all y-components
+    vanish); the tests check it against the vectorised functions.
+    """
+    rx, rz = float(pL[0] - p_epm[0]), float(pL[1] - p_epm[1])
+    d = math.hypot(rx, rz)
+    if d == 0.0:
+        raise ValueError("the tip reached the EPM (the dipole field is singular there)")
+    ux, uz = rx / d, rz / d
+    sx, sz = float(m_epm[0]), float(m_epm[1])
+    mx, mz = m_tip * math.sin(thL), m_tip * math.cos(thL)
+    us = ux * sx + uz * sz  # r̂·m_src
+    um = ux * mx + uz * mz  # r̂·m
+    sm = sx * mx + sz * mz  # m_src·m
+    cB = MU0 / (4.0 * math.pi * d**3)
+    Bx, Bz = cB * (3.0 * ux * us - sx), cB * (3.0 * uz * us - sz)
+    cF = 3.0 * MU0 / (4.0 * math.pi * d**4)
+    Fx = cF * (us * mx + um * sx + sm * ux - 5.0 * us * um * ux)
+    Fz = cF * (us * mz + um * sz + sm * uz - 5.0 * us * um * uz)
+    tau_y = mz * Bx - mx * Bz
+    return np.array([Fx, Fz]), float(tau_y), np.array([Bx, Bz])
 
 
 class _EpmRod:
@@ -1007,12 +1021,13 @@ def kirchhoff_epm_planar(L: float, EI: float, m_tip: float, p_epm: Any, m_epm: A
     M_E = 64  # segments of the discretised energy used for snaps and the stability check
     xi_E = np.linspace(0.0, 1.0, M_E + 1)
 
-    def attempt(lam: float, xi, y, p, p_ref):
+    def attempt(lam: float, xi, y, p, p_ref, tol_=None):
         """One solve_bvp at ramp factor lam; None unless converged, close to p_ref and stable."""
         fun, fun_jac = prob.bvp_fun(lam)
+        tt = tol_cont if tol_ is None else tol_
         try:
-            sol = integrate.solve_bvp(fun, prob.bc, xi, y, p=p, fun_jac=fun_jac, bc_jac=prob.bc_jac, tol=tol,
-                                      bc_tol=tol, max_nodes=5000)
+            sol = integrate.solve_bvp(fun, prob.bc, xi, y, p=p, fun_jac=fun_jac, bc_jac=prob.bc_jac, tol=tt,
+                                      bc_tol=tt, max_nodes=2000 if tol_ is None else 20000)
         except (ValueError, np.linalg.LinAlgError, FloatingPointError):
             return None
         if not sol.success or not np.all(np.isfinite(sol.p)):
@@ -1031,7 +1046,9 @@ def kirchhoff_epm_planar(L: float, EI: float, m_tip: float, p_epm: Any, m_epm: A
         Z = integrate.cumulative_trapezoid(np.cos(th), xi_E, initial=0.0)
         return xi_E.copy(), np.vstack([th, X, Z]), np.array([X[-1], Z[-1], th[-1]])
 
-    xi = np.linspace(0.0, 1.0, int(n_nodes))
+    tol_cont = max(tol, 1e-6)  # continuation steps; the last solve uses tol
+    xi_mesh = np.linspace(0.0, 1.0, int(n_nodes))
+    xi = xi_mesh
     if initial is None:
         y = np.vstack([np.zeros_like(xi), np.zeros_like(xi), xi])
         p = np.array([0.0, 1.0, 0.0])
@@ -1065,11 +1082,16 @@ def kirchhoff_epm_planar(L: float, EI: float, m_tip: float, p_epm: Any, m_epm: A
                 raise RuntimeError(f"kirchhoff_epm_planar: no stable equilibrium found after a snap at ramp "
                                    f"factor {lam_new}")
             snaps.append(lam_new)
-        xi, y, p = sol.x, sol.y, sol.p
+        # re-mesh on the uniform initial mesh (solve_bvp only ever adds nodes)
+        xi, y, p = xi_mesh, sol.sol(xi_mesh), sol.p
         lam = lam_new
         n_solves += 1
         dlam = min(dlam_nom, 2 * dlam)
     assert sol is not None
+    if tol < tol_cont:  # final solve at the requested tolerance
+        sol = attempt(1.0, sol.x, sol.y, sol.p, None, tol)
+        if sol is None:
+            raise RuntimeError("kirchhoff_epm_planar: final solve_bvp at the requested tolerance failed")
     # independent (multiple-)shooting polish at the full load: simple shooting first; when the IVP from the
     # clamp is too ill-conditioned (strong, tension-like loads) use 8 and then 32 segments
     xi_out = np.linspace(0.0, 1.0, int(n_samples))

@@ -155,7 +155,7 @@ class DipoleField(Load):
         r = straight[None] - pos[:, None, :]
         srcx = src[:, None, :].expand_as(r)
         b = torch.linalg.vector_norm(dipole_field(r, srcx), dim=-1)
-        gb = torch.linalg.matrix_norm(dipole_field_gradient(r, srcx), ord=2)
+        gb = torch.linalg.matrix_norm(dipole_field_gradient(r, srcx))  # Frobenius ≥ spectral
         return (moment * (b * s + gb * s * s)).sum(-1) / (ctx.energy_scale * ctx.length)
 
     def _split(self, u: Tensor) -> tuple[Tensor, Tensor]:

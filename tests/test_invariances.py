@@ -1,0 +1,86 @@
+"""Properties that need no reference (PHYSICS.md §7.6) and batch/loop equivalence."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+
+from morphnet import Magnet, Robot, Scene
+from morphnet.loads import TipForce, UniformField
+from tests.conftest import D, E, L, rod
+
+
+def _mag3(planar: bool, scale_e: float = 1.0, scale_m: float = 1.0) -> Scene:
+    robot = Robot(length=L, n_joints=12, youngs_modulus=E * scale_e, outer_diameter=D, planar=planar)
+    m = 1.8e-3 * scale_m
+    magnets = [Magnet(L / 3, (0, 0, m)), Magnet(2 * L / 3, (0, 0, -m)), Magnet(L, (0, 0, m))]
+    return Scene(robot, magnets, [UniformField()])
+
+
+def test_rotation_about_the_base_axis_rotates_the_equilibrium(rng: np.random.Generator) -> None:
+    scene = _mag3(planar=False)
+    u = rng.normal(size=(16, 3)) * 0.012
+    gamma = 0.7
+    rz = np.array([[math.cos(gamma), -math.sin(gamma), 0], [math.sin(gamma), math.cos(gamma), 0], [0, 0, 1]])
+    eq = scene.solve(u)
+    eq_rot = scene.solve(u @ rz.T)
+    assert bool(eq.converged.all() and eq_rot.converged.all())
+    rotated = eq.positions.numpy() @ rz.T
+    assert np.abs(rotated - eq_rot.positions.numpy()).max() < 1e-10 * L
+
+
+def test_flipping_moments_and_field_changes_nothing(rng: np.random.Generator) -> None:
+    u = rng.normal(size=(16, 2)) * 0.015
+    eq = _mag3(True).solve(u)
+    flipped = _mag3(True, scale_m=-1.0).solve(-u)
+    assert torch.allclose(eq.theta, flipped.theta, atol=1e-11)
+
+
+def test_results_depend_only_on_dimensionless_groups(rng: np.random.Generator) -> None:
+    u = rng.normal(size=(16, 2)) * 0.015
+    eq = _mag3(True).solve(u)
+    # 3× stiffer robot in a 3× stronger field: same β, same shape
+    stiff = _mag3(True, scale_e=3.0).solve(3 * u)
+    assert torch.allclose(eq.theta, stiff.theta, atol=1e-11)
+    # twice as long and 2³× stiffer under a 2× larger tip force: same α = FL²/EI, shape scales with L
+    small = Scene(rod(10), [], [TipForce()]).solve(np.array([[1e-4, -2e-4]]))
+    big_robot = Robot(length=2 * L, n_joints=10, youngs_modulus=8 * E, outer_diameter=D)
+    big = Scene(big_robot, [], [TipForce()]).solve(np.array([[2e-4, -4e-4]]))
+    assert torch.allclose(small.theta, big.theta, atol=1e-11)
+    assert torch.allclose(2 * small.positions, big.positions, atol=1e-12)
+
+
+def test_planar_scene_equals_spatial_scene_with_in_plane_load(rng: np.random.Generator) -> None:
+    u = rng.normal(size=(12, 2)) * 0.015
+    planar = _mag3(True).solve(u)
+    spatial = _mag3(False).solve(np.column_stack((u[:, 0], np.zeros(len(u)), u[:, 1])))
+    assert bool(planar.converged.all() and spatial.converged.all())
+    assert spatial.theta[..., [0, 2]].abs().max() < 1e-12  # no out-of-plane bending, no torsion
+    assert torch.allclose(spatial.theta[..., 1:2], planar.theta, atol=1e-10)
+    assert torch.allclose(spatial.positions, planar.positions, atol=1e-12)
+
+
+def test_batched_solve_equals_per_sample_loop_and_chunking(rng: np.random.Generator) -> None:
+    scene = _mag3(True)
+    u = rng.normal(size=(24, 2)) * 0.02
+    batched = scene.solve(u)
+    chunked = scene.solve(u, chunk_size=5)
+    single = [scene.solve(u[i : i + 1]) for i in range(len(u))]
+    loop_theta = torch.cat([s.theta for s in single])
+    assert torch.allclose(batched.theta, loop_theta, atol=1e-12)
+    assert torch.equal(batched.theta, chunked.theta)
+    assert torch.equal(batched.status, chunked.status)
+
+
+def test_reported_stable_equilibria_are_stationary_minima(rng: np.random.Generator) -> None:
+    scene = _mag3(False)
+    u = rng.normal(size=(32, 3)) * 0.015
+    eq = scene.solve(u)
+    stable = eq.stable
+    assert bool(stable.any())
+    grad = scene.gradient(eq.theta[stable], u[stable.numpy()])
+    assert float(grad.abs().max()) < 1e-9 * scene.energy_scale
+    h = scene.hessian(eq.theta[stable], u[stable.numpy()])
+    assert bool((torch.linalg.eigvalsh(h)[:, 0] > 0).all())
