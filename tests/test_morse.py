@@ -331,16 +331,16 @@ def test_max_set_directions_are_maximisers() -> None:
 def test_fast_and_general_wedge_counts_agree() -> None:
     g = gen(10)
     t = spatial_walk(64, 10, 0.6, g)
-    a, b, nbr, ok, adjacent = morse._pair_tables(10, t.device)
+    tables = morse._pair_tables(10, t.device)
+    a, b = tables[:2]
     ta, tb = t[:, a].transpose(1, 2), t[:, b].transpose(1, 2)  # (B, 3, P)
     cross = torch.linalg.cross(ta, tb, dim=1)
     size = torch.linalg.vector_norm(cross, dim=1)
     n = cross / size[:, None]
     thr = morse.CONCURRENT_ABS + morse.CONCURRENT_REL / size
     nt = torch.bmm(t, n)
-    pos, neg = nt > thr[:, None], nt < -thr[:, None]
-    fast = morse._wedge_counts_fast(pos, neg, nbr, ok, adjacent)
-    general = morse._wedge_counts_general(t, n, ta, tb, nt, pos | neg)
+    fast = morse._wedge_counts_fast(nt > thr[:, None], tables)
+    general = morse._wedge_counts_general(t, n, ta, tb, nt, nt.abs() > thr[:, None])
     assert torch.equal(fast, general)
     # ... and both match an explicit direction just off the vertex inside each wedge.
     ra, rb = torch.linalg.cross(tb, n, dim=1), torch.linalg.cross(n, ta, dim=1)

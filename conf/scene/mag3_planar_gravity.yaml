@@ -9,5 +9,5 @@ magnets:
   - {s_rel: 0.6666666666666666, direction: [0, 0, -1], remanence: 1.44, diameter: 1.0e-3, height: 2.0e-3, mass: 1.18e-5}
   - {s_rel: 1.0, direction: [0, 0, 1], remanence: 1.44, diameter: 1.0e-3, height: 2.0e-3, mass: 1.18e-5}
 loads:
-  - {type: uniform_field, max_magnitude: 0.03}
+  - {type: uniform_field, max_magnitude: 0.08}
   - {type: gravity, g: [-9.81, 0.0, 0.0]}

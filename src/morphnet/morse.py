@@ -59,7 +59,7 @@ _TOP_CANDIDATES = 8  # maximising vertex-cell candidates realised per sample for
 _PRESELECT = 4  # ... of _PRESELECT times as many ranked by wedge opening, then by vertex clearance
 _VERTEX_CHUNK = 64  # curves per block of the vertex sign tests (keeps the blocks in cache)
 _FLOAT32_SLACK = 1e-5  # bound on |float32 − float64| of a dot product of unit vectors, with room
-_ARC_FRACTIONS = (0.125, 0.25, 0.375, 0.5, 0.625, 0.75, 0.875)
+_ARC_FRACTIONS = (0.25, 0.5, 0.75)  # arc points tried between a vertex and the first circle crossed
 _REFINE_ITERS = 6
 _BLOCK_ELEMENTS = 1 << 21  # elements per (curves × links × directions) block of a direction scan
 _SIGMA1 = (1.0, 1.0, -1.0, -1.0)  # wedge order at a vertex: (σ_a, σ_b) = ++, +-, -+, --
@@ -320,43 +320,48 @@ def sphere_map(tangents: Tensor, resolution: int | tuple[int, int] = 90) -> tupl
 
 
 @lru_cache(maxsize=64)
-def _pair_tables(n_links: int, device: torch.device) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
+def _pair_tables(n_links: int, device: torch.device) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor, Tensor]:
     """Link pairs ``a < b`` and the neighbour links whose joints touch them.
 
     Returns:
-        ``a (P,)``, ``b (P,)``, neighbour link indices ``(4, P)`` = (a-1, a+1, b-1, b+1) clamped into
-        range, their validity ``(4, P)`` bool (False where the neighbour is off the chain), and
-        ``adjacent (P,)`` int16 (1 where ``b = a + 1``, i.e. the pair shares a joint).
+        ``a (P,)``, ``b (P,)``; ``(4P,)`` flat indices ``c * P + p`` into a ``(K, P)`` table of the
+        neighbours ``c`` = (a-1, a+1, b-1, b+1) of pair ``p`` (clamped into range); ``(4, P)`` bool,
+        the neighbour is on the chain; ``(4, P)`` bool, it is on the chain and is neither ``a`` nor
+        ``b``; ``adjacent (P,)`` int16, 1 where ``b = a + 1`` (the pair shares a joint).
     """
     a, b = torch.triu_indices(n_links, n_links, offset=1, device=device)
     nbr = torch.stack([(a - 1).clamp(min=0), a + 1, b - 1, (b + 1).clamp(max=n_links - 1)])
-    ok = torch.stack([a >= 1, a >= 0, b >= 0, b + 1 <= n_links - 1])
-    return a, b, nbr, ok, (b == a + 1).to(torch.int16)
+    on_chain = torch.stack([a >= 1, a >= 0, b >= 0, b + 1 <= n_links - 1])
+    other = on_chain & (nbr != a) & (nbr != b)
+    flat = (nbr * a.numel() + torch.arange(a.numel(), device=device)).flatten()
+    return a, b, flat, on_chain, other, (b == a + 1).to(torch.int16)
 
 
-def _wedge_counts_fast(pos: Tensor, neg: Tensor, nbr: Tensor, ok: Tensor, adjacent: Tensor) -> Tensor:
+def _wedge_counts_fast(pos: Tensor, tables: tuple[Tensor, ...]) -> Tensor:
     """Counts of the four cells at every vertex when only links ``a``, ``b`` pass through it.
 
     At the vertex ``n = t_a × t_b / |t_a × t_b|`` the cell in the wedge ``(σ_a, σ_b)`` has the sign
-    ``σ_a`` on link ``a``, ``σ_b`` on link ``b`` and ``sign(n·t_c)`` on every other link; only the
-    (at most four) joints touching ``a`` or ``b`` depend on the wedge.
+    ``σ_a`` on link ``a``, ``σ_b`` on link ``b`` and ``sign(n·t_c)`` (non-zero) on every other link;
+    only the (at most four) joints touching ``a`` or ``b`` depend on the wedge. With ``pos`` False on
+    ``a`` and ``b``, a joint elsewhere counts iff ``pos`` changes across it, and a touching joint
+    contributes ``pos`` of its other link to that sum.
 
     Args:
-        pos: ``(B, K, P)`` bool, ``n·t_c`` clearly positive (False on links ``a``, ``b``).
-        neg: ``(B, K, P)`` bool, ``n·t_c`` clearly negative (False on links ``a``, ``b``).
-        nbr: ``(4, P)`` neighbour link indices from :func:`_pair_tables`.
-        ok: ``(4, P)`` neighbour validity.
-        adjacent: ``(P,)`` 1 where ``b = a + 1``.
+        pos: ``(B, K, P)`` bool, ``n·t_c > 0`` (False on links ``a``, ``b``).
+        tables: :func:`_pair_tables` of this K.
 
     Returns:
         ``(B, 4, P)`` int16 counts in wedge order ``++, +-, -+, --``.
     """
-    base = ((pos[:, :-1] & neg[:, 1:]) | (neg[:, :-1] & pos[:, 1:])).sum(1, dtype=torch.int16)
-    idx = nbr.expand(pos.shape[0], *nbr.shape)
-    gp = (pos.gather(1, idx) & ok).to(torch.int16)  # (B, 4, P)
-    gn = (neg.gather(1, idx) & ok).to(torch.int16)
-    a_pos, a_neg = gn[:, 0] + gn[:, 1] + base, gp[:, 0] + gp[:, 1] + base  # σ_a = +1 / -1
-    b_pos, b_neg = gn[:, 2] + gn[:, 3], gp[:, 2] + gp[:, 3]
+    _, _, flat, on_chain, other, adjacent = tables
+    changes = (pos[:, 1:] ^ pos[:, :-1]).sum(1, dtype=torch.int16)  # (B, P)
+    g = pos.flatten(1).index_select(1, flat).view(pos.shape[0], 4, -1)
+    gp = g & on_chain  # neighbour positive
+    gn = ~g & other  # neighbour negative
+    gp16, gn16 = gp.to(torch.int16), gn.to(torch.int16)
+    base = changes - gp16.sum(1, dtype=torch.int16)
+    a_pos, a_neg = gn16[:, 0] + gn16[:, 1] + base, gp16[:, 0] + gp16[:, 1] + base  # σ_a = +1 / -1
+    b_pos, b_neg = gn16[:, 2] + gn16[:, 3], gp16[:, 2] + gp16[:, 3]
     return torch.stack([a_pos + b_pos, a_pos + b_neg + adjacent, a_neg + b_pos + adjacent, a_neg + b_neg], 1)
 
 
@@ -420,7 +425,7 @@ def _realise(
     s1 = torch.tensor(_SIGMA1, dtype=t.dtype, device=t.device)[wedge][..., None]
     s2 = torch.tensor(_SIGMA2, dtype=t.dtype, device=t.device)[wedge][..., None]
     w = s1 * torch.linalg.cross(tb, n) + s2 * torch.linalg.cross(n, ta)
-    w = w / torch.linalg.vector_norm(w, dim=-1, keepdim=True)
+    w = w / torch.linalg.vector_norm(w, dim=-1, keepdim=True).clamp(min=torch.finfo(t.dtype).tiny)
     tt = t.transpose(1, 2)
     nt, wt = torch.bmm(n, tt), torch.bmm(w, tt)  # (B, C, K)
     first = torch.remainder(torch.atan2(wt, nt) + math.pi / 2, math.pi)
@@ -459,16 +464,14 @@ def _vertex_counts(
     Returns:
         ``(B, 4, P)`` int16 counts in wedge order ``++, +-, -+, --`` (meaningless where not valid).
     """
-    _, nbr, ok, adjacent = _pair_tables(t.shape[1], t.device)[1:]
     if single:
         nt = torch.bmm(t.to(torch.float32), n.to(torch.float32))  # (B, K, P)
         lim = (thr + _FLOAT32_SLACK).to(torch.float32)[:, None]
     else:
         nt = torch.bmm(t, n)
         lim = thr[:, None]
-    pos, neg = nt > lim, nt < -lim
-    counts = _wedge_counts_fast(pos, neg, nbr, ok, adjacent)
-    off_vertex = pos | neg
+    pos, off_vertex = nt > lim, nt.abs() > lim
+    counts = _wedge_counts_fast(pos, _pair_tables(t.shape[1], t.device))
     redo = ((off_vertex.sum(1, dtype=torch.int16) < t.shape[1] - 2) & valid).any(-1)
     if bool(redo.any()):
         i = redo.nonzero()[:, 0]
@@ -533,7 +536,7 @@ def _general_candidates(
     take = pair[:, None].expand(-1, 3, -1)
     n, ta, tb = (x.gather(2, take).transpose(1, 2) for x in (n, ta, tb))
     v, count, margin = _realise(t, n, ta, tb, thr.gather(1, pair)[..., None], idx // n_pairs)
-    return v, torch.where(top >= 0, count, -1.0), margin
+    return v, torch.where(top >= 0, count, -1.0), torch.where(top >= 0, margin, 0.0)
 
 
 def _planar_candidates(t: Tensor, normal: Tensor) -> tuple[Tensor, Tensor, Tensor]:

@@ -869,19 +869,17 @@ class _EpmRod:
         w = np.full(M + 1, h)
         w[0] = w[-1] = 0.5 * h
         X, Z = float(np.sum(w * np.sin(th))), float(np.sum(w * np.cos(th)))
-        r = np.array([X * self.L - self.p_epm[0], 0.0, Z * self.L - self.p_epm[1]])
-        ms = lam * np.array([self.m_epm[0], 0.0, self.m_epm[1]])
-        m = self.m_tip * np.array([math.sin(th[-1]), 0.0, math.cos(th[-1])])
-        B = dipole_field(r, ms)
-        F = dipole_force(r, m, ms)
+        F, tau, B = _epm_tip_loads(np.array([X, Z]) * self.L, float(th[-1]), self.m_tip, self.p_epm,
+                                   lam * self.m_epm)
+        mB = self.m_tip * (math.sin(th[-1]) * B[0] + math.cos(th[-1]) * B[1])
         d = np.diff(th)
-        U = 0.5 * float(np.sum(d * d)) / h - float(m @ B) * self.L / self.EI
+        U = 0.5 * float(np.sum(d * d)) / h - mB * self.L / self.EI
         g = np.zeros(M + 1)
         g[1:] += d / h
         g[:-1] -= d / h
         f = F * (self.L**2 / self.EI)
-        g -= w * (f[0] * np.cos(th) - f[2] * np.sin(th))
-        g[-1] -= (m[2] * B[0] - m[0] * B[2]) * self.L / self.EI
+        g -= w * (f[0] * np.cos(th) - f[1] * np.sin(th))
+        g[-1] -= tau * self.L / self.EI
         return U, g[1:]
 
     def energy_minimise(self, th_int0: np.ndarray, lam: float, M: int) -> np.ndarray:

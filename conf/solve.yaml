@@ -1,0 +1,18 @@
+# morphnet-solve: solve and label random actuations of a scene and print a summary.
+defaults:
+  - scene: mag3_planar
+  - solver: default
+  - _self_
+
+n_samples: 10000
+seed: 0
+device: cpu
+dtype: float64
+strategies: [initial, distal, max]
+plot: true          # write shapes.png (a sample of equilibria coloured by class) into the run directory
+
+hydra:
+  run:
+    dir: outputs/solve/${scene.name}/${now:%Y-%m-%d_%H-%M-%S}
+  job:
+    chdir: false

@@ -1,0 +1,1 @@
+"""Console entry points: thin Hydra wrappers that turn configs into typed objects."""

@@ -1,0 +1,57 @@
+"""Helpers shared by the Hydra entry points."""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+import torch
+from omegaconf import DictConfig, OmegaConf
+
+from morphnet.config import conf_dir
+from morphnet.equilibrium import SolverOptions
+
+__all__ = ["hydra_entry", "random_actuations", "solver_options", "torch_dtype"]
+
+
+def hydra_entry(config_name: str, task: Callable[[DictConfig], Any]) -> Callable[[], Any]:
+    """A console-script ``main`` running ``task`` under Hydra with the shipped ``conf/`` directory."""
+    import hydra
+
+    def main() -> Any:
+        decorated = hydra.main(version_base="1.3", config_path=str(conf_dir()), config_name=config_name)(task)
+        return decorated()
+
+    return main
+
+
+def torch_dtype(name: str) -> torch.dtype:
+    table = {"float64": torch.float64, "float32": torch.float32}
+    if name not in table:
+        raise ValueError(f"dtype must be one of {sorted(table)}, got {name!r}")
+    return table[name]
+
+
+def solver_options(cfg: DictConfig | dict, dtype: torch.dtype, device: str) -> SolverOptions:
+    """Typed solver options from the ``solver`` config group; an unknown key is an error naming it."""
+    data = OmegaConf.to_container(cfg, resolve=True) if isinstance(cfg, DictConfig) else dict(cfg)
+    assert isinstance(data, dict)
+    allowed = {f.name for f in dataclasses.fields(SolverOptions)} - {"dtype", "device"}
+    unknown = sorted(set(data) - allowed)
+    if unknown:
+        raise ValueError(f"solver: unknown key {unknown[0]!r} (allowed: {', '.join(sorted(allowed))})")
+    return SolverOptions(**data, dtype=dtype, device=device)
+
+
+def random_actuations(lower: np.ndarray, upper: np.ndarray, field_max: float | None, n: int,
+                      rng: np.random.Generator) -> np.ndarray:
+    """Uniform samples in the actuation box, or in the ball ``|B| ≤ field_max`` for a field scene."""
+    if field_max is not None and lower.size in (2, 3):
+        d = rng.normal(size=(n, lower.size))
+        d /= np.linalg.norm(d, axis=1, keepdims=True)
+        return d * field_max * rng.uniform(size=(n, 1)) ** (1 / lower.size)
+    if not (np.all(np.isfinite(lower)) and np.all(np.isfinite(upper))):
+        raise ValueError("the scene's actuation bounds must be finite to sample it")
+    return rng.uniform(lower, upper, size=(n, lower.size))
