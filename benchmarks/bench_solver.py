@@ -466,8 +466,8 @@ def markdown(results: list[dict[str, Any]], args: argparse.Namespace) -> str:
         f"median of {args.repeats} interleaved repeat(s)",
         "",
         "| scene | N×d | B max (T) | torch f64 eq/s (n) | scipy trust-exact eq/s (n) | torch/scipy |"
-        " torch conv+stable | scipy conv+stable | same branch | max abs dθ same branch | max Newton corr. torch / scipy |"
-        " median iters torch / scipy |",
+        " torch conv+stable | scipy conv+stable | same branch | max abs dθ same branch |"
+        " max Newton corr. torch / scipy | median iters torch / scipy |",
         "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in results:
