@@ -23,7 +23,8 @@ def test_field_matches_magpylib(rng: np.random.Generator) -> None:
     ours = dipole_field(r, src).numpy()
     for k in range(len(r)):
         ref = magpylib.misc.Dipole(moment=src[k].numpy(), position=(0, 0, 0)).getB(r[k].numpy())
-        assert np.abs(ours[k] - ref).max() <= 1e-10 * np.abs(ref).max()
+        # magpylib uses the CODATA value of μ0 (1.25663706212e-6), we use 4π·1e-7: 5.5e-10 apart
+        assert np.abs(ours[k] - ref).max() <= 1e-9 * np.abs(ref).max()
     # on-axis value of a Ø50×50 mm N52 EPM (112.5 A·m²) at 10 cm
     b = dipole_field(torch.tensor([[0.0, 0.0, 0.1]], dtype=torch.float64), torch.tensor([[0.0, 0.0, 112.5]]))
     assert float(b[0, 2]) == pytest.approx(0.0225, rel=1e-12)
