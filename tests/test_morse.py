@@ -350,6 +350,24 @@ def test_fast_and_general_wedge_counts_agree() -> None:
         assert torch.equal(((s[:, :-1] * s[:, 1:]) < 0).sum(1).to(fast.dtype), fast[:, w])
 
 
+def test_float32_vertex_pass_matches_float64() -> None:
+    g = gen(16)
+    t = spatial_walk(200, 12, 0.5, g)
+    # Links 5 and 9 nearly coplanar with links 2 and 3 (1e-6 off): float32 cannot decide those signs.
+    for k in (5, 9):
+        mix = torch.rand(200, 2, 1, dtype=DT, generator=g) - 0.5
+        off = 1e-6 * torch.randn(200, 3, dtype=DT, generator=g)
+        t[:100, k] = unit(mix[:100, 0] * t[:100, 2] + mix[:100, 1] * t[:100, 3] + off[:100])
+    a, b = morse._pair_tables(12, t.device)[:2]
+    ta, tb = t[:, a].transpose(1, 2), t[:, b].transpose(1, 2)
+    cross = torch.linalg.cross(ta, tb, dim=1)
+    size = torch.linalg.vector_norm(cross, dim=1)
+    n, thr, valid = cross / size[:, None], morse.CONCURRENT_ABS + morse.CONCURRENT_REL / size, size > 1e-9
+    single = morse._vertex_counts(t, n, ta, tb, thr, valid, single=True)
+    double = morse._vertex_counts(t, n, ta, tb, thr, valid, single=False)
+    assert torch.equal(single, double)
+
+
 def test_sampled_never_exceeds_max() -> None:
     g = gen(11)
     t = spatial_walk(400, 15, 0.5, g)

@@ -8,6 +8,7 @@ Hencky chain, on-axis dipole field) and against limits (small deflection, unifor
 from __future__ import annotations
 
 import importlib.util
+import itertools
 import math
 import sys
 from pathlib import Path
@@ -67,7 +68,7 @@ def test_tip_magnet_roots_are_complete_and_exact(beta, phi):
     # simple roots alternate stable / unstable, the outermost ones are stable
     stab = [ref.tip_magnet_is_stable(r, beta, phi) for r in roots]
     assert stab[0] and stab[-1]
-    assert all(a != b for a, b in zip(stab[:-1], stab[1:], strict=True))
+    assert all(a != b for a, b in itertools.pairwise(stab))
 
 
 def test_tip_magnet_double_root_at_fold_is_found():
@@ -98,9 +99,9 @@ def test_tip_magnet_pitchfork_antiparallel_field():
     assert a == pytest.approx(1.5 * math.sin(a), abs=1e-12)  # theta = beta sin(theta)
     assert ref.tip_magnet_is_stable(a, 1.5, PI)
     # documented tie-break: bend toward +x; a slightly tilted field selects its own side
-    assert ref.tip_magnet_continuation_angle(1.5, PI) == pytest.approx(a, abs=1e-12)
-    assert ref.tip_magnet_continuation_angle(1.5, PI + 0.01) < 0
-    assert ref.tip_magnet_continuation_angle(1.5, PI - 0.01) > 0
+    assert ref.tip_magnet_continuation_angle(1.5, PI, n=300) == pytest.approx(a, abs=1e-12)
+    assert ref.tip_magnet_continuation_angle(1.5, PI + 0.01, n=300) < 0
+    assert ref.tip_magnet_continuation_angle(1.5, PI - 0.01, n=300) > 0
 
 
 @pytest.mark.parametrize("phi", [0.2, 1.0, PI / 2, 2.5, 3.0])
@@ -188,7 +189,8 @@ def test_elastica_profile_satisfies_equations():
     np.testing.assert_allclose(integrate.cumulative_trapezoid(np.sin(th), s, initial=0), r["x"], atol=1e-6)
     np.testing.assert_allclose(integrate.cumulative_trapezoid(np.cos(th), s, initial=0), r["z"], atol=1e-6)
     # base moment = moment of the tip force about the clamp: kappa0 = alpha (z_L sin psi - x_L cos psi)
-    assert r["kappa0"] == pytest.approx(alpha * (r["z_L"] * math.sin(psi) - r["x_L"] * math.cos(psi)), abs=1e-12)
+    moment = alpha * (r["z_L"] * math.sin(psi) - r["x_L"] * math.cos(psi))
+    assert r["kappa0"] == pytest.approx(moment, abs=1e-12)
 
 
 def test_elastica_closed_forms():
@@ -230,6 +232,22 @@ def test_elastica_euler_buckling():
     assert ref.elastica_tip_force(3.0, -PI)["theta_L"] > 0
     straight = ref.elastica_tip_force(3.0, PI, branch="straight")
     assert straight["straight"] and straight["theta_L"] == 0.0
+
+
+@pytest.mark.parametrize("psi", [0.5, 2.0, 3.1, PI])
+@pytest.mark.parametrize("alpha", [2.0, 20.0])
+def test_elastica_primary_branch_is_stable(alpha, psi):
+    """Second variation of U = int theta'^2/2 - alpha (e_F . p_tip), discretised on 200 segments."""
+    M = 200
+    th = ref.elastica_tip_force(alpha, psi, n_samples=M + 1)["theta"][1:]
+    h = 1.0 / M
+    w = np.full(M, h)
+    w[-1] = 0.5 * h
+    H = np.diag(np.full(M, 2 / h)) - np.diag(np.full(M - 1, 1 / h), 1) - np.diag(np.full(M - 1, 1 / h), -1)
+    H[-1, -1] = 1 / h
+    H += np.diag(alpha * w * np.cos(psi - th))
+    mu = np.linalg.eigvalsh(H / np.sqrt(np.outer(w, w)))[0]
+    assert mu > 0.4
 
 
 def test_elastica_mirror_and_tension():
@@ -537,7 +555,8 @@ def test_epm_symmetries_and_initial_guess():
     _check_residuals(a)
     assert a["stable"] and abs(a["theta_L"]) > 0.05
     # mirror x -> -x (moments treated as in-plane vectors along with the tangent)
-    b = ref.kirchhoff_epm_planar(L_ROD, EI_ROD, m_tip, (-p_epm[0], p_epm[1]), (-m_epm[0], m_epm[1]), n_steps=10)
+    b = ref.kirchhoff_epm_planar(L_ROD, EI_ROD, m_tip, (-p_epm[0], p_epm[1]), (-m_epm[0], m_epm[1]),
+                                 n_steps=10)
     assert b["theta_L"] == pytest.approx(-a["theta_L"], abs=1e-9)
     assert b["x_L"] == pytest.approx(-a["x_L"], abs=1e-11)
     # (m, B) -> (-m, -B)

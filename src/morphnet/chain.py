@@ -42,6 +42,7 @@ class Pose:
             ``points[:, j]``.
         rotations: link frames ``(B, N + 1, 3, 3)`` (spatial chains; planar ones build them on demand).
         phi: absolute link angles ``(B, N + 1)`` (planar chains only).
+        cos_phi, sin_phi: their cosine and sine (planar chains only).
         axes: ``Z_j = R_j J_r(θ_j)`` for ``j = 1..N``, ``(B, N, 3, 3)`` (spatial chains only).
     """
 
@@ -49,6 +50,8 @@ class Pose:
     points: Tensor
     rotations: Tensor | None = None
     phi: Tensor | None = None
+    cos_phi: Tensor | None = None
+    sin_phi: Tensor | None = None
     axes: Tensor | None = None
 
     @property
@@ -62,15 +65,14 @@ class Pose:
     @property
     def tangents(self) -> Tensor:
         """Link tangents ``(B, N + 1, 3)``."""
-        if self.phi is not None:
-            return _planar_vector(self.phi, 0.0, 0.0, 1.0)
+        if self.cos_phi is not None and self.sin_phi is not None:
+            return _planar_vector(self.cos_phi, self.sin_phi, 0.0, 0.0, 1.0)
         return self.frames[..., 2]
 
 
-def _planar_vector(phi: Tensor, x: Tensor | float, y: Tensor | float, z: Tensor | float) -> Tensor:
-    """Rotate body vectors ``(x, y, z)`` about +y by ``phi``: ``(x c + z s, y, −x s + z c)``."""
-    c, s = torch.cos(phi), torch.sin(phi)
-    y_t = torch.as_tensor(y, dtype=phi.dtype, device=phi.device).expand_as(phi)
+def _planar_vector(c: Tensor, s: Tensor, x: Tensor | float, y: Tensor | float, z: Tensor | float) -> Tensor:
+    """Rotate body vectors ``(x, y, z)`` about +y by the angle with cosine ``c`` and sine ``s``."""
+    y_t = torch.as_tensor(y, dtype=c.dtype, device=c.device).expand_as(c)
     return torch.stack((x * c + z * s, y_t, z * c - x * s), dim=-1)
 
 
@@ -109,10 +111,10 @@ class Chain:
         b = theta.shape[0]
         if self.planar:
             phi = torch.cat((theta.new_zeros(b, 1), theta[..., 0].cumsum(1)), dim=1)
-            steps = torch.stack((torch.sin(phi), torch.zeros_like(phi), torch.cos(phi)), -1)
-            steps = steps * self.link_lengths[:, None]
+            c, s = torch.cos(phi), torch.sin(phi)
+            steps = torch.stack((s, torch.zeros_like(phi), c), -1) * self.link_lengths[:, None]
             points = torch.cat((theta.new_zeros(b, 1, 3), steps.cumsum(1)), dim=1)
-            return Pose(theta=theta, points=points, phi=phi)
+            return Pose(theta=theta, points=points, phi=phi, cos_phi=c, sin_phi=s)
         local = exp_map(theta)
         eye = torch.eye(3, dtype=theta.dtype, device=theta.device).expand(b, 3, 3)
         rot = [eye]
@@ -130,8 +132,8 @@ class Chain:
 
     def attach_vectors(self, pose: Pose, links: Tensor, body: Tensor) -> Tensor:
         """World components ``(B, n, 3)`` of body-fixed vectors ``(n, 3)``."""
-        if pose.phi is not None:
-            return _planar_vector(pose.phi[:, links], body[:, 0], body[:, 1], body[:, 2])
+        if pose.cos_phi is not None and pose.sin_phi is not None:
+            return _planar_vector(pose.cos_phi[:, links], pose.sin_phi[:, links], body[:, 0], body[:, 1], body[:, 2])
         return (pose.frames[:, links] @ body[None, :, :, None])[..., 0]
 
     # ------------------------------------------------------------------ assembly

@@ -187,11 +187,15 @@ def _tie_break_sign(v: Tensor, gv: Tensor, inv_sqrt_k: Tensor) -> Tensor:
 
 
 def _newton(
-    scene: Scene, theta: Tensor, u_int: Tensor, tol: float, max_iter: int, opts: SolverOptions
+    scene: Scene, theta: Tensor, u_int: Tensor, tol: float | Tensor, max_iter: int, opts: SolverOptions
 ) -> _NewtonResult:
-    """Damped Newton on the total energy for a batch (only active samples are evaluated)."""
+    """Damped Newton on the total energy for a batch (only active samples are evaluated).
+
+    ``tol`` (rad) is a scalar or one tolerance per sample ``(B,)``.
+    """
     b, n_j, d = theta.shape
     theta = theta.clone()
+    tol_all = torch.as_tensor(tol, dtype=theta.dtype, device=theta.device).expand(b)
     k = scene.tensors(theta.dtype, theta.device).stiffness
     inv_sk = k.rsqrt()
     eps = torch.finfo(theta.dtype).eps
@@ -220,8 +224,9 @@ def _newton(
         mu_a = mu[active]
         dtheta, pd = hess.solve_shifted(-grad, mu_a, k)
         newton = pd & (mu_a == 0)
-        small_gradient = (grad.abs() / k).amax(-1) <= 1e-3 * tol
-        polish = newton & (dtheta.abs().amax(-1) <= tol)  # converged; the last tiny step is applied
+        tol_a = tol_all[active]
+        small_gradient = (grad.abs() / k).amax(-1) <= 1e-3 * tol_a
+        polish = newton & (dtheta.abs().amax(-1) <= tol_a)  # converged; the last tiny step is applied
         done = polish | (pd & small_gradient)
         indefinite = (~pd).nonzero()[:, 0]
         if indefinite.numel():
@@ -281,12 +286,20 @@ def _negative_curvature_step(hess: Tensor, grad: Tensor, mu: Tensor, inv_sk: Ten
     return step * inv_sk, lam[:, 0]
 
 
-def _continuation(scene: Scene, u: Tensor, theta: Tensor, opts: SolverOptions) -> tuple[Tensor, Tensor]:
-    """Quasi-static ramp; returns the last equilibrium reached on the ramp and iterations spent."""
+def _continuation(scene: Scene, u: Tensor, theta: Tensor, opts: SolverOptions) -> tuple[Tensor, Tensor, Tensor]:
+    """Quasi-static ramp, each increment solved from the previous equilibrium.
+
+    (A secant predictor saved ~13 % of the iterations on mag3_planar but jumped branches at strong
+    fields near a pitchfork, so increments start from the last equilibrium.) Returns the last equilibrium reached, the iterations spent and whether the final increment (at the
+    full actuation, solved to ``tol``) converged.
+    """
+    assert opts.tol is not None
     b = u.shape[0]
     iterations = torch.zeros(b, dtype=torch.long, device=u.device)
+    done = torch.zeros(b, dtype=torch.bool, device=u.device)
     stages = (["fixed"] if scene.has_fixed_loads else []) + ["actuation"]
     for stage in stages:
+        last_stage = stage == "actuation"
         lam = u.new_zeros(b)
         level = torch.nan_to_num(scene.intensity(u, fixed=stage == "fixed"), nan=math.inf)
         first = 1.0 / torch.clamp(torch.ceil(level / opts.step_load), 1, opts.steps)
@@ -300,17 +313,22 @@ def _continuation(scene: Scene, u: Tensor, theta: Tensor, opts: SolverOptions) -
                 u_int = scene.internal_actuation(u[idx], lam=0.0, fixed=target)
             else:
                 u_int = scene.internal_actuation(u[idx], lam=target, fixed=1.0)
-            res = _newton(scene, theta[idx], u_int, opts.step_tol, opts.step_max_iter, opts)
+            final = last_stage & (target == 1)
+            tol = torch.where(final, torch.full_like(target, opts.tol), torch.full_like(target, opts.step_tol))
+            res = _newton(scene, theta[idx], u_int, tol, opts.step_max_iter, opts)
             iterations[idx] += res.iterations
             ok = res.converged
-            theta[idx[ok]] = res.theta[ok]
-            lam[idx[ok]] = target[ok]
-            dlam[idx[ok]] = torch.minimum(dlam[idx[ok]] * 1.5, first[idx[ok]])
-            dlam[idx[~ok]] = dlam[idx[~ok]] * 0.5
-            give_up = idx[~ok][dlam[idx[~ok]] < opts.min_substep]
-            theta[give_up] = res.theta[~ok][dlam[idx[~ok]] < opts.min_substep]
-            lam[give_up] = 1.0
-    return theta, iterations
+            acc = idx[ok]
+            theta[acc] = res.theta[ok]
+            lam[acc] = target[ok]
+            done[idx[ok & final]] = True
+            dlam[acc] = torch.minimum(dlam[acc] * 1.5, first[acc])
+            rej = idx[~ok]
+            dlam[rej] = dlam[rej] * 0.5
+            give_up = dlam[rej] < opts.min_substep
+            theta[rej[give_up]] = res.theta[~ok][give_up]
+            lam[rej[give_up]] = 1.0
+    return theta, iterations, done
 
 
 def _auto_chunk(scene: Scene) -> int:
@@ -325,16 +343,22 @@ def _solve_chunk(scene: Scene, u: Tensor, theta0: Tensor | None, opts: SolverOpt
     rest = c.rest.reshape(1, scene.n_joints, scene.dof).expand(b, -1, -1).clone()
     iterations = torch.zeros(b, dtype=torch.long, device=u.device)
     assert opts.tol is not None
+    converged = torch.zeros(b, dtype=torch.bool, device=u.device)
     if theta0 is not None:
-        start = theta0
+        theta = theta0.clone()
     elif opts.method == "continuation":
-        start, iterations = _continuation(scene, u, rest, opts)
+        theta, iterations, converged = _continuation(scene, u, rest, opts)
     else:
-        start = rest
+        theta = rest
     u_int = scene.internal_actuation(u)
-    res = _newton(scene, start, u_int, opts.tol, opts.max_iter, opts)
-    iterations += res.iterations
-    theta = res.theta
+    failed = torch.zeros_like(converged)
+    todo = (~converged).nonzero()[:, 0]
+    if todo.numel():
+        res = _newton(scene, theta[todo], u_int[todo], opts.tol, opts.max_iter, opts)
+        iterations[todo] += res.iterations
+        theta[todo] = res.theta
+        converged[todo] = res.converged
+        failed[todo] = res.failed
     energy, grad, hess = scene.evaluate(theta, u_int, 2)
     assert grad is not None and hess is not None
     inv_sk = c.stiffness.rsqrt()
@@ -345,9 +369,9 @@ def _solve_chunk(scene: Scene, u: Tensor, theta0: Tensor | None, opts: SolverOpt
     min_eig = torch.where(finite, min_eig, torch.full_like(min_eig, float("nan")))
     stable = finite & (min_eig > opts.stability_tol)
     status = torch.full((b,), int(Status.MAX_ITER), dtype=torch.uint8, device=u.device)
-    status[res.converged & stable] = int(Status.CONVERGED)
-    status[res.converged & ~stable] = int(Status.UNSTABLE)
-    failed = res.failed | ~finite | ~torch.isfinite(theta).reshape(b, -1).all(-1)
+    status[converged & stable] = int(Status.CONVERGED)
+    status[converged & ~stable] = int(Status.UNSTABLE)
+    failed = failed | ~finite | ~torch.isfinite(theta).reshape(b, -1).all(-1)
     status[failed] = int(Status.FAILED)
     pose = scene.pose(theta)
     return Equilibrium(

@@ -60,7 +60,8 @@ _PRESELECT = 4  # ... of _PRESELECT times as many ranked by wedge opening, then 
 _VERTEX_CHUNK = 64  # curves per block of the vertex sign tests (keeps the blocks in cache)
 _FLOAT32_SLACK = 1e-5  # bound on |float32 − float64| of a dot product of unit vectors, with room
 _ARC_FRACTIONS = (0.25, 0.5, 0.75)  # arc points tried between a vertex and the first circle crossed
-_REFINE_ITERS = 6
+_REFINE_ITERS = 4  # ascent steps of _refine_margin
+_FIXED_CHUNK = 16384  # curves per chunk of a fixed-direction evaluation
 _BLOCK_ELEMENTS = 1 << 21  # elements per (curves × links × directions) block of a direction scan
 _SIGMA1 = (1.0, 1.0, -1.0, -1.0)  # wedge order at a vertex: (σ_a, σ_b) = ++, +-, -+, --
 _SIGMA2 = (1.0, -1.0, 1.0, -1.0)
@@ -137,7 +138,7 @@ def _as_direction(v: Tensor | Sequence[float], t: Tensor, name: str = "v") -> Te
 
 
 def _dots(t: Tensor, v: Tensor) -> Tensor:
-    """``v·t_k`` with a fixed elementwise order, so a sample's value does not depend on the batch.
+    """``v·t_k`` of every link.
 
     Args:
         t: ``(B, K, 3)`` tangents.
@@ -146,9 +147,21 @@ def _dots(t: Tensor, v: Tensor) -> Tensor:
     Returns:
         ``(B, K)`` dot products.
     """
-    if v.ndim == 2:
-        v = v[:, None, :]
-    return t[..., 0] * v[..., 0] + t[..., 1] * v[..., 1] + t[..., 2] * v[..., 2]
+    if v.ndim == 1:
+        return torch.matmul(t, v)
+    return torch.bmm(t, v[:, :, None])[..., 0]
+
+
+def _chunks(n: int) -> Iterator[slice]:
+    """Slices of ``_FIXED_CHUNK`` curves (the per-chunk temporaries stay in cache)."""
+    for c0 in range(0, n, _FIXED_CHUNK):
+        yield slice(c0, c0 + _FIXED_CHUNK)
+
+
+def _check_sum(s: Tensor) -> None:
+    """Raises if ``s`` has a non-finite entry (one reduction; NaN and ±inf survive a sum)."""
+    if not bool(torch.isfinite(s.sum())):
+        raise ValueError("tangents contains non-finite values")
 
 
 def morse_number(tangents: Tensor, v: Tensor | Sequence[float]) -> Tensor:
@@ -165,28 +178,34 @@ def morse_number(tangents: Tensor, v: Tensor | Sequence[float]) -> Tensor:
         ValueError: bad shapes, a zero ``v`` or non-finite input.
     """
     t = _as_tangents(tangents)
-    s = _dots(t, _as_direction(v, t))
-    _check_finite(s, "tangents")
-    return ((s[:, :-1] * s[:, 1:]) < 0).sum(-1)
+    v = _as_direction(v, t)
+    count = torch.empty(t.shape[0], dtype=torch.long, device=t.device)
+    for c in _chunks(t.shape[0]):
+        s = _dots(t[c], v if v.ndim == 1 else v[c])
+        _check_sum(s)
+        count[c] = ((s[:, :-1] * s[:, 1:]) < 0).sum(-1)
+    return count
 
 
 def _evaluate(t: Tensor, v: Tensor, tol: float, exclude_tip: bool = False) -> MorseResult:
     """Full descriptor along unit ``v`` ((3,) or (B, 3)); ``exclude_tip`` zeroes the tip-link factor."""
-    s = _dots(t, v)
-    _check_finite(s, "tangents")
-    if exclude_tip:
-        s[:, -1] = 0.0
-        s_margin = s[:, :-1]
-    else:
-        s_margin = s
-    critical = (s[:, :-1] * s[:, 1:]) < 0
-    if s_margin.shape[1] == 0:
-        margin = torch.full(s.shape[:1], math.pi / 2, dtype=t.dtype, device=t.device)
-    else:
-        margin = torch.asin(s_margin.abs().amin(-1).clamp(max=1.0))
+    n_curves, n_links = t.shape[:2]
+    critical = torch.empty(n_curves, n_links - 1, dtype=torch.bool, device=t.device)
+    count = torch.empty(n_curves, dtype=torch.long, device=t.device)
+    margin = torch.full((n_curves,), math.pi / 2, dtype=t.dtype, device=t.device)
+    for c in _chunks(n_curves):
+        s = _dots(t[c], v if v.ndim == 1 else v[c])
+        _check_sum(s)
+        if exclude_tip:
+            s[:, -1] = 0.0
+        crit = (s[:, :-1] * s[:, 1:]) < 0
+        critical[c], count[c] = crit, crit.sum(-1)
+        s_margin = s[:, :-1] if exclude_tip else s
+        if s_margin.shape[1] > 0:
+            margin[c] = torch.asin(s_margin.abs().amin(-1).clamp(max=1.0))
     return MorseResult(
-        count=critical.sum(-1),
-        direction=v.expand(t.shape[0], 3).clone(),
+        count=count,
+        direction=v.expand(n_curves, 3).clone(),
         critical=critical,
         margin=margin,
         ambiguous=margin < tol,
@@ -428,8 +447,11 @@ def _realise(
     w = w / torch.linalg.vector_norm(w, dim=-1, keepdim=True).clamp(min=torch.finfo(t.dtype).tiny)
     tt = t.transpose(1, 2)
     nt, wt = torch.bmm(n, tt), torch.bmm(w, tt)  # (B, C, K)
-    first = torch.remainder(torch.atan2(wt, nt) + math.pi / 2, math.pi)
-    theta_max = torch.where(nt.abs() > thr, first, math.pi).amin(-1)  # (B, C)
+    # v(θ)·t_c = nt cos θ + wt sin θ vanishes in (0, π) where cot θ = -wt / nt; the first zero has the
+    # largest cotangent. Circles through the vertex (|nt| ≤ thr) are crossed again only at θ = π.
+    off = nt.abs() > thr
+    cot = torch.where(off, -wt / torch.where(off, nt, 1.0), -math.inf).amax(-1)  # (B, C)
+    theta_max = torch.atan2(torch.ones_like(cot), cot)
     theta = theta_max[..., None] * torch.tensor(_ARC_FRACTIONS, dtype=t.dtype, device=t.device)  # (B, C, Q)
     cos, sin = torch.cos(theta)[..., None], torch.sin(theta)[..., None]
     d = cos * nt[:, :, None] + sin * wt[:, :, None]  # (B, C, Q, K)
@@ -472,7 +494,9 @@ def _vertex_counts(
         lim = thr[:, None]
     pos, off_vertex = nt > lim, nt.abs() > lim
     counts = _wedge_counts_fast(pos, _pair_tables(t.shape[1], t.device))
-    redo = ((off_vertex.sum(1, dtype=torch.int16) < t.shape[1] - 2) & valid).any(-1)
+    # Links a and b always sit on their vertex; any other link within the limit forces a redo.
+    near = (~off_vertex & valid[:, None]).flatten(1).sum(-1, dtype=torch.int32)
+    redo = near > 2 * valid.sum(-1, dtype=torch.int32)
     if bool(redo.any()):
         i = redo.nonzero()[:, 0]
         if single:
@@ -518,20 +542,20 @@ def _general_candidates(
         counts[c] = _vertex_counts(t[c], n[c], ta[c], tb[c], thr[c], valid[c])
     counts = torch.where(valid[:, None], counts, -1).flatten(1)  # (B, 4P)
     is_max = counts == counts.amax(-1, keepdim=True)
-    # Margin proxy of a wedge: sin(opening / 2), refined below by the vertex clearance.
-    dot = (ta * tb).sum(1)
-    same = torch.sqrt(((1.0 + dot) / 2).clamp(min=0.0))  # σ_a σ_b = +1
-    diff = torch.sqrt(((1.0 - dot) / 2).clamp(min=0.0))
-    half = torch.cat([same, diff, diff, same], -1)  # (B, 4P)
+    # Margin proxy of a wedge: h = sin(opening / 2), h² = (1 + σ_a σ_b t_a·t_b) / 2, then
+    # clearance · h / (1 + h) with the vertex clearance (distance to the nearest other circle).
+    dot = ta[:, 0] * tb[:, 0] + ta[:, 1] * tb[:, 1] + ta[:, 2] * tb[:, 2]  # (B, P)
+    opening = torch.stack([1.0 + dot, 1.0 - dot], 1)[:, [0, 1, 1, 0]].flatten(1)  # (B, 4P), ∝ h²
     k = int(is_max.sum(-1).max()) if keep is None else min(keep, counts.shape[1])
     k_pre = k if keep is None else min(_PRESELECT * k, counts.shape[1])
-    top, idx = torch.where(is_max, half, -1.0).topk(k_pre, dim=-1)
+    top, idx = torch.where(is_max, opening, -1.0).topk(k_pre, dim=-1)
     pair = idx % n_pairs
     if k_pre > k:
         near = torch.bmm(t, n.gather(2, pair[:, None].expand(-1, 3, -1))).abs()  # (B, K, k_pre)
         far = near > thr.gather(1, pair)[:, None]
         clearance = torch.where(far, near, 1.0).amin(1)
-        top, sub = torch.where(top >= 0, clearance * top / (1.0 + top), -1.0).topk(k, dim=-1)
+        h = torch.sqrt((top / 2).clamp(min=0.0))
+        top, sub = torch.where(top >= 0, clearance * h / (1.0 + h), -1.0).topk(k, dim=-1)
         idx, pair = idx.gather(1, sub), pair.gather(1, sub)
     take = pair[:, None].expand(-1, 3, -1)
     n, ta, tb = (x.gather(2, take).transpose(1, 2) for x in (n, ta, tb))

@@ -30,8 +30,8 @@ Contents
 6. Point-dipole field, gradient and force: :func:`dipole_field`, :func:`dipole_field_gradient`,
    :func:`dipole_force` (constant :data:`MU0`).
 7. Continuum cantilever with a tip magnet in the field of an external permanent magnet (EPM):
-   :func:`kirchhoff_epm_planar` (``scipy.integrate.solve_bvp`` with continuation, polished and checked by
-   an independent shooting formulation).
+   :func:`kirchhoff_epm_planar` (``scipy.integrate.solve_bvp`` with continuation in the EPM moment,
+   snap-through handling, a stability check, and an independent (multiple-)shooting polish).
 """
 
 from __future__ import annotations
@@ -343,8 +343,9 @@ def _elastica_ivp(alpha: float, psi: float, kappa0: float, s_eval: np.ndarray | 
 
     turning_point.terminal = True  # type: ignore[attr-defined]
     turning_point.direction = -1  # type: ignore[attr-defined]
+    events = turning_point if stop_at_turning_point else None
     return integrate.solve_ivp(rhs, (0.0, 1.0), [0.0, kappa0, 0.0, 0.0], method="DOP853", rtol=1e-12,
-                               atol=1e-14, t_eval=s_eval, events=turning_point if stop_at_turning_point else None)
+                               atol=1e-14, t_eval=s_eval, events=events)
 
 
 def _elastica_shooting(alpha: float, psi: float, s: np.ndarray) -> dict[str, Any] | None:
@@ -946,7 +947,8 @@ def kirchhoff_epm_planar(L: float, EI: float, m_tip: float, p_epm: Any, m_epm: A
 
     Branch (continuation).  Without ``initial`` the EPM moment is ramped ``lam * m_epm`` with ``lam`` from 0
     to 1 in ``n_steps`` nominal steps from the straight rest state, each solve starting from the previous
-    solution.  A step is accepted when solve_bvp converges, the tip parameters move by at most 0.15
+    solution (re-meshed on the uniform ``n_nodes`` mesh, tolerance ``max(tol, 1e-6)``; one final solve at
+    ``tol``).  A step is accepted when solve_bvp converges, the tip parameters move by at most 0.15
     (dimensionless) and the equilibrium is stable (smallest eigenvalue of the discretised energy Hessian,
     below, > 0); otherwise the step is halved, down to 1/64 of the nominal step (and grown again after
     success).  If even the smallest step fails, the branch has ended at a fold (or lost stability at a
@@ -968,6 +970,12 @@ def kirchhoff_epm_planar(L: float, EI: float, m_tip: float, p_epm: Any, m_epm: A
     ones.  Stability: ``hessian_min_eig`` is the smallest eigenvalue ``mu`` of ``H v = mu W v`` for the
     discretised energy (exact Hessian of the discretisation, ``W`` the quadrature weights), at the
     solution; it is normalised so that an unloaded rod gives ~ pi²/4.
+
+    Scope.  ``|p_epm| > L`` is required (the rod must not be able to reach the source).  Configurations in
+    which the tip ends up very close to the EPM (a few mm for ``L = 50 mm``; dimensionless loads
+    ``|F| L²/EI`` of order 1e4 and more) are ill-conditioned: they can be slow (multiple shooting) or raise
+    ``RuntimeError``; a point dipole is a poor model of a real magnet there anyway.  For realistic scenes
+    (``m_A ~ 100 A·m²`` at 8–20 cm, tip moments of a few mA·m²) a call takes ~0.2–3 s.
 
     Parameters
     ----------
