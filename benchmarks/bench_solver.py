@@ -75,6 +75,7 @@ from morphnet.scene import Scene
 SCENES = ("mag3_planar", "mag3_spatial")
 DEFAULT_N_SCIPY = {"mag3_planar": 200, "mag3_spatial": 100}
 BRANCH_TOL = 1e-6  # rad: same branch when max |θ_scipy − θ_torch| is below this
+REVISION = "unknown"  # set in main()
 SCIPY_ACCEPT = 1e-8  # rad: largest Newton correction of a scipy stop at the energy round-off floor
 
 
@@ -102,10 +103,45 @@ def chunk_size_used(scene: Scene, requested: int | None) -> int | None:
         return None
 
 
+def git_revision() -> str:
+    """Commit of the checkout holding this script, ``+dirty`` when ``src/`` or ``conf/`` differ from it."""
+    root = Path(__file__).resolve().parents[1]
+    try:
+        sha = subprocess.run(
+            ["git", "-C", str(root), "rev-parse", "--short", "HEAD"],
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "-C", str(root), "status", "--porcelain", "--", "src", "conf"],
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    return sha + ("+dirty" if dirty else "")
+
+
 def maxrss_mib() -> float:
-    """Peak resident set size of this process so far (MiB; Linux reports KiB)."""
+    """Peak resident set size of this process so far (MiB), ``getrusage(RUSAGE_SELF).ru_maxrss``.
+
+    On Linux a freshly exec'd child inherits the parent's ``ru_maxrss``; the memory probe therefore
+    uses :func:`rss_mib` (``/proc/self/status``), which is per address space.
+    """
     scale = 1.0 / 1024 if sys.platform != "darwin" else 1.0 / 2**20
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * scale
+
+
+def rss_mib() -> tuple[float, float]:
+    """``(current, peak)`` resident set size (MiB) of this address space; ``ru_maxrss`` if no /proc."""
+    try:
+        fields = dict(line.split(":", 1) for line in Path("/proc/self/status").read_text().splitlines())
+        return float(fields["VmRSS"].split()[0]) / 1024, float(fields["VmHWM"].split()[0]) / 1024
+    except (OSError, KeyError, ValueError):
+        peak = maxrss_mib()
+        return peak, peak
 
 
 # ---------------------------------------------------------------------------------------------- scipy
@@ -293,9 +329,9 @@ def memory_probe(args: argparse.Namespace) -> None:
     torch.set_num_threads(args.threads)
     scene = scene_from_config(args.mem_probe)
     u = random_fields(scene, args.n, np.random.default_rng([args.seed, args.mem_index]))
-    before = maxrss_mib()
+    before = rss_mib()[0]
     scene.solve(u, chunk_size=args.chunk_size)
-    print(json.dumps({"before_mib": before, "peak_mib": maxrss_mib()}))
+    print(json.dumps({"before_mib": before, "peak_mib": rss_mib()[1]}))
 
 
 def run_memory_probe(name: str, index: int, args: argparse.Namespace) -> dict[str, float] | None:
@@ -415,6 +451,9 @@ def bench_scene(name: str, index: int, args: argparse.Namespace) -> dict[str, An
             "converged_stable_rate": float(ok_sp.mean()),
             "success_rate": float(sp.success.mean()),
             "accepted_at_roundoff_floor": int(roundoff.sum()),
+            "not_ok_indices": np.nonzero(~ok_sp)[0].tolist(),
+            "not_ok_newton_correction": nc_sp[~ok_sp].tolist(),
+            "not_ok_stable": sp.stable[~ok_sp].tolist(),
             "accept_newton_correction_rad": SCIPY_ACCEPT,
             "stable_rate": float(sp.stable.mean()),
             "median_nit": float(np.median(sp.nit)),
@@ -463,7 +502,7 @@ def markdown(results: list[dict[str, Any]], args: argparse.Namespace) -> str:
     lines = [
         f"Solver benchmark — torch {torch.__version__} ({args.threads} threads), scipy {scipy.__version__}, "
         f"numpy {np.__version__}, {platform.processor() or platform.machine()}; seed {args.seed}, "
-        f"median of {args.repeats} interleaved repeat(s)",
+        f"median of {args.repeats} interleaved repeat(s); morphnet {REVISION}",
         "",
         "| scene | N×d | B max (T) | torch f64 eq/s (n) | scipy trust-exact eq/s (n) | torch/scipy |"
         " torch conv+stable | scipy conv+stable | same branch | max abs dθ same branch |"
@@ -553,6 +592,7 @@ def write_json(
     payload = {
         "args": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()},
         "versions": {
+            "morphnet_git": REVISION,
             "torch": torch.__version__,
             "scipy": scipy.__version__,
             "numpy": np.__version__,
@@ -574,6 +614,8 @@ def main(argv: list[str] | None = None) -> int:
         memory_probe(args)
         return 0
     torch.set_num_threads(args.threads)
+    global REVISION
+    REVISION = git_revision()
     t0 = time.perf_counter()
     results: list[dict[str, Any]] = []
     for name in args.scenes:

@@ -31,7 +31,9 @@ def tip_magnet_scene(n: int = 20, planar: bool = True, layout: str = "hencky") -
 def field_for(beta: float, phi: float, planar: bool = True) -> np.ndarray:
     """Uniform field of dimensionless strength β = mBL/EI at angle φ from +z (toward +x)."""
     b = beta * EI / (M_TIP * L)
-    return np.array([b * math.sin(phi), b * math.cos(phi)] if planar else [b * math.sin(phi), 0.0, b * math.cos(phi)])
+    return np.array(
+        [b * math.sin(phi), b * math.cos(phi)] if planar else [b * math.sin(phi), 0.0, b * math.cos(phi)]
+    )
 
 
 @pytest.fixture

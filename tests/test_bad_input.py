@@ -17,7 +17,7 @@ from tests.conftest import D, E, L, tip_magnet_scene
 @pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
 def test_non_finite_actuation_names_the_component(bad: float) -> None:
     scene = tip_magnet_scene(5)
-    with pytest.raises(ValueError, match="B_z.*sample 1"):
+    with pytest.raises(ValueError, match=r"B_z.*sample 1"):
         scene.solve(np.array([[0.01, 0.0], [0.0, bad]]))
 
 
@@ -56,9 +56,9 @@ def test_magnet_outside_the_robot(s: float) -> None:
 
 
 def test_bad_magnet_fields() -> None:
-    with pytest.raises(ValueError, match="Magnet.moment"):
+    with pytest.raises(ValueError, match=r"Magnet\.moment"):
         Magnet(L, (0, 0, math.nan))
-    with pytest.raises(ValueError, match="Magnet.mass"):
+    with pytest.raises(ValueError, match=r"Magnet\.mass"):
         Magnet(L, (0, 0, 1e-3), mass=-1.0)
     with pytest.raises(ValueError, match=r"magnets\[0\] segment"):
         Scene(Robot(length=L, n_joints=5, EI=1e-6), [Magnet(L, (0, 0, 1e-3), length=2e-3)])
@@ -66,10 +66,12 @@ def test_bad_magnet_fields() -> None:
 
 def test_negative_tension_and_epm_too_close() -> None:
     tendon = Scene(Robot(length=L, n_joints=5, EI=1e-6), [], [Tendon(8e-4)])
-    with pytest.raises(ValueError, match="T: tendon tension"):
+    with pytest.raises(ValueError, match=r"T: tendon tension"):
         tendon.solve(np.array([[-0.1]]))
-    epm = Scene(Robot(length=L, n_joints=5, EI=1e-6), [Magnet(L, (0, 0, 1e-3))], [DipoleField(min_distance=0.08)])
-    with pytest.raises(ValueError, match="p_x..p_z.*min_distance"):
+    epm = Scene(
+        Robot(length=L, n_joints=5, EI=1e-6), [Magnet(L, (0, 0, 1e-3))], [DipoleField(min_distance=0.08)]
+    )
+    with pytest.raises(ValueError, match=r"p_x\.\.p_z.*min_distance"):
         epm.solve(np.array([[0.0, 0.05, 0.0, 100.0]]))
 
 
@@ -115,5 +117,5 @@ def test_unknown_or_bad_config_keys(edit, message: str) -> None:
 
 
 def test_unknown_scene_name() -> None:
-    with pytest.raises(ValueError, match="unknown scene 'mag4'.*mag3_planar"):
+    with pytest.raises(ValueError, match=r"unknown scene 'mag4'.*mag3_planar"):
         scene_from_config("mag4")

@@ -23,12 +23,18 @@ def _loads(planar: bool) -> list[tuple[list, np.ndarray]]:
         ([UniformField()], np.array([0.02, -0.01, 0.015][:n] if not planar else [0.02, 0.015])),
         ([TipForce()], np.array([1e-3, 2e-3] if planar else [1e-3, -5e-4, 2e-3])),
         ([Gravity((-5.0, 0.0, -8.0))], np.zeros(0)),
-        ([DipoleField()], np.array([0.05, 0.09, 40.0, 90.0] if planar else [0.05, -0.03, 0.09, 40.0, 20.0, 90.0])),
+        (
+            [DipoleField()],
+            np.array([0.05, 0.09, 40.0, 90.0] if planar else [0.05, -0.03, 0.09, 40.0, 20.0, 90.0]),
+        ),
         (
             [Tendon(8e-4, 0.0)] if planar else [Tendon(8e-4, a) for a in (0.0, 2.1, 4.2)],
             np.array([0.05] if planar else [0.05, 0.02, 0.04]),
         ),
-        ([UniformField(), TipForce()], np.array([0.02, 0.01, 1e-3, 0.0] if planar else [0.02, 0.0, 0.01, 1e-3, 0.0, 0.0])),
+        (
+            [UniformField(), TipForce()],
+            np.array([0.02, 0.01, 1e-3, 0.0] if planar else [0.02, 0.0, 0.01, 1e-3, 0.0, 0.0]),
+        ),
     ]
 
 
@@ -67,13 +73,19 @@ def test_gradient_and_hessian_match_finite_differences(planar: bool, case: int) 
 @pytest.mark.parametrize("planar", [True, False])
 def test_derivatives_with_uniform_layout_precurvature_and_rigid_magnet(planar: bool) -> None:
     robot = Robot(
-        length=L, n_joints=6, EI=lambda s: 7.85e-7 * (1 + 20 * s), planar=planar, layout="uniform",
+        length=L,
+        n_joints=6,
+        EI=lambda s: 7.85e-7 * (1 + 20 * s),
+        planar=planar,
+        layout="uniform",
         precurvature=5.0 if planar else (2.0, 5.0, 1.0),
     )
     magnets = [Magnet(0.5 * L, (1e-3, 0.0, 1.8e-3), length=4e-3), Magnet(L, (0, 0, 1.8e-3))]
     n = 2 if planar else 3
-    _fd_check(Scene(robot, magnets, [UniformField(), DipoleField()]),
-              np.r_[np.full(n, 0.01), [0.04] * (n - 1) + [0.1], [30.0] * n])
+    _fd_check(
+        Scene(robot, magnets, [UniformField(), DipoleField()]),
+        np.r_[np.full(n, 0.01), [0.04] * (n - 1) + [0.1], [30.0] * n],
+    )
 
 
 def test_public_energy_units_and_gradient_consistency() -> None:

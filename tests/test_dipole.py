@@ -45,8 +45,16 @@ def test_gradient_force_and_force_hessian_by_finite_differences(rng: np.random.G
         assert torch.allclose(hess[..., k], fd_f, rtol=1e-6, atol=1e-9 * float(hess.abs().max()))
     energy = lambda x: (m * dipole_field(x, src)).sum(-1)  # noqa: E731
     fd_energy = torch.stack(
-        [(energy(r + eps * torch.eye(3, dtype=torch.float64)[k]) - energy(r - eps * torch.eye(3, dtype=torch.float64)[k]))
-         / (2 * eps) for k in range(3)], -1)
+        [
+            (
+                energy(r + eps * torch.eye(3, dtype=torch.float64)[k])
+                - energy(r - eps * torch.eye(3, dtype=torch.float64)[k])
+            )
+            / (2 * eps)
+            for k in range(3)
+        ],
+        -1,
+    )
     force = (grad @ m[..., None])[..., 0]
     assert torch.allclose(force, fd_energy, rtol=1e-6, atol=1e-9 * float(force.abs().max()))
 

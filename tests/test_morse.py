@@ -328,26 +328,30 @@ def test_max_set_directions_are_maximisers() -> None:
     assert morse.describe(t, "max").max_set is None
 
 
-def test_fast_and_general_wedge_counts_agree() -> None:
-    g = gen(10)
-    t = spatial_walk(64, 10, 0.6, g)
-    tables = morse._pair_tables(10, t.device)
-    a, b = tables[:2]
-    ta, tb = t[:, a].transpose(1, 2), t[:, b].transpose(1, 2)  # (B, 3, P)
-    cross = torch.linalg.cross(ta, tb, dim=1)
-    size = torch.linalg.vector_norm(cross, dim=1)
-    n = cross / size[:, None]
+def _vertex_inputs(t: torch.Tensor) -> tuple[torch.Tensor, ...]:
+    """Component-first tables of :func:`morse._vertex_counts` for unit tangents ``t``."""
+    pairs = morse._pair_tables(t.shape[1], t.device)
+    tl = t.permute(2, 1, 0).contiguous()
+    ta, tb = tl[:, pairs.a], tl[:, pairs.b]
+    cross = torch.linalg.cross(ta, tb, dim=0)
+    size = torch.linalg.vector_norm(cross, dim=0)
     thr = morse.CONCURRENT_ABS + morse.CONCURRENT_REL / size
-    nt = torch.bmm(t, n)
-    fast = morse._wedge_counts_fast(nt > thr[:, None], tables)
-    general = morse._wedge_counts_general(t, n, ta, tb, nt, nt.abs() > thr[:, None])
-    assert torch.equal(fast, general)
+    return tl, cross / size, ta, tb, thr, size > morse.PARALLEL_EPS
+
+
+def test_fast_and_general_wedge_counts_agree() -> None:
+    t = spatial_walk(64, 10, 0.6, gen(10))
+    tl, n, ta, tb, thr, _ = _vertex_inputs(t)
+    nt = morse._dots0(tl, n)
+    pairs = morse._pair_tables(10, t.device)
+    sign = torch.where(nt.abs() > thr, nt.sign(), 0.0)
+    fast = morse._wedge_counts_fast(sign, pairs)
+    assert torch.equal(fast, morse._wedge_counts_general(tl, n, ta, tb, thr)[0])
     # ... and both match an explicit direction just off the vertex inside each wedge.
-    ra, rb = torch.linalg.cross(tb, n, dim=1), torch.linalg.cross(n, ta, dim=1)
+    ra, rb = torch.linalg.cross(tb, n, dim=0), torch.linalg.cross(n, ta, dim=0)
     for w, (s1, s2) in enumerate(zip(morse._SIGMA1, morse._SIGMA2, strict=True)):
-        u = unit((n + 1e-9 * (s1 * ra + s2 * rb)).transpose(1, 2)).transpose(1, 2)
-        s = torch.bmm(t, u)
-        assert torch.equal(((s[:, :-1] * s[:, 1:]) < 0).sum(1).to(fast.dtype), fast[:, w])
+        s = morse._dots0(tl, n + 1e-9 * (s1 * ra + s2 * rb))
+        assert torch.equal(((s[1:] * s[:-1]) < 0).sum(0).to(fast.dtype), fast[w])
 
 
 def test_float32_vertex_pass_matches_float64() -> None:
@@ -355,17 +359,19 @@ def test_float32_vertex_pass_matches_float64() -> None:
     t = spatial_walk(200, 12, 0.5, g)
     # Links 5 and 9 nearly coplanar with links 2 and 3 (1e-6 off): float32 cannot decide those signs.
     for k in (5, 9):
-        mix = torch.rand(200, 2, 1, dtype=DT, generator=g) - 0.5
-        off = 1e-6 * torch.randn(200, 3, dtype=DT, generator=g)
-        t[:100, k] = unit(mix[:100, 0] * t[:100, 2] + mix[:100, 1] * t[:100, 3] + off[:100])
-    a, b = morse._pair_tables(12, t.device)[:2]
-    ta, tb = t[:, a].transpose(1, 2), t[:, b].transpose(1, 2)
-    cross = torch.linalg.cross(ta, tb, dim=1)
-    size = torch.linalg.vector_norm(cross, dim=1)
-    n, thr, valid = cross / size[:, None], morse.CONCURRENT_ABS + morse.CONCURRENT_REL / size, size > 1e-9
-    single = morse._vertex_counts(t, n, ta, tb, thr, valid, single=True)
-    double = morse._vertex_counts(t, n, ta, tb, thr, valid, single=False)
-    assert torch.equal(single, double)
+        mix = torch.rand(100, 2, 1, dtype=DT, generator=g) - 0.5
+        off = 1e-6 * torch.randn(100, 3, dtype=DT, generator=g)
+        t[:100, k] = unit(mix[:, 0] * t[:100, 2] + mix[:, 1] * t[:100, 3] + off)
+    t[150:, 7] = t[150:, 4]  # duplicates: parallel pairs and links through vertices
+    inputs = _vertex_inputs(t)
+    valid = inputs[-1]
+    single, clear_single = morse._vertex_counts(*inputs, single=True)
+    double, clear_double = morse._vertex_counts(*inputs, single=False)
+    general, clear_general = morse._wedge_counts_general(*inputs[:-1])
+    for counts in (double, general):
+        assert torch.equal(torch.where(valid, single, -1), torch.where(valid, counts, -1))
+    torch.testing.assert_close(clear_single[valid], clear_general[valid], rtol=1e-5, atol=1e-7)
+    torch.testing.assert_close(clear_double[valid], clear_general[valid])
 
 
 def test_sampled_never_exceeds_max() -> None:

@@ -46,7 +46,7 @@ def test_bistable_tip_magnet_both_branches_and_the_saddle() -> None:
     lower = scene.solve(u, theta0=torch.full((1, 20, 1), -2.9 / 20, dtype=torch.float64))
     assert bool(lower.converged.all()) and float(lower.theta.sum()) == pytest.approx(min(stable), abs=1e-8)
     # warm start exactly on the unstable arc: never reported converged there
-    saddle = [r for r in roots if not ref.tip_magnet_is_stable(r, beta, phi)][0]
+    saddle = next(r for r in roots if not ref.tip_magnet_is_stable(r, beta, phi))
     eq = scene.solve(u, theta0=torch.full((1, 20, 1), saddle / 20, dtype=torch.float64))
     assert bool(eq.converged.all()) and bool(eq.stable.all())
     assert min(abs(float(eq.theta.sum()) - s) for s in stable) < 1e-8
@@ -89,8 +89,10 @@ def test_uniformly_magnetised_rod_equals_tip_force_and_bisshopp_drucker() -> Non
     disc = robot.discretise()
     ma_b = 1.0 * EI / L**2  # alpha = F L²/EI = 1 with F = M A B
     # one magnet per link, moment ∝ link length (uniform magnetisation M A along the tangent)
-    magnets = [Magnet(float(s0 + 0.5 * ll), (0.0, 0.0, float(ll / L))) for s0, ll in
-               zip(disc.link_start[1:], disc.link_lengths[1:], strict=True)]
+    magnets = [
+        Magnet(float(s0 + 0.5 * ll), (0.0, 0.0, float(ll / L)))
+        for s0, ll in zip(disc.link_start[1:], disc.link_lengths[1:], strict=True)
+    ]
     b = ma_b * L  # |B| so that M A |B| = F with M A = 1/L per metre
     magnetised = Scene(robot, magnets, [UniformField()])
     force = Scene(robot, [], [TipForce()])

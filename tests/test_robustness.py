@@ -12,7 +12,7 @@ from morphnet import Magnet, Robot, Scene
 from morphnet import references as ref
 from morphnet.equilibrium import Status
 from morphnet.loads import UniformField
-from tests.conftest import D, E, EI, L, M_TIP, field_for, tip_magnet_scene
+from tests.conftest import EI, M_TIP, D, E, L, field_for, tip_magnet_scene
 
 
 def _no_nan(eq) -> None:
@@ -26,8 +26,11 @@ def _no_nan(eq) -> None:
 
 def _mag3(robot: Robot, field_max: float | None = None) -> Scene:
     m = 1.8e-3
-    return Scene(robot, [Magnet(L / 3, (0, 0, m)), Magnet(2 * L / 3, (0, 0, -m)), Magnet(L, (0, 0, m))],
-                 [UniformField(field_max)])
+    return Scene(
+        robot,
+        [Magnet(L / 3, (0, 0, m)), Magnet(2 * L / 3, (0, 0, -m)), Magnet(L, (0, 0, m))],
+        [UniformField(field_max)],
+    )
 
 
 def test_stiffness_spread_over_eight_orders(rng: np.random.Generator) -> None:
@@ -80,8 +83,11 @@ def test_joint_counts_from_two_to_four_hundred(n: int) -> None:
 def test_spatial_with_many_joints() -> None:
     robot = Robot(length=L, n_joints=60, youngs_modulus=E, outer_diameter=D, planar=False)
     m = 1.8e-3
-    scene = Scene(robot, [Magnet(L / 3, (0, 0, m)), Magnet(2 * L / 3, (m, 0, 0)), Magnet(L, (0, 0, m))],
-                  [UniformField()])
+    scene = Scene(
+        robot,
+        [Magnet(L / 3, (0, 0, m)), Magnet(2 * L / 3, (m, 0, 0)), Magnet(L, (0, 0, m))],
+        [UniformField()],
+    )
     eq = scene.solve(np.random.default_rng(1).normal(size=(6, 3)) * 0.02)
     _no_nan(eq)
     assert bool(eq.converged.all())
@@ -114,7 +120,9 @@ def test_rigid_magnet_segments_match_very_stiff_joints() -> None:
     assert float(rigid.discretisation.joint_s.max()) < L - 2e-3  # no joint inside the segment
     # a tip couple on an elastic length L − 2 mm: θ = β' sin(φ − θ) with β' = mB(L − 2 mm)/EI
     beta_eff = 2.0 * (L - 2e-3) / L
-    assert float(eq.theta.sum()) == pytest.approx(ref.tip_magnet_continuation_angle(beta_eff, math.pi / 2), abs=1e-9)
+    assert float(eq.theta.sum()) == pytest.approx(
+        ref.tip_magnet_continuation_angle(beta_eff, math.pi / 2), abs=1e-9
+    )
 
 
 def test_float32_inputs_and_float32_solves(rng: np.random.Generator) -> None:
@@ -134,8 +142,11 @@ def test_float32_inputs_and_float32_solves(rng: np.random.Generator) -> None:
 def test_non_finite_loads_are_flagged_not_returned() -> None:
     from morphnet.loads import DipoleField
 
-    scene = Scene(Robot(length=L, n_joints=10, youngs_modulus=E, outer_diameter=D), [Magnet(L, (0, 0, 7.2e-3))],
-                  [DipoleField()])
+    scene = Scene(
+        Robot(length=L, n_joints=10, youngs_modulus=E, outer_diameter=D),
+        [Magnet(L, (0, 0, 7.2e-3))],
+        [DipoleField()],
+    )
     # an EPM sitting exactly on the tip magnet: the field is singular there
     eq = scene.solve(np.array([[0.0, L, 0.0, 100.0], [0.0, 0.12, 0.0, 100.0]]))
     assert int(eq.status[0]) == Status.FAILED and not bool(eq.converged[0]) and not bool(eq.stable[0])

@@ -38,8 +38,9 @@ def test_scene_builds_and_solves(name: str) -> None:
     assert eq.positions.shape == (24, scene.n_joints + 2, 3)
     assert eq.tangents.shape == (24, scene.n_joints + 1, 3)
     assert eq.frames.shape == (24, scene.n_joints + 1, 3, 3)
-    assert torch.allclose(eq.positions[:, -1].norm(dim=-1).max(), torch.tensor(0.05, dtype=torch.float64),
-                          rtol=0.5)
+    assert torch.allclose(
+        eq.positions[:, -1].norm(dim=-1).max(), torch.tensor(0.05, dtype=torch.float64), rtol=0.5
+    )
 
 
 def test_mapping_and_name_give_the_same_scene() -> None:

@@ -1,7 +1,7 @@
 # Equilibrium solver options (morphnet.equilibrium.SolverOptions); unknown keys are rejected.
 method: continuation   # continuation (quasi-static ramp from rest, the default branch rule) | direct
 steps: 8               # most continuation increments
-step_load: 1.0         # dimensionless load level per increment (sizes the ramp per sample)
+step_load: 2.0         # dimensionless load level per increment (sizes the ramp per sample)
 tol: null              # Newton correction tolerance (rad); null = 1e-10 (float64) / 1e-4 (float32)
 step_tol: 1.0e-5
 max_iter: 100

@@ -133,12 +133,21 @@ class Chain:
     def attach_vectors(self, pose: Pose, links: Tensor, body: Tensor) -> Tensor:
         """World components ``(B, n, 3)`` of body-fixed vectors ``(n, 3)``."""
         if pose.cos_phi is not None and pose.sin_phi is not None:
-            return _planar_vector(pose.cos_phi[:, links], pose.sin_phi[:, links], body[:, 0], body[:, 1], body[:, 2])
+            return _planar_vector(
+                pose.cos_phi[:, links], pose.sin_phi[:, links], body[:, 0], body[:, 1], body[:, 2]
+            )
         return (pose.frames[:, links] @ body[None, :, :, None])[..., 0]
 
     # ------------------------------------------------------------------ assembly
     def gradient(
-        self, pose: Pose, point_links: Tensor, y: Tensor, f: Tensor, vector_links: Tensor, m: Tensor, h: Tensor
+        self,
+        pose: Pose,
+        point_links: Tensor,
+        y: Tensor,
+        f: Tensor,
+        vector_links: Tensor,
+        m: Tensor,
+        h: Tensor,
     ) -> Tensor:
         """Joint gradient ``(B, N·d)`` of load energies with element gradients ``f``, ``h``."""
         k = self.n_joints + 1
@@ -152,7 +161,14 @@ class Chain:
         return (pose.axes.transpose(-1, -2) @ c[..., None])[..., 0].reshape(c.shape[0], -1)
 
     def planar_geometric(
-        self, pose: Pose, point_links: Tensor, y: Tensor, f: Tensor, vector_links: Tensor, m: Tensor, h: Tensor
+        self,
+        pose: Pose,
+        point_links: Tensor,
+        y: Tensor,
+        f: Tensor,
+        vector_links: Tensor,
+        m: Tensor,
+        h: Tensor,
     ) -> Tensor:
         """``s_j = −Σ_{e distal of j} (y_e − q_j)·f_e + m_e·h_e`` (in-plane) of a planar chain, ``(B, N)``."""
         k = self.n_joints + 1
@@ -163,7 +179,14 @@ class Chain:
         return -(_distal_sum(dot) - (q * force)[..., 0::2].sum(-1))
 
     def geometric_hessian(
-        self, pose: Pose, point_links: Tensor, y: Tensor, f: Tensor, vector_links: Tensor, m: Tensor, h: Tensor
+        self,
+        pose: Pose,
+        point_links: Tensor,
+        y: Tensor,
+        f: Tensor,
+        vector_links: Tensor,
+        m: Tensor,
+        h: Tensor,
     ) -> Tensor:
         """Hessian ``(B, N·d, N·d)`` of load energies at fixed element gradients ``f``, ``h``."""
         if self.planar:
@@ -195,7 +218,7 @@ class Chain:
         return self._jacobian(pose, links, r)
 
     def vector_jacobian(self, pose: Pose, links: Tensor, m: Tensor) -> Tensor:
-        """``∂m/∂θ`` for vectors on ``links (n,)`` with world components ``m (B, n, 3)``: ``(B, n, 3, N·d)``."""
+        """``∂m/∂θ`` ``(B, n, 3, N·d)`` of vectors on ``links (n,)`` with world components ``m (B, n, 3)``."""
         return self._jacobian(pose, links, m[:, :, None, :].expand(-1, -1, self.n_joints, -1))
 
     def _jacobian(self, pose: Pose, links: Tensor, r: Tensor) -> Tensor:

@@ -32,11 +32,31 @@ LOAD_TYPES: dict[str, type[Load]] = {
 }
 
 _ROBOT_KEYS = {
-    "length", "n_joints", "EI", "GJ", "youngs_modulus", "poisson", "outer_diameter", "inner_diameter",
-    "density", "precurvature", "planar", "layout",
+    "length",
+    "n_joints",
+    "EI",
+    "GJ",
+    "youngs_modulus",
+    "poisson",
+    "outer_diameter",
+    "inner_diameter",
+    "density",
+    "precurvature",
+    "planar",
+    "layout",
 }
-_MAGNET_KEYS = {"s", "s_rel", "moment", "direction", "magnitude", "remanence", "diameter", "height", "length",
-                "mass"}
+_MAGNET_KEYS = {
+    "s",
+    "s_rel",
+    "moment",
+    "direction",
+    "magnitude",
+    "remanence",
+    "diameter",
+    "height",
+    "length",
+    "mass",
+}
 _SCENE_KEYS = {"name", "robot", "magnets", "loads", "bounds", "description"}
 
 
@@ -61,7 +81,7 @@ _Loader.add_implicit_resolver(
 def read_yaml(path: Path) -> Any:
     """Parse a YAML file with :class:`_Loader` (no object construction)."""
     with path.open() as fh:
-        return yaml.load(fh, Loader=_Loader)  # noqa: S506 - _Loader derives from SafeLoader
+        return yaml.load(fh, Loader=_Loader)
 
 
 def conf_dir() -> Path:
@@ -136,7 +156,9 @@ def _magnet(where: str, data: Mapping[str, Any], length: float) -> Magnet:
                 raise ValueError(f"{where}: missing {exc.args[0]!r} (remanence, diameter, height)") from None
         moment = tuple(float(x) for x in direction / norm * magnitude)
     try:
-        return Magnet(s=s, moment=moment, length=float(data.get("length", 0.0)), mass=float(data.get("mass", 0.0)))
+        return Magnet(
+            s=s, moment=moment, length=float(data.get("length", 0.0)), mass=float(data.get("mass", 0.0))
+        )
     except ValueError as exc:
         raise ValueError(f"{where}: {exc}") from None
 

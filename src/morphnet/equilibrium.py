@@ -77,7 +77,7 @@ class SolverOptions:
 
     method: str = "continuation"
     steps: int = 8
-    step_load: float = 1.0
+    step_load: float = 2.0
     tol: float | None = None
     step_tol: float = 1e-5
     max_iter: int = 100
@@ -286,12 +286,15 @@ def _negative_curvature_step(hess: Tensor, grad: Tensor, mu: Tensor, inv_sk: Ten
     return step * inv_sk, lam[:, 0]
 
 
-def _continuation(scene: Scene, u: Tensor, theta: Tensor, opts: SolverOptions) -> tuple[Tensor, Tensor, Tensor]:
+def _continuation(
+    scene: Scene, u: Tensor, theta: Tensor, opts: SolverOptions
+) -> tuple[Tensor, Tensor, Tensor]:
     """Quasi-static ramp, each increment solved from the previous equilibrium.
 
     (A secant predictor saved ~13 % of the iterations on mag3_planar but jumped branches at strong
-    fields near a pitchfork, so increments start from the last equilibrium.) Returns the last equilibrium reached, the iterations spent and whether the final increment (at the
-    full actuation, solved to ``tol``) converged.
+    fields near a pitchfork, so increments start from the last equilibrium.) Returns the last
+    equilibrium reached, the iterations spent and whether the final increment (at the full actuation,
+    solved to ``tol``) converged.
     """
     assert opts.tol is not None
     b = u.shape[0]
@@ -314,7 +317,9 @@ def _continuation(scene: Scene, u: Tensor, theta: Tensor, opts: SolverOptions) -
             else:
                 u_int = scene.internal_actuation(u[idx], lam=target, fixed=1.0)
             final = last_stage & (target == 1)
-            tol = torch.where(final, torch.full_like(target, opts.tol), torch.full_like(target, opts.step_tol))
+            tol = torch.where(
+                final, torch.full_like(target, opts.tol), torch.full_like(target, opts.step_tol)
+            )
             res = _newton(scene, theta[idx], u_int, tol, opts.step_max_iter, opts)
             iterations[idx] += res.iterations
             ok = res.converged
@@ -413,7 +418,9 @@ def solve(
     if options is None:
         options = SolverOptions(**overrides)
     elif overrides:
-        options = SolverOptions(**{**{f.name: getattr(options, f.name) for f in fields(options)}, **overrides})
+        options = SolverOptions(
+            **{**{f.name: getattr(options, f.name) for f in fields(options)}, **overrides}
+        )
     ut = scene.check_actuation(u, dtype=options.dtype, device=options.device)
     th0 = None
     if theta0 is not None:
@@ -422,7 +429,8 @@ def solve(
             th0 = th0[..., None]
         if th0.shape != (ut.shape[0], scene.n_joints, scene.dof):
             raise ValueError(
-                f"theta0 must have shape ({ut.shape[0]}, {scene.n_joints}, {scene.dof}), got {tuple(th0.shape)}"
+                f"theta0 must have shape ({ut.shape[0]}, {scene.n_joints}, {scene.dof}), "
+                f"got {tuple(th0.shape)}"
             )
         if not bool(torch.isfinite(th0).all()):
             raise ValueError("theta0 must be finite")

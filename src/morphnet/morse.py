@@ -22,6 +22,7 @@ import math
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from functools import lru_cache
+from typing import NamedTuple
 
 import torch
 from torch import Tensor
@@ -56,8 +57,7 @@ DISTAL_EPS = 1e-9
 """``|t_0 × t_tip|`` below this switches the distal direction to its fallback rule."""
 
 _TOP_CANDIDATES = 8  # maximising vertex-cell candidates realised per sample for the margin choice
-_PRESELECT = 4  # ... of _PRESELECT times as many ranked by wedge opening, then by vertex clearance
-_VERTEX_CHUNK = 64  # curves per block of the vertex sign tests (keeps the blocks in cache)
+_VERTEX_CHUNK = 128  # curves per block of the vertex sign tests (keeps the blocks in cache)
 _FLOAT32_SLACK = 1e-5  # bound on |float32 − float64| of a dot product of unit vectors, with room
 _ARC_FRACTIONS = (0.25, 0.5, 0.75)  # arc points tried between a vertex and the first circle crossed
 _REFINE_ITERS = 4  # ascent steps of _refine_margin
@@ -338,87 +338,148 @@ def sphere_map(tangents: Tensor, resolution: int | tuple[int, int] = 90) -> tupl
 # --------------------------------------------------------------------------------------- exact max
 
 
+class _Pairs(NamedTuple):
+    """Index tables of the link pairs ``a < b`` of a K-link chain (``P = K (K - 1) / 2`` pairs)."""
+
+    a: Tensor  # (P,) long
+    b: Tensor  # (P,) long
+    neighbours: Tensor  # (4P,) long: flat index c P + p of the links c = a-1, a+1, b-1, b+1 of pair p
+    on_chain: Tensor  # (4, P) float: 1 where that neighbour exists (a-1 and b+1 may fall off the chain)
+    adjacent: Tensor  # (P,) float: 1 where b = a + 1 (the pair shares a joint)
+    own: Tensor  # (2P,) long: flat index of the entries (a, p) and (b, p)
+    touching: Tensor  # (P,) float: number of joints touching link a or b
+
+
 @lru_cache(maxsize=64)
-def _pair_tables(n_links: int, device: torch.device) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor, Tensor]:
-    """Link pairs ``a < b`` and the neighbour links whose joints touch them.
-
-    Returns:
-        ``a (P,)``, ``b (P,)``; ``(4P,)`` flat indices ``c * P + p`` into a ``(K, P)`` table of the
-        neighbours ``c`` = (a-1, a+1, b-1, b+1) of pair ``p`` (clamped into range); ``(4, P)`` bool,
-        the neighbour is on the chain; ``(4, P)`` bool, it is on the chain and is neither ``a`` nor
-        ``b``; ``adjacent (P,)`` int16, 1 where ``b = a + 1`` (the pair shares a joint).
-    """
+def _pair_tables(n_links: int, device: torch.device) -> _Pairs:
+    """Index tables of the link pairs of a ``n_links``-link chain, for ``(K, P, B)`` tables."""
     a, b = torch.triu_indices(n_links, n_links, offset=1, device=device)
+    p = torch.arange(a.numel(), device=device)
     nbr = torch.stack([(a - 1).clamp(min=0), a + 1, b - 1, (b + 1).clamp(max=n_links - 1)])
-    on_chain = torch.stack([a >= 1, a >= 0, b >= 0, b + 1 <= n_links - 1])
-    other = on_chain & (nbr != a) & (nbr != b)
-    flat = (nbr * a.numel() + torch.arange(a.numel(), device=device)).flatten()
-    return a, b, flat, on_chain, other, (b == a + 1).to(torch.int16)
+    on_chain = torch.stack([a >= 1, a >= 0, b >= 0, b + 1 <= n_links - 1]).to(torch.float64)
+    adjacent = (b == a + 1).to(torch.float64)
+    return _Pairs(
+        a=a,
+        b=b,
+        neighbours=(nbr * a.numel() + p).flatten(),
+        on_chain=on_chain,
+        adjacent=adjacent,
+        own=torch.cat([a * a.numel() + p, b * a.numel() + p]),
+        touching=on_chain.sum(0) - adjacent,
+    )
 
 
-def _wedge_counts_fast(pos: Tensor, tables: tuple[Tensor, ...]) -> Tensor:
+def _cross0(x: Tensor, y: Tensor) -> Tensor:
+    """Cross products of component-first ``(3, …)`` vectors."""
+    return torch.stack([x[1] * y[2] - x[2] * y[1], x[2] * y[0] - x[0] * y[2], x[0] * y[1] - x[1] * y[0]])
+
+
+def _dots0(tl: Tensor, n: Tensor) -> Tensor:
+    """``(K, P, B)`` table ``t_k·n_p`` from component-first ``tl (3, K, B)`` and ``n (3, P, B)``."""
+    d = tl[0][:, None] * n[0][None]
+    d.addcmul_(tl[1][:, None], n[1][None])
+    return d.addcmul_(tl[2][:, None], n[2][None])
+
+
+def _wedge_counts_fast(sign: Tensor, pairs: _Pairs) -> Tensor:
     """Counts of the four cells at every vertex when only links ``a``, ``b`` pass through it.
 
     At the vertex ``n = t_a × t_b / |t_a × t_b|`` the cell in the wedge ``(σ_a, σ_b)`` has the sign
-    ``σ_a`` on link ``a``, ``σ_b`` on link ``b`` and ``sign(n·t_c)`` (non-zero) on every other link;
-    only the (at most four) joints touching ``a`` or ``b`` depend on the wedge. With ``pos`` False on
-    ``a`` and ``b``, a joint elsewhere counts iff ``pos`` changes across it, and a touching joint
-    contributes ``pos`` of its other link to that sum.
+    ``σ_a`` on link ``a``, ``σ_b`` on link ``b`` and ``sign(n·t_c)`` (non-zero) on every other link.
+    With zeros on ``a`` and ``b``, a joint elsewhere counts iff ``(1 - s_i s_{i+1}) / 2`` is 1, the
+    ``touching`` joints give 1/2 each, and only they depend on the wedge (through the neighbours' signs).
 
     Args:
-        pos: ``(B, K, P)`` bool, ``n·t_c > 0`` (False on links ``a``, ``b``).
-        tables: :func:`_pair_tables` of this K.
+        sign: ``(K, P, B)`` float, ``sign(n_p·t_k)``: 0 on links ``a``, ``b``, ±1 elsewhere.
+        pairs: :func:`_pair_tables` of this K.
 
     Returns:
-        ``(B, 4, P)`` int16 counts in wedge order ``++, +-, -+, --``.
+        ``(4, P, B)`` counts (float) in wedge order ``++, +-, -+, --``.
     """
-    _, _, flat, on_chain, other, adjacent = tables
-    changes = (pos[:, 1:] ^ pos[:, :-1]).sum(1, dtype=torch.int16)  # (B, P)
-    g = pos.flatten(1).index_select(1, flat).view(pos.shape[0], 4, -1)
-    gp = g & on_chain  # neighbour positive
-    gn = ~g & other  # neighbour negative
-    gp16, gn16 = gp.to(torch.int16), gn.to(torch.int16)
-    base = changes - gp16.sum(1, dtype=torch.int16)
-    a_pos, a_neg = gn16[:, 0] + gn16[:, 1] + base, gp16[:, 0] + gp16[:, 1] + base  # σ_a = +1 / -1
-    b_pos, b_neg = gn16[:, 2] + gn16[:, 3], gp16[:, 2] + gp16[:, 3]
-    return torch.stack([a_pos + b_pos, a_pos + b_neg + adjacent, a_neg + b_pos + adjacent, a_neg + b_neg], 1)
+    n_links, n_pairs, n_curves = sign.shape
+    products = (sign[1:] * sign[:-1]).sum(0)  # (P, B)
+    tch, adj = pairs.touching.to(sign.dtype)[:, None], pairs.adjacent.to(sign.dtype)[:, None]
+    base = (n_links - 1 - tch - products) / 2  # joints away from a and b with a sign change
+    g = sign.view(-1, n_curves).index_select(0, pairs.neighbours).view(4, n_pairs, n_curves)
+    pos = g * pairs.on_chain.to(sign.dtype)[..., None]  # neighbour signs, 0 off the chain
+    neg = pos.clamp(max=0.0).neg_()  # 1 where the neighbour is negative
+    pos = pos.clamp_(min=0.0)
+    a_pos, a_neg = neg[0] + neg[1] + base, pos[0] + pos[1] + base  # σ_a = +1 counts negative neighbours
+    b_pos, b_neg = neg[2] + neg[3], pos[2] + pos[3]
+    return torch.stack([a_pos + b_pos, a_pos + b_neg + adj, a_neg + b_pos + adj, a_neg + b_neg])
 
 
-def _cross_cf(x: Tensor, y: Tensor) -> Tensor:
-    """Cross products of ``(B, 3, P)`` component-first vectors (contiguous rows, unlike dim -1)."""
-    x0, x1, x2 = x[:, 0], x[:, 1], x[:, 2]
-    y0, y1, y2 = y[:, 0], y[:, 1], y[:, 2]
-    return torch.stack([x1 * y2 - x2 * y1, x2 * y0 - x0 * y2, x0 * y1 - x1 * y0], 1)
-
-
-def _wedge_counts_general(
-    t: Tensor, n: Tensor, ta: Tensor, tb: Tensor, nt: Tensor, off_vertex: Tensor
-) -> Tensor:
+def _wedge_counts_general(tl: Tensor, n: Tensor, ta: Tensor, tb: Tensor, thr: Tensor) -> Tensor:
     """Counts of the four cells at every vertex, any number of circles through it.
 
-    A circle ``c`` through the vertex (``off_vertex`` False) takes the sign of ``w·t_c`` with the wedge
+    A circle ``c`` through the vertex (``|n·t_c| ≤ thr``) takes the sign of ``w·t_c`` with the wedge
     bisector ``w = σ_a r_a + σ_b r_b`` (``r_a = t_b × n``, ``r_b = n × t_a``: ``r_a·t_b = r_b·t_a = 0``),
     the limit of ``v = n + δ w`` as ``δ → 0+``. Duplicate and coplanar links are handled exactly.
 
     Args:
-        t: ``(B, K, 3)`` tangents.
-        n: ``(B, 3, P)`` unit vertex directions (component-first).
-        ta: ``(B, 3, P)`` tangent ``t_a`` of each pair.
-        tb: ``(B, 3, P)`` tangent ``t_b``.
-        nt: ``(B, K, P)`` ``t_c·n``.
-        off_vertex: ``(B, K, P)`` bool, True where circle ``c`` misses the vertex.
+        tl: ``(3, K, B)`` component-first tangents.
+        n: ``(3, P, B)`` unit vertices.
+        ta: ``(3, P, B)`` tangent ``t_a`` of each pair.
+        tb: ``(3, P, B)`` tangent ``t_b``.
+        thr: ``(P, B)`` concurrency thresholds.
 
     Returns:
-        ``(B, 4, P)`` int16 counts in wedge order ``++, +-, -+, --``.
+        ``(4, P, B)`` counts (float) in wedge order ``++, +-, -+, --`` and ``(P, B)`` vertex clearances
+        ``min |n·t_c|`` over the links ``c`` off the vertex (1 if none).
     """
-    ra = torch.bmm(t, _cross_cf(tb, n))  # (B, K, P)
-    rb = torch.bmm(t, _cross_cf(n, ta))
+    nt = _dots0(tl, n)  # (K, P, B)
+    ra, rb = _dots0(tl, _cross0(tb, n)), _dots0(tl, _cross0(n, ta))
+    mag = nt.abs()
+    off_vertex = mag > thr
     sn = nt.sign()
     counts = []
     for s1, s2 in zip(_SIGMA1, _SIGMA2, strict=True):
         s = torch.where(off_vertex, sn, (s1 * ra + s2 * rb).sign())
-        counts.append(((s[:, :-1] * s[:, 1:]) < 0).sum(1, dtype=torch.int16))
-    return torch.stack(counts, 1)
+        counts.append(((s[1:] * s[:-1]) < 0).sum(0, dtype=tl.dtype))
+    return torch.stack(counts), torch.where(off_vertex, mag, 1.0).amin(0)
+
+
+def _vertex_counts(
+    tl: Tensor, n: Tensor, ta: Tensor, tb: Tensor, thr: Tensor, valid: Tensor, single: bool = True
+) -> Tensor:
+    """Counts of the four cells at every vertex ``+n_ab``.
+
+    The sign tests run in float32 first: a float32 dot product is within ``_FLOAT32_SLACK`` of the
+    float64 one, so a link with ``|n·t_c| ≥ thr + _FLOAT32_SLACK`` in float32 misses the vertex in
+    float64 too, with the same sign. Curves with another link within that slack of a vertex (or a
+    parallel pair) are redone in float64, and those with a link through a vertex there
+    (``|n·t_c| ≤ thr``) by :func:`_wedge_counts_general`.
+
+    Args:
+        tl: ``(3, K, B)`` component-first unit tangents.
+        n: ``(3, P, B)`` unit vertices.
+        ta: ``(3, P, B)`` tangent ``t_a`` of every pair.
+        tb: ``(3, P, B)`` tangent ``t_b``.
+        thr: ``(P, B)`` concurrency thresholds.
+        valid: ``(P, B)`` bool, pairs that are not parallel.
+        single: use the float32 first pass.
+
+    Returns:
+        ``(4, P, B)`` counts (float) in wedge order ``++, +-, -+, --`` (meaningless where not valid) and
+        ``(P, B)`` vertex clearances (see :func:`_wedge_counts_general`).
+    """
+    pairs = _pair_tables(tl.shape[1], tl.device)
+    dtype = torch.float32 if single else tl.dtype
+    limit = thr + _FLOAT32_SLACK if single else thr
+    y = _dots0(tl.to(dtype), (n / limit).to(dtype))  # (K, P, B): (n·t) / limit
+    sign = y.sign()
+    sign.view(-1, y.shape[-1]).index_fill_(0, pairs.own, 0.0)
+    y.abs_().view(-1, y.shape[-1]).index_fill_(0, pairs.own, math.inf)
+    clearance = y.amin(0).to(tl.dtype).mul_(limit).clamp_(max=1.0)  # (P, B)
+    counts = _wedge_counts_fast(sign, pairs).to(tl.dtype)
+    redo = (clearance <= limit).any(0) | ~valid.all(0)
+    if bool(redo.any()):
+        i = redo.nonzero()[:, 0]
+        sub = (tl[..., i], n[..., i], ta[..., i], tb[..., i], thr[..., i])
+        counts[..., i], clearance[..., i] = (
+            _vertex_counts(*sub, valid[..., i], single=False) if single else _wedge_counts_general(*sub)
+        )
+    return counts, clearance
 
 
 def _realise(
@@ -463,103 +524,55 @@ def _realise(
     return v, count, torch.asin(small.clamp(max=1.0))
 
 
-def _vertex_counts(
-    t: Tensor, n: Tensor, ta: Tensor, tb: Tensor, thr: Tensor, valid: Tensor, single: bool = True
-) -> Tensor:
-    """Counts of the four cells at every vertex ``+n_ab``.
-
-    The sign tests run in float32 first: a float32 dot product is within ``_FLOAT32_SLACK`` of the
-    float64 one, so a circle with ``|n·t_c| > thr + _FLOAT32_SLACK`` in float32 misses the vertex in
-    float64 too, with the same sign. Samples where a valid vertex has another circle within that slack
-    are redone in float64, and those with a circle through a vertex there (``|n·t_c| ≤ thr``) by
-    :func:`_wedge_counts_general`.
-
-    Args:
-        t: ``(B, K, 3)`` unit tangents.
-        n: ``(B, 3, P)`` unit vertices (component-first).
-        ta: ``(B, 3, P)`` tangent ``t_a`` of every pair.
-        tb: ``(B, 3, P)`` tangent ``t_b``.
-        thr: ``(B, P)`` concurrency thresholds.
-        valid: ``(B, P)`` bool, pairs that are not parallel.
-        single: use the float32 first pass.
-
-    Returns:
-        ``(B, 4, P)`` int16 counts in wedge order ``++, +-, -+, --`` (meaningless where not valid).
-    """
-    if single:
-        nt = torch.bmm(t.to(torch.float32), n.to(torch.float32))  # (B, K, P)
-        lim = (thr + _FLOAT32_SLACK).to(torch.float32)[:, None]
-    else:
-        nt = torch.bmm(t, n)
-        lim = thr[:, None]
-    pos, off_vertex = nt > lim, nt.abs() > lim
-    counts = _wedge_counts_fast(pos, _pair_tables(t.shape[1], t.device))
-    # Links a and b always sit on their vertex; any other link within the limit forces a redo.
-    near = (~off_vertex & valid[:, None]).flatten(1).sum(-1, dtype=torch.int32)
-    redo = near > 2 * valid.sum(-1, dtype=torch.int32)
-    if bool(redo.any()):
-        i = redo.nonzero()[:, 0]
-        if single:
-            counts[i] = _vertex_counts(t[i], n[i], ta[i], tb[i], thr[i], valid[i], single=False)
-        else:
-            counts[i] = _wedge_counts_general(t[i], n[i], ta[i], tb[i], nt[i], off_vertex[i])
-    return counts
-
-
 def _general_candidates(
-    t: Tensor, ta: Tensor, tb: Tensor, cross: Tensor, size: Tensor, keep: int | None
+    t: Tensor, tl: Tensor, ta: Tensor, tb: Tensor, cross: Tensor, size: Tensor, keep: int | None
 ) -> tuple[Tensor, Tensor, Tensor]:
     """Maximising cell candidates of a non-planar arrangement, realised as directions.
 
     Every cell of an arrangement of at least two distinct great circles has a vertex ``±n_ab`` on its
     boundary and fills the angular sector between two consecutive circles there, i.e. one of the four
     wedges of some pair ``(a, b)`` through that vertex; by the antipodal symmetry of the count only
-    ``+n_ab`` is needed. The wedge counts are exact limits (:func:`_wedge_counts_fast`, or
-    :func:`_wedge_counts_general` for samples with more than two circles through a vertex). The
-    maximising wedges are ranked by a margin proxy (wedge opening, then vertex clearance × opening)
-    and the best ``keep`` (all when None) are realised by :func:`_realise`.
+    ``+n_ab`` is needed. The wedge counts (:func:`_vertex_counts`) are exact limits. The maximising
+    wedges are ranked by a margin proxy (wedge opening, then vertex clearance × opening) and the best
+    ``keep`` (all when None) are realised by :func:`_realise`.
 
     Args:
         t: ``(B, K, 3)`` unit tangents.
-        ta: ``(B, 3, P)`` tangent ``t_a`` of every pair (component-first).
-        tb: ``(B, 3, P)`` tangent ``t_b``.
-        cross: ``(B, 3, P)`` ``t_a × t_b``.
-        size: ``(B, P)`` ``|t_a × t_b|``.
+        tl: ``(3, K, B)`` the same, component-first.
+        ta: ``(3, P, B)`` tangent ``t_a`` of every pair.
+        tb: ``(3, P, B)`` tangent ``t_b``.
+        cross: ``(3, P, B)`` ``t_a × t_b``.
+        size: ``(P, B)`` ``|t_a × t_b|``.
         keep: number of maximising wedges realised per sample, or None for all of them.
 
     Returns:
         ``(B, C, 3)`` directions, ``(B, C)`` counts (float, -1 on padding), ``(B, C)`` margins.
     """
-    n_links = t.shape[1]
-    n_pairs = size.shape[1]
+    n_pairs = size.shape[0]
     valid = size > PARALLEL_EPS
     safe = size.clamp(min=PARALLEL_EPS)
-    n = cross / safe[:, None]
-    thr = CONCURRENT_ABS + CONCURRENT_REL / safe  # (B, P)
-    counts = torch.empty(t.shape[0], 4, n_pairs, dtype=torch.int16, device=t.device)
-    for c0 in range(0, t.shape[0], _VERTEX_CHUNK):  # cache-sized blocks of (curves × links × pairs)
+    n = cross / safe
+    thr = CONCURRENT_ABS + CONCURRENT_REL / safe  # (P, B)
+    counts = torch.empty(4, *size.shape, dtype=t.dtype, device=t.device)
+    clearance = torch.empty_like(size)
+    for c0 in range(0, t.shape[0], _VERTEX_CHUNK):  # cache-sized blocks of the (K, P, B) tables
         c = slice(c0, c0 + _VERTEX_CHUNK)
-        counts[c] = _vertex_counts(t[c], n[c], ta[c], tb[c], thr[c], valid[c])
-    counts = torch.where(valid[:, None], counts, -1).flatten(1)  # (B, 4P)
+        sub = (x[..., c].contiguous() for x in (tl, n, ta, tb, thr, valid))
+        counts[..., c], clearance[:, c] = _vertex_counts(*sub)
+    counts = torch.where(valid, counts, -1.0).permute(2, 0, 1).reshape(t.shape[0], -1)  # (B, 4P)
     is_max = counts == counts.amax(-1, keepdim=True)
-    # Margin proxy of a wedge: h = sin(opening / 2), h² = (1 + σ_a σ_b t_a·t_b) / 2, then
-    # clearance · h / (1 + h) with the vertex clearance (distance to the nearest other circle).
-    dot = ta[:, 0] * tb[:, 0] + ta[:, 1] * tb[:, 1] + ta[:, 2] * tb[:, 2]  # (B, P)
-    opening = torch.stack([1.0 + dot, 1.0 - dot], 1)[:, [0, 1, 1, 0]].flatten(1)  # (B, 4P), ∝ h²
+    # Margin proxy of a wedge: clearance · h / (1 + h), h = sin(opening / 2) = sqrt((1 + σ_a σ_b t_a·t_b) / 2).
+    dot = ta[0] * tb[0] + ta[1] * tb[1] + ta[2] * tb[2]  # (P, B)
+    h_same, h_diff = torch.sqrt(((1.0 + dot) / 2).clamp(min=0.0)), torch.sqrt(((1.0 - dot) / 2).clamp(min=0.0))
+    q_same, q_diff = clearance * h_same / (1.0 + h_same), clearance * h_diff / (1.0 + h_diff)
+    proxy = torch.stack([q_same, q_diff, q_diff, q_same]).permute(2, 0, 1).reshape(t.shape[0], -1)
     k = int(is_max.sum(-1).max()) if keep is None else min(keep, counts.shape[1])
-    k_pre = k if keep is None else min(_PRESELECT * k, counts.shape[1])
-    top, idx = torch.where(is_max, opening, -1.0).topk(k_pre, dim=-1)
+    top, idx = torch.where(is_max, proxy, -1.0).topk(k, dim=-1)
     pair = idx % n_pairs
-    if k_pre > k:
-        near = torch.bmm(t, n.gather(2, pair[:, None].expand(-1, 3, -1))).abs()  # (B, K, k_pre)
-        far = near > thr.gather(1, pair)[:, None]
-        clearance = torch.where(far, near, 1.0).amin(1)
-        h = torch.sqrt((top / 2).clamp(min=0.0))
-        top, sub = torch.where(top >= 0, clearance * h / (1.0 + h), -1.0).topk(k, dim=-1)
-        idx, pair = idx.gather(1, sub), pair.gather(1, sub)
-    take = pair[:, None].expand(-1, 3, -1)
-    n, ta, tb = (x.gather(2, take).transpose(1, 2) for x in (n, ta, tb))
-    v, count, margin = _realise(t, n, ta, tb, thr.gather(1, pair)[..., None], idx // n_pairs)
+    thr = thr.T.gather(1, pair)  # (B, k)
+    take = pair[..., None].expand(-1, -1, 3)
+    n, ta, tb = (x.permute(2, 1, 0).gather(1, take) for x in (n, ta, tb))
+    v, count, margin = _realise(t, n, ta, tb, thr[..., None], idx // n_pairs)
     return v, torch.where(top >= 0, count, -1.0), torch.where(top >= 0, margin, 0.0)
 
 
@@ -664,18 +677,18 @@ def _group_candidates(t: Tensor, keep: int | None) -> list[tuple[Tensor, Tensor,
     Returns:
         ``(index (b,), directions (b, C, 3), counts (b, C), margins (b, C))`` per non-empty group.
     """
-    a, b = _pair_tables(t.shape[1], t.device)[:2]
+    pairs = _pair_tables(t.shape[1], t.device)
     everyone = torch.arange(t.shape[0], device=t.device)
     empty = t.new_zeros(t.shape[0], 0, 3)
-    if a.numel() == 0:
+    if pairs.a.numel() == 0:
         return [(everyone, empty, empty[..., 0], empty[..., 0])]
-    tcf = t.transpose(1, 2).contiguous()  # (B, 3, K)
-    ta, tb = tcf.index_select(2, a), tcf.index_select(2, b)  # (B, 3, P)
-    cross = _cross_cf(ta, tb)
-    size = torch.sqrt(cross[:, 0] ** 2 + cross[:, 1] ** 2 + cross[:, 2] ** 2)  # (B, P)
-    s_max, p_max = size.max(-1)
+    tl = t.permute(2, 1, 0).contiguous()  # (3, K, B)
+    ta, tb = tl.index_select(1, pairs.a), tl.index_select(1, pairs.b)  # (3, P, B)
+    cross = _cross0(ta, tb)
+    size = torch.sqrt(cross[0] ** 2 + cross[1] ** 2 + cross[2] ** 2)  # (P, B)
+    s_max, p_max = size.max(0)
     safe = s_max.clamp(min=PARALLEL_EPS)
-    normal = cross.gather(2, p_max[:, None, None].expand(-1, 3, 1))[..., 0] / safe[:, None]
+    normal = cross[:, p_max, everyone].T / safe[:, None]  # (B, 3)
     off_plane = torch.bmm(t, normal[..., None])[..., 0].abs().amax(-1)
     spread = s_max > PARALLEL_EPS
     planar = spread & (off_plane <= CONCURRENT_ABS + CONCURRENT_REL / safe)
@@ -688,10 +701,11 @@ def _group_candidates(t: Tensor, keep: int | None) -> list[tuple[Tensor, Tensor,
         groups.append((i, *_planar_candidates(t[i], normal[i])))
     general = spread & ~planar
     if bool(general.all()):
-        groups.append((everyone, *_general_candidates(t, ta, tb, cross, size, keep)))
+        groups.append((everyone, *_general_candidates(t, tl, ta, tb, cross, size, keep)))
     elif bool(general.any()):
         i = general.nonzero()[:, 0]
-        groups.append((i, *_general_candidates(t[i], ta[i], tb[i], cross[i], size[i], keep)))
+        sub = (x[..., i] for x in (tl, ta, tb, cross, size))
+        groups.append((i, *_general_candidates(t[i], *sub, keep)))
     return groups
 
 

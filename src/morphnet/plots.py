@@ -8,11 +8,11 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from torch import Tensor  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
+from torch import Tensor
 
-__all__ = ["plot_shapes"]
+__all__ = ["plot_class_map", "plot_shapes", "plot_sphere_map"]
 
 
 def plot_shapes(
@@ -58,6 +58,107 @@ def plot_shapes(
     ax.set_aspect("equal")
     ax.grid(alpha=0.3)
     ax.legend(loc="best", fontsize=8)
+    ax.set_title(title)
+    out = Path(path)
+    fig.savefig(out, dpi=120, bbox_inches="tight")
+    plt.close(fig)
+    return out
+
+
+def plot_sphere_map(
+    counts: Tensor | np.ndarray,
+    directions: Tensor | np.ndarray,
+    path: str | Path,
+    *,
+    best: Tensor | np.ndarray | None = None,
+    title: str = "",
+) -> Path:
+    """Morse count over the sphere of directions (equirectangular), with the argmax and the world axes.
+
+    Args:
+        counts: ``(n_theta, n_phi)`` counts on the grid of :func:`morphnet.morse.sphere_map`.
+        directions: ``(n_theta, n_phi, 3)`` grid directions.
+        path: PNG file to write.
+        best: a maximising direction ``(3,)`` to mark (e.g. the exact ``"max"`` direction).
+        title: figure title.
+    """
+    cnt = np.asarray(counts)
+    d = np.asarray(directions)
+    polar = np.degrees(np.arccos(np.clip(d[..., 2], -1, 1)))
+    azimuth = np.degrees(np.mod(np.arctan2(d[..., 1], d[..., 0]), 2 * np.pi))
+    fig, ax = plt.subplots(figsize=(8, 4))
+    levels = np.arange(cnt.min(), cnt.max() + 2) - 0.5
+    mesh = ax.contourf(azimuth, polar, cnt, levels=levels, cmap="viridis")
+    fig.colorbar(mesh, ax=ax, ticks=np.arange(cnt.min(), cnt.max() + 1), label="Morse count")
+
+    def mark(v: np.ndarray, label: str, style: str) -> None:
+        v = v / np.linalg.norm(v)
+        ax.plot(
+            np.degrees(np.mod(np.arctan2(v[1], v[0]), 2 * np.pi)),
+            np.degrees(np.arccos(np.clip(v[2], -1, 1))),
+            style,
+            ms=9,
+            mec="w",
+            label=label,
+        )
+
+    for k, name in enumerate("xyz"):
+        for sign in (1, -1):
+            axis = np.zeros(3)
+            axis[k] = sign
+            mark(axis, f"{'+' if sign > 0 else '−'}{name}" if k == 0 and sign > 0 else "", "k+")
+    if best is not None:
+        mark(np.asarray(best, dtype=float), "argmax", "r*")
+    ax.set_xlabel("azimuth from +x (deg)")
+    ax.set_ylabel("polar angle from +z (deg)")
+    ax.invert_yaxis()
+    ax.legend(loc="lower right", fontsize=8)
+    ax.set_title(title)
+    out = Path(path)
+    fig.savefig(out, dpi=120, bbox_inches="tight")
+    plt.close(fig)
+    return out
+
+
+def plot_class_map(
+    x: np.ndarray,
+    y: np.ndarray,
+    counts: Tensor | np.ndarray,
+    path: str | Path,
+    *,
+    xlabel: str,
+    ylabel: str,
+    names: Mapping[int, str] | None = None,
+    flagged: Tensor | np.ndarray | None = None,
+    title: str = "",
+) -> Path:
+    """Class map over a 2-D actuation grid.
+
+    Args:
+        x, y: grid axes ``(n_x,)``, ``(n_y,)``.
+        counts: ``(n_y, n_x)`` Morse counts.
+        path: PNG file to write.
+        xlabel, ylabel: axis labels.
+        names: count → class name for the colour bar.
+        flagged: ``(n_y, n_x)`` mask of samples not converged/stable, hatched in grey.
+        title: figure title.
+    """
+    cnt = np.asarray(counts)
+    values = np.unique(cnt)
+    cmap = plt.get_cmap("tab10")
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    index = np.searchsorted(values, cnt)
+    colours = matplotlib.colors.ListedColormap([cmap(int(v) % 10) for v in values])
+    mesh = ax.pcolormesh(x, y, index, cmap=colours, vmin=-0.5, vmax=len(values) - 0.5, shading="nearest")
+    bar = fig.colorbar(mesh, ax=ax, ticks=np.arange(len(values)))
+    bar.ax.set_yticklabels([f"{names.get(int(v), v) if names else v} ({int(v)})" for v in values])
+    if flagged is not None and np.asarray(flagged).any():
+        mask = np.ma.masked_where(~np.asarray(flagged), np.ones_like(cnt, dtype=float))
+        ax.pcolormesh(
+            x, y, mask, cmap=matplotlib.colors.ListedColormap(["0.5"]), shading="nearest", alpha=0.8
+        )
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
     ax.set_title(title)
     out = Path(path)
     fig.savefig(out, dpi=120, bbox_inches="tight")

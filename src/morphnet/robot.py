@@ -220,7 +220,9 @@ class Robot:
             elif arr.size == s.size:
                 out = arr.copy()
             else:
-                raise ValueError(f"Robot.{name} must be a scalar, a callable or have n_joints={s.size} entries")
+                raise ValueError(
+                    f"Robot.{name} must be a scalar, a callable or have n_joints={s.size} entries"
+                )
         if not np.all(np.isfinite(out)) or np.any(out <= 0):
             raise ValueError(f"Robot.{name} must be positive and finite everywhere, got min {out.min()!r}")
         return out
@@ -273,7 +275,9 @@ class Robot:
         elif kappa.shape[-1:] == (3,) and kappa.size in (3, 3 * s.size):
             kappa3 = np.broadcast_to(kappa.reshape(-1, 3), (s.size, 3))
         else:
-            raise ValueError(f"Robot.precurvature must be a scalar, (κx, κy, τ) or per joint; got {kappa.shape}")
+            raise ValueError(
+                f"Robot.precurvature must be a scalar, (κx, κy, τ) or per joint; got {kappa.shape}"
+            )
         if not np.all(np.isfinite(kappa3)):
             raise ValueError("Robot.precurvature must be finite")
         rest = (kappa3 * h[:, None])[:, 1:2] if d == 1 else kappa3 * h[:, None]

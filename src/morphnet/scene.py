@@ -132,7 +132,10 @@ class Scene:
         names = _numbered(names)
         self._elements = elements
         self._public_index = [
-            i for slot in self._slots if not slot.load.fixed for i in range(slot.actuation.start, slot.actuation.stop)
+            i
+            for slot in self._slots
+            if not slot.load.fixed
+            for i in range(slot.actuation.start, slot.actuation.stop)
         ]
         self._internal_width = n_u
         self.actuation_names: tuple[str, ...] = tuple(names)
@@ -215,18 +218,28 @@ class Scene:
                 chain=Chain(torch.as_tensor(disc.link_lengths / self.length, **kw), self.planar),
                 stiffness=torch.as_tensor(disc.stiffness.reshape(-1) / self.energy_scale, **kw),
                 rest=torch.as_tensor(disc.rest_angles.reshape(-1), **kw),
-                point_links=torch.as_tensor(cat([e.point_links for e in self._elements], None), device=device),
+                point_links=torch.as_tensor(
+                    cat([e.point_links for e in self._elements], None), device=device
+                ),
                 point_offsets=torch.as_tensor(cat([e.point_offsets for e in self._elements], 3), **kw),
-                vector_links=torch.as_tensor(cat([e.vector_links for e in self._elements], None), device=device),
+                vector_links=torch.as_tensor(
+                    cat([e.vector_links for e in self._elements], None), device=device
+                ),
                 vector_body=torch.as_tensor(cat([e.vector_body for e in self._elements], 3), **kw),
             )
         return self._cache[key]
 
     # ------------------------------------------------------------------ actuation handling
-    def check_actuation(self, u: Tensor | np.ndarray | Sequence[float], dtype: torch.dtype = torch.float64,
-                        device: torch.device | str = "cpu") -> Tensor:
+    def check_actuation(
+        self,
+        u: Tensor | np.ndarray | Sequence[float],
+        dtype: torch.dtype = torch.float64,
+        device: torch.device | str = "cpu",
+    ) -> Tensor:
         """Validate an actuation batch and return it as a ``(B, actuation_dim)`` tensor."""
-        t = torch.as_tensor(np.array(u, dtype=float) if not isinstance(u, Tensor) else u).to(dtype=dtype, device=device)
+        t = torch.as_tensor(np.array(u, dtype=float) if not isinstance(u, Tensor) else u).to(
+            dtype=dtype, device=device
+        )
         if t.ndim == 1:
             t = t[None]
         if t.ndim != 2 or t.shape[1] != self.actuation_dim:
@@ -249,7 +262,8 @@ class Scene:
         return t
 
     def internal_actuation(self, u: Tensor, lam: Tensor | float = 1.0, fixed: Tensor | float = 1.0) -> Tensor:
-        """Internal actuation ``(B, n_internal)`` at ramp parameter ``lam`` and fixed-load factor ``fixed``."""
+        """Internal actuation ``(B, n_internal)`` at ramp parameter ``lam`` and fixed-load factor ``fixed``.
+        """
         b = u.shape[0]
         lam_t = torch.as_tensor(lam, dtype=u.dtype, device=u.device).reshape(-1, 1).expand(b, 1)
         fixed_t = torch.as_tensor(fixed, dtype=u.dtype, device=u.device).reshape(-1, 1).expand(b, 1)
@@ -304,7 +318,9 @@ class Scene:
         f = torch.zeros_like(y) if order else None
         h = torch.zeros_like(m) if order else None
         for slot in self._slots:
-            terms = slot.load.evaluate(y[:, slot.points], m[:, slot.vectors], u_internal[:, slot.actuation], order)
+            terms = slot.load.evaluate(
+                y[:, slot.points], m[:, slot.vectors], u_internal[:, slot.actuation], order
+            )
             energy = energy + terms.energy
             if order:
                 assert f is not None and h is not None
@@ -328,7 +344,9 @@ class Scene:
             hess = hess + self._coupled_hessian(slot, pose, c, y, m, u_internal)
         return energy, grad, DenseHessian(hess)
 
-    def _coupled_hessian(self, slot: _Slot, pose: Pose, c: _Tensors, y: Tensor, m: Tensor, u: Tensor) -> Tensor:
+    def _coupled_hessian(
+        self, slot: _Slot, pose: Pose, c: _Tensors, y: Tensor, m: Tensor, u: Tensor
+    ) -> Tensor:
         ys, ms = y[:, slot.points], m[:, slot.vectors]
         jy = c.chain.point_jacobian(pose, c.point_links[slot.points], ys)
         jm = c.chain.vector_jacobian(pose, c.vector_links[slot.vectors], ms)

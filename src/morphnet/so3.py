@@ -101,7 +101,7 @@ def right_jacobian(w: Tensor) -> Tensor:
         Jacobians, shape ``(..., 3, 3)``.
     """
     t = torch.linalg.vector_norm(w, dim=-1)
-    a0, b0, *_ = _radial(t)
+    _, b0, *_ = _radial(t)
     # (t - sin t)/t³ = (1 - a0)/t²; use the series of b0' relation: (1 - a0)/t² = 1/6 - t²/120 + ...
     small = t < SERIES_BELOW
     ts = torch.where(small, torch.ones_like(t), t)

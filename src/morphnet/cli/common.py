@@ -45,8 +45,9 @@ def solver_options(cfg: DictConfig | dict, dtype: torch.dtype, device: str) -> S
     return SolverOptions(**data, dtype=dtype, device=device)
 
 
-def random_actuations(lower: np.ndarray, upper: np.ndarray, field_max: float | None, n: int,
-                      rng: np.random.Generator) -> np.ndarray:
+def random_actuations(
+    lower: np.ndarray, upper: np.ndarray, field_max: float | None, n: int, rng: np.random.Generator
+) -> np.ndarray:
     """Uniform samples in the actuation box, or in the ball ``|B| ≤ field_max`` for a field scene."""
     if field_max is not None and lower.size in (2, 3):
         d = rng.normal(size=(n, lower.size))

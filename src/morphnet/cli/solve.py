@@ -38,7 +38,8 @@ def run(cfg: DictConfig) -> dict[str, float]:
     lines = [
         f"solved {len(u)} in {solve_time:.2f} s ({summary['equilibria_per_s']:.0f} equilibria/s)",
         f"converged {summary['converged_rate']:.4%}, stable {summary['stable_rate']:.4%}, "
-        f"max residual {summary['max_residual']:.1e} EI/L, median iterations {summary['median_iterations']:.0f}",
+        f"max residual {summary['max_residual']:.1e} EI/L, "
+        f"median iterations {summary['median_iterations']:.0f}",
     ]
     start = time.perf_counter()
     labels = morse.label_all(eq.tangents, tuple(cfg.strategies))
@@ -56,15 +57,21 @@ def run(cfg: DictConfig) -> dict[str, float]:
     if cfg.plot:
         from hydra.core.hydra_config import HydraConfig
 
-        out = Path(HydraConfig.get().runtime.output_dir) if HydraConfig.initialized() else Path.cwd()
-        first = tuple(cfg.strategies)[0]
-        pick = slice(0, min(60, len(u)))
-        path = morse_plot = out / "shapes.png"
         from morphnet.plots import plot_shapes
 
-        plot_shapes(eq.positions[pick], labels[first].count[pick], morse_plot,
-                    critical=labels[first].critical[pick], names=morse.CLASS_NAMES.get(first),
-                    title=f"{scene.name}: {first} strategy")
+        out = Path(HydraConfig.get().runtime.output_dir) if HydraConfig.initialized() else Path.cwd()
+        first = str(cfg.strategies[0])
+        pick = slice(0, min(60, len(u)))
+        counts = labels[first].count[pick]
+        names = {int(c): morse.class_name(int(c), first) for c in torch.unique(counts)}
+        path = plot_shapes(
+            eq.positions[pick],
+            counts,
+            out / "shapes.png",
+            critical=labels[first].critical[pick],
+            names=names,
+            title=f"{scene.name}: {first} strategy",
+        )
         print(f"figure: {path}")
     return summary
 

@@ -147,5 +147,5 @@ class Load(ABC):
         """Actuation at ramp parameter ``lam (B, 1)`` in [0, 1] of a quasi-static switch-on."""
         return u * lam
 
-    def validate(self, u: Tensor, names: Sequence[str]) -> None:
-        """Raise ``ValueError`` naming the field when the actuation is not admissible."""
+    def validate(self, u: Tensor, names: Sequence[str]) -> None:  # noqa: B027 - optional hook
+        """Raise ``ValueError`` naming the field when the actuation is not admissible (default: all are)."""

@@ -66,7 +66,7 @@ class UniformField(Load):
 
 
 def dipole_field(r: Tensor, source: Tensor) -> Tensor:
-    """Field ``B = μ0/(4π|r|³) (3 r̂(r̂·m_A) − m_A)`` (T) of a point dipole ``source (…, 3)`` at ``r = x − p_A``."""
+    """Field ``B = μ0/(4π|r|³) (3 r̂(r̂·m_A) − m_A)`` (T) of a dipole ``source (…, 3)`` at ``r = x − p_A``."""
     d = torch.linalg.vector_norm(r, dim=-1, keepdim=True)
     rh = r / d
     return MU0 / (4 * math.pi) / d**3 * (3 * rh * (rh * source).sum(-1, keepdim=True) - source)

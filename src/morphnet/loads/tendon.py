@@ -68,7 +68,9 @@ class Tendon(Load):
             raise ValueError("Tendon.psi must be 0 or π in a planar scene")
         last = disc.link_of(s_end)
         if last == 0:
-            raise ValueError(f"Tendon.s_end = {s_end!r} lies on the clamped base link: it cannot bend the robot")
+            raise ValueError(
+                f"Tendon.s_end = {s_end!r} lies on the clamped base link: it cannot bend the robot"
+            )
         links = np.arange(last + 1)
         along = disc.link_lengths[links] / 2
         along[-1] = s_end - disc.link_start[last]

@@ -1,0 +1,21 @@
+# morphnet-classify: pictures of a scene's morphological classification (PNG files in the run dir).
+defaults:
+  - scene: mag3_planar
+  - solver: default
+  - _self_
+
+strategies: [initial, distal, max]
+grid: {nx: 121, ny: 40}    # class map: field angle × magnitude (field scenes) or the first two actuations
+n_shapes: 60               # random equilibria drawn in the shape plots
+sphere:
+  sample: 0                # which random equilibrium gets the sphere map
+  resolution: 90
+seed: 0
+device: cpu
+dtype: float64
+
+hydra:
+  run:
+    dir: outputs/classify/${scene.name}/${now:%Y-%m-%d_%H-%M-%S}
+  job:
+    chdir: false

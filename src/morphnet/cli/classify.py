@@ -1,0 +1,122 @@
+"""``morphnet-classify``: draw a scene's Morse classification (shapes, class maps, a sphere map).
+
+Example: ``morphnet-classify scene=mag3_planar grid.nx=181``. Writes PNG files into the run directory.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import torch
+from omegaconf import DictConfig
+
+from morphnet import morse
+from morphnet.cli.common import hydra_entry, random_actuations, solver_options, torch_dtype
+from morphnet.config import scene_from_config
+from morphnet.plots import plot_class_map, plot_shapes, plot_sphere_map
+from morphnet.scene import Scene
+
+
+def actuation_grid(scene: Scene, nx: int, ny: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, str, str]:
+    """A 2-D grid of actuations: field angle × magnitude in the x–z plane for a uniform-field scene,
+    else the first two actuation components over their bounds (the others at mid-range).
+
+    Returns:
+        ``(u (ny·nx, n_u), x (nx,), y (ny,), xlabel, ylabel)``.
+    """
+    lower, upper = scene.bounds
+    if scene.field_max is not None and "UniformField" in scene.actuation_slices():
+        angle = np.linspace(-math.pi, math.pi, nx)
+        magnitude = np.linspace(scene.field_max / ny, scene.field_max, ny)
+        a, m = np.meshgrid(angle, magnitude)
+        u = np.zeros((a.size, scene.actuation_dim))
+        cols = scene.actuation_slices()["UniformField"]
+        start = cols.start
+        u[:, start] = (m * np.sin(a)).ravel()
+        u[:, cols.stop - 1] = (m * np.cos(a)).ravel()
+        return u, np.degrees(angle), magnitude * 1e3, "field angle from +z (deg)", "|B| (mT)"
+    if not (np.all(np.isfinite(lower)) and np.all(np.isfinite(upper))):
+        raise ValueError("the scene's actuation bounds must be finite for a class map")
+    x = np.linspace(lower[0], upper[0], nx)
+    y = np.linspace(lower[1], upper[1], ny)
+    gx, gy = np.meshgrid(x, y)
+    u = np.tile((lower + upper) / 2, (gx.size, 1))
+    u[:, 0], u[:, 1] = gx.ravel(), gy.ravel()
+    return u, x, y, scene.actuation_names[0], scene.actuation_names[1]
+
+
+def _names(strategy: str, counts: torch.Tensor) -> dict[int, str]:
+    return {int(c): morse.class_name(int(c), strategy) for c in torch.unique(counts)}
+
+
+def run(cfg: DictConfig) -> dict[str, str]:
+    """Solve a grid and random samples of ``cfg.scene``, label them and write the figures."""
+    from hydra.core.hydra_config import HydraConfig
+
+    scene = scene_from_config(cfg.scene)
+    options = solver_options(cfg.solver, torch_dtype(cfg.dtype), str(cfg.device))
+    out = Path(HydraConfig.get().runtime.output_dir) if HydraConfig.initialized() else Path.cwd()
+    strategies = tuple(cfg.strategies)
+    written: dict[str, str] = {}
+
+    u, x, y, xlabel, ylabel = actuation_grid(scene, int(cfg.grid.nx), int(cfg.grid.ny))
+    grid_eq = scene.solve(u, options=options)
+    grid_labels = morse.label_all(grid_eq.tangents, strategies)
+    flagged = (~grid_eq.converged).reshape(len(y), len(x)).numpy()
+    for s in strategies:
+        counts = grid_labels[s].count.reshape(len(y), len(x))
+        path = plot_class_map(
+            x,
+            y,
+            counts,
+            out / f"class_map_{s}.png",
+            xlabel=xlabel,
+            ylabel=ylabel,
+            names=_names(s, counts),
+            flagged=flagged,
+            title=f"{scene.name}: {s}",
+        )
+        written[f"class_map_{s}"] = str(path)
+
+    rng = np.random.default_rng(int(cfg.seed))
+    sample_u = random_actuations(*scene.bounds, scene.field_max, int(cfg.n_shapes), rng)
+    eq = scene.solve(sample_u, options=options)
+    labels = morse.label_all(eq.tangents, strategies)
+    for s in strategies:
+        path = plot_shapes(
+            eq.positions,
+            labels[s].count,
+            out / f"shapes_{s}.png",
+            critical=labels[s].critical,
+            names=_names(s, labels[s].count),
+            title=f"{scene.name}: {s} strategy",
+        )
+        written[f"shapes_{s}"] = str(path)
+
+    k = int(cfg.sphere.sample)
+    if not 0 <= k < len(eq):
+        raise ValueError(f"sphere.sample must lie in [0, {len(eq)}), got {k}")
+    counts, directions = morse.sphere_map(eq.tangents[k : k + 1], int(cfg.sphere.resolution))
+    best = morse.describe(eq.tangents[k : k + 1], "max").direction[0]
+    exact = int(morse.describe(eq.tangents[k : k + 1], "max").count[0])
+    path = plot_sphere_map(
+        counts[0],
+        directions,
+        out / "sphere_map.png",
+        best=best,
+        title=f"{scene.name}: sample {k}, exact max = {exact}",
+    )
+    written["sphere_map"] = str(path)
+    for name, p in written.items():
+        print(f"{name}: {p}")
+    hist = {s: torch.bincount(grid_labels[s].count).tolist() for s in strategies}
+    print(f"grid class histogram (counts 0, 1, …): {hist}; unconverged grid points: {int(flagged.sum())}")
+    return written
+
+
+main = hydra_entry("classify", run)
+
+if __name__ == "__main__":
+    main()
