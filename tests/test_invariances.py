@@ -84,3 +84,20 @@ def test_reported_stable_equilibria_are_stationary_minima(rng: np.random.Generat
     assert float(grad.abs().max()) < 1e-9 * scene.energy_scale
     h = scene.hessian(eq.theta[stable], u[stable.numpy()])
     assert bool((torch.linalg.eigvalsh(h)[:, 0] > 0).all())
+
+
+def test_results_are_bit_identical_whatever_the_batch_composition() -> None:
+    """Datasets must not depend on chunking: no batch-size dependent BLAS paths or pow() rounding."""
+    from morphnet.cli.common import random_actuations
+    from morphnet.config import scene_from_config
+
+    for name in ("mag3_planar", "mag3_spatial", "epm_planar", "tendon_spatial", "mag3_planar_gravity"):
+        scene = scene_from_config(name)
+        u = random_actuations(*scene.bounds, scene.field_max, 41, np.random.default_rng(3))
+        whole = scene.solve(u)
+        for chunk in (1, 6):
+            part = scene.solve(u, chunk_size=chunk)
+            for field in ("theta", "residual", "min_eigenvalue", "iterations", "status"):
+                assert torch.equal(getattr(whole, field), getattr(part, field)), (name, chunk, field)
+        shuffled = scene.solve(u[::-1].copy())
+        assert torch.equal(whole.theta, shuffled.theta.flip(0)), name

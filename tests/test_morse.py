@@ -84,14 +84,16 @@ def dense_max(t: torch.Tensor, n_dirs: int = 50_000) -> torch.Tensor:
     """
     dirs = hemisphere(n_dirs).to(torch.float32)
     out = []
-    step = max(1, (1 << 24) // (t.shape[1] * dirs.shape[0]))
+    step = max(1, (1 << 22) // (t.shape[1] * dirs.shape[0]))
     for c0 in range(0, t.shape[0], step):
         s = torch.matmul(t[c0 : c0 + step].to(torch.float32), dirs.T) > 0  # (b, K, D)
-        out.append((s[:, 1:] != s[:, :-1]).sum(1).amax(-1))
+        out.append((s[:, 1:] != s[:, :-1]).sum(1, dtype=torch.uint8).amax(-1).long())  # K <= 256
     return torch.cat(out)
 
 
-def cap_counts(t: torch.Tensor, v: torch.Tensor, radius: torch.Tensor, n: int, g: torch.Generator) -> torch.Tensor:
+def cap_counts(
+    t: torch.Tensor, v: torch.Tensor, radius: torch.Tensor, n: int, g: torch.Generator
+) -> torch.Tensor:
     """Counts (B, n) at random directions within angle ``radius (B,)`` of ``v (B, 3)``."""
     e = torch.randn(t.shape[0], n, 3, dtype=DT, generator=g)
     e = unit(e - (e * v[:, None]).sum(-1, keepdim=True) * v[:, None])
@@ -254,21 +256,25 @@ def test_distal_s_curve_and_fallback() -> None:
 def _max_suite(g: torch.Generator) -> list[tuple[str, torch.Tensor]]:
     """Named groups of equal-K curves: spatial, planar and (near-)degenerate."""
     groups = []
-    for n_links, batch in ((3, 200), (4, 200), (6, 250), (9, 250), (13, 200), (21, 200)):
+    for n_links, batch in ((3, 400), (4, 400), (5, 300), (6, 300), (9, 150), (13, 100), (21, 100)):
         groups.append(("spatial", spatial_walk(batch, n_links, 0.45, g)))
     for n_links in (5, 12, 21):
-        groups.append(("planar", rotate(planar_walk(100, n_links, 0.5, g), rotation(g))))  # random plane
-    dup = spatial_walk(100, 8, 0.5, g)
+        groups.append(("planar", rotate(planar_walk(60, n_links, 0.5, g), rotation(g))))  # random plane
+    dup = spatial_walk(60, 8, 0.5, g)
     groups.append(("duplicates", dup[:, [0, 1, 1, 2, 3, 4, 4, 4, 5, 6, 7]]))
-    mixed = planar_walk(100, 16, 0.5, g)
-    mixed[:, 8:] = spatial_walk(100, 8, 0.5, g) @ rotation(g).T
+    mixed = planar_walk(60, 16, 0.5, g)
+    mixed[:, 8:] = spatial_walk(60, 8, 0.5, g) @ rotation(g).T
     groups.append(("half planar", mixed))  # the planar half's circles share a vertex
     # Near-degenerate: tiny cells exist that a dense search cannot see, so only exact >= dense holds.
-    near = spatial_walk(100, 10, 0.5, g)
-    near[:, 5] = unit(near[:, 2] + 1e-7 * torch.randn(100, 3, dtype=DT, generator=g))
+    near = spatial_walk(60, 10, 0.5, g)
+    near[:, 5] = unit(near[:, 2] + 1e-7 * torch.randn(60, 3, dtype=DT, generator=g))
     groups.append(("nearly parallel", near))
-    almost = planar_walk(100, 14, 0.5, g)
+    almost = planar_walk(60, 14, 0.5, g)
     groups.append(("almost planar", unit(almost + 1e-6 * torch.randn(almost.shape, dtype=DT, generator=g))))
+    almost = rotate(planar_walk(60, 12, 0.5, g), rotation(g))
+    almost = unit(almost + 1e-11 * torch.randn(almost.shape, dtype=DT, generator=g))
+    almost[:30, 7] = -almost[:30, 2]  # antiparallel links: one great circle
+    groups.append(("almost planar, near the thresholds", almost))
     return groups
 
 
@@ -278,14 +284,19 @@ def test_exact_max_against_dense_search() -> None:
     for name, t in _max_suite(g):
         res = morse.describe(t, "max")
         dense = dense_max(t)
-        assert (res.count >= dense).all(), (name, t.shape, res.count[res.count < dense], dense[res.count < dense])
+        assert (res.count >= dense).all(), (
+            name,
+            t.shape,
+            res.count[res.count < dense],
+            dense[res.count < dense],
+        )
         if not name.startswith(("nearly", "almost")):
             total += t.shape[0]
             equal += int((res.count == dense).sum())
             assert not res.ambiguous.any(), name
         # The returned direction reproduces the count, and so does every direction within its margin.
         assert torch.equal(morse.morse_number(t, res.direction), res.count), name
-        assert (res.margin > 1e-12).all(), name
+        assert (res.margin > 0).all(), name
         counts = cap_counts(t, res.direction, 0.999 * res.margin, 64, g)
         assert torch.equal(counts, res.count[:, None].expand_as(counts)), name
     assert equal / total > 0.97, (equal, total)

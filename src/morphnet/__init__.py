@@ -10,4 +10,12 @@ from morphnet.scene import Scene
 
 __version__ = "0.1.0"
 
-__all__ = ["Magnet", "Robot", "Scene", "__version__", "loads"]
+__all__ = ["Magnet", "Robot", "Scene", "Surrogate", "__version__", "loads"]
+
+
+def __getattr__(name: str) -> object:  # lazy: the surrogate (and torch.nn modules it defines) only when asked for
+    if name == "Surrogate":
+        from morphnet.surrogate import Surrogate
+
+        return Surrogate
+    raise AttributeError(f"module 'morphnet' has no attribute {name!r}")

@@ -27,7 +27,16 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from morphnet.so3 import exp_map, exp_trace_derivatives, planar_rotation, right_jacobian, skew
+from morphnet.so3 import (
+    Radial,
+    exp_map,
+    exp_trace_derivatives,
+    matvec,
+    planar_rotation,
+    radial_coefficients,
+    right_jacobian,
+    skew,
+)
 
 __all__ = ["Chain", "Pose"]
 
@@ -44,6 +53,7 @@ class Pose:
         phi: absolute link angles ``(B, N + 1)`` (planar chains only).
         cos_phi, sin_phi: their cosine and sine (planar chains only).
         axes: ``Z_j = R_j J_r(θ_j)`` for ``j = 1..N``, ``(B, N, 3, 3)`` (spatial chains only).
+        radial: the exp-map coefficients of ``theta`` (spatial chains only).
     """
 
     theta: Tensor
@@ -53,6 +63,7 @@ class Pose:
     cos_phi: Tensor | None = None
     sin_phi: Tensor | None = None
     axes: Tensor | None = None
+    radial: Radial | None = None
 
     @property
     def frames(self) -> Tensor:
@@ -115,16 +126,17 @@ class Chain:
             steps = torch.stack((s, torch.zeros_like(phi), c), -1) * self.link_lengths[:, None]
             points = torch.cat((theta.new_zeros(b, 1, 3), steps.cumsum(1)), dim=1)
             return Pose(theta=theta, points=points, phi=phi, cos_phi=c, sin_phi=s)
-        local = exp_map(theta)
+        radial = radial_coefficients(theta)
+        local = exp_map(theta, radial)
         eye = torch.eye(3, dtype=theta.dtype, device=theta.device).expand(b, 3, 3)
         rot = [eye]
         for k in range(self.n_joints):
             rot.append(rot[-1] @ local[:, k])
         frames = torch.stack(rot, dim=1)
-        axes = frames[:, 1:] @ right_jacobian(theta) if with_axes else None
+        axes = frames[:, 1:] @ right_jacobian(theta, radial) if with_axes else None
         steps = frames[..., 2] * self.link_lengths[:, None]
         points = torch.cat((theta.new_zeros(b, 1, 3), steps.cumsum(1)), dim=1)
-        return Pose(theta=theta, points=points, rotations=frames, axes=axes)
+        return Pose(theta=theta, points=points, rotations=frames, axes=axes, radial=radial)
 
     def attach_points(self, pose: Pose, links: Tensor, offsets: Tensor) -> Tensor:
         """World positions ``(B, n, 3)`` of points with body offsets ``(n, 3)`` from their link's base."""
@@ -136,7 +148,7 @@ class Chain:
             return _planar_vector(
                 pose.cos_phi[:, links], pose.sin_phi[:, links], body[:, 0], body[:, 1], body[:, 2]
             )
-        return (pose.frames[:, links] @ body[None, :, :, None])[..., 0]
+        return matvec(pose.frames[:, links], body)
 
     # ------------------------------------------------------------------ assembly
     def gradient(
@@ -158,7 +170,7 @@ class Chain:
         if self.planar:
             return c[..., 1]
         assert pose.axes is not None
-        return (pose.axes.transpose(-1, -2) @ c[..., None])[..., 0].reshape(c.shape[0], -1)
+        return matvec(pose.axes.transpose(-1, -2), c).reshape(c.shape[0], -1)
 
     def planar_geometric(
         self,
@@ -205,7 +217,7 @@ class Chain:
         blocks = torch.einsum("bika,bjkc->bijac", z, w)
         blocks = blocks * self._upper[None, :, :, None, None].to(blocks.dtype)
         a = pose.frames[:, 1:].transpose(-1, -2) @ p @ pose.frames[:, :-1]
-        _, diag = exp_trace_derivatives(pose.theta, a)
+        _, diag = exp_trace_derivatives(pose.theta, a, pose.radial)
         n = self.n_joints
         idx = torch.arange(n, device=p.device)
         blocks = blocks + blocks.transpose(1, 2).transpose(-1, -2)

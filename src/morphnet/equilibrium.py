@@ -276,8 +276,8 @@ def _negative_curvature_step(hess: Tensor, grad: Tensor, mu: Tensor, inv_sk: Ten
     gs = grad * inv_sk
     lam, vec = torch.linalg.eigh(hs)
     shift = torch.maximum(mu, -lam[:, 0] + torch.clamp(0.1 * lam[:, 0].abs(), min=1e-3))
-    coeff = (vec.transpose(-1, -2) @ gs[..., None])[..., 0]
-    step = -(vec @ (coeff / (lam + shift[:, None]))[..., None])[..., 0]
+    coeff = (vec * gs[:, :, None]).sum(1)  # Vᵀ g, elementwise for batch-independent rounding
+    step = -(vec * (coeff / (lam + shift[:, None]))[:, None, :]).sum(-1)
     v = vec[..., 0]
     near_stationary = (step * inv_sk).abs().amax(-1) < 0.1
     sign = _tie_break_sign(v, coeff[:, 0], inv_sk)

@@ -53,7 +53,9 @@ class DenseHessian(HessianOperator):
         return torch.cholesky_solve(rhs[..., None], chol)[..., 0], info == 0
 
     def quadratic(self, v: Tensor) -> Tensor:
-        return (v * (self.matrix @ v[..., None])[..., 0]).sum(-1)
+        # elementwise, not ``matrix @ v``: a batch of one would take a different BLAS kernel (gemv) and
+        # change the last bits, making results depend on the batch composition
+        return (v * (self.matrix * v[:, None, :]).sum(-1)).sum(-1)
 
     def dense(self) -> Tensor:
         return self.matrix

@@ -53,11 +53,13 @@ CONCURRENT_REL = 1e-14
 relative part covers the rounding error of ``n_ab``, which grows as the pair becomes parallel."""
 ROBUST_MARGIN = 1e-13
 """Candidate directions of the exact maximum closer than this (radians) to a circle are not trusted."""
+NEAR_PLANAR = 1e-7
+"""Non-planar curves with every ``|n·t_k| ≤`` this for the plane normal ``n`` of their most spread pair
+also get the planar (lune-midpoint) candidates of that plane in the exact maximum."""
 DISTAL_EPS = 1e-9
 """``|t_0 × t_tip|`` below this switches the distal direction to its fallback rule."""
 
 _TOP_CANDIDATES = 8  # maximising vertex-cell candidates realised per sample for the margin choice
-_VERTEX_CHUNK = 128  # curves per block of the vertex sign tests (keeps the blocks in cache)
 _FLOAT32_SLACK = 1e-5  # bound on |float32 − float64| of a dot product of unit vectors, with room
 _ARC_FRACTIONS = (0.25, 0.5, 0.75)  # arc points tried between a vertex and the first circle crossed
 _REFINE_ITERS = 4  # ascent steps of _refine_margin
@@ -183,7 +185,7 @@ def morse_number(tangents: Tensor, v: Tensor | Sequence[float]) -> Tensor:
     for c in _chunks(t.shape[0]):
         s = _dots(t[c], v if v.ndim == 1 else v[c])
         _check_sum(s)
-        count[c] = ((s[:, :-1] * s[:, 1:]) < 0).sum(-1)
+        count[c] = ((s[:, :-1] * s[:, 1:]) < 0).sum(-1, dtype=_count_dtype(t.shape[1]))
     return count
 
 
@@ -199,7 +201,7 @@ def _evaluate(t: Tensor, v: Tensor, tol: float, exclude_tip: bool = False) -> Mo
         if exclude_tip:
             s[:, -1] = 0.0
         crit = (s[:, :-1] * s[:, 1:]) < 0
-        critical[c], count[c] = crit, crit.sum(-1)
+        critical[c], count[c] = crit, crit.sum(-1, dtype=_count_dtype(n_links))
         s_margin = s[:, :-1] if exclude_tip else s
         if s_margin.shape[1] > 0:
             margin[c] = torch.asin(s_margin.abs().amin(-1).clamp(max=1.0))
@@ -276,6 +278,11 @@ def _blocks(n_curves: int, n_links: int, n_dirs: int) -> Iterator[tuple[slice, s
             yield slice(b0, b0 + bc), slice(d0, d0 + dc)
 
 
+def _count_dtype(n_links: int) -> torch.dtype:
+    """Narrowest integer dtype for counts of ``n_links - 1`` joints (narrow sums are much faster)."""
+    return torch.uint8 if n_links <= 256 else torch.int32
+
+
 def _block_counts(t: Tensor, dirs: Tensor) -> tuple[Tensor, Tensor]:
     """Counts and smallest ``|v·t_k|`` of every curve along every direction.
 
@@ -287,7 +294,8 @@ def _block_counts(t: Tensor, dirs: Tensor) -> tuple[Tensor, Tensor]:
         ``(b, d)`` long counts and ``(b, d)`` ``min_k |v·t_k|``.
     """
     s = torch.matmul(t, dirs.T)  # (b, K, d)
-    return ((s[:, :-1] * s[:, 1:]) < 0).sum(1), s.abs().amin(1)
+    count = ((s[:, :-1] * s[:, 1:]) < 0).sum(1, dtype=_count_dtype(t.shape[1]))
+    return count.long(), s.abs().amin(1)
 
 
 def _sampled_direction(t: Tensor, n_directions: int) -> Tensor:
@@ -409,7 +417,9 @@ def _wedge_counts_fast(sign: Tensor, pairs: _Pairs) -> Tensor:
     return torch.stack([a_pos + b_pos, a_pos + b_neg + adj, a_neg + b_pos + adj, a_neg + b_neg])
 
 
-def _wedge_counts_general(tl: Tensor, n: Tensor, ta: Tensor, tb: Tensor, thr: Tensor) -> Tensor:
+def _wedge_counts_general(
+    tl: Tensor, n: Tensor, ta: Tensor, tb: Tensor, thr: Tensor
+) -> tuple[Tensor, Tensor]:
     """Counts of the four cells at every vertex, any number of circles through it.
 
     A circle ``c`` through the vertex (``|n·t_c| ≤ thr``) takes the sign of ``w·t_c`` with the wedge
@@ -441,7 +451,7 @@ def _wedge_counts_general(tl: Tensor, n: Tensor, ta: Tensor, tb: Tensor, thr: Te
 
 def _vertex_counts(
     tl: Tensor, n: Tensor, ta: Tensor, tb: Tensor, thr: Tensor, valid: Tensor, single: bool = True
-) -> Tensor:
+) -> tuple[Tensor, Tensor]:
     """Counts of the four cells at every vertex ``+n_ab``.
 
     The sign tests run in float32 first: a float32 dot product is within ``_FLOAT32_SLACK`` of the
@@ -533,8 +543,10 @@ def _general_candidates(
     boundary and fills the angular sector between two consecutive circles there, i.e. one of the four
     wedges of some pair ``(a, b)`` through that vertex; by the antipodal symmetry of the count only
     ``+n_ab`` is needed. The wedge counts (:func:`_vertex_counts`) are exact limits. The maximising
-    wedges are ranked by a margin proxy (wedge opening, then vertex clearance × opening) and the best
-    ``keep`` (all when None) are realised by :func:`_realise`.
+    wedges are ranked by a margin proxy, ``clearance · h / (1 + h)`` with the vertex clearance (sine of
+    the distance to the nearest other circle) and ``h = sin(opening / 2)``, the wedge's half-opening
+    (``h² = (1 + σ_a σ_b t_a·t_b) / 2``); the best ``keep`` (all when None) are realised by
+    :func:`_realise`.
 
     Args:
         t: ``(B, K, 3)`` unit tangents.
@@ -553,17 +565,12 @@ def _general_candidates(
     safe = size.clamp(min=PARALLEL_EPS)
     n = cross / safe
     thr = CONCURRENT_ABS + CONCURRENT_REL / safe  # (P, B)
-    counts = torch.empty(4, *size.shape, dtype=t.dtype, device=t.device)
-    clearance = torch.empty_like(size)
-    for c0 in range(0, t.shape[0], _VERTEX_CHUNK):  # cache-sized blocks of the (K, P, B) tables
-        c = slice(c0, c0 + _VERTEX_CHUNK)
-        sub = (x[..., c].contiguous() for x in (tl, n, ta, tb, thr, valid))
-        counts[..., c], clearance[:, c] = _vertex_counts(*sub)
+    counts, clearance = _vertex_counts(tl, n, ta, tb, thr, valid)  # (4, P, B), (P, B)
     counts = torch.where(valid, counts, -1.0).permute(2, 0, 1).reshape(t.shape[0], -1)  # (B, 4P)
     is_max = counts == counts.amax(-1, keepdim=True)
-    # Margin proxy of a wedge: clearance · h / (1 + h), h = sin(opening / 2) = sqrt((1 + σ_a σ_b t_a·t_b) / 2).
     dot = ta[0] * tb[0] + ta[1] * tb[1] + ta[2] * tb[2]  # (P, B)
-    h_same, h_diff = torch.sqrt(((1.0 + dot) / 2).clamp(min=0.0)), torch.sqrt(((1.0 - dot) / 2).clamp(min=0.0))
+    h_same = torch.sqrt(((1.0 + dot) / 2).clamp(min=0.0))  # σ_a σ_b = +1
+    h_diff = torch.sqrt(((1.0 - dot) / 2).clamp(min=0.0))
     q_same, q_diff = clearance * h_same / (1.0 + h_same), clearance * h_diff / (1.0 + h_diff)
     proxy = torch.stack([q_same, q_diff, q_diff, q_same]).permute(2, 0, 1).reshape(t.shape[0], -1)
     k = int(is_max.sum(-1).max()) if keep is None else min(keep, counts.shape[1])
@@ -700,12 +707,28 @@ def _group_candidates(t: Tensor, keep: int | None) -> list[tuple[Tensor, Tensor,
     if i.numel() > 0:
         groups.append((i, *_planar_candidates(t[i], normal[i])))
     general = spread & ~planar
-    if bool(general.all()):
-        groups.append((everyone, *_general_candidates(t, tl, ta, tb, cross, size, keep)))
-    elif bool(general.any()):
-        i = general.nonzero()[:, 0]
-        sub = (x[..., i] for x in (tl, ta, tb, cross, size))
-        groups.append((i, *_general_candidates(t[i], *sub, keep)))
+    if not bool(general.any()):
+        return groups
+    i = everyone if bool(general.all()) else general.nonzero()[:, 0]
+    sub = (
+        (tl, ta, tb, cross, size)
+        if i.numel() == t.shape[0]
+        else (x[..., i] for x in (tl, ta, tb, cross, size))
+    )
+    v, count, margin = _general_candidates(t[i], *sub, keep)
+    # Nearly planar curves: every vertex lies in a cluster around the plane normal, at a scale close to
+    # the concurrency thresholds; the lune midpoints of the plane are robust extra candidates there.
+    near = (off_plane[i] <= NEAR_PLANAR).nonzero()[:, 0]
+    if near.numel() > 0:
+        j = i[near]
+        extra = _planar_candidates(t[j], normal[j])
+        v, count, margin = (
+            torch.cat([x, torch.full_like(e, fill)], 1)
+            for x, e, fill in zip((v, count, margin), extra, (0.0, -1.0, 0.0), strict=True)
+        )
+        for x, e in zip((v, count, margin), extra, strict=True):
+            x[near, -e.shape[1] :] = e
+    groups.append((i, v, count, margin))
     return groups
 
 

@@ -13,13 +13,24 @@ from torch import Tensor
 __all__ = [
     "exp_map",
     "exp_trace_derivatives",
+    "matvec",
     "planar_rotation",
+    "radial_coefficients",
     "right_jacobian",
     "skew",
 ]
 
 SERIES_BELOW = 0.25
 """Rotation angle (rad) below which the radial coefficients use Taylor series (error < 1e-13)."""
+
+
+def matvec(a: Tensor, x: Tensor) -> Tensor:
+    """``a @ x`` for ``a (..., m, n)`` and ``x (..., n)`` as a broadcast product and sum.
+
+    Batched ``matmul`` picks its BLAS kernel by shape (a batch of one becomes a gemv), which changes the
+    last bits; results would then depend on the other samples in the batch. This form does not.
+    """
+    return (a * x[..., None, :]).sum(-1)
 
 
 def skew(w: Tensor) -> Tensor:
@@ -43,23 +54,36 @@ def _series(t2: Tensor, coefficients: tuple[float, ...]) -> Tensor:
     return out
 
 
-def _radial(t: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor, Tensor]:
-    """Radial coefficients of ``Exp`` and their derivatives for angles ``t = |w|``.
+Radial = tuple[Tensor, Tensor, Tensor, Tensor, Tensor, Tensor, Tensor]
 
-    ``a0 = sin t / t``, ``b0 = (1 - cos t)/t²`` (so ``Exp(w) = I + a0 [w]× + b0 [w]×²``) and
-    ``a1 = a0'/t``, ``a2 = a1'/t``, ``b1 = b0'/t``, ``b2 = b1'/t``.
+
+def radial_coefficients(w: Tensor) -> Radial:
+    """Radial coefficients of ``Exp`` and their derivatives for rotation vectors ``w (..., 3)``.
+
+    With ``t = |w|``: ``a0 = sin t / t``, ``b0 = (1 - cos t)/t²`` (so ``Exp(w) = I + a0 [w]× + b0 [w]×²``),
+    ``a1 = a0'/t``, ``a2 = a1'/t``, ``b1 = b0'/t``, ``b2 = b1'/t`` and ``c0 = (t - sin t)/t³`` (right
+    Jacobian). Compute them once and pass them to :func:`exp_map`, :func:`right_jacobian` and
+    :func:`exp_trace_derivatives` when several are needed.
+
+    Returns:
+        ``(a0, b0, a1, a2, b1, b2, c0)``, each of shape ``(...)``.
     """
+    t = torch.linalg.vector_norm(w, dim=-1)
     t2 = t * t
     small = t < SERIES_BELOW
     ts = torch.where(small, torch.ones_like(t), t)  # safe denominator for the closed forms
     s, c = torch.sin(ts), torch.cos(ts)
+    inv = 1.0 / ts
+    inv2 = inv * inv
+    inv3 = inv2 * inv
     closed = (
-        s / ts,
-        (1 - c) / ts**2,
-        (ts * c - s) / ts**3,
-        (3 * s - 3 * ts * c - ts**2 * s) / ts**5,
-        (ts * s - 2 + 2 * c) / ts**4,
-        (ts**2 * c - 5 * ts * s + 8 - 8 * c) / ts**6,
+        s * inv,
+        (1 - c) * inv2,
+        (ts * c - s) * inv3,
+        (3 * s - 3 * ts * c - ts * ts * s) * inv3 * inv2,
+        (ts * s - 2 + 2 * c) * inv2 * inv2,
+        (ts * ts * c - 5 * ts * s + 8 - 8 * c) * inv3 * inv3,
+        (ts - s) * inv3,
     )
     series = (
         _series(t2, (1.0, -1 / 6, 1 / 120, -1 / 5040, 1 / 362880)),
@@ -68,52 +92,47 @@ def _radial(t: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor, Tensor]:
         _series(t2, (1 / 15, -1 / 210, 1 / 7560, -1 / 498960)),
         _series(t2, (-1 / 12, 1 / 180, -1 / 6720, 1 / 453600, -1 / 47900160)),
         _series(t2, (1 / 90, -1 / 1680, 1 / 75600, -1 / 5987520)),
+        _series(t2, (1 / 6, -1 / 120, 1 / 5040, -1 / 362880)),
     )
-    a0, b0, a1, a2, b1, b2 = (torch.where(small, sr, cl) for sr, cl in zip(series, closed, strict=True))
-    return a0, b0, a1, a2, b1, b2
+    a0, b0, a1, a2, b1, b2, c0 = (torch.where(small, sr, cl) for sr, cl in zip(series, closed, strict=True))
+    return a0, b0, a1, a2, b1, b2, c0
 
 
-def exp_map(w: Tensor) -> Tensor:
+def exp_map(w: Tensor, radial: Radial | None = None) -> Tensor:
     """Rodrigues' formula ``Exp(w) = I + sin|w|/|w| [w]× + (1 - cos|w|)/|w|² [w]×²``.
 
     Args:
         w: rotation vectors, shape ``(..., 3)``.
+        radial: precomputed :func:`radial_coefficients` of ``w``.
 
     Returns:
         rotation matrices, shape ``(..., 3, 3)``.
     """
-    t = torch.linalg.vector_norm(w, dim=-1)
-    a0, b0, *_ = _radial(t)
+    a0, b0, *_ = radial if radial is not None else radial_coefficients(w)
     k = skew(w)
     eye = torch.eye(3, dtype=w.dtype, device=w.device)
     return eye + a0[..., None, None] * k + b0[..., None, None] * (k @ k)
 
 
-def right_jacobian(w: Tensor) -> Tensor:
+def right_jacobian(w: Tensor, radial: Radial | None = None) -> Tensor:
     """Right Jacobian ``J_r(w) = I - (1 - cos|w|)/|w|² [w]× + (|w| - sin|w|)/|w|³ [w]×²``.
 
     It satisfies ``Exp(w + δ) ≈ Exp(w) Exp(J_r(w) δ)``.
 
     Args:
         w: rotation vectors, shape ``(..., 3)``.
+        radial: precomputed :func:`radial_coefficients` of ``w``.
 
     Returns:
         Jacobians, shape ``(..., 3, 3)``.
     """
-    t = torch.linalg.vector_norm(w, dim=-1)
-    _, b0, *_ = _radial(t)
-    # (t - sin t)/t³ = (1 - a0)/t²; use the series of b0' relation: (1 - a0)/t² = 1/6 - t²/120 + ...
-    small = t < SERIES_BELOW
-    ts = torch.where(small, torch.ones_like(t), t)
-    c_closed = (ts - torch.sin(ts)) / ts**3
-    c_series = _series(t * t, (1 / 6, -1 / 120, 1 / 5040, -1 / 362880))
-    c = torch.where(small, c_series, c_closed)
+    _, b0, *_, c0 = radial if radial is not None else radial_coefficients(w)
     k = skew(w)
     eye = torch.eye(3, dtype=w.dtype, device=w.device)
-    return eye - b0[..., None, None] * k + c[..., None, None] * (k @ k)
+    return eye - b0[..., None, None] * k + c0[..., None, None] * (k @ k)
 
 
-def exp_trace_derivatives(w: Tensor, a: Tensor) -> tuple[Tensor, Tensor]:
+def exp_trace_derivatives(w: Tensor, a: Tensor, radial: Radial | None = None) -> tuple[Tensor, Tensor]:
     """Gradient and Hessian of ``f(w) = tr(Exp(w) A)`` with respect to ``w``.
 
     With ``Exp(w) = I + a0 [w]× + b0 [w]×²`` one has ``f = tr A + a0 (w·c) + b0 (wᵀAw - |w|² tr A)``
@@ -123,20 +142,21 @@ def exp_trace_derivatives(w: Tensor, a: Tensor) -> tuple[Tensor, Tensor]:
     Args:
         w: rotation vectors, shape ``(..., 3)``.
         a: matrices, shape ``(..., 3, 3)``.
+        radial: precomputed :func:`radial_coefficients` of ``w``.
 
     Returns:
         ``(grad (..., 3), hess (..., 3, 3))``.
     """
-    t = torch.linalg.vector_norm(w, dim=-1)
-    a0, b0, a1, a2, b1, b2 = (x[..., None] for x in _radial(t))
+    coeffs = radial if radial is not None else radial_coefficients(w)
+    a0, b0, a1, a2, b1, b2 = (x[..., None] for x in coeffs[:6])
     c = torch.stack(
         (a[..., 1, 2] - a[..., 2, 1], a[..., 2, 0] - a[..., 0, 2], a[..., 0, 1] - a[..., 1, 0]), dim=-1
     )
     tr = (a[..., 0, 0] + a[..., 1, 1] + a[..., 2, 2])[..., None]
     a_sym = a + a.transpose(-1, -2)
     wc = (w * c).sum(-1, keepdim=True)
-    q = (w * (a @ w[..., None])[..., 0]).sum(-1, keepdim=True) - (w * w).sum(-1, keepdim=True) * tr
-    dq = (a_sym @ w[..., None])[..., 0] - 2 * tr * w
+    q = (w * matvec(a, w)).sum(-1, keepdim=True) - (w * w).sum(-1, keepdim=True) * tr
+    dq = matvec(a_sym, w) - 2 * tr * w
     grad = a0 * c + a1 * wc * w + b0 * dq + b1 * q * w
 
     eye = torch.eye(3, dtype=w.dtype, device=w.device)

@@ -19,7 +19,7 @@ from torch import Tensor
 
 from morphnet.robot import Discretisation, Magnet
 
-__all__ = ["BoundElements", "Load", "LoadContext", "LoadTerms", "in_plane"]
+__all__ = ["BoundElements", "Load", "LoadContext", "LoadTerms", "congruence", "in_plane"]
 
 
 @dataclass(frozen=True)
@@ -73,6 +73,16 @@ class LoadTerms:
     energy: Tensor
     f: Tensor | None = None
     h: Tensor | None = None
+
+
+def congruence(a: Tensor, q: Tensor, b: Tensor) -> Tensor:
+    """``aᵀ q b`` summed over elements: ``a, b (B, n_e, 3, n)``, ``q (B, n_e, 3, 3)`` → ``(B, n, n)``.
+
+    Written as broadcast products and sums rather than batched matmuls, whose BLAS kernels change
+    with the batch size — results must not depend on which other samples share the batch.
+    """
+    qb = (q[..., :, :, None] * b[..., None, :, :]).sum(-2)  # (B, n_e, 3, n)
+    return (a[..., :, :, None] * qb[..., :, None, :]).sum((1, 2))
 
 
 def in_plane(u: Tensor, planar: bool) -> Tensor:

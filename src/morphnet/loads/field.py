@@ -9,8 +9,9 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from morphnet.loads.base import BoundElements, Load, LoadContext, LoadTerms, in_plane
+from morphnet.loads.base import BoundElements, Load, LoadContext, LoadTerms, congruence, in_plane
 from morphnet.robot import MU0
+from morphnet.so3 import matvec
 
 __all__ = ["DipoleField", "UniformField", "dipole_field", "dipole_field_gradient", "dipole_force_hessian"]
 
@@ -69,22 +70,26 @@ def dipole_field(r: Tensor, source: Tensor) -> Tensor:
     """Field ``B = μ0/(4π|r|³) (3 r̂(r̂·m_A) − m_A)`` (T) of a dipole ``source (…, 3)`` at ``r = x − p_A``."""
     d = torch.linalg.vector_norm(r, dim=-1, keepdim=True)
     rh = r / d
-    return MU0 / (4 * math.pi) / d**3 * (3 * rh * (rh * source).sum(-1, keepdim=True) - source)
+    return MU0 / (4 * math.pi) / (d * d * d) * (3 * rh * (rh * source).sum(-1, keepdim=True) - source)
 
 
 def dipole_field_gradient(r: Tensor, source: Tensor) -> Tensor:
     """``G_ab = ∂B_a/∂x_b`` ``(…, 3, 3)``: symmetric and traceless (curl B = 0, div B = 0)."""
-    d = torch.linalg.vector_norm(r, dim=-1)[..., None, None]
+    d2 = (r * r).sum(-1)[..., None, None]
+    d5 = d2 * d2 * d2.sqrt()
     bm = (r * source).sum(-1)[..., None, None]
     eye = torch.eye(3, dtype=r.dtype, device=r.device)
     rr = r[..., :, None] * r[..., None, :]
     rb = r[..., :, None] * source[..., None, :]
-    return 3 * MU0 / (4 * math.pi) / d**5 * (rb + rb.transpose(-1, -2) + bm * eye - 5 * bm * rr / d**2)
+    return 3 * MU0 / (4 * math.pi) / d5 * (rb + rb.transpose(-1, -2) + bm * eye - 5 * bm * rr / d2)
 
 
 def dipole_force_hessian(r: Tensor, m: Tensor, source: Tensor) -> Tensor:
     """Hessian ``∇∇(m·B)`` ``(…, 3, 3)`` with respect to the magnet position (``m`` held fixed)."""
-    d = torch.linalg.vector_norm(r, dim=-1)[..., None, None]
+    d2 = (r * r).sum(-1)[..., None, None]
+    inv5 = 1.0 / (d2 * d2 * d2.sqrt())  # integer powers by products: pow() rounds by position in the batch
+    inv7 = inv5 / d2
+    inv9 = inv7 / d2
     am = (r * m).sum(-1)[..., None, None]
     bm = (r * source).sum(-1)[..., None, None]
     ab = (m * source).sum(-1)[..., None, None]
@@ -96,10 +101,10 @@ def dipole_force_hessian(r: Tensor, m: Tensor, source: Tensor) -> Tensor:
     ab_v = ab[..., 0]
     mixed = am[..., 0] * source + bm[..., 0] * m  # (…, 3)
     c = MU0 / (4 * math.pi)
-    hess = 3 * c / d**5 * (outer(source, m) + outer(m, source) + ab * eye)
-    hess = hess - 15 * c / d**7 * (outer(mixed + ab_v * r, r) + outer(r, mixed))
-    hess = hess - 15 * c / d**7 * am * bm * eye
-    hess = hess + 105 * c / d**9 * am * bm * outer(r, r)
+    hess = 3 * c * inv5 * (outer(source, m) + outer(m, source) + ab * eye)
+    hess = hess - 15 * c * inv7 * (outer(mixed + ab_v * r, r) + outer(r, mixed))
+    hess = hess - 15 * c * inv7 * am * bm * eye
+    hess = hess + 105 * c * inv9 * am * bm * outer(r, r)
     return hess
 
 
@@ -185,7 +190,7 @@ class DipoleField(Load):
         energy = -(m * field).sum((-1, -2)) / ctx.energy_scale
         if order == 0:
             return LoadTerms(energy)
-        force = (dipole_field_gradient(r, src) @ m[..., None])[..., 0]  # ∇(m·B) = Gᵀ m, G symmetric
+        force = matvec(dipole_field_gradient(r, src), m)  # ∇(m·B) = Gᵀ m, G symmetric
         return LoadTerms(energy, f=-force * (ctx.length / ctx.energy_scale), h=-field / ctx.energy_scale)
 
     def hessian(self, y: Tensor, m: Tensor, u: Tensor, jy: Tensor, jm: Tensor) -> Tensor:
@@ -196,6 +201,5 @@ class DipoleField(Load):
         qyy = -dipole_force_hessian(r, m, src) * (ctx.length**2 / ctx.energy_scale)
         qym = -dipole_field_gradient(r, src) * (ctx.length / ctx.energy_scale)
         # Σ_e Jyᵀ Qyy Jy + Jyᵀ Qym Jm + Jmᵀ Qymᵀ Jy over the magnets
-        cross = jy.transpose(-1, -2) @ qym @ jm
-        hess = jy.transpose(-1, -2) @ qyy @ jy + cross + cross.transpose(-1, -2)
-        return hess.sum(1)
+        cross = congruence(jy, qym, jm)
+        return congruence(jy, qyy, jy) + cross + cross.transpose(-1, -2)

@@ -8,7 +8,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from morphnet.loads.base import BoundElements, Load, LoadContext, LoadTerms
+from morphnet.loads.base import BoundElements, Load, LoadContext, LoadTerms, congruence
 
 __all__ = ["Tendon"]
 
@@ -110,4 +110,4 @@ class Tendon(Load):
         eye = torch.eye(3, dtype=y.dtype, device=y.device)
         q = (tension[:, :, None, None] / length[..., None]) * (eye - unit[..., :, None] * unit[..., None, :])
         jd = jy[:, 1:] - jy[:, :-1]  # (B, n_c, 3, n_dof)
-        return (jd.transpose(-1, -2) @ q @ jd).sum(1)
+        return congruence(jd, q, jd)

@@ -1,0 +1,41 @@
+"""``morphnet-generate``: labelled equilibrium datasets in HDF5 (resumable, deterministic, shardable).
+
+Examples::
+
+    morphnet-generate scene=mag3_planar n_samples=1000000 seed=0 out=mag3.h5
+    morphnet-generate -m hydra/launcher=joblib shard=0,1,2,3 num_shards=4 out=mag3.h5 threads=1
+    morphnet-merge out=mag3.h5
+
+See ``conf/generate.yaml`` and ``data_gen/README.md``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from omegaconf import DictConfig, OmegaConf
+
+from morphnet.cli.common import hydra_entry
+from morphnet.datagen import GenerateConfig, generate
+
+
+def config_from_hydra(cfg: DictConfig) -> GenerateConfig:
+    """Typed job config from the composed Hydra config (missing or unknown keys are errors)."""
+    missing = sorted(OmegaConf.missing_keys(cfg))
+    if missing:
+        raise ValueError(f"missing value for {', '.join(missing)} (e.g. out=FILE.h5)")
+    data = OmegaConf.to_container(cfg, resolve=True)
+    assert isinstance(data, dict)
+    data.pop("hydra", None)
+    return GenerateConfig.from_dict(data)
+
+
+def run(cfg: DictConfig) -> dict[str, Any]:
+    """Generate (or resume, or confirm) the dataset described by ``cfg``."""
+    return generate(config_from_hydra(cfg))
+
+
+main = hydra_entry("generate", run)
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,286 @@
+"""``morphnet-predict``: Morse classes of actuations from a trained surrogate, optionally verified exactly.
+
+Examples::
+
+    morphnet-predict ckpt=checkpoints/surrogate.pt input=u.npy
+    morphnet-predict ckpt=checkpoints/best-epoch029.ckpt input=u.csv output=pred.csv
+    morphnet-predict ckpt=surrogate.pt input=test.h5 verify=true scene=mag3_planar
+
+Inputs: ``.npy`` (``(n, n_u)`` float array), ``.csv`` (a header row naming the actuation columns; other
+columns are ignored) or ``.h5`` (a morphnet dataset: its ``actuation``; its stored labels are compared
+too). Outputs: ``.npy`` (a structured array: ``<strategy>``, ``<strategy>_name``, ``<strategy>_p``,
+``<strategy>_prob`` and ``regression`` fields; loads with ``allow_pickle=False``), ``.csv``, or a table on
+stdout. ``verify=true`` solves and labels the actuations with the checkpoint's scene, solver and
+labeller settings (or ``scene=NAME``) and reports the agreement per strategy and both run times.
+"""
+
+from __future__ import annotations
+
+import csv
+import sys
+import time
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from omegaconf import DictConfig, OmegaConf
+
+from morphnet.cli.common import hydra_entry
+
+__all__ = ["read_actuations", "run", "verify", "write_predictions"]
+
+
+def read_actuations(path: str | Path, names: Sequence[str]) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """Actuations ``(n, n_u)`` float64 in the layout ``names`` from ``.npy``, ``.csv`` or ``.h5``.
+
+    Returns:
+        ``(u, stored)``: ``stored`` holds ``labels/<s>`` and ``converged`` of a morphnet dataset (else {}).
+    """
+    p = Path(path)
+    names = list(names)
+    suffix = p.suffix.lower()
+    if not p.is_file():
+        raise FileNotFoundError(f"input {p} does not exist")
+    if suffix == ".npy":
+        arr = np.load(p, allow_pickle=False)
+        if arr.dtype.names:
+            missing = [n for n in names if n not in arr.dtype.names]
+            if missing:
+                raise ValueError(f"input {p}: structured array lacks fields {missing} (needs {names})")
+            arr = np.stack([arr[n] for n in names], axis=1)
+        arr = np.asarray(arr, dtype=np.float64)
+        if arr.ndim == 1 and arr.size == len(names):
+            arr = arr[None]
+        if arr.ndim != 2 or arr.shape[1] != len(names):
+            raise ValueError(f"input {p}: expected an (n, {len(names)}) array for actuation {names}, "
+                             f"got shape {arr.shape}")
+        return arr, {}
+    if suffix == ".csv":
+        with p.open(newline="") as fh:
+            reader = csv.reader(fh)
+            try:
+                header = [h.strip() for h in next(reader)]
+            except StopIteration:
+                raise ValueError(f"input {p}: empty CSV file") from None
+            missing = [n for n in names if n not in header]
+            if missing:
+                raise ValueError(f"input {p}: the CSV header {header} lacks the actuation columns {missing} "
+                                 f"(the checkpoint's actuation is {names})")
+            cols = [header.index(n) for n in names]
+            rows = []
+            for line_no, row in enumerate(reader, start=2):
+                if not row or all(not x.strip() for x in row):
+                    continue
+                try:
+                    rows.append([float(row[c]) for c in cols])
+                except (ValueError, IndexError):
+                    raise ValueError(f"input {p}: line {line_no}: not a number in the actuation columns") from None
+        return np.asarray(rows, dtype=np.float64).reshape(-1, len(names)), {}
+    if suffix in (".h5", ".hdf5"):
+        from morphnet.data import read_arrays, read_attrs
+
+        attrs = read_attrs(p)
+        if list(attrs["actuation_names"]) != names:
+            raise ValueError(f"input {p}: dataset of scene {attrs['scene']!r} with actuation "
+                             f"{attrs['actuation_names']}, the checkpoint expects {names}")
+        fields = ["actuation", "converged", *(f"labels/{s}" for s in attrs["strategies"])]
+        data = read_arrays(p, fields)
+        return data.pop("actuation").astype(np.float64), data
+    raise ValueError(f"input {p}: unknown file type {suffix!r} (use .npy, .csv or .h5)")
+
+
+def _columns(pred: Any) -> tuple[list[str], list[np.ndarray]]:
+    names, cols = [], []
+    for s in pred.strategies:
+        names += [s, f"{s}_name", f"{s}_p"]
+        cols += [pred.classes[s].cpu().numpy(), pred.names[s], pred.confidence(s).cpu().numpy()]
+    if pred.regression is not None:
+        reg = pred.regression.cpu().numpy().reshape(len(pred), -1)
+        for k in range(reg.shape[1]):
+            names.append(f"{pred.regression_name}_{k}")
+            cols.append(reg[:, k])
+    return names, cols
+
+
+def write_predictions(path: str | Path, u: np.ndarray, actuation_names: Sequence[str], pred: Any) -> Path:
+    """Write predictions to ``.npy`` (structured array) or ``.csv`` (actuation columns first)."""
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    if p.suffix.lower() == ".npy":
+        fields: list[tuple[Any, ...]] = [(n, "f8") for n in actuation_names]
+        for s in pred.strategies:
+            width = max(len(x) for x in pred.class_names[s])
+            c = pred.probabilities[s].shape[1]
+            fields += [(s, "i2"), (f"{s}_name", f"U{width}"), (f"{s}_p", "f4"), (f"{s}_prob", "f4", (c,))]
+        if pred.regression is not None:
+            fields.append(("regression", "f4", tuple(pred.regression.shape[1:])))
+        out = np.zeros(len(u), dtype=np.dtype(fields))
+        for i, n in enumerate(actuation_names):
+            out[n] = u[:, i]
+        for s in pred.strategies:
+            out[s] = pred.classes[s].cpu().numpy()
+            out[f"{s}_name"] = pred.names[s]
+            out[f"{s}_p"] = pred.confidence(s).cpu().numpy()
+            out[f"{s}_prob"] = pred.probabilities[s].cpu().numpy()
+        if pred.regression is not None:
+            out["regression"] = pred.regression.cpu().numpy()
+        np.save(p, out, allow_pickle=False)
+        return p
+    if p.suffix.lower() == ".csv":
+        names, cols = _columns(pred)
+        with p.open("w", newline="") as fh:
+            w = csv.writer(fh)
+            w.writerow([*actuation_names, *names])
+            for i in range(len(u)):
+                w.writerow([*(repr(float(x)) for x in u[i]), *(_fmt(c[i]) for c in cols)])
+        return p
+    raise ValueError(f"output {p}: unknown file type {p.suffix!r} (use .npy or .csv)")
+
+
+def _fmt(x: Any) -> str:
+    if isinstance(x, (float, np.floating)):
+        return f"{float(x):.6g}"
+    return str(x)
+
+
+def _table(u: np.ndarray, actuation_names: Sequence[str], pred: Any, max_rows: int) -> str:
+    header = ["#", *actuation_names]
+    for s in pred.strategies:
+        header += [s, f"{s}_p"]
+    names = pred.names
+    conf = {s: pred.confidence(s).cpu().numpy() for s in pred.strategies}
+    lines = ["  ".join(f"{h:>10}" for h in header)]
+    shown = min(len(u), max_rows)
+    for i in range(shown):
+        cells = [str(i), *(f"{x:.6g}" for x in u[i])]
+        for s in pred.strategies:
+            cells += [str(names[s][i]), f"{conf[s][i]:.4f}"]
+        lines.append("  ".join(f"{c:>10}" for c in cells))
+    if len(u) > shown:
+        lines.append(f"… {len(u) - shown} more rows (give output=FILE.csv or .npy for all)")
+    for s in pred.strategies:
+        counts = np.bincount(pred.classes[s].cpu().numpy(), minlength=len(pred.class_names[s]))
+        hist = ", ".join(f"{pred.class_names[s][c]}={int(n)}" for c, n in enumerate(counts) if n)
+        lines.append(f"{s:>10}: {hist}")
+    return "\n".join(lines)
+
+
+def verify(surrogate: Any, u: np.ndarray, pred: Any, scene: Any = None,
+           solver: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """Solve + label ``u`` exactly and compare with the surrogate's classes.
+
+    Args:
+        surrogate: a :class:`morphnet.Surrogate`.
+        u: ``(n, n_u)`` actuations.
+        pred: the surrogate's prediction of ``u``.
+        scene: a Scene or shipped scene name (default: the checkpoint's scene config).
+        solver: overrides of the checkpoint's solver options.
+
+    Returns:
+        ``{"agreement": {s: fraction}, "agreement_converged": {…}, "converged": fraction,
+        "exact_seconds", "exact_samples_per_s", "n"}``.
+    """
+    import torch
+
+    from morphnet import morse
+    from morphnet.config import scene_from_config
+    from morphnet.datagen.config import solver_options
+
+    if scene is None:
+        sc = surrogate.scene()
+    else:
+        sc = scene if hasattr(scene, "solve") else scene_from_config(scene)
+    surrogate.check_scene(sc)
+    meta = surrogate.metadata
+    dtype = torch.float64 if meta.get("dtype", "float64") == "float64" else torch.float32
+    options = solver_options({**(meta.get("solver") or {}), **dict(solver or {})}, dtype, "cpu")
+    lab = meta.get("labeller") or {}
+    kwargs = {k: lab[k] for k in ("tol", "n_directions") if k in lab}
+    start = time.perf_counter()
+    eq = sc.solve(u, options=options)
+    labels = morse.label_all(eq.tangents, surrogate.strategies, **kwargs)
+    elapsed = time.perf_counter() - start
+    conv = eq.converged.cpu().numpy().astype(bool)
+    out: dict[str, Any] = {"n": len(u), "converged": float(conv.mean()) if len(u) else float("nan"),
+                           "exact_seconds": elapsed, "exact_samples_per_s": len(u) / max(elapsed, 1e-12),
+                           "agreement": {}, "agreement_converged": {}}
+    for s in surrogate.strategies:
+        exact = labels[s].count.cpu().numpy()
+        same = exact == pred.classes[s].cpu().numpy()[: len(u)]
+        out["agreement"][s] = float(same.mean()) if len(u) else float("nan")
+        out["agreement_converged"][s] = float(same[conv].mean()) if conv.any() else float("nan")
+    return out
+
+
+def run(cfg: DictConfig | Mapping[str, Any]) -> dict[str, Any]:
+    """Predict (and optionally verify) the actuations of ``cfg.input`` with ``cfg.ckpt``."""
+    import torch
+
+    from morphnet.surrogate import Surrogate
+
+    if isinstance(cfg, DictConfig):
+        missing = sorted(OmegaConf.missing_keys(cfg))
+        if missing:
+            raise ValueError(f"missing value for {', '.join(missing)} (e.g. ckpt=surrogate.pt input=u.npy)")
+        c: dict[str, Any] = OmegaConf.to_container(cfg, resolve=True)  # type: ignore[assignment]
+    else:
+        c = dict(cfg)
+    allowed = {"ckpt", "input", "output", "scene", "verify", "verify_max", "solver", "device", "batch_size",
+               "max_rows", "threads", "hydra"}
+    unknown = sorted(set(c) - allowed)
+    if unknown:
+        raise ValueError(f"{unknown[0]}: unknown key (allowed: {', '.join(sorted(allowed - {'hydra'}))})")
+    if c.get("threads"):
+        torch.set_num_threads(int(c["threads"]))
+    sur = Surrogate.load(c["ckpt"], scene=c.get("scene") or None, device=c.get("device", "cpu"))
+    u, stored = read_actuations(c["input"], sur.actuation_names)
+    if len(u):
+        sur.predict(u[:1])  # warm-up (first-call initialisation is not prediction time)
+    start = time.perf_counter()
+    pred = sur.predict(u, batch_size=int(c.get("batch_size", 65536)))
+    if sur.device.type == "cuda":
+        torch.cuda.synchronize()
+    t_pred = time.perf_counter() - start
+    summary: dict[str, Any] = {"n": len(u), "predict_seconds": t_pred,
+                               "predict_samples_per_s": len(u) / max(t_pred, 1e-12)}
+    print(f"{sur}\npredicted {len(u)} samples in {t_pred * 1e3:.1f} ms "
+          f"({summary['predict_samples_per_s']:.3g} samples/s)")
+    if c.get("output"):
+        path = write_predictions(c["output"], u, sur.actuation_names, pred)
+        summary["output"] = str(path)
+        print(f"predictions: {path}")
+    else:
+        print(_table(u, sur.actuation_names, pred, int(c.get("max_rows", 20))))
+    if stored:
+        summary["stored_agreement"] = {}
+        conv = stored["converged"].astype(bool)
+        for s in sur.strategies:
+            key = f"labels/{s}"
+            if key in stored:
+                ok = conv & (stored[key] >= 0)
+                same = stored[key][ok] == pred.classes[s].cpu().numpy()[ok]
+                summary["stored_agreement"][s] = float(same.mean()) if same.size else float("nan")
+        print("agreement with the labels stored in the input file (converged samples): "
+              + ", ".join(f"{s} {a:.4%}" for s, a in summary["stored_agreement"].items()))
+    if c.get("verify"):
+        n = len(u) if c.get("verify_max") is None else min(len(u), int(c["verify_max"]))
+        sub = pred if n == len(u) else sur.predict(u[:n])
+        result = verify(sur, u[:n], sub, scene=c.get("scene") or None, solver=c.get("solver") or {})
+        sur_rate = summary["predict_samples_per_s"]
+        result["speedup"] = sur_rate / max(result["exact_samples_per_s"], 1e-12)
+        summary["verify"] = result
+        print(f"verify: solved and labelled {n} samples exactly in {result['exact_seconds']:.2f} s "
+              f"({result['exact_samples_per_s']:.3g} samples/s; surrogate {result['speedup']:.0f}× faster), "
+              f"converged {result['converged']:.2%}")
+        for s in sur.strategies:
+            print(f"  {s:>8}: agreement {result['agreement'][s]:.4%} "
+                  f"(converged samples {result['agreement_converged'][s]:.4%})")
+    sys.stdout.flush()
+    return summary
+
+
+main = hydra_entry("predict", run)
+
+if __name__ == "__main__":
+    main()

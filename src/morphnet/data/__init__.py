@@ -1,0 +1,11 @@
+"""Datasets on disk: the HDF5 format (:mod:`morphnet.data.format`) and its readers (the only h5py readers).
+
+>>> from morphnet.data import MorphDataset, collate
+>>> ds = MorphDataset("mag3.h5", fields=("actuation", "labels/initial"))
+>>> loader = torch.utils.data.DataLoader(ds, batch_size=1024, shuffle=True, num_workers=2, collate_fn=collate)
+"""
+
+from morphnet.data.format import FORMAT, FORMAT_VERSION, field_specs
+from morphnet.data.reader import MorphDataset, collate, read_arrays, read_attrs
+
+__all__ = ["FORMAT", "FORMAT_VERSION", "MorphDataset", "collate", "field_specs", "read_arrays", "read_attrs"]

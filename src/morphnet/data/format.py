@@ -1,0 +1,117 @@
+"""The morphnet HDF5 dataset format (version 1): names, dtypes and shapes of every dataset.
+
+One dataset per field, sample axis first, chunked along samples and compressed (shuffle + gzip/lzf,
+fletcher32 checksums). ``B`` = samples in the file, ``n_u`` = actuation width, ``N`` joints, ``d`` DoF
+per joint, ``s`` = a direction strategy (:data:`morphnet.morse.STRATEGIES`):
+
+=========================  ======================  =========  ==============================================
+dataset                    shape                   dtype      content
+=========================  ======================  =========  ==============================================
+``sample_index``           ``(B,)``                int64      global sample index (``seed``, index → sample)
+``actuation``              ``(B, n_u)``            float64    the solver's input, SI (``actuation_names``)
+``labels/<s>``             ``(B,)``                int16      Morse count; −1 where the state is non-finite
+``margins/<s>``            ``(B,)``                float32    angular margin (rad); NaN where non-finite
+``ambiguous/<s>``          ``(B,)``                bool       margin < labeller tol (or non-finite)
+``directions/<s>``         ``(B, 3)``              float32    direction used (default: ``max`` only)
+``projections/<s>``        ``(B, N + 1)``          float32    ``v·t_k`` for every link (default: ``initial``)
+``theta``                  ``(B, N, d)``           float32    joint coordinates
+``positions``              ``(B, N + 2, 3)``       float32    only with ``store.positions=true``
+``converged``              ``(B,)``                bool       status == CONVERGED
+``stable``                 ``(B,)``                bool       positive-definite Hessian
+``status``                 ``(B,)``                uint8      :class:`morphnet.equilibrium.Status`
+``min_eigenvalue``         ``(B,)``                float32    ``λ_min(K^-½ H K^-½)``
+``residual``               ``(B,)``                float32    ``‖∇U‖`` (EI/L)
+``iterations``             ``(B,)``                int32      Newton iterations
+=========================  ======================  =========  ==============================================
+
+Root attributes: see :data:`REQUIRED_ATTRS` (JSON-encoded where :data:`JSON_ATTRS` says so).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+__all__ = [
+    "DIAGNOSTICS",
+    "FORMAT",
+    "FORMAT_VERSION",
+    "JSON_ATTRS",
+    "REQUIRED_ATTRS",
+    "SUPPORTED_VERSIONS",
+    "field_specs",
+]
+
+FORMAT = "morphnet-dataset"
+FORMAT_VERSION = 1
+SUPPORTED_VERSIONS = (1,)
+
+DIAGNOSTICS: dict[str, np.dtype] = {
+    "converged": np.dtype(bool),
+    "stable": np.dtype(bool),
+    "status": np.dtype(np.uint8),
+    "min_eigenvalue": np.dtype(np.float32),
+    "residual": np.dtype(np.float32),
+    "iterations": np.dtype(np.int32),
+}
+
+REQUIRED_ATTRS = (
+    "format",
+    "format_version",
+    "config",
+    "config_hash",
+    "job_hash",
+    "actuation_names",
+    "class_names",
+    "strategies",
+    "fields",
+    "scene",
+    "seed",
+    "n_samples",
+    "n_requested",
+    "job_n_samples",
+    "sample_offset",
+    "shard",
+    "num_shards",
+    "package_version",
+    "n_joints",
+    "dof",
+    "excluded_unconverged",
+)
+"""Every file has these root attributes. ``n_samples`` = rows in the file, ``n_requested`` = samples drawn
+for its global range ``[sample_offset, sample_offset + n_requested)`` (they differ by
+``excluded_unconverged``), ``job_n_samples`` = samples of the whole job over all shards."""
+
+JSON_ATTRS = ("actuation_names", "class_names", "strategies", "fields", "shards")
+
+
+def field_specs(
+    strategies: Sequence[str],
+    n_u: int,
+    n_joints: int,
+    dof: int,
+    *,
+    directions: Sequence[str] = ("max",),
+    projections: Sequence[str] = ("initial",),
+    positions: bool = False,
+) -> dict[str, tuple[np.dtype, tuple[int, ...]]]:
+    """``{dataset name: (dtype, per-sample shape)}`` of a file, in writing order."""
+    specs: dict[str, tuple[np.dtype, tuple[int, ...]]] = {
+        "sample_index": (np.dtype(np.int64), ()),
+        "actuation": (np.dtype(np.float64), (n_u,)),
+    }
+    for s in strategies:
+        specs[f"labels/{s}"] = (np.dtype(np.int16), ())
+        specs[f"margins/{s}"] = (np.dtype(np.float32), ())
+        specs[f"ambiguous/{s}"] = (np.dtype(bool), ())
+    for s in directions:
+        specs[f"directions/{s}"] = (np.dtype(np.float32), (3,))
+    for s in projections:
+        specs[f"projections/{s}"] = (np.dtype(np.float32), (n_joints + 1,))
+    specs["theta"] = (np.dtype(np.float32), (n_joints, dof))
+    if positions:
+        specs["positions"] = (np.dtype(np.float32), (n_joints + 2, 3))
+    for name, dt in DIAGNOSTICS.items():
+        specs[name] = (dt, ())
+    return specs

@@ -1,0 +1,405 @@
+"""Typed configuration of a dataset-generation job (built from the plain mapping of a Hydra config).
+
+Every section is a frozen dataclass; :func:`from_mapping` rejects unknown keys and wrong types with the
+full key in the message (``sampler.magnitud: unknown key …``). The ``scene`` and ``solver`` sections are
+checked by :func:`morphnet.config.scene_from_config` and :func:`solver_options`.
+
+Two hashes identify a job's content (everything that changes the samples, not ``out``, ``chunk_size``,
+``overwrite``, ``progress`` or ``threads``): ``config_hash`` (one shard) and ``job_hash`` (the same with
+the shard index left out: equal for all shards of one job).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import types
+import typing
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any, Union
+
+import torch
+
+from morphnet import morse
+from morphnet.equilibrium import SolverOptions
+
+__all__ = [
+    "NON_CONTENT_KEYS",
+    "FieldSampler",
+    "FilterConfig",
+    "GenerateConfig",
+    "LHSSampler",
+    "LabellerConfig",
+    "SobolSampler",
+    "StoreConfig",
+    "UniformSampler",
+    "config_diff",
+    "content_config",
+    "from_mapping",
+    "solver_options",
+]
+
+NON_CONTENT_KEYS = ("out", "chunk_size", "overwrite", "progress", "threads")
+"""Top-level keys that do not change a job's samples (left out of the hashes)."""
+
+
+# ------------------------------------------------------------------------------------------ sections
+@dataclass(frozen=True)
+class UniformSampler:
+    """Independent uniform samples in the box ``scene.bounds`` (numpy generator per internal block)."""
+
+    name: str = "uniform"
+
+
+@dataclass(frozen=True)
+class SobolSampler:
+    """Scrambled Sobol' points (``scipy.stats.qmc.Sobol``) mapped to the box; sample ``i`` is point ``i``
+    of one sequence (``fast_forward``), scrambled once from the seed."""
+
+    name: str = "sobol"
+    scramble: bool = True
+
+
+@dataclass(frozen=True)
+class LHSSampler:
+    """Latin hypercube (``scipy.stats.qmc.LatinHypercube``) mapped to the box, stratified per internal
+    block of :data:`morphnet.datagen.sampling.RNG_BLOCK` samples (each block is a Latin hypercube of its
+    own; a partial last block is the head of a full one)."""
+
+    name: str = "lhs"
+    scramble: bool = True
+
+
+@dataclass(frozen=True)
+class FieldSampler:
+    """Uniform-field vectors as magnitude × direction; other actuation columns uniform in the box.
+
+    The direction is uniform on the circle (planar) or sphere; the magnitude law is ``ball`` (uniform in
+    the ball, or the shell ``min_magnitude ≤ |B|``: ``|B|^dim`` uniform), ``uniform`` (``|B|`` uniform),
+    ``log_uniform`` (``log |B|`` uniform, needs ``min_magnitude > 0``) or ``power``
+    (``|B| = min + (max − min) U^exponent``). ``max_magnitude`` defaults to the scene's field bound.
+    """
+
+    name: str = "field"
+    magnitude: str = "ball"
+    min_magnitude: float = 0.0
+    max_magnitude: float | None = None
+    exponent: float = 1.0
+
+
+SAMPLERS: dict[str, type] = {
+    "uniform": UniformSampler,
+    "sobol": SobolSampler,
+    "lhs": LHSSampler,
+    "field": FieldSampler,
+}
+SamplerConfig = Union[UniformSampler, SobolSampler, LHSSampler, FieldSampler]  # noqa: UP007
+
+
+@dataclass(frozen=True)
+class LabellerConfig:
+    """Morse labelling: every strategy in ``strategies`` (``morse.describe``) with ambiguity ``tol`` (rad)."""
+
+    strategies: tuple[str, ...] = ("initial", "distal", "max")
+    tol: float = 1e-6
+    n_directions: int = 1000
+
+
+@dataclass(frozen=True)
+class StoreConfig:
+    """What is written and how.
+
+    Attributes:
+        projections: strategies whose ``v·t_k`` profile is stored; None = ``[initial]`` if labelled,
+            True = all, False = none.
+        directions: strategies whose direction is stored; None = ``[max]`` if labelled, True/False as above.
+        positions: store ``positions (n, N + 2, 3)``.
+        compression: ``gzip``, ``lzf`` or ``none`` (always with the shuffle filter and fletcher32).
+        compression_level: gzip level.
+        hdf5_chunk: rows per HDF5 chunk.
+    """
+
+    projections: bool | tuple[str, ...] | None = None
+    directions: bool | tuple[str, ...] | None = None
+    positions: bool = False
+    compression: str = "gzip"
+    compression_level: int = 4
+    hdf5_chunk: int = 4096
+
+
+@dataclass(frozen=True)
+class FilterConfig:
+    """``exclude_unconverged``: drop samples whose status is not CONVERGED (counted in the file)."""
+
+    exclude_unconverged: bool = False
+
+
+@dataclass(frozen=True)
+class GenerateConfig:
+    """A generation job (one shard of it).
+
+    Attributes:
+        scene: scene mapping (``conf/scene/*.yaml``) or a shipped scene's name.
+        solver: ``SolverOptions`` fields (``conf/solver/default.yaml``).
+        n_samples: samples of the whole job (all shards).
+        seed: the job's seed; sample ``i`` depends only on ``(seed, i)`` (and the sampler).
+        out: output file; with ``num_shards > 1`` shard ``i`` writes ``<stem>-shard-<i>-of-<n><suffix>``.
+        chunk_size: samples per resumable part (rounded to whole solve blocks).
+        block_size: samples solved and labelled together — the deterministic unit (results can depend
+            on the batch composition at round-off level, so blocks are fixed by the global index).
+        shard, num_shards: this job covers blocks ``[⌊shard·B/n⌋, ⌊(shard+1)·B/n⌋)`` of ``B`` blocks.
+        overwrite: replace an existing file / work directory of another config.
+        device, dtype: solver device and precision.
+        threads: ``torch.set_num_threads`` (None = torch's default).
+        progress: show a progress bar (stderr).
+    """
+
+    scene: Any
+    out: str
+    solver: Mapping[str, Any] = field(default_factory=dict)
+    sampler: SamplerConfig = field(default_factory=FieldSampler)
+    labeller: LabellerConfig = field(default_factory=LabellerConfig)
+    store: StoreConfig = field(default_factory=StoreConfig)
+    filter: FilterConfig = field(default_factory=FilterConfig)
+    n_samples: int = 10000
+    seed: int = 0
+    chunk_size: int = 65536
+    block_size: int = 4096
+    shard: int = 0
+    num_shards: int = 1
+    overwrite: bool = False
+    device: str = "cpu"
+    dtype: str = "float64"
+    threads: int | None = None
+    progress: bool = True
+
+    def __post_init__(self) -> None:
+        for name in ("n_samples", "chunk_size", "block_size", "num_shards"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.seed < 0:
+            raise ValueError(f"seed must be a non-negative integer, got {self.seed}")
+        if not 0 <= self.shard < self.num_shards:
+            raise ValueError(f"shard must be in [0, num_shards={self.num_shards}), got {self.shard}")
+        if not str(self.out):
+            raise ValueError("out must name the output file")
+        if self.dtype not in ("float64", "float32"):
+            raise ValueError(f"dtype must be float64 or float32, got {self.dtype!r}")
+        if self.threads is not None and self.threads < 1:
+            raise ValueError(f"threads must be >= 1 or null, got {self.threads}")
+        lab = self.labeller
+        if not lab.strategies:
+            raise ValueError("labeller.strategies must not be empty")
+        for s in lab.strategies:
+            if s not in morse.STRATEGIES:
+                raise ValueError(f"labeller.strategies: unknown strategy {s!r} (one of {', '.join(morse.STRATEGIES)})")
+        if len(set(lab.strategies)) != len(lab.strategies):
+            raise ValueError(f"labeller.strategies has duplicates: {list(lab.strategies)}")
+        if not lab.tol >= 0:
+            raise ValueError(f"labeller.tol must be >= 0, got {lab.tol}")
+        if lab.n_directions < 1:
+            raise ValueError(f"labeller.n_directions must be >= 1, got {lab.n_directions}")
+        st = self.store
+        if st.compression not in ("gzip", "lzf", "none"):
+            raise ValueError(f"store.compression must be gzip, lzf or none, got {st.compression!r}")
+        if not 0 <= st.compression_level <= 9:
+            raise ValueError(f"store.compression_level must be in 0..9, got {st.compression_level}")
+        if st.hdf5_chunk < 1:
+            raise ValueError(f"store.hdf5_chunk must be >= 1, got {st.hdf5_chunk}")
+        self.stored_strategies("projections")
+        self.stored_strategies("directions")
+        smp = self.sampler
+        if isinstance(smp, FieldSampler):
+            if smp.magnitude not in ("ball", "uniform", "log_uniform", "power"):
+                raise ValueError(f"sampler.magnitude must be ball, uniform, log_uniform or power, got {smp.magnitude!r}")
+            if smp.min_magnitude < 0 or (smp.max_magnitude is not None and smp.max_magnitude <= smp.min_magnitude):
+                raise ValueError("sampler: need 0 <= min_magnitude < max_magnitude")
+            if smp.magnitude == "log_uniform" and smp.min_magnitude <= 0:
+                raise ValueError("sampler.magnitude=log_uniform needs min_magnitude > 0")
+            if smp.exponent <= 0:
+                raise ValueError(f"sampler.exponent must be positive, got {smp.exponent}")
+
+    # ------------------------------------------------------------------ derived
+    def stored_strategies(self, what: str) -> tuple[str, ...]:
+        """Strategies whose ``projections`` or ``directions`` are written."""
+        value = getattr(self.store, what)
+        strategies = self.labeller.strategies
+        if value is None:
+            default = "initial" if what == "projections" else "max"
+            return (default,) if default in strategies else ()
+        if value is True:
+            return tuple(strategies)
+        if value is False:
+            return ()
+        bad = [s for s in value if s not in strategies]
+        if bad:
+            raise ValueError(f"store.{what}: {bad[0]!r} is not one of labeller.strategies {list(strategies)}")
+        return tuple(dict.fromkeys(value))
+
+    @property
+    def torch_dtype(self) -> torch.dtype:
+        return torch.float64 if self.dtype == "float64" else torch.float32
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain mapping (lists, not tuples) of the whole config."""
+        return _plain(dataclasses.asdict(self))
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> GenerateConfig:
+        """Build and check a config from a plain mapping (e.g. a resolved Hydra config)."""
+        return from_mapping(cls, data, "")
+
+
+def _plain(x: Any) -> Any:
+    if isinstance(x, Mapping):
+        return {str(k): _plain(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_plain(v) for v in x]
+    return x
+
+
+def content_config(cfg: GenerateConfig, with_shard: bool = True) -> dict[str, Any]:
+    """The part of the config that determines the samples (plus the package version)."""
+    from morphnet import __version__
+
+    data = {k: v for k, v in cfg.to_dict().items() if k not in NON_CONTENT_KEYS}
+    if isinstance(cfg.scene, str):
+        from morphnet.config import load_scene_config
+
+        data["scene"] = _plain(load_scene_config(cfg.scene))
+    if not with_shard:
+        data.pop("shard")
+    data["package_version"] = __version__
+    return data
+
+
+def config_hash(data: Mapping[str, Any]) -> str:
+    """SHA-256 of a canonical JSON encoding."""
+    text = json.dumps(data, sort_keys=True, separators=(",", ":"), default=str)
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def _flatten(data: Any, prefix: str = "") -> dict[str, Any]:
+    if isinstance(data, Mapping):
+        out: dict[str, Any] = {}
+        for k, v in data.items():
+            out.update(_flatten(v, f"{prefix}{k}."))
+        return out
+    return {prefix[:-1]: data}
+
+
+def config_diff(a: Mapping[str, Any], b: Mapping[str, Any], limit: int = 6) -> str:
+    """Human-readable list of the keys whose values differ (``n_samples: 100 → 200``)."""
+    fa, fb = _flatten(a), _flatten(b)
+    keys = sorted(k for k in set(fa) | set(fb) if fa.get(k, "<absent>") != fb.get(k, "<absent>"))
+    parts = [f"{k}: {fa.get(k, '<absent>')!r} → {fb.get(k, '<absent>')!r}" for k in keys[:limit]]
+    if len(keys) > limit:
+        parts.append(f"… {len(keys) - limit} more")
+    return "; ".join(parts) if parts else "(no difference in the content keys)"
+
+
+# ------------------------------------------------------------------------------------------ parsing
+def _type_name(tp: Any) -> str:
+    return getattr(tp, "__name__", None) or str(tp).replace("typing.", "")
+
+
+def _coerce(value: Any, tp: Any, where: str) -> Any:
+    origin = typing.get_origin(tp)
+    if origin in (Union, types.UnionType):
+        options = typing.get_args(tp)
+        if value is None and type(None) in options:
+            return None
+        errors = []
+        for option in options:
+            if option is type(None):
+                continue
+            try:
+                return _coerce(value, option, where)
+            except ValueError as exc:
+                errors.append(str(exc))
+        raise ValueError(f"{where}: expected {' or '.join(_type_name(o) for o in options)}, got {value!r}")
+    if tp is Any:
+        return value
+    if origin is tuple:
+        if not isinstance(value, (list, tuple)):
+            raise ValueError(f"{where}: expected a list, got {value!r}")
+        (item,) = typing.get_args(tp)[:1]
+        return tuple(_coerce(v, item, f"{where}[{i}]") for i, v in enumerate(value))
+    if origin in (Mapping, dict) or tp is dict:
+        if not isinstance(value, Mapping):
+            raise ValueError(f"{where}: expected a mapping, got {value!r}")
+        return dict(value)
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise ValueError(f"{where}: expected true/false, got {value!r}")
+        return value
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            if isinstance(value, float) and value.is_integer():
+                return int(value)
+            raise ValueError(f"{where}: expected an integer, got {value!r}")
+        return value
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ValueError(f"{where}: expected a number, got {value!r}")
+        return float(value)
+    if tp is str:
+        if not isinstance(value, str):
+            raise ValueError(f"{where}: expected a string, got {value!r}")
+        return value
+    if dataclasses.is_dataclass(tp):
+        return from_mapping(tp, value, where)
+    raise TypeError(f"{where}: unsupported config type {tp!r}")  # pragma: no cover - a schema bug
+
+
+def _sampler(value: Any, where: str) -> Any:
+    if not isinstance(value, Mapping):
+        raise ValueError(f"{where}: expected a mapping with a 'name', got {value!r}")
+    name = value.get("name")
+    if name not in SAMPLERS:
+        raise ValueError(f"{where}.name: unknown sampler {name!r} (one of {', '.join(SAMPLERS)})")
+    return from_mapping(SAMPLERS[name], value, where)
+
+
+def from_mapping(cls: type, data: Any, where: str) -> Any:
+    """Instantiate dataclass ``cls`` from ``data``, rejecting unknown keys and wrong types."""
+    label = where or "config"
+    if not isinstance(data, Mapping):
+        raise ValueError(f"{label}: expected a mapping, got {data!r}")
+    hints = typing.get_type_hints(cls)
+    names = [f.name for f in dataclasses.fields(cls)]
+    unknown = sorted(set(data) - set(names))
+    if unknown:
+        key = f"{where}.{unknown[0]}" if where else unknown[0]
+        raise ValueError(f"{key}: unknown key (allowed in {label}: {', '.join(names)})")
+    kwargs = {}
+    for f in dataclasses.fields(cls):
+        if f.name not in data:
+            if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
+                raise ValueError(f"{where + '.' if where else ''}{f.name}: missing value")
+            continue
+        key = f"{where}.{f.name}" if where else f.name
+        if f.name == "sampler" and cls is GenerateConfig:
+            kwargs[f.name] = _sampler(data[f.name], key)
+        elif f.name == "scene":
+            kwargs[f.name] = data[f.name] if isinstance(data[f.name], str) else _coerce(data[f.name], dict, key)
+        else:
+            kwargs[f.name] = _coerce(data[f.name], hints[f.name], key)
+    try:
+        return cls(**kwargs)
+    except ValueError as exc:
+        raise ValueError(f"{where + ': ' if where and not str(exc).startswith(where) else ''}{exc}") from None
+
+
+def solver_options(solver: Mapping[str, Any], dtype: torch.dtype, device: str) -> SolverOptions:
+    """``SolverOptions`` from the ``solver`` section; an unknown key is an error naming it."""
+    allowed = {f.name for f in dataclasses.fields(SolverOptions)} - {"dtype", "device"}
+    unknown = sorted(set(solver) - allowed)
+    if unknown:
+        raise ValueError(f"solver.{unknown[0]}: unknown key (allowed: {', '.join(sorted(allowed))})")
+    try:
+        return SolverOptions(**dict(solver), dtype=dtype, device=device)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"solver: {exc}") from None

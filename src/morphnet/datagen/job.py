@@ -1,0 +1,461 @@
+"""A resumable, crash-safe generation job: parts in a work directory, atomic publication of the file.
+
+Layout next to the output ``<out>`` (or ``<stem>-shard-<i>-of-<n><suffix>`` for a shard)::
+
+    <out>.parts/manifest.json                  config hash + content config of the job (written first)
+    <out>.parts/part-<b0>-<b1>.npz             solve blocks [b0, b1): written to a temp name, fsynced, renamed
+    <out>.parts/lock                           flock held by the running process
+
+A job killed at any moment (``kill -9`` included) and started again with the same command keeps every
+complete part (a part exists under its final name only once fully written), computes the missing blocks
+and assembles the HDF5 file under a temporary name in the work directory, then publishes it with
+``os.replace`` and removes the work directory. The samples of a block depend only on the content
+config, so the assembled file is identical to an uninterrupted run's. A file already at ``out`` is
+never replaced unless ``overwrite=true``: a complete file of the same config is reported as already
+complete; a foreign, corrupt or differently-configured file is refused.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import json
+import logging
+import os
+import re
+import shutil
+import sys
+import time
+import zipfile
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import h5py
+import numpy as np
+import torch
+import yaml
+
+from morphnet import morse
+from morphnet.data.format import FORMAT, FORMAT_VERSION
+from morphnet.data.reader import MorphDataset, read_attrs
+from morphnet.datagen.config import (
+    NON_CONTENT_KEYS,
+    GenerateConfig,
+    config_diff,
+    config_hash,
+    content_config,
+)
+from morphnet.datagen.pipeline import Pipeline
+from morphnet.datagen.summary import Summary
+
+__all__ = ["DatasetExistsError", "generate", "shard_path", "work_dir"]
+
+log = logging.getLogger("morphnet.datagen")
+
+PARTS_FORMAT = "morphnet-parts"
+_PART_RE = re.compile(r"^part-(\d{8})-(\d{8})\.npz$")
+_META = "__meta__"
+
+
+class DatasetExistsError(RuntimeError):
+    """``out`` (or its work directory) holds something this job must not overwrite."""
+
+
+def shard_path(out: str | os.PathLike[str], shard: int, num_shards: int) -> Path:
+    """The file a shard writes: ``out`` itself for one shard, else ``<stem>-shard-<i>-of-<n><suffix>``."""
+    p = Path(out)
+    if num_shards == 1:
+        return p
+    return p.with_name(f"{p.stem}-shard-{shard:05d}-of-{num_shards:05d}{p.suffix}")
+
+
+def work_dir(target: Path) -> Path:
+    return target.with_name(target.name + ".parts")
+
+
+def _fsync_dir(path: Path) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def _atomic_write_bytes(path: Path, data: bytes) -> None:
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    with open(tmp, "wb") as fh:
+        fh.write(data)
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
+    _fsync_dir(path.parent)
+
+
+@contextlib.contextmanager
+def _locked(directory: Path) -> Iterator[None]:
+    fh = open(directory / "lock", "a+")  # noqa: SIM115 - held for the whole job
+    try:
+        try:
+            fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            raise DatasetExistsError(
+                f"{directory}: another morphnet-generate process is writing this dataset"
+            ) from None
+        yield
+    finally:
+        fh.close()
+
+
+def _stored_content(attrs: dict[str, Any]) -> dict[str, Any]:
+    try:
+        full = yaml.safe_load(attrs.get("config", "")) or {}
+    except yaml.YAMLError:
+        return {}
+    if not isinstance(full, dict):
+        return {}
+    return {**{k: v for k, v in full.items() if k not in NON_CONTENT_KEYS}, "package_version": attrs.get("package_version")}
+
+
+# ------------------------------------------------------------------------------------------ parts
+@dataclass
+class _Part:
+    blocks: tuple[int, int]
+    path: Path
+    rows: int
+    requested: int
+    excluded: int
+
+
+def _part_name(b0: int, b1: int) -> str:
+    return f"part-{b0:08d}-{b1:08d}.npz"
+
+
+def _read_meta(path: Path) -> dict[str, Any]:
+    with zipfile.ZipFile(path) as z:
+        names = set(z.namelist())
+        meta = json.loads(bytes(np.load(z.open(f"{_META}.npy"), allow_pickle=False)).decode())
+    meta["_members"] = sorted(n[:-4] for n in names if n.endswith(".npy") and n != f"{_META}.npy")
+    return meta
+
+
+def _write_part(directory: Path, blocks: tuple[int, int], arrays: dict[str, np.ndarray], meta: dict[str, Any]) -> Path:
+    path = directory / _part_name(*blocks)
+    tmp = directory / f".{path.name}.tmp-{os.getpid()}"
+    with open(tmp, "wb") as fh:
+        np.savez(fh, **{_META: np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)}, **arrays)
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
+    _fsync_dir(directory)
+    return path
+
+
+def _load_part(part: _Part, specs: dict[str, tuple[np.dtype, tuple[int, ...]]]) -> dict[str, np.ndarray]:
+    """All arrays of a part (zip CRCs checked), validated against the layout."""
+    with np.load(part.path, allow_pickle=False) as z:
+        arrays = {k: z[k] for k in specs}
+    for k, (dt, tail) in specs.items():
+        a = arrays[k]
+        if a.dtype != dt or a.shape != (part.rows, *tail):
+            raise ValueError(f"{part.path.name}: {k} has {a.dtype}{a.shape}, expected {dt}{(part.rows, *tail)}")
+    return arrays
+
+
+class _Job:
+    def __init__(self, config: GenerateConfig, echo: Callable[[str], None]) -> None:
+        self.config = config
+        self.echo = echo
+        self.pipe = Pipeline.build(config)
+        self.blocks = self.pipe.shard_blocks()
+        b0, b1 = self.blocks
+        self.start = self.pipe.block_range(b0)[0]
+        self.stop = self.pipe.block_range(b1 - 1)[1]
+        self.target = shard_path(config.out, config.shard, config.num_shards)
+        self.workdir = work_dir(self.target)
+        self.content = content_config(config)
+        self.hash = config_hash(self.content)
+        self.job_hash = config_hash(content_config(config, with_shard=False))
+        self.specs = self.pipe.specs()
+
+    # ------------------------------------------------------------------ checks
+    def existing_target(self) -> bool:
+        """True when ``target`` already holds this job's complete file; raises when it must not be touched."""
+        t = self.target
+        if not t.exists():
+            return False
+        if t.is_dir():
+            raise DatasetExistsError(f"{t} is a directory; choose another out")
+        try:
+            attrs = read_attrs(t)
+        except ValueError as exc:
+            if self.config.overwrite:
+                return False
+            raise DatasetExistsError(
+                f"{t} exists and is not a readable morphnet dataset ({exc}); refusing to overwrite it "
+                "(pass overwrite=true to replace it)"
+            ) from None
+        if attrs["config_hash"] == self.hash and not self.config.overwrite:
+            return True
+        if self.config.overwrite:
+            return False
+        raise DatasetExistsError(
+            f"{t} is a morphnet dataset generated with a different config "
+            f"({config_diff(_stored_content(attrs), self.content)}); refusing to overwrite it "
+            "(pass overwrite=true to replace it, or choose another out)"
+        )
+
+    def prepare_workdir(self) -> None:
+        d = self.workdir
+        for p in d.iterdir():
+            if ".tmp" in p.name:
+                p.unlink()
+        manifest = d / "manifest.json"
+        if manifest.exists():
+            try:
+                data = json.loads(manifest.read_text())
+                ok = data.get("format") == PARTS_FORMAT and data.get("config_hash") == self.hash
+            except (ValueError, OSError):
+                data, ok = {}, False
+            if not ok:
+                if not self.config.overwrite:
+                    raise DatasetExistsError(
+                        f"{d} holds parts of a different config "
+                        f"({config_diff(data.get('content', {}), self.content)}); re-run the original "
+                        "command to finish it, or pass overwrite=true to discard it"
+                    )
+                self.echo(f"overwrite=true: discarding the parts in {d}")
+                for p in d.iterdir():
+                    if p.name != "lock":
+                        shutil.rmtree(p) if p.is_dir() else p.unlink()
+        if not manifest.exists():
+            text = json.dumps({"format": PARTS_FORMAT, "config_hash": self.hash, "job_hash": self.job_hash,
+                               "blocks": list(self.blocks), "target": self.target.name, "content": self.content},
+                              indent=1, sort_keys=True, default=str)
+            _atomic_write_bytes(manifest, text.encode())
+
+    def scan_parts(self) -> list[_Part]:
+        """Complete parts of this job, non-overlapping, in block order (corrupt ones are removed)."""
+        found: list[_Part] = []
+        for p in sorted(self.workdir.iterdir()):
+            m = _PART_RE.match(p.name)
+            if not m:
+                continue
+            b0, b1 = int(m.group(1)), int(m.group(2))
+            try:
+                meta = _read_meta(p)
+            except (OSError, ValueError, KeyError, zipfile.BadZipFile) as exc:
+                log.warning("removing unreadable part %s (%s)", p.name, exc)
+                p.unlink()
+                continue
+            if meta.get("config_hash") != self.hash:
+                raise DatasetExistsError(f"{p}: a part of another config in this job's work directory; "
+                                         "pass overwrite=true to discard the work directory")
+            if (meta.get("blocks") != [b0, b1] or set(meta["_members"]) != set(self.specs)
+                    or not self.blocks[0] <= b0 < b1 <= self.blocks[1]):
+                log.warning("removing inconsistent part %s", p.name)
+                p.unlink()
+                continue
+            found.append(_Part((b0, b1), p, int(meta["rows"]), int(meta["requested"]), int(meta["excluded"])))
+        chosen: list[_Part] = []
+        covered = self.blocks[0]
+        for part in sorted(found, key=lambda q: q.blocks):
+            if part.blocks[0] >= covered:
+                chosen.append(part)
+                covered = part.blocks[1]
+        return chosen
+
+    def todo(self, parts: list[_Part]) -> list[tuple[int, int]]:
+        """Missing block ranges, cut on the chunk grid of this job."""
+        per = max(1, -(-self.config.chunk_size // self.config.block_size))
+        covered = np.zeros(self.blocks[1] - self.blocks[0], dtype=bool)
+        for p in parts:
+            covered[p.blocks[0] - self.blocks[0] : p.blocks[1] - self.blocks[0]] = True
+        ranges: list[tuple[int, int]] = []
+        b = self.blocks[0]
+        while b < self.blocks[1]:
+            if covered[b - self.blocks[0]]:
+                b += 1
+                continue
+            grid_end = self.blocks[0] + ((b - self.blocks[0]) // per + 1) * per
+            e = b
+            while e < min(grid_end, self.blocks[1]) and not covered[e - self.blocks[0]]:
+                e += 1
+            ranges.append((b, e))
+            b = e
+        return ranges
+
+    # ------------------------------------------------------------------ run
+    def compute(self, ranges: list[tuple[int, int]], done: int) -> tuple[list[_Part], int, float]:
+        from tqdm import tqdm
+
+        cfg = self.config
+        total = self.stop - self.start
+        bar = tqdm(total=total, initial=done, unit="sample", unit_scale=True, dynamic_ncols=True,
+                   file=sys.stderr, disable=not cfg.progress, mininterval=1.0, smoothing=0.1,
+                   desc=f"{self.pipe.scene.name}" + (f" shard {cfg.shard}/{cfg.num_shards}" if cfg.num_shards > 1 else ""))
+        new: list[_Part] = []
+        computed = 0
+        t0 = time.perf_counter()
+        try:
+            for b0, b1 in ranges:
+                chunks, excluded, requested = [], 0, 0
+                for block in range(b0, b1):
+                    arrays, ex = self.pipe.compute(block)
+                    chunks.append(arrays)
+                    excluded += ex
+                    s, e = self.pipe.block_range(block)
+                    requested += e - s
+                    bar.update(e - s)
+                merged = {k: np.concatenate([c[k] for c in chunks]) for k in self.specs}
+                rows = len(merged["sample_index"])
+                meta = {"format": PARTS_FORMAT, "config_hash": self.hash, "blocks": [b0, b1], "rows": rows,
+                        "requested": requested, "excluded": excluded}
+                path = _write_part(self.workdir, (b0, b1), merged, meta)
+                new.append(_Part((b0, b1), path, rows, requested, excluded))
+                computed += requested
+        finally:
+            bar.close()
+        return new, computed, time.perf_counter() - t0
+
+    def attrs(self, rows: int, requested: int, excluded: int) -> dict[str, Any]:
+        cfg, scene = self.config, self.pipe.scene
+        import h5py as _h5py
+
+        from morphnet import __version__
+
+        return {
+            "format": FORMAT,
+            "format_version": FORMAT_VERSION,
+            "config": yaml.safe_dump(cfg.to_dict() if not isinstance(cfg.scene, str)
+                                     else {**cfg.to_dict(), "scene": self.content["scene"]}, sort_keys=False),
+            "config_hash": self.hash,
+            "job_hash": self.job_hash,
+            "actuation_names": json.dumps(list(scene.actuation_names)),
+            "class_names": json.dumps({s: {str(c): morse.class_name(c, s) for c in range(scene.n_joints + 1)}
+                                       for s in cfg.labeller.strategies}),
+            "strategies": json.dumps(list(cfg.labeller.strategies)),
+            "fields": json.dumps(list(self.specs)),
+            "scene": scene.name,
+            "seed": cfg.seed,
+            "n_samples": rows,
+            "n_requested": requested,
+            "job_n_samples": cfg.n_samples,
+            "sample_offset": self.start,
+            "shard": cfg.shard,
+            "num_shards": cfg.num_shards,
+            "block_size": cfg.block_size,
+            "sampler": cfg.sampler.name,
+            "package_version": __version__,
+            "torch_version": str(torch.__version__),
+            "h5py_version": str(_h5py.__version__),
+            "n_joints": scene.n_joints,
+            "dof": scene.dof,
+            "excluded_unconverged": excluded,
+        }
+
+    def assemble(self, parts: list[_Part], summary: Summary) -> None:
+        """Write the HDF5 file from the parts under a temp name, then publish it atomically."""
+        st = self.config.store
+        rows = sum(p.rows for p in parts)
+        requested = sum(p.requested for p in parts)
+        edges = [self.blocks[0]] + [b for p in parts for b in p.blocks] + [self.blocks[1]]
+        if requested != self.stop - self.start or any(a != b for a, b in zip(edges[::2], edges[1::2], strict=True)):
+            raise RuntimeError(f"internal error: parts {[p.blocks for p in parts]} do not tile blocks {self.blocks}")
+        tmp = self.workdir / f"assembled.h5.tmp-{os.getpid()}"
+        comp: dict[str, Any] = {}
+        if st.compression != "none":
+            comp = {"compression": st.compression, "shuffle": True}
+            if st.compression == "gzip":
+                comp["compression_opts"] = st.compression_level
+        with h5py.File(tmp, "w") as f:
+            for name, (dt, tail) in self.specs.items():
+                f.create_dataset(name, shape=(rows, *tail), dtype=dt, chunks=(max(1, min(st.hdf5_chunk, rows)), *tail),
+                                 maxshape=(None if rows == 0 else rows, *tail), fletcher32=True, **comp)
+            pos, last = 0, self.start - 1
+            for part in parts:
+                try:
+                    arrays = _load_part(part, self.specs)
+                except (OSError, ValueError, KeyError, zipfile.BadZipFile) as exc:
+                    part.path.unlink(missing_ok=True)
+                    raise RuntimeError(f"{part.path} was corrupt ({exc}) and has been removed; run the same "
+                                       "command again to regenerate it") from None
+                idx = arrays["sample_index"]
+                if idx.size and (idx[0] <= last or np.any(np.diff(idx) <= 0)):
+                    raise RuntimeError(f"internal error: {part.path.name} breaks the sample order")
+                last = int(idx[-1]) if idx.size else last
+                for name in self.specs:
+                    f[name][pos : pos + part.rows] = arrays[name]
+                summary.add(arrays)
+                pos += part.rows
+            f.attrs.update(self.attrs(rows, requested, sum(p.excluded for p in parts)))
+        with open(tmp, "rb+") as fh:
+            os.fsync(fh.fileno())
+        os.replace(tmp, self.target)
+        _fsync_dir(self.target.parent)
+
+
+def _file_summary(path: Path, strategies: tuple[str, ...]) -> Summary:
+    fields = ["converged", "stable", *(f"labels/{s}" for s in strategies), *(f"ambiguous/{s}" for s in strategies)]
+    ds = MorphDataset(path, fields=fields)
+    summary = Summary(strategies)
+    step = 1 << 20
+    for s in range(0, len(ds), step):
+        summary.add(ds.read(np.arange(s, min(s + step, len(ds)))))
+    ds.close()
+    return summary
+
+
+def generate(config: GenerateConfig, echo: Callable[[str], None] = print) -> dict[str, Any]:
+    """Run (or resume, or confirm) one generation job; returns its summary.
+
+    Raises:
+        DatasetExistsError: ``out`` or its work directory belongs to something else (see the module doc).
+        ValueError: an invalid config.
+    """
+    t0 = time.perf_counter()
+    if config.threads is not None:
+        torch.set_num_threads(config.threads)
+    job = _Job(config, echo)
+    strategies = config.labeller.strategies
+    job.target.parent.mkdir(parents=True, exist_ok=True)
+    if job.existing_target():
+        if job.workdir.exists():
+            shutil.rmtree(job.workdir, ignore_errors=True)
+        summary = _file_summary(job.target, strategies)
+        attrs = read_attrs(job.target)
+        size = job.target.stat().st_size / max(attrs["n_samples"], 1)
+        echo(f"{job.target}: already complete ({attrs['n_samples']} samples, same config); nothing to do")
+        echo(summary.text(excluded_unconverged=attrs["excluded_unconverged"], bytes_per_sample=size))
+        return summary.report(path=str(job.target), already_complete=True, bytes_per_sample=size,
+                              excluded_unconverged=attrs["excluded_unconverged"])
+    job.workdir.mkdir(exist_ok=True)
+    with _locked(job.workdir):
+        job.prepare_workdir()
+        parts = job.scan_parts()
+        done = sum(p.requested for p in parts)
+        if done:
+            echo(f"resuming {job.target}: {done} of {job.stop - job.start} samples already in {len(parts)} parts")
+        if config.chunk_size % config.block_size:
+            per = -(-config.chunk_size // config.block_size)
+            log.info("chunk_size=%d rounded up to %d (%d solve blocks of %d)", config.chunk_size,
+                     per * config.block_size, per, config.block_size)
+        new, computed, compute_time = job.compute(job.todo(parts), done)
+        parts = sorted(parts + new, key=lambda p: p.blocks)
+        summary = Summary(strategies)
+        job.assemble(parts, summary)
+        shutil.rmtree(job.workdir, ignore_errors=True)
+    wall = time.perf_counter() - t0
+    rows = summary.rows
+    size = job.target.stat().st_size / max(rows, 1)
+    excluded = sum(p.excluded for p in parts)
+    extra = {
+        "excluded_unconverged": excluded,
+        "samples_per_s": computed / compute_time if computed and compute_time > 0 else None,
+        "bytes_per_sample": size,
+    }
+    echo(f"wrote {job.target} ({rows} samples, global range [{job.start}, {job.stop}), "
+         f"{job.target.stat().st_size / 2**20:.1f} MiB) in {wall:.1f} s")
+    echo(summary.text(**extra))
+    return summary.report(path=str(job.target), computed=computed, wall_s=wall, already_complete=False, **extra)

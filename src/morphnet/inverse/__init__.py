@@ -1,0 +1,63 @@
+"""Morphology control: find actuations whose equilibrium has chosen critical points (issue 6).
+
+Public API::
+
+    from morphnet import inverse
+    res = inverse.solve(scene, [inverse.Target(joint=10, direction="initial")], surrogate=None)
+    res.success, res.u, res.reasons, res.equilibrium, res.morse
+
+See :mod:`morphnet.inverse.target` for the objective (the seed's eq. ``inverseproblem`` adapted to the
+labeller's sign-change criterion), :mod:`morphnet.inverse.reduced` for the reduced-space (IFT/adjoint)
+solver, :mod:`morphnet.inverse.full_space` for the SciPy reference, :mod:`morphnet.inverse.verify` for
+verification and the infeasibility certificate, and :mod:`morphnet.inverse.warmstart` for rankers.
+"""
+
+from morphnet.inverse.feasible import FeasibleSet
+from morphnet.inverse.sensitivity import (
+    adjoint_gradient,
+    forward_sensitivity,
+    mixed_derivative,
+    objective_theta_gradient,
+)
+from morphnet.inverse.solver import InverseOptions, InverseResult, InverseStatus, solve
+from morphnet.inverse.target import Target, objective_terms
+from morphnet.inverse.verify import certify_infeasible, random_targets, turning_bound, verify
+from morphnet.inverse.warmstart import PoolRanker, Prediction, Ranker, as_prediction, cold_starts, warm_starts
+
+__all__ = [
+    "FeasibleSet",
+    "InverseOptions",
+    "InverseResult",
+    "InverseStatus",
+    "PoolRanker",
+    "Prediction",
+    "Ranker",
+    "Target",
+    "adjoint_gradient",
+    "as_prediction",
+    "certify_infeasible",
+    "cold_starts",
+    "forward_sensitivity",
+    "mixed_derivative",
+    "objective_terms",
+    "objective_theta_gradient",
+    "random_targets",
+    "reduced_gradient",
+    "solve",
+    "turning_bound",
+    "verify",
+    "warm_starts",
+]
+
+
+def reduced_gradient(scene, u, theta, target, dtype=None):  # type: ignore[no-untyped-def]
+    """``J`` and ``dJ/du`` (SI) of one target at equilibria ``theta (B, N, d)`` of actuations ``u (B, n_u)``."""
+    import torch
+
+    from morphnet.inverse.solver import _spec_rows
+
+    spec = _spec_rows(scene, [target])[0]
+    spec = spec.select(torch.zeros(theta.shape[0], dtype=torch.long))
+    terms, dj = objective_theta_gradient(scene, theta, spec)
+    g, _ = adjoint_gradient(scene, theta, torch.as_tensor(u, dtype=theta.dtype), dj)
+    return terms["J"], g

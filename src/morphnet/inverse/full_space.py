@@ -1,0 +1,147 @@
+"""Full-space reference formulation: ``min_{u, θ} J(θ)`` s.t. ``∇_θ U(θ, u) = 0`` with SciPy.
+
+Variables ``z = (x, θ)`` with ``x = u / scale``. The equality constraint ``g(θ, u) = 0`` has the analytic
+Jacobian ``[∂g/∂u · scale, H]`` (``H`` the scene's Hessian, ``∂g/∂u`` by
+:func:`~morphnet.inverse.sensitivity.mixed_derivative`); the field ball is the inequality
+``R² − |x_B|² ≥ 0``; box bounds go to the solver directly. Each (target, start) pair is one
+``scipy.optimize.minimize`` call (SLSQP by default, ``trust-constr`` optional). Stability is not a
+constraint here: the verification re-solve decides.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from scipy.optimize import Bounds, minimize
+from torch import Tensor
+
+from morphnet.inverse.feasible import FeasibleSet
+from morphnet.inverse.sensitivity import mixed_derivative, objective_theta_gradient
+from morphnet.inverse.target import ObjectiveSpec
+from morphnet.scene import Scene
+
+__all__ = ["FullSpaceResult", "full_space_pair"]
+
+
+@dataclass
+class FullSpaceResult:
+    x: Tensor  # (n_u,) scaled
+    theta: Tensor  # (N, d)
+    success: bool
+    message: str
+    iterations: int
+    evaluations: int
+    stopped_early: bool
+
+
+def full_space_pair(
+    scene: Scene,
+    x0: Tensor,
+    theta0: Tensor,
+    spec: ObjectiveSpec,
+    fs: FeasibleSet,
+    *,
+    method: str = "SLSQP",
+    maxiter: int = 200,
+    ftol: float = 1e-12,
+    feasible_fn=None,
+) -> FullSpaceResult:
+    """Solve one pair (``spec``/``fs`` hold one row) from ``(x0, θ0)``.
+
+    Args:
+        feasible_fn: ``terms, spec -> (1,) bool``; the iteration stops early once the iterate meets the
+            target with a constraint residual below 1e-8 (``J`` need not be minimal for that).
+    """
+    dtype = theta0.dtype
+    shape = theta0.shape
+    n_u = x0.shape[0]
+    scale = fs.scale
+    cache: dict[bytes, tuple] = {}
+    count = {"eval": 0}
+
+    def split(z: np.ndarray) -> tuple[Tensor, Tensor]:
+        zt = torch.as_tensor(z, dtype=dtype)
+        return zt[:n_u][None], zt[n_u:].reshape(1, *shape)
+
+    def physics(z: np.ndarray) -> tuple:
+        key = z.tobytes()
+        if key not in cache:
+            count["eval"] += 1
+            x, th = split(z)
+            u = x * scale
+            _, g, hess = scene.evaluate(th, scene.internal_actuation(u), 2)
+            assert g is not None and hess is not None
+            m = mixed_derivative(scene, th, u)[0] * scale[None, :]
+            jac = torch.cat((m, hess.dense()[0]), dim=1)
+            cache.clear()
+            cache[key] = (g[0].numpy().copy(), jac.numpy().copy())
+        return cache[key]
+
+    def fun(z: np.ndarray) -> tuple[float, np.ndarray]:
+        _, th = split(z)
+        terms, dj = objective_theta_gradient(scene, th, spec)
+        grad = np.concatenate([np.zeros(n_u), dj[0].numpy()])
+        return float(terms["J"][0]), grad
+
+    constraints = [
+        {"type": "eq", "fun": lambda z: physics(z)[0], "jac": lambda z: physics(z)[1]},
+    ]
+    if fs.ball is not None and bool(torch.isfinite(fs.radius[0])):
+        ball = np.zeros(n_u, dtype=bool)
+        ball[fs.ball] = True
+        r2 = float(fs.radius[0]) ** 2
+
+        def ball_fun(z: np.ndarray) -> np.ndarray:
+            return np.array([r2 - float((z[:n_u][ball] ** 2).sum())])
+
+        def ball_jac(z: np.ndarray) -> np.ndarray:
+            j = np.zeros((1, z.size))
+            j[0, :n_u][ball] = -2 * z[:n_u][ball]
+            return j
+
+        constraints.append({"type": "ineq", "fun": ball_fun, "jac": ball_jac})
+    lo = np.concatenate([fs.lower[0].numpy(), np.full(theta0.numel(), -np.inf)])
+    hi = np.concatenate([fs.upper[0].numpy(), np.full(theta0.numel(), np.inf)])
+    z0 = np.concatenate([x0.numpy(), theta0.reshape(-1).numpy()])
+    z0 = np.clip(z0, lo, hi)
+    stopped = {"early": False}
+
+    def callback(intermediate_result) -> None:
+        if feasible_fn is None:
+            return
+        z = intermediate_result.x
+        g = physics(z)[0]
+        if np.abs(g).max() > 1e-8:
+            return
+        _, th = split(z)
+        terms, _ = objective_theta_gradient(scene, th, spec)
+        if bool(feasible_fn(terms, spec)[0]):
+            stopped["early"] = True
+            raise StopIteration
+
+    if method == "SLSQP":
+        opts = {"maxiter": maxiter, "ftol": ftol}
+    else:
+        opts = {"maxiter": maxiter, "gtol": 1e-10, "xtol": 1e-12}
+    res = minimize(
+        fun,
+        z0,
+        jac=True,
+        method=method,
+        bounds=Bounds(lo, hi),
+        constraints=constraints,
+        options=opts,
+        callback=callback,
+    )
+    x, th = split(res.x)
+    return FullSpaceResult(
+        x=x[0],
+        theta=th[0],
+        success=bool(res.success) or stopped["early"],
+        message=str(res.message),
+        iterations=int(getattr(res, "nit", 0) or 0),
+        evaluations=count["eval"],
+        stopped_early=stopped["early"],
+    )

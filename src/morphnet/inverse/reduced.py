@@ -1,0 +1,191 @@
+"""Reduced-space optimiser: ``min_u J(θ*(u))`` over the admissible set, batched over (target, start) pairs.
+
+* ``θ*(u)`` comes from the equilibrium solver, warm-started from the previous iterate
+  (``scene.solve(u, theta0=θ_prev)``, a direct damped-Newton solve), so each pair follows one branch.
+* ``dJ/du`` comes from the adjoint (:func:`~morphnet.inverse.sensitivity.adjoint_gradient`).
+* Bounds: a projected quasi-Newton method in the scaled coordinates ``x = u/scale``. The BFGS inverse
+  Hessian acts on the free subspace (the complement of active box faces and of the radial direction
+  of an active field ball, Bertsekas' two-metric projection); trial points ``P(x + t d)`` are projected
+  onto box ∩ ball and accepted by a backtracking Armijo test along the projected arc. A failed
+  quasi-Newton search resets the metric; a failed gradient search is a stationary point.
+* A trial whose warm-started solve is not converged and stable is rejected (shorter step), so the
+  iterates stay on stable equilibria; so is a trial whose equilibrium deviates from its first-order
+  prediction ``θ + (dθ*/dx) Δx`` by more than ``max(jump_ratio·|prediction step|, jump_abs)`` rad (a jump to
+  another branch, which would otherwise be accepted whenever it lowers J).
+
+The optimiser only moves the pairs; stopping rules and verification live in :mod:`morphnet.inverse.solver`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+from morphnet.equilibrium import SolverOptions
+from morphnet.inverse.feasible import FeasibleSet
+from morphnet.inverse.sensitivity import adjoint_gradient, forward_sensitivity, objective_theta_gradient
+from morphnet.inverse.target import ObjectiveSpec
+from morphnet.scene import Scene
+
+__all__ = ["PairState", "evaluate_pairs", "reduced_step"]
+
+
+@dataclass
+class PairState:
+    """State of the active pairs (all tensors share the pair axis)."""
+
+    x: Tensor  # (P, n_u) scaled actuation
+    theta: Tensor  # (P, N, d) tracked equilibrium
+    J: Tensor  # (P,)
+    grad: Tensor  # (P, n_u) dJ/dx
+    hinv: Tensor  # (P, n_u, n_u) inverse-Hessian approximation (free subspace)
+    curved: Tensor  # (P,) bool: hinv holds curvature information
+    terms: dict[str, Tensor]
+    sens: Tensor  # (P, N·d, n_u) dθ*/dx, for the branch-jump guard
+
+
+def evaluate_pairs(
+    scene: Scene, x: Tensor, theta: Tensor, spec: ObjectiveSpec, fs: FeasibleSet
+) -> tuple[Tensor, Tensor, dict[str, Tensor], Tensor]:
+    """Objective, its scaled reduced gradient ``dJ/dx`` (adjoint), the objective terms and the forward
+    sensitivities ``dθ*/dx`` (used only to detect branch jumps) at equilibria."""
+    terms, dj_dth = objective_theta_gradient(scene, theta, spec)
+    gu, pd = adjoint_gradient(scene, theta, fs.to_u(x), dj_dth)
+    grad = gu * fs.scale
+    grad = torch.where(pd[:, None], grad, torch.full_like(grad, float("nan")))
+    sens, _ = forward_sensitivity(scene, theta, fs.to_u(x))
+    return terms["J"], grad, terms, sens * fs.scale
+
+
+def _direction(state: PairState, proj: Tensor, init_step: float, max_step: float) -> tuple[Tensor, Tensor]:
+    """Search direction ``(P, n_u)`` and whether it is the (scaled) projected gradient."""
+    pg = (proj @ state.grad[..., None])[..., 0]
+    qn = -(proj @ state.hinv @ pg[..., None])[..., 0]
+    slope = (qn * state.grad).sum(-1)
+    use_qn = state.curved & (slope < 0) & torch.isfinite(qn).all(-1)
+    size = pg.abs().amax(-1).clamp_min(1e-300)
+    gd = -pg * (init_step / size)[:, None]
+    d = torch.where(use_qn[:, None], qn, gd)
+    cap = torch.clamp(max_step / d.abs().amax(-1).clamp_min(1e-300), max=1.0)
+    return d * cap[:, None], ~use_qn
+
+
+def reduced_step(
+    scene: Scene,
+    state: PairState,
+    spec: ObjectiveSpec,
+    fs: FeasibleSet,
+    track: SolverOptions,
+    *,
+    init_step: float,
+    max_step: float,
+    max_backtracks: int,
+    c1: float,
+    feasible_fn=None,
+    jump_ratio: float = 0.5,
+    jump_abs: float = 0.05,
+    consistent: Tensor | None = None,
+    default_options: SolverOptions | None = None,
+    branch_tol: float = 1e-6,
+) -> dict[str, Tensor]:
+    """One projected quasi-Newton iteration for every pair; updates ``state`` in place.
+
+    Args:
+        feasible_fn: ``terms, spec -> (P,) bool``: a trial that meets the target is accepted even if
+            the Armijo test fails (it ends the search).
+        jump_ratio, jump_abs: branch-jump guard (see the module docstring).
+        consistent: ``(P,)`` pairs whose accepted trials must also be what the default rule
+            (``scene.solve(u, options=default_options)``) reaches within ``branch_tol``.
+
+    Returns:
+        ``accepted (P,)``, ``gradient_failed (P,)`` (a gradient search found no decrease: stationary),
+        ``solves (P,)`` (equilibrium solves spent), ``dx (P,)`` (max step), ``dJ (P,)``.
+    """
+    p = state.x.shape[0]
+    proj = fs.free_projector(state.x, state.grad)
+    d, is_gradient = _direction(state, proj, init_step, max_step)
+    t = torch.ones(p, dtype=state.x.dtype)
+    accepted = torch.zeros(p, dtype=torch.bool)
+    solves = torch.zeros(p, dtype=torch.long)
+    new_x = state.x.clone()
+    new_theta = state.theta.clone()
+    new_j = state.J.clone()
+    new_terms = {k: v.clone() for k, v in state.terms.items()}
+    pending = torch.isfinite(d).all(-1) & torch.isfinite(state.grad).all(-1)
+    for _ in range(max_backtracks):
+        idx = pending.nonzero()[:, 0]
+        if idx.numel() == 0:
+            break
+        xt = fs.select(idx).project(state.x[idx] + t[idx, None] * d[idx])
+        eq = scene.solve(fs.to_u(xt), theta0=state.theta[idx], options=track)
+        solves[idx] += 1
+        sub = spec.select(idx)
+        from morphnet.inverse.target import objective_terms
+
+        terms = objective_terms(eq.tangents, sub)
+        jt = terms["J"]
+        ok_eq = eq.converged & eq.stable & torch.isfinite(jt)
+        # branch-jump guard: the new equilibrium must be near its first-order prediction
+        dxt = xt - state.x[idx]
+        lin = (state.sens[idx] @ dxt[..., None])[..., 0]
+        dev = (eq.theta.reshape(idx.numel(), -1) - state.theta[idx].reshape(idx.numel(), -1) - lin).abs().amax(-1)
+        ok_eq = ok_eq & (dev <= torch.clamp(jump_ratio * lin.abs().amax(-1), min=jump_abs))
+        armijo = jt <= state.J[idx] + c1 * (state.grad[idx] * (xt - state.x[idx])).sum(-1)
+        good = ok_eq & armijo
+        if feasible_fn is not None:
+            good = good | (ok_eq & feasible_fn(terms, sub))
+        moved = (xt - state.x[idx]).abs().amax(-1) > 0
+        good = good & moved
+        if consistent is not None and bool((good & consistent[idx]).any()):
+            chk = (good & consistent[idx]).nonzero()[:, 0]
+            ut = fs.to_u(xt[chk])
+            ref = scene.solve(ut, options=default_options) if default_options is not None else scene.solve(ut)
+            solves[idx[chk]] += 1
+            diff = (ref.theta - eq.theta[chk]).reshape(chk.numel(), -1).abs().amax(-1)
+            good[chk[~(diff <= branch_tol)]] = False
+        acc = idx[good]
+        accepted[acc] = True
+        pending[acc] = False
+        new_x[acc] = xt[good]
+        new_theta[acc] = eq.theta[good]
+        new_j[acc] = jt[good]
+        for k in new_terms:
+            new_terms[k][acc] = terms[k][good]
+        rej = idx[~good]
+        t[rej] = t[rej] * torch.where(ok_eq[~good], 0.5, 0.25)
+        pending[idx[~moved]] = False
+    dx = (new_x - state.x).abs().amax(-1)
+    dj = new_j - state.J
+    gradient_failed = ~accepted & is_gradient
+    # metric reset after a failed quasi-Newton search
+    state.curved[~accepted] = False
+    acc = accepted.nonzero()[:, 0]
+    if acc.numel():
+        j_new, g_new, terms_new, sens_new = evaluate_pairs(scene, new_x[acc], new_theta[acc], spec.select(acc), fs.select(acc))
+        s = new_x[acc] - state.x[acc]
+        y = g_new - state.grad[acc]
+        sy = (s * y).sum(-1)
+        good_curv = (sy > 1e-12 * torch.linalg.vector_norm(s, dim=-1) * torch.linalg.vector_norm(y, dim=-1)) & (
+            torch.isfinite(y).all(-1)
+        )
+        h = state.hinv[acc]
+        first = ~state.curved[acc]
+        n = s.shape[1]
+        eye = torch.eye(n, dtype=s.dtype).expand_as(h)
+        yy = (y * y).sum(-1).clamp_min(1e-300)
+        h = torch.where(first[:, None, None], eye * (sy / yy)[:, None, None], h)
+        rho = 1.0 / torch.where(good_curv, sy, torch.ones_like(sy))
+        v = eye - rho[:, None, None] * s[:, :, None] * y[:, None, :]
+        h_upd = v @ h @ v.transpose(1, 2) + rho[:, None, None] * s[:, :, None] * s[:, None, :]
+        state.hinv[acc] = torch.where(good_curv[:, None, None], h_upd, state.hinv[acc])
+        state.curved[acc] = good_curv | (state.curved[acc] & ~first)
+        state.x[acc] = new_x[acc]
+        state.theta[acc] = new_theta[acc]
+        state.J[acc] = j_new
+        state.grad[acc] = g_new
+        state.sens[acc] = sens_new
+        for k in state.terms:
+            state.terms[k][acc] = terms_new[k]
+    return {"accepted": accepted, "gradient_failed": gradient_failed, "solves": solves, "dx": dx, "dJ": dj}

@@ -1,0 +1,103 @@
+"""Implicit-function-theorem derivatives of equilibrium quantities with respect to the actuation.
+
+At a stable equilibrium ``g(θ*, u) = ∇_θ U(θ*, u) = 0`` with Hessian ``H = ∂g/∂θ ≻ 0``,
+
+    dθ*/du = −H⁻¹ ∂g/∂u,                       (forward sensitivities; n_u Hessian solves)
+    dJ/du  = ∂J/∂u − λᵀ ∂g/∂u,  H λ = ∂J/∂θ     (adjoint; one Hessian solve per objective)
+
+``∂J/∂θ`` and the vector–Jacobian product ``λᵀ ∂g/∂u`` come from reverse-mode autograd through *one*
+evaluation of :meth:`Scene.evaluate` (never through Newton iterations); the Hessian is the scene's own
+operator (O(N) for planar chains). The full mixed derivative ``∂g/∂u = ∂²U/∂θ∂u`` (needed by the
+full-space formulation) is obtained as ``∂/∂θ (∂U/∂u_k)``: ``n_u`` double-backward passes through the
+energy. (That last one is the capability that :class:`Scene` could provide analytically.)
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+from morphnet.inverse.target import ObjectiveSpec, objective_terms
+from morphnet.scene import Scene
+
+__all__ = ["adjoint_gradient", "forward_sensitivity", "mixed_derivative", "objective_theta_gradient"]
+
+
+def objective_theta_gradient(
+    scene: Scene, theta: Tensor, spec: ObjectiveSpec
+) -> tuple[dict[str, Tensor], Tensor]:
+    """Objective terms at ``theta (P, N, d)`` and ``∂J/∂θ`` ``(P, N·d)``."""
+    with torch.enable_grad():
+        th = theta.detach().clone().requires_grad_(True)
+        terms = objective_terms(scene.pose(th).tangents, spec)
+        (grad,) = torch.autograd.grad(terms["J"].sum(), th)
+    return {k: v.detach() for k, v in terms.items()}, grad.reshape(theta.shape[0], -1)
+
+
+def adjoint_gradient(scene: Scene, theta: Tensor, u: Tensor, dj_dtheta: Tensor) -> tuple[Tensor, Tensor]:
+    """``dJ/du`` ``(P, n_u)`` (SI actuation units) by the adjoint, and whether ``H`` was positive definite.
+
+    Args:
+        scene: the scene.
+        theta: equilibria ``(P, N, d)``.
+        u: public actuation ``(P, n_u)`` (SI).
+        dj_dtheta: ``∂J/∂θ`` ``(P, N·d)`` (J has no explicit dependence on u).
+    """
+    with torch.enable_grad():
+        uu = u.detach().clone().requires_grad_(True)
+        _, g, hess = scene.evaluate(theta.detach(), scene.internal_actuation(uu), 2)
+        assert g is not None and hess is not None
+        k = scene.tensors(theta.dtype, theta.device).stiffness
+        zero = theta.new_zeros(theta.shape[0])
+        with torch.no_grad():
+            lam, pd = _solve(hess, dj_dtheta, zero, k)
+        (vjp,) = torch.autograd.grad((lam.detach() * g).sum(), uu)
+    return -vjp, pd
+
+
+def _solve(hess, rhs: Tensor, zero: Tensor, k: Tensor) -> tuple[Tensor, Tensor]:
+    """``H x = rhs`` for ``rhs (P, n)`` or ``(P, n, m)`` (columns solved one by one)."""
+    if rhs.ndim == 2:
+        # detach the operator: it carries the autograd graph of u
+        return _detached(hess).solve_shifted(rhs, zero, k)
+    h = _detached(hess)
+    cols, pds = [], []
+    for j in range(rhs.shape[2]):
+        x, pd = h.solve_shifted(rhs[..., j], zero, k)
+        cols.append(x)
+        pds.append(pd)
+    return torch.stack(cols, -1), torch.stack(pds, -1).all(-1)
+
+
+def _detached(hess):
+    from morphnet.hessian import ChainHessian, DenseHessian
+
+    if isinstance(hess, ChainHessian):
+        return ChainHessian(hess.k.detach(), hess.s.detach())
+    if isinstance(hess, DenseHessian):
+        return DenseHessian(hess.matrix.detach())
+    return hess
+
+
+def mixed_derivative(scene: Scene, theta: Tensor, u: Tensor) -> Tensor:
+    """``∂g/∂u = ∂²U/∂θ∂u`` ``(P, N·d, n_u)`` (non-dimensional g per SI actuation unit)."""
+    with torch.enable_grad():
+        th = theta.detach().clone().requires_grad_(True)
+        uu = u.detach().clone().requires_grad_(True)
+        energy = scene.evaluate(th, scene.internal_actuation(uu), 0)[0].sum()
+        (gu,) = torch.autograd.grad(energy, uu, create_graph=True)
+        cols = []
+        for j in range(u.shape[1]):
+            (col,) = torch.autograd.grad(gu[:, j].sum(), th, retain_graph=True, allow_unused=True)
+            cols.append(torch.zeros_like(th) if col is None else col)
+    return torch.stack([c.reshape(theta.shape[0], -1) for c in cols], -1).detach()
+
+
+def forward_sensitivity(scene: Scene, theta: Tensor, u: Tensor) -> tuple[Tensor, Tensor]:
+    """``dθ*/du`` ``(P, N·d, n_u)`` and the positive-definiteness flags ``(P,)``."""
+    m = mixed_derivative(scene, theta, u)
+    _, _, hess = scene.evaluate(theta.detach(), scene.internal_actuation(u.detach()), 2)
+    assert hess is not None
+    k = scene.tensors(theta.dtype, theta.device).stiffness
+    x, pd = _solve(hess, m, theta.new_zeros(theta.shape[0]), k)
+    return -x, pd

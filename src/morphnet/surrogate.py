@@ -1,0 +1,249 @@
+"""Fast morphology prediction with a trained surrogate.
+
+>>> from morphnet import Surrogate
+>>> sur = Surrogate.load("surrogate.pt", scene="mag3_planar")     # refuses a mismatched actuation layout
+>>> pred = sur.predict(u)                                        # u: (B, n_u) raw actuations (SI)
+>>> pred.classes["initial"], pred.names["initial"], pred.probabilities["initial"]
+
+Checkpoints are read with ``torch.load(weights_only=True)`` (see :mod:`morphnet.models.checkpoint`): a
+file holding pickled Python objects is refused, nothing in it is executed. Both the exported
+``surrogate.pt`` and the Lightning ``.ckpt`` written by ``morphnet-train`` load. Needs torch only (no
+Lightning).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from morphnet.models.checkpoint import CheckpointError, read_checkpoint, write_checkpoint
+from morphnet.models.net import MorphNet
+
+if TYPE_CHECKING:
+    from morphnet.scene import Scene
+
+__all__ = ["Prediction", "Surrogate", "SceneMismatchError"]
+
+
+class SceneMismatchError(ValueError):
+    """A surrogate was requested for a scene whose actuation layout differs from its training data."""
+
+
+@dataclass
+class Prediction:
+    """Batched surrogate output.
+
+    Attributes:
+        classes: ``{strategy: (B,) long}`` predicted Morse counts (class indices).
+        probabilities: ``{strategy: (B, C) float32}`` class probabilities (softmax).
+        class_names: ``{strategy: [name of class 0, 1, …]}``.
+        regression: ``(B, *shape)`` regression output in physical units (None without a regression head).
+        regression_name: the regression target (``projections_initial``, ``theta``) or None.
+    """
+
+    classes: dict[str, Tensor]
+    probabilities: dict[str, Tensor]
+    class_names: dict[str, list[str]]
+    regression: Tensor | None = None
+    regression_name: str | None = None
+    _names: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
+
+    @property
+    def strategies(self) -> list[str]:
+        return list(self.classes)
+
+    @property
+    def names(self) -> dict[str, np.ndarray]:
+        """``{strategy: (B,) str array}`` class names of the predictions."""
+        for s, c in self.classes.items():
+            if s not in self._names:
+                self._names[s] = np.asarray(self.class_names[s])[c.cpu().numpy()]
+        return dict(self._names)
+
+    def confidence(self, strategy: str) -> Tensor:
+        """``(B,)`` probability of the predicted class."""
+        return self.probabilities[strategy].max(dim=1).values
+
+    def __len__(self) -> int:
+        return len(next(iter(self.classes.values())))
+
+    def numpy(self) -> dict[str, np.ndarray]:
+        """Flat dict of numpy arrays: ``<s>`` (class), ``<s>_name``, ``<s>_prob`` (B, C), ``regression``."""
+        out: dict[str, np.ndarray] = {}
+        for s in self.classes:
+            out[s] = self.classes[s].cpu().numpy()
+            out[f"{s}_name"] = self.names[s]
+            out[f"{s}_prob"] = self.probabilities[s].cpu().numpy()
+        if self.regression is not None:
+            out["regression"] = self.regression.cpu().numpy()
+        return out
+
+
+def _scene_names(scene: Any) -> tuple[str, list[str]]:
+    """``(name, actuation names)`` of a Scene, a shipped scene's name or a scene mapping."""
+    if hasattr(scene, "actuation_names"):
+        return str(getattr(scene, "name", "scene")), [str(n) for n in scene.actuation_names]
+    from morphnet.config import scene_from_config
+
+    built = scene_from_config(scene)
+    return built.name, [str(n) for n in built.actuation_names]
+
+
+class Surrogate:
+    """A trained surrogate network with its metadata, ready to predict.
+
+    Args:
+        net: the network (normalisation inside).
+        metadata: surrogate metadata (``spec``, ``scene``, ``actuation_names``, ``strategies``,
+            ``class_names``, …; see :mod:`morphnet.models.checkpoint`).
+        device: where to run.
+    """
+
+    def __init__(self, net: MorphNet, metadata: Mapping[str, Any], device: str | torch.device = "cpu"):
+        self.metadata = dict(metadata)
+        self.device = torch.device(device)
+        self.net = net.to(self.device).eval()
+        for p in self.net.parameters():
+            p.requires_grad_(False)
+
+    # ------------------------------------------------------------------ loading / saving
+    @classmethod
+    def load(
+        cls, path: str | Path, scene: Any = None, device: str | torch.device = "cpu"
+    ) -> Surrogate:
+        """Load a ``surrogate.pt`` or a ``morphnet-train`` Lightning ``.ckpt`` without unpickling objects.
+
+        Args:
+            path: the checkpoint.
+            scene: optional Scene, shipped scene name or scene mapping the surrogate will be used for:
+                its actuation names must equal the checkpoint's (else :class:`SceneMismatchError`).
+            device: ``"cpu"``, ``"cuda"``, …
+
+        Raises:
+            CheckpointError: a file with pickled objects, a corrupt file or a foreign checkpoint.
+            SceneMismatchError: actuation layouts differ.
+        """
+        from morphnet.models.net import MorphNet as _Net
+
+        state, meta = read_checkpoint(path)
+        try:
+            net = _Net(meta["spec"])
+            net.load_state_dict(state, strict=True)
+        except (KeyError, TypeError, ValueError, RuntimeError) as exc:
+            raise CheckpointError(f"{path}: weights do not match the stored network spec ({exc})") from None
+        sur = cls(net, meta, device)
+        sur.path = Path(path)
+        if scene is not None:
+            sur.check_scene(scene)
+        return sur
+
+    path: Path | None = None
+
+    def save(self, path: str | Path, extra: Mapping[str, Any] | None = None) -> Path:
+        """Write the self-describing ``surrogate.pt`` format (``extra`` is merged into the metadata)."""
+        meta = {**self.metadata, **(extra or {})}
+        return write_checkpoint(path, self.net.state_dict(), meta)
+
+    def to(self, device: str | torch.device) -> Surrogate:
+        self.device = torch.device(device)
+        self.net.to(self.device)
+        return self
+
+    # ------------------------------------------------------------------ metadata
+    @property
+    def strategies(self) -> list[str]:
+        return list(self.metadata["strategies"])
+
+    @property
+    def actuation_names(self) -> list[str]:
+        return list(self.metadata["actuation_names"])
+
+    @property
+    def class_names(self) -> dict[str, list[str]]:
+        return {s: list(v) for s, v in self.metadata["class_names"].items()}
+
+    @property
+    def scene_name(self) -> str:
+        return str(self.metadata["scene"])
+
+    @property
+    def regression(self) -> str | None:
+        return self.metadata["spec"].get("regression")
+
+    def check_scene(self, scene: Any) -> None:
+        """Raise :class:`SceneMismatchError` unless ``scene`` has the checkpoint's actuation names."""
+        name, names = _scene_names(scene)
+        if names != self.actuation_names:
+            raise SceneMismatchError(
+                f"surrogate checkpoint{'' if self.path is None else ' ' + str(self.path)} was trained on scene "
+                f"{self.scene_name!r} with actuation {self.actuation_names}, but scene {name!r} has actuation "
+                f"{names}: refusing to predict for a different actuation layout"
+            )
+
+    def scene(self) -> Scene:
+        """The training data's scene, rebuilt from the stored scene config (or the shipped scene by name)."""
+        from morphnet.config import scene_from_config
+
+        cfg = self.metadata.get("scene_config")
+        return scene_from_config(cfg if cfg else self.scene_name)
+
+    def __repr__(self) -> str:
+        spec = self.metadata["spec"]
+        return (f"Surrogate(scene={self.scene_name!r}, actuation={self.actuation_names}, "
+                f"strategies={self.strategies}, mlp={spec['depth']}×{spec['hidden']}, "
+                f"regression={spec.get('regression')}, device={self.device})")
+
+    # ------------------------------------------------------------------ prediction
+    def _as_input(self, u: Tensor | np.ndarray | Sequence[Sequence[float]]) -> Tensor:
+        t = u if isinstance(u, Tensor) else torch.as_tensor(np.asarray(u, dtype=np.float32))
+        if t.ndim == 1:
+            t = t.unsqueeze(0)
+        n_u = len(self.actuation_names)
+        if t.ndim != 2 or t.shape[1] != n_u:
+            raise ValueError(f"u must have shape (B, {n_u}) for actuation {self.actuation_names}, "
+                             f"got {tuple(t.shape)}")
+        return t
+
+    @torch.inference_mode()
+    def logits(self, u: Tensor | np.ndarray, batch_size: int = 65536) -> tuple[Tensor, Tensor | None]:
+        """Raw network output ``(logits (B, ΣC), normalised regression (B, R) or None)`` on the device."""
+        t = self._as_input(u)
+        outs, regs = [], []
+        for start in range(0, t.shape[0], batch_size):
+            chunk = t[start : start + batch_size].to(self.device, torch.float32, non_blocking=True)
+            lo, re = self.net(chunk)
+            outs.append(lo)
+            if re is not None:
+                regs.append(re)
+        if not outs:
+            lo, re = self.net(torch.zeros(0, t.shape[1], device=self.device))
+            outs.append(lo)
+            if re is not None:
+                regs.append(re)
+        return torch.cat(outs), (torch.cat(regs) if regs else None)
+
+    @torch.inference_mode()
+    def predict(self, u: Tensor | np.ndarray, batch_size: int = 65536) -> Prediction:
+        """Class indices, names and probabilities per strategy (+ regression) of raw actuations ``u``.
+
+        Args:
+            u: ``(B, n_u)`` or ``(n_u,)`` actuations in the checkpoint's layout (SI units), numpy or torch
+                on any device.
+            batch_size: rows per forward pass.
+        """
+        logits, reg = self.logits(u, batch_size)
+        probs = {s: p.softmax(dim=1) for s, p in self.net.split_logits(logits).items()}
+        classes = {s: p.argmax(dim=1) for s, p in probs.items()}
+        return Prediction(
+            classes=classes,
+            probabilities=probs,
+            class_names=self.class_names,
+            regression=None if reg is None else self.net.denormalise(reg),
+            regression_name=self.regression,
+        )
