@@ -434,11 +434,11 @@ def solve(
             )
         if not bool(torch.isfinite(th0).all()):
             raise ValueError("theta0 must be finite")
+    if ut.shape[0] == 0:
+        raise ValueError("actuation batch is empty")
     chunk = options.chunk_size or _auto_chunk(scene)
     parts = []
     for start in range(0, ut.shape[0], chunk):
         sl = slice(start, start + chunk)
         parts.append(_solve_chunk(scene, ut[sl], None if th0 is None else th0[sl], options))
-    if not parts:
-        parts.append(_solve_chunk(scene, ut, th0, options))
     return Equilibrium.concatenate(parts)

@@ -64,7 +64,7 @@ class DenseHessian(HessianOperator):
         return DenseHessian(self.matrix[index])
 
     def isfinite(self) -> Tensor:
-        return torch.isfinite(self.matrix).all(-1).all(-1)
+        return torch.isfinite(self.matrix.sum((-1, -2)))  # a NaN or an inf anywhere spoils the sum
 
 
 class ChainHessian(HessianOperator):
