@@ -121,11 +121,15 @@ class Chain:
         """Link frames, points and (spatial) joint axes for joint coordinates ``theta (B, N, d)``."""
         b = theta.shape[0]
         if self.planar:
-            phi = torch.cat((theta.new_zeros(b, 1), theta[..., 0].cumsum(1)), dim=1)
-            c, s = torch.cos(phi), torch.sin(phi)
-            steps = torch.stack((s, torch.zeros_like(phi), c), -1) * self.link_lengths[:, None]
-            points = torch.cat((theta.new_zeros(b, 1, 3), steps.cumsum(1)), dim=1)
-            return Pose(theta=theta, points=points, phi=phi, cos_phi=c, sin_phi=s)
+            # scans run over the leading axis of batch-last copies: each step adds a whole row
+            zero = theta.new_zeros(1, b)
+            phi_t = torch.cat((zero, theta[..., 0].t().cumsum(0)), dim=0)  # (N + 1, B)
+            c_t, s_t = torch.cos(phi_t), torch.sin(phi_t)
+            lengths = self.link_lengths[:, None]
+            px = torch.cat((zero, (s_t * lengths).cumsum(0)), dim=0).t()
+            pz = torch.cat((zero, (c_t * lengths).cumsum(0)), dim=0).t()
+            points = torch.stack((px, torch.zeros_like(px), pz), dim=-1)
+            return Pose(theta=theta, points=points, phi=phi_t.t(), cos_phi=c_t.t(), sin_phi=s_t.t())
         radial = radial_coefficients(theta)
         local = exp_map(theta, radial)
         eye = torch.eye(3, dtype=theta.dtype, device=theta.device).expand(b, 3, 3)
@@ -162,17 +166,17 @@ class Chain:
         h: Tensor,
     ) -> Tensor:
         """Joint gradient ``(B, N·d)`` of load energies with element gradients ``f``, ``h``."""
+        if self.planar:
+            return self.planar_derivatives(pose, point_links, y, f, vector_links, m, h, hessian=False)[0]
         k = self.n_joints + 1
         moment = _per_link(torch.linalg.cross(y, f, dim=-1), point_links, k)
         moment = moment + _per_link(torch.linalg.cross(m, h, dim=-1), vector_links, k)
         force = _distal_sum(_per_link(f, point_links, k))
         c = _distal_sum(moment) - torch.linalg.cross(pose.points[:, 1:-1], force, dim=-1)
-        if self.planar:
-            return c[..., 1]
         assert pose.axes is not None
         return matvec(pose.axes.transpose(-1, -2), c).reshape(c.shape[0], -1)
 
-    def planar_geometric(
+    def planar_derivatives(
         self,
         pose: Pose,
         point_links: Tensor,
@@ -181,14 +185,33 @@ class Chain:
         vector_links: Tensor,
         m: Tensor,
         h: Tensor,
-    ) -> Tensor:
-        """``s_j = −Σ_{e distal of j} (y_e − q_j)·f_e + m_e·h_e`` (in-plane) of a planar chain, ``(B, N)``."""
-        k = self.n_joints + 1
-        q = pose.points[:, 1:-1]
-        force = _distal_sum(_per_link(f, point_links, k))
-        dot = _per_link((y * f)[..., 0::2].sum(-1), point_links, k)
-        dot = dot + _per_link((m * h)[..., 0::2].sum(-1), vector_links, k)
-        return -(_distal_sum(dot) - (q * force)[..., 0::2].sum(-1))
+        hessian: bool = True,
+    ) -> tuple[Tensor, Tensor | None]:
+        """Gradient ``(B, N)`` and ``s_j`` ``(B, N)`` (``H_ij = s_{max(i,j)}``) of a planar chain.
+
+        ``g_j = Σ_{e distal of j} [(y_e − q_j) × f_e + m_e × h_e]_y`` and
+        ``s_j = −Σ_{e distal of j} (y_e − q_j)·f_e + m_e·h_e`` (in-plane components). Per-link sums of
+        the four scalars (moment, f_x, f_z, dot) are scanned together along a contiguous axis.
+        """
+        b, k = y.shape[0], self.n_joints + 1
+        # batch-last layout (rows, links, B): the distal scan adds whole rows of B values per link
+        per_link = y.new_zeros(4 if hessian else 3, k, b)
+        if y.shape[1]:
+            fx, fz, yx, yz = f[..., 0].t(), f[..., 2].t(), y[..., 0].t(), y[..., 2].t()
+            rows = [yz * fx - yx * fz, fx, fz] + ([yx * fx + yz * fz] if hessian else [])
+            per_link.index_add_(1, point_links, torch.stack(rows, 0))
+        if m.shape[1]:
+            hx, hz, mx, mz = h[..., 0].t(), h[..., 2].t(), m[..., 0].t(), m[..., 2].t()
+            zero = torch.zeros_like(hx)
+            rows = [mz * hx - mx * hz, zero, zero] + ([mx * hx + mz * hz] if hessian else [])
+            per_link.index_add_(1, vector_links, torch.stack(rows, 0))
+        distal = per_link.flip(1).cumsum(1).flip(1)[:, 1:]  # links ≥ j for joints j = 1..N, (rows, N, B)
+        qx, qz = pose.points[:, 1:-1, 0].t(), pose.points[:, 1:-1, 2].t()
+        grad = (distal[0] - (qz * distal[1] - qx * distal[2])).t()
+        if not hessian:
+            return grad, None
+        s = -(distal[3] - (qx * distal[1] + qz * distal[2]))
+        return grad, s.t()
 
     def geometric_hessian(
         self,
@@ -202,7 +225,9 @@ class Chain:
     ) -> Tensor:
         """Hessian ``(B, N·d, N·d)`` of load energies at fixed element gradients ``f``, ``h``."""
         if self.planar:
-            return self.planar_geometric(pose, point_links, y, f, vector_links, m, h)[:, self._max_index]
+            s = self.planar_derivatives(pose, point_links, y, f, vector_links, m, h)[1]
+            assert s is not None
+            return s[:, self._max_index]
         k = self.n_joints + 1
         q = pose.points[:, 1:-1]
         force = _distal_sum(_per_link(f, point_links, k))

@@ -331,14 +331,21 @@ class Scene:
         if order == 0:
             return energy, None, None
         assert f is not None and h is not None
-        grad = c.stiffness * x + chain.gradient(pose, c.point_links, y, f, c.vector_links, m, h)
-        if order == 1:
-            return energy, grad, None
         coupled = [slot for slot in self._slots if slot.load.coupled]
-        if self.planar and not coupled:
-            s = chain.planar_geometric(pose, c.point_links, y, f, c.vector_links, m, h)
-            return energy, grad, ChainHessian(c.stiffness, s)
-        hess = chain.geometric_hessian(pose, c.point_links, y, f, c.vector_links, m, h)
+        if self.planar:
+            load_grad, s = chain.planar_derivatives(pose, c.point_links, y, f, c.vector_links, m, h, order > 1)
+            grad = c.stiffness * x + load_grad
+            if order == 1:
+                return energy, grad, None
+            assert s is not None
+            if not coupled:
+                return energy, grad, ChainHessian(c.stiffness, s)
+            hess = s[:, chain._max_index]
+        else:
+            grad = c.stiffness * x + chain.gradient(pose, c.point_links, y, f, c.vector_links, m, h)
+            if order == 1:
+                return energy, grad, None
+            hess = chain.geometric_hessian(pose, c.point_links, y, f, c.vector_links, m, h)
         hess = hess + torch.diag(c.stiffness)
         for slot in coupled:
             hess = hess + self._coupled_hessian(slot, pose, c, y, m, u_internal)
