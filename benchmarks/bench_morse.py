@@ -4,7 +4,10 @@ Usage:
     python benchmarks/bench_morse.py [--quick] [--json PATH] [--threads N]
 
 Curves are random walks of unit tangents (K = 21 links, base along +z, about ``--step`` rad of
-turning per link). Every timing is the median of ``--repeats`` runs after one warm-up run.
+turning per link). Every timing is the median of ``--repeats`` runs after one warm-up run; the CPU
+column (process time over all threads, per curve) is the steadier figure on a shared machine. There,
+run with ``OMP_WAIT_POLICY=PASSIVE`` or ``--threads 1``: spinning OpenMP workers that wait for a busy
+core multiply the time of every small op.
 """
 
 from __future__ import annotations
@@ -32,19 +35,37 @@ def random_walk(batch: int, n_links: int, step: float, seed: int) -> torch.Tenso
     return t
 
 
-def median_time(fn: Callable[[], object], repeats: int) -> float:
-    """Median wall time of ``fn`` over ``repeats`` runs, after one warm-up run."""
+def measure(fn: Callable[[], object], repeats: int) -> tuple[float, float]:
+    """Median wall and CPU (process) seconds of ``fn`` over ``repeats`` runs, after one warm-up run.
+
+    CPU time counts every thread; on a shared machine it is the steadier of the two.
+    """
     fn()
-    times = []
+    wall, cpu = [], []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        w0, c0 = time.perf_counter(), time.process_time()
         fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
+        wall.append(time.perf_counter() - w0)
+        cpu.append(time.process_time() - c0)
+    return statistics.median(wall), statistics.median(cpu)
+
+
+def throughput(task: str, fn: Callable[[], object], n_curves: int, repeats: int) -> dict[str, object]:
+    """One row of the throughput table."""
+    wall, cpu = measure(fn, repeats)
+    return {
+        "task": task,
+        "curves": n_curves,
+        "seconds": wall,
+        "curves_per_s": n_curves / wall,
+        "cpu_us_per_curve": 1e6 * cpu / n_curves,
+    }
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--quick", action="store_true", help="smaller batches and fewer repeats")
     parser.add_argument("--json", metavar="PATH", help="also write the results as JSON")
     parser.add_argument("--threads", type=int, default=None, help="torch intra-op threads")
@@ -60,41 +81,25 @@ def main() -> None:
     n_sampled = 500 if args.quick else 2_000
     budgets = (50, 200, 1000, 5000)
 
-    rows: list[dict[str, object]] = []
-
     fixed = random_walk(n_fixed, n_links, args.step, seed=0)
     v = torch.tensor([0.3, -0.2, 0.9], dtype=torch.float64)
-    for name, fn in (
-        ("morse_number, fixed v", lambda: morse.morse_number(fixed, v)),
-        ('describe, "initial"', lambda: morse.describe(fixed, "initial")),
-        ("describe, fixed v", lambda: morse.describe(fixed, v)),
-    ):
-        sec = median_time(fn, repeats)
-        rows.append({"task": name, "curves": n_fixed, "seconds": sec, "curves_per_s": n_fixed / sec})
-    del fixed
+    rows = [
+        throughput("morse_number, fixed v", lambda: morse.morse_number(fixed, v), n_fixed, repeats),
+        throughput('describe, "initial"', lambda: morse.describe(fixed, "initial"), n_fixed, repeats),
+        throughput("describe, fixed v", lambda: morse.describe(fixed, v), n_fixed, repeats),
+    ]
 
     spatial = random_walk(n_max, n_links, args.step, seed=1)
-    exact_result: list[morse.MorseResult] = []
-
-    def run_exact() -> None:
-        exact_result[:] = [morse.describe(spatial, "max")]
-
-    sec = median_time(run_exact, repeats)
-    rows.append({"task": 'describe, "max" (exact)', "curves": n_max, "seconds": sec, "curves_per_s": n_max / sec})
-    res = exact_result[0]
+    rows.append(throughput('describe, "max" (exact)', lambda: morse.describe(spatial, "max"), n_max, repeats))
+    res = morse.describe(spatial, "max")
     assert torch.equal(morse.morse_number(spatial, res.direction), res.count)
 
     sample = spatial[:n_sampled]
     exact = res.count[:n_sampled]
     sampled_rows: list[dict[str, object]] = []
     for n_dir in budgets:
-        out: list[morse.MorseResult] = []
-
-        def run_sampled(n_dir: int = n_dir, out: list[morse.MorseResult] = out) -> None:
-            out[:] = [morse.describe(sample, "sampled", n_directions=n_dir)]
-
-        sec = median_time(run_sampled, max(1, repeats // 2))
-        deficit = (exact - out[0].count).to(torch.float64)
+        wall, _ = measure(lambda n_dir=n_dir: morse.describe(sample, "sampled", n_directions=n_dir), repeats)
+        deficit = (exact - morse.describe(sample, "sampled", n_directions=n_dir).count).to(torch.float64)
         assert (deficit >= 0).all(), "sampled search exceeded the exact maximum"
         sampled_rows.append(
             {
@@ -103,7 +108,7 @@ def main() -> None:
                 "error_rate": float((deficit > 0).to(torch.float64).mean()),
                 "mean_deficit": float(deficit.mean()),
                 "max_deficit": int(deficit.max()),
-                "us_per_curve": 1e6 * sec / n_sampled,
+                "us_per_curve": 1e6 * wall / n_sampled,
             }
         )
 
@@ -119,12 +124,17 @@ def main() -> None:
     }
     print(f"torch {env['torch']}, {env['threads']} threads, K = {n_links}, step {args.step} rad/link")
     print()
-    print("| task | curves | median s | curves/s |")
-    print("|---|---:|---:|---:|")
+    print("| task | curves | median s | curves/s | CPU µs/curve |")
+    print("|---|---:|---:|---:|---:|")
     for r in rows:
-        print(f"| {r['task']} | {r['curves']:,} | {r['seconds']:.4f} | {r['curves_per_s']:,.0f} |")
+        print(
+            f"| {r['task']} | {r['curves']:,} | {r['seconds']:.4f} | {r['curves_per_s']:,.0f} "
+            f"| {r['cpu_us_per_curve']:.2f} |"
+        )
     print()
-    print(f"Sampled search vs exact max ({n_sampled} curves, mean exact count {env['mean_exact_count']:.2f}):")
+    print(
+        f"Sampled search vs exact max ({n_sampled} curves, mean exact count {env['mean_exact_count']:.2f}):"
+    )
     print()
     print("| n_directions | error rate | mean deficit | max deficit | µs/curve |")
     print("|---:|---:|---:|---:|---:|")

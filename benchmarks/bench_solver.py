@@ -31,17 +31,23 @@ and function/gradient/Hessian evaluations are counted, and the share of its time
 ``Scene.evaluate``.
 
 Measured (median over ``--repeats`` runs, interleaved torch-f64, scipy, torch-f32, torch-f64, … in
-one process, ``torch.set_num_threads(--threads)``): equilibria per second, throughput ratio
-torch/scipy (both single process; the per-sample baseline would parallelise trivially over cores,
-torch uses ``--threads`` intra-op threads), converged+stable rates, branch agreement
-(``max_i |θ_scipy − θ_torch| < 1e-6``), float32 vs float64 (rate, converged rate, tip-position
-difference in units of L) and peak memory (``resource.getrusage(...).ru_maxrss``: the whole process,
-and a fresh subprocess that solves one ``--n`` batch of the scene in float64; chunk size noted).
+one process): equilibria per second, throughput ratio torch/scipy (both one process; the per-sample
+baseline would parallelise trivially over cores, torch uses ``--threads`` intra-op threads),
+converged+stable rates, branch agreement (``max_i |θ_scipy − θ_torch| < 1e-6``), float32 vs float64
+(rate, converged+stable rate, tip-position difference in units of L over samples where both
+converged) and peak memory: ``resource.getrusage(...).ru_maxrss`` of the whole process after each
+scene, and a fresh subprocess that solves one ``--n`` batch of the scene in float64 (``VmRSS`` before
+→ ``VmHWM`` after, from ``/proc/self/status``: an exec'd child inherits the parent's ``ru_maxrss``);
+the chunk size used is noted. ``torch.set_num_threads(--threads)``: default 2, but 1 with ``--quick``
+(on two cores shared with other jobs two intra-op threads made the solver 3-15x slower than one —
+the OpenMP barriers of its many small batched ops wait for a descheduled thread — and the smoke run
+must stay under a minute). ``--json PATH`` writes every number (after each scene, so an interrupted
+run keeps the finished scenes); ``--profile`` adds a cProfile of one torch solve per scene.
 
 Usage::
 
     python benchmarks/bench_solver.py                 # full: n=10^4, n-scipy 200/100, 3 repeats
-    python benchmarks/bench_solver.py --quick         # smoke: n=500, n-scipy=20, 1 repeat, no probe
+    python benchmarks/bench_solver.py --quick         # smoke: n=500, n-scipy=20, 1 repeat, 1 thread
     python benchmarks/bench_solver.py --json out.json --scenes mag3_planar
 """
 
@@ -562,7 +568,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "--n-scipy", type=int, default=None, help="scipy subset size (default 200 planar, 100 spatial)"
     )
     p.add_argument("--repeats", type=int, default=3)
-    p.add_argument("--threads", type=int, default=2, help="torch.set_num_threads (default 2)")
+    p.add_argument(
+        "--threads",
+        type=int,
+        default=None,
+        help="torch.set_num_threads (default 2; 1 with --quick, see the module docstring)",
+    )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--scenes", nargs="+", default=list(SCENES))
     p.add_argument("--chunk-size", type=int, default=None, help="Scene.solve chunk_size (default: auto)")
@@ -576,6 +587,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     args = p.parse_args(argv)
     if args.quick:
         args.n, args.n_scipy, args.repeats, args.no_mem_probe = 500, 20, 1, True
+    if args.threads is None:
+        # 2 intra-op threads on 2 cores shared with other jobs made the solver 3-15x slower than 1
+        # (OpenMP barriers across many small ops); the smoke run must stay under a minute
+        args.threads = 1 if args.quick else 2
     if args.n < 1 or args.repeats < 1 or (args.n_scipy is not None and args.n_scipy < 1):
         p.error("--n, --n-scipy and --repeats must be positive")
     return args

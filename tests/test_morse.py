@@ -275,6 +275,10 @@ def _max_suite(g: torch.Generator) -> list[tuple[str, torch.Tensor]]:
     almost = unit(almost + 1e-11 * torch.randn(almost.shape, dtype=DT, generator=g))
     almost[:30, 7] = -almost[:30, 2]  # antiparallel links: one great circle
     groups.append(("almost planar, near the thresholds", almost))
+    straight = torch.zeros(5, 12, 3, dtype=DT)
+    straight[..., 2] = 1.0
+    batch = [spatial_walk(40, 12, 0.5, g), almost[:40], planar_walk(40, 12, 0.5, g), straight]
+    groups.append(("almost planar, mixed batch", torch.cat(batch)))  # all arrangement types in one chunk
     return groups
 
 

@@ -22,7 +22,7 @@ import math
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from functools import lru_cache
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import torch
 from torch import Tensor
@@ -148,10 +148,12 @@ def _dots(t: Tensor, v: Tensor) -> Tensor:
 
     Returns:
         ``(B, K)`` dot products.
+
+    Written elementwise (not ``matmul``/``bmm``, whose kernels depend on the batch shape), so a label
+    never depends on which other curves share the batch.
     """
-    if v.ndim == 1:
-        return torch.matmul(t, v)
-    return torch.bmm(t, v[:, :, None])[..., 0]
+    w = v if v.ndim == 2 else v[None]
+    return t[..., 0] * w[:, None, 0] + t[..., 1] * w[:, None, 1] + t[..., 2] * w[:, None, 2]
 
 
 def _chunks(n: int) -> Iterator[slice]:
@@ -710,24 +712,20 @@ def _group_candidates(t: Tensor, keep: int | None) -> list[tuple[Tensor, Tensor,
     if not bool(general.any()):
         return groups
     i = everyone if bool(general.all()) else general.nonzero()[:, 0]
-    sub = (
-        (tl, ta, tb, cross, size)
-        if i.numel() == t.shape[0]
-        else (x[..., i] for x in (tl, ta, tb, cross, size))
-    )
-    v, count, margin = _general_candidates(t[i], *sub, keep)
+    whole = i.numel() == t.shape[0]
+    ti = t if whole else t[i]
+    tl, ta, tb, cross, size = (x if whole else x[..., i] for x in (tl, ta, tb, cross, size))
+    v, count, margin = _general_candidates(ti, tl, ta, tb, cross, size, keep)
     # Nearly planar curves: every vertex lies in a cluster around the plane normal, at a scale close to
     # the concurrency thresholds; the lune midpoints of the plane are robust extra candidates there.
     near = (off_plane[i] <= NEAR_PLANAR).nonzero()[:, 0]
     if near.numel() > 0:
-        j = i[near]
-        extra = _planar_candidates(t[j], normal[j])
-        v, count, margin = (
-            torch.cat([x, torch.full_like(e, fill)], 1)
-            for x, e, fill in zip((v, count, margin), extra, (0.0, -1.0, 0.0), strict=True)
-        )
-        for x, e in zip((v, count, margin), extra, strict=True):
-            x[near, -e.shape[1] :] = e
+        pv, pc, pm = _planar_candidates(ti[near], normal[i][near])
+        width = pc.shape[1]
+        v = torch.cat([v, v.new_zeros(v.shape[0], width, 3)], 1)
+        count = torch.cat([count, count.new_full((count.shape[0], width), -1.0)], 1)
+        margin = torch.cat([margin, margin.new_zeros(margin.shape[0], width)], 1)
+        v[near, -width:], count[near, -width:], margin[near, -width:] = pv, pc, pm
     groups.append((i, v, count, margin))
     return groups
 
@@ -810,6 +808,8 @@ def describe(
         ``"max"``: exact maximum of the count over the sphere (see :func:`_exact_max`); the direction
         lies inside a maximising cell, chosen for a large margin. Cells narrower than about
         ``PARALLEL_EPS`` or ``CONCURRENT_ABS`` (radians) are below float64 resolution and may be missed.
+        Nearly (not exactly) planar or nearly concurrent arrangements have genuinely tiny cells, which
+        often hold the maximum: such results come with a tiny margin and are flagged ambiguous.
         ``"sampled"``: best of ``n_directions`` Fibonacci-sphere directions (largest count, then
         largest margin), the seed's spherical search.
         a vector ``(3,)`` or ``(B, 3)``: that direction, normalised.
@@ -885,7 +885,7 @@ def class_name(count: int | Tensor, strategy: str = "initial", names: Mapping[in
 
 
 def label_all(
-    tangents: Tensor, strategies: Sequence[str] = ("initial", "distal", "max"), **kwargs: object
+    tangents: Tensor, strategies: Sequence[str] = ("initial", "distal", "max"), **kwargs: Any
 ) -> dict[str, MorseResult]:
     """Runs :func:`describe` for several strategies.
 
@@ -897,4 +897,4 @@ def label_all(
     Returns:
         Mapping strategy → :class:`MorseResult`.
     """
-    return {s: describe(tangents, s, **kwargs) for s in strategies}  # type: ignore[arg-type]
+    return {s: describe(tangents, s, **kwargs) for s in strategies}
