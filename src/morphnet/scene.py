@@ -333,7 +333,9 @@ class Scene:
         assert f is not None and h is not None
         coupled = [slot for slot in self._slots if slot.load.coupled]
         if self.planar:
-            load_grad, s = chain.planar_derivatives(pose, c.point_links, y, f, c.vector_links, m, h, order > 1)
+            load_grad, s = chain.planar_derivatives(
+                pose, c.point_links, y, f, c.vector_links, m, h, hessian=order > 1
+            )
             grad = c.stiffness * x + load_grad
             if order == 1:
                 return energy, grad, None
