@@ -114,7 +114,7 @@ class Chain:
         n = self.n_joints
         idx = torch.arange(n, device=link_lengths.device)
         self._max_index = torch.maximum(idx[:, None], idx[None, :])
-        self._upper = idx[:, None] < idx[None, :]
+        self._upper_blocks = (idx[:, None] < idx[None, :]).repeat_interleave(3, 0).repeat_interleave(3, 1)
 
     # ------------------------------------------------------------------ kinematics
     def pose(self, theta: Tensor, with_axes: bool = True) -> Pose:
@@ -237,17 +237,19 @@ class Chain:
         eye = torch.eye(3, dtype=p.dtype, device=p.device)
         mj = p - p.diagonal(dim1=-2, dim2=-1).sum(-1)[..., None, None] * eye
         assert pose.axes is not None
+        b, n = p.shape[0], self.n_joints
         z = pose.axes
         w = mj @ z  # (B, N, 3, 3)
-        blocks = torch.einsum("bika,bjkc->bijac", z, w)
-        blocks = blocks * self._upper[None, :, :, None, None].to(blocks.dtype)
+        # all blocks Z_iᵀ W_j at once: [Z_1 … Z_N]ᵀ [W_1 … W_N], then keep the blocks with i < j
+        z_row = z.permute(0, 2, 1, 3).reshape(b, 3, 3 * n)
+        w_row = w.permute(0, 2, 1, 3).reshape(b, 3, 3 * n)
+        upper = (z_row.transpose(1, 2) @ w_row) * self._upper_blocks.to(p.dtype)
+        hess = upper + upper.transpose(1, 2)
         a = pose.frames[:, 1:].transpose(-1, -2) @ p @ pose.frames[:, :-1]
         _, diag = exp_trace_derivatives(pose.theta, a, pose.radial)
-        n = self.n_joints
         idx = torch.arange(n, device=p.device)
-        blocks = blocks + blocks.transpose(1, 2).transpose(-1, -2)
-        blocks[:, idx, idx] = diag
-        return blocks.permute(0, 1, 3, 2, 4).reshape(-1, 3 * n, 3 * n)
+        hess.view(b, n, 3, n, 3)[:, idx, :, idx, :] = diag.transpose(0, 1)
+        return hess
 
     def point_jacobian(self, pose: Pose, links: Tensor, y: Tensor) -> Tensor:
         """``∂y/∂θ`` for points on ``links (n,)`` at positions ``y (B, n, 3)``: ``(B, n, 3, N·d)``."""
