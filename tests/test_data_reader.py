@@ -1,4 +1,4 @@
-"""morphnet.data: validation, whole-array and batch reads, DataLoader workers (fork and spawn), merged files."""
+"""morphnet.data: validation, whole-array and batch reads, DataLoader workers (fork, spawn), merged files."""
 
 from __future__ import annotations
 
@@ -25,12 +25,21 @@ def files(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     d = tmp_path_factory.mktemp("reader")
     scene = load_scene_config("mag3_planar")
     scene["robot"]["n_joints"] = 6
-    base = {"scene": scene, "solver": {"method": "direct"}, "n_samples": N, "block_size": 64, "seed": 1,
-            "progress": False, "store": {"positions": True}}
+    base = {
+        "scene": scene,
+        "solver": {"method": "direct"},
+        "n_samples": N,
+        "block_size": 64,
+        "seed": 1,
+        "progress": False,
+        "store": {"positions": True},
+    }
     generate(GenerateConfig.from_dict({**base, "out": str(d / "plain.h5")}), echo=lambda *_: None)
     for k in range(2):
-        generate(GenerateConfig.from_dict({**base, "out": str(d / "merged.h5"), "shard": k, "num_shards": 2}),
-                 echo=lambda *_: None)
+        generate(
+            GenerateConfig.from_dict({**base, "out": str(d / "merged.h5"), "shard": k, "num_shards": 2}),
+            echo=lambda *_: None,
+        )
     merge(d / "merged.h5", echo=lambda *_: None)
     return d / "plain.h5", d / "merged.h5"
 
@@ -46,7 +55,9 @@ def test_attrs_and_items(files: tuple[Path, Path]) -> None:
     x = read_arrays(plain)
     item = ds[5]
     assert item["actuation"].dtype == torch.float64 and item["actuation"].shape == (2,)
-    assert item["labels/initial"].dtype == torch.int16 and int(item["labels/initial"]) == x["labels/initial"][5]
+    assert (
+        item["labels/initial"].dtype == torch.int16 and int(item["labels/initial"]) == x["labels/initial"][5]
+    )
     assert torch.equal(ds[-1]["actuation"], torch.from_numpy(x["actuation"][-1]))
 
 
@@ -63,6 +74,11 @@ def test_batch_reads_any_order(files: tuple[Path, Path], which: int) -> None:
     assert np.array_equal(read_arrays(path, ["theta"], index=[9, 4])["theta"], x["theta"][[9, 4]])
     sub = MorphDataset(path, fields=("actuation",), index=np.arange(10, 40))
     assert len(sub) == 30 and torch.equal(sub[0]["actuation"], torch.from_numpy(x["actuation"][10]))
+    mem = MorphDataset(path, fields=fields, in_memory=True)
+    idx = [5, 0, 5, 191]
+    for k, v in mem.__getitems__(idx).items():
+        assert np.array_equal(v.numpy(), x[k][idx]), k
+    assert mem._h5 is None and pickle.loads(pickle.dumps(mem))._arrays is None
     mask = np.zeros(N, bool)
     mask[[4, 8]] = True
     assert np.array_equal(read_arrays(path, ["actuation"], index=mask)["actuation"], x["actuation"][[4, 8]])
@@ -73,8 +89,15 @@ def test_batch_reads_any_order(files: tuple[Path, Path], which: int) -> None:
 def _loader_labels(path: Path, context: str) -> tuple[np.ndarray, np.ndarray]:
     ds = MorphDataset(path, fields=("sample_index", "labels/max"))
     ds[0]  # a handle open in the parent before the workers start
-    loader = DataLoader(ds, batch_size=32, shuffle=True, num_workers=2, collate_fn=collate,
-                        multiprocessing_context=mp.get_context(context), generator=torch.Generator().manual_seed(0))
+    loader = DataLoader(
+        ds,
+        batch_size=32,
+        shuffle=True,
+        num_workers=2,
+        collate_fn=collate,
+        multiprocessing_context=mp.get_context(context),
+        generator=torch.Generator().manual_seed(0),
+    )
     idx, lab = [], []
     for batch in loader:
         assert batch["labels/max"].shape == (32,)
@@ -108,7 +131,7 @@ def test_refuses_what_is_not_a_complete_dataset(files: tuple[Path, Path], tmp_pa
         MorphDataset(text)
     truncated = tmp_path / "trunc.h5"
     truncated.write_bytes(plain.read_bytes()[:5000])
-    with pytest.raises(ValueError, match="not a readable HDF5 file|missing|corrupt"):
+    with pytest.raises(ValueError, match=r"not a readable HDF5 file|missing|corrupt"):
         read_arrays(truncated)
     with pytest.raises(ValueError, match="no such file"):
         read_attrs(tmp_path / "none.h5")

@@ -1,4 +1,4 @@
-"""Dataset generation (morphnet.datagen): layout, determinism, samplers, resume, refusal, merge, config errors."""
+"""morphnet.datagen: layout, determinism, samplers, resume, refusal, merge, config errors."""
 
 from __future__ import annotations
 
@@ -91,18 +91,34 @@ def test_layout_and_attributes(reference: Path) -> None:
     assert a["actuation_names"] == ["B_x", "B_z"]
     assert a["class_names"]["initial"]["0"] == "J" and a["class_names"]["initial"]["2"] == "S"
     assert (a["scene"], a["seed"], a["n_samples"], a["sample_offset"]) == ("mag3_planar", 7, 256, 0)
-    assert (a["shard"], a["num_shards"], a["n_joints"], a["dof"], a["excluded_unconverged"]) == (0, 1, 8, 1, 0)
+    assert (a["shard"], a["num_shards"], a["n_joints"], a["dof"], a["excluded_unconverged"]) == (
+        0,
+        1,
+        8,
+        1,
+        0,
+    )
     import morphnet
 
     assert a["package_version"] == morphnet.__version__
     cfg = yaml.safe_load(a["config"])
-    assert cfg["scene"]["robot"]["n_joints"] == 8 and cfg["labeller"]["strategies"] == ["initial", "distal", "max"]
+    assert cfg["scene"]["robot"]["n_joints"] == 8 and cfg["labeller"]["strategies"] == [
+        "initial",
+        "distal",
+        "max",
+    ]
     n, k = 256, N_JOINTS + 1
     expected = {
-        "actuation": (np.float64, (n, 2)), "theta": (np.float32, (n, 8, 1)),
-        "directions/max": (np.float32, (n, 3)), "projections/initial": (np.float32, (n, k)),
-        "converged": (np.bool_, (n,)), "stable": (np.bool_, (n,)), "status": (np.uint8, (n,)),
-        "min_eigenvalue": (np.float32, (n,)), "residual": (np.float32, (n,)), "iterations": (np.int32, (n,)),
+        "actuation": (np.float64, (n, 2)),
+        "theta": (np.float32, (n, 8, 1)),
+        "directions/max": (np.float32, (n, 3)),
+        "projections/initial": (np.float32, (n, k)),
+        "converged": (np.bool_, (n,)),
+        "stable": (np.bool_, (n,)),
+        "status": (np.uint8, (n,)),
+        "min_eigenvalue": (np.float32, (n,)),
+        "residual": (np.float32, (n,)),
+        "iterations": (np.int32, (n,)),
         **{f"labels/{s}": (np.int16, (n,)) for s in a["strategies"]},
         **{f"margins/{s}": (np.float32, (n,)) for s in a["strategies"]},
         **{f"ambiguous/{s}": (np.bool_, (n,)) for s in a["strategies"]},
@@ -135,8 +151,17 @@ def test_labels_match_the_labeller_on_the_solved_states(reference: Path) -> None
 
 def test_store_options_positions_projections_directions(tmp_path: Path) -> None:
     out = tmp_path / "p.h5"
-    run(out, n_samples=64, **{"store.positions": True, "store.projections": True, "store.directions": ["initial"],
-                              "store.compression": "lzf", "labeller.strategies": ["initial", "max"]})
+    run(
+        out,
+        n_samples=64,
+        **{
+            "store.positions": True,
+            "store.projections": True,
+            "store.directions": ["initial"],
+            "store.compression": "lzf",
+            "labeller.strategies": ["initial", "max"],
+        },
+    )
     with h5py.File(out) as f:
         assert f["positions"].shape == (64, N_JOINTS + 2, 3)
         assert set(f["projections"]) == {"initial", "max"} and set(f["directions"]) == {"initial"}
@@ -169,6 +194,17 @@ def test_shards_and_merge_give_the_same_samples(tmp_path: Path, reference: Path)
     assert merge(out, echo=quiet)["already_merged"]
 
 
+def test_spatial_scene_is_deterministic_across_chunks_and_shards(tmp_path: Path) -> None:
+    over = {"scene": small_scene("mag3_spatial", 4), "n_samples": 64, "block_size": 32}
+    whole, sharded = tmp_path / "w.h5", tmp_path / "s.h5"
+    run(whole, chunk_size=64, **over)
+    for k in range(2):
+        run(sharded, chunk_size=32, shard=k, num_shards=2, **over)
+    merge(sharded, echo=quiet)
+    assert_same_arrays(whole, sharded)
+    assert read_arrays(whole, ["theta"])["theta"].shape == (64, 4, 3)
+
+
 def test_solver_results_do_not_depend_on_the_batch() -> None:
     """The planar solver is per-sample deterministic in float64 (the generator does not rely on it)."""
     scene = scene_from_config(small_scene())
@@ -182,7 +218,9 @@ def test_solver_results_do_not_depend_on_the_batch() -> None:
 
 
 # ------------------------------------------------------------------------------------------ samplers
-@pytest.mark.parametrize("cfg", [UniformSampler(), SobolSampler(), LHSSampler(), FieldSampler()], ids=lambda c: c.name)
+@pytest.mark.parametrize(
+    "cfg", [UniformSampler(), SobolSampler(), LHSSampler(), FieldSampler()], ids=lambda c: c.name
+)
 def test_sample_i_depends_only_on_seed_and_i(cfg: Any) -> None:
     scene = scene_from_config("mag3_spatial")
     s = make_sampler(cfg, scene, seed=11)
@@ -205,10 +243,14 @@ def test_field_sampler_is_uniform_in_the_ball_and_laws() -> None:
     assert abs(np.mean(r**2 <= 0.25) - 0.25) < 0.02  # P(|B| ≤ R/2) = 1/4 in a disc
     angle = np.arctan2(u[:, 0], u[:, 1])
     assert np.allclose(np.histogram(angle, 8, (-np.pi, np.pi))[0] / 20000, 1 / 8, atol=0.015)
-    v = make_sampler(FieldSampler(magnitude="uniform", min_magnitude=0.01, max_magnitude=0.05), scene, 0).sample(0, 5000)
+    v = make_sampler(
+        FieldSampler(magnitude="uniform", min_magnitude=0.01, max_magnitude=0.05), scene, 0
+    ).sample(0, 5000)
     rv = np.linalg.norm(v, axis=1)
     assert rv.min() >= 0.01 - 1e-12 and rv.max() <= 0.05 + 1e-12 and abs(np.median(rv) - 0.03) < 0.002
-    w = make_sampler(FieldSampler(magnitude="log_uniform", min_magnitude=1e-3, max_magnitude=0.1), scene, 0).sample(0, 5000)
+    w = make_sampler(
+        FieldSampler(magnitude="log_uniform", min_magnitude=1e-3, max_magnitude=0.1), scene, 0
+    ).sample(0, 5000)
     assert abs(np.median(np.log10(np.linalg.norm(w, axis=1))) + 2) < 0.05
     # a scene without a uniform field: the field sampler is a uniform box sampler
     tendon = scene_from_config("tendon_spatial")
@@ -234,7 +276,7 @@ def test_sobol_is_one_sequence() -> None:
     assert qmc.discrepancy(x) < qmc.discrepancy(np.random.default_rng(0).random((64, 2)))
 
 
-# ------------------------------------------------------------------------------------------ resume & integrity
+# ------------------------------------------------------------------------------------ resume & integrity
 def test_resume_from_parts_and_torn_writes(tmp_path: Path, reference: Path) -> None:
     out = tmp_path / "r.h5"
     cfg = make_cfg(out)
@@ -264,7 +306,7 @@ def test_already_complete_and_refusals(tmp_path: Path, reference: Path) -> None:
         run(out, n_samples=320)
     foreign = tmp_path / "foreign.h5"
     foreign.write_text("not hdf5")
-    with pytest.raises(DatasetExistsError, match="not a readable morphnet dataset.*overwrite=true"):
+    with pytest.raises(DatasetExistsError, match=r"not a readable morphnet dataset.*overwrite=true"):
         run(foreign)
     assert foreign.read_text() == "not hdf5"
     other = tmp_path / "other.h5"

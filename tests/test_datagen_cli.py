@@ -1,4 +1,4 @@
-"""The Hydra apps morphnet-generate / morphnet-merge: composition, kill -9 resume, joblib and submitit launchers."""
+"""Hydra apps morphnet-generate / morphnet-merge: composition, kill -9 resume, joblib and submitit."""
 
 from __future__ import annotations
 
@@ -47,7 +47,13 @@ def test_compose_defaults_groups_and_errors(tmp_path: Path) -> None:
     assert isinstance(cfg.sampler, FieldSampler) and cfg.sampler.magnitude == "ball"
     assert cfg.labeller.strategies == ("initial", "distal", "max") and cfg.labeller.tol == 1e-6
     assert cfg.scene["name"] == "mag3_planar" and cfg.solver["method"] == "continuation"
-    assert (cfg.chunk_size, cfg.block_size, cfg.shard, cfg.num_shards, cfg.overwrite) == (65536, 4096, 0, 1, False)
+    assert (cfg.chunk_size, cfg.block_size, cfg.shard, cfg.num_shards, cfg.overwrite) == (
+        65536,
+        4096,
+        0,
+        1,
+        False,
+    )
     assert not cfg.store.positions and cfg.stored_strategies("projections") == ("initial",)
     cfg = config_from_hydra(composed("generate", ["out=x.h5", "sampler=sobol", "scene=mag3_spatial"]))
     assert isinstance(cfg.sampler, SobolSampler) and cfg.scene["name"] == "mag3_spatial"
@@ -68,33 +74,6 @@ def test_compose_defaults_groups_and_errors(tmp_path: Path) -> None:
         merge_run(composed("merge", ["out=x.h5", "+bogus=1"]))
 
 
-def test_kill_9_then_resume_gives_the_uninterrupted_file(tmp_path: Path) -> None:
-    over = [*SMALL, "n_samples=640", "block_size=32", "chunk_size=32"]
-    out = tmp_path / "k.h5"
-    proc = subprocess.Popen([sys.executable, "-m", "morphnet.cli.generate", *over, f"out={out}"], cwd=tmp_path,
-                            env=env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    parts = work_dir(out)
-    deadline = time.monotonic() + 240
-    try:
-        while time.monotonic() < deadline and proc.poll() is None:
-            if parts.is_dir() and len(list(parts.glob("part-*.npz"))) >= 2:
-                break
-            time.sleep(0.02)
-        assert proc.poll() is None, proc.stderr.read().decode() if proc.stderr else ""
-        os.kill(proc.pid, signal.SIGKILL)
-    finally:
-        proc.kill()
-        proc.wait()
-    assert proc.returncode == -signal.SIGKILL and not out.exists()
-    n_parts = len(list(parts.glob("part-*.npz")))
-    assert 2 <= n_parts < 20
-    report = generate_run(composed("generate", [*over, f"out={out}"]))  # the same command, resumed
-    assert report["computed"] == 640 - 32 * n_parts and not parts.exists()
-    ref = tmp_path / "ref.h5"
-    generate_run(composed("generate", [*over, f"out={ref}", "chunk_size=320"]))
-    same_arrays(out, ref)
-
-
 @pytest.fixture(scope="module")
 def single_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("single") / "one.h5"
@@ -102,11 +81,51 @@ def single_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return out
 
 
+def test_kill_9_then_resume_gives_the_uninterrupted_file(tmp_path: Path, single_run: Path) -> None:
+    over = [*SMALL, "n_samples=256", "block_size=64", "chunk_size=64"]  # single_run's job in 4 chunks
+    out = tmp_path / "k.h5"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "morphnet.cli.generate", *over, f"out={out}"],
+        cwd=tmp_path,
+        env=env(),
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+    )
+    parts = work_dir(out)
+    deadline = time.monotonic() + 240
+    try:
+        while time.monotonic() < deadline and proc.poll() is None:
+            if parts.is_dir() and len(list(parts.glob("part-*.npz"))) >= 2:
+                break
+            time.sleep(0.01)
+        assert proc.poll() is None, proc.stderr.read().decode() if proc.stderr else ""
+        os.kill(proc.pid, signal.SIGKILL)
+    finally:
+        proc.kill()
+        proc.wait()
+    assert proc.returncode == -signal.SIGKILL and not out.exists()
+    n_parts = len(list(parts.glob("part-*.npz")))
+    assert 2 <= n_parts < 4
+    report = generate_run(composed("generate", [*over, f"out={out}"]))  # the same command, resumed
+    assert report["computed"] == 256 - 64 * n_parts and not parts.exists()
+    same_arrays(out, single_run)
+
+
 def _multirun(tmp_path: Path, launcher: str, out: Path, extra: list[str] = ()) -> subprocess.CompletedProcess:
     exe = shutil.which("morphnet-generate")
     cmd = [exe] if exe else [sys.executable, "-m", "morphnet.cli.generate"]
-    cmd += ["-m", f"hydra/launcher={launcher}", *extra, "shard=0,1", "num_shards=2", *SMALL, "n_samples=256",
-            "block_size=64", "threads=1", f"out={out}"]
+    cmd += [
+        "-m",
+        f"hydra/launcher={launcher}",
+        *extra,
+        "shard=0,1",
+        "num_shards=2",
+        *SMALL,
+        "n_samples=256",
+        "block_size=64",
+        "threads=1",
+        f"out={out}",
+    ]
     res = subprocess.run(cmd, cwd=tmp_path, env=env(), capture_output=True, text=True, timeout=400)
     assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
     return res
@@ -118,14 +137,13 @@ def test_joblib_multirun_then_merge_cli(tmp_path: Path, single_run: Path) -> Non
     for k in range(2):
         a = read_attrs(shard_path(out, k, 2))
         assert (a["shard"], a["num_shards"], a["sample_offset"]) == (k, 2, 128 * k)
-    exe = shutil.which("morphnet-merge")
-    cmd = [exe] if exe else [sys.executable, "-m", "morphnet.cli.merge"]
-    res = subprocess.run([*cmd, f"out={out}"], cwd=tmp_path, env=env(), capture_output=True, text=True, timeout=300)
-    assert res.returncode == 0, res.stderr[-3000:]
-    assert "merged 2 shards" in res.stdout
+    assert shutil.which("morphnet-merge"), "console script missing: pip install -e ."
+    report = merge_run(composed("merge", [f"out={out}"]))  # the morphnet-merge app, in process
+    assert report["num_shards"] == 2 and not report["already_merged"]
     same_arrays(out, single_run)
 
 
+@pytest.mark.slow  # ≈ 15-30 s (three interpreters start); the joblib multirun above covers the same path
 def test_submitit_local_executor(tmp_path: Path, single_run: Path) -> None:
     out = tmp_path / "s.h5"
     _multirun(tmp_path, "submitit_local", out, ["hydra.launcher.timeout_min=10"])

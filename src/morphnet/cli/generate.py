@@ -27,7 +27,7 @@ def config_from_hydra(cfg: DictConfig) -> GenerateConfig:
     data = OmegaConf.to_container(cfg, resolve=True)
     assert isinstance(data, dict)
     data.pop("hydra", None)
-    return GenerateConfig.from_dict(data)
+    return GenerateConfig.from_dict({str(k): v for k, v in data.items()})
 
 
 def run(cfg: DictConfig) -> dict[str, Any]:

@@ -58,7 +58,9 @@ def _validate(f: h5py.File, path: Path, check_sources: bool = True) -> dict[str,
         raise ValueError(f"{path}: not a morphnet dataset (format attribute {fmt!r}, expected {FORMAT!r})")
     version = _decode("format_version", f.attrs.get("format_version"))
     if version not in SUPPORTED_VERSIONS:
-        raise ValueError(f"{path}: unsupported format_version {version!r} (this reader: {SUPPORTED_VERSIONS})")
+        raise ValueError(
+            f"{path}: unsupported format_version {version!r} (this reader: {SUPPORTED_VERSIONS})"
+        )
     missing = [a for a in REQUIRED_ATTRS if a not in f.attrs]
     if missing:
         raise ValueError(f"{path}: incomplete morphnet dataset, missing attributes {missing}")
@@ -82,8 +84,10 @@ def _validate(f: h5py.File, path: Path, check_sources: bool = True) -> dict[str,
         if not isinstance(ds, h5py.Dataset):
             raise ValueError(f"{path}: missing dataset {name!r}")
         if ds.shape[:1] != (n,):
-            raise ValueError(f"{path}: dataset {name!r} has {ds.shape[0] if ds.shape else 0} rows, "
-                             f"n_samples attribute says {n}")
+            raise ValueError(
+                f"{path}: dataset {name!r} has {ds.shape[0] if ds.shape else 0} rows, "
+                f"n_samples attribute says {n}"
+            )
         if name in tails and ds.shape[1:] != tails[name]:
             raise ValueError(f"{path}: dataset {name!r} has shape {ds.shape}, expected (n, *{tails[name]})")
     if "shards" in attrs and check_sources:
@@ -100,12 +104,16 @@ def _check_shards(path: Path, attrs: Mapping[str, Any]) -> None:
             with _open(src) as g:
                 a = _validate(g, src, check_sources=False)
         except ValueError as exc:
-            raise ValueError(f"{path}: merged dataset with a missing or unreadable shard "
-                             f"{entry['file']!r} (a virtual dataset would read fill values): {exc}") from None
+            raise ValueError(
+                f"{path}: merged dataset with a missing or unreadable shard "
+                f"{entry['file']!r} (a virtual dataset would read fill values): {exc}"
+            ) from None
         for key in ("config_hash", "n_samples", "sample_offset"):
             if a[key] != entry[key]:
-                raise ValueError(f"{path}: shard {entry['file']!r} does not match the manifest "
-                                 f"({key} {a[key]!r} != {entry[key]!r}); re-run morphnet-merge")
+                raise ValueError(
+                    f"{path}: shard {entry['file']!r} does not match the manifest "
+                    f"({key} {a[key]!r} != {entry[key]!r}); re-run morphnet-merge"
+                )
         total += a["n_samples"]
     if total != attrs["n_samples"]:
         raise ValueError(f"{path}: shards hold {total} samples, the merged file says {attrs['n_samples']}")
@@ -137,7 +145,7 @@ def _index_array(index: Any, n: int, where: str) -> np.ndarray:
 
 
 def _read_rows(ds: h5py.Dataset, rows: np.ndarray | None) -> np.ndarray:
-    """``ds[rows]`` (all rows for None); a checksum or decompression failure is a ValueError naming the data."""
+    """``ds[rows]`` (all rows for None); a checksum or decompression failure is a ValueError naming it."""
     try:
         return ds[()] if rows is None else _select(ds, rows)
     except OSError as exc:
@@ -203,6 +211,11 @@ class MorphDataset(Dataset):
         path: HDF5 file (a generated file or a merged virtual one).
         fields: dataset names to return; default ``actuation`` and ``labels/<s>`` of every strategy.
         index: optional row subset (1-D int or boolean array); item ``i`` is row ``index[i]``.
+        in_memory: read the selected fields whole on first use (once per process; inherited through
+            fork, re-read after spawn) and serve batches from memory. Shuffled batches straight from a
+            compressed file decompress one HDF5 chunk per sample (≈ 0.4 s per random batch of 1024 from
+            10⁶ samples, 2 fields, vs ≈ 0.4 s to read both fields whole), so use it whenever the fields
+            fit in memory.
 
     ``ds[i]`` gives one sample; ``ds[list_or_array]`` and ``ds.__getitems__(indices)`` read the whole
     batch with one sorted selection per field and return batched tensors (the DataLoader's batched
@@ -211,7 +224,13 @@ class MorphDataset(Dataset):
     (``bool``, ``int16``, ``uint8``, ``float32``, ``float64``). Only the path is kept between uses.
     """
 
-    def __init__(self, path: str | os.PathLike[str], fields: Sequence[str] | None = None, index: Any = None) -> None:
+    def __init__(
+        self,
+        path: str | os.PathLike[str],
+        fields: Sequence[str] | None = None,
+        index: Any = None,
+        in_memory: bool = False,
+    ) -> None:
         self.path = Path(path)
         with _open(self.path) as f:
             self._attrs = _validate(f, self.path)
@@ -220,8 +239,10 @@ class MorphDataset(Dataset):
         self.fields = _check_fields(self.path, self._attrs, fields)
         n = self._attrs["n_samples"]
         self.index = None if index is None else _index_array(index, n, str(self.path))
+        self.in_memory = bool(in_memory)
         self._h5: h5py.File | None = None
         self._pid: int | None = None
+        self._arrays: dict[str, np.ndarray] | None = None
 
     # ------------------------------------------------------------------ metadata
     @property
@@ -247,7 +268,10 @@ class MorphDataset(Dataset):
             except ValueError:
                 f.close()
                 raise
-            if attrs["config_hash"] != self._attrs["config_hash"] or attrs["n_samples"] != self._attrs["n_samples"]:
+            if (
+                attrs["config_hash"] != self._attrs["config_hash"]
+                or attrs["n_samples"] != self._attrs["n_samples"]
+            ):
                 f.close()
                 raise ValueError(f"{self.path}: the file changed since the dataset was created")
             self._h5, self._pid = f, pid
@@ -261,7 +285,7 @@ class MorphDataset(Dataset):
 
     def __getstate__(self) -> dict[str, Any]:
         state = dict(self.__dict__)
-        state["_h5"] = state["_pid"] = None
+        state["_h5"] = state["_pid"] = state["_arrays"] = None  # arrays are re-read, not pickled
         return state
 
     # ------------------------------------------------------------------ reads
@@ -271,14 +295,22 @@ class MorphDataset(Dataset):
 
     def read(self, positions: Any) -> dict[str, np.ndarray]:
         """Numpy arrays of the items ``positions`` (any order, duplicates allowed)."""
-        f = self._file()
         rows = self._rows(np.asarray(positions))
+        if self.in_memory:
+            if self._arrays is None:
+                f = self._file()
+                self._arrays = {k: _read_rows(f[k], None) for k in self.fields}
+                self.close()
+            return {k: v[rows] for k, v in self._arrays.items()}
+        f = self._file()
         return {k: _read_rows(f[k], rows) for k in self.fields}
 
     def __getitem__(self, item: Any) -> dict[str, torch.Tensor]:
         if isinstance(item, (int, np.integer)):
             out = self.read(np.array([item]))
-            return {k: torch.from_numpy(v[0]) if v.ndim > 1 else torch.as_tensor(v[0]) for k, v in out.items()}
+            return {
+                k: torch.from_numpy(v[0]) if v.ndim > 1 else torch.as_tensor(v[0]) for k, v in out.items()
+            }
         if isinstance(item, slice):
             item = np.arange(len(self))[item]
         return {k: torch.from_numpy(v) for k, v in self.read(item).items()}

@@ -194,7 +194,9 @@ class GenerateConfig:
             raise ValueError("labeller.strategies must not be empty")
         for s in lab.strategies:
             if s not in morse.STRATEGIES:
-                raise ValueError(f"labeller.strategies: unknown strategy {s!r} (one of {', '.join(morse.STRATEGIES)})")
+                raise ValueError(
+                    f"labeller.strategies: unknown strategy {s!r} (one of {', '.join(morse.STRATEGIES)})"
+                )
         if len(set(lab.strategies)) != len(lab.strategies):
             raise ValueError(f"labeller.strategies has duplicates: {list(lab.strategies)}")
         if not lab.tol >= 0:
@@ -213,8 +215,12 @@ class GenerateConfig:
         smp = self.sampler
         if isinstance(smp, FieldSampler):
             if smp.magnitude not in ("ball", "uniform", "log_uniform", "power"):
-                raise ValueError(f"sampler.magnitude must be ball, uniform, log_uniform or power, got {smp.magnitude!r}")
-            if smp.min_magnitude < 0 or (smp.max_magnitude is not None and smp.max_magnitude <= smp.min_magnitude):
+                raise ValueError(
+                    f"sampler.magnitude must be ball, uniform, log_uniform or power, got {smp.magnitude!r}"
+                )
+            if smp.min_magnitude < 0 or (
+                smp.max_magnitude is not None and smp.max_magnitude <= smp.min_magnitude
+            ):
                 raise ValueError("sampler: need 0 <= min_magnitude < max_magnitude")
             if smp.magnitude == "log_uniform" and smp.min_magnitude <= 0:
                 raise ValueError("sampler.magnitude=log_uniform needs min_magnitude > 0")
@@ -349,7 +355,7 @@ def _coerce(value: Any, tp: Any, where: str) -> Any:
         if not isinstance(value, str):
             raise ValueError(f"{where}: expected a string, got {value!r}")
         return value
-    if dataclasses.is_dataclass(tp):
+    if isinstance(tp, type) and dataclasses.is_dataclass(tp):
         return from_mapping(tp, value, where)
     raise TypeError(f"{where}: unsupported config type {tp!r}")  # pragma: no cover - a schema bug
 
@@ -384,7 +390,9 @@ def from_mapping(cls: type, data: Any, where: str) -> Any:
         if f.name == "sampler" and cls is GenerateConfig:
             kwargs[f.name] = _sampler(data[f.name], key)
         elif f.name == "scene":
-            kwargs[f.name] = data[f.name] if isinstance(data[f.name], str) else _coerce(data[f.name], dict, key)
+            kwargs[f.name] = (
+                data[f.name] if isinstance(data[f.name], str) else _coerce(data[f.name], dict, key)
+            )
         else:
             kwargs[f.name] = _coerce(data[f.name], hints[f.name], key)
     try:

@@ -95,7 +95,7 @@ def _atomic_write_bytes(path: Path, data: bytes) -> None:
 
 @contextlib.contextmanager
 def _locked(directory: Path) -> Iterator[None]:
-    fh = open(directory / "lock", "a+")  # noqa: SIM115 - held for the whole job
+    fh = open(directory / "lock", "a+")
     try:
         try:
             fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
@@ -115,7 +115,10 @@ def _stored_content(attrs: dict[str, Any]) -> dict[str, Any]:
         return {}
     if not isinstance(full, dict):
         return {}
-    return {**{k: v for k, v in full.items() if k not in NON_CONTENT_KEYS}, "package_version": attrs.get("package_version")}
+    return {
+        **{k: v for k, v in full.items() if k not in NON_CONTENT_KEYS},
+        "package_version": attrs.get("package_version"),
+    }
 
 
 # ------------------------------------------------------------------------------------------ parts
@@ -140,11 +143,14 @@ def _read_meta(path: Path) -> dict[str, Any]:
     return meta
 
 
-def _write_part(directory: Path, blocks: tuple[int, int], arrays: dict[str, np.ndarray], meta: dict[str, Any]) -> Path:
+def _write_part(
+    directory: Path, blocks: tuple[int, int], arrays: dict[str, np.ndarray], meta: dict[str, Any]
+) -> Path:
     path = directory / _part_name(*blocks)
     tmp = directory / f".{path.name}.tmp-{os.getpid()}"
     with open(tmp, "wb") as fh:
-        np.savez(fh, **{_META: np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)}, **arrays)
+        payload: dict[str, Any] = {_META: np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8), **arrays}
+        np.savez(fh, **payload)
         fh.flush()
         os.fsync(fh.fileno())
     os.replace(tmp, path)
@@ -159,7 +165,9 @@ def _load_part(part: _Part, specs: dict[str, tuple[np.dtype, tuple[int, ...]]]) 
     for k, (dt, tail) in specs.items():
         a = arrays[k]
         if a.dtype != dt or a.shape != (part.rows, *tail):
-            raise ValueError(f"{part.path.name}: {k} has {a.dtype}{a.shape}, expected {dt}{(part.rows, *tail)}")
+            raise ValueError(
+                f"{part.path.name}: {k} has {a.dtype}{a.shape}, expected {dt}{(part.rows, *tail)}"
+            )
     return arrays
 
 
@@ -230,9 +238,19 @@ class _Job:
                     if p.name != "lock":
                         shutil.rmtree(p) if p.is_dir() else p.unlink()
         if not manifest.exists():
-            text = json.dumps({"format": PARTS_FORMAT, "config_hash": self.hash, "job_hash": self.job_hash,
-                               "blocks": list(self.blocks), "target": self.target.name, "content": self.content},
-                              indent=1, sort_keys=True, default=str)
+            text = json.dumps(
+                {
+                    "format": PARTS_FORMAT,
+                    "config_hash": self.hash,
+                    "job_hash": self.job_hash,
+                    "blocks": list(self.blocks),
+                    "target": self.target.name,
+                    "content": self.content,
+                },
+                indent=1,
+                sort_keys=True,
+                default=str,
+            )
             _atomic_write_bytes(manifest, text.encode())
 
     def scan_parts(self) -> list[_Part]:
@@ -250,10 +268,15 @@ class _Job:
                 p.unlink()
                 continue
             if meta.get("config_hash") != self.hash:
-                raise DatasetExistsError(f"{p}: a part of another config in this job's work directory; "
-                                         "pass overwrite=true to discard the work directory")
-            if (meta.get("blocks") != [b0, b1] or set(meta["_members"]) != set(self.specs)
-                    or not self.blocks[0] <= b0 < b1 <= self.blocks[1]):
+                raise DatasetExistsError(
+                    f"{p}: a part of another config in this job's work directory; "
+                    "pass overwrite=true to discard the work directory"
+                )
+            if (
+                meta.get("blocks") != [b0, b1]
+                or set(meta["_members"]) != set(self.specs)
+                or not self.blocks[0] <= b0 < b1 <= self.blocks[1]
+            ):
                 log.warning("removing inconsistent part %s", p.name)
                 p.unlink()
                 continue
@@ -292,9 +315,19 @@ class _Job:
 
         cfg = self.config
         total = self.stop - self.start
-        bar = tqdm(total=total, initial=done, unit="sample", unit_scale=True, dynamic_ncols=True,
-                   file=sys.stderr, disable=not cfg.progress, mininterval=1.0, smoothing=0.1,
-                   desc=f"{self.pipe.scene.name}" + (f" shard {cfg.shard}/{cfg.num_shards}" if cfg.num_shards > 1 else ""))
+        bar = tqdm(
+            total=total,
+            initial=done,
+            unit="sample",
+            unit_scale=True,
+            dynamic_ncols=True,
+            file=sys.stderr,
+            disable=not cfg.progress,
+            mininterval=1.0,
+            smoothing=0.1,
+            desc=f"{self.pipe.scene.name}"
+            + (f" shard {cfg.shard}/{cfg.num_shards}" if cfg.num_shards > 1 else ""),
+        )
         new: list[_Part] = []
         computed = 0
         t0 = time.perf_counter()
@@ -310,8 +343,14 @@ class _Job:
                     bar.update(e - s)
                 merged = {k: np.concatenate([c[k] for c in chunks]) for k in self.specs}
                 rows = len(merged["sample_index"])
-                meta = {"format": PARTS_FORMAT, "config_hash": self.hash, "blocks": [b0, b1], "rows": rows,
-                        "requested": requested, "excluded": excluded}
+                meta = {
+                    "format": PARTS_FORMAT,
+                    "config_hash": self.hash,
+                    "blocks": [b0, b1],
+                    "rows": rows,
+                    "requested": requested,
+                    "excluded": excluded,
+                }
                 path = _write_part(self.workdir, (b0, b1), merged, meta)
                 new.append(_Part((b0, b1), path, rows, requested, excluded))
                 computed += requested
@@ -328,13 +367,21 @@ class _Job:
         return {
             "format": FORMAT,
             "format_version": FORMAT_VERSION,
-            "config": yaml.safe_dump(cfg.to_dict() if not isinstance(cfg.scene, str)
-                                     else {**cfg.to_dict(), "scene": self.content["scene"]}, sort_keys=False),
+            "config": yaml.safe_dump(
+                cfg.to_dict()
+                if not isinstance(cfg.scene, str)
+                else {**cfg.to_dict(), "scene": self.content["scene"]},
+                sort_keys=False,
+            ),
             "config_hash": self.hash,
             "job_hash": self.job_hash,
             "actuation_names": json.dumps(list(scene.actuation_names)),
-            "class_names": json.dumps({s: {str(c): morse.class_name(c, s) for c in range(scene.n_joints + 1)}
-                                       for s in cfg.labeller.strategies}),
+            "class_names": json.dumps(
+                {
+                    s: {str(c): morse.class_name(c, s) for c in range(scene.n_joints + 1)}
+                    for s in cfg.labeller.strategies
+                }
+            ),
             "strategies": json.dumps(list(cfg.labeller.strategies)),
             "fields": json.dumps(list(self.specs)),
             "scene": scene.name,
@@ -361,8 +408,12 @@ class _Job:
         rows = sum(p.rows for p in parts)
         requested = sum(p.requested for p in parts)
         edges = [self.blocks[0]] + [b for p in parts for b in p.blocks] + [self.blocks[1]]
-        if requested != self.stop - self.start or any(a != b for a, b in zip(edges[::2], edges[1::2], strict=True)):
-            raise RuntimeError(f"internal error: parts {[p.blocks for p in parts]} do not tile blocks {self.blocks}")
+        if requested != self.stop - self.start or any(
+            a != b for a, b in zip(edges[::2], edges[1::2], strict=True)
+        ):
+            raise RuntimeError(
+                f"internal error: parts {[p.blocks for p in parts]} do not tile blocks {self.blocks}"
+            )
         tmp = self.workdir / f"assembled.h5.tmp-{os.getpid()}"
         comp: dict[str, Any] = {}
         if st.compression != "none":
@@ -371,16 +422,25 @@ class _Job:
                 comp["compression_opts"] = st.compression_level
         with h5py.File(tmp, "w") as f:
             for name, (dt, tail) in self.specs.items():
-                f.create_dataset(name, shape=(rows, *tail), dtype=dt, chunks=(max(1, min(st.hdf5_chunk, rows)), *tail),
-                                 maxshape=(None if rows == 0 else rows, *tail), fletcher32=True, **comp)
+                f.create_dataset(
+                    name,
+                    shape=(rows, *tail),
+                    dtype=dt,
+                    chunks=(max(1, min(st.hdf5_chunk, rows)), *tail),
+                    maxshape=(None if rows == 0 else rows, *tail),
+                    fletcher32=True,
+                    **comp,
+                )
             pos, last = 0, self.start - 1
             for part in parts:
                 try:
                     arrays = _load_part(part, self.specs)
                 except (OSError, ValueError, KeyError, zipfile.BadZipFile) as exc:
                     part.path.unlink(missing_ok=True)
-                    raise RuntimeError(f"{part.path} was corrupt ({exc}) and has been removed; run the same "
-                                       "command again to regenerate it") from None
+                    raise RuntimeError(
+                        f"{part.path} was corrupt ({exc}) and has been removed; run the same "
+                        "command again to regenerate it"
+                    ) from None
                 idx = arrays["sample_index"]
                 if idx.size and (idx[0] <= last or np.any(np.diff(idx) <= 0)):
                     raise RuntimeError(f"internal error: {part.path.name} breaks the sample order")
@@ -397,7 +457,12 @@ class _Job:
 
 
 def _file_summary(path: Path, strategies: tuple[str, ...]) -> Summary:
-    fields = ["converged", "stable", *(f"labels/{s}" for s in strategies), *(f"ambiguous/{s}" for s in strategies)]
+    fields = [
+        "converged",
+        "stable",
+        *(f"labels/{s}" for s in strategies),
+        *(f"ambiguous/{s}" for s in strategies),
+    ]
     ds = MorphDataset(path, fields=fields)
     summary = Summary(strategies)
     step = 1 << 20
@@ -428,19 +493,29 @@ def generate(config: GenerateConfig, echo: Callable[[str], None] = print) -> dic
         size = job.target.stat().st_size / max(attrs["n_samples"], 1)
         echo(f"{job.target}: already complete ({attrs['n_samples']} samples, same config); nothing to do")
         echo(summary.text(excluded_unconverged=attrs["excluded_unconverged"], bytes_per_sample=size))
-        return summary.report(path=str(job.target), already_complete=True, bytes_per_sample=size,
-                              excluded_unconverged=attrs["excluded_unconverged"])
+        return summary.report(
+            path=str(job.target),
+            already_complete=True,
+            bytes_per_sample=size,
+            excluded_unconverged=attrs["excluded_unconverged"],
+        )
     job.workdir.mkdir(exist_ok=True)
     with _locked(job.workdir):
         job.prepare_workdir()
         parts = job.scan_parts()
         done = sum(p.requested for p in parts)
         if done:
-            echo(f"resuming {job.target}: {done} of {job.stop - job.start} samples already in {len(parts)} parts")
+            total = job.stop - job.start
+            echo(f"resuming {job.target}: {done} of {total} samples already done ({len(parts)} parts)")
         if config.chunk_size % config.block_size:
             per = -(-config.chunk_size // config.block_size)
-            log.info("chunk_size=%d rounded up to %d (%d solve blocks of %d)", config.chunk_size,
-                     per * config.block_size, per, config.block_size)
+            log.info(
+                "chunk_size=%d rounded up to %d (%d solve blocks of %d)",
+                config.chunk_size,
+                per * config.block_size,
+                per,
+                config.block_size,
+            )
         new, computed, compute_time = job.compute(job.todo(parts), done)
         parts = sorted(parts + new, key=lambda p: p.blocks)
         summary = Summary(strategies)
@@ -455,7 +530,11 @@ def generate(config: GenerateConfig, echo: Callable[[str], None] = print) -> dic
         "samples_per_s": computed / compute_time if computed and compute_time > 0 else None,
         "bytes_per_sample": size,
     }
-    echo(f"wrote {job.target} ({rows} samples, global range [{job.start}, {job.stop}), "
-         f"{job.target.stat().st_size / 2**20:.1f} MiB) in {wall:.1f} s")
+    echo(
+        f"wrote {job.target} ({rows} samples, global range [{job.start}, {job.stop}), "
+        f"{job.target.stat().st_size / 2**20:.1f} MiB) in {wall:.1f} s"
+    )
     echo(summary.text(**extra))
-    return summary.report(path=str(job.target), computed=computed, wall_s=wall, already_complete=False, **extra)
+    return summary.report(
+        path=str(job.target), computed=computed, wall_s=wall, already_complete=False, **extra
+    )

@@ -23,7 +23,7 @@ import h5py
 
 from morphnet.data.format import JSON_ATTRS
 from morphnet.data.reader import read_attrs
-from morphnet.datagen.job import DatasetExistsError, _fsync_dir, shard_path, work_dir
+from morphnet.datagen.job import DatasetExistsError, _file_summary, _fsync_dir, shard_path, work_dir
 
 __all__ = ["MergeError", "find_shards", "merge"]
 
@@ -47,9 +47,13 @@ def find_shards(out: str | os.PathLike[str]) -> tuple[int, dict[int, Path]]:
                 if m:
                     found.setdefault(int(m.group(2)), {})
     if not found:
-        raise MergeError(f"no shards of {p} found (expected files {p.stem}-shard-<i>-of-<n>{p.suffix} in {p.parent})")
+        raise MergeError(
+            f"no shards of {p} found (expected files {p.stem}-shard-<i>-of-<n>{p.suffix} in {p.parent})"
+        )
     if len(found) > 1:
-        raise MergeError(f"shards of {p} from jobs with different num_shards: {sorted(found)}; remove the stale ones")
+        raise MergeError(
+            f"shards of {p} from jobs with different num_shards: {sorted(found)}; remove the stale ones"
+        )
     (n,) = found
     return n, found[n]
 
@@ -84,7 +88,11 @@ def merge(
         missing = [i for i in range(n) if i not in present]
         if missing:
             running = [i for i in missing if work_dir(shard_path(out, i, n)).exists()]
-            note = f" (still running or interrupted: {running}; re-run their command to finish them)" if running else ""
+            note = (
+                f" (still running or interrupted: {running}; re-run their command to finish them)"
+                if running
+                else ""
+            )
             raise MergeError(f"{out}: {len(missing)} of {n} shards missing: {missing}{note}")
         paths = [present[i] for i in range(n)]
     else:
@@ -111,13 +119,21 @@ def merge(
         if a["fields"] != first["fields"]:
             raise MergeError(f"{path}: fields differ from {paths[0]}")
         if a["sample_offset"] != total:
-            raise MergeError(f"{path}: covers samples from {a['sample_offset']}, expected {total} (not contiguous)")
+            raise MergeError(
+                f"{path}: covers samples from {a['sample_offset']}, expected {total} (not contiguous)"
+            )
         total += a["n_requested"]
     if total != first["job_n_samples"]:
         raise MergeError(f"shards cover {total} of the job's {first['job_n_samples']} samples")
     manifest = [
-        {"file": os.path.relpath(p, out.parent), "shard": a["shard"], "sample_offset": a["sample_offset"],
-         "n_requested": a["n_requested"], "n_samples": a["n_samples"], "config_hash": a["config_hash"]}
+        {
+            "file": os.path.relpath(p, out.parent),
+            "shard": a["shard"],
+            "sample_offset": a["sample_offset"],
+            "n_requested": a["n_requested"],
+            "n_samples": a["n_samples"],
+            "config_hash": a["config_hash"],
+        }
         for p, a in zip(paths, infos, strict=True)
     ]
     rows = sum(a["n_samples"] for a in infos)
@@ -129,10 +145,18 @@ def merge(
             same = False
         if same and not overwrite:
             echo(f"{out}: already merged ({rows} samples, {n} shards)")
-            return {"out": str(out), "n_samples": rows, "num_shards": n, "shards": manifest, "already_merged": True}
+            return {
+                "out": str(out),
+                "n_samples": rows,
+                "num_shards": n,
+                "shards": manifest,
+                "already_merged": True,
+            }
         if not overwrite:
-            raise DatasetExistsError(f"{out} exists and is not this merge of {n} shards; refusing to overwrite "
-                                     "it (pass overwrite=true to replace it)")
+            raise DatasetExistsError(
+                f"{out} exists and is not this merge of {n} shards; refusing to overwrite "
+                "it (pass overwrite=true to replace it)"
+            )
     attrs = dict(first)
     attrs.update(
         n_samples=rows,
@@ -154,7 +178,9 @@ def merge(
                 for entry in manifest:
                     k = entry["n_samples"]
                     if k:
-                        layout[pos : pos + k] = h5py.VirtualSource(entry["file"], name, shape=(k, *ds0.shape[1:]))
+                        layout[pos : pos + k] = h5py.VirtualSource(
+                            entry["file"], name, shape=(k, *ds0.shape[1:])
+                        )
                     pos += k
                 g.create_virtual_dataset(name, layout)
             g.attrs.update(_plain_attrs(attrs))
@@ -162,6 +188,15 @@ def merge(
         _fsync_dir(out.parent)
     finally:
         tmp.unlink(missing_ok=True)
-    read_attrs(out)  # the reader's own manifest check
+    merged = read_attrs(out)  # the reader's own manifest check
+    summary = _file_summary(out, tuple(merged["strategies"]))
     echo(f"merged {n} shards into {out}: {rows} samples (virtual datasets; keep the shard files next to it)")
-    return {"out": str(out), "n_samples": rows, "num_shards": n, "shards": manifest, "already_merged": False}
+    echo(summary.text(excluded_unconverged=merged["excluded_unconverged"]))
+    return {
+        "out": str(out),
+        "n_samples": rows,
+        "num_shards": n,
+        "shards": manifest,
+        "already_merged": False,
+        "summary": summary.report(),
+    }

@@ -35,7 +35,7 @@ def _qmc() -> Any:
 
 
 def _qmc_rng_kw(cls: type) -> str:
-    return "rng" if "rng" in inspect.signature(cls.__init__).parameters else "seed"  # scipy < 1.15: seed
+    return "rng" if "rng" in inspect.signature(cls).parameters else "seed"  # scipy < 1.15: seed
 
 
 def _block_rng(seed: int, block: int) -> np.random.Generator:
@@ -45,10 +45,15 @@ def _block_rng(seed: int, block: int) -> np.random.Generator:
 def _finite_box(scene: Scene, what: str) -> tuple[np.ndarray, np.ndarray]:
     lower, upper = (np.asarray(b, dtype=np.float64) for b in scene.bounds)
     if not (np.all(np.isfinite(lower)) and np.all(np.isfinite(upper))):
-        names = [n for n, lo, hi in zip(scene.actuation_names, lower, upper, strict=True)
-                 if not (np.isfinite(lo) and np.isfinite(hi))]
-        raise ValueError(f"sampler={what}: the scene's actuation bounds are not finite for {names}; "
-                         "set scene.bounds (or the load's max_* bound)")
+        names = [
+            n
+            for n, lo, hi in zip(scene.actuation_names, lower, upper, strict=True)
+            if not (np.isfinite(lo) and np.isfinite(hi))
+        ]
+        raise ValueError(
+            f"sampler={what}: the scene's actuation bounds are not finite for {names}; "
+            "set scene.bounds (or the load's max_* bound)"
+        )
     return lower, upper
 
 
@@ -69,7 +74,9 @@ class Sampler:
         self.field_range = (0.0, 0.0)
         if isinstance(config, FieldSampler):
             columns = scene.actuation_slices().get("UniformField")
-            box_cols = [i for i in range(self.dim) if columns is None or not columns.start <= i < columns.stop]
+            box_cols = [
+                i for i in range(self.dim) if columns is None or not columns.start <= i < columns.stop
+            ]
             lower, upper = (np.asarray(b, dtype=np.float64) for b in scene.bounds)
             if box_cols:
                 lo, hi = lower[box_cols], upper[box_cols]
@@ -79,10 +86,14 @@ class Sampler:
             if columns is not None:
                 top = config.max_magnitude if config.max_magnitude is not None else scene.field_max
                 if top is None or not math.isfinite(top):
-                    raise ValueError("sampler=field: the scene's uniform field has no max_magnitude; "
-                                     "set sampler.max_magnitude")
+                    raise ValueError(
+                        "sampler=field: the scene's uniform field has no max_magnitude; "
+                        "set sampler.max_magnitude"
+                    )
                 if top <= config.min_magnitude:
-                    raise ValueError(f"sampler: max_magnitude {top} must exceed min_magnitude {config.min_magnitude}")
+                    raise ValueError(
+                        f"sampler: max_magnitude {top} must exceed min_magnitude {config.min_magnitude}"
+                    )
                 self.field_columns = columns
                 self.field_range = (float(config.min_magnitude), float(top))
         else:
@@ -101,8 +112,12 @@ class Sampler:
         cfg = self.config
         if isinstance(cfg, SobolSampler):
             qmc = _qmc()
-            engine = qmc.Sobol(self.dim, scramble=cfg.scramble, bits=_SOBOL_BITS,
-                               **{_qmc_rng_kw(qmc.Sobol): np.random.default_rng(np.random.SeedSequence(self.seed))})
+            engine = qmc.Sobol(
+                self.dim,
+                scramble=cfg.scramble,
+                bits=_SOBOL_BITS,
+                **{_qmc_rng_kw(qmc.Sobol): np.random.default_rng(np.random.SeedSequence(self.seed))},
+            )
             if start:  # scipy's fast_forward(0) on a fresh engine raises (it skips n - 1 points first)
                 engine.fast_forward(start)
             with warnings.catch_warnings():
@@ -119,7 +134,9 @@ class Sampler:
         rng = _block_rng(self.seed, block)
         if isinstance(self.config, LHSSampler):
             qmc = _qmc()
-            engine = qmc.LatinHypercube(self.dim, scramble=self.config.scramble, **{_qmc_rng_kw(qmc.LatinHypercube): rng})
+            engine = qmc.LatinHypercube(
+                self.dim, scramble=self.config.scramble, **{_qmc_rng_kw(qmc.LatinHypercube): rng}
+            )
             return engine.random(RNG_BLOCK)
         if isinstance(self.config, FieldSampler) and self.field_columns is not None:
             # columns of the field: standard normals (direction) then U (magnitude); others U(0, 1)

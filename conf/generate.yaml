@@ -1,0 +1,43 @@
+# morphnet-generate: sample actuations, solve equilibria in chunks, label them (Morse), write HDF5.
+#   morphnet-generate scene=mag3_planar n_samples=1000000 seed=0 out=mag3.h5 chunk_size=65536
+# Resumable (re-run the same command), deterministic (same seed → same samples for any chunk_size or
+# sharding), shardable (shard=i num_shards=n, then morphnet-merge out=...). See data_gen/README.md.
+defaults:
+  - scene: mag3_planar
+  - solver: default
+  - sampler: field        # field (|B| × direction, uniform in the ball) | uniform | sobol | lhs
+  - labeller: default
+  - _self_
+
+n_samples: 10000        # samples of the whole job (all shards)
+seed: 0
+out: ???                # output file; shard i of n writes <stem>-shard-<i>-of-<n><suffix> next to it
+chunk_size: 65536       # samples per resumable part (rounded up to whole solve blocks)
+block_size: 4096        # samples solved + labelled together: the deterministic unit (changes the bits)
+shard: 0
+num_shards: 1
+overwrite: false        # replace an existing file or work directory of another config
+device: cpu
+dtype: float64
+threads: null           # torch.set_num_threads; use 1 with joblib multirun (one process per core)
+progress: true          # tqdm bar (stderr): samples/s and ETA
+
+store:
+  projections: null     # strategies whose v·t_k profile is stored; null = [initial]; true = all; false = none
+  directions: null      # strategies whose direction is stored; null = [max]; true = all; false = none
+  positions: false      # positions (n, N+2, 3) float32
+  compression: gzip     # gzip | lzf | none (always shuffle + fletcher32)
+  compression_level: 4
+  hdf5_chunk: 4096      # rows per HDF5 chunk
+
+filter:
+  exclude_unconverged: false   # drop samples whose solver status is not CONVERGED (counted in the file)
+
+hydra:
+  run:
+    dir: outputs/generate/${scene.name}/${now:%Y-%m-%d_%H-%M-%S}
+  sweep:
+    dir: multirun/generate/${scene.name}/${now:%Y-%m-%d_%H-%M-%S}
+    subdir: ${hydra.job.num}_shard${shard}
+  job:
+    chdir: false
