@@ -89,11 +89,13 @@ def test_reported_stable_equilibria_are_stationary_minima(rng: np.random.Generat
 def test_results_are_bit_identical_whatever_the_batch_composition() -> None:
     """Datasets must not depend on chunking: no batch-size dependent BLAS paths or pow() rounding."""
     from morphnet.cli.common import random_actuations
-    from morphnet.config import scene_from_config
+    from morphnet.config import load_scene_config, scene_from_config
 
     for name in ("mag3_planar", "mag3_spatial", "epm_planar", "tendon_spatial", "mag3_planar_gravity"):
-        scene = scene_from_config(name)
-        u = random_actuations(*scene.bounds, scene.field_max, 41, np.random.default_rng(3))
+        cfg = load_scene_config(name)
+        cfg["robot"]["n_joints"] = 7
+        scene = scene_from_config(cfg)
+        u = random_actuations(*scene.bounds, scene.field_max, 29, np.random.default_rng(3))
         whole = scene.solve(u)
         for chunk in (1, 6):
             part = scene.solve(u, chunk_size=chunk)

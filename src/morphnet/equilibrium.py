@@ -34,6 +34,8 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from morphnet.hessian import eigh, eigvalsh
+
 if TYPE_CHECKING:
     from morphnet.scene import Scene
 
@@ -274,7 +276,7 @@ def _negative_curvature_step(hess: Tensor, grad: Tensor, mu: Tensor, inv_sk: Ten
     """
     hs = hess * inv_sk[:, None] * inv_sk[None, :]
     gs = grad * inv_sk
-    lam, vec = torch.linalg.eigh(hs)
+    lam, vec = eigh(hs)
     shift = torch.maximum(mu, -lam[:, 0] + torch.clamp(0.1 * lam[:, 0].abs(), min=1e-3))
     coeff = (vec * gs[:, :, None]).sum(1)  # Vᵀ g, elementwise for batch-independent rounding
     step = -(vec * (coeff / (lam + shift[:, None]))[:, None, :]).sum(-1)
@@ -370,7 +372,7 @@ def _solve_chunk(scene: Scene, u: Tensor, theta0: Tensor | None, opts: SolverOpt
     hs = hess.dense() * inv_sk[:, None] * inv_sk[None, :]
     finite = torch.isfinite(energy) & torch.isfinite(grad).all(-1) & torch.isfinite(hs).all(-1).all(-1)
     hs = torch.where(finite[:, None, None], hs, torch.zeros_like(hs))
-    min_eig = torch.linalg.eigvalsh(hs)[:, 0]
+    min_eig = eigvalsh(hs)[:, 0]
     min_eig = torch.where(finite, min_eig, torch.full_like(min_eig, float("nan")))
     stable = finite & (min_eig > opts.stability_tol)
     status = torch.full((b,), int(Status.MAX_ITER), dtype=torch.uint8, device=u.device)

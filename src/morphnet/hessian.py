@@ -14,7 +14,43 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-__all__ = ["ChainHessian", "DenseHessian", "HessianOperator"]
+__all__ = ["ChainHessian", "DenseHessian", "HessianOperator", "aligned", "eigh", "eigvalsh"]
+
+_ALIGN = 4
+"""LAPACK's batched kernels round differently depending on each matrix's memory alignment (seen for
+``eigh``/``eigvalsh``/``cholesky_solve`` with n = 7, 21, 63): matrices are padded to a multiple of 4
+rows so that every matrix of a batch starts 64-byte aligned and results never depend on the batch."""
+
+
+def aligned(matrix: Tensor, fill: Tensor | float = 1.0) -> Tensor:
+    """Pad ``(B, n, n)`` to ``(B, m, m)``, ``m = ⌈n/4⌉·4``, with a decoupled diagonal ``fill (B,)``."""
+    n = matrix.shape[-1]
+    m = -(-n // _ALIGN) * _ALIGN
+    if m == n:
+        return matrix
+    out = matrix.new_zeros(matrix.shape[0], m, m)
+    out[:, :n, :n] = matrix
+    idx = torch.arange(n, m, device=matrix.device)
+    out[:, idx, idx] = torch.as_tensor(fill, dtype=matrix.dtype, device=matrix.device).reshape(-1, 1)
+    return out
+
+
+def _above_spectrum(matrix: Tensor) -> Tensor:
+    """A value above every eigenvalue (Gershgorin), per matrix ``(B,)``."""
+    return matrix.abs().sum(-1).amax(-1) + 1.0
+
+
+def eigh(matrix: Tensor) -> tuple[Tensor, Tensor]:
+    """Batch-independent ``torch.linalg.eigh`` of ``(B, n, n)``: eigenvalues ``(B, n)`` ascending, vectors."""
+    n = matrix.shape[-1]
+    lam, vec = torch.linalg.eigh(aligned(matrix, _above_spectrum(matrix)))
+    return lam[:, :n], vec[:, :n, :n]
+
+
+def eigvalsh(matrix: Tensor) -> Tensor:
+    """Batch-independent ``torch.linalg.eigvalsh`` of ``(B, n, n)``, ascending ``(B, n)``."""
+    n = matrix.shape[-1]
+    return torch.linalg.eigvalsh(aligned(matrix, _above_spectrum(matrix)))[:, :n]
 
 
 class HessianOperator:
@@ -48,9 +84,12 @@ class DenseHessian(HessianOperator):
         self.matrix = matrix
 
     def solve_shifted(self, rhs: Tensor, shift: Tensor, k: Tensor) -> tuple[Tensor, Tensor]:
-        shifted = self.matrix + torch.diag_embed(shift[:, None] * k)
+        n = rhs.shape[-1]
+        shifted = aligned(self.matrix + torch.diag_embed(shift[:, None] * k))
         chol, info = torch.linalg.cholesky_ex(shifted)
-        return torch.cholesky_solve(rhs[..., None], chol)[..., 0], info == 0
+        padded = rhs.new_zeros(rhs.shape[0], shifted.shape[-1], 1)
+        padded[:, :n, 0] = rhs
+        return torch.cholesky_solve(padded, chol)[:, :n, 0], info == 0
 
     def quadratic(self, v: Tensor) -> Tensor:
         # elementwise, not ``matrix @ v``: a batch of one would take a different BLAS kernel (gemv) and
