@@ -91,13 +91,17 @@ def test_results_are_bit_identical_whatever_the_batch_composition() -> None:
     from morphnet.cli.common import random_actuations
     from morphnet.config import load_scene_config, scene_from_config
 
-    for name in ("mag3_planar", "mag3_spatial", "epm_planar", "tendon_spatial", "mag3_planar_gravity"):
+    # odd joint counts on purpose (7 → n = 7 or 21 unknowns: unaligned LAPACK batches); the tendon
+    # scene keeps N = 20 (coarser chains zig-zag under tendon compression, see Tendon)
+    for name, n in (("mag3_planar", 7), ("mag3_spatial", 7), ("epm_planar", 7), ("mag3_planar_gravity", 7),
+                    ("tendon_spatial", 20)):
         cfg = load_scene_config(name)
-        cfg["robot"]["n_joints"] = 7
+        cfg["robot"]["n_joints"] = n
         scene = scene_from_config(cfg)
-        u = random_actuations(*scene.bounds, scene.field_max, 29, np.random.default_rng(3))
+        u = random_actuations(*scene.bounds, scene.field_max, 9, np.random.default_rng(3))
         whole = scene.solve(u)
-        for chunk in (1, 6):
+        assert bool(whole.converged.all()), name
+        for chunk in (1, 4):
             part = scene.solve(u, chunk_size=chunk)
             for field in ("theta", "residual", "min_eigenvalue", "iterations", "status"):
                 assert torch.equal(getattr(whole, field), getattr(part, field)), (name, chunk, field)

@@ -24,7 +24,9 @@ class Tendon(Load):
     Against the continuum arc ``κ = T r/EI`` the tip error is second order in N with a sizeable constant
     (≈ 8 L/N² at κL ≈ 1): the chords between link centres shorten when a joint bends even at zero
     offset, which adds a compressive, curvature-increasing couple ``T l θ/4`` per joint that vanishes
-    as the links shrink.
+    as the links shrink. The same corner cutting makes coarse chains zig-zag: a joint stays stable only
+    while ``Σ_tendons T l²/(4 EI) < 1`` (l the link length); beyond it the PRB has no physical minimum
+    and the solver reports MAX_ITER (e.g. ``tendon_spatial`` at N = 7 and 0.1 N), so refine N.
 
     Args:
         offset: routing offset r (m).
