@@ -15,6 +15,15 @@ from torch import Tensor
 __all__ = ["plot_class_map", "plot_shapes", "plot_sphere_map"]
 
 
+def _save(fig: plt.Figure, ax: plt.Axes, title: str, path: str | Path) -> Path:
+    """Title the axes, write the figure as PNG and release it."""
+    ax.set_title(title)
+    out = Path(path)
+    fig.savefig(out, dpi=120, bbox_inches="tight")
+    plt.close(fig)
+    return out
+
+
 def plot_shapes(
     positions: Tensor | np.ndarray,
     counts: Tensor | np.ndarray,
@@ -58,11 +67,7 @@ def plot_shapes(
     ax.set_aspect("equal")
     ax.grid(alpha=0.3)
     ax.legend(loc="best", fontsize=8)
-    ax.set_title(title)
-    out = Path(path)
-    fig.savefig(out, dpi=120, bbox_inches="tight")
-    plt.close(fig)
-    return out
+    return _save(fig, ax, title, path)
 
 
 def plot_sphere_map(
@@ -113,11 +118,7 @@ def plot_sphere_map(
     ax.set_ylabel("polar angle from +z (deg)")
     ax.invert_yaxis()
     ax.legend(loc="lower right", fontsize=8)
-    ax.set_title(title)
-    out = Path(path)
-    fig.savefig(out, dpi=120, bbox_inches="tight")
-    plt.close(fig)
-    return out
+    return _save(fig, ax, title, path)
 
 
 def plot_class_map(
@@ -159,8 +160,4 @@ def plot_class_map(
         )
     ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)
-    ax.set_title(title)
-    out = Path(path)
-    fig.savefig(out, dpi=120, bbox_inches="tight")
-    plt.close(fig)
-    return out
+    return _save(fig, ax, title, path)
