@@ -11,7 +11,9 @@ import torch
 from morphnet import Magnet, Robot, Scene
 from morphnet.loads import UniformField
 
-torch.set_num_threads(min(2, torch.get_num_threads()))
+# one intra-op thread: the solver runs many small batched ops, and on a shared 2-core machine a second
+# thread mostly waits for a core (measured 3–16× slower); process-level parallelism is used instead
+torch.set_num_threads(1)
 
 L = 0.05
 D = 2e-3
