@@ -131,12 +131,13 @@ class Chain:
             points = torch.stack((px, torch.zeros_like(px), pz), dim=-1)
             return Pose(theta=theta, points=points, phi=phi_t.t(), cos_phi=c_t.t(), sin_phi=s_t.t())
         radial = radial_coefficients(theta)
-        local = exp_map(theta, radial)
-        eye = torch.eye(3, dtype=theta.dtype, device=theta.device).expand(b, 3, 3)
-        rot = [eye]
-        for k in range(self.n_joints):
-            rot.append(rot[-1] @ local[:, k])
-        frames = torch.stack(rot, dim=1)
+        eye = torch.eye(3, dtype=theta.dtype, device=theta.device).expand(b, 1, 3, 3)
+        frames = torch.cat((eye, exp_map(theta, radial)), dim=1)
+        # R_k = Exp(θ_1) ⋯ Exp(θ_k) by a Hillis–Steele scan: ⌈log2(N + 1)⌉ batched products
+        shift = 1
+        while shift <= self.n_joints:
+            frames = torch.cat((frames[:, :shift], frames[:, :-shift] @ frames[:, shift:]), dim=1)
+            shift *= 2
         axes = frames[:, 1:] @ right_jacobian(theta, radial) if with_axes else None
         steps = frames[..., 2] * self.link_lengths[:, None]
         points = torch.cat((theta.new_zeros(b, 1, 3), steps.cumsum(1)), dim=1)
