@@ -6,6 +6,7 @@ from __future__ import annotations
 import csv
 import subprocess
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -15,7 +16,23 @@ from hydra import compose, initialize_config_dir
 
 from morphnet.config import conf_dir
 from morphnet.data import read_arrays
-from tests.test_surrogate_helpers import restore_threads, surrogate_data, trained_run  # noqa: F401
+from tests.test_surrogate_helpers import dataset_paths, keep_threads, trained_summary
+
+
+@pytest.fixture(scope="session")
+def surrogate_data(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    return dataset_paths(tmp_path_factory)
+
+
+@pytest.fixture(scope="session")
+def trained_run(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+    return trained_summary(tmp_path_factory)
+
+
+@pytest.fixture
+def restore_threads() -> Iterator[None]:
+    with keep_threads():
+        yield
 
 
 def predict_cfg(overrides: list[str]) -> Any:
@@ -32,7 +49,7 @@ def inputs(surrogate_data, tmp_path_factory) -> dict[str, Path]:
         w = csv.writer(fh)
         w.writerow(["note", "B_z", "B_x"])
         for row in u:
-            w.writerow(["x", repr(row[1]), repr(row[0])])
+            w.writerow(["x", repr(float(row[1])), repr(float(row[0]))])
     return {"npy": base / "u.npy", "csv": base / "u.csv", "h5": surrogate_data["test"], "u": base / "u.npy"}
 
 
@@ -60,10 +77,20 @@ def test_csv_in_csv_out_verify(trained_run, inputs, tmp_path: Path, capsys) -> N
     from morphnet.cli.predict import run
 
     out_csv = tmp_path / "p.csv"
-    summary = run(predict_cfg([f"ckpt={trained_run['best_checkpoint']}", f"input={inputs['csv']}",
-                               f"output={out_csv}", "verify=true"]))
+    summary = run(
+        predict_cfg(
+            [
+                f"ckpt={trained_run['best_checkpoint']}",
+                f"input={inputs['csv']}",
+                f"output={out_csv}",
+                "verify=true",
+            ]
+        )
+    )
     rows = list(csv.DictReader(out_csv.open()))
-    assert len(rows) == 40 and {"B_x", "B_z", "initial", "initial_name", "initial_p", "max_name"} <= set(rows[0])
+    assert len(rows) == 40 and {"B_x", "B_z", "initial", "initial_name", "initial_p", "max_name"} <= set(
+        rows[0]
+    )
     u = np.load(inputs["u"])
     np.testing.assert_allclose([float(r["B_x"]) for r in rows], u[:, 0])
     v = summary["verify"]
@@ -75,8 +102,18 @@ def test_csv_in_csv_out_verify(trained_run, inputs, tmp_path: Path, capsys) -> N
 def test_h5_input_stored_labels(trained_run, inputs, capsys) -> None:
     from morphnet.cli.predict import run
 
-    summary = run(predict_cfg([f"ckpt={trained_run['surrogate']}", f"input={inputs['h5']}", "max_rows=2",
-                               "verify=true", "verify_max=25", "+solver.max_iter=200"]))
+    summary = run(
+        predict_cfg(
+            [
+                f"ckpt={trained_run['surrogate']}",
+                f"input={inputs['h5']}",
+                "max_rows=2",
+                "verify=true",
+                "verify_max=25",
+                "+solver.max_iter=200",
+            ]
+        )
+    )
     assert summary["n"] == 1000
     assert summary["stored_agreement"]["initial"] >= 0.95, summary
     assert summary["verify"]["n"] == 25
@@ -104,9 +141,17 @@ def test_refusals(trained_run, inputs, tmp_path: Path) -> None:
 
 
 def test_console_script(trained_run, inputs, tmp_path: Path) -> None:
-    cmd = [sys.executable, "-m", "morphnet.cli.predict", f"ckpt={trained_run['surrogate']}",
-           f"input={inputs['npy']}", "verify=true", "verify_max=10", "scene=mag3_planar",
-           f"hydra.run.dir={tmp_path}"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "morphnet.cli.predict",
+        f"ckpt={trained_run['surrogate']}",
+        f"input={inputs['npy']}",
+        "verify=true",
+        "verify_max=10",
+        "scene=mag3_planar",
+        f"hydra.run.dir={tmp_path}",
+    ]
     out = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr[-3000:]
     assert "verify: solved and labelled 10 samples" in out.stdout

@@ -7,7 +7,9 @@ import json
 import math
 import subprocess
 import sys
+from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -17,7 +19,24 @@ from morphnet.models.checkpoint import FORMAT, CheckpointError, read_checkpoint,
 from morphnet.models.metrics import classification_report, expected_calibration_error
 from morphnet.models.net import MorphNet, field_columns, make_spec
 from morphnet.surrogate import SceneMismatchError, Surrogate
-from tests.test_surrogate_helpers import restore_threads, surrogate_data, trained_run  # noqa: F401
+from tests.test_surrogate_helpers import dataset_paths, keep_threads, trained_summary
+
+
+@pytest.fixture(scope="session")
+def surrogate_data(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    return dataset_paths(tmp_path_factory)
+
+
+@pytest.fixture(scope="session")
+def trained_run(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+    return trained_summary(tmp_path_factory)
+
+
+@pytest.fixture
+def restore_threads() -> Iterator[None]:
+    with keep_threads():
+        yield
+
 
 MARKER = Path("/tmp/surrogate_test_pickle_marker")
 
@@ -30,18 +49,28 @@ class _Evil:
 
 
 def _meta(regression: bool = False) -> dict:
-    spec = make_spec(actuation_names=["B_x", "B_z"], strategies=["initial", "max"],
-                     num_classes={"initial": 4, "max": 4}, hidden=32, depth=2, harmonics=3,
-                     regression="projections_initial" if regression else None, regression_shape=[9])
+    spec = make_spec(
+        actuation_names=["B_x", "B_z"],
+        strategies=["initial", "max"],
+        num_classes={"initial": 4, "max": 4},
+        hidden=32,
+        depth=2,
+        harmonics=3,
+        regression="projections_initial" if regression else None,
+        regression_shape=[9],
+    )
     return {
-        "spec": spec, "scene": "mag3_planar", "actuation_names": ["B_x", "B_z"], "strategies": ["initial", "max"],
+        "spec": spec,
+        "scene": "mag3_planar",
+        "actuation_names": ["B_x", "B_z"],
+        "strategies": ["initial", "max"],
         "class_names": {"initial": ["J", "C", "S", "S+1"], "max": ["M0", "M1", "M2", "M3"]},
         "normalisation": {"mean": [0.0, 0.0], "std": [0.04, 0.04], "field_scale": 0.08},
     }
 
 
 def _surrogate(regression: bool = False, seed: int = 0) -> Surrogate:
-    from morphnet.models.module import build_net
+    from morphnet.models.net import build_net
 
     torch.manual_seed(seed)
     meta = _meta(regression)
@@ -57,9 +86,11 @@ def _u(n: int = 500, seed: int = 0) -> np.ndarray:
 
 
 def test_import_morphnet_does_not_import_lightning() -> None:
-    code = ("import sys, morphnet; assert 'pytorch_lightning' not in sys.modules; "
-            "from morphnet import Surrogate; import morphnet.surrogate; "
-            "assert 'pytorch_lightning' not in sys.modules and 'h5py' not in sys.modules; print('ok')")
+    code = (
+        "import sys, morphnet; assert 'pytorch_lightning' not in sys.modules; "
+        "from morphnet import Surrogate; import morphnet.surrogate; "
+        "assert 'pytorch_lightning' not in sys.modules and 'h5py' not in sys.modules; print('ok')"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "ok"
 
@@ -143,7 +174,9 @@ def test_scene_mismatch_refused(tmp_path: Path) -> None:
 def test_pickled_objects_refused(tmp_path: Path) -> None:
     MARKER.unlink(missing_ok=True)
     evil = tmp_path / "evil.pt"
-    torch.save({"format": FORMAT, "format_version": 1, "metadata": "{}", "state_dict": {}, "x": _Evil()}, evil)
+    torch.save(
+        {"format": FORMAT, "format_version": 1, "metadata": "{}", "state_dict": {}, "x": _Evil()}, evil
+    )
     with pytest.raises(CheckpointError, match="refusing to load"):
         Surrogate.load(evil)
     assert not MARKER.exists()  # nothing was executed
@@ -200,11 +233,14 @@ def test_field_features() -> None:
     torch.testing.assert_close(f[:2], u[0] / 0.04)
     torch.testing.assert_close(f[2], torch.tensor(2 * r / 0.08 - 1))
     torch.testing.assert_close(f[3:5], torch.tensor([math.sin(phi), math.cos(phi)]))
-    torch.testing.assert_close(f[5:], torch.tensor([math.cos(2 * phi), math.cos(3 * phi), math.sin(2 * phi),
-                                                    math.sin(3 * phi)]))
+    torch.testing.assert_close(
+        f[5:], torch.tensor([math.cos(2 * phi), math.cos(3 * phi), math.sin(2 * phi), math.sin(3 * phi)])
+    )
     assert torch.isfinite(net.encoder(torch.zeros(1, 2))).all()
     with pytest.raises(ValueError, match="field"):
-        make_spec(actuation_names=["T_1"], strategies=["initial"], num_classes={"initial": 3}, features=["field"])
+        make_spec(
+            actuation_names=["T_1"], strategies=["initial"], num_classes={"initial": 3}, features=["field"]
+        )
     tendon = make_spec(actuation_names=["T_1", "T_2"], strategies=["initial"], num_classes={"initial": 3})
     assert tendon["features"] == ["raw"] and tendon["field_columns"] == []
 
@@ -212,13 +248,35 @@ def test_field_features() -> None:
 def test_metrics() -> None:
     labels = np.array([0, 0, 1, 1, 2, 2])
     probs = np.eye(3)[[0, 1, 1, 1, 2, 0]]
-    r = classification_report(probs, labels, class_names=["J", "C", "S"], margins=np.array([0, 0.2, 0.2, 1, 1, 0]))
+    r = classification_report(
+        probs, labels, class_names=["J", "C", "S"], margins=np.array([0, 0.2, 0.2, 1, 1, 0])
+    )
     assert r["accuracy"] == pytest.approx(4 / 6) and r["majority_accuracy"] == pytest.approx(2 / 6)
     assert r["confusion"] == [[1, 1, 0], [0, 2, 0], [1, 0, 1]]
     assert r["recall"] == {"J": 0.5, "C": 1.0, "S": 0.5}
     assert r["ece"] == pytest.approx(2 / 6)  # confidence 1 everywhere, accuracy 4/6
     assert sum(r["margin"]["count"]) == 6
     assert r["margin"]["accuracy"][0] == pytest.approx(1 / 2)  # margin-0 samples: one right, one wrong
-    ece, _ = expected_calibration_error(np.full((1000, 2), 0.5), np.r_[np.zeros(500), np.ones(500)].astype(int))
+    ece, _ = expected_calibration_error(
+        np.full((1000, 2), 0.5), np.r_[np.zeros(500), np.ones(500)].astype(int)
+    )
     assert ece == pytest.approx(0.0, abs=1e-12)
     json.dumps(r)
+
+
+def test_warm_start() -> None:
+    spec = make_spec(
+        actuation_names=["B_x", "B_z"],
+        strategies=["initial"],
+        num_classes={"initial": 4},
+        hidden=16,
+        depth=1,
+        regression="theta",
+        regression_shape=[8, 1],
+    )
+    meta = {**_meta(), "spec": spec, "strategies": ["initial"]}
+    sur = Surrogate(MorphNet(spec), meta)
+    theta = sur.warm_start(_u(5))
+    assert theta.shape == (5, 8, 1) and theta.dtype == torch.float64
+    with pytest.raises(ValueError, match=r"model\.regression=theta"):
+        _surrogate().warm_start(_u(5))

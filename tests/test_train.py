@@ -6,7 +6,9 @@ from __future__ import annotations
 import json
 import sys
 import warnings
+from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -14,14 +16,31 @@ import torch
 from omegaconf import OmegaConf
 
 from morphnet.config import conf_dir
-from tests.test_surrogate_helpers import (  # noqa: F401  (fixtures)
+from tests.test_surrogate_helpers import (
     N_TRAIN,
     QUIET,
-    restore_threads,
-    surrogate_data,
+    dataset_paths,
+    keep_threads,
     train_config,
-    trained_run,
+    trained_summary,
 )
+
+
+@pytest.fixture(scope="session")
+def surrogate_data(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    return dataset_paths(tmp_path_factory)
+
+
+@pytest.fixture(scope="session")
+def trained_run(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+    return trained_summary(tmp_path_factory)
+
+
+@pytest.fixture
+def restore_threads() -> Iterator[None]:
+    with keep_threads():
+        yield
+
 
 GROUPS = ("data", "model", "trainer", "callbacks", "logger", "experiment")
 
@@ -43,7 +62,10 @@ def test_compose_group_option(group: str, option: str) -> None:
     from morphnet.models.module import OPTIM_DEFAULTS
     from morphnet.models.net import make_spec
 
-    cfg = train_config([f"{group}={option}", "data.path=dummy.h5"])
+    overrides = [f"{group}={option}", "data.path=dummy.h5"]
+    if group == "experiment":  # the benchmark recipes train on one file and test on another
+        overrides.append("data.test_path=dummy_test.h5")
+    cfg = train_config(overrides)
     c = OmegaConf.to_container(cfg, resolve=True)
     assert isinstance(c, dict)
     assert set(c) >= {"data", "model", "trainer", "callbacks", "logger", "seed"}
@@ -53,10 +75,26 @@ def test_compose_group_option(group: str, option: str) -> None:
     assert "accelerator" in kw and "devices" in kw
     m = c["model"]
     assert set(m["optim"]) <= set(OPTIM_DEFAULTS)
-    make_spec(actuation_names=["B_x", "B_z"], strategies=["initial", "max"], num_classes={"initial": 4, "max": 4},
-              regression="theta" if m["regression"] else None, regression_shape=[8, 1],
-              **{k: m[k] for k in ("hidden", "depth", "activation", "dropout", "residual", "layer_norm",
-                                    "features", "harmonics")})
+    make_spec(
+        actuation_names=["B_x", "B_z"],
+        strategies=["initial", "max"],
+        num_classes={"initial": 4, "max": 4},
+        regression="theta" if m["regression"] else None,
+        regression_shape=[8, 1],
+        **{
+            k: m[k]
+            for k in (
+                "hidden",
+                "depth",
+                "activation",
+                "dropout",
+                "residual",
+                "layer_norm",
+                "features",
+                "harmonics",
+            )
+        },
+    )
     with warnings.catch_warnings():
         warnings.filterwarnings("ignore", message="logger.tensorboard")
         build_loggers(c["logger"], Path("unused"))
@@ -109,15 +147,18 @@ def test_datamodule_split_filters_weights(surrogate_data) -> None:
     assert meta["scene"] == "mag3_planar" and meta["scene_config"]["robot"]["n_joints"] == 8
     json.dumps(meta)  # plain types only
 
-    filt = MorphDataModule({**base, "min_margin": 0.05, "margin_weighting": "linear", "margin_scale": 0.2,
-                            "weight_floor": 0.25})
+    filt = MorphDataModule(
+        {**base, "min_margin": 0.05, "margin_weighting": "linear", "margin_scale": 0.2, "weight_floor": 0.25}
+    )
     f = filt.metadata()["data"]
-    train, test = filt.split("train"), filt.split("test")
+    train = filt.split("train")
     assert f["n_train"] < d["n_train"] and train["m"].min() >= 0.05
     assert f["n_test"] == d["n_test"]  # the test split is not margin-filtered
     w = train["w"]
     assert w.min() >= 0.25 and w.max() <= 1.0 and (w < 1).any()
-    np.testing.assert_allclose(w.numpy(), np.maximum(np.minimum(train["m"].numpy() / 0.2, 1), 0.25), rtol=1e-6)
+    np.testing.assert_allclose(
+        w.numpy(), np.maximum(np.minimum(train["m"].numpy() / 0.2, 1), 0.25), rtol=1e-6
+    )
     batch = next(iter(filt.train_dataloader()))
     assert set(batch) == {"u", "y", "m", "w"} and batch["u"].dtype == torch.float32
     assert batch["y"].shape == (filt.config.batch_size, 3)
@@ -125,7 +166,7 @@ def test_datamodule_split_filters_weights(surrogate_data) -> None:
     streamed = MorphDataModule({**base, "in_memory": False}, regression="theta")
     b = next(iter(streamed.val_dataloader()))
     assert b["target"].shape[1] == 8 and torch.equal(b["u"], streamed.split("val")["u"][: len(b["u"])])
-    with pytest.raises(ValueError, match="num_classes.initial"):
+    with pytest.raises(ValueError, match=r"num_classes\.initial"):
         MorphDataModule(base, num_classes={"initial": 2}).load()
     with pytest.raises(ValueError, match="regression"):
         MorphDataModule(base, regression="velocity").load()
@@ -154,8 +195,15 @@ def test_real_training_beats_majority(trained_run) -> None:
         assert test[s]["accuracy"] > test[s]["majority_accuracy"] + 0.05, test
     assert test["regression"]["name"] == "projections_initial" and test["regression"]["rmse"] < 0.1
     ckpt_dir = Path(trained_run["best_checkpoint"]).parent
-    for name in ("surrogate.pt", "test_metrics.json", "summary.json", "test_confusion.png", "test_recall.png",
-                 "test_calibration.png", "test_margin.png"):
+    for name in (
+        "surrogate.pt",
+        "test_metrics.json",
+        "summary.json",
+        "test_confusion.png",
+        "test_recall.png",
+        "test_calibration.png",
+        "test_margin.png",
+    ):
         assert (ckpt_dir / name).is_file(), name
     metrics = json.loads((ckpt_dir / "test_metrics.json").read_text())
     r = metrics["strategies"]["initial"]
@@ -183,11 +231,22 @@ def test_ddp_sim(surrogate_data, tmp_path: Path, restore_threads) -> None:
     from morphnet import Surrogate
     from morphnet.cli.train import train
 
-    summary = train(train_config([
-        f"data.path={surrogate_data['train']}", "trainer=ddp_sim", "trainer.max_epochs=1",
-        "trainer.limit_train_batches=2", "trainer.limit_val_batches=1", "model=mlp_small", "plots=false",
-        f"output_dir={tmp_path}", "logger=none", *QUIET,
-    ]))
+    summary = train(
+        train_config(
+            [
+                f"data.path={surrogate_data['train']}",
+                "trainer=ddp_sim",
+                "trainer.max_epochs=1",
+                "trainer.limit_train_batches=2",
+                "trainer.limit_val_batches=1",
+                "model=mlp_small",
+                "plots=false",
+                f"output_dir={tmp_path}",
+                "logger=none",
+                *QUIET,
+            ]
+        )
+    )
     assert summary["best_checkpoint"] and Path(summary["best_checkpoint"]).is_file()
     sur = Surrogate.load(summary["best_checkpoint"])
     assert sur.predict(np.zeros((3, 2))).classes["initial"].shape == (3,)
@@ -197,10 +256,19 @@ def test_console_main(surrogate_data, tmp_path: Path, monkeypatch, capsys, resto
     from morphnet.cli.train import main
 
     monkeypatch.chdir(tmp_path)
-    monkeypatch.setattr(sys, "argv", [
-        "morphnet-train", f"data.path={surrogate_data['train']}", "trainer.fast_dev_run=true", "model=mlp_small",
-        "plots=false", f"hydra.run.dir={tmp_path / 'run'}", *QUIET,
-    ])
+    monkeypatch.setattr(
+        sys,
+        "argv",
+        [
+            "morphnet-train",
+            f"data.path={surrogate_data['train']}",
+            "trainer.fast_dev_run=true",
+            "model=mlp_small",
+            "plots=false",
+            f"hydra.run.dir={tmp_path / 'run'}",
+            *QUIET,
+        ],
+    )
     main()
     out = capsys.readouterr().out
     assert "best checkpoint:" in out and "surrogate: " in out

@@ -28,7 +28,7 @@ from morphnet.models.net import MorphNet
 if TYPE_CHECKING:
     from morphnet.scene import Scene
 
-__all__ = ["Prediction", "Surrogate", "SceneMismatchError"]
+__all__ = ["Prediction", "SceneMismatchError", "Surrogate"]
 
 
 class SceneMismatchError(ValueError):
@@ -107,6 +107,7 @@ class Surrogate:
 
     def __init__(self, net: MorphNet, metadata: Mapping[str, Any], device: str | torch.device = "cpu"):
         self.metadata = dict(metadata)
+        self.path: Path | None = None
         self.device = torch.device(device)
         self.net = net.to(self.device).eval()
         for p in self.net.parameters():
@@ -114,9 +115,7 @@ class Surrogate:
 
     # ------------------------------------------------------------------ loading / saving
     @classmethod
-    def load(
-        cls, path: str | Path, scene: Any = None, device: str | torch.device = "cpu"
-    ) -> Surrogate:
+    def load(cls, path: str | Path, scene: Any = None, device: str | torch.device = "cpu") -> Surrogate:
         """Load a ``surrogate.pt`` or a ``morphnet-train`` Lightning ``.ckpt`` without unpickling objects.
 
         Args:
@@ -142,8 +141,6 @@ class Surrogate:
         if scene is not None:
             sur.check_scene(scene)
         return sur
-
-    path: Path | None = None
 
     def save(self, path: str | Path, extra: Mapping[str, Any] | None = None) -> Path:
         """Write the self-describing ``surrogate.pt`` format (``extra`` is merged into the metadata)."""
@@ -180,10 +177,11 @@ class Surrogate:
         """Raise :class:`SceneMismatchError` unless ``scene`` has the checkpoint's actuation names."""
         name, names = _scene_names(scene)
         if names != self.actuation_names:
+            where = "" if self.path is None else f" {self.path}"
             raise SceneMismatchError(
-                f"surrogate checkpoint{'' if self.path is None else ' ' + str(self.path)} was trained on scene "
-                f"{self.scene_name!r} with actuation {self.actuation_names}, but scene {name!r} has actuation "
-                f"{names}: refusing to predict for a different actuation layout"
+                f"surrogate checkpoint{where} was trained on scene {self.scene_name!r} with actuation "
+                f"{self.actuation_names}, but scene {name!r} has actuation {names}: refusing to predict "
+                "for a different actuation layout"
             )
 
     def scene(self) -> Scene:
@@ -195,9 +193,11 @@ class Surrogate:
 
     def __repr__(self) -> str:
         spec = self.metadata["spec"]
-        return (f"Surrogate(scene={self.scene_name!r}, actuation={self.actuation_names}, "
-                f"strategies={self.strategies}, mlp={spec['depth']}×{spec['hidden']}, "
-                f"regression={spec.get('regression')}, device={self.device})")
+        return (
+            f"Surrogate(scene={self.scene_name!r}, actuation={self.actuation_names}, "
+            f"strategies={self.strategies}, mlp={spec['depth']}×{spec['hidden']}, "
+            f"regression={spec.get('regression')}, device={self.device})"
+        )
 
     # ------------------------------------------------------------------ prediction
     def _as_input(self, u: Tensor | np.ndarray | Sequence[Sequence[float]]) -> Tensor:
@@ -206,8 +206,9 @@ class Surrogate:
             t = t.unsqueeze(0)
         n_u = len(self.actuation_names)
         if t.ndim != 2 or t.shape[1] != n_u:
-            raise ValueError(f"u must have shape (B, {n_u}) for actuation {self.actuation_names}, "
-                             f"got {tuple(t.shape)}")
+            raise ValueError(
+                f"u must have shape (B, {n_u}) for actuation {self.actuation_names}, got {tuple(t.shape)}"
+            )
         return t
 
     @torch.inference_mode()
@@ -247,3 +248,18 @@ class Surrogate:
             regression=None if reg is None else self.net.denormalise(reg),
             regression_name=self.regression,
         )
+
+    def warm_start(self, u: Tensor | np.ndarray, dtype: torch.dtype = torch.float64) -> Tensor:
+        """Predicted joint coordinates ``θ (B, N, d)`` (a warm start for the exact solvers).
+
+        Raises:
+            ValueError: no ``theta`` regression head (train with ``model.regression=theta``).
+        """
+        if self.regression != "theta":
+            raise ValueError(
+                f"this surrogate predicts {self.regression or 'no regression target'}, not theta: train it "
+                "with model.regression=theta for warm starts"
+            )
+        reg = self.predict(u).regression
+        assert reg is not None
+        return reg.to(dtype)

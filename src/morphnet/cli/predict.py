@@ -53,8 +53,9 @@ def read_actuations(path: str | Path, names: Sequence[str]) -> tuple[np.ndarray,
         if arr.ndim == 1 and arr.size == len(names):
             arr = arr[None]
         if arr.ndim != 2 or arr.shape[1] != len(names):
-            raise ValueError(f"input {p}: expected an (n, {len(names)}) array for actuation {names}, "
-                             f"got shape {arr.shape}")
+            raise ValueError(
+                f"input {p}: expected an (n, {len(names)}) array for actuation {names}, got shape {arr.shape}"
+            )
         return arr, {}
     if suffix == ".csv":
         with p.open(newline="") as fh:
@@ -65,8 +66,10 @@ def read_actuations(path: str | Path, names: Sequence[str]) -> tuple[np.ndarray,
                 raise ValueError(f"input {p}: empty CSV file") from None
             missing = [n for n in names if n not in header]
             if missing:
-                raise ValueError(f"input {p}: the CSV header {header} lacks the actuation columns {missing} "
-                                 f"(the checkpoint's actuation is {names})")
+                raise ValueError(
+                    f"input {p}: the CSV header {header} lacks the actuation columns {missing} "
+                    f"(the checkpoint's actuation is {names})"
+                )
             cols = [header.index(n) for n in names]
             rows = []
             for line_no, row in enumerate(reader, start=2):
@@ -75,15 +78,19 @@ def read_actuations(path: str | Path, names: Sequence[str]) -> tuple[np.ndarray,
                 try:
                     rows.append([float(row[c]) for c in cols])
                 except (ValueError, IndexError):
-                    raise ValueError(f"input {p}: line {line_no}: not a number in the actuation columns") from None
+                    raise ValueError(
+                        f"input {p}: line {line_no}: not a number in the actuation columns"
+                    ) from None
         return np.asarray(rows, dtype=np.float64).reshape(-1, len(names)), {}
     if suffix in (".h5", ".hdf5"):
         from morphnet.data import read_arrays, read_attrs
 
         attrs = read_attrs(p)
         if list(attrs["actuation_names"]) != names:
-            raise ValueError(f"input {p}: dataset of scene {attrs['scene']!r} with actuation "
-                             f"{attrs['actuation_names']}, the checkpoint expects {names}")
+            raise ValueError(
+                f"input {p}: dataset of scene {attrs['scene']!r} with actuation "
+                f"{attrs['actuation_names']}, the checkpoint expects {names}"
+            )
         fields = ["actuation", "converged", *(f"labels/{s}" for s in attrs["strategies"])]
         data = read_arrays(p, fields)
         return data.pop("actuation").astype(np.float64), data
@@ -166,8 +173,9 @@ def _table(u: np.ndarray, actuation_names: Sequence[str], pred: Any, max_rows: i
     return "\n".join(lines)
 
 
-def verify(surrogate: Any, u: np.ndarray, pred: Any, scene: Any = None,
-           solver: Mapping[str, Any] | None = None) -> dict[str, Any]:
+def verify(
+    surrogate: Any, u: np.ndarray, pred: Any, scene: Any = None, solver: Mapping[str, Any] | None = None
+) -> dict[str, Any]:
     """Solve + label ``u`` exactly and compare with the surrogate's classes.
 
     Args:
@@ -202,9 +210,14 @@ def verify(surrogate: Any, u: np.ndarray, pred: Any, scene: Any = None,
     labels = morse.label_all(eq.tangents, surrogate.strategies, **kwargs)
     elapsed = time.perf_counter() - start
     conv = eq.converged.cpu().numpy().astype(bool)
-    out: dict[str, Any] = {"n": len(u), "converged": float(conv.mean()) if len(u) else float("nan"),
-                           "exact_seconds": elapsed, "exact_samples_per_s": len(u) / max(elapsed, 1e-12),
-                           "agreement": {}, "agreement_converged": {}}
+    out: dict[str, Any] = {
+        "n": len(u),
+        "converged": float(conv.mean()) if len(u) else float("nan"),
+        "exact_seconds": elapsed,
+        "exact_samples_per_s": len(u) / max(elapsed, 1e-12),
+        "agreement": {},
+        "agreement_converged": {},
+    }
     for s in surrogate.strategies:
         exact = labels[s].count.cpu().numpy()
         same = exact == pred.classes[s].cpu().numpy()[: len(u)]
@@ -226,8 +239,20 @@ def run(cfg: DictConfig | Mapping[str, Any]) -> dict[str, Any]:
         c: dict[str, Any] = OmegaConf.to_container(cfg, resolve=True)  # type: ignore[assignment]
     else:
         c = dict(cfg)
-    allowed = {"ckpt", "input", "output", "scene", "verify", "verify_max", "solver", "device", "batch_size",
-               "max_rows", "threads", "hydra"}
+    allowed = {
+        "ckpt",
+        "input",
+        "output",
+        "scene",
+        "verify",
+        "verify_max",
+        "solver",
+        "device",
+        "batch_size",
+        "max_rows",
+        "threads",
+        "hydra",
+    }
     unknown = sorted(set(c) - allowed)
     if unknown:
         raise ValueError(f"{unknown[0]}: unknown key (allowed: {', '.join(sorted(allowed - {'hydra'}))})")
@@ -242,10 +267,15 @@ def run(cfg: DictConfig | Mapping[str, Any]) -> dict[str, Any]:
     if sur.device.type == "cuda":
         torch.cuda.synchronize()
     t_pred = time.perf_counter() - start
-    summary: dict[str, Any] = {"n": len(u), "predict_seconds": t_pred,
-                               "predict_samples_per_s": len(u) / max(t_pred, 1e-12)}
-    print(f"{sur}\npredicted {len(u)} samples in {t_pred * 1e3:.1f} ms "
-          f"({summary['predict_samples_per_s']:.3g} samples/s)")
+    summary: dict[str, Any] = {
+        "n": len(u),
+        "predict_seconds": t_pred,
+        "predict_samples_per_s": len(u) / max(t_pred, 1e-12),
+    }
+    print(
+        f"{sur}\npredicted {len(u)} samples in {t_pred * 1e3:.1f} ms "
+        f"({summary['predict_samples_per_s']:.3g} samples/s)"
+    )
     if c.get("output"):
         path = write_predictions(c["output"], u, sur.actuation_names, pred)
         summary["output"] = str(path)
@@ -261,8 +291,10 @@ def run(cfg: DictConfig | Mapping[str, Any]) -> dict[str, Any]:
                 ok = conv & (stored[key] >= 0)
                 same = stored[key][ok] == pred.classes[s].cpu().numpy()[ok]
                 summary["stored_agreement"][s] = float(same.mean()) if same.size else float("nan")
-        print("agreement with the labels stored in the input file (converged samples): "
-              + ", ".join(f"{s} {a:.4%}" for s, a in summary["stored_agreement"].items()))
+        print(
+            "agreement with the labels stored in the input file (converged samples): "
+            + ", ".join(f"{s} {a:.4%}" for s, a in summary["stored_agreement"].items())
+        )
     if c.get("verify"):
         n = len(u) if c.get("verify_max") is None else min(len(u), int(c["verify_max"]))
         sub = pred if n == len(u) else sur.predict(u[:n])
@@ -270,12 +302,16 @@ def run(cfg: DictConfig | Mapping[str, Any]) -> dict[str, Any]:
         sur_rate = summary["predict_samples_per_s"]
         result["speedup"] = sur_rate / max(result["exact_samples_per_s"], 1e-12)
         summary["verify"] = result
-        print(f"verify: solved and labelled {n} samples exactly in {result['exact_seconds']:.2f} s "
-              f"({result['exact_samples_per_s']:.3g} samples/s; surrogate {result['speedup']:.0f}× faster), "
-              f"converged {result['converged']:.2%}")
+        print(
+            f"verify: solved and labelled {n} samples exactly in {result['exact_seconds']:.2f} s "
+            f"({result['exact_samples_per_s']:.3g} samples/s; surrogate {result['speedup']:.0f}× faster), "
+            f"converged {result['converged']:.2%}"
+        )
         for s in sur.strategies:
-            print(f"  {s:>8}: agreement {result['agreement'][s]:.4%} "
-                  f"(converged samples {result['agreement_converged'][s]:.4%})")
+            print(
+                f"  {s:>8}: agreement {result['agreement'][s]:.4%} "
+                f"(converged samples {result['agreement_converged'][s]:.4%})"
+            )
     sys.stdout.flush()
     return summary
 

@@ -28,8 +28,20 @@ from morphnet.cli.common import hydra_entry
 
 log = logging.getLogger(__name__)
 
-_TOP_KEYS = {"seed", "output_dir", "threads", "evaluate", "plots", "data", "model", "trainer", "callbacks",
-             "logger", "experiment", "hydra"}
+_TOP_KEYS = {
+    "seed",
+    "output_dir",
+    "threads",
+    "evaluate",
+    "plots",
+    "data",
+    "model",
+    "trainer",
+    "callbacks",
+    "logger",
+    "experiment",
+    "hydra",
+}
 _MODEL_ARCH = ("hidden", "depth", "activation", "dropout", "residual", "layer_norm", "features", "harmonics")
 _MODEL_KEYS = {*_MODEL_ARCH, "num_classes", "regression", "optim"}
 _TRAINER_RESERVED = {"callbacks", "logger", "default_root_dir", "enable_checkpointing"}
@@ -65,10 +77,16 @@ def trainer_kwargs(trainer_cfg: Mapping[str, Any]) -> dict[str, Any]:
     return dict(trainer_cfg)
 
 
-def build_callbacks(cfg: Mapping[str, Any] | None, ckpt_dir: Path, has_logger: bool,
-                    progress: bool) -> list[Any]:
+def build_callbacks(
+    cfg: Mapping[str, Any] | None, ckpt_dir: Path, has_logger: bool, progress: bool
+) -> list[Any]:
     """Callbacks from the ``callbacks`` group: named entries, each a mapping of keyword arguments or null."""
-    from pytorch_lightning.callbacks import EarlyStopping, LearningRateMonitor, ModelCheckpoint, TQDMProgressBar
+    from pytorch_lightning.callbacks import (
+        EarlyStopping,
+        LearningRateMonitor,
+        ModelCheckpoint,
+        TQDMProgressBar,
+    )
 
     table: dict[str, Any] = {
         "model_checkpoint": ModelCheckpoint,
@@ -112,8 +130,11 @@ def build_loggers(cfg: Mapping[str, Any] | None, out_dir: Path) -> list[Any]:
         kwargs = {"save_dir": str(out_dir), **dict(kwargs)}
         if name == "tensorboard":
             if not any(importlib.util.find_spec(m) for m in ("tensorboard", "tensorboardX")):
-                warnings.warn("logger.tensorboard: tensorboard is not installed; the logger is skipped "
-                              "(pip install tensorboard)", stacklevel=2)
+                warnings.warn(
+                    "logger.tensorboard: tensorboard is not installed; the logger is skipped "
+                    "(pip install tensorboard)",
+                    stacklevel=2,
+                )
                 continue
             out.append(TensorBoardLogger(**kwargs))
         else:
@@ -138,8 +159,11 @@ def evaluate(surrogate: Any, split: Mapping[str, Any], out_dir: Path, plots: boo
             class_names=surrogate.class_names[s],
             margins=split["m"][:, i].numpy(),
         )
-    result: dict[str, Any] = {"strategies": reports, "n": len(u),
-                              "predict_samples_per_s": len(u) / max(elapsed, 1e-9)}
+    result: dict[str, Any] = {
+        "strategies": reports,
+        "n": len(u),
+        "predict_samples_per_s": len(u) / max(elapsed, 1e-9),
+    }
     if pred.regression is not None and "target" in split:
         target = split["target"].to(pred.regression.device).reshape(pred.regression.shape)
         err = (pred.regression - target).reshape(len(u), -1)
@@ -185,8 +209,11 @@ def train(cfg: DictConfig | Mapping[str, Any]) -> dict[str, Any]:
     out_dir = _output_dir(c)
     ckpt_dir = out_dir / "checkpoints"
 
-    dm = MorphDataModule(DataConfig.from_mapping(c["data"]), regression=model_cfg.get("regression"),
-                         num_classes=model_cfg.get("num_classes"))
+    dm = MorphDataModule(
+        DataConfig.from_mapping(c["data"]),
+        regression=model_cfg.get("regression"),
+        num_classes=model_cfg.get("num_classes"),
+    )
     meta = dm.metadata()
     meta["spec"] = make_spec(
         actuation_names=meta["actuation_names"],
@@ -204,13 +231,21 @@ def train(cfg: DictConfig | Mapping[str, Any]) -> dict[str, Any]:
     progress = bool(tkw.get("enable_progress_bar", True))
     callbacks = build_callbacks(c.get("callbacks"), ckpt_dir, bool(loggers), progress)
     ckpt_cb = next((cb for cb in callbacks if isinstance(cb, pl.callbacks.ModelCheckpoint)), None)
-    trainer = pl.Trainer(**tkw, callbacks=callbacks, logger=loggers or False,
-                         enable_checkpointing=ckpt_cb is not None, default_root_dir=str(out_dir))
+    trainer = pl.Trainer(
+        **tkw,
+        callbacks=callbacks,
+        logger=loggers or False,
+        enable_checkpointing=ckpt_cb is not None,
+        default_root_dir=str(out_dir),
+    )
     d = meta["data"]
     if trainer.is_global_zero:
-        print(f"training on {d['path']}: {d['n_train']} train / {d['n_val']} val / {d['n_test']} test samples, "
-              f"strategies {meta['strategies']}, classes {meta['num_classes']}, "
-              f"{module.net.n_parameters()} parameters", flush=True)
+        print(
+            f"training on {d['path']}: {d['n_train']} train / {d['n_val']} val / {d['n_test']} test samples, "
+            f"strategies {meta['strategies']}, classes {meta['num_classes']}, "
+            f"{module.net.n_parameters()} parameters",
+            flush=True,
+        )
     start = time.perf_counter()
     trainer.fit(module, datamodule=dm)
     fit_time = time.perf_counter() - start
@@ -218,12 +253,17 @@ def train(cfg: DictConfig | Mapping[str, Any]) -> dict[str, Any]:
         return {}
 
     best = ckpt_cb.best_model_path if ckpt_cb is not None else ""
-    summary: dict[str, Any] = {"output_dir": str(out_dir), "best_checkpoint": best or None,
-                               "fit_seconds": fit_time, "epochs": trainer.current_epoch,
-                               "n_parameters": module.net.n_parameters()}
-    if best:
+    summary: dict[str, Any] = {
+        "output_dir": str(out_dir),
+        "best_checkpoint": best or None,
+        "fit_seconds": fit_time,
+        "epochs": trainer.current_epoch,
+        "n_parameters": module.net.n_parameters(),
+    }
+    if best and ckpt_cb is not None:
         surrogate = Surrogate.load(best)
-        summary["best_score"] = None if ckpt_cb.best_model_score is None else float(ckpt_cb.best_model_score)
+        score = ckpt_cb.best_model_score
+        summary["best_score"] = None if score is None else float(score)
     else:
         surrogate = Surrogate(module.net.cpu(), meta)
     export_dir = Path(best).parent if best else ckpt_dir
@@ -231,18 +271,24 @@ def train(cfg: DictConfig | Mapping[str, Any]) -> dict[str, Any]:
     summary["surrogate"] = str(surrogate_path)
     if c.get("evaluate", True):
         result = evaluate(surrogate, dm.split("test"), export_dir, plots=bool(c.get("plots", True)))
-        summary["test"] = {s: {k: r[k] for k in ("accuracy", "majority_accuracy", "ece", "n")}
-                           for s, r in result["strategies"].items()}
+        summary["test"] = {
+            s: {k: r[k] for k in ("accuracy", "majority_accuracy", "ece", "n")}
+            for s, r in result["strategies"].items()
+        }
         if "regression" in result:
             summary["test"]["regression"] = {k: result["regression"][k] for k in ("name", "rmse", "mae")}
         lines = [f"{'strategy':>10} {'accuracy':>9} {'majority':>9} {'ECE':>7} {'n':>8}"]
         for s, r in summary["test"].items():
             if s != "regression":
-                lines.append(f"{s:>10} {r['accuracy']:9.4%} {r['majority_accuracy']:9.4%} {r['ece']:7.4f} {r['n']:8d}")
+                lines.append(
+                    f"{s:>10} {r['accuracy']:9.4%} {r['majority_accuracy']:9.4%} {r['ece']:7.4f} {r['n']:8d}"
+                )
         print("test split:\n" + "\n".join(lines), flush=True)
     (export_dir / "summary.json").parent.mkdir(parents=True, exist_ok=True)
     (export_dir / "summary.json").write_text(json.dumps(summary, indent=1, default=str))
-    print(f"best checkpoint: {best or '(none saved; see surrogate)'}\nsurrogate: {surrogate_path}", flush=True)
+    print(
+        f"best checkpoint: {best or '(none saved; see surrogate)'}\nsurrogate: {surrogate_path}", flush=True
+    )
     return summary
 
 

@@ -51,7 +51,7 @@ __all__ = [
 
 
 def reduced_gradient(scene, u, theta, target, dtype=None):  # type: ignore[no-untyped-def]
-    """``J`` and ``dJ/du`` (SI) of one target at equilibria ``theta (B, N, d)`` of actuations ``u (B, n_u)``."""
+    """``J`` and ``dJ/du`` (SI) of one target at equilibria ``theta (B, N, d)`` of actuations ``u``."""
     import torch
 
     from morphnet.inverse.solver import _spec_rows

@@ -17,6 +17,7 @@ import torch
 from scipy.stats import qmc
 from torch import Tensor
 
+from morphnet.inverse.linalg import mv
 from morphnet.scene import Scene
 
 __all__ = ["FeasibleSet"]
@@ -70,7 +71,7 @@ class FeasibleSet:
         if "DipoleField" in slices:
             from morphnet.loads.field import DipoleField
 
-            load = next(s.load for s in scene._slots if isinstance(s.load, DipoleField))
+            load = next(ld for ld in scene.loads if isinstance(ld, DipoleField))
             sl = slices["DipoleField"]
             n = (sl.stop - sl.start) // 2
             pos = slice(sl.start, sl.start + n)
@@ -114,26 +115,34 @@ class FeasibleSet:
         out[:, self.ball] = xb * factor
         return out
 
-    def project(self, x: Tensor, iterations: int = 30) -> Tensor:
-        """Euclidean projection onto box ∩ ball (Dykstra; exact when one of them is inactive)."""
-        x = x.clone()
-        if self.ball is None or not bool(torch.isfinite(self.radius).any()):
-            out = torch.maximum(torch.minimum(x, self.upper), self.lower)
-        else:
-            y = x
-            p = torch.zeros_like(x)
-            q = torch.zeros_like(x)
-            for _ in range(iterations):
-                z = torch.maximum(torch.minimum(y + p, self.upper), self.lower)
-                p = y + p - z
-                y_new = self._ball_project(z + q)
-                q = z + q - y_new
-                if bool((y_new - y).abs().max() < 1e-15):
-                    y = y_new
-                    break
-                y = y_new
-            out = torch.maximum(torch.minimum(y, self.upper), self.lower)
-            out = self._ball_project(out)
+    def project(self, x: Tensor, iterations: int = 80) -> Tensor:
+        """Euclidean projection onto box ∩ ball.
+
+        The ball constraint's multiplier ``μ ≥ 0`` makes the problem separable:
+        ``x(μ) = clip(y_B / (1 + μ), lo, hi)`` on the field columns (plain clipping elsewhere), and
+        ``|x(μ)|`` decreases in ``μ``; ``μ = 0`` if the clipped point is inside the ball, else the root
+        of ``|x(μ)| = R`` by bisection on ``log μ`` (exact up to round-off).
+        """
+        out = torch.maximum(torch.minimum(x, self.upper), self.lower)
+        if self.ball is not None and bool(torch.isfinite(self.radius).any()):
+            yb = x[:, self.ball]
+            lo, hi = self.lower[:, self.ball], self.upper[:, self.ball]
+            r = self.radius[:, None]
+
+            def at(mu: Tensor) -> Tensor:
+                return torch.maximum(torch.minimum(yb / (1 + mu), hi), lo)
+
+            outside = torch.linalg.vector_norm(out[:, self.ball], dim=-1) > self.radius * (1 + 1e-15)
+            if bool(outside.any()):
+                a = torch.full_like(self.radius, -40.0)[:, None]  # log μ bracket
+                b = torch.full_like(self.radius, 40.0)[:, None]
+                for _ in range(iterations):
+                    mid = 0.5 * (a + b)
+                    big = torch.linalg.vector_norm(at(torch.exp(mid)), dim=-1, keepdim=True) > r
+                    a = torch.where(big, mid, a)
+                    b = torch.where(big, b, mid)
+                xb = at(torch.exp(b))
+                out[:, self.ball] = torch.where(outside[:, None], xb, out[:, self.ball])
         if self.epm is not None:
             pos, dmin = self.epm
             up = out[:, pos] * self.scale[pos]
@@ -168,7 +177,7 @@ class FeasibleSet:
             xb[:, self.ball] = x[:, self.ball]
             r = torch.linalg.vector_norm(xb, dim=-1)
             active = torch.isfinite(self.radius) & (r >= self.radius * (1 - 1e-7)) & ((g * xb).sum(-1) < 0)
-            m = (proj @ xb[..., None])[..., 0]
+            m = mv(proj, xb)
             mn = torch.linalg.vector_norm(m, dim=-1)
             use = active & (mn > 1e-12 * r.clamp_min(1e-300))
             m = m / mn.clamp_min(1e-300)[:, None]
@@ -196,7 +205,7 @@ class FeasibleSet:
         while have < n and rounds < 64:
             m = max(2 * n, 64)
             if engine is not None:
-                m = 1 << int(math.ceil(math.log2(m)))
+                m = 1 << math.ceil(math.log2(m))
                 unit = engine.random(m)
             else:
                 unit = rng.uniform(size=(m, d))

@@ -3,8 +3,13 @@
 * ``θ*(u)`` comes from the equilibrium solver, warm-started from the previous iterate
   (``scene.solve(u, theta0=θ_prev)``, a direct damped-Newton solve), so each pair follows one branch.
 * ``dJ/du`` comes from the adjoint (:func:`~morphnet.inverse.sensitivity.adjoint_gradient`).
-* Bounds: a projected quasi-Newton method in the scaled coordinates ``x = u/scale``. The BFGS inverse
-  Hessian acts on the free subspace (the complement of active box faces and of the radial direction
+* Metric: Gauss-Newton (default): ``J = Σ R_k²`` is a sum of squares
+  (:func:`~morphnet.inverse.target.residuals`),
+  so ``2 (dR/dx)ᵀ(dR/dx)`` with ``dR/dx = ∂R/∂θ · dθ*/dx`` (forward sensitivities, ``n_u`` Hessian solves,
+  forward-mode products) plus a Levenberg-Marquardt shift is the model Hessian; the step uses the adjoint
+  gradient. ``metric="bfgs"`` uses a BFGS inverse Hessian instead.
+* Bounds: a projected quasi-Newton method in the scaled coordinates ``x = u/scale``. The metric
+  acts on the free subspace (the complement of active box faces and of the radial direction
   of an active field ball, Bertsekas' two-metric projection); trial points ``P(x + t d)`` are projected
   onto box ∩ ball and accepted by a backtracking Armijo test along the projected arc. A failed
   quasi-Newton search resets the metric; a failed gradient search is a stationary point.
@@ -25,8 +30,14 @@ from torch import Tensor
 
 from morphnet.equilibrium import SolverOptions
 from morphnet.inverse.feasible import FeasibleSet
-from morphnet.inverse.sensitivity import adjoint_gradient, forward_sensitivity, objective_theta_gradient
-from morphnet.inverse.target import ObjectiveSpec
+from morphnet.inverse.linalg import mm, mv, spd_solve
+from morphnet.inverse.sensitivity import (
+    adjoint_gradient,
+    forward_sensitivity,
+    objective_theta_gradient,
+    residual_jacobian,
+)
+from morphnet.inverse.target import ObjectiveSpec, objective_terms
 from morphnet.scene import Scene
 
 __all__ = ["PairState", "evaluate_pairs", "reduced_step"]
@@ -44,27 +55,48 @@ class PairState:
     curved: Tensor  # (P,) bool: hinv holds curvature information
     terms: dict[str, Tensor]
     sens: Tensor  # (P, N·d, n_u) dθ*/dx, for the branch-jump guard
+    jac: Tensor  # (P, m, n_u) dR/dx of the residuals (Gauss-Newton metric)
+    lm: Tensor  # (P,) Levenberg-Marquardt factor of the Gauss-Newton metric
+    fallback: Tensor | None = None  # (P,) bool: the last metric step failed, take a gradient step
 
 
 def evaluate_pairs(
     scene: Scene, x: Tensor, theta: Tensor, spec: ObjectiveSpec, fs: FeasibleSet
-) -> tuple[Tensor, Tensor, dict[str, Tensor], Tensor]:
-    """Objective, its scaled reduced gradient ``dJ/dx`` (adjoint), the objective terms and the forward
-    sensitivities ``dθ*/dx`` (used only to detect branch jumps) at equilibria."""
+) -> tuple[Tensor, Tensor, dict[str, Tensor], Tensor, Tensor]:
+    """Objective, its scaled reduced gradient ``dJ/dx`` (adjoint), the objective terms, the forward
+    sensitivities ``dθ*/dx`` (branch-jump guard) and the residual Jacobian ``dR/dx`` (Gauss-Newton
+    metric) at equilibria."""
     terms, dj_dth = objective_theta_gradient(scene, theta, spec)
     gu, pd = adjoint_gradient(scene, theta, fs.to_u(x), dj_dth)
     grad = gu * fs.scale
     grad = torch.where(pd[:, None], grad, torch.full_like(grad, float("nan")))
     sens, _ = forward_sensitivity(scene, theta, fs.to_u(x))
-    return terms["J"], grad, terms, sens * fs.scale
+    sens = sens * fs.scale
+    _, jac = residual_jacobian(scene, theta, spec, sens)
+    return terms["J"], grad, terms, sens, jac
 
 
-def _direction(state: PairState, proj: Tensor, init_step: float, max_step: float) -> tuple[Tensor, Tensor]:
+def _direction(
+    state: PairState, proj: Tensor, init_step: float, max_step: float, metric: str
+) -> tuple[Tensor, Tensor]:
     """Search direction ``(P, n_u)`` and whether it is the (scaled) projected gradient."""
-    pg = (proj @ state.grad[..., None])[..., 0]
-    qn = -(proj @ state.hinv @ pg[..., None])[..., 0]
+    pg = mv(proj, state.grad)
+    n = pg.shape[1]
+    eye = torch.eye(n, dtype=pg.dtype).expand(pg.shape[0], n, n)
+    if metric == "gauss-newton":
+        m = 2.0 * mm(state.jac.transpose(1, 2), state.jac)
+        size = torch.diagonal(m, dim1=1, dim2=2).sum(-1) / n
+        mu = state.lm * size.clamp_min(1e-300)
+        mf = mm(mm(proj, m), proj) + (eye - proj) + mu[:, None, None] * eye
+        qn = -mv(proj, spd_solve(mf, pg)[0])
+        usable = torch.isfinite(qn).all(-1) & (size > 0)
+        if state.fallback is not None:
+            usable = usable & ~state.fallback
+    else:
+        qn = -mv(proj, mv(state.hinv, pg))
+        usable = state.curved & torch.isfinite(qn).all(-1)
     slope = (qn * state.grad).sum(-1)
-    use_qn = state.curved & (slope < 0) & torch.isfinite(qn).all(-1)
+    use_qn = usable & (slope < 0)
     size = pg.abs().amax(-1).clamp_min(1e-300)
     gd = -pg * (init_step / size)[:, None]
     d = torch.where(use_qn[:, None], qn, gd)
@@ -89,6 +121,7 @@ def reduced_step(
     consistent: Tensor | None = None,
     default_options: SolverOptions | None = None,
     branch_tol: float = 1e-6,
+    metric: str = "gauss-newton",
 ) -> dict[str, Tensor]:
     """One projected quasi-Newton iteration for every pair; updates ``state`` in place.
 
@@ -105,7 +138,7 @@ def reduced_step(
     """
     p = state.x.shape[0]
     proj = fs.free_projector(state.x, state.grad)
-    d, is_gradient = _direction(state, proj, init_step, max_step)
+    d, is_gradient = _direction(state, proj, init_step, max_step, metric)
     t = torch.ones(p, dtype=state.x.dtype)
     accepted = torch.zeros(p, dtype=torch.bool)
     solves = torch.zeros(p, dtype=torch.long)
@@ -122,15 +155,17 @@ def reduced_step(
         eq = scene.solve(fs.to_u(xt), theta0=state.theta[idx], options=track)
         solves[idx] += 1
         sub = spec.select(idx)
-        from morphnet.inverse.target import objective_terms
-
         terms = objective_terms(eq.tangents, sub)
         jt = terms["J"]
         ok_eq = eq.converged & eq.stable & torch.isfinite(jt)
         # branch-jump guard: the new equilibrium must be near its first-order prediction
         dxt = xt - state.x[idx]
-        lin = (state.sens[idx] @ dxt[..., None])[..., 0]
-        dev = (eq.theta.reshape(idx.numel(), -1) - state.theta[idx].reshape(idx.numel(), -1) - lin).abs().amax(-1)
+        lin = mv(state.sens[idx], dxt)
+        dev = (
+            (eq.theta.reshape(idx.numel(), -1) - state.theta[idx].reshape(idx.numel(), -1) - lin)
+            .abs()
+            .amax(-1)
+        )
         ok_eq = ok_eq & (dev <= torch.clamp(jump_ratio * lin.abs().amax(-1), min=jump_abs))
         armijo = jt <= state.J[idx] + c1 * (state.grad[idx] * (xt - state.x[idx])).sum(-1)
         good = ok_eq & armijo
@@ -156,20 +191,29 @@ def reduced_step(
         rej = idx[~good]
         t[rej] = t[rej] * torch.where(ok_eq[~good], 0.5, 0.25)
         pending[idx[~moved]] = False
+    full_step = accepted & (t == 1)
+    state.lm = torch.where(
+        full_step,
+        (state.lm / 4).clamp_min(1e-10),
+        torch.where(accepted, state.lm, (state.lm * 4).clamp_max(1e4)),
+    )
     dx = (new_x - state.x).abs().amax(-1)
     dj = new_j - state.J
     gradient_failed = ~accepted & is_gradient
-    # metric reset after a failed quasi-Newton search
+    # metric reset after a failed quasi-Newton search; a failed metric step is followed by a gradient one
     state.curved[~accepted] = False
+    state.fallback = ~accepted & ~is_gradient
     acc = accepted.nonzero()[:, 0]
     if acc.numel():
-        j_new, g_new, terms_new, sens_new = evaluate_pairs(scene, new_x[acc], new_theta[acc], spec.select(acc), fs.select(acc))
+        j_new, g_new, terms_new, sens_new, jac_new = evaluate_pairs(
+            scene, new_x[acc], new_theta[acc], spec.select(acc), fs.select(acc)
+        )
         s = new_x[acc] - state.x[acc]
         y = g_new - state.grad[acc]
         sy = (s * y).sum(-1)
-        good_curv = (sy > 1e-12 * torch.linalg.vector_norm(s, dim=-1) * torch.linalg.vector_norm(y, dim=-1)) & (
-            torch.isfinite(y).all(-1)
-        )
+        good_curv = (
+            sy > 1e-12 * torch.linalg.vector_norm(s, dim=-1) * torch.linalg.vector_norm(y, dim=-1)
+        ) & (torch.isfinite(y).all(-1))
         h = state.hinv[acc]
         first = ~state.curved[acc]
         n = s.shape[1]
@@ -178,7 +222,7 @@ def reduced_step(
         h = torch.where(first[:, None, None], eye * (sy / yy)[:, None, None], h)
         rho = 1.0 / torch.where(good_curv, sy, torch.ones_like(sy))
         v = eye - rho[:, None, None] * s[:, :, None] * y[:, None, :]
-        h_upd = v @ h @ v.transpose(1, 2) + rho[:, None, None] * s[:, :, None] * s[:, None, :]
+        h_upd = mm(mm(v, h), v.transpose(1, 2)) + rho[:, None, None] * s[:, :, None] * s[:, None, :]
         state.hinv[acc] = torch.where(good_curv[:, None, None], h_upd, state.hinv[acc])
         state.curved[acc] = good_curv | (state.curved[acc] & ~first)
         state.x[acc] = new_x[acc]
@@ -186,6 +230,7 @@ def reduced_step(
         state.J[acc] = j_new
         state.grad[acc] = g_new
         state.sens[acc] = sens_new
+        state.jac[acc] = jac_new
         for k in state.terms:
             state.terms[k][acc] = terms_new[k]
     return {"accepted": accepted, "gradient_failed": gradient_failed, "solves": solves, "dx": dx, "dJ": dj}

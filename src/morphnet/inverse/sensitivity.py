@@ -17,10 +17,17 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
+from morphnet.inverse.linalg import spd_solve
 from morphnet.inverse.target import ObjectiveSpec, objective_terms
 from morphnet.scene import Scene
 
-__all__ = ["adjoint_gradient", "forward_sensitivity", "mixed_derivative", "objective_theta_gradient"]
+__all__ = [
+    "adjoint_gradient",
+    "forward_sensitivity",
+    "mixed_derivative",
+    "objective_theta_gradient",
+    "residual_jacobian",
+]
 
 
 def objective_theta_gradient(
@@ -56,17 +63,11 @@ def adjoint_gradient(scene: Scene, theta: Tensor, u: Tensor, dj_dtheta: Tensor) 
 
 
 def _solve(hess, rhs: Tensor, zero: Tensor, k: Tensor) -> tuple[Tensor, Tensor]:
-    """``H x = rhs`` for ``rhs (P, n)`` or ``(P, n, m)`` (columns solved one by one)."""
-    if rhs.ndim == 2:
-        # detach the operator: it carries the autograd graph of u
-        return _detached(hess).solve_shifted(rhs, zero, k)
-    h = _detached(hess)
-    cols, pds = [], []
-    for j in range(rhs.shape[2]):
-        x, pd = h.solve_shifted(rhs[..., j], zero, k)
-        cols.append(x)
-        pds.append(pd)
-    return torch.stack(cols, -1), torch.stack(pds, -1).all(-1)
+    """``H x = rhs`` for ``rhs (P, n)`` or ``(P, n, m)``: one dense, alignment-padded Cholesky factor per
+    sample (for the chain sizes here several times faster than the structured O(N) sweep, a Python loop
+    over joints), NaN where ``H`` is not positive definite."""
+    del zero, k
+    return spd_solve(_detached(hess).dense(), rhs)
 
 
 def _detached(hess):
@@ -77,6 +78,33 @@ def _detached(hess):
     if isinstance(hess, DenseHessian):
         return DenseHessian(hess.matrix.detach())
     return hess
+
+
+def residual_jacobian(
+    scene: Scene, theta: Tensor, spec: ObjectiveSpec, sens: Tensor
+) -> tuple[Tensor, Tensor]:
+    """Residuals ``R (P, m)`` of :func:`~morphnet.inverse.target.residuals` and ``dR/dx = ∂R/∂θ · dθ*/dx``
+    ``(P, m, n_x)`` for ``sens = dθ*/dx (P, N·d, n_x)``.
+
+    Jacobian–vector products by the double-backward trick (``w ↦ (∂R/∂θ)ᵀ w`` is linear, its VJP with
+    ``S_k`` is ``(∂R/∂θ) S_k``): exact, reverse mode only (forward-mode AD through the chain's
+    kinematics pulls in torch's compiler stack on first use).
+    """
+    from morphnet.inverse.target import residuals
+
+    n_x = sens.shape[2]
+    with torch.enable_grad():
+        th = theta.detach().clone().requires_grad_(True)
+        r = residuals(scene.pose(th).tangents, spec)
+        w = torch.zeros_like(r, requires_grad=True)
+        (jtw,) = torch.autograd.grad((r * w).sum(), th, create_graph=True)
+        cols = []
+        for k in range(n_x):
+            sk = sens[:, :, k].reshape(th.shape).to(th.dtype)
+            (col,) = torch.autograd.grad((jtw * sk).sum(), w, retain_graph=True, allow_unused=True)
+            cols.append(torch.zeros_like(r) if col is None else col)
+    jac = torch.stack(cols, -1) if cols else r.new_zeros(*r.shape, 0)
+    return r.detach(), jac.detach()
 
 
 def mixed_derivative(scene: Scene, theta: Tensor, u: Tensor) -> Tensor:

@@ -17,10 +17,11 @@ from morphnet import morse
 from morphnet.equilibrium import Equilibrium, SolverOptions
 from morphnet.inverse.feasible import FeasibleSet
 from morphnet.inverse.full_space import full_space_pair
+from morphnet.inverse.linalg import mv
 from morphnet.inverse.reduced import PairState, evaluate_pairs, reduced_step
 from morphnet.inverse.target import ObjectiveSpec, Target, local_margin, objective_terms
-from morphnet.inverse.verify import Verification, certify_infeasible, check, verify
-from morphnet.inverse.warmstart import Ranker, Starts, cold_starts, warm_starts
+from morphnet.inverse.verify import certify_infeasible, check, verify
+from morphnet.inverse.warmstart import Ranker, Starts, cold_starts, exact_shortlist, warm_starts
 from morphnet.scene import Scene
 
 __all__ = ["InverseOptions", "InverseResult", "InverseStatus", "solve"]
@@ -50,6 +51,8 @@ class InverseOptions:
     Attributes:
         stop: ``"feasible"`` ends a start as soon as its tracked equilibrium meets the target (with the
             ``centre`` rule) and verifies it; ``"optimal"`` runs to a stationary point of J first.
+        metric: ``"gauss-newton"`` (model Hessian from the residual Jacobian, Levenberg-Marquardt factor
+            starting at ``lm_init``) or ``"bfgs"``.
         centre: ``"feasible"`` also requires ``|a_i| ≤ centre · |c_i|/2`` at target joints (the zero of
             ``v·t`` in the middle ``centre`` fraction of the joint's wedge); 1 accepts any sign change.
         n_starts: starts per target (warm: best ranked; cold: ``u = 0`` nudged, then random).
@@ -71,6 +74,15 @@ class InverseOptions:
         consistent: when trial steps are also checked against the default rule (a continuation solve
             per trial; a step onto an equilibrium the default rule does not reach is rejected):
             ``"after_reanchor"`` (pairs that once verified on another branch), ``"always"``, ``"never"``.
+        shortlist: warm starts: the ranker's best ``shortlist`` candidates per target are solved by the
+            default rule (batched over targets) and re-ranked exactly; the best ``n_starts`` are kept
+            (their solves double as verification of an unmoved start). 0 keeps the ranker's order.
+        shortlist_weak: the shortlist where the ranker says nothing about the target joint (a
+            classifier without a regression head, for a joint target): spread-out candidates of high
+            predicted criticality.
+        cold_fallback: targets that no warm start solves also get the cold starts (a last wave).
+        shortlist_staged: solve each target's best candidate first and its other shortlisted ones
+            only if that one does not meet the target (two calls at most; False: one call for all).
         first_wave: warm (ranked or given) starts run in two waves: the best ``first_wave`` per target,
             then the others for the targets still open (0: all at once). Cold starts run together.
         verify_fraction, verify_wait: candidates wait (paused, with their sibling starts) until they
@@ -82,6 +94,8 @@ class InverseOptions:
     """
 
     stop: str = "feasible"
+    metric: str = "gauss-newton"
+    lm_init: float = 1e-3
     centre: float = 0.5
     n_starts: int = 4
     pool_size: int = 1024
@@ -105,6 +119,10 @@ class InverseOptions:
     verify_fraction: float = 0.25
     verify_wait: int = 3
     first_wave: int = 1
+    shortlist: int = 4
+    shortlist_weak: int = 16
+    shortlist_staged: bool = True
+    cold_fallback: bool = True
     track_tol: float = 1e-10
     track_max_iter: int = 40
     full_space_method: str = "SLSQP"
@@ -122,8 +140,12 @@ class InverseOptions:
         for name in ("n_starts", "pool_size", "max_iter", "max_backtracks", "track_max_iter"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be >= 1")
+        if self.metric not in ("gauss-newton", "bfgs"):
+            raise ValueError(f"metric must be 'gauss-newton' or 'bfgs', got {self.metric!r}")
         if self.consistent not in ("after_reanchor", "always", "never"):
-            raise ValueError(f"consistent must be 'after_reanchor', 'always' or 'never', got {self.consistent!r}")
+            raise ValueError(
+                f"consistent must be 'after_reanchor', 'always' or 'never', got {self.consistent!r}"
+            )
         if self.full_space_method not in ("SLSQP", "trust-constr"):
             raise ValueError("full_space_method must be 'SLSQP' or 'trust-constr'")
 
@@ -288,7 +310,9 @@ def _spec_rows(scene: Scene, targets: list[Target]) -> list[ObjectiveSpec]:
 
 
 def _cat_specs(rows: list[ObjectiveSpec]) -> ObjectiveSpec:
-    return ObjectiveSpec(*(torch.cat([getattr(r, f.name) for r in rows]) for f in fields(ObjectiveSpec) if f.name != "extra"))
+    return ObjectiveSpec(
+        *(torch.cat([getattr(r, f.name) for r in rows]) for f in fields(ObjectiveSpec) if f.name != "extra")
+    )
 
 
 def _cat_sets(sets: list[FeasibleSet]) -> FeasibleSet:
@@ -371,7 +395,9 @@ def solve(
     if options is None:
         options = InverseOptions(**overrides)
     elif overrides:
-        options = InverseOptions(**{**{f.name: getattr(options, f.name) for f in fields(options)}, **overrides})
+        options = InverseOptions(
+            **{**{f.name: getattr(options, f.name) for f in fields(options)}, **overrides}
+        )
     if formulation not in ("reduced", "full"):
         raise ValueError(f"formulation must be 'reduced' or 'full', got {formulation!r}")
     tlist = _as_targets(targets)
@@ -384,24 +410,77 @@ def solve(
     for tg in tlist:
         lo, hi, fmax = _bounds(scene, tg)
         sets.append(FeasibleSet.build(scene, lo[None], hi[None], np.array([fmax])))
-        corner = np.linalg.norm(np.maximum(np.abs(lo), np.abs(hi))[scene.actuation_slices().get("UniformField", slice(0, 0))])
+        corner = np.linalg.norm(
+            np.maximum(np.abs(lo), np.abs(hi))[scene.actuation_slices().get("UniformField", slice(0, 0))]
+        )
         field_bounds.append(min(fmax, float(corner)) if corner > 0 else fmax)
     # ---------------------------------------------------------------- certificates
-    reasons_t: list[str | None] = [certify_infeasible(scene, tg, fb) for tg, fb in zip(tlist, field_bounds, strict=True)]
+    reasons_t: list[str | None] = [
+        certify_infeasible(scene, tg, fb) for tg, fb in zip(tlist, field_bounds, strict=True)
+    ]
+    solves = torch.zeros(n_t, dtype=torch.long)
     # ---------------------------------------------------------------- starts
     if starts is not None:
         st = torch.as_tensor(np.asarray(starts, dtype=float))
         if st.ndim == 2:
             st = st[None].expand(n_t, -1, -1)
         if st.ndim != 3 or st.shape[0] != n_t or st.shape[2] != scene.actuation_dim:
-            raise ValueError(f"starts must have shape (k, {scene.actuation_dim}) or ({n_t}, k, {scene.actuation_dim})")
-        start_set = Starts([st[i].clone() for i in range(n_t)], [None] * n_t, [[f"given#{k}" for k in range(st.shape[1])]] * n_t)
-        start_set.u = [sets[i].to_u(sets[i].select(torch.zeros(st.shape[1], dtype=torch.long)).project(sets[i].to_x(u))) for i, u in enumerate(start_set.u)]
-    elif surrogate is not None:
-        start_set = warm_starts(
-            scene, tlist, specs, sets, surrogate, options.n_starts, options.pool_size, options.seed,
-            options.separation, options.refine_steps, options.refine_lr,
+            raise ValueError(
+                f"starts must have shape (k, {scene.actuation_dim}) or ({n_t}, k, {scene.actuation_dim})"
+            )
+        start_set = Starts(
+            [st[i].clone() for i in range(n_t)],
+            [None] * n_t,
+            [[f"given#{k}" for k in range(st.shape[1])]] * n_t,
         )
+        start_set.u = [
+            sets[i].to_u(sets[i].select(torch.zeros(st.shape[1], dtype=torch.long)).project(sets[i].to_x(u)))
+            for i, u in enumerate(start_set.u)
+        ]
+    elif surrogate is not None:
+        shortlist = max(options.shortlist, options.n_starts)
+        live = [i for i in range(n_t) if reasons_t[i] is None]
+        start_set = warm_starts(
+            scene,
+            tlist,
+            specs,
+            sets,
+            surrogate,
+            shortlist if options.shortlist else options.n_starts,
+            options.pool_size,
+            options.seed,
+            options.separation,
+            options.refine_steps,
+            options.refine_lr,
+            n_weak=max(options.shortlist_weak, shortlist) if options.shortlist else None,
+        )
+        if options.shortlist and live:
+            sub = Starts(
+                [start_set.u[i] for i in live], [None] * len(live), [start_set.labels[i] for i in live]
+            )
+            live_specs = [specs[i] for i in live]
+
+            def accept(t: Tensor, r: int) -> Tensor:
+                rows = live_specs[r].expand(t.shape[0])
+                return feasible_mask(objective_terms(t, rows), rows, options.centre)
+
+            sub = exact_shortlist(
+                scene,
+                sub,
+                [tlist[i] for i in live],
+                live_specs,
+                options.n_starts,
+                solver_options,
+                accept=accept if options.stop == "feasible" else None,
+                staged=options.shortlist_staged,
+            )
+            for r, i in enumerate(live):
+                solves[i] += sub.solve_counts[r]  # type: ignore[index]
+            solved: list[Any] = [None] * n_t
+            for r, i in enumerate(live):
+                start_set.u[i], start_set.labels[i], solved[i] = sub.u[r], sub.labels[r], sub.solved[r]  # type: ignore[index]
+                start_set.theta[i] = None
+            start_set.solved = solved
     else:
         start_set = cold_starts(scene, tlist, sets, options.n_starts, options.seed)
     # pairs (skip certified-infeasible targets)
@@ -417,7 +496,6 @@ def solve(
     pt = torch.as_tensor(pair_target, dtype=torch.long)
     track = SolverOptions(method="direct", tol=options.track_tol, max_iter=options.track_max_iter)
     iterations = torch.zeros(n_t, dtype=torch.long)
-    solves = torch.zeros(n_t, dtype=torch.long)
     elapsed = torch.zeros(n_t, dtype=torch.float64)
     best_pair = [-1] * n_t
     target_done = torch.tensor([r is not None for r in reasons_t])
@@ -433,8 +511,42 @@ def solve(
         n_first = max(n_first, options.n_starts)  # cold starts are not ranked: run them together
     waves = [(0, n_first), (n_first, 1 << 30)]
     runner = _reduced if formulation == "reduced" else _full
-    for lo_k, hi_k in waves:
-        gid = [p for p in range(n_p) if lo_k <= pair_start[p] < hi_k and not bool(target_done[pair_target[p]])]
+    ran: set[int] = set()
+    fallback_added = surrogate is None or not options.cold_fallback
+    w = 0
+    while True:
+        if w == len(waves):
+            if fallback_added:
+                break
+            # warm starts exhausted: the targets still open also get the cold starts (a last wave)
+            fallback_added = True
+            open_t = [i for i in range(n_t) if not bool(target_done[i]) and reasons_t[i] is None]
+            if not open_t:
+                break
+            cold = cold_starts(
+                scene, [tlist[i] for i in open_t], [sets[i] for i in open_t], options.n_starts, options.seed
+            )
+            for r, i in enumerate(open_t):
+                k0 = start_set.u[i].shape[0]
+                start_set.u[i] = torch.cat([start_set.u[i], cold.u[r]])
+                start_set.labels[i] = list(start_set.labels[i]) + cold.labels[r]
+                for k in range(cold.u[r].shape[0]):
+                    pair_target.append(i)
+                    pair_start.append(k0 + k)
+                    pair_reason.append("")
+            n_p = len(pair_target)
+            pt = torch.as_tensor(pair_target, dtype=torch.long)
+            extra = torch.zeros(n_p - final_u.shape[0], scene.actuation_dim, dtype=torch.float64)
+            final_u = torch.cat([final_u, extra])
+            waves.append((0, 1 << 30))
+        lo_k, hi_k = waves[w]
+        w += 1
+        gid = [
+            p
+            for p in range(n_p)
+            if lo_k <= pair_start[p] < hi_k and not bool(target_done[pair_target[p]]) and p not in ran
+        ]
+        ran.update(gid)
         if not gid:
             continue
         sel = torch.as_tensor(gid, dtype=torch.long)
@@ -442,11 +554,17 @@ def solve(
         spec = _cat_specs([specs[pair_target[p]] for p in gid])
         fs = _cat_sets([sets[pair_target[p]] for p in gid])
         u0 = torch.stack([start_set.u[pair_target[p]][pair_start[p]] for p in gid]).to(torch.float64)
-        theta0, default_eq = _start_equilibria(
-            scene, u0, [pair_target[p] for p in gid], [pair_start[p] for p in gid], start_set, options,
-            solver_options, track,
+        theta0, default_eq, fresh = _start_equilibria(
+            scene,
+            u0,
+            [pair_target[p] for p in gid],
+            [pair_start[p] for p in gid],
+            start_set,
+            options,
+            solver_options,
+            track,
         )
-        solves.index_add_(0, ptw, torch.ones(len(gid), dtype=torch.long))
+        solves.index_add_(0, ptw, fresh.long())
         x0 = fs.to_x(u0)
         terms0 = objective_terms(scene.pose(theta0).tangents, spec)
         if bool((spec.count >= 0).any()):
@@ -454,13 +572,46 @@ def solve(
         if lo_k == 0:
             setup_time = time.perf_counter() - t_start
         final_u[sel] = runner(
-            scene, tlist, spec, fs, x0, theta0, ptw, options, solver_options, track,
-            iterations, solves, elapsed, best_pair, target_done, pair_reason, verified_rows, t_start, gid,
+            scene,
+            tlist,
+            spec,
+            fs,
+            x0,
+            theta0,
+            ptw,
+            options,
+            solver_options,
+            track,
+            iterations,
+            solves,
+            elapsed,
+            best_pair,
+            target_done,
+            pair_reason,
+            verified_rows,
+            t_start,
+            gid,
             default_eq,
         )
     return _assemble(
-        scene, tlist, specs, reasons_t, pair_target, pair_start, pair_reason, verified_rows, best_pair,
-        iterations, solves, elapsed, start_set, setup_time, formulation, solver_options, t_start, final_u,
+        scene,
+        tlist,
+        specs,
+        reasons_t,
+        pair_target,
+        pair_start,
+        pair_reason,
+        verified_rows,
+        best_pair,
+        iterations,
+        solves,
+        elapsed,
+        start_set,
+        setup_time,
+        formulation,
+        solver_options,
+        t_start,
+        final_u,
     )
 
 
@@ -473,15 +624,27 @@ def _start_equilibria(
     options: InverseOptions,
     solver_options: SolverOptions | None,
     track: SolverOptions,
-) -> tuple[Tensor, dict[int, Equilibrium]]:
-    """Start equilibria; also the default-rule solutions (row → 1-sample Equilibrium) where the start
-    was solved by the default rule (those double as the verification of an unmoved start)."""
+) -> tuple[Tensor, dict[int, Equilibrium], Tensor]:
+    """Start equilibria; the default-rule solutions (row → 1-sample Equilibrium) where the start was
+    solved by the default rule (those double as the verification of an unmoved start); and which rows
+    needed a solve here."""
     n_p = u0.shape[0]
     theta = torch.zeros(n_p, scene.n_joints, scene.dof, dtype=torch.float64)
     need = torch.ones(n_p, dtype=torch.bool)
     default: dict[int, Equilibrium] = {}
+    if start_set.solved is not None:
+        for p, (t, k) in enumerate(zip(pair_target, pair_start, strict=True)):
+            rows = start_set.solved[t]
+            if rows is not None and k < len(rows):
+                default[p] = rows[k]
+                theta[p] = rows[k].theta[0]
+                need[p] = False
     if options.start_theta == "predicted":
-        have = [i for i, (t, k) in enumerate(zip(pair_target, pair_start, strict=True)) if start_set.theta[t] is not None]
+        have = [
+            i
+            for i, (t, k) in enumerate(zip(pair_target, pair_start, strict=True))
+            if start_set.theta[t] is not None and bool(need[i])
+        ]
         if have:
             idx = torch.as_tensor(have)
             th = torch.stack([start_set.theta[pair_target[i]][pair_start[i]] for i in have])  # type: ignore[index]
@@ -491,16 +654,33 @@ def _start_equilibria(
             need[idx[ok]] = False
     idx = need.nonzero()[:, 0]
     if idx.numel():
-        eq = scene.solve(u0[idx], options=solver_options) if solver_options is not None else scene.solve(u0[idx])
+        eq = (
+            scene.solve(u0[idx], options=solver_options)
+            if solver_options is not None
+            else scene.solve(u0[idx])
+        )
         theta[idx] = eq.theta
         for r, p in enumerate(idx.tolist()):
             default[p] = eq[r : r + 1]
-    return theta, default
+    fresh = torch.ones(n_p, dtype=torch.bool)
+    if start_set.solved is not None:
+        for p, (t, k) in enumerate(zip(pair_target, pair_start, strict=True)):
+            rows = start_set.solved[t]
+            fresh[p] = not (rows is not None and k < len(rows))
+    return theta, default, fresh
 
 
 def _settle_verified(
-    ver, rows: Tensor, pt: Tensor, best_pair: list[int], target_done: Tensor, elapsed: Tensor,
-    verified_rows: dict[int, Any], pair_reason: list[str], t_start: float, gid: list[int],
+    ver,
+    rows: Tensor,
+    pt: Tensor,
+    best_pair: list[int],
+    target_done: Tensor,
+    elapsed: Tensor,
+    verified_rows: dict[int, Any],
+    pair_reason: list[str],
+    t_start: float,
+    gid: list[int],
 ) -> list[int]:
     """Record verified pairs (``rows`` local, ``gid`` their global ids); returns the failed rows."""
     failed = []
@@ -519,22 +699,87 @@ def _settle_verified(
 
 
 def _reduced(
-    scene, tlist, spec, fs, x0, theta0, pt, options, solver_options, track,
-    iterations, solves, elapsed, best_pair, target_done, pair_reason, verified_rows, t_start, gid,
+    scene,
+    tlist,
+    spec,
+    fs,
+    x0,
+    theta0,
+    pt,
+    options,
+    solver_options,
+    track,
+    iterations,
+    solves,
+    elapsed,
+    best_pair,
+    target_done,
+    pair_reason,
+    verified_rows,
+    t_start,
+    gid,
     default_eq,
 ) -> Tensor:
     n_p = x0.shape[0]
     n_u = x0.shape[1]
-    j0, g0, terms, sens0 = evaluate_pairs(scene, x0, theta0, spec, fs)
-    state = PairState(
-        x=x0.clone(), theta=theta0.clone(), J=j0, grad=g0,
-        hinv=torch.eye(n_u, dtype=torch.float64).repeat(n_p, 1, 1),
-        curved=torch.zeros(n_p, dtype=torch.bool), terms=terms, sens=sens0,
+    # starts solved by the default rule that already meet the target settle without any derivative
+    if options.stop == "feasible" and default_eq:
+        terms_pre = objective_terms(scene.pose(theta0).tangents, spec)
+        ready = feasible_mask(terms_pre, spec, options.centre)
+        rows = [p for p in ready.nonzero()[:, 0].tolist() if p in default_eq]
+        if rows:
+            ver = check(
+                Equilibrium.concatenate([default_eq[p] for p in rows]),
+                [tlist[int(pt[p])] for p in rows],
+                spec.select(torch.as_tensor(rows)),
+                tracked=theta0[rows],
+                branch_tol=options.branch_tol,
+            )
+            _settle_verified(
+                ver,
+                torch.as_tensor(rows),
+                pt,
+                best_pair,
+                target_done,
+                elapsed,
+                verified_rows,
+                pair_reason,
+                t_start,
+                gid,
+            )
+    live = (~target_done[pt]).nonzero()[:, 0]
+    if live.numel() == 0:
+        return fs.to_u(x0)
+    j0, g0, terms, sens0, jac0 = evaluate_pairs(
+        scene, x0[live], theta0[live], spec.select(live), fs.select(live)
     )
-    active = torch.isfinite(g0).all(-1)
+
+    def full(value: Tensor, fill: float) -> Tensor:
+        out = torch.full((n_p, *value.shape[1:]), fill, dtype=value.dtype)
+        out[live] = value
+        return out
+
+    state = PairState(
+        x=x0.clone(),
+        theta=theta0.clone(),
+        J=full(j0, math.inf),
+        grad=full(g0, math.nan),
+        hinv=torch.eye(n_u, dtype=torch.float64).repeat(n_p, 1, 1),
+        curved=torch.zeros(n_p, dtype=torch.bool),
+        terms={k: full(v, 0.0) for k, v in terms.items()},
+        sens=full(sens0, 0.0),
+        jac=full(jac0, 0.0),
+        lm=torch.full((n_p,), options.lm_init, dtype=torch.float64),
+    )
+    active = torch.isfinite(state.grad).all(-1)
+    for p in (~active).nonzero()[:, 0].tolist():
+        if bool(target_done[pt[p]]):
+            continue
+        pair_reason[gid[p]] = "start equilibrium not stable"
     for p in (~active).nonzero()[:, 0].tolist():
         pair_reason[gid[p]] = "start equilibrium not stable"
     reanchors = torch.zeros(n_p, dtype=torch.long)
+    fallback = torch.zeros(n_p, dtype=torch.bool)
     pair_iter = torch.zeros(n_p, dtype=torch.long)
 
     def feas(terms_: dict[str, Tensor], sp: ObjectiveSpec, centre: float = options.centre) -> Tensor:
@@ -551,15 +796,22 @@ def _reduced(
         if fresh:
             fi = torch.as_tensor(fresh, dtype=torch.long)
             uf = fs.to_u(state.x[fi])
-            eq_fresh = scene.solve(uf, options=solver_options) if solver_options is not None else scene.solve(uf)
+            eq_fresh = (
+                scene.solve(uf, options=solver_options) if solver_options is not None else scene.solve(uf)
+            )
             solves.index_add_(0, pt[fi], torch.ones(len(fresh), dtype=torch.long))
         idx = torch.as_tensor(known + fresh, dtype=torch.long)
         eq_all = Equilibrium.concatenate(([eq_known] if known else []) + ([eq_fresh] if fresh else []))
         ver = check(
-            eq_all, [tlist[int(pt[p])] for p in idx.tolist()], spec.select(idx), tracked=state.theta[idx],
+            eq_all,
+            [tlist[int(pt[p])] for p in idx.tolist()],
+            spec.select(idx),
+            tracked=state.theta[idx],
             branch_tol=options.branch_tol,
         )
-        failed = _settle_verified(ver, idx, pt, best_pair, target_done, elapsed, verified_rows, pair_reason, t_start, gid)
+        failed = _settle_verified(
+            ver, idx, pt, best_pair, target_done, elapsed, verified_rows, pair_reason, t_start, gid
+        )
         active[idx[ver.ok]] = False
         re = []
         for r in failed:
@@ -576,8 +828,11 @@ def _reduced(
             th = ver.equilibrium.theta[ri]
             for r, p in zip(re, pi.tolist(), strict=True):
                 default_eq[p] = ver.equilibrium[r : r + 1]
-            j, g, tm, sn = evaluate_pairs(scene, state.x[pi], th, spec.select(pi), fs.select(pi))
+            j, g, tm, sn, jc = evaluate_pairs(scene, state.x[pi], th, spec.select(pi), fs.select(pi))
             state.sens[pi] = sn
+            state.jac[pi] = jc
+            state.lm[pi] = options.lm_init
+            fallback[pi] = False
             state.theta[pi] = th
             state.J[pi] = j
             state.grad[pi] = g
@@ -588,9 +843,11 @@ def _reduced(
 
     # starts that already meet the target are verified first; later candidates wait (paused, with
     # their sibling starts) until a batch is worth a verification call (each is a continuation solve)
-    pending = feas(state.terms, spec) & active if options.stop == "feasible" else torch.zeros(n_p, dtype=torch.bool)
+    pending = (
+        feas(state.terms, spec) & active if options.stop == "feasible" else torch.zeros(n_p, dtype=torch.bool)
+    )
     waited = torch.zeros(n_p, dtype=torch.long)
-    for _ in range(options.max_iter * (options.max_reanchors + 1) + 1):
+    while True:  # ends: every stepping iteration advances pair_iter, capped at max_iter
         active[target_done[pt]] = False
         pending &= active
         held = torch.zeros(len(tlist), dtype=torch.bool)
@@ -610,37 +867,65 @@ def _reduced(
             break
         waited[pending] += 1
         sub = PairState(
-            x=state.x[act], theta=state.theta[act], J=state.J[act], grad=state.grad[act],
-            hinv=state.hinv[act], curved=state.curved[act], terms={k: v[act] for k, v in state.terms.items()},
+            x=state.x[act],
+            theta=state.theta[act],
+            J=state.J[act],
+            grad=state.grad[act],
+            hinv=state.hinv[act],
+            curved=state.curved[act],
+            terms={k: v[act] for k, v in state.terms.items()},
             sens=state.sens[act],
+            jac=state.jac[act],
+            lm=state.lm[act],
+            fallback=fallback[act],
         )
         sp = spec.select(act)
         fsa = fs.select(act)
         proj = fsa.free_projector(sub.x, sub.grad)
-        pg = (proj @ sub.grad[..., None])[..., 0].abs().amax(-1)
-        consistent = reanchors[act] > 0 if options.consistent == "after_reanchor" else (
-            torch.full((act.numel(),), options.consistent == "always")
+        pg = mv(proj, sub.grad).abs().amax(-1)
+        consistent = (
+            reanchors[act] > 0
+            if options.consistent == "after_reanchor"
+            else (torch.full((act.numel(),), options.consistent == "always"))
         )
         info = reduced_step(
-            scene, sub, sp, fsa, track, init_step=options.init_step, max_step=options.max_step,
-            max_backtracks=options.max_backtracks, c1=options.c1,
+            scene,
+            sub,
+            sp,
+            fsa,
+            track,
+            init_step=options.init_step,
+            max_step=options.max_step,
+            max_backtracks=options.max_backtracks,
+            c1=options.c1,
             feasible_fn=(lambda tm, s_: feas(tm, s_)) if options.stop == "feasible" else None,
-            jump_ratio=options.jump_ratio, jump_abs=options.jump_abs,
-            consistent=consistent, default_options=solver_options, branch_tol=options.branch_tol,
+            jump_ratio=options.jump_ratio,
+            jump_abs=options.jump_abs,
+            consistent=consistent,
+            default_options=solver_options,
+            branch_tol=options.branch_tol,
+            metric=options.metric,
         )
         for p in act[info["accepted"]].tolist():
             default_eq.pop(p, None)
         state.x[act], state.theta[act], state.J[act], state.grad[act] = sub.x, sub.theta, sub.J, sub.grad
         state.hinv[act], state.curved[act], state.sens[act] = sub.hinv, sub.curved, sub.sens
+        state.jac[act], state.lm[act] = sub.jac, sub.lm
+        if sub.fallback is not None:
+            fallback[act] = sub.fallback
         for k in state.terms:
             state.terms[k][act] = sub.terms[k]
         pair_iter[act] += 1
         iterations.index_add_(0, pt[act], torch.ones(act.numel(), dtype=torch.long))
         solves.index_add_(0, pt[act], info["solves"])
-        small = info["accepted"] & (info["dx"] <= options.xtol) & (
-            info["dJ"].abs() <= options.ftol * sub.J.abs().clamp_min(1.0)
+        small = (
+            info["accepted"]
+            & (info["dx"] <= options.xtol)
+            & (info["dJ"].abs() <= options.ftol * sub.J.abs().clamp_min(1.0))
         )
-        stationary = info["gradient_failed"] | small | (pg <= options.gtol) | ~torch.isfinite(sub.grad).all(-1)
+        stationary = (
+            info["gradient_failed"] | small | (pg <= options.gtol) | ~torch.isfinite(sub.grad).all(-1)
+        )
         strict = feas(sub.terms, sp)
         loose = feas(sub.terms, sp, 1.0)
         cand = (strict | (stationary & loose)) if options.stop == "feasible" else (stationary & loose)
@@ -651,16 +936,21 @@ def _reduced(
             p = int(act[r])
             active[p] = False
             if not pair_reason[gid[p]]:
-                pair_reason[gid[p]] = "stationary point of J, not critical" if bool(stationary[r]) else "max iterations"
+                pair_reason[gid[p]] = (
+                    "stationary point of J, not critical" if bool(stationary[r]) else "max iterations"
+                )
             elif bool(stationary[r]):
                 pair_reason[gid[p]] = pair_reason[gid[p]] + "; then stationary, not critical"
         pending[act[cand]] = True
         if options.verbose:
             print(
                 f"[inverse] it {int(pair_iter[act].max())}: running {act.numel()}, accepted "
-                f"{int(info['accepted'].sum())}, candidates {int(cand.sum())} (pending {int(pending.sum())}), "
+                f"{int(info['accepted'].sum())}, candidates {int(cand.sum())} "
+                f"(pending {int(pending.sum())}), "
                 f"stationary {int(stationary.sum())}, solved targets {int(target_done.sum())}, "
-                f"t={time.perf_counter() - t_start:.2f}s", flush=True,
+                f"t={time.perf_counter() - t_start:.2f}s; pair0 J={float(sub.J[0]):.3e} "
+                f"x={sub.x[0].tolist()} lm={float(sub.lm[0]):.1e} dx={float(info['dx'][0]):.2e}",
+                flush=True,
             )
     for p in (active & ~target_done[pt]).nonzero()[:, 0].tolist():
         if not pair_reason[gid[p]]:
@@ -669,8 +959,25 @@ def _reduced(
 
 
 def _full(
-    scene, tlist, spec, fs, x0, theta0, pt, options, solver_options, track,
-    iterations, solves, elapsed, best_pair, target_done, pair_reason, verified_rows, t_start, gid,
+    scene,
+    tlist,
+    spec,
+    fs,
+    x0,
+    theta0,
+    pt,
+    options,
+    solver_options,
+    track,
+    iterations,
+    solves,
+    elapsed,
+    best_pair,
+    target_done,
+    pair_reason,
+    verified_rows,
+    t_start,
+    gid,
     default_eq,
 ) -> Tensor:
     n_p = x0.shape[0]
@@ -685,9 +992,16 @@ def _full(
             x, th, nit = x0[p], theta0[p], 0
         else:
             res = full_space_pair(
-                scene, x0[p], theta0[p], sp, fsp, method=options.full_space_method,
+                scene,
+                x0[p],
+                theta0[p],
+                sp,
+                fsp,
+                method=options.full_space_method,
                 maxiter=options.full_space_maxiter,
-                feasible_fn=(lambda tm, s_: feasible_mask(tm, s_, options.centre)) if options.stop == "feasible" else None,
+                feasible_fn=(lambda tm, s_: feasible_mask(tm, s_, options.centre))
+                if options.stop == "feasible"
+                else None,
             )
             x, th, nit = res.x, res.theta, res.iterations
             solves[tgi] += res.evaluations
@@ -697,10 +1011,32 @@ def _full(
             if not bool(eq.converged[0] & eq.stable[0]):
                 pair_reason[gid[p]] = f"full-space result not a stable equilibrium ({res.message})"
         iterations[tgi] += nit
-        ver = verify(scene, fsp.to_u(x[None]), [tlist[tgi]], sp, solver_options, tracked=th[None], branch_tol=options.branch_tol)
-        solves[tgi] += 1
+        if nit == 0 and p in default_eq:  # unmoved start solved by the default rule: that is the check
+            ver = check(default_eq[p], [tlist[tgi]], sp, tracked=th[None], branch_tol=options.branch_tol)
+        else:
+            ver = verify(
+                scene,
+                fsp.to_u(x[None]),
+                [tlist[tgi]],
+                sp,
+                solver_options,
+                tracked=th[None],
+                branch_tol=options.branch_tol,
+            )
+            solves[tgi] += 1
         reason_before = pair_reason[gid[p]]
-        _settle_verified(ver, torch.tensor([p]), pt, best_pair, target_done, elapsed, verified_rows, pair_reason, t_start, gid)
+        _settle_verified(
+            ver,
+            torch.tensor([p]),
+            pt,
+            best_pair,
+            target_done,
+            elapsed,
+            verified_rows,
+            pair_reason,
+            t_start,
+            gid,
+        )
         if reason_before and not bool(ver.ok[0]):
             pair_reason[gid[p]] = f"{ver.reasons[0]} ({reason_before})"
         x0[p] = x
@@ -709,8 +1045,24 @@ def _full(
 
 
 def _assemble(
-    scene, tlist, specs, reasons_t, pair_target, pair_start, pair_reason, verified_rows, best_pair,
-    iterations, solves, elapsed, start_set, setup_time, formulation, solver_options, t_start, final_u,
+    scene,
+    tlist,
+    specs,
+    reasons_t,
+    pair_target,
+    pair_start,
+    pair_reason,
+    verified_rows,
+    best_pair,
+    iterations,
+    solves,
+    elapsed,
+    start_set,
+    setup_time,
+    formulation,
+    solver_options,
+    t_start,
+    final_u,
 ) -> InverseResult:
     n_t = len(tlist)
     u_out = torch.full((n_t, scene.actuation_dim), float("nan"), dtype=torch.float64)
@@ -750,7 +1102,12 @@ def _assemble(
                     code = c
                     break
             codes.append(code)
-        order = [InverseStatus.BRANCH_DIFFERS, InverseStatus.UNSTABLE, InverseStatus.NOT_CRITICAL, InverseStatus.MAX_ITER]
+        order = [
+            InverseStatus.BRANCH_DIFFERS,
+            InverseStatus.UNSTABLE,
+            InverseStatus.NOT_CRITICAL,
+            InverseStatus.MAX_ITER,
+        ]
         pick = min(range(len(pairs)), key=lambda q: order.index(codes[q])) if pairs else -1
         if pick >= 0:
             status[i] = int(codes[pick])
@@ -761,8 +1118,10 @@ def _assemble(
             status[i] = int(InverseStatus.MAX_ITER)
             reasons[i] = "no start"
         elapsed[i] = time.perf_counter() - t_start if elapsed[i] == 0 else elapsed[i]
-    fail = [i for i in range(n_t) if torch.isnan(u_out[i]).any()]
+    fail = [i for i in range(n_t) if best_pair[i] < 0]
     for i in fail:
+        if reasons_t[i] is not None:
+            continue
         pairs = [p for p, t in enumerate(pair_target) if t == i]
         k = int(start[i])
         match = [p for p in pairs if pair_start[p] == k]
@@ -779,7 +1138,9 @@ def _assemble(
             obj[i], lmar[i] = ver.objective[r], ver.local_margin[r]
     if fail:
         idx = torch.as_tensor(fail)
-        ver = verify(scene, u_out[idx], [tlist[i] for i in fail], _cat_specs([specs[i] for i in fail]), solver_options)
+        ver = verify(
+            scene, u_out[idx], [tlist[i] for i in fail], _cat_specs([specs[i] for i in fail]), solver_options
+        )
         for r, i in enumerate(fail):
             eqs[i] = ver.equilibrium[r : r + 1]
             mr[i] = (ver.morse, r)
@@ -793,8 +1154,21 @@ def _assemble(
     )
     ok = status == int(InverseStatus.SUCCESS)
     return InverseResult(
-        targets=tlist, u=u_out, success=ok, status=status, reasons=reasons, objective=obj,
-        local_margin=lmar, equilibrium=equilibrium, morse=labels, start=start,
-        start_labels=start_set.labels, iterations=iterations, solves=solves, elapsed=elapsed,
-        setup_time=setup_time, formulation=formulation, actuation_names=scene.actuation_names,
+        targets=tlist,
+        u=u_out,
+        success=ok,
+        status=status,
+        reasons=reasons,
+        objective=obj,
+        local_margin=lmar,
+        equilibrium=equilibrium,
+        morse=labels,
+        start=start,
+        start_labels=start_set.labels,
+        iterations=iterations,
+        solves=solves,
+        elapsed=elapsed,
+        setup_time=setup_time,
+        formulation=formulation,
+        actuation_names=scene.actuation_names,
     )

@@ -40,7 +40,15 @@ from torch import Tensor
 
 from morphnet import morse
 
-__all__ = ["DIRECTIONS", "ObjectiveSpec", "Target", "objective_terms", "projections"]
+__all__ = [
+    "DIRECTIONS",
+    "ObjectiveSpec",
+    "Target",
+    "local_margin",
+    "objective_terms",
+    "projections",
+    "residuals",
+]
 
 DIRECTIONS = ("initial", "distal")
 """Direction strategies an inverse target may name (a fixed vector is always allowed). ``"max"`` and
@@ -104,7 +112,9 @@ class Target:
         else:
             v = np.asarray(self.direction, dtype=float).reshape(-1)
             if v.shape not in ((2,), (3,)) or not np.all(np.isfinite(v)) or not np.any(v):
-                raise ValueError(f"Target.direction must be a non-zero 2- or 3-vector, got {self.direction!r}")
+                raise ValueError(
+                    f"Target.direction must be a non-zero 2- or 3-vector, got {self.direction!r}"
+                )
         if isinstance(self.count, str):
             strategy = self.direction if isinstance(self.direction, str) else "initial"
             table = {name: c for c, name in morse.CLASS_NAMES.get(strategy, {}).items()}
@@ -134,7 +144,11 @@ class Target:
 
     def describe(self) -> str:
         what = f"joint {','.join(map(str, self.joints))}" if self.joint is not None else f"count {self.count}"
-        d = self.direction if isinstance(self.direction, str) else np.round(np.asarray(self.direction), 4).tolist()
+        d = (
+            self.direction
+            if isinstance(self.direction, str)
+            else np.round(np.asarray(self.direction), 4).tolist()
+        )
         return f"{self.name + ': ' if self.name else ''}{what} along {d}"
 
     @classmethod
@@ -182,7 +196,11 @@ class ObjectiveSpec:
     def expand(self, m: int) -> ObjectiveSpec:
         """A one-row spec broadcast (as views) to ``m`` rows."""
         return ObjectiveSpec(
-            *(getattr(self, f.name).expand(m, *getattr(self, f.name).shape[1:]) for f in fields(self) if f.name != "extra"),
+            *(
+                getattr(self, f.name).expand(m, *getattr(self, f.name).shape[1:])
+                for f in fields(self)
+                if f.name != "extra"
+            ),
             extra=self.extra,
         )
 
@@ -207,7 +225,7 @@ def projections(t: Tensor, spec: ObjectiveSpec) -> tuple[Tensor, Tensor]:
     if v.ndim == 2 and v.shape[0] > 1 and v.stride(0) == 0:
         s = t @ v[0]  # one direction for every row (broadcast view)
     else:
-        s = (t @ v[:, :, None])[..., 0]
+        s = (t * v[:, None, :]).sum(-1)
     if bool(spec.distal.any()):
         s = torch.cat((s[:, :-1], torch.where(spec.distal[:, None], 0.0 * s[:, -1:], s[:, -1:])), 1)
     return v, s
@@ -229,6 +247,20 @@ def objective_terms(t: Tensor, spec: ObjectiveSpec) -> dict[str, Tensor]:
     j_crit = crit * (a * a + alpha / (c * c + eps))
     j_non = non * HINGE_WEIGHT * torch.relu(HINGE_DELTA**2 - product) ** 2
     return {"J": j_crit.sum(-1) + j_non.sum(-1), "s": s, "a": a, "c": c, "product": product, "v": v}
+
+
+def residuals(t: Tensor, spec: ObjectiveSpec) -> Tensor:
+    """Residuals ``R (P, 3N)`` with ``J = Σ R²``: ``a_j``, ``√(α/(c_j²+ε))`` at target joints and
+    ``√w · relu(δ² − s_{j-1}s_j)`` at excluded joints (zeros elsewhere)."""
+    _, s = projections(t, spec)
+    a = 0.5 * (s[:, :-1] + s[:, 1:])
+    c = s[:, 1:] - s[:, :-1]
+    product = s[:, :-1] * s[:, 1:]
+    crit = (spec.roles > 0).to(t.dtype)
+    non = (spec.roles < 0).to(t.dtype)
+    barrier = spec.alpha[:, None].to(t.dtype).sqrt() * torch.rsqrt(c * c + spec.epsilon[:, None].to(t.dtype))
+    hinge = math.sqrt(HINGE_WEIGHT) * torch.relu(HINGE_DELTA**2 - product)
+    return torch.cat((crit * a, crit * barrier, non * hinge), dim=1)
 
 
 def local_margin(s: Tensor, roles: Tensor) -> Tensor:

@@ -42,7 +42,7 @@ class Verification:
     equilibrium: Equilibrium
     ok: Tensor  # (B,) bool
     reasons: list[str]
-    local_margin: Tensor  # (B,) signed (rad)
+    local_margin: Tensor  # (B,) signed (rad); count targets: the labeller's global margin
     objective: Tensor  # (B,) J of the verified shape
     morse: morse.MorseResult
     branch_differs: Tensor  # (B,) bool (False where no tracked state was given)
@@ -111,6 +111,8 @@ def check(
         for j in tg.joints:
             roles[r, j - 1] = 1.0
     lm = local_margin(terms["s"], roles)
+    count_rows = torch.tensor([tg.joint is None for tg in targets], dtype=torch.bool)
+    lm = torch.where(count_rows, result.margin.to(lm.dtype), lm)  # count targets: the labeller's margin
     ok_shape = torch.zeros(len(targets), dtype=torch.bool)
     for r, tg in enumerate(targets):
         if tg.joint is not None:
@@ -136,16 +138,14 @@ def check(
         elif tg.joint is not None:
             reasons.append("not critical" if float(lm[r]) <= 0 else "margin too small")
         else:
-            reasons.append(
-                "count differs" if int(result.count[r]) != int(tg.count) else "margin too small"
-            )
+            reasons.append("count differs" if int(result.count[r]) != int(tg.count) else "margin too small")
     return Verification(eq, ok, reasons, lm, terms["J"], result, differs)
 
 
 def _uniform_field_only(scene: Scene) -> bool:
     from morphnet.loads.field import UniformField
 
-    loads = [slot.load for slot in scene._slots]
+    loads = list(scene.loads)
     return (
         len(loads) > 0
         and all(isinstance(load, UniformField) for load in loads)

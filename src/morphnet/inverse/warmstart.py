@@ -9,7 +9,9 @@ return value may be a mapping or an object; :func:`as_prediction` looks for
   accepted as ``probs`` or per strategy ``pred[strategy]["probabilities"]``;
 * ``projections`` (or ``regression``): ``{"initial": (M, N+1)}`` predicted ``v·t_k`` per link, or a
   bare ``(M, N+1)`` tensor meaning ``"initial"``;
-* ``theta``: ``(M, N, d)`` predicted joint coordinates (any direction can then be scored exactly).
+* ``theta``: ``(M, N, d)`` predicted joint coordinates (any direction can then be scored exactly);
+* :class:`morphnet.surrogate.Prediction` (``probabilities``, ``regression`` with ``regression_name``
+  ``"theta"`` or ``"projections_<strategy>"``) is read directly.
 
 Scores (higher is better) of a candidate for a target: from ``theta`` or ``projections`` the signed
 local margin at the target joints (positive: already critical, larger: more centred) — for count
@@ -23,6 +25,8 @@ interpolation of exact equilibria on a coarse Sobol pool of the scene (different
 
 from __future__ import annotations
 
+import math
+import zlib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, Protocol
@@ -34,10 +38,20 @@ from torch import Tensor
 from morphnet import morse
 from morphnet.equilibrium import SolverOptions
 from morphnet.inverse.feasible import FeasibleSet
-from morphnet.inverse.target import ObjectiveSpec, Target, local_margin, objective_terms, projections
+from morphnet.inverse.target import ObjectiveSpec, Target, objective_terms, projections
 from morphnet.scene import Scene
 
-__all__ = ["PoolRanker", "Prediction", "Ranker", "as_prediction", "cold_starts", "score", "warm_starts"]
+__all__ = [
+    "PoolRanker",
+    "Prediction",
+    "Ranker",
+    "Starts",
+    "as_prediction",
+    "cold_starts",
+    "exact_shortlist",
+    "score",
+    "warm_starts",
+]
 
 
 class Ranker(Protocol):
@@ -80,6 +94,14 @@ def as_prediction(raw: Any) -> Prediction:
             p = _get(sub, "probabilities", "probs", "proba")
             if p is not None:
                 pred.probabilities[strategy] = _tensor(p)
+    reg_name = _get(raw, "regression_name")
+    if isinstance(reg_name, str) and _get(raw, "regression") is not None:
+        reg = _tensor(_get(raw, "regression"))
+        if reg_name == "theta":
+            pred.theta = reg
+        elif reg_name.startswith("projections_"):
+            pred.projections = {reg_name[len("projections_") :]: reg}
+        return pred
     proj = _get(raw, "projections", "regression")
     if isinstance(proj, Mapping):
         inner = _get(proj, "projections")
@@ -114,16 +136,28 @@ def _tangents(scene: Scene, pred: Prediction) -> Tensor | None:
 
 
 def score(
-    scene: Scene, pred: Prediction, target: Target, spec_row: ObjectiveSpec, tangents: Tensor | None = None
+    scene: Scene,
+    pred: Prediction,
+    target: Target,
+    spec_row: ObjectiveSpec,
+    tangents: Tensor | None = None,
+    cache: dict[Any, Tensor] | None = None,
 ) -> Tensor:
     """Scores ``(M,)`` of the predicted candidates for one target (``spec_row`` holds one row).
 
-    ``tangents`` are the predicted link tangents (computed from ``pred.theta`` when not given).
+    ``tangents`` are the predicted link tangents (computed from ``pred.theta`` when not given);
+    ``cache`` keeps the projections per direction across the targets of one pool.
     """
     t = tangents if tangents is not None else _tangents(scene, pred)
     s = None
     if t is not None:
-        s = projections(t, spec_row.expand(t.shape[0]))[1]
+        key = target.direction if isinstance(target.direction, str) else tuple(spec_row.v[0].tolist())
+        if cache is not None and key in cache:
+            s = cache[key]
+        else:
+            s = projections(t, spec_row.expand(t.shape[0]))[1]
+            if cache is not None:
+                cache[key] = s
     elif target.direction == "initial" and "initial" in pred.projections:
         s = pred.projections["initial"].to(torch.float64)
     if s is not None:
@@ -134,7 +168,7 @@ def score(
             return torch.where(prev * nxt < 0, near, -near).amin(-1)  # sine of the local margin
         n = int(target.count)  # type: ignore[arg-type]
         cnt = _count_from_s(s)
-        margin = torch.asin(s.abs()[:, :-1 if target.direction == "distal" else None].amin(-1).clamp(max=1))
+        margin = torch.asin(s.abs()[:, : -1 if target.direction == "distal" else None].amin(-1).clamp(max=1))
         return -(cnt - n).abs().to(s.dtype) + torch.where(cnt == n, margin, torch.zeros_like(margin))
     strategy = target.direction if isinstance(target.direction, str) else None
     if strategy is not None and strategy in pred.probabilities:
@@ -149,18 +183,24 @@ def score(
 
 
 def _pick(scores: Tensor, x: Tensor, k: int, separation: float) -> Tensor:
-    """Indices of the best ``k`` candidates at least ``separation`` apart (scaled ∞-norm)."""
-    order = torch.argsort(scores, descending=True, stable=True)
+    """Indices of the best ``k`` candidates at least ``separation`` apart (scaled ∞-norm), greedily
+    among the best ``16 k`` (filled up with the next best when too few are separated)."""
+    m = scores.shape[0]
+    top = torch.topk(scores, min(m, 16 * k)).indices
     chosen: list[int] = []
-    for i in order.tolist():
-        if len(chosen) == k:
-            break
-        if chosen and separation > 0:
-            dist = (x[chosen] - x[i]).abs().amax(-1)
-            if bool((dist < separation).any()):
-                continue
-        chosen.append(i)
-    for i in order.tolist():  # not enough separated ones: fill up
+    if separation > 0:
+        xs = x[top]
+        taken = torch.zeros(top.shape[0], dtype=torch.bool)
+        for j in range(top.shape[0]):
+            if len(chosen) == k:
+                break
+            if chosen:
+                dist = (xs[taken] - xs[j]).abs().amax(-1)
+                if bool((dist < separation).any()):
+                    continue
+            taken[j] = True
+            chosen.append(int(top[j]))
+    for i in top.tolist():
         if len(chosen) == k:
             break
         if i not in chosen:
@@ -205,6 +245,64 @@ class Starts:
     theta: list[Tensor | None]  # T × (k, N, d) or None
     labels: list[list[str]]
     setup_time: float = 0.0
+    solved: list[list[Any]] | None = None  # T × k default-rule Equilibrium rows (None: not solved yet)
+    solve_counts: list[int] | None = None  # default-rule solves spent per target on the shortlist
+
+
+def exact_shortlist(
+    scene: Scene,
+    starts: Starts,
+    targets: list[Target],
+    specs: list[ObjectiveSpec],
+    keep: int,
+    options: SolverOptions | None = None,
+    accept: Any = None,
+    staged: bool = True,
+) -> Starts:
+    """Solve the candidates by the default rule, re-rank by the exact score and keep the best ``keep``
+    per target, with their equilibria (which double as their verification).
+
+    Args:
+        accept: ``(tangents (m, K, 3), target index) -> (m,) bool``, candidates that already meet their
+            target. With ``staged``, each target's first candidate is solved first (one batched call)
+            and the others only for targets whose first is not accepted (a second call). Which
+            candidates a target gets never depends on the other targets of the batch.
+    """
+    from morphnet.equilibrium import Equilibrium
+
+    sizes = [u.shape[0] for u in starts.u]
+    rows: list[list[Equilibrium | None]] = [[None] * n for n in sizes]
+
+    def run(which: list[tuple[int, int]]) -> None:
+        if not which:
+            return
+        u = torch.stack([starts.u[i][k] for i, k in which]).to(torch.float64)
+        eq = scene.solve(u, options=options) if options is not None else scene.solve(u)
+        for r, (i, k) in enumerate(which):
+            rows[i][k] = eq[r : r + 1]
+
+    done = [False] * len(sizes)
+    if accept is not None and staged:
+        run([(i, 0) for i, n in enumerate(sizes) if n > 0])
+        for i, n in enumerate(sizes):
+            e = rows[i][0] if n else None
+            if e is not None and bool(e.converged[0] & e.stable[0]) and bool(accept(e.tangents, i)[0]):
+                done[i] = True
+        run([(i, k) for i, n in enumerate(sizes) if not done[i] for k in range(1, n)])
+    else:
+        run([(i, k) for i, n in enumerate(sizes) for k in range(n)])
+    out_u, labels, solved = [], [], []
+    for i in range(len(sizes)):
+        have = [k for k in range(sizes[i]) if rows[i][k] is not None]
+        eqs = Equilibrium.concatenate([rows[i][k] for k in have])  # type: ignore[misc]
+        sc = score(scene, Prediction(), targets[i], specs[i], eqs.tangents)
+        sc = torch.where(eqs.converged & eqs.stable, sc, torch.full_like(sc, -math.inf))
+        order = torch.argsort(sc, descending=True, stable=True)[:keep].tolist()
+        out_u.append(starts.u[i][[have[j] for j in order]])
+        solved.append([rows[i][have[j]] for j in order])
+        labels.append([f"{starts.labels[i][have[j]]} → exact {float(sc[j]):.3g}" for j in order])
+    counts = [sum(e is not None for e in r) for r in rows]
+    return Starts(out_u, [None] * len(sizes), labels, starts.setup_time, solved, counts)
 
 
 def warm_starts(
@@ -219,8 +317,11 @@ def warm_starts(
     separation: float = 0.05,
     refine_steps: int = 0,
     refine_lr: float = 0.02,
+    n_weak: int | None = None,
 ) -> Starts:
-    """Rank a Sobol pool of each admissible set with ``ranker`` and keep the best ``n_starts`` per target."""
+    """Rank a Sobol pool of each admissible set with ``ranker`` and keep the best ``n_starts`` per target
+    (``n_weak`` where the prediction carries no joint-level information — class probabilities only —
+    for a joint target, or no information at all)."""
     groups: dict[bytes, list[int]] = {}
     for i, fs in enumerate(sets):
         key = torch.cat([fs.lower[0], fs.upper[0], fs.radius[:1]]).numpy().tobytes()
@@ -234,9 +335,20 @@ def warm_starts(
         with torch.no_grad():
             pred = as_prediction(ranker.predict(fs.to_u(pool)))
             tangents = _tangents(scene, pred)
+        cache: dict[Any, Tensor] = {}
         for i in members:
-            sc = score(scene, pred, targets[i], specs[i], tangents).detach()
-            idx = _pick(sc, pool, n_starts, separation)
+            sc = score(scene, pred, targets[i], specs[i], tangents, cache).detach()
+            weak = (
+                tangents is None
+                and not (targets[i].direction == "initial" and "initial" in pred.projections)
+                and (
+                    targets[i].joint is not None
+                    or not isinstance(targets[i].direction, str)
+                    or targets[i].direction not in pred.probabilities
+                )
+            )
+            k = n_weak if (weak and n_weak is not None) else n_starts
+            idx = _pick(sc, pool, k, separation)
             x = pool[idx]
             if refine_steps > 0:
                 x = _refine(scene, ranker, x, sets[i], specs[i], refine_steps, refine_lr)
@@ -248,8 +360,19 @@ def warm_starts(
     return Starts([u for u in out_u if u is not None], out_th, labels)  # every target is in a group
 
 
+def _target_seed(seed: int, target: Target) -> int:
+    """A seed of the target itself (not of its position in a batch), so results are batch-independent."""
+    key = repr((target.joints, target.count, target.direction, target.lower, target.upper, target.field_max))
+    return (int(seed) * 1_000_003 + zlib.crc32(key.encode())) % (2**31 - 1)
+
+
 def cold_starts(
-    scene: Scene, targets: list[Target], sets: list[FeasibleSet], n_starts: int, seed: int, nudge: float = 0.05
+    scene: Scene,
+    targets: list[Target],
+    sets: list[FeasibleSet],
+    n_starts: int,
+    seed: int,
+    nudge: float = 0.05,
 ) -> Starts:
     """``u = 0`` (nudged: ``u = 0`` is a stationary point of J by symmetry for ``v = t_0``) plus random
     uniform starts in the admissible set."""
@@ -266,7 +389,7 @@ def cold_starts(
         rows.append(fs.project(zero[None])[0])
         lab.append("zero (nudged)")
         if n_starts > 1:
-            rnd = fs.sample(n_starts - 1, seed + 7919 * i, sobol=False)
+            rnd = fs.sample(n_starts - 1, _target_seed(seed, targets[i]), sobol=False)
             rows.extend(list(rnd))
             lab.extend(f"random#{r}" for r in range(n_starts - 1))
         us.append(fs.to_u(torch.stack(rows[:n_starts])))

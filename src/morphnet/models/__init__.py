@@ -9,7 +9,13 @@ from __future__ import annotations
 
 from typing import Any
 
-from morphnet.models.checkpoint import FORMAT, FORMAT_VERSION, CheckpointError, read_checkpoint, write_checkpoint
+from morphnet.models.checkpoint import (
+    FORMAT,
+    FORMAT_VERSION,
+    CheckpointError,
+    read_checkpoint,
+    write_checkpoint,
+)
 from morphnet.models.net import ActuationEncoder, MorphNet, make_spec
 
 __all__ = [

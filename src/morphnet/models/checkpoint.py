@@ -106,13 +106,23 @@ def _safe_load(path: Path) -> Any:
     try:
         return torch.load(path, map_location="cpu", weights_only=True)
     except pickle.UnpicklingError as exc:
-        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        text = str(exc)
+        detail = text.split("WeightsUnpickler error:", 1)[1] if "WeightsUnpickler error:" in text else ""
+        detail = " ".join(detail.split("Check the documentation", 1)[0].split())
+        if "Unsupported global" in detail or "Unsupported class" in detail:
+            raise CheckpointError(
+                f"{path}: refusing to load: the file holds pickled Python objects other than tensors and "
+                f"plain containers, which weights_only loading does not execute ({detail[:300]})"
+            ) from None
         raise CheckpointError(
-            f"{path}: refusing to load: the file holds pickled Python objects other than tensors and "
-            f"plain containers, which weights_only loading does not execute ({first[:300]})"
+            f"{path}: not a readable torch checkpoint (corrupt or another format: "
+            f"{detail or text.splitlines()[0]}"[:300]
+            + ")"
         ) from None
     except (RuntimeError, EOFError, zipfile.BadZipFile, OSError, ValueError, KeyError) as exc:
-        raise CheckpointError(f"{path}: not a readable torch checkpoint ({type(exc).__name__}: {exc})") from None
+        raise CheckpointError(
+            f"{path}: not a readable torch checkpoint ({type(exc).__name__}: {exc})"
+        ) from None
 
 
 def read_checkpoint(path: str | Path) -> tuple[dict[str, Tensor], dict[str, Any]]:

@@ -43,9 +43,11 @@ def regression_field(name: str | None, strategies: Sequence[str] = ()) -> str | 
     if name == "theta":
         return "theta"
     if name.startswith("projections_"):
-        return f"projections/{name[len('projections_'):]}"
-    raise ValueError(f"model.regression: unknown target {name!r} (theta or projections_<strategy>, e.g. "
-                     f"projections_initial)")
+        return f"projections/{name[len('projections_') :]}"
+    raise ValueError(
+        f"model.regression: unknown target {name!r} (theta or projections_<strategy>, e.g. "
+        f"projections_initial)"
+    )
 
 
 @dataclass
@@ -104,7 +106,9 @@ class DataConfig:
         if self.max_train_samples is not None and self.max_train_samples < 1:
             raise ValueError(f"{where}.max_train_samples must be >= 1 or null, got {self.max_train_samples}")
         if self.margin_weighting not in MARGIN_WEIGHTING:
-            raise ValueError(f"{where}.margin_weighting: one of {MARGIN_WEIGHTING}, got {self.margin_weighting!r}")
+            raise ValueError(
+                f"{where}.margin_weighting: one of {MARGIN_WEIGHTING}, got {self.margin_weighting!r}"
+            )
         if not (self.margin_scale > 0) or not (0 <= self.weight_floor <= 1) or not (self.min_margin >= 0):
             raise ValueError(f"{where}: need margin_scale > 0, 0 <= weight_floor <= 1 and min_margin >= 0")
 
@@ -130,8 +134,9 @@ class _Arrays(Dataset):
 class _FileBatches(Dataset):
     """Batches read from the HDF5 file per step (lazy per-process handles of :class:`MorphDataset`)."""
 
-    def __init__(self, path: Path, rows: np.ndarray, strategies: Sequence[str], target: str | None,
-                 weights: np.ndarray):
+    def __init__(
+        self, path: Path, rows: np.ndarray, strategies: Sequence[str], target: str | None, weights: np.ndarray
+    ):
         self.strategies = list(strategies)
         self.target = target
         fields = ["actuation", *(f"labels/{s}" for s in strategies), *(f"margins/{s}" for s in strategies)]
@@ -153,11 +158,15 @@ class _FileBatches(Dataset):
         return out
 
 
-def _batch(raw: Mapping[str, np.ndarray], strategies: Sequence[str], target: str | None) -> dict[str, torch.Tensor]:
+def _batch(
+    raw: Mapping[str, np.ndarray], strategies: Sequence[str], target: str | None
+) -> dict[str, torch.Tensor]:
     out = {
         "u": torch.from_numpy(np.ascontiguousarray(raw["actuation"], dtype=np.float32)),
         "y": torch.from_numpy(np.stack([raw[f"labels/{s}"].astype(np.int64) for s in strategies], axis=1)),
-        "m": torch.from_numpy(np.stack([np.nan_to_num(raw[f"margins/{s}"].astype(np.float32)) for s in strategies], 1)),
+        "m": torch.from_numpy(
+            np.stack([np.nan_to_num(raw[f"margins/{s}"].astype(np.float32)) for s in strategies], 1)
+        ),
     }
     if target:
         t = raw[target].astype(np.float32)
@@ -178,8 +187,12 @@ class MorphDataModule(pl.LightningDataModule):
     :attr:`strategies` order.
     """
 
-    def __init__(self, config: DataConfig | Mapping[str, Any], regression: str | None = None,
-                 num_classes: Mapping[str, int] | None = None):
+    def __init__(
+        self,
+        config: DataConfig | Mapping[str, Any],
+        regression: str | None = None,
+        num_classes: Mapping[str, int] | None = None,
+    ):
         super().__init__()
         self.config = config if isinstance(config, DataConfig) else DataConfig.from_mapping(config)
         self.regression = regression
@@ -197,8 +210,10 @@ class MorphDataModule(pl.LightningDataModule):
         target = regression_field(self.regression)
         if target:
             if target not in attrs["fields"]:
-                raise ValueError(f"model.regression={self.regression!r}: the dataset has no field {target!r} "
-                                 f"(fields: {', '.join(attrs['fields'])})")
+                raise ValueError(
+                    f"model.regression={self.regression!r}: the dataset has no field {target!r} "
+                    f"(fields: {', '.join(attrs['fields'])})"
+                )
             fields.append(target)
         return fields
 
@@ -244,7 +259,9 @@ class MorphDataModule(pl.LightningDataModule):
             raise ValueError(f"data.strategies: {missing[0]!r} is not labelled in {path} ({data_strategies})")
         for s in cfg.margin_strategies or ():
             if s not in strategies:
-                raise ValueError(f"data.margin_strategies: {s!r} is not one of the trained strategies {strategies}")
+                raise ValueError(
+                    f"data.margin_strategies: {s!r} is not one of the trained strategies {strategies}"
+                )
         fields = self._fields(attrs, strategies)
         target = regression_field(self.regression)
         stream = target is not None and not cfg.in_memory
@@ -270,26 +287,34 @@ class MorphDataModule(pl.LightningDataModule):
         rows = {
             "train": np.sort(parts["train"][ok_train[parts["train"]]]),
             "val": np.sort(parts["val"][ok_eval[parts["val"]]]),
-            "test": np.flatnonzero(ok_test) if cfg.test_path else np.sort(parts["test"][ok_test[parts["test"]]]),
+            "test": np.flatnonzero(ok_test)
+            if cfg.test_path
+            else np.sort(parts["test"][ok_test[parts["test"]]]),
         }
         if cfg.max_train_samples is not None and rows["train"].size > cfg.max_train_samples:
             pick = np.random.default_rng(int(cfg.split_seed)).permutation(rows["train"].size)
             rows["train"] = np.sort(rows["train"][pick[: cfg.max_train_samples]])
         if rows["train"].size == 0:
-            raise ValueError(f"{path}: no training sample left after the filters (require_converged="
-                             f"{cfg.require_converged}, min_margin={cfg.min_margin}, drop_ambiguous={cfg.drop_ambiguous})")
+            raise ValueError(
+                f"{path}: no training sample left after the filters (require_converged="
+                f"{cfg.require_converged}, min_margin={cfg.min_margin}, drop_ambiguous={cfg.drop_ambiguous})"
+            )
 
-        def take(src: Mapping[str, np.ndarray], r: np.ndarray, extra: np.ndarray | None = None) -> dict[str, torch.Tensor]:
+        def take(
+            src: Mapping[str, np.ndarray], r: np.ndarray, extra: np.ndarray | None = None
+        ) -> dict[str, torch.Tensor]:
             sel = {k: v[r] for k, v in src.items()}
             if extra is not None:
                 sel[target] = extra  # type: ignore[index]
             out = _batch(sel, strategies, target if target in sel else None)
-            out["w"] = torch.from_numpy(self._weights(np.stack([sel[f"margins/{s}"] for s in strategies], axis=1)))
+            out["w"] = torch.from_numpy(
+                self._weights(np.stack([sel[f"margins/{s}"] for s in strategies], axis=1))
+            )
             return out
 
         test_target = None
-        if stream and not cfg.test_path:  # the test split always lives in memory
-            test_target = read_arrays(path, [target], index=rows["test"])[target]  # type: ignore[list-item]
+        if stream and target and not cfg.test_path:  # the test split always lives in memory
+            test_target = read_arrays(path, [target], index=rows["test"])[target]
         self._splits = {
             "train": take(arrays, rows["train"]),
             "val": take(arrays, rows["val"]),
@@ -299,12 +324,19 @@ class MorphDataModule(pl.LightningDataModule):
         # classes and names
         n_classes: dict[str, int] = {}
         for i, s in enumerate(strategies):
-            seen = max(int(self._splits[k]["y"][:, i].max()) if len(self._splits[k]["y"]) else 0
-                       for k in self._splits) + 1
+            seen = (
+                max(
+                    int(self._splits[k]["y"][:, i].max()) if len(self._splits[k]["y"]) else 0
+                    for k in self._splits
+                )
+                + 1
+            )
             want = self.requested_classes.get(s)
             if want is not None and int(want) < seen:
-                raise ValueError(f"model.num_classes.{s}={want} but the data holds class {seen - 1} "
-                                 f"({morse.class_name(seen - 1, s)})")
+                raise ValueError(
+                    f"model.num_classes.{s}={want} but the data holds class {seen - 1} "
+                    f"({morse.class_name(seen - 1, s)})"
+                )
             n_classes[s] = max(int(want) if want is not None else seen, 2)
         unknown = sorted(set(self.requested_classes) - set(strategies))
         if unknown:
@@ -324,14 +356,18 @@ class MorphDataModule(pl.LightningDataModule):
         reg_shape: list[int] = []
         if target:
             if stream:  # statistics from (at most) 200 000 training rows read from the file
-                sub = rows["train"][np.linspace(0, rows["train"].size - 1, min(rows["train"].size, 200_000)).astype(int)]
+                sub = rows["train"][
+                    np.linspace(0, rows["train"].size - 1, min(rows["train"].size, 200_000)).astype(int)
+                ]
                 t_np = read_arrays(path, [target], index=np.unique(sub))[target]
                 t = torch.from_numpy(t_np.reshape(len(t_np), -1)).double()
             else:
                 t = self._splits["train"]["target"].double()
             norm["regression_mean"] = t.mean(0).tolist()
             norm["regression_std"] = t.std(0, unbiased=False).tolist()
-            reg_shape = [int(x) for x in t_np.shape[1:]] if stream else [int(x) for x in arrays[target].shape[1:]]
+            reg_shape = (
+                [int(x) for x in t_np.shape[1:]] if stream else [int(x) for x in arrays[target].shape[1:]]
+            )
         config = yaml.safe_load(attrs.get("config") or "{}") or {}
         scene_cfg = config.get("scene") if isinstance(config, dict) else None
         if isinstance(scene_cfg, str):
@@ -381,19 +417,26 @@ class MorphDataModule(pl.LightningDataModule):
     @staticmethod
     def _check_compatible(a: Mapping[str, Any], b: Mapping[str, Any], strategies: Sequence[str]) -> None:
         if list(a["actuation_names"]) != list(b["actuation_names"]):
-            raise ValueError(f"data.test_path: actuation names {b['actuation_names']} differ from the training "
-                             f"file's {a['actuation_names']}")
+            raise ValueError(
+                f"data.test_path: actuation names {b['actuation_names']} differ from the training "
+                f"file's {a['actuation_names']}"
+            )
         for key in ("scene", "n_joints", "dof"):
             if a[key] != b[key]:
-                raise ValueError(f"data.test_path: {key} {b[key]!r} differs from the training file's {a[key]!r}")
+                raise ValueError(
+                    f"data.test_path: {key} {b[key]!r} differs from the training file's {a[key]!r}"
+                )
         missing = [s for s in strategies if s not in b["strategies"]]
         if missing:
             raise ValueError(f"data.test_path: strategy {missing[0]!r} is not labelled in the test file")
         if a["seed"] == b["seed"]:
             import warnings
 
-            warnings.warn(f"data.test_path was generated with the same seed ({a['seed']}) as the training file: "
-                          "the test samples may repeat training samples", stacklevel=3)
+            warnings.warn(
+                f"data.test_path was generated with the same seed ({a['seed']}) as the training file: "
+                "the test samples may repeat training samples",
+                stacklevel=3,
+            )
 
     # ------------------------------------------------------------------ public
     def metadata(self) -> dict[str, Any]:
@@ -414,10 +457,15 @@ class MorphDataModule(pl.LightningDataModule):
         self.load()
 
     def _dataset(self, name: str) -> Dataset:
-        if self.config.in_memory or name == "test" and self.config.test_path:
+        if self.config.in_memory or (name == "test" and self.config.test_path):
             return _Arrays(self._splits[name])
-        return _FileBatches(Path(self.config.path), self._rows[name], self.strategies,
-                            regression_field(self.regression), self._splits[name]["w"].numpy())
+        return _FileBatches(
+            Path(self.config.path),
+            self._rows[name],
+            self.strategies,
+            regression_field(self.regression),
+            self._splits[name]["w"].numpy(),
+        )
 
     def _loader(self, name: str, shuffle: bool) -> DataLoader:
         self.load()

@@ -86,7 +86,9 @@ def classification_report(
     elif isinstance(class_names, Mapping):
         names = [str(class_names.get(c, c)) for c in range(n_classes)]
     else:
-        names = [str(x) for x in class_names][:n_classes] + [str(c) for c in range(len(class_names), n_classes)]
+        names = [str(x) for x in class_names][:n_classes] + [
+            str(c) for c in range(len(class_names), n_classes)
+        ]
     predicted = probabilities.argmax(axis=1) if n else np.zeros(0, dtype=np.int64)
     cm = confusion_matrix(labels, predicted, n_classes)
     support = cm.sum(axis=1)

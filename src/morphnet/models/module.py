@@ -17,9 +17,9 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from morphnet.models.net import MorphNet
+from morphnet.models.net import build_net
 
-__all__ = ["OPTIM_DEFAULTS", "MorphModule", "build_net"]
+__all__ = ["OPTIM_DEFAULTS", "MorphModule"]
 
 OPTIM_DEFAULTS: dict[str, Any] = {
     "lr": 3e-3,
@@ -31,17 +31,6 @@ OPTIM_DEFAULTS: dict[str, Any] = {
     "regression_weight": 1.0,
 }
 SCHEDULERS = ("cosine", "onecycle", "none")
-
-
-def build_net(meta: Mapping[str, Any]) -> MorphNet:
-    """A :class:`MorphNet` from surrogate metadata, with its normalisation buffers filled."""
-    net = MorphNet(meta["spec"])
-    norm = meta.get("normalisation") or {}
-    if norm:
-        net.encoder.set_statistics(norm["mean"], norm["std"], norm.get("field_scale", 1.0))
-        if net.n_regression and "regression_mean" in norm:
-            net.set_regression_statistics(norm["regression_mean"], norm["regression_std"])
-    return net
 
 
 class MorphModule(pl.LightningModule):
@@ -90,11 +79,26 @@ class MorphModule(pl.LightningModule):
             mse = F.mse_loss(reg, target)
             self.log(f"{stage}/mse", mse, on_epoch=True, on_step=False, sync_dist=True, batch_size=n)
             loss = loss + float(self.optim["regression_weight"]) * mse
-        on_step = stage == "train"
-        self.log(f"{stage}/loss", loss, on_epoch=True, on_step=on_step, sync_dist=stage != "train",
-                 batch_size=n, prog_bar=stage != "test")
-        self.log(f"{stage}/acc", torch.stack(accs).mean(), on_epoch=True, on_step=False,
-                 sync_dist=stage != "train", batch_size=n, prog_bar=stage == "val")
+        if stage == "train":  # per-step value unsynced (cheap); epoch means synced across ranks at epoch end
+            self.log("train/loss", loss, on_step=True, on_epoch=False, batch_size=n)
+        self.log(
+            f"{stage}/loss_epoch" if stage == "train" else f"{stage}/loss",
+            loss,
+            on_step=False,
+            on_epoch=True,
+            sync_dist=True,
+            batch_size=n,
+            prog_bar=stage == "val",
+        )
+        self.log(
+            f"{stage}/acc",
+            torch.stack(accs).mean(),
+            on_step=False,
+            on_epoch=True,
+            sync_dist=True,
+            batch_size=n,
+            prog_bar=stage == "val",
+        )
         return loss
 
     def training_step(self, batch: Mapping[str, Tensor], batch_idx: int) -> Tensor:

@@ -16,7 +16,7 @@ from typing import Any
 import torch
 from torch import Tensor, nn
 
-__all__ = ["ACTIVATIONS", "ActuationEncoder", "MorphNet", "field_columns", "make_spec"]
+__all__ = ["ACTIVATIONS", "ActuationEncoder", "MorphNet", "build_net", "field_columns", "make_spec"]
 
 ACTIVATIONS: dict[str, type[nn.Module]] = {
     "relu": nn.ReLU,
@@ -102,9 +102,13 @@ def make_spec(
         feats = [str(f) for f in ([features] if isinstance(features, str) else features)]
         unknown = [f for f in feats if f not in FEATURES]
         if unknown or not feats:
-            raise ValueError(f"model.features: unknown {unknown or feats!r} (use 'auto' or a list of {FEATURES})")
+            raise ValueError(
+                f"model.features: unknown {unknown or feats!r} (use 'auto' or a list of {FEATURES})"
+            )
         if "field" in feats and not cols:
-            raise ValueError(f"model.features: 'field' needs B_x/B_y/B_z actuation columns, layout is {names}")
+            raise ValueError(
+                f"model.features: 'field' needs B_x/B_y/B_z actuation columns, layout is {names}"
+            )
     if int(harmonics) < 0:
         raise ValueError(f"model.harmonics must be >= 0, got {harmonics}")
     reg_shape = [int(x) for x in regression_shape] if regression is not None and regression_shape else []
@@ -148,7 +152,9 @@ class ActuationEncoder(nn.Module):
         self.register_buffer("mean", torch.zeros(n_inputs))
         self.register_buffer("std", torch.ones(n_inputs))
         self.register_buffer("field_scale", torch.ones(()))
-        self.register_buffer("field_index", torch.tensor(list(field_cols), dtype=torch.long), persistent=False)
+        self.register_buffer(
+            "field_index", torch.tensor(list(field_cols), dtype=torch.long), persistent=False
+        )
         n_field = len(field_cols)
         self.n_features = (n_inputs if raw else 0) + (
             (1 + n_field + 2 * max(0, self.harmonics - 1)) if n_field else 0
@@ -249,3 +255,14 @@ class MorphNet(nn.Module):
 
     def n_parameters(self) -> int:
         return sum(p.numel() for p in self.parameters())
+
+
+def build_net(meta: Mapping[str, Any]) -> MorphNet:
+    """A :class:`MorphNet` from surrogate metadata, with its normalisation buffers filled."""
+    net = MorphNet(meta["spec"])
+    norm = meta.get("normalisation") or {}
+    if norm:
+        net.encoder.set_statistics(norm["mean"], norm["std"], norm.get("field_scale", 1.0))
+        if net.n_regression and "regression_mean" in norm:
+            net.set_regression_statistics(norm["regression_mean"], norm["regression_std"])
+    return net

@@ -11,10 +11,12 @@ import numpy as np
 __all__ = ["plot_report"]
 
 
-def plot_report(reports: Mapping[str, Mapping[str, Any]], out_dir: str | Path, prefix: str = "test") -> list[Path]:
+def plot_report(
+    reports: Mapping[str, Mapping[str, Any]], out_dir: str | Path, prefix: str = "test"
+) -> list[Path]:
     """Writes ``<prefix>_confusion.png``, ``<prefix>_recall.png``, ``<prefix>_calibration.png`` and
-    ``<prefix>_margin.png`` (one panel per strategy) from :func:`~morphnet.models.metrics.classification_report`
-    outputs; returns the paths."""
+    ``<prefix>_margin.png`` (one panel per strategy) from the outputs of
+    :func:`~morphnet.models.metrics.classification_report`; returns the paths."""
     import matplotlib
 
     matplotlib.use("Agg", force=False)
@@ -26,7 +28,7 @@ def plot_report(reports: Mapping[str, Mapping[str, Any]], out_dir: str | Path, p
     n = len(strategies)
     paths: list[Path] = []
 
-    def panels(width: float = 4.2, height: float = 3.6):  # type: ignore[no-untyped-def]
+    def panels(width: float = 4.2, height: float = 3.6) -> tuple[Any, Any]:
         fig, axes = plt.subplots(1, n, figsize=(width * n, height), squeeze=False)
         return fig, axes[0]
 
@@ -41,8 +43,15 @@ def plot_report(reports: Mapping[str, Mapping[str, Any]], out_dir: str | Path, p
         ax.set_yticks(range(len(names)), names)
         for i in range(cm.shape[0]):
             for j in range(cm.shape[1]):
-                ax.text(j, i, f"{int(cm[i, j])}", ha="center", va="center", fontsize=8,
-                        color="white" if norm[i, j] > 0.5 else "black")
+                ax.text(
+                    j,
+                    i,
+                    f"{int(cm[i, j])}",
+                    ha="center",
+                    va="center",
+                    fontsize=8,
+                    color="white" if norm[i, j] > 0.5 else "black",
+                )
         ax.set_xlabel("predicted")
         ax.set_ylabel("true")
         ax.set_title(f"{s}: accuracy {r['accuracy']:.4f}")

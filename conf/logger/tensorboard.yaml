@@ -1,0 +1,4 @@
+# TensorBoard (skipped with a warning when the tensorboard package is not installed).
+tensorboard:
+  name: tensorboard
+  version: null

@@ -1,0 +1,24 @@
+# morphnet-predict: morphology of actuations from a trained surrogate (fast), optionally verified exactly.
+#   morphnet-predict ckpt=outputs/train/…/checkpoints/surrogate.pt input=u.npy
+#   morphnet-predict ckpt=best.ckpt input=test.h5 output=pred.csv verify=true
+defaults:
+  - scene: null       # scene=NAME: a shipped scene to check the checkpoint against (and to solve with
+  - _self_            # verify=true; scene.robot.n_joints=… overrides work); none = the checkpoint's scene
+
+ckpt: ???             # surrogate.pt or a morphnet-train .ckpt (loaded with weights_only: no pickled code)
+input: ???            # .npy (n, n_u) | .csv (header = actuation names) | .h5 (a morphnet dataset's actuation)
+output: null          # .npy (structured array) | .csv; null = a table on stdout
+verify: false         # solve + label exactly and report the agreement per strategy
+verify_max: null      # verify at most this many samples (the first ones); null = all
+solver: {}            # overrides of the checkpoint's solver options for verify (e.g. +solver.method=direct)
+device: cpu
+batch_size: 65536
+max_rows: 20          # rows of the stdout table
+threads: null
+
+hydra:
+  run:
+    dir: outputs/predict/${now:%Y-%m-%d_%H-%M-%S}
+  output_subdir: null
+  job:
+    chdir: false

@@ -1,0 +1,28 @@
+# morphnet-train: learn actuation → Morse class (one head per direction strategy) from a generated dataset.
+#   morphnet-train data.path=mag3.h5
+#   morphnet-train data.path=mag3.h5 data.test_path=mag3_test.h5 experiment=mag3_planar
+#   morphnet-train data.path=mag3.h5 trainer=ddp_sim              # DDP on two CPU processes
+# Groups: data, model, trainer, callbacks, logger, experiment (experiment overrides everything).
+defaults:
+  - _self_
+  - data: default
+  - model: mlp
+  - trainer: default
+  - callbacks: default
+  - logger: csv
+  - experiment: null
+
+seed: 0               # seed_everything(seed, workers=True)
+output_dir: null      # run directory; null = Hydra's run dir (or ./outputs/train/<time> without Hydra)
+threads: null         # torch.set_num_threads (null = torch's default)
+evaluate: true        # after training: test metrics, plots and surrogate.pt next to the best checkpoint
+plots: true           # write the metric plots (PNG)
+
+hydra:
+  run:
+    dir: outputs/train/${now:%Y-%m-%d_%H-%M-%S}
+  sweep:
+    dir: multirun/train/${now:%Y-%m-%d_%H-%M-%S}
+    subdir: ${hydra.job.num}
+  job:
+    chdir: false

@@ -1,0 +1,138 @@
+"""``morphnet-inverse``: find actuations whose default-branch equilibrium has the requested critical points.
+
+Examples::
+
+    morphnet-inverse 'targets=[{joint: 10, direction: initial}]'
+    morphnet-inverse scene=mag3_spatial 'targets=[{joint: 12, direction: [1, 0, 1]}]' ranker=pool
+    morphnet-inverse targets_file=targets.yaml formulation=full
+
+Prints a table, writes ``result.json`` (u*, status, reason, Morse labels, verified shape) and one PNG per
+target into the Hydra run directory.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from omegaconf import DictConfig, OmegaConf
+
+from morphnet.cli.common import hydra_entry, solver_options, torch_dtype
+from morphnet.config import read_yaml, scene_from_config
+
+__all__ = ["load_targets", "main", "run"]
+
+
+def load_targets(cfg: DictConfig) -> list[dict[str, Any]]:
+    """Targets from ``targets_file`` (YAML/JSON: a list, or a mapping with ``targets``) or ``targets``."""
+    if cfg.get("targets_file"):
+        path = Path(str(cfg.targets_file))
+        if not path.is_file():
+            raise ValueError(f"targets_file: {path} does not exist")
+        data = json.loads(path.read_text()) if path.suffix == ".json" else read_yaml(path)
+        if isinstance(data, dict) and "targets" in data:
+            data = data["targets"]
+    else:
+        data = OmegaConf.to_container(cfg.targets, resolve=True) if cfg.targets is not None else []
+    if isinstance(data, dict):
+        data = [data]
+    if not isinstance(data, list) or not data or not all(isinstance(t, dict) for t in data):
+        raise ValueError("targets: give a non-empty list of mappings, e.g. 'targets=[{joint: 10}]'")
+    return data
+
+
+def _options(cfg: DictConfig):  # type: ignore[no-untyped-def]
+    from morphnet.inverse import InverseOptions
+
+    data = OmegaConf.to_container(cfg.options, resolve=True) if cfg.get("options") is not None else {}
+    assert isinstance(data, dict)
+    allowed = {f.name for f in dataclasses.fields(InverseOptions)}
+    unknown = sorted(set(data) - allowed)
+    if unknown:
+        raise ValueError(f"options: unknown key {unknown[0]!r} (allowed: {', '.join(sorted(allowed))})")
+    return InverseOptions(**data)
+
+
+def _ranker(cfg: DictConfig, scene, solver):  # type: ignore[no-untyped-def]
+    kind = str(cfg.ranker)
+    if kind == "none":
+        return None
+    if kind == "pool":
+        from morphnet.inverse import PoolRanker
+
+        pr = cfg.pool_ranker
+        return PoolRanker(scene, n=int(pr.n), kind=str(pr.kind), seed=int(pr.seed), options=solver)
+    if kind == "surrogate":
+        if not cfg.get("ckpt"):
+            raise ValueError("ranker=surrogate needs ckpt=PATH")
+        from morphnet.surrogate import Surrogate
+
+        return Surrogate.load(str(cfg.ckpt), scene=scene)
+    raise ValueError(f"ranker must be none, pool or surrogate, got {kind!r}")
+
+
+def run(cfg: DictConfig) -> dict[str, Any]:
+    """Solve the configured targets; returns the summary (and writes files when asked)."""
+    from morphnet import inverse
+
+    torch.set_num_threads(max(1, int(cfg.threads)))
+    scene = scene_from_config(cfg.scene)
+    solver = solver_options(cfg.solver, torch_dtype("float64"), "cpu")
+    options = _options(cfg)
+    targets = [inverse.Target.from_mapping(t) for t in load_targets(cfg)]
+    ranker = _ranker(cfg, scene, solver)
+    print(
+        f"{scene}\n{len(targets)} target(s), formulation={cfg.formulation}, ranker={cfg.ranker}", flush=True
+    )
+    start = time.perf_counter()
+    result = inverse.solve(
+        scene, targets, ranker, formulation=str(cfg.formulation), options=options, solver_options=solver
+    )
+    wall = time.perf_counter() - start
+    print(result.table())
+    for i, reason in enumerate(result.reasons):
+        if not bool(result.success[i]):
+            print(f"  {targets[i].describe()}: {reason}")
+    summary = result.summary()
+    summary["wall_s"] = wall
+    print(f"verified {int(result.success.sum())}/{len(result)} in {wall:.2f} s", flush=True)
+    from hydra.core.hydra_config import HydraConfig
+
+    out = Path(HydraConfig.get().runtime.output_dir) if HydraConfig.initialized() else Path.cwd()
+    if cfg.save:
+        out.mkdir(parents=True, exist_ok=True)
+        rows = result.rows()
+        for i, row in enumerate(rows):
+            row["theta"] = result.equilibrium.theta[i].reshape(-1).tolist()
+            row["positions_m"] = result.equilibrium.positions[i].tolist()
+        payload = {
+            "scene": scene.name,
+            "actuation_names": list(scene.actuation_names),
+            "formulation": str(cfg.formulation),
+            "ranker": str(cfg.ranker),
+            "summary": summary,
+            "results": rows,
+        }
+        (out / "result.json").write_text(json.dumps(payload, indent=2))
+        np.save(out / "u_star.npy", result.u.numpy())
+        print(f"saved {out / 'result.json'}")
+    if cfg.plot:
+        from morphnet.inverse.plot import plot_result
+
+        out.mkdir(parents=True, exist_ok=True)
+        for i in range(len(result)):
+            path = plot_result(result, i, out / f"target_{i:03d}.png", scene.name)
+        print(f"figures: {out}/target_*.png")
+        del path
+    return summary
+
+
+main = hydra_entry("inverse", run)
+
+if __name__ == "__main__":
+    main()
