@@ -14,8 +14,11 @@ Pipeline (one process):
    float32, after a warm-up, best of 3) against ``Scene.solve`` + ``morse.label_all`` (the generator's
    solver and labeller settings, float64) on ``--n-exact`` random actuations.
 
-``torch.set_num_threads(--threads)``; default 2 (the 2-core target). On cores shared with other jobs one
-thread can be faster (see bench_solver.py); the thread count is reported. ``--json`` writes every number.
+Training uses ``torch.set_num_threads(--threads)`` (default 2, the 2-core target; 1 with ``--quick``);
+prediction and the exact solve are timed with 1 and with ``--threads`` threads (on cores shared with other
+jobs one thread can be several times faster, see bench_solver.py), and the speedup is the best surrogate
+rate over the best exact rate. ``--json`` writes every number; ``--rerun-throughput JSON`` re-times the
+runs of an earlier JSON without training.
 
 Usage::
 
@@ -270,7 +273,12 @@ def main() -> None:
     ap.add_argument("--extra", default="", help="more train overrides, space separated")
     ap.add_argument("--n-predict", type=int, default=1 << 20)
     ap.add_argument("--n-exact", type=int, default=4000)
-    ap.add_argument("--threads", type=int, default=2, help="training threads (prediction/exact: 1 and this)")
+    ap.add_argument(
+        "--threads",
+        type=int,
+        default=None,
+        help="training threads (prediction and exact: 1 and this); default 2, 1 with --quick",
+    )
     ap.add_argument("--out", type=Path, default=Path("/tmp/morphnet_bench_surrogate"))
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument(
@@ -284,6 +292,8 @@ def main() -> None:
         args.n_train, args.n_test, args.solver = 20_000, 5_000, "direct"
         args.models, args.fractions, args.epochs = "64x3", "1", 8
         args.n_predict, args.n_exact = 1 << 18, 1000
+    if args.threads is None:
+        args.threads = 1 if args.quick else 2
     old: dict[str, Any] = {}
     if args.rerun_throughput:
         old = json.loads(args.rerun_throughput.read_text())

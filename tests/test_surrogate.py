@@ -280,3 +280,19 @@ def test_warm_start() -> None:
     assert theta.shape == (5, 8, 1) and theta.dtype == torch.float64
     with pytest.raises(ValueError, match=r"model\.regression=theta"):
         _surrogate().warm_start(_u(5))
+
+
+def test_differentiable_prediction() -> None:
+    sur = _surrogate(regression=True)
+    u = torch.tensor(_u(6), dtype=torch.float64, requires_grad=True)
+    pred = sur.predict(u, differentiable=True)
+    (pred.probabilities["initial"][:, 1].sum() + pred.regression.sum()).backward()
+    assert (
+        u.grad is not None
+        and u.grad.shape == (6, 2)
+        and torch.isfinite(u.grad).all()
+        and u.grad.abs().sum() > 0
+    )
+    fast = sur.predict(u.detach())
+    assert not fast.probabilities["initial"].requires_grad
+    torch.testing.assert_close(fast.probabilities["initial"], pred.probabilities["initial"].detach())

@@ -286,3 +286,44 @@ def test_tensorboard_is_optional(tmp_path: Path) -> None:
     else:
         with pytest.warns(UserWarning, match="tensorboard is not installed"):
             assert build_loggers({"tensorboard": {"name": "tb"}, "csv": None}, tmp_path) == []
+
+
+def test_merged_virtual_file(tmp_path: Path, restore_threads) -> None:
+    """A merged (virtual) file of two shards trains like a plain one (fast_dev_run, theta regression head)."""
+    from morphnet.cli.train import train
+    from morphnet.datagen import GenerateConfig, generate, merge
+    from tests.test_surrogate_helpers import small_scene
+
+    out = tmp_path / "merged.h5"
+    for shard in (0, 1):
+        generate(
+            GenerateConfig.from_dict(
+                {
+                    "scene": small_scene(),
+                    "solver": {"method": "direct"},
+                    "n_samples": 512,
+                    "seed": 4,
+                    "out": str(out),
+                    "progress": False,
+                    "block_size": 128,
+                    "chunk_size": 256,
+                    "shard": shard,
+                    "num_shards": 2,
+                }
+            ),
+            echo=lambda _: None,
+        )
+    merge(out, echo=lambda _: None)
+    summary = train(
+        train_config(
+            [
+                f"data.path={out}",
+                "trainer.fast_dev_run=true",
+                "model=mlp_small",
+                "plots=false",
+                f"output_dir={tmp_path / 'run'}",
+                *QUIET,
+            ]
+        )
+    )
+    assert summary["test"]["initial"]["n"] == round(0.1 * 512)

@@ -211,10 +211,14 @@ class Surrogate:
             )
         return t
 
-    @torch.inference_mode()
-    def logits(self, u: Tensor | np.ndarray, batch_size: int = 65536) -> tuple[Tensor, Tensor | None]:
+    def logits(
+        self, u: Tensor | np.ndarray, batch_size: int = 65536, differentiable: bool = False
+    ) -> tuple[Tensor, Tensor | None]:
         """Raw network output ``(logits (B, ΣC), normalised regression (B, R) or None)`` on the device."""
-        t = self._as_input(u)
+        with torch.enable_grad() if differentiable else torch.inference_mode():
+            return self._logits(self._as_input(u), batch_size)
+
+    def _logits(self, t: Tensor, batch_size: int) -> tuple[Tensor, Tensor | None]:
         outs, regs = [], []
         for start in range(0, t.shape[0], batch_size):
             chunk = t[start : start + batch_size].to(self.device, torch.float32, non_blocking=True)
@@ -229,16 +233,23 @@ class Surrogate:
                 regs.append(re)
         return torch.cat(outs), (torch.cat(regs) if regs else None)
 
-    @torch.inference_mode()
-    def predict(self, u: Tensor | np.ndarray, batch_size: int = 65536) -> Prediction:
+    def predict(
+        self, u: Tensor | np.ndarray, batch_size: int = 65536, differentiable: bool = False
+    ) -> Prediction:
         """Class indices, names and probabilities per strategy (+ regression) of raw actuations ``u``.
 
         Args:
             u: ``(B, n_u)`` or ``(n_u,)`` actuations in the checkpoint's layout (SI units), numpy or torch
                 on any device.
             batch_size: rows per forward pass.
+            differentiable: keep the autograd graph, so that probabilities and regression outputs can be
+                differentiated with respect to a tensor ``u`` (default: ``torch.inference_mode``, fastest).
         """
-        logits, reg = self.logits(u, batch_size)
+        with torch.enable_grad() if differentiable else torch.inference_mode():
+            return self._predict(self._as_input(u), batch_size)
+
+    def _predict(self, t: Tensor, batch_size: int) -> Prediction:
+        logits, reg = self._logits(t, batch_size)
         probs = {s: p.softmax(dim=1) for s, p in self.net.split_logits(logits).items()}
         classes = {s: p.argmax(dim=1) for s, p in probs.items()}
         return Prediction(

@@ -81,8 +81,9 @@ class InverseOptions:
             classifier without a regression head, for a joint target): spread-out candidates of high
             predicted criticality.
         cold_fallback: targets that no warm start solves also get the cold starts (a last wave).
-        shortlist_staged: solve each target's best candidate first and its other shortlisted ones
-            only if that one does not meet the target (two calls at most; False: one call for all).
+        shortlist_batch: above this many shortlisted candidates in a call, each target's best-ranked
+            candidate is solved first and its others only if it does not meet the target (two calls;
+            the same starts as solving all at once, whose result does not depend on the batch).
         first_wave: warm (ranked or given) starts run in two waves: the best ``first_wave`` per target,
             then the others for the targets still open (0: all at once). Cold starts run together.
         verify_fraction, verify_wait: candidates wait (paused, with their sibling starts) until they
@@ -121,7 +122,7 @@ class InverseOptions:
     first_wave: int = 1
     shortlist: int = 4
     shortlist_weak: int = 16
-    shortlist_staged: bool = True
+    shortlist_batch: int = 64
     cold_fallback: bool = True
     track_tol: float = 1e-10
     track_max_iter: int = 40
@@ -472,7 +473,7 @@ def solve(
                 options.n_starts,
                 solver_options,
                 accept=accept if options.stop == "feasible" else None,
-                staged=options.shortlist_staged,
+                stage_limit=options.shortlist_batch,
             )
             for r, i in enumerate(live):
                 solves[i] += sub.solve_counts[r]  # type: ignore[index]

@@ -22,6 +22,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import torch
@@ -205,6 +206,10 @@ def random_targets(
     stable ones with a critical joint along ``direction`` whose local margin is at least ``min_margin``
     (default ``2 × margin``), and pick one such joint at random.
 
+    ``direction="random"`` draws a uniform random direction per target (in the x–z plane for planar
+    scenes), so that every target is a different problem; with a fixed direction there are at most N
+    distinct targets (a target is a joint and a direction).
+
     Returns:
         the targets and the generating actuations ``(n, n_u)`` (a witness of feasibility each).
     """
@@ -220,10 +225,19 @@ def random_targets(
         rounds += 1
         u = random_actuations(lo, hi, scene.field_max, max(2 * (n - len(targets)), 16), rng)
         eq = scene.solve(u, options=options) if options is not None else scene.solve(u)
-        tmpl = Target(joint=1, direction=direction, margin=margin)
-        res = labeller_direction([tmpl] * len(u), eq.tangents)
+        if isinstance(direction, str) and direction == "random":
+            if scene.planar:
+                ang = rng.uniform(0, 2 * math.pi, size=len(u))
+                vecs = np.stack([np.sin(ang), np.zeros_like(ang), np.cos(ang)], 1)
+            else:
+                vecs = rng.normal(size=(len(u), 3))
+                vecs /= np.linalg.norm(vecs, axis=1, keepdims=True)
+            dirs: list[Any] = [v.tolist() for v in vecs]
+        else:
+            dirs = [direction] * len(u)
+        res = labeller_direction([Target(joint=1, direction=d, margin=margin) for d in dirs], eq.tangents)
         s = torch.einsum("bkd,bd->bk", eq.tangents, res.direction)
-        if direction == "distal":
+        if isinstance(direction, str) and direction == "distal":
             s[:, -1] = 0.0
         near = torch.asin(torch.minimum(s[:, :-1].abs(), s[:, 1:].abs()).clamp(max=1.0))
         good = res.critical & (near >= need) & (eq.converged & eq.stable)[:, None]
@@ -232,7 +246,7 @@ def random_targets(
             if joints.numel() == 0 or len(targets) >= n:
                 continue
             j = int(joints[rng.integers(joints.numel())]) + 1
-            targets.append(Target(joint=j, direction=direction, margin=margin, name=f"rand{len(targets)}"))
+            targets.append(Target(joint=j, direction=dirs[b], margin=margin, name=f"rand{len(targets)}"))
             witnesses.append(u[b])
     if len(targets) < n:
         raise RuntimeError(f"found only {len(targets)} feasible random targets")

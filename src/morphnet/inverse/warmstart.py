@@ -257,16 +257,18 @@ def exact_shortlist(
     keep: int,
     options: SolverOptions | None = None,
     accept: Any = None,
-    staged: bool = True,
+    stage_limit: int = 64,
 ) -> Starts:
     """Solve the candidates by the default rule, re-rank by the exact score and keep the best ``keep``
     per target, with their equilibria (which double as their verification).
 
     Args:
         accept: ``(tangents (m, K, 3), target index) -> (m,) bool``, candidates that already meet their
-            target. With ``staged``, each target's first candidate is solved first (one batched call)
-            and the others only for targets whose first is not accepted (a second call). Which
-            candidates a target gets never depends on the other targets of the batch.
+            target. A target whose first (best-ranked) candidate is accepted keeps it first; otherwise
+            its candidates are ordered by the exact score. With more than ``stage_limit`` candidates
+            in all, the first candidates are solved first (one batched call) and the others only where
+            the first is not accepted (a second call) — the same result as solving all at once, fewer
+            solves in large batches, one call for a single target.
     """
     from morphnet.equilibrium import Equilibrium
 
@@ -282,7 +284,7 @@ def exact_shortlist(
             rows[i][k] = eq[r : r + 1]
 
     done = [False] * len(sizes)
-    if accept is not None and staged:
+    if accept is not None and sum(sizes) > stage_limit:
         run([(i, 0) for i, n in enumerate(sizes) if n > 0])
         for i, n in enumerate(sizes):
             e = rows[i][0] if n else None
@@ -291,13 +293,21 @@ def exact_shortlist(
         run([(i, k) for i, n in enumerate(sizes) if not done[i] for k in range(1, n)])
     else:
         run([(i, k) for i, n in enumerate(sizes) for k in range(n)])
+        if accept is not None:
+            for i, n in enumerate(sizes):
+                e = rows[i][0] if n else None
+                if e is not None and bool(e.converged[0] & e.stable[0]) and bool(accept(e.tangents, i)[0]):
+                    done[i] = True
     out_u, labels, solved = [], [], []
     for i in range(len(sizes)):
         have = [k for k in range(sizes[i]) if rows[i][k] is not None]
         eqs = Equilibrium.concatenate([rows[i][k] for k in have])  # type: ignore[misc]
         sc = score(scene, Prediction(), targets[i], specs[i], eqs.tangents)
         sc = torch.where(eqs.converged & eqs.stable, sc, torch.full_like(sc, -math.inf))
-        order = torch.argsort(sc, descending=True, stable=True)[:keep].tolist()
+        order = torch.argsort(sc, descending=True, stable=True).tolist()
+        if done[i]:  # the ranker's best already meets the target: it stays first
+            order = [0] + [j for j in order if j != 0]
+        order = order[:keep]
         out_u.append(starts.u[i][[have[j] for j in order]])
         solved.append([rows[i][have[j]] for j in order])
         labels.append([f"{starts.labels[i][have[j]]} → exact {float(sc[j]):.3g}" for j in order])
