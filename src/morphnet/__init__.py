@@ -13,7 +13,7 @@ __version__ = "0.1.0"
 __all__ = ["Magnet", "Robot", "Scene", "Surrogate", "__version__", "loads"]
 
 
-def __getattr__(name: str) -> object:  # lazy: the surrogate (and torch.nn modules it defines) only when asked for
+def __getattr__(name: str) -> object:  # lazy: the surrogate (and its torch.nn modules) only on demand
     if name == "Surrogate":
         from morphnet.surrogate import Surrogate
 
