@@ -20,7 +20,7 @@ from morphnet.inverse.full_space import full_space_pair
 from morphnet.inverse.linalg import mv
 from morphnet.inverse.reduced import PairState, evaluate_pairs, reduced_step
 from morphnet.inverse.target import ObjectiveSpec, Target, local_margin, objective_terms
-from morphnet.inverse.verify import certify_infeasible, check, verify
+from morphnet.inverse.verify import Verification, certify_infeasible, check, verify
 from morphnet.inverse.warmstart import Ranker, Starts, cold_starts, exact_shortlist, warm_starts
 from morphnet.scene import Scene
 
@@ -80,7 +80,9 @@ class InverseOptions:
         shortlist_weak: the shortlist where the ranker says nothing about the target joint (a
             classifier without a regression head, for a joint target): spread-out candidates of high
             predicted criticality.
-        cold_fallback: targets that no warm start solves also get the cold starts (a last wave).
+        cold_fallback: targets that no warm start solves also get the cold starts: with a shortlist,
+            right away (same wave) for every target whose best-ranked candidate does not already meet
+            it; otherwise as a last wave.
         shortlist_batch: above this many shortlisted candidates in a call, each target's best-ranked
             candidate is solved first and its others only if it does not meet the target (two calls;
             the same starts as solving all at once, whose result does not depend on the batch).
@@ -119,7 +121,7 @@ class InverseOptions:
     consistent: str = "never"
     verify_fraction: float = 0.25
     verify_wait: int = 3
-    first_wave: int = 1
+    first_wave: int = 0
     shortlist: int = 4
     shortlist_weak: int = 16
     shortlist_batch: int = 64
@@ -482,6 +484,10 @@ def solve(
                 start_set.u[i], start_set.labels[i], solved[i] = sub.u[r], sub.labels[r], sub.solved[r]  # type: ignore[index]
                 start_set.theta[i] = None
             start_set.solved = solved
+            accepted_first = [True] * n_t
+            for r, i in enumerate(live):
+                accepted_first[i] = bool(sub.first_accepted[r]) if sub.first_accepted else False
+            start_set.first_accepted = accepted_first
     else:
         start_set = cold_starts(scene, tlist, sets, options.n_starts, options.seed)
     # pairs (skip certified-infeasible targets)
@@ -504,7 +510,7 @@ def solve(
         if target_done[i]:
             elapsed[i] = time.perf_counter() - t_start
     pair_reason: list[str] = [""] * n_p
-    verified_rows: dict[int, Any] = {}
+    verified_rows: dict[Any, Any] = {}
     setup_time = 0.0
     final_u = torch.zeros(n_p, scene.actuation_dim, dtype=torch.float64)
     n_first = options.first_wave if options.first_wave > 0 else options.n_starts
@@ -514,6 +520,31 @@ def solve(
     runner = _reduced if formulation == "reduced" else _full
     ran: set[int] = set()
     fallback_added = surrogate is None or not options.cold_fallback
+
+    def add_cold(open_t: list[int]) -> None:
+        nonlocal n_p, pt, final_u
+        cold = cold_starts(
+            scene, [tlist[i] for i in open_t], [sets[i] for i in open_t], options.n_starts, options.seed
+        )
+        for r, i in enumerate(open_t):
+            k0 = start_set.u[i].shape[0]
+            start_set.u[i] = torch.cat([start_set.u[i], cold.u[r]])
+            start_set.labels[i] = list(start_set.labels[i]) + cold.labels[r]
+            for k in range(cold.u[r].shape[0]):
+                pair_target.append(i)
+                pair_start.append(k0 + k)
+                pair_reason.append("")
+        n_p = len(pair_target)
+        pt = torch.as_tensor(pair_target, dtype=torch.long)
+        extra = torch.zeros(n_p - final_u.shape[0], scene.actuation_dim, dtype=torch.float64)
+        final_u = torch.cat([final_u, extra])
+
+    if not fallback_added and start_set.first_accepted is not None:
+        # the shortlist already tells which targets need optimisation: they get the cold starts too,
+        # in the same wave (no serial tail)
+        fallback_added = True
+        add_cold([i for i in range(n_t) if reasons_t[i] is None and not start_set.first_accepted[i]])
+        waves = [(0, 1 << 30)]
     w = 0
     while True:
         if w == len(waves):
@@ -524,21 +555,7 @@ def solve(
             open_t = [i for i in range(n_t) if not bool(target_done[i]) and reasons_t[i] is None]
             if not open_t:
                 break
-            cold = cold_starts(
-                scene, [tlist[i] for i in open_t], [sets[i] for i in open_t], options.n_starts, options.seed
-            )
-            for r, i in enumerate(open_t):
-                k0 = start_set.u[i].shape[0]
-                start_set.u[i] = torch.cat([start_set.u[i], cold.u[r]])
-                start_set.labels[i] = list(start_set.labels[i]) + cold.labels[r]
-                for k in range(cold.u[r].shape[0]):
-                    pair_target.append(i)
-                    pair_start.append(k0 + k)
-                    pair_reason.append("")
-            n_p = len(pair_target)
-            pt = torch.as_tensor(pair_target, dtype=torch.long)
-            extra = torch.zeros(n_p - final_u.shape[0], scene.actuation_dim, dtype=torch.float64)
-            final_u = torch.cat([final_u, extra])
+            add_cold(open_t)
             waves.append((0, 1 << 30))
         lo_k, hi_k = waves[w]
         w += 1
@@ -594,6 +611,15 @@ def solve(
             gid,
             default_eq,
         )
+    for i in range(n_t):  # verified but uncentred starts of targets the optimiser could not improve
+        fb = verified_rows.get(("fallback", i))
+        if fb is not None and not bool(target_done[i]):
+            ver, r, p = fb
+            target_done[i] = True
+            best_pair[i] = p
+            verified_rows[p] = (ver, r)
+            pair_reason[p] = "verified"
+            elapsed[i] = time.perf_counter() - t_start
     return _assemble(
         scene,
         tlist,
@@ -671,6 +697,72 @@ def _start_equilibria(
     return theta, default, fresh
 
 
+def _presettle(
+    scene,
+    tlist,
+    spec,
+    theta0,
+    pt,
+    options,
+    default_eq,
+    best_pair,
+    target_done,
+    elapsed,
+    verified_rows,
+    pair_reason,
+    t_start,
+    gid,
+) -> None:
+    """Check the unmoved default-rule starts (no solve): centred ones settle their target, verified
+    uncentred ones are kept as ``verified_rows[("fallback", target)]``."""
+    terms_pre = objective_terms(scene.pose(theta0).tangents, spec)
+    loose = feasible_mask(terms_pre, spec, 1.0)
+    strict = feasible_mask(terms_pre, spec, options.centre)
+    rows = [p for p in loose.nonzero()[:, 0].tolist() if p in default_eq and not bool(target_done[pt[p]])]
+    if not rows:
+        return
+    ver = check(
+        Equilibrium.concatenate([default_eq[p] for p in rows]),
+        [tlist[int(pt[p])] for p in rows],
+        spec.select(torch.as_tensor(rows)),
+        tracked=theta0[rows],
+        branch_tol=options.branch_tol,
+    )
+    settle = [r for r, p in enumerate(rows) if bool(ver.ok[r]) and bool(strict[p])]
+    for r, p in enumerate(rows):
+        if bool(ver.ok[r]) and not bool(strict[p]):
+            verified_rows.setdefault(("fallback", int(pt[p])), (ver, r, gid[p]))
+    if settle:
+        sub = torch.as_tensor(settle)
+        part = Verification(
+            ver.equilibrium[sub],
+            ver.ok[sub],
+            [ver.reasons[r] for r in settle],
+            ver.local_margin[sub],
+            ver.objective[sub],
+            _select_morse(ver.morse, sub),
+            ver.branch_differs[sub],
+        )
+        _settle_verified(
+            part,
+            torch.as_tensor([rows[r] for r in settle]),
+            pt,
+            best_pair,
+            target_done,
+            elapsed,
+            verified_rows,
+            pair_reason,
+            t_start,
+            gid,
+        )
+
+
+def _select_morse(m: morse.MorseResult, index: Tensor) -> morse.MorseResult:
+    return morse.MorseResult(
+        **{n: getattr(m, n)[index] for n in ("count", "direction", "critical", "margin", "ambiguous")}
+    )
+
+
 def _settle_verified(
     ver,
     rows: Tensor,
@@ -723,31 +815,25 @@ def _reduced(
 ) -> Tensor:
     n_p = x0.shape[0]
     n_u = x0.shape[1]
-    # starts solved by the default rule that already meet the target settle without any derivative
+    # starts solved by the default rule that already meet the target settle without any derivative;
+    # verified ones that are not centred become the target's fallback while the optimiser centres them
     if options.stop == "feasible" and default_eq:
-        terms_pre = objective_terms(scene.pose(theta0).tangents, spec)
-        ready = feasible_mask(terms_pre, spec, options.centre)
-        rows = [p for p in ready.nonzero()[:, 0].tolist() if p in default_eq]
-        if rows:
-            ver = check(
-                Equilibrium.concatenate([default_eq[p] for p in rows]),
-                [tlist[int(pt[p])] for p in rows],
-                spec.select(torch.as_tensor(rows)),
-                tracked=theta0[rows],
-                branch_tol=options.branch_tol,
-            )
-            _settle_verified(
-                ver,
-                torch.as_tensor(rows),
-                pt,
-                best_pair,
-                target_done,
-                elapsed,
-                verified_rows,
-                pair_reason,
-                t_start,
-                gid,
-            )
+        _presettle(
+            scene,
+            tlist,
+            spec,
+            theta0,
+            pt,
+            options,
+            default_eq,
+            best_pair,
+            target_done,
+            elapsed,
+            verified_rows,
+            pair_reason,
+            t_start,
+            gid,
+        )
     live = (~target_done[pt]).nonzero()[:, 0]
     if live.numel() == 0:
         return fs.to_u(x0)
@@ -989,6 +1075,25 @@ def _full(
         sp = spec.select(torch.tensor([p]))
         fsp = fs.select(torch.tensor([p]))
         terms = objective_terms(scene.pose(theta0[p : p + 1]).tangents, sp)
+        if options.stop == "feasible" and p in default_eq and bool(feasible_mask(terms, sp, 1.0)[0]):
+            _presettle(
+                scene,
+                tlist,
+                sp,
+                theta0[p : p + 1],
+                pt[p : p + 1],
+                options,
+                {0: default_eq[p]},
+                best_pair,
+                target_done,
+                elapsed,
+                verified_rows,
+                pair_reason,
+                t_start,
+                [gid[p]],
+            )
+            if bool(target_done[tgi]):
+                continue
         if options.stop == "feasible" and bool(feasible_mask(terms, sp, options.centre)[0]):
             x, th, nit = x0[p], theta0[p], 0
         else:

@@ -247,6 +247,7 @@ class Starts:
     setup_time: float = 0.0
     solved: list[list[Any]] | None = None  # T × k default-rule Equilibrium rows (None: not solved yet)
     solve_counts: list[int] | None = None  # default-rule solves spent per target on the shortlist
+    first_accepted: list[bool] | None = None  # the ranker's best candidate already met the target
 
 
 def exact_shortlist(
@@ -312,7 +313,7 @@ def exact_shortlist(
         solved.append([rows[i][have[j]] for j in order])
         labels.append([f"{starts.labels[i][have[j]]} → exact {float(sc[j]):.3g}" for j in order])
     counts = [sum(e is not None for e in r) for r in rows]
-    return Starts(out_u, [None] * len(sizes), labels, starts.setup_time, solved, counts)
+    return Starts(out_u, [None] * len(sizes), labels, starts.setup_time, solved, counts, done)
 
 
 def warm_starts(
