@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -41,3 +44,28 @@ def field_for(beta: float, phi: float, planar: bool = True) -> np.ndarray:
 @pytest.fixture
 def rng() -> np.random.Generator:
     return np.random.default_rng(1234)
+
+
+@pytest.fixture(scope="session")
+def surrogate_data(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    """Small generated mag3_planar train/test files (see tests/test_surrogate_helpers.py)."""
+    from tests.test_surrogate_helpers import dataset_paths
+
+    return dataset_paths(tmp_path_factory)
+
+
+@pytest.fixture(scope="session")
+def trained_run(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+    """One real short training run on ``surrogate_data``, shared by the surrogate tests."""
+    from tests.test_surrogate_helpers import trained_summary
+
+    return trained_summary(tmp_path_factory)
+
+
+@pytest.fixture
+def restore_threads() -> Iterator[None]:
+    """Restore torch's thread count after a test that trains (Lightning may change it)."""
+    from tests.test_surrogate_helpers import keep_threads
+
+    with keep_threads():
+        yield

@@ -6,7 +6,6 @@ from __future__ import annotations
 import csv
 import subprocess
 import sys
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -16,23 +15,6 @@ from hydra import compose, initialize_config_dir
 
 from morphnet.config import conf_dir
 from morphnet.data import read_arrays
-from tests.test_surrogate_helpers import dataset_paths, keep_threads, trained_summary
-
-
-@pytest.fixture(scope="session")
-def surrogate_data(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
-    return dataset_paths(tmp_path_factory)
-
-
-@pytest.fixture(scope="session")
-def trained_run(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
-    return trained_summary(tmp_path_factory)
-
-
-@pytest.fixture
-def restore_threads() -> Iterator[None]:
-    with keep_threads():
-        yield
 
 
 def predict_cfg(overrides: list[str]) -> Any:

@@ -7,9 +7,7 @@ import json
 import math
 import subprocess
 import sys
-from collections.abc import Iterator
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import pytest
@@ -19,24 +17,6 @@ from morphnet.models.checkpoint import FORMAT, CheckpointError, read_checkpoint,
 from morphnet.models.metrics import classification_report, expected_calibration_error
 from morphnet.models.net import MorphNet, field_columns, make_spec
 from morphnet.surrogate import SceneMismatchError, Surrogate
-from tests.test_surrogate_helpers import dataset_paths, keep_threads, trained_summary
-
-
-@pytest.fixture(scope="session")
-def surrogate_data(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
-    return dataset_paths(tmp_path_factory)
-
-
-@pytest.fixture(scope="session")
-def trained_run(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
-    return trained_summary(tmp_path_factory)
-
-
-@pytest.fixture
-def restore_threads() -> Iterator[None]:
-    with keep_threads():
-        yield
-
 
 MARKER = Path("/tmp/surrogate_test_pickle_marker")
 

@@ -6,9 +6,7 @@ from __future__ import annotations
 import json
 import sys
 import warnings
-from collections.abc import Iterator
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import pytest
@@ -19,28 +17,8 @@ from morphnet.config import conf_dir
 from tests.test_surrogate_helpers import (
     N_TRAIN,
     QUIET,
-    dataset_paths,
-    keep_threads,
     train_config,
-    trained_summary,
 )
-
-
-@pytest.fixture(scope="session")
-def surrogate_data(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
-    return dataset_paths(tmp_path_factory)
-
-
-@pytest.fixture(scope="session")
-def trained_run(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
-    return trained_summary(tmp_path_factory)
-
-
-@pytest.fixture
-def restore_threads() -> Iterator[None]:
-    with keep_threads():
-        yield
-
 
 GROUPS = ("data", "model", "trainer", "callbacks", "logger", "experiment")
 
