@@ -85,7 +85,11 @@ class InverseOptions:
             it; otherwise as a last wave.
         shortlist_batch: above this many shortlisted candidates in a call, each target's best-ranked
             candidate is solved first and its others only if it does not meet the target (two calls;
-            the same starts as solving all at once, whose result does not depend on the batch).
+            the same starts as solving all at once, whose result does not depend on the batch). 0
+            always solves the best-ranked candidate first (lowest latency of a single target).
+        low_load: cost-aware warm ranking: candidates scoring at least ``low_load`` × the best come
+            first, least loaded first (their default-rule solve needs fewer continuation increments;
+            see :func:`~morphnet.inverse.warmstart.warm_starts`). 0: by score alone.
         first_wave: warm (ranked or given) starts run in two waves: the best ``first_wave`` per target,
             then the others for the targets still open (0: all at once). Cold starts run together.
         verify_fraction, verify_wait: candidates wait (paused, with their sibling starts) until they
@@ -124,7 +128,8 @@ class InverseOptions:
     first_wave: int = 0
     shortlist: int = 4
     shortlist_weak: int = 16
-    shortlist_batch: int = 64
+    shortlist_batch: int = 0
+    low_load: float = 0.8
     cold_fallback: bool = True
     track_tol: float = 1e-10
     track_max_iter: int = 40
@@ -456,6 +461,8 @@ def solve(
             options.refine_steps,
             options.refine_lr,
             n_weak=max(options.shortlist_weak, shortlist) if options.shortlist else None,
+            low_load=options.low_load,
+            centre=options.centre if options.stop == "feasible" else None,
         )
         if options.shortlist and live:
             sub = Starts(

@@ -142,11 +142,15 @@ def score(
     spec_row: ObjectiveSpec,
     tangents: Tensor | None = None,
     cache: dict[Any, Tensor] | None = None,
+    centre: float | None = None,
 ) -> Tensor:
     """Scores ``(M,)`` of the predicted candidates for one target (``spec_row`` holds one row).
 
     ``tangents`` are the predicted link tangents (computed from ``pred.theta`` when not given);
-    ``cache`` keeps the projections per direction across the targets of one pool.
+    ``cache`` keeps the projections per direction across the targets of one pool. With ``centre``, a
+    joint's score is also capped by its slack ``centre·|c|/2 − |a|`` in the centring test of the solver
+    (``a``, ``c``: mean and difference of ``v·t`` on the joint's two links), so that the best scores are
+    the candidates that meet the target with the most room on both tests.
     """
     t = tangents if tangents is not None else _tangents(scene, pred)
     s = None
@@ -165,7 +169,10 @@ def score(
             j = torch.as_tensor(target.joints, dtype=torch.long)
             prev, nxt = s[:, j - 1], s[:, j]
             near = torch.minimum(prev.abs(), nxt.abs())
-            return torch.where(prev * nxt < 0, near, -near).amin(-1)  # sine of the local margin
+            sc = torch.where(prev * nxt < 0, near, -near)  # sine of the local margin
+            if centre is not None:
+                sc = torch.minimum(sc, centre * (nxt - prev).abs() / 2 - (prev + nxt).abs() / 2)
+            return sc.amin(-1)
         n = int(target.count)  # type: ignore[arg-type]
         cnt = _count_from_s(s)
         margin = torch.asin(s.abs()[:, : -1 if target.direction == "distal" else None].amin(-1).clamp(max=1))
@@ -329,10 +336,18 @@ def warm_starts(
     refine_steps: int = 0,
     refine_lr: float = 0.02,
     n_weak: int | None = None,
+    low_load: float = 0.0,
+    centre: float | None = None,
 ) -> Starts:
     """Rank a Sobol pool of each admissible set with ``ranker`` and keep the best ``n_starts`` per target
     (``n_weak`` where the prediction carries no joint-level information — class probabilities only —
-    for a joint target, or no information at all)."""
+    for a joint target, or no information at all).
+
+    ``low_load`` ∈ [0, 1) makes the ranking cost-aware where the prediction scores joints (θ or
+    projections): the candidates scoring at least ``low_load`` × the best (positive) score come first,
+    in increasing order of the scene's dimensionless load level (:meth:`Scene.intensity`), which sets the
+    number of continuation increments of their default-rule solve (a start's solve is also its
+    verification). 0 ranks by score alone. ``centre``: see :func:`score`."""
     groups: dict[bytes, list[int]] = {}
     for i, fs in enumerate(sets):
         key = torch.cat([fs.lower[0], fs.upper[0], fs.radius[:1]]).numpy().tobytes()
@@ -346,9 +361,10 @@ def warm_starts(
         with torch.no_grad():
             pred = as_prediction(ranker.predict(fs.to_u(pool)))
             tangents = _tangents(scene, pred)
+        level = scene.intensity(fs.to_u(pool)) if low_load > 0 else None
         cache: dict[Any, Tensor] = {}
         for i in members:
-            sc = score(scene, pred, targets[i], specs[i], tangents, cache).detach()
+            sc = score(scene, pred, targets[i], specs[i], tangents, cache, centre).detach()
             weak = (
                 tangents is None
                 and not (targets[i].direction == "initial" and "initial" in pred.projections)
@@ -359,7 +375,12 @@ def warm_starts(
                 )
             )
             k = n_weak if (weak and n_weak is not None) else n_starts
-            idx = _pick(sc, pool, k, separation)
+            key = sc
+            best = float(sc.max()) if sc.numel() else 0.0
+            if level is not None and not weak and best > 0:
+                good = sc >= low_load * best
+                key = torch.where(good, 2.0 + 1.0 / (1.0 + level), sc)  # scores are sines: ≤ 1 < key
+            idx = _pick(key, pool, k, separation)
             x = pool[idx]
             if refine_steps > 0:
                 x = _refine(scene, ranker, x, sets[i], specs[i], refine_steps, refine_lr)
