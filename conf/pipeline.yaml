@@ -1,0 +1,22 @@
+# morphnet-pipeline: the main job on one scene — generate a dataset (train + test files), train the
+# surrogate, evaluate it (accuracy vs majority class, speed vs exact solve + label), draw the morphology
+# (shapes, class maps), solve inverse targets with surrogate warm starts and cold starts, write one report.
+#   morphnet-pipeline                        # default sizes (≤ 15 min on a 2-core machine)
+#   morphnet-pipeline pipeline=quick         # ≤ 2 min
+#   morphnet-pipeline out=runs/p1            # fixed folder: a re-run reuses its data files and training
+# Sizes: conf/pipeline/{default,quick,tiny}.yaml (pipeline.n_train=…, pipeline.epochs=…, …).
+defaults:
+  - scene: mag3_planar
+  - solver: default
+  - pipeline: default
+  - _self_
+
+out: outputs/pipeline/${scene.name}/${now:%Y-%m-%d_%H-%M-%S}   # report folder (= Hydra's run dir)
+threads: 1        # torch intra-op threads of every stage (1 is fastest on shared 2-core machines)
+progress: true    # progress bars of generation and training (stage headers are always shown)
+
+hydra:
+  run:
+    dir: ${out}
+  job:
+    chdir: false

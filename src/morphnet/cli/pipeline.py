@@ -1,0 +1,61 @@
+"""``morphnet-pipeline``: the main job — dataset, surrogate, evaluation, morphology figures and inverse
+targets on one scene, written into one report folder.
+
+Examples::
+
+    morphnet-pipeline                       # default scene (mag3_planar), ≤ 15 min on 2 cores
+    morphnet-pipeline pipeline=quick        # small sizes, ≤ 2 min
+    morphnet-pipeline out=runs/p1           # a fixed folder: re-running reuses its data (and training)
+    morphnet-pipeline pipeline.n_train=400000 pipeline.epochs=30 threads=2
+
+Writes ``report.md``, ``report.json`` and ``figures/*.png`` into ``out`` (default
+``outputs/pipeline/<scene>/<time>``), with the data in ``out/data`` and the training run in ``out/train``.
+See ``conf/pipeline.yaml`` and ``conf/pipeline/*.yaml``; :mod:`morphnet.pipeline` does the work.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from omegaconf import DictConfig, OmegaConf
+
+from morphnet.cli.common import hydra_entry
+
+__all__ = ["main", "run", "stage_overrides"]
+
+
+def stage_overrides(task_overrides: list[str], scene_name: str) -> list[str]:
+    """The ``scene``/``solver`` overrides of a pipeline command line, which every stage command repeats
+    (``scene=<name>`` first)."""
+    keep = []
+    choice = f"scene={scene_name}"
+    for o in task_overrides:
+        key = o.lstrip("+~").split("=", 1)[0]
+        if key == "scene":
+            choice = o.lstrip("+")
+        elif key.startswith(("scene.", "solver")):
+            keep.append(o)
+    return [choice, *keep]
+
+
+def run(cfg: DictConfig) -> dict[str, Any]:
+    """Run the pipeline on the composed config (a ``ValueError`` names any missing or unknown key)."""
+    from hydra.core.hydra_config import HydraConfig
+
+    from morphnet.pipeline import run as run_pipeline
+
+    missing = sorted(OmegaConf.missing_keys(cfg))
+    if missing:
+        raise ValueError(f"missing value for {', '.join(missing)}")
+    data = OmegaConf.to_container(cfg, resolve=True)
+    assert isinstance(data, dict)
+    data.pop("hydra", None)
+    task = list(HydraConfig.get().overrides.task) if HydraConfig.initialized() else []
+    plain = {str(k): v for k, v in data.items()}
+    return run_pipeline(plain, overrides=stage_overrides(task, str(plain["scene"]["name"])))
+
+
+main = hydra_entry("pipeline", run)
+
+if __name__ == "__main__":
+    main()

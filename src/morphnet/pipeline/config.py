@@ -1,0 +1,126 @@
+"""Typed configuration of ``morphnet-pipeline`` (the ``pipeline`` config group) and the compose helper
+that builds each stage's own app config (``generate``, ``train``, ``inverse``) exactly as its command
+would."""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Iterator, Mapping, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from typing import Any
+
+__all__ = ["TOP_KEYS", "PipelineConfig", "compose_app"]
+
+TOP_KEYS = {"scene", "solver", "pipeline", "out", "threads", "progress", "hydra"}
+"""Keys of the composed ``conf/pipeline.yaml`` (anything else is an error)."""
+
+_DIRECTIONS = ("random", "initial", "distal")
+
+
+@dataclass
+class PipelineConfig:
+    """Sizes and knobs of one pipeline run (``conf/pipeline/{default,quick,tiny}.yaml``).
+
+    Attributes:
+        n_train, n_test: samples of the training file and of the test file.
+        seed, test_seed: generator seeds of the two files (must differ: the test file is new data).
+        chunk_size: samples per resumable part of the generator.
+        experiment: ``morphnet-train`` experiment config; ``auto`` = the scene's name when
+            ``conf/experiment/<scene>.yaml`` exists, else none; ``null`` = none.
+        epochs: training epochs.
+        hidden, depth: MLP width and number of hidden layers.
+        train_overrides: more ``morphnet-train`` overrides (e.g. ``data.batch_size=256``).
+        reuse_training: skip training when the run folder holds a surrogate trained with the same
+            overrides on the same data files.
+        n_predict: random actuations timed through the surrogate (batches of 65 536, float32).
+        n_exact: random actuations solved and labelled exactly (float64) for the speed-up and agreement.
+        grid_nx, grid_ny: class map grid (field angle × |B| for a uniform-field scene).
+        n_shapes: random equilibria drawn in the shape figures.
+        n_targets: random feasible inverse targets (:func:`morphnet.inverse.random_targets`).
+        target_direction: ``random`` (a new direction per target), ``initial`` or ``distal``.
+        target_seed: seed of the targets (and of the random actuations of the throughput runs).
+        inverse_overrides: ``morphnet-inverse`` overrides (e.g. ``options.n_starts=8``).
+        n_inverse_figures: targets drawn (verified shape with its critical joints).
+    """
+
+    n_train: int = 200_000
+    n_test: int = 50_000
+    seed: int = 1
+    test_seed: int = 2
+    chunk_size: int = 65536
+    experiment: str | None = "auto"
+    epochs: int = 20
+    hidden: int = 64
+    depth: int = 3
+    train_overrides: list[str] = field(default_factory=list)
+    reuse_training: bool = True
+    n_predict: int = 1 << 20
+    n_exact: int = 4000
+    grid_nx: int = 121
+    grid_ny: int = 40
+    n_shapes: int = 60
+    n_targets: int = 16
+    target_direction: str = "random"
+    target_seed: int = 1
+    inverse_overrides: list[str] = field(default_factory=list)
+    n_inverse_figures: int = 4
+
+    def __post_init__(self) -> None:
+        for name in ("n_train", "n_test", "chunk_size", "epochs", "hidden", "depth", "n_predict"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"pipeline.{name} must be >= 1, got {getattr(self, name)}")
+        for name in ("n_exact", "grid_nx", "grid_ny", "n_shapes", "n_targets"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"pipeline.{name} must be >= 1, got {getattr(self, name)}")
+        if self.n_inverse_figures < 0:
+            raise ValueError(f"pipeline.n_inverse_figures must be >= 0, got {self.n_inverse_figures}")
+        if min(self.seed, self.test_seed, self.target_seed) < 0:
+            raise ValueError("pipeline.seed, test_seed and target_seed must be non-negative")
+        if self.seed == self.test_seed:
+            raise ValueError(f"pipeline.test_seed must differ from pipeline.seed (both {self.seed})")
+        if self.target_direction not in _DIRECTIONS:
+            raise ValueError(
+                f"pipeline.target_direction must be one of {', '.join(_DIRECTIONS)}, "
+                f"got {self.target_direction!r}"
+            )
+        for name in ("train_overrides", "inverse_overrides"):
+            value = getattr(self, name)
+            if isinstance(value, str) or not all(isinstance(x, str) for x in value):
+                raise ValueError(f"pipeline.{name} must be a list of override strings, got {value!r}")
+
+    @classmethod
+    def from_mapping(cls, data: Mapping[str, Any]) -> PipelineConfig:
+        """Build from a plain mapping; an unknown key is a ``ValueError`` naming ``pipeline.<key>``."""
+        allowed = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - allowed)
+        if unknown:
+            raise ValueError(f"pipeline.{unknown[0]}: unknown key (allowed: {', '.join(sorted(allowed))})")
+        values = dict(data)
+        for name in ("train_overrides", "inverse_overrides"):
+            if name in values and values[name] is not None and not isinstance(values[name], str):
+                values[name] = list(values[name])
+        return cls(**values)
+
+
+@contextmanager
+def _hydra_ready() -> Iterator[None]:
+    from hydra import initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+
+    from morphnet.config import conf_dir
+
+    if GlobalHydra.instance().is_initialized():  # inside @hydra.main or a caller's initialize()
+        yield
+        return
+    with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
+        yield
+
+
+def compose_app(name: str, overrides: Sequence[str]) -> Any:
+    """The composed config of the app ``conf/<name>.yaml`` with ``overrides`` (a ``DictConfig``), as its
+    console script would build it (inside a running Hydra app its search path is reused)."""
+    from hydra import compose
+
+    with _hydra_ready():
+        return compose(name, overrides=list(overrides))

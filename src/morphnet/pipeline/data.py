@@ -1,0 +1,83 @@
+"""Stage 1: the training file and a test file (another seed) through ``morphnet.datagen.generate``."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from omegaconf import OmegaConf, open_dict
+
+from morphnet.bench.report import SuiteReport, markdown_table
+from morphnet.pipeline.config import compose_app
+from morphnet.pipeline.context import Context
+
+__all__ = ["run"]
+
+
+def _generate_one(ctx: Context, role: str, n: int, seed: int) -> dict[str, Any]:
+    from morphnet.cli.generate import config_from_hydra
+    from morphnet.datagen import generate
+
+    path = ctx.out / "data" / f"{role}.h5"
+    args = [*ctx.overrides, f"n_samples={n}", f"seed={seed}", f"out={path}"]
+    extra = [f"progress={str(ctx.progress).lower()}", *([f"threads={ctx.threads}"] if ctx.threads else [])]
+    gcfg = compose_app("generate", args + extra)
+    # the pipeline's own scene and solver are the truth (its overrides should rebuild them exactly)
+    for key, mine in (("scene", ctx.scene_cfg), ("solver", ctx.solver_cfg)):
+        if OmegaConf.to_container(gcfg[key], resolve=True) != mine:
+            ctx.say(f"note: morphnet-generate composes another {key} from {ctx.overrides}; using the run's")
+            with open_dict(gcfg):
+                gcfg[key] = mine
+    ctx.command(f"data ({role})", "morphnet-generate", args)
+    ctx.say(f"{role}: {n} samples, seed {seed} → {path}")
+    summary = generate(config_from_hydra(gcfg), echo=ctx.say)
+    return {"role": role, "path": str(path), "seed": seed, **summary}
+
+
+def run(ctx: Context) -> SuiteReport:
+    """Generate (or reuse, or resume) ``<out>/data/train.h5`` and ``<out>/data/test.h5``."""
+    c = ctx.cfg
+    files = [
+        _generate_one(ctx, "train", c.n_train, c.seed),
+        _generate_one(ctx, "test", c.n_test, c.test_seed),
+    ]
+    ctx.state["train_path"], ctx.state["test_path"] = files[0]["path"], files[1]["path"]
+    rows = []
+    for f in files:
+        rate = f.get("samples_per_s")
+        rows.append(
+            [
+                f["role"],
+                f["samples"],
+                f["seed"],
+                f"{f['converged_rate']:.3%}",
+                f"{f['stable_rate']:.3%}",
+                "reused" if f.get("already_complete") else (f"{rate:.0f}" if rate else "—"),
+                "—" if f.get("already_complete") else f"{f.get('wall_s', 0.0):.1f}",
+                f"{f['bytes_per_sample']:.0f}",
+            ]
+        )
+    table = markdown_table(
+        ["file", "samples", "seed", "converged", "stable", "samples/s", "time (s)", "bytes/sample"], rows
+    )
+    strategies = [k[len("classes_") :] for k in files[0] if k.startswith("classes_")]
+    hist_rows = []
+    for s in strategies:
+        for f in files:
+            total = max(sum(f[f"classes_{s}"].values()), 1)
+            hist = ", ".join(f"{k} {v / total:.1%}" for k, v in f[f"classes_{s}"].items())
+            hist_rows.append([s, f["role"], hist, f"{f[f'ambiguous_{s}']:.3%}"])
+    md = "\n\n".join(
+        [
+            f"Scene `{ctx.scene.name}` ({', '.join(ctx.scene.actuation_names)}), equilibria by the "
+            f"`{ctx.solver_cfg.get('method')}` solver (float64), Morse labels per strategy; the test file is "
+            "drawn with another seed.",
+            table,
+            "Class frequencies (fraction of labelled samples):",
+            markdown_table(["strategy", "file", "classes", "ambiguous"], hist_rows),
+            "Commands:\n\n```bash\n"
+            + "\n".join(cmd for stage, cmd in ctx.commands if stage.startswith("data"))
+            + "\n```",
+        ]
+    )
+    reused = all(f.get("already_complete") for f in files)
+    return SuiteReport("data", md, data={"files": files, "reused": reused})
