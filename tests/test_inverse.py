@@ -15,8 +15,8 @@ from scipy.stats import qmc
 from morphnet import inverse, morse
 from morphnet.config import conf_dir, scene_from_config
 from morphnet.inverse.feasible import FeasibleSet
+from morphnet.inverse.problem import spec_rows as _spec_rows
 from morphnet.inverse.sensitivity import forward_sensitivity, mixed_derivative, residual_jacobian
-from morphnet.inverse.solver import _spec_rows
 from morphnet.inverse.target import objective_terms, residuals
 from morphnet.inverse.warmstart import as_prediction, score
 
@@ -436,3 +436,32 @@ def test_batched_equals_individual(planar):
             assert bool(one.success[0]) == bool(batch.success[i])
             assert torch.equal(one.u[0], batch.u[i]), (i, one.u[0], batch.u[i])
             assert int(one.iterations[0]) == int(batch.iterations[i])
+
+
+def test_bench_suite_quick(tmp_path):
+    """The ``inverse`` suite of ``morphnet-bench``: table, data and the success-vs-time plot."""
+    from morphnet.bench import inverse as suite
+
+    cfg = {
+        "scenes": ["mag3_planar"],
+        "n": 3,
+        "latency": 1,
+        "scipy_n": 1,
+        "pool_ranker": 128,
+        "options": {"max_iter": 30},
+        "quick_overrides": {},
+    }
+    rep = suite.run(cfg, tmp_path, quick=True, echo=lambda s: None)
+    assert rep.name == "inverse"
+    assert "| scene | method |" in rep.markdown and "warm vs cold" in rep.markdown
+    rows = {r["method"]: r for r in rep.data["rows"]}
+    assert set(rows) == {"cold", "warm", "scipy"}
+    for r in rows.values():
+        assert 0.0 <= r["success"] <= 1.0 and r["batch_per_target_s"] > 0 and "latency_median_s" in r
+        assert len(r["load_average"]) == 3
+    assert rep.figures and rep.figures[0].exists() and rep.figures[0].suffix == ".png"
+    with pytest.raises(ValueError, match="unknown key"):
+        suite.config_from({"nn": 3}, quick=False)
+    with pytest.raises(ValueError, match="unknown method"):
+        suite.config_from({"methods": ["hot"]}, quick=False)
+    assert suite.config_from({}, quick=True).scenes == ["mag3_planar"]

@@ -54,9 +54,9 @@ def reduced_gradient(scene, u, theta, target, dtype=None):  # type: ignore[no-un
     """``J`` and ``dJ/du`` (SI) of one target at equilibria ``theta (B, N, d)`` of actuations ``u``."""
     import torch
 
-    from morphnet.inverse.solver import _spec_rows
+    from morphnet.inverse.problem import spec_rows
 
-    spec = _spec_rows(scene, [target])[0]
+    spec = spec_rows(scene, [target])[0]
     spec = spec.select(torch.zeros(theta.shape[0], dtype=torch.long))
     terms, dj = objective_theta_gradient(scene, theta, spec)
     g, _ = adjoint_gradient(scene, theta, torch.as_tensor(u, dtype=theta.dtype), dj)

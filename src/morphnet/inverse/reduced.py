@@ -18,12 +18,13 @@
   prediction ``θ + (dθ*/dx) Δx`` by more than ``max(jump_ratio·|prediction step|, jump_abs)`` rad (a jump to
   another branch, which would otherwise be accepted whenever it lowers J).
 
-The optimiser only moves the pairs; stopping rules and verification live in :mod:`morphnet.inverse.solver`.
+The optimiser only moves the pairs; stopping rules and verification live in
+:mod:`morphnet.inverse.run_reduced`.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import torch
 from torch import Tensor
@@ -58,6 +59,29 @@ class PairState:
     jac: Tensor  # (P, m, n_u) dR/dx of the residuals (Gauss-Newton metric)
     lm: Tensor  # (P,) Levenberg-Marquardt factor of the Gauss-Newton metric
     fallback: Tensor | None = None  # (P,) bool: the last metric step failed, take a gradient step
+
+    def select(self, idx: Tensor) -> PairState:
+        """The pairs ``idx`` (copies)."""
+        return PairState(
+            **{
+                f.name: (
+                    {k: v[idx] for k, v in self.terms.items()}
+                    if f.name == "terms"
+                    else (None if getattr(self, f.name) is None else getattr(self, f.name)[idx])
+                )
+                for f in fields(self)
+            }
+        )
+
+    def assign(self, idx: Tensor, sub: PairState) -> None:
+        """Write ``sub`` (a state of the pairs ``idx``) back into this state."""
+        for f in fields(self):
+            value = getattr(sub, f.name)
+            if f.name == "terms":
+                for k in self.terms:
+                    self.terms[k][idx] = value[k]
+            elif value is not None and getattr(self, f.name) is not None:
+                getattr(self, f.name)[idx] = value
 
 
 def evaluate_pairs(
@@ -176,7 +200,7 @@ def reduced_step(
         if consistent is not None and bool((good & consistent[idx]).any()):
             chk = (good & consistent[idx]).nonzero()[:, 0]
             ut = fs.to_u(xt[chk])
-            ref = scene.solve(ut, options=default_options) if default_options is not None else scene.solve(ut)
+            ref = scene.solve(ut, options=default_options)
             solves[idx[chk]] += 1
             diff = (ref.theta - eq.theta[chk]).reshape(chk.numel(), -1).abs().amax(-1)
             good[chk[~(diff <= branch_tol)]] = False

@@ -92,7 +92,7 @@ def verify(
         tracked: the optimiser's equilibria ``(B, N, d)``, to tell "branch differs" from "not critical".
         branch_tol: largest joint difference (rad) still counted as the same equilibrium.
     """
-    eq = scene.solve(u, options=options) if options is not None else scene.solve(u)
+    eq = scene.solve(u, options=options)
     return check(eq, targets, spec, tracked, branch_tol)
 
 
@@ -224,7 +224,7 @@ def random_targets(
     while len(targets) < n and rounds < 50:
         rounds += 1
         u = random_actuations(lo, hi, scene.field_max, max(2 * (n - len(targets)), 16), rng)
-        eq = scene.solve(u, options=options) if options is not None else scene.solve(u)
+        eq = scene.solve(u, options=options)
         if isinstance(direction, str) and direction == "random":
             if scene.planar:
                 ang = rng.uniform(0, 2 * math.pi, size=len(u))

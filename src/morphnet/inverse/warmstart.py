@@ -287,7 +287,7 @@ def exact_shortlist(
         if not which:
             return
         u = torch.stack([starts.u[i][k] for i, k in which]).to(torch.float64)
-        eq = scene.solve(u, options=options) if options is not None else scene.solve(u)
+        eq = scene.solve(u, options=options)
         for r, (i, k) in enumerate(which):
             rows[i][k] = eq[r : r + 1]
 
@@ -466,7 +466,7 @@ class PoolRanker:
         )
         x = self.fs.sample(n, seed)
         u = self.fs.to_u(x)
-        eq = scene.solve(u, options=options) if options is not None else scene.solve(u)
+        eq = scene.solve(u, options=options)
         keep = eq.converged & eq.stable
         self.x = x[keep]
         self.theta = eq.theta[keep]

@@ -1,0 +1,139 @@
+"""Options and per-target status codes of the inverse solver."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import IntEnum
+
+__all__ = ["InverseOptions", "InverseStatus"]
+
+
+class InverseStatus(IntEnum):
+    """Per-target outcome."""
+
+    SUCCESS = 0
+    """Verified: the default-rule equilibrium at ``u`` is stable and meets the target."""
+    NOT_CRITICAL = 1
+    """Every start stopped (stationary point of J, or verification found the joint not critical)."""
+    UNSTABLE = 2
+    """The default-rule equilibrium at the best ``u`` is not stable (or its solve failed)."""
+    BRANCH_DIFFERS = 3
+    """The optimiser's branch meets the target but the default rule lands on another equilibrium."""
+    INFEASIBLE = 4
+    """Proved impossible within the bounds (see :func:`morphnet.inverse.verify.certify_infeasible`)."""
+    MAX_ITER = 5
+    """The iteration budget ran out first."""
+
+
+@dataclass
+class InverseOptions:
+    """Knobs of :func:`solve` (all have working defaults).
+
+    Attributes:
+        stop: ``"feasible"`` ends a start as soon as its tracked equilibrium meets the target (with the
+            ``centre`` rule) and verifies it; ``"optimal"`` runs to a stationary point of J first.
+        metric: ``"gauss-newton"`` (model Hessian from the residual Jacobian, Levenberg-Marquardt factor
+            starting at ``lm_init``) or ``"bfgs"``.
+        centre: ``"feasible"`` also requires ``|a_i| ≤ centre · |c_i|/2`` at target joints (the zero of
+            ``v·t`` in the middle ``centre`` fraction of the joint's wedge); 1 accepts any sign change.
+        n_starts: starts per target (warm: best ranked; cold: ``u = 0`` nudged, then random).
+        pool_size: Sobol candidates ranked for warm starts.
+        separation: least scaled distance between chosen warm starts.
+        refine_steps, refine_lr: gradient steps through a differentiable ranker before solving.
+        start_theta: ``"continuation"`` (starts solved by the default rule) or ``"predicted"`` (direct
+            solve from the ranker's θ when it gives one; falls back to continuation).
+        max_iter: optimiser iterations per start.
+        max_backtracks: line-search trials per iteration.
+        init_step, max_step: first gradient step and largest step (scaled actuation, ∞-norm).
+        gtol, ftol, xtol: stationarity tests (projected gradient, relative J change with a step below
+            ``xtol``).
+        c1: Armijo constant.
+        max_reanchors: how often a start whose branch differs from the default rule restarts from the
+            default-rule equilibrium at its actuation.
+        branch_tol: largest joint difference (rad) of the same equilibrium.
+        jump_ratio, jump_abs: branch-jump guard of the tracking solves (see :mod:`~morphnet.inverse.reduced`).
+        consistent: when trial steps are also checked against the default rule (a continuation solve
+            per trial; a step onto an equilibrium the default rule does not reach is rejected):
+            ``"after_reanchor"`` (pairs that once verified on another branch), ``"always"``, ``"never"``.
+        shortlist: warm starts: the ranker's best ``shortlist`` candidates per target are solved by the
+            default rule (batched over targets) and re-ranked exactly; the best ``n_starts`` are kept
+            (their solves double as verification of an unmoved start). 0 keeps the ranker's order.
+        shortlist_weak: the shortlist where the ranker says nothing about the target joint (a
+            classifier without a regression head, for a joint target): spread-out candidates of high
+            predicted criticality.
+        cold_fallback: targets that no warm start solves also get the cold starts: with a shortlist,
+            right away (same wave) for every target whose best-ranked candidate does not already meet
+            it; otherwise as a last wave.
+        shortlist_batch: above this many shortlisted candidates in a call, each target's best-ranked
+            candidate is solved first and its others only if it does not meet the target (two calls;
+            the same starts as solving all at once, whose result does not depend on the batch). 0
+            always solves the best-ranked candidate first (lowest latency of a single target).
+        low_load: cost-aware warm ranking: candidates scoring at least ``low_load`` × the best come
+            first, least loaded first (their default-rule solve needs fewer continuation increments;
+            see :func:`~morphnet.inverse.warmstart.warm_starts`). 0: by score alone.
+        first_wave: warm (ranked or given) starts run in two waves: the best ``first_wave`` per target,
+            then the others for the targets still open (0: all at once). Cold starts run together.
+        verify_fraction, verify_wait: candidates wait (paused, with their sibling starts) until they
+            number ``verify_fraction`` × the running pairs, or ``verify_wait`` iterations, or nothing
+            else runs; each verification call is one batched continuation solve.
+        track_tol, track_max_iter: Newton tolerance/iterations of the warm-started tracking solves.
+        full_space_method, full_space_maxiter: SciPy method and iterations of the reference formulation.
+        seed: random/Sobol seed.
+    """
+
+    stop: str = "feasible"
+    metric: str = "gauss-newton"
+    lm_init: float = 1e-3
+    centre: float = 0.5
+    n_starts: int = 4
+    pool_size: int = 1024
+    separation: float = 0.05
+    refine_steps: int = 0
+    refine_lr: float = 0.02
+    start_theta: str = "continuation"
+    max_iter: int = 60
+    max_backtracks: int = 10
+    init_step: float = 0.05
+    max_step: float = 0.25
+    gtol: float = 1e-9
+    ftol: float = 1e-12
+    xtol: float = 1e-10
+    c1: float = 1e-4
+    max_reanchors: int = 2
+    branch_tol: float = 1e-6
+    jump_ratio: float = 0.5
+    jump_abs: float = 0.05
+    consistent: str = "never"
+    verify_fraction: float = 0.25
+    verify_wait: int = 3
+    first_wave: int = 0
+    shortlist: int = 4
+    shortlist_weak: int = 16
+    shortlist_batch: int = 0
+    low_load: float = 0.8
+    cold_fallback: bool = True
+    track_tol: float = 1e-10
+    track_max_iter: int = 40
+    full_space_method: str = "SLSQP"
+    full_space_maxiter: int = 300
+    seed: int = 0
+    verbose: bool = False
+
+    def __post_init__(self) -> None:
+        if self.stop not in ("feasible", "optimal"):
+            raise ValueError(f"stop must be 'feasible' or 'optimal', got {self.stop!r}")
+        if self.start_theta not in ("continuation", "predicted"):
+            raise ValueError(f"start_theta must be 'continuation' or 'predicted', got {self.start_theta!r}")
+        if not 0 < self.centre <= 1:
+            raise ValueError(f"centre must be in (0, 1], got {self.centre!r}")
+        for name in ("n_starts", "pool_size", "max_iter", "max_backtracks", "track_max_iter"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"{name} must be >= 1")
+        if self.metric not in ("gauss-newton", "bfgs"):
+            raise ValueError(f"metric must be 'gauss-newton' or 'bfgs', got {self.metric!r}")
+        if self.consistent not in ("after_reanchor", "always", "never"):
+            raise ValueError(
+                f"consistent must be 'after_reanchor', 'always' or 'never', got {self.consistent!r}"
+            )
+        if self.full_space_method not in ("SLSQP", "trust-constr"):
+            raise ValueError("full_space_method must be 'SLSQP' or 'trust-constr'")

@@ -1,0 +1,243 @@
+"""The per-target result of :func:`morphnet.inverse.solve` and its assembly from the ledger."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import torch
+from torch import Tensor
+
+from morphnet import morse
+from morphnet.equilibrium import Equilibrium, SolverOptions
+from morphnet.inverse.ledger import Ledger
+from morphnet.inverse.options import InverseStatus
+from morphnet.inverse.problem import cat_specs
+from morphnet.inverse.target import ObjectiveSpec, Target
+from morphnet.inverse.verify import verify
+from morphnet.inverse.warmstart import Starts
+from morphnet.scene import Scene
+
+__all__ = ["InverseResult", "assemble"]
+
+
+@dataclass
+class InverseResult:
+    """Per-target results (first axis = target).
+
+    Attributes:
+        targets: the targets.
+        u: returned actuation ``(T, n_u)`` (SI): the verified one on success, else the best attempt.
+        success: ``(T,)`` bool.
+        status: ``(T,)`` :class:`InverseStatus` codes; ``reasons`` the human-readable detail.
+        objective: ``J`` of the verified shape ``(T,)``.
+        local_margin: signed local margin (rad) of the verified shape at the target joints ``(T,)``.
+        equilibrium: the verification equilibria (default rule from rest at ``u``).
+        morse: the labeller's result along each target's direction on those equilibria.
+        start: index of the start that produced ``u`` ``(T,)`` (−1 when none ran).
+        start_labels: the labels of the starts per target.
+        iterations, solves: optimiser iterations and equilibrium solves spent per target (all starts).
+        elapsed: wall time (s) from the call until the target was settled ``(T,)``.
+        setup_time: time spent on starts (ranking, start equilibria) before the optimiser ran.
+        formulation: ``"reduced"`` or ``"full"``.
+    """
+
+    targets: list[Target]
+    u: Tensor
+    success: Tensor
+    status: Tensor
+    reasons: list[str]
+    objective: Tensor
+    local_margin: Tensor
+    equilibrium: Equilibrium
+    morse: morse.MorseResult
+    start: Tensor
+    start_labels: list[list[str]]
+    iterations: Tensor
+    solves: Tensor
+    elapsed: Tensor
+    setup_time: float
+    formulation: str
+    actuation_names: tuple[str, ...] = ()
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return len(self.targets)
+
+    def summary(self) -> dict[str, float]:
+        n = max(1, len(self))
+        counts = torch.bincount(self.status.long(), minlength=len(InverseStatus))
+        return {
+            "targets": float(len(self)),
+            "success_rate": float(self.success.sum()) / n,
+            "median_elapsed_s": float(self.elapsed.median()) if len(self) else 0.0,
+            "total_iterations": float(self.iterations.sum()),
+            "total_solves": float(self.solves.sum()),
+            **{f"status_{s.name.lower()}": float(counts[s]) for s in InverseStatus},
+        }
+
+    def rows(self) -> list[dict[str, Any]]:
+        """One plain dict per target (JSON-serialisable)."""
+        out = []
+        for i, tg in enumerate(self.targets):
+            crit = (self.morse.critical[i].nonzero()[:, 0] + 1).tolist()
+            out.append(
+                {
+                    "target": tg.describe(),
+                    "success": bool(self.success[i]),
+                    "status": InverseStatus(int(self.status[i])).name.lower(),
+                    "reason": self.reasons[i],
+                    "u": dict(zip(self.actuation_names, self.u[i].tolist(), strict=False)),
+                    "objective": float(self.objective[i]),
+                    "local_margin_rad": float(self.local_margin[i]),
+                    "morse_count": int(self.morse.count[i]),
+                    "critical_joints": crit,
+                    "direction": self.morse.direction[i].tolist(),
+                    "stable": bool(self.equilibrium.stable[i]),
+                    "min_eigenvalue": float(self.equilibrium.min_eigenvalue[i]),
+                    "start": int(self.start[i]),
+                    "iterations": int(self.iterations[i]),
+                    "solves": int(self.solves[i]),
+                    "elapsed_s": float(self.elapsed[i]),
+                }
+            )
+        return out
+
+    def table(self) -> str:
+        lines = [f"{'target':<32} {'status':<15} {'margin':>8} {'iters':>5}  u"]
+        for row in self.rows():
+            u = ", ".join(f"{k}={v:+.5g}" for k, v in row["u"].items())
+            lines.append(
+                f"{row['target'][:32]:<32} {row['status']:<15} {row['local_margin_rad']:>8.4f} "
+                f"{row['iterations']:>5}  {u}"
+            )
+        return "\n".join(lines)
+
+
+def assemble(
+    scene: Scene,
+    book: Ledger,
+    specs: list[ObjectiveSpec],
+    reasons_t: list[str | None],
+    pair_target: list[int],
+    pair_start: list[int],
+    start_set: Starts,
+    setup_time: float,
+    formulation: str,
+    solver_options: SolverOptions | None,
+    final_u: Tensor,
+) -> InverseResult:
+    """The result of a call: verified targets from their settling pair; failed ones get the most
+    telling pair reason, the final actuation of that pair and its default-rule equilibrium."""
+    tlist, pair_reason, best_pair = book.targets, book.pair_reason, book.best_pair
+    verified_rows = book.verified
+    elapsed, t_start = book.elapsed, book.t_start
+    n_t = len(tlist)
+    u_out = torch.full((n_t, scene.actuation_dim), float("nan"), dtype=torch.float64)
+    start = torch.full((n_t,), -1, dtype=torch.long)
+    status = torch.zeros(n_t, dtype=torch.uint8)
+    reasons: list[str] = [""] * n_t
+    priority = {
+        "branch differs": InverseStatus.BRANCH_DIFFERS,
+        "unstable": InverseStatus.UNSTABLE,
+        "not critical": InverseStatus.NOT_CRITICAL,
+        "margin too small": InverseStatus.NOT_CRITICAL,
+        "count differs": InverseStatus.NOT_CRITICAL,
+        "verification solve failed": InverseStatus.UNSTABLE,
+    }
+    for i in range(n_t):
+        if reasons_t[i] is not None:
+            status[i] = int(InverseStatus.INFEASIBLE)
+            reasons[i] = reasons_t[i]  # type: ignore[assignment]
+            u_out[i] = start_set.u[i][0]
+            continue
+        pairs = [p for p, t in enumerate(pair_target) if t == i]
+        if best_pair[i] >= 0:
+            p = best_pair[i]
+            ver, r = verified_rows[p]
+            u_out[i] = ver.equilibrium.actuation[r]
+            start[i] = pair_start[p]
+            status[i] = int(InverseStatus.SUCCESS)
+            reasons[i] = "verified"
+            continue
+        # failure: pick the most telling reason
+        codes = []
+        for p in pairs:
+            text = pair_reason[p]
+            code = InverseStatus.MAX_ITER if "max iterations" in text else InverseStatus.NOT_CRITICAL
+            for key, c in priority.items():
+                if text.startswith(key):
+                    code = c
+                    break
+            codes.append(code)
+        order = [
+            InverseStatus.BRANCH_DIFFERS,
+            InverseStatus.UNSTABLE,
+            InverseStatus.NOT_CRITICAL,
+            InverseStatus.MAX_ITER,
+        ]
+        pick = min(range(len(pairs)), key=lambda q: order.index(codes[q])) if pairs else -1
+        if pick >= 0:
+            status[i] = int(codes[pick])
+            texts = sorted({pair_reason[p] or "unknown" for p in pairs})
+            reasons[i] = "; ".join(f"{t}" for t in texts)
+            start[i] = pair_start[pairs[pick]]
+        else:
+            status[i] = int(InverseStatus.MAX_ITER)
+            reasons[i] = "no start"
+        elapsed[i] = time.perf_counter() - t_start if elapsed[i] == 0 else elapsed[i]
+    fail = [i for i in range(n_t) if best_pair[i] < 0]
+    for i in fail:
+        if reasons_t[i] is not None:
+            continue
+        pairs = [p for p, t in enumerate(pair_target) if t == i]
+        k = int(start[i])
+        match = [p for p in pairs if pair_start[p] == k]
+        u_out[i] = final_u[match[0]] if match else start_set.u[i][max(k, 0)]
+    eqs: list[Any] = [None] * n_t
+    mr: list[Any] = [None] * n_t
+    obj = torch.zeros(n_t, dtype=torch.float64)
+    lmar = torch.zeros(n_t, dtype=torch.float64)
+    for i in range(n_t):
+        if best_pair[i] >= 0:
+            ver, r = verified_rows[best_pair[i]]
+            eqs[i] = ver.equilibrium[r : r + 1]
+            mr[i] = (ver.morse, r)
+            obj[i], lmar[i] = ver.objective[r], ver.local_margin[r]
+    if fail:
+        idx = torch.as_tensor(fail)
+        ver = verify(
+            scene, u_out[idx], [tlist[i] for i in fail], cat_specs([specs[i] for i in fail]), solver_options
+        )
+        for r, i in enumerate(fail):
+            eqs[i] = ver.equilibrium[r : r + 1]
+            mr[i] = (ver.morse, r)
+            obj[i], lmar[i] = ver.objective[r], ver.local_margin[r]
+    equilibrium = Equilibrium.concatenate(eqs)
+    labels = morse.MorseResult(
+        **{
+            name: torch.stack([getattr(m, name)[r] for m, r in mr])
+            for name in ("count", "direction", "critical", "margin", "ambiguous")
+        }
+    )
+    ok = status == int(InverseStatus.SUCCESS)
+    return InverseResult(
+        targets=tlist,
+        u=u_out,
+        success=ok,
+        status=status,
+        reasons=reasons,
+        objective=obj,
+        local_margin=lmar,
+        equilibrium=equilibrium,
+        morse=labels,
+        start=start,
+        start_labels=start_set.labels,
+        iterations=book.iterations,
+        solves=book.solves,
+        elapsed=elapsed,
+        setup_time=setup_time,
+        formulation=formulation,
+        actuation_names=scene.actuation_names,
+    )
