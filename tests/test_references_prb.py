@@ -10,14 +10,10 @@ import torch
 
 from morphnet import Magnet, Robot, Scene
 from morphnet import references as ref
+from morphnet.bench.prb import EPM_CASE, TENDON_R, epm_scene, tendon_scene, tip_angle, tip_force_scene
 from morphnet.equilibrium import Status
-from morphnet.loads import DipoleField, Gravity, Tendon, TipForce, UniformField
+from morphnet.loads import Gravity, UniformField
 from tests.conftest import EI, L, field_for, rod, tip_magnet_scene
-
-
-def _tip_angle(eq) -> np.ndarray:
-    t = eq.tangents[:, -1]
-    return torch.atan2(t[:, 0], t[:, 2]).numpy()
 
 
 @pytest.mark.parametrize("n", [1, 2, 5, 20])
@@ -95,7 +91,7 @@ def test_uniformly_magnetised_rod_equals_tip_force_and_bisshopp_drucker() -> Non
     ]
     b = ma_b * L  # |B| so that M A |B| = F with M A = 1/L per metre
     magnetised = Scene(robot, magnets, [UniformField()])
-    force = Scene(robot, [], [TipForce()])
+    force = tip_force_scene(n)
     eq_m = magnetised.solve(np.array([[b, 0.0]]))
     eq_f = force.solve(np.array([[ma_b, 0.0]]))
     assert torch.allclose(eq_m.theta, eq_f.theta, atol=1e-10)
@@ -110,7 +106,7 @@ def test_tip_force_elastica_converges_second_order() -> None:
     expected = ref.elastica_tip_force(alpha, math.pi / 2)
     errors = []
     for n in (10, 20, 40):
-        eq = Scene(rod(n), [], [TipForce()]).solve(np.array([[alpha * EI / L**2, 0.0]]))
+        eq = tip_force_scene(n).solve(np.array([[alpha * EI / L**2, 0.0]]))
         tip = eq.positions[0, -1].numpy() / L
         errors.append(math.hypot(tip[0] - expected["x_L"], tip[2] - expected["z_L"]))
     assert errors[-1] < 1e-3
@@ -124,7 +120,7 @@ def test_discrete_and_continuum_euler_buckling(n: int) -> None:
     disc = robot.discretise()
     alpha_c = ref.prb_buckling_alpha(disc.joint_s, disc.link_lengths, disc.stiffness[:, 0], L, EI)
     assert alpha_c == pytest.approx(math.pi**2 / 4, rel=1.5 / n**2)
-    scene = Scene(robot, [], [TipForce()])
+    scene = tip_force_scene(n)
     f = np.array([[0.0, -0.99 * alpha_c * EI / L**2], [0.0, -1.01 * alpha_c * EI / L**2]])
     eq = scene.solve(f)
     assert bool(eq.converged.all())
@@ -150,13 +146,12 @@ def test_prb_buckling_load_converges_second_order() -> None:
 
 @pytest.mark.parametrize("planar", [True, False])
 def test_tendon_bends_an_arc_of_curvature_tr_over_ei(planar: bool) -> None:
-    r, tension = 8e-4, 0.02
-    expected = ref.tendon_arc(tension, r, EI, L)
+    tension = 0.02
+    expected = ref.tendon_arc(tension, TENDON_R, EI, L)
     errors = []
     for n in (10, 20, 40):
-        loads = [Tendon(r, 0.0)] if planar else [Tendon(r, 0.0), Tendon(r, 2 * math.pi / 3)]
         u = np.array([[tension]] if planar else [[tension, 0.0]])
-        eq = Scene(rod(n, planar), [], loads).solve(u)
+        eq = tendon_scene(n, planar).solve(u)
         assert bool(eq.converged.all())
         tip = eq.positions[0, -1].numpy()
         errors.append(math.hypot(tip[0] - expected["x_L"], tip[2] - expected["z_L"]) / L)
@@ -170,17 +165,15 @@ def test_tendon_bends_an_arc_of_curvature_tr_over_ei(planar: bool) -> None:
 
 
 def test_epm_against_kirchhoff_bvp() -> None:
-    m_tip = 7.2e-3
-    p_epm, m_epm = (0.03, 0.12), (0.0, 100.0)
+    m_tip, p_epm, m_epm = EPM_CASE["m_tip"], EPM_CASE["p_epm"], EPM_CASE["m_epm"]
     expected = ref.kirchhoff_epm_planar(L, EI, m_tip, p_epm, m_epm)
     errors = []
     for n in (10, 20, 40):
-        scene = Scene(rod(n), [Magnet(L, (0.0, 0.0, m_tip))], [DipoleField()])
-        eq = scene.solve(np.array([[*p_epm, *m_epm]]))
+        eq = epm_scene(n).solve(np.array([[*p_epm, *m_epm]]))
         assert bool(eq.converged.all())
         tip = eq.positions[0, -1].numpy()
         errors.append(math.hypot(tip[0] - expected["x_L"], tip[2] - expected["z_L"]) / L)
-        assert _tip_angle(eq)[0] == pytest.approx(expected["theta_L"], abs=5e-3 * 20 / n)
+        assert tip_angle(eq)[0] == pytest.approx(expected["theta_L"], abs=5e-3 * 20 / n)
     assert errors[-1] < 1e-3
     assert errors[0] / errors[2] > 8  # second order: ≈ 16 from N = 10 to 40
 
@@ -188,7 +181,7 @@ def test_epm_against_kirchhoff_bvp() -> None:
 def test_small_deflection_tip_load_and_self_weight() -> None:
     f = 1e-5
     small = ref.cantilever_small_deflection(L, EI, F=f)
-    eq = Scene(rod(40), [], [TipForce()]).solve(np.array([[f, 0.0]]))
+    eq = tip_force_scene(40).solve(np.array([[f, 0.0]]))
     assert float(eq.positions[0, -1, 0]) == pytest.approx(small.delta, rel=2e-3)
     robot = Robot(length=L, n_joints=40, youngs_modulus=1e6, outer_diameter=2e-3, density=1.0)
     w = 1.0 * robot.area * 9.81

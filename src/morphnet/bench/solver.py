@@ -1,0 +1,769 @@
+"""Batched ``Scene.solve`` (torch) against a per-sample ``scipy.optimize`` baseline on the same scenes;
+float32 against float64; continuation against direct branch agreement.
+
+Scenes: ``mag3_planar`` (N = 20, d = 1) and ``mag3_spatial`` (N = 20, d = 3) by default. Actuations are
+random uniform fields drawn uniformly in the ball ``|B| ≤ scene.field_max`` (direction uniform on the
+circle/sphere, magnitude ``field_max · U^(1/dim)``), seeded per scene
+(``numpy.random.default_rng([seed, scene_index])``); the scipy subset is the first ``scipy_n`` of the
+torch batch.
+
+Baseline (per sample, sequential): ``scipy.optimize.minimize(method="trust-exact")`` on the SAME
+non-dimensional analytic energy, gradient and Hessian the batched solver uses (:meth:`Scene.evaluate`
+called on a batch of one, numpy ↔ torch). ``fun`` evaluates the energy only (order 0, as at a trial
+point); ``jac``/``hess`` evaluate order 2 once per point and share the result. To follow the same branch
+rule as ``Scene.solve(method="continuation")`` the baseline uses the same quasi-static ramp from the rest
+state: fixed loads first (if any), then the actuation, with
+``n_steps = clamp(ceil(intensity / step_load), 1, steps)`` increments (``SolverOptions`` defaults,
+``Scene.intensity``); for each ``λ = k / n_steps`` it minimises at ``ramp(u, λ)`` starting from the
+previous solution. Intermediate increments stop at ``gtol_step = step_tol · min K`` and the final one at
+``gtol = tol · min K`` (``‖∇U‖₂`` in units of ``EI/L``; ``K`` = non-dimensional joint stiffness,
+``tol``/``step_tol`` the torch solver's tolerances), so that both stop at a comparable Newton correction;
+the achieved accuracy is reported (max ``|H⁻¹∇U|`` at the returned states and max
+``|θ_scipy − θ_torch|`` over samples on the same branch). Unlike the torch solver the baseline does not
+halve failed ramp increments (trust-exact handles indefinite Hessians itself). A baseline sample counts
+as converged+stable when it is stationary — scipy reports success, or it stopped with "A bad
+approximation caused failure to predict improvement" with a Newton correction ``max|H⁻¹∇U| ≤ 1e-8`` rad
+(trust-exact compares energies, so it cannot resolve decrements below the energy's round-off ``≈ ε|U|``
+and often stalls at ``‖∇U‖ ≈ 1e-8`` just short of ``gtol``; a stricter gtol does not change its
+iterations) — and ``λ_min(K^-1/2 H K^-1/2) > stability_tol`` (the torch solver's criterion); scipy's own
+success rate is reported too. scipy iterations (``nit``, all increments) and function/gradient/Hessian
+evaluations are counted, and the share of its time spent inside ``Scene.evaluate``.
+
+Measured (median over ``repeats`` runs, interleaved torch-f64, scipy, torch-f32, torch-direct, … in one
+process): equilibria per second, throughput ratio torch/scipy (both one process; the per-sample baseline
+would parallelise trivially over cores, torch uses the process's intra-op threads), converged+stable
+rates, branch agreement (``max_i |θ_scipy − θ_torch| < 1e-6``), float32 vs float64 (rate,
+converged+stable rate, tip-position difference in units of L over samples where both converged),
+``method="direct"`` vs continuation (rate, converged+stable rate, share of both-converged samples on the
+same branch) and, optionally, peak memory: ``resource.getrusage(...).ru_maxrss`` of the whole process
+after each scene, and a fresh subprocess that solves one batch of the scene in float64 (``VmRSS`` before
+→ ``VmHWM`` after, from ``/proc/self/status``: an exec'd child inherits the parent's ``ru_maxrss``).
+
+On two cores shared with other jobs two intra-op threads made the solver 3-15x slower than one (the
+OpenMP barriers of its many small batched ops wait for a descheduled thread): use one thread there.
+
+Entry points: the ``solver`` suite of ``morphnet-bench`` (:func:`run`) and ``benchmarks/bench_solver.py``.
+"""
+
+from __future__ import annotations
+
+import cProfile
+import io
+import json
+import math
+import platform
+import pstats
+import resource
+import statistics
+import subprocess
+import sys
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import scipy
+import torch
+from scipy.optimize import minimize
+
+from morphnet.bench.report import Echo, SuiteReport
+from morphnet.config import scene_from_config
+from morphnet.equilibrium import Equilibrium, SolverOptions
+from morphnet.scene import Scene
+
+__all__ = [
+    "SCENES",
+    "ScipyResult",
+    "SolverBenchConfig",
+    "bench_scene",
+    "markdown",
+    "memory_probe_child",
+    "newton_correction",
+    "plot_throughput",
+    "profile_scene",
+    "random_fields",
+    "run",
+    "scipy_solve",
+    "write_json",
+]
+
+SCENES = ("mag3_planar", "mag3_spatial")
+DEFAULT_N_SCIPY = {"mag3_planar": 200, "mag3_spatial": 100}
+BRANCH_TOL = 1e-6  # rad: same branch when max |θ_a − θ_b| is below this
+SCIPY_ACCEPT = 1e-8  # rad: largest Newton correction of a scipy stop at the energy round-off floor
+
+
+@dataclass
+class SolverBenchConfig:
+    """Sizes of the solver benchmark (``conf/bench/solver.yaml``; ``benchmarks/bench_solver.py`` flags).
+
+    ``n`` and ``scipy_n`` are an int for every scene or a mapping scene → int (``scipy_n`` default:
+    :data:`DEFAULT_N_SCIPY`, else 100).
+    """
+
+    scenes: list[str] = field(default_factory=lambda: list(SCENES))
+    n: int | dict[str, int] = 10_000
+    scipy_n: int | dict[str, int] | None = None
+    repeats: int = 3
+    seed: int = 0
+    chunk_size: int | None = None
+    scipy_maxiter: int = 200
+    direct: bool = True
+    mem_probe: bool = True
+
+    def __post_init__(self) -> None:
+        self.scenes = [str(s) for s in self.scenes]
+        if self.repeats < 1:
+            raise ValueError(f"repeats must be >= 1, got {self.repeats}")
+        for name in self.scenes:
+            if self.n_for(name) < 1 or self.scipy_n_for(name) < 1:
+                raise ValueError(f"n and scipy_n must be >= 1 (scene {name!r})")
+
+    @staticmethod
+    def _pick(value: Any, name: str, default: int) -> int:
+        if value is None:
+            return default
+        if isinstance(value, Mapping):
+            return int(value.get(name, default))
+        return int(value)
+
+    def n_for(self, name: str) -> int:
+        return self._pick(self.n, name, 10_000)
+
+    def scipy_n_for(self, name: str) -> int:
+        return min(self._pick(self.scipy_n, name, DEFAULT_N_SCIPY.get(name, 100)), self.n_for(name))
+
+
+# ---------------------------------------------------------------------------------------------- inputs
+def random_fields(scene: Scene, n: int, rng: np.random.Generator) -> np.ndarray:
+    """``n`` uniform fields uniformly distributed in the ball ``|B| ≤ field_max`` ``(n, actuation_dim)``."""
+    fmax = scene.field_max
+    if fmax is None:
+        raise ValueError(f"scene {scene.name!r} has no uniform-field bound")
+    dim = scene.actuation_dim
+    direction = rng.standard_normal((n, dim))
+    direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+    radius = fmax * rng.uniform(size=(n, 1)) ** (1.0 / dim)
+    return direction * radius
+
+
+def chunk_size_used(scene: Scene, requested: int | None) -> int | None:
+    if requested is not None:
+        return requested
+    try:
+        from morphnet.equilibrium import _auto_chunk
+
+        return int(_auto_chunk(scene))
+    except Exception:  # private helper; report "auto" if it moved
+        return None
+
+
+def git_revision() -> str:
+    """Commit of the checkout holding this module, ``+dirty`` when ``src/`` or ``conf/`` differ from it."""
+    root = Path(__file__).resolve().parents[3]
+    try:
+        sha = subprocess.run(
+            ["git", "-C", str(root), "rev-parse", "--short", "HEAD"],
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "-C", str(root), "status", "--porcelain", "--", "src", "conf"],
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    return sha + ("+dirty" if dirty else "")
+
+
+def maxrss_mib() -> float:
+    """Peak resident set size of this process so far (MiB), ``getrusage(RUSAGE_SELF).ru_maxrss``.
+
+    On Linux a freshly exec'd child inherits the parent's ``ru_maxrss``; the memory probe therefore
+    uses :func:`rss_mib` (``/proc/self/status``), which is per address space.
+    """
+    scale = 1.0 / 1024 if sys.platform != "darwin" else 1.0 / 2**20
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * scale
+
+
+def rss_mib() -> tuple[float, float]:
+    """``(current, peak)`` resident set size (MiB) of this address space; ``ru_maxrss`` if no /proc."""
+    try:
+        fields = dict(line.split(":", 1) for line in Path("/proc/self/status").read_text().splitlines())
+        return float(fields["VmRSS"].split()[0]) / 1024, float(fields["VmHWM"].split()[0]) / 1024
+    except (OSError, KeyError, ValueError):
+        peak = maxrss_mib()
+        return peak, peak
+
+
+# ---------------------------------------------------------------------------------------------- scipy
+class _Problem:
+    """Energy/gradient/Hessian of one sample at a fixed internal actuation, numpy in and out."""
+
+    def __init__(self, scene: Scene, u_int: torch.Tensor) -> None:
+        self.scene = scene
+        self.u_int = u_int  # (1, n_internal) float64
+        self.shape = (1, scene.n_joints, scene.dof)
+        self._key: bytes | None = None
+        self._g: np.ndarray | None = None
+        self._h: np.ndarray | None = None
+        self.eval_time = 0.0
+        self.nfev = self.njev = self.nhev = 0
+
+    def _theta(self, x: np.ndarray) -> torch.Tensor:
+        return torch.from_numpy(np.ascontiguousarray(x, dtype=np.float64)).reshape(self.shape)
+
+    def fun(self, x: np.ndarray) -> float:
+        self.nfev += 1
+        t = time.perf_counter()
+        e = float(self.scene.evaluate(self._theta(x), self.u_int, 0)[0][0])
+        self.eval_time += time.perf_counter() - t
+        return e
+
+    def _order2(self, x: np.ndarray) -> None:
+        key = x.tobytes()
+        if key != self._key:
+            t = time.perf_counter()
+            _, g, h = self.scene.evaluate(self._theta(x), self.u_int, 2)
+            assert g is not None and h is not None
+            self._g = g[0].numpy()
+            self._h = h.dense()[0].numpy()
+            self._key = key
+            self.eval_time += time.perf_counter() - t
+
+    def jac(self, x: np.ndarray) -> np.ndarray:
+        self.njev += 1
+        self._order2(x)
+        assert self._g is not None
+        return self._g
+
+    def hess(self, x: np.ndarray) -> np.ndarray:
+        self.nhev += 1
+        self._order2(x)
+        assert self._h is not None
+        return self._h
+
+
+def ramp_plan(scene: Scene, u: torch.Tensor, opts: SolverOptions) -> list[tuple[str, np.ndarray]]:
+    """Stages of the continuation and the number of increments per sample, as ``Scene.solve`` plans them."""
+    stages = (["fixed"] if scene.has_fixed_loads else []) + ["actuation"]
+    out = []
+    for stage in stages:
+        level = scene.intensity(u, fixed=stage == "fixed")
+        n_steps = torch.clamp(torch.ceil(level / opts.step_load), 1, opts.steps).long()
+        out.append((stage, n_steps.numpy()))
+    return out
+
+
+@dataclass
+class ScipyResult:
+    theta: np.ndarray  # (n, N*d)
+    success: np.ndarray  # (n,) bool: final minimise reported success
+    stable: np.ndarray  # (n,) bool
+    nit: np.ndarray  # (n,) iterations over all increments
+    increments: np.ndarray  # (n,)
+    nfev: int = 0
+    njev: int = 0
+    nhev: int = 0
+    eval_time: float = 0.0
+    messages: dict[str, int] = field(default_factory=dict)
+
+
+def scipy_solve(scene: Scene, u_np: np.ndarray, opts: SolverOptions, maxiter: int) -> ScipyResult:
+    """Per-sample trust-exact with the torch solver's continuation ramp (see the module docstring)."""
+    assert opts.tol is not None
+    c = scene.tensors(torch.float64, "cpu")
+    k = c.stiffness.numpy()
+    inv_sk = 1.0 / np.sqrt(k)
+    gtol_final = opts.tol * float(k.min())
+    gtol_step = opts.step_tol * float(k.min())
+    u = scene.check_actuation(u_np)
+    plan = ramp_plan(scene, u, opts)
+    n = u.shape[0]
+    dim = scene.n_joints * scene.dof
+    res = ScipyResult(
+        theta=np.zeros((n, dim)),
+        success=np.zeros(n, dtype=bool),
+        stable=np.zeros(n, dtype=bool),
+        nit=np.zeros(n, dtype=np.int64),
+        increments=np.zeros(n, dtype=np.int64),
+    )
+    rest = c.rest.numpy()
+    for i in range(n):
+        ui = u[i : i + 1]
+        x = rest.copy()
+        schedule = []
+        for stage, n_steps in plan:
+            m = int(n_steps[i])
+            for j in range(1, m + 1):
+                lam = j / m
+                final = stage == "actuation" and j == m
+                if stage == "fixed":
+                    u_int = scene.internal_actuation(ui, lam=0.0, fixed=lam)
+                else:
+                    u_int = scene.internal_actuation(ui, lam=lam, fixed=1.0)
+                schedule.append((u_int, final))
+        ok = False
+        for u_int, final in schedule:
+            prob = _Problem(scene, u_int)
+            r = minimize(
+                prob.fun,
+                x,
+                jac=prob.jac,
+                hess=prob.hess,
+                method="trust-exact",
+                options={"gtol": gtol_final if final else gtol_step, "maxiter": maxiter},
+            )
+            x = r.x
+            res.nit[i] += int(r.nit)
+            res.increments[i] += 1
+            res.nfev += prob.nfev
+            res.njev += prob.njev
+            res.nhev += prob.nhev
+            res.eval_time += prob.eval_time
+            if final:
+                ok = bool(r.success)
+                msg = str(r.message)
+                res.messages[msg] = res.messages.get(msg, 0) + 1
+                # stability verdict with the torch solver's criterion (same work as its final eigvalsh)
+                t = time.perf_counter()
+                h = prob.hess(x) if prob._key == x.tobytes() else None
+                if h is None:
+                    th = torch.from_numpy(x).reshape(1, scene.n_joints, scene.dof)
+                    _, _, hop = scene.evaluate(th, u_int, 2)
+                    assert hop is not None
+                    h = hop.dense()[0].numpy()
+                res.eval_time += time.perf_counter() - t
+                lam_min = np.linalg.eigvalsh(h * inv_sk[:, None] * inv_sk[None, :])[0]
+                res.stable[i] = bool(np.isfinite(lam_min) and lam_min > opts.stability_tol)
+        res.theta[i] = x
+        res.success[i] = ok
+    return res
+
+
+# ---------------------------------------------------------------------------------------------- metrics
+def newton_correction(scene: Scene, theta: np.ndarray | torch.Tensor, u: np.ndarray) -> np.ndarray:
+    """``max_i |(H⁻¹ ∇U)_i|`` (rad) at the given states, float64, batched (NaN where H is singular)."""
+    th = torch.as_tensor(np.asarray(theta), dtype=torch.float64).reshape(-1, scene.n_joints, scene.dof)
+    u_int = scene.internal_actuation(scene.check_actuation(u))
+    _, g, h = scene.evaluate(th, u_int, 2)
+    assert g is not None and h is not None
+    step = torch.linalg.solve(h.dense(), g[..., None])[..., 0]
+    return step.abs().amax(-1).numpy()
+
+
+def nanmax(x: np.ndarray) -> float:
+    return float(np.nanmax(x)) if x.size else float("nan")
+
+
+def tip(eq: Equilibrium, scene: Scene) -> np.ndarray:
+    """Tip positions in units of L ``(B, 3)`` (float64)."""
+    return (eq.positions[:, -1].double() / scene.length).numpy()
+
+
+def timed_solve(scene: Scene, u: np.ndarray, **kw: Any) -> tuple[Equilibrium, float]:
+    t = time.perf_counter()
+    eq = scene.solve(u, **kw)
+    return eq, time.perf_counter() - t
+
+
+def pct(x: float) -> str:
+    return f"{100 * x:.2f} %" if math.isfinite(x) else "n/a"
+
+
+def sci(x: float) -> str:
+    return f"{x:.1e}" if x is not None and math.isfinite(x) else "n/a"
+
+
+# ---------------------------------------------------------------------------------------------- memory probe
+def memory_probe_child(
+    name: str, n: int, seed: int, index: int, threads: int, chunk_size: int | None
+) -> None:
+    """Child-process entry: solve one batch and print the peak RSS as JSON."""
+    torch.set_num_threads(threads)
+    scene = scene_from_config(name)
+    u = random_fields(scene, n, np.random.default_rng([seed, index]))
+    before = rss_mib()[0]
+    scene.solve(u, chunk_size=chunk_size)
+    print(json.dumps({"before_mib": before, "peak_mib": rss_mib()[1]}))
+
+
+def run_memory_probe(name: str, index: int, cfg: SolverBenchConfig, echo: Echo) -> dict[str, float] | None:
+    """Peak RSS of one float64 batch of ``name`` solved in a fresh interpreter (``None`` if it failed)."""
+    call = (
+        f"from morphnet.bench.solver import memory_probe_child; memory_probe_child({name!r}, "
+        f"{cfg.n_for(name)}, {cfg.seed}, {index}, {torch.get_num_threads()}, {cfg.chunk_size!r})"
+    )
+    try:
+        out = subprocess.run(
+            [sys.executable, "-c", call], capture_output=True, text=True, check=True, timeout=1200
+        )
+        return json.loads(out.stdout.strip().splitlines()[-1])
+    except (subprocess.SubprocessError, ValueError, IndexError) as exc:
+        echo(f"memory probe for {name} failed: {exc}")
+        return None
+
+
+# ---------------------------------------------------------------------------------------------- benchmark
+def bench_scene(name: str, index: int, cfg: SolverBenchConfig, echo: Echo = print) -> dict[str, Any]:
+    """Every measurement of one scene (see the module docstring); a JSON-serialisable mapping."""
+    scene = scene_from_config(name)
+    n = cfg.n_for(name)
+    rng = np.random.default_rng([cfg.seed, index])
+    u = random_fields(scene, n, rng)
+    n_sp = cfg.scipy_n_for(name)
+    u_sp = u[:n_sp]
+    opts = SolverOptions(chunk_size=cfg.chunk_size)
+    kw: dict[str, Any] = {"chunk_size": cfg.chunk_size}
+
+    # warm-up (first-call overheads: scene tensor cache, allocator, lazy imports)
+    scene.solve(u[: min(64, n)], **kw)
+    scene.solve(u[: min(64, n)], dtype=torch.float32, **kw)
+    if cfg.direct:
+        scene.solve(u[: min(64, n)], method="direct", **kw)
+    scipy_solve(scene, u[:1], opts, cfg.scipy_maxiter)
+
+    t64: list[float] = []
+    t32: list[float] = []
+    tsp: list[float] = []
+    tdir: list[float] = []
+    eq64 = eq32 = eqd = None
+    sp = None
+    for r in range(cfg.repeats):
+        eq64, dt = timed_solve(scene, u, **kw)
+        t64.append(dt)
+        t = time.perf_counter()
+        sp = scipy_solve(scene, u_sp, opts, cfg.scipy_maxiter)
+        tsp.append(time.perf_counter() - t)
+        eq32, dt = timed_solve(scene, u, dtype=torch.float32, **kw)
+        t32.append(dt)
+        if cfg.direct:
+            eqd, dt = timed_solve(scene, u, method="direct", **kw)
+            tdir.append(dt)
+        echo(
+            f"{name} repeat {r + 1}/{cfg.repeats}: torch f64 {t64[-1]:.2f} s ({n}), "
+            f"scipy {tsp[-1]:.2f} s ({n_sp}), torch f32 {t32[-1]:.2f} s"
+            + (f", direct {tdir[-1]:.2f} s" if tdir else "")
+        )
+    assert eq64 is not None and eq32 is not None and sp is not None
+    rss_process = maxrss_mib()
+
+    # torch f64
+    ok64 = (eq64.converged & eq64.stable).numpy()
+    # scipy vs torch on the subset
+    nc_sp = newton_correction(scene, sp.theta, u_sp)
+    nc_t = newton_correction(scene, eq64.theta[:n_sp], u_sp)
+    roundoff = ~sp.success & (nc_sp <= SCIPY_ACCEPT)
+    ok_sp = (sp.success | roundoff) & sp.stable
+    th_t = eq64.theta[:n_sp].reshape(n_sp, -1).numpy()
+    diff = np.abs(sp.theta - th_t).max(-1)
+    both = ok_sp & ok64[:n_sp]
+    same = both & (diff < BRANCH_TOL)
+    differ = np.nonzero(both & ~same)[0]
+    u_int_sp = scene.internal_actuation(scene.check_actuation(u_sp))
+    e_sp = scene.evaluate(torch.from_numpy(sp.theta).reshape(n_sp, scene.n_joints, scene.dof), u_int_sp, 0)[0]
+    e_t = scene.evaluate(eq64.theta[:n_sp], u_int_sp, 0)[0]
+    # float32 vs float64
+    ok32 = (eq32.converged & eq32.stable).numpy()
+    both32 = ok32 & ok64
+    tip_d = np.linalg.norm(tip(eq32, scene) - tip(eq64, scene), axis=-1)
+    tip_both = tip_d[both32]
+    th32_d = (eq32.theta.double() - eq64.theta).reshape(n, -1).abs().amax(-1).numpy()
+
+    mem = run_memory_probe(name, index, cfg, echo) if cfg.mem_probe else None
+    assert opts.tol is not None
+
+    med64, med32, medsp = statistics.median(t64), statistics.median(t32), statistics.median(tsp)
+    rate64, rate32, ratesp = n / med64, n / med32, n_sp / medsp
+    out: dict[str, Any] = {
+        "scene": name,
+        "n_joints": scene.n_joints,
+        "dof": scene.dof,
+        "field_max_T": scene.field_max,
+        "n": n,
+        "n_scipy": n_sp,
+        "repeats": cfg.repeats,
+        "threads": torch.get_num_threads(),
+        "chunk_size": chunk_size_used(scene, cfg.chunk_size),
+        "torch_f64": {
+            "times_s": t64,
+            "median_s": med64,
+            "eq_per_s": rate64,
+            "converged_stable_rate": float(ok64.mean()),
+            "summary": eq64.summary(),
+            "median_iterations": float(eq64.iterations.double().median()),
+            "max_iterations": int(eq64.iterations.max()),
+            "not_ok_indices": np.nonzero(~ok64)[0][:50].tolist(),
+        },
+        "scipy": {
+            "method": "trust-exact",
+            "gtol_final": opts.tol * float(scene.tensors(torch.float64, "cpu").stiffness.min()),
+            "gtol_step": opts.step_tol * float(scene.tensors(torch.float64, "cpu").stiffness.min()),
+            "times_s": tsp,
+            "median_s": medsp,
+            "eq_per_s": ratesp,
+            "converged_stable_rate": float(ok_sp.mean()),
+            "success_rate": float(sp.success.mean()),
+            "accepted_at_roundoff_floor": int(roundoff.sum()),
+            "not_ok_indices": np.nonzero(~ok_sp)[0].tolist(),
+            "not_ok_newton_correction": nc_sp[~ok_sp].tolist(),
+            "not_ok_stable": sp.stable[~ok_sp].tolist(),
+            "accept_newton_correction_rad": SCIPY_ACCEPT,
+            "stable_rate": float(sp.stable.mean()),
+            "median_nit": float(np.median(sp.nit)),
+            "mean_nit": float(sp.nit.mean()),
+            "max_nit": int(sp.nit.max()),
+            "mean_increments": float(sp.increments.mean()),
+            "nfev": sp.nfev,
+            "njev": sp.njev,
+            "nhev": sp.nhev,
+            "evaluate_time_share": sp.eval_time / max(tsp[-1], 1e-12),
+            "messages": sp.messages,
+        },
+        "comparison": {
+            "throughput_ratio_torch_over_scipy": rate64 / ratesp,
+            "both_converged": int(both.sum()),
+            "branch_agreement_rate": float(same.sum() / max(both.sum(), 1)),
+            "max_abs_dtheta_same_branch": float(diff[same].max()) if same.any() else float("nan"),
+            "median_abs_dtheta_same_branch": float(np.median(diff[same])) if same.any() else float("nan"),
+            "different_branch_indices": differ.tolist(),
+            "different_branch_max_abs_dtheta": diff[differ].tolist(),
+            "different_branch_energy_scipy_minus_torch": (e_sp - e_t)[differ].tolist(),
+            "max_newton_correction_scipy": nanmax(nc_sp[ok_sp]),
+            "max_newton_correction_torch": nanmax(nc_t[ok64[:n_sp]]),
+        },
+        "torch_f32": {
+            "times_s": t32,
+            "median_s": med32,
+            "eq_per_s": rate32,
+            "converged_stable_rate": float(ok32.mean()),
+            "summary": eq32.summary(),
+            "speedup_over_f64": med64 / med32,
+            "max_tip_diff_over_L": float(tip_both.max()) if tip_both.size else float("nan"),
+            "p999_tip_diff_over_L": float(np.quantile(tip_both, 0.999)) if tip_both.size else float("nan"),
+            "median_tip_diff_over_L": float(np.median(tip_both)) if tip_both.size else float("nan"),
+            "n_tip_diff_above_1e-3": int((tip_both > 1e-3).sum()),
+            "max_abs_dtheta": float(th32_d[both32].max()) if both32.any() else float("nan"),
+        },
+        "memory": {
+            "process_maxrss_mib_after_scene": rss_process,
+            "probe": mem,
+        },
+    }
+    if eqd is not None:
+        okd = (eqd.converged & eqd.stable).numpy()
+        bothd = okd & ok64
+        dd = (eqd.theta - eq64.theta).reshape(n, -1).abs().amax(-1).numpy()
+        samed = bothd & (dd < BRANCH_TOL)
+        e64 = eq64.energy.double().numpy()
+        ed = eqd.energy.double().numpy()
+        other = bothd & ~samed
+        meddir = statistics.median(tdir)
+        out["torch_direct"] = {
+            "times_s": tdir,
+            "median_s": meddir,
+            "eq_per_s": n / meddir,
+            "speedup_over_continuation": med64 / meddir,
+            "converged_stable_rate": float(okd.mean()),
+            "summary": eqd.summary(),
+            "both_converged": int(bothd.sum()),
+            "branch_agreement_rate": float(samed.sum() / max(bothd.sum(), 1)),
+            "n_other_branch": int(other.sum()),
+            "other_branch_lower_energy": int((other & (ed < e64 - 1e-12 * np.abs(e64))).sum()),
+            "max_abs_dtheta_same_branch": float(dd[samed].max()) if samed.any() else float("nan"),
+            "median_iterations": float(eqd.iterations.double().median()),
+        }
+    return out
+
+
+def markdown(
+    results: Sequence[Mapping[str, Any]], cfg: SolverBenchConfig, revision: str | None = None
+) -> str:
+    """The tables of :func:`bench_scene` results (throughput vs scipy; float32; continuation vs direct)."""
+    threads = results[0]["threads"] if results else torch.get_num_threads()
+    lines = [
+        f"Solver benchmark — torch {torch.__version__} ({threads} thread(s)), scipy {scipy.__version__}, "
+        f"numpy {np.__version__}, {platform.processor() or platform.machine()}; seed {cfg.seed}, "
+        f"median of {cfg.repeats} interleaved repeat(s); morphnet {revision or git_revision()}",
+        "",
+        "| scene | N×d | B max (T) | torch f64 eq/s (n) | scipy trust-exact eq/s (n) | torch/scipy |"
+        " torch conv+stable | scipy conv+stable | same branch | max abs dθ same branch |"
+        " max Newton corr. torch / scipy | median iters torch / scipy |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in results:
+        t, s, c = r["torch_f64"], r["scipy"], r["comparison"]
+        lines.append(
+            f"| {r['scene']} | {r['n_joints']}×{r['dof']} | {r['field_max_T']:g} | "
+            f"{t['eq_per_s']:.0f} ({r['n']}) | "
+            f"{s['eq_per_s']:.1f} ({r['n_scipy']}) | {c['throughput_ratio_torch_over_scipy']:.1f}× | "
+            f"{pct(t['converged_stable_rate'])} | {pct(s['converged_stable_rate'])} | "
+            f"{pct(c['branch_agreement_rate'])} ({c['both_converged']}) | "
+            f"{sci(c['max_abs_dtheta_same_branch'])} | "
+            f"{sci(c['max_newton_correction_torch'])} / {sci(c['max_newton_correction_scipy'])} | "
+            f"{t['median_iterations']:.0f} / {s['median_nit']:.0f} |"
+        )
+    lines += [
+        "",
+        "| scene | torch f32 eq/s | f32/f64 speed | f32 conv+stable | max tip diff f32−f64 (L) |"
+        " median tip diff (L) | chunk | peak RSS probe (MiB, before → peak) | process peak RSS (MiB) |"
+        " scipy time in evaluate |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in results:
+        f, m, s = r["torch_f32"], r["memory"], r["scipy"]
+        probe = m["probe"]
+        probe_s = f"{probe['before_mib']:.0f} → {probe['peak_mib']:.0f}" if probe else "n/a"
+        lines.append(
+            f"| {r['scene']} | {f['eq_per_s']:.0f} | {f['speedup_over_f64']:.2f}× | "
+            f"{pct(f['converged_stable_rate'])} | {sci(f['max_tip_diff_over_L'])} | "
+            f"{sci(f['median_tip_diff_over_L'])} | {r['chunk_size'] or 'auto'} | {probe_s} | "
+            f"{m['process_maxrss_mib_after_scene']:.0f} | {pct(s['evaluate_time_share'])} |"
+        )
+    direct = [r for r in results if "torch_direct" in r]
+    if direct:
+        lines += [
+            "",
+            "Continuation from rest (the default branch rule) against `method=direct` (Newton from the "
+            f"straight state), same fields; same branch: max |Δθ| < {BRANCH_TOL:g} rad among samples both "
+            "report converged and stable.",
+            "",
+            "| scene | continuation eq/s | direct eq/s | direct/continuation speed | direct conv+stable |"
+            " same branch | other branch (of which lower energy) | median iters direct |",
+            "|---|---|---|---|---|---|---|---|",
+        ]
+        for r in direct:
+            d = r["torch_direct"]
+            lines.append(
+                f"| {r['scene']} | {r['torch_f64']['eq_per_s']:.0f} | {d['eq_per_s']:.0f} | "
+                f"{d['speedup_over_continuation']:.2f}× | {pct(d['converged_stable_rate'])} | "
+                f"{pct(d['branch_agreement_rate'])} ({d['both_converged']}) | "
+                f"{d['n_other_branch']} ({d['other_branch_lower_energy']}) | {d['median_iterations']:.0f} |"
+            )
+    return "\n".join(lines)
+
+
+def profile_scene(name: str, index: int, cfg: SolverBenchConfig) -> str:
+    """A cProfile (top 20 by own time) of one torch solve of ``name``, as Markdown."""
+    scene = scene_from_config(name)
+    u = random_fields(scene, min(cfg.n_for(name), 2000), np.random.default_rng([cfg.seed, index]))
+    scene.solve(u[:64], chunk_size=cfg.chunk_size)
+    prof = cProfile.Profile()
+    prof.enable()
+    scene.solve(u, chunk_size=cfg.chunk_size)
+    prof.disable()
+    buf = io.StringIO()
+    pstats.Stats(prof, stream=buf).sort_stats("tottime").print_stats(20)
+    head = f"### cProfile of torch solve, {name}, n={u.shape[0]} (top 20 by tottime)"
+    return f"{head}\n```\n{buf.getvalue()}```"
+
+
+def scene_index(name: str, scenes: Sequence[str]) -> int:
+    """Seed stream of a scene: its position in :data:`SCENES`, else after them in ``scenes`` order."""
+    return list(SCENES).index(name) if name in SCENES else len(SCENES) + list(scenes).index(name)
+
+
+def write_json(
+    path: Path, cfg: SolverBenchConfig, results: list[dict[str, Any]], total: float, complete: bool
+) -> None:
+    """Every number (and the versions) as JSON, written atomically."""
+    payload = {
+        "config": asdict(cfg),
+        "threads": torch.get_num_threads(),
+        "versions": {
+            "morphnet_git": git_revision(),
+            "torch": torch.__version__,
+            "scipy": scipy.__version__,
+            "numpy": np.__version__,
+            "python": platform.python_version(),
+        },
+        "complete": complete,
+        "wall_time_s": total,
+        "results": results,
+    }
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".part")
+    tmp.write_text(json.dumps(payload, indent=2, default=float))
+    tmp.replace(path)
+
+
+def plot_throughput(results: Sequence[Mapping[str, Any]], path: Path) -> Path:
+    """Bars of equilibria per second (log scale) per scene: torch f64/f32/direct and per-sample scipy."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    series = [
+        ("torch f64 (continuation)", lambda r: r["torch_f64"]["eq_per_s"]),
+        ("torch f32", lambda r: r["torch_f32"]["eq_per_s"]),
+        ("torch f64 direct", lambda r: r.get("torch_direct", {}).get("eq_per_s", float("nan"))),
+        ("scipy trust-exact, per sample", lambda r: r["scipy"]["eq_per_s"]),
+    ]
+    fig, ax = plt.subplots(figsize=(7.5, 4.5))
+    width = 0.8 / len(series)
+    x = np.arange(len(results))
+    for k, (label, get) in enumerate(series):
+        vals = np.array([get(r) for r in results], dtype=float)
+        bars = ax.bar(x + (k - (len(series) - 1) / 2) * width, vals, width, label=label, color=f"C{k}")
+        for b, v in zip(bars, vals, strict=True):
+            if np.isfinite(v):
+                ax.annotate(
+                    f"{v:.3g}", (b.get_x() + b.get_width() / 2, v), ha="center", va="bottom", fontsize=7
+                )
+    ax.set_yscale("log")
+    ax.set_xticks(x)
+    ax.set_xticklabels(
+        [
+            f"{r['scene']}\n(N={r['n_joints']}, d={r['dof']}; "
+            f"{r['comparison']['throughput_ratio_torch_over_scipy']:.0f}× scipy)"
+            for r in results
+        ]
+    )
+    ax.set_ylabel("equilibria per second (one process)")
+    ax.set_title(f"batched solver vs per-sample scipy ({results[0]['threads'] if results else 1} thread(s))")
+    ax.grid(True, axis="y", which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def config_from(cfg: Mapping[str, Any], quick: bool) -> SolverBenchConfig:
+    """A :class:`SolverBenchConfig` from a ``bench.solver`` section (``quick_overrides`` when quick)."""
+    params = {k: v for k, v in cfg.items() if k != "quick_overrides"}
+    if quick:
+        params.update(cfg.get("quick_overrides") or {})
+    allowed = set(SolverBenchConfig.__dataclass_fields__)
+    unknown = sorted(set(params) - allowed)
+    if unknown:
+        raise ValueError(f"solver: unknown key {unknown[0]!r} (allowed: {', '.join(sorted(allowed))})")
+    return SolverBenchConfig(**params)
+
+
+def run(cfg: Mapping[str, Any], out_dir: Path, quick: bool, echo: Echo) -> SuiteReport:
+    """The ``solver`` suite of ``morphnet-bench``."""
+    conf = config_from(cfg, quick)
+    revision = git_revision()
+    results = []
+    for name in conf.scenes:
+        echo(f"{name}: n={conf.n_for(name)}, scipy n={conf.scipy_n_for(name)}, repeats={conf.repeats}")
+        results.append(bench_scene(name, scene_index(name, conf.scenes), conf, echo))
+    fig = plot_throughput(results, out_dir / "solver_throughput.png")
+    md = (
+        "Batched `Scene.solve` (float64, continuation from rest) against per-sample scipy `trust-exact` with "
+        "the same analytic energy, gradient and Hessian and the same continuation ramp, on random uniform "
+        "fields in the ball |B| ≤ B max (the scipy subset is the first of the torch batch); float32 against "
+        "float64; `method=direct` against continuation. Throughput is one process each (scipy would "
+        "parallelise over cores). See `morphnet.bench.solver` for the acceptance rules.\n\n"
+        + markdown(results, conf, revision)
+    )
+    return SuiteReport(
+        name="solver", markdown=md, figures=[fig], data={"config": asdict(conf), "results": results}
+    )

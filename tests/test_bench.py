@@ -1,0 +1,158 @@
+"""``morphnet-bench`` through Hydra's compose API: report folder, figures, sane numbers, config errors."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+from hydra.errors import ConfigCompositionException
+
+from morphnet.cli.bench import run
+from morphnet.config import conf_dir
+
+
+def _compose(overrides: list[str]) -> Any:
+    with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
+        return compose("bench", overrides=overrides)
+
+
+@pytest.fixture(scope="module")
+def quick_report(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+    """One quick run of the prb, labeller and solver suites (sizes trimmed further for the test)."""
+    out = tmp_path_factory.mktemp("bench")
+    threads = torch.get_num_threads()
+    cfg = _compose(
+        [
+            "suites=[prb,labeller,solver]",
+            "quick=true",
+            f"out={out}",
+            "prb.cases=[tip_magnet,elastica,epm]",
+            "prb.quick_overrides.n_joints=[10,20]",
+            "prb.quick_overrides.repeats=1",
+            "labeller.quick_overrides.equilibria.n=50",
+            "solver.scenes=[mag3_planar]",
+            "solver.quick_overrides.n=200",
+            "solver.quick_overrides.scipy_n=5",
+        ]
+    )
+    md = run(cfg)
+    torch.set_num_threads(threads)
+    return {"out": out, "md": md, "data": json.loads((out / "report.json").read_text())}
+
+
+def test_report_folder_and_figures(quick_report: dict[str, Any]) -> None:
+    out, md = quick_report["out"], quick_report["md"]
+    assert md == out / "report.md"
+    text = md.read_text()
+    for name in ("prb", "labeller", "solver"):
+        assert f"## {name}" in text
+        assert "seconds" in quick_report["data"][name]
+        assert "error" not in quick_report["data"][name], quick_report["data"][name].get("traceback")
+    for fig in ("prb_error_vs_time.png", "labeller_sampled_vs_exact.png", "solver_throughput.png"):
+        path = out / fig
+        assert path.stat().st_size > 10_000
+        assert f"]({fig})" in text
+    assert (out / "config.yaml").exists()
+    assert "Load average" in text
+
+
+def test_prb_numbers_are_sane(quick_report: dict[str, Any]) -> None:
+    rows = quick_report["data"]["prb"]["rows"]
+
+    def err(case: str, layout: str, n: int) -> float:
+        (row,) = [r for r in rows if (r["case"], r["layout"], r["n_joints"]) == (case, layout, n)]
+        assert row["converged_stable"] == 1.0
+        assert row["seconds_per_equilibrium"] > 0
+        return row["max_tip_error_over_L"]
+
+    for case in ("tip_magnet", "elastica", "epm"):
+        hencky = math.log2(err(case, "hencky", 10) / err(case, "hencky", 20))
+        uniform = math.log2(err(case, "uniform", 10) / err(case, "uniform", 20))
+        assert hencky == pytest.approx(2.0, abs=0.15), case  # second order
+        assert uniform == pytest.approx(1.0, abs=0.25), case  # first order
+        assert err(case, "hencky", 20) < err(case, "uniform", 20)
+    magnet = [r for r in rows if r["case"] == "tip_magnet"]
+    assert max(r["max_tip_angle_error_rad"] for r in magnet) < 1e-9  # the PRB tip angle is exact for any N
+    assert all(r["label_agreement"] == 1.0 for r in rows if r["layout"] == "hencky")
+
+
+def test_labeller_sampled_never_beats_exact(quick_report: dict[str, Any]) -> None:
+    data = quick_report["data"]["labeller"]
+    sampled = data["sampled"]
+    assert {r["source"] for r in sampled} == {"random walk", "mag3_spatial equilibria"}
+    for r in sampled:
+        assert r["min_deficit"] >= 0  # the sampled count never exceeds the exact maximum
+        assert 0.0 <= r["error_rate"] <= 1.0 and r["us_per_curve"] > 0
+    walk = sorted((r for r in sampled if r["source"] == "random walk"), key=lambda r: r["n_directions"])
+    assert walk[-1]["error_rate"] <= walk[0]["error_rate"]
+    assert walk[0]["error_rate"] > 0  # random walks are hard for a coarse search
+    assert all(r["curves_per_s"] > 0 for r in data["throughput"])
+
+
+def test_solver_numbers_are_sane(quick_report: dict[str, Any]) -> None:
+    (res,) = quick_report["data"]["solver"]["results"]
+    assert res["scene"] == "mag3_planar" and res["n"] == 200 and res["n_scipy"] == 5
+    assert res["torch_f64"]["converged_stable_rate"] == 1.0
+    assert res["scipy"]["converged_stable_rate"] == 1.0
+    assert res["comparison"]["branch_agreement_rate"] == 1.0
+    assert res["comparison"]["throughput_ratio_torch_over_scipy"] > 1.0
+    assert res["torch_f32"]["max_tip_diff_over_L"] < 1e-4
+    assert 0.0 <= res["torch_direct"]["branch_agreement_rate"] <= 1.0
+
+
+@pytest.mark.parametrize(
+    "override", ["bogus=1", "prb.bogus=1", "solver.n_scipy=3", "labeller.equilibria.x=1"]
+)
+def test_unknown_keys_are_rejected(override: str) -> None:
+    with pytest.raises(ConfigCompositionException):
+        _compose([override])
+
+
+def test_unknown_suite_is_an_error(tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match="unknown suite 'nope'"):
+        run(_compose(["suites=[nope]", f"out={tmp_path}"]))
+
+
+def test_a_failing_suite_is_reported_and_the_others_kept(tmp_path: Path) -> None:
+    cfg = _compose(
+        [
+            "suites=[prb,labeller]",
+            f"out={tmp_path}",
+            "prb.cases=[nope]",
+            "labeller.n_fixed=1000",
+            "labeller.n_max=100",
+            "labeller.n_sampled=50",
+            "labeller.n_directions=[20]",
+            "labeller.repeats=1",
+            "labeller.equilibria.n=0",
+        ]
+    )
+    text = run(cfg).read_text()
+    data = json.loads((tmp_path / "report.json").read_text())
+    assert "unknown case 'nope'" in data["prb"]["error"]
+    assert "The suite failed" in text and "| prb | failed: ValueError" in text
+    assert "error" not in data["labeller"] and (tmp_path / "labeller_sampled_vs_exact.png").exists()
+
+
+@pytest.mark.slow
+def test_surrogate_suite_quick(tmp_path: Path) -> None:
+    threads = torch.get_num_threads()
+    cfg = _compose(
+        ["suites=[surrogate]", "quick=true", f"out={tmp_path}", "surrogate.quick_overrides.epochs=2"]
+    )
+    text = run(cfg).read_text()
+    torch.set_num_threads(threads)
+    data = json.loads((tmp_path / "report.json").read_text())["surrogate"]
+    assert "error" not in data, data.get("traceback")
+    (row,) = data["rows"]
+    assert row["n_train"] == 19_000 and row["fit_seconds"] > 0
+    assert all(0.5 < v["accuracy"] <= 1.0 for k, v in row["test"].items() if k != "regression")
+    assert max(row["predict_samples_per_s"].values()) > max(
+        data["throughput"]["exact_samples_per_s"].values()
+    )
+    assert (tmp_path / "surrogate_accuracy_throughput.png").exists() and "## surrogate" in text
