@@ -64,13 +64,18 @@ class InverseOptions:
         cold_fallback: targets that no warm start solves also get the cold starts: with a shortlist,
             right away (same wave) for every target whose best-ranked candidate does not already meet
             it; otherwise as a last wave.
-        shortlist_batch: above this many shortlisted candidates in a call, each target's best-ranked
-            candidate is solved first and its others only if it does not meet the target (two calls;
+        shortlist_batch: above this many shortlisted candidates in a call, each target's
+            ``shortlist_first`` best-ranked candidates are solved first and its others only if none meets
+            the target (two calls;
             the same starts as solving all at once, whose result does not depend on the batch). 0
-            always solves the best-ranked candidate first (lowest latency of a single target).
+            always solves the best-ranked candidates first (lowest latency of a single target).
+        shortlist_first: how many best-ranked candidates per target that first call solves (a
+            continuation of two or three similar actuations costs little more than one).
         low_load: cost-aware warm ranking: candidates scoring at least ``low_load`` × the best come
             first, least loaded first (their default-rule solve needs fewer continuation increments;
             see :func:`~morphnet.inverse.warmstart.warm_starts`). 0: by score alone.
+        low_load_slack: > 0: the least-loaded candidates whose predicted score (sine of the margin, capped
+            by the centring slack) is at least this come first, instead of the relative rule.
         first_wave: warm (ranked or given) starts run in two waves: the best ``first_wave`` per target,
             then the others for the targets still open (0: all at once). Cold starts run together.
         verify_fraction, verify_wait: candidates wait (paused, with their sibling starts) until they
@@ -110,7 +115,9 @@ class InverseOptions:
     shortlist: int = 4
     shortlist_weak: int = 16
     shortlist_batch: int = 0
+    shortlist_first: int = 1
     low_load: float = 0.8
+    low_load_slack: float = 0.0
     cold_fallback: bool = True
     track_tol: float = 1e-10
     track_max_iter: int = 40

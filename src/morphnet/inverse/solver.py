@@ -134,6 +134,7 @@ def solve(
             options.refine_lr,
             n_weak=max(options.shortlist_weak, shortlist) if options.shortlist else None,
             low_load=options.low_load,
+            slack=options.low_load_slack,
             centre=options.centre if options.stop == "feasible" else None,
         )
         if options.shortlist and live:
@@ -155,6 +156,7 @@ def solve(
                 solver_options,
                 accept=accept if options.stop == "feasible" else None,
                 stage_limit=options.shortlist_batch,
+                first=options.shortlist_first,
             )
             for r, i in enumerate(live):
                 book.solves[i] += sub.solve_counts[r]  # type: ignore[index]

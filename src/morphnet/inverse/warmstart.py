@@ -254,7 +254,7 @@ class Starts:
     setup_time: float = 0.0
     solved: list[list[Any]] | None = None  # T × k default-rule Equilibrium rows (None: not solved yet)
     solve_counts: list[int] | None = None  # default-rule solves spent per target on the shortlist
-    first_accepted: list[bool] | None = None  # the ranker's best candidate already met the target
+    first_accepted: list[bool] | None = None  # a first-stage (best-ranked) candidate met the target
 
 
 def exact_shortlist(
@@ -266,22 +266,25 @@ def exact_shortlist(
     options: SolverOptions | None = None,
     accept: Any = None,
     stage_limit: int = 64,
+    first: int = 1,
 ) -> Starts:
     """Solve the candidates by the default rule, re-rank by the exact score and keep the best ``keep``
     per target, with their equilibria (which double as their verification).
 
     Args:
         accept: ``(tangents (m, K, 3), target index) -> (m,) bool``, candidates that already meet their
-            target. A target whose first (best-ranked) candidate is accepted keeps it first; otherwise
-            its candidates are ordered by the exact score. With more than ``stage_limit`` candidates
-            in all, the first candidates are solved first (one batched call) and the others only where
-            the first is not accepted (a second call) — the same result as solving all at once, fewer
-            solves in large batches, one call for a single target.
+            target. A target with an accepted candidate among its first ``first`` (best-ranked) ones
+            keeps the accepted ones first (best exact score first); otherwise its candidates are ordered
+            by the exact score. With more than ``stage_limit`` candidates in all, the first ``first``
+            candidates of every target are solved first (one batched call) and the others only where
+            none of them is accepted (a second call) — the same result as solving all at once, fewer
+            solves, and for a single target one solve of a few candidates when the ranker is right.
     """
     from morphnet.equilibrium import Equilibrium
 
     sizes = [u.shape[0] for u in starts.u]
     rows: list[list[Equilibrium | None]] = [[None] * n for n in sizes]
+    k1 = max(1, int(first))
 
     def run(which: list[tuple[int, int]]) -> None:
         if not which:
@@ -291,21 +294,22 @@ def exact_shortlist(
         for r, (i, k) in enumerate(which):
             rows[i][k] = eq[r : r + 1]
 
-    done = [False] * len(sizes)
-    if accept is not None and sum(sizes) > stage_limit:
-        run([(i, 0) for i, n in enumerate(sizes) if n > 0])
+    accepted: list[list[int]] = [[] for _ in sizes]
+
+    def judge() -> None:
         for i, n in enumerate(sizes):
-            e = rows[i][0] if n else None
-            if e is not None and bool(e.converged[0] & e.stable[0]) and bool(accept(e.tangents, i)[0]):
-                done[i] = True
-        run([(i, k) for i, n in enumerate(sizes) if not done[i] for k in range(1, n)])
-    else:
-        run([(i, k) for i, n in enumerate(sizes) for k in range(n)])
-        if accept is not None:
-            for i, n in enumerate(sizes):
-                e = rows[i][0] if n else None
+            for k in range(min(k1, n)):
+                e = rows[i][k]
                 if e is not None and bool(e.converged[0] & e.stable[0]) and bool(accept(e.tangents, i)[0]):
-                    done[i] = True
+                    accepted[i].append(k)
+
+    staged = accept is not None and sum(sizes) > stage_limit
+    run([(i, k) for i, n in enumerate(sizes) for k in range(min(k1, n) if staged else n)])
+    if accept is not None:
+        judge()
+    if staged:
+        run([(i, k) for i, n in enumerate(sizes) if not accepted[i] for k in range(k1, n)])
+    done = [bool(a) for a in accepted]
     out_u, labels, solved = [], [], []
     for i in range(len(sizes)):
         have = [k for k in range(sizes[i]) if rows[i][k] is not None]
@@ -313,8 +317,9 @@ def exact_shortlist(
         sc = score(scene, Prediction(), targets[i], specs[i], eqs.tangents)
         sc = torch.where(eqs.converged & eqs.stable, sc, torch.full_like(sc, -math.inf))
         order = torch.argsort(sc, descending=True, stable=True).tolist()
-        if done[i]:  # the ranker's best already meets the target: it stays first
-            order = [0] + [j for j in order if j != 0]
+        if done[i]:  # accepted first-stage candidates come first (best exact score first)
+            first_ok = [j for j in order if have[j] in accepted[i]]
+            order = first_ok + [j for j in order if j not in first_ok]
         order = order[:keep]
         out_u.append(starts.u[i][[have[j] for j in order]])
         solved.append([rows[i][have[j]] for j in order])
@@ -338,6 +343,7 @@ def warm_starts(
     n_weak: int | None = None,
     low_load: float = 0.0,
     centre: float | None = None,
+    slack: float = 0.0,
 ) -> Starts:
     """Rank a Sobol pool of each admissible set with ``ranker`` and keep the best ``n_starts`` per target
     (``n_weak`` where the prediction carries no joint-level information — class probabilities only —
@@ -347,7 +353,9 @@ def warm_starts(
     projections): the candidates scoring at least ``low_load`` × the best (positive) score come first,
     in increasing order of the scene's dimensionless load level (:meth:`Scene.intensity`), which sets the
     number of continuation increments of their default-rule solve (a start's solve is also its
-    verification). 0 ranks by score alone. ``centre``: see :func:`score`."""
+    verification). 0 ranks by score alone. ``slack`` > 0 replaces that relative threshold by an
+    absolute one (a score of at least ``slack``, where the best reaches it). ``centre``: see
+    :func:`score`."""
     groups: dict[bytes, list[int]] = {}
     for i, fs in enumerate(sets):
         key = torch.cat([fs.lower[0], fs.upper[0], fs.radius[:1]]).numpy().tobytes()
@@ -378,7 +386,8 @@ def warm_starts(
             key = sc
             best = float(sc.max()) if sc.numel() else 0.0
             if level is not None and not weak and best > 0:
-                good = sc >= low_load * best
+                thr = low_load * best if not (0 < slack <= best) else slack
+                good = sc >= thr
                 key = torch.where(good, 2.0 + 1.0 / (1.0 + level), sc)  # scores are sines: ≤ 1 < key
             idx = _pick(key, pool, k, separation)
             x = pool[idx]
