@@ -427,9 +427,10 @@ def run(cfg: Mapping[str, Any], out_dir: Path, quick: bool, echo: Echo) -> Suite
     far_line = (
         "Converged and stable yet more than 0.1 L from the continuum: "
         + ", ".join(f"{r['case']} {r['layout']} N={r['n_joints']}" for r in far)
-        + " — a coarse chain's own equilibrium, not a solver failure (for tendons routed through link "
-        "centres the chords cut the arc's corners; beyond the zig-zag bound Σ T l²/(4EI) ≥ 1 the chain has "
-        "no physical shape near the arc, see the stability suite)."
+        + " — the coarse chain's own equilibrium, not a solver failure: first-order error of the uniform "
+        "layout at small N, and for tendons routed through link centres chords that cut the arc's corners "
+        "(beyond the zig-zag bound Σ T l²/(4EI) ≥ 1 the chain has no shape near the arc; see the stability "
+        "suite)."
         if far
         else ""
     )
