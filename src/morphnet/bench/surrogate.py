@@ -159,9 +159,11 @@ def train_one(
     return summary
 
 
-def predict_rate(surrogate: Any, u: torch.Tensor, threads: int, repeats: int = 3) -> float:
-    """Samples/s of ``surrogate.predict`` (after a warm-up, best of ``repeats``)."""
-    torch.set_num_threads(threads)
+def predict_rate(surrogate: Any, u: torch.Tensor, threads: int | None = None, repeats: int = 3) -> float:
+    """Samples/s of ``surrogate.predict(u)`` (``u (n, n_u)`` float32; after a warm-up, best of ``repeats``)
+    with ``threads`` torch threads (None: unchanged)."""
+    if threads is not None:
+        torch.set_num_threads(threads)
     surrogate.predict(u[:65536])
     times = []
     for _ in range(repeats):
@@ -172,13 +174,15 @@ def predict_rate(surrogate: Any, u: torch.Tensor, threads: int, repeats: int = 3
 
 
 def exact_rate(
-    scene: Any, surrogate: Any, solver: dict[str, Any], u: np.ndarray, threads: int
+    scene: Any, surrogate: Any, solver: dict[str, Any], u: np.ndarray, threads: int | None = None
 ) -> tuple[float, Any]:
-    """Samples/s of ``Scene.solve`` + ``morse.label_all`` (float64, the data's solver/labeller settings)."""
+    """Samples/s of ``Scene.solve`` + ``morse.label_all`` (``u (n, n_u)`` float64, the data's solver and
+    labeller settings) with ``threads`` torch threads (None: unchanged); returns ``(rate, (eq, labels))``."""
     from morphnet import morse
     from morphnet.datagen.config import solver_options
 
-    torch.set_num_threads(threads)
+    if threads is not None:
+        torch.set_num_threads(threads)
     lab = surrogate.metadata.get("labeller") or {}
     options = solver_options(solver, torch.float64, "cpu")
     start = time.perf_counter()

@@ -17,7 +17,7 @@ from morphnet.config import conf_dir
 from morphnet.pipeline.config import compose_app
 from morphnet.pipeline.context import Context
 
-__all__ = ["evaluate", "exact_rate", "predict_rate", "train"]
+__all__ = ["evaluate", "train"]
 
 
 def _experiment(ctx: Context) -> str | None:
@@ -115,46 +115,9 @@ def _n_train(surrogate_path: str) -> int | None:
     return int(data["n_train"]) if "n_train" in data else None
 
 
-def predict_rate(surrogate: Any, u: torch.Tensor, repeats: int = 3) -> float:
-    """Samples/s of ``surrogate.predict(u)`` (batches of 65 536; after a warm-up; best of ``repeats``).
-
-    Args:
-        surrogate: a :class:`morphnet.Surrogate`.
-        u: ``(n, n_u)`` float32 actuations.
-    """
-    surrogate.predict(u[:65536])
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        surrogate.predict(u)
-        times.append(time.perf_counter() - start)
-    return len(u) / min(times)
-
-
-def exact_rate(scene: Any, surrogate: Any, solver: dict[str, Any], u: np.ndarray) -> tuple[float, Any, Any]:
-    """Samples/s of ``Scene.solve`` + ``morse.label_all`` (float64; the data's solver and labeller).
-
-    Args:
-        u: ``(n, n_u)`` float64 actuations.
-
-    Returns:
-        ``(rate, equilibrium, labels)``.
-    """
-    from morphnet import morse
-    from morphnet.datagen.config import solver_options
-
-    lab = surrogate.metadata.get("labeller") or {}
-    options = solver_options(solver, torch.float64, "cpu")
-    start = time.perf_counter()
-    eq = scene.solve(u, options=options)
-    labels = morse.label_all(
-        eq.tangents, surrogate.strategies, **{k: lab[k] for k in ("tol", "n_directions") if k in lab}
-    )
-    return len(u) / (time.perf_counter() - start), eq, labels
-
-
 def evaluate(ctx: Context) -> SuiteReport:
     """Test-file metrics (from the training run), metric figures and the throughput comparison."""
+    from morphnet.bench.surrogate import exact_rate, predict_rate
     from morphnet.cli.common import random_actuations
     from morphnet.models.plots import plot_report
     from morphnet.surrogate import Surrogate
@@ -179,7 +142,7 @@ def evaluate(ctx: Context) -> SuiteReport:
     ue = u[: c.n_exact].astype(np.float64)
     if len(ue) < c.n_exact:
         ue = random_actuations(*ctx.scene.bounds, ctx.scene.field_max, c.n_exact, rng)
-    rate_exact, eq, labels = exact_rate(ctx.scene, sur, ctx.solver_cfg, ue)
+    rate_exact, (eq, labels) = exact_rate(ctx.scene, sur, ctx.solver_cfg, ue)
     pred = sur.predict(ue)
     agree = {s: float((labels[s].count.numpy() == pred.classes[s].numpy()).mean()) for s in sur.strategies}
     speedup = rate_pred / rate_exact
