@@ -1,8 +1,8 @@
-"""Shared fixtures: small scenes built in code (independent of the shipped YAML files)."""
+"""Shared fixtures: the reference rod and tip-magnet scene built in code (independent of the shipped YAML
+files; defined in :mod:`morphnet.bench.prb`, which the benchmarks share), the surrogate test data."""
 
 from __future__ import annotations
 
-import math
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -11,34 +11,13 @@ import numpy as np
 import pytest
 import torch
 
-from morphnet import Magnet, Robot, Scene
-from morphnet.loads import UniformField
+from morphnet.bench.prb import EI, M_TIP, D, E, L, field_for, rod, tip_magnet_scene
 
 # one intra-op thread: the solver runs many small batched ops, and on a shared 2-core machine a second
 # thread mostly waits for a core (measured 3–16× slower); process-level parallelism is used instead
 torch.set_num_threads(1)
 
-L = 0.05
-D = 2e-3
-E = 1e6
-EI = E * math.pi * D**4 / 64
-M_TIP = 1.8e-3
-
-
-def rod(n: int = 20, planar: bool = True, **kw) -> Robot:
-    return Robot(length=L, n_joints=n, youngs_modulus=E, outer_diameter=D, planar=planar, **kw)
-
-
-def tip_magnet_scene(n: int = 20, planar: bool = True, layout: str = "hencky") -> Scene:
-    return Scene(rod(n, planar, layout=layout), [Magnet(L, (0.0, 0.0, M_TIP))], [UniformField()])
-
-
-def field_for(beta: float, phi: float, planar: bool = True) -> np.ndarray:
-    """Uniform field of dimensionless strength β = mBL/EI at angle φ from +z (toward +x)."""
-    b = beta * EI / (M_TIP * L)
-    return np.array(
-        [b * math.sin(phi), b * math.cos(phi)] if planar else [b * math.sin(phi), 0.0, b * math.cos(phi)]
-    )
+__all__ = ["EI", "M_TIP", "D", "E", "L", "field_for", "rod", "tip_magnet_scene"]
 
 
 @pytest.fixture
