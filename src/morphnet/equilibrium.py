@@ -72,7 +72,7 @@ class SolverOptions:
         max_iter: Newton iterations of the final solve; ``step_max_iter`` for intermediate steps.
         max_step: largest joint rotation per iteration (rad).
         min_substep: smallest continuation increment before a sample is given up on its ramp.
-        stability_tol: smallest ``λ_min(Ĥ)`` accepted as stable.
+        stability_tol: smallest ``λ_min(Ĥ)`` accepted as stable (at least 1e-5 in float32).
         chunk_size: samples per chunk (memory bound); None picks one from the problem size.
         dtype, device: working precision and device (the actuation is converted).
     """
@@ -107,6 +107,9 @@ class SolverOptions:
             self.tol = 1e-4 if self.dtype == torch.float32 else 1e-10
         if self.dtype == torch.float32:
             self.step_tol = max(self.step_tol, self.tol)
+            # λ_min(Ĥ) of a float32 solve carries ~1e-7…1e-6 of rounding: with 1e-9, neutral (circle of
+            # equilibria) and singular (β = 1 pitchfork) states were reported CONVERGED
+            self.stability_tol = max(self.stability_tol, 1e-5)
         if self.chunk_size is not None and int(self.chunk_size) < 1:
             raise ValueError(f"chunk_size must be >= 1, got {self.chunk_size!r}")
 
