@@ -10,32 +10,22 @@ import torch
 
 from morphnet import Magnet, Robot, Scene
 from morphnet import references as ref
+from morphnet.bench.stability import MAG3_SEGMENTS, output_violations, segment_profile, spread_profile
+from morphnet.bench.stability import mag3_scene as _mag3
 from morphnet.equilibrium import Status
 from morphnet.loads import UniformField
 from tests.conftest import EI, M_TIP, D, E, L, field_for, tip_magnet_scene
 
 
 def _no_nan(eq) -> None:
+    """Finite outputs unless FAILED; converged ⇔ CONVERGED with a small residual and λ_min > 0."""
+    assert output_violations(eq) == {"nonfinite_unflagged": 0, "inconsistent": 0}
     for name in ("theta", "positions", "tangents", "energy", "residual", "min_eigenvalue"):
         assert bool(torch.isfinite(getattr(eq, name)).all()), name
-    ok = eq.status == Status.CONVERGED
-    assert bool((eq.converged == ok).all())
-    limit = 1e-8 if eq.theta.dtype == torch.float64 else 1e-3
-    assert float(eq.residual[ok].max()) < limit if bool(ok.any()) else True
-
-
-def _mag3(robot: Robot, field_max: float | None = None) -> Scene:
-    m = 1.8e-3
-    return Scene(
-        robot,
-        [Magnet(L / 3, (0, 0, m)), Magnet(2 * L / 3, (0, 0, -m)), Magnet(L, (0, 0, m))],
-        [UniformField(field_max)],
-    )
 
 
 def test_stiffness_spread_over_eight_orders(rng: np.random.Generator) -> None:
-    ei = lambda s: EI * 10.0 ** (8 * s / L - 4)  # noqa: E731 - 1e-4 … 1e4 × nominal along the robot
-    scene = _mag3(Robot(length=L, n_joints=20, EI=ei))
+    scene = _mag3(Robot(length=L, n_joints=20, EI=spread_profile(1e8)))  # 1e-4 … 1e4 × nominal along it
     u = rng.normal(size=(64, 2)) * 0.02
     eq = scene.solve(u)
     _no_nan(eq)
@@ -94,14 +84,7 @@ def test_spatial_with_many_joints() -> None:
 
 
 def test_magnet_segments_ten_thousand_times_stiffer(rng: np.random.Generator) -> None:
-    segments = [(L / 3, 2e-3), (2 * L / 3, 2e-3), (L - 1e-3, 2e-3)]
-
-    def ei(s: np.ndarray) -> np.ndarray:
-        stiff = np.zeros_like(s, dtype=bool)
-        for c, w in segments:
-            stiff |= np.abs(s - c) <= w / 2
-        return np.where(stiff, 1e4 * EI, EI)
-
+    ei = segment_profile(1e4, MAG3_SEGMENTS, EI)
     robot = Robot(length=L, n_joints=100, EI=ei)
     eq = _mag3(robot).solve(rng.normal(size=(32, 2)) * 0.02)
     _no_nan(eq)
