@@ -198,7 +198,17 @@ class Robot:
     @property
     def nominal_EI(self) -> float:
         """Reference bending stiffness (N·m²): the mean over the robot, used for non-dimensionalisation."""
-        return float(np.mean(self._field("EI", self._ei_default(), np.linspace(0, self.length, 101))))
+        return float(np.mean(self._ei_samples()))
+
+    @property
+    def compliant_EI(self) -> float:
+        """Harmonic-mean bending stiffness L / ∫ds/EI (N·m²): the stiffness that governs how far loads bend
+        the robot (a short stiff segment barely changes it); it sizes the continuation's load levels."""
+        ei = self._ei_samples()
+        return float(ei[0]) if np.all(ei == ei[0]) else float(1.0 / np.mean(1.0 / ei))
+
+    def _ei_samples(self) -> np.ndarray:
+        return self._field("EI", self._ei_default(), np.linspace(0, self.length, 101))
 
     def _ei_default(self) -> StiffnessLike:
         if self.EI is not None:

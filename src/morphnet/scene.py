@@ -93,6 +93,8 @@ class Scene:
         self.length = float(robot.length)
         self.ei_ref = robot.nominal_EI
         self.energy_scale = self.ei_ref / self.length
+        # load levels are computed in units of ei_ref; the robot bends as its compliant parts allow
+        self._level_scale = self.ei_ref / robot.compliant_EI
         disc = self.discretisation
         links = np.array([disc.link_of(m.s) for m in self.magnets], dtype=np.int64)
         offsets = np.array([m.s - disc.link_start[k] for m, k in zip(self.magnets, links, strict=True)])
@@ -262,8 +264,7 @@ class Scene:
         return t
 
     def internal_actuation(self, u: Tensor, lam: Tensor | float = 1.0, fixed: Tensor | float = 1.0) -> Tensor:
-        """Internal actuation ``(B, n_internal)`` at ramp parameter ``lam`` and fixed-load factor ``fixed``.
-        """
+        """Internal actuation ``(B, n_internal)`` at ramp parameter ``lam`` and fixed-load factor ``fixed``."""
         b = u.shape[0]
         lam_t = torch.as_tensor(lam, dtype=u.dtype, device=u.device).reshape(-1, 1).expand(b, 1)
         fixed_t = torch.as_tensor(fixed, dtype=u.dtype, device=u.device).reshape(-1, 1).expand(b, 1)
@@ -292,7 +293,7 @@ class Scene:
                 start += width
             if level is not None:
                 total = total + level
-        return total
+        return total * self._level_scale if self._level_scale != 1.0 else total
 
     # ------------------------------------------------------------------ energy
     def evaluate(

@@ -1104,12 +1104,12 @@ def case_stiff_segments(p: Mapping[str, Any], rng: np.random.Generator, echo: Ec
                 )
                 for r in bad32
             )
-            + ". Cause: the scene non-dimensionalises by the arithmetic-mean EI "
-            f"(`Robot.nominal_EI`), {mean_ei:.3g}× the matrix EI at {top:.0e}: `Scene.intensity` then reads "
-            "≈ 10⁻⁶ for β_eff ≈ 3, so the ramp takes a single increment (a direct solve, which can land on "
-            "another stable branch — the 5 rad errors), and the matrix's energy differences fall below the "
-            "line search's absolute round-off floor 10³·ε·(1 + |U|) (≈10⁻⁴ in float32; the likely source "
-            "of the MAX_ITER); residuals in these 'EI/L' units look ~10⁻²⁰. "
+            + ". The load levels that size the continuation use the harmonic-mean EI "
+            "(`Robot.compliant_EI`), so the ramp is sized by the compliant matrix; the energy, however, is "
+            f"scaled by the arithmetic-mean EI (`Robot.nominal_EI`, {mean_ei:.3g}× the matrix EI at "
+            f"{top:.0e}), "
+            "and the matrix's energy differences fall below the line search's absolute round-off floor "
+            "10³·ε·(1 + |U|) (≈10⁻⁴ in float32; the likely source of the MAX_ITER). "
             "Use rigid segments (exact, well conditioned) or float64 there. "
             if bad32
             else ""
