@@ -134,3 +134,28 @@ def test_non_finite_loads_are_flagged_not_returned() -> None:
     eq = scene.solve(np.array([[0.0, L, 0.0, 100.0], [0.0, 0.12, 0.0, 100.0]]))
     assert int(eq.status[0]) == Status.FAILED and not bool(eq.converged[0]) and not bool(eq.stable[0])
     assert bool(eq.converged[1])
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_stiff_tip_segment_ramps_by_the_compliant_matrix(dtype: torch.dtype) -> None:
+    """A 2 mm tip segment 10⁸× stiffer than the matrix: the load level must read the true β_eff (not the
+    arithmetic-mean EI's ~10⁻⁶), and every converged sample must be on the ramped branch."""
+    from morphnet.bench.stability import compliance, tip_angle_reference
+    from morphnet.bench.stability import tip_magnet_scene as segment_scene
+
+    robot = Robot(
+        length=L, n_joints=100, youngs_modulus=E, outer_diameter=D, planar=True,
+        EI=segment_profile(1e8, ((L - 1e-3, 2e-3),)),
+    )  # fmt: skip
+    scene = segment_scene(robot)
+    rng = np.random.default_rng(0)
+    beta, phi = rng.uniform(0.1, 5.0, 16), rng.uniform(0.05, math.pi - 0.05, 16)
+    b = beta / (M_TIP * compliance(scene))
+    u = torch.as_tensor(np.stack([b * np.sin(phi), b * np.cos(phi)], 1))
+    np.testing.assert_allclose(scene.intensity(u).numpy(), beta, rtol=0.05)
+    eq = scene.solve(u, dtype=dtype)
+    expected = np.array([tip_angle_reference(x, y) for x, y in zip(beta, phi, strict=True)])
+    err = np.abs(eq.theta.double().sum((1, 2)).numpy() - expected)
+    conv = eq.converged.numpy()
+    assert conv.mean() >= (1.0 if dtype == torch.float64 else 0.5)
+    assert err[conv].max() < (1e-10 if dtype == torch.float64 else 1e-4)
