@@ -24,6 +24,8 @@ options:                   # morphnet.inverse.InverseOptions (unknown keys are r
   centre: 0.5
   n_starts: 4
   pool_size: 2048
+  low_load: 0.8            # warm: near-best candidates (score ≥ 0.8 × best) least loaded first (cheaper solves)
+  shortlist_first: 1       # warm: best-ranked candidates solved (and verified) before the rest of the shortlist
   max_iter: 60
   seed: 0
 
