@@ -11,6 +11,9 @@ positive-definiteness (``H`` and the tridiagonal matrix are congruent).
 
 from __future__ import annotations
 
+from typing import Any
+
+import numpy as np
 import torch
 from torch import Tensor
 
@@ -128,21 +131,8 @@ class ChainHessian(HessianOperator):
         diag = stiff + nxt + self.sigma
         off = -nxt[:, :-1]  # coupling of z_i and z_{i+1}
         c = rhs - torch.cat((rhs[:, 1:], torch.zeros_like(rhs[:, :1])), dim=1)  # L⁻ᵀ b
-        n = rhs.shape[1]
-        pivots = [diag[:, 0]]
-        ratios = []
-        y = [c[:, 0]]
-        for i in range(1, n):
-            r = off[:, i - 1] / pivots[-1]
-            ratios.append(r)
-            pivots.append(diag[:, i] - r * off[:, i - 1])
-            y.append(c[:, i] - r * y[-1])
-        piv = torch.stack(pivots, dim=1)
+        piv, zt = _tridiagonal_ldlt(diag, off, c)
         pd = (piv > 0).all(-1)
-        z = [y[-1] / pivots[-1]]
-        for i in range(n - 2, -1, -1):
-            z.append(y[i] / pivots[i] - ratios[i] * z[-1])
-        zt = torch.stack(z[::-1], dim=1)
         x = zt - torch.cat((torch.zeros_like(zt[:, :1]), zt[:, :-1]), dim=1)  # L⁻¹ z
         return x, pd
 
@@ -160,3 +150,34 @@ class ChainHessian(HessianOperator):
 
     def isfinite(self) -> Tensor:
         return torch.isfinite(self.s).all(-1)
+
+
+def _tridiagonal_ldlt(diag: Tensor, off: Tensor, rhs: Tensor) -> tuple[Tensor, Tensor]:
+    """Pivots ``(B, n)`` of the LDLᵀ factorisation of the symmetric tridiagonal matrices with diagonal
+    ``diag (B, n)`` and off-diagonal ``off (B, n-1)``, and the solution ``(B, n)`` for ``rhs (B, n)``.
+
+    The recurrences run along the chain on joint-major copies (one contiguous row of B values per joint);
+    on the CPU in numpy, whose per-call overhead is a fraction of torch's (the elementwise IEEE operations,
+    and so the results, are the same).
+    """
+    cpu = diag.device.type == "cpu"
+    lib: Any = np if cpu else torch
+    d, o, c = (x.t().contiguous() for x in (diag, off, rhs))
+    if cpu:
+        d, o, c = d.numpy(), o.numpy(), c.numpy()
+    n = d.shape[0]
+    piv = lib.empty_like(d)
+    y = lib.empty_like(c)
+    ratio = lib.empty_like(o)
+    piv[0], y[0] = d[0], c[0]
+    for i in range(1, n):
+        ratio[i - 1] = o[i - 1] / piv[i - 1]
+        piv[i] = d[i] - ratio[i - 1] * o[i - 1]
+        y[i] = c[i] - ratio[i - 1] * y[i - 1]
+    z = lib.empty_like(y)
+    z[n - 1] = y[n - 1] / piv[n - 1]
+    for i in range(n - 2, -1, -1):
+        z[i] = y[i] / piv[i] - ratio[i] * z[i + 1]
+    if cpu:
+        piv, z = torch.from_numpy(piv), torch.from_numpy(z)
+    return piv.t(), z.t()
