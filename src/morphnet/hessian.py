@@ -161,23 +161,25 @@ def _tridiagonal_ldlt(diag: Tensor, off: Tensor, rhs: Tensor) -> tuple[Tensor, T
     and so the results, are the same).
     """
     cpu = diag.device.type == "cpu"
-    lib: Any = np if cpu else torch
     d, o, c = (x.t().contiguous() for x in (diag, off, rhs))
-    if cpu:
-        d, o, c = d.numpy(), o.numpy(), c.numpy()
+    if not cpu:
+        piv_t, z_t = _ldlt_recurrences(torch, d, o, c)
+        return piv_t.t(), z_t.t()
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):  # like torch: inf/NaN, no warning
+        piv, z = _ldlt_recurrences(np, d.numpy(), o.numpy(), c.numpy())
+    return torch.from_numpy(piv).t(), torch.from_numpy(z).t()
+
+
+def _ldlt_recurrences(lib: Any, d: Any, o: Any, c: Any) -> tuple[Any, Any]:
+    """The forward (pivots, L⁻¹c) and backward sweeps on joint-major ``(n, B)`` arrays of ``lib``."""
     n = d.shape[0]
-    piv = lib.empty_like(d)
-    y = lib.empty_like(c)
-    ratio = lib.empty_like(o)
+    piv, y, ratio, z = lib.empty_like(d), lib.empty_like(c), lib.empty_like(o), lib.empty_like(c)
     piv[0], y[0] = d[0], c[0]
     for i in range(1, n):
         ratio[i - 1] = o[i - 1] / piv[i - 1]
         piv[i] = d[i] - ratio[i - 1] * o[i - 1]
         y[i] = c[i] - ratio[i - 1] * y[i - 1]
-    z = lib.empty_like(y)
     z[n - 1] = y[n - 1] / piv[n - 1]
     for i in range(n - 2, -1, -1):
         z[i] = y[i] / piv[i] - ratio[i] * z[i + 1]
-    if cpu:
-        piv, z = torch.from_numpy(piv), torch.from_numpy(z)
-    return piv.t(), z.t()
+    return piv, z
