@@ -9,6 +9,7 @@ PNG figures go into, ``quick`` selects the small sizes used by the tests and ``p
 from __future__ import annotations
 
 import json
+import subprocess
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -65,3 +66,24 @@ def write_report(reports: Sequence[SuiteReport], out_dir: Path, title: str, prea
     md.write_text("\n".join(parts))
     (out_dir / "report.json").write_text(json.dumps({r.name: r.data for r in reports}, indent=2, default=str))
     return md
+
+
+def git_revision() -> str:
+    """Commit of the checkout holding this module, ``+dirty`` when ``src/`` or ``conf/`` differ from it."""
+    root = Path(__file__).resolve().parents[3]
+    try:
+        sha = subprocess.run(
+            ["git", "-C", str(root), "rev-parse", "--short", "HEAD"],
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "-C", str(root), "status", "--porcelain", "--", "src", "conf"],
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    return sha + ("+dirty" if dirty else "")

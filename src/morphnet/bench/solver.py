@@ -68,7 +68,7 @@ import scipy
 import torch
 from scipy.optimize import minimize
 
-from morphnet.bench.report import Echo, SuiteReport
+from morphnet.bench.report import Echo, SuiteReport, git_revision
 from morphnet.config import scene_from_config
 from morphnet.equilibrium import Equilibrium, SolverOptions
 from morphnet.scene import Scene
@@ -158,27 +158,6 @@ def chunk_size_used(scene: Scene, requested: int | None) -> int | None:
         return int(_auto_chunk(scene))
     except Exception:  # private helper; report "auto" if it moved
         return None
-
-
-def git_revision() -> str:
-    """Commit of the checkout holding this module, ``+dirty`` when ``src/`` or ``conf/`` differ from it."""
-    root = Path(__file__).resolve().parents[3]
-    try:
-        sha = subprocess.run(
-            ["git", "-C", str(root), "rev-parse", "--short", "HEAD"],
-            capture_output=True,
-            text=True,
-            check=True,
-        ).stdout.strip()
-        dirty = subprocess.run(
-            ["git", "-C", str(root), "status", "--porcelain", "--", "src", "conf"],
-            capture_output=True,
-            text=True,
-            check=True,
-        ).stdout.strip()
-    except (OSError, subprocess.SubprocessError):
-        return "unknown"
-    return sha + ("+dirty" if dirty else "")
 
 
 def maxrss_mib() -> float:

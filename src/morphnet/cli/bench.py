@@ -16,7 +16,6 @@ from __future__ import annotations
 import importlib
 import os
 import platform
-import subprocess
 import time
 import traceback
 from collections.abc import Mapping
@@ -26,7 +25,7 @@ from typing import Any
 import torch
 from omegaconf import DictConfig, OmegaConf
 
-from morphnet.bench.report import SuiteReport, markdown_table, write_report
+from morphnet.bench.report import SuiteReport, git_revision, markdown_table, write_report
 from morphnet.cli.common import hydra_entry
 
 __all__ = ["SUITES", "run", "run_suite"]
@@ -43,26 +42,6 @@ def _out_dir(cfg: DictConfig) -> Path:
     if HydraConfig.initialized():
         return Path(HydraConfig.get().runtime.output_dir)
     return Path("outputs/bench") / time.strftime("%Y-%m-%d_%H-%M-%S")
-
-
-def _revision() -> str:
-    root = Path(__file__).resolve().parents[3]
-    try:
-        sha = subprocess.run(
-            ["git", "-C", str(root), "rev-parse", "--short", "HEAD"],
-            capture_output=True,
-            text=True,
-            check=True,
-        ).stdout.strip()
-        dirty = subprocess.run(
-            ["git", "-C", str(root), "status", "--porcelain", "--", "src", "conf"],
-            capture_output=True,
-            text=True,
-            check=True,
-        ).stdout.strip()
-    except (OSError, subprocess.SubprocessError):
-        return "unknown"
-    return sha + ("+dirty" if dirty else "")
 
 
 def _load() -> str:
@@ -141,7 +120,7 @@ def run(cfg: DictConfig) -> Path:
     (out_dir / "config.yaml").write_text(OmegaConf.to_yaml(OmegaConf.masked_copy(cfg, shown)))
     preamble = "\n".join(
         [
-            f"morphnet {_revision()}, torch {torch.__version__} ({threads} thread(s)), Python "
+            f"morphnet {git_revision()}, torch {torch.__version__} ({threads} thread(s)), Python "
             f"{platform.python_version()}, {platform.processor() or platform.machine()}, "
             f"{os.cpu_count()} CPU(s); quick={quick}; {time.strftime('%Y-%m-%d %H:%M:%S')}.",
             f"Load average (1, 5, 15 min) at the start: {load_before}; at the end: {_load()} "
