@@ -46,6 +46,7 @@ def plot_result(result: InverseResult, index: int, path: str | Path, scene_name:
                 label="target joint",
             )
         scale = 0.25 * length
+        ax.plot([0, v[a] * scale], [0, v[b] * scale], alpha=0)  # the arrow counts for the axis limits
         ax.annotate(
             "",
             xy=(v[a] * scale, v[b] * scale),
