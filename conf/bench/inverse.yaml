@@ -1,9 +1,12 @@
-# inverse suite: success rate and time of the inverse solver (cold starts, surrogate warm starts, scipy).
+# inverse suite: verified success rate and time per target of the inverse solver — cold starts, surrogate
+# warm starts and the SciPy full-space reference (keys: see morphnet.bench.inverse).
 scenes: [mag3_planar, mag3_spatial]
-n: 200              # targets per scene
-latency: 20         # targets timed one at a time (latency)
-scipy_n: 40         # targets for the full-space scipy reference
+n: 200              # random feasible targets per scene
+latency: 20         # targets timed one call each (latency)
+scipy_n: 40         # targets for the full-space SciPy reference
 methods: [cold, warm, scipy]
-ckpt: null          # surrogate checkpoint for warm starts (null: train a small one)
+ckpt: null          # {scene: surrogate.pt} (a θ-regression head scores any direction); null: the stand-in
+                    # PoolRanker (kernel interpolation of exact equilibria on a Sobol pool)
+pool_ranker: 1024   # pool size of the stand-in ranker
 n_starts: 4
 seed: 1
