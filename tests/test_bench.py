@@ -139,13 +139,12 @@ def test_a_failing_suite_is_reported_and_the_others_kept(tmp_path: Path) -> None
     assert "error" not in data["labeller"] and (tmp_path / "labeller_sampled_vs_exact.png").exists()
 
 
-@pytest.mark.slow
 def test_surrogate_suite_quick(tmp_path: Path) -> None:
+    """Run as the console script does: inside an initialised Hydra (the suite composes morphnet-train)."""
     threads = torch.get_num_threads()
-    cfg = _compose(
-        ["suites=[surrogate]", "quick=true", f"out={tmp_path}", "surrogate.quick_overrides.epochs=2"]
-    )
-    text = run(cfg).read_text()
+    overrides = ["suites=[surrogate]", "quick=true", f"out={tmp_path}", "surrogate.quick_overrides.epochs=2"]
+    with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
+        text = run(compose("bench", overrides=overrides)).read_text()
     torch.set_num_threads(threads)
     data = json.loads((tmp_path / "report.json").read_text())["surrogate"]
     assert "error" not in data, data.get("traceback")

@@ -130,10 +130,8 @@ def train_one(
     extra: Sequence[str],
 ) -> dict[str, Any]:
     """One ``morphnet-train`` run (composed with Hydra); its summary plus ``wall_seconds``."""
-    from hydra import compose, initialize_config_dir
-
+    from morphnet.cli.common import compose_app
     from morphnet.cli.train import train
-    from morphnet.config import conf_dir
 
     overrides = [
         f"data.path={train_path}",
@@ -149,8 +147,7 @@ def train_one(
         *([f"data.max_train_samples={n_train}"] if n_train else []),
         *extra,
     ]
-    with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
-        cfg = compose("train", overrides=overrides)
+    cfg = compose_app("train", overrides)
     n_threads = torch.get_num_threads()
     start = time.perf_counter()
     summary = train(cfg)

@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 from typing import Any
 
 import numpy as np
@@ -13,7 +14,7 @@ from omegaconf import DictConfig, OmegaConf
 from morphnet.config import conf_dir
 from morphnet.equilibrium import SolverOptions
 
-__all__ = ["hydra_entry", "random_actuations", "solver_options", "torch_dtype"]
+__all__ = ["compose_app", "hydra_entry", "random_actuations", "solver_options", "torch_dtype"]
 
 
 def hydra_entry(config_name: str, task: Callable[[DictConfig], Any]) -> Callable[[], Any]:
@@ -56,3 +57,24 @@ def random_actuations(
     if not (np.all(np.isfinite(lower)) and np.all(np.isfinite(upper))):
         raise ValueError("the scene's actuation bounds must be finite to sample it")
     return rng.uniform(lower, upper, size=(n, lower.size))
+
+
+@contextmanager
+def _hydra_ready() -> Iterator[None]:
+    from hydra import initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+
+    if GlobalHydra.instance().is_initialized():  # inside @hydra.main or a caller's initialize()
+        yield
+        return
+    with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
+        yield
+
+
+def compose_app(name: str, overrides: Sequence[str]) -> Any:
+    """The composed config of the app ``conf/<name>.yaml`` with ``overrides`` (a ``DictConfig``), as its
+    console script would build it (inside a running Hydra app its search path is reused)."""
+    from hydra import compose
+
+    with _hydra_ready():
+        return compose(name, overrides=list(overrides))

@@ -5,12 +5,11 @@ would."""
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Iterator, Mapping, Sequence
-from contextlib import contextmanager
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
-__all__ = ["TOP_KEYS", "PipelineConfig", "compose_app"]
+__all__ = ["TOP_KEYS", "PipelineConfig"]
 
 TOP_KEYS = {"scene", "solver", "pipeline", "out", "threads", "progress", "hydra"}
 """Keys of the composed ``conf/pipeline.yaml`` (anything else is an error)."""
@@ -101,26 +100,3 @@ class PipelineConfig:
             if name in values and values[name] is not None and not isinstance(values[name], str):
                 values[name] = list(values[name])
         return cls(**values)
-
-
-@contextmanager
-def _hydra_ready() -> Iterator[None]:
-    from hydra import initialize_config_dir
-    from hydra.core.global_hydra import GlobalHydra
-
-    from morphnet.config import conf_dir
-
-    if GlobalHydra.instance().is_initialized():  # inside @hydra.main or a caller's initialize()
-        yield
-        return
-    with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
-        yield
-
-
-def compose_app(name: str, overrides: Sequence[str]) -> Any:
-    """The composed config of the app ``conf/<name>.yaml`` with ``overrides`` (a ``DictConfig``), as its
-    console script would build it (inside a running Hydra app its search path is reused)."""
-    from hydra import compose
-
-    with _hydra_ready():
-        return compose(name, overrides=list(overrides))

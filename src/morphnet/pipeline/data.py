@@ -7,7 +7,7 @@ from typing import Any
 from omegaconf import OmegaConf, open_dict
 
 from morphnet.bench.report import SuiteReport, markdown_table
-from morphnet.pipeline.config import compose_app
+from morphnet.cli.common import compose_app
 from morphnet.pipeline.context import Context
 
 __all__ = ["run"]

@@ -15,7 +15,7 @@ from omegaconf import OmegaConf
 
 from morphnet import inverse
 from morphnet.bench.report import SuiteReport, markdown_table
-from morphnet.pipeline.config import compose_app
+from morphnet.cli.common import compose_app
 from morphnet.pipeline.context import Context
 
 __all__ = ["run"]

@@ -13,8 +13,8 @@ import numpy as np
 import torch
 
 from morphnet.bench.report import SuiteReport, markdown_table
+from morphnet.cli.common import compose_app
 from morphnet.config import conf_dir
-from morphnet.pipeline.config import compose_app
 from morphnet.pipeline.context import Context
 
 __all__ = ["evaluate", "train"]
