@@ -93,8 +93,13 @@ def test_results_are_bit_identical_whatever_the_batch_composition() -> None:
 
     # odd joint counts on purpose (7 → n = 7 or 21 unknowns: unaligned LAPACK batches); the tendon
     # scene keeps N = 20 (coarser chains zig-zag under tendon compression, see Tendon)
-    for name, n in (("mag3_planar", 7), ("mag3_spatial", 7), ("epm_planar", 7), ("mag3_planar_gravity", 7),
-                    ("tendon_spatial", 20)):
+    for name, n in (
+        ("mag3_planar", 7),
+        ("mag3_spatial", 7),
+        ("epm_planar", 7),
+        ("mag3_planar_gravity", 7),
+        ("tendon_spatial", 20),
+    ):
         cfg = load_scene_config(name)
         cfg["robot"]["n_joints"] = n
         scene = scene_from_config(cfg)

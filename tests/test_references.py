@@ -79,8 +79,10 @@ def test_tip_magnet_double_root_at_fold_is_found():
     roots = ref.tip_magnet_tip_angles(beta, phi)
     assert np.min(np.abs(roots - theta_c)) < 1e-9
     assert np.sum(np.abs(roots - theta_c) < 1e-3) == 1  # reported once
-    assert not ref.tip_magnet_is_stable(theta_c + 1e-9, beta, phi) or abs(
-        1 + beta * math.cos(phi - theta_c)) < 1e-8
+    assert (
+        not ref.tip_magnet_is_stable(theta_c + 1e-9, beta, phi)
+        or abs(1 + beta * math.cos(phi - theta_c)) < 1e-8
+    )
     # unfolding: on one side two simple roots near theta_c, on the other none
     n_near = [np.sum(np.abs(ref.tip_magnet_tip_angles(beta, phi + d) - theta_c) < 0.1) for d in (-1e-4, 1e-4)]
     assert sorted(n_near) == [0, 2]
@@ -299,8 +301,9 @@ def test_layouts():
 def test_hencky_buckling_exact_and_second_order():
     # exact discrete solution of the Hencky chain: alpha_N = 4 N^2 sin^2(pi / (4N))
     for N in range(1, 41):
-        assert _chain_alpha(ref.hencky_layout, N) == pytest.approx(4 * N**2 * math.sin(PI / (4 * N)) ** 2,
-                                                                   rel=1e-11)
+        assert _chain_alpha(ref.hencky_layout, N) == pytest.approx(
+            4 * N**2 * math.sin(PI / (4 * N)) ** 2, rel=1e-11
+        )
     assert _chain_alpha(ref.hencky_layout, 1) == pytest.approx(2.0, rel=1e-13)
     ac = ref.euler_buckling_alpha()
     err = {N: ac - _chain_alpha(ref.hencky_layout, N) for N in (8, 16, 32, 64)}
@@ -313,7 +316,8 @@ def test_hencky_buckling_exact_and_second_order():
 def test_uniform_buckling_exact_and_first_order():
     for N in range(1, 31):
         assert _chain_alpha(ref.uniform_layout, N) == pytest.approx(
-            4 * N**2 * math.sin(PI / (2 * (2 * N + 1))) ** 2, rel=1e-11)
+            4 * N**2 * math.sin(PI / (2 * (2 * N + 1))) ** 2, rel=1e-11
+        )
     ac = ref.euler_buckling_alpha()
     e16, e32 = ac - _chain_alpha(ref.uniform_layout, 16), ac - _chain_alpha(ref.uniform_layout, 32)
     assert e16 / e32 == pytest.approx(2.0, rel=0.05)  # O(1/N)
@@ -342,8 +346,12 @@ def test_prb_buckling_geometric_stiffness_from_energy():
         E = np.eye(n) * h
         for i in range(n):
             for j in range(n):
-                H[i, j] = (energy(E[i] + E[j], F) - energy(E[i] - E[j], F) - energy(-E[i] + E[j], F)
-                           + energy(-E[i] - E[j], F)) / (4 * h * h)
+                H[i, j] = (
+                    energy(E[i] + E[j], F)
+                    - energy(E[i] - E[j], F)
+                    - energy(-E[i] + E[j], F)
+                    + energy(-E[i] - E[j], F)
+                ) / (4 * h * h)
         return H
 
     assert np.linalg.eigvalsh(hessian(0.99 * Fc))[0] > 0
@@ -391,8 +399,9 @@ def test_cantilever_small_deflection():
     L, EI = 0.05, 7.85e-7
     th, d = ref.cantilever_small_deflection(L, EI, M=2e-6, F=3e-5, w=1e-4)
     assert th == pytest.approx(2e-6 * L / EI + 3e-5 * L**2 / (2 * EI) + 1e-4 * L**3 / (6 * EI), rel=1e-15)
-    assert d == pytest.approx(2e-6 * L**2 / (2 * EI) + 3e-5 * L**3 / (3 * EI) + 1e-4 * L**4 / (8 * EI),
-                              rel=1e-15)
+    assert d == pytest.approx(
+        2e-6 * L**2 / (2 * EI) + 3e-5 * L**3 / (3 * EI) + 1e-4 * L**4 / (8 * EI), rel=1e-15
+    )
     # gravity-like uniform load: check against the Euler-Bernoulli deflection integrated numerically
     w = 1e-4
     s = np.linspace(0, L, 20001)
@@ -433,8 +442,13 @@ def test_dipole_gradient_force_finite_differences_and_maxwell():
         m = rng.standard_normal(3) * 1e-2
         G = ref.dipole_field_gradient(r, ms)
         h = 1e-6 * np.linalg.norm(r)
-        Gfd = np.stack([(ref.dipole_field(r + h * e, ms) - ref.dipole_field(r - h * e, ms)) / (2 * h)
-                        for e in np.eye(3)], axis=-1)
+        Gfd = np.stack(
+            [
+                (ref.dipole_field(r + h * e, ms) - ref.dipole_field(r - h * e, ms)) / (2 * h)
+                for e in np.eye(3)
+            ],
+            axis=-1,
+        )
         scale = np.max(np.abs(G))
         np.testing.assert_allclose(G, Gfd, atol=1e-7 * scale)
         assert abs(np.trace(Gfd)) < 1e-7 * scale  # div B = 0 (from the field itself)
@@ -442,8 +456,12 @@ def test_dipole_gradient_force_finite_differences_and_maxwell():
         assert abs(np.trace(G)) < 1e-12 * scale
         np.testing.assert_allclose(G, G.T, atol=1e-14 * scale)
         F = ref.dipole_force(r, m, ms)
-        Ffd = np.array([(m @ ref.dipole_field(r + h * e, ms) - m @ ref.dipole_field(r - h * e, ms)) / (2 * h)
-                        for e in np.eye(3)])
+        Ffd = np.array(
+            [
+                (m @ ref.dipole_field(r + h * e, ms) - m @ ref.dipole_field(r - h * e, ms)) / (2 * h)
+                for e in np.eye(3)
+            ]
+        )
         np.testing.assert_allclose(F, Ffd, atol=1e-7 * np.max(np.abs(F)))
         np.testing.assert_allclose(F, G.T @ m, rtol=1e-12, atol=1e-12 * np.max(np.abs(F)))
 
@@ -501,8 +519,9 @@ def _check_residuals(res):
     dth = np.gradient(th, s, edge_order=2)
     np.testing.assert_allclose(EI_ROD * dth, M, atol=2e-3 * (np.max(np.abs(M)) + 1e-30))
     assert th[0] == 0.0 and x[0] == 0.0 and z[0] == 0.0
-    np.testing.assert_allclose([th[-1], x[-1], z[-1]], [res["theta_L"], res["x_L"], res["z_L"]],
-                               atol=1e-10 * L_ROD)
+    np.testing.assert_allclose(
+        [th[-1], x[-1], z[-1]], [res["theta_L"], res["x_L"], res["z_L"]], atol=1e-10 * L_ROD
+    )
 
 
 def test_epm_weak_field_matches_small_deflection():
@@ -555,8 +574,9 @@ def test_epm_symmetries_and_initial_guess():
     _check_residuals(a)
     assert a["stable"] and abs(a["theta_L"]) > 0.05
     # mirror x -> -x (moments treated as in-plane vectors along with the tangent)
-    b = ref.kirchhoff_epm_planar(L_ROD, EI_ROD, m_tip, (-p_epm[0], p_epm[1]), (-m_epm[0], m_epm[1]),
-                                 n_steps=10)
+    b = ref.kirchhoff_epm_planar(
+        L_ROD, EI_ROD, m_tip, (-p_epm[0], p_epm[1]), (-m_epm[0], m_epm[1]), n_steps=10
+    )
     assert b["theta_L"] == pytest.approx(-a["theta_L"], abs=1e-9)
     assert b["x_L"] == pytest.approx(-a["x_L"], abs=1e-11)
     # (m, B) -> (-m, -B)

@@ -26,6 +26,7 @@ Algorithm (per sample, vectorised over the batch; only unconverged samples keep 
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, fields
 from enum import IntEnum
 from typing import TYPE_CHECKING, Any
@@ -90,6 +91,21 @@ class SolverOptions:
     chunk_size: int | None = None
     dtype: torch.dtype = torch.float64
     device: str | torch.device = "cpu"
+
+    @classmethod
+    def from_mapping(
+        cls, solver: Mapping[str, Any], dtype: torch.dtype = torch.float64, device: str | torch.device = "cpu"
+    ) -> SolverOptions:
+        """Options from a ``solver`` config section (a mapping, e.g. a Hydra node); an unknown key or a bad
+        value is a ``ValueError`` naming it."""
+        allowed = {f.name for f in fields(cls)} - {"dtype", "device"}
+        unknown = sorted(set(solver) - allowed)
+        if unknown:
+            raise ValueError(f"solver.{unknown[0]}: unknown key (allowed: {', '.join(sorted(allowed))})")
+        try:
+            return cls(**{str(k): v for k, v in solver.items()}, dtype=dtype, device=device)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"solver: {exc}") from None
 
     def __post_init__(self) -> None:
         if self.method not in ("continuation", "direct"):

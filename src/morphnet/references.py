@@ -165,8 +165,9 @@ def tip_magnet_tip_angles(beta: float, phi: float) -> np.ndarray:
         if fa == 0.0:
             roots.append(float(a_))
         elif fa * fb < 0.0:
-            r = optimize.brentq(_tip_magnet_residual, a_, b_, args=(beta, phi), xtol=1e-15, rtol=1e-15,
-                                maxiter=200)
+            r = optimize.brentq(
+                _tip_magnet_residual, a_, b_, args=(beta, phi), xtol=1e-15, rtol=1e-15, maxiter=200
+            )
             roots.append(float(r))
     tol = 1e-12 * (1.0 + ab)
     for t, ft in zip(nodes[1:-1], fvals[1:-1], strict=True):
@@ -272,9 +273,17 @@ def _reduce_force_angle(psi: float) -> tuple[float, float]:
 def _elastica_straight(n_samples: int, psi_r: float, method: str) -> dict[str, Any]:
     s = np.linspace(0.0, 1.0, n_samples)
     return {
-        "theta_L": 0.0, "x_L": 0.0, "z_L": 1.0, "kappa0": 0.0,
-        "s": s, "theta": np.zeros_like(s), "x": np.zeros_like(s), "z": s.copy(),
-        "method": method, "psi_reduced": psi_r, "straight": True,
+        "theta_L": 0.0,
+        "x_L": 0.0,
+        "z_L": 1.0,
+        "kappa0": 0.0,
+        "s": s,
+        "theta": np.zeros_like(s),
+        "x": np.zeros_like(s),
+        "z": s.copy(),
+        "method": method,
+        "psi_reduced": psi_r,
+        "straight": True,
     }
 
 
@@ -325,12 +334,21 @@ def _elastica_elliptic(alpha: float, psi: float, s: np.ndarray) -> dict[str, Any
         "x_L": aF_L * math.sin(psi) - an_L * math.cos(psi),
         "z_L": aF_L * math.cos(psi) + an_L * math.sin(psi),
         "kappa0": 2.0 * sa * k * math.cos(phi0),
-        "s": s, "theta": theta, "x": x, "z": z, "k": k,
+        "s": s,
+        "theta": theta,
+        "x": x,
+        "z": z,
+        "k": k,
     }
 
 
-def _elastica_ivp(alpha: float, psi: float, kappa0: float, s_eval: np.ndarray | None = None,
-                  stop_at_turning_point: bool = False):
+def _elastica_ivp(
+    alpha: float,
+    psi: float,
+    kappa0: float,
+    s_eval: np.ndarray | None = None,
+    stop_at_turning_point: bool = False,
+):
     # sin(psi - th) = sin psi cos th - cos psi sin th, with exact (0, -1) for axial compression psi = pi
     sp, cp = (0.0, -1.0) if psi == math.pi else (math.sin(psi), math.cos(psi))
 
@@ -344,8 +362,16 @@ def _elastica_ivp(alpha: float, psi: float, kappa0: float, s_eval: np.ndarray | 
     turning_point.terminal = True  # type: ignore[attr-defined]
     turning_point.direction = -1  # type: ignore[attr-defined]
     events = turning_point if stop_at_turning_point else None
-    return integrate.solve_ivp(rhs, (0.0, 1.0), [0.0, kappa0, 0.0, 0.0], method="DOP853", rtol=1e-12,
-                               atol=1e-14, t_eval=s_eval, events=events)
+    return integrate.solve_ivp(
+        rhs,
+        (0.0, 1.0),
+        [0.0, kappa0, 0.0, 0.0],
+        method="DOP853",
+        rtol=1e-12,
+        atol=1e-14,
+        t_eval=s_eval,
+        events=events,
+    )
 
 
 def _elastica_shooting(alpha: float, psi: float, s: np.ndarray) -> dict[str, Any] | None:
@@ -380,14 +406,26 @@ def _elastica_shooting(alpha: float, psi: float, s: np.ndarray) -> dict[str, Any
     sol_tip = _elastica_ivp(alpha, psi, k0)
     sol = _elastica_ivp(alpha, psi, k0, s_eval=s)
     return {
-        "theta_L": float(sol_tip.y[0, -1]), "x_L": float(sol_tip.y[2, -1]), "z_L": float(sol_tip.y[3, -1]),
-        "kappa0": k0, "s": s, "theta": sol.y[0], "x": sol.y[2], "z": sol.y[3],
+        "theta_L": float(sol_tip.y[0, -1]),
+        "x_L": float(sol_tip.y[2, -1]),
+        "z_L": float(sol_tip.y[3, -1]),
+        "kappa0": k0,
+        "s": s,
+        "theta": sol.y[0],
+        "x": sol.y[2],
+        "z": sol.y[3],
         "residual": float(sol_tip.y[1, -1]),
     }
 
 
-def elastica_tip_force(alpha: float, psi: float = math.pi / 2, *, branch: str = "primary",
-                       method: str = "elliptic", n_samples: int = 101) -> dict[str, Any]:
+def elastica_tip_force(
+    alpha: float,
+    psi: float = math.pi / 2,
+    *,
+    branch: str = "primary",
+    method: str = "elliptic",
+    n_samples: int = 101,
+) -> dict[str, Any]:
     """Large-deflection Kirchhoff cantilever under a dead (fixed-direction) tip force.
 
     The force ``F = |F| (sin psi, 0, cos psi)`` acts at the tip; ``psi`` (rad) is measured from +z toward +x
@@ -625,8 +663,16 @@ def tendon_arc(T: float, r: float, EI: float, L: float, n_samples: int = 101) ->
     x = 0.5 * kappa * s**2 * np.sinc(theta / (2 * np.pi)) ** 2
     z = s * np.sinc(theta / np.pi)
     xL, zL = arc_tip_position(kappa * L, L)
-    return {"kappa": kappa, "theta_L": kappa * L, "x_L": xL, "z_L": zL,
-            "s": s, "theta": theta, "x": x, "z": z}
+    return {
+        "kappa": kappa,
+        "theta_L": kappa * L,
+        "x_L": xL,
+        "z_L": zL,
+        "s": s,
+        "theta": theta,
+        "x": x,
+        "z": z,
+    }
 
 
 class SmallDeflection(NamedTuple):
@@ -636,8 +682,9 @@ class SmallDeflection(NamedTuple):
     delta: float
 
 
-def cantilever_small_deflection(L: float, EI: float, M: float = 0.0, F: float = 0.0,
-                                w: float = 0.0) -> SmallDeflection:
+def cantilever_small_deflection(
+    L: float, EI: float, M: float = 0.0, F: float = 0.0, w: float = 0.0
+) -> SmallDeflection:
     """Linear (Euler–Bernoulli, small-deflection) clamped–free cantilever.
 
     Loads, all transverse toward +x: tip couple ``M`` (N·m, about +y), tip force ``F`` (N), uniform
@@ -755,8 +802,9 @@ class _EpmRod:
 
     # -- loads ---------------------------------------------------------------------------------------
     def loads(self, p: np.ndarray, lam: float) -> tuple[np.ndarray, float]:
-        F, tau, _ = _epm_tip_loads(np.asarray(p[:2]) * self.L, float(p[2]), self.m_tip, self.p_epm,
-                                   lam * self.m_epm)
+        F, tau, _ = _epm_tip_loads(
+            np.asarray(p[:2]) * self.L, float(p[2]), self.m_tip, self.p_epm, lam * self.m_epm
+        )
         return F * (self.L**2 / self.EI), tau * (self.L / self.EI)
 
     def loads_jac(self, p: np.ndarray, lam: float) -> tuple[np.ndarray, np.ndarray]:
@@ -815,8 +863,15 @@ class _EpmRod:
         return dya, dyb, dp
 
     # -- shooting (independent IVP formulation) -------------------------------------------------------
-    def multiple_shooting(self, p0: np.ndarray, lam: float, xi0: np.ndarray, y0: np.ndarray, K: int,
-                          xi_eval: tuple[np.ndarray, ...] = ()):
+    def multiple_shooting(
+        self,
+        p0: np.ndarray,
+        lam: float,
+        xi0: np.ndarray,
+        y0: np.ndarray,
+        K: int,
+        xi_eval: tuple[np.ndarray, ...] = (),
+    ):
         """Polish (X_L, Z_L, theta_L) by multiple shooting on K equal segments (initial states from y0(xi0)).
 
         Unknowns: p and the states at the interior segment starts; residuals: continuity at the segment
@@ -833,8 +888,9 @@ class _EpmRod:
             def rhs(_s, yy):
                 return [t + (ZL - yy[2]) * fx - (XL - yy[1]) * fz, math.sin(yy[0]), math.cos(yy[0])]
 
-            return integrate.solve_ivp(rhs, (a, b), y_start, method="DOP853", rtol=1e-12, atol=1e-14,
-                                       dense_output=dense)
+            return integrate.solve_ivp(
+                rhs, (a, b), y_start, method="DOP853", rtol=1e-12, atol=1e-14, dense_output=dense
+            )
 
         def unpack(u):
             return u[:3], np.vstack([np.zeros(3), u[3:].reshape(K - 1, 3)])
@@ -870,8 +926,9 @@ class _EpmRod:
         w = np.full(M + 1, h)
         w[0] = w[-1] = 0.5 * h
         X, Z = float(np.sum(w * np.sin(th))), float(np.sum(w * np.cos(th)))
-        F, tau, B = _epm_tip_loads(np.array([X, Z]) * self.L, float(th[-1]), self.m_tip, self.p_epm,
-                                   lam * self.m_epm)
+        F, tau, B = _epm_tip_loads(
+            np.array([X, Z]) * self.L, float(th[-1]), self.m_tip, self.p_epm, lam * self.m_epm
+        )
         mB = self.m_tip * (math.sin(th[-1]) * B[0] + math.cos(th[-1]) * B[1])
         d = np.diff(th)
         U = 0.5 * float(np.sum(d * d)) / h - mB * self.L / self.EI
@@ -884,8 +941,14 @@ class _EpmRod:
         return U, g[1:]
 
     def energy_minimise(self, th_int0: np.ndarray, lam: float, M: int) -> np.ndarray:
-        res = optimize.minimize(self.energy_and_grad, th_int0, args=(lam, M), jac=True, method="BFGS",
-                                options={"gtol": 1e-10, "maxiter": 20000})
+        res = optimize.minimize(
+            self.energy_and_grad,
+            th_int0,
+            args=(lam, M),
+            jac=True,
+            method="BFGS",
+            options={"gtol": 1e-10, "maxiter": 20000},
+        )
         return np.asarray(res.x)
 
     def hessian_min_eig(self, th_int: np.ndarray, lam: float, M: int) -> float:
@@ -921,9 +984,19 @@ class _EpmRod:
         return float(linalg.eigh(H, np.diag(w[1:]), eigvals_only=True)[0])
 
 
-def kirchhoff_epm_planar(L: float, EI: float, m_tip: float, p_epm: Any, m_epm: Any, *, n_nodes: int = 41,
-                         initial: dict[str, Any] | None = None, n_steps: int = 20,
-                         n_samples: int = 101, tol: float = 1e-8) -> dict[str, Any]:
+def kirchhoff_epm_planar(
+    L: float,
+    EI: float,
+    m_tip: float,
+    p_epm: Any,
+    m_epm: Any,
+    *,
+    n_nodes: int = 41,
+    initial: dict[str, Any] | None = None,
+    n_steps: int = 20,
+    n_samples: int = 101,
+    tol: float = 1e-8,
+) -> dict[str, Any]:
     """Continuum reference: planar Kirchhoff cantilever with a tip magnet in the field of a point-dipole EPM.
 
     Model.  Rod of length ``L`` (m) and stiffness ``EI`` (N·m²), clamped at the origin along +z.  A point
@@ -1032,8 +1105,18 @@ def kirchhoff_epm_planar(L: float, EI: float, m_tip: float, p_epm: Any, m_epm: A
         fun, fun_jac = prob.bvp_fun(lam)
         tt = tol_cont if tol_ is None else tol_
         try:
-            sol = integrate.solve_bvp(fun, prob.bc, xi, y, p=p, fun_jac=fun_jac, bc_jac=prob.bc_jac, tol=tt,
-                                      bc_tol=tt, max_nodes=2000 if tol_ is None else 20000)
+            sol = integrate.solve_bvp(
+                fun,
+                prob.bc,
+                xi,
+                y,
+                p=p,
+                fun_jac=fun_jac,
+                bc_jac=prob.bc_jac,
+                tol=tt,
+                bc_tol=tt,
+                max_nodes=2000 if tol_ is None else 20000,
+            )
         except (ValueError, np.linalg.LinAlgError, FloatingPointError):
             return None
         if not sol.success or not np.all(np.isfinite(sol.p)):
@@ -1064,8 +1147,12 @@ def kirchhoff_epm_planar(L: float, EI: float, m_tip: float, p_epm: Any, m_epm: A
         try:
             s0 = np.asarray(initial["s"], dtype=float) / L
             scale = {"theta": 1.0, "x": L, "z": L}
-            y = np.vstack([np.interp(xi, s0, np.asarray(initial[k], dtype=float) / scale[k])
-                           for k in ("theta", "x", "z")])
+            y = np.vstack(
+                [
+                    np.interp(xi, s0, np.asarray(initial[k], dtype=float) / scale[k])
+                    for k in ("theta", "x", "z")
+                ]
+            )
             p = np.array([initial["x_L"] / L, initial["z_L"] / L, initial["theta_L"]], dtype=float)
         except (KeyError, TypeError) as exc:
             raise ValueError("initial must be a dict returned by kirchhoff_epm_planar") from exc
@@ -1085,8 +1172,9 @@ def kirchhoff_epm_planar(L: float, EI: float, m_tip: float, p_epm: Any, m_epm: A
             xs, ys, ps = snap(lam_new, xi, y)
             sol = attempt(lam_new, xs, ys, ps, None)
             if sol is None:
-                raise RuntimeError(f"kirchhoff_epm_planar: no stable equilibrium found after a snap at ramp "
-                                   f"factor {lam_new}")
+                raise RuntimeError(
+                    f"kirchhoff_epm_planar: no stable equilibrium found after a snap at ramp factor {lam_new}"
+                )
             snaps.append(lam_new)
         # re-mesh on the uniform initial mesh (solve_bvp only ever adds nodes)
         xi, y, p = xi_mesh, sol.sol(xi_mesh), sol.p
@@ -1102,13 +1190,16 @@ def kirchhoff_epm_planar(L: float, EI: float, m_tip: float, p_epm: Any, m_epm: A
     # clamp is too ill-conditioned (strong, tension-like loads) use 8 and then 32 segments
     xi_out = np.linspace(0.0, 1.0, int(n_samples))
     for K in (1, 8, 32):
-        p_fin, shoot_res, (prof, prof_E) = prob.multiple_shooting(np.array(sol.p, dtype=float), 1.0, sol.x,
-                                                                  sol.y, K, (xi_out, xi_E))
+        p_fin, shoot_res, (prof, prof_E) = prob.multiple_shooting(
+            np.array(sol.p, dtype=float), 1.0, sol.x, sol.y, K, (xi_out, xi_E)
+        )
         if np.isfinite(shoot_res) and shoot_res <= 1e-8 and np.max(np.abs(p_fin - sol.p)) <= 1e-5:
             break
     else:
-        raise RuntimeError(f"kirchhoff_epm_planar: shooting polish disagrees with solve_bvp (residual "
-                           f"{shoot_res:.3e}, difference {np.max(np.abs(p_fin - sol.p)):.3e})")
+        raise RuntimeError(
+            f"kirchhoff_epm_planar: shooting polish disagrees with solve_bvp (residual "
+            f"{shoot_res:.3e}, difference {np.max(np.abs(p_fin - sol.p)):.3e})"
+        )
     n_segments = K
     bc_res = float(np.max(np.abs(prob.bc(sol.y[:, 0], sol.y[:, -1], sol.p))))
     rms = float(np.max(sol.rms_residuals))

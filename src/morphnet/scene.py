@@ -264,7 +264,7 @@ class Scene:
         return t
 
     def internal_actuation(self, u: Tensor, lam: Tensor | float = 1.0, fixed: Tensor | float = 1.0) -> Tensor:
-        """Internal actuation ``(B, n_internal)`` at ramp parameter ``lam`` and fixed-load factor ``fixed``."""
+        """Internal actuation ``(B, n_internal)`` at ramp parameter ``lam``, fixed-load factor ``fixed``."""
         b = u.shape[0]
         lam_t = torch.as_tensor(lam, dtype=u.dtype, device=u.device).reshape(-1, 1).expand(b, 1)
         fixed_t = torch.as_tensor(fixed, dtype=u.dtype, device=u.device).reshape(-1, 1).expand(b, 1)

@@ -30,6 +30,7 @@ import numpy as np
 import torch
 
 from morphnet.bench.report import Echo, SuiteReport, markdown_table
+from morphnet.equilibrium import SolverOptions
 
 __all__ = [
     "SurrogateBenchConfig",
@@ -176,12 +177,11 @@ def exact_rate(
     """Samples/s of ``Scene.solve`` + ``morse.label_all`` (``u (n, n_u)`` float64, the data's solver and
     labeller settings) with ``threads`` torch threads (None: unchanged); returns ``(rate, (eq, labels))``."""
     from morphnet import morse
-    from morphnet.datagen.config import solver_options
 
     if threads is not None:
         torch.set_num_threads(threads)
     lab = surrogate.metadata.get("labeller") or {}
-    options = solver_options(solver, torch.float64, "cpu")
+    options = SolverOptions.from_mapping(solver)
     start = time.perf_counter()
     eq = scene.solve(u, options=options)
     labels = morse.label_all(

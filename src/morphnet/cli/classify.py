@@ -13,8 +13,9 @@ import torch
 from omegaconf import DictConfig
 
 from morphnet import morse
-from morphnet.cli.common import hydra_entry, random_actuations, solver_options, torch_dtype
+from morphnet.cli.common import hydra_entry, random_actuations, torch_dtype
 from morphnet.config import scene_from_config
+from morphnet.equilibrium import SolverOptions
 from morphnet.plots import plot_class_map, plot_shapes, plot_sphere_map
 from morphnet.scene import Scene
 
@@ -56,7 +57,7 @@ def run(cfg: DictConfig) -> dict[str, str]:
     from hydra.core.hydra_config import HydraConfig
 
     scene = scene_from_config(cfg.scene)
-    options = solver_options(cfg.solver, torch_dtype(cfg.dtype), str(cfg.device))
+    options = SolverOptions.from_mapping(cfg.solver, torch_dtype(cfg.dtype), str(cfg.device))
     out = Path(HydraConfig.get().runtime.output_dir) if HydraConfig.initialized() else Path.cwd()
     strategies = tuple(cfg.strategies)
     written: dict[str, str] = {}

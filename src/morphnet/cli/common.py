@@ -2,19 +2,17 @@
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from typing import Any
 
 import numpy as np
 import torch
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 
 from morphnet.config import conf_dir
-from morphnet.equilibrium import SolverOptions
 
-__all__ = ["compose_app", "hydra_entry", "random_actuations", "solver_options", "torch_dtype"]
+__all__ = ["compose_app", "hydra_entry", "random_actuations", "torch_dtype"]
 
 
 def hydra_entry(config_name: str, task: Callable[[DictConfig], Any]) -> Callable[[], Any]:
@@ -33,17 +31,6 @@ def torch_dtype(name: str) -> torch.dtype:
     if name not in table:
         raise ValueError(f"dtype must be one of {sorted(table)}, got {name!r}")
     return table[name]
-
-
-def solver_options(cfg: DictConfig | dict, dtype: torch.dtype, device: str) -> SolverOptions:
-    """Typed solver options from the ``solver`` config group; an unknown key is an error naming it."""
-    data = OmegaConf.to_container(cfg, resolve=True) if isinstance(cfg, DictConfig) else dict(cfg)
-    assert isinstance(data, dict)
-    allowed = {f.name for f in dataclasses.fields(SolverOptions)} - {"dtype", "device"}
-    unknown = sorted(set(data) - allowed)
-    if unknown:
-        raise ValueError(f"solver: unknown key {unknown[0]!r} (allowed: {', '.join(sorted(allowed))})")
-    return SolverOptions(**data, dtype=dtype, device=device)
 
 
 def random_actuations(

@@ -22,8 +22,9 @@ import numpy as np
 import torch
 from omegaconf import DictConfig, OmegaConf
 
-from morphnet.cli.common import hydra_entry, solver_options, torch_dtype
+from morphnet.cli.common import hydra_entry
 from morphnet.config import read_yaml, scene_from_config
+from morphnet.equilibrium import SolverOptions
 
 __all__ = ["load_targets", "main", "run"]
 
@@ -82,7 +83,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
 
     torch.set_num_threads(max(1, int(cfg.threads)))
     scene = scene_from_config(cfg.scene)
-    solver = solver_options(cfg.solver, torch_dtype("float64"), "cpu")
+    solver = SolverOptions.from_mapping(cfg.solver)
     options = _options(cfg)
     targets = [inverse.Target.from_mapping(t) for t in load_targets(cfg)]
     ranker = _ranker(cfg, scene, solver)

@@ -27,6 +27,7 @@ import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
 from morphnet.cli.common import hydra_entry
+from morphnet.equilibrium import SolverOptions
 
 __all__ = ["read_actuations", "run", "verify", "write_predictions"]
 
@@ -193,7 +194,6 @@ def verify(
 
     from morphnet import morse
     from morphnet.config import scene_from_config
-    from morphnet.datagen.config import solver_options
 
     if scene is None:
         sc = surrogate.scene()
@@ -202,7 +202,7 @@ def verify(
     surrogate.check_scene(sc)
     meta = surrogate.metadata
     dtype = torch.float64 if meta.get("dtype", "float64") == "float64" else torch.float32
-    options = solver_options({**(meta.get("solver") or {}), **dict(solver or {})}, dtype, "cpu")
+    options = SolverOptions.from_mapping({**(meta.get("solver") or {}), **dict(solver or {})}, dtype, "cpu")
     lab = meta.get("labeller") or {}
     kwargs = {k: lab[k] for k in ("tol", "n_directions") if k in lab}
     start = time.perf_counter()

@@ -14,8 +14,9 @@ import torch
 from omegaconf import DictConfig
 
 from morphnet import morse
-from morphnet.cli.common import hydra_entry, random_actuations, solver_options, torch_dtype
+from morphnet.cli.common import hydra_entry, random_actuations, torch_dtype
 from morphnet.config import scene_from_config
+from morphnet.equilibrium import SolverOptions
 
 log = logging.getLogger(__name__)
 
@@ -23,7 +24,7 @@ log = logging.getLogger(__name__)
 def run(cfg: DictConfig) -> dict[str, float]:
     """Solve ``n_samples`` random actuations of ``cfg.scene``, label them and report rates."""
     scene = scene_from_config(cfg.scene)
-    options = solver_options(cfg.solver, torch_dtype(cfg.dtype), str(cfg.device))
+    options = SolverOptions.from_mapping(cfg.solver, torch_dtype(cfg.dtype), str(cfg.device))
     if int(cfg.n_samples) < 1:
         raise ValueError(f"n_samples must be >= 1, got {cfg.n_samples}")
     rng = np.random.default_rng(int(cfg.seed))

@@ -2,7 +2,8 @@
 
 Every section is a frozen dataclass; :func:`from_mapping` rejects unknown keys and wrong types with the
 full key in the message (``sampler.magnitud: unknown key …``). The ``scene`` and ``solver`` sections are
-checked by :func:`morphnet.config.scene_from_config` and :func:`solver_options`.
+checked by :func:`morphnet.config.scene_from_config` and
+:meth:`morphnet.equilibrium.SolverOptions.from_mapping`.
 
 Two hashes identify a job's content (everything that changes the samples, not ``out``, ``chunk_size``,
 ``overwrite``, ``progress`` or ``threads``): ``config_hash`` (one shard) and ``job_hash`` (the same with
@@ -23,7 +24,6 @@ from typing import Any, Union
 import torch
 
 from morphnet import morse
-from morphnet.equilibrium import SolverOptions
 
 __all__ = [
     "NON_CONTENT_KEYS",
@@ -38,7 +38,6 @@ __all__ = [
     "config_diff",
     "content_config",
     "from_mapping",
-    "solver_options",
 ]
 
 NON_CONTENT_KEYS = ("out", "chunk_size", "overwrite", "progress", "threads")
@@ -399,15 +398,3 @@ def from_mapping(cls: type, data: Any, where: str) -> Any:
         return cls(**kwargs)
     except ValueError as exc:
         raise ValueError(f"{where + ': ' if where and not str(exc).startswith(where) else ''}{exc}") from None
-
-
-def solver_options(solver: Mapping[str, Any], dtype: torch.dtype, device: str) -> SolverOptions:
-    """``SolverOptions`` from the ``solver`` section; an unknown key is an error naming it."""
-    allowed = {f.name for f in dataclasses.fields(SolverOptions)} - {"dtype", "device"}
-    unknown = sorted(set(solver) - allowed)
-    if unknown:
-        raise ValueError(f"solver.{unknown[0]}: unknown key (allowed: {', '.join(sorted(allowed))})")
-    try:
-        return SolverOptions(**dict(solver), dtype=dtype, device=device)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"solver: {exc}") from None

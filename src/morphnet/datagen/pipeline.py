@@ -15,7 +15,7 @@ import torch
 
 from morphnet import morse
 from morphnet.data.format import field_specs
-from morphnet.datagen.config import GenerateConfig, solver_options
+from morphnet.datagen.config import GenerateConfig
 from morphnet.datagen.sampling import Sampler, make_sampler
 from morphnet.equilibrium import SolverOptions
 from morphnet.scene import Scene
@@ -37,7 +37,7 @@ class Pipeline:
         from morphnet.config import scene_from_config
 
         scene = scene_from_config(config.scene)
-        options = solver_options(config.solver, config.torch_dtype, config.device)
+        options = SolverOptions.from_mapping(config.solver, config.torch_dtype, config.device)
         sampler = make_sampler(config.sampler, scene, config.seed)
         sampler.check_range(config.n_samples)
         return cls(config, scene, sampler, options)

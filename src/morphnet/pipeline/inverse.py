@@ -9,13 +9,13 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import torch
 import yaml
 from omegaconf import OmegaConf
 
 from morphnet import inverse
 from morphnet.bench.report import SuiteReport, markdown_table
 from morphnet.cli.common import compose_app
+from morphnet.equilibrium import SolverOptions
 from morphnet.pipeline.context import Context
 
 __all__ = ["run"]
@@ -72,12 +72,11 @@ def _plot_iterations(cold: Any, warm: Any, path: Path) -> Path:
 
 def run(ctx: Context) -> SuiteReport:
     """Solve ``n_targets`` random feasible targets cold and warm; figures of the warm results."""
-    from morphnet.cli.common import solver_options
     from morphnet.inverse.plot import plot_result
 
     c = ctx.cfg
     scene = ctx.scene
-    solver = solver_options(ctx.solver_cfg, torch.float64, "cpu")
+    solver = SolverOptions.from_mapping(ctx.solver_cfg)
     t0 = time.perf_counter()
     targets, _ = inverse.random_targets(
         scene, c.n_targets, seed=c.target_seed, direction=c.target_direction, options=solver

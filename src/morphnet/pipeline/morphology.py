@@ -8,6 +8,7 @@ import torch
 
 from morphnet import morse
 from morphnet.bench.report import SuiteReport, markdown_table
+from morphnet.equilibrium import SolverOptions
 from morphnet.pipeline.context import Context
 
 __all__ = ["run"]
@@ -20,7 +21,7 @@ def _names(strategy: str, counts: torch.Tensor) -> dict[int, str]:
 def run(ctx: Context) -> SuiteReport:
     """Solve and label a grid and random samples exactly; predict the grid with the surrogate."""
     from morphnet.cli.classify import actuation_grid
-    from morphnet.cli.common import random_actuations, solver_options
+    from morphnet.cli.common import random_actuations
     from morphnet.plots import plot_class_map, plot_shapes
 
     c = ctx.cfg
@@ -29,7 +30,7 @@ def run(ctx: Context) -> SuiteReport:
     strategies = list(sur.strategies)
     lab = sur.metadata.get("labeller") or {}
     kwargs = {k: lab[k] for k in ("tol", "n_directions") if k in lab}
-    options = solver_options(ctx.solver_cfg, torch.float64, "cpu")
+    options = SolverOptions.from_mapping(ctx.solver_cfg)
     fig = ctx.fig_dir
     figures = []
 

@@ -36,16 +36,34 @@ _EXACT_PER_S = 2500.0
 _TARGET_S = 0.4
 
 
-def estimates(cfg: PipelineConfig) -> list[tuple[str, float]]:
-    """Rough seconds per stage from the sizes (rescaled at run time by the measured speed)."""
+def estimates(cfg: PipelineConfig, solve_factor: float = 1.0) -> list[tuple[str, float]]:
+    """Rough seconds per stage from the sizes at nominal mag3_planar rates; ``solve_factor`` scales the
+    solve-bound parts (the scene's measured time per equilibrium over the nominal one)."""
     grid = cfg.grid_nx * cfg.grid_ny + cfg.n_shapes
+    f = solve_factor
     return [
-        ("data", (cfg.n_train + cfg.n_test) / _GEN_PER_S + 2.0),
+        ("data", f * (cfg.n_train + cfg.n_test) / _GEN_PER_S + 2.0),
         ("training", 0.95 * cfg.n_train * cfg.epochs / _TRAIN_SAMPLE_EPOCHS_PER_S + 8.0),
-        ("evaluation", 4 * cfg.n_predict / _PREDICT_PER_S + cfg.n_exact / _EXACT_PER_S + 4.0),
-        ("morphology", grid / _EXACT_PER_S + 6.0),
-        ("inverse", 2 * cfg.n_targets * _TARGET_S + 0.5 * cfg.n_inverse_figures + 2.0),
+        ("evaluation", 4 * cfg.n_predict / _PREDICT_PER_S + f * cfg.n_exact / _EXACT_PER_S + 4.0),
+        ("morphology", f * grid / _EXACT_PER_S + 6.0),
+        ("inverse", f * 2 * cfg.n_targets * _TARGET_S + 0.5 * cfg.n_inverse_figures + 2.0),
     ]
+
+
+def solve_cost_factor(scene: Any, solver_cfg: Mapping[str, Any], n: int = 128) -> float:
+    """Measured time per equilibrium of ``scene`` (a probe solve of ``n`` random actuations, after a tiny
+    warm-up) over the nominal planar one, at least 1/4 — only for the ETA display."""
+    import numpy as np
+
+    from morphnet.cli.common import random_actuations
+    from morphnet.equilibrium import SolverOptions
+
+    options = SolverOptions.from_mapping(solver_cfg)
+    u = random_actuations(*scene.bounds, scene.field_max, n, np.random.default_rng(0))
+    scene.solve(u[:4], options=options)
+    start = time.perf_counter()
+    scene.solve(u, options=options)
+    return max((time.perf_counter() - start) / n * _GEN_PER_S, 0.25)
 
 
 def _load() -> str:
@@ -135,11 +153,11 @@ def run(
     ctx = Context(pc, scene_cfg, solver_cfg, scene, out, ov, threads, bool(cfg.get("progress", True)), echo)
     load_start = _load()
     out.mkdir(parents=True, exist_ok=True)
-    plan = estimates(pc)
+    plan = estimates(pc, solve_cost_factor(scene, solver_cfg))
     echo(
         f"morphnet-pipeline: scene {scene.name}, {pc.n_train} train + {pc.n_test} test samples, "
         f"{pc.hidden}x{pc.depth} MLP × {pc.epochs} epochs, {pc.n_targets} inverse targets → {out}\n"
-        f"estimated {format_seconds(sum(e for _, e in plan))} at nominal 2-core rates; "
+        f"estimated {format_seconds(sum(e for _, e in plan))} (a probe solve sized the solver stages); "
         f"load average {load_start}"
     )
     clock = StageClock(plan, echo)
