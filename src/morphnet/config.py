@@ -138,8 +138,10 @@ def _magnet(where: str, data: Mapping[str, Any], length: float) -> Magnet:
     if ("s" in data) == ("s_rel" in data):
         raise ValueError(f"{where}: give exactly one of 's' (m) or 's_rel' (fraction of the length)")
     s = float(data["s"]) if "s" in data else float(data["s_rel"]) * length
+    moment: tuple[float, float, float]
     if "moment" in data:
-        moment = _vector(f"{where}.moment", data["moment"])
+        mx, my, mz = _vector(f"{where}.moment", data["moment"])  # _vector checked: 3 numbers
+        moment = (mx, my, mz)
     else:
         if "direction" not in data:
             raise ValueError(f"{where}: give 'moment' or 'direction' with 'magnitude' or a magnet size")
@@ -154,7 +156,8 @@ def _magnet(where: str, data: Mapping[str, Any], length: float) -> Magnet:
                 magnitude = magnet_moment(data["remanence"], data["diameter"], data["height"])
             except KeyError as exc:
                 raise ValueError(f"{where}: missing {exc.args[0]!r} (remanence, diameter, height)") from None
-        moment = tuple(float(x) for x in direction / norm * magnitude)
+        mx, my, mz = (float(x) for x in direction / norm * magnitude)
+        moment = (mx, my, mz)
     try:
         return Magnet(
             s=s, moment=moment, length=float(data.get("length", 0.0)), mass=float(data.get("mass", 0.0))

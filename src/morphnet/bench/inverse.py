@@ -149,6 +149,7 @@ def make_ranker(scene: Any, name: str, conf: InverseBenchConfig) -> tuple[Any, s
 
     t0 = time.perf_counter()
     path = conf.checkpoint(name)
+    ranker: Any
     if path:
         from morphnet.surrogate import Surrogate
 

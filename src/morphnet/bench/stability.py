@@ -1218,21 +1218,21 @@ def case_morse_degenerate(p: Mapping[str, Any], rng: np.random.Generator, echo: 
         uu = np.stack([mag * np.sin(ang), delta * mag, mag * np.cos(ang)], 1)
         eq, st = _solve(sc, uu, "float64")
         d = morse.describe(eq.tangents, "max", tol=tol)
-        cnt = d.count.numpy()
+        counts = d.count.numpy()
         if base_count is None:
-            base_count = cnt
-        changed = cnt != base_count
-        amb = d.ambiguous.numpy()
+            base_count = counts
+        changed = counts != base_count
+        ambiguous = d.ambiguous.numpy()
         rec = _record(
             res,
             st,
             part="spatial",
             delta=delta,
             dtype="float64",
-            mean_count=float(cnt.mean()),
+            mean_count=float(counts.mean()),
             changed=float(changed.mean()),
-            ambiguous=float(amb.mean()),
-            changed_unflagged=int((changed & ~amb).sum()),
+            ambiguous=float(ambiguous.mean()),
+            changed_unflagged=int((changed & ~ambiguous).sum()),
             median_margin=float(d.margin.median()),
         )
         rows2.append(
@@ -1246,7 +1246,10 @@ def case_morse_degenerate(p: Mapping[str, Any], rng: np.random.Generator, echo: 
                 rec["median_margin"],
             ]
         )
-        echo(f"morse_degenerate spatial δ={delta:g}: changed {changed.mean():.3f} ambiguous {amb.mean():.3f}")
+        echo(
+            f"morse_degenerate spatial δ={delta:g}: "
+            f"changed {changed.mean():.3f} ambiguous {ambiguous.mean():.3f}"
+        )
     res.tables.append((header2, rows2))
     exp = p["expect"]
     planar64 = [r for r in res.records if r.get("part") == "planar" and r["dtype"] == "float64"]

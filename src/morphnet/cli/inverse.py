@@ -16,7 +16,7 @@ import dataclasses
 import json
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
@@ -25,6 +25,10 @@ from omegaconf import DictConfig, OmegaConf
 from morphnet.cli.common import hydra_entry
 from morphnet.config import read_yaml, scene_from_config
 from morphnet.equilibrium import SolverOptions
+
+if TYPE_CHECKING:
+    from morphnet.inverse import InverseOptions, Ranker
+    from morphnet.scene import Scene
 
 __all__ = ["load_targets", "main", "run"]
 
@@ -47,7 +51,7 @@ def load_targets(cfg: DictConfig) -> list[dict[str, Any]]:
     return data
 
 
-def _options(cfg: DictConfig):  # type: ignore[no-untyped-def]
+def _options(cfg: DictConfig) -> InverseOptions:
     from morphnet.inverse import InverseOptions
 
     data = OmegaConf.to_container(cfg.options, resolve=True) if cfg.get("options") is not None else {}
@@ -56,10 +60,10 @@ def _options(cfg: DictConfig):  # type: ignore[no-untyped-def]
     unknown = sorted(set(data) - allowed)
     if unknown:
         raise ValueError(f"options: unknown key {unknown[0]!r} (allowed: {', '.join(sorted(allowed))})")
-    return InverseOptions(**data)
+    return InverseOptions(**{str(k): v for k, v in data.items()})  # keys: checked names above
 
 
-def _ranker(cfg: DictConfig, scene, solver):  # type: ignore[no-untyped-def]
+def _ranker(cfg: DictConfig, scene: Scene, solver: SolverOptions) -> Ranker | None:
     kind = str(cfg.ranker)
     if kind == "none":
         return None

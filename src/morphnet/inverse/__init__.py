@@ -12,6 +12,10 @@ solver, :mod:`morphnet.inverse.full_space` for the SciPy reference, :mod:`morphn
 verification and the infeasibility certificate, and :mod:`morphnet.inverse.warmstart` for rankers.
 """
 
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
 from morphnet.inverse.feasible import FeasibleSet
 from morphnet.inverse.sensitivity import (
     adjoint_gradient,
@@ -23,6 +27,13 @@ from morphnet.inverse.solver import InverseOptions, InverseResult, InverseStatus
 from morphnet.inverse.target import Target, objective_terms
 from morphnet.inverse.verify import certify_infeasible, random_targets, turning_bound, verify
 from morphnet.inverse.warmstart import PoolRanker, Prediction, Ranker, as_prediction, cold_starts, warm_starts
+
+if TYPE_CHECKING:
+    import numpy as np
+    import torch
+    from torch import Tensor
+
+    from morphnet.scene import Scene
 
 __all__ = [
     "FeasibleSet",
@@ -50,7 +61,13 @@ __all__ = [
 ]
 
 
-def reduced_gradient(scene, u, theta, target, dtype=None):  # type: ignore[no-untyped-def]
+def reduced_gradient(
+    scene: Scene,
+    u: Tensor | np.ndarray,
+    theta: Tensor,
+    target: Target,
+    dtype: torch.dtype | None = None,
+) -> tuple[Tensor, Tensor]:
     """``J`` and ``dJ/du`` (SI) of one target at equilibria ``theta (B, N, d)`` of actuations ``u``."""
     import torch
 

@@ -77,15 +77,14 @@ class FeasibleSet:
             pos = slice(sl.start, sl.start + n)
             if load.min_distance > 0:
                 epm = (pos, float(load.min_distance))
-        kw = {"dtype": dtype}
         return cls(
-            lower=torch.as_tensor(lower / scale, **kw),
-            upper=torch.as_tensor(upper / scale, **kw),
+            lower=torch.as_tensor(lower / scale, dtype=dtype),
+            upper=torch.as_tensor(upper / scale, dtype=dtype),
             radius=torch.as_tensor(
-                field_max / (scale[ball].max() if ball is not None else 1.0), **kw
+                field_max / (scale[ball].max() if ball is not None else 1.0), dtype=dtype
             ).reshape(-1),
             ball=ball,
-            scale=torch.as_tensor(scale, **kw),
+            scale=torch.as_tensor(scale, dtype=dtype),
             epm=epm,
         )
 

@@ -93,9 +93,12 @@ def spec_rows(scene: Scene, targets: list[Target]) -> list[ObjectiveSpec]:
 
 
 def cat_specs(rows: list[ObjectiveSpec]) -> ObjectiveSpec:
-    return ObjectiveSpec(
-        *(torch.cat([getattr(r, f.name) for r in rows]) for f in fields(ObjectiveSpec) if f.name != "extra")
-    )
+    cat: dict[str, Any] = {
+        f.name: torch.cat([getattr(r, f.name) for r in rows])
+        for f in fields(ObjectiveSpec)
+        if f.name != "extra"
+    }
+    return ObjectiveSpec(**cat)
 
 
 def cat_sets(sets: list[FeasibleSet]) -> FeasibleSet:

@@ -25,6 +25,7 @@ The optimiser only moves the pairs; stopping rules and verification live in
 from __future__ import annotations
 
 from dataclasses import dataclass, fields
+from typing import Any
 
 import torch
 from torch import Tensor
@@ -62,16 +63,15 @@ class PairState:
 
     def select(self, idx: Tensor) -> PairState:
         """The pairs ``idx`` (copies)."""
-        return PairState(
-            **{
-                f.name: (
-                    {k: v[idx] for k, v in self.terms.items()}
-                    if f.name == "terms"
-                    else (None if getattr(self, f.name) is None else getattr(self, f.name)[idx])
-                )
-                for f in fields(self)
-            }
-        )
+        picked: dict[str, Any] = {
+            f.name: (
+                {k: v[idx] for k, v in self.terms.items()}
+                if f.name == "terms"
+                else (None if getattr(self, f.name) is None else getattr(self, f.name)[idx])
+            )
+            for f in fields(self)
+        }
+        return PairState(**picked)
 
     def assign(self, idx: Tensor, sub: PairState) -> None:
         """Write ``sub`` (a state of the pairs ``idx``) back into this state."""

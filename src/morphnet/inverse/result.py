@@ -215,11 +215,16 @@ def assemble(
             mr[i] = (ver.morse, r)
             obj[i], lmar[i] = ver.objective[r], ver.local_margin[r]
     equilibrium = Equilibrium.concatenate(eqs)
+
+    def stacked(name: str) -> Tensor:
+        return torch.stack([getattr(m, name)[r] for m, r in mr])
+
     labels = morse.MorseResult(
-        **{
-            name: torch.stack([getattr(m, name)[r] for m, r in mr])
-            for name in ("count", "direction", "critical", "margin", "ambiguous")
-        }
+        count=stacked("count"),
+        direction=stacked("direction"),
+        critical=stacked("critical"),
+        margin=stacked("margin"),
+        ambiguous=stacked("ambiguous"),
     )
     ok = status == int(InverseStatus.SUCCESS)
     return InverseResult(

@@ -195,19 +195,18 @@ class ObjectiveSpec:
 
     def expand(self, m: int) -> ObjectiveSpec:
         """A one-row spec broadcast (as views) to ``m`` rows."""
-        return ObjectiveSpec(
-            *(
-                getattr(self, f.name).expand(m, *getattr(self, f.name).shape[1:])
-                for f in fields(self)
-                if f.name != "extra"
-            ),
-            extra=self.extra,
-        )
+        rows: dict[str, Any] = {
+            f.name: getattr(self, f.name).expand(m, *getattr(self, f.name).shape[1:])
+            for f in fields(self)
+            if f.name != "extra"
+        }
+        return ObjectiveSpec(**rows, extra=self.extra)
 
     def select(self, index: Tensor) -> ObjectiveSpec:
-        return ObjectiveSpec(
-            *(getattr(self, f.name)[index] for f in fields(self) if f.name != "extra"), extra=self.extra
-        )
+        rows: dict[str, Any] = {
+            f.name: getattr(self, f.name)[index] for f in fields(self) if f.name != "extra"
+        }
+        return ObjectiveSpec(**rows, extra=self.extra)
 
 
 def _distal(t: Tensor) -> Tensor:

@@ -96,6 +96,12 @@ def verify(
     return check(eq, targets, spec, tracked, branch_tol)
 
 
+def _wanted_count(target: Target) -> int:
+    """The desired count of a count target (``Target.__post_init__`` requires it when ``joint`` is None)."""
+    assert target.count is not None, "not a count target"
+    return int(target.count)
+
+
 def check(
     eq: Equilibrium,
     targets: list[Target],
@@ -120,7 +126,7 @@ def check(
             crit = all(bool(result.critical[r, j - 1]) for j in tg.joints)
             ok_shape[r] = crit and float(lm[r]) >= tg.margin
         else:
-            ok_shape[r] = int(result.count[r]) == int(tg.count) and float(result.margin[r]) >= tg.margin
+            ok_shape[r] = int(result.count[r]) == _wanted_count(tg) and float(result.margin[r]) >= tg.margin
     differs = torch.zeros(len(targets), dtype=torch.bool)
     if tracked is not None:
         diff = (eq.theta - tracked.to(eq.theta.dtype)).reshape(len(targets), -1).abs().amax(-1)
@@ -139,7 +145,9 @@ def check(
         elif tg.joint is not None:
             reasons.append("not critical" if float(lm[r]) <= 0 else "margin too small")
         else:
-            reasons.append("count differs" if int(result.count[r]) != int(tg.count) else "margin too small")
+            reasons.append(
+                "count differs" if int(result.count[r]) != _wanted_count(tg) else "margin too small"
+            )
     return Verification(eq, ok, reasons, lm, terms["J"], result, differs)
 
 

@@ -383,13 +383,13 @@ def warm_starts(
                 )
             )
             k = n_weak if (weak and n_weak is not None) else n_starts
-            key = sc
+            rank = sc
             best = float(sc.max()) if sc.numel() else 0.0
             if level is not None and not weak and best > 0:
                 thr = low_load * best if not (0 < slack <= best) else slack
                 good = sc >= thr
-                key = torch.where(good, 2.0 + 1.0 / (1.0 + level), sc)  # scores are sines: ≤ 1 < key
-            idx = _pick(key, pool, k, separation)
+                rank = torch.where(good, 2.0 + 1.0 / (1.0 + level), sc)  # scores are sines: ≤ 1 < rank
+            idx = _pick(rank, pool, k, separation)
             x = pool[idx]
             if refine_steps > 0:
                 x = _refine(scene, ranker, x, sets[i], specs[i], refine_steps, refine_lr)

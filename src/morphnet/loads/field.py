@@ -172,7 +172,7 @@ class DipoleField(Load):
         n = u.shape[-1] // 2
         return torch.cat((u[..., :n], u[..., n:] * lam), dim=-1)
 
-    def validate(self, u: Tensor, names: tuple[str, ...] | list[str]) -> None:
+    def validate(self, u: Tensor, names: Sequence[str]) -> None:
         n = u.shape[-1] // 2
         dist = torch.linalg.vector_norm(u[..., :n], dim=-1)
         if self.min_distance > 0 and bool((dist < self.min_distance).any()):

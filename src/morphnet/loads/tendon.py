@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 import torch
@@ -80,7 +81,7 @@ class Tendon(Load):
         offsets = np.column_stack((np.full((links.size, 2), radial), along)) / ctx.length
         return BoundElements(point_links=links.astype(np.int64), point_offsets=offsets)
 
-    def validate(self, u: Tensor, names: tuple[str, ...] | list[str]) -> None:
+    def validate(self, u: Tensor, names: Sequence[str]) -> None:
         if bool((u < 0).any()):
             raise ValueError(f"{names[0]}: tendon tension must be non-negative")
 

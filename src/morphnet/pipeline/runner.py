@@ -8,7 +8,7 @@ import platform
 import time
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import torch
 
@@ -17,6 +17,9 @@ from morphnet.pipeline import data, inverse, morphology, surrogate
 from morphnet.pipeline.config import TOP_KEYS, PipelineConfig
 from morphnet.pipeline.context import Context
 from morphnet.pipeline.progress import StageClock, format_seconds
+
+if TYPE_CHECKING:
+    from morphnet.scene import Scene
 
 __all__ = ["STAGES", "estimates", "run"]
 
@@ -50,7 +53,7 @@ def estimates(cfg: PipelineConfig, solve_factor: float = 1.0) -> list[tuple[str,
     ]
 
 
-def solve_cost_factor(scene: Any, solver_cfg: Mapping[str, Any], n: int = 128) -> float:
+def solve_cost_factor(scene: Scene, solver_cfg: Mapping[str, Any], n: int = 128) -> float:
     """Measured time per equilibrium of ``scene`` (a probe solve of ``n`` random actuations, after a tiny
     warm-up) over the nominal planar one, at least 1/4 — only for the ETA display."""
     import numpy as np
