@@ -49,7 +49,7 @@ def test_classify_writes_figures(tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 def test_unknown_solver_key_is_rejected(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.chdir(tmp_path)
     cfg = _cfg("solve", ["n_samples=4", "+solver.tolerance=1e-3"])
-    with pytest.raises(ValueError, match="solver.tolerance: unknown key"):
+    with pytest.raises(ValueError, match=r"solver\.tolerance: unknown key"):
         solve.run(cfg)
 
 
