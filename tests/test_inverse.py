@@ -165,6 +165,10 @@ def test_reduced_gradient_matches_finite_differences(name, target, u):
     torch.testing.assert_close((dj[:, :, None] * sens).sum(1), grad, rtol=1e-9, atol=1e-12)
     r, jr = residual_jacobian(scene, eq.theta, spec, sens)
     torch.testing.assert_close(2 * (jr * r[..., None]).sum(1), grad, rtol=1e-9, atol=1e-12)
+    if target.count is None:  # the public convenience wrapper gives the same J and gradient
+        j_pub, g_pub = inverse.reduced_gradient(scene, ut, eq.theta, target)
+        torch.testing.assert_close(g_pub, grad, rtol=1e-12, atol=1e-15)
+        torch.testing.assert_close(j_pub, objective_terms(eq.tangents, spec)["J"])
 
 
 def test_mixed_derivative_matches_finite_differences(planar):

@@ -30,7 +30,6 @@ from morphnet.inverse.warmstart import PoolRanker, Prediction, Ranker, as_predic
 
 if TYPE_CHECKING:
     import numpy as np
-    import torch
     from torch import Tensor
 
     from morphnet.scene import Scene
@@ -66,7 +65,6 @@ def reduced_gradient(
     u: Tensor | np.ndarray,
     theta: Tensor,
     target: Target,
-    dtype: torch.dtype | None = None,
 ) -> tuple[Tensor, Tensor]:
     """``J`` and ``dJ/du`` (SI) of one target at equilibria ``theta (B, N, d)`` of actuations ``u``."""
     import torch
