@@ -182,6 +182,19 @@ def evaluate(surrogate: Any, split: Mapping[str, Any], out_dir: Path, plots: boo
     return result
 
 
+def _drop_advert(record: logging.LogRecord) -> bool:
+    return "litlogger" not in record.getMessage()
+
+
+def _quiet_lightning() -> None:
+    """Drop Lightning's advertisement line and its warning about short epochs (metrics are logged per
+    epoch here); device and strategy messages stay."""
+    rank_zero = logging.getLogger("pytorch_lightning.utilities.rank_zero")
+    if _drop_advert not in rank_zero.filters:
+        rank_zero.addFilter(_drop_advert)
+    warnings.filterwarnings("ignore", message=r".*smaller than the logging interval", category=UserWarning)
+
+
 def train(cfg: DictConfig | Mapping[str, Any]) -> dict[str, Any]:
     """Train on ``cfg.data.path``; returns a summary (``best_checkpoint``, ``surrogate``, ``test``).
 
@@ -231,6 +244,7 @@ def train(cfg: DictConfig | Mapping[str, Any]) -> dict[str, Any]:
     progress = bool(tkw.get("enable_progress_bar", True))
     callbacks = build_callbacks(c.get("callbacks"), ckpt_dir, bool(loggers), progress)
     ckpt_cb = next((cb for cb in callbacks if isinstance(cb, pl.callbacks.ModelCheckpoint)), None)
+    _quiet_lightning()
     trainer = pl.Trainer(
         **tkw,
         callbacks=callbacks,
