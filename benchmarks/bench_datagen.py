@@ -60,6 +60,25 @@ def job_config(out: Path, n: int, args: argparse.Namespace) -> Any:
     )
 
 
+def _child_command(args: argparse.Namespace, *extra: str, threads: int) -> list[str]:
+    """This script re-run with the job-shaping options of ``args`` (scene, joints, chunk and block size)."""
+    return [
+        sys.executable,
+        __file__,
+        *extra,
+        "--scene",
+        args.scene,
+        "--n-joints",
+        str(args.n_joints),
+        "--chunk-size",
+        str(args.chunk_size),
+        "--block-size",
+        str(args.block_size),
+        "--threads",
+        str(threads),
+    ]
+
+
 def child_shard(args: argparse.Namespace) -> None:
     """One shard of a parallel job (``--procs``): prints its generate() wall time as JSON."""
     from morphnet.datagen import generate
@@ -77,26 +96,7 @@ def parallel_shards(n: int, args: argparse.Namespace) -> dict[str, Any]:
 
     with tempfile.TemporaryDirectory(prefix="datagen_bench_") as d:
         out = Path(d) / "par.h5"
-        cmd = [
-            sys.executable,
-            __file__,
-            "--n",
-            str(n),
-            "--procs",
-            str(args.procs),
-            "--out",
-            str(out),
-            "--scene",
-            args.scene,
-            "--n-joints",
-            str(args.n_joints),
-            "--chunk-size",
-            str(args.chunk_size),
-            "--block-size",
-            str(args.block_size),
-            "--threads",
-            "1",
-        ]
+        cmd = _child_command(args, "--n", str(n), "--procs", str(args.procs), "--out", str(out), threads=1)
         t0 = time.perf_counter()
         procs = [
             subprocess.Popen([*cmd, "--child-shard", str(k)], stdout=subprocess.PIPE, text=True)
@@ -135,22 +135,7 @@ def child_rss(n: int, args: argparse.Namespace) -> None:
 
 
 def rss_in_subprocess(n: int, args: argparse.Namespace) -> dict[str, Any]:
-    cmd = [
-        sys.executable,
-        __file__,
-        "--child-rss",
-        str(n),
-        "--scene",
-        args.scene,
-        "--n-joints",
-        str(args.n_joints),
-        "--chunk-size",
-        str(args.chunk_size),
-        "--block-size",
-        str(args.block_size),
-        "--threads",
-        str(args.threads),
-    ]
+    cmd = _child_command(args, "--child-rss", str(n), threads=args.threads)
     res = subprocess.run(cmd, capture_output=True, text=True, check=True)
     return json.loads(res.stdout.strip().splitlines()[-1])
 
