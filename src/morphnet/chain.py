@@ -38,7 +38,7 @@ from morphnet.so3 import (
     skew,
 )
 
-__all__ = ["Chain", "Pose"]
+__all__ = ["Chain", "Elements", "Pose"]
 
 
 @dataclass
@@ -79,6 +79,27 @@ class Pose:
         if self.cos_phi is not None and self.sin_phi is not None:
             return _planar_vector(self.cos_phi, self.sin_phi, 0.0, 0.0, 1.0)
         return self.frames[..., 2]
+
+
+@dataclass(frozen=True)
+class Elements:
+    """The points and vectors the loads act on, with the loads' gradients, for a batch of ``B``.
+
+    Attributes:
+        point_links: link of each point ``(n_p,)`` (int64).
+        y: world positions of the points ``(B, n_p, 3)``.
+        f: ``∂V/∂y`` at the points ``(B, n_p, 3)`` (force-like).
+        vector_links: link of each vector ``(n_v,)`` (int64).
+        m: world components of the vectors ``(B, n_v, 3)``.
+        h: ``∂V/∂m`` for the vectors ``(B, n_v, 3)`` (field-like).
+    """
+
+    point_links: Tensor
+    y: Tensor
+    f: Tensor
+    vector_links: Tensor
+    m: Tensor
+    h: Tensor
 
 
 def _planar_vector(c: Tensor, s: Tensor, x: Tensor | float, y: Tensor | float, z: Tensor | float) -> Tensor:
@@ -156,37 +177,20 @@ class Chain:
         return matvec(pose.frames[:, links], body)
 
     # ------------------------------------------------------------------ assembly
-    def gradient(
-        self,
-        pose: Pose,
-        point_links: Tensor,
-        y: Tensor,
-        f: Tensor,
-        vector_links: Tensor,
-        m: Tensor,
-        h: Tensor,
-    ) -> Tensor:
-        """Joint gradient ``(B, N·d)`` of load energies with element gradients ``f``, ``h``."""
+    def gradient(self, pose: Pose, el: Elements) -> Tensor:
+        """Joint gradient ``(B, N·d)`` of load energies with element gradients ``el.f``, ``el.h``."""
         if self.planar:
-            return self.planar_derivatives(pose, point_links, y, f, vector_links, m, h, hessian=False)[0]
+            return self.planar_derivatives(pose, el, hessian=False)[0]
         k = self.n_joints + 1
-        moment = _per_link(torch.linalg.cross(y, f, dim=-1), point_links, k)
-        moment = moment + _per_link(torch.linalg.cross(m, h, dim=-1), vector_links, k)
-        force = _distal_sum(_per_link(f, point_links, k))
+        moment = _per_link(torch.linalg.cross(el.y, el.f, dim=-1), el.point_links, k)
+        moment = moment + _per_link(torch.linalg.cross(el.m, el.h, dim=-1), el.vector_links, k)
+        force = _distal_sum(_per_link(el.f, el.point_links, k))
         c = _distal_sum(moment) - torch.linalg.cross(pose.points[:, 1:-1], force, dim=-1)
         assert pose.axes is not None
         return matvec(pose.axes.transpose(-1, -2), c).reshape(c.shape[0], -1)
 
     def planar_derivatives(
-        self,
-        pose: Pose,
-        point_links: Tensor,
-        y: Tensor,
-        f: Tensor,
-        vector_links: Tensor,
-        m: Tensor,
-        h: Tensor,
-        hessian: bool = True,
+        self, pose: Pose, el: Elements, hessian: bool = True
     ) -> tuple[Tensor, Tensor | None]:
         """Gradient ``(B, N)`` and ``s_j`` ``(B, N)`` (``H_ij = s_{max(i,j)}``) of a planar chain.
 
@@ -194,18 +198,19 @@ class Chain:
         ``s_j = −Σ_{e distal of j} (y_e − q_j)·f_e + m_e·h_e`` (in-plane components). Per-link sums of
         the four scalars (moment, f_x, f_z, dot) are scanned together along a contiguous axis.
         """
+        y, f, m, h = el.y, el.f, el.m, el.h
         b, k = y.shape[0], self.n_joints + 1
         # batch-last layout (rows, links, B): the distal scan adds whole rows of B values per link
         per_link = y.new_zeros(4 if hessian else 3, k, b)
         if y.shape[1]:
             fx, fz, yx, yz = f[..., 0].t(), f[..., 2].t(), y[..., 0].t(), y[..., 2].t()
             rows = [yz * fx - yx * fz, fx, fz] + ([yx * fx + yz * fz] if hessian else [])
-            per_link.index_add_(1, point_links, torch.stack(rows, 0))
+            per_link.index_add_(1, el.point_links, torch.stack(rows, 0))
         if m.shape[1]:
             hx, hz, mx, mz = h[..., 0].t(), h[..., 2].t(), m[..., 0].t(), m[..., 2].t()
             zero = torch.zeros_like(hx)
             rows = [mz * hx - mx * hz, zero, zero] + ([mx * hx + mz * hz] if hessian else [])
-            per_link.index_add_(1, vector_links, torch.stack(rows, 0))
+            per_link.index_add_(1, el.vector_links, torch.stack(rows, 0))
         distal = per_link.flip(1).cumsum(1).flip(1)[:, 1:]  # links ≥ j for joints j = 1..N, (rows, N, B)
         qx, qz = pose.points[:, 1:-1, 0].t(), pose.points[:, 1:-1, 2].t()
         grad = (distal[0] - (qz * distal[1] - qx * distal[2])).t()
@@ -214,26 +219,17 @@ class Chain:
         s = -(distal[3] - (qx * distal[1] + qz * distal[2]))
         return grad, s.t()
 
-    def geometric_hessian(
-        self,
-        pose: Pose,
-        point_links: Tensor,
-        y: Tensor,
-        f: Tensor,
-        vector_links: Tensor,
-        m: Tensor,
-        h: Tensor,
-    ) -> Tensor:
-        """Hessian ``(B, N·d, N·d)`` of load energies at fixed element gradients ``f``, ``h``."""
+    def geometric_hessian(self, pose: Pose, el: Elements) -> Tensor:
+        """Hessian ``(B, N·d, N·d)`` of load energies at fixed element gradients ``el.f``, ``el.h``."""
         if self.planar:
-            s = self.planar_derivatives(pose, point_links, y, f, vector_links, m, h)[1]
+            s = self.planar_derivatives(pose, el)[1]
             assert s is not None
             return s[:, self._max_index]
         k = self.n_joints + 1
         q = pose.points[:, 1:-1]
-        force = _distal_sum(_per_link(f, point_links, k))
-        outer = _per_link(y[..., :, None] * f[..., None, :], point_links, k)
-        outer = outer + _per_link(m[..., :, None] * h[..., None, :], vector_links, k)
+        force = _distal_sum(_per_link(el.f, el.point_links, k))
+        outer = _per_link(el.y[..., :, None] * el.f[..., None, :], el.point_links, k)
+        outer = outer + _per_link(el.m[..., :, None] * el.h[..., None, :], el.vector_links, k)
         p = _distal_sum(outer) - q[..., :, None] * force[..., None, :]
         eye = torch.eye(3, dtype=p.dtype, device=p.device)
         mj = p - p.diagonal(dim1=-2, dim2=-1).sum(-1)[..., None, None] * eye

@@ -16,7 +16,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from morphnet.chain import Chain, Pose
+from morphnet.chain import Chain, Elements, Pose
 from morphnet.hessian import ChainHessian, DenseHessian, HessianOperator
 from morphnet.loads.base import BoundElements, Load, LoadContext
 from morphnet.robot import Discretisation, Magnet, Robot
@@ -332,11 +332,10 @@ class Scene:
         if order == 0:
             return energy, None, None
         assert f is not None and h is not None
+        el = Elements(c.point_links, y, f, c.vector_links, m, h)
         coupled = [slot for slot in self._slots if slot.load.coupled]
         if self.planar:
-            load_grad, s = chain.planar_derivatives(
-                pose, c.point_links, y, f, c.vector_links, m, h, hessian=order > 1
-            )
+            load_grad, s = chain.planar_derivatives(pose, el, hessian=order > 1)
             grad = c.stiffness * x + load_grad
             if order == 1:
                 return energy, grad, None
@@ -345,10 +344,10 @@ class Scene:
                 return energy, grad, ChainHessian(c.stiffness, s)
             hess = s[:, chain._max_index]
         else:
-            grad = c.stiffness * x + chain.gradient(pose, c.point_links, y, f, c.vector_links, m, h)
+            grad = c.stiffness * x + chain.gradient(pose, el)
             if order == 1:
                 return energy, grad, None
-            hess = chain.geometric_hessian(pose, c.point_links, y, f, c.vector_links, m, h)
+            hess = chain.geometric_hessian(pose, el)
         hess = hess + torch.diag(c.stiffness)
         for slot in coupled:
             hess = hess + self._coupled_hessian(slot, pose, c, y, m, u_internal)
