@@ -1,0 +1,293 @@
+"""Stability cases on the discrete chain: ``joint_count`` and ``tendon_zigzag``."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+import torch
+
+from morphnet import Scene
+from morphnet import references as ref
+from morphnet.bench.report import Echo
+from morphnet.bench.stability.common import (
+    EI,
+    STD_HEADER,
+    CaseResult,
+    L,
+    _error_check,
+    _rate_check,
+    _record,
+    _solve,
+    _std_cells,
+    _tip_turning,
+    field_for,
+    mag3_scene,
+    rod,
+    tip_angle_reference,
+    tip_magnet_scene,
+)
+from morphnet.equilibrium import Equilibrium, Status
+from morphnet.loads import Tendon
+
+
+def case_joint_count(p: Mapping[str, Any], rng: np.random.Generator, echo: Echo) -> CaseResult:
+    res = CaseResult(
+        "Number of joints (and float32)",
+        "Tip magnet at (β, φ) ∈ {(3, π/2), (5, 2.5), (2, 2), (10, 1)} (the PRB tip angle is exact for every "
+        "N) and the three-magnet robot in random fields (N(0, 20 mT) per component). 'vs float64' is the "
+        "largest tip distance / L between the float32 and float64 solutions of the same samples.",
+    )
+    header = ["scene", "N", *STD_HEADER, "tip angle err (rad)", "tip Δ vs float64 (/L)"]
+    rows: list[list[Any]] = []
+    cases = [(3.0, math.pi / 2), (5.0, 2.5), (2.0, 2.0), (10.0, 1.0)]
+    for scene_name in p["scenes"]:
+        planar = not scene_name.endswith("spatial")
+        ns_list = p["n_joints"] if planar else p["spatial_n_joints"]
+        for n_j in map(int, ns_list):
+            robot = rod(n_j, planar)
+            if scene_name.startswith("tip"):
+                scene = tip_magnet_scene(robot)
+                u = np.stack([field_for(b, x, planar) for b, x in cases])
+                expected = np.array([tip_angle_reference(b, x) for b, x in cases])
+            else:
+                scene = mag3_scene(robot)
+                ns = int(p["n_samples"] if planar else p["spatial_n_samples"])
+                u = rng.normal(size=(ns, 2 if planar else 3)) * 0.02
+                expected = None
+            base: Equilibrium | None = None
+            for dtype in p["dtypes"]:
+                eq, st = _solve(scene, u, dtype)
+                conv = eq.converged.numpy()
+                err = float("nan")
+                if expected is not None and conv.any():
+                    err = float(np.abs(_tip_turning(eq) - expected)[conv].max())
+                diff = float("nan")
+                if dtype == "float64":
+                    base = eq
+                elif base is not None:
+                    both = (eq.converged & base.converged).numpy()
+                    if both.any():
+                        d = (eq.positions.double()[:, -1] - base.positions[:, -1]).norm(dim=-1).numpy() / L
+                        diff = float(d[both].max())
+                _record(res, st, scene=scene_name, N=n_j, dtype=dtype, error=err, vs_float64=diff)
+                rows.append([scene_name, n_j, *_std_cells(dtype, st), err, diff])
+                echo(
+                    f"joint_count {scene_name} N={n_j} {dtype}: conv {st['converged']:.3f} cond "
+                    f"{st['cond_max']:.3g} {st['ms_per_eq']:.2f} ms/eq err {err:.2g} Δ32 {diff:.2g}"
+                )
+    res.tables.append((header, rows))
+    exp = p["expect"]
+    f64 = [r for r in res.records if r["dtype"] == "float64"]
+    f32 = [r for r in res.records if r["dtype"] == "float32"]
+    _rate_check(res, f64, float(exp["min_converged_float64"]), "float64")
+    _rate_check(res, f32, float(exp["min_converged_float32"]), "float32")
+    _error_check(res, [r["error"] for r in f64], float(exp["max_error_float64"]), "float64 tip angle error")
+    _error_check(res, [r["vs_float64"] for r in f32], float(exp["max_float32_tip_diff"]), "float32 tip Δ/L")
+    mag = sorted((r for r in f64 if r["scene"] == "mag3_planar"), key=lambda r: r["N"])
+    slope = float("nan")
+    if len(mag) >= 2:
+        slope = float(np.polyfit(np.log([r["N"] for r in mag]), np.log([r["cond_max"] for r in mag]), 1)[0])
+    f32_mag = [r for r in sorted(f32, key=lambda r: r["N"]) if r["scene"] == "mag3_planar"]
+    f32_mag = [f32_mag[0], f32_mag[-1]] if len(f32_mag) > 1 else f32_mag
+    worst32 = max(f32, key=lambda r: r["vs_float64"] if np.isfinite(r["vs_float64"]) else -1, default=None)
+    nmax = max(int(x) for x in p["n_joints"])
+    res.statements.append(
+        f"**Joint count**: N = 2…{nmax} planar and up to {max(int(x) for x in p['spatial_n_joints'])} "
+        "spatial "
+        f"converge ({100 * min(r['converged'] for r in f64):.4g} % float64, "
+        f"{100 * min((r['converged'] for r in f32), default=float('nan')):.4g} % float32); cond(Ĥ) of the "
+        f"three-magnet robot grows like N^{slope:.2f} (max {max(r['cond_max'] for r in mag):.3g} at N = "
+        f"{mag[-1]['N']}). "
+        + (
+            f"float32 tip positions stay within {worst32['vs_float64']:.1g} L of float64 (worst: "
+            f"{worst32['scene']}, N = {worst32['N']}); the float32 error grows with N, not with cond(Ĥ) "
+            "(rounding accumulates along the chain: "
+            + ", ".join(f"{r['vs_float64']:.1g} L at N = {r['N']}" for r in f32_mag)
+            + "), and so does its residual floor (max "
+            + ", ".join(f"{r['max_residual']:.1g} at N = {r['N']}" for r in f32_mag)
+            + " EI/L). float32 is fine for shapes and for labels with margins ≳ 10⁻⁵ rad, not for "
+            "sensitivities, residual tests or stability verdicts near λ_min = 0."
+            if worst32
+            else ""
+        )
+    )
+
+    def plot(ax: Any) -> None:
+        for sc in p["scenes"]:
+            for dt, ls in (("float64", "-"), ("float32", "--")):
+                rr = sorted(
+                    (r for r in res.records if r["scene"] == sc and r["dtype"] == dt), key=lambda r: r["N"]
+                )
+                if rr:
+                    ax.loglog(
+                        [r["N"] for r in rr],
+                        [r["cond_max"] for r in rr],
+                        ls,
+                        marker="o",
+                        label=f"cond(Ĥ) {sc} {dt}",
+                    )
+        ax2 = ax.twinx()
+        for sc in p["scenes"]:
+            rr = sorted(
+                (r for r in res.records if r["scene"] == sc and r["dtype"] == "float64"), key=lambda r: r["N"]
+            )
+            ax2.loglog(
+                [r["N"] for r in rr], [r["ms_per_eq"] for r in rr], ":", marker="x", label=f"ms/eq {sc}"
+            )
+        ax2.set_ylabel("ms per equilibrium (float64, dotted)")
+        ax.set_xlabel("number of joints N")
+        ax.set_ylabel("cond(Ĥ) at the solution")
+        ax.set_title("joint count")
+        ax.legend(fontsize=6, loc="upper left")
+        ax2.legend(fontsize=6, loc="lower right")
+
+    res.plot = plot
+    return res
+
+
+def case_tendon_zigzag(p: Mapping[str, Any], rng: np.random.Generator, echo: Echo) -> CaseResult:
+    r_off = float(p["offset"])
+    res = CaseResult(
+        "Tendons across the zig-zag bound",
+        f"Tendons through holes at link centres, offset {1e3 * r_off:g} mm, terminated at the tip. Zig-zag "
+        "number z = Σ_tendons T l²/(4EI) (l = L/N): the PRB has a physical minimum only for z < 1. Planar: "
+        "one "
+        "tendon, T on a grid; spatial: three tendons at 120°, random tensions. Tip error against the "
+        "continuum arc κ = Tr/EI (planar, converged samples).",
+    )
+    header = ["scene", "N", *STD_HEADER, "z range", "conv % (z < 1)", "conv % (z ≥ 1)", "tip err /L (max)"]
+    rows: list[list[Any]] = []
+    t_max = float(p["max_tension"])
+    for scene_name in p["scenes"]:
+        planar = not scene_name.endswith("spatial")
+        ns_list = p["n_joints"] if planar else p["spatial_n_joints"]
+        for n_j in map(int, ns_list):
+            robot = rod(n_j, planar)
+            if planar:
+                scene = Scene(robot, [], [Tendon(r_off, 0.0)])
+                u = np.linspace(t_max / int(p["n_tensions"]), t_max, int(p["n_tensions"]))[:, None]
+            else:
+                scene = Scene(robot, [], [Tendon(r_off, a) for a in (0.0, 2 * math.pi / 3, 4 * math.pi / 3)])
+                u = rng.uniform(0, t_max, size=(int(p["spatial_n_samples"]), 3))
+            z = u.sum(1) * (L / n_j) ** 2 / (4 * EI)
+            for dtype in p["dtypes"] if planar else p["dtypes"][:1]:
+                eq, st = _solve(scene, u, dtype, **dict(p.get("solver") or {}))
+                conv = eq.converged.numpy()
+                below, above = z < 1, z >= 1
+                c_lo = float(conv[below].mean()) if below.any() else float("nan")
+                c_hi = float(conv[above].mean()) if above.any() else float("nan")
+                err = float("nan")
+                if planar and conv.any():
+                    tips = eq.positions.double()[:, -1].numpy()
+                    e = []
+                    for i in np.nonzero(conv)[0]:
+                        a = ref.tendon_arc(float(u[i, 0]), r_off, EI, L)
+                        e.append(math.hypot(tips[i, 0] - a["x_L"], tips[i, 2] - a["z_L"]) / L)
+                    err = float(max(e))
+                _record(
+                    res,
+                    st,
+                    scene=scene_name,
+                    N=n_j,
+                    dtype=dtype,
+                    conv_below=c_lo,
+                    conv_above=c_hi,
+                    n_below=int(below.sum()),
+                    n_above=int(above.sum()),
+                    z_max=float(z.max()),
+                    z_conv_max=float(z[conv].max()) if conv.any() else float("nan"),
+                    z_fail_min=float(z[~conv].min()) if (~conv).any() else float("nan"),
+                    error=err,
+                    statuses_above=[int(s) for s in eq.status[torch.as_tensor(above)]],
+                )
+                rows.append(
+                    [
+                        scene_name,
+                        n_j,
+                        *_std_cells(dtype, st),
+                        f"{z.min():.2g}…{z.max():.2g}",
+                        100 * c_lo,
+                        100 * c_hi,
+                        err,
+                    ]
+                )
+                echo(f"tendon {scene_name} N={n_j} {dtype}: conv z<1 {c_lo:.3f} z≥1 {c_hi:.3f} err {err:.2g}")
+    res.tables.append((header, rows))
+    exp = p["expect"]
+    f64 = [r for r in res.records if r["dtype"] == "float64"]
+    lo = [r["conv_below"] for r in f64 if np.isfinite(r["conv_below"])]
+    res.checks.append(
+        (
+            f"float64, z < 1: converged ≥ {100 * float(exp['min_converged_below']):.4g} %",
+            min(lo, default=1.0) >= float(exp["min_converged_below"]),
+            f"lowest {100 * min(lo, default=1.0):.4g} %",
+        )
+    )
+    z_flag = float(exp["z_always_flagged"])
+    conv_beyond = max((r["z_conv_max"] for r in f64 if np.isfinite(r["z_conv_max"])), default=0.0)
+    res.checks.append(
+        (
+            f"float64: nothing converges at z ≥ {z_flag:g} (flagged instead)",
+            conv_beyond < z_flag,
+            f"largest converged z = {conv_beyond:.3g}",
+        )
+    )
+    hi = [r for r in f64 if r["n_above"]]
+    all32 = [r for r in res.records if r["dtype"] == "float32"]
+    lo32 = [r["conv_below"] for r in all32 if np.isfinite(r["conv_below"])]
+    n_below = sum(r["n_below"] for r in f64)
+    n_above = sum(r["n_above"] for r in f64)
+    conv_above = sum(r["conv_above"] * r["n_above"] for r in hi)
+    flags = [s for r in hi for s in r["statuses_above"]]
+    fail_min = min((r["z_fail_min"] for r in f64 if np.isfinite(r["z_fail_min"])), default=float("nan"))
+    slow = max((r for r in f64 if r["max_iter"]), key=lambda r: r["ms_per_eq"], default=None)
+    fast = min((r for r in f64 if not r["max_iter"]), key=lambda r: r["ms_per_eq"], default=None)
+    cost = (
+        f" A flagged sample is expensive: the ramp halves its increment down to `min_substep` and the final "
+        f"solve runs `max_iter` iterations with full line searches ({slow['ms_per_eq']:.0f} ms/eq for "
+        f"{slow['scene']} N = {slow['N']} against {fast['ms_per_eq']:.1f} ms/eq when all converge)."
+        if slow and fast
+        else ""
+    )
+    res.statements.append(
+        f"**Tendons (link-centre routing)**: below the zig-zag bound z = ΣT l²/(4EI) < 1 "
+        f"{100 * min(lo, default=float('nan')):.4g} % of the float64 samples converge (n = {n_below}; "
+        "float32 "
+        f"{100 * min(lo32, default=float('nan')):.4g} %). The bound is that of the straight chain: bent "
+        "states "
+        f"still converge up to z = {conv_beyond:.3g}, but {n_above - round(conv_above)} of {n_above} "
+        "samples "
+        f"at z ≥ 1 (all from z = {fail_min:.3g}) are flagged "
+        f"({', '.join(f'{Status(s).name} {flags.count(s)}' for s in sorted(set(flags)) if s)}) — the PRB "
+        "has no "
+        "physical minimum there: refine N until z < 1 (N > L·√(ΣT/(4EI)))." + cost
+    )
+
+    def plot(ax: Any) -> None:
+        for sc in p["scenes"]:
+            rr = sorted((r for r in f64 if r["scene"] == sc), key=lambda r: r["N"])
+            ax.plot(
+                [r["N"] for r in rr],
+                [100 * r["conv_below"] if np.isfinite(r["conv_below"]) else np.nan for r in rr],
+                marker="o",
+                label=f"{sc}, z < 1",
+            )
+            ax.plot(
+                [r["N"] for r in rr],
+                [100 * r["conv_above"] if np.isfinite(r["conv_above"]) else np.nan for r in rr],
+                marker="x",
+                ls="--",
+                label=f"{sc}, z ≥ 1",
+            )
+        ax.set_xscale("log")
+        ax.set_xlabel("number of joints N")
+        ax.set_ylabel("% converged")
+        ax.set_ylim(-5, 105)
+        ax.set_title("tendon zig-zag bound")
+        ax.legend(fontsize=6)
+
+    res.plot = plot
+    return res

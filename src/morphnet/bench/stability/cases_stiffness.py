@@ -1,0 +1,293 @@
+"""Stability cases on the stiffness profile: ``stiffness_spread``, ``stiffness_scale`` and
+``stiff_segments``."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+import torch
+
+from morphnet.bench.report import Echo
+from morphnet.bench.stability.common import (
+    DTYPES,
+    EI,
+    M_TIP,
+    STD_HEADER,
+    CaseResult,
+    L,
+    _error_check,
+    _rate_check,
+    _record,
+    _solve,
+    _std_cells,
+    _tip_turning,
+    compliance,
+    mag3_scene,
+    rod,
+    segment_profile,
+    spread_profile,
+    tip_angle_reference,
+    tip_magnet_scene,
+)
+
+
+def case_stiffness_spread(p: Mapping[str, Any], rng: np.random.Generator, echo: Echo) -> CaseResult:
+    res = CaseResult(
+        "Stiffness varying along the robot",
+        "EI(s) = EI₀·r^(s/L − ½) (soft base, stiff tip for r > 1; r = 10⁸ spans 10⁻⁴…10⁴ EI₀). Tip magnet: "
+        "random β_eff = m|B|Σ1/k_i ∈ (0.1, 5), φ ∈ (0.05, π − 0.05); the PRB tip angle solves "
+        "θ = β_eff sin(φ − θ) exactly for any profile. Three-magnet robot: B ~ N(0, 20 mT) per component.",
+    )
+    header = ["scene", "ratio r", *STD_HEADER, "tip angle err (rad)"]
+    rows: list[list[Any]] = []
+    n = int(p["n_samples"])
+    for ratio in map(float, p["ratios"]):
+        for scene_name in p["scenes"]:
+            planar = not scene_name.endswith("spatial")
+            n_j = int(p["n_joints"] if planar else p["spatial_n_joints"])
+            robot = rod(n_j, planar, ei=spread_profile(ratio))
+            ns = n if planar else int(p["spatial_n_samples"])
+            if scene_name.startswith("tip"):
+                scene = tip_magnet_scene(robot)
+                beta = rng.uniform(0.1, 5.0, ns)
+                phi = rng.uniform(0.05, math.pi - 0.05, ns)
+                c = compliance(scene)
+                b = beta / (M_TIP * c)
+                u = np.stack(
+                    [b * np.sin(phi), b * np.cos(phi)]
+                    if planar
+                    else [b * np.sin(phi), 0 * b, b * np.cos(phi)],
+                    1,
+                )
+                expected = np.array([tip_angle_reference(x, y) for x, y in zip(beta, phi, strict=True)])
+            else:
+                scene = mag3_scene(robot)
+                u = rng.normal(size=(ns, 2 if planar else 3)) * 0.02
+                expected = None
+            for dtype in p["dtypes"]:
+                eq, st = _solve(scene, u, dtype)
+                err = float("nan")
+                if expected is not None:
+                    ok = eq.converged.numpy()
+                    err = float(np.abs(_tip_turning(eq) - expected)[ok].max()) if ok.any() else float("nan")
+                rec = _record(res, st, scene=scene_name, ratio=ratio, dtype=dtype, error=err)
+                rows.append([scene_name, f"{ratio:.0e}", *_std_cells(dtype, st), err])
+                echo(
+                    f"stiffness_spread {scene_name} r={ratio:.0e} {dtype}: conv {st['converged']:.3f} "
+                    f"cond {st['cond_max']:.3g} err {err:.2g}"
+                )
+                del rec
+    res.tables.append((header, rows))
+    exp = p["expect"]
+    f64 = [r for r in res.records if r["dtype"] == "float64"]
+    f32 = [r for r in res.records if r["dtype"] == "float32"]
+    _rate_check(res, f64, float(exp["min_converged_float64"]), "float64")
+    _rate_check(res, f32, float(exp["min_converged_float32"]), "float32")
+    _error_check(res, [r["error"] for r in f64], float(exp["max_error_float64"]), "float64 tip angle error")
+    _error_check(res, [r["error"] for r in f32], float(exp["max_error_float32"]), "float32 tip angle error")
+    top = max(float(r) for r in p["ratios"])
+    hi = [r for r in res.records if r["ratio"] == top]
+    res.statements.append(
+        f"**Stiffness contrast along the robot is harmless in float64 up to {top:.0e}**: converged "
+        f"{100 * min(r['converged'] for r in f64):.4g} % (float64) / "
+        f"{100 * min((r['converged'] for r in f32), default=float('nan')):.4g} % (float32) in the lowest "
+        "row; the "
+        f"solver's Jacobi-scaled Hessian keeps cond(Ĥ) ≤ {max(r['cond_max'] for r in hi):.3g} at r = "
+        f"{top:.0e} "
+        f"while the raw Hessian reaches cond(H) = {max(r['cond_raw_max'] for r in hi):.3g}; the tip-magnet "
+        f"angle is exact to {max(r['error'] for r in f64 if np.isfinite(r['error'])):.2g} rad (float64)."
+        + "".join(
+            f" float32 {r['scene']} at r = {r['ratio']:.0e}: {r['max_iter']} MAX_ITER of {r['n']} "
+            f"({r['ms_per_eq']:.0f} ms/eq) — the arithmetic-mean EI used for scaling is "
+            f"{rod(20, ei=spread_profile(r['ratio'])).nominal_EI / EI:.3g}× EI₀ (see stiff segments)."
+            for r in f32
+            if r["converged"] < 1
+        )
+    )
+
+    def plot(ax: Any) -> None:
+        for sc in p["scenes"]:
+            for dt, ls in (("float64", "-"), ("float32", "--")):
+                rr = [r for r in res.records if r["scene"] == sc and r["dtype"] == dt]
+                if rr:
+                    x = [r["ratio"] for r in rr]
+                    ax.loglog(x, [r["cond_max"] for r in rr], ls, marker="o", label=f"cond(Ĥ) {sc} {dt}")
+        rr = [r for r in res.records if r["dtype"] == "float64" and r["scene"] == p["scenes"][0]]
+        ax.loglog(
+            [r["ratio"] for r in rr],
+            [r["cond_raw_max"] for r in rr],
+            "k:",
+            marker="x",
+            label=f"cond(H) raw {p['scenes'][0]}",
+        )
+        ax.set_xlabel("stiffness ratio r along the robot")
+        ax.set_ylabel("condition number at the solution")
+        ax.set_title(
+            "stiffness spread (all rows 100 % converged)"
+            if all(r["converged"] == 1 for r in res.records)
+            else "stiffness spread"
+        )
+        ax.legend(fontsize=6)
+
+    res.plot = plot
+    return res
+
+
+def case_stiffness_scale(p: Mapping[str, Any], rng: np.random.Generator, echo: Echo) -> CaseResult:
+    res = CaseResult(
+        "Overall stiffness scale",
+        "Uniform EI = f·EI₀ with the field scaled by f (same dimensionless problem): the joint angles must "
+        "not depend on f. Error: max |θ − θ(f = 1)| (rad) over samples converged in both.",
+    )
+    header = ["scene", "scale f", *STD_HEADER, "max |Δθ| vs f = 1"]
+    rows: list[list[Any]] = []
+    for scene_name in p["scenes"]:
+        planar = not scene_name.endswith("spatial")
+        ns = int(p["n_samples"] if planar else p["spatial_n_samples"])
+        n_j = int(p["n_joints"] if planar else p["spatial_n_joints"])
+        u0 = rng.normal(size=(ns, 2 if planar else 3)) * 0.02
+        for dtype in p["dtypes"]:
+            base = mag3_scene(rod(n_j, planar)).solve(torch.as_tensor(u0), dtype=DTYPES[dtype])
+            for f in map(float, p["factors"]):
+                scene = mag3_scene(rod(n_j, planar, ei=EI * f))
+                eq, st = _solve(scene, u0 * f, dtype)
+                both = (eq.converged & base.converged).numpy()
+                err = (
+                    float((eq.theta.double() - base.theta.double()).abs().reshape(ns, -1)[both].max())
+                    if both.any()
+                    else float("nan")
+                )
+                _record(res, st, scene=scene_name, factor=f, dtype=dtype, error=err)
+                rows.append([scene_name, f"{f:.0e}", *_std_cells(dtype, st), err])
+                echo(
+                    f"stiffness_scale {scene_name} f={f:.0e} {dtype}: conv {st['converged']:.3f} err "
+                    f"{err:.2g}"
+                )
+    res.tables.append((header, rows))
+    exp = p["expect"]
+    f64 = [r for r in res.records if r["dtype"] == "float64"]
+    f32 = [r for r in res.records if r["dtype"] == "float32"]
+    _rate_check(res, res.records, float(exp["min_converged"]), "all rows")
+    _error_check(res, [r["error"] for r in f64], float(exp["max_error_float64"]), "float64 |Δθ|")
+    _error_check(res, [r["error"] for r in f32], float(exp["max_error_float32"]), "float32 |Δθ|")
+    fac = [float(f) for f in p["factors"]]
+    res.statements.append(
+        f"**Overall scale is exact**: EI and B scaled together by {min(fac):.0e}…{max(fac):.0e} change the "
+        f"angles by ≤ {max(r['error'] for r in f64):.2g} rad (float64), "
+        f"{max((r['error'] for r in f32), default=float('nan')):.2g} rad (float32) — internals are "
+        "non-dimensional, so absolute stiffness never limits the method."
+    )
+    return res
+
+
+def case_stiff_segments(p: Mapping[str, Any], rng: np.random.Generator, echo: Echo) -> CaseResult:
+    res = CaseResult(
+        "Magnet segments much stiffer than the matrix",
+        "Three 2 mm magnet segments (at L/3, 2L/3 and ending at L) with EI ratio × the matrix, or rigid "
+        "(`Magnet(..., length=2 mm)`, joints removed). Tip magnet with a 2 mm tip segment: the PRB tip angle "
+        "solves θ = m|B|Σ(1/k_i) sin(φ − θ) exactly (random β ∈ (0.1, 5), φ ∈ (0.05, π − 0.05)). "
+        "'max |θ| stiff joints' is the largest bending of a joint inside a stiff segment (mag3 rows).",
+    )
+    header = ["scene", "segments", *STD_HEADER, "tip angle err (rad)", "max |θ| stiff joints"]
+    rows: list[list[Any]] = []
+    variants: list[Any] = [float(r) for r in p["ratios"]] + ["rigid"]
+    for scene_name in p["scenes"]:
+        planar = not scene_name.endswith("spatial")
+        n_j = int(p["n_joints"] if planar else p["spatial_n_joints"])
+        ns = int(p["n_samples"] if planar else p["spatial_n_samples"])
+        u_mag3 = rng.normal(size=(ns, 2 if planar else 3)) * 0.02
+        beta = rng.uniform(0.1, 5.0, ns)
+        phi = rng.uniform(0.05, math.pi - 0.05, ns)
+        for var in variants:
+            rigid = var == "rigid"
+            tip_seg = ((L - 1e-3, 2e-3),)
+            if scene_name.startswith("tip"):
+                robot = rod(n_j, planar, ei=None if rigid else segment_profile(float(var), tip_seg))
+                scene = tip_magnet_scene(robot, segment=2e-3 if rigid else 0.0)
+                b = beta / (M_TIP * compliance(scene))
+                u = np.stack(
+                    [b * np.sin(phi), b * np.cos(phi)]
+                    if planar
+                    else [b * np.sin(phi), 0 * b, b * np.cos(phi)],
+                    1,
+                )
+                expected: np.ndarray | None = np.array(
+                    [tip_angle_reference(x, y) for x, y in zip(beta, phi, strict=True)]
+                )
+                stiff_mask = None
+            else:
+                profile = segment_profile(float(var)) if not rigid else None
+                robot = rod(n_j, planar, ei=profile)
+                scene = mag3_scene(robot, rigid=rigid)
+                u = u_mag3
+                expected = None
+                stiff_mask = None if rigid else torch.as_tensor(profile(scene.discretisation.joint_s) > EI)  # type: ignore[misc]
+            for dtype in p["dtypes"]:
+                eq, st = _solve(scene, u, dtype)
+                conv = eq.converged.numpy()
+                err = float("nan")
+                if expected is not None and conv.any():
+                    err = float(np.abs(_tip_turning(eq) - expected)[conv].max())
+                bend = float("nan")
+                if stiff_mask is not None and bool(stiff_mask.any()) and conv.any():
+                    bend = float(eq.theta.double()[torch.as_tensor(conv)][:, stiff_mask].abs().max())
+                label = "rigid" if rigid else f"{float(var):.0e}×"
+                _record(res, st, scene=scene_name, segments=label, dtype=dtype, error=err, stiff_bend=bend)
+                rows.append([scene_name, label, *_std_cells(dtype, st), err, bend])
+                echo(
+                    f"stiff_segments {scene_name} {label} {dtype}: conv {st['converged']:.3f} "
+                    f"cond {st['cond_max']:.3g} err {err:.2g}"
+                )
+    res.tables.append((header, rows))
+    exp = p["expect"]
+    f64 = [r for r in res.records if r["dtype"] == "float64"]
+    f32 = [r for r in res.records if r["dtype"] == "float32"]
+    lim32 = float(exp["float32_max_ratio"])
+    ok32 = [r for r in f32 if r["segments"] == "rigid" or float(r["segments"].rstrip("×")) <= lim32]
+    _rate_check(res, f64, float(exp["min_converged_float64"]), "float64")
+    _rate_check(res, ok32, float(exp["min_converged_float32"]), f"float32, ratio ≤ {lim32:.0e} or rigid")
+    _error_check(res, [r["error"] for r in f64], float(exp["max_error_float64"]), "float64 tip angle error")
+    _error_check(
+        res,
+        [r["error"] for r in ok32],
+        float(exp["max_error_float32"]),
+        f"float32 tip angle error, ratio ≤ {lim32:.0e} or rigid",
+    )
+    hi = [r for r in f64 if r["segments"] != "rigid"]
+    bad32 = [r for r in f32 if r["converged"] < 1 or (np.isfinite(r["error"]) and r["error"] > 1e-3)]
+    top = max(float(x) for x in p["ratios"])
+    mean_ei = rod(int(p["n_joints"]), ei=segment_profile(top)).nominal_EI / EI
+    res.statements.append(
+        "**Stiff magnet segments**: in float64, ratios "
+        f"{min(float(x) for x in p['ratios']):.0e}…{top:.0e} and rigid segments all converge "
+        f"({100 * min(r['converged'] for r in f64):.4g} %), the exact tip angle to "
+        f"{max(r['error'] for r in f64 if np.isfinite(r['error'])):.2g} rad; cond(Ĥ) ≤ "
+        f"{max(r['cond_max'] for r in hi):.3g} while cond(H) reaches "
+        f"{max(r['cond_raw_max'] for r in hi):.3g}. "
+        + (
+            "**float32 breaks down for stiff segments beyond ~10⁴×**: "
+            + ", ".join(
+                f"{r['scene']} {r['segments']}: {100 * r['converged']:.3g} % converged"
+                + (
+                    f", tip angle off by {r['error']:.2g} rad"
+                    if np.isfinite(r["error"]) and r["error"] > 1e-3
+                    else ""
+                )
+                for r in bad32
+            )
+            + ". The load levels that size the continuation use the harmonic-mean EI "
+            "(`Robot.compliant_EI`), so the ramp is sized by the compliant matrix; the energy, however, is "
+            f"scaled by the arithmetic-mean EI (`Robot.nominal_EI`, {mean_ei:.3g}× the matrix EI at "
+            f"{top:.0e}), "
+            "and the matrix's energy differences fall below the line search's absolute round-off floor "
+            "10³·ε·(1 + |U|) (≈10⁻⁴ in float32; the likely source of the MAX_ITER). "
+            "Use rigid segments (exact, well conditioned) or float64 there. "
+            if bad32
+            else ""
+        )
+        + "Rigid segments are the better model once the ratio exceeds ~10²: fewer joints, cond(Ĥ) ≈ cond(H)."
+    )
+    return res
