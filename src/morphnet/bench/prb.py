@@ -136,26 +136,20 @@ def _elastica_ref(level: tuple[float, float]) -> dict[str, Any]:
     return {k: r[k] for k in ("theta_L", "x_L", "z_L", "s", "theta")}
 
 
+def _per_length(r: dict[str, Any]) -> dict[str, Any]:
+    """A dimensional reference solution with its lengths divided by L."""
+    scaled = {k: r[k] / L for k in ("x_L", "z_L", "s")}
+    return {"theta_L": r["theta_L"], **scaled, "theta": r["theta"]}
+
+
 def _tendon_ref(tension: float) -> dict[str, Any]:
-    r = ref.tendon_arc(tension, TENDON_R, EI, L, n_samples=401)
-    return {
-        "theta_L": r["theta_L"],
-        "x_L": r["x_L"] / L,
-        "z_L": r["z_L"] / L,
-        "s": r["s"] / L,
-        "theta": r["theta"],
-    }
+    return _per_length(ref.tendon_arc(tension, TENDON_R, EI, L, n_samples=401))
 
 
 def _epm_ref(m_epm: tuple[float, float]) -> dict[str, Any]:
-    r = ref.kirchhoff_epm_planar(L, EI, EPM_CASE["m_tip"], EPM_CASE["p_epm"], m_epm, n_samples=401)
-    return {
-        "theta_L": r["theta_L"],
-        "x_L": r["x_L"] / L,
-        "z_L": r["z_L"] / L,
-        "s": r["s"] / L,
-        "theta": r["theta"],
-    }
+    return _per_length(
+        ref.kirchhoff_epm_planar(L, EI, EPM_CASE["m_tip"], EPM_CASE["p_epm"], m_epm, n_samples=401)
+    )
 
 
 CASES: dict[str, Case] = {
