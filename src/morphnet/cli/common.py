@@ -8,11 +8,11 @@ from typing import Any
 
 import numpy as np
 import torch
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 
 from morphnet.config import conf_dir
 
-__all__ = ["compose_app", "hydra_entry", "random_actuations", "torch_dtype"]
+__all__ = ["compose_app", "hydra_entry", "plain_config", "random_actuations", "torch_dtype"]
 
 
 def hydra_entry(config_name: str, task: Callable[[DictConfig], Any]) -> Callable[[], Any]:
@@ -24,6 +24,19 @@ def hydra_entry(config_name: str, task: Callable[[DictConfig], Any]) -> Callable
         return decorated()
 
     return main
+
+
+def plain_config(cfg: DictConfig, example: str = "") -> dict[str, Any]:
+    """The resolved config as plain containers (no ``hydra`` node); a ``???`` value left unset is a
+    ``ValueError`` naming the keys (``example``: a hint such as ``out=FILE.h5``)."""
+    missing = sorted(OmegaConf.missing_keys(cfg))
+    if missing:
+        hint = f" (e.g. {example})" if example else ""
+        raise ValueError(f"missing value for {', '.join(missing)}{hint}")
+    data = OmegaConf.to_container(cfg, resolve=True)
+    assert isinstance(data, dict)
+    data.pop("hydra", None)
+    return {str(k): v for k, v in data.items()}
 
 
 def torch_dtype(name: str) -> torch.dtype:

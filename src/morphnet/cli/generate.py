@@ -13,21 +13,15 @@ from __future__ import annotations
 
 from typing import Any
 
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 
-from morphnet.cli.common import hydra_entry
+from morphnet.cli.common import hydra_entry, plain_config
 from morphnet.datagen import GenerateConfig, generate
 
 
 def config_from_hydra(cfg: DictConfig) -> GenerateConfig:
     """Typed job config from the composed Hydra config (missing or unknown keys are errors)."""
-    missing = sorted(OmegaConf.missing_keys(cfg))
-    if missing:
-        raise ValueError(f"missing value for {', '.join(missing)} (e.g. out=FILE.h5)")
-    data = OmegaConf.to_container(cfg, resolve=True)
-    assert isinstance(data, dict)
-    data.pop("hydra", None)
-    return GenerateConfig.from_dict({str(k): v for k, v in data.items()})
+    return GenerateConfig.from_dict(plain_config(cfg, "out=FILE.h5"))
 
 
 def run(cfg: DictConfig) -> dict[str, Any]:

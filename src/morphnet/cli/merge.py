@@ -9,9 +9,9 @@ from __future__ import annotations
 
 from typing import Any
 
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 
-from morphnet.cli.common import hydra_entry
+from morphnet.cli.common import hydra_entry, plain_config
 from morphnet.datagen import merge
 
 _KEYS = {"out", "shards", "overwrite"}
@@ -19,11 +19,7 @@ _KEYS = {"out", "shards", "overwrite"}
 
 def run(cfg: DictConfig) -> dict[str, Any]:
     """Check the shards' manifest and write the merged file."""
-    missing = sorted(OmegaConf.missing_keys(cfg))
-    if missing:
-        raise ValueError(f"missing value for {', '.join(missing)} (e.g. out=FILE.h5)")
-    data = OmegaConf.to_container(cfg, resolve=True)
-    assert isinstance(data, dict)
+    data = plain_config(cfg, "out=FILE.h5")
     unknown = sorted(set(data) - _KEYS)
     if unknown:
         raise ValueError(f"{unknown[0]}: unknown key (allowed: {', '.join(sorted(_KEYS))})")

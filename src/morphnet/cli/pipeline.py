@@ -17,9 +17,9 @@ from __future__ import annotations
 
 from typing import Any
 
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 
-from morphnet.cli.common import hydra_entry
+from morphnet.cli.common import hydra_entry, plain_config
 
 __all__ = ["main", "run", "stage_overrides"]
 
@@ -44,14 +44,8 @@ def run(cfg: DictConfig) -> dict[str, Any]:
 
     from morphnet.pipeline import run as run_pipeline
 
-    missing = sorted(OmegaConf.missing_keys(cfg))
-    if missing:
-        raise ValueError(f"missing value for {', '.join(missing)}")
-    data = OmegaConf.to_container(cfg, resolve=True)
-    assert isinstance(data, dict)
-    data.pop("hydra", None)
+    plain = plain_config(cfg)
     task = list(HydraConfig.get().overrides.task) if HydraConfig.initialized() else []
-    plain = {str(k): v for k, v in data.items()}
     return run_pipeline(plain, overrides=stage_overrides(task, str(plain["scene"]["name"])))
 
 

@@ -24,9 +24,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 
-from morphnet.cli.common import hydra_entry
+from morphnet.cli.common import hydra_entry, plain_config
 from morphnet.equilibrium import SolverOptions
 
 __all__ = ["read_actuations", "run", "verify", "write_predictions"]
@@ -232,13 +232,9 @@ def run(cfg: DictConfig | Mapping[str, Any]) -> dict[str, Any]:
 
     from morphnet.surrogate import Surrogate
 
-    if isinstance(cfg, DictConfig):
-        missing = sorted(OmegaConf.missing_keys(cfg))
-        if missing:
-            raise ValueError(f"missing value for {', '.join(missing)} (e.g. ckpt=surrogate.pt input=u.npy)")
-        c: dict[str, Any] = OmegaConf.to_container(cfg, resolve=True)  # type: ignore[assignment]
-    else:
-        c = dict(cfg)
+    c: dict[str, Any] = (
+        plain_config(cfg, "ckpt=surrogate.pt input=u.npy") if isinstance(cfg, DictConfig) else dict(cfg)
+    )
     allowed = {
         "ckpt",
         "input",
