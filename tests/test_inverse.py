@@ -254,14 +254,15 @@ def test_reduced_and_full_space_agree(planar):
 
 # ------------------------------------------------------------------------------------ random targets
 def test_random_feasible_targets_planar(planar):
-    targets, witness = inverse.random_targets(planar, 8, seed=3)
-    assert witness.shape == (8, 2)
+    # 16 targets: with 8 the solve counts of warm and cold starts were within a few of each other
+    targets, witness = inverse.random_targets(planar, 16, seed=3)
+    assert witness.shape == (16, 2)
     ranker = NearestPoolRanker(planar)
     warm = inverse.solve(planar, targets, ranker, pool_size=512)
     assert ranker.calls == 1  # one prediction for the whole pool, shared by all targets
     cold = inverse.solve(planar, targets)
     assert bool(warm.success.all()), warm.reasons
-    assert int(cold.success.sum()) >= 6, cold.reasons
+    assert int(cold.success.sum()) >= 12, cold.reasons
     for res in (warm, cold):
         for i in res.success.nonzero()[:, 0].tolist():
             assert independently_verified(planar, res.u[i], targets[i])

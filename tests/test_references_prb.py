@@ -81,7 +81,7 @@ def test_antiparallel_pitchfork(planar: bool) -> None:
 
 def test_uniformly_magnetised_rod_equals_tip_force_and_bisshopp_drucker() -> None:
     n = 20
-    robot = rod(n)
+    robot = rod(n, split_at_loads=False)  # the magnets sit at the centres of the links of this very chain
     disc = robot.discretise()
     ma_b = 1.0 * EI / L**2  # alpha = F L²/EI = 1 with F = M A B
     # one magnet per link, moment ∝ link length (uniform magnetisation M A along the tangent)

@@ -61,13 +61,21 @@ def test_antiparallel_fields_around_the_pitchfork() -> None:
     assert bool(eq.converged[np.abs(betas - 1) > 0.015].all())
 
 
-@pytest.mark.parametrize("n", [2, 3, 50, 400])
-def test_joint_counts_from_two_to_four_hundred(n: int) -> None:
+@pytest.mark.parametrize("n", [3, 4, 50, 400])
+def test_joint_counts_from_three_to_four_hundred(n: int) -> None:
     scene = _mag3(Robot(length=L, n_joints=n, youngs_modulus=E, outer_diameter=D))
     u = np.random.default_rng(n).normal(size=(16, 2)) * 0.02
     eq = scene.solve(u)
     _no_nan(eq)
     assert bool(eq.converged.all())
+
+
+def test_fewer_joints_than_sections_between_point_magnets_is_an_error() -> None:
+    # three point magnets split the robot into three elastic sections, each needs a joint
+    with pytest.raises(ValueError, match=r"n_joints=2 is smaller than the number of elastic sections \(3"):
+        _mag3(Robot(length=L, n_joints=2, youngs_modulus=E, outer_diameter=D))
+    coarse = _mag3(Robot(length=L, n_joints=2, youngs_modulus=E, outer_diameter=D, split_at_loads=False))
+    assert coarse.n_joints == 2
 
 
 def test_spatial_with_many_joints() -> None:
@@ -86,11 +94,12 @@ def test_spatial_with_many_joints() -> None:
 def test_magnet_segments_ten_thousand_times_stiffer(rng: np.random.Generator) -> None:
     ei = segment_profile(1e4, MAG3_SEGMENTS, EI)
     robot = Robot(length=L, n_joints=100, EI=ei)
-    eq = _mag3(robot).solve(rng.normal(size=(32, 2)) * 0.02)
+    scene = _mag3(robot)
+    eq = scene.solve(rng.normal(size=(32, 2)) * 0.02)
     _no_nan(eq)
     assert bool(eq.converged.all())
     # the stiff joints barely bend
-    disc = robot.discretise()
+    disc = scene.discretisation
     stiff = torch.as_tensor(ei(disc.joint_s) > EI)
     assert float(eq.theta[:, stiff].abs().max()) < 1e-3
 

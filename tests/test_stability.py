@@ -67,9 +67,11 @@ def test_documented_minimums_hold(report: tuple[SuiteReport, Path]) -> None:
         if r["scene"] == "tip_spatial" and r.get("beta", 0) > 1.1 and r["dtype"] == "float64"
     ]
     assert spatial_pi and all(r["statuses"][0] == Status.UNSTABLE for r in spatial_pi)
-    tendon = [r for r in cases["tendon_zigzag"] if r["dtype"] == "float64"]
+    tendon = [r for r in cases["tendon_zigzag"] if r["dtype"] == "float64" and r["routing"] == "disks"]
     assert any(r["n_above"] and r["conv_above"] < 1 for r in tendon)  # the zig-zag regime is exercised
     assert all(r["conv_below"] == 1 for r in tendon if math.isfinite(r["conv_below"]))
+    parallel = [r for r in cases["tendon_zigzag"] if r["routing"] == "parallel"]
+    assert parallel and all(r["conv_all"] == 1.0 for r in parallel)  # no zig-zag bound at all
 
 
 def test_unknown_case_and_dtype_are_rejected(tmp_path: Path) -> None:

@@ -59,14 +59,14 @@ pitchfork:                        # field at pi, pi - delta, pi + delta around b
   quick: {betas: [0.5, 1.0, 1.01, 2.0], force_ratios: [0.9, 1.1]}
 
 joint_count:
-  n_joints: [2, 5, 10, 20, 50, 100, 200, 400]
+  n_joints: [3, 5, 10, 20, 50, 100, 200, 400]   # the three-magnet robot has three elastic sections
   spatial_n_joints: [5, 10, 20, 40, 60]
   scenes: [tip_planar, mag3_planar, mag3_spatial]
   n_samples: 32
   spatial_n_samples: 8
   expect: {min_converged_float64: 1.0, min_converged_float32: 1.0, max_error_float64: 1.0e-8,
            max_float32_tip_diff: 1.0e-3}
-  quick: {n_joints: [2, 400], spatial_n_joints: [5], n_samples: 4, spatial_n_samples: 2}
+  quick: {n_joints: [3, 400], spatial_n_joints: [5], n_samples: 4, spatial_n_samples: 2}
 
 stiff_segments:                   # 2 mm magnet segments ratio x stiffer, and rigid segments
   ratios: [1.0e+2, 1.0e+4, 1.0e+6, 1.0e+8]
@@ -90,7 +90,7 @@ morse_degenerate:                 # tip angle pi/2 +- eps; nearly planar spatial
   expect: {max_wrong_unflagged_float64: 0, max_margin_error_float64: 1.0e-9}
   quick: {eps: [1.0e-2, 1.0e-6, 1.0e-10, 0.0], deltas: [0.0, 1.0e-6], spatial_n_samples: 4}
 
-tendon_zigzag:                    # z = sum T l^2 / (4 EI) across 1
+tendon_zigzag:                    # parallel and disk routing; z = sum T l^2 / (4 EI) across 1
   offset: 8.0e-4
   max_tension: 0.1
   scenes: [tendon_planar, tendon_spatial]

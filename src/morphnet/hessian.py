@@ -110,23 +110,30 @@ class DenseHessian(HessianOperator):
 
 
 class ChainHessian(HessianOperator):
-    """``H = diag(k) + Lᵀ diag(σ) L`` for a planar chain without coupled loads.
+    """``H = diag(k + c) + Lᵀ diag(σ) L`` for a planar chain without coupled loads.
 
     Args:
         k: joint stiffness ``(n,)``.
-        s: ``s_j`` of the geometric term, ``H_ij = k_i δ_ij + s_{max(i, j)}``, ``(B, n)``.
+        s: ``s_j`` of the geometric term, ``H_ij = (k_i + c_i) δ_ij + s_{max(i, j)}``, ``(B, n)``.
+        local: per-sample diagonal ``c`` of local loads ``(B, n)`` (None: zero).
     """
 
-    def __init__(self, k: Tensor, s: Tensor) -> None:
+    def __init__(self, k: Tensor, s: Tensor, local: Tensor | None = None) -> None:
         self.k = k
         self.s = s
+        self.local = local
+
+    @property
+    def diagonal(self) -> Tensor:
+        """``k + c``, ``(n,)`` or ``(B, n)``."""
+        return self.k if self.local is None else self.k + self.local
 
     @property
     def sigma(self) -> Tensor:
         return self.s - torch.cat((self.s[:, 1:], torch.zeros_like(self.s[:, :1])), dim=1)
 
     def solve_shifted(self, rhs: Tensor, shift: Tensor, k: Tensor) -> tuple[Tensor, Tensor]:
-        stiff = self.k[None, :] + shift[:, None] * k[None, :]  # (B, n)
+        stiff = self.diagonal + shift[:, None] * k[None, :]  # (B, n)
         nxt = torch.cat((stiff[:, 1:], torch.zeros_like(stiff[:, :1])), dim=1)
         diag = stiff + nxt + self.sigma
         off = -nxt[:, :-1]  # coupling of z_i and z_{i+1}
@@ -138,18 +145,21 @@ class ChainHessian(HessianOperator):
 
     def quadratic(self, v: Tensor) -> Tensor:
         z = v.cumsum(1)
-        return (self.k * v * v).sum(-1) + (self.sigma * z * z).sum(-1)
+        return (self.diagonal * v * v).sum(-1) + (self.sigma * z * z).sum(-1)
 
     def dense(self) -> Tensor:
         n = self.s.shape[1]
         idx = torch.arange(n, device=self.s.device)
-        return self.s[:, torch.maximum(idx[:, None], idx[None, :])] + torch.diag(self.k)
+        return self.s[:, torch.maximum(idx[:, None], idx[None, :])] + torch.diag_embed(
+            self.diagonal.expand_as(self.s)
+        )
 
     def select(self, index: Tensor) -> ChainHessian:
-        return ChainHessian(self.k, self.s[index])
+        return ChainHessian(self.k, self.s[index], None if self.local is None else self.local[index])
 
     def isfinite(self) -> Tensor:
-        return torch.isfinite(self.s).all(-1)
+        finite = torch.isfinite(self.s).all(-1)
+        return finite if self.local is None else finite & torch.isfinite(self.local).all(-1)
 
 
 def _tridiagonal_ldlt(diag: Tensor, off: Tensor, rhs: Tensor) -> tuple[Tensor, Tensor]:

@@ -8,13 +8,19 @@ clamped at the base (identity orientation), joint ``i`` (1..N) sits between link
 * ``layout="uniform"``: joints at ``s_k = (k - 1) l`` (joint 1 at the clamp), links ``[0, l, …, l]`` —
   error O(1/N).
 
-Rigid magnet segments (``Magnet(length > 0)``) remove the joints they cover: each elastic section
-between them is discretised on its own with the chosen layout ("extended" PRB), with the joints shared
-among sections in proportion to their lengths.
+Rigid magnet segments (``Magnet(length > 0)``) remove the joints they cover, and point loads (point
+magnets, tendon terminations and disks, any ``split_at`` point a load asks for) split the elastic robot
+into sections: each elastic section is discretised on its own with the chosen layout ("extended" PRB),
+with the joints shared among sections in proportion to their lengths. A point load then sits where two
+sections meet — in the Hencky layout in the middle of the rigid link formed by their two half-links, in the
+uniform layout at the first joint of the distal section — which keeps the layout's order of accuracy
+(PHYSICS.md §1): placed on whichever link of a uniform grid happens to contain it, a point magnet inside
+the robot makes the error first order (1.4e-2 L at N = 20 for three magnets, against 3e-4 L split).
 """
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -82,7 +88,10 @@ class Discretisation:
         joint_s: arc length of each joint, ``(N,)``.
         link_lengths: rigid link lengths, ``(N + 1,)`` (they sum to ``L``).
         link_start: arc length where each link begins, ``(N + 1,)``.
-        stiffness: joint stiffness ``(N, d)`` in N·m/rad (``EI/l`` bending, ``GJ/l`` torsion).
+        joint_spans: the arc-length interval ``[start, end)`` of the rod each joint represents ``(N, 2)``
+            (Hencky: centred on the joint; uniform: starting at it); they tile the elastic sections.
+        stiffness: joint stiffness ``(N, d)`` in N·m/rad (``EI/h`` bending, ``GJ/h`` torsion, ``h`` the
+            span's length).
         rest_angles: pre-curvature joint angles ``θ̄`` ``(N, d)``.
         link_mass: mass of each link (kg), ``(N + 1,)``.
     """
@@ -90,6 +99,7 @@ class Discretisation:
     joint_s: np.ndarray
     link_lengths: np.ndarray
     link_start: np.ndarray
+    joint_spans: np.ndarray
     stiffness: np.ndarray
     rest_angles: np.ndarray
     link_mass: np.ndarray
@@ -111,10 +121,26 @@ def _section_joints(a: float, b: float, n: int, layout: str) -> tuple[np.ndarray
     return s, np.full(n, h)
 
 
+def _split_sections(
+    elastic: list[tuple[float, float]], points: Sequence[float], tol: float
+) -> list[tuple[float, float]]:
+    """Split the elastic intervals at the interior ``points`` (points closer than ``tol`` to an end or to
+    each other are merged)."""
+    out = []
+    for a, b in elastic:
+        cuts = sorted(p for p in points if a + tol < p < b - tol)
+        edges = [a]
+        for p in cuts:
+            if p - edges[-1] > tol:
+                edges.append(p)
+        edges.append(b)
+        out.extend(itertools.pairwise(edges))
+    return out
+
+
 def _share_joints(lengths: list[float], n: int) -> list[int]:
-    """Split ``n`` joints among sections in proportion to length (largest remainder, ≥ 1 each)."""
-    if n < len(lengths):
-        raise ValueError(f"n_joints={n} is smaller than the number of elastic sections ({len(lengths)})")
+    """Split ``n ≥ len(lengths)`` joints among sections in proportion to length (largest remainder, ≥ 1
+    each)."""
     total = sum(lengths)
     raw = [n * x / total for x in lengths]
     counts = [max(1, math.floor(r)) for r in raw]
@@ -150,6 +176,9 @@ class Robot:
             length each joint represents.
         planar: one DoF per joint (bending in the x–z plane) instead of three (exp map with torsion).
         layout: ``"hencky"`` or ``"uniform"``.
+        split_at_loads: split the elastic sections at point loads (point magnets inside the robot, tendon
+            terminations and disks) so that each load sits at a section boundary (default); False puts
+            them on whichever link contains them (first order; kept for comparison).
     """
 
     length: float
@@ -164,6 +193,7 @@ class Robot:
     precurvature: float | Sequence[float] | Callable[[np.ndarray], np.ndarray] = 0.0
     planar: bool = True
     layout: str = "hencky"
+    split_at_loads: bool = True
 
     def __post_init__(self) -> None:
         _positive("Robot.length", self.length)
@@ -237,8 +267,10 @@ class Robot:
             raise ValueError(f"Robot.{name} must be positive and finite everywhere, got min {out.min()!r}")
         return out
 
-    def discretise(self, magnets: Sequence[Magnet] = ()) -> Discretisation:
-        """Build the PRB chain, with rigid segments for magnets of finite length."""
+    def discretise(self, magnets: Sequence[Magnet] = (), split_at: Sequence[float] = ()) -> Discretisation:
+        """Build the PRB chain: rigid segments for magnets of finite length, and (``split_at_loads``) the
+        elastic sections split at point magnets and at the arc lengths ``split_at`` (m) of other point loads.
+        """
         L = self.length
         for j, mag in enumerate(magnets):
             if not 0 < mag.s <= L:
@@ -248,19 +280,30 @@ class Robot:
                     f"magnets[{j}] segment [{mag.s - mag.length / 2}, {mag.s + mag.length / 2}] "
                     f"leaves the robot [0, {L}]"
                 )
+        for s_k in split_at:
+            if not (math.isfinite(s_k) and 0 < s_k <= L * (1 + 1e-12)):
+                raise ValueError(f"split point s = {s_k!r} lies outside the robot (0, L={L}]")
         rigid = sorted((m.s - m.length / 2, min(m.s + m.length / 2, L)) for m in magnets if m.length > 0)
-        sections: list[tuple[float, float]] = []
+        elastic: list[tuple[float, float]] = []
         cursor = 0.0
         for a, b in rigid:
             if a < cursor - 1e-12 * L:
                 raise ValueError("rigid magnet segments overlap")
             if a > cursor:
-                sections.append((cursor, a))
+                elastic.append((cursor, a))
             cursor = max(cursor, b)
         if cursor < L:
-            sections.append((cursor, L))
-        if not sections:
+            elastic.append((cursor, L))
+        if not elastic:
             raise ValueError("rigid magnet segments cover the whole robot: no elastic joint left")
+        points = [m.s for m in magnets if m.length == 0] + [float(x) for x in split_at]
+        sections = _split_sections(elastic, points if self.split_at_loads else [], 1e-9 * L)
+        if self.n_joints < len(sections):
+            raise ValueError(
+                f"Robot.n_joints={self.n_joints} is smaller than the number of elastic sections "
+                f"({len(sections)}: split at rigid segments and point loads); use n_joints >= {len(sections)}"
+                + (" or split_at_loads=False" if self.split_at_loads and points else "")
+            )
         counts = _share_joints([b - a for a, b in sections], int(self.n_joints))
         joint_s, represented = zip(
             *(_section_joints(a, b, n, self.layout) for (a, b), n in zip(sections, counts, strict=True)),
@@ -296,6 +339,7 @@ class Robot:
             joint_s=s,
             link_lengths=link_lengths,
             link_start=edges[:-1],
+            joint_spans=np.stack((s - h / 2, s + h / 2) if self.layout == "hencky" else (s, s + h), axis=1),
             stiffness=stiffness,
             rest_angles=np.ascontiguousarray(rest, dtype=float),
             link_mass=link_mass,

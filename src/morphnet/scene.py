@@ -50,6 +50,15 @@ class _Tensors:
     vector_body: Tensor
 
 
+def _block_diagonal(blocks: Tensor) -> Tensor:
+    """``(B, N, d, d)`` per-joint blocks as the block-diagonal matrices ``(B, N·d, N·d)``."""
+    b, n, d, _ = blocks.shape
+    out = blocks.new_zeros(b, n, d, n, d)
+    idx = torch.arange(n, device=blocks.device)
+    out[:, idx, :, idx, :] = blocks.transpose(0, 1)
+    return out.reshape(b, n * d, n * d)
+
+
 def _numbered(names: list[str]) -> list[str]:
     """Make repeated actuation names unique by numbering them: ``T, T, T -> T_1, T_2, T_3``."""
     counts = {n: names.count(n) for n in names}
@@ -89,7 +98,11 @@ class Scene:
         self.loads = tuple(loads)
         self.name = name
         self.planar = robot.planar
-        self.discretisation: Discretisation = robot.discretise(self.magnets)
+        for load in self.loads:
+            if not isinstance(load, Load):
+                raise ValueError(f"loads must be morphnet.loads objects, got {type(load).__name__}")
+        splits = [s for load in self.loads for s in load.split_points(float(robot.length))]
+        self.discretisation: Discretisation = robot.discretise(self.magnets, splits)
         self.length = float(robot.length)
         self.ei_ref = robot.nominal_EI
         self.energy_scale = self.ei_ref / self.length
@@ -113,8 +126,6 @@ class Scene:
         names: list[str] = []
         n_p = n_v = n_u = 0
         for load in self.loads:
-            if not isinstance(load, Load):
-                raise ValueError(f"loads must be morphnet.loads objects, got {type(load).__name__}")
             el = load.bind(ctx)
             own = list(load.actuation_names(self.planar))
             width = 1 if load.fixed else len(own)
@@ -318,7 +329,17 @@ class Scene:
         m = chain.attach_vectors(pose, c.vector_links, c.vector_body)
         f = torch.zeros_like(y) if order else None
         h = torch.zeros_like(m) if order else None
+        local_grad: Tensor | None = None
+        local_hess: Tensor | None = None
         for slot in self._slots:
+            if slot.load.local:
+                lt = slot.load.local_terms(theta, u_internal[:, slot.actuation], order)
+                energy = energy + lt.energy
+                if lt.grad is not None:
+                    local_grad = lt.grad if local_grad is None else local_grad + lt.grad
+                if order > 1 and lt.hess is not None:
+                    local_hess = lt.hess if local_hess is None else local_hess + lt.hess
+                continue
             terms = slot.load.evaluate(
                 y[:, slot.points], m[:, slot.vectors], u_internal[:, slot.actuation], order
             )
@@ -336,19 +357,24 @@ class Scene:
         coupled = [slot for slot in self._slots if slot.load.coupled]
         if self.planar:
             load_grad, s = chain.planar_derivatives(pose, el, hessian=order > 1)
-            grad = c.stiffness * x + load_grad
-            if order == 1:
-                return energy, grad, None
+        else:
+            load_grad, s = chain.gradient(pose, el), None
+        grad = c.stiffness * x + load_grad
+        if local_grad is not None:
+            grad = grad + local_grad.reshape(grad.shape)
+        if order == 1:
+            return energy, grad, None
+        if self.planar:
             assert s is not None
+            local_diag = None if local_hess is None else local_hess[..., 0, 0]
             if not coupled:
-                return energy, grad, ChainHessian(c.stiffness, s)
+                return energy, grad, ChainHessian(c.stiffness, s, local_diag)
             hess = s[:, chain._max_index]
         else:
-            grad = c.stiffness * x + chain.gradient(pose, el)
-            if order == 1:
-                return energy, grad, None
             hess = chain.geometric_hessian(pose, el)
         hess = hess + torch.diag(c.stiffness)
+        if local_hess is not None:
+            hess = hess + _block_diagonal(local_hess)
         for slot in coupled:
             hess = hess + self._coupled_hessian(slot, pose, c, y, m, u_internal)
         return energy, grad, DenseHessian(hess)

@@ -67,17 +67,7 @@ def _solve(hess, rhs: Tensor, zero: Tensor, k: Tensor) -> tuple[Tensor, Tensor]:
     sample (for the chain sizes here several times faster than the structured O(N) sweep, a Python loop
     over joints), NaN where ``H`` is not positive definite."""
     del zero, k
-    return spd_solve(_detached(hess).dense(), rhs)
-
-
-def _detached(hess):
-    from morphnet.hessian import ChainHessian, DenseHessian
-
-    if isinstance(hess, ChainHessian):
-        return ChainHessian(hess.k.detach(), hess.s.detach())
-    if isinstance(hess, DenseHessian):
-        return DenseHessian(hess.matrix.detach())
-    return hess
+    return spd_solve(hess.dense().detach(), rhs)
 
 
 def residual_jacobian(

@@ -19,7 +19,7 @@ from torch import Tensor
 
 from morphnet.robot import Discretisation, Magnet
 
-__all__ = ["BoundElements", "Load", "LoadContext", "LoadTerms", "congruence", "in_plane"]
+__all__ = ["BoundElements", "Load", "LoadContext", "LoadTerms", "LocalTerms", "congruence", "in_plane"]
 
 
 @dataclass(frozen=True)
@@ -75,6 +75,21 @@ class LoadTerms:
     h: Tensor | None = None
 
 
+@dataclass
+class LocalTerms:
+    """A local load's contribution (non-dimensional): a sum of per-joint terms of the joint coordinates.
+
+    Attributes:
+        energy: ``(B,)``.
+        grad: ``∂U/∂θ`` ``(B, N, d)`` (None when ``order == 0``).
+        hess: per-joint Hessian blocks ``(B, N, d, d)`` (None: zero, or ``order < 2``).
+    """
+
+    energy: Tensor
+    grad: Tensor | None = None
+    hess: Tensor | None = None
+
+
 def congruence(a: Tensor, q: Tensor, b: Tensor) -> Tensor:
     """``aᵀ q b`` summed over elements: ``a, b (B, n_e, 3, n)``, ``q (B, n_e, 3, 3)`` → ``(B, n, n)``.
 
@@ -97,12 +112,17 @@ class Load(ABC):
     """An energy term of the total potential.
 
     Subclasses set ``fixed = True`` when they have no actuation (their single internal parameter is a
-    load factor in [0, 1] used to ramp them on), and ``coupled = True`` when their element gradients
-    depend on the configuration (then :meth:`hessian` adds ``JᵀQJ``).
+    load factor in [0, 1] used to ramp them on), ``coupled = True`` when their element gradients depend on
+    the configuration (then :meth:`hessian` adds ``JᵀQJ``), ``local = True`` when the energy is a sum of
+    per-joint terms of the joint coordinates (:meth:`local_terms`, no elements), and ``convex = True`` when
+    the energy is convex in the joint coordinates (a scene whose loads are all convex has a unique
+    equilibrium: no continuation is needed).
     """
 
     fixed: bool = False
     coupled: bool = False
+    local: bool = False
+    convex: bool = False
 
     def __init__(self) -> None:
         self._ctx: LoadContext | None = None
@@ -122,6 +142,11 @@ class Load(ABC):
         n = len(self.actuation_names(planar))
         return np.full(n, -np.inf), np.full(n, np.inf)
 
+    def split_points(self, length: float) -> tuple[float, ...]:
+        """Arc lengths (m) where the load acts as a point load inside the robot of length ``length``: the
+        robot's elastic sections are split there (:meth:`morphnet.robot.Robot.discretise`)."""
+        return ()
+
     def bind(self, ctx: LoadContext) -> BoundElements:
         """Attach to a scene; returns the elements the load acts on."""
         self._ctx = ctx
@@ -130,9 +155,8 @@ class Load(ABC):
     @abstractmethod
     def _elements(self, ctx: LoadContext) -> BoundElements: ...
 
-    @abstractmethod
     def evaluate(self, y: Tensor, m: Tensor, u: Tensor, order: int) -> LoadTerms:
-        """Energy (and element gradients when ``order ≥ 1``) for a batch.
+        """Energy (and element gradients when ``order ≥ 1``) of an element load for a batch.
 
         Args:
             y: its points' world positions ``(B, n_p, 3)`` (units of L).
@@ -140,6 +164,12 @@ class Load(ABC):
             u: its actuation slice ``(B, n_u)`` (SI), or the load factor ``(B, 1)`` of a fixed load.
             order: 0 energy only, ≥ 1 with ``f`` and ``h``.
         """
+        raise NotImplementedError
+
+    def local_terms(self, theta: Tensor, u: Tensor, order: int) -> LocalTerms:
+        """Energy, gradient and per-joint Hessian blocks of a local load at joint coordinates
+        ``theta (B, N, d)`` and actuation ``u (B, n_u)``."""
+        raise NotImplementedError
 
     def hessian(self, y: Tensor, m: Tensor, u: Tensor, jy: Tensor, jm: Tensor) -> Tensor:
         """``JᵀQJ`` ``(B, n_dof, n_dof)`` of a coupled load from element Jacobians ``jy``, ``jm``."""

@@ -15,7 +15,8 @@ Cases (each a Markdown table; parameters in ``conf/bench/stability.yaml``, ``qui
 * ``stiff_segments`` — magnet segments 10²…10⁸× stiffer than the matrix and rigid segments;
 * ``morse_degenerate`` — tip tangent at ε from the plane ⟂ the base tangent (labels, margins, ambiguous
   flags) and nearly planar spatial curves for the exact ``max`` strategy;
-* ``tendon_zigzag`` — link-centre tendon routing across the zig-zag bound Σ T l²/(4EI) = 1.
+* ``tendon_zigzag`` — tendons routed parallel to the backbone and between disks one joint apart, across
+  the disk routing's zig-zag bound Σ T l²/(4EI) = 1.
 
 Every row reports converged / stable / flagged (UNSTABLE, MAX_ITER, FAILED) counts, the largest residual
 of the converged samples, condition numbers at the solution of the stiffness-scaled Hessian

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Mapping
 from typing import Any
@@ -152,25 +153,37 @@ def case_tendon_zigzag(p: Mapping[str, Any], rng: np.random.Generator, echo: Ech
     r_off = float(p["offset"])
     res = CaseResult(
         "Tendons across the zig-zag bound",
-        f"Tendons through holes at link centres, offset {1e3 * r_off:g} mm, terminated at the tip. Zig-zag "
-        "number z = Σ_tendons T l²/(4EI) (l = L/N): the PRB has a physical minimum only for z < 1. Planar: "
-        "one "
-        "tendon, T on a grid; spatial: three tendons at 120°, random tensions. Tip error against the "
-        "continuum arc κ = Tr/EI (planar, converged samples).",
+        f"Tendons at offset {1e3 * r_off:g} mm, terminated at the tip, in both routings: parallel to the "
+        "backbone (continuum routing, the default) and straight between N equally spaced disks (one joint "
+        "between neighbouring disks). Zig-zag number z = Σ_tendons T l²/(4EI) (l = L/N): the disk-routed "
+        "chain has a minimum only for z < 1; the parallel routing's tendon energy is convex in the joint "
+        "angles, so it has none. Planar: one tendon, T on a grid; spatial: three tendons at 120°, random "
+        "tensions. Tip error against the continuum arc κ = Tr/EI (planar, converged samples, parallel "
+        "routing).",
     )
-    header = ["scene", "N", *STD_HEADER, "z range", "conv % (z < 1)", "conv % (z ≥ 1)", "tip err /L (max)"]
+    header = [
+        "scene",
+        "routing",
+        "N",
+        *STD_HEADER,
+        "z range",
+        "conv % (z < 1)",
+        "conv % (z ≥ 1)",
+        "tip err /L (max)",
+    ]
     rows: list[list[Any]] = []
     t_max = float(p["max_tension"])
     for scene_name in p["scenes"]:
         planar = not scene_name.endswith("spatial")
         ns_list = p["n_joints"] if planar else p["spatial_n_joints"]
-        for n_j in map(int, ns_list):
+        angles = (0.0,) if planar else (0.0, 2 * math.pi / 3, 4 * math.pi / 3)
+        for n_j, routing in itertools.product(map(int, ns_list), ("parallel", "disks")):
             robot = rod(n_j, planar)
+            disks = n_j if routing == "disks" else None
+            scene = Scene(robot, [], [Tendon(r_off, a, routing=routing, disks=disks) for a in angles])
             if planar:
-                scene = Scene(robot, [], [Tendon(r_off, 0.0)])
                 u = np.linspace(t_max / int(p["n_tensions"]), t_max, int(p["n_tensions"]))[:, None]
             else:
-                scene = Scene(robot, [], [Tendon(r_off, a) for a in (0.0, 2 * math.pi / 3, 4 * math.pi / 3)])
                 u = rng.uniform(0, t_max, size=(int(p["spatial_n_samples"]), 3))
             z = u.sum(1) * (L / n_j) ** 2 / (4 * EI)
             for dtype in p["dtypes"] if planar else p["dtypes"][:1]:
@@ -180,7 +193,7 @@ def case_tendon_zigzag(p: Mapping[str, Any], rng: np.random.Generator, echo: Ech
                 c_lo = float(conv[below].mean()) if below.any() else float("nan")
                 c_hi = float(conv[above].mean()) if above.any() else float("nan")
                 err = float("nan")
-                if planar and conv.any():
+                if planar and routing == "parallel" and conv.any():
                     tips = eq.positions.double()[:, -1].numpy()
                     e = []
                     for i in np.nonzero(conv)[0]:
@@ -191,8 +204,10 @@ def case_tendon_zigzag(p: Mapping[str, Any], rng: np.random.Generator, echo: Ech
                     res,
                     st,
                     scene=scene_name,
+                    routing=routing,
                     N=n_j,
                     dtype=dtype,
+                    conv_all=float(conv.mean()),
                     conv_below=c_lo,
                     conv_above=c_hi,
                     n_below=int(below.sum()),
@@ -206,6 +221,7 @@ def case_tendon_zigzag(p: Mapping[str, Any], rng: np.random.Generator, echo: Ech
                 rows.append(
                     [
                         scene_name,
+                        routing,
                         n_j,
                         *_std_cells(dtype, st),
                         f"{z.min():.2g}…{z.max():.2g}",
@@ -214,14 +230,27 @@ def case_tendon_zigzag(p: Mapping[str, Any], rng: np.random.Generator, echo: Ech
                         err,
                     ]
                 )
-                echo(f"tendon {scene_name} N={n_j} {dtype}: conv z<1 {c_lo:.3f} z≥1 {c_hi:.3f} err {err:.2g}")
+                echo(
+                    f"tendon {scene_name} {routing} N={n_j} {dtype}: conv z<1 {c_lo:.3f} z≥1 {c_hi:.3f} "
+                    f"err {err:.2g}"
+                )
     res.tables.append((header, rows))
     exp = p["expect"]
-    f64 = [r for r in res.records if r["dtype"] == "float64"]
+    parallel = [r for r in res.records if r["routing"] == "parallel"]
+    worst_parallel = min((r["conv_all"] for r in parallel), default=1.0)
+    res.checks.append(
+        (
+            "parallel routing: every sample converges, at every z",
+            worst_parallel == 1.0,
+            f"lowest {100 * worst_parallel:.4g} %",
+        )
+    )
+    err_parallel = max((r["error"] for r in parallel if np.isfinite(r["error"])), default=float("nan"))
+    f64 = [r for r in res.records if r["dtype"] == "float64" and r["routing"] == "disks"]
     lo = [r["conv_below"] for r in f64 if np.isfinite(r["conv_below"])]
     res.checks.append(
         (
-            f"float64, z < 1: converged ≥ {100 * float(exp['min_converged_below']):.4g} %",
+            f"disks, float64, z < 1: converged ≥ {100 * float(exp['min_converged_below']):.4g} %",
             min(lo, default=1.0) >= float(exp["min_converged_below"]),
             f"lowest {100 * min(lo, default=1.0):.4g} %",
         )
@@ -230,13 +259,13 @@ def case_tendon_zigzag(p: Mapping[str, Any], rng: np.random.Generator, echo: Ech
     conv_beyond = max((r["z_conv_max"] for r in f64 if np.isfinite(r["z_conv_max"])), default=0.0)
     res.checks.append(
         (
-            f"float64: nothing converges at z ≥ {z_flag:g} (flagged instead)",
+            f"disks, float64: nothing converges at z ≥ {z_flag:g} (flagged instead)",
             conv_beyond < z_flag,
             f"largest converged z = {conv_beyond:.3g}",
         )
     )
     hi = [r for r in f64 if r["n_above"]]
-    all32 = [r for r in res.records if r["dtype"] == "float32"]
+    all32 = [r for r in res.records if r["dtype"] == "float32" and r["routing"] == "disks"]
     lo32 = [r["conv_below"] for r in all32 if np.isfinite(r["conv_below"])]
     n_below = sum(r["n_below"] for r in f64)
     n_above = sum(r["n_above"] for r in f64)
@@ -253,7 +282,9 @@ def case_tendon_zigzag(p: Mapping[str, Any], rng: np.random.Generator, echo: Ech
         else ""
     )
     res.statements.append(
-        f"**Tendons (link-centre routing)**: below the zig-zag bound z = ΣT l²/(4EI) < 1 "
+        f"**Tendons**: routed parallel to the backbone (the default) every sample converges at every z "
+        f"(largest tip error against the arc {err_parallel:.2g} L). Straight between disks one joint "
+        "apart: below the zig-zag bound z = ΣT l²/(4EI) < 1 "
         f"{100 * min(lo, default=float('nan')):.4g} % of the float64 samples converge (n = {n_below}; "
         "float32 "
         f"{100 * min(lo32, default=float('nan')):.4g} %). The bound is that of the straight chain: bent "
@@ -263,24 +294,24 @@ def case_tendon_zigzag(p: Mapping[str, Any], rng: np.random.Generator, echo: Ech
         f"at z ≥ 1 (all from z = {fail_min:.3g}) are flagged "
         f"({', '.join(f'{Status(s).name} {flags.count(s)}' for s in sorted(set(flags)) if s)}) — the PRB "
         "has no "
-        "physical minimum there: refine N until z < 1 (N > L·√(ΣT/(4EI)))." + cost
+        "minimum there: use more joints than disks (N > L·√(ΣT/(4EI))) or the parallel routing." + cost
     )
 
     def plot(ax: Any) -> None:
         for sc in p["scenes"]:
-            rr = sorted((r for r in f64 if r["scene"] == sc), key=lambda r: r["N"])
+            rr = sorted((r for r in f64 if r["scene"] == sc), key=lambda r: r["N"])  # disk routing
             ax.plot(
                 [r["N"] for r in rr],
                 [100 * r["conv_below"] if np.isfinite(r["conv_below"]) else np.nan for r in rr],
                 marker="o",
-                label=f"{sc}, z < 1",
+                label=f"{sc}, disks, z < 1",
             )
             ax.plot(
                 [r["N"] for r in rr],
                 [100 * r["conv_above"] if np.isfinite(r["conv_above"]) else np.nan for r in rr],
                 marker="x",
                 ls="--",
-                label=f"{sc}, z ≥ 1",
+                label=f"{sc}, disks, z ≥ 1",
             )
         ax.set_xscale("log")
         ax.set_xlabel("number of joints N")

@@ -1,24 +1,5 @@
-"""Independent continuum / analytic reference solutions (pure numpy + scipy).
+"""Planar continuum references for loads at the tip (PHYSICS.md §7; conventions: :mod:`morphnet.references`).
 
-This module is deliberately self-contained: it imports nothing from the rest of ``morphnet`` and does not
-use torch, so that the pseudo-rigid-body (PRB) solver can be tested against solutions computed by
-completely separate code (see ``PHYSICS.md`` §7).
-
-Conventions (shared by every function here)
--------------------------------------------
-* Planar rod in the x–z plane, clamped at the origin, undeformed along +z.
-* Arc length ``s`` in ``[0, L]``; tangent angle ``theta(s)`` measured from +z toward +x, so the unit
-  tangent is ``t = (sin theta, 0, cos theta)``.  ``theta(0) = 0`` (clamp).
-* A positive couple about +y bends the rod toward +x (it increases ``theta``).  For two in-plane vectors
-  ``a, b`` the y-component of the cross product is ``(a x b)_y = a_z b_x - a_x b_z``.
-* SI units throughout: lengths in m, forces in N, couples in N·m, bending stiffness ``EI`` in N·m²,
-  magnetic moments in A·m², flux densities in T.
-* Kirchhoff rod: inextensible, unshearable, linear constitutive law ``M = EI theta'``.
-* Dimensionless groups (PHYSICS.md §5): ``beta = m B L / EI`` (tip magnet), ``alpha = F L² / EI`` (tip
-  force), ``T r L / EI`` (tendon).
-
-Contents
---------
 1. Tip magnet in a uniform field: :func:`tip_magnet_tip_angles`, :func:`tip_magnet_is_stable`,
    :func:`tip_magnet_continuation_angle`, :func:`arc_tip_position`.
 2. Large-deflection cantilever under a dead tip force (elastica, Bisshopp–Drucker):
