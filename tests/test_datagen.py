@@ -318,6 +318,20 @@ def test_already_complete_and_refusals(tmp_path: Path, reference: Path) -> None:
     assert read_attrs(foreign)["n_samples"] == 64
 
 
+def test_file_of_the_previous_physical_model_is_refused_not_mixed(tmp_path: Path, reference: Path) -> None:
+    # a file written before the physics version existed: same config, no attribute, its own hash
+    out = tmp_path / "old.h5"
+    out.write_bytes(reference.read_bytes())
+    with h5py.File(out, "a") as f:
+        del f.attrs["physics_version"]
+        f.attrs["config_hash"] = "0" * 64
+    before = out.read_bytes()
+    with pytest.raises(DatasetExistsError, match=r"different config \(physics_version: 1 → 2\)"):
+        run(out)
+    assert out.read_bytes() == before
+    assert read_attrs(out)["n_samples"] == 256  # still a readable dataset
+
+
 def test_work_directory_of_another_config_is_refused(tmp_path: Path) -> None:
     out = tmp_path / "w.h5"
     from morphnet.datagen.job import _Job, _locked

@@ -71,6 +71,21 @@ def test_gradient_and_hessian_match_finite_differences(planar: bool, case: int) 
 
 
 @pytest.mark.parametrize("planar", [True, False])
+@pytest.mark.parametrize("routing", ["parallel", "disks"])
+def test_tendon_routings_with_a_tip_force_match_finite_differences(planar: bool, routing: str) -> None:
+    # a segment tendon ending inside the robot and one to the tip (disks: 3 and 2 disks), plus a tip force
+    angles = (0.0, np.pi) if planar else (0.3, 2.5)
+    disks = (3, 2) if routing == "disks" else (None, None)
+    ends = (0.6 * L, None)
+    tendons = [
+        Tendon(8e-4, a, s_end=e, routing=routing, disks=d) for a, e, d in zip(angles, ends, disks, strict=True)
+    ]
+    robot = Robot(length=L, n_joints=8, youngs_modulus=E, outer_diameter=D, planar=planar)
+    force = [2e-3, 1e-3] if planar else [2e-3, -1e-3, 1e-3]
+    _fd_check(Scene(robot, [], [*tendons, TipForce()]), np.array([0.05, 0.03, *force]))
+
+
+@pytest.mark.parametrize("planar", [True, False])
 def test_derivatives_with_uniform_layout_precurvature_and_rigid_magnet(planar: bool) -> None:
     robot = Robot(
         length=L,

@@ -20,7 +20,7 @@ from scipy import integrate, special
 try:
     from morphnet import references as ref
 except ImportError:  # pragma: no cover - running from a checkout without an installed package / torch
-    _path = Path(__file__).resolve().parents[1] / "src" / "morphnet" / "references.py"
+    _path = Path(__file__).resolve().parents[1] / "src" / "morphnet" / "references" / "tip_loads.py"
     _spec = importlib.util.spec_from_file_location("morphnet_references_standalone", _path)
     assert _spec is not None and _spec.loader is not None
     ref = importlib.util.module_from_spec(_spec)

@@ -157,11 +157,13 @@ def test_tendon_bends_an_arc_of_curvature_tr_over_ei(planar: bool) -> None:
         errors.append(math.hypot(tip[0] - expected["x_L"], tip[2] - expected["z_L"]) / L)
         # the robot bends toward the tendon (+x) and stays in its plane
         assert tip[0] > 0 and abs(tip[1]) < 1e-12
-    # chords between link centres cut the corners of the arc: the error is second order with a
-    # large constant (≈ 8/N²), not a modelling mismatch
-    assert errors[-1] < 6e-3
+        # routed parallel to the backbone, every joint carries the arc's exact curvature
+        total = eq.theta[0, :, 0 if planar else 1].sum()
+        assert float(total) == pytest.approx(expected["theta_L"], abs=1e-12)
+    # only the Hencky kinematics err: second order with the tip magnet arc's constant
+    assert errors[1] < 3e-4
     rates = np.log2(np.array(errors[:-1]) / np.array(errors[1:]))
-    assert np.all(np.abs(rates[1:] - 2) < 0.1), rates
+    assert np.all(np.abs(rates - 2) < 0.05), rates
 
 
 def test_epm_against_kirchhoff_bvp() -> None:

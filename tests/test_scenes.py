@@ -16,6 +16,7 @@ EXPECTED = {
     "mag3_planar_gravity": ("B_x", "B_z"),
     "epm_planar": ("p_x", "p_z", "m_x", "m_z"),
     "tendon_spatial": ("T_1", "T_2", "T_3"),
+    "tdcr_2seg": ("T1", "T2", "T3", "T4", "T5", "T6"),
 }
 
 
@@ -39,7 +40,7 @@ def test_scene_builds_and_solves(name: str) -> None:
     assert eq.tangents.shape == (24, scene.n_joints + 1, 3)
     assert eq.frames.shape == (24, scene.n_joints + 1, 3, 3)
     assert torch.allclose(
-        eq.positions[:, -1].norm(dim=-1).max(), torch.tensor(0.05, dtype=torch.float64), rtol=0.5
+        eq.positions[:, -1].norm(dim=-1).max(), torch.tensor(scene.length, dtype=torch.float64), rtol=0.5
     )
 
 

@@ -44,6 +44,7 @@ _ROBOT_KEYS = {
     "precurvature",
     "planar",
     "layout",
+    "split_at_loads",
 }
 _MAGNET_KEYS = {
     "s",

@@ -24,7 +24,13 @@ from morphnet.robot import Discretisation, Magnet, Robot
 if TYPE_CHECKING:
     from morphnet.equilibrium import Equilibrium
 
-__all__ = ["Scene"]
+__all__ = ["PHYSICS_VERSION", "Scene"]
+
+PHYSICS_VERSION = 2
+"""Version of the physical model a scene's equilibria come from; datasets record it and include it in their
+content hash, so that files of another model are never resumed or mixed. 1: point loads on whichever link
+held them, tendons through holes at link centres; 2: elastic sections split at point loads, tendons routed
+parallel to the backbone (or between disks)."""
 
 
 @dataclass
@@ -290,9 +296,18 @@ class Scene:
             start += width
         return torch.cat(parts, dim=1) if parts else u.new_zeros(b, 0)
 
+    @property
+    def convex(self) -> bool:
+        """Whether every load's energy is convex in the joint coordinates: the total energy is then strictly
+        convex (the elastic part is), so the equilibrium is unique and stable for every actuation."""
+        return all(slot.load.convex for slot in self._slots)
+
     def intensity(self, u: Tensor, fixed: bool = False) -> Tensor:
-        """Dimensionless load level ``(B,)`` of the actuation (``fixed=True``: of the fixed loads)."""
+        """Dimensionless load level ``(B,)`` of the actuation (``fixed=True``: of the fixed loads); zero for
+        a convex scene (its equilibrium is unique at any load, so no ramp is needed)."""
         total = u.new_zeros(u.shape[0])
+        if self.convex:
+            return total
         ones = u.new_ones(u.shape[0], 1)
         start = 0
         for slot in self._slots:

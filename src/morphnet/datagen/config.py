@@ -266,8 +266,9 @@ def _plain(x: Any) -> Any:
 
 
 def content_config(cfg: GenerateConfig, with_shard: bool = True) -> dict[str, Any]:
-    """The part of the config that determines the samples (plus the package version)."""
+    """The part of the config that determines the samples (plus the package and physics versions)."""
     from morphnet import __version__
+    from morphnet.scene import PHYSICS_VERSION
 
     data = {k: v for k, v in cfg.to_dict().items() if k not in NON_CONTENT_KEYS}
     if isinstance(cfg.scene, str):
@@ -277,6 +278,7 @@ def content_config(cfg: GenerateConfig, with_shard: bool = True) -> dict[str, An
     if not with_shard:
         data.pop("shard")
     data["package_version"] = __version__
+    data["physics_version"] = PHYSICS_VERSION
     return data
 
 

@@ -49,6 +49,7 @@ from morphnet.datagen.config import (
 )
 from morphnet.datagen.pipeline import Pipeline
 from morphnet.datagen.summary import Summary
+from morphnet.scene import PHYSICS_VERSION
 
 __all__ = ["DatasetExistsError", "generate", "shard_path", "work_dir"]
 
@@ -118,6 +119,7 @@ def _stored_content(attrs: dict[str, Any]) -> dict[str, Any]:
     return {
         **{k: v for k, v in full.items() if k not in NON_CONTENT_KEYS},
         "package_version": attrs.get("package_version"),
+        "physics_version": attrs.get("physics_version", 1),  # files before the attribute: model 1
     }
 
 
@@ -395,6 +397,7 @@ class _Job:
             "block_size": cfg.block_size,
             "sampler": cfg.sampler.name,
             "package_version": __version__,
+            "physics_version": PHYSICS_VERSION,
             "torch_version": str(torch.__version__),
             "h5py_version": str(_h5py.__version__),
             "n_joints": scene.n_joints,

@@ -38,7 +38,7 @@ from typing import Any
 import numpy as np
 from scipy import integrate, optimize
 
-from morphnet.references.tip_loads import _finite_array, _positive
+from morphnet.references.tip_loads import _finite_array, _positive, dipole_field, dipole_force
 
 __all__ = ["RodMagnet", "RodTendon", "arcs_position", "arcs_theta", "kirchhoff_rod", "point_magnets_planar"]
 
@@ -279,8 +279,10 @@ class _Shooting:
         tip_force: np.ndarray,
         tip_moment: np.ndarray,
         rtol: float,
+        source: tuple[np.ndarray, np.ndarray] | None = None,
     ) -> None:
         self.k = np.array([1.0, 1.0, GJ / EI])
+        self.length, self.ei, self.source = L, EI, source
         self.rtol = rtol
         self.magnets = [(m.s / L, np.asarray(m.moment, dtype=float) * L / EI) for m in magnets]  # × B: EI/L
         self.field = field
@@ -326,6 +328,12 @@ class _Shooting:
         for s_j, mu in self.magnets:
             if abs(s_j - s) < 1e-14:
                 y[15:18] -= np.cross(rot @ mu, lam * self.field)
+                if self.source is not None:  # a point dipole: couple m × B(x) and force ∇(m·B) at x
+                    pos, moment = self.source
+                    r = p * self.length - pos
+                    m_si = rot @ mu * self.ei / self.length
+                    y[15:18] -= np.cross(rot @ mu, lam * dipole_field(r, moment))
+                    y[12:15] -= lam * dipole_force(r, m_si, moment) * self.length**2 / self.ei
         for i, (t, r, disks) in enumerate(self.disk_tendons):
             hits = np.flatnonzero(np.abs(disks - s) < 1e-14)
             if hits.size == 0:
@@ -456,6 +464,7 @@ def kirchhoff_rod(
     tendons: Sequence[RodTendon] = (),
     tip_force: Any = (0.0, 0.0, 0.0),
     tip_moment: Any = (0.0, 0.0, 0.0),
+    source: tuple[Any, Any] | None = None,
     steps: int = 8,
     base_wrench: Any = None,
     n_samples: int = 401,
@@ -470,7 +479,9 @@ def kirchhoff_rod(
 
     Args:
         L, EI, GJ: length (m), bending and torsional stiffness (N·m²; ``GJ`` defaults to ``EI``).
-        magnets: point magnets (:class:`RodMagnet`) in the uniform ``field`` (T, world frame).
+        magnets: point magnets (:class:`RodMagnet`) in the uniform ``field`` (T, world frame) and, with
+            ``source = (position, moment)`` (m, A·m²), in the field of an external point dipole (forces and
+            couples); the ramp scales both fields.
         tendons: :class:`RodTendon` s.
         tip_force, tip_moment: dead tip loads (N, N·m, world frame).
         n_samples: points of the returned profile.
@@ -501,12 +512,18 @@ def kirchhoff_rod(
         _finite_array("tip_force", tip_force, (3,)),
         _finite_array("tip_moment", tip_moment, (3,)),
         rtol,
+        None
+        if source is None
+        else (
+            _finite_array("source position", source[0], (3,)),
+            _finite_array("source moment", source[1], (3,)),
+        ),
     )
     scale = np.r_[np.full(3, L**2 / EI), np.full(3, L / EI)]
     s_eval = np.linspace(0.0, 1.0, int(n_samples))
     if method not in ("auto", "shooting"):
         raise ValueError(f"method must be 'auto' or 'shooting', got {method!r}")
-    free = not magnets and not problem.disk_tendons and not (np.any(tip_force) or np.any(tip_moment))
+    free = not (magnets or problem.disk_tendons or np.any(tip_force) or np.any(tip_moment))
     if method == "auto" and free:
         points, frames = _free_rod(problem, s_eval)
         return {
