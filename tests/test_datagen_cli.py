@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.util
 import os
 import shutil
 import signal
@@ -29,6 +30,17 @@ SMALL = ["scene.robot.n_joints=8", "solver.method=direct", "progress=false", "se
 def composed(name: str, overrides: list[str], hydra_node: bool = False) -> Any:
     with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
         return compose(config_name=name, overrides=overrides, return_hydra_config=hydra_node)
+
+
+LAUNCHER_PLUGINS = {"joblib": "hydra_plugins.hydra_joblib_launcher", "slurm": "hydra_plugins.hydra_submitit_launcher"}
+
+
+def needs_launcher(extra: str) -> pytest.MarkDecorator:
+    """Skip unless the Hydra launcher plugin of the optional dependency group ``extra`` is installed."""
+    missing = importlib.util.find_spec(LAUNCHER_PLUGINS[extra]) is None
+    return pytest.mark.skipif(
+        missing, reason=f"needs the Hydra launcher plugin of the '{extra}' extra: pip install -e '.[{extra}]'"
+    )
 
 
 def env() -> dict[str, str]:
@@ -65,13 +77,21 @@ def test_compose_defaults_groups_and_errors(tmp_path: Path) -> None:
         config_from_hydra(composed("generate", ["out=x.h5", "+labeller.strategy=[max]"]))
     with pytest.raises(ConfigCompositionException):
         composed("generate", ["out=x.h5", "sampler.foo=1"])  # not in the group's config: Hydra refuses
-    for launcher, target in (("local", "JoblibLauncher"), ("slurm", "SlurmLauncher")):
-        hc = composed("generate", ["out=x.h5", f"hydra/launcher={launcher}"], hydra_node=True)
-        assert hc.hydra.launcher._target_.endswith(target)
-    hc = composed("generate", ["out=x.h5", "hydra/launcher=slurm"], hydra_node=True).hydra.launcher
-    assert hc.timeout_min > 0 and hc.cpus_per_task >= 1 and hc.mem_gb >= 1 and "partition" in hc
     with pytest.raises(ValueError, match=r"bogus: unknown key"):
         merge_run(composed("merge", ["out=x.h5", "+bogus=1"]))
+
+
+@needs_launcher("joblib")
+def test_local_launcher_group_composes() -> None:
+    hc = composed("generate", ["out=x.h5", "hydra/launcher=local"], hydra_node=True)
+    assert hc.hydra.launcher._target_.endswith("JoblibLauncher")
+
+
+@needs_launcher("slurm")
+def test_slurm_launcher_group_composes() -> None:
+    hc = composed("generate", ["out=x.h5", "hydra/launcher=slurm"], hydra_node=True).hydra.launcher
+    assert hc._target_.endswith("SlurmLauncher")
+    assert hc.timeout_min > 0 and hc.cpus_per_task >= 1 and hc.mem_gb >= 1 and "partition" in hc
 
 
 @pytest.fixture(scope="module")
@@ -131,6 +151,7 @@ def _multirun(tmp_path: Path, launcher: str, out: Path, extra: list[str] = ()) -
     return res
 
 
+@needs_launcher("joblib")
 def test_joblib_multirun_then_merge_cli(tmp_path: Path, single_run: Path) -> None:
     out = tmp_path / "j.h5"
     _multirun(tmp_path, "joblib", out, ["hydra.launcher.n_jobs=2"])
@@ -144,6 +165,7 @@ def test_joblib_multirun_then_merge_cli(tmp_path: Path, single_run: Path) -> Non
 
 
 @pytest.mark.slow  # ≈ 15-30 s (three interpreters start); the joblib multirun above covers the same path
+@needs_launcher("slurm")
 def test_submitit_local_executor(tmp_path: Path, single_run: Path) -> None:
     out = tmp_path / "s.h5"
     _multirun(tmp_path, "submitit_local", out, ["hydra.launcher.timeout_min=10"])
