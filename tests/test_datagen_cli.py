@@ -32,7 +32,10 @@ def composed(name: str, overrides: list[str], hydra_node: bool = False) -> Any:
         return compose(config_name=name, overrides=overrides, return_hydra_config=hydra_node)
 
 
-LAUNCHER_PLUGINS = {"joblib": "hydra_plugins.hydra_joblib_launcher", "slurm": "hydra_plugins.hydra_submitit_launcher"}
+LAUNCHER_PLUGINS = {
+    "joblib": "hydra_plugins.hydra_joblib_launcher",
+    "slurm": "hydra_plugins.hydra_submitit_launcher",
+}
 
 
 def needs_launcher(extra: str) -> pytest.MarkDecorator:
