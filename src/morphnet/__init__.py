@@ -56,21 +56,7 @@ __all__ = [
     "so3",
 ]
 
-_SUBPACKAGES = frozenset(
-    (
-        "bench",
-        "config",
-        "data",
-        "datagen",
-        "equilibrium",
-        "inverse",
-        "models",
-        "morse",
-        "plots",
-        "references",
-        "so3",
-    )
-)
+_SUBPACKAGES = frozenset(__all__) - {"Magnet", "Robot", "Scene", "Surrogate", "__version__", "loads"}
 
 
 def __getattr__(name: str) -> object:
