@@ -119,3 +119,72 @@ def test_unknown_or_bad_config_keys(edit, message: str) -> None:
 def test_unknown_scene_name() -> None:
     with pytest.raises(ValueError, match=r"unknown scene 'mag4'.*mag3_planar"):
         scene_from_config("mag4")
+
+
+def _raise(s: np.ndarray) -> np.ndarray:
+    raise RuntimeError("table lookup failed")
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "field"),
+    [
+        ({"EI": -1.0}, r"Robot\.EI must be positive"),
+        ({"EI": math.nan}, r"Robot\.EI must be positive"),
+        ({"EI": math.inf}, r"Robot\.EI must be positive"),
+        ({"EI": [1e-6, 2e-6]}, r"Robot\.EI must .*n_joints=5 entries, got shape \(2,\)"),
+        ({"EI": "stiff"}, r"Robot\.EI must be numbers"),
+        ({"EI": lambda s: np.where(s > 0.02, -1.0, 1.0)}, r"Robot\.EI must be positive"),
+        ({"EI": lambda s: np.ones(3)}, r"Robot\.EI\(s\) must return one value per arc length"),
+        ({"EI": _raise}, r"Robot\.EI\(s\) failed.*RuntimeError: table lookup failed"),
+        ({"EI": 1e-6, "GJ": -1.0, "planar": False}, r"Robot\.GJ must be positive"),
+        ({"EI": 1e-6, "GJ": [1e-6] * 4, "planar": False}, r"Robot\.GJ must .*n_joints=5"),
+        ({"youngs_modulus": math.nan, "outer_diameter": D}, r"Robot\.youngs_modulus"),
+        ({"youngs_modulus": E, "outer_diameter": 0.0}, r"Robot\.outer_diameter"),
+        ({"EI": 1e-6, "outer_diameter": -D}, r"Robot\.outer_diameter"),
+        ({"youngs_modulus": E, "outer_diameter": D, "inner_diameter": D}, r"Robot\.inner_diameter"),
+        ({"youngs_modulus": E, "outer_diameter": D, "inner_diameter": math.nan}, r"Robot\.inner_diameter"),
+        ({"youngs_modulus": E}, "needs EI or"),
+        ({"EI": 1e-6, "poisson": 0.7}, r"Robot\.poisson"),
+        ({"EI": 1e-6, "poisson": math.nan}, r"Robot\.poisson"),
+        ({"EI": 1e-6, "density": -1.0}, r"Robot\.density"),
+        ({"EI": 1e-6, "density": 1100.0}, r"Robot\.density needs outer_diameter"),
+        ({"EI": 1e-6, "precurvature": math.nan}, r"Robot\.precurvature must be finite"),
+        ({"EI": 1e-6, "precurvature": (1.0, 2.0)}, r"Robot\.precurvature must be a scalar.*shape \(2,\)"),
+        ({"EI": 1e-6, "precurvature": np.ones(5), "planar": False}, r"Robot\.precurvature must be"),
+        ({"EI": 1e-6, "precurvature": (1.0, 5.0, 0.0)}, r"Robot\.precurvature: a planar robot"),
+        ({"EI": 1e-6, "precurvature": lambda s: np.ones((s.size, 2))}, r"Robot\.precurvature must be"),
+        ({"EI": 1e-6, "layout": "chebyshev"}, r"Robot\.layout"),
+        ({"EI": 1e-6, "planar": "yes"}, r"Robot\.planar"),
+    ],
+)
+def test_robot_checks_every_field_at_construction(kwargs: dict, field: str) -> None:
+    with pytest.raises(ValueError, match=field):
+        Robot(length=L, n_joints=5, **kwargs)  # no Scene needed: the Robot itself refuses
+
+
+@pytest.mark.parametrize(("length", "n"), [(-L, 5), (math.nan, 5), (L, 2.5), (L, True)])
+def test_robot_length_and_joint_count(length: float, n: int) -> None:
+    with pytest.raises(ValueError, match=r"Robot\.(length|n_joints)"):
+        Robot(length=length, n_joints=n, EI=1e-6)
+
+
+@pytest.mark.parametrize("planar", [True, False])
+def test_valid_profiles_are_accepted_and_per_joint_stiffness_solves(planar: bool) -> None:
+    """Per-joint EI equal to the rod's EI gives the tip angle of θ = β sin(φ − θ) (exact for any N)."""
+    from morphnet.bench.prb import EI, M_TIP, field_for
+    from morphnet.references import tip_magnet_continuation_angle
+
+    for kw in (
+        {"EI": np.full(5, EI)},
+        {"EI": lambda s: np.full_like(s, EI), "GJ": EI / 1.5},
+        {"EI": EI, "precurvature": lambda s: np.zeros((s.size, 3)) if not planar else np.zeros(s.size)},
+        {"EI": EI, "precurvature": np.zeros((5, 3))},
+    ):
+        Robot(length=L, n_joints=5, planar=planar, **kw)
+    robot = Robot(length=L, n_joints=5, EI=np.full(5, EI), planar=planar)
+    assert robot.nominal_EI == pytest.approx(EI) and robot.compliant_EI == pytest.approx(EI)
+    scene = Scene(robot, [Magnet(L, (0, 0, M_TIP))], [UniformField()])
+    beta, phi = 2.0, math.radians(120)
+    eq = scene.solve(field_for(beta, phi, planar))
+    t = eq.tangents[0, -1].double()
+    assert float(torch.atan2(t[0], t[2])) == pytest.approx(tip_magnet_continuation_angle(beta, phi), abs=1e-9)

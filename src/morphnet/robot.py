@@ -167,23 +167,97 @@ class Robot:
 
     def __post_init__(self) -> None:
         _positive("Robot.length", self.length)
-        if not isinstance(self.n_joints, int | np.integer) or self.n_joints < 1:
+        if (
+            isinstance(self.n_joints, bool)
+            or not isinstance(self.n_joints, int | np.integer)
+            or self.n_joints < 1
+        ):
             raise ValueError(f"Robot.n_joints must be an integer >= 1, got {self.n_joints!r}")
         if self.layout not in ("hencky", "uniform"):
             raise ValueError(f"Robot.layout must be 'hencky' or 'uniform', got {self.layout!r}")
-        if self.EI is None:
-            if self.youngs_modulus is None or self.outer_diameter is None:
-                raise ValueError("Robot needs EI or (youngs_modulus and outer_diameter)")
-            _positive("Robot.youngs_modulus", self.youngs_modulus)
-            _positive("Robot.outer_diameter", self.outer_diameter)
-            if not 0 <= self.inner_diameter < self.outer_diameter:
-                raise ValueError(
-                    f"Robot.inner_diameter must lie in [0, outer_diameter), got {self.inner_diameter!r}"
-                )
+        if not isinstance(self.planar, bool | np.bool_):
+            raise ValueError(f"Robot.planar must be True or False, got {self.planar!r}")
+        for name in ("youngs_modulus", "outer_diameter"):
+            if getattr(self, name) is not None:
+                _positive(f"Robot.{name}", getattr(self, name))
+        if self.EI is None and (self.youngs_modulus is None or self.outer_diameter is None):
+            raise ValueError("Robot needs EI or (youngs_modulus and outer_diameter)")
+        outer = math.inf if self.outer_diameter is None else self.outer_diameter
+        if not 0 <= self.inner_diameter < outer:
+            raise ValueError(
+                f"Robot.inner_diameter must lie in [0, outer_diameter), got {self.inner_diameter!r}"
+            )
         if not -1 < self.poisson <= 0.5:
             raise ValueError(f"Robot.poisson must lie in (-1, 0.5], got {self.poisson!r}")
         if not math.isfinite(self.density) or self.density < 0:
             raise ValueError(f"Robot.density must be finite and non-negative, got {self.density!r}")
+        if self.density > 0 and self.outer_diameter is None:
+            raise ValueError("Robot.density needs outer_diameter (the section area gives the link masses)")
+        for name in ("EI", "GJ"):
+            if getattr(self, name) is not None:
+                self._check_stiffness(name, getattr(self, name))
+        self._check_precurvature()
+
+    def _profile_points(self) -> np.ndarray:
+        """Arc lengths ``(101,)`` at which functions of arc length are checked and averaged."""
+        return np.linspace(0, self.length, 101)
+
+    def _evaluate(self, name: str, fn: Callable[[np.ndarray], np.ndarray]) -> np.ndarray:
+        """``fn`` at :meth:`_profile_points`, as floats; an exception names the field."""
+        try:
+            return np.asarray(fn(self._profile_points()), dtype=float)
+        except Exception as exc:
+            raise ValueError(f"Robot.{name}(s) failed at s in [0, L]: {type(exc).__name__}: {exc}") from None
+
+    def _check_stiffness(self, name: str, value: StiffnessLike) -> None:
+        """A scalar, ``n_joints`` values or a function of arc length; positive and finite."""
+        if callable(value):
+            out = self._evaluate(name, value)
+            if out.size not in (1, 101):
+                raise ValueError(
+                    f"Robot.{name}(s) must return one value per arc length (shape (P,) for s of shape (P,)), "
+                    f"got shape {out.shape}"
+                )
+        else:
+            try:
+                out = np.asarray(value, dtype=float)
+            except (TypeError, ValueError):
+                raise ValueError(
+                    f"Robot.{name} must be numbers or a function of arc length, got {value!r}"
+                ) from None
+            if out.size not in (1, self.n_joints):
+                raise ValueError(
+                    f"Robot.{name} must be a scalar, a callable or have n_joints={self.n_joints} entries, "
+                    f"got shape {out.shape}"
+                )
+        if not np.all(np.isfinite(out)) or np.any(out <= 0):
+            raise ValueError(f"Robot.{name} must be positive and finite everywhere, got min {np.min(out)!r}")
+
+    def _check_precurvature(self) -> None:
+        """A scalar, ``(κx, κy, τ)``, per joint ``(N,)`` (planar) or ``(N, 3)``, or a function of arc length
+        returning such values per point; finite; a planar robot bends about +y only."""
+        value = self.precurvature
+        if callable(value):
+            kappa, n = self._evaluate("precurvature", value), self._profile_points().size
+        else:
+            try:
+                kappa, n = np.asarray(value, dtype=float), self.n_joints
+            except (TypeError, ValueError):
+                raise ValueError(f"Robot.precurvature must be numbers or a function, got {value!r}") from None
+        per_joint = self.planar and kappa.shape == (n,)
+        vector = kappa.shape in ((3,), (n, 3))
+        if not (kappa.size == 1 or per_joint or vector):
+            raise ValueError(
+                "Robot.precurvature must be a scalar, (κx, κy, τ), one value per joint (planar) or per joint "
+                f"(κx, κy, τ) — or a function of arc length returning such values; got shape {kappa.shape}"
+            )
+        if not np.all(np.isfinite(kappa)):
+            raise ValueError("Robot.precurvature must be finite")
+        if self.planar and vector and not per_joint and np.any(kappa.reshape(-1, 3)[:, [0, 2]] != 0):
+            raise ValueError(
+                "Robot.precurvature: a planar robot bends about +y only, so κx and τ must be 0 "
+                f"(got {value!r}); use planar=False"
+            )
 
     @property
     def dof_per_joint(self) -> int:
@@ -208,7 +282,11 @@ class Robot:
         return float(ei[0]) if np.all(ei == ei[0]) else float(1.0 / np.mean(1.0 / ei))
 
     def _ei_samples(self) -> np.ndarray:
-        return self._field("EI", self._ei_default(), np.linspace(0, self.length, 101))
+        """EI at :meth:`_profile_points`, or the joints' values when it is given per joint."""
+        value = self._ei_default()
+        if not callable(value) and np.size(value) == self.n_joints > 1:
+            return np.asarray(value, dtype=float).reshape(-1)
+        return self._field("EI", value, self._profile_points())
 
     def _ei_default(self) -> StiffnessLike:
         if self.EI is not None:
