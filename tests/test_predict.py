@@ -137,3 +137,37 @@ def test_console_script(trained_run, inputs, tmp_path: Path) -> None:
     out = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr[-3000:]
     assert "verify: solved and labelled 10 samples" in out.stdout
+
+
+def test_non_finite_row_is_an_error_naming_the_sample(trained_run, tmp_path: Path) -> None:
+    from morphnet.cli.predict import run
+
+    bad = tmp_path / "nan.csv"
+    bad.write_text("B_x,B_z\n0.01,0.02\nnan,0.01\n")
+    with pytest.raises(ValueError, match=r"B_x is not finite \(sample 1\)"):
+        run(predict_cfg([f"ckpt={trained_run['surrogate']}", f"input={bad}", f"output={tmp_path / 'p.csv'}"]))
+    assert not (tmp_path / "p.csv").exists()
+
+
+def test_out_of_domain_rows_are_flagged(trained_run, tmp_path: Path, capsys) -> None:
+    """1 T for a model trained on |B| ≤ 80 mT: predicted, but flagged in every output and reported."""
+    from morphnet.cli.predict import run
+
+    u = np.array([[0.01, 0.02], [1.0, 0.0], [0.0, -0.05], [0.06, 0.06]])  # |B| = 22 mT, 1 T, 50 mT, 85 mT
+    np.save(tmp_path / "u.npy", u)
+    ckpt = trained_run["surrogate"]
+    summary = run(
+        predict_cfg([f"ckpt={ckpt}", f"input={tmp_path / 'u.npy'}", f"output={tmp_path / 'p.csv'}"])
+    )
+    assert summary["out_of_domain"] == 2
+    out = capsys.readouterr().out
+    assert "warning: 2 of 4 samples lie outside the training domain (|B| ≤ 0.08 T" in out
+    rows = list(csv.DictReader((tmp_path / "p.csv").open()))
+    assert [r["in_domain"] for r in rows] == ["True", "False", "True", "False"]
+    run(predict_cfg([f"ckpt={ckpt}", f"input={tmp_path / 'u.npy'}", f"output={tmp_path / 'p.npy'}"]))
+    assert np.load(tmp_path / "p.npy", allow_pickle=False)["in_domain"].tolist() == [True, False, True, False]
+    run(predict_cfg([f"ckpt={ckpt}", f"input={tmp_path / 'u.npy'}"]))
+    lines = capsys.readouterr().out.splitlines()
+    head = next(i for i, line in enumerate(lines) if line.split()[:1] == ["#"])
+    assert lines[head].split()[-1] == "in_domain"
+    assert [line.split()[-1] for line in lines[head + 1 : head + 5]] == ["yes", "NO", "yes", "NO"]

@@ -128,6 +128,49 @@ def test_prediction_api() -> None:
         sur.predict(np.zeros((4, 3)))
 
 
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
+def test_predict_refuses_non_finite_actuation_naming_the_sample(bad: float) -> None:
+    sur = _surrogate()
+    with pytest.raises(ValueError, match=r"actuation B_x is not finite \(sample 1\)"):
+        sur.predict([[0.01, 0.0], [bad, 0.01]])
+    with pytest.raises(ValueError, match=r"B_z is not finite \(sample 0\)"):
+        sur.logits(torch.tensor([[0.0, bad]]))
+
+
+def test_domain_of_an_older_checkpoint_comes_from_its_scene(tmp_path: Path) -> None:
+    """Metadata without a recorded domain (as written before domains were recorded) still loads; the
+    domain is the scene's: |B| ≤ 80 mT for mag3_planar."""
+    path = _surrogate().save(tmp_path / "old.pt")
+    sur = Surrogate.load(path, scene="mag3_planar")
+    assert "domain" not in sur.metadata
+    dom = sur.domain
+    assert (
+        dom.source == "scene bounds" and dom.field_max == pytest.approx(0.08) and dom.field_columns == (0, 1)
+    )
+    u = [[0.0, 0.05], [0.7, 0.7], [0.0, -0.0805], [0.06, 0.06]]  # 50 mT; 0.99 T; 80.5 mT (slack); 85 mT
+    assert sur.predict(u).in_domain.tolist() == [True, False, True, False]
+    assert dom.describe(sur.actuation_names).startswith("|B| ≤ 0.08 T, B_x ∈ [-0.08, 0.08]")
+
+
+def test_domain_recorded_from_the_training_actuations(trained_run, surrogate_data) -> None:
+    """The checkpoint records the range of its training actuations: against the training file itself."""
+    from morphnet.data import read_arrays
+
+    sur = Surrogate.load(trained_run["surrogate"])
+    dom = sur.domain
+    assert dom.source == "training data" and sur.metadata["domain"] == dom.to_json()
+    u = read_arrays(surrogate_data["train"], ["actuation"])["actuation"]
+    magnitude = np.linalg.norm(u, axis=1)
+    f32 = 1e-6  # the training split holds the actuations in float32
+    assert magnitude.max() * 0.99 < dom.field_max <= magnitude.max() * (1 + f32)  # split: 90 % of the file
+    assert np.all(dom.low >= u.min(0) - f32 * 0.08) and np.all(dom.high <= u.max(0) + f32 * 0.08)
+    assert np.all(dom.high - dom.low > 0.99 * (u.max(0) - u.min(0)))
+    pred = sur.predict(np.array([[0.0, 0.05], [1.0, 0.0], [0.06, 0.06], [0.0, -dom.field_max]]))
+    assert pred.in_domain.tolist() == [True, False, False, True]
+    assert pred.numpy()["in_domain"].dtype == bool
+    assert Surrogate.load(trained_run["best_checkpoint"]).domain.to_json() == dom.to_json()  # Lightning .ckpt
+
+
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA device")
 def test_predict_on_gpu() -> None:
     sur = _surrogate()

@@ -24,7 +24,7 @@ from morphnet.robot import Discretisation, Magnet, Robot
 if TYPE_CHECKING:
     from morphnet.equilibrium import Equilibrium
 
-__all__ = ["Scene"]
+__all__ = ["Scene", "require_finite"]
 
 
 @dataclass
@@ -62,6 +62,16 @@ def _numbered(names: list[str]) -> list[str]:
         else:
             out.append(n)
     return out
+
+
+def require_finite(u: Tensor, names: Sequence[str]) -> None:
+    """Raise a ``ValueError`` naming the first column (of ``names``) and sample of ``u (B, n_u)`` that is
+    not finite."""
+    bad = ~torch.isfinite(u)
+    if bool(bad.any()):
+        col = int(bad.any(0).nonzero()[0, 0])
+        row = int(bad[:, col].nonzero()[0, 0])
+        raise ValueError(f"actuation {names[col]} is not finite (sample {row})")
 
 
 class Scene:
@@ -249,11 +259,7 @@ class Scene:
                 f"actuation must have shape (B, {self.actuation_dim}) for {self.actuation_names}, "
                 f"got {tuple(t.shape)}"
             )
-        bad = ~torch.isfinite(t)
-        if bool(bad.any()):
-            col = int(bad.any(0).nonzero()[0, 0])
-            row = int(bad[:, col].nonzero()[0, 0])
-            raise ValueError(f"actuation {self.actuation_names[col]} is not finite (sample {row})")
+        require_finite(t, self.actuation_names)
         start = 0
         for slot in self._slots:
             if slot.load.fixed:

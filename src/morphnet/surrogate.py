@@ -4,6 +4,12 @@
 >>> sur = Surrogate.load("surrogate.pt", scene="mag3_planar")     # refuses a mismatched actuation layout
 >>> pred = sur.predict(u)                                        # u: (B, n_u) raw actuations (SI)
 >>> pred.classes["initial"], pred.names["initial"], pred.probabilities["initial"]
+>>> pred.in_domain                                               # (B,) False: outside the training data
+
+Non-finite actuations are refused (a ``ValueError`` naming the sample and the column). Actuations outside
+the training domain (:attr:`Surrogate.domain`: the range of the training actuations, recorded in the
+checkpoint) are predicted but flagged per sample in :attr:`Prediction.in_domain`: such a prediction is an
+extrapolation.
 
 Checkpoints are read with ``torch.load(weights_only=True)`` (see :mod:`morphnet.models.checkpoint`): a
 file holding pickled Python objects is refused, nothing in it is executed. Both the exported
@@ -23,7 +29,9 @@ import torch
 from torch import Tensor
 
 from morphnet.models.checkpoint import CheckpointError, read_checkpoint, write_checkpoint
+from morphnet.models.domain import Domain
 from morphnet.models.net import MorphNet
+from morphnet.scene import require_finite
 
 if TYPE_CHECKING:
     from morphnet.scene import Scene
@@ -45,6 +53,8 @@ class Prediction:
         class_names: ``{strategy: [name of class 0, 1, …]}``.
         regression: ``(B, *shape)`` regression output in physical units (None without a regression head).
         regression_name: the regression target (``projections_initial``, ``theta``) or None.
+        in_domain: ``(B,) bool``: the actuation lies in the surrogate's training domain (False: the
+            prediction is an extrapolation); None where unknown.
     """
 
     classes: dict[str, Tensor]
@@ -52,6 +62,7 @@ class Prediction:
     class_names: dict[str, list[str]]
     regression: Tensor | None = None
     regression_name: str | None = None
+    in_domain: Tensor | None = None
     _names: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
 
     @property
@@ -74,7 +85,8 @@ class Prediction:
         return len(next(iter(self.classes.values())))
 
     def numpy(self) -> dict[str, np.ndarray]:
-        """Flat dict of numpy arrays: ``<s>`` (class), ``<s>_name``, ``<s>_prob`` (B, C), ``regression``."""
+        """Flat dict of numpy arrays: ``<s>`` (class), ``<s>_name``, ``<s>_prob`` (B, C), ``regression``,
+        ``in_domain``."""
         out: dict[str, np.ndarray] = {}
         for s in self.classes:
             out[s] = self.classes[s].cpu().numpy()
@@ -82,6 +94,8 @@ class Prediction:
             out[f"{s}_prob"] = self.probabilities[s].cpu().numpy()
         if self.regression is not None:
             out["regression"] = self.regression.cpu().numpy()
+        if self.in_domain is not None:
+            out["in_domain"] = self.in_domain.cpu().numpy()
         return out
 
 
@@ -108,6 +122,7 @@ class Surrogate:
     def __init__(self, net: MorphNet, metadata: Mapping[str, Any], device: str | torch.device = "cpu"):
         self.metadata = dict(metadata)
         self.path: Path | None = None
+        self._domain: Domain | None = None
         self.device = torch.device(device)
         self.net = net.to(self.device).eval()
         for p in self.net.parameters():
@@ -173,6 +188,15 @@ class Surrogate:
     def regression(self) -> str | None:
         return self.metadata["spec"].get("regression")
 
+    @property
+    def domain(self) -> Domain:
+        """The training domain: recorded in the checkpoint, or — for a checkpoint written before domains
+        were recorded — the actuation bounds of its scene (``domain.source == "scene bounds"``)."""
+        if self._domain is None:
+            recorded = self.metadata.get("domain")
+            self._domain = Domain.from_json(recorded) if recorded else Domain.from_scene(self.scene())
+        return self._domain
+
     def check_scene(self, scene: Any) -> None:
         """Raise :class:`SceneMismatchError` unless ``scene`` has the checkpoint's actuation names."""
         name, names = _scene_names(scene)
@@ -209,6 +233,7 @@ class Surrogate:
             raise ValueError(
                 f"u must have shape (B, {n_u}) for actuation {self.actuation_names}, got {tuple(t.shape)}"
             )
+        require_finite(t, self.actuation_names)
         return t
 
     def logits(
@@ -239,11 +264,14 @@ class Surrogate:
         """Class indices, names and probabilities per strategy (+ regression) of raw actuations ``u``.
 
         Args:
-            u: ``(B, n_u)`` or ``(n_u,)`` actuations in the checkpoint's layout (SI units), numpy or torch
-                on any device.
+            u: ``(B, n_u)`` or ``(n_u,)`` finite actuations in the checkpoint's layout (SI units), numpy or
+                torch on any device.
             batch_size: rows per forward pass.
             differentiable: keep the autograd graph, so that probabilities and regression outputs can be
                 differentiated with respect to a tensor ``u`` (default: ``torch.inference_mode``, fastest).
+
+        Raises:
+            ValueError: wrong shape, or a non-finite entry (naming the sample and the column).
         """
         with torch.enable_grad() if differentiable else torch.inference_mode():
             return self._predict(self._as_input(u), batch_size)
@@ -258,6 +286,7 @@ class Surrogate:
             class_names=self.class_names,
             regression=None if reg is None else self.net.denormalise(reg),
             regression_name=self.regression,
+            in_domain=self.domain.contains(t).to(logits.device),
         )
 
     def warm_start(self, u: Tensor | np.ndarray, dtype: torch.dtype = torch.float64) -> Tensor:

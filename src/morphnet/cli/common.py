@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import functools
+import os
+import sys
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from typing import Any
@@ -12,15 +15,52 @@ from omegaconf import DictConfig, OmegaConf
 
 from morphnet.config import conf_dir
 
-__all__ = ["compose_app", "hydra_entry", "plain_config", "random_actuations", "torch_dtype"]
+__all__ = ["compose_app", "hydra_entry", "is_user_error", "plain_config", "random_actuations", "torch_dtype"]
+
+
+def is_user_error(exc: BaseException) -> bool:
+    """Whether ``exc`` reports bad input or configuration (a ``ValueError``, an ``OSError`` such as a
+    missing file, or one of morphnet's own ``RuntimeError`` subclasses, e.g. a dataset that exists) rather
+    than a bug."""
+    if isinstance(exc, ValueError | OSError):
+        return True
+    return isinstance(exc, RuntimeError) and type(exc).__module__.startswith("morphnet.")
+
+
+def _single_run() -> bool:
+    from hydra.core.hydra_config import HydraConfig
+    from hydra.types import RunMode
+
+    return not HydraConfig.initialized() or HydraConfig.get().mode != RunMode.MULTIRUN
 
 
 def hydra_entry(config_name: str, task: Callable[[DictConfig], Any]) -> Callable[[], Any]:
-    """A console-script ``main`` running ``task`` under Hydra with the shipped ``conf/`` directory."""
+    """A console-script ``main`` running ``task`` under Hydra with the shipped ``conf/`` directory.
+
+    A user error (:func:`is_user_error`) of a single run prints one line, ``morphnet-<name>: error: …``, to
+    stderr and exits with status 1; with ``HYDRA_FULL_ERROR=1`` (and for other exceptions, or inside a
+    multirun, where the launcher reports each job) Hydra shows the traceback.
+    """
     import hydra
 
+    @functools.wraps(task)
+    def guarded(cfg: DictConfig) -> Any:
+        try:
+            return task(cfg)
+        except Exception as exc:
+            if not is_user_error(exc) or os.environ.get("HYDRA_FULL_ERROR") == "1" or not _single_run():
+                raise
+            message = " ".join(str(exc).split()) or type(exc).__name__
+            print(
+                f"morphnet-{config_name}: error: {message} (HYDRA_FULL_ERROR=1 shows the traceback)",
+                file=sys.stderr,
+            )
+            raise SystemExit(1) from None
+
     def main() -> Any:
-        decorated = hydra.main(version_base="1.3", config_path=str(conf_dir()), config_name=config_name)(task)
+        decorated = hydra.main(version_base="1.3", config_path=str(conf_dir()), config_name=config_name)(
+            guarded
+        )
         return decorated()
 
     return main

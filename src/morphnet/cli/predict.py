@@ -9,8 +9,10 @@ Examples::
 Inputs: ``.npy`` (``(n, n_u)`` float array), ``.csv`` (a header row naming the actuation columns; other
 columns are ignored) or ``.h5`` (a morphnet dataset: its ``actuation``; its stored labels are compared
 too). Outputs: ``.npy`` (a structured array: ``<strategy>``, ``<strategy>_name``, ``<strategy>_p``,
-``<strategy>_prob`` and ``regression`` fields; loads with ``allow_pickle=False``), ``.csv``, or a table on
-stdout. ``verify=true`` solves and labels the actuations with the checkpoint's scene, solver and
+``<strategy>_prob``, ``regression`` and ``in_domain`` fields; loads with ``allow_pickle=False``), ``.csv``,
+or a table on stdout. ``in_domain`` is False for an actuation outside the surrogate's training domain (its
+prediction is an extrapolation; the run reports how many). A non-finite actuation is an error naming the
+sample. ``verify=true`` solves and labels the actuations with the checkpoint's scene, solver and
 labeller settings (or ``scene=NAME``) and reports the agreement per strategy and both run times.
 """
 
@@ -108,6 +110,8 @@ def _columns(pred: Any) -> tuple[list[str], list[np.ndarray]]:
         for k in range(reg.shape[1]):
             names.append(f"{pred.regression_name}_{k}")
             cols.append(reg[:, k])
+    names.append("in_domain")
+    cols.append(pred.in_domain.cpu().numpy())
     return names, cols
 
 
@@ -123,6 +127,7 @@ def write_predictions(path: str | Path, u: np.ndarray, actuation_names: Sequence
             fields += [(s, "i2"), (f"{s}_name", f"U{width}"), (f"{s}_p", "f4"), (f"{s}_prob", "f4", (c,))]
         if pred.regression is not None:
             fields.append(("regression", "f4", tuple(pred.regression.shape[1:])))
+        fields.append(("in_domain", "?"))
         out = np.zeros(len(u), dtype=np.dtype(fields))
         for i, n in enumerate(actuation_names):
             out[n] = u[:, i]
@@ -133,6 +138,7 @@ def write_predictions(path: str | Path, u: np.ndarray, actuation_names: Sequence
             out[f"{s}_prob"] = pred.probabilities[s].cpu().numpy()
         if pred.regression is not None:
             out["regression"] = pred.regression.cpu().numpy()
+        out["in_domain"] = pred.in_domain.cpu().numpy()
         np.save(p, out, allow_pickle=False)
         return p
     if p.suffix.lower() == ".csv":
@@ -156,14 +162,17 @@ def _table(u: np.ndarray, actuation_names: Sequence[str], pred: Any, max_rows: i
     header = ["#", *actuation_names]
     for s in pred.strategies:
         header += [s, f"{s}_p"]
+    header.append("in_domain")
     names = pred.names
     conf = {s: pred.confidence(s).cpu().numpy() for s in pred.strategies}
+    inside = pred.in_domain.cpu().numpy()
     lines = ["  ".join(f"{h:>10}" for h in header)]
     shown = min(len(u), max_rows)
     for i in range(shown):
         cells = [str(i), *(f"{x:.6g}" for x in u[i])]
         for s in pred.strategies:
             cells += [str(names[s][i]), f"{conf[s][i]:.4f}"]
+        cells.append("yes" if inside[i] else "NO")
         lines.append("  ".join(f"{c:>10}" for c in cells))
     if len(u) > shown:
         lines.append(f"… {len(u) - shown} more rows (give output=FILE.csv or .npy for all)")
@@ -263,15 +272,24 @@ def run(cfg: DictConfig | Mapping[str, Any]) -> dict[str, Any]:
     if sur.device.type == "cuda":
         torch.cuda.synchronize()
     t_pred = time.perf_counter() - start
+    assert pred.in_domain is not None  # a Surrogate's predictions always carry it
+    outside = int((~pred.in_domain).sum())
     summary: dict[str, Any] = {
         "n": len(u),
         "predict_seconds": t_pred,
         "predict_samples_per_s": len(u) / max(t_pred, 1e-12),
+        "out_of_domain": outside,
     }
     print(
         f"{sur}\npredicted {len(u)} samples in {t_pred * 1e3:.1f} ms "
         f"({summary['predict_samples_per_s']:.3g} samples/s)"
     )
+    if outside:
+        print(
+            f"warning: {outside} of {len(u)} samples lie outside the training domain "
+            f"({sur.domain.describe(sur.actuation_names)}): their predictions are extrapolations "
+            "(in_domain = false)"
+        )
     if c.get("output"):
         path = write_predictions(c["output"], u, sur.actuation_names, pred)
         summary["output"] = str(path)

@@ -8,8 +8,9 @@ optionally stable) samples, ``min_margin`` on the label margins, no ambiguous la
 per-sample, per-strategy loss weights that grow with the margin. The test split is only filtered for
 convergence (and finite labels), so that its metrics describe the data as generated.
 
-The normalisation statistics (actuation mean/std, field scale, regression target mean/std) are computed
-on the (filtered) training split and returned in :meth:`MorphDataModule.metadata`, which the
+The normalisation statistics (actuation mean/std, field scale, regression target mean/std) and the
+training domain (the range of the training actuations, :class:`morphnet.models.domain.Domain`) are
+computed on the (filtered) training split and returned in :meth:`MorphDataModule.metadata`, which the
 LightningModule stores in its checkpoint.
 """
 
@@ -29,6 +30,7 @@ from torch.utils.data import DataLoader, Dataset
 
 from morphnet import morse
 from morphnet.data import MorphDataset, collate, read_arrays, read_attrs
+from morphnet.models.domain import Domain
 from morphnet.models.net import field_columns
 
 __all__ = ["DataConfig", "MorphDataModule", "regression_field"]
@@ -388,6 +390,7 @@ class MorphDataModule(pl.LightningDataModule):
             "num_classes": n_classes,
             "class_names": class_names,
             "normalisation": norm,
+            "domain": Domain.from_actuations(u, field_idx).to_json(),
             "regression": self.regression,
             "regression_shape": reg_shape,
             "data": {
