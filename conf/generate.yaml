@@ -20,7 +20,7 @@ overwrite: false        # replace an existing file or work directory of another 
 device: cpu
 dtype: float64
 threads: null           # torch.set_num_threads; use 1 with joblib multirun (one process per core)
-progress: true          # tqdm bar (stderr): samples/s and ETA
+progress: true          # progress on stderr: a tqdm bar on a terminal, else a few plain lines (rate, ETA)
 
 store:
   projections: null     # strategies whose v·t_k profile is stored; null = [initial]; true = all; false = none

@@ -16,6 +16,7 @@ from __future__ import annotations
 import inspect
 import json
 import logging
+import sys
 import time
 import warnings
 from collections.abc import Mapping
@@ -25,6 +26,7 @@ from typing import Any
 from omegaconf import DictConfig, OmegaConf
 
 from morphnet.cli.common import hydra_entry
+from morphnet.progress import is_terminal
 
 log = logging.getLogger(__name__)
 
@@ -80,7 +82,11 @@ def trainer_kwargs(trainer_cfg: Mapping[str, Any]) -> dict[str, Any]:
 def build_callbacks(
     cfg: Mapping[str, Any] | None, ckpt_dir: Path, has_logger: bool, progress: bool
 ) -> list[Any]:
-    """Callbacks from the ``callbacks`` group: named entries, each a mapping of keyword arguments or null."""
+    """Callbacks from the ``callbacks`` group: named entries, each a mapping of keyword arguments or null.
+
+    With ``progress`` and stdout not a terminal, :class:`morphnet.models.progress.PlainProgressBar`
+    (a few plain lines) replaces the tqdm ``progress_bar``.
+    """
     from pytorch_lightning.callbacks import (
         EarlyStopping,
         LearningRateMonitor,
@@ -102,7 +108,7 @@ def build_callbacks(
             continue
         if name == "lr_monitor" and not has_logger:
             continue
-        if name == "progress_bar" and not progress:
+        if name == "progress_bar" and not (progress and is_terminal(sys.stdout)):
             continue
         kwargs = dict(kwargs)
         if name == "model_checkpoint":
@@ -111,6 +117,10 @@ def build_callbacks(
             out.append(table[name](**kwargs))
         except TypeError as exc:
             raise ValueError(f"callbacks.{name}: {exc}") from None
+    if progress and not is_terminal(sys.stdout):
+        from morphnet.models.progress import PlainProgressBar
+
+        out.append(PlainProgressBar())
     return out
 
 

@@ -152,7 +152,7 @@ class GenerateConfig:
         overwrite: replace an existing file / work directory of another config.
         device, dtype: solver device and precision.
         threads: ``torch.set_num_threads`` (None = torch's default).
-        progress: show a progress bar (stderr).
+        progress: show progress on stderr (a tqdm bar on a terminal, else a few plain lines).
     """
 
     scene: Any

@@ -49,6 +49,7 @@ from morphnet.datagen.config import (
 )
 from morphnet.datagen.pipeline import Pipeline
 from morphnet.datagen.summary import Summary
+from morphnet.progress import progress_bar
 
 __all__ = ["DatasetExistsError", "generate", "shard_path", "work_dir"]
 
@@ -311,22 +312,20 @@ class _Job:
 
     # ------------------------------------------------------------------ run
     def compute(self, ranges: list[tuple[int, int]], done: int) -> tuple[list[_Part], int, float]:
-        from tqdm import tqdm
-
         cfg = self.config
         total = self.stop - self.start
-        bar = tqdm(
-            total=total,
-            initial=done,
-            unit="sample",
-            unit_scale=True,
-            dynamic_ncols=True,
-            file=sys.stderr,
-            disable=not cfg.progress,
-            mininterval=1.0,
-            smoothing=0.1,
+        bar = progress_bar(
+            total,
             desc=f"{self.pipe.scene.name}"
             + (f" shard {cfg.shard}/{cfg.num_shards}" if cfg.num_shards > 1 else ""),
+            unit="sample",
+            initial=done,
+            file=sys.stderr,
+            enabled=cfg.progress,
+            unit_scale=True,
+            dynamic_ncols=True,
+            mininterval=1.0,
+            smoothing=0.1,
         )
         new: list[_Part] = []
         computed = 0

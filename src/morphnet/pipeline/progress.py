@@ -6,17 +6,9 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
-__all__ = ["StageClock", "format_seconds"]
+from morphnet.progress import format_seconds
 
-
-def format_seconds(seconds: float) -> str:
-    """``42 s``, ``3:07`` or ``1:02:03``."""
-    s = max(0, round(seconds))
-    if s < 60:
-        return f"{s} s"
-    h, rem = divmod(s, 3600)
-    m, sec = divmod(rem, 60)
-    return f"{h}:{m:02d}:{sec:02d}" if h else f"{m}:{sec:02d}"
+__all__ = ["StageClock"]
 
 
 @dataclass

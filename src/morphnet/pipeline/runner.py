@@ -16,7 +16,8 @@ from morphnet.bench.report import SuiteReport, markdown_table, write_report
 from morphnet.pipeline import data, inverse, morphology, surrogate
 from morphnet.pipeline.config import TOP_KEYS, PipelineConfig
 from morphnet.pipeline.context import Context
-from morphnet.pipeline.progress import StageClock, format_seconds
+from morphnet.pipeline.progress import StageClock
+from morphnet.progress import format_seconds
 
 if TYPE_CHECKING:
     from morphnet.scene import Scene
