@@ -7,6 +7,7 @@ import math
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 import torch
 from hydra import compose, initialize_config_dir
@@ -103,6 +104,33 @@ def test_solver_numbers_are_sane(quick_report: dict[str, Any]) -> None:
     assert res["comparison"]["throughput_ratio_torch_over_scipy"] > 1.0
     assert res["torch_f32"]["max_tip_diff_over_L"] < 1e-4
     assert 0.0 <= res["torch_direct"]["branch_agreement_rate"] <= 1.0
+    direct, cd = res["scipy_direct"], res["comparison_direct"]
+    assert direct["start"] == "rest state, full actuation" and direct["gtol_final"] == 1e-8
+    assert direct["converged_stable_rate"] == 1.0 and direct["mean_increments"] == 1.0
+    assert res["scipy"]["mean_increments"] > 1.0  # the continuation baseline ramps
+    assert cd["branch_agreement_rate"] == 1.0 and cd["branch_agreement_with_torch_direct"] == 1.0
+    assert cd["throughput_ratio_torch_over_scipy_direct"] > 1.0
+    text = quick_report["md"].read_text()
+    assert "torch / scipy direct" in text and "torch / scipy continuation" in text
+
+
+@pytest.mark.parametrize(("beta", "phi_deg"), [(0.5, 150.0), (2.0, 90.0), (3.0, 135.0)])
+def test_scipy_direct_baseline_against_the_tip_magnet_reference(beta: float, phi_deg: float) -> None:
+    """The direct baseline (trust-exact from rest, gtol 1e-8 EI/L) lands on an exact PRB equilibrium of a
+    tip magnet: θ_L = β sin(φ − θ_L) (a root of the analytic equation, stable), for any N."""
+    from morphnet.bench.prb import field_for, tip_magnet_scene
+    from morphnet.bench.solver import scipy_solve
+    from morphnet.equilibrium import SolverOptions
+    from morphnet.references import tip_magnet_is_stable, tip_magnet_tip_angles
+
+    scene = tip_magnet_scene(10)
+    phi = math.radians(phi_deg)
+    res = scipy_solve(scene, field_for(beta, phi)[None], SolverOptions(), 200, continuation=False)
+    theta_tip = float(res.theta[0].sum())  # planar: the tip angle is the sum of the joint angles
+    roots = tip_magnet_tip_angles(beta, phi)
+    assert float(np.min(np.abs(roots - theta_tip))) < 1e-7, (theta_tip, roots)
+    assert bool(res.stable[0]) and tip_magnet_is_stable(theta_tip, beta, phi)
+    assert res.increments[0] == 1
 
 
 @pytest.mark.parametrize(

@@ -1,5 +1,6 @@
-"""Batched ``Scene.solve`` (torch) against a per-sample ``scipy.optimize`` baseline on the same scenes;
-float32 against float64; continuation against direct branch agreement.
+"""Batched ``Scene.solve`` (torch) against per-sample ``scipy.optimize`` baselines (a direct solve and the
+same continuation) on the same scenes; float32 against float64; continuation against direct branch
+agreement.
 
 Scenes: ``mag3_planar`` (N = 20, d = 1) and ``mag3_spatial`` (N = 20, d = 3) by default. Actuations are
 random uniform fields drawn uniformly in the ball ``|B| ≤ scene.field_max`` (direction uniform on the
@@ -7,21 +8,28 @@ circle/sphere, magnitude ``field_max · U^(1/dim)``), seeded per scene
 (``numpy.random.default_rng([seed, scene_index])``); the scipy subset is the first ``scipy_n`` of the
 torch batch.
 
-Baseline (per sample, sequential): ``scipy.optimize.minimize(method="trust-exact")`` on the SAME
+Baselines (per sample, sequential): ``scipy.optimize.minimize(method="trust-exact")`` on the SAME
 non-dimensional analytic energy, gradient and Hessian the batched solver uses (:meth:`Scene.evaluate`
 called on a batch of one, numpy ↔ torch). ``fun`` evaluates the energy only (order 0, as at a trial
-point); ``jac``/``hess`` evaluate order 2 once per point and share the result. To follow the same branch
-rule as ``Scene.solve(method="continuation")`` the baseline uses the same quasi-static ramp from the rest
-state: fixed loads first (if any), then the actuation, with
-``n_steps = clamp(ceil(intensity / step_load), 1, steps)`` increments (``SolverOptions`` defaults,
-``Scene.intensity``); for each ``λ = k / n_steps`` it minimises at ``ramp(u, λ)`` starting from the
-previous solution. Intermediate increments stop at ``gtol_step = step_tol · min K`` and the final one at
-``gtol = tol · min K`` (``‖∇U‖₂`` in units of ``EI/L``; ``K`` = non-dimensional joint stiffness,
-``tol``/``step_tol`` the torch solver's tolerances), so that both stop at a comparable Newton correction;
-the achieved accuracy is reported (max ``|H⁻¹∇U|`` at the returned states and max
-``|θ_scipy − θ_torch|`` over samples on the same branch). Unlike the torch solver the baseline does not
-halve failed ramp increments (trust-exact handles indefinite Hessians itself). A baseline sample counts
-as converged+stable when it is stationary — scipy reports success, or it stopped with "A bad
+point); ``jac``/``hess`` evaluate order 2 once per point and share the result. Two baselines, timed in
+the same run:
+
+* **direct** (the headline baseline: what a user writes first): one minimisation per sample from the rest
+  state at the full actuation, ``gtol = 1e-8`` (``‖∇U‖₂`` in EI/L, :data:`SCIPY_DIRECT_GTOL`). It may
+  land on another stable branch than the default rule; the share on the same branch is reported.
+* **continuation**: to follow the same branch rule as ``Scene.solve(method="continuation")`` this
+  baseline uses the same quasi-static ramp from the rest state: fixed loads first (if any), then the
+  actuation, with ``n_steps = clamp(ceil(intensity / step_load), 1, steps)`` increments
+  (``SolverOptions`` defaults, ``Scene.intensity``); for each ``λ = k / n_steps`` it minimises at
+  ``ramp(u, λ)`` starting from the previous solution. Intermediate increments stop at
+  ``gtol_step = step_tol · min K`` and the final one at ``gtol = tol · min K`` (``‖∇U‖₂`` in units of
+  ``EI/L``; ``K`` = non-dimensional joint stiffness, ``tol``/``step_tol`` the torch solver's
+  tolerances), so that both stop at a comparable Newton correction. Unlike the torch solver it does not
+  halve failed ramp increments (trust-exact handles indefinite Hessians itself).
+
+The achieved accuracy is reported (max ``|H⁻¹∇U|`` at the returned states and max
+``|θ_scipy − θ_torch|`` over samples on the same branch). Both baselines are judged alike: a sample counts as
+converged+stable when it is stationary — scipy reports success, or it stopped with "A bad
 approximation caused failure to predict improvement" with a Newton correction ``max|H⁻¹∇U| ≤ 1e-8`` rad
 (trust-exact compares energies, so it cannot resolve decrements below the energy's round-off ``≈ ε|U|``
 and often stalls at ``‖∇U‖ ≈ 1e-8`` just short of ``gtol``; a stricter gtol does not change its
@@ -29,8 +37,9 @@ iterations) — and ``λ_min(K^-1/2 H K^-1/2) > stability_tol`` (the torch solve
 success rate is reported too. scipy iterations (``nit``, all increments) and function/gradient/Hessian
 evaluations are counted, and the share of its time spent inside ``Scene.evaluate``.
 
-Measured (median over ``repeats`` runs, interleaved torch-f64, scipy, torch-f32, torch-direct, … in one
-process): equilibria per second, throughput ratio torch/scipy (both one process; the per-sample baseline
+Measured (median over ``repeats`` runs, interleaved torch-f64, scipy direct, scipy continuation,
+torch-f32, torch-direct, … in one process): equilibria per second, throughput ratios torch/scipy direct
+(the headline) and torch/scipy continuation (both one process; the per-sample baseline
 would parallelise trivially over cores, torch uses the process's intra-op threads), converged+stable
 rates, branch agreement (``max_i |θ_scipy − θ_torch| < 1e-6``), float32 vs float64 (rate,
 converged+stable rate, tip-position difference in units of L over samples where both converged),
@@ -93,6 +102,7 @@ SCENES = ("mag3_planar", "mag3_spatial")
 DEFAULT_N_SCIPY = {"mag3_planar": 200, "mag3_spatial": 100}
 BRANCH_TOL = 1e-6  # rad: same branch when max |θ_a − θ_b| is below this
 SCIPY_ACCEPT = 1e-8  # rad: largest Newton correction of a scipy stop at the energy round-off floor
+SCIPY_DIRECT_GTOL = 1e-8  # ‖∇U‖₂ in EI/L: stopping tolerance of the direct scipy baseline
 
 
 @dataclass
@@ -253,16 +263,25 @@ class ScipyResult:
     messages: dict[str, int] = field(default_factory=dict)
 
 
-def scipy_solve(scene: Scene, u_np: np.ndarray, opts: SolverOptions, maxiter: int) -> ScipyResult:
-    """Per-sample trust-exact with the torch solver's continuation ramp (see the module docstring)."""
+def scipy_gtols(scene: Scene, opts: SolverOptions, continuation: bool = True) -> tuple[float, float]:
+    """``(final, intermediate)`` gtol (‖∇U‖₂ in EI/L) of the continuation or the direct baseline."""
     assert opts.tol is not None
+    k_min = float(scene.tensors(torch.float64, "cpu").stiffness.min())
+    if not continuation:
+        return SCIPY_DIRECT_GTOL, SCIPY_DIRECT_GTOL
+    return opts.tol * k_min, opts.step_tol * k_min
+
+
+def scipy_solve(
+    scene: Scene, u_np: np.ndarray, opts: SolverOptions, maxiter: int, continuation: bool = True
+) -> ScipyResult:
+    """Per-sample trust-exact with the torch solver's continuation ramp, or (``continuation=False``) one
+    minimisation from the rest state at the full actuation (see the module docstring)."""
     c = scene.tensors(torch.float64, "cpu")
-    k = c.stiffness.numpy()
-    inv_sk = 1.0 / np.sqrt(k)
-    gtol_final = opts.tol * float(k.min())
-    gtol_step = opts.step_tol * float(k.min())
+    inv_sk = 1.0 / np.sqrt(c.stiffness.numpy())
+    gtol_final, gtol_step = scipy_gtols(scene, opts, continuation)
     u = scene.check_actuation(u_np)
-    plan = ramp_plan(scene, u, opts)
+    plan = ramp_plan(scene, u, opts) if continuation else []
     n = u.shape[0]
     dim = scene.n_joints * scene.dof
     res = ScipyResult(
@@ -276,7 +295,7 @@ def scipy_solve(scene: Scene, u_np: np.ndarray, opts: SolverOptions, maxiter: in
     for i in range(n):
         ui = u[i : i + 1]
         x = rest.copy()
-        schedule = []
+        schedule = [] if continuation else [(scene.internal_actuation(ui, lam=1.0, fixed=1.0), True)]
         for stage, n_steps in plan:
             m = int(n_steps[i])
             for j in range(1, m + 1):
@@ -334,6 +353,70 @@ def newton_correction(scene: Scene, theta: np.ndarray | torch.Tensor, u: np.ndar
     assert g is not None and h is not None
     step = torch.linalg.solve(h.dense(), g[..., None])[..., 0]
     return step.abs().amax(-1).numpy()
+
+
+def scipy_report(
+    scene: Scene, sp: ScipyResult, u: np.ndarray, times: list[float], opts: SolverOptions, continuation: bool
+) -> tuple[dict[str, Any], np.ndarray, np.ndarray]:
+    """The JSON row of one scipy baseline, its converged+stable mask ``(n,)`` and the Newton correction
+    at its states ``(n,)`` (acceptance rule in the module docstring)."""
+    nc = newton_correction(scene, sp.theta, u)
+    roundoff = ~sp.success & (nc <= SCIPY_ACCEPT)
+    ok = (sp.success | roundoff) & sp.stable
+    gtol_final, gtol_step = scipy_gtols(scene, opts, continuation)
+    median = statistics.median(times)
+    row = {
+        "method": "trust-exact",
+        "start": "continuation ramp from rest" if continuation else "rest state, full actuation",
+        "gtol_final": gtol_final,
+        "gtol_step": gtol_step,
+        "times_s": times,
+        "median_s": median,
+        "eq_per_s": len(u) / median,
+        "converged_stable_rate": float(ok.mean()),
+        "success_rate": float(sp.success.mean()),
+        "accepted_at_roundoff_floor": int(roundoff.sum()),
+        "not_ok_indices": np.nonzero(~ok)[0].tolist(),
+        "not_ok_newton_correction": nc[~ok].tolist(),
+        "not_ok_stable": sp.stable[~ok].tolist(),
+        "accept_newton_correction_rad": SCIPY_ACCEPT,
+        "stable_rate": float(sp.stable.mean()),
+        "median_nit": float(np.median(sp.nit)),
+        "mean_nit": float(sp.nit.mean()),
+        "max_nit": int(sp.nit.max()),
+        "mean_increments": float(sp.increments.mean()),
+        "nfev": sp.nfev,
+        "njev": sp.njev,
+        "nhev": sp.nhev,
+        "evaluate_time_share": sp.eval_time / max(times[-1], 1e-12),
+        "messages": sp.messages,
+    }
+    return row, ok, nc
+
+
+def branch_report(
+    scene: Scene, u: np.ndarray, theta_a: np.ndarray, ok_a: np.ndarray, theta_b: np.ndarray, ok_b: np.ndarray
+) -> dict[str, Any]:
+    """Whether two solvers found the same equilibria ``theta (n, N·d)`` of ``u``: among the samples both
+    report converged and stable, the share with ``max|Δθ| <`` :data:`BRANCH_TOL`, and the others with
+    their energy difference ``U_a − U_b`` (EI/L)."""
+    diff = np.abs(theta_a - theta_b).max(-1)
+    both = ok_a & ok_b
+    same = both & (diff < BRANCH_TOL)
+    differ = np.nonzero(both & ~same)[0]
+    shape = (len(u), scene.n_joints, scene.dof)
+    u_int = scene.internal_actuation(scene.check_actuation(u))
+    e_a = scene.evaluate(torch.from_numpy(theta_a).reshape(shape), u_int, 0)[0]
+    e_b = scene.evaluate(torch.from_numpy(theta_b).reshape(shape), u_int, 0)[0]
+    return {
+        "both_converged": int(both.sum()),
+        "branch_agreement_rate": float(same.sum() / max(both.sum(), 1)),
+        "max_abs_dtheta_same_branch": float(diff[same].max()) if same.any() else float("nan"),
+        "median_abs_dtheta_same_branch": float(np.median(diff[same])) if same.any() else float("nan"),
+        "different_branch_indices": differ.tolist(),
+        "different_branch_max_abs_dtheta": diff[differ].tolist(),
+        "different_branch_energy_scipy_minus_torch": (e_a - e_b)[differ].tolist(),
+    }
 
 
 def nanmax(x: np.ndarray) -> float:
@@ -406,16 +489,21 @@ def bench_scene(name: str, index: int, cfg: SolverBenchConfig, echo: Echo = prin
     if cfg.direct:
         scene.solve(u[: min(64, n)], method="direct", **kw)
     scipy_solve(scene, u[:1], opts, cfg.scipy_maxiter)
+    scipy_solve(scene, u[:1], opts, cfg.scipy_maxiter, continuation=False)
 
     t64: list[float] = []
     t32: list[float] = []
     tsp: list[float] = []
+    tspd: list[float] = []
     tdir: list[float] = []
     eq64 = eq32 = eqd = None
-    sp = None
+    sp = spd = None
     for r in range(cfg.repeats):
         eq64, dt = timed_solve(scene, u, **kw)
         t64.append(dt)
+        t = time.perf_counter()
+        spd = scipy_solve(scene, u_sp, opts, cfg.scipy_maxiter, continuation=False)
+        tspd.append(time.perf_counter() - t)
         t = time.perf_counter()
         sp = scipy_solve(scene, u_sp, opts, cfg.scipy_maxiter)
         tsp.append(time.perf_counter() - t)
@@ -426,27 +514,21 @@ def bench_scene(name: str, index: int, cfg: SolverBenchConfig, echo: Echo = prin
             tdir.append(dt)
         echo(
             f"{name} repeat {r + 1}/{cfg.repeats}: torch f64 {t64[-1]:.2f} s ({n}), "
-            f"scipy {tsp[-1]:.2f} s ({n_sp}), torch f32 {t32[-1]:.2f} s"
-            + (f", direct {tdir[-1]:.2f} s" if tdir else "")
+            f"scipy direct {tspd[-1]:.2f} s and continuation {tsp[-1]:.2f} s ({n_sp}), "
+            f"torch f32 {t32[-1]:.2f} s" + (f", direct {tdir[-1]:.2f} s" if tdir else "")
         )
-    assert eq64 is not None and eq32 is not None and sp is not None
+    assert eq64 is not None and eq32 is not None and sp is not None and spd is not None
     rss_process = maxrss_mib()
 
     # torch f64
     ok64 = (eq64.converged & eq64.stable).numpy()
-    # scipy vs torch on the subset
-    nc_sp = newton_correction(scene, sp.theta, u_sp)
-    nc_t = newton_correction(scene, eq64.theta[:n_sp], u_sp)
-    roundoff = ~sp.success & (nc_sp <= SCIPY_ACCEPT)
-    ok_sp = (sp.success | roundoff) & sp.stable
     th_t = eq64.theta[:n_sp].reshape(n_sp, -1).numpy()
-    diff = np.abs(sp.theta - th_t).max(-1)
-    both = ok_sp & ok64[:n_sp]
-    same = both & (diff < BRANCH_TOL)
-    differ = np.nonzero(both & ~same)[0]
-    u_int_sp = scene.internal_actuation(scene.check_actuation(u_sp))
-    e_sp = scene.evaluate(torch.from_numpy(sp.theta).reshape(n_sp, scene.n_joints, scene.dof), u_int_sp, 0)[0]
-    e_t = scene.evaluate(eq64.theta[:n_sp], u_int_sp, 0)[0]
+    nc_t = newton_correction(scene, eq64.theta[:n_sp], u_sp)
+    # the scipy baselines vs torch on the subset
+    scipy_cont, ok_sp, nc_sp = scipy_report(scene, sp, u_sp, tsp, opts, continuation=True)
+    scipy_direct, ok_spd, nc_spd = scipy_report(scene, spd, u_sp, tspd, opts, continuation=False)
+    branches = branch_report(scene, u_sp, sp.theta, ok_sp, th_t, ok64[:n_sp])
+    branches_direct = branch_report(scene, u_sp, spd.theta, ok_spd, th_t, ok64[:n_sp])
     # float32 vs float64
     ok32 = (eq32.converged & eq32.stable).numpy()
     both32 = ok32 & ok64
@@ -457,8 +539,8 @@ def bench_scene(name: str, index: int, cfg: SolverBenchConfig, echo: Echo = prin
     mem = run_memory_probe(name, index, cfg, echo) if cfg.mem_probe else None
     assert opts.tol is not None
 
-    med64, med32, medsp = statistics.median(t64), statistics.median(t32), statistics.median(tsp)
-    rate64, rate32, ratesp = n / med64, n / med32, n_sp / medsp
+    med64, med32 = statistics.median(t64), statistics.median(t32)
+    rate64, rate32 = n / med64, n / med32
     out: dict[str, Any] = {
         "scene": name,
         "n_joints": scene.n_joints,
@@ -479,40 +561,16 @@ def bench_scene(name: str, index: int, cfg: SolverBenchConfig, echo: Echo = prin
             "max_iterations": int(eq64.iterations.max()),
             "not_ok_indices": np.nonzero(~ok64)[0][:50].tolist(),
         },
-        "scipy": {
-            "method": "trust-exact",
-            "gtol_final": opts.tol * float(scene.tensors(torch.float64, "cpu").stiffness.min()),
-            "gtol_step": opts.step_tol * float(scene.tensors(torch.float64, "cpu").stiffness.min()),
-            "times_s": tsp,
-            "median_s": medsp,
-            "eq_per_s": ratesp,
-            "converged_stable_rate": float(ok_sp.mean()),
-            "success_rate": float(sp.success.mean()),
-            "accepted_at_roundoff_floor": int(roundoff.sum()),
-            "not_ok_indices": np.nonzero(~ok_sp)[0].tolist(),
-            "not_ok_newton_correction": nc_sp[~ok_sp].tolist(),
-            "not_ok_stable": sp.stable[~ok_sp].tolist(),
-            "accept_newton_correction_rad": SCIPY_ACCEPT,
-            "stable_rate": float(sp.stable.mean()),
-            "median_nit": float(np.median(sp.nit)),
-            "mean_nit": float(sp.nit.mean()),
-            "max_nit": int(sp.nit.max()),
-            "mean_increments": float(sp.increments.mean()),
-            "nfev": sp.nfev,
-            "njev": sp.njev,
-            "nhev": sp.nhev,
-            "evaluate_time_share": sp.eval_time / max(tsp[-1], 1e-12),
-            "messages": sp.messages,
+        "scipy_direct": scipy_direct,
+        "scipy": scipy_cont,
+        "comparison_direct": {
+            "throughput_ratio_torch_over_scipy_direct": rate64 / scipy_direct["eq_per_s"],
+            **branches_direct,
+            "max_newton_correction_scipy": nanmax(nc_spd[ok_spd]),
         },
         "comparison": {
-            "throughput_ratio_torch_over_scipy": rate64 / ratesp,
-            "both_converged": int(both.sum()),
-            "branch_agreement_rate": float(same.sum() / max(both.sum(), 1)),
-            "max_abs_dtheta_same_branch": float(diff[same].max()) if same.any() else float("nan"),
-            "median_abs_dtheta_same_branch": float(np.median(diff[same])) if same.any() else float("nan"),
-            "different_branch_indices": differ.tolist(),
-            "different_branch_max_abs_dtheta": diff[differ].tolist(),
-            "different_branch_energy_scipy_minus_torch": (e_sp - e_t)[differ].tolist(),
+            "throughput_ratio_torch_over_scipy": rate64 / scipy_cont["eq_per_s"],
+            **branches,
             "max_newton_correction_scipy": nanmax(nc_sp[ok_sp]),
             "max_newton_correction_torch": nanmax(nc_t[ok64[:n_sp]]),
         },
@@ -536,6 +594,12 @@ def bench_scene(name: str, index: int, cfg: SolverBenchConfig, echo: Echo = prin
     }
     if eqd is not None:
         okd = (eqd.converged & eqd.stable).numpy()
+        th_d = eqd.theta[:n_sp].reshape(n_sp, -1).numpy()
+        like = branch_report(scene, u_sp, spd.theta, ok_spd, th_d, okd[:n_sp])
+        out["comparison_direct"]["torch_direct_over_scipy_direct"] = (
+            n / statistics.median(tdir) / scipy_direct["eq_per_s"]
+        )
+        out["comparison_direct"]["branch_agreement_with_torch_direct"] = like["branch_agreement_rate"]
         bothd = okd & ok64
         dd = (eqd.theta - eq64.theta).reshape(n, -1).abs().amax(-1).numpy()
         samed = bothd & (dd < BRANCH_TOL)
@@ -570,22 +634,32 @@ def markdown(
         f"numpy {np.__version__}, {platform.processor() or platform.machine()}; seed {cfg.seed}, "
         f"median of {cfg.repeats} interleaved repeat(s); morphnet {revision or git_revision()}",
         "",
-        "| scene | N×d | B max (T) | torch f64 eq/s (n) | scipy trust-exact eq/s (n) | torch/scipy |"
-        " torch conv+stable | scipy conv+stable | same branch | max abs dθ same branch |"
-        " max Newton corr. torch / scipy | median iters torch / scipy |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "Batched torch (float64, continuation from rest: the default) against per-sample scipy trust-exact,"
+        " first solved directly from the rest state (the baseline a user writes first), then with the same"
+        " continuation ramp; same branch: max |Δθ| < " + f"{BRANCH_TOL:g} rad to the torch solution.",
+        "",
+        "| scene | N×d | B max (T) | torch f64 eq/s (n) | scipy direct eq/s (n) | torch / scipy direct |"
+        " scipy continuation eq/s | torch / scipy continuation | conv+stable torch / scipy direct /"
+        " continuation | same branch as torch: scipy direct / continuation | max abs dθ same branch |"
+        " max Newton corr. torch / scipy direct / continuation |"
+        " median iters torch / direct / continuation |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in results:
         t, s, c = r["torch_f64"], r["scipy"], r["comparison"]
+        sd, cd = r["scipy_direct"], r["comparison_direct"]
         lines.append(
             f"| {r['scene']} | {r['n_joints']}×{r['dof']} | {r['field_max_T']:g} | "
-            f"{t['eq_per_s']:.0f} ({r['n']}) | "
-            f"{s['eq_per_s']:.1f} ({r['n_scipy']}) | {c['throughput_ratio_torch_over_scipy']:.1f}× | "
-            f"{pct(t['converged_stable_rate'])} | {pct(s['converged_stable_rate'])} | "
+            f"{t['eq_per_s']:.0f} ({r['n']}) | {sd['eq_per_s']:.1f} ({r['n_scipy']}) | "
+            f"**{cd['throughput_ratio_torch_over_scipy_direct']:.1f}×** | {s['eq_per_s']:.1f} | "
+            f"{c['throughput_ratio_torch_over_scipy']:.1f}× | "
+            f"{pct(t['converged_stable_rate'])} / {pct(sd['converged_stable_rate'])} / "
+            f"{pct(s['converged_stable_rate'])} | "
+            f"{pct(cd['branch_agreement_rate'])} ({cd['both_converged']}) / "
             f"{pct(c['branch_agreement_rate'])} ({c['both_converged']}) | "
-            f"{sci(c['max_abs_dtheta_same_branch'])} | "
-            f"{sci(c['max_newton_correction_torch'])} / {sci(c['max_newton_correction_scipy'])} | "
-            f"{t['median_iterations']:.0f} / {s['median_nit']:.0f} |"
+            f"{sci(c['max_abs_dtheta_same_branch'])} | {sci(c['max_newton_correction_torch'])} / "
+            f"{sci(cd['max_newton_correction_scipy'])} / {sci(c['max_newton_correction_scipy'])} | "
+            f"{t['median_iterations']:.0f} / {sd['median_nit']:.0f} / {s['median_nit']:.0f} |"
         )
     lines += [
         "",
@@ -613,16 +687,19 @@ def markdown(
             "report converged and stable.",
             "",
             "| scene | continuation eq/s | direct eq/s | direct/continuation speed | direct conv+stable |"
-            " same branch | other branch (of which lower energy) | median iters direct |",
-            "|---|---|---|---|---|---|---|---|",
+            " same branch | other branch (of which lower energy) | median iters direct |"
+            " torch direct / scipy direct | same branch as scipy direct |",
+            "|---|---|---|---|---|---|---|---|---|---|",
         ]
         for r in direct:
-            d = r["torch_direct"]
+            d, cd = r["torch_direct"], r["comparison_direct"]
             lines.append(
                 f"| {r['scene']} | {r['torch_f64']['eq_per_s']:.0f} | {d['eq_per_s']:.0f} | "
                 f"{d['speedup_over_continuation']:.2f}× | {pct(d['converged_stable_rate'])} | "
                 f"{pct(d['branch_agreement_rate'])} ({d['both_converged']}) | "
-                f"{d['n_other_branch']} ({d['other_branch_lower_energy']}) | {d['median_iterations']:.0f} |"
+                f"{d['n_other_branch']} ({d['other_branch_lower_energy']}) | {d['median_iterations']:.0f} | "
+                f"{cd['torch_direct_over_scipy_direct']:.1f}× | "
+                f"{pct(cd['branch_agreement_with_torch_direct'])} |"
             )
     return "\n".join(lines)
 
@@ -682,7 +759,8 @@ def plot_throughput(results: Sequence[Mapping[str, Any]], path: Path) -> Path:
         ("torch f64 (continuation)", lambda r: r["torch_f64"]["eq_per_s"]),
         ("torch f32", lambda r: r["torch_f32"]["eq_per_s"]),
         ("torch f64 direct", lambda r: r.get("torch_direct", {}).get("eq_per_s", float("nan"))),
-        ("scipy trust-exact, per sample", lambda r: r["scipy"]["eq_per_s"]),
+        ("scipy trust-exact per sample, direct", lambda r: r["scipy_direct"]["eq_per_s"]),
+        ("scipy trust-exact per sample, continuation", lambda r: r["scipy"]["eq_per_s"]),
     ]
     fig, ax = plt.subplots(figsize=(7.5, 4.5))
     width = 0.8 / len(series)
@@ -699,8 +777,9 @@ def plot_throughput(results: Sequence[Mapping[str, Any]], path: Path) -> Path:
     ax.set_xticks(x)
     ax.set_xticklabels(
         [
-            f"{r['scene']}\n(N={r['n_joints']}, d={r['dof']}; "
-            f"{r['comparison']['throughput_ratio_torch_over_scipy']:.0f}× scipy)"
+            f"{r['scene']} (N={r['n_joints']}, d={r['dof']})\n"
+            f"{r['comparison_direct']['throughput_ratio_torch_over_scipy_direct']:.0f}× scipy direct, "
+            f"{r['comparison']['throughput_ratio_torch_over_scipy']:.0f}× scipy continuation"
             for r in results
         ]
     )
@@ -737,7 +816,8 @@ def run(cfg: Mapping[str, Any], out_dir: Path, quick: bool, echo: Echo) -> Suite
     fig = plot_throughput(results, out_dir / "solver_throughput.png")
     md = (
         "Batched `Scene.solve` (float64, continuation from rest) against per-sample scipy `trust-exact` with "
-        "the same analytic energy, gradient and Hessian and the same continuation ramp, on random uniform "
+        "the same analytic energy, gradient and Hessian — solved directly from the rest state (gtol "
+        f"{SCIPY_DIRECT_GTOL:g} EI/L) and with the same continuation ramp — on random uniform "
         "fields in the ball |B| ≤ B max (the scipy subset is the first of the torch batch); float32 against "
         "float64; `method=direct` against continuation. Throughput is one process each (scipy would "
         "parallelise over cores). See `morphnet.bench.solver` for the acceptance rules.\n\n"
