@@ -1,4 +1,4 @@
-"""Inverse-solver benchmark (issue 6): verified success and time per target, cold vs warm vs SciPy.
+"""Inverse-solver benchmark: verified success and time per target, cold vs warm vs SciPy.
 
 A thin command-line wrapper of :mod:`morphnet.bench.inverse` (the ``inverse`` suite of
 ``morphnet-bench``), whose docstring describes the targets, methods and timings.
@@ -6,7 +6,7 @@ A thin command-line wrapper of :mod:`morphnet.bench.inverse` (the ``inverse`` su
 Usage::
 
     python benchmarks/bench_inverse.py --quick                  # < 1 min, planar only
-    python benchmarks/bench_inverse.py --n 200 --json out.json  # the issue's benchmark
+    python benchmarks/bench_inverse.py --n 200 --json out.json  # 200 targets, default surrogates
     python benchmarks/bench_inverse.py --scenes mag3_planar --ckpt mag3_planar=surrogate.pt --out report/
 """
 
@@ -37,6 +37,13 @@ def main() -> None:
     ap.add_argument("--scipy-n", type=int, default=None, help="targets for the SciPy method (default: --n)")
     ap.add_argument("--methods", nargs="+", default=list(suite.METHODS))
     ap.add_argument("--ckpt", nargs="*", default=[], help="surrogate checkpoint(s): PATH or SCENE=PATH")
+    ap.add_argument(
+        "--ranker",
+        choices=suite.RANKERS,
+        default="surrogate",
+        help="warm starts: surrogate (--ckpt, else a small default one, trained once and cached) or pool",
+    )
+    ap.add_argument("--cache-dir", default="outputs/bench/cache", help="folder of the default surrogates")
     ap.add_argument("--pool-ranker", type=int, default=1024, help="exact pool size of the stand-in ranker")
     ap.add_argument("--n-starts", type=int, default=4)
     ap.add_argument("--margin", type=float, default=1e-3)
@@ -62,6 +69,8 @@ def main() -> None:
         "scipy_n": args.scipy_n,
         "methods": args.methods,
         "ckpt": _parse_ckpts(args.ckpt),
+        "ranker": args.ranker,
+        "cache_dir": args.cache_dir,
         "pool_ranker": args.pool_ranker,
         "n_starts": args.n_starts,
         "margin": args.margin,

@@ -1,4 +1,4 @@
-"""Inverse solver (issue 6): objective, IFT gradients, known solutions, random feasible targets,
+"""Inverse solver: objective, IFT gradients, known solutions, random feasible targets,
 infeasibility, reduced vs full-space agreement, warm-start protocol, CLI."""
 
 from __future__ import annotations
@@ -451,6 +451,7 @@ def test_bench_suite_quick(tmp_path):
         "n": 3,
         "latency": 1,
         "scipy_n": 1,
+        "ranker": "pool",
         "pool_ranker": 128,
         "options": {"max_iter": 30},
         "quick_overrides": {},
@@ -469,3 +470,40 @@ def test_bench_suite_quick(tmp_path):
     with pytest.raises(ValueError, match="unknown method"):
         suite.config_from({"methods": ["hot"]}, quick=False)
     assert suite.config_from({}, quick=True).scenes == ["mag3_planar"]
+
+
+def test_bench_suite_trains_then_reuses_a_real_surrogate(tmp_path, restore_threads):
+    """By default the warm starts of the ``inverse`` suite come from a real surrogate (θ head), trained
+    once into ``cache_dir`` and reused by the next run with the same settings."""
+    from morphnet.bench import inverse as suite
+    from morphnet.surrogate import Surrogate
+
+    cfg = {
+        "scenes": ["mag3_planar"],
+        "n": 2,
+        "latency": 0,
+        "methods": ["cold", "warm"],
+        "surrogate": {"n_train": 1500, "n_test": 300, "epochs": 2, "solver": "direct"},
+        "cache_dir": str(tmp_path / "cache"),
+        "options": {"max_iter": 30},
+        "quick_overrides": {},
+    }
+    lines: list[str] = []
+    first = suite.run(cfg, tmp_path / "a", quick=True, echo=lines.append)
+    label = first.data["scenes"]["mag3_planar"]["ranker"]
+    assert label.startswith("default surrogate ") and label.endswith("(trained now)")
+    (ckpt,) = (tmp_path / "cache").glob("mag3_planar-*/train/checkpoints/surrogate.pt")
+    sur = Surrogate.load(ckpt, scene="mag3_planar")
+    assert sur.regression == "theta" and sur.domain.source == "training data"
+    assert {r["method"] for r in first.data["rows"]} == {"cold", "warm"}
+    assert any("training the default warm-start surrogate" in line for line in lines)
+    again = suite.run(cfg, tmp_path / "b", quick=True, echo=lines.append)
+    assert again.data["scenes"]["mag3_planar"]["ranker"] == label.replace("(trained now)", "(reused)")
+    assert (
+        again.data["scenes"]["mag3_planar"]["ranker_setup_s"]
+        < first.data["scenes"]["mag3_planar"]["ranker_setup_s"]
+    )
+    with pytest.raises(ValueError, match=r"inverse\.surrogate: unknown key 'epoch'"):
+        suite.config_from({"surrogate": {"epoch": 3}}, quick=False)
+    with pytest.raises(ValueError, match=r"inverse\.ranker must be one of surrogate, pool"):
+        suite.config_from({"ranker": "oracle"}, quick=False)
