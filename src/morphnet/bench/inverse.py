@@ -95,7 +95,7 @@ QUICK = {
     "latency": 3,
     "scipy_n": 2,
     "pool_ranker": 256,
-    "surrogate": {"n_train": 3000, "n_test": 500, "epochs": 4, "solver": "direct"},
+    "surrogate": {"n_train": 3000, "n_test": 500, "epochs": 15, "solver": "direct"},
 }
 
 
