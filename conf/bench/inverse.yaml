@@ -9,8 +9,9 @@ ckpt: null          # {scene: surrogate.pt} (a θ-regression head scores any dir
                     # surrogate below
 ranker: surrogate   # surrogate (ckpt, else the default surrogate) | pool (the stand-in PoolRanker: kernel
                     # interpolation of exact equilibria on a Sobol pool, no training)
-surrogate:          # the default warm-start surrogate per scene: trained once (≈ 10 s planar, 2 min
-  n_train: 20000    # spatial), then reused from cache_dir while these settings stay the same
+surrogate:          # the default warm-start surrogate per scene: trained once (≈ 30 s planar, 2.5 min
+                    # spatial), then reused from cache_dir while these settings stay the same
+  n_train: {mag3_planar: 100000, mag3_spatial: 20000}   # an int applies to every scene
   n_test: 2000
   seed: 11
   solver: continuation

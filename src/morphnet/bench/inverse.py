@@ -101,12 +101,12 @@ QUICK = {
 
 @dataclass
 class WarmSurrogate:
-    """Sizes of the default warm-start surrogate of a scene: ``n_train`` + ``n_test`` labelled samples
-    (seeds ``seed``, ``seed + 1``; ``solver`` method ``continuation`` or ``direct``), an
-    ``hidden × depth`` MLP with a θ head trained for ``epochs`` (the scene's ``experiment`` recipe when
-    one is shipped)."""
+    """Sizes of the default warm-start surrogate of a scene: ``n_train`` (an int, or a mapping scene → int
+    with 20 000 for the others) + ``n_test`` labelled samples (seeds ``seed``, ``seed + 1``; ``solver``
+    method ``continuation`` or ``direct``), an ``hidden × depth`` MLP with a θ head trained for ``epochs``
+    (the scene's ``experiment`` recipe when one is shipped)."""
 
-    n_train: int = 20_000
+    n_train: int | dict[str, int] = field(default_factory=lambda: {"mag3_planar": 100_000})
     n_test: int = 2_000
     seed: int = 11
     solver: str = "continuation"
@@ -117,9 +117,20 @@ class WarmSurrogate:
     def __post_init__(self) -> None:
         if self.solver not in ("continuation", "direct"):
             raise ValueError(f"inverse.surrogate.solver must be continuation or direct, got {self.solver!r}")
-        for name in ("n_train", "n_test", "hidden", "depth", "epochs"):
+        if isinstance(self.n_train, Mapping):
+            self.n_train = {str(k): int(v) for k, v in self.n_train.items()}
+        counts = self.n_train.values() if isinstance(self.n_train, dict) else [self.n_train]
+        if any(int(v) < 1 for v in counts):
+            raise ValueError(f"inverse.surrogate.n_train must be >= 1, got {self.n_train}")
+        for name in ("n_test", "hidden", "depth", "epochs"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"inverse.surrogate.{name} must be >= 1, got {getattr(self, name)}")
+
+    def n_train_for(self, scene: str) -> int:
+        """Training samples of ``scene``."""
+        if isinstance(self.n_train, dict):
+            return int(self.n_train.get(scene, 20_000))
+        return int(self.n_train)
 
 
 @dataclass
@@ -208,7 +219,8 @@ def default_surrogate(name: str, sizes: WarmSurrogate, cache: Path, echo: Echo =
     from morphnet.config import conf_dir, load_scene_config
 
     solver = SurrogateBenchConfig(scene=name, solver=sizes.solver).solver_cfg()
-    key = {"scene": load_scene_config(name), "sizes": asdict(sizes), "solver": solver, "version": __version__}
+    resolved = {**asdict(sizes), "n_train": sizes.n_train_for(name)}
+    key = {"scene": load_scene_config(name), "sizes": resolved, "solver": solver, "version": __version__}
     digest = hashlib.sha256(json.dumps(key, sort_keys=True, default=str).encode()).hexdigest()[:12]
     folder = cache / f"{name}-{digest}"
     marker = folder / "surrogate.json"
@@ -220,7 +232,7 @@ def default_surrogate(name: str, sizes: WarmSurrogate, cache: Path, echo: Echo =
         ):
             return Path(stored["surrogate"]), True
     echo(f"inverse {name}: training the default warm-start surrogate into {folder}")
-    train, _ = generate(name, sizes.n_train, sizes.seed, folder / "train.h5", solver, echo)
+    train, _ = generate(name, sizes.n_train_for(name), sizes.seed, folder / "train.h5", solver, echo)
     test, _ = generate(name, sizes.n_test, sizes.seed + 1, folder / "test.h5", solver, echo)
     recipe = [f"experiment={name}"] if (conf_dir() / "experiment" / f"{name}.yaml").is_file() else []
     summary = train_one(
