@@ -40,7 +40,10 @@ LAUNCHER_PLUGINS = {
 
 def needs_launcher(extra: str) -> pytest.MarkDecorator:
     """Skip unless the Hydra launcher plugin of the optional dependency group ``extra`` is installed."""
-    missing = importlib.util.find_spec(LAUNCHER_PLUGINS[extra]) is None
+    try:
+        missing = importlib.util.find_spec(LAUNCHER_PLUGINS[extra]) is None
+    except ModuleNotFoundError:  # no hydra_plugins namespace at all
+        missing = True
     return pytest.mark.skipif(
         missing, reason=f"needs the Hydra launcher plugin of the '{extra}' extra: pip install -e '.[{extra}]'"
     )
