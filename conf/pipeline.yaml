@@ -13,7 +13,7 @@ defaults:
 
 out: outputs/pipeline/${scene.name}/${now:%Y-%m-%d_%H-%M-%S}   # report folder (= Hydra's run dir)
 threads: 1        # torch intra-op threads of every stage (1 is fastest on shared 2-core machines)
-progress: true    # progress bars of generation and training (stage headers are always shown)
+progress: true    # progress of generation and training: bars on a terminal, else a few plain lines (headers always)
 
 hydra:
   run:
