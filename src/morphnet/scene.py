@@ -23,6 +23,7 @@ from morphnet.robot import Discretisation, Magnet, Robot
 
 if TYPE_CHECKING:
     from morphnet.equilibrium import Equilibrium
+    from morphnet.trace import Trace
 
 __all__ = ["Scene"]
 
@@ -403,6 +404,12 @@ class Scene:
         from morphnet.equilibrium import solve
 
         return solve(self, u, **options)
+
+    def trace(self, path: Tensor | np.ndarray | Sequence[Any], **options: Any) -> Trace:
+        """Equilibria along actuation paths ``(B, T, n_u)``; see :func:`morphnet.trace.trace`."""
+        from morphnet.trace import trace
+
+        return trace(self, path, **options)
 
     @classmethod
     def from_config(cls, cfg: Mapping[str, Any] | str) -> Scene:
