@@ -21,7 +21,7 @@ Algorithm (per path, vectorised over the batch; only paths still inside a step i
   (``|φ·ĝ_s| ≤ symmetry_tol (‖ĝ_s‖ + ‖Ĥ_s‖)``, a symmetry) the crossing is a **pitchfork**.
 
   - *fold*: Newton on the extended system ``{ĝ = 0, Ĥ φ = 0, φ₀·φ = 1}`` in ``(θ, φ, s)`` (Moore–Spence;
-    the third derivatives in its Jacobian are central differences of ``Ĥ``, the residual is exact), to
+    the third derivatives in its Jacobian are differences of ``Ĥ``, the residual is exact), to
     ``event_tol`` in ``s``. The state then leaves the fold along ``±φ``, oriented downhill beyond it
     (``−sign(φ·ĝ_s)``, the solver's tie-break rule), by ``snap_push`` rad (largest joint), and a damped
     descent at the fold's actuation (Newton steps of at most ``snap_max_step`` rad with a line search on
@@ -345,11 +345,14 @@ def _lowest(scene: Scene, theta: Tensor, u_int: Tensor, inv_sk: Tensor) -> tuple
     return torch.where(ok, lam, nan), torch.where(ok, energy, nan)
 
 
-_DS = 1e-4
-"""Central-difference step along the path (fraction of a step) for ``∂/∂s``: the loads are smooth (most
-are linear) in the actuation, and the derivatives only enter Jacobians, never residuals."""
-_DTHETA = 1e-5
-"""Central-difference step (rad, largest joint) for the directional derivative of ``Ĥ``."""
+_DS = 1e-5
+"""Difference step along the path (fraction of a step) for ``∂/∂s``: the loads are smooth (most are linear)
+in the actuation, and the derivatives only enter Jacobians and the event classification, never residuals."""
+_CONTRACTION_WINDOW = 4
+"""The extended-system Newton gives up when its residual is not below half the largest of the previous this
+many iterations (it converges quadratically at a fold, linearly at a bifurcation point)."""
+_DTHETA = 1e-6
+"""Difference step (rad, largest joint) for the directional derivative of ``Ĥ`` along the critical mode."""
 
 
 def _along_path(
@@ -370,11 +373,14 @@ def _fold_point(
     s: Tensor,
     inv_sk: Tensor,
     opts: TraceOptions,
-) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor, Tensor]:
+) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor, Tensor, Tensor]:
     """Newton on the extended system ``{ĝ = 0, Ĥφ = 0, φ₀·φ = 1}`` in ``(θ, φ, s)`` from the branch state
     ``θ (b, N, d)``, its critical mode ``φ₀ (b, n)`` and a guess ``s (b,)``.
 
-    Returns the fold's ``θ``, unit ``φ``, ``s``, the slope ``φ·ĝ_s``, convergence and iterations.
+    Returns the fold's ``θ``, unit ``φ``, ``s``, the slope ``φ·ĝ_s``, convergence, iterations, and whether
+    an iterate came near a degenerate critical point: residual below 1e-4 with the loads' derivative
+    nearly orthogonal to the mode (``|φ·ĝ_s| ≤ 10⁻² (‖ĝ_s‖ + ‖Ĥ_s‖)``), where the Newton converges only
+    linearly (a bifurcation point).
     """
     assert opts.event_tol is not None
     b, n_j, d = theta.shape
@@ -384,6 +390,8 @@ def _fold_point(
     converged = torch.zeros(b, dtype=torch.bool, device=theta.device)
     failed = torch.zeros_like(converged)
     iterations = torch.zeros(b, dtype=torch.long, device=theta.device)
+    history = theta.new_full((b, _CONTRACTION_WINDOW), float("inf"))  # residual norms, newest last
+    degenerate = torch.zeros_like(converged)
     for _ in range(opts.event_max_iter):
         act = (~converged & ~failed).nonzero()[:, 0]
         if act.numel() == 0:
@@ -392,12 +400,12 @@ def _fold_point(
         th, ph, sa, ia = theta[act], phi[act], s[act], idx[act]
         u_int = seg.internal(ia, sa)
         _, g, hs = _scaled(scene, th, u_int, inv_sk)
-        g_s, h_s = _along_path(scene, seg, ia, th, sa, inv_sk)
+        # one-sided differences: they only enter the Jacobian (contraction ~1e-5 per iteration)
+        _, gp, hp = _scaled(scene, th, seg.internal(ia, sa + _DS), inv_sk)
+        g_s, h_s = (gp - g) / _DS, (hp - hs) / _DS
         w = (ph * inv_sk).reshape(-1, n_j, d)
         eps = (_DTHETA / w.abs().amax((-1, -2)).clamp_min(1e-300))[:, None, None]
-        dh = (
-            _scaled(scene, th + eps * w, u_int, inv_sk)[2] - _scaled(scene, th - eps * w, u_int, inv_sk)[2]
-        ) / (2 * eps)
+        dh = (_scaled(scene, th + eps * w, u_int, inv_sk)[2] - hs) / eps
         jac = th.new_zeros(act.numel(), 2 * n + 1, 2 * n + 1)
         jac[:, :n, :n] = hs
         jac[:, :n, -1] = g_s
@@ -422,9 +430,14 @@ def _fold_point(
         converged[act] = (
             (scale == 1) & (ds.abs() <= opts.event_tol) & (dtheta.abs().amax(-1) <= opts.event_tol)
         )
-        failed[act] = bad | ((s[act] - s_start[act]).abs() > 4)
+        size = res.abs().amax(-1)
+        loads = torch.linalg.vector_norm(g_s, dim=-1) + torch.linalg.matrix_norm(h_s)
+        degenerate[act] |= (size <= 1e-4) & (slope[act].abs() <= 1e-2 * loads)
+        stalled = size > 0.5 * history[act].amax(-1)  # no contraction over the window: no fold near
+        history[act] = torch.cat([history[act, 1:], size[:, None]], -1)
+        failed[act] = bad | stalled | ((s[act] - s_start[act]).abs() > 4)
     phi = phi / torch.linalg.vector_norm(phi, dim=-1, keepdim=True)
-    return theta, phi, s, slope, converged & ~failed & _rows_finite(theta, phi, s), iterations
+    return theta, phi, s, slope, converged & ~failed & _rows_finite(theta, phi, s), iterations, degenerate
 
 
 def _symmetric_branch(
@@ -472,19 +485,20 @@ def _bifurcation_point(
     theta: Tensor,
     mode: Tensor,
     s: Tensor,
-    lam: Tensor,
     guess: Tensor,
     inv_sk: Tensor,
     opts: TraceOptions,
 ) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
-    """The zero of the critical eigenvalue along the symmetric branch by a safeguarded secant (Illinois once
-    the sign change is bracketed) from ``(s, λ)`` and ``guess``. Returns ``θ``, mode, ``s``, convergence,
-    iterations."""
+    """The zero of the critical eigenvalue along the symmetric branch through ``θ`` (at ``s``) by a
+    safeguarded secant (Illinois once the sign change is bracketed) from ``s`` and ``guess``. Returns ``θ``,
+    mode, ``s``, convergence, iterations."""
     assert opts.event_tol is not None
-    sa, la = s.clone(), lam.clone()
-    sb = torch.maximum(guess, s + 1e-3)
+    theta, la, mode, ok_a = _symmetric_branch(scene, seg, idx, theta, s, mode, inv_sk, opts)
+    sa = s.clone()
+    sb = torch.where((guess - s).abs() < 1e-6, s + 1e-3, guess)
     tb, lb, mb, ok = _symmetric_branch(scene, seg, idx, theta, sb, mode, inv_sk, opts)
-    iterations = torch.ones_like(s, dtype=torch.long)
+    ok = ok & ok_a
+    iterations = torch.full_like(s, 2, dtype=torch.long)
     converged = torch.zeros_like(ok)
     for _ in range(opts.event_max_iter):
         act = (ok & ~converged).nonzero()[:, 0]
@@ -493,7 +507,7 @@ def _bifurcation_point(
         iterations[act] += 1
         den = lb[act] - la[act]
         sc = sb[act] - lb[act] * (sb[act] - sa[act]) / torch.where(den == 0, torch.ones_like(den), den)
-        sc = torch.where(den == 0, sb[act], sc).clamp(s[act], s[act] + 8)
+        sc = torch.where(den == 0, sb[act], sc).clamp(s[act] - 8, s[act] + 8)
         tc, lc, mc, okc = _symmetric_branch(scene, seg, idx[act], tb[act], sc, mb[act], inv_sk, opts)
         bracketed = la[act] * lb[act] < 0
         flip = (lc * lb[act] < 0) | ~bracketed
@@ -707,8 +721,7 @@ class _Tracer:
         tried[li] = True
         theta, s0 = self.theta[li], s[li]
         _, _, hs = _scaled(scene, theta, seg.internal(li, s0), inv_sk)
-        lam, vec = eigh(hs)
-        phi = vec[..., 0]
+        phi = eigh(hs)[1][..., 0]
         g_s, h_s = _along_path(scene, seg, li, theta, s0, inv_sk)
         along = (phi * g_s).sum(-1).abs()
         # the load derivative's size: of the gradient, or of the Hessian where the gradient's vanishes by
@@ -719,30 +732,53 @@ class _Tracer:
         fold = (~symmetric).nonzero()[:, 0]
         if fold.numel():
             rows = li[fold]
-            th_f, phi_f, s_f, slope, ok, it = _fold_point(
+            th_f, phi_f, s_f, slope, ok, it, degenerate = _fold_point(
                 scene, seg, rows, theta[fold], phi[fold], guess[fold], inv_sk, opts
             )
             self.rec_iter[rows, t] += it
+            # a degenerate critical point is a bifurcation point met from its asymmetric side: this branch
+            # merges there into the symmetric one (the stable state just beyond it), located exactly on it
+            merge = ~ok & degenerate
+            if bool(merge.any()):
+                k = merge.nonzero()[:, 0]
+                beyond = s_f[k] + 1e-3
+                sym_state = _newton(
+                    scene, th_f[k], seg.internal(rows[k], beyond), opts.tol, opts.max_iter, self.newton_opts
+                )
+                th_b, phi_b, s_b, ok_b, it_b = _bifurcation_point(
+                    scene, seg, rows[k], sym_state.theta, phi_f[k], beyond, s_f[k], inv_sk, opts
+                )
+                ok_b = ok_b & sym_state.converged
+                self.rec_iter[rows[k], t] += it_b + sym_state.iterations
+                th_f[k], phi_f[k], s_f[k], ok[k] = th_b, phi_b, s_b, ok_b
             ok = ok & (s_f >= s0[fold] - opts.event_tol) & ((phi_f * phi[fold]).sum(-1).abs() > 0.5)
-            # the critical point must end this branch: Newton from it (nudged toward this side, for a
-            # bifurcation point where two branches meet) at the current parameter comes back here
-            nudged = th_f + 1e-3 * (theta[fold] - th_f)
-            back = _newton(
-                scene, nudged, seg.internal(rows, s0[fold]), opts.tol, opts.max_iter, self.newton_opts
-            )
-            ok = ok & back.converged & ((back.theta - theta[fold]).abs().amax((-1, -2)) <= 1e3 * opts.tol)
             s_f = torch.where((s_f > 1) & (s_f <= 1 + opts.event_tol), torch.ones_like(s_f), s_f)
             cleared[rows[ok & (s_f > 1)]] = True
-            within = ok & (s_f <= 1)
-            if bool(within.any()):
-                self._snap(
-                    seg, rows[within], th_f[within], phi_f[within], slope[within], s_f[within], s, t, tried
-                )
+            # a critical point within the step must end this branch: Newton from it (nudged toward this
+            # side, for a bifurcation point where two branches meet) at the current parameter comes back
+            near = (ok & (s_f <= 1)).nonzero()[:, 0]
+            if near.numel():
+                nudged = th_f[near] + 1e-3 * (theta[fold[near]] - th_f[near])
+                u_here = seg.internal(rows[near], s0[fold[near]])
+                back = _newton(scene, nudged, u_here, opts.tol, opts.max_iter, self.newton_opts)
+                self.rec_iter[rows[near], t] += back.iterations
+                gap = (back.theta - theta[fold[near]]).abs().amax((-1, -2))
+                near = near[back.converged & (gap <= 1e3 * opts.tol)]
+                joins = near[merge[near]]
+                if joins.numel():
+                    self._bifurcate(
+                        seg, rows[joins], th_f[joins], phi_f[joins], s_f[joins], s, t, leave=False
+                    )
+                folds = near[~merge[near]]
+                if folds.numel():
+                    self._snap(
+                        seg, rows[folds], th_f[folds], phi_f[folds], slope[folds], s_f[folds], s, t, tried
+                    )
         sym = symmetric.nonzero()[:, 0]
         if sym.numel():
             rows = li[sym]
             th_b, phi_b, s_b, ok, it = _bifurcation_point(
-                scene, seg, rows, theta[sym], phi[sym], s0[sym], lam[sym, 0], guess[sym], inv_sk, opts
+                scene, seg, rows, theta[sym], phi[sym], s0[sym], guess[sym], inv_sk, opts
             )
             self.rec_iter[rows, t] += it
             ok = ok & (s_b >= s0[sym] - opts.event_tol)
