@@ -86,7 +86,8 @@ class TraceOptions:
         event_tol: location tolerance of an event (fraction of a step; default 1e-10 in float64,
             1e-4 in float32).
         event_max_iter: iterations of the extended-system Newton and of the secant.
-        symmetry_tol: ``|φ·ĝ_s| / ‖ĝ_s‖`` below which a crossing is a pitchfork.
+        symmetry_tol: ``|φ·ĝ_s| / (‖ĝ_s‖ + ‖Ĥ_s‖)`` below which a crossing is a pitchfork; also the largest
+            force along the critical mode on a symmetric branch.
         snap_push: displacement (rad, largest joint) along the critical mode when leaving a fold.
         pitchfork_push: the same when leaving a pitchfork.
         snap_max_step: largest joint rotation per iteration of the descent after a fold (rad).
@@ -452,13 +453,15 @@ def _symmetric_branch(
 ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
     """Equilibria of the symmetric branch at ``s (b,)`` from ``θ (b, N, d)``: Newton with the step restricted
     to the complement of the critical mode (the eigenvector closest to ``ref (b, n)``), which keeps the
-    symmetry past the bifurcation. Returns ``θ``, the mode's eigenvalue, the mode and convergence."""
+    symmetry past the bifurcation. Returns ``θ``, the mode's eigenvalue, the mode and convergence (which
+    requires the force along the mode to vanish, ``|φ·ĝ| ≤ symmetry_tol``: a true symmetric branch)."""
     assert opts.tol is not None
     b, n_j, d = theta.shape
     theta = theta.clone()
     lam_c = theta.new_full((b,), float("nan"))
     mode = ref.clone()
     done = torch.zeros(b, dtype=torch.bool, device=theta.device)
+    along = torch.full_like(lam_c, float("inf"))
     for _ in range(opts.max_iter):
         _, g, hs = _scaled(scene, theta, seg.internal(idx, s), inv_sk)
         ok = _rows_finite(g, hs)
@@ -467,6 +470,7 @@ def _symmetric_branch(
         lam_c = lam.gather(1, pick[:, None])[:, 0]
         mode = vec.gather(2, pick[:, None, None].expand(-1, vec.shape[1], 1))[..., 0]
         coeff = (vec * g[:, :, None]).sum(1)
+        along = coeff.gather(1, pick[:, None])[:, 0].abs()
         keep = torch.ones_like(coeff).scatter_(1, pick[:, None], 0.0)
         step = -(vec * (keep * coeff / torch.where(keep > 0, lam, torch.ones_like(lam)))[:, None, :]).sum(-1)
         dtheta = step * inv_sk
@@ -475,7 +479,8 @@ def _symmetric_branch(
         done = done | (ok & (dtheta.abs().amax(-1) <= opts.tol))
         if bool(done.all()):
             break
-    return theta, lam_c, mode, done & _rows_finite(theta, lam_c)
+    # a symmetric branch is a branch of equilibria: the force along the excluded mode vanishes there
+    return theta, lam_c, mode, done & _rows_finite(theta, lam_c) & (along <= opts.symmetry_tol)
 
 
 def _bifurcation_point(
@@ -738,19 +743,20 @@ class _Tracer:
             self.rec_iter[rows, t] += it
             # a degenerate critical point is a bifurcation point met from its asymmetric side: this branch
             # merges there into the symmetric one (the stable state just beyond it), located exactly on it
-            merge = ~ok & degenerate
+            merge = degenerate.clone()
             if bool(merge.any()):
                 k = merge.nonzero()[:, 0]
                 beyond = s_f[k] + 1e-3
-                sym_state = _newton(
-                    scene, th_f[k], seg.internal(rows[k], beyond), opts.tol, opts.max_iter, self.newton_opts
-                )
+                u_beyond = seg.internal(rows[k], beyond)
+                sym_state = _newton(scene, th_f[k], u_beyond, opts.tol, opts.max_iter, self.newton_opts)
                 th_b, phi_b, s_b, ok_b, it_b = _bifurcation_point(
                     scene, seg, rows[k], sym_state.theta, phi_f[k], beyond, s_f[k], inv_sk, opts
                 )
                 ok_b = ok_b & sym_state.converged
                 self.rec_iter[rows[k], t] += it_b + sym_state.iterations
-                th_f[k], phi_f[k], s_f[k], ok[k] = th_b, phi_b, s_b, ok_b
+                merge[k] = ok_b
+                k = k[ok_b]
+                th_f[k], phi_f[k], s_f[k], ok[k] = th_b[ok_b], phi_b[ok_b], s_b[ok_b], True
             ok = ok & (s_f >= s0[fold] - opts.event_tol) & ((phi_f * phi[fold]).sum(-1).abs() > 0.5)
             s_f = torch.where((s_f > 1) & (s_f <= 1 + opts.event_tol), torch.ones_like(s_f), s_f)
             cleared[rows[ok & (s_f > 1)]] = True
@@ -800,10 +806,7 @@ class _Tracer:
         t: int,
         tried: Tensor,
     ) -> None:
-        """Leave the critical points ``theta_f`` downhill along ``±φ`` and descend at ``s_f``: a fold's state
-        falls to another stable equilibrium (snap-through); where the descent returns to the critical point
-        the branch goes on through it (a pitchfork met from its asymmetric side, merging into the
-        symmetric branch)."""
+        """Leave the folds ``theta_f`` downhill along ``±φ`` and descend to the stable state at ``s_f``."""
         opts, inv_sk = self.opts, self.inv_sk
         assert opts.tol is not None
         sign = _tie_break_sign(phi, slope, inv_sk)
@@ -814,12 +817,8 @@ class _Tracer:
         res = _newton(self.scene, start, u_int, opts.tol, opts.snap_max_iter, self.snap_opts)
         self.rec_iter[rows, t] += res.iterations
         lam, energy = _lowest(self.scene, res.theta, u_int, inv_sk)
-        left = (res.theta - theta_f).abs().amax((-1, -2)) > 0.5 * opts.snap_push
-        settled = res.converged & ~res.failed
-        merge = settled & ~left
-        if bool(merge.any()):
-            self._bifurcate(seg, rows[merge], theta_f[merge], phi[merge], s_f[merge], s, t, leave=False)
-        ok = settled & (lam > opts.stability_tol) & left
+        left = (res.theta - theta_f).abs().amax((-1, -2)) > 1e3 * opts.tol
+        ok = res.converged & ~res.failed & (lam > opts.stability_tol) & left
         if not bool(ok.any()):
             return
         moved = rows[ok]
