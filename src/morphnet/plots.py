@@ -131,6 +131,8 @@ def plot_class_map(
     ylabel: str,
     names: Mapping[int, str] | None = None,
     flagged: Tensor | np.ndarray | None = None,
+    region: Tensor | np.ndarray | None = None,
+    folds: np.ndarray | None = None,
     title: str = "",
 ) -> Path:
     """Class map over a 2-D actuation grid.
@@ -142,6 +144,8 @@ def plot_class_map(
         xlabel, ylabel: axis labels.
         names: count → class name for the colour bar.
         flagged: ``(n_y, n_x)`` mask of samples not converged/stable, hatched in grey.
+        region: ``(n_y, n_x)`` mask of a hysteresis region (two stable classes), hatched in black.
+        folds: ``(E, 3)`` fold points ``(x, y, direction)``, marked ▲ (direction > 0) or ▼.
         title: figure title.
     """
     cnt = np.asarray(counts)
@@ -158,6 +162,16 @@ def plot_class_map(
         ax.pcolormesh(
             x, y, mask, cmap=matplotlib.colors.ListedColormap(["0.5"]), shading="nearest", alpha=0.8
         )
+    if region is not None and np.asarray(region).any():
+        ax.contourf(x, y, np.asarray(region, dtype=float), levels=[0.5, 1.5], colors="none", hatches=["///"])
+        ax.contour(x, y, np.asarray(region, dtype=float), levels=[0.5], colors="k", linewidths=0.8)
+    if folds is not None and len(folds):
+        f = np.asarray(folds, dtype=float)
+        for sign, marker, name in ((1, "^", "fold (sweep up)"), (-1, "v", "fold (sweep down)")):
+            k = np.sign(f[:, 2]) == sign
+            if k.any():
+                ax.plot(f[k, 0], f[k, 1], marker, color="k", ms=4, ls="none", label=name)
+        ax.legend(loc="lower center", bbox_to_anchor=(0.5, 1.08), ncol=2, fontsize=7, frameon=False)
     ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)
     return _save(fig, ax, title, path)
