@@ -6,6 +6,9 @@ defaults:
 
 strategies: [initial, distal, max]
 grid: {nx: 121, ny: 40}    # class map: field angle × magnitude (field scenes) or the first two actuations
+hysteresis:                # mark where two stable classes coexist on the grid's rows swept up and down
+  enabled: false           # (morphnet.hysteresis.hysteresis_map) and the folds bounding that region
+  turns: 2                 # passes each way of a closed row (field angle −180° … 180°)
 n_shapes: 60               # random equilibria drawn in the shape plots
 sphere:
   sample: 0                # which random equilibrium gets the sphere map

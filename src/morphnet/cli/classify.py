@@ -66,8 +66,26 @@ def run(cfg: DictConfig) -> dict[str, str]:
     grid_eq = scene.solve(u, options=options)
     grid_labels = morse.label_all(grid_eq.tangents, strategies)
     flagged = (~grid_eq.converged).reshape(len(y), len(x)).numpy()
+    hm = None
+    if cfg.hysteresis.enabled:
+        from morphnet.hysteresis import hysteresis_map
+
+        hm = hysteresis_map(
+            scene,
+            u.reshape(len(y), len(x), -1),
+            strategies,
+            turns=int(cfg.hysteresis.turns),
+            dtype=options.dtype,
+            device=options.device,
+            solver_options=options,
+        )
     for s in strategies:
         counts = grid_labels[s].count.reshape(len(y), len(x))
+        marks = {}
+        if hm is not None:
+            from morphnet.trace_plots import fold_points
+
+            marks = {"region": hm.coexist[s], "folds": fold_points(hm, x, y)}
         path = plot_class_map(
             x,
             y,
@@ -77,7 +95,8 @@ def run(cfg: DictConfig) -> dict[str, str]:
             ylabel=ylabel,
             names=_names(s, counts),
             flagged=flagged,
-            title=f"{scene.name}: {s}",
+            title=f"{scene.name}: {s}" + ("  (hatched: hysteresis)" if hm is not None else ""),
+            **marks,
         )
         written[f"class_map_{s}"] = str(path)
 

@@ -155,10 +155,10 @@ def build_path(scene: Scene, cfg: PathConfig) -> tuple[torch.Tensor, np.ndarray,
         return data, np.arange(data.shape[1], dtype=float), "sample"
     n = int(cfg.steps)
     if cfg.kind == "rotate":
+        field_columns(scene)
         magnitude = cfg.magnitude if cfg.magnitude is not None else scene.field_max
         if magnitude is None:
             raise ValueError("path.magnitude: the scene's field is unbounded; give |B| (T)")
-        field_columns(scene)
         start = 0.0 if cfg.start is None else float(cfg.start)  # type: ignore[arg-type]
         stop = 360.0 if cfg.stop is None else float(cfg.stop)  # type: ignore[arg-type]
         base = np.zeros(scene.actuation_dim)
@@ -170,10 +170,10 @@ def build_path(scene: Scene, cfg: PathConfig) -> tuple[torch.Tensor, np.ndarray,
         if cfg.stop is not None:
             end = _vector(scene, cfg.stop, "path.stop")
         else:
+            ix, iz = field_columns(scene)
             magnitude = cfg.magnitude if cfg.magnitude is not None else scene.field_max
             if magnitude is None:
                 raise ValueError("path.magnitude: the scene's field is unbounded; give |B| (T) or path.stop")
-            ix, iz = field_columns(scene)
             end = np.zeros(scene.actuation_dim)
             end[ix], end[iz] = (
                 magnitude * math.sin(math.radians(cfg.angle)),
