@@ -23,6 +23,8 @@ class InverseStatus(IntEnum):
     """Proved impossible within the bounds (see :func:`morphnet.inverse.verify.certify_infeasible`)."""
     MAX_ITER = 5
     """The iteration budget ran out first."""
+    JUMP = 6
+    """With a start state: the target is reached along the path from it only through a snap-through."""
 
 
 @dataclass
@@ -82,6 +84,7 @@ class InverseOptions:
             number ``verify_fraction`` × the running pairs, or ``verify_wait`` iterations, or nothing
             else runs; each verification call is one batched continuation solve.
         track_tol, track_max_iter: Newton tolerance/iterations of the warm-started tracking solves.
+        path_steps: with a start state, the steps of the traced straight path from it to each ``u``.
         full_space_method, full_space_maxiter: SciPy method and iterations of the reference formulation.
         seed: random/Sobol seed.
     """
@@ -121,6 +124,7 @@ class InverseOptions:
     cold_fallback: bool = True
     track_tol: float = 1e-10
     track_max_iter: int = 40
+    path_steps: int = 32
     full_space_method: str = "SLSQP"
     full_space_maxiter: int = 300
     seed: int = 0
@@ -133,7 +137,7 @@ class InverseOptions:
             raise ValueError(f"start_theta must be 'continuation' or 'predicted', got {self.start_theta!r}")
         if not 0 < self.centre <= 1:
             raise ValueError(f"centre must be in (0, 1], got {self.centre!r}")
-        for name in ("n_starts", "pool_size", "max_iter", "max_backtracks", "track_max_iter"):
+        for name in ("n_starts", "pool_size", "max_iter", "max_backtracks", "track_max_iter", "path_steps"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be >= 1")
         if self.metric not in ("gauss-newton", "bfgs"):

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import torch
 from torch import Tensor
@@ -18,6 +18,9 @@ from morphnet.inverse.target import ObjectiveSpec, Target
 from morphnet.inverse.verify import verify
 from morphnet.inverse.warmstart import Starts
 from morphnet.scene import Scene
+
+if TYPE_CHECKING:
+    from morphnet.inverse.path import PathCheck
 
 __all__ = ["InverseResult", "assemble"]
 
@@ -41,6 +44,8 @@ class InverseResult:
         elapsed: wall time (s) from the call until the target was settled ``(T,)``.
         setup_time: time spent on starts (ranking, start equilibria) before the optimiser ran.
         formulation: ``"reduced"`` or ``"full"``.
+        path: with a start state, the check of the straight path from it (the status, ``equilibrium`` and
+            ``morse`` are then those of the path's end state).
     """
 
     targets: list[Target]
@@ -61,6 +66,7 @@ class InverseResult:
     formulation: str
     actuation_names: tuple[str, ...] = ()
     extra: dict[str, Any] = field(default_factory=dict)
+    path: PathCheck | None = None
 
     def __len__(self) -> int:
         return len(self.targets)

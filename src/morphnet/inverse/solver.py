@@ -51,6 +51,7 @@ def solve(
     *,
     formulation: str = "reduced",
     starts: Tensor | np.ndarray | None = None,
+    start: tuple[Tensor | np.ndarray, Tensor | np.ndarray] | None = None,
     options: InverseOptions | None = None,
     solver_options: SolverOptions | None = None,
     **overrides: Any,
@@ -65,6 +66,10 @@ def solve(
         formulation: ``"reduced"`` (IFT/adjoint, batched) or ``"full"`` (SciPy, equilibrium as an
             equality constraint; per pair).
         starts: explicit starting actuations ``(k, n_u)`` for every target or ``(T, k, n_u)`` (SI).
+        start: the robot's current state ``(u0 (n_u,), θ0 (N, d))``: every returned ``u`` is then verified
+            along the straight actuation path from it (:mod:`~morphnet.inverse.path`): success needs the
+            path to end on the target morphology without a snap-through; a target it reaches only
+            through one is reported as ``JUMP`` with where along the path.
         options: :class:`InverseOptions`; keyword ``overrides`` replace single fields.
         solver_options: options of the default-rule solves (verification and start equilibria).
 
@@ -83,6 +88,7 @@ def solve(
     tlist = as_targets(targets)
     if not tlist:
         raise ValueError("no targets")
+    path_start = None if start is None else _start_state(scene, start)
     n_t = len(tlist)
     specs = spec_rows(scene, tlist)
     sets = []
@@ -267,7 +273,7 @@ def solve(
             scene, book, spec, fs, x0, theta0, ptw, gid, default_eq, options, solver_options, track
         )
     book.use_fallbacks()  # verified but uncentred starts of targets the optimiser could not improve
-    return assemble(
+    result = assemble(
         scene,
         book,
         specs,
@@ -280,6 +286,33 @@ def solve(
         solver_options,
         final_u,
     )
+    if path_start is None:
+        return result
+    from morphnet.inverse.path import apply_path, check_path
+
+    u0, theta0 = path_start
+    checked = check_path(
+        scene, u0, theta0, result.u, tlist, cat_specs(specs), options.path_steps, solver_options
+    )
+    return apply_path(result, checked)
+
+
+def _start_state(
+    scene: Scene, start: tuple[Tensor | np.ndarray, Tensor | np.ndarray]
+) -> tuple[Tensor, Tensor]:
+    """The start ``(u0 (n_u,), θ0 (N, d))`` checked; a ``ValueError`` names the bad part."""
+    if not isinstance(start, (tuple, list)) or len(start) != 2:
+        raise ValueError("start must be a pair (u0, theta0)")
+    try:
+        u0 = scene.check_actuation(start[0])
+    except ValueError as exc:
+        raise ValueError(f"start u0: {exc}") from None
+    if u0.shape[0] != 1:
+        raise ValueError(f"start u0 must be one actuation ({scene.actuation_dim},), got {tuple(u0.shape)}")
+    th = torch.as_tensor(np.asarray(start[1], dtype=float)).reshape(-1)
+    if th.numel() != scene.n_joints * scene.dof or not bool(torch.isfinite(th).all()):
+        raise ValueError(f"start theta0 must be {scene.n_joints * scene.dof} finite joint coordinates (N, d)")
+    return u0[0], th.reshape(scene.n_joints, scene.dof)
 
 
 def _start_equilibria(
