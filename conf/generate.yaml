@@ -26,6 +26,8 @@ store:
   projections: null     # strategies whose v·t_k profile is stored; null = [initial]; true = all; false = none
   directions: null      # strategies whose direction is stored; null = [max]; true = all; false = none
   positions: false      # positions (n, N+2, 3) float32
+  hysteresis: false     # hysteresis/<strategy>: another stable class on a swept path (a trace per sample)
+  hysteresis_steps: 72  # steps per swept turn (field scenes) or corner path (others)
   compression: gzip     # gzip | lzf | none (always shuffle + fletcher32)
   compression_level: 4
   hdf5_chunk: 4096      # rows per HDF5 chunk

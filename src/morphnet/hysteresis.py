@@ -14,7 +14,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
@@ -122,7 +122,8 @@ def hysteresis_flags(
     u: Tensor | np.ndarray,
     strategies: Sequence[str] = ("initial",),
     *,
-    steps: int = 90,
+    steps: int = 72,
+    labels: Mapping[str, Any] | None = None,
     options: TraceOptions | None = None,
     **overrides: Any,
 ) -> dict[str, Tensor]:
@@ -132,7 +133,7 @@ def hysteresis_flags(
     Field scenes: the field is rotated one turn up and then one turn down about each sample in ``steps``
     steps per turn, starting from the default-rule equilibrium. Other scenes: straight paths of ``steps``
     steps from the lower and from the upper corner of the actuation box (each from its default-rule
-    equilibrium) to the sample.
+    equilibrium) to the sample. ``labels``: keyword arguments of :func:`morphnet.morse.describe`.
     """
     ut = torch.as_tensor(np.asarray(u, dtype=float) if not isinstance(u, Tensor) else u).to(torch.float64)
     ut = ut.reshape(-1, scene.actuation_dim)
@@ -151,11 +152,12 @@ def hysteresis_flags(
         reference = trace(scene, ut[:, None, :], options=options, **overrides)
         ends = [0]
         others = [(tr_up, -1), (tr_down, -1)]
+    kw = dict(labels or {})
     flags: dict[str, Tensor] = {}
     for s in strategies:
-        base = reference.labels(s).count[:, ends[0]]
+        base = reference.labels(s, **kw).count[:, ends[0]]
         flag = torch.zeros_like(base, dtype=torch.bool)
         for tr_k, k in others:
-            flag |= tr_k.labels(s).count[:, k] != base
+            flag |= tr_k.labels(s, **kw).count[:, k] != base
         flags[s] = flag
     return flags

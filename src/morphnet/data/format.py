@@ -12,6 +12,7 @@ dataset                    shape                   dtype      content
 ``labels/<s>``             ``(B,)``                int16      Morse count; −1 where the state is non-finite
 ``margins/<s>``            ``(B,)``                float32    angular margin (rad); NaN where non-finite
 ``ambiguous/<s>``          ``(B,)``                bool       margin < labeller tol (or non-finite)
+``hysteresis/<s>``         ``(B,)``                bool       another stable class on a swept path (option)
 ``directions/<s>``         ``(B, 3)``              float32    direction used (default: ``max`` only)
 ``projections/<s>``        ``(B, N + 1)``          float32    ``v·t_k`` for every link (default: ``initial``)
 ``theta``                  ``(B, N, d)``           float32    joint coordinates
@@ -95,6 +96,7 @@ def field_specs(
     directions: Sequence[str] = ("max",),
     projections: Sequence[str] = ("initial",),
     positions: bool = False,
+    hysteresis: Sequence[str] = (),
 ) -> dict[str, tuple[np.dtype, tuple[int, ...]]]:
     """``{dataset name: (dtype, per-sample shape)}`` of a file, in writing order."""
     specs: dict[str, tuple[np.dtype, tuple[int, ...]]] = {
@@ -105,6 +107,8 @@ def field_specs(
         specs[f"labels/{s}"] = (np.dtype(np.int16), ())
         specs[f"margins/{s}"] = (np.dtype(np.float32), ())
         specs[f"ambiguous/{s}"] = (np.dtype(bool), ())
+    for s in hysteresis:
+        specs[f"hysteresis/{s}"] = (np.dtype(bool), ())
     for s in directions:
         specs[f"directions/{s}"] = (np.dtype(np.float32), (3,))
     for s in projections:

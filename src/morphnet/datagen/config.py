@@ -115,6 +115,11 @@ class StoreConfig:
             True = all, False = none.
         directions: strategies whose direction is stored; None = ``[max]`` if labelled, True/False as above.
         positions: store ``positions (n, N + 2, 3)``.
+        hysteresis: store ``hysteresis/<s>`` per labelled strategy: whether another stable class than the
+            default rule's exists for the sample's actuation on a swept path
+            (:func:`morphnet.hysteresis.hysteresis_flags`: the field rotated a turn up and a turn down
+            about the sample, or the straight paths from the box's corners; costs a trace per sample).
+        hysteresis_steps: steps of each swept turn (or corner path).
         compression: ``gzip``, ``lzf`` or ``none`` (always with the shuffle filter and fletcher32).
         compression_level: gzip level.
         hdf5_chunk: rows per HDF5 chunk.
@@ -123,6 +128,8 @@ class StoreConfig:
     projections: bool | tuple[str, ...] | None = None
     directions: bool | tuple[str, ...] | None = None
     positions: bool = False
+    hysteresis: bool = False
+    hysteresis_steps: int = 72
     compression: str = "gzip"
     compression_level: int = 4
     hdf5_chunk: int = 4096
@@ -209,6 +216,8 @@ class GenerateConfig:
             raise ValueError(f"store.compression_level must be in 0..9, got {st.compression_level}")
         if st.hdf5_chunk < 1:
             raise ValueError(f"store.hdf5_chunk must be >= 1, got {st.hdf5_chunk}")
+        if st.hysteresis_steps < 1:
+            raise ValueError(f"store.hysteresis_steps must be >= 1, got {st.hysteresis_steps}")
         self.stored_strategies("projections")
         self.stored_strategies("directions")
         smp = self.sampler

@@ -73,6 +73,7 @@ class Pipeline:
             directions=cfg.stored_strategies("directions"),
             projections=cfg.stored_strategies("projections"),
             positions=cfg.store.positions,
+            hysteresis=cfg.labeller.strategies if cfg.store.hysteresis else (),
         )
 
     # ------------------------------------------------------------------ compute
@@ -115,6 +116,21 @@ class Pipeline:
                 p = (tangents * v[:, None, :]).sum(-1).numpy().astype(np.float32)
                 p[bad_np] = np.nan
                 out[f"projections/{s}"] = p
+        if cfg.store.hysteresis:
+            from morphnet.hysteresis import hysteresis_flags
+
+            flags = hysteresis_flags(
+                self.scene,
+                u,
+                lab.strategies,
+                steps=cfg.store.hysteresis_steps,
+                labels={"tol": lab.tol, "n_directions": lab.n_directions},
+                solver_options=self.options,
+                dtype=self.options.dtype,
+                device=self.options.device,
+            )
+            for s in lab.strategies:
+                out[f"hysteresis/{s}"] = flags[s].cpu().numpy() & ~bad_np
         out["theta"] = eq.theta.detach().cpu().numpy().astype(np.float32)
         if cfg.store.positions:
             out["positions"] = eq.positions.detach().cpu().numpy().astype(np.float32)
