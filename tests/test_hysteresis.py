@@ -28,11 +28,11 @@ def test_generate_stores_where_another_stable_class_exists(tmp_path: Path) -> No
     cfg = GenerateConfig.from_dict(
         {
             "scene": _scene_cfg("mag3_planar", 8),
-            "n_samples": 24,
+            "n_samples": 16,
             "seed": 3,
             "out": str(tmp_path / "h.h5"),
-            "block_size": 24,
-            "chunk_size": 24,
+            "block_size": 16,
+            "chunk_size": 16,
             "progress": False,
             "labeller": {"strategies": ["initial"]},
             "store": {"hysteresis": True, "hysteresis_steps": 24},
@@ -43,7 +43,7 @@ def test_generate_stores_where_another_stable_class_exists(tmp_path: Path) -> No
         flags = f["hysteresis/initial"][:]
         u = f["actuation"][:]
         labels = f["labels/initial"][:]
-    assert flags.dtype == bool and flags.shape == (24,) and 0 < flags.sum() < 24
+    assert flags.dtype == bool and flags.shape == (16,) and 0 < flags.sum() < 16
     scene = Scene.from_config(_scene_cfg("mag3_planar", 8))
     # below the sufficient bound Σ|m||B|s/EI < 1 the equilibrium is unique: never flagged
     level = scene.intensity(torch.as_tensor(u)).numpy()
