@@ -278,3 +278,27 @@ def test_bad_input_names_the_field() -> None:
         from morphnet.trace import TraceOptions
 
         TraceOptions.from_mapping({"foo": 1})
+
+
+# ------------------------------------------------------------------------ path-aware inverse
+def test_inverse_from_a_start_state_reports_the_snap_on_the_way() -> None:
+    from morphnet import inverse
+    from morphnet.inverse import InverseStatus
+
+    scene = Scene.from_config("tip_magnet_planar")
+    target = inverse.Target(count=0, direction="initial")  # J along the base tangent
+    u_star = field_for(3.0, math.radians(60))
+    # from rest the straight path is the default rule's ramp: verified without a snap
+    rest = inverse.solve(scene, [target], starts=u_star[None], start=(np.zeros(2), np.zeros(20)))
+    assert rest.success.tolist() == [True] and not bool(rest.path.jumped[0])
+    # from the arc bent toward −x at −170° the straight path folds first and snaps onto the J branch
+    u0 = field_for(3.0, math.radians(-170))
+    theta0 = scene.solve(u0).theta[0]
+    assert float(theta0.sum()) < -1.5
+    res = inverse.solve(scene, [target], starts=u_star[None], start=(u0, theta0), path_steps=32)
+    assert int(res.status[0]) == int(InverseStatus.JUMP) and not bool(res.success[0])
+    assert "snap-through" in res.reasons[0] and bool(res.path.reached[0])
+    exact = _tip_magnet_fold_on_chord(u0, res.u[0].numpy(), upward=False)
+    assert abs(float(res.path.jump_parameter[0]) - exact) < 1e-6 / 32  # 1e-6 of a step of the path
+    with pytest.raises(ValueError, match="start theta0"):
+        inverse.solve(scene, [target], starts=u_star[None], start=(u0, np.zeros(3)))
