@@ -560,7 +560,7 @@ class _Tracer:
         self.pending = [-1] * b
         self.events: list[list[Any]] = []  # [path, step, s, kind, actuation, before, after]
         # records
-        like = {"dtype": path.dtype, "device": path.device}
+        like: dict[str, Any] = {"dtype": path.dtype, "device": path.device}
         self.rec_theta = torch.empty(b, t_len, n_j, d, **like)
         self.rec_lam = torch.empty(b, t_len, **like)
         self.rec_energy = torch.empty(b, t_len, **like)
@@ -722,7 +722,7 @@ class _Tracer:
     ) -> None:
         """Locate the event ahead of the paths ``li`` and apply it when it lies within the step."""
         opts, scene, inv_sk = self.opts, self.scene, self.inv_sk
-        assert opts.event_tol is not None
+        assert opts.event_tol is not None and opts.tol is not None
         tried[li] = True
         theta, s0 = self.theta[li], s[li]
         _, _, hs = _scaled(scene, theta, seg.internal(li, s0), inv_sk)
@@ -869,7 +869,7 @@ class _Tracer:
             for e in ev:
                 if e[6] is None:
                     e[6] = self.theta[e[0]].clone()
-        like = {"dtype": self.path.dtype, "device": self.path.device}
+        like: dict[str, Any] = {"dtype": self.path.dtype, "device": self.path.device}
         events = Events(
             path=torch.tensor([e[0] for e in ev], dtype=torch.long),
             step=torch.tensor([e[1] for e in ev], dtype=torch.long),

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -81,7 +82,7 @@ def run(cfg: DictConfig) -> dict[str, str]:
         )
     for s in strategies:
         counts = grid_labels[s].count.reshape(len(y), len(x))
-        marks = {}
+        marks: dict[str, Any] = {}
         if hm is not None:
             from morphnet.trace_plots import fold_points
 

@@ -227,9 +227,12 @@ def save(target: Path, data: dict[str, np.ndarray], attrs: dict[str, Any]) -> Pa
     through a temporary name."""
     tmp = target.with_name(f".{target.name}.tmp")
     if target.suffix == ".npz":
-        meta = np.frombuffer(json.dumps(attrs).encode(), dtype=np.uint8)
+        payload: dict[str, Any] = {
+            "__attrs__": np.frombuffer(json.dumps(attrs).encode(), dtype=np.uint8),
+            **data,
+        }
         with open(tmp, "wb") as fh:
-            np.savez_compressed(fh, __attrs__=meta, **data)
+            np.savez_compressed(fh, **payload)
     else:
         import h5py
 
