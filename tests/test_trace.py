@@ -15,7 +15,7 @@ from scipy import integrate, optimize
 
 from morphnet import Magnet, Scene
 from morphnet import references as ref
-from morphnet.bench.prb import EI, L, M_TIP, field_for, rod, tip_force_scene, tip_magnet_scene
+from morphnet.bench.prb import EI, M_TIP, L, field_for, rod, tip_force_scene, tip_magnet_scene
 from morphnet.equilibrium import Status
 from morphnet.hysteresis import hysteresis_map
 from morphnet.loads import UniformField
@@ -108,7 +108,9 @@ def test_anti_parallel_pitchfork_is_a_symmetry_breaking_event() -> None:
         k = int(ev.step[i])
         at = betas[k - 1] + float(ev.parameter[i]) * (betas[k] - betas[k - 1])
         assert abs(at - 1.0) / abs(betas[k] - betas[k - 1]) < 1e-6
-        assert bool(tr.symmetry_breaking[0, k]) and float(tr.bifurcation_parameter[0, k]) == float(ev.parameter[i])
+        assert bool(tr.symmetry_breaking[0, k]) and float(tr.bifurcation_parameter[0, k]) == float(
+            ev.parameter[i]
+        )
     theta = _tip_angle(tr)[0]
     straight = betas < 1
     assert np.abs(theta[straight]).max() < 1e-12
@@ -132,7 +134,9 @@ def _shoot(kappa0: float, psi: float) -> tuple[float, float]:
     def rhs(_s: float, y: np.ndarray) -> list[float]:
         return [y[1], -ALPHA * math.sin(psi - y[0]), y[3], ALPHA * math.cos(psi - y[0]) * y[2]]
 
-    sol = integrate.solve_ivp(rhs, (0.0, 1.0), [0.0, kappa0, 0.0, 1.0], method="DOP853", rtol=1e-12, atol=1e-12)
+    sol = integrate.solve_ivp(
+        rhs, (0.0, 1.0), [0.0, kappa0, 0.0, 1.0], method="DOP853", rtol=1e-12, atol=1e-12
+    )
     return float(sol.y[1, -1]), float(sol.y[3, -1])
 
 
@@ -268,13 +272,13 @@ def test_bad_input_names_the_field() -> None:
         trace(scene, np.zeros((2, 4, 3)))
     bad = good.copy()
     bad[1, 2, 0] = np.nan
-    with pytest.raises(ValueError, match="path: actuation B_x is not finite"):
+    with pytest.raises(ValueError, match=r"path: actuation B_x is not finite"):
         trace(scene, bad)
     with pytest.raises(ValueError, match="theta0 must have shape"):
         trace(scene, good, theta0=np.zeros((3, 5, 1)))
     with pytest.raises(ValueError, match="max_drop"):
         trace(scene, good, max_drop=1.5)
-    with pytest.raises(ValueError, match="trace.foo: unknown key"):
+    with pytest.raises(ValueError, match=r"trace\.foo: unknown key"):
         from morphnet.trace import TraceOptions
 
         TraceOptions.from_mapping({"foo": 1})

@@ -43,7 +43,9 @@ def test_ramp_line_and_file_paths(tmp_path: Path, monkeypatch: pytest.MonkeyPatc
     off = ["plot=false", "hysteresis.enabled=false", "scene.robot.n_joints=6"]
     ramp = trace_app.run(_cfg("trace", ["path=ramp", "path.angle=180", "path.steps=20", *off]))
     assert ramp["steps"] == 41
-    trace_app.run(_cfg("trace", ["path=line", "path.start=[0, 0.01]", "path.stop=[0.02, -0.01]", "format=npz", *off]))
+    trace_app.run(
+        _cfg("trace", ["path=line", "path.start=[0, 0.01]", "path.stop=[0.02, -0.01]", "format=npz", *off])
+    )
     with np.load(tmp_path / "trace.npz") as z:
         assert z["path"].shape == (1, 101, 2) and "events/kind" in z
         assert json.loads(bytes(z["__attrs__"]).decode())["format"] == "morphnet-trace"
@@ -80,7 +82,9 @@ def test_non_finite_path_file_names_the_field(tmp_path: Path, monkeypatch: pytes
     u[2, 1] = np.inf
     np.savetxt(tmp_path / "u.csv", u, delimiter=",")
     with pytest.raises(ValueError, match="path: actuation B_z is not finite"):
-        trace_app.run(_cfg("trace", ["path=file", f"path.file={tmp_path / 'u.csv'}", "hysteresis.enabled=false"]))
+        trace_app.run(
+            _cfg("trace", ["path=file", f"path.file={tmp_path / 'u.csv'}", "hysteresis.enabled=false"])
+        )
 
 
 def test_classify_marks_the_hysteresis_region(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:

@@ -14,7 +14,7 @@ import numpy as np
 from torch import Tensor
 
 from morphnet.hysteresis import HysteresisMap
-from morphnet.plots import plot_class_map
+from morphnet.plots import _save, plot_class_map
 from morphnet.trace import Event, Trace
 
 __all__ = ["plot_hysteresis_map", "plot_jump_shapes", "plot_trace"]
@@ -93,11 +93,7 @@ def plot_trace(
     ax.grid(alpha=0.3)
     bx.grid(alpha=0.3)
     ax.legend(loc="best", fontsize=8)
-    ax.set_title(title)
-    out = Path(path)
-    fig.savefig(out, dpi=120, bbox_inches="tight")
-    plt.close(fig)
-    return out
+    return _save(fig, ax, title, path)
 
 
 def plot_jump_shapes(
@@ -135,11 +131,7 @@ def plot_jump_shapes(
     ax.grid(alpha=0.3)
     if labels and pb.shape[0]:
         ax.legend(loc="best", fontsize=7, title="before (dashed) → after")
-    ax.set_title(title)
-    out = Path(path)
-    fig.savefig(out, dpi=120, bbox_inches="tight")
-    plt.close(fig)
-    return out
+    return _save(fig, ax, title, path)
 
 
 def plot_hysteresis_map(
