@@ -32,7 +32,7 @@ from morphnet.datagen.config import from_mapping
 from morphnet.equilibrium import SolverOptions
 from morphnet.paths import field_columns, line, reverse, rotated
 from morphnet.scene import Scene
-from morphnet.trace import Trace, TraceOptions, trace
+from morphnet.trace import Event, Trace, TraceOptions, trace
 
 __all__ = ["TraceApp", "build_path", "main", "run", "save"]
 
@@ -348,10 +348,11 @@ def _figures(
         ),
     ]
     ev = tr.events[tr.events.path == k]
-    jumps = ev[ev.kind != 2][:8]
+    jumps = ev[ev.kind != int(Event.PITCHFORK)][:8]
     before = scene.pose(jumps.theta_before).points * scene.length
     after = scene.pose(jumps.theta_after).points * scene.length
-    at = [f"step {int(t)} + {float(s):.4f}" for t, s in zip(jumps.step, jumps.parameter, strict=True)]
+    steps, params = jumps.step.tolist(), jumps.parameter.tolist()
+    at = [f"{xlabel}: {x[t - 1] + s * (x[t] - x[t - 1]):.3f}" for t, s in zip(steps, params, strict=True)]
     written.append(
         plot_jump_shapes(before, after, out / "jumps.png", labels=at, title=f"{scene.name}: jumps")
     )
