@@ -764,22 +764,32 @@ class _Tracer:
             # side, for a bifurcation point where two branches meet) at the current parameter comes back
             near = (ok & (s_f <= 1)).nonzero()[:, 0]
             if near.numel():
-                nudged = th_f[near] + 1e-3 * (theta[fold[near]] - th_f[near])
-                u_here = seg.internal(rows[near], s0[fold[near]])
-                back = _newton(scene, nudged, u_here, opts.tol, opts.max_iter, self.newton_opts)
-                self.rec_iter[rows[near], t] += back.iterations
-                gap = (back.theta - theta[fold[near]]).abs().amax((-1, -2))
-                near = near[back.converged & (gap <= 1e3 * opts.tol)]
-                joins = near[merge[near]]
+                # one batched Newton: from each critical point nudged back at the current parameter (the
+                # check) and, for folds, from the fold pushed off downhill at the fold (the snap-through)
+                m = near.numel()
+                drop = near[~merge[near]]
+                starts = [
+                    th_f[near] + 1e-3 * (theta[fold[near]] - th_f[near]),
+                    self._off_fold(phi_f[drop], slope[drop], th_f[drop]),
+                ]
+                u_int = torch.cat(
+                    [seg.internal(rows[near], s0[fold[near]]), seg.internal(rows[drop], s_f[drop])]
+                )
+                res = _newton(scene, torch.cat(starts), u_int, opts.tol, opts.snap_max_iter, self.snap_opts)
+                self.rec_iter[rows[near], t] += res.iterations[:m]
+                self.rec_iter[rows[drop], t] += res.iterations[m:]
+                gap = (res.theta[:m] - theta[fold[near]]).abs().amax((-1, -2))
+                here = res.converged[:m] & (gap <= 1e3 * opts.tol)
+                joins = near[here & merge[near]]
                 if joins.numel():
                     self._bifurcate(
                         seg, rows[joins], th_f[joins], phi_f[joins], s_f[joins], s, t, leave=False
                     )
-                folds = near[~merge[near]]
-                if folds.numel():
-                    self._snap(
-                        seg, rows[folds], th_f[folds], phi_f[folds], slope[folds], s_f[folds], s, t, tried
-                    )
+                land = here[~merge[near]]
+                if bool(land.any()):
+                    k = drop[land]
+                    settled = res.converged[m:][land] & ~res.failed[m:][land]
+                    self._snap(seg, rows[k], th_f[k], res.theta[m:][land], settled, s_f[k], s, t, tried)
         sym = symmetric.nonzero()[:, 0]
         if sym.numel():
             rows = li[sym]
@@ -794,36 +804,38 @@ class _Tracer:
             if bool(within.any()):
                 self._bifurcate(seg, rows[within], th_b[within], phi_b[within], s_b[within], s, t, leave=True)
 
+    def _off_fold(self, phi: Tensor, slope: Tensor, theta_f: Tensor) -> Tensor:
+        """The fold states ``theta_f`` pushed by ``snap_push`` (largest joint) along ``±φ``, downhill beyond
+        the fold (the solver's tie-break rule with the slope ``φ·ĝ_s``)."""
+        sign = _tie_break_sign(phi, slope, self.inv_sk)
+        w = phi * self.inv_sk
+        push = (sign * self.opts.snap_push / w.abs().amax(-1))[:, None] * w
+        return theta_f + push.reshape(theta_f.shape)
+
     def _snap(
         self,
         seg: _Segment,
         rows: Tensor,
         theta_f: Tensor,
-        phi: Tensor,
-        slope: Tensor,
+        landed: Tensor,
+        settled: Tensor,
         s_f: Tensor,
         s: Tensor,
         t: int,
         tried: Tensor,
     ) -> None:
-        """Leave the folds ``theta_f`` downhill along ``±φ`` and descend to the stable state at ``s_f``."""
-        opts, inv_sk = self.opts, self.inv_sk
+        """Apply the snap-throughs from the folds ``theta_f`` at ``s_f`` to the states ``landed`` where the
+        descent ``settled`` on a stable equilibrium away from the fold."""
+        opts = self.opts
         assert opts.tol is not None
-        sign = _tie_break_sign(phi, slope, inv_sk)
-        w = phi * inv_sk
-        push = (sign * opts.snap_push / w.abs().amax(-1))[:, None] * w
-        start = theta_f + push.reshape(theta_f.shape)
-        u_int = seg.internal(rows, s_f)
-        res = _newton(self.scene, start, u_int, opts.tol, opts.snap_max_iter, self.snap_opts)
-        self.rec_iter[rows, t] += res.iterations
-        lam, energy = _lowest(self.scene, res.theta, u_int, inv_sk)
-        left = (res.theta - theta_f).abs().amax((-1, -2)) > 1e3 * opts.tol
-        ok = res.converged & ~res.failed & (lam > opts.stability_tol) & left
+        lam, energy = _lowest(self.scene, landed, seg.internal(rows, s_f), self.inv_sk)
+        left = (landed - theta_f).abs().amax((-1, -2)) > 1e3 * opts.tol
+        ok = settled & (lam > opts.stability_tol) & left
         if not bool(ok.any()):
             return
         moved = rows[ok]
-        self._log(moved, t, s_f[ok], Event.FOLD, seg.actuation(moved, s_f[ok]), theta_f[ok], res.theta[ok])
-        self._move(moved, res.theta[ok], lam[ok], energy[ok], keep_prev=False)
+        self._log(moved, t, s_f[ok], Event.FOLD, seg.actuation(moved, s_f[ok]), theta_f[ok], landed[ok])
+        self._move(moved, landed[ok], lam[ok], energy[ok], keep_prev=False)
         s[moved] = s_f[ok]
         tried[moved] = False
         first = torch.isnan(self.rec_fold[moved, t])
