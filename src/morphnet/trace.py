@@ -349,6 +349,9 @@ def _lowest(scene: Scene, theta: Tensor, u_int: Tensor, inv_sk: Tensor) -> tuple
 _DS = 1e-5
 """Difference step along the path (fraction of a step) for ``∂/∂s``: the loads are smooth (most are linear)
 in the actuation, and the derivatives only enter Jacobians and the event classification, never residuals."""
+_EVENT_BATCH = 16
+"""Paths waiting for an event are processed once they are at least this fraction (1/16) of the paths
+still tracing, or all of them (one path: at once)."""
 _CONTRACTION_WINDOW = 4
 """The extended-system Newton gives up when its residual is not below half the largest of the previous this
 many iterations (it converges quadratically at a fold, linearly at a bifurcation point)."""
@@ -555,7 +558,15 @@ class _Tracer:
         self.lam_prev = self.lam.clone()
         self.p_prev = torch.zeros(b, dtype=path.dtype, device=path.device)
         self.has_prev = torch.zeros(b, dtype=torch.bool, device=path.device)
+        # where every path is: between samples t − 1 and t, at s along that step, with sub-step h
+        self.t = torch.ones(b, dtype=torch.long, device=path.device)
+        self.s = torch.zeros(b, dtype=path.dtype, device=path.device)
         self.h = torch.ones(b, dtype=path.dtype, device=path.device)
+        self.tried = torch.zeros(b, dtype=torch.bool, device=path.device)  # events located at this point
+        self.cleared = torch.zeros_like(self.tried)  # no event ahead within this step
+        self.forced = torch.zeros_like(self.tried)  # refinement stalled: locate before the next trial
+        self.gave_up = torch.zeros_like(self.tried)
+        self.trials = torch.zeros(b, dtype=torch.long, device=path.device)
         self.push = torch.zeros_like(self.theta)
         self.pending = [-1] * b
         self.events: list[list[Any]] = []  # [path, step, s, kind, actuation, before, after]
@@ -572,29 +583,37 @@ class _Tracer:
         self.rec_sub = torch.zeros(b, t_len, dtype=torch.long, device=path.device)
         self.rec_iter = torch.zeros(b, t_len, dtype=torch.long, device=path.device)
         self.rec_iter[:, 0] = eq.iterations
-        self._record(0, eq.status)
+        self._record(torch.arange(b, device=path.device), torch.zeros(b, dtype=torch.long), eq.status)
 
     # ------------------------------------------------------------------ bookkeeping
-    def _record(self, t: int, status: Tensor) -> None:
-        self.rec_theta[:, t] = self.theta
-        self.rec_lam[:, t] = self.lam
-        self.rec_energy[:, t] = self.energy
-        self.rec_status[:, t] = status
+    def _record(self, rows: Tensor, t: Tensor, status: Tensor) -> None:
+        self.rec_theta[rows, t] = self.theta[rows]
+        self.rec_lam[rows, t] = self.lam[rows]
+        self.rec_energy[rows, t] = self.energy[rows]
+        self.rec_status[rows, t] = status
 
-    def _status(self, gave_up: Tensor) -> Tensor:
-        finite = _rows_finite(self.theta, self.lam)
-        stable = self.lam > self.opts.stability_tol
-        status = torch.full_like(self.rec_status[:, 0], int(Status.MAX_ITER))
-        status[self.ok & stable] = int(Status.CONVERGED)
-        status[self.ok & ~stable] = int(Status.UNSTABLE)
-        status[gave_up & finite] = int(Status.MAX_ITER)
+    def _status(self, rows: Tensor) -> Tensor:
+        finite = _rows_finite(self.theta[rows], self.lam[rows])
+        stable = self.lam[rows] > self.opts.stability_tol
+        ok = self.ok[rows]
+        status = torch.full(rows.shape, int(Status.MAX_ITER), dtype=torch.uint8, device=rows.device)
+        status[ok & stable] = int(Status.CONVERGED)
+        status[ok & ~stable] = int(Status.UNSTABLE)
+        status[self.gave_up[rows] & finite] = int(Status.MAX_ITER)
         status[~finite] = int(Status.FAILED)
         return status
 
+    def _segments(self) -> _Segment:
+        """Every path's current step (the last one for finished paths)."""
+        t = self.t.clamp(1, self.path.shape[1] - 1)
+        rows = torch.arange(self.path.shape[0], device=t.device)
+        return _Segment(self.scene, self.path[rows, t - 1], self.path[rows, t])
+
     def _log(
-        self, rows: Tensor, t: int, s: Tensor, kind: Event, u: Tensor, before: Tensor, after: Tensor | None
+        self, rows: Tensor, s: Tensor, kind: Event, u: Tensor, before: Tensor, after: Tensor | None
     ) -> None:
         for r, p in enumerate(rows.tolist()):
+            t = int(self.t[p])
             self.events.append(
                 [p, t, float(s[r]), int(kind), u[r], before[r], None if after is None else after[r]]
             )
@@ -618,40 +637,41 @@ class _Tracer:
                 self.events[self.pending[p]][6] = self.theta[p].clone()
                 self.pending[p] = -1
 
-    # ------------------------------------------------------------------ one step
-    def advance(self, t: int) -> None:
-        """Trace every path from sample ``t − 1`` to sample ``t``."""
+    # ------------------------------------------------------------------ the loop
+    def run(self) -> None:
+        """Trace every path to its last sample. Paths advance independently (each at its own step):
+        trial sub-steps run batched over every path not waiting for an event, and the paths whose next
+        sub-step would reach an event wait until enough of them (or all the others) do, so that events are
+        located in batches too."""
         opts, scene = self.opts, self.scene
         assert opts.tol is not None
-        seg = _Segment(scene, self.path[:, t - 1], self.path[:, t])
-        b = self.theta.shape[0]
-        dev = self.theta.device
-        s = torch.zeros_like(self.h)
-        h = torch.clamp(2 * self.h, max=1.0)
-        tried = torch.zeros(b, dtype=torch.bool, device=dev)
-        cleared = torch.zeros_like(tried)
-        forced = torch.zeros_like(tried)
-        gave_up = torch.zeros_like(tried)
-        trials = torch.zeros(b, dtype=torch.long, device=dev)
+        n_t = self.path.shape[1]
         while True:
-            idx = ((s < 1) & ~gave_up).nonzero()[:, 0]
+            self._finish_steps()
+            idx = (self.t < n_t).nonzero()[:, 0]
             if idx.numel() == 0:
                 break
-            hh = torch.minimum(h[idx], 1 - s[idx])
-            end = s[idx] + hh
+            seg = self._segments()
+            s, t = self.s[idx], self.t[idx]
+            hh = torch.minimum(self.h[idx], 1 - s)
+            end = s + hh
             lam, lam_prev = self.lam[idx], self.lam_prev[idx]
             den = lam_prev * lam_prev - lam * lam
-            dp = (t - 1) + s[idx] - self.p_prev[idx]
-            zero = s[idx] + dp * lam * lam / torch.where(den > 0, den, torch.ones_like(den))
+            dp = (t - 1) + s - self.p_prev[idx]
+            zero = s + dp * lam * lam / torch.where(den > 0, den, torch.ones_like(den))
             predicted = self.has_prev[idx] & (den > 0) & (lam < opts.event_eigenvalue) & (zero <= end)
-            trigger = (predicted & ~tried[idx] & ~cleared[idx]) | forced[idx]
-            if bool(trigger.any()):
+            trigger = (predicted & ~self.tried[idx] & ~self.cleared[idx]) | self.forced[idx]
+            waiting = int(trigger.sum())
+            if waiting and (waiting == idx.numel() or waiting >= idx.numel() // _EVENT_BATCH):
                 li = idx[trigger]
-                guess = torch.where(forced[li], s[li] + hh[trigger] / 2, zero[trigger])
-                self._locate(seg, li, s, guess, t, tried, cleared)
-                forced[li] = False
+                self._locate(
+                    seg, li, torch.where(self.forced[li], s[trigger] + hh[trigger] / 2, zero[trigger])
+                )
+                self.forced[li] = False
                 continue
-            trials[idx] += 1
+            go = ~trigger
+            idx, s, t, hh, end, lam, dp = idx[go], s[go], t[go], hh[go], end[go], lam[go], dp[go]
+            self.trials[idx] += 1
             start = self.theta[idx] + self.push[idx]
             if bool(self.has_prev[idx].any()):
                 ratio = torch.where(self.has_prev[idx], hh / dp.clamp_min(1e-300), torch.zeros_like(hh))
@@ -660,71 +680,77 @@ class _Tracer:
                     0.5 * opts.max_correction / pred.abs().amax((-1, -2)).clamp_min(1e-300), max=1.0
                 )
                 start = start + cap[:, None, None] * pred
-            res = _newton(scene, start, seg.internal(idx, end), opts.tol, opts.max_iter, self.newton_opts)
+            u_int = seg.internal(idx, end)
+            res = _newton(scene, start, u_int, opts.tol, opts.max_iter, self.newton_opts)
             self.rec_iter[idx, t] += res.iterations
-            lam_new, e_new = _lowest(scene, res.theta, seg.internal(idx, end), self.inv_sk)
+            lam_new, e_new = _lowest(scene, res.theta, u_int, self.inv_sk)
             good = res.converged & ~res.failed & (lam_new > opts.stability_tol)
             corr = (res.theta - start).abs().amax((-1, -2))
             fall = torch.isfinite(lam) & (lam_new < (1 - opts.max_drop) * lam)
             accept = good & (corr <= opts.max_correction) & ~fall
             acc = idx[accept]
             if acc.numel():
-                self.p_prev[acc] = (t - 1) + s[acc]
+                self.p_prev[acc] = (t[accept] - 1) + s[accept]
                 self._move(acc, res.theta[accept], lam_new[accept], e_new[accept], keep_prev=True)
-                s[acc] = end[accept]
-                h[acc] = torch.clamp(2 * hh[accept], max=1.0)
-                tried[acc] = False
-                self.rec_sub[acc, t] += 1
+                self.s[acc] = end[accept]
+                self.h[acc] = torch.clamp(2 * hh[accept], max=1.0)
+                self.tried[acc] = False
+                self.rec_sub[acc, t[accept]] += 1
             rej = ~accept
             halved = hh / 2
             small = rej & (halved < opts.min_substep)
-            h[idx[rej & ~small]] = halved[rej & ~small]
-            locate = small & ~tried[idx]
-            forced[idx[locate]] = True
-            jump = small & tried[idx] & good
+            self.h[idx[rej & ~small]] = halved[rej & ~small]
+            tried = self.tried[idx]
+            self.forced[idx[small & ~tried]] = True
+            jump = small & tried & good
             if bool(jump.any()):
                 rows = idx[jump]
                 fresh = torch.tensor([self.pending[p] < 0 for p in rows.tolist()], dtype=torch.bool)
                 if bool(fresh.any()):
                     k = fresh.nonzero()[:, 0]
-                    mid = s[rows[k]] + hh[jump][k] / 2
-                    self._log(
-                        rows[k],
-                        t,
-                        mid,
-                        Event.JUMP,
-                        seg.actuation(rows[k], mid),
-                        self.theta[rows[k]],
-                        res.theta[jump][k],
-                    )
+                    mid = s[jump][k] + hh[jump][k] / 2
+                    before, after = self.theta[rows[k]], res.theta[jump][k]
+                    self._log(rows[k], mid, Event.JUMP, seg.actuation(rows[k], mid), before, after)
                 self._move(rows, res.theta[jump], lam_new[jump], e_new[jump], keep_prev=False)
-                s[rows] = end[jump]
-                h[rows] = 1.0
-                tried[rows] = False
-                self.rec_jumped[rows, t] = True
-                self.rec_sub[rows, t] += 1
-            gave_up[idx[(small & tried[idx] & ~good) | (trials[idx] >= opts.max_substeps)]] = True
-        if bool(gave_up.any()):
-            rows = gave_up.nonzero()[:, 0]
-            ones = torch.ones(rows.numel(), dtype=s.dtype, device=dev)
-            res = _newton(
-                scene, self.theta[rows], seg.internal(rows, ones), opts.tol, opts.max_iter, self.newton_opts
-            )
-            lam_new, e_new = _lowest(scene, res.theta, seg.internal(rows, ones), self.inv_sk)
-            self._move(rows, res.theta, lam_new, e_new, keep_prev=False)
-            self.ok[rows] = False
-        self.h = h
-        self._record(t, self._status(gave_up))
+                self.s[rows] = end[jump]
+                self.h[rows] = 1.0
+                self.tried[rows] = False
+                self.rec_jumped[rows, t[jump]] = True
+                self.rec_sub[rows, t[jump]] += 1
+            self.gave_up[idx[(small & tried & ~good) | (self.trials[idx] >= opts.max_substeps)]] = True
+
+    def _finish_steps(self) -> None:
+        """Record the paths that reached the end of their step (those that gave up the step: at the state a
+        Newton solve at its end reaches, flagged MAX_ITER) and move them on to the next step."""
+        opts = self.opts
+        assert opts.tol is not None
+        rows = (((self.s >= 1) | self.gave_up) & (self.t < self.path.shape[1])).nonzero()[:, 0]
+        if rows.numel() == 0:
+            return
+        gave = rows[self.gave_up[rows]]
+        if gave.numel():
+            seg = self._segments()
+            u_int = seg.internal(gave, torch.ones(gave.numel(), dtype=self.s.dtype, device=gave.device))
+            res = _newton(self.scene, self.theta[gave], u_int, opts.tol, opts.max_iter, self.newton_opts)
+            lam_new, e_new = _lowest(self.scene, res.theta, u_int, self.inv_sk)
+            self._move(gave, res.theta, lam_new, e_new, keep_prev=False)
+            self.ok[gave] = False
+        self._record(rows, self.t[rows], self._status(rows))
+        self.t[rows] += 1
+        self.s[rows] = 0.0
+        self.h[rows] = torch.clamp(2 * self.h[rows], max=1.0)
+        for flags in (self.tried, self.cleared, self.forced, self.gave_up):
+            flags[rows] = False
+        self.trials[rows] = 0
 
     # ------------------------------------------------------------------ events
-    def _locate(
-        self, seg: _Segment, li: Tensor, s: Tensor, guess: Tensor, t: int, tried: Tensor, cleared: Tensor
-    ) -> None:
-        """Locate the event ahead of the paths ``li`` and apply it when it lies within the step."""
+    def _locate(self, seg: _Segment, li: Tensor, guess: Tensor) -> None:
+        """Locate the event ahead of the paths ``li`` (from ``guess`` along the step) and apply it when it
+        lies within the step."""
         opts, scene, inv_sk = self.opts, self.scene, self.inv_sk
         assert opts.event_tol is not None and opts.tol is not None
-        tried[li] = True
-        theta, s0 = self.theta[li], s[li]
+        self.tried[li] = True
+        theta, s0 = self.theta[li], self.s[li]
         _, _, hs = _scaled(scene, theta, seg.internal(li, s0), inv_sk)
         phi = eigh(hs)[1][..., 0]
         g_s, h_s = _along_path(scene, seg, li, theta, s0, inv_sk)
@@ -740,7 +766,7 @@ class _Tracer:
             th_f, phi_f, s_f, slope, ok, it, degenerate = _fold_point(
                 scene, seg, rows, theta[fold], phi[fold], guess[fold], inv_sk, opts
             )
-            self.rec_iter[rows, t] += it
+            self.rec_iter[rows, self.t[rows]] += it
             # a degenerate critical point is a bifurcation point met from its asymmetric side: this branch
             # merges there into the symmetric one (the stable state just beyond it), located exactly on it
             merge = degenerate.clone()
@@ -753,13 +779,13 @@ class _Tracer:
                     scene, seg, rows[k], sym_state.theta, phi_f[k], beyond, s_f[k], inv_sk, opts
                 )
                 ok_b = ok_b & sym_state.converged
-                self.rec_iter[rows[k], t] += it_b + sym_state.iterations
+                self.rec_iter[rows[k], self.t[rows[k]]] += it_b + sym_state.iterations
                 merge[k] = ok_b
                 k = k[ok_b]
                 th_f[k], phi_f[k], s_f[k], ok[k] = th_b[ok_b], phi_b[ok_b], s_b[ok_b], True
             ok = ok & (s_f >= s0[fold] - opts.event_tol) & ((phi_f * phi[fold]).sum(-1).abs() > 0.5)
             s_f = torch.where((s_f > 1) & (s_f <= 1 + opts.event_tol), torch.ones_like(s_f), s_f)
-            cleared[rows[ok & (s_f > 1)]] = True
+            self.cleared[rows[ok & (s_f > 1)]] = True
             # a critical point within the step must end this branch: Newton from it (nudged toward this
             # side, for a bifurcation point where two branches meet) at the current parameter comes back
             near = (ok & (s_f <= 1)).nonzero()[:, 0]
@@ -776,33 +802,31 @@ class _Tracer:
                     [seg.internal(rows[near], s0[fold[near]]), seg.internal(rows[drop], s_f[drop])]
                 )
                 res = _newton(scene, torch.cat(starts), u_int, opts.tol, opts.snap_max_iter, self.snap_opts)
-                self.rec_iter[rows[near], t] += res.iterations[:m]
-                self.rec_iter[rows[drop], t] += res.iterations[m:]
+                self.rec_iter[rows[near], self.t[rows[near]]] += res.iterations[:m]
+                self.rec_iter[rows[drop], self.t[rows[drop]]] += res.iterations[m:]
                 gap = (res.theta[:m] - theta[fold[near]]).abs().amax((-1, -2))
                 here = res.converged[:m] & (gap <= 1e3 * opts.tol)
                 joins = near[here & merge[near]]
                 if joins.numel():
-                    self._bifurcate(
-                        seg, rows[joins], th_f[joins], phi_f[joins], s_f[joins], s, t, leave=False
-                    )
+                    self._bifurcate(seg, rows[joins], th_f[joins], phi_f[joins], s_f[joins], leave=False)
                 land = here[~merge[near]]
                 if bool(land.any()):
                     k = drop[land]
                     settled = res.converged[m:][land] & ~res.failed[m:][land]
-                    self._snap(seg, rows[k], th_f[k], res.theta[m:][land], settled, s_f[k], s, t, tried)
+                    self._snap(seg, rows[k], th_f[k], res.theta[m:][land], settled, s_f[k])
         sym = symmetric.nonzero()[:, 0]
         if sym.numel():
             rows = li[sym]
             th_b, phi_b, s_b, ok, it = _bifurcation_point(
                 scene, seg, rows, theta[sym], phi[sym], s0[sym], guess[sym], inv_sk, opts
             )
-            self.rec_iter[rows, t] += it
+            self.rec_iter[rows, self.t[rows]] += it
             ok = ok & (s_b >= s0[sym] - opts.event_tol)
             s_b = torch.where((s_b > 1) & (s_b <= 1 + opts.event_tol), torch.ones_like(s_b), s_b)
-            cleared[rows[ok & (s_b > 1)]] = True
+            self.cleared[rows[ok & (s_b > 1)]] = True
             within = ok & (s_b <= 1)
             if bool(within.any()):
-                self._bifurcate(seg, rows[within], th_b[within], phi_b[within], s_b[within], s, t, leave=True)
+                self._bifurcate(seg, rows[within], th_b[within], phi_b[within], s_b[within], leave=True)
 
     def _off_fold(self, phi: Tensor, slope: Tensor, theta_f: Tensor) -> Tensor:
         """The fold states ``theta_f`` pushed by ``snap_push`` (largest joint) along ``±φ``, downhill beyond
@@ -813,16 +837,7 @@ class _Tracer:
         return theta_f + push.reshape(theta_f.shape)
 
     def _snap(
-        self,
-        seg: _Segment,
-        rows: Tensor,
-        theta_f: Tensor,
-        landed: Tensor,
-        settled: Tensor,
-        s_f: Tensor,
-        s: Tensor,
-        t: int,
-        tried: Tensor,
+        self, seg: _Segment, rows: Tensor, theta_f: Tensor, landed: Tensor, settled: Tensor, s_f: Tensor
     ) -> None:
         """Apply the snap-throughs from the folds ``theta_f`` at ``s_f`` to the states ``landed`` where the
         descent ``settled`` on a stable equilibrium away from the fold."""
@@ -833,41 +848,34 @@ class _Tracer:
         ok = settled & (lam > opts.stability_tol) & left
         if not bool(ok.any()):
             return
-        moved = rows[ok]
-        self._log(moved, t, s_f[ok], Event.FOLD, seg.actuation(moved, s_f[ok]), theta_f[ok], landed[ok])
+        moved, t = rows[ok], self.t[rows[ok]]
+        self._log(moved, s_f[ok], Event.FOLD, seg.actuation(moved, s_f[ok]), theta_f[ok], landed[ok])
         self._move(moved, landed[ok], lam[ok], energy[ok], keep_prev=False)
-        s[moved] = s_f[ok]
-        tried[moved] = False
+        self.s[moved] = s_f[ok]
+        self.tried[moved] = False
         first = torch.isnan(self.rec_fold[moved, t])
-        self.rec_fold[moved[first], t] = s_f[ok][first]
+        self.rec_fold[moved[first], t[first]] = s_f[ok][first]
         self.rec_jumped[moved, t] = True
 
     def _bifurcate(
-        self,
-        seg: _Segment,
-        rows: Tensor,
-        theta_b: Tensor,
-        phi: Tensor,
-        s_b: Tensor,
-        s: Tensor,
-        t: int,
-        leave: bool,
+        self, seg: _Segment, rows: Tensor, theta_b: Tensor, phi: Tensor, s_b: Tensor, leave: bool
     ) -> None:
         """Move to the bifurcation points ``theta_b``; ``leave``: the next sub-step starts pushed to the
         tie-break side of the critical mode (the loads give no preference there)."""
         opts, inv_sk = self.opts, self.inv_sk
         lam, energy = _lowest(self.scene, theta_b, seg.internal(rows, s_b), inv_sk)
         self._move(rows, theta_b, lam, energy, keep_prev=False)
-        self._log(rows, t, s_b, Event.PITCHFORK, seg.actuation(rows, s_b), theta_b, None)
+        self._log(rows, s_b, Event.PITCHFORK, seg.actuation(rows, s_b), theta_b, None)
         if leave:
             sign = _tie_break_sign(phi, torch.zeros_like(s_b), inv_sk)
             w = phi * inv_sk
             push = (sign * opts.pitchfork_push / w.abs().amax(-1))[:, None] * w
             self.push[rows] = push.reshape(theta_b.shape)
-        s[rows] = s_b
+        self.s[rows] = s_b
+        t = self.t[rows]
         self.rec_sym[rows, t] = True
         first = torch.isnan(self.rec_bif[rows, t])
-        self.rec_bif[rows[first], t] = s_b[first]
+        self.rec_bif[rows[first], t[first]] = s_b[first]
 
     # ------------------------------------------------------------------ result
     def result(self) -> Trace:
@@ -986,7 +994,6 @@ def trace(
     for start in range(0, p.shape[0], options.chunk_size):
         sl = slice(start, start + options.chunk_size)
         tracer = _Tracer(scene, p[sl], None if th0 is None else th0[sl], options, solver_options)
-        for t in range(1, p.shape[1]):
-            tracer.advance(t)
+        tracer.run()
         parts.append(tracer.result())
     return Trace.concatenate(parts)
