@@ -12,7 +12,9 @@ Algorithm (per path, vectorised over the batch; only paths still inside a step i
   through the last two equilibria and is solved by the solver's damped Newton. It is accepted when it
   converges to a stable state, its Newton correction is at most ``max_correction`` (rad, any joint) and
   ``λ_min`` (of the stiffness-scaled Hessian ``Ĥ = K^-½ H K^-½``) did not fall by more than the fraction
-  ``max_drop``; otherwise ``h`` is halved. Accepted sub-steps double ``h`` (at most a step).
+  ``max_drop``; otherwise ``h`` is halved. Accepted sub-steps double ``h`` (at most a step). Paths advance
+  independently, each at its own step: the trials of every path not waiting for an event run as one batch,
+  and paths waiting for an event are located together (once they are 1/16 of those still tracing).
 * **Events**: approaching a fold, ``λ_min ∝ √(s_f − s)``; approaching a bifurcation of a symmetric branch,
   ``λ_min ∝ s* − s``. Where ``λ_min < event_eigenvalue`` and the straight line through the last two values
   of ``λ_min²`` vanishes before the next trial ends, the event is located. Its critical mode ``φ`` (the
