@@ -9,7 +9,8 @@ Public API::
 See :mod:`morphnet.inverse.target` for the objective (the seed's eq. ``inverseproblem`` adapted to the
 labeller's sign-change criterion), :mod:`morphnet.inverse.reduced` for the reduced-space (IFT/adjoint)
 solver, :mod:`morphnet.inverse.full_space` for the SciPy reference, :mod:`morphnet.inverse.verify` for
-verification and the infeasibility certificate, and :mod:`morphnet.inverse.warmstart` for rankers.
+verification and the infeasibility certificate, :mod:`morphnet.inverse.path` for the check along the path
+from a start state, and :mod:`morphnet.inverse.warmstart` for rankers.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ from __future__ import annotations
 from typing import TYPE_CHECKING
 
 from morphnet.inverse.feasible import FeasibleSet
+from morphnet.inverse.path import PathCheck, check_path
 from morphnet.inverse.sensitivity import (
     adjoint_gradient,
     forward_sensitivity,
@@ -39,6 +41,7 @@ __all__ = [
     "InverseOptions",
     "InverseResult",
     "InverseStatus",
+    "PathCheck",
     "PoolRanker",
     "Prediction",
     "Ranker",
@@ -46,6 +49,7 @@ __all__ = [
     "adjoint_gradient",
     "as_prediction",
     "certify_infeasible",
+    "check_path",
     "cold_starts",
     "forward_sensitivity",
     "mixed_derivative",
