@@ -160,12 +160,13 @@ def _continuum_fold() -> float:
 
 def _magnetised_rod(n: int) -> Scene:
     """Uniformly magnetised rod (one magnet per link, moment ∝ link length): a dead tip force ``M A B``."""
-    disc = rod(n).discretise()
+    robot = rod(n, split_at_loads=False)  # the magnets sit at the centres of the links of this very chain
+    disc = robot.discretise()
     magnets = [
         Magnet(float(s0 + 0.5 * ll), (0.0, 0.0, float(ll / L)))
         for s0, ll in zip(disc.link_start[1:], disc.link_lengths[1:], strict=True)
     ]
-    return Scene(rod(n), magnets, [UniformField()])
+    return Scene(robot, magnets, [UniformField()])
 
 
 def test_elastica_under_a_rotating_load_folds_like_the_continuum() -> None:
