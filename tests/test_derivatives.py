@@ -78,7 +78,8 @@ def test_tendon_routings_with_a_tip_force_match_finite_differences(planar: bool,
     disks = (3, 2) if routing == "disks" else (None, None)
     ends = (0.6 * L, None)
     tendons = [
-        Tendon(8e-4, a, s_end=e, routing=routing, disks=d) for a, e, d in zip(angles, ends, disks, strict=True)
+        Tendon(8e-4, a, s_end=e, routing=routing, disks=d)
+        for a, e, d in zip(angles, ends, disks, strict=True)
     ]
     robot = Robot(length=L, n_joints=8, youngs_modulus=E, outer_diameter=D, planar=planar)
     force = [2e-3, 1e-3] if planar else [2e-3, -1e-3, 1e-3]

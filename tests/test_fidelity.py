@@ -114,9 +114,8 @@ def test_magnets_inside_the_robot_in_an_epm_field_match_the_kirchhoff_rod(planar
     if planar:
         p_epm[1] = m_epm[1] = 0.0
     u = np.r_[p_epm, m_epm] if not planar else np.r_[p_epm[[0, 2]], m_epm[[0, 2]]]
-    r = ref.kirchhoff_rod(
-        L, EI, EI / 1.5, magnets=[ref.RodMagnet(m.s, m.moment) for m in magnets], source=(p_epm, m_epm)
-    )
+    rod_magnets = [ref.RodMagnet(m.s, m.moment) for m in magnets]
+    r = ref.kirchhoff_rod(L, EI, EI / 1.5, magnets=rod_magnets, source=(p_epm, m_epm), steps=2)
     assert r["converged"]
     errors = _tip_errors(scene, u[None], r["tip"][None], (10, 20, 40))
     _assert_second_order(errors, tol=0.15)
@@ -156,7 +155,7 @@ def test_tendons_with_a_tip_force_match_the_kirchhoff_rod() -> None:
     tips = []
     for x in u:
         r = ref.kirchhoff_rod(
-            base.length, base.ei_ref, gj, tendons=_rod_tendons(base, x[:6]), tip_force=x[6:], steps=4
+            base.length, base.ei_ref, gj, tendons=_rod_tendons(base, x[:6]), tip_force=x[6:], steps=2
         )
         assert r["converged"]
         tips.append(r["tip"])

@@ -126,7 +126,7 @@ def _split_sections(
 ) -> list[tuple[float, float]]:
     """Split the elastic intervals at the interior ``points`` (points closer than ``tol`` to an end or to
     each other are merged)."""
-    out = []
+    out: list[tuple[float, float]] = []
     for a, b in elastic:
         cuts = sorted(p for p in points if a + tol < p < b - tol)
         edges = [a]

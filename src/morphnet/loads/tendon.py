@@ -164,9 +164,9 @@ class Tendon(Load):
 
     # ------------------------------------------------------------------ parallel routing (local)
     def local_terms(self, theta: Tensor, u: Tensor, order: int) -> LocalTerms:
-        kw = {"dtype": theta.dtype, "device": theta.device}
-        weight = torch.as_tensor(self._weight, **kw)  # (N,)
-        span = torch.as_tensor(self._span, **kw)
+        dt, dev = theta.dtype, theta.device
+        weight = torch.as_tensor(self._weight, dtype=dt, device=dev)  # (N,)
+        span = torch.as_tensor(self._span, dtype=dt, device=dev)
         tension = self._tension(u)  # (B, 1)
         wt = tension * weight  # (B, N)
         if theta.shape[-1] == 1:  # planar: ℓ_k = |h_k − r_x θ_k|, linear away from the kink
@@ -176,7 +176,7 @@ class Tendon(Load):
             if order == 0:
                 return LocalTerms(energy)
             return LocalTerms(energy, grad=(-rx * wt * torch.sign(c))[..., None])
-        r = torch.as_tensor(self._r, **kw).expand_as(theta)
+        r = torch.as_tensor(self._r, dtype=dt, device=dev).expand_as(theta)
         c = -torch.linalg.cross(r, theta, dim=-1)
         c[..., 2] = c[..., 2] + span  # h e₃ − r × θ, (B, N, 3)
         size = torch.linalg.vector_norm(c, dim=-1).clamp_min(1e-300)
@@ -187,8 +187,8 @@ class Tendon(Load):
         grad = wt[..., None] * torch.linalg.cross(r, unit, dim=-1)  # ∂|c|/∂θ = r × ĉ
         if order == 1:
             return LocalTerms(energy, grad=grad)
-        sk = skew(torch.as_tensor(self._r, **kw))  # [r]×, (3, 3)
-        proj = torch.eye(3, **kw) - unit[..., :, None] * unit[..., None, :]
+        sk = skew(torch.as_tensor(self._r, dtype=dt, device=dev))  # [r]×, (3, 3)
+        proj = torch.eye(3, dtype=dt, device=dev) - unit[..., :, None] * unit[..., None, :]
         # [r]×ᵀ (I − ĉĉᵀ) [r]× / |c|, written elementwise (batch-independent rounding)
         inner = (proj[..., :, :, None] * sk).sum(-2)  # (I − ĉĉᵀ)[r]×, (B, N, 3, 3)
         block = (sk[:, :, None] * inner[..., :, None, :]).sum(-3)

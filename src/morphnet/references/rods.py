@@ -36,7 +36,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy import integrate, optimize
+from scipy import integrate
 
 from morphnet.references.tip_loads import _finite_array, _positive, dipole_field, dipole_force
 
@@ -238,7 +238,8 @@ class RodTendon:
 
 
 def _skew(w: np.ndarray) -> np.ndarray:
-    return np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+    x, y, z = w
+    return np.array(((0.0, -z, y), (z, 0.0, -x), (-y, x, 0.0)))
 
 
 def _curvature(
@@ -305,18 +306,18 @@ class _Shooting:
 
     def _rhs(self, tension: np.ndarray, radial: np.ndarray) -> Any:
         k = self.k
-        last = [None]  # warm start of the curvature solve
+        last: list[np.ndarray | None] = [None]  # warm start of the curvature solve
 
         def rhs(_s: float, y: np.ndarray) -> np.ndarray:
             rot = y[3:12].reshape(3, 3)
-            n, m = y[12:15], y[15:18]
-            u = _curvature(rot.T @ m, k, tension, radial, last[0])
+            n, t = y[12:15], rot[:, 2]
+            u = _curvature(rot.T @ y[15:18], k, tension, radial, last[0])
             last[0] = u
-            dy = np.empty(18)
-            dy[:3] = rot[:, 2]
+            dy = np.zeros(18)
+            dy[:3] = t
             dy[3:12] = (rot @ _skew(u)).reshape(-1)
-            dy[12:15] = 0.0
-            dy[15:18] = -np.cross(rot[:, 2], n)
+            # m' = −t × n, written out (np.cross costs more than the rest of the function)
+            dy[15:18] = (t[2] * n[1] - t[1] * n[2], t[0] * n[2] - t[2] * n[0], t[1] * n[0] - t[0] * n[1])
             return dy
 
         return rhs
@@ -405,10 +406,38 @@ class _Shooting:
                 [res, *((h - g).reshape(-1) for h, g in zip(holes, self.holes, strict=True))]
             )
 
-        z0 = np.concatenate([x0, *(h.reshape(-1) for h in self.holes)])
-        sol = optimize.root(fun, z0, method="hybr", options={"xtol": 1e-13})
-        x = unpack(sol.x)
-        return x, bool(np.abs(fun(sol.x)).max() < 1e-9)
+        z, ok = _damped_newton(fun, np.concatenate([x0, *(h.reshape(-1) for h in self.holes)]))
+        return unpack(z), ok
+
+
+def _damped_newton(
+    fun: Any, x0: np.ndarray, tol: float = 1e-11, max_iter: int = 40, max_step: float = 0.5
+) -> tuple[np.ndarray, bool]:
+    """Newton on ``fun(x) = 0`` with a forward-difference Jacobian, steps clamped to ``max_step`` (largest
+    component) and backtracking on ``|fun|``: the shooting residual is smooth but a long exploratory step
+    (a strongly twisted trial rod) costs thousands of ODE steps."""
+    x = np.array(x0, dtype=float)
+    r = fun(x)
+    for _ in range(max_iter):
+        if np.abs(r).max() < tol:
+            return x, True
+        jac = np.empty((r.size, x.size))
+        for i in range(x.size):
+            h = 1e-7 * max(1.0, abs(x[i]))
+            xp = x.copy()
+            xp[i] += h
+            jac[:, i] = (fun(xp) - r) / h
+        dx = np.linalg.lstsq(jac, -r, rcond=None)[0]
+        dx *= min(1.0, max_step / max(np.abs(dx).max(), 1e-300))
+        norm, alpha = np.linalg.norm(r), 1.0
+        while True:
+            trial = x + alpha * dx
+            r_trial = fun(trial)
+            if np.linalg.norm(r_trial) < (1 - 1e-4 * alpha) * norm or alpha < 1e-3:
+                break
+            alpha *= 0.5
+        x, r = trial, r_trial
+    return x, bool(np.abs(r).max() < tol)
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
