@@ -55,3 +55,20 @@ def test_planar_scene_has_one_dof_per_joint_and_no_gravity_unless_set() -> None:
     scene = scene_from_config("mag3_planar")
     assert scene.dof == 1 and not scene.has_fixed_loads
     assert scene_from_config("mag3_planar_gravity").has_fixed_loads
+
+
+def test_one_load_object_serves_several_scenes() -> None:
+    # a bound load holds its scene's discretisation: scenes bind copies, never the caller's object
+    from dataclasses import replace
+
+    base = scene_from_config("mag3_planar_gravity")
+    coarse, fine = (Scene(replace(base.robot, n_joints=n), base.magnets, base.loads) for n in (10, 40))
+    u = np.array([[0.02, -0.01]])
+    fresh = scene_from_config(
+        {
+            **load_scene_config("mag3_planar_gravity"),
+            "robot": {**load_scene_config("mag3_planar_gravity")["robot"], "n_joints": 10},
+        }
+    )
+    assert torch.equal(coarse.solve(u).theta, fresh.solve(u).theta)
+    assert fine.solve(u).theta.shape == (1, 40, 1)

@@ -8,6 +8,7 @@ N·m/rad). The actuation vector ``u`` concatenates the loads' actuations in orde
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
@@ -112,7 +113,9 @@ class Scene:
     ) -> None:
         self.robot = robot
         self.magnets = tuple(magnets)
-        self.loads = tuple(loads)
+        # each scene binds its own copies: a bound load holds its scene's discretisation, so one load object
+        # given to several scenes (say at different N) must not be shared between them
+        self.loads = tuple(copy.copy(load) for load in loads)
         self.name = name
         self.planar = robot.planar
         for load in self.loads:

@@ -1,14 +1,16 @@
 """PRB accuracy against run time: the pseudo-rigid-body chain against continuum references.
 
-For N joints in both layouts (``hencky``, second order, and ``uniform``, first order) each reference case
-of :data:`CASES` is solved for a few load levels in one batch and compared with the continuum solution of
-:mod:`morphnet.references` (PHYSICS.md §7): tip position error / L, tip angle error, and agreement of the
-Morse labels (``initial`` and exact ``max`` strategies) with those of the reference curve (resampled to
-``label_links`` links). The time per equilibrium is the median wall time of the batched solve divided by
-the number of load levels.
+For N joints in each layout (``hencky``: second order, with the elastic sections split at point loads;
+``uniform``: first order; ``grid``: Hencky with loads inside the robot on whichever link holds them, for
+the cases with such loads) each reference case of :data:`CASES` is solved for a few load levels in one
+batch and compared with the continuum solution of :mod:`morphnet.references` (PHYSICS.md §7): tip position
+error / L, tip angle error, and agreement of the Morse labels (``initial`` and ``distal``) with those of the
+reference curve. The time per equilibrium is the median wall time of the batched solve divided by the
+number of load levels. :func:`scene_fidelity` measures a shipped scene on random actuations against its
+continuum (or converged) reference.
 
 The scene builders here (:func:`rod`, :func:`tip_magnet_scene`, :func:`field_for`, :func:`tip_force_scene`,
-:func:`tendon_scene`, :func:`epm_scene`) are also the set-ups of ``tests/test_references_prb.py``.
+:func:`tendon_scene`, :func:`epm_scene`, …) are also the set-ups of ``tests/test_references_prb.py``.
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ import math
 import statistics
 import time
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -35,16 +37,23 @@ __all__ = [
     "EI",
     "EPM_CASE",
     "M_TIP",
+    "STRATEGIES",
     "TENDON_R",
     "Case",
     "D",
     "E",
     "L",
+    "disk_tendon_scene",
+    "epm_inside_scene",
     "epm_scene",
     "field_for",
+    "magnets_scene",
     "reference_label",
     "rod",
+    "rod_tendons",
     "run",
+    "scene_fidelity",
+    "tdcr_scene",
     "tendon_scene",
     "tip_angle",
     "tip_force_scene",
@@ -109,8 +118,10 @@ def tip_angle(eq: Any) -> np.ndarray:
 class Case:
     """A reference case: a scene builder, load levels, their actuations and continuum references.
 
-    ``reference(level)`` returns the tip angle ``theta_L`` (rad), the tip ``x_L``, ``z_L`` in units of L and
-    the profile ``s`` (units of L) and ``theta`` (rad) of the continuum solution.
+    ``reference(level)`` returns the tip ``tip (3,)`` in units of L, its tangent ``tip_tangent (3,)`` and
+    tangent samples ``tangents (n, 3)`` of the continuum curve (with the points where its curvature jumps),
+    from which its Morse labels are computed. ``interior``: loads act inside the robot, so the layout
+    ``grid`` (Hencky without the sections split at the loads) is measured too.
     """
 
     name: str
@@ -120,36 +131,155 @@ class Case:
     actuation: Callable[[Any], np.ndarray]
     reference: Callable[[Any], dict[str, Any]]
     level_name: Callable[[Any], str]
+    interior: bool = False
+
+
+def _planar_reference(theta: np.ndarray, x_l: float, z_l: float) -> dict[str, Any]:
+    """Reference dict of a planar curve from tangent-angle samples and its tip (units of L)."""
+    t = np.stack([np.sin(theta), np.zeros_like(theta), np.cos(theta)], axis=-1)
+    return {"tip": np.array([x_l, 0.0, z_l]), "tip_tangent": t[-1], "tangents": t}
 
 
 def _tip_magnet_ref(level: tuple[float, float]) -> dict[str, Any]:
     beta, phi = level
     th = ref.tip_magnet_continuation_angle(beta, phi)
     x, z = ref.arc_tip_position(th, 1.0)
-    s = np.linspace(0.0, 1.0, 401)
-    return {"theta_L": th, "x_L": x, "z_L": z, "s": s, "theta": th * s}
+    return _planar_reference(th * np.linspace(0.0, 1.0, 401), x, z)
 
 
 def _elastica_ref(level: tuple[float, float]) -> dict[str, Any]:
     alpha, psi = level
     r = ref.elastica_tip_force(alpha, psi, n_samples=401)
-    return {k: r[k] for k in ("theta_L", "x_L", "z_L", "s", "theta")}
-
-
-def _per_length(r: dict[str, Any]) -> dict[str, Any]:
-    """A dimensional reference solution with its lengths divided by L."""
-    scaled = {k: r[k] / L for k in ("x_L", "z_L", "s")}
-    return {"theta_L": r["theta_L"], **scaled, "theta": r["theta"]}
-
-
-def _tendon_ref(tension: float) -> dict[str, Any]:
-    return _per_length(ref.tendon_arc(tension, TENDON_R, EI, L, n_samples=401))
+    return _planar_reference(np.asarray(r["theta"]), r["x_L"], r["z_L"])
 
 
 def _epm_ref(m_epm: tuple[float, float]) -> dict[str, Any]:
-    return _per_length(
-        ref.kirchhoff_epm_planar(L, EI, EPM_CASE["m_tip"], EPM_CASE["p_epm"], m_epm, n_samples=401)
+    r = ref.kirchhoff_epm_planar(L, EI, EPM_CASE["m_tip"], EPM_CASE["p_epm"], m_epm, n_samples=401)
+    return _planar_reference(np.asarray(r["theta"]), r["x_L"] / L, r["z_L"] / L)
+
+
+def _rod_reference(r: dict[str, Any], length: float = L) -> dict[str, Any]:
+    """Reference dict of a :func:`~morphnet.references.kirchhoff_rod` solution."""
+    return {"tip": r["tip"] / length, "tip_tangent": r["tangents"][-1], "tangents": r["tangents"]}
+
+
+#: Three Ø1×2 mm magnets at L/3, 2L/3, L: axial (+, −, +) in the plane, the middle one transverse in space
+MAG3 = (L / 3, 2 * L / 3, L)
+MAG3_PLANAR = ((0.0, 0.0, M_TIP), (0.0, 0.0, -M_TIP), (0.0, 0.0, M_TIP))
+MAG3_SPATIAL = ((0.0, 0.0, M_TIP), (M_TIP, 0.0, 0.0), (0.0, 0.0, M_TIP))
+#: EPM on magnets inside the robot: (s, body moment) of two magnets, EPM position and moment (x, z)
+EPM_INSIDE: dict[str, Any] = {
+    "magnets": ((L / 2, (0.0, 0.0, -3.6e-3)), (L, (0.0, 0.0, 7.2e-3))),
+    "p_epm": (0.03, 0.11),
+}
+#: Two-segment TDCR (the tdcr_2seg scene) and a tendon routed through 5 disks (the reference rod)
+TDCR = "tdcr_2seg"
+DISKS = 5
+
+
+def magnets_scene(n: int = 20, layout: str = "hencky", planar: bool = True) -> Scene:
+    """Three point magnets inside the reference rod (:data:`MAG3`), uniform field (layout ``grid``: Hencky
+    with the magnets on the link grid)."""
+    moments = MAG3_PLANAR if planar else MAG3_SPATIAL
+    return Scene(
+        _rod_layout(n, layout, planar),
+        [Magnet(s, m) for s, m in zip(MAG3, moments, strict=True)],
+        [UniformField()],
     )
+
+
+def _rod_layout(n: int, layout: str, planar: bool = True) -> Robot:
+    if layout == "grid":
+        return rod(n, planar, "hencky", split_at_loads=False)
+    return rod(n, planar, layout)
+
+
+def _field(b_mt: Sequence[float], planar: bool) -> np.ndarray:
+    b = np.asarray(b_mt, dtype=float) * 1e-3
+    return b[[0, 2]] if planar else b
+
+
+def _magnets_ref(planar: bool) -> Callable[[Any], dict[str, Any]]:
+    moments = MAG3_PLANAR if planar else MAG3_SPATIAL
+
+    def reference(b_mt: tuple[float, float, float]) -> dict[str, Any]:
+        field = np.asarray(b_mt) * 1e-3
+        if planar:
+            r = ref.point_magnets_planar(L, EI, MAG3, moments, field[[0, 2]][None])
+            s = np.union1d(np.linspace(0.0, L, 401), r["node_s"])
+            theta = ref.arcs_theta(r["node_s"], r["node_angle"], s)[0]
+            return _planar_reference(theta, r["x_L"][0] / L, r["z_L"][0] / L)
+        magnets = [ref.RodMagnet(s, m) for s, m in zip(MAG3, moments, strict=True)]
+        return _rod_reference(ref.kirchhoff_rod(L, EI, EI / 1.5, magnets=magnets, field=field))
+
+    return reference
+
+
+def epm_inside_scene(n: int = 20, layout: str = "hencky") -> Scene:
+    """Two magnets inside the reference rod (:data:`EPM_INSIDE`) in an EPM's field (actuation
+    ``(p_x, p_z, m_x, m_z)``)."""
+    magnets = [Magnet(s, m) for s, m in EPM_INSIDE["magnets"]]
+    return Scene(_rod_layout(n, layout), magnets, [DipoleField()])
+
+
+def _epm_inside_ref(m_epm: tuple[float, float]) -> dict[str, Any]:
+    px, pz = EPM_INSIDE["p_epm"]
+    magnets = [ref.RodMagnet(s, m) for s, m in EPM_INSIDE["magnets"]]
+    source = ((px, 0.0, pz), (m_epm[0], 0.0, m_epm[1]))
+    return _rod_reference(ref.kirchhoff_rod(L, EI, EI / 1.5, magnets=magnets, source=source, steps=2))
+
+
+def tdcr_scene(n: int = 20, layout: str = "hencky", tip_force: bool = False) -> Scene:
+    """The shipped two-segment TDCR (``n`` joints) (``tip_force``: actuation ``(T1…T6, F_x, F_y, F_z)``)."""
+    from morphnet.config import load_scene_config
+
+    cfg = load_scene_config(TDCR)
+    robot = {**cfg["robot"], "n_joints": n, "layout": "hencky" if layout == "grid" else layout}
+    loads = cfg["loads"] + ([{"type": "tip_force"}] if tip_force else [])
+    return Scene.from_config({**cfg, "robot": {**robot, "split_at_loads": layout != "grid"}, "loads": loads})
+
+
+def rod_tendons(scene: Scene, tensions: Sequence[float]) -> list[ref.RodTendon]:
+    """The scene's tendons (in order) as :class:`~morphnet.references.RodTendon` s with these tensions."""
+    out = []
+    for load, tension in zip((ld for ld in scene.loads if isinstance(ld, Tendon)), tensions, strict=False):
+        disks = tuple(load.disk_positions(scene.length)) if load.routing == "disks" else None
+        out.append(ref.RodTendon(float(tension), load.offset, load.psi, load.end(scene.length), disks))
+    return out
+
+
+def _tdcr_ref(u: tuple[float, ...]) -> dict[str, Any]:
+    scene = tdcr_scene(4, tip_force=len(u) > 6)
+    ei, length = scene.ei_ref, scene.length
+    r = ref.kirchhoff_rod(
+        length,
+        ei,
+        ei / (1 + scene.robot.poisson),
+        tendons=rod_tendons(scene, u[:6]),
+        tip_force=u[6:] if len(u) > 6 else (0.0, 0.0, 0.0),
+        steps=2,
+    )
+    return _rod_reference(r, length)
+
+
+def disk_tendon_scene(n: int = 20, layout: str = "hencky") -> Scene:
+    """A tendon at :data:`TENDON_R` through :data:`DISKS` equally spaced disks (planar)."""
+    return Scene(_rod_layout(n, layout), [], [Tendon(TENDON_R, routing="disks", disks=DISKS)])
+
+
+def _disk_tendon_ref(tension: float) -> dict[str, Any]:
+    disks = tuple(L * np.arange(1, DISKS + 1) / DISKS)
+    tendon = ref.RodTendon(tension, TENDON_R, 0.0, L, disks)
+    return _rod_reference(ref.kirchhoff_rod(L, EI, EI / 1.5, tendons=[tendon], steps=2))
+
+
+def _tendon_ref(tension: float) -> dict[str, Any]:
+    r = ref.tendon_arc(tension, TENDON_R, EI, L, n_samples=401)
+    return _planar_reference(np.asarray(r["theta"]), r["x_L"] / L, r["z_L"] / L)
+
+
+def _mt(b: Sequence[float]) -> str:
+    return "B=(" + ", ".join(f"{x:g}" for x in b) + ") mT"
 
 
 CASES: dict[str, Case] = {
@@ -183,35 +313,90 @@ CASES: dict[str, Case] = {
             lambda lv: f"m_A=({lv[0]:g}, {lv[1]:g}) A·m²",
         ),
         Case(
+            "magnets_planar",
+            "three point magnets (+, −, +) at L/3, 2L/3, L in a uniform field: exact chain of arcs",
+            ((40.0, 0.0, 0.0), (56.6, 0.0, -56.6), (-20.5, 0.0, -56.4)),
+            lambda n, layout: magnets_scene(n, layout),
+            lambda lv: _field(lv, True),
+            _magnets_ref(True),
+            _mt,
+            interior=True,
+        ),
+        Case(
+            "magnets_spatial",
+            "three point magnets, the middle one transverse, in a uniform field: spatial Kirchhoff rod "
+            "(shooting)",
+            ((20.0, 30.0, -10.0), (-30.0, 10.0, 35.0)),
+            lambda n, layout: magnets_scene(n, layout, planar=False),
+            lambda lv: _field(lv, False),
+            _magnets_ref(False),
+            _mt,
+            interior=True,
+        ),
+        Case(
+            "epm_inside",
+            "magnets at L/2 (−) and L (+) in the field of an EPM at (30, 110) mm: Kirchhoff rod with "
+            "field-gradient forces (shooting)",
+            ((20.0, 90.0), (0.0, 120.0)),
+            epm_inside_scene,
+            lambda lv: np.array([*EPM_INSIDE["p_epm"], *lv]),
+            _epm_inside_ref,
+            lambda lv: f"m_A=({lv[0]:g}, {lv[1]:g}) A·m²",
+            interior=True,
+        ),
+        Case(
             "tendon",
-            f"tendon at {TENDON_R * 1e3:g} mm offset: circular arc κ = Tr/EI (§7.3)",
+            f"tendon at {TENDON_R * 1e3:g} mm offset parallel to the backbone: circular arc κ = Tr/EI (§7.3)",
             (0.01, 0.02, 0.04),
             lambda n, layout: tendon_scene(n, layout=layout),
             lambda lv: np.array([lv]),
             _tendon_ref,
             lambda lv: f"T={lv:g} N",
         ),
+        Case(
+            "tdcr",
+            "two-segment TDCR (tdcr_2seg, Rao et al. 2021), segment-1 tendons end at 0.2 m: Kirchhoff rod "
+            "(constant curvature per segment)",
+            ((2.0, 0.0, 0.0, 0.0, 0.0, 3.0), (4.0, 1.0, 0.0, 0.0, 2.5, 0.0), (0.0, 0.0, 3.5, 4.0, 0.0, 0.0)),
+            lambda n, layout: tdcr_scene(n, layout),
+            lambda lv: np.array(lv),
+            _tdcr_ref,
+            lambda lv: "T=(" + ", ".join(f"{x:g}" for x in lv) + ") N",
+            interior=True,
+        ),
+        Case(
+            "tdcr_force",
+            "the TDCR with a tip force: Kirchhoff rod (shooting)",
+            ((3.0, 0.0, 0.5, 0.0, 2.0, 0.0, 0.1, -0.05, 0.0), (0.0, 2.5, 0.0, 1.5, 0.0, 1.0, 0.0, 0.1, -0.2)),
+            lambda n, layout: tdcr_scene(n, layout, tip_force=True),
+            lambda lv: np.array(lv),
+            _tdcr_ref,
+            lambda lv: (
+                "T=(" + ", ".join(f"{x:g}" for x in lv[:6]) + f") N, F=({lv[6]:g}, {lv[7]:g}, {lv[8]:g}) N"
+            ),
+            interior=True,
+        ),
+        Case(
+            "tendon_disks",
+            f"tendon at {TENDON_R * 1e3:g} mm offset straight between {DISKS} disks: Kirchhoff rod with "
+            "point loads at the disk holes (shooting)",
+            (0.01, 0.02),
+            disk_tendon_scene,
+            lambda lv: np.array([lv]),
+            _disk_tendon_ref,
+            lambda lv: f"T={lv:g} N",
+            interior=True,
+        ),
     )
 }
 
-_STRATEGIES = ("initial", "max")
+STRATEGIES = ("initial", "distal")
 
 
-def _planar_tangents(theta: np.ndarray) -> torch.Tensor:
-    th = torch.as_tensor(np.asarray(theta, dtype=np.float64))
-    return torch.stack([torch.sin(th), torch.zeros_like(th), torch.cos(th)], dim=-1)
-
-
-def reference_label(r: Mapping[str, Any], n_links: int) -> dict[str, int]:
-    """Morse counts (``initial``, ``max``) of a reference curve resampled to ``n_links`` equal links."""
-    s_mid = (np.arange(n_links) + 0.5) / n_links
-    theta = np.interp(s_mid, np.asarray(r["s"]), np.asarray(r["theta"]))
-    t = _planar_tangents(theta)[None]
-    return {s: int(morse.describe(t, s).count[0]) for s in _STRATEGIES}
-
-
-def _wrap(a: np.ndarray) -> np.ndarray:
-    return (a + np.pi) % (2 * np.pi) - np.pi
+def reference_label(tangents: Any) -> dict[str, int]:
+    """Morse counts (:data:`STRATEGIES`) of a reference curve from its tangent samples ``(n, 3)``."""
+    t = torch.as_tensor(np.asarray(tangents, dtype=np.float64))[None]
+    return {s: int(morse.describe(t, s).count[0]) for s in STRATEGIES}
 
 
 def _measure(
@@ -231,13 +416,12 @@ def _measure(
         t0 = time.perf_counter()
         scene.solve(u, dtype=dtype)
         times.append(time.perf_counter() - t0)
-    tip = eq.positions[:, -1].double().numpy() / L
-    x_ref = np.array([r["x_L"] for r in refs])
-    z_ref = np.array([r["z_L"] for r in refs])
-    tip_err = np.hypot(tip[:, 0] - x_ref, tip[:, 2] - z_ref)
-    ang_err = np.abs(_wrap(tip_angle(eq) - np.array([r["theta_L"] for r in refs])))
-    prb_labels = {s: morse.describe(eq.tangents.double(), s).count.numpy() for s in _STRATEGIES}
-    agree = [int(prb_labels[s][k]) == labels[k][s] for k in range(len(refs)) for s in _STRATEGIES]
+    tip = eq.positions[:, -1].double().numpy() / scene.length
+    tip_err = np.linalg.norm(tip - np.stack([r["tip"] for r in refs]), axis=-1)
+    cos = (eq.tangents[:, -1].double().numpy() * np.stack([r["tip_tangent"] for r in refs])).sum(-1)
+    ang_err = np.arccos(np.clip(cos, -1.0, 1.0))
+    prb_labels = {s: morse.describe(eq.tangents.double(), s).count.numpy() for s in STRATEGIES}
+    agree = [int(prb_labels[s][k]) == labels[k][s] for k in range(len(refs)) for s in STRATEGIES]
     ok = (eq.converged & eq.stable).numpy()
     return {
         "case": case.name,
@@ -284,7 +468,7 @@ def _plot(rows: list[dict[str, Any]], path: Path) -> Path:
     cases = list(dict.fromkeys(r["case"] for r in rows))
     layouts = list(dict.fromkeys(r["layout"] for r in rows))
     colours = {c: f"C{i}" for i, c in enumerate(cases)}
-    styles = {"hencky": ("-", "o"), "uniform": ("--", "s")}
+    styles = {"hencky": ("-", "o"), "uniform": ("--", "s"), "grid": (":", "x")}
     fig, axes = plt.subplots(1, 2, figsize=(13, 5.2))
     for case in cases:
         for layout in layouts:
@@ -327,20 +511,151 @@ def _plot(rows: list[dict[str, Any]], path: Path) -> Path:
     return path
 
 
+# ------------------------------------------------------------------------------------------- scenes
+def _scene_reference(scene: Scene, u: np.ndarray, converged_n: int) -> tuple[str, np.ndarray, torch.Tensor]:
+    """Continuum (or converged) reference of a shipped scene for actuations ``u``: a description, the tips
+    ``(B, 3)`` in units of L and tangent samples ``(B, n, 3)`` (labels).
+
+    Exact where the physics allows (a tip magnet or point magnets in a uniform field: arcs; tendons routed
+    parallel to the backbone without other loads: helices), otherwise the same PRB with ``converged_n``
+    joints, its tip Richardson-extrapolated from ``converged_n / 2`` (second order)."""
+    magnets = scene.magnets
+    kinds = {type(ld).__name__ for ld in scene.loads}
+    if kinds == {"UniformField"} and scene.planar and all(m.length == 0 for m in magnets):
+        r = ref.point_magnets_planar(
+            scene.length, scene.ei_ref, [m.s for m in magnets], [m.moment for m in magnets], u
+        )
+        s = np.union1d(np.linspace(0.0, scene.length, 401), r["node_s"])
+        th = torch.as_tensor(ref.arcs_theta(r["node_s"], r["node_angle"], s))
+        tips = np.stack([r["x_L"], np.zeros(len(u)), r["z_L"]], axis=1) / scene.length
+        return "exact arcs", tips, torch.stack((th.sin(), torch.zeros_like(th), th.cos()), dim=-1)
+    if kinds == {"Tendon"} and scene.convex:
+        gj = scene.ei_ref / (1 + scene.robot.poisson)
+        rods = [ref.kirchhoff_rod(scene.length, scene.ei_ref, gj, tendons=rod_tendons(scene, x)) for x in u]
+        tips = np.stack([r["tip"] for r in rods]) / scene.length
+        return "Kirchhoff rod (helices)", tips, torch.as_tensor(np.stack([r["tangents"] for r in rods]))
+    fine, half = (
+        Scene(replace(scene.robot, n_joints=n), scene.magnets, scene.loads)
+        for n in (converged_n, converged_n // 2)
+    )
+    eq, eq_half = fine.solve(u), half.solve(u)
+    tips = (4 * eq.positions[:, -1] - eq_half.positions[:, -1]).double().numpy() / (3 * scene.length)
+    return f"PRB N = {converged_n} (Richardson)", tips, eq.tangents
+
+
+def scene_fidelity(name: str, n_samples: int, converged_n: int, seed: int = 0) -> dict[str, Any]:
+    """Tip error and Morse-label agreement of a shipped scene (its own N) on random actuations from the
+    dataset sampler (``sampler=field``: uniform in the field ball, other columns uniform in the bounds)."""
+    from morphnet.datagen.config import FieldSampler
+    from morphnet.datagen.sampling import make_sampler
+
+    scene = Scene.from_config(name)
+    u = make_sampler(FieldSampler(), scene, seed).sample(0, n_samples)
+    t0 = time.perf_counter()
+    eq = scene.solve(u)
+    seconds = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    kind, tips, t_ref = _scene_reference(scene, u, converged_n if scene.planar else converged_n // 2)
+    ref_seconds = time.perf_counter() - t0
+    err = np.linalg.norm(eq.positions[:, -1].numpy() / scene.length - tips, axis=-1)
+    agree = {
+        s: float((morse.describe(eq.tangents, s).count == morse.describe(t_ref, s).count).double().mean())
+        for s in STRATEGIES
+    }
+    return {
+        "scene": name,
+        "n_joints": scene.n_joints,
+        "reference": kind,
+        "samples": n_samples,
+        "converged_stable": float((eq.converged & eq.stable).double().mean()),
+        "median_tip_error_over_L": float(np.median(err)),
+        "p95_tip_error_over_L": float(np.percentile(err, 95)),
+        "max_tip_error_over_L": float(err.max()),
+        "label_agreement": agree,
+        "ms_per_equilibrium": 1e3 * seconds / n_samples,
+        "reference_seconds": ref_seconds,
+    }
+
+
 def _params(cfg: Mapping[str, Any], quick: bool) -> dict[str, Any]:
     p = {k: v for k, v in cfg.items() if k != "quick_overrides"}
     if quick:
         p.update(cfg.get("quick_overrides") or {})
     p.setdefault("n_joints", [5, 10, 20, 40, 80, 160])
-    p.setdefault("layouts", ["hencky", "uniform"])
+    p.setdefault("layouts", ["hencky", "uniform", "grid"])
     p.setdefault("cases", list(CASES))
     p.setdefault("repeats", 5)
     p.setdefault("dtype", "float64")
-    p.setdefault("label_links", 400)
+    p.setdefault("scenes", [])
+    p.setdefault("scene_samples", 1000)
+    p.setdefault("converged_n", 160)
+    p.setdefault("expect", {"max_median_tip_error": 2e-3, "min_label_agreement": 0.997})
     unknown = [c for c in p["cases"] if c not in CASES]
     if unknown:
         raise ValueError(f"prb.cases: unknown case {unknown[0]!r} (known: {', '.join(CASES)})")
     return p
+
+
+def _scenes_section(p: Mapping[str, Any], echo: Echo) -> tuple[list[dict[str, Any]], list[str]]:
+    rows = []
+    for name in p["scenes"]:
+        r = scene_fidelity(str(name), int(p["scene_samples"]), int(p["converged_n"]))
+        rows.append(r)
+        echo(
+            f"scene {name}: median tip err {r['median_tip_error_over_L']:.2e} L, labels "
+            + ", ".join(f"{s} {a:.2%}" for s, a in r["label_agreement"].items())
+            + f" ({r['reference']})"
+        )
+    if not rows:
+        return rows, []
+    exp = p["expect"]
+    table = markdown_table(
+        [
+            "scene",
+            "N",
+            "reference",
+            "samples",
+            "conv.+stable",
+            "tip error / L: median",
+            "p95",
+            "max",
+            *(f"labels {s}" for s in STRATEGIES),
+            "ms / eq",
+            "meets the targets",
+        ],
+        [
+            [
+                r["scene"],
+                r["n_joints"],
+                r["reference"],
+                r["samples"],
+                f"{r['converged_stable']:.1%}",
+                f"{r['median_tip_error_over_L']:.2e}",
+                f"{r['p95_tip_error_over_L']:.2e}",
+                f"{r['max_tip_error_over_L']:.2e}",
+                *(f"{r['label_agreement'][s]:.2%}" for s in STRATEGIES),
+                f"{r['ms_per_equilibrium']:.3g}",
+                "yes"
+                if r["median_tip_error_over_L"] <= float(exp["max_median_tip_error"])
+                and min(r["label_agreement"].values()) >= float(exp["min_label_agreement"])
+                else "**no**",
+            ]
+            for r in rows
+        ],
+    )
+    lines = [
+        "",
+        f"**Every shipped scene** at its own N against a continuum or converged reference, "
+        f"{p['scene_samples']} random actuations each (the dataset sampler `field`: uniform in the field "
+        "ball, other columns uniform in the scene's bounds; default branch rule). Targets: median tip error "
+        f"≤ {float(exp['max_median_tip_error']):.0e} L and labels (initial, distal) equal to the reference "
+        f"curve's on ≥ {100 * float(exp['min_label_agreement']):.4g} %. Converged references are the same "
+        f"PRB at N = {p['converged_n']} (spatial: {int(p['converged_n']) // 2}) with the tip "
+        "Richardson-extrapolated.",
+        "",
+        table,
+    ]
+    return rows, lines
 
 
 def run(cfg: Mapping[str, Any], out_dir: Path, quick: bool, echo: Echo) -> SuiteReport:
@@ -354,23 +669,22 @@ def run(cfg: Mapping[str, Any], out_dir: Path, quick: bool, echo: Echo) -> Suite
         case = CASES[name]
         t0 = time.perf_counter()
         refs = [case.reference(lv) for lv in case.levels]
-        labels = [reference_label(r, int(p["label_links"])) for r in refs]
+        labels = [reference_label(r["tangents"]) for r in refs]
         ref_s = time.perf_counter() - t0
         refs_data[name] = {
             "levels": [case.level_name(lv) for lv in case.levels],
-            "theta_L": [r["theta_L"] for r in refs],
-            "x_L": [r["x_L"] for r in refs],
-            "z_L": [r["z_L"] for r in refs],
+            "tip": [r["tip"].tolist() for r in refs],
             "labels": labels,
             "reference_seconds": ref_s,
         }
         echo(f"{name}: references in {ref_s:.2f} s; labels {labels}")
-        for layout in p["layouts"]:
+        layouts = [str(x) for x in p["layouts"] if x != "grid" or case.interior]
+        for layout in layouts:
             for n in ns:
-                row = _measure(case, refs, labels, n, str(layout), int(p["repeats"]), dtype)
+                row = _measure(case, refs, labels, n, layout, int(p["repeats"]), dtype)
                 rows.append(row)
                 echo(
-                    f"{name:>10} {layout:>7} N={n:<4d} tip err {row['max_tip_error_over_L']:.2e} L, "
+                    f"{name:>14} {layout:>7} N={n:<4d} tip err {row['max_tip_error_over_L']:.2e} L, "
                     f"angle err {row['max_tip_angle_error_rad']:.1e} rad, "
                     f"labels {row['label_agreement']:.0%}, "
                     f"{1e3 * row['seconds_per_equilibrium']:.2f} ms/eq"
@@ -410,10 +724,8 @@ def run(cfg: Mapping[str, Any], out_dir: Path, quick: bool, echo: Echo) -> Suite
     case_lines = [
         f"* `{c}` — {CASES[c].description}; load levels: "
         + "; ".join(
-            f"{lv} (θ_L = {th:.3f} rad, labels initial/max {lab['initial']}/{lab['max']})"
-            for lv, th, lab in zip(
-                refs_data[c]["levels"], refs_data[c]["theta_L"], refs_data[c]["labels"], strict=True
-            )
+            f"{lv} (labels initial/distal {lab['initial']}/{lab['distal']})"
+            for lv, lab in zip(refs_data[c]["levels"], refs_data[c]["labels"], strict=True)
         )
         for c in p["cases"]
     ]
@@ -421,20 +733,21 @@ def run(cfg: Mapping[str, Any], out_dir: Path, quick: bool, echo: Echo) -> Suite
     far_line = (
         "Converged and stable yet more than 0.1 L from the continuum: "
         + ", ".join(f"{r['case']} {r['layout']} N={r['n_joints']}" for r in far)
-        + " — the coarse chain's own equilibrium, not a solver failure: first-order error of the uniform "
-        "layout at small N, and for tendons routed through link centres chords that cut the arc's corners "
-        "(beyond the zig-zag bound Σ T l²/(4EI) ≥ 1 the chain has no shape near the arc; see the stability "
-        "suite)."
+        + " — the coarse chain's own equilibrium, not a solver failure (first-order error of the uniform "
+        "and grid layouts at small N)."
         if far
         else ""
     )
+    scene_rows, scene_lines = _scenes_section(p, echo)
     md = "\n".join(
         [
-            "Pseudo-rigid-body chain with N joints (Hencky: second order; uniform: first order) against "
-            "continuum references of `morphnet.references`. Per (case, layout, N) the load levels are solved "
-            f"in one batch ({p['dtype']}, continuation from rest); errors are the maxima over the levels; "
-            "label agreement counts the `initial` and exact `max` Morse counts equal to those of the "
-            f"reference curve (resampled to {p['label_links']} links); time per equilibrium = median of "
+            "Pseudo-rigid-body chain with N joints against continuum references of `morphnet.references`: "
+            "Hencky layout with the elastic sections split at point loads (second order), uniform layout "
+            "(first order) and, where loads act inside the robot, `grid` — Hencky with the loads on "
+            "whichever link holds them. Per (case, layout, N) the load levels are solved in one batch "
+            f"({p['dtype']}, default branch rule); errors are the maxima over the levels; label "
+            "agreement counts the `initial` and `distal` Morse counts equal to those of the reference curve "
+            "(sampled densely and where its curvature jumps); time per equilibrium = median of "
             f"{p['repeats']} batched solves / number of levels (one process, after a warm-up).",
             "",
             *case_lines,
@@ -445,11 +758,12 @@ def run(cfg: Mapping[str, Any], out_dir: Path, quick: bool, echo: Echo) -> Suite
             "",
             markdown_table(["case", "layout", "orders"], order_rows),
             *(["", far_line] if far_line else []),
+            *scene_lines,
         ]
     )
     return SuiteReport(
         name="prb",
         markdown=md,
         figures=[fig],
-        data={"params": p, "references": refs_data, "rows": rows, "orders": orders},
+        data={"params": p, "references": refs_data, "rows": rows, "orders": orders, "scenes": scene_rows},
     )
