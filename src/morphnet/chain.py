@@ -11,7 +11,9 @@ and into the part of the Hessian that comes from the curvature of the kinematics
 fixed): for joints ``i < j`` the block is ``Z_iᵀ (P_j − tr P_j I) Z_j`` with
 ``P_j = Σ_{e distal of j} (y_e − q_j) f_eᵀ + m_e h_eᵀ``, and the diagonal block is the Hessian of
 ``tr(Exp(θ_j) R_jᵀ P_j R_{j−1})``. Loads whose ``f``, ``h`` depend on the configuration (dipole fields,
-tendons) add ``JᵀQJ`` through :meth:`Chain.point_jacobian` / :meth:`Chain.vector_jacobian`.
+tendons between disks) add ``JᵀQJ``: from per-element second derivatives in the same O(N) generator form
+(:meth:`Chain.structured_hessian`), else densely through :meth:`Chain.point_jacobian` /
+:meth:`Chain.vector_jacobian`.
 
 The planar chain (rotations about +y) is the same algebra with ``Z_j = e_y``: all joint axes commute,
 so the Hessian is ``s_{max(i, j)}`` with ``s_j = −Σ_{e distal of j} (y_e − q_j)·f_e + m_e·h_e``
@@ -27,6 +29,8 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
+from morphnet.hessian import SemiseparableHessian
+from morphnet.loads.base import ElementHessian
 from morphnet.so3 import (
     Radial,
     exp_map,
@@ -132,25 +136,19 @@ class Chain:
         self.planar = planar
         self.n_joints = link_lengths.shape[0] - 1
         self.dof = 1 if planar else 3
-        n = self.n_joints
-        idx = torch.arange(n, device=link_lengths.device)
-        self._max_index = torch.maximum(idx[:, None], idx[None, :])
-        self._upper_blocks = (idx[:, None] < idx[None, :]).repeat_interleave(3, 0).repeat_interleave(3, 1)
 
     # ------------------------------------------------------------------ kinematics
     def pose(self, theta: Tensor, with_axes: bool = True) -> Pose:
         """Link frames, points and (spatial) joint axes for joint coordinates ``theta (B, N, d)``."""
         b = theta.shape[0]
         if self.planar:
-            # scans run over the leading axis of batch-last copies: each step adds a whole row
-            zero = theta.new_zeros(1, b)
-            phi_t = torch.cat((zero, theta[..., 0].t().cumsum(0)), dim=0)  # (N + 1, B)
-            c_t, s_t = torch.cos(phi_t), torch.sin(phi_t)
-            lengths = self.link_lengths[:, None]
-            px = torch.cat((zero, (s_t * lengths).cumsum(0)), dim=0).t()
-            pz = torch.cat((zero, (c_t * lengths).cumsum(0)), dim=0).t()
+            # scans along the last, contiguous axis (torch's cumsum is several times slower along others)
+            phi = torch.nn.functional.pad(theta[..., 0].cumsum(-1), (1, 0))  # (B, N + 1)
+            c, s = torch.cos(phi), torch.sin(phi)
+            px = torch.nn.functional.pad((s * self.link_lengths).cumsum(-1), (1, 0))
+            pz = torch.nn.functional.pad((c * self.link_lengths).cumsum(-1), (1, 0))
             points = torch.stack((px, torch.zeros_like(px), pz), dim=-1)
-            return Pose(theta=theta, points=points, phi=phi_t.t(), cos_phi=c_t.t(), sin_phi=s_t.t())
+            return Pose(theta=theta, points=points, phi=phi, cos_phi=c, sin_phi=s)
         radial = radial_coefficients(theta)
         eye = torch.eye(3, dtype=theta.dtype, device=theta.device).expand(b, 1, 3, 3)
         frames = torch.cat((eye, exp_map(theta, radial)), dim=1)
@@ -200,53 +198,109 @@ class Chain:
         """
         y, f, m, h = el.y, el.f, el.m, el.h
         b, k = y.shape[0], self.n_joints + 1
-        # batch-last layout (rows, links, B): the distal scan adds whole rows of B values per link
-        per_link = y.new_zeros(4 if hessian else 3, k, b)
+        # rows (moment, f_x, f_z, dot) × (B, links): the suffix scans run along the contiguous last axis
+        per_link = y.new_zeros(4 if hessian else 3, b, k)
         if y.shape[1]:
-            fx, fz, yx, yz = f[..., 0].t(), f[..., 2].t(), y[..., 0].t(), y[..., 2].t()
+            fx, fz, yx, yz = f[..., 0], f[..., 2], y[..., 0], y[..., 2]
             rows = [yz * fx - yx * fz, fx, fz] + ([yx * fx + yz * fz] if hessian else [])
-            per_link.index_add_(1, el.point_links, torch.stack(rows, 0))
+            per_link.index_add_(2, el.point_links, torch.stack(rows, 0))
         if m.shape[1]:
-            hx, hz, mx, mz = h[..., 0].t(), h[..., 2].t(), m[..., 0].t(), m[..., 2].t()
-            zero = torch.zeros_like(hx)
-            rows = [mz * hx - mx * hz, zero, zero] + ([mx * hx + mz * hz] if hessian else [])
-            per_link.index_add_(1, el.vector_links, torch.stack(rows, 0))
-        distal = per_link.flip(1).cumsum(1).flip(1)[:, 1:]  # links ≥ j for joints j = 1..N, (rows, N, B)
-        qx, qz = pose.points[:, 1:-1, 0].t(), pose.points[:, 1:-1, 2].t()
-        grad = (distal[0] - (qz * distal[1] - qx * distal[2])).t()
+            hx, hz, mx, mz = h[..., 0], h[..., 2], m[..., 0], m[..., 2]
+            per_link[0].index_add_(1, el.vector_links, mz * hx - mx * hz)
+            if hessian:
+                per_link[3].index_add_(1, el.vector_links, mx * hx + mz * hz)
+        distal = per_link.flip(-1).cumsum(-1).flip(-1)[..., 1:]  # links ≥ j for joints j = 1..N, (rows, B, N)
+        qx, qz = pose.points[:, 1:-1, 0], pose.points[:, 1:-1, 2]
+        grad = distal[0] - (qz * distal[1] - qx * distal[2])
         if not hessian:
             return grad, None
-        s = -(distal[3] - (qx * distal[1] + qz * distal[2]))
-        return grad, s.t()
+        return grad, -(distal[3] - (qx * distal[1] + qz * distal[2]))
 
-    def geometric_hessian(self, pose: Pose, el: Elements) -> Tensor:
-        """Hessian ``(B, N·d, N·d)`` of load energies at fixed element gradients ``el.f``, ``el.h``."""
-        if self.planar:
-            s = self.planar_derivatives(pose, el)[1]
-            assert s is not None
-            return s[:, self._max_index]
+    def structured_hessian(
+        self,
+        pose: Pose,
+        el: Elements,
+        stiffness: Tensor,
+        coupled: list[tuple[slice, slice, ElementHessian]],
+        local: Tensor | None,
+    ) -> SemiseparableHessian:
+        """The Hessian ``(B, N·d, N·d)`` as a :class:`~morphnet.hessian.SemiseparableHessian`, O(N) to build.
+
+        For joints ``i < j`` the geometric block is ``Z_iᵀ W_j`` (``W_j = (P_j − tr P_j I) Z_j``); a coupled
+        load's ``Σ_e J_eᵀ Q_e J_e`` (``J_e,j = −[y_e − q_j]× Z_j`` for a point, ``−[m_e]× Z_j`` for a vector)
+        expands in ``[q_i]×`` and ``[q_j]×`` into per-element terms summed over the elements distal of
+        ``j``, so the rows take the generators ``G_i = [Z_i; [q_i]× Z_i]``. Planar chains use ``Z = e_y``.
+
+        Args:
+            pose, el: the configuration and the element gradients.
+            stiffness: joint stiffness ``(N·d,)``.
+            coupled: per coupled load, the slices of its points and of its vectors (element ``e`` is point
+                ``e`` and vector ``e``) and their :class:`~morphnet.loads.base.ElementHessian`.
+            local: per-joint Hessian blocks of local loads ``(B, N, d, d)`` or None.
+        """
+        b, n, d = pose.theta.shape
         k = self.n_joints + 1
         q = pose.points[:, 1:-1]
+        if self.planar:
+            z = torch.zeros(1, 1, 3, 1, dtype=q.dtype, device=q.device)
+            z[..., 1, 0] = 1.0
+            z = z.expand(b, n, 3, 1)
+        else:
+            assert pose.axes is not None
+            z = pose.axes
         force = _distal_sum(_per_link(el.f, el.point_links, k))
         outer = _per_link(el.y[..., :, None] * el.f[..., None, :], el.point_links, k)
         outer = outer + _per_link(el.m[..., :, None] * el.h[..., None, :], el.vector_links, k)
         p = _distal_sum(outer) - q[..., :, None] * force[..., None, :]
         eye = torch.eye(3, dtype=p.dtype, device=p.device)
-        mj = p - p.diagonal(dim1=-2, dim2=-1).sum(-1)[..., None, None] * eye
-        assert pose.axes is not None
-        b, n = p.shape[0], self.n_joints
-        z = pose.axes
-        w = mj @ z  # (B, N, 3, 3)
-        # all blocks Z_iᵀ W_j at once: [Z_1 … Z_N]ᵀ [W_1 … W_N], then keep the blocks with i < j
-        z_row = z.permute(0, 2, 1, 3).reshape(b, 3, 3 * n)
-        w_row = w.permute(0, 2, 1, 3).reshape(b, 3, 3 * n)
-        upper = (z_row.transpose(1, 2) @ w_row) * self._upper_blocks.to(p.dtype)
-        hess = upper + upper.transpose(1, 2)
-        a = pose.frames[:, 1:].transpose(-1, -2) @ p @ pose.frames[:, :-1]
-        _, diag = exp_trace_derivatives(pose.theta, a, pose.radial)
-        idx = torch.arange(n, device=p.device)
-        hess.view(b, n, 3, n, 3)[:, idx, :, idx, :] = diag.transpose(0, 1)
-        return hess
+        w = (p - p.diagonal(dim1=-2, dim2=-1).sum(-1)[..., None, None] * eye) @ z  # (B, N, 3, d)
+        if self.planar:
+            diag = (z.transpose(-1, -2) @ w).clone()  # s_j
+        else:
+            a = pose.frames[:, 1:].transpose(-1, -2) @ p @ pose.frames[:, :-1]
+            diag = exp_trace_derivatives(pose.theta, a, pose.radial)[1]
+        diag = diag + torch.diag_embed(stiffness.reshape(1, n, d))
+        if local is not None:
+            diag = diag + local
+        if not coupled:
+            return SemiseparableHessian(diag, z, w)
+        (t0, t1), (u0, u1) = self._coupled_generators(el, coupled, k)
+        qx = skew(q)
+        top = (t0 + t1 @ qx) @ z
+        bottom = (u0 + u1 @ qx) @ z
+        qz = qx @ z
+        cdiag = z.transpose(-1, -2) @ top + qz.transpose(-1, -2) @ bottom
+        diag = diag + 0.5 * (cdiag + cdiag.transpose(-1, -2))
+        return SemiseparableHessian(diag, torch.cat((z, qz), dim=-2), torch.cat((w + top, bottom), dim=-2))
+
+    def _coupled_generators(
+        self, el: Elements, coupled: list[tuple[slice, slice, ElementHessian]], k: int
+    ) -> tuple[tuple[Tensor, Tensor], tuple[Tensor, Tensor]]:
+        """Suffix sums over the elements distal of each joint of the coupled loads' terms: the column
+        generators are ``(T0 + T1 [q_j]×) Z_j`` (paired with ``Z_i``) and ``(U0 + U1 [q_j]×) Z_j`` (paired
+        with ``[q_i]× Z_i``); each ``(B, N, 3, 3)``."""
+        parts: list[list[Tensor]] = [[], [], [], []]
+        links: list[Tensor] = []
+        for psl, vsl, qe in coupled:
+            y, mvec = el.y[:, psl], el.m[:, vsl]
+            yx, mx = skew(y), skew(mvec)
+            qyy = qe.yy
+            t0 = yx.transpose(-1, -2) @ qyy @ yx
+            t1 = -(yx.transpose(-1, -2) @ qyy)
+            u0 = -(qyy @ yx)
+            if qe.ym is not None:
+                cross = yx.transpose(-1, -2) @ qe.ym @ mx
+                t0 = t0 + cross + cross.transpose(-1, -2)
+                t1 = t1 - mx.transpose(-1, -2) @ qe.ym.transpose(-1, -2)
+                u0 = u0 - qe.ym @ mx
+            if qe.mm is not None:
+                t0 = t0 + mx.transpose(-1, -2) @ qe.mm @ mx
+            for store, x in zip(parts, (t0, t1, u0, qyy), strict=True):
+                store.append(x)
+            links.append(el.point_links[psl])
+        idx = torch.cat(links)
+        t0, t1, u0, u1 = (_distal_sum(_per_link(torch.cat(x, dim=1), idx, k)) for x in parts)
+        return (t0, t1), (u0, u1)
 
     def point_jacobian(self, pose: Pose, links: Tensor, y: Tensor) -> Tensor:
         """``∂y/∂θ`` for points on ``links (n,)`` at positions ``y (B, n, 3)``: ``(B, n, 3, N·d)``."""

@@ -26,7 +26,7 @@ Algorithm (per sample, vectorised over the batch; only unconverged samples keep 
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, fields
 from enum import IntEnum
 from typing import TYPE_CHECKING, Any
@@ -35,7 +35,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from morphnet.hessian import eigh, eigvalsh
+from morphnet.hessian import eigh
 
 if TYPE_CHECKING:
     from morphnet.scene import Scene
@@ -197,6 +197,12 @@ class _NewtonResult:
     iterations: Tensor
     converged: Tensor
     failed: Tensor
+    tangent: Tensor | None = None
+
+
+_SAFE_STEP = 1e-2
+"""A positive-definite, undamped Newton step no larger than this (rad, every joint) is taken without a line
+search: its quadratic model is accurate far beyond the energy decrease the search would check."""
 
 
 def _tie_break_sign(v: Tensor, gv: Tensor, inv_sqrt_k: Tensor) -> Tensor:
@@ -208,11 +214,20 @@ def _tie_break_sign(v: Tensor, gv: Tensor, inv_sqrt_k: Tensor) -> Tensor:
 
 
 def _newton(
-    scene: Scene, theta: Tensor, u_int: Tensor, tol: float | Tensor, max_iter: int, opts: SolverOptions
+    scene: Scene,
+    theta: Tensor,
+    u_int: Tensor,
+    tol: float | Tensor,
+    max_iter: int,
+    opts: SolverOptions,
+    tangent_rhs: Callable[[Tensor, Tensor], Tensor] | None = None,
 ) -> _NewtonResult:
     """Damped Newton on the total energy for a batch (only active samples are evaluated).
 
-    ``tol`` (rad) is a scalar or one tolerance per sample ``(B,)``.
+    ``tol`` (rad) is a scalar or one tolerance per sample ``(B,)``. With ``tangent_rhs(theta, index)`` (the
+    right-hand side ``(b, N·d)`` of the samples ``index`` at their converged ``theta``), each converged
+    sample also gets ``H⁻¹ rhs`` from its last Hessian in ``tangent`` (zero where that is not positive
+    definite): the continuation's predictor, at the cost of one structured solve.
     """
     b, n_j, d = theta.shape
     theta = theta.clone()
@@ -225,6 +240,7 @@ def _newton(
     converged = torch.zeros(b, dtype=torch.bool, device=theta.device)
     failed = torch.zeros_like(converged)
     active = torch.arange(b, device=theta.device)
+    tangent = None if tangent_rhs is None else theta.new_zeros(b, n_j * d)
     c1 = 1e-4
     for _ in range(max_iter):
         if active.numel() == 0:
@@ -262,7 +278,7 @@ def _newton(
         curvature = torch.clamp(hess.quadratic(dtheta), max=0.0)
         noise = 1e3 * eps * (1.0 + energy.abs())
         alpha = torch.ones_like(energy)
-        accepted = newton & (scale == 1) & (-slope <= noise)
+        accepted = newton & (scale == 1) & ((-slope <= noise) | (dtheta.abs().amax(-1) <= _SAFE_STEP))
         searching = ~accepted & ~done
         for _ls in range(30):
             idx = searching.nonzero()[:, 0]
@@ -283,8 +299,13 @@ def _newton(
         new_mu = torch.where(accepted, torch.where(full, mu_a * 0.25, mu_a), torch.clamp(mu_a * 4, min=1e-4))
         mu[active] = torch.where(new_mu < 1e-8, torch.zeros_like(new_mu), new_mu)
         converged[active[done]] = True
+        if tangent is not None and tangent_rhs is not None and bool(done.any()):
+            sel = done.nonzero()[:, 0]
+            ids = active[sel]
+            t, t_pd = hess.select(sel).solve_shifted(tangent_rhs(theta[ids], ids), mu_a[sel] * 0, k)
+            tangent[ids] = torch.where(t_pd[:, None], t, torch.zeros_like(t))
         active = active[~done]
-    return _NewtonResult(theta, iterations, converged, failed)
+    return _NewtonResult(theta, iterations, converged, failed, tangent)
 
 
 def _negative_curvature_step(hess: Tensor, grad: Tensor, mu: Tensor, inv_sk: Tensor) -> tuple[Tensor, Tensor]:
@@ -310,20 +331,26 @@ def _negative_curvature_step(hess: Tensor, grad: Tensor, mu: Tensor, inv_sk: Ten
 def _continuation(
     scene: Scene, u: Tensor, theta: Tensor, opts: SolverOptions
 ) -> tuple[Tensor, Tensor, Tensor]:
-    """Quasi-static ramp, each increment solved from the previous equilibrium.
+    """Quasi-static ramp, each increment solved from the previous equilibrium moved along the branch's
+    tangent.
 
-    (A secant predictor saved ~13 % of the iterations on mag3_planar but jumped branches at strong
-    fields near a pitchfork, so increments start from the last equilibrium.) Returns the last
-    equilibrium reached, the iterations spent and whether the final increment (at the full actuation,
-    solved to ``tol``) converged.
+    The loads are linear in the ramp parameter (``g(θ, λ) = g(θ, 0) + λ ∂g/∂λ``), so at an equilibrium
+    ``θ_b`` of ``λ_b`` the tangent ``dθ/dλ = H⁻¹ g(θ_b, 0)/λ_b`` costs one solve with the last Newton
+    Hessian. The predictor is clamped to ``max_step``; an increment that fails is halved and retried.
+    (A secant predictor from the previous increments jumped branches at strong fields near a pitchfork;
+    the tangent is exact to first order at the current equilibrium.) Returns the last equilibrium
+    reached, the iterations spent and whether the final increment (at the full actuation, solved to
+    ``tol``) converged.
     """
     assert opts.tol is not None
     b = u.shape[0]
     iterations = torch.zeros(b, dtype=torch.long, device=u.device)
     done = torch.zeros(b, dtype=torch.bool, device=u.device)
     stages = (["fixed"] if scene.has_fixed_loads else []) + ["actuation"]
+    c = scene.tensors(u.dtype, u.device)
     for stage in stages:
         last_stage = stage == "actuation"
+        tangent = theta.new_zeros(b, c.stiffness.shape[0])
         lam = u.new_zeros(b)
         level = torch.nan_to_num(scene.intensity(u, fixed=stage == "fixed"), nan=math.inf)
         first = 1.0 / torch.clamp(torch.ceil(level / opts.step_load), 1, opts.steps)
@@ -341,12 +368,33 @@ def _continuation(
             tol = torch.where(
                 final, torch.full_like(target, opts.tol), torch.full_like(target, opts.step_tol)
             )
-            res = _newton(scene, theta[idx], u_int, tol, opts.step_max_iter, opts)
+            # g(θ, 0): the elastic torques, plus the fixed loads during the actuation ramp
+            u_off = (
+                None
+                if stage == "fixed" or not scene.has_fixed_loads
+                else scene.internal_actuation(u[idx], lam=0.0, fixed=1.0)
+            )
+
+            def tangent_rhs(
+                th: Tensor, rows: Tensor, target: Tensor = target, u_off: Tensor | None = u_off
+            ) -> Tensor:
+                g0 = c.stiffness * (th.reshape(th.shape[0], -1) - c.rest)
+                if u_off is not None:
+                    g0 = scene.evaluate(th, u_off[rows], 1)[1]
+                assert g0 is not None
+                return g0 / target[rows, None]
+
+            step = (target - lam[idx])[:, None] * tangent[idx]
+            step = step * torch.clamp(opts.max_step / step.abs().amax(-1).clamp_min(1e-300), max=1.0)[:, None]
+            start = theta[idx] + step.reshape(-1, *theta.shape[1:])
+            res = _newton(scene, start, u_int, tol, opts.step_max_iter, opts, tangent_rhs)
             iterations[idx] += res.iterations
             ok = res.converged
             acc = idx[ok]
             theta[acc] = res.theta[ok]
             lam[acc] = target[ok]
+            assert res.tangent is not None
+            tangent[acc] = res.tangent[ok]
             done[idx[ok & final]] = True
             dlam[acc] = torch.minimum(dlam[acc] * 1.5, first[acc])
             rej = idx[~ok]
@@ -387,12 +435,11 @@ def _solve_chunk(scene: Scene, u: Tensor, theta0: Tensor | None, opts: SolverOpt
         failed[todo] = res.failed
     energy, grad, hess = scene.evaluate(theta, u_int, 2)
     assert grad is not None and hess is not None
-    inv_sk = c.stiffness.rsqrt()
-    hs = hess.dense() * inv_sk[:, None] * inv_sk[None, :]
-    finite = torch.isfinite(energy) & torch.isfinite(grad).all(-1) & torch.isfinite(hs).all(-1).all(-1)
-    hs = torch.where(finite[:, None, None], hs, torch.zeros_like(hs))
-    min_eig = eigvalsh(hs)[:, 0]
-    min_eig = torch.where(finite, min_eig, torch.full_like(min_eig, float("nan")))
+    finite = torch.isfinite(energy) & torch.isfinite(grad).all(-1) & hess.isfinite()
+    min_eig = torch.full_like(energy, float("nan"))
+    ok = finite.nonzero()[:, 0]
+    if ok.numel():
+        min_eig[ok] = hess.select(ok).scaled_min_eigenvalue(c.stiffness)
     stable = finite & (min_eig > opts.stability_tol)
     status = torch.full((b,), int(Status.MAX_ITER), dtype=torch.uint8, device=u.device)
     status[converged & stable] = int(Status.CONVERGED)

@@ -1,4 +1,4 @@
-"""Hessian representations used by the Newton solver: dense, and the structured planar chain.
+"""Hessian representations used by the Newton solver: dense, and the structured chains.
 
 The Newton step needs ``(H + μ K)⁻¹ g`` with a positive-definiteness verdict, ``vᵀ H v`` and, rarely
 (indefinite samples, final eigenvalue), the dense matrix. A planar scene whose loads do not couple
@@ -7,6 +7,13 @@ triangular matrix of ones (``H_ij = K_i δ_ij + s_{max(i, j)}``, ``σ_k = s_k �
 ``z = L x`` the system becomes symmetric tridiagonal,
 ``(L⁻ᵀ K L⁻¹ + diag σ) z = L⁻ᵀ b``, solved in O(N) by an LDLᵀ sweep whose pivots decide
 positive-definiteness (``H`` and the tridiagonal matrix are congruent).
+
+Every other chain (spatial, or with loads whose gradients depend on the configuration) has a Hessian
+``H = blockdiag(D_i) + Σ_{i<j} (G_iᵀ F_j at block (i, j) and its transpose)`` with small generators
+(:class:`SemiseparableHessian`): the couplings of joints ``i < j`` factor through the loads distal of
+``j``. It is solved in O(N) by eliminating the joints from the tip to the base (the static analogue of the
+articulated-body algorithm); the pivots are the Schur complements of that order, so ``H`` is positive
+definite exactly when every pivot is (Sylvester's law of inertia).
 """
 
 from __future__ import annotations
@@ -17,7 +24,15 @@ import numpy as np
 import torch
 from torch import Tensor
 
-__all__ = ["ChainHessian", "DenseHessian", "HessianOperator", "aligned", "eigh", "eigvalsh"]
+__all__ = [
+    "ChainHessian",
+    "DenseHessian",
+    "HessianOperator",
+    "SemiseparableHessian",
+    "aligned",
+    "eigh",
+    "eigvalsh",
+]
 
 _ALIGN = 4
 """LAPACK's batched kernels round differently depending on each matrix's memory alignment (seen for
@@ -78,6 +93,11 @@ class HessianOperator:
     def isfinite(self) -> Tensor:
         """Per-sample finiteness ``(B,)``."""
         raise NotImplementedError
+
+    def scaled_min_eigenvalue(self, k: Tensor) -> Tensor:
+        """``λ_min(K^{-1/2} H K^{-1/2})`` per sample ``(B,)`` for ``K = diag(k)``; finite Hessians only."""
+        inv = k.rsqrt()
+        return eigvalsh(self.dense() * inv[:, None] * inv[None, :])[:, 0]
 
 
 class DenseHessian(HessianOperator):
@@ -161,6 +181,28 @@ class ChainHessian(HessianOperator):
         finite = torch.isfinite(self.s).all(-1)
         return finite if self.local is None else finite & torch.isfinite(self.local).all(-1)
 
+    def scaled_min_eigenvalue(self, k: Tensor) -> Tensor:
+        """Bisection on Sturm counts: ``H − λK`` is congruent (``z = L x``) to the tridiagonal
+        ``(1 − λ) A + diag(σ)`` with ``A = L⁻ᵀ diag(k) L⁻¹``, whose negative LDLᵀ pivots count the eigenvalues
+        below ``λ``. The bracket: ``1 − Σ_m |σ_m| Σ_{i≤m} 1/k_i ≤ λ_min ≤ min_i H_ii/k_i``; 60 halvings
+        resolve it to rounding."""
+        if self.local is not None:  # the local loads' diagonal is part of H, not of the scaling K
+            return super().scaled_min_eigenvalue(k)
+        # the recurrences divide by pivots that cancel across stiffness contrasts: float64 whatever the
+        # Hessian's precision (its float32 entries are exact in float64)
+        dtype = self.s.dtype
+        sigma, k = self.sigma.double(), k.double()
+        nxt = torch.cat((k[1:], k.new_zeros(1)))
+        lo = 1.0 - (sigma.abs() * (1.0 / k).cumsum(0)).sum(-1)
+        hi = (1.0 + self.s.double() / k).amin(-1)
+        a_diag, a_off = (k + nxt), -nxt[:-1]
+        cpu = sigma.device.type == "cpu"
+        args = [sigma.t().contiguous(), lo, hi, a_diag, a_off]
+        if cpu:
+            with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+                return torch.from_numpy(_sturm_bisection(np, *(x.numpy() for x in args))).to(dtype)
+        return _sturm_bisection(torch, *args).to(dtype)
+
 
 def _tridiagonal_ldlt(diag: Tensor, off: Tensor, rhs: Tensor) -> tuple[Tensor, Tensor]:
     """Pivots ``(B, n)`` of the LDLᵀ factorisation of the symmetric tridiagonal matrices with diagonal
@@ -180,6 +222,24 @@ def _tridiagonal_ldlt(diag: Tensor, off: Tensor, rhs: Tensor) -> tuple[Tensor, T
     return torch.from_numpy(piv).t(), torch.from_numpy(z).t()
 
 
+def _sturm_bisection(lib: Any, sigma: Any, lo: Any, hi: Any, a_diag: Any, a_off: Any, steps: int = 60) -> Any:
+    """Smallest generalised eigenvalue ``(B,)`` of the pencil ``(A + diag σ, A)`` on joint-major ``σ (n, B)``
+    with the bracket ``lo, hi (B,)``, for the tridiagonal ``A`` (``a_diag (n,)``, ``a_off (n−1,)``)."""
+    n = sigma.shape[0]
+    for _ in range(steps):
+        mid = 0.5 * (lo + hi)
+        scale = 1.0 - mid
+        piv = scale * a_diag[0] + sigma[0]
+        below = piv < 0
+        for i in range(1, n):
+            off = scale * a_off[i - 1]
+            piv = scale * a_diag[i] + sigma[i] - off * off / piv
+            below = below | (piv < 0)
+        hi = lib.where(below, mid, hi)
+        lo = lib.where(below, lo, mid)
+    return 0.5 * (lo + hi)
+
+
 def _ldlt_recurrences(lib: Any, d: Any, o: Any, c: Any) -> tuple[Any, Any]:
     """The forward (pivots, L⁻¹c) and backward sweeps on joint-major ``(n, B)`` arrays of ``lib``."""
     n = d.shape[0]
@@ -193,3 +253,143 @@ def _ldlt_recurrences(lib: Any, d: Any, o: Any, c: Any) -> tuple[Any, Any]:
     for i in range(n - 2, -1, -1):
         z[i] = y[i] / piv[i] - ratio[i] * z[i + 1]
     return piv, z
+
+
+class SemiseparableHessian(HessianOperator):
+    """``H = blockdiag(D) + Σ_{i<j} G_iᵀ F_j`` (blocks ``(i, j)``, mirrored below the diagonal) of a chain.
+
+    Args:
+        diag: diagonal blocks ``D_i`` ``(B, N, d, d)`` (symmetric).
+        left: generators ``G_i`` ``(B, N, r, d)`` of the rows.
+        right: generators ``F_j`` ``(B, N, r, d)`` of the columns.
+    """
+
+    def __init__(self, diag: Tensor, left: Tensor, right: Tensor) -> None:
+        self.diag = diag
+        self.left = left
+        self.right = right
+
+    def solve_shifted(self, rhs: Tensor, shift: Tensor, k: Tensor) -> tuple[Tensor, Tensor]:
+        b, n, d, _ = self.diag.shape
+        eye = torch.eye(d, dtype=rhs.dtype, device=rhs.device)
+        diag = self.diag + (shift[:, None, None] * k.reshape(1, n, d))[..., None] * eye  # D_i + μ diag(k_i)
+        arrays = [x.transpose(0, 1).contiguous() for x in (diag, self.left, self.right, rhs.reshape(b, n, d))]
+        if rhs.device.type != "cpu":
+            x, pd = _semiseparable_sweep(torch, *arrays)
+            return x.transpose(0, 1).reshape(b, n * d), pd
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            x_np, pd_np = _semiseparable_sweep(np, *(a.numpy() for a in arrays))
+        return torch.from_numpy(x_np).transpose(0, 1).reshape(b, n * d), torch.from_numpy(pd_np)
+
+    def quadratic(self, v: Tensor) -> Tensor:
+        b, n, d, _ = self.diag.shape
+        vb = v.reshape(b, n, d)
+        own = (vb[..., :, None] * self.diag * vb[..., None, :]).sum((-1, -2, -3))
+        fv = (self.right * vb[:, :, None, :]).sum(-1)  # F_j v_j, (B, N, r)
+        gv = (self.left * vb[:, :, None, :]).sum(-1)  # G_i v_i
+        distal = fv.flip(1).cumsum(1).flip(1) - fv  # Σ_{j > i} F_j v_j
+        return own + 2 * (gv * distal).sum((-1, -2))
+
+    def dense(self) -> Tensor:
+        b, n, d, _ = self.diag.shape
+        # G_iᵀ F_j for every pair: (B, N, 1, d, r, 1) × (B, 1, N, 1, r, d) summed over r
+        blocks = (self.left.transpose(-1, -2)[:, :, None, :, :, None] * self.right[:, None, :, None]).sum(-2)
+        upper = torch.triu(torch.ones(n, n, dtype=torch.bool, device=self.diag.device), diagonal=1)
+        blocks = blocks * upper[None, :, :, None, None].to(blocks.dtype)  # (B, N, N, d, d), i < j
+        full = blocks + blocks.permute(0, 2, 1, 4, 3)
+        idx = torch.arange(n, device=self.diag.device)
+        full[:, idx, idx] = self.diag
+        return full.permute(0, 1, 3, 2, 4).reshape(b, n * d, n * d)
+
+    def select(self, index: Tensor) -> SemiseparableHessian:
+        return SemiseparableHessian(self.diag[index], self.left[index], self.right[index])
+
+    def isfinite(self) -> Tensor:
+        return (
+            torch.isfinite(self.diag.sum((-1, -2, -3)))
+            & torch.isfinite(self.left.sum((-1, -2, -3)))
+            & torch.isfinite(self.right.sum((-1, -2, -3)))
+        )
+
+
+def _small_cholesky(lib: Any, s: Any) -> tuple[Any, Any]:
+    """Cholesky factors ``(B, d, d)`` (lower) of symmetric ``s (B, d, d)``, d ∈ {1, 3}, written out
+    elementwise (independent of the batch), and whether each is positive definite ``(B,)``."""
+    d = s.shape[-1]
+    out = lib.zeros_like(s)
+    ok = s[:, 0, 0] > 0
+    out[:, 0, 0] = lib.sqrt(s[:, 0, 0])
+    if d == 1:
+        return out, ok
+    out[:, 1, 0] = s[:, 1, 0] / out[:, 0, 0]
+    out[:, 2, 0] = s[:, 2, 0] / out[:, 0, 0]
+    p1 = s[:, 1, 1] - out[:, 1, 0] * out[:, 1, 0]
+    out[:, 1, 1] = lib.sqrt(p1)
+    out[:, 2, 1] = (s[:, 2, 1] - out[:, 2, 0] * out[:, 1, 0]) / out[:, 1, 1]
+    p2 = s[:, 2, 2] - out[:, 2, 0] * out[:, 2, 0] - out[:, 2, 1] * out[:, 2, 1]
+    out[:, 2, 2] = lib.sqrt(p2)
+    return out, ok & (p1 > 0) & (p2 > 0)
+
+
+def _small_solve(lib: Any, chol: Any, rhs: Any) -> Any:
+    """``(L Lᵀ)⁻¹ rhs`` for factors ``(B, d, d)`` and ``rhs (B, d, m)`` by substitution."""
+    d = chol.shape[-1]
+    y = lib.zeros_like(rhs)
+    for i in range(d):
+        acc = rhs[:, i]
+        for j in range(i):
+            acc = acc - chol[:, i, j, None] * y[:, j]
+        y[:, i] = acc / chol[:, i, i, None]
+    x = lib.zeros_like(rhs)
+    for i in range(d - 1, -1, -1):
+        acc = y[:, i]
+        for j in range(i + 1, d):
+            acc = acc - chol[:, j, i, None] * x[:, j]
+        x[:, i] = acc / chol[:, i, i, None]
+    return x
+
+
+def _mm(a: Any, b: Any) -> Any:
+    """Batched ``a @ b`` for small ``(B, p, q)``, ``(B, q, m)`` as broadcast products (no BLAS: the result of
+    a sample never depends on the others)."""
+    return (a[..., :, :, None] * b[..., None, :, :]).sum(-2)
+
+
+def _zeros(like: Any, shape: tuple[int, ...]) -> Any:
+    """Zeros of ``shape`` with the dtype (and device) of the numpy array or tensor ``like``."""
+    if isinstance(like, Tensor):
+        return like.new_zeros(shape)
+    return np.zeros(shape, dtype=like.dtype)
+
+
+def _semiseparable_sweep(lib: Any, diag: Any, left: Any, right: Any, rhs: Any) -> tuple[Any, Any]:
+    """Solve ``H x = rhs`` on joint-major arrays (``diag (N, B, d, d)``, ``left``/``right (N, B, r, d)``,
+    ``rhs (N, B, d)``): eliminate joints from the tip (``σ_i = Σ_{j>i} F_j x_j = M_i π_{i+1} + c_i`` with
+    ``π_i = Σ_{j<i} G_j x_j``), then substitute from the base. Returns ``x (N, B, d)`` and whether every
+    pivot ``S_i = D_i + G_iᵀ M_i G_i`` is positive definite ``(B,)``."""
+    n, b, r, _ = left.shape
+    m, c = _zeros(rhs, (b, r, r)), _zeros(rhs, (b, r))
+    ys, qs = [], []
+    pd = rhs[0, :, 0] == rhs[0, :, 0]  # all True, NaN aside
+    for i in range(n - 1, -1, -1):
+        g_i = left[i]
+        gtm = _mm(g_i.swapaxes(-1, -2), m)  # G_iᵀ M_i, (B, d, r)
+        piv = diag[i] + _mm(gtm, g_i)
+        piv = 0.5 * (piv + piv.swapaxes(-1, -2))
+        e = right[i].swapaxes(-1, -2) + gtm  # E_i = F_iᵀ + G_iᵀ M_i
+        chol, ok = _small_cholesky(lib, piv)
+        pd = pd & ok
+        rhs_i = rhs[i] - (g_i * c[:, :, None]).sum(-2)
+        sol = _small_solve(lib, chol, lib.concatenate((rhs_i[..., None], e), -1))
+        y_i, q_i = sol[..., 0], sol[..., 1:]
+        ys.append(y_i)
+        qs.append(q_i)
+        et = e.swapaxes(-1, -2)
+        m = m - _mm(et, q_i)
+        c = c + (et * y_i[:, None, :]).sum(-1)
+    x = _zeros(rhs, tuple(rhs.shape))
+    pi = _zeros(rhs, (b, r))
+    for i in range(n):
+        x[i] = ys[n - 1 - i] - (qs[n - 1 - i] * pi[:, None, :]).sum(-1)
+        pi = pi + (left[i] * x[i][:, None, :]).sum(-1)
+    return x, pd

@@ -58,15 +58,6 @@ class _Tensors:
     vector_body: Tensor
 
 
-def _block_diagonal(blocks: Tensor) -> Tensor:
-    """``(B, N, d, d)`` per-joint blocks as the block-diagonal matrices ``(B, N·d, N·d)``."""
-    b, n, d, _ = blocks.shape
-    out = blocks.new_zeros(b, n, d, n, d)
-    idx = torch.arange(n, device=blocks.device)
-    out[:, idx, :, idx, :] = blocks.transpose(0, 1)
-    return out.reshape(b, n * d, n * d)
-
-
 def _numbered(names: list[str]) -> list[str]:
     """Make repeated actuation names unique by numbering them: ``T, T, T -> T_1, T_2, T_3``."""
     counts = {n: names.count(n) for n in names}
@@ -337,8 +328,9 @@ class Scene:
     ) -> tuple[Tensor, Tensor | None, HessianOperator | None]:
         """Non-dimensional energy ``(B,)``, gradient ``(B, N·d)`` and Hessian operator (``(B, N·d, N·d)``).
 
-        The Hessian of a planar scene without coupled loads is returned in its O(N) structured form
-        (:class:`~morphnet.hessian.ChainHessian`), otherwise dense.
+        The Hessian is returned in an O(N) structured form: :class:`~morphnet.hessian.ChainHessian` for a
+        planar scene without coupled loads, else :class:`~morphnet.hessian.SemiseparableHessian` — dense
+        only with a coupled load that has no per-element second derivatives (tendons between disks).
 
         Args:
             theta: joint coordinates ``(B, N, d)``.
@@ -389,20 +381,29 @@ class Scene:
             grad = grad + local_grad.reshape(grad.shape)
         if order == 1:
             return energy, grad, None
-        if self.planar:
+        if self.planar and not coupled:
             assert s is not None
             local_diag = None if local_hess is None else local_hess[..., 0, 0]
-            if not coupled:
-                return energy, grad, ChainHessian(c.stiffness, s, local_diag)
-            hess = s[:, chain._max_index]
-        else:
-            hess = chain.geometric_hessian(pose, el)
-        hess = hess + torch.diag(c.stiffness)
-        if local_hess is not None:
-            hess = hess + _block_diagonal(local_hess)
-        for slot in coupled:
-            hess = hess + self._coupled_hessian(slot, pose, c, y, m, u_internal)
-        return energy, grad, DenseHessian(hess)
+            return energy, grad, ChainHessian(c.stiffness, s, local_diag)
+        per_element = [
+            (
+                slot,
+                slot.load.element_hessian(
+                    y[:, slot.points], m[:, slot.vectors], u_internal[:, slot.actuation]
+                ),
+            )
+            for slot in coupled
+        ]
+        structured = [(slot.points, slot.vectors, q) for slot, q in per_element if q is not None]
+        hess = chain.structured_hessian(pose, el, c.stiffness, structured, local_hess)
+        dense_only = [slot for slot, q in per_element if q is None]
+        if not dense_only:
+            return energy, grad, hess
+        # loads without per-element second derivatives (tendons between disks): dense JᵀQJ
+        matrix = hess.dense()
+        for slot in dense_only:
+            matrix = matrix + self._coupled_hessian(slot, pose, c, y, m, u_internal)
+        return energy, grad, DenseHessian(matrix)
 
     def _coupled_hessian(
         self, slot: _Slot, pose: Pose, c: _Tensors, y: Tensor, m: Tensor, u: Tensor

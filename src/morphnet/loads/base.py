@@ -90,6 +90,22 @@ class LocalTerms:
     hess: Tensor | None = None
 
 
+@dataclass
+class ElementHessian:
+    """``∂²V/∂y²``, ``∂²V/∂y∂m`` (and ``∂²V/∂m²``) of a load whose energy is a sum over elements ``e`` of
+    ``V_e(y_e, m_e)`` — point ``e`` and vector ``e`` belong to the same element (same link).
+
+    Attributes:
+        yy: ``(B, n, 3, 3)`` symmetric.
+        ym: ``(B, n, 3, 3)``, ``[a, b] = ∂²V/∂y_a∂m_b`` (None: zero).
+        mm: ``(B, n, 3, 3)`` (None: zero).
+    """
+
+    yy: Tensor
+    ym: Tensor | None = None
+    mm: Tensor | None = None
+
+
 def congruence(a: Tensor, q: Tensor, b: Tensor) -> Tensor:
     """``aᵀ q b`` summed over elements: ``a, b (B, n_e, 3, n)``, ``q (B, n_e, 3, 3)`` → ``(B, n, n)``.
 
@@ -174,6 +190,11 @@ class Load(ABC):
     def hessian(self, y: Tensor, m: Tensor, u: Tensor, jy: Tensor, jm: Tensor) -> Tensor:
         """``JᵀQJ`` ``(B, n_dof, n_dof)`` of a coupled load from element Jacobians ``jy``, ``jm``."""
         raise NotImplementedError
+
+    def element_hessian(self, y: Tensor, m: Tensor, u: Tensor) -> ElementHessian | None:
+        """Second derivatives of a coupled load's energy per element, when it is a sum of per-element terms
+        (then the chain assembles ``JᵀQJ`` in O(N)); None otherwise (the dense :meth:`hessian` is used)."""
+        return None
 
     def intensity(self, u: Tensor) -> Tensor | None:
         """Dimensionless load level ``(B,)`` (e.g. ``Σ|m||B|s/EI``) that sizes continuation steps.

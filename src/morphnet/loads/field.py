@@ -9,7 +9,15 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from morphnet.loads.base import BoundElements, Load, LoadContext, LoadTerms, congruence, in_plane
+from morphnet.loads.base import (
+    BoundElements,
+    ElementHessian,
+    Load,
+    LoadContext,
+    LoadTerms,
+    congruence,
+    in_plane,
+)
 from morphnet.robot import MU0
 from morphnet.so3 import matvec
 
@@ -193,13 +201,19 @@ class DipoleField(Load):
         force = matvec(dipole_field_gradient(r, src), m)  # ∇(m·B) = Gᵀ m, G symmetric
         return LoadTerms(energy, f=-force * (ctx.length / ctx.energy_scale), h=-field / ctx.energy_scale)
 
-    def hessian(self, y: Tensor, m: Tensor, u: Tensor, jy: Tensor, jm: Tensor) -> Tensor:
+    def element_hessian(self, y: Tensor, m: Tensor, u: Tensor) -> ElementHessian:
         ctx = self.ctx
         pos, src = self._split(u)
         r = y * ctx.length - pos[:, None, :]
         src = src[:, None, :].expand_as(r)
         qyy = -dipole_force_hessian(r, m, src) * (ctx.length**2 / ctx.energy_scale)
+        # ∂²(−m·B)/∂y_a∂m_b = −∂B_b/∂y_a = −G_ba = −G_ab (G symmetric)
         qym = -dipole_field_gradient(r, src) * (ctx.length / ctx.energy_scale)
+        return ElementHessian(yy=qyy, ym=qym)
+
+    def hessian(self, y: Tensor, m: Tensor, u: Tensor, jy: Tensor, jm: Tensor) -> Tensor:
+        q = self.element_hessian(y, m, u)
+        assert q.ym is not None
         # Σ_e Jyᵀ Qyy Jy + Jyᵀ Qym Jm + Jmᵀ Qymᵀ Jy over the magnets
-        cross = congruence(jy, qym, jm)
-        return congruence(jy, qyy, jy) + cross + cross.transpose(-1, -2)
+        cross = congruence(jy, q.ym, jm)
+        return congruence(jy, q.yy, jy) + cross + cross.transpose(-1, -2)
