@@ -36,6 +36,7 @@ from morphnet.so3 import (
     exp_map,
     exp_trace_derivatives,
     matvec,
+    mm,
     planar_rotation,
     radial_coefficients,
     right_jacobian,
@@ -150,14 +151,14 @@ class Chain:
             points = torch.stack((px, torch.zeros_like(px), pz), dim=-1)
             return Pose(theta=theta, points=points, phi=phi, cos_phi=c, sin_phi=s)
         radial = radial_coefficients(theta)
-        eye = torch.eye(3, dtype=theta.dtype, device=theta.device).expand(b, 1, 3, 3)
-        frames = torch.cat((eye, exp_map(theta, radial)), dim=1)
-        # R_k = Exp(θ_1) ⋯ Exp(θ_k) by a Hillis–Steele scan: ⌈log2(N + 1)⌉ batched products
-        shift = 1
-        while shift <= self.n_joints:
-            frames = torch.cat((frames[:, :shift], frames[:, :-shift] @ frames[:, shift:]), dim=1)
-            shift *= 2
-        axes = frames[:, 1:] @ right_jacobian(theta, radial) if with_axes else None
+        rel = exp_map(theta, radial)
+        # R_k = R_{k−1} Exp(θ_k), one (B, 3, 3) product per joint: on the CPU several times faster than a
+        # log-depth scan over (B, N, 3, 3) products, whose batched kernels are slow for 3 × 3 matrices
+        frames_list = [torch.eye(3, dtype=theta.dtype, device=theta.device).expand(b, 3, 3)]
+        for k in range(self.n_joints):
+            frames_list.append(frames_list[-1] @ rel[:, k])
+        frames = torch.stack(frames_list, dim=1)
+        axes = mm(frames[:, 1:], right_jacobian(theta, radial)) if with_axes else None
         steps = frames[..., 2] * self.link_lengths[:, None]
         points = torch.cat((theta.new_zeros(b, 1, 3), steps.cumsum(1)), dim=1)
         return Pose(theta=theta, points=points, rotations=frames, axes=axes, radial=radial)
@@ -253,11 +254,11 @@ class Chain:
         outer = outer + _per_link(el.m[..., :, None] * el.h[..., None, :], el.vector_links, k)
         p = _distal_sum(outer) - q[..., :, None] * force[..., None, :]
         eye = torch.eye(3, dtype=p.dtype, device=p.device)
-        w = (p - p.diagonal(dim1=-2, dim2=-1).sum(-1)[..., None, None] * eye) @ z  # (B, N, 3, d)
+        w = mm(p - p.diagonal(dim1=-2, dim2=-1).sum(-1)[..., None, None] * eye, z)  # (B, N, 3, d)
         if self.planar:
-            diag = (z.transpose(-1, -2) @ w).clone()  # s_j
+            diag = mm(z.transpose(-1, -2), w)  # s_j
         else:
-            a = pose.frames[:, 1:].transpose(-1, -2) @ p @ pose.frames[:, :-1]
+            a = mm(mm(pose.frames[:, 1:].transpose(-1, -2), p), pose.frames[:, :-1])
             diag = exp_trace_derivatives(pose.theta, a, pose.radial)[1]
         diag = diag + torch.diag_embed(stiffness.reshape(1, n, d))
         if local is not None:
@@ -266,10 +267,10 @@ class Chain:
             return SemiseparableHessian(diag, z, w)
         (t0, t1), (u0, u1) = self._coupled_generators(el, coupled, k)
         qx = skew(q)
-        top = (t0 + t1 @ qx) @ z
-        bottom = (u0 + u1 @ qx) @ z
-        qz = qx @ z
-        cdiag = z.transpose(-1, -2) @ top + qz.transpose(-1, -2) @ bottom
+        top = mm(t0 + mm(t1, qx), z)
+        bottom = mm(u0 + mm(u1, qx), z)
+        qz = mm(qx, z)
+        cdiag = mm(z.transpose(-1, -2), top) + mm(qz.transpose(-1, -2), bottom)
         diag = diag + 0.5 * (cdiag + cdiag.transpose(-1, -2))
         return SemiseparableHessian(diag, torch.cat((z, qz), dim=-2), torch.cat((w + top, bottom), dim=-2))
 

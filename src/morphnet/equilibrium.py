@@ -204,6 +204,12 @@ _SAFE_STEP = 1e-2
 """A positive-definite, undamped Newton step no larger than this (rad, every joint) is taken without a line
 search: its quadratic model is accurate far beyond the energy decrease the search would check."""
 
+_PREDICTOR_MIN_EIGENVALUE = 0.1
+"""The continuation moves along the tangent only from equilibria with ``λ_min(Ĥ)`` above this (certified by
+the positive definiteness of ``H − 0.1 K``): near a fold or a bifurcation the tangent grows without bound
+and can point across the branch the quasi-static ramp follows (seen at an imperfect pitchfork), so the
+increment starts from the equilibrium itself there."""
+
 
 def _tie_break_sign(v: Tensor, gv: Tensor, inv_sqrt_k: Tensor) -> Tensor:
     """Orientation of a negative-curvature direction: downhill, else ``Σ v_i/√K_i > 0``, else first entry."""
@@ -226,8 +232,8 @@ def _newton(
 
     ``tol`` (rad) is a scalar or one tolerance per sample ``(B,)``. With ``tangent_rhs(theta, index)`` (the
     right-hand side ``(b, N·d)`` of the samples ``index`` at their converged ``theta``), each converged
-    sample also gets ``H⁻¹ rhs`` from its last Hessian in ``tangent`` (zero where that is not positive
-    definite): the continuation's predictor, at the cost of one structured solve.
+    sample also gets ``H⁻¹ rhs`` from its last Hessian in ``tangent`` — zero where ``λ_min(Ĥ)`` is not
+    above :data:`_PREDICTOR_MIN_EIGENVALUE`: the continuation's predictor, for two structured solves.
     """
     b, n_j, d = theta.shape
     theta = theta.clone()
@@ -302,8 +308,10 @@ def _newton(
         if tangent is not None and tangent_rhs is not None and bool(done.any()):
             sel = done.nonzero()[:, 0]
             ids = active[sel]
-            t, t_pd = hess.select(sel).solve_shifted(tangent_rhs(theta[ids], ids), mu_a[sel] * 0, k)
-            tangent[ids] = torch.where(t_pd[:, None], t, torch.zeros_like(t))
+            h_done, rhs = hess.select(sel), tangent_rhs(theta[ids], ids)
+            t, t_pd = h_done.solve_shifted(rhs, mu_a[sel] * 0, k)
+            far = h_done.solve_shifted(rhs, torch.full_like(mu_a[sel], -_PREDICTOR_MIN_EIGENVALUE), k)[1]
+            tangent[ids] = torch.where((t_pd & far)[:, None], t, torch.zeros_like(t))
         active = active[~done]
     return _NewtonResult(theta, iterations, converged, failed, tangent)
 
@@ -336,7 +344,8 @@ def _continuation(
 
     The loads are linear in the ramp parameter (``g(θ, λ) = g(θ, 0) + λ ∂g/∂λ``), so at an equilibrium
     ``θ_b`` of ``λ_b`` the tangent ``dθ/dλ = H⁻¹ g(θ_b, 0)/λ_b`` costs one solve with the last Newton
-    Hessian. The predictor is clamped to ``max_step``; an increment that fails is halved and retried.
+    Hessian. The predictor moves no joint further than the last increment moved it (scaled to the new
+    increment) nor beyond ``max_step``; an increment that fails is halved and retried.
     (A secant predictor from the previous increments jumped branches at strong fields near a pitchfork;
     the tangent is exact to first order at the current equilibrium.) Returns the last equilibrium
     reached, the iterations spent and whether the final increment (at the full actuation, solved to
@@ -351,6 +360,7 @@ def _continuation(
     for stage in stages:
         last_stage = stage == "actuation"
         tangent = theta.new_zeros(b, c.stiffness.shape[0])
+        rate = u.new_zeros(b)  # largest joint change per unit of λ over the last accepted increment
         lam = u.new_zeros(b)
         level = torch.nan_to_num(scene.intensity(u, fixed=stage == "fixed"), nan=math.inf)
         first = 1.0 / torch.clamp(torch.ceil(level / opts.step_load), 1, opts.steps)
@@ -378,19 +388,25 @@ def _continuation(
             def tangent_rhs(
                 th: Tensor, rows: Tensor, target: Tensor = target, u_off: Tensor | None = u_off
             ) -> Tensor:
-                g0 = c.stiffness * (th.reshape(th.shape[0], -1) - c.rest)
-                if u_off is not None:
-                    g0 = scene.evaluate(th, u_off[rows], 1)[1]
+                if u_off is None:
+                    return c.stiffness * (th.reshape(th.shape[0], -1) - c.rest) / target[rows, None]
+                g0 = scene.evaluate(th, u_off[rows], 1)[1]
                 assert g0 is not None
                 return g0 / target[rows, None]
 
+            # the predictor moves no further than the last increment did per unit of λ (and max_step): a
+            # branch that bends sharply (past a pitchfork θ ~ √(λ − λ_c)) makes the tangent overshoot
             step = (target - lam[idx])[:, None] * tangent[idx]
-            step = step * torch.clamp(opts.max_step / step.abs().amax(-1).clamp_min(1e-300), max=1.0)[:, None]
+            limit = torch.clamp((target - lam[idx]) * rate[idx], max=opts.max_step)
+            size = step.abs().amax(-1)
+            step = step * torch.where(size > limit, limit / size, torch.ones_like(size))[:, None]
             start = theta[idx] + step.reshape(-1, *theta.shape[1:])
             res = _newton(scene, start, u_int, tol, opts.step_max_iter, opts, tangent_rhs)
             iterations[idx] += res.iterations
             ok = res.converged
             acc = idx[ok]
+            moved = (res.theta[ok] - theta[acc]).flatten(1).abs().amax(-1)
+            rate[acc] = moved / (target[ok] - lam[acc])
             theta[acc] = res.theta[ok]
             lam[acc] = target[ok]
             assert res.tangent is not None

@@ -197,11 +197,14 @@ class ChainHessian(HessianOperator):
         hi = (1.0 + self.s.double() / k).amin(-1)
         a_diag, a_off = (k + nxt), -nxt[:-1]
         cpu = sigma.device.type == "cpu"
-        args = [sigma.t().contiguous(), lo, hi, a_diag, a_off]
+        sigma_t = sigma.t().contiguous()
         if cpu:
             with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-                return torch.from_numpy(_sturm_bisection(np, *(x.numpy() for x in args))).to(dtype)
-        return _sturm_bisection(torch, *args).to(dtype)
+                out = _sturm_bisection(
+                    np, sigma_t.numpy(), lo.numpy(), hi.numpy(), a_diag.numpy(), a_off.numpy()
+                )
+            return torch.from_numpy(out).to(dtype)
+        return _sturm_bisection(torch, sigma_t, lo, hi, a_diag, a_off).to(dtype)
 
 
 def _tridiagonal_ldlt(diag: Tensor, off: Tensor, rhs: Tensor) -> tuple[Tensor, Tensor]:
@@ -312,47 +315,34 @@ class SemiseparableHessian(HessianOperator):
         )
 
 
-def _small_cholesky(lib: Any, s: Any) -> tuple[Any, Any]:
-    """Cholesky factors ``(B, d, d)`` (lower) of symmetric ``s (B, d, d)``, d ∈ {1, 3}, written out
-    elementwise (independent of the batch), and whether each is positive definite ``(B,)``."""
+def _small_spd_inverse(lib: Any, s: Any) -> tuple[Any, Any]:
+    """Inverses ``(B, d, d)`` of symmetric ``s (B, d, d)``, d ∈ {1, 3}, through their Cholesky factors
+    written out elementwise (independent of the batch), and whether each is positive definite ``(B,)``."""
     d = s.shape[-1]
-    out = lib.zeros_like(s)
+    inv = _zeros(s, tuple(s.shape))
+    l00 = lib.sqrt(s[:, 0, 0])
     ok = s[:, 0, 0] > 0
-    out[:, 0, 0] = lib.sqrt(s[:, 0, 0])
     if d == 1:
-        return out, ok
-    out[:, 1, 0] = s[:, 1, 0] / out[:, 0, 0]
-    out[:, 2, 0] = s[:, 2, 0] / out[:, 0, 0]
-    p1 = s[:, 1, 1] - out[:, 1, 0] * out[:, 1, 0]
-    out[:, 1, 1] = lib.sqrt(p1)
-    out[:, 2, 1] = (s[:, 2, 1] - out[:, 2, 0] * out[:, 1, 0]) / out[:, 1, 1]
-    p2 = s[:, 2, 2] - out[:, 2, 0] * out[:, 2, 0] - out[:, 2, 1] * out[:, 2, 1]
-    out[:, 2, 2] = lib.sqrt(p2)
-    return out, ok & (p1 > 0) & (p2 > 0)
-
-
-def _small_solve(lib: Any, chol: Any, rhs: Any) -> Any:
-    """``(L Lᵀ)⁻¹ rhs`` for factors ``(B, d, d)`` and ``rhs (B, d, m)`` by substitution."""
-    d = chol.shape[-1]
-    y = lib.zeros_like(rhs)
-    for i in range(d):
-        acc = rhs[:, i]
-        for j in range(i):
-            acc = acc - chol[:, i, j, None] * y[:, j]
-        y[:, i] = acc / chol[:, i, i, None]
-    x = lib.zeros_like(rhs)
-    for i in range(d - 1, -1, -1):
-        acc = y[:, i]
-        for j in range(i + 1, d):
-            acc = acc - chol[:, j, i, None] * x[:, j]
-        x[:, i] = acc / chol[:, i, i, None]
-    return x
-
-
-def _mm(a: Any, b: Any) -> Any:
-    """Batched ``a @ b`` for small ``(B, p, q)``, ``(B, q, m)`` as broadcast products (no BLAS: the result of
-    a sample never depends on the others)."""
-    return (a[..., :, :, None] * b[..., None, :, :]).sum(-2)
+        inv[:, 0, 0] = 1.0 / s[:, 0, 0]
+        return inv, ok
+    l10, l20 = s[:, 1, 0] / l00, s[:, 2, 0] / l00
+    p1 = s[:, 1, 1] - l10 * l10
+    l11 = lib.sqrt(p1)
+    l21 = (s[:, 2, 1] - l20 * l10) / l11
+    p2 = s[:, 2, 2] - l20 * l20 - l21 * l21
+    l22 = lib.sqrt(p2)
+    # L⁻¹ (lower triangular), then S⁻¹ = L⁻ᵀ L⁻¹
+    i00, i11, i22 = 1.0 / l00, 1.0 / l11, 1.0 / l22
+    i10 = -l10 * i00 * i11
+    i21 = -l21 * i11 * i22
+    i20 = -(l20 * i00 + l21 * i10) * i22
+    inv[:, 0, 0] = i00 * i00 + i10 * i10 + i20 * i20
+    inv[:, 1, 1] = i11 * i11 + i21 * i21
+    inv[:, 2, 2] = i22 * i22
+    inv[:, 0, 1] = inv[:, 1, 0] = i10 * i11 + i20 * i21
+    inv[:, 0, 2] = inv[:, 2, 0] = i20 * i22
+    inv[:, 1, 2] = inv[:, 2, 1] = i21 * i22
+    return inv, ok & (p1 > 0) & (p2 > 0)
 
 
 def _zeros(like: Any, shape: tuple[int, ...]) -> Any:
@@ -366,30 +356,32 @@ def _semiseparable_sweep(lib: Any, diag: Any, left: Any, right: Any, rhs: Any) -
     """Solve ``H x = rhs`` on joint-major arrays (``diag (N, B, d, d)``, ``left``/``right (N, B, r, d)``,
     ``rhs (N, B, d)``): eliminate joints from the tip (``σ_i = Σ_{j>i} F_j x_j = M_i π_{i+1} + c_i`` with
     ``π_i = Σ_{j<i} G_j x_j``), then substitute from the base. Returns ``x (N, B, d)`` and whether every
-    pivot ``S_i = D_i + G_iᵀ M_i G_i`` is positive definite ``(B,)``."""
+    pivot ``S_i = D_i + G_iᵀ M_i G_i`` is positive definite ``(B,)``.
+
+    Small products are stacked matrix products (numpy's are computed matrix by matrix, so a sample's
+    result does not depend on the others)."""
     n, b, r, _ = left.shape
-    m, c = _zeros(rhs, (b, r, r)), _zeros(rhs, (b, r))
+    m, c = _zeros(rhs, (b, r, r)), _zeros(rhs, (b, r, 1))
     ys, qs = [], []
     pd = rhs[0, :, 0] == rhs[0, :, 0]  # all True, NaN aside
     for i in range(n - 1, -1, -1):
-        g_i = left[i]
-        gtm = _mm(g_i.swapaxes(-1, -2), m)  # G_iᵀ M_i, (B, d, r)
-        piv = diag[i] + _mm(gtm, g_i)
-        piv = 0.5 * (piv + piv.swapaxes(-1, -2))
-        e = right[i].swapaxes(-1, -2) + gtm  # E_i = F_iᵀ + G_iᵀ M_i
-        chol, ok = _small_cholesky(lib, piv)
+        g_t = left[i].swapaxes(-1, -2)  # G_iᵀ, (B, d, r)
+        gtm = g_t @ m
+        piv = diag[i] + gtm @ left[i]
+        inv, ok = _small_spd_inverse(lib, 0.5 * (piv + piv.swapaxes(-1, -2)))
         pd = pd & ok
-        rhs_i = rhs[i] - (g_i * c[:, :, None]).sum(-2)
-        sol = _small_solve(lib, chol, lib.concatenate((rhs_i[..., None], e), -1))
-        y_i, q_i = sol[..., 0], sol[..., 1:]
+        e = right[i].swapaxes(-1, -2) + gtm  # E_i = F_iᵀ + G_iᵀ M_i, (B, d, r)
+        y_i = inv @ (rhs[i][..., None] - g_t @ c)  # (B, d, 1)
+        q_i = inv @ e  # (B, d, r)
         ys.append(y_i)
         qs.append(q_i)
-        et = e.swapaxes(-1, -2)
-        m = m - _mm(et, q_i)
-        c = c + (et * y_i[:, None, :]).sum(-1)
+        e_t = e.swapaxes(-1, -2)
+        m = m - e_t @ q_i
+        c = c + e_t @ y_i
     x = _zeros(rhs, tuple(rhs.shape))
-    pi = _zeros(rhs, (b, r))
+    pi = _zeros(rhs, (b, r, 1))
     for i in range(n):
-        x[i] = ys[n - 1 - i] - (qs[n - 1 - i] * pi[:, None, :]).sum(-1)
-        pi = pi + (left[i] * x[i][:, None, :]).sum(-1)
+        x_i = ys[n - 1 - i] - qs[n - 1 - i] @ pi
+        x[i] = x_i[..., 0]
+        pi = pi + left[i] @ x_i
     return x, pd

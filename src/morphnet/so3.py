@@ -14,6 +14,7 @@ __all__ = [
     "exp_map",
     "exp_trace_derivatives",
     "matvec",
+    "mm",
     "planar_rotation",
     "radial_coefficients",
     "right_jacobian",
@@ -31,6 +32,15 @@ def matvec(a: Tensor, x: Tensor) -> Tensor:
     last bits; results would then depend on the other samples in the batch. This form does not.
     """
     return (a * x[..., None, :]).sum(-1)
+
+
+def mm(a: Tensor, b: Tensor) -> Tensor:
+    """``a @ b`` for stacks of small matrices ``(..., p, q) @ (..., q, m)`` with broadcast leading axes, as
+    one 3-D batched product: torch's 4-D matmul of 3 × 3 matrices is about twice as slow on the CPU."""
+    lead = torch.broadcast_shapes(a.shape[:-2], b.shape[:-2])
+    a3 = a.expand(*lead, *a.shape[-2:]).reshape(-1, *a.shape[-2:])
+    b3 = b.expand(*lead, *b.shape[-2:]).reshape(-1, *b.shape[-2:])
+    return torch.bmm(a3, b3).reshape(*lead, a.shape[-2], b.shape[-1])
 
 
 def skew(w: Tensor) -> Tensor:
@@ -111,7 +121,7 @@ def exp_map(w: Tensor, radial: Radial | None = None) -> Tensor:
     a0, b0, *_ = radial if radial is not None else radial_coefficients(w)
     k = skew(w)
     eye = torch.eye(3, dtype=w.dtype, device=w.device)
-    return eye + a0[..., None, None] * k + b0[..., None, None] * (k @ k)
+    return eye + a0[..., None, None] * k + b0[..., None, None] * mm(k, k)
 
 
 def right_jacobian(w: Tensor, radial: Radial | None = None) -> Tensor:
@@ -129,7 +139,7 @@ def right_jacobian(w: Tensor, radial: Radial | None = None) -> Tensor:
     _, b0, *_, c0 = radial if radial is not None else radial_coefficients(w)
     k = skew(w)
     eye = torch.eye(3, dtype=w.dtype, device=w.device)
-    return eye - b0[..., None, None] * k + c0[..., None, None] * (k @ k)
+    return eye - b0[..., None, None] * k + c0[..., None, None] * mm(k, k)
 
 
 def exp_trace_derivatives(w: Tensor, a: Tensor, radial: Radial | None = None) -> tuple[Tensor, Tensor]:
