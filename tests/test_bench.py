@@ -54,7 +54,12 @@ def test_report_folder_and_figures(quick_report: dict[str, Any]) -> None:
         assert f"## {name}" in text
         assert "seconds" in quick_report["data"][name]
         assert "error" not in quick_report["data"][name], quick_report["data"][name].get("traceback")
-    for fig in ("prb_error_vs_time.png", "labeller_sampled_vs_exact.png", "solver_throughput.png"):
+    for fig in (
+        "prb_error_vs_time.png",
+        "labeller_sampled_vs_exact.png",
+        "solver_throughput.png",
+        "solver_scaling.png",
+    ):
         path = out / fig
         assert path.stat().st_size > 10_000
         assert f"]({fig})" in text
@@ -93,6 +98,12 @@ def test_labeller_sampled_never_beats_exact(quick_report: dict[str, Any]) -> Non
     assert walk[-1]["error_rate"] <= walk[0]["error_rate"]
     assert walk[0]["error_rate"] > 0  # random walks are hard for a coarse search
     assert all(r["curves_per_s"] > 0 for r in data["throughput"])
+
+
+def test_solver_scaling_sweep(quick_report: dict[str, Any]) -> None:
+    sweep = quick_report["data"]["solver"]["sweep"]
+    assert [(r["scene"], r["n_joints"]) for r in sweep] == [("mag3_planar", 20), ("mag3_planar", 40)]
+    assert all(r["converged_stable_rate"] == 1.0 and r["us_per_sample_iteration"] > 0 for r in sweep)
 
 
 def test_solver_numbers_are_sane(quick_report: dict[str, Any]) -> None:

@@ -2,9 +2,9 @@
 same continuation) on the same scenes; float32 against float64; continuation against direct branch
 agreement.
 
-Scenes: ``mag3_planar`` (N = 20, d = 1) and ``mag3_spatial`` (N = 20, d = 3) by default. Actuations are
-random uniform fields drawn uniformly in the ball ``|B| ≤ scene.field_max`` (direction uniform on the
-circle/sphere, magnitude ``field_max · U^(1/dim)``), seeded per scene
+Scenes: every shipped scene (``conf/bench/solver.yaml``). Actuations come from the dataset sampler
+``field``: uniform fields uniformly in the ball ``|B| ≤ scene.field_max``, other columns (tensions, EPM
+poses) uniform in the scene's bounds, seeded per scene
 (``numpy.random.default_rng([seed, scene_index])``); the scipy subset is the first ``scipy_n`` of the
 torch batch.
 
@@ -122,6 +122,8 @@ class SolverBenchConfig:
     scipy_maxiter: int = 200
     direct: bool = True
     mem_probe: bool = True
+    sweep_n_joints: list[int] = field(default_factory=lambda: [20, 40, 80, 160])
+    sweep_n: int | dict[str, int] = 512
 
     def __post_init__(self) -> None:
         self.scenes = [str(s) for s in self.scenes]
@@ -145,18 +147,19 @@ class SolverBenchConfig:
     def scipy_n_for(self, name: str) -> int:
         return min(self._pick(self.scipy_n, name, DEFAULT_N_SCIPY.get(name, 100)), self.n_for(name))
 
+    def sweep_n_for(self, name: str) -> int:
+        return self._pick(self.sweep_n, name, 512)
+
 
 # ---------------------------------------------------------------------------------------------- inputs
 def random_fields(scene: Scene, n: int, rng: np.random.Generator) -> np.ndarray:
-    """``n`` uniform fields uniformly distributed in the ball ``|B| ≤ field_max`` ``(n, actuation_dim)``."""
-    fmax = scene.field_max
-    if fmax is None:
-        raise ValueError(f"scene {scene.name!r} has no uniform-field bound")
-    dim = scene.actuation_dim
-    direction = rng.standard_normal((n, dim))
-    direction /= np.linalg.norm(direction, axis=1, keepdims=True)
-    radius = fmax * rng.uniform(size=(n, 1)) ** (1.0 / dim)
-    return direction * radius
+    """``n`` random actuations ``(n, actuation_dim)``: uniform fields uniformly distributed in the ball
+    ``|B| ≤ field_max`` (direction uniform on the circle/sphere), the other columns (tensions, EPM poses)
+    uniform in the scene's bounds — the dataset sampler ``field``."""
+    from morphnet.datagen.config import FieldSampler
+    from morphnet.datagen.sampling import make_sampler
+
+    return make_sampler(FieldSampler(), scene, int(rng.integers(2**31))).sample(0, n)
 
 
 def chunk_size_used(scene: Scene, requested: int | None) -> int | None:
@@ -624,6 +627,94 @@ def bench_scene(name: str, index: int, cfg: SolverBenchConfig, echo: Echo = prin
     return out
 
 
+def scaling_sweep(name: str, index: int, cfg: SolverBenchConfig, echo: Echo = print) -> list[dict[str, Any]]:
+    """The default rule on ``name`` with ``N`` joints for each ``N`` of ``cfg.sweep_n_joints`` (same
+    actuations): equilibria per second, Newton iterations and the time per sample-iteration (median of
+    ``repeats`` solves, one process)."""
+    from dataclasses import replace
+
+    base = scene_from_config(name)
+    u = random_fields(base, cfg.sweep_n_for(name), np.random.default_rng([cfg.seed, index, 1]))
+    rows = []
+    for n_joints in cfg.sweep_n_joints:
+        scene = Scene(replace(base.robot, n_joints=int(n_joints)), base.magnets, base.loads, name=name)
+        scene.solve(u[: min(32, len(u))])
+        times, eq = [], None
+        for _ in range(cfg.repeats):
+            eq, dt = timed_solve(scene, u)
+            times.append(dt)
+        assert eq is not None
+        med = statistics.median(times)
+        iters = float(eq.iterations.double().mean())
+        rows.append(
+            {
+                "scene": name,
+                "n_joints": int(n_joints),
+                "n": len(u),
+                "eq_per_s": len(u) / med,
+                "mean_iterations": iters,
+                "us_per_sample_iteration": 1e6 * med / (len(u) * max(iters, 1e-300)),
+                "converged_stable_rate": float((eq.converged & eq.stable).double().mean()),
+            }
+        )
+        echo(
+            f"{name} N={n_joints}: {rows[-1]['eq_per_s']:.0f} eq/s, {iters:.1f} iterations, "
+            f"{rows[-1]['us_per_sample_iteration']:.1f} µs per sample-iteration"
+        )
+    return rows
+
+
+def sweep_markdown(rows: Sequence[Mapping[str, Any]], reference: float | None) -> str:
+    """Table of :func:`scaling_sweep` rows (rate relative to ``reference`` eq/s at N = 20, when given)."""
+    lines = [
+        "| scene | N | eq/s | vs mag3_planar | Newton iterations | µs per sample-iteration |"
+        " growth from the first N | conv+stable |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    first = {r["scene"]: r for r in rows if r["n_joints"] == min(x["n_joints"] for x in rows)}
+    for r in rows:
+        rel = f"{r['eq_per_s'] / reference:.3g}" if reference else "—"
+        f0 = first[r["scene"]]
+        growth = r["us_per_sample_iteration"] / f0["us_per_sample_iteration"]
+        lines.append(
+            f"| {r['scene']} | {r['n_joints']} | {r['eq_per_s']:.0f} | {rel} | {r['mean_iterations']:.1f} | "
+            f"{r['us_per_sample_iteration']:.1f} | {growth:.2f}× (N ×{r['n_joints'] / f0['n_joints']:g}) | "
+            f"{pct(r['converged_stable_rate'])} |"
+        )
+    return "\n".join(lines)
+
+
+def plot_scaling(rows: Sequence[Mapping[str, Any]], path: Path) -> Path:
+    """Time per sample-iteration and equilibria per second against N, per scene (log-log)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
+    for k, name in enumerate(dict.fromkeys(r["scene"] for r in rows)):
+        sel = sorted((r for r in rows if r["scene"] == name), key=lambda r: r["n_joints"])
+        ns = [r["n_joints"] for r in sel]
+        axes[0].loglog(ns, [r["us_per_sample_iteration"] for r in sel], "o-", color=f"C{k}", label=name)
+        axes[1].loglog(ns, [r["eq_per_s"] for r in sel], "o-", color=f"C{k}", label=name)
+    n_all = np.array(sorted({r["n_joints"] for r in rows}), dtype=float)
+    if n_all.size:
+        top = max(r["us_per_sample_iteration"] for r in rows if r["n_joints"] == n_all[0])
+        axes[0].loglog(n_all, top * n_all / n_all[0], ":", color="0.5", label="∝ N")
+    axes[0].set_ylabel("µs per sample and Newton iteration")
+    axes[1].set_ylabel("equilibria per second (default rule)")
+    for ax in axes:
+        ax.set_xlabel("joints N")
+        ax.grid(True, which="both", alpha=0.3)
+    axes[0].legend(fontsize=7)
+    axes[0].set_title("cost of a Newton iteration against N")
+    axes[1].set_title("throughput against N")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
 def markdown(
     results: Sequence[Mapping[str, Any]], cfg: SolverBenchConfig, revision: str | None = None
 ) -> str:
@@ -813,7 +904,12 @@ def run(cfg: Mapping[str, Any], out_dir: Path, quick: bool, echo: Echo) -> Suite
     for name in conf.scenes:
         echo(f"{name}: n={conf.n_for(name)}, scipy n={conf.scipy_n_for(name)}, repeats={conf.repeats}")
         results.append(bench_scene(name, scene_index(name, conf.scenes), conf, echo))
+    sweep = [
+        row for name in conf.scenes for row in scaling_sweep(name, scene_index(name, conf.scenes), conf, echo)
+    ]
+    planar = [r["torch_f64"]["eq_per_s"] for r in results if r["scene"] == "mag3_planar"]
     fig = plot_throughput(results, out_dir / "solver_throughput.png")
+    fig_scaling = plot_scaling(sweep, out_dir / "solver_scaling.png")
     md = (
         "Batched `Scene.solve` (float64, continuation from rest) against per-sample scipy `trust-exact` with "
         "the same analytic energy, gradient and Hessian — solved directly from the rest state (gtol "
@@ -822,7 +918,13 @@ def run(cfg: Mapping[str, Any], out_dir: Path, quick: bool, echo: Echo) -> Suite
         "float64; `method=direct` against continuation. Throughput is one process each (scipy would "
         "parallelise over cores). See `morphnet.bench.solver` for the acceptance rules.\n\n"
         + markdown(results, conf, revision)
+        + "\n\nEvery scene against the number of joints (the default rule; the same actuations at every N; "
+        "'vs mag3_planar' divides by its rate in the table above):\n\n"
+        + sweep_markdown(sweep, planar[0] if planar else None)
     )
     return SuiteReport(
-        name="solver", markdown=md, figures=[fig], data={"config": asdict(conf), "results": results}
+        name="solver",
+        markdown=md,
+        figures=[fig, fig_scaling],
+        data={"config": asdict(conf), "results": results, "sweep": sweep},
     )
