@@ -34,6 +34,10 @@ __all__ = [
     "eigvalsh",
 ]
 
+DENSE_EIGEN_MAX = 192
+"""Largest number of unknowns whose scaled smallest eigenvalue is computed densely (``eigvalsh``, O(n³));
+larger semiseparable Hessians use O(N) bisection."""
+
 _ALIGN = 4
 """LAPACK's batched kernels round differently depending on each matrix's memory alignment (seen for
 ``eigh``/``eigvalsh``/``cholesky_solve`` with n = 7, 21, 63): matrices are padded to a multiple of 4
@@ -306,6 +310,29 @@ class SemiseparableHessian(HessianOperator):
 
     def select(self, index: Tensor) -> SemiseparableHessian:
         return SemiseparableHessian(self.diag[index], self.left[index], self.right[index])
+
+    def scaled_min_eigenvalue(self, k: Tensor) -> Tensor:
+        """Dense up to :data:`DENSE_EIGEN_MAX` unknowns; beyond, bisection on ``λ`` with the positive
+        definiteness of ``H − λK`` (all pivots of the O(N) elimination): O(N) per step, about 60 steps."""
+        b, n, d, _ = self.diag.shape
+        if n * d <= DENSE_EIGEN_MAX:
+            return super().scaled_min_eigenvalue(k)
+        kb = k.reshape(n, d)
+        hi = (self.diag.diagonal(dim1=-2, dim2=-1) / kb).amin((-1, -2))  # Rayleigh quotients of e_i
+        rhs = self.diag.new_zeros(b, n * d)
+        width = torch.ones_like(hi)
+        lo = hi - width
+        for _ in range(64):  # widen until H − lo K is positive definite
+            pd = self.solve_shifted(rhs, -lo, k)[1]
+            if bool(pd.all()):
+                break
+            width = torch.where(pd, width, 4 * width)
+            lo = torch.where(pd, lo, hi - width)
+        for _ in range(60):
+            mid = 0.5 * (lo + hi)
+            pd = self.solve_shifted(rhs, -mid, k)[1]
+            lo, hi = torch.where(pd, mid, lo), torch.where(pd, hi, mid)
+        return 0.5 * (lo + hi)
 
     def isfinite(self) -> Tensor:
         return (
