@@ -32,14 +32,13 @@ from torch import Tensor
 from morphnet.hessian import SemiseparableHessian
 from morphnet.loads.base import ElementHessian
 from morphnet.so3 import (
-    Radial,
     exp_map,
     exp_trace_derivatives,
     matvec,
     mm,
     planar_rotation,
-    radial_coefficients,
     right_jacobian,
+    rotation_coefficients,
     skew,
 )
 
@@ -58,7 +57,7 @@ class Pose:
         phi: absolute link angles ``(B, N + 1)`` (planar chains only).
         cos_phi, sin_phi: their cosine and sine (planar chains only).
         axes: ``Z_j = R_j J_r(θ_j)`` for ``j = 1..N``, ``(B, N, 3, 3)`` (spatial chains only).
-        radial: the exp-map coefficients of ``theta`` (spatial chains only).
+        radial: the exp-map coefficients ``(a0, b0, c0)`` of ``theta`` (spatial chains only).
     """
 
     theta: Tensor
@@ -68,7 +67,7 @@ class Pose:
     cos_phi: Tensor | None = None
     sin_phi: Tensor | None = None
     axes: Tensor | None = None
-    radial: Radial | None = None
+    radial: tuple[Tensor, Tensor, Tensor] | None = None
 
     @property
     def frames(self) -> Tensor:
@@ -150,7 +149,7 @@ class Chain:
             pz = torch.nn.functional.pad((c * self.link_lengths).cumsum(-1), (1, 0))
             points = torch.stack((px, torch.zeros_like(px), pz), dim=-1)
             return Pose(theta=theta, points=points, phi=phi, cos_phi=c, sin_phi=s)
-        radial = radial_coefficients(theta)
+        radial = rotation_coefficients(theta)
         rel = exp_map(theta, radial)
         # R_k = R_{k−1} Exp(θ_k), one (B, 3, 3) product per joint: on the CPU several times faster than a
         # log-depth scan over (B, N, 3, 3) products, whose batched kernels are slow for 3 × 3 matrices
@@ -259,7 +258,7 @@ class Chain:
             diag = mm(z.transpose(-1, -2), w)  # s_j
         else:
             a = mm(mm(pose.frames[:, 1:].transpose(-1, -2), p), pose.frames[:, :-1])
-            diag = exp_trace_derivatives(pose.theta, a, pose.radial)[1]
+            diag = exp_trace_derivatives(pose.theta, a)[1]
         diag = diag + torch.diag_embed(stiffness.reshape(1, n, d))
         if local is not None:
             diag = diag + local

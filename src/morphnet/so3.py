@@ -18,6 +18,7 @@ __all__ = [
     "planar_rotation",
     "radial_coefficients",
     "right_jacobian",
+    "rotation_coefficients",
     "skew",
 ]
 
@@ -108,38 +109,67 @@ def radial_coefficients(w: Tensor) -> Radial:
     return a0, b0, a1, a2, b1, b2, c0
 
 
-def exp_map(w: Tensor, radial: Radial | None = None) -> Tensor:
+def _rodrigues(w: Tensor, a: Tensor, b: Tensor) -> Tensor:
+    """``I + a [w]× + b [w]×²`` ``(..., 3, 3)`` written out (``[w]×² = w wᵀ − |w|² I``): a handful of
+    elementwise operations instead of batched 3 × 3 products."""
+    x, y, z = w.unbind(-1)
+    bx, by, bz = b * x, b * y, b * z
+    ax, ay, az = a * x, a * y, a * z
+    bxy, bxz, byz = bx * y, bx * z, by * z
+    return torch.stack(
+        (
+            1 - by * y - bz * z, bxy - az, bxz + ay,
+            bxy + az, 1 - bx * x - bz * z, byz - ax,
+            bxz - ay, byz + ax, 1 - bx * x - by * y,
+        ),
+        dim=-1,
+    ).reshape(*w.shape[:-1], 3, 3)  # fmt: skip
+
+
+def rotation_coefficients(w: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    """``(a0, b0, c0)`` of :func:`radial_coefficients` only — what :func:`exp_map` and
+    :func:`right_jacobian` need — at a third of the cost."""
+    t = torch.linalg.vector_norm(w, dim=-1)
+    t2 = t * t
+    small = t < SERIES_BELOW
+    ts = torch.where(small, torch.ones_like(t), t)
+    s, c = torch.sin(ts), torch.cos(ts)
+    inv = 1.0 / ts
+    inv2 = inv * inv
+    a0 = torch.where(small, _series(t2, (1.0, -1 / 6, 1 / 120, -1 / 5040, 1 / 362880)), s * inv)
+    b0 = torch.where(small, _series(t2, (1 / 2, -1 / 24, 1 / 720, -1 / 40320, 1 / 3628800)), (1 - c) * inv2)
+    c0 = torch.where(small, _series(t2, (1 / 6, -1 / 120, 1 / 5040, -1 / 362880)), (ts - s) * inv2 * inv)
+    return a0, b0, c0
+
+
+def exp_map(w: Tensor, radial: Radial | tuple[Tensor, Tensor, Tensor] | None = None) -> Tensor:
     """Rodrigues' formula ``Exp(w) = I + sin|w|/|w| [w]× + (1 - cos|w|)/|w|² [w]×²``.
 
     Args:
         w: rotation vectors, shape ``(..., 3)``.
-        radial: precomputed :func:`radial_coefficients` of ``w``.
+        radial: precomputed :func:`radial_coefficients` (or :func:`rotation_coefficients`) of ``w``.
 
     Returns:
         rotation matrices, shape ``(..., 3, 3)``.
     """
     a0, b0, *_ = radial if radial is not None else radial_coefficients(w)
-    k = skew(w)
-    eye = torch.eye(3, dtype=w.dtype, device=w.device)
-    return eye + a0[..., None, None] * k + b0[..., None, None] * mm(k, k)
+    return _rodrigues(w, a0, b0)
 
 
-def right_jacobian(w: Tensor, radial: Radial | None = None) -> Tensor:
+def right_jacobian(w: Tensor, radial: Radial | tuple[Tensor, Tensor, Tensor] | None = None) -> Tensor:
     """Right Jacobian ``J_r(w) = I - (1 - cos|w|)/|w|² [w]× + (|w| - sin|w|)/|w|³ [w]×²``.
 
     It satisfies ``Exp(w + δ) ≈ Exp(w) Exp(J_r(w) δ)``.
 
     Args:
         w: rotation vectors, shape ``(..., 3)``.
-        radial: precomputed :func:`radial_coefficients` of ``w``.
+        radial: precomputed :func:`radial_coefficients` (or :func:`rotation_coefficients`) of ``w``.
 
     Returns:
         Jacobians, shape ``(..., 3, 3)``.
     """
     _, b0, *_, c0 = radial if radial is not None else radial_coefficients(w)
-    k = skew(w)
-    eye = torch.eye(3, dtype=w.dtype, device=w.device)
-    return eye - b0[..., None, None] * k + c0[..., None, None] * mm(k, k)
+    return _rodrigues(w, -b0, c0)
 
 
 def exp_trace_derivatives(w: Tensor, a: Tensor, radial: Radial | None = None) -> tuple[Tensor, Tensor]:
