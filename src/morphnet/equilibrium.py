@@ -204,11 +204,6 @@ _SAFE_STEP = 1e-2
 """A positive-definite, undamped Newton step no larger than this (rad, every joint) is taken without a line
 search: its quadratic model is accurate far beyond the energy decrease the search would check."""
 
-_PREDICTOR_MIN_EIGENVALUE = 0.1
-"""The continuation moves along the tangent only from equilibria with ``λ_min(Ĥ)`` above this (certified by
-the positive definiteness of ``H − 0.1 K``): near a fold or a bifurcation the tangent grows without bound
-and can point across the branch the quasi-static ramp follows (seen at an imperfect pitchfork), so the
-increment starts from the equilibrium itself there."""
 
 
 def _tie_break_sign(v: Tensor, gv: Tensor, inv_sqrt_k: Tensor) -> Tensor:
@@ -232,8 +227,8 @@ def _newton(
 
     ``tol`` (rad) is a scalar or one tolerance per sample ``(B,)``. With ``tangent_rhs(theta, index)`` (the
     right-hand side ``(b, N·d)`` of the samples ``index`` at their converged ``theta``), each converged
-    sample also gets ``H⁻¹ rhs`` from its last Hessian in ``tangent`` — zero where ``λ_min(Ĥ)`` is not
-    above :data:`_PREDICTOR_MIN_EIGENVALUE`: the continuation's predictor, for two structured solves.
+    sample also gets ``H⁻¹ rhs`` from its last Hessian in ``tangent`` (zero where that is not positive
+    definite): the continuation's predictor, at the cost of one structured solve.
     """
     b, n_j, d = theta.shape
     theta = theta.clone()
@@ -308,10 +303,8 @@ def _newton(
         if tangent is not None and tangent_rhs is not None and bool(done.any()):
             sel = done.nonzero()[:, 0]
             ids = active[sel]
-            h_done, rhs = hess.select(sel), tangent_rhs(theta[ids], ids)
-            t, t_pd = h_done.solve_shifted(rhs, mu_a[sel] * 0, k)
-            far = h_done.solve_shifted(rhs, torch.full_like(mu_a[sel], -_PREDICTOR_MIN_EIGENVALUE), k)[1]
-            tangent[ids] = torch.where((t_pd & far)[:, None], t, torch.zeros_like(t))
+            t, t_pd = hess.select(sel).solve_shifted(tangent_rhs(theta[ids], ids), mu_a[sel] * 0, k)
+            tangent[ids] = torch.where(t_pd[:, None], t, torch.zeros_like(t))
         active = active[~done]
     return _NewtonResult(theta, iterations, converged, failed, tangent)
 
