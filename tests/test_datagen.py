@@ -194,6 +194,19 @@ def test_shards_and_merge_give_the_same_samples(tmp_path: Path, reference: Path)
     assert merge(out, echo=quiet)["already_merged"]
 
 
+def test_pipeline_worker_processes_give_the_same_samples(tmp_path: Path, reference: Path) -> None:
+    from types import SimpleNamespace
+
+    from morphnet.pipeline.data import _generate_sharded
+
+    out = tmp_path / "p.h5"
+    lines: list[str] = []
+    summary = _generate_sharded(SimpleNamespace(say=lines.append), make_cfg(out), workers=2)
+    assert summary["workers"] == 2 and summary["computed"] == 256 and summary["samples"] == 256
+    assert any("merged 2 shards" in line for line in lines)
+    assert_same_arrays(out, reference)
+
+
 def test_spatial_scene_is_deterministic_across_chunks_and_shards(tmp_path: Path) -> None:
     over = {"scene": small_scene("mag3_spatial", 4), "n_samples": 64, "block_size": 32}
     whole, sharded = tmp_path / "w.h5", tmp_path / "s.h5"

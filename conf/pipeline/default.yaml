@@ -1,6 +1,7 @@
 # Default sizes of morphnet-pipeline (≤ 15 min on a 2-core machine; see morphnet.pipeline.PipelineConfig).
 n_train: 200000           # training file (5 % of it validates)
 n_test: 50000             # test file, drawn with test_seed
+workers: 2                # processes per file (shards merged into one file; the samples do not depend on it)
 seed: 1
 test_seed: 2
 experiment: auto          # morphnet-train experiment: auto = conf/experiment/<scene>.yaml if it exists

@@ -205,7 +205,6 @@ _SAFE_STEP = 1e-2
 search: its quadratic model is accurate far beyond the energy decrease the search would check."""
 
 
-
 def _tie_break_sign(v: Tensor, gv: Tensor, inv_sqrt_k: Tensor) -> Tensor:
     """Orientation of a negative-curvature direction: downhill, else ``Σ v_i/√K_i > 0``, else first entry."""
     pref = (v * inv_sqrt_k).sum(-1)

@@ -52,7 +52,7 @@ from morphnet.datagen.summary import Summary
 from morphnet.progress import progress_bar
 from morphnet.scene import PHYSICS_VERSION
 
-__all__ = ["DatasetExistsError", "generate", "shard_path", "work_dir"]
+__all__ = ["DatasetExistsError", "file_summary", "generate", "shard_path", "work_dir"]
 
 log = logging.getLogger("morphnet.datagen")
 
@@ -458,7 +458,8 @@ class _Job:
         _fsync_dir(self.target.parent)
 
 
-def _file_summary(path: Path, strategies: tuple[str, ...]) -> Summary:
+def file_summary(path: Path, strategies: tuple[str, ...]) -> Summary:
+    """Convergence and class counts of a dataset file (or a merged file of virtual datasets)."""
     fields = [
         "converged",
         "stable",
@@ -490,7 +491,7 @@ def generate(config: GenerateConfig, echo: Callable[[str], None] = print) -> dic
     if job.existing_target():
         if job.workdir.exists():
             shutil.rmtree(job.workdir, ignore_errors=True)
-        summary = _file_summary(job.target, strategies)
+        summary = file_summary(job.target, strategies)
         attrs = read_attrs(job.target)
         size = job.target.stat().st_size / max(attrs["n_samples"], 1)
         echo(f"{job.target}: already complete ({attrs['n_samples']} samples, same config); nothing to do")

@@ -23,7 +23,7 @@ import h5py
 
 from morphnet.data.format import JSON_ATTRS
 from morphnet.data.reader import read_attrs
-from morphnet.datagen.job import DatasetExistsError, _file_summary, _fsync_dir, shard_path, work_dir
+from morphnet.datagen.job import DatasetExistsError, _fsync_dir, file_summary, shard_path, work_dir
 
 __all__ = ["MergeError", "find_shards", "merge"]
 
@@ -189,7 +189,7 @@ def merge(
     finally:
         tmp.unlink(missing_ok=True)
     merged = read_attrs(out)  # the reader's own manifest check
-    summary = _file_summary(out, tuple(merged["strategies"]))
+    summary = file_summary(out, tuple(merged["strategies"]))
     echo(f"merged {n} shards into {out}: {rows} samples (virtual datasets; keep the shard files next to it)")
     echo(summary.text(excluded_unconverged=merged["excluded_unconverged"]))
     return {

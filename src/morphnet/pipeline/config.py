@@ -23,6 +23,8 @@ class PipelineConfig:
 
     Attributes:
         n_train, n_test: samples of the training file and of the test file.
+        workers: processes generating each file (shards merged into one file of virtual datasets; the
+            samples do not depend on it). One torch thread each.
         seed, test_seed: generator seeds of the two files (must differ: the test file is new data).
         chunk_size: samples per resumable part of the generator.
         experiment: ``morphnet-train`` experiment config; ``auto`` = the scene's name when
@@ -45,6 +47,7 @@ class PipelineConfig:
 
     n_train: int = 200_000
     n_test: int = 50_000
+    workers: int = 1
     seed: int = 1
     test_seed: int = 2
     chunk_size: int = 65536
@@ -66,7 +69,7 @@ class PipelineConfig:
     n_inverse_figures: int = 4
 
     def __post_init__(self) -> None:
-        for name in ("n_train", "n_test", "chunk_size", "epochs", "hidden", "depth", "n_predict"):
+        for name in ("n_train", "n_test", "workers", "chunk_size", "epochs", "hidden", "depth", "n_predict"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"pipeline.{name} must be >= 1, got {getattr(self, name)}")
         for name in ("n_exact", "grid_nx", "grid_ny", "n_shapes", "n_targets"):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 from omegaconf import OmegaConf, open_dict
@@ -11,6 +12,47 @@ from morphnet.cli.common import compose_app
 from morphnet.pipeline.context import Context
 
 __all__ = ["run"]
+
+
+def _generate_shard(config: Any) -> dict[str, Any]:
+    """One shard in a worker process (spawned: a fresh interpreter with its own torch)."""
+    from morphnet.datagen import generate
+
+    return generate(config, echo=lambda line: print(f"[shard {config.shard}] {line}", flush=True))
+
+
+def _generate_sharded(ctx: Context, config: Any, workers: int) -> dict[str, Any]:
+    """``config`` split into ``workers`` shards generated in parallel processes, merged into one file."""
+    import dataclasses
+    import multiprocessing
+    import time
+
+    from morphnet.datagen.job import file_summary
+    from morphnet.datagen.merge import merge
+
+    shards = [
+        dataclasses.replace(config, shard=k, num_shards=workers, threads=1, progress=False)
+        for k in range(workers)
+    ]
+    t0 = time.perf_counter()
+    with multiprocessing.get_context("spawn").Pool(workers) as pool:
+        parts = pool.map(_generate_shard, shards)
+    wall = time.perf_counter() - t0
+    merge(config.out, echo=ctx.say)
+    summary = file_summary(Path(config.out), config.labeller.strategies)
+    computed = sum(int(p.get("computed") or 0) for p in parts)
+    reused = all(p.get("already_complete") for p in parts)
+    size = sum(Path(p["path"]).stat().st_size for p in parts) / max(summary.rows, 1)
+    return summary.report(
+        path=str(config.out),
+        computed=computed,
+        wall_s=wall,
+        already_complete=reused,
+        excluded_unconverged=sum(int(p.get("excluded_unconverged") or 0) for p in parts),
+        samples_per_s=computed / wall if computed and wall > 0 else None,
+        bytes_per_sample=size,
+        workers=workers,
+    )
 
 
 def _generate_one(ctx: Context, role: str, n: int, seed: int) -> dict[str, Any]:
@@ -27,9 +69,17 @@ def _generate_one(ctx: Context, role: str, n: int, seed: int) -> dict[str, Any]:
             ctx.say(f"note: morphnet-generate composes another {key} from {ctx.overrides}; using the run's")
             with open_dict(gcfg):
                 gcfg[key] = mine
-    ctx.command(f"data ({role})", "morphnet-generate", args)
-    ctx.say(f"{role}: {n} samples, seed {seed} → {path}")
-    summary = generate(config_from_hydra(gcfg), echo=ctx.say)
+    config = config_from_hydra(gcfg)
+    # shards cover whole solve blocks: no more processes than blocks
+    workers = min(ctx.cfg.workers, -(-config.n_samples // config.block_size))
+    if workers > 1:
+        shard_args = [f"shard={','.join(map(str, range(workers)))}", f"num_shards={workers}"]
+        ctx.command(f"data ({role})", "morphnet-generate -m hydra/launcher=joblib", args + shard_args)
+        ctx.command(f"data ({role}, merge)", "morphnet-merge", [f"out={path}"])
+    else:
+        ctx.command(f"data ({role})", "morphnet-generate", args)
+    ctx.say(f"{role}: {n} samples, seed {seed} → {path}" + (f" ({workers} processes)" if workers > 1 else ""))
+    summary = _generate_sharded(ctx, config, workers) if workers > 1 else generate(config, echo=ctx.say)
     return {"role": role, "path": str(path), "seed": seed, **summary}
 
 
