@@ -32,8 +32,10 @@ __all__ = [
     "STRATEGIES",
     "MaxSet",
     "MorseResult",
+    "PointsResult",
     "class_name",
     "describe",
+    "describe_points",
     "fibonacci_sphere",
     "label_all",
     "morse_number",
@@ -898,3 +900,7 @@ def label_all(
         Mapping strategy → :class:`MorseResult`.
     """
     return {s: describe(tangents, s, **kwargs) for s in strategies}
+
+
+# measured points (persistence-filtered counts) live in their own module; re-exported here
+from morphnet.morse_points import PointsResult, describe_points  # noqa: E402
