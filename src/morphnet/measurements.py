@@ -11,6 +11,7 @@ noise ``N(0, σ² I₃)`` to every point.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import torch
 from torch import Tensor
@@ -89,7 +90,7 @@ def synthetic(
     if not 0.0 < coverage <= 1.0:
         raise ValueError(f"coverage must lie in (0, 1], got {coverage}")
     b = positions.shape[0]
-    kw = {"dtype": positions.dtype, "device": positions.device}
+    kw: dict[str, Any] = {"dtype": positions.dtype, "device": positions.device}
     length = chord_lengths(positions)[:, -1:]
     inner = torch.rand(b, n_points - 2, generator=generator, **kw).sort(-1).values
     u = torch.cat([torch.zeros(b, 1, **kw), inner, torch.ones(b, 1, **kw)], 1)

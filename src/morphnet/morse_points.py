@@ -87,7 +87,7 @@ class PointsResult:
     exact: Tensor
 
     def critical_arclengths(self) -> Tensor:
-        """``(B, M)`` arc lengths of the kept critical points, in order, NaN-padded (``M`` = largest count)."""
+        """``(B, M)`` arc lengths of the kept critical points in order, NaN-padded (``M``: largest count)."""
         width = int(self.count.max()) if self.count.numel() else 0
         out = torch.full((self.count.shape[0], width), float("nan"), dtype=self.arclength.dtype)
         rank = self.critical.long().cumsum(1) - 1
@@ -287,7 +287,7 @@ def _subdivide(cells: Tensor) -> Tensor:
 
 @lru_cache(maxsize=4)
 def icosphere(level: int) -> Tensor:
-    """The ``20·4^level`` spherical triangles ``(F, 3, 3)`` of a subdivided icosahedron (they tile the sphere)."""
+    """The ``20·4^level`` spherical triangles ``(F, 3, 3)`` of a subdivided icosahedron (a tiling)."""
     v = _unit(torch.tensor(_ICO_VERTICES, dtype=torch.float64))
     cells = v[torch.tensor(_ICO_FACES)]
     for _ in range(level):

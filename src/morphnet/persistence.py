@@ -70,7 +70,7 @@ def _ranks(f: Tensor, n: Tensor) -> Tensor:
 
 def _pair_maxima(f: Tensor, rank: Tensor, n: Tensor) -> tuple[Tensor, Tensor, Tensor]:
     """Sublevel pairing of every interior local maximum of ``f (b, K)`` (valid prefix of length ``n``)."""
-    b, k = f.shape
+    k = f.shape[1]
     idx = torch.arange(k, device=f.device)
     inner = (idx[None] >= 1) & (idx[None] <= n[:, None] - 2)
     left = torch.cat([rank[:, :1], rank[:, :-1]], 1)

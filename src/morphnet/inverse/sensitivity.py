@@ -14,6 +14,8 @@ energy. (That last one is the capability that :class:`Scene` could provide analy
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import torch
 from torch import Tensor
 
@@ -26,6 +28,7 @@ __all__ = [
     "forward_sensitivity",
     "mixed_derivative",
     "objective_theta_gradient",
+    "output_jacobian",
     "residual_jacobian",
 ]
 
@@ -70,22 +73,18 @@ def _solve(hess, rhs: Tensor, zero: Tensor, k: Tensor) -> tuple[Tensor, Tensor]:
     return spd_solve(hess.dense().detach(), rhs)
 
 
-def residual_jacobian(
-    scene: Scene, theta: Tensor, spec: ObjectiveSpec, sens: Tensor
-) -> tuple[Tensor, Tensor]:
-    """Residuals ``R (P, m)`` of :func:`~morphnet.inverse.target.residuals` and ``dR/dx = ∂R/∂θ · dθ*/dx``
+def output_jacobian(fn: Callable[[Tensor], Tensor], theta: Tensor, sens: Tensor) -> tuple[Tensor, Tensor]:
+    """Outputs ``y = fn(θ)`` ``(P, m)`` of equilibria ``theta (P, N, d)`` and ``dy/dx = ∂y/∂θ · dθ*/dx``
     ``(P, m, n_x)`` for ``sens = dθ*/dx (P, N·d, n_x)``.
 
-    Jacobian–vector products by the double-backward trick (``w ↦ (∂R/∂θ)ᵀ w`` is linear, its VJP with
-    ``S_k`` is ``(∂R/∂θ) S_k``): exact, reverse mode only (forward-mode AD through the chain's
+    Jacobian–vector products by the double-backward trick (``w ↦ (∂y/∂θ)ᵀ w`` is linear, its VJP with
+    ``S_k`` is ``(∂y/∂θ) S_k``): exact, reverse mode only (forward-mode AD through the chain's
     kinematics pulls in torch's compiler stack on first use).
     """
-    from morphnet.inverse.target import residuals
-
     n_x = sens.shape[2]
     with torch.enable_grad():
         th = theta.detach().clone().requires_grad_(True)
-        r = residuals(scene.pose(th).tangents, spec)
+        r = fn(th)
         w = torch.zeros_like(r, requires_grad=True)
         (jtw,) = torch.autograd.grad((r * w).sum(), th, create_graph=True)
         cols = []
@@ -95,6 +94,16 @@ def residual_jacobian(
             cols.append(torch.zeros_like(r) if col is None else col)
     jac = torch.stack(cols, -1) if cols else r.new_zeros(*r.shape, 0)
     return r.detach(), jac.detach()
+
+
+def residual_jacobian(
+    scene: Scene, theta: Tensor, spec: ObjectiveSpec, sens: Tensor
+) -> tuple[Tensor, Tensor]:
+    """Residuals ``R (P, m)`` of :func:`~morphnet.inverse.target.residuals` and ``dR/dx = ∂R/∂θ · dθ*/dx``
+    ``(P, m, n_x)`` for ``sens = dθ*/dx (P, N·d, n_x)`` (see :func:`output_jacobian`)."""
+    from morphnet.inverse.target import residuals
+
+    return output_jacobian(lambda th: residuals(scene.pose(th).tangents, spec), theta, sens)
 
 
 def mixed_derivative(scene: Scene, theta: Tensor, u: Tensor) -> Tensor:

@@ -1,0 +1,570 @@
+"""State estimation from sensed centrelines: the actuation (and an unknown tip force) whose equilibrium best
+explains measured points.
+
+Model: measured point ``q_k = c(s_k; θ*(x)) + ε_k``, ``ε_k ~ N(0, σ_k² I₃)``, where ``c(s; θ)`` is the PRB
+centreline (the polyline through the link end points), ``θ*(x)`` the stable equilibrium of the actuation
+``x`` (scaled, :class:`~morphnet.inverse.feasible.FeasibleSet`), and the arc lengths ``s_k`` are unknown.
+
+* **Correspondence**: each point is projected onto the model centreline (its closest point). For a point
+  that projects inside a segment the residual is orthogonal to the centreline, and eliminating ``s_k``
+  from the linearised problem (variable projection) leaves the residual's normal part: the Jacobian is
+  ``(I − t tᵀ) ∂c/∂x``; a point projecting onto a vertex or an end keeps the full ``∂c/∂x``. The points
+  may cover any part of the robot, in any spacing; they need not be ordered.
+* **Equilibrium constraint**: ``θ*(x)`` by warm-started direct solves (each trial follows its branch from
+  the previous iterate); ``∂c/∂x = ∂c/∂θ · dθ*/dx`` with the implicit-function-theorem sensitivities
+  ``dθ*/dx = −H⁻¹ ∂²U/∂θ∂x`` of the inverse solver (:func:`~morphnet.inverse.sensitivity.forward_sensitivity`,
+  :func:`~morphnet.inverse.sensitivity.output_jacobian`).
+* **Optimiser**: Levenberg–Marquardt on ``Σ_k |r_k|²/σ_k²`` over the admissible set (projected steps on
+  the free subspace, as the inverse solver's two-metric projection), batched over (sample, start) pairs;
+  starts are the best-matching shapes of a pool of equilibria (:func:`initial_pool`).
+* **Uncertainty**: Gauss–Newton covariance ``(Jᵀ W J)⁻¹`` of the parameters at the solution; the
+  goodness of fit ``χ² = Σ |r_k|²/σ_k²`` with ``dof = Σ rank(P_k) − n_x`` (2 per point projected inside a
+  segment, 3 at a vertex or an end).
+* **Unknown loads**: ``tip_force=True`` adds a dead tip force (:class:`~morphnet.loads.TipForce`) to the
+  scene and estimates it with the actuation.
+
+Measured points are in the robot's base frame (base at the origin, undeformed along +z), in metres.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields, replace
+from enum import IntEnum
+from typing import Any
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from morphnet import morse
+from morphnet.equilibrium import Equilibrium, SolverOptions
+from morphnet.inverse.feasible import FeasibleSet
+from morphnet.inverse.linalg import spd_solve
+from morphnet.inverse.sensitivity import forward_sensitivity, output_jacobian
+from morphnet.loads.tip import TipForce
+from morphnet.scene import Scene
+
+__all__ = ["FitOptions", "FitResult", "FitStatus", "Pool", "fit", "initial_pool", "with_tip_force"]
+
+
+class FitStatus(IntEnum):
+    """Per-sample outcome of :func:`fit`."""
+
+    CONVERGED = 0
+    """The relative decrease of χ² or the step fell below the tolerances."""
+    MAX_ITER = 1
+    """Iteration budget spent (the state is the best found, on a stable equilibrium)."""
+    STALLED = 2
+    """No step decreased χ² even with the largest damping (a local minimum at the admissible set's edge, or
+    a non-smooth point of the correspondence)."""
+
+
+@dataclass
+class FitOptions:
+    """Knobs of :func:`fit`.
+
+    Attributes:
+        tip_force: also estimate a dead tip force (N).
+        force_scale: scale (N) of the tip-force unknowns; None = ``EI/L²``.
+        starts: pool shapes each sample is fitted from (the best of them is kept).
+        pool: size of the pool of equilibria the starts are chosen from (:func:`initial_pool`).
+        pool_points: measured points (evenly spread) the pool is ranked on.
+        seed: seed of the pool's Sobol sample.
+        max_iter: Levenberg–Marquardt iterations.
+        ftol: converged when an accepted step decreases χ² by less than this (absolute: a change of χ² far
+            below 1 moves the parameters by far less than their standard deviation).
+        xtol: or when the accepted step is below this (scaled actuation units).
+        damping: initial Levenberg–Marquardt factor.
+        strategies: Morse strategies of the fitted shape's labels.
+    """
+
+    tip_force: bool = False
+    force_scale: float | None = None
+    starts: int = 2
+    pool: int = 256
+    pool_points: int = 12
+    seed: int = 0
+    max_iter: int = 40
+    ftol: float = 1e-6
+    xtol: float = 1e-9
+    damping: float = 1e-3
+    strategies: tuple[str, ...] = ("initial", "distal", "max")
+
+    @classmethod
+    def from_mapping(cls, data: dict[str, Any], where: str = "fit") -> FitOptions:
+        """Options from a config mapping; an unknown key or bad value is a ``ValueError`` naming it."""
+        allowed = {f.name for f in fields(cls)}
+        unknown = sorted(set(data) - allowed)
+        if unknown:
+            raise ValueError(f"{where}.{unknown[0]}: unknown key (allowed: {', '.join(sorted(allowed))})")
+        kw = dict(data)
+        if "strategies" in kw:
+            kw["strategies"] = tuple(kw["strategies"])
+        try:
+            return cls(**kw)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"{where}: {exc}") from None
+
+    def __post_init__(self) -> None:
+        for name in ("starts", "pool", "pool_points", "max_iter"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)!r}")
+        if self.starts > self.pool:
+            raise ValueError(f"starts ({self.starts}) must not exceed pool ({self.pool})")
+        for name in ("ftol", "xtol", "damping"):
+            if not (math.isfinite(getattr(self, name)) and getattr(self, name) > 0):
+                raise ValueError(f"{name} must be positive, got {getattr(self, name)!r}")
+        if self.force_scale is not None and not (math.isfinite(self.force_scale) and self.force_scale > 0):
+            raise ValueError(f"force_scale must be positive, got {self.force_scale!r}")
+        bad = [s for s in self.strategies if s not in morse.STRATEGIES]
+        if bad:
+            raise ValueError(
+                f"strategies: unknown strategy {bad[0]!r} (one of {', '.join(morse.STRATEGIES)})"
+            )
+
+
+@dataclass
+class FitResult:
+    """Fitted states of a batch; every field is per sample (first axis).
+
+    Attributes:
+        u: ``(B, n_u)`` fitted actuation of the scene (SI, :attr:`names` order without the force).
+        force: ``(B, d)`` fitted tip force (N; planar ``(F_x, F_z)``) or None.
+        params: ``(B, n_x)`` all fitted parameters (``u`` then the force), SI.
+        covariance: ``(B, n_x, n_x)`` Gauss–Newton covariance of ``params`` (pseudo-inverse where not
+            identifiable).
+        std: ``(B, n_x)`` standard deviations (``inf`` for parameters an unidentifiable direction moves).
+        information: ``(B, n_x, n_x)`` ``JᵀWJ`` in SI units (Fisher information; singular where not
+            identifiable, e.g. equal tensions of three tendons at 120°).
+        identifiable: ``(B,)`` bool, ``JᵀWJ`` has full rank (relative eigenvalue floor 1e-10).
+        at_bound: ``(B,)`` bool, a bound of the admissible set is active (the covariance then describes
+            the free directions only).
+        tip: ``(B, 3)`` fitted tip position (m); tip_covariance: ``(B, 3, 3)`` its covariance (m², always
+            finite: the tip is observable even where the actuation is not).
+        chi2: ``(B,)`` χ² of the fit; dof: ``(B,)`` its degrees of freedom; rms: ``(B,)`` RMS distance of
+            the points to the fitted centreline (m).
+        p_value: ``(B,)`` ``P(χ²_dof ≥ chi2)`` (small: the model or the noise level does not explain the
+            points).
+        arclength: ``(B, K)`` arc length on the fitted centreline of each point's projection (m).
+        residuals: ``(B, K, 3)`` ``q_k − c(s_k)`` (m).
+        equilibrium: the fitted :class:`~morphnet.equilibrium.Equilibrium` (of the scene with the tip force
+            when one is fitted).
+        labels: ``{strategy: MorseResult}`` of the fitted shape.
+        status: ``(B,)`` :class:`FitStatus` codes; iterations: ``(B,)`` iterations of the kept start.
+        names: parameter names (``params`` columns).
+    """
+
+    u: Tensor
+    force: Tensor | None
+    params: Tensor
+    covariance: Tensor
+    std: Tensor
+    information: Tensor
+    identifiable: Tensor
+    at_bound: Tensor
+    tip: Tensor
+    tip_covariance: Tensor
+    chi2: Tensor
+    dof: Tensor
+    rms: Tensor
+    p_value: Tensor
+    arclength: Tensor
+    residuals: Tensor
+    equilibrium: Equilibrium
+    labels: dict[str, morse.MorseResult]
+    status: Tensor
+    iterations: Tensor
+    names: tuple[str, ...]
+
+    @property
+    def converged(self) -> Tensor:
+        return self.status == FitStatus.CONVERGED
+
+    def __len__(self) -> int:
+        return self.u.shape[0]
+
+
+# ------------------------------------------------------------------------------------------ scene
+
+
+def with_tip_force(scene: Scene) -> Scene:
+    """The scene with an extra unbounded dead tip force (its actuation after the scene's own).
+
+    Raises:
+        ValueError: the scene already has a tip force (fit its actuation instead).
+    """
+    if any(isinstance(load, TipForce) for load in scene.loads):
+        raise ValueError("tip_force: the scene already has a tip force; its actuation is fitted as it is")
+    return Scene(scene.robot, scene.magnets, (*scene.loads, TipForce()), name=f"{scene.name}+tip_force")
+
+
+def _feasible(model: Scene, n_u: int, force_scale: float, n: int) -> FeasibleSet:
+    """The admissible set of ``n`` pairs (the scene's bounds; the force is unbounded, scaled by
+    ``force_scale``)."""
+    lo, hi = model.bounds
+    fmax = model.field_max
+    fs = FeasibleSet.build(
+        model, np.tile(lo, (n, 1)), np.tile(hi, (n, 1)), np.full(n, fmax if fmax is not None else np.inf)
+    )
+    scale = fs.scale.clone()
+    scale[n_u:] = force_scale
+    return replace(fs, scale=scale)
+
+
+# ------------------------------------------------------------------------------------------- pool
+
+
+@dataclass
+class Pool:
+    """Equilibria the fits start from.
+
+    Attributes:
+        x: ``(P, n_x)`` scaled parameters (force zero); theta: ``(P, N, d)``; positions: ``(P, N + 2, 3)`` m.
+    """
+
+    x: Tensor
+    theta: Tensor
+    positions: Tensor
+
+
+def initial_pool(model: Scene, fs: FeasibleSet, n_u: int, size: int, seed: int) -> Pool:
+    """Default-branch equilibria of a Sobol sample of the admissible actuations (stable ones kept).
+
+    Args:
+        model: the fitted scene (with the tip force, if any); fs: its admissible set; n_u: columns of the
+            scene's own actuation; size: samples drawn; seed: Sobol seed.
+    """
+    x = fs.sample(size, seed=seed)
+    x[:, n_u:] = 0.0
+    x = fs.project(torch.cat([x.new_zeros(1, x.shape[1]), x[:-1]]))  # the rest state first; EPM kept away
+    eq = model.solve(fs.to_u(x))
+    ok = eq.converged & eq.stable
+    return Pool(x[ok], eq.theta[ok], eq.positions[ok])
+
+
+# ----------------------------------------------------------------------------------- correspondence
+
+
+@dataclass
+class _Projection:
+    segment: Tensor  # (B, K) long
+    alpha: Tensor  # (B, K) position in the segment, [0, 1]
+    residual: Tensor  # (B, K, 3) q − c(s)
+    tangent: Tensor  # (B, K, 3) unit segment direction
+    interior: Tensor  # (B, K) bool: 0 < alpha < 1
+    arclength: Tensor  # (B, K)
+
+
+def _segment_distances(q: Tensor, a: Tensor, d: Tensor) -> Tensor:
+    """Squared distances ``(B, K, S)`` of points ``q (B, K, 3)`` to segments ``a + t d``, ``t ∈ [0, 1]``
+    (``a, d: (B, S, 3)``), from two batched matrix products (``|q − a − t d|²`` expanded; accurate to
+    round-off of ``|q|²``, enough to pick the closest segment)."""
+    dd = (d * d).sum(-1)[:, None]
+    qd = torch.bmm(q, d.transpose(1, 2)) - (a * d).sum(-1)[:, None]  # (q − a)·d
+    t = (qd / dd).clamp(0.0, 1.0)
+    qa = torch.bmm(q, a.transpose(1, 2))
+    return (q * q).sum(-1, keepdim=True) - 2 * qa + (a * a).sum(-1)[:, None] - 2 * t * qd + t * t * dd
+
+
+def _project(q: Tensor, nodes: Tensor) -> _Projection:
+    """Closest points of measured points ``q (B, K, 3)`` on polylines ``nodes (B, P, 3)``."""
+    a = nodes[:, :-1]
+    d = nodes[:, 1:] - a  # (B, S, 3)
+    seg = _segment_distances(q, a, d).argmin(-1)  # (B, K)
+    take = seg[..., None].expand(-1, -1, 3)
+    a_s, d_s = a.gather(1, take), d.gather(1, take)
+    length = torch.linalg.vector_norm(d, dim=-1)
+    ls = length.gather(1, seg)
+    alpha = (((q - a_s) * d_s).sum(-1) / (ls * ls)).clamp(0.0, 1.0)
+    residual = q - a_s - alpha[..., None] * d_s
+    start = torch.cat([length.new_zeros(length.shape[0], 1), length.cumsum(1)[:, :-1]], 1)
+    arclength = start.gather(1, seg) + alpha * ls
+    return _Projection(seg, alpha, residual, d_s / ls[..., None], (alpha > 0) & (alpha < 1), arclength)
+
+
+def _chi2(proj: _Projection, weight: Tensor) -> Tensor:
+    return ((proj.residual * proj.residual).sum(-1) * weight).sum(-1)
+
+
+# ------------------------------------------------------------------------------------------- state
+
+
+@dataclass
+class _State:
+    x: Tensor  # (P, n_x)
+    theta: Tensor  # (P, N, d)
+    chi2: Tensor  # (P,)
+    normal: Tensor  # (P, n_x, n_x)  Jᵀ W J
+    gradient: Tensor  # (P, n_x)  Jᵀ W r  (descent direction of χ²/2)
+    lm: Tensor  # (P,)
+
+
+def _linearise(
+    model: Scene, fs: FeasibleSet, x: Tensor, theta: Tensor, q: Tensor, weight: Tensor
+) -> tuple[Tensor, Tensor, Tensor, _Projection, Tensor]:
+    """χ², ``JᵀWJ``, ``JᵀWr``, the projection and the tip's Jacobian ``(P, 3, n_x)`` at equilibria ``theta``
+    of parameters ``x``."""
+    sens, _ = forward_sensitivity(model, theta, fs.to_u(x))
+    sens = sens * fs.scale
+    length = model.length
+    nodes, jac = output_jacobian(lambda th: model.pose(th).points.flatten(1) * length, theta, sens)
+    nodes = nodes.reshape(x.shape[0], -1, 3)
+    jac = jac.reshape(x.shape[0], -1, 3, x.shape[1])
+    proj = _project(q, nodes)
+    take = proj.segment[..., None, None].expand(-1, -1, 3, x.shape[1])
+    a = proj.alpha[..., None, None]
+    jc = (1 - a) * jac.gather(1, take) + a * jac.gather(1, take + 1)  # (P, K, 3, n_x)
+    t = proj.tangent[..., None]
+    along = (t * jc).sum(2, keepdim=True)
+    jc = torch.where(proj.interior[..., None, None], jc - t * along, jc)
+    w = weight[..., None, None]
+    normal = torch.einsum("pkai,pkaj->pij", jc * w, jc)
+    gradient = torch.einsum("pkai,pka->pi", jc * w, proj.residual)
+    return _chi2(proj, weight), normal, gradient, proj, jac[:, -1]
+
+
+def _step(state: _State, fs: FeasibleSet) -> Tensor:
+    """Levenberg–Marquardt step on the free subspace of the admissible set (scaled units)."""
+    proj = fs.free_projector(state.x, -state.gradient)
+    n = state.x.shape[1]
+    eye = torch.eye(n, dtype=state.x.dtype).expand_as(state.normal)
+    diag = torch.diagonal(state.normal, dim1=1, dim2=2)
+    floor = 1e-9 * diag.sum(-1, keepdim=True) / n + torch.finfo(state.x.dtype).tiny
+    damp = torch.diag_embed(state.lm[:, None] * (diag + floor))
+    m = proj @ (state.normal + damp) @ proj + (eye - proj)
+    step, _ = spd_solve(m, (proj @ state.gradient[..., None])[..., 0])
+    return (proj @ step[..., None])[..., 0]
+
+
+def _iterate(
+    model: Scene, fs: FeasibleSet, q: Tensor, weight: Tensor, state: _State, opts: FitOptions
+) -> tuple[Tensor, Tensor]:
+    """Levenberg–Marquardt iterations of every pair (in place); returns status and iterations ``(P,)``."""
+    p = state.x.shape[0]
+    status = torch.full((p,), int(FitStatus.MAX_ITER), dtype=torch.long)
+    iterations = torch.zeros(p, dtype=torch.long)
+    active = torch.ones(p, dtype=torch.bool)
+    track = SolverOptions(method="direct", max_iter=50)
+    for _ in range(opts.max_iter):
+        idx = active.nonzero()[:, 0]
+        if idx.numel() == 0:
+            break
+        sub = _State(
+            state.x[idx],
+            state.theta[idx],
+            state.chi2[idx],
+            state.normal[idx],
+            state.gradient[idx],
+            state.lm[idx],
+        )
+        fsi = fs.select(idx)
+        dx = _step(sub, fsi)
+        xt = fsi.project(sub.x + torch.nan_to_num(dx))
+        moved = (xt - sub.x).abs().amax(-1)
+        eq = model.solve(fsi.to_u(xt), theta0=sub.theta, options=track)
+        iterations[idx] += 1
+        ok = eq.converged & eq.stable
+        trial = torch.where(ok, _chi2(_project(q[idx], eq.positions), weight[idx]), math.inf)
+        tiny = moved <= opts.xtol
+        better = ok & (trial < sub.chi2) & (moved > 0)
+        acc = idx[better]
+        if acc.numel():
+            chi2, normal, gradient, _, _ = _linearise(
+                model, fs.select(acc), xt[better], eq.theta[better], q[acc], weight[acc]
+            )
+            done = (sub.chi2[better] - chi2 <= opts.ftol) | tiny[better]
+            state.x[acc], state.theta[acc], state.chi2[acc] = xt[better], eq.theta[better], chi2
+            state.normal[acc], state.gradient[acc] = normal, gradient
+            status[acc[done]] = int(FitStatus.CONVERGED)
+            active[acc[done]] = False
+        state.lm[acc] = (state.lm[acc] / 3).clamp(min=1e-12)
+        rej = idx[~better]
+        state.lm[rej] = state.lm[rej] * 4
+        status[rej[tiny[~better]]] = int(FitStatus.CONVERGED)  # the step to the optimum is below xtol
+        stalled = rej[~tiny[~better] & (state.lm[rej] > 1e10)]
+        status[stalled] = int(FitStatus.STALLED)
+        active[rej[tiny[~better]]] = False
+        active[stalled] = False
+    return status, iterations
+
+
+# -------------------------------------------------------------------------------------------- input
+
+
+def _inputs(points: Any, sigma: Any, mask: Any) -> tuple[Tensor, Tensor]:
+    """Points ``(B, K, 3)`` float64 (masked points zeroed) and weights ``1/σ_k²`` ``(B, K)`` (0 masked)."""
+    q = torch.as_tensor(points)
+    if q.ndim != 3 or q.shape[-1] != 3 or q.shape[1] < 1:
+        raise ValueError(f"points must have shape (B, K, 3), got {tuple(q.shape)}")
+    q = q.to(torch.float64)
+    b, k = q.shape[:2]
+    m = torch.ones(b, k, dtype=torch.bool) if mask is None else torch.as_tensor(mask)
+    if m.shape != (b, k) or m.dtype != torch.bool:
+        raise ValueError(f"mask must be a bool tensor of shape {(b, k)}, got {m.dtype} {tuple(m.shape)}")
+    bad = m & ~torch.isfinite(q).all(-1)
+    if bool(bad.any()):
+        i, j = (int(x) for x in bad.nonzero()[0])
+        raise ValueError(f"points: non-finite value at sample {i}, point {j} (mask it out with mask=)")
+    n = m.sum(1)
+    if bool((n < 2).any()):
+        i = int((n < 2).nonzero()[0, 0])
+        raise ValueError(f"mask: sample {i} has {int(n[i])} valid point(s), need at least 2")
+    s = torch.as_tensor(sigma, dtype=torch.float64)
+    if s.ndim == 0 or s.shape == (b,):
+        s = s.reshape(-1, 1).expand(b, k)
+    if s.shape != (b, k) or bool((m & ~(torch.isfinite(s) & (s > 0))).any()):
+        raise ValueError(
+            f"sigma must be positive and finite: a float, ({b},) or ({b}, {k}), got shape {tuple(s.shape)}"
+        )
+    weight = torch.where(m, 1.0 / torch.where(m, s, 1.0) ** 2, 0.0)
+    return torch.where(m[..., None], q, 0.0), weight
+
+
+def _rank_pool(pool: Pool, q: Tensor, weight: Tensor, n_points: int, starts: int) -> Tensor:
+    """Indices ``(B, starts)`` of the pool shapes closest (weighted sum of squared distances of ``n_points``
+    evenly spread valid points to the shape's centreline) to every measurement.
+
+    Point-to-segment distances of all pairs by :func:`_segment_distances` (matrix products).
+    """
+    b, k = weight.shape
+    order = torch.argsort((weight == 0).to(torch.int8), dim=1, stable=True)
+    n = (weight > 0).sum(1)
+    frac = torch.linspace(0, 1, min(n_points, k), dtype=torch.float64)
+    sel = order.gather(1, torch.round(frac[None] * (n[:, None] - 1)).long())
+    qs, ws = q.gather(1, sel[..., None].expand(-1, -1, 3)), weight.gather(1, sel)
+    n_pool, n_seg = pool.positions.shape[0], pool.positions.shape[1] - 1
+    a = pool.positions[:, :-1].reshape(1, -1, 3)  # (1, P·S, 3): every pool segment
+    d = (pool.positions[:, 1:] - pool.positions[:, :-1]).reshape(1, -1, 3)
+    scores = []
+    for r0 in range(0, b, 32):
+        qc = qs[r0 : r0 + 32]
+        d2 = _segment_distances(qc.reshape(1, -1, 3), a, d)  # (1, b·m, P·S)
+        d2 = d2.reshape(qc.shape[0], qc.shape[1], n_pool, n_seg).amin(-1)  # (b, m, P)
+        scores.append((d2 * ws[r0 : r0 + 32, :, None]).sum(1))
+    return torch.cat(scores).topk(starts, dim=1, largest=False).indices
+
+
+# ------------------------------------------------------------------------------------------ public
+
+
+def fit(
+    scene: Scene,
+    points: Tensor | Any,
+    sigma: float | Tensor,
+    *,
+    mask: Tensor | None = None,
+    options: FitOptions | None = None,
+    pool: Pool | None = None,
+    **overrides: Any,
+) -> FitResult:
+    """Fits actuation (and optionally a tip force) and equilibrium to measured centreline points.
+
+    Args:
+        scene: the robot's scene.
+        points: ``(B, K, 3)`` measured points (m) in the base frame; any part of the robot, any spacing.
+        sigma: isotropic noise standard deviation of the points (m): a float, ``(B,)`` or ``(B, K)``.
+        mask: optional ``(B, K)`` bool, False for points to ignore (they may hold NaN).
+        options: :class:`FitOptions`; keyword ``overrides`` replace its fields.
+        pool: starting shapes (:func:`initial_pool` of the fitted scene); built from ``options`` if None.
+
+    Returns:
+        :class:`FitResult`.
+
+    Raises:
+        ValueError: bad points, sigma or mask (naming the field), bad options.
+    """
+    opts = options or FitOptions()
+    if overrides:
+        opts = replace(opts, **overrides)
+    q, weight = _inputs(points, sigma, mask)
+    b = q.shape[0]
+    model = with_tip_force(scene) if opts.tip_force else scene
+    n_u = scene.actuation_dim
+    force_scale = opts.force_scale or scene.ei_ref / scene.length**2
+    fs_one = _feasible(model, n_u, force_scale, 1)
+    if pool is None:
+        pool = initial_pool(model, fs_one, n_u, opts.pool, opts.seed)
+    if pool.x.shape[0] < opts.starts:
+        raise ValueError(f"pool: {pool.x.shape[0]} stable start(s), fewer than starts={opts.starts}")
+    start = _rank_pool(pool, q, weight, opts.pool_points, opts.starts).reshape(-1)  # (B·S,)
+    owner = torch.arange(b).repeat_interleave(opts.starts)
+    fs = _feasible(model, n_u, force_scale, owner.numel())
+    x0, th0 = pool.x[start].clone(), pool.theta[start].clone()
+    qp, wp = q[owner], weight[owner]
+    chi2, normal, gradient, _, _ = _linearise(model, fs, x0, th0, qp, wp)
+    state = _State(x0, th0, chi2, normal, gradient, torch.full_like(chi2, opts.damping))
+    status, iterations = _iterate(model, fs, qp, wp, state, opts)
+    # keep the best start of every sample
+    best = state.chi2.reshape(b, opts.starts).argmin(1) + torch.arange(b) * opts.starts
+    return _result(
+        scene,
+        model,
+        fs.select(best),
+        state.x[best],
+        state.theta[best],
+        q,
+        weight,
+        opts,
+        status[best],
+        iterations[best],
+    )
+
+
+def _result(
+    scene: Scene,
+    model: Scene,
+    fs: FeasibleSet,
+    x: Tensor,
+    theta: Tensor,
+    q: Tensor,
+    weight: Tensor,
+    opts: FitOptions,
+    status: Tensor,
+    iterations: Tensor,
+) -> FitResult:
+    """Covariance, goodness of fit and labels of the fitted states ``x, theta``."""
+    from scipy.stats import chi2 as chi2_dist
+
+    chi2, normal, gradient, proj, tip_jac = _linearise(model, fs, x, theta, q, weight)
+    eq = model.solve(fs.to_u(x), theta0=theta, options=SolverOptions(method="direct"))
+    n_u, n_x = scene.actuation_dim, x.shape[1]
+    scale = fs.scale
+    evals, evecs = torch.linalg.eigh(normal)
+    top = evals.amax(-1, keepdim=True).clamp_min(torch.finfo(x.dtype).tiny)
+    good = evals > 1e-10 * top
+    inv = torch.where(good, 1.0 / evals.clamp_min(torch.finfo(x.dtype).tiny), 0.0)
+    cov_x = (evecs * inv[:, None]) @ evecs.transpose(1, 2)
+    cov = cov_x * scale[None, :, None] * scale[None, None, :]
+    null = ((evecs * (~good)[:, None]).abs() > 1e-6).any(-1)  # parameters touched by a null direction
+    std = torch.where(null, math.inf, torch.diagonal(cov, dim1=1, dim2=2).clamp_min(0).sqrt())
+    at_bound = (fs.free_projector(x, -gradient) - torch.eye(n_x, dtype=x.dtype)).abs().amax((1, 2)) > 1e-9
+    valid = weight > 0
+    dof = (torch.where(proj.interior, 2, 3) * valid).sum(1) - n_x
+    params = fs.to_u(x)
+    d2 = (proj.residual * proj.residual).sum(-1)
+    rms = ((d2 * valid).sum(1) / valid.sum(1)).sqrt()
+    p_value = torch.as_tensor(chi2_dist.sf(chi2.numpy(), np.maximum(dof.numpy(), 1)), dtype=x.dtype)
+    return FitResult(
+        u=params[:, :n_u],
+        force=params[:, n_u:] if opts.tip_force else None,
+        params=params,
+        covariance=cov,
+        std=std,
+        information=normal / scale[None, :, None] / scale[None, None, :],
+        identifiable=good.all(-1),
+        at_bound=at_bound,
+        tip=eq.positions[:, -1],
+        tip_covariance=tip_jac @ cov_x @ tip_jac.transpose(1, 2),
+        chi2=chi2,
+        dof=dof,
+        rms=rms,
+        p_value=p_value,
+        arclength=torch.where(valid, proj.arclength, math.nan),
+        residuals=torch.where(valid[..., None], proj.residual, math.nan),
+        equilibrium=eq,
+        labels=morse.label_all(eq.tangents, opts.strategies),
+        status=status,
+        iterations=iterations,
+        names=tuple(model.actuation_names),
+    )
