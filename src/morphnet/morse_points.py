@@ -39,9 +39,11 @@ FACTOR = 3.0 * math.sqrt(2.0)
 of two points with independent ``N(0, σ²)`` noise along ``v``."""
 TOL = math.sqrt(2.0)
 """Default ambiguity tolerance (noise scales): one standard deviation of a measured height difference."""
-WINDOW = 10.0
+WINDOW = 20.0
 """Default arc length (in noise scales σ) of the end windows over which the base and tip tangents are
-fitted; at least the first (last) segment, so the tangents are the end segments' directions without noise."""
+fitted; with noise at least ``WINDOW_POINTS`` points, without noise the end segment (so the tangents are then
+the end segments' directions)."""
+WINDOW_POINTS = 5
 FLOOR = 1e-12
 """Persistences below ``FLOOR`` times the curve's extent are round-off (e.g. the flat tip link of the
 ``"distal"`` direction) and never kept, whatever the noise."""
@@ -166,11 +168,12 @@ def _reversed(c: _Curves, x: Tensor) -> Tensor:
 
 
 def _end_tangent(p: Tensor, s: Tensor, valid: Tensor, width: Tensor) -> Tensor:
-    """Weighted least-squares tangent at the first point of each curve.
+    """Tangent at the first point of each curve: the principal axis of the points near it.
 
-    The points within arc length ``w = max(width, s_1)`` of the first one (at least two) are fitted by a
-    line ``p ≈ p_0 + t s`` with weights tapering linearly from 1 to ½ at ``w``; ``t`` is oriented along
-    increasing ``s``. With two points it is the first segment's direction.
+    The points within arc length ``w = max(width, s_1)`` of the first one are fitted by a
+    line (weighted principal axis, total least squares: the arc lengths of noisy points are noisy too),
+    weights tapering linearly from 1 at the first point to ½ at ``w``; oriented away from the first point.
+    With two points it is the first segment's direction exactly.
 
     Args:
         p: ``(B, K, 3)`` points; s: ``(B, K)`` arc lengths from the first; valid: ``(B, K)``;
@@ -182,21 +185,31 @@ def _end_tangent(p: Tensor, s: Tensor, valid: Tensor, width: Tensor) -> Tensor:
     lim = torch.maximum(width, s[:, 1])
     inside = valid & (s <= lim[:, None] * (1 + 1e-12))
     w = torch.where(inside, 1.0 - 0.5 * s / lim[:, None], 0.0)
-    s_mean = (w * s).sum(1, keepdim=True) / w.sum(1, keepdim=True)
-    t = ((w * (s - s_mean))[..., None] * (p - p[:, :1])).sum(1)
-    return t / torch.linalg.vector_norm(t, dim=-1, keepdim=True)
+    rel = p - p[:, :1]
+    mean = (w[..., None] * rel).sum(1) / w.sum(1, keepdim=True)
+    dev = rel - mean[:, None]
+    cov = torch.einsum("bk,bki,bkj->bij", w, dev, dev)
+    axis = torch.linalg.eigh(cov).eigenvectors[..., -1]
+    axis = axis * torch.where((axis * mean).sum(-1, keepdim=True) < 0, -1.0, 1.0)
+    axis = torch.where((inside.sum(1) > 2)[:, None], axis, rel[:, 1])
+    return axis / torch.linalg.vector_norm(axis, dim=-1, keepdim=True)
 
 
 def _ends(c: _Curves, window: float) -> tuple[Tensor, Tensor]:
-    """Base and tip tangents ``(B, 3)`` fitted over end windows of ``window`` mean noise scales."""
+    """Base and tip tangents ``(B, 3)`` fitted over end windows of ``window`` mean noise scales (with noise
+    at least ``WINDOW_POINTS`` points; without, the end segments)."""
     valid = c.valid
-    width = window * (c.sigma * valid).sum(1) / c.n
     s = torch.nan_to_num(c.arclength)
-    base = _end_tangent(c.points, s, valid, width)
-    total = s.gather(1, (c.n - 1)[:, None])
-    tip = -_end_tangent(
-        _reversed(c, c.points), torch.where(valid, total - _reversed(c, s), 0.0), valid, width
-    )
+    rs = torch.where(valid, s.gather(1, (c.n - 1)[:, None]) - _reversed(c, s), 0.0)  # from the tip
+    noisy = c.sigma[:, 0] > 0
+    scale = window * (c.sigma * valid).sum(1) / c.n
+    m = (torch.minimum(c.n, torch.tensor(WINDOW_POINTS)) - 1)[:, None]
+
+    def width(arc: Tensor) -> Tensor:
+        return torch.where(noisy, torch.maximum(scale, arc.gather(1, m)[:, 0]), 0.0)
+
+    base = _end_tangent(c.points, s, valid, width(s))
+    tip = -_end_tangent(_reversed(c, c.points), rs, valid, width(rs))
     return base, tip
 
 
