@@ -29,6 +29,7 @@ from torch import Tensor
 
 __all__ = [
     "CLASS_NAMES",
+    "POINT_STRATEGIES",
     "STRATEGIES",
     "MaxSet",
     "MorseResult",
@@ -903,4 +904,4 @@ def label_all(
 
 
 # measured points (persistence-filtered counts) live in their own module; re-exported here
-from morphnet.morse_points import PointsResult, describe_points  # noqa: E402
+from morphnet.morse_points import POINT_STRATEGIES, PointsResult, describe_points  # noqa: E402

@@ -76,7 +76,6 @@ class FitOptions:
             below 1 moves the parameters by far less than their standard deviation).
         xtol: or when the accepted step is below this (scaled actuation units).
         damping: initial Levenberg–Marquardt factor.
-        strategies: Morse strategies of the fitted shape's labels.
     """
 
     tip_force: bool = False
@@ -89,7 +88,6 @@ class FitOptions:
     ftol: float = 1e-6
     xtol: float = 1e-9
     damping: float = 1e-3
-    strategies: tuple[str, ...] = ("initial", "distal", "max")
 
     @classmethod
     def from_mapping(cls, data: dict[str, Any], where: str = "fit") -> FitOptions:
@@ -98,11 +96,8 @@ class FitOptions:
         unknown = sorted(set(data) - allowed)
         if unknown:
             raise ValueError(f"{where}.{unknown[0]}: unknown key (allowed: {', '.join(sorted(allowed))})")
-        kw = dict(data)
-        if "strategies" in kw:
-            kw["strategies"] = tuple(kw["strategies"])
         try:
-            return cls(**kw)
+            return cls(**data)
         except (TypeError, ValueError) as exc:
             raise ValueError(f"{where}: {exc}") from None
 
@@ -117,11 +112,6 @@ class FitOptions:
                 raise ValueError(f"{name} must be positive, got {getattr(self, name)!r}")
         if self.force_scale is not None and not (math.isfinite(self.force_scale) and self.force_scale > 0):
             raise ValueError(f"force_scale must be positive, got {self.force_scale!r}")
-        bad = [s for s in self.strategies if s not in morse.STRATEGIES]
-        if bad:
-            raise ValueError(
-                f"strategies: unknown strategy {bad[0]!r} (one of {', '.join(morse.STRATEGIES)})"
-            )
 
 
 @dataclass
@@ -456,6 +446,7 @@ def fit(
     mask: Tensor | None = None,
     options: FitOptions | None = None,
     pool: Pool | None = None,
+    strategies: tuple[str, ...] = ("initial", "distal", "max"),
     **overrides: Any,
 ) -> FitResult:
     """Fits actuation (and optionally a tip force) and equilibrium to measured centreline points.
@@ -467,6 +458,7 @@ def fit(
         mask: optional ``(B, K)`` bool, False for points to ignore (they may hold NaN).
         options: :class:`FitOptions`; keyword ``overrides`` replace its fields.
         pool: starting shapes (:func:`initial_pool` of the fitted scene); built from ``options`` if None.
+        strategies: Morse strategies of the fitted shape's labels (:func:`morphnet.morse.describe`).
 
     Returns:
         :class:`FitResult`.
@@ -475,6 +467,9 @@ def fit(
         ValueError: bad points, sigma or mask (naming the field), bad options.
     """
     opts = options or FitOptions()
+    bad = [s for s in strategies if s not in morse.STRATEGIES]
+    if bad:
+        raise ValueError(f"strategies: unknown strategy {bad[0]!r} (one of {', '.join(morse.STRATEGIES)})")
     if overrides:
         opts = replace(opts, **overrides)
     q, weight = _inputs(points, sigma, mask)
@@ -508,6 +503,7 @@ def fit(
         opts,
         status[best],
         iterations[best],
+        strategies,
     )
 
 
@@ -522,6 +518,7 @@ def _result(
     opts: FitOptions,
     status: Tensor,
     iterations: Tensor,
+    strategies: tuple[str, ...],
 ) -> FitResult:
     """Covariance, goodness of fit and labels of the fitted states ``x, theta``."""
     from scipy.stats import chi2 as chi2_dist
@@ -563,7 +560,7 @@ def _result(
         arclength=torch.where(valid, proj.arclength, math.nan),
         residuals=torch.where(valid[..., None], proj.residual, math.nan),
         equilibrium=eq,
-        labels=morse.label_all(eq.tangents, opts.strategies),
+        labels=morse.label_all(eq.tangents, strategies),
         status=status,
         iterations=iterations,
         names=tuple(model.actuation_names),
