@@ -42,6 +42,7 @@ CASES = {
     "pipeline": (["scene.robot.outer_diameter=0", "out=pipe"], "Robot.outer_diameter must be a positive"),
     "bench": (["suites=[nope]", "out=bench"], "unknown suite 'nope'"),
     "predict": (["ckpt={ckpt}", "input={csv}"], r"actuation B_x is not finite (sample 1)"),
+    "measure": (["input=nowhere.csv", "noise=1e-4"], "input: nowhere.csv does not exist"),
 }
 
 
