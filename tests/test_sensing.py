@@ -31,7 +31,9 @@ def whitened(res: sensing.FitResult, truth: torch.Tensor) -> torch.Tensor:
     return z[good]
 
 
-@pytest.mark.parametrize(("scene_name", "coverage"), [("mag3_planar", 1.0), ("mag3_planar", 0.5), ("mag3_spatial", 1.0)])
+@pytest.mark.parametrize(
+    ("scene_name", "coverage"), [("mag3_planar", 1.0), ("mag3_planar", 0.5), ("mag3_spatial", 1.0)]
+)
 def test_noise_free_points_recover_the_actuation(scene_name: str, coverage: float) -> None:
     scene, u, eq = known(scene_name, 12, seed=1)
     m = synthetic(eq.positions, 30, 0.0, torch.Generator().manual_seed(2), coverage=coverage)
@@ -85,18 +87,20 @@ def test_unknown_tip_force_is_estimated() -> None:
 
 def test_unidentifiable_tensions_are_flagged() -> None:
     """Three tendons at 120° bend the robot by their resultant moment: equal extra tension is invisible."""
-    scene, u, eq = known("tendon_spatial", 8, seed=7)
+    scene, _, eq = known("tendon_spatial", 8, seed=7)
     sigma = 0.002 * scene.length
     m = synthetic(eq.positions, 30, sigma, torch.Generator().manual_seed(8))
     res = sensing.fit(scene, m.points, sigma)
     assert not res.identifiable.any() and bool(torch.isinf(res.std).all())
     assert bool(torch.isfinite(res.covariance).all()) and bool(torch.isfinite(res.tip_covariance).all())
     tip_std = torch.diagonal(res.tip_covariance, dim1=1, dim2=2).sqrt()
-    assert float(tip_std.max()) < sigma and float((res.tip - eq.positions[:, -1]).norm(dim=-1).max()) < 4 * sigma
+    assert (
+        float(tip_std.max()) < sigma and float((res.tip - eq.positions[:, -1]).norm(dim=-1).max()) < 4 * sigma
+    )
 
 
 def test_batch_independence() -> None:
-    scene, u, eq = known("mag3_planar", 6, seed=9)
+    scene, _, eq = known("mag3_planar", 6, seed=9)
     sigma = 0.003 * scene.length
     m = synthetic(eq.positions, 25, sigma, torch.Generator().manual_seed(10))
     whole = sensing.fit(scene, m.points, sigma)

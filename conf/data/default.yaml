@@ -20,3 +20,12 @@ margin_weighting: none    # none | linear | sqrt: loss weight max(weight_floor, 
 margin_scale: 0.01        # rad
 weight_floor: 0.1
 filter_val: true
+# inputs: actuation (u) or points: noisy measurements of each equilibrium's centreline, resampled (a surrogate
+# that classifies a seen shape; morphnet.sensing.classify_points). The measurement is simulated once per file.
+inputs: actuation
+points:
+  n_points: 40            # measured points per shape, at uneven arc lengths
+  noise: 0.005            # isotropic noise std, fraction of the robot length
+  coverage: 1.0           # measured fraction of the length, from the tip
+  features: 16            # resampled points the network reads (x, z per point planar; x, y, z spatial)
+  seed: 0

@@ -10,13 +10,24 @@ noise ``N(0, σ² I₃)`` to every point.
 
 from __future__ import annotations
 
+import dataclasses
+import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
 import torch
 from torch import Tensor
 
-__all__ = ["Measurement", "chord_lengths", "point_features", "resample", "sample_centreline", "synthetic"]
+__all__ = [
+    "Measurement",
+    "PointInputs",
+    "chord_lengths",
+    "point_features",
+    "resample",
+    "sample_centreline",
+    "synthetic",
+]
 
 
 @dataclass
@@ -127,3 +138,55 @@ def point_features(points: Tensor, n: int, length: float, planar: bool) -> Tenso
     if planar:
         p = p[..., [0, 2]]
     return p.reshape(p.shape[0], -1)
+
+
+@dataclass(frozen=True)
+class PointInputs:
+    """Noisy-measurement inputs of a surrogate: each equilibrium is measured (:func:`synthetic`: ``n_points``
+    at uneven arc lengths over the distal ``coverage``, noise ``noise·L``) and the network reads
+    :func:`point_features` of the measurement (``features`` resampled points).
+
+    Attributes:
+        n_points: measured points per shape, ≥ 2.
+        noise: isotropic noise standard deviation, in units of the robot length.
+        coverage: measured fraction of the length, from the tip.
+        features: resampled points the network reads, ≥ 2.
+        seed: seed of the simulated measurements.
+    """
+
+    n_points: int = 40
+    noise: float = 0.005
+    coverage: float = 1.0
+    features: int = 16
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.n_points < 2 or self.features < 2:
+            raise ValueError(f"n_points and features must be >= 2, got {self.n_points}, {self.features}")
+        if not (math.isfinite(self.noise) and self.noise >= 0):
+            raise ValueError(f"noise must be >= 0 (a fraction of the length), got {self.noise!r}")
+        if not 0.0 < self.coverage <= 1.0:
+            raise ValueError(f"coverage must lie in (0, 1], got {self.coverage!r}")
+
+    @classmethod
+    def from_mapping(cls, data: Mapping[str, object], where: str) -> PointInputs:
+        """From a config mapping; an unknown key or bad value is a ``ValueError`` naming ``where.<key>``."""
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - names)
+        if unknown:
+            raise ValueError(f"{where}.{unknown[0]}: unknown key (allowed: {', '.join(sorted(names))})")
+        try:
+            return cls(**data)  # type: ignore[arg-type]
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"{where}: {exc}") from None
+
+    def names(self, planar: bool) -> list[str]:
+        """Feature names ``x_0, z_0, x_1, …`` (planar) or ``x_0, y_0, z_0, …``."""
+        axes = "xz" if planar else "xyz"
+        return [f"{a}_{k}" for k in range(self.features) for a in axes]
+
+    def simulate(self, positions: Tensor, length: float, planar: bool, seed_offset: int = 0) -> Tensor:
+        """Features ``(B, F)`` of simulated measurements of centrelines ``positions (B, P, 3)`` (m)."""
+        gen = torch.Generator().manual_seed(self.seed + seed_offset)
+        m = synthetic(positions, self.n_points, self.noise * length, gen, coverage=self.coverage)
+        return point_features(m.points, self.features, length, planar)

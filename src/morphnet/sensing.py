@@ -31,7 +31,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, fields, replace
 from enum import IntEnum
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
@@ -45,7 +45,19 @@ from morphnet.inverse.sensitivity import forward_sensitivity, output_jacobian
 from morphnet.loads.tip import TipForce
 from morphnet.scene import Scene
 
-__all__ = ["FitOptions", "FitResult", "FitStatus", "Pool", "fit", "initial_pool", "with_tip_force"]
+if TYPE_CHECKING:
+    from morphnet.surrogate import Prediction, Surrogate
+
+__all__ = [
+    "FitOptions",
+    "FitResult",
+    "FitStatus",
+    "Pool",
+    "classify_points",
+    "fit",
+    "initial_pool",
+    "with_tip_force",
+]
 
 
 class FitStatus(IntEnum):
@@ -565,3 +577,25 @@ def _result(
         iterations=iterations,
         names=tuple(model.actuation_names),
     )
+
+
+def classify_points(surrogate: Surrogate, points: Tensor | Any) -> Prediction:
+    """Morse classes of measured shapes predicted by a surrogate trained on noisy-measurement inputs
+    (``data.inputs=points``, :class:`~morphnet.models.datamodule.DataConfig`).
+
+    Args:
+        surrogate: a :class:`~morphnet.surrogate.Surrogate` whose metadata ``inputs.kind`` is ``points``.
+        points: ``(B, K, 3)`` measured points (m), base frame, proximal to distal, all finite.
+
+    Returns:
+        The surrogate's :class:`~morphnet.surrogate.Prediction` on the points' features
+        (:func:`~morphnet.measurements.point_features`).
+    """
+    from morphnet.measurements import point_features
+
+    inputs = surrogate.metadata.get("inputs") or {"kind": "actuation"}
+    if inputs.get("kind") != "points":
+        raise ValueError("surrogate: trained on actuations, not on measured points (data.inputs=points)")
+    q, _ = _inputs(points, 1.0, None)
+    scene = surrogate.scene()
+    return surrogate.predict(point_features(q, int(inputs["features"]), scene.length, scene.planar))

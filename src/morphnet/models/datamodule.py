@@ -12,6 +12,13 @@ The normalisation statistics (actuation mean/std, field scale, regression target
 training domain (the range of the training actuations, :class:`morphnet.models.domain.Domain`) are
 computed on the (filtered) training split and returned in :meth:`MorphDataModule.metadata`, which the
 LightningModule stores in its checkpoint.
+
+With ``inputs: points`` the network reads noisy measurements instead of the actuation: every equilibrium's
+centreline (``positions``, or the kinematics of ``theta``) is measured once per file by
+:meth:`morphnet.measurements.PointInputs.simulate` (seeded; the test file with the next seed) and its
+resampled points are the batches' ``u``; the metadata's ``actuation_names`` are then the feature names and
+``inputs`` records the measurement settings, so that a surrogate can classify a seen shape directly
+(:func:`morphnet.sensing.classify_points`).
 """
 
 from __future__ import annotations
@@ -30,12 +37,14 @@ from torch.utils.data import DataLoader, Dataset
 
 from morphnet import morse
 from morphnet.data import MorphDataset, collate, read_arrays, read_attrs
+from morphnet.measurements import PointInputs
 from morphnet.models.domain import Domain
 from morphnet.models.net import field_columns
 
 __all__ = ["DataConfig", "MorphDataModule", "regression_field"]
 
 MARGIN_WEIGHTING = ("none", "linear", "sqrt")
+INPUTS = ("actuation", "points")
 
 
 def regression_field(name: str | None, strategies: Sequence[str] = ()) -> str | None:
@@ -75,6 +84,8 @@ class DataConfig:
     margin_scale: float = 0.01
     weight_floor: float = 0.1
     filter_val: bool = True
+    inputs: str = "actuation"
+    points: dict[str, Any] | None = None
 
     @classmethod
     def from_mapping(cls, data: Mapping[str, Any], where: str = "data") -> DataConfig:
@@ -113,6 +124,16 @@ class DataConfig:
             )
         if not (self.margin_scale > 0) or not (0 <= self.weight_floor <= 1) or not (self.min_margin >= 0):
             raise ValueError(f"{where}: need margin_scale > 0, 0 <= weight_floor <= 1 and min_margin >= 0")
+        if self.inputs not in INPUTS:
+            raise ValueError(f"{where}.inputs: one of {INPUTS}, got {self.inputs!r}")
+        if self.inputs == "points":
+            self.point_inputs(where)
+            if not self.in_memory:
+                raise ValueError(f"{where}.inputs=points needs {where}.in_memory=true")
+
+    def point_inputs(self, where: str = "data") -> PointInputs:
+        """The measurement settings of ``inputs: points`` (``points`` mapping; defaults where absent)."""
+        return PointInputs.from_mapping(self.points or {}, f"{where}.points")
 
 
 class _Arrays(Dataset):
@@ -265,6 +286,8 @@ class MorphDataModule(pl.LightningDataModule):
                     f"data.margin_strategies: {s!r} is not one of the trained strategies {strategies}"
                 )
         fields = self._fields(attrs, strategies)
+        if cfg.inputs == "points":
+            fields.append("positions" if "positions" in attrs["fields"] else "theta")
         target = regression_field(self.regression)
         stream = target is not None and not cfg.in_memory
         arrays = read_arrays(path, [f for f in fields if not (stream and f == target)])
@@ -283,6 +306,11 @@ class MorphDataModule(pl.LightningDataModule):
         else:
             parts["test"] = perm[cuts[1] :]
             test_arrays = arrays
+        names = [str(x) for x in attrs["actuation_names"]]
+        if cfg.inputs == "points":
+            names = self._measure(arrays, attrs, 0)
+            if cfg.test_path:
+                self._measure(test_arrays, attrs, 1)  # another draw of the noise
         ok_train = self._valid(arrays, strategies, train=True)
         ok_eval = self._valid(arrays, strategies, train=cfg.filter_val)
         ok_test = self._valid(test_arrays, strategies, train=False)
@@ -352,7 +380,7 @@ class MorphDataModule(pl.LightningDataModule):
         u = self._splits["train"]["u"].double()
         mean = u.mean(0)
         std = u.std(0, unbiased=False) if len(u) > 1 else torch.ones_like(mean)
-        field_idx = field_columns(attrs["actuation_names"])
+        field_idx = field_columns(names)
         field_scale = float(torch.linalg.vector_norm(u[:, field_idx], dim=1).max()) if field_idx else 1.0
         norm: dict[str, Any] = {"mean": mean.tolist(), "std": std.tolist(), "field_scale": field_scale}
         reg_shape: list[int] = []
@@ -383,7 +411,14 @@ class MorphDataModule(pl.LightningDataModule):
             "solver": config.get("solver") or {},
             "labeller": config.get("labeller") or {},
             "dtype": config.get("dtype", "float64"),
-            "actuation_names": [str(x) for x in attrs["actuation_names"]],
+            "actuation_names": names,
+            "inputs": {"kind": cfg.inputs}
+            if cfg.inputs == "actuation"
+            else {
+                "kind": "points",
+                **dataclasses.asdict(cfg.point_inputs()),
+                "scene_actuation": list(attrs["actuation_names"]),
+            },
             "n_joints": int(attrs["n_joints"]),
             "dof": int(attrs["dof"]),
             "strategies": strategies,
@@ -416,6 +451,29 @@ class MorphDataModule(pl.LightningDataModule):
             },
         }
         self._loaded = True
+
+    def _measure(
+        self, arrays: dict[str, np.ndarray], attrs: Mapping[str, Any], seed_offset: int
+    ) -> list[str]:
+        """Replaces ``arrays["actuation"]`` by the features of simulated measurements of every sample's
+        centreline (in place; non-finite where the state is); returns the feature names."""
+        from morphnet.config import load_scene_config, scene_from_config
+
+        config = yaml.safe_load(attrs.get("config") or "{}") or {}
+        scene_cfg = config.get("scene") if isinstance(config, dict) else None
+        if not scene_cfg:
+            raise ValueError(f"data.inputs=points: {self.config.path} does not record its scene")
+        scene = scene_from_config(load_scene_config(scene_cfg) if isinstance(scene_cfg, str) else scene_cfg)
+        if "positions" in arrays:
+            positions = torch.as_tensor(arrays["positions"], dtype=torch.float64)
+        else:
+            theta = torch.as_tensor(arrays["theta"], dtype=torch.float64)
+            positions = torch.cat(
+                [scene.pose(theta[i : i + 16384]).points * scene.length for i in range(0, len(theta), 16384)]
+            )
+        settings = self.config.point_inputs()
+        arrays["actuation"] = settings.simulate(positions, scene.length, scene.planar, seed_offset).numpy()
+        return settings.names(scene.planar)
 
     @staticmethod
     def _check_compatible(a: Mapping[str, Any], b: Mapping[str, Any], strategies: Sequence[str]) -> None:
