@@ -201,17 +201,16 @@ def with_tip_force(scene: Scene) -> Scene:
     return Scene(scene.robot, scene.magnets, (*scene.loads, TipForce()), name=f"{scene.name}+tip_force")
 
 
-def _feasible(model: Scene, n_u: int, force_scale: float, n: int) -> FeasibleSet:
-    """The admissible set of ``n`` pairs (the scene's bounds; the force is unbounded, scaled by
-    ``force_scale``)."""
+def _setup(scene: Scene, opts: FitOptions) -> tuple[Scene, FeasibleSet]:
+    """The fitted scene (with the tip force if asked) and its admissible set (one pair): the scene's bounds;
+    the force unbounded, scaled by ``force_scale`` (default ``EI/L²``)."""
+    model = with_tip_force(scene) if opts.tip_force else scene
     lo, hi = model.bounds
     fmax = model.field_max
-    fs = FeasibleSet.build(
-        model, np.tile(lo, (n, 1)), np.tile(hi, (n, 1)), np.full(n, fmax if fmax is not None else np.inf)
-    )
+    fs = FeasibleSet.build(model, lo[None], hi[None], np.array([fmax if fmax is not None else np.inf]))
     scale = fs.scale.clone()
-    scale[n_u:] = force_scale
-    return replace(fs, scale=scale)
+    scale[scene.actuation_dim :] = opts.force_scale or scene.ei_ref / scene.length**2
+    return model, replace(fs, scale=scale)
 
 
 # ------------------------------------------------------------------------------------------- pool
@@ -230,16 +229,15 @@ class Pool:
     positions: Tensor
 
 
-def initial_pool(model: Scene, fs: FeasibleSet, n_u: int, size: int, seed: int) -> Pool:
-    """Default-branch equilibria of a Sobol sample of the admissible actuations (stable ones kept).
-
-    Args:
-        model: the fitted scene (with the tip force, if any); fs: its admissible set; n_u: columns of the
-            scene's own actuation; size: samples drawn; seed: Sobol seed.
-    """
-    x = fs.sample(size, seed=seed)
-    x[:, n_u:] = 0.0
-    x = fs.project(torch.cat([x.new_zeros(1, x.shape[1]), x[:-1]]))  # the rest state first; EPM kept away
+def initial_pool(scene: Scene, options: FitOptions | None = None) -> Pool:
+    """Default-branch equilibria of a Sobol sample (``options.pool`` actuations, ``options.seed``) of the
+    admissible set, the rest state first, the tip force (if fitted) zero; stable ones kept. Build it once
+    to fit several batches of the same scene and options."""
+    opts = options or FitOptions()
+    model, fs = _setup(scene, opts)
+    x = fs.sample(opts.pool, seed=opts.seed)
+    x[:, scene.actuation_dim :] = 0.0
+    x = fs.project(torch.cat([x.new_zeros(1, x.shape[1]), x[:-1]]))  # EPM positions kept away from the base
     eq = model.solve(fs.to_u(x))
     ok = eq.converged & eq.stable
     return Pool(x[ok], eq.theta[ok], eq.positions[ok])
@@ -423,11 +421,15 @@ def _inputs(points: Any, sigma: Any, mask: Any) -> tuple[Tensor, Tensor]:
     return torch.where(m[..., None], q, 0.0), weight
 
 
-def _rank_pool(pool: Pool, q: Tensor, weight: Tensor, n_points: int, starts: int) -> Tensor:
-    """Indices ``(B, starts)`` of the pool shapes closest (weighted sum of squared distances of ``n_points``
-    evenly spread valid points to the shape's centreline) to every measurement.
+def _rank_pool(
+    pool: Pool, q: Tensor, weight: Tensor, n_points: int, starts: int, shortlist: int = 16
+) -> Tensor:
+    """Indices ``(B, starts)`` of the pool shapes closest to every measurement: the weighted sum of squared
+    distances of ``n_points`` evenly spread valid points to the shape's centreline.
 
-    Point-to-segment distances of all pairs by :func:`_segment_distances` (matrix products).
+    Two stages: the distances of every other point to every other link end point of each shape (one
+    matrix product over the whole pool) pick a shortlist, whose exact point-to-segment distances
+    (:func:`_segment_distances`) of all ``n_points`` rank the starts.
     """
     b, k = weight.shape
     order = torch.argsort((weight == 0).to(torch.int8), dim=1, stable=True)
@@ -435,16 +437,23 @@ def _rank_pool(pool: Pool, q: Tensor, weight: Tensor, n_points: int, starts: int
     frac = torch.linspace(0, 1, min(n_points, k), dtype=torch.float64)
     sel = order.gather(1, torch.round(frac[None] * (n[:, None] - 1)).long())
     qs, ws = q.gather(1, sel[..., None].expand(-1, -1, 3)), weight.gather(1, sel)
-    n_pool, n_seg = pool.positions.shape[0], pool.positions.shape[1] - 1
-    a = pool.positions[:, :-1].reshape(1, -1, 3)  # (1, P·S, 3): every pool segment
-    d = (pool.positions[:, 1:] - pool.positions[:, :-1]).reshape(1, -1, 3)
-    scores = []
-    for r0 in range(0, b, 32):
-        qc = qs[r0 : r0 + 32]
-        d2 = _segment_distances(qc.reshape(1, -1, 3), a, d)  # (1, b·m, P·S)
-        d2 = d2.reshape(qc.shape[0], qc.shape[1], n_pool, n_seg).amin(-1)  # (b, m, P)
-        scores.append((d2 * ws[r0 : r0 + 32, :, None]).sum(1))
-    return torch.cat(scores).topk(starts, dim=1, largest=False).indices
+    n_pool, n_nodes = pool.positions.shape[:2]
+    sparse = torch.cat([pool.positions[:, ::2], pool.positions[:, -1:]], 1)
+    nodes = sparse.reshape(-1, 3)
+    short = min(shortlist, n_pool)
+    coarse = []
+    for r0 in range(0, b, 64):
+        qc, wc = qs[r0 : r0 + 64, ::2], ws[r0 : r0 + 64, ::2]
+        d2 = (qc * qc).sum(-1, keepdim=True) - 2 * qc @ nodes.T + (nodes * nodes).sum(-1)  # (b, m, P·nodes)
+        d2 = d2.reshape(qc.shape[0], qc.shape[1], n_pool, sparse.shape[1]).amin(-1)
+        coarse.append((d2 * wc[..., None]).sum(1).topk(short, dim=1, largest=False).indices)
+    cand = torch.cat(coarse)  # (B, short)
+    shapes = pool.positions[cand]  # (B, short, nodes, 3)
+    a = shapes[:, :, :-1].reshape(b, -1, 3)
+    d = (shapes[:, :, 1:] - shapes[:, :, :-1]).reshape(b, -1, 3)
+    d2 = _segment_distances(qs, a, d).reshape(b, qs.shape[1], short, n_nodes - 1).amin(-1)
+    best = (d2 * ws[..., None]).sum(1).topk(starts, dim=1, largest=False).indices
+    return cand.gather(1, best)
 
 
 # ------------------------------------------------------------------------------------------ public
@@ -469,7 +478,7 @@ def fit(
         sigma: isotropic noise standard deviation of the points (m): a float, ``(B,)`` or ``(B, K)``.
         mask: optional ``(B, K)`` bool, False for points to ignore (they may hold NaN).
         options: :class:`FitOptions`; keyword ``overrides`` replace its fields.
-        pool: starting shapes (:func:`initial_pool` of the fitted scene); built from ``options`` if None.
+        pool: starting shapes (:func:`initial_pool` with the same options); built if None.
         strategies: Morse strategies of the fitted shape's labels (:func:`morphnet.morse.describe`).
 
     Returns:
@@ -486,17 +495,16 @@ def fit(
         opts = replace(opts, **overrides)
     q, weight = _inputs(points, sigma, mask)
     b = q.shape[0]
-    model = with_tip_force(scene) if opts.tip_force else scene
-    n_u = scene.actuation_dim
-    force_scale = opts.force_scale or scene.ei_ref / scene.length**2
-    fs_one = _feasible(model, n_u, force_scale, 1)
+    model, fs_one = _setup(scene, opts)
     if pool is None:
-        pool = initial_pool(model, fs_one, n_u, opts.pool, opts.seed)
+        pool = initial_pool(scene, opts)
+    if pool.x.shape[1] != model.actuation_dim:
+        raise ValueError(f"pool: built for {pool.x.shape[1]} parameters, the fit has {model.actuation_dim}")
     if pool.x.shape[0] < opts.starts:
         raise ValueError(f"pool: {pool.x.shape[0]} stable start(s), fewer than starts={opts.starts}")
     start = _rank_pool(pool, q, weight, opts.pool_points, opts.starts).reshape(-1)  # (B·S,)
     owner = torch.arange(b).repeat_interleave(opts.starts)
-    fs = _feasible(model, n_u, force_scale, owner.numel())
+    fs = fs_one.select(torch.zeros(owner.numel(), dtype=torch.long))
     x0, th0 = pool.x[start].clone(), pool.theta[start].clone()
     qp, wp = q[owner], weight[owner]
     chi2, normal, gradient, _, _ = _linearise(model, fs, x0, th0, qp, wp)
