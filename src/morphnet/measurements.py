@@ -27,6 +27,7 @@ __all__ = [
     "resample",
     "sample_centreline",
     "synthetic",
+    "validate_points",
 ]
 
 
@@ -43,6 +44,32 @@ class Measurement:
     points: Tensor
     arclength: Tensor
     clean: Tensor
+
+
+def validate_points(points: Any, mask: Any = None) -> tuple[Tensor, Tensor]:
+    """Measured points as ``(B, K, 3)`` float64 and the mask of the valid ones ``(B, K)`` bool.
+
+    Raises:
+        ValueError: a bad shape, a bad mask, a non-finite valid point or a curve with fewer than two valid
+            points (naming the field, the sample and the point).
+    """
+    p = torch.as_tensor(points)
+    if p.ndim != 3 or p.shape[-1] != 3 or p.shape[1] < 1:
+        raise ValueError(f"points must have shape (B, K, 3), got {tuple(p.shape)}")
+    p = p.to(torch.float64)
+    b, k = p.shape[:2]
+    m = torch.ones(b, k, dtype=torch.bool) if mask is None else torch.as_tensor(mask)
+    if m.shape != (b, k) or m.dtype != torch.bool:
+        raise ValueError(f"mask must be a bool tensor of shape {(b, k)}, got {m.dtype} {tuple(m.shape)}")
+    bad = m & ~torch.isfinite(p).all(-1)
+    if bool(bad.any()):
+        i, j = (int(x) for x in bad.nonzero()[0])
+        raise ValueError(f"points: non-finite value at sample {i}, point {j} (mask it out with mask=)")
+    n = m.sum(1)
+    if bool((n < 2).any()):
+        i = int((n < 2).nonzero()[0, 0])
+        raise ValueError(f"mask: sample {i} has {int(n[i])} valid point(s), need at least 2")
+    return p, m
 
 
 def chord_lengths(points: Tensor) -> Tensor:

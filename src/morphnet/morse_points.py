@@ -27,7 +27,7 @@ from typing import Any
 import torch
 from torch import Tensor
 
-from morphnet.measurements import chord_lengths
+from morphnet.measurements import chord_lengths, validate_points
 from morphnet.persistence import extrema_persistence, zigzag_count
 
 __all__ = ["FACTOR", "POINT_STRATEGIES", "TOL", "WINDOW", "PointsResult", "describe_points"]
@@ -118,22 +118,9 @@ class _Curves:
 
 def _prepare(points: Any, noise: Any, weights: Any, mask: Any) -> _Curves:
     """Validates the inputs (errors name the field) and compacts the valid points."""
-    p = torch.as_tensor(points)
-    if p.ndim != 3 or p.shape[-1] != 3 or p.shape[1] < 1:
-        raise ValueError(f"points must have shape (B, K, 3), got {tuple(p.shape)}")
-    p = p.to(torch.float64)
+    p, m = validate_points(points, mask)
     b, k = p.shape[:2]
-    m = torch.ones(b, k, dtype=torch.bool) if mask is None else torch.as_tensor(mask)
-    if m.shape != (b, k) or m.dtype != torch.bool:
-        raise ValueError(f"mask must be a bool tensor of shape {(b, k)}, got {m.dtype} {tuple(m.shape)}")
-    bad = m & ~torch.isfinite(p).all(-1)
-    if bool(bad.any()):
-        i, j = (int(x) for x in bad.nonzero()[0])
-        raise ValueError(f"points: non-finite value at sample {i}, point {j} (mask it out with mask=)")
     n = m.sum(1)
-    if bool((n < 2).any()):
-        i = int((n < 2).nonzero()[0, 0])
-        raise ValueError(f"mask: sample {i} has {int(n[i])} valid point(s), need at least 2")
     sigma = torch.as_tensor(noise, dtype=torch.float64)
     if sigma.ndim == 0:
         sigma = sigma.expand(b)

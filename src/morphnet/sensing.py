@@ -43,6 +43,7 @@ from morphnet.inverse.feasible import FeasibleSet
 from morphnet.inverse.linalg import spd_solve
 from morphnet.inverse.sensitivity import forward_sensitivity, output_jacobian
 from morphnet.loads.tip import TipForce
+from morphnet.measurements import point_features, validate_points
 from morphnet.scene import Scene
 
 if TYPE_CHECKING:
@@ -394,22 +395,8 @@ def _iterate(
 
 def _inputs(points: Any, sigma: Any, mask: Any) -> tuple[Tensor, Tensor]:
     """Points ``(B, K, 3)`` float64 (masked points zeroed) and weights ``1/σ_k²`` ``(B, K)`` (0 masked)."""
-    q = torch.as_tensor(points)
-    if q.ndim != 3 or q.shape[-1] != 3 or q.shape[1] < 1:
-        raise ValueError(f"points must have shape (B, K, 3), got {tuple(q.shape)}")
-    q = q.to(torch.float64)
+    q, m = validate_points(points, mask)
     b, k = q.shape[:2]
-    m = torch.ones(b, k, dtype=torch.bool) if mask is None else torch.as_tensor(mask)
-    if m.shape != (b, k) or m.dtype != torch.bool:
-        raise ValueError(f"mask must be a bool tensor of shape {(b, k)}, got {m.dtype} {tuple(m.shape)}")
-    bad = m & ~torch.isfinite(q).all(-1)
-    if bool(bad.any()):
-        i, j = (int(x) for x in bad.nonzero()[0])
-        raise ValueError(f"points: non-finite value at sample {i}, point {j} (mask it out with mask=)")
-    n = m.sum(1)
-    if bool((n < 2).any()):
-        i = int((n < 2).nonzero()[0, 0])
-        raise ValueError(f"mask: sample {i} has {int(n[i])} valid point(s), need at least 2")
     s = torch.as_tensor(sigma, dtype=torch.float64)
     if s.ndim == 0 or s.shape == (b,):
         s = s.reshape(-1, 1).expand(b, k)
@@ -599,8 +586,6 @@ def classify_points(surrogate: Surrogate, points: Tensor | Any) -> Prediction:
         The surrogate's :class:`~morphnet.surrogate.Prediction` on the points' features
         (:func:`~morphnet.measurements.point_features`).
     """
-    from morphnet.measurements import point_features
-
     inputs = surrogate.metadata.get("inputs") or {"kind": "actuation"}
     if inputs.get("kind") != "points":
         raise ValueError("surrogate: trained on actuations, not on measured points (data.inputs=points)")
