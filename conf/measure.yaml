@@ -24,7 +24,7 @@ fit:                       # morphnet.sensing.FitOptions
   pool_points: 12
   seed: 0
   max_iter: 40
-  ftol: 1.0e-6             # converged when χ² falls by less than this in an accepted step
+  ftol: 1.0e-3             # converged when χ² falls by less than this in an accepted step
   xtol: 1.0e-9
   damping: 1.0e-3
 plot: true

@@ -85,8 +85,9 @@ class FitOptions:
         pool_points: measured points (evenly spread) the pool is ranked on.
         seed: seed of the pool's Sobol sample.
         max_iter: Levenberg–Marquardt iterations.
-        ftol: converged when an accepted step decreases χ² by less than this (absolute: a change of χ² far
-            below 1 moves the parameters by far less than their standard deviation).
+        ftol: converged when an accepted step decreases χ² by less than this (absolute: a decrease of 10⁻³
+            moves the parameters by a few hundredths of their standard deviation; along a flat, curved valley
+            of an unidentifiable actuation the iterations could otherwise crawl on for ever).
         xtol: or when the accepted step is below this (scaled actuation units).
         damping: initial Levenberg–Marquardt factor.
     """
@@ -98,7 +99,7 @@ class FitOptions:
     pool_points: int = 12
     seed: int = 0
     max_iter: int = 40
-    ftol: float = 1e-6
+    ftol: float = 1e-3
     xtol: float = 1e-9
     damping: float = 1e-3
 

@@ -216,7 +216,8 @@ def plot_labels(result: Mapping[str, Any], path: Path) -> Path:
 
 
 def plot_fit(result: Mapping[str, Any], path: Path) -> Path:
-    """Tip error and interval coverage of the fit against noise, per scene."""
+    """Tip error and interval coverage of the fit against noise, per scene (the noise-free cases, fitted with
+    a nominal σ of 10⁻⁶ L, have no meaningful coverage and are left out)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -225,7 +226,9 @@ def plot_fit(result: Mapping[str, Any], path: Path) -> Path:
     scenes = sorted({c["scene"] for c in result["cases"]})
     fig, (a, b) = plt.subplots(1, 2, figsize=(12, 4.2))
     for i, name in enumerate(scenes):
-        cs = sorted((c for c in result["cases"] if c["scene"] == name), key=lambda c: c["noise"])
+        cs = sorted(
+            (c for c in result["cases"] if c["scene"] == name and c["noise"] > 0), key=lambda c: c["noise"]
+        )
         x = [100 * c["noise"] for c in cs]
         a.plot(x, [100 * c["fit_stats"]["tip_error_median"] for c in cs], "o-", color=f"C{i}", label=name)
         b.plot(x, [100 * c["fit_stats"]["tip_cover1"] for c in cs], "o-", color=f"C{i}", label=f"{name} tip")
