@@ -29,11 +29,14 @@ from torch import Tensor
 
 __all__ = [
     "CLASS_NAMES",
+    "POINT_STRATEGIES",
     "STRATEGIES",
     "MaxSet",
     "MorseResult",
+    "PointsResult",
     "class_name",
     "describe",
+    "describe_points",
     "fibonacci_sphere",
     "label_all",
     "morse_number",
@@ -898,3 +901,7 @@ def label_all(
         Mapping strategy → :class:`MorseResult`.
     """
     return {s: describe(tangents, s, **kwargs) for s in strategies}
+
+
+# measured points (persistence-filtered counts) live in their own module; re-exported here
+from morphnet.morse_points import POINT_STRATEGIES, PointsResult, describe_points  # noqa: E402
