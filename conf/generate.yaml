@@ -28,6 +28,7 @@ store:
   positions: false      # positions (n, N+2, 3) float32
   hysteresis: false     # hysteresis/<strategy>: another stable class on a swept path (a trace per sample)
   hysteresis_steps: 72  # steps per swept turn (field scenes) or corner path (others)
+  certify: true         # certified/<strategy> + error/{tangent,tip,min_eigenvalue}: discretisation error estimate
   compression: gzip     # gzip | lzf | none (always shuffle + fletcher32)
   compression_level: 4
   hdf5_chunk: 4096      # rows per HDF5 chunk

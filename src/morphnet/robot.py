@@ -94,6 +94,9 @@ class Discretisation:
             span's length).
         rest_angles: pre-curvature joint angles ``θ̄`` ``(N, d)``.
         link_mass: mass of each link (kg), ``(N + 1,)``.
+        sections: the elastic sections ``(S, 2)`` (arc-length intervals, base to tip), each discretised on
+            its own with the layout; the joint spans of a section tile it. Sections meet at point loads and
+            end at rigid segments, where the continuum curvature may jump.
     """
 
     joint_s: np.ndarray
@@ -103,6 +106,7 @@ class Discretisation:
     stiffness: np.ndarray
     rest_angles: np.ndarray
     link_mass: np.ndarray
+    sections: np.ndarray
 
     @property
     def n_joints(self) -> int:
@@ -421,4 +425,5 @@ class Robot:
             stiffness=stiffness,
             rest_angles=np.ascontiguousarray(rest, dtype=float),
             link_mass=link_mass,
+            sections=np.asarray(sections, dtype=float).reshape(-1, 2),
         )

@@ -13,6 +13,10 @@ dataset                    shape                   dtype      content
 ``margins/<s>``            ``(B,)``                float32    angular margin (rad); NaN where non-finite
 ``ambiguous/<s>``          ``(B,)``                bool       margin < labeller tol (or non-finite)
 ``hysteresis/<s>``         ``(B,)``                bool       another stable class on a swept path (option)
+``certified/<s>``          ``(B,)``                bool       label certified against the discretisation error
+``error/tangent``          ``(B,)``                float32    estimated link-tangent error, max over links (rad)
+``error/tip``              ``(B,)``                float32    estimated tip position error / L
+``error/min_eigenvalue``   ``(B,)``                float32    estimated error of ``min_eigenvalue``
 ``directions/<s>``         ``(B, 3)``              float32    direction used (default: ``max`` only)
 ``projections/<s>``        ``(B, N + 1)``          float32    ``v·t_k`` for every link (default: ``initial``)
 ``theta``                  ``(B, N, d)``           float32    joint coordinates
@@ -25,7 +29,8 @@ dataset                    shape                   dtype      content
 ``iterations``             ``(B,)``                int32      Newton iterations
 =========================  ======================  =========  ==============================================
 
-Root attributes: see :data:`REQUIRED_ATTRS` (JSON-encoded where :data:`JSON_ATTRS` says so).
+The ``certified/<s>`` and ``error/*`` datasets are written with ``store.certify`` (files written before it
+have none). Root attributes: see :data:`REQUIRED_ATTRS` (JSON-encoded where :data:`JSON_ATTRS` says so).
 """
 
 from __future__ import annotations
@@ -36,6 +41,7 @@ import numpy as np
 
 __all__ = [
     "DIAGNOSTICS",
+    "ERROR_FIELDS",
     "FORMAT",
     "FORMAT_VERSION",
     "JSON_ATTRS",
@@ -84,6 +90,9 @@ REQUIRED_ATTRS = (
 for its global range ``[sample_offset, sample_offset + n_requested)`` (they differ by
 ``excluded_unconverged``), ``job_n_samples`` = samples of the whole job over all shards."""
 
+ERROR_FIELDS = ("error/tangent", "error/tip", "error/min_eigenvalue")
+"""Discretisation error estimates stored with ``store.certify``."""
+
 JSON_ATTRS = ("actuation_names", "class_names", "strategies", "fields", "shards")
 
 
@@ -97,6 +106,7 @@ def field_specs(
     projections: Sequence[str] = ("initial",),
     positions: bool = False,
     hysteresis: Sequence[str] = (),
+    certified: Sequence[str] = (),
 ) -> dict[str, tuple[np.dtype, tuple[int, ...]]]:
     """``{dataset name: (dtype, per-sample shape)}`` of a file, in writing order."""
     specs: dict[str, tuple[np.dtype, tuple[int, ...]]] = {
@@ -109,6 +119,11 @@ def field_specs(
         specs[f"ambiguous/{s}"] = (np.dtype(bool), ())
     for s in hysteresis:
         specs[f"hysteresis/{s}"] = (np.dtype(bool), ())
+    for s in certified:
+        specs[f"certified/{s}"] = (np.dtype(bool), ())
+    if certified:
+        for name in ERROR_FIELDS:
+            specs[name] = (np.dtype(np.float32), ())
     for s in directions:
         specs[f"directions/{s}"] = (np.dtype(np.float32), (3,))
     for s in projections:

@@ -120,6 +120,9 @@ class StoreConfig:
             (:func:`morphnet.hysteresis.hysteresis_flags`: the field rotated a turn up and a turn down
             about the sample, or the straight paths from the box's corners; costs a trace per sample).
         hysteresis_steps: steps of each swept turn (or corner path).
+        certify: store ``certified/<s>`` per labelled strategy and the discretisation error estimate
+            ``error/tangent``, ``error/tip``, ``error/min_eigenvalue`` (:func:`morphnet.certify.certify`:
+            one warm-started solve with half the joints per sample, 5–40 % of the solve + label time).
         compression: ``gzip``, ``lzf`` or ``none`` (always with the shuffle filter and fletcher32).
         compression_level: gzip level.
         hdf5_chunk: rows per HDF5 chunk.
@@ -130,6 +133,7 @@ class StoreConfig:
     positions: bool = False
     hysteresis: bool = False
     hysteresis_steps: int = 72
+    certify: bool = True
     compression: str = "gzip"
     compression_level: int = 4
     hdf5_chunk: int = 4096

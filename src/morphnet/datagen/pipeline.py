@@ -74,6 +74,7 @@ class Pipeline:
             projections=cfg.stored_strategies("projections"),
             positions=cfg.store.positions,
             hysteresis=cfg.labeller.strategies if cfg.store.hysteresis else (),
+            certified=cfg.labeller.strategies if cfg.store.certify else (),
         )
 
     # ------------------------------------------------------------------ compute
@@ -98,8 +99,10 @@ class Pipeline:
         projections = set(cfg.stored_strategies("projections"))
         lab = cfg.labeller
         bad_np = bad.numpy()
+        results: dict[str, morse.MorseResult] = {}
         for s in lab.strategies:
             r = morse.describe(tangents, s, tol=lab.tol, n_directions=lab.n_directions)
+            results[s] = r
             count = r.count.numpy().astype(np.int16)
             count[bad_np] = -1
             margin = r.margin.numpy().astype(np.float32)
@@ -116,6 +119,20 @@ class Pipeline:
                 p = (tangents * v[:, None, :]).sum(-1).numpy().astype(np.float32)
                 p[bad_np] = np.nan
                 out[f"projections/{s}"] = p
+        if cfg.store.certify:
+            from morphnet.certify import certify
+
+            flags, error = certify(
+                self.scene, eq, results, n_directions=lab.n_directions, options=self.options
+            )
+            for s in lab.strategies:
+                out[f"certified/{s}"] = flags[s].cpu().numpy() & ~bad_np
+            for name, value in (
+                ("tangent", error.max_tangent),
+                ("tip", error.tip),
+                ("min_eigenvalue", error.min_eigenvalue),
+            ):
+                out[f"error/{name}"] = value.cpu().numpy().astype(np.float32)
         if cfg.store.hysteresis:
             from morphnet.hysteresis import hysteresis_flags
 

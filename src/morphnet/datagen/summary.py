@@ -23,6 +23,7 @@ class Summary:
         self.hist = {s: np.zeros(0, dtype=np.int64) for s in self.strategies}
         self.unlabelled = dict.fromkeys(self.strategies, 0)
         self.ambiguous = dict.fromkeys(self.strategies, 0)
+        self.certified: dict[str, int] = {}
 
     def add(self, arrays: Mapping[str, np.ndarray]) -> None:
         self.rows += len(arrays["converged"])
@@ -36,6 +37,8 @@ class Summary:
                 self.hist[s] = np.pad(self.hist[s], (0, counts.size - self.hist[s].size))
             self.hist[s] = self.hist[s] + counts
             self.ambiguous[s] += int(np.count_nonzero(arrays[f"ambiguous/{s}"]))
+            if f"certified/{s}" in arrays:
+                self.certified[s] = self.certified.get(s, 0) + int(np.count_nonzero(arrays[f"certified/{s}"]))
 
     def report(self, **extra: Any) -> dict[str, Any]:
         n = max(self.rows, 1)
@@ -49,6 +52,8 @@ class Summary:
             if self.unlabelled[s]:
                 out[f"classes_{s}"]["unlabelled"] = self.unlabelled[s]
             out[f"ambiguous_{s}"] = self.ambiguous[s] / n
+            if s in self.certified:
+                out[f"certified_{s}"] = self.certified[s] / n
         out.update(extra)
         return out
 
@@ -60,7 +65,8 @@ class Summary:
         ]
         for s in self.strategies:
             hist = ", ".join(f"{name}={k} ({k / n:.1%})" for name, k in r[f"classes_{s}"].items())
-            lines.append(f"  {s:>8}: {hist}   ambiguous {r[f'ambiguous_{s}']:.3%}")
+            certified = f", certified {r[f'certified_{s}']:.3%}" if f"certified_{s}" in r else ""
+            lines.append(f"  {s:>8}: {hist}   ambiguous {r[f'ambiguous_{s}']:.3%}{certified}")
         for key, fmt in (
             ("excluded_unconverged", "excluded (unconverged) {}"),
             ("samples_per_s", "throughput {:.0f} samples/s (this run)"),
