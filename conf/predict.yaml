@@ -11,6 +11,8 @@ output: null          # .npy (structured array) | .csv; null = a table on stdout
 verify: false         # solve + label exactly and report the agreement per strategy
 verify_max: null      # verify at most this many samples (the first ones); null = all
 solver: {}            # overrides of the checkpoint's solver options for verify (e.g. +solver.method=direct)
+fallback: null        # exact: solve + label exactly the low-confidence and out-of-domain samples
+error_rate: null      # δ with fallback=exact: P(a returned label is not exact) ≤ δ (calibrated; 0 = solve all)
 device: cpu
 batch_size: 65536
 max_rows: 20          # rows of the stdout table

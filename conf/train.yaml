@@ -17,6 +17,7 @@ output_dir: null      # run directory; null = Hydra's run dir (or ./outputs/trai
 threads: null         # torch.set_num_threads (null = torch's default)
 evaluate: true        # after training: test metrics, plots and surrogate.pt next to the best checkpoint
 plots: true           # write the metric plots (PNG)
+calibrate: true       # split-conformal calibration on the test split, stored in surrogate.pt (fallback=exact)
 
 hydra:
   run:

@@ -5,11 +5,21 @@
 >>> pred = sur.predict(u)                                        # u: (B, n_u) raw actuations (SI)
 >>> pred.classes["initial"], pred.names["initial"], pred.probabilities["initial"]
 >>> pred.in_domain                                               # (B,) False: outside the training data
+>>> pred = sur.predict(u, fallback="exact", error_rate=1e-4)     # low confidence → exact solve + label
+>>> pred.fallback                                                # (B,) True: labels from the exact solver
 
 Non-finite actuations are refused (a ``ValueError`` naming the sample and the column). Actuations outside
 the training domain (:attr:`Surrogate.domain`: the range of the training actuations, recorded in the
 checkpoint) are predicted but flagged per sample in :attr:`Prediction.in_domain`: such a prediction is an
 extrapolation.
+
+**Prediction that never guesses silently.** With ``fallback="exact"`` and ``error_rate=δ`` the samples
+whose calibrated confidence is below the split-conformal threshold (:mod:`morphnet.models.calibration`),
+and every sample outside the training domain, are solved and labelled exactly (the checkpoint's scene,
+solver and labeller settings); for fresh samples like the calibration ones the probability that a returned
+label is not exact is at most ``δ``, and ``δ = 0`` solves every sample. A checkpoint without a calibration
+(written before calibrations were stored, or trained without held-out test data) refuses ``δ > 0`` with an
+error saying how to calibrate it; ``δ = 0`` needs none.
 
 Checkpoints are read with ``torch.load(weights_only=True)`` (see :mod:`morphnet.models.checkpoint`): a
 file holding pickled Python objects is refused, nothing in it is executed. Both the exported
@@ -28,12 +38,15 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from morphnet.models.checkpoint import CheckpointError, read_checkpoint, write_checkpoint
+from morphnet.models.calibration import Calibration, logit_margins
+from morphnet.models.checkpoint import CheckpointError, read_checkpoint_tensors, write_checkpoint
 from morphnet.models.domain import Domain
 from morphnet.models.net import MorphNet
 from morphnet.scene import require_finite
 
 if TYPE_CHECKING:
+    from morphnet.equilibrium import Equilibrium
+    from morphnet.morse import MorseResult
     from morphnet.scene import Scene
 
 __all__ = ["Prediction", "SceneMismatchError", "Surrogate"]
@@ -55,6 +68,9 @@ class Prediction:
         regression_name: the regression target (``projections_initial``, ``theta``) or None.
         in_domain: ``(B,) bool``: the actuation lies in the surrogate's training domain (False: the
             prediction is an extrapolation); None where unknown.
+        fallback: ``(B,) bool``: the sample's labels come from the exact solver (``predict(...,
+            fallback="exact")``: low confidence or outside the domain; their probabilities are one-hot);
+            None without fallback.
     """
 
     classes: dict[str, Tensor]
@@ -63,6 +79,7 @@ class Prediction:
     regression: Tensor | None = None
     regression_name: str | None = None
     in_domain: Tensor | None = None
+    fallback: Tensor | None = None
     _names: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
 
     @property
@@ -72,9 +89,17 @@ class Prediction:
     @property
     def names(self) -> dict[str, np.ndarray]:
         """``{strategy: (B,) str array}`` class names of the predictions."""
+        from morphnet.morse import class_name
+
         for s, c in self.classes.items():
             if s not in self._names:
-                self._names[s] = np.asarray(self.class_names[s])[c.cpu().numpy()]
+                table = list(self.class_names[s])
+                counts = c.cpu().numpy()
+                if counts.size and int(counts.max()) >= len(
+                    table
+                ):  # an exact count beyond the head's classes
+                    table += [class_name(k, s) for k in range(len(table), int(counts.max()) + 1)]
+                self._names[s] = np.asarray(table)[counts]
         return dict(self._names)
 
     def confidence(self, strategy: str) -> Tensor:
@@ -86,7 +111,7 @@ class Prediction:
 
     def numpy(self) -> dict[str, np.ndarray]:
         """Flat dict of numpy arrays: ``<s>`` (class), ``<s>_name``, ``<s>_prob`` (B, C), ``regression``,
-        ``in_domain``."""
+        ``in_domain``, ``fallback``."""
         out: dict[str, np.ndarray] = {}
         for s in self.classes:
             out[s] = self.classes[s].cpu().numpy()
@@ -96,6 +121,8 @@ class Prediction:
             out["regression"] = self.regression.cpu().numpy()
         if self.in_domain is not None:
             out["in_domain"] = self.in_domain.cpu().numpy()
+        if self.fallback is not None:
+            out["fallback"] = self.fallback.cpu().numpy()
         return out
 
 
@@ -117,10 +144,19 @@ class Surrogate:
         metadata: surrogate metadata (``spec``, ``scene``, ``actuation_names``, ``strategies``,
             ``class_names``, …; see :mod:`morphnet.models.checkpoint`).
         device: where to run.
+        calibration: the split-conformal calibration (:meth:`calibrate`), if any.
     """
 
-    def __init__(self, net: MorphNet, metadata: Mapping[str, Any], device: str | torch.device = "cpu"):
+    def __init__(
+        self,
+        net: MorphNet,
+        metadata: Mapping[str, Any],
+        device: str | torch.device = "cpu",
+        calibration: Calibration | None = None,
+    ):
         self.metadata = dict(metadata)
+        self.metadata.pop("calibration", None)
+        self.calibration = calibration
         self.path: Path | None = None
         self._domain: Domain | None = None
         self.device = torch.device(device)
@@ -145,22 +181,33 @@ class Surrogate:
         """
         from morphnet.models.net import MorphNet as _Net
 
-        state, meta = read_checkpoint(path)
+        state, meta, tensors = read_checkpoint_tensors(path)
         try:
             net = _Net(meta["spec"])
             net.load_state_dict(state, strict=True)
         except (KeyError, TypeError, ValueError, RuntimeError) as exc:
             raise CheckpointError(f"{path}: weights do not match the stored network spec ({exc})") from None
-        sur = cls(net, meta, device)
+        calibration = None
+        if meta.get("calibration"):
+            try:
+                calibration = Calibration.from_checkpoint(tensors, meta["calibration"], str(path))
+            except ValueError as exc:
+                raise CheckpointError(str(exc)) from None
+        sur = cls(net, meta, device, calibration)
         sur.path = Path(path)
         if scene is not None:
             sur.check_scene(scene)
         return sur
 
     def save(self, path: str | Path, extra: Mapping[str, Any] | None = None) -> Path:
-        """Write the self-describing ``surrogate.pt`` format (``extra`` is merged into the metadata)."""
+        """Write the self-describing ``surrogate.pt`` format (``extra`` is merged into the metadata), with
+        the calibration, if any, as plain tensors."""
         meta = {**self.metadata, **(extra or {})}
-        return write_checkpoint(path, self.net.state_dict(), meta)
+        tensors = None
+        if self.calibration is not None:
+            meta["calibration"] = self.calibration.metadata()
+            tensors = self.calibration.tensors()
+        return write_checkpoint(path, self.net.state_dict(), meta, tensors)
 
     def to(self, device: str | torch.device) -> Surrogate:
         self.device = torch.device(device)
@@ -259,7 +306,13 @@ class Surrogate:
         return torch.cat(outs), (torch.cat(regs) if regs else None)
 
     def predict(
-        self, u: Tensor | np.ndarray, batch_size: int = 65536, differentiable: bool = False
+        self,
+        u: Tensor | np.ndarray,
+        batch_size: int = 65536,
+        differentiable: bool = False,
+        *,
+        fallback: str | None = None,
+        error_rate: float | None = None,
     ) -> Prediction:
         """Class indices, names and probabilities per strategy (+ regression) of raw actuations ``u``.
 
@@ -269,15 +322,144 @@ class Surrogate:
             batch_size: rows per forward pass.
             differentiable: keep the autograd graph, so that probabilities and regression outputs can be
                 differentiated with respect to a tensor ``u`` (default: ``torch.inference_mode``, fastest).
+            fallback: ``"exact"``: solve and label exactly the samples below the calibrated confidence
+                threshold of ``error_rate`` and those outside the training domain (``Prediction.fallback``).
+            error_rate: ``δ ∈ [0, 1]`` with ``fallback="exact"``: the returned labels of a sample are all
+                exact with probability at least ``1 − δ`` (split-conformal; ``δ = 0``: every sample solved).
 
         Raises:
-            ValueError: wrong shape, or a non-finite entry (naming the sample and the column).
+            ValueError: wrong shape, a non-finite entry (naming the sample and the column), a bad
+                ``fallback``/``error_rate``, or ``δ > 0`` without a calibration.
         """
-        with torch.enable_grad() if differentiable else torch.inference_mode():
-            return self._predict(self._as_input(u), batch_size)
+        if fallback is None:
+            if error_rate is not None:
+                raise ValueError("error_rate needs fallback='exact'")
+            with torch.enable_grad() if differentiable else torch.inference_mode():
+                return self._predict(self._as_input(u), batch_size)
+        if fallback != "exact":
+            raise ValueError(f"fallback must be None or 'exact', got {fallback!r}")
+        if differentiable:
+            raise ValueError("fallback='exact' is not differentiable (the exact labels are integers)")
+        tau = self.threshold(error_rate)
+        with torch.inference_mode():
+            t = self._as_input(u)
+            logits, _ = self._logits(t, batch_size)
+            pred = self._predict(t, batch_size, logits)
+            score = torch.stack(list(logit_margins(self.net.split_logits(logits)).values()), 1).amin(1)
+        assert pred.in_domain is not None
+        use_exact = ~pred.in_domain | ~(score >= tau)
+        pred.fallback = use_exact
+        rows = use_exact.nonzero()[:, 0]
+        if rows.numel():
+            _, labels = self.exact(t[rows.cpu()])
+            self._replace(pred, rows, labels)
+        return pred
 
-    def _predict(self, t: Tensor, batch_size: int) -> Prediction:
-        logits, reg = self._logits(t, batch_size)
+    def _replace(self, pred: Prediction, rows: Tensor, labels: Mapping[str, MorseResult]) -> None:
+        """Exact labels into the prediction's ``rows`` (one-hot probabilities)."""
+        with torch.inference_mode():
+            for s in self.strategies:
+                count = labels[s].count.to(pred.classes[s].device)
+                pred.classes[s][rows] = count
+                probs = pred.probabilities[s]
+                onehot = torch.zeros(rows.numel(), probs.shape[1], dtype=probs.dtype, device=probs.device)
+                inside = count < probs.shape[1]
+                onehot[inside.nonzero()[:, 0], count[inside]] = 1.0
+                probs[rows] = onehot
+
+    def threshold(self, error_rate: float | None) -> float:
+        """The calibrated score threshold of ``error_rate`` (``inf`` for 0: every sample is solved).
+
+        Raises:
+            ValueError: ``error_rate`` missing or outside [0, 1], or ``δ > 0`` without a calibration.
+        """
+        if error_rate is None or not isinstance(error_rate, (int, float)) or not 0 <= error_rate <= 1:
+            raise ValueError(f"fallback='exact' needs error_rate in [0, 1], got {error_rate!r}")
+        if error_rate == 0:
+            return float("inf")
+        if self.calibration is None:
+            where = f" {self.path}" if self.path is not None else ""
+            raise ValueError(
+                f"surrogate{where} has no calibration, so no error rate above 0 can be guaranteed: calibrate "
+                "it on held-out labelled data (Surrogate.calibrate(u, labels) then save, or morphnet-train "
+                "with data.test_path=FILE), or use error_rate=0 (every sample solved exactly)"
+            )
+        return self.calibration.threshold(float(error_rate), self.strategies)
+
+    def calibrate(
+        self, u: Tensor | np.ndarray, labels: Mapping[str, Any], source: str = "", batch_size: int = 65536
+    ) -> Calibration:
+        """Record the split-conformal calibration on held-out samples (never used for training).
+
+        Args:
+            u: ``(n, n_u)`` actuations.
+            labels: ``{strategy: (n,) int}`` exact Morse counts for every strategy of the surrogate
+                (negative: unlabelled, left out).
+            source: a note for the record (e.g. the file name).
+
+        Returns:
+            the :class:`Calibration` (also kept in :attr:`calibration` and written by :meth:`save`);
+            samples outside the training domain are left out (they are always solved).
+        """
+        missing = [s for s in self.strategies if s not in labels]
+        if missing:
+            raise ValueError(f"labels: no labels for strategy {missing[0]!r}")
+        with torch.inference_mode():
+            t = self._as_input(u)
+            logits, _ = self._logits(t, batch_size)
+            heads = self.net.split_logits(logits)
+            margins = logit_margins(heads)
+            y = {
+                s: torch.as_tensor(np.asarray(labels[s]), device=logits.device).long()
+                for s in self.strategies
+            }
+            keep = self.domain.contains(t).to(logits.device)
+            for s in self.strategies:
+                if y[s].shape != (t.shape[0],):
+                    raise ValueError(
+                        f"labels[{s!r}] must have shape ({t.shape[0]},), got {tuple(y[s].shape)}"
+                    )
+                keep &= y[s] >= 0
+            scores = torch.stack([margins[s] for s in self.strategies], 1)[keep]
+            correct = torch.stack([heads[s].argmax(1) == y[s] for s in self.strategies], 1)[keep]
+        self.calibration = Calibration(self.strategies, scores.float().cpu(), correct.cpu(), source)
+        return self.calibration
+
+    def exact(
+        self, u: Tensor | np.ndarray, scene: Any = None, solver: Mapping[str, Any] | None = None
+    ) -> tuple[Equilibrium, dict[str, MorseResult]]:
+        """Solve and label ``u (B, n_u)`` exactly with the checkpoint's scene (or ``scene``: a Scene or a
+        shipped scene's name), solver (``solver``: overrides) and labeller settings."""
+        from morphnet import morse
+        from morphnet.config import scene_from_config
+        from morphnet.equilibrium import SolverOptions
+
+        if scene is None:
+            sc = self._exact_scene()
+        else:
+            sc = scene if hasattr(scene, "solve") else scene_from_config(scene)
+            self.check_scene(sc)
+        meta = self.metadata
+        dtype = torch.float64 if meta.get("dtype", "float64") == "float64" else torch.float32
+        options = SolverOptions.from_mapping(
+            {**(meta.get("solver") or {}), **dict(solver or {})}, dtype, "cpu"
+        )
+        lab = meta.get("labeller") or {}
+        kwargs = {k: lab[k] for k in ("tol", "n_directions") if k in lab}
+        uu = u.detach().cpu().double() if isinstance(u, Tensor) else np.asarray(u, dtype=np.float64)
+        eq = sc.solve(uu, options=options)
+        return eq, morse.label_all(eq.tangents, self.strategies, **kwargs)
+
+    def _exact_scene(self) -> Scene:
+        """The scene of :meth:`exact` (built once)."""
+        if not hasattr(self, "_scene_cache"):
+            self._scene_cache = self.scene()
+        return self._scene_cache
+
+    def _predict(self, t: Tensor, batch_size: int, logits: Tensor | None = None) -> Prediction:
+        reg = None
+        if logits is None:
+            logits, reg = self._logits(t, batch_size)
         probs = {s: p.softmax(dim=1) for s, p in self.net.split_logits(logits).items()}
         classes = {s: p.argmax(dim=1) for s, p in probs.items()}
         return Prediction(

@@ -5,6 +5,7 @@ Examples::
     morphnet-predict ckpt=checkpoints/surrogate.pt input=u.npy
     morphnet-predict ckpt=checkpoints/best-epoch029.ckpt input=u.csv output=pred.csv
     morphnet-predict ckpt=surrogate.pt input=test.h5 verify=true scene=mag3_planar
+    morphnet-predict ckpt=surrogate.pt input=u.npy fallback=exact error_rate=1e-4
 
 Inputs: ``.npy`` (``(n, n_u)`` float array), ``.csv`` (a header row naming the actuation columns; other
 columns are ignored) or ``.h5`` (a morphnet dataset: its ``actuation``; its stored labels are compared
@@ -14,6 +15,10 @@ or a table on stdout. ``in_domain`` is False for an actuation outside the surrog
 prediction is an extrapolation; the run reports how many). A non-finite actuation is an error naming the
 sample. ``verify=true`` solves and labels the actuations with the checkpoint's scene, solver and
 labeller settings (or ``scene=NAME``) and reports the agreement per strategy and both run times.
+``fallback=exact error_rate=δ`` solves and labels exactly every sample below the checkpoint's calibrated
+confidence threshold for δ and every sample outside the training domain (a ``fallback`` column says which;
+``δ = 0``: all of them), so that a returned label is not exact with probability at most δ
+(:meth:`morphnet.Surrogate.predict`); the reported rate includes those solves.
 """
 
 from __future__ import annotations
@@ -29,7 +34,6 @@ import numpy as np
 from omegaconf import DictConfig
 
 from morphnet.cli.common import hydra_entry, plain_config
-from morphnet.equilibrium import SolverOptions
 
 __all__ = ["read_actuations", "run", "verify", "write_predictions"]
 
@@ -112,6 +116,9 @@ def _columns(pred: Any) -> tuple[list[str], list[np.ndarray]]:
             cols.append(reg[:, k])
     names.append("in_domain")
     cols.append(pred.in_domain.cpu().numpy())
+    if pred.fallback is not None:
+        names.append("fallback")
+        cols.append(pred.fallback.cpu().numpy())
     return names, cols
 
 
@@ -128,6 +135,8 @@ def write_predictions(path: str | Path, u: np.ndarray, actuation_names: Sequence
         if pred.regression is not None:
             fields.append(("regression", "f4", tuple(pred.regression.shape[1:])))
         fields.append(("in_domain", "?"))
+        if pred.fallback is not None:
+            fields.append(("fallback", "?"))
         out = np.zeros(len(u), dtype=np.dtype(fields))
         for i, n in enumerate(actuation_names):
             out[n] = u[:, i]
@@ -139,6 +148,8 @@ def write_predictions(path: str | Path, u: np.ndarray, actuation_names: Sequence
         if pred.regression is not None:
             out["regression"] = pred.regression.cpu().numpy()
         out["in_domain"] = pred.in_domain.cpu().numpy()
+        if pred.fallback is not None:
+            out["fallback"] = pred.fallback.cpu().numpy()
         np.save(p, out, allow_pickle=False)
         return p
     if p.suffix.lower() == ".csv":
@@ -163,6 +174,8 @@ def _table(u: np.ndarray, actuation_names: Sequence[str], pred: Any, max_rows: i
     for s in pred.strategies:
         header += [s, f"{s}_p"]
     header.append("in_domain")
+    if pred.fallback is not None:
+        header.append("fallback")
     names = pred.names
     conf = {s: pred.confidence(s).cpu().numpy() for s in pred.strategies}
     inside = pred.in_domain.cpu().numpy()
@@ -173,6 +186,8 @@ def _table(u: np.ndarray, actuation_names: Sequence[str], pred: Any, max_rows: i
         for s in pred.strategies:
             cells += [str(names[s][i]), f"{conf[s][i]:.4f}"]
         cells.append("yes" if inside[i] else "NO")
+        if pred.fallback is not None:
+            cells.append("exact" if bool(pred.fallback[i]) else "-")
         lines.append("  ".join(f"{c:>10}" for c in cells))
     if len(u) > shown:
         lines.append(f"… {len(u) - shown} more rows (give output=FILE.csv or .npy for all)")
@@ -199,24 +214,8 @@ def verify(
         ``{"agreement": {s: fraction}, "agreement_converged": {…}, "converged": fraction,
         "exact_seconds", "exact_samples_per_s", "n"}``.
     """
-    import torch
-
-    from morphnet import morse
-    from morphnet.config import scene_from_config
-
-    if scene is None:
-        sc = surrogate.scene()
-    else:
-        sc = scene if hasattr(scene, "solve") else scene_from_config(scene)
-    surrogate.check_scene(sc)
-    meta = surrogate.metadata
-    dtype = torch.float64 if meta.get("dtype", "float64") == "float64" else torch.float32
-    options = SolverOptions.from_mapping({**(meta.get("solver") or {}), **dict(solver or {})}, dtype, "cpu")
-    lab = meta.get("labeller") or {}
-    kwargs = {k: lab[k] for k in ("tol", "n_directions") if k in lab}
     start = time.perf_counter()
-    eq = sc.solve(u, options=options)
-    labels = morse.label_all(eq.tangents, surrogate.strategies, **kwargs)
+    eq, labels = surrogate.exact(u, scene=scene, solver=solver)
     elapsed = time.perf_counter() - start
     conv = eq.converged.cpu().numpy().astype(bool)
     out: dict[str, Any] = {
@@ -256,6 +255,8 @@ def run(cfg: DictConfig | Mapping[str, Any]) -> dict[str, Any]:
         "batch_size",
         "max_rows",
         "threads",
+        "fallback",
+        "error_rate",
         "hydra",
     }
     unknown = sorted(set(c) - allowed)
@@ -265,10 +266,25 @@ def run(cfg: DictConfig | Mapping[str, Any]) -> dict[str, Any]:
         torch.set_num_threads(int(c["threads"]))
     sur = Surrogate.load(c["ckpt"], scene=c.get("scene") or None, device=c.get("device", "cpu"))
     u, stored = read_actuations(c["input"], sur.actuation_names)
+    fallback = c.get("fallback") or None
+    error_rate = c.get("error_rate")
+    if error_rate is not None and fallback is None:
+        raise ValueError("error_rate: needs fallback=exact")
+    if fallback is not None:
+        if fallback != "exact":
+            raise ValueError(f"fallback: must be exact or null, got {fallback!r}")
+        if error_rate is None:
+            raise ValueError("fallback=exact needs error_rate=δ (a number in [0, 1]; 0 solves every sample)")
+        sur.threshold(float(error_rate))  # a missing calibration or a bad δ fails before any work
     if len(u):
         sur.predict(u[:1])  # warm-up (first-call initialisation is not prediction time)
     start = time.perf_counter()
-    pred = sur.predict(u, batch_size=int(c.get("batch_size", 65536)))
+    pred = sur.predict(
+        u,
+        batch_size=int(c.get("batch_size", 65536)),
+        fallback=fallback,
+        error_rate=None if error_rate is None else float(error_rate),
+    )
     if sur.device.type == "cuda":
         torch.cuda.synchronize()
     t_pred = time.perf_counter() - start
@@ -284,6 +300,14 @@ def run(cfg: DictConfig | Mapping[str, Any]) -> dict[str, Any]:
         f"{sur}\npredicted {len(u)} samples in {t_pred * 1e3:.1f} ms "
         f"({summary['predict_samples_per_s']:.3g} samples/s)"
     )
+    if pred.fallback is not None:
+        n_fb = int(pred.fallback.sum())
+        summary.update(error_rate=float(error_rate), fallback=n_fb, fallback_rate=n_fb / max(len(u), 1))
+        print(
+            f"fallback=exact, error_rate={float(error_rate):g}: {n_fb} of {len(u)} samples "
+            f"({summary['fallback_rate']:.3%}) solved and labelled exactly (low confidence or outside the "
+            "training domain); the timing includes them"
+        )
     if outside:
         print(
             f"warning: {outside} of {len(u)} samples lie outside the training domain "
@@ -311,8 +335,7 @@ def run(cfg: DictConfig | Mapping[str, Any]) -> dict[str, Any]:
         )
     if c.get("verify"):
         n = len(u) if c.get("verify_max") is None else min(len(u), int(c["verify_max"]))
-        sub = pred if n == len(u) else sur.predict(u[:n])
-        result = verify(sur, u[:n], sub, scene=c.get("scene") or None, solver=c.get("solver") or {})
+        result = verify(sur, u[:n], pred, scene=c.get("scene") or None, solver=c.get("solver") or {})
         sur_rate = summary["predict_samples_per_s"]
         result["speedup"] = sur_rate / max(result["exact_samples_per_s"], 1e-12)
         summary["verify"] = result

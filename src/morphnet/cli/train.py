@@ -36,6 +36,7 @@ _TOP_KEYS = {
     "threads",
     "evaluate",
     "plots",
+    "calibrate",
     "data",
     "model",
     "trainer",
@@ -192,6 +193,26 @@ def evaluate(surrogate: Any, split: Mapping[str, Any], out_dir: Path, plots: boo
     return result
 
 
+def _calibrate(surrogate: Any, dm: Any, data: Mapping[str, Any]) -> dict[str, Any] | None:
+    """Split-conformal calibration of ``surrogate`` on the test split (held out from fitting and from the
+    checkpoint choice); None when there is no test split."""
+    test = dm.split("test")
+    if not len(test["u"]):
+        print("calibration: no test split, the surrogate stays uncalibrated", flush=True)
+        return None
+    labels = {s: test["y"][:, i].numpy() for i, s in enumerate(surrogate.strategies)}
+    source = f"test split of {data.get('test_path') or data.get('path')}"
+    cal = surrogate.calibrate(test["u"], labels, source=source)
+    rates = {d: cal.summary(d) for d in (1e-4, 1e-3)}
+    print(
+        f"calibration: {len(cal)} held-out samples ({source}); fallback on them at error_rate "
+        + ", ".join(f"{d:g}: {r['fallback_rate']:.3%}" for d, r in rates.items()),
+        flush=True,
+    )
+    fallback = {f"fallback_rate_{d:g}": r["fallback_rate"] for d, r in rates.items()}
+    return {"n": len(cal), "source": source, **fallback}
+
+
 def _drop_advert(record: logging.LogRecord) -> bool:
     return "litlogger" not in record.getMessage()
 
@@ -291,6 +312,8 @@ def train(cfg: DictConfig | Mapping[str, Any]) -> dict[str, Any]:
     else:
         surrogate = Surrogate(module.net.cpu(), meta)
     export_dir = Path(best).parent if best else ckpt_dir
+    if c.get("calibrate", True):
+        summary["calibration"] = _calibrate(surrogate, dm, meta["data"])
     surrogate_path = surrogate.save(export_dir / "surrogate.pt", {"fit_seconds": fit_time})
     summary["surrogate"] = str(surrogate_path)
     if c.get("evaluate", True):

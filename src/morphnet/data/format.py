@@ -14,7 +14,7 @@ dataset                    shape                   dtype      content
 ``ambiguous/<s>``          ``(B,)``                bool       margin < labeller tol (or non-finite)
 ``hysteresis/<s>``         ``(B,)``                bool       another stable class on a swept path (option)
 ``certified/<s>``          ``(B,)``                bool       label certified against the discretisation error
-``error/tangent``          ``(B,)``                float32    estimated link-tangent error, max over links (rad)
+``error/tangent``          ``(B,)``                float32    estimated link tangent error, largest link (rad)
 ``error/tip``              ``(B,)``                float32    estimated tip position error / L
 ``error/min_eigenvalue``   ``(B,)``                float32    estimated error of ``min_eigenvalue``
 ``directions/<s>``         ``(B, 3)``              float32    direction used (default: ``max`` only)

@@ -3,13 +3,14 @@
 A morphnet surrogate file is ``torch.save`` of a plain dict::
 
     {"format": "morphnet-surrogate", "format_version": 1,
-     "metadata": "<JSON text>", "state_dict": {name: tensor}}
+     "metadata": "<JSON text>", "state_dict": {name: tensor}, "tensors": {name: tensor}}
 
 and is read with ``torch.load(..., weights_only=True)``, which only rebuilds tensors and plain containers
 (a file holding any other pickled object is refused before anything runs). The JSON metadata is
 self-describing: the network ``spec`` (see :func:`morphnet.models.net.make_spec`), the scene's name,
 config and actuation names, strategies and class names, normalisation statistics and the training
-summary.
+summary. ``tensors`` (optional; absent in files written before it) holds other plain tensors, e.g. the
+conformal calibration (:mod:`morphnet.models.calibration`).
 
 Lightning's own ``.ckpt`` files written by :class:`morphnet.models.module.MorphModule` hold the same
 metadata as plain hyperparameters and load the same way.
@@ -35,6 +36,7 @@ __all__ = [
     "CheckpointError",
     "check_metadata",
     "read_checkpoint",
+    "read_checkpoint_tensors",
     "write_checkpoint",
 ]
 
@@ -78,8 +80,14 @@ def check_metadata(meta: Mapping[str, Any], source: str = "checkpoint") -> dict[
     return dict(meta)
 
 
-def write_checkpoint(path: str | Path, state_dict: Mapping[str, Tensor], metadata: Mapping[str, Any]) -> Path:
-    """Writes a surrogate file atomically (temporary name in the same folder, then rename)."""
+def write_checkpoint(
+    path: str | Path,
+    state_dict: Mapping[str, Tensor],
+    metadata: Mapping[str, Any],
+    tensors: Mapping[str, Tensor] | None = None,
+) -> Path:
+    """Writes a surrogate file atomically (temporary name in the same folder, then rename); ``tensors``:
+    other plain tensors stored beside the weights."""
     path = Path(path)
     meta = check_metadata(metadata, str(path))
     payload = {
@@ -88,6 +96,8 @@ def write_checkpoint(path: str | Path, state_dict: Mapping[str, Tensor], metadat
         "metadata": json.dumps(meta, sort_keys=True),
         "state_dict": {k: v.detach().cpu().contiguous() for k, v in state_dict.items()},
     }
+    if tensors:
+        payload["tensors"] = {k: v.detach().cpu().contiguous() for k, v in tensors.items()}
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     os.close(fd)
@@ -135,8 +145,15 @@ def read_checkpoint(path: str | Path) -> tuple[dict[str, Tensor], dict[str, Any]
         CheckpointError: pickled objects, an unreadable file, or a foreign checkpoint.
         FileNotFoundError: no such file.
     """
+    state, meta, _ = read_checkpoint_tensors(path)
+    return state, meta
+
+
+def read_checkpoint_tensors(path: str | Path) -> tuple[dict[str, Tensor], dict[str, Any], dict[str, Tensor]]:
+    """:func:`read_checkpoint` and the file's other plain tensors (``{}`` when it has none)."""
     path = Path(path)
     obj = _safe_load(path)
+    extra: Any = {}
     if not isinstance(obj, dict):
         raise CheckpointError(f"{path}: not a morphnet surrogate (holds a {type(obj).__name__})")
     if obj.get("format") == FORMAT:
@@ -151,6 +168,7 @@ def read_checkpoint(path: str | Path) -> tuple[dict[str, Tensor], dict[str, Any]
         except (KeyError, TypeError, json.JSONDecodeError) as exc:
             raise CheckpointError(f"{path}: corrupt surrogate metadata ({exc})") from None
         state = obj.get("state_dict")
+        extra = obj.get("tensors", {})
     elif isinstance(obj.get("hyper_parameters"), dict) and "morphnet" in obj["hyper_parameters"]:
         meta = obj["hyper_parameters"]["morphnet"]
         full = obj.get("state_dict")
@@ -167,4 +185,6 @@ def read_checkpoint(path: str | Path) -> tuple[dict[str, Tensor], dict[str, Any]
         )
     if not isinstance(state, dict) or not state or not all(isinstance(v, Tensor) for v in state.values()):
         raise CheckpointError(f"{path}: the checkpoint holds no network weights")
-    return state, check_metadata(meta, str(path))
+    if not isinstance(extra, dict) or not all(isinstance(v, Tensor) for v in extra.values()):
+        raise CheckpointError(f"{path}: the checkpoint's tensors entry is not a mapping of tensors")
+    return state, check_metadata(meta, str(path)), extra
