@@ -11,6 +11,7 @@ train_overrides: []       # more morphnet-train overrides, e.g. [data.batch_size
 reuse_training: true      # a re-run in the same out= skips training done with the same overrides and data
 n_predict: 1048576        # random actuations timed through the surrogate
 n_exact: 4000             # random actuations solved + labelled exactly (speed-up, agreement)
+error_rates: [0.0, 0.0001, 0.001]  # δ of the hybrid predict(fallback=exact, error_rate=δ) on those actuations
 grid_nx: 121              # class map: field angle …
 grid_ny: 40               # … × |B|
 n_shapes: 60              # random equilibria in the shape figures

@@ -54,9 +54,11 @@ __all__ = [
     "certify_labels",
     "companion_scene",
     "estimate_error",
+    "tangents_at_sigma",
+    "transfer",
 ]
 
-SAFETY = 3.0
+SAFETY = 1.5
 """Factor on the estimated errors in the certificate (see the module docstring and the README)."""
 
 _INCLUSIVE = 1e-12  # slack (sine of an angle) that makes the relaxed-count comparisons conservative
@@ -71,7 +73,8 @@ class DiscretisationError:
 
     Attributes:
         tangent: ``(B, N + 1)`` angular error (rad) of each link tangent against the continuum tangent at
-            its arc length ``σ_k`` (Richardson estimate, no safety factor; ``inf`` where unknown).
+            its arc length ``σ_k``: the Richardson estimate, its largest value over the link and its
+            neighbours and over the links closer to the base (no safety factor; ``inf`` where unknown).
         tip: ``(B,)`` tip position error / L.
         min_eigenvalue: ``(B,)`` error of ``λ_min``.
         extrapolated: ``(B, N + 1, 3)`` Richardson-extrapolated unit tangents at ``σ_k``.
@@ -230,6 +233,16 @@ def _companion_tangents(coarse: Scene, eq_c: Equilibrium, m: _Map) -> Tensor:
     return (start @ exp_map(w))[..., 2]
 
 
+def _smooth(diff: Tensor) -> Tensor:
+    """The largest difference ``(B, K)`` over each link and its neighbours, then over all links from the base
+    to it: the Richardson difference of one link can vanish where the error of the scene's chain does not
+    (the two error fields are not exactly proportional at N/2), and errors grow from the clamped base."""
+    out = diff.clone()
+    out[:, 1:] = torch.maximum(out[:, 1:], diff[:, :-1])
+    out[:, :-1] = torch.maximum(out[:, :-1], diff[:, 1:])
+    return out.cummax(-1).values
+
+
 def _straight(t: Tensor) -> Tensor:
     """Tangents of the straight robot, shaped like ``t (B, K, 3)``."""
     out = torch.zeros_like(t)
@@ -240,6 +253,30 @@ def _straight(t: Tensor) -> Tensor:
 def _angle(a: Tensor, b: Tensor) -> Tensor:
     """Angle between unit vectors ``(..., 3)``, accurate for small angles."""
     return torch.atan2(torch.linalg.vector_norm(torch.linalg.cross(a, b, dim=-1), dim=-1), (a * b).sum(-1))
+
+
+def _transfer(scene: Scene, other: Scene, theta: Tensor, warm: np.ndarray) -> Tensor:
+    """Joint coordinates ``(B, N', d)`` of ``other``'s chain from ``scene``'s ``theta (B, N, d)``: the joint
+    curvatures (``θ / h``) interpolated within each section (``warm (N', N)``) times the new spans."""
+    dtype, device = theta.dtype, theta.device
+    h = torch.as_tensor(_spans(scene.discretisation) / scene.length, dtype=dtype, device=device)
+    h_o = torch.as_tensor(_spans(other.discretisation) / other.length, dtype=dtype, device=device)
+    w = torch.as_tensor(warm, dtype=dtype, device=device)
+    return torch.einsum("cn,bnd->bcd", w, theta / h[None, :, None]) * h_o[None, :, None]
+
+
+def transfer(scene: Scene, other: Scene, theta: Tensor) -> Tensor:
+    """A warm start ``(B, N', d)`` on ``other`` (the same robot and loads with another number of joints)
+    from equilibria ``theta (B, N, d)`` of ``scene``."""
+    m = _build_map(scene.discretisation, other.discretisation, scene.length, _order(scene))
+    return _transfer(scene, other, theta, m.warm)
+
+
+def tangents_at_sigma(scene: Scene, other: Scene, eq_other: Equilibrium) -> Tensor:
+    """``other``'s tangent field ``(B, N + 1, 3)`` at ``scene``'s link arc lengths ``σ_k`` (see
+    :func:`estimate_error`); ``other`` has the same sections, any number of joints."""
+    m = _build_map(scene.discretisation, other.discretisation, scene.length, _order(scene))
+    return _companion_tangents(other, eq_other, m)
 
 
 def estimate_error(
@@ -267,17 +304,13 @@ def estimate_error(
     dtype, device = eq.theta.dtype, eq.theta.device
     if options is None:
         options = SolverOptions(dtype=dtype, device=device)
-    h_f = torch.as_tensor(_spans(scene.discretisation) / scene.length, dtype=dtype, device=device)
-    h_c = torch.as_tensor(_spans(comp.discretisation) / comp.length, dtype=dtype, device=device)
-    warm = torch.as_tensor(m.warm, dtype=dtype, device=device)
     finite = torch.isfinite(eq.theta).reshape(len(eq), -1).all(-1)
     theta = torch.where(finite[:, None, None], eq.theta, torch.zeros_like(eq.theta))
-    theta0 = torch.einsum("cn,bnd->bcd", warm, theta / h_f[None, :, None]) * h_c[None, :, None]
-    eq_c = comp.solve(eq.actuation, theta0=theta0, options=options)
+    eq_c = comp.solve(eq.actuation, theta0=_transfer(scene, comp, theta, m.warm), options=options)
     valid = finite & eq_c.converged & eq_c.stable
     t_c = _companion_tangents(comp, eq_c, m)
     t_f = torch.where(finite[:, None, None], eq.tangents, torch.zeros_like(eq.tangents))
-    diff = _angle(t_f, t_c)
+    diff = _smooth(_angle(t_f, t_c))
     inf = torch.full_like(diff, math.inf)
     tangent = torch.where(valid[:, None], diff * m.factor, inf) if math.isfinite(m.factor) else inf
     step = (t_f - t_c) * (m.factor if math.isfinite(m.factor) else 0.0)
@@ -382,21 +415,18 @@ def _bands(t: Tensor, bound: Tensor, inner: Tensor) -> Tensor:
 def _max_changes(free: Tensor, sign: Tensor) -> Tensor:
     """Largest number of sign changes ``(…)`` of sequences ``(…, K)`` whose ``free`` entries take either sign.
 
-    Between robust entries ``a < b`` with ``r`` free ones between them, ``r + 1`` changes if their parity
-    allows it (``r + 1 ≡ [σ_a ≠ σ_b]``), else ``r``; a free run at either end gives its length.
+    Between robust entries ``a < b`` the ``b − a`` steps can all change sign unless their parity forbids it
+    (``b − a`` odd for equal signs, even for opposite ones), which costs one; with the alternated signs
+    ``σ'_k = σ_k (−1)^k`` that happens exactly where ``σ'`` changes between consecutive robust entries. So
+    the count is ``K − 1`` minus the changes of ``σ'`` along the robust entries.
     """
     k = free.shape[-1]
     idx = torch.arange(k, device=free.device).expand_as(free)
-    robust_idx = torch.where(free, torch.full_like(idx, -1), idx)
-    last = robust_idx.cummax(-1).values  # last robust index at or before each position
+    alternated = sign ^ (idx % 2 == 1)
+    last = torch.where(free, torch.full_like(idx, -1), idx).cummax(-1).values
     prev = torch.cat((torch.full_like(last[..., :1], -1), last[..., :-1]), -1)
-    gap = idx - prev - 1
-    differ = sign != sign.gather(-1, prev.clamp_min(0))
-    inner_count = torch.where((gap + 1) % 2 == differ.long(), gap + 1, gap)
-    count = torch.where(prev < 0, idx, inner_count)
-    total = torch.where(free, torch.zeros_like(count), count).sum(-1)
-    tail = k - 1 - last[..., -1]
-    return torch.where(last[..., -1] < 0, torch.full_like(total, k - 1), total + tail)
+    lost = ~free & (prev >= 0) & (alternated.gather(-1, prev.clamp_min(0)) != alternated)
+    return (k - 1) - lost.sum(-1)
 
 
 def _forced_count(s: Tensor, c: Tensor, links: Tensor, forced: tuple[bool, ...]) -> Tensor:
@@ -436,8 +466,9 @@ def _exceeds(t: Tensor, c: Tensor, count: Tensor, planar: bool, n_directions: in
         p, q = torch.triu_indices(k, k, offset=1, device=t.device)
         order = torch.argsort(q - p, stable=True)
         blocks = [("circles", None), *(("pairs", sel) for sel in order.split(_PAIR_BLOCK))]
+    done = _separated(t, c) if planar else torch.zeros_like(over)
     for kind, sel in blocks:
-        alive = (~over).nonzero()[:, 0]
+        alive = (~over & ~done).nonzero()[:, 0]
         if alive.numel() == 0:
             break
         for part in alive.split(_CHUNK):
@@ -455,6 +486,15 @@ def _exceeds(t: Tensor, c: Tensor, count: Tensor, planar: bool, n_directions: in
                 top = torch.maximum(top, _forced_count(s, cc, links, forced).amax(-1))
             over[part] = top > count[part]
     return over
+
+
+def _separated(t: Tensor, c: Tensor) -> Tensor:
+    """``(B,)``: no two bands of a planar curve overlap (on the circle of in-plane directions, mod π), so
+    every candidate lies in one band at most and its relaxed count is that of a neighbouring cell: at most
+    the exact maximum."""
+    x = torch.remainder(torch.atan2(t[..., 0], t[..., 2]) + math.pi / 2, math.pi).sort(-1).values
+    gaps = torch.cat((x[:, 1:] - x[:, :-1], x[:, :1] + math.pi - x[:, -1:]), 1)
+    return gaps.amin(-1) > 2 * torch.asin(c.clamp(max=1.0)).amax(-1)
 
 
 def _vertices(t: Tensor, c: Tensor, p: Tensor, q: Tensor) -> tuple[Tensor, Tensor]:

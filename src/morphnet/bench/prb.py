@@ -512,9 +512,12 @@ def _plot(rows: list[dict[str, Any]], path: Path) -> Path:
 
 
 # ------------------------------------------------------------------------------------------- scenes
-def _scene_reference(scene: Scene, u: np.ndarray, converged_n: int) -> tuple[str, np.ndarray, torch.Tensor]:
+def _scene_reference(
+    scene: Scene, u: np.ndarray, converged_n: int, samples: int = 401
+) -> tuple[str, np.ndarray, torch.Tensor]:
     """Continuum (or converged) reference of a shipped scene for actuations ``u``: a description, the tips
-    ``(B, 3)`` in units of L and tangent samples ``(B, n, 3)`` (labels).
+    ``(B, 3)`` in units of L and tangent samples ``(B, n, 3)`` (labels; ``samples`` evenly spaced points of
+    a continuum curve, plus the points where its curvature jumps).
 
     Exact where the physics allows (a tip magnet or point magnets in a uniform field: arcs; tendons routed
     parallel to the backbone without other loads: helices), otherwise the same PRB with ``converged_n``
@@ -525,13 +528,18 @@ def _scene_reference(scene: Scene, u: np.ndarray, converged_n: int) -> tuple[str
         r = ref.point_magnets_planar(
             scene.length, scene.ei_ref, [m.s for m in magnets], [m.moment for m in magnets], u
         )
-        s = np.union1d(np.linspace(0.0, scene.length, 401), r["node_s"])
+        s = np.union1d(np.linspace(0.0, scene.length, samples), r["node_s"])
         th = torch.as_tensor(ref.arcs_theta(r["node_s"], r["node_angle"], s))
         tips = np.stack([r["x_L"], np.zeros(len(u)), r["z_L"]], axis=1) / scene.length
         return "exact arcs", tips, torch.stack((th.sin(), torch.zeros_like(th), th.cos()), dim=-1)
     if kinds == {"Tendon"} and scene.convex:
         gj = scene.ei_ref / (1 + scene.robot.poisson)
-        rods = [ref.kirchhoff_rod(scene.length, scene.ei_ref, gj, tendons=rod_tendons(scene, x)) for x in u]
+        rods = [
+            ref.kirchhoff_rod(
+                scene.length, scene.ei_ref, gj, tendons=rod_tendons(scene, x), n_samples=samples
+            )
+            for x in u
+        ]
         tips = np.stack([r["tip"] for r in rods]) / scene.length
         return "Kirchhoff rod (helices)", tips, torch.as_tensor(np.stack([r["tangents"] for r in rods]))
     fine, half = (

@@ -34,6 +34,9 @@ class PipelineConfig:
             overrides on the same data files.
         n_predict: random actuations timed through the surrogate (batches of 65 536, float32).
         n_exact: random actuations solved and labelled exactly (float64) for the speed-up and agreement.
+        error_rates: ``δ`` of the hybrid (``predict(fallback="exact", error_rate=δ)``) measured on the
+            ``n_exact`` actuations (agreement with their exact labels, fallback rate, samples/s); ``δ = 0``
+            solves every sample.
         grid_nx, grid_ny: class map grid (field angle × |B| for a uniform-field scene).
         n_shapes: random equilibria drawn in the shape figures.
         n_targets: random feasible inverse targets (:func:`morphnet.inverse.random_targets`).
@@ -56,6 +59,7 @@ class PipelineConfig:
     reuse_training: bool = True
     n_predict: int = 1 << 20
     n_exact: int = 4000
+    error_rates: list[float] = field(default_factory=lambda: [0.0, 1e-4, 1e-3])
     grid_nx: int = 121
     grid_ny: int = 40
     n_shapes: int = 60
@@ -87,6 +91,11 @@ class PipelineConfig:
             value = getattr(self, name)
             if isinstance(value, str) or not all(isinstance(x, str) for x in value):
                 raise ValueError(f"pipeline.{name} must be a list of override strings, got {value!r}")
+        rates = self.error_rates
+        if isinstance(rates, str) or not all(
+            isinstance(x, (int, float)) and not isinstance(x, bool) and 0 <= x <= 1 for x in rates
+        ):
+            raise ValueError(f"pipeline.error_rates must be a list of numbers in [0, 1], got {rates!r}")
 
     @classmethod
     def from_mapping(cls, data: Mapping[str, Any]) -> PipelineConfig:
@@ -96,7 +105,7 @@ class PipelineConfig:
         if unknown:
             raise ValueError(f"pipeline.{unknown[0]}: unknown key (allowed: {', '.join(sorted(allowed))})")
         values = dict(data)
-        for name in ("train_overrides", "inverse_overrides"):
+        for name in ("train_overrides", "inverse_overrides", "error_rates"):
             if name in values and values[name] is not None and not isinstance(values[name], str):
                 values[name] = list(values[name])
         return cls(**values)

@@ -146,6 +146,7 @@ def evaluate(ctx: Context) -> SuiteReport:
     pred = sur.predict(ue)
     agree = {s: float((labels[s].count.numpy() == pred.classes[s].numpy()).mean()) for s in sur.strategies}
     speedup = rate_pred / rate_exact
+    hybrid = _hybrid(sur, ue, labels, rate_exact, c.error_rates)
     ctx.say(
         f"surrogate {rate_pred:.3g} samples/s on {c.n_predict} actuations; exact solve + label "
         f"{rate_exact:.3g} samples/s on {c.n_exact}: {speedup:.0f}× faster"
@@ -183,6 +184,7 @@ def evaluate(ctx: Context) -> SuiteReport:
             + f" (converged {float(eq.converged.double().mean()):.2%}).",
             "Command (accuracy on the stored labels, and exact verification):\n\n```bash\n"
             f"{ctx.commands[-1][1]}\n```",
+            *_hybrid_lines(hybrid, c.n_exact, sur),
         ]
     )
     data = {
@@ -195,6 +197,67 @@ def evaluate(ctx: Context) -> SuiteReport:
         "n_predict": c.n_predict,
         "n_exact": c.n_exact,
         "agreement_on_exact": agree,
+        "hybrid": hybrid,
         "threads": thr,
     }
     return SuiteReport("surrogate evaluation", md, figures=list(figures), data=data)
+
+
+def _hybrid(
+    sur: Any, u: np.ndarray, labels: dict[str, Any], rate_exact: float, error_rates: list[float]
+) -> list[dict[str, Any]]:
+    """The hybrid ``predict(fallback="exact", error_rate=δ)`` on ``u`` against its exact ``labels``: agreement
+    (all strategies of a sample right), fallback rate and samples/s (δ = 0 solves every sample: the exact
+    rate, measured above). Uncalibrated surrogates report ``δ > 0`` as unavailable."""
+    out = []
+    for d in error_rates:
+        row: dict[str, Any] = {"error_rate": float(d)}
+        if d == 0:
+            row.update(fallback_rate=1.0, agreement=1.0, samples_per_s=rate_exact, speedup=1.0)
+        elif sur.calibration is None:
+            row["unavailable"] = "no calibration in the checkpoint"
+        else:
+            sur.predict(u[:1], fallback="exact", error_rate=d)  # warm-up
+            start = time.perf_counter()
+            pred = sur.predict(u, fallback="exact", error_rate=d)
+            rate = len(u) / (time.perf_counter() - start)
+            same = np.ones(len(u), dtype=bool)
+            for s in sur.strategies:
+                same &= labels[s].count.numpy() == pred.classes[s].numpy()
+            row.update(
+                fallback_rate=float(pred.fallback.double().mean()),
+                agreement=float(same.mean()),
+                samples_per_s=rate,
+                speedup=rate / rate_exact,
+            )
+        out.append(row)
+    return out
+
+
+def _hybrid_lines(rows: list[dict[str, Any]], n: int, sur: Any) -> list[str]:
+    """Markdown of :func:`_hybrid`."""
+    if not rows:
+        return []
+    cal = sur.calibration
+    table = markdown_table(
+        ["error rate δ", "fallback (exact solves)", "all labels exact", "samples/s", "vs exact"],
+        [
+            [f"{r['error_rate']:g}", "—", r["unavailable"], "—", "—"]
+            if "unavailable" in r
+            else [
+                f"{r['error_rate']:g}",
+                f"{r['fallback_rate']:.2%}",
+                f"{r['agreement']:.3%}",
+                f"{r['samples_per_s']:.3g}",
+                f"{r['speedup']:.1f}×",
+            ]
+            for r in rows
+        ],
+    )
+    source = "no calibration" if cal is None else f"calibrated on {len(cal)} samples ({cal.source})"
+    return [
+        f'Hybrid prediction `predict(fallback="exact", error_rate=δ)` on the same {n} random actuations '
+        f"({source}; low-confidence and out-of-domain samples solved and labelled exactly, their time "
+        "included):",
+        table,
+    ]
