@@ -65,6 +65,10 @@ _INCLUSIVE = 1e-12  # slack (sine of an angle) that makes the relaxed-count comp
 _PARALLEL = 1e-9  # |t_p × t_q| below this: the circles of the pair do not cross at isolated points
 _CHUNK = 64  # curves per chunk of the relaxed maximum over the sphere
 _PAIR_BLOCK = 24  # link pairs per block of candidate vertices
+_COPLANAR = 1e-8  # pair normals of three links closer than this (sine): the links lie in one plane
+_PARALLEL_PAIR = 1e-7  # |t_k × t_{k+1}| below this: the pair has no plane of its own
+_GROUPS = 3  # coplanar groups per curve considered (the longest)
+_DISC = 0.1  # largest disc (rad) around a vertex the fast test of the relaxed maximum accepts
 
 
 @dataclass
@@ -412,33 +416,145 @@ def _bands(t: Tensor, bound: Tensor, inner: Tensor) -> Tensor:
     return torch.where(denominator > 0, c.clamp(max=1.0), torch.ones_like(c))
 
 
-def _max_changes(free: Tensor, sign: Tensor) -> Tensor:
-    """Largest number of sign changes ``(…)`` of sequences ``(…, K)`` whose ``free`` entries take either sign.
+def _max_changes(free: Tensor, sign: Tensor, cut: Tensor | None = None) -> Tensor:
+    """Largest number of sign changes ``(…)`` of sequences ``(…, K)`` whose ``free`` entries take either sign;
+    ``cut (…, K)``: the step ``k − 1 → k`` is not counted (the sequence restarts at ``k``).
 
     Between robust entries ``a < b`` the ``b − a`` steps can all change sign unless their parity forbids it
     (``b − a`` odd for equal signs, even for opposite ones), which costs one; with the alternated signs
     ``σ'_k = σ_k (−1)^k`` that happens exactly where ``σ'`` changes between consecutive robust entries. So
-    the count is ``K − 1`` minus the changes of ``σ'`` along the robust entries.
+    the count is the number of steps minus the changes of ``σ'`` along the robust entries of each piece.
     """
     k = free.shape[-1]
     idx = torch.arange(k, device=free.device).expand_as(free)
     alternated = sign ^ (idx % 2 == 1)
     last = torch.where(free, torch.full_like(idx, -1), idx).cummax(-1).values
     prev = torch.cat((torch.full_like(last[..., :1], -1), last[..., :-1]), -1)
-    lost = ~free & (prev >= 0) & (alternated.gather(-1, prev.clamp_min(0)) != alternated)
-    return (k - 1) - lost.sum(-1)
+    steps = k - 1
+    start = torch.zeros_like(idx)
+    if cut is not None:
+        cut = cut.clone()
+        cut[..., 0] = False
+        start = torch.where(cut, idx, start).cummax(-1).values
+        steps = steps - cut.sum(-1)
+    lost = ~free & (prev >= start) & (alternated.gather(-1, prev.clamp_min(0)) != alternated)
+    return steps - lost.sum(-1)
 
 
-def _forced_count(s: Tensor, c: Tensor, links: Tensor, forced: tuple[bool, ...]) -> Tensor:
-    """Relaxed counts ``(B, V)`` at directions with projections ``s (B, V, K)`` and bands ``c (B, K)``, the
-    links ``links (V, j)`` (those on whose band boundary each direction lies) forced free or robust."""
-    free = s.abs() < c[:, None]
-    sign = s >= 0
+def _forced(s: Tensor, c: Tensor, links: Tensor, forced: tuple[bool, ...]) -> tuple[Tensor, Tensor]:
+    """Free links and signs ``(…, V, K)`` at directions with projections ``s (…, V, K)`` and bands
+    ``c (…, K)``, the links ``links (V, j)`` (on whose band boundary each direction lies) forced free or
+    robust."""
+    free = s.abs() < c[..., None, :]
     for col, is_free in enumerate(forced):
-        hot = torch.zeros(free.shape[1:], dtype=torch.bool, device=s.device)
+        hot = torch.zeros(free.shape[-2:], dtype=torch.bool, device=s.device)
         hot.scatter_(-1, links[:, col : col + 1], True)
-        free = torch.where(hot[None], torch.full_like(free, is_free), free)
-    return _max_changes(free, sign)
+        free = torch.where(hot, torch.full_like(free, is_free), free)
+    return free, s >= 0
+
+
+@dataclass
+class _Groups:
+    """Runs of at least three consecutive links that are coplanar to round-off (a section bent in one plane
+    by symmetry: its continuum counterpart is planar too, so its admissible perturbations keep it planar).
+
+    Attributes:
+        links: ``(B, G, K)`` the links of each group (padding groups are empty).
+        steps: ``(B, G, K)`` the steps ``k − 1 → k`` inside each group.
+        count: ``(B, G)`` largest relaxed count inside each group over the directions of its plane.
+    """
+
+    links: Tensor
+    steps: Tensor
+    count: Tensor
+
+
+def _coplanar_groups(t: Tensor, c: Tensor) -> _Groups | None:
+    """The (up to :data:`_GROUPS` longest) coplanar groups of curves ``t (B, K, 3)`` with bands ``c``."""
+    b, k, _ = t.shape
+    cross = torch.linalg.cross(t[:, :-1], t[:, 1:], dim=-1)  # (B, K − 1) pair normals
+    size = torch.linalg.vector_norm(cross, dim=-1)
+    m = cross / size.clamp_min(1e-300)[..., None]
+    ok = size > _PARALLEL_PAIR
+    flat = torch.linalg.vector_norm(torch.linalg.cross(m[:, :-1], m[:, 1:], dim=-1), dim=-1) <= _COPLANAR
+    joint = torch.zeros(b, k, dtype=torch.bool, device=t.device)
+    joint[:, 1:-1] = ok[:, :-1] & ok[:, 1:] & flat  # links j − 1, j, j + 1 in one plane
+    first = joint & ~torch.cat((torch.zeros_like(joint[:, :1]), joint[:, :-1]), 1)
+    run = torch.where(joint, first.long().cumsum(1), torch.zeros(b, k, dtype=torch.long, device=t.device))
+    n_runs = int(run.max()) if run.numel() else 0
+    if n_runs == 0:
+        return None
+    ids = torch.arange(1, n_runs + 1, device=t.device)
+    in_run = run[:, None, :] == ids[None, :, None]  # (B, R, K) joints of each run
+    links = in_run.clone()
+    links[..., 1:] |= in_run[..., :-1]
+    links[..., :-1] |= in_run[..., 1:]
+    top = links.sum(-1).topk(min(_GROUPS, n_runs), dim=1).indices  # the longest runs
+    links = links.gather(1, top[..., None].expand(-1, -1, k))
+    steps = links.clone()
+    steps[..., 1:] &= links[..., :-1]
+    steps[..., 0] = False
+    # the plane of each group: the normal of its first pair, an in-plane basis from its first link
+    start = links.long().argmax(-1)  # (B, G)
+    normal = m.gather(1, start.clamp(max=k - 2)[..., None].expand(-1, -1, 3))
+    e1 = t.gather(1, start[..., None].expand(-1, -1, 3))
+    e2 = torch.linalg.cross(normal, e1, dim=-1)
+    return _Groups(links, steps, _group_counts(t, c, links, steps, e1, e2))
+
+
+def _group_counts(t: Tensor, c: Tensor, links: Tensor, steps: Tensor, e1: Tensor, e2: Tensor) -> Tensor:
+    """``(B, G)``: largest relaxed count of each group's own links over the in-plane directions of its plane
+    (basis ``e1, e2 (B, G, 3)``). Where the group's bands do not overlap (its in-plane angles mod π are
+    farther apart than two bands) that is the exact planar maximum, the largest count at the midpoints
+    between the breakpoints; otherwise the planar candidates of its links, every step outside it cut."""
+    x = (t[:, None] * e1[:, :, None]).sum(-1)
+    y = (t[:, None] * e2[:, :, None]).sum(-1)
+    phi = torch.atan2(y, x)  # (B, G, K) in-plane angles
+    half = torch.asin(c.clamp(max=1.0))[:, None].expand_as(phi)
+    breaks = torch.remainder(phi + math.pi / 2, math.pi)
+    own = torch.where(links, breaks, torch.full_like(breaks, math.inf)).sort(-1).values
+    gaps = torch.nan_to_num(own[..., 1:] - own[..., :-1], nan=math.inf)
+    last = torch.where(torch.isfinite(own), own, torch.full_like(own, -math.inf)).amax(-1)
+    gaps = torch.cat((gaps, own[..., :1] + math.pi - last[..., None]), -1)
+    width = torch.where(links, half, torch.zeros_like(half)).amax(-1)
+    separated = gaps.amin(-1) > 2 * width
+    every = breaks.sort(-1).values  # all links' breakpoints: a finer partition of the group's cells
+    mid = (every + torch.cat((every[..., 1:], every[..., :1] + math.pi), -1)) / 2 - math.pi / 2
+    w = mid.cos()[..., None] * e1[:, :, None] + mid.sin()[..., None] * e2[:, :, None]  # (B, G, K, 3)
+    sm = torch.einsum("bgvd,bkd->bgvk", w, t)
+    crossing = (sm[..., :-1] * sm[..., 1:] < 0) & steps[:, :, None, 1:]
+    best = crossing.sum(-1).amax(-1)
+    rest = (~separated & links.any(-1)).nonzero(as_tuple=True)
+    if rest[0].numel():
+        ends = torch.cat([phi + a + s * half for a in (math.pi / 2, -math.pi / 2) for s in (1.0, -1.0)], -1)
+        ends = ends[rest]
+        w = ends.cos()[..., None] * e1[rest][:, None] + ends.sin()[..., None] * e2[rest][:, None]
+        tr = t[rest[0]]
+        sr = torch.einsum("rvd,rkd->rvk", w, tr)
+        candidates = torch.arange(t.shape[1], device=t.device).repeat(4)[:, None]
+        outside = ~steps[rest][:, None, :].expand_as(sr)
+        slow = torch.zeros(rest[0].numel(), dtype=torch.long, device=t.device)
+        for forced in ((True,), (False,)):
+            free, sign = _forced(sr, c[rest[0]], candidates, forced)
+            counts = _max_changes(free | ~links[rest][:, None, :], sign, outside)
+            slow = torch.maximum(slow, counts.amax(-1))
+        best[rest] = slow
+    return torch.where(links.any(-1), best, torch.zeros_like(best))
+
+
+def _grouped_changes(free: Tensor, sign: Tensor, groups: _Groups, rows: Tensor) -> Tensor:
+    """``(m,)`` relaxed counts of sequences ``(m, K)`` of the samples ``rows (m,)`` when each subset of their
+    coplanar groups is bounded by its own count (its links free to the neighbours, its inner steps replaced
+    by the group's count); the smallest bound."""
+    links, steps, count = groups.links[rows], groups.steps[rows], groups.count[rows]
+    best = _max_changes(free, sign)
+    for subset in itertools.product((False, True), repeat=links.shape[1]):
+        if not any(subset):
+            continue
+        pick = torch.tensor(subset, device=free.device)
+        bound = _max_changes(free | links[:, pick].any(1), sign, steps[:, pick].any(1))
+        best = torch.minimum(best, bound + count[:, pick].sum(1))
+    return best
 
 
 def _exceeds(t: Tensor, c: Tensor, count: Tensor, planar: bool, n_directions: int = 0) -> Tensor:
@@ -448,17 +564,20 @@ def _exceeds(t: Tensor, c: Tensor, count: Tensor, planar: bool, n_directions: in
     The relaxed count is constant between the band boundaries ``w·t_k = ±c_k``, so its supremum over the
     sphere is attained next to a vertex of their arrangement (both crossings of the circles of two links,
     each forced inside or outside its band: the four cells at the vertex) or next to a lone circle. A
-    planar curve's admissible curves stay planar: its candidates are the in-plane boundary points.
-    Candidates are tried in blocks (lone circles, then pairs of links in order of their distance along the
-    chain) and a sample leaves as soon as one exceeds. ``sampled``: the counts along its directions.
+    planar curve's admissible curves stay planar: its candidates are the in-plane boundary points; so do
+    the coplanar groups of a spatial curve (:class:`_Groups`), whose bound replaces the independent one
+    where it is smaller. Candidates are tried in blocks (lone circles, then pairs of links in order of
+    their distance along the chain) and a sample leaves as soon as one exceeds. ``sampled``: the counts
+    along its directions.
     """
     b, k, _ = t.shape
     over = torch.zeros(b, dtype=torch.bool, device=t.device)
+    groups = None if planar else _coplanar_groups(t, c)
     if n_directions:
         dirs = morse.fibonacci_sphere(n_directions, dtype=t.dtype, device=t.device)
         for part in torch.arange(b, device=t.device).split(_CHUNK):
             s = torch.einsum("vd,bkd->bvk", dirs, t[part])
-            over[part] = _max_changes(s.abs() < c[part][:, None], s >= 0).amax(-1) > count[part]
+            over[part] = _over(s.abs() < c[part][:, None], s >= 0, count[part], groups, part)
         return over
     if planar:
         blocks: list[tuple[str, Tensor | None]] = [("planar", None)]
@@ -466,7 +585,11 @@ def _exceeds(t: Tensor, c: Tensor, count: Tensor, planar: bool, n_directions: in
         p, q = torch.triu_indices(k, k, offset=1, device=t.device)
         order = torch.argsort(q - p, stable=True)
         blocks = [("circles", None), *(("pairs", sel) for sel in order.split(_PAIR_BLOCK))]
-    done = _separated(t, c) if planar else torch.zeros_like(over)
+    if planar:
+        done = _separated(t, c)
+    else:
+        done, fails = _isolated(t, c, count, groups)
+        over |= fails
     for kind, sel in blocks:
         alive = (~over & ~done).nonzero()[:, 0]
         if alive.numel() == 0:
@@ -481,11 +604,79 @@ def _exceeds(t: Tensor, c: Tensor, count: Tensor, planar: bool, n_directions: in
                 assert sel is not None
                 w, links = _vertices(tc, cc, p[sel], q[sel])
             s = torch.einsum("bvd,bkd->bvk", w, tc)
-            top = torch.zeros(part.numel(), dtype=torch.long, device=t.device)
             for forced in itertools.product((True, False), repeat=links.shape[1]):
-                top = torch.maximum(top, _forced_count(s, cc, links, forced).amax(-1))
-            over[part] = top > count[part]
+                free, sign = _forced(s, cc, links, forced)
+                over[part] |= _over(free, sign, count[part], groups, part)
     return over
+
+
+def _over(free: Tensor, sign: Tensor, count: Tensor, groups: _Groups | None, rows: Tensor) -> Tensor:
+    """``(b,)``: some candidate (free links and signs ``(b, V, K)``) exceeds ``count (b,)`` (after the
+    coplanar groups' bound of the samples ``rows`` where they have groups)."""
+    bad = _max_changes(free, sign) > count[:, None]
+    if groups is not None and bool(bad.any()):
+        bi, vi = bad.nonzero(as_tuple=True)
+        bad[bi, vi] = _grouped_changes(free[bi, vi], sign[bi, vi], groups, rows[bi]) > count[bi]
+    return bad.any(-1)
+
+
+def _isolated(t: Tensor, c: Tensor, count: Tensor, groups: _Groups | None) -> tuple[Tensor, Tensor]:
+    """Decides most spatial curves without enumerating candidates: ``(decided (B,), exceeds (B,))``.
+
+    Where no point lies in three bands, every direction has at most two free links ``p, q`` and their four
+    sign combinations are the PRB's own cells at the vertex of their circles, so the relaxed count is at
+    most the exact maximum: the bands of ``p, q`` meet within ``R = (c_p + c_q) / |t_p × t_q|`` of the
+    vertex ``±n_pq``, and no third band may reach that disc (``|n_pq·t_r| > c_r + R``). Pairs inside one
+    coplanar group meet at its pole; there the group's bound applies instead (its links free to their
+    neighbours, its inner count its own), provided no other band reaches the pole's disc. A curve for which
+    a test fails stays undecided (the full enumeration decides it).
+    """
+    b, k, _ = t.shape
+    p, q = torch.triu_indices(k, k, offset=1, device=t.device)
+    decided = torch.zeros(b, dtype=torch.bool, device=t.device)
+    exceeds = torch.zeros_like(decided)
+    for part in torch.arange(b, device=t.device).split(_CHUNK):
+        tc, cc = t[part], c[part]
+        cross = torch.linalg.cross(tc[:, p], tc[:, q], dim=-1)
+        size = torch.linalg.vector_norm(cross, dim=-1)  # (b, P)
+        radius = (cc[:, p] + cc[:, q]) / size.clamp_min(1e-300)
+        near = (
+            torch.einsum("bpd,bkd->bpk", cross / size.clamp_min(1e-300)[..., None], tc).abs()
+            <= cc[:, None] + radius[..., None]
+        )
+        near[:, torch.arange(p.numel()), p] = False
+        near[:, torch.arange(p.numel()), q] = False
+        crowded = near.any(-1) | (radius > _DISC)  # (b, P): a third band reaches the vertex, or no vertex
+        if groups is None:
+            decided[part] = ~crowded.any(-1)
+            continue
+        links = groups.links[part]  # (b, G, K)
+        same = links[:, :, p] & links[:, :, q]  # (b, G, P): the pair lies in group g
+        crowded &= ~same.any(1)
+        pole_radius = torch.where(same, radius[:, None], torch.zeros_like(same, dtype=t.dtype)).amax(-1)
+        pole_ok, pole_count = _pole_counts(tc, cc, links, groups.steps[part], groups.count[part], pole_radius)
+        decided[part] = ~crowded.any(-1) & pole_ok.all(-1)
+        exceeds[part] = decided[part] & (pole_count > count[part][:, None]).any(-1)
+    return decided, exceeds
+
+
+def _pole_counts(
+    t: Tensor, c: Tensor, links: Tensor, steps: Tensor, count: Tensor, radius: Tensor
+) -> tuple[Tensor, Tensor]:
+    """At the poles ``±n_g`` of each coplanar group: ``(clear (b, G), bound (b, G))`` — no band of a link
+    outside the group reaches the pole's disc of ``radius (b, G)``, and the relaxed count there with the
+    group's bound (the larger of the two poles)."""
+    idx = links.long().argmax(-1)  # (b, G) first link of each group
+    t0 = t.gather(1, idx[..., None].expand(-1, -1, 3))
+    t1 = t.gather(1, (idx + 1).clamp(max=t.shape[1] - 1)[..., None].expand(-1, -1, 3))
+    normal = torch.linalg.cross(t0, t1, dim=-1)
+    normal = normal / torch.linalg.vector_norm(normal, dim=-1, keepdim=True).clamp_min(1e-300)
+    s = torch.einsum("bgd,bkd->bgk", normal, t)  # (b, G, K)
+    clear = ((s.abs() > c[:, None] + radius[..., None]) | links).all(-1) & (radius < _DISC)
+    free = links | (s.abs() < c[:, None])
+    bound = torch.maximum(*(_max_changes(free, sign, steps) + count for sign in (s >= 0, s < 0)))
+    empty = ~links.any(-1)
+    return clear | empty, torch.where(empty, torch.zeros_like(bound), bound)
 
 
 def _separated(t: Tensor, c: Tensor) -> Tensor:
