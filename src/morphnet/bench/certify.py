@@ -29,7 +29,9 @@ from morphnet.certify import SAFETY, _angle, certify, companion_scene, tangents_
 __all__ = ["measure", "run"]
 
 STRATEGIES = ("initial", "distal", "max")
-_SAMPLES = 101  # evenly spaced points of a closed-form reference curve (plus its curvature jumps)
+#: evenly spaced points of a closed-form reference curve (plus its curvature jumps): planar, spatial (the
+#: exact maximum over the sphere of a 101-point spatial curve costs 0.17 s, of a 51-point one 9 ms)
+_SAMPLES = {True: 101, False: 51}
 
 
 def _reference_labels(
@@ -40,23 +42,25 @@ def _reference_labels(
     mode: str,
     need: Mapping[str, torch.Tensor],
 ) -> tuple[str, dict[str, torch.Tensor], torch.Tensor | None]:
-    """Reference counts ``{strategy: (B,)}`` where ``need[strategy]`` (−1 elsewhere) and, for the warm-started
-    PRB reference, the true tangent error at every link ``(B, N + 1)`` (rad; Richardson-corrected for the
-    reference's own error)."""
+    """Reference counts ``{strategy: (B,)}`` where ``need[strategy]`` (narrowed here to the references that
+    converged to a stable state; −1 elsewhere) and, for the warm-started PRB reference, the true tangent
+    error at every link ``(B, N + 1)`` (rad; Richardson-corrected for the reference's own error)."""
     from morphnet.bench.prb import _scene_reference
 
     true = None
     if mode == "warm":
         fine = companion_scene(scene, converged_n)
         eq_f = fine.solve(u, theta0=transfer(scene, fine, eq.theta))
-        kind, t_ref = f"PRB N = {converged_n} (warm-started)", eq_f.tangents
+        kind, t_ref, ok = f"PRB N = {converged_n} (warm-started)", eq_f.tangents, eq_f.converged & eq_f.stable
         c = (converged_n / scene.n_joints) ** 2
         true = _angle(eq.tangents, tangents_at_sigma(scene, fine, eq_f)) * c / (c - 1)
     else:
-        kind, _, t_ref = _scene_reference(scene, u, converged_n, samples=_SAMPLES)
+        kind, _, t_ref, ok_np = _scene_reference(scene, u, converged_n, samples=_SAMPLES[scene.planar])
+        ok = torch.as_tensor(ok_np)
     labels = {}
     for s in need:
         labels[s] = torch.full((len(u),), -1, dtype=torch.long)
+        need[s] &= ok
         rows = need[s].nonzero()[:, 0]
         if rows.numel():
             labels[s][rows] = morse.describe(t_ref[rows], s, chunk_size=8).count
@@ -85,6 +89,7 @@ def measure(
         "certified_wrong": dict.fromkeys(strategies, 0),
         "wrong": dict.fromkeys(strategies, 0),
         "compared": dict.fromkeys(strategies, 0),
+        "certified_compared": dict.fromkeys(strategies, 0),
         "seconds": {"solve": 0.0, "label": 0.0, "certify": 0.0, "reference": 0.0},
         "ratio_max": 0.0,
         "ratio_q": [],
@@ -101,7 +106,7 @@ def measure(
         flags, error = certify(scene, eq, labels)
         t3 = time.perf_counter()
         # every label is compared where cheap; "max" only where certified (its reference is the costly one)
-        need = {s: flags[s] if s == "max" else torch.ones_like(flags[s]) for s in strategies}
+        need = {s: flags[s].clone() if s == "max" else torch.ones_like(flags[s]) for s in strategies}
         kind, ref, true = _reference_labels(scene, u, eq, converged_n, reference, need)
         t4 = time.perf_counter()
         for key, dt in (("solve", t1 - t0), ("label", t2 - t1), ("certify", t3 - t2), ("reference", t4 - t3)):
@@ -112,6 +117,7 @@ def measure(
             acc["certified_wrong"][s] += int((flags[s] & wrong).sum())
             acc["wrong"][s] += int(wrong.sum())
             acc["compared"][s] += int(need[s].sum())
+            acc["certified_compared"][s] += int((flags[s] & need[s]).sum())
         if true is not None:
             ok = eq.converged & error.valid
             ratio = (true / (SAFETY * error.tangent).clamp_min(1e-300))[ok][true[ok] > 1e-9]
@@ -134,6 +140,7 @@ def measure(
         "certified_wrong": acc["certified_wrong"],
         "wrong": acc["wrong"],
         "compared": acc["compared"],
+        "certified_compared": acc["certified_compared"],
         "seconds": sec,
         "cost_vs_solve": (sec["solve"] + sec["certify"]) / sec["solve"],
         "cost_vs_solve_label": (sec["solve"] + sec["label"] + sec["certify"]) / (sec["solve"] + sec["label"]),
@@ -180,14 +187,14 @@ def run(cfg: Mapping[str, Any], out_dir: Path, quick: bool, echo: Echo) -> Suite
         )
         data.append(r)
         for s in STRATEGIES:
-            k, m = r["certified_wrong"][s], round(r["certified_rate"][s] * r["samples"])
+            k, m = r["certified_wrong"][s], r["certified_compared"][s]
             rows.append(
                 [
                     r["scene"],
                     s,
                     r["samples"],
                     f"{r['certified_rate'][s]:.3%}",
-                    k,
+                    f"{k} of {m}",
                     _bound(k, m),
                     f"{r['wrong'][s]} of {r['compared'][s]}",
                     f"{r['cost_vs_solve']:.2f}×",
@@ -203,15 +210,16 @@ def run(cfg: Mapping[str, Any], out_dir: Path, quick: bool, echo: Echo) -> Suite
     md = "\n\n".join(
         [
             "Random actuations (dataset sampler `field`), default rule at the scene's N, labels certified "
-            f"by `morphnet.certify.certify` (safety {SAFETY:g}) and compared with the reference's labels. "
-            "Cost: (solve + certify) / solve and (solve + label + certify) / (solve + label), one process.",
+            f"by `morphnet.certify.certify` (safety {SAFETY:g}) and compared with the reference's labels "
+            "where the reference converged to a stable state (`max`: certified samples only). Cost: "
+            "(solve + certify) / solve and (solve + label + certify) / (solve + label), one process.",
             markdown_table(
                 [
                     "scene",
                     "strategy",
                     "samples",
                     "certified",
-                    "certified but wrong",
+                    "certified but wrong (of compared)",
                     "95 % bound on that rate",
                     "wrong (compared)",
                     "cost / solve",

@@ -514,10 +514,11 @@ def _plot(rows: list[dict[str, Any]], path: Path) -> Path:
 # ------------------------------------------------------------------------------------------- scenes
 def _scene_reference(
     scene: Scene, u: np.ndarray, converged_n: int, samples: int = 401
-) -> tuple[str, np.ndarray, torch.Tensor]:
+) -> tuple[str, np.ndarray, torch.Tensor, np.ndarray]:
     """Continuum (or converged) reference of a shipped scene for actuations ``u``: a description, the tips
-    ``(B, 3)`` in units of L and tangent samples ``(B, n, 3)`` (labels; ``samples`` evenly spaced points of
-    a continuum curve, plus the points where its curvature jumps).
+    ``(B, 3)`` in units of L, tangent samples ``(B, n, 3)`` (labels; ``samples`` evenly spaced points of a
+    continuum curve, plus the points where its curvature jumps) and whether each reference converged to a
+    stable state ``(B,)``.
 
     Exact where the physics allows (a tip magnet or point magnets in a uniform field: arcs; tendons routed
     parallel to the backbone without other loads: helices), otherwise the same PRB with ``converged_n``
@@ -531,7 +532,8 @@ def _scene_reference(
         s = np.union1d(np.linspace(0.0, scene.length, samples), r["node_s"])
         th = torch.as_tensor(ref.arcs_theta(r["node_s"], r["node_angle"], s))
         tips = np.stack([r["x_L"], np.zeros(len(u)), r["z_L"]], axis=1) / scene.length
-        return "exact arcs", tips, torch.stack((th.sin(), torch.zeros_like(th), th.cos()), dim=-1)
+        ok = np.asarray(r["converged"]) & (np.asarray(r["min_eigenvalue"]) > 0)
+        return "exact arcs", tips, torch.stack((th.sin(), torch.zeros_like(th), th.cos()), dim=-1), ok
     if kinds == {"Tendon"} and scene.convex:
         gj = scene.ei_ref / (1 + scene.robot.poisson)
         rods = [
@@ -541,14 +543,15 @@ def _scene_reference(
             for x in u
         ]
         tips = np.stack([r["tip"] for r in rods]) / scene.length
-        return "Kirchhoff rod (helices)", tips, torch.as_tensor(np.stack([r["tangents"] for r in rods]))
+        ok = np.array([bool(r["converged"]) for r in rods])
+        return "Kirchhoff rod (helices)", tips, torch.as_tensor(np.stack([r["tangents"] for r in rods])), ok
     fine, half = (
         Scene(replace(scene.robot, n_joints=n), scene.magnets, scene.loads)
         for n in (converged_n, converged_n // 2)
     )
     eq, eq_half = fine.solve(u), half.solve(u)
     tips = (4 * eq.positions[:, -1] - eq_half.positions[:, -1]).double().numpy() / (3 * scene.length)
-    return f"PRB N = {converged_n} (Richardson)", tips, eq.tangents
+    return f"PRB N = {converged_n} (Richardson)", tips, eq.tangents, (eq.converged & eq.stable).numpy()
 
 
 def scene_fidelity(name: str, n_samples: int, converged_n: int, seed: int = 0) -> dict[str, Any]:
@@ -563,7 +566,7 @@ def scene_fidelity(name: str, n_samples: int, converged_n: int, seed: int = 0) -
     eq = scene.solve(u)
     seconds = time.perf_counter() - t0
     t0 = time.perf_counter()
-    kind, tips, t_ref = _scene_reference(scene, u, converged_n if scene.planar else converged_n // 2)
+    kind, tips, t_ref, _ = _scene_reference(scene, u, converged_n if scene.planar else converged_n // 2)
     ref_seconds = time.perf_counter() - t0
     err = np.linalg.norm(eq.positions[:, -1].numpy() / scene.length - tips, axis=-1)
     agree = {
