@@ -13,9 +13,10 @@ defaults:
   - bench@surrogate: surrogate
   - bench@inverse: inverse
   - bench@trace: trace
+  - bench@certify: certify
   - optional bench@stability: stability
 
-suites: [prb, solver, labeller, surrogate, inverse, stability, trace]
+suites: [prb, solver, labeller, surrogate, inverse, stability, trace, certify]
 quick: false        # small sizes (the tests, pipeline=quick)
 threads: 1          # torch intra-op threads (on 2 shared cores one thread is fastest, see README)
 out: null           # report folder; null = the Hydra run directory (outputs/bench/<time>)

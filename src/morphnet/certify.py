@@ -557,9 +557,12 @@ def _grouped_changes(free: Tensor, sign: Tensor, groups: _Groups, rows: Tensor) 
     return best
 
 
-def _exceeds(t: Tensor, c: Tensor, count: Tensor, planar: bool, n_directions: int = 0) -> Tensor:
+def _exceeds(
+    t: Tensor, c: Tensor, count: Tensor, planar: bool, n_directions: int = 0, coplanar: bool = True
+) -> Tensor:
     """``(B,)``: some direction has an admissible curve (bands ``c (B, K)``) with more than ``count``
-    critical points; ``n_directions > 0``: some of the ``sampled`` strategy's directions.
+    critical points; ``n_directions > 0``: some of the ``sampled`` strategy's directions; ``coplanar``:
+    coplanar groups stay planar (else every link is perturbed on its own).
 
     The relaxed count is constant between the band boundaries ``w·t_k = ±c_k``, so its supremum over the
     sphere is attained next to a vertex of their arrangement (both crossings of the circles of two links,
@@ -572,7 +575,7 @@ def _exceeds(t: Tensor, c: Tensor, count: Tensor, planar: bool, n_directions: in
     """
     b, k, _ = t.shape
     over = torch.zeros(b, dtype=torch.bool, device=t.device)
-    groups = None if planar else _coplanar_groups(t, c)
+    groups = None if planar or not coplanar else _coplanar_groups(t, c)
     if n_directions:
         dirs = morse.fibonacci_sphere(n_directions, dtype=t.dtype, device=t.device)
         for part in torch.arange(b, device=t.device).split(_CHUNK):

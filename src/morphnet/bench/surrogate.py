@@ -36,6 +36,7 @@ __all__ = [
     "SurrogateBenchConfig",
     "exact_rate",
     "generate",
+    "hybrid_rows",
     "markdown",
     "plot_surrogate",
     "predict_rate",
@@ -188,6 +189,43 @@ def exact_rate(
         eq.tangents, surrogate.strategies, **{k: lab[k] for k in ("tol", "n_directions") if k in lab}
     )
     return len(u) / (time.perf_counter() - start), (eq, labels)
+
+
+def hybrid_rows(
+    sur: Any,
+    u: np.ndarray,
+    labels: dict[str, Any],
+    rate_exact: float,
+    error_rates: Sequence[float],
+    measure_zero: bool = False,
+) -> list[dict[str, Any]]:
+    """The hybrid ``predict(fallback="exact", error_rate=δ)`` on ``u`` against its exact ``labels``: agreement
+    (all strategies of a sample right, and per strategy), fallback rate and samples/s. ``δ = 0`` solves every
+    sample: unless ``measure_zero`` its row is the exact rate measured by the caller. Uncalibrated surrogates
+    report ``δ > 0`` as unavailable."""
+    out = []
+    for d in error_rates:
+        row: dict[str, Any] = {"error_rate": float(d)}
+        if d == 0 and not measure_zero:
+            row.update(fallback_rate=1.0, agreement=1.0, samples_per_s=rate_exact, speedup=1.0)
+        elif d > 0 and sur.calibration is None:
+            row["unavailable"] = "no calibration in the checkpoint"
+        else:
+            sur.predict(u[:1], fallback="exact", error_rate=d)  # warm-up
+            start = time.perf_counter()
+            pred = sur.predict(u, fallback="exact", error_rate=d)
+            rate = len(u) / (time.perf_counter() - start)
+            same = {s: labels[s].count.numpy() == pred.classes[s].numpy() for s in sur.strategies}
+            row.update(
+                fallback_rate=float(pred.fallback.double().mean()),
+                agreement=float(np.logical_and.reduce(list(same.values())).mean()),
+                agreement_per_strategy={s: float(v.mean()) for s, v in same.items()},
+                samples_per_s=rate,
+                speedup=rate / rate_exact,
+                threshold=sur.threshold(d),
+            )
+        out.append(row)
+    return out
 
 
 def throughput(

@@ -31,7 +31,7 @@ from morphnet.cli.common import hydra_entry
 __all__ = ["SUITES", "run", "run_suite"]
 
 #: Suites in report order (``morphnet.bench.<name>``).
-SUITES = ("prb", "solver", "labeller", "surrogate", "inverse", "stability", "trace")
+SUITES = ("prb", "solver", "labeller", "surrogate", "inverse", "stability", "trace", "certify")
 
 
 def _out_dir(cfg: DictConfig) -> Path:

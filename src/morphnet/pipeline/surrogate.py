@@ -117,7 +117,7 @@ def _n_train(surrogate_path: str) -> int | None:
 
 def evaluate(ctx: Context) -> SuiteReport:
     """Test-file metrics (from the training run), metric figures and the throughput comparison."""
-    from morphnet.bench.surrogate import exact_rate, predict_rate
+    from morphnet.bench.surrogate import exact_rate, hybrid_rows, predict_rate
     from morphnet.cli.common import random_actuations
     from morphnet.models.plots import plot_report
     from morphnet.surrogate import Surrogate
@@ -146,7 +146,7 @@ def evaluate(ctx: Context) -> SuiteReport:
     pred = sur.predict(ue)
     agree = {s: float((labels[s].count.numpy() == pred.classes[s].numpy()).mean()) for s in sur.strategies}
     speedup = rate_pred / rate_exact
-    hybrid = _hybrid(sur, ue, labels, rate_exact, c.error_rates)
+    hybrid = hybrid_rows(sur, ue, labels, rate_exact, c.error_rates)
     ctx.say(
         f"surrogate {rate_pred:.3g} samples/s on {c.n_predict} actuations; exact solve + label "
         f"{rate_exact:.3g} samples/s on {c.n_exact}: {speedup:.0f}× faster"
@@ -203,39 +203,8 @@ def evaluate(ctx: Context) -> SuiteReport:
     return SuiteReport("surrogate evaluation", md, figures=list(figures), data=data)
 
 
-def _hybrid(
-    sur: Any, u: np.ndarray, labels: dict[str, Any], rate_exact: float, error_rates: list[float]
-) -> list[dict[str, Any]]:
-    """The hybrid ``predict(fallback="exact", error_rate=δ)`` on ``u`` against its exact ``labels``: agreement
-    (all strategies of a sample right), fallback rate and samples/s (δ = 0 solves every sample: the exact
-    rate, measured above). Uncalibrated surrogates report ``δ > 0`` as unavailable."""
-    out = []
-    for d in error_rates:
-        row: dict[str, Any] = {"error_rate": float(d)}
-        if d == 0:
-            row.update(fallback_rate=1.0, agreement=1.0, samples_per_s=rate_exact, speedup=1.0)
-        elif sur.calibration is None:
-            row["unavailable"] = "no calibration in the checkpoint"
-        else:
-            sur.predict(u[:1], fallback="exact", error_rate=d)  # warm-up
-            start = time.perf_counter()
-            pred = sur.predict(u, fallback="exact", error_rate=d)
-            rate = len(u) / (time.perf_counter() - start)
-            same = np.ones(len(u), dtype=bool)
-            for s in sur.strategies:
-                same &= labels[s].count.numpy() == pred.classes[s].numpy()
-            row.update(
-                fallback_rate=float(pred.fallback.double().mean()),
-                agreement=float(same.mean()),
-                samples_per_s=rate,
-                speedup=rate / rate_exact,
-            )
-        out.append(row)
-    return out
-
-
 def _hybrid_lines(rows: list[dict[str, Any]], n: int, sur: Any) -> list[str]:
-    """Markdown of :func:`_hybrid`."""
+    """Markdown of :func:`morphnet.bench.surrogate.hybrid_rows`."""
     if not rows:
         return []
     cal = sur.calibration
