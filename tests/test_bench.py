@@ -183,3 +183,18 @@ def test_surrogate_suite_quick(tmp_path: Path) -> None:
         data["throughput"]["exact_samples_per_s"].values()
     )
     assert (tmp_path / "surrogate_accuracy_throughput.png").exists() and "## surrogate" in text
+
+
+def test_certify_suite_quick(tmp_path: Path) -> None:
+    """The certify suite at quick sizes: every scene measured, no certified label differs from its reference,
+    and the tangent bound held on every link of the warm-started PRB reference."""
+    text = run(_compose(["suites=[certify]", "quick=true", f"out={tmp_path}"])).read_text()
+    data = json.loads((tmp_path / "report.json").read_text())["certify"]
+    assert "error" not in data, data.get("traceback")
+    scenes = {r["scene"]: r for r in data["scenes"]}
+    assert set(scenes) == {"mag3_planar", "tdcr_2seg", "mag3_spatial"}
+    for r in scenes.values():
+        assert sum(r["certified_wrong"].values()) == 0, r
+        assert r["certified_rate"]["initial"] > 0.8, r
+    assert scenes["mag3_spatial"]["bound_ratio_max"] < 1
+    assert "certified but wrong" in text

@@ -74,6 +74,11 @@ def test_pipeline_tiny(tmp_path: Path, restore_threads: None) -> None:
         assert r["n"] == 1000
         assert r["accuracy"] > r["majority_accuracy"], s
     assert report["surrogate evaluation"]["speedup"] > 1
+    hybrid = {r["error_rate"]: r for r in report["surrogate evaluation"]["hybrid"]}
+    assert set(hybrid) == {0.0, 1e-4, 1e-3}
+    assert hybrid[0.0]["fallback_rate"] == 1.0 and hybrid[0.0]["agreement"] == 1.0
+    assert 0 <= hybrid[1e-3]["fallback_rate"] <= 1 and hybrid[1e-3]["samples_per_s"] > 0
+    assert "Hybrid prediction" in md
     inv = report["inverse"]
     assert inv["n_targets"] == 2
     assert {"cold", "warm"} <= set(inv)
