@@ -21,6 +21,7 @@ from morphnet.scene import Scene
 if TYPE_CHECKING:  # what the lazy attributes below resolve to, for type checkers
     from morphnet import (
         bench,
+        certify,
         config,
         data,
         datagen,
@@ -43,6 +44,7 @@ __all__ = [
     "Surrogate",
     "__version__",
     "bench",
+    "certify",
     "config",
     "data",
     "datagen",

@@ -9,25 +9,28 @@ sections), warm-started from the scene's solution (joint curvatures interpolated
 The companion's frame field is evaluated at the scene's ``σ_k`` by integrating its joint curvatures,
 linear within each section (third order, exact on arcs and helices), and the difference is
 Richardson-extrapolated: with ``r`` the smallest ratio of joints per section (scene / companion) and the
-layout's order ``p``, the error of the scene's tangent is ``∠(t_N, t_c) / (r^p − 1)``. The same rule gives
-the tip position error and the error of ``λ_min``. The companion costs one warm-started direct solve
-with half the joints (5–25 % of the default-rule solve, measured in the README).
+layout's order ``p``, the error of the scene's tangent is ``∠(t_N, t_c) / (r^p − 1)``, taken as its
+largest value over the link and its neighbours and over the links closer to the base (one link's
+difference can vanish where the error does not). The same rule gives the tip position error and the error
+of ``λ_min``. The companion costs one warm-started direct solve with half the joints.
 
-**Certificate** (:func:`certify_labels`). A label is certified when no curve within the estimated error
-has another count: every link's angular distance ``asin|v·t_k|`` to the degenerate great circle exceeds
-its bound ``b_k = safety · (ê_k + δ_k) + ê_v`` — ``ê_k`` the estimate above, ``δ_k`` a bound on the
-continuum tangent's excursion between two link samples (a quarter of the normal part of the second
-difference of the tangents within a section: a tangent field may cross the plane ``⟂ v`` twice between
-samples only closer to it than that), ``ê_v`` the change of the direction itself (``distal``: from the
-Richardson-extrapolated tangents; ``initial`` and fixed vectors: 0). For ``max`` and ``sampled`` the
-count must also be maximal under every admissible perturbation: the largest *relaxed* count (a joint
-counts where its two links may have opposite signs within their bounds) over the sphere, exact at the
-vertices of the arrangement of the circles ``v·t_k = ±sin b_k`` (``sampled``: over its directions), must
-not exceed the label. The sample must also be converged and stable with ``λ_min`` above its own error
+**Certificate** (:func:`certify_labels`). A label is certified when no curve within the error bounds
+``b_k = safety · ê_k`` (plus, for ``distal``, the change of the direction computed from the
+Richardson-extrapolated tangents) has another count: every link's sign along the label's direction ``v``
+is robust (``asin|v·t_k| > b_k``), and no interval between two link samples can hide extra zeros of the
+continuum's ``f(s) = v·t(s)`` (decided from the second differences of ``f``: :func:`_fixed_check`).
+``max`` and ``sampled`` also need the count to stay maximal: the largest *relaxed* count (links within
+their bands ``|w·t_k| < c_k`` take either sign; the bands add the excursion between samples) over the
+sphere (``sampled``: over its directions) must not exceed the label. It is exact at the vertices of the
+arrangement of the band circles (planar curves: their in-plane boundary points), found by a fast test for
+curves whose bands never overlap three at a time, else enumerated. Links perturbed independently make
+the poles of coplanar sections hopeless (every band passes through them), so runs of links coplanar to
+round-off — bent in one plane by symmetry, as the continuum is — keep planar perturbations there
+(:class:`_Groups`). The sample must also be converged and stable with ``λ_min`` above its own error
 bound, its companion converged and stable, and the label not ambiguous.
 
 The safety factor :data:`SAFETY` was chosen from the ratio of true to estimated errors measured against
-continuum references (README, "Certified labels").
+continuum references (README, "Certified labels and hybrid prediction").
 """
 
 from __future__ import annotations
@@ -61,7 +64,6 @@ __all__ = [
 SAFETY = 1.5
 """Factor on the estimated errors in the certificate (see the module docstring and the README)."""
 
-_INCLUSIVE = 1e-12  # slack (sine of an angle) that makes the relaxed-count comparisons conservative
 _PARALLEL = 1e-9  # |t_p × t_q| below this: the circles of the pair do not cross at isolated points
 _CHUNK = 64  # curves per chunk of the relaxed maximum over the sphere
 _PAIR_BLOCK = 24  # link pairs per block of candidate vertices
@@ -116,7 +118,8 @@ def companion_scene(scene: Scene, n_joints: int | None = None) -> Scene:
     """The scene on a chain with ``n_joints`` joints (default ``⌈N/2⌉``, at least one per section)."""
     n_sections = len(scene.discretisation.sections)
     n = max(-(-scene.n_joints // 2), n_sections) if n_joints is None else int(n_joints)
-    return Scene(replace(scene.robot, n_joints=n), scene.magnets, scene.loads, scene.bounds, scene.name)
+    bounds = (scene.bounds[0].tolist(), scene.bounds[1].tolist())
+    return Scene(replace(scene.robot, n_joints=n), scene.magnets, scene.loads, bounds, scene.name)
 
 
 def _section_of(disc: Discretisation, s: np.ndarray) -> np.ndarray:
@@ -430,7 +433,7 @@ def _max_changes(free: Tensor, sign: Tensor, cut: Tensor | None = None) -> Tenso
     alternated = sign ^ (idx % 2 == 1)
     last = torch.where(free, torch.full_like(idx, -1), idx).cummax(-1).values
     prev = torch.cat((torch.full_like(last[..., :1], -1), last[..., :-1]), -1)
-    steps = k - 1
+    steps: int | Tensor = k - 1
     start = torch.zeros_like(idx)
     if cut is not None:
         cut = cut.clone()

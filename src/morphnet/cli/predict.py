@@ -301,6 +301,7 @@ def run(cfg: DictConfig | Mapping[str, Any]) -> dict[str, Any]:
         f"({summary['predict_samples_per_s']:.3g} samples/s)"
     )
     if pred.fallback is not None:
+        assert error_rate is not None
         n_fb = int(pred.fallback.sum())
         summary.update(error_rate=float(error_rate), fallback=n_fb, fallback_rate=n_fb / max(len(u), 1))
         print(
