@@ -117,7 +117,7 @@ def _n_train(surrogate_path: str) -> int | None:
 
 def evaluate(ctx: Context) -> SuiteReport:
     """Test-file metrics (from the training run), metric figures and the throughput comparison."""
-    from morphnet.bench.surrogate import exact_rate, predict_rate
+    from morphnet.bench.surrogate import exact_rate, hybrid_rows, predict_rate
     from morphnet.cli.common import random_actuations
     from morphnet.models.plots import plot_report
     from morphnet.surrogate import Surrogate
@@ -146,6 +146,7 @@ def evaluate(ctx: Context) -> SuiteReport:
     pred = sur.predict(ue)
     agree = {s: float((labels[s].count.numpy() == pred.classes[s].numpy()).mean()) for s in sur.strategies}
     speedup = rate_pred / rate_exact
+    hybrid = hybrid_rows(sur, ue, labels, rate_exact, c.error_rates)
     ctx.say(
         f"surrogate {rate_pred:.3g} samples/s on {c.n_predict} actuations; exact solve + label "
         f"{rate_exact:.3g} samples/s on {c.n_exact}: {speedup:.0f}× faster"
@@ -183,6 +184,7 @@ def evaluate(ctx: Context) -> SuiteReport:
             + f" (converged {float(eq.converged.double().mean()):.2%}).",
             "Command (accuracy on the stored labels, and exact verification):\n\n```bash\n"
             f"{ctx.commands[-1][1]}\n```",
+            *_hybrid_lines(hybrid, c.n_exact, sur),
         ]
     )
     data = {
@@ -195,6 +197,36 @@ def evaluate(ctx: Context) -> SuiteReport:
         "n_predict": c.n_predict,
         "n_exact": c.n_exact,
         "agreement_on_exact": agree,
+        "hybrid": hybrid,
         "threads": thr,
     }
     return SuiteReport("surrogate evaluation", md, figures=list(figures), data=data)
+
+
+def _hybrid_lines(rows: list[dict[str, Any]], n: int, sur: Any) -> list[str]:
+    """Markdown of :func:`morphnet.bench.surrogate.hybrid_rows`."""
+    if not rows:
+        return []
+    cal = sur.calibration
+    table = markdown_table(
+        ["error rate δ", "fallback (exact solves)", "all labels exact", "samples/s", "vs exact"],
+        [
+            [f"{r['error_rate']:g}", "—", r["unavailable"], "—", "—"]
+            if "unavailable" in r
+            else [
+                f"{r['error_rate']:g}",
+                f"{r['fallback_rate']:.2%}",
+                f"{r['agreement']:.3%}",
+                f"{r['samples_per_s']:.3g}",
+                f"{r['speedup']:.1f}×",
+            ]
+            for r in rows
+        ],
+    )
+    source = "no calibration" if cal is None else f"calibrated on {len(cal)} samples ({cal.source})"
+    return [
+        f'Hybrid prediction `predict(fallback="exact", error_rate=δ)` on the same {n} random actuations '
+        f"({source}; low-confidence and out-of-domain samples solved and labelled exactly, their time "
+        "included):",
+        table,
+    ]
