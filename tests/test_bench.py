@@ -36,7 +36,7 @@ def quick_report(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
             "prb.quick_overrides.n_joints=[10,20]",
             "prb.quick_overrides.repeats=1",
             "labeller.quick_overrides.equilibria.n=50",
-            "solver.scenes=[mag3_planar]",
+            "solver.quick_overrides.scenes=[mag3_planar,tendon_spatial]",
             "solver.quick_overrides.n=200",
             "solver.quick_overrides.scipy_n=5",
         ]
@@ -102,12 +102,15 @@ def test_labeller_sampled_never_beats_exact(quick_report: dict[str, Any]) -> Non
 
 def test_solver_scaling_sweep(quick_report: dict[str, Any]) -> None:
     sweep = quick_report["data"]["solver"]["sweep"]
-    assert [(r["scene"], r["n_joints"]) for r in sweep] == [("mag3_planar", 20), ("mag3_planar", 40)]
+    assert [(r["scene"], r["n_joints"]) for r in sweep] == [
+        (scene, n) for scene in ("mag3_planar", "tendon_spatial") for n in (20, 40)
+    ]
     assert all(r["converged_stable_rate"] == 1.0 and r["us_per_sample_iteration"] > 0 for r in sweep)
 
 
 def test_solver_numbers_are_sane(quick_report: dict[str, Any]) -> None:
-    (res,) = quick_report["data"]["solver"]["results"]
+    res, tendons = quick_report["data"]["solver"]["results"]
+    assert tendons["scene"] == "tendon_spatial" and tendons["field_max_T"] is None  # a scene without a field
     assert res["scene"] == "mag3_planar" and res["n"] == 200 and res["n_scipy"] == 5
     assert res["torch_f64"]["converged_stable_rate"] == 1.0
     assert res["scipy"]["converged_stable_rate"] == 1.0

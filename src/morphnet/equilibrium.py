@@ -35,7 +35,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from morphnet.hessian import eigh
+from morphnet.hessian import DENSE_EIGEN_MAX, eigh
 
 if TYPE_CHECKING:
     from morphnet.scene import Scene
@@ -200,6 +200,8 @@ class _NewtonResult:
     tangent: Tensor | None = None
 
 
+_DENSE_BYTES = 64 * 2**20
+"""Memory of one block of dense Hessians (the eigendecompositions of indefinite samples)."""
 _SAFE_STEP = 1e-2
 """A positive-definite, undamped Newton step no larger than this (rad, every joint) is taken without a line
 search: its quadratic model is accurate far beyond the energy decrease the search would check."""
@@ -266,12 +268,13 @@ def _newton(
         polish = newton & (dtheta.abs().amax(-1) <= tol_a)  # converged; the last tiny step is applied
         done = polish | (pd & small_gradient)
         indefinite = (~pd).nonzero()[:, 0]
-        if indefinite.numel():
-            dtheta[indefinite], lowest = _negative_curvature_step(
-                hess.select(indefinite).dense(), grad[indefinite], mu_a[indefinite], inv_sk
+        # dense eigendecompositions of the indefinite samples, in blocks of bounded memory
+        for part in indefinite.split(max(1, _DENSE_BYTES // (8 * 4 * grad.shape[1] ** 2))):
+            dtheta[part], lowest = _negative_curvature_step(
+                hess.select(part).dense(), grad[part], mu_a[part], inv_sk
             )
             # stationary and degenerate (not a saddle): a symmetry orbit or a bifurcation point
-            done[indefinite] = small_gradient[indefinite] & (lowest > -opts.stability_tol)
+            done[part] = small_gradient[part] & (lowest > -opts.stability_tol)
         scale = torch.clamp(opts.max_step / dtheta.abs().amax(-1).clamp_min(1e-300), max=1.0)
         dtheta = dtheta * scale[:, None]
         slope = (grad * dtheta).sum(-1)
@@ -414,8 +417,12 @@ def _continuation(
 
 
 def _auto_chunk(scene: Scene) -> int:
+    """Samples per chunk: 256 MiB of working arrays — O(N) per sample for structured Newton systems, plus
+    dense matrices where the scene's system is dense or its λ_min is computed densely."""
     n = scene.n_joints * scene.dof
-    per_sample = 8 * (12 * n * n + (9 * scene.n_joints**2 if scene.dof == 3 else 0))
+    form = scene.hessian_form
+    dense = form == "dense" or (form == "semiseparable" and n <= DENSE_EIGEN_MAX)
+    per_sample = 8 * (64 * n * scene.dof + (12 * n * n if dense else 0))
     return int(max(1, min(4096, (256 * 2**20) // per_sample)))
 
 

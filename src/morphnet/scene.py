@@ -196,6 +196,16 @@ class Scene:
         return any(slot.load.fixed for slot in self._slots)
 
     @property
+    def hessian_form(self) -> str:
+        """Form of the Newton system (:meth:`evaluate`): ``"chain"`` (planar, no coupled load: tridiagonal
+        in the joint angles' cumulative sums), ``"dense"`` (a coupled load without per-element second
+        derivatives: tendons between disks) or ``"semiseparable"``."""
+        coupled = [slot.load for slot in self._slots if slot.load.coupled]
+        if any(not load.element_hessians for load in coupled):
+            return "dense"
+        return "chain" if self.planar and not coupled else "semiseparable"
+
+    @property
     def field_max(self) -> float | None:
         """Bound on the uniform-field magnitude, when the scene has one."""
         from morphnet.loads.field import UniformField

@@ -739,8 +739,9 @@ def markdown(
     for r in results:
         t, s, c = r["torch_f64"], r["scipy"], r["comparison"]
         sd, cd = r["scipy_direct"], r["comparison_direct"]
+        field = "—" if r["field_max_T"] is None else f"{r['field_max_T']:g}"
         lines.append(
-            f"| {r['scene']} | {r['n_joints']}×{r['dof']} | {r['field_max_T']:g} | "
+            f"| {r['scene']} | {r['n_joints']}×{r['dof']} | {field} | "
             f"{t['eq_per_s']:.0f} ({r['n']}) | {sd['eq_per_s']:.1f} ({r['n_scipy']}) | "
             f"**{cd['throughput_ratio_torch_over_scipy_direct']:.1f}×** | {s['eq_per_s']:.1f} | "
             f"{c['throughput_ratio_torch_over_scipy']:.1f}× | "

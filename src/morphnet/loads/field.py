@@ -131,6 +131,7 @@ class DipoleField(Load):
     """
 
     coupled = True
+    element_hessians = True
 
     def __init__(
         self,
