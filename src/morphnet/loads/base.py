@@ -131,9 +131,9 @@ class Load(ABC):
     load factor in [0, 1] used to ramp them on), ``coupled = True`` when their element gradients depend on
     the configuration (then :meth:`hessian` adds ``JᵀQJ``; ``element_hessians = True`` when
     :meth:`element_hessian` gives it per element, so the Newton system stays structured), ``local = True``
-    when the energy is a sum of per-joint terms of the joint coordinates (:meth:`local_terms`, no elements), and ``convex = True`` when
-    the energy is convex in the joint coordinates (a scene whose loads are all convex has a unique
-    equilibrium: no continuation is needed).
+    when the energy is a sum of per-joint terms of the joint coordinates (:meth:`local_terms`, no
+    elements), and ``convex = True`` when the energy is convex in the joint coordinates (a scene whose
+    loads are all convex has a unique equilibrium: no continuation is needed).
     """
 
     fixed: bool = False
