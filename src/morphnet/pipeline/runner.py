@@ -46,7 +46,7 @@ def estimates(cfg: PipelineConfig, solve_factor: float = 1.0) -> list[tuple[str,
     grid = cfg.grid_nx * cfg.grid_ny + cfg.n_shapes
     f = solve_factor
     return [
-        ("data", f * (cfg.n_train + cfg.n_test) / _GEN_PER_S + 2.0),
+        ("data", f * (cfg.n_train + cfg.n_test) / (_GEN_PER_S * min(cfg.workers, os.cpu_count() or 1)) + 2.0),
         ("training", 0.95 * cfg.n_train * cfg.epochs / _TRAIN_SAMPLE_EPOCHS_PER_S + 8.0),
         ("evaluation", 4 * cfg.n_predict / _PREDICT_PER_S + f * cfg.n_exact / _EXACT_PER_S + 4.0),
         ("morphology", f * grid / _EXACT_PER_S + 6.0),
@@ -54,7 +54,7 @@ def estimates(cfg: PipelineConfig, solve_factor: float = 1.0) -> list[tuple[str,
     ]
 
 
-def solve_cost_factor(scene: Scene, solver_cfg: Mapping[str, Any], n: int = 128) -> float:
+def solve_cost_factor(scene: Scene, solver_cfg: Mapping[str, Any], n: int = 512) -> float:
     """Measured time per equilibrium of ``scene`` (a probe solve of ``n`` random actuations, after a tiny
     warm-up) over the nominal planar one, at least 1/4 — only for the ETA display."""
     import numpy as np
