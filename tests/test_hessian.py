@@ -74,7 +74,30 @@ def test_semiseparable_solve_quadratic_and_verdict_match_dense(n: int, d: int, r
     expected = torch.linalg.eigvalsh(full * inv[:, None] * inv[None, :])[:, 0]
     torch.testing.assert_close(
         h.scaled_min_eigenvalue(k), expected, rtol=0, atol=1e-11
-    )  # n·d = 210: bisection
+    )  # n·d = 210: the certified bracket by sweeps
+    if n * d > 192:  # that bracket never mixes samples: each one alone gives the same bits
+        alone = torch.cat([h.select(torch.tensor([i])).scaled_min_eigenvalue(k) for i in range(b)])
+        assert torch.equal(alone, h.scaled_min_eigenvalue(k))
+
+
+def test_semiseparable_min_eigenvalue_of_indefinite_and_clustered_spectra() -> None:
+    """Negative, clustered and repeated smallest eigenvalues: the bracket stays certified (λ_min to 1e-11)."""
+    g = torch.Generator().manual_seed(5)
+    n, d, b = 70, 3, 6
+    q = torch.linalg.qr(torch.randn(b, n * d, n * d, generator=g, dtype=torch.float64))[0]
+    spectrum = torch.linspace(1.0, 5.0, n * d, dtype=torch.float64).repeat(b, 1)
+    spectrum[:, 0] = torch.tensor([-2.0, 1e-9, 0.999999, 1.0, 1.0, -1e-3], dtype=torch.float64)
+    full = q @ torch.diag_embed(spectrum) @ q.transpose(-1, -2)
+    # exact semiseparable form of any symmetric matrix: r = n·d generators (G_i = rows, F_j = columns)
+    blocks = full.reshape(b, n, d, n, d)
+    diag = torch.stack([blocks[:, i, :, i, :] for i in range(n)], 1)
+    eye = torch.eye(n * d, dtype=torch.float64).reshape(n, d, n * d).transpose(1, 2)
+    left = eye[None].expand(b, -1, -1, -1).contiguous()  # G_i = [e rows of joint i]ᵀ
+    right = full.reshape(b, n * d, n, d).transpose(1, 2).contiguous()  # F_j = the columns of joint j
+    h = SemiseparableHessian(diag, left, right)
+    torch.testing.assert_close(h.dense(), full, rtol=0, atol=1e-12)
+    k = torch.ones(n * d, dtype=torch.float64)
+    torch.testing.assert_close(h.scaled_min_eigenvalue(k), spectrum[:, 0], rtol=0, atol=1e-11)
 
 
 def test_planar_sturm_bisection_matches_eigvalsh() -> None:

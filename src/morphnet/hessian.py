@@ -36,7 +36,11 @@ __all__ = [
 
 DENSE_EIGEN_MAX = 192
 """Largest number of unknowns whose scaled smallest eigenvalue is computed densely (``eigvalsh``, O(n³));
-larger semiseparable Hessians use O(N) bisection."""
+larger semiseparable Hessians shrink a certified bracket by O(N) sweeps (shift-and-invert iteration)."""
+_EIGEN_ROUNDS = 24
+"""Rounds of the shift-and-invert bracket (two sweeps each) before plain bisection takes over."""
+_EIGEN_RTOL = 1e-13
+"""Relative width (of ``max(1, |λ|)``) at which the bracket of ``λ_min`` is closed."""
 
 _ALIGN = 4
 """LAPACK's batched kernels round differently depending on each matrix's memory alignment (seen for
@@ -312,12 +316,17 @@ class SemiseparableHessian(HessianOperator):
         return SemiseparableHessian(self.diag[index], self.left[index], self.right[index])
 
     def scaled_min_eigenvalue(self, k: Tensor) -> Tensor:
-        """Dense up to :data:`DENSE_EIGEN_MAX` unknowns; beyond, bisection on ``λ`` with the positive
-        definiteness of ``H − λK`` (all pivots of the O(N) elimination): O(N) per step, about 60 steps."""
+        """Dense up to :data:`DENSE_EIGEN_MAX` unknowns; beyond, a bracket ``lo < λ_min ≤ hi`` shrunk by
+        O(N) sweeps: ``lo`` is certified by the positive definiteness of ``H − lo K`` (all pivots of the
+        elimination), ``hi`` is the Rayleigh quotient of a shift-and-invert iterate ``(H − lo K)⁻¹ K x``.
+        Each round tests a point just below ``hi`` (a fraction ``γ`` of the bracket, smaller after every
+        success), so a converged iterate closes the bracket in a few rounds; bisection finishes what is
+        left after :data:`_EIGEN_ROUNDS`."""
         b, n, d, _ = self.diag.shape
         if n * d <= DENSE_EIGEN_MAX:
             return super().scaled_min_eigenvalue(k)
         kb = k.reshape(n, d)
+        kf = k.reshape(1, n * d)
         hi = (self.diag.diagonal(dim1=-2, dim2=-1) / kb).amin((-1, -2))  # Rayleigh quotients of e_i
         rhs = self.diag.new_zeros(b, n * d)
         width = torch.ones_like(hi)
@@ -328,10 +337,34 @@ class SemiseparableHessian(HessianOperator):
                 break
             width = torch.where(pd, width, 4 * width)
             lo = torch.where(pd, lo, hi - width)
+
+        def closed() -> Tensor:
+            return hi - lo <= _EIGEN_RTOL * torch.clamp(hi.abs(), min=1.0)
+
+        x = (1.0 / kf.sqrt()).expand(b, -1)
+        gamma = torch.full_like(hi, 0.5)
+        for _ in range(_EIGEN_ROUNDS):
+            open_ = ~closed()
+            if not bool(open_.any()):
+                break
+            y = self.solve_shifted(kf * x, -lo, k)[0]
+            y = y / (kf * y * y).sum(-1, keepdim=True).sqrt()
+            rho = self.quadratic(y)  # K-normalised: the Rayleigh quotient, an upper bound of λ_min
+            ok = open_ & torch.isfinite(rho)
+            hi = torch.where(ok, torch.minimum(hi, rho), hi)
+            x = torch.where(ok[:, None], y, x)
+            trial = hi - gamma * (hi - lo)
+            below = self.solve_shifted(rhs, -trial, k)[1]  # λ_min > trial
+            lo = torch.where(open_ & below, trial, lo)
+            hi = torch.where(open_ & ~below, trial, hi)
+            gamma = torch.where(below, torch.clamp(gamma * 1e-3, min=1e-9), torch.clamp(gamma * 30, max=0.5))
         for _ in range(60):
+            open_ = ~closed()
+            if not bool(open_.any()):
+                break
             mid = 0.5 * (lo + hi)
             pd = self.solve_shifted(rhs, -mid, k)[1]
-            lo, hi = torch.where(pd, mid, lo), torch.where(pd, hi, mid)
+            lo, hi = torch.where(open_ & pd, mid, lo), torch.where(open_ & ~pd, mid, hi)
         return 0.5 * (lo + hi)
 
     def isfinite(self) -> Tensor:
