@@ -30,8 +30,11 @@ def _generate_sharded(ctx: Context, config: Any, workers: int) -> dict[str, Any]
     from morphnet.datagen.job import file_summary
     from morphnet.datagen.merge import merge
 
+    # shard 0 shows its progress (the shards are of equal size: its rate and ETA are the file's)
     shards = [
-        dataclasses.replace(config, shard=k, num_shards=workers, threads=1, progress=False)
+        dataclasses.replace(
+            config, shard=k, num_shards=workers, threads=1, progress=config.progress and k == 0
+        )
         for k in range(workers)
     ]
     t0 = time.perf_counter()
