@@ -40,6 +40,8 @@ def _generate_sharded(ctx: Context, config: Any, workers: int) -> dict[str, Any]
     t0 = time.perf_counter()
     with multiprocessing.get_context("spawn").Pool(workers) as pool:
         parts = pool.map(_generate_shard, shards)
+        pool.close()  # let the workers exit on their own (terminate() can leak their semaphores)
+        pool.join()
     wall = time.perf_counter() - t0
     merge(config.out, echo=ctx.say)
     summary = file_summary(Path(config.out), config.labeller.strategies)
