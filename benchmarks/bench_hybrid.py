@@ -39,6 +39,7 @@ def main() -> None:
     ap.add_argument("--model", default="64x3")
     ap.add_argument("--experiment", default="mag3_planar")
     ap.add_argument("--error-rates", default="0,1e-4,1e-3")
+    ap.add_argument("--confidence", type=float, default=0.95, help="also rows of the high-probability rule")
     ap.add_argument("--train-threads", type=int, default=2)
     ap.add_argument("--out", type=Path, default=Path("/tmp/morphnet_bench_hybrid"))
     ap.add_argument("--json", type=Path, default=None)
@@ -76,12 +77,25 @@ def main() -> None:
     assert sur.calibration is not None
     smallest = 1.0 / (len(sur.calibration) + 1)
     rows = hybrid_rows(sur, u, labels, rate_exact, [*rates, smallest], measure_zero=True)
+    rows += hybrid_rows(sur, u, labels, rate_exact, [d for d in rates if d > 0], confidence=args.confidence)
     load1 = os.getloadavg()
     table = markdown_table(
-        ["δ", "fallback", "all exact", "initial", "distal", "max", "samples/s", "vs exact", "threshold"],
+        [
+            "δ",
+            "confidence",
+            "fallback",
+            "all exact",
+            "initial",
+            "distal",
+            "max",
+            "samples/s",
+            "vs exact",
+            "threshold",
+        ],
         [
             [
                 f"{r['error_rate']:.3g}",
+                "average" if r["confidence"] is None else f"{r['confidence']:g}",
                 f"{r['fallback_rate']:.3%}",
                 f"{r['agreement']:.4%}",
                 *(f"{r['agreement_per_strategy'][s]:.4%}" for s in ("initial", "distal", "max")),

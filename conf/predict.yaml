@@ -13,6 +13,7 @@ verify_max: null      # verify at most this many samples (the first ones); null 
 solver: {}            # overrides of the checkpoint's solver options for verify (e.g. +solver.method=direct)
 fallback: null        # exact: solve + label exactly the low-confidence and out-of-domain samples
 error_rate: null      # δ with fallback=exact: P(a returned label is not exact) ≤ δ (calibrated; 0 = solve all)
+confidence: null      # 1 − α: that bound holds with probability 1 − α over the calibration draw (null: on average)
 device: cpu
 batch_size: 65536
 max_rows: 20          # rows of the stdout table

@@ -64,6 +64,40 @@ def test_conformal_guarantee_by_simulation() -> None:
     assert accepted / reps > 0.5
 
 
+def test_confidence_threshold_controls_the_risk_with_high_probability() -> None:
+    """``confidence = 1 − α``: the allowance is the largest k with P(Bin(n, δ) ≤ k) ≤ α (checked against
+    the binomial sum), and over many calibration draws the true error rate of the accepted labels exceeds δ
+    in at most about α of them — where the average rule exceeds it far more often."""
+    from morphnet.models.calibration import _binomial_allowance
+
+    for n, delta, conf in ((50_000, 1e-4, 0.95), (300, 0.02, 0.9), (1000, 1e-5, 0.95)):
+        k = _binomial_allowance(n, delta, conf)
+        cdf = [
+            sum(math.comb(n, i) * delta**i * (1 - delta) ** (n - i) for i in range(j + 1)) for j in (k, k + 1)
+        ]
+        assert (k == -1 or cdf[0] <= 1 - conf) and cdf[1] > 1 - conf
+    assert _binomial_allowance(50_000, 1e-4, 0.95) == 1
+
+    gen = torch.Generator().manual_seed(3)
+    delta, n, reps, alpha = 0.02, 400, 400, 0.1
+    population = _calibration(200_000, gen)  # the "true" distribution: risks measured on it
+    pop_score = population.scores.double().amin(1)
+    pop_wrong = ~population.correct.all(1)
+
+    def risk(tau: float) -> float:
+        return float((pop_wrong & (pop_score >= tau)).double().mean())
+
+    exceed = {"average": 0, "confidence": 0}
+    for _ in range(reps):
+        cal = _calibration(n, gen)
+        exceed["average"] += risk(cal.threshold(delta)) > delta
+        exceed["confidence"] += risk(cal.threshold(delta, confidence=1 - alpha)) > delta
+    assert exceed["confidence"] / reps <= alpha + 3 * math.sqrt(alpha / reps)
+    assert exceed["average"] > exceed["confidence"]
+    with pytest.raises(ValueError, match="confidence"):
+        population.threshold(0.01, confidence=1.0)
+
+
 def test_delta_zero_every_label_is_exact(trained_run) -> None:
     from morphnet import Surrogate
 
@@ -141,6 +175,10 @@ def test_predict_cli_fallback(trained_run, tmp_path: Path, capsys) -> None:
     assert "solved and labelled exactly" in capsys.readouterr().out
     summary = run(predict_cfg([*args, "fallback=exact", "error_rate=0.01"]))
     assert 0 <= summary["fallback_rate"] < 1
+    sure = run(predict_cfg([*args, "fallback=exact", "error_rate=0.01", "confidence=0.95"]))
+    assert sure["fallback_rate"] >= summary["fallback_rate"]  # the high-probability rule is stricter
+    with pytest.raises(ValueError, match="confidence: needs fallback=exact"):
+        run(predict_cfg([*args, "confidence=0.95"]))
     with pytest.raises(ValueError, match="error_rate: needs fallback=exact"):
         run(predict_cfg([*args, "error_rate=0.01"]))
     with pytest.raises(ValueError, match="needs error_rate"):

@@ -17,9 +17,10 @@ extrapolation.
 whose calibrated confidence is below the split-conformal threshold (:mod:`morphnet.models.calibration`),
 and every sample outside the training domain, are solved and labelled exactly (the checkpoint's scene,
 solver and labeller settings); for fresh samples like the calibration ones the probability that a returned
-label is not exact is at most ``δ``, and ``δ = 0`` solves every sample. A checkpoint without a calibration
-(written before calibrations were stored, or trained without held-out test data) refuses ``δ > 0`` with an
-error saying how to calibrate it; ``δ = 0`` needs none.
+label is not exact is at most ``δ`` (on average over calibration sets; with ``confidence=1 − α`` the true
+rate exceeds ``δ`` with probability at most ``α``), and ``δ = 0`` solves every sample. A checkpoint
+without a calibration (written before calibrations were stored, or trained without held-out test data)
+refuses ``δ > 0`` with an error saying how to calibrate it; ``δ = 0`` needs none.
 
 Checkpoints are read with ``torch.load(weights_only=True)`` (see :mod:`morphnet.models.checkpoint`): a
 file holding pickled Python objects is refused, nothing in it is executed. Both the exported
@@ -313,6 +314,7 @@ class Surrogate:
         *,
         fallback: str | None = None,
         error_rate: float | None = None,
+        confidence: float | None = None,
     ) -> Prediction:
         """Class indices, names and probabilities per strategy (+ regression) of raw actuations ``u``.
 
@@ -326,21 +328,23 @@ class Surrogate:
                 threshold of ``error_rate`` and those outside the training domain (``Prediction.fallback``).
             error_rate: ``δ ∈ [0, 1]`` with ``fallback="exact"``: the returned labels of a sample are all
                 exact with probability at least ``1 − δ`` (split-conformal; ``δ = 0``: every sample solved).
+            confidence: ``1 − α ∈ (0, 1)``: the threshold holds the error rate below ``δ`` with probability
+                ``1 − α`` over the calibration draw, not only on average (more samples fall back).
 
         Raises:
             ValueError: wrong shape, a non-finite entry (naming the sample and the column), a bad
                 ``fallback``/``error_rate``, or ``δ > 0`` without a calibration.
         """
         if fallback is None:
-            if error_rate is not None:
-                raise ValueError("error_rate needs fallback='exact'")
+            if error_rate is not None or confidence is not None:
+                raise ValueError("error_rate and confidence need fallback='exact'")
             with torch.enable_grad() if differentiable else torch.inference_mode():
                 return self._predict(self._as_input(u), batch_size)
         if fallback != "exact":
             raise ValueError(f"fallback must be None or 'exact', got {fallback!r}")
         if differentiable:
             raise ValueError("fallback='exact' is not differentiable (the exact labels are integers)")
-        tau = self.threshold(error_rate)
+        tau = self.threshold(error_rate, confidence)
         with torch.inference_mode():
             t = self._as_input(u)
             logits, _ = self._logits(t, batch_size)
@@ -367,14 +371,17 @@ class Surrogate:
                 onehot[inside.nonzero()[:, 0], count[inside]] = 1.0
                 probs[rows] = onehot
 
-    def threshold(self, error_rate: float | None) -> float:
-        """The calibrated score threshold of ``error_rate`` (``inf`` for 0: every sample is solved).
+    def threshold(self, error_rate: float | None, confidence: float | None = None) -> float:
+        """The calibrated score threshold of ``error_rate`` (``inf`` for 0: every sample is solved), with
+        ``confidence``: the high-probability rule of :mod:`morphnet.models.calibration`.
 
         Raises:
             ValueError: ``error_rate`` missing or outside [0, 1], or ``δ > 0`` without a calibration.
         """
         if error_rate is None or not isinstance(error_rate, (int, float)) or not 0 <= error_rate <= 1:
             raise ValueError(f"fallback='exact' needs error_rate in [0, 1], got {error_rate!r}")
+        if confidence is not None and not (isinstance(confidence, (int, float)) and 0 < confidence < 1):
+            raise ValueError(f"confidence must be a number in (0, 1), got {confidence!r}")
         if error_rate == 0:
             return float("inf")
         if self.calibration is None:
@@ -384,7 +391,7 @@ class Surrogate:
                 "it on held-out labelled data (Surrogate.calibrate(u, labels) then save, or morphnet-train "
                 "with data.test_path=FILE), or use error_rate=0 (every sample solved exactly)"
             )
-        return self.calibration.threshold(float(error_rate), self.strategies)
+        return self.calibration.threshold(float(error_rate), self.strategies, confidence)
 
     def calibrate(
         self, u: Tensor | np.ndarray, labels: Mapping[str, Any], source: str = "", batch_size: int = 65536

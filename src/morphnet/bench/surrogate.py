@@ -198,22 +198,23 @@ def hybrid_rows(
     rate_exact: float,
     error_rates: Sequence[float],
     measure_zero: bool = False,
+    confidence: float | None = None,
 ) -> list[dict[str, Any]]:
     """The hybrid ``predict(fallback="exact", error_rate=δ)`` on ``u`` against its exact ``labels``: agreement
     (all strategies of a sample right, and per strategy), fallback rate and samples/s. ``δ = 0`` solves every
     sample: unless ``measure_zero`` its row is the exact rate measured by the caller. Uncalibrated surrogates
-    report ``δ > 0`` as unavailable."""
+    report ``δ > 0`` as unavailable. ``confidence``: the high-probability threshold rule."""
     out = []
     for d in error_rates:
-        row: dict[str, Any] = {"error_rate": float(d)}
+        row: dict[str, Any] = {"error_rate": float(d), "confidence": confidence}
         if d == 0 and not measure_zero:
             row.update(fallback_rate=1.0, agreement=1.0, samples_per_s=rate_exact, speedup=1.0)
         elif d > 0 and sur.calibration is None:
             row["unavailable"] = "no calibration in the checkpoint"
         else:
-            sur.predict(u[:1], fallback="exact", error_rate=d)  # warm-up
+            sur.predict(u[:1], fallback="exact", error_rate=d, confidence=confidence)  # warm-up
             start = time.perf_counter()
-            pred = sur.predict(u, fallback="exact", error_rate=d)
+            pred = sur.predict(u, fallback="exact", error_rate=d, confidence=confidence)
             rate = len(u) / (time.perf_counter() - start)
             same = {s: labels[s].count.numpy() == pred.classes[s].numpy() for s in sur.strategies}
             row.update(
@@ -222,7 +223,7 @@ def hybrid_rows(
                 agreement_per_strategy={s: float(v.mean()) for s, v in same.items()},
                 samples_per_s=rate,
                 speedup=rate / rate_exact,
-                threshold=sur.threshold(d),
+                threshold=sur.threshold(d, confidence),
             )
         out.append(row)
     return out

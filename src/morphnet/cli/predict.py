@@ -257,6 +257,7 @@ def run(cfg: DictConfig | Mapping[str, Any]) -> dict[str, Any]:
         "threads",
         "fallback",
         "error_rate",
+        "confidence",
         "hydra",
     }
     unknown = sorted(set(c) - allowed)
@@ -268,14 +269,17 @@ def run(cfg: DictConfig | Mapping[str, Any]) -> dict[str, Any]:
     u, stored = read_actuations(c["input"], sur.actuation_names)
     fallback = c.get("fallback") or None
     error_rate = c.get("error_rate")
+    confidence = None if c.get("confidence") is None else float(c["confidence"])
     if error_rate is not None and fallback is None:
         raise ValueError("error_rate: needs fallback=exact")
+    if confidence is not None and fallback is None:
+        raise ValueError("confidence: needs fallback=exact")
     if fallback is not None:
         if fallback != "exact":
             raise ValueError(f"fallback: must be exact or null, got {fallback!r}")
         if error_rate is None:
             raise ValueError("fallback=exact needs error_rate=δ (a number in [0, 1]; 0 solves every sample)")
-        sur.threshold(float(error_rate))  # a missing calibration or a bad δ fails before any work
+        sur.threshold(float(error_rate), confidence)  # a missing calibration or a bad δ fails before work
     if len(u):
         sur.predict(u[:1])  # warm-up (first-call initialisation is not prediction time)
     start = time.perf_counter()
@@ -284,6 +288,7 @@ def run(cfg: DictConfig | Mapping[str, Any]) -> dict[str, Any]:
         batch_size=int(c.get("batch_size", 65536)),
         fallback=fallback,
         error_rate=None if error_rate is None else float(error_rate),
+        confidence=confidence,
     )
     if sur.device.type == "cuda":
         torch.cuda.synchronize()

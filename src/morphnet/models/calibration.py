@@ -14,6 +14,13 @@ exchangeable with the calibration samples, P(the returned labels are not all exa
 over the calibration draw. No threshold satisfies δ < 1/(n + 1): every sample is then solved (δ = 0 means
 every label is exact).
 
+That guarantee is an average over calibration sets; one set may give a threshold whose true error rate
+exceeds δ. With ``confidence = 1 − α`` the threshold is instead the smallest one accepting at most ``k``
+wrong calibration samples, ``k`` the largest count with ``P(Binomial(n, δ) ≤ k) ≤ α``: since the loss is
+non-increasing in ``τ``, the true error rate of the returned labels exceeds δ with probability at most α
+over the calibration draw (a risk-controlling prediction set in the sense of Bates, Angelopoulos, Lei,
+Malik & Jordan 2021, with the exact binomial bound).
+
 Stored in the checkpoint as plain tensors (``calibration.scores (n, S)`` float32, ``calibration.correct
 (n, S)`` bool) and JSON metadata (``calibration``: strategies, score, n, source).
 """
@@ -80,16 +87,22 @@ class Calibration:
             raise ValueError(f"strategies: {missing[0]!r} is not calibrated (calibrated: {self.strategies})")
         return [self.strategies.index(s) for s in wanted]
 
-    def threshold(self, error_rate: float, strategies: Sequence[str] | None = None) -> float:
+    def threshold(
+        self, error_rate: float, strategies: Sequence[str] | None = None, confidence: float | None = None
+    ) -> float:
         """The score threshold ``τ(δ)`` for ``error_rate = δ`` over ``strategies`` (default all): ``inf``
-        when ``δ < 1/(n + 1)`` (every sample is solved), ``-inf`` when no calibration error needs one."""
+        when no threshold is admissible (every sample is solved), ``-inf`` when no calibration error needs
+        one. ``confidence = 1 − α``: the high-probability rule (module docstring) instead of the average."""
         if not (isinstance(error_rate, (int, float)) and 0.0 <= float(error_rate) <= 1.0):
             raise ValueError(f"error_rate must be a number in [0, 1], got {error_rate!r}")
         cols = self._columns(strategies)
         score = self.scores[:, cols].double().amin(1)
         wrong = ~self.correct[:, cols].all(1)
         n = len(self)
-        allowed = math.floor(float(error_rate) * (n + 1) - 1 + 1e-9)  # wrong samples that may be accepted
+        if confidence is None:
+            allowed = math.floor(float(error_rate) * (n + 1) - 1 + 1e-9)  # wrong samples that may be accepted
+        else:
+            allowed = _binomial_allowance(n, float(error_rate), _confidence(confidence))
         if allowed < 0:
             return math.inf
         bad = score[wrong].sort(descending=True).values
@@ -98,9 +111,11 @@ class Calibration:
         # accept strictly above the (allowed + 1)-th largest wrong score: at most `allowed` are accepted
         return float(torch.nextafter(bad[allowed], torch.tensor(math.inf, dtype=bad.dtype)))
 
-    def summary(self, error_rate: float, strategies: Sequence[str] | None = None) -> dict[str, float]:
+    def summary(
+        self, error_rate: float, strategies: Sequence[str] | None = None, confidence: float | None = None
+    ) -> dict[str, float]:
         """Threshold, and the calibration samples' fallback rate and error rate of the accepted labels."""
-        tau = self.threshold(error_rate, strategies)
+        tau = self.threshold(error_rate, strategies, confidence)
         cols = self._columns(strategies)
         score = self.scores[:, cols].double().amin(1)
         wrong = ~self.correct[:, cols].all(1)
@@ -139,3 +154,22 @@ class Calibration:
             return cls(list(meta["strategies"]), scores, correct, str(meta.get("source", "")))
         except (KeyError, TypeError, ValueError) as exc:
             raise ValueError(f"{where}: {exc}") from None
+
+
+def _confidence(value: Any) -> float:
+    if not (isinstance(value, (int, float)) and 0.0 < float(value) < 1.0):
+        raise ValueError(f"confidence must be a number in (0, 1), got {value!r}")
+    return float(value)
+
+
+def _binomial_allowance(n: int, error_rate: float, confidence: float) -> int:
+    """Largest ``k`` with ``P(Binomial(n, δ) ≤ k) ≤ 1 − confidence`` (−1: none, every sample is solved)."""
+    from scipy.stats import binom
+
+    if error_rate <= 0.0:
+        return -1
+    alpha = 1.0 - confidence
+    k = int(binom.ppf(alpha, n, error_rate))  # smallest k with cdf(k) ≥ α
+    while k >= 0 and binom.cdf(k, n, error_rate) > alpha:
+        k -= 1
+    return k
