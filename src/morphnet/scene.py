@@ -391,7 +391,7 @@ class Scene:
             grad = grad + local_grad.reshape(grad.shape)
         if order == 1:
             return energy, grad, None
-        if self.planar and not coupled:
+        if self.hessian_form == "chain":
             assert s is not None
             local_diag = None if local_hess is None else local_hess[..., 0, 0]
             return energy, grad, ChainHessian(c.stiffness, s, local_diag)
