@@ -82,9 +82,10 @@ def test_prb_numbers_are_sane(quick_report: dict[str, Any]) -> None:
         assert hencky == pytest.approx(2.0, abs=0.15), case  # second order
         assert uniform == pytest.approx(1.0, abs=0.25), case  # first order
         assert err(case, "hencky", 20) < err(case, "uniform", 20)
+    assert err("tip_magnet", "gauss", 20) < err("tip_magnet", "hencky", 20) / 30  # Gauss: fourth order
     magnet = [r for r in rows if r["case"] == "tip_magnet"]
     assert max(r["max_tip_angle_error_rad"] for r in magnet) < 1e-9  # the PRB tip angle is exact for any N
-    assert all(r["label_agreement"] == 1.0 for r in rows if r["layout"] == "hencky")
+    assert all(r["label_agreement"] == 1.0 for r in rows if r["layout"] in ("hencky", "gauss"))
 
 
 def test_labeller_sampled_never_beats_exact(quick_report: dict[str, Any]) -> None:

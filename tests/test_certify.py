@@ -54,11 +54,17 @@ def test_elastica_error_estimate_against_the_continuum() -> None:
         assert _ratio(true, err.tangent[i]) < 1.0
 
 
-def test_exact_arcs_have_no_tangent_error() -> None:
+def _scene(name: str, layout: str) -> Scene:
+    base = Scene.from_config(name)
+    return base.with_robot(layout=layout)
+
+
+@pytest.mark.parametrize("layout", ["hencky", "gauss"])
+def test_exact_arcs_have_no_tangent_error(layout: str) -> None:
     """Point magnets in a uniform field (planar): the continuum is a chain of arcs and the PRB tangents at σ
-    are exact, so the estimate is round-off and every label of a converged sample is certified — and equals
-    the exact curve's label."""
-    scene = Scene.from_config("mag3_planar")
+    are exact (Hencky and Gauss), so the estimate is round-off and every label of a converged sample is
+    certified — and equals the exact curve's label."""
+    scene = _scene("mag3_planar", layout)
     rng = np.random.default_rng(5)
     u = rng.uniform(-0.06, 0.06, size=(300, 2))
     eq = scene.solve(u)
@@ -101,10 +107,11 @@ def test_spatial_error_estimate_against_the_kirchhoff_rod() -> None:
         assert _ratio(true, err.tangent[i]) < 1.0
 
 
-def test_companion_and_transfer() -> None:
+@pytest.mark.parametrize("layout", ["hencky", "gauss"])
+def test_companion_and_transfer(layout: str) -> None:
     """The companion keeps the sections; the warm start transfers an arc exactly (constant curvature per
     section), so the fine chain's tangent field at σ is the coarse one's."""
-    scene = Scene.from_config("mag3_planar")
+    scene = _scene("mag3_planar", layout)
     comp = companion_scene(scene)
     assert comp.n_joints == 10
     np.testing.assert_allclose(comp.discretisation.sections, scene.discretisation.sections)

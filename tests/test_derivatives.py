@@ -87,13 +87,14 @@ def test_tendon_routings_with_a_tip_force_match_finite_differences(planar: bool,
 
 
 @pytest.mark.parametrize("planar", [True, False])
-def test_derivatives_with_uniform_layout_precurvature_and_rigid_magnet(planar: bool) -> None:
+@pytest.mark.parametrize("layout", ["uniform", "gauss"])
+def test_derivatives_with_precurvature_and_rigid_magnet(planar: bool, layout: str) -> None:
     robot = Robot(
         length=L,
         n_joints=6,
         EI=lambda s: 7.85e-7 * (1 + 20 * s),
         planar=planar,
-        layout="uniform",
+        layout=layout,
         precurvature=5.0 if planar else (2.0, 5.0, 1.0),
     )
     magnets = [Magnet(0.5 * L, (1e-3, 0.0, 1.8e-3), length=4e-3), Magnet(L, (0, 0, 1.8e-3))]
@@ -112,3 +113,22 @@ def test_public_energy_units_and_gradient_consistency() -> None:
     expected = 0.5 * (2e-6 / (L / 4)) * float((theta**2).sum())
     assert float(scene.energy(theta, u)) == pytest.approx(expected, rel=1e-14)
     assert torch.allclose(scene.gradient(theta, u), (2e-6 / (L / 4)) * theta, rtol=1e-14)
+
+
+@pytest.mark.parametrize("planar", [True, False])
+@pytest.mark.parametrize("case", [0, 1, 2, 3, 4])
+def test_derivatives_with_the_gauss_layout(planar: bool, case: int) -> None:
+    # zero-length links at the clamp, at the magnets and at the tip; a three-node piece (odd link count);
+    # case 1 (a tip force, no magnets): a free tip without an end joint
+    loads, u = _loads(planar)[case]
+    magnets = [] if case == 1 else MAGNETS
+    robot = Robot(
+        length=L,
+        n_joints=10,
+        youngs_modulus=E,
+        outer_diameter=D,
+        planar=planar,
+        density=1100.0,
+        layout="gauss",
+    )
+    _fd_check(Scene(robot, magnets, loads), u)

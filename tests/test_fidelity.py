@@ -9,7 +9,6 @@ labels of the continuum curve.
 from __future__ import annotations
 
 import math
-from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -22,7 +21,7 @@ from tests.conftest import EI, D, E, L
 
 
 def _with_joints(scene: Scene, n: int, **robot: object) -> Scene:
-    return Scene(replace(scene.robot, n_joints=n, **robot), scene.magnets, scene.loads)
+    return scene.with_robot(n_joints=n, **robot)
 
 
 def _tip_errors(scene: Scene, u: np.ndarray, tips: np.ndarray, ns: tuple[int, ...]) -> np.ndarray:
@@ -65,7 +64,7 @@ def test_point_magnets_inside_the_planar_robot_match_the_exact_arcs() -> None:
     _assert_second_order(split)
     assert np.median(split[1]) < 2e-3
     # on the link grid (the sections not split at the magnets) the error is first order and 5x larger
-    grid = Scene(replace(scene.robot, split_at_loads=False), scene.magnets, scene.loads)
+    grid = scene.with_robot(split_at_loads=False)
     on_grid = _tip_errors(grid, u, tips, (20, 40))
     assert np.median(on_grid[0]) > 5 * np.median(split[1])
     assert 1.6 < np.median(on_grid[0]) / np.median(on_grid[1]) < 2.6

@@ -271,6 +271,16 @@ def test_random_feasible_targets_planar(planar):
     assert int(warm.solves.sum()) < int(cold.solves.sum())
 
 
+def test_random_feasible_targets_on_the_gauss_layout(planar):
+    # the inverse solver works on whatever chain the scene carries: Gauss links with zero-length load links
+    gauss = planar.with_robot(layout="gauss")
+    targets, _ = inverse.random_targets(gauss, 6, seed=4)
+    res = inverse.solve(gauss, targets, NearestPoolRanker(gauss), pool_size=256)
+    assert int(res.success.sum()) >= 5, res.reasons
+    for i in res.success.nonzero()[:, 0].tolist():
+        assert independently_verified(gauss, res.u[i], targets[i])
+
+
 def test_multi_joint_count_and_vector_targets(planar):
     targets = [
         inverse.Target(joint=[8, 17]),
@@ -405,7 +415,7 @@ def test_cli_rejects_unknown_option(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
         cfg = compose("inverse", overrides=["+options.bogus=1", "plot=false", "save=false"])
-    with pytest.raises(ValueError, match="options: unknown key 'bogus'"):
+    with pytest.raises(ValueError, match=r"options\.bogus: unknown key"):
         run(cfg)
 
 

@@ -209,3 +209,83 @@ def test_hencky_second_order_uniform_first_order() -> None:
     eq = tip_magnet_scene(n).solve(field_for(beta, phi)[None])
     err = math.hypot(float(eq.positions[0, -1, 0]) - x, float(eq.positions[0, -1, 2]) - z)
     assert err == pytest.approx(L * theta_l * math.sin(theta_l / 2) / (6 * n**2), rel=0.2)
+
+
+# ------------------------------------------------------------------------------------------ gauss layout
+def test_gauss_layout_places_links_on_gauss_nodes_and_loads_on_zero_length_links() -> None:
+    magnets = [Magnet(s, (0.0, 0.0, 1e-3)) for s in (L / 3, 2 * L / 3, L)]
+    disc = rod(20, layout="gauss").discretise(magnets)
+    assert disc.n_joints == 20 and disc.link_lengths.sum() == pytest.approx(L, rel=1e-14)
+    zero = np.flatnonzero(disc.link_lengths == 0)
+    np.testing.assert_allclose(disc.link_start[zero], [0.0, L / 3, 2 * L / 3, L], atol=1e-15)
+    assert [disc.link_of(m.s) for m in magnets] == zero[1:].tolist()
+    # the joint spans tile every section, and each link's node (where its span ends) lies inside it
+    for a, b in disc.sections:
+        own = (disc.joint_spans[:, 0] >= a - 1e-15) & (disc.joint_spans[:, 1] <= b + 1e-15)
+        spans = disc.joint_spans[own]
+        np.testing.assert_allclose(spans[1:, 0], spans[:-1, 1], atol=1e-15)
+        assert spans[0, 0] == pytest.approx(a, abs=1e-15) and spans[-1, 1] == pytest.approx(b, abs=1e-15)
+    nodes = disc.joint_spans[:-1, 1]
+    start = disc.link_start[1:-1]
+    inside = (nodes >= start - 1e-15) & (nodes <= start + disc.link_lengths[1:-1] + 1e-15)
+    assert bool(inside.all())
+    # first section: 17 links over 3 sections of equal length → 6 links = three two-node pieces
+    piece = L / 9
+    expected = piece * (0.5 + np.array([-0.5, 0.5]) / math.sqrt(3))
+    np.testing.assert_allclose(nodes[:2], expected, rtol=1e-13)
+    np.testing.assert_allclose(disc.stiffness[:3, 0], EI / np.diff(np.r_[0.0, nodes[:3]]), rtol=1e-13)
+    with pytest.raises(ValueError, match="gauss layout's 2 joints per section; use n_joints >= 6"):
+        rod(5, layout="gauss").discretise(magnets)
+
+
+def test_gauss_layout_is_fourth_order_on_arcs() -> None:
+    beta, phi = 2.0, math.pi / 2
+    theta_l = ref.tip_magnet_continuation_angle(beta, phi)
+    x, z = ref.arc_tip_position(theta_l, L)
+    errs = []
+    for n in (5, 9, 17, 33):  # 4, 8, 16, 32 links: two-node pieces halving
+        eq = tip_magnet_scene(n, layout="gauss").solve(field_for(beta, phi)[None])
+        assert float(eq.theta.sum()) == pytest.approx(theta_l, abs=1e-10)
+        tip = eq.positions[0, -1].numpy()
+        errs.append(math.hypot(tip[0] - x, tip[2] - z) / L)
+    rates = np.log2(np.array(errs[:-1]) / np.array(errs[1:]))
+    assert np.all(np.abs(rates - 4) < 0.1), rates
+
+
+@pytest.mark.parametrize("planar", [True, False])
+def test_gauss_layout_point_magnets_and_tendons_to_continuum_accuracy(planar: bool) -> None:
+    from morphnet.bench.prb import MAG3, MAG3_PLANAR, magnets_scene
+
+    fields = np.array([[0.03, 0.05], [-0.06, 0.02], [0.07, -0.04]])
+    if planar:
+        r = ref.point_magnets_planar(L, EI, MAG3, MAG3_PLANAR, fields)
+        expected = np.stack([r["x_L"], np.zeros(3), r["z_L"]], 1)
+        for layout, bound in (("gauss", 3e-5), ("hencky", 5e-3)):
+            tips = magnets_scene(20, layout).solve(fields).positions[:, -1].numpy()
+            err = np.linalg.norm(tips - expected, axis=1) / L
+            assert err.max() < bound, (layout, err)
+        assert err.max() > 30 * 3e-5  # Hencky: the span foreshortening, 50–500× Gauss's error
+    tension = 0.02
+    arc = ref.tendon_arc(tension, TENDON_R, EI, L)
+    eq = tendon_scene(20, planar, layout="gauss").solve(np.array([[tension]] if planar else [[tension, 0.0]]))
+    tip = eq.positions[0, -1].numpy()
+    assert math.hypot(tip[0] - arc["x_L"], tip[2] - arc["z_L"]) / L < 1e-6
+
+
+def test_gauss_layout_under_forces_and_self_weight_is_second_order() -> None:
+    alpha = 2.0
+    expected = ref.elastica_tip_force(alpha, math.pi / 2)
+    errs: dict[str, list[float]] = {"gauss": [], "hencky": []}
+    for layout in errs:
+        for n in (11, 21, 41):
+            eq = tip_force_scene(n, layout).solve(np.array([[alpha * EI / L**2, 0.0]]))
+            tip = eq.positions[0, -1].numpy() / L
+            errs[layout].append(math.hypot(tip[0] - expected["x_L"], tip[2] - expected["z_L"]))
+    rates = np.log2(np.array(errs["gauss"][:-1]) / np.array(errs["gauss"][1:]))
+    assert np.all(rates > 1.8), rates
+    # forces bend the arcs between joints: the joint angles carry a second-order error in both layouts
+    assert np.all(np.array(errs["gauss"]) < 0.9 * np.array(errs["hencky"]))
+    robot = Robot(length=L, n_joints=21, youngs_modulus=1e6, outer_diameter=2e-3, density=1.0, layout="gauss")
+    eq = Scene(robot, [], [Gravity((-9.81, 0.0, 0.0))]).solve(np.zeros((1, 0)))
+    delta = ref.cantilever_small_deflection(L, EI, w=robot.area * 9.81).delta
+    assert float(-eq.positions[0, -1, 0]) == pytest.approx(delta, rel=1.5e-3)  # Hencky at N = 21: 1.1e-3

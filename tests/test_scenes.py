@@ -59,10 +59,9 @@ def test_planar_scene_has_one_dof_per_joint_and_no_gravity_unless_set() -> None:
 
 def test_one_load_object_serves_several_scenes() -> None:
     # a bound load holds its scene's discretisation: scenes bind copies, never the caller's object
-    from dataclasses import replace
 
     base = scene_from_config("mag3_planar_gravity")
-    coarse, fine = (Scene(replace(base.robot, n_joints=n), base.magnets, base.loads) for n in (10, 40))
+    coarse, fine = (base.with_robot(n_joints=n) for n in (10, 40))
     u = np.array([[0.02, -0.01]])
     fresh = scene_from_config(
         {

@@ -47,6 +47,18 @@ def test_noise_free_points_recover_the_actuation(scene_name: str, coverage: floa
         assert torch.equal(res.labels[s].count, morse.describe(eq.tangents, s).count)
 
 
+def test_gauss_layout_with_zero_length_links_is_fitted() -> None:
+
+    base, u, _ = known("mag3_planar", 8, seed=5)
+    scene = base.with_robot(layout="gauss")
+    eq = scene.solve(u)
+    m = synthetic(eq.positions, 30, 0.0, torch.Generator().manual_seed(6))
+    res = sensing.fit(scene, m.points, 1e-6 * scene.length)
+    assert bool(res.converged.all()) and bool(torch.isfinite(res.chi2).all())
+    assert float((res.u - u).abs().max()) < 1e-6 * scene.field_max
+    assert torch.allclose(res.arclength, m.arclength, atol=1e-8 * scene.length)
+
+
 def test_covariance_is_calibrated() -> None:
     scene, u, eq = known("mag3_planar", 160, seed=3)
     sigma = 0.005 * scene.length

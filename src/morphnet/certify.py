@@ -38,7 +38,7 @@ from __future__ import annotations
 import itertools
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 import torch
@@ -109,21 +109,21 @@ class DiscretisationError:
 
 # ------------------------------------------------------------------------------------------- companion
 def _order(scene: Scene) -> int:
-    """Order of the layout's error in N: 2 for Hencky with the sections split at point loads, else 1."""
+    """Order of the layout's error in N: 2 for Hencky and Gauss with the sections split at point loads (Gauss
+    is of order 4 on arcs; 2 bounds it), else 1."""
     robot = scene.robot
-    return 2 if robot.layout == "hencky" and robot.split_at_loads else 1
+    return 2 if robot.layout in ("hencky", "gauss") and robot.split_at_loads else 1
 
 
 def companion_scene(scene: Scene, n_joints: int | None = None) -> Scene:
-    """The scene on a chain with ``n_joints`` joints (default ``⌈N/2⌉``, at least one per section)."""
-    n_sections = len(scene.discretisation.sections)
-    n = max(-(-scene.n_joints // 2), n_sections) if n_joints is None else int(n_joints)
-    bounds = (scene.bounds[0].tolist(), scene.bounds[1].tolist())
-    return Scene(replace(scene.robot, n_joints=n), scene.magnets, scene.loads, bounds, scene.name)
+    """The scene on a chain with ``n_joints`` joints (default ``⌈N/2⌉``, at least the layout's fewest per
+    section)."""
+    n = max(-(-scene.n_joints // 2), scene.fewest_joints) if n_joints is None else int(n_joints)
+    return scene.with_robot(n_joints=n)
 
 
 def _section_of(disc: Discretisation, s: np.ndarray) -> np.ndarray:
-    """Section index of arc lengths ``s`` inside the sections (joint positions)."""
+    """Section index of arc lengths ``s`` inside the sections (e.g. joint span centres)."""
     starts = disc.sections[:, 0]
     return np.searchsorted(starts, s, side="right") - 1
 
@@ -132,15 +132,22 @@ def _spans(disc: Discretisation) -> np.ndarray:
     return disc.joint_spans[:, 1] - disc.joint_spans[:, 0]
 
 
+def _centres(disc: Discretisation) -> np.ndarray:
+    """Where each joint samples the curvature: the centre of its span ``(N,)`` (the joint itself in the
+    Hencky layout; a Gauss layout's end joints sit on the section boundary, their spans inside)."""
+    return disc.joint_spans.mean(axis=1)
+
+
 def _neighbours(disc: Discretisation) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """For each joint, the joints before/after it in its section and their distance, for a curvature slope
     ``(u[next] − u[prev]) / distance`` (0 for a section of one joint)."""
-    sec = _section_of(disc, disc.joint_s)
+    centre = _centres(disc)
+    sec = _section_of(disc, centre)
     n = disc.n_joints
     idx = np.arange(n)
     prev = np.where((idx > 0) & (np.r_[-1, sec[:-1]] == sec), idx - 1, idx)
     nxt = np.where((idx < n - 1) & (np.r_[sec[1:], -1] == sec), idx + 1, idx)
-    dist = disc.joint_s[nxt] - disc.joint_s[prev]
+    dist = centre[nxt] - centre[prev]
     return prev, nxt, dist
 
 
@@ -159,22 +166,27 @@ class _Map:
     factor: float  # 1 / (r^p − 1); inf when the companion is not coarser in every section
 
 
-def _build_map(fine: Discretisation, coarse: Discretisation, length: float, order: int) -> _Map:
+def _build_map(
+    fine: Discretisation, coarse: Discretisation, length: float, order: int, end_joints: int = 0
+) -> _Map:
+    """Index tables; ``end_joints``: joints per section beyond its links (the Gauss layout's 1), left out of
+    the resolution ratio."""
     if fine.sections.shape != coarse.sections.shape or not np.allclose(
         fine.sections, coarse.sections, rtol=0, atol=1e-12 * length
     ):
         raise ValueError("the companion chain must have the same elastic sections")
     n_f, n_c = fine.n_joints, coarse.n_joints
-    sec_f, sec_c = _section_of(fine, fine.joint_s), _section_of(coarse, coarse.joint_s)
+    at_f, at_c = _centres(fine), _centres(coarse)
+    sec_f, sec_c = _section_of(fine, at_f), _section_of(coarse, at_c)
     warm = np.zeros((n_c, n_f))
     for j in range(n_c):
         own = np.flatnonzero(sec_f == sec_c[j])
-        xs = fine.joint_s[own]
+        xs = at_f[own]
         if own.size == 1:
             warm[j, own[0]] = 1.0
             continue
-        k = int(np.clip(np.searchsorted(xs, coarse.joint_s[j]) - 1, 0, own.size - 2))
-        w = float(np.clip((coarse.joint_s[j] - xs[k]) / (xs[k + 1] - xs[k]), 0.0, 1.0))
+        k = int(np.clip(np.searchsorted(xs, at_c[j]) - 1, 0, own.size - 2))
+        w = float(np.clip((at_c[j] - xs[k]) / (xs[k + 1] - xs[k]), 0.0, 1.0))
         warm[j, own[k]] += 1 - w
         warm[j, own[k + 1]] += w
     sigma = np.r_[0.0, fine.joint_spans[:, 1]]
@@ -189,8 +201,8 @@ def _build_map(fine: Discretisation, coarse: Discretisation, length: float, orde
             offset[k] = min(s - lo[inside[0]], hi[inside[0]] - lo[inside[0]])
         else:  # σ at the start of a companion span (the base, or the end of a rigid segment)
             joint[k] = int(np.clip(np.searchsorted(lo, s - tol), 0, n_c - 1))
-    counts_f = np.bincount(_section_of(fine, fine.joint_s), minlength=len(fine.sections))
-    counts_c = np.bincount(sec_c, minlength=len(coarse.sections))
+    counts_f = np.bincount(sec_f, minlength=len(fine.sections)) - end_joints
+    counts_c = np.bincount(sec_c, minlength=len(coarse.sections)) - end_joints
     ratio = float(np.min(counts_f / np.maximum(counts_c, 1)))
     factor = 1.0 / (ratio**order - 1.0) if ratio > 1.0 + 1e-12 else math.inf
     prev, nxt, dist = _neighbours(coarse)
@@ -257,6 +269,12 @@ def _straight(t: Tensor) -> Tensor:
     return out
 
 
+def _map(scene: Scene, other: Scene) -> _Map:
+    """:func:`_build_map` from ``scene``'s chain to ``other``'s."""
+    end_joints = scene.robot.joints_per_section - 1
+    return _build_map(scene.discretisation, other.discretisation, scene.length, _order(scene), end_joints)
+
+
 def _angle(a: Tensor, b: Tensor) -> Tensor:
     """Angle between unit vectors ``(..., 3)``, accurate for small angles."""
     return torch.atan2(torch.linalg.vector_norm(torch.linalg.cross(a, b, dim=-1), dim=-1), (a * b).sum(-1))
@@ -275,14 +293,14 @@ def _transfer(scene: Scene, other: Scene, theta: Tensor, warm: np.ndarray) -> Te
 def transfer(scene: Scene, other: Scene, theta: Tensor) -> Tensor:
     """A warm start ``(B, N', d)`` on ``other`` (the same robot and loads with another number of joints)
     from equilibria ``theta (B, N, d)`` of ``scene``."""
-    m = _build_map(scene.discretisation, other.discretisation, scene.length, _order(scene))
+    m = _map(scene, other)
     return _transfer(scene, other, theta, m.warm)
 
 
 def tangents_at_sigma(scene: Scene, other: Scene, eq_other: Equilibrium) -> Tensor:
     """``other``'s tangent field ``(B, N + 1, 3)`` at ``scene``'s link arc lengths ``σ_k`` (see
     :func:`estimate_error`); ``other`` has the same sections, any number of joints."""
-    m = _build_map(scene.discretisation, other.discretisation, scene.length, _order(scene))
+    m = _map(scene, other)
     return _companion_tangents(other, eq_other, m)
 
 
@@ -307,7 +325,7 @@ def estimate_error(
         own state is not finite) have infinite errors.
     """
     comp = companion_scene(scene) if companion is None else companion
-    m = _build_map(scene.discretisation, comp.discretisation, scene.length, _order(scene))
+    m = _map(scene, comp)
     dtype, device = eq.theta.dtype, eq.theta.device
     if options is None:
         options = SolverOptions(dtype=dtype, device=device)
@@ -339,10 +357,22 @@ def estimate_error(
 
 
 # ------------------------------------------------------------------------------------------- certificate
-def _second_difference(t: Tensor, inner: Tensor) -> Tensor:
-    """``t_{k+1} − 2 t_k + t_{k−1}`` ``(B, K, 3)`` at the links inside a section, 0 elsewhere."""
+def _second_difference(t: Tensor, inner: Tensor, sigma: Tensor | None = None) -> Tensor:
+    """``H_k² t''(σ_k)`` ``(B, K, 3)`` at the links inside a section, 0 elsewhere: the divided difference on
+    the link arc lengths ``sigma (K,)`` (uneven in the Gauss layout) scaled by the longer neighbouring
+    interval ``H_k``; ``t_{k+1} − 2 t_k + t_{k−1}`` for even spacing (``sigma`` None)."""
     d2 = torch.zeros_like(t)
-    d2[:, 1:-1] = t[:, 2:] - 2 * t[:, 1:-1] + t[:, :-2]
+    if sigma is None:
+        d2[:, 1:-1] = t[:, 2:] - 2 * t[:, 1:-1] + t[:, :-2]
+    else:
+        s = sigma.to(t.dtype)
+        lo, hi = s[1:-1] - s[:-2], s[2:] - s[1:-1]
+        ok = (lo > 0) & (hi > 0)
+        lo, hi = torch.where(ok, lo, torch.ones_like(lo)), torch.where(ok, hi, torch.ones_like(hi))
+        big = torch.maximum(lo, hi)
+        w_lo, w_hi = 2 * big * big / (lo * (lo + hi)), 2 * big * big / (hi * (lo + hi))
+        d2[:, 1:-1] = w_hi[:, None] * (t[:, 2:] - t[:, 1:-1]) - w_lo[:, None] * (t[:, 1:-1] - t[:, :-2])
+        inner = inner & torch.cat((ok.new_zeros(1), ok, ok.new_zeros(1)))
     return torch.where(inner[None, :, None], d2, torch.zeros_like(d2))
 
 
@@ -356,7 +386,9 @@ def _interval_ends(d: Tensor, inner: Tensor) -> tuple[Tensor, Tensor, Tensor]:
     return d0, d1, left | right
 
 
-def _fixed_check(t: Tensor, v: Tensor, bound: Tensor, inner: Tensor, distal: bool) -> Tensor:
+def _fixed_check(
+    t: Tensor, v: Tensor, bound: Tensor, inner: Tensor, distal: bool, sigma: Tensor | None = None
+) -> Tensor:
     """``(B,)``: the count of ``f(s) = v·t(s)`` is that of the link samples for every admissible curve.
 
     Every link's sign is robust (``asin|f_k| > b_k``) and on every interval ``[σ_k, σ_{k+1}]`` the continuum
@@ -374,7 +406,7 @@ def _fixed_check(t: Tensor, v: Tensor, bound: Tensor, inner: Tensor, distal: boo
     a = torch.asin(f.abs().clamp(max=1.0))
     m = torch.sin((a - bound).clamp(0.0, math.pi / 2))
     robust = a > bound
-    d = (_second_difference(t, inner) * v[:, None]).sum(-1)
+    d = (_second_difference(t, inner, sigma) * v[:, None]).sum(-1)
     d0, d1, defined = _interval_ends(d, inner)
     scale = torch.maximum(d0.abs(), d1.abs())  # (B, K − 1): h² max|f''| on the interval
     turn = _angle(t[:, :-1], t[:, 1:])
@@ -393,12 +425,12 @@ def _fixed_check(t: Tensor, v: Tensor, bound: Tensor, inner: Tensor, distal: boo
     return robust.all(-1) & ok.all(-1)
 
 
-def _bands(t: Tensor, bound: Tensor, inner: Tensor) -> Tensor:
+def _bands(t: Tensor, bound: Tensor, inner: Tensor, sigma: Tensor | None = None) -> Tensor:
     """Sine half-widths ``c_k`` ``(B, K)`` of the bands ``|w·t_k| < c_k`` where link ``k``'s sign is not
     robust for some direction ``w``: the tangent error plus the excursion between samples,
     ``|w·Δ²t| ≤ |Δ²t_⊥| + |Δ²t·t| |w·t_k|`` over the link and its neighbours (a section of one joint: twice
     its turning angles)."""
-    d2 = _second_difference(t, inner)
+    d2 = _second_difference(t, inner, sigma)
     par = (d2 * t).sum(-1)
     perp = torch.linalg.vector_norm(d2 - par[..., None] * t, dim=-1)
     par = par.abs()
@@ -768,7 +800,7 @@ def certify_labels(
     if not safety >= 1.0:
         raise ValueError(f"safety must be >= 1, got {safety!r}")
     t = tangents.to(error.tangent.dtype)
-    inner = error.inner.to(t.device)
+    inner, sigma = error.inner.to(t.device), error.sigma.to(t.device)
     bound = safety * error.tangent
     out: dict[str, Tensor] = {}
     bands: Tensor | None = None
@@ -778,10 +810,10 @@ def certify_labels(
         if s == "distal":
             v_ext = morse.describe(error.extrapolated, "distal").direction
             b = bound + safety * _angle(v, v_ext)[:, None]
-        ok = _fixed_check(t, v, b, inner, s == "distal") & ~r.ambiguous
+        ok = _fixed_check(t, v, b, inner, s == "distal", sigma) & ~r.ambiguous
         idx = ok.nonzero()[:, 0]
         if s in ("max", "sampled") and idx.numel():
-            bands = _bands(t, bound, inner) if bands is None else bands
+            bands = _bands(t, bound, inner, sigma) if bands is None else bands
             ok[idx] = ~_exceeds(
                 t[idx], bands[idx], r.count[idx], planar, n_directions if s == "sampled" else 0
             )

@@ -7,13 +7,23 @@ clamped at the base (identity orientation), joint ``i`` (1..N) sits between link
   ``l = L/N`` — tip position error O(1/N²).
 * ``layout="uniform"``: joints at ``s_k = (k - 1) l`` (joint 1 at the clamp), links ``[0, l, …, l]`` —
   error O(1/N).
+* ``layout="gauss"``: the links are the nodes of a Gauss–Legendre rule — pieces of two nodes (one of
+  three for an odd count), each link as long as its node's weight, the joint between two links
+  representing the arc between their nodes (stiffness ``EI`` over that distance) — with a joint at each
+  end of an elastic section and zero-length links at the clamp, at point loads and at a loaded tip. On an arc
+  the joint angles are exact and the chain's points at piece ends are a Gauss quadrature of the tangent:
+  tip error O(1/N⁴) under point torques (magnets in a uniform field, tendons). Under forces and
+  distributed loads both layouts are second order (Gauss with a 1.2–3× smaller tip error), and the Gauss
+  link tangents err 2–3× more: a section's end joints sit at the edge of the arc they represent, so the
+  bending moment they see is off by the shear over half of it.
 
 Rigid magnet segments (``Magnet(length > 0)``) remove the joints they cover, and point loads (point
 magnets, tendon terminations and disks, any ``split_at`` point a load asks for) split the elastic robot
 into sections: each elastic section is discretised on its own with the chosen layout ("extended" PRB),
 with the joints shared among sections in proportion to their lengths. A point load then sits where two
 sections meet — in the Hencky layout in the middle of the rigid link formed by their two half-links, in the
-uniform layout at the first joint of the distal section — which keeps the layout's order of accuracy
+uniform layout at the first joint of the distal section, in the Gauss layout on its own zero-length link
+between the two sections' end joints — which keeps the layout's order of accuracy
 (PHYSICS.md §1): placed on whichever link of a uniform grid happens to contain it, a point magnet inside
 the robot makes the error first order (1.4e-2 L at N = 20 for three magnets, against 3e-4 L split).
 """
@@ -28,6 +38,9 @@ from dataclasses import dataclass
 import numpy as np
 
 __all__ = ["MU0", "Discretisation", "Magnet", "Robot", "magnet_moment"]
+
+LAYOUTS = ("hencky", "uniform", "gauss")
+"""PRB layouts (see the module docstring)."""
 
 MU0 = 4e-7 * math.pi
 """Vacuum permeability (T·m/A)."""
@@ -113,16 +126,64 @@ class Discretisation:
         return int(self.joint_s.shape[0])
 
     def link_of(self, s: float) -> int:
-        """Index of the link that holds arc length ``s`` (a point on a joint belongs to the proximal link)."""
-        return int(np.searchsorted(self.joint_s, s, side="left"))
+        """Index of the link that holds arc length ``s``: a zero-length link at ``s`` (the Gauss layout's
+        load links) if there is one, else the link containing it (a point on a joint belongs to the
+        proximal link)."""
+        k = int(np.searchsorted(self.joint_s, s, side="left"))
+        tol = 1e-12 * float(self.link_lengths.sum())
+        if (
+            k + 1 < self.link_lengths.size
+            and self.link_lengths[k + 1] <= tol
+            and abs(self.joint_s[k] - s) <= tol
+        ):
+            return k + 1
+        return k
 
 
-def _section_joints(a: float, b: float, n: int, layout: str) -> tuple[np.ndarray, np.ndarray]:
-    """Joint positions and the length each joint represents for one elastic section ``[a, b]``."""
+_GAUSS_RULES = {
+    1: (np.array([0.5]), np.array([1.0])),
+    2: (0.5 + np.array([-0.5, 0.5]) / math.sqrt(3.0), np.array([0.5, 0.5])),
+    3: (0.5 + np.array([-0.5, 0.0, 0.5]) * math.sqrt(0.6), np.array([5.0, 8.0, 5.0]) / 18.0),
+}
+"""Gauss–Legendre nodes and weights on [0, 1] by number of points."""
+
+
+def _section_joints(
+    a: float, b: float, n: int, layout: str, end_joint: bool = True
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Joint positions and the arc-length interval ``[lo, hi)`` each joint represents for one elastic
+    section ``[a, b]`` with ``n`` joints (``gauss``: see :func:`_gauss_section`)."""
+    if layout == "gauss":
+        return _gauss_section(a, b, n - int(end_joint), end_joint)
     h = (b - a) / n
     k = np.arange(n, dtype=float)
     s = a + (k + 0.5) * h if layout == "hencky" else a + k * h
-    return s, np.full(n, h)
+    lo = s - h / 2 if layout == "hencky" else s
+    return s, lo, lo + h
+
+
+def _gauss_section(
+    a: float, b: float, points: int, end_joint: bool
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The Gauss layout of ``[a, b]`` with ``points`` links: pieces of two Gauss points (one of three when
+    ``points`` is odd), each link as long as its node's weight and pointing along the tangent at the node,
+    a joint between consecutive links representing the arc between their nodes, and a joint at each end
+    of the section (the links beyond them are zero-length load links, the clamp or a rigid segment). A
+    free tip (``end_joint`` False) has no end joint: the last joint represents the arc up to the tip (a
+    joint on the free end would see no moment under forces and leave the last two links parallel)."""
+    sizes = [2] * (points // 2) if points > 1 else [1]
+    if points > 1 and points % 2:
+        sizes[-1] = 3
+    piece = (b - a) * np.asarray(sizes, dtype=float) / sum(sizes)
+    starts = a + np.r_[0.0, np.cumsum(piece)[:-1]]
+    nodes = np.concatenate(
+        [c + ln * _GAUSS_RULES[p][0] for c, ln, p in zip(starts, piece, sizes, strict=True)]
+    )
+    widths = np.concatenate([ln * _GAUSS_RULES[p][1] for ln, p in zip(piece, sizes, strict=True)])
+    inner = a + np.cumsum(widths)[:-1]
+    if end_joint:
+        return np.r_[a, inner, b], np.r_[a, nodes], np.r_[nodes, b]
+    return np.r_[a, inner], np.r_[a, nodes[:-1]], np.r_[nodes[:-1], b]
 
 
 def _split_sections(
@@ -179,7 +240,7 @@ class Robot:
             or a callable of arc length returning such values; joint rest angles are curvature × the
             length each joint represents.
         planar: one DoF per joint (bending in the x–z plane) instead of three (exp map with torsion).
-        layout: ``"hencky"`` or ``"uniform"``.
+        layout: ``"hencky"``, ``"uniform"`` or ``"gauss"``.
         split_at_loads: split the elastic sections at point loads (point magnets inside the robot, tendon
             terminations and disks) so that each load sits at a section boundary (default); False puts
             them on whichever link contains them (first order; kept for comparison).
@@ -207,8 +268,8 @@ class Robot:
             or self.n_joints < 1
         ):
             raise ValueError(f"Robot.n_joints must be an integer >= 1, got {self.n_joints!r}")
-        if self.layout not in ("hencky", "uniform"):
-            raise ValueError(f"Robot.layout must be 'hencky' or 'uniform', got {self.layout!r}")
+        if self.layout not in LAYOUTS:
+            raise ValueError(f"Robot.layout must be one of {', '.join(LAYOUTS)}, got {self.layout!r}")
         if not isinstance(self.planar, bool | np.bool_):
             raise ValueError(f"Robot.planar must be True or False, got {self.planar!r}")
         for name in ("youngs_modulus", "outer_diameter"):
@@ -294,6 +355,11 @@ class Robot:
             )
 
     @property
+    def joints_per_section(self) -> int:
+        """Fewest joints of an elastic section: 2 in the Gauss layout (one at each end), else 1."""
+        return 2 if self.layout == "gauss" else 1
+
+    @property
     def dof_per_joint(self) -> int:
         return 1 if self.planar else 3
 
@@ -331,6 +397,7 @@ class Robot:
 
     def _field(self, name: str, value: StiffnessLike, s: np.ndarray) -> np.ndarray:
         """Evaluate a scalar/per-joint/callable stiffness at arc lengths ``s``."""
+        out: np.ndarray
         if callable(value):
             out = np.asarray(value(s), dtype=float).reshape(-1)
             if out.shape != s.shape:
@@ -380,28 +447,47 @@ class Robot:
             raise ValueError("rigid magnet segments cover the whole robot: no elastic joint left")
         points = [m.s for m in magnets if m.length == 0] + [float(x) for x in split_at]
         sections = _split_sections(elastic, points if self.split_at_loads else [], 1e-9 * L)
-        if self.n_joints < len(sections):
+        per_section = self.joints_per_section
+        if self.n_joints < per_section * len(sections):
             raise ValueError(
                 f"Robot.n_joints={self.n_joints} is smaller than the number of elastic sections "
-                f"({len(sections)}: split at rigid segments and point loads); use n_joints >= {len(sections)}"
+                f"({len(sections)}: split at rigid segments and point loads)"
+                + (
+                    f" times the {self.layout} layout's {per_section} joints per section"
+                    if per_section > 1
+                    else ""
+                )
+                + f"; use n_joints >= {per_section * len(sections)}"
                 + (" or split_at_loads=False" if self.split_at_loads and points else "")
             )
-        counts = _share_joints([b - a for a, b in sections], int(self.n_joints))
-        joint_s, represented = zip(
-            *(_section_joints(a, b, n, self.layout) for (a, b), n in zip(sections, counts, strict=True)),
-            strict=True,
+        lengths = [b - a for a, b in sections]
+        # Gauss: an end joint on every section but a free tip's (one with no point load at L)
+        tip_loaded = any(p >= L * (1 - 1e-9) for p in points)
+        ends = [per_section > 1 and (b < L * (1 - 1e-9) or tip_loaded) for _, b in sections]
+        counts = [
+            c + e for c, e in zip(_share_joints(lengths, int(self.n_joints) - sum(ends)), ends, strict=True)
+        ]
+        joint_s, span_lo, span_hi = (
+            np.concatenate(x)
+            for x in zip(
+                *(
+                    _section_joints(a, b, n, self.layout, e)
+                    for (a, b), n, e in zip(sections, counts, ends, strict=True)
+                ),
+                strict=True,
+            )
         )
-        s = np.concatenate(joint_s)
-        h = np.concatenate(represented)
+        s, h = joint_s, span_hi - span_lo
         edges = np.concatenate(([0.0], s, [L]))
         link_lengths = np.diff(edges)
-        ei = self._field("EI", self._ei_default(), s)
-        gj = self._field("GJ", self.GJ, s) if self.GJ is not None else ei / (1 + self.poisson)
+        at = (span_lo + span_hi) / 2 if self.layout == "gauss" else s  # where a joint's stiffness is taken
+        ei = self._field("EI", self._ei_default(), at)
+        gj = self._field("GJ", self.GJ, at) if self.GJ is not None else ei / (1 + self.poisson)
         if self.planar:
             stiffness = (ei / h)[:, None]
         else:
             stiffness = np.stack((ei / h, ei / h, gj / h), axis=1)
-        kappa = self.precurvature(s) if callable(self.precurvature) else self.precurvature
+        kappa = self.precurvature(at) if callable(self.precurvature) else self.precurvature
         kappa = np.asarray(kappa, dtype=float)
         d = self.dof_per_joint
         if kappa.size == 1 or (self.planar and kappa.shape == s.shape):
@@ -421,7 +507,7 @@ class Robot:
             joint_s=s,
             link_lengths=link_lengths,
             link_start=edges[:-1],
-            joint_spans=np.stack((s - h / 2, s + h / 2) if self.layout == "hencky" else (s, s + h), axis=1),
+            joint_spans=np.stack((span_lo, span_hi), axis=1),
             stiffness=stiffness,
             rest_angles=np.ascontiguousarray(rest, dtype=float),
             link_mass=link_mass,

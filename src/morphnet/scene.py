@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import copy
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -454,6 +454,18 @@ class Scene:
         h = self.evaluate(th, ui, 2)[2]
         assert h is not None
         return h.dense() * self.energy_scale
+
+    @property
+    def fewest_joints(self) -> int:
+        """The fewest joints a chain of this robot with these loads can have (the layout's fewest per elastic
+        section times the sections)."""
+        return self.robot.joints_per_section * len(self.discretisation.sections)
+
+    def with_robot(self, **changes: Any) -> Scene:
+        """The same magnets, loads, actuation bounds and name on ``replace(robot, **changes)`` (e.g. another
+        ``n_joints`` or ``layout``)."""
+        bounds = (self.bounds[0].tolist(), self.bounds[1].tolist())
+        return Scene(replace(self.robot, **changes), self.magnets, self.loads, bounds, self.name)
 
     def pose(self, theta: Tensor) -> Pose:
         """Kinematics of joint coordinates ``(B, N, d)`` (positions in metres via ``pose.points * L``)."""

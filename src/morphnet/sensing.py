@@ -261,12 +261,14 @@ class _Projection:
 def _segment_distances(q: Tensor, a: Tensor, d: Tensor) -> Tensor:
     """Squared distances ``(B, K, S)`` of points ``q (B, K, 3)`` to segments ``a + t d``, ``t ∈ [0, 1]``
     (``a, d: (B, S, 3)``), from two batched matrix products (``|q − a − t d|²`` expanded; accurate to
-    round-off of ``|q|²``, enough to pick the closest segment)."""
+    round-off of ``|q|²``, enough to pick the closest segment). Zero-length segments (the Gauss layout's
+    load links) are never the closest: their point is the end of a neighbour."""
     dd = (d * d).sum(-1)[:, None]
     qd = torch.bmm(q, d.transpose(1, 2)) - (a * d).sum(-1)[:, None]  # (q − a)·d
-    t = (qd / dd).clamp(0.0, 1.0)
+    t = (qd / dd.clamp_min(torch.finfo(dd.dtype).tiny)).clamp(0.0, 1.0)
     qa = torch.bmm(q, a.transpose(1, 2))
-    return (q * q).sum(-1, keepdim=True) - 2 * qa + (a * a).sum(-1)[:, None] - 2 * t * qd + t * t * dd
+    dist = (q * q).sum(-1, keepdim=True) - 2 * qa + (a * a).sum(-1)[:, None] - 2 * t * qd + t * t * dd
+    return dist.masked_fill(dd == 0, math.inf)
 
 
 def _project(q: Tensor, nodes: Tensor) -> _Projection:

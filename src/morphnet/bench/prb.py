@@ -1,13 +1,14 @@
 """PRB accuracy against run time: the pseudo-rigid-body chain against continuum references.
 
 For N joints in each layout (``hencky``: second order, with the elastic sections split at point loads;
-``uniform``: first order; ``grid``: Hencky with loads inside the robot on whichever link holds them, for
-the cases with such loads) each reference case of :data:`CASES` is solved for a few load levels in one
-batch and compared with the continuum solution of :mod:`morphnet.references` (PHYSICS.md §7): tip position
-error / L, tip angle error, and agreement of the Morse labels (``initial`` and ``distal``) with those of the
-reference curve. The time per equilibrium is the median wall time of the batched solve divided by the
-number of load levels. :func:`scene_fidelity` measures a shipped scene on random actuations against its
-continuum (or converged) reference.
+``gauss``: links on Gauss nodes, fourth order under point torques; ``uniform``: first order; ``grid``:
+Hencky with loads inside the robot on whichever link holds them, for the cases with such loads) each
+reference case of :data:`CASES` is solved for a few load levels in one batch and compared with the
+continuum solution of :mod:`morphnet.references` (PHYSICS.md §7): tip position error / L, tip angle error,
+and agreement of the Morse labels (``initial`` and ``distal``) with those of the reference curve. The time
+per equilibrium is the median wall time of the batched solve divided by the number of load levels.
+:func:`scene_fidelity` measures a shipped scene on random actuations against its continuum (or converged)
+reference.
 
 The scene builders here (:func:`rod`, :func:`tip_magnet_scene`, :func:`field_for`, :func:`tip_force_scene`,
 :func:`tendon_scene`, :func:`epm_scene`, …) are also the set-ups of ``tests/test_references_prb.py``.
@@ -20,7 +21,7 @@ import math
 import statistics
 import time
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -468,8 +469,8 @@ def _plot(rows: list[dict[str, Any]], path: Path) -> Path:
     cases = list(dict.fromkeys(r["case"] for r in rows))
     layouts = list(dict.fromkeys(r["layout"] for r in rows))
     colours = {c: f"C{i}" for i, c in enumerate(cases)}
-    styles = {"hencky": ("-", "o"), "uniform": ("--", "s"), "grid": (":", "x")}
-    fig, axes = plt.subplots(1, 2, figsize=(13, 5.2))
+    styles = {"hencky": ("-", "o"), "gauss": ("-.", "^"), "uniform": ("--", "s"), "grid": (":", "x")}
+    fig, axes = plt.subplots(1, 2, figsize=(13, 7.2))
     for case in cases:
         for layout in layouts:
             sel = sorted(
@@ -477,7 +478,7 @@ def _plot(rows: list[dict[str, Any]], path: Path) -> Path:
             )
             if not sel:
                 continue
-            ls, mk = styles.get(layout, ("-.", "^"))
+            ls, mk = styles[layout]
             t = np.array([1e3 * r["seconds_per_equilibrium"] for r in sel])
             e = np.maximum([r["max_tip_error_over_L"] for r in sel], 1e-16)
             n = [r["n_joints"] for r in sel]
@@ -496,6 +497,7 @@ def _plot(rows: list[dict[str, Any]], path: Path) -> Path:
     if ns.size:
         axes[1].loglog(ns, 0.5 / ns, ":", color="0.4", label="∝ 1/N")
         axes[1].loglog(ns, 0.5 / ns**2, ":", color="0.7", label="∝ 1/N²")
+        axes[1].loglog(ns, 0.5 / ns**4, ":", color="0.85", label="∝ 1/N⁴")
     axes[0].set_xlabel("time per equilibrium (ms, batched solve of the load levels)")
     axes[0].set_ylabel("max tip position error / L")
     axes[0].set_title("PRB error against run time (points: N)")
@@ -504,8 +506,9 @@ def _plot(rows: list[dict[str, Any]], path: Path) -> Path:
     axes[1].set_title("convergence in N")
     for ax in axes:
         ax.grid(True, which="both", alpha=0.3)
-    axes[0].legend(fontsize=7, ncol=2)
-    fig.tight_layout()
+    handles, labels = axes[1].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=6, fontsize=7)
+    fig.tight_layout(rect=(0, 0.22, 1, 1))
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return path
@@ -545,22 +548,24 @@ def _scene_reference(
         tips = np.stack([r["tip"] for r in rods]) / scene.length
         ok = np.array([bool(r["converged"]) for r in rods])
         return "Kirchhoff rod (helices)", tips, torch.as_tensor(np.stack([r["tangents"] for r in rods])), ok
-    fine, half = (
-        Scene(replace(scene.robot, n_joints=n), scene.magnets, scene.loads)
-        for n in (converged_n, converged_n // 2)
-    )
+    fine, half = (scene.with_robot(n_joints=n) for n in (converged_n, converged_n // 2))
     eq, eq_half = fine.solve(u), half.solve(u)
     tips = (4 * eq.positions[:, -1] - eq_half.positions[:, -1]).double().numpy() / (3 * scene.length)
     return f"PRB N = {converged_n} (Richardson)", tips, eq.tangents, (eq.converged & eq.stable).numpy()
 
 
-def scene_fidelity(name: str, n_samples: int, converged_n: int, seed: int = 0) -> dict[str, Any]:
-    """Tip error and Morse-label agreement of a shipped scene (its own N) on random actuations from the
-    dataset sampler (``sampler=field``: uniform in the field ball, other columns uniform in the bounds)."""
+def scene_fidelity(
+    name: str, n_samples: int, converged_n: int, seed: int = 0, layout: str | None = None
+) -> dict[str, Any]:
+    """Tip error and Morse-label agreement of a shipped scene (its own N; its own layout unless ``layout``
+    is given) on random actuations from the dataset sampler (``sampler=field``: uniform in the field ball,
+    other columns uniform in the bounds)."""
     from morphnet.datagen.config import FieldSampler
     from morphnet.datagen.sampling import make_sampler
 
     scene = Scene.from_config(name)
+    if layout is not None:
+        scene = scene.with_robot(layout=layout)
     u = make_sampler(FieldSampler(), scene, seed).sample(0, n_samples)
     t0 = time.perf_counter()
     eq = scene.solve(u)
@@ -575,6 +580,7 @@ def scene_fidelity(name: str, n_samples: int, converged_n: int, seed: int = 0) -
     }
     return {
         "scene": name,
+        "layout": scene.robot.layout,
         "n_joints": scene.n_joints,
         "reference": kind,
         "samples": n_samples,
@@ -598,6 +604,7 @@ def _params(cfg: Mapping[str, Any], quick: bool) -> dict[str, Any]:
     p.setdefault("repeats", 5)
     p.setdefault("dtype", "float64")
     p.setdefault("scenes", [])
+    p.setdefault("scene_layouts", ["own"])
     p.setdefault("scene_samples", 1000)
     p.setdefault("converged_n", 160)
     p.setdefault("expect", {"max_median_tip_error": 2e-3, "min_label_agreement": 0.997})
@@ -609,11 +616,14 @@ def _params(cfg: Mapping[str, Any], quick: bool) -> dict[str, Any]:
 
 def _scenes_section(p: Mapping[str, Any], echo: Echo) -> tuple[list[dict[str, Any]], list[str]]:
     rows = []
-    for name in p["scenes"]:
-        r = scene_fidelity(str(name), int(p["scene_samples"]), int(p["converged_n"]))
+    for name, layout in itertools.product(p["scenes"], p["scene_layouts"]):
+        own = layout == "own"
+        r = scene_fidelity(
+            str(name), int(p["scene_samples"]), int(p["converged_n"]), layout=None if own else layout
+        )
         rows.append(r)
         echo(
-            f"scene {name}: median tip err {r['median_tip_error_over_L']:.2e} L, labels "
+            f"scene {name} ({r['layout']}): median tip err {r['median_tip_error_over_L']:.2e} L, labels "
             + ", ".join(f"{s} {a:.2%}" for s, a in r["label_agreement"].items())
             + f" ({r['reference']})"
         )
@@ -623,6 +633,7 @@ def _scenes_section(p: Mapping[str, Any], echo: Echo) -> tuple[list[dict[str, An
     table = markdown_table(
         [
             "scene",
+            "layout",
             "N",
             "reference",
             "samples",
@@ -637,6 +648,7 @@ def _scenes_section(p: Mapping[str, Any], echo: Echo) -> tuple[list[dict[str, An
         [
             [
                 r["scene"],
+                r["layout"],
                 r["n_joints"],
                 r["reference"],
                 r["samples"],
@@ -691,7 +703,10 @@ def run(cfg: Mapping[str, Any], out_dir: Path, quick: bool, echo: Echo) -> Suite
         echo(f"{name}: references in {ref_s:.2f} s; labels {labels}")
         layouts = [str(x) for x in p["layouts"] if x != "grid" or case.interior]
         for layout in layouts:
+            fewest = case.scene(max(64, *ns), layout).fewest_joints  # Gauss: two per elastic section
             for n in ns:
+                if n < fewest:
+                    continue
                 row = _measure(case, refs, labels, n, layout, int(p["repeats"]), dtype)
                 rows.append(row)
                 echo(
@@ -753,13 +768,14 @@ def run(cfg: Mapping[str, Any], out_dir: Path, quick: bool, echo: Echo) -> Suite
     md = "\n".join(
         [
             "Pseudo-rigid-body chain with N joints against continuum references of `morphnet.references`: "
-            "Hencky layout with the elastic sections split at point loads (second order), uniform layout "
-            "(first order) and, where loads act inside the robot, `grid` — Hencky with the loads on "
-            "whichever link holds them. Per (case, layout, N) the load levels are solved in one batch "
-            f"({p['dtype']}, default branch rule); errors are the maxima over the levels; label "
-            "agreement counts the `initial` and `distal` Morse counts equal to those of the reference curve "
-            "(sampled densely and where its curvature jumps); time per equilibrium = median of "
-            f"{p['repeats']} batched solves / number of levels (one process, after a warm-up).",
+            "Hencky layout with the elastic sections split at point loads (second order), Gauss layout "
+            "(links on Gauss–Legendre nodes: fourth order under point torques; N below two joints per "
+            "section skipped), uniform layout (first order) and, where loads act inside the robot, `grid` — "
+            "Hencky with the loads on whichever link holds them. Per (case, layout, N) the load levels are "
+            f"solved in one batch ({p['dtype']}, default branch rule); errors are the maxima over the "
+            "levels; label agreement counts the `initial` and `distal` Morse counts equal to those of the "
+            "reference curve (sampled densely and where its curvature jumps); time per equilibrium = median "
+            f"of {p['repeats']} batched solves / number of levels (one process, after a warm-up).",
             "",
             *case_lines,
             "",

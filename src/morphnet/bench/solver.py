@@ -631,13 +631,12 @@ def scaling_sweep(name: str, index: int, cfg: SolverBenchConfig, echo: Echo = pr
     """The default rule on ``name`` with ``N`` joints for each ``N`` of ``cfg.sweep_n_joints`` (same
     actuations): equilibria per second, Newton iterations and the time per sample-iteration (median of
     ``repeats`` solves, one process)."""
-    from dataclasses import replace
 
     base = scene_from_config(name)
     u = random_fields(base, cfg.sweep_n_for(name), np.random.default_rng([cfg.seed, index, 1]))
     rows = []
     for n_joints in cfg.sweep_n_joints:
-        scene = Scene(replace(base.robot, n_joints=int(n_joints)), base.magnets, base.loads, name=name)
+        scene = base.with_robot(n_joints=int(n_joints))
         scene.solve(u[: min(32, len(u))])
         times, eq = [], None
         for _ in range(cfg.repeats):

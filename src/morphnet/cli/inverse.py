@@ -12,7 +12,6 @@ target into the Hydra run directory.
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import time
 from pathlib import Path
@@ -56,11 +55,7 @@ def _options(cfg: DictConfig) -> InverseOptions:
 
     data = OmegaConf.to_container(cfg.options, resolve=True) if cfg.get("options") is not None else {}
     assert isinstance(data, dict)
-    allowed = {f.name for f in dataclasses.fields(InverseOptions)}
-    unknown = sorted(set(data) - allowed)
-    if unknown:
-        raise ValueError(f"options: unknown key {unknown[0]!r} (allowed: {', '.join(sorted(allowed))})")
-    return InverseOptions(**{str(k): v for k, v in data.items()})  # keys: checked names above
+    return InverseOptions.from_mapping(data)
 
 
 def _ranker(cfg: DictConfig, scene: Scene, solver: SolverOptions) -> Ranker | None:

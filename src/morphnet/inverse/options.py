@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Mapping
+from dataclasses import dataclass, fields
 from enum import IntEnum
+from typing import Any
 
 __all__ = ["InverseOptions", "InverseStatus"]
 
@@ -129,6 +131,16 @@ class InverseOptions:
     full_space_maxiter: int = 300
     seed: int = 0
     verbose: bool = False
+
+    @classmethod
+    def from_mapping(cls, options: Mapping[Any, Any]) -> InverseOptions:
+        """Options from an ``options`` config section (a mapping); an unknown key is a ``ValueError``
+        naming it."""
+        allowed = {f.name for f in fields(cls)}
+        unknown = sorted(str(k) for k in set(options) - allowed)
+        if unknown:
+            raise ValueError(f"options.{unknown[0]}: unknown key (allowed: {', '.join(sorted(allowed))})")
+        return cls(**{str(k): v for k, v in options.items()})
 
     def __post_init__(self) -> None:
         if self.stop not in ("feasible", "optimal"):

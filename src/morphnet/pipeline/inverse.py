@@ -24,11 +24,7 @@ __all__ = ["run"]
 def _options(cfg: Any) -> inverse.InverseOptions:
     data = OmegaConf.to_container(cfg.options, resolve=True) if cfg.get("options") is not None else {}
     assert isinstance(data, dict)
-    allowed = {f.name for f in dataclasses.fields(inverse.InverseOptions)}
-    unknown = sorted(set(data) - allowed)
-    if unknown:
-        raise ValueError(f"options.{unknown[0]}: unknown key (allowed: {', '.join(sorted(allowed))})")
-    return inverse.InverseOptions(**{str(k): v for k, v in data.items()})
+    return inverse.InverseOptions.from_mapping(data)
 
 
 def _target_mapping(t: inverse.Target) -> dict[str, Any]:
