@@ -40,8 +40,8 @@ from typing import Any
 
 
 def job_config(out: Path, n: int, args: argparse.Namespace) -> Any:
-    from morphnet.config import load_scene_config
     from morphnet.datagen import GenerateConfig
+    from morphnet.physics.config import load_scene_config
 
     scene = load_scene_config(args.scene)
     scene["robot"]["n_joints"] = args.n_joints

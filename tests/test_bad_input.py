@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 import torch
 
-from morphnet import Magnet, Robot, Scene
-from morphnet.config import scene_from_config
-from morphnet.loads import DipoleField, Tendon, UniformField
+from morphnet.physics.loads import DipoleField, Tendon, UniformField
+from morphnet.physics.robot import Magnet, Robot
+from morphnet.physics.scene import Scene
 from tests.conftest import D, E, L, tip_magnet_scene
 
 
@@ -113,12 +113,12 @@ def test_unknown_or_bad_config_keys(edit, message: str) -> None:
     cfg = _base_config()
     edit(cfg)
     with pytest.raises(ValueError, match=message):
-        scene_from_config(cfg)
+        Scene.from_config(cfg)
 
 
 def test_unknown_scene_name() -> None:
     with pytest.raises(ValueError, match=r"unknown scene 'mag4'.*mag3_planar"):
-        scene_from_config("mag4")
+        Scene.from_config("mag4")
 
 
 def _raise(s: np.ndarray) -> np.ndarray:

@@ -14,7 +14,7 @@ from hydra import compose, initialize_config_dir
 from hydra.errors import ConfigCompositionException
 
 from morphnet.cli.bench import run
-from morphnet.config import conf_dir
+from morphnet.util.hydra import conf_dir
 
 
 def _compose(overrides: list[str]) -> Any:
@@ -135,7 +135,7 @@ def test_scipy_direct_baseline_against_the_tip_magnet_reference(beta: float, phi
     tip magnet: θ_L = β sin(φ − θ_L) (a root of the analytic equation, stable), for any N."""
     from morphnet.bench.prb import field_for, tip_magnet_scene
     from morphnet.bench.solver import scipy_solve
-    from morphnet.equilibrium import SolverOptions
+    from morphnet.physics.equilibrium import SolverOptions
     from morphnet.references import tip_magnet_is_stable, tip_magnet_tip_angles
 
     scene = tip_magnet_scene(10)

@@ -11,17 +11,17 @@ import numpy as np
 import pytest
 import torch
 
-from morphnet import Scene, morse
 from morphnet import references as ref
 from morphnet.bench.prb import EI, MAG3, MAG3_SPATIAL, L, _field, magnets_scene, tip_force_scene
-from morphnet.certify import (
+from morphnet.morphology import morse
+from morphnet.morphology.certify import (
     SAFETY,
-    _angle,
     _bands,
     _coplanar_groups,
     _exceeds,
     _fixed_check,
     _max_changes,
+    angle_between,
     certify,
     certify_labels,
     companion_scene,
@@ -29,6 +29,7 @@ from morphnet.certify import (
     tangents_at_sigma,
     transfer,
 )
+from morphnet.physics.scene import Scene
 
 
 def _ratio(true: torch.Tensor, estimate: torch.Tensor) -> float:
@@ -48,7 +49,7 @@ def test_elastica_error_estimate_against_the_continuum() -> None:
     for i, (alpha, psi) in enumerate(levels):
         theta = np.asarray(ref.elastica_tip_force(alpha, psi, n_samples=21)["theta"])
         t = torch.as_tensor(np.stack([np.sin(theta), 0 * theta, np.cos(theta)], -1))
-        true = _angle(eq.tangents[i], t)
+        true = angle_between(eq.tangents[i], t)
         assert float(true.max()) > 1e-5  # a real discretisation error
         assert 0.85 < float(true.max() / err.max_tangent[i]) < 1.15
         assert _ratio(true, err.tangent[i]) < 1.0
@@ -77,7 +78,7 @@ def test_exact_arcs_have_no_tangent_error(layout: str) -> None:
     )
     theta = torch.as_tensor(ref.arcs_theta(r["node_s"], r["node_angle"], sigma))
     exact = torch.stack((theta.sin(), torch.zeros_like(theta), theta.cos()), -1)
-    assert float(_angle(eq.tangents, exact).max()) < 1e-9
+    assert float(angle_between(eq.tangents, exact).max()) < 1e-9
     s = np.union1d(np.linspace(0, scene.length, 201), r["node_s"])
     th = torch.as_tensor(ref.arcs_theta(r["node_s"], r["node_angle"], s))
     curve = torch.stack((th.sin(), torch.zeros_like(th), th.cos()), -1)
@@ -102,7 +103,7 @@ def test_spatial_error_estimate_against_the_kirchhoff_rod() -> None:
     for i in range(len(u)):
         rod = ref.kirchhoff_rod(L, EI, EI / 1.5, magnets=magnets, field=u[i], n_samples=127)
         assert rod["converged"]
-        true = _angle(eq.tangents[i], torch.as_tensor(rod["tangents"])[idx])
+        true = angle_between(eq.tangents[i], torch.as_tensor(rod["tangents"])[idx])
         assert float(true.max()) > 1e-6
         assert _ratio(true, err.tangent[i]) < 1.0
 
@@ -118,7 +119,7 @@ def test_companion_and_transfer(layout: str) -> None:
     eq = scene.solve([[0.03, -0.02]])
     eq_c = comp.solve([[0.03, -0.02]], theta0=transfer(scene, comp, eq.theta))
     assert int(eq_c.iterations[0]) <= 2
-    assert float(_angle(eq.tangents, tangents_at_sigma(scene, comp, eq_c)).max()) < 1e-9
+    assert float(angle_between(eq.tangents, tangents_at_sigma(scene, comp, eq_c)).max()) < 1e-9
 
 
 def test_max_changes_against_brute_force() -> None:

@@ -10,7 +10,7 @@ import pytest
 from hydra import compose, initialize_config_dir
 
 from morphnet.cli import classify, solve
-from morphnet.config import conf_dir
+from morphnet.util.hydra import conf_dir
 
 
 def _cfg(name: str, overrides: list[str]):

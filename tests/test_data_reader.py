@@ -12,9 +12,9 @@ import pytest
 import torch
 from torch.utils.data import BatchSampler, DataLoader, SequentialSampler
 
-from morphnet.config import load_scene_config
 from morphnet.data import MorphDataset, collate, read_arrays, read_attrs
 from morphnet.datagen import GenerateConfig, generate, merge
+from morphnet.physics.config import load_scene_config
 
 N = 192
 

@@ -14,8 +14,6 @@ import pytest
 import torch
 import yaml
 
-from morphnet import morse
-from morphnet.config import load_scene_config, scene_from_config
 from morphnet.data import read_arrays, read_attrs
 from morphnet.datagen import (
     RNG_BLOCK,
@@ -29,6 +27,9 @@ from morphnet.datagen import (
     work_dir,
 )
 from morphnet.datagen.config import FieldSampler, LHSSampler, SobolSampler, UniformSampler
+from morphnet.morphology import morse
+from morphnet.physics.config import load_scene_config
+from morphnet.physics.scene import Scene
 
 N_JOINTS = 8
 
@@ -142,7 +143,7 @@ def test_layout_and_attributes(reference: Path) -> None:
 
 def test_labels_match_the_labeller_on_the_solved_states(reference: Path) -> None:
     x = read_arrays(reference, ["actuation", "labels/max", "labels/distal", "theta"])
-    scene = scene_from_config(small_scene())
+    scene = Scene.from_config(small_scene())
     eq = scene.solve(x["actuation"][:64], method="direct")  # block 0 exactly as generated
     assert np.array_equal(eq.theta.numpy().astype(np.float32), x["theta"][:64])
     for s in ("max", "distal"):
@@ -220,7 +221,7 @@ def test_spatial_scene_is_deterministic_across_chunks_and_shards(tmp_path: Path)
 
 def test_solver_results_do_not_depend_on_the_batch() -> None:
     """The planar solver is per-sample deterministic in float64 (the generator does not rely on it)."""
-    scene = scene_from_config(small_scene())
+    scene = Scene.from_config(small_scene())
     sampler = make_sampler(FieldSampler(), scene, 3)
     u = sampler.sample(0, 96)
     whole = scene.solve(u, method="direct")
@@ -235,7 +236,7 @@ def test_solver_results_do_not_depend_on_the_batch() -> None:
     "cfg", [UniformSampler(), SobolSampler(), LHSSampler(), FieldSampler()], ids=lambda c: c.name
 )
 def test_sample_i_depends_only_on_seed_and_i(cfg: Any) -> None:
-    scene = scene_from_config("mag3_spatial")
+    scene = Scene.from_config("mag3_spatial")
     s = make_sampler(cfg, scene, seed=11)
     n = RNG_BLOCK + 300
     whole = s.sample(0, n)
@@ -249,7 +250,7 @@ def test_sample_i_depends_only_on_seed_and_i(cfg: Any) -> None:
 
 
 def test_field_sampler_is_uniform_in_the_ball_and_laws() -> None:
-    scene = scene_from_config("mag3_planar")
+    scene = Scene.from_config("mag3_planar")
     u = make_sampler(FieldSampler(), scene, 0).sample(0, 20000)
     r = np.linalg.norm(u, axis=1) / 0.08
     assert r.max() <= 1.0
@@ -266,13 +267,13 @@ def test_field_sampler_is_uniform_in_the_ball_and_laws() -> None:
     ).sample(0, 5000)
     assert abs(np.median(np.log10(np.linalg.norm(w, axis=1))) + 2) < 0.05
     # a scene without a uniform field: the field sampler is a uniform box sampler
-    tendon = scene_from_config("tendon_spatial")
+    tendon = Scene.from_config("tendon_spatial")
     t = make_sampler(FieldSampler(), tendon, 0).sample(0, 100)
     assert t.shape == (100, 3) and t.min() >= 0 and t.max() <= 0.1
 
 
 def test_lhs_is_stratified_per_block() -> None:
-    scene = scene_from_config("mag3_planar")
+    scene = Scene.from_config("mag3_planar")
     u = make_sampler(LHSSampler(), scene, 5).sample(0, 2 * RNG_BLOCK)
     for block in (u[:RNG_BLOCK], u[RNG_BLOCK:]):
         cells = np.floor((block + 0.08) / 0.16 * RNG_BLOCK).astype(int)
@@ -283,7 +284,7 @@ def test_lhs_is_stratified_per_block() -> None:
 def test_sobol_is_one_sequence() -> None:
     from scipy.stats import qmc
 
-    scene = scene_from_config("mag3_planar")
+    scene = Scene.from_config("mag3_planar")
     u = make_sampler(SobolSampler(), scene, 2).sample(0, 64)
     x = (u + 0.08) / 0.16
     assert qmc.discrepancy(x) < qmc.discrepancy(np.random.default_rng(0).random((64, 2)))

@@ -7,11 +7,11 @@ from pathlib import Path
 
 import numpy as np
 
-from morphnet import morse
-from morphnet.certify import certify
 from morphnet.data import MorphDataset, read_arrays, read_attrs
 from morphnet.datagen.config import config_hash, content_config
 from morphnet.datagen.pipeline import Pipeline
+from morphnet.morphology import morse
+from morphnet.morphology.certify import certify
 from tests.test_datagen import make_cfg, run
 
 

@@ -17,12 +17,12 @@ import pytest
 from hydra import compose, initialize_config_dir
 from hydra.errors import ConfigCompositionException
 
-from morphnet.cli.generate import config_from_hydra
 from morphnet.cli.generate import run as generate_run
 from morphnet.cli.merge import run as merge_run
-from morphnet.config import conf_dir
 from morphnet.data import read_arrays, read_attrs
 from morphnet.datagen import FieldSampler, SobolSampler, shard_path, work_dir
+from morphnet.datagen.config import config_from_hydra
+from morphnet.util.hydra import conf_dir
 
 SMALL = ["scene.robot.n_joints=8", "solver.method=direct", "progress=false", "seed=3"]
 

@@ -6,8 +6,9 @@ import numpy as np
 import pytest
 import torch
 
-from morphnet import Magnet, Robot, Scene
-from morphnet.loads import DipoleField, Gravity, Tendon, TipForce, UniformField
+from morphnet.physics.loads import DipoleField, Gravity, Tendon, TipForce, UniformField
+from morphnet.physics.robot import Magnet, Robot
+from morphnet.physics.scene import Scene
 from tests.conftest import D, E, L
 
 MAGNETS = [

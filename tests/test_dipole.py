@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from morphnet.loads.field import dipole_field, dipole_field_gradient, dipole_force_hessian
+from morphnet.physics.loads.field import dipole_field, dipole_field_gradient, dipole_force_hessian
 
 magpylib = pytest.importorskip("magpylib")
 

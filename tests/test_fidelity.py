@@ -14,9 +14,11 @@ import numpy as np
 import pytest
 import torch
 
-from morphnet import Magnet, Robot, Scene, morse
 from morphnet import references as ref
-from morphnet.loads import DipoleField, Tendon, TipForce
+from morphnet.morphology import morse
+from morphnet.physics.loads import DipoleField, Tendon, TipForce
+from morphnet.physics.robot import Magnet, Robot
+from morphnet.physics.scene import Scene
 from tests.conftest import EI, D, E, L
 
 

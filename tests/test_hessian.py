@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from morphnet.hessian import ChainHessian, SemiseparableHessian, _ldlt_recurrences
+from morphnet.physics.hessian import ChainHessian, SemiseparableHessian, _ldlt_recurrences
 
 
 @pytest.mark.parametrize("n", [1, 2, 20, 400])

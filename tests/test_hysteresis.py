@@ -10,12 +10,13 @@ import h5py
 import numpy as np
 import torch
 
-from morphnet import Scene, morse
-from morphnet.config import load_scene_config
 from morphnet.datagen import GenerateConfig, generate
-from morphnet.hysteresis import hysteresis_flags, hysteresis_map
-from morphnet.paths import rotated
-from morphnet.trace import trace
+from morphnet.morphology import morse
+from morphnet.physics.config import load_scene_config
+from morphnet.physics.scene import Scene
+from morphnet.tracing.hysteresis import hysteresis_flags, hysteresis_map
+from morphnet.tracing.paths import rotated
+from morphnet.tracing.trace import trace
 
 
 def _scene_cfg(name: str, n: int) -> dict[str, Any]:

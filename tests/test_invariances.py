@@ -1,4 +1,4 @@
-"""Properties that need no reference (PHYSICS.md §7.6) and batch/loop equivalence."""
+"""Properties that need no reference (docs/physics.md §7.6) and batch/loop equivalence."""
 
 from __future__ import annotations
 
@@ -7,8 +7,9 @@ import math
 import numpy as np
 import torch
 
-from morphnet import Magnet, Robot, Scene
-from morphnet.loads import TipForce, UniformField
+from morphnet.physics.loads import TipForce, UniformField
+from morphnet.physics.robot import Magnet, Robot
+from morphnet.physics.scene import Scene
 from tests.conftest import D, E, L, rod
 
 
@@ -88,8 +89,8 @@ def test_reported_stable_equilibria_are_stationary_minima(rng: np.random.Generat
 
 def test_results_are_bit_identical_whatever_the_batch_composition() -> None:
     """Datasets must not depend on chunking: no batch-size dependent BLAS paths or pow() rounding."""
-    from morphnet.cli.common import random_actuations
-    from morphnet.config import load_scene_config, scene_from_config
+    from morphnet.physics.config import load_scene_config
+    from morphnet.physics.feasible import random_actuations
 
     # odd joint counts on purpose (7 → n = 7 or 21 unknowns: unaligned LAPACK batches); the tendon
     # scene keeps N = 20 (coarser chains zig-zag under tendon compression, see Tendon)
@@ -102,7 +103,7 @@ def test_results_are_bit_identical_whatever_the_batch_composition() -> None:
     ):
         cfg = load_scene_config(name)
         cfg["robot"]["n_joints"] = n
-        scene = scene_from_config(cfg)
+        scene = Scene.from_config(cfg)
         u = random_actuations(*scene.bounds, scene.field_max, 9, np.random.default_rng(3))
         whole = scene.solve(u)
         assert bool(whole.converged.all()), name

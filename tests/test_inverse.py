@@ -12,13 +12,15 @@ import pytest
 import torch
 from scipy.stats import qmc
 
-from morphnet import inverse, morse
-from morphnet.config import conf_dir, scene_from_config
-from morphnet.inverse.feasible import FeasibleSet
+from morphnet import inverse
 from morphnet.inverse.problem import spec_rows as _spec_rows
-from morphnet.inverse.sensitivity import forward_sensitivity, mixed_derivative, residual_jacobian
-from morphnet.inverse.target import objective_terms, residuals
+from morphnet.inverse.target import objective_terms, residual_jacobian, residuals
 from morphnet.inverse.warmstart import as_prediction, score
+from morphnet.morphology import morse
+from morphnet.physics.feasible import FeasibleSet
+from morphnet.physics.scene import Scene
+from morphnet.physics.sensitivity import forward_sensitivity, mixed_derivative
+from morphnet.util.hydra import conf_dir
 
 
 @pytest.fixture(autouse=True, scope="module")
@@ -32,12 +34,12 @@ def one_thread():
 
 @pytest.fixture(scope="module")
 def planar():
-    return scene_from_config("mag3_planar")
+    return Scene.from_config("mag3_planar")
 
 
 @pytest.fixture(scope="module")
 def tip():
-    return scene_from_config("tip_magnet_planar")
+    return Scene.from_config("tip_magnet_planar")
 
 
 def beta_per_tesla(scene) -> float:
@@ -139,7 +141,7 @@ def test_objective_sign_change_identity(planar):
 )
 def test_reduced_gradient_matches_finite_differences(name, target, u):
     """Adjoint dJ/du against central differences of J(θ*(u)) with tight warm-started solves."""
-    scene = scene_from_config(name)
+    scene = Scene.from_config(name)
     ut = torch.tensor([u], dtype=torch.float64)
     eq = scene.solve(ut, tol=1e-13)
     spec = _spec_rows(scene, [target])[0]
@@ -189,7 +191,7 @@ def test_mixed_derivative_matches_finite_differences(planar):
 
 # ------------------------------------------------------------------------------------ feasible set
 def test_projection_box_ball():
-    scene = scene_from_config("mag3_planar")
+    scene = Scene.from_config("mag3_planar")
     lo, hi = np.array([-0.08, -0.01]), np.array([0.08, 0.08])
     fs = FeasibleSet.build(scene, lo[None], hi[None], np.array([0.08]))
     rng = np.random.default_rng(0)
@@ -337,7 +339,7 @@ def test_uncertified_unreachable_target_fails_with_reason(planar):
 
 # ------------------------------------------------------------------------------------ warm-start protocol
 def test_prediction_structures_and_scores(planar):
-    from morphnet.surrogate import Prediction as SurrogatePrediction
+    from morphnet.learning.surrogate import Prediction as SurrogatePrediction
 
     u = torch.tensor([[0.05, -0.03], [0.0, 0.0], [0.02, -0.07]], dtype=torch.float64)
     eq = planar.solve(u)
@@ -422,7 +424,7 @@ def test_cli_rejects_unknown_option(tmp_path, monkeypatch):
 # ------------------------------------------------------------------------------------ slow
 @pytest.mark.slow
 def test_random_feasible_targets_spatial():
-    scene = scene_from_config("mag3_spatial")
+    scene = Scene.from_config("mag3_spatial")
     targets, _ = inverse.random_targets(scene, 10, seed=2)
     ranker = inverse.PoolRanker(scene, n=512)
     res = inverse.solve(scene, targets, ranker)
@@ -487,7 +489,7 @@ def test_bench_suite_trains_then_reuses_a_real_surrogate(tmp_path, restore_threa
     """By default the warm starts of the ``inverse`` suite come from a real surrogate (θ head), trained
     once into ``cache_dir`` and reused by the next run with the same settings."""
     from morphnet.bench import inverse as suite
-    from morphnet.surrogate import Surrogate
+    from morphnet.learning.surrogate import Surrogate
 
     cfg = {
         "scenes": ["mag3_planar"],

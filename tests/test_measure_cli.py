@@ -12,10 +12,11 @@ import pytest
 import torch
 from hydra import compose, initialize_config_dir
 
-from morphnet import Scene, morse
 from morphnet.cli import measure
-from morphnet.config import conf_dir
-from morphnet.measurements import synthetic
+from morphnet.morphology import morse
+from morphnet.morphology.measurements import synthetic
+from morphnet.physics.scene import Scene
+from morphnet.util.hydra import conf_dir
 
 SIGMA = 2.5e-4
 FAST = ["fit.pool=64", "strategies=[initial,distal]"]

@@ -1,4 +1,4 @@
-"""Tests of the discrete Morse descriptor (morphnet.morse)."""
+"""Tests of the discrete Morse descriptor (morphnet.morphology.morse)."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import math
 import pytest
 import torch
 
-from morphnet import morse
+from morphnet.morphology import morse
 
 DT = torch.float64
 

@@ -1,5 +1,5 @@
-"""Persistence-filtered Morse descriptor of measured points (morphnet.morse.describe_points): equal to the
-exact labeller on noise-free PRB chains of every shipped scene, robust on a noisy analytic arc, certified
+"""Persistence-filtered Morse descriptor of measured points (morphnet.morphology.describe_points): equal to
+the exact labeller on noise-free PRB chains of every shipped scene, robust on a noisy analytic arc, certified
 bounds of the maximum over the sphere, masks, weights and input errors."""
 
 from __future__ import annotations
@@ -11,10 +11,10 @@ import pytest
 import torch
 
 from morphnet import Scene, morse
-from morphnet.cli.common import random_actuations
-from morphnet.config import list_scenes
-from morphnet.measurements import synthetic
-from morphnet.morse_points import icosphere
+from morphnet.morphology.measurements import synthetic
+from morphnet.morphology.points import icosphere
+from morphnet.physics.config import list_scenes
+from morphnet.physics.feasible import random_actuations
 
 DT = torch.float64
 
@@ -56,8 +56,8 @@ def _arc(turning: float, n_curves: int, n_points: int, noise: float, seed: int):
 
 
 def test_noisy_arc_keeps_the_true_critical_points() -> None:
-    """Along the base tangent an arc of turning 1.8π has ⌊1.8 + ½⌋ = 2 critical points (PHYSICS.md §6), at
-    s = (π/2)/κ and (3π/2)/κ; raw sign changes of the noisy points count the noise."""
+    """Along the base tangent an arc of turning 1.8π has ⌊1.8 + ½⌋ = 2 critical points (docs/physics.md §6),
+    at s = (π/2)/κ and (3π/2)/κ; raw sign changes of the noisy points count the noise."""
     turning, noise = 1.8 * math.pi, 0.005
     m = _arc(turning, 200, 60, noise, seed=0)
     got = morse.describe_points(m.points, "initial", noise=noise)

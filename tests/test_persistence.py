@@ -1,4 +1,5 @@
-"""0-dimensional persistence of sequences (morphnet.persistence) against its definition by brute force: the
+"""0-dimensional persistence of sequences (morphnet.morphology.persistence) against its definition by brute
+force: the
 number of extrema with persistence above τ is the fewest critical points of any sequence within τ/2."""
 
 from __future__ import annotations
@@ -9,7 +10,7 @@ import numpy as np
 import pytest
 import torch
 
-from morphnet.persistence import extrema_persistence, zigzag_count
+from morphnet.morphology.persistence import extrema_persistence, zigzag_count
 
 DT = torch.float64
 

@@ -12,8 +12,8 @@ from hydra import compose, initialize_config_dir
 from hydra.errors import ConfigCompositionException
 
 from morphnet.cli.pipeline import run, stage_overrides
-from morphnet.config import conf_dir
 from morphnet.pipeline import PipelineConfig, estimates
+from morphnet.util.hydra import conf_dir
 
 
 def _compose(overrides: list[str]) -> Any:

@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 from hydra import compose, initialize_config_dir
 
-from morphnet.config import conf_dir
 from morphnet.data import read_arrays
+from morphnet.util.hydra import conf_dir
 
 
 def predict_cfg(overrides: list[str]) -> Any:
@@ -36,8 +36,8 @@ def inputs(surrogate_data, tmp_path_factory) -> dict[str, Path]:
 
 
 def test_npy_to_stdout_and_npy(trained_run, inputs, tmp_path: Path, capsys) -> None:
-    from morphnet import Surrogate
     from morphnet.cli.predict import run
+    from morphnet.learning.surrogate import Surrogate
 
     ckpt = trained_run["surrogate"]
     run(predict_cfg([f"ckpt={ckpt}", f"input={inputs['npy']}", "max_rows=5"]))
@@ -104,7 +104,7 @@ def test_h5_input_stored_labels(trained_run, inputs, capsys) -> None:
 
 def test_refusals(trained_run, inputs, tmp_path: Path) -> None:
     from morphnet.cli.predict import run
-    from morphnet.surrogate import SceneMismatchError
+    from morphnet.learning.surrogate import SceneMismatchError
 
     ckpt = trained_run["surrogate"]
     with pytest.raises(SceneMismatchError, match="mag3_spatial"):

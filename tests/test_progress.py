@@ -8,7 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from morphnet.progress import ProgressLines, format_count, is_terminal, progress_bar
+from morphnet.util.progress import ProgressLines, format_count, is_terminal, progress_bar
 
 
 class _Terminal(io.StringIO):

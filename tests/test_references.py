@@ -43,7 +43,7 @@ def _brute_force_roots(beta: float, phi: float, n: int = 400_001) -> np.ndarray:
 
 
 def test_tip_magnet_known_bistable_case():
-    # PHYSICS.md §5: beta = 3, field at 90 deg: two stable arcs, tip angles ~ 1.17 and ~ -2.94 rad
+    # docs/physics.md §5: beta = 3, field at 90 deg: two stable arcs, tip angles ~ 1.17 and ~ -2.94 rad
     roots = ref.tip_magnet_tip_angles(3.0, PI / 2)
     assert roots.shape == (3,)
     np.testing.assert_allclose(roots, [-2.938100, -2.663179, 1.170121], atol=2e-6)

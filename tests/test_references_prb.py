@@ -1,4 +1,4 @@
-"""The PRB solver against analytic and continuum references (PHYSICS.md §7)."""
+"""The PRB solver against analytic and continuum references (docs/physics.md §7)."""
 
 from __future__ import annotations
 
@@ -8,11 +8,12 @@ import numpy as np
 import pytest
 import torch
 
-from morphnet import Magnet, Robot, Scene
 from morphnet import references as ref
 from morphnet.bench.prb import EPM_CASE, TENDON_R, epm_scene, tendon_scene, tip_angle, tip_force_scene
-from morphnet.equilibrium import Status
-from morphnet.loads import Gravity, UniformField
+from morphnet.physics.equilibrium import Status
+from morphnet.physics.loads import Gravity, UniformField
+from morphnet.physics.robot import Magnet, Robot
+from morphnet.physics.scene import Scene
 from tests.conftest import EI, L, field_for, rod, tip_magnet_scene
 
 
@@ -204,7 +205,7 @@ def test_hencky_second_order_uniform_first_order() -> None:
             errs.append(math.hypot(tip[0] - x, tip[2] - z) / L)
         rates = np.log2(np.array(errs[:-1]) / np.array(errs[1:]))
         assert np.all(np.abs(rates - order) < 0.1), (layout, rates)
-    # the leading error terms of PHYSICS.md §1
+    # the leading error terms of docs/physics.md §1
     n = 40
     eq = tip_magnet_scene(n).solve(field_for(beta, phi)[None])
     err = math.hypot(float(eq.positions[0, -1, 0]) - x, float(eq.positions[0, -1, 2]) - z)

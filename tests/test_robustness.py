@@ -8,12 +8,13 @@ import numpy as np
 import pytest
 import torch
 
-from morphnet import Magnet, Robot, Scene
 from morphnet import references as ref
 from morphnet.bench.stability import MAG3_SEGMENTS, output_violations, segment_profile, spread_profile
 from morphnet.bench.stability import mag3_scene as _mag3
-from morphnet.equilibrium import Status
-from morphnet.loads import UniformField
+from morphnet.physics.equilibrium import Status
+from morphnet.physics.loads import UniformField
+from morphnet.physics.robot import Magnet, Robot
+from morphnet.physics.scene import Scene
 from tests.conftest import EI, M_TIP, D, E, L, field_for, tip_magnet_scene
 
 
@@ -132,7 +133,7 @@ def test_float32_inputs_and_float32_solves(rng: np.random.Generator) -> None:
 
 
 def test_non_finite_loads_are_flagged_not_returned() -> None:
-    from morphnet.loads import DipoleField
+    from morphnet.physics.loads import DipoleField
 
     scene = Scene(
         Robot(length=L, n_joints=10, youngs_modulus=E, outer_diameter=D),

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 import torch
 
-from morphnet import Scene
-from morphnet.config import list_scenes, load_scene_config, scene_from_config
+from morphnet.physics.config import list_scenes, load_scene_config
+from morphnet.physics.scene import Scene
 
 EXPECTED = {
     "tip_magnet_planar": ("B_x", "B_z"),
@@ -45,25 +45,25 @@ def test_scene_builds_and_solves(name: str) -> None:
 
 
 def test_mapping_and_name_give_the_same_scene() -> None:
-    a = scene_from_config("mag3_planar")
-    b = scene_from_config(load_scene_config("mag3_planar"))
+    a = Scene.from_config("mag3_planar")
+    b = Scene.from_config(load_scene_config("mag3_planar"))
     u = np.array([[0.01, -0.02]])
     assert torch.equal(a.solve(u).theta, b.solve(u).theta)
 
 
 def test_planar_scene_has_one_dof_per_joint_and_no_gravity_unless_set() -> None:
-    scene = scene_from_config("mag3_planar")
+    scene = Scene.from_config("mag3_planar")
     assert scene.dof == 1 and not scene.has_fixed_loads
-    assert scene_from_config("mag3_planar_gravity").has_fixed_loads
+    assert Scene.from_config("mag3_planar_gravity").has_fixed_loads
 
 
 def test_one_load_object_serves_several_scenes() -> None:
     # a bound load holds its scene's discretisation: scenes bind copies, never the caller's object
 
-    base = scene_from_config("mag3_planar_gravity")
+    base = Scene.from_config("mag3_planar_gravity")
     coarse, fine = (base.with_robot(n_joints=n) for n in (10, 40))
     u = np.array([[0.02, -0.01]])
-    fresh = scene_from_config(
+    fresh = Scene.from_config(
         {
             **load_scene_config("mag3_planar_gravity"),
             "robot": {**load_scene_config("mag3_planar_gravity")["robot"], "n_joints": 10},

@@ -10,9 +10,11 @@ import numpy as np
 import pytest
 import torch
 
-from morphnet import Scene, morse, sensing
-from morphnet.cli.common import random_actuations
-from morphnet.measurements import synthetic
+from morphnet import sensing
+from morphnet.morphology import morse
+from morphnet.morphology.measurements import synthetic
+from morphnet.physics.feasible import random_actuations
+from morphnet.physics.scene import Scene
 
 DT = torch.float64
 

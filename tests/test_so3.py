@@ -2,7 +2,7 @@
 
 import torch
 
-from morphnet.so3 import exp_map, exp_trace_derivatives, planar_rotation, right_jacobian, skew
+from morphnet.physics.so3 import exp_map, exp_trace_derivatives, planar_rotation, right_jacobian, skew
 
 torch.manual_seed(0)
 

@@ -13,7 +13,7 @@ import yaml
 
 from morphnet.bench import stability
 from morphnet.bench.report import SuiteReport
-from morphnet.equilibrium import Status
+from morphnet.physics.equilibrium import Status
 
 CONF = Path(__file__).resolve().parents[1] / "conf" / "bench" / "stability.yaml"
 

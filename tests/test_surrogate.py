@@ -13,10 +13,11 @@ import numpy as np
 import pytest
 import torch
 
-from morphnet.models.checkpoint import FORMAT, CheckpointError, read_checkpoint, write_checkpoint
-from morphnet.models.metrics import classification_report, expected_calibration_error
-from morphnet.models.net import MorphNet, field_columns, make_spec
-from morphnet.surrogate import SceneMismatchError, Surrogate
+from morphnet.learning.checkpoint import FORMAT, CheckpointError, read_checkpoint, write_checkpoint
+from morphnet.learning.metrics import classification_report, expected_calibration_error
+from morphnet.learning.net import MorphNet, field_columns, make_spec
+from morphnet.learning.surrogate import SceneMismatchError, Surrogate
+from morphnet.physics.scene import Scene
 
 MARKER = Path("/tmp/surrogate_test_pickle_marker")
 
@@ -50,7 +51,7 @@ def _meta(regression: bool = False) -> dict:
 
 
 def _surrogate(regression: bool = False, seed: int = 0) -> Surrogate:
-    from morphnet.models.net import build_net
+    from morphnet.learning.net import build_net
 
     torch.manual_seed(seed)
     meta = _meta(regression)
@@ -68,7 +69,7 @@ def _u(n: int = 500, seed: int = 0) -> np.ndarray:
 def test_import_morphnet_does_not_import_lightning() -> None:
     code = (
         "import sys, morphnet; assert 'pytorch_lightning' not in sys.modules; "
-        "from morphnet import Surrogate; import morphnet.surrogate; "
+        "from morphnet import Surrogate; import morphnet.learning.surrogate; "
         "assert 'pytorch_lightning' not in sys.modules and 'h5py' not in sys.modules; print('ok')"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
@@ -189,9 +190,8 @@ def test_scene_mismatch_refused(tmp_path: Path) -> None:
     msg = str(err.value)
     assert "mag3_planar" in msg and "mag3_spatial" in msg
     assert "['B_x', 'B_z']" in msg and "['B_x', 'B_y', 'B_z']" in msg
-    from morphnet.config import scene_from_config
 
-    Surrogate.load(path, scene=scene_from_config("tip_magnet_planar"))  # same layout: accepted
+    Surrogate.load(path, scene=Scene.from_config("tip_magnet_planar"))  # same layout: accepted
 
 
 def test_pickled_objects_refused(tmp_path: Path) -> None:

@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 import torch
 
-from morphnet.models.calibration import Calibration
-from morphnet.models.checkpoint import read_checkpoint, read_checkpoint_tensors, write_checkpoint
+from morphnet.learning.calibration import Calibration
+from morphnet.learning.checkpoint import read_checkpoint, read_checkpoint_tensors, write_checkpoint
 from tests.test_predict import predict_cfg
 
 
@@ -68,7 +68,7 @@ def test_confidence_threshold_controls_the_risk_with_high_probability() -> None:
     """``confidence = 1 − α``: the allowance is the largest k with P(Bin(n, δ) ≤ k) ≤ α (checked against
     the binomial sum), and over many calibration draws the true error rate of the accepted labels exceeds δ
     in at most about α of them — where the average rule exceeds it far more often."""
-    from morphnet.models.calibration import _binomial_allowance
+    from morphnet.learning.calibration import _binomial_allowance
 
     for n, delta, conf in ((50_000, 1e-4, 0.95), (300, 0.02, 0.9), (1000, 1e-5, 0.95)):
         k = _binomial_allowance(n, delta, conf)
@@ -99,7 +99,7 @@ def test_confidence_threshold_controls_the_risk_with_high_probability() -> None:
 
 
 def test_delta_zero_every_label_is_exact(trained_run) -> None:
-    from morphnet import Surrogate
+    from morphnet.learning.surrogate import Surrogate
 
     sur = Surrogate.load(trained_run["surrogate"])
     u = np.random.default_rng(4).uniform(-0.05, 0.05, size=(40, 2))
@@ -113,7 +113,7 @@ def test_delta_zero_every_label_is_exact(trained_run) -> None:
 
 
 def test_fallback_rows_are_exact_and_out_of_domain_rows_always_fall_back(trained_run) -> None:
-    from morphnet import Surrogate
+    from morphnet.learning.surrogate import Surrogate
 
     sur = Surrogate.load(trained_run["surrogate"])
     assert sur.calibration is not None and len(sur.calibration) > 500  # calibrated by morphnet-train
@@ -136,7 +136,7 @@ def test_fallback_rows_are_exact_and_out_of_domain_rows_always_fall_back(trained
 
 
 def test_calibration_round_trip_and_older_checkpoints(trained_run, tmp_path: Path) -> None:
-    from morphnet import Surrogate
+    from morphnet.learning.surrogate import Surrogate
 
     sur = Surrogate.load(trained_run["surrogate"])
     state, meta, tensors = read_checkpoint_tensors(trained_run["surrogate"])  # weights_only, plain tensors

@@ -10,7 +10,8 @@ import pytest
 import torch
 from hydra import compose, initialize_config_dir
 
-from morphnet.config import conf_dir, load_scene_config
+from morphnet.physics.config import load_scene_config
+from morphnet.util.hydra import conf_dir
 
 N_JOINTS = 8
 N_TRAIN = 4000
@@ -76,7 +77,7 @@ def trained_summary(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     session and cached on disk (several test modules ask for it)."""
     import json
 
-    from morphnet.cli.train import train
+    from morphnet.learning.train import train
 
     data = dataset_paths(tmp_path_factory)
     out = tmp_path_factory.getbasetemp() / "surrogate_run"

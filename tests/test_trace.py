@@ -13,14 +13,15 @@ import pytest
 import torch
 from scipy import integrate, optimize
 
-from morphnet import Magnet, Scene
 from morphnet import references as ref
 from morphnet.bench.prb import EI, M_TIP, L, field_for, rod, tip_force_scene, tip_magnet_scene
-from morphnet.equilibrium import Status
-from morphnet.hysteresis import hysteresis_map
-from morphnet.loads import UniformField
-from morphnet.paths import field, line, rotated
-from morphnet.trace import Event, Trace, trace
+from morphnet.physics.equilibrium import Status
+from morphnet.physics.loads import UniformField
+from morphnet.physics.robot import Magnet
+from morphnet.physics.scene import Scene
+from morphnet.tracing.hysteresis import hysteresis_map
+from morphnet.tracing.paths import field, line, rotated
+from morphnet.tracing.trace import Event, Trace, trace
 
 
 def _tip_angle(tr: Trace) -> np.ndarray:
@@ -280,7 +281,7 @@ def test_bad_input_names_the_field() -> None:
     with pytest.raises(ValueError, match="max_drop"):
         trace(scene, good, max_drop=1.5)
     with pytest.raises(ValueError, match=r"trace\.foo: unknown key"):
-        from morphnet.trace import TraceOptions
+        from morphnet.tracing.trace import TraceOptions
 
         TraceOptions.from_mapping({"foo": 1})
 

@@ -13,7 +13,7 @@ from hydra import compose, initialize_config_dir
 
 from morphnet.cli import classify
 from morphnet.cli import trace as trace_app
-from morphnet.config import conf_dir
+from morphnet.util.hydra import conf_dir
 
 SMALL = ["scene.robot.n_joints=8", "hysteresis.nx=13", "hysteresis.ny=3"]
 

@@ -13,7 +13,7 @@ import pytest
 import torch
 from omegaconf import OmegaConf
 
-from morphnet.config import conf_dir
+from morphnet.util.hydra import conf_dir
 from tests.test_surrogate_helpers import (
     N_TRAIN,
     QUIET,
@@ -35,10 +35,10 @@ def test_every_group_has_options() -> None:
 
 @pytest.mark.parametrize(("group", "option"), _options(), ids=lambda x: str(x))
 def test_compose_group_option(group: str, option: str) -> None:
-    from morphnet.cli.train import build_callbacks, build_loggers, trainer_kwargs
-    from morphnet.models.datamodule import DataConfig
-    from morphnet.models.module import OPTIM_DEFAULTS
-    from morphnet.models.net import make_spec
+    from morphnet.learning.datamodule import DataConfig
+    from morphnet.learning.module import OPTIM_DEFAULTS
+    from morphnet.learning.net import make_spec
+    from morphnet.learning.train import build_callbacks, build_loggers, trainer_kwargs
 
     overrides = [f"{group}={option}", "data.path=dummy.h5"]
     if group == "experiment":  # the benchmark recipes train on one file and test on another
@@ -84,8 +84,8 @@ def test_compose_group_option(group: str, option: str) -> None:
 
 
 def test_config_errors_name_the_key(surrogate_data) -> None:
-    from morphnet.cli.train import train, trainer_kwargs
-    from morphnet.models.datamodule import DataConfig
+    from morphnet.learning.datamodule import DataConfig
+    from morphnet.learning.train import train, trainer_kwargs
 
     with pytest.raises(ValueError, match=r"data\.bogus"):
         DataConfig.from_mapping({"path": "x.h5", "bogus": 1})
@@ -103,7 +103,7 @@ def test_config_errors_name_the_key(surrogate_data) -> None:
 
 def test_datamodule_split_filters_weights(surrogate_data) -> None:
     from morphnet.data import read_arrays
-    from morphnet.models.datamodule import MorphDataModule
+    from morphnet.learning.datamodule import MorphDataModule
 
     path = surrogate_data["train"]
     base = {"path": str(path), "split": [0.7, 0.15, 0.15], "split_seed": 3}
@@ -151,8 +151,8 @@ def test_datamodule_split_filters_weights(surrogate_data) -> None:
 
 
 def test_fast_dev_run_and_seed(surrogate_data, tmp_path: Path, restore_threads) -> None:
-    from morphnet import Surrogate
-    from morphnet.cli.train import train
+    from morphnet.learning.surrogate import Surrogate
+    from morphnet.learning.train import train
 
     over = [f"data.path={surrogate_data['train']}", "trainer.fast_dev_run=true", "plots=false", *QUIET]
     a = train(train_config([*over, f"output_dir={tmp_path / 'a'}"]))
@@ -206,8 +206,8 @@ def test_checkpoint_is_plain(trained_run) -> None:
 
 
 def test_ddp_sim(surrogate_data, tmp_path: Path, restore_threads) -> None:
-    from morphnet import Surrogate
-    from morphnet.cli.train import train
+    from morphnet.learning.surrogate import Surrogate
+    from morphnet.learning.train import train
 
     summary = train(
         train_config(
@@ -256,7 +256,7 @@ def test_console_main(surrogate_data, tmp_path: Path, monkeypatch, capsys, resto
 def test_tensorboard_is_optional(tmp_path: Path) -> None:
     import importlib.util
 
-    from morphnet.cli.train import build_loggers
+    from morphnet.learning.train import build_loggers
 
     installed = any(importlib.util.find_spec(m) for m in ("tensorboard", "tensorboardX"))
     if installed:
@@ -268,8 +268,8 @@ def test_tensorboard_is_optional(tmp_path: Path) -> None:
 
 def test_merged_virtual_file(tmp_path: Path, restore_threads) -> None:
     """A merged (virtual) file of two shards trains like a plain one (fast_dev_run, theta regression head)."""
-    from morphnet.cli.train import train
     from morphnet.datagen import GenerateConfig, generate, merge
+    from morphnet.learning.train import train
     from tests.test_surrogate_helpers import small_scene
 
     out = tmp_path / "merged.h5"

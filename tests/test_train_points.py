@@ -7,15 +7,15 @@ import numpy as np
 import pytest
 import torch
 
-from morphnet import morse
-from morphnet.config import scene_from_config
-from morphnet.measurements import synthetic
+from morphnet.morphology import morse
+from morphnet.morphology.measurements import synthetic
+from morphnet.physics.scene import Scene
 from tests.test_surrogate_helpers import N_JOINTS, QUIET, small_scene, train_config
 
 
 def test_datamodule_points_inputs(surrogate_data) -> None:
     from morphnet.data import read_arrays
-    from morphnet.models.datamodule import MorphDataModule
+    from morphnet.learning.datamodule import MorphDataModule
 
     base = {
         "path": str(surrogate_data["train"]),
@@ -29,7 +29,7 @@ def test_datamodule_points_inputs(surrogate_data) -> None:
     train = dm.split("train")
     assert train["u"].shape == (meta["data"]["n_train"], 20)
     # without noise the features are the resampled centreline: the tip feature is the tip position / L
-    scene = scene_from_config(small_scene())
+    scene = Scene.from_config(small_scene())
     theta = torch.as_tensor(read_arrays(surrogate_data["train"], ["theta"])["theta"], dtype=torch.float64)
     tip = scene.pose(theta[dm._rows["train"]]).points[:, -1]
     assert torch.allclose(train["u"][:, -2:].double(), tip[:, [0, 2]], atol=1e-5)
@@ -49,16 +49,16 @@ def test_datamodule_points_inputs(surrogate_data) -> None:
     ],
 )
 def test_points_config_errors_name_the_key(data, match) -> None:
-    from morphnet.models.datamodule import DataConfig
+    from morphnet.learning.datamodule import DataConfig
 
     with pytest.raises(ValueError, match=match):
         DataConfig.from_mapping({"path": "x.h5", **data})
 
 
 def test_a_surrogate_classifies_measured_points(surrogate_data, tmp_path, restore_threads) -> None:
-    from morphnet.cli.train import train
+    from morphnet.learning.surrogate import Surrogate
+    from morphnet.learning.train import train
     from morphnet.sensing import classify_points
-    from morphnet.surrogate import Surrogate
 
     cfg = train_config(
         [
@@ -82,7 +82,7 @@ def test_a_surrogate_classifies_measured_points(surrogate_data, tmp_path, restor
     sur = Surrogate.load(summary["surrogate"])
     assert sur.metadata["inputs"]["kind"] == "points" and sur.metadata["inputs"]["noise"] == 0.003
     # fresh shapes, measured (another noise draw and other arc lengths), classified directly
-    scene = scene_from_config(small_scene())
+    scene = Scene.from_config(small_scene())
     assert scene.n_joints == N_JOINTS
     rng = np.random.default_rng(11)
     angle, magnitude = rng.uniform(-np.pi, np.pi, 300), 0.08 * np.sqrt(rng.uniform(size=300))

@@ -3,7 +3,7 @@ explains measured points.
 
 Model: measured point ``q_k = c(s_k; θ*(x)) + ε_k``, ``ε_k ~ N(0, σ_k² I₃)``, where ``c(s; θ)`` is the PRB
 centreline (the polyline through the link end points), ``θ*(x)`` the stable equilibrium of the actuation
-``x`` (scaled, :class:`~morphnet.inverse.feasible.FeasibleSet`), and the arc lengths ``s_k`` are unknown.
+``x`` (scaled, :class:`~morphnet.physics.feasible.FeasibleSet`), and the arc lengths ``s_k`` are unknown.
 
 * **Correspondence**: each point is projected onto the model centreline (its closest point). For a point
   that projects inside a segment the residual is orthogonal to the centreline, and eliminating ``s_k``
@@ -12,15 +12,16 @@ centreline (the polyline through the link end points), ``θ*(x)`` the stable equ
   may cover any part of the robot, in any spacing; they need not be ordered.
 * **Equilibrium constraint**: ``θ*(x)`` by warm-started direct solves (each trial follows its branch from
   the previous iterate); ``∂c/∂x = ∂c/∂θ · dθ*/dx`` with the implicit-function-theorem sensitivities
-  ``dθ*/dx = −H⁻¹ ∂²U/∂θ∂x`` of the inverse solver (:func:`~morphnet.inverse.sensitivity.forward_sensitivity`,
-  :func:`~morphnet.inverse.sensitivity.output_jacobian`).
+  ``dθ*/dx = −H⁻¹ ∂²U/∂θ∂x`` of the inverse solver (:func:`~morphnet.physics.sensitivity.forward_sensitivity`,
+  :func:`~morphnet.physics.sensitivity.output_jacobian`).
 * **Optimiser**: Levenberg–Marquardt on ``Σ_k |r_k|²/σ_k²`` over the admissible set (projected steps on
   the free subspace, as the inverse solver's two-metric projection), batched over (sample, start) pairs;
   starts are the best-matching shapes of a pool of equilibria (:func:`initial_pool`).
 * **Uncertainty**: Gauss–Newton covariance ``(Jᵀ W J)⁻¹`` of the parameters at the solution; the
   goodness of fit ``χ² = Σ |r_k|²/σ_k²`` with ``dof = Σ rank(P_k) − n_x`` (2 per point projected inside a
   segment, 3 at a vertex or an end).
-* **Unknown loads**: ``tip_force=True`` adds a dead tip force (:class:`~morphnet.loads.TipForce`) to the
+* **Unknown loads**: ``tip_force=True`` adds a dead tip force (:class:`~morphnet.physics.loads.TipForce`) to
+the
   scene and estimates it with the actuation.
 
 Measured points are in the robot's base frame (base at the origin, undeformed along +z), in metres.
@@ -37,17 +38,17 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from morphnet import morse
-from morphnet.equilibrium import Equilibrium, SolverOptions
-from morphnet.inverse.feasible import FeasibleSet
-from morphnet.inverse.linalg import spd_solve
-from morphnet.inverse.sensitivity import forward_sensitivity, output_jacobian
-from morphnet.loads.tip import TipForce
-from morphnet.measurements import point_features, validate_points
-from morphnet.scene import Scene
+from morphnet.morphology import morse
+from morphnet.morphology.measurements import point_features, validate_points
+from morphnet.physics.equilibrium import Equilibrium, SolverOptions
+from morphnet.physics.feasible import FeasibleSet
+from morphnet.physics.linalg import spd_solve
+from morphnet.physics.loads.tip import TipForce
+from morphnet.physics.scene import Scene
+from morphnet.physics.sensitivity import forward_sensitivity, output_jacobian
 
 if TYPE_CHECKING:
-    from morphnet.surrogate import Prediction, Surrogate
+    from morphnet.learning.surrogate import Prediction, Surrogate
 
 __all__ = [
     "FitOptions",
@@ -152,7 +153,8 @@ class FitResult:
             points).
         arclength: ``(B, K)`` arc length on the fitted centreline of each point's projection (m).
         residuals: ``(B, K, 3)`` ``q_k − c(s_k)`` (m).
-        equilibrium: the fitted :class:`~morphnet.equilibrium.Equilibrium` (of the scene with the tip force
+        equilibrium: the fitted :class:`~morphnet.physics.equilibrium.Equilibrium` (of the scene with the tip
+        force
             when one is fitted).
         labels: ``{strategy: MorseResult}`` of the fitted shape.
         status: ``(B,)`` :class:`FitStatus` codes; iterations: ``(B,)`` iterations of the kept start.
@@ -469,7 +471,8 @@ def fit(
         mask: optional ``(B, K)`` bool, False for points to ignore (they may hold NaN).
         options: :class:`FitOptions`; keyword ``overrides`` replace its fields.
         pool: starting shapes (:func:`initial_pool` with the same options); built if None.
-        strategies: Morse strategies of the fitted shape's labels (:func:`morphnet.morse.describe`).
+        strategies: Morse strategies of the fitted shape's labels
+        (:func:`morphnet.morphology.morse.describe`).
 
     Returns:
         :class:`FitResult`.
@@ -579,15 +582,15 @@ def _result(
 
 def classify_points(surrogate: Surrogate, points: Tensor | Any) -> Prediction:
     """Morse classes of measured shapes predicted by a surrogate trained on noisy-measurement inputs
-    (``data.inputs=points``, :class:`~morphnet.models.datamodule.DataConfig`).
+    (``data.inputs=points``, :class:`~morphnet.learning.datamodule.DataConfig`).
 
     Args:
-        surrogate: a :class:`~morphnet.surrogate.Surrogate` whose metadata ``inputs.kind`` is ``points``.
-        points: ``(B, K, 3)`` measured points (m), base frame, proximal to distal, all finite.
+        surrogate: a :class:`~morphnet.learning.surrogate.Surrogate` whose metadata ``inputs.kind`` is
+        ``points``. points: ``(B, K, 3)`` measured points (m), base frame, proximal to distal, all finite.
 
     Returns:
-        The surrogate's :class:`~morphnet.surrogate.Prediction` on the points' features
-        (:func:`~morphnet.measurements.point_features`).
+        The surrogate's :class:`~morphnet.learning.surrogate.Prediction` on the points' features
+        (:func:`~morphnet.morphology.measurements.point_features`).
     """
     inputs = surrogate.metadata.get("inputs") or {"kind": "actuation"}
     if inputs.get("kind") != "points":

@@ -2,7 +2,8 @@
 is wrong, what the certificate costs, and how the estimated tangent errors compare with the true ones.
 
 Per shipped scene, random actuations from the dataset sampler (``field``) are solved at the scene's N by
-the default rule, labelled (``initial``, ``distal``, ``max``) and certified (:func:`morphnet.certify.certify`)
+the default rule, labelled (``initial``, ``distal``, ``max``) and certified
+(:func:`morphnet.morphology.certify.certify`)
 in blocks, each timed (one process, the configured threads). The reference labels come from
 :func:`morphnet.bench.prb._scene_reference` (exact chains of arcs for point magnets in a plane, the
 Kirchhoff rod's helices for tendons alone) or, where no closed form exists, from the same PRB with
@@ -22,9 +23,17 @@ from typing import Any
 import numpy as np
 import torch
 
-from morphnet import Scene, morse
 from morphnet.bench.report import Echo, SuiteReport, markdown_table
-from morphnet.certify import SAFETY, _angle, certify, companion_scene, tangents_at_sigma, transfer
+from morphnet.morphology import morse
+from morphnet.morphology.certify import (
+    SAFETY,
+    angle_between,
+    certify,
+    companion_scene,
+    tangents_at_sigma,
+    transfer,
+)
+from morphnet.physics.scene import Scene
 
 __all__ = ["measure", "run"]
 
@@ -45,7 +54,7 @@ def _reference_labels(
     """Reference counts ``{strategy: (B,)}`` where ``need[strategy]`` (narrowed here to the references that
     converged to a stable state; −1 elsewhere) and, for the warm-started PRB reference, the true tangent
     error at every link ``(B, N + 1)`` (rad; Richardson-corrected for the reference's own error)."""
-    from morphnet.bench.prb import _scene_reference
+    from morphnet.bench.prb import scene_reference
 
     true = None
     if mode == "warm":
@@ -53,9 +62,9 @@ def _reference_labels(
         eq_f = fine.solve(u, theta0=transfer(scene, fine, eq.theta))
         kind, t_ref, ok = f"PRB N = {converged_n} (warm-started)", eq_f.tangents, eq_f.converged & eq_f.stable
         c = (converged_n / scene.n_joints) ** 2
-        true = _angle(eq.tangents, tangents_at_sigma(scene, fine, eq_f)) * c / (c - 1)
+        true = angle_between(eq.tangents, tangents_at_sigma(scene, fine, eq_f)) * c / (c - 1)
     else:
-        kind, _, t_ref, ok_np = _scene_reference(scene, u, converged_n, samples=_SAMPLES[scene.planar])
+        kind, _, t_ref, ok_np = scene_reference(scene, u, converged_n, samples=_SAMPLES[scene.planar])
         ok = torch.as_tensor(ok_np)
     labels = {}
     for s in need:
@@ -210,8 +219,8 @@ def run(cfg: Mapping[str, Any], out_dir: Path, quick: bool, echo: Echo) -> Suite
     md = "\n\n".join(
         [
             "Random actuations (dataset sampler `field`), default rule at the scene's N, labels certified "
-            f"by `morphnet.certify.certify` (safety {SAFETY:g}) and compared with the reference's labels "
-            "where the reference converged to a stable state (`max`: certified samples only). Cost: "
+            f"by `morphnet.morphology.certify.certify` (safety {SAFETY:g}) and compared with the reference's "
+            "labels where the reference converged to a stable state (`max`: certified samples only). Cost: "
             "(solve + certify) / solve and (solve + label + certify) / (solve + label), one process.",
             markdown_table(
                 [

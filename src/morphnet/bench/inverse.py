@@ -68,8 +68,9 @@ from typing import Any
 
 import torch
 
-from morphnet import __version__
 from morphnet.bench.report import Echo, SuiteReport, markdown_table
+from morphnet.physics.scene import Scene
+from morphnet.util.version import __version__
 
 __all__ = [
     "InverseBenchConfig",
@@ -216,7 +217,8 @@ def default_surrogate(name: str, sizes: WarmSurrogate, cache: Path, echo: Echo =
     into ``cache/<name>-<hash>/``; a later call with the same settings reuses it.
     """
     from morphnet.bench.surrogate import SurrogateBenchConfig, generate, train_one
-    from morphnet.config import conf_dir, load_scene_config
+    from morphnet.physics.config import load_scene_config
+    from morphnet.util.hydra import conf_dir
 
     solver = SurrogateBenchConfig(scene=name, solver=sizes.solver).solver_cfg()
     resolved = {**asdict(sizes), "n_train": sizes.n_train_for(name)}
@@ -256,7 +258,7 @@ def make_ranker(
     :func:`default_surrogate`, in ``conf.cache_dir`` or else ``work_dir``) or the stand-in — with its
     label and setup time (s)."""
     from morphnet import inverse
-    from morphnet.surrogate import Surrogate
+    from morphnet.learning.surrogate import Surrogate
 
     t0 = time.perf_counter()
     path = conf.checkpoint(name)
@@ -357,7 +359,6 @@ def bench_inverse(
     """Every scene and method of ``conf``; returns ``{"rows": [...], "scenes": {...}, "load_average"}``.
     ``work_dir``: where default surrogates go when ``conf.cache_dir`` is null (default:
     ``outputs/bench/inverse_work`` in the working directory)."""
-    from morphnet.config import scene_from_config
 
     threads = torch.get_num_threads()
     torch.set_num_threads(conf.threads)
@@ -365,7 +366,7 @@ def bench_inverse(
     scenes: dict[str, Any] = {}
     try:
         for name in conf.scenes:
-            scene = scene_from_config(name)
+            scene = Scene.from_config(name)
             t0 = time.perf_counter()
             targets = make_targets(scene, conf)
             distinct = len({(tuple(t.joints), str(t.direction)) for t in targets})
@@ -477,9 +478,7 @@ def markdown(result: Mapping[str, Any]) -> str:
 
 def plot_success_time(result: Mapping[str, Any], path: Path) -> Path:
     """Verified success (%) against median wall time per target (s, log scale), per scene and method."""
-    import matplotlib
 
-    matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(7, 4.5))

@@ -2,7 +2,8 @@
 
 Curves are random walks of unit tangents (``n_links`` links, base along +z, about ``step`` rad of turning
 per link) and, optionally, equilibrium shapes of a spatial scene (random fields). The exact ``max``
-strategy (arrangement of the great circles ``t_k^⊥``, :func:`morphnet.morse.describe`) is the reference;
+strategy (arrangement of the great circles ``t_k^⊥``, :func:`morphnet.morphology.morse.describe`) is the
+reference;
 the ``sampled`` strategy (best of K Fibonacci-sphere directions, the seed's method) can only miss the
 maximum: its error rate (share of curves whose count is below the exact maximum) and mean deficit are
 measured against the time per curve for several K. Every timing is the median of ``repeats`` runs after
@@ -27,8 +28,9 @@ from typing import Any
 import numpy as np
 import torch
 
-from morphnet import morse
 from morphnet.bench.report import Echo, SuiteReport, markdown_table
+from morphnet.morphology import morse
+from morphnet.physics.scene import Scene
 
 __all__ = [
     "LabellerBenchConfig",
@@ -86,9 +88,8 @@ def random_walk(batch: int, n_links: int, step: float, seed: int) -> torch.Tenso
 def equilibrium_tangents(scene_name: str, n: int, seed: int) -> tuple[torch.Tensor, float]:
     """Link tangents of ``n`` stable equilibria of a scene under random fields, and the solve seconds."""
     from morphnet.bench.solver import random_fields
-    from morphnet.config import scene_from_config
 
-    scene = scene_from_config(scene_name)
+    scene = Scene.from_config(scene_name)
     u = random_fields(scene, n, np.random.default_rng(seed))
     t0 = time.perf_counter()
     eq = scene.solve(u)
@@ -290,9 +291,7 @@ def markdown(result: Mapping[str, Any]) -> str:
 
 def plot_sampled(result: Mapping[str, Any], path: Path) -> Path:
     """Error rate of the sampled search against the time per curve (points: K), exact max as stars."""
-    import matplotlib
 
-    matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(7, 4.5))

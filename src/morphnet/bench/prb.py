@@ -4,7 +4,8 @@ For N joints in each layout (``hencky``: second order, with the elastic sections
 ``gauss``: links on Gauss nodes, fourth order under point torques; ``uniform``: first order; ``grid``:
 Hencky with loads inside the robot on whichever link holds them, for the cases with such loads) each
 reference case of :data:`CASES` is solved for a few load levels in one batch and compared with the
-continuum solution of :mod:`morphnet.references` (PHYSICS.md §7): tip position error / L, tip angle error,
+continuum solution of :mod:`morphnet.references` (docs/physics.md §7): tip position error / L, tip angle
+error,
 and agreement of the Morse labels (``initial`` and ``distal``) with those of the reference curve. The time
 per equilibrium is the median wall time of the batched solve divided by the number of load levels.
 :func:`scene_fidelity` measures a shipped scene on random actuations against its continuum (or converged)
@@ -28,10 +29,12 @@ from typing import Any
 import numpy as np
 import torch
 
-from morphnet import Magnet, Robot, Scene, morse
 from morphnet import references as ref
 from morphnet.bench.report import Echo, SuiteReport, markdown_table
-from morphnet.loads import DipoleField, Tendon, TipForce, UniformField
+from morphnet.morphology import morse
+from morphnet.physics.loads import DipoleField, Tendon, TipForce, UniformField
+from morphnet.physics.robot import Magnet, Robot
+from morphnet.physics.scene import Scene
 
 __all__ = [
     "CASES",
@@ -54,6 +57,7 @@ __all__ = [
     "rod_tendons",
     "run",
     "scene_fidelity",
+    "scene_reference",
     "tdcr_scene",
     "tendon_scene",
     "tip_angle",
@@ -232,7 +236,7 @@ def _epm_inside_ref(m_epm: tuple[float, float]) -> dict[str, Any]:
 
 def tdcr_scene(n: int = 20, layout: str = "hencky", tip_force: bool = False) -> Scene:
     """The shipped two-segment TDCR (``n`` joints) (``tip_force``: actuation ``(T1…T6, F_x, F_y, F_z)``)."""
-    from morphnet.config import load_scene_config
+    from morphnet.physics.config import load_scene_config
 
     cfg = load_scene_config(TDCR)
     robot = {**cfg["robot"], "n_joints": n, "layout": "hencky" if layout == "grid" else layout}
@@ -288,7 +292,7 @@ CASES: dict[str, Case] = {
     for c in (
         Case(
             "tip_magnet",
-            "tip magnet in a uniform field: circular arc, θ_L = β sin(φ − θ_L) (PHYSICS.md §7.1)",
+            "tip magnet in a uniform field: circular arc, θ_L = β sin(φ − θ_L) (docs/physics.md §7.1)",
             ((1.0, math.pi / 2), (3.0, math.pi / 2), (8.0, 2.5)),
             lambda n, layout: tip_magnet_scene(n, layout=layout),
             lambda lv: field_for(*lv),
@@ -297,7 +301,7 @@ CASES: dict[str, Case] = {
         ),
         Case(
             "elastica",
-            "dead tip force: Bisshopp–Drucker elastica (elliptic integrals, PHYSICS.md §7.2)",
+            "dead tip force: Bisshopp–Drucker elastica (elliptic integrals, docs/physics.md §7.2)",
             ((1.0, math.pi / 2), (5.0, math.pi / 2), (10.0, 2.5)),
             tip_force_scene,
             lambda lv: lv[0] * EI / L**2 * np.array([math.sin(lv[1]), math.cos(lv[1])]),
@@ -461,9 +465,7 @@ def _orders(rows: list[dict[str, Any]]) -> dict[str, dict[str, list[float]]]:
 
 
 def _plot(rows: list[dict[str, Any]], path: Path) -> Path:
-    import matplotlib
 
-    matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     cases = list(dict.fromkeys(r["case"] for r in rows))
@@ -515,7 +517,7 @@ def _plot(rows: list[dict[str, Any]], path: Path) -> Path:
 
 
 # ------------------------------------------------------------------------------------------- scenes
-def _scene_reference(
+def scene_reference(
     scene: Scene, u: np.ndarray, converged_n: int, samples: int = 401
 ) -> tuple[str, np.ndarray, torch.Tensor, np.ndarray]:
     """Continuum (or converged) reference of a shipped scene for actuations ``u``: a description, the tips
@@ -571,7 +573,7 @@ def scene_fidelity(
     eq = scene.solve(u)
     seconds = time.perf_counter() - t0
     t0 = time.perf_counter()
-    kind, tips, t_ref, _ = _scene_reference(scene, u, converged_n if scene.planar else converged_n // 2)
+    kind, tips, t_ref, _ = scene_reference(scene, u, converged_n if scene.planar else converged_n // 2)
     ref_seconds = time.perf_counter() - t0
     err = np.linalg.norm(eq.positions[:, -1].numpy() / scene.length - tips, axis=-1)
     agree = {

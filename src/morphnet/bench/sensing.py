@@ -1,12 +1,13 @@
 """Measured shapes: labels of noisy, unevenly sampled centrelines, state estimation, throughput.
 
 References are known equilibria of every shipped scene (random actuations, the default branch), measured
-synthetically (:func:`morphnet.measurements.synthetic`: ``n_points`` at sorted uniform random arc lengths
-over the robot, ends included, isotropic Gaussian noise ``σ = noise·L``). For each noise level:
+synthetically (:func:`morphnet.morphology.measurements.synthetic`: ``n_points`` at sorted uniform random arc
+lengths over the robot, ends included, isotropic Gaussian noise ``σ = noise·L``). For each noise level:
 
 * **labels** (``initial``, ``distal``, ``max``) against ``describe`` of the true equilibrium: the raw
   sign-change count of the noisy points (``describe`` on the segment directions), the persistence count
-  (:func:`morphnet.morse.describe_points`, directions estimated from the points; ``initial`` also along
+  (:func:`morphnet.morphology.points.describe_points`, directions estimated from the points; ``initial`` also
+  along
   the known base tangent +z), and the labels of the fitted shape (:func:`morphnet.sensing.fit`); the share
   of persistence labels flagged ambiguous and the error among the others;
 * **fit**: median tip error, error of the actuation in standard deviations along its identifiable
@@ -32,12 +33,15 @@ from typing import Any
 import numpy as np
 import torch
 
-from morphnet import morse, sensing
+from morphnet import sensing
 from morphnet.bench.report import Echo, SuiteReport, markdown_table
-from morphnet.cli.common import random_actuations
-from morphnet.config import list_scenes, scene_from_config
 from morphnet.datagen.config import from_mapping
-from morphnet.measurements import synthetic
+from morphnet.morphology import morse
+from morphnet.morphology import points as morse_points
+from morphnet.morphology.measurements import synthetic
+from morphnet.physics.config import list_scenes
+from morphnet.physics.feasible import random_actuations
+from morphnet.physics.scene import Scene
 
 __all__ = ["SensingBenchConfig", "bench_sensing", "config_from", "plot_fit", "plot_labels", "run"]
 
@@ -76,7 +80,7 @@ def _tip_whitened(res: sensing.FitResult, tip: torch.Tensor) -> torch.Tensor:
 
 def _case(scene_name: str, noise: float, conf: SensingBenchConfig, k: int) -> dict[str, Any]:
     """Every measurement of one scene at one noise level."""
-    scene = scene_from_config(scene_name)
+    scene = Scene.from_config(scene_name)
     rng = np.random.default_rng([conf.seed, k])
     u = torch.as_tensor(random_actuations(*scene.bounds, scene.field_max, conf.n, rng))
     eq = scene.solve(u)
@@ -93,7 +97,7 @@ def _case(scene_name: str, noise: float, conf: SensingBenchConfig, k: int) -> di
     for s in STRATEGIES:
         truth = morse.describe(tangents, s).count
         pick = slice(0, conf.n_max) if s == "max" else slice(None)
-        pers = morse.describe_points(m.points[pick], s, noise=sigma)
+        pers = morse_points.describe_points(m.points[pick], s, noise=sigma)
         wrong = pers.count != truth[pick]
         out[s] = {
             "raw": float((morse.describe(seg, s).count != truth).double().mean()),
@@ -105,7 +109,7 @@ def _case(scene_name: str, noise: float, conf: SensingBenchConfig, k: int) -> di
             else 0.0,
             "exact_bound": float(pers.exact.double().mean()),
         }
-    along = morse.describe_points(m.points, [0.0, 0.0, 1.0], noise=sigma)
+    along = morse_points.describe_points(m.points, [0.0, 0.0, 1.0], noise=sigma)
     out["initial"]["persistence_known_base"] = float(
         (along.count != morse.describe(tangents, "initial").count).double().mean()
     )
@@ -128,7 +132,7 @@ def _case(scene_name: str, noise: float, conf: SensingBenchConfig, k: int) -> di
 
 def throughput(conf: SensingBenchConfig) -> dict[str, Any]:
     """Fits per second on ``mag3_planar``: one call (pool included) and with a prebuilt pool."""
-    scene = scene_from_config("mag3_planar")
+    scene = Scene.from_config("mag3_planar")
     rng = np.random.default_rng(conf.seed + 99)
     u = torch.as_tensor(random_actuations(*scene.bounds, scene.field_max, conf.throughput_n, rng))
     eq = scene.solve(u)
@@ -184,9 +188,7 @@ def _mean_over_scenes(result: Mapping[str, Any], noise: float, strategy: str, ke
 
 def plot_labels(result: Mapping[str, Any], path: Path) -> Path:
     """Label error rate against noise (mean over the scenes), raw vs persistence vs fitted shape."""
-    import matplotlib
 
-    matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     noise = sorted({c["noise"] for c in result["cases"]})
@@ -218,9 +220,7 @@ def plot_labels(result: Mapping[str, Any], path: Path) -> Path:
 def plot_fit(result: Mapping[str, Any], path: Path) -> Path:
     """Tip error and interval coverage of the fit against noise, per scene (the noise-free cases, fitted with
     a nominal σ of 10⁻⁶ L, have no meaningful coverage and are left out)."""
-    import matplotlib
 
-    matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     scenes = sorted({c["scene"] for c in result["cases"]})

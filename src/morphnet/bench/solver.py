@@ -78,9 +78,8 @@ import torch
 from scipy.optimize import minimize
 
 from morphnet.bench.report import Echo, SuiteReport, git_revision
-from morphnet.config import scene_from_config
-from morphnet.equilibrium import Equilibrium, SolverOptions
-from morphnet.scene import Scene
+from morphnet.physics.equilibrium import Equilibrium, SolverOptions
+from morphnet.physics.scene import Scene
 
 __all__ = [
     "SCENES",
@@ -166,9 +165,9 @@ def chunk_size_used(scene: Scene, requested: int | None) -> int | None:
     if requested is not None:
         return requested
     try:
-        from morphnet.equilibrium import _auto_chunk
+        from morphnet.physics.equilibrium import auto_chunk
 
-        return int(_auto_chunk(scene))
+        return int(auto_chunk(scene))
     except Exception:  # private helper; report "auto" if it moved
         return None
 
@@ -451,7 +450,7 @@ def memory_probe_child(
 ) -> None:
     """Child-process entry: solve one batch and print the peak RSS as JSON."""
     torch.set_num_threads(threads)
-    scene = scene_from_config(name)
+    scene = Scene.from_config(name)
     u = random_fields(scene, n, np.random.default_rng([seed, index]))
     before = rss_mib()[0]
     scene.solve(u, chunk_size=chunk_size)
@@ -477,7 +476,7 @@ def run_memory_probe(name: str, index: int, cfg: SolverBenchConfig, echo: Echo) 
 # ---------------------------------------------------------------------------------------------- benchmark
 def bench_scene(name: str, index: int, cfg: SolverBenchConfig, echo: Echo = print) -> dict[str, Any]:
     """Every measurement of one scene (see the module docstring); a JSON-serialisable mapping."""
-    scene = scene_from_config(name)
+    scene = Scene.from_config(name)
     n = cfg.n_for(name)
     rng = np.random.default_rng([cfg.seed, index])
     u = random_fields(scene, n, rng)
@@ -632,7 +631,7 @@ def scaling_sweep(name: str, index: int, cfg: SolverBenchConfig, echo: Echo = pr
     actuations): equilibria per second, Newton iterations and the time per sample-iteration (median of
     ``repeats`` solves, one process)."""
 
-    base = scene_from_config(name)
+    base = Scene.from_config(name)
     u = random_fields(base, cfg.sweep_n_for(name), np.random.default_rng([cfg.seed, index, 1]))
     rows = []
     for n_joints in cfg.sweep_n_joints:
@@ -685,9 +684,7 @@ def sweep_markdown(rows: Sequence[Mapping[str, Any]], reference: float | None) -
 
 def plot_scaling(rows: Sequence[Mapping[str, Any]], path: Path) -> Path:
     """Time per sample-iteration and equilibria per second against N, per scene (log-log)."""
-    import matplotlib
 
-    matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
@@ -797,7 +794,7 @@ def markdown(
 
 def profile_scene(name: str, index: int, cfg: SolverBenchConfig) -> str:
     """A cProfile (top 20 by own time) of one torch solve of ``name``, as Markdown."""
-    scene = scene_from_config(name)
+    scene = Scene.from_config(name)
     u = random_fields(scene, min(cfg.n_for(name), 2000), np.random.default_rng([cfg.seed, index]))
     scene.solve(u[:64], chunk_size=cfg.chunk_size)
     prof = cProfile.Profile()
@@ -841,9 +838,7 @@ def write_json(
 
 def plot_throughput(results: Sequence[Mapping[str, Any]], path: Path) -> Path:
     """Bars of equilibria per second (log scale) per scene: torch f64/f32/direct and per-sample scipy."""
-    import matplotlib
 
-    matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     series = [

@@ -6,7 +6,7 @@ Pipeline (one process):
 1. Data through :func:`morphnet.datagen.generate` (the Python API of ``morphnet-generate``): a training
    file (``seed``) and a test file drawn with another seed (``test_seed``), cached in ``work_dir`` (a
    complete file with the same config is reused; the generator refuses a different config in place).
-2. :func:`morphnet.cli.train.train` (the ``morphnet-train`` task, composed with Hydra's ``compose``) for
+2. :func:`morphnet.learning.train.train` (the ``morphnet-train`` task, composed with Hydra's ``compose``) for
    each model size × training-set fraction: validation = 5 % of the training file, test = the other-seed
    file.
 3. Test accuracy per strategy (all converged test samples, no margin filter) and, in the same process,
@@ -30,7 +30,8 @@ import numpy as np
 import torch
 
 from morphnet.bench.report import Echo, SuiteReport, markdown_table
-from morphnet.equilibrium import SolverOptions
+from morphnet.physics.equilibrium import SolverOptions
+from morphnet.physics.scene import Scene
 
 __all__ = [
     "SurrogateBenchConfig",
@@ -83,12 +84,13 @@ class SurrogateBenchConfig:
 
     def solver_cfg(self) -> dict[str, Any]:
         """The solver group's defaults as ``morphnet-generate`` passes them (same config hash as the CLI)."""
-        from morphnet.config import conf_dir, read_yaml
+        from morphnet.physics.config import read_yaml
+        from morphnet.util.hydra import conf_dir
 
         return {**read_yaml(conf_dir() / "solver" / "default.yaml"), "method": self.solver}
 
     def scene_cfg(self) -> Any:
-        from morphnet.config import load_scene_config
+        from morphnet.physics.config import load_scene_config
 
         if self.n_joints is None:
             return self.scene
@@ -132,8 +134,8 @@ def train_one(
     extra: Sequence[str],
 ) -> dict[str, Any]:
     """One ``morphnet-train`` run (composed with Hydra); its summary plus ``wall_seconds``."""
-    from morphnet.cli.common import compose_app
-    from morphnet.cli.train import train
+    from morphnet.learning.train import train
+    from morphnet.util.hydra import compose_app
 
     overrides = [
         f"data.path={train_path}",
@@ -177,7 +179,7 @@ def exact_rate(
 ) -> tuple[float, Any]:
     """Samples/s of ``Scene.solve`` + ``morse.label_all`` (``u (n, n_u)`` float64, the data's solver and
     labeller settings) with ``threads`` torch threads (None: unchanged); returns ``(rate, (eq, labels))``."""
-    from morphnet import morse
+    from morphnet.morphology import morse
 
     if threads is not None:
         torch.set_num_threads(threads)
@@ -239,11 +241,10 @@ def throughput(
     seed: int,
 ) -> dict[str, Any]:
     """Prediction rate of every trained surrogate and the exact rate, side by side in this process."""
-    from morphnet.cli.common import random_actuations
-    from morphnet.config import scene_from_config
-    from morphnet.surrogate import Surrogate
+    from morphnet.learning.surrogate import Surrogate
+    from morphnet.physics.feasible import random_actuations
 
-    scene = scene_from_config(scene_cfg)
+    scene = Scene.from_config(scene_cfg)
     rng = np.random.default_rng(seed)
     u = random_actuations(*scene.bounds, scene.field_max, n_predict, rng).astype(np.float32)
     ut = torch.from_numpy(u)
@@ -369,9 +370,7 @@ def markdown(result: Mapping[str, Any], cfg: SurrogateBenchConfig) -> str:
 
 def plot_surrogate(result: Mapping[str, Any], path: Path) -> Path:
     """Left: test accuracy against training time per strategy; right: throughput bars (log) vs exact."""
-    import matplotlib
 
-    matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     rows, tp = result["rows"], result["throughput"]

@@ -19,9 +19,6 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
-import matplotlib
-
-matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 import torch
@@ -29,9 +26,9 @@ from scipy import optimize
 
 from morphnet.bench.report import Echo, SuiteReport, markdown_table
 from morphnet.datagen.config import from_mapping
-from morphnet.paths import field, rotated
-from morphnet.scene import Scene
-from morphnet.trace import Event, trace
+from morphnet.physics.scene import Scene
+from morphnet.tracing.paths import field, rotated
+from morphnet.tracing.trace import Event, trace
 
 __all__ = ["TraceBenchConfig", "bench_trace", "config_from", "fold_on_chord", "run"]
 

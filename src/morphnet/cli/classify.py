@@ -5,7 +5,6 @@ Example: ``morphnet-classify scene=mag3_planar grid.nx=181``. Writes PNG files i
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 from typing import Any
 
@@ -13,40 +12,14 @@ import numpy as np
 import torch
 from omegaconf import DictConfig
 
-from morphnet import morse
-from morphnet.cli.common import hydra_entry, random_actuations, torch_dtype
-from morphnet.config import scene_from_config
-from morphnet.equilibrium import SolverOptions
-from morphnet.plots import plot_class_map, plot_shapes, plot_sphere_map
-from morphnet.scene import Scene
-
-
-def actuation_grid(scene: Scene, nx: int, ny: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, str, str]:
-    """A 2-D grid of actuations: field angle × magnitude in the x–z plane for a uniform-field scene,
-    else the first two actuation components over their bounds (the others at mid-range).
-
-    Returns:
-        ``(u (ny·nx, n_u), x (nx,), y (ny,), xlabel, ylabel)``.
-    """
-    lower, upper = scene.bounds
-    if scene.field_max is not None and "UniformField" in scene.actuation_slices():
-        angle = np.linspace(-math.pi, math.pi, nx)
-        magnitude = np.linspace(scene.field_max / ny, scene.field_max, ny)
-        a, m = np.meshgrid(angle, magnitude)
-        u = np.zeros((a.size, scene.actuation_dim))
-        cols = scene.actuation_slices()["UniformField"]
-        start = cols.start
-        u[:, start] = (m * np.sin(a)).ravel()
-        u[:, cols.stop - 1] = (m * np.cos(a)).ravel()
-        return u, np.degrees(angle), magnitude * 1e3, "field angle from +z (deg)", "|B| (mT)"
-    if not (np.all(np.isfinite(lower)) and np.all(np.isfinite(upper))):
-        raise ValueError("the scene's actuation bounds must be finite for a class map")
-    x = np.linspace(lower[0], upper[0], nx)
-    y = np.linspace(lower[1], upper[1], ny)
-    gx, gy = np.meshgrid(x, y)
-    u = np.tile((lower + upper) / 2, (gx.size, 1))
-    u[:, 0], u[:, 1] = gx.ravel(), gy.ravel()
-    return u, x, y, scene.actuation_names[0], scene.actuation_names[1]
+from morphnet.cli.common import hydra_entry
+from morphnet.morphology import morse
+from morphnet.physics.equilibrium import SolverOptions
+from morphnet.physics.feasible import random_actuations
+from morphnet.physics.scene import Scene
+from morphnet.tracing.paths import actuation_grid
+from morphnet.util.hydra import torch_dtype
+from morphnet.viz.shapes import plot_class_map, plot_shapes, plot_sphere_map
 
 
 def _names(strategy: str, counts: torch.Tensor) -> dict[int, str]:
@@ -57,7 +30,7 @@ def run(cfg: DictConfig) -> dict[str, str]:
     """Solve a grid and random samples of ``cfg.scene``, label them and write the figures."""
     from hydra.core.hydra_config import HydraConfig
 
-    scene = scene_from_config(cfg.scene)
+    scene = Scene.from_config(cfg.scene)
     options = SolverOptions.from_mapping(cfg.solver, torch_dtype(cfg.dtype), str(cfg.device))
     out = Path(HydraConfig.get().runtime.output_dir) if HydraConfig.initialized() else Path.cwd()
     strategies = tuple(cfg.strategies)
@@ -69,7 +42,7 @@ def run(cfg: DictConfig) -> dict[str, str]:
     flagged = (~grid_eq.converged).reshape(len(y), len(x)).numpy()
     hm = None
     if cfg.hysteresis.enabled:
-        from morphnet.hysteresis import hysteresis_map
+        from morphnet.tracing.hysteresis import hysteresis_map
 
         hm = hysteresis_map(
             scene,
@@ -84,7 +57,7 @@ def run(cfg: DictConfig) -> dict[str, str]:
         counts = grid_labels[s].count.reshape(len(y), len(x))
         marks: dict[str, Any] = {}
         if hm is not None:
-            from morphnet.trace_plots import fold_points
+            from morphnet.viz.trace import fold_points
 
             marks = {"region": hm.coexist[s], "folds": fold_points(hm, x, y)}
         path = plot_class_map(

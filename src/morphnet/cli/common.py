@@ -5,17 +5,14 @@ from __future__ import annotations
 import functools
 import os
 import sys
-from collections.abc import Callable, Iterator, Sequence
-from contextlib import contextmanager
+from collections.abc import Callable
 from typing import Any
 
-import numpy as np
-import torch
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 
-from morphnet.config import conf_dir
+from morphnet.util.hydra import conf_dir
 
-__all__ = ["compose_app", "hydra_entry", "is_user_error", "plain_config", "random_actuations", "torch_dtype"]
+__all__ = ["hydra_entry", "is_user_error"]
 
 
 def is_user_error(exc: BaseException) -> bool:
@@ -64,57 +61,3 @@ def hydra_entry(config_name: str, task: Callable[[DictConfig], Any]) -> Callable
         return decorated()
 
     return main
-
-
-def plain_config(cfg: DictConfig, example: str = "") -> dict[str, Any]:
-    """The resolved config as plain containers (no ``hydra`` node); a ``???`` value left unset is a
-    ``ValueError`` naming the keys (``example``: a hint such as ``out=FILE.h5``)."""
-    missing = sorted(OmegaConf.missing_keys(cfg))
-    if missing:
-        hint = f" (e.g. {example})" if example else ""
-        raise ValueError(f"missing value for {', '.join(missing)}{hint}")
-    data = OmegaConf.to_container(cfg, resolve=True)
-    assert isinstance(data, dict)
-    data.pop("hydra", None)
-    return {str(k): v for k, v in data.items()}
-
-
-def torch_dtype(name: str) -> torch.dtype:
-    table = {"float64": torch.float64, "float32": torch.float32}
-    if name not in table:
-        raise ValueError(f"dtype must be one of {sorted(table)}, got {name!r}")
-    return table[name]
-
-
-def random_actuations(
-    lower: np.ndarray, upper: np.ndarray, field_max: float | None, n: int, rng: np.random.Generator
-) -> np.ndarray:
-    """Uniform samples in the actuation box, or in the ball ``|B| ≤ field_max`` for a field scene."""
-    if field_max is not None and lower.size in (2, 3):
-        d = rng.normal(size=(n, lower.size))
-        d /= np.linalg.norm(d, axis=1, keepdims=True)
-        return d * field_max * rng.uniform(size=(n, 1)) ** (1 / lower.size)
-    if not (np.all(np.isfinite(lower)) and np.all(np.isfinite(upper))):
-        raise ValueError("the scene's actuation bounds must be finite to sample it")
-    return rng.uniform(lower, upper, size=(n, lower.size))
-
-
-@contextmanager
-def _hydra_ready() -> Iterator[None]:
-    from hydra import initialize_config_dir
-    from hydra.core.global_hydra import GlobalHydra
-
-    if GlobalHydra.instance().is_initialized():  # inside @hydra.main or a caller's initialize()
-        yield
-        return
-    with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
-        yield
-
-
-def compose_app(name: str, overrides: Sequence[str]) -> Any:
-    """The composed config of the app ``conf/<name>.yaml`` with ``overrides`` (a ``DictConfig``), as its
-    console script would build it (inside a running Hydra app its search path is reused)."""
-    from hydra import compose
-
-    with _hydra_ready():
-        return compose(name, overrides=list(overrides))

@@ -15,13 +15,9 @@ from typing import Any
 
 from omegaconf import DictConfig
 
-from morphnet.cli.common import hydra_entry, plain_config
-from morphnet.datagen import GenerateConfig, generate
-
-
-def config_from_hydra(cfg: DictConfig) -> GenerateConfig:
-    """Typed job config from the composed Hydra config (missing or unknown keys are errors)."""
-    return GenerateConfig.from_dict(plain_config(cfg, "out=FILE.h5"))
+from morphnet.cli.common import hydra_entry
+from morphnet.datagen import generate
+from morphnet.datagen.config import config_from_hydra
 
 
 def run(cfg: DictConfig) -> dict[str, Any]:

@@ -22,12 +22,12 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 
 from morphnet.cli.common import hydra_entry
-from morphnet.config import read_yaml, scene_from_config
-from morphnet.equilibrium import SolverOptions
+from morphnet.physics.config import read_yaml
+from morphnet.physics.equilibrium import SolverOptions
+from morphnet.physics.scene import Scene
 
 if TYPE_CHECKING:
     from morphnet.inverse import InverseOptions, Ranker
-    from morphnet.scene import Scene
 
 __all__ = ["load_targets", "main", "run"]
 
@@ -70,7 +70,7 @@ def _ranker(cfg: DictConfig, scene: Scene, solver: SolverOptions) -> Ranker | No
     if kind == "surrogate":
         if not cfg.get("ckpt"):
             raise ValueError("ranker=surrogate needs ckpt=PATH")
-        from morphnet.surrogate import Surrogate
+        from morphnet.learning.surrogate import Surrogate
 
         return Surrogate.load(str(cfg.ckpt), scene=scene)
     raise ValueError(f"ranker must be none, pool or surrogate, got {kind!r}")
@@ -81,7 +81,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     from morphnet import inverse
 
     torch.set_num_threads(max(1, int(cfg.threads)))
-    scene = scene_from_config(cfg.scene)
+    scene = Scene.from_config(cfg.scene)
     solver = SolverOptions.from_mapping(cfg.solver)
     options = _options(cfg)
     targets = [inverse.Target.from_mapping(t) for t in load_targets(cfg)]
@@ -122,7 +122,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         np.save(out / "u_star.npy", result.u.numpy())
         print(f"saved {out / 'result.json'}")
     if cfg.plot:
-        from morphnet.inverse.plot import plot_result
+        from morphnet.viz.inverse import plot_result
 
         out.mkdir(parents=True, exist_ok=True)
         for i in range(len(result)):

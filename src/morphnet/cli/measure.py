@@ -29,11 +29,14 @@ import numpy as np
 import torch
 from omegaconf import DictConfig
 
-from morphnet import morse, sensing
-from morphnet.cli.common import hydra_entry, plain_config
-from morphnet.config import scene_from_config
+from morphnet import sensing
+from morphnet.cli.common import hydra_entry
 from morphnet.datagen.config import from_mapping
-from morphnet.morse_points import FACTOR, TOL, WINDOW
+from morphnet.morphology import morse
+from morphnet.morphology import points as morse_points
+from morphnet.morphology.points import FACTOR, TOL, WINDOW
+from morphnet.physics.scene import Scene
+from morphnet.util.hydra import plain_config
 
 __all__ = ["LabellerConfig", "MeasureApp", "main", "read_points", "run"]
 
@@ -42,7 +45,8 @@ FORMAT = "morphnet-measure"
 
 @dataclass(frozen=True)
 class LabellerConfig:
-    """``labeller``: knobs of :func:`morphnet.morse.describe_points` (persistence threshold ``factor`` and
+    """``labeller``: knobs of :func:`morphnet.morphology.points.describe_points` (persistence threshold
+    ``factor`` and
     ambiguity ``tol`` in noise scales, tangent ``window`` in noise scales, ``max`` search depth)."""
 
     factor: float = FACTOR
@@ -73,9 +77,9 @@ class MeasureApp:
         if not self.strategies:
             raise ValueError("strategies must not be empty")
         for s in self.strategies:
-            if s not in morse.POINT_STRATEGIES:
+            if s not in morse_points.POINT_STRATEGIES:
                 raise ValueError(
-                    f"strategies: unknown strategy {s!r} (one of {', '.join(morse.POINT_STRATEGIES)})"
+                    f"strategies: unknown strategy {s!r} (one of {', '.join(morse_points.POINT_STRATEGIES)})"
                 )
         if self.threads < 1:
             raise ValueError(f"threads must be >= 1, got {self.threads}")
@@ -153,7 +157,7 @@ def _finite(x: float | torch.Tensor) -> float | None:
 
 
 def _records(
-    labels: dict[str, morse.PointsResult], res: sensing.FitResult, strategies: tuple[str, ...]
+    labels: dict[str, morse_points.PointsResult], res: sensing.FitResult, strategies: tuple[str, ...]
 ) -> list[dict[str, Any]]:
     """One JSON record per curve (``null``: unbounded, e.g. the std of an unidentifiable actuation)."""
     tip_std = torch.diagonal(res.tip_covariance, dim1=1, dim2=2).clamp_min(0).sqrt()
@@ -201,7 +205,7 @@ def _records(
     return out
 
 
-def _arrays(labels: dict[str, morse.PointsResult], res: sensing.FitResult) -> dict[str, np.ndarray]:
+def _arrays(labels: dict[str, morse_points.PointsResult], res: sensing.FitResult) -> dict[str, np.ndarray]:
     data: dict[str, np.ndarray] = {
         "params": res.params.numpy(),
         "std": res.std.numpy(),
@@ -253,7 +257,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
 
     app = from_mapping(MeasureApp, plain_config(cfg, "input=points.csv noise=2.5e-4"), "")
     torch.set_num_threads(app.threads)
-    scene = scene_from_config(app.scene)
+    scene = Scene.from_config(app.scene)
     points, mask = read_points(app.input)
     if not 0 <= app.plot_index < len(points):
         raise ValueError(f"plot_index must lie in [0, {len(points)}), got {app.plot_index}")
@@ -268,7 +272,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     lab = app.labeller
     start = time.perf_counter()
     labels = {
-        s: morse.describe_points(
+        s: morse_points.describe_points(
             q, s, noise=app.noise, mask=m, factor=lab.factor, tol=lab.tol, window=lab.window,
             max_level=lab.max_level, max_cells=lab.max_cells,
         )
@@ -279,7 +283,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     res = sensing.fit(scene, q, app.noise, mask=m, options=app.fit, strategies=app.strategies)
     fit_s = time.perf_counter() - start
     records = _records(labels, res, app.strategies)
-    from morphnet import __version__
+    from morphnet.util.version import __version__
 
     (out / f"{app.out}.json").write_text(
         json.dumps({"format": FORMAT, "scene": scene.name, "noise_m": app.noise, "curves": records}, indent=1)
@@ -306,7 +310,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         "median_chi2_per_dof": float((res.chi2 / res.dof.clamp_min(1)).median()),
     }
     if app.plot:
-        from morphnet.sensing_plots import plot_measurement
+        from morphnet.viz.sensing import plot_measurement
 
         k, first = app.plot_index, app.strategies[0]
         rec = records[k]["labels"][first]

@@ -11,8 +11,9 @@ from typing import Any
 
 from omegaconf import DictConfig
 
-from morphnet.cli.common import hydra_entry, plain_config
+from morphnet.cli.common import hydra_entry
 from morphnet.datagen import merge
+from morphnet.util.hydra import plain_config
 
 _KEYS = {"out", "shards", "overwrite"}
 

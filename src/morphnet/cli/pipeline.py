@@ -19,7 +19,8 @@ from typing import Any
 
 from omegaconf import DictConfig
 
-from morphnet.cli.common import hydra_entry, plain_config
+from morphnet.cli.common import hydra_entry
+from morphnet.util.hydra import plain_config
 
 __all__ = ["main", "run", "stage_overrides"]
 

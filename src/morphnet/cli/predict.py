@@ -33,7 +33,8 @@ from typing import Any
 import numpy as np
 from omegaconf import DictConfig
 
-from morphnet.cli.common import hydra_entry, plain_config
+from morphnet.cli.common import hydra_entry
+from morphnet.util.hydra import plain_config
 
 __all__ = ["read_actuations", "run", "verify", "write_predictions"]
 
@@ -238,7 +239,7 @@ def run(cfg: DictConfig | Mapping[str, Any]) -> dict[str, Any]:
     """Predict (and optionally verify) the actuations of ``cfg.input`` with ``cfg.ckpt``."""
     import torch
 
-    from morphnet.surrogate import Surrogate
+    from morphnet.learning.surrogate import Surrogate
 
     c: dict[str, Any] = (
         plain_config(cfg, "ckpt=surrogate.pt input=u.npy") if isinstance(cfg, DictConfig) else dict(cfg)

@@ -13,17 +13,19 @@ import numpy as np
 import torch
 from omegaconf import DictConfig
 
-from morphnet import morse
-from morphnet.cli.common import hydra_entry, random_actuations, torch_dtype
-from morphnet.config import scene_from_config
-from morphnet.equilibrium import SolverOptions
+from morphnet.cli.common import hydra_entry
+from morphnet.morphology import morse
+from morphnet.physics.equilibrium import SolverOptions
+from morphnet.physics.feasible import random_actuations
+from morphnet.physics.scene import Scene
+from morphnet.util.hydra import torch_dtype
 
 log = logging.getLogger(__name__)
 
 
 def run(cfg: DictConfig) -> dict[str, float]:
     """Solve ``n_samples`` random actuations of ``cfg.scene``, label them and report rates."""
-    scene = scene_from_config(cfg.scene)
+    scene = Scene.from_config(cfg.scene)
     options = SolverOptions.from_mapping(cfg.solver, torch_dtype(cfg.dtype), str(cfg.device))
     if int(cfg.n_samples) < 1:
         raise ValueError(f"n_samples must be >= 1, got {cfg.n_samples}")
@@ -58,7 +60,7 @@ def run(cfg: DictConfig) -> dict[str, float]:
     if cfg.plot:
         from hydra.core.hydra_config import HydraConfig
 
-        from morphnet.plots import plot_shapes
+        from morphnet.viz.shapes import plot_shapes
 
         out = Path(HydraConfig.get().runtime.output_dir) if HydraConfig.initialized() else Path.cwd()
         first = str(cfg.strategies[0])

@@ -25,14 +25,14 @@ import torch
 import yaml
 from omegaconf import DictConfig
 
-from morphnet import morse
-from morphnet.cli.common import hydra_entry, plain_config, torch_dtype
-from morphnet.config import scene_from_config
+from morphnet.cli.common import hydra_entry
 from morphnet.datagen.config import from_mapping
-from morphnet.equilibrium import SolverOptions
-from morphnet.paths import field_columns, line, reverse, rotated
-from morphnet.scene import Scene
-from morphnet.trace import Event, Trace, TraceOptions, trace
+from morphnet.morphology import morse
+from morphnet.physics.equilibrium import SolverOptions
+from morphnet.physics.scene import Scene
+from morphnet.tracing.paths import field_columns, line, reverse, rotated
+from morphnet.tracing.trace import Event, Trace, TraceOptions, trace
+from morphnet.util.hydra import plain_config, torch_dtype
 
 __all__ = ["TraceApp", "build_path", "main", "run", "save"]
 
@@ -258,7 +258,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     app = config_from_hydra(cfg)
     torch.set_num_threads(app.threads)
     dtype = torch_dtype(app.dtype)
-    scene = scene_from_config(app.scene)
+    scene = Scene.from_config(app.scene)
     solver = SolverOptions.from_mapping(app.solver, dtype, app.device)
     options = TraceOptions.from_mapping(app.trace, dtype, app.device)
     p, x, xlabel = build_path(scene, app.path)
@@ -272,8 +272,8 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     data = arrays(tr, app.strategies)
     hm = None
     if app.hysteresis.enabled:
-        from morphnet.cli.classify import actuation_grid
-        from morphnet.hysteresis import hysteresis_map
+        from morphnet.tracing.hysteresis import hysteresis_map
+        from morphnet.tracing.paths import actuation_grid
 
         h = app.hysteresis
         grid, gx, gy, gxl, gyl = actuation_grid(scene, h.nx, h.ny)
@@ -295,7 +295,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
             data[f"hysteresis/counts_down/{s}"] = hm.counts_down[s].numpy().astype(np.int16)
             data[f"hysteresis/coexist/{s}"] = hm.coexist[s].numpy()
         summary["hysteresis_multistable_fraction"] = float(hm.multistable.double().mean())
-    from morphnet import __version__
+    from morphnet.util.version import __version__
 
     attrs = {
         "format": FORMAT,
@@ -327,7 +327,7 @@ def _figures(
     xlabel: str,
     out: Path,
 ) -> None:
-    from morphnet.trace_plots import plot_hysteresis_map, plot_jump_shapes, plot_trace
+    from morphnet.viz.trace import plot_hysteresis_map, plot_jump_shapes, plot_trace
 
     k = app.plot_path
     if not 0 <= k < len(tr):

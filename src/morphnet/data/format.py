@@ -2,7 +2,7 @@
 
 One dataset per field, sample axis first, chunked along samples and compressed (shuffle + gzip/lzf,
 fletcher32 checksums). ``B`` = samples in the file, ``n_u`` = actuation width, ``N`` joints, ``d`` DoF
-per joint, ``s`` = a direction strategy (:data:`morphnet.morse.STRATEGIES`):
+per joint, ``s`` = a direction strategy (:data:`morphnet.morphology.morse.STRATEGIES`):
 
 =========================  ======================  =========  ==============================================
 dataset                    shape                   dtype      content
@@ -23,7 +23,7 @@ dataset                    shape                   dtype      content
 ``positions``              ``(B, N + 2, 3)``       float32    only with ``store.positions=true``
 ``converged``              ``(B,)``                bool       status == CONVERGED
 ``stable``                 ``(B,)``                bool       positive-definite Hessian
-``status``                 ``(B,)``                uint8      :class:`morphnet.equilibrium.Status`
+``status``                 ``(B,)``                uint8      :class:`morphnet.physics.equilibrium.Status`
 ``min_eigenvalue``         ``(B,)``                float32    ``λ_min(K^-½ H K^-½)``
 ``residual``               ``(B,)``                float32    ``‖∇U‖`` (EI/L)
 ``iterations``             ``(B,)``                int32      Newton iterations

@@ -2,8 +2,8 @@
 
 Every section is a frozen dataclass; :func:`from_mapping` rejects unknown keys and wrong types with the
 full key in the message (``sampler.magnitud: unknown key …``). The ``scene`` and ``solver`` sections are
-checked by :func:`morphnet.config.scene_from_config` and
-:meth:`morphnet.equilibrium.SolverOptions.from_mapping`.
+checked by :func:`morphnet.physics.scene.Scene.from_config` and
+:meth:`morphnet.physics.equilibrium.SolverOptions.from_mapping`.
 
 Two hashes identify a job's content (everything that changes the samples, not ``out``, ``chunk_size``,
 ``overwrite``, ``progress`` or ``threads``): ``config_hash`` (one shard) and ``job_hash`` (the same with
@@ -22,8 +22,10 @@ from dataclasses import dataclass, field
 from typing import Any, Union
 
 import torch
+from omegaconf import DictConfig
 
-from morphnet import morse
+from morphnet.morphology import morse
+from morphnet.util.hydra import plain_config
 
 __all__ = [
     "NON_CONTENT_KEYS",
@@ -117,11 +119,12 @@ class StoreConfig:
         positions: store ``positions (n, N + 2, 3)``.
         hysteresis: store ``hysteresis/<s>`` per labelled strategy: whether another stable class than the
             default rule's exists for the sample's actuation on a swept path
-            (:func:`morphnet.hysteresis.hysteresis_flags`: the field rotated a turn up and a turn down
+            (:func:`morphnet.tracing.hysteresis.hysteresis_flags`: the field rotated a turn up and a turn down
             about the sample, or the straight paths from the box's corners; costs a trace per sample).
         hysteresis_steps: steps of each swept turn (or corner path).
         certify: store ``certified/<s>`` per labelled strategy and the discretisation error estimate
-            ``error/tangent``, ``error/tip``, ``error/min_eigenvalue`` (:func:`morphnet.certify.certify`:
+            ``error/tangent``, ``error/tip``, ``error/min_eigenvalue``
+            (:func:`morphnet.morphology.certify.certify`:
             one warm-started solve with half the joints per sample, 5–40 % of the solve + label time).
         compression: ``gzip``, ``lzf`` or ``none`` (always with the shuffle filter and fletcher32).
         compression_level: gzip level.
@@ -280,12 +283,12 @@ def _plain(x: Any) -> Any:
 
 def content_config(cfg: GenerateConfig, with_shard: bool = True) -> dict[str, Any]:
     """The part of the config that determines the samples (plus the package and physics versions)."""
-    from morphnet import __version__
-    from morphnet.scene import PHYSICS_VERSION
+    from morphnet.physics.scene import PHYSICS_VERSION
+    from morphnet.util.version import __version__
 
     data = {k: v for k, v in cfg.to_dict().items() if k not in NON_CONTENT_KEYS}
     if isinstance(cfg.scene, str):
-        from morphnet.config import load_scene_config
+        from morphnet.physics.config import load_scene_config
 
         data["scene"] = _plain(load_scene_config(cfg.scene))
     if not with_shard:
@@ -413,3 +416,8 @@ def from_mapping(cls: type, data: Any, where: str) -> Any:
         return cls(**kwargs)
     except ValueError as exc:
         raise ValueError(f"{where + ': ' if where and not str(exc).startswith(where) else ''}{exc}") from None
+
+
+def config_from_hydra(cfg: DictConfig) -> GenerateConfig:
+    """Typed job config from the composed Hydra config (missing or unknown keys are errors)."""
+    return GenerateConfig.from_dict(plain_config(cfg, "out=FILE.h5"))

@@ -37,7 +37,6 @@ import numpy as np
 import torch
 import yaml
 
-from morphnet import morse
 from morphnet.data.format import FORMAT, FORMAT_VERSION
 from morphnet.data.reader import MorphDataset, read_attrs
 from morphnet.datagen.config import (
@@ -49,10 +48,18 @@ from morphnet.datagen.config import (
 )
 from morphnet.datagen.pipeline import Pipeline
 from morphnet.datagen.summary import Summary
-from morphnet.progress import progress_bar
-from morphnet.scene import PHYSICS_VERSION
+from morphnet.morphology import morse
+from morphnet.physics.scene import PHYSICS_VERSION
+from morphnet.util.progress import progress_bar
 
-__all__ = ["DatasetExistsError", "file_summary", "generate", "shard_path", "work_dir"]
+__all__ = [
+    "DatasetExistsError",
+    "file_summary",
+    "fsync_dir",
+    "generate",
+    "shard_path",
+    "work_dir",
+]
 
 log = logging.getLogger("morphnet.datagen")
 
@@ -77,7 +84,7 @@ def work_dir(target: Path) -> Path:
     return target.with_name(target.name + ".parts")
 
 
-def _fsync_dir(path: Path) -> None:
+def fsync_dir(path: Path) -> None:
     fd = os.open(path, os.O_RDONLY)
     try:
         os.fsync(fd)
@@ -92,7 +99,7 @@ def _atomic_write_bytes(path: Path, data: bytes) -> None:
         fh.flush()
         os.fsync(fh.fileno())
     os.replace(tmp, path)
-    _fsync_dir(path.parent)
+    fsync_dir(path.parent)
 
 
 @contextlib.contextmanager
@@ -157,7 +164,7 @@ def _write_part(
         fh.flush()
         os.fsync(fh.fileno())
     os.replace(tmp, path)
-    _fsync_dir(directory)
+    fsync_dir(directory)
     return path
 
 
@@ -363,7 +370,7 @@ class _Job:
         cfg, scene = self.config, self.pipe.scene
         import h5py as _h5py
 
-        from morphnet import __version__
+        from morphnet.util.version import __version__
 
         return {
             "format": FORMAT,
@@ -455,7 +462,7 @@ class _Job:
         with open(tmp, "rb+") as fh:
             os.fsync(fh.fileno())
         os.replace(tmp, self.target)
-        _fsync_dir(self.target.parent)
+        fsync_dir(self.target.parent)
 
 
 def file_summary(path: Path, strategies: tuple[str, ...]) -> Summary:

@@ -23,7 +23,7 @@ import h5py
 
 from morphnet.data.format import JSON_ATTRS
 from morphnet.data.reader import read_attrs
-from morphnet.datagen.job import DatasetExistsError, _fsync_dir, file_summary, shard_path, work_dir
+from morphnet.datagen.job import DatasetExistsError, file_summary, fsync_dir, shard_path, work_dir
 
 __all__ = ["MergeError", "find_shards", "merge"]
 
@@ -185,7 +185,7 @@ def merge(
                 g.create_virtual_dataset(name, layout)
             g.attrs.update(_plain_attrs(attrs))
         os.replace(tmp, out)
-        _fsync_dir(out.parent)
+        fsync_dir(out.parent)
     finally:
         tmp.unlink(missing_ok=True)
     merged = read_attrs(out)  # the reader's own manifest check

@@ -13,12 +13,12 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from morphnet import morse
 from morphnet.data.format import field_specs
 from morphnet.datagen.config import GenerateConfig
 from morphnet.datagen.sampling import Sampler, make_sampler
-from morphnet.equilibrium import SolverOptions
-from morphnet.scene import Scene
+from morphnet.morphology import morse
+from morphnet.physics.equilibrium import SolverOptions
+from morphnet.physics.scene import Scene
 
 __all__ = ["Pipeline"]
 
@@ -34,9 +34,8 @@ class Pipeline:
 
     @classmethod
     def build(cls, config: GenerateConfig) -> Pipeline:
-        from morphnet.config import scene_from_config
 
-        scene = scene_from_config(config.scene)
+        scene = Scene.from_config(config.scene)
         options = SolverOptions.from_mapping(config.solver, config.torch_dtype, config.device)
         sampler = make_sampler(config.sampler, scene, config.seed)
         sampler.check_range(config.n_samples)
@@ -120,7 +119,7 @@ class Pipeline:
                 p[bad_np] = np.nan
                 out[f"projections/{s}"] = p
         if cfg.store.certify:
-            from morphnet.certify import certify
+            from morphnet.morphology.certify import certify
 
             flags, error = certify(
                 self.scene, eq, results, n_directions=lab.n_directions, options=self.options
@@ -134,7 +133,7 @@ class Pipeline:
             ):
                 out[f"error/{name}"] = value.cpu().numpy().astype(np.float32)
         if cfg.store.hysteresis:
-            from morphnet.hysteresis import hysteresis_flags
+            from morphnet.tracing.hysteresis import hysteresis_flags
 
             flags = hysteresis_flags(
                 self.scene,

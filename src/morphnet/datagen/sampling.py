@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from morphnet.datagen.config import FieldSampler, LHSSampler, SamplerConfig, SobolSampler, UniformSampler
-from morphnet.scene import Scene
+from morphnet.physics.scene import Scene
 
 __all__ = ["RNG_BLOCK", "Sampler", "make_sampler"]
 

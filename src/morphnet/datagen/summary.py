@@ -7,7 +7,7 @@ from typing import Any
 
 import numpy as np
 
-from morphnet import morse
+from morphnet.morphology import morse
 
 __all__ = ["Summary"]
 

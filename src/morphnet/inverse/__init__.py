@@ -17,24 +17,23 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
-from morphnet.inverse.feasible import FeasibleSet
 from morphnet.inverse.path import PathCheck, check_path
-from morphnet.inverse.sensitivity import (
+from morphnet.inverse.solver import InverseOptions, InverseResult, InverseStatus, solve
+from morphnet.inverse.target import Target, objective_terms, objective_theta_gradient
+from morphnet.inverse.verify import certify_infeasible, random_targets, turning_bound, verify
+from morphnet.inverse.warmstart import PoolRanker, Prediction, Ranker, as_prediction, cold_starts, warm_starts
+from morphnet.physics.feasible import FeasibleSet
+from morphnet.physics.sensitivity import (
     adjoint_gradient,
     forward_sensitivity,
     mixed_derivative,
-    objective_theta_gradient,
 )
-from morphnet.inverse.solver import InverseOptions, InverseResult, InverseStatus, solve
-from morphnet.inverse.target import Target, objective_terms
-from morphnet.inverse.verify import certify_infeasible, random_targets, turning_bound, verify
-from morphnet.inverse.warmstart import PoolRanker, Prediction, Ranker, as_prediction, cold_starts, warm_starts
 
 if TYPE_CHECKING:
     import numpy as np
     from torch import Tensor
 
-    from morphnet.scene import Scene
+    from morphnet.physics.scene import Scene
 
 __all__ = [
     "FeasibleSet",

@@ -2,7 +2,7 @@
 
 Variables ``z = (x, θ)`` with ``x = u / scale``. The equality constraint ``g(θ, u) = 0`` has the analytic
 Jacobian ``[∂g/∂u · scale, H]`` (``H`` the scene's Hessian, ``∂g/∂u`` by
-:func:`~morphnet.inverse.sensitivity.mixed_derivative`); the field ball is the inequality
+:func:`~morphnet.physics.sensitivity.mixed_derivative`); the field ball is the inequality
 ``R² − |x_B|² ≥ 0``; box bounds go to the solver directly. Each (target, start) pair is one
 ``scipy.optimize.minimize`` call (SLSQP by default, ``trust-constr`` optional). Stability is not a
 constraint here: the verification re-solve decides.
@@ -17,10 +17,10 @@ import torch
 from scipy.optimize import Bounds, minimize
 from torch import Tensor
 
-from morphnet.inverse.feasible import FeasibleSet
-from morphnet.inverse.sensitivity import mixed_derivative, objective_theta_gradient
-from morphnet.inverse.target import ObjectiveSpec
-from morphnet.scene import Scene
+from morphnet.inverse.target import ObjectiveSpec, objective_theta_gradient
+from morphnet.physics.feasible import FeasibleSet
+from morphnet.physics.scene import Scene
+from morphnet.physics.sensitivity import mixed_derivative
 
 __all__ = ["FullSpaceResult", "full_space_pair"]
 

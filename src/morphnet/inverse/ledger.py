@@ -15,13 +15,13 @@ from typing import Any
 import torch
 from torch import Tensor
 
-from morphnet import morse
-from morphnet.equilibrium import Equilibrium
 from morphnet.inverse.options import InverseOptions
 from morphnet.inverse.problem import feasible_mask
 from morphnet.inverse.target import ObjectiveSpec, Target, objective_terms
 from morphnet.inverse.verify import Verification, check
-from morphnet.scene import Scene
+from morphnet.morphology import morse
+from morphnet.physics.equilibrium import Equilibrium
+from morphnet.physics.scene import Scene
 
 __all__ = ["Ledger", "select_morse", "select_verification"]
 

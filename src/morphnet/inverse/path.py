@@ -1,8 +1,8 @@
 """Path-aware morphology control: is an inverse solution reached from a given start state?
 
 :func:`check_path` traces the straight actuation path from the start ``(u0, θ0)`` to each returned ``u``
-(:func:`morphnet.trace.trace`) and checks the state it ends on with the labeller (the acceptance test of
-:func:`morphnet.inverse.verify.check`); :func:`apply_path` turns the outcome into each target's status:
+(:func:`morphnet.tracing.trace.trace`) and checks the state it ends on with the labeller (the acceptance test
+of :func:`morphnet.inverse.verify.check`); :func:`apply_path` turns the outcome into each target's status:
 verified when the path ends on the target morphology without a snap-through, ``JUMP`` (with where along
 the path) when it gets there only through one, otherwise the reason of the end state.
 """
@@ -14,15 +14,15 @@ from dataclasses import dataclass, replace
 import torch
 from torch import Tensor
 
-from morphnet import morse
-from morphnet.equilibrium import Equilibrium, SolverOptions
 from morphnet.inverse.options import InverseStatus
 from morphnet.inverse.result import InverseResult
 from morphnet.inverse.target import ObjectiveSpec, Target
 from morphnet.inverse.verify import check
-from morphnet.paths import line
-from morphnet.scene import Scene
-from morphnet.trace import Event, Trace, trace
+from morphnet.morphology import morse
+from morphnet.physics.equilibrium import Equilibrium, SolverOptions
+from morphnet.physics.scene import Scene
+from morphnet.tracing.paths import line
+from morphnet.tracing.trace import Event, Trace, trace
 
 __all__ = ["PathCheck", "apply_path", "check_path"]
 

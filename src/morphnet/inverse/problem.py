@@ -11,9 +11,9 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from morphnet.inverse.feasible import FeasibleSet
 from morphnet.inverse.target import ObjectiveSpec, Target, local_margin
-from morphnet.scene import Scene
+from morphnet.physics.feasible import FeasibleSet
+from morphnet.physics.scene import Scene
 
 __all__ = [
     "as_targets",

@@ -2,7 +2,7 @@
 
 * ``θ*(u)`` comes from the equilibrium solver, warm-started from the previous iterate
   (``scene.solve(u, theta0=θ_prev)``, a direct damped-Newton solve), so each pair follows one branch.
-* ``dJ/du`` comes from the adjoint (:func:`~morphnet.inverse.sensitivity.adjoint_gradient`).
+* ``dJ/du`` comes from the adjoint (:func:`~morphnet.physics.sensitivity.adjoint_gradient`).
 * Metric: Gauss-Newton (default): ``J = Σ R_k²`` is a sum of squares
   (:func:`~morphnet.inverse.target.residuals`),
   so ``2 (dR/dx)ᵀ(dR/dx)`` with ``dR/dx = ∂R/∂θ · dθ*/dx`` (forward sensitivities, ``n_u`` Hessian solves,
@@ -30,17 +30,20 @@ from typing import Any
 import torch
 from torch import Tensor
 
-from morphnet.equilibrium import SolverOptions
-from morphnet.inverse.feasible import FeasibleSet
-from morphnet.inverse.linalg import mm, mv, spd_solve
-from morphnet.inverse.sensitivity import (
-    adjoint_gradient,
-    forward_sensitivity,
+from morphnet.inverse.target import (
+    ObjectiveSpec,
+    objective_terms,
     objective_theta_gradient,
     residual_jacobian,
 )
-from morphnet.inverse.target import ObjectiveSpec, objective_terms
-from morphnet.scene import Scene
+from morphnet.physics.equilibrium import SolverOptions
+from morphnet.physics.feasible import FeasibleSet
+from morphnet.physics.linalg import mm, mv, spd_solve
+from morphnet.physics.scene import Scene
+from morphnet.physics.sensitivity import (
+    adjoint_gradient,
+    forward_sensitivity,
+)
 
 __all__ = ["PairState", "evaluate_pairs", "reduced_step"]
 

@@ -9,15 +9,15 @@ from typing import TYPE_CHECKING, Any
 import torch
 from torch import Tensor
 
-from morphnet import morse
-from morphnet.equilibrium import Equilibrium, SolverOptions
 from morphnet.inverse.ledger import Ledger
 from morphnet.inverse.options import InverseStatus
 from morphnet.inverse.problem import cat_specs
 from morphnet.inverse.target import ObjectiveSpec, Target
 from morphnet.inverse.verify import verify
 from morphnet.inverse.warmstart import Starts
-from morphnet.scene import Scene
+from morphnet.morphology import morse
+from morphnet.physics.equilibrium import Equilibrium, SolverOptions
+from morphnet.physics.scene import Scene
 
 if TYPE_CHECKING:
     from morphnet.inverse.path import PathCheck
@@ -71,6 +71,10 @@ class InverseResult:
     def __len__(self) -> int:
         return len(self.targets)
 
+    def status_name(self, index: int) -> str:
+        """The :class:`InverseStatus` of target ``index`` in lower case (``success``, ``unstable``, …)."""
+        return InverseStatus(int(self.status[index])).name.lower()
+
     def summary(self) -> dict[str, float]:
         n = max(1, len(self))
         counts = torch.bincount(self.status.long(), minlength=len(InverseStatus))
@@ -92,7 +96,7 @@ class InverseResult:
                 {
                     "target": tg.describe(),
                     "success": bool(self.success[i]),
-                    "status": InverseStatus(int(self.status[i])).name.lower(),
+                    "status": self.status_name(i),
                     "reason": self.reasons[i],
                     "u": dict(zip(self.actuation_names, self.u[i].tolist(), strict=False)),
                     "objective": float(self.objective[i]),

@@ -7,15 +7,15 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from morphnet.equilibrium import Equilibrium, SolverOptions
-from morphnet.inverse.feasible import FeasibleSet
 from morphnet.inverse.full_space import full_space_pair
 from morphnet.inverse.ledger import Ledger
 from morphnet.inverse.options import InverseOptions
 from morphnet.inverse.problem import feasible_mask
 from morphnet.inverse.target import ObjectiveSpec, objective_terms
 from morphnet.inverse.verify import check, verify
-from morphnet.scene import Scene
+from morphnet.physics.equilibrium import Equilibrium, SolverOptions
+from morphnet.physics.feasible import FeasibleSet
+from morphnet.physics.scene import Scene
 
 __all__ = ["run_full"]
 

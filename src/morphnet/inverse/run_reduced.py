@@ -15,16 +15,16 @@ import time
 import torch
 from torch import Tensor
 
-from morphnet.equilibrium import Equilibrium, SolverOptions
-from morphnet.inverse.feasible import FeasibleSet
 from morphnet.inverse.ledger import Ledger
-from morphnet.inverse.linalg import mv
 from morphnet.inverse.options import InverseOptions
 from morphnet.inverse.problem import feasible_mask
 from morphnet.inverse.reduced import PairState, evaluate_pairs, reduced_step
 from morphnet.inverse.target import ObjectiveSpec
 from morphnet.inverse.verify import check
-from morphnet.scene import Scene
+from morphnet.physics.equilibrium import Equilibrium, SolverOptions
+from morphnet.physics.feasible import FeasibleSet
+from morphnet.physics.linalg import mv
+from morphnet.physics.scene import Scene
 
 __all__ = ["run_reduced"]
 

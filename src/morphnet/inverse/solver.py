@@ -18,8 +18,6 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from morphnet.equilibrium import Equilibrium, SolverOptions
-from morphnet.inverse.feasible import FeasibleSet
 from morphnet.inverse.ledger import Ledger
 from morphnet.inverse.options import InverseOptions, InverseStatus
 from morphnet.inverse.problem import (
@@ -37,7 +35,9 @@ from morphnet.inverse.run_reduced import run_reduced
 from morphnet.inverse.target import Target, objective_terms
 from morphnet.inverse.verify import certify_infeasible
 from morphnet.inverse.warmstart import Ranker, Starts, cold_starts, exact_shortlist, warm_starts
-from morphnet.scene import Scene
+from morphnet.physics.equilibrium import Equilibrium, SolverOptions
+from morphnet.physics.feasible import FeasibleSet
+from morphnet.physics.scene import Scene
 
 __all__ = ["InverseOptions", "InverseResult", "InverseStatus", "feasible_mask", "solve"]
 

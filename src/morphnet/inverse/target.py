@@ -38,7 +38,9 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from morphnet import morse
+from morphnet.morphology import morse
+from morphnet.physics.scene import Scene
+from morphnet.physics.sensitivity import output_jacobian
 
 __all__ = [
     "DIRECTIONS",
@@ -46,7 +48,9 @@ __all__ = [
     "Target",
     "local_margin",
     "objective_terms",
+    "objective_theta_gradient",
     "projections",
+    "residual_jacobian",
     "residuals",
 ]
 
@@ -67,7 +71,7 @@ class Target:
     (a Morse count, or a class name such as ``"S"`` of the strategy's class table).
 
     Attributes:
-        joint: target joint(s), numbered 1..N from the base as in :mod:`morphnet.morse`.
+        joint: target joint(s), numbered 1..N from the base as in :mod:`morphnet.morphology.morse`.
         count: desired Morse count (or class name) along ``direction``.
         direction: ``"initial"`` (base tangent), ``"distal"`` (⟂ tip link, as in the labeller; joint N
             never counts), or a vector ``(3,)`` (planar scenes also accept ``(x, z)``).
@@ -269,3 +273,21 @@ def local_margin(s: Tensor, roles: Tensor) -> Tensor:
     signed = torch.where(s[:, :-1] * s[:, 1:] < 0, torch.asin(near), -torch.asin(near))
     signed = torch.where(roles > 0, signed, torch.full_like(signed, math.pi / 2))
     return signed.amin(-1)
+
+def objective_theta_gradient(
+    scene: Scene, theta: Tensor, spec: ObjectiveSpec
+) -> tuple[dict[str, Tensor], Tensor]:
+    """Objective terms at ``theta (P, N, d)`` and ``∂J/∂θ`` ``(P, N·d)``."""
+    with torch.enable_grad():
+        th = theta.detach().clone().requires_grad_(True)
+        terms = objective_terms(scene.pose(th).tangents, spec)
+        (grad,) = torch.autograd.grad(terms["J"].sum(), th)
+    return {k: v.detach() for k, v in terms.items()}, grad.reshape(theta.shape[0], -1)
+
+
+def residual_jacobian(
+    scene: Scene, theta: Tensor, spec: ObjectiveSpec, sens: Tensor
+) -> tuple[Tensor, Tensor]:
+    """Residuals ``R (P, m)`` of :func:`~morphnet.inverse.target.residuals` and ``dR/dx = ∂R/∂θ · dθ*/dx``
+    ``(P, m, n_x)`` for ``sens = dθ*/dx (P, N·d, n_x)`` (see :func:`output_jacobian`)."""
+    return output_jacobian(lambda th: residuals(scene.pose(th).tangents, spec), theta, sens)

@@ -28,10 +28,10 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from morphnet import morse
-from morphnet.equilibrium import Equilibrium, SolverOptions, Status
 from morphnet.inverse.target import ObjectiveSpec, Target, local_margin, objective_terms
-from morphnet.scene import Scene
+from morphnet.morphology import morse
+from morphnet.physics.equilibrium import Equilibrium, SolverOptions, Status
+from morphnet.physics.scene import Scene
 
 __all__ = ["Verification", "certify_infeasible", "check", "random_targets", "verify"]
 
@@ -152,7 +152,7 @@ def check(
 
 
 def _uniform_field_only(scene: Scene) -> bool:
-    from morphnet.loads.field import UniformField
+    from morphnet.physics.loads.field import UniformField
 
     loads = list(scene.loads)
     return (
@@ -221,7 +221,7 @@ def random_targets(
     Returns:
         the targets and the generating actuations ``(n, n_u)`` (a witness of feasibility each).
     """
-    from morphnet.cli.common import random_actuations
+    from morphnet.physics.feasible import random_actuations
 
     rng = np.random.default_rng(seed)
     lo, hi = scene.bounds

@@ -10,7 +10,7 @@ return value may be a mapping or an object; :func:`as_prediction` looks for
 * ``projections`` (or ``regression``): ``{"initial": (M, N+1)}`` predicted ``v·t_k`` per link, or a
   bare ``(M, N+1)`` tensor meaning ``"initial"``;
 * ``theta``: ``(M, N, d)`` predicted joint coordinates (any direction can then be scored exactly);
-* :class:`morphnet.surrogate.Prediction` (``probabilities``, ``regression`` with ``regression_name``
+* :class:`morphnet.learning.surrogate.Prediction` (``probabilities``, ``regression`` with ``regression_name``
   ``"theta"`` or ``"projections_<strategy>"``) is read directly.
 
 Scores (higher is better) of a candidate for a target: from ``theta`` or ``projections`` the signed
@@ -35,11 +35,11 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from morphnet import morse
-from morphnet.equilibrium import SolverOptions
-from morphnet.inverse.feasible import FeasibleSet
 from morphnet.inverse.target import ObjectiveSpec, Target, objective_terms, projections
-from morphnet.scene import Scene
+from morphnet.morphology import morse
+from morphnet.physics.equilibrium import SolverOptions
+from morphnet.physics.feasible import FeasibleSet
+from morphnet.physics.scene import Scene
 
 __all__ = [
     "PoolRanker",
@@ -280,7 +280,7 @@ def exact_shortlist(
             none of them is accepted (a second call) — the same result as solving all at once, fewer
             solves, and for a single target one solve of a few candidates when the ranker is right.
     """
-    from morphnet.equilibrium import Equilibrium
+    from morphnet.physics.equilibrium import Equilibrium
 
     sizes = [u.shape[0] for u in starts.u]
     rows: list[list[Equilibrium | None]] = [[None] * n for n in sizes]

@@ -9,8 +9,8 @@ lists those commands. Python API::
     summary = run(cfg)          # cfg: the composed conf/pipeline.yaml as a mapping
 """
 
-from morphnet.cli.common import compose_app
 from morphnet.pipeline.config import PipelineConfig
 from morphnet.pipeline.runner import STAGES, estimates, run
+from morphnet.util.hydra import compose_app
 
 __all__ = ["STAGES", "PipelineConfig", "compose_app", "estimates", "run"]

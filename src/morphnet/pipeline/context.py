@@ -8,8 +8,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from morphnet.physics.scene import Scene
 from morphnet.pipeline.config import PipelineConfig
-from morphnet.scene import Scene
 
 __all__ = ["Context"]
 

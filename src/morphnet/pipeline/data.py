@@ -8,8 +8,8 @@ from typing import Any
 from omegaconf import OmegaConf, open_dict
 
 from morphnet.bench.report import SuiteReport, markdown_table
-from morphnet.cli.common import compose_app
 from morphnet.pipeline.context import Context
+from morphnet.util.hydra import compose_app
 
 __all__ = ["run"]
 
@@ -61,8 +61,8 @@ def _generate_sharded(ctx: Context, config: Any, workers: int) -> dict[str, Any]
 
 
 def _generate_one(ctx: Context, role: str, n: int, seed: int) -> dict[str, Any]:
-    from morphnet.cli.generate import config_from_hydra
     from morphnet.datagen import generate
+    from morphnet.datagen.config import config_from_hydra
 
     path = ctx.out / "data" / f"{role}.h5"
     args = [*ctx.overrides, f"n_samples={n}", f"seed={seed}", f"out={path}"]

@@ -14,9 +14,9 @@ from omegaconf import OmegaConf
 
 from morphnet import inverse
 from morphnet.bench.report import SuiteReport, markdown_table
-from morphnet.cli.common import compose_app
-from morphnet.equilibrium import SolverOptions
+from morphnet.physics.equilibrium import SolverOptions
 from morphnet.pipeline.context import Context
+from morphnet.util.hydra import compose_app
 
 __all__ = ["run"]
 
@@ -37,9 +37,7 @@ def _target_mapping(t: inverse.Target) -> dict[str, Any]:
 
 
 def _plot_iterations(cold: Any, warm: Any, path: Path) -> Path:
-    import matplotlib
 
-    matplotlib.use("Agg", force=False)
     import matplotlib.pyplot as plt
 
     n = len(cold)
@@ -68,7 +66,7 @@ def _plot_iterations(cold: Any, warm: Any, path: Path) -> Path:
 
 def run(ctx: Context) -> SuiteReport:
     """Solve ``n_targets`` random feasible targets cold and warm; figures of the warm results."""
-    from morphnet.inverse.plot import plot_result
+    from morphnet.viz.inverse import plot_result
 
     c = ctx.cfg
     scene = ctx.scene

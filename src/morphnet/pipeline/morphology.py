@@ -6,9 +6,9 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from morphnet import morse
 from morphnet.bench.report import SuiteReport, markdown_table
-from morphnet.equilibrium import SolverOptions
+from morphnet.morphology import morse
+from morphnet.physics.equilibrium import SolverOptions
 from morphnet.pipeline.context import Context
 
 __all__ = ["run"]
@@ -20,9 +20,9 @@ def _names(strategy: str, counts: torch.Tensor) -> dict[int, str]:
 
 def run(ctx: Context) -> SuiteReport:
     """Solve and label a grid and random samples exactly; predict the grid with the surrogate."""
-    from morphnet.cli.classify import actuation_grid
-    from morphnet.cli.common import random_actuations
-    from morphnet.plots import plot_class_map, plot_shapes
+    from morphnet.physics.feasible import random_actuations
+    from morphnet.tracing.paths import actuation_grid
+    from morphnet.viz.shapes import plot_class_map, plot_shapes
 
     c = ctx.cfg
     sur = ctx.state["surrogate"]

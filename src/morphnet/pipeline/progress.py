@@ -6,7 +6,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
-from morphnet.progress import format_seconds
+from morphnet.util.progress import format_seconds
 
 __all__ = ["StageClock"]
 

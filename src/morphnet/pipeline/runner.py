@@ -8,19 +8,17 @@ import platform
 import time
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import torch
 
 from morphnet.bench.report import SuiteReport, markdown_table, write_report
+from morphnet.physics.scene import Scene
 from morphnet.pipeline import data, inverse, morphology, surrogate
 from morphnet.pipeline.config import TOP_KEYS, PipelineConfig
 from morphnet.pipeline.context import Context
 from morphnet.pipeline.progress import StageClock
-from morphnet.progress import format_seconds
-
-if TYPE_CHECKING:
-    from morphnet.scene import Scene
+from morphnet.util.progress import format_seconds
 
 __all__ = ["STAGES", "estimates", "run"]
 
@@ -59,8 +57,8 @@ def solve_cost_factor(scene: Scene, solver_cfg: Mapping[str, Any], n: int = 512)
     warm-up) over the nominal planar one, at least 1/4 — only for the ETA display."""
     import numpy as np
 
-    from morphnet.cli.common import random_actuations
-    from morphnet.equilibrium import SolverOptions
+    from morphnet.physics.equilibrium import SolverOptions
+    from morphnet.physics.feasible import random_actuations
 
     options = SolverOptions.from_mapping(solver_cfg)
     u = random_actuations(*scene.bounds, scene.field_max, n, np.random.default_rng(0))
@@ -144,7 +142,6 @@ def run(
     unknown = sorted(set(cfg) - TOP_KEYS)
     if unknown:
         raise ValueError(f"{unknown[0]}: unknown key (allowed: {', '.join(sorted(TOP_KEYS - {'hydra'}))})")
-    from morphnet.config import scene_from_config
 
     pc = PipelineConfig.from_mapping(dict(cfg["pipeline"]))
     out = Path(str(cfg["out"]))
@@ -152,7 +149,7 @@ def run(
     if threads:
         torch.set_num_threads(threads)
     scene_cfg, solver_cfg = dict(cfg["scene"]), dict(cfg.get("solver") or {})
-    scene = scene_from_config(scene_cfg)
+    scene = Scene.from_config(scene_cfg)
     ov = list(overrides) or [f"scene={scene.name}"]
     ctx = Context(pc, scene_cfg, solver_cfg, scene, out, ov, threads, bool(cfg.get("progress", True)), echo)
     load_start = _load()

@@ -1,4 +1,4 @@
-"""Stages 2 and 3: train the surrogate with ``morphnet.cli.train.train`` (composed from
+"""Stages 2 and 3: train the surrogate with ``morphnet.learning.train.train`` (composed from
 ``conf/train.yaml`` as ``morphnet-train`` would), then evaluate it: test accuracy per strategy against
 the majority class, and prediction throughput against the exact solve + label."""
 
@@ -13,9 +13,8 @@ import numpy as np
 import torch
 
 from morphnet.bench.report import SuiteReport, markdown_table
-from morphnet.cli.common import compose_app
-from morphnet.config import conf_dir
 from morphnet.pipeline.context import Context
+from morphnet.util.hydra import compose_app, conf_dir
 
 __all__ = ["evaluate", "train"]
 
@@ -34,7 +33,7 @@ def _file_key(path: str) -> list[Any]:
 
 def train(ctx: Context) -> SuiteReport:
     """Train on the stage-1 files; reuse a finished run of the same overrides and data when allowed."""
-    from morphnet.cli.train import train as train_app
+    from morphnet.learning.train import train as train_app
 
     c = ctx.cfg
     exp = _experiment(ctx)
@@ -109,7 +108,7 @@ def train(ctx: Context) -> SuiteReport:
 
 def _n_train(surrogate_path: str) -> int | None:
     """Training samples recorded in the surrogate's metadata (None when absent)."""
-    from morphnet.surrogate import Surrogate
+    from morphnet.learning.surrogate import Surrogate
 
     data = Surrogate.load(surrogate_path).metadata.get("data") or {}
     return int(data["n_train"]) if "n_train" in data else None
@@ -118,9 +117,9 @@ def _n_train(surrogate_path: str) -> int | None:
 def evaluate(ctx: Context) -> SuiteReport:
     """Test-file metrics (from the training run), metric figures and the throughput comparison."""
     from morphnet.bench.surrogate import exact_rate, hybrid_rows, predict_rate
-    from morphnet.cli.common import random_actuations
-    from morphnet.models.plots import plot_report
-    from morphnet.surrogate import Surrogate
+    from morphnet.learning.surrogate import Surrogate
+    from morphnet.physics.feasible import random_actuations
+    from morphnet.viz.learning import plot_report
 
     c = ctx.cfg
     sur_path = Path(ctx.state["surrogate_path"])

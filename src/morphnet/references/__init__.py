@@ -2,7 +2,7 @@
 
 This package is deliberately self-contained: it imports nothing from the rest of ``morphnet`` and does not
 use torch, so that the pseudo-rigid-body (PRB) solver can be tested against solutions computed by
-completely separate code (see ``PHYSICS.md`` §7).
+completely separate code (see ``docs/physics.md`` §7).
 
 Conventions (shared by every function here)
 -------------------------------------------
@@ -15,7 +15,7 @@ Conventions (shared by every function here)
   magnetic moments in A·m², flux densities in T.
 * Kirchhoff rod: inextensible, unshearable, linear constitutive law ``M = EI theta'`` (spatial: body
   moment ``K u`` with ``K = diag(EI, EI, GJ)``).
-* Dimensionless groups (PHYSICS.md §5): ``beta = m B L / EI`` (tip magnet), ``alpha = F L² / EI`` (tip
+* Dimensionless groups (docs/physics.md §5): ``beta = m B L / EI`` (tip magnet), ``alpha = F L² / EI`` (tip
   force), ``T r L / EI`` (tendon).
 
 Modules

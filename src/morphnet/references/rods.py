@@ -9,7 +9,7 @@
        E(φ) = Σ_k EI (φ_k − φ_{k−1})² / (2 h_k) − Σ_j m_j(φ_j)·B       (h_k: section lengths, φ_0 = 0)
 
    and their stability is that of its Hessian (the energy is convex in the arcs' interiors). The branch
-   is followed quasi-statically from B = 0, the default branch rule of PHYSICS.md §5.
+   is followed quasi-statically from B = 0, the default branch rule of docs/physics.md §5.
 2. :func:`kirchhoff_rod` — a spatial Kirchhoff rod (inextensible, unshearable, bending stiffness EI,
    torsion GJ) clamped at the base along +z, with point magnets in a uniform field, tendons and a dead tip
    force and couple, by shooting on the base wrench. Tendons are frictionless with constant tension and
@@ -25,7 +25,7 @@
    ``F_k = T (û_k − û_{k−1})``; the distal neighbours are fixed-point iterated. Point loads make the
    distal wrench jump; the tip wrench closes the boundary value problem.
 
-Pure numpy + scipy: nothing from the PRB code (``morphnet.robot``, ``scene``, ``loads``) is used.
+Pure numpy + scipy: nothing from the PRB code (``morphnet.physics.robot``, ``scene``, ``loads``) is used.
 """
 
 from __future__ import annotations
@@ -38,7 +38,7 @@ from typing import Any
 import numpy as np
 from scipy import integrate
 
-from morphnet.references.tip_loads import _finite_array, _positive, dipole_field, dipole_force
+from morphnet.references.tip_loads import dipole_field, dipole_force, finite_array, positive
 
 __all__ = ["RodMagnet", "RodTendon", "arcs_position", "arcs_theta", "kirchhoff_rod", "point_magnets_planar"]
 
@@ -85,17 +85,17 @@ def point_magnets_planar(
         ``min_eigenvalue (B,)`` of the reduced Hessian scaled by the section stiffnesses (> 0: stable) and
         ``converged (B,)``. :func:`arcs_theta` evaluates the tangent angle anywhere.
     """
-    L = _positive("L", L)
-    EI = _positive("EI", EI)
+    L = positive("L", L)
+    EI = positive("EI", EI)
     node = np.asarray(s, dtype=float).reshape(-1)
-    mu = _finite_array("moments", moments)
+    mu = finite_array("moments", moments)
     mu = mu.reshape(node.size, -1)
     mu = mu[:, [0, 2]] if mu.shape[1] == 3 else mu
     if mu.shape != (node.size, 2) or node.size == 0:
         raise ValueError(f"moments must have shape (K, 2) or (K, 3) for K = {node.size} magnets")
     if not (np.all(np.diff(node) > 0) and node[0] > 0 and node[-1] <= L * (1 + 1e-12)):
         raise ValueError("s must be strictly increasing inside (0, L]")
-    b_full = _finite_array("field", field).reshape(-1, 2)
+    b_full = finite_array("field", field).reshape(-1, 2)
     h = np.diff(np.r_[0.0, node])
     k = EI / h  # section stiffnesses (N·m/rad)
     n_b, n_k = b_full.shape[0], node.size
@@ -522,9 +522,9 @@ def kirchhoff_rod(
         ``s (n,)`` m, ``p (n, 3)`` m, ``R (n, 3, 3)``, ``tangents (n, 3)``, ``tip (3,)`` m, ``base_wrench
         (6,)`` (N, N·m), ``residual`` (largest tip-wrench mismatch, in EI/L units) and ``converged``.
     """
-    L = _positive("L", L)
-    EI = _positive("EI", EI)
-    GJ = EI if GJ is None else _positive("GJ", GJ)
+    L = positive("L", L)
+    EI = positive("EI", EI)
+    GJ = EI if GJ is None else positive("GJ", GJ)
     for i, t in enumerate(tendons):
         if not (0 < t.s_end <= L * (1 + 1e-12)) or t.tension < 0 or t.offset <= 0:
             raise ValueError(f"tendons[{i}]: need 0 < s_end <= L, tension >= 0 and offset > 0")
@@ -536,16 +536,16 @@ def kirchhoff_rod(
         EI,
         GJ,
         magnets,
-        _finite_array("field", field, (3,)),
+        finite_array("field", field, (3,)),
         tendons,
-        _finite_array("tip_force", tip_force, (3,)),
-        _finite_array("tip_moment", tip_moment, (3,)),
+        finite_array("tip_force", tip_force, (3,)),
+        finite_array("tip_moment", tip_moment, (3,)),
         rtol,
         None
         if source is None
         else (
-            _finite_array("source position", source[0], (3,)),
-            _finite_array("source moment", source[1], (3,)),
+            finite_array("source position", source[0], (3,)),
+            finite_array("source moment", source[1], (3,)),
         ),
     )
     scale = np.r_[np.full(3, L**2 / EI), np.full(3, L / EI)]
@@ -567,7 +567,7 @@ def kirchhoff_rod(
         }
     if base_wrench is not None:
         problem.lam = 1.0
-        x, ok = problem.solve(_finite_array("base_wrench", base_wrench, (6,)) * scale)
+        x, ok = problem.solve(finite_array("base_wrench", base_wrench, (6,)) * scale)
     else:
         x, ok = np.zeros(6), True
         lam, dlam = 0.0, 1.0 / steps

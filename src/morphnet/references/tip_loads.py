@@ -1,4 +1,5 @@
-"""Planar continuum references for loads at the tip (PHYSICS.md §7; conventions: :mod:`morphnet.references`).
+"""Planar continuum references for loads at the tip (docs/physics.md §7; conventions:
+:mod:`morphnet.references`).
 
 1. Tip magnet in a uniform field: :func:`tip_magnet_tip_angles`, :func:`tip_magnet_is_stable`,
    :func:`tip_magnet_continuation_angle`, :func:`arc_tip_position`.
@@ -33,8 +34,10 @@ __all__ = [
     "dipole_force",
     "elastica_tip_force",
     "euler_buckling_alpha",
+    "finite_array",
     "hencky_layout",
     "kirchhoff_epm_planar",
+    "positive",
     "prb_buckling_alpha",
     "tendon_arc",
     "tip_magnet_continuation_angle",
@@ -60,7 +63,7 @@ def _finite(name: str, value: Any) -> float:
     return v
 
 
-def _positive(name: str, value: Any) -> float:
+def positive(name: str, value: Any) -> float:
     v = _finite(name, value)
     if v <= 0.0:
         raise ValueError(f"{name} must be positive, got {value!r}")
@@ -74,7 +77,7 @@ def _nonnegative(name: str, value: Any) -> float:
     return v
 
 
-def _finite_array(name: str, value: Any, shape: tuple[int, ...] | None = None) -> np.ndarray:
+def finite_array(name: str, value: Any, shape: tuple[int, ...] | None = None) -> np.ndarray:
     a = np.asarray(value, dtype=float)
     if shape is not None and a.shape != shape:
         raise ValueError(f"{name} must have shape {shape}, got {a.shape}")
@@ -84,7 +87,7 @@ def _finite_array(name: str, value: Any, shape: tuple[int, ...] | None = None) -
 
 
 # ----------------------------------------------------------------------------------------------------------
-# 1. tip magnet in a uniform field (PHYSICS.md §7.1)
+# 1. tip magnet in a uniform field (docs/physics.md §7.1)
 # ----------------------------------------------------------------------------------------------------------
 def _tip_magnet_residual(theta: float, beta: float, phi: float) -> float:
     return theta - beta * math.sin(phi - theta)
@@ -176,7 +179,7 @@ def tip_magnet_is_stable(theta_L: float, beta: float, phi: float) -> bool:
 
 
 def tip_magnet_continuation_angle(beta: float, phi: float, n: int = 1000) -> float:
-    """Tip angle reached by ramping the field quasi-statically from zero (PHYSICS.md §5 default branch).
+    """Tip angle reached by ramping the field quasi-statically from zero (docs/physics.md §5 default branch).
 
     ``beta`` is ramped linearly ``beta_k = beta k / n``, ``k = 1..n`` at fixed ``phi``, starting from the
     straight rest state ``theta = 0``.  At every step all equilibria are computed with
@@ -228,7 +231,7 @@ def arc_tip_position(theta_L: Any, L: float) -> tuple[Any, Any]:
     and smooth through ``theta_L = 0`` (straight rod: ``(0, L)``).  Vectorised over ``theta_L``; returns
     ``(x, z)`` in m (floats for scalar input).
     """
-    L = _positive("L", L)
+    L = positive("L", L)
     th = np.asarray(theta_L, dtype=float)
     if not np.all(np.isfinite(th)):
         raise ValueError("theta_L must be finite")
@@ -240,7 +243,7 @@ def arc_tip_position(theta_L: Any, L: float) -> tuple[Any, Any]:
 
 
 # ----------------------------------------------------------------------------------------------------------
-# 2. elastica: cantilever with a dead tip force (PHYSICS.md §7.2)
+# 2. elastica: cantilever with a dead tip force (docs/physics.md §7.2)
 # ----------------------------------------------------------------------------------------------------------
 def _reduce_force_angle(psi: float) -> tuple[float, float]:
     """Map psi to (psi_r, sign) with psi_r in [0, pi]; sign = -1 means the mirror image x -> -x."""
@@ -525,7 +528,7 @@ def hencky_layout(N: int, L: float) -> tuple[np.ndarray, np.ndarray]:
     if int(N) != N or N < 1:
         raise ValueError(f"N must be a positive integer, got {N!r}")
     N = int(N)
-    L = _positive("L", L)
+    L = positive("L", L)
     l = L / N
     joint_s = (np.arange(1, N + 1) - 0.5) * l
     links = np.full(N + 1, l)
@@ -543,7 +546,7 @@ def uniform_layout(N: int, L: float) -> tuple[np.ndarray, np.ndarray]:
     if int(N) != N or N < 1:
         raise ValueError(f"N must be a positive integer, got {N!r}")
     N = int(N)
-    L = _positive("L", L)
+    L = positive("L", L)
     l = L / N
     joint_s = np.arange(N) * l
     links = np.full(N + 1, l)
@@ -587,18 +590,18 @@ def prb_buckling_alpha(joint_s: Any, link_lengths: Any, stiffness: Any, L: float
     float
         ``alpha_c = F_c L² / EI``.
     """
-    L = _positive("L", L)
-    EI = _positive("EI", EI)
-    s = _finite_array("joint_s", joint_s).reshape(-1)
+    L = positive("L", L)
+    EI = positive("EI", EI)
+    s = finite_array("joint_s", joint_s).reshape(-1)
     N = s.size
     if N < 1:
         raise ValueError("joint_s must contain at least one joint")
-    links = _finite_array("link_lengths", link_lengths).reshape(-1)
+    links = finite_array("link_lengths", link_lengths).reshape(-1)
     if links.size != N + 1:
         raise ValueError(f"link_lengths must have N + 1 = {N + 1} entries, got {links.size}")
     if np.any(links < 0):
         raise ValueError("link_lengths must be non-negative")
-    k = np.broadcast_to(_finite_array("stiffness", stiffness), (N,)).astype(float)
+    k = np.broadcast_to(finite_array("stiffness", stiffness), (N,)).astype(float)
     if np.any(k <= 0):
         raise ValueError("stiffness must be positive")
     if np.any(np.diff(s) <= 0) or s[0] < 0 or s[-1] >= L:
@@ -636,8 +639,8 @@ def tendon_arc(T: float, r: float, EI: float, L: float, n_samples: int = 101) ->
     """
     T = _nonnegative("T", T)
     r = _finite("r", r)
-    EI = _positive("EI", EI)
-    L = _positive("L", L)
+    EI = positive("EI", EI)
+    L = positive("L", L)
     kappa = T * r / EI
     s = np.linspace(0.0, L, int(n_samples))
     theta = kappa * s
@@ -677,8 +680,8 @@ def cantilever_small_deflection(
     Returns ``SmallDeflection(theta_L, delta)`` (a NamedTuple: unpack as ``theta_L, delta = ...``); ``delta``
     is the tip deflection along +x in m.
     """
-    L = _positive("L", L)
-    EI = _positive("EI", EI)
+    L = positive("L", L)
+    EI = positive("EI", EI)
     M = _finite("M", M)
     F = _finite("F", F)
     w = _finite("w", w)
@@ -688,7 +691,7 @@ def cantilever_small_deflection(
 
 
 # ----------------------------------------------------------------------------------------------------------
-# 6. point dipole (PHYSICS.md §3)
+# 6. point dipole (docs/physics.md §3)
 # ----------------------------------------------------------------------------------------------------------
 def _dipole_prep(r: Any, *vecs: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[np.ndarray]]:
     r = np.asarray(r, dtype=float)
@@ -1062,18 +1065,18 @@ def kirchhoff_epm_planar(
         (``hessian_min_eig > 0``), ``snaps`` (list of ramp factors where the branch snapped) and
         ``n_solves`` (number of accepted BVP solves).
     """
-    L = _positive("L", L)
-    EI = _positive("EI", EI)
+    L = positive("L", L)
+    EI = positive("EI", EI)
     m_tip = _finite("m_tip", m_tip)
-    p_epm = _finite_array("p_epm", p_epm, (2,))
-    m_epm = _finite_array("m_epm", m_epm, (2,))
+    p_epm = finite_array("p_epm", p_epm, (2,))
+    m_epm = finite_array("m_epm", m_epm, (2,))
     if int(n_nodes) != n_nodes or n_nodes < 5:
         raise ValueError(f"n_nodes must be an integer >= 5, got {n_nodes!r}")
     if int(n_steps) != n_steps or n_steps < 1:
         raise ValueError(f"n_steps must be a positive integer, got {n_steps!r}")
     if int(n_samples) != n_samples or n_samples < 2:
         raise ValueError(f"n_samples must be an integer >= 2, got {n_samples!r}")
-    tol = _positive("tol", tol)
+    tol = positive("tol", tol)
     if np.hypot(*p_epm) <= L * (1.0 + 1e-9) and np.any(m_epm != 0):
         # the rod could reach the source, where the dipole field is singular
         raise ValueError("p_epm must lie farther than L from the clamp (the rod could touch the dipole)")

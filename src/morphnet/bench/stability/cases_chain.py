@@ -10,7 +10,6 @@ from typing import Any
 import numpy as np
 import torch
 
-from morphnet import Scene
 from morphnet import references as ref
 from morphnet.bench.report import Echo
 from morphnet.bench.stability.common import (
@@ -18,20 +17,21 @@ from morphnet.bench.stability.common import (
     STD_HEADER,
     CaseResult,
     L,
-    _error_check,
-    _rate_check,
-    _record,
-    _solve,
-    _std_cells,
-    _tip_turning,
+    error_check,
     field_for,
     mag3_scene,
+    rate_check,
+    record,
     rod,
+    solve_case,
+    std_cells,
     tip_angle_reference,
     tip_magnet_scene,
+    tip_turning,
 )
-from morphnet.equilibrium import Equilibrium, Status
-from morphnet.loads import Tendon
+from morphnet.physics.equilibrium import Equilibrium, Status
+from morphnet.physics.loads import Tendon
+from morphnet.physics.scene import Scene
 
 
 def case_joint_count(p: Mapping[str, Any], rng: np.random.Generator, echo: Echo) -> CaseResult:
@@ -60,11 +60,11 @@ def case_joint_count(p: Mapping[str, Any], rng: np.random.Generator, echo: Echo)
                 expected = None
             base: Equilibrium | None = None
             for dtype in p["dtypes"]:
-                eq, st = _solve(scene, u, dtype)
+                eq, st = solve_case(scene, u, dtype)
                 conv = eq.converged.numpy()
                 err = float("nan")
                 if expected is not None and conv.any():
-                    err = float(np.abs(_tip_turning(eq) - expected)[conv].max())
+                    err = float(np.abs(tip_turning(eq) - expected)[conv].max())
                 diff = float("nan")
                 if dtype == "float64":
                     base = eq
@@ -73,8 +73,8 @@ def case_joint_count(p: Mapping[str, Any], rng: np.random.Generator, echo: Echo)
                     if both.any():
                         d = (eq.positions.double()[:, -1] - base.positions[:, -1]).norm(dim=-1).numpy() / L
                         diff = float(d[both].max())
-                _record(res, st, scene=scene_name, N=n_j, dtype=dtype, error=err, vs_float64=diff)
-                rows.append([scene_name, n_j, *_std_cells(dtype, st), err, diff])
+                record(res, st, scene=scene_name, N=n_j, dtype=dtype, error=err, vs_float64=diff)
+                rows.append([scene_name, n_j, *std_cells(dtype, st), err, diff])
                 echo(
                     f"joint_count {scene_name} N={n_j} {dtype}: conv {st['converged']:.3f} cond "
                     f"{st['cond_max']:.3g} {st['ms_per_eq']:.2f} ms/eq err {err:.2g} Δ32 {diff:.2g}"
@@ -83,10 +83,10 @@ def case_joint_count(p: Mapping[str, Any], rng: np.random.Generator, echo: Echo)
     exp = p["expect"]
     f64 = [r for r in res.records if r["dtype"] == "float64"]
     f32 = [r for r in res.records if r["dtype"] == "float32"]
-    _rate_check(res, f64, float(exp["min_converged_float64"]), "float64")
-    _rate_check(res, f32, float(exp["min_converged_float32"]), "float32")
-    _error_check(res, [r["error"] for r in f64], float(exp["max_error_float64"]), "float64 tip angle error")
-    _error_check(res, [r["vs_float64"] for r in f32], float(exp["max_float32_tip_diff"]), "float32 tip Δ/L")
+    rate_check(res, f64, float(exp["min_converged_float64"]), "float64")
+    rate_check(res, f32, float(exp["min_converged_float32"]), "float32")
+    error_check(res, [r["error"] for r in f64], float(exp["max_error_float64"]), "float64 tip angle error")
+    error_check(res, [r["vs_float64"] for r in f32], float(exp["max_float32_tip_diff"]), "float32 tip Δ/L")
     mag = sorted((r for r in f64 if r["scene"] == "mag3_planar"), key=lambda r: r["N"])
     slope = float("nan")
     if len(mag) >= 2:
@@ -187,7 +187,7 @@ def case_tendon_zigzag(p: Mapping[str, Any], rng: np.random.Generator, echo: Ech
                 u = rng.uniform(0, t_max, size=(int(p["spatial_n_samples"]), 3))
             z = u.sum(1) * (L / n_j) ** 2 / (4 * EI)
             for dtype in p["dtypes"] if planar else p["dtypes"][:1]:
-                eq, st = _solve(scene, u, dtype, **dict(p.get("solver") or {}))
+                eq, st = solve_case(scene, u, dtype, **dict(p.get("solver") or {}))
                 conv = eq.converged.numpy()
                 below, above = z < 1, z >= 1
                 c_lo = float(conv[below].mean()) if below.any() else float("nan")
@@ -200,7 +200,7 @@ def case_tendon_zigzag(p: Mapping[str, Any], rng: np.random.Generator, echo: Ech
                         a = ref.tendon_arc(float(u[i, 0]), r_off, EI, L)
                         e.append(math.hypot(tips[i, 0] - a["x_L"], tips[i, 2] - a["z_L"]) / L)
                     err = float(max(e))
-                _record(
+                record(
                     res,
                     st,
                     scene=scene_name,
@@ -223,7 +223,7 @@ def case_tendon_zigzag(p: Mapping[str, Any], rng: np.random.Generator, echo: Ech
                         scene_name,
                         routing,
                         n_j,
-                        *_std_cells(dtype, st),
+                        *std_cells(dtype, st),
                         f"{z.min():.2g}…{z.max():.2g}",
                         100 * c_lo,
                         100 * c_hi,

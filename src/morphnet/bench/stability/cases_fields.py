@@ -9,7 +9,6 @@ from typing import Any
 import numpy as np
 import torch
 
-from morphnet import Scene
 from morphnet import references as ref
 from morphnet.bench.report import Echo
 from morphnet.bench.stability.common import (
@@ -17,20 +16,21 @@ from morphnet.bench.stability.common import (
     STD_HEADER,
     CaseResult,
     L,
-    _error_check,
-    _rate_check,
-    _record,
-    _solve,
-    _std_cells,
-    _tip_turning,
+    error_check,
     field_for,
     mag3_scene,
+    rate_check,
+    record,
     rod,
+    solve_case,
+    std_cells,
     tip_angle_reference,
     tip_magnet_scene,
+    tip_turning,
 )
-from morphnet.equilibrium import Status
-from morphnet.loads import TipForce
+from morphnet.physics.equilibrium import Status
+from morphnet.physics.loads import TipForce
+from morphnet.physics.scene import Scene
 
 
 def case_strong_fields(p: Mapping[str, Any], rng: np.random.Generator, echo: Echo) -> CaseResult:
@@ -60,12 +60,12 @@ def case_strong_fields(p: Mapping[str, Any], rng: np.random.Generator, echo: Ech
                 var = dict(var)
                 label = str(var.pop("label"))
                 for dtype in p["dtypes"] if label == "default" else ["float64"]:
-                    eq, st = _solve(scene, u, dtype, **var)
-                    err = np.abs(_tip_turning(eq) - expected)
+                    eq, st = solve_case(scene, u, dtype, **var)
+                    err = np.abs(tip_turning(eq) - expected)
                     conv = eq.converged.numpy()
                     on = conv & (err < 1e-6 if dtype == "float64" else err < 1e-3)
                     e_on = float(err[on].max()) if on.any() else float("nan")
-                    _record(
+                    record(
                         res,
                         st,
                         scene=scene_name,
@@ -76,7 +76,7 @@ def case_strong_fields(p: Mapping[str, Any], rng: np.random.Generator, echo: Ech
                         error=e_on,
                     )
                     rows.append(
-                        [scene_name, beta, label, *_std_cells(dtype, st), 100 * float(on.mean()), e_on]
+                        [scene_name, beta, label, *std_cells(dtype, st), 100 * float(on.mean()), e_on]
                     )
                     echo(
                         f"strong_fields {scene_name} β={beta:g} {label} {dtype}: conv {st['converged']:.3f} "
@@ -94,12 +94,12 @@ def case_strong_fields(p: Mapping[str, Any], rng: np.random.Generator, echo: Ech
         ang = rng.uniform(0, 2 * math.pi, n)
         mag = b_max * rng.uniform(0.5, 1.0, n)
         u = np.stack([mag * np.sin(ang), mag * np.cos(ang)], 1)
-        fine, _ = _solve(scene, u, "float64", steps=256, step_load=0.25)
+        fine, _ = solve_case(scene, u, "float64", steps=256, step_load=0.25)
         for label, kw in (("default", {}), ("direct", {"method": "direct"})):
-            eq, st = _solve(scene, u, "float64", **kw)
+            eq, st = solve_case(scene, u, "float64", **kw)
             both = (eq.converged & fine.converged).numpy()
             same = both & ((eq.theta - fine.theta).abs().reshape(n, -1).amax(-1) < 1e-6).numpy()
-            rec = _record(
+            rec = record(
                 res,
                 st,
                 scene="mag3_soft",
@@ -110,12 +110,12 @@ def case_strong_fields(p: Mapping[str, Any], rng: np.random.Generator, echo: Ech
                 fine_converged=float(fine.converged.double().mean()),
             )
             soft.append(rec)
-            rows2.append([beta, label, *_std_cells("float64", st), 100 * float(same.mean())])
+            rows2.append([beta, label, *std_cells("float64", st), 100 * float(same.mean())])
             echo(f"strong_fields mag3 β={beta:g} {label}: conv {st['converged']:.3f} same {same.mean():.3f}")
     res.tables.append((header2, rows2))
     exp = p["expect"]
     default = [r for r in res.records if r.get("solver") == "default" and r["scene"] != "mag3_soft"]
-    _rate_check(res, default, float(exp["min_converged_default"]), "tip magnet, default continuation")
+    rate_check(res, default, float(exp["min_converged_default"]), "tip magnet, default continuation")
     worst = min(r["on_branch"] for r in default if r["dtype"] == "float64")
     res.checks.append(
         (
@@ -125,13 +125,13 @@ def case_strong_fields(p: Mapping[str, Any], rng: np.random.Generator, echo: Ech
             f"lowest {100 * worst:.4g} %",
         )
     )
-    _error_check(
+    error_check(
         res,
         [r["error"] for r in default if r["dtype"] == "float64"],
         float(exp["max_error_float64"]),
         "default float64 tip angle error on branch",
     )
-    _rate_check(
+    rate_check(
         res,
         [r for r in soft if r["solver"] == "default"],
         float(exp["min_converged_mag3"]),
@@ -245,14 +245,14 @@ def case_pitchfork(p: Mapping[str, Any], rng: np.random.Generator, echo: Echo) -
         for beta in map(float, p["betas"]):
             u = np.stack([field_for(beta, x, planar) for x in phis])
             for dtype in p["dtypes"]:
-                eq, st = _solve(scene, u, dtype)
+                eq, st = solve_case(scene, u, dtype)
                 tip = eq.tangents.double()[:, -1]
                 if planar:
-                    got = _tip_turning(eq)
+                    got = tip_turning(eq)
                     exp0 = max(ref.tip_magnet_tip_angles(beta, math.pi)) if beta > 1 else 0.0
                 else:
                     got = torch.atan2(torch.linalg.vector_norm(tip[:, :2], dim=-1), tip[:, 2]).numpy()
-                    got[1:] = _tip_turning(eq)[1:]
+                    got[1:] = tip_turning(eq)[1:]
                     exp0 = max(ref.tip_magnet_tip_angles(beta, math.pi)) if beta > 1 else 0.0
                 expected = np.array(
                     [exp0, tip_angle_reference(beta, phis[1]), tip_angle_reference(beta, phis[2])]
@@ -264,7 +264,7 @@ def case_pitchfork(p: Mapping[str, Any], rng: np.random.Generator, echo: Echo) -
                 e = float(err[stationary].max()) if stationary.any() else float("nan")
                 lam0 = float(eq.min_eigenvalue[0])
                 lam_ref = 1 - beta if beta < 1 else float("nan")
-                _record(
+                record(
                     res,
                     st,
                     scene=scene_name,
@@ -304,7 +304,7 @@ def case_pitchfork(p: Mapping[str, Any], rng: np.random.Generator, echo: Echo) -
     ratios = [float(x) for x in p["force_ratios"]]
     u = np.array([[0.0, -r * alpha_c * EI / L**2] for r in ratios])
     for dtype in p["dtypes"]:
-        eq, st = _solve(force, u, dtype)
+        eq, st = solve_case(force, u, dtype)
         norms = torch.linalg.vector_norm(eq.theta.double().reshape(len(ratios), -1), dim=-1).numpy()
         straight = torch.zeros(len(ratios), robot.n_joints, 1, dtype=torch.float64)
         k = torch.as_tensor(disc.stiffness[:, 0])
@@ -370,9 +370,9 @@ def case_pitchfork(p: Mapping[str, Any], rng: np.random.Generator, echo: Echo) -
             )
         )
     f64 = [r for r in res.records if r.get("dtype") == "float64" and "error" in r]
-    _error_check(res, [r["error"] for r in f64], float(exp["max_error_float64"]), "float64 tip angle error")
+    error_check(res, [r["error"] for r in f64], float(exp["max_error_float64"]), "float64 tip angle error")
     lam_err = [abs(r["min_eig_pi"] - r["min_eig_ref"]) for r in f64 if np.isfinite(r["min_eig_ref"])]
-    _error_check(res, lam_err, float(exp["max_eig_error_float64"]), "float64 |λ_min − (1 − β)|")
+    error_check(res, lam_err, float(exp["max_eig_error_float64"]), "float64 |λ_min − (1 − β)|")
     fr = [r for r in res.records if r["scene"] == "tip_force" and r["dtype"] == "float64"]
     buckle_ok = all(r["buckled"] == (r["ratio"] > 1) and r["converged_flag"] for r in fr)
     eig_err = max((abs(r["min_eig"] - r["ref"]) for r in fr if r["ratio"] < 1), default=0.0)
@@ -383,7 +383,7 @@ def case_pitchfork(p: Mapping[str, Any], rng: np.random.Generator, echo: Echo) -
             f"{len(fr)} loads",
         )
     )
-    _error_check(res, [eig_err], float(exp["max_eig_error_float64"]), "tip force |λ_min − (1 − α/α_c)|")
+    error_check(res, [eig_err], float(exp["max_eig_error_float64"]), "tip force |λ_min − (1 − α/α_c)|")
     flagged = sorted(
         {
             r["beta"]

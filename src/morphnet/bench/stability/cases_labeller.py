@@ -8,22 +8,22 @@ from typing import Any
 
 import numpy as np
 
-from morphnet import morse
 from morphnet.bench.report import Echo
 from morphnet.bench.stability.common import (
     STD_HEADER,
     CaseResult,
-    _error_check,
-    _fmt,
-    _record,
-    _solve,
-    _std_cells,
-    _tip_turning,
+    error_check,
     field_for,
+    fmt,
     mag3_scene,
+    record,
     rod,
+    solve_case,
+    std_cells,
     tip_magnet_scene,
+    tip_turning,
 )
+from morphnet.morphology import morse
 
 
 def case_morse_degenerate(p: Mapping[str, Any], rng: np.random.Generator, echo: Echo) -> CaseResult:
@@ -60,9 +60,9 @@ def case_morse_degenerate(p: Mapping[str, Any], rng: np.random.Generator, echo: 
     phis = [t + math.asin(t / beta) for t in thetas]
     u = np.stack([field_for(beta, x) for x in phis])
     for dtype in p["dtypes"]:
-        eq, st = _solve(scene, u, dtype)
+        eq, st = solve_case(scene, u, dtype)
         d = morse.describe(eq.tangents, "initial", tol=tol)
-        ang = _tip_turning(eq)
+        ang = tip_turning(eq)
         for i, e in enumerate(eps_list):
             sl = slice(2 * i, 2 * i + 2)
             cnt = d.count[sl].tolist()
@@ -92,7 +92,7 @@ def case_morse_degenerate(p: Mapping[str, Any], rng: np.random.Generator, echo: 
                     f"{e:.0e}",
                     f"{cnt[0]}, {cnt[1]}",
                     f"{exact[0]}, {exact[1]}",
-                    f"{_fmt(margins[0])}, {_fmt(margins[1])}",
+                    f"{fmt(margins[0])}, {fmt(margins[1])}",
                     f"{int(amb[0])}, {int(amb[1])}",
                     wrong,
                     status,
@@ -123,14 +123,14 @@ def case_morse_degenerate(p: Mapping[str, Any], rng: np.random.Generator, echo: 
     base_count = None
     for delta in map(float, p["deltas"]):
         uu = np.stack([mag * np.sin(ang), delta * mag, mag * np.cos(ang)], 1)
-        eq, st = _solve(sc, uu, "float64")
+        eq, st = solve_case(sc, uu, "float64")
         d = morse.describe(eq.tangents, "max", tol=tol)
         counts = d.count.numpy()
         if base_count is None:
             base_count = counts
         changed = counts != base_count
         ambiguous = d.ambiguous.numpy()
-        rec = _record(
+        rec = record(
             res,
             st,
             part="spatial",
@@ -145,7 +145,7 @@ def case_morse_degenerate(p: Mapping[str, Any], rng: np.random.Generator, echo: 
         rows2.append(
             [
                 f"{delta:.0e}",
-                *_std_cells("float64", st),
+                *std_cells("float64", st),
                 rec["mean_count"],
                 100 * rec["changed"],
                 100 * rec["ambiguous"],
@@ -173,7 +173,7 @@ def case_morse_degenerate(p: Mapping[str, Any], rng: np.random.Generator, echo: 
     )
     res.checks.append(("ambiguous ⇔ margin < tol", flag_ok, f"{len(planar64)} rows"))
     merr = max((abs(m - r["eps"]) for r in planar64 for m in r["margins"]), default=0.0)
-    _error_check(res, [merr], float(exp["max_margin_error_float64"]), "float64 |margin − |ε||")
+    error_check(res, [merr], float(exp["max_margin_error_float64"]), "float64 |margin − |ε||")
     planar32 = [r for r in res.records if r.get("part") == "planar" and r["dtype"] == "float32"]
     bad32 = sorted({r["eps"] for r in planar32 if r["wrong_unflagged"]})
     err32 = max((r["error"] for r in planar32), default=float("nan"))

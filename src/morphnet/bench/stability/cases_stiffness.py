@@ -18,19 +18,19 @@ from morphnet.bench.stability.common import (
     STD_HEADER,
     CaseResult,
     L,
-    _error_check,
-    _rate_check,
-    _record,
-    _solve,
-    _std_cells,
-    _tip_turning,
     compliance,
+    error_check,
     mag3_scene,
+    rate_check,
+    record,
     rod,
     segment_profile,
+    solve_case,
     spread_profile,
+    std_cells,
     tip_angle_reference,
     tip_magnet_scene,
+    tip_turning,
 )
 
 
@@ -68,13 +68,13 @@ def case_stiffness_spread(p: Mapping[str, Any], rng: np.random.Generator, echo: 
                 u = rng.normal(size=(ns, 2 if planar else 3)) * 0.02
                 expected = None
             for dtype in p["dtypes"]:
-                eq, st = _solve(scene, u, dtype)
+                eq, st = solve_case(scene, u, dtype)
                 err = float("nan")
                 if expected is not None:
                     ok = eq.converged.numpy()
-                    err = float(np.abs(_tip_turning(eq) - expected)[ok].max()) if ok.any() else float("nan")
-                rec = _record(res, st, scene=scene_name, ratio=ratio, dtype=dtype, error=err)
-                rows.append([scene_name, f"{ratio:.0e}", *_std_cells(dtype, st), err])
+                    err = float(np.abs(tip_turning(eq) - expected)[ok].max()) if ok.any() else float("nan")
+                rec = record(res, st, scene=scene_name, ratio=ratio, dtype=dtype, error=err)
+                rows.append([scene_name, f"{ratio:.0e}", *std_cells(dtype, st), err])
                 echo(
                     f"stiffness_spread {scene_name} r={ratio:.0e} {dtype}: conv {st['converged']:.3f} "
                     f"cond {st['cond_max']:.3g} err {err:.2g}"
@@ -84,10 +84,10 @@ def case_stiffness_spread(p: Mapping[str, Any], rng: np.random.Generator, echo: 
     exp = p["expect"]
     f64 = [r for r in res.records if r["dtype"] == "float64"]
     f32 = [r for r in res.records if r["dtype"] == "float32"]
-    _rate_check(res, f64, float(exp["min_converged_float64"]), "float64")
-    _rate_check(res, f32, float(exp["min_converged_float32"]), "float32")
-    _error_check(res, [r["error"] for r in f64], float(exp["max_error_float64"]), "float64 tip angle error")
-    _error_check(res, [r["error"] for r in f32], float(exp["max_error_float32"]), "float32 tip angle error")
+    rate_check(res, f64, float(exp["min_converged_float64"]), "float64")
+    rate_check(res, f32, float(exp["min_converged_float32"]), "float32")
+    error_check(res, [r["error"] for r in f64], float(exp["max_error_float64"]), "float64 tip angle error")
+    error_check(res, [r["error"] for r in f32], float(exp["max_error_float32"]), "float32 tip angle error")
     top = max(float(r) for r in p["ratios"])
     hi = [r for r in res.records if r["ratio"] == top]
     res.statements.append(
@@ -153,15 +153,15 @@ def case_stiffness_scale(p: Mapping[str, Any], rng: np.random.Generator, echo: E
             base = mag3_scene(rod(n_j, planar)).solve(torch.as_tensor(u0), dtype=DTYPES[dtype])
             for f in map(float, p["factors"]):
                 scene = mag3_scene(rod(n_j, planar, ei=EI * f))
-                eq, st = _solve(scene, u0 * f, dtype)
+                eq, st = solve_case(scene, u0 * f, dtype)
                 both = (eq.converged & base.converged).numpy()
                 err = (
                     float((eq.theta.double() - base.theta.double()).abs().reshape(ns, -1)[both].max())
                     if both.any()
                     else float("nan")
                 )
-                _record(res, st, scene=scene_name, factor=f, dtype=dtype, error=err)
-                rows.append([scene_name, f"{f:.0e}", *_std_cells(dtype, st), err])
+                record(res, st, scene=scene_name, factor=f, dtype=dtype, error=err)
+                rows.append([scene_name, f"{f:.0e}", *std_cells(dtype, st), err])
                 echo(
                     f"stiffness_scale {scene_name} f={f:.0e} {dtype}: conv {st['converged']:.3f} err "
                     f"{err:.2g}"
@@ -170,9 +170,9 @@ def case_stiffness_scale(p: Mapping[str, Any], rng: np.random.Generator, echo: E
     exp = p["expect"]
     f64 = [r for r in res.records if r["dtype"] == "float64"]
     f32 = [r for r in res.records if r["dtype"] == "float32"]
-    _rate_check(res, res.records, float(exp["min_converged"]), "all rows")
-    _error_check(res, [r["error"] for r in f64], float(exp["max_error_float64"]), "float64 |Δθ|")
-    _error_check(res, [r["error"] for r in f32], float(exp["max_error_float32"]), "float32 |Δθ|")
+    rate_check(res, res.records, float(exp["min_converged"]), "all rows")
+    error_check(res, [r["error"] for r in f64], float(exp["max_error_float64"]), "float64 |Δθ|")
+    error_check(res, [r["error"] for r in f32], float(exp["max_error_float32"]), "float32 |Δθ|")
     fac = [float(f) for f in p["factors"]]
     res.statements.append(
         f"**Overall scale is exact**: EI and B scaled together by {min(fac):.0e}…{max(fac):.0e} change the "
@@ -226,17 +226,17 @@ def case_stiff_segments(p: Mapping[str, Any], rng: np.random.Generator, echo: Ec
                 expected = None
                 stiff_mask = None if rigid else torch.as_tensor(profile(scene.discretisation.joint_s) > EI)  # type: ignore[misc]
             for dtype in p["dtypes"]:
-                eq, st = _solve(scene, u, dtype)
+                eq, st = solve_case(scene, u, dtype)
                 conv = eq.converged.numpy()
                 err = float("nan")
                 if expected is not None and conv.any():
-                    err = float(np.abs(_tip_turning(eq) - expected)[conv].max())
+                    err = float(np.abs(tip_turning(eq) - expected)[conv].max())
                 bend = float("nan")
                 if stiff_mask is not None and bool(stiff_mask.any()) and conv.any():
                     bend = float(eq.theta.double()[torch.as_tensor(conv)][:, stiff_mask].abs().max())
                 label = "rigid" if rigid else f"{float(var):.0e}×"
-                _record(res, st, scene=scene_name, segments=label, dtype=dtype, error=err, stiff_bend=bend)
-                rows.append([scene_name, label, *_std_cells(dtype, st), err, bend])
+                record(res, st, scene=scene_name, segments=label, dtype=dtype, error=err, stiff_bend=bend)
+                rows.append([scene_name, label, *std_cells(dtype, st), err, bend])
                 echo(
                     f"stiff_segments {scene_name} {label} {dtype}: conv {st['converged']:.3f} "
                     f"cond {st['cond_max']:.3g} err {err:.2g}"
@@ -247,10 +247,10 @@ def case_stiff_segments(p: Mapping[str, Any], rng: np.random.Generator, echo: Ec
     f32 = [r for r in res.records if r["dtype"] == "float32"]
     lim32 = float(exp["float32_max_ratio"])
     ok32 = [r for r in f32 if r["segments"] == "rigid" or float(r["segments"].rstrip("×")) <= lim32]
-    _rate_check(res, f64, float(exp["min_converged_float64"]), "float64")
-    _rate_check(res, ok32, float(exp["min_converged_float32"]), f"float32, ratio ≤ {lim32:.0e} or rigid")
-    _error_check(res, [r["error"] for r in f64], float(exp["max_error_float64"]), "float64 tip angle error")
-    _error_check(
+    rate_check(res, f64, float(exp["min_converged_float64"]), "float64")
+    rate_check(res, ok32, float(exp["min_converged_float32"]), f"float32, ratio ≤ {lim32:.0e} or rigid")
+    error_check(res, [r["error"] for r in f64], float(exp["max_error_float64"]), "float64 tip angle error")
+    error_check(
         res,
         [r["error"] for r in ok32],
         float(exp["max_error_float32"]),

@@ -14,10 +14,11 @@ import numpy as np
 import torch
 from scipy import optimize
 
-from morphnet import Magnet, Robot, Scene
-from morphnet.equilibrium import Equilibrium, Status
-from morphnet.hessian import eigvalsh
-from morphnet.loads import UniformField
+from morphnet.physics.equilibrium import Equilibrium, Status
+from morphnet.physics.hessian import eigvalsh
+from morphnet.physics.loads import UniformField
+from morphnet.physics.robot import Magnet, Robot
+from morphnet.physics.scene import Scene
 
 # ------------------------------------------------------------------------------------------ shared builders
 L = 0.05
@@ -97,7 +98,7 @@ def compliance(scene: Scene) -> float:
 
 def tip_angle_reference(beta: float, phi: float) -> float:
     """Tip angle of the quasi-static branch from rest, θ = β sin(φ − θ), for φ ∈ (0, π): the unique root in
-    (0, φ) (PHYSICS.md §7.1; :func:`morphnet.references.tip_magnet_continuation_angle` without the ramp);
+    (0, φ) (docs/physics.md §7.1; :func:`morphnet.references.tip_magnet_continuation_angle` without the ramp);
     φ ∈ (π, 2π) by symmetry (negative angle)."""
     if phi > math.pi:
         return -tip_angle_reference(beta, 2 * math.pi - phi)
@@ -211,7 +212,7 @@ STD_HEADER = [
 ]
 
 
-def _std_cells(dtype: str, st: Mapping[str, Any]) -> list[Any]:
+def std_cells(dtype: str, st: Mapping[str, Any]) -> list[Any]:
     return [
         dtype,
         st["n"],
@@ -233,7 +234,7 @@ def _std_cells(dtype: str, st: Mapping[str, Any]) -> list[Any]:
 DTYPES = {"float64": torch.float64, "float32": torch.float32}
 
 
-def _solve(scene: Scene, u: np.ndarray, dtype: str, **kw: Any) -> tuple[Equilibrium, dict[str, Any]]:
+def solve_case(scene: Scene, u: np.ndarray, dtype: str, **kw: Any) -> tuple[Equilibrium, dict[str, Any]]:
     ut = torch.as_tensor(np.asarray(u, dtype=float))
     t0 = time.perf_counter()
     eq = scene.solve(ut, dtype=DTYPES[dtype], **kw)
@@ -241,18 +242,18 @@ def _solve(scene: Scene, u: np.ndarray, dtype: str, **kw: Any) -> tuple[Equilibr
     return eq, solution_stats(scene, eq, seconds)
 
 
-def _tip_turning(eq: Equilibrium) -> np.ndarray:
+def tip_turning(eq: Equilibrium) -> np.ndarray:
     """Total turning about +y (planar: Σθ, unwrapped; spatial: Σ θ_y, valid for in-plane loads)."""
     th = eq.theta.double()
     return (th[..., 0] if th.shape[-1] == 1 else th[..., 1]).sum(-1).numpy()
 
 
-def _md(x: Any) -> Any:
+def md_cell(x: Any) -> Any:
     """Escape ``|`` in a Markdown table cell."""
     return x.replace("|", "\\|") if isinstance(x, str) else x
 
 
-def _fmt(x: float) -> str:
+def fmt(x: float) -> str:
     return "–" if not np.isfinite(x) else f"{x:.3g}"
 
 
@@ -268,13 +269,13 @@ class CaseResult:
     plot: Callable[[Any], None] | None = None
 
 
-def _record(res: CaseResult, st: Mapping[str, Any], **params: Any) -> dict[str, Any]:
+def record(res: CaseResult, st: Mapping[str, Any], **params: Any) -> dict[str, Any]:
     rec = {**params, **st}
     res.records.append(rec)
     return rec
 
 
-def _rate_check(res: CaseResult, recs: Sequence[Mapping[str, Any]], minimum: float, what: str) -> None:
+def rate_check(res: CaseResult, recs: Sequence[Mapping[str, Any]], minimum: float, what: str) -> None:
     worst = min((r["converged"] for r in recs), default=1.0)
     res.checks.append(
         (
@@ -285,7 +286,7 @@ def _rate_check(res: CaseResult, recs: Sequence[Mapping[str, Any]], minimum: flo
     )
 
 
-def _error_check(res: CaseResult, errors: Sequence[float], limit: float, what: str) -> None:
+def error_check(res: CaseResult, errors: Sequence[float], limit: float, what: str) -> None:
     e = [x for x in errors if np.isfinite(x)]
     worst = max(e, default=0.0)
     res.checks.append((f"{what} ≤ {limit:.3g}", worst <= limit, f"largest {worst:.3g}"))

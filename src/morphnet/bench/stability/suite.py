@@ -24,7 +24,7 @@ from morphnet.bench.stability.cases_stiffness import (
 from morphnet.bench.stability.common import (
     DTYPES,
     CaseResult,
-    _md,
+    md_cell,
 )
 
 CASES: dict[str, Callable[[Mapping[str, Any], np.random.Generator, Echo], CaseResult]] = {
@@ -60,9 +60,7 @@ def _load() -> str:
 
 
 def _figure(results: Mapping[str, CaseResult], out_dir: Path) -> Path | None:
-    import matplotlib
 
-    matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     panels = [r for r in results.values() if r.plot is not None]
@@ -162,13 +160,18 @@ def run(cfg: Mapping[str, Any], out_dir: Path, quick: bool, echo: Echo = print) 
         "",
         "### Checks (documented minimums, `conf/bench/stability.yaml` → `expect`)",
         "",
-        markdown_table(["case", "check", "result", "measured"], [[_md(c) for c in row] for row in checks]),
+        markdown_table(
+            ["case", "check", "result", "measured"], [[md_cell(c) for c in row] for row in checks]
+        ),
         "",
     ]
     for name, res in results.items():
         parts += [f"### {res.title} (`{name}`, {seconds[name]:.1f} s)", "", res.text, ""]
         for header, rows in res.tables:
-            parts += [markdown_table([_md(h) for h in header], [[_md(c) for c in row] for row in rows]), ""]
+            parts += [
+                markdown_table([md_cell(h) for h in header], [[md_cell(c) for c in row] for row in rows]),
+                "",
+            ]
     data = {
         "quick": quick,
         "seconds": total,

@@ -1,0 +1,333 @@
+"""The training job: a plain function of the composed ``train`` config (``conf/train.yaml``) that builds the
+data module, the network and the Lightning trainer, trains, evaluates on the test split, calibrates and
+exports ``surrogate.pt`` (the ``morphnet-train`` console script calls it; tests call it with ``compose``).
+
+Next to the best checkpoint (``<output_dir>/checkpoints/``) go ``surrogate.pt`` (the weights_only-loadable
+export for :class:`morphnet.Surrogate`), ``test_metrics.json`` and the metric plots.
+"""
+
+from __future__ import annotations
+
+import inspect
+import json
+import logging
+import sys
+import time
+import warnings
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+from omegaconf import DictConfig, OmegaConf
+
+from morphnet.util.progress import is_terminal
+
+log = logging.getLogger(__name__)
+
+_TOP_KEYS = {
+    "seed",
+    "output_dir",
+    "threads",
+    "evaluate",
+    "plots",
+    "calibrate",
+    "data",
+    "model",
+    "trainer",
+    "callbacks",
+    "logger",
+    "experiment",
+    "hydra",
+}
+_MODEL_ARCH = ("hidden", "depth", "activation", "dropout", "residual", "layer_norm", "features", "harmonics")
+_MODEL_KEYS = {*_MODEL_ARCH, "num_classes", "regression", "optim"}
+_TRAINER_RESERVED = {"callbacks", "logger", "default_root_dir", "enable_checkpointing"}
+
+
+def _plain(cfg: Any) -> Any:
+    return OmegaConf.to_container(cfg, resolve=True) if isinstance(cfg, DictConfig) else cfg
+
+
+def _output_dir(cfg: Mapping[str, Any]) -> Path:
+    if cfg.get("output_dir"):
+        return Path(cfg["output_dir"])
+    from hydra.core.hydra_config import HydraConfig
+
+    if HydraConfig.initialized():
+        return Path(HydraConfig.get().runtime.output_dir)
+    return Path("outputs") / "train" / time.strftime("%Y-%m-%d_%H-%M-%S")
+
+
+def _check_keys(where: str, data: Mapping[str, Any], allowed: set[str]) -> None:
+    unknown = sorted(set(data) - allowed)
+    if unknown:
+        raise ValueError(f"{where}.{unknown[0]}: unknown key (allowed: {', '.join(sorted(allowed))})")
+
+
+def trainer_kwargs(trainer_cfg: Mapping[str, Any]) -> dict[str, Any]:
+    """``pytorch_lightning.Trainer`` keyword arguments from the ``trainer`` group (checked against the
+    Trainer's signature, so that a typo names the bad key)."""
+    import pytorch_lightning as pl
+
+    allowed = set(inspect.signature(pl.Trainer.__init__).parameters) - {"self"} - _TRAINER_RESERVED
+    _check_keys("trainer", trainer_cfg, allowed)
+    return dict(trainer_cfg)
+
+
+def build_callbacks(
+    cfg: Mapping[str, Any] | None, ckpt_dir: Path, has_logger: bool, progress: bool
+) -> list[Any]:
+    """Callbacks from the ``callbacks`` group: named entries, each a mapping of keyword arguments or null.
+
+    With ``progress`` and stdout not a terminal, :class:`morphnet.learning.progress.PlainProgressBar`
+    (a few plain lines) replaces the tqdm ``progress_bar``.
+    """
+    from pytorch_lightning.callbacks import (
+        EarlyStopping,
+        LearningRateMonitor,
+        ModelCheckpoint,
+        TQDMProgressBar,
+    )
+
+    table: dict[str, Any] = {
+        "model_checkpoint": ModelCheckpoint,
+        "early_stopping": EarlyStopping,
+        "lr_monitor": LearningRateMonitor,
+        "progress_bar": TQDMProgressBar,
+    }
+    cfg = dict(cfg or {})
+    _check_keys("callbacks", cfg, set(table))
+    out = []
+    for name, kwargs in cfg.items():
+        if kwargs is None:
+            continue
+        if name == "lr_monitor" and not has_logger:
+            continue
+        if name == "progress_bar" and not (progress and is_terminal(sys.stdout)):
+            continue
+        kwargs = dict(kwargs)
+        if name == "model_checkpoint":
+            kwargs.setdefault("dirpath", str(ckpt_dir))
+        try:
+            out.append(table[name](**kwargs))
+        except TypeError as exc:
+            raise ValueError(f"callbacks.{name}: {exc}") from None
+    if progress and not is_terminal(sys.stdout):
+        from morphnet.learning.progress import PlainProgressBar
+
+        out.append(PlainProgressBar())
+    return out
+
+
+def build_loggers(cfg: Mapping[str, Any] | None, out_dir: Path) -> list[Any]:
+    """Loggers from the ``logger`` group (``csv``, ``tensorboard``); TensorBoard is skipped with a warning
+    when neither ``tensorboard`` nor ``tensorboardX`` is installed."""
+    import importlib.util
+
+    from pytorch_lightning.loggers import CSVLogger, TensorBoardLogger
+
+    cfg = dict(cfg or {})
+    _check_keys("logger", cfg, {"csv", "tensorboard"})
+    out: list[Any] = []
+    for name, kwargs in cfg.items():
+        if kwargs is None:
+            continue
+        kwargs = {"save_dir": str(out_dir), **dict(kwargs)}
+        if name == "tensorboard":
+            if not any(importlib.util.find_spec(m) for m in ("tensorboard", "tensorboardX")):
+                warnings.warn(
+                    "logger.tensorboard: tensorboard is not installed; the logger is skipped "
+                    "(pip install tensorboard)",
+                    stacklevel=2,
+                )
+                continue
+            out.append(TensorBoardLogger(**kwargs))
+        else:
+            out.append(CSVLogger(**kwargs))
+    return out
+
+
+def evaluate(surrogate: Any, split: Mapping[str, Any], out_dir: Path, plots: bool = True) -> dict[str, Any]:
+    """Test metrics of ``surrogate`` on a data-module split (``u``, ``y``, ``m``); writes
+    ``test_metrics.json`` and the plots into ``out_dir``."""
+    from morphnet.learning.metrics import classification_report
+
+    u = split["u"]
+    start = time.perf_counter()
+    pred = surrogate.predict(u)
+    elapsed = time.perf_counter() - start
+    reports: dict[str, Any] = {}
+    for i, s in enumerate(surrogate.strategies):
+        reports[s] = classification_report(
+            pred.probabilities[s].cpu().numpy(),
+            split["y"][:, i].numpy(),
+            class_names=surrogate.class_names[s],
+            margins=split["m"][:, i].numpy(),
+        )
+    result: dict[str, Any] = {
+        "strategies": reports,
+        "n": len(u),
+        "predict_samples_per_s": len(u) / max(elapsed, 1e-9),
+    }
+    if pred.regression is not None and "target" in split:
+        target = split["target"].to(pred.regression.device).reshape(pred.regression.shape)
+        err = (pred.regression - target).reshape(len(u), -1)
+        result["regression"] = {
+            "name": pred.regression_name,
+            "rmse": float(err.pow(2).mean().sqrt()),
+            "mae": float(err.abs().mean()),
+            "rmse_per_output": err.pow(2).mean(0).sqrt().tolist(),
+        }
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / "test_metrics.json").write_text(json.dumps(result, indent=1))
+    if plots and len(u):
+        from morphnet.viz.learning import plot_report
+
+        result["plots"] = [str(p) for p in plot_report(reports, out_dir)]
+    return result
+
+
+def _calibrate(surrogate: Any, dm: Any, data: Mapping[str, Any]) -> dict[str, Any] | None:
+    """Split-conformal calibration of ``surrogate`` on the test split (held out from fitting and from the
+    checkpoint choice); None when there is no test split."""
+    test = dm.split("test")
+    if not len(test["u"]):
+        print("calibration: no test split, the surrogate stays uncalibrated", flush=True)
+        return None
+    labels = {s: test["y"][:, i].numpy() for i, s in enumerate(surrogate.strategies)}
+    source = f"test split of {data.get('test_path') or data.get('path')}"
+    cal = surrogate.calibrate(test["u"], labels, source=source)
+    rates = {d: cal.summary(d) for d in (1e-4, 1e-3)}
+    print(
+        f"calibration: {len(cal)} held-out samples ({source}); fallback on them at error_rate "
+        + ", ".join(f"{d:g}: {r['fallback_rate']:.3%}" for d, r in rates.items()),
+        flush=True,
+    )
+    fallback = {f"fallback_rate_{d:g}": r["fallback_rate"] for d, r in rates.items()}
+    return {"n": len(cal), "source": source, **fallback}
+
+
+def _drop_advert(record: logging.LogRecord) -> bool:
+    return "litlogger" not in record.getMessage()
+
+
+def _quiet_lightning() -> None:
+    """Drop Lightning's advertisement line and its warning about short epochs (metrics are logged per
+    epoch here); device and strategy messages stay."""
+    rank_zero = logging.getLogger("pytorch_lightning.utilities.rank_zero")
+    if _drop_advert not in rank_zero.filters:
+        rank_zero.addFilter(_drop_advert)
+    warnings.filterwarnings("ignore", message=r".*smaller than the logging interval", category=UserWarning)
+
+
+def train(cfg: DictConfig | Mapping[str, Any]) -> dict[str, Any]:
+    """Train on ``cfg.data.path``; returns a summary (``best_checkpoint``, ``surrogate``, ``test``).
+
+    Runs on every rank under multi-process DDP; only rank 0 evaluates and exports.
+    """
+    import pytorch_lightning as pl
+    import torch
+
+    from morphnet.learning.datamodule import DataConfig, MorphDataModule
+    from morphnet.learning.module import MorphModule
+    from morphnet.learning.net import make_spec
+    from morphnet.learning.surrogate import Surrogate
+
+    if isinstance(cfg, DictConfig):
+        missing = sorted(OmegaConf.missing_keys(cfg))
+        if missing:
+            raise ValueError(f"missing value for {', '.join(missing)} (e.g. data.path=FILE.h5)")
+    c: dict[str, Any] = _plain(cfg)
+    _check_keys("config", c, _TOP_KEYS)
+    model_cfg = dict(c["model"])
+    _check_keys("model", model_cfg, _MODEL_KEYS)
+    if c.get("threads"):
+        torch.set_num_threads(int(c["threads"]))
+    pl.seed_everything(int(c["seed"]), workers=True, verbose=False)
+    out_dir = _output_dir(c)
+    ckpt_dir = out_dir / "checkpoints"
+
+    dm = MorphDataModule(
+        DataConfig.from_mapping(c["data"]),
+        regression=model_cfg.get("regression"),
+        num_classes=model_cfg.get("num_classes"),
+    )
+    meta = dm.metadata()
+    meta["spec"] = make_spec(
+        actuation_names=meta["actuation_names"],
+        strategies=meta["strategies"],
+        num_classes=meta["num_classes"],
+        regression=meta["regression"],
+        regression_shape=meta["regression_shape"],
+        **{k: model_cfg[k] for k in _MODEL_ARCH if k in model_cfg},
+    )
+    meta["seed"] = int(c["seed"])
+    module = MorphModule(meta, model_cfg.get("optim"))
+
+    tkw = trainer_kwargs(c["trainer"])
+    loggers = build_loggers(c.get("logger"), out_dir)
+    progress = bool(tkw.get("enable_progress_bar", True))
+    callbacks = build_callbacks(c.get("callbacks"), ckpt_dir, bool(loggers), progress)
+    ckpt_cb = next((cb for cb in callbacks if isinstance(cb, pl.callbacks.ModelCheckpoint)), None)
+    _quiet_lightning()
+    trainer = pl.Trainer(
+        **tkw,
+        callbacks=callbacks,
+        logger=loggers or False,
+        enable_checkpointing=ckpt_cb is not None,
+        default_root_dir=str(out_dir),
+    )
+    d = meta["data"]
+    if trainer.is_global_zero:
+        print(
+            f"training on {d['path']}: {d['n_train']} train / {d['n_val']} val / {d['n_test']} test samples, "
+            f"strategies {meta['strategies']}, classes {meta['num_classes']}, "
+            f"{module.net.n_parameters()} parameters",
+            flush=True,
+        )
+    start = time.perf_counter()
+    trainer.fit(module, datamodule=dm)
+    fit_time = time.perf_counter() - start
+    if not trainer.is_global_zero:
+        return {}
+
+    best = ckpt_cb.best_model_path if ckpt_cb is not None else ""
+    summary: dict[str, Any] = {
+        "output_dir": str(out_dir),
+        "best_checkpoint": best or None,
+        "fit_seconds": fit_time,
+        "epochs": trainer.current_epoch,
+        "n_parameters": module.net.n_parameters(),
+    }
+    if best and ckpt_cb is not None:
+        surrogate = Surrogate.load(best)
+        score = ckpt_cb.best_model_score
+        summary["best_score"] = None if score is None else float(score)
+    else:
+        surrogate = Surrogate(module.net.cpu(), meta)
+    export_dir = Path(best).parent if best else ckpt_dir
+    if c.get("calibrate", True):
+        summary["calibration"] = _calibrate(surrogate, dm, meta["data"])
+    surrogate_path = surrogate.save(export_dir / "surrogate.pt", {"fit_seconds": fit_time})
+    summary["surrogate"] = str(surrogate_path)
+    if c.get("evaluate", True):
+        result = evaluate(surrogate, dm.split("test"), export_dir, plots=bool(c.get("plots", True)))
+        summary["test"] = {
+            s: {k: r[k] for k in ("accuracy", "majority_accuracy", "ece", "n")}
+            for s, r in result["strategies"].items()
+        }
+        if "regression" in result:
+            summary["test"]["regression"] = {k: result["regression"][k] for k in ("name", "rmse", "mae")}
+        lines = [f"{'strategy':>10} {'accuracy':>9} {'majority':>9} {'ECE':>7} {'n':>8}"]
+        for s, r in summary["test"].items():
+            if s != "regression":
+                lines.append(
+                    f"{s:>10} {r['accuracy']:9.4%} {r['majority_accuracy']:9.4%} {r['ece']:7.4f} {r['n']:8d}"
+                )
+        print("test split:\n" + "\n".join(lines), flush=True)
+    (export_dir / "summary.json").parent.mkdir(parents=True, exist_ok=True)
+    (export_dir / "summary.json").write_text(json.dumps(summary, indent=1, default=str))
+    print(
+        f"best checkpoint: {best or '(none saved; see surrogate)'}\nsurrogate: {surrogate_path}", flush=True
+    )
+    return summary

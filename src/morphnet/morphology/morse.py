@@ -1,0 +1,905 @@
+"""Discrete Morse descriptor of a robot centreline (docs/physics.md §6).
+
+The centreline is a chain of ``K`` links with unit tangents ``t_0 … t_{K-1}`` (link 0 is the base link);
+joint ``i`` (``1 ≤ i ≤ N = K - 1``) sits between links ``i - 1`` and ``i``. Along a unit direction ``v``
+the height function ``f(s) = p(s)·v`` has a critical point at joint ``i`` when
+``(v·t_{i-1}) (v·t_i) < 0`` (strict); the ends never count. The count is constant on the open cells of
+the arrangement of the great circles ``t_k^⊥`` on the sphere of directions, so the angular margin
+``min_k asin|v·t_k|`` is the smallest rotation of ``v`` that could change it.
+
+Degenerate-input rule: a link exactly orthogonal to ``v`` gives a zero factor, so the joints next to it
+are not counted (the count at ``v`` is then at most the count of every nearby direction); such samples
+have margin 0 and are flagged ambiguous.
+
+Direction strategies (see :func:`describe`): ``"initial"`` (base tangent), ``"distal"`` (orthogonal to
+the tip link), ``"max"`` (exact maximum over the sphere), ``"sampled"`` (the seed's search over
+quasi-uniform directions) and any fixed vector.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator, Mapping, Sequence
+from dataclasses import dataclass
+from functools import lru_cache
+from typing import Any, NamedTuple
+
+import torch
+from torch import Tensor
+
+__all__ = [
+    "CLASS_NAMES",
+    "STRATEGIES",
+    "MaxSet",
+    "MorseResult",
+    "as_direction",
+    "class_name",
+    "describe",
+    "distal_direction",
+    "fibonacci_sphere",
+    "label_all",
+    "morse_number",
+    "sphere_map",
+]
+
+STRATEGIES = ("initial", "distal", "max", "sampled")
+
+CLASS_NAMES: dict[str, dict[int, str]] = {"initial": {0: "J", 1: "C", 2: "S"}}
+
+# Numerical knobs. Tangents are unit vectors, so every threshold below is the sine of an angle.
+PARALLEL_EPS = 1e-9
+"""Two links with ``|t_a × t_b|`` below this share one great circle: their pair makes no vertex."""
+CONCURRENT_ABS = 1e-12
+CONCURRENT_REL = 1e-14
+"""A great circle passes through the vertex ``n_ab`` when ``|n_ab·t_c| ≤ ABS + REL / |t_a × t_b|``: the
+relative part covers the rounding error of ``n_ab``, which grows as the pair becomes parallel."""
+ROBUST_MARGIN = 1e-13
+"""Candidate directions of the exact maximum closer than this (radians) to a circle are not trusted."""
+NEAR_PLANAR = 1e-7
+"""Non-planar curves with every ``|n·t_k| ≤`` this for the plane normal ``n`` of their most spread pair
+also get the planar (lune-midpoint) candidates of that plane in the exact maximum."""
+DISTAL_EPS = 1e-9
+"""``|t_0 × t_tip|`` below this switches the distal direction to its fallback rule."""
+
+_TOP_CANDIDATES = 8  # maximising vertex-cell candidates realised per sample for the margin choice
+_FLOAT32_SLACK = 1e-5  # bound on |float32 − float64| of a dot product of unit vectors, with room
+_ARC_FRACTIONS = (0.25, 0.5, 0.75)  # arc points tried between a vertex and the first circle crossed
+_REFINE_ITERS = 4  # ascent steps of _refine_margin
+_FIXED_CHUNK = 16384  # curves per chunk of a fixed-direction evaluation
+_BLOCK_ELEMENTS = 1 << 21  # elements per (curves × links × directions) block of a direction scan
+_SIGMA1 = (1.0, 1.0, -1.0, -1.0)  # wedge order at a vertex: (σ_a, σ_b) = ++, +-, -+, --
+_SIGMA2 = (1.0, -1.0, 1.0, -1.0)
+
+
+@dataclass
+class MaxSet:
+    """Maximising candidate directions of the exact ``"max"`` strategy.
+
+    One direction per visited (vertex, adjacent cell) pair whose count equals the maximum; a cell is
+    usually listed once per vertex of it, so the set is not deduplicated.
+
+    Attributes:
+        directions: ``(B, C, 3)`` unit directions, padded.
+        valid: ``(B, C)`` bool, True where ``directions`` is a maximiser (False on padding).
+    """
+
+    directions: Tensor
+    valid: Tensor
+
+
+@dataclass
+class MorseResult:
+    """Per-sample Morse descriptor along one direction per sample.
+
+    Attributes:
+        count: ``(B,)`` long, number of critical joints.
+        direction: ``(B, 3)`` unit direction ``v`` used.
+        critical: ``(B, N)`` bool, column ``i - 1`` is joint ``i`` (``N = K - 1``).
+        margin: ``(B,)`` radians, ``min_k asin|v·t_k|`` (the tip link is left out for ``"distal"``).
+        ambiguous: ``(B,)`` bool, ``margin < tol``.
+        max_set: maximising candidates (``"max"`` with ``return_max_set=True``), otherwise None.
+    """
+
+    count: Tensor
+    direction: Tensor
+    critical: Tensor
+    margin: Tensor
+    ambiguous: Tensor
+    max_set: MaxSet | None = None
+
+
+# ----------------------------------------------------------------------------------------- validation
+
+
+def _as_tangents(tangents: Tensor | Sequence) -> Tensor:
+    """Returns ``tangents`` as a floating ``(B, K, 3)`` tensor, K ≥ 1, or raises ValueError."""
+    t = torch.as_tensor(tangents)
+    if not t.is_floating_point():
+        t = t.to(torch.float64)
+    if t.ndim != 3 or t.shape[-1] != 3 or t.shape[1] < 1:
+        raise ValueError(f"tangents must have shape (B, K, 3) with K >= 1, got {tuple(t.shape)}")
+    return t
+
+
+def _check_finite(x: Tensor, name: str) -> None:
+    if not bool(torch.isfinite(x).all()):
+        raise ValueError(f"{name} contains non-finite values")
+
+
+def as_direction(v: Tensor | Sequence[float], t: Tensor, name: str = "v") -> Tensor:
+    """Returns ``v`` normalised, shape ``(3,)`` or ``(B, 3)``, in ``t``'s dtype and device."""
+    v = torch.as_tensor(v, dtype=t.dtype, device=t.device)
+    if v.shape not in ((3,), (t.shape[0], 3)):
+        raise ValueError(f"{name} must have shape (3,) or (B, 3) = {(t.shape[0], 3)}, got {tuple(v.shape)}")
+    _check_finite(v, name)
+    norm = torch.linalg.vector_norm(v, dim=-1, keepdim=True)
+    if bool((norm == 0).any()):
+        raise ValueError(f"{name} must be non-zero")
+    return v / norm
+
+
+# ------------------------------------------------------------------------------------ fixed direction
+
+
+def _dots(t: Tensor, v: Tensor) -> Tensor:
+    """``v·t_k`` of every link.
+
+    Args:
+        t: ``(B, K, 3)`` tangents.
+        v: ``(3,)`` or ``(B, 3)`` direction.
+
+    Returns:
+        ``(B, K)`` dot products.
+
+    Written elementwise (not ``matmul``/``bmm``, whose kernels depend on the batch shape), so a label
+    never depends on which other curves share the batch.
+    """
+    w = v if v.ndim == 2 else v[None]
+    return t[..., 0] * w[:, None, 0] + t[..., 1] * w[:, None, 1] + t[..., 2] * w[:, None, 2]
+
+
+def _chunks(n: int) -> Iterator[slice]:
+    """Slices of ``_FIXED_CHUNK`` curves (the per-chunk temporaries stay in cache)."""
+    for c0 in range(0, n, _FIXED_CHUNK):
+        yield slice(c0, c0 + _FIXED_CHUNK)
+
+
+def _check_sum(s: Tensor) -> None:
+    """Raises if ``s`` has a non-finite entry (one reduction; NaN and ±inf survive a sum)."""
+    if not bool(torch.isfinite(s.sum())):
+        raise ValueError("tangents contains non-finite values")
+
+
+def morse_number(tangents: Tensor, v: Tensor | Sequence[float]) -> Tensor:
+    """Counts the joints ``i`` with ``(v·t_{i-1}) (v·t_i) < 0``.
+
+    Args:
+        tangents: ``(B, K, 3)`` unit link tangents.
+        v: ``(3,)`` or ``(B, 3)`` direction, normalised here (only its direction matters).
+
+    Returns:
+        ``(B,)`` long counts.
+
+    Raises:
+        ValueError: bad shapes, a zero ``v`` or non-finite input.
+    """
+    t = _as_tangents(tangents)
+    v = as_direction(v, t)
+    count = torch.empty(t.shape[0], dtype=torch.long, device=t.device)
+    for c in _chunks(t.shape[0]):
+        s = _dots(t[c], v if v.ndim == 1 else v[c])
+        _check_sum(s)
+        count[c] = ((s[:, :-1] * s[:, 1:]) < 0).sum(-1, dtype=_count_dtype(t.shape[1]))
+    return count
+
+
+def _evaluate(t: Tensor, v: Tensor, tol: float, exclude_tip: bool = False) -> MorseResult:
+    """Full descriptor along unit ``v`` ((3,) or (B, 3)); ``exclude_tip`` zeroes the tip-link factor."""
+    n_curves, n_links = t.shape[:2]
+    critical = torch.empty(n_curves, n_links - 1, dtype=torch.bool, device=t.device)
+    count = torch.empty(n_curves, dtype=torch.long, device=t.device)
+    margin = torch.full((n_curves,), math.pi / 2, dtype=t.dtype, device=t.device)
+    for c in _chunks(n_curves):
+        s = _dots(t[c], v if v.ndim == 1 else v[c])
+        _check_sum(s)
+        if exclude_tip:
+            s[:, -1] = 0.0
+        crit = (s[:, :-1] * s[:, 1:]) < 0
+        critical[c], count[c] = crit, crit.sum(-1, dtype=_count_dtype(n_links))
+        s_margin = s[:, :-1] if exclude_tip else s
+        if s_margin.shape[1] > 0:
+            margin[c] = torch.asin(s_margin.abs().amin(-1).clamp(max=1.0))
+    return MorseResult(
+        count=count,
+        direction=v.expand(n_curves, 3).clone(),
+        critical=critical,
+        margin=margin,
+        ambiguous=margin < tol,
+    )
+
+
+def distal_direction(t: Tensor) -> Tensor:
+    """Unit direction orthogonal to the tip tangent, in the plane of ``t_0`` and ``t_tip``.
+
+    ``v = normalise(t_0 - (t_0·t_tip) t_tip)``. Fallback when ``|t_0 × t_tip| ≤ DISTAL_EPS``: the same
+    projection of the link tangent with the largest component orthogonal to ``t_tip`` (lowest index on
+    ties); if every link is parallel to ``t_tip`` (straight curve), the projection of the world axis
+    least aligned with ``t_tip`` (x before y before z on ties).
+
+    Args:
+        t: ``(B, K, 3)`` unit tangents.
+
+    Returns:
+        ``(B, 3)`` unit directions.
+    """
+    tip = t[:, -1]
+    proj = t - (t * tip[:, None]).sum(-1, keepdim=True) * tip[:, None]  # (B, K, 3)
+    size = torch.linalg.vector_norm(proj, dim=-1)  # (B, K)
+    k_far = size.argmax(-1)
+    u_far = proj[torch.arange(t.shape[0], device=t.device), k_far]
+    axis = torch.eye(3, dtype=t.dtype, device=t.device)[tip.abs().argmin(-1)]
+    u_axis = axis - (axis * tip).sum(-1, keepdim=True) * tip
+    u = torch.where(
+        (size[:, :1] > DISTAL_EPS),
+        proj[:, 0],
+        torch.where(size.amax(-1, keepdim=True) > DISTAL_EPS, u_far, u_axis),
+    )
+    return u / torch.linalg.vector_norm(u, dim=-1, keepdim=True)
+
+
+# --------------------------------------------------------------------------------- direction scans
+
+
+def fibonacci_sphere(
+    n: int, *, dtype: torch.dtype = torch.float64, device: torch.device | None = None
+) -> Tensor:
+    """Deterministic quasi-uniform unit directions (Fibonacci lattice).
+
+    Args:
+        n: number of directions, ≥ 1.
+        dtype: floating dtype.
+        device: torch device.
+
+    Returns:
+        ``(n, 3)`` unit vectors.
+    """
+    if n < 1:
+        raise ValueError(f"n must be >= 1, got {n}")
+    i = torch.arange(n, dtype=dtype, device=device)
+    z = 1.0 - (2.0 * i + 1.0) / n
+    r = torch.sqrt((1.0 - z * z).clamp(min=0.0))
+    phi = i * (math.pi * (3.0 - math.sqrt(5.0)))
+    return torch.stack([r * torch.cos(phi), r * torch.sin(phi), z], -1)
+
+
+def _blocks(n_curves: int, n_links: int, n_dirs: int) -> Iterator[tuple[slice, slice]]:
+    """Yields (curve, direction) slices whose blocks hold about ``_BLOCK_ELEMENTS`` elements."""
+    per_curve = n_links * n_dirs
+    bc = max(1, _BLOCK_ELEMENTS // max(per_curve, 1))
+    dc = n_dirs if bc > 1 else max(1, _BLOCK_ELEMENTS // max(n_links, 1))
+    for b0 in range(0, n_curves, bc):
+        for d0 in range(0, n_dirs, dc):
+            yield slice(b0, b0 + bc), slice(d0, d0 + dc)
+
+
+def _count_dtype(n_links: int) -> torch.dtype:
+    """Narrowest integer dtype for counts of ``n_links - 1`` joints (narrow sums are much faster)."""
+    return torch.uint8 if n_links <= 256 else torch.int32
+
+
+def _block_counts(t: Tensor, dirs: Tensor) -> tuple[Tensor, Tensor]:
+    """Counts and smallest ``|v·t_k|`` of every curve along every direction.
+
+    Args:
+        t: ``(b, K, 3)`` tangents.
+        dirs: ``(d, 3)`` unit directions.
+
+    Returns:
+        ``(b, d)`` long counts and ``(b, d)`` ``min_k |v·t_k|``.
+    """
+    s = torch.matmul(t, dirs.T)  # (b, K, d)
+    count = ((s[:, :-1] * s[:, 1:]) < 0).sum(1, dtype=_count_dtype(t.shape[1]))
+    return count.long(), s.abs().amin(1)
+
+
+def _sampled_direction(t: Tensor, n_directions: int) -> Tensor:
+    """Best of ``n_directions`` Fibonacci directions: largest count, then largest margin."""
+    dirs = fibonacci_sphere(n_directions, dtype=t.dtype, device=t.device)
+    best_key = torch.full(t.shape[:1], -math.inf, dtype=t.dtype, device=t.device)
+    best_idx = torch.zeros(t.shape[:1], dtype=torch.long, device=t.device)
+    for cs, ds in _blocks(t.shape[0], t.shape[1], n_directions):
+        count, small = _block_counts(t[cs], dirs[ds])
+        key, idx = (2.0 * count + small).max(-1)  # small ≤ 1 < 2: lexicographic (count, margin)
+        better = key > best_key[cs]
+        best_key[cs] = torch.where(better, key, best_key[cs])
+        best_idx[cs] = torch.where(better, idx + ds.start, best_idx[cs])
+    return dirs[best_idx]
+
+
+def sphere_map(tangents: Tensor, resolution: int | tuple[int, int] = 90) -> tuple[Tensor, Tensor]:
+    """Counts over a latitude–longitude grid of directions, for plots.
+
+    Grid cells are sampled at their centres: polar angle ``θ_i = (i + ½) π / n_theta`` from +z and
+    azimuth ``φ_j = (j + ½) 2π / n_phi`` from +x, so the poles themselves are never sampled.
+
+    Args:
+        tangents: ``(B, K, 3)`` unit link tangents.
+        resolution: ``n_theta`` (then ``n_phi = 2 n_theta``) or ``(n_theta, n_phi)``.
+
+    Returns:
+        ``counts (B, n_theta, n_phi)`` long and ``directions (n_theta, n_phi, 3)``.
+    """
+    t = _as_tangents(tangents)
+    _check_finite(t, "tangents")
+    n_theta, n_phi = (resolution, 2 * resolution) if isinstance(resolution, int) else resolution
+    if n_theta < 1 or n_phi < 1:
+        raise ValueError(f"resolution must be positive, got {resolution}")
+    theta = (torch.arange(n_theta, dtype=t.dtype, device=t.device) + 0.5) * (math.pi / n_theta)
+    phi = (torch.arange(n_phi, dtype=t.dtype, device=t.device) + 0.5) * (2.0 * math.pi / n_phi)
+    th, ph = torch.meshgrid(theta, phi, indexing="ij")
+    directions = torch.stack(
+        [torch.sin(th) * torch.cos(ph), torch.sin(th) * torch.sin(ph), torch.cos(th)], -1
+    )
+    flat = directions.reshape(-1, 3)
+    counts = torch.empty(t.shape[0], flat.shape[0], dtype=torch.long, device=t.device)
+    for cs, ds in _blocks(t.shape[0], t.shape[1], flat.shape[0]):
+        counts[cs, ds] = _block_counts(t[cs], flat[ds])[0]
+    return counts.reshape(t.shape[0], n_theta, n_phi), directions
+
+
+# --------------------------------------------------------------------------------------- exact max
+
+
+class _Pairs(NamedTuple):
+    """Index tables of the link pairs ``a < b`` of a K-link chain (``P = K (K - 1) / 2`` pairs)."""
+
+    a: Tensor  # (P,) long
+    b: Tensor  # (P,) long
+    neighbours: Tensor  # (4P,) long: flat index c P + p of the links c = a-1, a+1, b-1, b+1 of pair p
+    on_chain: Tensor  # (4, P) float: 1 where that neighbour exists (a-1 and b+1 may fall off the chain)
+    adjacent: Tensor  # (P,) float: 1 where b = a + 1 (the pair shares a joint)
+    own: Tensor  # (2P,) long: flat index of the entries (a, p) and (b, p)
+    touching: Tensor  # (P,) float: number of joints touching link a or b
+
+
+@lru_cache(maxsize=64)
+def _pair_tables(n_links: int, device: torch.device) -> _Pairs:
+    """Index tables of the link pairs of a ``n_links``-link chain, for ``(K, P, B)`` tables."""
+    a, b = torch.triu_indices(n_links, n_links, offset=1, device=device)
+    p = torch.arange(a.numel(), device=device)
+    nbr = torch.stack([(a - 1).clamp(min=0), a + 1, b - 1, (b + 1).clamp(max=n_links - 1)])
+    on_chain = torch.stack([a >= 1, a >= 0, b >= 0, b + 1 <= n_links - 1]).to(torch.float64)
+    adjacent = (b == a + 1).to(torch.float64)
+    return _Pairs(
+        a=a,
+        b=b,
+        neighbours=(nbr * a.numel() + p).flatten(),
+        on_chain=on_chain,
+        adjacent=adjacent,
+        own=torch.cat([a * a.numel() + p, b * a.numel() + p]),
+        touching=on_chain.sum(0) - adjacent,
+    )
+
+
+def _cross0(x: Tensor, y: Tensor) -> Tensor:
+    """Cross products of component-first ``(3, …)`` vectors."""
+    return torch.stack([x[1] * y[2] - x[2] * y[1], x[2] * y[0] - x[0] * y[2], x[0] * y[1] - x[1] * y[0]])
+
+
+def _dots0(tl: Tensor, n: Tensor) -> Tensor:
+    """``(K, P, B)`` table ``t_k·n_p`` from component-first ``tl (3, K, B)`` and ``n (3, P, B)``."""
+    d = tl[0][:, None] * n[0][None]
+    d.addcmul_(tl[1][:, None], n[1][None])
+    return d.addcmul_(tl[2][:, None], n[2][None])
+
+
+def _wedge_counts_fast(sign: Tensor, pairs: _Pairs) -> Tensor:
+    """Counts of the four cells at every vertex when only links ``a``, ``b`` pass through it.
+
+    At the vertex ``n = t_a × t_b / |t_a × t_b|`` the cell in the wedge ``(σ_a, σ_b)`` has the sign
+    ``σ_a`` on link ``a``, ``σ_b`` on link ``b`` and ``sign(n·t_c)`` (non-zero) on every other link.
+    With zeros on ``a`` and ``b``, a joint elsewhere counts iff ``(1 - s_i s_{i+1}) / 2`` is 1, the
+    ``touching`` joints give 1/2 each, and only they depend on the wedge (through the neighbours' signs).
+
+    Args:
+        sign: ``(K, P, B)`` float, ``sign(n_p·t_k)``: 0 on links ``a``, ``b``, ±1 elsewhere.
+        pairs: :func:`_pair_tables` of this K.
+
+    Returns:
+        ``(4, P, B)`` counts (float) in wedge order ``++, +-, -+, --``.
+    """
+    n_links, n_pairs, n_curves = sign.shape
+    products = (sign[1:] * sign[:-1]).sum(0)  # (P, B)
+    tch, adj = pairs.touching.to(sign.dtype)[:, None], pairs.adjacent.to(sign.dtype)[:, None]
+    base = (n_links - 1 - tch - products) / 2  # joints away from a and b with a sign change
+    g = sign.view(-1, n_curves).index_select(0, pairs.neighbours).view(4, n_pairs, n_curves)
+    pos = g * pairs.on_chain.to(sign.dtype)[..., None]  # neighbour signs, 0 off the chain
+    neg = pos.clamp(max=0.0).neg_()  # 1 where the neighbour is negative
+    pos = pos.clamp_(min=0.0)
+    a_pos, a_neg = neg[0] + neg[1] + base, pos[0] + pos[1] + base  # σ_a = +1 counts negative neighbours
+    b_pos, b_neg = neg[2] + neg[3], pos[2] + pos[3]
+    return torch.stack([a_pos + b_pos, a_pos + b_neg + adj, a_neg + b_pos + adj, a_neg + b_neg])
+
+
+def _wedge_counts_general(
+    tl: Tensor, n: Tensor, ta: Tensor, tb: Tensor, thr: Tensor
+) -> tuple[Tensor, Tensor]:
+    """Counts of the four cells at every vertex, any number of circles through it.
+
+    A circle ``c`` through the vertex (``|n·t_c| ≤ thr``) takes the sign of ``w·t_c`` with the wedge
+    bisector ``w = σ_a r_a + σ_b r_b`` (``r_a = t_b × n``, ``r_b = n × t_a``: ``r_a·t_b = r_b·t_a = 0``),
+    the limit of ``v = n + δ w`` as ``δ → 0+``. Duplicate and coplanar links are handled exactly.
+
+    Args:
+        tl: ``(3, K, B)`` component-first tangents.
+        n: ``(3, P, B)`` unit vertices.
+        ta: ``(3, P, B)`` tangent ``t_a`` of each pair.
+        tb: ``(3, P, B)`` tangent ``t_b``.
+        thr: ``(P, B)`` concurrency thresholds.
+
+    Returns:
+        ``(4, P, B)`` counts (float) in wedge order ``++, +-, -+, --`` and ``(P, B)`` vertex clearances
+        ``min |n·t_c|`` over the links ``c`` off the vertex (1 if none).
+    """
+    nt = _dots0(tl, n)  # (K, P, B)
+    ra, rb = _dots0(tl, _cross0(tb, n)), _dots0(tl, _cross0(n, ta))
+    mag = nt.abs()
+    off_vertex = mag > thr
+    sn = nt.sign()
+    counts = []
+    for s1, s2 in zip(_SIGMA1, _SIGMA2, strict=True):
+        s = torch.where(off_vertex, sn, (s1 * ra + s2 * rb).sign())
+        counts.append(((s[1:] * s[:-1]) < 0).sum(0, dtype=tl.dtype))
+    return torch.stack(counts), torch.where(off_vertex, mag, 1.0).amin(0)
+
+
+def _vertex_counts(
+    tl: Tensor, n: Tensor, ta: Tensor, tb: Tensor, thr: Tensor, valid: Tensor, single: bool = True
+) -> tuple[Tensor, Tensor]:
+    """Counts of the four cells at every vertex ``+n_ab``.
+
+    The sign tests run in float32 first: a float32 dot product is within ``_FLOAT32_SLACK`` of the
+    float64 one, so a link with ``|n·t_c| ≥ thr + _FLOAT32_SLACK`` in float32 misses the vertex in
+    float64 too, with the same sign. Curves with another link within that slack of a vertex (or a
+    parallel pair) are redone in float64, and those with a link through a vertex there
+    (``|n·t_c| ≤ thr``) by :func:`_wedge_counts_general`.
+
+    Args:
+        tl: ``(3, K, B)`` component-first unit tangents.
+        n: ``(3, P, B)`` unit vertices.
+        ta: ``(3, P, B)`` tangent ``t_a`` of every pair.
+        tb: ``(3, P, B)`` tangent ``t_b``.
+        thr: ``(P, B)`` concurrency thresholds.
+        valid: ``(P, B)`` bool, pairs that are not parallel.
+        single: use the float32 first pass.
+
+    Returns:
+        ``(4, P, B)`` counts (float) in wedge order ``++, +-, -+, --`` (meaningless where not valid) and
+        ``(P, B)`` vertex clearances (see :func:`_wedge_counts_general`).
+    """
+    pairs = _pair_tables(tl.shape[1], tl.device)
+    dtype = torch.float32 if single else tl.dtype
+    limit = thr + _FLOAT32_SLACK if single else thr
+    y = _dots0(tl.to(dtype), (n / limit).to(dtype))  # (K, P, B): (n·t) / limit
+    sign = y.sign()
+    sign.view(-1, y.shape[-1]).index_fill_(0, pairs.own, 0.0)
+    y.abs_().view(-1, y.shape[-1]).index_fill_(0, pairs.own, math.inf)
+    clearance = y.amin(0).to(tl.dtype).mul_(limit).clamp_(max=1.0)  # (P, B)
+    counts = _wedge_counts_fast(sign, pairs).to(tl.dtype)
+    redo = (clearance <= limit).any(0) | ~valid.all(0)
+    if bool(redo.any()):
+        i = redo.nonzero()[:, 0]
+        sub = (tl[..., i], n[..., i], ta[..., i], tb[..., i], thr[..., i])
+        counts[..., i], clearance[..., i] = (
+            _vertex_counts(*sub, valid[..., i], single=False) if single else _wedge_counts_general(*sub)
+        )
+    return counts, clearance
+
+
+def _realise(
+    t: Tensor, n: Tensor, ta: Tensor, tb: Tensor, thr: Tensor, wedge: Tensor
+) -> tuple[Tensor, Tensor, Tensor]:
+    """Turns (vertex, wedge) cells into directions strictly inside them.
+
+    From the vertex ``n`` the great-circle arc ``v(θ) = cos θ n + sin θ w`` (``w`` the unit wedge
+    bisector) stays in the cell for ``0 < θ < θ*``, ``θ*`` the first zero of any ``v(θ)·t_c``; the
+    direction kept is the arc point of ``_ARC_FRACTIONS · θ*`` with the largest margin.
+
+    Args:
+        t: ``(B, K, 3)`` tangents.
+        n: ``(B, C, 3)`` unit vertices.
+        ta: ``(B, C, 3)`` tangent ``t_a`` of each vertex pair.
+        tb: ``(B, C, 3)`` tangent ``t_b``.
+        thr: ``(B, C, 1)`` concurrency thresholds of the vertices.
+        wedge: ``(B, C)`` long wedge index (order ``++, +-, -+, --``).
+
+    Returns:
+        ``(B, C, 3)`` directions, ``(B, C)`` counts (float) and ``(B, C)`` margins (radians).
+    """
+    s1 = torch.tensor(_SIGMA1, dtype=t.dtype, device=t.device)[wedge][..., None]
+    s2 = torch.tensor(_SIGMA2, dtype=t.dtype, device=t.device)[wedge][..., None]
+    w = s1 * torch.linalg.cross(tb, n) + s2 * torch.linalg.cross(n, ta)
+    w = w / torch.linalg.vector_norm(w, dim=-1, keepdim=True).clamp(min=torch.finfo(t.dtype).tiny)
+    tt = t.transpose(1, 2)
+    nt, wt = torch.bmm(n, tt), torch.bmm(w, tt)  # (B, C, K)
+    # v(θ)·t_c = nt cos θ + wt sin θ vanishes in (0, π) where cot θ = -wt / nt; the first zero has the
+    # largest cotangent. Circles through the vertex (|nt| ≤ thr) are crossed again only at θ = π.
+    off = nt.abs() > thr
+    cot = torch.where(off, -wt / torch.where(off, nt, 1.0), -math.inf).amax(-1)  # (B, C)
+    theta_max = torch.atan2(torch.ones_like(cot), cot)
+    theta = theta_max[..., None] * torch.tensor(_ARC_FRACTIONS, dtype=t.dtype, device=t.device)  # (B, C, Q)
+    cos, sin = torch.cos(theta)[..., None], torch.sin(theta)[..., None]
+    d = cos * nt[:, :, None] + sin * wt[:, :, None]  # (B, C, Q, K)
+    small, q = d.abs().amin(-1).max(-1)  # (B, C)
+    d = d.gather(2, q[..., None, None].expand(*q.shape, 1, d.shape[-1]))[:, :, 0]
+    th = theta.gather(2, q[..., None])
+    v = torch.cos(th) * n + torch.sin(th) * w
+    count = ((d[..., :-1] * d[..., 1:]) < 0).sum(-1, dtype=t.dtype)
+    return v, count, torch.asin(small.clamp(max=1.0))
+
+
+def _general_candidates(
+    t: Tensor, tl: Tensor, ta: Tensor, tb: Tensor, cross: Tensor, size: Tensor, keep: int | None
+) -> tuple[Tensor, Tensor, Tensor]:
+    """Maximising cell candidates of a non-planar arrangement, realised as directions.
+
+    Every cell of an arrangement of at least two distinct great circles has a vertex ``±n_ab`` on its
+    boundary and fills the angular sector between two consecutive circles there, i.e. one of the four
+    wedges of some pair ``(a, b)`` through that vertex; by the antipodal symmetry of the count only
+    ``+n_ab`` is needed. The wedge counts (:func:`_vertex_counts`) are exact limits. The maximising
+    wedges are ranked by a margin proxy, ``clearance · h / (1 + h)`` with the vertex clearance (sine of
+    the distance to the nearest other circle) and ``h = sin(opening / 2)``, the wedge's half-opening
+    (``h² = (1 + σ_a σ_b t_a·t_b) / 2``); the best ``keep`` (all when None) are realised by
+    :func:`_realise`.
+
+    Args:
+        t: ``(B, K, 3)`` unit tangents.
+        tl: ``(3, K, B)`` the same, component-first.
+        ta: ``(3, P, B)`` tangent ``t_a`` of every pair.
+        tb: ``(3, P, B)`` tangent ``t_b``.
+        cross: ``(3, P, B)`` ``t_a × t_b``.
+        size: ``(P, B)`` ``|t_a × t_b|``.
+        keep: number of maximising wedges realised per sample, or None for all of them.
+
+    Returns:
+        ``(B, C, 3)`` directions, ``(B, C)`` counts (float, -1 on padding), ``(B, C)`` margins.
+    """
+    n_pairs = size.shape[0]
+    valid = size > PARALLEL_EPS
+    safe = size.clamp(min=PARALLEL_EPS)
+    n = cross / safe
+    thr = CONCURRENT_ABS + CONCURRENT_REL / safe  # (P, B)
+    counts, clearance = _vertex_counts(tl, n, ta, tb, thr, valid)  # (4, P, B), (P, B)
+    counts = torch.where(valid, counts, -1.0).permute(2, 0, 1).reshape(t.shape[0], -1)  # (B, 4P)
+    is_max = counts == counts.amax(-1, keepdim=True)
+    dot = ta[0] * tb[0] + ta[1] * tb[1] + ta[2] * tb[2]  # (P, B)
+    h_same = torch.sqrt(((1.0 + dot) / 2).clamp(min=0.0))  # σ_a σ_b = +1
+    h_diff = torch.sqrt(((1.0 - dot) / 2).clamp(min=0.0))
+    q_same, q_diff = clearance * h_same / (1.0 + h_same), clearance * h_diff / (1.0 + h_diff)
+    proxy = torch.stack([q_same, q_diff, q_diff, q_same]).permute(2, 0, 1).reshape(t.shape[0], -1)
+    k = int(is_max.sum(-1).max()) if keep is None else min(keep, counts.shape[1])
+    top, idx = torch.where(is_max, proxy, -1.0).topk(k, dim=-1)
+    pair = idx % n_pairs
+    thr = thr.T.gather(1, pair)  # (B, k)
+    take = pair[..., None].expand(-1, -1, 3)
+    n, ta, tb = (x.permute(2, 1, 0).gather(1, take) for x in (n, ta, tb))
+    v, count, margin = _realise(t, n, ta, tb, thr[..., None], idx // n_pairs)
+    return v, torch.where(top >= 0, count, -1.0), torch.where(top >= 0, margin, 0.0)
+
+
+def _planar_candidates(t: Tensor, normal: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    """Cell candidates of a planar curve: every cell is a lune between consecutive meridians.
+
+    All circles pass through ``±normal``; each lune crosses the curve's plane in an arc between two
+    consecutive zero angles ``ψ_k = angle(t_k) + π/2 (mod π)`` of ``v(ψ)·t_k``. The arc midpoint is
+    the lune's point of largest margin (half the lune's angle).
+
+    Args:
+        t: ``(B, K, 3)`` unit tangents, all orthogonal to ``normal``.
+        normal: ``(B, 3)`` unit plane normals.
+
+    Returns:
+        ``(B, K, 3)`` directions, ``(B, K)`` counts (float) and ``(B, K)`` margins (radians).
+    """
+    e1 = t[:, 0] - (t[:, 0] * normal).sum(-1, keepdim=True) * normal
+    e1 = e1 / torch.linalg.vector_norm(e1, dim=-1, keepdim=True)
+    e2 = torch.linalg.cross(normal, e1)
+    angle = torch.atan2((t * e2[:, None]).sum(-1), (t * e1[:, None]).sum(-1))
+    zeros = torch.remainder(angle + math.pi / 2, math.pi).sort(-1).values  # (B, K)
+    gaps = torch.cat([zeros[:, 1:] - zeros[:, :-1], zeros[:, :1] + math.pi - zeros[:, -1:]], -1)
+    psi = zeros + gaps / 2
+    v = torch.cos(psi)[..., None] * e1[:, None] + torch.sin(psi)[..., None] * e2[:, None]
+    d = torch.bmm(v, t.transpose(1, 2))  # (B, K, K)
+    count = ((d[..., :-1] * d[..., 1:]) < 0).sum(-1, dtype=t.dtype)
+    return v, count, torch.asin(d.abs().amin(-1).clamp(max=1.0))
+
+
+def _refine_margin(t: Tensor, v: Tensor) -> Tensor:
+    """Moves each ``v`` towards the centre of its cell, never decreasing its margin.
+
+    Projected ascent of a soft minimum of ``σ_k t_k·v`` (``σ_k`` the signs at the start); a step is
+    kept only if the hard minimum grows, so every sign, hence the count, is preserved.
+
+    Args:
+        t: ``(B, K, 3)`` unit tangents.
+        v: ``(B, 3)`` unit directions with no link orthogonal to them.
+
+    Returns:
+        ``(B, 3)`` unit directions.
+    """
+    sign = torch.einsum("bkd,bd->bk", t, v).sign()
+    st = sign[..., None] * t  # (B, K, 3): cell interior is {u: st·u > 0}
+    m = torch.einsum("bkd,bd->bk", st, v).amin(-1)
+    step = m.clamp(min=1e-12)
+    tiny = torch.finfo(t.dtype).tiny
+    for _ in range(_REFINE_ITERS):
+        d = torch.einsum("bkd,bd->bk", st, v)
+        z = ((d - m[:, None]) / (0.25 * m[:, None]).clamp(min=tiny)).clamp(max=30.0)  # no denormals
+        weight = torch.softmax(-z, -1)
+        g = torch.einsum("bk,bkd->bd", weight, st)
+        g = g - (g * v).sum(-1, keepdim=True) * v
+        g = g / torch.linalg.vector_norm(g, dim=-1, keepdim=True).clamp(min=tiny)
+        u = v + step[:, None] * g
+        u = u / torch.linalg.vector_norm(u, dim=-1, keepdim=True)
+        mu = torch.einsum("bkd,bd->bk", st, u).amin(-1)
+        better = mu > m
+        v = torch.where(better[:, None], u, v)
+        m = torch.where(better, mu, m)
+        step = torch.where(better, 1.5 * step, 0.5 * step)
+    return v
+
+
+def _select(t: Tensor, v: Tensor, count: Tensor, margin: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """Adds the base tangent as a candidate and picks the largest count, then the largest margin.
+
+    Candidates closer than ``ROBUST_MARGIN`` to a circle rank below every robust one.
+
+    Args:
+        t: ``(B, K, 3)`` unit tangents.
+        v: ``(B, C, 3)`` candidate directions.
+        count: ``(B, C)`` their counts (float, -1 on padding).
+        margin: ``(B, C)`` their margins.
+
+    Returns:
+        chosen ``(B, 3)`` directions and the candidates ``(B, C + 1, 3)``, counts, margins with the
+        base tangent appended.
+    """
+    s0 = torch.bmm(t, t[:, 0, :, None])[..., 0]  # (B, K)
+    v = torch.cat([v, t[:, :1]], 1)
+    count = torch.cat([count, ((s0[:, :-1] * s0[:, 1:]) < 0).sum(-1, keepdim=True, dtype=t.dtype)], 1)
+    margin = torch.cat([margin, torch.asin(s0.abs().amin(-1, keepdim=True).clamp(max=1.0))], 1)
+    key = 4.0 * count + margin - 1e3 * (margin <= ROBUST_MARGIN)
+    pick = key.argmax(-1)
+    chosen = v.gather(1, pick[:, None, None].expand(-1, 1, 3))[:, 0]
+    return chosen, v, count, margin
+
+
+def _group_candidates(t: Tensor, keep: int | None) -> list[tuple[Tensor, Tensor, Tensor, Tensor]]:
+    """Splits a chunk by arrangement type and returns each group's cell candidates.
+
+    Groups: a single circle (all links parallel within ``PARALLEL_EPS``, including K = 1), whose two
+    antipodal cells are represented by ``t_0`` alone (added by :func:`_select`); planar curves
+    (:func:`_planar_candidates`); all other curves (:func:`_general_candidates`).
+
+    Args:
+        t: ``(B, K, 3)`` float64 unit tangents.
+        keep: maximising wedges realised per general sample (None: all).
+
+    Returns:
+        ``(index (b,), directions (b, C, 3), counts (b, C), margins (b, C))`` per non-empty group.
+    """
+    pairs = _pair_tables(t.shape[1], t.device)
+    everyone = torch.arange(t.shape[0], device=t.device)
+    empty = t.new_zeros(t.shape[0], 0, 3)
+    if pairs.a.numel() == 0:
+        return [(everyone, empty, empty[..., 0], empty[..., 0])]
+    tl = t.permute(2, 1, 0).contiguous()  # (3, K, B)
+    ta, tb = tl.index_select(1, pairs.a), tl.index_select(1, pairs.b)  # (3, P, B)
+    cross = _cross0(ta, tb)
+    size = torch.sqrt(cross[0] ** 2 + cross[1] ** 2 + cross[2] ** 2)  # (P, B)
+    s_max, p_max = size.max(0)
+    safe = s_max.clamp(min=PARALLEL_EPS)
+    normal = cross[:, p_max, everyone].T / safe[:, None]  # (B, 3)
+    off_plane = torch.bmm(t, normal[..., None])[..., 0].abs().amax(-1)
+    spread = s_max > PARALLEL_EPS
+    planar = spread & (off_plane <= CONCURRENT_ABS + CONCURRENT_REL / safe)
+    groups = []
+    i = (~spread).nonzero()[:, 0]
+    if i.numel() > 0:
+        groups.append((i, empty[i], empty[i][..., 0], empty[i][..., 0]))
+    i = planar.nonzero()[:, 0]
+    if i.numel() > 0:
+        groups.append((i, *_planar_candidates(t[i], normal[i])))
+    general = spread & ~planar
+    if not bool(general.any()):
+        return groups
+    i = everyone if bool(general.all()) else general.nonzero()[:, 0]
+    whole = i.numel() == t.shape[0]
+    ti = t if whole else t[i]
+    tl, ta, tb, cross, size = (x if whole else x[..., i] for x in (tl, ta, tb, cross, size))
+    v, count, margin = _general_candidates(ti, tl, ta, tb, cross, size, keep)
+    # Nearly planar curves: every vertex lies in a cluster around the plane normal, at a scale close to
+    # the concurrency thresholds; the lune midpoints of the plane are robust extra candidates there.
+    near = (off_plane[i] <= NEAR_PLANAR).nonzero()[:, 0]
+    if near.numel() > 0:
+        pv, pc, pm = _planar_candidates(ti[near], normal[i][near])
+        width = pc.shape[1]
+        v = torch.cat([v, v.new_zeros(v.shape[0], width, 3)], 1)
+        count = torch.cat([count, count.new_full((count.shape[0], width), -1.0)], 1)
+        margin = torch.cat([margin, margin.new_zeros(margin.shape[0], width)], 1)
+        v[near, -width:], count[near, -width:], margin[near, -width:] = pv, pc, pm
+    groups.append((i, v, count, margin))
+    return groups
+
+
+def _pad(x: Tensor, width: int, value: float) -> Tensor:
+    """Pads dim 1 of a ``(B, C, …)`` tensor to ``width`` with ``value``."""
+    return torch.nn.functional.pad(x, (0, 0) * (x.ndim - 2) + (0, width - x.shape[1]), value=value)
+
+
+def _exact_max(t: Tensor, chunk_size: int, return_max_set: bool) -> tuple[Tensor, MaxSet | None]:
+    """Directions inside a maximising cell of the arrangement of the circles ``t_k^⊥``.
+
+    Why an open cell: at a direction on some circles the links through it have zero factors, so
+    their joints do not count, while every other factor keeps its sign in a neighbourhood; hence the
+    count at ``v`` is at most the count of any adjacent open cell, and the maximum is attained on one.
+    Each chunk is split by :func:`_group_candidates`; the best candidate (:func:`_select`) is then
+    centred in its cell by :func:`_refine_margin`.
+
+    Args:
+        t: ``(B, K, 3)`` tangents (normalised here, in float64).
+        chunk_size: curves per chunk (bounds memory).
+        return_max_set: also collect every maximising candidate.
+
+    Returns:
+        ``(B, 3)`` unit directions (float64) and the :class:`MaxSet` or None.
+    """
+    t = t.to(torch.float64)
+    t = t / torch.linalg.vector_norm(t, dim=-1, keepdim=True)
+    chosen = torch.empty(t.shape[0], 3, dtype=t.dtype, device=t.device)
+    sets: list[tuple[Tensor, Tensor]] = []
+    for c0 in range(0, t.shape[0], chunk_size):
+        tc = t[c0 : c0 + chunk_size]
+        picked = []
+        for i, v, count, margin in _group_candidates(tc, None if return_max_set else _TOP_CANDIDATES):
+            ti = tc if i.numel() == tc.shape[0] else tc[i]
+            pick, v, count, margin = _select(ti, v, count, margin)
+            chosen[c0 + i] = _refine_margin(ti, pick)
+            count = torch.where(margin > ROBUST_MARGIN, count, -1.0)
+            is_max = count == count.amax(-1, keepdim=True)
+            picked.append((i, v, is_max))
+        if return_max_set:
+            width = max(v.shape[1] for _, v, _ in picked)
+            dirs = t.new_zeros(tc.shape[0], width, 3)
+            ok = torch.zeros(tc.shape[0], width, dtype=torch.bool, device=t.device)
+            for i, v, is_max in picked:
+                dirs[i, : v.shape[1]] = v
+                ok[i, : v.shape[1]] = is_max
+            sets.append((dirs, ok))
+    if not return_max_set:
+        return chosen, None
+    width = max((d.shape[1] for d, _ in sets), default=1)
+    return chosen, MaxSet(
+        directions=torch.cat([_pad(d, width, 0.0) for d, _ in sets]) if sets else t.new_zeros(0, width, 3),
+        valid=torch.cat([_pad(o, width, False) for _, o in sets])
+        if sets
+        else torch.zeros(0, width, dtype=torch.bool, device=t.device),
+    )
+
+
+# ------------------------------------------------------------------------------------------ public
+
+
+def describe(
+    tangents: Tensor,
+    direction: str | Sequence[float] | Tensor = "initial",
+    *,
+    tol: float = 1e-6,
+    n_directions: int = 1000,
+    return_max_set: bool = False,
+    chunk_size: int = 512,
+) -> MorseResult:
+    """Morse descriptor of every curve along the direction picked by a strategy.
+
+    Strategies:
+        ``"initial"``: ``v = t_0`` (counts 0/1/2 read as J/C/S).
+        ``"distal"``: ``v ⟂ t_tip`` in the plane of ``t_0`` and ``t_tip`` (fallbacks in
+        :func:`distal_direction`). The tip-link factor is set to exactly 0, so the last joint never
+        counts and the tip link is left out of the margin (``π/2`` when no link is left, K = 1). The
+        count equals ``morse_number(tangents[:, :-1], direction)``.
+        ``"max"``: exact maximum of the count over the sphere (see :func:`_exact_max`); the direction
+        lies inside a maximising cell, chosen for a large margin. Cells narrower than about
+        ``PARALLEL_EPS`` or ``CONCURRENT_ABS`` (radians) are below float64 resolution and may be missed.
+        Nearly (not exactly) planar or nearly concurrent arrangements have genuinely tiny cells, which
+        often hold the maximum: such results come with a tiny margin and are flagged ambiguous.
+        ``"sampled"``: best of ``n_directions`` Fibonacci-sphere directions (largest count, then
+        largest margin), the seed's spherical search.
+        a vector ``(3,)`` or ``(B, 3)``: that direction, normalised.
+
+    For every strategy except ``"distal"``, ``count == morse_number(tangents, direction)``.
+
+    Args:
+        tangents: ``(B, K, 3)`` unit link tangents (link 0 at the base).
+        direction: strategy name or fixed direction.
+        tol: margin (radians) below which a sample is flagged ambiguous.
+        n_directions: number of directions of ``"sampled"``.
+        return_max_set: with ``"max"``, also return every maximising candidate in ``max_set``.
+        chunk_size: curves per chunk of ``"max"``.
+
+    Returns:
+        :class:`MorseResult` with per-sample fields.
+
+    Raises:
+        ValueError: unknown strategy, bad shapes, a zero direction or non-finite values.
+    """
+    t = _as_tangents(tangents)
+    if not isinstance(direction, str):
+        return _evaluate(t, as_direction(direction, t, "direction"), tol)
+    if direction == "initial":
+        return _evaluate(t, t[:, 0] / torch.linalg.vector_norm(t[:, 0], dim=-1, keepdim=True), tol)
+    if direction == "distal":
+        _check_finite(t, "tangents")
+        return _evaluate(t, distal_direction(t), tol, exclude_tip=True)
+    if direction == "sampled":
+        if n_directions < 1:
+            raise ValueError(f"n_directions must be >= 1, got {n_directions}")
+        _check_finite(t, "tangents")
+        return _evaluate(t, _sampled_direction(t, n_directions), tol)
+    if direction == "max":
+        if chunk_size < 1:
+            raise ValueError(f"chunk_size must be >= 1, got {chunk_size}")
+        _check_finite(t, "tangents")
+        v, max_set = _exact_max(t, chunk_size, return_max_set)
+        result = _evaluate(t, v.to(t.dtype), tol)
+        result.max_set = max_set
+        return result
+    raise ValueError(f"unknown direction strategy {direction!r}; expected one of {STRATEGIES} or a 3-vector")
+
+
+def class_name(count: int | Tensor, strategy: str = "initial", names: Mapping[int, str] | None = None) -> str:
+    """Human-readable class of a count.
+
+    The table is ``names`` if given, else ``CLASS_NAMES[strategy]`` (if any). A count in the table
+    gets its entry; a count above the table's largest key ``m`` gets ``f"{table[m]}+{count - m}"``
+    (``"initial"``: 3 → ``"S+1"``); otherwise ``f"M{count}"``.
+
+    Args:
+        count: non-negative count (int or 0-d tensor).
+        strategy: strategy name whose default table applies.
+        names: optional mapping count → name replacing the default table.
+
+    Returns:
+        The class name.
+
+    Raises:
+        ValueError: negative count.
+    """
+    c = int(count)
+    if c < 0:
+        raise ValueError(f"count must be non-negative, got {c}")
+    table = dict(names) if names is not None else CLASS_NAMES.get(strategy, {})
+    if c in table:
+        return table[c]
+    if table and c > max(table):
+        top = max(table)
+        return f"{table[top]}+{c - top}"
+    return f"M{c}"
+
+
+def label_all(
+    tangents: Tensor, strategies: Sequence[str] = ("initial", "distal", "max"), **kwargs: Any
+) -> dict[str, MorseResult]:
+    """Runs :func:`describe` for several strategies.
+
+    Args:
+        tangents: ``(B, K, 3)`` unit link tangents.
+        strategies: strategy names.
+        **kwargs: keyword arguments of :func:`describe` (``tol``, ``n_directions``, …).
+
+    Returns:
+        Mapping strategy → :class:`MorseResult`.
+    """
+    return {s: describe(tangents, s, **kwargs) for s in strategies}
+
+
+# measured points (persistence-filtered counts) live in their own module; re-exported here

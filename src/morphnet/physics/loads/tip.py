@@ -1,0 +1,50 @@
+"""Dead tip force: ``U = −F · p_tip``."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from morphnet.physics.loads.base import BoundElements, Load, LoadContext, LoadTerms, in_plane
+
+__all__ = ["TipForce"]
+
+
+class TipForce(Load):
+    """A force of fixed direction and magnitude (N) at the tip.
+
+    Actuation: ``(F_x, F_z)`` planar or ``(F_x, F_y, F_z)``.
+
+    Args:
+        max_magnitude: bound on the force components (N); None = unbounded.
+    """
+
+    def __init__(self, max_magnitude: float | None = None) -> None:
+        super().__init__()
+        if max_magnitude is not None and not (math.isfinite(max_magnitude) and max_magnitude > 0):
+            raise ValueError(f"TipForce.max_magnitude must be positive, got {max_magnitude!r}")
+        self.max_magnitude = max_magnitude
+
+    def actuation_names(self, planar: bool) -> tuple[str, ...]:
+        return ("F_x", "F_z") if planar else ("F_x", "F_y", "F_z")
+
+    def bounds(self, planar: bool) -> tuple[np.ndarray, np.ndarray]:
+        b = self.max_magnitude if self.max_magnitude is not None else np.inf
+        n = len(self.actuation_names(planar))
+        return np.full(n, -b), np.full(n, b)
+
+    def _elements(self, ctx: LoadContext) -> BoundElements:
+        last = ctx.chain.link_lengths.size - 1
+        offset = np.array([[0.0, 0.0, ctx.chain.link_lengths[last] / ctx.length]])
+        return BoundElements(point_links=np.array([last], dtype=np.int64), point_offsets=offset)
+
+    def intensity(self, u: Tensor) -> Tensor:
+        return torch.linalg.vector_norm(u, dim=-1) * (self.ctx.length / self.ctx.energy_scale)
+
+    def evaluate(self, y: Tensor, m: Tensor, u: Tensor, order: int) -> LoadTerms:
+        ctx = self.ctx
+        f = -in_plane(u, ctx.planar)[:, None, :] * (ctx.length / ctx.energy_scale)
+        return LoadTerms((f * y).sum((-1, -2)), f=f if order else None)

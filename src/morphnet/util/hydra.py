@@ -1,0 +1,67 @@
+"""Hydra configs as the library composes and reads them: an app's composed config with overrides (as its
+console script builds it), the resolved plain config with unset values named, dtype names, and the shipped
+``conf/`` directory."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+import torch
+from omegaconf import DictConfig, OmegaConf
+
+__all__ = ["compose_app", "conf_dir", "plain_config", "torch_dtype"]
+
+
+def conf_dir() -> Path:
+    """The shipped Hydra config directory (inside the package; a link to the repo's ``conf/``)."""
+    here = Path(__file__).resolve().parents[1] / "conf"
+    if here.is_dir():
+        return here
+    repo = Path(__file__).resolve().parents[3] / "conf"
+    if repo.is_dir():
+        return repo
+    raise FileNotFoundError("morphnet's conf/ directory was not found next to the package")
+
+
+def plain_config(cfg: DictConfig, example: str = "") -> dict[str, Any]:
+    """The resolved config as plain containers (no ``hydra`` node); a ``???`` value left unset is a
+    ``ValueError`` naming the keys (``example``: a hint such as ``out=FILE.h5``)."""
+    missing = sorted(OmegaConf.missing_keys(cfg))
+    if missing:
+        hint = f" (e.g. {example})" if example else ""
+        raise ValueError(f"missing value for {', '.join(missing)}{hint}")
+    data = OmegaConf.to_container(cfg, resolve=True)
+    assert isinstance(data, dict)
+    data.pop("hydra", None)
+    return {str(k): v for k, v in data.items()}
+
+
+def torch_dtype(name: str) -> torch.dtype:
+    table = {"float64": torch.float64, "float32": torch.float32}
+    if name not in table:
+        raise ValueError(f"dtype must be one of {sorted(table)}, got {name!r}")
+    return table[name]
+
+
+@contextmanager
+def _hydra_ready() -> Iterator[None]:
+    from hydra import initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+
+    if GlobalHydra.instance().is_initialized():  # inside @hydra.main or a caller's initialize()
+        yield
+        return
+    with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
+        yield
+
+
+def compose_app(name: str, overrides: Sequence[str]) -> Any:
+    """The composed config of the app ``conf/<name>.yaml`` with ``overrides`` (a ``DictConfig``), as its
+    console script would build it (inside a running Hydra app its search path is reused)."""
+    from hydra import compose
+
+    with _hydra_ready():
+        return compose(name, overrides=list(overrides))

@@ -1,0 +1,180 @@
+"""Matplotlib figures: equilibrium shapes coloured by Morse class, with critical joints marked."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from pathlib import Path
+
+import matplotlib
+import matplotlib.pyplot as plt
+import numpy as np
+from torch import Tensor
+
+__all__ = [
+    "plot_class_map",
+    "plot_shapes",
+    "plot_sphere_map",
+    "save_figure",
+]
+
+
+def save_figure(fig: plt.Figure, ax: plt.Axes, title: str, path: str | Path) -> Path:
+    """Title the axes, write the figure as PNG and release it."""
+    ax.set_title(title)
+    out = Path(path)
+    fig.savefig(out, dpi=120, bbox_inches="tight")
+    plt.close(fig)
+    return out
+
+
+def plot_shapes(
+    positions: Tensor | np.ndarray,
+    counts: Tensor | np.ndarray,
+    path: str | Path,
+    *,
+    critical: Tensor | np.ndarray | None = None,
+    names: Mapping[int, str] | None = None,
+    title: str = "",
+    plane: tuple[int, int] = (0, 2),
+) -> Path:
+    """Draw centrelines ``positions (B, P, 3)`` (m) coloured by class ``counts (B,)``.
+
+    Args:
+        positions: link end points base to tip.
+        counts: Morse counts used for the colour and legend.
+        path: PNG file to write.
+        critical: ``(B, N)`` mask of critical joints (joint ``i`` sits at ``positions[:, i]``), marked.
+        names: count → class name for the legend.
+        title: figure title.
+        plane: the two world axes drawn (default x–z).
+    """
+    pos = np.asarray(positions, dtype=float) * 1e3
+    cnt = np.asarray(counts).astype(int)
+    fig, ax = plt.subplots(figsize=(6, 6))
+    cmap = plt.get_cmap("tab10")
+    a, b = plane
+    seen: set[int] = set()
+    for k in range(pos.shape[0]):
+        c = int(cnt[k])
+        label = None
+        if c not in seen:
+            seen.add(c)
+            label = f"{names.get(c, c) if names else c} (count {c})"
+        ax.plot(pos[k, :, a], pos[k, :, b], color=cmap(c % 10), lw=1.0, alpha=0.8, label=label)
+        if critical is not None:
+            joints = np.nonzero(np.asarray(critical[k]))[0] + 1
+            ax.plot(pos[k, joints, a], pos[k, joints, b], "o", ms=3, color=cmap(c % 10), mec="k", mew=0.4)
+    axes = "xyz"
+    ax.set_xlabel(f"{axes[a]} (mm)")
+    ax.set_ylabel(f"{axes[b]} (mm)")
+    ax.set_aspect("equal")
+    ax.grid(alpha=0.3)
+    ax.legend(loc="best", fontsize=8)
+    return save_figure(fig, ax, title, path)
+
+
+def plot_sphere_map(
+    counts: Tensor | np.ndarray,
+    directions: Tensor | np.ndarray,
+    path: str | Path,
+    *,
+    best: Tensor | np.ndarray | None = None,
+    title: str = "",
+) -> Path:
+    """Morse count over the sphere of directions (equirectangular), with the argmax and the world axes.
+
+    Args:
+        counts: ``(n_theta, n_phi)`` counts on the grid of :func:`morphnet.morphology.morse.sphere_map`.
+        directions: ``(n_theta, n_phi, 3)`` grid directions.
+        path: PNG file to write.
+        best: a maximising direction ``(3,)`` to mark (e.g. the exact ``"max"`` direction).
+        title: figure title.
+    """
+    cnt = np.asarray(counts)
+    d = np.asarray(directions)
+    polar = np.degrees(np.arccos(np.clip(d[..., 2], -1, 1)))
+    azimuth = np.degrees(np.mod(np.arctan2(d[..., 1], d[..., 0]), 2 * np.pi))
+    fig, ax = plt.subplots(figsize=(8, 4))
+    levels = np.arange(cnt.min(), cnt.max() + 2) - 0.5
+    mesh = ax.contourf(azimuth, polar, cnt, levels=levels, cmap="viridis")
+    fig.colorbar(mesh, ax=ax, ticks=np.arange(cnt.min(), cnt.max() + 1), label="Morse count")
+
+    def mark(v: np.ndarray, label: str, style: str) -> None:
+        v = v / np.linalg.norm(v)
+        ax.plot(
+            np.degrees(np.mod(np.arctan2(v[1], v[0]), 2 * np.pi)),
+            np.degrees(np.arccos(np.clip(v[2], -1, 1))),
+            style,
+            ms=9,
+            mec="w",
+            label=label,
+        )
+
+    for k, name in enumerate("xyz"):
+        for sign in (1, -1):
+            axis = np.zeros(3)
+            axis[k] = sign
+            mark(axis, f"{'+' if sign > 0 else '−'}{name}" if k == 0 and sign > 0 else "", "k+")
+    if best is not None:
+        mark(np.asarray(best, dtype=float), "argmax", "r*")
+    ax.set_xlabel("azimuth from +x (deg)")
+    ax.set_ylabel("polar angle from +z (deg)")
+    ax.invert_yaxis()
+    ax.legend(loc="lower right", fontsize=8)
+    return save_figure(fig, ax, title, path)
+
+
+def plot_class_map(
+    x: np.ndarray,
+    y: np.ndarray,
+    counts: Tensor | np.ndarray,
+    path: str | Path,
+    *,
+    xlabel: str,
+    ylabel: str,
+    names: Mapping[int, str] | None = None,
+    flagged: Tensor | np.ndarray | None = None,
+    region: Tensor | np.ndarray | None = None,
+    folds: np.ndarray | None = None,
+    title: str = "",
+) -> Path:
+    """Class map over a 2-D actuation grid.
+
+    Args:
+        x, y: grid axes ``(n_x,)``, ``(n_y,)``.
+        counts: ``(n_y, n_x)`` Morse counts.
+        path: PNG file to write.
+        xlabel, ylabel: axis labels.
+        names: count → class name for the colour bar.
+        flagged: ``(n_y, n_x)`` mask of samples not converged/stable, hatched in grey.
+        region: ``(n_y, n_x)`` mask of a hysteresis region (two stable classes), hatched in black.
+        folds: ``(E, 3)`` fold points ``(x, y, direction)``, marked ▲ (direction > 0) or ▼.
+        title: figure title.
+    """
+    cnt = np.asarray(counts)
+    values = np.unique(cnt)
+    cmap = plt.get_cmap("tab10")
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    index = np.searchsorted(values, cnt)
+    colours = matplotlib.colors.ListedColormap([cmap(int(v) % 10) for v in values])
+    mesh = ax.pcolormesh(x, y, index, cmap=colours, vmin=-0.5, vmax=len(values) - 0.5, shading="nearest")
+    bar = fig.colorbar(mesh, ax=ax, ticks=np.arange(len(values)))
+    bar.ax.set_yticklabels([f"{names.get(int(v), v) if names else v} ({int(v)})" for v in values])
+    if flagged is not None and np.asarray(flagged).any():
+        mask = np.ma.masked_where(~np.asarray(flagged), np.ones_like(cnt, dtype=float))
+        ax.pcolormesh(
+            x, y, mask, cmap=matplotlib.colors.ListedColormap(["0.5"]), shading="nearest", alpha=0.8
+        )
+    if region is not None and np.asarray(region).any():
+        ax.contourf(x, y, np.asarray(region, dtype=float), levels=[0.5, 1.5], colors="none", hatches=["///"])
+        ax.contour(x, y, np.asarray(region, dtype=float), levels=[0.5], colors="k", linewidths=0.8)
+    if folds is not None and len(folds):
+        f = np.asarray(folds, dtype=float)
+        for sign, marker, name in ((1, "^", "fold (sweep up)"), (-1, "v", "fold (sweep down)")):
+            k = np.sign(f[:, 2]) == sign
+            if k.any():
+                ax.plot(f[k, 0], f[k, 1], marker, color="k", ms=4, ls="none", label=name)
+        ax.legend(loc="lower center", bbox_to_anchor=(0.5, 1.08), ncol=2, fontsize=7, frameon=False)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    return save_figure(fig, ax, title, path)
