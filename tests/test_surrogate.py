@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 import torch
 
-from morphnet.learning.checkpoint import FORMAT, CheckpointError, read_checkpoint, write_checkpoint
+from morphnet.learning.checkpoint import CHECKPOINT_FORMAT, CheckpointError, read_checkpoint, write_checkpoint
 from morphnet.learning.metrics import classification_report, expected_calibration_error
 from morphnet.learning.net import MorphNet, field_columns, make_spec
 from morphnet.learning.surrogate import SceneMismatchError, Surrogate
@@ -82,7 +82,7 @@ def test_round_trip_identical(tmp_path: Path) -> None:
     before = sur.predict(u)
     path = sur.save(tmp_path / "s.pt")
     raw = torch.load(path, weights_only=True)
-    assert raw["format"] == FORMAT and isinstance(raw["metadata"], str)
+    assert raw["format"] == CHECKPOINT_FORMAT and isinstance(raw["metadata"], str)
     json.loads(raw["metadata"])
     again = Surrogate.load(path, scene="mag3_planar")
     after = again.predict(u)
@@ -198,7 +198,8 @@ def test_pickled_objects_refused(tmp_path: Path) -> None:
     MARKER.unlink(missing_ok=True)
     evil = tmp_path / "evil.pt"
     torch.save(
-        {"format": FORMAT, "format_version": 1, "metadata": "{}", "state_dict": {}, "x": _Evil()}, evil
+        {"format": CHECKPOINT_FORMAT, "format_version": 1, "metadata": "{}", "state_dict": {}, "x": _Evil()},
+        evil,
     )
     with pytest.raises(CheckpointError, match="refusing to load"):
         Surrogate.load(evil)

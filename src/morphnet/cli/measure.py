@@ -38,13 +38,13 @@ from morphnet.morphology.points import FACTOR, TOL, WINDOW
 from morphnet.physics.scene import Scene
 from morphnet.util.hydra import plain_config
 
-__all__ = ["LabellerConfig", "MeasureApp", "main", "read_points", "run"]
+__all__ = ["MeasureApp", "PointLabellerConfig", "main", "read_points", "run"]
 
-FORMAT = "morphnet-measure"
+MEASURE_FORMAT = "morphnet-measure"
 
 
 @dataclass(frozen=True)
-class LabellerConfig:
+class PointLabellerConfig:
     """``labeller``: knobs of :func:`morphnet.morphology.points.describe_points` (persistence threshold
     ``factor`` and
     ambiguity ``tol`` in noise scales, tangent ``window`` in noise scales, ``max`` search depth)."""
@@ -64,7 +64,7 @@ class MeasureApp:
     input: str
     noise: float
     strategies: tuple[str, ...] = ("initial", "distal", "max")
-    labeller: LabellerConfig = field(default_factory=LabellerConfig)
+    labeller: PointLabellerConfig = field(default_factory=PointLabellerConfig)
     fit: sensing.FitOptions = field(default_factory=sensing.FitOptions)
     plot: bool = True
     plot_index: int = 0
@@ -286,12 +286,14 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     from morphnet.util.version import __version__
 
     (out / f"{app.out}.json").write_text(
-        json.dumps({"format": FORMAT, "scene": scene.name, "noise_m": app.noise, "curves": records}, indent=1)
+        json.dumps(
+            {"format": MEASURE_FORMAT, "scene": scene.name, "noise_m": app.noise, "curves": records}, indent=1
+        )
     )
     from morphnet.cli.trace import save
 
     attrs = {
-        "format": FORMAT,
+        "format": MEASURE_FORMAT,
         "scene": scene.name,
         "names": list(res.names),
         "strategies": list(app.strategies),

@@ -36,7 +36,7 @@ from morphnet.util.hydra import plain_config, torch_dtype
 
 __all__ = ["TraceApp", "build_path", "main", "run", "save"]
 
-FORMAT = "morphnet-trace"
+TRACE_FORMAT = "morphnet-trace"
 
 
 # ------------------------------------------------------------------------------------------ schema
@@ -298,7 +298,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     from morphnet.util.version import __version__
 
     attrs = {
-        "format": FORMAT,
+        "format": TRACE_FORMAT,
         "config": yaml.safe_dump(plain_config(cfg), sort_keys=False),
         "scene": scene.name,
         "actuation_names": list(scene.actuation_names),

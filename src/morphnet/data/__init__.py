@@ -10,7 +10,15 @@ Usage::
     arrays = read_arrays("mag3.h5", ["actuation", "labels/max"])   # dict of numpy arrays
 """
 
-from morphnet.data.format import FORMAT, FORMAT_VERSION, field_specs
+from morphnet.data.format import DATASET_FORMAT, FORMAT_VERSION, field_specs
 from morphnet.data.reader import MorphDataset, collate, read_arrays, read_attrs
 
-__all__ = ["FORMAT", "FORMAT_VERSION", "MorphDataset", "collate", "field_specs", "read_arrays", "read_attrs"]
+__all__ = [
+    "DATASET_FORMAT",
+    "FORMAT_VERSION",
+    "MorphDataset",
+    "collate",
+    "field_specs",
+    "read_arrays",
+    "read_attrs",
+]

@@ -40,9 +40,9 @@ from collections.abc import Sequence
 import numpy as np
 
 __all__ = [
+    "DATASET_FORMAT",
     "DIAGNOSTICS",
     "ERROR_FIELDS",
-    "FORMAT",
     "FORMAT_VERSION",
     "JSON_ATTRS",
     "REQUIRED_ATTRS",
@@ -50,7 +50,7 @@ __all__ = [
     "field_specs",
 ]
 
-FORMAT = "morphnet-dataset"
+DATASET_FORMAT = "morphnet-dataset"
 FORMAT_VERSION = 1
 SUPPORTED_VERSIONS = (1,)
 

@@ -23,7 +23,7 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset, default_collate
 
-from morphnet.data.format import FORMAT, JSON_ATTRS, REQUIRED_ATTRS, SUPPORTED_VERSIONS
+from morphnet.data.format import DATASET_FORMAT, JSON_ATTRS, REQUIRED_ATTRS, SUPPORTED_VERSIONS
 
 __all__ = ["MorphDataset", "collate", "read_arrays", "read_attrs"]
 
@@ -54,8 +54,10 @@ def _open(path: str | os.PathLike[str]) -> h5py.File:
 def _validate(f: h5py.File, path: Path, check_sources: bool = True) -> dict[str, Any]:
     """Attributes of an open file after checking that it is a complete morphnet dataset."""
     fmt = _decode("format", f.attrs.get("format"))
-    if fmt != FORMAT:
-        raise ValueError(f"{path}: not a morphnet dataset (format attribute {fmt!r}, expected {FORMAT!r})")
+    if fmt != DATASET_FORMAT:
+        raise ValueError(
+            f"{path}: not a morphnet dataset (format attribute {fmt!r}, expected {DATASET_FORMAT!r})"
+        )
     version = _decode("format_version", f.attrs.get("format_version"))
     if version not in SUPPORTED_VERSIONS:
         raise ValueError(

@@ -37,7 +37,7 @@ import numpy as np
 import torch
 import yaml
 
-from morphnet.data.format import FORMAT, FORMAT_VERSION
+from morphnet.data.format import DATASET_FORMAT, FORMAT_VERSION
 from morphnet.data.reader import MorphDataset, read_attrs
 from morphnet.datagen.config import (
     NON_CONTENT_KEYS,
@@ -373,7 +373,7 @@ class _Job:
         from morphnet.util.version import __version__
 
         return {
-            "format": FORMAT,
+            "format": DATASET_FORMAT,
             "format_version": FORMAT_VERSION,
             "config": yaml.safe_dump(
                 cfg.to_dict()

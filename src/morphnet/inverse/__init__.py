@@ -21,7 +21,14 @@ from morphnet.inverse.path import PathCheck, check_path
 from morphnet.inverse.solver import InverseOptions, InverseResult, InverseStatus, solve
 from morphnet.inverse.target import Target, objective_terms, objective_theta_gradient
 from morphnet.inverse.verify import certify_infeasible, random_targets, turning_bound, verify
-from morphnet.inverse.warmstart import PoolRanker, Prediction, Ranker, as_prediction, cold_starts, warm_starts
+from morphnet.inverse.warmstart import (
+    PoolRanker,
+    Ranker,
+    RankerPrediction,
+    as_prediction,
+    cold_starts,
+    warm_starts,
+)
 from morphnet.physics.feasible import FeasibleSet
 from morphnet.physics.sensitivity import (
     adjoint_gradient,
@@ -42,8 +49,8 @@ __all__ = [
     "InverseStatus",
     "PathCheck",
     "PoolRanker",
-    "Prediction",
     "Ranker",
+    "RankerPrediction",
     "Target",
     "adjoint_gradient",
     "as_prediction",

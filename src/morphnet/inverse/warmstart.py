@@ -43,8 +43,8 @@ from morphnet.physics.scene import Scene
 
 __all__ = [
     "PoolRanker",
-    "Prediction",
     "Ranker",
+    "RankerPrediction",
     "Starts",
     "as_prediction",
     "cold_starts",
@@ -59,7 +59,7 @@ class Ranker(Protocol):
 
 
 @dataclass
-class Prediction:
+class RankerPrediction:
     probabilities: dict[str, Tensor] = field(default_factory=dict)
     projections: dict[str, Tensor] = field(default_factory=dict)
     theta: Tensor | None = None
@@ -80,11 +80,11 @@ def _tensor(x: Any) -> Tensor:
     return torch.as_tensor(np.asarray(x, dtype=float))
 
 
-def as_prediction(raw: Any) -> Prediction:
+def as_prediction(raw: Any) -> RankerPrediction:
     """Normalise a ranker's output (see the module docstring)."""
-    if isinstance(raw, Prediction):
+    if isinstance(raw, RankerPrediction):
         return raw
-    pred = Prediction()
+    pred = RankerPrediction()
     probs = _get(raw, "probabilities", "probs", "proba")
     if isinstance(probs, Mapping):
         pred.probabilities = {str(k): _tensor(v) for k, v in probs.items()}
@@ -126,7 +126,7 @@ def _count_from_s(s: Tensor) -> Tensor:
     return ((s[:, :-1] * s[:, 1:]) < 0).sum(-1)
 
 
-def _tangents(scene: Scene, pred: Prediction) -> Tensor | None:
+def _tangents(scene: Scene, pred: RankerPrediction) -> Tensor | None:
     if pred.theta is None:
         return None
     th = pred.theta
@@ -137,7 +137,7 @@ def _tangents(scene: Scene, pred: Prediction) -> Tensor | None:
 
 def score(
     scene: Scene,
-    pred: Prediction,
+    pred: RankerPrediction,
     target: Target,
     spec_row: ObjectiveSpec,
     tangents: Tensor | None = None,
@@ -314,7 +314,7 @@ def exact_shortlist(
     for i in range(len(sizes)):
         have = [k for k in range(sizes[i]) if rows[i][k] is not None]
         eqs = Equilibrium.concatenate([rows[i][k] for k in have])  # type: ignore[misc]
-        sc = score(scene, Prediction(), targets[i], specs[i], eqs.tangents)
+        sc = score(scene, RankerPrediction(), targets[i], specs[i], eqs.tangents)
         sc = torch.where(eqs.converged & eqs.stable, sc, torch.full_like(sc, -math.inf))
         order = torch.argsort(sc, descending=True, stable=True).tolist()
         if done[i]:  # accepted first-stage candidates come first (best exact score first)

@@ -10,7 +10,7 @@ from __future__ import annotations
 from typing import Any
 
 from morphnet.learning.checkpoint import (
-    FORMAT,
+    CHECKPOINT_FORMAT,
     FORMAT_VERSION,
     CheckpointError,
     read_checkpoint,
@@ -19,7 +19,7 @@ from morphnet.learning.checkpoint import (
 from morphnet.learning.net import ActuationEncoder, MorphNet, make_spec
 
 __all__ = [
-    "FORMAT",
+    "CHECKPOINT_FORMAT",
     "FORMAT_VERSION",
     "ActuationEncoder",
     "CheckpointError",

@@ -31,7 +31,7 @@ import torch
 from torch import Tensor
 
 __all__ = [
-    "FORMAT",
+    "CHECKPOINT_FORMAT",
     "FORMAT_VERSION",
     "CheckpointError",
     "check_metadata",
@@ -40,7 +40,7 @@ __all__ = [
     "write_checkpoint",
 ]
 
-FORMAT = "morphnet-surrogate"
+CHECKPOINT_FORMAT = "morphnet-surrogate"
 FORMAT_VERSION = 1
 REQUIRED_KEYS = ("spec", "scene", "actuation_names", "strategies", "class_names")
 
@@ -91,7 +91,7 @@ def write_checkpoint(
     path = Path(path)
     meta = check_metadata(metadata, str(path))
     payload = {
-        "format": FORMAT,
+        "format": CHECKPOINT_FORMAT,
         "format_version": FORMAT_VERSION,
         "metadata": json.dumps(meta, sort_keys=True),
         "state_dict": {k: v.detach().cpu().contiguous() for k, v in state_dict.items()},
@@ -156,7 +156,7 @@ def read_checkpoint_tensors(path: str | Path) -> tuple[dict[str, Tensor], dict[s
     extra: Any = {}
     if not isinstance(obj, dict):
         raise CheckpointError(f"{path}: not a morphnet surrogate (holds a {type(obj).__name__})")
-    if obj.get("format") == FORMAT:
+    if obj.get("format") == CHECKPOINT_FORMAT:
         version = obj.get("format_version")
         if not isinstance(version, int) or version > FORMAT_VERSION:
             raise CheckpointError(
@@ -180,7 +180,7 @@ def read_checkpoint_tensors(path: str | Path) -> tuple[dict[str, Tensor], dict[s
     else:
         keys = ", ".join(sorted(map(str, obj))[:8])
         raise CheckpointError(
-            f"{path}: foreign checkpoint, not a morphnet surrogate (no format={FORMAT!r} and no "
+            f"{path}: foreign checkpoint, not a morphnet surrogate (no format={CHECKPOINT_FORMAT!r} and no "
             f"morphnet hyperparameters; top-level keys: {keys})"
         )
     if not isinstance(state, dict) or not state or not all(isinstance(v, Tensor) for v in state.values()):
