@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 
 from morphnet.data import MorphDataset, read_arrays, read_attrs
+from morphnet.datagen.blocks import BlockSolver
 from morphnet.datagen.config import config_hash, content_config
-from morphnet.datagen.pipeline import Pipeline
 from morphnet.morphology import morse
 from morphnet.morphology.certify import certify
 from tests.test_datagen import make_cfg, run
@@ -32,7 +32,7 @@ def test_certified_fields_are_stored_and_agree_with_the_library(tmp_path: Path) 
     assert a["certified/initial"].mean() > 0.9  # planar point magnets: exact arcs, round-off errors only
     # the same block solved, labelled and certified through the library gives the same flags
     cfg = make_cfg(tmp_path / "unused.h5", n_samples=128)
-    pipe = Pipeline.build(cfg)
+    pipe = BlockSolver.build(cfg)
     u = pipe.sampler.sample(0, 64)
     eq = pipe.scene.solve(u, options=pipe.options)
     labels = {s: morse.describe(eq.tangents, s) for s in strategies}

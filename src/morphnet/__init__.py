@@ -100,6 +100,7 @@ MOVED: dict[str, str] = {
     "sensing_plots": "viz.sensing",
     "inverse.plot": "viz.inverse",
     "progress": "util.progress",
+    "datagen.pipeline": "datagen.blocks",
 }
 
 _LAZY = frozenset(__all__) - {"MOVED", "Magnet", "Robot", "Scene", "Surrogate", "__version__", "loads"}

@@ -9,6 +9,7 @@ Python API (the ``morphnet-generate`` / ``morphnet-merge`` console scripts are t
 File layout: :mod:`morphnet.data.format`; reading: :class:`morphnet.data.MorphDataset`.
 """
 
+from morphnet.datagen.blocks import BlockSolver
 from morphnet.datagen.config import (
     FieldSampler,
     FilterConfig,
@@ -21,11 +22,11 @@ from morphnet.datagen.config import (
 )
 from morphnet.datagen.job import DatasetExistsError, generate, shard_path, work_dir
 from morphnet.datagen.merge import MergeError, find_shards, merge
-from morphnet.datagen.pipeline import Pipeline
 from morphnet.datagen.sampling import RNG_BLOCK, Sampler, make_sampler
 
 __all__ = [
     "RNG_BLOCK",
+    "BlockSolver",
     "DatasetExistsError",
     "FieldSampler",
     "FilterConfig",
@@ -33,7 +34,6 @@ __all__ = [
     "LHSSampler",
     "LabellerConfig",
     "MergeError",
-    "Pipeline",
     "Sampler",
     "SobolSampler",
     "StoreConfig",

@@ -39,6 +39,7 @@ import yaml
 
 from morphnet.data.format import DATASET_FORMAT, FORMAT_VERSION
 from morphnet.data.reader import MorphDataset, read_attrs
+from morphnet.datagen.blocks import BlockSolver
 from morphnet.datagen.config import (
     NON_CONTENT_KEYS,
     GenerateConfig,
@@ -46,7 +47,6 @@ from morphnet.datagen.config import (
     config_hash,
     content_config,
 )
-from morphnet.datagen.pipeline import Pipeline
 from morphnet.datagen.summary import Summary
 from morphnet.morphology import morse
 from morphnet.physics.scene import PHYSICS_VERSION
@@ -185,17 +185,17 @@ class _Job:
     def __init__(self, config: GenerateConfig, echo: Callable[[str], None]) -> None:
         self.config = config
         self.echo = echo
-        self.pipe = Pipeline.build(config)
-        self.blocks = self.pipe.shard_blocks()
+        self.solver = BlockSolver.build(config)
+        self.blocks = self.solver.shard_blocks()
         b0, b1 = self.blocks
-        self.start = self.pipe.block_range(b0)[0]
-        self.stop = self.pipe.block_range(b1 - 1)[1]
+        self.start = self.solver.block_range(b0)[0]
+        self.stop = self.solver.block_range(b1 - 1)[1]
         self.target = shard_path(config.out, config.shard, config.num_shards)
         self.workdir = work_dir(self.target)
         self.content = content_config(config)
         self.hash = config_hash(self.content)
         self.job_hash = config_hash(content_config(config, with_shard=False))
-        self.specs = self.pipe.specs()
+        self.specs = self.solver.specs()
 
     # ------------------------------------------------------------------ checks
     def existing_target(self) -> bool:
@@ -325,7 +325,7 @@ class _Job:
         total = self.stop - self.start
         bar = progress_bar(
             total,
-            desc=f"{self.pipe.scene.name}"
+            desc=f"{self.solver.scene.name}"
             + (f" shard {cfg.shard}/{cfg.num_shards}" if cfg.num_shards > 1 else ""),
             unit="sample",
             initial=done,
@@ -343,10 +343,10 @@ class _Job:
             for b0, b1 in ranges:
                 chunks, excluded, requested = [], 0, 0
                 for block in range(b0, b1):
-                    arrays, ex = self.pipe.compute(block)
+                    arrays, ex = self.solver.compute(block)
                     chunks.append(arrays)
                     excluded += ex
-                    s, e = self.pipe.block_range(block)
+                    s, e = self.solver.block_range(block)
                     requested += e - s
                     bar.update(e - s)
                 merged = {k: np.concatenate([c[k] for c in chunks]) for k in self.specs}
@@ -367,7 +367,7 @@ class _Job:
         return new, computed, time.perf_counter() - t0
 
     def attrs(self, rows: int, requested: int, excluded: int) -> dict[str, Any]:
-        cfg, scene = self.config, self.pipe.scene
+        cfg, scene = self.config, self.solver.scene
         import h5py as _h5py
 
         from morphnet.util.version import __version__

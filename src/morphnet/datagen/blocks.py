@@ -20,11 +20,11 @@ from morphnet.morphology import morse
 from morphnet.physics.equilibrium import SolverOptions
 from morphnet.physics.scene import Scene
 
-__all__ = ["Pipeline"]
+__all__ = ["BlockSolver"]
 
 
 @dataclass
-class Pipeline:
+class BlockSolver:
     """Everything needed to compute blocks of a job."""
 
     config: GenerateConfig
@@ -33,7 +33,7 @@ class Pipeline:
     options: SolverOptions
 
     @classmethod
-    def build(cls, config: GenerateConfig) -> Pipeline:
+    def build(cls, config: GenerateConfig) -> BlockSolver:
 
         scene = Scene.from_config(config.scene)
         options = SolverOptions.from_mapping(config.solver, config.torch_dtype, config.device)
