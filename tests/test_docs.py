@@ -1,5 +1,5 @@
-"""The documentation runs as written: the tutorial's Python blocks, in order, in a fresh interpreter; the
-README's quick-start install line is the one CI executes."""
+"""The documentation runs as written: the tutorial's and the README's Python blocks, in order, in a fresh
+interpreter; the README's quick-start install line is the one CI executes."""
 
 from __future__ import annotations
 
@@ -44,6 +44,25 @@ def test_tutorial_runs(tmp_path: Path) -> None:
     assert "Morse counts of the returned fields: [2, " in out.stdout
     critical = out.stdout.split("critical joints of the second: ", 1)[1].splitlines()[0]
     assert 8 in ast.literal_eval(critical), critical
+
+
+def test_readme_python_blocks_run(tmp_path: Path, trained_run: dict) -> None:
+    """Every Python block of the README, in order, in one fresh interpreter, as a reader would paste them:
+    the blocks that load ``checkpoints/surrogate.pt`` get the test session's small trained surrogate, and
+    ``u`` (which the README leaves to the reader) is a batch of fields."""
+    blocks = python_blocks((ROOT / "README.md").read_text())
+    assert len(blocks) >= 5
+    (tmp_path / "checkpoints").mkdir()
+    (tmp_path / "checkpoints" / "surrogate.pt").symlink_to(trained_run["surrogate"])
+    prelude = "import numpy as np\nu = np.random.default_rng(0).uniform(-0.02, 0.02, (64, 2))\n"
+    script = tmp_path / "readme.py"
+    script.write_text(prelude + "\n\n".join(blocks) + "\nprint('readme blocks ran')\n")
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "MPLBACKEND": "Agg"}
+    out = subprocess.run(
+        [sys.executable, str(script)], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=400
+    )
+    assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
+    assert "readme blocks ran" in out.stdout
 
 
 def test_readme_install_line_is_what_ci_runs() -> None:
