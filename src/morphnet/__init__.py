@@ -101,6 +101,10 @@ MOVED: dict[str, str] = {
     "inverse.plot": "viz.inverse",
     "progress": "util.progress",
     "datagen.pipeline": "datagen.blocks",
+    "inverse.run_full": "inverse.full_space",
+    "inverse.run_reduced": "inverse.reduced",
+    "inverse.ledger": "inverse.result",
+    "inverse.solver": "inverse.search",
 }
 
 _LAZY = frozenset(__all__) - {"MOVED", "Magnet", "Robot", "Scene", "Surrogate", "__version__", "loads"}

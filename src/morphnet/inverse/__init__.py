@@ -18,7 +18,7 @@ from __future__ import annotations
 from typing import TYPE_CHECKING
 
 from morphnet.inverse.path import PathCheck, check_path
-from morphnet.inverse.solver import InverseOptions, InverseResult, InverseStatus, solve
+from morphnet.inverse.search import InverseOptions, InverseResult, InverseStatus, solve
 from morphnet.inverse.target import Target, objective_terms, objective_theta_gradient
 from morphnet.inverse.verify import certify_infeasible, random_targets, turning_bound, verify
 from morphnet.inverse.warmstart import (

@@ -6,6 +6,9 @@ Jacobian ``[∂g/∂u · scale, H]`` (``H`` the scene's Hessian, ``∂g/∂u`` b
 ``R² − |x_B|² ≥ 0``; box bounds go to the solver directly. Each (target, start) pair is one
 ``scipy.optimize.minimize`` call (SLSQP by default, ``trust-constr`` optional). Stability is not a
 constraint here: the verification re-solve decides.
+
+The runner (:func:`run_full`) solves a wave of pairs one at a time with this formulation, polishes each result
+by an exact equilibrium solve and verifies it by the default rule.
 """
 
 from __future__ import annotations
@@ -17,12 +20,17 @@ import torch
 from scipy.optimize import Bounds, minimize
 from torch import Tensor
 
-from morphnet.inverse.target import ObjectiveSpec, objective_theta_gradient
+from morphnet.inverse.options import InverseOptions
+from morphnet.inverse.problem import feasible_mask
+from morphnet.inverse.result import Ledger
+from morphnet.inverse.target import ObjectiveSpec, objective_terms, objective_theta_gradient
+from morphnet.inverse.verify import check, verify
+from morphnet.physics.equilibrium import Equilibrium, SolverOptions
 from morphnet.physics.feasible import FeasibleSet
 from morphnet.physics.scene import Scene
 from morphnet.physics.sensitivity import mixed_derivative
 
-__all__ = ["FullSpaceResult", "full_space_pair"]
+__all__ = ["FullSpaceResult", "full_space_pair", "run_full"]
 
 
 @dataclass
@@ -145,3 +153,77 @@ def full_space_pair(
         evaluations=count["eval"],
         stopped_early=stopped["early"],
     )
+
+
+def run_full(
+    scene: Scene,
+    book: Ledger,
+    spec: ObjectiveSpec,
+    fs: FeasibleSet,
+    x0: Tensor,
+    theta0: Tensor,
+    pt: Tensor,
+    gid: list[int],
+    default_eq: dict[int, Equilibrium],
+    options: InverseOptions,
+    solver_options: SolverOptions | None,
+    track: SolverOptions,
+) -> Tensor:
+    """Solve one wave of pairs one at a time with the SciPy full-space formulation (same arguments as
+    :func:`run_reduced`); returns the final actuations (SI)."""
+    tlist, target_done, pair_reason = book.targets, book.target_done, book.pair_reason
+    n_p = x0.shape[0]
+    for p in range(n_p):
+        tgi = int(pt[p])
+        if bool(target_done[tgi]):
+            continue
+        sp = spec.select(torch.tensor([p]))
+        fsp = fs.select(torch.tensor([p]))
+        terms = objective_terms(scene.pose(theta0[p : p + 1]).tangents, sp)
+        if options.stop == "feasible" and p in default_eq and bool(feasible_mask(terms, sp, 1.0)[0]):
+            book.presettle(scene, sp, theta0[p : p + 1], pt[p : p + 1], options, {0: default_eq[p]}, [gid[p]])
+            if bool(target_done[tgi]):
+                continue
+        if options.stop == "feasible" and bool(feasible_mask(terms, sp, options.centre)[0]):
+            x, th, nit = x0[p], theta0[p], 0
+        else:
+            res = full_space_pair(
+                scene,
+                x0[p],
+                theta0[p],
+                sp,
+                fsp,
+                method=options.full_space_method,
+                maxiter=options.full_space_maxiter,
+                feasible_fn=(lambda tm, s_: feasible_mask(tm, s_, options.centre))
+                if options.stop == "feasible"
+                else None,
+            )
+            x, th, nit = res.x, res.theta, res.iterations
+            book.solves[tgi] += res.evaluations
+            # polish: exact equilibrium at the returned actuation from the returned state
+            eq = scene.solve(fsp.to_u(x[None]), theta0=th[None], options=track)
+            th = eq.theta[0]
+            if not bool(eq.converged[0] & eq.stable[0]):
+                pair_reason[gid[p]] = f"full-space result not a stable equilibrium ({res.message})"
+        book.iterations[tgi] += nit
+        if nit == 0 and p in default_eq:  # unmoved start solved by the default rule: that is the check
+            ver = check(default_eq[p], [tlist[tgi]], sp, tracked=th[None], branch_tol=options.branch_tol)
+        else:
+            ver = verify(
+                scene,
+                fsp.to_u(x[None]),
+                [tlist[tgi]],
+                sp,
+                solver_options,
+                tracked=th[None],
+                branch_tol=options.branch_tol,
+            )
+            book.solves[tgi] += 1
+        reason_before = pair_reason[gid[p]]
+        book.settle(ver, torch.tensor([p]), pt, gid)
+        if reason_before and not bool(ver.ok[0]):
+            pair_reason[gid[p]] = f"{ver.reasons[0]} ({reason_before})"
+        x0[p] = x
+        theta0[p] = th
+    return fs.to_u(x0)

@@ -2,9 +2,9 @@
 
 :func:`solve` resolves the targets (:mod:`~morphnet.inverse.problem`), certifies the infeasible ones,
 builds the starts (warm: ranked and shortlisted, :mod:`~morphnet.inverse.warmstart`; cold; or given),
-runs them in waves through a runner (:mod:`~morphnet.inverse.run_reduced` or
-:mod:`~morphnet.inverse.run_full`) that settles verified targets in a
-:class:`~morphnet.inverse.ledger.Ledger`, and assembles the :class:`~morphnet.inverse.result.InverseResult`.
+runs them in waves through a runner (:func:`~morphnet.inverse.reduced.run_reduced` or
+:func:`~morphnet.inverse.full_space.run_full`) that settles verified targets in a
+:class:`~morphnet.inverse.result.Ledger`, and assembles the :class:`~morphnet.inverse.result.InverseResult`.
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from morphnet.inverse.ledger import Ledger
+from morphnet.inverse.full_space import run_full
 from morphnet.inverse.options import InverseOptions, InverseStatus
 from morphnet.inverse.problem import (
     as_targets,
@@ -29,9 +29,8 @@ from morphnet.inverse.problem import (
     spec_rows,
     target_bounds,
 )
-from morphnet.inverse.result import InverseResult, assemble
-from morphnet.inverse.run_full import run_full
-from morphnet.inverse.run_reduced import run_reduced
+from morphnet.inverse.reduced import run_reduced
+from morphnet.inverse.result import InverseResult, Ledger, assemble
 from morphnet.inverse.target import Target, objective_terms
 from morphnet.inverse.verify import certify_infeasible
 from morphnet.inverse.warmstart import Ranker, Starts, cold_starts, exact_shortlist, warm_starts
