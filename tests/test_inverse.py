@@ -516,7 +516,7 @@ def test_bench_suite_trains_then_reuses_a_real_surrogate(tmp_path, restore_threa
         again.data["scenes"]["mag3_planar"]["ranker_setup_s"]
         < first.data["scenes"]["mag3_planar"]["ranker_setup_s"]
     )
-    with pytest.raises(ValueError, match=r"inverse\.surrogate: unknown key 'epoch'"):
+    with pytest.raises(ValueError, match=r"inverse\.surrogate\.epoch: unknown key"):
         suite.config_from({"surrogate": {"epoch": 3}}, quick=False)
     with pytest.raises(ValueError, match=r"inverse\.ranker must be one of surrogate, pool"):
         suite.config_from({"ranker": "oracle"}, quick=False)

@@ -30,7 +30,7 @@ Measured points are in the robot's base frame (base at the origin, undeformed al
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, replace
 from enum import IntEnum
 from typing import TYPE_CHECKING, Any
 
@@ -46,6 +46,7 @@ from morphnet.physics.linalg import spd_solve
 from morphnet.physics.loads.tip import TipForce
 from morphnet.physics.scene import Scene
 from morphnet.physics.sensitivity import forward_sensitivity, output_jacobian
+from morphnet.util.options import from_mapping
 
 if TYPE_CHECKING:
     from morphnet.learning.surrogate import Prediction, Surrogate
@@ -107,14 +108,7 @@ class FitOptions:
     @classmethod
     def from_mapping(cls, data: dict[str, Any], where: str = "fit") -> FitOptions:
         """Options from a config mapping; an unknown key or bad value is a ``ValueError`` naming it."""
-        allowed = {f.name for f in fields(cls)}
-        unknown = sorted(set(data) - allowed)
-        if unknown:
-            raise ValueError(f"{where}.{unknown[0]}: unknown key (allowed: {', '.join(sorted(allowed))})")
-        try:
-            return cls(**data)
-        except (TypeError, ValueError) as exc:
-            raise ValueError(f"{where}: {exc}") from None
+        return from_mapping(cls, data, where)
 
     def __post_init__(self) -> None:
         for name in ("starts", "pool", "pool_points", "max_iter"):

@@ -70,6 +70,7 @@ import torch
 
 from morphnet.bench.report import Echo, SuiteReport, markdown_table
 from morphnet.physics.scene import Scene
+from morphnet.util.options import from_mapping
 from morphnet.util.version import __version__
 
 __all__ = [
@@ -175,29 +176,7 @@ def config_from(cfg: Mapping[str, Any], quick: bool) -> InverseBenchConfig:
     params = {k: v for k, v in dict(cfg).items() if k != "quick_overrides"}
     if quick:
         params.update((cfg["quick_overrides"] or {}) if "quick_overrides" in cfg else QUICK)
-    allowed = set(InverseBenchConfig.__dataclass_fields__)
-    unknown = sorted(set(params) - allowed)
-    if unknown:
-        raise ValueError(f"inverse: unknown key {unknown[0]!r} (allowed: {', '.join(sorted(allowed))})")
-    for key in ("scenes", "methods"):
-        if key in params and params[key] is not None:
-            params[key] = list(params[key])
-    if isinstance(params.get("ckpt"), Mapping):
-        params["ckpt"] = dict(params["ckpt"])
-    if isinstance(params.get("options"), Mapping):
-        params["options"] = dict(params["options"])
-    if isinstance(params.get("surrogate"), Mapping):
-        sizes = dict(params["surrogate"])
-        unknown = sorted(set(sizes) - set(WarmSurrogate.__dataclass_fields__))
-        if unknown:
-            raise ValueError(
-                f"inverse.surrogate: unknown key {unknown[0]!r} "
-                f"(allowed: {', '.join(WarmSurrogate.__dataclass_fields__)})"
-            )
-        params["surrogate"] = WarmSurrogate(**sizes)
-    if params.get("direction") is not None and not isinstance(params["direction"], str):
-        params["direction"] = [float(x) for x in params["direction"]]
-    return InverseBenchConfig(**params)
+    return from_mapping(InverseBenchConfig, params, "inverse")
 
 
 def make_targets(scene: Any, conf: InverseBenchConfig, n: int | None = None) -> list[Any]:

@@ -31,6 +31,7 @@ import torch
 from morphnet.bench.report import Echo, SuiteReport, markdown_table
 from morphnet.morphology import morse
 from morphnet.physics.scene import Scene
+from morphnet.util.options import from_mapping
 
 __all__ = [
     "LabellerBenchConfig",
@@ -329,11 +330,7 @@ def config_from(cfg: Mapping[str, Any], quick: bool) -> LabellerBenchConfig:
     params = {k: v for k, v in cfg.items() if k != "quick_overrides"}
     if quick:
         params.update(cfg.get("quick_overrides") or {})
-    allowed = set(LabellerBenchConfig.__dataclass_fields__)
-    unknown = sorted(set(params) - allowed)
-    if unknown:
-        raise ValueError(f"labeller: unknown key {unknown[0]!r} (allowed: {', '.join(sorted(allowed))})")
-    return LabellerBenchConfig(**params)
+    return from_mapping(LabellerBenchConfig, params, "labeller")
 
 
 def run(cfg: Mapping[str, Any], out_dir: Path, quick: bool, echo: Echo) -> SuiteReport:

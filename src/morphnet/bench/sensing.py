@@ -35,13 +35,13 @@ import torch
 
 from morphnet import sensing
 from morphnet.bench.report import Echo, SuiteReport, markdown_table
-from morphnet.datagen.config import from_mapping
 from morphnet.morphology import morse
 from morphnet.morphology import points as morse_points
 from morphnet.morphology.measurements import synthetic
 from morphnet.physics.config import list_scenes
 from morphnet.physics.feasible import random_actuations
 from morphnet.physics.scene import Scene
+from morphnet.util.options import from_mapping
 
 __all__ = ["SensingBenchConfig", "bench_sensing", "config_from", "plot_fit", "plot_labels", "run"]
 

@@ -80,6 +80,7 @@ from scipy.optimize import minimize
 from morphnet.bench.report import Echo, SuiteReport, git_revision
 from morphnet.physics.equilibrium import Equilibrium, SolverOptions
 from morphnet.physics.scene import Scene
+from morphnet.util.options import from_mapping
 
 __all__ = [
     "SCENES",
@@ -884,11 +885,7 @@ def config_from(cfg: Mapping[str, Any], quick: bool) -> SolverBenchConfig:
     params = {k: v for k, v in cfg.items() if k != "quick_overrides"}
     if quick:
         params.update(cfg.get("quick_overrides") or {})
-    allowed = set(SolverBenchConfig.__dataclass_fields__)
-    unknown = sorted(set(params) - allowed)
-    if unknown:
-        raise ValueError(f"solver: unknown key {unknown[0]!r} (allowed: {', '.join(sorted(allowed))})")
-    return SolverBenchConfig(**params)
+    return from_mapping(SolverBenchConfig, params, "solver")
 
 
 def run(cfg: Mapping[str, Any], out_dir: Path, quick: bool, echo: Echo) -> SuiteReport:

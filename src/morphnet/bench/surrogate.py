@@ -32,6 +32,7 @@ import torch
 from morphnet.bench.report import Echo, SuiteReport, markdown_table
 from morphnet.physics.equilibrium import SolverOptions
 from morphnet.physics.scene import Scene
+from morphnet.util.options import from_mapping
 
 __all__ = [
     "SurrogateBenchConfig",
@@ -431,11 +432,7 @@ def config_from(cfg: Mapping[str, Any], quick: bool) -> SurrogateBenchConfig:
     params = {k: v for k, v in cfg.items() if k != "quick_overrides"}
     if quick:
         params.update(cfg.get("quick_overrides") or {})
-    allowed = set(SurrogateBenchConfig.__dataclass_fields__)
-    unknown = sorted(set(params) - allowed)
-    if unknown:
-        raise ValueError(f"surrogate: unknown key {unknown[0]!r} (allowed: {', '.join(sorted(allowed))})")
-    return SurrogateBenchConfig(**params)
+    return from_mapping(SurrogateBenchConfig, params, "surrogate")
 
 
 def run(cfg: Mapping[str, Any], out_dir: Path, quick: bool, echo: Echo) -> SuiteReport:

@@ -25,10 +25,10 @@ import torch
 from scipy import optimize
 
 from morphnet.bench.report import Echo, SuiteReport, markdown_table
-from morphnet.datagen.config import from_mapping
 from morphnet.physics.scene import Scene
 from morphnet.tracing.paths import field, rotated
 from morphnet.tracing.trace import Event, trace
+from morphnet.util.options import from_mapping
 
 __all__ = ["TraceBenchConfig", "bench_trace", "config_from", "fold_on_chord", "run"]
 

@@ -31,12 +31,12 @@ from omegaconf import DictConfig
 
 from morphnet import sensing
 from morphnet.cli.common import hydra_entry
-from morphnet.datagen.config import from_mapping
 from morphnet.morphology import morse
 from morphnet.morphology import points as morse_points
 from morphnet.morphology.points import FACTOR, TOL, WINDOW
 from morphnet.physics.scene import Scene
 from morphnet.util.hydra import plain_config
+from morphnet.util.options import check_choices, from_mapping
 
 __all__ = ["MeasureApp", "PointLabellerConfig", "main", "read_points", "run"]
 
@@ -60,7 +60,7 @@ class PointLabellerConfig:
 class MeasureApp:
     """The resolved ``morphnet-measure`` config (``conf/measure.yaml``)."""
 
-    scene: Any
+    scene: str | dict[str, Any]
     input: str
     noise: float
     strategies: tuple[str, ...] = ("initial", "distal", "max")
@@ -74,13 +74,7 @@ class MeasureApp:
     def __post_init__(self) -> None:
         if not (math.isfinite(self.noise) and self.noise > 0):
             raise ValueError(f"noise must be a positive standard deviation in metres, got {self.noise!r}")
-        if not self.strategies:
-            raise ValueError("strategies must not be empty")
-        for s in self.strategies:
-            if s not in morse_points.POINT_STRATEGIES:
-                raise ValueError(
-                    f"strategies: unknown strategy {s!r} (one of {', '.join(morse_points.POINT_STRATEGIES)})"
-                )
+        check_choices(self.strategies, morse_points.POINT_STRATEGIES, "strategies", "strategy")
         if self.threads < 1:
             raise ValueError(f"threads must be >= 1, got {self.threads}")
 

@@ -26,13 +26,13 @@ import yaml
 from omegaconf import DictConfig
 
 from morphnet.cli.common import hydra_entry
-from morphnet.datagen.config import from_mapping
 from morphnet.morphology import morse
 from morphnet.physics.equilibrium import SolverOptions
 from morphnet.physics.scene import Scene
 from morphnet.tracing.paths import field_columns, line, reverse, rotated
 from morphnet.tracing.trace import Event, Trace, TraceOptions, trace
 from morphnet.util.hydra import plain_config, torch_dtype
+from morphnet.util.options import check_choices, from_mapping
 
 __all__ = ["TraceApp", "build_path", "main", "run", "save"]
 
@@ -81,7 +81,7 @@ class HysteresisConfig:
 class TraceApp:
     """The resolved ``morphnet-trace`` config (``conf/trace.yaml``)."""
 
-    scene: Any
+    scene: str | dict[str, Any]
     path: PathConfig
     solver: dict[str, Any] = field(default_factory=dict)
     trace: dict[str, Any] = field(default_factory=dict)
@@ -98,11 +98,7 @@ class TraceApp:
     def __post_init__(self) -> None:
         if self.format not in ("h5", "npz"):
             raise ValueError(f"format must be h5 or npz, got {self.format!r}")
-        for s in self.strategies:
-            if s not in morse.STRATEGIES:
-                raise ValueError(f"strategies: unknown strategy {s!r} (one of {', '.join(morse.STRATEGIES)})")
-        if not self.strategies:
-            raise ValueError("strategies must not be empty")
+        check_choices(self.strategies, morse.STRATEGIES, "strategies", "strategy")
         if self.path.kind not in ("rotate", "ramp", "line", "file"):
             raise ValueError(f"path.kind must be rotate, ramp, line or file, got {self.path.kind!r}")
         if self.path.steps < 1:

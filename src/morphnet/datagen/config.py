@@ -1,8 +1,8 @@
 """Typed configuration of a dataset-generation job (built from the plain mapping of a Hydra config).
 
-Every section is a frozen dataclass; :func:`from_mapping` rejects unknown keys and wrong types with the
-full key in the message (``sampler.magnitud: unknown key …``). The ``scene`` and ``solver`` sections are
-checked by :func:`morphnet.physics.scene.Scene.from_config` and
+Every section is a frozen dataclass; :func:`morphnet.util.options.from_mapping` rejects unknown keys and
+wrong types with the full key in the message (``sampler.magnitud: unknown key …``). The ``scene`` and
+``solver`` sections are checked by :func:`morphnet.physics.scene.Scene.from_config` and
 :meth:`morphnet.physics.equilibrium.SolverOptions.from_mapping`.
 
 Two hashes identify a job's content (everything that changes the samples, not ``out``, ``chunk_size``,
@@ -15,8 +15,6 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
-import types
-import typing
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, Union
@@ -26,6 +24,7 @@ from omegaconf import DictConfig
 
 from morphnet.morphology import morse
 from morphnet.util.hydra import plain_config
+from morphnet.util.options import check_choices, from_mapping
 
 __all__ = [
     "NON_CONTENT_KEYS",
@@ -90,13 +89,8 @@ class FieldSampler:
     exponent: float = 1.0
 
 
-SAMPLERS: dict[str, type] = {
-    "uniform": UniformSampler,
-    "sobol": SobolSampler,
-    "lhs": LHSSampler,
-    "field": FieldSampler,
-}
 SamplerConfig = Union[UniformSampler, SobolSampler, LHSSampler, FieldSampler]  # noqa: UP007
+"""A ``sampler`` section: the dataclass whose ``name`` default is the section's ``name``."""
 
 
 @dataclass(frozen=True)
@@ -169,7 +163,7 @@ class GenerateConfig:
         progress: show progress on stderr (a tqdm bar on a terminal, else a few plain lines).
     """
 
-    scene: Any
+    scene: str | dict[str, Any]
     out: str
     solver: Mapping[str, Any] = field(default_factory=dict)
     sampler: SamplerConfig = field(default_factory=FieldSampler)
@@ -203,13 +197,7 @@ class GenerateConfig:
         if self.threads is not None and self.threads < 1:
             raise ValueError(f"threads must be >= 1 or null, got {self.threads}")
         lab = self.labeller
-        if not lab.strategies:
-            raise ValueError("labeller.strategies must not be empty")
-        for s in lab.strategies:
-            if s not in morse.STRATEGIES:
-                raise ValueError(
-                    f"labeller.strategies: unknown strategy {s!r} (one of {', '.join(morse.STRATEGIES)})"
-                )
+        check_choices(lab.strategies, morse.STRATEGIES, "labeller.strategies", "strategy")
         if len(set(lab.strategies)) != len(lab.strategies):
             raise ValueError(f"labeller.strategies has duplicates: {list(lab.strategies)}")
         if not lab.tol >= 0:
@@ -321,101 +309,6 @@ def config_diff(a: Mapping[str, Any], b: Mapping[str, Any], limit: int = 6) -> s
     if len(keys) > limit:
         parts.append(f"… {len(keys) - limit} more")
     return "; ".join(parts) if parts else "(no difference in the content keys)"
-
-
-# ------------------------------------------------------------------------------------------ parsing
-def _type_name(tp: Any) -> str:
-    return getattr(tp, "__name__", None) or str(tp).replace("typing.", "")
-
-
-def _coerce(value: Any, tp: Any, where: str) -> Any:
-    origin = typing.get_origin(tp)
-    if origin in (Union, types.UnionType):
-        options = typing.get_args(tp)
-        if value is None and type(None) in options:
-            return None
-        errors = []
-        for option in options:
-            if option is type(None):
-                continue
-            try:
-                return _coerce(value, option, where)
-            except ValueError as exc:
-                errors.append(str(exc))
-        raise ValueError(f"{where}: expected {' or '.join(_type_name(o) for o in options)}, got {value!r}")
-    if tp is Any:
-        return value
-    if origin is tuple:
-        if not isinstance(value, (list, tuple)):
-            raise ValueError(f"{where}: expected a list, got {value!r}")
-        (item,) = typing.get_args(tp)[:1]
-        return tuple(_coerce(v, item, f"{where}[{i}]") for i, v in enumerate(value))
-    if origin in (Mapping, dict) or tp is dict:
-        if not isinstance(value, Mapping):
-            raise ValueError(f"{where}: expected a mapping, got {value!r}")
-        return dict(value)
-    if tp is bool:
-        if not isinstance(value, bool):
-            raise ValueError(f"{where}: expected true/false, got {value!r}")
-        return value
-    if tp is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            if isinstance(value, float) and value.is_integer():
-                return int(value)
-            raise ValueError(f"{where}: expected an integer, got {value!r}")
-        return value
-    if tp is float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ValueError(f"{where}: expected a number, got {value!r}")
-        return float(value)
-    if tp is str:
-        if not isinstance(value, str):
-            raise ValueError(f"{where}: expected a string, got {value!r}")
-        return value
-    if isinstance(tp, type) and dataclasses.is_dataclass(tp):
-        return from_mapping(tp, value, where)
-    raise TypeError(f"{where}: unsupported config type {tp!r}")  # pragma: no cover - a schema bug
-
-
-def _sampler(value: Any, where: str) -> Any:
-    if not isinstance(value, Mapping):
-        raise ValueError(f"{where}: expected a mapping with a 'name', got {value!r}")
-    name = value.get("name")
-    if name not in SAMPLERS:
-        raise ValueError(f"{where}.name: unknown sampler {name!r} (one of {', '.join(SAMPLERS)})")
-    return from_mapping(SAMPLERS[name], value, where)
-
-
-def from_mapping(cls: type, data: Any, where: str) -> Any:
-    """Instantiate dataclass ``cls`` from ``data``, rejecting unknown keys and wrong types."""
-    label = where or "config"
-    if not isinstance(data, Mapping):
-        raise ValueError(f"{label}: expected a mapping, got {data!r}")
-    hints = typing.get_type_hints(cls)
-    names = [f.name for f in dataclasses.fields(cls)]
-    unknown = sorted(set(data) - set(names))
-    if unknown:
-        key = f"{where}.{unknown[0]}" if where else unknown[0]
-        raise ValueError(f"{key}: unknown key (allowed in {label}: {', '.join(names)})")
-    kwargs = {}
-    for f in dataclasses.fields(cls):
-        if f.name not in data:
-            if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
-                raise ValueError(f"{where + '.' if where else ''}{f.name}: missing value")
-            continue
-        key = f"{where}.{f.name}" if where else f.name
-        if f.name == "sampler" and cls is GenerateConfig:
-            kwargs[f.name] = _sampler(data[f.name], key)
-        elif f.name == "scene":
-            kwargs[f.name] = (
-                data[f.name] if isinstance(data[f.name], str) else _coerce(data[f.name], dict, key)
-            )
-        else:
-            kwargs[f.name] = _coerce(data[f.name], hints[f.name], key)
-    try:
-        return cls(**kwargs)
-    except ValueError as exc:
-        raise ValueError(f"{where + ': ' if where and not str(exc).startswith(where) else ''}{exc}") from None
 
 
 def config_from_hydra(cfg: DictConfig) -> GenerateConfig:

@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from enum import IntEnum
 from typing import Any
+
+from morphnet.util.options import from_mapping
 
 __all__ = ["InverseOptions", "InverseStatus"]
 
@@ -134,13 +136,9 @@ class InverseOptions:
 
     @classmethod
     def from_mapping(cls, options: Mapping[Any, Any]) -> InverseOptions:
-        """Options from an ``options`` config section (a mapping); an unknown key is a ``ValueError``
-        naming it."""
-        allowed = {f.name for f in fields(cls)}
-        unknown = sorted(str(k) for k in set(options) - allowed)
-        if unknown:
-            raise ValueError(f"options.{unknown[0]}: unknown key (allowed: {', '.join(sorted(allowed))})")
-        return cls(**{str(k): v for k, v in options.items()})
+        """Options from an ``options`` config section (a mapping); an unknown key or a bad value is a
+        ``ValueError`` naming it."""
+        return from_mapping(cls, options, "options")
 
     def __post_init__(self) -> None:
         if self.stop not in ("feasible", "optimal"):

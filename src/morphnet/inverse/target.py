@@ -41,6 +41,7 @@ from torch import Tensor
 from morphnet.morphology import morse
 from morphnet.physics.scene import Scene
 from morphnet.physics.sensitivity import output_jacobian
+from morphnet.util.options import from_mapping
 
 __all__ = [
     "DIRECTIONS",
@@ -167,13 +168,7 @@ class Target:
             if "count" in data:
                 raise ValueError("target: give 'count' or 'class', not both")
             data["count"] = data.pop("class")
-        allowed = {f.name for f in fields(cls)}
-        unknown = sorted(set(data) - allowed)
-        if unknown:
-            raise ValueError(f"target: unknown key {unknown[0]!r} (allowed: {', '.join(sorted(allowed))})")
-        if isinstance(data.get("joint"), list | tuple):
-            data["joint"] = [int(j) for j in data["joint"]]
-        return cls(**data)
+        return from_mapping(cls, data, "target")
 
 
 @dataclass

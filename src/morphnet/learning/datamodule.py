@@ -41,6 +41,7 @@ from morphnet.learning.net import field_columns
 from morphnet.morphology import morse
 from morphnet.morphology.measurements import PointInputs
 from morphnet.physics.scene import Scene
+from morphnet.util.options import from_mapping
 
 __all__ = ["DataConfig", "MorphDataModule", "regression_field"]
 
@@ -90,21 +91,17 @@ class DataConfig:
 
     @classmethod
     def from_mapping(cls, data: Mapping[str, Any], where: str = "data") -> DataConfig:
-        names = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(data) - names)
-        if unknown:
-            raise ValueError(f"{where}.{unknown[0]}: unknown key (allowed: {', '.join(sorted(names))})")
-        if data.get("path") in (None, "", "???"):
-            raise ValueError(f"{where}.path: missing value (the generated HDF5 file, e.g. data.path=mag3.h5)")
-        kw = dict(data)
-        for key in ("split", "strategies", "margin_strategies"):
-            if kw.get(key) is not None:
-                kw[key] = tuple(kw[key])
-        cfg = cls(**kw)
+        """The section checked (:meth:`check`); an unknown key or a bad value is a ``ValueError`` naming
+        ``where.<key>``."""
+        if isinstance(data, Mapping) and data.get("path") is None:  # absent or null: check()'s hint
+            data = {**data, "path": ""}
+        cfg = from_mapping(cls, data, where)
         cfg.check(where)
         return cfg
 
     def check(self, where: str = "data") -> None:
+        if self.path in ("", "???"):
+            raise ValueError(f"{where}.path: missing value (the generated HDF5 file, e.g. data.path=mag3.h5)")
         n_parts = 2 if self.test_path else 3
         if len(self.split) not in (2, 3) or any(not (x >= 0) for x in self.split):
             raise ValueError(f"{where}.split: two or three non-negative fractions, got {list(self.split)}")

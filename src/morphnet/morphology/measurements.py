@@ -10,7 +10,6 @@ noise ``N(0, σ² I₃)`` to every point.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -18,6 +17,8 @@ from typing import Any
 
 import torch
 from torch import Tensor
+
+from morphnet.util.options import from_mapping
 
 __all__ = [
     "Measurement",
@@ -198,14 +199,7 @@ class PointInputs:
     @classmethod
     def from_mapping(cls, data: Mapping[str, object], where: str) -> PointInputs:
         """From a config mapping; an unknown key or bad value is a ``ValueError`` naming ``where.<key>``."""
-        names = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(data) - names)
-        if unknown:
-            raise ValueError(f"{where}.{unknown[0]}: unknown key (allowed: {', '.join(sorted(names))})")
-        try:
-            return cls(**data)  # type: ignore[arg-type]
-        except (TypeError, ValueError) as exc:
-            raise ValueError(f"{where}: {exc}") from None
+        return from_mapping(cls, data, where)
 
     def names(self, planar: bool) -> list[str]:
         """Feature names ``x_0, z_0, x_1, …`` (planar) or ``x_0, y_0, z_0, …``."""

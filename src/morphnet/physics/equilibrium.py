@@ -36,6 +36,7 @@ import torch
 from torch import Tensor
 
 from morphnet.physics.hessian import DENSE_EIGEN_MAX, eigh
+from morphnet.util.options import from_mapping
 
 if TYPE_CHECKING:
     from morphnet.physics.scene import Scene
@@ -106,14 +107,7 @@ class SolverOptions:
     ) -> SolverOptions:
         """Options from a ``solver`` config section (a mapping, e.g. a Hydra node); an unknown key or a bad
         value is a ``ValueError`` naming it."""
-        allowed = {f.name for f in fields(cls)} - {"dtype", "device"}
-        unknown = sorted(set(solver) - allowed)
-        if unknown:
-            raise ValueError(f"solver.{unknown[0]}: unknown key (allowed: {', '.join(sorted(allowed))})")
-        try:
-            return cls(**{str(k): v for k, v in solver.items()}, dtype=dtype, device=device)
-        except (TypeError, ValueError) as exc:
-            raise ValueError(f"solver: {exc}") from None
+        return from_mapping(cls, solver, "solver", fixed={"dtype": dtype, "device": device})
 
     def __post_init__(self) -> None:
         if self.method not in ("continuation", "direct"):

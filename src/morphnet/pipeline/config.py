@@ -4,10 +4,11 @@ would."""
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
+
+from morphnet.util.options import from_mapping
 
 __all__ = ["TOP_KEYS", "PipelineConfig"]
 
@@ -102,13 +103,6 @@ class PipelineConfig:
 
     @classmethod
     def from_mapping(cls, data: Mapping[str, Any]) -> PipelineConfig:
-        """Build from a plain mapping; an unknown key is a ``ValueError`` naming ``pipeline.<key>``."""
-        allowed = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(data) - allowed)
-        if unknown:
-            raise ValueError(f"pipeline.{unknown[0]}: unknown key (allowed: {', '.join(sorted(allowed))})")
-        values = dict(data)
-        for name in ("train_overrides", "inverse_overrides", "error_rates"):
-            if name in values and values[name] is not None and not isinstance(values[name], str):
-                values[name] = list(values[name])
-        return cls(**values)
+        """Build from a plain mapping; an unknown key or a bad value is a ``ValueError`` naming
+        ``pipeline.<key>``."""
+        return from_mapping(cls, data, "pipeline")

@@ -55,6 +55,7 @@ from torch import Tensor
 from morphnet.morphology import morse
 from morphnet.physics.equilibrium import SolverOptions, Status, newton, tie_break_sign
 from morphnet.physics.hessian import eigh, eigvalsh
+from morphnet.util.options import from_mapping
 
 if TYPE_CHECKING:
     from morphnet.physics.scene import Scene
@@ -148,14 +149,7 @@ class TraceOptions:
     ) -> TraceOptions:
         """Options from a ``trace`` config section; an unknown key or a bad value is a ``ValueError``
         naming it."""
-        allowed = {f.name for f in fields(cls)} - {"dtype", "device"}
-        unknown = sorted(set(data) - allowed)
-        if unknown:
-            raise ValueError(f"trace.{unknown[0]}: unknown key (allowed: {', '.join(sorted(allowed))})")
-        try:
-            return cls(**{str(k): v for k, v in data.items()}, dtype=dtype, device=device)
-        except (TypeError, ValueError) as exc:
-            raise ValueError(f"trace: {exc}") from None
+        return from_mapping(cls, data, "trace", fixed={"dtype": dtype, "device": device})
 
     def newton(self) -> SolverOptions:
         """Solver options of the sub-step Newton solves."""
