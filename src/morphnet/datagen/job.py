@@ -8,17 +8,18 @@ Layout next to the output ``<out>`` (or ``<stem>-shard-<i>-of-<n><suffix>`` for 
 
 A job killed at any moment (``kill -9`` included) and started again with the same command keeps every
 complete part (a part exists under its final name only once fully written), computes the missing blocks
-and assembles the HDF5 file under a temporary name in the work directory, then publishes it with
-``os.replace`` and removes the work directory. The samples of a block depend only on the content
+and assembles the HDF5 file under a temporary name in the work directory, then publishes it by atomic
+rename (:func:`morphnet.util.files.publish`, the writer every command shares) and removes the work
+directory. The samples of a block depend only on the content
 config, so the assembled file is identical to an uninterrupted run's. A file already at ``out`` is
 never replaced unless ``overwrite=true``: a complete file of the same config is reported as already
-complete; a foreign, corrupt or differently-configured file is refused.
+complete; a foreign, corrupt or differently-configured file is refused (checked again under the lock, so
+a file another process published meanwhile is never replaced either).
 """
 
 from __future__ import annotations
 
 import contextlib
-import fcntl
 import json
 import logging
 import os
@@ -50,14 +51,15 @@ from morphnet.datagen.config import (
 from morphnet.datagen.summary import Summary
 from morphnet.morphology import morse
 from morphnet.physics.scene import PHYSICS_VERSION
+from morphnet.util.files import OutputBusyError, OutputExistsError, locked, publish, write_bytes
 from morphnet.util.progress import progress_bar
 
 __all__ = [
     "DatasetExistsError",
     "file_summary",
-    "fsync_dir",
     "generate",
     "shard_path",
+    "stored_content",
     "work_dir",
 ]
 
@@ -68,7 +70,7 @@ _PART_RE = re.compile(r"^part-(\d{8})-(\d{8})\.npz$")
 _META = "__meta__"
 
 
-class DatasetExistsError(RuntimeError):
+class DatasetExistsError(OutputExistsError):
     """``out`` (or its work directory) holds something this job must not overwrite."""
 
 
@@ -84,40 +86,22 @@ def work_dir(target: Path) -> Path:
     return target.with_name(target.name + ".parts")
 
 
-def fsync_dir(path: Path) -> None:
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
-def _atomic_write_bytes(path: Path, data: bytes) -> None:
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    with open(tmp, "wb") as fh:
-        fh.write(data)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
-    fsync_dir(path.parent)
-
-
 @contextlib.contextmanager
 def _locked(directory: Path) -> Iterator[None]:
-    fh = open(directory / "lock", "a+")
-    try:
+    """The job's lock: ``<work dir>/lock`` (kept in the work directory, which goes when the job is done)."""
+    with contextlib.ExitStack() as stack:
         try:
-            fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
+            stack.enter_context(locked(directory, lock_file=directory / "lock", remove=False))
+        except OutputBusyError:
             raise DatasetExistsError(
                 f"{directory}: another morphnet-generate process is writing this dataset"
             ) from None
         yield
-    finally:
-        fh.close()
 
 
-def _stored_content(attrs: dict[str, Any]) -> dict[str, Any]:
+def stored_content(attrs: dict[str, Any]) -> dict[str, Any]:
+    """The content config a dataset file records (its config attribute without the non-content keys,
+    plus the package and physics versions), for :func:`morphnet.datagen.config.config_diff`."""
     try:
         full = yaml.safe_load(attrs.get("config", "")) or {}
     except yaml.YAMLError:
@@ -157,14 +141,9 @@ def _write_part(
     directory: Path, blocks: tuple[int, int], arrays: dict[str, np.ndarray], meta: dict[str, Any]
 ) -> Path:
     path = directory / _part_name(*blocks)
-    tmp = directory / f".{path.name}.tmp-{os.getpid()}"
-    with open(tmp, "wb") as fh:
-        payload: dict[str, Any] = {_META: np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8), **arrays}
+    payload: dict[str, Any] = {_META: np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8), **arrays}
+    with publish(path, overwrite=True, lock=False) as tmp, open(tmp, "wb") as fh:  # under the job's lock
         np.savez(fh, **payload)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
-    fsync_dir(directory)
     return path
 
 
@@ -220,7 +199,7 @@ class _Job:
             return False
         raise DatasetExistsError(
             f"{t} is a morphnet dataset generated with a different config "
-            f"({config_diff(_stored_content(attrs), self.content)}); refusing to overwrite it "
+            f"({config_diff(stored_content(attrs), self.content)}); refusing to overwrite it "
             "(pass overwrite=true to replace it, or choose another out)"
         )
 
@@ -261,7 +240,7 @@ class _Job:
                 sort_keys=True,
                 default=str,
             )
-            _atomic_write_bytes(manifest, text.encode())
+            write_bytes(manifest, text.encode(), overwrite=True, lock=False)  # under the job's lock
 
     def scan_parts(self) -> list[_Part]:
         """Complete parts of this job, non-overlapping, in block order (corrupt ones are removed)."""
@@ -423,13 +402,15 @@ class _Job:
             raise RuntimeError(
                 f"internal error: parts {[p.blocks for p in parts]} do not tile blocks {self.blocks}"
             )
-        tmp = self.workdir / f"assembled.h5.tmp-{os.getpid()}"
         comp: dict[str, Any] = {}
         if st.compression != "none":
             comp = {"compression": st.compression, "shuffle": True}
             if st.compression == "gzip":
                 comp["compression_opts"] = st.compression_level
-        with h5py.File(tmp, "w") as f:
+        with (
+            publish(self.target, overwrite=True, lock=False, tmp_dir=self.workdir) as tmp,
+            h5py.File(tmp, "w") as f,
+        ):
             for name, (dt, tail) in self.specs.items():
                 f.create_dataset(
                     name,
@@ -459,10 +440,6 @@ class _Job:
                 summary.add(arrays)
                 pos += part.rows
             f.attrs.update(self.attrs(rows, requested, sum(p.excluded for p in parts)))
-        with open(tmp, "rb+") as fh:
-            os.fsync(fh.fileno())
-        os.replace(tmp, self.target)
-        fsync_dir(self.target.parent)
 
 
 def file_summary(path: Path, strategies: tuple[str, ...]) -> Summary:
@@ -482,6 +459,20 @@ def file_summary(path: Path, strategies: tuple[str, ...]) -> Summary:
     return summary
 
 
+def _already_complete(job: _Job, echo: Callable[[str], None]) -> dict[str, Any]:
+    summary = file_summary(job.target, job.config.labeller.strategies)
+    attrs = read_attrs(job.target)
+    size = job.target.stat().st_size / max(attrs["n_samples"], 1)
+    echo(f"{job.target}: already complete ({attrs['n_samples']} samples, same config); nothing to do")
+    echo(summary.text(excluded_unconverged=attrs["excluded_unconverged"], bytes_per_sample=size))
+    return summary.report(
+        path=str(job.target),
+        already_complete=True,
+        bytes_per_sample=size,
+        excluded_unconverged=attrs["excluded_unconverged"],
+    )
+
+
 def generate(config: GenerateConfig, echo: Callable[[str], None] = print) -> dict[str, Any]:
     """Run (or resume, or confirm) one generation job; returns its summary.
 
@@ -498,19 +489,12 @@ def generate(config: GenerateConfig, echo: Callable[[str], None] = print) -> dic
     if job.existing_target():
         if job.workdir.exists():
             shutil.rmtree(job.workdir, ignore_errors=True)
-        summary = file_summary(job.target, strategies)
-        attrs = read_attrs(job.target)
-        size = job.target.stat().st_size / max(attrs["n_samples"], 1)
-        echo(f"{job.target}: already complete ({attrs['n_samples']} samples, same config); nothing to do")
-        echo(summary.text(excluded_unconverged=attrs["excluded_unconverged"], bytes_per_sample=size))
-        return summary.report(
-            path=str(job.target),
-            already_complete=True,
-            bytes_per_sample=size,
-            excluded_unconverged=attrs["excluded_unconverged"],
-        )
+        return _already_complete(job, echo)
     job.workdir.mkdir(exist_ok=True)
     with _locked(job.workdir):
+        if job.existing_target():  # another process published it since the check above
+            shutil.rmtree(job.workdir, ignore_errors=True)
+            return _already_complete(job, echo)
         job.prepare_workdir()
         parts = job.scan_parts()
         done = sum(p.requested for p in parts)

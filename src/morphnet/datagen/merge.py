@@ -7,7 +7,9 @@ must exist and be a complete morphnet dataset (published files only: a shard sti
 sample ranges that tile ``[0, n_samples)`` in shard order. A missing or incomplete shard is an error:
 a virtual dataset would silently read fill values in its place. The merged file records the manifest
 (``shards`` attribute: file, range, rows and config hash of every shard; paths relative to the merged
-file) and :class:`morphnet.data.MorphDataset` re-checks it on every open.
+file) and :class:`morphnet.data.MorphDataset` re-checks it on every open. ``out`` must not be one of the
+shards (refused before anything is written) and is published through :func:`morphnet.util.files.publish`
+(temporary file, atomic rename, under the lock ``.<name>.lock`` next to it).
 """
 
 from __future__ import annotations
@@ -23,7 +25,9 @@ import h5py
 
 from morphnet.data.format import JSON_ATTRS
 from morphnet.data.reader import read_attrs
-from morphnet.datagen.job import DatasetExistsError, file_summary, fsync_dir, shard_path, work_dir
+from morphnet.datagen.config import config_diff
+from morphnet.datagen.job import DatasetExistsError, file_summary, shard_path, stored_content, work_dir
+from morphnet.util.files import locked, publish, same_file
 
 __all__ = ["MergeError", "find_shards", "merge"]
 
@@ -58,6 +62,38 @@ def find_shards(out: str | os.PathLike[str]) -> tuple[int, dict[int, Path]]:
     return n, found[n]
 
 
+_SHARD_NAME = re.compile(r"^(?P<stem>.*)-shard-\d{5}-of-\d{5}(?P<suffix>\.[^.]*)?$")
+
+
+def _missing_shards(paths: Sequence[Path], infos: Sequence[dict[str, Any]]) -> str | None:
+    """The message for shards of one job of ``N`` shards given as fewer (or more) files than ``N``."""
+    totals = {int(a["num_shards"]) for a in infos}
+    if len(totals) != 1:
+        return None
+    (total,) = totals
+    if total == len(paths):
+        return None
+    given = sorted({int(a["shard"]) for a in infos})
+    missing = [i for i in range(total) if i not in given]
+    if not missing:
+        return None
+    m = _SHARD_NAME.match(paths[0].name)
+    names = [f"{m['stem']}-shard-{i:05d}-of-{total:05d}{m['suffix'] or ''}" for i in missing] if m else []
+    files = f" ({', '.join(names)})" if names else ""
+    return (
+        f"the job has {total} shards but {len(paths)} were given: missing shard"
+        f"{'s' if len(missing) > 1 else ''} {', '.join(map(str, missing))}{files}"
+    )
+
+
+def _job_diff(a: dict[str, Any], b: dict[str, Any]) -> str:
+    """The settings in which two shards' jobs differ (the shard index aside)."""
+    ca, cb = stored_content(a), stored_content(b)
+    ca.pop("shard", None)
+    cb.pop("shard", None)
+    return config_diff(ca, cb)
+
+
 def _plain_attrs(attrs: dict[str, Any]) -> dict[str, Any]:
     return {k: json.dumps(v) if k in JSON_ATTRS else v for k, v in attrs.items()}
 
@@ -83,6 +119,11 @@ def merge(
         DatasetExistsError: ``out`` exists and is something else (without ``overwrite``).
     """
     out = Path(out)
+    if not out.parent.is_dir():
+        raise MergeError(
+            f"out: the directory {out.parent} does not exist (the merged file refers to its shards by paths "
+            "relative to it; create the directory first)"
+        )
     if shards is None:
         n, present = find_shards(out)
         missing = [i for i in range(n) if i not in present]
@@ -100,6 +141,12 @@ def merge(
         n = len(paths)
         if n == 0:
             raise MergeError("no shards given")
+    for i, path in enumerate(paths):
+        if same_file(out, path):
+            raise MergeError(
+                f"out: {out} is shard {i} ({path}); merging into it would destroy its samples — choose "
+                "another out"
+            )
     infos = []
     for i, path in enumerate(paths):
         try:
@@ -110,12 +157,17 @@ def merge(
             raise MergeError(f"shard {i}: {path} is itself a merged file")
         infos.append(a)
     first = infos[0]
+    incomplete = _missing_shards(paths, infos)
+    if incomplete:
+        raise MergeError(incomplete)
     total = 0
     for i, (path, a) in enumerate(zip(paths, infos, strict=True)):
         if a["num_shards"] != n or a["shard"] != i:
             raise MergeError(f"{path}: is shard {a['shard']} of {a['num_shards']}, expected shard {i} of {n}")
         if a["job_hash"] != first["job_hash"]:
-            raise MergeError(f"{path}: generated with a different config than {paths[0]} (job hash differs)")
+            raise MergeError(
+                f"{path}: generated with a different config than {paths[0]} ({_job_diff(first, a)})"
+            )
         if a["fields"] != first["fields"]:
             raise MergeError(f"{path}: fields differ from {paths[0]}")
         if a["sample_offset"] != total:
@@ -137,40 +189,43 @@ def merge(
         for p, a in zip(paths, infos, strict=True)
     ]
     rows = sum(a["n_samples"] for a in infos)
-    if out.exists():
-        try:
-            old = read_attrs(out)
-            same = old.get("shards") == manifest
-        except ValueError:
-            same = False
-        if same and not overwrite:
-            echo(f"{out}: already merged ({rows} samples, {n} shards)")
-            return {
-                "out": str(out),
-                "n_samples": rows,
-                "num_shards": n,
-                "shards": manifest,
-                "already_merged": True,
-            }
-        if not overwrite:
-            raise DatasetExistsError(
-                f"{out} exists and is not this merge of {n} shards; refusing to overwrite "
-                "it (pass overwrite=true to replace it)"
-            )
-    attrs = dict(first)
-    attrs.update(
-        n_samples=rows,
-        n_requested=total,
-        sample_offset=0,
-        shard=-1,
-        excluded_unconverged=sum(a["excluded_unconverged"] for a in infos),
-        config_hash=first["job_hash"],
-        shards=manifest,
-        merged=True,
-    )
-    tmp = out.with_name(f".{out.name}.tmp-{os.getpid()}")
-    try:
-        with h5py.File(paths[0], "r") as f0, h5py.File(tmp, "w") as g:
+    with locked(out, what="out"):  # a second merge into out is refused, not interleaved
+        if out.exists():
+            try:
+                old = read_attrs(out)
+                same = old.get("shards") == manifest
+            except ValueError:
+                same = False
+            if same and not overwrite:
+                echo(f"{out}: already merged ({rows} samples, {n} shards)")
+                return {
+                    "out": str(out),
+                    "n_samples": rows,
+                    "num_shards": n,
+                    "shards": manifest,
+                    "already_merged": True,
+                }
+            if not overwrite:
+                raise DatasetExistsError(
+                    f"{out} exists and is not this merge of {n} shards; refusing to overwrite "
+                    "it (pass overwrite=true to replace it)"
+                )
+        attrs = dict(first)
+        attrs.update(
+            n_samples=rows,
+            n_requested=total,
+            sample_offset=0,
+            shard=-1,
+            excluded_unconverged=sum(a["excluded_unconverged"] for a in infos),
+            config_hash=first["job_hash"],
+            shards=manifest,
+            merged=True,
+        )
+        with (
+            publish(out, overwrite=True, lock=False) as tmp,  # existing files checked above
+            h5py.File(paths[0], "r") as f0,
+            h5py.File(tmp, "w") as g,
+        ):
             for name in first["fields"]:
                 ds0 = f0[name]
                 layout = h5py.VirtualLayout(shape=(rows, *ds0.shape[1:]), dtype=ds0.dtype)
@@ -184,11 +239,7 @@ def merge(
                     pos += k
                 g.create_virtual_dataset(name, layout)
             g.attrs.update(_plain_attrs(attrs))
-        os.replace(tmp, out)
-        fsync_dir(out.parent)
-    finally:
-        tmp.unlink(missing_ok=True)
-    merged = read_attrs(out)  # the reader's own manifest check
+        merged = read_attrs(out)  # the reader's own manifest check
     summary = file_summary(out, tuple(merged["strategies"]))
     echo(f"merged {n} shards into {out}: {rows} samples (virtual datasets; keep the shard files next to it)")
     echo(summary.text(excluded_unconverged=merged["excluded_unconverged"]))
