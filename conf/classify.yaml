@@ -19,6 +19,6 @@ dtype: float64
 
 hydra:
   run:
-    dir: outputs/classify/${scene.name}/${now:%Y-%m-%d_%H-%M-%S}
+    dir: outputs/classify/${scene.name}/${now:%Y-%m-%d_%H-%M-%S}-${morphnet.run_id:}
   job:
     chdir: false

@@ -38,9 +38,9 @@ filter:
 
 hydra:
   run:
-    dir: outputs/generate/${scene.name}/${now:%Y-%m-%d_%H-%M-%S}
+    dir: outputs/generate/${scene.name}/${now:%Y-%m-%d_%H-%M-%S}-${morphnet.run_id:}
   sweep:
-    dir: multirun/generate/${scene.name}/${now:%Y-%m-%d_%H-%M-%S}
+    dir: multirun/generate/${scene.name}/${now:%Y-%m-%d_%H-%M-%S}-${morphnet.run_id:}
     subdir: ${hydra.job.num}_shard${shard}
   job:
     chdir: false

@@ -35,6 +35,6 @@ save: true                 # result.json with u*, status, labels and the verifie
 
 hydra:
   run:
-    dir: outputs/inverse/${scene.name}/${now:%Y-%m-%d_%H-%M-%S}
+    dir: outputs/inverse/${scene.name}/${now:%Y-%m-%d_%H-%M-%S}-${morphnet.run_id:}
   job:
     chdir: false

@@ -34,6 +34,6 @@ threads: 1
 
 hydra:
   run:
-    dir: outputs/measure/${scene.name}/${now:%Y-%m-%d_%H-%M-%S}
+    dir: outputs/measure/${scene.name}/${now:%Y-%m-%d_%H-%M-%S}-${morphnet.run_id:}
   job:
     chdir: false

@@ -6,6 +6,6 @@ overwrite: false
 
 hydra:
   run:
-    dir: outputs/merge/${now:%Y-%m-%d_%H-%M-%S}
+    dir: outputs/merge/${now:%Y-%m-%d_%H-%M-%S}-${morphnet.run_id:}
   job:
     chdir: false

@@ -11,7 +11,7 @@ defaults:
   - pipeline: default
   - _self_
 
-out: outputs/pipeline/${scene.name}/${now:%Y-%m-%d_%H-%M-%S}   # report folder (= Hydra's run dir)
+out: outputs/pipeline/${scene.name}/${now:%Y-%m-%d_%H-%M-%S}-${morphnet.run_id:}   # report folder (= Hydra's run dir)
 threads: 1        # torch intra-op threads of every stage (1 is fastest on shared 2-core machines)
 progress: true    # progress of generation and training: bars on a terminal, else a few plain lines (headers always)
 

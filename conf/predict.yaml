@@ -21,7 +21,7 @@ threads: null
 
 hydra:
   run:
-    dir: outputs/predict/${now:%Y-%m-%d_%H-%M-%S}
+    dir: outputs/predict/${now:%Y-%m-%d_%H-%M-%S}-${morphnet.run_id:}
   output_subdir: null
   job:
     chdir: false

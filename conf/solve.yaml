@@ -13,6 +13,6 @@ plot: true          # write shapes.png (a sample of equilibria coloured by class
 
 hydra:
   run:
-    dir: outputs/solve/${scene.name}/${now:%Y-%m-%d_%H-%M-%S}
+    dir: outputs/solve/${scene.name}/${now:%Y-%m-%d_%H-%M-%S}-${morphnet.run_id:}
   job:
     chdir: false

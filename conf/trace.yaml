@@ -43,6 +43,6 @@ threads: 1
 
 hydra:
   run:
-    dir: outputs/trace/${scene.name}/${now:%Y-%m-%d_%H-%M-%S}
+    dir: outputs/trace/${scene.name}/${now:%Y-%m-%d_%H-%M-%S}-${morphnet.run_id:}
   job:
     chdir: false

@@ -21,9 +21,9 @@ calibrate: true       # split-conformal calibration on the test split, stored in
 
 hydra:
   run:
-    dir: outputs/train/${now:%Y-%m-%d_%H-%M-%S}
+    dir: outputs/train/${now:%Y-%m-%d_%H-%M-%S}-${morphnet.run_id:}
   sweep:
-    dir: multirun/train/${now:%Y-%m-%d_%H-%M-%S}
+    dir: multirun/train/${now:%Y-%m-%d_%H-%M-%S}-${morphnet.run_id:}
     subdir: ${hydra.job.num}
   job:
     chdir: false

@@ -1,9 +1,10 @@
 """Hydra configs as the library composes and reads them: an app's composed config with overrides (as its
-console script builds it), the resolved plain config with unset values named, dtype names, and the shipped
-``conf/`` directory."""
+console script builds it), the resolved plain config with unset values named, dtype names, the shipped
+``conf/`` directory and the ``${morphnet.run_id:}`` resolver of the run directories."""
 
 from __future__ import annotations
 
+import secrets
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
@@ -12,7 +13,19 @@ from typing import Any
 import torch
 from omegaconf import DictConfig, OmegaConf
 
-__all__ = ["compose_app", "conf_dir", "plain_config", "torch_dtype"]
+__all__ = ["compose_app", "conf_dir", "plain_config", "run_id", "torch_dtype"]
+
+_RUN_ID = secrets.token_hex(3)
+
+
+def run_id() -> str:
+    """A short random token, fixed for the process: the suffix ``${morphnet.run_id:}`` of the default run
+    directories in ``conf/*.yaml`` (``outputs/<app>/…/<time>-<run id>``), so that two runs started in the
+    same second never share one."""
+    return _RUN_ID
+
+
+OmegaConf.register_new_resolver("morphnet.run_id", run_id, use_cache=True, replace=True)
 
 
 def conf_dir() -> Path:
