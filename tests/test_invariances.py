@@ -113,3 +113,35 @@ def test_results_are_bit_identical_whatever_the_batch_composition() -> None:
                 assert torch.equal(getattr(whole, field), getattr(part, field)), (name, chunk, field)
         shuffled = scene.solve(u[::-1].copy())
         assert torch.equal(whole.theta, shuffled.theta.flip(0)), name
+
+
+def test_joint_split_is_a_function_of_the_section_ratios() -> None:
+    """Scaling a robot (lengths and magnet positions, in floating point) never changes how its joints are
+    shared among the sections; equal sections share from the ends inwards (symmetric where possible)."""
+    factors = np.random.default_rng(7).uniform(0.1, 10.0, 200)
+    for n in (10, 20, 21, 40):
+        ref = None
+        for f in (1.0, 0.37, *factors):
+            length = L * f
+            robot = Robot(length=length, n_joints=n, youngs_modulus=E, outer_diameter=D * f, planar=True)
+            magnets = [Magnet(length / 3, (0, 0, 1e-3)), Magnet(2 * length / 3, (0, 0, -1e-3))]
+            scene = Scene(robot, magnets, [])
+            s = np.asarray(scene.discretisation.joint_s) / length
+            if ref is None:
+                ref = s
+                counts = [int(((s > a / 3) & (s < (a + 1) / 3)).sum()) for a in range(3)]
+                assert counts == counts[::-1] or counts[-1] == max(counts), (n, counts)
+            np.testing.assert_allclose(s, ref, rtol=0, atol=1e-12, err_msg=f"N = {n}, scale {f}")
+
+
+def test_tie_break_only_at_exact_symmetry() -> None:
+    """A field anti-parallel to the rest tangent: from rest the robot turns toward the side B_x points,
+    however small |B_x| is against |B|; only B_x = 0 exactly falls to the documented tie-break (+x)."""
+    robot = Robot(length=L, n_joints=12, youngs_modulus=E, outer_diameter=D, planar=True)
+    scene = Scene(robot, [Magnet(L, (0, 0, 1.8e-3))], [UniformField()])
+    bx = [-3e-16, 3e-16, -1e-18, 1e-13, 0.0]
+    eq = scene.solve([[b, -0.03] for b in bx])
+    assert bool(eq.converged.all())
+    tip_x = eq.positions[:, -1, 0].numpy() / L
+    assert np.all(np.abs(tip_x) > 0.5)  # bent: the straight state is unstable at this field
+    np.testing.assert_array_equal(np.sign(tip_x), [-1, 1, -1, 1, 1])

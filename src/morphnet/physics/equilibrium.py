@@ -47,6 +47,7 @@ __all__ = [
     "Status",
     "auto_chunk",
     "newton",
+    "slope_noise",
     "solve",
     "tie_break_sign",
 ]
@@ -209,12 +210,22 @@ _SAFE_STEP = 1e-2
 search: its quadratic model is accurate far beyond the energy decrease the search would check."""
 
 
-def tie_break_sign(v: Tensor, gv: Tensor, inv_sqrt_k: Tensor) -> Tensor:
-    """Orientation of a negative-curvature direction: downhill, else ``Σ v_i/√K_i > 0``, else first entry."""
+def tie_break_sign(v: Tensor, gv: Tensor, inv_sqrt_k: Tensor, noise: Tensor | float = 1e-12) -> Tensor:
+    """Orientation of a negative-curvature direction: downhill where the slope ``gv`` exceeds its round-off
+    ``noise``, else (a symmetric state: the loads give no preference) ``Σ v_i/√K_i > 0``, else first entry."""
     pref = (v * inv_sqrt_k).sum(-1)
     first = v.gather(-1, v.abs().argmax(-1, keepdim=True))[..., 0]
     fallback = torch.where(pref.abs() > 1e-12, torch.sign(pref), torch.sign(first))
-    return torch.where(gv.abs() > 1e-12, -torch.sign(gv), fallback)
+    return torch.where(gv.abs() > noise, -torch.sign(gv), fallback)
+
+
+def slope_noise(v: Tensor, gs: Tensor, theta: Tensor, inv_sqrt_k: Tensor) -> Tensor:
+    """Round-off bound ``(B,)`` of the slope ``v·ĝ`` along ``v (B, n)`` of the stiffness-scaled gradient
+    ``gs (B, n)`` at ``theta (B, n)``: a few ulps of the magnitudes summed in it (elastic ``√K θ`` and the
+    loads' ``ĝ``), capped at 1e-12. At rest it is the slope's own round-off, so any asymmetry of the loads
+    decides the side and :func:`tie_break_sign` acts at exact symmetry only."""
+    terms = ((theta.abs() / inv_sqrt_k + gs.abs()) * v.abs()).sum(-1)
+    return torch.clamp(64 * torch.finfo(gs.dtype).eps * terms, max=1e-12)
 
 
 def newton(
@@ -273,7 +284,7 @@ def newton(
         # dense eigendecompositions of the indefinite samples, in blocks of bounded memory
         for part in indefinite.split(max(1, _DENSE_BYTES // (8 * 4 * grad.shape[1] ** 2))):
             dtheta[part], lowest = _negative_curvature_step(
-                hess.select(part).dense(), grad[part], mu_a[part], inv_sk
+                hess.select(part).dense(), grad[part], mu_a[part], inv_sk, th[part].reshape(grad[part].shape)
             )
             # stationary and degenerate (not a saddle): a symmetry orbit or a bifurcation point
             done[part] = small_gradient[part] & (lowest > -opts.stability_tol)
@@ -313,11 +324,14 @@ def newton(
     return _NewtonResult(theta, iterations, converged, failed, tangent)
 
 
-def _negative_curvature_step(hess: Tensor, grad: Tensor, mu: Tensor, inv_sk: Tensor) -> tuple[Tensor, Tensor]:
+def _negative_curvature_step(
+    hess: Tensor, grad: Tensor, mu: Tensor, inv_sk: Tensor, theta: Tensor
+) -> tuple[Tensor, Tensor]:
     """Descent step ``(B, n)`` for samples whose (damped) Hessian is not positive definite, and ``λ_min(Ĥ)``.
 
     Shifted Newton step on the stiffness-scaled Hessian ``Ĥ + (−λ_min + δ) I``, plus — near a
-    stationary point — a move of 0.1 rad (largest joint) along the lowest eigenvector.
+    stationary point — a move of 0.1 rad (largest joint) along the lowest eigenvector, downhill unless the
+    slope along it is round-off (:func:`slope_noise`).
     """
     hs = hess * inv_sk[:, None] * inv_sk[None, :]
     gs = grad * inv_sk
@@ -327,7 +341,7 @@ def _negative_curvature_step(hess: Tensor, grad: Tensor, mu: Tensor, inv_sk: Ten
     step = -(vec * (coeff / (lam + shift[:, None]))[:, None, :]).sum(-1)
     v = vec[..., 0]
     near_stationary = (step * inv_sk).abs().amax(-1) < 0.1
-    sign = tie_break_sign(v, coeff[:, 0], inv_sk)
+    sign = tie_break_sign(v, coeff[:, 0], inv_sk, slope_noise(v, gs, theta, inv_sk))
     radius = 0.1 / (v * inv_sk).abs().amax(-1)
     step = step + near_stationary[:, None] * (sign * radius)[:, None] * v
     return step * inv_sk, lam[:, 0]

@@ -25,7 +25,8 @@ sections meet — in the Hencky layout in the middle of the rigid link formed by
 uniform layout at the first joint of the distal section, in the Gauss layout on its own zero-length link
 between the two sections' end joints — which keeps the layout's order of accuracy
 (docs/physics.md §1): placed on whichever link of a uniform grid happens to contain it, a point magnet inside
-the robot makes the error first order (1.4e-2 L at N = 20 for three magnets, against 3e-4 L split).
+the robot makes the error first order (1.4e-2 L at N = 20 for three magnets, against 3.1e-3 L split —
+1.7e-3 L median over `mag3_planar`'s fields — and 9.4e-6 L split in the Gauss layout; README, PRB accuracy).
 """
 
 from __future__ import annotations
@@ -186,6 +187,11 @@ def _gauss_section(
     return np.r_[a, inner], np.r_[a, nodes[:-1]], np.r_[nodes[:-1], b]
 
 
+SPLIT_DIGITS = 9
+"""Decimals to which the joints' quotas per section are rounded before they are shared (see
+:func:`_share_joints`)."""
+
+
 def _split_sections(
     elastic: list[tuple[float, float]], points: Sequence[float], tol: float
 ) -> list[tuple[float, float]]:
@@ -205,11 +211,18 @@ def _split_sections(
 
 def _share_joints(lengths: list[float], n: int) -> list[int]:
     """Split ``n ≥ len(lengths)`` joints among sections in proportion to length (largest remainder, ≥ 1
-    each)."""
+    each).
+
+    The quotas ``n·ℓ_i/Σℓ`` are rounded to ``SPLIT_DIGITS`` decimals first, so the split is a function of the
+    section ratios alone (a robot scaled by any factor gets the same split; equal sections have exactly
+    equal remainders), and equal remainders are served from the ends inwards (last, first, second-to-last,
+    …), so a symmetric robot gets a symmetric split whenever one exists."""
     total = sum(lengths)
-    raw = [n * x / total for x in lengths]
+    raw = [round(n * x / total, SPLIT_DIGITS) for x in lengths]
     counts = [max(1, math.floor(r)) for r in raw]
-    order = sorted(range(len(raw)), key=lambda i: raw[i] - math.floor(raw[i]), reverse=True)
+    k = len(raw)
+    outside_in = sorted(range(k), key=lambda i: min(i, k - 1 - i) * 2 + (i < k - 1 - i))  # last, first, …
+    order = sorted(outside_in, key=lambda i: raw[i] - math.floor(raw[i]), reverse=True)  # stable: ties keep
     i = 0
     while sum(counts) < n:
         counts[order[i % len(order)]] += 1

@@ -53,7 +53,7 @@ import torch
 from torch import Tensor
 
 from morphnet.morphology import morse
-from morphnet.physics.equilibrium import SolverOptions, Status, newton, tie_break_sign
+from morphnet.physics.equilibrium import SolverOptions, Status, newton, slope_noise, tie_break_sign
 from morphnet.physics.hessian import eigh, eigvalsh
 from morphnet.util.options import from_mapping
 
@@ -856,14 +856,17 @@ class _Tracer:
     def _bifurcate(
         self, seg: _Segment, rows: Tensor, theta_b: Tensor, phi: Tensor, s_b: Tensor, leave: bool
     ) -> None:
-        """Move to the bifurcation points ``theta_b``; ``leave``: the next sub-step starts pushed to the
-        tie-break side of the critical mode (the loads give no preference there)."""
+        """Move to the bifurcation points ``theta_b``; ``leave``: the next sub-step starts pushed along the
+        critical mode downhill, or to the tie-break side where the loads give no preference beyond round-off
+        (the solver's rule, :func:`~morphnet.physics.equilibrium.slope_noise`)."""
         opts, inv_sk = self.opts, self.inv_sk
         lam, energy = _lowest(self.scene, theta_b, seg.internal(rows, s_b), inv_sk)
         self._move(rows, theta_b, lam, energy, keep_prev=False)
         self._log(rows, s_b, Event.PITCHFORK, seg.actuation(rows, s_b), theta_b, None)
         if leave:
-            sign = tie_break_sign(phi, torch.zeros_like(s_b), inv_sk)
+            _, gs, _ = _scaled(self.scene, theta_b, seg.internal(rows, s_b), inv_sk)
+            flat = theta_b.reshape(gs.shape)
+            sign = tie_break_sign(phi, (phi * gs).sum(-1), inv_sk, slope_noise(phi, gs, flat, inv_sk))
             w = phi * inv_sk
             push = (sign * opts.pitchfork_push / w.abs().amax(-1))[:, None] * w
             self.push[rows] = push.reshape(theta_b.shape)
