@@ -32,6 +32,7 @@ options:                   # morphnet.inverse.InverseOptions (unknown keys are r
 threads: 1                 # torch intra-op threads (1 is fastest for these small batched problems)
 plot: true                 # one PNG per target: verified shape, critical joints, target joint, direction
 save: true                 # result.json with u*, status, labels and the verified shape
+overwrite: false           # replace another run's result.json / u_star.npy / figures in the run directory
 
 hydra:
   run:

@@ -8,6 +8,7 @@ defaults:
 ckpt: ???             # surrogate.pt or a morphnet-train .ckpt (loaded with weights_only: no pickled code)
 input: ???            # .npy (n, n_u) | .csv (header = actuation names) | .h5 (a morphnet dataset's actuation)
 output: null          # .npy (structured array) | .csv; null = a table on stdout
+overwrite: false      # replace an existing output (an output that is the input or the checkpoint: always refused)
 verify: false         # solve + label exactly and report the agreement per strategy
 verify_max: null      # verify at most this many samples (the first ones); null = all
 solver: {}            # overrides of the checkpoint's solver options for verify (e.g. +solver.method=direct)

@@ -13,7 +13,8 @@ defaults:
   - experiment: null
 
 seed: 0               # seed_everything(seed, workers=True)
-output_dir: null      # run directory; null = Hydra's run dir (or ./outputs/train/<time> without Hydra)
+output_dir: null      # run directory; null = Hydra's run dir (or ./outputs/train/<time>-<id> without Hydra)
+overwrite: false      # replace another run's artefacts in output_dir (surrogate.pt, summary.json, …)
 threads: null         # torch.set_num_threads (null = torch's default)
 evaluate: true        # after training: test metrics, plots and surrogate.pt next to the best checkpoint
 plots: true           # write the metric plots (PNG)

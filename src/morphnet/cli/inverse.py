@@ -6,12 +6,15 @@ Examples::
     morphnet-inverse scene=mag3_spatial 'targets=[{joint: 12, direction: [1, 0, 1]}]' ranker=pool
     morphnet-inverse targets_file=targets.yaml formulation=full
 
-Prints a table, writes ``result.json`` (u*, status, reason, Morse labels, verified shape) and one PNG per
-target into the Hydra run directory.
+Prints a table, writes ``result.json`` (u*, status, reason, Morse labels, verified shape; strict JSON),
+``u_star.npy`` and one PNG per target into the Hydra run directory (``outputs/inverse/<scene>/<time>-<id>``,
+unique per run). A run directory that holds another run's results is refused before solving unless
+``overwrite=true``, and a second run writing into the same directory meanwhile is refused (``.lock``).
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import time
 from pathlib import Path
@@ -25,11 +28,15 @@ from morphnet.cli.common import hydra_entry
 from morphnet.physics.config import read_yaml
 from morphnet.physics.equilibrium import SolverOptions
 from morphnet.physics.scene import Scene
+from morphnet.util.files import OutputExistsError, locked_dir, publish, write_json
 
 if TYPE_CHECKING:
     from morphnet.inverse import InverseOptions, Ranker
 
 __all__ = ["load_targets", "main", "run"]
+
+RESULTS = ("result.json", "u_star.npy")
+"""The files a run writes into its directory (besides the figures ``target_*.png``)."""
 
 
 def load_targets(cfg: DictConfig) -> list[dict[str, Any]]:
@@ -78,6 +85,27 @@ def _ranker(cfg: DictConfig, scene: Scene, solver: SolverOptions) -> Ranker | No
 
 def run(cfg: DictConfig) -> dict[str, Any]:
     """Solve the configured targets; returns the summary (and writes files when asked)."""
+    from hydra.core.hydra_config import HydraConfig
+
+    overwrite = cfg.get("overwrite", False)
+    if not isinstance(overwrite, bool):
+        raise ValueError(f"overwrite: expected true/false, got {overwrite!r}")
+    out = Path(HydraConfig.get().runtime.output_dir) if HydraConfig.initialized() else Path.cwd()
+    with contextlib.ExitStack() as stack:
+        if cfg.save or cfg.plot:  # refused before solving; held until the files are written
+            stack.enter_context(locked_dir(out, what="run directory"))
+            found = [n for n in RESULTS if (out / n).exists()] if cfg.save else []
+            found += sorted(p.name for p in out.glob("target_*.png")) if cfg.plot else []
+            if found and not overwrite:
+                raise OutputExistsError(
+                    f"run directory {out} holds another run's results ({', '.join(found[:3])}"
+                    f"{', …' if len(found) > 3 else ''}); refusing to overwrite them (pass overwrite=true "
+                    "to replace them, or choose another hydra.run.dir)"
+                )
+        return _run(cfg, out)
+
+
+def _run(cfg: DictConfig, out: Path) -> dict[str, Any]:
     from morphnet import inverse
 
     torch.set_num_threads(max(1, int(cfg.threads)))
@@ -101,11 +129,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     summary = result.summary()
     summary["wall_s"] = wall
     print(f"verified {int(result.success.sum())}/{len(result)} in {wall:.2f} s", flush=True)
-    from hydra.core.hydra_config import HydraConfig
-
-    out = Path(HydraConfig.get().runtime.output_dir) if HydraConfig.initialized() else Path.cwd()
     if cfg.save:
-        out.mkdir(parents=True, exist_ok=True)
         rows = result.rows()
         for i, row in enumerate(rows):
             row["theta"] = result.equilibrium.theta[i].reshape(-1).tolist()
@@ -118,8 +142,9 @@ def run(cfg: DictConfig) -> dict[str, Any]:
             "summary": summary,
             "results": rows,
         }
-        (out / "result.json").write_text(json.dumps(payload, indent=2))
-        np.save(out / "u_star.npy", result.u.numpy())
+        write_json(out / "result.json", payload, indent=2, overwrite=True, lock=False)  # under the lock
+        with publish(out / "u_star.npy", overwrite=True, lock=False) as tmp, tmp.open("wb") as fh:
+            np.save(fh, result.u.numpy())
         print(f"saved {out / 'result.json'}")
     if cfg.plot:
         from morphnet.viz.inverse import plot_result

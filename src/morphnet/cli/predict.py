@@ -11,10 +11,13 @@ Inputs: ``.npy`` (``(n, n_u)`` float array), ``.csv`` (a header row naming the a
 columns are ignored) or ``.h5`` (a morphnet dataset: its ``actuation``; its stored labels are compared
 too). Outputs: ``.npy`` (a structured array: ``<strategy>``, ``<strategy>_name``, ``<strategy>_p``,
 ``<strategy>_prob``, ``regression`` and ``in_domain`` fields; loads with ``allow_pickle=False``), ``.csv``,
-or a table on stdout. ``in_domain`` is False for an actuation outside the surrogate's training domain (its
-prediction is an extrapolation; the run reports how many). A non-finite actuation is an error naming the
-sample. ``verify=true`` solves and labels the actuations with the checkpoint's scene, solver and
-labeller settings (or ``scene=NAME``) and reports the agreement per strategy and both run times.
+or a table on stdout; an existing output is replaced only with ``overwrite=true``, an output that is the
+input or the checkpoint is refused, and the file is published atomically under a lock next to it (a second
+``morphnet-predict`` writing the same output is refused with one line). ``in_domain`` is False for an
+actuation outside the surrogate's training domain (its prediction is an extrapolation; the run reports how
+many). A non-finite actuation is an error naming the sample. ``verify=true`` solves and labels the
+actuations with the checkpoint's scene, solver and labeller settings (or ``scene=NAME``) and reports the
+agreement per strategy and both run times.
 ``fallback=exact error_rate=δ`` solves and labels exactly every sample below the checkpoint's calibrated
 confidence threshold for δ and every sample outside the training domain (a ``fallback`` column says which;
 ``δ = 0``: all of them), so that a returned label is not exact with probability at most δ
@@ -23,10 +26,11 @@ confidence threshold for δ and every sample outside the training domain (a ``fa
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import sys
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -34,9 +38,12 @@ import numpy as np
 from omegaconf import DictConfig
 
 from morphnet.cli.common import hydra_entry
+from morphnet.util.files import check_output, locked, publish
 from morphnet.util.hydra import plain_config
 
-__all__ = ["read_actuations", "run", "verify", "write_predictions"]
+__all__ = ["check_prediction_output", "read_actuations", "run", "verify", "write_predictions"]
+
+OUTPUT_SUFFIXES = (".npy", ".csv")
 
 
 def read_actuations(path: str | Path, names: Sequence[str]) -> tuple[np.ndarray, dict[str, np.ndarray]]:
@@ -123,11 +130,38 @@ def _columns(pred: Any) -> tuple[list[str], list[np.ndarray]]:
     return names, cols
 
 
-def write_predictions(path: str | Path, u: np.ndarray, actuation_names: Sequence[str], pred: Any) -> Path:
-    """Write predictions to ``.npy`` (structured array) or ``.csv`` (actuation columns first)."""
+def check_prediction_output(
+    path: str | Path, inputs: Iterable[str | Path | None] = (), overwrite: bool = False
+) -> Path:
+    """Refuse, before predicting, an output of unknown type, one that is an input (``inputs``) or an
+    existing one without ``overwrite`` (:func:`morphnet.util.files.check_output`)."""
     p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    if p.suffix.lower() == ".npy":
+    if p.suffix.lower() not in OUTPUT_SUFFIXES:
+        raise ValueError(f"output {p}: unknown file type {p.suffix!r} (use .npy or .csv)")
+    return check_output(p, inputs=inputs, overwrite=overwrite, what="output")
+
+
+def write_predictions(
+    path: str | Path,
+    u: np.ndarray,
+    actuation_names: Sequence[str],
+    pred: Any,
+    overwrite: bool = True,
+    inputs: Iterable[str | Path | None] = (),
+    lock: bool = True,
+) -> Path:
+    """Write predictions to ``.npy`` (structured array) or ``.csv`` (actuation columns first), published
+    atomically (:func:`morphnet.util.files.publish`: ``overwrite``, ``inputs`` and ``lock`` as there)."""
+    p = check_prediction_output(path, inputs, overwrite)
+    with publish(p, overwrite=overwrite, inputs=inputs, lock=lock) as tmp:
+        _write_predictions(tmp, p.suffix.lower(), u, actuation_names, pred)
+    return p
+
+
+def _write_predictions(
+    tmp: Path, suffix: str, u: np.ndarray, actuation_names: Sequence[str], pred: Any
+) -> None:
+    if suffix == ".npy":
         fields: list[tuple[Any, ...]] = [(n, "f8") for n in actuation_names]
         for s in pred.strategies:
             width = max(len(x) for x in pred.class_names[s])
@@ -151,17 +185,15 @@ def write_predictions(path: str | Path, u: np.ndarray, actuation_names: Sequence
         out["in_domain"] = pred.in_domain.cpu().numpy()
         if pred.fallback is not None:
             out["fallback"] = pred.fallback.cpu().numpy()
-        np.save(p, out, allow_pickle=False)
-        return p
-    if p.suffix.lower() == ".csv":
-        names, cols = _columns(pred)
-        with p.open("w", newline="") as fh:
-            w = csv.writer(fh)
-            w.writerow([*actuation_names, *names])
-            for i in range(len(u)):
-                w.writerow([*(repr(float(x)) for x in u[i]), *(_fmt(c[i]) for c in cols)])
-        return p
-    raise ValueError(f"output {p}: unknown file type {p.suffix!r} (use .npy or .csv)")
+        with tmp.open("wb") as fh:
+            np.save(fh, out, allow_pickle=False)
+        return
+    names, cols = _columns(pred)
+    with tmp.open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow([*actuation_names, *names])
+        for i in range(len(u)):
+            w.writerow([*(repr(float(x)) for x in u[i]), *(_fmt(c[i]) for c in cols)])
 
 
 def _fmt(x: Any) -> str:
@@ -237,10 +269,6 @@ def verify(
 
 def run(cfg: DictConfig | Mapping[str, Any]) -> dict[str, Any]:
     """Predict (and optionally verify) the actuations of ``cfg.input`` with ``cfg.ckpt``."""
-    import torch
-
-    from morphnet.learning.surrogate import Surrogate
-
     c: dict[str, Any] = (
         plain_config(cfg, "ckpt=surrogate.pt input=u.npy") if isinstance(cfg, DictConfig) else dict(cfg)
     )
@@ -259,11 +287,28 @@ def run(cfg: DictConfig | Mapping[str, Any]) -> dict[str, Any]:
         "fallback",
         "error_rate",
         "confidence",
+        "overwrite",
         "hydra",
     }
     unknown = sorted(set(c) - allowed)
     if unknown:
         raise ValueError(f"{unknown[0]}: unknown key (allowed: {', '.join(sorted(allowed - {'hydra'}))})")
+    overwrite = c.get("overwrite", False)
+    if not isinstance(overwrite, bool):
+        raise ValueError(f"overwrite: expected true/false, got {overwrite!r}")
+    output = c.get("output") or None
+    with contextlib.ExitStack() as stack:
+        if output is not None:  # refused before any work; held until the file is published
+            check_prediction_output(output, (c.get("input"), c.get("ckpt")), overwrite)
+            stack.enter_context(locked(output, what="output"))
+        return _run(c, output, overwrite)
+
+
+def _run(c: dict[str, Any], output: str | None, overwrite: bool) -> dict[str, Any]:
+    import torch
+
+    from morphnet.learning.surrogate import Surrogate
+
     if c.get("threads"):
         torch.set_num_threads(int(c["threads"]))
     sur = Surrogate.load(c["ckpt"], scene=c.get("scene") or None, device=c.get("device", "cpu"))
@@ -321,8 +366,9 @@ def run(cfg: DictConfig | Mapping[str, Any]) -> dict[str, Any]:
             f"({sur.domain.describe(sur.actuation_names)}): their predictions are extrapolations "
             "(in_domain = false)"
         )
-    if c.get("output"):
-        path = write_predictions(c["output"], u, sur.actuation_names, pred)
+    if output is not None:
+        inputs = (c.get("input"), c.get("ckpt"))
+        path = write_predictions(output, u, sur.actuation_names, pred, overwrite, inputs, lock=False)
         summary["output"] = str(path)
         print(f"predictions: {path}")
     else:

@@ -492,7 +492,13 @@ def generate(config: GenerateConfig, echo: Callable[[str], None] = print) -> dic
         return _already_complete(job, echo)
     job.workdir.mkdir(exist_ok=True)
     with _locked(job.workdir):
-        if job.existing_target():  # another process published it since the check above
+        try:
+            published = job.existing_target()  # another process may have published it since the check
+        except DatasetExistsError:
+            if not (job.workdir / "manifest.json").exists():  # the work directory is only this run's
+                shutil.rmtree(job.workdir, ignore_errors=True)
+            raise
+        if published:
             shutil.rmtree(job.workdir, ignore_errors=True)
             return _already_complete(job, echo)
         job.prepare_workdir()

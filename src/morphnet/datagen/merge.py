@@ -119,11 +119,6 @@ def merge(
         DatasetExistsError: ``out`` exists and is something else (without ``overwrite``).
     """
     out = Path(out)
-    if not out.parent.is_dir():
-        raise MergeError(
-            f"out: the directory {out.parent} does not exist (the merged file refers to its shards by paths "
-            "relative to it; create the directory first)"
-        )
     if shards is None:
         n, present = find_shards(out)
         missing = [i for i in range(n) if i not in present]
@@ -141,6 +136,11 @@ def merge(
         n = len(paths)
         if n == 0:
             raise MergeError("no shards given")
+    if not out.parent.is_dir():
+        raise MergeError(
+            f"out: the directory {out.parent} does not exist (the merged file refers to its shards by paths "
+            "relative to it; create the directory first)"
+        )
     for i, path in enumerate(paths):
         if same_file(out, path):
             raise MergeError(

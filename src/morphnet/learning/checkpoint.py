@@ -19,9 +19,7 @@ metadata as plain hyperparameters and load the same way.
 from __future__ import annotations
 
 import json
-import os
 import pickle
-import tempfile
 import zipfile
 from collections.abc import Mapping
 from pathlib import Path
@@ -29,6 +27,8 @@ from typing import Any
 
 import torch
 from torch import Tensor
+
+from morphnet.util.files import publish
 
 __all__ = [
     "CHECKPOINT_FORMAT",
@@ -86,8 +86,9 @@ def write_checkpoint(
     metadata: Mapping[str, Any],
     tensors: Mapping[str, Tensor] | None = None,
 ) -> Path:
-    """Writes a surrogate file atomically (temporary name in the same folder, then rename); ``tensors``:
-    other plain tensors stored beside the weights."""
+    """Writes a surrogate file atomically (:func:`morphnet.util.files.publish`: temporary name in the same
+    folder, fsync, rename, under the lock next to it); ``tensors``: other plain tensors stored beside the
+    weights."""
     path = Path(path)
     meta = check_metadata(metadata, str(path))
     payload = {
@@ -98,15 +99,8 @@ def write_checkpoint(
     }
     if tensors:
         payload["tensors"] = {k: v.detach().cpu().contiguous() for k, v in tensors.items()}
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
+    with publish(path, overwrite=True) as tmp:
         torch.save(payload, tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
     return path
 
 

@@ -3,14 +3,19 @@ data module, the network and the Lightning trainer, trains, evaluates on the tes
 exports ``surrogate.pt`` (the ``morphnet-train`` console script calls it; tests call it with ``compose``).
 
 Next to the best checkpoint (``<output_dir>/checkpoints/``) go ``surrogate.pt`` (the weights_only-loadable
-export for :class:`morphnet.Surrogate`), ``test_metrics.json`` and the metric plots.
+export for :class:`morphnet.Surrogate`), ``summary.json``, ``test_metrics.json`` (strict JSON) and the metric
+plots, each published atomically (:mod:`morphnet.util.files`). The run holds a lock in ``output_dir``
+(``.lock``: a second run into it is refused) and refuses an ``output_dir`` that holds another run's
+artefacts unless ``overwrite=true``; splits too small to choose a checkpoint, test or calibrate on are
+refused before training.
 """
 
 from __future__ import annotations
 
+import contextlib
 import inspect
-import json
 import logging
+import secrets
 import sys
 import time
 import warnings
@@ -20,6 +25,7 @@ from typing import Any
 
 from omegaconf import DictConfig, OmegaConf
 
+from morphnet.util.files import OutputExistsError, locked_dir, write_json
 from morphnet.util.progress import is_terminal
 
 log = logging.getLogger(__name__)
@@ -27,6 +33,7 @@ log = logging.getLogger(__name__)
 _TOP_KEYS = {
     "seed",
     "output_dir",
+    "overwrite",
     "threads",
     "evaluate",
     "plots",
@@ -55,7 +62,62 @@ def _output_dir(cfg: Mapping[str, Any]) -> Path:
 
     if HydraConfig.initialized():
         return Path(HydraConfig.get().runtime.output_dir)
-    return Path("outputs") / "train" / time.strftime("%Y-%m-%d_%H-%M-%S")
+    return Path("outputs") / "train" / f"{time.strftime('%Y-%m-%d_%H-%M-%S')}-{secrets.token_hex(3)}"
+
+
+ARTEFACTS = ("surrogate.pt", "summary.json", "test_metrics.json")
+"""The files a run exports next to its best checkpoint."""
+
+
+def _check_artefacts(ckpt_dirs: list[Path], out_dir: Path, overwrite: bool) -> None:
+    """Refuse an ``output_dir`` whose checkpoint folder holds another run's artefacts (without overwrite)."""
+    if overwrite:
+        return
+    found: list[str] = []
+    for d in dict.fromkeys(ckpt_dirs):
+        if d.is_dir():
+            found += [str(p) for p in sorted(d.iterdir()) if p.name in ARTEFACTS or p.suffix == ".ckpt"]
+    if found:
+        shown = ", ".join(found[:3]) + (f", … {len(found) - 3} more" if len(found) > 3 else "")
+        raise OutputExistsError(
+            f"output_dir: {out_dir} holds another run's artefacts ({shown}); refusing to overwrite them "
+            "(pass overwrite=true to replace them, or choose another output_dir)"
+        )
+
+
+def _monitors_val(callbacks: Mapping[str, Any] | None) -> bool:
+    """Whether a configured checkpoint or early-stopping callback watches a validation metric."""
+    for name in ("model_checkpoint", "early_stopping"):
+        kwargs = (callbacks or {}).get(name)
+        if isinstance(kwargs, Mapping) and str(kwargs.get("monitor") or "").startswith("val"):
+            return True
+    return False
+
+
+def check_splits(data: Mapping[str, Any], needs_val: bool, needs_test: bool) -> None:
+    """Refuse, before training, a validation split the checkpoint choice needs or a test split the
+    evaluation and the calibration need that is empty (``data``: the data module's ``metadata()["data"]``)."""
+    counts = (
+        f"{data['n_train']} train / {data['n_val']} validation / {data['n_test']} test samples after the "
+        f"split {list(data['split'])} and the filters"
+    )
+    source = f"data.path {data['path']} ({data['n_file']} sample{'s' if data['n_file'] != 1 else ''})"
+    if needs_val and not data["n_val"]:
+        raise ValueError(
+            f"{source} leaves {counts}: the validation split, on which the checkpoint is chosen, is empty; "
+            "give more samples or a larger validation fraction in data.split"
+        )
+    if needs_test and not data["n_test"]:
+        if data.get("test_path"):
+            raise ValueError(
+                f"data.test_path: {data['test_path']} has no usable test sample (0 after dropping "
+                "unconverged samples and non-finite labels); the test metrics and the calibration need "
+                "them: give another test file, or evaluate=false calibrate=false"
+            )
+        raise ValueError(
+            f"{source} leaves {counts}: the test split, which the test metrics and the calibration "
+            "need, is empty; give more samples, data.test_path=FILE, or evaluate=false calibrate=false"
+        )
 
 
 def _check_keys(where: str, data: Mapping[str, Any], allowed: set[str]) -> None:
@@ -178,8 +240,7 @@ def evaluate(surrogate: Any, split: Mapping[str, Any], out_dir: Path, plots: boo
             "mae": float(err.abs().mean()),
             "rmse_per_output": err.pow(2).mean(0).sqrt().tolist(),
         }
-    out_dir.mkdir(parents=True, exist_ok=True)
-    (out_dir / "test_metrics.json").write_text(json.dumps(result, indent=1))
+    write_json(out_dir / "test_metrics.json", result, overwrite=True)
     if plots and len(u):
         from morphnet.viz.learning import plot_report
 
@@ -223,15 +284,16 @@ def _quiet_lightning() -> None:
 def train(cfg: DictConfig | Mapping[str, Any]) -> dict[str, Any]:
     """Train on ``cfg.data.path``; returns a summary (``best_checkpoint``, ``surrogate``, ``test``).
 
-    Runs on every rank under multi-process DDP; only rank 0 evaluates and exports.
+    Runs on every rank under multi-process DDP; only rank 0 holds the lock of ``output_dir``, evaluates and
+    exports.
+
+    Raises:
+        OutputExistsError: ``output_dir`` holds another run's artefacts (without ``overwrite``).
+        OutputBusyError: another run is writing ``output_dir``.
+        ValueError: a bad config, or a split too small (:func:`check_splits`).
     """
     import pytorch_lightning as pl
     import torch
-
-    from morphnet.learning.datamodule import DataConfig, MorphDataModule
-    from morphnet.learning.module import MorphModule
-    from morphnet.learning.net import make_spec
-    from morphnet.learning.surrogate import Surrogate
 
     if isinstance(cfg, DictConfig):
         missing = sorted(OmegaConf.missing_keys(cfg))
@@ -243,9 +305,30 @@ def train(cfg: DictConfig | Mapping[str, Any]) -> dict[str, Any]:
     _check_keys("model", model_cfg, _MODEL_KEYS)
     if c.get("threads"):
         torch.set_num_threads(int(c["threads"]))
+    overwrite = c.get("overwrite", False)
+    if not isinstance(overwrite, bool):
+        raise ValueError(f"overwrite: expected true/false, got {overwrite!r}")
     pl.seed_everything(int(c["seed"]), workers=True, verbose=False)
     out_dir = _output_dir(c)
     ckpt_dir = out_dir / "checkpoints"
+    from pytorch_lightning.utilities.rank_zero import rank_zero_only
+
+    with contextlib.ExitStack() as stack:
+        if int(getattr(rank_zero_only, "rank", 0)) == 0:  # other DDP ranks run inside rank 0's run
+            stack.enter_context(locked_dir(out_dir, what="output_dir"))
+            mc = (c.get("callbacks") or {}).get("model_checkpoint") or {}
+            dirs = [ckpt_dir, *([Path(str(mc["dirpath"]))] if mc.get("dirpath") else [])]
+            _check_artefacts(dirs, out_dir, overwrite)
+        return _train(c, model_cfg, out_dir, ckpt_dir)
+
+
+def _train(c: dict[str, Any], model_cfg: dict[str, Any], out_dir: Path, ckpt_dir: Path) -> dict[str, Any]:
+    import pytorch_lightning as pl
+
+    from morphnet.learning.datamodule import DataConfig, MorphDataModule
+    from morphnet.learning.module import MorphModule
+    from morphnet.learning.net import make_spec
+    from morphnet.learning.surrogate import Surrogate
 
     dm = MorphDataModule(
         DataConfig.from_mapping(c["data"]),
@@ -262,6 +345,12 @@ def train(cfg: DictConfig | Mapping[str, Any]) -> dict[str, Any]:
         **{k: model_cfg[k] for k in _MODEL_ARCH if k in model_cfg},
     )
     meta["seed"] = int(c["seed"])
+    fast = bool(dict(c["trainer"]).get("fast_dev_run"))  # no checkpoint is chosen in a fast dev run
+    check_splits(
+        meta["data"],
+        needs_val=_monitors_val(c.get("callbacks")) and not fast,
+        needs_test=bool(c.get("evaluate", True) or c.get("calibrate", True)),
+    )
     module = MorphModule(meta, model_cfg.get("optim"))
 
     tkw = trainer_kwargs(c["trainer"])
@@ -325,8 +414,7 @@ def train(cfg: DictConfig | Mapping[str, Any]) -> dict[str, Any]:
                     f"{s:>10} {r['accuracy']:9.4%} {r['majority_accuracy']:9.4%} {r['ece']:7.4f} {r['n']:8d}"
                 )
         print("test split:\n" + "\n".join(lines), flush=True)
-    (export_dir / "summary.json").parent.mkdir(parents=True, exist_ok=True)
-    (export_dir / "summary.json").write_text(json.dumps(summary, indent=1, default=str))
+    write_json(export_dir / "summary.json", summary, overwrite=True)
     print(
         f"best checkpoint: {best or '(none saved; see surrogate)'}\nsurrogate: {surrogate_path}", flush=True
     )

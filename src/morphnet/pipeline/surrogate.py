@@ -52,6 +52,7 @@ def train(ctx: Context) -> SuiteReport:
         f"trainer.enable_progress_bar={str(ctx.progress).lower()}",
         "trainer.enable_model_summary=false",
         "plots=false",  # the evaluation stage draws them into the report folder
+        "overwrite=true",  # out/train is the pipeline's own: a re-run that does not reuse it retrains there
         *([f"threads={ctx.threads}"] if ctx.threads else []),
     ]
     ctx.command("train", "morphnet-train", args)

@@ -2,10 +2,10 @@
 
 * :func:`check_output` refuses, before any work, an output that is one of the inputs (the same file under
   any name), a directory, or an existing file without ``overwrite``;
-* :func:`locked` holds an advisory ``fcntl`` lock on a lock file next to the output
-  (``.<name>.lock``, removed afterwards) for as long as a process writes it: a second writer of the same
-  output — another process or another thread — is refused with one line (:class:`OutputBusyError`)
-  instead of mixing its bytes into the first one's;
+* :func:`locked` holds an advisory ``fcntl`` lock on a lock file next to the output (``.<name>.lock``,
+  removed afterwards; :func:`locked_dir`: ``.lock`` inside a run directory) for as long as a process
+  writes it: a second writer of the same output — another process or another thread — is refused with one
+  line (:class:`OutputBusyError`) instead of mixing its bytes into the first one's;
 * :func:`publish` writes to a temporary file in the output's directory, fsyncs it, renames it over the
   output (``os.replace``: readers see the old file or the new one, never a part) and fsyncs the directory;
   an exception (or ``kill -9``) leaves the old output as it was.
@@ -37,6 +37,7 @@ __all__ = [
     "json_safe",
     "lock_path",
     "locked",
+    "locked_dir",
     "publish",
     "same_file",
     "write_bytes",
@@ -126,9 +127,18 @@ def check_output(
 
 
 def lock_path(path: PathLike) -> Path:
-    """The lock file of an output: ``.<name>.lock`` in the same directory."""
+    """The lock file of an output file: ``.<name>.lock`` in the same directory."""
     p = Path(path)
     return p.with_name(f".{p.name}.lock")
+
+
+def locked_dir(
+    directory: PathLike, *, what: str = "output directory"
+) -> contextlib.AbstractContextManager[Path]:
+    """:func:`locked` for a run directory (created), with its lock file ``.lock`` inside it."""
+    d = Path(directory)
+    d.mkdir(parents=True, exist_ok=True)
+    return locked(d, what=what, lock_file=d / ".lock")
 
 
 @contextlib.contextmanager
