@@ -9,7 +9,8 @@ Examples::
     morphnet-pipeline pipeline.n_train=400000 pipeline.epochs=30 threads=2
 
 Writes ``report.md``, ``report.json`` and ``figures/*.png`` into ``out`` (default
-``outputs/pipeline/<scene>/<time>``), with the data in ``out/data`` and the training run in ``out/train``.
+``outputs/pipeline/<scene>/<time>-<id>``, ``<id>`` a random token per run), with the data in ``out/data``
+and the training run in ``out/train``.
 See ``conf/pipeline.yaml`` and ``conf/pipeline/*.yaml``; :mod:`morphnet.pipeline` does the work.
 """
 

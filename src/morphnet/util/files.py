@@ -8,7 +8,8 @@
   line (:class:`OutputBusyError`) instead of mixing its bytes into the first one's;
 * :func:`publish` writes to a temporary file in the output's directory, fsyncs it, renames it over the
   output (``os.replace``: readers see the old file or the new one, never a part) and fsyncs the directory;
-  an exception (or ``kill -9``) leaves the old output as it was.
+  an exception leaves the old output as it was (and no temporary file; a ``kill -9`` may leave a
+  ``.<name>.*.tmp`` beside it, never a torn output).
 
 :func:`write_bytes`, :func:`write_text` and :func:`write_json` (strict JSON: a NaN or an infinity is
 written as ``null``) publish a whole payload in one call.
