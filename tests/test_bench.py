@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import functools
+import itertools
 import json
 import math
 from pathlib import Path
@@ -15,11 +17,9 @@ from hydra.errors import ConfigCompositionException
 
 from morphnet.cli.bench import run
 from morphnet.util.hydra import conf_dir
+from tests.conftest import compose_config
 
-
-def _compose(overrides: list[str]) -> Any:
-    with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
-        return compose("bench", overrides=overrides)
+_compose = functools.partial(compose_config, "bench")
 
 
 @pytest.fixture(scope="module")
@@ -39,7 +39,7 @@ def quick_report(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
             "solver.quick_overrides.scenes=[mag3_planar,tendon_spatial]",
             "solver.quick_overrides.n=200",
             "solver.quick_overrides.scipy_n=5",
-        ]
+        ],
     )
     md = run(cfg)
     torch.set_num_threads(threads)
@@ -173,7 +173,7 @@ def test_a_failing_suite_is_reported_and_the_others_kept(tmp_path: Path) -> None
             "labeller.n_directions=[20]",
             "labeller.repeats=1",
             "labeller.equilibria.n=0",
-        ]
+        ],
     )
     text = run(cfg).read_text()
     data = json.loads((tmp_path / "report.json").read_text())
@@ -213,3 +213,66 @@ def test_certify_suite_quick(tmp_path: Path) -> None:
         assert r["certified_rate"]["initial"] > 0.8, r
     assert scenes["mag3_spatial"]["bound_ratio_max"] < 1
     assert "certified but wrong" in text
+
+
+def test_datagen_suite_quick(tmp_path: Path) -> None:
+    """The datagen suite at small sizes: every stage timed, the file written, two shards merged, and the
+    memory runs in fresh processes."""
+    overrides = [
+        "suites=[datagen]",
+        "quick=true",
+        f"out={tmp_path}",
+        "datagen.block_size=1024",
+        "datagen.threads=1",
+        "datagen.quick_overrides.n=2048",
+        "datagen.quick_overrides.rss_n=[2048]",
+        "datagen.quick_overrides.chunk_size=2048",
+        "datagen.quick_overrides.rss_chunk_size=2048",
+    ]
+    threads = torch.get_num_threads()
+    text = run(_compose(overrides)).read_text()
+    assert torch.get_num_threads() == threads  # the suite's own thread count is undone
+    data = json.loads((tmp_path / "report.json").read_text())["datagen"]
+    assert "error" not in data, data.get("traceback")
+    stages = data["stage_s_per_sample"]
+    assert set(stages) == {"sample", "solve", "label_initial", "label_distal", "label_max"}
+    assert all(v > 0 for v in stages.values())
+    th = data["throughput"]
+    assert th["n"] == 2048 and th["converged_rate"] == 1.0 and 50 < th["bytes_per_sample"] < 1000
+    assert th["end_to_end_samples_per_s"] > 0 and th["compute_samples_per_s"] > 0
+    assert data["parallel"]["procs"] == 2 and len(data["parallel"]["shard_wall_s"]) == 2
+    floor, job = data["memory"]
+    assert floor["n"] == 0 and job["n"] == 2048
+    assert job["bytes_per_sample"] == pytest.approx(th["bytes_per_sample"], rel=0.01)  # the same job
+    assert 0 < floor["own_peak_rss_mib"] <= job["own_peak_rss_mib"] <= job["peak_rss_mib"]
+    assert "## datagen" in text and "shard processes × 1 thread" in text
+
+
+def test_hybrid_suite_quick(tmp_path: Path) -> None:
+    """The hybrid suite at small sizes, inside an initialised Hydra as the console script runs it (the
+    suite composes morphnet-train): δ = 0 solves every sample, larger δ fall back less."""
+    threads = torch.get_num_threads()
+    overrides = [
+        "suites=[hybrid]",
+        "quick=true",
+        f"out={tmp_path}",
+        "hybrid.quick_overrides.data.n_train=4000",
+        "hybrid.quick_overrides.data.n_test=1000",
+        "hybrid.quick_overrides.data.epochs=2",
+        "hybrid.quick_overrides.n_fresh=1000",
+    ]
+    with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
+        text = run(compose("bench", overrides=overrides)).read_text()
+    assert torch.get_num_threads() == threads
+    data = json.loads((tmp_path / "report.json").read_text())["hybrid"]
+    assert "error" not in data, data.get("traceback")
+    assert data["config"]["data"]["n_train"] == 4000 and data["config"]["data"]["models"] == [[64, 3]]
+    assert data["n_calibration"] > 900 and data["surrogate_samples_per_s"] > data["exact_samples_per_s"]
+    average = [r for r in data["rows"] if r["confidence"] is None]
+    assert [r["error_rate"] for r in average] == [0.0, 1e-4, 1e-3, 1 / (data["n_calibration"] + 1)]
+    zero = average[0]
+    assert zero["fallback_rate"] == 1.0 and zero["agreement"] > 0.999
+    by_rate = sorted(average, key=lambda r: r["error_rate"])
+    assert all(a["fallback_rate"] >= b["fallback_rate"] for a, b in itertools.pairwise(by_rate))
+    assert [r["error_rate"] for r in data["rows"] if r["confidence"] == 0.95] == [1e-4, 1e-3]
+    assert all(r["samples_per_s"] > 0 for r in data["rows"]) and "## hybrid" in text

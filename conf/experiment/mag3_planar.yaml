@@ -8,7 +8,7 @@ data:
   batch_size: 1024
 model:
   hidden: 64              # 64x3 + field features + angle harmonics: ≥ 99.7 % on every strategy at 1.9·10⁵
-  depth: 3                # samples, ~6·10⁵ predictions/s on one core (benchmarks/bench_surrogate.py)
+  depth: 3                # samples, ~6·10⁵ predictions/s on one core (morphnet-bench 'suites=[surrogate]')
   harmonics: 4
   optim:
     lr: 3.0e-3

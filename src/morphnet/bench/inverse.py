@@ -48,9 +48,6 @@ Configuration (the ``inverse:`` section of ``conf/bench.yaml``; every key option
 ``quick_overrides``       replaced keys when ``quick`` (absent: :data:`QUICK` — planar only, 8 targets,
                           3 latency calls, 2 SciPy targets, a tiny default surrogate; < 60 s)
 ========================  =====================================================================
-
-Entry points: the ``inverse`` suite of ``morphnet-bench`` (:func:`run`) and
-``benchmarks/bench_inverse.py``.
 """
 
 from __future__ import annotations
@@ -68,7 +65,7 @@ from typing import Any
 
 import torch
 
-from morphnet.bench.report import Echo, SuiteReport, markdown_table
+from morphnet.bench.report import Echo, SuiteReport, markdown_table, save_figure, style_axes, suite_report
 from morphnet.physics.scene import Scene
 from morphnet.util.options import from_mapping
 from morphnet.util.version import __version__
@@ -480,26 +477,20 @@ def plot_success_time(result: Mapping[str, Any], path: Path) -> Path:
         ax.plot([], [], mk, color="0.6", mec="k", label=m)
     lowest = min((100 * r["success"] for r in result["rows"]), default=100.0)
     ax.set_ylim(min(90.0, lowest - 2.0), 100.8)
-    ax.set_xlabel("median wall time per target (s, one call per target)")
-    ax.set_ylabel("verified success (%)")
-    ax.set_title("Inverse solver: verified success vs time per target")
-    ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    style_axes(
+        ax,
+        "median wall time per target (s, one call per target)",
+        "verified success (%)",
+        "Inverse solver: verified success vs time per target",
+    )
+    return save_figure(fig, path)
 
 
 def run(cfg: Mapping[str, Any], out_dir: Path, quick: bool, echo: Echo) -> SuiteReport:
     """The ``inverse`` suite of ``morphnet-bench``."""
     conf = config_from(cfg, quick)
     result = bench_inverse(conf, echo, Path(out_dir) / "inverse_work")
-    fig = plot_success_time(result, Path(out_dir) / "inverse_success_vs_time.png")
-    return SuiteReport(
-        name="inverse",
-        markdown=markdown(result),
-        figures=[fig],
-        data={"config": asdict(conf), "speedups": speedups(result["rows"]), **result},
+    figure = plot_success_time(result, Path(out_dir) / "inverse_success_vs_time.png")
+    return suite_report(
+        "inverse", conf, result, markdown(result), [figure], speedups=speedups(result["rows"])
     )

@@ -10,8 +10,6 @@ measured against the time per curve for several K. Every timing is the median of
 one warm-up run; the CPU column (process time over all threads, per curve) is the steadier figure on a
 shared machine (run with one torch thread there: spinning OpenMP workers that wait for a busy core
 multiply the time of every small op).
-
-Entry points: the ``labeller`` suite of ``morphnet-bench`` (:func:`run`) and ``benchmarks/bench_morse.py``.
 """
 
 from __future__ import annotations
@@ -21,14 +19,14 @@ import platform
 import statistics
 import time
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
-from morphnet.bench.report import Echo, SuiteReport, markdown_table
+from morphnet.bench.report import Echo, SuiteReport, markdown_table, save_figure, style_axes, suite_report
 from morphnet.morphology import morse
 from morphnet.physics.scene import Scene
 from morphnet.util.options import from_mapping
@@ -49,7 +47,7 @@ __all__ = [
 
 @dataclass
 class LabellerBenchConfig:
-    """Sizes of the labeller benchmark (``conf/bench/labeller.yaml``; ``benchmarks/bench_morse.py``)."""
+    """Sizes of the labeller benchmark (``conf/bench/labeller.yaml``)."""
 
     n_links: int = 21
     step: float = 0.45
@@ -314,15 +312,13 @@ def plot_sampled(result: Mapping[str, Any], path: Path) -> Path:
             mec="k",
             label=f"exact max, {ex['source']}",
         )
-    ax.set_xlabel("time per curve (µs)")
-    ax.set_ylabel("curves whose maximal count is missed (%)")
-    ax.set_title("Morse labeller: sampled search vs exact maximum")
-    ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    style_axes(
+        ax,
+        "time per curve (µs)",
+        "curves whose maximal count is missed (%)",
+        "Morse labeller: sampled search vs exact maximum",
+    )
+    return save_figure(fig, path)
 
 
 def config_from(cfg: Mapping[str, Any], quick: bool) -> LabellerBenchConfig:
@@ -337,7 +333,5 @@ def run(cfg: Mapping[str, Any], out_dir: Path, quick: bool, echo: Echo) -> Suite
     """The ``labeller`` suite of ``morphnet-bench``."""
     conf = config_from(cfg, quick)
     result = bench_labeller(conf, echo)
-    fig = plot_sampled(result, out_dir / "labeller_sampled_vs_exact.png")
-    return SuiteReport(
-        name="labeller", markdown=markdown(result), figures=[fig], data={"config": asdict(conf), **result}
-    )
+    figure = plot_sampled(result, out_dir / "labeller_sampled_vs_exact.png")
+    return suite_report("labeller", conf, result, markdown(result), [figure])

@@ -30,7 +30,7 @@ import numpy as np
 import torch
 
 from morphnet import references as ref
-from morphnet.bench.report import Echo, SuiteReport, markdown_table
+from morphnet.bench.report import Echo, SuiteReport, markdown_table, save_figure
 from morphnet.morphology import morse
 from morphnet.physics.loads import DipoleField, Tendon, TipForce, UniformField
 from morphnet.physics.robot import Magnet, Robot
@@ -287,6 +287,28 @@ def _mt(b: Sequence[float]) -> str:
     return "B=(" + ", ".join(f"{x:g}" for x in b) + ") mT"
 
 
+def _epm_case(
+    name: str,
+    description: str,
+    moments: tuple[tuple[float, float], ...],
+    scene: Callable[[int, str], Scene],
+    pose: Sequence[float],
+    reference: Callable[[Any], dict[str, Any]],
+    interior: bool = False,
+) -> Case:
+    """A case whose levels are the moments of an EPM at ``pose``."""
+    return Case(
+        name,
+        description,
+        moments,
+        scene,
+        lambda lv: np.array([*pose, *lv]),
+        reference,
+        lambda lv: f"m_A=({lv[0]:g}, {lv[1]:g}) A·m²",
+        interior,
+    )
+
+
 CASES: dict[str, Case] = {
     c.name: c
     for c in (
@@ -308,14 +330,13 @@ CASES: dict[str, Case] = {
             _elastica_ref,
             lambda lv: f"α={lv[0]:g}, ψ={lv[1]:.3g}",
         ),
-        Case(
+        _epm_case(
             "epm",
             "tip magnet and a point-dipole EPM at (30, 120) mm: planar Kirchhoff BVP (solve_bvp, §7.4)",
             ((0.0, 50.0), (0.0, 100.0)),
             epm_scene,
-            lambda lv: np.array([*EPM_CASE["p_epm"], *lv]),
+            EPM_CASE["p_epm"],
             _epm_ref,
-            lambda lv: f"m_A=({lv[0]:g}, {lv[1]:g}) A·m²",
         ),
         Case(
             "magnets_planar",
@@ -338,15 +359,14 @@ CASES: dict[str, Case] = {
             _mt,
             interior=True,
         ),
-        Case(
+        _epm_case(
             "epm_inside",
             "magnets at L/2 (−) and L (+) in the field of an EPM at (30, 110) mm: Kirchhoff rod with "
             "field-gradient forces (shooting)",
             ((20.0, 90.0), (0.0, 120.0)),
             epm_inside_scene,
-            lambda lv: np.array([*EPM_INSIDE["p_epm"], *lv]),
+            EPM_INSIDE["p_epm"],
             _epm_inside_ref,
-            lambda lv: f"m_A=({lv[0]:g}, {lv[1]:g}) A·m²",
             interior=True,
         ),
         Case(
@@ -510,10 +530,7 @@ def _plot(rows: list[dict[str, Any]], path: Path) -> Path:
         ax.grid(True, which="both", alpha=0.3)
     handles, labels = axes[1].get_legend_handles_labels()
     fig.legend(handles, labels, loc="lower center", ncol=6, fontsize=7)
-    fig.tight_layout(rect=(0, 0.22, 1, 1))
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path, rect=(0, 0.22, 1, 1))
 
 
 # ------------------------------------------------------------------------------------------- scenes

@@ -26,7 +26,7 @@ import math
 import os
 import time
 from collections.abc import Mapping
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -34,7 +34,7 @@ import numpy as np
 import torch
 
 from morphnet import sensing
-from morphnet.bench.report import Echo, SuiteReport, markdown_table
+from morphnet.bench.report import Echo, SuiteReport, markdown_table, save_figure, suite_report
 from morphnet.morphology import morse
 from morphnet.morphology import points as morse_points
 from morphnet.morphology.measurements import synthetic
@@ -211,10 +211,7 @@ def plot_labels(result: Mapping[str, Any], path: Path) -> Path:
     axes[0].set_ylabel("labels wrong (%), mean over scenes")
     axes[0].legend(fontsize=8)
     fig.suptitle("Morse labels of measured centrelines against the true equilibrium")
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 def plot_fit(result: Mapping[str, Any], path: Path) -> Path:
@@ -243,10 +240,7 @@ def plot_fit(result: Mapping[str, Any], path: Path) -> Path:
     b.set_ylim(0, 100)
     b.grid(alpha=0.3)
     fig.suptitle("State estimation from measured centrelines")
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 def markdown(result: Mapping[str, Any]) -> str:
@@ -316,6 +310,4 @@ def run(cfg: Mapping[str, Any], out_dir: Path, quick: bool, echo: Echo) -> Suite
         plot_labels(result, out_dir / "sensing_labels_vs_noise.png"),
         plot_fit(result, out_dir / "sensing_fit_vs_noise.png"),
     ]
-    return SuiteReport(
-        name="sensing", markdown=markdown(result), figures=figures, data={"config": asdict(conf), **result}
-    )
+    return suite_report("sensing", conf, result, markdown(result), figures)

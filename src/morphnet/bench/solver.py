@@ -50,25 +50,18 @@ after each scene, and a fresh subprocess that solves one batch of the scene in f
 
 On two cores shared with other jobs two intra-op threads made the solver 3-15x slower than one (the
 OpenMP barriers of its many small batched ops wait for a descheduled thread): use one thread there.
-
-Entry points: the ``solver`` suite of ``morphnet-bench`` (:func:`run`) and ``benchmarks/bench_solver.py``.
 """
 
 from __future__ import annotations
 
-import cProfile
-import io
 import json
 import math
 import platform
-import pstats
-import resource
 import statistics
 import subprocess
-import sys
 import time
 from collections.abc import Mapping, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -77,7 +70,18 @@ import scipy
 import torch
 from scipy.optimize import minimize
 
-from morphnet.bench.report import Echo, SuiteReport, git_revision
+from morphnet.bench.report import (
+    Echo,
+    SuiteReport,
+    git_revision,
+    markdown_table,
+    maxrss_mib,
+    python_json,
+    rss_mib,
+    save_figure,
+    style_axes,
+    suite_report,
+)
 from morphnet.physics.equilibrium import Equilibrium, SolverOptions
 from morphnet.physics.scene import Scene
 from morphnet.util.options import from_mapping
@@ -91,11 +95,9 @@ __all__ = [
     "memory_probe_child",
     "newton_correction",
     "plot_throughput",
-    "profile_scene",
     "random_fields",
     "run",
     "scipy_solve",
-    "write_json",
 ]
 
 SCENES = ("mag3_planar", "mag3_spatial")
@@ -107,7 +109,7 @@ SCIPY_DIRECT_GTOL = 1e-8  # ‖∇U‖₂ in EI/L: stopping tolerance of the dir
 
 @dataclass
 class SolverBenchConfig:
-    """Sizes of the solver benchmark (``conf/bench/solver.yaml``; ``benchmarks/bench_solver.py`` flags).
+    """Sizes of the solver benchmark (``conf/bench/solver.yaml``).
 
     ``n`` and ``scipy_n`` are an int for every scene or a mapping scene → int (``scipy_n`` default:
     :data:`DEFAULT_N_SCIPY`, else 100).
@@ -171,26 +173,6 @@ def chunk_size_used(scene: Scene, requested: int | None) -> int | None:
         return int(auto_chunk(scene))
     except Exception:  # private helper; report "auto" if it moved
         return None
-
-
-def maxrss_mib() -> float:
-    """Peak resident set size of this process so far (MiB), ``getrusage(RUSAGE_SELF).ru_maxrss``.
-
-    On Linux a freshly exec'd child inherits the parent's ``ru_maxrss``; the memory probe therefore
-    uses :func:`rss_mib` (``/proc/self/status``), which is per address space.
-    """
-    scale = 1.0 / 1024 if sys.platform != "darwin" else 1.0 / 2**20
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * scale
-
-
-def rss_mib() -> tuple[float, float]:
-    """``(current, peak)`` resident set size (MiB) of this address space; ``ru_maxrss`` if no /proc."""
-    try:
-        fields = dict(line.split(":", 1) for line in Path("/proc/self/status").read_text().splitlines())
-        return float(fields["VmRSS"].split()[0]) / 1024, float(fields["VmHWM"].split()[0]) / 1024
-    except (OSError, KeyError, ValueError):
-        peak = maxrss_mib()
-        return peak, peak
 
 
 # ---------------------------------------------------------------------------------------------- scipy
@@ -465,10 +447,7 @@ def run_memory_probe(name: str, index: int, cfg: SolverBenchConfig, echo: Echo) 
         f"{cfg.n_for(name)}, {cfg.seed}, {index}, {torch.get_num_threads()}, {cfg.chunk_size!r})"
     )
     try:
-        out = subprocess.run(
-            [sys.executable, "-c", call], capture_output=True, text=True, check=True, timeout=1200
-        )
-        return json.loads(out.stdout.strip().splitlines()[-1])
+        return python_json(call, timeout=1200)[0]
     except (subprocess.SubprocessError, ValueError, IndexError) as exc:
         echo(f"memory probe for {name} failed: {exc}")
         return None
@@ -706,10 +685,7 @@ def plot_scaling(rows: Sequence[Mapping[str, Any]], path: Path) -> Path:
     axes[0].legend(fontsize=7)
     axes[0].set_title("cost of a Newton iteration against N")
     axes[1].set_title("throughput against N")
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 def markdown(
@@ -717,6 +693,60 @@ def markdown(
 ) -> str:
     """The tables of :func:`bench_scene` results (throughput vs scipy; float32; continuation vs direct)."""
     threads = results[0]["threads"] if results else torch.get_num_threads()
+    main, f32, direct = [], [], []
+    for r in results:
+        t, s, c, f = r["torch_f64"], r["scipy"], r["comparison"], r["torch_f32"]
+        sd, cd, m = r["scipy_direct"], r["comparison_direct"], r["memory"]
+        main.append(
+            [
+                r["scene"],
+                f"{r['n_joints']}×{r['dof']}",
+                "—" if r["field_max_T"] is None else f"{r['field_max_T']:g}",
+                f"{t['eq_per_s']:.0f} ({r['n']})",
+                f"{sd['eq_per_s']:.1f} ({r['n_scipy']})",
+                f"**{cd['throughput_ratio_torch_over_scipy_direct']:.1f}×**",
+                f"{s['eq_per_s']:.1f}",
+                f"{c['throughput_ratio_torch_over_scipy']:.1f}×",
+                " / ".join(pct(x["converged_stable_rate"]) for x in (t, sd, s)),
+                f"{pct(cd['branch_agreement_rate'])} ({cd['both_converged']}) / "
+                f"{pct(c['branch_agreement_rate'])} ({c['both_converged']})",
+                sci(c["max_abs_dtheta_same_branch"]),
+                f"{sci(c['max_newton_correction_torch'])} / {sci(cd['max_newton_correction_scipy'])} / "
+                f"{sci(c['max_newton_correction_scipy'])}",
+                f"{t['median_iterations']:.0f} / {sd['median_nit']:.0f} / {s['median_nit']:.0f}",
+            ]
+        )
+        probe = m["probe"]
+        f32.append(
+            [
+                r["scene"],
+                f"{f['eq_per_s']:.0f}",
+                f"{f['speedup_over_f64']:.2f}×",
+                pct(f["converged_stable_rate"]),
+                sci(f["max_tip_diff_over_L"]),
+                sci(f["median_tip_diff_over_L"]),
+                r["chunk_size"] or "auto",
+                f"{probe['before_mib']:.0f} → {probe['peak_mib']:.0f}" if probe else "n/a",
+                f"{m['process_maxrss_mib_after_scene']:.0f}",
+                pct(s["evaluate_time_share"]),
+            ]
+        )
+        if "torch_direct" in r:
+            d = r["torch_direct"]
+            direct.append(
+                [
+                    r["scene"],
+                    f"{t['eq_per_s']:.0f}",
+                    f"{d['eq_per_s']:.0f}",
+                    f"{d['speedup_over_continuation']:.2f}×",
+                    pct(d["converged_stable_rate"]),
+                    f"{pct(d['branch_agreement_rate'])} ({d['both_converged']})",
+                    f"{d['n_other_branch']} ({d['other_branch_lower_energy']})",
+                    f"{d['median_iterations']:.0f}",
+                    f"{cd['torch_direct_over_scipy_direct']:.1f}×",
+                    pct(cd["branch_agreement_with_torch_direct"]),
+                ]
+            )
     lines = [
         f"Solver benchmark — torch {torch.__version__} ({threads} thread(s)), scipy {scipy.__version__}, "
         f"numpy {np.__version__}, {platform.processor() or platform.machine()}; seed {cfg.seed}, "
@@ -726,48 +756,22 @@ def markdown(
         " first solved directly from the rest state (the baseline a user writes first), then with the same"
         " continuation ramp; same branch: max |Δθ| < " + f"{BRANCH_TOL:g} rad to the torch solution.",
         "",
-        "| scene | N×d | B max (T) | torch f64 eq/s (n) | scipy direct eq/s (n) | torch / scipy direct |"
-        " scipy continuation eq/s | torch / scipy continuation | conv+stable torch / scipy direct /"
-        " continuation | same branch as torch: scipy direct / continuation | max abs dθ same branch |"
-        " max Newton corr. torch / scipy direct / continuation |"
-        " median iters torch / direct / continuation |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
-    ]
-    for r in results:
-        t, s, c = r["torch_f64"], r["scipy"], r["comparison"]
-        sd, cd = r["scipy_direct"], r["comparison_direct"]
-        field = "—" if r["field_max_T"] is None else f"{r['field_max_T']:g}"
-        lines.append(
-            f"| {r['scene']} | {r['n_joints']}×{r['dof']} | {field} | "
-            f"{t['eq_per_s']:.0f} ({r['n']}) | {sd['eq_per_s']:.1f} ({r['n_scipy']}) | "
-            f"**{cd['throughput_ratio_torch_over_scipy_direct']:.1f}×** | {s['eq_per_s']:.1f} | "
-            f"{c['throughput_ratio_torch_over_scipy']:.1f}× | "
-            f"{pct(t['converged_stable_rate'])} / {pct(sd['converged_stable_rate'])} / "
-            f"{pct(s['converged_stable_rate'])} | "
-            f"{pct(cd['branch_agreement_rate'])} ({cd['both_converged']}) / "
-            f"{pct(c['branch_agreement_rate'])} ({c['both_converged']}) | "
-            f"{sci(c['max_abs_dtheta_same_branch'])} | {sci(c['max_newton_correction_torch'])} / "
-            f"{sci(cd['max_newton_correction_scipy'])} / {sci(c['max_newton_correction_scipy'])} | "
-            f"{t['median_iterations']:.0f} / {sd['median_nit']:.0f} / {s['median_nit']:.0f} |"
-        )
-    lines += [
+        markdown_table(
+            "scene | N×d | B max (T) | torch f64 eq/s (n) | scipy direct eq/s (n) | torch / scipy direct | "
+            "scipy continuation eq/s | torch / scipy continuation | conv+stable torch / scipy direct / "
+            "continuation | same branch as torch: scipy direct / continuation | max abs dθ same branch | "
+            "max Newton corr. torch / scipy direct / continuation | median iters torch / direct / "
+            "continuation".split(" | "),
+            main,
+        ),
         "",
-        "| scene | torch f32 eq/s | f32/f64 speed | f32 conv+stable | max tip diff f32−f64 (L) |"
-        " median tip diff (L) | chunk | peak RSS probe (MiB, before → peak) | process peak RSS (MiB) |"
-        " scipy time in evaluate |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        markdown_table(
+            "scene | torch f32 eq/s | f32/f64 speed | f32 conv+stable | max tip diff f32−f64 (L) | median "
+            "tip diff (L) | chunk | peak RSS probe (MiB, before → peak) | process peak RSS (MiB) | scipy "
+            "time in evaluate".split(" | "),
+            f32,
+        ),
     ]
-    for r in results:
-        f, m, s = r["torch_f32"], r["memory"], r["scipy"]
-        probe = m["probe"]
-        probe_s = f"{probe['before_mib']:.0f} → {probe['peak_mib']:.0f}" if probe else "n/a"
-        lines.append(
-            f"| {r['scene']} | {f['eq_per_s']:.0f} | {f['speedup_over_f64']:.2f}× | "
-            f"{pct(f['converged_stable_rate'])} | {sci(f['max_tip_diff_over_L'])} | "
-            f"{sci(f['median_tip_diff_over_L'])} | {r['chunk_size'] or 'auto'} | {probe_s} | "
-            f"{m['process_maxrss_mib_after_scene']:.0f} | {pct(s['evaluate_time_share'])} |"
-        )
-    direct = [r for r in results if "torch_direct" in r]
     if direct:
         lines += [
             "",
@@ -775,66 +779,19 @@ def markdown(
             f"straight state), same fields; same branch: max |Δθ| < {BRANCH_TOL:g} rad among samples both "
             "report converged and stable.",
             "",
-            "| scene | continuation eq/s | direct eq/s | direct/continuation speed | direct conv+stable |"
-            " same branch | other branch (of which lower energy) | median iters direct |"
-            " torch direct / scipy direct | same branch as scipy direct |",
-            "|---|---|---|---|---|---|---|---|---|---|",
+            markdown_table(
+                "scene | continuation eq/s | direct eq/s | direct/continuation speed | direct conv+stable | "
+                "same branch | other branch (of which lower energy) | median iters direct | torch direct / "
+                "scipy direct | same branch as scipy direct".split(" | "),
+                direct,
+            ),
         ]
-        for r in direct:
-            d, cd = r["torch_direct"], r["comparison_direct"]
-            lines.append(
-                f"| {r['scene']} | {r['torch_f64']['eq_per_s']:.0f} | {d['eq_per_s']:.0f} | "
-                f"{d['speedup_over_continuation']:.2f}× | {pct(d['converged_stable_rate'])} | "
-                f"{pct(d['branch_agreement_rate'])} ({d['both_converged']}) | "
-                f"{d['n_other_branch']} ({d['other_branch_lower_energy']}) | {d['median_iterations']:.0f} | "
-                f"{cd['torch_direct_over_scipy_direct']:.1f}× | "
-                f"{pct(cd['branch_agreement_with_torch_direct'])} |"
-            )
     return "\n".join(lines)
-
-
-def profile_scene(name: str, index: int, cfg: SolverBenchConfig) -> str:
-    """A cProfile (top 20 by own time) of one torch solve of ``name``, as Markdown."""
-    scene = Scene.from_config(name)
-    u = random_fields(scene, min(cfg.n_for(name), 2000), np.random.default_rng([cfg.seed, index]))
-    scene.solve(u[:64], chunk_size=cfg.chunk_size)
-    prof = cProfile.Profile()
-    prof.enable()
-    scene.solve(u, chunk_size=cfg.chunk_size)
-    prof.disable()
-    buf = io.StringIO()
-    pstats.Stats(prof, stream=buf).sort_stats("tottime").print_stats(20)
-    head = f"### cProfile of torch solve, {name}, n={u.shape[0]} (top 20 by tottime)"
-    return f"{head}\n```\n{buf.getvalue()}```"
 
 
 def scene_index(name: str, scenes: Sequence[str]) -> int:
     """Seed stream of a scene: its position in :data:`SCENES`, else after them in ``scenes`` order."""
     return list(SCENES).index(name) if name in SCENES else len(SCENES) + list(scenes).index(name)
-
-
-def write_json(
-    path: Path, cfg: SolverBenchConfig, results: list[dict[str, Any]], total: float, complete: bool
-) -> None:
-    """Every number (and the versions) as JSON, written atomically."""
-    payload = {
-        "config": asdict(cfg),
-        "threads": torch.get_num_threads(),
-        "versions": {
-            "morphnet_git": git_revision(),
-            "torch": torch.__version__,
-            "scipy": scipy.__version__,
-            "numpy": np.__version__,
-            "python": platform.python_version(),
-        },
-        "complete": complete,
-        "wall_time_s": total,
-        "results": results,
-    }
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".part")
-    tmp.write_text(json.dumps(payload, indent=2, default=float))
-    tmp.replace(path)
 
 
 def plot_throughput(results: Sequence[Mapping[str, Any]], path: Path) -> Path:
@@ -870,14 +827,10 @@ def plot_throughput(results: Sequence[Mapping[str, Any]], path: Path) -> Path:
             for r in results
         ]
     )
-    ax.set_ylabel("equilibria per second (one process)")
-    ax.set_title(f"batched solver vs per-sample scipy ({results[0]['threads'] if results else 1} thread(s))")
-    ax.grid(True, axis="y", which="both", alpha=0.3)
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    threads = results[0]["threads"] if results else 1
+    title = f"batched solver vs per-sample scipy ({threads} thread(s))"
+    style_axes(ax, "", "equilibria per second (one process)", title, grid="y")
+    return save_figure(fig, path)
 
 
 def config_from(cfg: Mapping[str, Any], quick: bool) -> SolverBenchConfig:
@@ -914,9 +867,4 @@ def run(cfg: Mapping[str, Any], out_dir: Path, quick: bool, echo: Echo) -> Suite
         "'vs mag3_planar' divides by its rate in the table above):\n\n"
         + sweep_markdown(sweep, planar[0] if planar else None)
     )
-    return SuiteReport(
-        name="solver",
-        markdown=md,
-        figures=[fig, fig_scaling],
-        data={"config": asdict(conf), "results": results, "sweep": sweep},
-    )
+    return suite_report("solver", conf, {"results": results, "sweep": sweep}, md, [fig, fig_scaling])

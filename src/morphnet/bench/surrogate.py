@@ -13,23 +13,20 @@ Pipeline (one process):
    throughput: every trained surrogate on ``n_predict`` random actuations (float32, after a warm-up, best
    of 3) against ``Scene.solve`` + ``morse.label_all`` (the generator's solver and labeller settings,
    float64) on ``n_exact`` random actuations, with 1 thread and with the training thread count.
-
-Entry points: the ``surrogate`` suite of ``morphnet-bench`` (:func:`run`) and
-``benchmarks/bench_surrogate.py``.
 """
 
 from __future__ import annotations
 
 import time
 from collections.abc import Mapping, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
-from morphnet.bench.report import Echo, SuiteReport, markdown_table
+from morphnet.bench.report import Echo, SuiteReport, markdown_table, save_figure, style_axes, suite_report
 from morphnet.physics.equilibrium import SolverOptions
 from morphnet.physics.scene import Scene
 from morphnet.util.options import from_mapping
@@ -51,7 +48,7 @@ __all__ = [
 
 @dataclass
 class SurrogateBenchConfig:
-    """Sizes of the surrogate benchmark (``conf/bench/surrogate.yaml``; ``benchmarks/bench_surrogate.py``)."""
+    """Sizes of the surrogate benchmark (``conf/bench/surrogate.yaml``)."""
 
     scene: str = "mag3_planar"
     n_joints: int | None = None
@@ -390,11 +387,7 @@ def plot_surrogate(result: Mapping[str, Any], path: Path) -> Path:
                 fontsize=7,
             )
     ax.set_xscale("log")
-    ax.set_xlabel("training time (s)")
-    ax.set_ylabel("test accuracy (%)")
-    ax.set_title("surrogate accuracy against training time")
-    ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=8)
+    style_axes(ax, "training time (s)", "test accuracy (%)", "surrogate accuracy against training time")
     labels = [f"{r['hidden']}x{r['depth']}\n{r['n_train']}" for r in rows] + ["exact\nsolve+label"]
     rates = [max(r["predict_samples_per_s"].values()) for r in rows] + [
         max(tp["exact_samples_per_s"].values())
@@ -405,13 +398,10 @@ def plot_surrogate(result: Mapping[str, Any], path: Path) -> Path:
     bx.set_yscale("log")
     bx.set_xticks(range(len(rates)))
     bx.set_xticklabels(labels, fontsize=7)
-    bx.set_ylabel("samples per second (best thread count)")
-    bx.set_title("prediction vs exact solve + label")
-    bx.grid(True, axis="y", which="both", alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    style_axes(
+        bx, "", "samples per second (best thread count)", "prediction vs exact solve + label", None, "y"
+    )
+    return save_figure(fig, path)
 
 
 def bench_surrogate(cfg: SurrogateBenchConfig, work: Path, echo: Echo = print) -> dict[str, Any]:
@@ -440,10 +430,5 @@ def run(cfg: Mapping[str, Any], out_dir: Path, quick: bool, echo: Echo) -> Suite
     conf = config_from(cfg, quick)
     work = Path(conf.work_dir) if conf.work_dir else out_dir / "surrogate_work"
     result = bench_surrogate(conf, work, echo)
-    fig = plot_surrogate(result, out_dir / "surrogate_accuracy_throughput.png")
-    return SuiteReport(
-        name="surrogate",
-        markdown=markdown(result, conf),
-        figures=[fig],
-        data={"config": asdict(conf), **result},
-    )
+    figure = plot_surrogate(result, out_dir / "surrogate_accuracy_throughput.png")
+    return suite_report("surrogate", conf, result, markdown(result, conf), [figure])

@@ -15,7 +15,7 @@ import math
 import os
 import time
 from collections.abc import Mapping
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -24,7 +24,7 @@ import numpy as np
 import torch
 from scipy import optimize
 
-from morphnet.bench.report import Echo, SuiteReport, markdown_table
+from morphnet.bench.report import Echo, SuiteReport, markdown_table, save_figure, style_axes, suite_report
 from morphnet.physics.scene import Scene
 from morphnet.tracing.paths import field, rotated
 from morphnet.tracing.trace import Event, trace
@@ -195,28 +195,17 @@ def plot(result: dict[str, Any], path: Path) -> Path:
     b = result["batches"]
     ax.loglog([r["paths"] for r in b], [r["us_per_path_step"] for r in b], "o-", label="trace")
     ax.axhline(result["solve_us_per_state"], color="C3", ls="--", label="default-rule solve per state")
-    ax.set_xlabel("paths traced together")
-    ax.set_ylabel("µs per path-step (one thread)")
-    ax.grid(alpha=0.3, which="both")
-    ax.legend(fontsize=8)
+    style_axes(ax, "paths traced together", "µs per path-step (one thread)")
     f = result["folds"]
     bx.semilogy([x["beta"] for x in f], [max(x["max_error_steps"], 1e-16) for x in f], "s-")
     bx.axhline(1e-6, color="k", ls=":", label="requirement (1e-6 of a step)")
-    bx.set_xlabel("β = m|B|L/EI")
-    bx.set_ylabel("fold location error (steps)")
-    bx.grid(alpha=0.3, which="both")
-    bx.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    style_axes(bx, "β = m|B|L/EI", "fold location error (steps)")
+    return save_figure(fig, path)
 
 
 def run(cfg: Mapping[str, Any], out_dir: Path, quick: bool, echo: Echo) -> SuiteReport:
     """The ``trace`` suite of ``morphnet-bench``."""
     conf = config_from(cfg, quick)
     result = bench_trace(conf, echo)
-    fig = plot(result, out_dir / "trace_throughput.png")
-    return SuiteReport(
-        name="trace", markdown=markdown(result, conf), figures=[fig], data={"config": asdict(conf), **result}
-    )
+    figure = plot(result, out_dir / "trace_throughput.png")
+    return suite_report("trace", conf, result, markdown(result, conf), [figure])

@@ -25,13 +25,25 @@ from typing import Any
 import torch
 from omegaconf import DictConfig, OmegaConf
 
-from morphnet.bench.report import SuiteReport, git_revision, markdown_table, write_report
+from morphnet.bench.report import SuiteReport, git_revision, load_average, markdown_table, write_report
 from morphnet.cli.common import hydra_entry
 
 __all__ = ["SUITES", "run", "run_suite"]
 
 #: Suites in report order (``morphnet.bench.<name>``).
-SUITES = ("prb", "solver", "labeller", "surrogate", "inverse", "stability", "trace", "sensing", "certify")
+SUITES = (
+    "prb",
+    "solver",
+    "labeller",
+    "datagen",
+    "surrogate",
+    "hybrid",
+    "inverse",
+    "stability",
+    "trace",
+    "sensing",
+    "certify",
+)
 
 
 def _out_dir(cfg: DictConfig) -> Path:
@@ -42,13 +54,6 @@ def _out_dir(cfg: DictConfig) -> Path:
     if HydraConfig.initialized():
         return Path(HydraConfig.get().runtime.output_dir)
     return Path("outputs/bench") / time.strftime("%Y-%m-%d_%H-%M-%S")
-
-
-def _load() -> str:
-    try:
-        return " ".join(f"{x:.2f}" for x in os.getloadavg())
-    except OSError:
-        return "n/a"
 
 
 def run_suite(
@@ -93,7 +98,7 @@ def run(cfg: DictConfig) -> Path:
     quick = bool(cfg.quick)
     out_dir = _out_dir(cfg)
     out_dir.mkdir(parents=True, exist_ok=True)
-    load_before = _load()
+    load_before = load_average()
     print(
         f"morphnet-bench: suites {suites}, quick={quick}, threads={threads}, report in {out_dir}", flush=True
     )
@@ -113,8 +118,10 @@ def run(cfg: DictConfig) -> Path:
         )
         report.data.setdefault("seconds", seconds)
         reports.append(report)
-        rows.append([name, status, f"{seconds:.1f}", _load()])
-        print(f"[{k + 1}/{len(suites)}] {name}: {status} in {seconds:.1f} s (load {_load()})", flush=True)
+        rows.append([name, status, f"{seconds:.1f}", load_average()])
+        print(
+            f"[{k + 1}/{len(suites)}] {name}: {status} in {seconds:.1f} s (load {load_average()})", flush=True
+        )
     total = time.perf_counter() - t0
     shown = [k for k in ("suites", "quick", "threads", "out", "title", *suites) if k in cfg]
     (out_dir / "config.yaml").write_text(OmegaConf.to_yaml(OmegaConf.masked_copy(cfg, shown)))
@@ -123,7 +130,7 @@ def run(cfg: DictConfig) -> Path:
             f"morphnet {git_revision()}, torch {torch.__version__} ({threads} thread(s)), Python "
             f"{platform.python_version()}, {platform.processor() or platform.machine()}, "
             f"{os.cpu_count()} CPU(s); quick={quick}; {time.strftime('%Y-%m-%d %H:%M:%S')}.",
-            f"Load average (1, 5, 15 min) at the start: {load_before}; at the end: {_load()} "
+            f"Load average (1, 5, 15 min) at the start: {load_before}; at the end: {load_average()} "
             "(the machine may be shared: timings are lower bounds of a quiet machine).",
             "",
             markdown_table(["suite", "status", "seconds", "load after"], rows),

@@ -25,11 +25,13 @@ float64 at the returned state), non-finite outputs that are not flagged FAILED (
 reported converged that violate the residual or definiteness contract (must be 0), the time per
 equilibrium and, where a reference exists, the error against it.
 
-The scene builders (:mod:`morphnet.bench.stability.common`) are shared with ``tests/test_robustness.py``.
+The scene builders (:mod:`morphnet.bench.stability.common`, on the reference rod of :mod:`morphnet.bench.prb`)
+are shared with ``tests/test_robustness.py``.
 """
 
 from __future__ import annotations
 
+from morphnet.bench.prb import EI, M_TIP, D, E, L
 from morphnet.bench.stability.cases_chain import case_joint_count, case_tendon_zigzag
 from morphnet.bench.stability.cases_fields import case_pitchfork, case_strong_fields
 from morphnet.bench.stability.cases_labeller import case_morse_degenerate
@@ -40,14 +42,9 @@ from morphnet.bench.stability.cases_stiffness import (
 )
 from morphnet.bench.stability.common import (
     DTYPES,
-    EI,
-    M_TIP,
     MAG3_SEGMENTS,
     STD_HEADER,
     CaseResult,
-    D,
-    E,
-    L,
     compliance,
     field_for,
     mag3_scene,

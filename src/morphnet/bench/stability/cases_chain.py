@@ -11,23 +11,21 @@ import numpy as np
 import torch
 
 from morphnet import references as ref
-from morphnet.bench.report import Echo
+from morphnet.bench.report import Echo, style_axes
 from morphnet.bench.stability.common import (
     EI,
-    STD_HEADER,
     CaseResult,
     L,
-    error_check,
     field_for,
     mag3_scene,
-    rate_check,
-    record,
+    random_fields,
     rod,
+    scene_sizes,
     solve_case,
     std_cells,
     tip_angle_reference,
+    tip_error,
     tip_magnet_scene,
-    tip_turning,
 )
 from morphnet.physics.equilibrium import Equilibrium, Status
 from morphnet.physics.loads import Tendon
@@ -41,30 +39,24 @@ def case_joint_count(p: Mapping[str, Any], rng: np.random.Generator, echo: Echo)
         "N) and the three-magnet robot in random fields (N(0, 20 mT) per component). 'vs float64' is the "
         "largest tip distance / L between the float32 and float64 solutions of the same samples.",
     )
-    header = ["scene", "N", *STD_HEADER, "tip angle err (rad)", "tip Δ vs float64 (/L)"]
-    rows: list[list[Any]] = []
+    rows = res.table(["scene", "N"], ["tip angle err (rad)", "tip Δ vs float64 (/L)"])
     cases = [(3.0, math.pi / 2), (5.0, 2.5), (2.0, 2.0), (10.0, 1.0)]
     for scene_name in p["scenes"]:
-        planar = not scene_name.endswith("spatial")
-        ns_list = p["n_joints"] if planar else p["spatial_n_joints"]
+        planar, ns_list, ns = scene_sizes(p, scene_name, "n_joints", "n_samples")
         for n_j in map(int, ns_list):
             robot = rod(n_j, planar)
+            expected = None
             if scene_name.startswith("tip"):
                 scene = tip_magnet_scene(robot)
                 u = np.stack([field_for(b, x, planar) for b, x in cases])
                 expected = np.array([tip_angle_reference(b, x) for b, x in cases])
             else:
                 scene = mag3_scene(robot)
-                ns = int(p["n_samples"] if planar else p["spatial_n_samples"])
-                u = rng.normal(size=(ns, 2 if planar else 3)) * 0.02
-                expected = None
+                u = random_fields(rng, int(ns), planar)
             base: Equilibrium | None = None
             for dtype in p["dtypes"]:
                 eq, st = solve_case(scene, u, dtype)
-                conv = eq.converged.numpy()
-                err = float("nan")
-                if expected is not None and conv.any():
-                    err = float(np.abs(tip_turning(eq) - expected)[conv].max())
+                err = tip_error(eq, expected)
                 diff = float("nan")
                 if dtype == "float64":
                     base = eq
@@ -73,20 +65,16 @@ def case_joint_count(p: Mapping[str, Any], rng: np.random.Generator, echo: Echo)
                     if both.any():
                         d = (eq.positions.double()[:, -1] - base.positions[:, -1]).norm(dim=-1).numpy() / L
                         diff = float(d[both].max())
-                record(res, st, scene=scene_name, N=n_j, dtype=dtype, error=err, vs_float64=diff)
+                res.record(st, scene=scene_name, N=n_j, dtype=dtype, error=err, vs_float64=diff)
                 rows.append([scene_name, n_j, *std_cells(dtype, st), err, diff])
                 echo(
                     f"joint_count {scene_name} N={n_j} {dtype}: conv {st['converged']:.3f} cond "
                     f"{st['cond_max']:.3g} {st['ms_per_eq']:.2f} ms/eq err {err:.2g} Δ32 {diff:.2g}"
                 )
-    res.tables.append((header, rows))
-    exp = p["expect"]
-    f64 = [r for r in res.records if r["dtype"] == "float64"]
-    f32 = [r for r in res.records if r["dtype"] == "float32"]
-    rate_check(res, f64, float(exp["min_converged_float64"]), "float64")
-    rate_check(res, f32, float(exp["min_converged_float32"]), "float32")
-    error_check(res, [r["error"] for r in f64], float(exp["max_error_float64"]), "float64 tip angle error")
-    error_check(res, [r["vs_float64"] for r in f32], float(exp["max_float32_tip_diff"]), "float32 tip Δ/L")
+    f64, f32 = res.dtype_checks(p["expect"], "tip angle error")
+    res.error_check(
+        [r["vs_float64"] for r in f32], float(p["expect"]["max_float32_tip_diff"]), "float32 tip Δ/L"
+    )
     mag = sorted((r for r in f64 if r["scene"] == "mag3_planar"), key=lambda r: r["N"])
     slope = float("nan")
     if len(mag) >= 2:
@@ -139,11 +127,10 @@ def case_joint_count(p: Mapping[str, Any], rng: np.random.Generator, echo: Echo)
                 [r["N"] for r in rr], [r["ms_per_eq"] for r in rr], ":", marker="x", label=f"ms/eq {sc}"
             )
         ax2.set_ylabel("ms per equilibrium (float64, dotted)")
-        ax.set_xlabel("number of joints N")
-        ax.set_ylabel("cond(Ĥ) at the solution")
-        ax.set_title("joint count")
-        ax.legend(fontsize=6, loc="upper left")
         ax2.legend(fontsize=6, loc="lower right")
+        style_axes(
+            ax, "number of joints N", "cond(Ĥ) at the solution", "joint count", 6, None, loc="upper left"
+        )
 
     res.plot = plot
     return res
@@ -161,21 +148,12 @@ def case_tendon_zigzag(p: Mapping[str, Any], rng: np.random.Generator, echo: Ech
         "tensions. Tip error against the continuum arc κ = Tr/EI (planar, converged samples, parallel "
         "routing).",
     )
-    header = [
-        "scene",
-        "routing",
-        "N",
-        *STD_HEADER,
-        "z range",
-        "conv % (z < 1)",
-        "conv % (z ≥ 1)",
-        "tip err /L (max)",
-    ]
-    rows: list[list[Any]] = []
+    rows = res.table(
+        ["scene", "routing", "N"], ["z range", "conv % (z < 1)", "conv % (z ≥ 1)", "tip err /L (max)"]
+    )
     t_max = float(p["max_tension"])
     for scene_name in p["scenes"]:
-        planar = not scene_name.endswith("spatial")
-        ns_list = p["n_joints"] if planar else p["spatial_n_joints"]
+        planar, ns_list = scene_sizes(p, scene_name, "n_joints")
         angles = (0.0,) if planar else (0.0, 2 * math.pi / 3, 4 * math.pi / 3)
         for n_j, routing in itertools.product(map(int, ns_list), ("parallel", "disks")):
             robot = rod(n_j, planar)
@@ -200,8 +178,7 @@ def case_tendon_zigzag(p: Mapping[str, Any], rng: np.random.Generator, echo: Ech
                         a = ref.tendon_arc(float(u[i, 0]), r_off, EI, L)
                         e.append(math.hypot(tips[i, 0] - a["x_L"], tips[i, 2] - a["z_L"]) / L)
                     err = float(max(e))
-                record(
-                    res,
+                res.record(
                     st,
                     scene=scene_name,
                     routing=routing,
@@ -234,38 +211,32 @@ def case_tendon_zigzag(p: Mapping[str, Any], rng: np.random.Generator, echo: Ech
                     f"tendon {scene_name} {routing} N={n_j} {dtype}: conv z<1 {c_lo:.3f} z≥1 {c_hi:.3f} "
                     f"err {err:.2g}"
                 )
-    res.tables.append((header, rows))
     exp = p["expect"]
     parallel = [r for r in res.records if r["routing"] == "parallel"]
     worst_parallel = min((r["conv_all"] for r in parallel), default=1.0)
-    res.checks.append(
-        (
-            "parallel routing: every sample converges, at every z",
-            worst_parallel == 1.0,
-            f"lowest {100 * worst_parallel:.4g} %",
-        )
+    res.check(
+        "parallel routing: every sample converges, at every z",
+        worst_parallel == 1.0,
+        f"lowest {100 * worst_parallel:.4g} %",
     )
     err_parallel = max((r["error"] for r in parallel if np.isfinite(r["error"])), default=float("nan"))
-    f64 = [r for r in res.records if r["dtype"] == "float64" and r["routing"] == "disks"]
+    f64, all32 = ([r for r in recs if r["routing"] == "disks"] for recs in res.by_dtype("float64", "float32"))
     lo = [r["conv_below"] for r in f64 if np.isfinite(r["conv_below"])]
-    res.checks.append(
-        (
-            f"disks, float64, z < 1: converged ≥ {100 * float(exp['min_converged_below']):.4g} %",
-            min(lo, default=1.0) >= float(exp["min_converged_below"]),
-            f"lowest {100 * min(lo, default=1.0):.4g} %",
-        )
+    lowest = min(lo, default=1.0)
+    minimum = float(exp["min_converged_below"])
+    res.check(
+        f"disks, float64, z < 1: converged ≥ {100 * minimum:.4g} %",
+        lowest >= minimum,
+        f"lowest {100 * lowest:.4g} %",
     )
     z_flag = float(exp["z_always_flagged"])
     conv_beyond = max((r["z_conv_max"] for r in f64 if np.isfinite(r["z_conv_max"])), default=0.0)
-    res.checks.append(
-        (
-            f"disks, float64: nothing converges at z ≥ {z_flag:g} (flagged instead)",
-            conv_beyond < z_flag,
-            f"largest converged z = {conv_beyond:.3g}",
-        )
+    res.check(
+        f"disks, float64: nothing converges at z ≥ {z_flag:g} (flagged instead)",
+        conv_beyond < z_flag,
+        f"largest converged z = {conv_beyond:.3g}",
     )
     hi = [r for r in f64 if r["n_above"]]
-    all32 = [r for r in res.records if r["dtype"] == "float32" and r["routing"] == "disks"]
     lo32 = [r["conv_below"] for r in all32 if np.isfinite(r["conv_below"])]
     n_below = sum(r["n_below"] for r in f64)
     n_above = sum(r["n_above"] for r in f64)
@@ -300,25 +271,17 @@ def case_tendon_zigzag(p: Mapping[str, Any], rng: np.random.Generator, echo: Ech
     def plot(ax: Any) -> None:
         for sc in p["scenes"]:
             rr = sorted((r for r in f64 if r["scene"] == sc), key=lambda r: r["N"])  # disk routing
-            ax.plot(
-                [r["N"] for r in rr],
-                [100 * r["conv_below"] if np.isfinite(r["conv_below"]) else np.nan for r in rr],
-                marker="o",
-                label=f"{sc}, disks, z < 1",
-            )
-            ax.plot(
-                [r["N"] for r in rr],
-                [100 * r["conv_above"] if np.isfinite(r["conv_above"]) else np.nan for r in rr],
-                marker="x",
-                ls="--",
-                label=f"{sc}, disks, z ≥ 1",
-            )
+            for key, marker, ls, side in (("conv_below", "o", "-", "<"), ("conv_above", "x", "--", "≥")):
+                ax.plot(
+                    [r["N"] for r in rr],
+                    [100 * r[key] if np.isfinite(r[key]) else np.nan for r in rr],
+                    marker=marker,
+                    ls=ls,
+                    label=f"{sc}, disks, z {side} 1",
+                )
         ax.set_xscale("log")
-        ax.set_xlabel("number of joints N")
-        ax.set_ylabel("% converged")
         ax.set_ylim(-5, 105)
-        ax.set_title("tendon zig-zag bound")
-        ax.legend(fontsize=6)
+        style_axes(ax, "number of joints N", "% converged", "tendon zig-zag bound", 6, None)
 
     res.plot = plot
     return res

@@ -10,18 +10,15 @@ import numpy as np
 import torch
 
 from morphnet import references as ref
-from morphnet.bench.report import Echo
+from morphnet.bench.report import Echo, style_axes
 from morphnet.bench.stability.common import (
     EI,
-    STD_HEADER,
     CaseResult,
     L,
-    error_check,
     field_for,
     mag3_scene,
-    rate_check,
-    record,
     rod,
+    scene_sizes,
     solve_case,
     std_cells,
     tip_angle_reference,
@@ -43,14 +40,12 @@ def case_strong_fields(p: Mapping[str, Any], rng: np.random.Generator, echo: Ech
         "(EI = m|B_max|L/β, |B| ∈ (0.5, 1)·B_max, random directions) against a finely ramped reference "
         "(≤ 256 increments of load 0.25).",
     )
-    header = ["scene", "β", "solver", *STD_HEADER, "on branch %", "max err (rad, on branch)"]
-    rows: list[list[Any]] = []
+    rows = res.table(["scene", "β", "solver"], ["on branch %", "max err (rad, on branch)"])
     betas = [float(b) for b in p["betas"]]
     n_phi = int(p["n_phi"])
     for scene_name in p["scenes"]:
-        planar = not scene_name.endswith("spatial")
-        n_j = int(p["n_joints"] if planar else p["spatial_n_joints"])
-        scene = tip_magnet_scene(rod(n_j, planar))
+        planar, n_j = scene_sizes(p, scene_name, "n_joints")
+        scene = tip_magnet_scene(rod(int(n_j), planar))
         variants = p["variants"] if planar else p["variants"][:1]
         for beta in betas:
             phi = np.concatenate([rng.uniform(0.05, math.pi - 0.05, n_phi), [0.999 * math.pi]])
@@ -65,8 +60,7 @@ def case_strong_fields(p: Mapping[str, Any], rng: np.random.Generator, echo: Ech
                     conv = eq.converged.numpy()
                     on = conv & (err < 1e-6 if dtype == "float64" else err < 1e-3)
                     e_on = float(err[on].max()) if on.any() else float("nan")
-                    record(
-                        res,
+                    res.record(
                         st,
                         scene=scene_name,
                         beta=beta,
@@ -82,10 +76,8 @@ def case_strong_fields(p: Mapping[str, Any], rng: np.random.Generator, echo: Ech
                         f"strong_fields {scene_name} β={beta:g} {label} {dtype}: conv {st['converged']:.3f} "
                         f"on-branch {on.mean():.3f}"
                     )
-    res.tables.append((header, rows))
     # very soft three-magnet robot
-    header2 = ["β (per magnet)", "solver", *STD_HEADER, "same state as fine ramp %"]
-    rows2: list[list[Any]] = []
+    rows2 = res.table(["β (per magnet)", "solver"], ["same state as fine ramp %"])
     b_max = float(p["mag3_field"])
     n = int(p["mag3_n_samples"])
     soft: list[dict[str, Any]] = []
@@ -99,8 +91,7 @@ def case_strong_fields(p: Mapping[str, Any], rng: np.random.Generator, echo: Ech
             eq, st = solve_case(scene, u, "float64", **kw)
             both = (eq.converged & fine.converged).numpy()
             same = both & ((eq.theta - fine.theta).abs().reshape(n, -1).amax(-1) < 1e-6).numpy()
-            rec = record(
-                res,
+            rec = res.record(
                 st,
                 scene="mag3_soft",
                 beta=beta,
@@ -112,27 +103,22 @@ def case_strong_fields(p: Mapping[str, Any], rng: np.random.Generator, echo: Ech
             soft.append(rec)
             rows2.append([beta, label, *std_cells("float64", st), 100 * float(same.mean())])
             echo(f"strong_fields mag3 β={beta:g} {label}: conv {st['converged']:.3f} same {same.mean():.3f}")
-    res.tables.append((header2, rows2))
     exp = p["expect"]
     default = [r for r in res.records if r.get("solver") == "default" and r["scene"] != "mag3_soft"]
-    rate_check(res, default, float(exp["min_converged_default"]), "tip magnet, default continuation")
+    res.rate_check(default, float(exp["min_converged_default"]), "tip magnet, default continuation")
     worst = min(r["on_branch"] for r in default if r["dtype"] == "float64")
-    res.checks.append(
-        (
-            "tip magnet, default continuation (float64): on branch ≥ "
-            f"{100 * float(exp['min_on_branch_default']):.4g} %",
-            worst >= float(exp["min_on_branch_default"]),
-            f"lowest {100 * worst:.4g} %",
-        )
+    minimum = float(exp["min_on_branch_default"])
+    res.check(
+        f"tip magnet, default continuation (float64): on branch ≥ {100 * minimum:.4g} %",
+        worst >= minimum,
+        f"lowest {100 * worst:.4g} %",
     )
-    error_check(
-        res,
+    res.error_check(
         [r["error"] for r in default if r["dtype"] == "float64"],
         float(exp["max_error_float64"]),
         "default float64 tip angle error on branch",
     )
-    rate_check(
-        res,
+    res.rate_check(
         [r for r in soft if r["solver"] == "default"],
         float(exp["min_converged_mag3"]),
         "soft three-magnet robot, default",
@@ -187,24 +173,17 @@ def case_strong_fields(p: Mapping[str, Any], rng: np.random.Generator, echo: Ech
                 marker="o",
                 label=f"tip magnet, {v['label']}",
             )
-        ax.plot(
-            [r["beta"] for r in soft_def],
-            [100 * r["same_as_fine"] for r in soft_def],
-            "k--",
-            marker="s",
-            label="3 magnets, default vs fine ramp",
+        for rr, style, marker, what in ((soft_def, "k--", "s", "default"), (soft_dir, "k:", "x", "direct")):
+            ax.plot(
+                [r["beta"] for r in rr],
+                [100 * r["same_as_fine"] for r in rr],
+                style,
+                marker=marker,
+                label=f"3 magnets, {what} vs fine ramp",
+            )
+        style_axes(
+            ax, "β = m|B|L/EI", "% on the quasi-static branch", "strong fields: branch reached", 6, None
         )
-        ax.plot(
-            [r["beta"] for r in soft_dir],
-            [100 * r["same_as_fine"] for r in soft_dir],
-            "k:",
-            marker="x",
-            label="3 magnets, direct vs fine ramp",
-        )
-        ax.set_xlabel("β = m|B|L/EI")
-        ax.set_ylabel("% on the quasi-static branch")
-        ax.set_title("strong fields: branch reached")
-        ax.legend(fontsize=6)
 
     res.plot = plot
     return res
@@ -238,9 +217,8 @@ def case_pitchfork(p: Mapping[str, Any], rng: np.random.Generator, echo: Echo) -
     ]
     rows: list[list[Any]] = []
     for scene_name in p["scenes"]:
-        planar = not scene_name.endswith("spatial")
-        n_j = int(p["n_joints"] if planar else p["spatial_n_joints"])
-        scene = tip_magnet_scene(rod(n_j, planar))
+        planar, n_j = scene_sizes(p, scene_name, "n_joints")
+        scene = tip_magnet_scene(rod(int(n_j), planar))
         phis = [math.pi, math.pi - delta, math.pi + delta]
         for beta in map(float, p["betas"]):
             u = np.stack([field_for(beta, x, planar) for x in phis])
@@ -264,8 +242,7 @@ def case_pitchfork(p: Mapping[str, Any], rng: np.random.Generator, echo: Echo) -
                 e = float(err[stationary].max()) if stationary.any() else float("nan")
                 lam0 = float(eq.min_eigenvalue[0])
                 lam_ref = 1 - beta if beta < 1 else float("nan")
-                record(
-                    res,
+                res.record(
                     st,
                     scene=scene_name,
                     beta=beta,
@@ -276,21 +253,9 @@ def case_pitchfork(p: Mapping[str, Any], rng: np.random.Generator, echo: Echo) -
                     min_eig_ref=lam_ref,
                     statuses=[int(s) for s in eq.status],
                 )
+                stats = ("max_residual", "cond_max", "nonfinite_unflagged", "inconsistent", "ms_per_eq")
                 rows.append(
-                    [
-                        scene_name,
-                        beta,
-                        dtype,
-                        " ".join(status),
-                        e,
-                        lam0,
-                        lam_ref,
-                        st["max_residual"],
-                        st["cond_max"],
-                        st["nonfinite_unflagged"],
-                        st["inconsistent"],
-                        st["ms_per_eq"],
-                    ]
+                    [scene_name, beta, dtype, " ".join(status), e, lam0, lam_ref, *(st[k] for k in stats)]
                 )
                 echo(f"pitchfork {scene_name} β={beta:g} {dtype}: {status} err {e:.2g} λ {lam0:.3g}")
     res.tables.append((header, rows))
@@ -348,8 +313,8 @@ def case_pitchfork(p: Mapping[str, Any], rng: np.random.Generator, echo: Echo) -
         if r["scene"] in p["scenes"] and not r["scene"].endswith("spatial") and abs(r["beta"] - 1) > band
     ]
     conv_out = min((float(np.mean([s == 0 for s in r["statuses"]])) for r in outside), default=1.0)
-    res.checks.append(
-        (f"planar: all converged for |β − 1| > {band:g}", conv_out == 1.0, f"lowest {100 * conv_out:.4g} %")
+    res.check(
+        f"planar: all converged for |β − 1| > {band:g}", conv_out == 1.0, f"lowest {100 * conv_out:.4g} %"
     )
     spatial_pi = [r for r in res.records if r["scene"].endswith("spatial") and r.get("beta", 0) > 1 + band]
     for dt in p["dtypes"]:
@@ -361,29 +326,25 @@ def case_pitchfork(p: Mapping[str, Any], rng: np.random.Generator, echo: Echo) -
                 r["statuses"][0] == int(Status.UNSTABLE) and abs(r["min_eig_pi"]) < float(exp["neutral_tol"])
             )
         ]
-        res.checks.append(
-            (
-                f"{dt} spatial, φ = π, β > 1: UNSTABLE with |λ_min| < "
-                f"{float(exp['neutral_tol']):g} (circle of equilibria)",
-                not bad,
-                f"{len(rows_dt)} rows" + (f"; not at β = {bad}" if bad else ""),
-            )
+        res.check(
+            f"{dt} spatial, φ = π, β > 1: UNSTABLE with |λ_min| < {float(exp['neutral_tol']):g} (circle of "
+            "equilibria)",
+            not bad,
+            f"{len(rows_dt)} rows" + (f"; not at β = {bad}" if bad else ""),
         )
     f64 = [r for r in res.records if r.get("dtype") == "float64" and "error" in r]
-    error_check(res, [r["error"] for r in f64], float(exp["max_error_float64"]), "float64 tip angle error")
+    res.error_check([r["error"] for r in f64], float(exp["max_error_float64"]), "float64 tip angle error")
     lam_err = [abs(r["min_eig_pi"] - r["min_eig_ref"]) for r in f64 if np.isfinite(r["min_eig_ref"])]
-    error_check(res, lam_err, float(exp["max_eig_error_float64"]), "float64 |λ_min − (1 − β)|")
+    res.error_check(lam_err, float(exp["max_eig_error_float64"]), "float64 |λ_min − (1 − β)|")
     fr = [r for r in res.records if r["scene"] == "tip_force" and r["dtype"] == "float64"]
     buckle_ok = all(r["buckled"] == (r["ratio"] > 1) and r["converged_flag"] for r in fr)
     eig_err = max((abs(r["min_eig"] - r["ref"]) for r in fr if r["ratio"] < 1), default=0.0)
-    res.checks.append(
-        (
-            "tip force: straight and converged below α_c, buckled and converged above",
-            buckle_ok,
-            f"{len(fr)} loads",
-        )
+    res.check(
+        "tip force: straight and converged below α_c, buckled and converged above",
+        buckle_ok,
+        f"{len(fr)} loads",
     )
-    error_check(res, [eig_err], float(exp["max_eig_error_float64"]), "tip force |λ_min − (1 − α/α_c)|")
+    res.error_check([eig_err], float(exp["max_eig_error_float64"]), "tip force |λ_min − (1 − α/α_c)|")
     flagged = sorted(
         {
             r["beta"]

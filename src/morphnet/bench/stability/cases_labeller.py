@@ -8,15 +8,12 @@ from typing import Any
 
 import numpy as np
 
-from morphnet.bench.report import Echo
+from morphnet.bench.report import Echo, style_axes
 from morphnet.bench.stability.common import (
-    STD_HEADER,
     CaseResult,
-    error_check,
     field_for,
     fmt,
     mag3_scene,
-    record,
     rod,
     solve_case,
     std_cells,
@@ -106,16 +103,16 @@ def case_morse_degenerate(p: Mapping[str, Any], rng: np.random.Generator, echo: 
         )
     res.tables.append((header, rows))
     # nearly planar spatial curves
-    header2 = [
-        "δ (out of plane)",
-        *STD_HEADER,
-        "mean max count",
-        "count ≠ δ=0 count %",
-        "ambiguous %",
-        "changed & unflagged",
-        "median margin (rad)",
-    ]
-    rows2: list[list[Any]] = []
+    rows2 = res.table(
+        ["δ (out of plane)"],
+        [
+            "mean max count",
+            "count ≠ δ=0 count %",
+            "ambiguous %",
+            "changed & unflagged",
+            "median margin (rad)",
+        ],
+    )
     ns = int(p["spatial_n_samples"])
     sc = mag3_scene(rod(int(p["spatial_n_joints"]), False))
     ang = rng.uniform(0, 2 * math.pi, ns)
@@ -130,8 +127,7 @@ def case_morse_degenerate(p: Mapping[str, Any], rng: np.random.Generator, echo: 
             base_count = counts
         changed = counts != base_count
         ambiguous = d.ambiguous.numpy()
-        rec = record(
-            res,
+        rec = res.record(
             st,
             part="spatial",
             delta=delta,
@@ -157,24 +153,22 @@ def case_morse_degenerate(p: Mapping[str, Any], rng: np.random.Generator, echo: 
             f"morse_degenerate spatial δ={delta:g}: "
             f"changed {changed.mean():.3f} ambiguous {ambiguous.mean():.3f}"
         )
-    res.tables.append((header2, rows2))
     exp = p["expect"]
-    planar64 = [r for r in res.records if r.get("part") == "planar" and r["dtype"] == "float64"]
+    planar64, planar32 = (
+        [r for r in recs if r.get("part") == "planar"] for recs in res.by_dtype("float64", "float32")
+    )
     w64 = sum(r["wrong_unflagged"] for r in planar64)
-    res.checks.append(
-        (
-            "float64: no wrong unflagged label",
-            w64 <= int(exp["max_wrong_unflagged_float64"]),
-            f"{w64} wrong unflagged",
-        )
+    res.check(
+        "float64: no wrong unflagged label",
+        w64 <= int(exp["max_wrong_unflagged_float64"]),
+        f"{w64} wrong unflagged",
     )
     flag_ok = all(
         all(a == (m < tol) for a, m in zip(r["ambiguous"], r["margins"], strict=True)) for r in planar64
     )
-    res.checks.append(("ambiguous ⇔ margin < tol", flag_ok, f"{len(planar64)} rows"))
+    res.check("ambiguous ⇔ margin < tol", flag_ok, f"{len(planar64)} rows")
     merr = max((abs(m - r["eps"]) for r in planar64 for m in r["margins"]), default=0.0)
-    error_check(res, [merr], float(exp["max_margin_error_float64"]), "float64 |margin − |ε||")
-    planar32 = [r for r in res.records if r.get("part") == "planar" and r["dtype"] == "float32"]
+    res.error_check([merr], float(exp["max_margin_error_float64"]), "float64 |margin − |ε||")
     bad32 = sorted({r["eps"] for r in planar32 if r["wrong_unflagged"]})
     err32 = max((r["error"] for r in planar32), default=float("nan"))
     ok32 = sorted({r["eps"] for r in planar32 if not r["wrong_unflagged"]})
@@ -227,10 +221,7 @@ def case_morse_degenerate(p: Mapping[str, Any], rng: np.random.Generator, echo: 
         lim = [min([*eps_list, 1e-12]), max(eps_list)]
         ax.loglog(lim, lim, "k:", label="margin = ε")
         ax.axhline(tol, color="grey", ls="--", label="ambiguity tol")
-        ax.set_xlabel("ε = θ_L − π/2 (rad)")
-        ax.set_ylabel("labeller margin (rad)")
-        ax.set_title("near-degenerate labels")
-        ax.legend(fontsize=6)
+        style_axes(ax, "ε = θ_L − π/2 (rad)", "labeller margin (rad)", "near-degenerate labels", 6, None)
 
     res.plot = plot
     return res

@@ -3,34 +3,30 @@
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
 import torch
 
-from morphnet.bench.report import Echo
+from morphnet.bench.report import Echo, style_axes
 from morphnet.bench.stability.common import (
     DTYPES,
     EI,
-    M_TIP,
-    STD_HEADER,
     CaseResult,
     L,
-    compliance,
-    error_check,
     mag3_scene,
-    rate_check,
-    record,
+    random_fields,
+    random_tip_loads,
     rod,
+    scene_sizes,
     segment_profile,
     solve_case,
     spread_profile,
     std_cells,
-    tip_angle_reference,
+    tip_error,
+    tip_magnet_fields,
     tip_magnet_scene,
-    tip_turning,
 )
 
 
@@ -41,53 +37,28 @@ def case_stiffness_spread(p: Mapping[str, Any], rng: np.random.Generator, echo: 
         "random β_eff = m|B|Σ1/k_i ∈ (0.1, 5), φ ∈ (0.05, π − 0.05); the PRB tip angle solves "
         "θ = β_eff sin(φ − θ) exactly for any profile. Three-magnet robot: B ~ N(0, 20 mT) per component.",
     )
-    header = ["scene", "ratio r", *STD_HEADER, "tip angle err (rad)"]
-    rows: list[list[Any]] = []
-    n = int(p["n_samples"])
+    rows = res.table(["scene", "ratio r"], ["tip angle err (rad)"])
     for ratio in map(float, p["ratios"]):
         for scene_name in p["scenes"]:
-            planar = not scene_name.endswith("spatial")
-            n_j = int(p["n_joints"] if planar else p["spatial_n_joints"])
-            robot = rod(n_j, planar, ei=spread_profile(ratio))
-            ns = n if planar else int(p["spatial_n_samples"])
+            planar, n_j, ns = scene_sizes(p, scene_name, "n_joints", "n_samples")
+            robot = rod(int(n_j), planar, ei=spread_profile(ratio))
+            expected = None
             if scene_name.startswith("tip"):
                 scene = tip_magnet_scene(robot)
-                beta = rng.uniform(0.1, 5.0, ns)
-                phi = rng.uniform(0.05, math.pi - 0.05, ns)
-                c = compliance(scene)
-                b = beta / (M_TIP * c)
-                u = np.stack(
-                    [b * np.sin(phi), b * np.cos(phi)]
-                    if planar
-                    else [b * np.sin(phi), 0 * b, b * np.cos(phi)],
-                    1,
-                )
-                expected = np.array([tip_angle_reference(x, y) for x, y in zip(beta, phi, strict=True)])
+                u, expected = tip_magnet_fields(scene, *random_tip_loads(rng, int(ns)), planar)
             else:
                 scene = mag3_scene(robot)
-                u = rng.normal(size=(ns, 2 if planar else 3)) * 0.02
-                expected = None
+                u = random_fields(rng, int(ns), planar)
             for dtype in p["dtypes"]:
                 eq, st = solve_case(scene, u, dtype)
-                err = float("nan")
-                if expected is not None:
-                    ok = eq.converged.numpy()
-                    err = float(np.abs(tip_turning(eq) - expected)[ok].max()) if ok.any() else float("nan")
-                rec = record(res, st, scene=scene_name, ratio=ratio, dtype=dtype, error=err)
+                err = tip_error(eq, expected)
+                res.record(st, scene=scene_name, ratio=ratio, dtype=dtype, error=err)
                 rows.append([scene_name, f"{ratio:.0e}", *std_cells(dtype, st), err])
                 echo(
                     f"stiffness_spread {scene_name} r={ratio:.0e} {dtype}: conv {st['converged']:.3f} "
                     f"cond {st['cond_max']:.3g} err {err:.2g}"
                 )
-                del rec
-    res.tables.append((header, rows))
-    exp = p["expect"]
-    f64 = [r for r in res.records if r["dtype"] == "float64"]
-    f32 = [r for r in res.records if r["dtype"] == "float32"]
-    rate_check(res, f64, float(exp["min_converged_float64"]), "float64")
-    rate_check(res, f32, float(exp["min_converged_float32"]), "float32")
-    error_check(res, [r["error"] for r in f64], float(exp["max_error_float64"]), "float64 tip angle error")
-    error_check(res, [r["error"] for r in f32], float(exp["max_error_float32"]), "float32 tip angle error")
+    f64, f32 = res.dtype_checks(p["expect"], "tip angle error")
     top = max(float(r) for r in p["ratios"])
     hi = [r for r in res.records if r["ratio"] == top]
     res.statements.append(
@@ -123,14 +94,11 @@ def case_stiffness_spread(p: Mapping[str, Any], rng: np.random.Generator, echo: 
             marker="x",
             label=f"cond(H) raw {p['scenes'][0]}",
         )
-        ax.set_xlabel("stiffness ratio r along the robot")
-        ax.set_ylabel("condition number at the solution")
-        ax.set_title(
-            "stiffness spread (all rows 100 % converged)"
-            if all(r["converged"] == 1 for r in res.records)
-            else "stiffness spread"
+        converged = all(r["converged"] == 1 for r in res.records)
+        title = "stiffness spread (all rows 100 % converged)" if converged else "stiffness spread"
+        style_axes(
+            ax, "stiffness ratio r along the robot", "condition number at the solution", title, 6, None
         )
-        ax.legend(fontsize=6)
 
     res.plot = plot
     return res
@@ -142,37 +110,26 @@ def case_stiffness_scale(p: Mapping[str, Any], rng: np.random.Generator, echo: E
         "Uniform EI = f·EI₀ with the field scaled by f (same dimensionless problem): the joint angles must "
         "not depend on f. Error: max |θ − θ(f = 1)| (rad) over samples converged in both.",
     )
-    header = ["scene", "scale f", *STD_HEADER, "max |Δθ| vs f = 1"]
-    rows: list[list[Any]] = []
+    rows = res.table(["scene", "scale f"], ["max |Δθ| vs f = 1"])
     for scene_name in p["scenes"]:
-        planar = not scene_name.endswith("spatial")
-        ns = int(p["n_samples"] if planar else p["spatial_n_samples"])
-        n_j = int(p["n_joints"] if planar else p["spatial_n_joints"])
-        u0 = rng.normal(size=(ns, 2 if planar else 3)) * 0.02
+        planar, n_j, ns = scene_sizes(p, scene_name, "n_joints", "n_samples")
+        u0 = random_fields(rng, int(ns), planar)
         for dtype in p["dtypes"]:
-            base = mag3_scene(rod(n_j, planar)).solve(torch.as_tensor(u0), dtype=DTYPES[dtype])
+            base = mag3_scene(rod(int(n_j), planar)).solve(torch.as_tensor(u0), dtype=DTYPES[dtype])
             for f in map(float, p["factors"]):
-                scene = mag3_scene(rod(n_j, planar, ei=EI * f))
+                scene = mag3_scene(rod(int(n_j), planar, ei=EI * f))
                 eq, st = solve_case(scene, u0 * f, dtype)
                 both = (eq.converged & base.converged).numpy()
-                err = (
-                    float((eq.theta.double() - base.theta.double()).abs().reshape(ns, -1)[both].max())
-                    if both.any()
-                    else float("nan")
-                )
-                record(res, st, scene=scene_name, factor=f, dtype=dtype, error=err)
+                delta = (eq.theta.double() - base.theta.double()).abs().reshape(len(u0), -1)
+                err = float(delta[both].max()) if both.any() else float("nan")
+                res.record(st, scene=scene_name, factor=f, dtype=dtype, error=err)
                 rows.append([scene_name, f"{f:.0e}", *std_cells(dtype, st), err])
                 echo(
-                    f"stiffness_scale {scene_name} f={f:.0e} {dtype}: conv {st['converged']:.3f} err "
-                    f"{err:.2g}"
+                    f"stiffness_scale {scene_name} f={f:.0e} {dtype}: conv {st['converged']:.3f} "
+                    f"err {err:.2g}"
                 )
-    res.tables.append((header, rows))
-    exp = p["expect"]
-    f64 = [r for r in res.records if r["dtype"] == "float64"]
-    f32 = [r for r in res.records if r["dtype"] == "float32"]
-    rate_check(res, res.records, float(exp["min_converged"]), "all rows")
-    error_check(res, [r["error"] for r in f64], float(exp["max_error_float64"]), "float64 |Δθ|")
-    error_check(res, [r["error"] for r in f32], float(exp["max_error_float32"]), "float32 |Δθ|")
+    res.rate_check(res.records, float(p["expect"]["min_converged"]), "all rows")
+    f64, f32 = res.dtype_checks(p["expect"], "|Δθ|")
     fac = [float(f) for f in p["factors"]]
     res.statements.append(
         f"**Overall scale is exact**: EI and B scaled together by {min(fac):.0e}…{max(fac):.0e} change the "
@@ -191,67 +148,48 @@ def case_stiff_segments(p: Mapping[str, Any], rng: np.random.Generator, echo: Ec
         "solves θ = m|B|Σ(1/k_i) sin(φ − θ) exactly (random β ∈ (0.1, 5), φ ∈ (0.05, π − 0.05)). "
         "'max |θ| stiff joints' is the largest bending of a joint inside a stiff segment (mag3 rows).",
     )
-    header = ["scene", "segments", *STD_HEADER, "tip angle err (rad)", "max |θ| stiff joints"]
-    rows: list[list[Any]] = []
+    rows = res.table(["scene", "segments"], ["tip angle err (rad)", "max |θ| stiff joints"])
     variants: list[Any] = [float(r) for r in p["ratios"]] + ["rigid"]
     for scene_name in p["scenes"]:
-        planar = not scene_name.endswith("spatial")
-        n_j = int(p["n_joints"] if planar else p["spatial_n_joints"])
-        ns = int(p["n_samples"] if planar else p["spatial_n_samples"])
-        u_mag3 = rng.normal(size=(ns, 2 if planar else 3)) * 0.02
-        beta = rng.uniform(0.1, 5.0, ns)
-        phi = rng.uniform(0.05, math.pi - 0.05, ns)
+        planar, n_j, ns = scene_sizes(p, scene_name, "n_joints", "n_samples")
+        u_mag3 = random_fields(rng, int(ns), planar)
+        beta, phi = random_tip_loads(rng, int(ns))
         for var in variants:
             rigid = var == "rigid"
-            tip_seg = ((L - 1e-3, 2e-3),)
+            expected, stiff_mask = None, None
             if scene_name.startswith("tip"):
-                robot = rod(n_j, planar, ei=None if rigid else segment_profile(float(var), tip_seg))
+                tip_seg = ((L - 1e-3, 2e-3),)
+                robot = rod(int(n_j), planar, ei=None if rigid else segment_profile(float(var), tip_seg))
                 scene = tip_magnet_scene(robot, segment=2e-3 if rigid else 0.0)
-                b = beta / (M_TIP * compliance(scene))
-                u = np.stack(
-                    [b * np.sin(phi), b * np.cos(phi)]
-                    if planar
-                    else [b * np.sin(phi), 0 * b, b * np.cos(phi)],
-                    1,
-                )
-                expected: np.ndarray | None = np.array(
-                    [tip_angle_reference(x, y) for x, y in zip(beta, phi, strict=True)]
-                )
-                stiff_mask = None
+                u, expected = tip_magnet_fields(scene, beta, phi, planar)
             else:
                 profile = segment_profile(float(var)) if not rigid else None
-                robot = rod(n_j, planar, ei=profile)
-                scene = mag3_scene(robot, rigid=rigid)
+                scene = mag3_scene(rod(int(n_j), planar, ei=profile), rigid=rigid)
                 u = u_mag3
-                expected = None
-                stiff_mask = None if rigid else torch.as_tensor(profile(scene.discretisation.joint_s) > EI)  # type: ignore[misc]
+                if profile is not None:
+                    stiff_mask = torch.as_tensor(profile(scene.discretisation.joint_s) > EI)
             for dtype in p["dtypes"]:
                 eq, st = solve_case(scene, u, dtype)
                 conv = eq.converged.numpy()
-                err = float("nan")
-                if expected is not None and conv.any():
-                    err = float(np.abs(tip_turning(eq) - expected)[conv].max())
+                err = tip_error(eq, expected)
                 bend = float("nan")
                 if stiff_mask is not None and bool(stiff_mask.any()) and conv.any():
                     bend = float(eq.theta.double()[torch.as_tensor(conv)][:, stiff_mask].abs().max())
                 label = "rigid" if rigid else f"{float(var):.0e}×"
-                record(res, st, scene=scene_name, segments=label, dtype=dtype, error=err, stiff_bend=bend)
+                res.record(st, scene=scene_name, segments=label, dtype=dtype, error=err, stiff_bend=bend)
                 rows.append([scene_name, label, *std_cells(dtype, st), err, bend])
                 echo(
                     f"stiff_segments {scene_name} {label} {dtype}: conv {st['converged']:.3f} "
                     f"cond {st['cond_max']:.3g} err {err:.2g}"
                 )
-    res.tables.append((header, rows))
     exp = p["expect"]
-    f64 = [r for r in res.records if r["dtype"] == "float64"]
-    f32 = [r for r in res.records if r["dtype"] == "float32"]
+    f64, f32 = res.by_dtype("float64", "float32")
     lim32 = float(exp["float32_max_ratio"])
     ok32 = [r for r in f32 if r["segments"] == "rigid" or float(r["segments"].rstrip("×")) <= lim32]
-    rate_check(res, f64, float(exp["min_converged_float64"]), "float64")
-    rate_check(res, ok32, float(exp["min_converged_float32"]), f"float32, ratio ≤ {lim32:.0e} or rigid")
-    error_check(res, [r["error"] for r in f64], float(exp["max_error_float64"]), "float64 tip angle error")
-    error_check(
-        res,
+    res.rate_check(f64, float(exp["min_converged_float64"]), "float64")
+    res.rate_check(ok32, float(exp["min_converged_float32"]), f"float32, ratio ≤ {lim32:.0e} or rigid")
+    res.error_check([r["error"] for r in f64], float(exp["max_error_float64"]), "float64 tip angle error")
+    res.error_check(
         [r["error"] for r in ok32],
         float(exp["max_error_float32"]),
         f"float32 tip angle error, ratio ≤ {lim32:.0e} or rigid",

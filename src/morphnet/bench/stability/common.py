@@ -14,6 +14,8 @@ import numpy as np
 import torch
 from scipy import optimize
 
+from morphnet.bench.prb import EI, M_TIP, L
+from morphnet.bench.prb import rod as reference_rod
 from morphnet.physics.equilibrium import Equilibrium, Status
 from morphnet.physics.hessian import eigvalsh
 from morphnet.physics.loads import UniformField
@@ -21,16 +23,7 @@ from morphnet.physics.robot import Magnet, Robot
 from morphnet.physics.scene import Scene
 
 # ------------------------------------------------------------------------------------------ shared builders
-L = 0.05
-"""Robot length (m)."""
-D = 2e-3
-"""Outer diameter (m)."""
-E = 1e6
-"""Young's modulus (Pa)."""
-EI = E * math.pi * D**4 / 64
-"""Nominal bending stiffness (N·m²)."""
-M_TIP = 1.8e-3
-"""Ø1×2 mm N52 magnet (A·m²)."""
+# the reference rod of the PRB suite (L 50 mm, Ø2 mm, E 1 MPa) and its Ø1×2 mm N52 tip magnet
 MAG3_SEGMENTS = ((L / 3, 2e-3), (2 * L / 3, 2e-3), (L - 1e-3, 2e-3))
 """(centre, length) of the three 2 mm magnets of the three-magnet robot (the tip one ends at L)."""
 
@@ -38,7 +31,7 @@ MAG3_SEGMENTS = ((L / 3, 2e-3), (2 * L / 3, 2e-3), (L - 1e-3, 2e-3))
 def rod(n: int = 20, planar: bool = True, ei: Any = None, **kw: Any) -> Robot:
     """The nominal robot (L 50 mm, Ø2 mm, E 1 MPa) or, with ``ei``, the same length with that EI."""
     if ei is None:
-        return Robot(length=L, n_joints=n, youngs_modulus=E, outer_diameter=D, planar=planar, **kw)
+        return reference_rod(n, planar, **kw)
     return Robot(length=L, n_joints=n, EI=ei, planar=planar, **kw)
 
 
@@ -248,6 +241,44 @@ def tip_turning(eq: Equilibrium) -> np.ndarray:
     return (th[..., 0] if th.shape[-1] == 1 else th[..., 1]).sum(-1).numpy()
 
 
+def tip_error(eq: Equilibrium, expected: np.ndarray | None) -> float:
+    """Largest |tip turning − ``expected``| (rad) over the converged samples; NaN without a reference or
+    without a converged sample."""
+    conv = eq.converged.numpy()
+    if expected is None or not conv.any():
+        return float("nan")
+    return float(np.abs(tip_turning(eq) - expected)[conv].max())
+
+
+def scene_sizes(p: Mapping[str, Any], scene_name: str, *keys: str) -> tuple[Any, ...]:
+    """Whether the case's scene ``scene_name`` is planar (its name does not end in ``spatial``), then
+    ``p[key]`` for each key (``p["spatial_" + key]`` for a spatial scene)."""
+    planar = not scene_name.endswith("spatial")
+    return (planar, *(p[key if planar else f"spatial_{key}"] for key in keys))
+
+
+def random_fields(rng: np.random.Generator, n: int, planar: bool) -> np.ndarray:
+    """``n`` uniform fields with N(0, 20 mT) components (planar: (B_x, B_z))."""
+    return rng.normal(size=(n, 2 if planar else 3)) * 0.02
+
+
+def random_tip_loads(rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """``n`` tip-magnet loads: β uniform in (0.1, 5) and φ uniform in (0.05, π − 0.05)."""
+    return rng.uniform(0.1, 5.0, n), rng.uniform(0.05, math.pi - 0.05, n)
+
+
+def tip_magnet_fields(
+    scene: Scene, beta: np.ndarray, phi: np.ndarray, planar: bool
+) -> tuple[np.ndarray, np.ndarray]:
+    """Fields of strength β_eff = m|B|Σ1/k_i at angles φ on the tip-magnet ``scene`` and the PRB tip angles
+    they give, θ = β_eff sin(φ − θ) (exact for any stiffness profile and discretisation)."""
+    b = beta / (M_TIP * compliance(scene))
+    u = np.stack(
+        [b * np.sin(phi), b * np.cos(phi)] if planar else [b * np.sin(phi), 0 * b, b * np.cos(phi)], 1
+    )
+    return u, np.array([tip_angle_reference(x, y) for x, y in zip(beta, phi, strict=True)])
+
+
 def md_cell(x: Any) -> Any:
     """Escape ``|`` in a Markdown table cell."""
     return x.replace("|", "\\|") if isinstance(x, str) else x
@@ -260,6 +291,9 @@ def fmt(x: float) -> str:
 # ------------------------------------------------------------------------------------------------ cases
 @dataclass
 class CaseResult:
+    """What a case reports: its section's title and text, tables, one record per measured row, checks
+    ``(what, passed, measured)``, statements for the summary and a plot of one panel."""
+
     title: str
     text: str
     tables: list[tuple[list[str], list[list[Any]]]] = field(default_factory=list)
@@ -268,25 +302,48 @@ class CaseResult:
     statements: list[str] = field(default_factory=list)
     plot: Callable[[Any], None] | None = None
 
+    def table(self, before: Sequence[str], after: Sequence[str] = ()) -> list[list[Any]]:
+        """A new table with the :data:`STD_HEADER` columns between ``before`` and ``after``; its rows, to
+        be filled."""
+        rows: list[list[Any]] = []
+        self.tables.append(([*before, *STD_HEADER, *after], rows))
+        return rows
 
-def record(res: CaseResult, st: Mapping[str, Any], **params: Any) -> dict[str, Any]:
-    rec = {**params, **st}
-    res.records.append(rec)
-    return rec
+    def record(self, st: Mapping[str, Any], **params: Any) -> dict[str, Any]:
+        """Record the statistics ``st`` of a solved batch with the row's parameters."""
+        rec = {**params, **st}
+        self.records.append(rec)
+        return rec
 
+    def by_dtype(self, *dtypes: str) -> list[list[dict[str, Any]]]:
+        """The records of each dtype."""
+        return [[r for r in self.records if r.get("dtype") == dt] for dt in dtypes]
 
-def rate_check(res: CaseResult, recs: Sequence[Mapping[str, Any]], minimum: float, what: str) -> None:
-    worst = min((r["converged"] for r in recs), default=1.0)
-    res.checks.append(
-        (
+    def check(self, what: str, passed: bool, measured: str) -> None:
+        self.checks.append((what, passed, measured))
+
+    def rate_check(self, recs: Sequence[Mapping[str, Any]], minimum: float, what: str) -> None:
+        """Every record in ``recs`` converged at least at the rate ``minimum``."""
+        worst = min((r["converged"] for r in recs), default=1.0)
+        self.check(
             f"{what}: converged ≥ {100 * minimum:.4g} %",
             worst >= minimum - 1e-12,
             f"lowest {100 * worst:.4g} %",
         )
-    )
 
+    def error_check(self, errors: Sequence[float], limit: float, what: str) -> None:
+        """Every finite error is at most ``limit``."""
+        worst = max([x for x in errors if np.isfinite(x)], default=0.0)
+        self.check(f"{what} ≤ {limit:.3g}", worst <= limit, f"largest {worst:.3g}")
 
-def error_check(res: CaseResult, errors: Sequence[float], limit: float, what: str) -> None:
-    e = [x for x in errors if np.isfinite(x)]
-    worst = max(e, default=0.0)
-    res.checks.append((f"{what} ≤ {limit:.3g}", worst <= limit, f"largest {worst:.3g}"))
+    def dtype_checks(self, expect: Mapping[str, Any], what: str) -> list[list[dict[str, Any]]]:
+        """The documented minimums per dtype that ``expect`` holds, rates first: converged ≥
+        ``min_converged_<dtype>``, then ``error`` ≤ ``max_error_<dtype>``; the float64 and float32 records."""
+        groups = dict(zip(DTYPES, self.by_dtype(*DTYPES), strict=True))
+        for dt, recs in groups.items():
+            if f"min_converged_{dt}" in expect:
+                self.rate_check(recs, float(expect[f"min_converged_{dt}"]), dt)
+        for dt, recs in groups.items():
+            if f"max_error_{dt}" in expect:
+                self.error_check([r["error"] for r in recs], float(expect[f"max_error_{dt}"]), f"{dt} {what}")
+        return list(groups.values())

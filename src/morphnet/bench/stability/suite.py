@@ -3,7 +3,6 @@ statement assembly)."""
 
 from __future__ import annotations
 
-import os
 import time
 from collections.abc import Callable, Mapping
 from pathlib import Path
@@ -12,7 +11,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from morphnet.bench.report import Echo, SuiteReport, markdown_table
+from morphnet.bench.report import Echo, SuiteReport, load_average, markdown_table, save_figure
 from morphnet.bench.stability.cases_chain import case_joint_count, case_tendon_zigzag
 from morphnet.bench.stability.cases_fields import case_pitchfork, case_strong_fields
 from morphnet.bench.stability.cases_labeller import case_morse_degenerate
@@ -52,13 +51,6 @@ def _case_params(cfg: Mapping[str, Any], name: str, quick: bool) -> dict[str, An
     return params
 
 
-def _load() -> str:
-    try:
-        return " ".join(f"{x:.2f}" for x in os.getloadavg())
-    except OSError:
-        return "n/a"
-
-
 def _figure(results: Mapping[str, CaseResult], out_dir: Path) -> Path | None:
 
     import matplotlib.pyplot as plt
@@ -75,11 +67,7 @@ def _figure(results: Mapping[str, CaseResult], out_dir: Path) -> Path | None:
         ax.grid(True, which="both", alpha=0.3)
     for ax in list(axes.flat)[len(panels) :]:
         ax.set_visible(False)
-    fig.tight_layout()
-    path = out_dir / "stability.png"
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, out_dir / "stability.png", dpi=110)
 
 
 def run(cfg: Mapping[str, Any], out_dir: Path, quick: bool, echo: Echo = print) -> SuiteReport:
@@ -99,18 +87,18 @@ def run(cfg: Mapping[str, Any], out_dir: Path, quick: bool, echo: Echo = print) 
     if unknown:
         raise ValueError(f"stability.cases: unknown case {unknown[0]!r} (known: {', '.join(CASES)})")
     seeds = np.random.SeedSequence(int(cfg.get("seed", 0))).spawn(len(CASES))
-    load_start = _load()
+    load_start = load_average()
     t_start = time.perf_counter()
     results: dict[str, CaseResult] = {}
     seconds: dict[str, float] = {}
     for name in names:
         params = _case_params(cfg, name, quick)
         t0 = time.perf_counter()
-        echo(f"case {name} (load {_load()})")
+        echo(f"case {name} (load {load_average()})")
         results[name] = CASES[name](params, np.random.default_rng(seeds[list(CASES).index(name)]), echo)
         seconds[name] = time.perf_counter() - t0
     total = time.perf_counter() - t_start
-    load_end = _load()
+    load_end = load_average()
     figure = _figure(results, out_dir)
 
     n_samples = sum(int(r.get("n", 0)) for res in results.values() for r in res.records if "n" in r)
