@@ -7,8 +7,9 @@ defaults:
   - scene: mag3_planar
   - _self_
 
-input: ???                 # .csv (x,y,z or curve,x,y,z rows), .npy ((K,3) or (B,K,3)), .h5 ('points', 'mask')
+input: ???                 # .csv (a header naming x, y, z [, curve]), .npy ((K,3) or (B,K,3)), .h5 ('points', 'mask')
 noise: ???                 # standard deviation of the isotropic point noise (m)
+columns: null              # a CSV without a header: the name of each column, e.g. [curve, x, y, z]
 strategies: [initial, distal, max]
 labeller:                  # morphnet.morse.describe_points (persistence filter of the points)
   factor: 4.242640687119285  # threshold in noise scales: 3 std of a height difference (3·√2)

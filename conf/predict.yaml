@@ -7,6 +7,7 @@ defaults:
 
 ckpt: ???             # surrogate.pt or a morphnet-train .ckpt (loaded with weights_only: no pickled code)
 input: ???            # .npy (n, n_u) | .csv (header = actuation names) | .h5 (a morphnet dataset's actuation)
+columns: null         # a CSV without a header: the actuation name of each column, e.g. [B_x, B_z]
 output: null          # .npy (structured array) | .csv; null = a table on stdout
 overwrite: false      # replace an existing output (an output that is the input or the checkpoint: always refused)
 verify: false         # solve + label exactly and report the agreement per strategy

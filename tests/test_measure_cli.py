@@ -89,14 +89,14 @@ def test_npy_and_h5_inputs(measured, tmp_path: Path, monkeypatch) -> None:
         (["input={dir}/many.csv", "noise=1e-4", "+fit.bogus=1"], r"fit\.bogus: unknown key"),
         (["input={dir}/many.csv", "noise=1e-4", "strategies=[sampled]"], r"unknown strategy 'sampled'"),
         (["input={dir}/many.csv", "noise=1e-4", "plot_index=7"], r"plot_index must lie in \[0, 3\)"),
-        (["input={dir}/bad.csv", "noise=1e-4"], r"input: point 1 of curve 0 is not finite"),
+        (["input={dir}/bad.csv", "noise=1e-4"], r"input: .*bad\.csv, line 3: coordinate x is not finite"),
         (["input={dir}/bad.txt", "noise=1e-4"], r"input: unknown suffix '.txt'"),
     ],
 )
 def test_bad_input_is_one_clear_error(measured, tmp_path: Path, monkeypatch, overrides, message) -> None:
     monkeypatch.chdir(tmp_path)
     d = measured["dir"]
-    (d / "bad.csv").write_text("0,0,0\nnan,0,0.01\n0,0,0.02\n")
+    (d / "bad.csv").write_text("x,y,z\n0,0,0\nnan,0,0.01\n0,0,0.02\n")
     (d / "bad.txt").write_text("0,0,0\n")
     with pytest.raises(ValueError, match=message):
         measure.run(_cfg([o.replace("{dir}", str(d)) for o in overrides]))

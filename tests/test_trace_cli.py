@@ -80,8 +80,8 @@ def test_non_finite_path_file_names_the_field(tmp_path: Path, monkeypatch: pytes
     monkeypatch.chdir(tmp_path)
     u = np.zeros((4, 2))
     u[2, 1] = np.inf
-    np.savetxt(tmp_path / "u.csv", u, delimiter=",")
-    with pytest.raises(ValueError, match="path: actuation B_z is not finite"):
+    np.savetxt(tmp_path / "u.csv", u, delimiter=",", header="B_x,B_z", comments="")
+    with pytest.raises(ValueError, match=r"path\.file: .*u\.csv, line 4: actuation B_z is not finite"):
         trace_app.run(
             _cfg("trace", ["path=file", f"path.file={tmp_path / 'u.csv'}", "hysteresis.enabled=false"])
         )

@@ -25,12 +25,17 @@ the
   scene and estimates it with the actuation.
 
 Measured points are in the robot's base frame (base at the origin, undeformed along +z), in metres.
+
+``morphnet-measure`` (:func:`measure`): the persistence labels of the points and the fit, with warnings
+where the points are implausible for the robot (:func:`plausibility`: beyond its reach, χ²/dof ≫ 1 — other
+units, another frame, another column order), its JSON records, arrays and table (:class:`MeasureResult`).
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+import time
+from dataclasses import dataclass, field, replace
 from enum import IntEnum
 from typing import TYPE_CHECKING, Any
 
@@ -39,7 +44,8 @@ import torch
 from torch import Tensor
 
 from morphnet.morphology import morse
-from morphnet.morphology.measurements import point_features, validate_points
+from morphnet.morphology import points as morse_points
+from morphnet.morphology.measurements import point_features, reach_warnings, validate_points
 from morphnet.physics.equilibrium import Equilibrium, SolverOptions
 from morphnet.physics.feasible import FeasibleSet
 from morphnet.physics.linalg import spd_solve
@@ -52,15 +58,28 @@ if TYPE_CHECKING:
     from morphnet.learning.surrogate import Prediction, Surrogate
 
 __all__ = [
+    "CHI2_WARNING",
+    "MEASURE_FORMAT",
     "FitOptions",
     "FitResult",
     "FitStatus",
+    "MeasureResult",
+    "PointLabellerConfig",
     "Pool",
     "classify_points",
     "fit",
+    "fit_warnings",
     "initial_pool",
+    "measure",
+    "min_points",
+    "plausibility",
     "with_tip_force",
 ]
+
+MEASURE_FORMAT = "morphnet-measure"
+CHI2_WARNING = 10.0
+"""χ²/dof above which a fit is reported implausible: the points are ~3× farther from the model than the noise
+says (another unit, frame or column order, too small a σ, or an unmodelled load)."""
 
 
 class FitStatus(IntEnum):
@@ -472,7 +491,8 @@ def fit(
         :class:`FitResult`.
 
     Raises:
-        ValueError: bad points, sigma or mask (naming the field), bad options.
+        ValueError: bad points, sigma or mask (naming the field), a curve with fewer valid points than
+            :func:`min_points`, bad options.
     """
     opts = options or FitOptions()
     bad = [s for s in strategies if s not in morse.STRATEGIES]
@@ -483,6 +503,7 @@ def fit(
     q, weight = _inputs(points, sigma, mask)
     b = q.shape[0]
     model, fs_one = _setup(scene, opts)
+    _require_points(model, weight > 0)
     if pool is None:
         pool = initial_pool(scene, opts)
     if pool.x.shape[1] != model.actuation_dim:
@@ -592,3 +613,264 @@ def classify_points(surrogate: Surrogate, points: Tensor | Any) -> Prediction:
     q, _ = _inputs(points, 1.0, None)
     scene = surrogate.scene()
     return surrogate.predict(point_features(q, int(inputs["features"]), scene.length, scene.planar))
+
+
+# ------------------------------------------------------------------------------------------ plausibility
+def min_points(n_params: int) -> int:
+    """Valid points a curve needs to fit ``n_params`` parameters with a goodness of fit: one more than the
+    parameters (a point inside a segment constrains its normal offset only, one direction in a plane)."""
+    return int(n_params) + 1
+
+
+def _require_points(model: Scene, valid: Tensor) -> None:
+    """A ``ValueError`` naming the first curve with fewer valid points ``(B, K)`` than the fit of ``model``'s
+    parameters needs (:func:`min_points`)."""
+    need = min_points(model.actuation_dim)
+    n_valid = valid.sum(1)
+    if bool((n_valid < need).any()):
+        i = int((n_valid < need).nonzero()[0, 0])
+        raise ValueError(
+            f"points: curve {i} has {int(n_valid[i])} valid point(s); fitting {model.actuation_dim} "
+            f"parameters ({', '.join(model.actuation_names)}) with a goodness of fit needs at least {need}"
+        )
+
+
+def fit_warnings(res: FitResult, threshold: float = CHI2_WARNING) -> list[str]:
+    """Warnings (one line) where fits have ``χ²/dof > threshold``: the model with the given noise does not
+    explain the points."""
+    ratio = res.chi2 / res.dof.clamp_min(1)
+    bad = (ratio > threshold).nonzero()[:, 0]
+    if bad.numel() == 0:
+        return []
+    worst = int(bad[ratio[bad].argmax()])
+    if bad.numel() == 1:
+        where = f"curve {worst}: χ²/dof = {float(ratio[worst]):.3g}"
+    else:
+        where = f"{bad.numel()} of {len(res)} curves: χ²/dof up to {float(ratio[worst]):.3g} (curve {worst})"
+    return [
+        f"{where} ≫ 1: the robot's equilibria do not explain the points at this noise level: check the "
+        "units (metres), the frame (base at the origin, undeformed robot along +z), the column order "
+        "(x, y, z), the noise σ, or an unmodelled load (fit.tip_force=true)"
+    ]
+
+
+def plausibility(
+    scene: Scene, points: Any, noise: float, mask: Any = None, result: FitResult | None = None
+) -> list[str]:
+    """Warning lines about measured points implausible for ``scene``'s robot: points beyond its reach
+    (:func:`~morphnet.morphology.measurements.reach_warnings`) and, given the fit, ``χ²/dof ≫ 1``
+    (:func:`fit_warnings`)."""
+    out = reach_warnings(points, mask, scene.length, float(noise))
+    if result is not None:
+        out += fit_warnings(result)
+    return out
+
+
+# ------------------------------------------------------------------------------------------ measure
+@dataclass(frozen=True)
+class PointLabellerConfig:
+    """Knobs of :func:`morphnet.morphology.points.describe_points`: persistence threshold ``factor`` and
+    ambiguity ``tol`` in noise scales, tangent ``window`` in noise scales, ``max`` search depth."""
+
+    factor: float = morse_points.FACTOR
+    tol: float = morse_points.TOL
+    window: float = morse_points.WINDOW
+    max_level: int = 7
+    max_cells: int = 1024
+
+
+def _finite(x: float | Tensor) -> float | None:
+    return float(x) if math.isfinite(float(x)) else None
+
+
+@dataclass
+class MeasureResult:
+    """Persistence labels of measured points and the fitted state of each curve (:func:`measure`).
+
+    Attributes:
+        labels: ``{strategy: PointsResult}`` of the points. fit: the :class:`FitResult`.
+        noise: σ (m). strategies: the strategies. warnings: :func:`plausibility` lines.
+        label_seconds, fit_seconds: wall times.
+    """
+
+    labels: dict[str, morse_points.PointsResult]
+    fit: FitResult
+    noise: float
+    strategies: tuple[str, ...]
+    warnings: list[str] = field(default_factory=list)
+    label_seconds: float = 0.0
+    fit_seconds: float = 0.0
+
+    def __len__(self) -> int:
+        return len(self.fit)
+
+    def records(self) -> list[dict[str, Any]]:
+        """One JSON record per curve (``null``: unbounded, e.g. the std of an unidentifiable actuation)."""
+        res = self.fit
+        tip_std = torch.diagonal(res.tip_covariance, dim1=1, dim2=2).clamp_min(0).sqrt()
+        out = []
+        for b in range(len(res)):
+            lab = {}
+            for s in self.strategies:
+                p, f = self.labels[s], res.labels[s]
+                arcs = p.critical_arclengths()[b]
+                lab[s] = {
+                    "points": {
+                        "count": int(p.count[b]),
+                        "class": morse.class_name(int(p.count[b]), s),
+                        "ambiguous": bool(p.ambiguous[b]),
+                        "margin_sigma": _finite(p.margin[b]),
+                        "upper": int(p.upper[b]),
+                        "exact": bool(p.exact[b]),
+                        "critical_arclength_m": [float(a) for a in arcs[torch.isfinite(arcs)]],
+                    },
+                    "fitted": {
+                        "count": int(f.count[b]),
+                        "class": morse.class_name(int(f.count[b]), s),
+                        "ambiguous": bool(f.ambiguous[b]),
+                    },
+                }
+            out.append(
+                {
+                    "curve": b,
+                    "labels": lab,
+                    "fit": {
+                        "params": {n: float(res.params[b, i]) for i, n in enumerate(res.names)},
+                        "std": {n: _finite(res.std[b, i]) for i, n in enumerate(res.names)},
+                        "identifiable": bool(res.identifiable[b]),
+                        "at_bound": bool(res.at_bound[b]),
+                        "status": FitStatus(int(res.status[b])).name.lower(),
+                        "chi2": float(res.chi2[b]),
+                        "dof": int(res.dof[b]),
+                        "p_value": float(res.p_value[b]),
+                        "rms_m": float(res.rms[b]),
+                        "tip_m": res.tip[b].tolist(),
+                        "tip_std_m": tip_std[b].tolist(),
+                    },
+                }
+            )
+        return out
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """Every array of the result (the ``measure.h5`` datasets)."""
+        res = self.fit
+        data: dict[str, np.ndarray] = {
+            "params": res.params.numpy(),
+            "std": res.std.numpy(),
+            "covariance": res.covariance.numpy(),
+            "chi2": res.chi2.numpy(),
+            "dof": res.dof.numpy(),
+            "p_value": res.p_value.numpy(),
+            "status": res.status.numpy().astype(np.uint8),
+            "tip": res.tip.numpy(),
+            "tip_covariance": res.tip_covariance.numpy(),
+            "theta": res.equilibrium.theta.numpy(),
+            "positions": res.equilibrium.positions.numpy(),
+            "arclength": res.arclength.numpy(),
+        }
+        for s, p in self.labels.items():
+            data[f"points/labels/{s}"] = p.count.numpy().astype(np.int16)
+            data[f"points/margins/{s}"] = p.margin.numpy()
+            data[f"points/ambiguous/{s}"] = p.ambiguous.numpy()
+            data[f"points/critical/{s}"] = p.critical.numpy()
+            data[f"points/upper/{s}"] = p.upper.numpy().astype(np.int16)
+            data[f"fitted/labels/{s}"] = res.labels[s].count.numpy().astype(np.int16)
+        return data
+
+    def attrs(self, scene: Scene) -> dict[str, Any]:
+        """Root attributes of ``measure.h5``."""
+        from morphnet.util.version import __version__
+
+        return {
+            "format": MEASURE_FORMAT,
+            "scene": scene.name,
+            "names": list(self.fit.names),
+            "strategies": list(self.strategies),
+            "package_version": __version__,
+        }
+
+    def document(self, scene: Scene, records: list[dict[str, Any]] | None = None) -> dict[str, Any]:
+        """The ``measure.json`` document."""
+        curves = self.records() if records is None else records
+        return {"format": MEASURE_FORMAT, "scene": scene.name, "noise_m": self.noise, "curves": curves}
+
+    def table(self, records: list[dict[str, Any]] | None = None, stem: str = "measure") -> str:
+        """Up to ten curves: class of the points / of the fit per strategy, fitted parameters ± 1σ, χ²/dof."""
+        records = self.records() if records is None else records
+        strategies = self.strategies
+        lines = [
+            f"{'curve':>5}  " + "  ".join(f"{s + ' pts/fit':>14}" for s in strategies) + "  fitted (±1σ)"
+        ]
+        for r in records[:10]:
+            classes = []
+            for s in strategies:
+                pts, fit_ = r["labels"][s]["points"], r["labels"][s]["fitted"]
+                classes.append(f"{pts['class'] + ('?' if pts['ambiguous'] else ''):>7}/{fit_['class']:<6}")
+            std = r["fit"]["std"]
+            fitted = ", ".join(
+                f"{n}={v:.4g}±" + (f"{std[n]:.2g}" if std[n] is not None else "∞")
+                for n, v in r["fit"]["params"].items()
+            )
+            chi2 = r["fit"]["chi2"] / max(r["fit"]["dof"], 1)
+            lines.append(f"{r['curve']:>5}  {'  '.join(classes)}  {fitted}  χ²/dof={chi2:.2f}")
+        if len(records) > 10:
+            lines.append(f"… {len(records) - 10} more in {stem}.json")
+        return "\n".join(lines) + "\n('?': ambiguous persistence label of the points)"
+
+    def summary(self) -> dict[str, Any]:
+        res = self.fit
+        return {
+            "curves": len(res),
+            "fit_seconds": self.fit_seconds,
+            "label_seconds": self.label_seconds,
+            "converged_rate": float(res.converged.double().mean()),
+            "median_chi2_per_dof": float((res.chi2 / res.dof.clamp_min(1)).median()),
+        }
+
+
+def measure(
+    scene: Scene,
+    points: Any,
+    noise: float,
+    *,
+    mask: Any = None,
+    strategies: tuple[str, ...] = ("initial", "distal", "max"),
+    labeller: PointLabellerConfig | None = None,
+    options: FitOptions | None = None,
+) -> MeasureResult:
+    """Persistence labels of measured points (:func:`~morphnet.morphology.points.describe_points`) and the
+    fitted state of each curve (:func:`fit`), with the :func:`plausibility` warnings of the result.
+
+    Args:
+        scene: the robot's scene.
+        points: ``(B, K, 3)`` measured points (m), base frame; masked points may hold anything.
+        noise: σ (m).
+        mask: ``(B, K)`` valid points (None: all).
+        strategies: Morse strategies of both labels.
+        labeller: knobs of the points' labeller. options: :class:`FitOptions`.
+
+    Raises:
+        ValueError: as :func:`fit` (e.g. too few points for the fitted parameters).
+    """
+    lab = labeller or PointLabellerConfig()
+    m = None if mask is None else torch.as_tensor(np.asarray(mask, dtype=bool))
+    p = np.asarray(points, dtype=float)
+    q = torch.as_tensor(p if m is None else np.where(m.numpy()[..., None], p, 0.0))
+    _require_points(
+        _setup(scene, options or FitOptions())[0],
+        torch.ones(q.shape[:2], dtype=torch.bool) if m is None else m,
+    )
+    start = time.perf_counter()
+    labels = {
+        s: morse_points.describe_points(
+            q, s, noise=noise, mask=m, factor=lab.factor, tol=lab.tol, window=lab.window,
+            max_level=lab.max_level, max_cells=lab.max_cells,
+        )
+        for s in strategies
+    }  # fmt: skip
+    label_s = time.perf_counter() - start
+    start = time.perf_counter()
+    res = fit(scene, q, noise, mask=m, options=options, strategies=strategies)
+    fit_s = time.perf_counter() - start
+    warn = plausibility(scene, q, noise, m, res)
+    return MeasureResult(labels, res, float(noise), tuple(strategies), warn, label_s, fit_s)

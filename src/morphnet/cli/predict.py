@@ -8,9 +8,10 @@ Examples::
     morphnet-predict ckpt=surrogate.pt input=u.npy fallback=exact error_rate=1e-4
 
 Inputs: ``.npy`` (``(n, n_u)`` float array), ``.csv`` (a header row naming the actuation columns; other
-columns are ignored) or ``.h5`` (a morphnet dataset: its ``actuation``; its stored labels are compared
-too). Outputs: ``.npy`` (a structured array: ``<strategy>``, ``<strategy>_name``, ``<strategy>_p``,
-``<strategy>_prob``, ``regression`` and ``in_domain`` fields; loads with ``allow_pickle=False``), ``.csv``,
+columns are ignored; ``columns=[…]`` names the columns of a file without one) or ``.h5`` (a morphnet
+dataset: its ``actuation``; its stored labels are compared too). Outputs: ``.npy`` (a structured array:
+``<strategy>``, ``<strategy>_name``, ``<strategy>_p``, ``<strategy>_prob``, ``regression`` and
+``in_domain`` fields; loads with ``allow_pickle=False``), ``.csv``,
 or a table on stdout; an existing output is replaced only with ``overwrite=true``, an output that is the
 input or the checkpoint is refused, and the file is published atomically under a lock next to it (a second
 ``morphnet-predict`` writing the same output is refused with one line). ``in_domain`` is False for an
@@ -38,78 +39,13 @@ import numpy as np
 from omegaconf import DictConfig
 
 from morphnet.cli.common import hydra_entry
+from morphnet.data.tables import read_actuations
 from morphnet.util.files import check_output, locked, publish
 from morphnet.util.hydra import plain_config
 
 __all__ = ["check_prediction_output", "read_actuations", "run", "verify", "write_predictions"]
 
 OUTPUT_SUFFIXES = (".npy", ".csv")
-
-
-def read_actuations(path: str | Path, names: Sequence[str]) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-    """Actuations ``(n, n_u)`` float64 in the layout ``names`` from ``.npy``, ``.csv`` or ``.h5``.
-
-    Returns:
-        ``(u, stored)``: ``stored`` holds ``labels/<s>`` and ``converged`` of a morphnet dataset (else {}).
-    """
-    p = Path(path)
-    names = list(names)
-    suffix = p.suffix.lower()
-    if not p.is_file():
-        raise FileNotFoundError(f"input {p} does not exist")
-    if suffix == ".npy":
-        arr = np.load(p, allow_pickle=False)
-        if arr.dtype.names:
-            missing = [n for n in names if n not in arr.dtype.names]
-            if missing:
-                raise ValueError(f"input {p}: structured array lacks fields {missing} (needs {names})")
-            arr = np.stack([arr[n] for n in names], axis=1)
-        arr = np.asarray(arr, dtype=np.float64)
-        if arr.ndim == 1 and arr.size == len(names):
-            arr = arr[None]
-        if arr.ndim != 2 or arr.shape[1] != len(names):
-            raise ValueError(
-                f"input {p}: expected an (n, {len(names)}) array for actuation {names}, got shape {arr.shape}"
-            )
-        return arr, {}
-    if suffix == ".csv":
-        with p.open(newline="") as fh:
-            reader = csv.reader(fh)
-            try:
-                header = [h.strip() for h in next(reader)]
-            except StopIteration:
-                raise ValueError(f"input {p}: empty CSV file") from None
-            missing = [n for n in names if n not in header]
-            if missing:
-                raise ValueError(
-                    f"input {p}: the CSV header {header} lacks the actuation columns {missing} "
-                    f"(the checkpoint's actuation is {names})"
-                )
-            cols = [header.index(n) for n in names]
-            rows = []
-            for line_no, row in enumerate(reader, start=2):
-                if not row or all(not x.strip() for x in row):
-                    continue
-                try:
-                    rows.append([float(row[c]) for c in cols])
-                except (ValueError, IndexError):
-                    raise ValueError(
-                        f"input {p}: line {line_no}: not a number in the actuation columns"
-                    ) from None
-        return np.asarray(rows, dtype=np.float64).reshape(-1, len(names)), {}
-    if suffix in (".h5", ".hdf5"):
-        from morphnet.data import read_arrays, read_attrs
-
-        attrs = read_attrs(p)
-        if list(attrs["actuation_names"]) != names:
-            raise ValueError(
-                f"input {p}: dataset of scene {attrs['scene']!r} with actuation "
-                f"{attrs['actuation_names']}, the checkpoint expects {names}"
-            )
-        fields = ["actuation", "converged", *(f"labels/{s}" for s in attrs["strategies"])]
-        data = read_arrays(p, fields)
-        return data.pop("actuation").astype(np.float64), data
-    raise ValueError(f"input {p}: unknown file type {suffix!r} (use .npy, .csv or .h5)")
 
 
 def _columns(pred: Any) -> tuple[list[str], list[np.ndarray]]:
@@ -276,6 +212,7 @@ def run(cfg: DictConfig | Mapping[str, Any]) -> dict[str, Any]:
         "ckpt",
         "input",
         "output",
+        "columns",
         "scene",
         "verify",
         "verify_max",
@@ -312,7 +249,7 @@ def _run(c: dict[str, Any], output: str | None, overwrite: bool) -> dict[str, An
     if c.get("threads"):
         torch.set_num_threads(int(c["threads"]))
     sur = Surrogate.load(c["ckpt"], scene=c.get("scene") or None, device=c.get("device", "cpu"))
-    u, stored = read_actuations(c["input"], sur.actuation_names)
+    u, stored = read_actuations(c["input"], sur.actuation_names, order=c.get("columns"))
     fallback = c.get("fallback") or None
     error_rate = c.get("error_rate")
     confidence = None if c.get("confidence") is None else float(c["confidence"])

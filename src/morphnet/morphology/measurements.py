@@ -6,30 +6,43 @@ tracker, fibre Bragg gratings), with noise, uneven spacing and possibly only the
 synthetic measurements of the tests and benchmarks sample a known centreline (the PRB polyline through
 :attr:`morphnet.physics.equilibrium.Equilibrium.positions`) at uneven arc lengths and add isotropic Gaussian
 noise ``N(0, σ² I₃)`` to every point.
+
+Measured points are read from files by meaning (:func:`read_points`: CSV columns by header name) and checked
+for plausibility against the robot (:func:`reach_warnings`: points beyond its reach from the base point to
+other units, another frame or another column order).
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 from torch import Tensor
 
+from morphnet.data.tables import check_values, read_csv, read_h5, read_npy, split_groups
 from morphnet.util.options import from_mapping
 
 __all__ = [
+    "AXES",
     "Measurement",
     "PointInputs",
     "chord_lengths",
     "point_features",
+    "reach_warnings",
+    "read_points",
     "resample",
     "sample_centreline",
     "synthetic",
     "validate_points",
 ]
+
+AXES = ("x", "y", "z")
+"""Coordinate columns of measured points (CSV header names, the last axis of an array)."""
 
 
 @dataclass
@@ -211,3 +224,122 @@ class PointInputs:
         gen = torch.Generator().manual_seed(self.seed + seed_offset)
         m = synthetic(positions, self.n_points, self.noise * length, gen, coverage=self.coverage)
         return point_features(m.points, self.features, length, planar)
+
+
+# ------------------------------------------------------------------------------------------ files
+def read_points(
+    name: str | Path, *, where: str = "input", columns: Sequence[str] | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Measured points ``(B, K, 3)`` and the mask of the valid ones ``(B, K)`` of a file, read by meaning
+    (:mod:`morphnet.data.tables`):
+
+    * ``.csv``: a header naming the columns ``x``, ``y``, ``z`` (any order; others ignored) and optionally
+      ``curve`` (several curves, any lengths, rows of a curve in order); ``columns``: the name of each
+      column of a file without a header line (``[z, y, x]``, ``[curve, x, y, z]``);
+    * ``.npy``: ``(K, 3)`` or ``(B, K, 3)``, the last axis ``x, y, z`` (or a structured array with fields
+      ``x``, ``y``, ``z``);
+    * ``.h5``: a dataset ``points`` (``(K, 3)`` or ``(B, K, 3)``) and optionally a bool ``mask`` of the
+      valid points (the others may hold NaN).
+
+    Raises:
+        ValueError: a missing file, an unknown suffix, a bad shape or header, a non-finite or out-of-range
+            valid point (naming the file, the column and the line or point).
+    """
+    path = Path(name)
+    if not path.is_file():
+        raise ValueError(f"{where}: {path} does not exist")
+    mask: np.ndarray | None = None
+    suffix = path.suffix.lower()
+    if suffix == ".npy":
+        shape = "(K, 3) or (B, K, 3)"
+        points = read_npy(
+            path, AXES, where=where, ndims=(2, 3), shape=shape, what="coordinate", rows=("curve", "point")
+        )
+    elif suffix == ".csv":
+        table = read_csv(path, AXES, where=where, group="curve", order=columns, what="coordinate")
+        curves = split_groups(table)
+        k = max(len(c) for c in curves)
+        points = np.full((len(curves), k, 3), np.nan)
+        mask = np.zeros((len(curves), k), dtype=bool)
+        for b, c in enumerate(curves):
+            points[b, : len(c)] = c
+            mask[b, : len(c)] = True
+    elif suffix in (".h5", ".hdf5"):
+        data, _ = read_h5(path, ["points", "mask"], where=where)
+        if "points" not in data:
+            raise ValueError(f"{where}: {path.name} has no 'points' dataset")
+        points = data["points"]
+        if points.dtype.kind not in "iuf":
+            raise ValueError(f"{where}: {path}: dataset 'points' holds {points.dtype} values, not numbers")
+        points = points.astype(np.float64)
+        mask = np.asarray(data["mask"]).astype(bool) if "mask" in data else None
+    else:
+        raise ValueError(f"{where}: unknown suffix {path.suffix!r} (.csv, .npy, .h5)")
+    if points.ndim == 2:
+        points = points[None]
+        mask = None if mask is None else mask.reshape(1, -1)
+    if points.ndim != 3 or points.shape[-1] != 3:
+        raise ValueError(f"{where}: points must have shape (K, 3) or (B, K, 3), got {points.shape}")
+    if mask is None:
+        mask = np.ones(points.shape[:2], dtype=bool)
+    if mask.shape != points.shape[:2]:
+        raise ValueError(f"{where}: mask shape {mask.shape} does not match the points {points.shape[:2]}")
+    check_values(
+        points, AXES, where=f"{where}: {path}", what="coordinate", rows=("curve", "point"), valid=mask
+    )
+    return points, mask
+
+
+# ------------------------------------------------------------------------------------------ plausibility
+REACH_TOLERANCE = 0.05
+"""Points farther than ``(1 + REACH_TOLERANCE) L + 5σ`` from the base are beyond the robot's reach."""
+
+
+def reach_warnings(points: Any, mask: Any, length: float, noise: float) -> list[str]:
+    """Warnings (one line each) about measured points beyond the reach of a robot of ``length`` (m) clamped
+    at the origin: no centreline point lies farther than ``L`` from the base, so such points are in other
+    units, in another frame or in another column order. The message names the likely cause: another frame
+    where the points' extent fits the robot but not their distance from the base, else millimetres or
+    centimetres where the points scaled to metres reach out as a robot would (between 0.2 L and its reach).
+
+    Args:
+        points: ``(B, K, 3)`` points (m). mask: ``(B, K)`` valid points (None: all).
+        length: the robot's length (m). noise: the points' noise standard deviation (m).
+    """
+    q = np.asarray(points, dtype=float)
+    m = np.ones(q.shape[:2], dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
+    reach = (1 + REACH_TOLERANCE) * length + 5 * noise
+    dist = np.where(m, np.linalg.norm(np.where(m[..., None], q, 0.0), axis=-1), 0.0)
+    far = dist > reach
+    if not far.any():
+        return []
+    curves = np.flatnonzero(far.any(1))
+    worst = float(dist.max())
+    where = f"curve {curves[0]}" if len(curves) == 1 else f"{len(curves)} of {len(q)} curves"
+    span = max(_extent(q[b][m[b]]) for b in curves)
+
+    def fits(scale: float) -> bool:  # the points in metres, were they in 1/scale m, reach out as a robot
+        return 0.2 * length <= worst / scale <= reach
+
+    if span <= reach:
+        cause = (
+            f"the frame: the points span {span:.3g} m, as the robot can, but lie up to {worst:.3g} m from "
+            "its base (the base must be at the origin, the undeformed robot along +z)"
+        )
+    elif fits(1000):
+        cause = "the units: these look like millimetres (the points ÷ 1000 fit the reach)"
+    elif fits(100):
+        cause = "the units: these look like centimetres (the points ÷ 100 fit the reach)"
+    else:
+        cause = "the units (metres), the frame (base at the origin, undeformed robot along +z)"
+    return [
+        f"{where}: points up to {worst:.3g} m from the base, beyond the robot's reach (L = {length:.3g} m): "
+        f"check {cause} and the column order (x, y, z)"
+    ]
+
+
+def _extent(q: np.ndarray) -> float:
+    """Largest distance between two of the points ``(K, 3)`` (bounded above by the bounding box diagonal)."""
+    if len(q) < 2:
+        return 0.0
+    return float(np.linalg.norm(q.max(0) - q.min(0)))

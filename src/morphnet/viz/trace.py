@@ -5,16 +5,23 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import matplotlib.pyplot as plt
 import numpy as np
+import torch
 from torch import Tensor
 
+from morphnet.morphology import morse
 from morphnet.tracing.hysteresis import HysteresisMap
 from morphnet.tracing.trace import Event, Trace
 from morphnet.viz.shapes import plot_class_map, save_figure
 
-__all__ = ["plot_hysteresis_map", "plot_jump_shapes", "plot_trace"]
+if TYPE_CHECKING:
+    from morphnet.physics.scene import Scene
+    from morphnet.tracing.output import SceneHysteresis
+
+__all__ = ["plot_hysteresis_map", "plot_jump_shapes", "plot_trace", "trace_figures"]
 
 _EVENT_STYLE = {
     int(Event.FOLD): ("C3", "fold"),
@@ -166,3 +173,67 @@ def fold_points(hm: HysteresisMap, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         return np.zeros((0, 3))
     xs = np.interp(f[:, 1], np.arange(len(x)), np.asarray(x, dtype=float))
     return np.stack([xs, np.asarray(y, dtype=float)[f[:, 0].astype(int)], f[:, 2]], -1)
+
+
+def trace_figures(
+    scene: Scene,
+    tr: Trace,
+    out: Path,
+    *,
+    strategy: str,
+    index: int = 0,
+    parameter: np.ndarray,
+    xlabel: str,
+    kind: str,
+    hysteresis: SceneHysteresis | None = None,
+) -> list[Path]:
+    """``trace.png`` (tip and ``strategy`` class along path ``index`` against ``parameter``), ``jumps.png``
+    (the shapes around its first eight jumps) and, with a map, ``hysteresis.png``, in ``out``.
+
+    Raises:
+        ValueError: ``index`` is not a path of the trace.
+    """
+    k = index
+    if not 0 <= k < len(tr):
+        raise ValueError(f"plot_path must lie in [0, {len(tr)}), got {k}")
+    x = parameter
+    counts = tr.labels(strategy).count
+    names = {int(c): morse.class_name(int(c), strategy) for c in torch.unique(counts) if int(c) >= 0}
+    written = [
+        plot_trace(
+            tr,
+            counts,
+            out / "trace.png",
+            index=k,
+            parameter=x,
+            xlabel=xlabel,
+            names=names,
+            title=f"{scene.name}: {kind}, {strategy} class",
+        ),
+    ]
+    ev = tr.events[tr.events.path == k]
+    jumps = ev[ev.kind != int(Event.PITCHFORK)][:8]
+    before = scene.pose(jumps.theta_before).points * scene.length
+    after = scene.pose(jumps.theta_after).points * scene.length
+    steps, params = jumps.step.tolist(), jumps.parameter.tolist()
+    at = [f"{xlabel}: {x[t - 1] + s * (x[t] - x[t - 1]):.3f}" for t, s in zip(steps, params, strict=True)]
+    written.append(
+        plot_jump_shapes(before, after, out / "jumps.png", labels=at, title=f"{scene.name}: jumps")
+    )
+    if hysteresis is not None:
+        hm = hysteresis.map
+        hnames = {int(c): morse.class_name(int(c), strategy) for c in torch.unique(hm.counts_up[strategy])}
+        written.append(
+            plot_hysteresis_map(
+                hm,
+                strategy,
+                hysteresis.x,
+                hysteresis.y,
+                out / "hysteresis.png",
+                xlabel=hysteresis.xlabel,
+                ylabel=hysteresis.ylabel,
+                names=hnames,
+                title=f"{scene.name}: hysteresis ({strategy}; hatched: two stable classes)",
+            )
+        )
+    return written
