@@ -112,7 +112,7 @@ def _run(cfg: DictConfig, out: Path) -> dict[str, Any]:
     scene = Scene.from_config(cfg.scene)
     solver = SolverOptions.from_mapping(cfg.solver)
     options = _options(cfg)
-    targets = [inverse.Target.from_mapping(t) for t in load_targets(cfg)]
+    targets = [inverse.Target.from_mapping(t, f"targets[{i}]") for i, t in enumerate(load_targets(cfg))]
     ranker = _ranker(cfg, scene, solver)
     print(
         f"{scene}\n{len(targets)} target(s), formulation={cfg.formulation}, ranker={cfg.ranker}", flush=True

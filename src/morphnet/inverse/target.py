@@ -45,6 +45,7 @@ from morphnet.util.options import from_mapping
 
 __all__ = [
     "DIRECTIONS",
+    "DIRECTION_RANGE",
     "ObjectiveSpec",
     "Target",
     "local_margin",
@@ -53,15 +54,43 @@ __all__ = [
     "projections",
     "residual_jacobian",
     "residuals",
+    "unit_direction",
 ]
 
 DIRECTIONS = ("initial", "distal")
 """Direction strategies an inverse target may name (a fixed vector is always allowed). ``"max"`` and
 ``"sampled"`` pick a direction by a non-smooth search and are not supported as optimisation targets."""
 
+DIRECTION_RANGE = (1e-150, 1e150)
+"""Lengths a target's direction vector may have (its square stays a normal float); it is normalised."""
+
 HINGE_DELTA = 0.05
 """Count targets: non-target joints are pushed to ``s_{j-1} s_j ≥ δ²`` (both links ≥ ~3° off the plane)."""
 HINGE_WEIGHT = 10.0
+
+
+def unit_direction(value: Any) -> tuple[float, ...]:
+    """A direction vector (2 or 3 numbers) normalised to unit length, so that every way of writing one
+    direction (``[0.6, 0, 0.8]``, ``[3, 0, 4]``) is the same target.
+
+    Raises:
+        ValueError: not 2 or 3 finite numbers, or a length outside :data:`DIRECTION_RANGE` (zero, or so
+            small or large that it cannot be normalised reliably), naming the value.
+    """
+    try:
+        v = np.asarray(value, dtype=float).reshape(-1)
+    except (TypeError, ValueError):
+        raise ValueError(f"Target.direction must be a 2- or 3-vector of numbers, got {value!r}") from None
+    if v.shape not in ((2,), (3,)) or not np.all(np.isfinite(v)):
+        raise ValueError(f"Target.direction must be a non-zero 2- or 3-vector, got {value!r}")
+    length = math.hypot(*(float(x) for x in v))
+    lo, hi = DIRECTION_RANGE
+    if not lo <= length <= hi:
+        raise ValueError(
+            f"Target.direction must be a non-zero 2- or 3-vector of length between {lo:g} and {hi:g} "
+            f"(it is normalised), got {value!r} (length {length:.3g})"
+        )
+    return tuple(float(x) / length for x in v)
 
 
 @dataclass
@@ -75,7 +104,8 @@ class Target:
         joint: target joint(s), numbered 1..N from the base as in :mod:`morphnet.morphology.morse`.
         count: desired Morse count (or class name) along ``direction``.
         direction: ``"initial"`` (base tangent), ``"distal"`` (⟂ tip link, as in the labeller; joint N
-            never counts), or a vector ``(3,)`` (planar scenes also accept ``(x, z)``).
+            never counts), or a vector ``(3,)`` (planar scenes also accept ``(x, z)``), stored normalised
+            (:func:`unit_direction`).
         alpha: barrier weight α of the seed's objective (0 disables the barrier).
         epsilon: barrier regulariser ε > 0.
         margin: required local margin (rad) at every target joint: ``min(asin|v·t_{i-1}|,
@@ -115,11 +145,7 @@ class Target:
                     "or a vector ('max'/'sampled' are not smooth and cannot be targeted)"
                 )
         else:
-            v = np.asarray(self.direction, dtype=float).reshape(-1)
-            if v.shape not in ((2,), (3,)) or not np.all(np.isfinite(v)) or not np.any(v):
-                raise ValueError(
-                    f"Target.direction must be a non-zero 2- or 3-vector, got {self.direction!r}"
-                )
+            self.direction = unit_direction(self.direction)
         if isinstance(self.count, str):
             strategy = self.direction if isinstance(self.direction, str) else "initial"
             table = {name: c for c, name in morse.CLASS_NAMES.get(strategy, {}).items()}
@@ -157,18 +183,35 @@ class Target:
         return f"{self.name + ': ' if self.name else ''}{what} along {d}"
 
     @classmethod
-    def from_mapping(cls, data: Mapping[str, Any]) -> Target:
-        """Build a target from a plain mapping (CLI / YAML / JSON); ``joints`` and ``class`` are aliases."""
+    def from_mapping(cls, data: Mapping[str, Any], where: str = "target") -> Target:
+        """Build a target from a plain mapping (CLI / YAML / JSON); ``joints`` and ``class`` are aliases.
+        Every error is a ``ValueError`` naming ``where`` (e.g. ``targets[2]``), the key and the value."""
+        if not isinstance(data, Mapping):
+            raise ValueError(f"{where}: expected a mapping such as {{joint: 10}}, got {data!r}")
         data = dict(data)
         if "joints" in data:
             if "joint" in data:
-                raise ValueError("target: give 'joint' or 'joints', not both")
+                raise ValueError(f"{where}: give 'joint' or 'joints', not both")
             data["joint"] = data.pop("joints")
         if "class" in data:
             if "count" in data:
-                raise ValueError("target: give 'count' or 'class', not both")
+                raise ValueError(f"{where}: give 'count' or 'class', not both")
             data["count"] = data.pop("class")
-        return from_mapping(cls, data, "target")
+        joint = data.get("joint")
+        if joint is not None and not _joint_like(joint):
+            raise ValueError(f"{where}.joint: a joint is an integer >= 1 (or a list of them), got {joint!r}")
+        return from_mapping(cls, data, where)
+
+
+def _joint_like(value: Any) -> bool:
+    """An int, or a list of ints (bools excluded); emptiness and range are :class:`Target`'s checks."""
+
+    def whole(x: Any) -> bool:
+        return isinstance(x, int | np.integer) and not isinstance(x, bool)
+
+    if whole(value):
+        return True
+    return isinstance(value, Sequence) and not isinstance(value, str) and all(whole(j) for j in value)
 
 
 @dataclass
@@ -268,6 +311,7 @@ def local_margin(s: Tensor, roles: Tensor) -> Tensor:
     signed = torch.where(s[:, :-1] * s[:, 1:] < 0, torch.asin(near), -torch.asin(near))
     signed = torch.where(roles > 0, signed, torch.full_like(signed, math.pi / 2))
     return signed.amin(-1)
+
 
 def objective_theta_gradient(
     scene: Scene, theta: Tensor, spec: ObjectiveSpec
