@@ -7,15 +7,9 @@ import sys
 from pathlib import Path
 
 import pytest
-from hydra import compose, initialize_config_dir
 
 from morphnet.cli import classify, solve
-from morphnet.util.hydra import conf_dir
-
-
-def _cfg(name: str, overrides: list[str]):
-    with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
-        return compose(config_name=name, overrides=overrides)
+from tests.conftest import compose_config as _cfg
 
 
 def test_solve_runs_and_reports(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys) -> None:

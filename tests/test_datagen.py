@@ -28,16 +28,8 @@ from morphnet.datagen import (
 )
 from morphnet.datagen.config import FieldSampler, LHSSampler, SobolSampler, UniformSampler
 from morphnet.morphology import morse
-from morphnet.physics.config import load_scene_config
 from morphnet.physics.scene import Scene
-
-N_JOINTS = 8
-
-
-def small_scene(name: str = "mag3_planar", n: int = N_JOINTS) -> dict[str, Any]:
-    cfg = load_scene_config(name)
-    cfg["robot"]["n_joints"] = n
-    return cfg
+from tests.conftest import N_JOINTS, small_scene
 
 
 def make_cfg(out: Path, **over: Any) -> GenerateConfig:

@@ -10,11 +10,9 @@ import subprocess
 import sys
 import time
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import pytest
-from hydra import compose, initialize_config_dir
 from hydra.errors import ConfigCompositionException
 
 from morphnet.cli.generate import run as generate_run
@@ -22,14 +20,9 @@ from morphnet.cli.merge import run as merge_run
 from morphnet.data import read_arrays, read_attrs
 from morphnet.datagen import FieldSampler, SobolSampler, shard_path, work_dir
 from morphnet.datagen.config import config_from_hydra
-from morphnet.util.hydra import conf_dir
+from tests.conftest import compose_config as composed
 
 SMALL = ["scene.robot.n_joints=8", "solver.method=direct", "progress=false", "seed=3"]
-
-
-def composed(name: str, overrides: list[str], hydra_node: bool = False) -> Any:
-    with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
-        return compose(config_name=name, overrides=overrides, return_hydra_config=hydra_node)
 
 
 LAUNCHER_PLUGINS = {

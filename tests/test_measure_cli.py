@@ -3,6 +3,7 @@ clear error for bad input or configuration."""
 
 from __future__ import annotations
 
+import functools
 import json
 from pathlib import Path
 
@@ -10,21 +11,18 @@ import h5py
 import numpy as np
 import pytest
 import torch
-from hydra import compose, initialize_config_dir
 
 from morphnet.cli import measure
 from morphnet.morphology import morse
 from morphnet.morphology.measurements import synthetic
 from morphnet.physics.scene import Scene
-from morphnet.util.hydra import conf_dir
+from tests.conftest import compose_config
 
 SIGMA = 2.5e-4
 FAST = ["fit.pool=64", "strategies=[initial,distal]"]
 
 
-def _cfg(overrides: list[str]):
-    with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
-        return compose(config_name="measure", overrides=overrides)
+_cfg = functools.partial(compose_config, "measure")
 
 
 @pytest.fixture(scope="module")

@@ -3,22 +3,19 @@ accuracy above the majority class, stage commands, resume), and config errors.""
 
 from __future__ import annotations
 
+import functools
 import json
 from pathlib import Path
-from typing import Any
 
 import pytest
-from hydra import compose, initialize_config_dir
 from hydra.errors import ConfigCompositionException
 
 from morphnet.cli.pipeline import run, stage_overrides
 from morphnet.pipeline import PipelineConfig, estimates
 from morphnet.util.hydra import conf_dir
+from tests.conftest import compose_config
 
-
-def _compose(overrides: list[str]) -> Any:
-    with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
-        return compose("pipeline", overrides=overrides)
+_compose = functools.partial(compose_config, "pipeline")
 
 
 def test_presets_compose() -> None:

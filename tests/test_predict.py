@@ -4,22 +4,18 @@ refusal of a mismatched scene, the console script."""
 from __future__ import annotations
 
 import csv
+import functools
 import subprocess
 import sys
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import pytest
-from hydra import compose, initialize_config_dir
 
 from morphnet.data import read_arrays
-from morphnet.util.hydra import conf_dir
+from tests.conftest import compose_config
 
-
-def predict_cfg(overrides: list[str]) -> Any:
-    with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
-        return compose("predict", overrides=overrides)
+predict_cfg = functools.partial(compose_config, "predict")
 
 
 @pytest.fixture(scope="module")

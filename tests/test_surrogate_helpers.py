@@ -3,25 +3,17 @@ mag3_planar data set (8 joints, direct solver) and one real training run, both m
 
 from __future__ import annotations
 
+import functools
 from pathlib import Path
 from typing import Any
 
 import pytest
 import torch
-from hydra import compose, initialize_config_dir
 
-from morphnet.physics.config import load_scene_config
-from morphnet.util.hydra import conf_dir
+from tests.conftest import compose_config, small_scene
 
-N_JOINTS = 8
 N_TRAIN = 4000
 N_TEST = 1000
-
-
-def small_scene() -> dict[str, Any]:
-    cfg = load_scene_config("mag3_planar")
-    cfg["robot"]["n_joints"] = N_JOINTS
-    return cfg
 
 
 def generate_small(out: Path, n: int, seed: int) -> Path:
@@ -44,9 +36,7 @@ def generate_small(out: Path, n: int, seed: int) -> Path:
     return out
 
 
-def train_config(overrides: list[str]) -> Any:
-    with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
-        return compose("train", overrides=overrides)
+train_config = functools.partial(compose_config, "train")
 
 
 QUIET = ["trainer.enable_progress_bar=false", "trainer.enable_model_summary=false", "threads=1"]

@@ -9,18 +9,12 @@ from pathlib import Path
 import h5py
 import numpy as np
 import pytest
-from hydra import compose, initialize_config_dir
 
 from morphnet.cli import classify
 from morphnet.cli import trace as trace_app
-from morphnet.util.hydra import conf_dir
+from tests.conftest import compose_config as _cfg
 
 SMALL = ["scene.robot.n_joints=8", "hysteresis.nx=13", "hysteresis.ny=3"]
-
-
-def _cfg(name: str, overrides: list[str]):
-    with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
-        return compose(config_name=name, overrides=overrides)
 
 
 def test_rotate_writes_the_trace_and_figures(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:

@@ -270,7 +270,7 @@ def test_merged_virtual_file(tmp_path: Path, restore_threads) -> None:
     """A merged (virtual) file of two shards trains like a plain one (fast_dev_run, theta regression head)."""
     from morphnet.datagen import GenerateConfig, generate, merge
     from morphnet.learning.train import train
-    from tests.test_surrogate_helpers import small_scene
+    from tests.conftest import small_scene
 
     out = tmp_path / "merged.h5"
     for shard in (0, 1):

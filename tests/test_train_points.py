@@ -10,7 +10,8 @@ import torch
 from morphnet.morphology import morse
 from morphnet.morphology.measurements import synthetic
 from morphnet.physics.scene import Scene
-from tests.test_surrogate_helpers import N_JOINTS, QUIET, small_scene, train_config
+from tests.conftest import N_JOINTS, small_scene
+from tests.test_surrogate_helpers import QUIET, train_config
 
 
 def test_datamodule_points_inputs(surrogate_data) -> None:
