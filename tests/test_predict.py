@@ -128,6 +128,7 @@ def test_console_script(trained_run, inputs, tmp_path: Path) -> None:
         "verify=true",
         "verify_max=10",
         "scene=mag3_planar",
+        "scene.robot.n_joints=8",  # the fixture checkpoint's robot: another discretisation is refused
         f"hydra.run.dir={tmp_path}",
     ]
     out = subprocess.run(cmd, capture_output=True, text=True, timeout=300)

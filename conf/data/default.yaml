@@ -1,6 +1,8 @@
 # Generated morphnet dataset (morphnet-generate / morphnet-merge output), split once with a seeded generator.
 path: ???                 # HDF5 file (a generated file or a merged virtual file)
 test_path: null           # separate test file (another seed); then `split` is (train, val) of `path`
+allow_mismatch: false     # accept a test_path of other physics (robot, magnets, loads, solver, labeller) than
+                          # `path` for a deliberate transfer study (reported); refused otherwise
 split: [0.8, 0.1, 0.1]    # train, val, test fractions of `path` (with test_path: the first two, renormalised)
 split_seed: 0
 max_train_samples: null   # use at most this many training samples (learning curves)

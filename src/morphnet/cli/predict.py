@@ -23,6 +23,12 @@ agreement per strategy and both run times.
 confidence threshold for δ and every sample outside the training domain (a ``fallback`` column says which;
 ``δ = 0``: all of them), so that a returned label is not exact with probability at most δ
 (:meth:`morphnet.Surrogate.predict`); the reported rate includes those solves.
+
+The checkpoint's physics must be the one predicted for: ``scene=`` another scene (robot, magnets, loads,
+discretisation) or an ``.h5`` input of other physics (scene, solver, labeller) is refused naming the first
+differing field (:meth:`morphnet.Surrogate.check_scene`, :meth:`morphnet.Surrogate.check_data`);
+``allow_mismatch=true`` accepts it for a deliberate transfer study, reported as a warning and in the summary's
+``identity_notes``.
 """
 
 from __future__ import annotations
@@ -168,7 +174,12 @@ def _table(u: np.ndarray, actuation_names: Sequence[str], pred: Any, max_rows: i
 
 
 def verify(
-    surrogate: Any, u: np.ndarray, pred: Any, scene: Any = None, solver: Mapping[str, Any] | None = None
+    surrogate: Any,
+    u: np.ndarray,
+    pred: Any,
+    scene: Any = None,
+    solver: Mapping[str, Any] | None = None,
+    allow_mismatch: bool = False,
 ) -> dict[str, Any]:
     """Solve + label ``u`` exactly and compare with the surrogate's classes.
 
@@ -178,13 +189,14 @@ def verify(
         pred: the surrogate's prediction of ``u``.
         scene: a Scene or shipped scene name (default: the checkpoint's scene config).
         solver: overrides of the checkpoint's solver options.
+        allow_mismatch: accept a ``scene`` of other physics than the checkpoint's.
 
     Returns:
         ``{"agreement": {s: fraction}, "agreement_converged": {…}, "converged": fraction,
         "exact_seconds", "exact_samples_per_s", "n"}``.
     """
     start = time.perf_counter()
-    eq, labels = surrogate.exact(u, scene=scene, solver=solver)
+    eq, labels = surrogate.exact(u, scene=scene, solver=solver, allow_mismatch=allow_mismatch)
     elapsed = time.perf_counter() - start
     conv = eq.converged.cpu().numpy().astype(bool)
     out: dict[str, Any] = {
@@ -221,6 +233,7 @@ def run(cfg: DictConfig | Mapping[str, Any]) -> dict[str, Any]:
         "batch_size",
         "max_rows",
         "threads",
+        "allow_mismatch",
         "fallback",
         "error_rate",
         "confidence",
@@ -248,7 +261,14 @@ def _run(c: dict[str, Any], output: str | None, overwrite: bool) -> dict[str, An
 
     if c.get("threads"):
         torch.set_num_threads(int(c["threads"]))
-    sur = Surrogate.load(c["ckpt"], scene=c.get("scene") or None, device=c.get("device", "cpu"))
+    allow = bool(c.get("allow_mismatch"))
+    sur = Surrogate.load(
+        c["ckpt"], scene=c.get("scene") or None, device=c.get("device", "cpu"), allow_mismatch=allow
+    )
+    if str(c["input"]).lower().endswith((".h5", ".hdf5")) and Path(c["input"]).is_file():
+        sur.check_data(c["input"], allow_mismatch=allow)  # the data's physics: refused unless allowed
+    for note in sur.notes:
+        print(f"warning: {note}")
     u, stored = read_actuations(c["input"], sur.actuation_names, order=c.get("columns"))
     fallback = c.get("fallback") or None
     error_rate = c.get("error_rate")
@@ -283,6 +303,7 @@ def _run(c: dict[str, Any], output: str | None, overwrite: bool) -> dict[str, An
         "predict_seconds": t_pred,
         "predict_samples_per_s": len(u) / max(t_pred, 1e-12),
         "out_of_domain": outside,
+        "identity_notes": list(sur.notes),
     }
     print(
         f"{sur}\npredicted {len(u)} samples in {t_pred * 1e3:.1f} ms "
@@ -325,7 +346,9 @@ def _run(c: dict[str, Any], output: str | None, overwrite: bool) -> dict[str, An
         )
     if c.get("verify"):
         n = len(u) if c.get("verify_max") is None else min(len(u), int(c["verify_max"]))
-        result = verify(sur, u[:n], pred, scene=c.get("scene") or None, solver=c.get("solver") or {})
+        result = verify(
+            sur, u[:n], pred, scene=c.get("scene") or None, solver=c.get("solver") or {}, allow_mismatch=allow
+        )
         sur_rate = summary["predict_samples_per_s"]
         result["speedup"] = sur_rate / max(result["exact_samples_per_s"], 1e-12)
         summary["verify"] = result

@@ -30,7 +30,9 @@ dataset                    shape                   dtype      content
 =========================  ======================  =========  ==============================================
 
 The ``certified/<s>`` and ``error/*`` datasets are written with ``store.certify`` (files written before it
-have none). Root attributes: see :data:`REQUIRED_ATTRS` (JSON-encoded where :data:`JSON_ATTRS` says so).
+have none). Root attributes: see :data:`REQUIRED_ATTRS` (JSON-encoded where :data:`JSON_ATTRS` says so);
+files written since physics identities are recorded also hold ``scene_hash``, ``physics_hash`` and the
+readable ``identity`` of their scene, solver and labeller (:mod:`morphnet.morphology.identity`).
 """
 
 from __future__ import annotations
@@ -93,7 +95,7 @@ for its global range ``[sample_offset, sample_offset + n_requested)`` (they diff
 ERROR_FIELDS = ("error/tangent", "error/tip", "error/min_eigenvalue")
 """Discretisation error estimates stored with ``store.certify``."""
 
-JSON_ATTRS = ("actuation_names", "class_names", "strategies", "fields", "shards")
+JSON_ATTRS = ("actuation_names", "class_names", "strategies", "fields", "shards", "identity")
 
 
 def field_specs(

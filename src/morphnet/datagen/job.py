@@ -388,7 +388,18 @@ class _Job:
             "n_joints": scene.n_joints,
             "dof": scene.dof,
             "excluded_unconverged": excluded,
+            **self.identity_attrs(),
         }
+
+    def identity_attrs(self) -> dict[str, Any]:
+        """``scene_hash``, ``physics_hash`` and the readable ``identity`` (JSON) of the samples' physics
+        (:mod:`morphnet.morphology.identity`); not part of the content hash (it follows from the config)."""
+        from morphnet.morphology.identity import identity_attrs, physics_identity
+
+        lab = self.config.labeller
+        identity = physics_identity(self.solver.scene, self.solver.options, lab.tol, lab.n_directions)
+        record = identity_attrs(identity)
+        return {**record, "identity": json.dumps(record["identity"], sort_keys=False)}
 
     def assemble(self, parts: list[_Part], summary: Summary) -> None:
         """Write the HDF5 file from the parts under a temp name, then publish it atomically."""

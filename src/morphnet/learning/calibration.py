@@ -22,7 +22,9 @@ over the calibration draw (a risk-controlling prediction set in the sense of Bat
 Malik & Jordan 2021, with the exact binomial bound).
 
 Stored in the checkpoint as plain tensors (``calibration.scores (n, S)`` float32, ``calibration.correct
-(n, S)`` bool) and JSON metadata (``calibration``: strategies, score, n, source).
+(n, S)`` bool) and JSON metadata (``calibration``: strategies, score, n, source, and — since physics
+identities are recorded — the ``physics_hash`` of the calibration data and, when data of other physics was
+accepted with ``allow_mismatch``, the ``mismatch`` it was accepted with).
 """
 
 from __future__ import annotations
@@ -62,12 +64,18 @@ class Calibration:
         scores: ``(n, S)`` float32 logit margins.
         correct: ``(n, S)`` bool, the head's class equals the exact label.
         source: where the samples came from (a file name), for the record.
+        physics_hash: the physics identity of the calibration data
+            (:mod:`morphnet.morphology.identity`; None: not recorded).
+        mismatch: the note of calibration data of other physics than the surrogate's, accepted with
+            ``allow_mismatch`` (None: the same physics, or not compared).
     """
 
     strategies: list[str]
     scores: Tensor
     correct: Tensor
     source: str = ""
+    physics_hash: str | None = None
+    mismatch: str | None = None
 
     def __post_init__(self) -> None:
         s = len(self.strategies)
@@ -134,7 +142,17 @@ class Calibration:
         return {"calibration.scores": self.scores.float().cpu(), "calibration.correct": self.correct.cpu()}
 
     def metadata(self) -> dict[str, Any]:
-        return {"strategies": list(self.strategies), "score": SCORE, "n": len(self), "source": self.source}
+        meta: dict[str, Any] = {
+            "strategies": list(self.strategies),
+            "score": SCORE,
+            "n": len(self),
+            "source": self.source,
+        }
+        if self.physics_hash is not None:
+            meta["physics_hash"] = self.physics_hash
+        if self.mismatch is not None:
+            meta["mismatch"] = self.mismatch
+        return meta
 
     @classmethod
     def from_checkpoint(
@@ -151,7 +169,14 @@ class Calibration:
         if correct.dtype != torch.bool or not scores.is_floating_point():
             raise ValueError(f"{where}: calibration tensors have dtypes {scores.dtype}, {correct.dtype}")
         try:
-            return cls(list(meta["strategies"]), scores, correct, str(meta.get("source", "")))
+            return cls(
+                list(meta["strategies"]),
+                scores,
+                correct,
+                str(meta.get("source", "")),
+                None if meta.get("physics_hash") is None else str(meta["physics_hash"]),
+                None if meta.get("mismatch") is None else str(meta["mismatch"]),
+            )
         except (KeyError, TypeError, ValueError) as exc:
             raise ValueError(f"{where}: {exc}") from None
 

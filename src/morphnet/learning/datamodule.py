@@ -3,10 +3,14 @@
 Reads through :mod:`morphnet.data` (the project's only HDF5 reader). The split into train/val/test is
 drawn once from a seeded generator over the file's rows (before any filter, so it does not depend on
 the filter settings); with ``test_path`` the whole of that file (drawn with another seed) is the test set
-and the main file is split into train/val only. Filters (training and validation): converged (and
-optionally stable) samples, ``min_margin`` on the label margins, no ambiguous labels; optional
-per-sample, per-strategy loss weights that grow with the margin. The test split is only filtered for
-convergence (and finite labels), so that its metrics describe the data as generated.
+and the main file is split into train/val only. The test file must hold the training file's physics (scene,
+solver, labeller: :mod:`morphnet.morphology.identity`), else it is refused naming the first differing field
+(``allow_mismatch: true`` accepts it for a deliberate transfer study; the metadata and the training summary
+then say so). The physics identity of the training data goes into the metadata (and so the checkpoint).
+Filters (training and validation): converged (and optionally stable) samples, ``min_margin`` on the label
+margins, no ambiguous labels; optional per-sample, per-strategy loss weights that grow with the margin. The
+test split is only filtered for convergence (and finite labels), so that its metrics describe the data as
+generated.
 
 The normalisation statistics (actuation mean/std, field scale, regression target mean/std) and the
 training domain (the range of the training actuations, :class:`morphnet.learning.domain.Domain`) are
@@ -39,6 +43,7 @@ from morphnet.data import MorphDataset, collate, read_arrays, read_attrs
 from morphnet.learning.domain import Domain
 from morphnet.learning.net import field_columns
 from morphnet.morphology import morse
+from morphnet.morphology.identity import Recorded, compare, recorded_identity
 from morphnet.morphology.measurements import PointInputs
 from morphnet.physics.scene import Scene
 from morphnet.util.options import from_mapping
@@ -47,6 +52,16 @@ __all__ = ["DataConfig", "MorphDataModule", "regression_field"]
 
 MARGIN_WEIGHTING = ("none", "linear", "sqrt")
 INPUTS = ("actuation", "points")
+
+
+def _identity_note(what: str, identity: Recorded) -> str:
+    if identity.how == "recomputed":
+        extra = f" ({identity.note})" if identity.note else ""
+        return (
+            f"{what}: written before physics identities were recorded: its physics was recomputed from its "
+            f"recorded config{extra}"
+        )
+    return f"{what}: records no physics identity and no scene config"
 
 
 def regression_field(name: str | None, strategies: Sequence[str] = ()) -> str | None:
@@ -88,6 +103,7 @@ class DataConfig:
     filter_val: bool = True
     inputs: str = "actuation"
     points: dict[str, Any] | None = None
+    allow_mismatch: bool = False
 
     @classmethod
     def from_mapping(cls, data: Mapping[str, Any], where: str = "data") -> DataConfig:
@@ -220,6 +236,7 @@ class MorphDataModule(pl.LightningDataModule):
         self.requested_classes = dict(num_classes) if num_classes else {}
         self._loaded = False
         self._meta: dict[str, Any] = {}
+        self._identities: dict[str, Recorded] = {}
         self._splits: dict[str, dict[str, torch.Tensor]] = {}
         self._rows: dict[str, np.ndarray] = {}
 
@@ -273,6 +290,7 @@ class MorphDataModule(pl.LightningDataModule):
         cfg = self.config
         path = Path(cfg.path)
         attrs = read_attrs(path)
+        identity = recorded_identity(attrs)
         data_strategies = list(attrs["strategies"])
         strategies = list(cfg.strategies) if cfg.strategies else data_strategies
         missing = [s for s in strategies if s not in data_strategies]
@@ -297,9 +315,14 @@ class MorphDataModule(pl.LightningDataModule):
         cuts = np.round(np.cumsum(fracs) * n).astype(int)
         parts = {"train": perm[: cuts[0]], "val": perm[cuts[0] : cuts[1]]}
         test_attrs: dict[str, Any] | None = None
+        notes = [] if identity.how == "recorded" else [_identity_note(f"data.path {path}", identity)]
+        test_identity = identity
         if cfg.test_path:
             test_attrs = read_attrs(cfg.test_path)
-            self._check_compatible(attrs, test_attrs, strategies)
+            test_identity = recorded_identity(test_attrs)
+            note = self._check_physics(identity, test_identity)
+            notes += [] if note is None else [note]
+            self._check_compatible(attrs, test_attrs, strategies, names_only=identity.identity is None)
             test_arrays = read_arrays(cfg.test_path, fields)  # the test split is always in memory
         else:
             parts["test"] = perm[cuts[1] :]
@@ -403,9 +426,13 @@ class MorphDataModule(pl.LightningDataModule):
 
             scene_cfg = load_scene_config(scene_cfg)
         train_y = self._splits["train"]["y"]
+        self._identities = {"train": identity, "test": test_identity}
         self._meta = {
             "scene": str(attrs["scene"]),
             "scene_config": scene_cfg,
+            "identity": identity.identity,
+            "scene_hash": identity.scene_hash,
+            "physics_hash": identity.physics_hash,
             "solver": config.get("solver") or {},
             "labeller": config.get("labeller") or {},
             "dtype": config.get("dtype", "float64"),
@@ -431,6 +458,10 @@ class MorphDataModule(pl.LightningDataModule):
                 "test_path": None if cfg.test_path is None else str(cfg.test_path),
                 "seed": int(attrs["seed"]),
                 "test_seed": None if test_attrs is None else int(test_attrs["seed"]),
+                "identity": identity.how,
+                "test_physics_hash": test_identity.physics_hash,
+                "allow_mismatch": cfg.allow_mismatch,
+                "identity_notes": notes,
                 "n_file": n,
                 "n_train": int(rows["train"].size),
                 "n_val": int(rows["val"].size),
@@ -473,14 +504,36 @@ class MorphDataModule(pl.LightningDataModule):
         arrays["actuation"] = settings.simulate(positions, scene.length, scene.planar, seed_offset).numpy()
         return settings.names(scene.planar)
 
+    def _check_physics(self, train: Recorded, test: Recorded) -> str | None:
+        """The test file holds the training file's physics (scene, solver, labeller); a note or None."""
+        where = f"data.test_path {self.config.test_path}"
+        if train.identity is None:
+            return (
+                f"{where}: data.path {self.config.path} records no physics identity, the test file's physics "
+                "was not compared"
+            )
+        return compare(
+            test,
+            train.identity,
+            part="physics",
+            what=where,
+            recorded_as="in data.test_path",
+            here_as="in data.path",
+            allow_mismatch=self.config.allow_mismatch,
+        )
+
     @staticmethod
-    def _check_compatible(a: Mapping[str, Any], b: Mapping[str, Any], strategies: Sequence[str]) -> None:
+    def _check_compatible(
+        a: Mapping[str, Any], b: Mapping[str, Any], strategies: Sequence[str], names_only: bool = True
+    ) -> None:
+        """Layout checks of a test file; ``names_only``: the scene names must agree too (when the physics
+        could not be compared)."""
         if list(a["actuation_names"]) != list(b["actuation_names"]):
             raise ValueError(
                 f"data.test_path: actuation names {b['actuation_names']} differ from the training "
                 f"file's {a['actuation_names']}"
             )
-        for key in ("scene", "n_joints", "dof"):
+        for key in ("scene", "n_joints", "dof") if names_only else ("n_joints", "dof"):
             if a[key] != b[key]:
                 raise ValueError(
                     f"data.test_path: {key} {b[key]!r} differs from the training file's {a[key]!r}"
@@ -506,6 +559,12 @@ class MorphDataModule(pl.LightningDataModule):
     @property
     def strategies(self) -> list[str]:
         return list(self.metadata()["strategies"])
+
+    def identity(self, name: str = "train") -> Recorded:
+        """The physics identity of the file of a split (``train``/``val``: ``path``; ``test``: ``test_path``
+        when given)."""
+        self.load()
+        return self._identities["test" if name == "test" else "train"]
 
     def split(self, name: str) -> dict[str, torch.Tensor]:
         """The tensors of a split (``train``, ``val``, ``test``)."""

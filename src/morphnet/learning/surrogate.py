@@ -1,7 +1,7 @@
 """Fast morphology prediction with a trained surrogate.
 
 >>> from morphnet import Surrogate
->>> sur = Surrogate.load("surrogate.pt", scene="mag3_planar")     # refuses a mismatched actuation layout
+>>> sur = Surrogate.load("surrogate.pt", scene="mag3_planar")     # refuses another scene's checkpoint
 >>> pred = sur.predict(u)                                        # u: (B, n_u) raw actuations (SI)
 >>> pred.classes["initial"], pred.names["initial"], pred.probabilities["initial"]
 >>> pred.in_domain                                               # (B,) False: outside the training data
@@ -21,6 +21,15 @@ label is not exact is at most ``δ`` (on average over calibration sets; with ``c
 rate exceeds ``δ`` with probability at most ``α``), and ``δ = 0`` solves every sample. A checkpoint
 without a calibration (written before calibrations were stored, or trained without held-out test data)
 refuses ``δ > 0`` with an error saying how to calibrate it; ``δ = 0`` needs none.
+
+**Identity is physics.** A checkpoint records the physics identity of its training data
+(:mod:`morphnet.morphology.identity`: scene, solver and labeller, with their hashes). ``Surrogate.load(...,
+scene=...)``, :meth:`Surrogate.exact` with a scene and :meth:`Surrogate.check_data` refuse another robot,
+magnets, loads, discretisation (:meth:`Surrogate.check_data`: also solver or labeller) with a
+:class:`SceneMismatchError` naming the first differing field (``scene.robot.youngs_modulus: 1000000 in the
+checkpoint, 2000000 here``); ``allow_mismatch=True`` accepts it for a deliberate transfer study, and the
+note is kept in :attr:`Surrogate.notes`. A checkpoint written before identities were recorded is compared
+through the scene config it records (said in the note), or by its actuation names only.
 
 Checkpoints are read with ``torch.load(weights_only=True)`` (see :mod:`morphnet.learning.checkpoint`): a
 file holding pickled Python objects is refused, nothing in it is executed. Both the exported
@@ -43,17 +52,20 @@ from morphnet.learning.calibration import Calibration, logit_margins
 from morphnet.learning.checkpoint import CheckpointError, read_checkpoint_tensors, write_checkpoint
 from morphnet.learning.domain import Domain
 from morphnet.learning.net import MorphNet
+from morphnet.physics.identity import ACCEPTED, PhysicsMismatchError
 from morphnet.physics.scene import Scene, require_finite
 
 if TYPE_CHECKING:
+    from morphnet.morphology.identity import Recorded
     from morphnet.morphology.morse import MorseResult
     from morphnet.physics.equilibrium import Equilibrium
 
 __all__ = ["Prediction", "SceneMismatchError", "Surrogate"]
 
 
-class SceneMismatchError(ValueError):
-    """A surrogate was requested for a scene whose actuation layout differs from its training data."""
+class SceneMismatchError(PhysicsMismatchError):
+    """A surrogate was requested for a scene (or data) of other physics than its training data: another
+    actuation layout, robot, magnets, loads, discretisation — or, for data, solver or labeller."""
 
 
 @dataclass
@@ -126,13 +138,9 @@ class Prediction:
         return out
 
 
-def _scene_names(scene: Any) -> tuple[str, list[str]]:
-    """``(name, actuation names)`` of a Scene, a shipped scene's name or a scene mapping."""
-    if hasattr(scene, "actuation_names"):
-        return str(getattr(scene, "name", "scene")), [str(n) for n in scene.actuation_names]
-
-    built = Scene.from_config(scene)
-    return built.name, [str(n) for n in built.actuation_names]
+def _as_scene(scene: Any) -> Scene:
+    """A Scene from a Scene, a shipped scene's name or a scene mapping."""
+    return scene if isinstance(scene, Scene) else Scene.from_config(scene)
 
 
 class Surrogate:
@@ -157,6 +165,8 @@ class Surrogate:
         self.metadata.pop("calibration", None)
         self.calibration = calibration
         self.path: Path | None = None
+        self.notes: list[str] = []
+        """Notes of the identity checks made so far (accepted mismatches, identities not recorded)."""
         self._domain: Domain | None = None
         self.device = torch.device(device)
         self.net = net.to(self.device).eval()
@@ -165,18 +175,26 @@ class Surrogate:
 
     # ------------------------------------------------------------------ loading / saving
     @classmethod
-    def load(cls, path: str | Path, scene: Any = None, device: str | torch.device = "cpu") -> Surrogate:
+    def load(
+        cls,
+        path: str | Path,
+        scene: Any = None,
+        device: str | torch.device = "cpu",
+        allow_mismatch: bool = False,
+    ) -> Surrogate:
         """Load a ``surrogate.pt`` or a ``morphnet-train`` Lightning ``.ckpt`` without unpickling objects.
 
         Args:
             path: the checkpoint.
             scene: optional Scene, shipped scene name or scene mapping the surrogate will be used for:
-                its actuation names must equal the checkpoint's (else :class:`SceneMismatchError`).
+                its actuation names and physics must equal the checkpoint's (:meth:`check_scene`).
             device: ``"cpu"``, ``"cuda"``, …
+            allow_mismatch: accept a scene of other physics (same actuation names), noted in
+                :attr:`notes`.
 
         Raises:
             CheckpointError: a file with pickled objects, a corrupt file or a foreign checkpoint.
-            SceneMismatchError: actuation layouts differ.
+            SceneMismatchError: actuation layouts or the physics differ.
         """
         from morphnet.learning.net import MorphNet as _Net
 
@@ -194,9 +212,24 @@ class Surrogate:
                 raise CheckpointError(str(exc)) from None
         sur = cls(net, meta, device, calibration)
         sur.path = Path(path)
+        if calibration is not None:
+            sur._check_calibration()
         if scene is not None:
-            sur.check_scene(scene)
+            sur.check_scene(scene, allow_mismatch=allow_mismatch)
         return sur
+
+    def _check_calibration(self) -> None:
+        """A stored calibration of other physics than the training data's must say it was accepted."""
+        assert self.calibration is not None
+        mine, theirs = self.physics_hash, self.calibration.physics_hash
+        if mine and theirs and mine != theirs and self.calibration.mismatch is None:
+            raise CheckpointError(
+                f"{self.path}: the calibration was made on data of other physics (physics_hash "
+                f"{theirs[:12]}…) than the training data ({mine[:12]}…) and does not record that this was "
+                "accepted"
+            )
+        if self.calibration.mismatch:
+            self.notes.append(f"calibration: {self.calibration.mismatch}")
 
     def save(self, path: str | Path, extra: Mapping[str, Any] | None = None) -> Path:
         """Write the self-describing ``surrogate.pt`` format (``extra`` is merged into the metadata), with
@@ -243,16 +276,103 @@ class Surrogate:
             self._domain = Domain.from_json(recorded) if recorded else Domain.from_scene(self.scene())
         return self._domain
 
-    def check_scene(self, scene: Any) -> None:
-        """Raise :class:`SceneMismatchError` unless ``scene`` has the checkpoint's actuation names."""
-        name, names = _scene_names(scene)
+    @property
+    def identity(self) -> Recorded:
+        """The physics identity of the training data (:func:`morphnet.morphology.identity.recorded_identity`:
+        recorded, recomputed from the recorded scene config of an older checkpoint, or unknown)."""
+        if not hasattr(self, "_identity"):
+            from morphnet.morphology.identity import recorded_identity
+
+            self._identity = recorded_identity(self.metadata)
+        return self._identity
+
+    @property
+    def scene_hash(self) -> str | None:
+        """Hash of the training data's scene (None: unknown)."""
+        return self.identity.scene_hash
+
+    @property
+    def physics_hash(self) -> str | None:
+        """Hash of the training data's scene, solver and labeller (None: unknown)."""
+        return self.identity.physics_hash
+
+    def _where(self) -> str:
+        return "surrogate checkpoint" + ("" if self.path is None else f" {self.path}")
+
+    def _note(self, note: str | None) -> str | None:
+        if note is not None and note not in self.notes:
+            self.notes.append(note)
+        return note
+
+    def check_scene(self, scene: Any, allow_mismatch: bool = False) -> str | None:
+        """Raise :class:`SceneMismatchError` unless ``scene`` (a Scene, a shipped scene's name or a scene
+        mapping) has the checkpoint's actuation names and physics: robot, magnets, loads, actuation box and
+        discretisation. ``allow_mismatch``: accept other physics with the same actuation names.
+
+        Returns:
+            None, or a note (an accepted mismatch, an identity not recorded) also kept in :attr:`notes`.
+        """
+        built = _as_scene(scene)
+        name, names = built.name, [str(n) for n in built.actuation_names]
         if names != self.actuation_names:
-            where = "" if self.path is None else f" {self.path}"
             raise SceneMismatchError(
-                f"surrogate checkpoint{where} was trained on scene {self.scene_name!r} with actuation "
+                f"{self._where()} was trained on scene {self.scene_name!r} with actuation "
                 f"{self.actuation_names}, but scene {name!r} has actuation {names}: refusing to predict "
                 "for a different actuation layout"
             )
+        from morphnet.morphology.identity import compare
+        from morphnet.physics.identity import scene_identity
+
+        return self._note(
+            compare(
+                self.identity,
+                {"scene": scene_identity(built)},
+                part="scene",
+                what=f"{self._where()} (trained on scene {self.scene_name!r}) with scene {name!r}",
+                recorded_as="in the checkpoint",
+                allow_mismatch=allow_mismatch,
+                error=SceneMismatchError,
+            )
+        )
+
+    def check_data(self, data: str | Path | Mapping[str, Any], allow_mismatch: bool = False) -> str | None:
+        """Raise :class:`SceneMismatchError` unless a dataset (a path, or its root attributes) holds the
+        training data's physics: scene, solver and labeller (its labels mean what the checkpoint's do).
+
+        Returns:
+            None, or a note (an accepted mismatch, an identity not recorded) also kept in :attr:`notes`.
+        """
+        if isinstance(data, Mapping):
+            attrs, name = dict(data), str(data.get("scene", "dataset"))
+        else:
+            from morphnet.data import read_attrs
+
+            attrs, name = read_attrs(data), str(data)
+        if [str(n) for n in attrs.get("actuation_names", [])] != self.actuation_names:
+            raise SceneMismatchError(
+                f"{name}: dataset of scene {attrs.get('scene')!r} with actuation "
+                f"{attrs.get('actuation_names')}, the {self._where()} expects {self.actuation_names}"
+            )
+        from morphnet.morphology.identity import compare, recorded_identity
+
+        mine = self.identity.part("physics") or self.identity.part("scene")
+        if mine is None:
+            return self._note(
+                f"{self._where()} records no physics identity: the physics of {name} was not compared "
+                "(only its actuation names)"
+            )
+        return self._note(
+            compare(
+                recorded_identity(attrs),
+                mine,
+                part="physics" if "solver" in mine else "scene",
+                what=f"{name} for the {self._where()}",
+                recorded_as=f"in {Path(name).name}",
+                here_as="in the checkpoint",
+                allow_mismatch=allow_mismatch,
+                error=SceneMismatchError,
+            )
+        )
 
     def scene(self) -> Scene:
         """The training data's scene, rebuilt from the stored scene config (or the shipped scene by name)."""
@@ -391,7 +511,14 @@ class Surrogate:
         return self.calibration.threshold(float(error_rate), self.strategies, confidence)
 
     def calibrate(
-        self, u: Tensor | np.ndarray, labels: Mapping[str, Any], source: str = "", batch_size: int = 65536
+        self,
+        u: Tensor | np.ndarray,
+        labels: Mapping[str, Any],
+        source: str = "",
+        batch_size: int = 65536,
+        *,
+        identity: Recorded | Mapping[str, Any] | None = None,
+        allow_mismatch: bool = False,
     ) -> Calibration:
         """Record the split-conformal calibration on held-out samples (never used for training).
 
@@ -400,6 +527,10 @@ class Surrogate:
             labels: ``{strategy: (n,) int}`` exact Morse counts for every strategy of the surrogate
                 (negative: unlabelled, left out).
             source: a note for the record (e.g. the file name).
+            identity: the physics identity of the calibration data (a
+                :class:`~morphnet.morphology.identity.Recorded`, a dataset's attributes or an identity
+                description): compared with the checkpoint's, a mismatch refused (:class:`SceneMismatchError`)
+                unless ``allow_mismatch`` — then recorded in the calibration.
 
         Returns:
             the :class:`Calibration` (also kept in :attr:`calibration` and written by :meth:`save`);
@@ -408,6 +539,7 @@ class Surrogate:
         missing = [s for s in self.strategies if s not in labels]
         if missing:
             raise ValueError(f"labels: no labels for strategy {missing[0]!r}")
+        data_hash, mismatch = self._calibration_identity(identity, source, allow_mismatch)
         with torch.inference_mode():
             t = self._as_input(u)
             logits, _ = self._logits(t, batch_size)
@@ -426,22 +558,56 @@ class Surrogate:
                 keep &= y[s] >= 0
             scores = torch.stack([margins[s] for s in self.strategies], 1)[keep]
             correct = torch.stack([heads[s].argmax(1) == y[s] for s in self.strategies], 1)[keep]
-        self.calibration = Calibration(self.strategies, scores.float().cpu(), correct.cpu(), source)
+        self.calibration = Calibration(
+            self.strategies, scores.float().cpu(), correct.cpu(), source, data_hash, mismatch
+        )
         return self.calibration
 
+    def _calibration_identity(
+        self, identity: Recorded | Mapping[str, Any] | None, source: str, allow_mismatch: bool
+    ) -> tuple[str | None, str | None]:
+        """``(physics_hash of the calibration data, accepted mismatch note)``; refuses other physics."""
+        from morphnet.morphology.identity import Recorded, compare, recorded_identity
+
+        if identity is None:
+            return None, None
+        rec = identity if isinstance(identity, Recorded) else recorded_identity(identity)
+        if rec.identity is None and isinstance(identity, Mapping) and "scene" in identity:
+            rec = Recorded(dict(identity), "recorded")
+        mine = self.identity.part("physics")
+        if mine is None:
+            return rec.physics_hash, None
+        note = compare(
+            rec,
+            mine,
+            part="physics",
+            what=f"calibration data {source or ''}".rstrip() + f" for the {self._where()}",
+            recorded_as="in the calibration data",
+            here_as="in the checkpoint",
+            allow_mismatch=allow_mismatch,
+            error=SceneMismatchError,
+        )
+        accepted = note if note is not None and ACCEPTED in note else None
+        return rec.physics_hash, accepted
+
     def exact(
-        self, u: Tensor | np.ndarray, scene: Any = None, solver: Mapping[str, Any] | None = None
+        self,
+        u: Tensor | np.ndarray,
+        scene: Any = None,
+        solver: Mapping[str, Any] | None = None,
+        allow_mismatch: bool = False,
     ) -> tuple[Equilibrium, dict[str, MorseResult]]:
         """Solve and label ``u (B, n_u)`` exactly with the checkpoint's scene (or ``scene``: a Scene or a
-        shipped scene's name), solver (``solver``: overrides) and labeller settings."""
+        shipped scene's name, checked by :meth:`check_scene` with ``allow_mismatch``), solver (``solver``:
+        overrides) and labeller settings."""
         from morphnet.morphology import morse
         from morphnet.physics.equilibrium import SolverOptions
 
         if scene is None:
             sc = self._exact_scene()
         else:
-            sc = scene if hasattr(scene, "solve") else Scene.from_config(scene)
-            self.check_scene(sc)
+            sc = _as_scene(scene)
+            self.check_scene(sc, allow_mismatch=allow_mismatch)
         meta = self.metadata
         dtype = torch.float64 if meta.get("dtype", "float64") == "float64" else torch.float32
         options = SolverOptions.from_mapping(

@@ -257,7 +257,13 @@ def _calibrate(surrogate: Any, dm: Any, data: Mapping[str, Any]) -> dict[str, An
         return None
     labels = {s: test["y"][:, i].numpy() for i, s in enumerate(surrogate.strategies)}
     source = f"test split of {data.get('test_path') or data.get('path')}"
-    cal = surrogate.calibrate(test["u"], labels, source=source)
+    cal = surrogate.calibrate(
+        test["u"],
+        labels,
+        source=source,
+        identity=dm.identity("test"),
+        allow_mismatch=bool(data.get("allow_mismatch")),
+    )
     rates = {d: cal.summary(d) for d in (1e-4, 1e-3)}
     print(
         f"calibration: {len(cal)} held-out samples ({source}); fallback on them at error_rate "
@@ -265,7 +271,8 @@ def _calibrate(surrogate: Any, dm: Any, data: Mapping[str, Any]) -> dict[str, An
         flush=True,
     )
     fallback = {f"fallback_rate_{d:g}": r["fallback_rate"] for d, r in rates.items()}
-    return {"n": len(cal), "source": source, **fallback}
+    identity = {"physics_hash": cal.physics_hash, "mismatch": cal.mismatch}
+    return {"n": len(cal), "source": source, **fallback, **identity}
 
 
 def _drop_advert(record: logging.LogRecord) -> bool:
@@ -374,6 +381,8 @@ def _train(c: dict[str, Any], model_cfg: dict[str, Any], out_dir: Path, ckpt_dir
             f"{module.net.n_parameters()} parameters",
             flush=True,
         )
+        for note in d.get("identity_notes") or ():
+            print(f"warning: {note}", flush=True)
     start = time.perf_counter()
     trainer.fit(module, datamodule=dm)
     fit_time = time.perf_counter() - start
@@ -387,6 +396,8 @@ def _train(c: dict[str, Any], model_cfg: dict[str, Any], out_dir: Path, ckpt_dir
         "fit_seconds": fit_time,
         "epochs": trainer.current_epoch,
         "n_parameters": module.net.n_parameters(),
+        "physics_hash": meta.get("physics_hash"),
+        "identity_notes": list(d.get("identity_notes") or ()),
     }
     if best and ckpt_cb is not None:
         surrogate = Surrogate.load(best)

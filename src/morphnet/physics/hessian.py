@@ -14,10 +14,18 @@ Every other chain (spatial, or with loads whose gradients depend on the configur
 ``j``. It is solved in O(N) by eliminating the joints from the tip to the base (the static analogue of the
 articulated-body algorithm); the pivots are the Schur complements of that order, so ``H`` is positive
 definite exactly when every pivot is (Sylvester's law of inertia).
+
+LAPACK calls (``eigh``, ``eigvalsh``, Cholesky) run on one thread (:func:`one_thread`): MKL's multi-threaded
+eigensolver rounds differently with the thread count, which made ``theta`` and ``residual`` of an
+indefinite sample depend on ``torch.set_num_threads``. Everything else the solver does is elementwise or
+a reduction over a small trailing dimension, computed in the same order on any number of threads.
 """
 
 from __future__ import annotations
 
+import contextlib
+import threading
+from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
@@ -32,6 +40,7 @@ __all__ = [
     "aligned",
     "eigh",
     "eigvalsh",
+    "one_thread",
 ]
 
 DENSE_EIGEN_MAX = 192
@@ -46,6 +55,32 @@ _ALIGN = 4
 """LAPACK's batched kernels round differently depending on each matrix's memory alignment (seen for
 ``eigh``/``eigvalsh``/``cholesky_solve`` with n = 7, 21, 63): matrices are padded to a multiple of 4
 rows so that every matrix of a batch starts 64-byte aligned and results never depend on the batch."""
+
+
+_THREADS_LOCK = threading.Lock()
+_THREADS_STATE = {"depth": 0, "saved": 1}
+
+
+@contextlib.contextmanager
+def one_thread() -> Iterator[None]:
+    """Run the enclosed LAPACK calls on one intra-op thread, then restore the thread count.
+
+    Multi-threaded MKL ``syevd`` (``torch.linalg.eigh``/``eigvalsh``) returns other last bits with another
+    thread count; on one thread the results are the same whatever ``torch.set_num_threads`` says. The
+    matrices are small (a few hundred rows at most), so the threads bought little. Re-entrant."""
+    with _THREADS_LOCK:
+        if _THREADS_STATE["depth"] == 0:
+            _THREADS_STATE["saved"] = torch.get_num_threads()
+            if _THREADS_STATE["saved"] != 1:
+                torch.set_num_threads(1)
+        _THREADS_STATE["depth"] += 1
+    try:
+        yield
+    finally:
+        with _THREADS_LOCK:
+            _THREADS_STATE["depth"] -= 1
+            if _THREADS_STATE["depth"] == 0 and _THREADS_STATE["saved"] != 1:
+                torch.set_num_threads(_THREADS_STATE["saved"])
 
 
 def aligned(matrix: Tensor, fill: Tensor | float = 1.0) -> Tensor:
@@ -69,14 +104,18 @@ def _above_spectrum(matrix: Tensor) -> Tensor:
 def eigh(matrix: Tensor) -> tuple[Tensor, Tensor]:
     """Batch-independent ``torch.linalg.eigh`` of ``(B, n, n)``: eigenvalues ``(B, n)`` ascending, vectors."""
     n = matrix.shape[-1]
-    lam, vec = torch.linalg.eigh(aligned(matrix, _above_spectrum(matrix)))
+    padded = aligned(matrix, _above_spectrum(matrix))
+    with one_thread():
+        lam, vec = torch.linalg.eigh(padded)
     return lam[:, :n], vec[:, :n, :n]
 
 
 def eigvalsh(matrix: Tensor) -> Tensor:
     """Batch-independent ``torch.linalg.eigvalsh`` of ``(B, n, n)``, ascending ``(B, n)``."""
     n = matrix.shape[-1]
-    return torch.linalg.eigvalsh(aligned(matrix, _above_spectrum(matrix)))[:, :n]
+    padded = aligned(matrix, _above_spectrum(matrix))
+    with one_thread():
+        return torch.linalg.eigvalsh(padded)[:, :n]
 
 
 class HessianOperator:
@@ -117,10 +156,11 @@ class DenseHessian(HessianOperator):
     def solve_shifted(self, rhs: Tensor, shift: Tensor, k: Tensor) -> tuple[Tensor, Tensor]:
         n = rhs.shape[-1]
         shifted = aligned(self.matrix + torch.diag_embed(shift[:, None] * k))
-        chol, info = torch.linalg.cholesky_ex(shifted)
         padded = rhs.new_zeros(rhs.shape[0], shifted.shape[-1], 1)
         padded[:, :n, 0] = rhs
-        return torch.cholesky_solve(padded, chol)[:, :n, 0], info == 0
+        with one_thread():
+            chol, info = torch.linalg.cholesky_ex(shifted)
+            return torch.cholesky_solve(padded, chol)[:, :n, 0], info == 0
 
     def quadratic(self, v: Tensor) -> Tensor:
         # elementwise, not ``matrix @ v``: a batch of one would take a different BLAS kernel (gemv) and

@@ -2,7 +2,8 @@
 
 Matrix–vector products of tiny matrices are written elementwise (a batch of one would otherwise take a
 different BLAS kernel), and Cholesky solves go through :func:`morphnet.physics.hessian.aligned` padding
-(LAPACK's batched kernels round differently with each matrix's memory alignment).
+(LAPACK's batched kernels round differently with each matrix's memory alignment) on one thread
+(:func:`morphnet.physics.hessian.one_thread`: results independent of ``torch.set_num_threads``).
 """
 
 from __future__ import annotations
@@ -10,7 +11,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from morphnet.physics.hessian import aligned
+from morphnet.physics.hessian import aligned, one_thread
 
 __all__ = ["mm", "mv", "spd_solve"]
 
@@ -30,11 +31,12 @@ def spd_solve(matrix: Tensor, rhs: Tensor) -> tuple[Tensor, Tensor]:
     ``(B, n, r)``; returns ``x`` (NaN where ``M`` is not positive definite) and the flags ``(B,)``."""
     n = matrix.shape[-1]
     padded = aligned(matrix)
-    chol, info = torch.linalg.cholesky_ex(padded)
-    pd = info == 0
     b = rhs if rhs.ndim == 3 else rhs[..., None]
     full = b.new_zeros(b.shape[0], padded.shape[-1], b.shape[2])
     full[:, :n] = b
-    x = torch.cholesky_solve(full, chol)[:, :n]
+    with one_thread():
+        chol, info = torch.linalg.cholesky_ex(padded)
+        x = torch.cholesky_solve(full, chol)[:, :n]
+    pd = info == 0
     x = torch.where(pd[:, None, None], x, torch.full_like(x, float("nan")))
     return (x if rhs.ndim == 3 else x[..., 0]), pd
