@@ -67,7 +67,7 @@ def strict_json(path: Path) -> Any:
 
 def leftovers(directory: Path) -> list[str]:
     """Temporary and lock files left in a directory."""
-    return sorted(p.name for p in directory.iterdir() if p.name.endswith((".tmp", ".lock")))
+    return sorted(p.name for p in directory.iterdir() if ".tmp" in p.name or p.name.endswith(".lock"))
 
 
 # ------------------------------------------------------------------------------------------ the writer
@@ -96,6 +96,10 @@ def test_writer_is_atomic_and_writes_strict_json(tmp_path: Path) -> None:
         tmp.write_text("half of the new")
         raise RuntimeError("boom")
     assert out.read_text() == "old" and leftovers(tmp_path) == []
+    with publish(tmp_path / "a.npy") as tmp:  # the temporary file keeps the suffix: np.save adds none
+        assert tmp.suffix == ".npy" and tmp.parent == tmp_path
+        np.save(tmp, np.arange(3))
+    assert np.load(tmp_path / "a.npy").tolist() == [0, 1, 2]
     write_json(tmp_path / "s.json", {"a": float("nan"), "b": [1.0, float("inf")], "c": np.float64(2.5)})
     assert strict_json(tmp_path / "s.json") == {"a": None, "b": [1.0, None], "c": 2.5}
 

@@ -9,7 +9,7 @@
 * :func:`publish` writes to a temporary file in the output's directory, fsyncs it, renames it over the
   output (``os.replace``: readers see the old file or the new one, never a part) and fsyncs the directory;
   an exception leaves the old output as it was (and no temporary file; a ``kill -9`` may leave a
-  ``.<name>.*.tmp`` beside it, never a torn output).
+  ``.<name>.*.tmp<suffix>`` beside it, never a torn output).
 
 :func:`write_bytes`, :func:`write_text` and :func:`write_json` (strict JSON: a NaN or an infinity is
 written as ``null``) publish a whole payload in one call.
@@ -207,8 +207,9 @@ def publish(
     lock: bool = True,
     tmp_dir: PathLike | None = None,
 ) -> Iterator[Path]:
-    """Write ``path`` atomically: yields a temporary path to write; on success it is fsynced and renamed
-    over ``path`` (then the directory is fsynced); on an exception it is removed and ``path`` is untouched.
+    """Write ``path`` atomically: yields a temporary path to write (in the same directory, with the same
+    suffix); on success it is fsynced and renamed over ``path`` (then the directory is fsynced); on an
+    exception it is removed and ``path`` is untouched.
 
     Args:
         path: the output file (its directory is created).
@@ -223,7 +224,9 @@ def publish(
         inputs = list(inputs)
         check_output(p, inputs=inputs, overwrite=overwrite, what=what)
         p.parent.mkdir(parents=True, exist_ok=True)
-        fd, name = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=tmp_dir or p.parent)
+        # ".<name>.<random>.tmp<suffix>": a writer that picks its format by the suffix (np.save, h5py,
+        # a writer of .h5 or .npz by name) writes the temporary file as it would the output
+        fd, name = tempfile.mkstemp(prefix=f".{p.name}.", suffix=f".tmp{p.suffix}", dir=tmp_dir or p.parent)
         os.close(fd)
         tmp = Path(name)
         try:
