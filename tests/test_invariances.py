@@ -145,3 +145,28 @@ def test_tie_break_only_at_exact_symmetry() -> None:
     tip_x = eq.positions[:, -1, 0].numpy() / L
     assert np.all(np.abs(tip_x) > 0.5)  # bent: the straight state is unstable at this field
     np.testing.assert_array_equal(np.sign(tip_x), [-1, 1, -1, 1, 1])
+
+
+def test_default_rule_follows_the_branch_from_rest_where_a_fine_ramp_does() -> None:
+    """Two actuations whose coarse ramp used to land on another branch than the quasi-static one: an EPM
+    scene built spatial (the planar answer stays stable in 3-D along a fine ramp of the moment) and the planar
+    EPM scene at N = 320 (N = 20, 160 and 640 agree)."""
+    from morphnet.physics.config import load_scene_config
+    from morphnet.tracing.trace import trace
+
+    cfg = load_scene_config("epm_planar")
+    cfg["robot"]["planar"] = False
+    cfg["loads"][0].pop("position_bounds")
+    spatial = Scene.from_config(cfg)
+    p = torch.tensor([-0.08616843678087183, 0.0, 0.19408790261010606], dtype=torch.float64)
+    m = torch.tensor([84.73578685265153, 0.0, -5.019905234277175], dtype=torch.float64)
+    ramp = torch.stack([torch.cat([p, m * s]) for s in torch.linspace(1e-3, 1.0, 100, dtype=torch.float64)])
+    fine = trace(spatial, ramp[None])
+    assert not bool(fine.jumped.any()) and bool(fine.stable[0, -1])
+    eq = spatial.solve(ramp[-1:])
+    assert bool(eq.converged[0])
+    torch.testing.assert_close(eq.positions[0, -1], fine.positions[0, -1, -1], atol=1e-9 * L, rtol=0)
+    planar = Scene.from_config("epm_planar")
+    u = [[0.0080109158034056, 0.1296612609368701, -79.4454973474489, -37.88601330161174]]
+    tips = [planar.with_robot(n_joints=n).solve(u).positions[0, -1] for n in (20, 320)]
+    assert float((tips[0] - tips[1]).abs().max()) < 1e-3 * planar.length

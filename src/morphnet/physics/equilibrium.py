@@ -347,6 +347,14 @@ def _negative_curvature_step(
     return step * inv_sk, lam[:, 0]
 
 
+JUMP_COSINE = -0.5
+"""An increment of the default rule whose move makes an angle beyond 120° (cosine below this) with the
+branch's tangent left its branch, and is refined."""
+JUMP_TURNING = 0.05
+"""... if it moved more than this (rad, summed over the joints: the centreline's turning, independent of the
+discretisation); smaller moves are within the predictor's error."""
+
+
 def _continuation(
     scene: Scene, u: Tensor, theta: Tensor, opts: SolverOptions
 ) -> tuple[Tensor, Tensor, Tensor]:
@@ -371,6 +379,7 @@ def _continuation(
     for stage in stages:
         last_stage = stage == "actuation"
         tangent = theta.new_zeros(b, c.stiffness.shape[0])
+        initial = _initial_tangent(scene, u, theta, stage)  # checks the first increment, moves nothing
         rate = u.new_zeros(b)  # largest joint change per unit of λ over the last accepted increment
         lam = u.new_zeros(b)
         level = torch.nan_to_num(scene.intensity(u, fixed=stage == "fixed"), nan=math.inf)
@@ -414,7 +423,16 @@ def _continuation(
             start = theta[idx] + step.reshape(-1, *theta.shape[1:])
             res = newton(scene, start, u_int, tol, opts.step_max_iter, opts, tangent_rhs)
             iterations[idx] += res.iterations
-            ok = res.converged
+            # the continuation of the last equilibrium, not another branch: an increment that moved against
+            # the branch's tangent (at the start of the ramp: the tangent there) jumped and is refined, down
+            # to the smallest increment, which follows a genuine fold
+            dl = (target - lam[idx])[:, None]
+            predicted = torch.where((rate[idx] == 0)[:, None], initial[idx], tangent[idx]) * dl
+            move = res.theta.flatten(1) - theta[idx].flatten(1)
+            norms = (move.norm(dim=-1) * predicted.norm(dim=-1)).clamp_min(1e-300)
+            cosine = (move * predicted).sum(-1) / norms
+            jumped = (cosine < JUMP_COSINE) & (move.abs().sum(-1) > JUMP_TURNING)
+            ok = res.converged & ~(jumped & (dlam[idx] * 0.5 >= opts.min_substep))
             acc = idx[ok]
             moved = (res.theta[ok] - theta[acc]).flatten(1).abs().amax(-1)
             rate[acc] = moved / (target[ok] - lam[acc])
@@ -430,6 +448,21 @@ def _continuation(
             theta[rej[give_up]] = res.theta[~ok][give_up]
             lam[rej[give_up]] = 1.0
     return theta, iterations, done
+
+
+def _initial_tangent(scene: Scene, u: Tensor, theta: Tensor, stage: str) -> Tensor:
+    """``dθ/dλ = −H⁻¹ ∂g/∂λ`` ``(B, N·d)`` at the start ``theta`` of a ramp stage (zero where ``H`` is not
+    positive definite): the first increment's linear prediction, against which its corrector is checked."""
+    if stage == "fixed":
+        u0, u1 = (scene.internal_actuation(u, lam=0.0, fixed=f) for f in (0.0, 1.0))
+    else:
+        u0, u1 = (scene.internal_actuation(u, lam=x, fixed=1.0) for x in (0.0, 1.0))
+    _, g0, hess = scene.evaluate(theta, u0, 2)
+    g1 = scene.evaluate(theta, u1, 1)[1]
+    assert g0 is not None and g1 is not None and hess is not None
+    k = scene.tensors(u.dtype, u.device).stiffness
+    t, pd = hess.solve_shifted(g0 - g1, torch.zeros_like(u[:, 0]), k)
+    return torch.where(pd[:, None] & torch.isfinite(t), t, torch.zeros_like(t))
 
 
 def auto_chunk(scene: Scene) -> int:
