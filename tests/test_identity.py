@@ -284,3 +284,38 @@ def test_json_identity_round_trip(surrogate_data) -> None:
         text = f.attrs["identity"]
     data = json.loads(text if isinstance(text, str) else text.decode())
     assert list(data) == ["scene", "solver", "labels"] and data["solver"]["method"] == "direct"
+
+
+# ------------------------------------------------------------------------------------------ trace inputs
+def test_trace_path_files_are_checked_by_physics(other, tmp_path) -> None:
+    import yaml
+
+    from morphnet.data.arrays import save_arrays
+    from morphnet.tracing.output import trace_attrs
+    from morphnet.tracing.paths import PathConfig, build_path, read_path
+
+    own = small_scene()
+    scene = Scene.from_config(own)
+    trace_file = tmp_path / "t.h5"
+    save_arrays(
+        trace_file, {"path": np.zeros((1, 3, 2))}, trace_attrs(scene, ["initial"], yaml.safe_dump({}))
+    )
+    assert read_attrs_h5(trace_file)["scene_hash"] == identity_hash({"scene": scene_identity(scene)})
+    renamed = {**own, "name": "my_robot"}  # the same physics under another name: accepted
+    assert read_path(trace_file, Scene.from_config(renamed), scene_config=renamed).shape == (1, 3, 2)
+    with pytest.raises(PhysicsMismatchError, match=r"scene\.robot\.youngs_modulus: 1000000 in the file"):
+        read_path(trace_file, Scene.from_config(_stiffer()))
+    # a dataset of a stiffer robot under the same scene name, as a path file
+    with pytest.raises(ValueError, match=r"youngs_modulus"):
+        read_path(other["stiffer"], scene, scene_config=own)
+    notes: list[str] = []
+    cfg = PathConfig(kind="file", file=str(other["stiffer"]), steps=1, back=False, allow_mismatch=True)
+    p, _, _ = build_path(scene, cfg, scene_config=own, notes=notes)
+    assert p.shape == (1, 200, 2)
+    (note,) = notes
+    assert "accepted with allow_mismatch=true" in note and "youngs_modulus: 2000000 in the file" in note
+
+
+def read_attrs_h5(path: Path) -> dict[str, Any]:
+    with h5py.File(path, "r") as f:
+        return dict(f.attrs)

@@ -10,3 +10,4 @@ steps: 1
 back: false
 file: ???
 columns: null     # a CSV file without a header: the actuation name of each column, e.g. [B_x, B_z]
+allow_mismatch: false  # accept an .h5 recording another scene (other physics): a transfer study

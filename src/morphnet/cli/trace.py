@@ -80,7 +80,10 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     scene = Scene.from_config(app.scene)
     solver = SolverOptions.from_mapping(app.solver, dtype, app.device)
     options = TraceOptions.from_mapping(app.trace, dtype, app.device)
-    p, x, xlabel = build_path(scene, app.path, scene_config=app.scene)
+    notes: list[str] = []
+    p, x, xlabel = build_path(scene, app.path, scene_config=app.scene, notes=notes)
+    for note in notes:
+        print(f"warning: {note}", flush=True)
     out = Path(HydraConfig.get().runtime.output_dir) if HydraConfig.initialized() else Path.cwd()
     out.mkdir(parents=True, exist_ok=True)
     print(f"{scene}\ntracing {p.shape[0]} path(s) × {p.shape[1] - 1} steps ({app.path.kind}) …", flush=True)

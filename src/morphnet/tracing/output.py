@@ -133,9 +133,13 @@ def trace_arrays(tr: Trace, strategies: Sequence[str]) -> dict[str, np.ndarray]:
 
 def trace_attrs(scene: Scene, strategies: Sequence[str], config: str) -> dict[str, Any]:
     """Root attributes of a trace file; ``config``: the run's config as YAML text (its ``scene`` mapping is
-    the scene a later run reading the file's path is checked against)."""
+    the scene a later run reading the file's path is checked against), with the scene's physics identity
+    (``scene_hash`` and the readable ``identity``: :mod:`morphnet.morphology.identity`)."""
+    from morphnet.morphology.identity import identity_attrs
+    from morphnet.physics.identity import scene_identity
     from morphnet.util.version import __version__
 
+    record = identity_attrs({"scene": scene_identity(scene)})
     return {
         "format": TRACE_FORMAT,
         "config": config,
@@ -144,4 +148,6 @@ def trace_attrs(scene: Scene, strategies: Sequence[str], config: str) -> dict[st
         "strategies": list(strategies),
         "package_version": __version__,
         "event_kinds": EVENT_KINDS,
+        "scene_hash": record["scene_hash"],
+        "identity": record["identity"],
     }

@@ -8,6 +8,7 @@ toward +x (``B = |B| (sin φ, ·, cos φ)``), as everywhere in morphnet.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -159,6 +160,8 @@ class PathConfig:
         back: then back to the start.
         file: the input file of ``kind=file``.
         columns: ``kind=file``: the actuation name of each column of a CSV file without a header line.
+        allow_mismatch: ``kind=file``: accept an ``.h5`` recording another scene (other physics) than the
+            one traced, for a deliberate transfer study (reported); refused otherwise.
     """
 
     kind: str = "rotate"
@@ -170,6 +173,7 @@ class PathConfig:
     back: bool = True
     file: str | None = None
     columns: tuple[str, ...] | None = None
+    allow_mismatch: bool = False
 
     def __post_init__(self) -> None:
         if self.kind not in ("rotate", "ramp", "line", "file"):
@@ -190,16 +194,27 @@ def _vector(scene: Scene, value: Any, name: str) -> np.ndarray:
 
 
 def build_path(
-    scene: Scene, cfg: PathConfig, scene_config: Mapping[str, Any] | str | None = None
+    scene: Scene,
+    cfg: PathConfig,
+    scene_config: Mapping[str, Any] | str | None = None,
+    notes: list[str] | None = None,
 ) -> tuple[Tensor, np.ndarray, str]:
     """The path ``(B, T, n_u)`` of ``cfg``, its abscissa for the figures ``(T,)`` and the abscissa's label.
 
-    ``scene_config``: the scene's config, which the scene a path file records must match (:func:`read_path`).
+    ``scene_config``: the scene's config, which the scene a path file records must match (:func:`read_path`);
+    ``notes``: the notes of that check are appended (an accepted mismatch, an identity not recorded).
     """
     if cfg.kind == "file":
         if not cfg.file:
             raise ValueError("path.file: missing value (path=file path.file=FILE)")
-        data = read_path(cfg.file, scene, columns=cfg.columns, scene_config=scene_config)
+        data = read_path(
+            cfg.file,
+            scene,
+            columns=cfg.columns,
+            scene_config=scene_config,
+            allow_mismatch=cfg.allow_mismatch,
+            notes=notes,
+        )
         return data, np.arange(data.shape[1], dtype=float), "sample"
     n = int(cfg.steps)
     if cfg.kind == "rotate":
@@ -246,6 +261,8 @@ def read_path(
     where: str = "path.file",
     columns: Sequence[str] | None = None,
     scene_config: Mapping[str, Any] | str | None = None,
+    allow_mismatch: bool = False,
+    notes: list[str] | None = None,
 ) -> Tensor:
     """A path ``(B, T, n_u)`` float64 from a file, read by meaning:
 
@@ -255,8 +272,9 @@ def read_path(
       the names of a file without one) and an optional ``path`` column numbering the paths of a batch
       (rows of one path consecutive or not, in their order; all paths of equal length);
     * ``.h5``: a ``path`` (a morphnet-trace file) or ``actuation`` (a morphnet dataset, one path through its
-      samples) dataset; the scene the file records must be the scene traced (its name, and its config where
-      both are known: ``scene_config``).
+      samples) dataset; the scene the file records must be the scene traced (its name, its config where
+      both are known: ``scene_config``, and its physics identity: :func:`check_file_scene`), unless
+      ``allow_mismatch`` (the note is appended to ``notes``).
 
     Every path needs at least two samples; a non-finite or out-of-range value is refused naming the file,
     the actuation and the sample.
@@ -287,7 +305,11 @@ def read_path(
         key = "path" if "path" in data else "actuation" if "actuation" in data else None
         if key is None:
             raise ValueError(f"{where}: {p} has no 'path' or 'actuation' dataset")
-        check_file_scene(attrs, scene, scene_config, where=f"{where}: {p}")
+        note = check_file_scene(
+            attrs, scene, scene_config, where=f"{where}: {p}", allow_mismatch=allow_mismatch
+        )
+        if note is not None and notes is not None:
+            notes.append(note)
         arr = np.asarray(data[key])
         if arr.dtype.kind not in "iuf" or arr.ndim not in (2, 3) or arr.shape[-1] != n:
             raise ValueError(
@@ -304,14 +326,39 @@ def read_path(
 
 
 def check_file_scene(
-    attrs: Mapping[str, Any], scene: Scene, scene_config: Mapping[str, Any] | str | None, *, where: str
-) -> None:
+    attrs: Mapping[str, Any],
+    scene: Scene,
+    scene_config: Mapping[str, Any] | str | None,
+    *,
+    where: str,
+    allow_mismatch: bool = False,
+) -> str | None:
     """Refuse a file whose root attributes record another scene than ``scene``: another name (``scene``
     attribute) or, where the file stores its config (``config``: YAML with a ``scene`` mapping) and
-    ``scene_config`` is given, another value of a scene setting (naming the first that differs)."""
+    ``scene_config`` is given, another value of a scene setting (naming the first that differs), or another
+    physics identity (:mod:`morphnet.morphology.identity`: recorded by datasets and trace files, else
+    recomputed from the stored scene config). ``allow_mismatch``: only the physics is compared, and a
+    mismatch is accepted; returns the note of an accepted mismatch (or of an identity recomputed from an
+    older file's config), else None."""
     import yaml
 
+    from morphnet.morphology.identity import compare, recorded_identity
     from morphnet.physics.config import load_scene_config
+    from morphnet.physics.identity import first_difference, scene_identity
+
+    recorded, here = recorded_identity(attrs), {"scene": scene_identity(scene)}
+    known = recorded.part("scene")
+    physics = functools.partial(
+        compare,
+        recorded,
+        here,
+        part="scene",
+        what=where,
+        recorded_as="in the file",
+        allow_mismatch=allow_mismatch,
+    )
+    if allow_mismatch or (known is not None and first_difference(known, here) is None):
+        return None if known is None else physics()  # the same physics under another name is the same
 
     stored_cfg: Any = None
     text = attrs.get("config")
@@ -331,7 +378,7 @@ def check_file_scene(
             f"scene={stored_name} to trace it with its own scene"
         )
     if scene_config is None or not isinstance(stored_cfg, Mapping):
-        return
+        return None if known is None else physics()
     requested = load_scene_config(scene_config) if isinstance(scene_config, str) else scene_config
     diff = _first_difference(_flat(stored_cfg, "scene"), _flat(requested, "scene"))
     if diff is not None:
@@ -340,6 +387,7 @@ def check_file_scene(
             f"{where} records another {scene.name!r} scene: {key} is {a!r} there, {b!r} here (trace it with "
             "the scene it was written for, or write the path to a .npy or .csv file)"
         )
+    return None if known is None else physics()
 
 
 def _flat(data: Any, prefix: str) -> dict[str, Any]:
