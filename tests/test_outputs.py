@@ -454,3 +454,30 @@ def test_inverse_run_directory_of_another_run_is_refused(tmp_path: Path, monkeyp
     run(inverse_cfg(["options.n_starts=2", "overwrite=true"]))
     assert strict_json(tmp_path / "result.json")["scene"] == first["scene"]
     assert leftovers(tmp_path) == [] and not (tmp_path / ".lock").exists()
+
+
+# ------------------------------------------------------------------------------------------ trace, measure
+def test_trace_and_measure_publish_under_the_run_directory_lock(tmp_path: Path, monkeypatch) -> None:
+    from morphnet.cli import measure, trace
+
+    monkeypatch.chdir(tmp_path)
+    small = ["scene=tip_magnet_planar", "scene.robot.n_joints=6", "path.steps=8", "plot=false"]
+    small.append("hysteresis.enabled=false")
+    with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
+        cfg = compose("trace", overrides=small)
+        again = compose("trace", overrides=[*small, "path=file", f"path.file={tmp_path / 'trace.h5'}"])
+        z = np.linspace(0.0, 0.05, 12)
+        (tmp_path / "p.csv").write_text("x,y,z\n" + "".join(f"0,0,{float(v)!r}\n" for v in z))
+        mcfg = compose("measure", overrides=[f"input={tmp_path / 'p.csv'}", "noise=1e-4", "plot=false"])
+    with locked_dir(tmp_path), pytest.raises(OutputBusyError, match=r"run directory: .*being written"):
+        trace.run(cfg)
+    assert not (tmp_path / "trace.h5").exists()
+    trace.run(cfg)
+    before = (tmp_path / "trace.h5").read_bytes()
+    with pytest.raises(SameFileError, match=r"out: .*trace\.h5 is also an input"):
+        trace.run(again)  # tracing a trace file's path into itself
+    assert (tmp_path / "trace.h5").read_bytes() == before
+    with locked_dir(tmp_path), pytest.raises(OutputBusyError, match=r"run directory: .*being written"):
+        measure.run(mcfg)
+    assert not (tmp_path / "measure.json").exists()
+    assert leftovers(tmp_path) == [] and not (tmp_path / ".lock").exists()

@@ -39,6 +39,7 @@ from morphnet.morphology import points as morse_points
 from morphnet.morphology.measurements import read_points
 from morphnet.physics.scene import Scene
 from morphnet.sensing import MEASURE_FORMAT, PointLabellerConfig
+from morphnet.util.files import check_output, locked_dir, publish, write_text
 from morphnet.util.hydra import plain_config
 from morphnet.util.options import check_choices, from_mapping
 
@@ -80,7 +81,16 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     if not 0 <= app.plot_index < len(points):
         raise ValueError(f"plot_index must lie in [0, {len(points)}), got {app.plot_index}")
     out = Path(HydraConfig.get().runtime.output_dir) if HydraConfig.initialized() else Path.cwd()
-    out.mkdir(parents=True, exist_ok=True)
+    targets = [out / f"{app.out}{suffix}" for suffix in (".json", ".h5")]
+    for target in targets:  # not the input; before any work
+        check_output(target, inputs=[app.input], overwrite=True, what="out")
+    with locked_dir(out, what="run directory"):  # a second measure writing into it is refused
+        return _measure(app, scene, points, mask, out, targets)
+
+
+def _measure(
+    app: MeasureApp, scene: Scene, points: np.ndarray, mask: np.ndarray, out: Path, targets: list[Path]
+) -> dict[str, Any]:
     print(
         f"{scene}\n{len(points)} curve(s) of up to {points.shape[1]} points, σ = {app.noise:.3g} m",
         flush=True,
@@ -89,8 +99,10 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         scene, points, app.noise, mask=mask, strategies=app.strategies, labeller=app.labeller, options=app.fit
     )
     records = result.records()
-    (out / f"{app.out}.json").write_text(json.dumps(result.document(scene, records), indent=1))
-    save_arrays(out / f"{app.out}.h5", result.arrays(), result.attrs(scene))
+    document = json.dumps(result.document(scene, records), indent=1)
+    write_text(targets[0], document, overwrite=True, inputs=[app.input], lock=False)
+    with publish(targets[1], overwrite=True, inputs=[app.input], lock=False) as tmp:
+        save_arrays(tmp, result.arrays(), result.attrs(scene))
     print(result.table(records, app.out), flush=True)
     for line in result.warnings:
         print(f"warning: {line}", flush=True)

@@ -33,6 +33,7 @@ from morphnet.physics.scene import Scene
 from morphnet.tracing.output import HysteresisConfig, scene_hysteresis, trace_arrays, trace_attrs
 from morphnet.tracing.paths import PathConfig, build_path
 from morphnet.tracing.trace import TraceOptions, trace
+from morphnet.util.files import check_output, locked_dir, publish
 from morphnet.util.hydra import plain_config, torch_dtype
 from morphnet.util.options import check_choices, from_mapping
 
@@ -85,7 +86,23 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     for note in notes:
         print(f"warning: {note}", flush=True)
     out = Path(HydraConfig.get().runtime.output_dir) if HydraConfig.initialized() else Path.cwd()
-    out.mkdir(parents=True, exist_ok=True)
+    target = out / f"{app.out}.{app.format}"
+    check_output(target, inputs=[app.path.file], overwrite=True, what="out")  # not the input; before work
+    with locked_dir(out, what="run directory"):  # a second trace writing into it is refused
+        return _trace(app, cfg, scene, solver, options, (p, x, xlabel), out, target)
+
+
+def _trace(
+    app: TraceApp,
+    cfg: DictConfig,
+    scene: Scene,
+    solver: SolverOptions,
+    options: TraceOptions,
+    built: tuple[Any, Any, str],
+    out: Path,
+    target: Path,
+) -> dict[str, Any]:
+    p, x, xlabel = built
     print(f"{scene}\ntracing {p.shape[0]} path(s) × {p.shape[1] - 1} steps ({app.path.kind}) …", flush=True)
     start = time.perf_counter()
     tr = trace(scene, p, options=options, solver_options=solver)
@@ -98,7 +115,8 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         data.update(hyst.arrays(app.strategies))
         summary["hysteresis_multistable_fraction"] = hyst.multistable_fraction
     attrs = trace_attrs(scene, app.strategies, yaml.safe_dump(plain_config(cfg), sort_keys=False))
-    target = save(out / f"{app.out}.{app.format}", data, attrs)
+    with publish(target, overwrite=True, inputs=[app.path.file], lock=False) as tmp:
+        save(tmp, data, attrs)
     print(
         f"traced in {wall:.2f} s: {int(summary['jumps'])} snap-through(s), "
         f"{int(summary['events_pitchfork'])} pitchfork(s), converged {summary['converged_rate']:.2%}\n"
