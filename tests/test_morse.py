@@ -286,7 +286,7 @@ def test_exact_max_against_dense_search() -> None:
     g = gen(6)
     total = equal = 0
     for name, t in _max_suite(g):
-        res = morse.describe(t, "max")
+        res = morse.describe(t, "max_exact")
         dense = dense_max(t)
         assert (res.count >= dense).all(), (
             name,
@@ -333,14 +333,57 @@ def test_planar_max_is_exact() -> None:
 def test_max_set_directions_are_maximisers() -> None:
     g = gen(9)
     t = torch.cat([spatial_walk(50, 9, 0.5, g), rotate(planar_walk(50, 9, 0.5, g), rotation(g))])
-    res = morse.describe(t, "max", return_max_set=True)
+    res = morse.describe(t, "max_exact", return_max_set=True)
     ms = res.max_set
     assert ms is not None and ms.directions.shape[:2] == ms.valid.shape and ms.valid.any(-1).all()
     counts = torch.einsum("bkd,bcd->bkc", t, ms.directions)
     counts = ((counts[:, :-1] * counts[:, 1:]) < 0).sum(1)
     assert torch.equal(torch.where(ms.valid, counts, -1).amax(-1), res.count)
     assert (counts[ms.valid] == res.count[:, None].expand_as(counts)[ms.valid]).all()
-    assert morse.describe(t, "max").max_set is None
+    assert morse.describe(t, "max_exact").max_set is None
+    with pytest.raises(ValueError, match="max_exact"):
+        morse.describe(t, "max", return_max_set=True)
+
+
+def tau_counts(s: torch.Tensor, tau: float) -> torch.Tensor:
+    """τ-counts (…,) of projections ``s (…, K)``: sign changes between consecutive links with |s| > τ."""
+    sign = torch.where(s.abs() > tau, s.sign(), torch.zeros_like(s))
+    out = torch.zeros(s.shape[:-1], dtype=torch.long)
+    last = torch.zeros(s.shape[:-1], dtype=s.dtype)
+    for k in range(s.shape[-1]):
+        out += (last * sign[..., k] < 0).long()
+        last = torch.where(sign[..., k] != 0, sign[..., k], last)
+    return out
+
+
+def test_robust_max_against_dense_search() -> None:
+    """The robust maximum is never below a dense search of the τ-count, is attained at its direction and
+    holds on the cap of its margin; away from degenerate arrangements it is the exact maximum, unflagged."""
+    g = gen(6)
+    dirs = hemisphere(5_000)
+    for name, t in _max_suite(g):
+        res = morse.describe(t, "max")
+        tau = float(res.tau[0])
+        assert tau == morse.TAU
+        dense = torch.cat(
+            [tau_counts(torch.einsum("bkd,nd->bnk", x, dirs), tau).amax(-1) for x in t.split(50)]
+        )
+        assert (res.count >= dense).all(), (name, res.count[res.count < dense], dense[res.count < dense])
+        assert torch.equal(morse.tau_count(t, res.direction, res.tau), res.count), name
+        lo, hi = res.count_range.unbind(-1)
+        assert ((lo <= res.count) & (res.count <= hi)).all(), name
+        assert torch.equal(res.ambiguous, res.reason != 0), name
+        assert torch.equal((lo < res.count) | (hi > res.count), (res.reason & 6) != 0), name
+        v = res.direction
+        e = unit(torch.randn(t.shape[0], 32, 3, dtype=DT, generator=g))
+        e = unit(e - (e * v[:, None]).sum(-1, keepdim=True) * v[:, None])
+        ang = 0.999 * res.margin[:, None, None] * torch.rand(t.shape[0], 32, 1, dtype=DT, generator=g)
+        u = torch.cos(ang) * v[:, None] + torch.sin(ang) * e
+        cap = tau_counts(torch.einsum("bkd,bnd->bnk", t, u), tau)
+        assert torch.equal(cap, res.count[:, None].expand_as(cap)), name
+        if not name.startswith(("nearly", "almost")):
+            assert torch.equal(res.count, morse.describe(t, "max_exact").count), name
+            assert not res.ambiguous.any(), name
 
 
 def _vertex_inputs(t: torch.Tensor) -> tuple[torch.Tensor, ...]:

@@ -12,12 +12,14 @@ from morphnet.morphology.morse import (
     MorseResult,
     as_direction,
     class_name,
+    default_tau,
     describe,
     distal_direction,
     fibonacci_sphere,
     label_all,
     morse_number,
     sphere_map,
+    tau_count,
 )
 from morphnet.morphology.points import POINT_STRATEGIES, PointsResult, describe_points
 from morphnet.util.lazy import lazy_submodules
@@ -31,6 +33,7 @@ __all__ = [
     "PointsResult",
     "as_direction",
     "class_name",
+    "default_tau",
     "describe",
     "describe_points",
     "distal_direction",
@@ -38,6 +41,7 @@ __all__ = [
     "label_all",
     "morse_number",
     "sphere_map",
+    "tau_count",
 ]
 
 __getattr__ = lazy_submodules(__name__)

@@ -12,8 +12,10 @@ are not counted (the count at ``v`` is then at most the count of every nearby di
 have margin 0 and are flagged ambiguous.
 
 Direction strategies (see :func:`describe`): ``"initial"`` (base tangent), ``"distal"`` (orthogonal to
-the tip link), ``"max"`` (exact maximum over the sphere), ``"sampled"`` (the seed's search over
-quasi-uniform directions) and any fixed vector.
+the tip link), ``"max"`` (the robust maximum over the sphere: the largest τ-count, which skips links with
+``|v·t_k| ≤ τ``, well posed under perturbations of the tangents below the tolerance), ``"max_exact"``
+(the exact maximum of the raw count over the cells of the arrangement, thin cells included),
+``"sampled"`` (the seed's search over quasi-uniform directions) and any fixed vector.
 """
 
 from __future__ import annotations
@@ -29,20 +31,24 @@ from torch import Tensor
 
 __all__ = [
     "CLASS_NAMES",
+    "REASONS",
     "STRATEGIES",
+    "TAU",
     "MaxSet",
     "MorseResult",
     "as_direction",
     "class_name",
+    "default_tau",
     "describe",
     "distal_direction",
     "fibonacci_sphere",
     "label_all",
     "morse_number",
     "sphere_map",
+    "tau_count",
 ]
 
-STRATEGIES = ("initial", "distal", "max", "sampled")
+STRATEGIES = ("initial", "distal", "max", "max_exact", "sampled")
 
 CLASS_NAMES: dict[str, dict[int, str]] = {"initial": {0: "J", 1: "C", 2: "S"}}
 
@@ -61,7 +67,35 @@ also get the planar (lune-midpoint) candidates of that plane in the exact maximu
 DISTAL_EPS = 1e-9
 """``|t_0 × t_tip|`` below this switches the distal direction to its fallback rule."""
 
+TAU = 1e-6
+"""Default tolerance τ of the robust ``"max"`` (sine of an angle): float32 rounds unit tangents by about
+1e-7, so labels of float32 and float64 copies of a shape agree; coarser dtypes raise it
+(:func:`default_tau`)."""
+TAU_EPS = 8.0
+"""The default τ is at least this many ε of the tangents' dtype."""
+CORNER_CAP = 1e-2
+"""Pairs whose robust-maximum corners may lie farther than this (rad) from their vertex (nearly parallel
+links) are evaluated exactly instead of through the vertex's wedge counts."""
+
+AMBIGUOUS_MARGIN = 1
+AMBIGUOUS_TOLERANCE = 2
+AMBIGUOUS_THIN = 4
+AMBIGUOUS_UNRESOLVED = 8
+REASONS = {
+    AMBIGUOUS_MARGIN: "margin",
+    AMBIGUOUS_TOLERANCE: "tolerance",
+    AMBIGUOUS_THIN: "thin",
+    AMBIGUOUS_UNRESOLVED: "unresolved",
+}
+"""Bits of :attr:`MorseResult.reason`: ``margin`` below ``tol``; ``tolerance``: the maximum at ``τ/2``
+exceeds the label (a perturbation of the tangents below ``τ/2`` may raise it); ``thin``: the maximum at
+``τ + ρ`` is below it (no cap of radius ``ρ`` holds the label); ``unresolved``: no direction realising
+the maximum was found (the count is the enumerated maximum)."""
+
 _TOP_CANDIDATES = 8  # maximising vertex-cell candidates realised per sample for the margin choice
+_PLANAR_FRACTION = 0.1  # curves within this fraction of τ/2 of a plane take the in-plane bracket
+_WALK = tuple(0.5 * 4.0**-q for q in range(22))  # arc angles tried from a corner (down to ~1e-13 rad)
+_TABLE_ELEMENTS = 1 << 24  # bound on K × P × curves of one chunk of the robust maximum
 _FLOAT32_SLACK = 1e-5  # bound on |float32 − float64| of a dot product of unit vectors, with room
 _ARC_FRACTIONS = (0.25, 0.5, 0.75)  # arc points tried between a vertex and the first circle crossed
 _REFINE_ITERS = 4  # ascent steps of _refine_margin
@@ -96,8 +130,12 @@ class MorseResult:
         direction: ``(B, 3)`` unit direction ``v`` used.
         critical: ``(B, N)`` bool, column ``i - 1`` is joint ``i`` (``N = K - 1``).
         margin: ``(B,)`` radians, ``min_k asin|v·t_k|`` (the tip link is left out for ``"distal"``).
-        ambiguous: ``(B,)`` bool, ``margin < tol``.
-        max_set: maximising candidates (``"max"`` with ``return_max_set=True``), otherwise None.
+        ambiguous: ``(B,)`` bool, ``margin < tol`` (``"max"``: ``reason != 0``).
+        max_set: maximising candidates (``"max_exact"`` with ``return_max_set=True``), otherwise None.
+        reason: ``(B,)`` int bits of :data:`REASONS` saying why a sample is ambiguous (0 where it is not).
+        tau: ``(B,)`` the tolerance τ of the τ-count (``"max"``), otherwise None.
+        count_range: ``(B, 2)`` long (``"max"``): the largest τ-counts at ``τ + ρ`` and at ``τ/2``, which
+            bracket ``count``; the label is well posed where they are equal.
     """
 
     count: Tensor
@@ -106,6 +144,9 @@ class MorseResult:
     margin: Tensor
     ambiguous: Tensor
     max_set: MaxSet | None = None
+    reason: Tensor | None = None
+    tau: Tensor | None = None
+    count_range: Tensor | None = None
 
 
 # ----------------------------------------------------------------------------------------- validation
@@ -209,12 +250,14 @@ def _evaluate(t: Tensor, v: Tensor, tol: float, exclude_tip: bool = False) -> Mo
         s_margin = s[:, :-1] if exclude_tip else s
         if s_margin.shape[1] > 0:
             margin[c] = torch.asin(s_margin.abs().amin(-1).clamp(max=1.0))
+    ambiguous = margin < tol
     return MorseResult(
         count=count,
         direction=v.expand(n_curves, 3).clone(),
         critical=critical,
         margin=margin,
-        ambiguous=margin < tol,
+        ambiguous=ambiguous,
+        reason=ambiguous.to(torch.int8) * AMBIGUOUS_MARGIN,
     )
 
 
@@ -538,8 +581,21 @@ def _realise(
     return v, count, torch.asin(small.clamp(max=1.0))
 
 
+def _distinct(rank: Tensor) -> Tensor:
+    """``rank (B, C)`` with ties broken by index (below 1e-6), so that every ``topk`` prefix is the same
+    ordering: rounds of candidates realised by growing ``topk`` never skip or repeat one."""
+    return rank - torch.arange(rank.shape[-1], dtype=rank.dtype, device=rank.device) * (1e-6 / rank.shape[-1])
+
+
 def _general_candidates(
-    t: Tensor, tl: Tensor, ta: Tensor, tb: Tensor, cross: Tensor, size: Tensor, keep: int | None
+    t: Tensor,
+    tl: Tensor,
+    ta: Tensor,
+    tb: Tensor,
+    cross: Tensor,
+    size: Tensor,
+    keep: int | None,
+    robust: float = ROBUST_MARGIN,
 ) -> tuple[Tensor, Tensor, Tensor]:
     """Maximising cell candidates of a non-planar arrangement, realised as directions.
 
@@ -550,7 +606,9 @@ def _general_candidates(
     wedges are ranked by a margin proxy, ``clearance · h / (1 + h)`` with the vertex clearance (sine of
     the distance to the nearest other circle) and ``h = sin(opening / 2)``, the wedge's half-opening
     (``h² = (1 + σ_a σ_b t_a·t_b) / 2``); the best ``keep`` (all when None) are realised by
-    :func:`_realise`.
+    :func:`_realise`. Where none of them is realised robustly (margin above ``robust``: a maximising cell
+    thinner than float64 resolves), the next wedges in order of count and proxy follow, in rounds, until
+    a robustly realised count is at least the count of every wedge not yet realised.
 
     Args:
         t: ``(B, K, 3)`` unit tangents.
@@ -559,7 +617,8 @@ def _general_candidates(
         tb: ``(3, P, B)`` tangent ``t_b``.
         cross: ``(3, P, B)`` ``t_a × t_b``.
         size: ``(P, B)`` ``|t_a × t_b|``.
-        keep: number of maximising wedges realised per sample, or None for all of them.
+        keep: number of maximising wedges realised per sample in the first round, or None for all of them.
+        robust: margin (sine) above which a realised direction's count is trusted.
 
     Returns:
         ``(B, C, 3)`` directions, ``(B, C)`` counts (float, -1 on padding), ``(B, C)`` margins.
@@ -578,13 +637,46 @@ def _general_candidates(
     q_same, q_diff = clearance * h_same / (1.0 + h_same), clearance * h_diff / (1.0 + h_diff)
     proxy = torch.stack([q_same, q_diff, q_diff, q_same]).permute(2, 0, 1).reshape(t.shape[0], -1)
     k = int(is_max.sum(-1).max()) if keep is None else min(keep, counts.shape[1])
-    top, idx = torch.where(is_max, proxy, -1.0).topk(k, dim=-1)
-    pair = idx % n_pairs
-    thr = thr.T.gather(1, pair)  # (B, k)
-    take = pair[..., None].expand(-1, -1, 3)
-    n, ta, tb = (x.permute(2, 1, 0).gather(1, take) for x in (n, ta, tb))
-    v, count, margin = _realise(t, n, ta, tb, thr[..., None], idx // n_pairs)
-    return v, torch.where(top >= 0, count, -1.0), torch.where(top >= 0, margin, 0.0)
+    # Wedges in order of count, then proxy, realised in rounds (each 4× wider) until the best robustly
+    # realised count reaches the count of the next wedge in line: maximising wedges whose cells are too
+    # thin to realise must not hide a lower count that is robust.
+    rank = _distinct(counts + torch.where(counts >= 0, proxy.clamp(0.0, 0.5), 0.0))
+    n, ta, tb = (x.permute(2, 1, 0) for x in (n, ta, tb))  # (B, P, 3)
+    thr = thr.T  # (B, P)
+    width = counts.shape[1]
+    rows = torch.arange(t.shape[0], device=t.device)
+    best = torch.full((t.shape[0],), -1.0, dtype=t.dtype, device=t.device)
+    out_v, out_c, out_m = [], [], []
+    start = 0
+    while rows.numel() and start < width:
+        stop = min(start + k, width)
+        top = rank[rows].topk(min(stop + 1, width), dim=-1).indices
+        idx = top[:, start:stop]
+        wedge_count = counts[rows].gather(1, idx)
+        pair = idx % n_pairs
+        take = pair[..., None].expand(-1, -1, 3)
+        v, count, margin = _realise(
+            t[rows],
+            n[rows].gather(1, take),
+            ta[rows].gather(1, take),
+            tb[rows].gather(1, take),
+            thr[rows].gather(1, pair)[..., None],
+            idx // n_pairs,
+        )
+        ok = wedge_count >= 0
+        count, margin = torch.where(ok, count, -1.0), torch.where(ok, margin, 0.0)
+        full_v = t.new_zeros(t.shape[0], stop - start, 3)
+        full_c = t.new_full((t.shape[0], stop - start), -1.0)
+        full_m = t.new_zeros(t.shape[0], stop - start)
+        full_v[rows], full_c[rows], full_m[rows] = v, count, margin
+        out_v.append(full_v)
+        out_c.append(full_c)
+        out_m.append(full_m)
+        best[rows] = torch.maximum(best[rows], torch.where(margin > robust, count, -1.0).amax(-1))
+        following = counts[rows].gather(1, top[:, stop : stop + 1])[:, 0] if stop < width else -1.0
+        rows = rows[best[rows] < following]
+        start, k = stop, 4 * k
+    return torch.cat(out_v, 1), torch.cat(out_c, 1), torch.cat(out_m, 1)
 
 
 def _planar_candidates(t: Tensor, normal: Tensor) -> tuple[Tensor, Tensor, Tensor]:
@@ -614,7 +706,7 @@ def _planar_candidates(t: Tensor, normal: Tensor) -> tuple[Tensor, Tensor, Tenso
     return v, count, torch.asin(d.abs().amin(-1).clamp(max=1.0))
 
 
-def _refine_margin(t: Tensor, v: Tensor) -> Tensor:
+def _refine_margin(t: Tensor, v: Tensor, mask: Tensor | None = None) -> Tensor:
     """Moves each ``v`` towards the centre of its cell, never decreasing its margin.
 
     Projected ascent of a soft minimum of ``σ_k t_k·v`` (``σ_k`` the signs at the start); a step is
@@ -623,17 +715,24 @@ def _refine_margin(t: Tensor, v: Tensor) -> Tensor:
     Args:
         t: ``(B, K, 3)`` unit tangents.
         v: ``(B, 3)`` unit directions with no link orthogonal to them.
+        mask: optional ``(B, K)`` bool: only these links enter the minimum (the strong links of the
+            robust maximum; the others may change sign).
 
     Returns:
         ``(B, 3)`` unit directions.
     """
     sign = torch.einsum("bkd,bd->bk", t, v).sign()
     st = sign[..., None] * t  # (B, K, 3): cell interior is {u: st·u > 0}
-    m = torch.einsum("bkd,bd->bk", st, v).amin(-1)
-    step = m.clamp(min=1e-12)
+
+    def dots(u: Tensor) -> Tensor:
+        d = torch.einsum("bkd,bd->bk", st, u)
+        return d if mask is None else d.masked_fill(~mask, math.inf)
+
+    m = dots(v).amin(-1)
+    step = m.clamp(min=1e-12, max=1.0)
     tiny = torch.finfo(t.dtype).tiny
     for _ in range(_REFINE_ITERS):
-        d = torch.einsum("bkd,bd->bk", st, v)
+        d = dots(v)
         z = ((d - m[:, None]) / (0.25 * m[:, None]).clamp(min=tiny)).clamp(max=30.0)  # no denormals
         weight = torch.softmax(-z, -1)
         g = torch.einsum("bk,bkd->bd", weight, st)
@@ -641,7 +740,7 @@ def _refine_margin(t: Tensor, v: Tensor) -> Tensor:
         g = g / torch.linalg.vector_norm(g, dim=-1, keepdim=True).clamp(min=tiny)
         u = v + step[:, None] * g
         u = u / torch.linalg.vector_norm(u, dim=-1, keepdim=True)
-        mu = torch.einsum("bkd,bd->bk", st, u).amin(-1)
+        mu = dots(u).amin(-1)
         better = mu > m
         v = torch.where(better[:, None], u, v)
         m = torch.where(better, mu, m)
@@ -649,10 +748,13 @@ def _refine_margin(t: Tensor, v: Tensor) -> Tensor:
     return v
 
 
-def _select(t: Tensor, v: Tensor, count: Tensor, margin: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+def _select(
+    t: Tensor, v: Tensor, count: Tensor, margin: Tensor, robust: float = ROBUST_MARGIN
+) -> tuple[Tensor, Tensor, Tensor, Tensor]:
     """Adds the base tangent as a candidate and picks the largest count, then the largest margin.
 
-    Candidates closer than ``ROBUST_MARGIN`` to a circle rank below every robust one.
+    Candidates closer than ``robust`` (sine; ``ROBUST_MARGIN`` for float64 input) to a circle rank below
+    every robust one.
 
     Args:
         t: ``(B, K, 3)`` unit tangents.
@@ -668,13 +770,15 @@ def _select(t: Tensor, v: Tensor, count: Tensor, margin: Tensor) -> tuple[Tensor
     v = torch.cat([v, t[:, :1]], 1)
     count = torch.cat([count, ((s0[:, :-1] * s0[:, 1:]) < 0).sum(-1, keepdim=True, dtype=t.dtype)], 1)
     margin = torch.cat([margin, torch.asin(s0.abs().amin(-1, keepdim=True).clamp(max=1.0))], 1)
-    key = 4.0 * count + margin - 1e3 * (margin <= ROBUST_MARGIN)
+    key = 4.0 * count + margin - 1e3 * (margin <= robust)
     pick = key.argmax(-1)
     chosen = v.gather(1, pick[:, None, None].expand(-1, 1, 3))[:, 0]
     return chosen, v, count, margin
 
 
-def _group_candidates(t: Tensor, keep: int | None) -> list[tuple[Tensor, Tensor, Tensor, Tensor]]:
+def _group_candidates(
+    t: Tensor, keep: int | None, robust: float = ROBUST_MARGIN
+) -> list[tuple[Tensor, Tensor, Tensor, Tensor]]:
     """Splits a chunk by arrangement type and returns each group's cell candidates.
 
     Groups: a single circle (all links parallel within ``PARALLEL_EPS``, including K = 1), whose two
@@ -684,6 +788,7 @@ def _group_candidates(t: Tensor, keep: int | None) -> list[tuple[Tensor, Tensor,
     Args:
         t: ``(B, K, 3)`` float64 unit tangents.
         keep: maximising wedges realised per general sample (None: all).
+        robust: margin (sine) above which a realised candidate is trusted.
 
     Returns:
         ``(index (b,), directions (b, C, 3), counts (b, C), margins (b, C))`` per non-empty group.
@@ -717,7 +822,7 @@ def _group_candidates(t: Tensor, keep: int | None) -> list[tuple[Tensor, Tensor,
     whole = i.numel() == t.shape[0]
     ti = t if whole else t[i]
     tl, ta, tb, cross, size = (x if whole else x[..., i] for x in (tl, ta, tb, cross, size))
-    v, count, margin = _general_candidates(ti, tl, ta, tb, cross, size, keep)
+    v, count, margin = _general_candidates(ti, tl, ta, tb, cross, size, keep, robust)
     # Nearly planar curves: every vertex lies in a cluster around the plane normal, at a scale close to
     # the concurrency thresholds; the lune midpoints of the plane are robust extra candidates there.
     near = (off_plane[i] <= NEAR_PLANAR).nonzero()[:, 0]
@@ -744,7 +849,9 @@ def _exact_max(t: Tensor, chunk_size: int, return_max_set: bool) -> tuple[Tensor
     their joints do not count, while every other factor keeps its sign in a neighbourhood; hence the
     count at ``v`` is at most the count of any adjacent open cell, and the maximum is attained on one.
     Each chunk is split by :func:`_group_candidates`; the best candidate (:func:`_select`) is then
-    centred in its cell by :func:`_refine_margin`.
+    centred in its cell by :func:`_refine_margin`. Only candidates whose margin exceeds the input's
+    resolution (``ROBUST_MARGIN`` in float64, ``8 ε`` of a coarser dtype) are trusted, so the count is
+    reproduced at the returned direction in the input's dtype.
 
     Args:
         t: ``(B, K, 3)`` tangents (normalised here, in float64).
@@ -754,6 +861,7 @@ def _exact_max(t: Tensor, chunk_size: int, return_max_set: bool) -> tuple[Tensor
     Returns:
         ``(B, 3)`` unit directions (float64) and the :class:`MaxSet` or None.
     """
+    robust = max(ROBUST_MARGIN, 8.0 * torch.finfo(t.dtype).eps)
     t = t.to(torch.float64)
     t = t / torch.linalg.vector_norm(t, dim=-1, keepdim=True)
     chosen = torch.empty(t.shape[0], 3, dtype=t.dtype, device=t.device)
@@ -761,11 +869,11 @@ def _exact_max(t: Tensor, chunk_size: int, return_max_set: bool) -> tuple[Tensor
     for c0 in range(0, t.shape[0], chunk_size):
         tc = t[c0 : c0 + chunk_size]
         picked = []
-        for i, v, count, margin in _group_candidates(tc, None if return_max_set else _TOP_CANDIDATES):
+        for i, v, count, margin in _group_candidates(tc, None if return_max_set else _TOP_CANDIDATES, robust):
             ti = tc if i.numel() == tc.shape[0] else tc[i]
-            pick, v, count, margin = _select(ti, v, count, margin)
+            pick, v, count, margin = _select(ti, v, count, margin, robust)
             chosen[c0 + i] = _refine_margin(ti, pick)
-            count = torch.where(margin > ROBUST_MARGIN, count, -1.0)
+            count = torch.where(margin > robust, count, -1.0)
             is_max = count == count.amax(-1, keepdim=True)
             picked.append((i, v, is_max))
         if return_max_set:
@@ -787,6 +895,538 @@ def _exact_max(t: Tensor, chunk_size: int, return_max_set: bool) -> tuple[Tensor
     )
 
 
+# -------------------------------------------------------------------------------------- robust max
+
+
+def _changes(sign: Tensor) -> Tensor:
+    """Sign changes between consecutive non-zero entries of ``sign (…, K)`` (values −1, 0, 1)."""
+    k = sign.shape[-1]
+    if k < 2:
+        return torch.zeros(sign.shape[:-1], dtype=torch.long, device=sign.device)
+    idx = torch.arange(k, device=sign.device).expand(sign.shape)
+    last = torch.where(sign != 0, idx, -1).cummax(-1).values[..., :-1]  # last non-zero entry ≤ j
+    prev = sign.gather(-1, last.clamp(min=0)) * (last >= 0)
+    return (prev * sign[..., 1:] < 0).sum(-1)
+
+
+def _strong_sign(s: Tensor, tau: Tensor) -> Tensor:
+    """``sign(s)`` where ``|s| > tau`` (the strong links), 0 elsewhere; ``tau`` broadcasts to ``s``."""
+    return torch.where(s.abs() > tau, s.sign(), torch.zeros_like(s))
+
+
+def _strong_critical(s: Tensor, tau: Tensor) -> Tensor:
+    """``(B, K − 1)`` joints of the strong sign changes of ``s (B, K)`` (``tau (B, 1)``).
+
+    A change between consecutive strong links ``k < j`` is placed at the first joint ``m ∈ (k, j]`` with
+    ``σ_k s_m ≤ 0`` (joint ``j`` when no weak link lies between them).
+    """
+    sign = _strong_sign(s, tau)
+    n_links = s.shape[-1]
+    idx = torch.arange(n_links, device=s.device).expand(s.shape)
+    strong = sign != 0
+    prev = torch.where(strong, idx, -1).cummax(-1).values[..., :-1]  # last strong link before joint i
+    nxt = torch.where(strong, idx, n_links).flip(-1).cummin(-1).values.flip(-1)[..., 1:]  # first at/after
+    prev_sign = sign.gather(-1, prev.clamp(min=0)) * (prev >= 0)
+    next_sign = sign.gather(-1, nxt.clamp(max=n_links - 1)) * (nxt < n_links)
+    off = prev_sign * s[..., 1:] <= 0  # σ_k s_i ≤ 0 at link i (joint i)
+    joint = idx[..., 1:]
+    last_off = torch.where(off, joint, -1).cummax(-1).values
+    before = torch.cat([torch.full_like(last_off[..., :1], -1), last_off[..., :-1]], -1)
+    return (prev_sign * next_sign < 0) & off & (before <= prev)
+
+
+def tau_count(tangents: Tensor, v: Tensor | Sequence[float], tau: float | Tensor) -> Tensor:
+    """The τ-count: sign changes of ``v·t_k`` between consecutive links with ``|v·t_k| > τ``.
+
+    Links with ``|v·t_k| ≤ τ`` (weak) are skipped: the count is the fewest critical joints of any chain
+    whose ``v·t_k`` lie within ``τ`` of these (docs/physics.md §6.3). Evaluated in float64.
+
+    Args:
+        tangents: ``(B, K, 3)`` unit link tangents.
+        v: ``(3,)`` or ``(B, 3)`` direction, normalised here.
+        tau: tolerance ``≥ 0``, a float or ``(B,)``.
+
+    Returns:
+        ``(B,)`` long counts.
+    """
+    t = _as_tangents(tangents).to(torch.float64)
+    v = as_direction(v, t)
+    tau_t = _per_sample(tau, t, "tau")
+    count = torch.empty(t.shape[0], dtype=torch.long, device=t.device)
+    for c in _chunks(t.shape[0]):
+        s = _dots(t[c], v if v.ndim == 1 else v[c])
+        _check_sum(s)
+        count[c] = _changes(_strong_sign(s, tau_t[c, None]))
+    return count
+
+
+def _per_sample(x: float | Tensor, t: Tensor, name: str) -> Tensor:
+    """``x`` as a float64 ``(B,)`` tensor of finite values ``≥ 0``."""
+    out = torch.as_tensor(x, dtype=torch.float64, device=t.device)
+    out = out.expand(t.shape[0]) if out.ndim == 0 else out
+    if out.shape != (t.shape[0],):
+        raise ValueError(f"{name} must be a float or a ({t.shape[0]},) tensor, got shape {tuple(out.shape)}")
+    if not bool((torch.isfinite(out) & (out >= 0)).all()) or bool((out >= 0.5).any()):
+        raise ValueError(f"{name} must be finite, >= 0 and < 0.5")
+    return out.contiguous()
+
+
+def default_tau(dtype: torch.dtype = torch.float64, tangent_error: float | Tensor | None = None) -> Tensor:
+    """Default tolerance τ of the robust ``"max"``: ``max(TAU, TAU_EPS·ε(dtype), 2·tangent_error)``.
+
+    Perturbations of the tangents below ``τ/2`` cannot change a label that is not flagged ambiguous, so
+    ``τ`` is twice a known tangent error (e.g. the certificate's bound ``SAFETY·ê``, largest over the
+    links), and never below the input's rounding.
+
+    Args:
+        dtype: the tangents' dtype.
+        tangent_error: optional bound on the angular error of every tangent (rad), a float or ``(B,)``.
+
+    Returns:
+        A 0-d or ``(B,)`` float64 tensor.
+    """
+    floor = max(TAU, TAU_EPS * torch.finfo(dtype).eps)
+    if tangent_error is None:
+        return torch.tensor(floor, dtype=torch.float64)
+    err = torch.as_tensor(tangent_error, dtype=torch.float64)
+    return torch.clamp(2.0 * torch.sin(err.clamp(min=0.0, max=math.pi / 2)), min=floor)
+
+
+class _Corners(NamedTuple):
+    """The four corners ``v·t_a = σ_a τ, v·t_b = σ_b τ`` near the vertex ``+n_ab`` of link pairs."""
+
+    v: Tensor  # (…, 4, 3) corner directions (wedge order ++, +-, -+, --)
+    x: Tensor  # (…, 4) coefficient of t_a
+    y: Tensor  # (…, 4) coefficient of t_b
+    gamma: Tensor  # (…, 4) coefficient of n
+    exists: Tensor  # (…, 4) bool: the two small circles cross
+
+
+def _corners(ta: Tensor, tb: Tensor, n: Tensor, d: Tensor, tau: Tensor) -> _Corners:
+    """Corners of pairs ``(…, 3)`` (``d = t_a·t_b``, ``tau (…)``) in the plane ``v = γ n + x t_a + y t_b``.
+
+    ``x, y`` solve the Gram system ``[1 d; d 1] (x, y) = τ (σ_a, σ_b)``; ``|x t_a + y t_b|² =
+    2τ² / (1 + d σ_a σ_b)`` and ``γ = √(1 − that)``: the corner exists where it is below 1.
+    """
+    s1 = torch.tensor(_SIGMA1, dtype=ta.dtype, device=ta.device)
+    s2 = torch.tensor(_SIGMA2, dtype=ta.dtype, device=ta.device)
+    det = (1.0 - d * d).clamp(min=PARALLEL_EPS**2)[..., None]
+    tau4 = tau[..., None]
+    x = tau4 * (s1 - d[..., None] * s2) / det
+    y = tau4 * (s2 - d[..., None] * s1) / det
+    w2 = 2.0 * tau4 * tau4 / (1.0 + d[..., None] * s1 * s2).clamp(min=PARALLEL_EPS**2)
+    exists = w2 < 1.0
+    gamma = torch.sqrt((1.0 - w2).clamp(min=0.0))
+    v = gamma[..., None] * n[..., None, :] + x[..., None] * ta[..., None, :] + y[..., None] * tb[..., None, :]
+    return _Corners(v, x, y, gamma, exists)
+
+
+def _corner_signs(
+    t: Tensor, ta: Tensor, tb: Tensor, n: Tensor, d: Tensor, a: Tensor, b: Tensor, thr: Tensor, tau: Tensor
+) -> tuple[Tensor, Tensor]:
+    """Signs of the strong links in the region beyond each corner where links ``a`` and ``b`` are strong,
+    as exact limits.
+
+    At the corner ``v`` link ``c`` is strong with ``sign(v·t_c)`` where ``|v·t_c| − τ`` exceeds the
+    rounding allowance, weak below minus it; on the circle (within it) its status is that of the region,
+    found along the bisector ``u = σ_a ĝ_a + σ_b ĝ_b`` (``ĝ`` the gradients of ``v·t_a``, ``v·t_b`` on
+    the sphere, pointing out of the two bands): strong iff ``|v·t_c|`` grows along ``u``.
+
+    Args:
+        t: ``(E, K, 3)`` tangents of each entry's curve.
+        ta, tb, n: ``(E, 3)`` the pair's tangents and unit vertex; d: ``(E,)`` ``t_a·t_b``.
+        a, b: ``(E,)`` link indices of the pair; thr: ``(E,)`` concurrency allowance of the vertex.
+        tau: ``(E, L)`` tolerances.
+
+    Returns:
+        ``(E, L, 4, K)`` signs (±1 strong, 0 weak) and ``(E, L, 4)`` bool: the corner exists.
+    """
+    nt = torch.einsum("ed,ekd->ek", n, t)[:, None, None]  # (E, 1, 1, K)
+    ga = torch.einsum("ed,ekd->ek", ta, t)[:, None, None]
+    gb = torch.einsum("ed,ekd->ek", tb, t)[:, None, None]
+    c = _corners(ta[:, None], tb[:, None], n[:, None], d[:, None], tau)  # (E, L, 4, …)
+    s = c.gamma[..., None] * nt + c.x[..., None] * ga + c.y[..., None] * gb  # (E, L, 4, K)
+    s1 = torch.tensor(_SIGMA1, dtype=t.dtype, device=t.device)[:, None]
+    s2 = torch.tensor(_SIGMA2, dtype=t.dtype, device=t.device)[:, None]
+    tau_k = tau[..., None, None]  # (E, L, 1, 1)
+    scale = torch.sqrt((1.0 - tau_k * tau_k).clamp(min=1e-300))
+    gu = (s1 * (ga - s1 * tau_k * s) + s2 * (gb - s2 * tau_k * s)) / scale  # u·t_c, up to |u|
+    allowance = thr[:, None, None, None] + CONCURRENT_REL * (c.x.abs() + c.y.abs())[..., None]
+    sign = torch.where(s.abs() > allowance, s.sign(), gu.sign())
+    excess = s.abs() - tau_k
+    strong = (excess > allowance) | ((excess.abs() <= allowance) & (sign * gu > 0))
+    sign = torch.where(strong, sign, torch.zeros_like(sign))
+    links = torch.arange(t.shape[1], device=t.device)
+    sign = torch.where(links == a[:, None, None, None], s1.expand_as(sign), sign)
+    sign = torch.where(links == b[:, None, None, None], s2.expand_as(sign), sign)
+    return sign, c.exists
+
+
+def _corner_counts(
+    t: Tensor, ta: Tensor, tb: Tensor, n: Tensor, d: Tensor, a: Tensor, b: Tensor, thr: Tensor, tau: Tensor
+) -> Tensor:
+    """τ-counts ``(E, L, 4)`` (float, −1 where the corner does not exist) of the regions of
+    :func:`_corner_signs` (same arguments)."""
+    sign, exists = _corner_signs(t, ta, tb, n, d, a, b, thr, tau)
+    return torch.where(exists, _changes(sign).to(t.dtype), -1.0)
+
+
+def _planar_maxima(t: Tensor, normal: Tensor, tau: Tensor) -> tuple[Tensor, Tensor]:
+    """Largest τ-count over the in-plane directions of planar curves, for several tolerances.
+
+    Along ``u(ψ)`` in the plane, ``u·t_k = cos(ψ − φ_k)`` and link ``k`` changes status at ``ψ = φ_k +
+    π/2 ± asin τ (mod π)``; the count is constant between consecutive breakpoints and is evaluated at the
+    midpoints. Out of the plane every ``|v·t_k|`` shrinks, so the in-plane maximum is the maximum.
+
+    Args:
+        t: ``(B, K, 3)`` unit tangents orthogonal to ``normal (B, 3)``.
+        tau: ``(B, J)`` tolerances.
+
+    Returns:
+        ``(B, J)`` maxima (long) and ``(B, J, 3)`` maximising directions.
+    """
+    e1 = t[:, 0] - (t[:, 0] * normal).sum(-1, keepdim=True) * normal
+    e1 = e1 / torch.linalg.vector_norm(e1, dim=-1, keepdim=True)
+    e2 = torch.linalg.cross(normal, e1, dim=-1)
+    phi = torch.atan2((t * e2[:, None]).sum(-1), (t * e1[:, None]).sum(-1))  # (B, K)
+    beta = torch.asin(tau.clamp(max=1.0))[..., None]  # (B, J, 1)
+    base = phi[:, None] + math.pi / 2
+    breaks = torch.remainder(torch.cat([base + beta, base - beta], -1), math.pi).sort(-1).values
+    gaps = torch.cat([breaks[..., 1:] - breaks[..., :-1], breaks[..., :1] + math.pi - breaks[..., -1:]], -1)
+    psi = breaks + gaps / 2  # (B, J, 2K)
+    best = torch.empty(tau.shape, dtype=torch.long, device=t.device)
+    dirs = t.new_empty(*tau.shape, 3)
+    rows = max(1, _BLOCK_ELEMENTS // max(psi.shape[1] * psi.shape[2] * t.shape[1], 1))
+    for r0 in range(0, t.shape[0], rows):
+        sl = slice(r0, r0 + rows)
+        u = (
+            torch.cos(psi[sl])[..., None] * e1[sl, None, None]
+            + torch.sin(psi[sl])[..., None] * e2[sl, None, None]
+        )
+        s = torch.einsum("bjmd,bkd->bjmk", u, t[sl])
+        count = _changes(_strong_sign(s, tau[sl, :, None, None]))  # (b, J, 2K)
+        best[sl], pick = count.max(-1)
+        dirs[sl] = u.gather(2, pick[..., None, None].expand(-1, -1, 1, 3))[:, :, 0]
+    return best, dirs
+
+
+def _fast_wedges(tl: Tensor, n: Tensor, limit: Tensor, valid: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    """Wedge counts of every vertex whose other links all clear ``limit``, in float32 where it decides.
+
+    Like :func:`_vertex_counts`, but a vertex with another link within ``limit`` is only reported
+    (``crowded``), not resolved: the robust maximum evaluates its corners exactly instead.
+
+    Args:
+        tl: ``(3, K, B)`` component-first unit tangents; n: ``(3, P, B)`` unit vertices;
+        limit: ``(P, B)`` clearance a vertex needs; valid: ``(P, B)`` pairs that are not parallel.
+
+    Returns:
+        ``(4, P, B)`` counts (float), ``(P, B)`` clearances (sine) and ``(P, B)`` bool ``crowded``.
+    """
+    pairs = _pair_tables(tl.shape[1], tl.device)
+
+    def signs(tt: Tensor, nn: Tensor, lim: Tensor, dtype: torch.dtype) -> tuple[Tensor, Tensor]:
+        y = _dots0(tt.to(dtype), (nn / lim).to(dtype))  # (K, P, b): (n·t) / lim
+        sign = y.sign()
+        sign.view(-1, y.shape[-1]).index_fill_(0, pairs.own, 0.0)
+        y.abs_().view(-1, y.shape[-1]).index_fill_(0, pairs.own, math.inf)
+        clearance = y.amin(0).to(tl.dtype).mul_(lim).clamp_(max=1.0)
+        return _wedge_counts_fast(sign, pairs).to(tl.dtype), clearance
+
+    lim32 = limit + _FLOAT32_SLACK
+    counts, clearance = signs(tl, n, lim32, torch.float32)
+    redo = ((clearance <= lim32) & valid).any(0)
+    if bool(redo.any()):
+        i = redo.nonzero()[:, 0]
+        counts[..., i], clearance[..., i] = signs(tl[..., i], n[..., i], limit[:, i], torch.float64)
+    return counts, clearance, (clearance <= limit) & valid
+
+
+class _Robust(NamedTuple):
+    """Result of :func:`_robust_max`."""
+
+    maxima: Tensor  # (B, 3) long: the largest τ-count at the tolerances (τ/2, τ, τ + ρ)
+    direction: Tensor  # (B, 3) float64 unit direction realising the label
+    unresolved: Tensor  # (B,) bool: no direction realising the maximum was found
+
+
+def _walk(t: Tensor, cand: tuple[Tensor, ...], tau: Tensor) -> tuple[Tensor, Tensor]:
+    """Directions inside the regions beyond corners, along their bisectors.
+
+    From the corner ``v_0`` of each candidate the arc ``cos θ v_0 + sin θ u`` (``u`` the unit bisector)
+    is tried at ``θ = ½·4^{−q}``; a point is inside the region where every link strong there (its limit
+    signs, :func:`_corner_signs`) is strong with its sign, and the one with the largest strong margin
+    ``min σ_c v·t_c`` is kept. Weak links may turn strong there: at a maximising region that cannot
+    change the count.
+
+    Args:
+        t: ``(B, K, 3)`` tangents; cand: ``(B, C, 3)`` ``t_a``, ``t_b``, ``n``, ``(B, C)`` ``d``, long
+            ``wedge``, ``a``, ``b`` and ``thr``; tau: ``(B,)`` tolerance.
+
+    Returns:
+        ``(B, C, 3)`` directions and ``(B, C)`` strong margins (−1 where no point was inside).
+    """
+    ta, tb, n, d, wedge, a, b, thr = cand
+    n_curves, width = wedge.shape
+    flat = n_curves * width
+    sign, _ = _corner_signs(
+        t.repeat_interleave(width, 0),
+        ta.reshape(flat, 3),
+        tb.reshape(flat, 3),
+        n.reshape(flat, 3),
+        d.reshape(flat),
+        a.reshape(flat),
+        b.reshape(flat),
+        thr.reshape(flat),
+        tau.repeat_interleave(width)[:, None],
+    )  # (BC, 1, 4, K)
+    sign = sign[:, 0].gather(1, wedge.reshape(flat, 1, 1).expand(-1, 1, t.shape[1]))[:, 0]
+    sign = sign.reshape(n_curves, width, -1)
+    c = _corners(ta, tb, n, d, tau[:, None])
+    take = wedge[..., None]
+    v0 = c.v.gather(2, take[..., None].expand(-1, -1, 1, 3))[:, :, 0]
+    exists = c.exists.gather(2, take)[..., 0]
+    s1 = torch.tensor(_SIGMA1, dtype=t.dtype, device=t.device)[wedge][..., None]
+    s2 = torch.tensor(_SIGMA2, dtype=t.dtype, device=t.device)[wedge][..., None]
+    tk = tau[:, None, None]
+    ga, gb = ta - s1 * tk * v0, tb - s2 * tk * v0
+    tiny = torch.finfo(t.dtype).tiny
+    u = s1 * ga / torch.linalg.vector_norm(ga, dim=-1, keepdim=True).clamp(min=tiny)
+    u = u + s2 * gb / torch.linalg.vector_norm(gb, dim=-1, keepdim=True).clamp(min=tiny)
+    u = u - (u * v0).sum(-1, keepdim=True) * v0
+    u = u / torch.linalg.vector_norm(u, dim=-1, keepdim=True).clamp(min=tiny)
+    theta = torch.tensor(_WALK, dtype=t.dtype, device=t.device)
+    v = torch.cos(theta)[:, None] * v0[:, :, None] + torch.sin(theta)[:, None] * u[:, :, None]  # (B, C, Q, 3)
+    s = torch.einsum("bcqd,bkd->bcqk", v, t) * sign[:, :, None]
+    margin = torch.where(sign[:, :, None] != 0, s, 1.0).amin(-1)  # (B, C, Q)
+    good = (margin > tau[:, None, None]) & exists[..., None]
+    key, q = torch.where(good, margin, -1.0).max(-1)
+    return v.gather(2, q[..., None, None].expand(-1, -1, 1, 3))[:, :, 0], key
+
+
+def _robust_chunk(t: Tensor, levels: Tensor) -> _Robust:
+    """:func:`_robust_max` on one chunk of unit float64 tangents ``t (b, K, 3)``, ``levels (b, 3)``."""
+    b, n_links = t.shape[:2]
+    dev, dt = t.device, t.dtype
+    s0 = (t * t[:, :1]).sum(-1)
+    maxima = _changes(_strong_sign(s0[:, None], levels[..., None]))  # (b, 3): the base tangent
+    fixed = [t[:, :1].expand(b, 3, 3).clone()]  # directions with known counts, one per level
+    fixed_count = [maxima.clone()]
+    pairs = _pair_tables(n_links, dev)
+    if pairs.a.numel() == 0:
+        return _Robust(maxima, t[:, 0].clone(), torch.zeros(b, dtype=torch.bool, device=dev))
+    tl = t.permute(2, 1, 0).contiguous()  # (3, K, b)
+    ta, tb = tl.index_select(1, pairs.a), tl.index_select(1, pairs.b)  # (3, P, b)
+    cross = _cross0(ta, tb)
+    size = torch.sqrt(cross[0] ** 2 + cross[1] ** 2 + cross[2] ** 2)  # (P, b)
+    everyone = torch.arange(b, device=dev)
+    s_max, p_max = size.max(0)
+    normal = cross[:, p_max, everyone].T / s_max.clamp(min=PARALLEL_EPS)[:, None]
+    off_plane = (t * normal[:, None]).sum(-1).abs().amax(-1)
+    spread = s_max > PARALLEL_EPS
+    general = spread.clone()
+    # (nearly) planar curves: the in-plane maxima of the projected curve bracket the maximum
+    flat = (spread & (off_plane <= _PLANAR_FRACTION * levels[:, 0])).nonzero()[:, 0]
+    if flat.numel():
+        tp = t[flat] - (t[flat] * normal[flat, None]).sum(-1, keepdim=True) * normal[flat, None]
+        tp = tp / torch.linalg.vector_norm(tp, dim=-1, keepdim=True)
+        delta = (1.0001 * off_plane[flat] + 1e-15)[:, None]
+        lv = levels[flat]
+        top, dirs = _planar_maxima(tp, normal[flat], torch.cat([lv + delta, (lv - delta).clamp(min=0.0)], 1))
+        done = (top[:, :3] == top[:, 3:]).all(-1)
+        rows = flat[done]
+        maxima[rows] = torch.maximum(maxima[rows], top[done, :3])
+        general[rows] = False
+        pad_dir = t[:, :1].expand(b, 3, 3).clone()
+        pad_count = torch.full_like(maxima, -1)
+        pad_dir[rows], pad_count[rows] = dirs[done, :3], top[done, :3]
+        fixed.append(pad_dir)
+        fixed_count.append(pad_count)
+    corner_proxy = None
+    g = general.nonzero()[:, 0]
+    if g.numel():
+        whole = g.numel() == b
+        tg = t if whole else t[g]
+        tlg, tag, tbg, crg, szg = (x if whole else x[..., g] for x in (tl, ta, tb, cross, size))
+        lvg = levels[g]
+        valid = szg > PARALLEL_EPS
+        safe = szg.clamp(min=PARALLEL_EPS)
+        n = crg / safe
+        d = tag[0] * tbg[0] + tag[1] * tbg[1] + tag[2] * tbg[2]  # (P, g)
+        thr = CONCURRENT_ABS + CONCURRENT_REL / safe
+        tau_hi = lvg[:, 2][None]
+        radius = tau_hi * torch.sqrt(2.0 / (1.0 - d.abs()).clamp(min=PARALLEL_EPS**2))
+        limit = thr + tau_hi + 1.01 * radius
+        counts, clearance, crowded = _fast_wedges(tlg, n, limit, valid)
+        slow = (crowded | (radius >= CORNER_CAP)) & valid
+        counts = torch.where(valid & ~slow, counts, -1.0)  # (4, P, g): valid at every level
+        wedge_count = counts.permute(2, 1, 0).reshape(g.numel(), -1)  # (g, 4P), index 4 p + wedge
+        fast = wedge_count.amax(-1).long()
+        p_idx, b_idx = slow.nonzero(as_tuple=True)
+        slow_vals = None
+        if p_idx.numel():
+            # τ/2 first: where neither a slow corner nor the base tangent beats the other candidates at
+            # τ + ρ there, the maxima are equal at every level (they only fall as the tolerance grows),
+            # and the slow corners need no other level
+            floor = torch.maximum(fast, maxima[g, 2])
+            tables = (tag, tbg, n, d, thr)
+            slow_vals = t.new_full((p_idx.numel(), 4, 3), -1.0)
+            slow_vals[..., :1] = _slow_corners(tg, tables, pairs, p_idx, b_idx, lvg[:, :1])
+            top = torch.full_like(floor, -1).scatter_reduce(
+                0, b_idx, slow_vals[..., 0].amax(-1).long(), "amax"
+            )
+            beats = torch.maximum(top, maxima[g, 0]) > floor
+            redo = beats[b_idx]
+            if bool(redo.any()):
+                slow_vals[redo, :, 1:] = _slow_corners(
+                    tg, tables, pairs, p_idx[redo], b_idx[redo], lvg[:, 1:]
+                )
+            per_curve = torch.full_like(maxima[g], -1)
+            per_curve = per_curve.scatter_reduce(
+                0, b_idx[:, None].expand(-1, 3), slow_vals.amax(1).long(), "amax"
+            )
+            maxima[g] = torch.maximum(maxima[g], per_curve)
+        maxima[g] = torch.maximum(maxima[g], fast[:, None])
+        dot = d.T  # (g, P)
+        h_same = torch.sqrt(((1.0 + dot) / 2).clamp(min=0.0))
+        h_diff = torch.sqrt(((1.0 - dot) / 2).clamp(min=0.0))
+        clr = clearance.T
+        q_same, q_diff = clr * h_same / (1.0 + h_same), clr * h_diff / (1.0 + h_diff)
+        proxy = torch.stack([q_same, q_diff, q_diff, q_same], -1)  # (g, P, 4)
+        corner_proxy = proxy.reshape(g.numel(), -1)
+        corner_tables = (tag, tbg, n, d, thr)
+    # realise: at τ + ρ where the maximum holds there (a cap of radius ρ), else at τ
+    level = torch.where(maxima[:, 2] == maxima[:, 1], 2, 1)
+    target = maxima.gather(1, level[:, None])[:, 0]
+    tau_r = levels.gather(1, level[:, None])[:, 0]
+    best_key = torch.full((b,), -2.0, dtype=dt, device=dev)
+    best_dir = t[:, 0].clone()
+    for dirs, cnt in zip(fixed, fixed_count, strict=True):
+        v = dirs.gather(1, level[:, None, None].expand(-1, 1, 3))[:, 0]
+        ok = cnt.gather(1, level[:, None])[:, 0] == target
+        key = torch.where(ok, _strong_margin(t, v, tau_r), -1.0)
+        better = key > best_key
+        best_key, best_dir = torch.where(better, key, best_key), torch.where(better[:, None], v, best_dir)
+    if corner_proxy is not None:
+        lg = level[g]
+        cc = wedge_count
+        if slow_vals is not None:  # the slow corners' counts at each curve's level
+            cc = cc.clone()
+            flat = p_idx[:, None] * 4 + torch.arange(4, device=dev)
+            cc[b_idx[:, None], flat] = slow_vals.gather(2, lg[b_idx][:, None, None].expand(-1, 4, 1))[..., 0]
+        rank = _distinct(torch.where(cc == target[g][:, None], corner_proxy.clamp(0.0, 0.5) + 1.0, -1.0))
+        width, k, start = rank.shape[1], _TOP_CANDIDATES, 0
+        rows = torch.arange(g.numel(), device=dev)
+        tag, tbg, n, d, thr = corner_tables
+        while rows.numel() and start < width:
+            stop = min(start + k, width)
+            idx = rank[rows].topk(stop, dim=-1).indices[:, start:]
+            live = rank[rows].gather(1, idx) > 0
+            pair, wedge = idx // 4, idx % 4
+            gr = g[rows]
+            cand = (
+                tag[:, pair, rows[:, None]].permute(1, 2, 0),
+                tbg[:, pair, rows[:, None]].permute(1, 2, 0),
+                n[:, pair, rows[:, None]].permute(1, 2, 0),
+                d[pair, rows[:, None]],
+                wedge,
+                pairs.a[pair],
+                pairs.b[pair],
+                thr[pair, rows[:, None]],
+            )
+            # the vertex's own cell first (cheap): inside it with every link strong, the τ-count is the
+            # raw count; the walk from the corner where that fails
+            v, count, margin = _realise(t[gr], cand[2], cand[0], cand[1], cand[7][..., None], wedge)
+            sine = torch.sin(margin)
+            ok = live & (count == target[gr][:, None].to(count.dtype)) & (sine > tau_r[gr][:, None])
+            _keep_best(best_key, best_dir, gr, v, torch.where(ok, sine, -1.0))
+            walk = best_key[gr] < 0
+            if bool(walk.any()):
+                sub = (x[walk] for x in cand)
+                v, key = _walk(t[gr[walk]], tuple(sub), tau_r[gr[walk]])
+                _keep_best(best_key, best_dir, gr[walk], v, torch.where(live[walk], key, -1.0))
+            more = live.all(-1) & (stop < width)
+            rows = rows[(best_key[gr] < 0) & more]
+            start, k = stop, 4 * k
+    strong = (t * best_dir[:, None]).sum(-1).abs() > tau_r[:, None]
+    found = best_key >= 0
+    refined = _refine_margin(t, best_dir, strong)
+    return _Robust(maxima, torch.where(found[:, None], refined, best_dir), ~found)
+
+
+def _keep_best(best_key: Tensor, best_dir: Tensor, rows: Tensor, v: Tensor, key: Tensor) -> None:
+    """Replaces ``best_dir[rows]`` (in place) by the candidate of ``v (r, C, 3)`` with the largest ``key``
+    ``(r, C)`` where that exceeds ``best_key[rows]``."""
+    k_best, j = key.max(-1)
+    better = k_best > best_key[rows]
+    best_key[rows] = torch.where(better, k_best, best_key[rows])
+    pick = v[torch.arange(rows.numel(), device=v.device), j]
+    best_dir[rows] = torch.where(better[:, None], pick, best_dir[rows])
+
+
+def _slow_corners(
+    t: Tensor, tables: tuple[Tensor, ...], pairs: _Pairs, p_idx: Tensor, b_idx: Tensor, tau: Tensor
+) -> Tensor:
+    """:func:`_corner_counts` of the entries ``(p_idx, b_idx)`` (pair, curve) at tolerances ``tau (b, L)``,
+    in blocks of bounded memory; ``tables``: ``(t_a, t_b, n)`` ``(3, P, b)``, ``d`` and ``thr`` ``(P, b)``.
+
+    Returns:
+        ``(E, 4, L)`` counts (float, −1 where the corner does not exist).
+    """
+    ta, tb, n, d, thr = tables
+    out = t.new_empty(p_idx.numel(), 4, tau.shape[1])
+    step = max(1, _BLOCK_ELEMENTS // (4 * tau.shape[1] * t.shape[1]))
+    for e0 in range(0, p_idx.numel(), step):
+        pe, be = p_idx[e0 : e0 + step], b_idx[e0 : e0 + step]
+        out[e0 : e0 + step] = _corner_counts(
+            t[be], ta[:, pe, be].T, tb[:, pe, be].T, n[:, pe, be].T, d[pe, be], pairs.a[pe], pairs.b[pe],
+            thr[pe, be], tau[be],
+        ).transpose(1, 2)  # fmt: skip
+    return out
+
+
+def _strong_margin(t: Tensor, v: Tensor, tau: Tensor) -> Tensor:
+    """``(B,)`` smallest ``|v·t_k|`` over the strong links (``> tau (B,)``), 1 if none."""
+    s = (t * v[:, None]).sum(-1).abs()
+    return torch.where(s > tau[:, None], s, 1.0).amin(-1)
+
+
+def _robust_max(t: Tensor, levels: Tensor, chunk_size: int) -> _Robust:
+    """Largest τ-counts over the sphere at the tolerances ``levels (B, 3)`` and a realising direction.
+
+    The τ-count is constant on the cells of the arrangement of the circles ``v·t_k = ±τ`` and lower
+    semicontinuous, so its maximum is attained on a cell whose bounding circles all face it with their
+    strong side: next to a corner (the crossing of the circles of links ``a``, ``b`` for signs
+    ``(σ_a, σ_b)``, in the region where both are strong) or on a cap around ``±t_k`` (only when every link
+    is parallel to ``t_0`` within ``2τ``; ``t_0`` is always tried). The corners near ``+n_ab`` suffice
+    (``−v`` has the same count). Where no other link comes within ``τ + |corner − n_ab|`` of the vertex,
+    the region's count is the wedge count of the exact maximum (:func:`_fast_wedges`, shared by every
+    tolerance); the other corners are evaluated exactly as limits (:func:`_corner_counts`). Planar
+    curves (and curves within a small fraction of τ of a plane, bracketed by their projection) use the
+    in-plane breakpoints (:func:`_planar_maxima`). The label is realised at ``τ + ρ`` where the maximum
+    holds there (else at ``τ``) by a walk from the best corners along their bisectors (:func:`_walk`),
+    then centred among its strong links (:func:`_refine_margin`).
+
+    Args:
+        t: ``(B, K, 3)`` tangents (normalised here, in float64).
+        levels: ``(B, 3)`` tolerances ``(τ/2, τ, τ + ρ)``.
+        chunk_size: at most this many curves per chunk (fewer where the vertex tables would be large).
+
+    Returns:
+        :class:`_Robust`.
+    """
+    t = t.to(torch.float64)
+    t = t / torch.linalg.vector_norm(t, dim=-1, keepdim=True)
+    n_curves, n_links = t.shape[:2]
+    per_curve = n_links * max(n_links * (n_links - 1) // 2, 1)
+    step = max(1, min(chunk_size, _TABLE_ELEMENTS // per_curve))
+    parts = [_robust_chunk(t[c0 : c0 + step], levels[c0 : c0 + step]) for c0 in range(0, n_curves, step)]
+    if not parts:
+        empty = torch.zeros(0, dtype=torch.long, device=t.device)
+        return _Robust(empty.reshape(0, 3), t.new_zeros(0, 3), empty.bool())
+    return _Robust(*(torch.cat(x) for x in zip(*parts, strict=True)))
+
+
 # ------------------------------------------------------------------------------------------ public
 
 
@@ -798,6 +1438,8 @@ def describe(
     n_directions: int = 1000,
     return_max_set: bool = False,
     chunk_size: int = 512,
+    tau: float | Tensor | None = None,
+    rho: float | Tensor | None = None,
 ) -> MorseResult:
     """Morse descriptor of every curve along the direction picked by a strategy.
 
@@ -807,24 +1449,39 @@ def describe(
         :func:`distal_direction`). The tip-link factor is set to exactly 0, so the last joint never
         counts and the tip link is left out of the margin (``π/2`` when no link is left, K = 1). The
         count equals ``morse_number(tangents[:, :-1], direction)``.
-        ``"max"``: exact maximum of the count over the sphere (see :func:`_exact_max`); the direction
-        lies inside a maximising cell, chosen for a large margin. Cells narrower than about
-        ``PARALLEL_EPS`` or ``CONCURRENT_ABS`` (radians) are below float64 resolution and may be missed.
-        Nearly (not exactly) planar or nearly concurrent arrangements have genuinely tiny cells, which
-        often hold the maximum: such results come with a tiny margin and are flagged ambiguous.
+        ``"max"``: the robust maximum (docs/physics.md §6.3): the largest τ-count (:func:`tau_count`:
+        sign changes of ``v·t_k`` between consecutive links with ``|v·t_k| > τ``) over the sphere,
+        exact (see :func:`_robust_max`). ``count == tau_count(tangents, direction, tau)``, ``margin``
+        is the angular radius around ``direction`` on which the τ-count provably stays at ``count``,
+        and ``count_range`` holds the maxima at ``τ + ρ`` and ``τ/2``. A sample is ambiguous where they
+        differ (``reason``: ``thin`` — no cap of radius ``ρ`` holds the label; ``tolerance`` — a
+        perturbation of the tangents below ``τ/2`` may raise it), where ``margin < tol`` or where no
+        realising direction was found (``unresolved``). Otherwise every perturbation of the tangents by
+        less than ``min(τ/2, ρ)`` (rad) keeps the label.
+        ``"max_exact"``: exact maximum of the raw count over the sphere, the degenerate-cell maximum
+        (see :func:`_exact_max`); the direction lies inside a maximising cell, chosen for a large margin.
+        Cells narrower than about ``PARALLEL_EPS`` or ``CONCURRENT_ABS`` (radians) are below float64
+        resolution and may be missed. Nearly (not exactly) planar or nearly concurrent arrangements have
+        genuinely tiny cells, which often hold the maximum: such results come with a tiny margin and are
+        flagged ambiguous.
         ``"sampled"``: best of ``n_directions`` Fibonacci-sphere directions (largest count, then
         largest margin), the seed's spherical search.
         a vector ``(3,)`` or ``(B, 3)``: that direction, normalised.
 
-    For every strategy except ``"distal"``, ``count == morse_number(tangents, direction)``.
+    For every strategy except ``"distal"`` and ``"max"``, ``count == morse_number(tangents, direction)``;
+    for ``"max"``, ``count == tau_count(tangents, direction, tau)``, which is the same where no link is
+    weak (every ``|direction·t_k| > τ``).
 
     Args:
         tangents: ``(B, K, 3)`` unit link tangents (link 0 at the base).
         direction: strategy name or fixed direction.
         tol: margin (radians) below which a sample is flagged ambiguous.
         n_directions: number of directions of ``"sampled"``.
-        return_max_set: with ``"max"``, also return every maximising candidate in ``max_set``.
-        chunk_size: curves per chunk of ``"max"``.
+        return_max_set: with ``"max_exact"``, also return every maximising candidate in ``max_set``.
+        chunk_size: curves per chunk of ``"max"`` and ``"max_exact"``.
+        tau: tolerance τ of ``"max"`` (sine of an angle; a float or ``(B,)``), default
+            :func:`default_tau` of the tangents' dtype (``TAU`` = 1e-6 for float32 and float64).
+        rho: direction radius ρ of ``"max"`` (rad; a float or ``(B,)``), default ``τ``.
 
     Returns:
         :class:`MorseResult` with per-sample fields.
@@ -845,15 +1502,70 @@ def describe(
             raise ValueError(f"n_directions must be >= 1, got {n_directions}")
         _check_finite(t, "tangents")
         return _evaluate(t, _sampled_direction(t, n_directions), tol)
-    if direction == "max":
+    if direction in ("max", "max_exact"):
         if chunk_size < 1:
             raise ValueError(f"chunk_size must be >= 1, got {chunk_size}")
         _check_finite(t, "tangents")
+        if direction == "max":
+            if return_max_set:
+                raise ValueError('return_max_set needs the "max_exact" strategy')
+            return _robust_result(t, tau, rho, tol, chunk_size)
         v, max_set = _exact_max(t, chunk_size, return_max_set)
         result = _evaluate(t, v.to(t.dtype), tol)
         result.max_set = max_set
         return result
     raise ValueError(f"unknown direction strategy {direction!r}; expected one of {STRATEGIES} or a 3-vector")
+
+
+def _robust_result(
+    t: Tensor, tau: float | Tensor | None, rho: float | Tensor | None, tol: float, chunk_size: int
+) -> MorseResult:
+    """The ``"max"`` strategy of :func:`describe` (see there)."""
+    tau_t = _per_sample(default_tau(t.dtype) if tau is None else tau, t, "tau")
+    rho_t = tau_t.clone() if rho is None else _per_sample(rho, t, "rho")
+    levels = torch.stack([tau_t / 2, tau_t, tau_t + rho_t], -1)
+    found = _robust_max(t, levels, chunk_size)
+    t64 = t.to(torch.float64)
+    t64 = t64 / torch.linalg.vector_norm(t64, dim=-1, keepdim=True)
+    s = _dots(t64, found.direction)  # (B, K), elementwise: independent of the batch
+    here = _changes(_strong_sign(s[:, None], levels[..., None]))  # (B, 3)
+    maxima = torch.maximum(found.maxima, here)
+    count = maxima[:, 1]
+    unresolved = found.unresolved | (here[:, 1] != count)
+    margin = _holding_radius(s, tau_t, levels[:, 1:], count)
+    reason = (
+        (margin < tol).to(torch.int8) * AMBIGUOUS_MARGIN
+        + (maxima[:, 0] > count).to(torch.int8) * AMBIGUOUS_TOLERANCE
+        + (maxima[:, 2] < count).to(torch.int8) * AMBIGUOUS_THIN
+        + unresolved.to(torch.int8) * AMBIGUOUS_UNRESOLVED
+    )
+    return MorseResult(
+        count=count,
+        direction=found.direction.to(t.dtype),
+        critical=_strong_critical(s, tau_t[:, None]),
+        margin=margin.to(t.dtype),
+        ambiguous=reason != 0,
+        reason=reason,
+        tau=tau_t.to(t.dtype),
+        count_range=torch.stack([maxima[:, 2], maxima[:, 0]], -1),
+    )
+
+
+def _holding_radius(s: Tensor, tau: Tensor, cuts: Tensor, count: Tensor) -> Tensor:
+    """``(B,)`` angular radius around ``v`` on which the τ-count stays at ``count``, from ``s = v·t``.
+
+    For a tolerance ``τ' ≥ τ`` (one of ``cuts (B, J)``) whose count at ``v`` is ``count``, a rotation by
+    less than ``asin m − asin τ`` (``m`` the smallest ``|v·t_k| > τ'``) keeps those links strong at ``τ``
+    with their signs, so the τ-count cannot fall (nor rise above a maximum); the best ``τ'`` is taken.
+    0 where none has the count.
+    """
+    a = s.abs()[:, None, :]  # (B, 1, K)
+    strong = a > cuts[..., None]  # (B, J, K)
+    changes = _changes(torch.where(strong, s.sign()[:, None, :], torch.zeros_like(a)))
+    low = torch.where(strong, a, 1.0).amin(-1)
+    radius = torch.asin(low.clamp(max=1.0)) - torch.asin(tau.clamp(max=1.0))[:, None]
+    ok = changes == count[:, None]
+    return torch.where(ok, radius, 0.0).amax(-1).clamp(min=0.0)
 
 
 def class_name(count: int | Tensor, strategy: str = "initial", names: Mapping[int, str] | None = None) -> str:
