@@ -10,6 +10,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+from tests.conftest import small_scene
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -48,13 +50,20 @@ def test_tutorial_runs(tmp_path: Path) -> None:
 
 def test_readme_python_blocks_run(tmp_path: Path, trained_run: dict) -> None:
     """Every Python block of the README, in order, in one fresh interpreter, as a reader would paste them:
-    the blocks that load ``checkpoints/surrogate.pt`` get the test session's small trained surrogate, and
-    ``u`` (which the README leaves to the reader) is a batch of fields."""
-    blocks = python_blocks((ROOT / "README.md").read_text())
+    the blocks that load ``checkpoints/surrogate.pt`` get the test session's small trained surrogate (and
+    its scene, mag3_planar with 8 joints, where they name mag3_planar for it: another discretisation is
+    other physics, refused), and ``u`` (which the README leaves to the reader) is a batch of fields."""
+    load = 'Surrogate.load("checkpoints/surrogate.pt", scene="mag3_planar")'
+    text = (ROOT / "README.md").read_text()
+    assert load in text
+    blocks = python_blocks(text.replace(load, load.replace('"mag3_planar"', "SMALL_SCENE")))
     assert len(blocks) >= 5
     (tmp_path / "checkpoints").mkdir()
     (tmp_path / "checkpoints" / "surrogate.pt").symlink_to(trained_run["surrogate"])
-    prelude = "import numpy as np\nu = np.random.default_rng(0).uniform(-0.02, 0.02, (64, 2))\n"
+    prelude = (
+        "import numpy as np\nu = np.random.default_rng(0).uniform(-0.02, 0.02, (64, 2))\n"
+        f"SMALL_SCENE = {small_scene()!r}\n"
+    )
     script = tmp_path / "readme.py"
     script.write_text(prelude + "\n\n".join(blocks) + "\nprint('readme blocks ran')\n")
     env = {**os.environ, "OMP_NUM_THREADS": "1", "MPLBACKEND": "Agg"}
