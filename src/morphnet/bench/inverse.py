@@ -45,7 +45,7 @@ Configuration (the ``inverse:`` section of ``conf/bench.yaml``; every key option
 ``seed``                  target seed (1)
 ``threads``               torch threads (1)
 ``options``               further :class:`morphnet.inverse.InverseOptions` fields for every method
-``quick_overrides``       replaced keys when ``quick`` (absent: :data:`QUICK` — planar only, 8 targets,
+``quick_overrides``       keys merged in when ``quick`` (absent: :data:`QUICK` — planar only, 8 targets,
                           3 latency calls, 2 SciPy targets, a tiny default surrogate; < 60 s)
 ========================  =====================================================================
 """
@@ -65,9 +65,9 @@ from typing import Any
 
 import torch
 
+from morphnet.bench import report
 from morphnet.bench.report import Echo, SuiteReport, markdown_table, save_figure, style_axes, suite_report
 from morphnet.physics.scene import Scene
-from morphnet.util.options import from_mapping
 from morphnet.util.version import __version__
 
 __all__ = [
@@ -170,10 +170,7 @@ class InverseBenchConfig:
 
 def config_from(cfg: Mapping[str, Any], quick: bool) -> InverseBenchConfig:
     """An :class:`InverseBenchConfig` from a ``bench.inverse`` section (``quick_overrides`` when quick)."""
-    params = {k: v for k, v in dict(cfg).items() if k != "quick_overrides"}
-    if quick:
-        params.update((cfg["quick_overrides"] or {}) if "quick_overrides" in cfg else QUICK)
-    return from_mapping(InverseBenchConfig, params, "inverse")
+    return report.suite_config(InverseBenchConfig, {"quick_overrides": QUICK, **cfg}, quick, "inverse")
 
 
 def make_targets(scene: Any, conf: InverseBenchConfig, n: int | None = None) -> list[Any]:

@@ -26,10 +26,10 @@ from typing import Any
 import numpy as np
 import torch
 
+from morphnet.bench import report
 from morphnet.bench.report import Echo, SuiteReport, markdown_table, save_figure, style_axes, suite_report
 from morphnet.morphology import morse
 from morphnet.physics.scene import Scene
-from morphnet.util.options import from_mapping
 
 __all__ = [
     "LabellerBenchConfig",
@@ -323,10 +323,7 @@ def plot_sampled(result: Mapping[str, Any], path: Path) -> Path:
 
 def config_from(cfg: Mapping[str, Any], quick: bool) -> LabellerBenchConfig:
     """A :class:`LabellerBenchConfig` from a ``bench.labeller`` section (``quick_overrides`` when quick)."""
-    params = {k: v for k, v in cfg.items() if k != "quick_overrides"}
-    if quick:
-        params.update(cfg.get("quick_overrides") or {})
-    return from_mapping(LabellerBenchConfig, params, "labeller")
+    return report.suite_config(LabellerBenchConfig, cfg, quick, "labeller")
 
 
 def run(cfg: Mapping[str, Any], out_dir: Path, quick: bool, echo: Echo) -> SuiteReport:

@@ -34,6 +34,7 @@ import numpy as np
 import torch
 
 from morphnet import sensing
+from morphnet.bench import report
 from morphnet.bench.report import Echo, SuiteReport, markdown_table, save_figure, suite_report
 from morphnet.morphology import morse
 from morphnet.morphology import points as morse_points
@@ -41,7 +42,6 @@ from morphnet.morphology.measurements import synthetic
 from morphnet.physics.config import list_scenes
 from morphnet.physics.feasible import random_actuations
 from morphnet.physics.scene import Scene
-from morphnet.util.options import from_mapping
 
 __all__ = ["SensingBenchConfig", "bench_sensing", "config_from", "plot_fit", "plot_labels", "run"]
 
@@ -296,10 +296,7 @@ def markdown(result: Mapping[str, Any]) -> str:
 
 def config_from(cfg: Mapping[str, Any], quick: bool) -> SensingBenchConfig:
     """A :class:`SensingBenchConfig` from a ``bench.sensing`` section (``quick_overrides`` when quick)."""
-    params = {k: v for k, v in cfg.items() if k != "quick_overrides"}
-    if quick:
-        params.update(cfg.get("quick_overrides") or {})
-    return from_mapping(SensingBenchConfig, params, "sensing")
+    return report.suite_config(SensingBenchConfig, cfg, quick, "sensing")
 
 
 def run(cfg: Mapping[str, Any], out_dir: Path, quick: bool, echo: Echo) -> SuiteReport:

@@ -70,6 +70,7 @@ import scipy
 import torch
 from scipy.optimize import minimize
 
+from morphnet.bench import report
 from morphnet.bench.report import (
     Echo,
     SuiteReport,
@@ -84,7 +85,6 @@ from morphnet.bench.report import (
 )
 from morphnet.physics.equilibrium import Equilibrium, SolverOptions
 from morphnet.physics.scene import Scene
-from morphnet.util.options import from_mapping
 
 __all__ = [
     "SCENES",
@@ -835,10 +835,7 @@ def plot_throughput(results: Sequence[Mapping[str, Any]], path: Path) -> Path:
 
 def config_from(cfg: Mapping[str, Any], quick: bool) -> SolverBenchConfig:
     """A :class:`SolverBenchConfig` from a ``bench.solver`` section (``quick_overrides`` when quick)."""
-    params = {k: v for k, v in cfg.items() if k != "quick_overrides"}
-    if quick:
-        params.update(cfg.get("quick_overrides") or {})
-    return from_mapping(SolverBenchConfig, params, "solver")
+    return report.suite_config(SolverBenchConfig, cfg, quick, "solver")
 
 
 def run(cfg: Mapping[str, Any], out_dir: Path, quick: bool, echo: Echo) -> SuiteReport:

@@ -26,10 +26,10 @@ from typing import Any
 import numpy as np
 import torch
 
+from morphnet.bench import report
 from morphnet.bench.report import Echo, SuiteReport, markdown_table, save_figure, style_axes, suite_report
 from morphnet.physics.equilibrium import SolverOptions
 from morphnet.physics.scene import Scene
-from morphnet.util.options import from_mapping
 
 __all__ = [
     "SurrogateBenchConfig",
@@ -419,10 +419,7 @@ def bench_surrogate(cfg: SurrogateBenchConfig, work: Path, echo: Echo = print) -
 
 def config_from(cfg: Mapping[str, Any], quick: bool) -> SurrogateBenchConfig:
     """A :class:`SurrogateBenchConfig` from a ``bench.surrogate`` section (``quick_overrides`` when quick)."""
-    params = {k: v for k, v in cfg.items() if k != "quick_overrides"}
-    if quick:
-        params.update(cfg.get("quick_overrides") or {})
-    return from_mapping(SurrogateBenchConfig, params, "surrogate")
+    return report.suite_config(SurrogateBenchConfig, cfg, quick, "surrogate")
 
 
 def run(cfg: Mapping[str, Any], out_dir: Path, quick: bool, echo: Echo) -> SuiteReport:

@@ -24,11 +24,11 @@ import numpy as np
 import torch
 from scipy import optimize
 
+from morphnet.bench import report
 from morphnet.bench.report import Echo, SuiteReport, markdown_table, save_figure, style_axes, suite_report
 from morphnet.physics.scene import Scene
 from morphnet.tracing.paths import field, rotated
 from morphnet.tracing.trace import Event, trace
-from morphnet.util.options import from_mapping
 
 __all__ = ["TraceBenchConfig", "bench_trace", "config_from", "fold_on_chord", "run"]
 
@@ -50,10 +50,7 @@ class TraceBenchConfig:
 
 def config_from(cfg: Mapping[str, Any], quick: bool) -> TraceBenchConfig:
     """A :class:`TraceBenchConfig` from a ``bench.trace`` section (``quick_overrides`` when quick)."""
-    params = {k: v for k, v in cfg.items() if k != "quick_overrides"}
-    if quick:
-        params.update(cfg.get("quick_overrides") or {})
-    return from_mapping(TraceBenchConfig, params, "trace")
+    return report.suite_config(TraceBenchConfig, cfg, quick, "trace")
 
 
 def _load() -> float:
