@@ -361,6 +361,7 @@ def test_training_on_too_few_samples_is_one_error(train_files: dict[str, Path], 
             [
                 f"data.path={train_files['data']}",
                 f"data.test_path={train_files['empty']}",
+                "data.allow_mismatch=true",  # its solver stops after one iteration, so that none converges
                 "data.split=[0.8,0.2]",
                 f"output_dir={tmp_path / 'b'}",
             ]
