@@ -96,33 +96,30 @@ class FitStatus(IntEnum):
 
 @dataclass
 class FitOptions:
-    """Knobs of :func:`fit`.
-
-    Attributes:
-        tip_force: also estimate a dead tip force (N).
-        force_scale: scale (N) of the tip-force unknowns; None = ``EI/L²``.
-        starts: pool shapes each sample is fitted from (the best of them is kept).
-        pool: size of the pool of equilibria the starts are chosen from (:func:`initial_pool`).
-        pool_points: measured points (evenly spread) the pool is ranked on.
-        seed: seed of the pool's Sobol sample.
-        max_iter: Levenberg–Marquardt iterations.
-        ftol: converged when an accepted step decreases χ² by less than this (absolute: a decrease of 10⁻³
-            moves the parameters by a few hundredths of their standard deviation; along a flat, curved valley
-            of an unidentifiable actuation the iterations could otherwise crawl on for ever).
-        xtol: or when the accepted step is below this (scaled actuation units).
-        damping: initial Levenberg–Marquardt factor.
-    """
+    """Knobs of :func:`fit` (each is documented where it is declared)."""
 
     tip_force: bool = False
+    """Also estimate a dead tip force (N)."""
     force_scale: float | None = None
+    """Scale (N) of the tip-force unknowns; None = ``EI/L²``."""
     starts: int = 2
+    """Pool shapes each sample is fitted from (the best of them is kept)."""
     pool: int = 256
+    """Size of the pool of equilibria the starts are chosen from (:func:`initial_pool`)."""
     pool_points: int = 12
+    """Measured points (evenly spread) the pool is ranked on."""
     seed: int = 0
+    """Seed of the pool's Sobol sample."""
     max_iter: int = 40
+    """Levenberg–Marquardt iterations."""
     ftol: float = 1e-3
+    """Converged when an accepted step decreases χ² by less than this (absolute: a decrease of 10⁻³ moves
+    the parameters by a few hundredths of their standard deviation; along a flat, curved valley of an
+    unidentifiable actuation the iterations could otherwise crawl on for ever)."""
     xtol: float = 1e-9
+    """Or when the accepted step is below this (scaled actuation units)."""
     damping: float = 1e-3
+    """Initial Levenberg–Marquardt factor."""
 
     @classmethod
     def from_mapping(cls, data: dict[str, Any], where: str = "fit") -> FitOptions:

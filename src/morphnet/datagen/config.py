@@ -104,36 +104,33 @@ class LabellerConfig:
 
 @dataclass(frozen=True)
 class StoreConfig:
-    """What is written and how.
-
-    Attributes:
-        projections: strategies whose ``v·t_k`` profile is stored; None = ``[initial]`` if labelled,
-            True = all, False = none.
-        directions: strategies whose direction is stored; None = ``[max]`` if labelled, True/False as above.
-        positions: store ``positions (n, N + 2, 3)``.
-        hysteresis: store ``hysteresis/<s>`` per labelled strategy: whether another stable class than the
-            default rule's exists for the sample's actuation on a swept path
-            (:func:`morphnet.tracing.hysteresis.hysteresis_flags`: the field rotated a turn up and a turn down
-            about the sample, or the straight paths from the box's corners; costs a trace per sample).
-        hysteresis_steps: steps of each swept turn (or corner path).
-        certify: store ``certified/<s>`` per labelled strategy and the discretisation error estimate
-            ``error/tangent``, ``error/tip``, ``error/min_eigenvalue``
-            (:func:`morphnet.morphology.certify.certify`:
-            one warm-started solve with half the joints per sample, 5–40 % of the solve + label time).
-        compression: ``gzip``, ``lzf`` or ``none`` (always with the shuffle filter and fletcher32).
-        compression_level: gzip level.
-        hdf5_chunk: rows per HDF5 chunk.
-    """
+    """What is written and how (each field is documented where it is declared)."""
 
     projections: bool | tuple[str, ...] | None = None
+    """Strategies whose ``v·t_k`` profile is stored; None = ``[initial]`` if labelled, True = all, False =
+    none."""
     directions: bool | tuple[str, ...] | None = None
+    """Strategies whose direction is stored; None = ``[max]`` if labelled, True/False as for
+    ``projections``."""
     positions: bool = False
+    """Store ``positions (n, N + 2, 3)``."""
     hysteresis: bool = False
+    """Store ``hysteresis/<s>`` per labelled strategy: whether another stable class than the default rule's
+    exists for the sample's actuation on a swept path (:func:`morphnet.tracing.hysteresis.hysteresis_flags`:
+    the field rotated a turn up and a turn down about the sample, or the straight paths from the box's
+    corners; costs a trace per sample)."""
     hysteresis_steps: int = 72
+    """Steps of each swept turn (or corner path)."""
     certify: bool = True
+    """Store ``certified/<s>`` per labelled strategy and the discretisation error estimate ``error/tangent``,
+    ``error/tip``, ``error/min_eigenvalue`` (:func:`morphnet.morphology.certify.certify`: one warm-started
+    solve with half the joints per sample, 5–40 % of the solve + label time)."""
     compression: str = "gzip"
+    """``gzip``, ``lzf`` or ``none`` (always with the shuffle filter and fletcher32)."""
     compression_level: int = 4
+    """Gzip level."""
     hdf5_chunk: int = 4096
+    """Rows per HDF5 chunk."""
 
 
 @dataclass(frozen=True)
@@ -145,42 +142,41 @@ class FilterConfig:
 
 @dataclass(frozen=True)
 class GenerateConfig:
-    """A generation job (one shard of it).
-
-    Attributes:
-        scene: scene mapping (``conf/scene/*.yaml``) or a shipped scene's name.
-        solver: ``SolverOptions`` fields (``conf/solver/default.yaml``).
-        n_samples: samples of the whole job (all shards).
-        seed: the job's seed; sample ``i`` depends only on ``(seed, i)`` (and the sampler).
-        out: output file; with ``num_shards > 1`` shard ``i`` writes ``<stem>-shard-<i>-of-<n><suffix>``.
-        chunk_size: samples per resumable part (rounded to whole solve blocks).
-        block_size: samples solved and labelled together — the deterministic unit (results can depend
-            on the batch composition at round-off level, so blocks are fixed by the global index).
-        shard, num_shards: this job covers blocks ``[⌊shard·B/n⌋, ⌊(shard+1)·B/n⌋)`` of ``B`` blocks.
-        overwrite: replace an existing file / work directory of another config.
-        device, dtype: solver device and precision.
-        threads: ``torch.set_num_threads`` (None = torch's default).
-        progress: show progress on stderr (a tqdm bar on a terminal, else a few plain lines).
-    """
+    """A generation job (one shard of it; each field is documented where it is declared)."""
 
     scene: str | dict[str, Any]
+    """Scene mapping (``conf/scene/*.yaml``) or a shipped scene's name."""
     out: str
+    """Output file; with ``num_shards > 1`` shard ``i`` writes ``<stem>-shard-<i>-of-<n><suffix>``."""
     solver: Mapping[str, Any] = field(default_factory=dict)
+    """``SolverOptions`` fields (``conf/solver/default.yaml``)."""
     sampler: SamplerConfig = field(default_factory=FieldSampler)
     labeller: LabellerConfig = field(default_factory=LabellerConfig)
     store: StoreConfig = field(default_factory=StoreConfig)
     filter: FilterConfig = field(default_factory=FilterConfig)
     n_samples: int = 10000
+    """Samples of the whole job (all shards)."""
     seed: int = 0
+    """The job's seed; sample ``i`` depends only on ``(seed, i)`` (and the sampler)."""
     chunk_size: int = 65536
+    """Samples per resumable part (rounded to whole solve blocks)."""
     block_size: int = 4096
+    """Samples solved and labelled together — the deterministic unit (results can depend on the batch
+    composition at round-off level, so blocks are fixed by the global index)."""
     shard: int = 0
+    """This job covers blocks ``[⌊shard·B/n⌋, ⌊(shard+1)·B/n⌋)`` of ``B`` blocks (``n = num_shards``)."""
     num_shards: int = 1
+    """Shards of the whole job (see ``shard``)."""
     overwrite: bool = False
+    """Replace an existing file / work directory of another config."""
     device: str = "cpu"
+    """Solver device."""
     dtype: str = "float64"
+    """Solver precision."""
     threads: int | None = None
+    """``torch.set_num_threads`` (None = torch's default)."""
     progress: bool = True
+    """Show progress on stderr (a tqdm bar on a terminal, else a few plain lines)."""
 
     def __post_init__(self) -> None:
         for name in ("n_samples", "chunk_size", "block_size", "num_shards"):

@@ -33,105 +33,106 @@ class InverseStatus(IntEnum):
 
 @dataclass
 class InverseOptions:
-    """Knobs of :func:`solve` (all have working defaults).
-
-    Attributes:
-        stop: ``"feasible"`` ends a start as soon as its tracked equilibrium meets the target (with the
-            ``centre`` rule) and verifies it; ``"optimal"`` runs to a stationary point of J first.
-        metric: ``"gauss-newton"`` (model Hessian from the residual Jacobian, Levenberg-Marquardt factor
-            starting at ``lm_init``) or ``"bfgs"``.
-        centre: ``"feasible"`` also requires ``|a_i| ≤ centre · |c_i|/2`` at target joints (the zero of
-            ``v·t`` in the middle ``centre`` fraction of the joint's wedge); 1 accepts any sign change.
-        n_starts: starts per target (warm: best ranked; cold: ``u = 0`` nudged, then random).
-        pool_size: Sobol candidates ranked for warm starts.
-        separation: least scaled distance between chosen warm starts.
-        refine_steps, refine_lr: gradient steps through a differentiable ranker before solving.
-        start_theta: ``"continuation"`` (starts solved by the default rule) or ``"predicted"`` (direct
-            solve from the ranker's θ when it gives one; falls back to continuation).
-        max_iter: optimiser iterations per start.
-        max_backtracks: line-search trials per iteration.
-        init_step, max_step: first gradient step and largest step (scaled actuation, ∞-norm).
-        gtol, ftol, xtol: stationarity tests (projected gradient, relative J change with a step below
-            ``xtol``).
-        c1: Armijo constant.
-        max_reanchors: how often a start whose branch differs from the default rule restarts from the
-            default-rule equilibrium at its actuation.
-        branch_tol: largest joint difference (rad) of the same equilibrium.
-        jump_ratio, jump_abs: branch-jump guard of the tracking solves (see :mod:`~morphnet.inverse.reduced`).
-        consistent: when trial steps are also checked against the default rule (a continuation solve
-            per trial; a step onto an equilibrium the default rule does not reach is rejected):
-            ``"after_reanchor"`` (pairs that once verified on another branch), ``"always"``, ``"never"``.
-        shortlist: warm starts: the ranker's best ``shortlist`` candidates per target are solved by the
-            default rule (batched over targets) and re-ranked exactly; the best ``n_starts`` are kept
-            (their solves double as verification of an unmoved start). 0 keeps the ranker's order.
-        shortlist_weak: the shortlist where the ranker says nothing about the target joint (a
-            classifier without a regression head, for a joint target): spread-out candidates of high
-            predicted criticality.
-        cold_fallback: targets that no warm start solves also get the cold starts: with a shortlist,
-            right away (same wave) for every target whose best-ranked candidate does not already meet
-            it; otherwise as a last wave.
-        shortlist_batch: above this many shortlisted candidates in a call, each target's
-            ``shortlist_first`` best-ranked candidates are solved first and its others only if none meets
-            the target (two calls;
-            the same starts as solving all at once, whose result does not depend on the batch). 0
-            always solves the best-ranked candidates first (lowest latency of a single target).
-        shortlist_first: how many best-ranked candidates per target that first call solves (a
-            continuation of two or three similar actuations costs little more than one).
-        low_load: cost-aware warm ranking: candidates scoring at least ``low_load`` × the best come
-            first, least loaded first (their default-rule solve needs fewer continuation increments;
-            see :func:`~morphnet.inverse.warmstart.warm_starts`). 0: by score alone.
-        low_load_slack: > 0: the least-loaded candidates whose predicted score (sine of the margin, capped
-            by the centring slack) is at least this come first, instead of the relative rule.
-        first_wave: warm (ranked or given) starts run in two waves: the best ``first_wave`` per target,
-            then the others for the targets still open (0: all at once). Cold starts run together.
-        verify_fraction, verify_wait: candidates wait (paused, with their sibling starts) until they
-            number ``verify_fraction`` × the running pairs, or ``verify_wait`` iterations, or nothing
-            else runs; each verification call is one batched continuation solve.
-        track_tol, track_max_iter: Newton tolerance/iterations of the warm-started tracking solves.
-        path_steps: with a start state, the steps of the traced straight path from it to each ``u``.
-        full_space_method, full_space_maxiter: SciPy method and iterations of the reference formulation.
-        seed: random/Sobol seed.
-    """
+    """Knobs of :func:`solve` (all have working defaults; each is documented where it is declared)."""
 
     stop: str = "feasible"
+    """``"feasible"`` ends a start as soon as its tracked equilibrium meets the target (with the ``centre``
+    rule) and verifies it; ``"optimal"`` runs to a stationary point of J first."""
     metric: str = "gauss-newton"
+    """``"gauss-newton"`` (model Hessian from the residual Jacobian, Levenberg-Marquardt factor starting at
+    ``lm_init``) or ``"bfgs"``."""
     lm_init: float = 1e-3
     centre: float = 0.5
+    """``"feasible"`` also requires ``|a_i| ≤ centre · |c_i|/2`` at target joints (the zero of ``v·t`` in
+    the middle ``centre`` fraction of the joint's wedge); 1 accepts any sign change."""
     n_starts: int = 4
+    """Starts per target (warm: best ranked; cold: ``u = 0`` nudged, then random)."""
     pool_size: int = 1024
+    """Sobol candidates ranked for warm starts."""
     separation: float = 0.05
+    """Least scaled distance between chosen warm starts."""
     refine_steps: int = 0
+    """Gradient steps through a differentiable ranker before solving."""
     refine_lr: float = 0.02
+    """Step size of those ``refine_steps``."""
     start_theta: str = "continuation"
+    """``"continuation"`` (starts solved by the default rule) or ``"predicted"`` (direct solve from the
+    ranker's θ when it gives one; falls back to continuation)."""
     max_iter: int = 60
+    """Optimiser iterations per start."""
     max_backtracks: int = 10
+    """Line-search trials per iteration."""
     init_step: float = 0.05
+    """First gradient step (scaled actuation, ∞-norm)."""
     max_step: float = 0.25
+    """Largest step (scaled actuation, ∞-norm)."""
     gtol: float = 1e-9
+    """Stationarity test on the projected gradient."""
     ftol: float = 1e-12
+    """Stationarity test on the relative J change (with a step below ``xtol``)."""
     xtol: float = 1e-10
+    """The step below which the relative J change ``ftol`` counts."""
     c1: float = 1e-4
+    """Armijo constant."""
     max_reanchors: int = 2
+    """How often a start whose branch differs from the default rule restarts from the default-rule
+    equilibrium at its actuation."""
     branch_tol: float = 1e-6
+    """Largest joint difference (rad) of the same equilibrium."""
     jump_ratio: float = 0.5
+    """Branch-jump guard of the tracking solves, relative (see :mod:`~morphnet.inverse.reduced`)."""
     jump_abs: float = 0.05
+    """Branch-jump guard of the tracking solves, absolute (see :mod:`~morphnet.inverse.reduced`)."""
     consistent: str = "never"
+    """When trial steps are also checked against the default rule (a continuation solve per trial; a step
+    onto an equilibrium the default rule does not reach is rejected): ``"after_reanchor"`` (pairs that
+    once verified on another branch), ``"always"``, ``"never"``."""
     verify_fraction: float = 0.25
+    """Candidates wait (paused, with their sibling starts) until they number ``verify_fraction`` × the
+    running pairs, or ``verify_wait`` iterations, or nothing else runs; each verification call is one
+    batched continuation solve."""
     verify_wait: int = 3
+    """Iterations a candidate waits at most for its verification (see ``verify_fraction``)."""
     first_wave: int = 0
+    """Warm (ranked or given) starts run in two waves: the best ``first_wave`` per target, then the others
+    for the targets still open (0: all at once). Cold starts run together."""
     shortlist: int = 4
+    """Warm starts: the ranker's best ``shortlist`` candidates per target are solved by the default rule
+    (batched over targets) and re-ranked exactly; the best ``n_starts`` are kept (their solves double as
+    verification of an unmoved start). 0 keeps the ranker's order."""
     shortlist_weak: int = 16
+    """The shortlist where the ranker says nothing about the target joint (a classifier without a
+    regression head, for a joint target): spread-out candidates of high predicted criticality."""
     shortlist_batch: int = 0
+    """Above this many shortlisted candidates in a call, each target's ``shortlist_first`` best-ranked
+    candidates are solved first and its others only if none meets the target (two calls; the same starts
+    as solving all at once, whose result does not depend on the batch). 0 always solves the best-ranked
+    candidates first (lowest latency of a single target)."""
     shortlist_first: int = 1
+    """How many best-ranked candidates per target that first call solves (a continuation of two or three
+    similar actuations costs little more than one)."""
     low_load: float = 0.8
+    """Cost-aware warm ranking: candidates scoring at least ``low_load`` × the best come first, least
+    loaded first (their default-rule solve needs fewer continuation increments; see
+    :func:`~morphnet.inverse.warmstart.warm_starts`). 0: by score alone."""
     low_load_slack: float = 0.0
+    """> 0: the least-loaded candidates whose predicted score (sine of the margin, capped by the centring
+    slack) is at least this come first, instead of the relative rule."""
     cold_fallback: bool = True
+    """Targets that no warm start solves also get the cold starts: with a shortlist, right away (same wave)
+    for every target whose best-ranked candidate does not already meet it; otherwise as a last wave."""
     track_tol: float = 1e-10
+    """Newton tolerance of the warm-started tracking solves."""
     track_max_iter: int = 40
+    """Newton iterations of the warm-started tracking solves."""
     path_steps: int = 32
+    """With a start state, the steps of the traced straight path from it to each ``u``."""
     full_space_method: str = "SLSQP"
+    """SciPy method of the reference (full-space) formulation."""
     full_space_maxiter: int = 300
+    """SciPy iterations of the reference (full-space) formulation."""
     seed: int = 0
+    """Random/Sobol seed."""
     verbose: bool = False
 
     @classmethod

@@ -20,58 +20,60 @@ _DIRECTIONS = ("random", "initial", "distal")
 
 @dataclass
 class PipelineConfig:
-    """Sizes and knobs of one pipeline run (``conf/pipeline/{default,quick,tiny}.yaml``).
-
-    Attributes:
-        n_train, n_test: samples of the training file and of the test file.
-        workers: processes generating each file (shards merged into one file of virtual datasets; the
-            samples do not depend on it). One torch thread each.
-        seed, test_seed: generator seeds of the two files (must differ: the test file is new data).
-        chunk_size: samples per resumable part of the generator.
-        experiment: ``morphnet-train`` experiment config; ``auto`` = the scene's name when
-            ``conf/experiment/<scene>.yaml`` exists, else none; ``null`` = none.
-        epochs: training epochs.
-        hidden, depth: MLP width and number of hidden layers.
-        train_overrides: more ``morphnet-train`` overrides (e.g. ``data.batch_size=256``).
-        reuse_training: skip training when the run folder holds a surrogate trained with the same
-            overrides on the same data files.
-        n_predict: random actuations timed through the surrogate (batches of 65 536, float32).
-        n_exact: random actuations solved and labelled exactly (float64) for the speed-up and agreement.
-        error_rates: ``δ`` of the hybrid (``predict(fallback="exact", error_rate=δ)``) measured on the
-            ``n_exact`` actuations (agreement with their exact labels, fallback rate, samples/s); ``δ = 0``
-            solves every sample.
-        grid_nx, grid_ny: class map grid (field angle × |B| for a uniform-field scene).
-        n_shapes: random equilibria drawn in the shape figures.
-        n_targets: random feasible inverse targets (:func:`morphnet.inverse.random_targets`).
-        target_direction: ``random`` (a new direction per target), ``initial`` or ``distal``.
-        target_seed: seed of the targets (and of the random actuations of the throughput runs).
-        inverse_overrides: ``morphnet-inverse`` overrides (e.g. ``options.n_starts=8``).
-        n_inverse_figures: targets drawn (verified shape with its critical joints).
-    """
+    """Sizes and knobs of one pipeline run (``conf/pipeline/{default,quick,tiny}.yaml``; each is documented
+    where it is declared)."""
 
     n_train: int = 200_000
+    """Samples of the training file."""
     n_test: int = 50_000
+    """Samples of the test file."""
     workers: int = 1
+    """Processes generating each file (shards merged into one file of virtual datasets; the samples do not
+    depend on it). One torch thread each."""
     seed: int = 1
+    """Generator seed of the training file."""
     test_seed: int = 2
+    """Generator seed of the test file (must differ from ``seed``: the test file is new data)."""
     chunk_size: int = 65536
+    """Samples per resumable part of the generator."""
     experiment: str | None = "auto"
+    """``morphnet-train`` experiment config; ``auto`` = the scene's name when ``conf/experiment/<scene>.yaml``
+    exists, else none; ``null`` = none."""
     epochs: int = 20
+    """Training epochs."""
     hidden: int = 64
+    """MLP width."""
     depth: int = 3
+    """Number of hidden layers of the MLP."""
     train_overrides: list[str] = field(default_factory=list)
+    """More ``morphnet-train`` overrides (e.g. ``data.batch_size=256``)."""
     reuse_training: bool = True
+    """Skip training when the run folder holds a surrogate trained with the same overrides on the same data
+    files."""
     n_predict: int = 1 << 20
+    """Random actuations timed through the surrogate (batches of 65 536, float32)."""
     n_exact: int = 4000
+    """Random actuations solved and labelled exactly (float64) for the speed-up and agreement."""
     error_rates: list[float] = field(default_factory=lambda: [0.0, 1e-4, 1e-3])
+    """``δ`` of the hybrid (``predict(fallback="exact", error_rate=δ)``) measured on the ``n_exact``
+    actuations (agreement with their exact labels, fallback rate, samples/s); ``δ = 0`` solves every
+    sample."""
     grid_nx: int = 121
+    """Class map grid points along the field angle (for a uniform-field scene)."""
     grid_ny: int = 40
+    """Class map grid points along |B| (for a uniform-field scene)."""
     n_shapes: int = 60
+    """Random equilibria drawn in the shape figures."""
     n_targets: int = 16
+    """Random feasible inverse targets (:func:`morphnet.inverse.random_targets`)."""
     target_direction: str = "random"
+    """``random`` (a new direction per target), ``initial`` or ``distal``."""
     target_seed: int = 1
+    """Seed of the targets (and of the random actuations of the throughput runs)."""
     inverse_overrides: list[str] = field(default_factory=list)
+    """``morphnet-inverse`` overrides (e.g. ``options.n_starts=8``)."""
     n_inverse_figures: int = 4
+    """Targets drawn (verified shape with its critical joints)."""
 
     def __post_init__(self) -> None:
         for name in ("n_train", "n_test", "workers", "chunk_size", "epochs", "hidden", "depth", "n_predict"):
