@@ -159,13 +159,19 @@ def test_files_before_the_identity_are_compared_through_their_config(surrogate_d
     old_stiffer = _strip_identity(other["stiffer"], tmp_path / "old_stiffer.h5")
     assert not set(IDENTITY_ATTRS) & set(read_attrs(old_train))
     rec = recorded_identity(read_attrs(old_train))
-    assert rec.how == "recomputed" and rec.physics_hash == read_attrs(surrogate_data["train"])["physics_hash"]
+    assert rec.how == "recomputed" and rec.scene_hash == read_attrs(surrogate_data["train"])["scene_hash"]
+    assert rec.identity is not None and rec.identity["labels"]["version"] == 1  # the labelling of that time
+    assert rec.identity["solver"] == read_attrs(surrogate_data["train"])["identity"]["solver"]
     with pytest.raises(PhysicsMismatchError, match=r"youngs_modulus: 2000000 in data\.test_path") as err:
         _datamodule(old_train, old_stiffer).load()
     assert "recomputed from its recorded config" in str(err.value)
-    meta = _datamodule(old_train, surrogate_data["test"]).metadata()
+    # labelled before the identity, its labels are not today's ("max" changed): a new test file is refused
+    with pytest.raises(PhysicsMismatchError, match=r"labels\.version: 2 in data\.test_path, 1 in data\.path"):
+        _datamodule(old_train, surrogate_data["test"]).load()
+    old_test = _strip_identity(surrogate_data["test"], tmp_path / "old_test.h5")
+    meta = _datamodule(old_train, old_test).metadata()
     assert any("written before physics identities" in n for n in meta["data"]["identity_notes"])
-    assert meta["physics_hash"] == read_attrs(surrogate_data["train"])["physics_hash"]
+    assert meta["physics_hash"] == rec.physics_hash
 
 
 # ------------------------------------------------------------------------------------------ checkpoints
@@ -220,9 +226,11 @@ def test_checkpoints_before_the_identity_still_load(trained_run, tmp_path) -> No
     sur = Surrogate.load(trained_run["surrogate"])
     for key in IDENTITY_ATTRS:
         sur.metadata.pop(key)
+    assert sur.calibration is not None
+    sur.calibration.physics_hash = None  # calibrations before the identity did not record it either
     old = Surrogate.load(sur.save(tmp_path / "old.pt"), scene=small_scene())
     assert old.identity.how == "recomputed"
-    assert old.physics_hash == Surrogate.load(trained_run["surrogate"]).physics_hash
+    assert old.scene_hash == Surrogate.load(trained_run["surrogate"]).scene_hash
     assert any("recomputed from its recorded config" in n for n in old.notes)
     with pytest.raises(SceneMismatchError, match=r"youngs_modulus"):
         Surrogate.load(tmp_path / "old.pt", scene=_stiffer())

@@ -222,7 +222,8 @@ class Surrogate:
         """A stored calibration of other physics than the training data's must say it was accepted."""
         assert self.calibration is not None
         mine, theirs = self.physics_hash, self.calibration.physics_hash
-        if mine and theirs and mine != theirs and self.calibration.mismatch is None:
+        recorded = self.identity.how == "recorded"  # a recomputed identity is not the record's own
+        if recorded and mine and theirs and mine != theirs and self.calibration.mismatch is None:
             raise CheckpointError(
                 f"{self.path}: the calibration was made on data of other physics (physics_hash "
                 f"{theirs[:12]}…) than the training data ({mine[:12]}…) and does not record that this was "

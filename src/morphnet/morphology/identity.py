@@ -9,7 +9,8 @@ Datasets (root attributes), surrogate checkpoints (metadata), their calibrations
 
 :func:`recorded_identity` reads it back from a file's attributes or a checkpoint's metadata; a file or
 checkpoint written before identities were recorded gets the identity recomputed from the scene, solver and
-labeller config it does record (``how == "recomputed"``, said in every note), or none (``"unknown"``) when
+labeller config it does record (with the labelling of that time, version 1; ``how == "recomputed"``, said
+in every note), or none (``"unknown"``) when
 it records no scene config. :func:`compare` checks a recorded identity against the physics here, part
 ``"scene"`` (a scene to predict or trace with) or ``"physics"`` (data whose labels are compared or
 trained on), and refuses a mismatch naming the first differing field unless ``allow_mismatch``.
@@ -40,18 +41,25 @@ __all__ = [
     "recorded_identity",
 ]
 
-LABEL_VERSION = 1
+LABEL_VERSION = 2
 """Version of the Morse labelling (:mod:`morphnet.morphology.morse`) whose labels a dataset holds: raise it
-when a strategy's labels change for the same equilibria, so that data labelled before is told apart."""
+when a strategy's labels change for the same equilibria, so that data labelled before is told apart.
+1: ``max`` the exact maximum over the sphere (every record written before identities were recorded has
+these labels); 2: ``max`` the robust maximum of the τ-count (the exact one is ``max_exact``)."""
+
+_FIRST_LABEL_VERSION = 1
+"""The labelling of records written before identities were recorded."""
 
 PARTS = ("scene", "physics")
 """What :func:`compare` checks: the scene only, or scene, solver and labeller."""
 
 
-def labels_identity(tol: float = 1e-6, n_directions: int = 1000) -> dict[str, Any]:
-    """The labeller settings that change a label (``labeller.tol``, ``labeller.n_directions``) and
-    :data:`LABEL_VERSION`."""
-    return {"version": LABEL_VERSION, "tol": float(tol), "n_directions": int(n_directions)}
+def labels_identity(
+    tol: float = 1e-6, n_directions: int = 1000, version: int = LABEL_VERSION
+) -> dict[str, Any]:
+    """The labeller settings that change a label (``labeller.tol``, ``labeller.n_directions``) and the
+    labelling's ``version`` (:data:`LABEL_VERSION`)."""
+    return {"version": int(version), "tol": float(tol), "n_directions": int(n_directions)}
 
 
 def physics_identity(
@@ -171,7 +179,9 @@ def _recompute(scene_cfg: Any, solver: Any, labeller: Any, dtype: Any, version: 
     identity = {
         "scene": scene_identity(scene),
         "solver": solver_identity(options),
-        "labels": labels_identity(float(lab.get("tol", 1e-6)), int(lab.get("n_directions", 1000))),
+        "labels": labels_identity(
+            float(lab.get("tol", 1e-6)), int(lab.get("n_directions", 1000)), _FIRST_LABEL_VERSION
+        ),
     }
     note = ""
     if isinstance(version, int):
