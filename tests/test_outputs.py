@@ -366,7 +366,7 @@ def test_training_on_too_few_samples_is_one_error(train_files: dict[str, Path], 
                 f"output_dir={tmp_path / 'b'}",
             ]
         )
-    assert not list(tmp_path.rglob("summary.json")) and not list(tmp_path.rglob("surrogate.pt"))
+    assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()  # a failed run leaves no folder
 
 
 def test_train_output_dir_of_another_run_is_refused(train_files: dict[str, Path], tmp_path: Path) -> None:

@@ -133,13 +133,21 @@ def lock_path(path: PathLike) -> Path:
     return p.with_name(f".{p.name}.lock")
 
 
-def locked_dir(
-    directory: PathLike, *, what: str = "output directory"
-) -> contextlib.AbstractContextManager[Path]:
-    """:func:`locked` for a run directory (created), with its lock file ``.lock`` inside it."""
+@contextlib.contextmanager
+def locked_dir(directory: PathLike, *, what: str = "output directory") -> Iterator[Path]:
+    """:func:`locked` for a run directory, with its lock file ``.lock`` inside it. The directory is created
+    for the lock; one this call created is removed again if the run left it empty (a run that failed
+    before writing leaves nothing behind)."""
     d = Path(directory)
+    created = not d.exists()
     d.mkdir(parents=True, exist_ok=True)
-    return locked(d, what=what, lock_file=d / ".lock")
+    try:
+        with locked(d, what=what, lock_file=d / ".lock") as lf:
+            yield lf
+    finally:
+        if created:
+            with contextlib.suppress(OSError):
+                d.rmdir()  # only if empty
 
 
 @contextlib.contextmanager
