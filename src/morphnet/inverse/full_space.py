@@ -22,10 +22,10 @@ from torch import Tensor
 
 from morphnet.inverse.options import InverseOptions
 from morphnet.inverse.problem import feasible_mask
-from morphnet.inverse.result import Ledger
+from morphnet.inverse.result import Ledger, Wave
 from morphnet.inverse.target import ObjectiveSpec, objective_terms, objective_theta_gradient
 from morphnet.inverse.verify import check, verify
-from morphnet.physics.equilibrium import Equilibrium, SolverOptions
+from morphnet.physics.equilibrium import SolverOptions
 from morphnet.physics.feasible import FeasibleSet
 from morphnet.physics.scene import Scene
 from morphnet.physics.sensitivity import mixed_derivative
@@ -156,21 +156,12 @@ def full_space_pair(
 
 
 def run_full(
-    scene: Scene,
-    book: Ledger,
-    spec: ObjectiveSpec,
-    fs: FeasibleSet,
-    x0: Tensor,
-    theta0: Tensor,
-    pt: Tensor,
-    gid: list[int],
-    default_eq: dict[int, Equilibrium],
-    options: InverseOptions,
-    solver_options: SolverOptions | None,
-    track: SolverOptions,
+    scene: Scene, book: Ledger, wave: Wave, options: InverseOptions, solver_options: SolverOptions | None
 ) -> Tensor:
     """Solve one wave of pairs one at a time with the SciPy full-space formulation (same arguments as
     :func:`run_reduced`); returns the final actuations (SI)."""
+    pt, gid, spec, fs, default_eq = wave.pt, wave.gid, wave.spec, wave.fs, wave.default_eq
+    x0, theta0 = wave.x0, wave.theta0
     tlist, target_done, pair_reason = book.targets, book.target_done, book.pair_reason
     n_p = x0.shape[0]
     for p in range(n_p):
@@ -202,7 +193,7 @@ def run_full(
             x, th, nit = res.x, res.theta, res.iterations
             book.solves[tgi] += res.evaluations
             # polish: exact equilibrium at the returned actuation from the returned state
-            eq = scene.solve(fsp.to_u(x[None]), theta0=th[None], options=track)
+            eq = scene.solve(fsp.to_u(x[None]), theta0=th[None], options=options.track)
             th = eq.theta[0]
             if not bool(eq.converged[0] & eq.stable[0]):
                 pair_reason[gid[p]] = f"full-space result not a stable equilibrium ({res.message})"

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 from enum import IntEnum
 from typing import Any
 
+from morphnet.physics.equilibrium import SolverOptions
 from morphnet.util.options import from_mapping
 
 __all__ = ["InverseOptions", "InverseStatus"]
@@ -134,6 +135,11 @@ class InverseOptions:
     seed: int = 0
     """Random/Sobol seed."""
     verbose: bool = False
+
+    @property
+    def track(self) -> SolverOptions:
+        """Solver options of the warm-started tracking solves (``track_tol``, ``track_max_iter``)."""
+        return SolverOptions(method="direct", tol=self.track_tol, max_iter=self.track_max_iter)
 
     @classmethod
     def from_mapping(cls, options: Mapping[Any, Any]) -> InverseOptions:

@@ -39,7 +39,7 @@ from torch import Tensor
 
 from morphnet.inverse.options import InverseOptions
 from morphnet.inverse.problem import feasible_mask
-from morphnet.inverse.result import Ledger
+from morphnet.inverse.result import Ledger, Wave
 from morphnet.inverse.target import (
     ObjectiveSpec,
     objective_terms,
@@ -275,22 +275,13 @@ def reduced_step(
 
 
 def run_reduced(
-    scene: Scene,
-    book: Ledger,
-    spec: ObjectiveSpec,
-    fs: FeasibleSet,
-    x0: Tensor,
-    theta0: Tensor,
-    pt: Tensor,
-    gid: list[int],
-    default_eq: dict[int, Equilibrium],
-    options: InverseOptions,
-    solver_options: SolverOptions | None,
-    track: SolverOptions,
+    scene: Scene, book: Ledger, wave: Wave, options: InverseOptions, solver_options: SolverOptions | None
 ) -> Tensor:
-    """Optimise one wave of pairs (``pt``: their targets, ``gid``: their global ids) from scaled starts
-    ``x0`` at equilibria ``theta0``; returns the final actuations (SI). Verified pairs settle their
-    targets in ``book``; ``default_eq`` holds the default-rule equilibria of unmoved pairs."""
+    """Optimise one wave of pairs from its scaled starts ``x0`` at equilibria ``theta0``; returns the
+    final actuations (SI). Verified pairs settle their targets in ``book``; ``default_eq`` holds the
+    default-rule equilibria of unmoved pairs."""
+    pt, gid, spec, fs, default_eq = wave.pt, wave.gid, wave.spec, wave.fs, wave.default_eq
+    x0, theta0 = wave.x0, wave.theta0
     tlist, target_done, pair_reason = book.targets, book.target_done, book.pair_reason
     n_p = x0.shape[0]
     n_u = x0.shape[1]
@@ -427,7 +418,7 @@ def run_reduced(
             sub,
             sp,
             fsa,
-            track,
+            options.track,
             init_step=options.init_step,
             max_step=options.max_step,
             max_backtracks=options.max_backtracks,

@@ -3,7 +3,8 @@
 A *pair* is one (target, start). The ledger records, per target, whether it is settled (a verified
 pair), by which pair, the iterations, equilibrium solves and wall time spent, and per pair the reason
 it stopped; the runners (:func:`~morphnet.inverse.reduced.run_reduced`,
-:func:`~morphnet.inverse.full_space.run_full`) only move pairs and report verifications here.
+:func:`~morphnet.inverse.full_space.run_full`) only move the pairs of a :class:`Wave` and report
+verifications here.
 
 The result (:class:`InverseResult`) is assembled from the ledger when the solve ends (:func:`assemble`).
 """
@@ -24,9 +25,10 @@ from morphnet.inverse.verify import Verification, check, verify
 from morphnet.inverse.warmstart import Starts
 from morphnet.morphology import morse
 from morphnet.physics.equilibrium import Equilibrium, SolverOptions
+from morphnet.physics.feasible import FeasibleSet
 from morphnet.physics.scene import Scene
 
-__all__ = ["InverseResult", "Ledger", "assemble", "select_morse", "select_verification"]
+__all__ = ["InverseResult", "Ledger", "Wave", "assemble", "select_morse", "select_verification"]
 
 
 def select_morse(m: morse.MorseResult, index: Tensor) -> morse.MorseResult:
@@ -161,6 +163,27 @@ if TYPE_CHECKING:
     from morphnet.inverse.path import PathCheck
 
 __all__ = ["InverseResult", "assemble"]
+
+
+@dataclass
+class Wave:
+    """One wave of pairs handed to a runner (row ``p`` = the wave's ``p``-th pair); the runners move
+    ``x0``, ``theta0`` and ``default_eq`` in place."""
+
+    pt: Tensor
+    """``(P,)`` the pairs' targets."""
+    gid: list[int]
+    """The pairs' global ids (indices into the ledger's ``pair_reason``)."""
+    spec: ObjectiveSpec
+    """The pairs' objective rows."""
+    fs: FeasibleSet
+    """The pairs' feasible sets (scaled ↔ SI actuations)."""
+    x0: Tensor
+    """``(P, n_u)`` scaled starts."""
+    theta0: Tensor
+    """``(P, N, d)`` equilibria at the starts."""
+    default_eq: dict[int, Equilibrium]
+    """Row → the default-rule equilibrium of an unmoved pair."""
 
 
 @dataclass

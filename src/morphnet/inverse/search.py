@@ -30,7 +30,7 @@ from morphnet.inverse.problem import (
     target_bounds,
 )
 from morphnet.inverse.reduced import run_reduced
-from morphnet.inverse.result import InverseResult, Ledger, assemble
+from morphnet.inverse.result import InverseResult, Ledger, Wave, assemble
 from morphnet.inverse.target import Target, objective_terms
 from morphnet.inverse.verify import certify_infeasible
 from morphnet.inverse.warmstart import Ranker, Starts, cold_starts, exact_shortlist, warm_starts
@@ -187,7 +187,7 @@ def solve(
             pair_start.append(k)
     n_p = len(pair_target)
     pt = torch.as_tensor(pair_target, dtype=torch.long)
-    track = SolverOptions(method="direct", tol=options.track_tol, max_iter=options.track_max_iter)
+    track = options.track
     target_done, pair_reason = book.target_done, book.pair_reason
     pair_reason.extend([""] * n_p)
     setup_time = 0.0
@@ -262,15 +262,13 @@ def solve(
             track,
         )
         book.solves.index_add_(0, ptw, fresh.long())
-        x0 = fs.to_x(u0)
         terms0 = objective_terms(scene.pose(theta0).tangents, spec)
         if bool((spec.count >= 0).any()):
             spec.roles = count_roles(terms0, spec)
         if lo_k == 0:
             setup_time = time.perf_counter() - t_start
-        final_u[sel] = runner(
-            scene, book, spec, fs, x0, theta0, ptw, gid, default_eq, options, solver_options, track
-        )
+        wave = Wave(ptw, gid, spec, fs, fs.to_x(u0), theta0, default_eq)
+        final_u[sel] = runner(scene, book, wave, options, solver_options)
     book.use_fallbacks()  # verified but uncentred starts of targets the optimiser could not improve
     result = assemble(
         scene,
