@@ -136,18 +136,20 @@ def lock_path(path: PathLike) -> Path:
 @contextlib.contextmanager
 def locked_dir(directory: PathLike, *, what: str = "output directory") -> Iterator[Path]:
     """:func:`locked` for a run directory, with its lock file ``.lock`` inside it. The directory is created
-    for the lock; one this call created is removed again if the run left it empty (a run that failed
-    before writing leaves nothing behind)."""
+    for the lock; the folders this call created are removed again if the run left them empty (a run that
+    failed before writing leaves nothing behind)."""
     d = Path(directory)
-    created = not d.exists()
+    created = [q for q in (d, *d.parents) if not q.exists()]  # leaf first
     d.mkdir(parents=True, exist_ok=True)
     try:
         with locked(d, what=what, lock_file=d / ".lock") as lf:
             yield lf
     finally:
-        if created:
-            with contextlib.suppress(OSError):
-                d.rmdir()  # only if empty
+        for q in created:
+            try:
+                q.rmdir()  # only if empty
+            except OSError:
+                break
 
 
 @contextlib.contextmanager
