@@ -8,22 +8,16 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch
 from omegaconf import DictConfig
 
 from morphnet.cli.common import hydra_entry
 from morphnet.morphology import morse
 from morphnet.physics.equilibrium import SolverOptions
-from morphnet.physics.feasible import random_actuations
 from morphnet.physics.scene import Scene
 from morphnet.tracing.paths import actuation_grid
 from morphnet.util.hydra import torch_dtype
-from morphnet.viz.shapes import plot_class_map, plot_shapes, plot_sphere_map
-
-
-def _names(strategy: str, counts: torch.Tensor) -> dict[int, str]:
-    return {int(c): morse.class_name(int(c), strategy) for c in torch.unique(counts)}
+from morphnet.viz.shapes import class_names, plot_class_map, plot_sphere_map, random_shapes
 
 
 def run(cfg: DictConfig) -> dict[str, str]:
@@ -67,27 +61,23 @@ def run(cfg: DictConfig) -> dict[str, str]:
             out / f"class_map_{s}.png",
             xlabel=xlabel,
             ylabel=ylabel,
-            names=_names(s, counts),
+            names=class_names(s, counts),
             flagged=flagged,
             title=f"{scene.name}: {s}" + ("  (hatched: hysteresis)" if hm is not None else ""),
             **marks,
         )
         written[f"class_map_{s}"] = str(path)
 
-    rng = np.random.default_rng(int(cfg.seed))
-    sample_u = random_actuations(*scene.bounds, scene.field_max, int(cfg.n_shapes), rng)
-    eq = scene.solve(sample_u, options=options)
-    labels = morse.label_all(eq.tangents, strategies)
-    for s in strategies:
-        path = plot_shapes(
-            eq.positions,
-            labels[s].count,
-            out / f"shapes_{s}.png",
-            critical=labels[s].critical,
-            names=_names(s, labels[s].count),
-            title=f"{scene.name}: {s} strategy",
-        )
-        written[f"shapes_{s}"] = str(path)
+    eq, shapes = random_shapes(
+        scene,
+        int(cfg.n_shapes),
+        int(cfg.seed),
+        strategies,
+        out,
+        lambda s: f"{scene.name}: {s} strategy",
+        options,
+    )
+    written.update({f"shapes_{s}": str(path) for s, path in shapes.items()})
 
     k = int(cfg.sphere.sample)
     if not 0 <= k < len(eq):

@@ -3,7 +3,6 @@
 
 from __future__ import annotations
 
-import numpy as np
 import torch
 
 from morphnet.bench.report import SuiteReport, markdown_table
@@ -14,15 +13,10 @@ from morphnet.pipeline.context import Context
 __all__ = ["run"]
 
 
-def _names(strategy: str, counts: torch.Tensor) -> dict[int, str]:
-    return {int(c): morse.class_name(int(c), strategy) for c in torch.unique(counts)}
-
-
 def run(ctx: Context) -> SuiteReport:
     """Solve and label a grid and random samples exactly; predict the grid with the surrogate."""
-    from morphnet.physics.feasible import random_actuations
     from morphnet.tracing.paths import actuation_grid
-    from morphnet.viz.shapes import plot_class_map, plot_shapes
+    from morphnet.viz.shapes import class_names, plot_class_map, random_shapes
 
     c = ctx.cfg
     sur = ctx.state["surrogate"]
@@ -45,7 +39,7 @@ def run(ctx: Context) -> SuiteReport:
         exact = labels[s].count
         guess = pred.classes[s]
         agreement[s] = float((exact.numpy() == guess.numpy())[ok].mean()) if ok.any() else float("nan")
-        names = _names(s, torch.cat([exact, guess]))
+        names = class_names(s, torch.cat([exact, guess]))
         for kind, counts in (("exact", exact), ("surrogate", guess)):
             figures.append(
                 plot_class_map(
@@ -70,21 +64,17 @@ def run(ctx: Context) -> SuiteReport:
         )
         ctx.say(f"{s:>8}: surrogate agrees with the exact class map on {agreement[s]:.3%} of the grid")
 
-    rng = np.random.default_rng(c.target_seed + 1)
-    su = random_actuations(*scene.bounds, scene.field_max, c.n_shapes, rng)
-    seq = scene.solve(su, options=options)
-    slabels = morse.label_all(seq.tangents, strategies, **kwargs)
-    for s in strategies:
-        figures.append(
-            plot_shapes(
-                seq.positions,
-                slabels[s].count,
-                fig / f"shapes_{s}.png",
-                critical=slabels[s].critical,
-                names=_names(s, slabels[s].count),
-                title=f"{scene.name}: {c.n_shapes} random equilibria by {s} class (dots: critical joints)",
-            )
-        )
+    _, shapes = random_shapes(
+        scene,
+        c.n_shapes,
+        c.target_seed + 1,
+        strategies,
+        fig,
+        lambda s: f"{scene.name}: {c.n_shapes} random equilibria by {s} class (dots: critical joints)",
+        options,
+        **kwargs,
+    )
+    figures.extend(shapes.values())
     args = [*ctx.overrides, f"grid.nx={c.grid_nx}", f"grid.ny={c.grid_ny}", f"n_shapes={c.n_shapes}"]
     ctx.command("morphology", "morphnet-classify", args)
     md = "\n\n".join(

@@ -2,19 +2,31 @@
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import matplotlib
 import matplotlib.pyplot as plt
 import numpy as np
+import torch
 from torch import Tensor
 
+from morphnet.morphology import morse
+from morphnet.physics.feasible import random_actuations
+
+if TYPE_CHECKING:
+    from morphnet.physics.equilibrium import Equilibrium, SolverOptions
+    from morphnet.physics.scene import Scene
+
 __all__ = [
+    "class_names",
     "plot_class_map",
     "plot_shapes",
     "plot_sphere_map",
+    "random_shapes",
     "save_figure",
+    "shape_axes",
 ]
 
 
@@ -25,6 +37,20 @@ def save_figure(fig: plt.Figure, ax: plt.Axes, title: str, path: str | Path) -> 
     fig.savefig(out, dpi=120, bbox_inches="tight")
     plt.close(fig)
     return out
+
+
+def class_names(strategy: str, counts: Tensor) -> dict[int, str]:
+    """Count → class name (:func:`morphnet.morphology.morse.class_name`) of every count in ``counts``."""
+    return {int(c): morse.class_name(int(c), strategy) for c in torch.unique(counts)}
+
+
+def shape_axes(ax: plt.Axes, plane: tuple[int, int]) -> None:
+    """Axes of centrelines drawn in ``plane`` (two world axes, mm): labelled, equal scale, light grid."""
+    axes = "xyz"
+    ax.set_xlabel(f"{axes[plane[0]]} (mm)")
+    ax.set_ylabel(f"{axes[plane[1]]} (mm)")
+    ax.set_aspect("equal")
+    ax.grid(alpha=0.3)
 
 
 def plot_shapes(
@@ -64,13 +90,40 @@ def plot_shapes(
         if critical is not None:
             joints = np.nonzero(np.asarray(critical[k]))[0] + 1
             ax.plot(pos[k, joints, a], pos[k, joints, b], "o", ms=3, color=cmap(c % 10), mec="k", mew=0.4)
-    axes = "xyz"
-    ax.set_xlabel(f"{axes[a]} (mm)")
-    ax.set_ylabel(f"{axes[b]} (mm)")
-    ax.set_aspect("equal")
-    ax.grid(alpha=0.3)
+    shape_axes(ax, plane)
     ax.legend(loc="best", fontsize=8)
     return save_figure(fig, ax, title, path)
+
+
+def random_shapes(
+    scene: Scene,
+    n: int,
+    seed: int,
+    strategies: Sequence[str],
+    out_dir: str | Path,
+    title: Callable[[str], str],
+    options: SolverOptions | None = None,
+    **label_options: Any,
+) -> tuple[Equilibrium, dict[str, Path]]:
+    """Solve ``n`` random admissible actuations of ``scene`` (generator seed ``seed``), label them by
+    every strategy (``label_options``: :func:`morphnet.morphology.morse.label_all`'s) and draw
+    ``shapes_<strategy>.png`` into ``out_dir`` for each (critical joints marked, titled
+    ``title(strategy)``). Returns the equilibria and each strategy's figure."""
+    rng = np.random.default_rng(seed)
+    eq = scene.solve(random_actuations(*scene.bounds, scene.field_max, n, rng), options=options)
+    labels = morse.label_all(eq.tangents, strategies, **label_options)
+    figures = {
+        s: plot_shapes(
+            eq.positions,
+            labels[s].count,
+            Path(out_dir) / f"shapes_{s}.png",
+            critical=labels[s].critical,
+            names=class_names(s, labels[s].count),
+            title=title(s),
+        )
+        for s in strategies
+    }
+    return eq, figures
 
 
 def plot_sphere_map(

@@ -15,7 +15,7 @@ from torch import Tensor
 from morphnet.morphology import morse
 from morphnet.tracing.hysteresis import HysteresisMap
 from morphnet.tracing.trace import Event, Trace
-from morphnet.viz.shapes import plot_class_map, save_figure
+from morphnet.viz.shapes import plot_class_map, save_figure, shape_axes
 
 if TYPE_CHECKING:
     from morphnet.physics.scene import Scene
@@ -128,11 +128,7 @@ def plot_jump_shapes(
         ax.plot(pa[k, :, a], pa[k, :, b], color=colour, lw=1.5, label=labels[k] if labels else None)
     if not pb.shape[0]:
         ax.text(0.5, 0.5, "no jumps", ha="center", va="center", transform=ax.transAxes)
-    axes = "xyz"
-    ax.set_xlabel(f"{axes[a]} (mm)")
-    ax.set_ylabel(f"{axes[b]} (mm)")
-    ax.set_aspect("equal")
-    ax.grid(alpha=0.3)
+    shape_axes(ax, plane)
     if labels and pb.shape[0]:
         ax.legend(loc="best", fontsize=7, title="before (dashed) → after")
     return save_figure(fig, ax, title, path)
