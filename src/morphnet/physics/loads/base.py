@@ -9,6 +9,7 @@ All quantities a load returns are non-dimensional: lengths in units of ``L``, en
 
 from __future__ import annotations
 
+import math
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -19,7 +20,16 @@ from torch import Tensor
 
 from morphnet.physics.robot import Discretisation, Magnet
 
-__all__ = ["BoundElements", "Load", "LoadContext", "LoadTerms", "LocalTerms", "congruence", "in_plane"]
+__all__ = [
+    "BoundElements",
+    "BoundedLoad",
+    "Load",
+    "LoadContext",
+    "LoadTerms",
+    "LocalTerms",
+    "congruence",
+    "in_plane",
+]
 
 
 @dataclass(frozen=True)
@@ -212,3 +222,19 @@ class Load(ABC):
 
     def validate(self, u: Tensor, names: Sequence[str]) -> None:  # noqa: B027 - optional hook
         """Raise ``ValueError`` naming the field when the actuation is not admissible (default: all are)."""
+
+
+class BoundedLoad(Load):
+    """A load whose actuation components each lie in ``±max_magnitude`` (None = unbounded; used by
+    samplers and the inverse solver)."""
+
+    def __init__(self, max_magnitude: float | None = None) -> None:
+        super().__init__()
+        if max_magnitude is not None and not (math.isfinite(max_magnitude) and max_magnitude > 0):
+            raise ValueError(f"{type(self).__name__}.max_magnitude must be positive, got {max_magnitude!r}")
+        self.max_magnitude = max_magnitude
+
+    def bounds(self, planar: bool) -> tuple[np.ndarray, np.ndarray]:
+        b = self.max_magnitude if self.max_magnitude is not None else np.inf
+        n = len(self.actuation_names(planar))
+        return np.full(n, -b), np.full(n, b)

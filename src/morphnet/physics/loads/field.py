@@ -10,6 +10,7 @@ import torch
 from torch import Tensor
 
 from morphnet.physics.loads.base import (
+    BoundedLoad,
     BoundElements,
     ElementHessian,
     Load,
@@ -36,7 +37,7 @@ def _magnet_elements(ctx: LoadContext, points: bool) -> BoundElements:
     return BoundElements(point_links=links, point_offsets=offsets, vector_links=links, vector_body=body)
 
 
-class UniformField(Load):
+class UniformField(BoundedLoad):
     """Uniform field ``B`` (T) acting on every magnet: ``U = −Σ m_j · B`` (torques only).
 
     Actuation: ``(B_x, B_z)`` in a planar scene, ``(B_x, B_y, B_z)`` otherwise.
@@ -45,19 +46,8 @@ class UniformField(Load):
         max_magnitude: bound on ``|B|`` (T) used by samplers and the inverse solver; None = unbounded.
     """
 
-    def __init__(self, max_magnitude: float | None = None) -> None:
-        super().__init__()
-        if max_magnitude is not None and not (math.isfinite(max_magnitude) and max_magnitude > 0):
-            raise ValueError(f"UniformField.max_magnitude must be positive, got {max_magnitude!r}")
-        self.max_magnitude = max_magnitude
-
     def actuation_names(self, planar: bool) -> tuple[str, ...]:
         return ("B_x", "B_z") if planar else ("B_x", "B_y", "B_z")
-
-    def bounds(self, planar: bool) -> tuple[np.ndarray, np.ndarray]:
-        b = self.max_magnitude if self.max_magnitude is not None else np.inf
-        n = len(self.actuation_names(planar))
-        return np.full(n, -b), np.full(n, b)
 
     def _elements(self, ctx: LoadContext) -> BoundElements:
         return _magnet_elements(ctx, points=False)

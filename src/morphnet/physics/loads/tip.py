@@ -2,18 +2,16 @@
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 import torch
 from torch import Tensor
 
-from morphnet.physics.loads.base import BoundElements, Load, LoadContext, LoadTerms, in_plane
+from morphnet.physics.loads.base import BoundedLoad, BoundElements, LoadContext, LoadTerms, in_plane
 
 __all__ = ["TipForce"]
 
 
-class TipForce(Load):
+class TipForce(BoundedLoad):
     """A force of fixed direction and magnitude (N) at the tip.
 
     Actuation: ``(F_x, F_z)`` planar or ``(F_x, F_y, F_z)``.
@@ -22,19 +20,8 @@ class TipForce(Load):
         max_magnitude: bound on the force components (N); None = unbounded.
     """
 
-    def __init__(self, max_magnitude: float | None = None) -> None:
-        super().__init__()
-        if max_magnitude is not None and not (math.isfinite(max_magnitude) and max_magnitude > 0):
-            raise ValueError(f"TipForce.max_magnitude must be positive, got {max_magnitude!r}")
-        self.max_magnitude = max_magnitude
-
     def actuation_names(self, planar: bool) -> tuple[str, ...]:
         return ("F_x", "F_z") if planar else ("F_x", "F_y", "F_z")
-
-    def bounds(self, planar: bool) -> tuple[np.ndarray, np.ndarray]:
-        b = self.max_magnitude if self.max_magnitude is not None else np.inf
-        n = len(self.actuation_names(planar))
-        return np.full(n, -b), np.full(n, b)
 
     def _elements(self, ctx: LoadContext) -> BoundElements:
         last = ctx.chain.link_lengths.size - 1
