@@ -12,21 +12,8 @@ import torch
 
 from morphnet import references as ref
 from morphnet.bench.report import Echo, style_axes
-from morphnet.bench.stability.common import (
-    EI,
-    CaseResult,
-    L,
-    field_for,
-    mag3_scene,
-    random_fields,
-    rod,
-    scene_sizes,
-    solve_case,
-    std_cells,
-    tip_angle_reference,
-    tip_error,
-    tip_magnet_scene,
-)
+from morphnet.bench.stability import common
+from morphnet.bench.stability.common import EI, CaseResult, L
 from morphnet.physics.equilibrium import Equilibrium, Status
 from morphnet.physics.loads import Tendon
 from morphnet.physics.scene import Scene
@@ -42,21 +29,21 @@ def case_joint_count(p: Mapping[str, Any], rng: np.random.Generator, echo: Echo)
     rows = res.table(["scene", "N"], ["tip angle err (rad)", "tip Δ vs float64 (/L)"])
     cases = [(3.0, math.pi / 2), (5.0, 2.5), (2.0, 2.0), (10.0, 1.0)]
     for scene_name in p["scenes"]:
-        planar, ns_list, ns = scene_sizes(p, scene_name, "n_joints", "n_samples")
+        planar, ns_list, ns = common.scene_sizes(p, scene_name, "n_joints", "n_samples")
         for n_j in map(int, ns_list):
-            robot = rod(n_j, planar)
+            robot = common.rod(n_j, planar)
             expected = None
             if scene_name.startswith("tip"):
-                scene = tip_magnet_scene(robot)
-                u = np.stack([field_for(b, x, planar) for b, x in cases])
-                expected = np.array([tip_angle_reference(b, x) for b, x in cases])
+                scene = common.tip_magnet_scene(robot)
+                u = np.stack([common.field_for(b, x, planar) for b, x in cases])
+                expected = np.array([common.tip_angle_reference(b, x) for b, x in cases])
             else:
-                scene = mag3_scene(robot)
-                u = random_fields(rng, int(ns), planar)
+                scene = common.mag3_scene(robot)
+                u = common.random_fields(rng, int(ns), planar)
             base: Equilibrium | None = None
             for dtype in p["dtypes"]:
-                eq, st = solve_case(scene, u, dtype)
-                err = tip_error(eq, expected)
+                eq, st = common.solve_case(scene, u, dtype)
+                err = common.tip_error(eq, expected)
                 diff = float("nan")
                 if dtype == "float64":
                     base = eq
@@ -66,7 +53,7 @@ def case_joint_count(p: Mapping[str, Any], rng: np.random.Generator, echo: Echo)
                         d = (eq.positions.double()[:, -1] - base.positions[:, -1]).norm(dim=-1).numpy() / L
                         diff = float(d[both].max())
                 res.record(st, scene=scene_name, N=n_j, dtype=dtype, error=err, vs_float64=diff)
-                rows.append([scene_name, n_j, *std_cells(dtype, st), err, diff])
+                rows.append([scene_name, n_j, *common.std_cells(dtype, st), err, diff])
                 echo(
                     f"joint_count {scene_name} N={n_j} {dtype}: conv {st['converged']:.3f} cond "
                     f"{st['cond_max']:.3g} {st['ms_per_eq']:.2f} ms/eq err {err:.2g} Δ32 {diff:.2g}"
@@ -153,10 +140,10 @@ def case_tendon_zigzag(p: Mapping[str, Any], rng: np.random.Generator, echo: Ech
     )
     t_max = float(p["max_tension"])
     for scene_name in p["scenes"]:
-        planar, ns_list = scene_sizes(p, scene_name, "n_joints")
+        planar, ns_list = common.scene_sizes(p, scene_name, "n_joints")
         angles = (0.0,) if planar else (0.0, 2 * math.pi / 3, 4 * math.pi / 3)
         for n_j, routing in itertools.product(map(int, ns_list), ("parallel", "disks")):
-            robot = rod(n_j, planar)
+            robot = common.rod(n_j, planar)
             disks = n_j if routing == "disks" else None
             scene = Scene(robot, [], [Tendon(r_off, a, routing=routing, disks=disks) for a in angles])
             if planar:
@@ -165,7 +152,7 @@ def case_tendon_zigzag(p: Mapping[str, Any], rng: np.random.Generator, echo: Ech
                 u = rng.uniform(0, t_max, size=(int(p["spatial_n_samples"]), 3))
             z = u.sum(1) * (L / n_j) ** 2 / (4 * EI)
             for dtype in p["dtypes"] if planar else p["dtypes"][:1]:
-                eq, st = solve_case(scene, u, dtype, **dict(p.get("solver") or {}))
+                eq, st = common.solve_case(scene, u, dtype, **dict(p.get("solver") or {}))
                 conv = eq.converged.numpy()
                 below, above = z < 1, z >= 1
                 c_lo = float(conv[below].mean()) if below.any() else float("nan")
@@ -200,7 +187,7 @@ def case_tendon_zigzag(p: Mapping[str, Any], rng: np.random.Generator, echo: Ech
                         scene_name,
                         routing,
                         n_j,
-                        *std_cells(dtype, st),
+                        *common.std_cells(dtype, st),
                         f"{z.min():.2g}…{z.max():.2g}",
                         100 * c_lo,
                         100 * c_hi,

@@ -11,20 +11,8 @@ import torch
 
 from morphnet import references as ref
 from morphnet.bench.report import Echo, style_axes
-from morphnet.bench.stability.common import (
-    EI,
-    CaseResult,
-    L,
-    field_for,
-    mag3_scene,
-    rod,
-    scene_sizes,
-    solve_case,
-    std_cells,
-    tip_angle_reference,
-    tip_magnet_scene,
-    tip_turning,
-)
+from morphnet.bench.stability import common
+from morphnet.bench.stability.common import EI, CaseResult, L
 from morphnet.physics.equilibrium import Status
 from morphnet.physics.loads import TipForce
 from morphnet.physics.scene import Scene
@@ -44,19 +32,19 @@ def case_strong_fields(p: Mapping[str, Any], rng: np.random.Generator, echo: Ech
     betas = [float(b) for b in p["betas"]]
     n_phi = int(p["n_phi"])
     for scene_name in p["scenes"]:
-        planar, n_j = scene_sizes(p, scene_name, "n_joints")
-        scene = tip_magnet_scene(rod(int(n_j), planar))
+        planar, n_j = common.scene_sizes(p, scene_name, "n_joints")
+        scene = common.tip_magnet_scene(common.rod(int(n_j), planar))
         variants = p["variants"] if planar else p["variants"][:1]
         for beta in betas:
             phi = np.concatenate([rng.uniform(0.05, math.pi - 0.05, n_phi), [0.999 * math.pi]])
-            u = np.stack([field_for(beta, x, planar) for x in phi])
-            expected = np.array([tip_angle_reference(beta, x) for x in phi])
+            u = np.stack([common.field_for(beta, x, planar) for x in phi])
+            expected = np.array([common.tip_angle_reference(beta, x) for x in phi])
             for var in variants:
                 var = dict(var)
                 label = str(var.pop("label"))
                 for dtype in p["dtypes"] if label == "default" else ["float64"]:
-                    eq, st = solve_case(scene, u, dtype, **var)
-                    err = np.abs(tip_turning(eq) - expected)
+                    eq, st = common.solve_case(scene, u, dtype, **var)
+                    err = np.abs(common.tip_turning(eq) - expected)
                     conv = eq.converged.numpy()
                     on = conv & (err < 1e-6 if dtype == "float64" else err < 1e-3)
                     e_on = float(err[on].max()) if on.any() else float("nan")
@@ -70,7 +58,7 @@ def case_strong_fields(p: Mapping[str, Any], rng: np.random.Generator, echo: Ech
                         error=e_on,
                     )
                     rows.append(
-                        [scene_name, beta, label, *std_cells(dtype, st), 100 * float(on.mean()), e_on]
+                        [scene_name, beta, label, *common.std_cells(dtype, st), 100 * float(on.mean()), e_on]
                     )
                     echo(
                         f"strong_fields {scene_name} β={beta:g} {label} {dtype}: conv {st['converged']:.3f} "
@@ -82,13 +70,13 @@ def case_strong_fields(p: Mapping[str, Any], rng: np.random.Generator, echo: Ech
     n = int(p["mag3_n_samples"])
     soft: list[dict[str, Any]] = []
     for beta in map(float, p["mag3_betas"]):
-        scene = mag3_scene(rod(int(p["n_joints_mag3"]), True, ei=1.8e-3 * b_max * L / beta))
+        scene = common.mag3_scene(common.rod(int(p["n_joints_mag3"]), True, ei=1.8e-3 * b_max * L / beta))
         ang = rng.uniform(0, 2 * math.pi, n)
         mag = b_max * rng.uniform(0.5, 1.0, n)
         u = np.stack([mag * np.sin(ang), mag * np.cos(ang)], 1)
-        fine, _ = solve_case(scene, u, "float64", steps=256, step_load=0.25)
+        fine, _ = common.solve_case(scene, u, "float64", steps=256, step_load=0.25)
         for label, kw in (("default", {}), ("direct", {"method": "direct"})):
-            eq, st = solve_case(scene, u, "float64", **kw)
+            eq, st = common.solve_case(scene, u, "float64", **kw)
             both = (eq.converged & fine.converged).numpy()
             same = both & ((eq.theta - fine.theta).abs().reshape(n, -1).amax(-1) < 1e-6).numpy()
             rec = res.record(
@@ -101,7 +89,7 @@ def case_strong_fields(p: Mapping[str, Any], rng: np.random.Generator, echo: Ech
                 fine_converged=float(fine.converged.double().mean()),
             )
             soft.append(rec)
-            rows2.append([beta, label, *std_cells("float64", st), 100 * float(same.mean())])
+            rows2.append([beta, label, *common.std_cells("float64", st), 100 * float(same.mean())])
             echo(f"strong_fields mag3 β={beta:g} {label}: conv {st['converged']:.3f} same {same.mean():.3f}")
     exp = p["expect"]
     default = [r for r in res.records if r.get("solver") == "default" and r["scene"] != "mag3_soft"]
@@ -217,23 +205,27 @@ def case_pitchfork(p: Mapping[str, Any], rng: np.random.Generator, echo: Echo) -
     ]
     rows: list[list[Any]] = []
     for scene_name in p["scenes"]:
-        planar, n_j = scene_sizes(p, scene_name, "n_joints")
-        scene = tip_magnet_scene(rod(int(n_j), planar))
+        planar, n_j = common.scene_sizes(p, scene_name, "n_joints")
+        scene = common.tip_magnet_scene(common.rod(int(n_j), planar))
         phis = [math.pi, math.pi - delta, math.pi + delta]
         for beta in map(float, p["betas"]):
-            u = np.stack([field_for(beta, x, planar) for x in phis])
+            u = np.stack([common.field_for(beta, x, planar) for x in phis])
             for dtype in p["dtypes"]:
-                eq, st = solve_case(scene, u, dtype)
+                eq, st = common.solve_case(scene, u, dtype)
                 tip = eq.tangents.double()[:, -1]
                 if planar:
-                    got = tip_turning(eq)
+                    got = common.tip_turning(eq)
                     exp0 = max(ref.tip_magnet_tip_angles(beta, math.pi)) if beta > 1 else 0.0
                 else:
                     got = torch.atan2(torch.linalg.vector_norm(tip[:, :2], dim=-1), tip[:, 2]).numpy()
-                    got[1:] = tip_turning(eq)[1:]
+                    got[1:] = common.tip_turning(eq)[1:]
                     exp0 = max(ref.tip_magnet_tip_angles(beta, math.pi)) if beta > 1 else 0.0
                 expected = np.array(
-                    [exp0, tip_angle_reference(beta, phis[1]), tip_angle_reference(beta, phis[2])]
+                    [
+                        exp0,
+                        common.tip_angle_reference(beta, phis[1]),
+                        common.tip_angle_reference(beta, phis[2]),
+                    ]
                 )
                 err = np.abs(got - expected)
                 status = "".join(letters[int(s)] for s in eq.status)
@@ -262,14 +254,14 @@ def case_pitchfork(p: Mapping[str, Any], rng: np.random.Generator, echo: Echo) -
     # discrete Euler buckling under a dead tip force
     header2 = ["α/α_c", "dtype", "status", "‖θ‖", "λ_min", "ref 1 − α/α_c", "max res", "ms/eq"]
     rows2: list[list[Any]] = []
-    robot = rod(int(p["n_joints"]))
+    robot = common.rod(int(p["n_joints"]))
     disc = robot.discretise()
     alpha_c = ref.prb_buckling_alpha(disc.joint_s, disc.link_lengths, disc.stiffness[:, 0], L, EI)
     force = Scene(robot, [], [TipForce()])
     ratios = [float(x) for x in p["force_ratios"]]
     u = np.array([[0.0, -r * alpha_c * EI / L**2] for r in ratios])
     for dtype in p["dtypes"]:
-        eq, st = solve_case(force, u, dtype)
+        eq, st = common.solve_case(force, u, dtype)
         norms = torch.linalg.vector_norm(eq.theta.double().reshape(len(ratios), -1), dim=-1).numpy()
         straight = torch.zeros(len(ratios), robot.n_joints, 1, dtype=torch.float64)
         k = torch.as_tensor(disc.stiffness[:, 0])

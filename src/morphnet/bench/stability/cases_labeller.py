@@ -9,17 +9,8 @@ from typing import Any
 import numpy as np
 
 from morphnet.bench.report import Echo, style_axes
-from morphnet.bench.stability.common import (
-    CaseResult,
-    field_for,
-    fmt,
-    mag3_scene,
-    rod,
-    solve_case,
-    std_cells,
-    tip_magnet_scene,
-    tip_turning,
-)
+from morphnet.bench.stability import common
+from morphnet.bench.stability.common import CaseResult
 from morphnet.morphology import morse
 
 
@@ -49,17 +40,17 @@ def case_morse_degenerate(p: Mapping[str, Any], rng: np.random.Generator, echo: 
     ]
     rows: list[list[Any]] = []
     eps_list = [float(e) for e in p["eps"]]
-    scene = tip_magnet_scene(rod(int(p["n_joints"])))
+    scene = common.tip_magnet_scene(common.rod(int(p["n_joints"])))
     beta = 2.0
     thetas: list[float] = []
     for e in eps_list:
         thetas += [math.pi / 2 - e, math.pi / 2 + e]
     phis = [t + math.asin(t / beta) for t in thetas]
-    u = np.stack([field_for(beta, x) for x in phis])
+    u = np.stack([common.field_for(beta, x) for x in phis])
     for dtype in p["dtypes"]:
-        eq, st = solve_case(scene, u, dtype)
+        eq, st = common.solve_case(scene, u, dtype)
         d = morse.describe(eq.tangents, "initial", tol=tol)
-        ang = tip_turning(eq)
+        ang = common.tip_turning(eq)
         for i, e in enumerate(eps_list):
             sl = slice(2 * i, 2 * i + 2)
             cnt = d.count[sl].tolist()
@@ -89,7 +80,7 @@ def case_morse_degenerate(p: Mapping[str, Any], rng: np.random.Generator, echo: 
                     f"{e:.0e}",
                     f"{cnt[0]}, {cnt[1]}",
                     f"{exact[0]}, {exact[1]}",
-                    f"{fmt(margins[0])}, {fmt(margins[1])}",
+                    f"{common.fmt(margins[0])}, {common.fmt(margins[1])}",
                     f"{int(amb[0])}, {int(amb[1])}",
                     wrong,
                     status,
@@ -114,13 +105,13 @@ def case_morse_degenerate(p: Mapping[str, Any], rng: np.random.Generator, echo: 
         ],
     )
     ns = int(p["spatial_n_samples"])
-    sc = mag3_scene(rod(int(p["spatial_n_joints"]), False))
+    sc = common.mag3_scene(common.rod(int(p["spatial_n_joints"]), False))
     ang = rng.uniform(0, 2 * math.pi, ns)
     mag = rng.uniform(0.01, 0.08, ns)
     base_count = None
     for delta in map(float, p["deltas"]):
         uu = np.stack([mag * np.sin(ang), delta * mag, mag * np.cos(ang)], 1)
-        eq, st = solve_case(sc, uu, "float64")
+        eq, st = common.solve_case(sc, uu, "float64")
         d = morse.describe(eq.tangents, "max", tol=tol)
         counts = d.count.numpy()
         if base_count is None:
@@ -141,7 +132,7 @@ def case_morse_degenerate(p: Mapping[str, Any], rng: np.random.Generator, echo: 
         rows2.append(
             [
                 f"{delta:.0e}",
-                *std_cells("float64", st),
+                *common.std_cells("float64", st),
                 rec["mean_count"],
                 100 * rec["changed"],
                 100 * rec["ambiguous"],

@@ -10,24 +10,8 @@ import numpy as np
 import torch
 
 from morphnet.bench.report import Echo, style_axes
-from morphnet.bench.stability.common import (
-    DTYPES,
-    EI,
-    CaseResult,
-    L,
-    mag3_scene,
-    random_fields,
-    random_tip_loads,
-    rod,
-    scene_sizes,
-    segment_profile,
-    solve_case,
-    spread_profile,
-    std_cells,
-    tip_error,
-    tip_magnet_fields,
-    tip_magnet_scene,
-)
+from morphnet.bench.stability import common
+from morphnet.bench.stability.common import DTYPES, EI, CaseResult, L
 
 
 def case_stiffness_spread(p: Mapping[str, Any], rng: np.random.Generator, echo: Echo) -> CaseResult:
@@ -40,20 +24,20 @@ def case_stiffness_spread(p: Mapping[str, Any], rng: np.random.Generator, echo: 
     rows = res.table(["scene", "ratio r"], ["tip angle err (rad)"])
     for ratio in map(float, p["ratios"]):
         for scene_name in p["scenes"]:
-            planar, n_j, ns = scene_sizes(p, scene_name, "n_joints", "n_samples")
-            robot = rod(int(n_j), planar, ei=spread_profile(ratio))
+            planar, n_j, ns = common.scene_sizes(p, scene_name, "n_joints", "n_samples")
+            robot = common.rod(int(n_j), planar, ei=common.spread_profile(ratio))
             expected = None
             if scene_name.startswith("tip"):
-                scene = tip_magnet_scene(robot)
-                u, expected = tip_magnet_fields(scene, *random_tip_loads(rng, int(ns)), planar)
+                scene = common.tip_magnet_scene(robot)
+                u, expected = common.tip_magnet_fields(scene, *common.random_tip_loads(rng, int(ns)), planar)
             else:
-                scene = mag3_scene(robot)
-                u = random_fields(rng, int(ns), planar)
+                scene = common.mag3_scene(robot)
+                u = common.random_fields(rng, int(ns), planar)
             for dtype in p["dtypes"]:
-                eq, st = solve_case(scene, u, dtype)
-                err = tip_error(eq, expected)
+                eq, st = common.solve_case(scene, u, dtype)
+                err = common.tip_error(eq, expected)
                 res.record(st, scene=scene_name, ratio=ratio, dtype=dtype, error=err)
-                rows.append([scene_name, f"{ratio:.0e}", *std_cells(dtype, st), err])
+                rows.append([scene_name, f"{ratio:.0e}", *common.std_cells(dtype, st), err])
                 echo(
                     f"stiffness_spread {scene_name} r={ratio:.0e} {dtype}: conv {st['converged']:.3f} "
                     f"cond {st['cond_max']:.3g} err {err:.2g}"
@@ -73,7 +57,8 @@ def case_stiffness_spread(p: Mapping[str, Any], rng: np.random.Generator, echo: 
         + "".join(
             f" float32 {r['scene']} at r = {r['ratio']:.0e}: {r['max_iter']} MAX_ITER of {r['n']} "
             f"({r['ms_per_eq']:.0f} ms/eq) — the arithmetic-mean EI used for scaling is "
-            f"{rod(20, ei=spread_profile(r['ratio'])).nominal_EI / EI:.3g}× EI₀ (see stiff segments)."
+            f"{common.rod(20, ei=common.spread_profile(r['ratio'])).nominal_EI / EI:.3g}× EI₀ "
+            "(see stiff segments)."
             for r in f32
             if r["converged"] < 1
         )
@@ -112,18 +97,20 @@ def case_stiffness_scale(p: Mapping[str, Any], rng: np.random.Generator, echo: E
     )
     rows = res.table(["scene", "scale f"], ["max |Δθ| vs f = 1"])
     for scene_name in p["scenes"]:
-        planar, n_j, ns = scene_sizes(p, scene_name, "n_joints", "n_samples")
-        u0 = random_fields(rng, int(ns), planar)
+        planar, n_j, ns = common.scene_sizes(p, scene_name, "n_joints", "n_samples")
+        u0 = common.random_fields(rng, int(ns), planar)
         for dtype in p["dtypes"]:
-            base = mag3_scene(rod(int(n_j), planar)).solve(torch.as_tensor(u0), dtype=DTYPES[dtype])
+            base = common.mag3_scene(common.rod(int(n_j), planar)).solve(
+                torch.as_tensor(u0), dtype=DTYPES[dtype]
+            )
             for f in map(float, p["factors"]):
-                scene = mag3_scene(rod(int(n_j), planar, ei=EI * f))
-                eq, st = solve_case(scene, u0 * f, dtype)
+                scene = common.mag3_scene(common.rod(int(n_j), planar, ei=EI * f))
+                eq, st = common.solve_case(scene, u0 * f, dtype)
                 both = (eq.converged & base.converged).numpy()
                 delta = (eq.theta.double() - base.theta.double()).abs().reshape(len(u0), -1)
                 err = float(delta[both].max()) if both.any() else float("nan")
                 res.record(st, scene=scene_name, factor=f, dtype=dtype, error=err)
-                rows.append([scene_name, f"{f:.0e}", *std_cells(dtype, st), err])
+                rows.append([scene_name, f"{f:.0e}", *common.std_cells(dtype, st), err])
                 echo(
                     f"stiffness_scale {scene_name} f={f:.0e} {dtype}: conv {st['converged']:.3f} "
                     f"err {err:.2g}"
@@ -151,33 +138,35 @@ def case_stiff_segments(p: Mapping[str, Any], rng: np.random.Generator, echo: Ec
     rows = res.table(["scene", "segments"], ["tip angle err (rad)", "max |θ| stiff joints"])
     variants: list[Any] = [float(r) for r in p["ratios"]] + ["rigid"]
     for scene_name in p["scenes"]:
-        planar, n_j, ns = scene_sizes(p, scene_name, "n_joints", "n_samples")
-        u_mag3 = random_fields(rng, int(ns), planar)
-        beta, phi = random_tip_loads(rng, int(ns))
+        planar, n_j, ns = common.scene_sizes(p, scene_name, "n_joints", "n_samples")
+        u_mag3 = common.random_fields(rng, int(ns), planar)
+        beta, phi = common.random_tip_loads(rng, int(ns))
         for var in variants:
             rigid = var == "rigid"
             expected, stiff_mask = None, None
             if scene_name.startswith("tip"):
                 tip_seg = ((L - 1e-3, 2e-3),)
-                robot = rod(int(n_j), planar, ei=None if rigid else segment_profile(float(var), tip_seg))
-                scene = tip_magnet_scene(robot, segment=2e-3 if rigid else 0.0)
-                u, expected = tip_magnet_fields(scene, beta, phi, planar)
+                robot = common.rod(
+                    int(n_j), planar, ei=None if rigid else common.segment_profile(float(var), tip_seg)
+                )
+                scene = common.tip_magnet_scene(robot, segment=2e-3 if rigid else 0.0)
+                u, expected = common.tip_magnet_fields(scene, beta, phi, planar)
             else:
-                profile = segment_profile(float(var)) if not rigid else None
-                scene = mag3_scene(rod(int(n_j), planar, ei=profile), rigid=rigid)
+                profile = common.segment_profile(float(var)) if not rigid else None
+                scene = common.mag3_scene(common.rod(int(n_j), planar, ei=profile), rigid=rigid)
                 u = u_mag3
                 if profile is not None:
                     stiff_mask = torch.as_tensor(profile(scene.discretisation.joint_s) > EI)
             for dtype in p["dtypes"]:
-                eq, st = solve_case(scene, u, dtype)
+                eq, st = common.solve_case(scene, u, dtype)
                 conv = eq.converged.numpy()
-                err = tip_error(eq, expected)
+                err = common.tip_error(eq, expected)
                 bend = float("nan")
                 if stiff_mask is not None and bool(stiff_mask.any()) and conv.any():
                     bend = float(eq.theta.double()[torch.as_tensor(conv)][:, stiff_mask].abs().max())
                 label = "rigid" if rigid else f"{float(var):.0e}×"
                 res.record(st, scene=scene_name, segments=label, dtype=dtype, error=err, stiff_bend=bend)
-                rows.append([scene_name, label, *std_cells(dtype, st), err, bend])
+                rows.append([scene_name, label, *common.std_cells(dtype, st), err, bend])
                 echo(
                     f"stiff_segments {scene_name} {label} {dtype}: conv {st['converged']:.3f} "
                     f"cond {st['cond_max']:.3g} err {err:.2g}"
@@ -197,7 +186,7 @@ def case_stiff_segments(p: Mapping[str, Any], rng: np.random.Generator, echo: Ec
     hi = [r for r in f64 if r["segments"] != "rigid"]
     bad32 = [r for r in f32 if r["converged"] < 1 or (np.isfinite(r["error"]) and r["error"] > 1e-3)]
     top = max(float(x) for x in p["ratios"])
-    mean_ei = rod(int(p["n_joints"]), ei=segment_profile(top)).nominal_EI / EI
+    mean_ei = common.rod(int(p["n_joints"]), ei=common.segment_profile(top)).nominal_EI / EI
     res.statements.append(
         "**Stiff magnet segments**: in float64, ratios "
         f"{min(float(x) for x in p['ratios']):.0e}…{top:.0e} and rigid segments all converge "
