@@ -1,9 +1,11 @@
 """Shared fixtures and helpers: the reference rod and tip-magnet scene built in code (independent of the
 shipped YAML files; defined in :mod:`morphnet.bench.prb`, which the benchmarks share), a small shipped scene,
-an app's composed Hydra config, the surrogate test data."""
+an app's composed Hydra config, a fresh interpreter's run, the surrogate test data."""
 
 from __future__ import annotations
 
+import subprocess
+import sys
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
@@ -31,6 +33,7 @@ __all__ = [
     "compose_config",
     "field_for",
     "rod",
+    "run_python",
     "small_scene",
     "tip_magnet_scene",
 ]
@@ -44,6 +47,12 @@ def small_scene(name: str = "mag3_planar", n: int = N_JOINTS) -> dict[str, Any]:
     cfg = load_scene_config(name)
     cfg["robot"]["n_joints"] = n
     return cfg
+
+
+def run_python(code: str, **kwargs: Any) -> subprocess.CompletedProcess[str]:
+    """``python -c code`` in a fresh interpreter (this one's executable), its output captured as text;
+    ``kwargs`` are further :func:`subprocess.run` arguments (``timeout``, ``check``, ``cwd``)."""
+    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, **kwargs)
 
 
 def compose_config(name: str, overrides: Sequence[str] = (), hydra_node: bool = False) -> Any:

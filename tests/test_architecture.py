@@ -7,11 +7,11 @@ from __future__ import annotations
 import ast
 import importlib
 import re
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
+
+from tests.conftest import run_python
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGE = ROOT / "src" / "morphnet"
@@ -30,12 +30,8 @@ def test_import_contracts_hold() -> None:
     """Layers (each package imports only from those below it; nothing imports ``cli``) and no cycles between
     sibling packages or modules, as ``lint-imports`` checks them from ``pyproject.toml``."""
     pytest.importorskip("importlinter")
-    out = subprocess.run(
-        [sys.executable, "-c", "from importlinter.cli import lint_imports_command; lint_imports_command()"],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=300,
+    out = run_python(
+        "from importlinter.cli import lint_imports_command; lint_imports_command()", cwd=ROOT, timeout=300
     )
     assert out.returncode == 0, out.stdout[-4000:] + out.stderr[-2000:]
     assert re.search(r"Contracts: [1-9]\d* kept, 0 broken", out.stdout), out.stdout[-2000:]

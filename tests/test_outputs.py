@@ -34,6 +34,7 @@ from morphnet.util.files import (
     write_text,
 )
 from morphnet.util.hydra import conf_dir
+from tests.conftest import run_python
 from tests.test_datagen import make_cfg, quiet
 from tests.test_surrogate_helpers import QUIET, keep_threads, train_config
 
@@ -394,12 +395,8 @@ def test_run_directories_are_unique_per_run() -> None:
     per process); an explicit hydra.run.dir is kept as given."""
     from morphnet.util.hydra import run_id
 
-    other = subprocess.run(
-        [sys.executable, "-c", "from morphnet.util.hydra import run_id; print(run_id())"],
-        capture_output=True,
-        text=True,
-        check=True,
-        timeout=120,
+    other = run_python(
+        "from morphnet.util.hydra import run_id; print(run_id())", check=True, timeout=120
     ).stdout.strip()
     assert re.fullmatch(r"[0-9a-f]{6}", other) and other != run_id()
     stamp = r"\d{4}-\d\d-\d\d_\d\d-\d\d-\d\d"

@@ -5,8 +5,6 @@ from __future__ import annotations
 
 import json
 import math
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -18,6 +16,7 @@ from morphnet.learning.metrics import classification_report, expected_calibratio
 from morphnet.learning.net import MorphNet, field_columns, make_spec
 from morphnet.learning.surrogate import SceneMismatchError, Surrogate
 from morphnet.physics.scene import Scene
+from tests.conftest import run_python
 
 MARKER = Path("/tmp/surrogate_test_pickle_marker")
 
@@ -72,7 +71,7 @@ def test_import_morphnet_does_not_import_lightning() -> None:
         "from morphnet import Surrogate; import morphnet.learning.surrogate; "
         "assert 'pytorch_lightning' not in sys.modules and 'h5py' not in sys.modules; print('ok')"
     )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    out = run_python(code, check=True)
     assert out.stdout.strip() == "ok"
 
 

@@ -66,7 +66,7 @@ class SameFileError(OutputError):
 
 
 def fsync_file(path: PathLike) -> None:
-    """Flush a written file's data to the disk."""
+    """Flush a written file's data to the disk (of a directory: its entries)."""
     fd = os.open(path, os.O_RDONLY)
     try:
         os.fsync(fd)
@@ -75,12 +75,8 @@ def fsync_file(path: PathLike) -> None:
 
 
 def fsync_dir(path: PathLike) -> None:
-    """Flush a directory's entries (a rename into it) to the disk."""
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
+    """Flush a directory's entries (a rename into it) to the disk: a directory opens and syncs as a file."""
+    fsync_file(path)
 
 
 def same_file(a: PathLike, b: PathLike) -> bool:
