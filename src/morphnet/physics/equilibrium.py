@@ -461,7 +461,7 @@ def _initial_tangent(scene: Scene, u: Tensor, theta: Tensor, stage: str) -> Tens
     g1 = scene.evaluate(theta, u1, 1)[1]
     assert g0 is not None and g1 is not None and hess is not None
     k = scene.tensors(u.dtype, u.device).stiffness
-    t, pd = hess.solve_shifted(g0 - g1, torch.zeros_like(u[:, 0]), k)
+    t, pd = hess.solve_shifted(g0 - g1, g0.new_zeros(g0.shape[0]), k)
     return torch.where(pd[:, None] & torch.isfinite(t), t, torch.zeros_like(t))
 
 
