@@ -21,7 +21,9 @@ from morphnet.morphology.certify import (
     _exceeds,
     _fixed_check,
     _max_changes,
+    _robust_max_certified,
     angle_between,
+    certifiable_tau,
     certify,
     certify_labels,
     companion_scene,
@@ -181,6 +183,42 @@ def test_relaxed_maximum_is_sound(planar: bool) -> None:
     assert bool((top <= count[ok]).all())
     wide = ~_exceeds(t, torch.full_like(bound, math.sin(0.3)), count, planar, coplanar=False)
     assert int(wide.sum()) < int(ok.sum())
+
+
+@pytest.mark.parametrize("factor", [2.0, 0.5])
+def test_robust_max_certificate_is_sound(factor: float) -> None:
+    """Where the robust ``max`` certificate accepts a label (τ = 2 c: links within their bands are weak at
+    τ − c; τ = c / 2: they take either sign), no random perturbation within the bands (each link rotated by
+    up to its bound) has another robust label at the same τ; and it does reject some labels."""
+    gen = torch.Generator().manual_seed(13)
+    t = _walks(60, 9, False, gen)
+    bound = torch.full(t.shape[:2], 0.01, dtype=t.dtype)
+    c = torch.sin(bound)
+    r = morse.describe(t, "max", tau=factor * float(c[0, 0]))
+    ok = _robust_max_certified(t, r, c, c, planar=False)
+    assert 0 < int(ok.sum()) < len(t)
+    trials = 100
+    rows = ok.nonzero()[:, 0].repeat_interleave(trials)
+    angle = bound[rows] * torch.rand(rows.numel(), t.shape[1], generator=gen, dtype=t.dtype)
+    got = morse.describe(_perturb(t[rows], angle, False, gen), "max", tau=r.tau[rows]).count
+    assert torch.equal(got, r.count[rows])
+
+
+def test_mag3_spatial_max_certified_at_its_tolerance() -> None:
+    """mag3_spatial: its distal section is a planar arc whose circles all pass through its pole, so the
+    exact maximum is never certified; the robust label at :func:`certifiable_tau` (twice the error bands)
+    is, almost everywhere, and it is the label at the default τ."""
+    scene = Scene.from_config("mag3_spatial")
+    u = np.random.default_rng(3).uniform(-0.045, 0.045, size=(24, 3))
+    eq = scene.solve(u)
+    labels = morse.label_all(eq.tangents, ("max", "max_exact"))
+    flags, err = certify(scene, eq, labels)
+    assert not bool(flags["max_exact"].any())
+    tau = certifiable_tau(eq.tangents, err)
+    robust = morse.describe(eq.tangents, "max", tau=tau)
+    assert bool((tau > morse.TAU).all()) and torch.equal(robust.count, labels["max"].count)
+    flags, _ = certify(scene, eq, {"max": robust})
+    assert float(flags["max"].double().mean()) > 0.9
 
 
 def test_grazing_interval_is_not_certified() -> None:

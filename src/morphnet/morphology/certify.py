@@ -19,15 +19,19 @@ of ``λ_min``. The companion costs one warm-started direct solve with half the j
 Richardson-extrapolated tangents) has another count: every link's sign along the label's direction ``v``
 is robust (``asin|v·t_k| > b_k``), and no interval between two link samples can hide extra zeros of the
 continuum's ``f(s) = v·t(s)`` (decided from the second differences of ``f``: :func:`_fixed_check`).
-``max`` and ``sampled`` also need the count to stay maximal: the largest *relaxed* count (links within
-their bands ``|w·t_k| < c_k`` take either sign; the bands add the excursion between samples) over the
+The robust ``max`` label (the largest τ-count, docs/physics.md §6.3) is certified differently: no curve within
+the bands has another robust label, from the τ-count at its direction with the bands added to ``τ`` and the
+robust maximum with them subtracted (:func:`_robust_max_certified`); labels computed at
+:func:`certifiable_tau` (twice the bands) are certified wherever they are not ambiguous and the bands are
+honest. ``max_exact`` and ``sampled`` also need the count to stay maximal: the largest *relaxed* count (links
+within their bands ``|w·t_k| < c_k`` take either sign; the bands add the excursion between samples) over the
 sphere (``sampled``: over its directions) must not exceed the label. It is exact at the vertices of the
 arrangement of the band circles (planar curves: their in-plane boundary points), found by a fast test for
-curves whose bands never overlap three at a time, else enumerated. Links perturbed independently make
-the poles of coplanar sections hopeless (every band passes through them), so runs of links coplanar to
-round-off — bent in one plane by symmetry, as the continuum is — keep planar perturbations there
-(:class:`_Groups`). The sample must also be converged and stable with ``λ_min`` above its own error
-bound, its companion converged and stable, and the label not ambiguous.
+curves whose bands never overlap three at a time, else enumerated. Links perturbed independently make the
+poles of coplanar sections hopeless (every band passes through them), so runs of links coplanar to round-off —
+bent in one plane by symmetry, as the continuum is — keep planar perturbations there (:class:`_Groups`). The
+sample must also be converged and stable with ``λ_min`` above its own error bound, its companion converged and
+stable, and the label not ambiguous.
 
 The safety factor :data:`SAFETY` was chosen from the ratio of true to estimated errors measured against
 continuum references (README, "Certified labels and hybrid prediction").
@@ -54,6 +58,7 @@ __all__ = [
     "SAFETY",
     "DiscretisationError",
     "angle_between",
+    "certifiable_tau",
     "certify",
     "certify_labels",
     "companion_scene",
@@ -72,6 +77,7 @@ _COPLANAR = 1e-8  # pair normals of three links closer than this (sine): the lin
 _PARALLEL_PAIR = 1e-7  # |t_k × t_{k+1}| below this: the pair has no plane of its own
 _GROUPS = 3  # coplanar groups per curve considered (the longest)
 _DISC = 0.1  # largest disc (rad) around a vertex the fast test of the relaxed maximum accepts
+_TAU_CAP = 0.25  # largest tolerance (sine) of a certified robust max label
 
 
 @dataclass
@@ -774,6 +780,53 @@ def _planar_points(t: Tensor, c: Tensor) -> tuple[Tensor, Tensor]:
     return torch.stack((ends.sin(), torch.zeros_like(ends), ends.cos()), -1), links
 
 
+def certifiable_tau(tangents: Tensor, error: DiscretisationError, *, safety: float = SAFETY) -> Tensor:
+    """``(B,)`` tolerance τ at which the robust ``max`` label of each sample can be certified: twice the
+    largest band half-width ``c_k`` (the error bound ``safety·ê_k`` plus the excursion between samples, as a
+    sine), at least :func:`morphnet.morphology.morse.default_tau`; the default where the error is unknown.
+
+    Label with it (``describe(tangents, "max", tau=certifiable_tau(tangents, error))``): links within their
+    bands are then weak at ``τ − c`` and strong at ``τ + c``, so :func:`certify_labels` can decide the
+    label of every admissible curve (module docstring)."""
+    t = tangents.to(error.tangent.dtype)
+    c = _bands(t, safety * error.tangent, error.inner.to(t.device), error.sigma.to(t.device)).amax(-1)
+    floor = morse.default_tau(tangents.dtype).to(t.device)
+    tau = morse.default_tau(tangents.dtype, torch.asin(c.clamp(max=1.0))).to(t.device)
+    return torch.where(error.valid.to(t.device) & (tau < _TAU_CAP), tau, floor)
+
+
+def _robust_max_certified(t: Tensor, r: morse.MorseResult, c: Tensor, b: Tensor, planar: bool) -> Tensor:
+    """``(B,)``: every admissible curve has the robust ``max`` label ``r.count`` at ``r.tau``.
+
+    Along ``w`` the continuum's ``f = w·t(s)`` is within ``b_k`` (``(B, K)``, the sine of the tangent error
+    bound) of ``w·t_k`` at the sample ``σ_k`` and within ``c_k`` around it (``c_max`` the largest). Lower
+    bound: links with ``|v·t_k| > τ + max b`` are strong at their samples in every admissible curve, so the
+    τ-count at the label's direction is at least their count. Upper bound: an admissible curve's τ-count
+    along ``w`` has at most as many changes as the links that may be strong there; where ``τ > c_max``
+    those are the links strong at ``τ − c_max`` (the others are weak in every admissible curve), so the
+    maximum over the sphere is at most the robust maximum at ``τ − c_max``; otherwise links within
+    ``c_k − τ`` of their circle may take either sign (:func:`_exceeds` with those bands).
+    """
+    assert r.tau is not None
+    tau = r.tau.to(t.dtype)
+    c_max = c.amax(-1)
+    ok = ~r.ambiguous & (tau + c_max < 2 * _TAU_CAP)
+    idx = ok.nonzero()[:, 0]
+    if idx.numel():
+        top = tau[idx] + b[idx].amax(-1)
+        ok[idx] = morse.tau_count(t[idx], r.direction[idx].to(t.dtype), top) == r.count[idx]
+    narrow = ok & (tau > c_max)
+    idx = narrow.nonzero()[:, 0]
+    if idx.numel():
+        low = tau[idx] - c_max[idx]
+        ok[idx] = morse.describe(t[idx], "max", tau=low, rho=low).count <= r.count[idx]
+    idx = (ok & ~narrow).nonzero()[:, 0]
+    if idx.numel():
+        free = (c[idx] - tau[idx, None]).clamp(min=0.0)
+        ok[idx] = ~_exceeds(t[idx], free, r.count[idx], planar)
+    return ok
+
+
 def certify_labels(
     tangents: Tensor,
     labels: Mapping[str, morse.MorseResult],
@@ -807,6 +860,10 @@ def certify_labels(
     out: dict[str, Tensor] = {}
     bands: Tensor | None = None
     for s, r in labels.items():
+        if s == "max" and r.tau is not None:  # the robust maximum of the τ-count
+            bands = _bands(t, bound, inner, sigma) if bands is None else bands
+            out[s] = _robust_max_certified(t, r, bands, torch.sin(bound.clamp(max=math.pi / 2)), planar)
+            continue
         v = r.direction.to(t.dtype)
         b = bound
         if s == "distal":
@@ -814,7 +871,7 @@ def certify_labels(
             b = bound + safety * angle_between(v, v_ext)[:, None]
         ok = _fixed_check(t, v, b, inner, s == "distal", sigma) & ~r.ambiguous
         idx = ok.nonzero()[:, 0]
-        if s in ("max", "sampled") and idx.numel():
+        if s in ("max", "max_exact", "sampled") and idx.numel():
             bands = _bands(t, bound, inner, sigma) if bands is None else bands
             ok[idx] = ~_exceeds(
                 t[idx], bands[idx], r.count[idx], planar, n_directions if s == "sampled" else 0

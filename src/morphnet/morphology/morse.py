@@ -96,6 +96,7 @@ _TOP_CANDIDATES = 8  # maximising vertex-cell candidates realised per sample for
 _PLANAR_FRACTION = 0.1  # curves within this fraction of τ/2 of a plane take the in-plane bracket
 _WALK = tuple(0.5 * 4.0**-q for q in range(22))  # arc angles tried from a corner (down to ~1e-13 rad)
 _TABLE_ELEMENTS = 1 << 24  # bound on K × P × curves of one chunk of the robust maximum
+_LOWER_DIRECTIONS = 256  # sampled directions whose τ-counts bound the robust maximum from below
 _FLOAT32_SLACK = 1e-5  # bound on |float32 − float64| of a dot product of unit vectors, with room
 _ARC_FRACTIONS = (0.25, 0.5, 0.75)  # arc points tried between a vertex and the first circle crossed
 _REFINE_ITERS = 4  # ascent steps of _refine_margin
@@ -899,14 +900,21 @@ def _exact_max(t: Tensor, chunk_size: int, return_max_set: bool) -> tuple[Tensor
 
 
 def _changes(sign: Tensor) -> Tensor:
-    """Sign changes between consecutive non-zero entries of ``sign (…, K)`` (values −1, 0, 1)."""
+    """Sign changes between consecutive non-zero entries of ``sign (…, K)`` (values −1, 0, 1).
+
+    The non-zero signs are carried forward over the zeros by a running maximum of ``2 k + (sign > 0)``
+    over the non-zero entries ``k`` (its parity is the sign of the last one); then adjacent entries are
+    compared. In int8/int16, without gathers.
+    """
     k = sign.shape[-1]
     if k < 2:
         return torch.zeros(sign.shape[:-1], dtype=torch.long, device=sign.device)
-    idx = torch.arange(k, device=sign.device).expand(sign.shape)
-    last = torch.where(sign != 0, idx, -1).cummax(-1).values[..., :-1]  # last non-zero entry ≤ j
-    prev = sign.gather(-1, last.clamp(min=0)) * (last >= 0)
-    return (prev * sign[..., 1:] < 0).sum(-1)
+    s8 = sign.to(torch.int8)
+    key_dtype = torch.int16 if 2 * k < 32767 else torch.int32
+    key = torch.arange(0, 2 * k, 2, dtype=key_dtype, device=sign.device) + (s8 > 0)
+    key = key.masked_fill_(s8 == 0, -1).cummax(-1).values
+    filled = ((key & 1) * 2 - 1).masked_fill_(key < 0, 0).to(torch.int8)
+    return ((filled[..., 1:] * filled[..., :-1]) < 0).sum(-1)
 
 
 def _strong_sign(s: Tensor, tau: Tensor) -> Tensor:
@@ -1022,53 +1030,71 @@ def _corners(ta: Tensor, tb: Tensor, n: Tensor, d: Tensor, tau: Tensor) -> _Corn
 
 
 def _corner_signs(
-    t: Tensor, ta: Tensor, tb: Tensor, n: Tensor, d: Tensor, a: Tensor, b: Tensor, thr: Tensor, tau: Tensor
+    nt: Tensor, ga: Tensor, gb: Tensor, d: Tensor, a: Tensor, b: Tensor, thr: Tensor, tau: Tensor
 ) -> tuple[Tensor, Tensor]:
     """Signs of the strong links in the region beyond each corner where links ``a`` and ``b`` are strong,
     as exact limits.
 
-    At the corner ``v`` link ``c`` is strong with ``sign(v·t_c)`` where ``|v·t_c| − τ`` exceeds the
-    rounding allowance, weak below minus it; on the circle (within it) its status is that of the region,
-    found along the bisector ``u = σ_a ĝ_a + σ_b ĝ_b`` (``ĝ`` the gradients of ``v·t_a``, ``v·t_b`` on
-    the sphere, pointing out of the two bands): strong iff ``|v·t_c|`` grows along ``u``.
+    At the corner ``v = γ n + x t_a + y t_b`` link ``c`` has ``v·t_c = γ n·t_c + x t_a·t_c + y t_b·t_c``; it
+    is strong with that sign where ``|v·t_c| − τ`` exceeds the rounding allowance, weak below minus it; on
+    the circle (within it) its status is that of the region, found along the bisector ``u = σ_a ĝ_a + σ_b
+    ĝ_b`` (``ĝ`` the gradients of ``v·t_a``, ``v·t_b`` on the sphere, pointing out of the two bands):
+    strong iff ``|v·t_c|`` grows along ``u``.
 
     Args:
-        t: ``(E, K, 3)`` tangents of each entry's curve.
-        ta, tb, n: ``(E, 3)`` the pair's tangents and unit vertex; d: ``(E,)`` ``t_a·t_b``.
-        a, b: ``(E,)`` link indices of the pair; thr: ``(E,)`` concurrency allowance of the vertex.
-        tau: ``(E, L)`` tolerances.
+        nt, ga, gb: ``(E, K)`` ``n·t_c``, ``t_a·t_c``, ``t_b·t_c`` of each entry (pair of one curve).
+        d: ``(E,)`` ``t_a·t_b``; a, b: ``(E,)`` link indices of the pair; thr: ``(E,)`` concurrency
+            allowance of the vertex; tau: ``(E, L)`` tolerances.
 
     Returns:
-        ``(E, L, 4, K)`` signs (±1 strong, 0 weak) and ``(E, L, 4)`` bool: the corner exists.
+        ``(E, L, 4, K)`` int8 signs (±1 strong, 0 weak) and ``(E, L, 4)`` bool: the corner exists.
     """
-    nt = torch.einsum("ed,ekd->ek", n, t)[:, None, None]  # (E, 1, 1, K)
-    ga = torch.einsum("ed,ekd->ek", ta, t)[:, None, None]
-    gb = torch.einsum("ed,ekd->ek", tb, t)[:, None, None]
-    c = _corners(ta[:, None], tb[:, None], n[:, None], d[:, None], tau)  # (E, L, 4, …)
-    s = c.gamma[..., None] * nt + c.x[..., None] * ga + c.y[..., None] * gb  # (E, L, 4, K)
-    s1 = torch.tensor(_SIGMA1, dtype=t.dtype, device=t.device)[:, None]
-    s2 = torch.tensor(_SIGMA2, dtype=t.dtype, device=t.device)[:, None]
+    x, y, gamma, exists = _corner_coefficients(d, tau)  # (E, L, 4)
+    s = gamma[..., None] * nt[:, None, None]
+    s.addcmul_(x[..., None], ga[:, None, None]).addcmul_(y[..., None], gb[:, None, None])  # (E, L, 4, K)
     tau_k = tau[..., None, None]  # (E, L, 1, 1)
-    scale = torch.sqrt((1.0 - tau_k * tau_k).clamp(min=1e-300))
-    gu = (s1 * (ga - s1 * tau_k * s) + s2 * (gb - s2 * tau_k * s)) / scale  # u·t_c, up to |u|
-    allowance = thr[:, None, None, None] + CONCURRENT_REL * (c.x.abs() + c.y.abs())[..., None]
-    sign = torch.where(s.abs() > allowance, s.sign(), gu.sign())
-    excess = s.abs() - tau_k
-    strong = (excess > allowance) | ((excess.abs() <= allowance) & (sign * gu > 0))
-    sign = torch.where(strong, sign, torch.zeros_like(sign))
-    links = torch.arange(t.shape[1], device=t.device)
-    sign = torch.where(links == a[:, None, None, None], s1.expand_as(sign), sign)
-    sign = torch.where(links == b[:, None, None, None], s2.expand_as(sign), sign)
-    return sign, c.exists
+    allowance = (thr[:, None, None] + CONCURRENT_REL * (x.abs() + y.abs()))[..., None]  # (E, L, 4, 1)
+    high = tau_k + allowance
+    pos, neg = s > high, s < -high
+    sign = pos.to(torch.int8) - neg.to(torch.int8)
+    unclear = (s.abs() >= tau_k - allowance) & (sign == 0)
+    if bool(unclear.any()):  # links on a circle through the corner: the limit along the bisector
+        e, lv, w, k = unclear.nonzero(as_tuple=True)
+        s1 = torch.tensor(_SIGMA1, dtype=s.dtype, device=s.device)[w]
+        s2 = torch.tensor(_SIGMA2, dtype=s.dtype, device=s.device)[w]
+        tk, sv = tau[e, lv], s[e, lv, w, k]
+        gu = s1 * (ga[e, k] - s1 * tk * sv) + s2 * (gb[e, k] - s2 * tk * sv)  # u·t_c (up to a factor > 0)
+        side = torch.where(sv.abs() > allowance[e, lv, w, 0], sv.sign(), gu.sign())
+        sign[e, lv, w, k] = torch.where(side * gu > 0, side, torch.zeros_like(side)).to(torch.int8)
+    shape = (*sign.shape[:3], 1)
+    s1 = torch.tensor(_SIGMA1, dtype=torch.int8, device=s.device)[:, None].expand(shape)
+    s2 = torch.tensor(_SIGMA2, dtype=torch.int8, device=s.device)[:, None].expand(shape)
+    sign.scatter_(-1, a[:, None, None, None].expand(shape), s1)
+    sign.scatter_(-1, b[:, None, None, None].expand(shape), s2)
+    return sign, exists
+
+
+def _corner_coefficients(d: Tensor, tau: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """``x, y, γ`` ``(…, L, 4)`` and ``exists`` of the corners of pairs with ``d (…)`` at ``tau (…, L)``
+    (see :func:`_corners`)."""
+    s1 = torch.tensor(_SIGMA1, dtype=tau.dtype, device=tau.device)
+    s2 = torch.tensor(_SIGMA2, dtype=tau.dtype, device=tau.device)
+    dd = d[..., None, None]
+    det = (1.0 - dd * dd).clamp(min=PARALLEL_EPS**2)
+    tau4 = tau[..., None]
+    x = tau4 * (s1 - dd * s2) / det
+    y = tau4 * (s2 - dd * s1) / det
+    w2 = 2.0 * tau4 * tau4 / (1.0 + dd * s1 * s2).clamp(min=PARALLEL_EPS**2)
+    return x, y, torch.sqrt((1.0 - w2).clamp(min=0.0)), w2 < 1.0
 
 
 def _corner_counts(
-    t: Tensor, ta: Tensor, tb: Tensor, n: Tensor, d: Tensor, a: Tensor, b: Tensor, thr: Tensor, tau: Tensor
+    nt: Tensor, ga: Tensor, gb: Tensor, d: Tensor, a: Tensor, b: Tensor, thr: Tensor, tau: Tensor
 ) -> Tensor:
     """τ-counts ``(E, L, 4)`` (float, −1 where the corner does not exist) of the regions of
     :func:`_corner_signs` (same arguments)."""
-    sign, exists = _corner_signs(t, ta, tb, n, d, a, b, thr, tau)
-    return torch.where(exists, _changes(sign).to(t.dtype), -1.0)
+    sign, exists = _corner_signs(nt, ga, gb, d, a, b, thr, tau)
+    return torch.where(exists, _changes(sign).to(nt.dtype), -1.0)
 
 
 def _planar_maxima(t: Tensor, normal: Tensor, tau: Tensor) -> tuple[Tensor, Tensor]:
@@ -1169,11 +1195,11 @@ def _walk(t: Tensor, cand: tuple[Tensor, ...], tau: Tensor) -> tuple[Tensor, Ten
     ta, tb, n, d, wedge, a, b, thr = cand
     n_curves, width = wedge.shape
     flat = n_curves * width
+    nt, ga, gb = (torch.einsum("bcd,bkd->bck", x, t).reshape(flat, -1) for x in (n, ta, tb))
     sign, _ = _corner_signs(
-        t.repeat_interleave(width, 0),
-        ta.reshape(flat, 3),
-        tb.reshape(flat, 3),
-        n.reshape(flat, 3),
+        nt,
+        ga,
+        gb,
         d.reshape(flat),
         a.reshape(flat),
         b.reshape(flat),
@@ -1181,7 +1207,7 @@ def _walk(t: Tensor, cand: tuple[Tensor, ...], tau: Tensor) -> tuple[Tensor, Ten
         tau.repeat_interleave(width)[:, None],
     )  # (BC, 1, 4, K)
     sign = sign[:, 0].gather(1, wedge.reshape(flat, 1, 1).expand(-1, 1, t.shape[1]))[:, 0]
-    sign = sign.reshape(n_curves, width, -1)
+    sign = sign.reshape(n_curves, width, -1).to(t.dtype)
     c = _corners(ta, tb, n, d, tau[:, None])
     take = wedge[..., None]
     v0 = c.v.gather(2, take[..., None].expand(-1, -1, 1, 3))[:, :, 0]
@@ -1204,14 +1230,28 @@ def _walk(t: Tensor, cand: tuple[Tensor, ...], tau: Tensor) -> tuple[Tensor, Ten
     return v.gather(2, q[..., None, None].expand(-1, -1, 1, 3))[:, :, 0], key
 
 
+class _General(NamedTuple):
+    """Vertex and corner tables of the general (non-planar) curves ``g`` of a chunk."""
+
+    g: Tensor  # (g,) their rows in the chunk
+    tables: tuple[Tensor, ...]  # t_a, t_b, n (3, P, g); d, thr (P, g); Gram matrices (g, K, K)
+    wedge_count: Tensor  # (g, 4P) fast wedge counts (valid at every level), −1 where slow or invalid
+    proxy: Tensor  # (g, 4P) margin proxy of every (vertex, wedge)
+    p_idx: Tensor  # (E,) pair of each slow entry
+    b_idx: Tensor  # (E,) its curve (index into g)
+    slow_vals: Tensor  # (E, 4, 3) counts of the slow corners per level (−1: none or not evaluated)
+    hi_known: Tensor  # (g,) bool: the maximum at τ + ρ is known
+    limit: Tensor  # (P, g) clearance a vertex needs for its wedge counts to hold at its corners
+    sampled: tuple[Tensor, Tensor]  # (g, 3, 3) best sampled direction per level and (g, 3) its count
+
+
 def _robust_chunk(t: Tensor, levels: Tensor) -> _Robust:
     """:func:`_robust_max` on one chunk of unit float64 tangents ``t (b, K, 3)``, ``levels (b, 3)``."""
     b, n_links = t.shape[:2]
-    dev, dt = t.device, t.dtype
+    dev = t.device
     s0 = (t * t[:, :1]).sum(-1)
     maxima = _changes(_strong_sign(s0[:, None], levels[..., None]))  # (b, 3): the base tangent
-    fixed = [t[:, :1].expand(b, 3, 3).clone()]  # directions with known counts, one per level
-    fixed_count = [maxima.clone()]
+    fixed = [(t[:, :1].expand(b, 3, 3).clone(), maxima.clone())]  # (directions, counts) per level
     pairs = _pair_tables(n_links, dev)
     if pairs.a.numel() == 0:
         return _Robust(maxima, t[:, 0].clone(), torch.zeros(b, dtype=torch.bool, device=dev))
@@ -1219,14 +1259,12 @@ def _robust_chunk(t: Tensor, levels: Tensor) -> _Robust:
     ta, tb = tl.index_select(1, pairs.a), tl.index_select(1, pairs.b)  # (3, P, b)
     cross = _cross0(ta, tb)
     size = torch.sqrt(cross[0] ** 2 + cross[1] ** 2 + cross[2] ** 2)  # (P, b)
-    everyone = torch.arange(b, device=dev)
     s_max, p_max = size.max(0)
-    normal = cross[:, p_max, everyone].T / s_max.clamp(min=PARALLEL_EPS)[:, None]
+    normal = cross[:, p_max, torch.arange(b, device=dev)].T / s_max.clamp(min=PARALLEL_EPS)[:, None]
     off_plane = (t * normal[:, None]).sum(-1).abs().amax(-1)
-    spread = s_max > PARALLEL_EPS
-    general = spread.clone()
+    general = s_max > PARALLEL_EPS
     # (nearly) planar curves: the in-plane maxima of the projected curve bracket the maximum
-    flat = (spread & (off_plane <= _PLANAR_FRACTION * levels[:, 0])).nonzero()[:, 0]
+    flat = (general & (off_plane <= _PLANAR_FRACTION * levels[:, 0])).nonzero()[:, 0]
     if flat.numel():
         tp = t[flat] - (t[flat] * normal[flat, None]).sum(-1, keepdim=True) * normal[flat, None]
         tp = tp / torch.linalg.vector_norm(tp, dim=-1, keepdim=True)
@@ -1237,121 +1275,213 @@ def _robust_chunk(t: Tensor, levels: Tensor) -> _Robust:
         rows = flat[done]
         maxima[rows] = torch.maximum(maxima[rows], top[done, :3])
         general[rows] = False
-        pad_dir = t[:, :1].expand(b, 3, 3).clone()
-        pad_count = torch.full_like(maxima, -1)
+        pad_dir, pad_count = t[:, :1].expand(b, 3, 3).clone(), torch.full_like(maxima, -1)
         pad_dir[rows], pad_count[rows] = dirs[done, :3], top[done, :3]
-        fixed.append(pad_dir)
-        fixed_count.append(pad_count)
-    corner_proxy = None
+        fixed.append((pad_dir, pad_count))
     g = general.nonzero()[:, 0]
-    if g.numel():
-        whole = g.numel() == b
-        tg = t if whole else t[g]
-        tlg, tag, tbg, crg, szg = (x if whole else x[..., g] for x in (tl, ta, tb, cross, size))
-        lvg = levels[g]
-        valid = szg > PARALLEL_EPS
-        safe = szg.clamp(min=PARALLEL_EPS)
-        n = crg / safe
-        d = tag[0] * tbg[0] + tag[1] * tbg[1] + tag[2] * tbg[2]  # (P, g)
-        thr = CONCURRENT_ABS + CONCURRENT_REL / safe
-        tau_hi = lvg[:, 2][None]
-        radius = tau_hi * torch.sqrt(2.0 / (1.0 - d.abs()).clamp(min=PARALLEL_EPS**2))
-        limit = thr + tau_hi + 1.01 * radius
-        counts, clearance, crowded = _fast_wedges(tlg, n, limit, valid)
-        slow = (crowded | (radius >= CORNER_CAP)) & valid
-        counts = torch.where(valid & ~slow, counts, -1.0)  # (4, P, g): valid at every level
-        wedge_count = counts.permute(2, 1, 0).reshape(g.numel(), -1)  # (g, 4P), index 4 p + wedge
-        fast = wedge_count.amax(-1).long()
-        p_idx, b_idx = slow.nonzero(as_tuple=True)
-        slow_vals = None
-        if p_idx.numel():
-            # τ/2 first: where neither a slow corner nor the base tangent beats the other candidates at
-            # τ + ρ there, the maxima are equal at every level (they only fall as the tolerance grows),
-            # and the slow corners need no other level
-            floor = torch.maximum(fast, maxima[g, 2])
-            tables = (tag, tbg, n, d, thr)
-            slow_vals = t.new_full((p_idx.numel(), 4, 3), -1.0)
-            slow_vals[..., :1] = _slow_corners(tg, tables, pairs, p_idx, b_idx, lvg[:, :1])
-            top = torch.full_like(floor, -1).scatter_reduce(
-                0, b_idx, slow_vals[..., 0].amax(-1).long(), "amax"
-            )
-            beats = torch.maximum(top, maxima[g, 0]) > floor
-            redo = beats[b_idx]
-            if bool(redo.any()):
-                slow_vals[redo, :, 1:] = _slow_corners(
-                    tg, tables, pairs, p_idx[redo], b_idx[redo], lvg[:, 1:]
-                )
-            per_curve = torch.full_like(maxima[g], -1)
-            per_curve = per_curve.scatter_reduce(
-                0, b_idx[:, None].expand(-1, 3), slow_vals.amax(1).long(), "amax"
-            )
-            maxima[g] = torch.maximum(maxima[g], per_curve)
-        maxima[g] = torch.maximum(maxima[g], fast[:, None])
-        dot = d.T  # (g, P)
-        h_same = torch.sqrt(((1.0 + dot) / 2).clamp(min=0.0))
-        h_diff = torch.sqrt(((1.0 - dot) / 2).clamp(min=0.0))
-        clr = clearance.T
-        q_same, q_diff = clr * h_same / (1.0 + h_same), clr * h_diff / (1.0 + h_diff)
-        proxy = torch.stack([q_same, q_diff, q_diff, q_same], -1)  # (g, P, 4)
-        corner_proxy = proxy.reshape(g.numel(), -1)
-        corner_tables = (tag, tbg, n, d, thr)
+    gen = _general_maxima(t, levels, maxima, g, pairs, (tl, ta, tb, cross, size)) if g.numel() else None
+    if gen is not None:
+        pad_dir, pad_count = t[:, :1].expand(b, 3, 3).clone(), torch.full_like(maxima, -1)
+        pad_dir[g], pad_count[g] = gen.sampled
+        fixed.append((pad_dir, pad_count))
     # realise: at τ + ρ where the maximum holds there (a cap of radius ρ), else at τ
-    level = torch.where(maxima[:, 2] == maxima[:, 1], 2, 1)
-    target = maxima.gather(1, level[:, None])[:, 0]
-    tau_r = levels.gather(1, level[:, None])[:, 0]
-    best_key = torch.full((b,), -2.0, dtype=dt, device=dev)
-    best_dir = t[:, 0].clone()
-    for dirs, cnt in zip(fixed, fixed_count, strict=True):
-        v = dirs.gather(1, level[:, None, None].expand(-1, 1, 3))[:, 0]
-        ok = cnt.gather(1, level[:, None])[:, 0] == target
-        key = torch.where(ok, _strong_margin(t, v, tau_r), -1.0)
-        better = key > best_key
-        best_key, best_dir = torch.where(better, key, best_key), torch.where(better[:, None], v, best_dir)
-    if corner_proxy is not None:
-        lg = level[g]
-        cc = wedge_count
-        if slow_vals is not None:  # the slow corners' counts at each curve's level
-            cc = cc.clone()
-            flat = p_idx[:, None] * 4 + torch.arange(4, device=dev)
-            cc[b_idx[:, None], flat] = slow_vals.gather(2, lg[b_idx][:, None, None].expand(-1, 4, 1))[..., 0]
-        rank = _distinct(torch.where(cc == target[g][:, None], corner_proxy.clamp(0.0, 0.5) + 1.0, -1.0))
+    hi_known = torch.ones(b, dtype=torch.bool, device=dev)
+    if gen is not None:
+        hi_known[g] = gen.hi_known
+    level = torch.where(hi_known & (maxima[:, 2] == maxima[:, 1]), 2, 1)
+    everyone = torch.arange(b, device=dev)
+    direction, found = _realise_at(t, everyone, level, maxima, levels, fixed, gen, pairs)
+    if gen is not None and not bool(gen.hi_known.all()):
+        # the maximum at τ + ρ, deferred: where the label's direction keeps its count there it is the
+        # label; elsewhere its slow corners are evaluated and the label realised again if it holds there
+        rows = g[~gen.hi_known]
+        s = (t[rows] * direction[rows, None]).sum(-1)
+        held = _changes(_strong_sign(s, levels[rows, 2:])) == maxima[rows, 1]
+        maxima[rows[held], 2] = maxima[rows[held], 1]
+        rest = rows[~held]
+        if rest.numel():
+            position = torch.full((b,), -1, dtype=torch.long, device=dev)
+            position[g] = torch.arange(g.numel(), device=dev)
+            pick = (position[rest][:, None] == gen.b_idx[None]).any(0)
+            if bool(pick.any()):
+                lvg = levels[g]
+                gen.slow_vals[pick, :, 2:] = _slow_corners(
+                    t[g],
+                    gen.tables,
+                    pairs,
+                    gen.p_idx[pick],
+                    gen.b_idx[pick],
+                    lvg[:, 2:],
+                    gen.limit,
+                    maxima[g, 2],
+                )
+                top = torch.full((g.numel(),), -1, dtype=torch.long, device=dev).scatter_reduce(
+                    0, gen.b_idx[pick], gen.slow_vals[pick, :, 2].amax(-1).long(), "amax"
+                )
+                maxima[g, 2] = torch.maximum(maxima[g, 2], top)
+            again = rest[maxima[rest, 2] == maxima[rest, 1]]
+            if again.numel():
+                v, ok = _realise_at(t, again, torch.full_like(again, 2), maxima, levels, fixed, gen, pairs)
+                direction[again] = torch.where(ok[:, None], v, direction[again])
+                found[again] |= ok
+    return _Robust(maxima, direction, ~found)
+
+
+def _general_maxima(
+    t: Tensor, levels: Tensor, maxima: Tensor, g: Tensor, pairs: _Pairs, tables: tuple[Tensor, ...]
+) -> _General:
+    """Maxima of the general curves ``g`` of a chunk from their vertices and corners (updates ``maxima``
+    in place): the fast wedge counts, and the slow corners at ``τ/2``, then at ``τ`` where one of them
+    beats the other candidates (the maximum at ``τ + ρ`` is left to :func:`_robust_chunk`)."""
+    dev = t.device
+    whole = g.numel() == t.shape[0]
+    tg = t if whole else t[g]
+    tlg, tag, tbg, crg, szg = (x if whole else x[..., g] for x in tables)
+    lvg = levels[g]
+    valid = szg > PARALLEL_EPS
+    safe = szg.clamp(min=PARALLEL_EPS)
+    n = crg / safe
+    d = tag[0] * tbg[0] + tag[1] * tbg[1] + tag[2] * tbg[2]  # (P, g)
+    thr = CONCURRENT_ABS + CONCURRENT_REL / safe
+    tau_hi = lvg[:, 2][None]
+    radius = tau_hi * torch.sqrt(2.0 / (1.0 - d.abs()).clamp(min=PARALLEL_EPS**2))
+    limit = thr + tau_hi + 1.01 * radius
+    counts, clearance, crowded = _fast_wedges(tlg, n, limit, valid)
+    slow = (crowded | (radius >= CORNER_CAP)) & valid
+    counts = torch.where(valid & ~slow, counts, -1.0)  # (4, P, g): valid at every level
+    wedge_count = counts.permute(2, 1, 0).reshape(g.numel(), -1)  # (g, 4P), index 4 p + wedge
+    maxima[g] = torch.maximum(maxima[g], wedge_count.amax(-1).long()[:, None])
+    p_idx, b_idx = slow.nonzero(as_tuple=True)
+    # where most vertices are slow (large τ), a few sampled directions give lower bounds that let most
+    # slow corners be skipped
+    dirs = fibonacci_sphere(_LOWER_DIRECTIONS, dtype=t.dtype, device=dev)
+    sampled = (t.new_zeros(g.numel(), 3, 3), torch.full_like(maxima[g], -1))
+    many = (slow.sum(0) > max(_LOWER_DIRECTIONS // 4, slow.shape[0] // 8)).nonzero()[:, 0]
+    if many.numel():
+        s = torch.einsum("gkd,nd->gnk", tg[many], dirs)
+        best, pick = _changes(_strong_sign(s[:, None], lvg[many, :, None, None])).max(-1)  # (m, 3)
+        sampled[0][many], sampled[1][many] = dirs[pick], best
+        maxima[g[many]] = torch.maximum(maxima[g[many]], best)
+    slow_vals = t.new_full((p_idx.numel(), 4, 3), -1.0)
+    hi_known = torch.ones(g.numel(), dtype=torch.bool, device=dev)
+    tables_g = (tag, tbg, n, d, thr, torch.bmm(tg, tg.transpose(1, 2)) if p_idx.numel() else tg)
+    if p_idx.numel():
+        # τ/2 first: where neither a slow corner nor the base tangent beats the other candidates at
+        # τ + ρ there, the maxima are equal at every level (they only fall as the tolerance grows),
+        # and the slow corners need no other level
+        known = maxima[g]  # lower bounds at each level: base tangent, fast wedges, sampled directions
+        slow_vals[..., :1] = _slow_corners(tg, tables_g, pairs, p_idx, b_idx, lvg[:, :1], limit, known[:, 0])
+        top = torch.full_like(known[:, 0], -1).scatter_reduce(
+            0, b_idx, slow_vals[..., 0].amax(-1).long(), "amax"
+        )
+        beats = torch.maximum(top, known[:, 0]) > known[:, 2]
+        hi_known = ~beats
+        redo = beats[b_idx]
+        if bool(redo.any()):
+            slow_vals[redo, :, 1:2] = _slow_corners(
+                tg, tables_g, pairs, p_idx[redo], b_idx[redo], lvg[:, 1:2], limit, known[:, 1]
+            )
+        per_curve = torch.full_like(maxima[g], -1).scatter_reduce(
+            0, b_idx[:, None].expand(-1, 3), slow_vals.amax(1).long(), "amax"
+        )
+        maxima[g] = torch.maximum(maxima[g], per_curve)
+    dot = d.T  # (g, P)
+    h_same = torch.sqrt(((1.0 + dot) / 2).clamp(min=0.0))
+    h_diff = torch.sqrt(((1.0 - dot) / 2).clamp(min=0.0))
+    clr = clearance.T
+    q_same, q_diff = clr * h_same / (1.0 + h_same), clr * h_diff / (1.0 + h_diff)
+    proxy = torch.stack([q_same, q_diff, q_diff, q_same], -1).reshape(g.numel(), -1)  # (g, 4P)
+    return _General(g, tables_g, wedge_count, proxy, p_idx, b_idx, slow_vals, hi_known, limit, sampled)
+
+
+def _realise_at(
+    t: Tensor,
+    rows: Tensor,
+    level: Tensor,
+    maxima: Tensor,
+    levels: Tensor,
+    fixed: list[tuple[Tensor, Tensor]],
+    gen: _General | None,
+    pairs: _Pairs,
+) -> tuple[Tensor, Tensor]:
+    """Directions ``(r, 3)`` of the chunk's curves ``rows`` whose τ-count at ``levels[level]`` is
+    ``maxima[level]`` (``level (r,)``), centred among their strong links, and ``(r,)`` bool found.
+
+    Candidates: the directions of known counts (``fixed``: the base tangent, the planar maxima), then
+    the best corners in rounds of growing width — each first through its vertex's own cell (where every
+    link is strong there the τ-count is the raw count), else by :func:`_walk`.
+    """
+    dev, dt = t.device, t.dtype
+    target = maxima[rows].gather(1, level[:, None])[:, 0]
+    tau_r = levels[rows].gather(1, level[:, None])[:, 0]
+    tr = t[rows]
+    best_key = torch.full((rows.numel(),), -2.0, dtype=dt, device=dev)
+    best_dir = tr[:, 0].clone()
+    everyone = torch.arange(rows.numel(), device=dev)
+    for dirs, cnt in fixed:
+        v = dirs[rows].gather(1, level[:, None, None].expand(-1, 1, 3))[:, 0]
+        ok = cnt[rows].gather(1, level[:, None])[:, 0] == target
+        _keep_best(
+            best_key,
+            best_dir,
+            everyone,
+            v[:, None],
+            torch.where(ok, _strong_margin(tr, v, tau_r), -1.0)[:, None],
+        )
+    if gen is not None:
+        position = torch.full((t.shape[0],), -1, dtype=torch.long, device=dev)
+        position[gen.g] = torch.arange(gen.g.numel(), device=dev)
+        sub = (position[rows] >= 0).nonzero()[:, 0]  # rows with corners (index into rows)
+        gi = position[rows[sub]]  # their index into g
+        cc = gen.wedge_count[gi]
+        if gen.p_idx.numel():  # the slow corners' counts at each curve's level
+            mine = (gi[:, None] == gen.b_idx[None]).any(0)
+            if bool(mine.any()):
+                local = torch.full((gen.g.numel(),), -1, dtype=torch.long, device=dev)
+                local[gi] = torch.arange(gi.numel(), device=dev)
+                e_rows = local[gen.b_idx[mine]]
+                col = gen.p_idx[mine][:, None] * 4 + torch.arange(4, device=dev)
+                lev = level[sub][e_rows]
+                cc = cc.clone()
+                cc[e_rows[:, None], col] = gen.slow_vals[mine].gather(2, lev[:, None, None].expand(-1, 4, 1))[
+                    ..., 0
+                ]
+        rank = _distinct(torch.where(cc == target[sub][:, None], gen.proxy[gi].clamp(0.0, 0.5) + 1.0, -1.0))
         width, k, start = rank.shape[1], _TOP_CANDIDATES, 0
-        rows = torch.arange(g.numel(), device=dev)
-        tag, tbg, n, d, thr = corner_tables
-        while rows.numel() and start < width:
+        tag, tbg, n, d, thr, _ = gen.tables
+        live_rows = torch.arange(sub.numel(), device=dev)
+        while live_rows.numel() and start < width:
             stop = min(start + k, width)
-            idx = rank[rows].topk(stop, dim=-1).indices[:, start:]
-            live = rank[rows].gather(1, idx) > 0
+            idx = rank[live_rows].topk(stop, dim=-1).indices[:, start:]
+            live = rank[live_rows].gather(1, idx) > 0
             pair, wedge = idx // 4, idx % 4
-            gr = g[rows]
+            col = gi[live_rows][:, None]
             cand = (
-                tag[:, pair, rows[:, None]].permute(1, 2, 0),
-                tbg[:, pair, rows[:, None]].permute(1, 2, 0),
-                n[:, pair, rows[:, None]].permute(1, 2, 0),
-                d[pair, rows[:, None]],
+                tag[:, pair, col].permute(1, 2, 0),
+                tbg[:, pair, col].permute(1, 2, 0),
+                n[:, pair, col].permute(1, 2, 0),
+                d[pair, col],
                 wedge,
                 pairs.a[pair],
                 pairs.b[pair],
-                thr[pair, rows[:, None]],
+                thr[pair, col],
             )
-            # the vertex's own cell first (cheap): inside it with every link strong, the τ-count is the
-            # raw count; the walk from the corner where that fails
-            v, count, margin = _realise(t[gr], cand[2], cand[0], cand[1], cand[7][..., None], wedge)
+            r_idx = sub[live_rows]  # index into rows
+            v, count, margin = _realise(tr[r_idx], cand[2], cand[0], cand[1], cand[7][..., None], wedge)
             sine = torch.sin(margin)
-            ok = live & (count == target[gr][:, None].to(count.dtype)) & (sine > tau_r[gr][:, None])
-            _keep_best(best_key, best_dir, gr, v, torch.where(ok, sine, -1.0))
-            walk = best_key[gr] < 0
+            ok = live & (count == target[r_idx][:, None].to(count.dtype)) & (sine > tau_r[r_idx][:, None])
+            _keep_best(best_key, best_dir, r_idx, v, torch.where(ok, sine, -1.0))
+            walk = best_key[r_idx] < 0
             if bool(walk.any()):
-                sub = (x[walk] for x in cand)
-                v, key = _walk(t[gr[walk]], tuple(sub), tau_r[gr[walk]])
-                _keep_best(best_key, best_dir, gr[walk], v, torch.where(live[walk], key, -1.0))
+                v, key = _walk(tr[r_idx[walk]], tuple(x[walk] for x in cand), tau_r[r_idx[walk]])
+                _keep_best(best_key, best_dir, r_idx[walk], v, torch.where(live[walk], key, -1.0))
             more = live.all(-1) & (stop < width)
-            rows = rows[(best_key[gr] < 0) & more]
+            live_rows = live_rows[(best_key[r_idx] < 0) & more]
             start, k = stop, 4 * k
-    strong = (t * best_dir[:, None]).sum(-1).abs() > tau_r[:, None]
+    strong = (tr * best_dir[:, None]).sum(-1).abs() > tau_r[:, None]
     found = best_key >= 0
-    refined = _refine_margin(t, best_dir, strong)
-    return _Robust(maxima, torch.where(found[:, None], refined, best_dir), ~found)
+    refined = _refine_margin(tr, best_dir, strong)
+    return torch.where(found[:, None], refined, best_dir), found
 
 
 def _keep_best(best_key: Tensor, best_dir: Tensor, rows: Tensor, v: Tensor, key: Tensor) -> None:
@@ -1365,24 +1495,58 @@ def _keep_best(best_key: Tensor, best_dir: Tensor, rows: Tensor, v: Tensor, key:
 
 
 def _slow_corners(
-    t: Tensor, tables: tuple[Tensor, ...], pairs: _Pairs, p_idx: Tensor, b_idx: Tensor, tau: Tensor
+    t: Tensor,
+    tables: tuple[Tensor, ...],
+    pairs: _Pairs,
+    p_idx: Tensor,
+    b_idx: Tensor,
+    tau: Tensor,
+    limit: Tensor,
+    floor: Tensor,
 ) -> Tensor:
     """:func:`_corner_counts` of the entries ``(p_idx, b_idx)`` (pair, curve) at tolerances ``tau (b, L)``,
-    in blocks of bounded memory; ``tables``: ``(t_a, t_b, n)`` ``(3, P, b)``, ``d`` and ``thr`` ``(P, b)``.
+    in blocks of bounded memory; ``tables``: ``(t_a, t_b, n)`` ``(3, P, b)``, ``d`` and ``thr`` ``(P, b)``
+    and the Gram matrices ``(b, K, K)``.
+
+    An entry whose corners cannot beat ``floor (b,)`` (a count attained at every level asked for) is
+    skipped: near the vertex every link beyond ``limit (P, b)`` keeps the sign of ``n·t_c`` (or is weak,
+    which only removes changes), so the count is at most that of the sequence whose other links take
+    either sign (:func:`_free_changes`).
 
     Returns:
-        ``(E, 4, L)`` counts (float, −1 where the corner does not exist).
+        ``(E, 4, L)`` counts (float, −1 where the corner does not exist or the entry was skipped).
     """
-    ta, tb, n, d, thr = tables
-    out = t.new_empty(p_idx.numel(), 4, tau.shape[1])
+    _, _, n, d, thr, gram = tables
+    out = t.new_full((p_idx.numel(), 4, tau.shape[1]), -1.0)
     step = max(1, _BLOCK_ELEMENTS // (4 * tau.shape[1] * t.shape[1]))
+    links = torch.arange(t.shape[1], device=t.device)
     for e0 in range(0, p_idx.numel(), step):
         pe, be = p_idx[e0 : e0 + step], b_idx[e0 : e0 + step]
-        out[e0 : e0 + step] = _corner_counts(
-            t[be], ta[:, pe, be].T, tb[:, pe, be].T, n[:, pe, be].T, d[pe, be], pairs.a[pe], pairs.b[pe],
-            thr[pe, be], tau[be],
-        ).transpose(1, 2)  # fmt: skip
+        a, b = pairs.a[pe], pairs.b[pe]
+        nt = torch.einsum("ed,ekd->ek", n[:, pe, be].T, t[be])
+        free = (nt.abs() <= limit[pe, be, None]) | (links == a[:, None]) | (links == b[:, None])
+        keep = (_free_changes(free, nt > 0) > floor[be]).nonzero()[:, 0]
+        if keep.numel() == 0:
+            continue
+        pe, be, a, b = pe[keep], be[keep], a[keep], b[keep]
+        out[e0 + keep] = _corner_counts(
+            nt[keep], gram[be, a], gram[be, b], d[pe, be], a, b, thr[pe, be], tau[be]
+        ).transpose(1, 2)
     return out
+
+
+def _free_changes(free: Tensor, positive: Tensor) -> Tensor:
+    """Largest number of sign changes of sequences ``(…, K)`` whose ``free`` entries take either sign and
+    the others the sign ``positive`` says: all ``K − 1`` steps, less one for every pair of consecutive fixed
+    entries whose distance has the wrong parity for their signs (equal signs need an even number of steps,
+    opposite ones an odd number)."""
+    k = free.shape[-1]
+    idx = torch.arange(k, device=free.device).expand_as(free)
+    alternated = positive ^ (idx % 2 == 1)
+    last = torch.where(free, -1, idx).cummax(-1).values
+    prev = torch.cat([torch.full_like(last[..., :1], -1), last[..., :-1]], -1)
+    lost = ~free & (prev >= 0) & (alternated.gather(-1, prev.clamp(min=0)) != alternated)
+    return (k - 1) - lost.sum(-1)
 
 
 def _strong_margin(t: Tensor, v: Tensor, tau: Tensor) -> Tensor:
