@@ -173,6 +173,7 @@ def test_predict_cli_fallback(trained_run, tmp_path: Path, capsys) -> None:
     arr = np.load(tmp_path / "p.npy", allow_pickle=False)
     assert arr["fallback"].all()
     assert "solved and labelled exactly" in capsys.readouterr().out
+    args.append("overwrite=true")  # p.npy exists now: an existing output is replaced only when asked
     summary = run(predict_cfg([*args, "fallback=exact", "error_rate=0.01"]))
     assert 0 <= summary["fallback_rate"] < 1
     sure = run(predict_cfg([*args, "fallback=exact", "error_rate=0.01", "confidence=0.95"]))
