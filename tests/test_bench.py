@@ -173,6 +173,7 @@ def test_a_failing_suite_is_reported_and_the_others_kept(tmp_path: Path) -> None
             "labeller.n_directions=[20]",
             "labeller.repeats=1",
             "labeller.equilibria.n=0",
+            "labeller.robustness.n=0",
         ],
     )
     text = run(cfg).read_text()

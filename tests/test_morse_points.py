@@ -102,6 +102,24 @@ def test_margin_and_ambiguity() -> None:
     assert torch.equal(got.upper, got.count) and got.critical_arclengths().shape == (5, 2)
 
 
+def test_noise_free_max_is_the_robust_label(equilibria) -> None:
+    """Noise-free points, "max": the robust label of the segment directions (count, critical joints,
+    ambiguity), also where rounding-level changes of the points would move the raw maximum (mag3_spatial's
+    planar tip arc, points perturbed by 1e-12 of the length)."""
+    positions, tangents = equilibria["mag3_spatial"]
+    gen = torch.Generator().manual_seed(4)
+    scale = float((positions[:, -1] - positions[:, 0]).norm(dim=-1).max())
+    moved = positions + 1e-12 * scale * torch.randn(positions.shape, generator=gen, dtype=positions.dtype)
+    ref = morse.describe(tangents, "max")
+    for points in (positions, moved):
+        seg = points[:, 1:] - points[:, :-1]
+        robust = morse.describe(seg / seg.norm(dim=-1, keepdim=True), "max")
+        got = morse.describe_points(points, "max", noise=0.0)
+        assert torch.equal(got.count, robust.count) and torch.equal(got.critical[:, 1:-1], robust.critical)
+        assert torch.equal(got.ambiguous, robust.ambiguous)
+        assert torch.equal(got.count, ref.count)
+
+
 @pytest.mark.parametrize("scene_name", ["mag3_spatial", "mag3_planar"])
 def test_max_over_sphere_is_bounded_and_attained(scene_name: str) -> None:
     scene = Scene.from_config(scene_name)

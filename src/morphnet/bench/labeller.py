@@ -10,6 +10,11 @@ measured against the time per curve for several K. Every timing is the median of
 one warm-up run; the CPU column (process time over all threads, per curve) is the steadier figure on a
 shared machine (run with one torch thread there: spinning OpenMP workers that wait for a busy core
 multiply the time of every small op).
+
+The ``robustness`` measurement (:func:`robustness`) labels a spatial scene's equilibria with the robust
+``max`` (docs/physics.md §6.3) and compares the label with float32 copies of the tangents, tangents
+perturbed at rounding level and the same fields solved on a finer chain — at the default τ and at the τ
+of the discretisation error estimate — and times it against ``max_exact``.
 """
 
 from __future__ import annotations
@@ -59,6 +64,15 @@ class LabellerBenchConfig:
     equilibria: dict[str, Any] = field(
         default_factory=lambda: {"scene": "mag3_spatial", "n": 1000, "seed": 0}
     )
+    robustness: dict[str, Any] = field(
+        default_factory=lambda: {
+            "scene": "mag3_spatial",
+            "n": 10_000,
+            "n_joints": 80,
+            "perturbation": 1e-12,
+            "seed": 0,
+        }
+    )
 
     def __post_init__(self) -> None:
         for name in ("n_links", "n_fixed", "n_max", "n_sampled", "repeats"):
@@ -71,6 +85,13 @@ class LabellerBenchConfig:
         unknown = sorted(set(self.equilibria) - {"scene", "n", "seed"})
         if unknown:
             raise ValueError(f"labeller.equilibria: unknown key {unknown[0]!r} (allowed: n, scene, seed)")
+        self.robustness = dict(self.robustness or {})
+        allowed = {"scene", "n", "n_joints", "perturbation", "seed"}
+        unknown = sorted(set(self.robustness) - allowed)
+        if unknown:
+            raise ValueError(
+                f"labeller.robustness: unknown key {unknown[0]!r} (allowed: {', '.join(sorted(allowed))})"
+            )
 
 
 def random_walk(batch: int, n_links: int, step: float, seed: int) -> torch.Tensor:
@@ -169,19 +190,24 @@ def bench_labeller(cfg: LabellerBenchConfig, echo: Echo = print) -> dict[str, An
     )
     spatial = random_walk(cfg.n_max, cfg.n_links, cfg.step, seed=1)
     rows.append(
-        throughput('describe, "max" (exact)', lambda: morse.describe(spatial, "max"), cfg.n_max, repeats)
+        throughput('describe, "max_exact"', lambda: morse.describe(spatial, "max_exact"), cfg.n_max, repeats)
     )
-    res = morse.describe(spatial, "max")
+    res = morse.describe(spatial, "max_exact")
     assert torch.equal(morse.morse_number(spatial, res.direction), res.count)
     echo(f"exact max on {cfg.n_max} curves: {rows[-1]['curves_per_s']:.3g}/s")
+    exact_row = rows[-1]
+    rows.append(
+        throughput('describe, "max" (robust)', lambda: morse.describe(spatial, "max"), cfg.n_max, repeats)
+    )
+    echo(f"robust max on {cfg.n_max} curves: {rows[-1]['curves_per_s']:.3g}/s")
     sample = spatial[: cfg.n_sampled]
     exact = res.count[: cfg.n_sampled]
     exact_rows = [
         {
             "source": "random walk",
             "curves": len(sample),
-            "us_per_curve": rows[-1]["us_per_curve"],
-            "cpu_us_per_curve": rows[-1]["cpu_us_per_curve"],
+            "us_per_curve": exact_row["us_per_curve"],
+            "cpu_us_per_curve": exact_row["cpu_us_per_curve"],
             "mean_count": float(exact.double().mean()),
             "ambiguous": float(res.ambiguous[: cfg.n_sampled].double().mean()),
         }
@@ -196,8 +222,8 @@ def bench_labeller(cfg: LabellerBenchConfig, echo: Echo = print) -> dict[str, An
     if n_eq > 0:
         name = str(cfg.equilibria.get("scene", "mag3_spatial"))
         tangents, solve_s = equilibrium_tangents(name, n_eq, int(cfg.equilibria.get("seed", 0)))
-        wall, cpu = measure(lambda: morse.describe(tangents, "max"), repeats)
-        res_eq = morse.describe(tangents, "max")
+        wall, cpu = measure(lambda: morse.describe(tangents, "max_exact"), repeats)
+        res_eq = morse.describe(tangents, "max_exact")
         source = f"{name} equilibria"
         exact_rows.append(
             {
@@ -228,7 +254,89 @@ def bench_labeller(cfg: LabellerBenchConfig, echo: Echo = print) -> dict[str, An
         "mean_exact_count": float(res.count.to(torch.float64).mean()),
         "ambiguous_exact": float(res.ambiguous.to(torch.float64).mean()),
     }
-    return {"env": env, "throughput": rows, "exact": exact_rows, "sampled": sampled, "equilibria": eq_info}
+    robust: dict[str, Any] = {}
+    if int(cfg.robustness.get("n", 0) or 0) > 0:
+        robust = robustness(cfg.robustness, min(repeats, 3), echo)
+    return {
+        "env": env,
+        "throughput": rows,
+        "exact": exact_rows,
+        "sampled": sampled,
+        "equilibria": eq_info,
+        "robustness": robust,
+    }
+
+
+def robustness(spec: Mapping[str, Any], repeats: int = 1, echo: Echo = print) -> dict[str, Any]:
+    """The robust ``max`` label of a scene's equilibria (random fields) against copies of the same shapes:
+    float32 tangents, tangents perturbed by ``perturbation`` (independent Gaussian components,
+    renormalised) and the chain with ``n_joints`` joints; at the default τ and at the τ of the error
+    estimate (:func:`morphnet.morphology.certify.certifiable_tau`, shared by every copy). Also the time of
+    ``"max"`` against ``"max_exact"`` and the certified fractions of the ``max`` label.
+    """
+    from morphnet.bench.solver import random_fields
+    from morphnet.morphology.certify import certifiable_tau, certify, estimate_error
+
+    name = str(spec.get("scene", "mag3_spatial"))
+    n, seed = int(spec["n"]), int(spec.get("seed", 0))
+    n_fine, eps = int(spec.get("n_joints", 80)), float(spec.get("perturbation", 1e-12))
+    scene = Scene.from_config(name)
+    fine = scene.with_robot(n_joints=n_fine)
+    u = random_fields(scene, n, np.random.default_rng(seed))
+    t0 = time.perf_counter()
+    eq, eq_fine = scene.solve(u), fine.solve(u)
+    solve_s = time.perf_counter() - t0
+    ok = eq.converged & eq.stable & eq_fine.converged & eq_fine.stable
+    t = eq.tangents.double()
+    gen = torch.Generator().manual_seed(seed)
+    noisy = t + eps * torch.randn(t.shape, dtype=t.dtype, generator=gen)
+    copies = {
+        "float32": t.float(),
+        f"perturbed {eps:g}": noisy / torch.linalg.vector_norm(noisy, dim=-1, keepdim=True),
+        f"N = {n_fine}": eq_fine.tangents.double(),
+    }
+    echo(f"robustness: {int(ok.sum())}/{n} {name} fields stable at N = {scene.n_joints} and {n_fine}")
+    wall_e, cpu_e = measure(lambda: morse.describe(t[ok], "max_exact"), repeats)
+    wall_r, cpu_r = measure(lambda: morse.describe(t[ok], "max"), repeats)
+    error = estimate_error(scene, eq)
+    tolerances = {"default τ": None, "τ of the error estimate": certifiable_tau(t, error)}
+    rows, certified = [], {}
+    for label, tau in tolerances.items():
+        ref = morse.describe(t, "max", tau=tau)
+        flags, _ = certify(scene, eq, {"max": ref})
+        certified[label] = float(flags["max"][ok].double().mean())
+        for copy, tc in copies.items():
+            got = morse.describe(tc, "max", tau=tau)
+            same, flagged = (got.count == ref.count)[ok], (got.ambiguous | ref.ambiguous)[ok]
+            rows.append(
+                {
+                    "tau": label,
+                    "copy": copy,
+                    "curves": int(ok.sum()),
+                    "agree": float(same.double().mean()),
+                    "agree_or_flagged": float((same | flagged).double().mean()),
+                    "unflagged_disagreements": int((~same & ~flagged).sum()),
+                    "flagged": float(flagged.double().mean()),
+                }
+            )
+            r = rows[-1]
+            echo(
+                f"robustness, {label}, {copy}: agree {r['agree']:.4%}, or flagged {r['agree_or_flagged']:.4%}"
+            )
+    tau_e = tolerances["τ of the error estimate"]
+    assert tau_e is not None
+    return {
+        "scene": name,
+        "n": n,
+        "stable": int(ok.sum()),
+        "n_joints": [scene.n_joints, n_fine],
+        "solve_seconds": solve_s,
+        "us_per_curve": {"max_exact": 1e6 * wall_e / int(ok.sum()), "max": 1e6 * wall_r / int(ok.sum())},
+        "cpu_us_per_curve": {"max_exact": 1e6 * cpu_e / int(ok.sum()), "max": 1e6 * cpu_r / int(ok.sum())},
+        "tau_error_median": float(tau_e[ok].median()),
+        "certified": certified,
+        "rows": rows,
+    }
 
 
 def markdown(result: Mapping[str, Any]) -> str:
@@ -275,17 +383,48 @@ def markdown(result: Mapping[str, Any]) -> str:
         f"ambiguous (tiny margin) {ex['ambiguous']:.1%}"
         for ex in result["exact"]
     )
-    return "\n".join(
+    lines = [
+        head,
+        "",
+        tp,
+        "",
+        f"Sampled spherical search (the seed's method) against the exact maximum ({notes}):",
+    ]
+    lines += ["", sampled, *_robustness_markdown(result.get("robustness") or {})]
+    return "\n".join(lines)
+
+
+def _robustness_markdown(rob: Mapping[str, Any]) -> list[str]:
+    """The robust label's agreement table (empty without the measurement)."""
+    if not rob:
+        return []
+    table = markdown_table(
+        ["tolerance", "copy", "curves", "agree", "agree or flagged", "unflagged disagreements", "flagged"],
         [
-            head,
-            "",
-            tp,
-            "",
-            f"Sampled spherical search (the seed's method) against the exact maximum ({notes}):",
-            "",
-            sampled,
-        ]
+            [
+                r["tau"],
+                r["copy"],
+                r["curves"],
+                f"{r['agree']:.2%}",
+                f"{r['agree_or_flagged']:.2%}",
+                r["unflagged_disagreements"],
+                f"{r['flagged']:.2%}",
+            ]
+            for r in rob["rows"]
+        ],
     )
+    cpu = rob["cpu_us_per_curve"]
+    cert = "; ".join(f"{k} {v:.2%}" for k, v in rob["certified"].items())
+    return [
+        "",
+        f"Robust `max` label of {rob['stable']} {rob['scene']} equilibria (N = {rob['n_joints'][0]}) against "
+        f"copies of the same shapes (median τ of the error estimate {rob['tau_error_median']:.2g}):",
+        "",
+        table,
+        "",
+        f"CPU time per curve: `max` {cpu['max']:.0f} µs, `max_exact` {cpu['max_exact']:.0f} µs "
+        f"(ratio {cpu['max'] / cpu['max_exact']:.2f}); certified `max` labels: {cert}.",
+    ]
 
 
 def plot_sampled(result: Mapping[str, Any], path: Path) -> Path:

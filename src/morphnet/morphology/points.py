@@ -29,7 +29,7 @@ import torch
 from torch import Tensor
 
 from morphnet.morphology.measurements import chord_lengths, validate_points
-from morphnet.morphology.morse import as_direction, describe, distal_direction
+from morphnet.morphology.morse import MorseResult, as_direction, describe, distal_direction
 from morphnet.morphology.persistence import extrema_persistence, zigzag_count
 
 __all__ = ["FACTOR", "POINT_STRATEGIES", "TOL", "WINDOW", "PointsResult", "describe_points"]
@@ -413,11 +413,12 @@ def describe_points(
         ``"distal"``: ``v ⟂`` the tip tangent (fitted likewise at the last points) in the plane of the base
         and tip tangents (fallbacks as :func:`morphnet.morphology.morse.describe`); the heights are then flat
         at the tip, so no critical point survives in the last segment.
-        ``"max"``: the maximum over the sphere of the filtered count. Without noise it is exact (the
-        arrangement of :func:`morphnet.morphology.morse.describe` on the segment directions). With noise it is
-        **bounded**: a branch and bound over an icosahedral grid of cells (see :func:`_max_search`) returns
-        the best count found at a cell centre — attained at ``direction``, a lower bound of the maximum —
-        and a certified upper bound ``upper``; ``exact`` tells where they meet.
+        ``"max"``: the maximum over the sphere of the filtered count. Without noise it is the robust
+        maximum of :func:`morphnet.morphology.morse.describe` on the segment directions (its count — the
+        τ-count, sign changes between segments with ``|v·d_k| > τ`` — critical points and ambiguity).
+        With noise it is **bounded**: a branch and bound over an icosahedral grid of cells (see
+        :func:`_max_search`) returns the best count found at a cell centre — attained at ``direction``, a
+        lower bound of the maximum — and a certified upper bound ``upper``; ``exact`` tells where they meet.
         a vector ``(3,)`` or ``(B, 3)``: that direction.
 
     On the link end points of a noise-free PRB chain (``Equilibrium.positions``, ``noise=0``) the count
@@ -454,6 +455,7 @@ def describe_points(
     b, k = c.points.shape[:2]
     base, tip = _ends(c, window)
     upper: Tensor | None = None
+    robust: tuple[Tensor, MorseResult] | None = None
     if not isinstance(direction, str):
         v = as_direction(direction, c.points, "direction").expand(b, 3)
     elif direction == "initial":
@@ -469,7 +471,8 @@ def describe_points(
         exact = c.sigma[:, 0] == 0
         if bool(exact.any()):
             i = exact.nonzero()[:, 0]
-            v[i] = describe(_segments(c)[i], "max").direction
+            robust = (i, describe(_segments(c)[i], "max"))
+            v[i] = robust[1].direction
         noisy = (~exact).nonzero()[:, 0]
         if noisy.numel():
             sub = _Curves(c.points[noisy], c.sigma[noisy], c.n[noisy], c.order[noisy], c.arclength[noisy])
@@ -479,6 +482,14 @@ def describe_points(
             f"unknown direction strategy {direction!r}; expected one of {POINT_STRATEGIES} or a 3-vector"
         )
     ev = _evaluate(c.points, c.sigma, c.n, v, factor)
+    ambiguous = ev.margin < tol
+    if robust is not None:  # noise-free "max": the robust label of the segment directions, as describe's
+        i, r = robust
+        ev.count[i] = r.count
+        kept = torch.zeros_like(ev.kept[i])
+        kept[:, 1:-1] = r.critical
+        ev.kept[i] = kept
+        ambiguous[i] |= r.ambiguous
     if upper is None:
         upper = ev.count
     else:
@@ -500,7 +511,7 @@ def describe_points(
         smallest_kept=ev.smallest_kept,
         largest_discarded=ev.largest_discarded,
         margin=ev.margin,
-        ambiguous=ev.margin < tol,
+        ambiguous=ambiguous,
         upper=upper,
         exact=upper == ev.count,
     )
