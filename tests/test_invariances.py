@@ -5,8 +5,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 import torch
 
+from morphnet.physics.config import list_scenes
 from morphnet.physics.loads import TipForce, UniformField
 from morphnet.physics.robot import Magnet, Robot
 from morphnet.physics.scene import Scene
@@ -170,3 +172,26 @@ def test_default_rule_follows_the_branch_from_rest_where_a_fine_ramp_does() -> N
     u = [[0.0080109158034056, 0.1296612609368701, -79.4454973474489, -37.88601330161174]]
     tips = [planar.with_robot(n_joints=n).solve(u).positions[0, -1] for n in (20, 320)]
     assert float((tips[0] - tips[1]).abs().max()) < 1e-3 * planar.length
+
+
+@pytest.mark.parametrize("name", list_scenes())
+def test_default_rule_lands_where_a_fine_ramp_from_rest_does(name: str) -> None:
+    """On every shipped scene: where a fine quasi-static ramp from rest meets no fold, the default rule's
+    equilibrium is its end point (the branch the rule promises)."""
+    from morphnet.physics.feasible import random_actuations
+    from morphnet.tracing.paths import line
+    from morphnet.tracing.trace import trace
+
+    scene = Scene.from_config(name)
+    u = torch.as_tensor(random_actuations(*scene.bounds, scene.field_max, 6, np.random.default_rng(11)))
+    start = torch.zeros_like(u)
+    epm = scene.actuation_slices().get("DipoleField")
+    if epm is not None:  # the ramp keeps the magnet where it is and turns its moment up
+        position = slice(epm.start, epm.start + (epm.stop - epm.start) // 2)
+        start[:, position] = u[:, position]
+    ramp = trace(scene, line(start, u, 24))
+    smooth = ~ramp.jumped.any(1) & ramp.stable[:, -1]
+    assert int(smooth.sum()) >= 3, name
+    eq = scene.solve(u)
+    gap = (eq.theta - ramp.theta[:, -1]).abs().amax((-1, -2))
+    assert float(gap[smooth].max()) < 1e-7, (name, gap)
