@@ -864,7 +864,9 @@ class _Tracer:
         self._move(rows, theta_b, lam, energy, keep_prev=False)
         self._log(rows, s_b, Event.PITCHFORK, seg.actuation(rows, s_b), theta_b, None)
         if leave:
-            _, gs, _ = _scaled(self.scene, theta_b, seg.internal(rows, s_b), inv_sk)
+            grad = self.scene.evaluate(theta_b, seg.internal(rows, s_b), 1)[1]  # the slope needs no Hessian
+            assert grad is not None
+            gs = grad * inv_sk
             flat = theta_b.reshape(gs.shape)
             sign = tie_break_sign(phi, (phi * gs).sum(-1), inv_sk, slope_noise(phi, gs, flat, inv_sk))
             w = phi * inv_sk
