@@ -337,6 +337,54 @@ def test_uncertified_unreachable_target_fails_with_reason(planar):
     assert res.reasons[0]
 
 
+# ------------------------------------------------------------------------------------ failure reasons
+def test_kink_bound_certifies_a_local_margin_no_joint_can_reach(planar):
+    """A local margin m at joint i needs |θ_i| ≥ 2m; joint 10 bends at most 1.019 rad at 80 mT, so a
+    0.6 rad margin is certified infeasible — and no sampled equilibrium in the ball bends it further."""
+    res = inverse.solve(planar, inverse.Target(joint=10, margin=0.6))
+    assert int(res.status[0]) == int(inverse.InverseStatus.INFEASIBLE) and int(res.iterations[0]) == 0
+    assert "joint 10 bends at most" in res.reasons[0]
+    kink = np.diff(inverse.turning_bound(planar, 0.08))[9]
+    assert 1.0 < kink < 1.2
+    rng = np.random.default_rng(3)
+    d = rng.normal(size=(256, 2))
+    u = d / np.linalg.norm(d, axis=1, keepdims=True) * 0.08 * rng.uniform(0.5, 1.0, size=(256, 1))
+    assert float(planar.solve(u).theta[:, 9, 0].abs().max()) <= kink
+
+
+def test_margin_short_of_the_required_one_is_reported_as_such(planar):
+    """Joint 10 does become critical, with less than the 0.5 rad asked for: the status and the reason
+    say so (not "not critical"), and the returned shape is critical there with a margin below 0.5."""
+    res = inverse.solve(planar, inverse.Target(joint=10, margin=0.5), n_starts=2, max_iter=20)
+    assert int(res.status[0]) == int(inverse.InverseStatus.MARGIN_TOO_SMALL)
+    assert "critical with local margin" in res.reasons[0] and "< required 0.5" in res.reasons[0]
+    assert "not critical" not in res.reasons[0]
+    assert 0.0 < float(res.local_margin[0]) < 0.5
+
+
+def test_unreached_joint_and_budget_reasons(planar):
+    """Joint 15 along the distal direction is never made critical: every stop names the joint; with a
+    budget of two iterations and one start the status is MAX_ITER."""
+    res = inverse.solve(planar, inverse.Target(joint=15, direction="distal"), max_iter=8, n_starts=2)
+    assert int(res.status[0]) == int(inverse.InverseStatus.NOT_CRITICAL)
+    assert all(part.endswith("joint 15 not critical") for part in res.reasons[0].split("; "))
+    assert float(res.local_margin[0]) < 0
+    short = inverse.solve(planar, inverse.Target(joint=15, direction="distal"), max_iter=2, n_starts=1)
+    assert int(short.status[0]) == int(inverse.InverseStatus.MAX_ITER)
+    assert short.reasons[0].startswith("max iterations: joint 15 not critical")
+
+
+def test_count_target_reason_names_the_count_reached(planar):
+    """Cold starts that end on another count say which (the search fails for want of starts, not of a
+    solution: twice the starts verify it)."""
+    res = inverse.solve(planar, inverse.Target(count=2), n_starts=4)
+    assert int(res.status[0]) == int(inverse.InverseStatus.NOT_CRITICAL)
+    assert all(", not 2" in part for part in res.reasons[0].split("; ")), res.reasons
+    assert int(res.morse.count[0]) != 2
+    more = inverse.solve(planar, inverse.Target(count=2), n_starts=8)
+    assert bool(more.success[0]) and independently_verified(planar, more.u[0], inverse.Target(count=2))
+
+
 # ------------------------------------------------------------------------------------ warm-start protocol
 def test_prediction_structures_and_scores(planar):
     from morphnet.learning.surrogate import Prediction as SurrogatePrediction

@@ -19,7 +19,8 @@ class InverseStatus(IntEnum):
     SUCCESS = 0
     """Verified: the default-rule equilibrium at ``u`` is stable and meets the target."""
     NOT_CRITICAL = 1
-    """Every start stopped (stationary point of J, or verification found the joint not critical)."""
+    """Every start stopped short of the shape: the target joints without a sign change, or another count
+    (J stationary, or verification found it so)."""
     UNSTABLE = 2
     """The default-rule equilibrium at the best ``u`` is not stable (or its solve failed)."""
     BRANCH_DIFFERS = 3
@@ -30,6 +31,9 @@ class InverseStatus(IntEnum):
     """The iteration budget ran out first."""
     JUMP = 6
     """With a start state: the target is reached along the path from it only through a snap-through."""
+    MARGIN_TOO_SMALL = 7
+    """The target joints are critical (or the count is met) on the best start, but with less than the
+    required margin."""
 
 
 @dataclass

@@ -22,6 +22,8 @@ __all__ = [
     "count_roles",
     "direction_vector",
     "feasible_mask",
+    "global_margin",
+    "shortfall",
     "spec_rows",
     "target_bounds",
 ]
@@ -123,11 +125,45 @@ def feasible_mask(terms: dict[str, Tensor], spec: ObjectiveSpec, centre: float) 
     centred = (a.abs() <= centre * c.abs() / 2) | ~target
     ok_joint = (lm >= spec.margin * (1 + 1e-9)) & centred.all(-1) & (target.any(-1))
     cnt = ((s[:, :-1] * s[:, 1:]) < 0).sum(-1)
+    ok_count = (cnt == spec.count) & (global_margin(s, spec) >= spec.margin * (1 + 1e-9))
+    return torch.where(joint_rows, ok_joint, ok_count)
+
+
+def global_margin(s: Tensor, spec: ObjectiveSpec) -> Tensor:
+    """The labeller's margin ``min_k asin|v·t_k|`` ``(P,)`` of projections ``s (P, K)`` (the tip link
+    left out where the direction is ⟂ the tip)."""
     big = torch.full_like(s, 2.0)
     s_abs = torch.where(spec.distal[:, None] & (torch.arange(s.shape[1]) == s.shape[1] - 1), big, s.abs())
-    gm = torch.asin(s_abs.amin(-1).clamp(max=1.0))
-    ok_count = (cnt == spec.count) & (gm >= spec.margin * (1 + 1e-9))
-    return torch.where(joint_rows, ok_joint, ok_count)
+    return torch.asin(s_abs.amin(-1).clamp(max=1.0))
+
+
+def shortfall(terms: dict[str, Tensor], spec: ObjectiveSpec) -> list[str]:
+    """Why each tracked shape misses its target, in words (``""`` where it meets joints and margin):
+    joint rows name the target joints without a sign change or the local margin against the required
+    one; count rows the count reached or the global margin."""
+    s = terms["s"]
+    lm = local_margin(s, spec.roles)
+    cnt = ((s[:, :-1] * s[:, 1:]) < 0).sum(-1)
+    gm = global_margin(s, spec)
+    out = []
+    for r in range(s.shape[0]):
+        need = float(spec.margin[r])
+        if int(spec.count[r]) < 0:
+            joints = (spec.roles[r] > 0).nonzero()[:, 0]
+            flat = [int(j) + 1 for j in joints if float(s[r, j] * s[r, j + 1]) >= 0]
+            if flat:
+                out.append(f"joint {', '.join(map(str, flat))} not critical")
+            elif float(lm[r]) < need * (1 + 1e-9):
+                out.append(f"critical with local margin {float(lm[r]):.4g} rad < required {need:.4g}")
+            else:
+                out.append("")
+        elif int(cnt[r]) != int(spec.count[r]):
+            out.append(f"count {int(cnt[r])}, not {int(spec.count[r])}")
+        elif float(gm[r]) < need * (1 + 1e-9):
+            out.append(f"count {int(cnt[r])} with margin {float(gm[r]):.4g} rad < required {need:.4g}")
+        else:
+            out.append("")
+    return out
 
 
 def count_roles(terms: dict[str, Tensor], spec: ObjectiveSpec) -> Tensor:

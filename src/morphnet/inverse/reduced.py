@@ -38,7 +38,7 @@ import torch
 from torch import Tensor
 
 from morphnet.inverse.options import InverseOptions
-from morphnet.inverse.problem import feasible_mask
+from morphnet.inverse.problem import count_roles, feasible_mask, shortfall
 from morphnet.inverse.result import Ledger, Wave
 from morphnet.inverse.target import (
     ObjectiveSpec,
@@ -362,21 +362,39 @@ def run_reduced(
             th = ver.equilibrium.theta[ri]
             for r, p in zip(re, pi.tolist(), strict=True):
                 default_eq[p] = ver.equilibrium[r : r + 1]
-            j, g, tm, sn, jc = evaluate_pairs(scene, state.x[pi], th, spec.select(pi), fs.select(pi))
-            fresh_state = PairState(
-                x=state.x[pi],
-                theta=th,
-                J=j,
-                grad=g,
-                hinv=torch.eye(n_u, dtype=torch.float64).repeat(pi.numel(), 1, 1),
-                curved=torch.zeros(pi.numel(), dtype=torch.bool),
-                terms=tm,
-                sens=sn,
-                jac=jc,
-                lm=torch.full((pi.numel(),), options.lm_init, dtype=torch.float64),
-                fallback=torch.zeros(pi.numel(), dtype=torch.bool),
-            )
-            state.assign(pi, fresh_state)
+            evaluated = evaluate_pairs(scene, state.x[pi], th, spec.select(pi), fs.select(pi))
+            state.assign(pi, fresh_state(pi, state.x[pi], th, evaluated))
+
+    def fresh_state(pi: Tensor, x: Tensor, theta: Tensor, evaluated: tuple[Tensor, ...]) -> PairState:
+        """Pairs ``pi`` restarted at ``(x, θ)`` with their evaluated objective and a reset metric."""
+        j, g, tm, sn, jc = evaluated
+        return PairState(
+            x=x,
+            theta=theta,
+            J=j,
+            grad=g,
+            hinv=torch.eye(n_u, dtype=torch.float64).repeat(pi.numel(), 1, 1),
+            curved=torch.zeros(pi.numel(), dtype=torch.bool),
+            terms=tm,
+            sens=sn,
+            jac=jc,
+            lm=torch.full((pi.numel(),), options.lm_init, dtype=torch.float64),
+            fallback=torch.zeros(pi.numel(), dtype=torch.bool),
+        )
+
+    def repick_roles(p: int) -> bool:
+        """A count target stuck at another count: the joints to make critical picked anew on the shape
+        reached (they were picked on the start shape) and the metric reset; False where the pick is the
+        same."""
+        pi = torch.tensor([p])
+        roles = count_roles({"s": state.terms["s"][pi]}, spec.select(pi))
+        if torch.equal(roles, spec.roles[pi]):
+            return False
+        reanchors[pi] += 1
+        spec.roles[pi] = roles
+        evaluated = evaluate_pairs(scene, state.x[pi], state.theta[pi], spec.select(pi), fs.select(pi))
+        state.assign(pi, fresh_state(pi, state.x[pi], state.theta[pi], evaluated))
+        return True
 
     # starts that already meet the target are verified first; later candidates wait (paused, with
     # their sibling starts) until a batch is worth a verification call (each is a continuation solve)
@@ -451,15 +469,17 @@ def run_reduced(
         out_of_budget = pair_iter[act] >= options.max_iter
         cand = cand | (out_of_budget & loose)
         stop_bad = (stationary | out_of_budget) & ~cand
-        for r in stop_bad.nonzero()[:, 0].tolist():
+        rows = stop_bad.nonzero()[:, 0]
+        why = shortfall({"s": sub.terms["s"][rows]}, sp.select(rows)) if rows.numel() else []
+        for r, short in zip(rows.tolist(), why, strict=True):
             p = int(act[r])
+            if short.startswith("count") and bool(stationary[r]) and int(reanchors[p]) < options.max_reanchors:
+                if repick_roles(p):  # a count target whose roles were picked on another shape
+                    continue
             active[p] = False
-            if not pair_reason[gid[p]]:
-                pair_reason[gid[p]] = (
-                    "stationary point of J, not critical" if bool(stationary[r]) else "max iterations"
-                )
-            elif bool(stationary[r]):
-                pair_reason[gid[p]] = pair_reason[gid[p]] + "; then stationary, not critical"
+            text = "stationary point of J" if bool(stationary[r]) else "max iterations"
+            text = f"{text}: {short}" if short else text
+            pair_reason[gid[p]] = f"{pair_reason[gid[p]]}; then {text}" if pair_reason[gid[p]] else text
         pending[act[cand]] = True
         if options.verbose:
             print(

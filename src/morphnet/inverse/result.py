@@ -313,7 +313,7 @@ def assemble(
         "branch differs": InverseStatus.BRANCH_DIFFERS,
         "unstable": InverseStatus.UNSTABLE,
         "not critical": InverseStatus.NOT_CRITICAL,
-        "margin too small": InverseStatus.NOT_CRITICAL,
+        "margin too small": InverseStatus.MARGIN_TOO_SMALL,
         "count differs": InverseStatus.NOT_CRITICAL,
         "verification solve failed": InverseStatus.UNSTABLE,
     }
@@ -336,7 +336,9 @@ def assemble(
         codes = []
         for p in pairs:
             text = pair_reason[p]
-            code = InverseStatus.MAX_ITER if "max iterations" in text else InverseStatus.NOT_CRITICAL
+            code = InverseStatus.MAX_ITER if text.startswith("max iterations") else InverseStatus.NOT_CRITICAL
+            if "< required" in text.split(";")[-1]:  # the last stop: critical (or the count met), margin short
+                code = InverseStatus.MARGIN_TOO_SMALL
             for key, c in priority.items():
                 if text.startswith(key):
                     code = c
@@ -345,6 +347,7 @@ def assemble(
         order = [
             InverseStatus.BRANCH_DIFFERS,
             InverseStatus.UNSTABLE,
+            InverseStatus.MARGIN_TOO_SMALL,
             InverseStatus.NOT_CRITICAL,
             InverseStatus.MAX_ITER,
         ]

@@ -13,8 +13,10 @@ equilibrium ``K θ_j = J_r(θ_j)ᵀ R_jᵀ M_j`` with ``M_j = Σ_{magnets distal
 ``‖J_r‖ ≤ 1``, so ``|θ_j| ≤ Σ_{distal} |m| B_max / min(K_j)``; the angle between ``t_k`` and the base
 tangent is at most ``Φ_k = Σ_{j ≤ k} |θ_j|``. A sign change at joint ``i`` with margin ``m`` needs a
 link ``k ≤ i`` whose angle from the plane ``v^⊥`` is at least ``m`` on the side opposite to ``t_0``, so
-``Φ_i ≥ |γ − π/2| + m`` with ``γ = ∠(v, t_0)``. When this fails for some target joint the target is
-infeasible within the bounds (for every equilibrium, not only the default branch).
+``Φ_i ≥ |γ − π/2| + m`` with ``γ = ∠(v, t_0)``; and, along any direction, the links on both sides of
+a critical joint ``i`` are at least ``m`` from ``v^⊥`` on opposite sides, so ``|θ_i| ≥ 2m``. When either
+fails for some target joint the target is infeasible within the bounds (for every equilibrium, not only
+the default branch).
 """
 
 from __future__ import annotations
@@ -176,10 +178,17 @@ def turning_bound(scene: Scene, field_max: float) -> np.ndarray | None:
 
 def certify_infeasible(scene: Scene, target: Target, field_max: float) -> str | None:
     """A reason string when the turning bound proves the target infeasible, else None."""
-    if isinstance(target.direction, str) and target.direction != "initial":
-        return None
     phi = turning_bound(scene, field_max)
     if phi is None:
+        return None
+    kink = np.diff(phi)  # |θ_j| bound: the angle between t_{j-1} and t_j, ≥ 2·margin at a critical joint j
+    for j in target.joints if target.joint is not None else []:
+        if j <= scene.n_joints and kink[j - 1] < 2 * target.margin:
+            return (
+                f"infeasible within bounds (certified: joint {j} bends at most {kink[j - 1]:.4g} rad at "
+                f"|B| <= {field_max:.4g} T, a local margin of {target.margin:.4g} rad needs {2 * target.margin:.4g})"
+            )
+    if isinstance(target.direction, str) and target.direction != "initial":
         return None
     if isinstance(target.direction, str):
         gamma = 0.0
