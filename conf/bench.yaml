@@ -27,6 +27,8 @@ out: null           # report folder; null = the Hydra run directory (outputs/ben
 title: morphnet benchmark report
 
 hydra:
+  callbacks:  # an earlier run's .hydra/ records in a reused run dir move to .hydra/previous/<time>/
+    keep_records: {_target_: morphnet.util.hydra.KeepRunRecords}
   run:
     dir: outputs/bench/${now:%Y-%m-%d_%H-%M-%S}
   job:

@@ -18,6 +18,8 @@ device: cpu
 dtype: float64
 
 hydra:
+  callbacks:  # an earlier run's .hydra/ records in a reused run dir move to .hydra/previous/<time>/
+    keep_records: {_target_: morphnet.util.hydra.KeepRunRecords}
   run:
     dir: outputs/classify/${scene.name}/${now:%Y-%m-%d_%H-%M-%S}-${morphnet.run_id:}
   job:

@@ -37,6 +37,8 @@ filter:
   exclude_unconverged: false   # drop samples whose solver status is not CONVERGED (counted in the file)
 
 hydra:
+  callbacks:  # an earlier run's .hydra/ records in a reused run dir move to .hydra/previous/<time>/
+    keep_records: {_target_: morphnet.util.hydra.KeepRunRecords}
   run:
     dir: outputs/generate/${scene.name}/${now:%Y-%m-%d_%H-%M-%S}-${morphnet.run_id:}
   sweep:

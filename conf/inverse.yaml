@@ -35,6 +35,8 @@ save: true                 # result.json with u*, status, labels and the verifie
 overwrite: false           # replace another run's result.json / u_star.npy / figures in the run directory
 
 hydra:
+  callbacks:  # an earlier run's .hydra/ records in a reused run dir move to .hydra/previous/<time>/
+    keep_records: {_target_: morphnet.util.hydra.KeepRunRecords}
   run:
     dir: outputs/inverse/${scene.name}/${now:%Y-%m-%d_%H-%M-%S}-${morphnet.run_id:}
   job:

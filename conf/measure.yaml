@@ -31,9 +31,12 @@ fit:                       # morphnet.sensing.FitOptions
 plot: true
 plot_index: 0              # which curve is drawn
 out: measure               # file stem in the run directory
+overwrite: false           # replace an earlier run's outputs of the same name in the run directory
 threads: 1
 
 hydra:
+  callbacks:  # an earlier run's .hydra/ records in a reused run dir move to .hydra/previous/<time>/
+    keep_records: {_target_: morphnet.util.hydra.KeepRunRecords}
   run:
     dir: outputs/measure/${scene.name}/${now:%Y-%m-%d_%H-%M-%S}-${morphnet.run_id:}
   job:

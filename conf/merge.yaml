@@ -5,6 +5,8 @@ shards: null            # explicit list of shard files in shard order (default: 
 overwrite: false
 
 hydra:
+  callbacks:  # an earlier run's .hydra/ records in a reused run dir move to .hydra/previous/<time>/
+    keep_records: {_target_: morphnet.util.hydra.KeepRunRecords}
   run:
     dir: outputs/merge/${now:%Y-%m-%d_%H-%M-%S}-${morphnet.run_id:}
   job:

@@ -16,6 +16,8 @@ threads: 1        # torch intra-op threads of every stage (1 is fastest on share
 progress: true    # progress of generation and training: bars on a terminal, else a few plain lines (headers always)
 
 hydra:
+  callbacks:  # an earlier run's .hydra/ records in a reused run dir move to .hydra/previous/<time>/
+    keep_records: {_target_: morphnet.util.hydra.KeepRunRecords}
   run:
     dir: ${out}
   job:

@@ -12,6 +12,8 @@ strategies: [initial, distal, max]
 plot: true          # write shapes.png (a sample of equilibria coloured by class) into the run directory
 
 hydra:
+  callbacks:  # an earlier run's .hydra/ records in a reused run dir move to .hydra/previous/<time>/
+    keep_records: {_target_: morphnet.util.hydra.KeepRunRecords}
   run:
     dir: outputs/solve/${scene.name}/${now:%Y-%m-%d_%H-%M-%S}-${morphnet.run_id:}
   job:

@@ -37,11 +37,14 @@ format: h5                 # h5 | npz
 out: trace                 # file stem in the run directory
 plot: true                 # trace.png, jumps.png, hysteresis.png
 plot_path: 0               # which path of a batch is plotted
+overwrite: false           # replace an earlier run's outputs of the same name in the run directory
 device: cpu
 dtype: float64
 threads: 1
 
 hydra:
+  callbacks:  # an earlier run's .hydra/ records in a reused run dir move to .hydra/previous/<time>/
+    keep_records: {_target_: morphnet.util.hydra.KeepRunRecords}
   run:
     dir: outputs/trace/${scene.name}/${now:%Y-%m-%d_%H-%M-%S}-${morphnet.run_id:}
   job:

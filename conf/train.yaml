@@ -21,6 +21,8 @@ plots: true           # write the metric plots (PNG)
 calibrate: true       # split-conformal calibration on the test split, stored in surrogate.pt (fallback=exact)
 
 hydra:
+  callbacks:  # an earlier run's .hydra/ records in a reused run dir move to .hydra/previous/<time>/
+    keep_records: {_target_: morphnet.util.hydra.KeepRunRecords}
   run:
     dir: outputs/train/${now:%Y-%m-%d_%H-%M-%S}-${morphnet.run_id:}
   sweep:

@@ -475,7 +475,38 @@ def test_trace_and_measure_publish_under_the_run_directory_lock(tmp_path: Path, 
     with pytest.raises(SameFileError, match=r"out: .*trace\.h5 is also an input"):
         trace.run(again)  # tracing a trace file's path into itself
     assert (tmp_path / "trace.h5").read_bytes() == before
+    with pytest.raises(OutputExistsError, match=r"out: .*trace\.h5 exists; .*pass overwrite=true"):
+        trace.run(cfg)  # a second trace into the same run directory
+    assert (tmp_path / "trace.h5").read_bytes() == before
     with locked_dir(tmp_path), pytest.raises(OutputBusyError, match=r"run directory: .*being written"):
         measure.run(mcfg)
     assert not (tmp_path / "measure.json").exists()
+    measure.run(mcfg)
+    before = (tmp_path / "measure.json").read_bytes(), (tmp_path / "measure.h5").read_bytes()
+    with pytest.raises(OutputExistsError, match=r"out: .*measure\.json exists; .*pass overwrite=true"):
+        measure.run(mcfg)
+    assert ((tmp_path / "measure.json").read_bytes(), (tmp_path / "measure.h5").read_bytes()) == before
+    with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
+        trace.run(compose("trace", overrides=[*small, "overwrite=true"]))
+        measure.run(
+            compose(
+                "measure",
+                overrides=[f"input={tmp_path / 'p.csv'}", "noise=1e-4", "plot=false", "overwrite=true"],
+            )
+        )
     assert leftovers(tmp_path) == [] and not (tmp_path / ".lock").exists()
+
+
+def test_reused_run_directory_keeps_the_earlier_runs_records(tmp_path: Path) -> None:
+    """A second run in the same hydra.run.dir — here one refused for its existing output — moves the first
+    run's .hydra/ records to .hydra/previous/<time>/ instead of overwriting them."""
+    args = ["scene=tip_magnet_planar", "scene.robot.n_joints=6", "path.steps=4", "plot=false",
+            "hysteresis.enabled=false", "hydra.run.dir=run"]  # fmt: skip
+    code, _, err = finish(script("trace", [*args, "trace.max_iter=41"], tmp_path))
+    assert code == 0, err
+    first = (tmp_path / "run/.hydra/overrides.yaml").read_text()
+    code, _, err = finish(script("trace", args, tmp_path))
+    assert code == 1 and "exists; refusing to overwrite it" in one_line_error("trace", err)
+    (kept,) = (tmp_path / "run/.hydra/previous").iterdir()
+    assert (kept / "overrides.yaml").read_text() == first and (kept / "config.yaml").is_file()
+    assert "trace.max_iter=41" not in (tmp_path / "run/.hydra/overrides.yaml").read_text()

@@ -46,7 +46,9 @@ def test_ramp_line_and_file_paths(tmp_path: Path, monkeypatch: pytest.MonkeyPatc
     u = np.zeros((2, 5, 2))
     u[:, :, 0] = np.linspace(0, 0.02, 5)
     np.save(tmp_path / "u.npy", u)
-    summary = trace_app.run(_cfg("trace", ["path=file", f"path.file={tmp_path / 'u.npy'}", *off]))
+    summary = trace_app.run(  # the ramp's trace.h5 is replaced on request
+        _cfg("trace", ["path=file", f"path.file={tmp_path / 'u.npy'}", "overwrite=true", *off])
+    )
     assert summary["paths"] == 2 and summary["steps"] == 5
 
 

@@ -60,6 +60,7 @@ class MeasureApp:
     plot: bool = True
     plot_index: int = 0
     out: str = "measure"
+    overwrite: bool = False
     threads: int = 1
 
     def __post_init__(self) -> None:
@@ -83,7 +84,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     out = Path(HydraConfig.get().runtime.output_dir) if HydraConfig.initialized() else Path.cwd()
     targets = [out / f"{app.out}{suffix}" for suffix in (".json", ".h5")]
     for target in targets:  # not the input; before any work
-        check_output(target, inputs=[app.input], overwrite=True, what="out")
+        check_output(target, inputs=[app.input], overwrite=app.overwrite, what="out")
     with locked_dir(out, what="run directory"):  # a second measure writing into it is refused
         return _measure(app, scene, points, mask, out, targets)
 
@@ -100,8 +101,8 @@ def _measure(
     )
     records = result.records()
     document = json.dumps(result.document(scene, records), indent=1)
-    write_text(targets[0], document, overwrite=True, inputs=[app.input], lock=False)
-    with publish(targets[1], overwrite=True, inputs=[app.input], lock=False) as tmp:
+    write_text(targets[0], document, overwrite=app.overwrite, inputs=[app.input], lock=False)
+    with publish(targets[1], overwrite=app.overwrite, inputs=[app.input], lock=False) as tmp:
         save_arrays(tmp, result.arrays(), result.attrs(scene))
     print(result.table(records, app.out), flush=True)
     for line in result.warnings:

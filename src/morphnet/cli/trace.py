@@ -54,6 +54,7 @@ class TraceApp:
     out: str = "trace"
     plot: bool = True
     plot_path: int = 0
+    overwrite: bool = False
     device: str = "cpu"
     dtype: str = "float64"
     threads: int = 1
@@ -87,7 +88,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         print(f"warning: {note}", flush=True)
     out = Path(HydraConfig.get().runtime.output_dir) if HydraConfig.initialized() else Path.cwd()
     target = out / f"{app.out}.{app.format}"
-    check_output(target, inputs=[app.path.file], overwrite=True, what="out")  # not the input; before work
+    check_output(target, inputs=[app.path.file], overwrite=app.overwrite, what="out")  # before any work
     with locked_dir(out, what="run directory"):  # a second trace writing into it is refused
         return _trace(app, cfg, scene, solver, options, (p, x, xlabel), out, target)
 
@@ -115,7 +116,7 @@ def _trace(
         data.update(hyst.arrays(app.strategies))
         summary["hysteresis_multistable_fraction"] = hyst.multistable_fraction
     attrs = trace_attrs(scene, app.strategies, yaml.safe_dump(plain_config(cfg), sort_keys=False))
-    with publish(target, overwrite=True, inputs=[app.path.file], lock=False) as tmp:
+    with publish(target, overwrite=app.overwrite, inputs=[app.path.file], lock=False) as tmp:
         save(tmp, data, attrs)
     print(
         f"traced in {wall:.2f} s: {int(summary['jumps'])} snap-through(s), "

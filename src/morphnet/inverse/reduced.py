@@ -473,9 +473,9 @@ def run_reduced(
         why = shortfall({"s": sub.terms["s"][rows]}, sp.select(rows)) if rows.numel() else []
         for r, short in zip(rows.tolist(), why, strict=True):
             p = int(act[r])
-            if short.startswith("count") and bool(stationary[r]) and int(reanchors[p]) < options.max_reanchors:
-                if repick_roles(p):  # a count target whose roles were picked on another shape
-                    continue
+            stuck = short.startswith("count") and bool(stationary[r])
+            if stuck and int(reanchors[p]) < options.max_reanchors and repick_roles(p):
+                continue  # a count target whose roles were picked on another shape
             active[p] = False
             text = "stationary point of J" if bool(stationary[r]) else "max iterations"
             text = f"{text}: {short}" if short else text

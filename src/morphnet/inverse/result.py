@@ -337,7 +337,7 @@ def assemble(
         for p in pairs:
             text = pair_reason[p]
             code = InverseStatus.MAX_ITER if text.startswith("max iterations") else InverseStatus.NOT_CRITICAL
-            if "< required" in text.split(";")[-1]:  # the last stop: critical (or the count met), margin short
+            if "< required" in text.split(";")[-1]:  # the last stop: critical (or count met), margin short
                 code = InverseStatus.MARGIN_TOO_SMALL
             for key, c in priority.items():
                 if text.startswith(key):

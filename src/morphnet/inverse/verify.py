@@ -186,7 +186,8 @@ def certify_infeasible(scene: Scene, target: Target, field_max: float) -> str | 
         if j <= scene.n_joints and kink[j - 1] < 2 * target.margin:
             return (
                 f"infeasible within bounds (certified: joint {j} bends at most {kink[j - 1]:.4g} rad at "
-                f"|B| <= {field_max:.4g} T, a local margin of {target.margin:.4g} rad needs {2 * target.margin:.4g})"
+                f"|B| <= {field_max:.4g} T, a local margin of {target.margin:.4g} rad needs "
+                f"{2 * target.margin:.4g})"
             )
     if isinstance(target.direction, str) and target.direction != "initial":
         return None

@@ -1,19 +1,23 @@
 """Hydra configs as the library composes and reads them: an app's composed config with overrides (as its
 console script builds it), the resolved plain config with unset values named, dtype names, the shipped
-``conf/`` directory and the ``${morphnet.run_id:}`` resolver of the run directories."""
+``conf/`` directory, the ``${morphnet.run_id:}`` resolver of the run directories and the callback that keeps
+an earlier run's records when a run directory is reused."""
 
 from __future__ import annotations
 
 import secrets
+import shutil
+import time
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
 import torch
+from hydra.experimental.callback import Callback
 from omegaconf import DictConfig, OmegaConf
 
-__all__ = ["compose_app", "conf_dir", "plain_config", "run_id", "torch_dtype"]
+__all__ = ["KeepRunRecords", "compose_app", "conf_dir", "plain_config", "run_id", "torch_dtype"]
 
 _RUN_ID = secrets.token_hex(3)
 
@@ -26,6 +30,31 @@ def run_id() -> str:
 
 
 OmegaConf.register_new_resolver("morphnet.run_id", run_id, use_cache=True, replace=True)
+
+
+class KeepRunRecords(Callback):
+    """Before a single run writes its records (``.hydra/config.yaml``, ``hydra.yaml``, ``overrides.yaml``)
+    into a run directory that already holds an earlier run's, move those to
+    ``.hydra/previous/<UTC time>[-k]/``: a reused ``hydra.run.dir`` (refused or not by the command's own
+    output checks) never loses the record of what made the files already there."""
+
+    def on_run_start(self, config: DictConfig, **kwargs: Any) -> None:
+        subdir = OmegaConf.select(config, "hydra.output_subdir")
+        run_dir = OmegaConf.select(config, "hydra.run.dir")
+        if subdir is None or run_dir is None:
+            return
+        records = Path(str(run_dir)) / str(subdir)
+        found = [records / name for name in ("config.yaml", "hydra.yaml", "overrides.yaml")]
+        found = [f for f in found if f.is_file()]
+        if not found:
+            return
+        stamp = time.strftime("%Y-%m-%d_%H-%M-%S", time.gmtime(max(f.stat().st_mtime for f in found)))
+        archive, k = records / "previous" / stamp, 1
+        while archive.exists():
+            archive, k = records / "previous" / f"{stamp}-{k}", k + 1
+        archive.mkdir(parents=True)
+        for f in found:
+            shutil.move(str(f), archive / f.name)
 
 
 def conf_dir() -> Path:
