@@ -511,3 +511,18 @@ def test_input_validation() -> None:
             morse.describe(bad, name)
     with pytest.raises(ValueError, match="tangents contains non-finite"):
         morse.morse_number(bad, (0.0, 0.0, 1.0))
+
+
+def test_sphere_map_tau_counts_match_tau_count_and_stay_below_the_robust_max() -> None:
+    """With ``tau`` the map holds the τ-count of every grid direction (the definition, per direction), and
+    the robust maximum bounds it from above (it is the maximum over the whole sphere)."""
+    t = spatial_walk(3, 10, 0.5, gen(17))
+    tau = torch.tensor([1e-6, 0.05, 0.2], dtype=DT)
+    counts, dirs = morse.sphere_map(t, (16, 32), tau=tau)
+    flat = dirs.reshape(-1, 3)
+    robust = morse.describe(t, "max", tau=tau)
+    for i in range(3):
+        expected = morse.tau_count(t[i : i + 1].expand(flat.shape[0], -1, -1), flat, float(tau[i]))
+        assert torch.equal(counts[i].reshape(-1), expected)
+        assert int(counts[i].max()) <= int(robust.count[i])
+    assert not torch.equal(counts[2], morse.sphere_map(t, (16, 32))[0][2])  # τ = 0.2 drops weak links

@@ -82,15 +82,21 @@ def run(cfg: DictConfig) -> dict[str, str]:
     k = int(cfg.sphere.sample)
     if not 0 <= k < len(eq):
         raise ValueError(f"sphere.sample must lie in [0, {len(eq)}), got {k}")
-    counts, directions = morse.sphere_map(eq.tangents[k : k + 1], int(cfg.sphere.resolution))
-    best = morse.describe(eq.tangents[k : k + 1], "max").direction[0]
-    exact = int(morse.describe(eq.tangents[k : k + 1], "max").count[0])
+    t_k = eq.tangents[k : k + 1]
+    tau = morse.default_tau(t_k.dtype)
+    counts, directions = morse.sphere_map(t_k, int(cfg.sphere.resolution), tau=tau)
+    robust, exact = morse.describe(t_k, "max", tau=tau), int(morse.describe(t_k, "max_exact").count[0])
+    bits = int(robust.reason[0]) if robust.reason is not None else 0
+    why = "+".join(name for bit, name in morse.REASONS.items() if bits & bit) or "margin"
+    flag = f", ambiguous ({why})" if bool(robust.ambiguous[0]) else ""
     path = plot_sphere_map(
         counts[0],
         directions,
         out / "sphere_map.png",
-        best=best,
-        title=f"{scene.name}: sample {k}, exact max = {exact}",
+        best=robust.direction[0],
+        title=f"{scene.name}: sample {k}, τ-count (τ = {float(tau):.0e}); max = {int(robust.count[0])}{flag} "
+        f"(raw max_exact = {exact})",
+        count_label="τ-count",
     )
     written["sphere_map"] = str(path)
     for name, p in written.items():

@@ -360,7 +360,9 @@ def _sampled_direction(t: Tensor, n_directions: int) -> Tensor:
     return dirs[best_idx]
 
 
-def sphere_map(tangents: Tensor, resolution: int | tuple[int, int] = 90) -> tuple[Tensor, Tensor]:
+def sphere_map(
+    tangents: Tensor, resolution: int | tuple[int, int] = 90, tau: float | Tensor | None = None
+) -> tuple[Tensor, Tensor]:
     """Counts over a latitude–longitude grid of directions, for plots.
 
     Grid cells are sampled at their centres: polar angle ``θ_i = (i + ½) π / n_theta`` from +z and
@@ -369,6 +371,8 @@ def sphere_map(tangents: Tensor, resolution: int | tuple[int, int] = 90) -> tupl
     Args:
         tangents: ``(B, K, 3)`` unit link tangents.
         resolution: ``n_theta`` (then ``n_phi = 2 n_theta``) or ``(n_theta, n_phi)``.
+        tau: None for the raw count; else the τ-count (:func:`tau_count`, the count the robust
+            ``"max"`` maximises), a float or ``(B,)``.
 
     Returns:
         ``counts (B, n_theta, n_phi)`` long and ``directions (n_theta, n_phi, 3)``.
@@ -386,8 +390,13 @@ def sphere_map(tangents: Tensor, resolution: int | tuple[int, int] = 90) -> tupl
     )
     flat = directions.reshape(-1, 3)
     counts = torch.empty(t.shape[0], flat.shape[0], dtype=torch.long, device=t.device)
+    tau_t = None if tau is None else _per_sample(tau, t, "tau").to(t.dtype)
     for cs, ds in _blocks(t.shape[0], t.shape[1], flat.shape[0]):
-        counts[cs, ds] = _block_counts(t[cs], flat[ds])[0]
+        if tau_t is None:
+            counts[cs, ds] = _block_counts(t[cs], flat[ds])[0]
+        else:
+            s = torch.einsum("bkc,dc->bdk", t[cs], flat[ds])  # (b, d, K)
+            counts[cs, ds] = _changes(_strong_sign(s, tau_t[cs, None, None]))
     return counts.reshape(t.shape[0], n_theta, n_phi), directions
 
 

@@ -133,6 +133,7 @@ def plot_sphere_map(
     *,
     best: Tensor | np.ndarray | None = None,
     title: str = "",
+    count_label: str = "Morse count",
 ) -> Path:
     """Morse count over the sphere of directions (equirectangular), with the argmax and the world axes.
 
@@ -142,6 +143,7 @@ def plot_sphere_map(
         path: PNG file to write.
         best: a maximising direction ``(3,)`` to mark (e.g. the exact ``"max"`` direction).
         title: figure title.
+        count_label: colour-bar label (e.g. ``"τ-count"``).
     """
     cnt = np.asarray(counts)
     d = np.asarray(directions)
@@ -150,7 +152,7 @@ def plot_sphere_map(
     fig, ax = plt.subplots(figsize=(8, 4))
     levels = np.arange(cnt.min(), cnt.max() + 2) - 0.5
     mesh = ax.contourf(azimuth, polar, cnt, levels=levels, cmap="viridis")
-    fig.colorbar(mesh, ax=ax, ticks=np.arange(cnt.min(), cnt.max() + 1), label="Morse count")
+    fig.colorbar(mesh, ax=ax, ticks=np.arange(cnt.min(), cnt.max() + 1), label=count_label)
 
     def mark(v: np.ndarray, label: str, style: str) -> None:
         v = v / np.linalg.norm(v)
@@ -203,6 +205,7 @@ def plot_class_map(
         region: ``(n_y, n_x)`` mask of a hysteresis region (two stable classes), hatched in black.
         folds: ``(E, 3)`` fold points ``(x, y, direction)``, marked ▲ (direction > 0) or ▼.
         title: figure title.
+        count_label: colour-bar label (e.g. ``"τ-count"``).
     """
     cnt = np.asarray(counts)
     values = np.unique(cnt)
