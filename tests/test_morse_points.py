@@ -46,6 +46,29 @@ def test_equals_describe_on_noise_free_chains(equilibria, strategy: str) -> None
         assert not got.ambiguous.any() and bool(got.exact.all())
 
 
+def test_sparse_link_points_with_little_noise_keep_the_chains_labels(equilibria) -> None:
+    """On the link end points of PRB chains (spacing ≈ L/21) with 0.02 % L of noise, the fitted end
+    tangents come from the straight end windows (a fixed five-point window tilted the tip tangent of a
+    bent tip by ~10°: mag3_planar at u = (0.03, 0.02) T read M3 along distal where the chain has M0), and a
+    count that changes as they tilt within their error is flagged: the labels agree with the chain's or are
+    flagged, for both fitted strategies."""
+    scene = Scene.from_config("mag3_planar")
+    eq = scene.solve(torch.tensor([[0.03, 0.02]], dtype=DT))
+    gen = torch.Generator().manual_seed(1)
+    noisy = eq.positions + 1e-5 * torch.randn(eq.positions.shape, generator=gen, dtype=DT)
+    assert int(morse.describe(eq.tangents, "distal").count[0]) == 0
+    assert int(morse.describe_points(noisy, "distal", noise=1e-5).count[0]) == 0
+    for name in ("mag3_planar", "mag3_spatial"):
+        positions, tangents = equilibria[name]
+        noisy = positions + 1e-5 * torch.randn(positions.shape, generator=gen, dtype=DT)
+        for strategy in ("initial", "distal"):
+            ref = morse.describe(tangents, strategy).count
+            got = morse.describe_points(noisy, strategy, noise=1e-5)
+            same = got.count == ref
+            assert float((same | got.ambiguous).double().mean()) >= 0.98, (name, strategy)
+            assert float(same.double().mean()) >= 0.9 and float(got.ambiguous.double().mean()) <= 0.2
+
+
 def _arc(turning: float, n_curves: int, n_points: int, noise: float, seed: int):
     """Noisy measurements of a unit-length circular arc of total turning ``turning`` in the x–z plane."""
     s = torch.linspace(0.0, 1.0, 401, dtype=DT)

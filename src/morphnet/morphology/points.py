@@ -43,9 +43,16 @@ TOL = math.sqrt(2.0)
 """Default ambiguity tolerance (noise scales): one standard deviation of a measured height difference."""
 WINDOW = 20.0
 """Default arc length (in noise scales σ) of the end windows over which the base and tip tangents are
-fitted; with noise at least ``WINDOW_POINTS`` points, without noise the end segment (so the tangents are then
-the end segments' directions)."""
+fitted; with noise at least ``WINDOW_POINTS`` points and shortened while it is not straight within the noise,
+without noise the end segment (so the tangents are then the end segments' directions)."""
 WINDOW_POINTS = 5
+STRAIGHT = 3.0
+"""An end window is straight when no point in it lies more than this many noise scales from its fitted
+line (else it is halved, down to the end segment)."""
+TILT = 2.0
+"""A fitted direction (``"initial"``, ``"distal"``) is uncertain by this many angular standard errors of its
+end tangents; a count that changes within it is flagged ambiguous."""
+_MAX_HALVINGS = 12  # halvings of an end window (from ``window`` noise scales down to the end segment)
 FLOOR = 1e-12
 """Persistences below ``FLOOR`` times the curve's extent are round-off (e.g. the flat tip link of the
 ``"distal"`` direction) and never kept, whatever the noise."""
@@ -156,7 +163,7 @@ def _reversed(c: _Curves, x: Tensor) -> Tensor:
     return x.gather(1, idx.reshape(*idx.shape, *([1] * (x.ndim - 2))).expand_as(x))
 
 
-def _end_tangent(p: Tensor, s: Tensor, valid: Tensor, width: Tensor) -> Tensor:
+def _end_tangent(p: Tensor, s: Tensor, valid: Tensor, width: Tensor) -> tuple[Tensor, Tensor]:
     """Tangent at the first point of each curve: the principal axis of the points near it.
 
     The points within arc length ``w = max(width, s_1)`` of the first one are fitted by a
@@ -169,7 +176,9 @@ def _end_tangent(p: Tensor, s: Tensor, valid: Tensor, width: Tensor) -> Tensor:
         width: ``(B,)`` window arc lengths.
 
     Returns:
-        ``(B, 3)`` unit tangents.
+        ``(B, 3)`` unit tangents, ``(B,)`` the largest distance of a window point from the fitted line and
+        ``(B,)`` the angular standard error of the tangent per unit point noise (``√(12/n)/span`` of the
+        ``n`` window points: the slope error of a least-squares line).
     """
     lim = torch.maximum(width, s[:, 1])
     inside = valid & (s <= lim[:, None] * (1 + 1e-12))
@@ -181,25 +190,48 @@ def _end_tangent(p: Tensor, s: Tensor, valid: Tensor, width: Tensor) -> Tensor:
     axis = torch.linalg.eigh(cov).eigenvectors[..., -1]
     axis = axis * torch.where((axis * mean).sum(-1, keepdim=True) < 0, -1.0, 1.0)
     axis = torch.where((inside.sum(1) > 2)[:, None], axis, rel[:, 1])
-    return axis / torch.linalg.vector_norm(axis, dim=-1, keepdim=True)
+    axis = axis / torch.linalg.vector_norm(axis, dim=-1, keepdim=True)
+    off = dev - (dev * axis[:, None]).sum(-1, keepdim=True) * axis[:, None]
+    spread = torch.where(inside, torch.linalg.vector_norm(off, dim=-1), 0.0).amax(1)
+    n_in = inside.sum(1).clamp(min=2)
+    span = torch.where(inside, s, 0.0).amax(1).clamp_min(torch.finfo(s.dtype).tiny)
+    return axis, spread, torch.sqrt(12.0 / n_in) / span
 
 
-def _ends(c: _Curves, window: float) -> tuple[Tensor, Tensor]:
-    """Base and tip tangents ``(B, 3)`` fitted over end windows of ``window`` mean noise scales (with noise
-    at least ``WINDOW_POINTS`` points; without, the end segments)."""
-    valid = c.valid
+def _ends(c: _Curves, window: float) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """Base and tip tangents ``(B, 3)`` fitted over end windows (see :func:`_end_window_tangent`; without
+    noise the end segments) and their angular standard errors ``(B,)`` (rad, 0 without noise)."""
     s = torch.nan_to_num(c.arclength)
-    rs = torch.where(valid, s.gather(1, (c.n - 1)[:, None]) - _reversed(c, s), 0.0)  # from the tip
-    noisy = c.sigma[:, 0] > 0
-    scale = window * (c.sigma * valid).sum(1) / c.n
+    rs = torch.where(c.valid, s.gather(1, (c.n - 1)[:, None]) - _reversed(c, s), 0.0)  # from the tip
+    base, base_err = _end_window_tangent(c, c.points, s, window)
+    tip, tip_err = _end_window_tangent(c, _reversed(c, c.points), rs, window)
+    return base, -tip, base_err, tip_err
+
+
+def _end_window_tangent(c: _Curves, p: Tensor, s: Tensor, window: float) -> tuple[Tensor, Tensor]:
+    """The end tangent over the widest window that is straight within the noise.
+
+    The window starts at ``window`` mean noise scales of arc length (at least ``WINDOW_POINTS`` points) and
+    is halved, down to the end segment, while some point lies more than ``STRAIGHT`` noise scales from the
+    fitted line: on sparse points of a bent end (a PRB chain's link points) a long window's chord would
+    tilt the tangent by about half its turning, far more than the noise does to a short one. Returns the
+    ``(B, 3)`` tangents and their ``(B,)`` angular standard errors.
+    """
+    sigma = (c.sigma * c.valid).sum(1) / c.n  # (B,) mean noise scale
+    noisy = sigma > 0
     m = (torch.minimum(c.n, torch.tensor(WINDOW_POINTS)) - 1)[:, None]
-
-    def width(arc: Tensor) -> Tensor:
-        return torch.where(noisy, torch.maximum(scale, arc.gather(1, m)[:, 0]), 0.0)
-
-    base = _end_tangent(c.points, s, valid, width(s))
-    tip = -_end_tangent(_reversed(c, c.points), rs, valid, width(rs))
-    return base, tip
+    width = torch.where(noisy, torch.maximum(window * sigma, s.gather(1, m)[:, 0]), 0.0)
+    tangent, spread, error = _end_tangent(p, s, c.valid, width)
+    settled = ~noisy | (spread <= STRAIGHT * sigma)
+    for _ in range(_MAX_HALVINGS):
+        if bool(settled.all()):
+            break
+        width = torch.where(settled, width, 0.5 * width)
+        trial, spread, trial_error = _end_tangent(p, s, c.valid, width)
+        tangent = torch.where(settled[:, None], tangent, trial)
+        error = torch.where(settled, error, trial_error)
+        settled = settled | (spread <= STRAIGHT * sigma) | (width <= s[:, 1])
+    return tangent, torch.where(noisy, error * sigma, 0.0)
 
 
 def _segments(c: _Curves) -> Tensor:
@@ -254,6 +286,56 @@ def _evaluate(
     margin = torch.where(sigma[:, 0] > 0, margin, math.inf)
     low = None if lowered is None else (is_ext & (pers > lowered[:, None])).sum(1)
     return _Eval(kept.sum(1), kept, pers, score, smallest, largest, margin, low)
+
+
+def _initial_direction(c: _Curves, base: Tensor, tip: Tensor) -> Tensor:
+    """``v`` = the fitted base tangent."""
+    return base
+
+
+def _distal_direction(c: _Curves, base: Tensor, tip: Tensor) -> Tensor:
+    """``v ⟂`` the fitted tip tangent (the rule of :func:`morphnet.morphology.morse.distal_direction` on the
+    segments with the fitted end tangents in place of the end segments)."""
+    k = c.points.shape[1]
+    links = _segments(c).clone()
+    links[:, 0] = base
+    from_tip = torch.arange(k - 1)[None, :, None] >= (c.n - 2)[:, None, None]
+    return distal_direction(torch.where(from_tip, tip[:, None], links))
+
+
+def _tilt_changes(
+    c: _Curves,
+    fitted: Any,
+    ends: tuple[Tensor, Tensor],
+    errors: tuple[Tensor, Tensor],
+    count: Tensor,
+    factor: float,
+) -> Tensor:
+    """``(B,)`` True where the filtered count along ``fitted(c, base, tip)`` changes when one end tangent
+    tilts by ``TILT`` of its angular standard error toward any of four perpendicular directions.
+
+    For ``"distal"`` the last interior point is left out of the tilted counts: its heights are flat by
+    construction along the fitted direction, and a tilted tip tangent would only make it an extremum of
+    its own making.
+    """
+    changed = torch.zeros_like(count, dtype=torch.bool)
+    last = torch.arange(c.points.shape[1])[None] == (c.n - 2)[:, None]
+    skip = last if fitted is _distal_direction else torch.zeros_like(last)
+    for end in range(2):
+        t, tilt = ends[end], TILT * errors[end]
+        if not bool((tilt > 0).any()):
+            continue
+        helper = torch.where(
+            t[:, :1].abs() < 0.9, t.new_tensor([1.0, 0.0, 0.0]), t.new_tensor([0.0, 1.0, 0.0])
+        )
+        e1 = _unit(torch.linalg.cross(t, helper))
+        e2 = torch.linalg.cross(t, e1)
+        for e in (e1, -e1, e2, -e2):
+            tilted = list(ends)
+            tilted[end] = _unit(torch.cos(tilt)[:, None] * t + torch.sin(tilt)[:, None] * e)
+            ev = _evaluate(c.points, c.sigma, c.n, fitted(c, *tilted), factor)
+            changed |= ((ev.kept & ~skip).sum(1) != count) & (tilt > 0)
+    return changed
 
 
 # ----------------------------------------------------------------------------- maximum over sphere
@@ -453,18 +535,14 @@ def describe_points(
         raise ValueError(f"need factor > 0, tol >= 0 and window >= 0, got {factor}, {tol}, {window}")
     c = _prepare(points, noise, weights, mask)
     b, k = c.points.shape[:2]
-    base, tip = _ends(c, window)
+    base, tip, base_err, tip_err = _ends(c, window)
     upper: Tensor | None = None
     robust: tuple[Tensor, MorseResult] | None = None
     if not isinstance(direction, str):
         v = as_direction(direction, c.points, "direction").expand(b, 3)
-    elif direction == "initial":
-        v = base
-    elif direction == "distal":
-        links = _segments(c).clone()
-        links[:, 0] = base
-        from_tip = torch.arange(k - 1)[None, :, None] >= (c.n - 2)[:, None, None]
-        v = distal_direction(torch.where(from_tip, tip[:, None], links))
+    elif direction in ("initial", "distal"):
+        fitted = _initial_direction if direction == "initial" else _distal_direction
+        v = fitted(c, base, tip)
     elif direction == "max":
         v = torch.empty(b, 3, dtype=torch.float64)
         upper = torch.empty(b, dtype=torch.long)
@@ -483,6 +561,8 @@ def describe_points(
         )
     ev = _evaluate(c.points, c.sigma, c.n, v, factor)
     ambiguous = ev.margin < tol
+    if direction in ("initial", "distal"):  # the count must hold as the fitted end tangents tilt
+        ambiguous |= _tilt_changes(c, fitted, (base, tip), (base_err, tip_err), ev.count, factor)
     if robust is not None:  # noise-free "max": the robust label of the segment directions, as describe's
         i, r = robust
         ev.count[i] = r.count
