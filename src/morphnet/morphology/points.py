@@ -534,7 +534,7 @@ def describe_points(
     ):
         raise ValueError(f"need factor > 0, tol >= 0 and window >= 0, got {factor}, {tol}, {window}")
     c = _prepare(points, noise, weights, mask)
-    b, k = c.points.shape[:2]
+    b = c.points.shape[0]
     base, tip, base_err, tip_err = _ends(c, window)
     upper: Tensor | None = None
     robust: tuple[Tensor, MorseResult] | None = None
