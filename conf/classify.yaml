@@ -14,6 +14,7 @@ sphere:
   sample: 0                # which random equilibrium gets the sphere map
   resolution: 90
 seed: 0
+overwrite: false    # replace an earlier run's figures in the run directory
 device: cpu
 dtype: float64
 

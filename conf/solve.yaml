@@ -10,6 +10,7 @@ device: cpu
 dtype: float64
 strategies: [initial, distal, max]
 plot: true          # write shapes.png (a sample of equilibria coloured by class) into the run directory
+overwrite: false    # replace an earlier run's figures in the run directory
 
 hydra:
   callbacks:  # an earlier run's .hydra/ records in a reused run dir move to .hydra/previous/<time>/

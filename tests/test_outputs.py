@@ -510,3 +510,47 @@ def test_reused_run_directory_keeps_the_earlier_runs_records(tmp_path: Path) -> 
     (kept,) = (tmp_path / "run/.hydra/previous").iterdir()
     assert (kept / "overrides.yaml").read_text() == first and (kept / "config.yaml").is_file()
     assert "trace.max_iter=41" not in (tmp_path / "run/.hydra/overrides.yaml").read_text()
+
+
+# ------------------------------------------------------------------------------------------ solve, classify
+def test_solve_and_classify_claim_their_run_directory(tmp_path: Path, monkeypatch) -> None:
+    """The figure commands refuse an earlier run's figures without overwrite=true (before solving) and a
+    second writer of the same run directory; figures are published atomically (no temporary files left)."""
+    from morphnet.cli import classify, solve
+
+    monkeypatch.chdir(tmp_path)
+    with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
+        scfg = compose("solve", overrides=["n_samples=4", "scene.robot.n_joints=6"])
+        ccfg = compose(
+            "classify",
+            overrides=[
+                "grid.nx=5",
+                "grid.ny=3",
+                "n_shapes=3",
+                "sphere.resolution=8",
+                "scene.robot.n_joints=6",
+            ],
+        )
+        s_again, c_again = (
+            compose(app, overrides=[*args, "overwrite=true"])
+            for app, args in (
+                ("solve", ["n_samples=4", "scene.robot.n_joints=6"]),
+                (
+                    "classify",
+                    ["grid.nx=5", "grid.ny=3", "n_shapes=3", "sphere.resolution=8", "scene.robot.n_joints=6"],
+                ),
+            )
+        )
+    with locked_dir(tmp_path), pytest.raises(OutputBusyError, match=r"run directory: .*being written"):
+        solve.run(scfg)
+    solve.run(scfg)
+    before = (tmp_path / "shapes.png").read_bytes()
+    with pytest.raises(OutputExistsError, match=r"holds another run's results \(shapes\.png\)"):
+        solve.run(scfg)
+    assert (tmp_path / "shapes.png").read_bytes() == before
+    solve.run(s_again)
+    classify.run(ccfg)
+    with pytest.raises(OutputExistsError, match=r"holds another run's results \(class_map_distal\.png, "):
+        classify.run(ccfg)
+    classify.run(c_again)
+    assert leftovers(tmp_path) == [] and not (tmp_path / ".lock").exists()

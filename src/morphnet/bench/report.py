@@ -131,9 +131,10 @@ def save_figure(fig: Any, path: Path, dpi: int = 120, **layout: Any) -> Path:
     """Lay out ``fig`` tightly (``layout`` goes to ``tight_layout``), write it to ``path`` and close it."""
     import matplotlib.pyplot as plt
 
+    from morphnet.viz.shapes import write_png
+
     fig.tight_layout(**layout)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=dpi)
+    write_png(fig, path, dpi=dpi)
     plt.close(fig)
     return path
 

@@ -11,7 +11,7 @@ from typing import Any
 import torch
 from omegaconf import DictConfig
 
-from morphnet.cli.common import hydra_entry
+from morphnet.cli.common import claim_run_dir, hydra_entry, run_dir
 from morphnet.morphology import morse
 from morphnet.physics.equilibrium import SolverOptions
 from morphnet.physics.scene import Scene
@@ -22,11 +22,14 @@ from morphnet.viz.shapes import class_names, plot_class_map, plot_sphere_map, ra
 
 def run(cfg: DictConfig) -> dict[str, str]:
     """Solve a grid and random samples of ``cfg.scene``, label them and write the figures."""
-    from hydra.core.hydra_config import HydraConfig
+    names = ["class_map_*.png", "shapes_*.png", "sphere_map.png"]
+    with claim_run_dir(run_dir(), names, cfg.overwrite) as out:  # before any solve; held until drawn
+        return _run(cfg, out)
 
+
+def _run(cfg: DictConfig, out: Path) -> dict[str, str]:
     scene = Scene.from_config(cfg.scene)
     options = SolverOptions.from_mapping(cfg.solver, torch_dtype(cfg.dtype), str(cfg.device))
-    out = Path(HydraConfig.get().runtime.output_dir) if HydraConfig.initialized() else Path.cwd()
     strategies = tuple(cfg.strategies)
     written: dict[str, str] = {}
 

@@ -2,17 +2,44 @@
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import os
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Iterable, Iterator
+from pathlib import Path
 from typing import Any
 
 from omegaconf import DictConfig
 
+from morphnet.util.files import OutputExistsError, locked_dir
 from morphnet.util.hydra import conf_dir
 
-__all__ = ["hydra_entry", "is_user_error"]
+__all__ = ["claim_run_dir", "hydra_entry", "is_user_error", "run_dir"]
+
+
+def run_dir() -> Path:
+    """The run's output directory (Hydra's run dir; the working directory outside Hydra)."""
+    from hydra.core.hydra_config import HydraConfig
+
+    return Path(HydraConfig.get().runtime.output_dir) if HydraConfig.initialized() else Path.cwd()
+
+
+@contextlib.contextmanager
+def claim_run_dir(out: Path, names: Iterable[str], overwrite: bool) -> Iterator[Path]:
+    """Hold the run directory's lock (a second writer is refused with one line) after refusing, unless
+    ``overwrite``, the files among ``names`` (glob patterns) that an earlier run left there."""
+    if not isinstance(overwrite, bool):
+        raise ValueError(f"overwrite: expected true/false, got {overwrite!r}")
+    with locked_dir(out, what="run directory"):
+        found = sorted({p.name for pattern in names for p in out.glob(pattern) if p.is_file()})
+        if found and not overwrite:
+            raise OutputExistsError(
+                f"run directory {out} holds another run's results ({', '.join(found[:3])}"
+                f"{', …' if len(found) > 3 else ''}); refusing to overwrite them (pass overwrite=true "
+                "to replace them, or choose another hydra.run.dir)"
+            )
+        yield out
 
 
 def is_user_error(exc: BaseException) -> bool:

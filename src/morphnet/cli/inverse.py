@@ -24,11 +24,11 @@ import numpy as np
 import torch
 from omegaconf import DictConfig, OmegaConf
 
-from morphnet.cli.common import hydra_entry
+from morphnet.cli.common import claim_run_dir, hydra_entry, run_dir
 from morphnet.physics.config import read_yaml
 from morphnet.physics.equilibrium import SolverOptions
 from morphnet.physics.scene import Scene
-from morphnet.util.files import OutputExistsError, locked_dir, publish, write_json
+from morphnet.util.files import publish, write_json
 
 if TYPE_CHECKING:
     from morphnet.inverse import InverseOptions, Ranker
@@ -85,23 +85,11 @@ def _ranker(cfg: DictConfig, scene: Scene, solver: SolverOptions) -> Ranker | No
 
 def run(cfg: DictConfig) -> dict[str, Any]:
     """Solve the configured targets; returns the summary (and writes files when asked)."""
-    from hydra.core.hydra_config import HydraConfig
-
-    overwrite = cfg.get("overwrite", False)
-    if not isinstance(overwrite, bool):
-        raise ValueError(f"overwrite: expected true/false, got {overwrite!r}")
-    out = Path(HydraConfig.get().runtime.output_dir) if HydraConfig.initialized() else Path.cwd()
+    out = run_dir()
     with contextlib.ExitStack() as stack:
         if cfg.save or cfg.plot:  # refused before solving; held until the files are written
-            stack.enter_context(locked_dir(out, what="run directory"))
-            found = [n for n in RESULTS if (out / n).exists()] if cfg.save else []
-            found += sorted(p.name for p in out.glob("target_*.png")) if cfg.plot else []
-            if found and not overwrite:
-                raise OutputExistsError(
-                    f"run directory {out} holds another run's results ({', '.join(found[:3])}"
-                    f"{', …' if len(found) > 3 else ''}); refusing to overwrite them (pass overwrite=true "
-                    "to replace them, or choose another hydra.run.dir)"
-                )
+            names = [*(RESULTS if cfg.save else ()), *(["target_*.png"] if cfg.plot else [])]
+            stack.enter_context(claim_run_dir(out, names, cfg.get("overwrite", False)))
         return _run(cfg, out)
 
 

@@ -33,7 +33,7 @@ import torch
 from omegaconf import DictConfig
 
 from morphnet import sensing
-from morphnet.cli.common import hydra_entry
+from morphnet.cli.common import hydra_entry, run_dir
 from morphnet.data.arrays import save_arrays
 from morphnet.morphology import points as morse_points
 from morphnet.morphology.measurements import read_points
@@ -73,15 +73,13 @@ class MeasureApp:
 
 def run(cfg: DictConfig) -> dict[str, Any]:
     """Label and fit the input's curves, write the outputs; returns a summary."""
-    from hydra.core.hydra_config import HydraConfig
-
     app = from_mapping(MeasureApp, plain_config(cfg, "input=points.csv noise=2.5e-4"), "")
     torch.set_num_threads(app.threads)
     scene = Scene.from_config(app.scene)
     points, mask = read_points(app.input, columns=app.columns)
     if not 0 <= app.plot_index < len(points):
         raise ValueError(f"plot_index must lie in [0, {len(points)}), got {app.plot_index}")
-    out = Path(HydraConfig.get().runtime.output_dir) if HydraConfig.initialized() else Path.cwd()
+    out = run_dir()
     targets = [out / f"{app.out}{suffix}" for suffix in (".json", ".h5")]
     for target in targets:  # not the input; before any work
         check_output(target, inputs=[app.input], overwrite=app.overwrite, what="out")

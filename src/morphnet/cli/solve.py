@@ -5,15 +5,15 @@ Example: ``morphnet-solve scene=mag3_spatial n_samples=2000 solver.method=direct
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import time
-from pathlib import Path
 
 import numpy as np
 import torch
 from omegaconf import DictConfig
 
-from morphnet.cli.common import hydra_entry
+from morphnet.cli.common import claim_run_dir, hydra_entry, run_dir
 from morphnet.morphology import morse
 from morphnet.physics.equilibrium import SolverOptions
 from morphnet.physics.feasible import random_actuations
@@ -25,6 +25,13 @@ log = logging.getLogger(__name__)
 
 def run(cfg: DictConfig) -> dict[str, float]:
     """Solve ``n_samples`` random actuations of ``cfg.scene``, label them and report rates."""
+    with contextlib.ExitStack() as stack:
+        if cfg.plot:  # an earlier run's figure is refused before solving; the directory held until drawn
+            stack.enter_context(claim_run_dir(run_dir(), ["shapes.png"], cfg.overwrite))
+        return _run(cfg)
+
+
+def _run(cfg: DictConfig) -> dict[str, float]:
     scene = Scene.from_config(cfg.scene)
     options = SolverOptions.from_mapping(cfg.solver, torch_dtype(cfg.dtype), str(cfg.device))
     if int(cfg.n_samples) < 1:
@@ -58,11 +65,9 @@ def run(cfg: DictConfig) -> dict[str, float]:
         summary[f"ambiguous_{strategy}"] = ambiguous
     print("\n".join(lines), flush=True)
     if cfg.plot:
-        from hydra.core.hydra_config import HydraConfig
-
         from morphnet.viz.shapes import plot_shapes
 
-        out = Path(HydraConfig.get().runtime.output_dir) if HydraConfig.initialized() else Path.cwd()
+        out = run_dir()
         first = str(cfg.strategies[0])
         pick = slice(0, min(60, len(u)))
         counts = labels[first].count[pick]

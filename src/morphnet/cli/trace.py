@@ -25,7 +25,7 @@ import torch
 import yaml
 from omegaconf import DictConfig
 
-from morphnet.cli.common import hydra_entry
+from morphnet.cli.common import hydra_entry, run_dir
 from morphnet.data.arrays import save_arrays as save
 from morphnet.morphology import morse
 from morphnet.physics.equilibrium import SolverOptions
@@ -74,8 +74,6 @@ def config_from_hydra(cfg: DictConfig) -> TraceApp:
 
 def run(cfg: DictConfig) -> dict[str, Any]:
     """Trace the configured path, write the file and the figures; returns the trace's summary."""
-    from hydra.core.hydra_config import HydraConfig
-
     app = config_from_hydra(cfg)
     torch.set_num_threads(app.threads)
     dtype = torch_dtype(app.dtype)
@@ -86,7 +84,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     p, x, xlabel = build_path(scene, app.path, scene_config=app.scene, notes=notes)
     for note in notes:
         print(f"warning: {note}", flush=True)
-    out = Path(HydraConfig.get().runtime.output_dir) if HydraConfig.initialized() else Path.cwd()
+    out = run_dir()
     target = out / f"{app.out}.{app.format}"
     check_output(target, inputs=[app.path.file], overwrite=app.overwrite, what="out")  # before any work
     with locked_dir(out, what="run directory"):  # a second trace writing into it is refused

@@ -13,7 +13,7 @@ import yaml
 from omegaconf import OmegaConf
 
 from morphnet import inverse
-from morphnet.bench.report import SuiteReport, markdown_table
+from morphnet.bench.report import SuiteReport, markdown_table, save_figure
 from morphnet.physics.equilibrium import SolverOptions
 from morphnet.pipeline.context import Context
 from morphnet.util.hydra import compose_app
@@ -58,10 +58,7 @@ def _plot_iterations(cold: Any, warm: Any, path: Path) -> Path:
         ax.legend(fontsize=8)
         ax.grid(alpha=0.3, axis="y")
     fig.suptitle("inverse targets: cold vs surrogate warm starts (× = not verified)", fontsize=10)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path, dpi=110)
 
 
 def run(ctx: Context) -> SuiteReport:

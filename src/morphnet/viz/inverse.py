@@ -8,6 +8,8 @@ from typing import TYPE_CHECKING
 import matplotlib.pyplot as plt
 import numpy as np
 
+from morphnet.viz.shapes import write_png
+
 __all__ = ["plot_result"]
 
 if TYPE_CHECKING:
@@ -71,6 +73,6 @@ def plot_result(result: InverseResult, index: int, path: str | Path, scene_name:
         loc="left",
     )
     out = Path(path)
-    fig.savefig(out, dpi=120, bbox_inches="tight")
+    write_png(fig, out, bbox_inches="tight")
     plt.close(fig)
     return out

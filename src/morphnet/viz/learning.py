@@ -8,6 +8,8 @@ from typing import Any
 
 import numpy as np
 
+from morphnet.viz.shapes import write_png
+
 __all__ = ["plot_report"]
 
 Report = Mapping[str, Any]
@@ -88,6 +90,6 @@ def plot_report(reports: Mapping[str, Report], out_dir: str | Path, prefix: str 
             draw(ax, s, r)
         fig.tight_layout()
         paths.append(out / f"{prefix}_{kind}.png")
-        fig.savefig(paths[-1], dpi=110)
+        write_png(fig, paths[-1], dpi=110)
         plt.close(fig)
     return paths

@@ -8,6 +8,8 @@ import matplotlib.pyplot as plt
 import numpy as np
 from torch import Tensor
 
+from morphnet.viz.shapes import write_png
+
 __all__ = ["plot_measurement"]
 
 
@@ -58,6 +60,6 @@ def plot_measurement(
     axes[0, 0].legend(loc="best", fontsize=8)
     fig.suptitle(title)
     out = Path(path)
-    fig.savefig(out, dpi=120, bbox_inches="tight")
+    write_png(fig, out, bbox_inches="tight")
     plt.close(fig)
     return out

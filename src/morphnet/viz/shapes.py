@@ -14,6 +14,7 @@ from torch import Tensor
 
 from morphnet.morphology import morse
 from morphnet.physics.feasible import random_actuations
+from morphnet.util.files import publish
 
 if TYPE_CHECKING:
     from morphnet.physics.equilibrium import Equilibrium, SolverOptions
@@ -27,15 +28,24 @@ __all__ = [
     "random_shapes",
     "save_figure",
     "shape_axes",
+    "write_png",
 ]
 
 
 def save_figure(fig: plt.Figure, ax: plt.Axes, title: str, path: str | Path) -> Path:
     """Title the axes, write the figure as PNG and release it."""
     ax.set_title(title)
-    out = Path(path)
-    fig.savefig(out, dpi=120, bbox_inches="tight")
+    out = write_png(fig, path, bbox_inches="tight")
     plt.close(fig)
+    return out
+
+
+def write_png(fig: plt.Figure, path: str | Path, dpi: int = 120, **options: Any) -> Path:
+    """Write ``fig`` as PNG atomically (a temporary file renamed over ``path``): a reader or a second
+    writer never sees a torn image. Replaces ``path``; the commands check their outputs before drawing."""
+    out = Path(path)
+    with publish(out, overwrite=True, lock=False) as tmp:
+        fig.savefig(tmp, dpi=dpi, format="png", **options)
     return out
 
 
