@@ -53,3 +53,45 @@ def test_store_certify_false_writes_the_old_layout_and_another_hash(tmp_path: Pa
     batch = ds.read(np.arange(8))
     assert batch["labels/initial"].shape == (8,)
     ds.close()
+
+
+def test_certifiable_tau_labels_the_spatial_max_robustly_and_certifies_it(tmp_path: Path) -> None:
+    """``labeller.tau=certifiable``: the robust max at the τ of the discretisation error estimate (the
+    library's certifiable_tau), certified where it is not ambiguous — on mag3_spatial where the default-τ
+    max label is almost never certifiable; recorded in the identity; the default keeps earlier hashes."""
+    import pytest
+    import torch
+
+    from morphnet.morphology.certify import certifiable_tau, estimate_error
+    from morphnet.morphology.identity import labels_identity
+
+    from morphnet.physics.config import load_scene_config
+
+    scene = dict(load_scene_config("mag3_spatial"))
+    scene["robot"] = {**scene["robot"], "n_joints": 10}
+    over = {"scene": scene, "solver": {}}
+    default, robust = tmp_path / "d.h5", tmp_path / "r.h5"
+    run(default, n_samples=64, **over)
+    run(robust, n_samples=64, **over, **{"labeller.tau": "certifiable"})
+    a, b = read_arrays(default), read_arrays(robust)
+    assert b["certified/max"].mean() >= 0.8 > 0.2 >= a["certified/max"].mean(), (
+        b["certified/max"].mean(),
+        a["certified/max"].mean(),
+    )
+    assert not (b["certified/max"] & b["ambiguous/max"]).any()
+    np.testing.assert_array_equal(a["labels/initial"], b["labels/initial"])
+    # the stored labels are the library's at certifiable_tau
+    pipe = BlockSolver.build(make_cfg(tmp_path / "x.h5", n_samples=64, **over))
+    eq = pipe.scene.solve(pipe.sampler.sample(0, 64), options=pipe.options)
+    tau = certifiable_tau(eq.tangents, estimate_error(pipe.scene, eq, options=pipe.options))
+    np.testing.assert_array_equal(b["labels/max"], morse.describe(eq.tangents, "max", tau=tau).count.numpy())
+    assert torch.equal(
+        torch.as_tensor(a["labels/max"]), morse.describe(eq.tangents, "max").count.to(torch.int16)
+    )
+    assert read_attrs(robust)["identity"]["labels"]["tau"] == "certifiable"
+    assert "tau" not in read_attrs(default)["identity"]["labels"]
+    assert "tau" not in content_config(make_cfg(default))["labeller"] and "tau" not in labels_identity()
+    with pytest.raises(ValueError, match=r"labeller\.tau=certifiable needs store\.certify=true"):
+        make_cfg(tmp_path / "y.h5", **{"labeller.tau": "certifiable", "store.certify": False})
+    with pytest.raises(ValueError, match=r"labeller\.tau must be"):
+        make_cfg(tmp_path / "y.h5", **{"labeller.tau": "loose"})

@@ -16,7 +16,7 @@ import torch
 from morphnet.data.format import field_specs
 from morphnet.datagen.config import GenerateConfig
 from morphnet.datagen.sampling import Sampler, make_sampler
-from morphnet.morphology import morse
+from morphnet.morphology.certify import certify, label_equilibria
 from morphnet.physics.equilibrium import SolverOptions
 from morphnet.physics.scene import Scene
 
@@ -98,10 +98,17 @@ class BlockSolver:
         projections = set(cfg.stored_strategies("projections"))
         lab = cfg.labeller
         bad_np = bad.numpy()
-        results: dict[str, morse.MorseResult] = {}
-        for s in lab.strategies:
-            r = morse.describe(tangents, s, tol=lab.tol, n_directions=lab.n_directions)
-            results[s] = r
+        results, error = label_equilibria(
+            self.scene,
+            eq,
+            lab.strategies,
+            tol=lab.tol,
+            n_directions=lab.n_directions,
+            tau=lab.tau,
+            options=self.options,
+            tangents=tangents,
+        )
+        for s, r in results.items():
             count = r.count.numpy().astype(np.int16)
             count[bad_np] = -1
             margin = r.margin.numpy().astype(np.float32)
@@ -119,10 +126,8 @@ class BlockSolver:
                 p[bad_np] = np.nan
                 out[f"projections/{s}"] = p
         if cfg.store.certify:
-            from morphnet.morphology.certify import certify
-
             flags, error = certify(
-                self.scene, eq, results, n_directions=lab.n_directions, options=self.options
+                self.scene, eq, results, n_directions=lab.n_directions, options=self.options, error=error
             )
             for s in lab.strategies:
                 out[f"certified/{s}"] = flags[s].cpu().numpy() & ~bad_np

@@ -15,6 +15,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, Union
@@ -39,6 +40,7 @@ __all__ = [
     "config_diff",
     "content_config",
     "from_mapping",
+    "without_new_defaults",
 ]
 
 NON_CONTENT_KEYS = ("out", "chunk_size", "overwrite", "progress", "threads")
@@ -100,6 +102,9 @@ class LabellerConfig:
     strategies: tuple[str, ...] = ("initial", "distal", "max")
     tol: float = 1e-6
     n_directions: int = 1000
+    tau: float | str = "default"
+    """Tolerance of the robust ``max``: ``default``, a number, or ``certifiable`` (from the discretisation
+    error estimate; needs ``store.certify``), see :func:`morphnet.morphology.certify.label_equilibria`."""
 
 
 @dataclass(frozen=True)
@@ -200,6 +205,13 @@ class GenerateConfig:
             raise ValueError(f"labeller.tol must be >= 0, got {lab.tol}")
         if lab.n_directions < 1:
             raise ValueError(f"labeller.n_directions must be >= 1, got {lab.n_directions}")
+        if isinstance(lab.tau, str):
+            if lab.tau not in ("default", "certifiable"):
+                raise ValueError(f"labeller.tau must be a number, default or certifiable, got {lab.tau!r}")
+            if lab.tau == "certifiable" and not self.store.certify:
+                raise ValueError("labeller.tau=certifiable needs store.certify=true (the error estimate)")
+        elif not (math.isfinite(lab.tau) and lab.tau > 0):
+            raise ValueError(f"labeller.tau must be a positive number, default or certifiable, got {lab.tau}")
         st = self.store
         if st.compression not in ("gzip", "lzf", "none"):
             raise ValueError(f"store.compression must be gzip, lzf or none, got {st.compression!r}")
@@ -279,7 +291,16 @@ def content_config(cfg: GenerateConfig, with_shard: bool = True) -> dict[str, An
         data.pop("shard")
     data["package_version"] = __version__
     data["physics_version"] = PHYSICS_VERSION
-    return data
+    return without_new_defaults(data)
+
+
+def without_new_defaults(content: dict[str, Any]) -> dict[str, Any]:
+    """``content`` without the keys added since files were first written that hold their defaults
+    (``labeller.tau: default``), so the content of those files and their hashes stay what they were."""
+    lab = content.get("labeller")
+    if isinstance(lab, Mapping) and lab.get("tau") == "default":
+        content = {**content, "labeller": {k: v for k, v in lab.items() if k != "tau"}}
+    return content
 
 
 def config_hash(data: Mapping[str, Any]) -> str:

@@ -47,6 +47,7 @@ from morphnet.datagen.config import (
     config_diff,
     config_hash,
     content_config,
+    without_new_defaults,
 )
 from morphnet.datagen.summary import Summary
 from morphnet.morphology import morse
@@ -108,11 +109,13 @@ def stored_content(attrs: dict[str, Any]) -> dict[str, Any]:
         return {}
     if not isinstance(full, dict):
         return {}
-    return {
-        **{k: v for k, v in full.items() if k not in NON_CONTENT_KEYS},
-        "package_version": attrs.get("package_version"),
-        "physics_version": attrs.get("physics_version", 1),  # files before the attribute: model 1
-    }
+    return without_new_defaults(
+        {
+            **{k: v for k, v in full.items() if k not in NON_CONTENT_KEYS},
+            "package_version": attrs.get("package_version"),
+            "physics_version": attrs.get("physics_version", 1),  # files before the attribute: model 1
+        }
+    )
 
 
 # ------------------------------------------------------------------------------------------ parts
@@ -397,7 +400,9 @@ class _Job:
         from morphnet.morphology.identity import identity_attrs, physics_identity
 
         lab = self.config.labeller
-        identity = physics_identity(self.solver.scene, self.solver.options, lab.tol, lab.n_directions)
+        identity = physics_identity(
+            self.solver.scene, self.solver.options, lab.tol, lab.n_directions, lab.tau
+        )
         record = identity_attrs(identity)
         return {**record, "identity": json.dumps(record["identity"], sort_keys=False)}
 

@@ -601,7 +601,7 @@ class Surrogate:
         """Solve and label ``u (B, n_u)`` exactly with the checkpoint's scene (or ``scene``: a Scene or a
         shipped scene's name, checked by :meth:`check_scene` with ``allow_mismatch``), solver (``solver``:
         overrides) and labeller settings."""
-        from morphnet.morphology import morse
+        from morphnet.morphology.certify import label_equilibria
         from morphnet.physics.equilibrium import SolverOptions
 
         if scene is None:
@@ -615,10 +615,10 @@ class Surrogate:
             {**(meta.get("solver") or {}), **dict(solver or {})}, dtype, "cpu"
         )
         lab = meta.get("labeller") or {}
-        kwargs = {k: lab[k] for k in ("tol", "n_directions") if k in lab}
+        kwargs = {k: lab[k] for k in ("tol", "n_directions", "tau") if k in lab}
         uu = u.detach().cpu().double() if isinstance(u, Tensor) else np.asarray(u, dtype=np.float64)
         eq = sc.solve(uu, options=options)
-        return eq, morse.label_all(eq.tangents, self.strategies, **kwargs)
+        return eq, label_equilibria(sc, eq, self.strategies, options=options, **kwargs)[0]
 
     def _exact_scene(self) -> Scene:
         """The scene of :meth:`exact` (built once)."""

@@ -41,7 +41,7 @@ from __future__ import annotations
 
 import itertools
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -63,6 +63,7 @@ __all__ = [
     "certify_labels",
     "companion_scene",
     "estimate_error",
+    "label_equilibria",
     "tangents_at_sigma",
     "transfer",
 ]
@@ -888,18 +889,57 @@ def certify(
     safety: float = SAFETY,
     n_directions: int = 1000,
     options: SolverOptions | None = None,
+    error: DiscretisationError | None = None,
 ) -> tuple[dict[str, Tensor], DiscretisationError]:
     """Certified labels of equilibria ``eq`` of ``scene``: ``({strategy: (B,) bool}, error estimate)``.
 
     A label is certified when the sample is converged and stable, ``λ_min`` exceeds ``safety`` times its
     estimated error plus the solver's ``stability_tol``, the companion solve converged to a stable state and
     :func:`certify_labels` accepts it. ``options``: the solver options ``eq`` was solved with (dtype,
-    device and ``stability_tol`` of the companion solve).
+    device and ``stability_tol`` of the companion solve); ``error``: the estimate if already made.
     """
-    error = estimate_error(scene, eq, options=options)
+    error = estimate_error(scene, eq, options=options) if error is None else error
     tol = (options or SolverOptions(dtype=eq.theta.dtype)).stability_tol
     ok = eq.converged & eq.stable & error.valid & (eq.min_eigenvalue > safety * error.min_eigenvalue + tol)
     flags = certify_labels(
         eq.tangents, labels, error, planar=scene.planar, safety=safety, n_directions=n_directions
     )
     return {s: f & ok for s, f in flags.items()}, error
+
+
+TAU_CHOICES = ("default", "certifiable")
+"""Named tolerances of the robust ``max`` in :func:`label_equilibria` (besides a number)."""
+
+
+def label_equilibria(
+    scene: Scene,
+    eq: Equilibrium,
+    strategies: Sequence[str],
+    *,
+    tol: float = 1e-6,
+    n_directions: int = 1000,
+    tau: float | str = "default",
+    options: SolverOptions | None = None,
+    tangents: Tensor | None = None,
+) -> tuple[dict[str, morse.MorseResult], DiscretisationError | None]:
+    """Labels of equilibria under the labeller settings of a dataset: ``morse.describe`` per strategy, the
+    robust ``max`` at ``tau`` — ``"default"`` (:func:`morphnet.morphology.morse.default_tau`), a number, or
+    ``"certifiable"`` (:func:`certifiable_tau` of the discretisation error estimate, so the label is robust
+    to the PRB's own error and certifiable). ``tangents``: what is labelled, default ``eq.tangents`` (e.g.
+    with failed samples replaced). Returns the labels and the error estimate where one was made.
+    """
+    t = eq.tangents if tangents is None else tangents
+    error = None
+    tau_max: float | Tensor | None = None
+    if tau == "certifiable":
+        error = estimate_error(scene, eq, options=options)
+        tau_max = certifiable_tau(t, error).to(t.dtype)
+    elif not isinstance(tau, str):
+        tau_max = float(tau)
+    elif tau != "default":
+        raise ValueError(f"labeller.tau must be a number or one of {TAU_CHOICES}, got {tau!r}")
+    labels = {
+        s: morse.describe(t, s, tol=tol, n_directions=n_directions, tau=tau_max if s == "max" else None)
+        for s in strategies
+    }
+    return labels, error

@@ -55,15 +55,22 @@ PARTS = ("scene", "physics")
 
 
 def labels_identity(
-    tol: float = 1e-6, n_directions: int = 1000, version: int = LABEL_VERSION
+    tol: float = 1e-6, n_directions: int = 1000, version: int = LABEL_VERSION, tau: float | str = "default"
 ) -> dict[str, Any]:
-    """The labeller settings that change a label (``labeller.tol``, ``labeller.n_directions``) and the
-    labelling's ``version`` (:data:`LABEL_VERSION`)."""
-    return {"version": int(version), "tol": float(tol), "n_directions": int(n_directions)}
+    """The labeller settings that change a label (``labeller.tol``, ``labeller.n_directions``,
+    ``labeller.tau`` where it is not the default) and the labelling's ``version`` (:data:`LABEL_VERSION`)."""
+    out: dict[str, Any] = {"version": int(version), "tol": float(tol), "n_directions": int(n_directions)}
+    if tau != "default":
+        out["tau"] = tau if isinstance(tau, str) else float(tau)
+    return out
 
 
 def physics_identity(
-    scene: Scene, options: SolverOptions, tol: float = 1e-6, n_directions: int = 1000
+    scene: Scene,
+    options: SolverOptions,
+    tol: float = 1e-6,
+    n_directions: int = 1000,
+    tau: float | str = "default",
 ) -> dict[str, Any]:
     """``{"scene", "solver", "labels"}``: the whole identity of data solved and labelled with these."""
     from morphnet.physics.identity import solver_identity
@@ -71,7 +78,7 @@ def physics_identity(
     return {
         "scene": scene_identity(scene),
         "solver": solver_identity(options),
-        "labels": labels_identity(tol, n_directions),
+        "labels": labels_identity(tol, n_directions, tau=tau),
     }
 
 

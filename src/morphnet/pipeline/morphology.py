@@ -7,6 +7,7 @@ import torch
 
 from morphnet.bench.report import SuiteReport, markdown_table
 from morphnet.morphology import morse
+from morphnet.morphology.certify import label_equilibria
 from morphnet.physics.equilibrium import SolverOptions
 from morphnet.pipeline.context import Context
 
@@ -23,14 +24,14 @@ def run(ctx: Context) -> SuiteReport:
     scene = ctx.scene
     strategies = list(sur.strategies)
     lab = sur.metadata.get("labeller") or {}
-    kwargs = {k: lab[k] for k in ("tol", "n_directions") if k in lab}
+    kwargs = {k: lab[k] for k in ("tol", "n_directions", "tau") if k in lab}
     options = SolverOptions.from_mapping(ctx.solver_cfg)
     fig = ctx.fig_dir
     figures = []
 
     u, x, y, xlabel, ylabel = actuation_grid(scene, c.grid_nx, c.grid_ny)
     eq = scene.solve(u, options=options)
-    labels = morse.label_all(eq.tangents, strategies, **kwargs)
+    labels, _ = label_equilibria(scene, eq, strategies, options=options, **kwargs)
     pred = sur.predict(u)
     flagged = (~eq.converged).reshape(len(y), len(x)).numpy()
     ok = eq.converged.numpy()
