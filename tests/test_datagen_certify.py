@@ -64,7 +64,6 @@ def test_certifiable_tau_labels_the_spatial_max_robustly_and_certifies_it(tmp_pa
 
     from morphnet.morphology.certify import certifiable_tau, estimate_error
     from morphnet.morphology.identity import labels_identity
-
     from morphnet.physics.config import load_scene_config
 
     scene = dict(load_scene_config("mag3_spatial"))
