@@ -53,12 +53,14 @@ from morphnet.morphology import morse
 from morphnet.physics.scene import PHYSICS_VERSION
 from morphnet.util.files import OutputBusyError, OutputExistsError, locked, publish, write_bytes
 from morphnet.util.progress import progress_bar
+from morphnet.util.slurm import allocated_cpus
 
 __all__ = [
     "DatasetExistsError",
     "file_summary",
     "generate",
     "shard_path",
+    "shard_progress",
     "stored_content",
     "work_dir",
 ]
@@ -484,6 +486,22 @@ def _already_complete(job: _Job, echo: Callable[[str], None]) -> dict[str, Any]:
     )
 
 
+def shard_progress(config: GenerateConfig) -> tuple[int, int]:
+    """Parts (chunks) of ``config``'s shard that are complete, and how many it has: ``(n, n)`` once its file
+    is published, ``(k, n)`` from its work directory while it is unfinished (reads file names only)."""
+    job = _Job(config, lambda _line: None)
+    total = len(job.todo([]))
+    if job.target.is_file():
+        return total, total
+    parts = []
+    if job.workdir.is_dir():
+        for p in job.workdir.iterdir():
+            m = _PART_RE.match(p.name)
+            if m:
+                parts.append(_Part((int(m.group(1)), int(m.group(2))), p, 0, 0, 0))
+    return total - len(job.todo(parts)), total
+
+
 def generate(config: GenerateConfig, echo: Callable[[str], None] = print) -> dict[str, Any]:
     """Run (or resume, or confirm) one generation job; returns its summary.
 
@@ -492,8 +510,9 @@ def generate(config: GenerateConfig, echo: Callable[[str], None] = print) -> dic
         ValueError: an invalid config.
     """
     t0 = time.perf_counter()
-    if config.threads is not None:
-        torch.set_num_threads(config.threads)
+    threads = config.threads if config.threads is not None else allocated_cpus()  # Slurm: cpus_per_task
+    if threads is not None:
+        torch.set_num_threads(threads)
     job = _Job(config, echo)
     strategies = config.labeller.strategies
     job.target.parent.mkdir(parents=True, exist_ok=True)

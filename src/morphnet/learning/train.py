@@ -27,6 +27,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from morphnet.util.files import OutputExistsError, locked_dir, write_json
 from morphnet.util.progress import is_terminal
+from morphnet.util.slurm import allocated_cpus
 
 log = logging.getLogger(__name__)
 
@@ -310,8 +311,9 @@ def train(cfg: DictConfig | Mapping[str, Any]) -> dict[str, Any]:
     _check_keys("config", c, _TOP_KEYS)
     model_cfg = dict(c["model"])
     _check_keys("model", model_cfg, _MODEL_KEYS)
-    if c.get("threads"):
-        torch.set_num_threads(int(c["threads"]))
+    threads = c.get("threads") or allocated_cpus()  # under Slurm: the CPUs of each task
+    if threads:
+        torch.set_num_threads(int(threads))
     overwrite = c.get("overwrite", False)
     if not isinstance(overwrite, bool):
         raise ValueError(f"overwrite: expected true/false, got {overwrite!r}")

@@ -1,0 +1,1 @@
+"""morphnet's Hydra launcher plugin (``hydra/launcher=slurm``): see :mod:`.launcher`."""
