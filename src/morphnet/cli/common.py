@@ -24,6 +24,36 @@ def is_user_error(exc: BaseException) -> bool:
     return isinstance(exc, RuntimeError) and type(exc).__module__.startswith("morphnet.")
 
 
+class _PipeSafeStdout:
+    """``sys.stdout`` for a command whose reader may close the pipe early (``morphnet-merge … | head -1``):
+    the command finishes its work and its exit status stays its own; what it prints after that goes to
+    ``/dev/null`` (the file descriptor is redirected, so the final flush at exit is quiet too)."""
+
+    def __init__(self, stream: Any) -> None:
+        self._stream = stream
+
+    def _closed(self) -> None:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, self._stream.fileno())
+        os.close(devnull)
+
+    def write(self, text: str) -> int:
+        try:
+            return int(self._stream.write(text))
+        except BrokenPipeError:
+            self._closed()
+            return len(text)
+
+    def flush(self) -> None:
+        try:
+            self._stream.flush()
+        except BrokenPipeError:
+            self._closed()
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._stream, name)
+
+
 def _single_run() -> bool:
     from hydra.core.hydra_config import HydraConfig
     from hydra.types import RunMode
@@ -34,8 +64,9 @@ def _single_run() -> bool:
 def hydra_entry(config_name: str, task: Callable[[DictConfig], Any]) -> Callable[[], Any]:
     """A console-script ``main`` running ``task`` under Hydra with the shipped ``conf/`` directory.
 
-    A user error (:func:`is_user_error`) of a single run prints one line, ``morphnet-<name>: error: …``, to
-    stderr and exits with status 1; with ``HYDRA_FULL_ERROR=1`` (and for other exceptions, or inside a
+    Its reader closing stdout early (``| head -1``) is no error: the work goes on, the rest of the output
+    is dropped. A user error (:func:`is_user_error`) of a single run prints one line,
+    ``morphnet-<name>: error: …``, to stderr and exits with status 1; with ``HYDRA_FULL_ERROR=1`` (and for other exceptions, or inside a
     multirun, where the launcher reports each job) Hydra shows the traceback.
     """
     import hydra
@@ -55,6 +86,8 @@ def hydra_entry(config_name: str, task: Callable[[DictConfig], Any]) -> Callable
             raise SystemExit(1) from None
 
     def main() -> Any:
+        if not isinstance(sys.stdout, _PipeSafeStdout):
+            sys.stdout = _PipeSafeStdout(sys.stdout)  # type: ignore[assignment]
         decorated = hydra.main(version_base="1.3", config_path=str(conf_dir()), config_name=config_name)(
             guarded
         )

@@ -463,6 +463,8 @@ def file_summary(path: Path, strategies: tuple[str, ...]) -> Summary:
         *(f"labels/{s}" for s in strategies),
         *(f"ambiguous/{s}" for s in strategies),
     ]
+    stored = set(read_attrs(path)["fields"])
+    fields += [f"certified/{s}" for s in strategies if f"certified/{s}" in stored]  # as generate prints
     ds = MorphDataset(path, fields=fields)
     summary = Summary(strategies)
     step = 1 << 20
