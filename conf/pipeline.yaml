@@ -4,11 +4,13 @@
 #   morphnet-pipeline                        # default sizes (≤ 15 min on a 2-core machine)
 #   morphnet-pipeline pipeline=quick         # ≤ 2 min
 #   morphnet-pipeline out=runs/p1            # fixed folder: a re-run reuses its data files and training
+#   morphnet-pipeline launcher=slurm out=/scratch/$USER/p1   # data array, DDP training, final job on Slurm
 # Sizes: conf/pipeline/{default,quick,tiny}.yaml (pipeline.n_train=…, pipeline.epochs=…, …).
 defaults:
   - scene: mag3_planar
   - solver: default
   - pipeline: default
+  - launcher: local     # local | slurm (conf/launcher/slurm.yaml: the stages as Slurm jobs)
   - _self_
 
 out: outputs/pipeline/${scene.name}/${now:%Y-%m-%d_%H-%M-%S}-${morphnet.run_id:}   # report folder (= Hydra's run dir)

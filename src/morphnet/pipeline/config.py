@@ -12,7 +12,7 @@ from morphnet.util.options import from_mapping
 
 __all__ = ["TOP_KEYS", "PipelineConfig"]
 
-TOP_KEYS = {"scene", "solver", "pipeline", "out", "threads", "progress", "hydra"}
+TOP_KEYS = {"scene", "solver", "pipeline", "launcher", "out", "threads", "progress", "hydra"}
 """Keys of the composed ``conf/pipeline.yaml`` (anything else is an error)."""
 
 _DIRECTIONS = ("random", "initial", "distal")

@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import Any
 
 from morphnet.physics.scene import Scene
+from morphnet.pipeline.cluster import SlurmSettings
 from morphnet.pipeline.config import PipelineConfig
 
 __all__ = ["Context"]
@@ -28,6 +29,7 @@ class Context:
         threads: torch intra-op threads of every stage.
         progress: progress bars of generation and training.
         echo: where progress lines go.
+        slurm: the Slurm settings with ``launcher=slurm`` (the stages run as Slurm jobs), else None.
         state: hand-over between stages (``train_path``, ``test_path``, ``surrogate_path``, ...).
         commands: the equivalent stand-alone command of each stage, in run order.
     """
@@ -41,6 +43,7 @@ class Context:
     threads: int | None = 1
     progress: bool = True
     echo: Callable[[str], None] = print
+    slurm: SlurmSettings | None = None
     state: dict[str, Any] = field(default_factory=dict)
     commands: list[tuple[str, str]] = field(default_factory=list)
 

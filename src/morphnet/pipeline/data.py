@@ -8,6 +8,7 @@ from typing import Any
 from omegaconf import OmegaConf, open_dict
 
 from morphnet.bench.report import SuiteReport, markdown_table
+from morphnet.datagen.job import shard_path
 from morphnet.pipeline.context import Context
 from morphnet.util.hydra import compose_app
 
@@ -21,29 +22,69 @@ def _generate_shard(config: Any) -> dict[str, Any]:
     return generate(config, echo=lambda line: print(f"[shard {config.shard}] {line}", flush=True))
 
 
-def _generate_sharded(ctx: Context, config: Any, workers: int) -> dict[str, Any]:
-    """``config`` split into ``workers`` shards generated in parallel processes, merged into one file."""
-    import dataclasses
+def _local_shards(ctx: Context, shards: list[Any]) -> list[dict[str, Any]]:
+    """Shards in parallel spawned processes on this machine."""
     import multiprocessing
+
+    with multiprocessing.get_context("spawn").Pool(len(shards)) as pool:
+        parts = pool.map(_generate_shard, shards)
+        pool.close()  # let the workers exit on their own (terminate() can leak their semaphores)
+        pool.join()
+    return parts
+
+
+def _slurm_shards(ctx: Context, shards: list[Any]) -> list[dict[str, Any]]:
+    """The shards not yet published as one Slurm array; the published ones are confirmed here (a file of
+    another config is refused as by ``morphnet-generate``)."""
+    from morphnet.datagen import generate
+    from morphnet.datagen.job import shard_progress
+    from morphnet.util.slurm import Failure, failure_line
+
+    assert ctx.slurm is not None
+    todo = [c for c in shards if not shard_path(c.out, c.shard, c.num_shards).is_file()]
+    done: dict[int, dict[str, Any]] = {}
+    if todo:
+
+        def describe(f: Failure) -> str:
+            c = todo[f.index]
+            rerun = f"the same command with out={ctx.out}"
+            return failure_line(f"{Path(c.out).name} shard {c.shard}", f, shard_progress(c), rerun)
+
+        folder = ctx.out / "slurm" / f"data-{Path(todo[0].out).stem}"
+        results = ctx.slurm.run(
+            _generate_shard, [[c] for c in todo], folder, "morphnet-generate", describe, echo=ctx.say
+        )
+        done = {c.shard: r for c, r in zip(todo, results, strict=True)}
+    return [done.get(c.shard) or generate(c, echo=lambda _line: None) for c in shards]
+
+
+def _generate_sharded(ctx: Context, config: Any, workers: int) -> dict[str, Any]:
+    """``config`` split into ``workers`` shards generated in parallel (local processes, or a Slurm array
+    with ``launcher=slurm``), merged into one file."""
+    import dataclasses
     import time
 
     from morphnet.datagen.job import file_summary
     from morphnet.datagen.merge import merge
 
-    # shard 0 shows its progress (the shards are of equal size: its rate and ETA are the file's)
+    # shard 0 shows its progress (the shards are of equal size: its rate and ETA are the file's); on
+    # Slurm each shard uses the CPUs of its task (threads=None follows SLURM_CPUS_PER_TASK)
+    threads = None if ctx.slurm else 1
     shards = [
         dataclasses.replace(
-            config, shard=k, num_shards=workers, threads=1, progress=config.progress and k == 0
+            config,
+            shard=k,
+            num_shards=workers,
+            threads=threads,
+            progress=config.progress and k == 0 and not ctx.slurm,
         )
         for k in range(workers)
     ]
     t0 = time.perf_counter()
-    with multiprocessing.get_context("spawn").Pool(workers) as pool:
-        parts = pool.map(_generate_shard, shards)
-        pool.close()  # let the workers exit on their own (terminate() can leak their semaphores)
-        pool.join()
+    parts = (_slurm_shards if ctx.slurm else _local_shards)(ctx, shards)
     wall = time.perf_counter() - t0
-    merge(config.out, echo=ctx.say)
+    if workers > 1:
+        merge(config.out, echo=ctx.say)
     summary = file_summary(Path(config.out), config.labeller.strategies)
     computed = sum(int(p.get("computed") or 0) for p in parts)
     reused = all(p.get("already_complete") for p in parts)
@@ -76,15 +117,27 @@ def _generate_one(ctx: Context, role: str, n: int, seed: int) -> dict[str, Any]:
                 gcfg[key] = mine
     config = config_from_hydra(gcfg)
     # shards cover whole solve blocks: no more processes than blocks
-    workers = min(ctx.cfg.workers, -(-config.n_samples // config.block_size))
-    if workers > 1:
-        shard_args = [f"shard={','.join(map(str, range(workers)))}", f"num_shards={workers}"]
+    blocks = -(-config.n_samples // config.block_size)
+    workers = min(ctx.slurm.shards if ctx.slurm else ctx.cfg.workers, blocks)
+    shard_args = [f"shard={','.join(map(str, range(workers)))}", f"num_shards={workers}"]
+    if ctx.slurm:
+        s = ctx.slurm
+        launcher = [f"hydra.launcher.{k}={getattr(s, k)}" for k in ("cpus_per_task", "mem_gb", "timeout_min")]
+        launcher += [f"hydra.launcher.{k}={getattr(s, k)}" for k in ("partition", "account") if getattr(s, k)]
+        app = "morphnet-generate -m hydra/launcher=slurm"
+        ctx.command(f"data ({role})", app, args + shard_args + launcher)
+    elif workers > 1:
         ctx.command(f"data ({role})", "morphnet-generate -m hydra/launcher=joblib", args + shard_args)
-        ctx.command(f"data ({role}, merge)", "morphnet-merge", [f"out={path}"])
     else:
         ctx.command(f"data ({role})", "morphnet-generate", args)
-    ctx.say(f"{role}: {n} samples, seed {seed} → {path}" + (f" ({workers} processes)" if workers > 1 else ""))
-    summary = _generate_sharded(ctx, config, workers) if workers > 1 else generate(config, echo=ctx.say)
+    if workers > 1:
+        ctx.command(f"data ({role}, merge)", "morphnet-merge", [f"out={path}"])
+    where = "Slurm array tasks" if ctx.slurm else "processes"
+    ctx.say(f"{role}: {n} samples, seed {seed} → {path}" + (f" ({workers} {where})" if workers > 1 else ""))
+    if workers > 1 or ctx.slurm:
+        summary = _generate_sharded(ctx, config, workers)
+    else:
+        summary = generate(config, echo=ctx.say)
     return {"role": role, "path": str(path), "seed": seed, **summary}
 
 

@@ -3,6 +3,7 @@ inverse targets, one report folder (``report.md``, ``report.json``, ``figures/``
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import platform
 import time
@@ -15,12 +16,13 @@ import torch
 from morphnet.bench.report import SuiteReport, markdown_table, write_report
 from morphnet.physics.scene import Scene
 from morphnet.pipeline import data, inverse, morphology, surrogate
+from morphnet.pipeline.cluster import launcher_settings
 from morphnet.pipeline.config import TOP_KEYS, PipelineConfig
 from morphnet.pipeline.context import Context
 from morphnet.pipeline.progress import StageClock
 from morphnet.util.progress import format_seconds
 
-__all__ = ["STAGES", "estimates", "run"]
+__all__ = ["STAGES", "estimates", "run", "run_stages"]
 
 STAGES: list[tuple[str, Callable[[Context], SuiteReport]]] = [
     ("data", data.run),
@@ -66,6 +68,44 @@ def solve_cost_factor(scene: Scene, solver_cfg: Mapping[str, Any], n: int = 512)
     start = time.perf_counter()
     scene.solve(u, options=options)
     return max((time.perf_counter() - start) / n * _GEN_PER_S, 0.25)
+
+
+def run_stages(ctx: Context, names: Sequence[str]) -> tuple[list[SuiteReport], Context, dict[str, float]]:
+    """The stages ``names`` in this process (a Slurm job of ``launcher=slurm``): their reports, the
+    context as they left it (commands) and their durations."""
+    clock = StageClock([(n, 0.0) for n in names], ctx.echo)
+    stages = dict(STAGES)
+    reports = []
+    for name in names:
+        clock.start(name)
+        reports.append(stages[name](ctx))
+        clock.stop()
+    ctx.state.pop("surrogate", None)  # a model object: the caller reloads what it needs from the files
+    return reports, ctx, dict(clock.durations)
+
+
+def _final_stages_on_slurm(ctx: Context, clock: StageClock) -> list[SuiteReport]:
+    """The stages after training as one Slurm job; its context's commands and the stage times come back."""
+    from morphnet.util.slurm import Failure, failure_line
+
+    assert ctx.slurm is not None
+    names = [n for n, _ in STAGES[2:]]
+    clock.start(names[0])
+    ctx.say(f"{', '.join(names)}: one Slurm job")
+
+    def describe(f: Failure) -> str:
+        return failure_line(", ".join(names), f, rerun=f"the same command with out={ctx.out}")
+
+    folder = ctx.out / "slurm" / "final"
+    remote = dataclasses.replace(ctx, echo=print, slurm=None)
+    reports, done, durations = ctx.slurm.run(
+        run_stages, [[remote, names]], folder, "morphnet-pipeline", describe, echo=ctx.say
+    )[0]
+    clock.stop()
+    clock.durations.update(durations)  # each stage's own time inside the job
+    ctx.commands[:] = done.commands
+    ctx.state.update(done.state)
+    return list(reports)
 
 
 def _load() -> str:
@@ -151,7 +191,9 @@ def run(
     scene_cfg, solver_cfg = dict(cfg["scene"]), dict(cfg.get("solver") or {})
     scene = Scene.from_config(scene_cfg)
     ov = list(overrides) or [f"scene={scene.name}"]
-    ctx = Context(pc, scene_cfg, solver_cfg, scene, out, ov, threads, bool(cfg.get("progress", True)), echo)
+    slurm = launcher_settings(cfg.get("launcher"))
+    progress = bool(cfg.get("progress", True))
+    ctx = Context(pc, scene_cfg, solver_cfg, scene, out, ov, threads, progress, echo, slurm)
     load_start = _load()
     out.mkdir(parents=True, exist_ok=True)
     plan = estimates(pc, solve_cost_factor(scene, solver_cfg))
@@ -164,10 +206,12 @@ def run(
     clock = StageClock(plan, echo)
     clock.start_time = t0
     reports = []
-    for name, stage in STAGES:
+    for name, stage in STAGES[: 2 if slurm else None]:
         clock.start(name)
         reports.append(stage(ctx))
         clock.stop(reused=bool(reports[-1].data.get("reused")))
+    if slurm:
+        reports += _final_stages_on_slurm(ctx, clock)
     info: dict[str, Any] = {
         "scene": scene.name,
         "out": str(out),

@@ -48,6 +48,9 @@ def train(ctx: Context) -> SuiteReport:
         *c.train_overrides,
         f"output_dir={run_dir}",
     ]
+    s = ctx.slurm
+    if s:  # one DDP process per device on one node (Lightning joins the ranks Slurm started)
+        args += ["trainer=ddp", f"trainer.accelerator={s.accelerator}", f"trainer.devices={s.train_tasks}"]
     extra = [
         f"trainer.enable_progress_bar={str(ctx.progress).lower()}",
         "trainer.enable_model_summary=false",
@@ -55,7 +58,8 @@ def train(ctx: Context) -> SuiteReport:
         "overwrite=true",  # out/train is the pipeline's own: a re-run that does not reuse it retrains there
         *([f"threads={ctx.threads}"] if ctx.threads else []),
     ]
-    ctx.command("train", "morphnet-train", args)
+    srun = f"srun -N1 --ntasks-per-node={s.train_tasks} -c{s.cpus_per_task} " if s else ""
+    ctx.command("train", srun + "morphnet-train", args)
     key = {
         "args": args,
         "train": _file_key(ctx.state["train_path"]),
@@ -73,7 +77,7 @@ def train(ctx: Context) -> SuiteReport:
         cfg = compose_app("train", args + extra)
         threads = torch.get_num_threads()
         start = time.perf_counter()
-        summary = train_app(cfg)
+        summary = _train_on_slurm(ctx, cfg) if s else train_app(cfg)
         summary["wall_seconds"] = time.perf_counter() - start
         torch.set_num_threads(threads)  # Lightning may change it
         marker.parent.mkdir(parents=True, exist_ok=True)
@@ -105,6 +109,22 @@ def train(ctx: Context) -> SuiteReport:
     data = {k: v for k, v in summary.items() if k != "test"}
     data.update(reused=reused, n_train=n_train, experiment=exp)
     return SuiteReport("training", md, data=data)
+
+
+def _train_on_slurm(ctx: Context, cfg: Any) -> dict[str, Any]:
+    """``morphnet.learning.train.train(cfg)`` as one Slurm job of ``launcher.train_tasks`` tasks (rank 0's
+    summary)."""
+    from morphnet.learning.train import train as train_app
+    from morphnet.util.slurm import Failure, failure_line
+
+    assert ctx.slurm is not None
+
+    def describe(f: Failure) -> str:
+        return failure_line("training", f, rerun=f"the same command with out={ctx.out}")
+
+    folder = ctx.out / "slurm" / "train"
+    tasks = ctx.slurm.train_tasks
+    return ctx.slurm.run(train_app, [[cfg]], folder, "morphnet-train", describe, tasks=tasks, echo=ctx.say)[0]
 
 
 def _n_train(surrogate_path: str) -> int | None:

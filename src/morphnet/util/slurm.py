@@ -138,14 +138,16 @@ class Failure:
     log: str
 
 
-def failure_line(what: str, failure: Failure, progress: tuple[int, int] | None = None) -> str:
+def failure_line(
+    what: str, failure: Failure, progress: tuple[int, int] | None = None, rerun: str = "the same command"
+) -> str:
     """``"shard 0 (Slurm job 8_0) failed: FAILED; 1 of 3 parts done — re-run the same command to resume
     (log: …)"``; ``progress`` is (parts done, parts), None where the job has no parts."""
     detail = f" ({failure.detail})" if failure.detail else ""
     done = f"; {progress[0]} of {progress[1]} parts done" if progress else ""
     return (
-        f"{what} (Slurm job {failure.job_id}) failed: {failure.state}{detail}{done} — re-run the same "
-        f"command to resume (log: {failure.log})"
+        f"{what} (Slurm job {failure.job_id}) failed: {failure.state}{detail}{done} — re-run {rerun} to "
+        f"resume (log: {failure.log})"
     )
 
 
