@@ -66,8 +66,8 @@ def hydra_entry(config_name: str, task: Callable[[DictConfig], Any]) -> Callable
 
     Its reader closing stdout early (``| head -1``) is no error: the work goes on, the rest of the output
     is dropped. A user error (:func:`is_user_error`) of a single run prints one line,
-    ``morphnet-<name>: error: …``, to stderr and exits with status 1; with ``HYDRA_FULL_ERROR=1`` (and for other exceptions, or inside a
-    multirun, where the launcher reports each job) Hydra shows the traceback.
+    ``morphnet-<name>: error: …``, to stderr and exits with status 1; with ``HYDRA_FULL_ERROR=1`` (and for
+    other exceptions, or inside a multirun, where the launcher reports each job) Hydra shows the traceback.
     """
     import hydra
 
