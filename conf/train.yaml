@@ -15,7 +15,7 @@ defaults:
 seed: 0               # seed_everything(seed, workers=True)
 output_dir: null      # run directory; null = Hydra's run dir (or ./outputs/train/<time>-<id> without Hydra)
 overwrite: false      # replace another run's artefacts in output_dir (surrogate.pt, summary.json, …)
-threads: null         # torch.set_num_threads (null = torch's default)
+threads: null         # torch.set_num_threads (null = torch's default; in a Slurm job its CPUs per task)
 evaluate: true        # after training: test metrics, plots and surrogate.pt next to the best checkpoint
 plots: true           # write the metric plots (PNG)
 calibrate: true       # split-conformal calibration on the test split, stored in surrogate.pt (fallback=exact)
