@@ -87,7 +87,7 @@ def hydra_entry(config_name: str, task: Callable[[DictConfig], Any]) -> Callable
 
     def main() -> Any:
         if not isinstance(sys.stdout, _PipeSafeStdout):
-            sys.stdout = _PipeSafeStdout(sys.stdout)  # type: ignore[assignment]
+            sys.stdout = _PipeSafeStdout(sys.stdout)
         decorated = hydra.main(version_base="1.3", config_path=str(conf_dir()), config_name=config_name)(
             guarded
         )
