@@ -34,17 +34,20 @@ def test_never_clearing_reasons_name_the_setting() -> None:
         assert slurm.stuck_message("9", transient, "launcher.") is None, transient
 
 
-def test_pending_reasons_parses_squeue(monkeypatch: pytest.MonkeyPatch) -> None:
+def test_queue_states_parses_squeue(monkeypatch: pytest.MonkeyPatch) -> None:
     calls: list[list[str]] = []
 
     def fake(cmd: list[str]) -> subprocess.CompletedProcess[str]:
         calls.append(cmd)
-        return subprocess.CompletedProcess(cmd, 0, "8_0|PartitionConfig\n8_1|Priority\n\n", "")
+        return subprocess.CompletedProcess(cmd, 0, "8_0|PENDING|PartitionConfig\n8_1|RUNNING|None\n\n", "")
 
     monkeypatch.setattr(slurm, "_run", fake)
-    assert slurm.pending_reasons(["8", "8"]) == {"8_0": "PartitionConfig", "8_1": "Priority"}
+    assert slurm.queue_states(["8", "8"]) == {
+        "8_0": ("PENDING", "PartitionConfig"),
+        "8_1": ("RUNNING", "None"),
+    }
     assert calls[0][:2] == ["squeue", "-h"] and "-r" in calls[0] and calls[0][-1] == "8"
-    assert slurm.pending_reasons([]) == {}
+    assert slurm.queue_states([]) == {}
 
 
 class _Watcher:
@@ -65,11 +68,16 @@ class _Paths:
 class _Job:
     """What :func:`morphnet.util.slurm.wait` uses of a submitit job."""
 
-    def __init__(self, job_id: str, done: bool, state: str = "PENDING", error: Exception | None = None):
+    def __init__(
+        self, job_id: str, done: bool | int, state: str = "PENDING", error: Exception | None = None
+    ) -> None:
         self.job_id, self._done, self._error = job_id, done, error
         self.watcher, self.paths = _Watcher(state), _Paths()
 
     def done(self) -> bool:
+        if isinstance(self._done, int) and not isinstance(self._done, bool):  # done after that many looks
+            self._done -= 1
+            return self._done < 0
         return self._done
 
     def results(self) -> list[Any]:
@@ -84,15 +92,21 @@ def test_wait_ends_a_job_that_cannot_start(monkeypatch: pytest.MonkeyPatch) -> N
     def fake(cmd: list[str]) -> subprocess.CompletedProcess[str]:
         if cmd[0] == "scancel":
             cancelled.append(cmd)
-        return subprocess.CompletedProcess(cmd, 0, "8_0|PartitionConfig\n8_1|PartitionConfig\n", "")
+        return subprocess.CompletedProcess(cmd, 0, queue, "")
 
     monkeypatch.setattr(slurm, "_run", fake)
+    queue = "8_0|PENDING|PartitionConfig\n8_1|PENDING|PartitionConfig\n"
     jobs = [_Job("8_0", False), _Job("8_1", False)]
     with pytest.raises(
         slurm.SlurmError, match=r"^Slurm job 8_[01] cannot start: pending \(PartitionConfig\)"
     ):
         slurm.wait(jobs, "hydra.launcher.", str, poll_s=0.01, stuck_s=0.05)
     assert cancelled == [["scancel", "8"]]
+    # while one of them runs, an account limit holding the other back is only a wait
+    queue = "8_0|PENDING|AssocMaxJobsLimit\n8_1|RUNNING|None\n"
+    both = [_Job("8_0", 30), _Job("8_1", 30)]
+    assert slurm.wait(both, "p.", str, poll_s=0.005, stuck_s=0.01) == ["result of 8_0", "result of 8_1"]
+    assert len(cancelled) == 1
 
 
 def test_wait_reports_the_first_failure_in_one_line(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -219,24 +233,23 @@ def test_generate_launcher_defaults_fit_any_node() -> None:
     assert hc.hydra.launcher.cpus_per_task == 1 and hc.threads is None  # threads follow cpus_per_task
 
 
-def test_merge_prints_certified_rates_and_survives_a_closed_pipe(tmp_path: Path) -> None:
+def test_merge_prints_certified_rates_and_survives_a_closed_pipe(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     from morphnet.cli.generate import run as generate_run
+    from morphnet.cli.merge import run as merge_run
 
     out = tmp_path / "m.h5"
     for k in range(2):
-        generate_run(
-            composed(
-                "generate",
-                [*SMALL, "n_samples=200", "block_size=100", f"shard={k}", "num_shards=2", f"out={out}"],
-            )
-        )
+        shard = [f"shard={k}", "num_shards=2", f"out={out}"]
+        generate_run(composed("generate", [*SMALL, "n_samples=200", "block_size=100", *shard]))
+    capsys.readouterr()
+    merge_run(composed("merge", [f"out={out}"]))
+    assert capsys.readouterr().out.count("%, certified 100.000%") == 3  # one per strategy, as generate prints
+    out.unlink()
+    # the console script, its reader gone before anything is written (as `| head -1` after its line)
     env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)}
     cmd = [sys.executable, "-c", "from morphnet.cli.merge import main; main()", f"out={out}"]
-    full = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=tmp_path, timeout=120)
-    assert full.returncode == 0, full.stderr
-    assert full.stdout.count("%, certified 100.000%") == 3  # one per strategy, as generate prints
-    out.unlink()
-    # the reader goes away before anything is written (as `| head -1` after its line)
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env, cwd=tmp_path)
     assert proc.stdout is not None
     proc.stdout.close()

@@ -22,7 +22,7 @@ __all__ = [
     "SlurmError",
     "allocated_cpus",
     "failure_line",
-    "pending_reasons",
+    "queue_states",
     "require_accounting",
     "stuck_message",
     "submit",
@@ -105,17 +105,18 @@ def require_accounting() -> None:
         )
 
 
-def pending_reasons(job_ids: Sequence[str]) -> dict[str, str]:
-    """Pending reason of each pending job (array tasks one by one, ``"8_0"``) among ``job_ids`` (array
-    job ids or task ids), as ``squeue`` reports it."""
+def queue_states(job_ids: Sequence[str]) -> dict[str, tuple[str, str]]:
+    """``(state, reason)`` of each queued job (array tasks one by one, ``"8_0"``) among ``job_ids`` (array
+    job ids or task ids), as ``squeue`` reports them (``("PENDING", "PartitionConfig")``)."""
     if not job_ids:
         return {}
-    res = _run(["squeue", "-h", "-r", "-t", "PD", "-o", "%i|%r", "-j", ",".join(sorted(set(job_ids)))])
-    out: dict[str, str] = {}
+    res = _run(["squeue", "-h", "-r", "-o", "%i|%T|%r", "-j", ",".join(sorted(set(job_ids)))])
+    out: dict[str, tuple[str, str]] = {}
     for line in res.stdout.splitlines() if res.returncode == 0 else ():
-        job, _, reason = line.partition("|")
+        job, _, rest = line.partition("|")
+        state, _, reason = rest.partition("|")
         if job.strip():
-            out[job.strip()] = reason.strip()
+            out[job.strip()] = (state.strip(), reason.strip())
     return out
 
 
@@ -202,7 +203,8 @@ def wait(
 ) -> list[Any]:
     """Wait for submitit ``jobs`` and return the result of each (one per job; its first task's).
 
-    A job pending for ``stuck_s`` with a reason in :data:`NEVER_CLEARS` cancels all of ``jobs`` and raises.
+    A job pending for ``stuck_s`` with a reason in :data:`NEVER_CLEARS`, while none of ``jobs`` runs,
+    cancels all of them and raises.
     A job that failed (killed, out of time or memory, the function raised) raises once all have ended.
 
     Args:
@@ -224,11 +226,12 @@ def wait(
         if not running:
             break
         now = time.monotonic()
-        reasons = pending_reasons([str(j.job_id).split("_")[0] for j in running])
         ids = {str(j.job_id) for j in running}
-        for job_id, reason in reasons.items():
-            if job_id not in ids:
-                continue
+        queued = {k: v for k, v in queue_states([i.split("_")[0] for i in ids]).items() if k in ids}
+        if any(state != "PENDING" for state, _ in queued.values()):
+            seen.clear()  # some of them run: a limit that holds the others back may clear
+            queued = {}
+        for job_id, (_, reason) in queued.items():
             first = seen.get(job_id)
             if first is None or first[0] != reason:
                 seen[job_id] = (reason, now)
