@@ -202,6 +202,19 @@ def test_impossible_request_ends_with_the_setting_to_change(tmp_path: Path) -> N
     ), res.stderr[-2000:]
 
 
+def test_shard_refusing_its_input_ends_in_one_line(tmp_path: Path) -> None:
+    out = tmp_path / "e.h5"
+    shard_path(out, 0, 2).write_text("not a dataset")
+    res = run(generate_cmd(out, ["n_samples=1000"]), tmp_path, timeout=200)
+    assert res.returncode == 1
+    assert re.fullmatch(
+        r"morphnet-generate: error: shard 0 \(Slurm job \d+_0\) failed: DatasetExistsError: "
+        r".*e-shard-00000-of-00002\.h5 exists and is not a readable morphnet dataset.*\(log: .+_0_log\.out\)",
+        last_line(res.stderr),
+    ), res.stderr[-2000:]
+    assert "Traceback" not in res.stderr and "Error executing job" not in res.stderr
+
+
 def test_sbatch_array_script_creates_its_logs_and_matches_one_process(
     tmp_path: Path, reference: Path
 ) -> None:

@@ -112,12 +112,12 @@ class SlurmLauncher(SubmititSlurmLauncher):
             for k, ret in enumerate(returns):
                 if ret.status != JobStatus.FAILED:
                     continue
-                try:  # the task raised: Hydra kept its exception, return_value raises it
-                    ret.return_value  # noqa: B018
-                except Exception as exc:
-                    state = f"{type(exc).__name__}: {' '.join(str(exc).split())}"
-                    failure = slurm.Failure(k, str(jobs[k].job_id), state, "", str(jobs[k].paths.stdout))
-                    raise slurm.SlurmError(describe(failure)) from None
+                # the task raised: Hydra keeps the exception (its return_value getter would log it again)
+                exc = ret._return_value
+                state = f"{type(exc).__name__}: {' '.join(str(exc).split())}"
+                failure = slurm.Failure(k, str(jobs[k].job_id), state, "", str(jobs[k].paths.stdout))
+                what, _ = self._what(job_overrides[k], initial_job_idx + k)
+                raise slurm.SlurmError(slurm.failure_line(what, failure, rerun=None))
         except slurm.SlurmError as exc:
             print(f"{app}: error: {exc}", file=sys.stderr, flush=True)
             raise SystemExit(1) from None

@@ -140,16 +140,19 @@ class Failure:
 
 
 def failure_line(
-    what: str, failure: Failure, progress: tuple[int, int] | None = None, rerun: str = "the same command"
+    what: str,
+    failure: Failure,
+    progress: tuple[int, int] | None = None,
+    rerun: str | None = "the same command",
 ) -> str:
     """``"shard 0 (Slurm job 8_0) failed: FAILED; 1 of 3 parts done — re-run the same command to resume
-    (log: …)"``; ``progress`` is (parts done, parts), None where the job has no parts."""
+    (log: …)"``; ``progress`` is (parts done, parts), None where the job has no parts; ``rerun`` None
+    where re-running alone would not help (the job's own code refused its input)."""
     detail = f" ({failure.detail})" if failure.detail else ""
     done = f"; {progress[0]} of {progress[1]} parts done" if progress else ""
-    return (
-        f"{what} (Slurm job {failure.job_id}) failed: {failure.state}{detail}{done} — re-run {rerun} to "
-        f"resume (log: {failure.log})"
-    )
+    resume = f" — re-run {rerun} to resume" if rerun else ""
+    head = f"{what} (Slurm job {failure.job_id}) failed: {failure.state}"
+    return f"{head}{detail}{done}{resume} (log: {failure.log})"
 
 
 _REFUSED = {
