@@ -188,8 +188,9 @@ def test_impossible_request_ends_with_the_setting_to_change(tmp_path: Path) -> N
     res = run([*generate_cmd(out, quick), "hydra.launcher.cpus_per_task=64"], tmp_path, timeout=120)
     assert res.returncode == 1
     assert re.fullmatch(
-        r"morphnet-generate: error: Slurm job \d+_[01] cannot start: pending \(PartitionConfig\); .*lower "
-        r"hydra\.launcher\.cpus_per_task .*\(cancelled 2 job\(s\)\)",
+        r"morphnet-generate: error: Slurm job \d+_[01] cannot start: pending \(PartitionConfig; "
+        r"asks 64 CPUs, .*; partition \S+: at most \d+ CPUs, \d+ MB per node, .*\); "
+        r".*lower hydra\.launcher\.cpus_per_task .*\(cancelled 2 job\(s\)\)",
         last_line(res.stderr),
     ), res.stderr[-2000:]
     assert "Traceback" not in res.stderr

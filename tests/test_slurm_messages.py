@@ -23,7 +23,8 @@ from tests.conftest import compose_config as composed
 SMALL = ["scene.robot.n_joints=8", "solver.method=direct", "progress=false", "seed=3"]
 
 
-def test_never_clearing_reasons_name_the_setting() -> None:
+def test_never_clearing_reasons_name_the_setting(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(slurm, "_run", lambda cmd: subprocess.CompletedProcess(cmd, 1, "", "no Slurm"))
     msg = slurm.stuck_message("8_0", "PartitionConfig", "hydra.launcher.")
     assert msg is not None and msg.startswith("Slurm job 8_0 cannot start: pending (PartitionConfig); ")
     assert "hydra.launcher.cpus_per_task" in msg and "hydra.launcher.partition" in msg
@@ -32,6 +33,28 @@ def test_never_clearing_reasons_name_the_setting() -> None:
     assert "launcher.array_parallelism" in str(slurm.stuck_message("9", "AssocMaxJobsLimit", "launcher."))
     for transient in ("Resources", "Priority", "BeginTime", "None", "Dependency"):
         assert slurm.stuck_message("9", transient, "launcher.") is None, transient
+
+
+def test_request_against_the_partition(monkeypatch: pytest.MonkeyPatch) -> None:
+    out = {
+        "scontrol": "JobId=56 JobName=wrap Partition=debug TimeLimit=04:00:00 NumCPUs=4 MinCPUsNode=4 "
+        "MinMemoryCPU=1G Command=(null)",
+        "sinfo": "2|21694|infinite\n1|8000|infinite\n",
+    }
+    monkeypatch.setattr(slurm, "_run", lambda cmd: subprocess.CompletedProcess(cmd, 0, out[cmd[0]], ""))
+    assert slurm.request_vs_partition("56") == (
+        "asks 4 CPUs, 1G per CPU, time 04:00:00; partition debug: at most 2 CPUs, 21694 MB per node, "
+        "time limit infinite"
+    )
+    msg = slurm.stuck_message("56", "PartitionConfig", "hydra.launcher.")
+    assert msg is not None and msg.startswith(
+        "Slurm job 56 cannot start: pending (PartitionConfig; asks 4 CPUs, 1G per CPU, time 04:00:00; "
+        "partition debug: at most 2 CPUs"
+    )
+    out["sinfo"] = ""
+    assert slurm.request_vs_partition("56") == "asks 4 CPUs, 1G per CPU, time 04:00:00"
+    monkeypatch.setattr(slurm, "_run", lambda cmd: subprocess.CompletedProcess(cmd, 127, "", "missing"))
+    assert slurm.request_vs_partition("56") == ""
 
 
 def test_queue_states_parses_squeue(monkeypatch: pytest.MonkeyPatch) -> None:

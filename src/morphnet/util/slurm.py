@@ -23,6 +23,7 @@ __all__ = [
     "allocated_cpus",
     "failure_line",
     "queue_states",
+    "request_vs_partition",
     "require_accounting",
     "stuck_message",
     "submit",
@@ -75,7 +76,11 @@ def allocated_cpus() -> int | None:
 
 
 def _run(cmd: Sequence[str]) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(list(cmd), capture_output=True, text=True, timeout=60, check=False)
+    """``cmd``'s output; a command that is missing or hangs comes back as a failed one (status 127)."""
+    try:
+        return subprocess.run(list(cmd), capture_output=True, text=True, timeout=60, check=False)
+    except (OSError, subprocess.TimeoutExpired) as exc:
+        return subprocess.CompletedProcess(list(cmd), 127, "", str(exc))
 
 
 def require_accounting() -> None:
@@ -120,12 +125,42 @@ def queue_states(job_ids: Sequence[str]) -> dict[str, tuple[str, str]]:
     return out
 
 
+def request_vs_partition(job_id: str) -> str:
+    """What a queued job asks for against what its partition's nodes have (``"asks 4 CPUs, 1G per CPU,
+    time UNLIMITED; partition debug: at most 2 CPUs, 21694 MB per node, time limit infinite"``), or ``""``
+    when Slurm does not say."""
+    job = _run(["scontrol", "show", "job", "-o", job_id])
+    fields = dict(x.split("=", 1) for x in job.stdout.split() if "=" in x) if job.returncode == 0 else {}
+    part = fields.get("Partition")
+    if not part:
+        return ""
+    per_cpu = f"{fields['MinMemoryCPU']} per CPU" if "MinMemoryCPU" in fields else ""
+    limit = f"time {fields['TimeLimit']}" if "TimeLimit" in fields else ""
+    asks = "asks " + ", ".join(
+        x for x in (f"{fields.get('NumCPUs', '?')} CPUs", fields.get("MinMemoryNode", per_cpu), limit) if x
+    )
+    nodes = _run(["sinfo", "-h", "-p", part, "-o", "%c|%m|%l"])
+    try:
+        rows = [r.split("|") for r in nodes.stdout.split()] if nodes.returncode == 0 else []
+        cpus = max(int(r[0].rstrip("+")) for r in rows)
+        mem = max(int(r[1].rstrip("+")) for r in rows)
+    except (ValueError, IndexError):  # no rows, or a format this version does not print
+        return asks
+    return f"{asks}; partition {part}: at most {cpus} CPUs, {mem} MB per node, time limit {rows[0][2]}"
+
+
 def stuck_message(job_id: str, reason: str, prefix: str) -> str | None:
-    """The one-line verdict for a job pending with ``reason`` when that reason never clears, else None."""
-    hint = NEVER_CLEARS.get(reason.split(",")[0].strip("() "))
+    """The one-line verdict for a job pending with ``reason`` when that reason never clears, else None
+    (with the job's request against its partition where the reason is about the partition)."""
+    key = reason.split(",")[0].strip("() ")
+    hint = NEVER_CLEARS.get(key)
     if hint is None:
         return None
-    return f"Slurm job {job_id} cannot start: pending ({reason}); {hint.format(p=prefix)}"
+    known = request_vs_partition(job_id) if key.startswith("Partition") else ""
+    return (
+        f"Slurm job {job_id} cannot start: pending ({reason}{'; ' + known if known else ''}); "
+        + hint.format(p=prefix)
+    )
 
 
 @dataclass
