@@ -29,7 +29,7 @@ class PipelineConfig:
     """Samples of the test file."""
     workers: int = 1
     """Processes generating each file (shards merged into one file of virtual datasets; the samples do not
-    depend on it). One torch thread each."""
+    depend on it). One torch thread each. With ``launcher=slurm`` the array size is ``launcher.shards``."""
     seed: int = 1
     """Generator seed of the training file."""
     test_seed: int = 2

@@ -21,6 +21,7 @@ from morphnet.pipeline.config import TOP_KEYS, PipelineConfig
 from morphnet.pipeline.context import Context
 from morphnet.pipeline.progress import StageClock
 from morphnet.util.progress import format_seconds
+from morphnet.util.slurm import require_accounting
 
 __all__ = ["STAGES", "estimates", "run", "run_stages"]
 
@@ -192,6 +193,8 @@ def run(
     scene = Scene.from_config(scene_cfg)
     ov = list(overrides) or [f"scene={scene.name}"]
     slurm = launcher_settings(cfg.get("launcher"))
+    if slurm:
+        require_accounting()  # before anything runs: the launcher sees the jobs end through sacct
     progress = bool(cfg.get("progress", True))
     ctx = Context(pc, scene_cfg, solver_cfg, scene, out, ov, threads, progress, echo, slurm)
     load_start = _load()
