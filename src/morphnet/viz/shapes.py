@@ -13,6 +13,7 @@ import torch
 from torch import Tensor
 
 from morphnet.morphology import morse
+from morphnet.morphology.certify import label_equilibria
 from morphnet.physics.feasible import random_actuations
 from morphnet.util.files import publish
 
@@ -116,12 +117,13 @@ def random_shapes(
     **label_options: Any,
 ) -> tuple[Equilibrium, dict[str, Path]]:
     """Solve ``n`` random admissible actuations of ``scene`` (generator seed ``seed``), label them by
-    every strategy (``label_options``: :func:`morphnet.morphology.morse.label_all`'s) and draw
+    every strategy (``label_options``: ``tol``, ``n_directions``, ``tau`` of
+    :func:`morphnet.morphology.certify.label_equilibria`) and draw
     ``shapes_<strategy>.png`` into ``out_dir`` for each (critical joints marked, titled
     ``title(strategy)``). Returns the equilibria and each strategy's figure."""
     rng = np.random.default_rng(seed)
     eq = scene.solve(random_actuations(*scene.bounds, scene.field_max, n, rng), options=options)
-    labels = morse.label_all(eq.tangents, strategies, **label_options)
+    labels, _ = label_equilibria(scene, eq, strategies, options=options, **label_options)
     figures = {
         s: plot_shapes(
             eq.positions,
