@@ -57,6 +57,7 @@ _MAGNET_KEYS = {
     "height",
     "length",
     "mass",
+    "inertia",
 }
 _SCENE_KEYS = {"name", "robot", "magnets", "loads", "bounds", "description"}
 
@@ -150,7 +151,8 @@ def _magnet(where: str, data: Mapping[str, Any], length: float) -> Magnet:
         moment = (mx, my, mz)
     try:
         return Magnet(
-            s=s, moment=moment, length=float(data.get("length", 0.0)), mass=float(data.get("mass", 0.0))
+            s=s, moment=moment, length=float(data.get("length", 0.0)), mass=float(data.get("mass", 0.0)),
+            inertia=None if data.get("inertia") is None else float(data["inertia"]),
         )
     except ValueError as exc:
         raise ValueError(f"{where}: {exc}") from None

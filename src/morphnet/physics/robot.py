@@ -74,13 +74,17 @@ class Magnet:
             magnet).
         moment: body-frame dipole moment ``(x, y, tangent)`` in A·m² (planar scenes use x and tangent).
         length: length (m) of a rigid magnet segment centred at ``s``; 0 for a point magnet.
-        mass: mass (kg), used by gravity.
+        mass: mass (kg), used by gravity and by the dynamics (:mod:`morphnet.dynamics`).
+        inertia: rotary inertia (kg·m²) about a transverse axis through its centre, used by the dynamics;
+            None = ``mass · length² / 12`` (a slender segment; 0 for a point magnet). Its inertia about its
+            own axis is neglected (the rod's polar inertia carries the torsion).
     """
 
     s: float
     moment: tuple[float, float, float]
     length: float = 0.0
     mass: float = 0.0
+    inertia: float | None = None
 
     def __post_init__(self) -> None:
         moment = tuple(float(m) for m in np.asarray(self.moment, dtype=float).reshape(-1))
@@ -92,6 +96,16 @@ class Magnet:
             if not math.isfinite(v) or v < 0:
                 raise ValueError(f"Magnet.{name} must be finite and non-negative, got {v!r}")
             object.__setattr__(self, name, v)
+        if self.inertia is not None:
+            v = float(self.inertia)
+            if not math.isfinite(v) or v < 0:
+                raise ValueError(f"Magnet.inertia must be finite and non-negative, got {v!r}")
+            object.__setattr__(self, "inertia", v)
+
+    @property
+    def transverse_inertia(self) -> float:
+        """Rotary inertia (kg·m²) about a transverse axis through the centre (``inertia`` or its default)."""
+        return self.mass * self.length**2 / 12 if self.inertia is None else float(self.inertia)
 
 
 @dataclass(frozen=True)
@@ -248,7 +262,8 @@ class Robot:
         GJ: torsional stiffness (N·m²); default ``EI / (1 + ν)`` (circular section, ``J = 2I``).
         youngs_modulus, poisson, outer_diameter, inner_diameter: material and section, used when
             ``EI`` is not given.
-        density: mass density (kg/m³) for gravity; 0 disables link masses.
+        density: mass density (kg/m³) for gravity and the dynamics (link masses ``ρ A l`` and rotary
+            inertia ``ρ I`` per length); 0 disables link masses.
         precurvature: rest curvature (1/m): a scalar (planar, about +y) or ``(κ_x, κ_y, τ)``,
             or a callable of arc length returning such values; joint rest angles are curvature × the
             length each joint represents.

@@ -1,0 +1,281 @@
+"""Inertia and viscous drag of the PRB chain: lumped elements, their motion, and the O(N) mass matrix.
+
+Every link carries *elements*: its rod material (mass ``ρ A l`` at the link's centre, rotary inertia
+``ρ I l + m l²/12`` about a transverse axis and ``ρ I_p l`` about the tangent) and the magnets on it (mass
+at the magnet's centre, :attr:`~morphnet.physics.robot.Magnet.transverse_inertia`). Viscous fluid drag is
+the same kind of element with a drag coefficient in place of the mass (``c l`` at the centre, ``c l³/12``
+for the link's spin about a transverse axis), so one set of routines serves both.
+
+With point velocities ``ẏ_e = J_e θ̇`` and link angular velocities ``ω_k = Σ_{j ≤ k} Z_j θ̇_j`` the kinetic
+energy is ``½ θ̇ᵀ M θ̇`` with
+
+    M_ij = Z_iᵀ [ Σ_{e distal of max(i, j)} m_e [y_e − q_i]×ᵀ [y_e − q_j]× + I_e ] Z_j ,
+
+a matrix whose coupling of joints ``i < j`` factors through sums over the elements distal of ``j``:
+``M_ij = G_iᵀ F_j`` with ``G_i = [Z_i; [q_i]× Z_i]`` and
+``F_j = [(A_j + [S1_j]× [q_j]×) Z_j; (S0_j [q_j]× − [S1_j]×) Z_j]`` (``S0, S1, A`` the suffix sums of
+``m_e``, ``m_e y_e`` and ``I_e − m_e [y_e]×²``). It is never formed: :func:`generators` returns these O(N)
+generators, which stack onto those of the statics' :class:`~morphnet.physics.hessian.SemiseparableHessian`
+(the sum of two semiseparable matrices is one with the generators concatenated), and the equations of
+motion need ``M θ̈ + c(θ, θ̇)`` only as a generalised force: :func:`generalised_force` of the inertial
+forces ``m_e ÿ_e`` and couples ``I α + ω × I ω`` from the recursive accelerations (:func:`motion`). The
+planar chain is the same algebra with ``Z_j = e_y`` (in-plane vectors, rank 3).
+
+Lengths are in units of the robot length ``L``, masses in ``energy_scale · s² / L²`` (so that ``½ m v²``
+is in units of the scene's energy scale with ``v`` in ``L/s``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from morphnet.physics.chain import Chain, Elements, Pose
+from morphnet.physics.scene import Scene
+from morphnet.physics.so3 import matvec, mm, right_jacobian, skew
+
+__all__ = [
+    "Kinematics",
+    "Lumped",
+    "generalised_force",
+    "generators",
+    "inertial_force",
+    "kinetic_energy",
+    "lumped",
+    "motion",
+]
+
+
+@dataclass(frozen=True)
+class Lumped:
+    """Lumped elements of a chain (numpy, non-dimensional), one per link centre and per magnet.
+
+    Attributes:
+        links: link of each element ``(n_e,)`` (int64).
+        offsets: body offsets from the link's base ``(n_e, 3)``.
+        mass: element masses ``(n_e,)``.
+        drag: element drag coefficients (force per velocity) ``(n_e,)``.
+        transverse, axial: rotary inertia per link about a transverse axis and about the tangent
+            ``(N + 1,)``; ``spin_drag``: drag of a link's rotation about a transverse axis ``(N + 1,)``.
+    """
+
+    links: np.ndarray
+    offsets: np.ndarray
+    mass: np.ndarray
+    drag: np.ndarray
+    transverse: np.ndarray
+    axial: np.ndarray
+    spin_drag: np.ndarray
+
+    def tensors(self, dtype: torch.dtype, device: torch.device | str) -> dict[str, Tensor]:
+        out = {k: torch.as_tensor(getattr(self, k), dtype=dtype, device=device) for k in self.__annotations__}
+        out["links"] = torch.as_tensor(self.links, device=device)
+        return out
+
+
+def lumped(scene: Scene, drag_per_length: float = 0.0) -> Lumped:
+    """The elements of a :class:`~morphnet.physics.scene.Scene`'s chain: rod mass from ``Robot.density``
+    and the section, magnet masses and inertias, and (``drag_per_length`` in N·s/m², SI) fluid drag.
+
+    Raises:
+        ValueError: the robot has no mass (``Robot.density`` and ``Magnet.mass`` all zero).
+    """
+    robot, disc = scene.robot, scene.discretisation
+    L, es = scene.length, scene.energy_scale
+    lengths = disc.link_lengths
+    rho = robot.density
+    d_o, d_i = robot.outer_diameter or 0.0, robot.inner_diameter
+    second_moment = math.pi * (d_o**4 - d_i**4) / 64
+    rod_mass = rho * robot.area * lengths
+    transverse = rho * second_moment * lengths + rod_mass * lengths**2 / 12
+    axial = 2 * rho * second_moment * lengths
+    links = [np.arange(lengths.size)]
+    offsets = [np.stack([np.zeros_like(lengths), np.zeros_like(lengths), lengths / 2], 1)]
+    mass = [rod_mass]
+    drag = [drag_per_length * lengths]
+    if scene.magnets:
+        links.append(np.asarray(scene.magnet_links))
+        off = np.zeros((len(scene.magnets), 3))
+        off[:, 2] = [m.s - disc.link_start[k] for m, k in zip(scene.magnets, scene.magnet_links, strict=True)]
+        offsets.append(off)
+        mass.append(np.array([m.mass for m in scene.magnets]))
+        drag.append(np.zeros(len(scene.magnets)))
+        np.add.at(transverse, scene.magnet_links, [m.transverse_inertia for m in scene.magnets])
+    masses = np.concatenate(mass)
+    if not masses.sum() > 0:
+        raise ValueError("the robot has no mass: set Robot.density (with outer_diameter) or Magnet.mass")
+    # ½ m v² with v in L/s in units of energy_scale: m L² / es; rotary inertia I / es
+    return Lumped(
+        links=np.concatenate(links).astype(np.int64),
+        offsets=np.concatenate(offsets) / L,
+        mass=masses * L**2 / es,
+        drag=np.concatenate(drag) * L**2 / es,
+        transverse=transverse / es,
+        axial=axial / es,
+        spin_drag=drag_per_length * lengths**3 / 12 / es,
+    )
+
+
+@dataclass
+class Kinematics:
+    """First and second time derivatives along a chain (a state ``θ, θ̇, θ̈``).
+
+    Attributes:
+        y: element positions ``(B, n_e, 3)``; ``v``, ``a``: their velocities and accelerations.
+        omega, alpha: link angular velocities and accelerations ``(B, N + 1, 3)`` (world; planar: the
+            y component only, the others 0).
+    """
+
+    y: Tensor
+    v: Tensor
+    a: Tensor
+    omega: Tensor
+    alpha: Tensor
+
+
+def _pad(x: Tensor) -> Tensor:
+    """Prepend a zero along dim 1."""
+    return torch.cat((torch.zeros_like(x[:, :1]), x), dim=1)
+
+
+def _cross(a: Tensor, b: Tensor) -> Tensor:
+    return torch.linalg.cross(a, b, dim=-1)
+
+
+def motion(chain: Chain, pose: Pose, el: dict[str, Tensor], rate: Tensor, accel: Tensor) -> Kinematics:
+    """Element velocities and accelerations and link angular rates of joint rates ``rate (B, N, d)`` and
+    accelerations ``accel (B, N, d)`` at ``pose``, by the forward recursion (O(N)):
+    ``ω_k = ω_{k−1} + Z_k θ̇_k``, ``α_k = α_{k−1} + Z_k θ̈_k + ω_{k−1} × Z_k θ̇_k + R_k (DJ_r[θ̇_k]) θ̇_k``,
+    ``p̈_{k+1} = p̈_k + l_k (α_k × t_k + ω_k × (ω_k × t_k))`` and for an element at ``r = y − p_k`` on link
+    ``k``: ``ÿ = p̈_k + α_k × r + ω_k × (ω_k × r)``."""
+    links, lengths = el["links"], chain.link_lengths
+    y = chain.attach_points(pose, links, el["offsets"])
+    r = y - pose.points[:, links]
+    if chain.planar:
+        w, dw = _pad(rate[..., 0].cumsum(-1)), _pad(accel[..., 0].cumsum(-1))  # (B, N + 1) about +y
+        c, s = pose.cos_phi, pose.sin_phi
+        assert c is not None and s is not None
+        # t = (s, 0, c); e_y × t = (c, 0, −s); ω × (ω × t) = −ω² t
+        tx, tz = s * lengths, c * lengths
+        vx = _pad((w * tz).cumsum(-1))[:, :-1]
+        vz = _pad((-w * tx).cumsum(-1))[:, :-1]
+        ax = _pad((dw * tz - w * w * tx).cumsum(-1))[:, :-1]
+        az = _pad((-dw * tx - w * w * tz).cumsum(-1))[:, :-1]
+        we, dwe = w[:, links], dw[:, links]
+        rx, rz = r[..., 0], r[..., 2]
+        zero = torch.zeros_like(rx)
+        v = torch.stack((vx[:, links] + we * rz, zero, vz[:, links] - we * rx), -1)
+        a = torch.stack(
+            (ax[:, links] + dwe * rz - we * we * rx, zero, az[:, links] - dwe * rx - we * we * rz), -1
+        )
+        zw = torch.zeros_like(w)
+        return Kinematics(y, v, a, torch.stack((zw, w, zw), -1), torch.stack((zw, dw, zw), -1))
+    assert pose.axes is not None
+    inc = matvec(pose.axes, rate)  # Z_k θ̇_k, (B, N, 3)
+    w = _pad(inc.cumsum(1))  # (B, N + 1, 3)
+    # R_k (DJ_r(θ_k)[θ̇_k]) θ̇_k: the rate of change of the right Jacobian along the motion
+    _, djr = torch.func.jvp(lambda th: matvec(right_jacobian(th), rate), (pose.theta,), (rate,))
+    frames = pose.frames
+    dinc = matvec(pose.axes, accel) + _cross(w[:, :-1], inc) + matvec(frames[:, 1:], djr)
+    dw = _pad(dinc.cumsum(1))
+    t = frames[..., 2] * lengths[:, None]
+    pv = _pad(_cross(w, t).cumsum(1))[:, :-1]
+    pa = _pad((_cross(dw, t) + _cross(w, _cross(w, t))).cumsum(1))[:, :-1]
+    we, dwe = w[:, links], dw[:, links]
+    v = pv[:, links] + _cross(we, r)
+    a = pa[:, links] + _cross(dwe, r) + _cross(we, _cross(we, r))
+    return Kinematics(y, v, a, w, dw)
+
+
+def _rotary(pose: Pose, transverse: Tensor, axial: Tensor, x: Tensor) -> Tensor:
+    """``I_k x_k`` for link inertias ``transverse·(1 − t tᵀ) + axial·t tᵀ`` and world vectors ``x (B, N+1, 3)``."""
+    t = pose.tangents
+    along = (t * x).sum(-1, keepdim=True) * t
+    return transverse[:, None] * (x - along) + axial[:, None] * along
+
+
+def generalised_force(
+    chain: Chain, pose: Pose, el: dict[str, Tensor], force: Tensor, couple: Tensor
+) -> Tensor:
+    """``Σ_e J_eᵀ F_e + Σ_k J_ω,kᵀ τ_k`` ``(B, N·d)`` for world forces ``force (B, n_e, 3)`` at the elements and
+    world couples ``couple (B, N + 1, 3)`` on the links (the virtual-work assembly of the statics)."""
+    b = force.shape[0]
+    y = chain.attach_points(pose, el["links"], el["offsets"])
+    empty = force.new_zeros(b, 0, 3)
+    none = torch.zeros(0, dtype=torch.int64, device=force.device)
+    g = chain.gradient(pose, Elements(el["links"], y, force, none, empty, empty))
+    distal = couple.flip(1).cumsum(1).flip(1)[:, 1:]  # links ≥ j for joints 1..N
+    if chain.planar:
+        return g + distal[..., 1]
+    assert pose.axes is not None
+    return g + matvec(pose.axes.transpose(-1, -2), distal).reshape(b, -1)
+
+
+def inertial_force(chain: Chain, pose: Pose, el: dict[str, Tensor], mo: Kinematics, damped: bool) -> Tensor:
+    """``M θ̈ + c(θ, θ̇)`` and, ``damped``, the fluid drag ``C_f θ̇``: the generalised force ``(B, N·d)`` of
+    ``m ÿ + c ẏ`` at the elements and ``I α + ω × I ω + c_s ω⊥`` on the links."""
+    force = el["mass"][:, None] * mo.a
+    spin = _rotary(pose, el["transverse"], el["axial"], mo.omega)
+    couple = _rotary(pose, el["transverse"], el["axial"], mo.alpha) + _cross(mo.omega, spin)
+    if damped:
+        force = force + el["drag"][:, None] * mo.v
+        couple = couple + _rotary(pose, el["spin_drag"], torch.zeros_like(el["spin_drag"]), mo.omega)
+    return generalised_force(chain, pose, el, force, couple)
+
+
+def kinetic_energy(pose: Pose, el: dict[str, Tensor], mo: Kinematics) -> Tensor:
+    """``½ Σ m_e |ẏ_e|² + ½ Σ ω_k·I_k ω_k`` per sample ``(B,)``."""
+    trans = (el["mass"] * (mo.v * mo.v).sum(-1)).sum(-1)
+    rot = (mo.omega * _rotary(pose, el["transverse"], el["axial"], mo.omega)).sum((-1, -2))
+    return 0.5 * (trans + rot)
+
+
+def generators(
+    chain: Chain, pose: Pose, el: dict[str, Tensor], weight: Tensor, spin: Tensor, axial: Tensor
+) -> tuple[Tensor, Tensor, Tensor]:
+    """Diagonal blocks ``(B, N, d, d)`` and generators ``G, F`` ``(B, N, r, d)`` of
+    ``Σ_e J_eᵀ w_e J_e + Σ_k J_ω,kᵀ I_k J_ω,k`` for per-sample element weights ``weight (B, n_e)`` and link
+    rotary weights ``spin``, ``axial`` ``(B, N + 1)`` (a combination of masses and drag coefficients): the
+    mass matrix with ``weight = m``, the drag matrix with ``weight = c``; ``r = 3`` planar, ``6`` spatial."""
+    b, n = pose.theta.shape[0], chain.n_joints
+    links = el["links"]
+    y = chain.attach_points(pose, links, el["offsets"])
+    q = pose.points[:, 1:-1]  # joints (B, N, 3)
+
+    def distal(per_element: Tensor, per_link: Tensor | None = None) -> Tensor:
+        out = per_element.new_zeros((b, n + 1, *per_element.shape[2:]))
+        out.index_add_(1, links, per_element)
+        if per_link is not None:
+            out = out + per_link
+        return out.flip(1).cumsum(1).flip(1)[:, 1:]
+
+    if chain.planar:
+        yx, yz = y[..., 0], y[..., 2]
+        s0 = distal(weight)
+        s1x, s1z = distal(weight * yx), distal(weight * yz)
+        a = distal(weight * (yx * yx + yz * yz), spin)
+        qx, qz = q[..., 0], q[..., 2]
+        left = torch.stack((torch.ones_like(qx), qx, qz), -1)[..., None]  # (B, N, 3, 1)
+        right = torch.stack((a - qx * s1x - qz * s1z, qx * s0 - s1x, qz * s0 - s1z), -1)[..., None]
+        diag = (left * right).sum(-2, keepdim=True)  # (B, N, 1, 1)
+        return diag, left, right
+    eye = torch.eye(3, dtype=y.dtype, device=y.device)
+    t = pose.tangents
+    rot = spin[..., None, None] * (eye - t[..., :, None] * t[..., None, :]) + axial[..., None, None] * (
+        t[..., :, None] * t[..., None, :]
+    )
+    yx = skew(y)
+    s0 = distal(weight)
+    s1 = distal(weight[..., None] * y)
+    a = distal(-weight[..., None, None] * mm(yx, yx), rot)
+    qx, s1x = skew(q), skew(s1)
+    z = pose.axes
+    assert z is not None
+    left = torch.cat((z, mm(qx, z)), dim=-2)
+    right = torch.cat((mm(a + mm(s1x, qx), z), mm(s0[..., None, None] * qx - s1x, z)), dim=-2)
+    diag = mm(left.transpose(-1, -2), right)
+    return 0.5 * (diag + diag.transpose(-1, -2)), left, right

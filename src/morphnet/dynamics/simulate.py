@@ -1,0 +1,464 @@
+"""Batched implicit time integration of the PRB chain: :func:`simulate` → :class:`Motion`.
+
+Equations of motion (d'Alembert, docs/physics.md §8): ``M(θ) θ̈ + c(θ, θ̇) + C(θ) θ̇ + ∇U(θ, u(t)) = 0`` with
+``M`` the chain's mass matrix, ``c`` its Coriolis and centrifugal terms, ``C = τ K + C_f`` Kelvin–Voigt
+joint damping (retardation time ``τ``, ``K`` the joint stiffness) plus viscous fluid drag, and ``U`` the
+statics' energy (:meth:`~morphnet.physics.scene.Scene.evaluate`).
+
+Integrator: the implicit midpoint rule on ``(θ, θ̇)``: with ``θ_m = (θ_n + θ_{n+1})/2``,
+``θ̇_m = (θ_{n+1} − θ_n)/h`` and ``θ̇_{n+1} = 2 θ̇_m − θ̇_n``, the residual
+``R = M(θ_m)(θ̇_{n+1} − θ̇_n)/h + c(θ_m, θ̇_m) + C θ̇_m + ∇U(θ_m, u(t_n + h/2))`` vanishes. It is A-stable,
+symmetric, second order, and conserves ``½θ̇ᵀMθ̇ + U`` exactly for constant ``M`` and quadratic ``U``
+(undamped). Each step is a Newton solve in ``θ_{n+1}`` from the predictor ``θ_n + h θ̇_n + ½h² θ̈_n`` with
+the matrix ``4M/h² + 2C/h + H`` (``∂R/∂θ_{n+1}`` times 2, without the derivatives of ``M`` and ``c``,
+whose terms are ``O(h²)`` smaller): the statics' O(N) structured Hessian with the mass and drag
+generators (:mod:`morphnet.dynamics.inertia`) stacked onto it, solved by the same O(N) sweep. A step that
+does not converge (iterations, an indefinite matrix or a non-finite value) is redone as two half steps; if
+those fail too the sample is flagged :attr:`MotionStatus.FAILED` and frozen while the others go on.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from enum import IntEnum
+from typing import Any
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from morphnet.dynamics.actuation import Profile
+from morphnet.dynamics.inertia import generators, inertial_force, kinetic_energy, lumped, motion
+from morphnet.physics.hessian import ChainHessian, DenseHessian, SemiseparableHessian
+from morphnet.physics.scene import Scene
+
+__all__ = [
+    "BLOOD_VISCOSITY",
+    "WATER_VISCOSITY",
+    "Damping",
+    "Motion",
+    "MotionStatus",
+    "SimulationOptions",
+    "drag_coefficient",
+    "simulate",
+]
+
+WATER_VISCOSITY = 1.0e-3
+"""Dynamic viscosity of water at 20 °C (Pa·s)."""
+BLOOD_VISCOSITY = 3.5e-3
+"""Dynamic viscosity of whole blood at 37 °C at high shear rates (Pa·s; blood is shear-thinning)."""
+
+
+def drag_coefficient(viscosity: float, length: float, diameter: float) -> float:
+    """Normal drag per unit length (N·s/m²) of a slender cylinder in a viscous fluid, resistive-force
+    theory: ``c = 4πμ / (ln(L/d) + ½)``."""
+    return 4 * math.pi * viscosity / (math.log(length / diameter) + 0.5)
+
+
+@dataclass(frozen=True)
+class Damping:
+    """Damping of the motion.
+
+    Attributes:
+        retardation: Kelvin–Voigt retardation time ``τ = η/E`` (s) of the material (``η`` its viscosity):
+            joint damping ``τ K``, so mode ``n`` of frequency ``ω_n`` has damping ratio ``ζ_n = τ ω_n / 2``
+            (:meth:`from_ratio`).
+        viscosity: dynamic viscosity of the surrounding fluid (Pa·s; :data:`WATER_VISCOSITY`,
+            :data:`BLOOD_VISCOSITY`), 0 = none: viscous drag ``c v`` per unit length on every link with
+            ``c`` from :func:`drag_coefficient` (isotropic: the tangential part, half as large in the
+            slender-body theory, is second order in the deflection of a cantilever).
+        drag: drag per unit length (N·s/m²) given directly instead of ``viscosity``.
+    """
+
+    retardation: float = 0.0
+    viscosity: float = 0.0
+    drag: float | None = None
+
+    def __post_init__(self) -> None:
+        for name in ("retardation", "viscosity", "drag"):
+            v = getattr(self, name)
+            if v is not None and not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"damping.{name} must be finite and non-negative, got {v!r}")
+
+    @classmethod
+    def from_ratio(cls, ratio: float, frequency: float, **kw: Any) -> Damping:
+        """Kelvin–Voigt damping with damping ratio ``ratio`` at ``frequency`` (Hz): ``τ = 2ζ/ω``."""
+        if not (math.isfinite(ratio) and ratio >= 0):
+            raise ValueError(f"damping ratio must be finite and non-negative, got {ratio!r}")
+        if not (math.isfinite(frequency) and frequency > 0):
+            raise ValueError(f"damping frequency must be positive, got {frequency!r}")
+        return cls(retardation=2 * ratio / (2 * math.pi * frequency), **kw)
+
+    def drag_per_length(self, scene: Scene) -> float:
+        if self.drag is not None:
+            return float(self.drag)
+        if self.viscosity == 0:
+            return 0.0
+        d = scene.robot.outer_diameter
+        if d is None:
+            raise ValueError("damping.viscosity needs Robot.outer_diameter (or give damping.drag)")
+        return drag_coefficient(self.viscosity, scene.length, d)
+
+
+@dataclass(frozen=True)
+class SimulationOptions:
+    """Knobs of :func:`simulate`.
+
+    Attributes:
+        dt: time step (s), chosen for accuracy (no stability limit).
+        duration: simulated time (s), a whole number of steps.
+        save_every: keep every this many steps (and the start).
+        tol: Newton converged when the largest joint correction is below this (rad).
+        max_iter: Newton iterations per step before it is halved.
+        strategies: Morse strategies labelled at every kept sample (:func:`morphnet.morphology.describe`).
+        dtype, device: working precision and device.
+    """
+
+    dt: float = 1e-3
+    duration: float = 1.0
+    save_every: int = 1
+    tol: float = 1e-9
+    max_iter: int = 8
+    strategies: tuple[str, ...] = ("initial",)
+    dtype: torch.dtype = torch.float64
+    device: str | torch.device = "cpu"
+
+    def __post_init__(self) -> None:
+        for name in ("dt", "duration", "tol"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be a positive finite number, got {v!r}")
+        steps = self.duration / self.dt
+        if abs(steps - round(steps)) > 1e-9 * max(1.0, steps) or round(steps) < 1:
+            raise ValueError(
+                f"duration = {self.duration!r} s is not a whole number of time steps dt = {self.dt!r} s"
+            )
+        for name in ("save_every", "max_iter"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ValueError(f"{name} must be an integer >= 1, got {v!r}")
+        object.__setattr__(self, "strategies", tuple(self.strategies))
+
+    @property
+    def steps(self) -> int:
+        return round(self.duration / self.dt)
+
+
+class MotionStatus(IntEnum):
+    """Per-sample, per-time outcome."""
+
+    OK = 0
+    """Every step up to this sample converged at the full step."""
+    HALVED = 1
+    """A step up to this sample converged only as two half steps."""
+    FAILED = 2
+    """A step failed at half the step too: the state is frozen at the last good one."""
+
+
+@dataclass
+class Motion:
+    """A batch of motions; every field is per sample and per kept time (first two axes), SI units.
+
+    Attributes:
+        times: kept times ``(T,)`` (s).
+        theta, rate: joint coordinates and rates ``(B, T, N, d)``.
+        positions: link end points ``(B, T, N + 2, 3)`` (m); tangents ``(B, T, N + 1, 3)``.
+        kinetic, elastic, potential: kinetic, elastic and load energies ``(B, T)`` (J).
+        actuation: ``(B, T, n_u)``.
+        counts: Morse count per strategy ``{strategy: (B, T)}``.
+        iterations: Newton iterations spent since the previous kept sample ``(B, T)``.
+        status: :class:`MotionStatus` ``(B, T)`` (worst so far).
+    """
+
+    times: Tensor
+    theta: Tensor
+    rate: Tensor
+    positions: Tensor
+    tangents: Tensor
+    kinetic: Tensor
+    elastic: Tensor
+    potential: Tensor
+    actuation: Tensor
+    counts: dict[str, Tensor]
+    iterations: Tensor
+    status: Tensor
+
+    steps: int = 0
+    """Time steps integrated."""
+
+    @property
+    def energy(self) -> Tensor:
+        """Total mechanical energy ``(B, T)`` (J)."""
+        return self.kinetic + self.elastic + self.potential
+
+    def changed(self, strategy: str) -> Tensor:
+        """Whether the count of ``strategy`` differs from the previous kept sample ``(B, T)`` (False at 0)."""
+        c = self.counts[strategy]
+        return torch.cat((torch.zeros_like(c[:, :1], dtype=torch.bool), c[:, 1:] != c[:, :-1]), 1)
+
+    def change_times(self, strategy: str) -> list[np.ndarray]:
+        """Per sample, the kept times (s) at which the count of ``strategy`` changes."""
+        ch = self.changed(strategy)
+        t = self.times.numpy()
+        return [t[row.numpy()] for row in ch]
+
+    def summary(self) -> dict[str, float]:
+        last = self.status[:, -1]
+        n = max(int(last.numel()), 1)
+        return {
+            "samples": float(last.numel()),
+            "failed_rate": float((last == MotionStatus.FAILED).sum()) / n,
+            "halved_rate": float((last == MotionStatus.HALVED).sum()) / n,
+            "mean_iterations_per_step": float(self.iterations.double().sum(1).mean()) / self.steps
+            if self.steps
+            else 0.0,
+        }
+
+
+@dataclass
+class _Stepper:
+    """One scene's constants for the midpoint steps."""
+
+    scene: Scene
+    profile: Profile
+    opts: SimulationOptions
+    damping: Damping
+    el: dict[str, Tensor] = field(init=False)
+    kv: Tensor = field(init=False)
+    drag: bool = field(init=False)
+
+    def __post_init__(self) -> None:
+        drag = self.damping.drag_per_length(self.scene)
+        self.el = lumped(self.scene, drag).tensors(self.opts.dtype, self.opts.device)
+        c = self.scene.tensors(self.opts.dtype, torch.device(self.opts.device))
+        self.chain, self.stiffness, self.rest = c.chain, c.stiffness, c.rest
+        self.kv = self.damping.retardation * c.stiffness
+        self.drag = drag > 0
+
+    def actuation(self, t: Tensor, index: Tensor) -> Tensor:
+        u = self.profile(t, index)
+        if u.shape[-1] != self.scene.actuation_dim:
+            raise ValueError(
+                f"actuation profile gives {u.shape[-1]} values, the scene has {self.scene.actuation_dim} "
+                f"{self.scene.actuation_names}"
+            )
+        if not bool(torch.isfinite(u).all()):
+            raise ValueError("actuation profile is not finite")
+        return u
+
+    def newton_matrix(self, pose: Any, hess: Any, ca: Tensor, cv: Tensor) -> Any:
+        """``ca M + cv C + H`` (``ca``, ``cv`` per sample ``(b,)``) as one structured operator."""
+        el = self.el
+        weight = ca[:, None] * el["mass"] + (cv[:, None] * el["drag"] if self.drag else 0.0)
+        spin = ca[:, None] * el["transverse"] + (cv[:, None] * el["spin_drag"] if self.drag else 0.0)
+        axial = ca[:, None] * el["axial"]
+        mdiag, g, f = generators(self.chain, pose, el, weight, spin, axial)
+        b, n, d, _ = mdiag.shape
+        kv = (cv[:, None] * self.kv).reshape(b, n, d)
+        mdiag = mdiag + torch.diag_embed(kv)
+        if isinstance(hess, ChainHessian):
+            hd = (hess.diagonal + hess.s)[..., None, None].expand(b, n, 1, 1)
+            hl = torch.ones_like(hess.s)[..., None, None]
+            return SemiseparableHessian(
+                hd + mdiag, torch.cat((hl, g), -2), torch.cat((hess.s[..., None, None], f), -2)
+            )
+        if isinstance(hess, SemiseparableHessian):
+            return SemiseparableHessian(
+                hess.diag + mdiag, torch.cat((hess.left, g), -2), torch.cat((hess.right, f), -2)
+            )
+        return DenseHessian(hess.dense() + SemiseparableHessian(mdiag, g, f).dense())
+
+    def step(
+        self, theta: Tensor, rate: Tensor, accel: Tensor, t: Tensor, h: Tensor, index: Tensor
+    ) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
+        """One midpoint step of samples ``index``: ``(θ_{n+1}, θ̇_{n+1}, θ̈_m, converged, iterations)``."""
+        scene, opts = self.scene, self.opts
+        b = theta.shape[0]
+        flat = (b, -1)
+        hb = h[:, None, None]
+        u = scene.internal_actuation(self.actuation(t + 0.5 * h, index))
+        x = theta + hb * rate + 0.5 * hb * hb * accel
+        ca, cv = 4.0 / (h * h), 2.0 / h
+        converged = torch.zeros(b, dtype=torch.bool, device=theta.device)
+        iterations = torch.zeros(b, dtype=torch.int64, device=theta.device)
+        acc = accel
+        for _ in range(opts.max_iter):
+            mid = 0.5 * (theta + x)
+            vel = (x - theta) / hb
+            acc = 2.0 * (vel - rate) / hb
+            _, grad, hess = scene.evaluate(mid, u, order=2)
+            assert grad is not None and hess is not None
+            pose = self.chain.pose(mid)
+            mo = motion(self.chain, pose, self.el, vel, acc)
+            residual = inertial_force(self.chain, pose, self.el, mo, self.drag) + grad
+            residual = residual + self.kv * vel.reshape(flat)
+            op = self.newton_matrix(pose, hess, ca, cv)
+            delta, pd = op.solve_shifted(
+                -2.0 * residual, torch.zeros_like(h), torch.ones_like(self.stiffness)
+            )
+            delta = delta.reshape(theta.shape)
+            ok = pd & torch.isfinite(delta).all(-1).all(-1)
+            active = ~converged
+            x = torch.where((active & ok)[:, None, None], x + delta, x)
+            iterations = iterations + active.long()
+            small = delta.abs().amax((-1, -2)) < opts.tol
+            failed = active & ~ok
+            converged = converged | (active & ok & small)
+            if bool(failed.any()):
+                converged = converged & ~failed
+                break
+            if bool(converged.all()):
+                break
+        vel = (x - theta) / hb
+        return x, 2.0 * vel - rate, acc, converged, iterations
+
+    def energies(
+        self, theta: Tensor, rate: Tensor, t: Tensor, index: Tensor
+    ) -> tuple[Tensor, Tensor, Tensor]:
+        """Kinetic, elastic and load energies ``(b,)`` (units of the scene's energy scale)."""
+        u = self.scene.internal_actuation(self.actuation(t, index))
+        total = self.scene.evaluate(theta, u, order=0)[0]
+        x = theta.reshape(theta.shape[0], -1) - self.rest
+        elastic = 0.5 * (self.stiffness * x * x).sum(-1)
+        pose = self.chain.pose(theta)
+        mo = motion(self.chain, pose, self.el, rate, torch.zeros_like(rate))
+        return kinetic_energy(pose, self.el, mo), elastic, total - elastic
+
+
+def _state(x: Tensor | np.ndarray | None, shape: tuple[int, ...], name: str, like: Tensor) -> Tensor | None:
+    if x is None:
+        return None
+    t = torch.as_tensor(np.asarray(x, dtype=float) if not isinstance(x, Tensor) else x).to(like)
+    if t.ndim == 2 and shape[-1] == 1:
+        t = t[..., None]
+    if t.ndim == 2 and t.shape[-1] == shape[-2] * shape[-1]:
+        t = t.reshape(t.shape[0], shape[-2], shape[-1])
+    if t.ndim != 3 or t.shape[1:] != shape[1:]:
+        raise ValueError(f"{name} must have shape (B, {shape[1]}, {shape[2]}), got {tuple(t.shape)}")
+    if not bool(torch.isfinite(t).all()):
+        raise ValueError(f"{name} must be finite")
+    return t
+
+
+def simulate(
+    scene: Scene,
+    profile: Profile,
+    options: SimulationOptions | None = None,
+    damping: Damping | None = None,
+    theta0: Tensor | np.ndarray | None = None,
+    rate0: Tensor | np.ndarray | None = None,
+    batch: int | None = None,
+    progress: Any = None,
+) -> Motion:
+    """Integrate a batch of motions of ``scene`` under the actuation ``profile``.
+
+    Args:
+        scene: the scene (its robot needs mass: ``Robot.density`` or ``Magnet.mass``).
+        profile: actuation over time (:mod:`morphnet.dynamics.actuation`).
+        options: time step, duration and solver knobs.
+        damping: Kelvin–Voigt and fluid damping (default none).
+        theta0: start joint coordinates ``(B, N, d)``; default the static equilibrium of the actuation at
+            ``t = 0`` (:meth:`Scene.solve`, the default branch rule).
+        rate0: start joint rates ``(B, N, d)``; default rest.
+        batch: number of samples (default that of the profile or of ``theta0``).
+        progress: a callable ``progress(steps_done, steps_total)`` called after every kept sample.
+
+    Raises:
+        ValueError: bad options, a non-finite or mis-shaped state or actuation, a robot without mass.
+    """
+    opts = options or SimulationOptions()
+    damp = damping or Damping()
+    like = torch.zeros((), dtype=opts.dtype, device=opts.device)
+    n, d = scene.n_joints, scene.dof
+    th0 = _state(theta0, (0, n, d), "theta0", like)
+    v0 = _state(rate0, (0, n, d), "rate0", like)
+    sizes = {s for s in (batch, profile.batch if profile.batch > 1 else None) if s is not None}
+    sizes |= {int(t.shape[0]) for t in (th0, v0) if t is not None and t.shape[0] > 1}
+    if len(sizes) > 1:
+        raise ValueError(f"batch sizes disagree: {sorted(sizes)} (profile, theta0, rate0, batch)")
+    b = sizes.pop() if sizes else 1
+    stepper = _Stepper(scene, profile, opts, damp)
+    index = torch.arange(b, device=opts.device)
+    t = torch.zeros(b, dtype=opts.dtype, device=opts.device)
+    if th0 is None:
+        u0 = stepper.actuation(t, index)
+        th0 = scene.solve(u0, dtype=opts.dtype, device=opts.device).theta.to(like)
+    theta = th0.expand(b, n, d).clone()
+    rate = (v0 if v0 is not None else torch.zeros_like(theta)).expand(b, n, d).clone()
+    accel = torch.zeros_like(theta)
+    status = torch.zeros(b, dtype=torch.int64)
+    iters = torch.zeros(b, dtype=torch.int64)
+    keep: list[tuple[Tensor, ...]] = []
+
+    def record(time: float) -> None:
+        kin, ela, pot = stepper.energies(theta, rate, t, index)
+        u = stepper.actuation(t, index)
+        keep.append(
+            (torch.tensor(time), theta.clone(), rate.clone(), kin, ela, pot, u, iters.clone(), status.clone())
+        )
+
+    record(0.0)
+    h_full = float(opts.dt)
+    for k in range(1, opts.steps + 1):
+        alive = (status != MotionStatus.FAILED).nonzero()[:, 0]
+        if alive.numel():
+            i = alive
+            h = torch.full((i.numel(),), h_full, dtype=opts.dtype, device=opts.device)
+            x, v, a, ok, it = stepper.step(theta[i], rate[i], accel[i], t[i], h, index[i])
+            bad = (~ok).nonzero()[:, 0]
+            if bad.numel():
+                j = i[bad]
+                hh = h[bad] * 0.5
+                x1, v1, a1, ok1, it1 = stepper.step(theta[j], rate[j], accel[j], t[j], hh, index[j])
+                x2, v2, a2, ok2, it2 = stepper.step(x1, v1, a1, t[j] + hh, hh, index[j])
+                good = ok1 & ok2
+                x[bad], v[bad], a[bad] = x2, v2, a2
+                it[bad] += it1 + it2
+                ok[bad] = good
+                st = status[j]
+                status[j] = torch.where(
+                    good,
+                    torch.maximum(st, torch.tensor(int(MotionStatus.HALVED))),
+                    torch.tensor(int(MotionStatus.FAILED)),
+                )
+            upd = i[ok]
+            theta[upd], rate[upd], accel[upd] = x[ok], v[ok], a[ok]
+            t[upd] = k * h_full
+            iters[i] += it
+        if k % opts.save_every == 0 or k == opts.steps:
+            record(k * h_full)
+            iters.zero_()
+            if progress is not None:
+                progress(k, opts.steps)
+    return _assemble(scene, keep, opts)
+
+
+def _assemble(scene: Scene, keep: Sequence[tuple[Tensor, ...]], opts: SimulationOptions) -> Motion:
+    from morphnet.morphology.morse import describe
+
+    cols = list(zip(*keep, strict=True))
+    times = torch.stack(cols[0]).to(opts.dtype)
+    theta, rate = torch.stack(cols[1], 1), torch.stack(cols[2], 1)
+    b, tt = theta.shape[:2]
+    es = scene.energy_scale
+    kin, ela, pot = (torch.stack(c, 1) * es for c in cols[3:6])
+    pose = scene.pose(theta.reshape(b * tt, *theta.shape[2:]))
+    tangents = pose.tangents
+    counts = {s: describe(tangents, s).count.reshape(b, tt) for s in opts.strategies}
+    return Motion(
+        times=times,
+        theta=theta,
+        rate=rate,
+        positions=(pose.points * scene.length).reshape(b, tt, -1, 3),
+        tangents=tangents.reshape(b, tt, -1, 3),
+        kinetic=kin,
+        elastic=ela,
+        potential=pot,
+        actuation=torch.stack(cols[6], 1),
+        counts=counts,
+        iterations=torch.stack(cols[7], 1),
+        status=torch.stack(cols[8], 1),
+        steps=opts.steps,
+    )
