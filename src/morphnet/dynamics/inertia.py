@@ -215,9 +215,14 @@ def generalised_force(
     return g + matvec(pose.axes.transpose(-1, -2), distal).reshape(b, -1)
 
 
-def inertial_force(chain: Chain, pose: Pose, el: dict[str, Tensor], mo: Kinematics, damped: bool) -> Tensor:
+def inertial_force(
+    chain: Chain, pose: Pose, el: dict[str, Tensor], rate: Tensor, accel: Tensor, damped: bool
+) -> Tensor:
     """``M θ̈ + c(θ, θ̇)`` and, ``damped``, the fluid drag ``C_f θ̇``: the generalised force ``(B, N·d)`` of
     ``m ÿ + c ẏ`` at the elements and ``I α + ω × I ω + c_s ω⊥`` on the links."""
+    if chain.planar:
+        return _planar_inertial_force(chain, pose, el, rate[..., 0], accel[..., 0], damped)
+    mo = motion(chain, pose, el, rate, accel)
     force = el["mass"][:, None] * mo.a
     spin = _rotary(pose, el["transverse"], el["axial"], mo.omega)
     couple = _rotary(pose, el["transverse"], el["axial"], mo.alpha) + _cross(mo.omega, spin)
@@ -225,6 +230,50 @@ def inertial_force(chain: Chain, pose: Pose, el: dict[str, Tensor], mo: Kinemati
         force = force + el["drag"][:, None] * mo.v
         couple = couple + _rotary(pose, el["spin_drag"], torch.zeros_like(el["spin_drag"]), mo.omega)
     return generalised_force(chain, pose, el, force, couple)
+
+
+def _suffix(x: Tensor) -> Tensor:
+    """Sums over links ``k ≥ j`` for joints ``j = 1..N`` of per-link values ``(..., N + 1)``."""
+    return x.flip(-1).cumsum(-1).flip(-1)[..., 1:]
+
+
+def _planar_inertial_force(
+    chain: Chain, pose: Pose, el: dict[str, Tensor], rate: Tensor, accel: Tensor, damped: bool
+) -> Tensor:
+    """:func:`inertial_force` of a planar chain in in-plane scalars (the same recursion as :func:`motion`),
+    ``rate``, ``accel`` ``(B, N)``."""
+    links, lengths = el["links"], chain.link_lengths
+    c, s = pose.cos_phi, pose.sin_phi
+    assert c is not None and s is not None
+    w, dw = _pad(rate.cumsum(-1)), _pad(accel.cumsum(-1))
+    tx, tz = s * lengths, c * lengths
+    w2 = w * w
+    ax = _pad((dw * tz - w2 * tx).cumsum(-1))[:, :-1]
+    az = _pad((-dw * tx - w2 * tz).cumsum(-1))[:, :-1]
+    ox, oz = el["offsets"][:, 0], el["offsets"][:, 2]
+    ce, se = c[:, links], s[:, links]
+    rx, rz = ox * ce + oz * se, oz * ce - ox * se  # element offsets in the world
+    px, pz = pose.points[:, links, 0], pose.points[:, links, 2]
+    we, dwe = w[:, links], dw[:, links]
+    m = el["mass"]
+    fx = m * (ax[:, links] + dwe * rz - we * we * rx)
+    fz = m * (az[:, links] - dwe * rx - we * we * rz)
+    couple = el["transverse"] * dw
+    if damped:
+        vx = _pad((w * tz).cumsum(-1))[:, :-1]
+        vz = _pad((-w * tx).cumsum(-1))[:, :-1]
+        cd = el["drag"]
+        fx = fx + cd * (vx[:, links] + we * rz)
+        fz = fz + cd * (vz[:, links] - we * rx)
+        couple = couple + el["spin_drag"] * w
+    yx, yz = px + rx, pz + rz
+    b, k = rate.shape[0], chain.n_joints + 1
+    per_link = rate.new_zeros(3, b, k)
+    per_link.index_add_(2, links, torch.stack((yz * fx - yx * fz, fx, fz), 0))
+    per_link[0] += couple
+    distal = _suffix(per_link)
+    qx, qz = pose.points[:, 1:-1, 0], pose.points[:, 1:-1, 2]
+    return distal[0] - (qz * distal[1] - qx * distal[2])
 
 
 def kinetic_energy(pose: Pose, el: dict[str, Tensor], mo: Kinematics) -> Tensor:

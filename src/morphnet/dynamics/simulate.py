@@ -31,7 +31,12 @@ from torch import Tensor
 
 from morphnet.dynamics.actuation import Profile
 from morphnet.dynamics.inertia import generators, inertial_force, kinetic_energy, lumped, motion
-from morphnet.physics.hessian import ChainHessian, DenseHessian, SemiseparableHessian
+from morphnet.physics.hessian import (
+    ChainHessian,
+    DenseHessian,
+    SemiseparableHessian,
+    scalar_semiseparable_solve,
+)
 from morphnet.physics.scene import Scene
 
 __all__ = [
@@ -291,13 +296,16 @@ class _Stepper:
             _, grad, hess = scene.evaluate(mid, u, order=2)
             assert grad is not None and hess is not None
             pose = self.chain.pose(mid)
-            mo = motion(self.chain, pose, self.el, vel, acc)
-            residual = inertial_force(self.chain, pose, self.el, mo, self.drag) + grad
+            residual = inertial_force(self.chain, pose, self.el, vel, acc, self.drag) + grad
             residual = residual + self.kv * vel.reshape(flat)
             op = self.newton_matrix(pose, hess, ca, cv)
-            delta, pd = op.solve_shifted(
-                -2.0 * residual, torch.zeros_like(h), torch.ones_like(self.stiffness)
-            )
+            if isinstance(op, SemiseparableHessian) and op.diag.shape[-1] == 1:
+                delta, pd = scalar_semiseparable_solve(
+                    op.diag[..., 0, 0], op.left[..., 0], op.right[..., 0], -2.0 * residual
+                )
+            else:
+                zero = torch.zeros_like(h)
+                delta, pd = op.solve_shifted(-2.0 * residual, zero, torch.ones_like(self.stiffness))
             delta = delta.reshape(theta.shape)
             ok = pd & torch.isfinite(delta).all(-1).all(-1)
             active = ~converged

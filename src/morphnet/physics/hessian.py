@@ -485,3 +485,47 @@ def _semiseparable_sweep(lib: Any, diag: Any, left: Any, right: Any, rhs: Any) -
         x[i] = x_i[..., 0]
         pi = pi + left[i] @ x_i
     return x, pd
+
+
+def scalar_semiseparable_solve(diag: Tensor, left: Tensor, right: Tensor, rhs: Tensor) -> tuple[Tensor, Tensor]:
+    """Solve ``H x = rhs`` for the semiseparable ``H`` of a chain with one coordinate per joint
+    (``H_ii = diag_i``, ``H_ij = g_i·f_j`` for ``i < j``): ``diag (B, N)``, ``left``/``right (B, N, r)``,
+    ``rhs (B, N)``. The elimination of :func:`_semiseparable_sweep` written elementwise on joint- and
+    generator-major arrays (on the CPU in numpy), several times faster for ``d = 1``. Returns ``x (B, N)``
+    and whether every pivot is positive ``(B,)``."""
+    d, c = (x.t().contiguous() for x in (diag, rhs))
+    g, f = (x.permute(1, 2, 0).contiguous() for x in (left, right))  # (N, r, B)
+    if rhs.device.type != "cpu":
+        x, pd = _scalar_sweep(torch, d, g, f, c)
+        return x.t(), pd
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        x_np, pd_np = _scalar_sweep(np, d.numpy(), g.numpy(), f.numpy(), c.numpy())
+    return torch.from_numpy(x_np).t(), torch.from_numpy(pd_np)
+
+
+def _scalar_sweep(lib: Any, diag: Any, left: Any, right: Any, rhs: Any) -> tuple[Any, Any]:
+    """:func:`scalar_semiseparable_solve` on ``diag (N, B)``, ``left``/``right (N, r, B)``, ``rhs (N, B)``."""
+    n, r, b = left.shape
+    m, c = _zeros(rhs, (r, r, b)), _zeros(rhs, (r, b))
+    ys, qs = [], []
+    pd = rhs[0] == rhs[0]
+    for i in range(n - 1, -1, -1):
+        g = left[i]
+        gtm = (g[:, None, :] * m).sum(0)  # gᵀ M, (r, B)
+        piv = diag[i] + (gtm * g).sum(0)
+        pd = pd & (piv > 0)
+        e = right[i] + gtm
+        inv = 1.0 / piv
+        y_i = inv * (rhs[i] - (g * c).sum(0))
+        q_i = inv * e
+        ys.append(y_i)
+        qs.append(q_i)
+        m = m - e[:, None, :] * q_i[None, :, :]
+        c = c + e * y_i
+    x = _zeros(rhs, tuple(rhs.shape))
+    pi = _zeros(rhs, (r, b))
+    for i in range(n):
+        x_i = ys[n - 1 - i] - (qs[n - 1 - i] * pi).sum(0)
+        x[i] = x_i
+        pi = pi + left[i] * x_i
+    return x, pd
