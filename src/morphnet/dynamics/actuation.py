@@ -44,8 +44,7 @@ class Profile:
 
 class Schedule(Profile):
     """Piecewise-linear actuation through ``path (B, T, n_u)`` at ``times (T,)`` (s, non-decreasing; a time
-    given twice is a jump, the later value holding from it on); held constant outside ``[times[0], times[-1]]``.
-    """
+    given twice is a jump, the later value holding from it on); held outside ``[times[0], times[-1]]``."""
 
     def __init__(self, path: Tensor | np.ndarray, times: Tensor | np.ndarray | Sequence[float]) -> None:
         p = _tensor(path, "actuation path")
@@ -53,8 +52,8 @@ class Schedule(Profile):
         self.times = _tensor(times, "actuation times").reshape(-1)
         if self.path.ndim != 3 or self.path.shape[1] != self.times.shape[0] or self.times.shape[0] < 1:
             raise ValueError(
-                f"actuation path (B, T, n_u) {tuple(self.path.shape)} and times (T,) {tuple(self.times.shape)}"
-                " must agree"
+                f"actuation path (B, T, n_u) {tuple(self.path.shape)} and times (T,) "
+                f"{tuple(self.times.shape)} must agree"
             )
         if bool((self.times[1:] < self.times[:-1]).any()):
             raise ValueError("actuation times must be non-decreasing")
@@ -86,10 +85,10 @@ class RotatingField(Profile):
         start: float = 0.0,
         stop: float = math.inf,
     ) -> None:
-        self.columns = field_columns(scene)
-        b = _tensor(base, "actuation base")
-        self.base = b.reshape(-1, scene.actuation_dim)
         self.frequency = _tensor(frequency, "frequency").reshape(-1)
+        b = _tensor(base, "actuation base")
+        self.columns = field_columns(scene)
+        self.base = b.reshape(-1, scene.actuation_dim)
         for name, v in (("phase", phase), ("start", start)):
             if not math.isfinite(v):
                 raise ValueError(f"{name} must be finite, got {v!r}")

@@ -192,7 +192,8 @@ def motion(chain: Chain, pose: Pose, el: dict[str, Tensor], rate: Tensor, accel:
 
 
 def _rotary(pose: Pose, transverse: Tensor, axial: Tensor, x: Tensor) -> Tensor:
-    """``I_k x_k`` for link inertias ``transverse·(1 − t tᵀ) + axial·t tᵀ`` and world vectors ``x (B, N+1, 3)``."""
+    """``I_k x_k`` for link inertias ``transverse·(1 − t tᵀ) + axial·t tᵀ`` and world vectors
+    ``x (B, N + 1, 3)``."""
     t = pose.tangents
     along = (t * x).sum(-1, keepdim=True) * t
     return transverse[:, None] * (x - along) + axial[:, None] * along
@@ -201,8 +202,8 @@ def _rotary(pose: Pose, transverse: Tensor, axial: Tensor, x: Tensor) -> Tensor:
 def generalised_force(
     chain: Chain, pose: Pose, el: dict[str, Tensor], force: Tensor, couple: Tensor
 ) -> Tensor:
-    """``Σ_e J_eᵀ F_e + Σ_k J_ω,kᵀ τ_k`` ``(B, N·d)`` for world forces ``force (B, n_e, 3)`` at the elements and
-    world couples ``couple (B, N + 1, 3)`` on the links (the virtual-work assembly of the statics)."""
+    """``Σ_e J_eᵀ F_e + Σ_k J_ω,kᵀ τ_k`` ``(B, N·d)`` for world forces ``force (B, n_e, 3)`` at the elements
+    and world couples ``couple (B, N + 1, 3)`` on the links (the virtual-work assembly of the statics)."""
     b = force.shape[0]
     y = chain.attach_points(pose, el["links"], el["offsets"])
     empty = force.new_zeros(b, 0, 3)

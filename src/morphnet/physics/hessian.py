@@ -41,6 +41,7 @@ __all__ = [
     "eigh",
     "eigvalsh",
     "one_thread",
+    "scalar_semiseparable_solve",
 ]
 
 DENSE_EIGEN_MAX = 192
@@ -487,7 +488,9 @@ def _semiseparable_sweep(lib: Any, diag: Any, left: Any, right: Any, rhs: Any) -
     return x, pd
 
 
-def scalar_semiseparable_solve(diag: Tensor, left: Tensor, right: Tensor, rhs: Tensor) -> tuple[Tensor, Tensor]:
+def scalar_semiseparable_solve(
+    diag: Tensor, left: Tensor, right: Tensor, rhs: Tensor
+) -> tuple[Tensor, Tensor]:
     """Solve ``H x = rhs`` for the semiseparable ``H`` of a chain with one coordinate per joint
     (``H_ii = diag_i``, ``H_ij = g_i·f_j`` for ``i < j``): ``diag (B, N)``, ``left``/``right (B, N, r)``,
     ``rhs (B, N)``. The elimination of :func:`_semiseparable_sweep` written elementwise on joint- and

@@ -1,0 +1,310 @@
+"""Dynamics of the PRB chain against continuum and analytic references (docs/physics.md §8).
+
+References: clamped-free Euler–Bernoulli natural frequencies ``ω_n = (β_n L)² √(EI/(ρ A L⁴))``; the damping
+ratio of a stiffness-proportional (Kelvin–Voigt) damper ``ζ = τ ω / 2`` through the logarithmic decrement
+``δ = 2πζ/√(1 − ζ²)``; the dynamic amplification 2 of a step load on an undamped oscillator; the large-
+deflection elastica (Bisshopp–Drucker) for the settled state; Rayleigh's quotient for a tip mass.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+
+import numpy as np
+import pytest
+import torch
+
+from morphnet.dynamics.actuation import RotatingField, Schedule, ramp, step
+from morphnet.dynamics.simulate import Damping, MotionStatus, SimulationOptions, simulate
+from morphnet.physics.loads import TipForce, UniformField
+from morphnet.physics.robot import Magnet, Robot
+from morphnet.physics.scene import Scene
+
+L, E, RHO = 0.05, 1.0e6, 1100.0
+BETA_L = (1.87510407, 4.69409113, 7.85475744)
+
+
+def cantilever(
+    n: int = 20, d: float = 0.5e-3, planar: bool = True, magnets: tuple[Magnet, ...] = ()
+) -> Scene:
+    return Scene(
+        Robot(L, n, youngs_modulus=E, outer_diameter=d, density=RHO, planar=planar), magnets, [TipForce()]
+    )
+
+
+def omega(scene: Scene, mode: int = 0) -> float:
+    r = scene.robot
+    return BETA_L[mode] ** 2 * math.sqrt(r.nominal_EI / (RHO * r.area * L**4))
+
+
+def crossings(t: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """Times of the zero crossings of ``x(t)`` (linear interpolation)."""
+    i = np.nonzero(np.sign(x[1:]) != np.sign(x[:-1]))[0]
+    return t[i] - x[i] * (t[i + 1] - t[i]) / (x[i + 1] - x[i])
+
+
+def period(t: np.ndarray, x: np.ndarray) -> float:
+    z = crossings(t, x)
+    return 2 * float(np.polyfit(np.arange(z.size), z, 1)[0])
+
+
+def hold(scene: Scene, u: list[float] | None = None) -> Schedule:
+    return Schedule(torch.tensor([[u or [0.0] * scene.actuation_dim]], dtype=torch.float64), [0.0])
+
+
+def mode_shape(scene: Scene, mode: int, amplitude: float) -> torch.Tensor:
+    """Joint angles ``(1, N, 1)`` of the continuum mode ``mode`` (slope increments over the joint spans)."""
+    b = BETA_L[mode]
+    sigma = (math.cosh(b) + math.cos(b)) / (math.sinh(b) + math.sin(b))
+
+    def slope(s: np.ndarray) -> np.ndarray:
+        x = b * s / L
+        return (b / L) * (np.sinh(x) + np.sin(x) - sigma * (np.cosh(x) - np.cos(x)))
+
+    spans = scene.discretisation.joint_spans
+    th = slope(spans[:, 1]) - slope(spans[:, 0])
+    return torch.as_tensor(amplitude * th / np.abs(th).max())[None, :, None]
+
+
+# ------------------------------------------------------------------------------------------ frequencies
+def test_first_frequency_within_half_a_percent_and_energy_conserved() -> None:
+    sc = cantilever(20)
+    w1 = omega(sc)
+    dt = 2 * math.pi / w1 / 100
+    th0 = sc.solve([1e-3 * sc.robot.nominal_EI / L**2, 0.0]).theta
+    mo = simulate(sc, hold(sc), SimulationOptions(dt=dt, duration=400 * dt), theta0=th0)
+    f = 2 * math.pi / period(mo.times.numpy(), mo.positions[0, :, -1, 0].numpy())
+    assert abs(f / w1 - 1) < 5e-3
+    e = mo.energy[0]
+    assert float((e - e[0]).abs().max() / e[0]) < 1e-8  # undamped midpoint, linear regime
+    assert (mo.status == MotionStatus.OK).all()
+    assert mo.summary()["mean_iterations_per_step"] <= 3
+
+
+@pytest.mark.slow
+def test_three_frequencies_converge_second_order_in_n() -> None:
+    errors = {}
+    for n in (10, 20, 40):
+        sc = cantilever(n)
+        for mode in range(3):
+            w = omega(sc, mode)
+            dt = 2 * math.pi / w / 200
+            mo = simulate(
+                sc, hold(sc), SimulationOptions(dt=dt, duration=1200 * dt), theta0=mode_shape(sc, mode, 1e-4)
+            )
+            x = mo.theta[0, :, :, 0].numpy() @ mode_shape(sc, mode, 1.0)[0, :, 0].numpy()
+            errors[n, mode] = abs(2 * math.pi / period(mo.times.numpy(), x) / w - 1)
+    for mode in range(3):
+        order = math.log2(errors[20, mode] / errors[40, mode])
+        assert 1.6 < order < 2.6, (mode, errors)
+    assert errors[20, 0] < 5e-3
+
+
+def test_tip_mass_shifts_frequency_as_rayleigh_and_the_frequency_equation_say() -> None:
+    """A point tip mass ``μ ρAL``: the exact first root of ``1 + cos β cosh β + μβ (cos β sinh β −
+    sin β cosh β) = 0`` (Euler–Bernoulli) within 0.5 %, and Rayleigh's estimate with the static shape,
+    ``ω² = 3EI / (L³ (m_tip + 33/140 ρAL))``, within its own ~1.5 % error."""
+    from scipy.optimize import brentq
+
+    mu = 1.0
+    bare = cantilever(20)
+    rod = RHO * bare.robot.area * L
+    sc = cantilever(20, magnets=(Magnet(L, (0.0, 0.0, 0.0), mass=mu * rod),))
+    ei = sc.robot.nominal_EI
+
+    def equation(b: float) -> float:
+        return (
+            1
+            + math.cos(b) * math.cosh(b)
+            + mu * b * (math.cos(b) * math.sinh(b) - math.sin(b) * math.cosh(b))
+        )
+
+    beta = brentq(equation, 0.5, BETA_L[0])
+    w_exact = beta**2 * math.sqrt(ei / (RHO * sc.robot.area * L**4))
+    w_rayleigh = math.sqrt(3 * ei / (L**3 * (mu + 33 / 140) * rod))
+    dt = 2 * math.pi / w_exact / 100
+    th0 = sc.solve([1e-3 * ei / L**2, 0.0]).theta
+    mo = simulate(sc, hold(sc), SimulationOptions(dt=dt, duration=300 * dt), theta0=th0)
+    w = 2 * math.pi / period(mo.times.numpy(), mo.positions[0, :, -1, 0].numpy())
+    assert abs(w / w_exact - 1) < 5e-3
+    assert abs(w / w_rayleigh - 1) < 2e-2
+    assert w < 0.7 * omega(bare)  # the shift itself
+
+
+# ------------------------------------------------------------------------------------------ damping
+def test_free_decay_log_decrement_equals_modal_damping_ratio() -> None:
+    sc = cantilever(20)
+    w1 = omega(sc)
+    zeta = 0.03
+    damping = Damping.from_ratio(zeta, w1 / (2 * math.pi))
+    dt = 2 * math.pi / w1 / 100
+    th0 = sc.solve([1e-3 * sc.robot.nominal_EI / L**2, 0.0]).theta
+    mo = simulate(sc, hold(sc), SimulationOptions(dt=dt, duration=600 * dt), damping, theta0=th0)
+    x = mo.positions[0, :, -1, 0].numpy()
+    t = mo.times.numpy()
+    w_prb = 2 * math.pi / period(t, x)
+    zeta_prb = damping.retardation * w_prb / 2  # the PRB's first mode has ζ = τ ω₁ / 2
+    peaks = [i for i in range(1, x.size - 1) if x[i] > x[i - 1] and x[i] >= x[i + 1]][1:]
+    delta = np.polyfit(np.arange(len(peaks)), np.log(x[peaks]), 1)[0]
+    assert abs(-delta / (2 * math.pi * zeta_prb / math.sqrt(1 - zeta_prb**2)) - 1) < 2e-2
+
+
+# ------------------------------------------------------------------------------------------ step loads
+def test_step_tip_force_overshoots_twice_the_static_deflection() -> None:
+    sc = cantilever(20)
+    w1 = omega(sc)
+    p = 1e-3 * sc.robot.nominal_EI / L**2
+    static = float(sc.solve([p, 0.0]).positions[0, -1, 0])
+    dt = 2 * math.pi / w1 / 100
+    rest = torch.zeros(1, 20, 1, dtype=torch.float64)
+    mo = simulate(
+        sc, step([0.0, 0.0], [p, 0.0], 0.0), SimulationOptions(dt=dt, duration=100 * dt), theta0=rest
+    )
+    peak = float(mo.positions[0, :, -1, 0].max())
+    assert 1.95 < peak / static < 2.1
+
+
+def test_damped_step_settles_on_the_elastica() -> None:
+    sc = cantilever(20, d=2e-3)
+    ei = sc.robot.nominal_EI
+    w1 = omega(sc)
+    dt = 2 * math.pi / w1 / 40
+    loads = torch.tensor([[2.0, 0.0], [5.0, 0.0]], dtype=torch.float64) * ei / L**2
+    mo = simulate(
+        sc,
+        step(torch.zeros_like(loads), loads, 0.0),
+        SimulationOptions(dt=dt, duration=240 * dt, save_every=240),
+        Damping.from_ratio(0.7, w1 / (2 * math.pi)),
+    )
+    t_end = mo.tangents[:, -1, -1]
+    angle = torch.rad2deg(torch.atan2(t_end[:, 0], t_end[:, 2]))
+    deflection = mo.positions[:, -1, -1, 0] / L
+    # continuum elastica; the PRB at N = 20 is within 0.02° and 1e-3 L of it
+    assert torch.allclose(angle, torch.tensor([44.79, 69.63], dtype=angle.dtype), atol=0.1)
+    assert torch.allclose(deflection, torch.tensor([0.4935, 0.7138], dtype=angle.dtype), atol=1.5e-3)
+    assert float(mo.kinetic[:, -1].max()) < 1e-9 * float(mo.elastic[:, -1].min())
+
+
+# ------------------------------------------------------------------------------------------ time step
+def test_time_step_convergence_is_second_order_and_independent_of_n() -> None:
+    errors = {}
+    for n in (10, 20):
+        sc = cantilever(n)
+        w1 = omega(sc)
+        th0 = mode_shape(sc, 0, 1e-3)
+        t_end = 1.25 * 2 * math.pi / w1  # near a zero crossing: the phase error shows at first order
+        tips = {}
+        for k in (10, 20, 40, 160):
+            mo = simulate(
+                sc, hold(sc), SimulationOptions(dt=t_end / k, duration=t_end, save_every=k), theta0=th0
+            )
+            tips[k] = float(mo.positions[0, -1, -1, 0])
+            amplitude = float(mo.positions[0, 0, -1, 0])
+        errors[n] = [abs(tips[k] - tips[160]) / amplitude for k in (10, 20, 40)]
+        assert 3.3 < errors[n][0] / errors[n][1] < 4.7 and 3.3 < errors[n][1] / errors[n][2] < 4.7
+    # the relative error at a given step does not grow with N (no CFL limit): the same within 10 %
+    assert abs(errors[20][1] / errors[10][1] - 1) < 0.1
+
+
+# ------------------------------------------------------------------------------------------ batches, spatial
+def test_spatial_chain_moves_like_the_planar_one() -> None:
+    planar, spatial = cantilever(8, d=2e-3), cantilever(8, d=2e-3, planar=False)
+    ei = planar.robot.nominal_EI
+    dt = 2 * math.pi / omega(planar) / 40
+    opts = SimulationOptions(dt=dt, duration=30 * dt, save_every=10)
+    a = simulate(planar, step([0.0, 0.0], [2 * ei / L**2, 0.0], 0.0), opts)
+    b = simulate(spatial, step([0.0, 0.0, 0.0], [2 * ei / L**2, 0.0, 0.0], 0.0), opts)
+    assert torch.allclose(a.positions, b.positions, atol=1e-9)
+    assert torch.allclose(a.kinetic, b.kinetic, rtol=1e-8, atol=1e-15)
+
+
+def test_batch_equals_one_sample_at_a_time() -> None:
+    sc = cantilever(10, d=2e-3)
+    ei = sc.robot.nominal_EI
+    dt = 2 * math.pi / omega(sc) / 20
+    loads = torch.tensor([[0.0, 0.0], [3.0, 0.0], [1.0, 0.0]], dtype=torch.float64) * ei / L**2
+    opts = SimulationOptions(dt=dt, duration=6 * dt)
+    mo = simulate(sc, step(torch.zeros_like(loads), loads, 0.0), opts)
+    one = simulate(sc, step([0.0, 0.0], loads[1], 0.0), opts)
+    assert torch.allclose(mo.theta[1], one.theta[0], rtol=0, atol=1e-12)
+
+
+def test_a_failed_step_is_flagged_for_its_sample_while_the_others_go_on() -> None:
+    """One Newton iteration allowed: the sample at rest converges (zero correction), the loaded one cannot,
+    even halved: it is flagged FAILED and frozen at its last good state, finite."""
+    sc = cantilever(10, d=2e-3)
+    loads = torch.tensor([[0.0, 0.0], [3.0, 0.0]], dtype=torch.float64) * sc.robot.nominal_EI / L**2
+    rest = torch.zeros(2, 10, 1, dtype=torch.float64)
+    mo = simulate(
+        sc,
+        step(torch.zeros_like(loads), loads, 0.0),
+        SimulationOptions(dt=1e-3, duration=3e-3, max_iter=1),
+        theta0=rest,
+    )
+    assert mo.status[0].tolist() == [MotionStatus.OK] * 4
+    assert int(mo.status[1, -1]) == MotionStatus.FAILED
+    assert torch.equal(mo.theta[1, -1], rest[1])
+    assert torch.isfinite(mo.theta).all() and torch.isfinite(mo.energy).all()
+
+
+def test_rotating_field_and_morse_counts_over_time() -> None:
+    """A tip magnet (β = 3) in a field turned slowly through half a turn (damped): the tip angle follows the
+    static arc solution θ_L = β sin(φ − θ_L); the count along the base tangent changes once the tip has
+    turned past 90° (J → C)."""
+    m = 1e-3
+    sc = Scene(
+        Robot(L, 10, youngs_modulus=E, outer_diameter=2e-3, density=RHO),
+        [Magnet(L, (0.0, 0.0, m), mass=1e-4)],
+        [UniformField()],
+    )
+    beta = 3.0
+    b = beta * sc.robot.nominal_EI / (m * L)
+    w1 = omega(sc)
+    dt = 2 * math.pi / w1 / 10
+    prof = RotatingField(sc, [0.0, b], frequency=w1 / (2 * math.pi) / 100)
+    opts = SimulationOptions(dt=dt, duration=500 * dt, save_every=10)
+    mo = simulate(sc, prof, opts, Damping.from_ratio(1.0, w1 / (2 * math.pi)))
+    phi = prof.angle(mo.times, torch.zeros_like(mo.times, dtype=torch.int64))
+    t = mo.tangents[0, :, -1]
+    tip = torch.atan2(t[:, 0], t[:, 2])
+    tip = tip + 2 * math.pi * (tip < -0.5)
+    assert torch.allclose(tip - beta * torch.sin(phi - tip), torch.zeros_like(tip), atol=2e-2)
+    counts = mo.counts["initial"][0]
+    assert int(counts[0]) == 0 and int(counts.max()) >= 1
+    assert len(mo.change_times("initial")[0]) >= 1
+
+
+# ------------------------------------------------------------------------------------------ bad input
+@pytest.mark.parametrize(
+    ("make", "field"),
+    [
+        (lambda: SimulationOptions(dt=0.0), "dt"),
+        (lambda: SimulationOptions(dt=-1e-3), "dt"),
+        (lambda: SimulationOptions(dt=3e-3, duration=1e-2), "duration"),
+        (lambda: Damping(retardation=-1.0), "damping.retardation"),
+        (lambda: Damping(viscosity=float("nan")), "damping.viscosity"),
+        (lambda: Robot(L, 5, EI=1e-6, outer_diameter=1e-3, density=-1.0), "Robot.density"),
+        (lambda: Magnet(L, (0, 0, 1), inertia=-1.0), "Magnet.inertia"),
+        (lambda: Schedule(torch.tensor([[[float("nan"), 0.0]]]), [0.0]), "actuation path"),
+        (lambda: RotatingField(cantilever(4), [0.0, 0.0], frequency=float("inf")), "frequency"),
+        (lambda: ramp([0.0, 0.0], [1.0, 0.0], 1.0, 0.5), "t1"),
+    ],
+)
+def test_bad_input_names_the_field(make, field) -> None:
+    with pytest.raises(ValueError, match=re.escape(field)):
+        make()
+
+
+def test_bad_states_and_massless_robot() -> None:
+    sc = cantilever(4)
+    opts = SimulationOptions(dt=1e-3, duration=2e-3)
+    bad = torch.zeros(1, 4, 1, dtype=torch.float64)
+    bad[0, 1] = float("nan")
+    with pytest.raises(ValueError, match="theta0"):
+        simulate(sc, hold(sc), opts, theta0=bad)
+    with pytest.raises(ValueError, match="rate0"):
+        simulate(sc, hold(sc), opts, rate0=torch.zeros(1, 3, 1))
+    massless = Scene(Robot(L, 4, EI=1e-6), loads=[TipForce()])
+    with pytest.raises(ValueError, match="Robot.density"):
+        simulate(massless, hold(massless), opts)
