@@ -277,3 +277,23 @@ def test_hybrid_suite_quick(tmp_path: Path) -> None:
     assert all(a["fallback_rate"] >= b["fallback_rate"] for a, b in itertools.pairwise(by_rate))
     assert [r["error_rate"] for r in data["rows"] if r["confidence"] == 0.95] == [1e-4, 1e-3]
     assert all(r["samples_per_s"] > 0 for r in data["rows"]) and "## hybrid" in text
+
+
+def test_dynamics_suite_quick(tmp_path: Path) -> None:
+    """The dynamics suite at small sizes (PyElastica skipped): the PRB's tip error against the modal
+    solution shrinks with the step, and throughput rows for both chains."""
+    overrides = [
+        "suites=[dynamics]",
+        "quick=true",
+        f"out={tmp_path}",
+        "dynamics.quick_overrides.elastica_elements=[]",
+    ]
+    text = run(_compose(overrides)).read_text()
+    data = json.loads((tmp_path / "report.json").read_text())["dynamics"]
+    assert "error" not in data, data.get("traceback")
+    acc = {(r["n"], r["steps_per_period"]): r["error"] for r in data["accuracy"]}
+    assert acc[20, 40] < acc[20, 20] < 0.1
+    assert {r["planar"] for r in data["throughput"]} == {True, False}
+    assert all(r["failed_rate"] == 0 for r in data["throughput"])
+    assert data["elastica"] is None and "PyElastica rows skipped" in text
+    assert (tmp_path / "dynamics_error_time.png").exists()

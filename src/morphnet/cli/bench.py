@@ -43,6 +43,7 @@ SUITES = (
     "trace",
     "sensing",
     "certify",
+    "dynamics",
 )
 
 

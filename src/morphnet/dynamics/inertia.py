@@ -36,7 +36,7 @@ from torch import Tensor
 
 from morphnet.physics.chain import Chain, Elements, Pose
 from morphnet.physics.scene import Scene
-from morphnet.physics.so3 import matvec, mm, right_jacobian, skew
+from morphnet.physics.so3 import SERIES_BELOW, matvec, mm, radial_coefficients, skew
 
 __all__ = [
     "Kinematics",
@@ -177,8 +177,7 @@ def motion(chain: Chain, pose: Pose, el: dict[str, Tensor], rate: Tensor, accel:
     assert pose.axes is not None
     inc = matvec(pose.axes, rate)  # Z_k θ̇_k, (B, N, 3)
     w = _pad(inc.cumsum(1))  # (B, N + 1, 3)
-    # R_k (DJ_r(θ_k)[θ̇_k]) θ̇_k: the rate of change of the right Jacobian along the motion
-    _, djr = torch.func.jvp(lambda th: matvec(right_jacobian(th), rate), (pose.theta,), (rate,))
+    djr = _right_jacobian_rate(pose.theta, rate)
     frames = pose.frames
     dinc = matvec(pose.axes, accel) + _cross(w[:, :-1], inc) + matvec(frames[:, 1:], djr)
     dw = _pad(dinc.cumsum(1))
@@ -189,6 +188,22 @@ def motion(chain: Chain, pose: Pose, el: dict[str, Tensor], rate: Tensor, accel:
     v = pv[:, links] + _cross(we, r)
     a = pa[:, links] + _cross(dwe, r) + _cross(we, _cross(we, r))
     return Kinematics(y, v, a, w, dw)
+
+
+def _right_jacobian_rate(w: Tensor, v: Tensor) -> Tensor:
+    """``(DJ_r(w)[v]) v`` ``(..., 3)``: with ``J_r = I − b0 [w]× + c0 [w]×²`` and ``[v]× v = 0`` it is
+    ``−b1 (w·v) w × v + c1 (w·v) w × (w × v) + c0 v × (w × v)``, ``b1 = b0'/t``, ``c1 = c0'/t`` (Taylor
+    series below :data:`~morphnet.physics.so3.SERIES_BELOW`)."""
+    _, b0, _, _, b1, _, c0 = radial_coefficients(w)
+    t2 = (w * w).sum(-1)
+    small = t2 < SERIES_BELOW**2
+    series = torch.zeros_like(t2)
+    for coefficient in (1 / 4989600, -1 / 60480, 1 / 1260, -1 / 60):
+        series = series * t2 + coefficient
+    c1 = torch.where(small, series, (b0 - 3 * c0) / torch.where(small, 1.0, t2))
+    wv = (w * v).sum(-1, keepdim=True)
+    wxv = _cross(w, v)
+    return -b1[..., None] * wv * wxv + c1[..., None] * wv * _cross(w, wxv) + c0[..., None] * _cross(v, wxv)
 
 
 def _rotary(pose: Pose, transverse: Tensor, axial: Tensor, x: Tensor) -> Tensor:

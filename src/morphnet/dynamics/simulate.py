@@ -293,9 +293,9 @@ class _Stepper:
             mid = 0.5 * (theta + x)
             vel = (x - theta) / hb
             acc = 2.0 * (vel - rate) / hb
-            _, grad, hess = scene.evaluate(mid, u, order=2)
-            assert grad is not None and hess is not None
             pose = self.chain.pose(mid)
+            _, grad, hess = scene.evaluate(mid, u, order=2, pose=pose)
+            assert grad is not None and hess is not None
             residual = inertial_force(self.chain, pose, self.el, vel, acc, self.drag) + grad
             residual = residual + self.kv * vel.reshape(flat)
             op = self.newton_matrix(pose, hess, ca, cv)

@@ -334,7 +334,7 @@ class Scene:
 
     # ------------------------------------------------------------------ energy
     def evaluate(
-        self, theta: Tensor, u_internal: Tensor, order: int = 2
+        self, theta: Tensor, u_internal: Tensor, order: int = 2, pose: Pose | None = None
     ) -> tuple[Tensor, Tensor | None, HessianOperator | None]:
         """Non-dimensional energy ``(B,)``, gradient ``(B, N·d)`` and Hessian operator (``(B, N·d, N·d)``).
 
@@ -347,10 +347,12 @@ class Scene:
             theta: joint coordinates ``(B, N, d)``.
             u_internal: internal actuation from :meth:`internal_actuation`.
             order: 0 energy only, 1 with the gradient, 2 with the Hessian.
+            pose: the kinematics of ``theta`` when the caller has them (:meth:`pose` with axes).
         """
         c = self.tensors(theta.dtype, theta.device)
         chain = c.chain
-        pose = chain.pose(theta, with_axes=order > 0)
+        if pose is None:
+            pose = chain.pose(theta, with_axes=order > 0)
         x = theta.reshape(theta.shape[0], -1) - c.rest
         energy = 0.5 * (c.stiffness * x * x).sum(-1)
         y = chain.attach_points(pose, c.point_links, c.point_offsets)

@@ -1,0 +1,321 @@
+"""``morphnet-bench`` suite ``dynamics``: error against run time of the PRB dynamics, and its throughput.
+
+* Accuracy: a clamped-free rod (slenderness ``L/d``, ``α = PL²/EI`` small) at rest under a tip-force step,
+  undamped, over ``periods`` first periods; the error is the largest deviation of the tip deflection from
+  the continuum modal solution (:func:`morphnet.references.beams.cantilever_step_tip`), in units of the
+  static deflection. The PRB at ``N`` joints and ``dt = T₁ / steps_per_period``; side by side PyElastica
+  (explicit position Verlet on a Cosserat rod of ``n_elem`` elements,
+  ``dt = courant · min(dl, d/4) / √(E/ρ)``, its stability limit being set by the axial and the shear
+  waves) on the same dimensionless rod and load, when ``pyelastica`` is installed (the ``elastica``
+  extra); the rows are skipped otherwise. Wall time is one sample on one thread (PyElastica's first call, numba's compilation, is excluded).
+* Throughput: sample-steps per second at ``N = n_joints``, float64, one thread, planar and spatial, for a
+  batch of tip-force steps up to ``α = 2`` with Kelvin–Voigt damping (the nonlinear case), and the Newton
+  iterations per step.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import matplotlib.pyplot as plt
+import numpy as np
+import torch
+
+from morphnet.bench import report
+from morphnet.bench.report import Echo, SuiteReport, markdown_table, save_figure, style_axes, suite_report
+from morphnet.dynamics.actuation import step
+from morphnet.dynamics.simulate import Damping, SimulationOptions, simulate
+from morphnet.physics.loads import TipForce
+from morphnet.physics.robot import Robot
+from morphnet.physics.scene import Scene
+from morphnet.references.beams import cantilever_roots, cantilever_step_tip
+
+__all__ = ["DynamicsBenchConfig", "bench_dynamics", "config_from", "run"]
+
+E, RHO, LENGTH = 1.0e6, 1100.0, 0.05
+
+
+@dataclass(frozen=True)
+class DynamicsBenchConfig:
+    """Sizes of the ``dynamics`` suite (``conf/bench/dynamics.yaml``)."""
+
+    n_joints: tuple[int, ...] = (10, 20, 40)
+    steps_per_period: tuple[int, ...] = (20, 40, 80, 160)
+    periods: float = 1.0
+    alpha: float = 1e-3
+    slenderness: float = 50.0
+    modes: int = 16
+    elastica_elements: tuple[int, ...] = (10, 20, 40)
+    elastica_courant: float = 0.2
+    throughput_joints: int = 20
+    batches: tuple[int, ...] = (1, 100, 1000)
+    spatial_batches: tuple[int, ...] = (1, 100)
+    throughput_steps: int = 40
+    damping_ratio: float = 0.2
+    planar_target: float = 1e5
+    spatial_target: float = 1e4
+
+
+def config_from(cfg: Mapping[str, Any], quick: bool) -> DynamicsBenchConfig:
+    """A :class:`DynamicsBenchConfig` from a ``bench.dynamics`` section (``quick_overrides`` when quick)."""
+    return report.suite_config(DynamicsBenchConfig, cfg, quick, "dynamics")
+
+
+def _rod(n: int, slenderness: float, planar: bool = True) -> Scene:
+    return Scene(
+        Robot(LENGTH, n, youngs_modulus=E, outer_diameter=LENGTH / slenderness, density=RHO, planar=planar),
+        loads=[TipForce()],
+    )
+
+
+def _omega1(scene: Scene) -> float:
+    r = scene.robot
+    return float(cantilever_roots(1)[0]) ** 2 * math.sqrt(r.nominal_EI / (RHO * r.area * LENGTH**4))
+
+
+def prb_accuracy(conf: DynamicsBenchConfig, echo: Echo) -> list[dict[str, Any]]:
+    """Error of the tip history against the modal solution, and wall time, per ``(N, steps per period)``."""
+    rows = []
+    for n in conf.n_joints:
+        scene = _rod(n, conf.slenderness)
+        w1 = _omega1(scene)
+        period = 2 * math.pi / w1
+        p = conf.alpha * scene.robot.nominal_EI / LENGTH**2
+        static = p * LENGTH**3 / (3 * scene.robot.nominal_EI)
+        rest = torch.zeros(1, n, 1, dtype=torch.float64)
+        for k in conf.steps_per_period:
+            dt = period / k
+            opts = SimulationOptions(dt=dt, duration=round(conf.periods * k) * dt)
+            start = time.perf_counter()
+            mo = simulate(scene, step([0.0, 0.0], [p, 0.0], 0.0), opts, theta0=rest)
+            wall = time.perf_counter() - start
+            ref = cantilever_step_tip(mo.times.numpy(), w1, conf.modes)
+            err = float(np.abs(mo.positions[0, :, -1, 0].numpy() / static - ref).max())
+            rows.append(
+                {
+                    "model": "PRB",
+                    "n": n,
+                    "steps_per_period": k,
+                    "error": err,
+                    "wall_s": wall,
+                    "steps": opts.steps,
+                    "iterations_per_step": mo.summary()["mean_iterations_per_step"],
+                }
+            )
+            echo(f"  PRB N={n} dt=T1/{k}: error {err:.2e} of the static deflection in {wall:.2f} s")
+    return rows
+
+
+def elastica_accuracy(conf: DynamicsBenchConfig, echo: Echo) -> list[dict[str, Any]] | None:
+    """PyElastica on the same dimensionless rod (unit length, ``EI`` and ``ρA`` scaled), or None if absent."""
+    try:
+        import elastica as ea
+    except ImportError:
+        echo("  pyelastica not installed: its rows are skipped (pip install -e '.[elastica]')")
+        return None
+
+    class _Sim(ea.BaseSystemCollection, ea.Constraints, ea.Forcing, ea.CallBacks):  # type: ignore[misc]
+        pass
+
+    class _Tip(ea.CallBackBaseClass):  # type: ignore[misc]
+        def __init__(self, store: list[tuple[float, float]]) -> None:
+            super().__init__()
+            self.store = store
+
+        def make_callback(self, system: Any, time: float, current_step: int) -> None:
+            self.store.append((time, float(system.position_collection[0, -1])))
+
+    length, d, e, rho = 1.0, 1.0 / conf.slenderness, 1e6, 1e3
+    ei = e * math.pi * d**4 / 64
+    area = math.pi * d**2 / 4
+    w1 = float(cantilever_roots(1)[0]) ** 2 * math.sqrt(ei / (rho * area * length**4))
+    p = conf.alpha * ei / length**2
+    static = p * length**3 / (3 * ei)
+    final = conf.periods * 2 * math.pi / w1
+
+    def once(n_elem: int) -> tuple[float, float, int]:
+        sim = _Sim()
+        rod = ea.CosseratRod.straight_rod(
+            n_elem,
+            np.zeros(3),
+            np.array([0.0, 0.0, 1.0]),
+            np.array([1.0, 0.0, 0.0]),
+            length,
+            d / 2,
+            rho,
+            youngs_modulus=e,
+            shear_modulus=e / 3,
+        )
+        sim.append(rod)
+        sim.constrain(rod).using(
+            ea.OneEndFixedBC, constrained_position_idx=(0,), constrained_director_idx=(0,)
+        )
+        sim.add_forcing_to(rod).using(
+            ea.EndpointForces, start_force=np.zeros(3), end_force=np.array([p, 0.0, 0.0]), ramp_up_time=1e-12
+        )
+        store: list[tuple[float, float]] = []
+        sim.collect_diagnostics(rod).using(_Tip, store=store)
+        sim.finalize()
+        # explicit: stable below the transit time of the axial wave over an element and of the shear wave
+        # over the section's radius of gyration
+        dt = conf.elastica_courant * min(length / n_elem, d / 4) / math.sqrt(e / rho)
+        steps = math.ceil(final / dt)
+        start = time.perf_counter()
+        ea.integrate(ea.PositionVerlet(), sim, final, steps, progress_bar=False)
+        wall = time.perf_counter() - start
+        t, x = np.array(store).T
+        err = float(np.abs(x / static - cantilever_step_tip(t, w1, conf.modes)).max())
+        return err, wall, steps
+
+    if not conf.elastica_elements:
+        return None
+    once(conf.elastica_elements[0])  # numba compiles on the first call
+    rows = []
+    for n_elem in conf.elastica_elements:
+        err, wall, steps = once(n_elem)
+        rows.append({"model": "PyElastica", "n": n_elem, "steps": steps, "error": err, "wall_s": wall})
+        echo(f"  PyElastica n_elem={n_elem} ({steps} steps): error {err:.2e} in {wall:.2f} s")
+    return rows
+
+
+def throughput(conf: DynamicsBenchConfig, echo: Echo) -> list[dict[str, Any]]:
+    """Sample-steps per second of damped tip-force steps up to ``α = 2``, planar and spatial."""
+    rows = []
+    for planar, batches in ((True, conf.batches), (False, conf.spatial_batches)):
+        scene = _rod(conf.throughput_joints, 25.0, planar)
+        w1 = _omega1(scene)
+        dt = 2 * math.pi / w1 / 40
+        for b in batches:
+            alpha = (
+                torch.linspace(0.1, 2.0, b, dtype=torch.float64)[:, None] * scene.robot.nominal_EI / LENGTH**2
+            )
+            cols = [alpha] + [torch.zeros_like(alpha)] * (scene.actuation_dim - 1)
+            after = torch.cat(cols, 1)
+            rest = torch.zeros(b, scene.n_joints, scene.dof, dtype=torch.float64)
+            opts = SimulationOptions(
+                dt=dt, duration=conf.throughput_steps * dt, save_every=conf.throughput_steps
+            )
+            start = time.perf_counter()
+            mo = simulate(
+                scene,
+                step(torch.zeros_like(after), after, 0.0),
+                opts,
+                Damping.from_ratio(conf.damping_ratio, w1 / (2 * math.pi)),
+                theta0=rest,
+            )
+            wall = time.perf_counter() - start
+            rate = b * opts.steps / wall
+            s = mo.summary()
+            rows.append(
+                {
+                    "planar": planar,
+                    "batch": b,
+                    "sample_steps_per_s": rate,
+                    "wall_s": wall,
+                    "iterations_per_step": s["mean_iterations_per_step"],
+                    "failed_rate": s["failed_rate"],
+                    "load": report.load_average(),
+                }
+            )
+            kind = "planar" if planar else "spatial"
+            echo(
+                f"  {kind} B={b}: {rate:.3g} sample-steps/s, "
+                f"{s['mean_iterations_per_step']:.2f} Newton it/step"
+            )
+    return rows
+
+
+def bench_dynamics(conf: DynamicsBenchConfig, echo: Echo) -> dict[str, Any]:
+    """Every measurement of the suite (one torch thread is set by the caller)."""
+    return {
+        "accuracy": prb_accuracy(conf, echo),
+        "elastica": elastica_accuracy(conf, echo),
+        "throughput": throughput(conf, echo),
+    }
+
+
+def markdown(result: dict[str, Any], conf: DynamicsBenchConfig) -> str:
+    acc = result["accuracy"]
+    text = [
+        f"Tip-force step (α = PL²/EI = {conf.alpha:g}) on a clamped-free rod at rest (L/d = "
+        f"{conf.slenderness:g}), undamped, {conf.periods:g} first period(s); error = max |tip − modal "
+        "solution| / static deflection; one sample, one thread.",
+        "",
+        markdown_table(
+            ["model", "N / n_elem", "steps", "error", "wall s", "Newton it/step"],
+            [
+                [
+                    "PRB (implicit midpoint)",
+                    r["n"],
+                    r["steps"],
+                    r["error"],
+                    r["wall_s"],
+                    r["iterations_per_step"],
+                ]
+                for r in acc
+            ]
+            + [
+                ["PyElastica (position Verlet)", r["n"], r["steps"], r["error"], r["wall_s"], "—"]
+                for r in (result["elastica"] or [])
+            ],
+        ),
+    ]
+    if result["elastica"] is None:
+        text += ["", "PyElastica rows skipped (not installed, or no `elastica_elements`)."]
+    thr = result["throughput"]
+    text += [
+        "",
+        f"Throughput (N = {conf.throughput_joints}, float64, one thread; damped tip-force steps α ≤ 2; "
+        f"targets {conf.planar_target:.0e} planar, {conf.spatial_target:.0e} spatial sample-steps/s):",
+        "",
+        markdown_table(
+            ["chain", "batch", "sample-steps/s", "Newton it/step", "failed", "load"],
+            [
+                [
+                    "planar" if r["planar"] else "spatial",
+                    r["batch"],
+                    r["sample_steps_per_s"],
+                    r["iterations_per_step"],
+                    r["failed_rate"],
+                    r["load"],
+                ]
+                for r in thr
+            ],
+        ),
+    ]
+    return "\n".join(text)
+
+
+def plot(result: dict[str, Any], path: Path) -> Path:
+    fig, (ax, bx) = plt.subplots(1, 2, figsize=(10, 4))
+    acc = result["accuracy"]
+    for n in sorted({r["n"] for r in acc}):
+        rows = [r for r in acc if r["n"] == n]
+        ax.loglog([r["wall_s"] for r in rows], [r["error"] for r in rows], "o-", label=f"PRB N={n}")
+    if result["elastica"]:
+        el = result["elastica"]
+        ax.loglog([r["wall_s"] for r in el], [r["error"] for r in el], "s--k", label="PyElastica")
+    style_axes(ax, "wall time (s, one sample, one thread)", "tip error / static deflection")
+    for planar, marker in ((True, "o-"), (False, "s-")):
+        rows = [r for r in result["throughput"] if r["planar"] == planar]
+        bx.loglog(
+            [r["batch"] for r in rows],
+            [r["sample_steps_per_s"] for r in rows],
+            marker,
+            label="planar" if planar else "spatial",
+        )
+    style_axes(bx, "batch", "sample-steps / s (one thread)")
+    return save_figure(fig, path)
+
+
+def run(cfg: Mapping[str, Any], out_dir: Path, quick: bool, echo: Echo) -> SuiteReport:
+    """The ``dynamics`` suite of ``morphnet-bench``."""
+    conf = config_from(cfg, quick)
+    result = bench_dynamics(conf, echo)
+    figure = plot(result, out_dir / "dynamics_error_time.png")
+    return suite_report("dynamics", conf, result, markdown(result, conf), [figure])
