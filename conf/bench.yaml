@@ -18,9 +18,10 @@ defaults:
   - bench@trace: trace
   - bench@sensing: sensing
   - bench@certify: certify
+  - bench@dynamics: dynamics
   - optional bench@stability: stability
 
-suites: [prb, solver, labeller, datagen, surrogate, hybrid, inverse, stability, trace, sensing, certify]
+suites: [prb, solver, labeller, datagen, surrogate, hybrid, inverse, stability, trace, sensing, certify, dynamics]
 quick: false        # small sizes (the tests, pipeline=quick)
 threads: 1          # torch intra-op threads (on 2 shared cores one thread is fastest, see README)
 out: null           # report folder; null = the Hydra run directory (outputs/bench/<time>)

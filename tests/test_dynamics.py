@@ -306,5 +306,5 @@ def test_bad_states_and_massless_robot() -> None:
     with pytest.raises(ValueError, match="rate0"):
         simulate(sc, hold(sc), opts, rate0=torch.zeros(1, 3, 1))
     massless = Scene(Robot(L, 4, EI=1e-6), loads=[TipForce()])
-    with pytest.raises(ValueError, match="Robot.density"):
+    with pytest.raises(ValueError, match=r"Robot\.density"):
         simulate(massless, hold(massless), opts)

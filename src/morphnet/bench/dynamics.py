@@ -7,7 +7,8 @@
   (explicit position Verlet on a Cosserat rod of ``n_elem`` elements,
   ``dt = courant · min(dl, d/4) / √(E/ρ)``, its stability limit being set by the axial and the shear
   waves) on the same dimensionless rod and load, when ``pyelastica`` is installed (the ``elastica``
-  extra); the rows are skipped otherwise. Wall time is one sample on one thread (PyElastica's first call, numba's compilation, is excluded).
+  extra); the rows are skipped otherwise. Wall time is one sample on one thread (PyElastica's first call,
+  numba's compilation, is excluded).
 * Throughput: sample-steps per second at ``N = n_joints``, float64, one thread, planar and spatial, for a
   batch of tip-force steps up to ``α = 2`` with Kelvin–Voigt damping (the nonlinear case), and the Newton
   iterations per step.
