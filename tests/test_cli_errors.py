@@ -43,6 +43,7 @@ CASES = {
     "bench": (["suites=[nope]", "out=bench"], "unknown suite 'nope'"),
     "predict": (["ckpt={ckpt}", "input={csv}"], r"actuation B_x is not finite (sample 1)"),
     "measure": (["input=nowhere.csv", "noise=1e-4"], "input: nowhere.csv does not exist"),
+    "simulate": (["time.dt=0.003", "time.duration=0.01"], "not a whole number of time steps"),
 }
 
 

@@ -11,15 +11,17 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import torch
 from torch import Tensor
 
 from morphnet.physics.scene import Scene
-from morphnet.tracing.paths import field_columns
+from morphnet.tracing.paths import PathConfig, build_path, field_columns
 
-__all__ = ["Profile", "RotatingField", "Schedule", "along", "ramp", "step"]
+__all__ = ["Profile", "ProfileConfig", "RotatingField", "Schedule", "along", "build_profile", "ramp", "step"]
 
 
 def _tensor(x: Tensor | np.ndarray | Sequence[float] | float, name: str) -> Tensor:
@@ -145,3 +147,69 @@ def along(path: Tensor | np.ndarray, duration: float, start: float = 0.0) -> Sch
     p = _tensor(path, "actuation path")
     p = p[None] if p.ndim == 2 else p
     return Schedule(p, start + torch.linspace(0.0, float(duration), p.shape[1], dtype=torch.float64))
+
+
+@dataclass(frozen=True)
+class ProfileConfig:
+    """An actuation profile by kind (``morphnet-simulate``'s ``profile``).
+
+    Attributes:
+        kind: ``path`` (the tracing path of ``path`` run through in ``time`` seconds: a field rotation, a
+            ramp, a line between two actuations — an EPM pose, tendon tensions —, a file), ``rotate`` (the
+            uniform field turning at ``frequency``) or ``step`` (``before`` until ``at``, then ``after``).
+        time: ``path``: seconds to run through the path (then held).
+        frequency: ``rotate``: Hz (negative turns the other way).
+        magnitude: ``rotate``: |B| (T); None = the scene's field bound.
+        phase: ``rotate``: field angle at ``t = 0`` (deg from +z toward +x).
+        at: ``step``: time of the jump (s).
+        before, after: ``step``: actuations (lists in the scene's layout, SI); ``before`` None = zeros.
+    """
+
+    kind: str = "rotate"
+    time: float = 1.0
+    frequency: float = 1.0
+    magnitude: float | None = None
+    phase: float = 0.0
+    at: float = 0.0
+    before: tuple[float, ...] | None = None
+    after: tuple[float, ...] | None = None
+
+    def __post_init__(self) -> None:
+        if self.kind not in ("path", "rotate", "step"):
+            raise ValueError(f"profile.kind must be path, rotate or step, got {self.kind!r}")
+        for name in ("time", "frequency", "phase", "at"):
+            if not math.isfinite(getattr(self, name)):
+                raise ValueError(f"profile.{name} must be finite, got {getattr(self, name)!r}")
+        if self.time <= 0:
+            raise ValueError(f"profile.time must be positive, got {self.time!r}")
+        if self.at < 0:
+            raise ValueError(f"profile.at must be >= 0, got {self.at!r}")
+
+
+def build_profile(scene: Scene, cfg: ProfileConfig, path: PathConfig | None = None) -> Profile:
+    """The :class:`Profile` of ``cfg`` (``path``: the tracing path of ``kind=path``)."""
+    n = scene.actuation_dim
+
+    def vector(value: Any, name: str) -> np.ndarray:
+        v = np.asarray(value, dtype=float).reshape(-1)
+        if v.shape != (n,):
+            raise ValueError(f"profile.{name} must have {n} entries {scene.actuation_names}, got {value!r}")
+        if not np.all(np.isfinite(v)):
+            raise ValueError(f"profile.{name} must be finite")
+        return v
+
+    if cfg.kind == "path":
+        if path is None:
+            raise ValueError("profile.kind=path needs a path (the path group: rotate, ramp, line, file)")
+        return along(build_path(scene, path)[0], cfg.time)
+    if cfg.kind == "rotate":
+        magnitude = cfg.magnitude if cfg.magnitude is not None else scene.field_max
+        if magnitude is None:
+            raise ValueError("profile.magnitude: the scene's field is unbounded; give |B| (T)")
+        base = np.zeros(n)
+        base[field_columns(scene)[1]] = float(magnitude)
+        return RotatingField(scene, base, cfg.frequency, phase=math.radians(cfg.phase))
+    if cfg.after is None:
+        raise ValueError(f"profile.after: missing value (a list of {n} numbers {scene.actuation_names})")
+    before = np.zeros(n) if cfg.before is None else vector(cfg.before, "before")
+    return step(before, vector(cfg.after, "after"), cfg.at)

@@ -1,0 +1,228 @@
+"""``morphnet-simulate``: the motion of a robot under actuation over time (implicit PRB dynamics), with its
+Morse classes along the way.
+
+Examples::
+
+    morphnet-simulate                                        # tip magnet, field turning at 1 Hz for 2 s
+    morphnet-simulate profile.frequency=4 time.duration=1
+    morphnet-simulate profile.kind=step 'profile.after=[0.02, -0.02]' damping.retardation=0.002
+    morphnet-simulate profile.kind=path path=ramp path.angle=150 profile.time=0.5
+    morphnet-simulate scene=mag3_planar damping.fluid=water
+
+Writes ``motion.h5`` (per kept time sample: joint angles and rates, positions, tangents, energies, Morse
+counts, status; the full config in the attributes) and figures (frame strip, GIF, counts, energy, tip
+trajectory) into the Hydra run directory.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import yaml
+from omegaconf import DictConfig
+
+from morphnet.cli.common import hydra_entry
+from morphnet.data.arrays import save_arrays
+from morphnet.dynamics.actuation import ProfileConfig, build_profile
+from morphnet.dynamics.simulate import (
+    BLOOD_VISCOSITY,
+    WATER_VISCOSITY,
+    Damping,
+    Motion,
+    SimulationOptions,
+    simulate,
+)
+from morphnet.morphology import morse
+from morphnet.physics.config import load_scene_config
+from morphnet.physics.scene import Scene
+from morphnet.tracing.paths import PathConfig
+from morphnet.util.files import check_output, locked_dir, publish
+from morphnet.util.hydra import plain_config, torch_dtype
+from morphnet.util.options import check_choices, from_mapping
+from morphnet.util.progress import progress_bar
+
+__all__ = ["DampingConfig", "InertiaConfig", "SimulateApp", "TimeConfig", "main", "motion_arrays", "run"]
+
+MOTION_FORMAT = "morphnet-simulate"
+FLUIDS = {"none": 0.0, "water": WATER_VISCOSITY, "blood": BLOOD_VISCOSITY}
+
+
+@dataclass(frozen=True)
+class TimeConfig:
+    """Time step, duration and output thinning (``time``)."""
+
+    dt: float = 2e-3
+    duration: float = 2.0
+    save_every: int = 5
+    tol: float = 1e-9
+    max_iter: int = 8
+
+
+@dataclass(frozen=True)
+class DampingConfig:
+    """Kelvin–Voigt retardation time (s) and the surrounding fluid (``damping``)."""
+
+    retardation: float = 0.01
+    fluid: str = "none"
+
+    def __post_init__(self) -> None:
+        if self.fluid not in FLUIDS:
+            raise ValueError(f"damping.fluid must be one of {', '.join(FLUIDS)}, got {self.fluid!r}")
+
+
+@dataclass(frozen=True)
+class InertiaConfig:
+    """Densities filled into the scene where it has none (``inertia``): the rod's (kg/m³; silicone and
+    NdFeB–PDMS ≈ 1100) and the magnets' (kg/m³; sintered NdFeB ≈ 7500, for magnets given by diameter and
+    height without a mass)."""
+
+    density: float = 1100.0
+    magnet_density: float = 7500.0
+
+    def __post_init__(self) -> None:
+        for name in ("density", "magnet_density"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"inertia.{name} must be finite and non-negative, got {v!r}")
+
+
+@dataclass(frozen=True)
+class SimulateApp:
+    """The resolved ``morphnet-simulate`` config (``conf/simulate.yaml``)."""
+
+    scene: str | dict[str, Any]
+    path: PathConfig
+    profile: ProfileConfig = field(default_factory=ProfileConfig)
+    time: TimeConfig = field(default_factory=TimeConfig)
+    damping: DampingConfig = field(default_factory=DampingConfig)
+    inertia: InertiaConfig = field(default_factory=InertiaConfig)
+    strategies: tuple[str, ...] = ("initial",)
+    out: str = "motion"
+    format: str = "h5"
+    plot: bool = True
+    gif: bool = True
+    frames: int = 8
+    progress: bool = True
+    dtype: str = "float64"
+    device: str = "cpu"
+    threads: int = 1
+
+    def __post_init__(self) -> None:
+        if self.format not in ("h5", "npz"):
+            raise ValueError(f"format must be h5 or npz, got {self.format!r}")
+        check_choices(self.strategies, morse.STRATEGIES, "strategies", "strategy")
+        if self.threads < 1:
+            raise ValueError(f"threads must be >= 1, got {self.threads}")
+        if self.frames < 1:
+            raise ValueError(f"frames must be >= 1, got {self.frames}")
+
+
+def with_inertia(scene: str | dict[str, Any], inertia: InertiaConfig) -> dict[str, Any]:
+    """The scene mapping with ``inertia``'s densities where it gives none: the robot's ``density`` and each
+    magnet's ``mass`` from its ``diameter`` and ``height``."""
+    data = load_scene_config(scene) if isinstance(scene, str) else dict(scene)
+    robot = dict(data.get("robot") or {})
+    if not robot.get("density"):
+        robot["density"] = inertia.density
+    data["robot"] = robot
+    magnets = []
+    for m in data.get("magnets") or []:
+        m = dict(m)
+        if m.get("mass") is None and "diameter" in m and "height" in m:
+            m["mass"] = inertia.magnet_density * math.pi * float(m["diameter"]) ** 2 / 4 * float(m["height"])
+        magnets.append(m)
+    data["magnets"] = magnets
+    return data
+
+
+def motion_arrays(motion: Motion) -> dict[str, np.ndarray]:
+    """Every per-time field of a motion as numpy arrays (counts and their changes per strategy)."""
+    out = {
+        name: getattr(motion, name).cpu().numpy()
+        for name in (
+            "times", "theta", "rate", "positions", "tangents", "kinetic", "elastic", "potential", "actuation",
+            "iterations", "status",
+        )
+    }  # fmt: skip
+    for s, c in motion.counts.items():
+        out[f"counts/{s}"] = c.numpy().astype(np.int16)
+        out[f"changed/{s}"] = motion.changed(s).numpy()
+    return out
+
+
+def config_from_hydra(cfg: DictConfig) -> SimulateApp:
+    return from_mapping(SimulateApp, plain_config(cfg), "")
+
+
+def run(cfg: DictConfig) -> dict[str, Any]:
+    """Simulate the configured motion, write the file and the figures; returns the motion's summary."""
+    from hydra.core.hydra_config import HydraConfig
+
+    app = config_from_hydra(cfg)
+    torch.set_num_threads(app.threads)
+    dtype = torch_dtype(app.dtype)
+    scene_cfg = with_inertia(app.scene, app.inertia)
+    scene = Scene.from_config(scene_cfg)
+    profile = build_profile(scene, app.profile, app.path)
+    t = app.time
+    opts = SimulationOptions(
+        dt=t.dt, duration=t.duration, save_every=t.save_every, tol=t.tol, max_iter=t.max_iter,
+        strategies=app.strategies, dtype=dtype, device=app.device,
+    )  # fmt: skip
+    damping = Damping(retardation=app.damping.retardation, viscosity=FLUIDS[app.damping.fluid])
+    out = Path(HydraConfig.get().runtime.output_dir) if HydraConfig.initialized() else Path.cwd()
+    target = out / f"{app.out}.{app.format}"
+    check_output(target, inputs=[app.path.file], overwrite=True, what="out")
+    with locked_dir(out, what="run directory"):
+        print(f"{scene}\nsimulating {opts.steps} steps of {opts.dt:g} s ({app.profile.kind}) …", flush=True)
+        bar = progress_bar(opts.steps, desc=scene.name, unit="step", enabled=app.progress)
+        done = [0]
+
+        def advance(k: int, total: int) -> None:
+            bar.update(k - done[0])
+            done[0] = k
+
+        start = time.perf_counter()
+        motion = simulate(scene, profile, opts, damping, progress=advance)
+        bar.close()
+        wall = time.perf_counter() - start
+        summary = {**motion.summary(), "wall_s": wall, "steps": opts.steps}
+        attrs = {
+            "format": MOTION_FORMAT,
+            "config": yaml.safe_dump(plain_config(cfg), sort_keys=False),
+            "scene": scene.name,
+            "actuation_names": list(scene.actuation_names),
+            "strategies": list(app.strategies),
+            "status_codes": {"0": "ok", "1": "halved", "2": "failed"},
+        }
+        from morphnet.util.version import __version__
+
+        attrs["package_version"] = __version__
+        with publish(target, overwrite=True, inputs=[app.path.file], lock=False) as tmp:
+            save_arrays(tmp, motion_arrays(motion), attrs)
+        changes = motion.change_times(app.strategies[0])[0]
+        print(
+            f"simulated in {wall:.2f} s ({summary['mean_iterations_per_step']:.2f} Newton it/step, failed "
+            f"{summary['failed_rate']:.0%}); {app.strategies[0]} count changes at "
+            f"{', '.join(f'{x:.3g}' for x in changes[:8]) or 'no time'}{' …' if changes.size > 8 else ''} s\n"
+            f"wrote {target}",
+            flush=True,
+        )
+        if app.plot:
+            from morphnet.viz.dynamics import motion_figures
+
+            for p in motion_figures(motion, out, strategy=app.strategies[0], frames=app.frames, gif=app.gif):
+                print(f"figure: {p}")
+    return summary
+
+
+main = hydra_entry("simulate", run)
+
+if __name__ == "__main__":
+    main()

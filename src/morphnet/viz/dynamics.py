@@ -1,0 +1,126 @@
+"""Figures of a motion (:class:`morphnet.dynamics.simulate.Motion`): shapes over time coloured by Morse class
+(a frame strip and a GIF animation via Pillow), Morse counts, energies and the tip trajectory against time."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import matplotlib.pyplot as plt
+import numpy as np
+
+from morphnet.morphology import morse
+from morphnet.viz.shapes import shape_axes
+
+if TYPE_CHECKING:
+    from morphnet.dynamics.simulate import Motion
+
+__all__ = ["motion_figures"]
+
+GIF_FRAMES = 120
+"""Most frames of an animation (kept samples are thinned evenly beyond)."""
+
+
+def _limits(pos: np.ndarray) -> tuple[tuple[float, float], tuple[float, float]]:
+    x, z = pos[..., 0], pos[..., 2]
+    pad = 0.05 * max(np.ptp(x), np.ptp(z), 1e-9)
+    return (x.min() - pad, x.max() + pad), (z.min() - pad, z.max() + pad)
+
+
+def _draw(ax: plt.Axes, pos: np.ndarray, count: int, strategy: str, title: str, limits: tuple) -> None:
+    colour = plt.get_cmap("tab10")(count % 10)
+    ax.plot(pos[:, 0], pos[:, 2], color=colour, lw=2)
+    ax.plot(pos[-1, 0], pos[-1, 2], "o", color=colour, ms=4)
+    ax.set_xlim(*limits[0])
+    ax.set_ylim(*limits[1])
+    shape_axes(ax, (0, 2))
+    ax.set_title(f"{title}\n{morse.class_name(count, strategy)} (count {count})", fontsize=8)
+
+
+def motion_figures(
+    motion: Motion,
+    out: Path,
+    *,
+    strategy: str = "initial",
+    index: int = 0,
+    frames: int = 8,
+    gif: bool = True,
+    stem: str = "motion",
+) -> list[Path]:
+    """Write ``{stem}_frames.png``, ``{stem}.gif`` (``gif``), ``{stem}_counts.png``, ``{stem}_energy.png`` and
+    ``{stem}_tip.png`` for sample ``index`` into ``out``; returns the files written."""
+    t = motion.times.numpy()
+    pos = motion.positions[index].numpy() * 1e3  # (T, P, 3) mm
+    counts = {s: c[index].numpy().astype(int) for s, c in motion.counts.items()}
+    cnt = counts[strategy]
+    limits = _limits(pos)
+    written: list[Path] = []
+
+    picks = np.unique(np.linspace(0, t.size - 1, max(1, frames)).round().astype(int))
+    fig, axes = plt.subplots(1, picks.size, figsize=(2.2 * picks.size, 3.0), squeeze=False)
+    for ax, k in zip(axes[0], picks, strict=True):
+        _draw(ax, pos[k], int(cnt[k]), strategy, f"t = {t[k]:.3g} s", limits)
+    fig.tight_layout()
+    written.append(_save(fig, out / f"{stem}_frames.png"))
+
+    if gif:
+        written.append(_animation(pos, cnt, t, strategy, limits, out / f"{stem}.gif"))
+
+    fig, ax = plt.subplots(figsize=(7, 3))
+    for s, c in counts.items():
+        ax.step(t, c, where="post", label=s)
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("Morse count")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    written.append(_save(fig, out / f"{stem}_counts.png"))
+
+    fig, ax = plt.subplots(figsize=(7, 3))
+    parts = (("kinetic", motion.kinetic), ("elastic", motion.elastic), ("load", motion.potential))
+    for name, e in parts:
+        ax.plot(t, e[index].numpy(), label=name)
+    ax.plot(t, motion.energy[index].numpy(), "k", lw=1.5, label="total")
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("energy (J)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    written.append(_save(fig, out / f"{stem}_energy.png"))
+
+    fig, ax = plt.subplots(figsize=(5, 5))
+    tip = pos[:, -1]
+    sc = ax.scatter(tip[:, 0], tip[:, 2], c=t, s=6, cmap="viridis")
+    ax.plot(tip[:, 0], tip[:, 2], color="0.6", lw=0.6)
+    fig.colorbar(sc, ax=ax, label="time (s)")
+    shape_axes(ax, (0, 2))
+    ax.set_title("tip trajectory")
+    written.append(_save(fig, out / f"{stem}_tip.png"))
+    return written
+
+
+def _save(fig: plt.Figure, path: Path) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110, bbox_inches="tight")
+    plt.close(fig)
+    return path
+
+
+def _animation(
+    pos: np.ndarray, cnt: Sequence[int], t: np.ndarray, strategy: str, limits: tuple, path: Path
+) -> Path:
+    """The shapes over time as a GIF (Pillow), at most :data:`GIF_FRAMES` frames."""
+    from PIL import Image
+
+    picks = np.unique(np.linspace(0, t.size - 1, min(GIF_FRAMES, t.size)).round().astype(int))
+    images = []
+    fig, ax = plt.subplots(figsize=(3.5, 3.5))
+    for k in picks:
+        ax.clear()
+        _draw(ax, pos[k], int(cnt[k]), strategy, f"t = {t[k]:.3g} s", limits)
+        fig.canvas.draw()
+        rgba = np.asarray(fig.canvas.buffer_rgba())
+        images.append(Image.fromarray(rgba[..., :3].copy()))
+    plt.close(fig)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    images[0].save(path, save_all=True, append_images=images[1:], duration=80, loop=0)
+    return path
