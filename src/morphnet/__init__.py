@@ -3,8 +3,8 @@
 Batched pseudo-rigid-body statics, topology-inspired (Morse) shape descriptors, labelled equilibrium
 datasets, learned surrogates and morphology control. The package is a stack of layers, each importing only
 from those below it (the order is checked by the test suite; see the README's "Layout"):
-``util``, ``references``, ``data`` → ``physics`` → ``morphology`` → ``tracing`` → ``learning`` →
-``sensing`` → ``inverse`` → ``viz`` → ``datagen`` → ``bench`` → ``pipeline`` → ``cli``.
+``util``, ``references``, ``data`` → ``physics`` → ``morphology`` → ``tracing`` → ``dynamics`` →
+``learning`` → ``sensing`` → ``inverse`` → ``viz`` → ``datagen`` → ``bench`` → ``pipeline`` → ``cli``.
 
 ``Robot``, ``Magnet``, ``Scene`` and ``loads`` are imported with the package; ``Surrogate`` and the
 subpackages are imported on first access, so ``import morphnet`` stays light and
@@ -34,6 +34,7 @@ if TYPE_CHECKING:  # what the lazy attributes below resolve to, for type checker
         bench,
         data,
         datagen,
+        dynamics,
         inverse,
         learning,
         morphology,
@@ -57,6 +58,7 @@ __all__ = [
     "bench",
     "data",
     "datagen",
+    "dynamics",
     "inverse",
     "learning",
     "loads",

@@ -23,6 +23,7 @@ from morphnet.physics.loads.base import BoundElements, Load, LoadContext
 from morphnet.physics.robot import Discretisation, Magnet, Robot
 
 if TYPE_CHECKING:
+    from morphnet.dynamics.simulate import Motion
     from morphnet.physics.equilibrium import Equilibrium
     from morphnet.tracing.trace import Trace
 
@@ -486,6 +487,12 @@ class Scene:
         from morphnet.tracing.trace import trace
 
         return trace(self, path, **options)
+
+    def simulate(self, profile: Any, **options: Any) -> Motion:
+        """Motions under an actuation profile over time; see :func:`morphnet.dynamics.simulate.simulate`."""
+        from morphnet.dynamics.simulate import simulate
+
+        return simulate(self, profile, **options)
 
     @classmethod
     def from_config(cls, cfg: Mapping[str, Any] | str) -> Scene:
