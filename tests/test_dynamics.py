@@ -308,3 +308,52 @@ def test_bad_states_and_massless_robot() -> None:
     massless = Scene(Robot(L, 4, EI=1e-6), loads=[TipForce()])
     with pytest.raises(ValueError, match=r"Robot\.density"):
         simulate(massless, hold(massless), opts)
+
+
+@pytest.mark.slow
+def test_slowly_rotated_damped_field_follows_the_trace_and_lags_at_the_fold_as_rate_to_two_thirds() -> None:
+    """Tip magnet, β = 2, a field turned from 200° (the rotation's branch, from Scene.trace) past the fold the
+    trace finds (219.24°, where θ_L = √(β² − 1)): before it the motion stays on the traced branch; it snaps
+    after the fold with a lag that shrinks with the rate as the slow passage through a saddle-node predicts
+    (lag ∝ rate^(2/3)); after settling it is on the trace's new branch."""
+    m, n, beta = 1.8e-3, 10, 2.0
+    sc = Scene(
+        Robot(L, n, youngs_modulus=E, outer_diameter=2e-3, density=RHO),
+        [Magnet(L, (0.0, 0.0, m), mass=1.2e-5)],
+        [UniformField()],
+    )
+    b = beta * sc.robot.nominal_EI / (m * L)
+    w1 = omega(sc)
+    from morphnet.tracing.paths import rotated
+
+    tr = sc.trace(rotated(sc, [0.0, b], np.radians(np.linspace(0.0, 260.0, 261))))
+    k_fold = int(torch.nonzero(tr.jumped[0])[0, 0])
+    fold = (k_fold - 1) + float(tr.fold_parameter[0, k_fold])  # deg: on the step k_fold − 1 → k_fold
+    assert abs(fold - 219.24) < 0.01
+    rates = torch.tensor([2e-3, 8e-3, 3.2e-2], dtype=torch.float64) * w1  # rad/s
+    dt = 2 * math.pi / w1 / 20
+    steps = math.ceil(math.radians(40.0) / float(rates[0]) / dt)
+    prof = RotatingField(sc, [0.0, b], rates / (2 * math.pi), phase=math.radians(200.0))
+    mo = simulate(
+        sc, prof, SimulationOptions(dt=dt, duration=steps * dt, save_every=2),
+        Damping.from_ratio(1.0, w1 / (2 * math.pi)), theta0=tr.theta[:, 200].expand(3, n, 1),
+    )  # fmt: skip
+    t = mo.tangents[:, :, -1]
+    tip = torch.rad2deg(torch.atan2(t[..., 0], t[..., 2]))  # (3, T), in (−180°, 180°]
+    index = torch.arange(3).repeat_interleave(mo.times.numel())
+    phi = torch.rad2deg(prof.angle(mo.times.repeat(3), index)).reshape(3, -1)
+    traced = torch.rad2deg(torch.atan2(tr.tangents[0, :, -1, 0], tr.tangents[0, :, -1, 2]))
+    lags = []
+    for k in range(3):
+        before = phi[k] < fold - 2
+        static = np.interp(phi[k][before].numpy(), np.arange(261.0), traced.numpy())
+        assert np.abs(tip[k][before].numpy() - static).max() < 2.0 * (k + 1)
+        snapped = torch.nonzero(tip[k] < 10.0)[0, 0]  # halfway between 99° and the landing near −80°
+        lags.append(float(phi[k, snapped]) - fold)
+    print(f"fold {fold:.4f}°, lags {lags} (deg) at rates {rates.tolist()} rad/s")
+    assert all(x > 0 for x in lags) and lags[0] < lags[1] < lags[2]
+    for slow, fast in zip(lags, lags[1:], strict=False):
+        assert 4 ** (2 / 3) * 0.75 < fast / slow < 4 ** (2 / 3) * 1.3, lags
+    # the slowest sample has settled on the traced branch after the snap
+    end = float(phi[0, -1])
+    assert abs(float(tip[0, -1]) - float(np.interp(end, np.arange(261.0), traced.numpy()))) < 1.0
