@@ -8,6 +8,7 @@ deflection elastica (Bisshopp–Drucker) for the settled state; Rayleigh's quoti
 
 from __future__ import annotations
 
+import itertools
 import math
 import re
 
@@ -352,7 +353,7 @@ def test_slowly_rotated_damped_field_follows_the_trace_and_lags_at_the_fold_as_r
         lags.append(float(phi[k, snapped]) - fold)
     print(f"fold {fold:.4f}°, lags {lags} (deg) at rates {rates.tolist()} rad/s")
     assert all(x > 0 for x in lags) and lags[0] < lags[1] < lags[2]
-    for slow, fast in zip(lags, lags[1:], strict=False):
+    for slow, fast in itertools.pairwise(lags):
         assert 4 ** (2 / 3) * 0.75 < fast / slow < 4 ** (2 / 3) * 1.3, lags
     # the slowest sample has settled on the traced branch after the snap
     end = float(phi[0, -1])
