@@ -358,3 +358,59 @@ def test_slowly_rotated_damped_field_follows_the_trace_and_lags_at_the_fold_as_r
     # the slowest sample has settled on the traced branch after the snap
     end = float(phi[0, -1])
     assert abs(float(tip[0, -1]) - float(np.interp(end, np.arange(261.0), traced.numpy()))) < 1.0
+
+
+# ------------------------------------------------------------------------------------------ dynamic morphology
+def tip_magnet_scene(n: int = 8) -> tuple[Scene, float]:
+    """A 50 mm rod with a Ø1×2 mm tip magnet; returns the scene and β per tesla."""
+    m = 1.8e-3
+    sc = Scene(
+        Robot(L, n, youngs_modulus=E, outer_diameter=2e-3, density=RHO),
+        [Magnet(L, (0.0, 0.0, m), mass=1.2e-5)],
+        [UniformField()],
+    )
+    return sc, m * L / sc.robot.nominal_EI
+
+
+def test_a_field_step_lands_where_the_quasi_static_ramp_does_not() -> None:
+    """β = 1.5: at 170° (bistable between the folds at 164.1° and 195.9°) the step from rest overshoots onto
+    the other branch (C) while the slow ramp stays on the J branch; at 120° (one stable state) both agree.
+    The landing state is a stable static equilibrium; transient classes exclude start and landing."""
+    from morphnet.dynamics.snap import step_dataset, visited_counts
+    from morphnet.tracing.paths import field
+
+    sc, per_tesla = tip_magnet_scene()
+    w1 = omega(sc)
+    period = 2 * math.pi / w1
+    after = np.stack([field(sc, 1.5 / per_tesla, math.radians(a)) for a in (170.0, 120.0)])
+    opts = SimulationOptions(dt=period / 30, duration=period / 30 * 150, strategies=("initial", "distal"))
+    data = step_dataset(sc, [0.0, 0.0], after, opts, Damping.from_ratio(0.05, w1 / (2 * math.pi)))
+    assert data["labels/initial"].tolist() == [1, 0] and data["quasi_static/initial"].tolist() == [0, 0]
+    assert data["start/initial"].tolist() == [0, 0] and not data["failed"].any()
+    for k in range(2):
+        seen = visited_counts(data["transient/initial"][k])
+        assert data["labels/initial"][k] not in seen and data["start/initial"][k] not in seen
+    assert np.isfinite(data["settling_time"]).all() and (data["settling_time"] < 5 * period).all()
+    np.testing.assert_allclose(data["actuation"], after, atol=0)
+
+
+def test_landing_settling_time_against_the_damped_envelope() -> None:
+    """Free decay at ζ = 0.2: the 2 % band is entered once the envelope e^{−ζωt} of the tip's
+    excursion falls below it, t ≈ ln(amplitude/band)/(ζ ω)."""
+    from morphnet.dynamics.snap import landing
+
+    sc = cantilever(10, d=2e-3)
+    w1 = omega(sc)
+    dt = 2 * math.pi / w1 / 40
+    th0 = sc.solve([0.5 * sc.robot.nominal_EI / L**2, 0.0]).theta
+    mo = simulate(
+        sc,
+        hold(sc),
+        SimulationOptions(dt=dt, duration=200 * dt),
+        Damping.from_ratio(0.2, w1 / (2 * math.pi)),
+        theta0=th0,
+    )
+    land = landing(mo, band=0.02, length=L)
+    amplitude = float((mo.positions[0, 0] - mo.positions[0, -1]).norm(dim=-1).max()) / L
+    expected = math.log(amplitude / 0.02) / (0.2 * w1)
+    assert abs(float(land.settling_time[0]) / expected - 1) < 0.25, (float(land.settling_time[0]), expected)
