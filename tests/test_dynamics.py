@@ -360,7 +360,7 @@ def test_slowly_rotated_damped_field_follows_the_trace_and_lags_at_the_fold_as_r
     assert abs(float(tip[0, -1]) - float(np.interp(end, np.arange(261.0), traced.numpy()))) < 1.0
 
 
-# ------------------------------------------------------------------------------------------ dynamic morphology
+# ---------------------------------------------------------------------------------------- dynamic morphology
 def tip_magnet_scene(n: int = 8) -> tuple[Scene, float]:
     """A 50 mm rod with a Ø1×2 mm tip magnet; returns the scene and β per tesla."""
     m = 1.8e-3

@@ -109,8 +109,8 @@ def step_landings(
     theta0: Tensor | None = None,
     band: float = 0.02,
 ) -> tuple[Landing, dict[str, Tensor], Motion]:
-    """Steps from ``before (n_u,)`` (the robot at ``theta0``, default its equilibrium there by the default rule)
-    to each of ``after (B, n_u)``: the :class:`Landing`, the quasi-static counts (the trace of the ramp
+    """Steps from ``before (n_u,)`` (the robot at ``theta0``, default its equilibrium there by the default
+    rule) to each of ``after (B, n_u)``: the :class:`Landing`, the quasi-static counts (the trace of the ramp
     ``before → after`` from the same state) per strategy ``(B,)`` and the motion."""
     a = torch.as_tensor(np.asarray(after, dtype=float) if not isinstance(after, Tensor) else after)
     a = a.to(options.dtype).reshape(-1, scene.actuation_dim)
