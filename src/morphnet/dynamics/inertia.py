@@ -257,37 +257,52 @@ def _planar_inertial_force(
     chain: Chain, pose: Pose, el: dict[str, Tensor], rate: Tensor, accel: Tensor, damped: bool
 ) -> Tensor:
     """:func:`inertial_force` of a planar chain in in-plane scalars (the same recursion as :func:`motion`),
-    ``rate``, ``accel`` ``(B, N)``."""
+    ``rate``, ``accel`` ``(B, N)``. The first ``N + 1`` elements are the link centres (:func:`lumped`), taken
+    link by link without gathers; the others (magnets) are gathered from their links."""
     links, lengths = el["links"], chain.link_lengths
+    k = chain.n_joints + 1
     c, s = pose.cos_phi, pose.sin_phi
     assert c is not None and s is not None
     w, dw = _pad(rate.cumsum(-1)), _pad(accel.cumsum(-1))
     tx, tz = s * lengths, c * lengths
     w2 = w * w
-    ax = _pad((dw * tz - w2 * tx).cumsum(-1))[:, :-1]
+    ax = _pad((dw * tz - w2 * tx).cumsum(-1))[:, :-1]  # link base points (B, N + 1)
     az = _pad((-dw * tx - w2 * tz).cumsum(-1))[:, :-1]
-    ox, oz = el["offsets"][:, 0], el["offsets"][:, 2]
-    ce, se = c[:, links], s[:, links]
-    rx, rz = ox * ce + oz * se, oz * ce - ox * se  # element offsets in the world
-    px, pz = pose.points[:, links, 0], pose.points[:, links, 2]
-    we, dwe = w[:, links], dw[:, links]
-    m = el["mass"]
-    fx = m * (ax[:, links] + dwe * rz - we * we * rx)
-    fz = m * (az[:, links] - dwe * rx - we * we * rz)
-    couple = el["transverse"] * dw
     if damped:
         vx = _pad((w * tz).cumsum(-1))[:, :-1]
         vz = _pad((-w * tx).cumsum(-1))[:, :-1]
-        cd = el["drag"]
-        fx = fx + cd * (vx[:, links] + we * rz)
-        fz = fz + cd * (vz[:, links] - we * rx)
-        couple = couple + el["spin_drag"] * w
-    yx, yz = px + rx, pz + rz
-    b, k = rate.shape[0], chain.n_joints + 1
-    per_link = rate.new_zeros(3, b, k)
-    per_link.index_add_(2, links, torch.stack((yz * fx - yx * fz, fx, fz), 0))
-    per_link[0] += couple
-    distal = _suffix(per_link)
+    px, pz = pose.points[:, :-1, 0], pose.points[:, :-1, 2]
+
+    def forces(
+        rx: Tensor, rz: Tensor, sel: slice, at: Tensor | None
+    ) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
+        """Force and position of the elements ``sel`` at world offsets ``rx, rz`` from their link bases."""
+
+        def g(x: Tensor) -> Tensor:
+            return x if at is None else x[:, at]
+
+        we, dwe = g(w), g(dw)
+        m = el["mass"][sel]
+        fx = m * (g(ax) + dwe * rz - we * we * rx)
+        fz = m * (g(az) - dwe * rx - we * we * rz)
+        if damped:
+            cd = el["drag"][sel]
+            fx = fx + cd * (g(vx) + we * rz)
+            fz = fz + cd * (g(vz) - we * rx)
+        return fx, fz, g(px) + rx, g(pz) + rz, we
+
+    half = 0.5 * lengths
+    fx, fz, yx, yz, _ = forces(half * s, half * c, slice(0, k), None)
+    rows = torch.stack((yz * fx - yx * fz + el["transverse"] * dw, fx, fz), 0)  # per link (3, B, N + 1)
+    if damped:
+        rows[0] += el["spin_drag"] * w
+    if links.numel() > k:
+        at = links[k:]
+        ox, oz = el["offsets"][k:, 0], el["offsets"][k:, 2]
+        ce, se = c[:, at], s[:, at]
+        fx, fz, yx, yz, _ = forces(ox * ce + oz * se, oz * ce - ox * se, slice(k, None), at)
+        rows = rows.index_add(2, at, torch.stack((yz * fx - yx * fz, fx, fz), 0))
+    distal = _suffix(rows)
     qx, qz = pose.points[:, 1:-1, 0], pose.points[:, 1:-1, 2]
     return distal[0] - (qz * distal[1] - qx * distal[2])
 

@@ -117,6 +117,8 @@ class SimulationOptions:
         save_every: keep every this many steps (and the start).
         tol: Newton converged when the largest joint correction is below this (rad).
         max_iter: Newton iterations per step before it is halved.
+        refresh: the Newton matrix is rebuilt every this many iterations (1: full Newton; more: the chord
+            method, each further iteration a gradient and a solve only).
         strategies: Morse strategies labelled at every kept sample (:func:`morphnet.morphology.describe`).
         dtype, device: working precision and device.
     """
@@ -126,6 +128,7 @@ class SimulationOptions:
     save_every: int = 1
     tol: float = 1e-9
     max_iter: int = 8
+    refresh: int = 4
     strategies: tuple[str, ...] = ("initial",)
     dtype: torch.dtype = torch.float64
     device: str | torch.device = "cpu"
@@ -140,7 +143,7 @@ class SimulationOptions:
             raise ValueError(
                 f"duration = {self.duration!r} s is not a whole number of time steps dt = {self.dt!r} s"
             )
-        for name in ("save_every", "max_iter"):
+        for name in ("save_every", "max_iter", "refresh"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise ValueError(f"{name} must be an integer >= 1, got {v!r}")
@@ -289,16 +292,19 @@ class _Stepper:
         converged = torch.zeros(b, dtype=torch.bool, device=theta.device)
         iterations = torch.zeros(b, dtype=torch.int64, device=theta.device)
         acc = accel
-        for _ in range(opts.max_iter):
+        op: Any = None
+        for k in range(opts.max_iter):
             mid = 0.5 * (theta + x)
             vel = (x - theta) / hb
             acc = 2.0 * (vel - rate) / hb
             pose = self.chain.pose(mid)
-            _, grad, hess = scene.evaluate(mid, u, order=2, pose=pose)
-            assert grad is not None and hess is not None
+            refresh = k % opts.refresh == 0
+            _, grad, hess = scene.evaluate(mid, u, order=2 if refresh else 1, pose=pose)
+            assert grad is not None
             residual = inertial_force(self.chain, pose, self.el, vel, acc, self.drag) + grad
             residual = residual + self.kv * vel.reshape(flat)
-            op = self.newton_matrix(pose, hess, ca, cv)
+            if refresh:
+                op = self.newton_matrix(pose, hess, ca, cv)
             if isinstance(op, SemiseparableHessian) and op.diag.shape[-1] == 1:
                 delta, pd = scalar_semiseparable_solve(
                     op.diag[..., 0, 0], op.left[..., 0], op.right[..., 0], -2.0 * residual
