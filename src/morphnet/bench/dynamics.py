@@ -46,7 +46,7 @@ class DynamicsBenchConfig:
     """Sizes of the ``dynamics`` suite (``conf/bench/dynamics.yaml``)."""
 
     n_joints: tuple[int, ...] = (10, 20, 40)
-    steps_per_period: tuple[int, ...] = (20, 40, 80, 160)
+    steps_per_period: tuple[int, ...] = (20, 80, 320, 1280)
     periods: float = 1.0
     alpha: float = 1e-3
     slenderness: float = 50.0
