@@ -410,7 +410,17 @@ def simulate(
         kin, ela, pot = stepper.energies(theta, rate, t, index)
         u = stepper.actuation(t, index)
         keep.append(
-            (torch.tensor(time), theta.clone(), rate.clone(), kin, ela, pot, u, iters.clone(), status.clone())
+            (
+                torch.tensor(time, dtype=torch.float64),
+                theta.clone(),
+                rate.clone(),
+                kin,
+                ela,
+                pot,
+                u,
+                iters.clone(),
+                status.clone(),
+            )
         )
 
     record(0.0)
