@@ -96,6 +96,7 @@ def test_three_frequencies_converge_second_order_in_n() -> None:
             )
             x = mo.theta[0, :, :, 0].numpy() @ mode_shape(sc, mode, 1.0)[0, :, 0].numpy()
             errors[n, mode] = abs(2 * math.pi / period(mo.times.numpy(), x) / w - 1)
+    print({k: f"{v:.2e}" for k, v in errors.items()})
     for mode in range(3):
         order = math.log2(errors[20, mode] / errors[40, mode])
         assert 1.6 < order < 2.6, (mode, errors)
@@ -414,3 +415,25 @@ def test_landing_settling_time_against_the_damped_envelope() -> None:
     amplitude = float((mo.positions[0, 0] - mo.positions[0, -1]).norm(dim=-1).max()) / L
     expected = math.log(amplitude / 0.02) / (0.2 * w1)
     assert abs(float(land.settling_time[0]) / expected - 1) < 0.25, (float(land.settling_time[0]), expected)
+
+
+@pytest.mark.slow
+def test_rotation_map_against_the_trace() -> None:
+    """β = 2 turned from 200° to 240° (through the fold at 219.24°): slowly, the landing class is the
+    trace's; the map's arrays have the (rate, |B|) shape and the settling is measured from the end of the
+    rotation."""
+    from morphnet.dynamics.snap import rotation_map
+
+    sc, per_tesla = tip_magnet_scene(6)
+    w1 = omega(sc)
+    period = 2 * math.pi / w1
+    rates = [40.0 / (20 * period), 40.0 / (2 * period)]  # deg/s: the turn in 20 and in 2 periods
+    out = rotation_map(
+        sc, [2.0 / per_tesla], rates, 200.0, 240.0,
+        SimulationOptions(dt=period / 10, duration=period, save_every=2, strategies=("initial", "distal")),
+        Damping.from_ratio(1.0, w1 / (2 * math.pi)), settle=3 * period,
+    )  # fmt: skip
+    assert out["final/initial"].shape == (2, 1) and out["transient/distal"].shape == (2, 1)
+    assert out["final/initial"][0, 0] == out["quasi_static/initial"][0, 0]
+    assert not out["changed/initial"][0, 0] and (out["status"] == 0).all()
+    assert np.isfinite(out["settling_time"]).all()
