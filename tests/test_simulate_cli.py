@@ -83,3 +83,22 @@ def test_cfg_job_prints_the_config(tmp_path: Path) -> None:
     assert out.returncode == 0, out.stderr
     cfg = yaml.safe_load(out.stdout)
     assert cfg["profile"]["frequency"] == 3 and cfg["scene"]["name"] == "tip_magnet_planar"
+
+
+def test_step_dataset_mode(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """``steps.n > 0``: random field steps from rest, one row per step: the class after the motion, the
+    transient classes, the settling time and the quasi-static class."""
+    monkeypatch.chdir(tmp_path)
+    summary = simulate_app.run(_cfg("simulate", [*SMALL, "steps.n=3", "steps.seed=1", "time.duration=0.2"]))
+    assert summary["samples"] == 3 and summary["failed_rate"] == 0
+    with h5py.File(tmp_path / "steps.h5") as f:
+        assert f.attrs["format"] == "morphnet-simulate-steps" and f.attrs["seed"] == 1
+        for key in (
+            "labels/initial",
+            "quasi_static/initial",
+            "transient/initial",
+            "settling_time",
+            "actuation",
+        ):
+            assert f[key].shape[0] == 3
+        assert (abs(f["actuation"][:]).max(axis=1) > 0).all()

@@ -47,7 +47,16 @@ from morphnet.util.hydra import plain_config, torch_dtype
 from morphnet.util.options import check_choices, from_mapping
 from morphnet.util.progress import progress_bar
 
-__all__ = ["DampingConfig", "InertiaConfig", "SimulateApp", "TimeConfig", "main", "motion_arrays", "run"]
+__all__ = [
+    "DampingConfig",
+    "InertiaConfig",
+    "SimulateApp",
+    "StepsConfig",
+    "TimeConfig",
+    "main",
+    "motion_arrays",
+    "run",
+]
 
 MOTION_FORMAT = "morphnet-simulate"
 FLUIDS = {"none": 0.0, "water": WATER_VISCOSITY, "blood": BLOOD_VISCOSITY}
@@ -93,6 +102,26 @@ class InertiaConfig:
 
 
 @dataclass(frozen=True)
+class StepsConfig:
+    """The step-dataset mode (``steps``): ``n > 0`` actuation steps from ``before`` (None: zeros; the robot at
+    its equilibrium there) to ``n`` random actuations of the scene's box (field scenes: the ball
+    ``|B| ≤ field_max``), drawn with ``seed``; per sample the class after the motion, the transient classes,
+    the settling time (``band`` of the length) and the quasi-static class, written to ``<out>.h5``."""
+
+    n: int = 0
+    seed: int = 0
+    before: tuple[float, ...] | None = None
+    band: float = 0.02
+    out: str = "steps"
+
+    def __post_init__(self) -> None:
+        if self.n < 0:
+            raise ValueError(f"steps.n must be >= 0, got {self.n}")
+        if not (math.isfinite(self.band) and self.band > 0):
+            raise ValueError(f"steps.band must be positive, got {self.band!r}")
+
+
+@dataclass(frozen=True)
 class SimulateApp:
     """The resolved ``morphnet-simulate`` config (``conf/simulate.yaml``)."""
 
@@ -102,6 +131,7 @@ class SimulateApp:
     time: TimeConfig = field(default_factory=TimeConfig)
     damping: DampingConfig = field(default_factory=DampingConfig)
     inertia: InertiaConfig = field(default_factory=InertiaConfig)
+    steps: StepsConfig = field(default_factory=StepsConfig)
     strategies: tuple[str, ...] = ("initial",)
     out: str = "motion"
     format: str = "h5"
@@ -177,6 +207,8 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     )  # fmt: skip
     damping = Damping(retardation=app.damping.retardation, viscosity=FLUIDS[app.damping.fluid])
     out = Path(HydraConfig.get().runtime.output_dir) if HydraConfig.initialized() else Path.cwd()
+    if app.steps.n > 0:
+        return _step_dataset(app, cfg, scene, opts, damping, out)
     target = out / f"{app.out}.{app.format}"
     check_output(target, inputs=[app.path.file], overwrite=True, what="out")
     with locked_dir(out, what="run directory"):
@@ -220,6 +252,52 @@ def run(cfg: DictConfig) -> dict[str, Any]:
             for p in motion_figures(motion, out, strategy=app.strategies[0], frames=app.frames, gif=app.gif):
                 print(f"figure: {p}")
     return summary
+
+
+def _step_dataset(
+    app: SimulateApp, cfg: DictConfig, scene: Scene, opts: SimulationOptions, damping: Damping, out: Path
+) -> dict[str, Any]:
+    """The step-dataset mode: ``steps.n`` random steps, one file of per-sample outcomes."""
+    from morphnet.dynamics.snap import step_dataset
+    from morphnet.physics.feasible import random_actuations
+
+    n_u = scene.actuation_dim
+    before = np.zeros(n_u) if app.steps.before is None else np.asarray(app.steps.before, dtype=float)
+    if before.shape != (n_u,) or not np.all(np.isfinite(before)):
+        raise ValueError(f"steps.before must be {n_u} finite numbers {scene.actuation_names}")
+    rng = np.random.default_rng(np.random.SeedSequence(app.steps.seed))
+    after = random_actuations(*scene.bounds, scene.field_max, app.steps.n, rng)
+    target = out / f"{app.steps.out}.{app.format}"
+    check_output(target, overwrite=True, what="steps.out")
+    with locked_dir(out, what="run directory"):
+        print(f"{scene}\n{app.steps.n} actuation steps × {opts.steps} time steps …", flush=True)
+        start = time.perf_counter()
+        data = step_dataset(scene, before, after, opts, damping, band=app.steps.band)
+        wall = time.perf_counter() - start
+        attrs = {
+            "format": "morphnet-simulate-steps",
+            "config": yaml.safe_dump(plain_config(cfg), sort_keys=False),
+            "scene": scene.name,
+            "actuation_names": list(scene.actuation_names),
+            "strategies": list(app.strategies),
+            "seed": app.steps.seed,
+        }
+        with publish(target, overwrite=True, lock=False) as tmp:
+            save_arrays(tmp, data, attrs)
+        s0 = app.strategies[0]
+        changed = float(np.mean(data[f"labels/{s0}"] != data[f"quasi_static/{s0}"]))
+        print(
+            f"{app.steps.n} steps in {wall:.1f} s: {changed:.0%} land in another {s0} class than the "
+            f"quasi-static ramp, {float(np.mean(data[f'transient/{s0}'] != 0)):.0%} pass through a transient "
+            f"class, {float(np.mean(data['failed'])):.0%} failed\nwrote {target}",
+            flush=True,
+        )
+    return {
+        "samples": app.steps.n,
+        "wall_s": wall,
+        "changed_rate": changed,
+        "failed_rate": float(data["failed"].mean()),
+    }
 
 
 main = hydra_entry("simulate", run)
