@@ -120,10 +120,10 @@ def elastica_accuracy(conf: DynamicsBenchConfig, echo: Echo) -> list[dict[str, A
         echo("  pyelastica not installed: its rows are skipped (pip install -e '.[elastica]')")
         return None
 
-    class _Sim(ea.BaseSystemCollection, ea.Constraints, ea.Forcing, ea.CallBacks):  # type: ignore[misc]
+    class _Sim(ea.BaseSystemCollection, ea.Constraints, ea.Forcing, ea.CallBacks):
         pass
 
-    class _Tip(ea.CallBackBaseClass):  # type: ignore[misc]
+    class _Tip(ea.CallBackBaseClass):
         def __init__(self, store: list[tuple[float, float]]) -> None:
             super().__init__()
             self.store = store

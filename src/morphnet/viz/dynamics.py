@@ -3,7 +3,6 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -106,7 +105,7 @@ def _save(fig: plt.Figure, path: Path) -> Path:
 
 
 def _animation(
-    pos: np.ndarray, cnt: Sequence[int], t: np.ndarray, strategy: str, limits: tuple, path: Path
+    pos: np.ndarray, cnt: np.ndarray, t: np.ndarray, strategy: str, limits: tuple, path: Path
 ) -> Path:
     """The shapes over time as a GIF (Pillow), at most :data:`GIF_FRAMES` frames."""
     from PIL import Image
@@ -118,7 +117,7 @@ def _animation(
         ax.clear()
         _draw(ax, pos[k], int(cnt[k]), strategy, f"t = {t[k]:.3g} s", limits)
         fig.canvas.draw()
-        rgba = np.asarray(fig.canvas.buffer_rgba())
+        rgba = np.asarray(fig.canvas.buffer_rgba())  # type: ignore[attr-defined]
         images.append(Image.fromarray(rgba[..., :3].copy()))
     plt.close(fig)
     path.parent.mkdir(parents=True, exist_ok=True)
