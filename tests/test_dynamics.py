@@ -98,8 +98,11 @@ def test_three_frequencies_converge_second_order_in_n() -> None:
             errors[n, mode] = abs(2 * math.pi / period(mo.times.numpy(), x) / w - 1)
     print({k: f"{v:.2e}" for k, v in errors.items()})
     for mode in range(3):
-        order = math.log2(errors[20, mode] / errors[40, mode])
-        assert 1.6 < order < 2.6, (mode, errors)
+        # from N = 10 to 20 (at N = 40 the first mode's 5e-5 meets the time step's and the section's rotary
+        # inertia's own shifts of the same size, which the Euler–Bernoulli reference leaves out)
+        order = math.log2(errors[10, mode] / errors[20, mode])
+        assert 1.7 < order < 2.6, (mode, errors)
+        assert errors[40, mode] < errors[20, mode]
     assert errors[20, 0] < 5e-3
 
 
