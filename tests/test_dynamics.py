@@ -21,9 +21,10 @@ from morphnet.dynamics.simulate import Damping, MotionStatus, SimulationOptions,
 from morphnet.physics.loads import TipForce, UniformField
 from morphnet.physics.robot import Magnet, Robot
 from morphnet.physics.scene import Scene
+from morphnet.references.beams import cantilever_roots, mode_slope
 
 L, E, RHO = 0.05, 1.0e6, 1100.0
-BETA_L = (1.87510407, 4.69409113, 7.85475744)
+BETA_L = tuple(cantilever_roots(3))  # 1.87510, 4.69409, 7.85476
 
 
 def cantilever(
@@ -56,13 +57,7 @@ def hold(scene: Scene, u: list[float] | None = None) -> Schedule:
 
 def mode_shape(scene: Scene, mode: int, amplitude: float) -> torch.Tensor:
     """Joint angles ``(1, N, 1)`` of the continuum mode ``mode`` (slope increments over the joint spans)."""
-    b = BETA_L[mode]
-    sigma = (math.cosh(b) + math.cos(b)) / (math.sinh(b) + math.sin(b))
-
-    def slope(s: np.ndarray) -> np.ndarray:
-        x = b * s / L
-        return (b / L) * (np.sinh(x) + np.sin(x) - sigma * (np.cosh(x) - np.cos(x)))
-
+    slope = mode_slope(BETA_L[mode], L)
     spans = scene.discretisation.joint_spans
     th = slope(spans[:, 1]) - slope(spans[:, 0])
     return torch.as_tensor(amplitude * th / np.abs(th).max())[None, :, None]
@@ -440,3 +435,14 @@ def test_rotation_map_against_the_trace() -> None:
     assert out["final/initial"][0, 0] == out["quasi_static/initial"][0, 0]
     assert not out["changed/initial"][0, 0] and (out["status"] == 0).all()
     assert np.isfinite(out["settling_time"]).all()
+
+
+def test_beam_reference_roots_and_static_limit() -> None:
+    """The roots solve 1 + cos β cosh β = 0, the modal step response settles on the static deflection
+    PL³/(3EI) (Σ 12/β_n⁴ = 1) and starts at rest."""
+    from morphnet.references.beams import cantilever_step_tip
+
+    b = cantilever_roots(6)
+    assert np.abs(1 + np.cos(b) * np.cosh(b)).max() < 1e-8 * np.cosh(b).max()
+    settled = cantilever_step_tip(np.array([0.0, 1e4]), 1.0, 60, zeta=lambda w: np.full_like(w, 0.5))
+    assert abs(settled[0]) < 1e-15 and abs(settled[1] - 1) < 1e-5

@@ -22,6 +22,8 @@ Modules
 -------
 * :mod:`~morphnet.references.tip_loads` — loads at the tip: tip magnet arcs, the tip-force elastica and
   buckling, the tendon arc, small deflection, point-dipole fields, the EPM Kirchhoff BVP.
+* :mod:`~morphnet.references.beams` — small vibrations of a clamped-free Euler–Bernoulli beam: the roots
+  ``β_n L``, mode slopes and the tip's response to a step tip force (modal superposition).
 * :mod:`~morphnet.references.rods` — loads inside the robot: point magnets in a uniform field (exact chains
   of arcs, planar) and the spatial Kirchhoff rod with point magnets, tendons (parallel or disk routing)
   and tip loads (shooting).
