@@ -268,14 +268,9 @@ class _Stepper:
         mdiag = mdiag + torch.diag_embed(kv)
         if isinstance(hess, ChainHessian):
             hd = (hess.diagonal + hess.s)[..., None, None].expand(b, n, 1, 1)
-            hl = torch.ones_like(hess.s)[..., None, None]
-            return SemiseparableHessian(
-                hd + mdiag, torch.cat((hl, g), -2), torch.cat((hess.s[..., None, None], f), -2)
-            )
+            hess = SemiseparableHessian(hd, torch.ones_like(hess.s)[..., None, None], hess.s[..., None, None])
         if isinstance(hess, SemiseparableHessian):
-            return SemiseparableHessian(
-                hess.diag + mdiag, torch.cat((hess.left, g), -2), torch.cat((hess.right, f), -2)
-            )
+            return _stacked(hess.diag + mdiag, (hess.left, hess.right), (g, f))
         return DenseHessian(hess.dense() + SemiseparableHessian(mdiag, g, f).dense())
 
     def step(
@@ -339,6 +334,20 @@ class _Stepper:
         pose = self.chain.pose(theta)
         mo = motion(self.chain, pose, self.el, rate, torch.zeros_like(rate))
         return kinetic_energy(pose, self.el, mo), elastic, total - elastic
+
+
+def _stacked(
+    diag: Tensor, first: tuple[Tensor, Tensor], second: tuple[Tensor, Tensor]
+) -> SemiseparableHessian:
+    """The semiseparable sum of two generator pairs ``(G, F)``: rows concatenated, or, where the first pair's
+    row generators are the leading rows of the second's (the Hessian's ``Z_i`` or ``[Z_i; [q_i]× Z_i]``, or
+    the planar chain's ones, against the mass matrix's ``[Z_i; [q_i]× Z_i]``), shared — fewer rows, a
+    cheaper sweep."""
+    (g1, f1), (g2, f2) = first, second
+    r = g1.shape[-2]
+    if r <= g2.shape[-2] and torch.equal(g1, g2[..., :r, :]):
+        return SemiseparableHessian(diag, g2, torch.cat((f2[..., :r, :] + f1, f2[..., r:, :]), -2))
+    return SemiseparableHessian(diag, torch.cat((g1, g2), -2), torch.cat((f1, f2), -2))
 
 
 def _state(x: Tensor | np.ndarray | None, shape: tuple[int, ...], name: str, like: Tensor) -> Tensor | None:
