@@ -11,7 +11,7 @@ elastica_elements: [10, 20, 40]   # [] skips PyElastica
 elastica_courant: 0.2  # dt = courant · min(dl, d/4) / sqrt(E/ρ) (PyElastica is explicit); [] skips it
 throughput_joints: 20
 batches: [1, 100, 1000]
-spatial_batches: [1, 100]
+spatial_batches: [1, 100, 1000]
 throughput_steps: 40
 damping_ratio: 0.2     # Kelvin–Voigt, first mode
 planar_target: 1.0e+5

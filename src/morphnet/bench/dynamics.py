@@ -55,7 +55,7 @@ class DynamicsBenchConfig:
     elastica_courant: float = 0.2
     throughput_joints: int = 20
     batches: tuple[int, ...] = (1, 100, 1000)
-    spatial_batches: tuple[int, ...] = (1, 100)
+    spatial_batches: tuple[int, ...] = (1, 100, 1000)
     throughput_steps: int = 40
     damping_ratio: float = 0.2
     planar_target: float = 1e5
