@@ -446,3 +446,33 @@ def test_beam_reference_roots_and_static_limit() -> None:
     assert np.abs(1 + np.cos(b) * np.cosh(b)).max() < 1e-8 * np.cosh(b).max()
     settled = cantilever_step_tip(np.array([0.0, 1e4]), 1.0, 60, zeta=lambda w: np.full_like(w, 0.5))
     assert abs(settled[0]) < 1e-15 and abs(settled[1] - 1) < 1e-5
+
+
+@pytest.mark.parametrize(
+    "name",
+    ["mag3_planar", "mag3_planar_gravity", "mag3_spatial", "epm_planar", "tendon_spatial", "tdcr_2seg"],
+)
+def test_every_shipped_scene_moves_under_an_actuation_ramp(name: str) -> None:
+    """Every load (uniform and dipole fields, gravity, tendons; planar and spatial; the structured Newton
+    forms of each): from the static equilibrium at a start actuation (zero field; the middle of the box of an
+    EPM or of tendon tensions), a ramp over four steps to half the field bound (three quarters of the box),
+    damped, converges at every step with finite energies."""
+    from morphnet.cli.simulate import InertiaConfig, with_inertia
+
+    sc = Scene.from_config(with_inertia(name, InertiaConfig()))
+    sc = sc.with_robot(n_joints=max(sc.fewest_joints, 8))
+    lower, upper = sc.bounds
+    if sc.field_max is not None:
+        start, target = np.zeros(sc.actuation_dim), 0.5 * sc.field_max * upper / np.linalg.norm(upper)
+    else:
+        start, target = 0.5 * (lower + upper), 0.25 * lower + 0.75 * upper
+    r = sc.robot
+    w1 = 3.516 * math.sqrt(r.nominal_EI / (r.density * r.area * r.length**4))
+    dt = 2 * math.pi / w1 / 20
+    mo = simulate(
+        sc, ramp(start, target, 0.0, 4 * dt), SimulationOptions(dt=dt, duration=5 * dt),
+        Damping.from_ratio(0.5, w1 / (2 * math.pi)),
+    )  # fmt: skip
+    assert (mo.status == MotionStatus.OK).all(), mo.status
+    assert torch.isfinite(mo.energy).all() and torch.isfinite(mo.positions).all()
+    assert float(mo.kinetic[0, -1]) > 0
