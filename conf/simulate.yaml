@@ -24,7 +24,7 @@ time:
   duration: 2.0              # s, a whole number of steps
   save_every: 5              # keep every this many steps
   tol: 1.0e-9                # Newton tolerance (rad)
-  max_iter: 8                # Newton iterations before a step is halved
+  max_iter: 16               # Newton iterations before a step is halved
 damping:
   retardation: 0.01          # Kelvin–Voigt τ = η/E (s): mode n has damping ratio τ ω_n / 2
   fluid: none                # none | water | blood (viscous drag per length, slender-body theory)

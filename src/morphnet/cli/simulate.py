@@ -70,7 +70,7 @@ class TimeConfig:
     duration: float = 2.0
     save_every: int = 5
     tol: float = 1e-9
-    max_iter: int = 8
+    max_iter: int = 16
 
 
 @dataclass(frozen=True)

@@ -127,7 +127,7 @@ class SimulationOptions:
     duration: float = 1.0
     save_every: int = 1
     tol: float = 1e-9
-    max_iter: int = 8
+    max_iter: int = 16
     refresh: int = 4
     strategies: tuple[str, ...] = ("initial",)
     dtype: torch.dtype = torch.float64
