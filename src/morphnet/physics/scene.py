@@ -23,6 +23,7 @@ from morphnet.physics.loads.base import BoundElements, Load, LoadContext
 from morphnet.physics.robot import Discretisation, Magnet, Robot
 
 if TYPE_CHECKING:
+    from morphnet.dynamics.simulate import Motion
     from morphnet.physics.equilibrium import Equilibrium
     from morphnet.tracing.trace import Trace
 
@@ -334,7 +335,7 @@ class Scene:
 
     # ------------------------------------------------------------------ energy
     def evaluate(
-        self, theta: Tensor, u_internal: Tensor, order: int = 2
+        self, theta: Tensor, u_internal: Tensor, order: int = 2, pose: Pose | None = None
     ) -> tuple[Tensor, Tensor | None, HessianOperator | None]:
         """Non-dimensional energy ``(B,)``, gradient ``(B, N·d)`` and Hessian operator (``(B, N·d, N·d)``).
 
@@ -347,10 +348,12 @@ class Scene:
             theta: joint coordinates ``(B, N, d)``.
             u_internal: internal actuation from :meth:`internal_actuation`.
             order: 0 energy only, 1 with the gradient, 2 with the Hessian.
+            pose: the kinematics of ``theta`` when the caller has them (:meth:`pose` with axes).
         """
         c = self.tensors(theta.dtype, theta.device)
         chain = c.chain
-        pose = chain.pose(theta, with_axes=order > 0)
+        if pose is None:
+            pose = chain.pose(theta, with_axes=order > 0)
         x = theta.reshape(theta.shape[0], -1) - c.rest
         energy = 0.5 * (c.stiffness * x * x).sum(-1)
         y = chain.attach_points(pose, c.point_links, c.point_offsets)
@@ -484,6 +487,12 @@ class Scene:
         from morphnet.tracing.trace import trace
 
         return trace(self, path, **options)
+
+    def simulate(self, profile: Any, **options: Any) -> Motion:
+        """Motions under an actuation profile over time; see :func:`morphnet.dynamics.simulate.simulate`."""
+        from morphnet.dynamics.simulate import simulate
+
+        return simulate(self, profile, **options)
 
     @classmethod
     def from_config(cls, cfg: Mapping[str, Any] | str) -> Scene:
