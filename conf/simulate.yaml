@@ -42,6 +42,7 @@ out: motion                  # file stem in the run directory
 format: h5                   # h5 | npz
 plot: true                   # motion_frames.png, motion.gif, motion_counts.png, motion_energy.png, motion_tip.png
 gif: true
+overwrite: false             # replace an earlier run's motion file and figures in the run directory
 frames: 8                    # panels of the frame strip
 progress: true
 dtype: float64
@@ -49,6 +50,8 @@ device: cpu
 threads: 1
 
 hydra:
+  callbacks:  # an earlier run's .hydra/ records in a reused run dir move to .hydra/previous/<time>/
+    keep_records: {_target_: morphnet.util.hydra.KeepRunRecords}
   run:
     dir: outputs/simulate/${scene.name}/${now:%Y-%m-%d_%H-%M-%S}-${morphnet.run_id:}
   job:

@@ -12,6 +12,7 @@ import pytest
 import yaml
 
 from morphnet.cli import simulate as simulate_app
+from morphnet.util.files import OutputExistsError
 from tests.conftest import compose_config as _cfg
 
 SMALL = [
@@ -49,8 +50,13 @@ def test_step_and_path_profiles(tmp_path: Path, monkeypatch: pytest.MonkeyPatch)
     monkeypatch.chdir(tmp_path)
     off = [*SMALL, "plot=false", "format=npz"]
     step = simulate_app.run(_cfg("simulate", [*off, "profile.kind=step", "profile.after=[0.02, 0.0]"]))
+    with pytest.raises(OutputExistsError, match=r"holds another run's results \(motion\.npz\)"):
+        simulate_app.run(_cfg("simulate", [*off, "profile.kind=rotate"]))  # an earlier run's motion file
     path = simulate_app.run(
-        _cfg("simulate", [*off, "profile.kind=path", "path=ramp", "path.angle=150", "profile.time=0.2"])
+        _cfg(
+            "simulate",
+            [*off, "profile.kind=path", "path=ramp", "path.angle=150", "profile.time=0.2", "overwrite=true"],
+        )
     )
     assert step["failed_rate"] == 0 and path["failed_rate"] == 0
 

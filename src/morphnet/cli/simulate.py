@@ -27,7 +27,7 @@ import torch
 import yaml
 from omegaconf import DictConfig
 
-from morphnet.cli.common import hydra_entry
+from morphnet.cli.common import claim_run_dir, hydra_entry, run_dir
 from morphnet.data.arrays import save_arrays
 from morphnet.dynamics.actuation import ProfileConfig, build_profile
 from morphnet.dynamics.simulate import (
@@ -42,7 +42,7 @@ from morphnet.morphology import morse
 from morphnet.physics.config import load_scene_config
 from morphnet.physics.scene import Scene
 from morphnet.tracing.paths import PathConfig
-from morphnet.util.files import check_output, locked_dir, publish
+from morphnet.util.files import check_output, publish
 from morphnet.util.hydra import plain_config, torch_dtype
 from morphnet.util.options import check_choices, from_mapping
 from morphnet.util.progress import progress_bar
@@ -137,6 +137,7 @@ class SimulateApp:
     format: str = "h5"
     plot: bool = True
     gif: bool = True
+    overwrite: bool = False
     frames: int = 8
     progress: bool = True
     dtype: str = "float64"
@@ -192,8 +193,6 @@ def config_from_hydra(cfg: DictConfig) -> SimulateApp:
 
 def run(cfg: DictConfig) -> dict[str, Any]:
     """Simulate the configured motion, write the file and the figures; returns the motion's summary."""
-    from hydra.core.hydra_config import HydraConfig
-
     app = config_from_hydra(cfg)
     torch.set_num_threads(app.threads)
     dtype = torch_dtype(app.dtype)
@@ -206,12 +205,13 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         strategies=app.strategies, dtype=dtype, device=app.device,
     )  # fmt: skip
     damping = Damping(retardation=app.damping.retardation, viscosity=FLUIDS[app.damping.fluid])
-    out = Path(HydraConfig.get().runtime.output_dir) if HydraConfig.initialized() else Path.cwd()
+    out = run_dir()
     if app.steps.n > 0:
         return _step_dataset(app, cfg, scene, opts, damping, out)
     target = out / f"{app.out}.{app.format}"
-    check_output(target, inputs=[app.path.file], overwrite=True, what="out")
-    with locked_dir(out, what="run directory"):
+    check_output(target, inputs=[app.path.file], overwrite=True, what="out")  # not the input
+    figures = [f"{app.out}*.png", f"{app.out}.gif"] if app.plot else []
+    with claim_run_dir(out, [target.name, *figures], app.overwrite):  # before any work
         print(f"{scene}\nsimulating {opts.steps} steps of {opts.dt:g} s ({app.profile.kind}) …", flush=True)
         bar = progress_bar(opts.steps, desc=scene.name, unit="step", enabled=app.progress)
         done = [0]
@@ -268,8 +268,7 @@ def _step_dataset(
     rng = np.random.default_rng(np.random.SeedSequence(app.steps.seed))
     after = random_actuations(*scene.bounds, scene.field_max, app.steps.n, rng)
     target = out / f"{app.steps.out}.{app.format}"
-    check_output(target, overwrite=True, what="steps.out")
-    with locked_dir(out, what="run directory"):
+    with claim_run_dir(out, [target.name], app.overwrite):  # before any work
         print(f"{scene}\n{app.steps.n} actuation steps × {opts.steps} time steps …", flush=True)
         start = time.perf_counter()
         data = step_dataset(scene, before, after, opts, damping, band=app.steps.band)

@@ -10,7 +10,8 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from morphnet.morphology import morse
-from morphnet.viz.shapes import shape_axes
+from morphnet.util.files import publish
+from morphnet.viz.shapes import shape_axes, write_png
 
 if TYPE_CHECKING:
     from morphnet.dynamics.simulate import Motion
@@ -98,8 +99,7 @@ def motion_figures(
 
 
 def _save(fig: plt.Figure, path: Path) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110, bbox_inches="tight")
+    write_png(fig, path, dpi=110, bbox_inches="tight")
     plt.close(fig)
     return path
 
@@ -120,6 +120,6 @@ def _animation(
         rgba = np.asarray(fig.canvas.buffer_rgba())  # type: ignore[attr-defined]
         images.append(Image.fromarray(rgba[..., :3].copy()))
     plt.close(fig)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    images[0].save(path, save_all=True, append_images=images[1:], duration=80, loop=0)
+    with publish(path, overwrite=True, lock=False) as tmp:
+        images[0].save(tmp, format="GIF", save_all=True, append_images=images[1:], duration=80, loop=0)
     return path
