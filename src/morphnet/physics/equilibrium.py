@@ -35,6 +35,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from morphnet.physics import fused
 from morphnet.physics.hessian import DENSE_EIGEN_MAX, eigh
 from morphnet.util.options import from_mapping
 
@@ -42,6 +43,7 @@ if TYPE_CHECKING:
     from morphnet.physics.scene import Scene
 
 __all__ = [
+    "BACKENDS",
     "Equilibrium",
     "SolverOptions",
     "Status",
@@ -67,6 +69,10 @@ class Status(IntEnum):
     """Non-finite energy, gradient or Hessian."""
 
 
+BACKENDS = ("auto", "torch", "fused")
+"""Execution paths of :func:`solve` (:attr:`SolverOptions.backend`)."""
+
+
 @dataclass
 class SolverOptions:
     """Knobs of :func:`solve` (all have working defaults).
@@ -86,6 +92,10 @@ class SolverOptions:
         stability_tol: smallest ``λ_min(Ĥ)`` accepted as stable (at least 1e-5 in float32).
         chunk_size: samples per chunk (memory bound); None picks one from the problem size.
         dtype, device: working precision and device (the actuation is converted).
+        backend: ``"torch"`` (the batched reference path), ``"fused"`` (the per-sample compiled kernel of
+            :mod:`morphnet.physics.fused`: CPU, the scenes :func:`~morphnet.physics.fused.supports` covers;
+            float32 is computed in float64 with float32's tolerances) or ``"auto"``: fused for CPU float64
+            solves of a covered scene when numba is importable, else torch.
     """
 
     method: str = "continuation"
@@ -101,6 +111,7 @@ class SolverOptions:
     chunk_size: int | None = None
     dtype: torch.dtype = torch.float64
     device: str | torch.device = "cpu"
+    backend: str = "auto"
 
     @classmethod
     def from_mapping(
@@ -113,6 +124,8 @@ class SolverOptions:
     def __post_init__(self) -> None:
         if self.method not in ("continuation", "direct"):
             raise ValueError(f"method must be 'continuation' or 'direct', got {self.method!r}")
+        if self.backend not in BACKENDS:
+            raise ValueError(f"backend must be one of {BACKENDS}, got {self.backend!r}")
         if int(self.steps) < 1:
             raise ValueError(f"steps must be >= 1, got {self.steps!r}")
         for name in ("max_iter", "step_max_iter"):
@@ -527,6 +540,43 @@ def _solve_chunk(scene: Scene, u: Tensor, theta0: Tensor | None, opts: SolverOpt
     )
 
 
+def _fused_backend(scene: Scene, opts: SolverOptions) -> bool:
+    """Whether :attr:`SolverOptions.backend` selects the fused kernel for this scene and these options."""
+    if opts.backend == "torch":
+        return False
+    reason = fused.supports(scene)
+    cpu = torch.device(opts.device).type == "cpu"
+    if opts.backend == "fused":
+        if reason is not None or not cpu:
+            raise ValueError(f"backend='fused' does not cover this solve: {reason or 'a CUDA device'}")
+        return fused.available()
+    return reason is None and cpu and opts.dtype == torch.float64 and fused.available()
+
+
+def _solve_fused(scene: Scene, u: Tensor, theta0: Tensor | None, opts: SolverOptions) -> Equilibrium:
+    res = fused.solve_fused(scene, u, theta0, opts)
+    kw: dict[str, Any] = {"dtype": opts.dtype, "device": u.device}
+    theta = torch.as_tensor(res.theta, **kw).reshape(u.shape[0], scene.n_joints, scene.dof)
+    status = torch.as_tensor(res.status, device=u.device)
+    min_eig = torch.as_tensor(res.min_eigenvalue, **kw)
+    stable = (min_eig > opts.stability_tol) & (status != int(Status.FAILED))
+    pose = scene.pose(theta)
+    return Equilibrium(
+        theta=theta,
+        frames=pose.frames,
+        positions=pose.points * scene.length,
+        tangents=pose.tangents,
+        energy=torch.as_tensor(res.energy, **kw) * scene.energy_scale,
+        residual=torch.as_tensor(res.residual, **kw),
+        iterations=torch.as_tensor(res.iterations, device=u.device),
+        converged=status == int(Status.CONVERGED),
+        stable=stable,
+        min_eigenvalue=min_eig,
+        status=status,
+        actuation=u,
+    )
+
+
 def solve(
     scene: Scene,
     u: Tensor | np.ndarray | Any,
@@ -568,6 +618,8 @@ def solve(
             raise ValueError("theta0 must be finite")
     if ut.shape[0] == 0:
         raise ValueError("actuation batch is empty")
+    if _fused_backend(scene, options):
+        return _solve_fused(scene, ut, th0, options)
     chunk = options.chunk_size or auto_chunk(scene)
     parts = []
     for start in range(0, ut.shape[0], chunk):

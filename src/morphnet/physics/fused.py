@@ -1,0 +1,934 @@
+"""Fused execution of the default rule: one compiled per-sample kernel for the whole static solve.
+
+The batched torch solver (:mod:`morphnet.physics.equilibrium`) spends most of its time in per-operation
+overhead and in the bookkeeping of active subsets, not in arithmetic. This module runs exactly the same
+rule — continuation increments sized by the load level and halved on failure, the jump check against the
+branch tangent, damped Newton with the structured step, the dense eigen-step with its tie-break on
+indefinite iterations, the Armijo line search, the convergence tests, the final ``λ_min`` (Sturm
+bisection on the chain's pivots, or a dense ``eigvalsh``) and the status rule — as one numba function per
+sample, looped over the batch. Each sample is computed alone, so its result never depends on the batch.
+
+Scope: planar scenes (one DoF per joint) whose loads are dead loads (uniform field, tip force, gravity:
+element gradients linear in the actuation and independent of the state), point dipoles (EPM) and
+parallel-routed tendons; both layouts and rigid segments (they only change the discretisation arrays).
+Every other scene, CUDA tensors and a missing numba use the torch path (:func:`supports`).
+
+One physics source: the dead loads' coefficients are read from the loads' own torch ``evaluate`` at unit
+actuations; the dipole and tendon formulas are written again below and checked against the torch forms on
+every shipped scene by the tests (energy, gradient, Hessian, equilibria, status).
+
+Compilation: ``cache=True``, so the first call of a fresh install compiles (tens of seconds, once) and later
+processes load the machine code from numba's cache.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import torch
+
+from morphnet.physics.robot import MU0
+
+if TYPE_CHECKING:
+    from morphnet.physics.equilibrium import SolverOptions
+    from morphnet.physics.scene import Scene
+
+__all__ = ["FusedResult", "available", "evaluate_fused", "solve_fused", "supports"]
+
+try:  # numba is a dependency; a broken or missing install falls back to the torch path
+    import numba as _numba
+
+    _NUMBA_ERROR: str | None = None
+except Exception as exc:  # pragma: no cover - depends on the environment
+    _numba = None
+    _NUMBA_ERROR = f"{type(exc).__name__}: {exc}"
+
+_WARNED = {"numba": False}
+
+
+def available() -> bool:
+    """Whether the fused kernels can run (numba imports); warns once, in one line, when it does not."""
+    if _numba is None and not _WARNED["numba"]:
+        _WARNED["numba"] = True
+        warnings.warn(f"morphnet: numba unavailable ({_NUMBA_ERROR}); using the torch solver", stacklevel=3)
+    return _numba is not None
+
+
+def _jit(fn: Any) -> Any:
+    if _numba is None:
+        return fn
+    return _numba.njit(cache=True, fastmath=False, error_model="numpy", nogil=True)(fn)
+
+
+# --------------------------------------------------------------------------------------------- the model
+@dataclass
+class _Model:
+    """A scene as flat float64 arrays (non-dimensional, planar x–z components).
+
+    ``geo``: link lengths ``(N+1,)``; ``k``, ``rest`` ``(N,)``; points: links, body offsets ``(n_p, 2)`` and
+    dead-load coefficients ``fc (n_p, 2, n_int)`` (``f = fc · u_int``); vectors likewise with ``hc``;
+    dipole elements (point, vector, first actuation column); tendons (weights and spans ``(n_t, N)``,
+    ``r_x``, column, tension scale).
+    """
+
+    geo: tuple[Any, ...]
+    dense: bool  # a coupled load (dipole): dense Newton system and eigvalsh λ_min
+    n_internal: int
+
+
+def supports(scene: Scene) -> str | None:
+    """None when the fused kernel covers ``scene``, else the reason it does not."""
+    from morphnet.physics.loads.field import DipoleField, UniformField
+    from morphnet.physics.loads.gravity import Gravity
+    from morphnet.physics.loads.tendon import Tendon
+    from morphnet.physics.loads.tip import TipForce
+
+    if not scene.planar:
+        return "spatial scene"
+    for slot in scene._slots:
+        load = slot.load
+        if isinstance(load, Tendon) and load.routing != "parallel":
+            return "tendon routed between disks"
+        if not isinstance(load, UniformField | TipForce | Gravity | DipoleField | Tendon):
+            return f"load {type(load).__name__}"
+    return None
+
+
+def _model(scene: Scene) -> _Model:
+    cached = getattr(scene, "_fused_model", None)
+    if cached is not None:
+        return cached
+    from morphnet.physics.loads.field import DipoleField
+    from morphnet.physics.loads.tendon import Tendon
+
+    c = scene.tensors(torch.float64, "cpu")
+    n = scene.n_joints
+    n_int = scene._internal_width
+    pl, po = c.point_links.numpy(), c.point_offsets.numpy()
+    vl, vb = c.vector_links.numpy(), c.vector_body.numpy()
+    n_p, n_v = pl.size, vl.size
+    fc = np.zeros((n_p, 2, n_int))
+    hc = np.zeros((n_v, 2, n_int))
+    dip: list[tuple[int, int, int]] = []
+    ten_w, ten_span, ten_rx, ten_col, ten_scale = [], [], [], [], []
+    straight = torch.zeros(1, n, 1, dtype=torch.float64)
+    y = c.chain.attach_points(c.chain.pose(straight), c.point_links, c.point_offsets)
+    m = c.chain.attach_vectors(c.chain.pose(straight), c.vector_links, c.vector_body)
+    for slot in scene._slots:
+        load = slot.load
+        cols = range(slot.actuation.start, slot.actuation.stop)
+        if isinstance(load, DipoleField):
+            for e in range(slot.points.stop - slot.points.start):
+                dip.append((slot.points.start + e, slot.vectors.start + e, slot.actuation.start))
+            continue
+        if isinstance(load, Tendon):
+            ten_w.append(np.asarray(load._weight, dtype=float))
+            ten_span.append(np.asarray(load._span, dtype=float))
+            ten_rx.append(float(load._r[0]))
+            ten_col.append(slot.actuation.start)
+            ten_scale.append(load.ctx.length / load.ctx.energy_scale)
+            continue
+        # a dead load: element gradients linear in its actuation, read from its own evaluate
+        for j, col in enumerate(cols):
+            unit = torch.zeros(1, len(cols), dtype=torch.float64)
+            unit[0, j] = 1.0
+            terms = load.evaluate(y[:, slot.points], m[:, slot.vectors], unit, 1)
+            if terms.f is not None:
+                fc[slot.points, :, col] += terms.f[0][:, [0, 2]].numpy()
+            if terms.h is not None:
+                hc[slot.vectors, :, col] += terms.h[0][:, [0, 2]].numpy()
+    dip_arr = np.array(dip, dtype=np.int64).reshape(-1, 3)
+    geo = (
+        c.chain.link_lengths.numpy().copy(),
+        c.stiffness.numpy().copy(),
+        c.rest.numpy().copy(),
+        pl.astype(np.int64),
+        np.ascontiguousarray(po[:, [0, 2]]),
+        vl.astype(np.int64),
+        np.ascontiguousarray(vb[:, [0, 2]]),
+        fc,
+        hc,
+        dip_arr,
+        np.array([scene.length, scene.energy_scale, MU0 / (4 * math.pi)]),
+        np.array(ten_w).reshape(-1, n),
+        np.array(ten_span).reshape(-1, n),
+        np.array(ten_rx, dtype=float),
+        np.array(ten_col, dtype=np.int64),
+        np.array(ten_scale, dtype=float),
+    )
+    model = _Model(geo=geo, dense=dip_arr.shape[0] > 0, n_internal=n_int)
+    scene._fused_model = model  # type: ignore[attr-defined]
+    return model
+
+
+# --------------------------------------------------------------------------------------------- kernels
+@_jit
+def _workspace(n, n_p, n_v, n_d):  # type: ignore[no-untyped-def]
+    """Scratch arrays of one sample: kinematics, elements, per-link sums, gradient, s, dense Hessian."""
+    return (
+        np.empty(n + 1),  # cos φ
+        np.empty(n + 1),  # sin φ
+        np.empty(n + 2),  # p_x
+        np.empty(n + 2),  # p_z
+        np.empty((n_p, 2)),  # y
+        np.empty((n_p, 2)),  # f
+        np.empty((n_v, 2)),  # m
+        np.empty((n_v, 2)),  # h
+        np.empty((4, n + 1)),  # per-link sums
+        np.empty(n),  # gradient
+        np.empty(n),  # s
+        np.empty((n, n)),  # dense Hessian
+        np.empty((n_d, 2, 2)),  # dipole Qyy
+        np.empty((n_d, 2, 2)),  # dipole Qym
+    )
+
+
+@_jit
+def _evaluate(theta, ui, order, geo, dense, ws):  # type: ignore[no-untyped-def]
+    """Energy of ``theta (N,)`` at internal actuation ``ui``; ``order ≥ 1`` fills the gradient ``ws[9]``,
+    ``order 2`` also ``s`` (``ws[10]``, chain form) or the dense Hessian ``ws[11]``. Returns the energy."""
+    ll, k, rest, pl, po, vl, vb, fc, hc, dip, consts, tw, tspan, trx, tcol, tsc = geo
+    cs, sn, px, pz, y, f, m, h, per, grad, s, hd, qyy, qym = ws
+    n = k.shape[0]
+    n_p = pl.shape[0]
+    n_v = vl.shape[0]
+    n_u = ui.shape[0]
+    phi = 0.0
+    px[0] = 0.0
+    pz[0] = 0.0
+    for j in range(n + 1):
+        if j > 0:
+            phi += theta[j - 1]
+        cs[j] = math.cos(phi)
+        sn[j] = math.sin(phi)
+    accx = 0.0
+    accz = 0.0
+    for j in range(n + 1):
+        accx += sn[j] * ll[j]
+        accz += cs[j] * ll[j]
+        px[j + 1] = accx
+        pz[j + 1] = accz
+    energy = 0.0
+    for i in range(n):
+        x = theta[i] - rest[i]
+        energy += k[i] * x * x
+    energy *= 0.5
+    for e in range(n_p):
+        lk = pl[e]
+        ox, oz = po[e, 0], po[e, 1]
+        y[e, 0] = px[lk] + (ox * cs[lk] + oz * sn[lk])
+        y[e, 1] = pz[lk] + (oz * cs[lk] - ox * sn[lk])
+        fx = 0.0
+        fz = 0.0
+        for a in range(n_u):
+            fx += fc[e, 0, a] * ui[a]
+            fz += fc[e, 1, a] * ui[a]
+        f[e, 0] = fx
+        f[e, 1] = fz
+        energy += fx * y[e, 0] + fz * y[e, 1]
+    for e in range(n_v):
+        lk = vl[e]
+        bx, bz = vb[e, 0], vb[e, 1]
+        m[e, 0] = bx * cs[lk] + bz * sn[lk]
+        m[e, 1] = bz * cs[lk] - bx * sn[lk]
+        hx = 0.0
+        hz = 0.0
+        for a in range(n_u):
+            hx += hc[e, 0, a] * ui[a]
+            hz += hc[e, 1, a] * ui[a]
+        h[e, 0] = hx
+        h[e, 1] = hz
+        energy += hx * m[e, 0] + hz * m[e, 1]
+    # point dipoles: U = −m·B(y L − p), B = c (3 r̂ (r̂·s) − s)/|r|³
+    length, escale, cmu = consts[0], consts[1], consts[2]
+    for d in range(dip.shape[0]):
+        ip, iv, col = dip[d, 0], dip[d, 1], dip[d, 2]
+        rx = y[ip, 0] * length - ui[col]
+        rz = y[ip, 1] * length - ui[col + 1]
+        sx, sz = ui[col + 2], ui[col + 3]
+        mx, mz = m[iv, 0], m[iv, 1]
+        d2 = rx * rx + rz * rz
+        dist = math.sqrt(d2)
+        rs = rx * sx + rz * sz
+        inv3 = 1.0 / (d2 * dist)
+        bx = cmu * inv3 * (3.0 * rx * rs / d2 - sx)
+        bz = cmu * inv3 * (3.0 * rz * rs / d2 - sz)
+        energy -= (mx * bx + mz * bz) / escale
+        if order == 0:
+            continue
+        # G = 3c/|r|⁵ (r sᵀ + s rᵀ + (r·s) I − 5 (r·s) r rᵀ/|r|²), force ∇(m·B) = G m
+        inv5 = inv3 / d2
+        g0 = 3.0 * cmu * inv5
+        gxx = g0 * (2.0 * rx * sx + rs - 5.0 * rs * rx * rx / d2)
+        gzz = g0 * (2.0 * rz * sz + rs - 5.0 * rs * rz * rz / d2)
+        gxz = g0 * (rx * sz + sx * rz - 5.0 * rs * rx * rz / d2)
+        f[ip, 0] += -(gxx * mx + gxz * mz) * (length / escale)
+        f[ip, 1] += -(gxz * mx + gzz * mz) * (length / escale)
+        h[iv, 0] += -bx / escale
+        h[iv, 1] += -bz / escale
+        if order < 2:
+            continue
+        inv7 = inv5 / d2
+        inv9 = inv7 / d2
+        am = rx * mx + rz * mz
+        ab = mx * sx + mz * sz
+        mixx = am * sx + rs * mx + ab * rx
+        mixz = am * sz + rs * mz + ab * rz
+        q = length * length / escale
+        for a in range(2):
+            ra = rx if a == 0 else rz
+            sa = sx if a == 0 else sz
+            ma = mx if a == 0 else mz
+            ca = mixx if a == 0 else mixz
+            for b in range(2):
+                rb = rx if b == 0 else rz
+                sb = sx if b == 0 else sz
+                mb = mx if b == 0 else mz
+                cb = mixx if b == 0 else mixz
+                eye = 1.0 if a == b else 0.0
+                hab = 3.0 * cmu * inv5 * (sa * mb + ma * sb + ab * eye)
+                hab -= 15.0 * cmu * inv7 * (ca * rb + ra * (cb - ab * rb))
+                hab -= 15.0 * cmu * inv7 * am * rs * eye
+                hab += 105.0 * cmu * inv9 * am * rs * ra * rb
+                qyy[d, a, b] = -hab * q
+        qym[d, 0, 0] = -gxx * (length / escale)
+        qym[d, 0, 1] = -gxz * (length / escale)
+        qym[d, 1, 0] = -gxz * (length / escale)
+        qym[d, 1, 1] = -gzz * (length / escale)
+    # parallel tendons (local): ℓ_k = |h_k − r_x θ_k|
+    for t in range(tw.shape[0]):
+        tension = ui[tcol[t]] * tsc[t]
+        for i in range(n):
+            wt = tension * tw[t, i]
+            cc = tspan[t, i] - trx[t] * theta[i]
+            energy += wt * abs(cc)
+    if order == 0:
+        return energy
+    # per-link sums (moment, f_x, f_z, dot) and their suffix sums along the chain
+    for r in range(4):
+        for j in range(n + 1):
+            per[r, j] = 0.0
+    for e in range(n_p):
+        lk = pl[e]
+        fx, fz, yx, yz = f[e, 0], f[e, 1], y[e, 0], y[e, 1]
+        per[0, lk] += yz * fx - yx * fz
+        per[1, lk] += fx
+        per[2, lk] += fz
+        per[3, lk] += yx * fx + yz * fz
+    for e in range(n_v):
+        lk = vl[e]
+        hx, hz, mx, mz = h[e, 0], h[e, 1], m[e, 0], m[e, 1]
+        per[0, lk] += mz * hx - mx * hz
+        per[3, lk] += mx * hx + mz * hz
+    d0 = 0.0
+    d1 = 0.0
+    d2s = 0.0
+    d3 = 0.0
+    for j in range(n, 0, -1):
+        d0 += per[0, j]
+        d1 += per[1, j]
+        d2s += per[2, j]
+        d3 += per[3, j]
+        qx, qz = px[j], pz[j]
+        grad[j - 1] = k[j - 1] * (theta[j - 1] - rest[j - 1]) + (d0 - (qz * d1 - qx * d2s))
+        s[j - 1] = -(d3 - (qx * d1 + qz * d2s))
+    for t in range(tw.shape[0]):
+        tension = ui[tcol[t]] * tsc[t]
+        for i in range(n):
+            cc = tspan[t, i] - trx[t] * theta[i]
+            grad[i] += -trx[t] * tension * tw[t, i] * np.sign(cc)
+    if order < 2 or not dense:
+        return energy
+    for i in range(n):
+        for j in range(n):
+            hd[i, j] = s[max(i, j)]
+        hd[i, i] += k[i]
+    # coupled dipole terms Σ_e J_iᵀ Q J_j, J_y,j = e_y × (y_e − q_j) = (r_z, −r_x), J_m = (m_z, −m_x)
+    for d in range(dip.shape[0]):
+        ip, iv = dip[d, 0], dip[d, 1]
+        lk = pl[ip]
+        jmx, jmz = m[iv, 1], -m[iv, 0]
+        # Q_ym J_m (shared by every joint)
+        wx = qym[d, 0, 0] * jmx + qym[d, 0, 1] * jmz
+        wz = qym[d, 1, 0] * jmx + qym[d, 1, 1] * jmz
+        for i in range(lk):
+            aix, aiz = y[ip, 1] - pz[i + 1], -(y[ip, 0] - px[i + 1])
+            ux = qyy[d, 0, 0] * aix + qyy[d, 0, 1] * aiz
+            uz = qyy[d, 1, 0] * aix + qyy[d, 1, 1] * aiz
+            ci = aix * wx + aiz * wz
+            for j in range(lk):
+                ajx, ajz = y[ip, 1] - pz[j + 1], -(y[ip, 0] - px[j + 1])
+                cj = ajx * wx + ajz * wz
+                hd[i, j] += ux * ajx + uz * ajz + ci + cj
+    return energy
+
+
+@_jit
+def _finite(energy, n, order, dense, ws):  # type: ignore[no-untyped-def]
+    if not math.isfinite(energy):
+        return False
+    grad, s, hd = ws[9], ws[10], ws[11]
+    acc = 0.0
+    for i in range(n):
+        acc += grad[i] * 0.0
+        if order > 1:
+            acc += s[i] * 0.0
+    if order > 1 and dense:
+        for i in range(n):
+            for j in range(n):
+                acc += hd[i, j] * 0.0
+    return acc == 0.0
+
+
+@_jit
+def _solve_shifted(rhs, shift, k, dense, ws, x, tmp):  # type: ignore[no-untyped-def]
+    """``(H + shift K) x = rhs`` from the last evaluated Hessian; returns positive definiteness.
+
+    Chain form: ``z = L x`` turns ``H`` into a tridiagonal whose LDLᵀ pivots decide definiteness. Dense
+    form: Cholesky (``tmp (N, N+2)`` holds the factor)."""
+    n = k.shape[0]
+    s, hd = ws[10], ws[11]
+    if not dense:
+        # tridiagonal: diag_i = st_i + st_{i+1} + σ_i, off_i = −st_{i+1}, rhs_i − rhs_{i+1}
+        pd = True
+        piv_prev = 0.0
+        for i in range(n):
+            st = k[i] + shift * k[i]
+            nxt = k[i + 1] + shift * k[i + 1] if i + 1 < n else 0.0
+            sig = s[i] - (s[i + 1] if i + 1 < n else 0.0)
+            dg = st + nxt + sig
+            ci = rhs[i] - (rhs[i + 1] if i + 1 < n else 0.0)
+            if i == 0:
+                piv = dg
+                yv = ci
+            else:
+                off = -(k[i] + shift * k[i])
+                ratio = off / piv_prev
+                tmp[i - 1, 0] = ratio
+                piv = dg - ratio * off
+                yv = ci - ratio * tmp[i - 1, 2]
+            tmp[i, 1] = piv
+            tmp[i, 2] = yv
+            if not piv > 0:
+                pd = False
+            piv_prev = piv
+        z_next = tmp[n - 1, 2] / tmp[n - 1, 1]
+        tmp[n - 1, 3] = z_next
+        for i in range(n - 2, -1, -1):
+            z_next = tmp[i, 2] / tmp[i, 1] - tmp[i, 0] * z_next
+            tmp[i, 3] = z_next
+        x[0] = tmp[0, 3]
+        for i in range(1, n):
+            x[i] = tmp[i, 3] - tmp[i - 1, 3]
+        return pd
+    for i in range(n):
+        for j in range(i + 1):
+            v = hd[i, j] + (shift * k[i] if i == j else 0.0)
+            for p in range(j):
+                v -= tmp[i, p] * tmp[j, p]
+            if i == j:
+                if not v > 0:
+                    for q in range(n):
+                        x[q] = math.nan
+                    return False
+                tmp[i, i] = math.sqrt(v)
+            else:
+                tmp[i, j] = v / tmp[j, j]
+    for i in range(n):
+        v = rhs[i]
+        for p in range(i):
+            v -= tmp[i, p] * x[p]
+        x[i] = v / tmp[i, i]
+    for i in range(n - 1, -1, -1):
+        v = x[i]
+        for p in range(i + 1, n):
+            v -= tmp[p, i] * x[p]
+        x[i] = v / tmp[i, i]
+    return True
+
+
+@_jit
+def _quadratic(v, k, dense, ws):  # type: ignore[no-untyped-def]
+    n = k.shape[0]
+    s, hd = ws[10], ws[11]
+    out = 0.0
+    if not dense:
+        z = 0.0
+        for i in range(n):
+            z += v[i]
+            sig = s[i] - (s[i + 1] if i + 1 < n else 0.0)
+            out += k[i] * v[i] * v[i] + sig * z * z
+        return out
+    for i in range(n):
+        acc = 0.0
+        for j in range(n):
+            acc += hd[i, j] * v[j]
+        out += v[i] * acc
+    return out
+
+
+@_jit
+def _dense_hessian(k, dense, ws, out):  # type: ignore[no-untyped-def]
+    n = k.shape[0]
+    s, hd = ws[10], ws[11]
+    for i in range(n):
+        for j in range(n):
+            out[i, j] = hd[i, j] if dense else s[max(i, j)] + (k[i] if i == j else 0.0)
+
+
+@_jit
+def _negative_curvature_step(theta, mu, k, inv_sk, eps, dense, ws, step, tmp):  # type: ignore[no-untyped-def]
+    """Shifted eigen-step of an indefinite sample (``step`` filled) and ``λ_min(Ĥ)``: see
+    :func:`morphnet.physics.equilibrium._negative_curvature_step`."""
+    n = k.shape[0]
+    grad = ws[9]
+    hs = np.empty((n, n))
+    _dense_hessian(k, dense, ws, hs)
+    for i in range(n):
+        for j in range(n):
+            hs[i, j] = hs[i, j] * inv_sk[i] * inv_sk[j]
+    lam, vec = np.linalg.eigh(hs)
+    l0 = lam[0]
+    shift = max(mu, -l0 + max(0.1 * abs(l0), 1e-3))
+    gv = 0.0
+    for i in range(n):
+        step[i] = 0.0
+    for c in range(n):
+        coeff = 0.0
+        for i in range(n):
+            coeff += vec[i, c] * (grad[i] * inv_sk[i])
+        w = coeff / (lam[c] + shift)
+        if c == 0:
+            gv = coeff
+        for i in range(n):
+            step[i] -= vec[i, c] * w
+    big = 0.0
+    pref = 0.0
+    terms = 0.0
+    vmax = 0.0
+    first = 0.0
+    big_v = -1.0
+    for i in range(n):
+        big = max(big, abs(step[i] * inv_sk[i]))
+        v = vec[i, 0]
+        pref += v * inv_sk[i]
+        terms += (abs(theta[i]) / inv_sk[i] + abs(grad[i] * inv_sk[i])) * abs(v)
+        vmax = max(vmax, abs(v * inv_sk[i]))
+        if abs(v) > big_v:
+            big_v = abs(v)
+            first = v
+    noise = min(64.0 * eps * terms, 1e-12)
+    if abs(gv) > noise:
+        sign = -np.sign(gv)
+    elif abs(pref) > 1e-12:
+        sign = np.sign(pref)
+    else:
+        sign = np.sign(first)
+    if big < 0.1:
+        radius = 0.1 / vmax
+        for i in range(n):
+            step[i] += sign * radius * vec[i, 0]
+    for i in range(n):
+        step[i] *= inv_sk[i]
+    return l0
+
+
+@_jit
+def _newton(theta, ui, tol, max_iter, geo, dense, ws, eps, max_step, stab_tol, rhs_mode, target, u_off,
+            tangent):  # type: ignore[no-untyped-def]
+    """Damped Newton from ``theta`` (updated in place) as :func:`morphnet.physics.equilibrium.newton` does
+    for one sample. ``rhs_mode`` 0: no tangent, 1: elastic rhs ``K(θ − θ̄)/target``, 2: ``g(θ, u_off)/target``.
+    Returns ``(iterations, converged, failed)``; ``tangent`` gets ``H⁻¹ rhs`` at convergence."""
+    k, rest = geo[1], geo[2]
+    n = k.shape[0]
+    grad = ws[9]
+    inv_sk = np.empty(n)
+    for i in range(n):
+        inv_sk[i] = 1.0 / math.sqrt(k[i])
+    dth = np.empty(n)
+    trial = np.empty(n)
+    rhs = np.empty(n)
+    tmp = np.empty((n, n + 4))
+    mu = 0.0
+    it = 0
+    for _ in range(max_iter):
+        energy = _evaluate(theta, ui, 2, geo, dense, ws)
+        if not _finite(energy, n, 2, dense, ws):
+            return it, False, True
+        it += 1
+        for i in range(n):
+            rhs[i] = -grad[i]
+        pd = _solve_shifted(rhs, mu, k, dense, ws, dth, tmp)
+        newton = pd and mu == 0.0
+        big = 0.0
+        gmax = 0.0
+        for i in range(n):
+            big = max(big, abs(dth[i]))
+            gmax = max(gmax, abs(grad[i]) / k[i])
+        small_gradient = gmax <= 1e-3 * tol
+        polish = newton and big <= tol
+        done = polish or (pd and small_gradient)
+        if not pd:
+            lowest = _negative_curvature_step(theta, mu, k, inv_sk, eps, dense, ws, dth, tmp)
+            done = small_gradient and lowest > -stab_tol
+            big = 0.0
+            for i in range(n):
+                big = max(big, abs(dth[i]))
+        scale = min(max_step / max(big, 1e-300), 1.0)
+        slope = 0.0
+        big = 0.0
+        for i in range(n):
+            dth[i] *= scale
+            slope += grad[i] * dth[i]
+            big = max(big, abs(dth[i]))
+        curvature = min(_quadratic(dth, k, dense, ws), 0.0)
+        noise = 1e3 * eps * (1.0 + abs(energy))
+        alpha = 1.0
+        accepted = newton and scale == 1.0 and (-slope <= noise or big <= 1e-2)
+        if not accepted and not done:
+            for _ls in range(30):
+                for i in range(n):
+                    trial[i] = theta[i] + alpha * dth[i]
+                e_new = _evaluate(trial, ui, 0, geo, dense, ws)
+                if e_new <= energy + 1e-4 * (alpha * slope + 0.5 * alpha * alpha * curvature) + noise and (
+                    math.isfinite(e_new)
+                ):
+                    accepted = True
+                    break
+                alpha *= 0.5
+        move = (accepted and not done) or polish
+        a = alpha if move else 0.0
+        for i in range(n):
+            theta[i] = theta[i] + a * dth[i]
+        if accepted:
+            mu = mu * 0.25 if alpha == 1.0 else mu
+        else:
+            mu = max(mu * 4.0, 1e-4)
+        if mu < 1e-8:
+            mu = 0.0
+        if done:
+            if rhs_mode > 0:
+                if rhs_mode == 1:
+                    for i in range(n):
+                        rhs[i] = k[i] * (theta[i] - rest[i]) / target
+                # the Hessian of this iteration, the gradient of the new state at u_off (2)
+                if rhs_mode == 2:  # order 1 overwrites s, not the dense Hessian
+                    s_save = ws[10].copy()
+                    _evaluate(theta, u_off, 1, geo, dense, ws)
+                    for i in range(n):
+                        rhs[i] = grad[i] / target
+                    ws[10][:] = s_save
+                tpd = _solve_shifted(rhs, 0.0, k, dense, ws, tangent, tmp)
+                if not tpd:
+                    for i in range(n):
+                        tangent[i] = 0.0
+            return it, True, False
+    return it, False, False
+
+
+@_jit
+def _initial_tangent(theta, u0, u1, geo, dense, ws, out):  # type: ignore[no-untyped-def]
+    """``dθ/dλ = −H⁻¹ ∂g/∂λ`` at the start of a ramp stage (zero where ``H`` is not positive definite)."""
+    k = geo[1]
+    n = k.shape[0]
+    rhs = np.empty(n)
+    tmp = np.empty((n, n + 4))
+    _evaluate(theta, u1, 1, geo, dense, ws)
+    g1 = ws[9].copy()
+    _evaluate(theta, u0, 2, geo, dense, ws)
+    for i in range(n):
+        rhs[i] = ws[9][i] - g1[i]
+    pd = _solve_shifted(rhs, 0.0, k, dense, ws, out, tmp)
+    ok = pd
+    for i in range(n):
+        if not math.isfinite(out[i]):
+            ok = False
+    if not ok:
+        for i in range(n):
+            out[i] = 0.0
+
+
+@_jit
+def _sturm_min(s, k):  # type: ignore[no-untyped-def]
+    """``λ_min(K^{-1/2} H K^{-1/2})`` of the chain form by bisection on Sturm counts (see
+    :meth:`morphnet.physics.hessian.ChainHessian.scaled_min_eigenvalue`)."""
+    n = k.shape[0]
+    sig = np.empty(n)
+    lo = 1.0
+    hi = math.inf
+    cum = 0.0
+    for i in range(n):
+        sig[i] = s[i] - (s[i + 1] if i + 1 < n else 0.0)
+        cum += 1.0 / k[i]
+        lo -= abs(sig[i]) * cum
+        hi = min(hi, 1.0 + s[i] / k[i])
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        scale = 1.0 - mid
+        piv = scale * (k[0] + (k[1] if n > 1 else 0.0)) + sig[0]
+        below = piv < 0
+        i = 1
+        while i < n and not below:
+            nxt = k[i + 1] if i + 1 < n else 0.0
+            off = scale * (-k[i])
+            piv = scale * (k[i] + nxt) + sig[i] - off * off / piv
+            below = piv < 0
+            i += 1
+        if below:
+            hi = mid
+        else:
+            lo = mid
+    return 0.5 * (lo + hi)
+
+
+@_jit
+def _solve_batch(geo, dense, ua, ub, uc, level_act, level_fix, theta0, warm, continuation, has_fixed,
+                 fopts, iopts, theta_out, iters_out, status_out, energy_out, resid_out, eig_out):  # type: ignore[no-untyped-def]
+    """The default rule (or a direct / warm-started solve) for each sample of the batch, one at a time."""
+    tol, step_tol, max_step, min_substep, stab_tol, step_load, eps = (
+        fopts[0], fopts[1], fopts[2], fopts[3], fopts[4], fopts[5], fopts[6]
+    )
+    steps, max_iter, step_max_iter = iopts[0], iopts[1], iopts[2]
+    k, rest = geo[1], geo[2]
+    n = k.shape[0]
+    n_u = ua.shape[1]
+    ws = _workspace(n, geo[3].shape[0], geo[5].shape[0], geo[9].shape[0])
+    theta = np.empty(n)
+    start = np.empty(n)
+    tangent = np.empty(n)
+    new_tangent = np.empty(n)
+    initial = np.empty(n)
+    ui = np.empty(n_u)
+    u0 = np.empty(n_u)
+    u1 = np.empty(n_u)
+    u_off = np.empty(n_u)
+    for b in range(ua.shape[0]):
+        iters = 0
+        converged = False
+        failed = False
+        if warm:
+            for i in range(n):
+                theta[i] = theta0[b, i]
+        else:
+            for i in range(n):
+                theta[i] = rest[i]
+        if continuation and not warm:
+            for stage in range(2):
+                fixed_stage = stage == 0
+                if fixed_stage and not has_fixed:
+                    continue
+                if fixed_stage:
+                    for a in range(n_u):
+                        u0[a] = ua[b, a]
+                        u1[a] = ua[b, a] + uc[b, a]
+                else:
+                    for a in range(n_u):
+                        u0[a] = ua[b, a] + uc[b, a]
+                        u1[a] = ua[b, a] + ub[b, a] + uc[b, a]
+                _initial_tangent(theta, u0, u1, geo, dense, ws, initial)
+                for i in range(n):
+                    tangent[i] = 0.0
+                rate = 0.0
+                lam = 0.0
+                level = level_fix[b] if fixed_stage else level_act[b]
+                if math.isnan(level):
+                    level = math.inf
+                first = 1.0 / min(max(np.ceil(level / step_load), 1.0), float(steps))
+                dlam = first
+                rhs_mode = 2 if (not fixed_stage and has_fixed) else 1
+                for a in range(n_u):
+                    u_off[a] = ua[b, a] + uc[b, a]
+                while lam < 1.0:
+                    target = min(lam + dlam, 1.0)
+                    for a in range(n_u):
+                        if fixed_stage:
+                            ui[a] = ua[b, a] + target * uc[b, a]
+                        else:
+                            ui[a] = ua[b, a] + target * ub[b, a] + uc[b, a]
+                    final = (not fixed_stage) and target == 1.0
+                    tl = tol if final else step_tol
+                    dl = target - lam
+                    size = 0.0
+                    for i in range(n):
+                        start[i] = dl * tangent[i]
+                        size = max(size, abs(start[i]))
+                    limit = min(dl * rate, max_step)
+                    fac = limit / size if size > limit else 1.0
+                    for i in range(n):
+                        start[i] = theta[i] + start[i] * fac
+                    it, conv, _f = _newton(start, ui, tl, step_max_iter, geo, dense, ws, eps, max_step,
+                                           stab_tol, rhs_mode, target, u_off, new_tangent)
+                    iters += it
+                    mm = 0.0
+                    pp = 0.0
+                    mp = 0.0
+                    turn = 0.0
+                    moved = 0.0
+                    for i in range(n):
+                        pr = (initial[i] if rate == 0.0 else tangent[i]) * dl
+                        mv = start[i] - theta[i]
+                        mm += mv * mv
+                        pp += pr * pr
+                        mp += mv * pr
+                        turn += abs(mv)
+                        moved = max(moved, abs(mv))
+                    cosine = mp / max(math.sqrt(mm) * math.sqrt(pp), 1e-300)
+                    jumped = cosine < -0.5 and turn > 0.05
+                    ok = conv and not (jumped and dlam * 0.5 >= min_substep)
+                    if ok:
+                        rate = moved / (target - lam)
+                        for i in range(n):
+                            theta[i] = start[i]
+                            tangent[i] = new_tangent[i]
+                        lam = target
+                        if final:
+                            converged = True
+                        dlam = min(dlam * 1.5, first)
+                    else:
+                        dlam *= 0.5
+                        if dlam < min_substep:
+                            for i in range(n):
+                                theta[i] = start[i]
+                            lam = 1.0
+        for a in range(n_u):
+            ui[a] = ua[b, a] + ub[b, a] + uc[b, a]
+        if not converged:
+            it, conv, fl = _newton(theta, ui, tol, max_iter, geo, dense, ws, eps, max_step, stab_tol, 0, 1.0,
+                                   u_off, new_tangent)
+            iters += it
+            converged = conv
+            failed = fl
+        energy = _evaluate(theta, ui, 2, geo, dense, ws)
+        finite = _finite(energy, n, 2, dense, ws)
+        lmin = math.nan
+        if finite:
+            if dense:
+                hs = np.empty((n, n))
+                _dense_hessian(k, dense, ws, hs)
+                for i in range(n):
+                    for j in range(n):
+                        hs[i, j] = hs[i, j] / math.sqrt(k[i]) / math.sqrt(k[j])
+                lmin = np.linalg.eigvalsh(hs)[0]
+            else:
+                lmin = _sturm_min(ws[10], k)
+        stable = finite and lmin > stab_tol
+        for i in range(n):
+            if not math.isfinite(theta[i]):
+                finite = False
+        if failed or not finite:
+            status = 3
+        elif converged and stable:
+            status = 0
+        elif converged:
+            status = 1
+        else:
+            status = 2
+        r2 = 0.0
+        for i in range(n):
+            r2 += ws[9][i] * ws[9][i]
+            theta_out[b, i] = theta[i]
+        iters_out[b] = iters
+        status_out[b] = status
+        energy_out[b] = energy
+        resid_out[b] = math.sqrt(r2)
+        eig_out[b] = lmin
+
+
+# --------------------------------------------------------------------------------------------- python side
+@dataclass
+class FusedResult:
+    """Per-sample outputs of :func:`solve_fused` (numpy, float64): ``theta (B, N)``, ``iterations``,
+    ``status``, non-dimensional ``energy``, ``residual`` and ``min_eigenvalue`` ``(B,)``."""
+
+    theta: np.ndarray
+    iterations: np.ndarray
+    status: np.ndarray
+    energy: np.ndarray
+    residual: np.ndarray
+    min_eigenvalue: np.ndarray
+
+
+def solve_fused(scene: Scene, u: torch.Tensor, theta0: torch.Tensor | None, opts: SolverOptions) -> FusedResult:
+    """The solve of :func:`morphnet.physics.equilibrium.solve` for actuations ``u (B, n_u)`` (checked), in
+    the fused kernel (``supports(scene)`` must be None)."""
+    assert opts.tol is not None
+    model = _model(scene)
+    u64 = u.detach().to(device="cpu", dtype=torch.float64)
+    b = u64.shape[0]
+    ua = scene.internal_actuation(u64, lam=0.0, fixed=0.0)
+    ub = scene.internal_actuation(u64, lam=1.0, fixed=0.0) - ua
+    uc = scene.internal_actuation(u64, lam=0.0, fixed=1.0) - ua
+    level_act = scene.intensity(u64).numpy()
+    level_fix = (
+        scene.intensity(u64, fixed=True).numpy() if scene.has_fixed_loads else np.zeros(b)
+    )
+    n = scene.n_joints
+    warm = theta0 is not None
+    th0 = (
+        theta0.detach().to(device="cpu", dtype=torch.float64).reshape(b, n).numpy()
+        if theta0 is not None
+        else np.zeros((1, n))
+    )
+    eps = float(torch.finfo(opts.dtype).eps)
+    fopts = np.array(
+        [opts.tol, opts.step_tol, opts.max_step, opts.min_substep, opts.stability_tol, opts.step_load, eps]
+    )
+    iopts = np.array([opts.steps, opts.max_iter, opts.step_max_iter], dtype=np.int64)
+    out = FusedResult(
+        theta=np.empty((b, n)),
+        iterations=np.empty(b, dtype=np.int64),
+        status=np.empty(b, dtype=np.uint8),
+        energy=np.empty(b),
+        residual=np.empty(b),
+        min_eigenvalue=np.empty(b),
+    )
+    _solve_batch(
+        model.geo,
+        model.dense,
+        np.ascontiguousarray(ua.numpy()),
+        np.ascontiguousarray(ub.numpy()),
+        np.ascontiguousarray(uc.numpy()),
+        level_act,
+        level_fix,
+        th0,
+        warm,
+        opts.method == "continuation",
+        scene.has_fixed_loads,
+        fopts,
+        iopts,
+        out.theta,
+        out.iterations,
+        out.status,
+        out.energy,
+        out.residual,
+        out.min_eigenvalue,
+    )
+    return out
+
+
+@_jit
+def _evaluate_batch(geo, dense, theta, ui, energy, grad, hess):  # type: ignore[no-untyped-def]
+    n = geo[1].shape[0]
+    ws = _workspace(n, geo[3].shape[0], geo[5].shape[0], geo[9].shape[0])
+    for b in range(theta.shape[0]):
+        energy[b] = _evaluate(theta[b], ui[b], 2, geo, dense, ws)
+        for i in range(n):
+            grad[b, i] = ws[9][i]
+        _dense_hessian(geo[1], dense, ws, hess[b])
+
+
+def evaluate_fused(scene: Scene, theta: torch.Tensor, u_internal: torch.Tensor) -> tuple[np.ndarray, ...]:
+    """The kernel's non-dimensional energy ``(B,)``, gradient ``(B, N)`` and dense Hessian ``(B, N, N)`` at
+    ``theta (B, N, 1)`` and internal actuation ``u_internal`` (the form the tests check against
+    :meth:`Scene.evaluate`)."""
+    model = _model(scene)
+    b, n = theta.shape[0], scene.n_joints
+    th = np.ascontiguousarray(theta.detach().double().reshape(b, n).numpy())
+    ui = np.ascontiguousarray(u_internal.detach().double().numpy())
+    energy, grad, hess = np.empty(b), np.empty((b, n)), np.empty((b, n, n))
+    _evaluate_batch(model.geo, model.dense, th, ui, energy, grad, hess)
+    return energy, grad, hess
