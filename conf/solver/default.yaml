@@ -10,3 +10,4 @@ max_step: 0.5
 min_substep: 0.001953125
 stability_tol: 1.0e-9
 chunk_size: null       # samples per chunk; null = from the problem size (memory bound)
+backend: auto          # auto (fused numba kernel for CPU float64 solves of covered scenes, else torch) | torch | fused
