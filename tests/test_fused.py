@@ -1,0 +1,178 @@
+"""The fused (numba) solver against the torch reference path on every planar shipped scene and on variants
+covering each planar load, both layouts, rigid segments and pre-curvature: the kernel's energy, gradient and
+Hessian at random states against ``Scene.evaluate``; equilibria (≤ 1e-10 rad), status and λ_min against
+``backend="torch"``; batch-composition invariance; non-finite states FAILED; backend selection."""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pytest
+import torch
+
+from morphnet.bench.solver import random_fields
+from morphnet.physics import fused
+from morphnet.physics.config import list_scenes
+from morphnet.physics.equilibrium import SolverOptions, Status, solve
+from morphnet.physics.loads import DipoleField, Gravity, Tendon, TipForce, UniformField
+from morphnet.physics.robot import Magnet, Robot
+from morphnet.physics.scene import Scene
+
+pytestmark = pytest.mark.skipif(not fused.available(), reason="numba is not installed")
+
+L, D, E = 0.05, 2e-3, 1e6
+PLANAR = [name for name in list_scenes() if Scene.from_config(name).planar]
+
+
+def _variants() -> dict[str, Scene]:
+    """Planar scenes beyond the shipped ones: Gauss layout, a rigid magnet segment with gravity, a tip
+    force with pre-curvature, parallel tendons on both sides plus a tip force, an EPM with gravity."""
+    m = 1.8e-3
+    magnets = [Magnet(L / 3, (0, 0, m), mass=1e-5), Magnet(2 * L / 3, (0, 0, -m), length=4e-3, mass=1e-5)]
+    magnets.append(Magnet(L, (m, 0, 0), mass=1e-5))
+
+    def robot(**kw: object) -> Robot:
+        return Robot(length=L, n_joints=12, youngs_modulus=E, outer_diameter=D, planar=True, **kw)  # type: ignore[arg-type]
+
+    tendons = [Tendon(8e-4, psi=0.0, max_tension=0.05), Tendon(8e-4, psi=np.pi, s_end=0.03, max_tension=0.05)]
+    return {
+        "gauss_mag3": Scene(robot(layout="gauss"), magnets[:2], [UniformField(0.05)], name="gauss_mag3"),
+        "rigid_gravity": Scene(
+            robot(density=1100.0), magnets, [UniformField(0.05), Gravity((-9.81, 0, 0))], name="rigid_gravity"
+        ),
+        "tip_precurved": Scene(robot(precurvature=20.0), [], [TipForce(0.02)], name="tip_precurved"),
+        "tendons_tip": Scene(robot(), [], [*tendons, TipForce(0.005)], name="tendons_tip"),
+        "epm_gravity": Scene(
+            robot(layout="gauss", density=1100.0),
+            [Magnet(L, (0, 0, 7e-3), mass=1e-5)],
+            [DipoleField(max_moment=100.0, position_bounds=((-0.15, 0.12), (0.15, 0.2))), Gravity()],
+            name="epm_gravity",
+        ),
+    }
+
+
+VARIANTS = _variants()
+
+
+def _scene(name: str) -> Scene:
+    return VARIANTS[name] if name in VARIANTS else Scene.from_config(name)
+
+
+def _actuation(scene: Scene, n: int, seed: int = 0) -> np.ndarray:
+    return random_fields(scene, n, np.random.default_rng(seed))
+
+
+@pytest.mark.parametrize("name", PLANAR + list(VARIANTS))
+def test_kernel_derivatives_match_the_torch_forms(name: str) -> None:
+    scene = _scene(name)
+    assert fused.supports(scene) is None
+    rng = np.random.default_rng(1)
+    u = scene.check_actuation(_actuation(scene, 6, seed=2))
+    theta = torch.as_tensor(rng.normal(scale=0.3, size=(6, scene.n_joints, 1)))
+    for lam in (0.3, 1.0):
+        u_int = scene.internal_actuation(u, lam=lam, fixed=lam)
+        e, g, h = scene.evaluate(theta, u_int, 2)
+        assert g is not None and h is not None
+        ef, gf, hf = fused.evaluate_fused(scene, theta, u_int)
+        scale = float(h.dense().abs().max())
+        np.testing.assert_allclose(ef, e.numpy(), rtol=1e-12, atol=1e-12 * float(e.abs().max()))
+        assert np.abs(gf - g.numpy()).max() <= 1e-12 * scale
+        assert np.abs(hf - h.dense().numpy()).max() <= 1e-12 * scale
+
+
+@pytest.mark.parametrize("name", PLANAR + list(VARIANTS))
+def test_equilibria_status_and_eigenvalue_match_the_torch_path(name: str) -> None:
+    scene = _scene(name)
+    u = _actuation(scene, 48)
+    ref = solve(scene, u, backend="torch")
+    out = solve(scene, u, backend="fused")
+    assert torch.equal(out.status, ref.status)
+    assert float((out.theta - ref.theta).abs().max()) <= 1e-10
+    assert float((out.min_eigenvalue - ref.min_eigenvalue).abs().max()) <= 1e-9
+    assert torch.equal(out.stable, ref.stable) and torch.equal(out.converged, ref.converged)
+    assert torch.equal(out.iterations, ref.iterations)
+    assert torch.allclose(out.positions, ref.positions, atol=1e-11 * scene.length, rtol=0)
+    assert torch.allclose(out.energy, ref.energy, rtol=1e-10, atol=1e-14)
+    assert float(out.residual.max()) < 1e-8
+    for method in ("direct",):
+        d_ref = solve(scene, u[:16], backend="torch", method=method)
+        d_out = solve(scene, u[:16], backend="fused", method=method)
+        assert torch.equal(d_out.status, d_ref.status)
+        assert float((d_out.theta - d_ref.theta).abs().max()) <= 1e-10
+    # warm start from a perturbed equilibrium
+    th0 = ref.theta[:8] + 1e-3
+    w_ref = solve(scene, u[:8], theta0=th0, backend="torch")
+    w_out = solve(scene, u[:8], theta0=th0, backend="fused")
+    assert torch.equal(w_out.status, w_ref.status)
+    assert float((w_out.theta - w_ref.theta).abs().max()) <= 1e-10
+
+
+def test_float32_fused_agrees_with_float64_at_float32_tolerance() -> None:
+    scene = Scene.from_config("mag3_planar")
+    u = _actuation(scene, 32)
+    ref = solve(scene, u, backend="torch")
+    out = solve(scene, u, backend="fused", dtype=torch.float32)
+    assert out.theta.dtype == torch.float32
+    ok = ref.converged & out.converged
+    assert float(ok.double().mean()) > 0.9
+    assert float((out.theta.double() - ref.theta)[ok].abs().max()) < 1e-3
+
+
+@pytest.mark.parametrize("name", ["mag3_planar", "epm_planar"])
+def test_batch_composition_never_changes_a_result(name: str) -> None:
+    scene = Scene.from_config(name)
+    u = _actuation(scene, 40)
+    whole = solve(scene, u, backend="fused")
+    perm = np.random.default_rng(3).permutation(40)
+    shuffled = solve(scene, u[perm], backend="fused")
+    alone = [solve(scene, u[i : i + 1], backend="fused") for i in (0, 17, 39)]
+    for f in ("theta", "status", "iterations", "min_eigenvalue", "energy", "residual"):
+        assert torch.equal(getattr(shuffled, f), getattr(whole, f)[perm])
+        for i, eq in zip((0, 17, 39), alone, strict=True):
+            assert torch.equal(getattr(eq, f)[0], getattr(whole, f)[i])
+
+
+def test_non_finite_states_are_failed_not_nan() -> None:
+    # an EPM exactly at the tip magnet: the field is infinite at the straight state
+    robot = Robot(length=L, n_joints=10, youngs_modulus=E, outer_diameter=D, planar=True)
+    scene = Scene(robot, [Magnet(L, (0, 0, 7e-3))], [DipoleField(max_moment=100.0)])
+    u = np.array([[0.0, L, 0.0, 50.0], [0.0, 0.12, 0.0, 50.0]])
+    for backend in ("torch", "fused"):
+        eq = solve(scene, u, backend=backend)
+        assert int(eq.status[0]) == int(Status.FAILED)
+        assert not bool(eq.converged[0]) and not bool(eq.stable[0])
+        assert int(eq.status[1]) == int(Status.CONVERGED)
+
+
+def test_backend_selection() -> None:
+    with pytest.raises(ValueError, match="backend"):
+        SolverOptions(backend="cuda-graph")
+    spatial = Scene.from_config("mag3_spatial")
+    assert fused.supports(spatial) is not None
+    with pytest.raises(ValueError, match="backend='fused'"):
+        solve(spatial, np.zeros((1, 3)), backend="fused")
+    disks = Scene(
+        Robot(length=L, n_joints=10, youngs_modulus=E, outer_diameter=D, planar=True),
+        [],
+        [Tendon(8e-4, routing="disks", disks=4)],
+    )
+    assert "disks" in str(fused.supports(disks))
+    eq = solve(disks, np.array([[0.01]]))  # auto: the torch path
+    assert bool(eq.converged.all())
+
+
+def test_missing_numba_falls_back_with_one_warning(monkeypatch: pytest.MonkeyPatch) -> None:
+    scene = Scene.from_config("mag3_planar")
+    u = _actuation(scene, 4)
+    ref = solve(scene, u, backend="torch")
+    monkeypatch.setattr(fused, "_numba", None)
+    monkeypatch.setitem(fused._WARNED, "numba", False)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        a = solve(scene, u)
+        b = solve(scene, u, backend="fused")
+    assert len(caught) == 1 and "numba" in str(caught[0].message)
+    assert "\n" not in str(caught[0].message)
+    for eq in (a, b):
+        assert torch.equal(eq.theta, ref.theta)
