@@ -60,7 +60,7 @@ import platform
 import statistics
 import subprocess
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -83,6 +83,7 @@ from morphnet.bench.report import (
     style_axes,
     suite_report,
 )
+from morphnet.physics import fused
 from morphnet.physics.equilibrium import Equilibrium, SolverOptions
 from morphnet.physics.scene import Scene
 
@@ -329,6 +330,129 @@ def scipy_solve(
     return res
 
 
+# ------------------------------------------------------------------------------------ scipy on a numpy energy
+def numpy_planar_energy(
+    scene: Scene, u_int: np.ndarray
+) -> tuple[Callable[[np.ndarray], float], Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]]:
+    """Energy and (gradient, Hessian) of one planar sample with dead loads (uniform field, tip force,
+    gravity) at internal actuation ``u_int``, in numpy: what a user writes for a per-sample solver. The
+    chain's arrays come from the scene (:func:`morphnet.physics.fused` reads them once)."""
+    ll, k, rest, pl, po, vl, vb, fc, hc = fused._model(scene).geo[:9]
+    f = fc @ u_int  # (n_p, 2) constant element forces
+    h = hc @ u_int
+    n = k.size
+
+    def kinematics(x: np.ndarray) -> tuple[np.ndarray, ...]:
+        phi = np.concatenate(([0.0], np.cumsum(x)))
+        c, s = np.cos(phi), np.sin(phi)
+        px = np.concatenate(([0.0], np.cumsum(s * ll)))
+        pz = np.concatenate(([0.0], np.cumsum(c * ll)))
+        y = np.stack(
+            (px[pl] + po[:, 0] * c[pl] + po[:, 1] * s[pl], pz[pl] + po[:, 1] * c[pl] - po[:, 0] * s[pl]), -1
+        )
+        m = np.stack((vb[:, 0] * c[vl] + vb[:, 1] * s[vl], vb[:, 1] * c[vl] - vb[:, 0] * s[vl]), -1)
+        return px, pz, y, m
+
+    def energy(x: np.ndarray) -> float:
+        _, _, y, m = kinematics(x)
+        return float(0.5 * (k * (x - rest) ** 2).sum() + (f * y).sum() + (h * m).sum())
+
+    def derivatives(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        px, pz, y, m = kinematics(x)
+        def per_link(idx: np.ndarray, w: np.ndarray) -> np.ndarray:
+            return np.bincount(idx, w, n + 1).astype(float)
+
+        moment = per_link(pl, y[:, 1] * f[:, 0] - y[:, 0] * f[:, 1])
+        moment += per_link(vl, m[:, 1] * h[:, 0] - m[:, 0] * h[:, 1])
+        fx, fz = per_link(pl, f[:, 0]), per_link(pl, f[:, 1])
+        dot = per_link(pl, (y * f).sum(-1)) + per_link(vl, (m * h).sum(-1))
+        d0, d1, d2, d3 = (np.cumsum(a[::-1])[::-1][1:] for a in (moment, fx, fz, dot))
+        qx, qz = px[1:-1], pz[1:-1]
+        grad = k * (x - rest) + d0 - (qz * d1 - qx * d2)
+        s = -(d3 - (qx * d1 + qz * d2))
+        idx = np.arange(n)
+        return grad, s[np.maximum(idx[:, None], idx[None, :])] + np.diag(k)
+
+    return energy, derivatives
+
+
+def scipy_numpy_solve(scene: Scene, u_np: np.ndarray, stability_tol: float = 1e-9) -> dict[str, np.ndarray]:
+    """Per-sample ``trust-exact`` from the rest state at the full actuation (gtol
+    :data:`SCIPY_DIRECT_GTOL`) on :func:`numpy_planar_energy`; converged+stable as for the other scipy
+    baselines (success, or a stop at the round-off floor with a Newton correction ≤ :data:`SCIPY_ACCEPT`,
+    and ``λ_min(K^-1/2 H K^-1/2)`` above ``stability_tol``)."""
+    u_int = scene.internal_actuation(scene.check_actuation(u_np)).numpy()
+    geo = fused._model(scene).geo
+    rest, inv_sk = geo[2], 1.0 / np.sqrt(geo[1])
+    n = u_int.shape[0]
+    theta, ok, nit = np.zeros((n, rest.size)), np.zeros(n, dtype=bool), np.zeros(n, dtype=np.int64)
+    for i in range(n):
+        energy, derivatives = numpy_planar_energy(scene, u_int[i])
+        cache: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}
+
+        def both(
+            x: np.ndarray, cache: dict[bytes, tuple[np.ndarray, np.ndarray]] = cache, d: Any = derivatives
+        ) -> Any:
+            key = x.tobytes()
+            if key not in cache:
+                cache.clear()
+                cache[key] = d(x)
+            return cache[key]
+
+        r = minimize(
+            energy,
+            rest.copy(),
+            jac=lambda x, both=both: both(x)[0],
+            hess=lambda x, both=both: both(x)[1],
+            method="trust-exact",
+            options={"gtol": SCIPY_DIRECT_GTOL, "maxiter": 200},
+        )
+        g, hess = derivatives(r.x)
+        correction = np.abs(np.linalg.solve(hess, g)).max()
+        lam = np.linalg.eigvalsh(hess * inv_sk[:, None] * inv_sk[None, :])[0]
+        theta[i], nit[i] = r.x, r.nit
+        ok[i] = (bool(r.success) or correction <= SCIPY_ACCEPT) and lam > stability_tol
+    return {"theta": theta, "converged_stable": ok, "nit": nit}
+
+
+def fused_report(
+    scene: Scene,
+    u: np.ndarray,
+    eq64: Equilibrium,
+    eqf: Equilibrium,
+    times: list[float],
+    med64: float,
+    first_call: float,
+    cfg: SolverBenchConfig,
+) -> dict[str, Any]:
+    """The fused kernel against today's torch path in the same run: rate, speed-up, agreement, latency."""
+    n = len(u)
+    med = statistics.median(times)
+    dth = (eqf.theta - eq64.theta).reshape(n, -1).abs().amax(-1)
+    lat: dict[str, float] = {}
+    for backend, count in (("fused", 50), ("torch", 5)):
+        ts = []
+        for i in range(min(count, n)):
+            ts.append(timed_solve(scene, u[i : i + 1], backend=backend)[1])
+        lat[backend] = 1e3 * statistics.median(ts)
+    return {
+        "times_s": times,
+        "median_s": med,
+        "eq_per_s": n / med,
+        "speedup_over_torch": med64 / med,
+        "max_abs_dtheta_vs_torch": float(dth.max()),
+        "same_status_rate": float((eqf.status == eq64.status).double().mean()),
+        "same_iterations_rate": float((eqf.iterations == eq64.iterations).double().mean()),
+        "converged_stable_rate": float((eqf.converged & eqf.stable).double().mean()),
+        "mean_iterations": float(eqf.iterations.double().mean()),
+        "us_per_sample_iteration": 1e6 * med / float(eqf.iterations.sum()),
+        "first_call_s": first_call,
+        "latency_ms": lat["fused"],
+        "torch_latency_ms": lat["torch"],
+        "latency_ratio": lat["torch"] / lat["fused"],
+    }
+
+
 # ---------------------------------------------------------------------------------------------- metrics
 def newton_correction(scene: Scene, theta: np.ndarray | torch.Tensor, u: np.ndarray) -> np.ndarray:
     """``max_i |(H⁻¹ ∇U)_i|`` (rad) at the given states, float64, batched (NaN where H is singular)."""
@@ -462,8 +586,13 @@ def bench_scene(name: str, index: int, cfg: SolverBenchConfig, echo: Echo = prin
     u = random_fields(scene, n, rng)
     n_sp = cfg.scipy_n_for(name)
     u_sp = u[:n_sp]
-    opts = SolverOptions(chunk_size=cfg.chunk_size)
-    kw: dict[str, Any] = {"chunk_size": cfg.chunk_size}
+    opts = SolverOptions(chunk_size=cfg.chunk_size, backend="torch")
+    kw: dict[str, Any] = {"chunk_size": cfg.chunk_size, "backend": "torch"}
+    has_fused = fused.supports(scene) is None and fused.available()
+    t_first = time.perf_counter()
+    if has_fused:  # loads the compiled kernels from numba's cache (compiles them on a fresh install)
+        scene.solve(u[:1], backend="fused")
+    first_call = time.perf_counter() - t_first
 
     # warm-up (first-call overheads: scene tensor cache, allocator, lazy imports)
     scene.solve(u[: min(64, n)], **kw)
@@ -478,11 +607,22 @@ def bench_scene(name: str, index: int, cfg: SolverBenchConfig, echo: Echo = prin
     tsp: list[float] = []
     tspd: list[float] = []
     tdir: list[float] = []
-    eq64 = eq32 = eqd = None
-    sp = spd = None
+    tfu: list[float] = []
+    tnp: list[float] = []
+    eq64 = eq32 = eqd = eqf = None
+    sp = spd = snp = None
+    dead_only = has_fused and not fused._model(scene).dense and fused._model(scene).geo[11].shape[0] == 0
+    n_np = cfg.scipy_n_for(name) if dead_only else 0
     for r in range(cfg.repeats):
         eq64, dt = timed_solve(scene, u, **kw)
         t64.append(dt)
+        if has_fused:
+            eqf, dt = timed_solve(scene, u, backend="fused")
+            tfu.append(dt)
+        if n_np:
+            t = time.perf_counter()
+            snp = scipy_numpy_solve(scene, u[:n_np])
+            tnp.append(time.perf_counter() - t)
         t = time.perf_counter()
         spd = scipy_solve(scene, u_sp, opts, cfg.scipy_maxiter, continuation=False)
         tspd.append(time.perf_counter() - t)
@@ -496,7 +636,9 @@ def bench_scene(name: str, index: int, cfg: SolverBenchConfig, echo: Echo = prin
             tdir.append(dt)
         echo(
             f"{name} repeat {r + 1}/{cfg.repeats}: torch f64 {t64[-1]:.2f} s ({n}), "
-            f"scipy direct {tspd[-1]:.2f} s and continuation {tsp[-1]:.2f} s ({n_sp}), "
+            + (f"fused {tfu[-1]:.3f} s, " if tfu else "")
+            + (f"scipy numpy {tnp[-1]:.2f} s ({n_np}), " if tnp else "")
+            + f"scipy direct {tspd[-1]:.2f} s and continuation {tsp[-1]:.2f} s ({n_sp}), "
             f"torch f32 {t32[-1]:.2f} s" + (f", direct {tdir[-1]:.2f} s" if tdir else "")
         )
     assert eq64 is not None and eq32 is not None and sp is not None and spd is not None
@@ -574,6 +716,25 @@ def bench_scene(name: str, index: int, cfg: SolverBenchConfig, echo: Echo = prin
             "probe": mem,
         },
     }
+    if eqf is not None:
+        out["fused"] = fused_report(scene, u, eq64, eqf, tfu, med64, first_call, cfg)
+    if snp is not None:
+        rate_np = n_np / statistics.median(tnp)
+        same = (
+            snp["converged_stable"]
+            & ok64[:n_np]
+            & (np.abs(snp["theta"] - eq64.theta[:n_np].reshape(n_np, -1).numpy()).max(-1) < BRANCH_TOL)
+        )
+        out["scipy_numpy"] = {
+            "n": n_np,
+            "times_s": tnp,
+            "eq_per_s": rate_np,
+            "converged_stable_rate": float(snp["converged_stable"].mean()),
+            "same_branch_as_default_rule": float(same.mean()),
+            "median_nit": float(np.median(snp["nit"])),
+            "torch_over_scipy_numpy": rate64 / rate_np,
+            "fused_over_scipy_numpy": out["fused"]["eq_per_s"] / rate_np if "fused" in out else float("nan"),
+        }
     if eqd is not None:
         okd = (eqd.converged & eqd.stable).numpy()
         th_d = eqd.theta[:n_sp].reshape(n_sp, -1).numpy()
@@ -616,29 +777,28 @@ def scaling_sweep(name: str, index: int, cfg: SolverBenchConfig, echo: Echo = pr
     rows = []
     for n_joints in cfg.sweep_n_joints:
         scene = base.with_robot(n_joints=int(n_joints))
-        scene.solve(u[: min(32, len(u))])
-        times, eq = [], None
-        for _ in range(cfg.repeats):
-            eq, dt = timed_solve(scene, u)
-            times.append(dt)
-        assert eq is not None
-        med = statistics.median(times)
-        iters = float(eq.iterations.double().mean())
-        rows.append(
-            {
-                "scene": name,
-                "n_joints": int(n_joints),
-                "n": len(u),
-                "eq_per_s": len(u) / med,
-                "mean_iterations": iters,
-                "us_per_sample_iteration": 1e6 * med / (len(u) * max(iters, 1e-300)),
-                "converged_stable_rate": float((eq.converged & eq.stable).double().mean()),
-            }
-        )
-        echo(
-            f"{name} N={n_joints}: {rows[-1]['eq_per_s']:.0f} eq/s, {iters:.1f} iterations, "
-            f"{rows[-1]['us_per_sample_iteration']:.1f} µs per sample-iteration"
-        )
+        backends = ["torch"] + (["fused"] if fused.supports(scene) is None and fused.available() else [])
+        row: dict[str, Any] = {"scene": name, "n_joints": int(n_joints), "n": len(u)}
+        for backend in backends:
+            scene.solve(u[: min(32, len(u))], backend=backend)
+            times, eq = [], None
+            for _ in range(cfg.repeats):
+                eq, dt = timed_solve(scene, u, backend=backend)
+                times.append(dt)
+            assert eq is not None
+            med = statistics.median(times)
+            iters = float(eq.iterations.double().mean())
+            prefix = "" if backend == "torch" else "fused_"
+            row[prefix + "eq_per_s"] = len(u) / med
+            row[prefix + "mean_iterations"] = iters
+            row[prefix + "us_per_sample_iteration"] = 1e6 * med / (len(u) * max(iters, 1e-300))
+            row[prefix + "converged_stable_rate"] = float((eq.converged & eq.stable).double().mean())
+            echo(
+                f"{name} N={n_joints} {backend}: {row[prefix + 'eq_per_s']:.0f} eq/s, "
+                f"{iters:.1f} iterations, "
+                f"{row[prefix + 'us_per_sample_iteration']:.2f} µs per sample-iteration"
+            )
+        rows.append(row)
     return rows
 
 
@@ -646,8 +806,9 @@ def sweep_markdown(rows: Sequence[Mapping[str, Any]], reference: float | None) -
     """Table of :func:`scaling_sweep` rows (rate relative to ``reference`` eq/s at N = 20, when given)."""
     lines = [
         "| scene | N | eq/s | vs mag3_planar | Newton iterations | µs per sample-iteration |"
-        " growth from the first N | conv+stable |",
-        "|---|---|---|---|---|---|---|---|",
+        " growth from the first N | conv+stable | fused eq/s | fused µs per sample-iteration |"
+        " fused growth |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     first = {r["scene"]: r for r in rows if r["n_joints"] == min(x["n_joints"] for x in rows)}
     for r in rows:
@@ -657,7 +818,13 @@ def sweep_markdown(rows: Sequence[Mapping[str, Any]], reference: float | None) -
         lines.append(
             f"| {r['scene']} | {r['n_joints']} | {r['eq_per_s']:.0f} | {rel} | {r['mean_iterations']:.1f} | "
             f"{r['us_per_sample_iteration']:.1f} | {growth:.2f}× (N ×{r['n_joints'] / f0['n_joints']:g}) | "
-            f"{pct(r['converged_stable_rate'])} |"
+            f"{pct(r['converged_stable_rate'])} | "
+            + (
+                f"{r['fused_eq_per_s']:.0f} | {r['fused_us_per_sample_iteration']:.2f} | "
+                f"{r['fused_us_per_sample_iteration'] / f0['fused_us_per_sample_iteration']:.2f}× |"
+                if "fused_eq_per_s" in r and "fused_eq_per_s" in f0
+                else "— | — | — |"
+            )
         )
     return "\n".join(lines)
 
@@ -772,6 +939,49 @@ def markdown(
             f32,
         ),
     ]
+    fused_rows = []
+    for r in results:
+        if "fused" not in r:
+            continue
+        fu, t, snp = r["fused"], r["torch_f64"], r.get("scipy_numpy")
+        fused_rows.append(
+            [
+                r["scene"],
+                f"{t['eq_per_s']:.0f}",
+                f"{fu['eq_per_s']:.0f}",
+                f"**{fu['speedup_over_torch']:.1f}×**",
+                sci(fu["max_abs_dtheta_vs_torch"]),
+                pct(fu["same_status_rate"]),
+                f"{fu['mean_iterations']:.1f} / {fu['us_per_sample_iteration']:.2f}",
+                f"{fu['latency_ms']:.2f} / {fu['torch_latency_ms']:.1f} ({fu['latency_ratio']:.0f}×)",
+                f"{snp['eq_per_s']:.0f} ({snp['n']})" if snp else "n/a",
+                f"**{snp['fused_over_scipy_numpy']:.0f}×** / {snp['torch_over_scipy_numpy']:.1f}×"
+                if snp
+                else "n/a",
+                pct(snp["same_branch_as_default_rule"]) if snp else "n/a",
+                f"{fu['first_call_s']:.2f}",
+            ]
+        )
+    if fused_rows:
+        lines += [
+            "",
+            'Fused kernel (`backend="fused"`, numba, one sample at a time) against today\'s batched torch '
+            "path "
+            '(`backend="torch"`) on the same batch in the same run, and against per-sample scipy '
+            "`trust-exact` on a numpy energy, gradient and Hessian of the same chain (solved directly from "
+            f"rest, gtol {SCIPY_DIRECT_GTOL:g}; scenes with dead loads only). Latency: median of "
+            "single-sample "
+            "solves.",
+            "",
+            markdown_table(
+                "scene | torch eq/s | fused eq/s | fused / torch | max abs dθ fused−torch (rad) | "
+                "same status | fused iterations / µs per sample-iteration | latency fused / torch ms | "
+                "scipy-numpy eq/s (n) | "
+                "fused / scipy-numpy, torch / scipy-numpy | scipy-numpy on the default rule's branch | "
+                "first fused call (s)".split(" | "),
+                fused_rows,
+            ),
+        ]
     if direct:
         lines += [
             "",

@@ -538,8 +538,9 @@ def _negative_curvature_step(theta, mu, k, inv_sk, eps, dense, ws, step, tmp):  
 
 
 @_jit
-def _newton(theta, ui, tol, max_iter, geo, dense, ws, eps, max_step, stab_tol, rhs_mode, target, u_off,
-            tangent):  # type: ignore[no-untyped-def]
+def _newton(
+    theta, ui, tol, max_iter, geo, dense, ws, eps, max_step, stab_tol, rhs_mode, target, u_off, tangent
+):  # type: ignore[no-untyped-def]
     """Damped Newton from ``theta`` (updated in place) as :func:`morphnet.physics.equilibrium.newton` does
     for one sample. ``rhs_mode`` 0: no tangent, 1: elastic rhs ``K(θ − θ̄)/target``, 2: ``g(θ, u_off)/target``.
     Returns ``(iterations, converged, failed)``; ``tangent`` gets ``H⁻¹ rhs`` at convergence."""
@@ -686,11 +687,36 @@ def _sturm_min(s, k):  # type: ignore[no-untyped-def]
 
 
 @_jit
-def _solve_batch(geo, dense, ua, ub, uc, level_act, level_fix, theta0, warm, continuation, has_fixed,
-                 fopts, iopts, theta_out, iters_out, status_out, energy_out, resid_out, eig_out):  # type: ignore[no-untyped-def]
+def _solve_batch(
+    geo,
+    dense,
+    ua,
+    ub,
+    uc,
+    level_act,
+    level_fix,
+    theta0,
+    warm,
+    continuation,
+    has_fixed,
+    fopts,
+    iopts,
+    theta_out,
+    iters_out,
+    status_out,
+    energy_out,
+    resid_out,
+    eig_out,
+):  # type: ignore[no-untyped-def]
     """The default rule (or a direct / warm-started solve) for each sample of the batch, one at a time."""
     tol, step_tol, max_step, min_substep, stab_tol, step_load, eps = (
-        fopts[0], fopts[1], fopts[2], fopts[3], fopts[4], fopts[5], fopts[6]
+        fopts[0],
+        fopts[1],
+        fopts[2],
+        fopts[3],
+        fopts[4],
+        fopts[5],
+        fopts[6],
     )
     steps, max_iter, step_max_iter = iopts[0], iopts[1], iopts[2]
     k, rest = geo[1], geo[2]
@@ -760,8 +786,22 @@ def _solve_batch(geo, dense, ua, ub, uc, level_act, level_fix, theta0, warm, con
                     fac = limit / size if size > limit else 1.0
                     for i in range(n):
                         start[i] = theta[i] + start[i] * fac
-                    it, conv, _f = _newton(start, ui, tl, step_max_iter, geo, dense, ws, eps, max_step,
-                                           stab_tol, rhs_mode, target, u_off, new_tangent)
+                    it, conv, _f = _newton(
+                        start,
+                        ui,
+                        tl,
+                        step_max_iter,
+                        geo,
+                        dense,
+                        ws,
+                        eps,
+                        max_step,
+                        stab_tol,
+                        rhs_mode,
+                        target,
+                        u_off,
+                        new_tangent,
+                    )
                     iters += it
                     mm = 0.0
                     pp = 0.0
@@ -797,8 +837,9 @@ def _solve_batch(geo, dense, ua, ub, uc, level_act, level_fix, theta0, warm, con
         for a in range(n_u):
             ui[a] = ua[b, a] + ub[b, a] + uc[b, a]
         if not converged:
-            it, conv, fl = _newton(theta, ui, tol, max_iter, geo, dense, ws, eps, max_step, stab_tol, 0, 1.0,
-                                   u_off, new_tangent)
+            it, conv, fl = _newton(
+                theta, ui, tol, max_iter, geo, dense, ws, eps, max_step, stab_tol, 0, 1.0, u_off, new_tangent
+            )
             iters += it
             converged = conv
             failed = fl
@@ -852,7 +893,9 @@ class FusedResult:
     min_eigenvalue: np.ndarray
 
 
-def solve_fused(scene: Scene, u: torch.Tensor, theta0: torch.Tensor | None, opts: SolverOptions) -> FusedResult:
+def solve_fused(
+    scene: Scene, u: torch.Tensor, theta0: torch.Tensor | None, opts: SolverOptions
+) -> FusedResult:
     """The solve of :func:`morphnet.physics.equilibrium.solve` for actuations ``u (B, n_u)`` (checked), in
     the fused kernel (``supports(scene)`` must be None)."""
     assert opts.tol is not None
@@ -863,9 +906,7 @@ def solve_fused(scene: Scene, u: torch.Tensor, theta0: torch.Tensor | None, opts
     ub = scene.internal_actuation(u64, lam=1.0, fixed=0.0) - ua
     uc = scene.internal_actuation(u64, lam=0.0, fixed=1.0) - ua
     level_act = scene.intensity(u64).numpy()
-    level_fix = (
-        scene.intensity(u64, fixed=True).numpy() if scene.has_fixed_loads else np.zeros(b)
-    )
+    level_fix = scene.intensity(u64, fixed=True).numpy() if scene.has_fixed_loads else np.zeros(b)
     n = scene.n_joints
     warm = theta0 is not None
     th0 = (
