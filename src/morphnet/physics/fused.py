@@ -481,40 +481,138 @@ def _dense_hessian(k, dense, ws, out):  # type: ignore[no-untyped-def]
 
 
 @_jit
-def _negative_curvature_step(theta, mu, k, inv_sk, eps, dense, ws, step, tmp):  # type: ignore[no-untyped-def]
-    """Shifted eigen-step of an indefinite sample (``step`` filled) and ``λ_min(Ĥ)``: see
-    :func:`morphnet.physics.equilibrium._negative_curvature_step`."""
+def _tridiagonal_min(a):  # type: ignore[no-untyped-def]
+    """Smallest eigenvalue of the symmetric ``a (n, n)`` (overwritten): Householder reduction to a
+    tridiagonal matrix, then bisection on its Sturm counts inside the Gershgorin bracket."""
+    n = a.shape[0]
+    d = np.empty(n)
+    e = np.zeros(n)
+    v = np.empty(n)
+    w = np.empty(n)
+    for c in range(n - 2):
+        norm = 0.0
+        for i in range(c + 1, n):
+            norm += a[i, c] * a[i, c]
+        norm = math.sqrt(norm)
+        alpha = -norm if a[c + 1, c] >= 0 else norm
+        d[c] = a[c, c]
+        e[c] = alpha
+        vn = 0.0
+        for i in range(c + 1, n):
+            v[i] = a[i, c]
+        v[c + 1] -= alpha
+        for i in range(c + 1, n):
+            vn += v[i] * v[i]
+        if vn == 0.0:
+            e[c] = a[c + 1, c]
+            continue
+        vn = math.sqrt(vn)
+        for i in range(c + 1, n):
+            v[i] /= vn
+        vp = 0.0
+        for i in range(c + 1, n):
+            acc = 0.0
+            for j in range(c + 1, n):
+                acc += a[i, j] * v[j]
+            w[i] = acc
+            vp += v[i] * acc
+        for i in range(c + 1, n):
+            w[i] = 2.0 * (w[i] - vp * v[i])
+        for i in range(c + 1, n):
+            for j in range(c + 1, n):
+                a[i, j] -= v[i] * w[j] + w[i] * v[j]
+    if n >= 2:
+        d[n - 2] = a[n - 2, n - 2]
+        e[n - 2] = a[n - 1, n - 2]
+    d[n - 1] = a[n - 1, n - 1]
+    lo = math.inf
+    hi = math.inf
+    for i in range(n):
+        r = abs(e[i]) + (abs(e[i - 1]) if i > 0 else 0.0)
+        lo = min(lo, d[i] - r)
+        hi = min(hi, d[i])
+    for _ in range(200):
+        if hi - lo <= 2e-16 * max(1.0, abs(lo) + abs(hi)):
+            break
+        mid = 0.5 * (lo + hi)
+        q = d[0] - mid
+        below = q < 0
+        i = 1
+        while i < n and not below:
+            q = d[i] - mid - e[i - 1] * e[i - 1] / q
+            below = q < 0
+            i += 1
+        if below:
+            hi = mid
+        else:
+            lo = mid
+    return 0.5 * (lo + hi)
+
+
+@_jit
+def _scaled_min_eigenvalue(k, dense, ws):  # type: ignore[no-untyped-def]
+    """``λ_min(K^{-1/2} H K^{-1/2})`` of the last evaluated Hessian: Sturm bisection on the chain form's
+    pivots, or the tridiagonal reduction of the dense form."""
+    if not dense:
+        return _sturm_min(ws[10], k)
     n = k.shape[0]
-    grad = ws[9]
     hs = np.empty((n, n))
     _dense_hessian(k, dense, ws, hs)
     for i in range(n):
         for j in range(n):
-            hs[i, j] = hs[i, j] * inv_sk[i] * inv_sk[j]
-    lam, vec = np.linalg.eigh(hs)
-    l0 = lam[0]
+            hs[i, j] = hs[i, j] / math.sqrt(k[i]) / math.sqrt(k[j])
+    return _tridiagonal_min(hs)
+
+
+@_jit
+def _negative_curvature_step(theta, mu, k, inv_sk, eps, dense, ws, step, tmp):  # type: ignore[no-untyped-def]
+    """The step of :func:`morphnet.physics.equilibrium._negative_curvature_step` for an indefinite sample
+    (``step`` filled), and ``λ_min(Ĥ)``, without a full eigendecomposition: the shifted Newton step
+    ``−V (Λ + σ)⁻¹ Vᵀ ĝ`` is ``−(H + σK)⁻¹ g`` (one structured solve), and only the lowest pair is
+    needed — ``λ_min`` by bisection, its eigenvector by inverse iteration with ``H − μK``, ``μ`` just
+    below ``λ_min`` (positive definite, so the same solve)."""
+    n = k.shape[0]
+    grad = ws[9]
+    l0 = _scaled_min_eigenvalue(k, dense, ws)
     shift = max(mu, -l0 + max(0.1 * abs(l0), 1e-3))
-    gv = 0.0
+    rhs = np.empty(n)
+    vec = np.empty(n)
+    y = np.empty(n)
     for i in range(n):
-        step[i] = 0.0
-    for c in range(n):
-        coeff = 0.0
+        rhs[i] = -grad[i]
+    _solve_shifted(rhs, shift, k, dense, ws, step, tmp)
+    # inverse iteration in the scaled variables: v ← K^{1/2} (H − μK)⁻¹ K^{1/2} v
+    delta = 1e-8 * max(1.0, abs(l0))
+    for i in range(n):
+        vec[i] = 1.0 + 0.01 * i
+    rounds = 0
+    while rounds < 4:
         for i in range(n):
-            coeff += vec[i, c] * (grad[i] * inv_sk[i])
-        w = coeff / (lam[c] + shift)
-        if c == 0:
-            gv = coeff
+            rhs[i] = vec[i] / inv_sk[i]
+        if not _solve_shifted(rhs, -(l0 - delta), k, dense, ws, y, tmp):
+            delta *= 16.0
+            if delta > 1.0 + abs(l0):
+                break
+            continue
+        norm = 0.0
         for i in range(n):
-            step[i] -= vec[i, c] * w
+            vec[i] = y[i] / inv_sk[i]
+            norm += vec[i] * vec[i]
+        norm = math.sqrt(norm)
+        for i in range(n):
+            vec[i] /= norm
+        rounds += 1
     big = 0.0
     pref = 0.0
     terms = 0.0
     vmax = 0.0
     first = 0.0
     big_v = -1.0
+    gv = 0.0
     for i in range(n):
-        big = max(big, abs(step[i] * inv_sk[i]))
-        v = vec[i, 0]
+        big = max(big, abs(step[i]))
+        v = vec[i]
+        gv += v * (grad[i] * inv_sk[i])
         pref += v * inv_sk[i]
         terms += (abs(theta[i]) / inv_sk[i] + abs(grad[i] * inv_sk[i])) * abs(v)
         vmax = max(vmax, abs(v * inv_sk[i]))
@@ -531,9 +629,7 @@ def _negative_curvature_step(theta, mu, k, inv_sk, eps, dense, ws, step, tmp):  
     if big < 0.1:
         radius = 0.1 / vmax
         for i in range(n):
-            step[i] += sign * radius * vec[i, 0]
-    for i in range(n):
-        step[i] *= inv_sk[i]
+            step[i] += sign * radius * vec[i] * inv_sk[i]
     return l0
 
 
@@ -847,15 +943,7 @@ def _solve_batch(
         finite = _finite(energy, n, 2, dense, ws)
         lmin = math.nan
         if finite:
-            if dense:
-                hs = np.empty((n, n))
-                _dense_hessian(k, dense, ws, hs)
-                for i in range(n):
-                    for j in range(n):
-                        hs[i, j] = hs[i, j] / math.sqrt(k[i]) / math.sqrt(k[j])
-                lmin = np.linalg.eigvalsh(hs)[0]
-            else:
-                lmin = _sturm_min(ws[10], k)
+            lmin = _scaled_min_eigenvalue(k, dense, ws)
         stable = finite and lmin > stab_tol
         for i in range(n):
             if not math.isfinite(theta[i]):
