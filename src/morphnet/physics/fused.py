@@ -184,6 +184,12 @@ def _workspace(n, n_p, n_v, n_d):  # type: ignore[no-untyped-def]
         np.empty((n, n)),  # dense Hessian
         np.empty((n_d, 2, 2)),  # dipole Qyy
         np.empty((n_d, 2, 2)),  # dipole Qym
+        np.empty(n),  # 14: Newton step
+        np.empty(n),  # 15: trial state
+        np.empty(n),  # 16: right-hand side
+        np.empty((n, n + 4)),  # 17: factor / sweep scratch
+        np.empty(n),  # 18: saved gradient or s
+        np.empty(n),  # 19: 1/√K
     )
 
 
@@ -192,7 +198,7 @@ def _evaluate(theta, ui, order, geo, dense, ws):  # type: ignore[no-untyped-def]
     """Energy of ``theta (N,)`` at internal actuation ``ui``; ``order ≥ 1`` fills the gradient ``ws[9]``,
     ``order 2`` also ``s`` (``ws[10]``, chain form) or the dense Hessian ``ws[11]``. Returns the energy."""
     ll, k, rest, pl, po, vl, vb, fc, hc, dip, consts, tw, tspan, trx, tcol, tsc = geo
-    cs, sn, px, pz, y, f, m, h, per, grad, s, hd, qyy, qym = ws
+    cs, sn, px, pz, y, f, m, h, per, grad, s, hd, qyy, qym = ws[:14]
     n = k.shape[0]
     n_p = pl.shape[0]
     n_v = vl.shape[0]
@@ -643,13 +649,7 @@ def _newton(
     k, rest = geo[1], geo[2]
     n = k.shape[0]
     grad = ws[9]
-    inv_sk = np.empty(n)
-    for i in range(n):
-        inv_sk[i] = 1.0 / math.sqrt(k[i])
-    dth = np.empty(n)
-    trial = np.empty(n)
-    rhs = np.empty(n)
-    tmp = np.empty((n, n + 4))
+    dth, trial, rhs, tmp, inv_sk = ws[14], ws[15], ws[16], ws[17], ws[19]
     mu = 0.0
     it = 0
     for _ in range(max_iter):
@@ -714,7 +714,8 @@ def _newton(
                         rhs[i] = k[i] * (theta[i] - rest[i]) / target
                 # the Hessian of this iteration, the gradient of the new state at u_off (2)
                 if rhs_mode == 2:  # order 1 overwrites s, not the dense Hessian
-                    s_save = ws[10].copy()
+                    s_save = ws[18]
+                    s_save[:] = ws[10]
                     _evaluate(theta, u_off, 1, geo, dense, ws)
                     for i in range(n):
                         rhs[i] = grad[i] / target
@@ -732,10 +733,9 @@ def _initial_tangent(theta, u0, u1, geo, dense, ws, out):  # type: ignore[no-unt
     """``dθ/dλ = −H⁻¹ ∂g/∂λ`` at the start of a ramp stage (zero where ``H`` is not positive definite)."""
     k = geo[1]
     n = k.shape[0]
-    rhs = np.empty(n)
-    tmp = np.empty((n, n + 4))
+    rhs, tmp, g1 = ws[16], ws[17], ws[18]
     _evaluate(theta, u1, 1, geo, dense, ws)
-    g1 = ws[9].copy()
+    g1[:] = ws[9]
     _evaluate(theta, u0, 2, geo, dense, ws)
     for i in range(n):
         rhs[i] = ws[9][i] - g1[i]
@@ -819,6 +819,8 @@ def _solve_batch(
     n = k.shape[0]
     n_u = ua.shape[1]
     ws = _workspace(n, geo[3].shape[0], geo[5].shape[0], geo[9].shape[0])
+    for i in range(n):
+        ws[19][i] = 1.0 / math.sqrt(k[i])
     theta = np.empty(n)
     start = np.empty(n)
     tangent = np.empty(n)
