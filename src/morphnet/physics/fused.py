@@ -194,6 +194,33 @@ def _workspace(n, n_p, n_v, n_d):  # type: ignore[no-untyped-def]
 
 
 @_jit
+def _cos_sin(x):  # type: ignore[no-untyped-def]
+    """``(cos x, sin x)``: Taylor polynomials to the rounding level for ``|x| ≤ 0.8`` (a joint's angle;
+    several times cheaper than the library's calls), the library beyond."""
+    if abs(x) > 0.8:
+        return math.cos(x), math.sin(x)
+    x2 = x * x
+    s = 1.0 / 1307674368000.0
+    s = 1.0 / 6227020800.0 - x2 * s
+    s = 1.0 / 39916800.0 - x2 * s
+    s = 1.0 / 362880.0 - x2 * s
+    s = 1.0 / 5040.0 - x2 * s
+    s = 1.0 / 120.0 - x2 * s
+    s = 1.0 / 6.0 - x2 * s
+    s = x - x * x2 * s
+    c = 1.0 / 20922789888000.0
+    c = 1.0 / 87178291200.0 - x2 * c
+    c = 1.0 / 479001600.0 - x2 * c
+    c = 1.0 / 3628800.0 - x2 * c
+    c = 1.0 / 40320.0 - x2 * c
+    c = 1.0 / 720.0 - x2 * c
+    c = 1.0 / 24.0 - x2 * c
+    c = 0.5 - x2 * c
+    c = 1.0 - x2 * c
+    return c, s
+
+
+@_jit
 def _evaluate(theta, ui, order, geo, dense, ws):  # type: ignore[no-untyped-def]
     """Energy of ``theta (N,)`` at internal actuation ``ui``; ``order ≥ 1`` fills the gradient ``ws[9]``,
     ``order 2`` also ``s`` (``ws[10]``, chain form) or the dense Hessian ``ws[11]``. Returns the energy."""
@@ -203,14 +230,14 @@ def _evaluate(theta, ui, order, geo, dense, ws):  # type: ignore[no-untyped-def]
     n_p = pl.shape[0]
     n_v = vl.shape[0]
     n_u = ui.shape[0]
-    phi = 0.0
     px[0] = 0.0
     pz[0] = 0.0
-    for j in range(n + 1):
-        if j > 0:
-            phi += theta[j - 1]
-        cs[j] = math.cos(phi)
-        sn[j] = math.sin(phi)
+    cs[0] = 1.0
+    sn[0] = 0.0
+    for j in range(1, n + 1):  # φ_j = φ_{j−1} + θ_j by the angle-addition formulas
+        ct, st = _cos_sin(theta[j - 1])
+        cs[j] = cs[j - 1] * ct - sn[j - 1] * st
+        sn[j] = sn[j - 1] * ct + cs[j - 1] * st
     accx = 0.0
     accz = 0.0
     for j in range(n + 1):
