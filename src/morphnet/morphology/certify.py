@@ -294,7 +294,9 @@ def _transfer(scene: Scene, other: Scene, theta: Tensor, warm: np.ndarray) -> Te
     h = torch.as_tensor(_spans(scene.discretisation) / scene.length, dtype=dtype, device=device)
     h_o = torch.as_tensor(_spans(other.discretisation) / other.length, dtype=dtype, device=device)
     w = torch.as_tensor(warm, dtype=dtype, device=device)
-    return torch.einsum("cn,bnd->bcd", w, theta / h[None, :, None]) * h_o[None, :, None]
+    # a broadcast product-sum, not einsum: its BLAS kernel rounds differently with the batch size
+    curvature = theta / h[None, :, None]
+    return (w[None, :, :, None] * curvature[:, None, :, :]).sum(2) * h_o[None, :, None]
 
 
 def transfer(scene: Scene, other: Scene, theta: Tensor) -> Tensor:
