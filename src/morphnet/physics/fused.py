@@ -428,7 +428,7 @@ def _solve_shifted(rhs, shift, k, dense, ws, x, tmp):  # type: ignore[no-untyped
     if not dense:
         # tridiagonal: diag_i = st_i + st_{i+1} + σ_i, off_i = −st_{i+1}, rhs_i − rhs_{i+1}
         pd = True
-        piv_prev = 0.0
+        inv_prev = 0.0
         for i in range(n):
             st = k[i] + shift * k[i]
             nxt = k[i + 1] + shift * k[i + 1] if i + 1 < n else 0.0
@@ -439,20 +439,20 @@ def _solve_shifted(rhs, shift, k, dense, ws, x, tmp):  # type: ignore[no-untyped
                 piv = dg
                 yv = ci
             else:
-                off = -(k[i] + shift * k[i])
-                ratio = off / piv_prev
+                off = -st
+                ratio = off * inv_prev
                 tmp[i - 1, 0] = ratio
                 piv = dg - ratio * off
                 yv = ci - ratio * tmp[i - 1, 2]
-            tmp[i, 1] = piv
-            tmp[i, 2] = yv
             if not piv > 0:
                 pd = False
-            piv_prev = piv
-        z_next = tmp[n - 1, 2] / tmp[n - 1, 1]
+            inv_prev = 1.0 / piv  # one division per pivot
+            tmp[i, 1] = inv_prev
+            tmp[i, 2] = yv
+        z_next = tmp[n - 1, 2] * tmp[n - 1, 1]
         tmp[n - 1, 3] = z_next
         for i in range(n - 2, -1, -1):
-            z_next = tmp[i, 2] / tmp[i, 1] - tmp[i, 0] * z_next
+            z_next = tmp[i, 2] * tmp[i, 1] - tmp[i, 0] * z_next
             tmp[i, 3] = z_next
         x[0] = tmp[0, 3]
         for i in range(1, n):
