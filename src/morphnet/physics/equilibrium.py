@@ -555,10 +555,18 @@ def _fused_backend(scene: Scene, opts: SolverOptions) -> bool:
 
 def _solve_fused(scene: Scene, u: Tensor, theta0: Tensor | None, opts: SolverOptions) -> Equilibrium:
     res = fused.solve_fused(scene, u, theta0, opts)
-    kw: dict[str, Any] = {"dtype": opts.dtype, "device": u.device}
-    theta = torch.as_tensor(res.theta, **kw).reshape(u.shape[0], scene.n_joints, scene.dof)
-    status = torch.as_tensor(res.status, device=u.device)
-    min_eig = torch.as_tensor(res.min_eigenvalue, **kw)
+
+    def tensor(x: np.ndarray) -> Tensor:
+        t = torch.from_numpy(x)
+        return (
+            t
+            if t.dtype == torch.float64 and u.device.type == "cpu" and opts.dtype == t.dtype
+            else t.to(dtype=opts.dtype if t.is_floating_point() else t.dtype, device=u.device)
+        )
+
+    theta = tensor(res.theta).reshape(u.shape[0], scene.n_joints, scene.dof)
+    status = tensor(res.status)
+    min_eig = tensor(res.min_eigenvalue)
     stable = (min_eig > opts.stability_tol) & (status != int(Status.FAILED))
     pose = scene.pose(theta)
     return Equilibrium(
@@ -566,9 +574,9 @@ def _solve_fused(scene: Scene, u: Tensor, theta0: Tensor | None, opts: SolverOpt
         frames=pose.frames,
         positions=pose.points * scene.length,
         tangents=pose.tangents,
-        energy=torch.as_tensor(res.energy, **kw) * scene.energy_scale,
-        residual=torch.as_tensor(res.residual, **kw),
-        iterations=torch.as_tensor(res.iterations, device=u.device),
+        energy=tensor(res.energy) * scene.energy_scale,
+        residual=tensor(res.residual),
+        iterations=tensor(res.iterations),
         converged=status == int(Status.CONVERGED),
         stable=stable,
         min_eigenvalue=min_eig,

@@ -81,7 +81,13 @@ class _Model:
 
 
 def supports(scene: Scene) -> str | None:
-    """None when the fused kernel covers ``scene``, else the reason it does not."""
+    """None when the fused kernel covers ``scene``, else the reason it does not (kept on the scene)."""
+    if not hasattr(scene, "_fused_support"):
+        scene._fused_support = _support(scene)  # type: ignore[attr-defined]
+    return scene._fused_support  # type: ignore[attr-defined]
+
+
+def _support(scene: Scene) -> str | None:
     from morphnet.physics.loads.field import DipoleField, UniformField
     from morphnet.physics.loads.gravity import Gravity
     from morphnet.physics.loads.tendon import Tendon
@@ -1019,9 +1025,11 @@ def solve_fused(
     model = _model(scene)
     u64 = u.detach().to(device="cpu", dtype=torch.float64)
     b = u64.shape[0]
-    ua = scene.internal_actuation(u64, lam=0.0, fixed=0.0)
-    ub = scene.internal_actuation(u64, lam=1.0, fixed=0.0) - ua
-    uc = scene.internal_actuation(u64, lam=0.0, fixed=1.0) - ua
+    # the ramps are linear: u_int(λ, f) = ua + λ ub + f uc, from one call on the three corners
+    corner = torch.tensor([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]], dtype=torch.float64).repeat_interleave(b, 0)
+    both = scene.internal_actuation(u64.repeat(3, 1), lam=corner[:, 0], fixed=corner[:, 1])
+    ua = both[:b]
+    ub, uc = both[b : 2 * b] - ua, both[2 * b :] - ua
     level_act = scene.intensity(u64).numpy()
     level_fix = scene.intensity(u64, fixed=True).numpy() if scene.has_fixed_loads else np.zeros(b)
     n = scene.n_joints
