@@ -95,7 +95,8 @@ class SolverOptions:
         backend: ``"torch"`` (the batched reference path), ``"fused"`` (the per-sample compiled kernel of
             :mod:`morphnet.physics.fused`: CPU, the scenes :func:`~morphnet.physics.fused.supports` covers;
             float32 is computed in float64 with float32's tolerances) or ``"auto"``: fused for CPU float64
-            solves of a covered scene when numba is importable, else torch.
+            solves of a covered scene when numba is importable (EPM scenes up to
+            :data:`~morphnet.physics.fused.DENSE_JOINTS_MAX` joints), else torch.
     """
 
     method: str = "continuation"
@@ -550,6 +551,8 @@ def _fused_backend(scene: Scene, opts: SolverOptions) -> bool:
         if reason is not None or not cpu:
             raise ValueError(f"backend='fused' does not cover this solve: {reason or 'a CUDA device'}")
         return fused.available()
+    if reason is None and fused.dense_form(scene) and scene.n_joints > fused.DENSE_JOINTS_MAX:
+        return False  # the kernel's dense O(N³) system loses to the O(N) semiseparable sweeps here
     return reason is None and cpu and opts.dtype == torch.float64 and fused.available()
 
 

@@ -37,7 +37,15 @@ if TYPE_CHECKING:
     from morphnet.physics.equilibrium import SolverOptions
     from morphnet.physics.scene import Scene
 
-__all__ = ["FusedResult", "available", "evaluate_fused", "solve_fused", "supports"]
+__all__ = [
+    "DENSE_JOINTS_MAX",
+    "FusedResult",
+    "available",
+    "dense_form",
+    "evaluate_fused",
+    "solve_fused",
+    "supports",
+]
 
 try:  # numba is a dependency; a broken or missing install falls back to the torch path
     import numba as _numba
@@ -102,6 +110,17 @@ def _support(scene: Scene) -> str | None:
         if not isinstance(load, UniformField | TipForce | Gravity | DipoleField | Tendon):
             return f"load {type(load).__name__}"
     return None
+
+
+DENSE_JOINTS_MAX = 96
+"""Most joints for which ``backend="auto"`` takes the fused path on a scene with a coupled load (an EPM):
+the kernel factors that system densely (O(N³)), the torch path by O(N) sweeps; measured on epm_planar the
+fused path was 5.8× faster at N = 40, 1.2× at N = 80 and 0.85× at N = 160."""
+
+
+def dense_form(scene: Scene) -> bool:
+    """Whether the kernel's Newton system for ``scene`` is dense (a coupled load: point dipoles)."""
+    return _model(scene).dense
 
 
 def _model(scene: Scene) -> _Model:
