@@ -176,3 +176,12 @@ def test_missing_numba_falls_back_with_one_warning(monkeypatch: pytest.MonkeyPat
     assert "\n" not in str(caught[0].message)
     for eq in (a, b):
         assert torch.equal(eq.theta, ref.theta)
+
+
+def test_returned_kinematics_match_the_torch_pose() -> None:
+    scene = Scene.from_config("mag3_planar_gravity")
+    eq = solve(scene, _actuation(scene, 16), backend="fused")
+    pose = scene.pose(eq.theta)
+    assert torch.allclose(eq.frames, pose.frames, atol=1e-14, rtol=0)
+    assert torch.allclose(eq.tangents, pose.tangents, atol=1e-14, rtol=0)
+    assert torch.allclose(eq.positions, pose.points * scene.length, atol=1e-14 * scene.length, rtol=0)

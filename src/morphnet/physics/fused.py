@@ -855,6 +855,7 @@ def _solve_batch(
     energy_out,
     resid_out,
     eig_out,
+    kin_out,
 ):  # type: ignore[no-untyped-def]
     """The default rule (or a direct / warm-started solve) for each sample of the batch, one at a time."""
     tol, step_tol, max_step, min_substep, stab_tol, step_load, eps = (
@@ -1019,13 +1020,21 @@ def _solve_batch(
         energy_out[b] = energy
         resid_out[b] = math.sqrt(r2)
         eig_out[b] = lmin
+        for j in range(n + 2):  # the final state's kinematics: cos φ, sin φ, link end points
+            if j < n + 1:
+                kin_out[b, 0, j] = ws[0][j]
+                kin_out[b, 1, j] = ws[1][j]
+            kin_out[b, 2, j] = ws[2][j]
+            kin_out[b, 3, j] = ws[3][j]
 
 
 # --------------------------------------------------------------------------------------------- python side
 @dataclass
 class FusedResult:
     """Per-sample outputs of :func:`solve_fused` (numpy, float64): ``theta (B, N)``, ``iterations``,
-    ``status``, non-dimensional ``energy``, ``residual`` and ``min_eigenvalue`` ``(B,)``."""
+    ``status``, non-dimensional ``energy``, ``residual`` and ``min_eigenvalue`` ``(B,)``, and the
+    kinematics of the returned states ``(B, 4, N + 2)``: ``cos φ``, ``sin φ`` of the links (first ``N + 1``
+    entries) and the ``x``, ``z`` of the link end points (units of L)."""
 
     theta: np.ndarray
     iterations: np.ndarray
@@ -1033,6 +1042,7 @@ class FusedResult:
     energy: np.ndarray
     residual: np.ndarray
     min_eigenvalue: np.ndarray
+    kinematics: np.ndarray
 
 
 def solve_fused(
@@ -1070,6 +1080,7 @@ def solve_fused(
         energy=np.empty(b),
         residual=np.empty(b),
         min_eigenvalue=np.empty(b),
+        kinematics=np.zeros((b, 4, n + 2)),
     )
     _solve_batch(
         model.geo,
@@ -1091,6 +1102,7 @@ def solve_fused(
         out.energy,
         out.residual,
         out.min_eigenvalue,
+        out.kinematics,
     )
     return out
 
