@@ -47,12 +47,11 @@ __all__ = [
     "supports",
 ]
 
+_numba: Any = None
+_NUMBA_ERROR: str | None = None
 try:  # numba is a dependency; a broken or missing install falls back to the torch path
     import numba as _numba
-
-    _NUMBA_ERROR: str | None = None
 except Exception as exc:  # pragma: no cover - depends on the environment
-    _numba = None
     _NUMBA_ERROR = f"{type(exc).__name__}: {exc}"
 
 _WARNED = {"numba": False}
@@ -192,7 +191,7 @@ def _model(scene: Scene) -> _Model:
 
 # --------------------------------------------------------------------------------------------- kernels
 @_jit
-def _workspace(n, n_p, n_v, n_d):  # type: ignore[no-untyped-def]
+def _workspace(n, n_p, n_v, n_d):
     """Scratch arrays of one sample: kinematics, elements, per-link sums, gradient, s, dense Hessian."""
     return (
         np.empty(n + 1),  # cos φ
@@ -219,7 +218,7 @@ def _workspace(n, n_p, n_v, n_d):  # type: ignore[no-untyped-def]
 
 
 @_jit
-def _cos_sin(x):  # type: ignore[no-untyped-def]
+def _cos_sin(x):
     """``(cos x, sin x)``: Taylor polynomials to the rounding level for ``|x| ≤ 0.8`` (a joint's angle;
     several times cheaper than the library's calls), the library beyond."""
     if abs(x) > 0.8:
@@ -246,7 +245,7 @@ def _cos_sin(x):  # type: ignore[no-untyped-def]
 
 
 @_jit
-def _evaluate(theta, ui, order, geo, dense, ws):  # type: ignore[no-untyped-def]
+def _evaluate(theta, ui, order, geo, dense, ws):
     """Energy of ``theta (N,)`` at internal actuation ``ui``; ``order ≥ 1`` fills the gradient ``ws[9]``,
     ``order 2`` also ``s`` (``ws[10]``, chain form) or the dense Hessian ``ws[11]``. Returns the energy."""
     ll, k, rest, pl, po, vl, vb, fc, hc, dip, consts, tw, tspan, trx, tcol, tsc = geo
@@ -426,7 +425,7 @@ def _evaluate(theta, ui, order, geo, dense, ws):  # type: ignore[no-untyped-def]
 
 
 @_jit
-def _finite(energy, n, order, dense, ws):  # type: ignore[no-untyped-def]
+def _finite(energy, n, order, dense, ws):
     if not math.isfinite(energy):
         return False
     grad, s, hd = ws[9], ws[10], ws[11]
@@ -443,7 +442,7 @@ def _finite(energy, n, order, dense, ws):  # type: ignore[no-untyped-def]
 
 
 @_jit
-def _solve_shifted(rhs, shift, k, dense, ws, x, tmp):  # type: ignore[no-untyped-def]
+def _solve_shifted(rhs, shift, k, dense, ws, x, tmp):
     """``(H + shift K) x = rhs`` from the last evaluated Hessian; returns positive definiteness.
 
     Chain form: ``z = L x`` turns ``H`` into a tridiagonal whose LDLᵀ pivots decide definiteness. Dense
@@ -510,7 +509,7 @@ def _solve_shifted(rhs, shift, k, dense, ws, x, tmp):  # type: ignore[no-untyped
 
 
 @_jit
-def _quadratic(v, k, dense, ws):  # type: ignore[no-untyped-def]
+def _quadratic(v, k, dense, ws):
     n = k.shape[0]
     s, hd = ws[10], ws[11]
     out = 0.0
@@ -530,7 +529,7 @@ def _quadratic(v, k, dense, ws):  # type: ignore[no-untyped-def]
 
 
 @_jit
-def _dense_hessian(k, dense, ws, out):  # type: ignore[no-untyped-def]
+def _dense_hessian(k, dense, ws, out):
     n = k.shape[0]
     s, hd = ws[10], ws[11]
     for i in range(n):
@@ -539,7 +538,7 @@ def _dense_hessian(k, dense, ws, out):  # type: ignore[no-untyped-def]
 
 
 @_jit
-def _tridiagonal_min(a):  # type: ignore[no-untyped-def]
+def _tridiagonal_min(a):
     """Smallest eigenvalue of the symmetric ``a (n, n)`` (overwritten): Householder reduction to a
     tridiagonal matrix, then bisection on its Sturm counts inside the Gershgorin bracket."""
     n = a.shape[0]
@@ -608,7 +607,7 @@ def _tridiagonal_min(a):  # type: ignore[no-untyped-def]
 
 
 @_jit
-def _scaled_min_eigenvalue(k, dense, ws):  # type: ignore[no-untyped-def]
+def _scaled_min_eigenvalue(k, dense, ws):
     """``λ_min(K^{-1/2} H K^{-1/2})`` of the last evaluated Hessian: Sturm bisection on the chain form's
     pivots, or the tridiagonal reduction of the dense form."""
     if not dense:
@@ -623,7 +622,7 @@ def _scaled_min_eigenvalue(k, dense, ws):  # type: ignore[no-untyped-def]
 
 
 @_jit
-def _negative_curvature_step(theta, mu, k, inv_sk, eps, dense, ws, step, tmp):  # type: ignore[no-untyped-def]
+def _negative_curvature_step(theta, mu, k, inv_sk, eps, dense, ws, step, tmp):
     """The step of :func:`morphnet.physics.equilibrium._negative_curvature_step` for an indefinite sample
     (``step`` filled), and ``λ_min(Ĥ)``, without a full eigendecomposition: the shifted Newton step
     ``−V (Λ + σ)⁻¹ Vᵀ ĝ`` is ``−(H + σK)⁻¹ g`` (one structured solve), and only the lowest pair is
@@ -694,7 +693,7 @@ def _negative_curvature_step(theta, mu, k, inv_sk, eps, dense, ws, step, tmp):  
 @_jit
 def _newton(
     theta, ui, tol, max_iter, geo, dense, ws, eps, max_step, stab_tol, rhs_mode, target, u_off, tangent
-):  # type: ignore[no-untyped-def]
+):
     """Damped Newton from ``theta`` (updated in place) as :func:`morphnet.physics.equilibrium.newton` does
     for one sample. ``rhs_mode`` 0: no tangent, 1: elastic rhs ``K(θ − θ̄)/target``, 2: ``g(θ, u_off)/target``.
     Returns ``(iterations, converged, failed)``; ``tangent`` gets ``H⁻¹ rhs`` at convergence."""
@@ -781,7 +780,7 @@ def _newton(
 
 
 @_jit
-def _initial_tangent(theta, u0, u1, geo, dense, ws, out):  # type: ignore[no-untyped-def]
+def _initial_tangent(theta, u0, u1, geo, dense, ws, out):
     """``dθ/dλ = −H⁻¹ ∂g/∂λ`` at the start of a ramp stage (zero where ``H`` is not positive definite)."""
     k = geo[1]
     n = k.shape[0]
@@ -802,7 +801,7 @@ def _initial_tangent(theta, u0, u1, geo, dense, ws, out):  # type: ignore[no-unt
 
 
 @_jit
-def _sturm_min(s, k):  # type: ignore[no-untyped-def]
+def _sturm_min(s, k):
     """``λ_min(K^{-1/2} H K^{-1/2})`` of the chain form by bisection on Sturm counts (see
     :meth:`morphnet.physics.hessian.ChainHessian.scaled_min_eigenvalue`)."""
     n = k.shape[0]
@@ -856,7 +855,7 @@ def _solve_batch(
     resid_out,
     eig_out,
     kin_out,
-):  # type: ignore[no-untyped-def]
+):
     """The default rule (or a direct / warm-started solve) for each sample of the batch, one at a time."""
     tol, step_tol, max_step, min_substep, stab_tol, step_load, eps = (
         fopts[0],
@@ -1108,7 +1107,7 @@ def solve_fused(
 
 
 @_jit
-def _evaluate_batch(geo, dense, theta, ui, energy, grad, hess):  # type: ignore[no-untyped-def]
+def _evaluate_batch(geo, dense, theta, ui, energy, grad, hess):
     n = geo[1].shape[0]
     ws = _workspace(n, geo[3].shape[0], geo[5].shape[0], geo[9].shape[0])
     for b in range(theta.shape[0]):
