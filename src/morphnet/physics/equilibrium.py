@@ -35,6 +35,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from morphnet.physics import fused
 from morphnet.physics.hessian import DENSE_EIGEN_MAX, eigh
 from morphnet.util.options import from_mapping
 
@@ -42,6 +43,7 @@ if TYPE_CHECKING:
     from morphnet.physics.scene import Scene
 
 __all__ = [
+    "BACKENDS",
     "Equilibrium",
     "SolverOptions",
     "Status",
@@ -67,6 +69,10 @@ class Status(IntEnum):
     """Non-finite energy, gradient or Hessian."""
 
 
+BACKENDS = ("auto", "torch", "fused")
+"""Execution paths of :func:`solve` (:attr:`SolverOptions.backend`)."""
+
+
 @dataclass
 class SolverOptions:
     """Knobs of :func:`solve` (all have working defaults).
@@ -86,6 +92,11 @@ class SolverOptions:
         stability_tol: smallest ``λ_min(Ĥ)`` accepted as stable (at least 1e-5 in float32).
         chunk_size: samples per chunk (memory bound); None picks one from the problem size.
         dtype, device: working precision and device (the actuation is converted).
+        backend: ``"torch"`` (the batched reference path), ``"fused"`` (the per-sample compiled kernel of
+            :mod:`morphnet.physics.fused`: CPU, the scenes :func:`~morphnet.physics.fused.supports` covers;
+            float32 is computed in float64 with float32's tolerances) or ``"auto"``: fused for CPU float64
+            solves of a covered scene when numba is importable (EPM scenes up to
+            :data:`~morphnet.physics.fused.DENSE_JOINTS_MAX` joints), else torch.
     """
 
     method: str = "continuation"
@@ -101,6 +112,7 @@ class SolverOptions:
     chunk_size: int | None = None
     dtype: torch.dtype = torch.float64
     device: str | torch.device = "cpu"
+    backend: str = "auto"
 
     @classmethod
     def from_mapping(
@@ -113,6 +125,8 @@ class SolverOptions:
     def __post_init__(self) -> None:
         if self.method not in ("continuation", "direct"):
             raise ValueError(f"method must be 'continuation' or 'direct', got {self.method!r}")
+        if self.backend not in BACKENDS:
+            raise ValueError(f"backend must be one of {BACKENDS}, got {self.backend!r}")
         if int(self.steps) < 1:
             raise ValueError(f"steps must be >= 1, got {self.steps!r}")
         for name in ("max_iter", "step_max_iter"):
@@ -527,6 +541,58 @@ def _solve_chunk(scene: Scene, u: Tensor, theta0: Tensor | None, opts: SolverOpt
     )
 
 
+def _fused_backend(scene: Scene, opts: SolverOptions) -> bool:
+    """Whether :attr:`SolverOptions.backend` selects the fused kernel for this scene and these options."""
+    if opts.backend == "torch":
+        return False
+    reason = fused.supports(scene)
+    cpu = torch.device(opts.device).type == "cpu"
+    if opts.backend == "fused":
+        if reason is not None or not cpu:
+            raise ValueError(f"backend='fused' does not cover this solve: {reason or 'a CUDA device'}")
+        return fused.available()
+    if reason is None and fused.dense_form(scene) and scene.n_joints > fused.DENSE_JOINTS_MAX:
+        return False  # the kernel's dense O(N³) system loses to the O(N) semiseparable sweeps here
+    return reason is None and cpu and opts.dtype == torch.float64 and fused.available()
+
+
+def _solve_fused(scene: Scene, u: Tensor, theta0: Tensor | None, opts: SolverOptions) -> Equilibrium:
+    res = fused.solve_fused(scene, u, theta0, opts)
+
+    def tensor(x: np.ndarray) -> Tensor:
+        t = torch.from_numpy(x)
+        return (
+            t
+            if t.dtype == torch.float64 and u.device.type == "cpu" and opts.dtype == t.dtype
+            else t.to(dtype=opts.dtype if t.is_floating_point() else t.dtype, device=u.device)
+        )
+
+    theta = tensor(res.theta).reshape(u.shape[0], scene.n_joints, scene.dof)
+    status = tensor(res.status)
+    min_eig = tensor(res.min_eigenvalue)
+    stable = (min_eig > opts.stability_tol) & (status != int(Status.FAILED))
+    n = scene.n_joints
+    c, s, px, pz = (res.kinematics[:, i, : n + 1 + i // 2] for i in range(4))
+    frames = np.zeros((u.shape[0], n + 1, 3, 3))
+    frames[..., 0, 0], frames[..., 0, 2], frames[..., 1, 1] = c, s, 1.0
+    frames[..., 2, 0], frames[..., 2, 2] = -s, c
+    points = np.stack((px * scene.length, np.zeros_like(px), pz * scene.length), -1)
+    return Equilibrium(
+        theta=theta,
+        frames=tensor(frames),
+        positions=tensor(points),
+        tangents=tensor(np.ascontiguousarray(frames[..., 2])),
+        energy=tensor(res.energy) * scene.energy_scale,
+        residual=tensor(res.residual),
+        iterations=tensor(res.iterations),
+        converged=status == int(Status.CONVERGED),
+        stable=stable,
+        min_eigenvalue=min_eig,
+        status=status,
+        actuation=u,
+    )
+
+
 def solve(
     scene: Scene,
     u: Tensor | np.ndarray | Any,
@@ -568,6 +634,8 @@ def solve(
             raise ValueError("theta0 must be finite")
     if ut.shape[0] == 0:
         raise ValueError("actuation batch is empty")
+    if _fused_backend(scene, options):
+        return _solve_fused(scene, ut, th0, options)
     chunk = options.chunk_size or auto_chunk(scene)
     parts = []
     for start in range(0, ut.shape[0], chunk):
