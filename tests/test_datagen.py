@@ -194,7 +194,7 @@ def test_pipeline_worker_processes_give_the_same_samples(tmp_path: Path, referen
 
     out = tmp_path / "p.h5"
     lines: list[str] = []
-    summary = _generate_sharded(SimpleNamespace(say=lines.append), make_cfg(out), workers=2)
+    summary = _generate_sharded(SimpleNamespace(say=lines.append, slurm=None), make_cfg(out), workers=2)
     assert summary["workers"] == 2 and summary["computed"] == 256 and summary["samples"] == 256
     assert any("merged 2 shards" in line for line in lines)
     assert_same_arrays(out, reference)

@@ -443,8 +443,9 @@ def _measure(
         times.append(time.perf_counter() - t0)
     tip = eq.positions[:, -1].double().numpy() / scene.length
     tip_err = np.linalg.norm(tip - np.stack([r["tip"] for r in refs]), axis=-1)
-    cos = (eq.tangents[:, -1].double().numpy() * np.stack([r["tip_tangent"] for r in refs])).sum(-1)
-    ang_err = np.arccos(np.clip(cos, -1.0, 1.0))
+    t_tip, t_ref = eq.tangents[:, -1].double().numpy(), np.stack([r["tip_tangent"] for r in refs])
+    # the angle between the tangents as atan2(|a × b|, a·b): arccos of the dot loses half the digits near 0
+    ang_err = np.arctan2(np.linalg.norm(np.cross(t_tip, t_ref), axis=-1), (t_tip * t_ref).sum(-1))
     prb_labels = {s: morse.describe(eq.tangents.double(), s).count.numpy() for s in STRATEGIES}
     agree = [int(prb_labels[s][k]) == labels[k][s] for k in range(len(refs)) for s in STRATEGIES]
     ok = (eq.converged & eq.stable).numpy()

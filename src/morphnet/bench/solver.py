@@ -168,12 +168,9 @@ def random_fields(scene: Scene, n: int, rng: np.random.Generator) -> np.ndarray:
 def chunk_size_used(scene: Scene, requested: int | None) -> int | None:
     if requested is not None:
         return requested
-    try:
-        from morphnet.physics.equilibrium import auto_chunk
+    from morphnet.physics.equilibrium import auto_chunk
 
-        return int(auto_chunk(scene))
-    except Exception:  # private helper; report "auto" if it moved
-        return None
+    return int(auto_chunk(scene))
 
 
 # ---------------------------------------------------------------------------------------------- scipy

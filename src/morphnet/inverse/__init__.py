@@ -1,4 +1,4 @@
-"""Morphology control: find actuations whose equilibrium has chosen critical points (issue 6).
+"""Morphology control: find actuations whose equilibrium has chosen critical points.
 
 Public API::
 
