@@ -927,8 +927,9 @@ def _changes(sign: Tensor) -> Tensor:
 
 
 def _strong_sign(s: Tensor, tau: Tensor) -> Tensor:
-    """``sign(s)`` where ``|s| > tau`` (the strong links), 0 elsewhere; ``tau`` broadcasts to ``s``."""
-    return torch.where(s.abs() > tau, s.sign(), torch.zeros_like(s))
+    """``sign(s)`` where ``|s| > tau`` (the strong links), 0 elsewhere (NaN: 0), as int8; ``tau`` broadcasts
+    to ``s``."""
+    return (s > tau).to(torch.int8) - (s < -tau).to(torch.int8)
 
 
 def _strong_critical(s: Tensor, tau: Tensor) -> Tensor:
