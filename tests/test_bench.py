@@ -236,7 +236,7 @@ def test_datagen_suite_quick(tmp_path: Path) -> None:
     data = json.loads((tmp_path / "report.json").read_text())["datagen"]
     assert "error" not in data, data.get("traceback")
     stages = data["stage_s_per_sample"]
-    assert set(stages) == {"sample", "solve", "label_initial", "label_distal", "label_max"}
+    assert set(stages) == {"sample", "solve", "label_initial", "label_distal", "label_max", "certify"}
     assert all(v > 0 for v in stages.values())
     th = data["throughput"]
     assert th["n"] == 2048 and th["converged_rate"] == 1.0 and 50 < th["bytes_per_sample"] < 1000

@@ -125,9 +125,11 @@ def _in_fresh_interpreters(*calls: str) -> list[Any]:
 
 
 def stages(conf: DatagenBenchConfig) -> dict[str, float]:
-    """Seconds per sample of each stage on one solve block."""
+    """Seconds per sample of each stage on one solve block (the certificate: error estimate and
+    :func:`morphnet.morphology.certify.certify` of the three labels)."""
     from morphnet.datagen import BlockSolver, GenerateConfig
     from morphnet.morphology import morse
+    from morphnet.morphology.certify import certify
 
     n = conf.block_size
     blocks = BlockSolver.build(GenerateConfig.from_dict({**job(conf, n), "out": "unused.h5"}))
@@ -136,11 +138,14 @@ def stages(conf: DatagenBenchConfig) -> dict[str, float]:
     t1 = time.perf_counter()
     eq = blocks.scene.solve(u, options=blocks.options)
     t2 = time.perf_counter()
-    out = {}
+    out, labels = {}, {}
     for s in STRATEGIES:
         start = time.perf_counter()
-        morse.describe(eq.tangents.to(torch.float64), s)
+        labels[s] = morse.describe(eq.tangents.to(torch.float64), s)
         out[f"label_{s}"] = (time.perf_counter() - start) / n
+    start = time.perf_counter()
+    certify(blocks.scene, eq, labels, options=blocks.options)
+    out["certify"] = (time.perf_counter() - start) / n
     return {**out, "sample": (t1 - t0) / n, "solve": (t2 - t1) / n}
 
 
