@@ -571,17 +571,11 @@ def _solve_fused(scene: Scene, u: Tensor, theta0: Tensor | None, opts: SolverOpt
     status = tensor(res.status)
     min_eig = tensor(res.min_eigenvalue)
     stable = (min_eig > opts.stability_tol) & (status != int(Status.FAILED))
-    n = scene.n_joints
-    c, s, px, pz = (res.kinematics[:, i, : n + 1 + i // 2] for i in range(4))
-    frames = np.zeros((u.shape[0], n + 1, 3, 3))
-    frames[..., 0, 0], frames[..., 0, 2], frames[..., 1, 1] = c, s, 1.0
-    frames[..., 2, 0], frames[..., 2, 2] = -s, c
-    points = np.stack((px * scene.length, np.zeros_like(px), pz * scene.length), -1)
     return Equilibrium(
         theta=theta,
-        frames=tensor(frames),
-        positions=tensor(points),
-        tangents=tensor(np.ascontiguousarray(frames[..., 2])),
+        frames=tensor(res.frames),
+        positions=tensor(res.positions),
+        tangents=tensor(np.ascontiguousarray(res.frames[..., 2])),
         energy=tensor(res.energy) * scene.energy_scale,
         residual=tensor(res.residual),
         iterations=tensor(res.iterations),

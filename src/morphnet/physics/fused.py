@@ -79,12 +79,14 @@ class _Model:
     ``geo``: link lengths ``(N+1,)``; ``k``, ``rest`` ``(N,)``; points: links, body offsets ``(n_p, 2)`` and
     dead-load coefficients ``fc (n_p, 2, n_int)`` (``f = fc · u_int``); vectors likewise with ``hc``;
     dipole elements (point, vector, first actuation column); tendons (weights and spans ``(n_t, N)``,
-    ``r_x``, column, tension scale).
+    ``r_x``, column, tension scale). ``fixed_columns (n_int,)``: the internal actuation per unit factor of
+    the fixed loads.
     """
 
     geo: tuple[Any, ...]
     dense: bool  # a coupled load (dipole): dense Newton system and eigvalsh λ_min
     n_internal: int
+    fixed_columns: np.ndarray
 
 
 def supports(scene: Scene) -> str | None:
@@ -184,7 +186,10 @@ def _model(scene: Scene) -> _Model:
         np.array(ten_col, dtype=np.int64),
         np.array(ten_scale, dtype=float),
     )
-    model = _Model(geo=geo, dense=dip_arr.shape[0] > 0, n_internal=n_int)
+    # the fixed loads' internal columns: their factor ``f`` enters as ``u_int = … + f uc`` for any actuation
+    u0 = torch.zeros(1, scene.actuation_dim, dtype=torch.float64)
+    uc = (scene.internal_actuation(u0, 0.0, 1.0) - scene.internal_actuation(u0, 0.0, 0.0))[0].numpy()
+    model = _Model(geo=geo, dense=dip_arr.shape[0] > 0, n_internal=n_int, fixed_columns=uc.copy())
     scene._fused_model = model  # type: ignore[attr-defined]
     return model
 
@@ -854,7 +859,8 @@ def _solve_batch(
     energy_out,
     resid_out,
     eig_out,
-    kin_out,
+    frames_out,
+    points_out,
 ):
     """The default rule (or a direct / warm-started solve) for each sample of the batch, one at a time."""
     tol, step_tol, max_step, min_substep, stab_tol, step_load, eps = (
@@ -1019,12 +1025,17 @@ def _solve_batch(
         energy_out[b] = energy
         resid_out[b] = math.sqrt(r2)
         eig_out[b] = lmin
-        for j in range(n + 2):  # the final state's kinematics: cos φ, sin φ, link end points
+        length = geo[10][0]
+        for j in range(n + 2):  # the final state's kinematics: link frames (x–z rotation), end points (m)
             if j < n + 1:
-                kin_out[b, 0, j] = ws[0][j]
-                kin_out[b, 1, j] = ws[1][j]
-            kin_out[b, 2, j] = ws[2][j]
-            kin_out[b, 3, j] = ws[3][j]
+                c, sj = ws[0][j], ws[1][j]
+                frames_out[b, j, 0, 0] = c
+                frames_out[b, j, 0, 2] = sj
+                frames_out[b, j, 1, 1] = 1.0
+                frames_out[b, j, 2, 0] = -sj
+                frames_out[b, j, 2, 2] = c
+            points_out[b, j, 0] = ws[2][j] * length
+            points_out[b, j, 2] = ws[3][j] * length
 
 
 # --------------------------------------------------------------------------------------------- python side
@@ -1032,8 +1043,8 @@ def _solve_batch(
 class FusedResult:
     """Per-sample outputs of :func:`solve_fused` (numpy, float64): ``theta (B, N)``, ``iterations``,
     ``status``, non-dimensional ``energy``, ``residual`` and ``min_eigenvalue`` ``(B,)``, and the
-    kinematics of the returned states ``(B, 4, N + 2)``: ``cos φ``, ``sin φ`` of the links (first ``N + 1``
-    entries) and the ``x``, ``z`` of the link end points (units of L)."""
+    kinematics of the returned states: link ``frames (B, N + 1, 3, 3)`` and link end ``positions
+    (B, N + 2, 3)`` in metres."""
 
     theta: np.ndarray
     iterations: np.ndarray
@@ -1041,7 +1052,8 @@ class FusedResult:
     energy: np.ndarray
     residual: np.ndarray
     min_eigenvalue: np.ndarray
-    kinematics: np.ndarray
+    frames: np.ndarray
+    positions: np.ndarray
 
 
 def solve_fused(
@@ -1053,11 +1065,10 @@ def solve_fused(
     model = _model(scene)
     u64 = u.detach().to(device="cpu", dtype=torch.float64)
     b = u64.shape[0]
-    # the ramps are linear: u_int(λ, f) = ua + λ ub + f uc, from one call on the three corners
-    corner = torch.tensor([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]], dtype=torch.float64).repeat_interleave(b, 0)
-    both = scene.internal_actuation(u64.repeat(3, 1), lam=corner[:, 0], fixed=corner[:, 1])
-    ua = both[:b]
-    ub, uc = both[b : 2 * b] - ua, both[2 * b :] - ua
+    # the ramps are linear: u_int(λ, f) = ua + λ ub + f uc
+    ua = scene.internal_actuation(u64, 0.0, 0.0)
+    ub = scene.internal_actuation(u64, 1.0, 0.0) - ua
+    uc = np.broadcast_to(model.fixed_columns, (b, model.n_internal))
     level_act = scene.intensity(u64).numpy()
     level_fix = scene.intensity(u64, fixed=True).numpy() if scene.has_fixed_loads else np.zeros(b)
     n = scene.n_joints
@@ -1079,14 +1090,15 @@ def solve_fused(
         energy=np.empty(b),
         residual=np.empty(b),
         min_eigenvalue=np.empty(b),
-        kinematics=np.zeros((b, 4, n + 2)),
+        frames=np.zeros((b, n + 1, 3, 3)),
+        positions=np.zeros((b, n + 2, 3)),
     )
     _solve_batch(
         model.geo,
         model.dense,
         np.ascontiguousarray(ua.numpy()),
         np.ascontiguousarray(ub.numpy()),
-        np.ascontiguousarray(uc.numpy()),
+        np.ascontiguousarray(uc),
         level_act,
         level_fix,
         th0,
@@ -1101,7 +1113,8 @@ def solve_fused(
         out.energy,
         out.residual,
         out.min_eigenvalue,
-        out.kinematics,
+        out.frames,
+        out.positions,
     )
     return out
 
