@@ -185,3 +185,44 @@ def test_returned_kinematics_match_the_torch_pose() -> None:
     assert torch.allclose(eq.frames, pose.frames, atol=1e-14, rtol=0)
     assert torch.allclose(eq.tangents, pose.tangents, atol=1e-14, rtol=0)
     assert torch.allclose(eq.positions, pose.points * scene.length, atol=1e-14 * scene.length, rtol=0)
+
+
+@pytest.mark.parametrize("name", ["mag3_planar", "epm_planar", "mag3_planar_gravity"])
+def test_warm_newton_and_lowest_eigenvalue_match_the_torch_forms(name: str) -> None:
+    from morphnet.physics.equilibrium import newton
+    from morphnet.tracing.trace import _lowest
+
+    scene = Scene.from_config(name)
+    u = _actuation(scene, 24)
+    eq = solve(scene, u, backend="torch")
+    u_int = scene.internal_actuation(torch.as_tensor(u))
+    start = eq.theta + 0.05 * torch.randn(eq.theta.shape, generator=torch.Generator().manual_seed(1))
+    start[3] = float("nan")  # a non-finite start: FAILED, not NaN-converged
+    tol = torch.full((24,), 1e-10)
+    tol[::2] = 1e-6
+    ref = newton(scene, start, u_int, tol, 40, SolverOptions(method="direct", backend="torch"))
+    out = newton(scene, start, u_int, tol, 40, SolverOptions(method="direct"))
+    assert torch.equal(out.failed, ref.failed) and bool(out.failed[3])
+    assert torch.equal(out.converged, ref.converged) and torch.equal(out.iterations, ref.iterations)
+    ok = ~ref.failed
+    assert float((out.theta - ref.theta)[ok].abs().max()) <= 1e-10
+    inv_sk = scene.tensors(torch.float64, "cpu").stiffness.rsqrt()
+    lam_ref, e_ref = _lowest(scene, ref.theta, u_int, inv_sk)
+    lam, e = _lowest(scene, ref.theta, u_int, inv_sk, kernel=True)
+    assert torch.equal(torch.isnan(lam), torch.isnan(lam_ref)) and bool(torch.isnan(lam[3]))
+    assert torch.allclose(lam[ok], lam_ref[ok], rtol=1e-9, atol=1e-12)
+    assert torch.allclose(e[ok], e_ref[ok], rtol=1e-12, atol=1e-14)
+
+
+def test_trace_through_the_kernel_equals_the_torch_trace() -> None:
+    scene = Scene.from_config("mag3_planar")
+    angle = torch.linspace(0, 2 * np.pi, 49)
+    field = torch.tensor([0.02, 0.06])[:, None]
+    path = torch.stack((field * torch.cos(angle), field * torch.sin(angle)), -1)
+    ref = scene.trace(path, backend="torch")
+    out = scene.trace(path, backend="auto")
+    assert torch.equal(out.status, ref.status)
+    assert float((out.theta - ref.theta).abs().max()) <= 1e-10
+    assert len(out.events) == len(ref.events) > 0
+    assert torch.equal(out.events.kind, ref.events.kind)
+    assert float((out.events.global_parameter() - ref.events.global_parameter()).abs().max()) <= 1e-9

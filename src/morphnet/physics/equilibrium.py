@@ -52,6 +52,7 @@ __all__ = [
     "slope_noise",
     "solve",
     "tie_break_sign",
+    "uses_fused_kernel",
 ]
 
 
@@ -259,8 +260,11 @@ def newton(
     definite): the continuation's predictor, at the cost of one structured solve.
     """
     b, n_j, d = theta.shape
-    theta = theta.clone()
     tol_all = torch.as_tensor(tol, dtype=theta.dtype, device=theta.device).expand(b)
+    if tangent_rhs is None and theta.device.type == "cpu" and uses_fused_kernel(scene, opts):
+        th, iters, conv, fail = fused.newton_fused(scene, theta, u_int, tol_all, max_iter, opts)
+        return _NewtonResult(th.to(theta.dtype), iters, conv, fail, None)
+    theta = theta.clone()
     k = scene.tensors(theta.dtype, theta.device).stiffness
     inv_sk = k.rsqrt()
     eps = torch.finfo(theta.dtype).eps
@@ -541,7 +545,7 @@ def _solve_chunk(scene: Scene, u: Tensor, theta0: Tensor | None, opts: SolverOpt
     )
 
 
-def _fused_backend(scene: Scene, opts: SolverOptions) -> bool:
+def uses_fused_kernel(scene: Scene, opts: SolverOptions) -> bool:
     """Whether :attr:`SolverOptions.backend` selects the fused kernel for this scene and these options."""
     if opts.backend == "torch":
         return False
@@ -628,7 +632,7 @@ def solve(
             raise ValueError("theta0 must be finite")
     if ut.shape[0] == 0:
         raise ValueError("actuation batch is empty")
-    if _fused_backend(scene, options):
+    if uses_fused_kernel(scene, options):
         return _solve_fused(scene, ut, th0, options)
     chunk = options.chunk_size or auto_chunk(scene)
     parts = []

@@ -43,6 +43,8 @@ __all__ = [
     "available",
     "dense_form",
     "evaluate_fused",
+    "lowest_fused",
+    "newton_fused",
     "solve_fused",
     "supports",
 ]
@@ -1141,3 +1143,86 @@ def evaluate_fused(scene: Scene, theta: torch.Tensor, u_internal: torch.Tensor) 
     energy, grad, hess = np.empty(b), np.empty((b, n)), np.empty((b, n, n))
     _evaluate_batch(model.geo, model.dense, th, ui, energy, grad, hess)
     return energy, grad, hess
+
+
+@_jit
+def _newton_batch(geo, dense, theta, ui, tol, max_iter, eps, max_step, stab_tol, iters, converged, failed):
+    """:func:`_newton` from each row of ``theta (B, N)`` (updated in place) at ``ui (B, n_int)``."""
+    k = geo[1]
+    n = k.shape[0]
+    ws = _workspace(n, geo[3].shape[0], geo[5].shape[0], geo[9].shape[0])
+    for i in range(n):
+        ws[19][i] = 1.0 / math.sqrt(k[i])
+    unused = np.empty(n)
+    for b in range(theta.shape[0]):
+        it, conv, fl = _newton(
+            theta[b], ui[b], tol[b], max_iter, geo, dense, ws, eps, max_step, stab_tol, 0, 1.0, ui[b], unused
+        )
+        iters[b] = it
+        converged[b] = conv
+        failed[b] = fl
+
+
+def newton_fused(
+    scene: Scene,
+    theta: torch.Tensor,
+    u_internal: torch.Tensor,
+    tol: torch.Tensor,
+    max_iter: int,
+    opts: SolverOptions,
+) -> tuple[torch.Tensor, ...]:
+    """:func:`morphnet.physics.equilibrium.newton` (without a tangent) in the kernel: damped Newton from
+    ``theta (B, N, 1)`` at ``u_internal (B, n_int)`` with tolerances ``tol (B,)``; returns ``theta``,
+    ``iterations``, ``converged`` and ``failed`` as tensors."""
+    model = _model(scene)
+    b, n = theta.shape[0], scene.n_joints
+    th = np.array(theta.detach().to(dtype=torch.float64).reshape(b, n).numpy(), order="C")
+    ui = np.ascontiguousarray(u_internal.detach().to(dtype=torch.float64).numpy())
+    tl = np.ascontiguousarray(np.broadcast_to(tol.detach().to(dtype=torch.float64).numpy(), (b,)))
+    iters = np.empty(b, dtype=np.int64)
+    conv, failed = np.empty(b, dtype=np.bool_), np.empty(b, dtype=np.bool_)
+    eps = float(torch.finfo(opts.dtype).eps)
+    _newton_batch(
+        model.geo,
+        model.dense,
+        th,
+        ui,
+        tl,
+        max_iter,
+        eps,
+        opts.max_step,
+        opts.stability_tol,
+        iters,
+        conv,
+        failed,
+    )
+    as_t = torch.from_numpy
+    return as_t(th).reshape(theta.shape), as_t(iters), as_t(conv), as_t(failed)
+
+
+@_jit
+def _lowest_batch(geo, dense, theta, ui, lam, energy):
+    k = geo[1]
+    n = k.shape[0]
+    ws = _workspace(n, geo[3].shape[0], geo[5].shape[0], geo[9].shape[0])
+    for b in range(theta.shape[0]):
+        e = _evaluate(theta[b], ui[b], 2, geo, dense, ws)
+        ok = _finite(e, n, 2, dense, ws)
+        for i in range(n):
+            ok = ok and math.isfinite(theta[b, i])
+        lam[b] = _scaled_min_eigenvalue(k, dense, ws) if ok else math.nan
+        energy[b] = e if ok else math.nan
+
+
+def lowest_fused(
+    scene: Scene, theta: torch.Tensor, u_internal: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """``λ_min(K^-½ H K^-½)`` and the non-dimensional energy ``(B,)`` at ``theta (B, N, 1)`` and
+    ``u_internal (B, n_int)``, NaN where the state is not finite."""
+    model = _model(scene)
+    b, n = theta.shape[0], scene.n_joints
+    th = np.ascontiguousarray(theta.detach().to(dtype=torch.float64).reshape(b, n).numpy())
+    ui = np.ascontiguousarray(u_internal.detach().to(dtype=torch.float64).numpy())
+    lam, energy = np.empty(b), np.empty(b)
+    _lowest_batch(model.geo, model.dense, th, ui, lam, energy)
+    return torch.from_numpy(lam), torch.from_numpy(energy)

@@ -53,7 +53,15 @@ import torch
 from torch import Tensor
 
 from morphnet.morphology import morse
-from morphnet.physics.equilibrium import SolverOptions, Status, newton, slope_noise, tie_break_sign
+from morphnet.physics import fused
+from morphnet.physics.equilibrium import (
+    SolverOptions,
+    Status,
+    newton,
+    slope_noise,
+    tie_break_sign,
+    uses_fused_kernel,
+)
 from morphnet.physics.hessian import eigh, eigvalsh
 from morphnet.util.options import from_mapping
 
@@ -98,6 +106,8 @@ class TraceOptions:
         stability_tol: smallest ``λ_min`` accepted as stable (at least 1e-5 in float32).
         chunk_size: paths per chunk.
         dtype, device: working precision and device.
+        backend: ``"auto"``, ``"torch"`` or ``"fused"``: the sub-step Newton solves and stability tests
+            (:attr:`morphnet.physics.equilibrium.SolverOptions.backend`).
     """
 
     tol: float | None = None
@@ -118,6 +128,7 @@ class TraceOptions:
     chunk_size: int = 1024
     dtype: torch.dtype = torch.float64
     device: str | torch.device = "cpu"
+    backend: str = "auto"
 
     def __post_init__(self) -> None:
         for name in ("max_iter", "max_substeps", "event_max_iter", "snap_max_iter", "chunk_size"):
@@ -159,6 +170,7 @@ class TraceOptions:
             stability_tol=self.stability_tol,
             dtype=self.dtype,
             device=self.device,
+            backend=self.backend,
         )
 
 
@@ -333,8 +345,14 @@ def _scaled(scene: Scene, theta: Tensor, u_int: Tensor, inv_sk: Tensor) -> tuple
     return energy, grad * inv_sk, hess.dense() * inv_sk[:, None] * inv_sk[None, :]
 
 
-def _lowest(scene: Scene, theta: Tensor, u_int: Tensor, inv_sk: Tensor) -> tuple[Tensor, Tensor]:
-    """``λ_min(Ĥ)`` and the energy ``(b,)``, NaN where the state is not finite."""
+def _lowest(
+    scene: Scene, theta: Tensor, u_int: Tensor, inv_sk: Tensor, kernel: bool = False
+) -> tuple[Tensor, Tensor]:
+    """``λ_min(Ĥ)`` and the energy ``(b,)``, NaN where the state is not finite (``kernel``: computed by
+    :func:`morphnet.physics.fused.lowest_fused`)."""
+    if kernel:
+        lam, energy = fused.lowest_fused(scene, theta, u_int)
+        return lam.to(theta.dtype), energy.to(theta.dtype)
     energy, grad, hs = _scaled(scene, theta, u_int, inv_sk)
     ok = _rows_finite(energy, grad, hs)
     lam = eigvalsh(torch.where(ok[:, None, None], hs, torch.zeros_like(hs)))[:, 0]
@@ -540,7 +558,9 @@ class _Tracer:
             stability_tol=opts.stability_tol,
             dtype=opts.dtype,
             device=opts.device,
+            backend=opts.backend,
         )
+        self.fused = uses_fused_kernel(scene, self.newton_opts)
         b, t_len = path.shape[:2]
         n_j, d = scene.n_joints, scene.dof
         self.inv_sk = scene.tensors(path.dtype, path.device).stiffness.rsqrt()
@@ -679,7 +699,7 @@ class _Tracer:
             u_int = seg.internal(idx, end)
             res = newton(scene, start, u_int, opts.tol, opts.max_iter, self.newton_opts)
             self.rec_iter[idx, t] += res.iterations
-            lam_new, e_new = _lowest(scene, res.theta, u_int, self.inv_sk)
+            lam_new, e_new = _lowest(scene, res.theta, u_int, self.inv_sk, self.fused)
             good = res.converged & ~res.failed & (lam_new > opts.stability_tol)
             corr = (res.theta - start).abs().amax((-1, -2))
             fall = torch.isfinite(lam) & (lam_new < (1 - opts.max_drop) * lam)
@@ -728,7 +748,7 @@ class _Tracer:
             seg = self._segments()
             u_int = seg.internal(gave, torch.ones(gave.numel(), dtype=self.s.dtype, device=gave.device))
             res = newton(self.scene, self.theta[gave], u_int, opts.tol, opts.max_iter, self.newton_opts)
-            lam_new, e_new = _lowest(self.scene, res.theta, u_int, self.inv_sk)
+            lam_new, e_new = _lowest(self.scene, res.theta, u_int, self.inv_sk, self.fused)
             self._move(gave, res.theta, lam_new, e_new, keep_prev=False)
             self.ok[gave] = False
         self._record(rows, self.t[rows], self._status(rows))
@@ -839,7 +859,7 @@ class _Tracer:
         descent ``settled`` on a stable equilibrium away from the fold."""
         opts = self.opts
         assert opts.tol is not None
-        lam, energy = _lowest(self.scene, landed, seg.internal(rows, s_f), self.inv_sk)
+        lam, energy = _lowest(self.scene, landed, seg.internal(rows, s_f), self.inv_sk, self.fused)
         left = (landed - theta_f).abs().amax((-1, -2)) > 1e3 * opts.tol
         ok = settled & (lam > opts.stability_tol) & left
         if not bool(ok.any()):
@@ -860,7 +880,7 @@ class _Tracer:
         critical mode downhill, or to the tie-break side where the loads give no preference beyond round-off
         (the solver's rule, :func:`~morphnet.physics.equilibrium.slope_noise`)."""
         opts, inv_sk = self.opts, self.inv_sk
-        lam, energy = _lowest(self.scene, theta_b, seg.internal(rows, s_b), inv_sk)
+        lam, energy = _lowest(self.scene, theta_b, seg.internal(rows, s_b), inv_sk, self.fused)
         self._move(rows, theta_b, lam, energy, keep_prev=False)
         self._log(rows, s_b, Event.PITCHFORK, seg.actuation(rows, s_b), theta_b, None)
         if leave:
