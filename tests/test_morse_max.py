@@ -357,3 +357,28 @@ def test_robust_label_is_stable_below_half_tau() -> None:
         clear = ~ref.ambiguous & ~got.ambiguous
         assert torch.equal(got.count[clear], ref.count[clear])
         assert float(clear.double().mean()) > 0.95
+
+
+def test_compiled_planar_sweep_equals_the_torch_scan(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The in-plane maxima of the compiled sweep and of the torch scan: the same counts everywhere, the same
+    cells on generic curves (on straight and exactly orthogonal links cells of zero width tie, and which of
+    them comes first is decided by rounding, in both)."""
+    if morse.numba is None:
+        pytest.skip("numba is not installed")
+    g = torch.Generator().manual_seed(5)
+    for k in (2, 21, 64):
+        phi = torch.cumsum(torch.randn(40, k, generator=g, dtype=DT) * 0.6, -1)
+        phi[:4] = 0.0  # straight
+        phi[4:8] = torch.where(torch.arange(k) % 2 == 0, 0.0, math.pi / 2)  # exactly orthogonal links
+        plane = torch.stack((torch.sin(phi), torch.zeros_like(phi), torch.cos(phi)), -1)
+        rot = torch.linalg.qr(torch.randn(3, 3, generator=g, dtype=DT))[0]
+        y = torch.tensor([0.0, 1.0, 0.0], dtype=DT)
+        for t, normal in ((plane, y.expand(40, 3)), (plane @ rot.T, (y @ rot.T).expand(40, 3))):
+            tau = torch.rand(t.shape[0], 6, generator=g, dtype=DT) * 0.3
+            tau[:, 0], tau[:, 1] = 0.0, 1.5
+            best, dirs = morse._planar_maxima(t, normal.contiguous(), tau)
+            with monkeypatch.context() as m:
+                m.setattr(morse, "numba", None)
+                ref_best, ref_dirs = morse._planar_maxima(t, normal.contiguous(), tau)
+            assert torch.equal(best, ref_best)
+            assert float((dirs - ref_dirs)[8:, 2:].abs().max()) <= 1e-12

@@ -26,8 +26,11 @@ from dataclasses import dataclass
 from functools import lru_cache
 from typing import Any, NamedTuple
 
+import numpy as np
 import torch
 from torch import Tensor
+
+from morphnet.util.jit import jit, numba
 
 __all__ = [
     "CLASS_NAMES",
@@ -1125,6 +1128,13 @@ def _planar_maxima(t: Tensor, normal: Tensor, tau: Tensor) -> tuple[Tensor, Tens
     e1 = e1 / torch.linalg.vector_norm(e1, dim=-1, keepdim=True)
     e2 = torch.linalg.cross(normal, e1, dim=-1)
     phi = torch.atan2((t * e2[:, None]).sum(-1), (t * e1[:, None]).sum(-1))  # (B, K)
+    if numba is not None and t.device.type == "cpu" and t.dtype == torch.float64:
+        best = torch.empty(tau.shape, dtype=torch.long)
+        dirs = t.new_empty(*tau.shape, 3)
+        _planar_sweep(
+            *(x.contiguous().numpy() for x in (phi, e1, e2, t, tau.to(t.dtype))), best.numpy(), dirs.numpy()
+        )
+        return best, dirs
     beta = torch.asin(tau.clamp(max=1.0))[..., None]  # (B, J, 1)
     base = phi[:, None] + math.pi / 2
     breaks = torch.remainder(torch.cat([base + beta, base - beta], -1), math.pi).sort(-1).values
@@ -1144,6 +1154,46 @@ def _planar_maxima(t: Tensor, normal: Tensor, tau: Tensor) -> tuple[Tensor, Tens
         best[sl], pick = count.max(-1)
         dirs[sl] = u.gather(2, pick[..., None, None].expand(-1, -1, 1, 3))[:, :, 0]
     return best, dirs
+
+
+@jit
+def _planar_sweep(phi, e1, e2, t, tau, best, dirs):
+    """The scan of :func:`_planar_maxima` compiled, one curve and tolerance at a time: the ``2K`` sorted
+    breakpoints, the count at each cell's midpoint in one pass over the links (the last strong sign carried
+    over the weak ones), the first largest. ``phi (B, K)``, ``e1``, ``e2 (B, 3)``, ``t (B, K, 3)``,
+    ``tau (B, J)``; fills ``best (B, J)`` and ``dirs (B, J, 3)``."""
+    n_b, n_k = phi.shape
+    breaks = np.empty(2 * n_k)
+    for b in range(n_b):
+        for j in range(tau.shape[1]):
+            tj = tau[b, j]
+            beta = math.asin(min(tj, 1.0))
+            for k in range(n_k):
+                base = phi[b, k] + math.pi / 2
+                breaks[k] = (base + beta) % math.pi
+                breaks[n_k + k] = (base - beta) % math.pi
+            breaks.sort()
+            top = -1
+            for m in range(2 * n_k):
+                nxt = breaks[m + 1] if m + 1 < 2 * n_k else breaks[0] + math.pi
+                psi = breaks[m] + (nxt - breaks[m]) / 2
+                c, s = math.cos(psi), math.sin(psi)
+                ux = c * e1[b, 0] + s * e2[b, 0]
+                uy = c * e1[b, 1] + s * e2[b, 1]
+                uz = c * e1[b, 2] + s * e2[b, 2]
+                count = 0
+                last = 0
+                for k in range(n_k):
+                    d = ux * t[b, k, 0] + uy * t[b, k, 1] + uz * t[b, k, 2]
+                    sign = 1 if d > tj else (-1 if d < -tj else 0)
+                    if sign != 0:
+                        if sign == -last:
+                            count += 1
+                        last = sign
+                if count > top:
+                    top = count
+                    dirs[b, j, 0], dirs[b, j, 1], dirs[b, j, 2] = ux, uy, uz
+            best[b, j] = top
 
 
 def _fast_wedges(tl: Tensor, n: Tensor, limit: Tensor, valid: Tensor) -> tuple[Tensor, Tensor, Tensor]:

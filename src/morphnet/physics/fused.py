@@ -32,6 +32,9 @@ import numpy as np
 import torch
 
 from morphnet.physics.robot import MU0
+from morphnet.util.jit import ERROR as _NUMBA_ERROR
+from morphnet.util.jit import jit as _jit
+from morphnet.util.jit import numba as _numba
 
 if TYPE_CHECKING:
     from morphnet.physics.equilibrium import SolverOptions
@@ -49,13 +52,6 @@ __all__ = [
     "supports",
 ]
 
-_numba: Any = None
-_NUMBA_ERROR: str | None = None
-try:  # numba is a dependency; a broken or missing install falls back to the torch path
-    import numba as _numba
-except Exception as exc:  # pragma: no cover - depends on the environment
-    _NUMBA_ERROR = f"{type(exc).__name__}: {exc}"
-
 _WARNED = {"numba": False}
 
 
@@ -65,12 +61,6 @@ def available() -> bool:
         _WARNED["numba"] = True
         warnings.warn(f"morphnet: numba unavailable ({_NUMBA_ERROR}); using the torch solver", stacklevel=3)
     return _numba is not None
-
-
-def _jit(fn: Any) -> Any:
-    if _numba is None:
-        return fn
-    return _numba.njit(cache=True, fastmath=False, error_model="numpy", nogil=True)(fn)
 
 
 # --------------------------------------------------------------------------------------------- the model
