@@ -261,7 +261,7 @@ def newton(
     """
     b, n_j, d = theta.shape
     tol_all = torch.as_tensor(tol, dtype=theta.dtype, device=theta.device).expand(b)
-    if tangent_rhs is None and theta.device.type == "cpu" and uses_fused_kernel(scene, opts):
+    if tangent_rhs is None and scene.planar and theta.device.type == "cpu" and uses_fused_kernel(scene, opts):
         th, iters, conv, fail = fused.newton_fused(scene, theta, u_int, tol_all, max_iter, opts)
         return _NewtonResult(th.to(theta.dtype), iters, conv, fail, None)
     theta = theta.clone()

@@ -560,7 +560,7 @@ class _Tracer:
             device=opts.device,
             backend=opts.backend,
         )
-        self.fused = uses_fused_kernel(scene, self.newton_opts)
+        self.fused = scene.planar and uses_fused_kernel(scene, self.newton_opts)  # the planar kernel's solves
         b, t_len = path.shape[:2]
         n_j, d = scene.n_joints, scene.dof
         self.inv_sk = scene.tensors(path.dtype, path.device).stiffness.rsqrt()
