@@ -11,6 +11,7 @@ from __future__ import annotations
 import itertools
 import math
 import re
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -476,3 +477,21 @@ def test_every_shipped_scene_moves_under_an_actuation_ramp(name: str) -> None:
     assert (mo.status == MotionStatus.OK).all(), mo.status
     assert torch.isfinite(mo.energy).all() and torch.isfinite(mo.positions).all()
     assert float(mo.kinetic[0, -1]) > 0
+
+
+def test_rotation_map_figure(tmp_path: Path) -> None:
+    """The map figure of a (rate, |B|) grid: written, one marker per landing that differs from the trace."""
+    from morphnet.viz.dynamics import rotation_map_figure
+
+    final = np.array([[0, 1, 1], [0, 2, 1]])
+    quasi = np.array([[0, 1, 1], [0, 1, 1]])
+    data = {
+        "rate": np.array([10.0, 100.0]),
+        "magnitude": np.array([0.01, 0.02, 0.03]),
+        "final/initial": final,
+        "quasi_static/initial": quasi,
+        "changed/initial": final != quasi,
+        "transient/initial": np.array([[0, 0, 4], [2, 0, 0]]),
+    }
+    path = rotation_map_figure(data, tmp_path / "map.png")
+    assert path.exists() and path.stat().st_size > 1000

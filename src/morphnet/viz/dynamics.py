@@ -9,6 +9,7 @@ from typing import TYPE_CHECKING
 import matplotlib.pyplot as plt
 import numpy as np
 
+from morphnet.dynamics.snap import visited_counts
 from morphnet.morphology import morse
 from morphnet.util.files import publish
 from morphnet.viz.shapes import shape_axes, write_png
@@ -16,7 +17,7 @@ from morphnet.viz.shapes import shape_axes, write_png
 if TYPE_CHECKING:
     from morphnet.dynamics.simulate import Motion
 
-__all__ = ["motion_figures"]
+__all__ = ["motion_figures", "rotation_map_figure"]
 
 GIF_FRAMES = 120
 """Most frames of an animation (kept samples are thinned evenly beyond)."""
@@ -123,3 +124,32 @@ def _animation(
     with publish(path, overwrite=True, lock=False) as tmp:
         images[0].save(tmp, format="GIF", save_all=True, append_images=images[1:], duration=80, loop=0)
     return path
+
+
+def rotation_map_figure(data: dict[str, np.ndarray], path: Path, strategy: str = "initial") -> Path:
+    """The landing class of :func:`morphnet.dynamics.snap.rotation_map` over (rate, |B|) for ``strategy``
+    (colour: the count after the motion; ✕: a landing in another class than the quasi-static trace's; the
+    number in a cell: the transient counts visited on the way, neither start nor landing); written to
+    ``path``."""
+    rate, mag = data["rate"], data["magnitude"] * 1e3
+    final, changed = data[f"final/{strategy}"], data[f"changed/{strategy}"]
+    transient = data[f"transient/{strategy}"]
+    top = int(max(final.max(), data[f"quasi_static/{strategy}"].max(), 1))
+    fig, ax = plt.subplots(figsize=(1.6 + 0.55 * rate.size, 1.4 + 0.4 * mag.size))
+    cmap = plt.get_cmap("viridis", top + 1)
+    image = ax.imshow(final.T, origin="lower", aspect="auto", cmap=cmap, vmin=-0.5, vmax=top + 0.5)
+    for i in range(rate.size):
+        for j in range(mag.size):
+            if changed[i, j]:
+                ax.plot(i, j, "x", color="white", ms=9, mew=2)
+            extra = ",".join(map(str, visited_counts(int(transient[i, j]))))
+            if extra:
+                ax.text(i, j - 0.32, extra, ha="center", va="center", color="w", fontsize=6)
+    ax.set_xticks(range(rate.size), [f"{r:.3g}" for r in rate], rotation=45, fontsize=7)
+    ax.set_yticks(range(mag.size), [f"{m:.3g}" for m in mag], fontsize=7)
+    ax.set_xlabel("rotation rate (deg/s)")
+    ax.set_ylabel("|B| (mT)")
+    ax.set_title(f"landing class ({strategy}); ✕ ≠ quasi-static", fontsize=9)
+    bar = fig.colorbar(image, ax=ax, ticks=range(top + 1))
+    bar.set_label("Morse count after the motion")
+    return _save(fig, path)
