@@ -35,8 +35,11 @@ steps:                       # step-dataset mode (n > 0): random actuation steps
   n: 0                       # number of steps (0: off; the single motion of `profile` instead)
   seed: 0
   before: null               # the start actuation (list, SI); null = zeros (the robot at rest there)
+  random_before: false       # true: every step starts from its own random actuation (before must be null)
   band: 0.02                 # settling band (fraction of the length)
-  out: steps                 # file stem (steps.h5): labels/<s>, start/<s>, quasi_static/<s>, transient/<s>, settling_time, status
+  out: steps                 # file stem (steps.h5, a morphnet dataset with inputs actuation_before, actuation:
+                             # morphnet-train data.path=…/steps.h5): labels/<s>, quasi_static/<s>, static/<s>,
+                             # start/<s>, transient/<s>, settling_time, motion_status, converged (settled)
 strategies: [initial]        # Morse strategies labelled at every kept time; the first one is plotted
 out: motion                  # file stem in the run directory
 format: h5                   # h5 | npz

@@ -35,6 +35,7 @@ from morphnet.dynamics.simulate import (
     WATER_VISCOSITY,
     Damping,
     Motion,
+    MotionStatus,
     SimulationOptions,
     simulate,
 )
@@ -105,12 +106,16 @@ class InertiaConfig:
 class StepsConfig:
     """The step-dataset mode (``steps``): ``n > 0`` actuation steps from ``before`` (None: zeros; the robot at
     its equilibrium there) to ``n`` random actuations of the scene's box (field scenes: the ball
-    ``|B| ≤ field_max``), drawn with ``seed``; per sample the class after the motion, the transient classes,
-    the settling time (``band`` of the length) and the quasi-static class, written to ``<out>.h5``."""
+    ``|B| ≤ field_max``), drawn with ``seed``; ``random_before``: each step starts instead from its own
+    random actuation (a second draw of the same kind; ``before`` must then be null). Per sample the class
+    after the motion, the transient classes, the settling time (``band`` of the length), the quasi-static
+    and the static class, written to ``<out>.h5``, a morphnet dataset whose inputs are ``actuation_before``
+    and ``actuation`` (``morphnet-train`` learns "actuation step → class after the motion" from it)."""
 
     n: int = 0
     seed: int = 0
     before: tuple[float, ...] | None = None
+    random_before: bool = False
     band: float = 0.02
     out: str = "steps"
 
@@ -119,6 +124,8 @@ class StepsConfig:
             raise ValueError(f"steps.n must be >= 0, got {self.n}")
         if not (math.isfinite(self.band) and self.band > 0):
             raise ValueError(f"steps.band must be positive, got {self.band!r}")
+        if self.random_before and self.before is not None:
+            raise ValueError("steps.random_before: draws the start actuations, so steps.before must be null")
 
 
 @dataclass(frozen=True)
@@ -254,41 +261,48 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     return summary
 
 
+STEP_INPUTS = ("actuation_before", "actuation")
+"""The input fields of a step dataset (``inputs`` attribute, :func:`morphnet.data.format.input_fields`)."""
+
+RUN_ONLY = ("out", "format", "plot", "gif", "overwrite", "frames", "progress", "threads")
+"""Config keys that change no sample of a step dataset (left out of its ``config_hash``)."""
+
+
 def _step_dataset(
     app: SimulateApp, cfg: DictConfig, scene: Scene, opts: SimulationOptions, damping: Damping, out: Path
 ) -> dict[str, Any]:
-    """The step-dataset mode: ``steps.n`` random steps, one file of per-sample outcomes."""
+    """The step-dataset mode: ``steps.n`` random steps, one morphnet dataset of per-sample outcomes."""
     from morphnet.dynamics.snap import step_dataset
     from morphnet.physics.feasible import random_actuations
 
     n_u = scene.actuation_dim
+    if app.format != "h5":
+        raise ValueError("format: the step dataset is a morphnet HDF5 dataset, format must be h5")
     before = np.zeros(n_u) if app.steps.before is None else np.asarray(app.steps.before, dtype=float)
     if before.shape != (n_u,) or not np.all(np.isfinite(before)):
         raise ValueError(f"steps.before must be {n_u} finite numbers {scene.actuation_names}")
     rng = np.random.default_rng(np.random.SeedSequence(app.steps.seed))
     after = random_actuations(*scene.bounds, scene.field_max, app.steps.n, rng)
-    target = out / f"{app.steps.out}.{app.format}"
+    if app.steps.random_before:
+        before = random_actuations(*scene.bounds, scene.field_max, app.steps.n, rng)
+    target = out / f"{app.steps.out}.h5"
     with claim_run_dir(out, [target.name], app.overwrite):  # before any work
         print(f"{scene}\n{app.steps.n} actuation steps × {opts.steps} time steps …", flush=True)
         start = time.perf_counter()
-        data = step_dataset(scene, before, after, opts, damping, band=app.steps.band)
+        data = {"sample_index": np.arange(app.steps.n, dtype=np.int64)}
+        data |= step_dataset(scene, before, after, opts, damping, band=app.steps.band)
         wall = time.perf_counter() - start
-        attrs = {
-            "format": "morphnet-simulate-steps",
-            "config": yaml.safe_dump(plain_config(cfg), sort_keys=False),
-            "scene": scene.name,
-            "actuation_names": list(scene.actuation_names),
-            "strategies": list(app.strategies),
-            "seed": app.steps.seed,
-        }
+        attrs = _step_attrs(app, cfg, scene, opts, damping, data)
         with publish(target, overwrite=True, lock=False) as tmp:
             save_arrays(tmp, data, attrs)
         s0 = app.strategies[0]
         changed = float(np.mean(data[f"labels/{s0}"] != data[f"quasi_static/{s0}"]))
         print(
             f"{app.steps.n} steps in {wall:.1f} s: {changed:.0%} land in another {s0} class than the "
-            f"quasi-static ramp, {float(np.mean(data[f'transient/{s0}'] != 0)):.0%} pass through a transient "
-            f"class, {float(np.mean(data['failed'])):.0%} failed\nwrote {target}",
+            f"quasi-static ramp, {float(np.mean(data[f'labels/{s0}'] != data[f'static/{s0}'])):.0%} than the "
+            f"static equilibrium, {float(np.mean(data[f'transient/{s0}'] != 0)):.0%} pass through a transient "
+            f"class, {float(np.mean(data['failed'])):.0%} failed, {float(np.mean(~data['converged'])):.0%} "
+            f"not settled\nwrote {target}",
             flush=True,
         )
     return {
@@ -296,6 +310,70 @@ def _step_dataset(
         "wall_s": wall,
         "changed_rate": changed,
         "failed_rate": float(data["failed"].mean()),
+        "settled_rate": float(data["converged"].mean()),
+    }
+
+
+def _step_attrs(
+    app: SimulateApp,
+    cfg: DictConfig,
+    scene: Scene,
+    opts: SimulationOptions,
+    damping: Damping,
+    data: dict[str, np.ndarray],
+) -> dict[str, Any]:
+    """Root attributes of a step dataset: those of every morphnet dataset (one shard of one job), its
+    ``inputs``, and a physics identity whose ``dynamics`` part (time step, damping, settling band) sets its
+    labels apart from static ones."""
+    from morphnet.data.format import DATASET_FORMAT, FORMAT_VERSION
+    from morphnet.datagen.config import config_hash
+    from morphnet.morphology.identity import identity_attrs, physics_identity
+    from morphnet.physics.equilibrium import SolverOptions
+    from morphnet.physics.scene import PHYSICS_VERSION
+    from morphnet.util.version import __version__
+
+    config = plain_config(cfg)
+    config["scene"] = with_inertia(app.scene, app.inertia)  # the scene the motions ran in
+    content = {k: v for k, v in config.items() if k not in RUN_ONLY}
+    digest = config_hash(content)
+    n = int(app.steps.n)
+    t = app.time
+    identity = physics_identity(scene, SolverOptions(dtype=opts.dtype))
+    identity["dynamics"] = {
+        "dt": t.dt, "duration": t.duration, "tol": t.tol, "max_iter": t.max_iter, "save_every": t.save_every,
+        "retardation": damping.retardation, "viscosity": damping.viscosity, "drag": damping.drag,
+        "band": app.steps.band,
+    }  # fmt: skip
+    record = identity_attrs(identity)
+    return {
+        "format": DATASET_FORMAT,
+        "format_version": FORMAT_VERSION,
+        "kind": "steps",
+        "inputs": list(STEP_INPUTS),
+        "config": yaml.safe_dump(config, sort_keys=False),
+        "config_hash": digest,
+        "job_hash": digest,
+        "actuation_names": list(scene.actuation_names),
+        "class_names": {
+            s: {str(c): morse.class_name(c, s) for c in range(scene.n_joints + 1)} for s in app.strategies
+        },
+        "strategies": list(app.strategies),
+        "fields": list(data),
+        "scene": scene.name,
+        "seed": app.steps.seed,
+        "n_samples": n,
+        "n_requested": n,
+        "job_n_samples": n,
+        "sample_offset": 0,
+        "shard": 0,
+        "num_shards": 1,
+        "package_version": __version__,
+        "physics_version": PHYSICS_VERSION,
+        "n_joints": scene.n_joints,
+        "dof": scene.dof,
+        "excluded_unconverged": 0,
+        "motion_status_codes": {str(int(m)): m.name.lower() for m in MotionStatus},
+        **record,
     }
 
 

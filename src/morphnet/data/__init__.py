@@ -10,7 +10,7 @@ Usage::
     arrays = read_arrays("mag3.h5", ["actuation", "labels/max"])   # dict of numpy arrays
 """
 
-from morphnet.data.format import DATASET_FORMAT, FORMAT_VERSION, field_specs
+from morphnet.data.format import DATASET_FORMAT, FORMAT_VERSION, field_specs, input_fields, input_names
 from morphnet.data.reader import MorphDataset, collate, read_arrays, read_attrs
 
 __all__ = [
@@ -19,6 +19,8 @@ __all__ = [
     "MorphDataset",
     "collate",
     "field_specs",
+    "input_fields",
+    "input_names",
     "read_arrays",
     "read_attrs",
 ]

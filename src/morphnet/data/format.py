@@ -29,6 +29,14 @@ dataset                    shape                   dtype      content
 ``iterations``             ``(B,)``                int32      Newton iterations
 =========================  ======================  =========  ==============================================
 
+A *step dataset* (``morphnet-simulate steps.n=…``, root attribute ``kind = "steps"``) holds actuation steps
+instead of static equilibria: its ``inputs`` attribute names the fields a surrogate reads,
+``["actuation_before", "actuation"]`` (each ``(B, n_u)``), its ``labels/<s>``, ``margins/<s>``,
+``ambiguous/<s>`` and ``theta`` describe the state after the motion, ``converged`` says the motion settled
+without failing, and it adds ``quasi_static/<s>``, ``static/<s>``, ``start/<s>``, ``transient/<s>``,
+``settling_time``, ``motion_status`` and ``failed`` (:func:`morphnet.dynamics.snap.step_dataset`). A file
+without ``inputs`` reads ``["actuation"]``.
+
 The ``certified/<s>`` and ``error/*`` datasets are written with ``store.certify`` (files written before it
 have none). Root attributes: see :data:`REQUIRED_ATTRS` (JSON-encoded where :data:`JSON_ATTRS` says so);
 files written since physics identities are recorded also hold ``scene_hash``, ``physics_hash`` and the
@@ -37,11 +45,13 @@ readable ``identity`` of their scene, solver and labeller (:mod:`morphnet.morpho
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
 __all__ = [
+    "BASELINES",
     "DATASET_FORMAT",
     "DIAGNOSTICS",
     "ERROR_FIELDS",
@@ -50,6 +60,8 @@ __all__ = [
     "REQUIRED_ATTRS",
     "SUPPORTED_VERSIONS",
     "field_specs",
+    "input_fields",
+    "input_names",
 ]
 
 DATASET_FORMAT = "morphnet-dataset"
@@ -95,7 +107,27 @@ for its global range ``[sample_offset, sample_offset + n_requested)`` (they diff
 ERROR_FIELDS = ("error/tangent", "error/tip", "error/min_eigenvalue")
 """Discretisation error estimates stored with ``store.certify``."""
 
-JSON_ATTRS = ("actuation_names", "class_names", "strategies", "fields", "shards", "identity")
+JSON_ATTRS = ("actuation_names", "class_names", "strategies", "fields", "shards", "identity", "inputs")
+
+BASELINES = ("quasi_static", "static")
+"""Label fields of a step dataset that predict its ``labels/<s>`` without the dynamics (``<name>/<s>``):
+the end of the quasi-static ramp from the same start, and the static equilibrium at the final actuation."""
+
+
+def input_fields(attrs: Mapping[str, Any]) -> list[str]:
+    """The fields a surrogate reads from a file with root attributes ``attrs`` (its ``inputs``; default
+    ``["actuation"]``)."""
+    return [str(f) for f in attrs.get("inputs") or ["actuation"]]
+
+
+def input_names(actuation_names: Sequence[str], fields: Sequence[str]) -> list[str]:
+    """Column names of the input fields side by side: ``actuation`` keeps the actuation names,
+    ``actuation_<tag>`` suffixes them (``B_x_before``)."""
+    out: list[str] = []
+    for f in fields:
+        tag = f.removeprefix("actuation")
+        out += [f"{n}{tag}" for n in actuation_names]
+    return out
 
 
 def field_specs(

@@ -23,7 +23,7 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset, default_collate
 
-from morphnet.data.format import DATASET_FORMAT, JSON_ATTRS, REQUIRED_ATTRS, SUPPORTED_VERSIONS
+from morphnet.data.format import DATASET_FORMAT, JSON_ATTRS, REQUIRED_ATTRS, SUPPORTED_VERSIONS, input_fields
 
 __all__ = ["MorphDataset", "collate", "read_arrays", "read_attrs"]
 
@@ -78,7 +78,11 @@ def _validate(f: h5py.File, path: Path, check_sources: bool = True) -> dict[str,
         "theta": (attrs["n_joints"], attrs["dof"]),
         "positions": (attrs["n_joints"] + 2, 3),
     }
-    required = ["actuation", "theta", *(f"labels/{s}" for s in attrs["strategies"])]
+    inputs = input_fields(attrs)
+    if not all(f == "actuation" or f.startswith("actuation_") for f in inputs):
+        raise ValueError(f"{path}: bad inputs attribute {inputs!r} (actuation or actuation_<tag> fields)")
+    tails |= {f: tails["actuation"] for f in inputs}
+    required = [*inputs, "theta", *(f"labels/{s}" for s in attrs["strategies"])]
     for name in dict.fromkeys([*required, *attrs["fields"]]):
         if name not in attrs["fields"]:
             raise ValueError(f"{path}: dataset {name!r} is not listed in the file's fields")

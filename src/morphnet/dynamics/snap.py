@@ -109,14 +109,17 @@ def step_landings(
     theta0: Tensor | None = None,
     band: float = 0.02,
 ) -> tuple[Landing, dict[str, Tensor], Motion]:
-    """Steps from ``before (n_u,)`` (the robot at ``theta0``, default its equilibrium there by the default
-    rule) to each of ``after (B, n_u)``: the :class:`Landing`, the quasi-static counts (the trace of the ramp
-    ``before → after`` from the same state) per strategy ``(B,)`` and the motion."""
+    """Steps from ``before`` (``(n_u,)`` shared, or ``(B, n_u)`` one per sample; the robot at ``theta0``,
+    default its equilibrium there by the default rule) to each of ``after (B, n_u)``: the :class:`Landing`,
+    the quasi-static counts (the trace of the ramp ``before → after`` from the same state) per strategy
+    ``(B,)`` and the motion."""
     a = torch.as_tensor(np.asarray(after, dtype=float) if not isinstance(after, Tensor) else after)
     a = a.to(options.dtype).reshape(-1, scene.actuation_dim)
-    b0 = torch.as_tensor(np.asarray(before, dtype=float)).to(options.dtype).reshape(1, -1).expand_as(a)
+    b0 = torch.as_tensor(np.asarray(before, dtype=float)).to(options.dtype)
+    shared = b0.ndim == 1
+    b0 = b0.reshape(-1, scene.actuation_dim).expand_as(a) if shared else b0.reshape_as(a)
     if theta0 is None:
-        theta0 = scene.solve(b0[:1], dtype=options.dtype).theta
+        theta0 = scene.solve(b0[:1] if shared else b0, dtype=options.dtype).theta
     th = theta0.to(options.dtype).expand(a.shape[0], *theta0.shape[1:]).contiguous()
     motion = simulate(scene, step(b0, a, 0.0), options, damping, theta0=th)
     quasi = _quasi_static(scene, line(b0, a, 50), th, options.strategies)
@@ -197,22 +200,49 @@ def step_dataset(
     theta0: Tensor | None = None,
     band: float = 0.02,
 ) -> dict[str, np.ndarray]:
-    """The arrays of a step dataset: per sample ``actuation_before``, ``actuation`` (after the step),
-    ``labels/<s>`` (class after the motion), ``quasi_static/<s>``, ``transient/<s>`` (visited mask without
-    start and landing), ``start/<s>``, ``settling_time`` (s, NaN if not settled) and ``status``
-    (:class:`~morphnet.dynamics.simulate.MotionStatus`; a failed motion's labels are those of its last good
-    state)."""
+    """The arrays of a step dataset (``before``: ``(n_u,)`` shared or ``(B, n_u)``), per sample:
+
+    * ``actuation_before``, ``actuation`` (after the step) ``(B, n_u)``;
+    * per strategy ``labels/<s>`` (class after the motion), ``margins/<s>`` and ``ambiguous/<s>`` (of the
+      final state), ``quasi_static/<s>`` (end of the quasi-static ramp), ``static/<s>`` (the static
+      equilibrium at the final actuation by the default branch rule, which a static dataset holds; −1 where
+      it did not converge),
+      ``start/<s>``, ``transient/<s>`` (visited mask without start and landing);
+    * ``theta`` ``(B, N, d)`` (final state), ``settling_time`` (s, NaN if not settled), ``motion_status``
+      (:class:`~morphnet.dynamics.simulate.MotionStatus`; a failed motion's labels are those of its last
+      good state), ``failed``;
+    * ``converged``: the motion did not fail and settled within the run (its label is the class after the
+      motion), ``stable``: and the static solve from its final state at the final actuation converges to a
+      stable equilibrium.
+    """
     land, quasi, motion = step_landings(scene, before, after, options, damping, theta0, band)
+    final = motion.actuation[:, -1]
+    theta = motion.theta[:, -1]
+    failed = land.status == MotionStatus.FAILED
+    settled = torch.isfinite(land.settling_time) & ~failed
+    rest = scene.solve(final, theta0=torch.nan_to_num(theta), dtype=options.dtype)
+    static = scene.solve(final, dtype=options.dtype)
+    tangents = motion.tangents[:, -1]
     out: dict[str, np.ndarray] = {
-        "actuation_before": motion.actuation[:, 0].numpy(),
-        "actuation": motion.actuation[:, -1].numpy(),
+        "actuation_before": np.broadcast_to(  # the motion's first kept actuation is already the step's
+            np.asarray(before, dtype=float).reshape(-1, scene.actuation_dim), final.shape
+        ).copy(),
+        "actuation": final.numpy(),
+        "theta": theta.numpy().astype(np.float32),
         "settling_time": land.settling_time.numpy(),
-        "status": land.status.numpy().astype(np.int8),
-        "failed": (land.status == MotionStatus.FAILED).numpy(),
+        "motion_status": land.status.numpy().astype(np.int8),
+        "failed": failed.numpy(),
+        "converged": settled.numpy(),
+        "stable": (settled & rest.converged & rest.stable).numpy(),
     }
     for s in options.strategies:
+        d = describe(tangents, s)
         out[f"labels/{s}"] = land.final[s].numpy().astype(np.int16)
+        out[f"margins/{s}"] = d.margin.numpy().astype(np.float32)
+        out[f"ambiguous/{s}"] = d.ambiguous.numpy()
         out[f"start/{s}"] = land.start[s].numpy().astype(np.int16)
         out[f"quasi_static/{s}"] = quasi[s].numpy().astype(np.int16)
+        count = describe(static.tangents, s).count
+        out[f"static/{s}"] = torch.where(static.converged, count, -1).numpy().astype(np.int16)
         out[f"transient/{s}"] = land.transient[s].numpy()
     return out

@@ -39,7 +39,8 @@ import torch
 import yaml
 from torch.utils.data import DataLoader, Dataset
 
-from morphnet.data import MorphDataset, collate, read_arrays, read_attrs
+from morphnet.data import MorphDataset, collate, input_fields, input_names, read_arrays, read_attrs
+from morphnet.data.format import BASELINES
 from morphnet.learning.domain import Domain
 from morphnet.learning.net import field_columns
 from morphnet.morphology import morse
@@ -102,6 +103,7 @@ class DataConfig:
     weight_floor: float = 0.1
     filter_val: bool = True
     inputs: str = "actuation"
+    input_fields: tuple[str, ...] | None = None
     points: dict[str, Any] | None = None
     allow_mismatch: bool = False
 
@@ -140,7 +142,11 @@ class DataConfig:
             raise ValueError(f"{where}: need margin_scale > 0, 0 <= weight_floor <= 1 and min_margin >= 0")
         if self.inputs not in INPUTS:
             raise ValueError(f"{where}.inputs: one of {INPUTS}, got {self.inputs!r}")
+        if self.input_fields is not None and not self.input_fields:
+            raise ValueError(f"{where}.input_fields: at least one field, or null (the dataset's inputs)")
         if self.inputs == "points":
+            if self.input_fields is not None:
+                raise ValueError(f"{where}.input_fields: must be null with {where}.inputs=points")
             self.point_inputs(where)
             if not self.in_memory:
                 raise ValueError(f"{where}.inputs=points needs {where}.in_memory=true")
@@ -172,11 +178,18 @@ class _FileBatches(Dataset):
     """Batches read from the HDF5 file per step (lazy per-process handles of :class:`MorphDataset`)."""
 
     def __init__(
-        self, path: Path, rows: np.ndarray, strategies: Sequence[str], target: str | None, weights: np.ndarray
+        self,
+        path: Path,
+        rows: np.ndarray,
+        strategies: Sequence[str],
+        target: str | None,
+        weights: np.ndarray,
+        inputs: Sequence[str],
     ):
         self.strategies = list(strategies)
         self.target = target
-        fields = ["actuation", *(f"labels/{s}" for s in strategies), *(f"margins/{s}" for s in strategies)]
+        self.inputs = list(inputs)
+        fields = [*inputs, *(f"labels/{s}" for s in strategies), *(f"margins/{s}" for s in strategies)]
         if target:
             fields.append(target)
         self.ds = MorphDataset(path, fields=fields, index=rows)
@@ -190,16 +203,18 @@ class _FileBatches(Dataset):
 
     def __getitems__(self, indices: Sequence[int]) -> dict[str, torch.Tensor]:
         raw = self.ds.read(np.asarray(indices, dtype=np.int64))
-        out = _batch(raw, self.strategies, self.target)
+        out = _batch(raw, self.strategies, self.target, self.inputs)
         out["w"] = self.weights[torch.as_tensor(indices, dtype=torch.long)]
         return out
 
 
 def _batch(
-    raw: Mapping[str, np.ndarray], strategies: Sequence[str], target: str | None
+    raw: Mapping[str, np.ndarray], strategies: Sequence[str], target: str | None, inputs: Sequence[str]
 ) -> dict[str, torch.Tensor]:
+    """The tensors of rows read from a file: ``u`` the input fields side by side (float32)."""
+    u = np.concatenate([np.asarray(raw[f], dtype=np.float32) for f in inputs], axis=1)
     out = {
-        "u": torch.from_numpy(np.ascontiguousarray(raw["actuation"], dtype=np.float32)),
+        "u": torch.from_numpy(np.ascontiguousarray(u)),
         "y": torch.from_numpy(np.stack([raw[f"labels/{s}"].astype(np.int64) for s in strategies], axis=1)),
         "m": torch.from_numpy(
             np.stack([np.nan_to_num(raw[f"margins/{s}"].astype(np.float32)) for s in strategies], 1)
@@ -239,10 +254,31 @@ class MorphDataModule(pl.LightningDataModule):
         self._identities: dict[str, Recorded] = {}
         self._splits: dict[str, dict[str, torch.Tensor]] = {}
         self._rows: dict[str, np.ndarray] = {}
+        self._input_list: list[str] = ["actuation"]
 
     # ------------------------------------------------------------------ loading
+    def _inputs(self, attrs: Mapping[str, Any], path: Path) -> list[str]:
+        """The input fields the network reads: ``data.input_fields``, each an input of the file, or the
+        file's own inputs (:func:`morphnet.data.input_fields`)."""
+        declared = input_fields(attrs)
+        if self.config.input_fields is None:
+            return declared
+        for f in self.config.input_fields:
+            if f not in declared:
+                raise ValueError(f"data.input_fields: {f!r} is not an input of {path} (its inputs: {declared})")
+        return list(self.config.input_fields)
+
+    @staticmethod
+    def _baseline_fields(attrs: Mapping[str, Any], strategies: Sequence[str]) -> list[str]:
+        """The baseline label fields (:data:`morphnet.data.format.BASELINES`) a file holds for every
+        strategy (a step dataset's; none in a static one)."""
+        return [
+            f"{b}/{s}" for b in BASELINES if all(f"{b}/{s}" in attrs["fields"] for s in strategies)
+            for s in strategies
+        ]
+
     def _fields(self, attrs: Mapping[str, Any], strategies: Sequence[str]) -> list[str]:
-        fields = ["actuation", "converged", "stable"]
+        fields = [*self._input_list, "converged", "stable"]
         for s in strategies:
             fields += [f"labels/{s}", f"margins/{s}", f"ambiguous/{s}"]
         target = regression_field(self.regression)
@@ -257,8 +293,9 @@ class MorphDataModule(pl.LightningDataModule):
 
     def _valid(self, a: Mapping[str, np.ndarray], strategies: Sequence[str], train: bool) -> np.ndarray:
         cfg = self.config
-        ok = np.ones(len(a["actuation"]), dtype=bool)
-        ok &= np.all(np.isfinite(a["actuation"]), axis=1)
+        ok = np.ones(len(a["converged"]), dtype=bool)
+        for f in self._input_list:
+            ok &= np.all(np.isfinite(a[f]), axis=1)
         for s in strategies:
             ok &= a[f"labels/{s}"] >= 0
         if cfg.require_converged:
@@ -301,6 +338,7 @@ class MorphDataModule(pl.LightningDataModule):
                 raise ValueError(
                     f"data.margin_strategies: {s!r} is not one of the trained strategies {strategies}"
                 )
+        self._input_list = ["actuation"] if cfg.inputs == "points" else self._inputs(attrs, path)
         fields = self._fields(attrs, strategies)
         if cfg.inputs == "points":
             fields.append("positions" if "positions" in attrs["fields"] else "theta")
@@ -323,11 +361,13 @@ class MorphDataModule(pl.LightningDataModule):
             note = self._check_physics(identity, test_identity)
             notes += [] if note is None else [note]
             self._check_compatible(attrs, test_attrs, strategies, names_only=identity.identity is None)
-            test_arrays = read_arrays(cfg.test_path, fields)  # the test split is always in memory
+            test_fields = [*fields, *self._baseline_fields(test_attrs, strategies)]
+            test_arrays = read_arrays(cfg.test_path, test_fields)  # the test split is always in memory
         else:
             parts["test"] = perm[cuts[1] :]
-            test_arrays = arrays
-        names = [str(x) for x in attrs["actuation_names"]]
+            baselines = self._baseline_fields(attrs, strategies)
+            test_arrays = {**arrays, **read_arrays(path, baselines)} if baselines else arrays
+        names = input_names([str(x) for x in attrs["actuation_names"]], self._input_list)
         if cfg.inputs == "points":
             names = self._measure(arrays, attrs, 0)
             if cfg.test_path:
@@ -357,10 +397,15 @@ class MorphDataModule(pl.LightningDataModule):
             sel = {k: v[r] for k, v in src.items()}
             if extra is not None:
                 sel[target] = extra  # type: ignore[index]
-            out = _batch(sel, strategies, target if target in sel else None)
+            out = _batch(sel, strategies, target if target in sel else None, self._input_list)
             out["w"] = torch.from_numpy(
                 self._weights(np.stack([sel[f"margins/{s}"] for s in strategies], axis=1))
             )
+            for b in BASELINES:  # the test split of a step dataset: its labels without the dynamics
+                if f"{b}/{strategies[0]}" in sel:
+                    out[f"baseline/{b}"] = torch.from_numpy(
+                        np.stack([sel[f"{b}/{s}"].astype(np.int64) for s in strategies], axis=1)
+                    )
             return out
 
         test_target = None
@@ -437,7 +482,11 @@ class MorphDataModule(pl.LightningDataModule):
             "labeller": config.get("labeller") or {},
             "dtype": config.get("dtype", "float64"),
             "actuation_names": names,
-            "inputs": {"kind": cfg.inputs}
+            "inputs": {
+                "kind": "actuation",
+                "fields": list(self._input_list),
+                "scene_actuation": list(attrs["actuation_names"]),
+            }
             if cfg.inputs == "actuation"
             else {
                 "kind": "points",
@@ -454,6 +503,7 @@ class MorphDataModule(pl.LightningDataModule):
             "regression": self.regression,
             "regression_shape": reg_shape,
             "data": {
+                "kind": str(attrs.get("kind", "static")),
                 "path": str(path),
                 "test_path": None if cfg.test_path is None else str(cfg.test_path),
                 "seed": int(attrs["seed"]),
@@ -533,6 +583,10 @@ class MorphDataModule(pl.LightningDataModule):
                 f"data.test_path: actuation names {b['actuation_names']} differ from the training "
                 f"file's {a['actuation_names']}"
             )
+        if input_fields(a) != input_fields(b):
+            raise ValueError(
+                f"data.test_path: inputs {input_fields(b)} differ from the training file's {input_fields(a)}"
+            )
         for key in ("scene", "n_joints", "dof") if names_only else ("n_joints", "dof"):
             if a[key] != b[key]:
                 raise ValueError(
@@ -583,6 +637,7 @@ class MorphDataModule(pl.LightningDataModule):
             self.strategies,
             regression_field(self.regression),
             self._splits[name]["w"].numpy(),
+            self._input_list,
         )
 
     def _loader(self, name: str, shuffle: bool) -> DataLoader:
