@@ -25,6 +25,10 @@ filter_val: true
 # inputs: actuation (u) or points: noisy measurements of each equilibrium's centreline, resampled (a surrogate
 # that classifies a seen shape; morphnet.sensing.classify_points). The measurement is simulated once per file.
 inputs: actuation
+# the dataset fields the network reads side by side; null = the file's own inputs (a generated dataset:
+# actuation; a step dataset of morphnet-simulate steps.n=…: actuation_before, actuation — the class after the
+# motion of the step between them); e.g. [actuation] trains a step dataset on the actuation after the step only
+input_fields: null
 points:
   n_points: 40            # measured points per shape, at uneven arc lengths
   noise: 0.005            # isotropic noise std, fraction of the robot length

@@ -29,6 +29,11 @@ discretisation) or an ``.h5`` input of other physics (scene, solver, labeller) i
 differing field (:meth:`morphnet.Surrogate.check_scene`, :meth:`morphnet.Surrogate.check_data`);
 ``allow_mismatch=true`` accepts it for a deliberate transfer study, reported as a warning and in the summary's
 ``identity_notes``.
+
+A surrogate trained on a step dataset (``morphnet-simulate steps.n=…``) reads the actuations before and
+after each step side by side (columns ``B_x_before, …, B_x, …``; an ``.h5`` input must be a step dataset,
+a static checkpoint refuses one, naming its input fields); ``verify`` and ``fallback`` are refused for it (the
+exact solver labels static equilibria, not the class after a motion).
 """
 
 from __future__ import annotations
@@ -115,6 +120,8 @@ def _run(c: dict[str, Any], output: str | None, overwrite: bool) -> dict[str, An
         print(f"warning: {note}")
     u, stored = read_actuations(c["input"], sur.actuation_names, order=c.get("columns"))
     fallback, error_rate, confidence = _fallback(c)
+    if fallback is not None or c.get("verify"):  # refused before any work for a step surrogate
+        sur.require_static("fallback=exact" if fallback is not None else "verify=true")
     if fallback is not None:
         sur.threshold(error_rate, confidence)  # a missing calibration or a bad δ fails before work
     res = predict_timed(

@@ -336,17 +336,20 @@ def read_actuations(
         table = read_csv(p, names, where=where, order=order, what="actuation", row="sample")
         return table.values, {}
     if suffix in (".h5", ".hdf5"):
+        from morphnet.data.format import input_fields, input_names
         from morphnet.data.reader import read_arrays, read_attrs
 
         attrs = read_attrs(p)
-        if list(attrs["actuation_names"]) != names:
+        inputs = input_fields(attrs)
+        columns = input_names(attrs["actuation_names"], inputs)
+        if columns != names:
             raise ValueError(
-                f"{where} {p}: dataset of scene {attrs['scene']!r} with actuation "
-                f"{attrs['actuation_names']}, the checkpoint expects {names}"
+                f"{where} {p}: dataset of scene {attrs['scene']!r} with inputs {', '.join(inputs)} "
+                f"(columns {columns}), the checkpoint expects {names}"
             )
-        fields = ["actuation", "converged", *(f"labels/{s}" for s in attrs["strategies"])]
+        fields = [*inputs, "converged", *(f"labels/{s}" for s in attrs["strategies"])]
         data = read_arrays(p, fields)
-        u = data.pop("actuation").astype(np.float64)
+        u = np.concatenate([data.pop(f).astype(np.float64) for f in inputs], axis=1)
         check_values(u, names, where=f"{where}: {p}", what="actuation", rows=("sample",))
         return u, data
     raise ValueError(f"{where} {p}: unknown file type {suffix!r} (use .npy, .csv or .h5)")

@@ -1,5 +1,6 @@
 """Classification metrics of a surrogate: accuracy, per-class recall, confusion matrix, expected calibration
-error and accuracy as a function of the label margin; plain numpy in, plain JSON-able dicts out."""
+error and accuracy as a function of the label margin, and the comparison with a baseline's labels (a step
+dataset's quasi-static or static class); plain numpy in, plain JSON-able dicts out."""
 
 from __future__ import annotations
 
@@ -8,7 +9,13 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["DEFAULT_MARGIN_EDGES", "classification_report", "confusion_matrix", "expected_calibration_error"]
+__all__ = [
+    "DEFAULT_MARGIN_EDGES",
+    "baseline_report",
+    "classification_report",
+    "confusion_matrix",
+    "expected_calibration_error",
+]
 
 DEFAULT_MARGIN_EDGES = (0.0, 1e-3, 3e-3, 1e-2, 3e-2, 0.1, 0.3, np.pi / 2 + 1e-9)
 """Margin bins (radians) of :func:`classification_report`'s accuracy-versus-margin table."""
@@ -117,3 +124,29 @@ def classification_report(
             "accuracy": [float(h / c) if c else None for h, c in zip(hits, count, strict=True)],
         }
     return report
+
+
+def baseline_report(predicted: np.ndarray, labels: np.ndarray, baseline: np.ndarray) -> dict[str, Any]:
+    """A baseline predictor's labels against the true ones, and the surrogate where they differ.
+
+    Args:
+        predicted: ``(n,)`` the surrogate's classes.
+        labels: ``(n,)`` true classes.
+        baseline: ``(n,)`` the baseline's classes (negative: none, counted as wrong).
+
+    Returns:
+        ``n``, ``accuracy`` (of the baseline), ``differs`` (fraction of samples whose true class is not the
+        baseline's), ``n_differs`` and ``accuracy_where_differs`` (the surrogate's accuracy on those; None
+        when there are none).
+    """
+    predicted, labels, baseline = (np.asarray(x).astype(np.int64) for x in (predicted, labels, baseline))
+    n = labels.size
+    differs = baseline != labels
+    k = int(differs.sum())
+    return {
+        "n": int(n),
+        "accuracy": float(np.mean(~differs)) if n else float("nan"),
+        "differs": k / n if n else float("nan"),
+        "n_differs": k,
+        "accuracy_where_differs": float(np.mean(predicted[differs] == labels[differs])) if k else None,
+    }

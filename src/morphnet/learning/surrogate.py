@@ -254,7 +254,34 @@ class Surrogate:
 
     @property
     def actuation_names(self) -> list[str]:
+        """The input columns in order (a step surrogate: ``B_x_before, …, B_x, …``)."""
         return list(self.metadata["actuation_names"])
+
+    @property
+    def input_fields(self) -> list[str]:
+        """The dataset fields the network reads side by side (:func:`morphnet.data.format.input_fields`):
+        ``["actuation"]`` for a static surrogate (and any checkpoint written before inputs were recorded),
+        ``["actuation_before", "actuation"]`` for one trained on a step dataset."""
+        inputs = self.metadata.get("inputs") or {}
+        return [str(f) for f in inputs.get("fields") or ["actuation"]]
+
+    def _expected_columns(self, actuation_names: Sequence[str]) -> list[str]:
+        """The input columns of this surrogate for a scene or dataset of ``actuation_names`` (a
+        points surrogate's features never match a scene's actuation)."""
+        from morphnet.data.format import input_names
+
+        if (self.metadata.get("inputs") or {}).get("kind", "actuation") != "actuation":
+            return [str(n) for n in actuation_names]
+        return input_names([str(n) for n in actuation_names], self.input_fields)
+
+    def require_static(self, what: str) -> None:
+        """Refuse ``what`` (an exact solve) for a surrogate whose labels are not static equilibria."""
+        if self.input_fields != ["actuation"]:
+            raise ValueError(
+                f"{what}: the {self._where()} predicts the class after an actuation step (inputs "
+                f"{', '.join(self.input_fields)}), which the static solver does not compute; the exact "
+                "fallback and verification need a surrogate trained on a static dataset"
+            )
 
     @property
     def class_names(self) -> dict[str, list[str]]:
@@ -315,7 +342,7 @@ class Surrogate:
         """
         built = _as_scene(scene)
         name, names = built.name, [str(n) for n in built.actuation_names]
-        if names != self.actuation_names:
+        if self._expected_columns(names) != self.actuation_names:
             raise SceneMismatchError(
                 f"{self._where()} was trained on scene {self.scene_name!r} with actuation "
                 f"{self.actuation_names}, but scene {name!r} has actuation {names}: refusing to predict "
@@ -349,7 +376,16 @@ class Surrogate:
             from morphnet.data import read_attrs
 
             attrs, name = read_attrs(data), str(data)
-        if [str(n) for n in attrs.get("actuation_names", [])] != self.actuation_names:
+        from morphnet.data.format import input_fields
+
+        fields = input_fields(attrs)
+        if fields != self.input_fields:
+            raise SceneMismatchError(
+                f"{name}: dataset with inputs {', '.join(fields)}, the {self._where()} reads "
+                f"{', '.join(self.input_fields)} (trained on a {'step' if len(self.input_fields) > 1 else 'static'}"
+                " dataset)"
+            )
+        if self._expected_columns(attrs.get("actuation_names", [])) != self.actuation_names:
             raise SceneMismatchError(
                 f"{name}: dataset of scene {attrs.get('scene')!r} with actuation "
                 f"{attrs.get('actuation_names')}, the {self._where()} expects {self.actuation_names}"
@@ -462,6 +498,7 @@ class Surrogate:
             raise ValueError(f"fallback must be None or 'exact', got {fallback!r}")
         if differentiable:
             raise ValueError("fallback='exact' is not differentiable (the exact labels are integers)")
+        self.require_static("fallback='exact'")
         tau = self.threshold(error_rate, confidence)
         with torch.inference_mode():
             t = self._as_input(u)
@@ -600,10 +637,11 @@ class Surrogate:
     ) -> tuple[Equilibrium, dict[str, MorseResult]]:
         """Solve and label ``u (B, n_u)`` exactly with the checkpoint's scene (or ``scene``: a Scene or a
         shipped scene's name, checked by :meth:`check_scene` with ``allow_mismatch``), solver (``solver``:
-        overrides) and labeller settings."""
+        overrides) and labeller settings; refused for a step surrogate (its labels are not static ones)."""
         from morphnet.morphology.certify import label_equilibria
         from morphnet.physics.equilibrium import SolverOptions
 
+        self.require_static("exact")
         if scene is None:
             sc = self._exact_scene()
         else:

@@ -211,9 +211,10 @@ def build_loggers(cfg: Mapping[str, Any] | None, out_dir: Path) -> list[Any]:
 
 
 def evaluate(surrogate: Any, split: Mapping[str, Any], out_dir: Path, plots: bool = True) -> dict[str, Any]:
-    """Test metrics of ``surrogate`` on a data-module split (``u``, ``y``, ``m``); writes
-    ``test_metrics.json`` and the plots into ``out_dir``."""
-    from morphnet.learning.metrics import classification_report
+    """Test metrics of ``surrogate`` on a data-module split (``u``, ``y``, ``m``; a step dataset's also
+    ``baseline/<name>``: per strategy ``baselines.<name>`` of :func:`~morphnet.learning.metrics.baseline_report`);
+    writes ``test_metrics.json`` and the plots into ``out_dir``."""
+    from morphnet.learning.metrics import baseline_report, classification_report
 
     u = split["u"]
     start = time.perf_counter()
@@ -227,6 +228,12 @@ def evaluate(surrogate: Any, split: Mapping[str, Any], out_dir: Path, plots: boo
             class_names=surrogate.class_names[s],
             margins=split["m"][:, i].numpy(),
         )
+        baselines = {k.split("/", 1)[1]: v for k, v in split.items() if k.startswith("baseline/")}
+        if baselines:
+            predicted, labels = pred.classes[s].cpu().numpy(), split["y"][:, i].numpy()
+            reports[s]["baselines"] = {
+                name: baseline_report(predicted, labels, b[:, i].numpy()) for name, b in baselines.items()
+            }
     result: dict[str, Any] = {
         "strategies": reports,
         "n": len(u),
@@ -415,7 +422,7 @@ def _train(c: dict[str, Any], model_cfg: dict[str, Any], out_dir: Path, ckpt_dir
     if c.get("evaluate", True):
         result = evaluate(surrogate, dm.split("test"), export_dir, plots=bool(c.get("plots", True)))
         summary["test"] = {
-            s: {k: r[k] for k in ("accuracy", "majority_accuracy", "ece", "n")}
+            s: {k: r[k] for k in ("accuracy", "majority_accuracy", "ece", "n", "baselines") if k in r}
             for s, r in result["strategies"].items()
         }
         if "regression" in result:
@@ -425,6 +432,14 @@ def _train(c: dict[str, Any], model_cfg: dict[str, Any], out_dir: Path, ckpt_dir
             if s != "regression":
                 lines.append(
                     f"{s:>10} {r['accuracy']:9.4%} {r['majority_accuracy']:9.4%} {r['ece']:7.4f} {r['n']:8d}"
+                )
+        for s, r in summary["test"].items():
+            for name, b in (r.get("baselines") or {}).items() if s != "regression" else ():
+                where = b["accuracy_where_differs"]
+                lines.append(
+                    f"{s:>10} baseline {name}: accuracy {b['accuracy']:.4%}; the class differs from it in "
+                    f"{b['differs']:.2%} ({b['n_differs']}), surrogate accuracy there "
+                    + ("-" if where is None else f"{where:.2%}")
                 )
         print("test split:\n" + "\n".join(lines), flush=True)
     write_json(export_dir / "summary.json", summary, overwrite=True)
