@@ -98,7 +98,7 @@ def test_step_dataset_mode(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> N
     summary = simulate_app.run(_cfg("simulate", [*SMALL, "steps.n=3", "steps.seed=1", "time.duration=0.2"]))
     assert summary["samples"] == 3 and summary["failed_rate"] == 0
     with h5py.File(tmp_path / "steps.h5") as f:
-        assert f.attrs["format"] == "morphnet-simulate-steps" and f.attrs["seed"] == 1
+        assert f.attrs["format"] == "morphnet-dataset" and f.attrs["kind"] == "steps" and f.attrs["seed"] == 1
         for key in (
             "labels/initial",
             "quasi_static/initial",

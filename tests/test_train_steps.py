@@ -71,8 +71,9 @@ def static_run(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
 
     base = tmp_path_factory.mktemp("static")
     cfg = GenerateConfig.from_dict(
-        {"scene": small_scene("tip_magnet_planar"), "solver": {"method": "direct"}, "n_samples": 256, "seed": 0,
-         "out": str(base / "static.h5"), "progress": False, "labeller": {"strategies": ["initial", "distal"]}}
+        {"scene": small_scene("tip_magnet_planar"), "solver": {"method": "direct"}, "n_samples": 256,
+         "seed": 0, "out": str(base / "static.h5"), "progress": False,
+         "labeller": {"strategies": ["initial", "distal"]}}
     )  # fmt: skip
     generate(cfg, echo=lambda _: None)
     return {"data": base / "static.h5", **_train(base / "static.h5", base / "run")}
@@ -105,7 +106,10 @@ def test_train_on_steps_records_the_inputs_and_predicts(step_run: dict[str, Any]
     sur = Surrogate.load(step_run["surrogate"])
     assert sur.input_fields == ["actuation_before", "actuation"]
     assert sur.actuation_names == ["B_x_before", "B_z_before", "B_x", "B_z"]
-    assert sur.metadata["inputs"]["scene_actuation"] == ["B_x", "B_z"] and sur.metadata["data"]["kind"] == "steps"
+    assert (
+        sur.metadata["inputs"]["scene_actuation"] == ["B_x", "B_z"]
+        and sur.metadata["data"]["kind"] == "steps"
+    )
     assert len(sur.domain.low) == 4 and sur.domain.field_columns == (2, 3)
     a = read_arrays(step_file, ["actuation_before", "actuation"])
     u = np.concatenate([a["actuation_before"], a["actuation"]], axis=1)
@@ -138,14 +142,16 @@ def test_static_and_step_checkpoints_refuse_each_others_inputs(
     from morphnet.cli.predict import run
     from morphnet.learning.surrogate import SceneMismatchError
 
-    with pytest.raises(SceneMismatchError, match=r"inputs actuation_before, actuation, .* reads actuation \("):
+    with pytest.raises(
+        SceneMismatchError, match=r"inputs actuation_before, actuation, .* reads actuation \("
+    ):
         run(predict_cfg([f"ckpt={static_run['surrogate']}", f"input={step_file}"]))
     with pytest.raises(SceneMismatchError, match=r"inputs actuation, .* reads actuation_before, actuation"):
         run(predict_cfg([f"ckpt={step_run['surrogate']}", f"input={static_run['data']}"]))
     # the command line: one line naming the field
     out = subprocess.run(
-        [sys.executable, "-m", "morphnet.cli.predict", f"ckpt={static_run['surrogate']}", f"input={step_file}",
-         f"hydra.run.dir={step_file.parent}"],
+        [sys.executable, "-m", "morphnet.cli.predict", f"ckpt={static_run['surrogate']}",
+         f"input={step_file}", f"hydra.run.dir={step_file.parent}"],
         capture_output=True, text=True, timeout=120,
     )  # fmt: skip
     lines = out.stderr.strip().splitlines()

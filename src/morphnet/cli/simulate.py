@@ -297,12 +297,13 @@ def _step_dataset(
             save_arrays(tmp, data, attrs)
         s0 = app.strategies[0]
         changed = float(np.mean(data[f"labels/{s0}"] != data[f"quasi_static/{s0}"]))
+        static = float(np.mean(data[f"labels/{s0}"] != data[f"static/{s0}"]))
+        transient = float(np.mean(data[f"transient/{s0}"] != 0))
         print(
-            f"{app.steps.n} steps in {wall:.1f} s: {changed:.0%} land in another {s0} class than the "
-            f"quasi-static ramp, {float(np.mean(data[f'labels/{s0}'] != data[f'static/{s0}'])):.0%} than the "
-            f"static equilibrium, {float(np.mean(data[f'transient/{s0}'] != 0)):.0%} pass through a transient "
-            f"class, {float(np.mean(data['failed'])):.0%} failed, {float(np.mean(~data['converged'])):.0%} "
-            f"not settled\nwrote {target}",
+            f"{app.steps.n} steps in {wall:.1f} s: {changed:.1%} land in another {s0} class than the "
+            f"quasi-static ramp, {static:.1%} than the static equilibrium, {transient:.0%} pass through a "
+            f"transient class, {float(np.mean(data['failed'])):.0%} failed, "
+            f"{float(np.mean(~data['converged'])):.0%} not settled\nwrote {target}",
             flush=True,
         )
     return {

@@ -265,7 +265,9 @@ class MorphDataModule(pl.LightningDataModule):
             return declared
         for f in self.config.input_fields:
             if f not in declared:
-                raise ValueError(f"data.input_fields: {f!r} is not an input of {path} (its inputs: {declared})")
+                raise ValueError(
+                    f"data.input_fields: {f!r} is not an input of {path} (its inputs: {declared})"
+                )
         return list(self.config.input_fields)
 
     @staticmethod
@@ -273,7 +275,9 @@ class MorphDataModule(pl.LightningDataModule):
         """The baseline label fields (:data:`morphnet.data.format.BASELINES`) a file holds for every
         strategy (a step dataset's; none in a static one)."""
         return [
-            f"{b}/{s}" for b in BASELINES if all(f"{b}/{s}" in attrs["fields"] for s in strategies)
+            f"{b}/{s}"
+            for b in BASELINES
+            if all(f"{b}/{s}" in attrs["fields"] for s in strategies)
             for s in strategies
         ]
 

@@ -380,10 +380,10 @@ class Surrogate:
 
         fields = input_fields(attrs)
         if fields != self.input_fields:
+            kind = "step" if len(self.input_fields) > 1 else "static"
             raise SceneMismatchError(
                 f"{name}: dataset with inputs {', '.join(fields)}, the {self._where()} reads "
-                f"{', '.join(self.input_fields)} (trained on a {'step' if len(self.input_fields) > 1 else 'static'}"
-                " dataset)"
+                f"{', '.join(self.input_fields)} (trained on a {kind} dataset)"
             )
         if self._expected_columns(attrs.get("actuation_names", [])) != self.actuation_names:
             raise SceneMismatchError(

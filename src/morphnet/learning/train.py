@@ -212,8 +212,9 @@ def build_loggers(cfg: Mapping[str, Any] | None, out_dir: Path) -> list[Any]:
 
 def evaluate(surrogate: Any, split: Mapping[str, Any], out_dir: Path, plots: bool = True) -> dict[str, Any]:
     """Test metrics of ``surrogate`` on a data-module split (``u``, ``y``, ``m``; a step dataset's also
-    ``baseline/<name>``: per strategy ``baselines.<name>`` of :func:`~morphnet.learning.metrics.baseline_report`);
-    writes ``test_metrics.json`` and the plots into ``out_dir``."""
+    ``baseline/<name>``: per strategy ``baselines.<name>``, see
+    :func:`~morphnet.learning.metrics.baseline_report`); writes ``test_metrics.json`` and the plots into
+    ``out_dir``."""
     from morphnet.learning.metrics import baseline_report, classification_report
 
     u = split["u"]
