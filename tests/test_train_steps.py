@@ -61,7 +61,7 @@ def _train(data: Path, out: Path, *extra: str) -> dict[str, Any]:
 
 @pytest.fixture(scope="module")
 def step_run(step_file: Path, tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
-    return _train(step_file, tmp_path_factory.mktemp("step_run"))
+    return _train(step_file, tmp_path_factory.mktemp("step_run"), "model.regression=settling_time")
 
 
 @pytest.fixture(scope="module")
@@ -115,6 +115,8 @@ def test_train_on_steps_records_the_inputs_and_predicts(step_run: dict[str, Any]
     u = np.concatenate([a["actuation_before"], a["actuation"]], axis=1)
     pred = sur.predict(u)
     assert pred.classes["initial"].shape == (96,) and bool(pred.in_domain.any())
+    assert pred.regression_name == "settling_time" and pred.regression.shape == (96, 1)  # seconds
+    assert step_run["test"]["regression"]["name"] == "settling_time"
     with pytest.raises(ValueError, match=r"shape \(B, 4\) for actuation \['B_x_before'"):
         sur.predict(a["actuation"])
     # the test metrics compare with the dataset's baselines: the quasi-static and the static class

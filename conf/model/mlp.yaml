@@ -10,6 +10,7 @@ features: auto            # auto | [raw] | [raw, field] | [field]
 harmonics: 0              # planar field: add cos kφ, sin kφ of the field angle for k = 2…harmonics
 num_classes: null         # {strategy: C}; null = max class in the data + 1
 regression: null          # null | projections_initial (v·t_k per link) | projections_<strategy> | theta
+                          # | settling_time (a step dataset: seconds until the motion stays in its band)
 optim:
   lr: 3.0e-3
   weight_decay: 1.0e-4

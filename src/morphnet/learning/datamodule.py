@@ -66,16 +66,17 @@ def _identity_note(what: str, identity: Recorded) -> str:
 
 
 def regression_field(name: str | None, strategies: Sequence[str] = ()) -> str | None:
-    """HDF5 field of a regression target name: ``theta`` or ``projections_<strategy>``."""
+    """HDF5 field of a regression target name: ``theta``, ``projections_<strategy>`` or (a step dataset)
+    ``settling_time``."""
     if name is None:
         return None
-    if name == "theta":
-        return "theta"
+    if name in ("theta", "settling_time"):
+        return name
     if name.startswith("projections_"):
         return f"projections/{name[len('projections_') :]}"
     raise ValueError(
-        f"model.regression: unknown target {name!r} (theta or projections_<strategy>, e.g. "
-        f"projections_initial)"
+        f"model.regression: unknown target {name!r} (theta, projections_<strategy>, e.g. "
+        f"projections_initial, or settling_time of a step dataset)"
     )
 
 
@@ -302,6 +303,9 @@ class MorphDataModule(pl.LightningDataModule):
             ok &= np.all(np.isfinite(a[f]), axis=1)
         for s in strategies:
             ok &= a[f"labels/{s}"] >= 0
+        target = regression_field(self.regression)
+        if target in a:  # e.g. the settling time of a motion that never settled
+            ok &= np.all(np.isfinite(a[target].reshape(len(ok), -1)), axis=1)
         if cfg.require_converged:
             ok &= a["converged"].astype(bool)
         if not train:
@@ -465,9 +469,8 @@ class MorphDataModule(pl.LightningDataModule):
                 t = self._splits["train"]["target"].double()
             norm["regression_mean"] = t.mean(0).tolist()
             norm["regression_std"] = t.std(0, unbiased=False).tolist()
-            reg_shape = (
-                [int(x) for x in t_np.shape[1:]] if stream else [int(x) for x in arrays[target].shape[1:]]
-            )
+            shape = t_np.shape[1:] if stream else arrays[target].shape[1:]
+            reg_shape = [int(x) for x in shape] or [1]  # a scalar target: one output
         config = yaml.safe_load(attrs.get("config") or "{}") or {}
         scene_cfg = config.get("scene") if isinstance(config, dict) else None
         if isinstance(scene_cfg, str):
