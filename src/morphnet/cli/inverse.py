@@ -79,7 +79,9 @@ def _ranker(cfg: DictConfig, scene: Scene, solver: SolverOptions) -> Ranker | No
             raise ValueError("ranker=surrogate needs ckpt=PATH")
         from morphnet.learning.surrogate import Surrogate
 
-        return Surrogate.load(str(cfg.ckpt), scene=scene)
+        sur = Surrogate.load(str(cfg.ckpt), scene=scene)
+        sur.require_static("ranker=surrogate")  # it ranks static equilibria
+        return sur
     raise ValueError(f"ranker must be none, pool or surrogate, got {kind!r}")
 
 

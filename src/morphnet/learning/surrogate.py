@@ -275,12 +275,13 @@ class Surrogate:
         return input_names([str(n) for n in actuation_names], self.input_fields)
 
     def require_static(self, what: str) -> None:
-        """Refuse ``what`` (an exact solve) for a surrogate whose labels are not static equilibria."""
+        """Refuse ``what`` (an exact solve, a ranking of static equilibria) for a surrogate whose labels are
+        not the classes of static equilibria (one trained on a step dataset)."""
         if self.input_fields != ["actuation"]:
             raise ValueError(
                 f"{what}: the {self._where()} predicts the class after an actuation step (inputs "
-                f"{', '.join(self.input_fields)}), which the static solver does not compute; the exact "
-                "fallback and verification need a surrogate trained on a static dataset"
+                f"{', '.join(self.input_fields)}), not the class of a static equilibrium, which {what} "
+                "needs: use a surrogate trained on a static dataset"
             )
 
     @property
