@@ -169,6 +169,14 @@ def test_input_fields_select_and_refuse(step_file: Path, tmp_path: Path) -> None
 
     meta = MorphDataModule({"path": str(step_file), "input_fields": ["actuation"]}).metadata()
     assert meta["actuation_names"] == ["B_x", "B_z"] and meta["inputs"]["fields"] == ["actuation"]
+    from morphnet.learning.net import build_net, make_spec
+    from morphnet.learning.surrogate import Surrogate
+
+    spec = make_spec(actuation_names=meta["actuation_names"], strategies=meta["strategies"],
+                     num_classes=meta["num_classes"], hidden=8, depth=1)  # fmt: skip
+    after_only = Surrogate(build_net({**meta, "spec": spec}), {**meta, "spec": spec})
+    with pytest.raises(ValueError, match="predicts the class after an actuation step"):
+        after_only.exact(np.zeros((1, 2)))  # its labels are still the class after the motion
     with pytest.raises(ValueError, match=r"data\.input_fields: 'actuation_after' is not an input of"):
         MorphDataModule({"path": str(step_file), "input_fields": ["actuation_after"]}).metadata()
     with pytest.raises(ValueError, match=r"data\.input_fields: must be null with data\.inputs=points"):

@@ -17,6 +17,14 @@ training domain (the range of the training actuations, :class:`morphnet.learning
 computed on the (filtered) training split and returned in :meth:`MorphDataModule.metadata`, which the
 LightningModule stores in its checkpoint.
 
+The batches' ``u`` is the file's input fields side by side (:func:`morphnet.data.input_fields`; a generated
+dataset: ``actuation``; a step dataset of ``morphnet-simulate steps.n=…``: ``actuation_before, actuation``,
+the class after the motion of each step as the label), or ``input_fields`` of them; the metadata's
+``actuation_names`` are then the input columns (``B_x_before, …``) and ``inputs`` records the fields and the
+scene's actuation names. The test split of a step dataset also holds its baseline labels
+(``baseline/<name> (B, S)``: the quasi-static and the static class, :data:`morphnet.data.format.BASELINES`),
+which the test metrics compare with.
+
 With ``inputs: points`` the network reads noisy measurements instead of the actuation: every equilibrium's
 centreline (``positions``, or the kinematics of ``theta``) is measured once per file by
 :meth:`morphnet.morphology.measurements.PointInputs.simulate` (seeded; the test file with the next seed) and

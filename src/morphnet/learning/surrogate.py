@@ -276,8 +276,9 @@ class Surrogate:
 
     def require_static(self, what: str) -> None:
         """Refuse ``what`` (an exact solve, a ranking of static equilibria) for a surrogate whose labels are
-        not the classes of static equilibria (one trained on a step dataset)."""
-        if self.input_fields != ["actuation"]:
+        not the classes of static equilibria (one trained on a step dataset, whatever its input fields)."""
+        kind = (self.metadata.get("data") or {}).get("kind", "static")
+        if kind == "steps" or self.input_fields != ["actuation"]:
             raise ValueError(
                 f"{what}: the {self._where()} predicts the class after an actuation step (inputs "
                 f"{', '.join(self.input_fields)}), not the class of a static equilibrium, which {what} "
