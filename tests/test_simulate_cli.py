@@ -71,6 +71,8 @@ def test_step_and_path_profiles(tmp_path: Path, monkeypatch: pytest.MonkeyPatch)
         (["profile.kind=spin"], r"profile\.kind must be path, rotate or step"),
         (["+time.foo=1"], r"time\.foo: unknown key"),
         (["inertia.density=-5"], r"inertia\.density must be finite"),
+        (["steps.n=2", "steps.random_before=true", "steps.before=[0.01,0]"], r"steps\.before must be null"),
+        (["steps.n=2", "format=npz"], r"format: the step dataset is a morphnet HDF5 dataset"),
     ],
 )
 def test_config_errors_name_the_field(

@@ -8,10 +8,13 @@ Examples::
     morphnet-simulate profile.kind=step 'profile.after=[0.02, -0.02]' damping.retardation=0.002
     morphnet-simulate profile.kind=path path=ramp path.angle=150 profile.time=0.5
     morphnet-simulate scene=mag3_planar damping.fluid=water
+    morphnet-simulate scene=mag3_planar steps.n=10000 steps.random_before=true   # a step dataset
+    morphnet-train data.path=outputs/simulate/mag3_planar/<run>/steps.h5          # step → class after it
 
 Writes ``motion.h5`` (per kept time sample: joint angles and rates, positions, tangents, energies, Morse
 counts, status; the full config in the attributes) and figures (frame strip, GIF, counts, energy, tip
-trajectory) into the Hydra run directory.
+trajectory) into the Hydra run directory; with ``steps.n > 0`` instead ``steps.h5``, a morphnet dataset of
+random actuation steps (:class:`StepsConfig`) that ``morphnet-train`` reads.
 """
 
 from __future__ import annotations
