@@ -312,7 +312,7 @@ class MorphDataModule(pl.LightningDataModule):
         for s in strategies:
             ok &= a[f"labels/{s}"] >= 0
         target = regression_field(self.regression)
-        if target in a:  # e.g. the settling time of a motion that never settled
+        if target is not None and target in a:  # e.g. the settling time of a motion that never settled
             ok &= np.all(np.isfinite(a[target].reshape(len(ok), -1)), axis=1)
         if cfg.require_converged:
             ok &= a["converged"].astype(bool)
