@@ -382,7 +382,7 @@ class Surrogate:
 
         fields = input_fields(attrs)
         if fields != self.input_fields:
-            kind = "step" if len(self.input_fields) > 1 else "static"
+            kind = "step" if (self.metadata.get("data") or {}).get("kind") == "steps" else "static"
             raise SceneMismatchError(
                 f"{name}: dataset with inputs {', '.join(fields)}, the {self._where()} reads "
                 f"{', '.join(self.input_fields)} (trained on a {kind} dataset)"
