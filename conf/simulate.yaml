@@ -37,6 +37,8 @@ steps:                       # step-dataset mode (n > 0): random actuation steps
   before: null               # the start actuation (list, SI); null = zeros (the robot at rest there)
   random_before: false       # true: every step starts from its own random actuation (before must be null)
   band: 0.02                 # settling band (fraction of the length)
+  hold: 0.25                 # s in the band before the end of the run, else the motion counts as unsettled
+                             # (converged = false: left out of training); about a first period or more
   out: steps                 # file stem (steps.h5, a morphnet dataset with inputs actuation_before, actuation:
                              # morphnet-train data.path=…/steps.h5): labels/<s>, quasi_static/<s>, static/<s>,
                              # start/<s>, transient/<s>, settling_time, motion_status, converged (settled)

@@ -99,6 +99,7 @@ def test_step_dataset_mode(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> N
     monkeypatch.chdir(tmp_path)
     summary = simulate_app.run(_cfg("simulate", [*SMALL, "steps.n=3", "steps.seed=1", "time.duration=0.2"]))
     assert summary["samples"] == 3 and summary["failed_rate"] == 0
+    assert summary["settled_rate"] == 0  # the default steps.hold (0.25 s) is longer than the run
     with h5py.File(tmp_path / "steps.h5") as f:
         assert f.attrs["format"] == "morphnet-dataset" and f.attrs["kind"] == "steps" and f.attrs["seed"] == 1
         for key in (

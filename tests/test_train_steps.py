@@ -22,18 +22,20 @@ predict_cfg = functools.partial(compose_config, "predict")
 STEPS = [
     "scene.robot.n_joints=8",
     "time.dt=0.004",
-    "time.duration=0.2",
-    "time.save_every=10",
+    "time.duration=0.4",
+    "time.save_every=5",
+    "damping.retardation=0.05",
     "progress=false",
     "steps.n=96",
     "steps.random_before=true",
+    "steps.hold=0.1",
     "strategies=[initial,distal]",
 ]
 
 
 @pytest.fixture(scope="module")
 def step_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """96 random steps between random fields, tip magnet, 8 joints (a few seconds)."""
+    """96 random steps between random fields, tip magnet, 8 joints, well damped (a few seconds)."""
     import os
 
     from morphnet.cli import simulate as simulate_app
@@ -91,6 +93,9 @@ def test_the_step_file_is_a_dataset_with_two_inputs(step_file: Path) -> None:
         for name in ("labels", "margins", "ambiguous", "quasi_static", "static", "start", "transient"):
             assert a[f"{name}/{s}"].shape == (96,)
     assert a["theta"].shape == (96, 8, 1) and a["converged"].any()
+    # settled: inside the band for steps.hold = 0.1 s before the end of the 0.4 s run (else NaN, unconverged)
+    st, ok = a["settling_time"], a["converged"]
+    assert np.array_equal(np.isfinite(st), ok) and (st[ok] <= 0.4 - 0.1 + 1e-9).all() and not ok.all()
     # the start class is the class of the static equilibrium at the start field (the motion begins at rest)
     from morphnet.morphology.morse import describe
     from morphnet.physics.scene import Scene

@@ -111,7 +111,8 @@ class StepsConfig:
     its equilibrium there) to ``n`` random actuations of the scene's box (field scenes: the ball
     ``|B| ≤ field_max``), drawn with ``seed``; ``random_before``: each step starts instead from its own
     random actuation (a second draw of the same kind; ``before`` must then be null). Per sample the class
-    after the motion, the transient classes, the settling time (``band`` of the length), the quasi-static
+    after the motion, the transient classes, the settling time (``band`` of the length; a motion that has not
+    stayed in the band for ``hold`` seconds by the end of the run is flagged unsettled), the quasi-static
     and the static class, written to ``<out>.h5``, a morphnet dataset whose inputs are ``actuation_before``
     and ``actuation`` (``morphnet-train`` learns "actuation step → class after the motion" from it)."""
 
@@ -120,6 +121,7 @@ class StepsConfig:
     before: tuple[float, ...] | None = None
     random_before: bool = False
     band: float = 0.02
+    hold: float = 0.25
     out: str = "steps"
 
     def __post_init__(self) -> None:
@@ -127,6 +129,8 @@ class StepsConfig:
             raise ValueError(f"steps.n must be >= 0, got {self.n}")
         if not (math.isfinite(self.band) and self.band > 0):
             raise ValueError(f"steps.band must be positive, got {self.band!r}")
+        if not (math.isfinite(self.hold) and self.hold >= 0):
+            raise ValueError(f"steps.hold must be finite and non-negative, got {self.hold!r}")
         if self.random_before and self.before is not None:
             raise ValueError("steps.random_before: draws the start actuations, so steps.before must be null")
 
@@ -293,7 +297,7 @@ def _step_dataset(
         print(f"{scene}\n{app.steps.n} actuation steps × {opts.steps} time steps …", flush=True)
         start = time.perf_counter()
         data = {"sample_index": np.arange(app.steps.n, dtype=np.int64)}
-        data |= step_dataset(scene, before, after, opts, damping, band=app.steps.band)
+        data |= step_dataset(scene, before, after, opts, damping, band=app.steps.band, hold=app.steps.hold)
         wall = time.perf_counter() - start
         attrs = _step_attrs(app, cfg, scene, opts, damping, data)
         with publish(target, overwrite=True, lock=False) as tmp:
@@ -346,7 +350,7 @@ def _step_attrs(
     identity["dynamics"] = {
         "dt": t.dt, "duration": t.duration, "tol": t.tol, "max_iter": t.max_iter, "save_every": t.save_every,
         "retardation": damping.retardation, "viscosity": damping.viscosity, "drag": damping.drag,
-        "band": app.steps.band,
+        "band": app.steps.band, "hold": app.steps.hold,
     }  # fmt: skip
     record = identity_attrs(identity)
     return {

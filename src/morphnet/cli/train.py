@@ -5,7 +5,7 @@ Examples::
     morphnet-train data.path=mag3.h5
     morphnet-train data.path=mag3.h5 data.test_path=mag3_test.h5 experiment=mag3_planar
     morphnet-train data.path=mag3.h5 trainer=ddp_sim trainer.max_epochs=1
-    morphnet-train data.path=steps.h5     # a morphnet-simulate step dataset: (B before, B after) → class after
+    morphnet-train data.path=steps.h5     # a morphnet-simulate step dataset: (B before, B after) → class
 
 Prints the best checkpoint's path; next to it (``<output_dir>/checkpoints/``) go ``surrogate.pt`` (the
 weights_only-loadable export for :class:`morphnet.Surrogate`), ``test_metrics.json`` and the metric plots.

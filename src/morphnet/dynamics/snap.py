@@ -45,7 +45,8 @@ class Landing:
         visited: bit ``c`` set where count ``c`` occurred at some kept time (int64).
         transient: ``visited`` without the start and the final class.
         settling_time: first kept time (s) after which the centreline stays within the band of its final
-            shape ``(B,)``; NaN where it never settles within the run (the last samples still move).
+            shape ``(B,)``; NaN where it has not stayed there for the ``hold`` time of :func:`landing` by
+            the end of the run (it may still move: its last class need not be its landing class).
         status: the motion's final :class:`~morphnet.dynamics.simulate.MotionStatus` ``(B,)``.
     """
 
@@ -67,9 +68,11 @@ def visited_counts(mask: Tensor | int) -> list[int]:
     return [c for c in range(MAX_COUNT + 1) if m >> c & 1]
 
 
-def landing(motion: Motion, band: float = 0.02, length: float | None = None) -> Landing:
+def landing(motion: Motion, band: float = 0.02, length: float | None = None, hold: float = 0.0) -> Landing:
     """The :class:`Landing` of ``motion``; ``band`` relative to ``length`` (default the robot's extent,
-    the base-to-tip arc length of the chain)."""
+    the base-to-tip arc length of the chain); a motion counts as settled once it has stayed in the band for
+    ``hold`` seconds before the end of the run (the last kept sample is always in it: with ``hold = 0`` every
+    motion settles)."""
     pos = motion.positions
     if length is None:
         length = float((pos[0, 0, 1:] - pos[0, 0, :-1]).norm(dim=-1).sum())
@@ -80,7 +83,8 @@ def landing(motion: Motion, band: float = 0.02, length: float | None = None) -> 
     idx = torch.arange(t.numel()).expand_as(outside)
     last = torch.where(outside, idx, torch.full_like(idx, -1)).amax(-1)
     settled_at = (last + 1).clamp(max=t.numel() - 1)
-    settling = torch.where(last + 1 < t.numel(), t[settled_at], torch.full_like(t[settled_at], math.nan))
+    held = (last + 1 < t.numel()) & (t[-1] - t[settled_at] >= hold)
+    settling = torch.where(held, t[settled_at], torch.full_like(t[settled_at], math.nan))
     start, final, visited, transient = {}, {}, {}, {}
     for s, c in motion.counts.items():
         start[s], final[s] = c[:, 0], c[:, -1]
@@ -108,9 +112,11 @@ def step_landings(
     damping: Damping | None = None,
     theta0: Tensor | None = None,
     band: float = 0.02,
+    hold: float = 0.0,
 ) -> tuple[Landing, dict[str, Tensor], Motion]:
     """Steps from ``before`` (``(n_u,)`` shared, or ``(B, n_u)`` one per sample; the robot at ``theta0``,
-    default its equilibrium there by the default rule) to each of ``after (B, n_u)``: the :class:`Landing`,
+    default its equilibrium there by the default rule) to each of ``after (B, n_u)``: the :class:`Landing`
+    (``band``, ``hold``: :func:`landing`),
     the quasi-static counts (the trace of the ramp ``before → after`` from the same state) per strategy
     ``(B,)`` and the motion."""
     a = torch.as_tensor(np.asarray(after, dtype=float) if not isinstance(after, Tensor) else after)
@@ -123,7 +129,7 @@ def step_landings(
     th = theta0.to(options.dtype).expand(a.shape[0], *theta0.shape[1:]).contiguous()
     motion = simulate(scene, step(b0, a, 0.0), options, damping, theta0=th)
     quasi = _quasi_static(scene, line(b0, a, 50), th, options.strategies)
-    return landing(motion, band), quasi, motion
+    return landing(motion, band, hold=hold), quasi, motion
 
 
 def rotation_map(
@@ -199,6 +205,7 @@ def step_dataset(
     damping: Damping | None = None,
     theta0: Tensor | None = None,
     band: float = 0.02,
+    hold: float = 0.0,
 ) -> dict[str, np.ndarray]:
     """The arrays of a step dataset (``before``: ``(n_u,)`` shared or ``(B, n_u)``), per sample:
 
@@ -211,11 +218,11 @@ def step_dataset(
     * ``theta`` ``(B, N, d)`` (final state), ``settling_time`` (s, NaN if not settled), ``motion_status``
       (:class:`~morphnet.dynamics.simulate.MotionStatus`; a failed motion's labels are those of its last
       good state), ``failed``;
-    * ``converged``: the motion did not fail and settled within the run (its label is the class after the
-      motion), ``stable``: and the static solve from its final state at the final actuation converges to a
-      stable equilibrium.
+    * ``converged``: the motion did not fail and settled, staying in the ``band`` for ``hold`` seconds before
+      the end of the run (:func:`landing`; its label is the class after the motion), ``stable``: and the
+      static solve from its final state at the final actuation converges to a stable equilibrium.
     """
-    land, quasi, motion = step_landings(scene, before, after, options, damping, theta0, band)
+    land, quasi, motion = step_landings(scene, before, after, options, damping, theta0, band, hold)
     final = motion.actuation[:, -1]
     theta = motion.theta[:, -1]
     failed = land.status == MotionStatus.FAILED

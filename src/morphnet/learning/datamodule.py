@@ -231,7 +231,7 @@ def _batch(
     }
     if target:
         t = raw[target].astype(np.float32)
-        out["target"] = torch.from_numpy(t.reshape(len(t), -1))
+        out["target"] = torch.from_numpy(t.reshape(len(t), int(np.prod(t.shape[1:]))))
     return out
 
 
