@@ -71,6 +71,8 @@ def test_step_and_path_profiles(tmp_path: Path, monkeypatch: pytest.MonkeyPatch)
         (["profile.kind=spin"], r"profile\.kind must be path, rotate or step"),
         (["+time.foo=1"], r"time\.foo: unknown key"),
         (["inertia.density=-5"], r"inertia\.density must be finite"),
+        (["steps.n=2", "steps.random_before=true", "steps.before=[0.01,0]"], r"steps\.before must be null"),
+        (["steps.n=2", "format=npz"], r"format: the step dataset is a morphnet HDF5 dataset"),
     ],
 )
 def test_config_errors_name_the_field(
@@ -97,8 +99,9 @@ def test_step_dataset_mode(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> N
     monkeypatch.chdir(tmp_path)
     summary = simulate_app.run(_cfg("simulate", [*SMALL, "steps.n=3", "steps.seed=1", "time.duration=0.2"]))
     assert summary["samples"] == 3 and summary["failed_rate"] == 0
+    assert summary["settled_rate"] == 0  # the default steps.hold (0.25 s) is longer than the run
     with h5py.File(tmp_path / "steps.h5") as f:
-        assert f.attrs["format"] == "morphnet-simulate-steps" and f.attrs["seed"] == 1
+        assert f.attrs["format"] == "morphnet-dataset" and f.attrs["kind"] == "steps" and f.attrs["seed"] == 1
         for key in (
             "labels/initial",
             "quasi_static/initial",
