@@ -571,22 +571,20 @@ def _solve_fused(scene: Scene, u: Tensor, theta0: Tensor | None, opts: SolverOpt
             else t.to(dtype=opts.dtype if t.is_floating_point() else t.dtype, device=u.device)
         )
 
-    theta = tensor(res.theta).reshape(u.shape[0], scene.n_joints, scene.dof)
-    status = tensor(res.status)
-    min_eig = tensor(res.min_eigenvalue)
-    stable = (min_eig > opts.stability_tol) & (status != int(Status.FAILED))
+    # numpy on the kernel's arrays, then tensors sharing their memory (small batches pay per operation)
+    stable = (res.min_eigenvalue > opts.stability_tol) & (res.status != int(Status.FAILED))
     return Equilibrium(
-        theta=theta,
+        theta=tensor(res.theta).reshape(u.shape[0], scene.n_joints, scene.dof),
         frames=tensor(res.frames),
         positions=tensor(res.positions),
         tangents=tensor(np.ascontiguousarray(res.frames[..., 2])),
-        energy=tensor(res.energy) * scene.energy_scale,
+        energy=tensor(res.energy * scene.energy_scale),
         residual=tensor(res.residual),
         iterations=tensor(res.iterations),
-        converged=status == int(Status.CONVERGED),
-        stable=stable,
-        min_eigenvalue=min_eig,
-        status=status,
+        converged=tensor(res.status == int(Status.CONVERGED)),
+        stable=tensor(stable),
+        min_eigenvalue=tensor(res.min_eigenvalue),
+        status=tensor(res.status),
         actuation=u,
     )
 

@@ -898,11 +898,11 @@ def _solve_batch(
                 if fixed_stage:
                     for a in range(n_u):
                         u0[a] = ua[b, a]
-                        u1[a] = ua[b, a] + uc[b, a]
+                        u1[a] = ua[b, a] + uc[a]
                 else:
                     for a in range(n_u):
-                        u0[a] = ua[b, a] + uc[b, a]
-                        u1[a] = ua[b, a] + ub[b, a] + uc[b, a]
+                        u0[a] = ua[b, a] + uc[a]
+                        u1[a] = ua[b, a] + ub[b, a] + uc[a]
                 _initial_tangent(theta, u0, u1, geo, dense, ws, initial)
                 for i in range(n):
                     tangent[i] = 0.0
@@ -915,14 +915,14 @@ def _solve_batch(
                 dlam = first
                 rhs_mode = 2 if (not fixed_stage and has_fixed) else 1
                 for a in range(n_u):
-                    u_off[a] = ua[b, a] + uc[b, a]
+                    u_off[a] = ua[b, a] + uc[a]
                 while lam < 1.0:
                     target = min(lam + dlam, 1.0)
                     for a in range(n_u):
                         if fixed_stage:
-                            ui[a] = ua[b, a] + target * uc[b, a]
+                            ui[a] = ua[b, a] + target * uc[a]
                         else:
-                            ui[a] = ua[b, a] + target * ub[b, a] + uc[b, a]
+                            ui[a] = ua[b, a] + target * ub[b, a] + uc[a]
                     final = (not fixed_stage) and target == 1.0
                     tl = tol if final else step_tol
                     dl = target - lam
@@ -983,7 +983,7 @@ def _solve_batch(
                                 theta[i] = start[i]
                             lam = 1.0
         for a in range(n_u):
-            ui[a] = ua[b, a] + ub[b, a] + uc[b, a]
+            ui[a] = ua[b, a] + ub[b, a] + uc[a]
         if not converged:
             it, conv, fl = _newton(
                 theta, ui, tol, max_iter, geo, dense, ws, eps, max_step, stab_tol, 0, 1.0, u_off, new_tangent
@@ -1057,10 +1057,9 @@ def solve_fused(
     model = _model(scene)
     u64 = u.detach().to(device="cpu", dtype=torch.float64)
     b = u64.shape[0]
-    # the ramps are linear: u_int(λ, f) = ua + λ ub + f uc
+    # the ramps are linear: u_int(λ, f) = ua + λ ub + f uc (uc: the fixed loads' columns)
     ua = scene.internal_actuation(u64, 0.0, 0.0)
     ub = scene.internal_actuation(u64, 1.0, 0.0) - ua
-    uc = np.broadcast_to(model.fixed_columns, (b, model.n_internal))
     level_act = scene.intensity(u64).numpy()
     level_fix = scene.intensity(u64, fixed=True).numpy() if scene.has_fixed_loads else np.zeros(b)
     n = scene.n_joints
@@ -1090,7 +1089,7 @@ def solve_fused(
         model.dense,
         np.ascontiguousarray(ua.numpy()),
         np.ascontiguousarray(ub.numpy()),
-        np.ascontiguousarray(uc),
+        model.fixed_columns,
         level_act,
         level_fix,
         th0,

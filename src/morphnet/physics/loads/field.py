@@ -152,15 +152,27 @@ class DipoleField(Load):
     def intensity(self, u: Tensor) -> Tensor:
         ctx = self.ctx
         pos, src = self._split(u)
-        s = torch.as_tensor([m.s for m in ctx.magnets], dtype=u.dtype, device=u.device)
-        moment = torch.as_tensor([float(np.linalg.norm(m.moment)) for m in ctx.magnets], dtype=u.dtype)
-        straight = torch.zeros(s.shape[0], 3, dtype=u.dtype, device=u.device)
-        straight[:, 2] = s
+        s, moment, straight = self._straight_magnets(u.dtype, u.device)
         r = straight[None] - pos[:, None, :]
         srcx = src[:, None, :].expand_as(r)
         b = torch.linalg.vector_norm(dipole_field(r, srcx), dim=-1)
         gb = torch.linalg.matrix_norm(dipole_field_gradient(r, srcx))  # Frobenius ≥ spectral
         return (moment * (b * s + gb * s * s)).sum(-1) / (ctx.energy_scale * ctx.length)
+
+    def _straight_magnets(self, dtype: torch.dtype, device: torch.device) -> tuple[Tensor, Tensor, Tensor]:
+        """Arc lengths ``(n_m,)``, moment magnitudes ``(n_m,)`` and positions ``(n_m, 3)`` of the magnets on
+        the straight robot (cached per dtype, device and bound scene)."""
+        cache = self.__dict__.setdefault("_straight_cache", {})
+        key = (dtype, str(device))
+        if key not in cache or cache[key][0] is not self.ctx:
+            s = torch.as_tensor([m.s for m in self.ctx.magnets], dtype=dtype, device=device)
+            moment = torch.as_tensor(
+                [float(np.linalg.norm(m.moment)) for m in self.ctx.magnets], dtype=dtype, device=device
+            )
+            straight = torch.zeros(s.shape[0], 3, dtype=dtype, device=device)
+            straight[:, 2] = s
+            cache[key] = (self.ctx, (s, moment, straight))
+        return cache[key][1]
 
     def _split(self, u: Tensor) -> tuple[Tensor, Tensor]:
         n = u.shape[-1] // 2
