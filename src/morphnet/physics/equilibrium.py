@@ -35,7 +35,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from morphnet.physics import fused
+from morphnet.physics import fused, fused_spatial
 from morphnet.physics.hessian import DENSE_EIGEN_MAX, eigh
 from morphnet.util.options import from_mapping
 
@@ -545,13 +545,13 @@ def _fused_backend(scene: Scene, opts: SolverOptions) -> bool:
     """Whether :attr:`SolverOptions.backend` selects the fused kernel for this scene and these options."""
     if opts.backend == "torch":
         return False
-    reason = fused.supports(scene)
+    reason = (fused if scene.planar else fused_spatial).supports(scene)
     cpu = torch.device(opts.device).type == "cpu"
     if opts.backend == "fused":
         if reason is not None or not cpu:
             raise ValueError(f"backend='fused' does not cover this solve: {reason or 'a CUDA device'}")
         return fused.available()
-    if reason is None and fused.dense_form(scene) and scene.n_joints > fused.DENSE_JOINTS_MAX:
+    if reason is None and scene.planar and fused.dense_form(scene) and scene.n_joints > fused.DENSE_JOINTS_MAX:
         return False  # the kernel's dense O(N³) system loses to the O(N) semiseparable sweeps here
     return reason is None and cpu and opts.dtype == torch.float64 and fused.available()
 
@@ -587,6 +587,31 @@ def _solve_fused(scene: Scene, u: Tensor, theta0: Tensor | None, opts: SolverOpt
         iterations=tensor(res.iterations),
         converged=status == int(Status.CONVERGED),
         stable=stable,
+        min_eigenvalue=min_eig,
+        status=status,
+        actuation=u,
+    )
+
+
+def _solve_fused_spatial(scene: Scene, u: Tensor, theta0: Tensor | None, opts: SolverOptions) -> Equilibrium:
+    res = fused_spatial.solve_fused(scene, u, theta0, opts)
+
+    def tensor(x: np.ndarray) -> Tensor:
+        t = torch.from_numpy(x)
+        return t.to(dtype=opts.dtype if t.is_floating_point() else t.dtype, device=u.device)
+
+    status = tensor(res.status)
+    min_eig = tensor(res.min_eigenvalue)
+    return Equilibrium(
+        theta=tensor(res.theta).reshape(u.shape[0], scene.n_joints, scene.dof),
+        frames=tensor(res.frames),
+        positions=tensor(res.points * scene.length),
+        tangents=tensor(np.ascontiguousarray(res.frames[..., 2])),
+        energy=tensor(res.energy) * scene.energy_scale,
+        residual=tensor(res.residual),
+        iterations=tensor(res.iterations),
+        converged=status == int(Status.CONVERGED),
+        stable=(min_eig > opts.stability_tol) & (status != int(Status.FAILED)),
         min_eigenvalue=min_eig,
         status=status,
         actuation=u,
@@ -635,7 +660,7 @@ def solve(
     if ut.shape[0] == 0:
         raise ValueError("actuation batch is empty")
     if _fused_backend(scene, options):
-        return _solve_fused(scene, ut, th0, options)
+        return (_solve_fused if scene.planar else _solve_fused_spatial)(scene, ut, th0, options)
     chunk = options.chunk_size or auto_chunk(scene)
     parts = []
     for start in range(0, ut.shape[0], chunk):

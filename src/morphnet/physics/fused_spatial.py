@@ -1,0 +1,1091 @@
+"""Fused execution of the default rule for spatial scenes: one compiled per-sample kernel per static solve.
+
+The spatial counterpart of :mod:`morphnet.physics.fused` (which covers planar scenes): the same rule —
+continuation increments sized by the load level and halved on failure, the jump check against the branch
+tangent, damped Newton, the negative-curvature step on indefinite iterations, the Armijo line search, the
+convergence tests, the final ``λ_min`` and the status rule — for chains with an exp-map rotation vector
+per joint (3 DoF with torsion), as one numba function per sample, looped over the batch. Each sample is
+computed alone, so its result never depends on the batch.
+
+Per iteration the kernel builds the pose (``R_k = R_{k−1} Exp(θ_k)``, axes ``Z_j = R_j J_r(θ_j)``), the
+gradient ``g_j = Z_jᵀ Σ_{e distal of j} [(y_e − q_j) × f_e + m_e × h_e]`` and the Hessian in the generator
+form of :class:`~morphnet.physics.hessian.SemiseparableHessian` (diagonal blocks from the exp map's trace
+derivatives, ``G_j = Z_j``, ``F_j = (P_j − tr P_j I) Z_j``), and solves the Newton system by the same
+tip-to-base elimination with 3 × 3 pivots, whose positive definiteness is the Hessian's.
+
+What it computes differently from the torch path (same quantities, other algorithms): ``λ_min`` of the
+scaled Hessian by the torch path's certified bracket (pivot tests of ``H − λK`` and shift-and-invert
+Rayleigh quotients, :meth:`SemiseparableHessian.scaled_min_eigenvalue`) at every ``N`` — the torch path
+uses a dense ``eigvalsh`` up to :data:`~morphnet.physics.hessian.DENSE_EIGEN_MAX` unknowns; the
+indefinite step ``−(H + σK)⁻¹ g`` by one structured solve and the lowest eigenvector by inverse
+iteration, where the torch path diagonalises the dense scaled Hessian. Where the lowest eigenvalue is
+degenerate (an exactly axisymmetric state) the two may pick different vectors of its eigenspace.
+
+Scope: spatial scenes whose loads are dead loads (uniform field, tip force, gravity; their coefficients
+are read from the loads' own torch ``evaluate`` at unit actuations) and parallel-routed tendons (the local
+term written again below and checked against :meth:`Tendon.local_terms` by the tests). Point dipoles (EPM)
+and tendons between disks keep the torch path (:func:`supports`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import torch
+
+from morphnet.physics.fused import _jit, available
+
+if TYPE_CHECKING:
+    from morphnet.physics.equilibrium import SolverOptions
+    from morphnet.physics.scene import Scene
+
+__all__ = ["SpatialResult", "available", "evaluate_fused", "solve_fused", "supports"]
+
+
+# --------------------------------------------------------------------------------------------- the model
+def supports(scene: Scene) -> str | None:
+    """None when the spatial kernel covers ``scene``, else the reason it does not (kept on the scene)."""
+    if not hasattr(scene, "_fused_spatial_support"):
+        scene._fused_spatial_support = _support(scene)  # type: ignore[attr-defined]
+    return scene._fused_spatial_support  # type: ignore[attr-defined]
+
+
+def _support(scene: Scene) -> str | None:
+    from morphnet.physics.loads.field import UniformField
+    from morphnet.physics.loads.gravity import Gravity
+    from morphnet.physics.loads.tendon import Tendon
+    from morphnet.physics.loads.tip import TipForce
+
+    if scene.planar:
+        return "planar scene"
+    for slot in scene._slots:
+        load = slot.load
+        if isinstance(load, Tendon) and load.routing != "parallel":
+            return "tendon routed between disks"
+        if not isinstance(load, UniformField | TipForce | Gravity | Tendon):
+            return f"load {type(load).__name__}"
+    return None
+
+
+def _model(scene: Scene) -> tuple[Any, ...]:
+    """The scene as flat float64 arrays (non-dimensional): link lengths ``(N+1,)``; ``k``, ``rest``
+    ``(3N,)``; points (links, body offsets ``(n_p, 3)``), vectors (links, body components ``(n_v, 3)``) and
+    the dead loads' coefficients ``fc (n_p, 3, n_int)``, ``hc (n_v, 3, n_int)`` (``f = fc · u_int``);
+    parallel tendons: weights and spans ``(n_t, N)``, offsets ``(n_t, 3)``, column, tension scale."""
+    cached = getattr(scene, "_fused_spatial_model", None)
+    if cached is not None:
+        return cached  # type: ignore[no-any-return]
+    from morphnet.physics.loads.tendon import Tendon
+
+    c = scene.tensors(torch.float64, "cpu")
+    n = scene.n_joints
+    n_int = scene._internal_width
+    pl, po = c.point_links.numpy(), c.point_offsets.numpy()
+    vl, vb = c.vector_links.numpy(), c.vector_body.numpy()
+    fc = np.zeros((pl.size, 3, n_int))
+    hc = np.zeros((vl.size, 3, n_int))
+    ten_w, ten_span, ten_r, ten_col, ten_scale = [], [], [], [], []
+    pose = c.chain.pose(torch.zeros(1, n, 3, dtype=torch.float64), with_axes=False)
+    y = c.chain.attach_points(pose, c.point_links, c.point_offsets)
+    m = c.chain.attach_vectors(pose, c.vector_links, c.vector_body)
+    for slot in scene._slots:
+        load = slot.load
+        if isinstance(load, Tendon):
+            ten_w.append(np.asarray(load._weight, dtype=float))
+            ten_span.append(np.asarray(load._span, dtype=float))
+            ten_r.append(np.asarray(load._r, dtype=float))
+            ten_col.append(slot.actuation.start)
+            ten_scale.append(load.ctx.length / load.ctx.energy_scale)
+            continue
+        cols = range(slot.actuation.start, slot.actuation.stop)
+        # a dead load: element gradients linear in its actuation, read from its own evaluate
+        for j, col in enumerate(cols):
+            unit = torch.zeros(1, len(cols), dtype=torch.float64)
+            unit[0, j] = 1.0
+            terms = load.evaluate(y[:, slot.points], m[:, slot.vectors], unit, 1)
+            if terms.f is not None:
+                fc[slot.points, :, col] += terms.f[0].numpy()
+            if terms.h is not None:
+                hc[slot.vectors, :, col] += terms.h[0].numpy()
+    geo = (
+        c.chain.link_lengths.numpy().copy(),
+        c.stiffness.numpy().copy(),
+        c.rest.numpy().copy(),
+        pl.astype(np.int64),
+        np.ascontiguousarray(po),
+        vl.astype(np.int64),
+        np.ascontiguousarray(vb),
+        fc,
+        hc,
+        np.array(ten_w).reshape(-1, n),
+        np.array(ten_span).reshape(-1, n),
+        np.array(ten_r).reshape(-1, 3),
+        np.array(ten_col, dtype=np.int64),
+        np.array(ten_scale, dtype=float),
+    )
+    scene._fused_spatial_model = geo  # type: ignore[attr-defined]
+    return geo
+
+
+# --------------------------------------------------------------------------------------------- kernels
+@_jit
+def _workspace(nj, n_p, n_v):
+    """Scratch arrays of one sample (``nj`` joints, ``n = 3 nj`` unknowns)."""
+    n = 3 * nj
+    return (
+        np.empty((nj + 1, 3, 3)),  # 0: link frames R_k
+        np.empty((nj + 2, 3)),  # 1: link end points
+        np.empty((nj, 3, 3)),  # 2: axes Z_j
+        np.empty((nj, 7)),  # 3: radial coefficients (a0, b0, a1, a2, b1, b2, c0)
+        np.empty((n_p, 3)),  # 4: y
+        np.empty((n_p, 3)),  # 5: f
+        np.empty((n_v, 3)),  # 6: m
+        np.empty((n_v, 3)),  # 7: h
+        np.empty((nj + 1, 3)),  # 8: per-link moments
+        np.empty((nj + 1, 3)),  # 9: per-link forces
+        np.empty((nj + 1, 3, 3)),  # 10: per-link Σ y fᵀ + m hᵀ
+        np.empty(n),  # 11: gradient
+        np.empty((nj, 3, 3)),  # 12: diagonal blocks D_j (with K)
+        np.empty((nj, 3, 3)),  # 13: row generators G_j
+        np.empty((nj, 3, 3)),  # 14: column generators F_j
+        np.empty(n),  # 15: Newton step
+        np.empty(n),  # 16: trial state
+        np.empty(n),  # 17: right-hand side
+        np.empty(n),  # 18: scratch vector
+        np.empty(n),  # 19: 1/√K
+        np.empty((nj, 3)),  # 20: sweep y_i
+        np.empty((nj, 3, 3)),  # 21: sweep Q_i
+        np.empty((4, 3, 3)),  # 22: sweep 3 × 3 scratch
+        np.empty((4, 3)),  # 23: sweep 3-vector scratch
+        np.empty(n),  # 24: scratch vector
+        np.empty(n),  # 25: scratch vector
+        np.empty(n),  # 26: scratch vector
+    )
+
+
+@_jit
+def _series(t2, c0, c1, c2, c3, c4):
+    return (((c4 * t2 + c3) * t2 + c2) * t2 + c1) * t2 + c0
+
+
+@_jit
+def _radial(w0, w1, w2, out):
+    """:func:`morphnet.physics.so3.radial_coefficients` of one rotation vector into ``out (7,)``."""
+    t2 = w0 * w0 + w1 * w1 + w2 * w2
+    t = math.sqrt(t2)
+    if t < 0.25:
+        out[0] = _series(t2, 1.0, -1 / 6, 1 / 120, -1 / 5040, 1 / 362880)
+        out[1] = _series(t2, 1 / 2, -1 / 24, 1 / 720, -1 / 40320, 1 / 3628800)
+        out[2] = _series(t2, -1 / 3, 1 / 30, -1 / 840, 1 / 45360, -1 / 3991680)
+        out[3] = ((-1 / 498960 * t2 + 1 / 7560) * t2 - 1 / 210) * t2 + 1 / 15
+        out[4] = _series(t2, -1 / 12, 1 / 180, -1 / 6720, 1 / 453600, -1 / 47900160)
+        out[5] = ((-1 / 5987520 * t2 + 1 / 75600) * t2 - 1 / 1680) * t2 + 1 / 90
+        out[6] = ((-1 / 362880 * t2 + 1 / 5040) * t2 - 1 / 120) * t2 + 1 / 6
+        return
+    s = math.sin(t)
+    c = math.cos(t)
+    inv = 1.0 / t
+    inv2 = inv * inv
+    inv3 = inv2 * inv
+    out[0] = s * inv
+    out[1] = (1 - c) * inv2
+    out[2] = (t * c - s) * inv3
+    out[3] = (3 * s - 3 * t * c - t * t * s) * inv3 * inv2
+    out[4] = (t * s - 2 + 2 * c) * inv2 * inv2
+    out[5] = (t * t * c - 5 * t * s + 8 - 8 * c) * inv3 * inv3
+    out[6] = (t - s) * inv2 * inv
+
+
+@_jit
+def _rodrigues(w0, w1, w2, a, b, out):
+    """``I + a [w]× + b [w]×²`` into ``out (3, 3)``."""
+    bx, by, bz = b * w0, b * w1, b * w2
+    ax, ay, az = a * w0, a * w1, a * w2
+    bxy, bxz, byz = bx * w1, bx * w2, by * w2
+    out[0, 0] = 1 - by * w1 - bz * w2
+    out[0, 1] = bxy - az
+    out[0, 2] = bxz + ay
+    out[1, 0] = bxy + az
+    out[1, 1] = 1 - bx * w0 - bz * w2
+    out[1, 2] = byz - ax
+    out[2, 0] = bxz - ay
+    out[2, 1] = byz + ax
+    out[2, 2] = 1 - bx * w0 - by * w1
+
+
+@_jit
+def _trace_hessian(w0, w1, w2, a, rc, out):
+    """Hessian of ``tr(Exp(w) A)`` (:func:`morphnet.physics.so3.exp_trace_derivatives`) added to ``out``."""
+    b0, a1, a2, b1, b2 = rc[1], rc[2], rc[3], rc[4], rc[5]
+    w = (w0, w1, w2)
+    c = (a[1, 2] - a[2, 1], a[2, 0] - a[0, 2], a[0, 1] - a[1, 0])
+    tr = a[0, 0] + a[1, 1] + a[2, 2]
+    wc = w0 * c[0] + w1 * c[1] + w2 * c[2]
+    aw0 = a[0, 0] * w0 + a[0, 1] * w1 + a[0, 2] * w2
+    aw1 = a[1, 0] * w0 + a[1, 1] * w1 + a[1, 2] * w2
+    aw2 = a[2, 0] * w0 + a[2, 1] * w1 + a[2, 2] * w2
+    q = (w0 * aw0 + w1 * aw1 + w2 * aw2) - (w0 * w0 + w1 * w1 + w2 * w2) * tr
+    at0 = a[0, 0] * w0 + a[1, 0] * w1 + a[2, 0] * w2
+    at1 = a[0, 1] * w0 + a[1, 1] * w1 + a[2, 1] * w2
+    at2 = a[0, 2] * w0 + a[1, 2] * w1 + a[2, 2] * w2
+    dq = (aw0 + at0 - 2 * tr * w0, aw1 + at1 - 2 * tr * w1, aw2 + at2 - 2 * tr * w2)
+    for i in range(3):
+        for j in range(3):
+            ww = w[i] * w[j]
+            eye = 1.0 if i == j else 0.0
+            out[i, j] += (
+                a1 * (c[i] * w[j] + w[i] * c[j])
+                + wc * (a1 * eye + a2 * ww)
+                + b0 * (a[i, j] + a[j, i] - 2 * tr * eye)
+                + b1 * (dq[i] * w[j] + w[i] * dq[j])
+                + q * (b1 * eye + b2 * ww)
+            )
+
+
+@_jit
+def _evaluate(theta, ui, order, geo, ws):
+    """Energy of ``theta (3N,)`` at internal actuation ``ui``; ``order ≥ 1`` fills the gradient ``ws[11]``,
+    ``order 2`` also the Hessian's generators (``ws[12..14]``). Returns the energy."""
+    ll, k, rest, pl, po, vl, vb, fc, hc, tw, tspan, tr, tcol, tsc = geo
+    rot, pts, ax, rc, y, f, m, h, mom, frc, outer, grad, hd, hg, hf = ws[:15]
+    e3 = ws[22][0]
+    nj = ll.shape[0] - 1
+    n = 3 * nj
+    n_p = pl.shape[0]
+    n_v = vl.shape[0]
+    n_u = ui.shape[0]
+    for a in range(3):
+        for b in range(3):
+            rot[0, a, b] = 1.0 if a == b else 0.0
+    for j in range(nj):
+        w0, w1, w2 = theta[3 * j], theta[3 * j + 1], theta[3 * j + 2]
+        _radial(w0, w1, w2, rc[j])
+        _rodrigues(w0, w1, w2, rc[j, 0], rc[j, 1], e3)
+        for a in range(3):
+            for b in range(3):
+                rot[j + 1, a, b] = rot[j, a, 0] * e3[0, b] + rot[j, a, 1] * e3[1, b] + rot[j, a, 2] * e3[2, b]
+        if order > 0:
+            _rodrigues(w0, w1, w2, -rc[j, 1], rc[j, 6], e3)
+            for a in range(3):
+                for b in range(3):
+                    ax[j, a, b] = (
+                        rot[j + 1, a, 0] * e3[0, b] + rot[j + 1, a, 1] * e3[1, b] + rot[j + 1, a, 2] * e3[2, b]
+                    )
+    for a in range(3):
+        pts[0, a] = 0.0
+    for j in range(nj + 1):
+        for a in range(3):
+            pts[j + 1, a] = pts[j, a] + rot[j, a, 2] * ll[j]
+    energy = 0.0
+    for i in range(n):
+        x = theta[i] - rest[i]
+        energy += k[i] * x * x
+    energy *= 0.5
+    for e in range(n_p):
+        lk = pl[e]
+        for a in range(3):
+            y[e, a] = pts[lk, a] + (rot[lk, a, 0] * po[e, 0] + rot[lk, a, 1] * po[e, 1] + rot[lk, a, 2] * po[e, 2])
+            acc = 0.0
+            for c in range(n_u):
+                acc += fc[e, a, c] * ui[c]
+            f[e, a] = acc
+            energy += acc * y[e, a]
+    for e in range(n_v):
+        lk = vl[e]
+        for a in range(3):
+            m[e, a] = rot[lk, a, 0] * vb[e, 0] + rot[lk, a, 1] * vb[e, 1] + rot[lk, a, 2] * vb[e, 2]
+            acc = 0.0
+            for c in range(n_u):
+                acc += hc[e, a, c] * ui[c]
+            h[e, a] = acc
+            energy += acc * m[e, a]
+    # parallel tendons (local): ℓ_k = |h_k e₃ − r × θ_k|
+    for t in range(tw.shape[0]):
+        tension = ui[tcol[t]] * tsc[t]
+        r0, r1, r2 = tr[t, 0], tr[t, 1], tr[t, 2]
+        for j in range(nj):
+            th0, th1, th2 = theta[3 * j], theta[3 * j + 1], theta[3 * j + 2]
+            c0 = -(r1 * th2 - r2 * th1)
+            c1 = -(r2 * th0 - r0 * th2)
+            c2 = -(r0 * th1 - r1 * th0) + tspan[t, j]
+            size = max(math.sqrt(c0 * c0 + c1 * c1 + c2 * c2), 1e-300)
+            energy += tension * tw[t, j] * size
+    if order == 0:
+        return energy
+    for j in range(nj + 1):
+        for a in range(3):
+            mom[j, a] = 0.0
+            frc[j, a] = 0.0
+            for b in range(3):
+                outer[j, a, b] = 0.0
+    for e in range(n_p):
+        lk = pl[e]
+        mom[lk, 0] += y[e, 1] * f[e, 2] - y[e, 2] * f[e, 1]
+        mom[lk, 1] += y[e, 2] * f[e, 0] - y[e, 0] * f[e, 2]
+        mom[lk, 2] += y[e, 0] * f[e, 1] - y[e, 1] * f[e, 0]
+        for a in range(3):
+            frc[lk, a] += f[e, a]
+        if order > 1:
+            for a in range(3):
+                for b in range(3):
+                    outer[lk, a, b] += y[e, a] * f[e, b]
+    for e in range(n_v):
+        lk = vl[e]
+        mom[lk, 0] += m[e, 1] * h[e, 2] - m[e, 2] * h[e, 1]
+        mom[lk, 1] += m[e, 2] * h[e, 0] - m[e, 0] * h[e, 2]
+        mom[lk, 2] += m[e, 0] * h[e, 1] - m[e, 1] * h[e, 0]
+        if order > 1:
+            for a in range(3):
+                for b in range(3):
+                    outer[lk, a, b] += m[e, a] * h[e, b]
+    # suffix sums over the links distal of each joint, from the tip
+    dm = ws[23][0]
+    df = ws[23][1]
+    cv = ws[23][2]
+    do = ws[22][1]
+    p = ws[22][2]
+    aa = ws[22][3]
+    for a in range(3):
+        dm[a] = mom[nj, a]
+        df[a] = frc[nj, a]
+        for b in range(3):
+            do[a, b] = outer[nj, a, b]
+    for j in range(nj, 0, -1):  # joint j (1..N) at pts[j], between links j − 1 and j
+        if j < nj:
+            for a in range(3):
+                dm[a] += mom[j, a]
+                df[a] += frc[j, a]
+                for b in range(3):
+                    do[a, b] += outer[j, a, b]
+        q0, q1, q2 = pts[j, 0], pts[j, 1], pts[j, 2]
+        cv[0] = dm[0] - (q1 * df[2] - q2 * df[1])
+        cv[1] = dm[1] - (q2 * df[0] - q0 * df[2])
+        cv[2] = dm[2] - (q0 * df[1] - q1 * df[0])
+        z = ax[j - 1]
+        for d in range(3):
+            i = 3 * (j - 1) + d
+            grad[i] = k[i] * (theta[i] - rest[i]) + (z[0, d] * cv[0] + z[1, d] * cv[1] + z[2, d] * cv[2])
+        if order < 2:
+            continue
+        for a in range(3):
+            p[a, 0] = do[a, 0] - pts[j, a] * df[0]
+            p[a, 1] = do[a, 1] - pts[j, a] * df[1]
+            p[a, 2] = do[a, 2] - pts[j, a] * df[2]
+        trp = p[0, 0] + p[1, 1] + p[2, 2]
+        g = hg[j - 1]
+        fo = hf[j - 1]
+        for a in range(3):
+            for d in range(3):
+                g[a, d] = z[a, d]
+                fo[a, d] = p[a, 0] * z[0, d] + p[a, 1] * z[1, d] + p[a, 2] * z[2, d] - trp * z[a, d]
+        # A = R_jᵀ P R_{j−1}: the diagonal block is the Hessian of tr(Exp(θ_j) A)
+        for a in range(3):
+            for b in range(3):
+                acc = 0.0
+                for c in range(3):
+                    acc += rot[j, c, a] * (p[c, 0] * rot[j - 1, 0, b] + p[c, 1] * rot[j - 1, 1, b] + p[c, 2] * rot[j - 1, 2, b])
+                aa[a, b] = acc
+        blk = hd[j - 1]
+        for a in range(3):
+            for b in range(3):
+                blk[a, b] = 0.0
+        w0, w1, w2 = theta[3 * (j - 1)], theta[3 * (j - 1) + 1], theta[3 * (j - 1) + 2]
+        _trace_hessian(w0, w1, w2, aa, rc[j - 1], blk)
+        for d in range(3):
+            blk[d, d] += k[3 * (j - 1) + d]
+    for t in range(tw.shape[0]):
+        tension = ui[tcol[t]] * tsc[t]
+        r0, r1, r2 = tr[t, 0], tr[t, 1], tr[t, 2]
+        for j in range(nj):
+            wt = tension * tw[t, j]
+            th0, th1, th2 = theta[3 * j], theta[3 * j + 1], theta[3 * j + 2]
+            c0 = -(r1 * th2 - r2 * th1)
+            c1 = -(r2 * th0 - r0 * th2)
+            c2 = -(r0 * th1 - r1 * th0) + tspan[t, j]
+            size = max(math.sqrt(c0 * c0 + c1 * c1 + c2 * c2), 1e-300)
+            u0, u1, u2 = c0 / size, c1 / size, c2 / size
+            grad[3 * j] += wt * (r1 * u2 - r2 * u1)  # ∂|c|/∂θ = r × ĉ
+            grad[3 * j + 1] += wt * (r2 * u0 - r0 * u2)
+            grad[3 * j + 2] += wt * (r0 * u1 - r1 * u0)
+            if order < 2:
+                continue
+            # [r]×ᵀ (I − ĉĉᵀ) [r]× wt/|c| = (|r|² I − r rᵀ − v vᵀ) wt/|c|, v = ĉ × r
+            v0 = u1 * r2 - u2 * r1
+            v1 = u2 * r0 - u0 * r2
+            v2 = u0 * r1 - u1 * r0
+            rr = r0 * r0 + r1 * r1 + r2 * r2
+            rv = (r0, r1, r2)
+            vv = (v0, v1, v2)
+            cw = wt / size
+            blk = hd[j]
+            for a in range(3):
+                for b in range(3):
+                    blk[a, b] += cw * ((rr if a == b else 0.0) - rv[a] * rv[b] - vv[a] * vv[b])
+    return energy
+
+
+@_jit
+def _finite(energy, nj, order, ws):
+    if not math.isfinite(energy):
+        return False
+    grad, hd, hg, hf = ws[11], ws[12], ws[13], ws[14]
+    acc = 0.0
+    for i in range(3 * nj):
+        acc += grad[i] * 0.0
+    if order > 1:
+        for j in range(nj):
+            for a in range(3):
+                for b in range(3):
+                    acc += (hd[j, a, b] + hg[j, a, b] + hf[j, a, b]) * 0.0
+    return acc == 0.0
+
+
+@_jit
+def _solve_shifted(rhs, shift, k, ws, x, want):
+    """``(H + shift K) x = rhs`` from the last evaluated Hessian by the elimination of
+    :func:`morphnet.physics.hessian._semiseparable_sweep` (tip to base, 3 × 3 pivots through their
+    Cholesky factors); returns whether every pivot is positive definite. ``want`` False: the verdict only
+    (``x`` untouched); a failed pivot ends the sweep."""
+    hd, hg, hf, ys, qs = ws[12], ws[13], ws[14], ws[20], ws[21]
+    mm, gtm, piv, e = ws[22][0], ws[22][1], ws[22][2], ws[22][3]
+    cc, yv = ws[23][0], ws[23][1]
+    nj = hd.shape[0]
+    for a in range(3):
+        cc[a] = 0.0
+        for b in range(3):
+            mm[a, b] = 0.0
+    for i in range(nj - 1, -1, -1):
+        g = hg[i]
+        for d in range(3):
+            for r in range(3):
+                gtm[d, r] = g[0, d] * mm[0, r] + g[1, d] * mm[1, r] + g[2, d] * mm[2, r]
+        for d in range(3):
+            for d2 in range(3):
+                piv[d, d2] = hd[i, d, d2] + (gtm[d, 0] * g[0, d2] + gtm[d, 1] * g[1, d2] + gtm[d, 2] * g[2, d2])
+            piv[d, d] += shift * k[3 * i + d]
+        s00 = piv[0, 0]
+        s10 = 0.5 * (piv[1, 0] + piv[0, 1])
+        s20 = 0.5 * (piv[2, 0] + piv[0, 2])
+        s11 = piv[1, 1]
+        s21 = 0.5 * (piv[2, 1] + piv[1, 2])
+        s22 = piv[2, 2]
+        if not s00 > 0:
+            return False
+        l00 = math.sqrt(s00)
+        l10 = s10 / l00
+        l20 = s20 / l00
+        p1 = s11 - l10 * l10
+        if not p1 > 0:
+            return False
+        l11 = math.sqrt(p1)
+        l21 = (s21 - l20 * l10) / l11
+        p2 = s22 - l20 * l20 - l21 * l21
+        if not p2 > 0:
+            return False
+        l22 = math.sqrt(p2)
+        i00, i11, i22 = 1.0 / l00, 1.0 / l11, 1.0 / l22
+        i10 = -l10 * i00 * i11
+        i21 = -l21 * i11 * i22
+        i20 = -(l20 * i00 + l21 * i10) * i22
+        # S⁻¹ = L⁻ᵀ L⁻¹ (symmetric), kept in piv
+        piv[0, 0] = i00 * i00 + i10 * i10 + i20 * i20
+        piv[1, 1] = i11 * i11 + i21 * i21
+        piv[2, 2] = i22 * i22
+        piv[0, 1] = piv[1, 0] = i10 * i11 + i20 * i21
+        piv[0, 2] = piv[2, 0] = i20 * i22
+        piv[1, 2] = piv[2, 1] = i21 * i22
+        fi = hf[i]
+        for d in range(3):
+            for r in range(3):
+                e[d, r] = fi[r, d] + gtm[d, r]  # E_i = F_iᵀ + G_iᵀ M
+        q = qs[i]
+        for d in range(3):
+            for r in range(3):
+                q[d, r] = piv[d, 0] * e[0, r] + piv[d, 1] * e[1, r] + piv[d, 2] * e[2, r]
+        for r in range(3):
+            for r2 in range(3):
+                mm[r, r2] -= e[0, r] * q[0, r2] + e[1, r] * q[1, r2] + e[2, r] * q[2, r2]
+        if want:
+            for d in range(3):
+                yv[d] = rhs[3 * i + d] - (g[0, d] * cc[0] + g[1, d] * cc[1] + g[2, d] * cc[2])
+            for d in range(3):
+                ys[i, d] = piv[d, 0] * yv[0] + piv[d, 1] * yv[1] + piv[d, 2] * yv[2]
+            for r in range(3):
+                cc[r] += e[0, r] * ys[i, 0] + e[1, r] * ys[i, 1] + e[2, r] * ys[i, 2]
+    if not want:
+        return True
+    pi = ws[23][3]
+    for a in range(3):
+        pi[a] = 0.0
+    for i in range(nj):
+        q = qs[i]
+        g = hg[i]
+        for d in range(3):
+            x[3 * i + d] = ys[i, d] - (q[d, 0] * pi[0] + q[d, 1] * pi[1] + q[d, 2] * pi[2])
+        for a in range(3):
+            pi[a] += g[a, 0] * x[3 * i] + g[a, 1] * x[3 * i + 1] + g[a, 2] * x[3 * i + 2]
+    return True
+
+
+@_jit
+def _quadratic(v, ws):
+    """``vᵀ H v`` of the last evaluated Hessian (its diagonal blocks include ``K``)."""
+    hd, hg, hf = ws[12], ws[13], ws[14]
+    nj = hd.shape[0]
+    acc = ws[23][0]
+    for a in range(3):
+        acc[a] = 0.0
+    out = 0.0
+    own = 0.0
+    for i in range(nj - 1, -1, -1):
+        v0, v1, v2 = v[3 * i], v[3 * i + 1], v[3 * i + 2]
+        for a in range(3):
+            own += (hd[i, a, 0] * v0 + hd[i, a, 1] * v1 + hd[i, a, 2] * v2) * v[3 * i + a]
+        g = hg[i]
+        fo = hf[i]
+        for r in range(3):
+            out += (g[r, 0] * v0 + g[r, 1] * v1 + g[r, 2] * v2) * acc[r]
+        for r in range(3):
+            acc[r] += fo[r, 0] * v0 + fo[r, 1] * v1 + fo[r, 2] * v2
+    return own + 2.0 * out
+
+
+@_jit
+def _dense_hessian(ws, out):
+    hd, hg, hf = ws[12], ws[13], ws[14]
+    nj = hd.shape[0]
+    for i in range(nj):
+        for j in range(nj):
+            for a in range(3):
+                for b in range(3):
+                    if i == j:
+                        v = hd[i, a, b]
+                    elif i < j:
+                        v = hg[i, 0, a] * hf[j, 0, b] + hg[i, 1, a] * hf[j, 1, b] + hg[i, 2, a] * hf[j, 2, b]
+                    else:
+                        v = hg[j, 0, b] * hf[i, 0, a] + hg[j, 1, b] * hf[i, 1, a] + hg[j, 2, b] * hf[i, 2, a]
+                    out[3 * i + a, 3 * j + b] = v
+
+
+@_jit
+def _scaled_min_eigenvalue(k, ws):
+    """``λ_min(K^{-1/2} H K^{-1/2})`` of the last evaluated Hessian: the certified bracket of
+    :meth:`morphnet.physics.hessian.SemiseparableHessian.scaled_min_eigenvalue` (pivot tests of
+    ``H − λK``, shift-and-invert Rayleigh quotients, then bisection)."""
+    hd = ws[12]
+    nj = hd.shape[0]
+    n = 3 * nj
+    xv, yv, kx = ws[24], ws[25], ws[26]
+    hi = math.inf
+    for i in range(nj):
+        for d in range(3):
+            hi = min(hi, hd[i, d, d] / k[3 * i + d])
+    width = 1.0
+    lo = hi - width
+    for _ in range(64):
+        if _solve_shifted(kx, -lo, k, ws, yv, False):
+            break
+        width = 4 * width
+        lo = hi - width
+    for i in range(n):
+        xv[i] = 1.0 / math.sqrt(k[i])
+    gamma = 0.5
+    for _ in range(24):
+        if hi - lo <= 1e-13 * max(abs(hi), 1.0):
+            break
+        for i in range(n):
+            kx[i] = k[i] * xv[i]
+        _solve_shifted(kx, -lo, k, ws, yv, True)
+        norm = 0.0
+        for i in range(n):
+            norm += k[i] * yv[i] * yv[i]
+        norm = math.sqrt(norm)
+        for i in range(n):
+            yv[i] = yv[i] / norm
+        rho = _quadratic(yv, ws)
+        if math.isfinite(rho):
+            hi = min(hi, rho)
+            for i in range(n):
+                xv[i] = yv[i]
+        trial = hi - gamma * (hi - lo)
+        if _solve_shifted(kx, -trial, k, ws, yv, False):
+            lo = trial
+            gamma = max(gamma * 1e-3, 1e-9)
+        else:
+            hi = trial
+            gamma = min(gamma * 30, 0.5)
+    for _ in range(60):
+        if hi - lo <= 1e-13 * max(abs(hi), 1.0):
+            break
+        mid = 0.5 * (lo + hi)
+        if _solve_shifted(kx, -mid, k, ws, yv, False):
+            lo = mid
+        else:
+            hi = mid
+    return 0.5 * (lo + hi)
+
+
+@_jit
+def _negative_curvature_step(theta, mu, k, inv_sk, eps, ws, step):
+    """The step of :func:`morphnet.physics.equilibrium._negative_curvature_step` for an indefinite sample
+    (``step`` filled), and ``λ_min(Ĥ)``: the shifted Newton step ``−(H + σK)⁻¹ g`` by one structured solve,
+    the lowest eigenvector by inverse iteration with ``H − μK``, ``μ`` just below ``λ_min``."""
+    n = k.shape[0]
+    grad = ws[11]
+    rhs, vec, y = ws[18], ws[24], ws[25]
+    l0 = _scaled_min_eigenvalue(k, ws)
+    shift = max(mu, -l0 + max(0.1 * abs(l0), 1e-3))
+    for i in range(n):
+        rhs[i] = -grad[i]
+    _solve_shifted(rhs, shift, k, ws, step, True)
+    delta = 1e-8 * max(1.0, abs(l0))
+    for i in range(n):
+        vec[i] = 1.0 + 0.01 * i
+    rounds = 0
+    while rounds < 4:
+        for i in range(n):
+            rhs[i] = vec[i] / inv_sk[i]
+        if not _solve_shifted(rhs, -(l0 - delta), k, ws, y, True):
+            delta *= 16.0
+            if delta > 1.0 + abs(l0):
+                break
+            continue
+        norm = 0.0
+        for i in range(n):
+            vec[i] = y[i] / inv_sk[i]
+            norm += vec[i] * vec[i]
+        norm = math.sqrt(norm)
+        for i in range(n):
+            vec[i] /= norm
+        rounds += 1
+    big = 0.0
+    pref = 0.0
+    terms = 0.0
+    vmax = 0.0
+    first = 0.0
+    big_v = -1.0
+    gv = 0.0
+    for i in range(n):
+        big = max(big, abs(step[i]))
+        v = vec[i]
+        gv += v * (grad[i] * inv_sk[i])
+        pref += v * inv_sk[i]
+        terms += (abs(theta[i]) / inv_sk[i] + abs(grad[i] * inv_sk[i])) * abs(v)
+        vmax = max(vmax, abs(v * inv_sk[i]))
+        if abs(v) > big_v:
+            big_v = abs(v)
+            first = v
+    noise = min(64.0 * eps * terms, 1e-12)
+    if abs(gv) > noise:
+        sign = -np.sign(gv)
+    elif abs(pref) > 1e-12:
+        sign = np.sign(pref)
+    else:
+        sign = np.sign(first)
+    if big < 0.1:
+        radius = 0.1 / vmax
+        for i in range(n):
+            step[i] += sign * radius * vec[i] * inv_sk[i]
+    return l0
+
+
+@_jit
+def _newton(theta, ui, tol, max_iter, geo, ws, eps, max_step, stab_tol, rhs_mode, target, u_off, tangent):
+    """Damped Newton from ``theta`` (updated in place) as :func:`morphnet.physics.equilibrium.newton` does
+    for one sample. ``rhs_mode`` 0: no tangent, 1: elastic rhs ``K(θ − θ̄)/target``, 2: ``g(θ, u_off)/target``.
+    Returns ``(iterations, converged, failed)``; ``tangent`` gets ``H⁻¹ rhs`` at convergence."""
+    k, rest = geo[1], geo[2]
+    n = k.shape[0]
+    nj = n // 3
+    grad = ws[11]
+    dth, trial, rhs, inv_sk = ws[15], ws[16], ws[17], ws[19]
+    mu = 0.0
+    it = 0
+    for _ in range(max_iter):
+        energy = _evaluate(theta, ui, 2, geo, ws)
+        if not _finite(energy, nj, 2, ws):
+            return it, False, True
+        it += 1
+        for i in range(n):
+            rhs[i] = -grad[i]
+        pd = _solve_shifted(rhs, mu, k, ws, dth, True)
+        newton = pd and mu == 0.0
+        big = 0.0
+        gmax = 0.0
+        for i in range(n):
+            big = max(big, abs(dth[i]))
+            gmax = max(gmax, abs(grad[i]) / k[i])
+        small_gradient = gmax <= 1e-3 * tol
+        polish = newton and big <= tol
+        done = polish or (pd and small_gradient)
+        if not pd:
+            lowest = _negative_curvature_step(theta, mu, k, inv_sk, eps, ws, dth)
+            done = small_gradient and lowest > -stab_tol
+            big = 0.0
+            for i in range(n):
+                big = max(big, abs(dth[i]))
+        scale = min(max_step / max(big, 1e-300), 1.0)
+        slope = 0.0
+        big = 0.0
+        for i in range(n):
+            dth[i] *= scale
+            slope += grad[i] * dth[i]
+            big = max(big, abs(dth[i]))
+        curvature = min(_quadratic(dth, ws), 0.0)
+        noise = 1e3 * eps * (1.0 + abs(energy))
+        alpha = 1.0
+        accepted = newton and scale == 1.0 and (-slope <= noise or big <= 1e-2)
+        if not accepted and not done:
+            for _ls in range(30):
+                for i in range(n):
+                    trial[i] = theta[i] + alpha * dth[i]
+                e_new = _evaluate(trial, ui, 0, geo, ws)
+                if e_new <= energy + 1e-4 * (alpha * slope + 0.5 * alpha * alpha * curvature) + noise and (
+                    math.isfinite(e_new)
+                ):
+                    accepted = True
+                    break
+                alpha *= 0.5
+        move = (accepted and not done) or polish
+        a = alpha if move else 0.0
+        for i in range(n):
+            theta[i] = theta[i] + a * dth[i]
+        if accepted:
+            mu = mu * 0.25 if alpha == 1.0 else mu
+        else:
+            mu = max(mu * 4.0, 1e-4)
+        if mu < 1e-8:
+            mu = 0.0
+        if done:
+            if rhs_mode > 0:
+                if rhs_mode == 1:
+                    for i in range(n):
+                        rhs[i] = k[i] * (theta[i] - rest[i]) / target
+                else:  # the Hessian of this iteration (order 1 keeps it), the gradient at u_off
+                    _evaluate(theta, u_off, 1, geo, ws)
+                    for i in range(n):
+                        rhs[i] = grad[i] / target
+                if not _solve_shifted(rhs, 0.0, k, ws, tangent, True):
+                    for i in range(n):
+                        tangent[i] = 0.0
+            return it, True, False
+    return it, False, False
+
+
+@_jit
+def _initial_tangent(theta, u0, u1, geo, ws, out):
+    """``dθ/dλ = −H⁻¹ ∂g/∂λ`` at the start of a ramp stage (zero where ``H`` is not positive definite)."""
+    k = geo[1]
+    n = k.shape[0]
+    rhs, g1 = ws[17], ws[18]
+    _evaluate(theta, u1, 1, geo, ws)
+    g1[:] = ws[11]
+    _evaluate(theta, u0, 2, geo, ws)
+    for i in range(n):
+        rhs[i] = ws[11][i] - g1[i]
+    ok = _solve_shifted(rhs, 0.0, k, ws, out, True)
+    for i in range(n):
+        if not math.isfinite(out[i]):
+            ok = False
+    if not ok:
+        for i in range(n):
+            out[i] = 0.0
+
+
+@_jit
+def _solve_batch(
+    geo,
+    ua,
+    ub,
+    uc,
+    level_act,
+    level_fix,
+    theta0,
+    warm,
+    continuation,
+    has_fixed,
+    fopts,
+    iopts,
+    theta_out,
+    iters_out,
+    status_out,
+    energy_out,
+    resid_out,
+    eig_out,
+    frames_out,
+    points_out,
+):
+    """The default rule (or a direct / warm-started solve) for each sample of the batch, one at a time."""
+    tol, step_tol, max_step, min_substep, stab_tol, step_load, eps = (
+        fopts[0],
+        fopts[1],
+        fopts[2],
+        fopts[3],
+        fopts[4],
+        fopts[5],
+        fopts[6],
+    )
+    steps, max_iter, step_max_iter = iopts[0], iopts[1], iopts[2]
+    k, rest = geo[1], geo[2]
+    n = k.shape[0]
+    nj = n // 3
+    n_u = ua.shape[1]
+    ws = _workspace(nj, geo[3].shape[0], geo[5].shape[0])
+    for i in range(n):
+        ws[19][i] = 1.0 / math.sqrt(k[i])
+    theta = np.empty(n)
+    start = np.empty(n)
+    tangent = np.empty(n)
+    new_tangent = np.empty(n)
+    initial = np.empty(n)
+    ui = np.empty(n_u)
+    u0 = np.empty(n_u)
+    u1 = np.empty(n_u)
+    u_off = np.empty(n_u)
+    for b in range(ua.shape[0]):
+        iters = 0
+        converged = False
+        failed = False
+        if warm:
+            for i in range(n):
+                theta[i] = theta0[b, i]
+        else:
+            for i in range(n):
+                theta[i] = rest[i]
+        if continuation and not warm:
+            for stage in range(2):
+                fixed_stage = stage == 0
+                if fixed_stage and not has_fixed:
+                    continue
+                if fixed_stage:
+                    for a in range(n_u):
+                        u0[a] = ua[b, a]
+                        u1[a] = ua[b, a] + uc[b, a]
+                else:
+                    for a in range(n_u):
+                        u0[a] = ua[b, a] + uc[b, a]
+                        u1[a] = ua[b, a] + ub[b, a] + uc[b, a]
+                _initial_tangent(theta, u0, u1, geo, ws, initial)
+                for i in range(n):
+                    tangent[i] = 0.0
+                rate = 0.0
+                lam = 0.0
+                level = level_fix[b] if fixed_stage else level_act[b]
+                if math.isnan(level):
+                    level = math.inf
+                first = 1.0 / min(max(np.ceil(level / step_load), 1.0), float(steps))
+                dlam = first
+                rhs_mode = 2 if (not fixed_stage and has_fixed) else 1
+                for a in range(n_u):
+                    u_off[a] = ua[b, a] + uc[b, a]
+                while lam < 1.0:
+                    target = min(lam + dlam, 1.0)
+                    for a in range(n_u):
+                        if fixed_stage:
+                            ui[a] = ua[b, a] + target * uc[b, a]
+                        else:
+                            ui[a] = ua[b, a] + target * ub[b, a] + uc[b, a]
+                    final = (not fixed_stage) and target == 1.0
+                    tl = tol if final else step_tol
+                    dl = target - lam
+                    size = 0.0
+                    for i in range(n):
+                        start[i] = dl * tangent[i]
+                        size = max(size, abs(start[i]))
+                    limit = min(dl * rate, max_step)
+                    fac = limit / size if size > limit else 1.0
+                    for i in range(n):
+                        start[i] = theta[i] + start[i] * fac
+                    it, conv, _f = _newton(
+                        start,
+                        ui,
+                        tl,
+                        step_max_iter,
+                        geo,
+                        ws,
+                        eps,
+                        max_step,
+                        stab_tol,
+                        rhs_mode,
+                        target,
+                        u_off,
+                        new_tangent,
+                    )
+                    iters += it
+                    mm = 0.0
+                    pp = 0.0
+                    mp = 0.0
+                    turn = 0.0
+                    moved = 0.0
+                    for i in range(n):
+                        pr = (initial[i] if rate == 0.0 else tangent[i]) * dl
+                        mv = start[i] - theta[i]
+                        mm += mv * mv
+                        pp += pr * pr
+                        mp += mv * pr
+                        turn += abs(mv)
+                        moved = max(moved, abs(mv))
+                    cosine = mp / max(math.sqrt(mm) * math.sqrt(pp), 1e-300)
+                    jumped = cosine < -0.5 and turn > 0.05
+                    ok = conv and not (jumped and dlam * 0.5 >= min_substep)
+                    if ok:
+                        rate = moved / (target - lam)
+                        for i in range(n):
+                            theta[i] = start[i]
+                            tangent[i] = new_tangent[i]
+                        lam = target
+                        if final:
+                            converged = True
+                        dlam = min(dlam * 1.5, first)
+                    else:
+                        dlam *= 0.5
+                        if dlam < min_substep:
+                            for i in range(n):
+                                theta[i] = start[i]
+                            lam = 1.0
+        for a in range(n_u):
+            ui[a] = ua[b, a] + ub[b, a] + uc[b, a]
+        if not converged:
+            it, conv, fl = _newton(
+                theta, ui, tol, max_iter, geo, ws, eps, max_step, stab_tol, 0, 1.0, u_off, new_tangent
+            )
+            iters += it
+            converged = conv
+            failed = fl
+        energy = _evaluate(theta, ui, 2, geo, ws)
+        finite = _finite(energy, nj, 2, ws)
+        lmin = math.nan
+        if finite:
+            lmin = _scaled_min_eigenvalue(k, ws)
+        stable = finite and lmin > stab_tol
+        for i in range(n):
+            if not math.isfinite(theta[i]):
+                finite = False
+        if failed or not finite:
+            status = 3
+        elif converged and stable:
+            status = 0
+        elif converged:
+            status = 1
+        else:
+            status = 2
+        r2 = 0.0
+        for i in range(n):
+            r2 += ws[11][i] * ws[11][i]
+            theta_out[b, i] = theta[i]
+        iters_out[b] = iters
+        status_out[b] = status
+        energy_out[b] = energy
+        resid_out[b] = math.sqrt(r2)
+        eig_out[b] = lmin
+        frames_out[b] = ws[0]  # the final state's kinematics
+        points_out[b] = ws[1]
+
+
+# --------------------------------------------------------------------------------------------- python side
+@dataclass
+class SpatialResult:
+    """Per-sample outputs of :func:`solve_fused` (numpy, float64): ``theta (B, 3N)``, ``iterations``,
+    ``status``, non-dimensional ``energy``, ``residual`` and ``min_eigenvalue`` ``(B,)``, and the
+    kinematics of the returned states: link ``frames (B, N + 1, 3, 3)`` and link end ``points
+    (B, N + 2, 3)`` (units of L)."""
+
+    theta: np.ndarray
+    iterations: np.ndarray
+    status: np.ndarray
+    energy: np.ndarray
+    residual: np.ndarray
+    min_eigenvalue: np.ndarray
+    frames: np.ndarray
+    points: np.ndarray
+
+
+def solve_fused(
+    scene: Scene, u: torch.Tensor, theta0: torch.Tensor | None, opts: SolverOptions
+) -> SpatialResult:
+    """The solve of :func:`morphnet.physics.equilibrium.solve` for actuations ``u (B, n_u)`` (checked), in
+    the spatial kernel (``supports(scene)`` must be None)."""
+    assert opts.tol is not None
+    geo = _model(scene)
+    u64 = u.detach().to(device="cpu", dtype=torch.float64)
+    b = u64.shape[0]
+    # the ramps are linear: u_int(λ, f) = ua + λ ub + f uc, from one call on the three corners
+    corner = torch.tensor([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]], dtype=torch.float64).repeat_interleave(b, 0)
+    both = scene.internal_actuation(u64.repeat(3, 1), lam=corner[:, 0], fixed=corner[:, 1])
+    ua = both[:b]
+    ub, uc = both[b : 2 * b] - ua, both[2 * b :] - ua
+    level_act = scene.intensity(u64).numpy()
+    level_fix = scene.intensity(u64, fixed=True).numpy() if scene.has_fixed_loads else np.zeros(b)
+    nj = scene.n_joints
+    n = 3 * nj
+    warm = theta0 is not None
+    th0 = (
+        theta0.detach().to(device="cpu", dtype=torch.float64).reshape(b, n).numpy()
+        if theta0 is not None
+        else np.zeros((1, n))
+    )
+    eps = float(torch.finfo(opts.dtype).eps)
+    fopts = np.array(
+        [opts.tol, opts.step_tol, opts.max_step, opts.min_substep, opts.stability_tol, opts.step_load, eps]
+    )
+    iopts = np.array([opts.steps, opts.max_iter, opts.step_max_iter], dtype=np.int64)
+    out = SpatialResult(
+        theta=np.empty((b, n)),
+        iterations=np.empty(b, dtype=np.int64),
+        status=np.empty(b, dtype=np.uint8),
+        energy=np.empty(b),
+        residual=np.empty(b),
+        min_eigenvalue=np.empty(b),
+        frames=np.empty((b, nj + 1, 3, 3)),
+        points=np.empty((b, nj + 2, 3)),
+    )
+    _solve_batch(
+        geo,
+        np.ascontiguousarray(ua.numpy()),
+        np.ascontiguousarray(ub.numpy()),
+        np.ascontiguousarray(uc.numpy()),
+        level_act,
+        level_fix,
+        th0,
+        warm,
+        opts.method == "continuation",
+        scene.has_fixed_loads,
+        fopts,
+        iopts,
+        out.theta,
+        out.iterations,
+        out.status,
+        out.energy,
+        out.residual,
+        out.min_eigenvalue,
+        out.frames,
+        out.points,
+    )
+    return out
+
+
+@_jit
+def _evaluate_batch(geo, theta, ui, energy, grad, hess):
+    nj = geo[0].shape[0] - 1
+    ws = _workspace(nj, geo[3].shape[0], geo[5].shape[0])
+    for b in range(theta.shape[0]):
+        energy[b] = _evaluate(theta[b], ui[b], 2, geo, ws)
+        for i in range(3 * nj):
+            grad[b, i] = ws[11][i]
+        _dense_hessian(ws, hess[b])
+
+
+def evaluate_fused(scene: Scene, theta: torch.Tensor, u_internal: torch.Tensor) -> tuple[np.ndarray, ...]:
+    """The kernel's non-dimensional energy ``(B,)``, gradient ``(B, 3N)`` and dense Hessian ``(B, 3N, 3N)``
+    at ``theta (B, N, 3)`` and internal actuation ``u_internal`` (the form the tests check against
+    :meth:`Scene.evaluate`)."""
+    geo = _model(scene)
+    b, n = theta.shape[0], 3 * scene.n_joints
+    th = np.ascontiguousarray(theta.detach().double().reshape(b, n).numpy())
+    ui = np.ascontiguousarray(u_internal.detach().double().numpy())
+    energy, grad, hess = np.empty(b), np.empty((b, n)), np.empty((b, n, n))
+    _evaluate_batch(geo, th, ui, energy, grad, hess)
+    return energy, grad, hess
