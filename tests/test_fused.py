@@ -148,10 +148,14 @@ def test_non_finite_states_are_failed_not_nan() -> None:
 def test_backend_selection() -> None:
     with pytest.raises(ValueError, match="backend"):
         SolverOptions(backend="cuda-graph")
-    spatial = Scene.from_config("mag3_spatial")
+    spatial = Scene(  # a spatial EPM: neither kernel covers it
+        Robot(length=L, n_joints=10, youngs_modulus=E, outer_diameter=D, planar=False),
+        [Magnet(L, (0, 0, 7e-3))],
+        [DipoleField(max_moment=100.0)],
+    )
     assert fused.supports(spatial) is not None
     with pytest.raises(ValueError, match="backend='fused'"):
-        solve(spatial, np.zeros((1, 3)), backend="fused")
+        solve(spatial, np.array([[0.0, 0.0, 0.12, 0.0, 0.0, 50.0]]), backend="fused")
     disks = Scene(
         Robot(length=L, n_joints=10, youngs_modulus=E, outer_diameter=D, planar=True),
         [],

@@ -551,7 +551,12 @@ def _fused_backend(scene: Scene, opts: SolverOptions) -> bool:
         if reason is not None or not cpu:
             raise ValueError(f"backend='fused' does not cover this solve: {reason or 'a CUDA device'}")
         return fused.available()
-    if reason is None and scene.planar and fused.dense_form(scene) and scene.n_joints > fused.DENSE_JOINTS_MAX:
+    if (
+        reason is None
+        and scene.planar
+        and fused.dense_form(scene)
+        and scene.n_joints > fused.DENSE_JOINTS_MAX
+    ):
         return False  # the kernel's dense O(N³) system loses to the O(N) semiseparable sweeps here
     return reason is None and cpu and opts.dtype == torch.float64 and fused.available()
 

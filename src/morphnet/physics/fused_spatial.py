@@ -77,7 +77,7 @@ def _model(scene: Scene) -> tuple[Any, ...]:
     parallel tendons: weights and spans ``(n_t, N)``, offsets ``(n_t, 3)``, column, tension scale."""
     cached = getattr(scene, "_fused_spatial_model", None)
     if cached is not None:
-        return cached  # type: ignore[no-any-return]
+        return cached
     from morphnet.physics.loads.tendon import Tendon
 
     c = scene.tensors(torch.float64, "cpu")
@@ -272,7 +272,9 @@ def _evaluate(theta, ui, order, geo, ws):
             for a in range(3):
                 for b in range(3):
                     ax[j, a, b] = (
-                        rot[j + 1, a, 0] * e3[0, b] + rot[j + 1, a, 1] * e3[1, b] + rot[j + 1, a, 2] * e3[2, b]
+                        rot[j + 1, a, 0] * e3[0, b]
+                        + rot[j + 1, a, 1] * e3[1, b]
+                        + rot[j + 1, a, 2] * e3[2, b]
                     )
     for a in range(3):
         pts[0, a] = 0.0
@@ -287,7 +289,9 @@ def _evaluate(theta, ui, order, geo, ws):
     for e in range(n_p):
         lk = pl[e]
         for a in range(3):
-            y[e, a] = pts[lk, a] + (rot[lk, a, 0] * po[e, 0] + rot[lk, a, 1] * po[e, 1] + rot[lk, a, 2] * po[e, 2])
+            y[e, a] = pts[lk, a] + (
+                rot[lk, a, 0] * po[e, 0] + rot[lk, a, 1] * po[e, 1] + rot[lk, a, 2] * po[e, 2]
+            )
             acc = 0.0
             for c in range(n_u):
                 acc += fc[e, a, c] * ui[c]
@@ -386,7 +390,9 @@ def _evaluate(theta, ui, order, geo, ws):
             for b in range(3):
                 acc = 0.0
                 for c in range(3):
-                    acc += rot[j, c, a] * (p[c, 0] * rot[j - 1, 0, b] + p[c, 1] * rot[j - 1, 1, b] + p[c, 2] * rot[j - 1, 2, b])
+                    acc += rot[j, c, a] * (
+                        p[c, 0] * rot[j - 1, 0, b] + p[c, 1] * rot[j - 1, 1, b] + p[c, 2] * rot[j - 1, 2, b]
+                    )
                 aa[a, b] = acc
         blk = hd[j - 1]
         for a in range(3):
@@ -447,86 +453,129 @@ def _finite(energy, nj, order, ws):
 def _solve_shifted(rhs, shift, k, ws, x, want):
     """``(H + shift K) x = rhs`` from the last evaluated Hessian by the elimination of
     :func:`morphnet.physics.hessian._semiseparable_sweep` (tip to base, 3 × 3 pivots through their
-    Cholesky factors); returns whether every pivot is positive definite. ``want`` False: the verdict only
-    (``x`` untouched); a failed pivot ends the sweep."""
+    Cholesky factors, written out in scalars); returns whether every pivot is positive definite. ``want``
+    False: the verdict only (``x`` untouched); a failed pivot ends the sweep."""
     hd, hg, hf, ys, qs = ws[12], ws[13], ws[14], ws[20], ws[21]
-    mm, gtm, piv, e = ws[22][0], ws[22][1], ws[22][2], ws[22][3]
-    cc, yv = ws[23][0], ws[23][1]
     nj = hd.shape[0]
-    for a in range(3):
-        cc[a] = 0.0
-        for b in range(3):
-            mm[a, b] = 0.0
+    m00 = m01 = m02 = m10 = m11 = m12 = m20 = m21 = m22 = 0.0
+    c0 = c1 = c2 = 0.0
     for i in range(nj - 1, -1, -1):
         g = hg[i]
-        for d in range(3):
-            for r in range(3):
-                gtm[d, r] = g[0, d] * mm[0, r] + g[1, d] * mm[1, r] + g[2, d] * mm[2, r]
-        for d in range(3):
-            for d2 in range(3):
-                piv[d, d2] = hd[i, d, d2] + (gtm[d, 0] * g[0, d2] + gtm[d, 1] * g[1, d2] + gtm[d, 2] * g[2, d2])
-            piv[d, d] += shift * k[3 * i + d]
-        s00 = piv[0, 0]
-        s10 = 0.5 * (piv[1, 0] + piv[0, 1])
-        s20 = 0.5 * (piv[2, 0] + piv[0, 2])
-        s11 = piv[1, 1]
-        s21 = 0.5 * (piv[2, 1] + piv[1, 2])
-        s22 = piv[2, 2]
-        if not s00 > 0:
+        fo = hf[i]
+        dg = hd[i]
+        q = qs[i]
+        g00, g01, g02 = g[0, 0], g[0, 1], g[0, 2]
+        g10, g11, g12 = g[1, 0], g[1, 1], g[1, 2]
+        g20, g21, g22 = g[2, 0], g[2, 1], g[2, 2]
+        t00 = g00 * m00 + g10 * m10 + g20 * m20
+        t01 = g00 * m01 + g10 * m11 + g20 * m21
+        t02 = g00 * m02 + g10 * m12 + g20 * m22
+        t10 = g01 * m00 + g11 * m10 + g21 * m20
+        t11 = g01 * m01 + g11 * m11 + g21 * m21
+        t12 = g01 * m02 + g11 * m12 + g21 * m22
+        t20 = g02 * m00 + g12 * m10 + g22 * m20
+        t21 = g02 * m01 + g12 * m11 + g22 * m21
+        t22 = g02 * m02 + g12 * m12 + g22 * m22
+        p00 = dg[0, 0] + (t00 * g00 + t01 * g10 + t02 * g20) + shift * k[3 * i + 0]
+        p01 = dg[0, 1] + (t00 * g01 + t01 * g11 + t02 * g21)
+        p02 = dg[0, 2] + (t00 * g02 + t01 * g12 + t02 * g22)
+        p10 = dg[1, 0] + (t10 * g00 + t11 * g10 + t12 * g20)
+        p11 = dg[1, 1] + (t10 * g01 + t11 * g11 + t12 * g21) + shift * k[3 * i + 1]
+        p12 = dg[1, 2] + (t10 * g02 + t11 * g12 + t12 * g22)
+        p20 = dg[2, 0] + (t20 * g00 + t21 * g10 + t22 * g20)
+        p21 = dg[2, 1] + (t20 * g01 + t21 * g11 + t22 * g21)
+        p22 = dg[2, 2] + (t20 * g02 + t21 * g12 + t22 * g22) + shift * k[3 * i + 2]
+        s10 = 0.5 * (p10 + p01)
+        s20 = 0.5 * (p20 + p02)
+        s21 = 0.5 * (p21 + p12)
+        if not p00 > 0:
             return False
-        l00 = math.sqrt(s00)
+        l00 = math.sqrt(p00)
         l10 = s10 / l00
         l20 = s20 / l00
-        p1 = s11 - l10 * l10
-        if not p1 > 0:
+        d1 = p11 - l10 * l10
+        if not d1 > 0:
             return False
-        l11 = math.sqrt(p1)
+        l11 = math.sqrt(d1)
         l21 = (s21 - l20 * l10) / l11
-        p2 = s22 - l20 * l20 - l21 * l21
-        if not p2 > 0:
+        d2 = p22 - l20 * l20 - l21 * l21
+        if not d2 > 0:
             return False
-        l22 = math.sqrt(p2)
+        l22 = math.sqrt(d2)
         i00, i11, i22 = 1.0 / l00, 1.0 / l11, 1.0 / l22
         i10 = -l10 * i00 * i11
         i21 = -l21 * i11 * i22
         i20 = -(l20 * i00 + l21 * i10) * i22
-        # S⁻¹ = L⁻ᵀ L⁻¹ (symmetric), kept in piv
-        piv[0, 0] = i00 * i00 + i10 * i10 + i20 * i20
-        piv[1, 1] = i11 * i11 + i21 * i21
-        piv[2, 2] = i22 * i22
-        piv[0, 1] = piv[1, 0] = i10 * i11 + i20 * i21
-        piv[0, 2] = piv[2, 0] = i20 * i22
-        piv[1, 2] = piv[2, 1] = i21 * i22
-        fi = hf[i]
-        for d in range(3):
-            for r in range(3):
-                e[d, r] = fi[r, d] + gtm[d, r]  # E_i = F_iᵀ + G_iᵀ M
-        q = qs[i]
-        for d in range(3):
-            for r in range(3):
-                q[d, r] = piv[d, 0] * e[0, r] + piv[d, 1] * e[1, r] + piv[d, 2] * e[2, r]
-        for r in range(3):
-            for r2 in range(3):
-                mm[r, r2] -= e[0, r] * q[0, r2] + e[1, r] * q[1, r2] + e[2, r] * q[2, r2]
+        v00 = i00 * i00 + i10 * i10 + i20 * i20  # S⁻¹ = L⁻ᵀ L⁻¹
+        v11 = i11 * i11 + i21 * i21
+        v22 = i22 * i22
+        v01 = v10 = i10 * i11 + i20 * i21
+        v02 = v20 = i20 * i22
+        v12 = v21 = i21 * i22
+        e00 = fo[0, 0] + t00
+        e01 = fo[1, 0] + t01
+        e02 = fo[2, 0] + t02
+        e10 = fo[0, 1] + t10
+        e11 = fo[1, 1] + t11
+        e12 = fo[2, 1] + t12
+        e20 = fo[0, 2] + t20
+        e21 = fo[1, 2] + t21
+        e22 = fo[2, 2] + t22
+        q00 = v00 * e00 + v01 * e10 + v02 * e20
+        q[0, 0] = q00
+        q01 = v00 * e01 + v01 * e11 + v02 * e21
+        q[0, 1] = q01
+        q02 = v00 * e02 + v01 * e12 + v02 * e22
+        q[0, 2] = q02
+        q10 = v10 * e00 + v11 * e10 + v12 * e20
+        q[1, 0] = q10
+        q11 = v10 * e01 + v11 * e11 + v12 * e21
+        q[1, 1] = q11
+        q12 = v10 * e02 + v11 * e12 + v12 * e22
+        q[1, 2] = q12
+        q20 = v20 * e00 + v21 * e10 + v22 * e20
+        q[2, 0] = q20
+        q21 = v20 * e01 + v21 * e11 + v22 * e21
+        q[2, 1] = q21
+        q22 = v20 * e02 + v21 * e12 + v22 * e22
+        q[2, 2] = q22
+        m00 -= e00 * q00 + e10 * q10 + e20 * q20
+        m01 -= e00 * q01 + e10 * q11 + e20 * q21
+        m02 -= e00 * q02 + e10 * q12 + e20 * q22
+        m10 -= e01 * q00 + e11 * q10 + e21 * q20
+        m11 -= e01 * q01 + e11 * q11 + e21 * q21
+        m12 -= e01 * q02 + e11 * q12 + e21 * q22
+        m20 -= e02 * q00 + e12 * q10 + e22 * q20
+        m21 -= e02 * q01 + e12 * q11 + e22 * q21
+        m22 -= e02 * q02 + e12 * q12 + e22 * q22
         if want:
-            for d in range(3):
-                yv[d] = rhs[3 * i + d] - (g[0, d] * cc[0] + g[1, d] * cc[1] + g[2, d] * cc[2])
-            for d in range(3):
-                ys[i, d] = piv[d, 0] * yv[0] + piv[d, 1] * yv[1] + piv[d, 2] * yv[2]
-            for r in range(3):
-                cc[r] += e[0, r] * ys[i, 0] + e[1, r] * ys[i, 1] + e[2, r] * ys[i, 2]
+            z0 = rhs[3 * i + 0] - (g00 * c0 + g10 * c1 + g20 * c2)
+            z1 = rhs[3 * i + 1] - (g01 * c0 + g11 * c1 + g21 * c2)
+            z2 = rhs[3 * i + 2] - (g02 * c0 + g12 * c1 + g22 * c2)
+            y0 = v00 * z0 + v01 * z1 + v02 * z2
+            ys[i, 0] = y0
+            y1 = v10 * z0 + v11 * z1 + v12 * z2
+            ys[i, 1] = y1
+            y2 = v20 * z0 + v21 * z1 + v22 * z2
+            ys[i, 2] = y2
+            c0 += e00 * y0 + e10 * y1 + e20 * y2
+            c1 += e01 * y0 + e11 * y1 + e21 * y2
+            c2 += e02 * y0 + e12 * y1 + e22 * y2
     if not want:
         return True
-    pi = ws[23][3]
-    for a in range(3):
-        pi[a] = 0.0
+    p0 = p1 = p2 = 0.0
     for i in range(nj):
         q = qs[i]
         g = hg[i]
-        for d in range(3):
-            x[3 * i + d] = ys[i, d] - (q[d, 0] * pi[0] + q[d, 1] * pi[1] + q[d, 2] * pi[2])
-        for a in range(3):
-            pi[a] += g[a, 0] * x[3 * i] + g[a, 1] * x[3 * i + 1] + g[a, 2] * x[3 * i + 2]
+        x0 = ys[i, 0] - (q[0, 0] * p0 + q[0, 1] * p1 + q[0, 2] * p2)
+        x[3 * i + 0] = x0
+        x1 = ys[i, 1] - (q[1, 0] * p0 + q[1, 1] * p1 + q[1, 2] * p2)
+        x[3 * i + 1] = x1
+        x2 = ys[i, 2] - (q[2, 0] * p0 + q[2, 1] * p1 + q[2, 2] * p2)
+        x[3 * i + 2] = x2
+        p0 += g[0, 0] * x0 + g[0, 1] * x1 + g[0, 2] * x2
+        p1 += g[1, 0] * x0 + g[1, 1] * x1 + g[1, 2] * x2
+        p2 += g[2, 0] * x0 + g[2, 1] * x1 + g[2, 2] * x2
     return True
 
 
