@@ -83,7 +83,7 @@ from morphnet.bench.report import (
     style_axes,
     suite_report,
 )
-from morphnet.physics import fused
+from morphnet.physics import fused, fused_spatial
 from morphnet.physics.equilibrium import Equilibrium, SolverOptions
 from morphnet.physics.scene import Scene
 
@@ -152,6 +152,12 @@ class SolverBenchConfig:
 
     def sweep_n_for(self, name: str) -> int:
         return self._pick(self.sweep_n, name, 512)
+
+
+def fused_covers(scene: Scene) -> bool:
+    """Whether a fused kernel (:mod:`~morphnet.physics.fused` planar, :mod:`~morphnet.physics.fused_spatial`
+    spatial) covers ``scene`` and numba is importable."""
+    return (fused if scene.planar else fused_spatial).supports(scene) is None and fused.available()
 
 
 # ---------------------------------------------------------------------------------------------- inputs
@@ -356,6 +362,7 @@ def numpy_planar_energy(
 
     def derivatives(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         px, pz, y, m = kinematics(x)
+
         def per_link(idx: np.ndarray, w: np.ndarray) -> np.ndarray:
             return np.bincount(idx, w, n + 1).astype(float)
 
@@ -585,7 +592,7 @@ def bench_scene(name: str, index: int, cfg: SolverBenchConfig, echo: Echo = prin
     u_sp = u[:n_sp]
     opts = SolverOptions(chunk_size=cfg.chunk_size, backend="torch")
     kw: dict[str, Any] = {"chunk_size": cfg.chunk_size, "backend": "torch"}
-    has_fused = fused.supports(scene) is None and fused.available()
+    has_fused = fused_covers(scene)
     t_first = time.perf_counter()
     if has_fused:  # loads the compiled kernels from numba's cache (compiles them on a fresh install)
         scene.solve(u[:1], backend="fused")
@@ -608,7 +615,12 @@ def bench_scene(name: str, index: int, cfg: SolverBenchConfig, echo: Echo = prin
     tnp: list[float] = []
     eq64 = eq32 = eqd = eqf = None
     sp = spd = snp = None
-    dead_only = has_fused and not fused._model(scene).dense and fused._model(scene).geo[11].shape[0] == 0
+    dead_only = (
+        has_fused
+        and scene.planar
+        and not fused._model(scene).dense
+        and fused._model(scene).geo[11].shape[0] == 0
+    )
     n_np = cfg.scipy_n_for(name) if dead_only else 0
     for r in range(cfg.repeats):
         eq64, dt = timed_solve(scene, u, **kw)
@@ -774,7 +786,7 @@ def scaling_sweep(name: str, index: int, cfg: SolverBenchConfig, echo: Echo = pr
     rows = []
     for n_joints in cfg.sweep_n_joints:
         scene = base.with_robot(n_joints=int(n_joints))
-        backends = ["torch"] + (["fused"] if fused.supports(scene) is None and fused.available() else [])
+        backends = ["torch"] + (["fused"] if fused_covers(scene) else [])
         row: dict[str, Any] = {"scene": name, "n_joints": int(n_joints), "n": len(u)}
         for backend in backends:
             scene.solve(u[: min(32, len(u))], backend=backend)

@@ -158,11 +158,10 @@ def _workspace(nj, n_p, n_v):
         np.empty(n),  # 19: 1/√K
         np.empty((nj, 3)),  # 20: sweep y_i
         np.empty((nj, 3, 3)),  # 21: sweep Q_i
-        np.empty((4, 3, 3)),  # 22: sweep 3 × 3 scratch
-        np.empty((4, 3)),  # 23: sweep 3-vector scratch
+        np.empty(3),  # 22: quadratic's distal sum
+        np.empty(n),  # 23: scratch vector
         np.empty(n),  # 24: scratch vector
         np.empty(n),  # 25: scratch vector
-        np.empty(n),  # 26: scratch vector
     )
 
 
@@ -200,82 +199,94 @@ def _radial(w0, w1, w2, out):
 
 
 @_jit
-def _rodrigues(w0, w1, w2, a, b, out):
-    """``I + a [w]× + b [w]×²`` into ``out (3, 3)``."""
-    bx, by, bz = b * w0, b * w1, b * w2
-    ax, ay, az = a * w0, a * w1, a * w2
-    bxy, bxz, byz = bx * w1, bx * w2, by * w2
-    out[0, 0] = 1 - by * w1 - bz * w2
-    out[0, 1] = bxy - az
-    out[0, 2] = bxz + ay
-    out[1, 0] = bxy + az
-    out[1, 1] = 1 - bx * w0 - bz * w2
-    out[1, 2] = byz - ax
-    out[2, 0] = bxz - ay
-    out[2, 1] = byz + ax
-    out[2, 2] = 1 - bx * w0 - by * w1
-
-
-@_jit
-def _trace_hessian(w0, w1, w2, a, rc, out):
-    """Hessian of ``tr(Exp(w) A)`` (:func:`morphnet.physics.so3.exp_trace_derivatives`) added to ``out``."""
-    b0, a1, a2, b1, b2 = rc[1], rc[2], rc[3], rc[4], rc[5]
-    w = (w0, w1, w2)
-    c = (a[1, 2] - a[2, 1], a[2, 0] - a[0, 2], a[0, 1] - a[1, 0])
-    tr = a[0, 0] + a[1, 1] + a[2, 2]
-    wc = w0 * c[0] + w1 * c[1] + w2 * c[2]
-    aw0 = a[0, 0] * w0 + a[0, 1] * w1 + a[0, 2] * w2
-    aw1 = a[1, 0] * w0 + a[1, 1] * w1 + a[1, 2] * w2
-    aw2 = a[2, 0] * w0 + a[2, 1] * w1 + a[2, 2] * w2
-    q = (w0 * aw0 + w1 * aw1 + w2 * aw2) - (w0 * w0 + w1 * w1 + w2 * w2) * tr
-    at0 = a[0, 0] * w0 + a[1, 0] * w1 + a[2, 0] * w2
-    at1 = a[0, 1] * w0 + a[1, 1] * w1 + a[2, 1] * w2
-    at2 = a[0, 2] * w0 + a[1, 2] * w1 + a[2, 2] * w2
-    dq = (aw0 + at0 - 2 * tr * w0, aw1 + at1 - 2 * tr * w1, aw2 + at2 - 2 * tr * w2)
-    for i in range(3):
-        for j in range(3):
-            ww = w[i] * w[j]
-            eye = 1.0 if i == j else 0.0
-            out[i, j] += (
-                a1 * (c[i] * w[j] + w[i] * c[j])
-                + wc * (a1 * eye + a2 * ww)
-                + b0 * (a[i, j] + a[j, i] - 2 * tr * eye)
-                + b1 * (dq[i] * w[j] + w[i] * dq[j])
-                + q * (b1 * eye + b2 * ww)
-            )
-
-
-@_jit
 def _evaluate(theta, ui, order, geo, ws):
     """Energy of ``theta (3N,)`` at internal actuation ``ui``; ``order ≥ 1`` fills the gradient ``ws[11]``,
     ``order 2`` also the Hessian's generators (``ws[12..14]``). Returns the energy."""
     ll, k, rest, pl, po, vl, vb, fc, hc, tw, tspan, tr, tcol, tsc = geo
     rot, pts, ax, rc, y, f, m, h, mom, frc, outer, grad, hd, hg, hf = ws[:15]
-    e3 = ws[22][0]
     nj = ll.shape[0] - 1
     n = 3 * nj
     n_p = pl.shape[0]
     n_v = vl.shape[0]
     n_u = ui.shape[0]
-    for a in range(3):
-        for b in range(3):
-            rot[0, a, b] = 1.0 if a == b else 0.0
+    r01 = r02 = r10 = r12 = r20 = r21 = 0.0
+    r00 = r11 = r22 = 1.0
+    rot[0, 0, 0] = r00
+    rot[0, 0, 1] = r01
+    rot[0, 0, 2] = r02
+    rot[0, 1, 0] = r10
+    rot[0, 1, 1] = r11
+    rot[0, 1, 2] = r12
+    rot[0, 2, 0] = r20
+    rot[0, 2, 1] = r21
+    rot[0, 2, 2] = r22
     for j in range(nj):
         w0, w1, w2 = theta[3 * j], theta[3 * j + 1], theta[3 * j + 2]
-        _radial(w0, w1, w2, rc[j])
-        _rodrigues(w0, w1, w2, rc[j, 0], rc[j, 1], e3)
-        for a in range(3):
-            for b in range(3):
-                rot[j + 1, a, b] = rot[j, a, 0] * e3[0, b] + rot[j, a, 1] * e3[1, b] + rot[j, a, 2] * e3[2, b]
+        cf = rc[j]
+        _radial(w0, w1, w2, cf)
+        bx, by, bz = cf[1] * w0, cf[1] * w1, cf[1] * w2
+        ax_, ay_, az_ = cf[0] * w0, cf[0] * w1, cf[0] * w2
+        bxy, bxz, byz = bx * w1, bx * w2, by * w2
+        e00 = 1 - by * w1 - bz * w2
+        e01 = bxy - az_
+        e02 = bxz + ay_
+        e10 = bxy + az_
+        e11 = 1 - bx * w0 - bz * w2
+        e12 = byz - ax_
+        e20 = bxz - ay_
+        e21 = byz + ax_
+        e22 = 1 - bx * w0 - by * w1
+        n00 = r00 * e00 + r01 * e10 + r02 * e20
+        n01 = r00 * e01 + r01 * e11 + r02 * e21
+        n02 = r00 * e02 + r01 * e12 + r02 * e22
+        n10 = r10 * e00 + r11 * e10 + r12 * e20
+        n11 = r10 * e01 + r11 * e11 + r12 * e21
+        n12 = r10 * e02 + r11 * e12 + r12 * e22
+        n20 = r20 * e00 + r21 * e10 + r22 * e20
+        n21 = r20 * e01 + r21 * e11 + r22 * e21
+        n22 = r20 * e02 + r21 * e12 + r22 * e22
+        r00 = n00
+        rot[j + 1, 0, 0] = r00
+        r01 = n01
+        rot[j + 1, 0, 1] = r01
+        r02 = n02
+        rot[j + 1, 0, 2] = r02
+        r10 = n10
+        rot[j + 1, 1, 0] = r10
+        r11 = n11
+        rot[j + 1, 1, 1] = r11
+        r12 = n12
+        rot[j + 1, 1, 2] = r12
+        r20 = n20
+        rot[j + 1, 2, 0] = r20
+        r21 = n21
+        rot[j + 1, 2, 1] = r21
+        r22 = n22
+        rot[j + 1, 2, 2] = r22
         if order > 0:
-            _rodrigues(w0, w1, w2, -rc[j, 1], rc[j, 6], e3)
-            for a in range(3):
-                for b in range(3):
-                    ax[j, a, b] = (
-                        rot[j + 1, a, 0] * e3[0, b]
-                        + rot[j + 1, a, 1] * e3[1, b]
-                        + rot[j + 1, a, 2] * e3[2, b]
-                    )
+            bx, by, bz = cf[6] * w0, cf[6] * w1, cf[6] * w2
+            ax_, ay_, az_ = -cf[1] * w0, -cf[1] * w1, -cf[1] * w2
+            bxy, bxz, byz = bx * w1, bx * w2, by * w2
+            e00 = 1 - by * w1 - bz * w2
+            e01 = bxy - az_
+            e02 = bxz + ay_
+            e10 = bxy + az_
+            e11 = 1 - bx * w0 - bz * w2
+            e12 = byz - ax_
+            e20 = bxz - ay_
+            e21 = byz + ax_
+            e22 = 1 - bx * w0 - by * w1
+            z = ax[j]
+            z[0, 0] = r00 * e00 + r01 * e10 + r02 * e20
+            z[0, 1] = r00 * e01 + r01 * e11 + r02 * e21
+            z[0, 2] = r00 * e02 + r01 * e12 + r02 * e22
+            z[1, 0] = r10 * e00 + r11 * e10 + r12 * e20
+            z[1, 1] = r10 * e01 + r11 * e11 + r12 * e21
+            z[1, 2] = r10 * e02 + r11 * e12 + r12 * e22
+            z[2, 0] = r20 * e00 + r21 * e10 + r22 * e20
+            z[2, 1] = r20 * e01 + r21 * e11 + r22 * e21
+            z[2, 2] = r20 * e02 + r21 * e12 + r22 * e22
+
     for a in range(3):
         pts[0, a] = 0.0
     for j in range(nj + 1):
@@ -346,62 +357,154 @@ def _evaluate(theta, ui, order, geo, ws):
                 for b in range(3):
                     outer[lk, a, b] += m[e, a] * h[e, b]
     # suffix sums over the links distal of each joint, from the tip
-    dm = ws[23][0]
-    df = ws[23][1]
-    cv = ws[23][2]
-    do = ws[22][1]
-    p = ws[22][2]
-    aa = ws[22][3]
-    for a in range(3):
-        dm[a] = mom[nj, a]
-        df[a] = frc[nj, a]
-        for b in range(3):
-            do[a, b] = outer[nj, a, b]
+    dm0 = dm1 = dm2 = df0 = df1 = df2 = do00 = do01 = do02 = do10 = do11 = do12 = do20 = do21 = do22 = 0.0
     for j in range(nj, 0, -1):  # joint j (1..N) at pts[j], between links j − 1 and j
-        if j < nj:
-            for a in range(3):
-                dm[a] += mom[j, a]
-                df[a] += frc[j, a]
-                for b in range(3):
-                    do[a, b] += outer[j, a, b]
+        dm0 += mom[j, 0]
+        df0 += frc[j, 0]
+        dm1 += mom[j, 1]
+        df1 += frc[j, 1]
+        dm2 += mom[j, 2]
+        df2 += frc[j, 2]
         q0, q1, q2 = pts[j, 0], pts[j, 1], pts[j, 2]
-        cv[0] = dm[0] - (q1 * df[2] - q2 * df[1])
-        cv[1] = dm[1] - (q2 * df[0] - q0 * df[2])
-        cv[2] = dm[2] - (q0 * df[1] - q1 * df[0])
+        cv0 = dm0 - (q1 * df2 - q2 * df1)
+        cv1 = dm1 - (q2 * df0 - q0 * df2)
+        cv2 = dm2 - (q0 * df1 - q1 * df0)
         z = ax[j - 1]
-        for d in range(3):
-            i = 3 * (j - 1) + d
-            grad[i] = k[i] * (theta[i] - rest[i]) + (z[0, d] * cv[0] + z[1, d] * cv[1] + z[2, d] * cv[2])
+        z00, z01, z02 = z[0, 0], z[0, 1], z[0, 2]
+        z10, z11, z12 = z[1, 0], z[1, 1], z[1, 2]
+        z20, z21, z22 = z[2, 0], z[2, 1], z[2, 2]
+        i0 = 3 * (j - 1)
+        grad[i0 + 0] = k[i0 + 0] * (theta[i0 + 0] - rest[i0 + 0]) + (z00 * cv0 + z10 * cv1 + z20 * cv2)
+        grad[i0 + 1] = k[i0 + 1] * (theta[i0 + 1] - rest[i0 + 1]) + (z01 * cv0 + z11 * cv1 + z21 * cv2)
+        grad[i0 + 2] = k[i0 + 2] * (theta[i0 + 2] - rest[i0 + 2]) + (z02 * cv0 + z12 * cv1 + z22 * cv2)
         if order < 2:
             continue
-        for a in range(3):
-            p[a, 0] = do[a, 0] - pts[j, a] * df[0]
-            p[a, 1] = do[a, 1] - pts[j, a] * df[1]
-            p[a, 2] = do[a, 2] - pts[j, a] * df[2]
-        trp = p[0, 0] + p[1, 1] + p[2, 2]
+        do00 += outer[j, 0, 0]
+        do01 += outer[j, 0, 1]
+        do02 += outer[j, 0, 2]
+        do10 += outer[j, 1, 0]
+        do11 += outer[j, 1, 1]
+        do12 += outer[j, 1, 2]
+        do20 += outer[j, 2, 0]
+        do21 += outer[j, 2, 1]
+        do22 += outer[j, 2, 2]
+        p00 = do00 - q0 * df0
+        p01 = do01 - q0 * df1
+        p02 = do02 - q0 * df2
+        p10 = do10 - q1 * df0
+        p11 = do11 - q1 * df1
+        p12 = do12 - q1 * df2
+        p20 = do20 - q2 * df0
+        p21 = do21 - q2 * df1
+        p22 = do22 - q2 * df2
+        trp = p00 + p11 + p22
         g = hg[j - 1]
         fo = hf[j - 1]
-        for a in range(3):
-            for d in range(3):
-                g[a, d] = z[a, d]
-                fo[a, d] = p[a, 0] * z[0, d] + p[a, 1] * z[1, d] + p[a, 2] * z[2, d] - trp * z[a, d]
+        g[0, 0] = z00
+        fo[0, 0] = p00 * z00 + p01 * z10 + p02 * z20 - trp * z00
+        g[0, 1] = z01
+        fo[0, 1] = p00 * z01 + p01 * z11 + p02 * z21 - trp * z01
+        g[0, 2] = z02
+        fo[0, 2] = p00 * z02 + p01 * z12 + p02 * z22 - trp * z02
+        g[1, 0] = z10
+        fo[1, 0] = p10 * z00 + p11 * z10 + p12 * z20 - trp * z10
+        g[1, 1] = z11
+        fo[1, 1] = p10 * z01 + p11 * z11 + p12 * z21 - trp * z11
+        g[1, 2] = z12
+        fo[1, 2] = p10 * z02 + p11 * z12 + p12 * z22 - trp * z12
+        g[2, 0] = z20
+        fo[2, 0] = p20 * z00 + p21 * z10 + p22 * z20 - trp * z20
+        g[2, 1] = z21
+        fo[2, 1] = p20 * z01 + p21 * z11 + p22 * z21 - trp * z21
+        g[2, 2] = z22
+        fo[2, 2] = p20 * z02 + p21 * z12 + p22 * z22 - trp * z22
         # A = R_jᵀ P R_{j−1}: the diagonal block is the Hessian of tr(Exp(θ_j) A)
-        for a in range(3):
-            for b in range(3):
-                acc = 0.0
-                for c in range(3):
-                    acc += rot[j, c, a] * (
-                        p[c, 0] * rot[j - 1, 0, b] + p[c, 1] * rot[j - 1, 1, b] + p[c, 2] * rot[j - 1, 2, b]
-                    )
-                aa[a, b] = acc
+        ra = rot[j]
+        rb = rot[j - 1]
+        u00 = p00 * rb[0, 0] + p01 * rb[1, 0] + p02 * rb[2, 0]
+        u01 = p00 * rb[0, 1] + p01 * rb[1, 1] + p02 * rb[2, 1]
+        u02 = p00 * rb[0, 2] + p01 * rb[1, 2] + p02 * rb[2, 2]
+        u10 = p10 * rb[0, 0] + p11 * rb[1, 0] + p12 * rb[2, 0]
+        u11 = p10 * rb[0, 1] + p11 * rb[1, 1] + p12 * rb[2, 1]
+        u12 = p10 * rb[0, 2] + p11 * rb[1, 2] + p12 * rb[2, 2]
+        u20 = p20 * rb[0, 0] + p21 * rb[1, 0] + p22 * rb[2, 0]
+        u21 = p20 * rb[0, 1] + p21 * rb[1, 1] + p22 * rb[2, 1]
+        u22 = p20 * rb[0, 2] + p21 * rb[1, 2] + p22 * rb[2, 2]
+        a00 = ra[0, 0] * u00 + ra[1, 0] * u10 + ra[2, 0] * u20
+        a01 = ra[0, 0] * u01 + ra[1, 0] * u11 + ra[2, 0] * u21
+        a02 = ra[0, 0] * u02 + ra[1, 0] * u12 + ra[2, 0] * u22
+        a10 = ra[0, 1] * u00 + ra[1, 1] * u10 + ra[2, 1] * u20
+        a11 = ra[0, 1] * u01 + ra[1, 1] * u11 + ra[2, 1] * u21
+        a12 = ra[0, 1] * u02 + ra[1, 1] * u12 + ra[2, 1] * u22
+        a20 = ra[0, 2] * u00 + ra[1, 2] * u10 + ra[2, 2] * u20
+        a21 = ra[0, 2] * u01 + ra[1, 2] * u11 + ra[2, 2] * u21
+        a22 = ra[0, 2] * u02 + ra[1, 2] * u12 + ra[2, 2] * u22
+        w0, w1, w2 = theta[i0], theta[i0 + 1], theta[i0 + 2]
+        cf = rc[j - 1]
+        b0, a1, a2, b1, b2 = cf[1], cf[2], cf[3], cf[4], cf[5]
+        c0, c1, c2 = a12 - a21, a20 - a02, a01 - a10
+        tra = a00 + a11 + a22
+        wc = w0 * c0 + w1 * c1 + w2 * c2
+        aw0 = a00 * w0 + a01 * w1 + a02 * w2
+        at0 = a00 * w0 + a10 * w1 + a20 * w2
+        aw1 = a10 * w0 + a11 * w1 + a12 * w2
+        at1 = a01 * w0 + a11 * w1 + a21 * w2
+        aw2 = a20 * w0 + a21 * w1 + a22 * w2
+        at2 = a02 * w0 + a12 * w1 + a22 * w2
+        qq = (w0 * aw0 + w1 * aw1 + w2 * aw2) - (w0 * w0 + w1 * w1 + w2 * w2) * tra
+        dq0 = aw0 + at0 - 2 * tra * w0
+        dq1 = aw1 + at1 - 2 * tra * w1
+        dq2 = aw2 + at2 - 2 * tra * w2
         blk = hd[j - 1]
-        for a in range(3):
-            for b in range(3):
-                blk[a, b] = 0.0
-        w0, w1, w2 = theta[3 * (j - 1)], theta[3 * (j - 1) + 1], theta[3 * (j - 1) + 2]
-        _trace_hessian(w0, w1, w2, aa, rc[j - 1], blk)
-        for d in range(3):
-            blk[d, d] += k[3 * (j - 1) + d]
+        blk[0, 0] = (
+            a1 * (c0 * w0 + w0 * c0)
+            + wc * (a1 + a2 * w0 * w0)
+            + b0 * (a00 + a00 - 2 * tra)
+            + b1 * (dq0 * w0 + w0 * dq0)
+            + qq * (b1 + b2 * w0 * w0)
+            + k[i0 + 0]
+        )
+        blk[0, 1] = (
+            a1 * (c0 * w1 + w0 * c1)
+            + wc * (a2 * w0 * w1)
+            + b0 * (a01 + a10)
+            + b1 * (dq0 * w1 + w0 * dq1)
+            + qq * (b2 * w0 * w1)
+        )
+        blk[0, 2] = (
+            a1 * (c0 * w2 + w0 * c2)
+            + wc * (a2 * w0 * w2)
+            + b0 * (a02 + a20)
+            + b1 * (dq0 * w2 + w0 * dq2)
+            + qq * (b2 * w0 * w2)
+        )
+        blk[1, 0] = blk[0, 1]
+        blk[1, 1] = (
+            a1 * (c1 * w1 + w1 * c1)
+            + wc * (a1 + a2 * w1 * w1)
+            + b0 * (a11 + a11 - 2 * tra)
+            + b1 * (dq1 * w1 + w1 * dq1)
+            + qq * (b1 + b2 * w1 * w1)
+            + k[i0 + 1]
+        )
+        blk[1, 2] = (
+            a1 * (c1 * w2 + w1 * c2)
+            + wc * (a2 * w1 * w2)
+            + b0 * (a12 + a21)
+            + b1 * (dq1 * w2 + w1 * dq2)
+            + qq * (b2 * w1 * w2)
+        )
+        blk[2, 0] = blk[0, 2]
+        blk[2, 1] = blk[1, 2]
+        blk[2, 2] = (
+            a1 * (c2 * w2 + w2 * c2)
+            + wc * (a1 + a2 * w2 * w2)
+            + b0 * (a22 + a22 - 2 * tra)
+            + b1 * (dq2 * w2 + w2 * dq2)
+            + qq * (b1 + b2 * w2 * w2)
+            + k[i0 + 2]
+        )
+
     for t in range(tw.shape[0]):
         tension = ui[tcol[t]] * tsc[t]
         r0, r1, r2 = tr[t, 0], tr[t, 1], tr[t, 2]
@@ -584,7 +687,7 @@ def _quadratic(v, ws):
     """``vᵀ H v`` of the last evaluated Hessian (its diagonal blocks include ``K``)."""
     hd, hg, hf = ws[12], ws[13], ws[14]
     nj = hd.shape[0]
-    acc = ws[23][0]
+    acc = ws[22]
     for a in range(3):
         acc[a] = 0.0
     out = 0.0
@@ -627,7 +730,7 @@ def _scaled_min_eigenvalue(k, ws):
     hd = ws[12]
     nj = hd.shape[0]
     n = 3 * nj
-    xv, yv, kx = ws[24], ws[25], ws[26]
+    xv, yv, kx = ws[23], ws[24], ws[25]
     hi = math.inf
     for i in range(nj):
         for d in range(3):
@@ -684,7 +787,7 @@ def _negative_curvature_step(theta, mu, k, inv_sk, eps, ws, step):
     the lowest eigenvector by inverse iteration with ``H − μK``, ``μ`` just below ``λ_min``."""
     n = k.shape[0]
     grad = ws[11]
-    rhs, vec, y = ws[18], ws[24], ws[25]
+    rhs, vec, y = ws[18], ws[23], ws[24]
     l0 = _scaled_min_eigenvalue(k, ws)
     shift = max(mu, -l0 + max(0.1 * abs(l0), 1e-3))
     for i in range(n):
