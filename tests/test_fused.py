@@ -148,14 +148,14 @@ def test_non_finite_states_are_failed_not_nan() -> None:
 def test_backend_selection() -> None:
     with pytest.raises(ValueError, match="backend"):
         SolverOptions(backend="cuda-graph")
-    spatial = Scene(  # a spatial EPM: neither kernel covers it
+    spatial = Scene(  # spatial tendons between disks: neither kernel covers them
         Robot(length=L, n_joints=10, youngs_modulus=E, outer_diameter=D, planar=False),
-        [Magnet(L, (0, 0, 7e-3))],
-        [DipoleField(max_moment=100.0)],
+        [],
+        [Tendon(8e-4, routing="disks", disks=4)],
     )
     assert fused.supports(spatial) is not None
     with pytest.raises(ValueError, match="backend='fused'"):
-        solve(spatial, np.array([[0.0, 0.0, 0.12, 0.0, 0.0, 50.0]]), backend="fused")
+        solve(spatial, np.array([[0.01]]), backend="fused")
     disks = Scene(
         Robot(length=L, n_joints=10, youngs_modulus=E, outer_diameter=D, planar=True),
         [],

@@ -1,5 +1,5 @@
 """The spatial fused (numba) solver against the torch reference path on every spatial shipped scene and on
-variants covering each spatial load it takes (uniform field, tip force, gravity, parallel tendons), the
+variants covering each spatial load it takes (uniform field, tip force, gravity, parallel tendons, EPM), the
 Gauss layout, a rigid segment and a pre-curvature with torsion: the kernel's energy, gradient and Hessian
 at random states against ``Scene.evaluate``; equilibria (≤ 1e-10 rad), status, iterations and λ_min
 against ``backend="torch"``; batch-composition invariance; non-finite states FAILED; backend selection."""
@@ -30,7 +30,8 @@ def _robot(**kw: object) -> Robot:
 
 def _variants() -> dict[str, Scene]:
     """Spatial scenes beyond the shipped ones: a tip force on a pre-curved, twisted robot in the Gauss
-    layout; magnets (one a rigid segment) in a field with gravity; tendons on two sides plus a tip force."""
+    layout; magnets (one a rigid segment) in a field with gravity; tendons on two sides plus a tip force;
+    an EPM (point dipole: force and torque, the coupled Hessian terms) with gravity across the plane."""
     m = 1.8e-3
     magnets = [
         Magnet(L / 3, (0, m, 0), mass=1e-5),
@@ -49,6 +50,15 @@ def _variants() -> dict[str, Scene]:
             name="rigid_gravity",
         ),
         "tendons_tip": Scene(_robot(), [], [*tendons, TipForce(0.005)], name="tendons_tip"),
+        "epm_gravity": Scene(
+            _robot(layout="gauss", density=1100.0),
+            [Magnet(L, (0, 0, 7e-3), mass=1e-5)],
+            [
+                DipoleField(max_moment=100.0, position_bounds=((-0.15, -0.15, 0.12), (0.15, 0.15, 0.2))),
+                Gravity((0, -9.81, 0)),
+            ],
+            name="epm_gravity",
+        ),
     }
 
 
@@ -153,12 +163,10 @@ def test_non_finite_states_are_failed_not_nan() -> None:
 
 
 def test_backend_selection_and_the_loads_left_to_torch() -> None:
-    epm = Scene(_robot(), [Magnet(L, (0, 0, 7e-3))], [DipoleField(max_moment=100.0)])
-    assert "DipoleField" in str(fused_spatial.supports(epm))
-    with pytest.raises(ValueError, match="backend='fused'"):
-        solve(epm, np.array([[0.0, 0.0, 0.12, 0.0, 0.0, 50.0]]), backend="fused")
     disks = Scene(_robot(), [], [Tendon(8e-4, routing="disks", disks=4)])
     assert "disks" in str(fused_spatial.supports(disks))
+    with pytest.raises(ValueError, match="backend='fused'"):
+        solve(disks, np.array([[0.01]]), backend="fused")
     eq = solve(disks, np.array([[0.01]]))  # auto: the torch path
     assert bool(eq.converged.all())
     assert fused_spatial.supports(Scene.from_config("mag3_planar")) == "planar scene"

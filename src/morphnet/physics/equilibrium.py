@@ -93,10 +93,11 @@ class SolverOptions:
         chunk_size: samples per chunk (memory bound); None picks one from the problem size.
         dtype, device: working precision and device (the actuation is converted).
         backend: ``"torch"`` (the batched reference path), ``"fused"`` (the per-sample compiled kernel of
-            :mod:`morphnet.physics.fused`: CPU, the scenes :func:`~morphnet.physics.fused.supports` covers;
-            float32 is computed in float64 with float32's tolerances) or ``"auto"``: fused for CPU float64
-            solves of a covered scene when numba is importable (EPM scenes up to
-            :data:`~morphnet.physics.fused.DENSE_JOINTS_MAX` joints), else torch.
+            :mod:`morphnet.physics.fused` for planar scenes, :mod:`morphnet.physics.fused_spatial` for
+            spatial ones: CPU, the scenes their ``supports`` covers; float32 is computed in float64 with
+            float32's tolerances) or ``"auto"``: fused for CPU float64 solves of a covered scene when numba
+            is importable (planar EPM scenes up to :data:`~morphnet.physics.fused.DENSE_JOINTS_MAX`
+            joints), else torch.
     """
 
     method: str = "continuation"

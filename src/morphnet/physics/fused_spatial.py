@@ -37,6 +37,7 @@ import numpy as np
 import torch
 
 from morphnet.physics.fused import _jit, available
+from morphnet.physics.robot import MU0
 
 if TYPE_CHECKING:
     from morphnet.physics.equilibrium import SolverOptions
@@ -54,7 +55,7 @@ def supports(scene: Scene) -> str | None:
 
 
 def _support(scene: Scene) -> str | None:
-    from morphnet.physics.loads.field import UniformField
+    from morphnet.physics.loads.field import DipoleField, UniformField
     from morphnet.physics.loads.gravity import Gravity
     from morphnet.physics.loads.tendon import Tendon
     from morphnet.physics.loads.tip import TipForce
@@ -65,7 +66,7 @@ def _support(scene: Scene) -> str | None:
         load = slot.load
         if isinstance(load, Tendon) and load.routing != "parallel":
             return "tendon routed between disks"
-        if not isinstance(load, UniformField | TipForce | Gravity | Tendon):
+        if not isinstance(load, UniformField | TipForce | Gravity | Tendon | DipoleField):
             return f"load {type(load).__name__}"
     return None
 
@@ -74,10 +75,12 @@ def _model(scene: Scene) -> tuple[Any, ...]:
     """The scene as flat float64 arrays (non-dimensional): link lengths ``(N+1,)``; ``k``, ``rest``
     ``(3N,)``; points (links, body offsets ``(n_p, 3)``), vectors (links, body components ``(n_v, 3)``) and
     the dead loads' coefficients ``fc (n_p, 3, n_int)``, ``hc (n_v, 3, n_int)`` (``f = fc · u_int``);
-    parallel tendons: weights and spans ``(n_t, N)``, offsets ``(n_t, 3)``, column, tension scale."""
+    parallel tendons: weights and spans ``(n_t, N)``, offsets ``(n_t, 3)``, column, tension scale; point
+    dipoles: (point, vector, first actuation column) per element and ``(L, EI/L, μ0/4π)``."""
     cached = getattr(scene, "_fused_spatial_model", None)
     if cached is not None:
         return cached
+    from morphnet.physics.loads.field import DipoleField
     from morphnet.physics.loads.tendon import Tendon
 
     c = scene.tensors(torch.float64, "cpu")
@@ -88,11 +91,16 @@ def _model(scene: Scene) -> tuple[Any, ...]:
     fc = np.zeros((pl.size, 3, n_int))
     hc = np.zeros((vl.size, 3, n_int))
     ten_w, ten_span, ten_r, ten_col, ten_scale = [], [], [], [], []
+    dip: list[tuple[int, int, int]] = []
     pose = c.chain.pose(torch.zeros(1, n, 3, dtype=torch.float64), with_axes=False)
     y = c.chain.attach_points(pose, c.point_links, c.point_offsets)
     m = c.chain.attach_vectors(pose, c.vector_links, c.vector_body)
     for slot in scene._slots:
         load = slot.load
+        if isinstance(load, DipoleField):
+            for e in range(slot.points.stop - slot.points.start):
+                dip.append((slot.points.start + e, slot.vectors.start + e, slot.actuation.start))
+            continue
         if isinstance(load, Tendon):
             ten_w.append(np.asarray(load._weight, dtype=float))
             ten_span.append(np.asarray(load._span, dtype=float))
@@ -125,6 +133,8 @@ def _model(scene: Scene) -> tuple[Any, ...]:
         np.array(ten_r).reshape(-1, 3),
         np.array(ten_col, dtype=np.int64),
         np.array(ten_scale, dtype=float),
+        np.array(dip, dtype=np.int64).reshape(-1, 3),
+        np.array([scene.length, scene.energy_scale, MU0 / (4 * math.pi)]),
     )
     scene._fused_spatial_model = geo  # type: ignore[attr-defined]
     return geo
@@ -132,9 +142,11 @@ def _model(scene: Scene) -> tuple[Any, ...]:
 
 # --------------------------------------------------------------------------------------------- kernels
 @_jit
-def _workspace(nj, n_p, n_v):
-    """Scratch arrays of one sample (``nj`` joints, ``n = 3 nj`` unknowns)."""
+def _workspace(nj, n_p, n_v, n_d):
+    """Scratch arrays of one sample (``nj`` joints, ``n = 3 nj`` unknowns, ``n_d`` dipole elements: the
+    generators then have ``r = 6`` rows, else 3)."""
     n = 3 * nj
+    r = 6 if n_d > 0 else 3
     return (
         np.empty((nj + 1, 3, 3)),  # 0: link frames R_k
         np.empty((nj + 2, 3)),  # 1: link end points
@@ -149,19 +161,29 @@ def _workspace(nj, n_p, n_v):
         np.empty((nj + 1, 3, 3)),  # 10: per-link Σ y fᵀ + m hᵀ
         np.empty(n),  # 11: gradient
         np.empty((nj, 3, 3)),  # 12: diagonal blocks D_j (with K)
-        np.empty((nj, 3, 3)),  # 13: row generators G_j
-        np.empty((nj, 3, 3)),  # 14: column generators F_j
+        np.empty((nj, r, 3)),  # 13: row generators G_j
+        np.empty((nj, r, 3)),  # 14: column generators F_j
         np.empty(n),  # 15: Newton step
         np.empty(n),  # 16: trial state
         np.empty(n),  # 17: right-hand side
         np.empty(n),  # 18: scratch vector
         np.empty(n),  # 19: 1/√K
         np.empty((nj, 3)),  # 20: sweep y_i
-        np.empty((nj, 3, 3)),  # 21: sweep Q_i
-        np.empty(3),  # 22: quadratic's distal sum
+        np.empty((nj, 3, r)),  # 21: sweep Q_i
+        np.empty(r),  # 22: quadratic's distal sum
         np.empty(n),  # 23: scratch vector
         np.empty(n),  # 24: scratch vector
         np.empty(n),  # 25: scratch vector
+        np.empty((n_d, 3, 3)),  # 26: dipoles' ∂²V/∂y²
+        np.empty((n_d, 3, 3)),  # 27: dipoles' ∂²V/∂y∂m
+        np.empty((nj + 1, 4, 3, 3)),  # 28: per-link coupled terms (T0, T1, U0, U1)
+        np.empty((4, 3, 3)),  # 29: their distal sums
+        np.empty((r, r)),  # 30: general sweep M
+        np.empty(r),  # 31: general sweep c
+        np.empty((3, r)),  # 32: general sweep Gᵀ M
+        np.empty((3, r)),  # 33: general sweep E
+        np.empty(r),  # 34: general sweep π
+        np.empty((4, 3, 3)),  # 35: 3 × 3 scratch
     )
 
 
@@ -202,7 +224,7 @@ def _radial(w0, w1, w2, out):
 def _evaluate(theta, ui, order, geo, ws):
     """Energy of ``theta (3N,)`` at internal actuation ``ui``; ``order ≥ 1`` fills the gradient ``ws[11]``,
     ``order 2`` also the Hessian's generators (``ws[12..14]``). Returns the energy."""
-    ll, k, rest, pl, po, vl, vb, fc, hc, tw, tspan, tr, tcol, tsc = geo
+    ll, k, rest, pl, po, vl, vb, fc, hc, tw, tspan, tr, tcol, tsc, dip, consts = geo
     rot, pts, ax, rc, y, f, m, h, mom, frc, outer, grad, hd, hg, hf = ws[:15]
     nj = ll.shape[0] - 1
     n = 3 * nj
@@ -317,6 +339,8 @@ def _evaluate(theta, ui, order, geo, ws):
                 acc += hc[e, a, c] * ui[c]
             h[e, a] = acc
             energy += acc * m[e, a]
+    if dip.shape[0] > 0:
+        energy += _dipoles(ui, order, dip, consts, ws)
     # parallel tendons (local): ℓ_k = |h_k e₃ − r × θ_k|
     for t in range(tw.shape[0]):
         tension = ui[tcol[t]] * tsc[t]
@@ -356,6 +380,9 @@ def _evaluate(theta, ui, order, geo, ws):
             for a in range(3):
                 for b in range(3):
                     outer[lk, a, b] += m[e, a] * h[e, b]
+    nd = dip.shape[0]
+    if order > 1 and nd > 0:
+        _coupled_per_link(pl, dip, ws)
     # suffix sums over the links distal of each joint, from the tip
     dm0 = dm1 = dm2 = df0 = df1 = df2 = do00 = do01 = do02 = do10 = do11 = do12 = do20 = do21 = do22 = 0.0
     for j in range(nj, 0, -1):  # joint j (1..N) at pts[j], between links j − 1 and j
@@ -504,6 +531,8 @@ def _evaluate(theta, ui, order, geo, ws):
             + qq * (b1 + b2 * w2 * w2)
             + k[i0 + 2]
         )
+        if nd > 0:
+            _coupled_joint(j, ws)
 
     for t in range(tw.shape[0]):
         tension = ui[tcol[t]] * tsc[t]
@@ -537,6 +566,142 @@ def _evaluate(theta, ui, order, geo, ws):
 
 
 @_jit
+def _dipoles(ui, order, dip, consts, ws):
+    """Point dipoles ``U = −m·B(yL − p)``, ``B = c (3 r̂ (r̂·s) − s)/|r|³`` on the elements ``dip``: returns
+    their energy; ``order ≥ 1`` adds ``∂V/∂y`` to ``f`` and ``∂V/∂m`` to ``h``, ``order 2`` fills the
+    element Hessians ``∂²V/∂y²`` (ws[26]) and ``∂²V/∂y∂m`` (ws[27]) (see
+    :mod:`morphnet.physics.loads.field`)."""
+    y, f, m, h, qyy, qym = ws[4], ws[5], ws[6], ws[7], ws[26], ws[27]
+    length, escale, cmu = consts[0], consts[1], consts[2]
+    energy = 0.0
+    for d in range(dip.shape[0]):
+        ip, iv, col = dip[d, 0], dip[d, 1], dip[d, 2]
+        r = (y[ip, 0] * length - ui[col], y[ip, 1] * length - ui[col + 1], y[ip, 2] * length - ui[col + 2])
+        sv = (ui[col + 3], ui[col + 4], ui[col + 5])
+        mv = (m[iv, 0], m[iv, 1], m[iv, 2])
+        d2 = r[0] * r[0] + r[1] * r[1] + r[2] * r[2]
+        dist = math.sqrt(d2)
+        rs = r[0] * sv[0] + r[1] * sv[1] + r[2] * sv[2]
+        inv3 = 1.0 / (d2 * dist)
+        bf = (
+            cmu * inv3 * (3.0 * r[0] * rs / d2 - sv[0]),
+            cmu * inv3 * (3.0 * r[1] * rs / d2 - sv[1]),
+            cmu * inv3 * (3.0 * r[2] * rs / d2 - sv[2]),
+        )
+        energy -= (mv[0] * bf[0] + mv[1] * bf[1] + mv[2] * bf[2]) / escale
+        if order == 0:
+            continue
+        # G = 3c/|r|⁵ (r sᵀ + s rᵀ + (r·s) I − 5 (r·s) r rᵀ/|r|²), force ∇(m·B) = G m
+        inv5 = inv3 / d2
+        g0 = 3.0 * cmu * inv5
+        inv7 = inv5 / d2
+        inv9 = inv7 / d2
+        am = r[0] * mv[0] + r[1] * mv[1] + r[2] * mv[2]
+        ab = mv[0] * sv[0] + mv[1] * sv[1] + mv[2] * sv[2]
+        for a in range(3):
+            gm = 0.0
+            for b in range(3):
+                eye = 1.0 if a == b else 0.0
+                gab = g0 * (r[a] * sv[b] + sv[a] * r[b] + rs * eye - 5.0 * rs * r[a] * r[b] / d2)
+                gm += gab * mv[b]
+                qym[d, a, b] = -gab * (length / escale)
+                if order > 1:  # −∇∇(m·B) (m held fixed)
+                    ma = am * sv[a] + rs * mv[a]
+                    mb = am * sv[b] + rs * mv[b]
+                    hab = 3.0 * cmu * inv5 * (sv[a] * mv[b] + mv[a] * sv[b] + ab * eye)
+                    hab -= 15.0 * cmu * inv7 * ((ma + ab * r[a]) * r[b] + r[a] * mb)
+                    hab -= 15.0 * cmu * inv7 * am * rs * eye
+                    hab += 105.0 * cmu * inv9 * am * rs * r[a] * r[b]
+                    qyy[d, a, b] = -hab * (length * length / escale)
+            f[ip, a] += -gm * (length / escale)
+            h[iv, a] += -bf[a] / escale
+    return energy
+
+
+@_jit
+def _mat3(a, b, out, ta, tb, scale):
+    """``out += scale · op(a) op(b)`` for 3 × 3 ``a``, ``b`` (``op`` the transpose where ``ta``/``tb``)."""
+    for i in range(3):
+        for j in range(3):
+            acc = 0.0
+            for c in range(3):
+                x = a[c, i] if ta else a[i, c]
+                z = b[j, c] if tb else b[c, j]
+                acc += x * z
+            out[i, j] += scale * acc
+
+
+@_jit
+def _skew(v, out):
+    out[0, 0] = out[1, 1] = out[2, 2] = 0.0
+    out[0, 1], out[0, 2], out[1, 2] = -v[2], v[1], -v[0]
+    out[1, 0], out[2, 0], out[2, 1] = v[2], -v[1], v[0]
+
+
+@_jit
+def _coupled_per_link(pl, dip, ws):
+    """The dipoles' ``JᵀQJ`` terms of :meth:`morphnet.physics.chain.Chain.structured_hessian` per link:
+    ``T0 = [y]×ᵀ Qyy [y]× + C + Cᵀ`` (``C = [y]×ᵀ Qym [m]×``), ``T1 = −[y]×ᵀ Qyy − [m]×ᵀ Qymᵀ``,
+    ``U0 = −Qyy [y]× − Qym [m]×``, ``U1 = Qyy``; their distal sums are zeroed."""
+    y, m, qyy, qym, cpl, run, tmp = ws[4], ws[6], ws[26], ws[27], ws[28], ws[29], ws[35]
+    cpl[:] = 0.0
+    run[:] = 0.0
+    yx, mx, t, c = tmp[0], tmp[1], tmp[2], tmp[3]
+    for d in range(dip.shape[0]):
+        ip, iv = dip[d, 0], dip[d, 1]
+        lk = pl[ip]
+        _skew(y[ip], yx)
+        _skew(m[iv], mx)
+        t[:] = 0.0
+        _mat3(qyy[d], yx, t, False, False, 1.0)  # Qyy [y]×
+        _mat3(yx, t, cpl[lk, 0], True, False, 1.0)
+        c[:] = 0.0
+        _mat3(qym[d], mx, c, False, False, 1.0)  # Qym [m]×
+        _mat3(yx, c, cpl[lk, 0], True, False, 1.0)
+        _mat3(c, yx, cpl[lk, 0], True, False, 1.0)  # Cᵀ = [m]×ᵀ Qymᵀ [y]×
+        _mat3(yx, qyy[d], cpl[lk, 1], True, False, -1.0)
+        _mat3(mx, qym[d], cpl[lk, 1], True, True, -1.0)
+        for a in range(3):
+            for b in range(3):
+                cpl[lk, 2, a, b] -= t[a, b] + c[a, b]
+                cpl[lk, 3, a, b] += qyy[d, a, b]
+
+
+@_jit
+def _coupled_joint(j, ws):
+    """Joint ``j``'s share of the dipoles' terms: with the distal sums ``T0, T1, U0, U1`` and
+    ``q = [q_j]×``, ``top = (T0 + T1 q) Z``, ``bottom = (U0 + U1 q) Z``: ``G_j = [Z; q Z]``,
+    ``F_j = [W + top; bottom]`` and ``D_j += sym(Zᵀ top + (q Z)ᵀ bottom)``."""
+    pts, ax, hd, hg, hf, cpl, run, tmp = ws[1], ws[2], ws[12], ws[13], ws[14], ws[28], ws[29], ws[35]
+    z = ax[j - 1]
+    for s in range(4):
+        for a in range(3):
+            for b in range(3):
+                run[s, a, b] += cpl[j, s, a, b]
+    qx, w, top, bottom = tmp[0], tmp[1], tmp[2], tmp[3]
+    _skew(pts[j], qx)
+    qz = hg[j - 1, 3:]
+    fo = hf[j - 1]
+    qz[:] = 0.0
+    _mat3(qx, z, qz, False, False, 1.0)
+    for half in range(2):
+        w[:] = run[2 * half]
+        _mat3(run[2 * half + 1], qx, w, False, False, 1.0)
+        out = top if half == 0 else bottom
+        out[:] = 0.0
+        _mat3(w, z, out, False, False, 1.0)
+    blk = hd[j - 1]
+    w[:] = 0.0
+    _mat3(z, top, w, True, False, 1.0)
+    _mat3(qz, bottom, w, True, False, 1.0)
+    for a in range(3):
+        for b in range(3):
+            blk[a, b] += 0.5 * (w[a, b] + w[b, a])
+            fo[a, b] += top[a, b]
+            fo[3 + a, b] = bottom[a, b]
+
+
+@_jit
 def _finite(energy, nj, order, ws):
     if not math.isfinite(energy):
         return False
@@ -546,18 +711,132 @@ def _finite(energy, nj, order, ws):
         acc += grad[i] * 0.0
     if order > 1:
         for j in range(nj):
-            for a in range(3):
-                for b in range(3):
-                    acc += (hd[j, a, b] + hg[j, a, b] + hf[j, a, b]) * 0.0
+            for b in range(3):
+                for a in range(3):
+                    acc += hd[j, a, b] * 0.0
+                for a in range(hg.shape[1]):
+                    acc += (hg[j, a, b] + hf[j, a, b]) * 0.0
     return acc == 0.0
 
 
 @_jit
 def _solve_shifted(rhs, shift, k, ws, x, want):
     """``(H + shift K) x = rhs`` from the last evaluated Hessian by the elimination of
-    :func:`morphnet.physics.hessian._semiseparable_sweep` (tip to base, 3 × 3 pivots through their
-    Cholesky factors, written out in scalars); returns whether every pivot is positive definite. ``want``
-    False: the verdict only (``x`` untouched); a failed pivot ends the sweep."""
+    :func:`morphnet.physics.hessian._semiseparable_sweep`; returns whether every pivot is positive
+    definite. ``want`` False: the verdict only (``x`` untouched); a failed pivot ends the sweep."""
+    if ws[13].shape[1] == 3:
+        return _sweep3(rhs, shift, k, ws, x, want)
+    return _sweep(rhs, shift, k, ws, x, want)
+
+
+@_jit
+def _inverse3(s00, s10, s20, s11, s21, s22):
+    """``(ok, S⁻¹)`` of a symmetric 3 × 3 through its Cholesky factor (the entries 00, 01, 02, 11, 12, 22)."""
+    if not s00 > 0:
+        return False, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    l00 = math.sqrt(s00)
+    l10 = s10 / l00
+    l20 = s20 / l00
+    d1 = s11 - l10 * l10
+    if not d1 > 0:
+        return False, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    l11 = math.sqrt(d1)
+    l21 = (s21 - l20 * l10) / l11
+    d2 = s22 - l20 * l20 - l21 * l21
+    if not d2 > 0:
+        return False, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    l22 = math.sqrt(d2)
+    i00, i11, i22 = 1.0 / l00, 1.0 / l11, 1.0 / l22
+    i10 = -l10 * i00 * i11
+    i21 = -l21 * i11 * i22
+    i20 = -(l20 * i00 + l21 * i10) * i22
+    return (
+        True,
+        i00 * i00 + i10 * i10 + i20 * i20,
+        i10 * i11 + i20 * i21,
+        i20 * i22,
+        i11 * i11 + i21 * i21,
+        i21 * i22,
+        i22 * i22,
+    )
+
+
+@_jit
+def _sweep(rhs, shift, k, ws, x, want):
+    """The elimination for generators of any rank ``r`` (the dipoles' ``r = 6``), in loops."""
+    hd, hg, hf, ys, qs = ws[12], ws[13], ws[14], ws[20], ws[21]
+    mm, cc, gtm, e, pi, piv = ws[30], ws[31], ws[32], ws[33], ws[34], ws[35][0]
+    nj, nr = hg.shape[0], hg.shape[1]
+    mm[:] = 0.0
+    cc[:] = 0.0
+    for i in range(nj - 1, -1, -1):
+        g = hg[i]
+        fo = hf[i]
+        for d in range(3):
+            for r in range(nr):
+                acc = 0.0
+                for a in range(nr):
+                    acc += g[a, d] * mm[a, r]
+                gtm[d, r] = acc
+        for d in range(3):
+            for d2 in range(3):
+                acc = hd[i, d, d2]
+                for r in range(nr):
+                    acc += gtm[d, r] * g[r, d2]
+                piv[d, d2] = acc
+            piv[d, d] += shift * k[3 * i + d]
+        ok, v00, v01, v02, v11, v12, v22 = _inverse3(
+            piv[0, 0],
+            0.5 * (piv[1, 0] + piv[0, 1]),
+            0.5 * (piv[2, 0] + piv[0, 2]),
+            piv[1, 1],
+            0.5 * (piv[2, 1] + piv[1, 2]),
+            piv[2, 2],
+        )
+        if not ok:
+            return False
+        for d in range(3):
+            for r in range(nr):
+                e[d, r] = fo[r, d] + gtm[d, r]
+        q = qs[i]
+        for r in range(nr):
+            q[0, r] = v00 * e[0, r] + v01 * e[1, r] + v02 * e[2, r]
+            q[1, r] = v01 * e[0, r] + v11 * e[1, r] + v12 * e[2, r]
+            q[2, r] = v02 * e[0, r] + v12 * e[1, r] + v22 * e[2, r]
+        for r in range(nr):
+            for r2 in range(nr):
+                mm[r, r2] -= e[0, r] * q[0, r2] + e[1, r] * q[1, r2] + e[2, r] * q[2, r2]
+        if want:
+            zs = ws[35][1, 0]
+            for d in range(3):
+                acc = rhs[3 * i + d]
+                for a in range(nr):
+                    acc -= g[a, d] * cc[a]
+                zs[d] = acc
+            ys[i, 0] = v00 * zs[0] + v01 * zs[1] + v02 * zs[2]
+            ys[i, 1] = v01 * zs[0] + v11 * zs[1] + v12 * zs[2]
+            ys[i, 2] = v02 * zs[0] + v12 * zs[1] + v22 * zs[2]
+            for r in range(nr):
+                cc[r] += e[0, r] * ys[i, 0] + e[1, r] * ys[i, 1] + e[2, r] * ys[i, 2]
+    if not want:
+        return True
+    pi[:] = 0.0
+    for i in range(nj):
+        q = qs[i]
+        g = hg[i]
+        for d in range(3):
+            acc = ys[i, d]
+            for a in range(nr):
+                acc -= q[d, a] * pi[a]
+            x[3 * i + d] = acc
+        for a in range(nr):
+            pi[a] += g[a, 0] * x[3 * i] + g[a, 1] * x[3 * i + 1] + g[a, 2] * x[3 * i + 2]
+    return True
+
+
+@_jit
+def _sweep3(rhs, shift, k, ws, x, want):
+    """The elimination for ``r = 3`` (no dipoles), written out in scalars."""
     hd, hg, hf, ys, qs = ws[12], ws[13], ws[14], ws[20], ws[21]
     nj = hd.shape[0]
     m00 = m01 = m02 = m10 = m11 = m12 = m20 = m21 = m22 = 0.0
@@ -688,7 +967,8 @@ def _quadratic(v, ws):
     hd, hg, hf = ws[12], ws[13], ws[14]
     nj = hd.shape[0]
     acc = ws[22]
-    for a in range(3):
+    nr = acc.shape[0]
+    for a in range(nr):
         acc[a] = 0.0
     out = 0.0
     own = 0.0
@@ -698,9 +978,9 @@ def _quadratic(v, ws):
             own += (hd[i, a, 0] * v0 + hd[i, a, 1] * v1 + hd[i, a, 2] * v2) * v[3 * i + a]
         g = hg[i]
         fo = hf[i]
-        for r in range(3):
+        for r in range(nr):
             out += (g[r, 0] * v0 + g[r, 1] * v1 + g[r, 2] * v2) * acc[r]
-        for r in range(3):
+        for r in range(nr):
             acc[r] += fo[r, 0] * v0 + fo[r, 1] * v1 + fo[r, 2] * v2
     return own + 2.0 * out
 
@@ -715,10 +995,11 @@ def _dense_hessian(ws, out):
                 for b in range(3):
                     if i == j:
                         v = hd[i, a, b]
-                    elif i < j:
-                        v = hg[i, 0, a] * hf[j, 0, b] + hg[i, 1, a] * hf[j, 1, b] + hg[i, 2, a] * hf[j, 2, b]
                     else:
-                        v = hg[j, 0, b] * hf[i, 0, a] + hg[j, 1, b] * hf[i, 1, a] + hg[j, 2, b] * hf[i, 2, a]
+                        lo, up, c, e = (i, j, a, b) if i < j else (j, i, b, a)
+                        v = 0.0
+                        for r in range(hg.shape[1]):
+                            v += hg[lo, r, c] * hf[up, r, e]
                     out[3 * i + a, 3 * j + b] = v
 
 
@@ -985,7 +1266,7 @@ def _solve_batch(
     n = k.shape[0]
     nj = n // 3
     n_u = ua.shape[1]
-    ws = _workspace(nj, geo[3].shape[0], geo[5].shape[0])
+    ws = _workspace(nj, geo[3].shape[0], geo[5].shape[0], geo[14].shape[0])
     for i in range(n):
         ws[19][i] = 1.0 / math.sqrt(k[i])
     theta = np.empty(n)
@@ -1222,7 +1503,7 @@ def solve_fused(
 @_jit
 def _evaluate_batch(geo, theta, ui, energy, grad, hess):
     nj = geo[0].shape[0] - 1
-    ws = _workspace(nj, geo[3].shape[0], geo[5].shape[0])
+    ws = _workspace(nj, geo[3].shape[0], geo[5].shape[0], geo[14].shape[0])
     for b in range(theta.shape[0]):
         energy[b] = _evaluate(theta[b], ui[b], 2, geo, ws)
         for i in range(3 * nj):
