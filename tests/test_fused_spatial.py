@@ -137,6 +137,17 @@ def test_strong_fields_take_indefinite_iterations_like_the_torch_path() -> None:
     assert torch.equal(out.iterations, ref.iterations)
 
 
+def test_float32_fused_agrees_with_float64_at_float32_tolerance() -> None:
+    scene = Scene.from_config("mag3_spatial")
+    u = _actuation(scene, 16)
+    ref = solve(scene, u, backend="torch")
+    out = solve(scene, u, backend="fused", dtype=torch.float32)
+    assert out.theta.dtype == torch.float32 and out.frames.dtype == torch.float32
+    ok = ref.converged & out.converged
+    assert float(ok.double().mean()) > 0.9
+    assert float((out.theta.double() - ref.theta)[ok].abs().max()) < 1e-3
+
+
 def test_batch_composition_never_changes_a_result() -> None:
     scene = Scene.from_config("mag3_spatial")
     u = _actuation(scene, 24)

@@ -22,9 +22,11 @@ iteration, where the torch path diagonalises the dense scaled Hessian. Where the
 degenerate (an exactly axisymmetric state) the two may pick different vectors of its eigenspace.
 
 Scope: spatial scenes whose loads are dead loads (uniform field, tip force, gravity; their coefficients
-are read from the loads' own torch ``evaluate`` at unit actuations) and parallel-routed tendons (the local
-term written again below and checked against :meth:`Tendon.local_terms` by the tests). Point dipoles (EPM)
-and tendons between disks keep the torch path (:func:`supports`).
+are read from the loads' own torch ``evaluate`` at unit actuations), parallel-routed tendons and point
+dipoles (EPM: force and torque; their coupled Hessian terms give generators of rank 6, still O(N)); the
+tendon and dipole formulas are written again below and checked against the torch forms by the tests.
+Tendons between disks (a dense Hessian), planar scenes (:mod:`morphnet.physics.fused`) and CUDA tensors
+are not covered (:func:`supports`).
 """
 
 from __future__ import annotations
