@@ -107,11 +107,15 @@ def test_solver_scaling_sweep(quick_report: dict[str, Any]) -> None:
         (scene, n) for scene in ("mag3_planar", "tendon_spatial") for n in (20, 40)
     ]
     assert all(r["converged_stable_rate"] == 1.0 and r["us_per_sample_iteration"] > 0 for r in sweep)
+    assert all(r["fused_converged_stable_rate"] == 1.0 for r in sweep)  # both kernels (planar, spatial)
 
 
 def test_solver_numbers_are_sane(quick_report: dict[str, Any]) -> None:
     res, tendons = quick_report["data"]["solver"]["results"]
     assert tendons["scene"] == "tendon_spatial" and tendons["field_max_T"] is None  # a scene without a field
+    fu = tendons["fused"]  # the spatial kernel against the torch path in the same run
+    assert fu["same_status_rate"] == 1.0 and fu["same_iterations_rate"] == 1.0
+    assert fu["max_abs_dtheta_vs_torch"] <= 1e-10
     assert res["scene"] == "mag3_planar" and res["n"] == 200 and res["n_scipy"] == 5
     assert res["torch_f64"]["converged_stable_rate"] == 1.0
     assert res["scipy"]["converged_stable_rate"] == 1.0
