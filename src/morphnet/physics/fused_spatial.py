@@ -869,33 +869,12 @@ def _sweep3(rhs, shift, k, ws, x, want):
         p20 = dg[2, 0] + (t20 * g00 + t21 * g10 + t22 * g20)
         p21 = dg[2, 1] + (t20 * g01 + t21 * g11 + t22 * g21)
         p22 = dg[2, 2] + (t20 * g02 + t21 * g12 + t22 * g22) + shift * k[3 * i + 2]
-        s10 = 0.5 * (p10 + p01)
-        s20 = 0.5 * (p20 + p02)
-        s21 = 0.5 * (p21 + p12)
-        if not p00 > 0:
+        ok, v00, v01, v02, v11, v12, v22 = _inverse3(
+            p00, 0.5 * (p10 + p01), 0.5 * (p20 + p02), p11, 0.5 * (p21 + p12), p22
+        )
+        if not ok:
             return False
-        l00 = math.sqrt(p00)
-        l10 = s10 / l00
-        l20 = s20 / l00
-        d1 = p11 - l10 * l10
-        if not d1 > 0:
-            return False
-        l11 = math.sqrt(d1)
-        l21 = (s21 - l20 * l10) / l11
-        d2 = p22 - l20 * l20 - l21 * l21
-        if not d2 > 0:
-            return False
-        l22 = math.sqrt(d2)
-        i00, i11, i22 = 1.0 / l00, 1.0 / l11, 1.0 / l22
-        i10 = -l10 * i00 * i11
-        i21 = -l21 * i11 * i22
-        i20 = -(l20 * i00 + l21 * i10) * i22
-        v00 = i00 * i00 + i10 * i10 + i20 * i20  # S⁻¹ = L⁻ᵀ L⁻¹
-        v11 = i11 * i11 + i21 * i21
-        v22 = i22 * i22
-        v01 = v10 = i10 * i11 + i20 * i21
-        v02 = v20 = i20 * i22
-        v12 = v21 = i21 * i22
+        v10, v20, v21 = v01, v02, v12
         e00 = fo[0, 0] + t00
         e01 = fo[1, 0] + t01
         e02 = fo[2, 0] + t02
