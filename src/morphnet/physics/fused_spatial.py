@@ -38,7 +38,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import torch
 
-from morphnet.physics.fused import _jit, available
+from morphnet.physics.fused import available
 from morphnet.physics.robot import MU0
 
 if TYPE_CHECKING:
@@ -46,6 +46,18 @@ if TYPE_CHECKING:
     from morphnet.physics.scene import Scene
 
 __all__ = ["SpatialResult", "available", "evaluate_fused", "solve_fused", "supports"]
+
+_numba: Any = None
+try:  # as in morphnet.physics.fused: without numba, available() is False and the torch path runs
+    import numba as _numba
+except Exception:  # pragma: no cover - depends on the environment
+    pass
+
+
+def _jit(fn: Any) -> Any:
+    if _numba is None:
+        return fn
+    return _numba.njit(cache=True, fastmath=False, error_model="numpy", nogil=True)(fn)
 
 
 # --------------------------------------------------------------------------------------------- the model
