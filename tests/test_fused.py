@@ -148,10 +148,14 @@ def test_non_finite_states_are_failed_not_nan() -> None:
 def test_backend_selection() -> None:
     with pytest.raises(ValueError, match="backend"):
         SolverOptions(backend="cuda-graph")
-    spatial = Scene.from_config("mag3_spatial")
+    spatial = Scene(  # spatial tendons between disks: neither kernel covers them
+        Robot(length=L, n_joints=10, youngs_modulus=E, outer_diameter=D, planar=False),
+        [],
+        [Tendon(8e-4, routing="disks", disks=4)],
+    )
     assert fused.supports(spatial) is not None
     with pytest.raises(ValueError, match="backend='fused'"):
-        solve(spatial, np.zeros((1, 3)), backend="fused")
+        solve(spatial, np.array([[0.01]]), backend="fused")
     disks = Scene(
         Robot(length=L, n_joints=10, youngs_modulus=E, outer_diameter=D, planar=True),
         [],
