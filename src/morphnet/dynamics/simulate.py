@@ -30,7 +30,8 @@ import torch
 from torch import Tensor
 
 from morphnet.dynamics.actuation import Profile
-from morphnet.dynamics.inertia import generators, inertial_force, kinetic_energy, lumped, motion
+from morphnet.dynamics import fused
+from morphnet.dynamics.inertia import Lumped, generators, inertial_force, kinetic_energy, lumped, motion
 from morphnet.physics.hessian import (
     ChainHessian,
     DenseHessian,
@@ -121,6 +122,10 @@ class SimulationOptions:
             method, each further iteration a gradient and a solve only).
         strategies: Morse strategies labelled at every kept sample (:func:`morphnet.morphology.describe`).
         dtype, device: working precision and device.
+        backend: ``"torch"`` (the batched reference path), ``"fused"`` (the per-sample compiled kernel of
+            :mod:`morphnet.dynamics.fused`: planar scenes the statics kernel covers, CPU) or ``"auto"``: fused
+            for CPU float64 simulations of a covered scene up to
+            :data:`~morphnet.dynamics.fused.JOINTS_MAX` joints when numba is importable, else torch.
     """
 
     dt: float = 1e-3
@@ -132,8 +137,11 @@ class SimulationOptions:
     strategies: tuple[str, ...] = ("initial",)
     dtype: torch.dtype = torch.float64
     device: str | torch.device = "cpu"
+    backend: str = "auto"
 
     def __post_init__(self) -> None:
+        if self.backend not in ("auto", "torch", "fused"):
+            raise ValueError(f"backend must be one of ('auto', 'torch', 'fused'), got {self.backend!r}")
         for name in ("dt", "duration", "tol"):
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
@@ -233,13 +241,15 @@ class _Stepper:
     profile: Profile
     opts: SimulationOptions
     damping: Damping
+    elements: Lumped = field(init=False)
     el: dict[str, Tensor] = field(init=False)
     kv: Tensor = field(init=False)
     drag: bool = field(init=False)
 
     def __post_init__(self) -> None:
         drag = self.damping.drag_per_length(self.scene)
-        self.el = lumped(self.scene, drag).tensors(self.opts.dtype, self.opts.device)
+        self.elements = lumped(self.scene, drag)
+        self.el = self.elements.tensors(self.opts.dtype, self.opts.device)
         c = self.scene.tensors(self.opts.dtype, torch.device(self.opts.device))
         self.chain, self.stiffness, self.rest = c.chain, c.stiffness, c.rest
         self.kv = self.damping.retardation * c.stiffness
@@ -432,6 +442,8 @@ def simulate(
             )
         )
 
+    if fused.selected(scene, opts):
+        return _assemble(scene, _fused_columns(stepper, theta, rate, progress), opts)
     record(0.0)
     h_full = float(opts.dt)
     for k in range(1, opts.steps + 1):
@@ -465,18 +477,52 @@ def simulate(
             iters.zero_()
             if progress is not None:
                 progress(k, opts.steps)
-    return _assemble(scene, keep, opts)
+    cols = list(zip(*keep, strict=True))
+    return _assemble(scene, [torch.stack(cols[0])] + [torch.stack(c, 1) for c in cols[1:]], opts)
 
 
-def _assemble(scene: Scene, keep: Sequence[tuple[Tensor, ...]], opts: SimulationOptions) -> Motion:
+def _fused_columns(
+    stepper: _Stepper, theta: Tensor, rate: Tensor, progress: Any
+) -> list[Tensor]:
+    """The kept columns of :func:`_assemble` from the fused kernel's trajectory (energies and actuations of
+    every kept state at once, batched in torch)."""
+    opts = stepper.opts
+    out = fused.run_fused(stepper, theta, rate, progress)
+    b, n, d = theta.shape
+    like = theta
+
+    def joined(start: Tensor, key: str) -> Tensor:
+        rest = torch.from_numpy(out[key]).to(like).reshape(b, -1, n, d)
+        return torch.cat((start[:, None], rest), 1)
+
+    th, rt = joined(theta, "theta"), joined(rate, "rate")
+    tt = th.shape[1]
+    h_full = float(opts.dt)
+    steps = np.arange(1, opts.steps + 1)
+    kept = steps[(steps % opts.save_every == 0) | (steps == opts.steps)]
+    times = torch.tensor([0.0] + [float(k * h_full) for k in kept], dtype=torch.float64)
+    done = torch.cat((torch.zeros(b, 1, dtype=torch.int64), torch.from_numpy(out["done"])), 1)
+    t = (done.double() * h_full).to(like).reshape(-1)
+    index = torch.arange(b, device=like.device).repeat_interleave(tt)
+    flat_th, flat_rt = th.reshape(b * tt, n, d), rt.reshape(b * tt, n, d)
+    kin, ela, pot = (e.reshape(b, tt) for e in stepper.energies(flat_th, flat_rt, t, index))
+    u = stepper.actuation(t, index).reshape(b, tt, -1)
+    zeros = torch.zeros(b, 1, dtype=torch.int64)
+    iters = torch.cat((zeros, torch.from_numpy(out["iterations"])), 1)
+    status = torch.cat((zeros, torch.from_numpy(out["status"])), 1)
+    return [times, th, rt, kin, ela, pot, u, iters, status]
+
+
+def _assemble(scene: Scene, cols: Sequence[Tensor], opts: SimulationOptions) -> Motion:
+    """The :class:`Motion` of the kept columns: times ``(T,)``, then per sample and kept time ``(B, T, …)``:
+    θ, θ̇, the kinetic, elastic and load energies, actuation, iterations and status."""
     from morphnet.morphology.morse import describe
 
-    cols = list(zip(*keep, strict=True))
-    times = torch.stack(cols[0]).to(opts.dtype)
-    theta, rate = torch.stack(cols[1], 1), torch.stack(cols[2], 1)
+    times = cols[0].to(opts.dtype)
+    theta, rate = cols[1], cols[2]
     b, tt = theta.shape[:2]
     es = scene.energy_scale
-    kin, ela, pot = (torch.stack(c, 1) * es for c in cols[3:6])
+    kin, ela, pot = (c * es for c in cols[3:6])
     pose = scene.pose(theta.reshape(b * tt, *theta.shape[2:]))
     tangents = pose.tangents
     counts = {s: describe(tangents, s).count.reshape(b, tt) for s in opts.strategies}
@@ -489,9 +535,9 @@ def _assemble(scene: Scene, keep: Sequence[tuple[Tensor, ...]], opts: Simulation
         kinetic=kin,
         elastic=ela,
         potential=pot,
-        actuation=torch.stack(cols[6], 1),
+        actuation=cols[6],
         counts=counts,
-        iterations=torch.stack(cols[7], 1),
-        status=torch.stack(cols[8], 1),
+        iterations=cols[7],
+        status=cols[8],
         steps=opts.steps,
     )

@@ -1,0 +1,555 @@
+"""Fused planar dynamics: the midpoint steps of :mod:`morphnet.dynamics.simulate` as one compiled kernel per
+sample, looped over the batch (each sample alone, so its motion never depends on the batch).
+
+Physics (docs/physics.md §8.6). The loads' energy, gradient and Hessian are the statics kernel's
+(:func:`morphnet.physics.fused._evaluate`, every planar load it covers). Inertia and drag are written in the
+links' absolute angles ``φ_l = Σ_{j ≤ l} θ_j`` (``φ = Lθ``, ``L`` the lower-triangular ones). Every lumped
+element (:func:`~morphnet.dynamics.inertia.lumped`) lies on its link's axis, at ``a_e`` from the link's base,
+so ``∂y_e/∂φ_l = λ_el n(φ_l)`` with ``λ = ℓ_l`` for the links before the element's, ``a_e`` on its own link,
+and the kinetic energy is ``½ Σ_lm μ_lm cos(φ_l − φ_m) φ̇_l φ̇_m`` with constants
+
+    μ_ll = A_l = Σ_{e on l} m_e a_e² + J_l + ℓ_l² P_l,   μ_lm = ℓ_min(l,m) B_max(l,m),  B_l = Σ_{e on l} m_e a_e + ℓ_l P_l
+
+(``J_l`` the link's rotary inertia, ``P_l`` the mass beyond link ``l``). Lagrange's equations give the
+inertial force ``Q_l = Σ_m μ_lm [cos(φ_l − φ_m) φ̈_m + sin(φ_l − φ_m) φ̇_m²]`` (the Coriolis and centrifugal
+terms are the sine part), evaluated in O(N) by prefix and suffix sums; drag is the same form with the drag
+coefficients and ``φ̇`` in place of ``φ̈`` (no sine part). The joint-space force is ``Lᵀ Q``.
+
+Newton matrix: the exact Jacobian ``2 ∂R/∂θ_{n+1}`` of the midpoint residual,
+``4M/h² + (2/h)(C + ∂c/∂θ̇) + H + ∂(M θ̈ + c + C_f θ̇)/∂θ``, so a step converges quadratically (2–3
+iterations from the predictor, also for fast motions). In the angles ``φ`` it reads, for ``l ≠ m`` with
+``Δ = φ_l − φ_m``,
+
+    J̃_lm = μ_lm [(4/h² − φ̇_m²) cos Δ + (4 φ̇_m / h + φ̈_m) sin Δ] + μᶜ_lm [(2/h) cos Δ + φ̇_m sin Δ],
+
+the diagonal ``4A_l/h² + 2Aᶜ_l/h`` minus the row sum of the configuration part, plus ``Dᵀ(H + (2/h)τK)D``
+(``D = L⁻¹``; the chain form of ``H`` is ``diag(σ)`` there, ``σ_l = s_l − s_{l+1}``). It is not symmetric
+(the gyroscopic part), and is factored densely by LU with partial pivoting: at N = 20 that costs less than
+the structured O(N) sweeps of the torch path's operator (the bench's throughput rows), and it is rebuilt every
+:attr:`~morphnet.dynamics.simulate.SimulationOptions.refresh` iterations like the torch path's.
+
+Scope: the scenes :func:`morphnet.physics.fused.supports` covers (planar; dead loads, point dipoles,
+parallel tendons) up to :data:`JOINTS_MAX` joints, CPU, float64. Everything else runs the torch path.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from morphnet.dynamics.inertia import Lumped
+from morphnet.physics import fused as statics
+from morphnet.physics.fused import _dense_hessian, _evaluate, _jit, _workspace
+
+if TYPE_CHECKING:
+    from morphnet.dynamics.simulate import _Stepper
+    from morphnet.physics.scene import Scene
+
+__all__ = ["JOINTS_MAX", "constants", "inertia_fused", "run_fused", "supports", "system_fused"]
+
+JOINTS_MAX = 64
+"""Most joints for which ``backend="auto"`` takes the fused path: its dense LU is O(N³) per factorisation."""
+
+_FAILED = 2
+_HALVED = 1
+
+
+def supports(scene: Scene) -> str | None:
+    """None when the fused dynamics covers ``scene``, else the reason it does not."""
+    return statics.supports(scene)
+
+
+def constants(scene: Scene, el: Lumped) -> np.ndarray:
+    """The inertia constants ``(4, N)``: ``A, B`` of the masses and ``Aᶜ, Bᶜ`` of the drag coefficients for
+    links ``1..N`` (the clamped link 0 does not move)."""
+    ll = scene.discretisation.link_lengths / scene.length
+    n = scene.n_joints
+    if np.any(el.offsets[:, :2] != 0):
+        raise ValueError("fused dynamics: lumped elements off the link axes")
+    a = el.offsets[:, 2]
+    out = np.zeros((4, n))
+    for row, (w, spin) in enumerate(((el.mass, el.transverse), (el.drag, el.spin_drag))):
+        first = np.bincount(el.links, w * a, n + 1)
+        second = np.bincount(el.links, w * a * a, n + 1) + spin
+        beyond = np.concatenate((np.cumsum(np.bincount(el.links, w, n + 1)[::-1])[::-1][1:], [0.0]))
+        out[2 * row] = (second + ll**2 * beyond)[1:]
+        out[2 * row + 1] = (first + ll * beyond)[1:]
+    return out
+
+
+# --------------------------------------------------------------------------------------------- kernels
+@_jit
+def _inertial(cs, sn, ll, inert, w, al, damped, out):
+    """``Q + Q_f`` in the angles ``φ`` ``out (N,)`` for link rates ``w`` and accelerations ``al`` ``(N,)``."""
+    n = w.shape[0]
+    a_m, b_m, a_d, b_d = inert[0], inert[1], inert[2], inert[3]
+    sx = 0.0
+    sy = 0.0
+    dx = 0.0
+    dy = 0.0
+    for l in range(n - 1, -1, -1):  # Σ_{m > l} B_m (X_m, Y_m)
+        c, s, ln = cs[l + 1], sn[l + 1], ll[l + 1]
+        out[l] = ln * (c * (sx + dx) + s * (sy + dy))
+        w2 = w[l] * w[l]
+        sx += b_m[l] * (c * al[l] - s * w2)
+        sy += b_m[l] * (s * al[l] + c * w2)
+        if damped:
+            dx += b_d[l] * c * w[l]
+            dy += b_d[l] * s * w[l]
+    sx = 0.0
+    sy = 0.0
+    dx = 0.0
+    dy = 0.0
+    for l in range(n):  # Σ_{m < l} ℓ_m (X_m, Y_m)
+        c, s, ln = cs[l + 1], sn[l + 1], ll[l + 1]
+        out[l] += b_m[l] * (c * sx + s * sy) + a_m[l] * al[l]
+        if damped:
+            out[l] += b_d[l] * (c * dx + s * dy) + a_d[l] * w[l]
+        w2 = w[l] * w[l]
+        sx += ln * (c * al[l] - s * w2)
+        sy += ln * (s * al[l] + c * w2)
+        dx += ln * c * w[l]
+        dy += ln * s * w[l]
+
+
+@_jit
+def _residual(th, v, x, ui, h, geo, dense, inert, kv, damped, order, ws, dw):
+    """Midpoint state of the iterate ``x``, the loads at it (``order``), and the residual in the angles
+    ``φ``: ``dw[5] = L⁻ᵀ R`` (``R = Lᵀ(Q + Q_f) + ∇U + τK θ̇_m``). Returns the energy."""
+    n = th.shape[0]
+    mid, vel, acc, w, al, rphi, q = dw[0], dw[1], dw[2], dw[3], dw[4], dw[5], dw[6]
+    for i in range(n):
+        mid[i] = 0.5 * (th[i] + x[i])
+        vel[i] = (x[i] - th[i]) / h
+        acc[i] = 2.0 * (vel[i] - v[i]) / h
+    energy = _evaluate(mid, ui, order, geo, dense, ws)
+    cw = 0.0
+    ca = 0.0
+    for i in range(n):
+        cw += vel[i]
+        ca += acc[i]
+        w[i] = cw
+        al[i] = ca
+    _inertial(ws[0], ws[1], geo[0], inert, w, al, damped, q)
+    grad = ws[9]
+    nxt = 0.0
+    for i in range(n - 1, -1, -1):
+        g = grad[i] + kv[i] * vel[i]
+        rphi[i] = q[i] + g - nxt
+        nxt = g
+    return energy
+
+
+@_jit
+def _matrix(h, geo, dense, inert, kv, damped, ws, dw, jm):
+    """The Newton matrix in the angles ``φ`` ``jm (N, N)`` at the state of the last :func:`_residual`
+    (which evaluated the loads to order 2)."""
+    ll, k = geo[0], geo[1]
+    n = k.shape[0]
+    cs, sn = ws[0], ws[1]
+    w, al, diag = dw[3], dw[4], dw[7]
+    a_m, b_m, a_d, b_d = inert[0], inert[1], inert[2], inert[3]
+    ca = 4.0 / (h * h)
+    cv = 2.0 / h
+    for l in range(n):
+        diag[l] = 0.0
+    for l in range(n):
+        cl, sl, lnl = cs[l + 1], sn[l + 1], ll[l + 1]
+        for m in range(n):
+            if m == l:
+                continue
+            cm, sm = cs[m + 1], sn[m + 1]
+            cd = cl * cm + sl * sm
+            sd = sl * cm - cl * sm
+            if l < m:
+                mu = lnl * b_m[m]
+                mud = lnl * b_d[m]
+            else:
+                mu = ll[m + 1] * b_m[l]
+                mud = ll[m + 1] * b_d[l]
+            wm = w[m]
+            stiff = mu * (al[m] * sd - wm * wm * cd)
+            entry = mu * (ca * cd + 2.0 * cv * wm * sd) + stiff
+            if damped:
+                stiff_d = mud * wm * sd
+                stiff += stiff_d
+                entry += mud * cv * cd + stiff_d
+            jm[l, m] = entry
+            diag[l] -= stiff
+        jm[l, l] = ca * a_m[l] + diag[l] + (cv * a_d[l] if damped else 0.0)
+    # Dᵀ (H + (2/h) τK) D
+    if dense:
+        hd = dw[8:]  # (N, N) scratch rows
+        _dense_hessian(k, dense, ws, hd)
+        for i in range(n):
+            hd[i, i] += cv * kv[i]
+        for l in range(n):
+            for m in range(n):
+                v = hd[l, m]
+                if l + 1 < n:
+                    v -= hd[l + 1, m]
+                if m + 1 < n:
+                    v -= hd[l, m + 1]
+                if l + 1 < n and m + 1 < n:
+                    v += hd[l + 1, m + 1]
+                jm[l, m] += v
+        return
+    s = ws[10]
+    for l in range(n):
+        kl = k[l] + cv * kv[l]
+        jm[l, l] += kl + s[l] - (s[l + 1] if l + 1 < n else 0.0)
+        if l + 1 < n:
+            kn = k[l + 1] + cv * kv[l + 1]
+            jm[l, l] += kn
+            jm[l, l + 1] -= kn
+            jm[l + 1, l] -= kn
+
+
+@_jit
+def _lu(a, piv):
+    """In-place LU with partial pivoting; False on a zero or non-finite pivot."""
+    n = a.shape[0]
+    for c in range(n):
+        p = c
+        big = abs(a[c, c])
+        for r in range(c + 1, n):
+            if abs(a[r, c]) > big:
+                big = abs(a[r, c])
+                p = r
+        if not (big > 0.0 and big < math.inf):
+            return False
+        piv[c] = p
+        if p != c:
+            for q in range(n):
+                t = a[c, q]
+                a[c, q] = a[p, q]
+                a[p, q] = t
+        inv = 1.0 / a[c, c]
+        for r in range(c + 1, n):
+            f = a[r, c] * inv
+            a[r, c] = f
+            if f != 0.0:
+                for q in range(c + 1, n):
+                    a[r, q] -= f * a[c, q]
+    return True
+
+
+@_jit
+def _lu_solve(a, piv, b):
+    n = a.shape[0]
+    for c in range(n):
+        p = piv[c]
+        if p != c:
+            t = b[c]
+            b[c] = b[p]
+            b[p] = t
+    for r in range(n):
+        acc = b[r]
+        for q in range(r):
+            acc -= a[r, q] * b[q]
+        b[r] = acc
+    for r in range(n - 1, -1, -1):
+        acc = b[r]
+        for q in range(r + 1, n):
+            acc -= a[r, q] * b[q]
+        b[r] = acc / a[r, r]
+
+
+@_jit
+def _step(th, v, a, ui, h, geo, dense, inert, kv, damped, tol, max_iter, refresh, ws, dw, jm, piv, x, vo, ao):
+    """One midpoint step from ``(θ, θ̇, θ̈) = (th, v, a)``: ``x, vo, ao`` the new state. Returns
+    ``(converged, iterations)``."""
+    n = th.shape[0]
+    z = dw[2 + 5]  # diag scratch is free between matrix builds: z shares dw[7]
+    for i in range(n):
+        x[i] = th[i] + h * v[i] + 0.5 * h * h * a[i]
+    converged = False
+    it = 0
+    factored = False
+    for kk in range(max_iter):
+        fresh = kk % refresh == 0 or not factored
+        _residual(th, v, x, ui, h, geo, dense, inert, kv, damped, 2 if fresh else 1, ws, dw)
+        if fresh:
+            _matrix(h, geo, dense, inert, kv, damped, ws, dw, jm)
+            factored = _lu(jm, piv)
+            if not factored:
+                it += 1
+                break
+        rphi = dw[5]
+        for i in range(n):
+            z[i] = -2.0 * rphi[i]
+        _lu_solve(jm, piv, z)
+        it += 1
+        big = 0.0
+        prev = 0.0
+        ok = True
+        for i in range(n):
+            d = z[i] - prev
+            prev = z[i]
+            if not math.isfinite(d):
+                ok = False
+            big = max(big, abs(d))
+        if not ok:
+            break
+        prev = 0.0
+        for i in range(n):
+            x[i] += z[i] - prev
+            prev = z[i]
+        if big < tol:
+            converged = True
+            break
+    for i in range(n):
+        vm = (x[i] - th[i]) / h
+        vo[i] = 2.0 * vm - v[i]
+        ao[i] = 2.0 * (vm - v[i]) / h
+    return converged, it
+
+
+@_jit
+def _run(
+    geo, dense, inert, kv, damped, ui, h, keep, tol, max_iter, refresh, step0,
+    theta, rate, accel, status, iters, done,
+    out_theta, out_rate, out_iters, out_status, out_done,
+):  # fmt: skip
+    """Steps ``step0 + 1 …`` of every sample (``ui (B, S, 3, n_int)``: the internal actuation at the step's
+    midpoint and at its halves' midpoints); the state arrays are updated in place and the kept steps
+    (``keep (S,)``) written to the outputs."""
+    n = theta.shape[1]
+    ws = _workspace(n, geo[3].shape[0], geo[5].shape[0], geo[9].shape[0])
+    dw = np.empty((8 + n, n))
+    jm = np.empty((n, n))
+    piv = np.empty(n, dtype=np.int64)
+    th = np.empty(n)
+    v = np.empty(n)
+    a = np.empty(n)
+    x = np.empty(n)
+    vo = np.empty(n)
+    ao = np.empty(n)
+    x1 = np.empty(n)
+    v1 = np.empty(n)
+    a1 = np.empty(n)
+    hh = h * 0.5
+    for b in range(theta.shape[0]):
+        for i in range(n):
+            th[i] = theta[b, i]
+            v[i] = rate[b, i]
+            a[i] = accel[b, i]
+        st = status[b]
+        itb = iters[b]
+        db = done[b]
+        kept = 0
+        for j in range(ui.shape[1]):
+            if st != _FAILED:
+                conv, it = _step(
+                    th, v, a, ui[b, j, 0], h, geo, dense, inert, kv, damped, tol, max_iter, refresh,
+                    ws, dw, jm, piv, x, vo, ao,
+                )  # fmt: skip
+                itb += it
+                if not conv:
+                    c1, i1 = _step(
+                        th, v, a, ui[b, j, 1], hh, geo, dense, inert, kv, damped, tol, max_iter, refresh,
+                        ws, dw, jm, piv, x1, v1, a1,
+                    )  # fmt: skip
+                    itb += i1
+                    if c1:
+                        conv, i2 = _step(
+                            x1, v1, a1, ui[b, j, 2], hh, geo, dense, inert, kv, damped, tol, max_iter,
+                            refresh, ws, dw, jm, piv, x, vo, ao,
+                        )  # fmt: skip
+                        itb += i2
+                    st = max(st, _HALVED) if conv else _FAILED
+                if conv:
+                    for i in range(n):
+                        th[i] = x[i]
+                        v[i] = vo[i]
+                        a[i] = ao[i]
+                    db = step0 + j + 1
+            if keep[j]:
+                for i in range(n):
+                    out_theta[b, kept, i] = th[i]
+                    out_rate[b, kept, i] = v[i]
+                out_iters[b, kept] = itb
+                out_status[b, kept] = st
+                out_done[b, kept] = db
+                itb = 0
+                kept += 1
+        for i in range(n):
+            theta[b, i] = th[i]
+            rate[b, i] = v[i]
+            accel[b, i] = a[i]
+        status[b] = st
+        iters[b] = itb
+        done[b] = db
+
+
+@_jit
+def _inertia_batch(geo, inert, theta, rate, accel, force, mass):
+    """Tests: the joint-space ``M θ̈ + c + C_f θ̇`` ``(B, N)`` and mass matrix ``(B, N, N)``."""
+    n = theta.shape[1]
+    ws = _workspace(n, geo[3].shape[0], geo[5].shape[0], geo[9].shape[0])
+    w = np.empty(n)
+    al = np.empty(n)
+    q = np.empty(n)
+    ll = geo[0]
+    unloaded = np.zeros(geo[7].shape[2])
+    for b in range(theta.shape[0]):
+        _evaluate(theta[b], unloaded, 0, geo, False, ws)  # the kinematics
+        cw = 0.0
+        ca = 0.0
+        for i in range(n):
+            cw += rate[b, i]
+            ca += accel[b, i]
+            w[i] = cw
+            al[i] = ca
+        _inertial(ws[0], ws[1], ll, inert, w, al, True, q)
+        acc = 0.0
+        for i in range(n - 1, -1, -1):
+            acc += q[i]
+            force[b, i] = acc
+        cs, sn = ws[0], ws[1]
+        for l in range(n):
+            for m in range(n):
+                cd = cs[l + 1] * cs[m + 1] + sn[l + 1] * sn[m + 1]
+                if l == m:
+                    mass[b, l, m] = inert[0][l]
+                elif l < m:
+                    mass[b, l, m] = ll[l + 1] * inert[1][m] * cd
+                else:
+                    mass[b, l, m] = ll[m + 1] * inert[1][l] * cd
+
+
+@_jit
+def _system_batch(geo, dense, inert, kv, damped, th, v, x, ui, h, res, jac):
+    """Tests: the joint-space residual ``R (B, N)`` and the Newton matrix in the angles ``φ`` ``(B, N, N)``."""
+    n = th.shape[1]
+    ws = _workspace(n, geo[3].shape[0], geo[5].shape[0], geo[9].shape[0])
+    dw = np.empty((8 + n, n))
+    for b in range(th.shape[0]):
+        _residual(th[b], v[b], x[b], ui[b], h, geo, dense, inert, kv, damped, 2, ws, dw)
+        acc = 0.0
+        for i in range(n - 1, -1, -1):
+            acc += dw[5][i]
+            res[b, i] = acc
+        _matrix(h, geo, dense, inert, kv, damped, ws, dw, jac[b])
+
+
+# --------------------------------------------------------------------------------------------- python side
+def inertia_fused(scene: Scene, el: Lumped, theta: Tensor, rate: Tensor, accel: Tensor) -> tuple[np.ndarray, ...]:
+    """The kernel's joint-space inertial and drag force ``M θ̈ + c(θ, θ̇) + C_f θ̇`` ``(B, N)`` and mass
+    matrix ``Lᵀ M̃ L`` ``(B, N, N)`` at ``theta, rate, accel (B, N, 1)`` (the forms the tests check against
+    :mod:`morphnet.dynamics.inertia`)."""
+    model = statics._model(scene)
+    b, n = theta.shape[0], scene.n_joints
+
+    def arr(t: Tensor) -> np.ndarray:
+        return np.ascontiguousarray(t.detach().double().reshape(b, n).numpy())
+
+    force, mphi = np.empty((b, n)), np.empty((b, n, n))
+    geo = model.geo
+    _inertia_batch(geo, constants(scene, el), arr(theta), arr(rate), arr(accel), force, mphi)
+    lower = np.tril(np.ones((n, n)))
+    return force, lower.T @ mphi @ lower
+
+
+def system_fused(
+    scene: Scene, el: Lumped, kv: np.ndarray, theta: Tensor, rate: Tensor, x: Tensor, u_internal: Tensor, h: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """The kernel's midpoint residual ``R (B, N)`` of the iterate ``x`` from ``(θ_n, θ̇_n) = (theta, rate)``
+    and its Newton matrix in joint coordinates ``Lᵀ J̃ L`` ``(B, N, N)`` (≈ ``2 ∂R/∂x``)."""
+    model = statics._model(scene)
+    b, n = theta.shape[0], scene.n_joints
+
+    def arr(t: Tensor) -> np.ndarray:
+        return np.ascontiguousarray(t.detach().double().reshape(b, n).numpy())
+
+    res, jac = np.empty((b, n)), np.empty((b, n, n))
+    ui = np.ascontiguousarray(u_internal.detach().double().numpy())
+    damped = bool(np.any(el.drag > 0))
+    _system_batch(
+        model.geo, model.dense, constants(scene, el), np.asarray(kv, dtype=float), damped,
+        arr(theta), arr(rate), arr(x), ui, float(h), res, jac,
+    )  # fmt: skip
+    lower = np.tril(np.ones((n, n)))
+    return res, lower.T @ jac @ lower
+
+
+_CHUNK_BYTES = 32 * 2**20
+
+
+def run_fused(
+    stepper: _Stepper, theta: Tensor, rate: Tensor, progress: Callable[[int, int], None] | None
+) -> dict[str, np.ndarray]:
+    """Every step of :func:`~morphnet.dynamics.simulate.simulate` for the batch starting at ``theta, rate``
+    ``(B, N, 1)`` in the kernel. Returns the kept states after the start: ``theta``, ``rate`` ``(B, T, N)``,
+    ``iterations``, ``status`` and ``done`` (steps completed, frozen at a failure) ``(B, T)``."""
+    scene, opts = stepper.scene, stepper.opts
+    model = statics._model(scene)
+    b, n = theta.shape[0], scene.n_joints
+    inert = constants(scene, stepper.elements)
+    kv = stepper.kv.detach().double().numpy().copy()
+    steps, every = opts.steps, opts.save_every
+    h = float(opts.dt)
+    n_int = scene._internal_width
+    kept_total = steps // every + (1 if steps % every else 0)
+    per_step = max(b * 3 * max(n_int, 1) * 8, 1)
+    chunk = max(every, (_CHUNK_BYTES // per_step) // every * every)
+    chunk = min(chunk, steps)
+    th = np.ascontiguousarray(theta.detach().double().reshape(b, n).numpy()).copy()
+    v = np.ascontiguousarray(rate.detach().double().reshape(b, n).numpy()).copy()
+    acc = np.zeros((b, n))
+    status = np.zeros(b, dtype=np.int64)
+    iters = np.zeros(b, dtype=np.int64)
+    done = np.zeros(b, dtype=np.int64)
+    out = {
+        "theta": np.empty((b, kept_total, n)),
+        "rate": np.empty((b, kept_total, n)),
+        "iterations": np.empty((b, kept_total), dtype=np.int64),
+        "status": np.empty((b, kept_total), dtype=np.int64),
+        "done": np.empty((b, kept_total), dtype=np.int64),
+    }
+    index = torch.arange(b)
+    kept = 0
+    for step0 in range(0, steps, chunk):
+        s = min(chunk, steps - step0)
+        k = torch.arange(step0, step0 + s, dtype=torch.float64) * h  # the steps' start times
+        half = torch.tensor(h * 0.5, dtype=torch.float64)
+        quarter = half * 0.5
+        times = torch.stack((k + 0.5 * h, k + quarter, (k + half) + quarter), 1)  # as the torch path rounds
+        u = stepper.actuation(times.reshape(1, -1).expand(b, -1).reshape(-1), index.repeat_interleave(3 * s))
+        ui = scene.internal_actuation(u).reshape(b, s, 3, n_int).numpy()
+        last = np.arange(step0 + 1, step0 + s + 1)
+        keep = (last % every == 0) | (last == steps)
+        nk = int(keep.sum())
+        views = {key: np.empty((b, nk, *val.shape[2:]), dtype=val.dtype) for key, val in out.items()}
+        _run(
+            model.geo, model.dense, inert, kv, stepper.drag, np.ascontiguousarray(ui), h, keep,
+            float(opts.tol), int(opts.max_iter), int(opts.refresh), step0,
+            th, v, acc, status, iters, done,
+            views["theta"], views["rate"], views["iterations"], views["status"], views["done"],
+        )  # fmt: skip
+        for key, val in views.items():
+            out[key][:, kept : kept + nk] = val
+        kept += nk
+        if progress is not None:
+            for j in last[keep]:
+                progress(int(j), steps)
+    return out
+
+
+def selected(scene: Scene, opts: Any) -> bool:
+    """Whether :attr:`~morphnet.dynamics.simulate.SimulationOptions.backend` selects the kernel."""
+    if opts.backend == "torch":
+        return False
+    reason = supports(scene)
+    cpu = torch.device(opts.device).type == "cpu"
+    if opts.backend == "fused":
+        if reason is not None or not cpu:
+            raise ValueError(f"backend='fused' does not cover this simulation: {reason or 'a CUDA device'}")
+        return statics.available()
+    fits = scene.n_joints <= JOINTS_MAX
+    return reason is None and fits and cpu and opts.dtype == torch.float64 and statics.available()
