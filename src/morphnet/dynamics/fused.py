@@ -59,6 +59,16 @@ _FAILED = 2
 _HALVED = 1
 
 
+def _jit_linear(fn: Any) -> Any:
+    """:func:`~morphnet.physics.fused._jit` allowing reassociation and fused multiply-adds (the Newton
+    matrix and its solves: they set the iteration's path, not its converged state; NaN and infinity keep
+    their IEEE meaning)."""
+    if statics._numba is None:
+        return fn
+    flags = {"reassoc", "contract", "nsz", "arcp"}
+    return statics._numba.njit(cache=True, fastmath=flags, error_model="numpy", nogil=True)(fn)
+
+
 def supports(scene: Scene) -> str | None:
     """None when the fused dynamics covers ``scene``, else the reason it does not."""
     return statics.supports(scene)
@@ -145,7 +155,7 @@ def _residual(th, v, x, ui, h, geo, dense, inert, kv, damped, order, ws, dw):
     return energy
 
 
-@_jit
+@_jit_linear
 def _matrix(h, geo, dense, inert, kv, damped, ws, dw, jm):
     """The Newton matrix in the angles ``φ`` ``jm (N, N)`` at the state of the last :func:`_residual`
     (which evaluated the loads to order 2)."""
@@ -156,35 +166,45 @@ def _matrix(h, geo, dense, inert, kv, damped, ws, dw, jm):
     a_m, b_m, a_d, b_d = inert[0], inert[1], inert[2], inert[3]
     ca = 4.0 / (h * h)
     cv = 2.0 / h
-    for l in range(n):
-        diag[l] = 0.0
-    for l in range(n):
+    pm, qm, lower = dw[8], dw[9], dw[10:]  # lower: the strictly lower triangle, transposed
+    for m in range(n):
+        diag[m] = 0.0
+        pm[m] = ca - w[m] * w[m]
+        qm[m] = 2.0 * cv * w[m] + al[m]
+    for l in range(n):  # each pair once: cos Δ symmetric, sin Δ antisymmetric, μ symmetric
         cl, sl, lnl = cs[l + 1], sn[l + 1], ll[l + 1]
-        for m in range(n):
-            if m == l:
-                continue
+        wl, wl2, all_, pl, ql = w[l], w[l] * w[l], al[l], pm[l], qm[l]
+        row = 0.0
+        for m in range(l + 1, n):
             cm, sm = cs[m + 1], sn[m + 1]
             cd = cl * cm + sl * sm
             sd = sl * cm - cl * sm
-            if l < m:
-                mu = lnl * b_m[m]
-                mud = lnl * b_d[m]
-            else:
-                mu = ll[m + 1] * b_m[l]
-                mud = ll[m + 1] * b_d[l]
+            mu = lnl * b_m[m]
             wm = w[m]
-            stiff = mu * (al[m] * sd - wm * wm * cd)
-            entry = mu * (ca * cd + 2.0 * cv * wm * sd) + stiff
+            up = mu * (al[m] * sd - wm * wm * cd)
+            lo = -mu * (all_ * sd + wl2 * cd)
+            eu = mu * (pm[m] * cd + qm[m] * sd)
+            el = mu * (pl * cd - ql * sd)
             if damped:
-                stiff_d = mud * wm * sd
-                stiff += stiff_d
-                entry += mud * cv * cd + stiff_d
-            jm[l, m] = entry
-            diag[l] -= stiff
+                mud = lnl * b_d[m]
+                du = mud * wm * sd
+                dl = -mud * wl * sd
+                up += du
+                lo += dl
+                eu += mud * cv * cd + du
+                el += mud * cv * cd + dl
+            jm[l, m] = eu
+            lower[l, m] = el
+            row += up
+            diag[m] -= lo
+        diag[l] -= row
+    for l in range(n):
+        for m in range(l):
+            jm[l, m] = lower[m, l]
         jm[l, l] = ca * a_m[l] + diag[l] + (cv * a_d[l] if damped else 0.0)
     # Dᵀ (H + (2/h) τK) D
     if dense:
-        hd = dw[8:]  # (N, N) scratch rows
+        hd = dw[10:]  # (N, N) scratch rows
         _dense_hessian(k, dense, ws, hd)
         for i in range(n):
             hd[i, i] += cv * kv[i]
@@ -211,43 +231,27 @@ def _matrix(h, geo, dense, inert, kv, damped, ws, dw, jm):
 
 
 @_jit
-def _lu(a, piv):
-    """In-place LU with partial pivoting; False on a zero or non-finite pivot."""
+def _lu(a):
+    """In-place LU without pivoting; False on a pivot that is not positive (the symmetric part of the matrix
+    is then not positive definite: as the torch path's indefinite Newton matrix, the step is halved)."""
     n = a.shape[0]
     for c in range(n):
-        p = c
-        big = abs(a[c, c])
-        for r in range(c + 1, n):
-            if abs(a[r, c]) > big:
-                big = abs(a[r, c])
-                p = r
-        if not (big > 0.0 and big < math.inf):
+        d = a[c, c]
+        if not (d > 0.0 and d < math.inf):
             return False
-        piv[c] = p
-        if p != c:
-            for q in range(n):
-                t = a[c, q]
-                a[c, q] = a[p, q]
-                a[p, q] = t
-        inv = 1.0 / a[c, c]
+        inv = 1.0 / d
         for r in range(c + 1, n):
             f = a[r, c] * inv
             a[r, c] = f
-            if f != 0.0:
-                for q in range(c + 1, n):
-                    a[r, q] -= f * a[c, q]
+            for q in range(c + 1, n):
+                a[r, q] -= f * a[c, q]
     return True
 
 
-@_jit
-def _lu_solve(a, piv, b):
+@_jit_linear
+def _lu_solve(a, b):
+    """``b ← (LU)⁻¹ b`` for the factors of :func:`_lu`."""
     n = a.shape[0]
-    for c in range(n):
-        p = piv[c]
-        if p != c:
-            t = b[c]
-            b[c] = b[p]
-            b[p] = t
     for r in range(n):
         acc = b[r]
         for q in range(r):
@@ -261,7 +265,7 @@ def _lu_solve(a, piv, b):
 
 
 @_jit
-def _step(th, v, a, ui, h, geo, dense, inert, kv, damped, tol, max_iter, refresh, ws, dw, jm, piv, x, vo, ao):
+def _step(th, v, a, ui, h, geo, dense, inert, kv, damped, tol, max_iter, refresh, ws, dw, jm, x, vo, ao):
     """One midpoint step from ``(θ, θ̇, θ̈) = (th, v, a)``: ``x, vo, ao`` the new state. Returns
     ``(converged, iterations)``."""
     n = th.shape[0]
@@ -276,14 +280,14 @@ def _step(th, v, a, ui, h, geo, dense, inert, kv, damped, tol, max_iter, refresh
         _residual(th, v, x, ui, h, geo, dense, inert, kv, damped, 2 if fresh else 1, ws, dw)
         if fresh:
             _matrix(h, geo, dense, inert, kv, damped, ws, dw, jm)
-            factored = _lu(jm, piv)
+            factored = _lu(jm)
             if not factored:
                 it += 1
                 break
         rphi = dw[5]
         for i in range(n):
             z[i] = -2.0 * rphi[i]
-        _lu_solve(jm, piv, z)
+        _lu_solve(jm, z)
         it += 1
         big = 0.0
         prev = 0.0
@@ -321,9 +325,8 @@ def _run(
     (``keep (S,)``) written to the outputs."""
     n = theta.shape[1]
     ws = _workspace(n, geo[3].shape[0], geo[5].shape[0], geo[9].shape[0])
-    dw = np.empty((8 + n, n))
+    dw = np.empty((10 + n, n))
     jm = np.empty((n, n))
-    piv = np.empty(n, dtype=np.int64)
     th = np.empty(n)
     v = np.empty(n)
     a = np.empty(n)
@@ -347,19 +350,19 @@ def _run(
             if st != _FAILED:
                 conv, it = _step(
                     th, v, a, ui[b, j, 0], h, geo, dense, inert, kv, damped, tol, max_iter, refresh,
-                    ws, dw, jm, piv, x, vo, ao,
+                    ws, dw, jm, x, vo, ao,
                 )  # fmt: skip
                 itb += it
                 if not conv:
                     c1, i1 = _step(
                         th, v, a, ui[b, j, 1], hh, geo, dense, inert, kv, damped, tol, max_iter, refresh,
-                        ws, dw, jm, piv, x1, v1, a1,
+                        ws, dw, jm, x1, v1, a1,
                     )  # fmt: skip
                     itb += i1
                     if c1:
                         conv, i2 = _step(
                             x1, v1, a1, ui[b, j, 2], hh, geo, dense, inert, kv, damped, tol, max_iter,
-                            refresh, ws, dw, jm, piv, x, vo, ao,
+                            refresh, ws, dw, jm, x, vo, ao,
                         )  # fmt: skip
                         itb += i2
                     st = max(st, _HALVED) if conv else _FAILED
@@ -428,7 +431,7 @@ def _system_batch(geo, dense, inert, kv, damped, th, v, x, ui, h, res, jac):
     """Tests: the joint-space residual ``R (B, N)`` and the Newton matrix in the angles ``φ`` ``(B, N, N)``."""
     n = th.shape[1]
     ws = _workspace(n, geo[3].shape[0], geo[5].shape[0], geo[9].shape[0])
-    dw = np.empty((8 + n, n))
+    dw = np.empty((10 + n, n))
     for b in range(th.shape[0]):
         _residual(th[b], v[b], x[b], ui[b], h, geo, dense, inert, kv, damped, 2, ws, dw)
         acc = 0.0
