@@ -265,13 +265,13 @@ def _lu_solve(a, b):
 
 
 @_jit
-def _step(th, v, a, ui, h, geo, dense, inert, kv, damped, tol, max_iter, refresh, ws, dw, jm, x, vo, ao):
+def _step(th, v, a, ap, ui, h, geo, dense, inert, kv, damped, tol, max_iter, refresh, ws, dw, jm, x, vo, ao):
     """One midpoint step from ``(θ, θ̇, θ̈) = (th, v, a)``: ``x, vo, ao`` the new state. Returns
     ``(converged, iterations)``."""
     n = th.shape[0]
     z = dw[2 + 5]  # diag scratch is free between matrix builds: z shares dw[7]
     for i in range(n):
-        x[i] = th[i] + h * v[i] + 0.5 * h * h * a[i]
+        x[i] = th[i] + h * v[i] + h * h * (0.5 * a[i] + (5.0 / 12.0) * (a[i] - ap[i]))
     converged = False
     it = 0
     factored = False
@@ -330,6 +330,7 @@ def _run(
     th = np.empty(n)
     v = np.empty(n)
     a = np.empty(n)
+    ap = np.empty(n)
     x = np.empty(n)
     vo = np.empty(n)
     ao = np.empty(n)
@@ -341,7 +342,8 @@ def _run(
         for i in range(n):
             th[i] = theta[b, i]
             v[i] = rate[b, i]
-            a[i] = accel[b, i]
+            a[i] = accel[b, 0, i]
+            ap[i] = accel[b, 1, i]
         st = status[b]
         itb = iters[b]
         db = done[b]
@@ -349,25 +351,27 @@ def _run(
         for j in range(ui.shape[1]):
             if st != _FAILED:
                 conv, it = _step(
-                    th, v, a, ui[b, j, 0], h, geo, dense, inert, kv, damped, tol, max_iter, refresh,
+                    th, v, a, ap, ui[b, j, 0], h, geo, dense, inert, kv, damped, tol, max_iter, refresh,
                     ws, dw, jm, x, vo, ao,
                 )  # fmt: skip
                 itb += it
-                if not conv:
+                halved = not conv
+                if halved:
                     c1, i1 = _step(
-                        th, v, a, ui[b, j, 1], hh, geo, dense, inert, kv, damped, tol, max_iter, refresh,
+                        th, v, a, a, ui[b, j, 1], hh, geo, dense, inert, kv, damped, tol, max_iter, refresh,
                         ws, dw, jm, x1, v1, a1,
                     )  # fmt: skip
                     itb += i1
                     if c1:
                         conv, i2 = _step(
-                            x1, v1, a1, ui[b, j, 2], hh, geo, dense, inert, kv, damped, tol, max_iter,
+                            x1, v1, a1, a1, ui[b, j, 2], hh, geo, dense, inert, kv, damped, tol, max_iter,
                             refresh, ws, dw, jm, x, vo, ao,
                         )  # fmt: skip
                         itb += i2
                     st = max(st, _HALVED) if conv else _FAILED
                 if conv:
                     for i in range(n):
+                        ap[i] = ao[i] if halved else a[i]
                         th[i] = x[i]
                         v[i] = vo[i]
                         a[i] = ao[i]
@@ -384,7 +388,8 @@ def _run(
         for i in range(n):
             theta[b, i] = th[i]
             rate[b, i] = v[i]
-            accel[b, i] = a[i]
+            accel[b, 0, i] = a[i]
+            accel[b, 1, i] = ap[i]
         status[b] = st
         iters[b] = itb
         done[b] = db
@@ -504,7 +509,7 @@ def run_fused(
     chunk = min(chunk, steps)
     th = np.ascontiguousarray(theta.detach().double().reshape(b, n).numpy()).copy()
     v = np.ascontiguousarray(rate.detach().double().reshape(b, n).numpy()).copy()
-    acc = np.zeros((b, n))
+    acc = np.zeros((b, 2, n))  # the last two steps' accelerations (the predictor's)
     status = np.zeros(b, dtype=np.int64)
     iters = np.zeros(b, dtype=np.int64)
     done = np.zeros(b, dtype=np.int64)
