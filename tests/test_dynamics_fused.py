@@ -34,7 +34,9 @@ PLANAR = [name for name in list_scenes() if Scene.from_config(name).planar]
 
 def _variants() -> dict[str, Scene]:
     def robot(**kw: object) -> Robot:
-        return Robot(length=L, n_joints=10, youngs_modulus=E, outer_diameter=D, density=RHO, planar=True, **kw)  # type: ignore[arg-type]
+        return Robot(
+            length=L, n_joints=10, youngs_modulus=E, outer_diameter=D, density=RHO, planar=True, **kw
+        )  # type: ignore[arg-type]
 
     m = 1.8e-3
     magnets = [Magnet(L / 3, (0, 0, m), mass=1e-5), Magnet(2 * L / 3, (0, 0, -m), length=4e-3, mass=1e-5)]
@@ -42,7 +44,8 @@ def _variants() -> dict[str, Scene]:
     return {
         "tendons_tip": Scene(robot(), [], [*tendons, TipForce(0.005)], name="tendons_tip"),
         "rigid_gravity": Scene(
-            robot(), [*magnets, Magnet(L, (m, 0, 0), mass=1e-5)], [UniformField(0.05), Gravity((-9.81, 0, 0))],
+            robot(), [*magnets, Magnet(L, (m, 0, 0), mass=1e-5)],
+            [UniformField(0.05), Gravity((-9.81, 0, 0))],
             name="rigid_gravity",
         ),
         "epm_gravity": Scene(
@@ -92,7 +95,9 @@ def test_inertial_force_and_mass_matrix_match_the_torch_forms(name: str) -> None
     assert np.allclose(force, ref.numpy(), rtol=1e-12, atol=1e-12 * float(ref.abs().max()))
     ones = torch.ones(3, 1, dtype=torch.float64)
     el = st.el
-    diag, left, right = generators(st.chain, pose, el, ones * el["mass"], ones * el["transverse"], ones * el["axial"])
+    diag, left, right = generators(
+        st.chain, pose, el, ones * el["mass"], ones * el["transverse"], ones * el["axial"]
+    )
     dense = SemiseparableHessian(diag, left, right).dense().numpy()
     assert np.allclose(mass, dense, rtol=0, atol=1e-12 * np.abs(dense).max())
 
@@ -111,7 +116,7 @@ def test_newton_matrix_is_the_derivative_of_the_residual(name: str) -> None:
     x = th + h * rate + 1e-3 * torch.randn(shape, generator=g, dtype=torch.float64)
     ui = sc.internal_actuation(_actuation(sc, 2))
     kv = st.kv.numpy()
-    res, jac = fused.system_fused(sc, st.elements, kv, th, rate, x, ui, h)
+    _, jac = fused.system_fused(sc, st.elements, kv, th, rate, x, ui, h)
     fd = np.zeros_like(jac)
     eps = 1e-6
     for j in range(sc.n_joints):
@@ -155,7 +160,9 @@ def test_fused_trajectories_equal_the_torch_path(name: str, kind: str) -> None:
     prof = _profile(sc, kind, w1)
     damp = Damping.from_ratio(0.05, w1 / (2 * math.pi), drag=1e-3)
     runs = {
-        be: simulate(sc, prof, SimulationOptions(dt=dt, duration=16 * dt, save_every=4, tol=1e-12, backend=be), damp)
+        be: simulate(
+            sc, prof, SimulationOptions(dt=dt, duration=16 * dt, save_every=4, tol=1e-12, backend=be), damp
+        )
         for be in ("fused", "torch")
     }  # fmt: skip
     a, b = runs["fused"], runs["torch"]
@@ -198,7 +205,11 @@ def test_backend_selection_and_bad_backend() -> None:
         SimulationOptions(backend="gpu")
     spatial = Scene.from_config(with_inertia("mag3_spatial", InertiaConfig())).with_robot(n_joints=4)
     with pytest.raises(ValueError, match="spatial"):
-        simulate(spatial, step([0, 0, 0], [0, 0, 0.01], 0.0), SimulationOptions(dt=1e-3, duration=1e-3, backend="fused"))
+        simulate(
+            spatial,
+            step([0, 0, 0], [0, 0, 0.01], 0.0),
+            SimulationOptions(dt=1e-3, duration=1e-3, backend="fused"),
+        )
     planar = _scene("mag3_planar")
     opts = SimulationOptions()
     assert fused.selected(planar, opts) and not fused.selected(spatial, opts)

@@ -10,12 +10,14 @@ modes: 16
 elastica_elements: [10, 20, 40]   # [] skips PyElastica
 elastica_courant: 0.2  # dt = courant · min(dl, d/4) / sqrt(E/ρ) (PyElastica is explicit); [] skips it
 throughput_joints: 20
-batches: [1, 100, 1000]
+batches: [1, 100, 1000, 4000]
 spatial_batches: [1, 100, 1000]
 throughput_steps: 40
 damping_ratio: 0.2     # Kelvin–Voigt, first mode
 planar_target: 1.0e+5
 spatial_target: 1.0e+4
+planar_scene: mag3_planar     # field steps on a shipped scene (rod density, magnet masses); "" skips
+spatial_scene: mag3_spatial
 quick_overrides:
   n_joints: [10, 20]
   steps_per_period: [20, 40]

@@ -9,9 +9,11 @@
   waves) on the same dimensionless rod and load, when ``pyelastica`` is installed (the ``elastica``
   extra); the rows are skipped otherwise. Wall time is one sample on one thread (PyElastica's first call,
   numba's compilation, is excluded).
-* Throughput: sample-steps per second at ``N = n_joints``, float64, one thread, planar and spatial, for a
-  batch of tip-force steps up to ``α = 2`` with Kelvin–Voigt damping (the nonlinear case), and the Newton
-  iterations per step.
+* Throughput: sample-steps per second at ``N = throughput_joints``, float64, one thread, planar and spatial,
+  for a batch of tip-force steps up to ``α = 2`` on the rod and of field steps on ``planar_scene`` and
+  ``spatial_scene`` (the shipped three-magnet scenes with masses), Kelvin–Voigt damped, and the Newton
+  iterations per step: the torch path, and on the planar scenes the fused kernel
+  (:mod:`morphnet.dynamics.fused`) side by side in the same run, with its ratio against the torch path.
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -39,6 +41,8 @@ from morphnet.references.beams import cantilever_roots, cantilever_step_tip
 __all__ = ["DynamicsBenchConfig", "bench_dynamics", "config_from", "run"]
 
 E, RHO, LENGTH = 1.0e6, 1100.0, 0.05
+MAGNET_MASS = 7500.0 * math.pi * 1e-3**2 / 4 * 2e-3
+"""Mass (kg) of a Ø1×2 mm NdFeB magnet (7.5 g/cm³), the magnets of the ``mag3`` scenes."""
 
 
 @dataclass(frozen=True)
@@ -54,12 +58,14 @@ class DynamicsBenchConfig:
     elastica_elements: tuple[int, ...] = (10, 20, 40)
     elastica_courant: float = 0.2
     throughput_joints: int = 20
-    batches: tuple[int, ...] = (1, 100, 1000)
+    batches: tuple[int, ...] = (1, 100, 1000, 4000)
     spatial_batches: tuple[int, ...] = (1, 100, 1000)
     throughput_steps: int = 40
     damping_ratio: float = 0.2
     planar_target: float = 1e5
     spatial_target: float = 1e4
+    planar_scene: str = "mag3_planar"
+    spatial_scene: str = "mag3_spatial"
 
 
 def config_from(cfg: Mapping[str, Any], quick: bool) -> DynamicsBenchConfig:
@@ -184,50 +190,98 @@ def elastica_accuracy(conf: DynamicsBenchConfig, echo: Echo) -> list[dict[str, A
     return rows
 
 
+def _mag3(name: str) -> Scene:
+    """A shipped three-magnet scene with the rod's density and each magnet's mass (Ø1×2 mm NdFeB)."""
+    sc = Scene.from_config(name)
+    magnets = [replace(m, mass=MAGNET_MASS) for m in sc.magnets]
+    bounds = (sc.bounds[0].tolist(), sc.bounds[1].tolist())
+    return Scene(replace(sc.robot, density=RHO), magnets, sc.loads, bounds, name)
+
+
+def _cases(conf: DynamicsBenchConfig) -> list[tuple[str, Scene, tuple[int, ...]]]:
+    planar = ("rod", _rod(conf.throughput_joints, 25.0, True), conf.batches)
+    spatial = ("rod", _rod(conf.throughput_joints, 25.0, False), conf.spatial_batches)
+    cases = [planar, spatial]
+    for name, batches in ((conf.planar_scene, conf.batches), (conf.spatial_scene, conf.spatial_batches)):
+        if name:
+            cases.append((name, _mag3(name).with_robot(n_joints=conf.throughput_joints), batches))
+    return cases
+
+
+def _steps(scene: Scene, b: int) -> torch.Tensor:
+    """``b`` step targets: tip forces up to ``α = 2`` (the rod), or fields of 10–100 % of the bound at golden
+    angle increments from 1 rad (a scene with a field bound; none along the magnets' axis)."""
+    lam = torch.linspace(0.1, 1.0, b, dtype=torch.float64)[:, None]
+    if scene.field_max is None:
+        alpha = 2.0 * lam * scene.robot.nominal_EI / LENGTH**2
+        return torch.cat([alpha] + [torch.zeros_like(alpha)] * (scene.actuation_dim - 1), 1)
+    angle = 1.0 + math.pi * (3 - math.sqrt(5)) * torch.arange(b, dtype=torch.float64)[:, None]
+    cols = [torch.sin(angle), torch.zeros_like(angle), torch.cos(angle)]
+    if scene.planar:
+        cols = [cols[0], cols[2]]
+    return scene.field_max * lam * torch.cat(cols, 1)
+
+
 def throughput(conf: DynamicsBenchConfig, echo: Echo) -> list[dict[str, Any]]:
-    """Sample-steps per second of damped tip-force steps up to ``α = 2``, planar and spatial."""
+    """Sample-steps per second of damped actuation steps from rest (tip forces up to ``α = 2`` on the rod,
+    field steps on the magnet scenes), per batch: the torch path, and for planar scenes the fused kernel in
+    the same run (its ratio against the torch path). Wall time and the process's CPU time (one thread)."""
     rows = []
-    for planar, batches in ((True, conf.batches), (False, conf.spatial_batches)):
-        scene = _rod(conf.throughput_joints, 25.0, planar)
+    for label, scene, batches in _cases(conf):
         w1 = _omega1(scene)
         dt = 2 * math.pi / w1 / 40
+        backends = ("torch", "fused") if scene.planar else ("torch",)
         for b in batches:
-            alpha = (
-                torch.linspace(0.1, 2.0, b, dtype=torch.float64)[:, None] * scene.robot.nominal_EI / LENGTH**2
-            )
-            cols = [alpha] + [torch.zeros_like(alpha)] * (scene.actuation_dim - 1)
-            after = torch.cat(cols, 1)
+            after = _steps(scene, b)
             rest = torch.zeros(b, scene.n_joints, scene.dof, dtype=torch.float64)
-            opts = SimulationOptions(
-                dt=dt, duration=conf.throughput_steps * dt, save_every=conf.throughput_steps
-            )
-            start = time.perf_counter()
-            mo = simulate(
-                scene,
-                step(torch.zeros_like(after), after, 0.0),
-                opts,
-                Damping.from_ratio(conf.damping_ratio, w1 / (2 * math.pi)),
-                theta0=rest,
-            )
-            wall = time.perf_counter() - start
-            rate = b * opts.steps / wall
-            s = mo.summary()
-            rows.append(
-                {
-                    "planar": planar,
-                    "batch": b,
-                    "sample_steps_per_s": rate,
-                    "wall_s": wall,
-                    "iterations_per_step": s["mean_iterations_per_step"],
-                    "failed_rate": s["failed_rate"],
-                    "load": report.load_average(),
-                }
-            )
-            kind = "planar" if planar else "spatial"
-            echo(
-                f"  {kind} B={b}: {rate:.3g} sample-steps/s, "
-                f"{s['mean_iterations_per_step']:.2f} Newton it/step"
-            )
+            base = None
+            for backend in backends:
+                opts = SimulationOptions(
+                    dt=dt,
+                    duration=conf.throughput_steps * dt,
+                    save_every=conf.throughput_steps,
+                    backend=backend,
+                )
+                if backend == "fused":  # compile (or load numba's cache) outside the timing
+                    simulate(
+                        scene,
+                        step(after[:1] * 0, after[:1], 0.0),
+                        replace(opts, duration=dt),
+                        theta0=rest[:1],
+                    )
+                start, cpu = time.perf_counter(), time.process_time()
+                mo = simulate(
+                    scene,
+                    step(torch.zeros_like(after), after, 0.0),
+                    opts,
+                    Damping.from_ratio(conf.damping_ratio, w1 / (2 * math.pi)),
+                    theta0=rest,
+                )
+                wall, cpu = time.perf_counter() - start, time.process_time() - cpu
+                rate = b * opts.steps / wall
+                base = rate if backend == "torch" else base
+                s = mo.summary()
+                rows.append(
+                    {
+                        "scene": label,
+                        "planar": scene.planar,
+                        "backend": backend,
+                        "batch": b,
+                        "sample_steps_per_s": rate,
+                        "sample_steps_per_cpu_s": b * opts.steps / cpu,
+                        "vs_torch": rate / base if base else None,
+                        "wall_s": wall,
+                        "iterations_per_step": s["mean_iterations_per_step"],
+                        "failed_rate": s["failed_rate"],
+                        "load": report.load_average(),
+                    }
+                )
+                kind = "planar" if scene.planar else "spatial"
+                echo(
+                    f"  {label} ({kind}, {backend}) B={b}: {rate:.3g} sample-steps/s "
+                    f"({b * opts.steps / cpu:.3g} per CPU-s), "
+                    f"{s['mean_iterations_per_step']:.2f} Newton it/step"
+                )
     return rows
 
 
@@ -271,16 +325,34 @@ def markdown(result: dict[str, Any], conf: DynamicsBenchConfig) -> str:
     thr = result["throughput"]
     text += [
         "",
-        f"Throughput (N = {conf.throughput_joints}, float64, one thread; damped tip-force steps α ≤ 2; "
-        f"targets {conf.planar_target:.0e} planar, {conf.spatial_target:.0e} spatial sample-steps/s):",
+        f"Throughput (N = {conf.throughput_joints}, float64, one thread; damped steps from rest: tip forces "
+        "α ≤ 2 on the rod, fields up to the bound on the magnet scenes; targets "
+        f"{conf.planar_target:.0e} planar, "
+        f"{conf.spatial_target:.0e} spatial sample-steps/s; the fused kernel's ratio against the torch path "
+        "of the same run):",
         "",
         markdown_table(
-            ["chain", "batch", "sample-steps/s", "Newton it/step", "failed", "load"],
+            [
+                "scene",
+                "chain",
+                "backend",
+                "batch",
+                "sample-steps/s",
+                "per CPU-s",
+                "vs torch",
+                "Newton it/step",
+                "failed",
+                "load",
+            ],
             [
                 [
+                    r["scene"],
                     "planar" if r["planar"] else "spatial",
+                    r["backend"],
                     r["batch"],
                     r["sample_steps_per_s"],
+                    r["sample_steps_per_cpu_s"],
+                    "—" if r["backend"] == "torch" else r["vs_torch"],
                     r["iterations_per_step"],
                     r["failed_rate"],
                     r["load"],
@@ -302,13 +374,13 @@ def plot(result: dict[str, Any], path: Path) -> Path:
         el = result["elastica"]
         ax.loglog([r["wall_s"] for r in el], [r["error"] for r in el], "s--k", label="PyElastica")
     style_axes(ax, "wall time (s, one sample, one thread)", "tip error / static deflection")
-    for planar, marker in ((True, "o-"), (False, "s-")):
-        rows = [r for r in result["throughput"] if r["planar"] == planar]
+    for key in sorted({(r["scene"], r["planar"], r["backend"]) for r in result["throughput"]}):
+        rows = [r for r in result["throughput"] if (r["scene"], r["planar"], r["backend"]) == key]
         bx.loglog(
             [r["batch"] for r in rows],
             [r["sample_steps_per_s"] for r in rows],
-            marker,
-            label="planar" if planar else "spatial",
+            "o-" if key[2] == "fused" else "s--",
+            label=f"{key[0]} {'planar' if key[1] else 'spatial'} {key[2]}",
         )
     style_axes(bx, "batch", "sample-steps / s (one thread)")
     return save_figure(fig, path)

@@ -8,7 +8,8 @@ element (:func:`~morphnet.dynamics.inertia.lumped`) lies on its link's axis, at 
 so ``∂y_e/∂φ_l = λ_el n(φ_l)`` with ``λ = ℓ_l`` for the links before the element's, ``a_e`` on its own link,
 and the kinetic energy is ``½ Σ_lm μ_lm cos(φ_l − φ_m) φ̇_l φ̇_m`` with constants
 
-    μ_ll = A_l = Σ_{e on l} m_e a_e² + J_l + ℓ_l² P_l,   μ_lm = ℓ_min(l,m) B_max(l,m),  B_l = Σ_{e on l} m_e a_e + ℓ_l P_l
+    μ_ll = A_l = Σ_{e on l} m_e a_e² + J_l + ℓ_l² P_l,   μ_lm = ℓ_min(l,m) B_max(l,m),
+    B_l = Σ_{e on l} m_e a_e + ℓ_l P_l
 
 (``J_l`` the link's rotary inertia, ``P_l`` the mass beyond link ``l``). Lagrange's equations give the
 inertial force ``Q_l = Σ_m μ_lm [cos(φ_l − φ_m) φ̈_m + sin(φ_l − φ_m) φ̇_m²]`` (the Coriolis and centrifugal
@@ -265,13 +266,21 @@ def _lu_solve(a, b):
 
 
 @_jit
-def _step(th, v, a, ap, ui, h, geo, dense, inert, kv, damped, tol, max_iter, refresh, ws, dw, jm, x, vo, ao):
-    """One midpoint step from ``(θ, θ̇, θ̈) = (th, v, a)``: ``x, vo, ao`` the new state. Returns
-    ``(converged, iterations)``."""
+def _step(
+    th, v, a, ap, mode, ui, h, geo, dense, inert, kv, damped, tol, max_iter, refresh, ws, dw, jm, x, vo, ao
+):
+    """One midpoint step from ``(θ, θ̇) = (th, v)`` with the last two steps' accelerations ``a, ap``
+    (``(θ̇_n − θ̇_{n−1})/h``, …): ``x, vo, ao`` the new state. The predictor is ``mode`` 0: the O(h⁴) Taylor
+    series with the jerk ``(a − ap)/h``, 1: the quadratic extrapolation of the positions
+    ``3θ_n − 3θ_{n−1} + θ_{n−2}`` (robust to the oscillation of unresolved stiff modes). Returns
+    ``(converged, iterations, mode)``, the mode whose prediction was the closer to the converged step."""
     n = th.shape[0]
-    z = dw[2 + 5]  # diag scratch is free between matrix builds: z shares dw[7]
+    z = dw[7]  # the diagonal scratch of _matrix, free between matrix builds
     for i in range(n):
-        x[i] = th[i] + h * v[i] + h * h * (0.5 * a[i] + (5.0 / 12.0) * (a[i] - ap[i]))
+        if mode == 0:
+            x[i] = th[i] + h * v[i] + h * h * (0.5 * a[i] + (5.0 / 12.0) * (a[i] - ap[i]))
+        else:
+            x[i] = th[i] + h * v[i] + 0.5 * h * h * ap[i]
     converged = False
     it = 0
     factored = False
@@ -307,17 +316,22 @@ def _step(th, v, a, ap, ui, h, geo, dense, inert, kv, damped, tol, max_iter, ref
         if big < tol:
             converged = True
             break
+    e_taylor = 0.0
+    e_extrap = 0.0
     for i in range(n):
         vm = (x[i] - th[i]) / h
         vo[i] = 2.0 * vm - v[i]
         ao[i] = 2.0 * (vm - v[i]) / h
-    return converged, it
+        base = th[i] + h * v[i]
+        e_taylor = max(e_taylor, abs(base + h * h * (0.5 * a[i] + (5.0 / 12.0) * (a[i] - ap[i])) - x[i]))
+        e_extrap = max(e_extrap, abs(base + 0.5 * h * h * ap[i] - x[i]))
+    return converged, it, 0 if e_taylor <= e_extrap else 1
 
 
 @_jit
 def _run(
     geo, dense, inert, kv, damped, ui, h, keep, tol, max_iter, refresh, step0,
-    theta, rate, accel, status, iters, done,
+    theta, rate, accel, status, modes, iters, done,
     out_theta, out_rate, out_iters, out_status, out_done,
 ):  # fmt: skip
     """Steps ``step0 + 1 …`` of every sample (``ui (B, S, 3, n_int)``: the internal actuation at the step's
@@ -345,26 +359,27 @@ def _run(
             a[i] = accel[b, 0, i]
             ap[i] = accel[b, 1, i]
         st = status[b]
+        md = modes[b]
         itb = iters[b]
         db = done[b]
         kept = 0
         for j in range(ui.shape[1]):
             if st != _FAILED:
-                conv, it = _step(
-                    th, v, a, ap, ui[b, j, 0], h, geo, dense, inert, kv, damped, tol, max_iter, refresh,
+                conv, it, md = _step(
+                    th, v, a, ap, md, ui[b, j, 0], h, geo, dense, inert, kv, damped, tol, max_iter, refresh,
                     ws, dw, jm, x, vo, ao,
                 )  # fmt: skip
                 itb += it
                 halved = not conv
                 if halved:
-                    c1, i1 = _step(
-                        th, v, a, a, ui[b, j, 1], hh, geo, dense, inert, kv, damped, tol, max_iter, refresh,
-                        ws, dw, jm, x1, v1, a1,
+                    c1, i1, _m = _step(
+                        th, v, a, a, 0, ui[b, j, 1], hh, geo, dense, inert, kv, damped, tol, max_iter,
+                        refresh, ws, dw, jm, x1, v1, a1,
                     )  # fmt: skip
                     itb += i1
                     if c1:
-                        conv, i2 = _step(
-                            x1, v1, a1, a1, ui[b, j, 2], hh, geo, dense, inert, kv, damped, tol, max_iter,
+                        conv, i2, _m = _step(
+                            x1, v1, a1, a1, 0, ui[b, j, 2], hh, geo, dense, inert, kv, damped, tol, max_iter,
                             refresh, ws, dw, jm, x, vo, ao,
                         )  # fmt: skip
                         itb += i2
@@ -391,6 +406,7 @@ def _run(
             accel[b, 0, i] = a[i]
             accel[b, 1, i] = ap[i]
         status[b] = st
+        modes[b] = md
         iters[b] = itb
         done[b] = db
 
@@ -433,7 +449,7 @@ def _inertia_batch(geo, inert, theta, rate, accel, force, mass):
 
 @_jit
 def _system_batch(geo, dense, inert, kv, damped, th, v, x, ui, h, res, jac):
-    """Tests: the joint-space residual ``R (B, N)`` and the Newton matrix in the angles ``φ`` ``(B, N, N)``."""
+    """Tests: the joint-space residual ``R (B, N)``, the Newton matrix in the angles ``φ`` ``(B, N, N)``."""
     n = th.shape[1]
     ws = _workspace(n, geo[3].shape[0], geo[5].shape[0], geo[9].shape[0])
     dw = np.empty((10 + n, n))
@@ -447,7 +463,9 @@ def _system_batch(geo, dense, inert, kv, damped, th, v, x, ui, h, res, jac):
 
 
 # --------------------------------------------------------------------------------------------- python side
-def inertia_fused(scene: Scene, el: Lumped, theta: Tensor, rate: Tensor, accel: Tensor) -> tuple[np.ndarray, ...]:
+def inertia_fused(
+    scene: Scene, el: Lumped, theta: Tensor, rate: Tensor, accel: Tensor
+) -> tuple[np.ndarray, ...]:
     """The kernel's joint-space inertial and drag force ``M θ̈ + c(θ, θ̇) + C_f θ̇`` ``(B, N)`` and mass
     matrix ``Lᵀ M̃ L`` ``(B, N, N)`` at ``theta, rate, accel (B, N, 1)`` (the forms the tests check against
     :mod:`morphnet.dynamics.inertia`)."""
@@ -465,7 +483,14 @@ def inertia_fused(scene: Scene, el: Lumped, theta: Tensor, rate: Tensor, accel: 
 
 
 def system_fused(
-    scene: Scene, el: Lumped, kv: np.ndarray, theta: Tensor, rate: Tensor, x: Tensor, u_internal: Tensor, h: float
+    scene: Scene,
+    el: Lumped,
+    kv: np.ndarray,
+    theta: Tensor,
+    rate: Tensor,
+    x: Tensor,
+    u_internal: Tensor,
+    h: float,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The kernel's midpoint residual ``R (B, N)`` of the iterate ``x`` from ``(θ_n, θ̇_n) = (theta, rate)``
     and its Newton matrix in joint coordinates ``Lᵀ J̃ L`` ``(B, N, N)`` (≈ ``2 ∂R/∂x``)."""
@@ -511,6 +536,7 @@ def run_fused(
     v = np.ascontiguousarray(rate.detach().double().reshape(b, n).numpy()).copy()
     acc = np.zeros((b, 2, n))  # the last two steps' accelerations (the predictor's)
     status = np.zeros(b, dtype=np.int64)
+    modes = np.zeros(b, dtype=np.int64)  # the predictor of each sample's next step
     iters = np.zeros(b, dtype=np.int64)
     done = np.zeros(b, dtype=np.int64)
     out = {
@@ -537,7 +563,7 @@ def run_fused(
         _run(
             model.geo, model.dense, inert, kv, stepper.drag, np.ascontiguousarray(ui), h, keep,
             float(opts.tol), int(opts.max_iter), int(opts.refresh), step0,
-            th, v, acc, status, iters, done,
+            th, v, acc, status, modes, iters, done,
             views["theta"], views["rate"], views["iterations"], views["status"], views["done"],
         )  # fmt: skip
         for key, val in views.items():

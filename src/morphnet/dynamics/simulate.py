@@ -29,8 +29,8 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from morphnet.dynamics.actuation import Profile
 from morphnet.dynamics import fused
+from morphnet.dynamics.actuation import Profile
 from morphnet.dynamics.inertia import Lumped, generators, inertial_force, kinetic_energy, lumped, motion
 from morphnet.physics.hessian import (
     ChainHessian,
@@ -481,9 +481,7 @@ def simulate(
     return _assemble(scene, [torch.stack(cols[0])] + [torch.stack(c, 1) for c in cols[1:]], opts)
 
 
-def _fused_columns(
-    stepper: _Stepper, theta: Tensor, rate: Tensor, progress: Any
-) -> list[Tensor]:
+def _fused_columns(stepper: _Stepper, theta: Tensor, rate: Tensor, progress: Any) -> list[Tensor]:
     """The kept columns of :func:`_assemble` from the fused kernel's trajectory (energies and actuations of
     every kept state at once, batched in torch)."""
     opts = stepper.opts
