@@ -25,9 +25,10 @@ iterations from the predictor, also for fast motions). In the angles ``φ`` it r
 
 the diagonal ``4A_l/h² + 2Aᶜ_l/h`` minus the row sum of the configuration part, plus ``Dᵀ(H + (2/h)τK)D``
 (``D = L⁻¹``; the chain form of ``H`` is ``diag(σ)`` there, ``σ_l = s_l − s_{l+1}``). It is not symmetric
-(the gyroscopic part), and is factored densely by LU with partial pivoting: at N = 20 that costs less than
-the structured O(N) sweeps of the torch path's operator (the bench's throughput rows), and it is rebuilt every
-:attr:`~morphnet.dynamics.simulate.SimulationOptions.refresh` iterations like the torch path's.
+(the gyroscopic part), and is factored densely by LU without pivoting (a pivot that is not positive halves
+the step): at these sizes that costs less than the torch path's structured O(N) sweeps (the bench's
+throughput rows), and it is rebuilt every :attr:`~morphnet.dynamics.simulate.SimulationOptions.refresh`
+iterations like the torch path's. The predictor is chosen per sample (docs/physics.md §8.6).
 
 Scope: the scenes :func:`morphnet.physics.fused.supports` covers (planar; dead loads, point dipoles,
 parallel tendons) up to :data:`JOINTS_MAX` joints, CPU, float64. Everything else runs the torch path.

@@ -15,6 +15,9 @@ whose terms are ``O(h²)`` smaller): the statics' O(N) structured Hessian with t
 generators (:mod:`morphnet.dynamics.inertia`) stacked onto it, solved by the same O(N) sweep. A step that
 does not converge (iterations, an indefinite matrix or a non-finite value) is redone as two half steps; if
 those fail too the sample is flagged :attr:`MotionStatus.FAILED` and frozen while the others go on.
+
+Planar scenes on the CPU run by default in the fused kernel of :mod:`morphnet.dynamics.fused` (the same
+residual with the exact Newton matrix, one compiled loop per sample; :attr:`SimulationOptions.backend`).
 """
 
 from __future__ import annotations
