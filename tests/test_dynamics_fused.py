@@ -126,8 +126,18 @@ def test_newton_matrix_is_the_derivative_of_the_residual(name: str) -> None:
         lo = fused.system_fused(sc, st.elements, kv, th, rate, x - dx, ui, h)[0]
         fd[:, :, j] = (hi - lo) / eps
     assert np.abs(jac - fd).max() < 1e-7 * np.abs(jac).max()
-    # without the gyroscopic and configuration terms the matrix misses the derivative by far more
+    # the gyroscopic and configuration terms make it far from symmetric
     assert np.abs(np.triu(jac - jac.transpose(0, 2, 1), 1)).max() > 1e-3 * np.abs(jac).max()
+    if statics.dense_form(sc):
+        return
+    # the O(N) elimination of the structured form against a dense solve, and its pivots against LU's
+    rhs = np.random.default_rng(1).standard_normal((2, sc.n_joints))
+    solved, pivots = fused.structured_solve_fused(sc, st.elements, kv, th, rate, x, ui, h, rhs)
+    assert np.abs(solved - np.linalg.solve(jac, rhs[..., None])[..., 0]).max() < 1e-12 * np.abs(solved).max()
+    lu = jac.copy()
+    for c in range(sc.n_joints):  # Gaussian elimination without pivoting
+        lu[:, c + 1 :, :] -= lu[:, c + 1 :, c : c + 1] / lu[:, c : c + 1, c : c + 1] * lu[:, c : c + 1, :]
+    assert np.allclose(pivots, np.diagonal(lu, axis1=1, axis2=2), rtol=1e-9)
 
 
 def _profile(sc: Scene, kind: str, w1: float):  # type: ignore[no-untyped-def]

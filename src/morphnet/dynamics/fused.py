@@ -25,10 +25,12 @@ iterations from the predictor, also for fast motions). In the angles ``φ`` it r
 
 the diagonal ``4A_l/h² + 2Aᶜ_l/h`` minus the row sum of the configuration part, plus ``Dᵀ(H + (2/h)τK)D``
 (``D = L⁻¹``; the chain form of ``H`` is ``diag(σ)`` there, ``σ_l = s_l − s_{l+1}``). It is not symmetric
-(the gyroscopic part), and is factored densely by LU without pivoting (a pivot that is not positive halves
-the step): at these sizes that costs less than the torch path's structured O(N) sweeps (the bench's
-throughput rows), and it is rebuilt every :attr:`~morphnet.dynamics.simulate.SimulationOptions.refresh`
-iterations like the torch path's. The predictor is chosen per sample (docs/physics.md §8.6).
+(the gyroscopic part). Expanding ``cos Δ`` and ``sin Δ`` makes its upper and lower triangles of rank 2 (4 with
+drag): in joint coordinates a diagonal plus semiseparable matrix, eliminated in O(N) (:func:`_factor`); with
+a coupled load (an EPM: the dense form of ``H``) it is assembled and factored densely by LU. Neither pivots:
+a pivot that is not positive halves the step, as the torch path's indefinite matrix does. The matrix is
+rebuilt every :attr:`~morphnet.dynamics.simulate.SimulationOptions.refresh` iterations like the torch
+path's. The predictor is chosen per sample (docs/physics.md §8.6).
 
 Scope: the scenes :func:`morphnet.physics.fused.supports` covers (planar; dead loads, point dipoles,
 parallel tendons) up to :data:`JOINTS_MAX` joints, CPU, float64. Everything else runs the torch path.
@@ -52,10 +54,19 @@ if TYPE_CHECKING:
     from morphnet.dynamics.simulate import _Stepper
     from morphnet.physics.scene import Scene
 
-__all__ = ["JOINTS_MAX", "constants", "inertia_fused", "run_fused", "supports", "system_fused"]
+__all__ = [
+    "JOINTS_MAX",
+    "constants",
+    "inertia_fused",
+    "run_fused",
+    "structured_solve_fused",
+    "supports",
+    "system_fused",
+]
 
 JOINTS_MAX = 64
-"""Most joints for which ``backend="auto"`` takes the fused path: its dense LU is O(N³) per factorisation."""
+"""Most joints for which ``backend="auto"`` takes the fused path on a scene with a coupled load (an EPM), whose
+Newton matrix the kernel factors densely (O(N³)); chain-form scenes are O(N) at any size."""
 
 _FAILED = 2
 _HALVED = 1
@@ -266,9 +277,167 @@ def _lu_solve(a, b):
         b[r] = acc / a[r, r]
 
 
+@_jit_linear
+def _factor(h, geo, inert, kv, damped, ws, dw, fac):
+    """The Newton matrix of a chain-form scene in joint coordinates, ``diag(K + (2/h)τK) + Lᵀ X L`` with ``X``
+    (the angles' matrix, less the elastic part) a diagonal plus an upper part ``a_l·b_m`` (rank 2) and a lower
+    part ``P_l·Q_m`` (rank 2, 4 with drag): a diagonal plus semiseparable matrix whose generators follow from
+    suffix sums, factored in O(N) by the elimination of :func:`_structured_solve` (its pivots, ``fac[:, 0]``,
+    those of an LU factorisation). ``fac (N, 17)``: pivot, β (3), g (5), p (5), v (3). Returns whether every
+    pivot is positive."""
+    ll, k = geo[0], geo[1]
+    n = k.shape[0]
+    cs, sn, s = ws[0], ws[1], ws[10]
+    w, al, xd = dw[3], dw[4], dw[7]
+    a_m, b_m, a_d, b_d = inert[0], inert[1], inert[2], inert[3]
+    ca = 4.0 / (h * h)
+    cv = 2.0 / h
+    dl = 5 if damped else 3
+    # the diagonal of X: mass and drag, the chain Hessian's σ, minus the configuration terms' row sums
+    e1 = 0.0
+    e2 = 0.0
+    for l in range(n - 1, -1, -1):
+        c, sl = cs[l + 1], sn[l + 1]
+        xd[l] = ca * a_m[l] + s[l] - (s[l + 1] if l + 1 < n else 0.0) - ll[l + 1] * (sl * e1 - c * e2)
+        if damped:
+            xd[l] += cv * a_d[l]
+        w2 = w[l] * w[l]
+        e1 += b_m[l] * (al[l] * c - w2 * sl) + b_d[l] * w[l] * c
+        e2 += b_m[l] * (al[l] * sl + w2 * c) + b_d[l] * w[l] * sl
+    f1 = 0.0
+    f2 = 0.0
+    f3 = 0.0
+    f4 = 0.0
+    for l in range(n):
+        c, sl, ln = cs[l + 1], sn[l + 1], ll[l + 1]
+        xd[l] -= b_m[l] * (sl * f1 - c * f2) + b_d[l] * (sl * f3 - c * f4)
+        w2 = w[l] * w[l]
+        f1 += ln * (al[l] * c - w2 * sl)
+        f2 += ln * (al[l] * sl + w2 * c)
+        f3 += ln * w[l] * c
+        f4 += ln * w[l] * sl
+    # joint-coordinate generators: upper u_i = (A_i, 1), v_j = (Bs_j, S_j − A_j·Bs_j); lower
+    # p_i = (Ps_i, S_i − Ps_i·Qs_i), q_j = (Qs_j, 1); diagonal K' + S (suffix sums from the tip)
+    ax = 0.0
+    az = 0.0
+    bx = 0.0
+    bz = 0.0
+    ps = np.zeros(4)
+    qs = np.zeros(4)
+    big_s = 0.0
+    for i in range(n - 1, -1, -1):
+        c, sl, ln = cs[i + 1], sn[i + 1], ll[i + 1]
+        pm = ca - w[i] * w[i]
+        qm = 2.0 * cv * w[i] + al[i]
+        b0 = b_m[i] * (pm * c - qm * sl)
+        b1 = b_m[i] * (pm * sl + qm * c)
+        q0 = ln * (pm * c - qm * sl)
+        q1 = ln * (pm * sl + qm * c)
+        q2 = 0.0
+        q3 = 0.0
+        if damped:
+            b0 += b_d[i] * (cv * c - w[i] * sl)
+            b1 += b_d[i] * (cv * sl + w[i] * c)
+            q2 = ln * (cv * c - w[i] * sl)
+            q3 = ln * (cv * sl + w[i] * c)
+        a0 = ln * c
+        a1 = ln * sl
+        cross = ps[0] * q0 + ps[1] * q1 + ps[2] * q2 + ps[3] * q3  # Ps_{i+1}·Q_i
+        big_s += xd[i] + a0 * bx + a1 * bz + cross  # a_i·Bs_{i+1} before the update
+        ax += a0
+        az += a1
+        bx += b0
+        bz += b1
+        ps[0] += b_m[i] * c
+        ps[1] += b_m[i] * sl
+        qs[0] += q0
+        qs[1] += q1
+        if damped:
+            ps[2] += b_d[i] * c
+            ps[3] += b_d[i] * sl
+            qs[2] += q2
+            qs[3] += q3
+        fac[i, 0] = k[i] + cv * kv[i] + big_s  # diagonal, the pivot below
+        # u (3) in β's slots until the sweep, q (5) in g's
+        fac[i, 1] = ax
+        fac[i, 2] = az
+        fac[i, 3] = 1.0
+        fac[i, 14] = bx
+        fac[i, 15] = bz
+        fac[i, 16] = big_s - (ax * bx + az * bz)
+        pq = ps[0] * qs[0] + ps[1] * qs[1] + ps[2] * qs[2] + ps[3] * qs[3]
+        fac[i, 9] = ps[0]
+        fac[i, 10] = ps[1]
+        if damped:
+            fac[i, 11] = ps[2]
+            fac[i, 12] = ps[3]
+            fac[i, 13] = big_s - pq
+            fac[i, 4] = qs[0]
+            fac[i, 5] = qs[1]
+            fac[i, 6] = qs[2]
+            fac[i, 7] = qs[3]
+            fac[i, 8] = 1.0
+        else:
+            fac[i, 11] = big_s - pq
+            fac[i, 4] = qs[0]
+            fac[i, 5] = qs[1]
+            fac[i, 6] = 1.0
+    # forward elimination: π_i = D_i + p_iᵀΓv_i, β_i = −(u_i + Γᵀp_i)/π_i, g_i = Γv_i + q_i, Γ += g βᵀ
+    gam = np.zeros((5, 3))
+    gv = np.empty(5)
+    for i in range(n):
+        piv = fac[i, 0]
+        for r in range(dl):
+            acc = 0.0
+            for c in range(3):
+                acc += gam[r, c] * fac[i, 14 + c]
+            gv[r] = acc
+            piv += fac[i, 9 + r] * acc
+        if not (piv > 0.0 and piv < math.inf):
+            return False
+        fac[i, 0] = piv
+        for c in range(3):
+            acc = fac[i, 1 + c]
+            for r in range(dl):
+                acc += gam[r, c] * fac[i, 9 + r]
+            fac[i, 1 + c] = -acc / piv
+        for r in range(dl):
+            g = gv[r] + fac[i, 4 + r]
+            fac[i, 4 + r] = g
+            for c in range(3):
+                gam[r, c] += g * fac[i, 1 + c]
+    return True
+
+
+@_jit_linear
+def _structured_solve(fac, b, damped):
+    """``b ← A⁻¹ b`` for the factors of :func:`_factor`: ``α_i = (b_i − p_i·f_i)/π_i``, ``f += g_i α_i``;
+    then from the tip ``x_i = α_i + β_i·G_i``, ``G_{i−1} = G_i + v_i x_i``."""
+    n = b.shape[0]
+    dl = 5 if damped else 3
+    f = np.zeros(5)
+    for i in range(n):
+        acc = b[i]
+        for r in range(dl):
+            acc -= fac[i, 9 + r] * f[r]
+        al = acc / fac[i, 0]
+        b[i] = al
+        for r in range(dl):
+            f[r] += fac[i, 4 + r] * al
+    g0 = 0.0
+    g1 = 0.0
+    g2 = 0.0
+    for i in range(n - 2, -1, -1):
+        x1 = b[i + 1]
+        g0 += fac[i + 1, 14] * x1
+        g1 += fac[i + 1, 15] * x1
+        g2 += fac[i + 1, 16] * x1
+        b[i] += fac[i, 1] * g0 + fac[i, 2] * g1 + fac[i, 3] * g2
+
+
 @_jit
 def _step(
-    th, v, a, ap, mode, ui, h, geo, dense, inert, kv, damped, tol, max_iter, refresh, ws, dw, jm, x, vo, ao
+    th, v, a, ap, mode, ui, h, geo, dense, inert, kv, damped, tol, max_iter, refresh, ws, dw, jm, fac, x, vo, ao
 ):
     """One midpoint step from ``(θ, θ̇) = (th, v)`` with the last two steps' accelerations ``a, ap``
     (``(θ̇_n − θ̇_{n−1})/h``, …): ``x, vo, ao`` the new state. The predictor is ``mode`` 0: the O(h⁴) Taylor
@@ -289,31 +458,38 @@ def _step(
         fresh = kk % refresh == 0 or not factored
         _residual(th, v, x, ui, h, geo, dense, inert, kv, damped, 2 if fresh else 1, ws, dw)
         if fresh:
-            _matrix(h, geo, dense, inert, kv, damped, ws, dw, jm)
-            factored = _lu(jm)
+            if dense:
+                _matrix(h, geo, dense, inert, kv, damped, ws, dw, jm)
+                factored = _lu(jm)
+            else:
+                factored = _factor(h, geo, inert, kv, damped, ws, dw, fac)
             if not factored:
                 it += 1
                 break
         rphi = dw[5]
-        for i in range(n):
-            z[i] = -2.0 * rphi[i]
-        _lu_solve(jm, z)
+        if dense:  # in the angles: z = L δ
+            for i in range(n):
+                z[i] = -2.0 * rphi[i]
+            _lu_solve(jm, z)
+            for i in range(n - 1, 0, -1):
+                z[i] -= z[i - 1]
+        else:  # in joint coordinates: R = Lᵀ (L⁻ᵀR)
+            acc = 0.0
+            for i in range(n - 1, -1, -1):
+                acc += rphi[i]
+                z[i] = -2.0 * acc
+            _structured_solve(fac, z, damped)
         it += 1
         big = 0.0
-        prev = 0.0
         ok = True
         for i in range(n):
-            d = z[i] - prev
-            prev = z[i]
-            if not math.isfinite(d):
+            if not math.isfinite(z[i]):
                 ok = False
-            big = max(big, abs(d))
+            big = max(big, abs(z[i]))
         if not ok:
             break
-        prev = 0.0
         for i in range(n):
-            x[i] += z[i] - prev
-            prev = z[i]
+            x[i] += z[i]
         if big < tol:
             converged = True
             break
@@ -342,6 +518,7 @@ def _run(
     ws = _workspace(n, geo[3].shape[0], geo[5].shape[0], geo[9].shape[0])
     dw = np.empty((10 + n, n))
     jm = np.empty((n, n))
+    fac = np.empty((n, 17))
     th = np.empty(n)
     v = np.empty(n)
     a = np.empty(n)
@@ -368,20 +545,20 @@ def _run(
             if st != _FAILED:
                 conv, it, md = _step(
                     th, v, a, ap, md, ui[b, j, 0], h, geo, dense, inert, kv, damped, tol, max_iter, refresh,
-                    ws, dw, jm, x, vo, ao,
+                    ws, dw, jm, fac, x, vo, ao,
                 )  # fmt: skip
                 itb += it
                 halved = not conv
                 if halved:
                     c1, i1, _m = _step(
                         th, v, a, a, 0, ui[b, j, 1], hh, geo, dense, inert, kv, damped, tol, max_iter,
-                        refresh, ws, dw, jm, x1, v1, a1,
+                        refresh, ws, dw, jm, fac, x1, v1, a1,
                     )  # fmt: skip
                     itb += i1
                     if c1:
                         conv, i2, _m = _step(
                             x1, v1, a1, a1, 0, ui[b, j, 2], hh, geo, dense, inert, kv, damped, tol, max_iter,
-                            refresh, ws, dw, jm, x, vo, ao,
+                            refresh, ws, dw, jm, fac, x, vo, ao,
                         )  # fmt: skip
                         itb += i2
                     st = max(st, _HALVED) if conv else _FAILED
@@ -463,6 +640,22 @@ def _system_batch(geo, dense, inert, kv, damped, th, v, x, ui, h, res, jac):
         _matrix(h, geo, dense, inert, kv, damped, ws, dw, jac[b])
 
 
+@_jit
+def _structured_batch(geo, inert, kv, damped, th, v, x, ui, h, rhs, pivots):
+    """Tests: ``rhs ← A⁻¹ rhs`` by the structured factors of the Newton matrix (chain-form scenes), and the
+    pivots ``(B, N)``."""
+    n = th.shape[1]
+    ws = _workspace(n, geo[3].shape[0], geo[5].shape[0], geo[9].shape[0])
+    dw = np.empty((10 + n, n))
+    fac = np.empty((n, 17))
+    for b in range(th.shape[0]):
+        _residual(th[b], v[b], x[b], ui[b], h, geo, False, inert, kv, damped, 2, ws, dw)
+        _factor(h, geo, inert, kv, damped, ws, dw, fac)
+        _structured_solve(fac, rhs[b], damped)
+        for i in range(n):
+            pivots[b, i] = fac[i, 0]
+
+
 # --------------------------------------------------------------------------------------------- python side
 def inertia_fused(
     scene: Scene, el: Lumped, theta: Tensor, rate: Tensor, accel: Tensor
@@ -510,6 +703,28 @@ def system_fused(
     )  # fmt: skip
     lower = np.tril(np.ones((n, n)))
     return res, lower.T @ jac @ lower
+
+
+def structured_solve_fused(
+    scene: Scene, el: Lumped, kv: np.ndarray, theta: Tensor, rate: Tensor, x: Tensor, u_internal: Tensor,
+    h: float, rhs: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """``A⁻¹ rhs`` ``(B, N)`` by the O(N) elimination of the Newton matrix ``A`` of :func:`system_fused` (a
+    chain-form scene), and its pivots ``(B, N)``."""
+    model = statics._model(scene)
+    b, n = theta.shape[0], scene.n_joints
+
+    def arr(t: Tensor) -> np.ndarray:
+        return np.ascontiguousarray(t.detach().double().reshape(b, n).numpy())
+
+    out, pivots = np.array(rhs, dtype=float, order="C"), np.empty((b, n))
+    ui = np.ascontiguousarray(u_internal.detach().double().numpy())
+    damped = bool(np.any(el.drag > 0))
+    _structured_batch(
+        model.geo, constants(scene, el), np.asarray(kv, dtype=float), damped,
+        arr(theta), arr(rate), arr(x), ui, float(h), out, pivots,
+    )  # fmt: skip
+    return out, pivots
 
 
 _CHUNK_BYTES = 32 * 2**20
@@ -586,5 +801,5 @@ def selected(scene: Scene, opts: Any) -> bool:
         if reason is not None or not cpu:
             raise ValueError(f"backend='fused' does not cover this simulation: {reason or 'a CUDA device'}")
         return statics.available()
-    fits = scene.n_joints <= JOINTS_MAX
+    fits = not statics.dense_form(scene) or scene.n_joints <= JOINTS_MAX
     return reason is None and fits and cpu and opts.dtype == torch.float64 and statics.available()
