@@ -66,7 +66,9 @@ __all__ = [
 
 JOINTS_MAX = 64
 """Most joints for which ``backend="auto"`` takes the fused path on a scene with a coupled load (an EPM), whose
-Newton matrix the kernel factors densely (O(N³)); chain-form scenes are O(N) at any size."""
+Newton matrix the kernel factors densely (O(N³)); chain-form scenes are O(N) at any size. Measured on
+epm_planar (20 samples, one thread, CPU time): the kernel 79× the torch path at N = 20, 10× at N = 64, 3.2× at
+N = 128 — a margin kept for larger batches, where the torch path gains."""
 
 _FAILED = 2
 _HALVED = 1
