@@ -224,7 +224,10 @@ def test_backend_selection_and_bad_backend() -> None:
     opts = SimulationOptions()
     assert fused.selected(planar, opts) and not fused.selected(spatial, opts)
     assert not fused.selected(planar, SimulationOptions(dtype=torch.float32))
-    assert not fused.selected(planar.with_robot(n_joints=fused.JOINTS_MAX + 1), opts)
+    assert fused.selected(planar.with_robot(n_joints=4 * fused.JOINTS_MAX), opts)  # O(N): any size
+    epm = _scene("epm_planar")
+    assert fused.selected(epm, opts)
+    assert not fused.selected(epm.with_robot(n_joints=fused.JOINTS_MAX + 1), opts)
 
 
 def test_missing_numba_falls_back_with_one_warning(monkeypatch: pytest.MonkeyPatch) -> None:

@@ -7,8 +7,9 @@
   (explicit position Verlet on a Cosserat rod of ``n_elem`` elements,
   ``dt = courant · min(dl, d/4) / √(E/ρ)``, its stability limit being set by the axial and the shear
   waves) on the same dimensionless rod and load, when ``pyelastica`` is installed (the ``elastica``
-  extra); the rows are skipped otherwise. Wall time is one sample on one thread (PyElastica's first call,
-  numba's compilation, is excluded).
+  extra); the rows are skipped otherwise. Wall time is one sample on one thread (the first calls, numba's
+  compilation for PyElastica and for the fused kernel, are excluded). Planar PRB rows run the default
+  backend (``auto``: the fused kernel).
 * Throughput: sample-steps per second at ``N = throughput_joints``, float64, one thread, planar and spatial,
   for a batch of tip-force steps up to ``α = 2`` on the rod and of field steps on ``planar_scene`` and
   ``spatial_scene`` (the shipped three-magnet scenes with masses), Kelvin–Voigt damped, and the Newton
@@ -95,6 +96,10 @@ def prb_accuracy(conf: DynamicsBenchConfig, echo: Echo) -> list[dict[str, Any]]:
         p = conf.alpha * scene.robot.nominal_EI / LENGTH**2
         static = p * LENGTH**3 / (3 * scene.robot.nominal_EI)
         rest = torch.zeros(1, n, 1, dtype=torch.float64)
+        # numba compiles the fused kernel on its first call (or loads its cache): outside the timing
+        simulate(
+            scene, step([0.0, 0.0], [0.0, 0.0], 0.0), SimulationOptions(dt=1.0, duration=1.0), theta0=rest
+        )
         for k in conf.steps_per_period:
             dt = period / k
             opts = SimulationOptions(dt=dt, duration=round(conf.periods * k) * dt)

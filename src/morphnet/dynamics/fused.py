@@ -48,10 +48,12 @@ from torch import Tensor
 
 from morphnet.dynamics.inertia import Lumped
 from morphnet.physics import fused as statics
-from morphnet.physics.fused import _dense_hessian, _evaluate, _jit, _workspace
+from morphnet.physics.fused import dense_hessian as _dense_hessian
+from morphnet.physics.fused import evaluate_loads as _evaluate
+from morphnet.physics.fused import jit as _jit
+from morphnet.physics.fused import workspace as _workspace
 
 if TYPE_CHECKING:
-    from morphnet.dynamics.simulate import _Stepper
     from morphnet.physics.scene import Scene
 
 __all__ = [
@@ -65,10 +67,10 @@ __all__ = [
 ]
 
 JOINTS_MAX = 64
-"""Most joints for which ``backend="auto"`` takes the fused path on a scene with a coupled load (an EPM), whose
-Newton matrix the kernel factors densely (O(N³)); chain-form scenes are O(N) at any size. Measured on
-epm_planar (20 samples, one thread, CPU time): the kernel 79× the torch path at N = 20, 10× at N = 64, 3.2× at
-N = 128 — a margin kept for larger batches, where the torch path gains."""
+"""Most joints for which ``backend="auto"`` takes the fused path on a scene with a coupled load (an EPM),
+whose Newton matrix the kernel factors densely (O(N³)); chain-form scenes are O(N) at any size. Measured on
+epm_planar (20 samples, one thread, CPU time): the kernel 79× the torch path at N = 20, 10× at N = 64, 3.2×
+at N = 128 — a margin kept for larger batches, where the torch path gains."""
 
 _FAILED = 2
 _HALVED = 1
@@ -439,7 +441,28 @@ def _structured_solve(fac, b, damped):
 
 @_jit
 def _step(
-    th, v, a, ap, mode, ui, h, geo, dense, inert, kv, damped, tol, max_iter, refresh, ws, dw, jm, fac, x, vo, ao
+    th,
+    v,
+    a,
+    ap,
+    mode,
+    ui,
+    h,
+    geo,
+    dense,
+    inert,
+    kv,
+    damped,
+    tol,
+    max_iter,
+    refresh,
+    ws,
+    dw,
+    jm,
+    fac,
+    x,
+    vo,
+    ao,
 ):
     """One midpoint step from ``(θ, θ̇) = (th, v)`` with the last two steps' accelerations ``a, ap``
     (``(θ̇_n − θ̇_{n−1})/h``, …): ``x, vo, ao`` the new state. The predictor is ``mode`` 0: the O(h⁴) Taylor
@@ -708,8 +731,15 @@ def system_fused(
 
 
 def structured_solve_fused(
-    scene: Scene, el: Lumped, kv: np.ndarray, theta: Tensor, rate: Tensor, x: Tensor, u_internal: Tensor,
-    h: float, rhs: np.ndarray,
+    scene: Scene,
+    el: Lumped,
+    kv: np.ndarray,
+    theta: Tensor,
+    rate: Tensor,
+    x: Tensor,
+    u_internal: Tensor,
+    h: float,
+    rhs: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray]:
     """``A⁻¹ rhs`` ``(B, N)`` by the O(N) elimination of the Newton matrix ``A`` of :func:`system_fused` (a
     chain-form scene), and its pivots ``(B, N)``."""
@@ -733,16 +763,25 @@ _CHUNK_BYTES = 32 * 2**20
 
 
 def run_fused(
-    stepper: _Stepper, theta: Tensor, rate: Tensor, progress: Callable[[int, int], None] | None
+    scene: Scene,
+    opts: Any,
+    el: Lumped,
+    kv: Tensor,
+    actuation: Callable[[Tensor, Tensor], Tensor],
+    theta: Tensor,
+    rate: Tensor,
+    progress: Callable[[int, int], None] | None,
 ) -> dict[str, np.ndarray]:
-    """Every step of :func:`~morphnet.dynamics.simulate.simulate` for the batch starting at ``theta, rate``
-    ``(B, N, 1)`` in the kernel. Returns the kept states after the start: ``theta``, ``rate`` ``(B, T, N)``,
-    ``iterations``, ``status`` and ``done`` (steps completed, frozen at a failure) ``(B, T)``."""
-    scene, opts = stepper.scene, stepper.opts
+    """Every step of :func:`~morphnet.dynamics.simulate.simulate` (options ``opts``, elements ``el``,
+    Kelvin–Voigt coefficients ``kv (N,)``, the checked actuation ``actuation(t, index)``) for the batch
+    starting at ``theta, rate`` ``(B, N, 1)`` in the kernel. Returns the kept states after the start:
+    ``theta``, ``rate`` ``(B, T, N)``, ``iterations``, ``status`` and ``done`` (steps completed, frozen at a
+    failure) ``(B, T)``."""
     model = statics._model(scene)
     b, n = theta.shape[0], scene.n_joints
-    inert = constants(scene, stepper.elements)
-    kv = stepper.kv.detach().double().numpy().copy()
+    inert = constants(scene, el)
+    kvs = kv.detach().double().numpy().copy()
+    damped = bool(np.any(el.drag > 0))
     steps, every = opts.steps, opts.save_every
     h = float(opts.dt)
     n_int = scene._internal_width
@@ -772,14 +811,14 @@ def run_fused(
         half = torch.tensor(h * 0.5, dtype=torch.float64)
         quarter = half * 0.5
         times = torch.stack((k + 0.5 * h, k + quarter, (k + half) + quarter), 1)  # as the torch path rounds
-        u = stepper.actuation(times.reshape(1, -1).expand(b, -1).reshape(-1), index.repeat_interleave(3 * s))
+        u = actuation(times.reshape(1, -1).expand(b, -1).reshape(-1), index.repeat_interleave(3 * s))
         ui = scene.internal_actuation(u).reshape(b, s, 3, n_int).numpy()
         last = np.arange(step0 + 1, step0 + s + 1)
         keep = (last % every == 0) | (last == steps)
         nk = int(keep.sum())
         views = {key: np.empty((b, nk, *val.shape[2:]), dtype=val.dtype) for key, val in out.items()}
         _run(
-            model.geo, model.dense, inert, kv, stepper.drag, np.ascontiguousarray(ui), h, keep,
+            model.geo, model.dense, inert, kvs, damped, np.ascontiguousarray(ui), h, keep,
             float(opts.tol), int(opts.max_iter), int(opts.refresh), step0,
             th, v, acc, status, modes, iters, done,
             views["theta"], views["rate"], views["iterations"], views["status"], views["done"],
@@ -803,5 +842,8 @@ def selected(scene: Scene, opts: Any) -> bool:
         if reason is not None or not cpu:
             raise ValueError(f"backend='fused' does not cover this simulation: {reason or 'a CUDA device'}")
         return statics.available()
-    fits = not statics.dense_form(scene) or scene.n_joints <= JOINTS_MAX
-    return reason is None and fits and cpu and opts.dtype == torch.float64 and statics.available()
+    if reason is not None or not cpu or opts.dtype != torch.float64:
+        return False
+    if statics.dense_form(scene) and scene.n_joints > JOINTS_MAX:
+        return False  # the dense O(N³) factorisation loses to the torch path's O(N) sweeps
+    return statics.available()

@@ -488,7 +488,9 @@ def _fused_columns(stepper: _Stepper, theta: Tensor, rate: Tensor, progress: Any
     """The kept columns of :func:`_assemble` from the fused kernel's trajectory (energies and actuations of
     every kept state at once, batched in torch)."""
     opts = stepper.opts
-    out = fused.run_fused(stepper, theta, rate, progress)
+    out = fused.run_fused(
+        stepper.scene, opts, stepper.elements, stepper.kv, stepper.actuation, theta, rate, progress
+    )
     b, n, d = theta.shape
     like = theta
 

@@ -1128,3 +1128,12 @@ def evaluate_fused(scene: Scene, theta: torch.Tensor, u_internal: torch.Tensor) 
     energy, grad, hess = np.empty(b), np.empty((b, n)), np.empty((b, n, n))
     _evaluate_batch(model.geo, model.dense, th, ui, energy, grad, hess)
     return energy, grad, hess
+
+
+# --------------------------------------------------------------------------------------------- shared
+# The kernels that the fused dynamics (morphnet.dynamics.fused) builds on: the loads' evaluation, its
+# workspace and dense Hessian, and the compilation settings.
+jit = _jit
+workspace = _workspace
+evaluate_loads = _evaluate
+dense_hessian = _dense_hessian
