@@ -177,7 +177,7 @@ def test_fused_trajectories_equal_the_torch_path(name: str, kind: str) -> None:
     }  # fmt: skip
     a, b = runs["fused"], runs["torch"]
     assert float((a.theta - b.theta).abs().max()) < 1e-10
-    assert float((a.rate - b.rate).abs().max()) < 1e-10 * max(1.0, float(b.rate.abs().max()))
+    assert float((a.rate - b.rate).abs().max()) < 1e-10 / dt  # θ̇_{n+1} = 2(θ_{n+1} − θ_n)/h − θ̇_n
     scale = float(b.energy.abs().max())
     for f in ("kinetic", "elastic", "potential"):
         assert float((getattr(a, f) - getattr(b, f)).abs().max()) < 1e-9 * scale

@@ -479,6 +479,7 @@ def _step(
     converged = False
     it = 0
     factored = False
+    last = 0.0
     for kk in range(max_iter):
         fresh = kk % refresh == 0 or not factored
         _residual(th, v, x, ui, h, geo, dense, inert, kv, damped, 2 if fresh else 1, ws, dw)
@@ -515,7 +516,11 @@ def _step(
             break
         for i in range(n):
             x[i] += z[i]
-        if big < tol:
+        # converged: the correction, or the error left after it, ρ/(1 − ρ)·|δ| with ρ the contraction of
+        # the last two corrections, is below tol
+        rho = big / last if last > 0.0 else 1.0
+        last = big
+        if big < tol or (rho < 1.0 and rho / (1.0 - rho) * big < tol):
             converged = True
             break
     e_taylor = 0.0

@@ -119,7 +119,9 @@ class SimulationOptions:
         dt: time step (s), chosen for accuracy (no stability limit).
         duration: simulated time (s), a whole number of steps.
         save_every: keep every this many steps (and the start).
-        tol: Newton converged when the largest joint correction is below this (rad).
+        tol: Newton converged when the largest joint correction is below this (rad); the fused kernel also
+            stops when the error left after a correction, estimated from the contraction ``ρ`` of the last two
+            as ``ρ/(1 − ρ)`` times the correction, is below it.
         max_iter: Newton iterations per step before it is halved.
         refresh: the Newton matrix is rebuilt every this many iterations (1: full Newton; more: the chord
             method, each further iteration a gradient and a solve only).
