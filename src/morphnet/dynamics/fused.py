@@ -2,8 +2,8 @@
 sample, looped over the batch (each sample alone, so its motion never depends on the batch).
 
 Physics (docs/physics.md §8.6). The loads' energy, gradient and Hessian are the statics kernel's
-(:func:`morphnet.physics.fused._evaluate`, every planar load it covers). Inertia and drag are written in the
-links' absolute angles ``φ_l = Σ_{j ≤ l} θ_j`` (``φ = Lθ``, ``L`` the lower-triangular ones). Every lumped
+(:func:`morphnet.physics.fused.evaluate_loads`, every planar load it covers). Inertia and drag are written in
+the links' absolute angles ``φ_l = Σ_{j ≤ l} θ_j`` (``φ = Lθ``, ``L`` the lower-triangular ones). Every lumped
 element (:func:`~morphnet.dynamics.inertia.lumped`) lies on its link's axis, at ``a_e`` from the link's base,
 so ``∂y_e/∂φ_l = λ_el n(φ_l)`` with ``λ = ℓ_l`` for the links before the element's, ``a_e`` on its own link,
 and the kinetic energy is ``½ Σ_lm μ_lm cos(φ_l − φ_m) φ̇_l φ̇_m`` with constants
@@ -30,10 +30,12 @@ drag): in joint coordinates a diagonal plus semiseparable matrix, eliminated in 
 a coupled load (an EPM: the dense form of ``H``) it is assembled and factored densely by LU. Neither pivots:
 a pivot that is not positive halves the step, as the torch path's indefinite matrix does. The matrix is
 rebuilt every :attr:`~morphnet.dynamics.simulate.SimulationOptions.refresh` iterations like the torch
-path's. The predictor is chosen per sample (docs/physics.md §8.6).
+path's; the iteration also stops when the error left after a correction, estimated from the contraction of
+the last two, is below the tolerance. The predictor is chosen per sample (docs/physics.md §8.6).
 
 Scope: the scenes :func:`morphnet.physics.fused.supports` covers (planar; dead loads, point dipoles,
-parallel tendons) up to :data:`JOINTS_MAX` joints, CPU, float64. Everything else runs the torch path.
+parallel tendons; those with point dipoles up to :data:`JOINTS_MAX` joints under ``auto``), CPU; ``auto``
+also needs float64. Everything else runs the torch path.
 """
 
 from __future__ import annotations
