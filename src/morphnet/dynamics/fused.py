@@ -30,8 +30,7 @@ drag): in joint coordinates a diagonal plus semiseparable matrix, eliminated in 
 a coupled load (an EPM: the dense form of ``H``) it is assembled and factored densely by LU. Neither pivots:
 a pivot that is not positive halves the step, as the torch path's indefinite matrix does. The matrix is
 rebuilt every :attr:`~morphnet.dynamics.simulate.SimulationOptions.refresh` iterations like the torch
-path's; the iteration also stops when the error left after a correction, estimated from the contraction of
-the last two, is below the tolerance. The predictor is chosen per sample (docs/physics.md §8.6).
+path's, and the iteration stops by the same rule. The predictor is chosen per sample (docs/physics.md §8.6).
 
 Scope: the scenes :func:`morphnet.physics.fused.supports` covers (planar; dead loads, point dipoles,
 parallel tendons; those with point dipoles up to :data:`JOINTS_MAX` joints under ``auto``), CPU; ``auto``

@@ -119,9 +119,9 @@ class SimulationOptions:
         dt: time step (s), chosen for accuracy (no stability limit).
         duration: simulated time (s), a whole number of steps.
         save_every: keep every this many steps (and the start).
-        tol: Newton converged when the largest joint correction is below this (rad); the fused kernel also
-            stops when the error left after a correction, estimated from the contraction ``ρ`` of the last two
-            as ``ρ/(1 − ρ)`` times the correction, is below it.
+        tol: Newton converged when the largest joint correction, or the error left after it (estimated from
+            the contraction ``ρ`` of the last two corrections as ``ρ/(1 − ρ)`` times the correction), is below
+            this (rad).
         max_iter: Newton iterations per step before it is halved.
         refresh: the Newton matrix is rebuilt every this many iterations (1: full Newton; more: the chord
             method, each further iteration a gradient and a solve only).
@@ -303,6 +303,7 @@ class _Stepper:
         iterations = torch.zeros(b, dtype=torch.int64, device=theta.device)
         acc = accel
         op: Any = None
+        last = torch.zeros_like(h)  # the previous correction's size
         for k in range(opts.max_iter):
             mid = 0.5 * (theta + x)
             vel = (x - theta) / hb
@@ -327,7 +328,10 @@ class _Stepper:
             active = ~converged
             x = torch.where((active & ok)[:, None, None], x + delta, x)
             iterations = iterations + active.long()
-            small = delta.abs().amax((-1, -2)) < opts.tol
+            size = delta.abs().amax((-1, -2))
+            rho = torch.where(last > 0, size / torch.where(last > 0, last, 1.0), 1.0)
+            small = (size < opts.tol) | ((rho < 1) & (rho * size < opts.tol * (1 - rho)))
+            last = size
             failed = active & ~ok
             converged = converged | (active & ok & small)
             if bool(failed.any()):
