@@ -62,6 +62,7 @@ __all__ = [
     "constants",
     "inertia_fused",
     "run_fused",
+    "selected",
     "structured_solve_fused",
     "supports",
     "system_fused",
@@ -851,5 +852,5 @@ def selected(scene: Scene, opts: Any) -> bool:
     if reason is not None or not cpu or opts.dtype != torch.float64:
         return False
     if statics.dense_form(scene) and scene.n_joints > JOINTS_MAX:
-        return False  # the dense O(N³) factorisation loses to the torch path's O(N) sweeps
+        return False  # the dense O(N³) factorisation against the torch path's O(N) sweeps: see JOINTS_MAX
     return statics.available()
