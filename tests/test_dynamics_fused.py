@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 import warnings
+from typing import Any
 
 import numpy as np
 import pytest
@@ -16,7 +17,7 @@ import torch
 
 from morphnet.cli.simulate import InertiaConfig, with_inertia
 from morphnet.dynamics import fused
-from morphnet.dynamics.actuation import RotatingField, ramp, step
+from morphnet.dynamics.actuation import Profile, RotatingField, ramp, step
 from morphnet.dynamics.inertia import generators, inertial_force
 from morphnet.dynamics.simulate import Damping, SimulationOptions, _Stepper, simulate
 from morphnet.physics import fused as statics
@@ -33,10 +34,8 @@ PLANAR = [name for name in list_scenes() if Scene.from_config(name).planar]
 
 
 def _variants() -> dict[str, Scene]:
-    def robot(**kw: object) -> Robot:
-        return Robot(
-            length=L, n_joints=10, youngs_modulus=E, outer_diameter=D, density=RHO, planar=True, **kw
-        )  # type: ignore[arg-type]
+    def robot(**kw: Any) -> Robot:
+        return Robot(L, 10, youngs_modulus=E, outer_diameter=D, density=RHO, planar=True, **kw)
 
     m = 1.8e-3
     magnets = [Magnet(L / 3, (0, 0, m), mass=1e-5), Magnet(2 * L / 3, (0, 0, -m), length=4e-3, mass=1e-5)]
@@ -140,7 +139,7 @@ def test_newton_matrix_is_the_derivative_of_the_residual(name: str) -> None:
     assert np.allclose(pivots, np.diagonal(lu, axis1=1, axis2=2), rtol=1e-9)
 
 
-def _profile(sc: Scene, kind: str, w1: float):  # type: ignore[no-untyped-def]
+def _profile(sc: Scene, kind: str, w1: float) -> Profile:
     u = _actuation(sc, 2, seed=3)
     if kind == "step":
         return step(torch.zeros_like(u), u, 0.0)
