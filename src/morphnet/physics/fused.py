@@ -1215,3 +1215,11 @@ def lowest_fused(
     lam, energy = np.empty(b), np.empty(b)
     _lowest_batch(model.geo, model.dense, th, ui, lam, energy)
     return torch.from_numpy(lam), torch.from_numpy(energy)
+
+
+# --------------------------------------------------------------------------------------------- shared
+# The kernels that the fused dynamics (morphnet.dynamics.fused) builds on: the loads' evaluation, its
+# workspace and dense Hessian.
+workspace = _workspace
+evaluate_loads = _evaluate
+dense_hessian = _dense_hessian
