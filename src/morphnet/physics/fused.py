@@ -619,6 +619,43 @@ def _scaled_min_eigenvalue(k, dense, ws):
 
 
 @_jit
+def tie_broken_move(theta, grad, vec, inv_sk, eps, step):
+    """Near a stationary point (``step`` below 0.1 rad everywhere) add a move of 0.1 rad (largest joint) along
+    the lowest scaled eigenvector ``vec``: downhill, unless the slope along it is round-off — then toward the
+    sign of ``Σ v_i/√K_i``, or of its largest entry (:func:`morphnet.physics.equilibrium.tie_break_sign`).
+    Shared by the planar and the spatial kernel."""
+    n = vec.shape[0]
+    big = 0.0
+    pref = 0.0
+    terms = 0.0
+    vmax = 0.0
+    first = 0.0
+    big_v = -1.0
+    gv = 0.0
+    for i in range(n):
+        big = max(big, abs(step[i]))
+        v = vec[i]
+        gv += v * (grad[i] * inv_sk[i])
+        pref += v * inv_sk[i]
+        terms += (abs(theta[i]) / inv_sk[i] + abs(grad[i] * inv_sk[i])) * abs(v)
+        vmax = max(vmax, abs(v * inv_sk[i]))
+        if abs(v) > big_v:
+            big_v = abs(v)
+            first = v
+    noise = min(64.0 * eps * terms, 1e-12)
+    if abs(gv) > noise:
+        sign = -np.sign(gv)
+    elif abs(pref) > 1e-12:
+        sign = np.sign(pref)
+    else:
+        sign = np.sign(first)
+    if big < 0.1:
+        radius = 0.1 / vmax
+        for i in range(n):
+            step[i] += sign * radius * vec[i] * inv_sk[i]
+
+
+@_jit
 def _negative_curvature_step(theta, mu, k, inv_sk, eps, dense, ws, step, tmp):
     """The step of :func:`morphnet.physics.equilibrium._negative_curvature_step` for an indefinite sample
     (``step`` filled), and ``λ_min(Ĥ)``, without a full eigendecomposition: the shifted Newton step
@@ -656,34 +693,7 @@ def _negative_curvature_step(theta, mu, k, inv_sk, eps, dense, ws, step, tmp):
         for i in range(n):
             vec[i] /= norm
         rounds += 1
-    big = 0.0
-    pref = 0.0
-    terms = 0.0
-    vmax = 0.0
-    first = 0.0
-    big_v = -1.0
-    gv = 0.0
-    for i in range(n):
-        big = max(big, abs(step[i]))
-        v = vec[i]
-        gv += v * (grad[i] * inv_sk[i])
-        pref += v * inv_sk[i]
-        terms += (abs(theta[i]) / inv_sk[i] + abs(grad[i] * inv_sk[i])) * abs(v)
-        vmax = max(vmax, abs(v * inv_sk[i]))
-        if abs(v) > big_v:
-            big_v = abs(v)
-            first = v
-    noise = min(64.0 * eps * terms, 1e-12)
-    if abs(gv) > noise:
-        sign = -np.sign(gv)
-    elif abs(pref) > 1e-12:
-        sign = np.sign(pref)
-    else:
-        sign = np.sign(first)
-    if big < 0.1:
-        radius = 0.1 / vmax
-        for i in range(n):
-            step[i] += sign * radius * vec[i] * inv_sk[i]
+    tie_broken_move(theta, grad, vec, inv_sk, eps, step)
     return l0
 
 

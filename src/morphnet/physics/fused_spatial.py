@@ -38,7 +38,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import torch
 
-from morphnet.physics.fused import available
+from morphnet.physics.fused import available, tie_broken_move
 from morphnet.physics.robot import MU0
 from morphnet.util.jit import jit as _jit
 
@@ -1076,34 +1076,7 @@ def _negative_curvature_step(theta, mu, k, inv_sk, eps, ws, step):
         for i in range(n):
             vec[i] /= norm
         rounds += 1
-    big = 0.0
-    pref = 0.0
-    terms = 0.0
-    vmax = 0.0
-    first = 0.0
-    big_v = -1.0
-    gv = 0.0
-    for i in range(n):
-        big = max(big, abs(step[i]))
-        v = vec[i]
-        gv += v * (grad[i] * inv_sk[i])
-        pref += v * inv_sk[i]
-        terms += (abs(theta[i]) / inv_sk[i] + abs(grad[i] * inv_sk[i])) * abs(v)
-        vmax = max(vmax, abs(v * inv_sk[i]))
-        if abs(v) > big_v:
-            big_v = abs(v)
-            first = v
-    noise = min(64.0 * eps * terms, 1e-12)
-    if abs(gv) > noise:
-        sign = -np.sign(gv)
-    elif abs(pref) > 1e-12:
-        sign = np.sign(pref)
-    else:
-        sign = np.sign(first)
-    if big < 0.1:
-        radius = 0.1 / vmax
-        for i in range(n):
-            step[i] += sign * radius * vec[i] * inv_sk[i]
+    tie_broken_move(theta, grad, vec, inv_sk, eps, step)
     return l0
 
 
