@@ -72,13 +72,14 @@ class _Model:
     dead-load coefficients ``fc (n_p, 2, n_int)`` (``f = fc · u_int``); vectors likewise with ``hc``;
     dipole elements (point, vector, first actuation column); tendons (weights and spans ``(n_t, N)``,
     ``r_x``, column, tension scale). ``fixed_columns (n_int,)``: the internal actuation per unit factor of
-    the fixed loads.
+    the fixed loads; ``fixed_level`` their load level.
     """
 
     geo: tuple[Any, ...]
     dense: bool  # a coupled load (dipole): dense Newton system and eigvalsh λ_min
     n_internal: int
     fixed_columns: np.ndarray
+    fixed_level: float
 
 
 def supports(scene: Scene) -> str | None:
@@ -181,7 +182,11 @@ def _model(scene: Scene) -> _Model:
     # the fixed loads' internal columns: their factor ``f`` enters as ``u_int = … + f uc`` for any actuation
     u0 = torch.zeros(1, scene.actuation_dim, dtype=torch.float64)
     uc = (scene.internal_actuation(u0, 0.0, 1.0) - scene.internal_actuation(u0, 0.0, 0.0))[0].numpy()
-    model = _Model(geo=geo, dense=dip_arr.shape[0] > 0, n_internal=n_int, fixed_columns=uc.copy())
+    # the fixed loads' level does not depend on the actuation
+    level = float(scene.intensity(u0, fixed=True)[0]) if scene.has_fixed_loads else 0.0
+    model = _Model(
+        geo=geo, dense=dip_arr.shape[0] > 0, n_internal=n_int, fixed_columns=uc.copy(), fixed_level=level
+    )
     scene._fused_model = model  # type: ignore[attr-defined]
     return model
 
@@ -1071,7 +1076,7 @@ def solve_fused(
     ua = scene.internal_actuation(u64, 0.0, 0.0)
     ub = scene.internal_actuation(u64, 1.0, 0.0) - ua
     level_act = scene.intensity(u64).numpy()
-    level_fix = scene.intensity(u64, fixed=True).numpy() if scene.has_fixed_loads else np.zeros(b)
+    level_fix = np.full(b, model.fixed_level)
     n = scene.n_joints
     warm = theta0 is not None
     th0 = (
