@@ -133,6 +133,27 @@ def test_batch_composition_never_changes_a_result(name: str) -> None:
             assert torch.equal(getattr(eq, f)[0], getattr(whole, f)[i])
 
 
+def test_chain_eigenvalue_matches_a_dense_eigensolver() -> None:
+    """The kernel's ``λ_min(K^{-1/2} H K^{-1/2})`` of the chain form (Laguerre's iteration) against
+    ``numpy.linalg.eigvalsh`` of the dense matrix: random stiffnesses over six decades, loads on every link
+    or on a few (exactly zero ``σ``: the eigenvalue 1 of multiplicity ``N − r``), none, stable and not."""
+    rng = np.random.default_rng(7)
+    for trial in range(600):
+        n = int(rng.integers(1, 40))
+        k = rng.uniform(0.2, 5.0, n) * (10.0 ** rng.uniform(-3, 3) if trial % 3 == 0 else 1.0)
+        sigma = rng.normal(0.0, rng.choice([0.01, 1.0, 10.0]), n)
+        if trial % 2 == 0:
+            sigma[rng.random(n) < 0.8] = 0.0
+        if trial % 11 == 0:
+            sigma[:] = 0.0
+        s = np.cumsum(sigma[::-1])[::-1].copy()
+        hess = np.diag(k) + s[np.maximum.outer(np.arange(n), np.arange(n))]
+        inv = 1.0 / np.sqrt(k)
+        ref = np.linalg.eigvalsh(hess * inv[:, None] * inv[None, :])[0]
+        lam = fused._chain_min(s, k)
+        assert abs(lam - ref) <= 1e-10 * max(1.0, abs(ref)), (trial, n, lam, ref)
+
+
 def test_non_finite_states_are_failed_not_nan() -> None:
     # an EPM exactly at the tip magnet: the field is infinite at the straight state
     robot = Robot(length=L, n_joints=10, youngs_modulus=E, outer_diameter=D, planar=True)

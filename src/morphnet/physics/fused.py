@@ -4,9 +4,10 @@ The batched torch solver (:mod:`morphnet.physics.equilibrium`) spends most of it
 overhead and in the bookkeeping of active subsets, not in arithmetic. This module runs exactly the same
 rule — continuation increments sized by the load level and halved on failure, the jump check against the
 branch tangent, damped Newton with the structured step, the dense eigen-step with its tie-break on
-indefinite iterations, the Armijo line search, the convergence tests, the final ``λ_min`` (Sturm
-bisection on the chain's pivots, or a dense ``eigvalsh``) and the status rule — as one numba function per
-sample, looped over the batch. Each sample is computed alone, so its result never depends on the batch.
+indefinite iterations, the Armijo line search, the convergence tests, the final ``λ_min`` (Laguerre's
+iteration on the chain's pivots, or the Householder tridiagonal of a dense Hessian) and the status rule —
+as one numba function per sample, looped over the batch. Each sample is computed alone, so its result
+never depends on the batch.
 
 Scope: planar scenes (one DoF per joint) whose loads are dead loads (uniform field, tip force, gravity:
 element gradients linear in the actuation and independent of the state), point dipoles (EPM) and
@@ -16,6 +17,10 @@ Every other scene, CUDA tensors and a missing numba use the torch path (:func:`s
 One physics source: the dead loads' coefficients are read from the loads' own torch ``evaluate`` at unit
 actuations; the dipole and tendon formulas are written again below and checked against the torch forms on
 every shipped scene by the tests (energy, gradient, Hessian, equilibria, status).
+
+The functions that neither allocate nor return arrays are compiled without reference counting
+(:func:`morphnet.util.jit.leaf`): numba would otherwise count every array unpacked from the model and
+scratch tuples at each call, about a quarter of an evaluation's time.
 
 Compilation: ``cache=True``, so the first call of a fresh install compiles (tens of seconds, once) and later
 processes load the machine code from numba's cache.
@@ -34,6 +39,7 @@ import torch
 from morphnet.physics.robot import MU0
 from morphnet.util.jit import ERROR as _NUMBA_ERROR
 from morphnet.util.jit import jit as _jit
+from morphnet.util.jit import leaf as _leaf
 from morphnet.util.jit import numba as _numba
 
 if TYPE_CHECKING:
@@ -216,10 +222,13 @@ def _workspace(n, n_p, n_v, n_d):
         np.empty((n, n + 4)),  # 17: factor / sweep scratch
         np.empty(n),  # 18: saved gradient or s
         np.empty(n),  # 19: 1/√K
+        np.empty((3, n)),  # 20: negative-curvature step scratch
+        np.empty((n, n)),  # 21: scaled dense Hessian
+        np.empty((4, n)),  # 22: tridiagonal reduction scratch
     )
 
 
-@_jit
+@_leaf
 def _cos_sin(x):
     """``(cos x, sin x)``: Taylor polynomials to the rounding level for ``|x| ≤ 0.8`` (a joint's angle;
     several times cheaper than the library's calls), the library beyond."""
@@ -246,7 +255,7 @@ def _cos_sin(x):
     return c, s
 
 
-@_jit
+@_leaf
 def _evaluate(theta, ui, order, geo, dense, ws):
     """Energy of ``theta (N,)`` at internal actuation ``ui``; ``order ≥ 1`` fills the gradient ``ws[9]``,
     ``order 2`` also ``s`` (``ws[10]``, chain form) or the dense Hessian ``ws[11]``. Returns the energy."""
@@ -426,7 +435,7 @@ def _evaluate(theta, ui, order, geo, dense, ws):
     return energy
 
 
-@_jit
+@_leaf
 def _finite(energy, n, order, dense, ws):
     if not math.isfinite(energy):
         return False
@@ -443,7 +452,7 @@ def _finite(energy, n, order, dense, ws):
     return acc == 0.0
 
 
-@_jit
+@_leaf
 def _solve_shifted(rhs, shift, k, dense, ws, x, tmp):
     """``(H + shift K) x = rhs`` from the last evaluated Hessian; returns positive definiteness.
 
@@ -510,7 +519,7 @@ def _solve_shifted(rhs, shift, k, dense, ws, x, tmp):
     return True
 
 
-@_jit
+@_leaf
 def _quadratic(v, k, dense, ws):
     n = k.shape[0]
     s, hd = ws[10], ws[11]
@@ -530,7 +539,7 @@ def _quadratic(v, k, dense, ws):
     return out
 
 
-@_jit
+@_leaf
 def _dense_hessian(k, dense, ws, out):
     n = k.shape[0]
     s, hd = ws[10], ws[11]
@@ -539,15 +548,14 @@ def _dense_hessian(k, dense, ws, out):
             out[i, j] = hd[i, j] if dense else s[max(i, j)] + (k[i] if i == j else 0.0)
 
 
-@_jit
-def _tridiagonal_min(a):
-    """Smallest eigenvalue of the symmetric ``a (n, n)`` (overwritten): Householder reduction to a
-    tridiagonal matrix, then bisection on its Sturm counts inside the Gershgorin bracket."""
+@_leaf
+def _tridiagonal_min(a, scratch):
+    """Smallest eigenvalue of the symmetric ``a (n, n)`` (overwritten; ``scratch (4, n)``): Householder
+    reduction to a tridiagonal matrix, then bisection on its Sturm counts inside the Gershgorin bracket."""
     n = a.shape[0]
-    d = np.empty(n)
-    e = np.zeros(n)
-    v = np.empty(n)
-    w = np.empty(n)
+    d, e, v, w = scratch[0], scratch[1], scratch[2], scratch[3]
+    for i in range(n):
+        e[i] = 0.0
     for c in range(n - 2):
         norm = 0.0
         for i in range(c + 1, n):
@@ -608,22 +616,22 @@ def _tridiagonal_min(a):
     return 0.5 * (lo + hi)
 
 
-@_jit
+@_leaf
 def _scaled_min_eigenvalue(k, dense, ws):
-    """``λ_min(K^{-1/2} H K^{-1/2})`` of the last evaluated Hessian: Sturm bisection on the chain form's
-    pivots, or the tridiagonal reduction of the dense form."""
+    """``λ_min(K^{-1/2} H K^{-1/2})`` of the last evaluated Hessian: Laguerre's iteration on the chain
+    form's pivots (:func:`_chain_min`), or the tridiagonal reduction of the dense form."""
     if not dense:
-        return _sturm_min(ws[10], k)
+        return _chain_min(ws[10], k)
     n = k.shape[0]
-    hs = np.empty((n, n))
+    hs = ws[21]
     _dense_hessian(k, dense, ws, hs)
     for i in range(n):
         for j in range(n):
             hs[i, j] = hs[i, j] / math.sqrt(k[i]) / math.sqrt(k[j])
-    return _tridiagonal_min(hs)
+    return _tridiagonal_min(hs, ws[22])
 
 
-@_jit
+@_leaf
 def tie_broken_move(theta, grad, vec, inv_sk, eps, step):
     """Near a stationary point (``step`` below 0.1 rad everywhere) add a move of 0.1 rad (largest joint) along
     the lowest scaled eigenvector ``vec``: downhill, unless the slope along it is round-off — then toward the
@@ -660,7 +668,7 @@ def tie_broken_move(theta, grad, vec, inv_sk, eps, step):
             step[i] += sign * radius * vec[i] * inv_sk[i]
 
 
-@_jit
+@_leaf
 def _negative_curvature_step(theta, mu, k, inv_sk, eps, dense, ws, step, tmp):
     """The step of :func:`morphnet.physics.equilibrium._negative_curvature_step` for an indefinite sample
     (``step`` filled), and ``λ_min(Ĥ)``, without a full eigendecomposition: the shifted Newton step
@@ -671,9 +679,7 @@ def _negative_curvature_step(theta, mu, k, inv_sk, eps, dense, ws, step, tmp):
     grad = ws[9]
     l0 = _scaled_min_eigenvalue(k, dense, ws)
     shift = max(mu, -l0 + max(0.1 * abs(l0), 1e-3))
-    rhs = np.empty(n)
-    vec = np.empty(n)
-    y = np.empty(n)
+    rhs, vec, y = ws[20][0], ws[20][1], ws[20][2]
     for i in range(n):
         rhs[i] = -grad[i]
     _solve_shifted(rhs, shift, k, dense, ws, step, tmp)
@@ -702,7 +708,7 @@ def _negative_curvature_step(theta, mu, k, inv_sk, eps, dense, ws, step, tmp):
     return l0
 
 
-@_jit
+@_leaf
 def _newton(
     theta, ui, tol, max_iter, geo, dense, ws, eps, max_step, stab_tol, rhs_mode, target, u_off, tangent
 ):
@@ -778,11 +784,13 @@ def _newton(
                 # the Hessian of this iteration, the gradient of the new state at u_off (2)
                 if rhs_mode == 2:  # order 1 overwrites s, not the dense Hessian
                     s_save = ws[18]
-                    s_save[:] = ws[10]
+                    for i in range(n):
+                        s_save[i] = ws[10][i]
                     _evaluate(theta, u_off, 1, geo, dense, ws)
                     for i in range(n):
                         rhs[i] = grad[i] / target
-                    ws[10][:] = s_save
+                    for i in range(n):
+                        ws[10][i] = s_save[i]
                 tpd = _solve_shifted(rhs, 0.0, k, dense, ws, tangent, tmp)
                 if not tpd:
                     for i in range(n):
@@ -791,14 +799,15 @@ def _newton(
     return it, False, False
 
 
-@_jit
+@_leaf
 def _initial_tangent(theta, u0, u1, geo, dense, ws, out):
     """``dθ/dλ = −H⁻¹ ∂g/∂λ`` at the start of a ramp stage (zero where ``H`` is not positive definite)."""
     k = geo[1]
     n = k.shape[0]
     rhs, tmp, g1 = ws[16], ws[17], ws[18]
     _evaluate(theta, u1, 1, geo, dense, ws)
-    g1[:] = ws[9]
+    for i in range(n):
+        g1[i] = ws[9][i]
     _evaluate(theta, u0, 2, geo, dense, ws)
     for i in range(n):
         rhs[i] = ws[9][i] - g1[i]
@@ -812,37 +821,98 @@ def _initial_tangent(theta, u0, u1, geo, dense, ws, out):
             out[i] = 0.0
 
 
-@_jit
-def _sturm_min(s, k):
-    """``λ_min(K^{-1/2} H K^{-1/2})`` of the chain form by bisection on Sturm counts (see
-    :meth:`morphnet.physics.hessian.ChainHessian.scaled_min_eigenvalue`)."""
+@_leaf
+def _pivot_logs(s, k, x):
+    """The pivots ``d_i(x)`` of ``(1 − x) A + diag(σ)`` (the chain form's ``H − xK`` after ``z = L θ``):
+    ``(positive, Σ d_i'/d_i, Σ (d_i'/d_i)² − d_i''/d_i)``, by the recursion ``d_i = a_i − b_i²/d_{i−1}``
+    (``a_i``, ``b_i`` linear in ``x``) and its first two derivatives; the sums stop at the first pivot
+    that is not positive."""
     n = k.shape[0]
-    sig = np.empty(n)
+    g = 0.0
+    curv = 0.0
+    inv = 1.0  # 1/d_{i−1}
+    d1 = 0.0
+    d2 = 0.0
+    scale = 1.0 - x
+    for i in range(n):
+        nxt = k[i + 1] if i + 1 < n else 0.0
+        sig = s[i] - (s[i + 1] if i + 1 < n else 0.0)
+        a = scale * (k[i] + nxt) + sig
+        a1 = -(k[i] + nxt)
+        if i == 0:
+            e, e1, e2 = a, a1, 0.0
+        else:  # q = b²/d with b = −(1 − x) k_i, b' = k_i
+            b = -scale * k[i]
+            b1 = k[i]
+            num = (2.0 * b * b1 - b * b * d1 * inv) * inv  # q'
+            e = a - b * b * inv
+            e1 = a1 - num
+            e2 = -((2.0 * b1 * b1 - b * b * d2 * inv) - 2.0 * d1 * num) * inv
+        if not e > 0:
+            return False, g, curv
+        inv = 1.0 / e
+        r = e1 * inv
+        g += r
+        curv += r * r - e2 * inv
+        d1, d2 = e1, e2
+    return True, g, curv
+
+
+@_leaf
+def _chain_min(s, k):
+    """``λ_min(K^{-1/2} H K^{-1/2})`` of the chain form (see
+    :meth:`morphnet.physics.hessian.ChainHessian.scaled_min_eigenvalue`, which bisects on the same pivots):
+    Laguerre's iteration on ``p(λ) = det((1 − λ) A + diag(σ)) = Π_i d_i(λ)``, a polynomial with real roots
+    only (:func:`_pivot_logs` gives ``p'/p`` and ``−(p'/p)'``), from the lower end of the bracket. With
+    ``r`` nonzero ``σ_i`` (loads on ``r`` links only, as magnets in a uniform field), ``p`` holds the
+    factor ``(1 − λ)^{N−r}`` exactly (``A`` is definite, ``diag(σ)`` of rank ``r``): the iteration runs on
+    the rest, of degree ``r``, so the multiple eigenvalue 1 neither slows it nor hides a lower root.
+    Left of the smallest root the iterates increase monotonically without passing it, cubically near a
+    simple root; where rounding puts a step on or past it (a pivot that is not positive) the point just
+    below is tested, then the bracket halved. Returns the largest point whose pivots are all positive (a
+    lower bound), once the bracket is below 1e-13 (relative) or a step no longer moves it."""
+    n = k.shape[0]
     lo = 1.0
     hi = math.inf
     cum = 0.0
+    rank = 0
     for i in range(n):
-        sig[i] = s[i] - (s[i + 1] if i + 1 < n else 0.0)
+        sig = s[i] - (s[i + 1] if i + 1 < n else 0.0)
         cum += 1.0 / k[i]
-        lo -= abs(sig[i]) * cum
+        lo -= abs(sig) * cum
         hi = min(hi, 1.0 + s[i] / k[i])
-    for _ in range(60):
-        mid = 0.5 * (lo + hi)
-        scale = 1.0 - mid
-        piv = scale * (k[0] + (k[1] if n > 1 else 0.0)) + sig[0]
-        below = piv < 0
-        i = 1
-        while i < n and not below:
-            nxt = k[i + 1] if i + 1 < n else 0.0
-            off = scale * (-k[i])
-            piv = scale * (k[i] + nxt) + sig[i] - off * off / piv
-            below = piv < 0
-            i += 1
-        if below:
-            hi = mid
-        else:
-            lo = mid
-    return 0.5 * (lo + hi)
+        if sig != 0.0:
+            rank += 1
+    ones = n - rank  # the multiplicity of the factor (1 − λ)
+    if ones > 0:
+        hi = min(hi, 1.0)
+        x = hi - 1e-13 * max(1.0, abs(hi))
+        if _pivot_logs(s, k, x)[0]:  # no eigenvalue below 1
+            return x
+    x = lo
+    back = 0.0
+    for _ in range(100):
+        if hi - lo <= 1e-13 * max(1.0, abs(lo)):
+            break
+        positive, g, curv = _pivot_logs(s, k, x)
+        if not positive:  # x is at or past λ_min (a converged step lands on the root up to rounding)
+            hi = x
+            x = max(hi - back, 0.5 * (lo + hi))
+            back *= 1e3
+            continue
+        lo = x
+        back = 1e-13 * max(1.0, abs(x))
+        if ones > 0:
+            g -= ones / (x - 1.0)
+            curv -= ones / ((x - 1.0) * (x - 1.0))
+        step = -rank / (g - math.sqrt(max((rank - 1) * (rank * curv - g * g), 0.0)))
+        new = x + step
+        if not new < hi:
+            new = 0.5 * (x + hi)
+        if not new > x:
+            break
+        x = new
+    return lo
 
 
 @_jit

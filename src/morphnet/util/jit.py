@@ -6,7 +6,7 @@ from __future__ import annotations
 
 from typing import Any
 
-__all__ = ["ERROR", "jit", "numba"]
+__all__ = ["ERROR", "jit", "leaf", "numba"]
 
 numba: Any = None
 ERROR: str | None = None
@@ -21,3 +21,13 @@ def jit(fn: Any) -> Any:
     if numba is None:
         return fn
     return numba.njit(cache=True, fastmath=False, error_model="numpy", nogil=True)(fn)
+
+
+def leaf(fn: Any) -> Any:
+    """:func:`jit` without reference counting, for a function that neither allocates nor returns arrays (its
+    array arguments are borrowed from the caller). numba otherwise increments and decrements the count of
+    every array it unpacks from a tuple argument at each call: for the kernels' evaluations, which unpack
+    some thirty scratch and model arrays, that bookkeeping costs about as much as the arithmetic."""
+    if numba is None:
+        return fn
+    return numba.njit(cache=True, fastmath=False, error_model="numpy", nogil=True, _nrt=False)(fn)
