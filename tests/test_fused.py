@@ -154,6 +154,19 @@ def test_chain_eigenvalue_matches_a_dense_eigensolver() -> None:
         assert abs(lam - ref) <= 1e-10 * max(1.0, abs(ref)), (trial, n, lam, ref)
 
 
+def test_kernel_caches_share_one_package_wide_stamp() -> None:
+    """numba validates a cache against the function's own file; the kernels call each other across modules,
+    so their caches carry one stamp of every kernel module's source (a change to the statics kernel must
+    recompile the dynamics kernel that calls it)."""
+    from morphnet.dynamics import fused as dynamics_fused
+    from morphnet.util.jit import _kernel_stamp
+
+    for kernel in (fused._evaluate, fused._solve_batch, dynamics_fused._run, dynamics_fused._factor):
+        locator = kernel._cache._impl._locator
+        assert type(locator).__name__.startswith("Stamped")
+        assert locator.get_source_stamp() == _kernel_stamp()
+
+
 def test_non_finite_states_are_failed_not_nan() -> None:
     # an EPM exactly at the tip magnet: the field is infinite at the straight state
     robot = Robot(length=L, n_joints=10, youngs_modulus=E, outer_diameter=D, planar=True)

@@ -1,9 +1,18 @@
 """numba, where it imports: the one setting of the compiled kernels (``cache=True``: compiled on the first
 call of a fresh install, loaded from numba's cache by later processes; no fast-math, so results are those
-of IEEE float64 arithmetic in the order written)."""
+of IEEE float64 arithmetic in the order written).
+
+numba validates a cached function against its own source file only, while the kernels call each other
+across modules (the dynamics kernels call the statics kernels): a change to a callee's module would leave
+its callers' cached machine code stale, a crash when a scratch layout changed. Functions of this package
+are therefore cached under a stamp of every kernel module's source (:func:`_kernel_stamp`): any change to
+one recompiles them all."""
 
 from __future__ import annotations
 
+import functools
+import hashlib
+from pathlib import Path
 from typing import Any
 
 __all__ = ["ERROR", "jit", "leaf", "numba"]
@@ -14,6 +23,47 @@ try:  # numba is a dependency; a broken or missing install falls back to the tor
     import numba
 except Exception as exc:  # pragma: no cover - depends on the environment
     ERROR = f"{type(exc).__name__}: {exc}"
+
+
+_PACKAGE = Path(__file__).resolve().parents[1]
+
+
+@functools.lru_cache(maxsize=1)
+def _kernel_stamp() -> bytes:
+    """SHA-256 of the sources of the package's modules that compile kernels (those importing this one)."""
+    digest = hashlib.sha256()
+    for path in sorted(_PACKAGE.rglob("*.py")):
+        text = path.read_bytes()
+        if b"morphnet.util.jit import" in text:
+            digest.update(str(path.relative_to(_PACKAGE)).encode() + b"\0" + text)
+    return digest.digest()
+
+
+def _stamped(base: Any) -> Any:
+    """numba's cache locator ``base`` with the package-wide source stamp, for this package's files only."""
+
+    class Locator(base):  # type: ignore[misc, valid-type]
+        def get_source_stamp(self) -> bytes:
+            return _kernel_stamp()
+
+        @classmethod
+        def from_function(cls, py_func: Any, py_file: str) -> Any:
+            if not Path(py_file).resolve().is_relative_to(_PACKAGE):
+                return None
+            return super().from_function(py_func, py_file)
+
+    Locator.__name__ = Locator.__qualname__ = f"Stamped{base.__name__}"
+    return Locator
+
+
+if numba is not None:
+    try:
+        from numba.core import caching
+
+        _bases = (caching.UserProvidedCacheLocator, caching.InTreeCacheLocator, caching.UserWideCacheLocator)
+        caching.CacheImpl._locator_classes[:0] = [_stamped(b) for b in _bases]
+    except (ImportError, AttributeError):  # pragma: no cover - another numba layout: its own stamps
+        pass
 
 
 def jit(fn: Any) -> Any:
