@@ -457,7 +457,7 @@ def _solve_shifted(rhs, shift, k, dense, ws, x, tmp):
     """``(H + shift K) x = rhs`` from the last evaluated Hessian; returns positive definiteness.
 
     Chain form: ``z = L x`` turns ``H`` into a tridiagonal whose LDLᵀ pivots decide definiteness. Dense
-    form: Cholesky (``tmp (N, N+2)`` holds the factor)."""
+    form: Cholesky. ``tmp (N, N+4)`` keeps the factor for :func:`_substitute`."""
     n = k.shape[0]
     s, hd = ws[10], ws[11]
     if not dense:
@@ -469,29 +469,18 @@ def _solve_shifted(rhs, shift, k, dense, ws, x, tmp):
             nxt = k[i + 1] + shift * k[i + 1] if i + 1 < n else 0.0
             sig = s[i] - (s[i + 1] if i + 1 < n else 0.0)
             dg = st + nxt + sig
-            ci = rhs[i] - (rhs[i + 1] if i + 1 < n else 0.0)
             if i == 0:
                 piv = dg
-                yv = ci
             else:
                 off = -st
                 ratio = off * inv_prev
                 tmp[i - 1, 0] = ratio
                 piv = dg - ratio * off
-                yv = ci - ratio * tmp[i - 1, 2]
             if not piv > 0:
                 pd = False
             inv_prev = 1.0 / piv  # one division per pivot
             tmp[i, 1] = inv_prev
-            tmp[i, 2] = yv
-        z_next = tmp[n - 1, 2] * tmp[n - 1, 1]
-        tmp[n - 1, 3] = z_next
-        for i in range(n - 2, -1, -1):
-            z_next = tmp[i, 2] * tmp[i, 1] - tmp[i, 0] * z_next
-            tmp[i, 3] = z_next
-        x[0] = tmp[0, 3]
-        for i in range(1, n):
-            x[i] = tmp[i, 3] - tmp[i - 1, 3]
+        _substitute(rhs, n, dense, tmp, x)
         return pd
     for i in range(n):
         for j in range(i + 1):
@@ -506,6 +495,28 @@ def _solve_shifted(rhs, shift, k, dense, ws, x, tmp):
                 tmp[i, i] = math.sqrt(v)
             else:
                 tmp[i, j] = v / tmp[j, j]
+    _substitute(rhs, n, dense, tmp, x)
+    return True
+
+
+@_leaf
+def _substitute(rhs, n, dense, tmp, x):
+    """``x = A⁻¹ rhs`` for the matrix ``A`` that :func:`_solve_shifted` factored last into ``tmp``: the
+    chain form's LDLᵀ of the tridiagonal (multipliers in column 0, inverse pivots in column 1), or the
+    dense Cholesky factor."""
+    if not dense:
+        for i in range(n):
+            ci = rhs[i] - (rhs[i + 1] if i + 1 < n else 0.0)
+            tmp[i, 2] = ci if i == 0 else ci - tmp[i - 1, 0] * tmp[i - 1, 2]
+        z_next = tmp[n - 1, 2] * tmp[n - 1, 1]
+        tmp[n - 1, 3] = z_next
+        for i in range(n - 2, -1, -1):
+            z_next = tmp[i, 2] * tmp[i, 1] - tmp[i, 0] * z_next
+            tmp[i, 3] = z_next
+        x[0] = tmp[0, 3]
+        for i in range(1, n):
+            x[i] = tmp[i, 3] - tmp[i - 1, 3]
+        return
     for i in range(n):
         v = rhs[i]
         for p in range(i):
@@ -516,7 +527,6 @@ def _solve_shifted(rhs, shift, k, dense, ws, x, tmp):
         for p in range(i + 1, n):
             v -= tmp[p, i] * x[p]
         x[i] = v / tmp[i, i]
-    return True
 
 
 @_leaf
@@ -751,11 +761,11 @@ def _newton(
             dth[i] *= scale
             slope += grad[i] * dth[i]
             big = max(big, abs(dth[i]))
-        curvature = min(_quadratic(dth, k, dense, ws), 0.0)
         noise = 1e3 * eps * (1.0 + abs(energy))
         alpha = 1.0
         accepted = newton and scale == 1.0 and (-slope <= noise or big <= 1e-2)
         if not accepted and not done:
+            curvature = min(_quadratic(dth, k, dense, ws), 0.0)
             for _ls in range(30):
                 for i in range(n):
                     trial[i] = theta[i] + alpha * dth[i]
@@ -791,7 +801,11 @@ def _newton(
                         rhs[i] = grad[i] / target
                     for i in range(n):
                         ws[10][i] = s_save[i]
-                tpd = _solve_shifted(rhs, 0.0, k, dense, ws, tangent, tmp)
+                if newton:  # this iteration factored H itself
+                    tpd = True
+                    _substitute(rhs, n, dense, tmp, tangent)
+                else:
+                    tpd = _solve_shifted(rhs, 0.0, k, dense, ws, tangent, tmp)
                 if not tpd:
                     for i in range(n):
                         tangent[i] = 0.0
