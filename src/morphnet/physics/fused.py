@@ -269,10 +269,13 @@ def _evaluate(theta, ui, order, geo, dense, ws):
     pz[0] = 0.0
     cs[0] = 1.0
     sn[0] = 0.0
+    c_prev = 1.0
+    s_prev = 0.0
     for j in range(1, n + 1):  # φ_j = φ_{j−1} + θ_j by the angle-addition formulas
         ct, st = _cos_sin(theta[j - 1])
-        cs[j] = cs[j - 1] * ct - sn[j - 1] * st
-        sn[j] = sn[j - 1] * ct + cs[j - 1] * st
+        c_prev, s_prev = c_prev * ct - s_prev * st, s_prev * ct + c_prev * st
+        cs[j] = c_prev
+        sn[j] = s_prev
     accx = 0.0
     accz = 0.0
     for j in range(n + 1):
@@ -504,18 +507,18 @@ def _substitute(rhs, n, dense, tmp, x):
     """``x = A⁻¹ rhs`` for the matrix ``A`` that :func:`_solve_shifted` factored last into ``tmp``: the
     chain form's LDLᵀ of the tridiagonal (multipliers in column 0, inverse pivots in column 1), or the
     dense Cholesky factor."""
-    if not dense:
-        for i in range(n):
-            ci = rhs[i] - (rhs[i + 1] if i + 1 < n else 0.0)
-            tmp[i, 2] = ci if i == 0 else ci - tmp[i - 1, 0] * tmp[i - 1, 2]
-        z_next = tmp[n - 1, 2] * tmp[n - 1, 1]
-        tmp[n - 1, 3] = z_next
-        for i in range(n - 2, -1, -1):
-            z_next = tmp[i, 2] * tmp[i, 1] - tmp[i, 0] * z_next
-            tmp[i, 3] = z_next
-        x[0] = tmp[0, 3]
+    if not dense:  # the recurrences carry their values in scalars (array stores would be reloaded)
+        y = rhs[0] - (rhs[1] if n > 1 else 0.0)
+        tmp[0, 2] = y
         for i in range(1, n):
-            x[i] = tmp[i, 3] - tmp[i - 1, 3]
+            y = (rhs[i] - (rhs[i + 1] if i + 1 < n else 0.0)) - tmp[i - 1, 0] * y
+            tmp[i, 2] = y
+        z = tmp[n - 1, 2] * tmp[n - 1, 1]
+        for i in range(n - 2, -1, -1):
+            z_next = z
+            z = tmp[i, 2] * tmp[i, 1] - tmp[i, 0] * z_next
+            x[i + 1] = z_next - z
+        x[0] = z
         return
     for i in range(n):
         v = rhs[i]
