@@ -252,13 +252,19 @@ def newton(
     max_iter: int,
     opts: SolverOptions,
     tangent_rhs: Callable[[Tensor, Tensor], Tensor] | None = None,
+    contract: Tensor | None = None,
 ) -> _NewtonResult:
     """Damped Newton on the total energy for a batch (only active samples are evaluated).
 
-    ``tol`` (rad) is a scalar or one tolerance per sample ``(B,)``. With ``tangent_rhs(theta, index)`` (the
-    right-hand side ``(b, N·d)`` of the samples ``index`` at their converged ``theta``), each converged
-    sample also gets ``H⁻¹ rhs`` from its last Hessian in ``tangent`` (zero where that is not positive
-    definite): the continuation's predictor, at the cost of one structured solve.
+    ``tol`` (rad) is a scalar or one tolerance per sample ``(B,)``. A sample converges when its Newton step
+    is below ``tol`` (the step is applied), or where ``contract (B,)`` is set also when the contraction
+    ``r = |δ_k|/|δ_{k−1}|`` of two consecutive full Newton steps bounds the error left after ``δ_k``,
+    ``r/(1 − r)·|δ_k| ≤ tol`` (``δ_k`` at most :data:`_SAFE_STEP`, applied): the step after it would pass the
+    first test, so it is not taken — the continuation's intermediate increments, whose states only start
+    the next increment. With ``tangent_rhs(theta, index)`` (the right-hand side ``(b, N·d)`` of the samples
+    ``index`` at their converged ``theta``), each converged sample also gets ``H⁻¹ rhs`` from its last
+    Hessian in ``tangent`` (zero where that is not positive definite): the continuation's predictor, at the
+    cost of one structured solve.
     """
     b, n_j, d = theta.shape
     tol_all = torch.as_tensor(tol, dtype=theta.dtype, device=theta.device).expand(b)
@@ -275,6 +281,7 @@ def newton(
     failed = torch.zeros_like(converged)
     active = torch.arange(b, device=theta.device)
     tangent = None if tangent_rhs is None else theta.new_zeros(b, n_j * d)
+    last = theta.new_zeros(b)  # the size of each sample's last full Newton step (0: none)
     c1 = 1e-4
     for _ in range(max_iter):
         if active.numel() == 0:
@@ -313,7 +320,15 @@ def newton(
         curvature = torch.clamp(hess.quadratic(dtheta), max=0.0)
         noise = 1e3 * eps * (1.0 + energy.abs())
         alpha = torch.ones_like(energy)
-        accepted = newton & (scale == 1) & ((-slope <= noise) | (dtheta.abs().amax(-1) <= _SAFE_STEP))
+        big = dtheta.abs().amax(-1)
+        accepted = newton & (scale == 1) & ((-slope <= noise) | (big <= _SAFE_STEP))
+        if contract is not None:
+            prev = last[active]
+            rate = big / prev.clamp_min(1e-300)
+            contracted = contract[active] & accepted & ~done & (prev > 0) & (big <= _SAFE_STEP)
+            contracted = contracted & (rate < 1) & (rate * big <= tol_a * (1 - rate))
+            done = done | contracted
+            polish = polish | contracted
         searching = ~accepted & ~done
         for _ls in range(30):
             idx = searching.nonzero()[:, 0]
@@ -330,6 +345,7 @@ def newton(
         move = (accepted & ~done) | polish
         step = torch.where(move, alpha, torch.zeros_like(alpha))[:, None] * dtheta
         theta[active] = th + step.reshape(-1, n_j, d)
+        last[active] = torch.where(move & newton & (scale == 1) & (alpha == 1), big, torch.zeros_like(big))
         full = accepted & (alpha == 1)
         new_mu = torch.where(accepted, torch.where(full, mu_a * 0.25, mu_a), torch.clamp(mu_a * 4, min=1e-4))
         mu[active] = torch.where(new_mu < 1e-8, torch.zeros_like(new_mu), new_mu)
@@ -440,7 +456,7 @@ def _continuation(
             size = step.abs().amax(-1)
             step = step * torch.where(size > limit, limit / size, torch.ones_like(size))[:, None]
             start = theta[idx] + step.reshape(-1, *theta.shape[1:])
-            res = newton(scene, start, u_int, tol, opts.step_max_iter, opts, tangent_rhs)
+            res = newton(scene, start, u_int, tol, opts.step_max_iter, opts, tangent_rhs, contract=~final)
             iterations[idx] += res.iterations
             # the continuation of the last equilibrium, not another branch: an increment that moved against
             # the branch's tangent (at the start of the ramp: the tangent there) jumped and is refined, down

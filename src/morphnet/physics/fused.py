@@ -723,10 +723,12 @@ def _negative_curvature_step(theta, mu, k, inv_sk, eps, dense, ws, step, tmp):
 
 @_leaf
 def _newton(
-    theta, ui, tol, max_iter, geo, dense, ws, eps, max_step, stab_tol, rhs_mode, target, u_off, tangent
+    theta, ui, tol, max_iter, geo, dense, ws, eps, max_step, stab_tol, rhs_mode, target, u_off, tangent,
+    contract,
 ):
     """Damped Newton from ``theta`` (updated in place) as :func:`morphnet.physics.equilibrium.newton` does
     for one sample. ``rhs_mode`` 0: no tangent, 1: elastic rhs ``K(θ − θ̄)/target``, 2: ``g(θ, u_off)/target``.
+    ``contract``: also stop on the contraction estimate (see :func:`morphnet.physics.equilibrium.newton`).
     Returns ``(iterations, converged, failed)``; ``tangent`` gets ``H⁻¹ rhs`` at convergence."""
     k, rest = geo[1], geo[2]
     n = k.shape[0]
@@ -734,6 +736,7 @@ def _newton(
     dth, trial, rhs, tmp, inv_sk = ws[14], ws[15], ws[16], ws[17], ws[19]
     mu = 0.0
     it = 0
+    last = 0.0  # the size of the last full Newton step (0: none)
     for _ in range(max_iter):
         energy = _evaluate(theta, ui, 2, geo, dense, ws)
         if not _finite(energy, n, 2, dense, ws):
@@ -767,6 +770,11 @@ def _newton(
         noise = 1e3 * eps * (1.0 + abs(energy))
         alpha = 1.0
         accepted = newton and scale == 1.0 and (-slope <= noise or big <= 1e-2)
+        if contract and accepted and not done and last > 0.0 and big <= 1e-2:
+            rate = big / last  # the contraction of the last two full steps
+            if rate < 1.0 and rate * big <= tol * (1.0 - rate):
+                done = True
+                polish = True
         if not accepted and not done:
             curvature = min(_quadratic(dth, k, dense, ws), 0.0)
             for _ls in range(30):
@@ -783,6 +791,7 @@ def _newton(
         a = alpha if move else 0.0
         for i in range(n):
             theta[i] = theta[i] + a * dth[i]
+        last = big if (move and newton and scale == 1.0 and alpha == 1.0) else 0.0
         if accepted:
             mu = mu * 0.25 if alpha == 1.0 else mu
         else:
@@ -1051,6 +1060,7 @@ def _solve_batch(
                         target,
                         u_off,
                         new_tangent,
+                        not final,
                     )
                     iters += it
                     mm = 0.0
@@ -1088,7 +1098,8 @@ def _solve_batch(
             ui[a] = ua[b, a] + ub[b, a] + uc[a]
         if not converged:
             it, conv, fl = _newton(
-                theta, ui, tol, max_iter, geo, dense, ws, eps, max_step, stab_tol, 0, 1.0, u_off, new_tangent
+                theta, ui, tol, max_iter, geo, dense, ws, eps, max_step, stab_tol, 0, 1.0, u_off, new_tangent,
+                False,
             )
             iters += it
             converged = conv
@@ -1247,7 +1258,8 @@ def _newton_batch(geo, dense, theta, ui, tol, max_iter, eps, max_step, stab_tol,
     unused = np.empty(n)
     for b in range(theta.shape[0]):
         it, conv, fl = _newton(
-            theta[b], ui[b], tol[b], max_iter, geo, dense, ws, eps, max_step, stab_tol, 0, 1.0, ui[b], unused
+            theta[b], ui[b], tol[b], max_iter, geo, dense, ws, eps, max_step, stab_tol, 0, 1.0, ui[b], unused,
+            False,
         )
         iters[b] = it
         converged[b] = conv
