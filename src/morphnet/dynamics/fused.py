@@ -60,6 +60,7 @@ if TYPE_CHECKING:
 __all__ = [
     "JOINTS_MAX",
     "constants",
+    "drive",
     "inertia_fused",
     "run_fused",
     "selected",
@@ -769,26 +770,21 @@ def structured_solve_fused(
 _CHUNK_BYTES = 32 * 2**20
 
 
-def run_fused(
+def drive(
     scene: Scene,
     opts: Any,
-    el: Lumped,
-    kv: Tensor,
     actuation: Callable[[Tensor, Tensor], Tensor],
-    theta: Tensor,
-    rate: Tensor,
+    b: int,
+    width: int,
     progress: Callable[[int, int], None] | None,
+    kernel: Callable[[np.ndarray, np.ndarray, int, dict[str, np.ndarray]], None],
 ) -> dict[str, np.ndarray]:
-    """Every step of :func:`~morphnet.dynamics.simulate.simulate` (options ``opts``, elements ``el``,
-    Kelvin–Voigt coefficients ``kv (N,)``, the checked actuation ``actuation(t, index)``) for the batch
-    starting at ``theta, rate`` ``(B, N, 1)`` in the kernel. Returns the kept states after the start:
-    ``theta``, ``rate`` ``(B, T, N)``, ``iterations``, ``status`` and ``done`` (steps completed, frozen at a
-    failure) ``(B, T)``."""
-    model = statics._model(scene)
-    b, n = theta.shape[0], scene.n_joints
-    inert = constants(scene, el)
-    kvs = kv.detach().double().numpy().copy()
-    damped = bool(np.any(el.drag > 0))
+    """The steps of :func:`~morphnet.dynamics.simulate.simulate` in chunks (the planar and the spatial
+    kernel): per chunk the internal actuations ``ui (B, S, 3, n_int)`` at every step's midpoint and at its
+    halves' midpoints (as the torch path rounds the times), then ``kernel(ui, keep, step0, views)`` steps
+    the batch (its state its own) and writes the kept steps (``keep (S,)``) into ``views``. Returns the kept
+    states after the start: ``theta``, ``rate`` ``(B, T, width)``, ``iterations``, ``status`` and ``done``
+    (steps completed, frozen at a failure) ``(B, T)``."""
     steps, every = opts.steps, opts.save_every
     h = float(opts.dt)
     n_int = scene._internal_width
@@ -796,16 +792,9 @@ def run_fused(
     per_step = max(b * 3 * max(n_int, 1) * 8, 1)
     chunk = max(every, (_CHUNK_BYTES // per_step) // every * every)
     chunk = min(chunk, steps)
-    th = np.ascontiguousarray(theta.detach().double().reshape(b, n).numpy()).copy()
-    v = np.ascontiguousarray(rate.detach().double().reshape(b, n).numpy()).copy()
-    acc = np.zeros((b, 2, n))  # the last two steps' accelerations (the predictor's)
-    status = np.zeros(b, dtype=np.int64)
-    modes = np.zeros(b, dtype=np.int64)  # the predictor of each sample's next step
-    iters = np.zeros(b, dtype=np.int64)
-    done = np.zeros(b, dtype=np.int64)
     out = {
-        "theta": np.empty((b, kept_total, n)),
-        "rate": np.empty((b, kept_total, n)),
+        "theta": np.empty((b, kept_total, width)),
+        "rate": np.empty((b, kept_total, width)),
         "iterations": np.empty((b, kept_total), dtype=np.int64),
         "status": np.empty((b, kept_total), dtype=np.int64),
         "done": np.empty((b, kept_total), dtype=np.int64),
@@ -824,12 +813,7 @@ def run_fused(
         keep = (last % every == 0) | (last == steps)
         nk = int(keep.sum())
         views = {key: np.empty((b, nk, *val.shape[2:]), dtype=val.dtype) for key, val in out.items()}
-        _run(
-            model.geo, model.dense, inert, kvs, damped, np.ascontiguousarray(ui), h, keep,
-            float(opts.tol), int(opts.max_iter), int(opts.refresh), step0,
-            th, v, acc, status, modes, iters, done,
-            views["theta"], views["rate"], views["iterations"], views["status"], views["done"],
-        )  # fmt: skip
+        kernel(np.ascontiguousarray(ui), keep, step0, views)
         for key, val in views.items():
             out[key][:, kept : kept + nk] = val
         kept += nk
@@ -837,6 +821,44 @@ def run_fused(
             for j in last[keep]:
                 progress(int(j), steps)
     return out
+
+
+def run_fused(
+    scene: Scene,
+    opts: Any,
+    el: Lumped,
+    kv: Tensor,
+    actuation: Callable[[Tensor, Tensor], Tensor],
+    theta: Tensor,
+    rate: Tensor,
+    progress: Callable[[int, int], None] | None,
+) -> dict[str, np.ndarray]:
+    """Every step of :func:`~morphnet.dynamics.simulate.simulate` (options ``opts``, elements ``el``,
+    Kelvin–Voigt coefficients ``kv (N,)``, the checked actuation ``actuation(t, index)``) for the batch
+    starting at ``theta, rate`` ``(B, N, 1)`` in the kernel; the kept states of :func:`drive`."""
+    model = statics._model(scene)
+    b, n = theta.shape[0], scene.n_joints
+    inert = constants(scene, el)
+    kvs = kv.detach().double().numpy().copy()
+    damped = bool(np.any(el.drag > 0))
+    h = float(opts.dt)
+    th = np.ascontiguousarray(theta.detach().double().reshape(b, n).numpy()).copy()
+    v = np.ascontiguousarray(rate.detach().double().reshape(b, n).numpy()).copy()
+    acc = np.zeros((b, 2, n))  # the last two steps' accelerations (the predictor's)
+    status = np.zeros(b, dtype=np.int64)
+    modes = np.zeros(b, dtype=np.int64)  # the predictor of each sample's next step
+    iters = np.zeros(b, dtype=np.int64)
+    done = np.zeros(b, dtype=np.int64)
+
+    def kernel(ui: np.ndarray, keep: np.ndarray, step0: int, views: dict[str, np.ndarray]) -> None:
+        _run(
+            model.geo, model.dense, inert, kvs, damped, ui, h, keep,
+            float(opts.tol), int(opts.max_iter), int(opts.refresh), step0,
+            th, v, acc, status, modes, iters, done,
+            views["theta"], views["rate"], views["iterations"], views["status"], views["done"],
+        )  # fmt: skip
+
+    return drive(scene, opts, actuation, b, n, progress, kernel)
 
 
 def selected(scene: Scene, opts: Any) -> bool:

@@ -32,7 +32,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from morphnet.dynamics import fused
+from morphnet.dynamics import fused, fused_spatial
 from morphnet.dynamics.actuation import Profile
 from morphnet.dynamics.inertia import Lumped, generators, inertial_force, kinetic_energy, lumped, motion
 from morphnet.physics.hessian import (
@@ -451,7 +451,7 @@ def simulate(
             )
         )
 
-    if fused.selected(scene, opts):
+    if _kernel(scene).selected(scene, opts):
         return _assemble(scene, _fused_columns(stepper, theta, rate, progress), opts)
     record(0.0)
     h_full = float(opts.dt)
@@ -490,11 +490,16 @@ def simulate(
     return _assemble(scene, [torch.stack(cols[0])] + [torch.stack(c, 1) for c in cols[1:]], opts)
 
 
+def _kernel(scene: Scene) -> Any:
+    """The fused kernel's module for ``scene``'s chain: planar or spatial."""
+    return fused if scene.planar else fused_spatial
+
+
 def _fused_columns(stepper: _Stepper, theta: Tensor, rate: Tensor, progress: Any) -> list[Tensor]:
     """The kept columns of :func:`_assemble` from the fused kernel's trajectory (energies and actuations of
     every kept state at once, batched in torch)."""
     opts = stepper.opts
-    out = fused.run_fused(
+    out = _kernel(stepper.scene).run_fused(
         stepper.scene, opts, stepper.elements, stepper.kv, stepper.actuation, theta, rate, progress
     )
     b, n, d = theta.shape

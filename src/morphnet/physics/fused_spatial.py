@@ -1477,3 +1477,11 @@ def evaluate_fused(scene: Scene, theta: torch.Tensor, u_internal: torch.Tensor) 
     energy, grad, hess = np.empty(b), np.empty((b, n)), np.empty((b, n, n))
     _evaluate_batch(geo, th, ui, energy, grad, hess)
     return energy, grad, hess
+
+
+# the kernels the spatial dynamics (morphnet.dynamics.fused_spatial) builds on: one source of the loads
+model = _model
+workspace = _workspace
+evaluate_loads = _evaluate
+solve_structured = _solve_shifted
+dense_hessian = _dense_hessian
