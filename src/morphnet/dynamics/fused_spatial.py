@@ -342,8 +342,8 @@ def _matrix(ca, cv, el, damped, kv, geo, ws, iw, nws):
 
 @_jit
 def _step(th, v, a, ui, h, geo, el, kv, damped, tol, max_iter, refresh, ws, nws, iw, sv, x, vo, ao):
-    """One midpoint step from ``(θ, θ̇) = (th, v)`` with the last step's acceleration ``a``: ``x, vo, ao``
-    the new state and the acceleration of the last iteration. Returns ``(converged, iterations)``."""
+    """One midpoint step from ``(θ, θ̇) = (th, v)`` with the last step's mean acceleration ``a``: ``x, vo``
+    the new state, ``ao = (θ̇_{n+1} − θ̇_n)/h``. Returns ``(converged, iterations)``."""
     n = th.shape[0]
     k = geo[1]
     for i in range(n):
@@ -381,10 +381,10 @@ def _step(th, v, a, ui, h, geo, el, kv, damped, tol, max_iter, refresh, ws, nws,
         if big < tol or (rho < 1.0 and rho * big < tol * (1.0 - rho)):
             converged = True
             break
-    acc = sv[2]
     for i in range(n):
-        vo[i] = 2.0 * (x[i] - th[i]) / h - v[i]
-        ao[i] = acc[i]
+        vm = (x[i] - th[i]) / h
+        vo[i] = 2.0 * vm - v[i]
+        ao[i] = 2.0 * (vm - v[i]) / h
     return converged, it
 
 

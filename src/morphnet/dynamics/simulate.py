@@ -300,8 +300,8 @@ class _Stepper:
         x = theta + hb * rate + 0.5 * hb * hb * accel
         ca, cv = 4.0 / (h * h), 2.0 / h
         converged = torch.zeros(b, dtype=torch.bool, device=theta.device)
+        stopped = converged.clone()  # converged or failed: each sample iterates on its own
         iterations = torch.zeros(b, dtype=torch.int64, device=theta.device)
-        acc = accel
         op: Any = None
         last = torch.zeros_like(h)  # the previous correction's size
         for k in range(opts.max_iter):
@@ -325,22 +325,19 @@ class _Stepper:
                 delta, pd = op.solve_shifted(-2.0 * residual, zero, torch.ones_like(self.stiffness))
             delta = delta.reshape(theta.shape)
             ok = pd & torch.isfinite(delta).all(-1).all(-1)
-            active = ~converged
+            active = ~stopped
             x = torch.where((active & ok)[:, None, None], x + delta, x)
             iterations = iterations + active.long()
             size = delta.abs().amax((-1, -2))
             rho = torch.where(last > 0, size / torch.where(last > 0, last, 1.0), 1.0)
             small = (size < opts.tol) | ((rho < 1) & (rho * size < opts.tol * (1 - rho)))
             last = size
-            failed = active & ~ok
             converged = converged | (active & ok & small)
-            if bool(failed.any()):
-                converged = converged & ~failed
-                break
-            if bool(converged.all()):
+            stopped = stopped | converged | (active & ~ok)
+            if bool(stopped.all()):
                 break
         vel = (x - theta) / hb
-        return x, 2.0 * vel - rate, acc, converged, iterations
+        return x, 2.0 * vel - rate, 2.0 * (vel - rate) / hb, converged, iterations
 
     def energies(
         self, theta: Tensor, rate: Tensor, t: Tensor, index: Tensor
