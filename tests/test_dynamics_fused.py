@@ -213,12 +213,8 @@ def test_backend_selection_and_bad_backend() -> None:
     with pytest.raises(ValueError, match="backend"):
         SimulationOptions(backend="gpu")
     spatial = Scene.from_config(with_inertia("mag3_spatial", InertiaConfig())).with_robot(n_joints=4)
-    with pytest.raises(ValueError, match="spatial"):
-        simulate(
-            spatial,
-            step([0, 0, 0], [0, 0, 0.01], 0.0),
-            SimulationOptions(dt=1e-3, duration=1e-3, backend="fused"),
-        )
+    with pytest.raises(ValueError, match="spatial scene"):  # tests/test_dynamics_fused_spatial.py has its own
+        fused.selected(spatial, SimulationOptions(backend="fused"))
     planar = _scene("mag3_planar")
     opts = SimulationOptions()
     assert fused.selected(planar, opts) and not fused.selected(spatial, opts)

@@ -1,0 +1,199 @@
+"""The fused spatial dynamics kernel (:mod:`morphnet.dynamics.fused_spatial`) against the torch reference
+path: its midpoint residual and Newton matrix against the torch forms (:mod:`morphnet.dynamics.inertia`,
+:meth:`~morphnet.dynamics.simulate._Stepper.newton_matrix`); trajectories against ``backend="torch"``
+(≤ 1e-10 rad) on ``mag3_spatial``, a rod under a tip force, ``tendon_spatial`` and an EPM with gravity, with
+and without fluid drag; a start that overflows is flagged FAILED and frozen finite; batch composition
+never changes a sample (bit-identical); the undamped midpoint rule keeps a small vibration's energy to the
+Newton tolerance; backend selection."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from morphnet.cli.simulate import InertiaConfig, with_inertia
+from morphnet.dynamics import fused_spatial
+from morphnet.dynamics.actuation import Profile, RotatingField, ramp, step
+from morphnet.dynamics.inertia import inertial_force
+from morphnet.dynamics.simulate import Damping, MotionStatus, SimulationOptions, _Stepper, simulate
+from morphnet.physics import fused as statics
+from morphnet.physics.loads import DipoleField, Gravity, Tendon, TipForce
+from morphnet.physics.robot import Magnet, Robot
+from morphnet.physics.scene import Scene
+
+pytestmark = pytest.mark.skipif(not statics.available(), reason="numba is not installed")
+
+L, D, E, RHO = 0.05, 2e-3, 1e6, 1100.0
+N = 6
+
+
+def _robot(**kw: object) -> Robot:
+    return Robot(L, N, youngs_modulus=E, outer_diameter=D, density=RHO, planar=False, **kw)  # type: ignore[arg-type]
+
+
+def _shipped(name: str) -> Scene:
+    return Scene.from_config(with_inertia(name, InertiaConfig())).with_robot(n_joints=N)
+
+
+SCENES = {
+    "mag3_spatial": _shipped("mag3_spatial"),
+    "tendon_spatial": _shipped("tendon_spatial"),
+    "rod_tip": Scene(_robot(), [], [TipForce()], name="rod_tip"),
+    "epm_gravity": Scene(
+        _robot(layout="gauss"),
+        [Magnet(L, (0, 0, 7e-3), mass=1e-5)],
+        [
+            DipoleField(max_moment=100.0, position_bounds=((-0.15, -0.15, 0.12), (0.15, 0.15, 0.2))),
+            Gravity((0, -9.81, 0)),
+        ],
+        name="epm_gravity",
+    ),
+}
+
+
+def _omega1(scene: Scene) -> float:
+    r = scene.robot
+    return 3.516 * math.sqrt(r.nominal_EI / (r.density * r.area * r.length**4))
+
+
+def _actuation(scene: Scene, b: int, seed: int = 0) -> torch.Tensor:
+    """Actuations inside the scene's box (fields up to half the bound, tip forces up to α = 2)."""
+    g = np.random.default_rng(seed)
+    if scene.field_max is not None:
+        u = g.uniform(-1, 1, (b, scene.actuation_dim))
+        return torch.as_tensor(0.5 * scene.field_max * u / np.linalg.norm(u, axis=1, keepdims=True))
+    if scene.name == "rod_tip":
+        return torch.as_tensor(g.uniform(-1, 1, (b, 3)) * 2 * scene.robot.nominal_EI / L**2)
+    lower, upper = scene.bounds
+    return torch.as_tensor(lower + g.uniform(0.3, 0.7, (b, scene.actuation_dim)) * (upper - lower))
+
+
+def _profile(scene: Scene, w1: float) -> Profile:
+    u = _actuation(scene, 2, seed=3)
+    if scene.name == "mag3_spatial":
+        return RotatingField(scene, u, frequency=[0.25 * w1 / (2 * math.pi), 0.5 * w1 / (2 * math.pi)])
+    if scene.name == "epm_gravity":
+        lower, upper = scene.bounds
+        return ramp(torch.as_tensor(0.5 * (lower + upper)), u, 0.0, 8 * 2 * math.pi / w1 / 20)
+    if scene.name == "tendon_spatial":
+        return ramp(torch.zeros(scene.actuation_dim, dtype=torch.float64), u, 0.0, 8 * 2 * math.pi / w1 / 20)
+    return step(torch.zeros_like(u), u, 0.0)
+
+
+@pytest.mark.parametrize("name", list(SCENES))
+def test_residual_and_newton_matrix_match_the_torch_forms(name: str) -> None:
+    """At a fast state (joint rates of 20 rad/s), with Kelvin–Voigt damping and fluid drag."""
+    sc = SCENES[name]
+    assert fused_spatial.supports(sc) is None
+    st = _Stepper(sc, None, SimulationOptions(), Damping(retardation=1e-3, drag=2e-3))  # type: ignore[arg-type]
+    g = torch.Generator().manual_seed(1)
+    shape = (2, sc.n_joints, 3)
+    th = 0.3 * torch.randn(shape, generator=g, dtype=torch.float64)
+    rate = 20.0 * torch.randn(shape, generator=g, dtype=torch.float64)
+    h = 2e-3
+    x = th + h * rate + 1e-3 * torch.randn(shape, generator=g, dtype=torch.float64)
+    ui = sc.internal_actuation(_actuation(sc, 2))
+    res, jac = fused_spatial.system_fused(sc, st.elements, st.kv.numpy(), th, rate, x, ui, h)
+    mid, vel = 0.5 * (th + x), (x - th) / h
+    pose = st.chain.pose(mid)
+    _, grad, hess = sc.evaluate(mid, ui, order=2, pose=pose)
+    ref = inertial_force(st.chain, pose, st.el, vel, 2 * (vel - rate) / h, True)
+    ref = ref + grad + st.kv * vel.reshape(2, -1)
+    assert np.abs(res - ref.numpy()).max() < 1e-12 * float(ref.abs().max())
+    full = torch.full((2,), 1.0, dtype=torch.float64)
+    dense = st.newton_matrix(pose, hess, full * 4 / h**2, full * 2 / h).dense().numpy()
+    assert np.abs(jac - dense).max() < 1e-12 * np.abs(dense).max()
+
+
+@pytest.mark.parametrize("drag", [0.0, 2e-3])
+@pytest.mark.parametrize("name", list(SCENES))
+def test_fused_trajectories_equal_the_torch_path(name: str, drag: float) -> None:
+    sc = SCENES[name]
+    w1 = _omega1(sc)
+    dt = 2 * math.pi / w1 / 20
+    prof = _profile(sc, w1)
+    damp = Damping.from_ratio(0.05, w1 / (2 * math.pi), drag=drag)
+    runs = {
+        be: simulate(
+            sc, prof, SimulationOptions(dt=dt, duration=12 * dt, save_every=4, tol=1e-12, backend=be), damp
+        )
+        for be in ("fused", "torch")
+    }  # fmt: skip
+    a, b = runs["fused"], runs["torch"]
+    assert float((a.theta - b.theta).abs().max()) < 1e-10
+    assert float((a.rate - b.rate).abs().max()) < 1e-10 / dt
+    scale = float(b.energy.abs().max())
+    for f in ("kinetic", "elastic", "potential"):
+        assert float((getattr(a, f) - getattr(b, f)).abs().max()) < 1e-9 * scale
+    assert torch.equal(a.status, b.status) and torch.equal(a.iterations, b.iterations)
+    assert torch.equal(a.actuation, b.actuation) and torch.equal(a.times, b.times)
+    assert float(b.kinetic[:, -1].min()) > 0 and float(b.theta.abs().max()) > 0.05
+
+
+def test_an_overflowing_start_is_flagged_failed_and_frozen() -> None:
+    """A start rate of 1e200 rad/s overflows the first step's kinematics: the sample is flagged FAILED and
+    stays at its (finite) start while the others go on."""
+    sc = SCENES["rod_tip"]
+    u = _actuation(sc, 3)
+    rate = torch.zeros(3, N, 3, dtype=torch.float64)
+    rate[1, 2, 0] = 1e200
+    rest = torch.zeros_like(rate)
+    dt = 2 * math.pi / _omega1(sc) / 20
+    opts = SimulationOptions(dt=dt, duration=4 * dt)
+    mo = simulate(sc, step(torch.zeros_like(u), u, 0.0), opts, theta0=rest, rate0=rate)
+    assert mo.status[1, -1] == MotionStatus.FAILED and torch.equal(mo.theta[1, -1], rest[1])
+    assert (mo.status[[0, 2], -1] == MotionStatus.OK).all() and bool(torch.isfinite(mo.theta).all())
+
+
+def test_batch_composition_never_changes_a_sample() -> None:
+    sc = SCENES["epm_gravity"]
+    w1 = _omega1(sc)
+    u = _actuation(sc, 3, seed=5)
+    lower, upper = sc.bounds
+    start = torch.as_tensor(0.5 * (lower + upper))
+    opts = SimulationOptions(dt=2 * math.pi / w1 / 20, duration=6 * 2 * math.pi / w1 / 20)
+    damp = Damping.from_ratio(0.1, w1 / (2 * math.pi), drag=1e-3)
+
+    def run(rows: list[int]) -> object:
+        return simulate(sc, ramp(start, u[rows], 0.0, opts.duration), opts, damp)
+
+    batch = run([0, 1, 2])
+    for order in ([1], [2, 0]):
+        part = run(order)
+        for j, i in enumerate(order):
+            for f in ("theta", "rate", "iterations", "status", "energy"):
+                assert torch.equal(getattr(part, f)[j], getattr(batch, f)[i]), (order, f)
+
+
+def test_undamped_small_vibration_keeps_its_energy() -> None:
+    """Released from the static deflection of a small oblique tip force (α = 10⁻³, bending about two axes),
+    undamped, 200 steps at 50 per first period: the midpoint rule conserves the quadratic energy of the
+    linear regime to the Newton tolerance."""
+    sc = Scene(_robot(), [], [TipForce()], name="rod_tip").with_robot(n_joints=10)
+    w1 = _omega1(sc)
+    p = 1e-3 * sc.robot.nominal_EI / L**2
+    th0 = sc.solve([p, 0.6 * p, 0.0]).theta
+    dt = 2 * math.pi / w1 / 50
+    mo = simulate(
+        sc, step([0.0] * 3, [0.0] * 3, 0.0), SimulationOptions(dt=dt, duration=200 * dt, backend="fused"),
+        theta0=th0,
+    )  # fmt: skip
+    e = mo.energy[0]
+    assert float(mo.kinetic[0].max()) > 0.5 * float(e[0])
+    assert float((e - e[0]).abs().max() / e[0]) < 1e-8
+    assert (mo.status == MotionStatus.OK).all()
+
+
+def test_backend_selection() -> None:
+    sc = SCENES["mag3_spatial"]
+    opts = SimulationOptions()
+    assert fused_spatial.selected(sc, opts) and fused_spatial.selected(sc.with_robot(n_joints=200), opts)
+    assert not fused_spatial.selected(sc, SimulationOptions(dtype=torch.float32))
+    assert not fused_spatial.selected(sc, SimulationOptions(backend="torch"))
+    disks = Scene(_robot(), [], [Tendon(8e-4, routing="disks", disks=4)])
+    assert not fused_spatial.selected(disks, opts)
+    with pytest.raises(ValueError, match="disks"):
+        simulate(disks, step([0.0], [0.01], 0.0), SimulationOptions(dt=1e-3, duration=1e-3, backend="fused"))
