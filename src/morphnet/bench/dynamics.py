@@ -13,8 +13,9 @@
 * Throughput: sample-steps per second at ``N = throughput_joints``, float64, one thread, planar and spatial,
   for a batch of tip-force steps up to ``α = 2`` on the rod and of field steps on ``planar_scene`` and
   ``spatial_scene`` (the shipped three-magnet scenes with masses), Kelvin–Voigt damped, and the Newton
-  iterations per step: the torch path, and on the planar scenes the fused kernel
-  (:mod:`morphnet.dynamics.fused`) side by side in the same run, with its ratio against the torch path.
+  iterations per step: the torch path and the fused kernel (:mod:`morphnet.dynamics.fused` on the planar
+  scenes, :mod:`morphnet.dynamics.fused_spatial` on the spatial ones) side by side in the same run, with
+  its ratio against the torch path.
 """
 
 from __future__ import annotations
@@ -229,13 +230,13 @@ def _steps(scene: Scene, b: int) -> torch.Tensor:
 
 def throughput(conf: DynamicsBenchConfig, echo: Echo) -> list[dict[str, Any]]:
     """Sample-steps per second of damped actuation steps from rest (tip forces up to ``α = 2`` on the rod,
-    field steps on the magnet scenes), per batch: the torch path, and for planar scenes the fused kernel in
-    the same run (its ratio against the torch path). Wall time and the process's CPU time (one thread)."""
+    field steps on the magnet scenes), per batch: the torch path and the fused kernel in the same run (its
+    ratio against the torch path). Wall time and the process's CPU time (one thread)."""
     rows = []
     for label, scene, batches in _cases(conf):
         w1 = _omega1(scene)
         dt = 2 * math.pi / w1 / 40
-        backends = ("torch", "fused") if scene.planar else ("torch",)
+        backends = ("torch", "fused")
         for b in batches:
             after = _steps(scene, b)
             rest = torch.zeros(b, scene.n_joints, scene.dof, dtype=torch.float64)

@@ -17,7 +17,9 @@ does not converge (iterations, an indefinite matrix or a non-finite value) is re
 those fail too the sample is flagged :attr:`MotionStatus.FAILED` and frozen while the others go on.
 
 Planar scenes on the CPU run by default in the fused kernel of :mod:`morphnet.dynamics.fused` (the same
-residual with the exact Newton matrix, one compiled loop per sample; :attr:`SimulationOptions.backend`).
+residual with the exact Newton matrix, one compiled loop per sample), spatial ones in that of
+:mod:`morphnet.dynamics.fused_spatial` (this algorithm, compiled; :attr:`SimulationOptions.backend`). Each
+sample iterates on its own, so its motion never depends on the batch.
 """
 
 from __future__ import annotations
@@ -127,10 +129,11 @@ class SimulationOptions:
             method, each further iteration a gradient and a solve only).
         strategies: Morse strategies labelled at every kept sample (:func:`morphnet.morphology.describe`).
         dtype, device: working precision and device.
-        backend: ``"torch"`` (the batched reference path), ``"fused"`` (the per-sample compiled kernel of
-            :mod:`morphnet.dynamics.fused`: planar scenes the statics kernel covers, CPU) or ``"auto"``: fused
-            for CPU float64 simulations of a covered scene up to
-            :data:`~morphnet.dynamics.fused.JOINTS_MAX` joints when numba is importable, else torch.
+        backend: ``"torch"`` (the batched reference path), ``"fused"`` (the per-sample compiled kernels of
+            :mod:`morphnet.dynamics.fused` and :mod:`morphnet.dynamics.fused_spatial`: the scenes the statics
+            kernels cover, CPU) or ``"auto"``: fused for CPU float64 simulations of a covered scene (planar
+            with an EPM: up to :data:`~morphnet.dynamics.fused.JOINTS_MAX` joints) when numba is importable,
+            else torch.
     """
 
     dt: float = 1e-3
@@ -291,7 +294,8 @@ class _Stepper:
     def step(
         self, theta: Tensor, rate: Tensor, accel: Tensor, t: Tensor, h: Tensor, index: Tensor
     ) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
-        """One midpoint step of samples ``index``: ``(θ_{n+1}, θ̇_{n+1}, θ̈_m, converged, iterations)``."""
+        """One midpoint step of samples ``index``: ``(θ_{n+1}, θ̇_{n+1}, θ̈, converged, iterations)`` with
+        ``θ̈ = (θ̇_{n+1} − θ̇_n)/h`` the step's mean acceleration."""
         scene, opts = self.scene, self.opts
         b = theta.shape[0]
         flat = (b, -1)
