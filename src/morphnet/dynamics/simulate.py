@@ -348,10 +348,10 @@ class _Stepper:
     ) -> tuple[Tensor, Tensor, Tensor]:
         """Kinetic, elastic and load energies ``(b,)`` (units of the scene's energy scale)."""
         u = self.scene.internal_actuation(self.actuation(t, index))
-        total = self.scene.evaluate(theta, u, order=0)[0]
+        pose = self.chain.pose(theta)
+        total = self.scene.evaluate(theta, u, order=0, pose=pose)[0]
         x = theta.reshape(theta.shape[0], -1) - self.rest
         elastic = 0.5 * (self.stiffness * x * x).sum(-1)
-        pose = self.chain.pose(theta)
         mo = motion(self.chain, pose, self.el, rate, torch.zeros_like(rate))
         return kinetic_energy(pose, self.el, mo), elastic, total - elastic
 
