@@ -18,9 +18,11 @@ midpoint residual, the predictor ``θ_n + hθ̇_n + ½h²θ̈``, Newton with the
 step redone as two half steps and then flagged ``FAILED``. The matrix is semiseparable: the mass and drag
 generators of :func:`~morphnet.dynamics.inertia.generators` (``G_j = [Z_j; [q_j]× Z_j]``, rank 6), whose
 leading rows are the loads' ``G_j = Z_j`` (or, with dipoles, all six), share their row generators with the
-Hessian's, so the column generators add; it is solved by the statics' tip-to-base elimination with 3 × 3
-pivots (:func:`morphnet.physics.fused_spatial.solve_structured`, O(N)), whose positive definiteness is the
-matrix's. Motions equal the torch path's to the Newton tolerance (the same iterates, up to rounding).
+Hessian's, so the column generators add; it is factored by the statics' tip-to-base elimination with 3 × 3
+pivots (:func:`morphnet.physics.fused_spatial.factor_structured`, O(N), whose positive definiteness is the
+matrix's) when it is rebuilt, and each iteration solves with the factors
+(:func:`~morphnet.physics.fused_spatial.solve_factored`). Motions equal the torch path's to the Newton
+tolerance (the same iterates, up to rounding).
 
 Scope: the spatial scenes :func:`morphnet.physics.fused_spatial.supports` covers (uniform fields, tip
 forces, gravity, parallel tendons, point dipoles at any ``N``: no dense factorisation), CPU; ``auto`` also
@@ -42,7 +44,8 @@ from morphnet.physics import fused_spatial as statics
 from morphnet.physics.fused import available
 from morphnet.physics.fused_spatial import dense_hessian as _dense_hessian
 from morphnet.physics.fused_spatial import evaluate_loads as _evaluate
-from morphnet.physics.fused_spatial import solve_structured as _solve
+from morphnet.physics.fused_spatial import factor_structured as _factor
+from morphnet.physics.fused_spatial import solve_factored as _solve_factored
 from morphnet.physics.fused_spatial import workspace as _workspace
 from morphnet.physics.so3 import SERIES_BELOW
 from morphnet.util.jit import jit as _jit
@@ -357,15 +360,15 @@ def _step(th, v, a, ui, h, geo, el, kv, damped, tol, max_iter, refresh, ws, nws,
     for kk in range(max_iter):
         fresh = kk % refresh == 0
         _residual(th, v, x, ui, h, 2 if fresh else 1, geo, el, kv, damped, ws, iw, sv)
+        it += 1
         if fresh:
             _matrix(ca, cv, el, damped, kv, geo, ws, iw, nws)
+            if not _factor(0.0, k, nws):
+                break
         res = sv[3]
         for i in range(n):
             rhs[i] = -2.0 * res[i]
-        pd = _solve(rhs, 0.0, k, nws, z, True)
-        it += 1
-        if not pd:
-            break
+        _solve_factored(rhs, nws, z)
         big = 0.0
         ok = True
         for i in range(n):

@@ -187,6 +187,8 @@ def _workspace(nj, n_p, n_v, n_d):
         np.empty((3, r)),  # 33: general sweep E
         np.empty(r),  # 34: general sweep π
         np.empty((4, 3, 3)),  # 35: 3 × 3 scratch
+        np.empty((nj, 3, r)),  # 36: general sweep E_i
+        np.empty((nj, 6)),  # 37: general sweep pivot inverses (00, 01, 02, 11, 12, 22)
     )
 
 
@@ -766,12 +768,24 @@ def _inverse3(s00, s10, s20, s11, s21, s22):
 
 @_jit
 def _sweep(rhs, shift, k, ws, x, want):
-    """The elimination for generators of any rank ``r`` (the dipoles' ``r = 6``), in loops."""
-    hd, hg, hf, ys, qs = ws[12], ws[13], ws[14], ws[20], ws[21]
-    mm, cc, gtm, e, pi, piv = ws[30], ws[31], ws[32], ws[33], ws[34], ws[35][0]
+    """The elimination for generators of any rank ``r`` (the dipoles' ``r = 6``), in loops: the
+    factorisation (:func:`_factor`), then, ``want``, the solve (:func:`_solve_factored`)."""
+    if not _factor(shift, k, ws):
+        return False
+    if want:
+        _solve_factored(rhs, ws, x)
+    return True
+
+
+@_jit
+def _factor(shift, k, ws):
+    """The tip-to-base elimination of ``H + shift K`` (generators of any rank ``r``): per joint the pivot
+    inverse (ws[37]), ``E_i`` (ws[36]) and ``Q_i`` (ws[21]); False at the first pivot that is not positive
+    definite."""
+    hd, hg, hf, qs, es, vs = ws[12], ws[13], ws[14], ws[21], ws[36], ws[37]
+    mm, gtm, piv = ws[30], ws[32], ws[35][0]
     nj, nr = hg.shape[0], hg.shape[1]
     mm[:] = 0.0
-    cc[:] = 0.0
     for i in range(nj - 1, -1, -1):
         g = hg[i]
         fo = hf[i]
@@ -798,6 +812,9 @@ def _sweep(rhs, shift, k, ws, x, want):
         )
         if not ok:
             return False
+        v = vs[i]
+        v[0], v[1], v[2], v[3], v[4], v[5] = v00, v01, v02, v11, v12, v22
+        e = es[i]
         for d in range(3):
             for r in range(nr):
                 e[d, r] = fo[r, d] + gtm[d, r]
@@ -809,20 +826,37 @@ def _sweep(rhs, shift, k, ws, x, want):
         for r in range(nr):
             for r2 in range(nr):
                 mm[r, r2] -= e[0, r] * q[0, r2] + e[1, r] * q[1, r2] + e[2, r] * q[2, r2]
-        if want:
-            zs = ws[35][1, 0]
-            for d in range(3):
-                acc = rhs[3 * i + d]
-                for a in range(nr):
-                    acc -= g[a, d] * cc[a]
-                zs[d] = acc
-            ys[i, 0] = v00 * zs[0] + v01 * zs[1] + v02 * zs[2]
-            ys[i, 1] = v01 * zs[0] + v11 * zs[1] + v12 * zs[2]
-            ys[i, 2] = v02 * zs[0] + v12 * zs[1] + v22 * zs[2]
-            for r in range(nr):
-                cc[r] += e[0, r] * ys[i, 0] + e[1, r] * ys[i, 1] + e[2, r] * ys[i, 2]
-    if not want:
-        return True
+    return True
+
+
+@_jit
+def _solve_factored(rhs, ws, x):
+    """``x = (H + shift K)⁻¹ rhs`` from the factors of the last :func:`_factor`: from the tip
+    ``y_i = V_i (rhs_i − G_iᵀ c)``, ``c += E_iᵀ y_i``; then from the base ``x_i = y_i − Q_i π``,
+    ``π += G_i x_i``."""
+    hg, ys, qs, es, vs = ws[13], ws[20], ws[21], ws[36], ws[37]
+    cc, pi = ws[31], ws[34]
+    nj, nr = hg.shape[0], hg.shape[1]
+    cc[:] = 0.0
+    for i in range(nj - 1, -1, -1):
+        g = hg[i]
+        e = es[i]
+        v = vs[i]
+        z0 = rhs[3 * i]
+        z1 = rhs[3 * i + 1]
+        z2 = rhs[3 * i + 2]
+        for a in range(nr):
+            z0 -= g[a, 0] * cc[a]
+            z1 -= g[a, 1] * cc[a]
+            z2 -= g[a, 2] * cc[a]
+        y0 = v[0] * z0 + v[1] * z1 + v[2] * z2
+        y1 = v[1] * z0 + v[3] * z1 + v[4] * z2
+        y2 = v[2] * z0 + v[4] * z1 + v[5] * z2
+        ys[i, 0] = y0
+        ys[i, 1] = y1
+        ys[i, 2] = y2
+        for r in range(nr):
+            cc[r] += e[0, r] * y0 + e[1, r] * y1 + e[2, r] * y2
     pi[:] = 0.0
     for i in range(nj):
         q = qs[i]
@@ -834,7 +868,6 @@ def _sweep(rhs, shift, k, ws, x, want):
             x[3 * i + d] = acc
         for a in range(nr):
             pi[a] += g[a, 0] * x[3 * i] + g[a, 1] * x[3 * i + 1] + g[a, 2] * x[3 * i + 2]
-    return True
 
 
 @_jit
@@ -1483,5 +1516,6 @@ def evaluate_fused(scene: Scene, theta: torch.Tensor, u_internal: torch.Tensor) 
 model = _model
 workspace = _workspace
 evaluate_loads = _evaluate
-solve_structured = _solve_shifted
 dense_hessian = _dense_hessian
+factor_structured = _factor
+solve_factored = _solve_factored
