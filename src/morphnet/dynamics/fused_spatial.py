@@ -81,7 +81,7 @@ def _elements(el: Lumped) -> tuple[np.ndarray, ...]:
 def _scratch(nj, n_e, n_p, n_v, n_d):
     """Scratch arrays of one sample: the loads' workspace, the Newton matrix's (rank-6 generators), the
     inertia's (per link ``(N + 1, 3)``: ω, α, base velocity and acceleration, moment and force; element
-    positions ``(n_e, 3)``; per link ``S0, S1, A``; 3 × 3 scratch) and the state vectors ``(8, 3N)``."""
+    positions ``(n_e, 3)``; per link ``S0, S1, A``; 3 × 3 scratch) and the state vectors ``(6, 3N)``."""
     ws = _workspace(nj, n_p, n_v, n_d)
     nws = _workspace(nj, 0, 0, 1)
     iw = (
@@ -90,9 +90,9 @@ def _scratch(nj, n_e, n_p, n_v, n_d):
         np.empty(nj + 1),
         np.empty((nj + 1, 3)),
         np.empty((nj + 1, 3, 3)),
-        np.empty((6, 3, 3)),
+        np.empty((7, 3, 3)),
     )
-    sv = np.empty((8, 3 * nj))
+    sv = np.empty((6, 3 * nj))
     return ws, nws, iw, sv
 
 
@@ -288,9 +288,9 @@ def _matrix(ca, cv, el, damped, kv, geo, ws, iw, nws):
                 am[lk, a, b] += we * ((yy if a == b else 0.0) - yv[a] * yv[b])
     qx, sx, top, bot, wm = tmp[0], tmp[1], tmp[2], tmp[3], tmp[4]
     big_s0 = 0.0
-    b1 = np.zeros(3)
-    ba = tmp[5]
+    ba, b1 = tmp[5], tmp[6, 0]
     ba[:] = 0.0
+    b1[:] = 0.0
     for j in range(nj, 0, -1):
         big_s0 += s0[j]
         for a in range(3):
