@@ -133,9 +133,9 @@ def test_fused_trajectories_equal_the_torch_path(name: str, drag: float) -> None
     assert float(b.kinetic[:, -1].min()) > 0 and float(b.theta.abs().max()) > 0.05
 
 
-def test_an_overflowing_start_is_flagged_failed_and_frozen() -> None:
+def test_a_non_finite_start_is_flagged_failed_and_frozen() -> None:
     """A start rate of 1e200 rad/s overflows the first step's kinematics: the sample is flagged FAILED and
-    stays at its (finite) start while the others go on."""
+    stays at its (finite) start while the others go on; so does a NaN start."""
     sc = SCENES["rod_tip"]
     u = _actuation(sc, 3)
     rate = torch.zeros(3, N, 3, dtype=torch.float64)
@@ -146,6 +146,15 @@ def test_an_overflowing_start_is_flagged_failed_and_frozen() -> None:
     mo = simulate(sc, step(torch.zeros_like(u), u, 0.0), opts, theta0=rest, rate0=rate)
     assert mo.status[1, -1] == MotionStatus.FAILED and torch.equal(mo.theta[1, -1], rest[1])
     assert (mo.status[[0, 2], -1] == MotionStatus.OK).all() and bool(torch.isfinite(mo.theta).all())
+    # a NaN start (which simulate refuses) given to the kernel directly: flagged, the others unchanged
+    st = _Stepper(sc, step(torch.zeros_like(u), u, 0.0), opts, Damping())
+    start = rest.clone()
+    start[1, 0, 1] = math.nan
+    still = torch.zeros_like(rest)
+    out = fused_spatial.run_fused(sc, opts, st.elements, st.kv, st.actuation, start, still, None)
+    assert out["status"][:, -1].tolist() == [MotionStatus.OK, MotionStatus.FAILED, MotionStatus.OK]
+    assert out["done"][1, -1] == 0 and np.isnan(out["theta"][1]).any()
+    assert np.array_equal(out["theta"][[0, 2], -1], mo.theta[[0, 2], -1].reshape(2, -1).numpy())
 
 
 def test_batch_composition_never_changes_a_sample() -> None:
