@@ -17,7 +17,9 @@ does not converge (iterations, an indefinite matrix or a non-finite value) is re
 those fail too the sample is flagged :attr:`MotionStatus.FAILED` and frozen while the others go on.
 
 Planar scenes on the CPU run by default in the fused kernel of :mod:`morphnet.dynamics.fused` (the same
-residual with the exact Newton matrix, one compiled loop per sample; :attr:`SimulationOptions.backend`).
+residual with the exact Newton matrix, one compiled loop per sample), spatial ones in that of
+:mod:`morphnet.dynamics.fused_spatial` (this algorithm, compiled; :attr:`SimulationOptions.backend`). Each
+sample iterates on its own, so its motion never depends on the batch.
 """
 
 from __future__ import annotations
@@ -32,7 +34,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from morphnet.dynamics import fused
+from morphnet.dynamics import fused, fused_spatial
 from morphnet.dynamics.actuation import Profile
 from morphnet.dynamics.inertia import Lumped, generators, inertial_force, kinetic_energy, lumped, motion
 from morphnet.physics.hessian import (
@@ -127,10 +129,11 @@ class SimulationOptions:
             method, each further iteration a gradient and a solve only).
         strategies: Morse strategies labelled at every kept sample (:func:`morphnet.morphology.describe`).
         dtype, device: working precision and device.
-        backend: ``"torch"`` (the batched reference path), ``"fused"`` (the per-sample compiled kernel of
-            :mod:`morphnet.dynamics.fused`: planar scenes the statics kernel covers, CPU) or ``"auto"``: fused
-            for CPU float64 simulations of a covered scene up to
-            :data:`~morphnet.dynamics.fused.JOINTS_MAX` joints when numba is importable, else torch.
+        backend: ``"torch"`` (the batched reference path), ``"fused"`` (the per-sample compiled kernels of
+            :mod:`morphnet.dynamics.fused` and :mod:`morphnet.dynamics.fused_spatial`: the scenes the statics
+            kernels cover, CPU) or ``"auto"``: fused for CPU float64 simulations of a covered scene (planar
+            with an EPM: up to :data:`~morphnet.dynamics.fused.JOINTS_MAX` joints) when numba is importable,
+            else torch.
     """
 
     dt: float = 1e-3
@@ -291,7 +294,8 @@ class _Stepper:
     def step(
         self, theta: Tensor, rate: Tensor, accel: Tensor, t: Tensor, h: Tensor, index: Tensor
     ) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
-        """One midpoint step of samples ``index``: ``(θ_{n+1}, θ̇_{n+1}, θ̈_m, converged, iterations)``."""
+        """One midpoint step of samples ``index``: ``(θ_{n+1}, θ̇_{n+1}, θ̈, converged, iterations)`` with
+        ``θ̈ = (θ̇_{n+1} − θ̇_n)/h`` the step's mean acceleration."""
         scene, opts = self.scene, self.opts
         b = theta.shape[0]
         flat = (b, -1)
@@ -300,8 +304,8 @@ class _Stepper:
         x = theta + hb * rate + 0.5 * hb * hb * accel
         ca, cv = 4.0 / (h * h), 2.0 / h
         converged = torch.zeros(b, dtype=torch.bool, device=theta.device)
+        stopped = converged.clone()  # converged or failed: each sample iterates on its own
         iterations = torch.zeros(b, dtype=torch.int64, device=theta.device)
-        acc = accel
         op: Any = None
         last = torch.zeros_like(h)  # the previous correction's size
         for k in range(opts.max_iter):
@@ -325,32 +329,29 @@ class _Stepper:
                 delta, pd = op.solve_shifted(-2.0 * residual, zero, torch.ones_like(self.stiffness))
             delta = delta.reshape(theta.shape)
             ok = pd & torch.isfinite(delta).all(-1).all(-1)
-            active = ~converged
+            active = ~stopped
             x = torch.where((active & ok)[:, None, None], x + delta, x)
             iterations = iterations + active.long()
             size = delta.abs().amax((-1, -2))
             rho = torch.where(last > 0, size / torch.where(last > 0, last, 1.0), 1.0)
             small = (size < opts.tol) | ((rho < 1) & (rho * size < opts.tol * (1 - rho)))
             last = size
-            failed = active & ~ok
             converged = converged | (active & ok & small)
-            if bool(failed.any()):
-                converged = converged & ~failed
-                break
-            if bool(converged.all()):
+            stopped = stopped | converged | (active & ~ok)
+            if bool(stopped.all()):
                 break
         vel = (x - theta) / hb
-        return x, 2.0 * vel - rate, acc, converged, iterations
+        return x, 2.0 * vel - rate, 2.0 * (vel - rate) / hb, converged, iterations
 
     def energies(
         self, theta: Tensor, rate: Tensor, t: Tensor, index: Tensor
     ) -> tuple[Tensor, Tensor, Tensor]:
         """Kinetic, elastic and load energies ``(b,)`` (units of the scene's energy scale)."""
         u = self.scene.internal_actuation(self.actuation(t, index))
-        total = self.scene.evaluate(theta, u, order=0)[0]
+        pose = self.chain.pose(theta)
+        total = self.scene.evaluate(theta, u, order=0, pose=pose)[0]
         x = theta.reshape(theta.shape[0], -1) - self.rest
         elastic = 0.5 * (self.stiffness * x * x).sum(-1)
-        pose = self.chain.pose(theta)
         mo = motion(self.chain, pose, self.el, rate, torch.zeros_like(rate))
         return kinetic_energy(pose, self.el, mo), elastic, total - elastic
 
@@ -451,7 +452,7 @@ def simulate(
             )
         )
 
-    if fused.selected(scene, opts):
+    if _kernel(scene).selected(scene, opts):
         return _assemble(scene, _fused_columns(stepper, theta, rate, progress), opts)
     record(0.0)
     h_full = float(opts.dt)
@@ -490,11 +491,16 @@ def simulate(
     return _assemble(scene, [torch.stack(cols[0])] + [torch.stack(c, 1) for c in cols[1:]], opts)
 
 
+def _kernel(scene: Scene) -> Any:
+    """The fused kernel's module for ``scene``'s chain: planar or spatial."""
+    return fused if scene.planar else fused_spatial
+
+
 def _fused_columns(stepper: _Stepper, theta: Tensor, rate: Tensor, progress: Any) -> list[Tensor]:
     """The kept columns of :func:`_assemble` from the fused kernel's trajectory (energies and actuations of
     every kept state at once, batched in torch)."""
     opts = stepper.opts
-    out = fused.run_fused(
+    out = _kernel(stepper.scene).run_fused(
         stepper.scene, opts, stepper.elements, stepper.kv, stepper.actuation, theta, rate, progress
     )
     b, n, d = theta.shape
