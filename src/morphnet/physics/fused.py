@@ -846,6 +846,33 @@ def _sturm_min(s, k):
 
 
 @_jit
+def settle(theta, ui, converged, failed, geo, dense, ws, stab_tol):
+    """The status rule at the end of a solve: ``(status, energy, λ_min)`` of the state ``theta`` at ``ui``
+    (:class:`morphnet.physics.equilibrium.Status` codes: 0 converged and stable, 1 converged, not stable,
+    2 not converged, 3 failed or not finite). Leaves the state's order-2 evaluation in ``ws``."""
+    k = geo[1]
+    n = k.shape[0]
+    energy = _evaluate(theta, ui, 2, geo, dense, ws)
+    finite = _finite(energy, n, 2, dense, ws)
+    lmin = math.nan
+    if finite:
+        lmin = _scaled_min_eigenvalue(k, dense, ws)
+    stable = finite and lmin > stab_tol
+    for i in range(n):
+        if not math.isfinite(theta[i]):
+            finite = False
+    if failed or not finite:
+        status = 3
+    elif converged and stable:
+        status = 0
+    elif converged:
+        status = 1
+    else:
+        status = 2
+    return status, energy, lmin
+
+
+@_jit
 def _solve_batch(
     geo,
     dense,
@@ -1006,23 +1033,7 @@ def _solve_batch(
             iters += it
             converged = conv
             failed = fl
-        energy = _evaluate(theta, ui, 2, geo, dense, ws)
-        finite = _finite(energy, n, 2, dense, ws)
-        lmin = math.nan
-        if finite:
-            lmin = _scaled_min_eigenvalue(k, dense, ws)
-        stable = finite and lmin > stab_tol
-        for i in range(n):
-            if not math.isfinite(theta[i]):
-                finite = False
-        if failed or not finite:
-            status = 3
-        elif converged and stable:
-            status = 0
-        elif converged:
-            status = 1
-        else:
-            status = 2
+        status, energy, lmin = settle(theta, ui, converged, failed, geo, dense, ws, stab_tol)
         r2 = 0.0
         for i in range(n):
             r2 += ws[9][i] * ws[9][i]
@@ -1233,8 +1244,10 @@ def lowest_fused(
 
 
 # --------------------------------------------------------------------------------------------- shared
-# The kernels that the fused dynamics (morphnet.dynamics.fused) builds on: the loads' evaluation, its
-# workspace and dense Hessian.
+# The kernels that the fused dynamics (morphnet.dynamics.fused) and the fused fit (morphnet.sensing.fused)
+# build on: the loads' evaluation, its workspace, dense Hessian and structured solve, damped Newton.
 workspace = _workspace
 evaluate_loads = _evaluate
 dense_hessian = _dense_hessian
+solve_shifted = _solve_shifted
+newton = _newton

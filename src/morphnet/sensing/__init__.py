@@ -52,12 +52,14 @@ from morphnet.physics.linalg import spd_solve
 from morphnet.physics.loads.tip import TipForce
 from morphnet.physics.scene import Scene
 from morphnet.physics.sensitivity import forward_sensitivity, output_jacobian
+from morphnet.sensing import fused
 from morphnet.util.options import from_mapping
 
 if TYPE_CHECKING:
     from morphnet.learning.surrogate import Prediction, Surrogate
 
 __all__ = [
+    "BACKENDS",
     "CHI2_WARNING",
     "MEASURE_FORMAT",
     "FitOptions",
@@ -77,6 +79,8 @@ __all__ = [
 ]
 
 MEASURE_FORMAT = "morphnet-measure"
+BACKENDS = ("auto", "torch", "fused")
+"""Execution paths of :func:`fit` (:attr:`FitOptions.backend`)."""
 CHI2_WARNING = 10.0
 """χ²/dof above which a fit is reported implausible: the points are ~3× farther from the model than the noise
 says (another unit, frame or column order, too small a σ, or an unmodelled load)."""
@@ -120,6 +124,10 @@ class FitOptions:
     """Or when the accepted step is below this (scaled actuation units)."""
     damping: float = 1e-3
     """Initial Levenberg–Marquardt factor."""
+    backend: str = "auto"
+    """``"torch"`` (the batched reference path), ``"fused"`` (the per-pair compiled kernel of
+    :mod:`morphnet.sensing.fused`: planar scenes without a point-dipole field) or ``"auto"``: fused where it
+    covers the scene and numba imports, else torch."""
 
     @classmethod
     def from_mapping(cls, data: dict[str, Any], where: str = "fit") -> FitOptions:
@@ -130,6 +138,8 @@ class FitOptions:
         for name in ("starts", "pool", "pool_points", "max_iter"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)!r}")
+        if self.backend not in BACKENDS:
+            raise ValueError(f"backend must be one of {BACKENDS}, got {self.backend!r}")
         if self.starts > self.pool:
             raise ValueError(f"starts ({self.starts}) must not exceed pool ({self.pool})")
         for name in ("ftol", "xtol", "damping"):
@@ -340,6 +350,24 @@ def _linearise(
     return _chi2(proj, weight), normal, gradient, proj, jac[:, -1]
 
 
+def _torch_linearisation(
+    model: Scene, fs: FeasibleSet, x: Tensor, theta: Tensor, q: Tensor, weight: Tensor
+) -> tuple[Tensor, ...]:
+    """:func:`_linearise` as the result needs it: χ², ``JᵀWJ``, ``JᵀWr``, the points' ``interior`` flags,
+    ``residual`` and ``arclength``, the tip's Jacobian."""
+    chi2, normal, gradient, proj, tip_jac = _linearise(model, fs, x, theta, q, weight)
+    return chi2, normal, gradient, proj.interior, proj.residual, proj.arclength, tip_jac
+
+
+def _fused_linearisation(
+    kernel: fused.FusedFit, x: Tensor, theta: Tensor, q: Tensor, weight: Tensor
+) -> tuple[Tensor, ...]:
+    """:func:`_torch_linearisation` from the compiled kernel."""
+    lin = fused.linearise(kernel, x, theta, q, weight)
+    interior = (lin.alpha > 0) & (lin.alpha < 1)
+    return lin.chi2, lin.normal, lin.gradient, interior, lin.residual, lin.arclength, lin.tip
+
+
 def _step(state: _State, fs: FeasibleSet) -> Tensor:
     """Levenberg–Marquardt step on the free subspace of the admissible set (scaled units)."""
     proj = fs.free_projector(state.x, -state.gradient)
@@ -361,7 +389,6 @@ def _iterate(
     status = torch.full((p,), int(FitStatus.MAX_ITER), dtype=torch.long)
     iterations = torch.zeros(p, dtype=torch.long)
     active = torch.ones(p, dtype=torch.bool)
-    track = SolverOptions(method="direct", max_iter=50)
     for _ in range(opts.max_iter):
         idx = active.nonzero()[:, 0]
         if idx.numel() == 0:
@@ -378,7 +405,7 @@ def _iterate(
         dx = _step(sub, fsi)
         xt = fsi.project(sub.x + torch.nan_to_num(dx))
         moved = (xt - sub.x).abs().amax(-1)
-        eq = model.solve(fsi.to_u(xt), theta0=sub.theta, options=track)
+        eq = model.solve(fsi.to_u(xt), theta0=sub.theta, options=_TRACK)
         iterations[idx] += 1
         ok = eq.converged & eq.stable
         trial = torch.where(ok, _chi2(_project(q[idx], eq.positions), weight[idx]), math.inf)
@@ -405,6 +432,20 @@ def _iterate(
     return status, iterations
 
 
+_TRACK = SolverOptions(method="direct", max_iter=50)
+"""The warm solves of the trial actuations (each fit follows its branch from the previous iterate)."""
+
+
+def _uses_kernel(model: Scene, opts: FitOptions) -> bool:
+    """Whether :attr:`FitOptions.backend` selects the compiled kernel for the fitted scene ``model``."""
+    if opts.backend == "torch":
+        return False
+    reason = fused.supports(model)
+    if opts.backend == "fused" and reason is not None:
+        raise ValueError(f"backend='fused' does not cover this fit: {reason}")
+    return reason is None and fused.available()
+
+
 # -------------------------------------------------------------------------------------------- input
 
 
@@ -424,14 +465,21 @@ def _inputs(points: Any, sigma: Any, mask: Any) -> tuple[Tensor, Tensor]:
 
 
 def _rank_pool(
-    pool: Pool, q: Tensor, weight: Tensor, n_points: int, starts: int, shortlist: int = 16
+    pool: Pool,
+    q: Tensor,
+    weight: Tensor,
+    n_points: int,
+    starts: int,
+    shortlist: int = 16,
+    kernel: bool = False,
 ) -> Tensor:
     """Indices ``(B, starts)`` of the pool shapes closest to every measurement: the weighted sum of squared
     distances of ``n_points`` evenly spread valid points to the shape's centreline.
 
     Two stages: the distances of every other point to every other link end point of each shape (one
     matrix product over the whole pool) pick a shortlist, whose exact point-to-segment distances
-    (:func:`_segment_distances`) of all ``n_points`` rank the starts.
+    (:func:`_segment_distances`) of all ``n_points`` rank the starts; ``kernel``: both stages compiled
+    (:func:`morphnet.sensing.fused.rank`).
     """
     b, k = weight.shape
     order = torch.argsort((weight == 0).to(torch.int8), dim=1, stable=True)
@@ -439,10 +487,12 @@ def _rank_pool(
     frac = torch.linspace(0, 1, min(n_points, k), dtype=torch.float64)
     sel = order.gather(1, torch.round(frac[None] * (n[:, None] - 1)).long())
     qs, ws = q.gather(1, sel[..., None].expand(-1, -1, 3)), weight.gather(1, sel)
+    if kernel:
+        return fused.rank(qs, ws, pool.positions, shortlist, starts)
     n_pool, n_nodes = pool.positions.shape[:2]
     sparse = torch.cat([pool.positions[:, ::2], pool.positions[:, -1:]], 1)
     nodes = sparse.reshape(-1, 3)
-    short = min(shortlist, n_pool)
+    short = min(max(shortlist, starts), n_pool)
     coarse = []
     for r0 in range(0, b, 64):
         qc, wc = qs[r0 : r0 + 64, ::2], ws[r0 : r0 + 64, ::2]
@@ -507,29 +557,33 @@ def fit(
         raise ValueError(f"pool: built for {pool.x.shape[1]} parameters, the fit has {model.actuation_dim}")
     if pool.x.shape[0] < opts.starts:
         raise ValueError(f"pool: {pool.x.shape[0]} stable start(s), fewer than starts={opts.starts}")
-    start = _rank_pool(pool, q, weight, opts.pool_points, opts.starts).reshape(-1)  # (B·S,)
+    kernel = _uses_kernel(model, opts)
+    start = _rank_pool(pool, q, weight, opts.pool_points, opts.starts, kernel=kernel).reshape(-1)  # (B·S,)
     owner = torch.arange(b).repeat_interleave(opts.starts)
     fs = fs_one.select(torch.zeros(owner.numel(), dtype=torch.long))
     x0, th0 = pool.x[start].clone(), pool.theta[start].clone()
-    qp, wp = q[owner], weight[owner]
-    chi2, normal, gradient, _, _ = _linearise(model, fs, x0, th0, qp, wp)
-    state = _State(x0, th0, chi2, normal, gradient, torch.full_like(chi2, opts.damping))
-    status, iterations = _iterate(model, fs, qp, wp, state, opts)
+    if kernel:
+        compiled = fused.FusedFit.build(model, fs_one, _TRACK)
+        codes = (int(FitStatus.CONVERGED), int(FitStatus.MAX_ITER), int(FitStatus.STALLED))
+        x, theta, chi2, status, iterations = fused.run(
+            compiled, q, weight, owner, x0, th0, (opts.damping, opts.ftol, opts.xtol), opts.max_iter, codes
+        )
+    else:
+        qp, wp = q[owner], weight[owner]
+        chi2, normal, gradient, _, _ = _linearise(model, fs, x0, th0, qp, wp)
+        state = _State(x0, th0, chi2, normal, gradient, torch.full_like(chi2, opts.damping))
+        status, iterations = _iterate(model, fs, qp, wp, state, opts)
+        x, theta, chi2 = state.x, state.theta, state.chi2
     # keep the best start of every sample
-    best = state.chi2.reshape(b, opts.starts).argmin(1) + torch.arange(b) * opts.starts
-    return _result(
-        scene,
-        model,
-        fs.select(best),
-        state.x[best],
-        state.theta[best],
-        q,
-        weight,
-        opts,
-        status[best],
-        iterations[best],
-        strategies,
+    best = chi2.reshape(b, opts.starts).argmin(1) + torch.arange(b) * opts.starts
+    x, theta = x[best], theta[best]
+    lin = (
+        _fused_linearisation(compiled, x, theta, q, weight)
+        if kernel
+        else _torch_linearisation(model, fs.select(best), x, theta, q, weight)
     )
+    return _result(scene, model, fs.select(best), x, theta, lin, weight, opts, status[best], iterations[best],
+                   strategies)  # fmt: skip
 
 
 def _result(
@@ -538,17 +592,18 @@ def _result(
     fs: FeasibleSet,
     x: Tensor,
     theta: Tensor,
-    q: Tensor,
+    lin: tuple[Tensor, ...],
     weight: Tensor,
     opts: FitOptions,
     status: Tensor,
     iterations: Tensor,
     strategies: tuple[str, ...],
 ) -> FitResult:
-    """Covariance, goodness of fit and labels of the fitted states ``x, theta``."""
+    """Covariance, goodness of fit and labels of the fitted states ``x, theta`` from their linearisation
+    ``lin`` (:func:`_torch_linearisation`)."""
     from scipy.stats import chi2 as chi2_dist
 
-    chi2, normal, gradient, proj, tip_jac = _linearise(model, fs, x, theta, q, weight)
+    chi2, normal, gradient, interior, residual, arclength, tip_jac = lin
     eq = model.solve(fs.to_u(x), theta0=theta, options=SolverOptions(method="direct"))
     n_u, n_x = scene.actuation_dim, x.shape[1]
     scale = fs.scale
@@ -562,9 +617,9 @@ def _result(
     std = torch.where(null, math.inf, torch.diagonal(cov, dim1=1, dim2=2).clamp_min(0).sqrt())
     at_bound = (fs.free_projector(x, -gradient) - torch.eye(n_x, dtype=x.dtype)).abs().amax((1, 2)) > 1e-9
     valid = weight > 0
-    dof = (torch.where(proj.interior, 2, 3) * valid).sum(1) - n_x
+    dof = (torch.where(interior, 2, 3) * valid).sum(1) - n_x
     params = fs.to_u(x)
-    d2 = (proj.residual * proj.residual).sum(-1)
+    d2 = (residual * residual).sum(-1)
     rms = ((d2 * valid).sum(1) / valid.sum(1)).sqrt()
     p_value = torch.as_tensor(chi2_dist.sf(chi2.numpy(), np.maximum(dof.numpy(), 1)), dtype=x.dtype)
     return FitResult(
@@ -582,8 +637,8 @@ def _result(
         dof=dof,
         rms=rms,
         p_value=p_value,
-        arclength=torch.where(valid, proj.arclength, math.nan),
-        residuals=torch.where(valid[..., None], proj.residual, math.nan),
+        arclength=torch.where(valid, arclength, math.nan),
+        residuals=torch.where(valid[..., None], residual, math.nan),
         equilibrium=eq,
         labels=morse.label_all(eq.tangents, strategies),
         status=status,
