@@ -14,7 +14,8 @@ lengths over the robot, ends included, isotropic Gaussian noise ``σ = noise·L`
   directions (eigen-directions of the information matrix) and the coverage of the 1σ/2σ intervals of the
   actuation and of the tip position (calibrated: 68 %/95 %);
 * **throughput** of :func:`morphnet.sensing.fit` on ``mag3_planar`` (one batch, the start pool built inside
-  the call and separately, one torch thread).
+  the call and separately, one torch thread), the default backend (the compiled kernel) against the torch
+  path in the same run.
 
 The persistence ``max`` costs ~0.1 s per noisy curve (a branch and bound), so it runs on the first
 ``n_max`` curves of each case.
@@ -130,32 +131,52 @@ def _case(scene_name: str, noise: float, conf: SensingBenchConfig, k: int) -> di
     return out
 
 
+def _timed(fn: Any) -> tuple[Any, float, float]:
+    """``fn()``, its wall and CPU seconds."""
+    cpu0, start = time.process_time(), time.perf_counter()
+    out = fn()
+    return out, time.perf_counter() - start, time.process_time() - cpu0
+
+
 def throughput(conf: SensingBenchConfig) -> dict[str, Any]:
-    """Fits per second on ``mag3_planar``: one call (pool included) and with a prebuilt pool."""
+    """Fits per second on ``mag3_planar``: one call (pool included) and with a prebuilt pool, for the default
+    backend (the compiled kernel where numba imports) and the torch path (the baseline) in the same process;
+    their largest difference in the fitted actuation and whether statuses and labels agree."""
     scene = Scene.from_config("mag3_planar")
     rng = np.random.default_rng(conf.seed + 99)
     u = torch.as_tensor(random_actuations(*scene.bounds, scene.field_max, conf.throughput_n, rng))
     eq = scene.solve(u)
     sigma = conf.throughput_noise * scene.length
     m = synthetic(eq.positions, conf.n_points, sigma, torch.Generator().manual_seed(conf.seed + 99))
-    sensing.fit(scene, m.points[:8], sigma)  # warm-up
-    cpu0, start = time.process_time(), time.perf_counter()
-    res = sensing.fit(scene, m.points, sigma)
-    wall, cpu = time.perf_counter() - start, time.process_time() - cpu0
-    start = time.perf_counter()
-    pool = sensing.initial_pool(scene)
-    pool_s = time.perf_counter() - start
-    start = time.perf_counter()
-    sensing.fit(scene, m.points, sigma, pool=pool)
-    pooled = time.perf_counter() - start
-    return {
-        "n": conf.throughput_n,
-        "fits_per_s": conf.throughput_n / wall,
-        "fits_per_cpu_s": conf.throughput_n / cpu,
-        "fits_per_s_prebuilt_pool": conf.throughput_n / pooled,
-        "pool_seconds": pool_s,
-        "converged": float(res.converged.double().mean()),
-        "median_iterations": float(res.iterations.double().median()),
+    n = conf.throughput_n
+    out: dict[str, Any] = {"n": n}
+    fits = {}
+    for backend in ("auto", "torch"):
+        opts = sensing.FitOptions(backend=backend)
+        sensing.fit(scene, m.points[:8], sigma, options=opts)  # warm-up (and the kernels' compilation)
+        res, wall, cpu = _timed(lambda o=opts: sensing.fit(scene, m.points, sigma, options=o))
+        pool, pool_s, _ = _timed(lambda o=opts: sensing.initial_pool(scene, o))
+        _, pooled, pooled_cpu = _timed(
+            lambda o=opts, p=pool: sensing.fit(scene, m.points, sigma, pool=p, options=o)
+        )
+        key = "" if backend == "auto" else "torch_"
+        out |= {
+            f"{key}fits_per_s": n / wall,
+            f"{key}fits_per_cpu_s": n / cpu,
+            f"{key}fits_per_s_prebuilt_pool": n / pooled,
+            f"{key}fits_per_cpu_s_prebuilt_pool": n / pooled_cpu,
+            f"{key}pool_seconds": pool_s,
+            f"{key}converged": float(res.converged.double().mean()),
+            f"{key}median_iterations": float(res.iterations.double().median()),
+        }
+        fits[backend] = res
+    fused, ref = fits["auto"], fits["torch"]
+    return out | {
+        "backend": "fused" if sensing.uses_kernel(scene, sensing.FitOptions()) else "torch",
+        "speedup_cpu": out["fits_per_cpu_s"] / out["torch_fits_per_cpu_s"],
+        "max_u_difference": float((fused.u - ref.u).abs().max() / scene.field_max),
+        "same_status": bool(torch.equal(fused.status, ref.status)),
+        "same_labels": all(torch.equal(fused.labels[s].count, ref.labels[s].count) for s in fused.labels),
         "threads": torch.get_num_threads(),
         "load": " ".join(f"{x:.2f}" for x in os.getloadavg()),
     }
@@ -283,14 +304,24 @@ def markdown(result: Mapping[str, Any]) -> str:
         fit_rows,
     )  # fmt: skip
     tp = result["throughput"]
+
+    def same(flag: bool) -> str:
+        return "equal" if flag else "DIFFERENT"
+
     return (
         "Label error rates (mean over the scenes; raw sign changes / persistence count / fitted shape):\n\n"
         f"{labels}\n\nFit per scene and noise level:\n\n{fit}\n\n"
         f"Throughput on mag3_planar ({tp['n']} fits, one call, {tp['threads']} thread(s), "
-        f"load {tp['load']}): "
+        f"load {tp['load']}, backend {tp['backend']}): "
         f"{tp['fits_per_s']:.0f} fits/s ({tp['fits_per_cpu_s']:.0f} per CPU second); with a prebuilt pool "
-        f"{tp['fits_per_s_prebuilt_pool']:.0f} fits/s (pool {tp['pool_seconds']:.2f} s); converged "
-        f"{100 * tp['converged']:.1f} %, median {tp['median_iterations']:.0f} iterations."
+        f"{tp['fits_per_s_prebuilt_pool']:.0f} fits/s ({tp['fits_per_cpu_s_prebuilt_pool']:.0f} per CPU "
+        f"second; pool {tp['pool_seconds']:.3f} s); converged {100 * tp['converged']:.1f} %, median "
+        f"{tp['median_iterations']:.0f} iterations. Baseline, the torch path in the same run: "
+        f"{tp['torch_fits_per_cpu_s']:.0f} fits per CPU second "
+        f"({tp['torch_fits_per_cpu_s_prebuilt_pool']:.0f} with the pool prebuilt): "
+        f"{tp['speedup_cpu']:.1f}× in CPU time; fitted actuations within "
+        f"{tp['max_u_difference']:.1e} of the field range, statuses {same(tp['same_status'])}, "
+        f"labels {same(tp['same_labels'])}."
     )
 
 

@@ -75,6 +75,7 @@ __all__ = [
     "measure",
     "min_points",
     "plausibility",
+    "uses_kernel",
     "with_tip_force",
 ]
 
@@ -436,8 +437,14 @@ _TRACK = SolverOptions(method="direct", max_iter=50)
 """The warm solves of the trial actuations (each fit follows its branch from the previous iterate)."""
 
 
-def _uses_kernel(model: Scene, opts: FitOptions) -> bool:
-    """Whether :attr:`FitOptions.backend` selects the compiled kernel for the fitted scene ``model``."""
+def uses_kernel(scene: Scene, options: FitOptions | None = None) -> bool:
+    """Whether :attr:`FitOptions.backend` selects the compiled kernel (:mod:`morphnet.sensing.fused`) for fits
+    of ``scene`` with these options (``ValueError`` where ``backend="fused"`` does not cover them)."""
+    opts = options or FitOptions()
+    return _kernel_covers(with_tip_force(scene) if opts.tip_force else scene, opts)
+
+
+def _kernel_covers(model: Scene, opts: FitOptions) -> bool:
     if opts.backend == "torch":
         return False
     reason = fused.supports(model)
@@ -551,13 +558,13 @@ def fit(
     b = q.shape[0]
     model, fs_one = _setup(scene, opts)
     _require_points(model, weight > 0)
+    kernel = _kernel_covers(model, opts)
     if pool is None:
         pool = initial_pool(scene, opts)
     if pool.x.shape[1] != model.actuation_dim:
         raise ValueError(f"pool: built for {pool.x.shape[1]} parameters, the fit has {model.actuation_dim}")
     if pool.x.shape[0] < opts.starts:
         raise ValueError(f"pool: {pool.x.shape[0]} stable start(s), fewer than starts={opts.starts}")
-    kernel = _uses_kernel(model, opts)
     start = _rank_pool(pool, q, weight, opts.pool_points, opts.starts, kernel=kernel).reshape(-1)  # (B·S,)
     owner = torch.arange(b).repeat_interleave(opts.starts)
     fs = fs_one.select(torch.zeros(owner.numel(), dtype=torch.long))
@@ -582,8 +589,8 @@ def fit(
         if kernel
         else _torch_linearisation(model, fs.select(best), x, theta, q, weight)
     )
-    return _result(scene, model, fs.select(best), x, theta, lin, weight, opts, status[best], iterations[best],
-                   strategies)  # fmt: skip
+    status, iterations = status[best], iterations[best]
+    return _result(scene, model, fs.select(best), x, theta, lin, weight, opts, status, iterations, strategies)
 
 
 def _result(
