@@ -28,6 +28,7 @@ fit:                       # morphnet.sensing.FitOptions
   ftol: 1.0e-3             # converged when χ² falls by less than this in an accepted step
   xtol: 1.0e-9
   damping: 1.0e-3
+  backend: auto            # torch | fused | auto: the compiled kernel for planar scenes without an EPM
 plot: true
 plot_index: 0              # which curve is drawn
 out: measure               # file stem in the run directory
