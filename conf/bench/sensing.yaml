@@ -9,9 +9,11 @@ n_points: 40        # measured points per curve
 seed: 0
 throughput_n: 512   # mag3_planar fits in one call for the throughput
 throughput_noise: 0.005
+throughput_repeats: 3  # interleaved calls of the kernel and the torch path (medians)
 quick_overrides:
   scenes: [mag3_planar, mag3_spatial]
   noise: [0.0, 0.005, 0.02]
   n: 24
   n_max: 4
   throughput_n: 64
+  throughput_repeats: 1

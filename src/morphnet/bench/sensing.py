@@ -63,6 +63,7 @@ class SensingBenchConfig:
     seed: int = 0
     throughput_n: int = 512
     throughput_noise: float = 0.005
+    throughput_repeats: int = 3
 
 
 def _whitened(res: sensing.FitResult, truth: torch.Tensor) -> torch.Tensor:
@@ -140,8 +141,9 @@ def _timed(fn: Any) -> tuple[Any, float, float]:
 
 def throughput(conf: SensingBenchConfig) -> dict[str, Any]:
     """Fits per second on ``mag3_planar``: one call (pool included) and with a prebuilt pool, for the default
-    backend (the compiled kernel where numba imports) and the torch path (the baseline) in the same process;
-    their largest difference in the fitted actuation and whether statuses and labels agree."""
+    backend (the compiled kernel where numba imports) and the torch path (the baseline) in the same process,
+    interleaved, medians of ``throughput_repeats``; their largest difference in the fitted actuation and
+    whether statuses and labels agree."""
     scene = Scene.from_config("mag3_planar")
     rng = np.random.default_rng(conf.seed + 99)
     u = torch.as_tensor(random_actuations(*scene.bounds, scene.field_max, conf.throughput_n, rng))
@@ -149,30 +151,37 @@ def throughput(conf: SensingBenchConfig) -> dict[str, Any]:
     sigma = conf.throughput_noise * scene.length
     m = synthetic(eq.positions, conf.n_points, sigma, torch.Generator().manual_seed(conf.seed + 99))
     n = conf.throughput_n
-    out: dict[str, Any] = {"n": n}
+    backends = {"": sensing.FitOptions(), "torch_": sensing.FitOptions(backend="torch")}
+    times: dict[str, list[float]] = {}
     fits = {}
-    for backend in ("auto", "torch"):
-        opts = sensing.FitOptions(backend=backend)
+    for opts in backends.values():
         sensing.fit(scene, m.points[:8], sigma, options=opts)  # warm-up (and the kernels' compilation)
-        res, wall, cpu = _timed(lambda o=opts: sensing.fit(scene, m.points, sigma, options=o))
-        pool, pool_s, _ = _timed(lambda o=opts: sensing.initial_pool(scene, o))
-        _, pooled, pooled_cpu = _timed(
-            lambda o=opts, p=pool: sensing.fit(scene, m.points, sigma, pool=p, options=o)
-        )
-        key = "" if backend == "auto" else "torch_"
+    for _ in range(conf.throughput_repeats):
+        for key, opts in backends.items():
+            fits[key], wall, cpu = _timed(lambda o=opts: sensing.fit(scene, m.points, sigma, options=o))
+            pool, pool_s, _ = _timed(lambda o=opts: sensing.initial_pool(scene, o))
+            _, pooled, pooled_cpu = _timed(
+                lambda o=opts, p=pool: sensing.fit(scene, m.points, sigma, pool=p, options=o)
+            )
+            for name, value in (("wall", wall), ("cpu", cpu), ("pooled", pooled), ("pooled_cpu", pooled_cpu),
+                                ("pool", pool_s)):  # fmt: skip
+                times.setdefault(key + name, []).append(value)
+    med = {k: float(np.median(v)) for k, v in times.items()}
+    out: dict[str, Any] = {"n": n, "repeats": conf.throughput_repeats}
+    for key in backends:
+        res = fits[key]
         out |= {
-            f"{key}fits_per_s": n / wall,
-            f"{key}fits_per_cpu_s": n / cpu,
-            f"{key}fits_per_s_prebuilt_pool": n / pooled,
-            f"{key}fits_per_cpu_s_prebuilt_pool": n / pooled_cpu,
-            f"{key}pool_seconds": pool_s,
+            f"{key}fits_per_s": n / med[key + "wall"],
+            f"{key}fits_per_cpu_s": n / med[key + "cpu"],
+            f"{key}fits_per_s_prebuilt_pool": n / med[key + "pooled"],
+            f"{key}fits_per_cpu_s_prebuilt_pool": n / med[key + "pooled_cpu"],
+            f"{key}pool_seconds": med[key + "pool"],
             f"{key}converged": float(res.converged.double().mean()),
             f"{key}median_iterations": float(res.iterations.double().median()),
         }
-        fits[backend] = res
-    fused, ref = fits["auto"], fits["torch"]
+    fused, ref = fits[""], fits["torch_"]
     return out | {
-        "backend": "fused" if sensing.uses_kernel(scene, sensing.FitOptions()) else "torch",
+        "backend": "fused" if sensing.uses_kernel(scene) else "torch",
         "speedup_cpu": out["fits_per_cpu_s"] / out["torch_fits_per_cpu_s"],
         "max_u_difference": float((fused.u - ref.u).abs().max() / scene.field_max),
         "same_status": bool(torch.equal(fused.status, ref.status)),
@@ -312,7 +321,7 @@ def markdown(result: Mapping[str, Any]) -> str:
         "Label error rates (mean over the scenes; raw sign changes / persistence count / fitted shape):\n\n"
         f"{labels}\n\nFit per scene and noise level:\n\n{fit}\n\n"
         f"Throughput on mag3_planar ({tp['n']} fits, one call, {tp['threads']} thread(s), "
-        f"load {tp['load']}, backend {tp['backend']}): "
+        f"load {tp['load']}, backend {tp['backend']}, medians of {tp['repeats']}): "
         f"{tp['fits_per_s']:.0f} fits/s ({tp['fits_per_cpu_s']:.0f} per CPU second); with a prebuilt pool "
         f"{tp['fits_per_s_prebuilt_pool']:.0f} fits/s ({tp['fits_per_cpu_s_prebuilt_pool']:.0f} per CPU "
         f"second; pool {tp['pool_seconds']:.3f} s); converged {100 * tp['converged']:.1f} %, median "
