@@ -168,3 +168,16 @@ def test_backend_option() -> None:
     assert not sensing.uses_kernel(Scene.from_config("mag3_planar"), sensing.FitOptions(backend="torch"))
     with pytest.raises(ValueError, match="backend='fused' does not cover this fit: a point-dipole"):
         sensing.fit(epm, torch.zeros(1, 8, 3, dtype=torch.float64), 1e-3, backend="fused")
+
+
+def test_missing_numba_falls_back_to_the_torch_fit(monkeypatch: pytest.MonkeyPatch) -> None:
+    from morphnet.physics import fused as statics
+
+    scene, _, _, m = measured("mag3_planar", 3, seed=13, noise=0.003)
+    ref = sensing.fit(scene, m.points, 0.003 * scene.length, backend="torch")
+    monkeypatch.setattr(statics, "_numba", None)
+    monkeypatch.setitem(statics._WARNED, "numba", True)  # (its one warning is tested with the solver)
+    assert not sensing.uses_kernel(scene)
+    res = sensing.fit(scene, m.points, 0.003 * scene.length)
+    assert torch.allclose(res.u, ref.u, rtol=0, atol=1e-9 * scene.field_max)
+    assert torch.equal(res.status, ref.status)
