@@ -17,6 +17,9 @@ centreline (the polyline through the link end points), ``θ*(x)`` the stable equ
 * **Optimiser**: Levenberg–Marquardt on ``Σ_k |r_k|²/σ_k²`` over the admissible set (projected steps on
   the free subspace, as the inverse solver's two-metric projection), batched over (sample, start) pairs;
   starts are the best-matching shapes of a pool of equilibria (:func:`initial_pool`).
+* **Execution** (:attr:`FitOptions.backend`): planar scenes without a point-dipole field run the same rule
+  in one compiled kernel per (sample, start) pair (:mod:`morphnet.sensing.fused`), every other scene as
+  batched torch (the reference path).
 * **Uncertainty**: Gauss–Newton covariance ``(Jᵀ W J)⁻¹`` of the parameters at the solution; the
   goodness of fit ``χ² = Σ |r_k|²/σ_k²`` with ``dof = Σ rank(P_k) − n_x`` (2 per point projected inside a
   segment, 3 at a vertex or an end).

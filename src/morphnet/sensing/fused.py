@@ -20,6 +20,9 @@ One physics source: energies, gradients, Hessians, Newton and the status rule ar
 Scope: the planar scenes that kernel covers without a coupled load (no point dipole: an EPM's actuation
 enters its gradient nonlinearly), with or without the fitted tip force (:func:`supports`); every other
 scene and a missing numba use the torch path.
+
+Compilation: ``cache=True`` (:mod:`morphnet.util.jit`): the first fit of a fresh install compiles (about
+30 s, once); later processes load the machine code from numba's cache (a fraction of a second).
 """
 
 from __future__ import annotations
