@@ -12,9 +12,10 @@ import torch
 
 from morphnet import sensing
 from morphnet.morphology.measurements import synthetic
-from morphnet.physics.feasible import random_actuations
+from morphnet.physics.feasible import FeasibleSet, random_actuations
 from morphnet.physics.scene import Scene
 from morphnet.sensing import fused
+from tests.test_fused import VARIANTS
 
 pytestmark = pytest.mark.skipif(not fused.available(), reason="numba unavailable")
 
@@ -24,11 +25,18 @@ CASES = [
     ("tip_magnet_planar", False),
     ("mag3_planar", True),
 ]
+# beyond the shipped scenes (tests/test_fused.py): parallel tendons (tensions bounded below by 0) with a tip
+# force, a rigid magnet segment with gravity, a pre-curved rod under a tip force (no field ball)
+MORE = [("tendons_tip", False), ("rigid_gravity", True), ("tip_precurved", False)]
+
+
+def scene_of(name: str) -> Scene:
+    return VARIANTS[name] if name in VARIANTS else Scene.from_config(name)
 
 
 def measured(scene_name: str, n: int, seed: int, noise: float, tip_force: bool = False):
     """Known equilibria (with a random tip force when asked) and their synthetic measurement."""
-    scene = Scene.from_config(scene_name)
+    scene = scene_of(scene_name)
     rng = np.random.default_rng(seed)
     u = torch.as_tensor(random_actuations(*scene.bounds, scene.field_max, n, rng))
     truth = u
@@ -47,7 +55,7 @@ def gap(a: torch.Tensor, b: torch.Tensor) -> float:
     return float((a - b).abs().max()) if a.numel() else 0.0
 
 
-@pytest.mark.parametrize(("scene_name", "tip_force"), CASES)
+@pytest.mark.parametrize(("scene_name", "tip_force"), CASES + MORE)
 def test_fused_fit_equals_the_torch_fit(scene_name: str, tip_force: bool) -> None:
     scene, _, _, m = measured(scene_name, 12, seed=3, noise=0.005, tip_force=tip_force)
     gen = torch.Generator().manual_seed(4)
@@ -66,7 +74,8 @@ def test_fused_fit_equals_the_torch_fit(scene_name: str, tip_force: bool) -> Non
     # it) round-off moves a fit along the unidentifiable direction, and the fitted shape is what must agree
     ok = ref.identifiable
     assert torch.equal(res.identifiable, ok) and torch.equal(res.dof, ref.dof)
-    assert gap(res.u[ok], ref.u[ok]) < 1e-8 * scene.field_max
+    scale = torch.as_tensor(FeasibleSet.scene_scale(scene))  # the actuation's range
+    assert gap(res.u[ok] / scale, ref.u[ok] / scale) < 1e-8
     if tip_force:
         assert res.force is not None and ref.force is not None
         assert gap(res.force[ok], ref.force[ok]) < 1e-8 * scene.ei_ref / scene.length**2
@@ -166,6 +175,10 @@ def test_backend_option() -> None:
     epm = Scene.from_config("epm_planar")
     assert not sensing.uses_kernel(epm) and not sensing.uses_kernel(Scene.from_config("mag3_spatial"))
     assert not sensing.uses_kernel(Scene.from_config("mag3_planar"), sensing.FitOptions(backend="torch"))
+    scene = Scene.from_config("mag3_planar")
+    other = sensing.initial_pool(scene.with_robot(n_joints=12))
+    with pytest.raises(ValueError, match="pool: built for 12 joints, the robot has 20"):
+        sensing.fit(scene, torch.zeros(1, 8, 3, dtype=torch.float64), 1e-3, pool=other)
     with pytest.raises(ValueError, match="backend='fused' does not cover this fit: a point-dipole"):
         sensing.fit(epm, torch.zeros(1, 8, 3, dtype=torch.float64), 1e-3, backend="fused")
 

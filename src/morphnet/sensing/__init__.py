@@ -566,6 +566,8 @@ def fit(
         pool = initial_pool(scene, opts)
     if pool.x.shape[1] != model.actuation_dim:
         raise ValueError(f"pool: built for {pool.x.shape[1]} parameters, the fit has {model.actuation_dim}")
+    if pool.theta.shape[1:] != (model.n_joints, model.dof):
+        raise ValueError(f"pool: built for {pool.theta.shape[1]} joints, the robot has {model.n_joints}")
     if pool.x.shape[0] < opts.starts:
         raise ValueError(f"pool: {pool.x.shape[0]} stable start(s), fewer than starts={opts.starts}")
     start = _rank_pool(pool, q, weight, opts.pool_points, opts.starts, kernel=kernel).reshape(-1)  # (B·S,)
