@@ -1251,3 +1251,10 @@ evaluate_loads = _evaluate
 dense_hessian = _dense_hessian
 solve_shifted = _solve_shifted
 newton = _newton
+
+
+def kernel_arrays(scene: Scene) -> tuple[tuple[Any, ...], np.ndarray]:
+    """The kernels' arrays of ``scene`` (``geo``, see :class:`_Model`) and the fixed loads' internal columns
+    (``u_int = … + uc`` at full load), built once per scene."""
+    model = _model(scene)
+    return model.geo, model.fixed_columns

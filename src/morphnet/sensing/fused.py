@@ -96,8 +96,7 @@ class FusedFit:
     @classmethod
     def build(cls, model: Scene, fs: FeasibleSet, track: SolverOptions) -> FusedFit:
         """From the fitted scene, its one-pair admissible set and the warm solves' options."""
-        m = statics._model(model)
-        geo = m.geo
+        geo, uc = statics.kernel_arrays(model)
         geo_loads = (geo[0], np.zeros_like(geo[1]), np.zeros_like(geo[2]), *geo[3:])
         n_x = model.actuation_dim
         eye = torch.eye(n_x, dtype=torch.float64)
@@ -109,7 +108,7 @@ class FusedFit:
             geo=geo,
             geo_loads=geo_loads,
             dmat=np.ascontiguousarray(dmat),
-            uc=m.fixed_columns,
+            uc=uc,
             scale=fs.scale.numpy().copy(),
             lower=fs.lower[0].numpy().copy(),
             upper=fs.upper[0].numpy().copy(),
