@@ -941,7 +941,7 @@ def _chain_min(s, k):
     return lo
 
 
-@_jit
+@_leaf
 def settle(theta, ui, converged, failed, geo, dense, ws, stab_tol):
     """The status rule at the end of a solve: ``(status, energy, λ_min)`` of the state ``theta`` at ``ui``
     (:class:`morphnet.physics.equilibrium.Status` codes: 0 converged and stable, 1 converged, not stable,

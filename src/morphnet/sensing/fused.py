@@ -475,7 +475,7 @@ def _fit_batch(fit, lower, upper, radius, b0, b1, newton_opts, q, w, owner, x0, 
             tht[:] = th
             _internal(xt, fit, ui)
             _it, conv, failed = _newton(
-                tht, ui, tol, newton_iter, geo, False, ws, eps, max_step, stab_tol, 0, 1.0, ui, unused
+                tht, ui, tol, newton_iter, geo, False, ws, eps, max_step, stab_tol, 0, 1.0, ui, unused, False
             )
             code, _e, _l = _settle(tht, ui, conv, failed, geo, False, ws, stab_tol)
             iters += 1
