@@ -1114,9 +1114,12 @@ def _negative_curvature_step(theta, mu, k, inv_sk, eps, ws, step):
 
 
 @_jit
-def _newton(theta, ui, tol, max_iter, geo, ws, eps, max_step, stab_tol, rhs_mode, target, u_off, tangent):
+def _newton(
+    theta, ui, tol, max_iter, geo, ws, eps, max_step, stab_tol, rhs_mode, target, u_off, tangent, contract
+):
     """Damped Newton from ``theta`` (updated in place) as :func:`morphnet.physics.equilibrium.newton` does
     for one sample. ``rhs_mode`` 0: no tangent, 1: elastic rhs ``K(θ − θ̄)/target``, 2: ``g(θ, u_off)/target``.
+    ``contract``: also stop on the contraction estimate (see :func:`morphnet.physics.equilibrium.newton`).
     Returns ``(iterations, converged, failed)``; ``tangent`` gets ``H⁻¹ rhs`` at convergence."""
     k, rest = geo[1], geo[2]
     n = k.shape[0]
@@ -1125,6 +1128,7 @@ def _newton(theta, ui, tol, max_iter, geo, ws, eps, max_step, stab_tol, rhs_mode
     dth, trial, rhs, inv_sk = ws[15], ws[16], ws[17], ws[19]
     mu = 0.0
     it = 0
+    last = 0.0  # the size of the last full Newton step (0: none)
     for _ in range(max_iter):
         energy = _evaluate(theta, ui, 2, geo, ws)
         if not _finite(energy, nj, 2, ws):
@@ -1159,6 +1163,11 @@ def _newton(theta, ui, tol, max_iter, geo, ws, eps, max_step, stab_tol, rhs_mode
         noise = 1e3 * eps * (1.0 + abs(energy))
         alpha = 1.0
         accepted = newton and scale == 1.0 and (-slope <= noise or big <= 1e-2)
+        if contract and accepted and not done and last > 0.0 and big <= 1e-2:
+            rate = big / last  # the contraction of the last two full steps
+            if rate < 1.0 and rate * big <= tol * (1.0 - rate):
+                done = True
+                polish = True
         if not accepted and not done:
             for _ls in range(30):
                 for i in range(n):
@@ -1174,6 +1183,7 @@ def _newton(theta, ui, tol, max_iter, geo, ws, eps, max_step, stab_tol, rhs_mode
         a = alpha if move else 0.0
         for i in range(n):
             theta[i] = theta[i] + a * dth[i]
+        last = big if (move and newton and scale == 1.0 and alpha == 1.0) else 0.0
         if accepted:
             mu = mu * 0.25 if alpha == 1.0 else mu
         else:
@@ -1334,6 +1344,7 @@ def _solve_batch(
                         target,
                         u_off,
                         new_tangent,
+                        not final,
                     )
                     iters += it
                     mm = 0.0
@@ -1371,7 +1382,7 @@ def _solve_batch(
             ui[a] = ua[b, a] + ub[b, a] + uc[b, a]
         if not converged:
             it, conv, fl = _newton(
-                theta, ui, tol, max_iter, geo, ws, eps, max_step, stab_tol, 0, 1.0, u_off, new_tangent
+                theta, ui, tol, max_iter, geo, ws, eps, max_step, stab_tol, 0, 1.0, u_off, new_tangent, False
             )
             iters += it
             converged = conv
