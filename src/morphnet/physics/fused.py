@@ -439,10 +439,10 @@ def _evaluate(theta, ui, order, geo, dense, ws):
 
 
 @_leaf
-def _finite(energy, n, order, dense, ws):
+def _finite(energy, n, order, dense, grad, s, hd):
+    """Whether the energy, the gradient and (order 2) the Hessian of the last evaluation are finite."""
     if not math.isfinite(energy):
         return False
-    grad, s, hd = ws[9], ws[10], ws[11]
     acc = 0.0
     for i in range(n):
         acc += grad[i] * 0.0
@@ -456,13 +456,14 @@ def _finite(energy, n, order, dense, ws):
 
 
 @_leaf
-def _solve_shifted(rhs, shift, k, dense, ws, x, tmp):
+def _solve_shifted(rhs, shift, k, dense, s, hd, x, tmp):
     """``(H + shift K) x = rhs`` from the last evaluated Hessian; returns positive definiteness.
 
     Chain form: ``z = L x`` turns ``H`` into a tridiagonal whose LDLᵀ pivots decide definiteness. Dense
-    form: Cholesky. ``tmp (N, N+4)`` keeps the factor for :func:`_substitute`."""
+    form: Cholesky. ``s``, ``hd``: the chain form's ``s`` or the dense Hessian (``ws[10]``, ``ws[11]``, passed
+    alone: numba copies every array of a tuple argument at each call). ``tmp (N, N+4)`` keeps the factor for
+    :func:`_substitute`."""
     n = k.shape[0]
-    s, hd = ws[10], ws[11]
     if not dense:
         # tridiagonal: diag_i = st_i + st_{i+1} + σ_i, off_i = −st_{i+1}, rhs_i − rhs_{i+1}
         pd = True
@@ -695,7 +696,7 @@ def _negative_curvature_step(theta, mu, k, inv_sk, eps, dense, ws, step, tmp):
     rhs, vec, y = ws[20][0], ws[20][1], ws[20][2]
     for i in range(n):
         rhs[i] = -grad[i]
-    _solve_shifted(rhs, shift, k, dense, ws, step, tmp)
+    _solve_shifted(rhs, shift, k, dense, ws[10], ws[11], step, tmp)
     # inverse iteration in the scaled variables: v ← K^{1/2} (H − μK)⁻¹ K^{1/2} v
     delta = 1e-8 * max(1.0, abs(l0))
     for i in range(n):
@@ -704,7 +705,7 @@ def _negative_curvature_step(theta, mu, k, inv_sk, eps, dense, ws, step, tmp):
     while rounds < 4:
         for i in range(n):
             rhs[i] = vec[i] / inv_sk[i]
-        if not _solve_shifted(rhs, -(l0 - delta), k, dense, ws, y, tmp):
+        if not _solve_shifted(rhs, -(l0 - delta), k, dense, ws[10], ws[11], y, tmp):
             delta *= 16.0
             if delta > 1.0 + abs(l0):
                 break
@@ -739,12 +740,12 @@ def _newton(
     last = 0.0  # the size of the last full Newton step (0: none)
     for _ in range(max_iter):
         energy = _evaluate(theta, ui, 2, geo, dense, ws)
-        if not _finite(energy, n, 2, dense, ws):
+        if not _finite(energy, n, 2, dense, ws[9], ws[10], ws[11]):
             return it, False, True
         it += 1
         for i in range(n):
             rhs[i] = -grad[i]
-        pd = _solve_shifted(rhs, mu, k, dense, ws, dth, tmp)
+        pd = _solve_shifted(rhs, mu, k, dense, ws[10], ws[11], dth, tmp)
         newton = pd and mu == 0.0
         big = 0.0
         gmax = 0.0
@@ -817,7 +818,7 @@ def _newton(
                     tpd = True
                     _substitute(rhs, n, dense, tmp, tangent)
                 else:
-                    tpd = _solve_shifted(rhs, 0.0, k, dense, ws, tangent, tmp)
+                    tpd = _solve_shifted(rhs, 0.0, k, dense, ws[10], ws[11], tangent, tmp)
                 if not tpd:
                     for i in range(n):
                         tangent[i] = 0.0
@@ -837,7 +838,7 @@ def _initial_tangent(theta, u0, u1, geo, dense, ws, out):
     _evaluate(theta, u0, 2, geo, dense, ws)
     for i in range(n):
         rhs[i] = ws[9][i] - g1[i]
-    pd = _solve_shifted(rhs, 0.0, k, dense, ws, out, tmp)
+    pd = _solve_shifted(rhs, 0.0, k, dense, ws[10], ws[11], out, tmp)
     ok = pd
     for i in range(n):
         if not math.isfinite(out[i]):
@@ -949,7 +950,7 @@ def settle(theta, ui, converged, failed, geo, dense, ws, stab_tol):
     k = geo[1]
     n = k.shape[0]
     energy = _evaluate(theta, ui, 2, geo, dense, ws)
-    finite = _finite(energy, n, 2, dense, ws)
+    finite = _finite(energy, n, 2, dense, ws[9], ws[10], ws[11])
     lmin = math.nan
     if finite:
         lmin = _scaled_min_eigenvalue(k, dense, ws)
@@ -1321,7 +1322,7 @@ def _lowest_batch(geo, dense, theta, ui, lam, energy):
     ws = _workspace(n, geo[3].shape[0], geo[5].shape[0], geo[9].shape[0])
     for b in range(theta.shape[0]):
         e = _evaluate(theta[b], ui[b], 2, geo, dense, ws)
-        ok = _finite(e, n, 2, dense, ws)
+        ok = _finite(e, n, 2, dense, ws[9], ws[10], ws[11])
         for i in range(n):
             ok = ok and math.isfinite(theta[b, i])
         lam[b] = _scaled_min_eigenvalue(k, dense, ws) if ok else math.nan

@@ -362,7 +362,7 @@ def _linearise(theta, fit, q, w, ws, ws2, nodes, seg, which, alpha, normal, grad
     for j in range(n_x):
         for i in range(n):
             rhs[i] = gx[i, j]
-        _solve_shifted(rhs, 0.0, k, False, ws, col, ws[17])
+        _solve_shifted(rhs, 0.0, k, False, ws[10], ws[11], col, ws[17])
         for i in range(n):
             sens[i, j] = -col[i]
     # node Jacobians (x, z): J_m = Σ_{i ≤ m−2} e_y × (p_m − p_{i+1}) dθ_i/dx
