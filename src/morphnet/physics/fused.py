@@ -199,8 +199,10 @@ def _model(scene: Scene) -> _Model:
 
 # --------------------------------------------------------------------------------------------- kernels
 @_jit
-def _workspace(n, n_p, n_v, n_d):
-    """Scratch arrays of one sample: kinematics, elements, per-link sums, gradient, s, dense Hessian."""
+def _workspace(n, n_p, n_v, n_d, n_u=0):
+    """Scratch arrays of one sample: kinematics, elements, per-link sums, gradient, s, dense Hessian; with
+    ``n_u`` (the internal actuation's size) the evaluation keeps its element loads between calls at the
+    same actuation."""
     return (
         np.empty(n + 1),  # cos φ
         np.empty(n + 1),  # sin φ
@@ -225,6 +227,7 @@ def _workspace(n, n_p, n_v, n_d):
         np.empty((3, n)),  # 20: negative-curvature step scratch
         np.empty((n, n)),  # 21: scaled dense Hessian
         np.empty((4, n)),  # 22: tridiagonal reduction scratch
+        np.zeros(n_u + 1),  # 23: the actuation of the element loads in f, h (entry 0: set)
     )
 
 
@@ -288,32 +291,46 @@ def _evaluate(theta, ui, order, geo, dense, ws):
         x = theta[i] - rest[i]
         energy += k[i] * x * x
     energy *= 0.5
+    # the element loads f = fc·u, h = hc·u are kept from the last call at the same actuation (not with
+    # dipoles, which add their state-dependent loads to them)
+    kept = ws[23]
+    same = dip.shape[0] == 0 and kept.shape[0] == n_u + 1 and kept[0] == 1.0
+    a = 0
+    while same and a < n_u:
+        same = kept[a + 1] == ui[a]
+        a += 1
     for e in range(n_p):
         lk = pl[e]
         ox, oz = po[e, 0], po[e, 1]
         y[e, 0] = px[lk] + (ox * cs[lk] + oz * sn[lk])
         y[e, 1] = pz[lk] + (oz * cs[lk] - ox * sn[lk])
-        fx = 0.0
-        fz = 0.0
-        for a in range(n_u):
-            fx += fc[e, 0, a] * ui[a]
-            fz += fc[e, 1, a] * ui[a]
-        f[e, 0] = fx
-        f[e, 1] = fz
-        energy += fx * y[e, 0] + fz * y[e, 1]
+        if not same:
+            fx = 0.0
+            fz = 0.0
+            for a in range(n_u):
+                fx += fc[e, 0, a] * ui[a]
+                fz += fc[e, 1, a] * ui[a]
+            f[e, 0] = fx
+            f[e, 1] = fz
+        energy += f[e, 0] * y[e, 0] + f[e, 1] * y[e, 1]
     for e in range(n_v):
         lk = vl[e]
         bx, bz = vb[e, 0], vb[e, 1]
         m[e, 0] = bx * cs[lk] + bz * sn[lk]
         m[e, 1] = bz * cs[lk] - bx * sn[lk]
-        hx = 0.0
-        hz = 0.0
+        if not same:
+            hx = 0.0
+            hz = 0.0
+            for a in range(n_u):
+                hx += hc[e, 0, a] * ui[a]
+                hz += hc[e, 1, a] * ui[a]
+            h[e, 0] = hx
+            h[e, 1] = hz
+        energy += h[e, 0] * m[e, 0] + h[e, 1] * m[e, 1]
+    if not same and dip.shape[0] == 0 and kept.shape[0] == n_u + 1:
+        kept[0] = 1.0
         for a in range(n_u):
-            hx += hc[e, 0, a] * ui[a]
-            hz += hc[e, 1, a] * ui[a]
-        h[e, 0] = hx
-        h[e, 1] = hz
-        energy += hx * m[e, 0] + hz * m[e, 1]
+            kept[a + 1] = ui[a]
     # point dipoles: U = −m·B(y L − p), B = c (3 r̂ (r̂·s) − s)/|r|³
     length, escale, cmu = consts[0], consts[1], consts[2]
     for d in range(dip.shape[0]):
@@ -1007,7 +1024,7 @@ def _solve_batch(
     k, rest = geo[1], geo[2]
     n = k.shape[0]
     n_u = ua.shape[1]
-    ws = _workspace(n, geo[3].shape[0], geo[5].shape[0], geo[9].shape[0])
+    ws = _workspace(n, geo[3].shape[0], geo[5].shape[0], geo[9].shape[0], n_u)
     for i in range(n):
         ws[19][i] = 1.0 / math.sqrt(k[i])
     theta = np.empty(n)
@@ -1264,7 +1281,7 @@ def _newton_batch(geo, dense, theta, ui, tol, max_iter, eps, max_step, stab_tol,
     """:func:`_newton` from each row of ``theta (B, N)`` (updated in place) at ``ui (B, n_int)``."""
     k = geo[1]
     n = k.shape[0]
-    ws = _workspace(n, geo[3].shape[0], geo[5].shape[0], geo[9].shape[0])
+    ws = _workspace(n, geo[3].shape[0], geo[5].shape[0], geo[9].shape[0], ui.shape[1])
     for i in range(n):
         ws[19][i] = 1.0 / math.sqrt(k[i])
     unused = np.empty(n)
