@@ -258,8 +258,7 @@ def _cos_sin(x):
     return c, s
 
 
-@_leaf
-def _evaluate(theta, ui, order, geo, dense, ws):
+def _evaluation(theta, ui, order, geo, dense, ws):
     """Energy of ``theta (N,)`` at internal actuation ``ui``; ``order ≥ 1`` fills the gradient ``ws[9]``,
     ``order 2`` also ``s`` (``ws[10]``, chain form) or the dense Hessian ``ws[11]``. Returns the energy."""
     ll, k, rest, pl, po, vl, vb, fc, hc, dip, consts, tw, tspan, trx, tcol, tsc = geo
@@ -453,6 +452,10 @@ def _evaluate(theta, ui, order, geo, dense, ws):
                 cj = ajx * wx + ajz * wz
                 hd[i, j] += ux * ajx + uz * ajz + ci + cj
     return energy
+
+
+_evaluate = _leaf(_evaluation)
+_evaluate_inline = _leaf(_evaluation, inline=True)  # the Newton iteration's evaluation, compiled into it
 
 
 @_leaf
@@ -756,7 +759,7 @@ def _newton(
     it = 0
     last = 0.0  # the size of the last full Newton step (0: none)
     for _ in range(max_iter):
-        energy = _evaluate(theta, ui, 2, geo, dense, ws)
+        energy = _evaluate_inline(theta, ui, 2, geo, dense, ws)
         if not _finite(energy, n, 2, dense, ws[9], ws[10], ws[11]):
             return it, False, True
         it += 1

@@ -73,11 +73,14 @@ def jit(fn: Any) -> Any:
     return numba.njit(cache=True, fastmath=False, error_model="numpy", nogil=True)(fn)
 
 
-def leaf(fn: Any) -> Any:
+def leaf(fn: Any, inline: bool = False) -> Any:
     """:func:`jit` without reference counting, for a function that neither allocates nor returns arrays (its
     array arguments are borrowed from the caller). numba otherwise increments and decrements the count of
     every array it unpacks from a tuple argument at each call: for the kernels' evaluations, which unpack
-    some thirty scratch and model arrays, that bookkeeping costs about as much as the arithmetic."""
+    some thirty scratch and model arrays, that bookkeeping costs about as much as the arithmetic.
+    ``inline``: compiled into each caller (no call, whose tuple arguments numba copies array by array;
+    a longer first compilation)."""
     if numba is None:
         return fn
-    return numba.njit(cache=True, fastmath=False, error_model="numpy", nogil=True, _nrt=False)(fn)
+    how = "always" if inline else "never"
+    return numba.njit(cache=True, fastmath=False, error_model="numpy", nogil=True, _nrt=False, inline=how)(fn)
