@@ -599,7 +599,7 @@ def _solve_fused(scene: Scene, u: Tensor, theta0: Tensor | None, opts: SolverOpt
         theta=tensor(res.theta).reshape(u.shape[0], scene.n_joints, scene.dof),
         frames=tensor(res.frames),
         positions=tensor(res.positions),
-        tangents=tensor(np.ascontiguousarray(res.frames[..., 2])),
+        tangents=tensor(res.tangents),
         energy=tensor(res.energy * scene.energy_scale),
         residual=tensor(res.residual),
         iterations=tensor(res.iterations),

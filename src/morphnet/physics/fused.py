@@ -463,11 +463,13 @@ def _finite(energy, n, order, dense, grad, s, hd):
     """Whether the energy, the gradient and (order 2) the Hessian of the last evaluation are finite."""
     if not math.isfinite(energy):
         return False
-    acc = 0.0
-    for i in range(n):
-        acc += grad[i] * 0.0
-        if order > 1:
-            acc += s[i] * 0.0
+    acc = 0.0  # x·0 is 0 for a finite x, NaN otherwise
+    if order > 1:
+        for i in range(n):
+            acc += grad[i] * 0.0 + s[i] * 0.0
+    else:
+        for i in range(n):
+            acc += grad[i] * 0.0
     if order > 1 and dense:
         for i in range(n):
             for j in range(n):
@@ -1011,6 +1013,7 @@ def _solve_batch(
     resid_out,
     eig_out,
     frames_out,
+    tangents_out,
     points_out,
 ):
     """The default rule (or a direct / warm-started solve) for each sample of the batch, one at a time."""
@@ -1163,15 +1166,18 @@ def _solve_batch(
         resid_out[b] = math.sqrt(r2)
         eig_out[b] = lmin
         length = geo[10][0]
-        for j in range(n + 2):  # the final state's kinematics: link frames (x–z rotation), end points (m)
+        # the final state's kinematics, every entry written (the arrays are not cleared): link frames (x–z
+        # rotations), their tangents (third columns), end points (m)
+        for j in range(n + 2):
             if j < n + 1:
                 c, sj = ws[0][j], ws[1][j]
-                frames_out[b, j, 0, 0] = c
-                frames_out[b, j, 0, 2] = sj
-                frames_out[b, j, 1, 1] = 1.0
-                frames_out[b, j, 2, 0] = -sj
-                frames_out[b, j, 2, 2] = c
+                fr = frames_out[b, j]
+                fr[0, 0], fr[0, 1], fr[0, 2] = c, 0.0, sj
+                fr[1, 0], fr[1, 1], fr[1, 2] = 0.0, 1.0, 0.0
+                fr[2, 0], fr[2, 1], fr[2, 2] = -sj, 0.0, c
+                tangents_out[b, j, 0], tangents_out[b, j, 1], tangents_out[b, j, 2] = sj, 0.0, c
             points_out[b, j, 0] = ws[2][j] * length
+            points_out[b, j, 1] = 0.0
             points_out[b, j, 2] = ws[3][j] * length
 
 
@@ -1180,8 +1186,8 @@ def _solve_batch(
 class FusedResult:
     """Per-sample outputs of :func:`solve_fused` (numpy, float64): ``theta (B, N)``, ``iterations``,
     ``status``, non-dimensional ``energy``, ``residual`` and ``min_eigenvalue`` ``(B,)``, and the
-    kinematics of the returned states: link ``frames (B, N + 1, 3, 3)`` and link end ``positions
-    (B, N + 2, 3)`` in metres."""
+    kinematics of the returned states: link ``frames (B, N + 1, 3, 3)``, their ``tangents (B, N + 1, 3)``
+    and link end ``positions (B, N + 2, 3)`` in metres."""
 
     theta: np.ndarray
     iterations: np.ndarray
@@ -1190,6 +1196,7 @@ class FusedResult:
     residual: np.ndarray
     min_eigenvalue: np.ndarray
     frames: np.ndarray
+    tangents: np.ndarray
     positions: np.ndarray
 
 
@@ -1226,8 +1233,9 @@ def solve_fused(
         energy=np.empty(b),
         residual=np.empty(b),
         min_eigenvalue=np.empty(b),
-        frames=np.zeros((b, n + 1, 3, 3)),
-        positions=np.zeros((b, n + 2, 3)),
+        frames=np.empty((b, n + 1, 3, 3)),
+        tangents=np.empty((b, n + 1, 3)),
+        positions=np.empty((b, n + 2, 3)),
     )
     _solve_batch(
         model.geo,
@@ -1250,6 +1258,7 @@ def solve_fused(
         out.residual,
         out.min_eigenvalue,
         out.frames,
+        out.tangents,
         out.positions,
     )
     return out
