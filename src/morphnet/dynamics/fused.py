@@ -59,6 +59,7 @@ if TYPE_CHECKING:
 
 __all__ = [
     "JOINTS_MAX",
+    "attempt_fused",
     "constants",
     "drive",
     "inertia_fused",
@@ -623,6 +624,26 @@ def _run(
 
 
 @_jit
+def _attempts(
+    geo, dense, inert, kv, damped, tol, max_iter, refresh, theta, rate, accel, ui, h, x, vo, ao, conv, iters
+):
+    """One step of each sample ``b`` at its own ``h[b]`` (the adaptive mode's attempts) from the predictor
+    ``θ + h θ̇ + ½h² accel``; ``x, vo, ao`` the new states, ``conv``, ``iters`` per sample."""
+    n = theta.shape[1]
+    ws = _workspace(n, geo[3].shape[0], geo[5].shape[0], geo[9].shape[0])
+    dw = np.empty((10 + n, n))
+    jm = np.empty((n, n))
+    fac = np.empty((n, 17))
+    for b in range(theta.shape[0]):
+        c, it, _m = _step(
+            theta[b], rate[b], accel[b], accel[b], 1, ui[b], h[b], geo, dense, inert, kv, damped, tol,
+            max_iter, refresh, ws, dw, jm, fac, x[b], vo[b], ao[b],
+        )  # fmt: skip
+        conv[b] = c
+        iters[b] = it
+
+
+@_jit
 def _inertia_batch(geo, inert, theta, rate, accel, force, mass):
     """Tests: the joint-space ``M θ̈ + c + C_f θ̇`` ``(B, N)`` and mass matrix ``(B, N, N)``."""
     n = theta.shape[1]
@@ -859,6 +880,27 @@ def run_fused(
         )  # fmt: skip
 
     return drive(scene, opts, actuation, b, n, progress, kernel)
+
+
+def attempt_fused(scene: Scene, opts: Any, el: Lumped, kv: Tensor) -> Callable[..., tuple[np.ndarray, ...]]:
+    """The adaptive mode's attempts in the kernel: ``attempt(θ, θ̇, θ̈_prev, ui, h)`` (``(B, N)``, the internal
+    actuations at the steps' midpoints ``(B, n_int)``, the steps ``(B,)``) → ``(θ_{n+1}, θ̇_{n+1}, θ̈,
+    converged, iterations)``."""
+    model = statics._model(scene)
+    inert = constants(scene, el)
+    kvs = kv.detach().double().numpy().copy()
+    damped = bool(np.any(el.drag > 0))
+    knobs = (float(opts.tol), int(opts.max_iter), int(opts.refresh))
+
+    def attempt(
+        th: np.ndarray, v: np.ndarray, a: np.ndarray, ui: np.ndarray, h: np.ndarray
+    ) -> tuple[np.ndarray, ...]:
+        x, vo, ao = np.empty_like(th), np.empty_like(th), np.empty_like(th)
+        conv, iters = np.empty(th.shape[0], dtype=np.bool_), np.empty(th.shape[0], dtype=np.int64)
+        _attempts(model.geo, model.dense, inert, kvs, damped, *knobs, th, v, a, ui, h, x, vo, ao, conv, iters)
+        return x, vo, ao, conv, iters
+
+    return attempt
 
 
 def selected(scene: Scene, opts: Any) -> bool:

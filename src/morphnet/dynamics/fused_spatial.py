@@ -53,7 +53,7 @@ from morphnet.util.jit import jit as _jit
 if TYPE_CHECKING:
     from morphnet.physics.scene import Scene
 
-__all__ = ["run_fused", "selected", "supports", "system_fused"]
+__all__ = ["attempt_fused", "run_fused", "selected", "supports", "system_fused"]
 
 _FAILED = 2
 _HALVED = 1
@@ -467,6 +467,22 @@ def _run(
 
 
 @_jit
+def _attempts(geo, el, kv, damped, tol, max_iter, refresh, theta, rate, accel, ui, h, x, vo, ao, conv, iters):
+    """One step of each sample ``b`` at its own ``h[b]`` (the adaptive mode's attempts): ``x, vo, ao`` the new
+    states, ``conv``, ``iters`` per sample."""
+    n = theta.shape[1]
+    nj = n // 3
+    ws, nws, iw, sv = _scratch(nj, el[0].shape[0], geo[3].shape[0], geo[5].shape[0], geo[14].shape[0])
+    for b in range(theta.shape[0]):
+        c, it = _step(
+            theta[b], rate[b], accel[b], ui[b], h[b], geo, el, kv, damped, tol, max_iter, refresh,
+            ws, nws, iw, sv, x[b], vo[b], ao[b],
+        )  # fmt: skip
+        conv[b] = c
+        iters[b] = it
+
+
+@_jit
 def _system_batch(geo, el, kv, damped, th, v, x, ui, h, res, jac):
     """Tests: the residual ``R (B, 3N)`` and the dense Newton matrix ``(B, 3N, 3N)`` at iterates ``x``."""
     n = th.shape[1]
@@ -543,6 +559,26 @@ def run_fused(
         )  # fmt: skip
 
     return drive(scene, opts, actuation, b, n, progress, kernel)
+
+
+def attempt_fused(scene: Scene, opts: Any, el: Lumped, kv: Tensor) -> Callable[..., tuple[np.ndarray, ...]]:
+    """The adaptive mode's attempts in the kernel (:func:`morphnet.dynamics.fused.attempt_fused`; states
+    ``(B, 3N)``)."""
+    geo = statics.model(scene)
+    elements = _elements(el)
+    kvs = np.ascontiguousarray(kv.detach().double().numpy().reshape(-1))
+    damped = bool(np.any(el.drag > 0))
+    knobs = (float(opts.tol), int(opts.max_iter), int(opts.refresh))
+
+    def attempt(
+        th: np.ndarray, v: np.ndarray, a: np.ndarray, ui: np.ndarray, h: np.ndarray
+    ) -> tuple[np.ndarray, ...]:
+        x, vo, ao = np.empty_like(th), np.empty_like(th), np.empty_like(th)
+        conv, iters = np.empty(th.shape[0], dtype=np.bool_), np.empty(th.shape[0], dtype=np.int64)
+        _attempts(geo, elements, kvs, damped, *knobs, th, v, a, ui, h, x, vo, ao, conv, iters)
+        return x, vo, ao, conv, iters
+
+    return attempt
 
 
 def selected(scene: Scene, opts: Any) -> bool:

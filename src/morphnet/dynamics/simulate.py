@@ -25,7 +25,7 @@ sample iterates on its own, so its motion never depends on the batch.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from enum import IntEnum
 from typing import Any
@@ -134,6 +134,14 @@ class SimulationOptions:
             kernels cover, CPU) or ``"auto"``: fused for CPU float64 simulations of a covered scene (planar
             with an EPM: up to :data:`~morphnet.dynamics.fused.JOINTS_MAX` joints) when numba is importable,
             else torch.
+        adaptive: error-controlled time steps (docs/physics.md §8.3): each sample chooses its own steps,
+            ``dt`` the first one tried and the kept times those of the fixed step (every ``save_every·dt``),
+            stepped onto exactly. A step is accepted when its estimated local error in the joint angles is
+            within ``atol + rtol·|θ|`` at every joint, the next one sized by the standard controller; a step
+            that would have to shrink below ``h_min`` fails the sample.
+        rtol, atol: relative and absolute tolerance of a step's local error in the joint angles (rad).
+        h_min, h_max: smallest and largest step (s) of the adaptive mode (``h_max`` None: the kept times'
+            spacing bounds it).
     """
 
     dt: float = 1e-3
@@ -146,6 +154,11 @@ class SimulationOptions:
     dtype: torch.dtype = torch.float64
     device: str | torch.device = "cpu"
     backend: str = "auto"
+    adaptive: bool = False
+    rtol: float = 1e-3
+    atol: float = 1e-6
+    h_min: float = 1e-9
+    h_max: float | None = None
 
     def __post_init__(self) -> None:
         if self.backend not in ("auto", "torch", "fused"):
@@ -164,10 +177,32 @@ class SimulationOptions:
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise ValueError(f"{name} must be an integer >= 1, got {v!r}")
         object.__setattr__(self, "strategies", tuple(self.strategies))
+        if not isinstance(self.adaptive, bool):
+            raise ValueError(f"adaptive must be a bool, got {self.adaptive!r}")
+        for name in ("rtol", "h_min") + (("h_max",) if self.h_max is not None else ()):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be a positive finite number, got {v!r}")
+        if isinstance(self.atol, bool) or not (
+            isinstance(self.atol, int | float) and math.isfinite(self.atol) and self.atol >= 0
+        ):
+            raise ValueError(f"atol must be a non-negative finite number, got {self.atol!r}")
+        if self.h_max is not None and self.h_min > self.h_max:
+            raise ValueError(f"h_min = {self.h_min!r} s exceeds h_max = {self.h_max!r} s")
+        if self.h_min > self.save_every * self.dt:
+            raise ValueError(
+                f"h_min = {self.h_min!r} s exceeds the kept times' spacing save_every·dt = "
+                f"{self.save_every * self.dt!r} s"
+            )
 
     @property
     def steps(self) -> int:
         return round(self.duration / self.dt)
+
+    def kept_steps(self) -> np.ndarray:
+        """The steps (of ``dt``) after which a state is kept: every ``save_every``-th and the last."""
+        k = np.arange(1, self.steps + 1)
+        return k[(k % self.save_every == 0) | (k == self.steps)]
 
 
 class MotionStatus(IntEnum):
@@ -176,9 +211,11 @@ class MotionStatus(IntEnum):
     OK = 0
     """Every step up to this sample converged at the full step."""
     HALVED = 1
-    """A step up to this sample converged only as two half steps."""
+    """A step up to this sample converged only as two half steps (adaptive: a step's Newton iteration failed
+    and it converged at a shorter step)."""
     FAILED = 2
-    """A step failed at half the step too: the state is frozen at the last good one."""
+    """A step failed at half the step too (adaptive: it would have to be shorter than ``h_min``): the state is
+    frozen at the last good one."""
 
 
 @dataclass
@@ -194,6 +231,8 @@ class Motion:
         counts: Morse count per strategy ``{strategy: (B, T)}``.
         iterations: Newton iterations spent since the previous kept sample ``(B, T)``.
         status: :class:`MotionStatus` ``(B, T)`` (worst so far).
+        accepted, rejected: adaptive steps accepted and rejected since the previous kept sample ``(B, T)``
+            (None at a fixed step).
     """
 
     times: Tensor
@@ -210,7 +249,9 @@ class Motion:
     status: Tensor
 
     steps: int = 0
-    """Time steps integrated."""
+    """Time steps integrated (adaptive: the most accepted steps of a sample)."""
+    accepted: Tensor | None = None
+    rejected: Tensor | None = None
 
     @property
     def energy(self) -> Tensor:
@@ -235,10 +276,20 @@ class Motion:
             "samples": float(last.numel()),
             "failed_rate": float((last == MotionStatus.FAILED).sum()) / n,
             "halved_rate": float((last == MotionStatus.HALVED).sum()) / n,
-            "mean_iterations_per_step": float(self.iterations.double().sum(1).mean()) / self.steps
-            if self.steps
+            "mean_iterations_per_step": self._per_step(self.iterations),
+            "mean_steps": float(self.accepted.sum(1).double().mean())
+            if self.accepted is not None
+            else self.steps,
+            "mean_rejected": float(self.rejected.sum(1).double().mean())
+            if self.rejected is not None
             else 0.0,
         }
+
+    def _per_step(self, x: Tensor) -> float:
+        """``x`` summed over the kept times, per step, averaged over the samples."""
+        if self.accepted is not None:
+            return float((x.sum(1).double() / self.accepted.sum(1).clamp(min=1)).mean())
+        return float(x.double().sum(1).mean()) / self.steps if self.steps else 0.0
 
 
 @dataclass
@@ -452,8 +503,23 @@ def simulate(
             )
         )
 
-    if _kernel(scene).selected(scene, opts):
-        return _assemble(scene, _fused_columns(stepper, theta, rate, progress), opts)
+    fused_path = _kernel(scene).selected(scene, opts)
+    if opts.adaptive:
+        attempt = _fused_attempt(stepper) if fused_path else stepper.step
+        out = _adaptive(stepper, attempt, theta, rate, progress)
+        extra = {
+            key: torch.cat((torch.zeros(b, 1, dtype=torch.int64), out[key]), 1)
+            for key in ("accepted", "rejected")
+        }
+        cols = _columns(stepper, theta, rate, out)
+        return _assemble(scene, cols, opts, steps=int(extra["accepted"].sum(1).max()), **extra)
+    if fused_path:
+        out = _kernel(scene).run_fused(
+            scene, opts, stepper.elements, stepper.kv, stepper.actuation, theta, rate, progress
+        )
+        out = {key: torch.from_numpy(val) for key, val in out.items()}
+        out["time"] = out.pop("done").double() * float(opts.dt)
+        return _assemble(scene, _columns(stepper, theta, rate, out), opts)
     record(0.0)
     h_full = float(opts.dt)
     for k in range(1, opts.steps + 1):
@@ -496,41 +562,172 @@ def _kernel(scene: Scene) -> Any:
     return fused if scene.planar else fused_spatial
 
 
-def _fused_columns(stepper: _Stepper, theta: Tensor, rate: Tensor, progress: Any) -> list[Tensor]:
-    """The kept columns of :func:`_assemble` from the fused kernel's trajectory (energies and actuations of
-    every kept state at once, batched in torch)."""
+def _columns(stepper: _Stepper, theta: Tensor, rate: Tensor, out: dict[str, Tensor]) -> list[Tensor]:
+    """The kept columns of :func:`_assemble` from the start ``theta, rate (B, N, d)`` and the kept states
+    after it ``out``: ``theta``, ``rate`` ``(B, T − 1, …)``, ``iterations``, ``status`` and ``time`` (of the
+    state: frozen at a failure) ``(B, T − 1)``; the energies and actuations of every kept state at once."""
     opts = stepper.opts
-    out = _kernel(stepper.scene).run_fused(
-        stepper.scene, opts, stepper.elements, stepper.kv, stepper.actuation, theta, rate, progress
-    )
     b, n, d = theta.shape
     like = theta
 
     def joined(start: Tensor, key: str) -> Tensor:
-        rest = torch.from_numpy(out[key]).to(like).reshape(b, -1, n, d)
-        return torch.cat((start[:, None], rest), 1)
+        return torch.cat((start[:, None], out[key].to(like).reshape(b, -1, n, d)), 1)
 
     th, rt = joined(theta, "theta"), joined(rate, "rate")
     tt = th.shape[1]
-    h_full = float(opts.dt)
-    steps = np.arange(1, opts.steps + 1)
-    kept = steps[(steps % opts.save_every == 0) | (steps == opts.steps)]
-    times = torch.tensor([0.0] + [float(k * h_full) for k in kept], dtype=torch.float64)
-    done = torch.cat((torch.zeros(b, 1, dtype=torch.int64), torch.from_numpy(out["done"])), 1)
-    t = (done.double() * h_full).to(like).reshape(-1)
+    times = torch.tensor([0.0] + [float(k * float(opts.dt)) for k in opts.kept_steps()], dtype=torch.float64)
+    t = torch.cat((torch.zeros(b, 1, dtype=torch.float64), out["time"].double()), 1).to(like).reshape(-1)
     index = torch.arange(b, device=like.device).repeat_interleave(tt)
     flat_th, flat_rt = th.reshape(b * tt, n, d), rt.reshape(b * tt, n, d)
     kin, ela, pot = (e.reshape(b, tt) for e in stepper.energies(flat_th, flat_rt, t, index))
     u = stepper.actuation(t, index).reshape(b, tt, -1)
     zeros = torch.zeros(b, 1, dtype=torch.int64)
-    iters = torch.cat((zeros, torch.from_numpy(out["iterations"])), 1)
-    status = torch.cat((zeros, torch.from_numpy(out["status"])), 1)
+    iters = torch.cat((zeros, out["iterations"]), 1)
+    status = torch.cat((zeros, out["status"]), 1)
     return [times, th, rt, kin, ela, pot, u, iters, status]
 
 
-def _assemble(scene: Scene, cols: Sequence[Tensor], opts: SimulationOptions) -> Motion:
+Attempt = Callable[
+    [Tensor, Tensor, Tensor, Tensor, Tensor, Tensor], tuple[Tensor, Tensor, Tensor, Tensor, Tensor]
+]
+"""One midpoint step of a batch, each sample at its own step: ``(θ, θ̇, θ̈_prev, t, h, index) → (θ_{n+1},
+θ̇_{n+1}, θ̈, converged, iterations)`` (:meth:`_Stepper.step`, :func:`_fused_attempt`); the predictor
+``θ + h θ̇ + ½h² θ̈_prev``."""
+
+
+def _fused_attempt(stepper: _Stepper) -> Attempt:
+    """:meth:`_Stepper.step` in the fused kernel of the scene's chain (same residual and stopping rule)."""
+    scene = stepper.scene
+    kernel = _kernel(scene).attempt_fused(scene, stepper.opts, stepper.elements, stepper.kv)
+
+    def attempt(
+        theta: Tensor, rate: Tensor, accel: Tensor, t: Tensor, h: Tensor, index: Tensor
+    ) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
+        u = scene.internal_actuation(stepper.actuation(t + 0.5 * h, index))
+        b = theta.shape[0]
+
+        def arr(x: Tensor) -> np.ndarray:
+            return np.ascontiguousarray(x.detach().double().reshape(b, -1).numpy())
+
+        x, v, a, ok, it = kernel(arr(theta), arr(rate), arr(accel), arr(u), h.double().numpy())
+        like = theta
+        return (
+            *(torch.from_numpy(y).to(like).reshape(theta.shape) for y in (x, v, a)),
+            torch.from_numpy(ok),
+            torch.from_numpy(it),
+        )  # type: ignore[return-value]
+
+    return attempt
+
+
+SAFETY, FAC_MIN, FAC_MAX = 0.9, 0.2, 5.0
+"""The step controller: ``h_new = h·min(FAC_MAX, max(FAC_MIN, SAFETY·err^(−1/3)))``."""
+
+
+def _adaptive(
+    stepper: _Stepper, attempt: Attempt, theta: Tensor, rate: Tensor, progress: Any
+) -> dict[str, Tensor]:
+    """Error-controlled steps of every sample from ``theta, rate (B, N, d)`` (docs/physics.md §8.3): the kept
+    states of :func:`_columns` and, per kept time, the steps ``accepted`` and ``rejected`` since the previous.
+
+    Each round tries one step of every sample still running, at its own ``h`` (cut to land on its next kept
+    time). The local error of the midpoint step in ``θ`` is estimated from its distance to the predictor
+    ``θ_n + h θ̇_n + ½h² ā_{n−1}`` (``ā_{n−1}`` the previous step's mean acceleration):
+    ``x − pred = ½h² (ā_n − ā_{n−1}) ≈ ¼h² (h + h_{n−1}) θ⃛``, the midpoint rule's local error being
+    ``h³ θ⃛/12``: ``est = (x − pred)·h / (3 (h + h_{n−1}))``, of order 3 (``p + 1``, ``p = 2``)."""
+    opts = stepper.opts
+    b = theta.shape[0]
+    like = theta
+    kept = torch.as_tensor(opts.kept_steps() * float(opts.dt), dtype=like.dtype)
+    n_out = kept.numel()
+    h_min = float(opts.h_min)
+    h_max = float(opts.h_max) if opts.h_max is not None else math.inf
+    t = torch.zeros(b, dtype=like.dtype)
+    h = torch.full((b,), min(max(float(opts.dt), h_min), h_max), dtype=like.dtype)
+    h_prev = h.clone()
+    theta, rate, accel = theta.clone(), rate.clone(), torch.zeros_like(theta)
+    index = torch.arange(b, device=like.device)
+    nxt = torch.zeros(b, dtype=torch.int64)
+    status = torch.zeros(b, dtype=torch.int64)
+    counts = torch.zeros(3, b, dtype=torch.int64)  # iterations, accepted, rejected since the last kept time
+    out = {
+        "theta": torch.empty(b, n_out, *theta.shape[1:], dtype=like.dtype),
+        "rate": torch.empty(b, n_out, *theta.shape[1:], dtype=like.dtype),
+        "time": torch.empty(b, n_out, dtype=like.dtype),
+        **{
+            key: torch.zeros(b, n_out, dtype=torch.int64)
+            for key in ("iterations", "status", "accepted", "rejected")
+        },
+    }
+
+    def keep(j: Tensor) -> None:
+        k = nxt[j]
+        out["theta"][j, k], out["rate"][j, k], out["time"][j, k] = theta[j], rate[j], t[j]
+        out["status"][j, k] = status[j]
+        for row, key in enumerate(("iterations", "accepted", "rejected")):
+            out[key][j, k] = counts[row, j]
+        counts[:, j] = 0
+        nxt[j] += 1
+
+    reported = 0
+    while True:
+        i = ((status != MotionStatus.FAILED) & (nxt < n_out)).nonzero()[:, 0]
+        if not i.numel():
+            break
+        target = kept[nxt[i]]
+        left = target - t[i]
+        hi = torch.minimum(h[i], left)
+        land = left - hi < h_min  # no step shorter than h_min left before the kept time
+        hi = torch.where(land, left, hi)
+        th, rt, ac = theta[i], rate[i], accel[i]
+        x, v, a, ok, it = attempt(th, rt, ac, t[i], hi, index[i])
+        hb = hi[:, None, None]
+        est = (x - (th + hb * rt + 0.5 * hb * hb * ac)) * (hi / (3.0 * (hi + h_prev[i])))[:, None, None]
+        scale = opts.atol + opts.rtol * torch.maximum(th.abs(), x.abs())
+        err = (est.abs() / scale).amax((-1, -2)).nan_to_num(math.inf)
+        good = ok & (err <= 1.0)
+        fac = (SAFETY * err.clamp(min=1e-300) ** (-1.0 / 3.0)).clamp(FAC_MIN, FAC_MAX)
+        counts[0, i] += it
+        counts[1, i] += good.long()
+        counts[2, i] += (~good).long()
+        # accepted: the next step from the controller, or the uncut one where this one was cut to land
+        cut = hi < h[i]
+        grown = torch.where(cut & good, h[i], hi * fac).clamp(h_min, h_max)
+        shrunk = torch.where(ok, hi * fac.clamp(max=1.0), 0.5 * hi).clamp(min=h_min)
+        floor = ~good & (hi <= h_min * (1 + 1e-9))
+        status[i] = torch.where(
+            floor,
+            int(MotionStatus.FAILED),
+            torch.where(~good & ~ok, torch.clamp(status[i], min=int(MotionStatus.HALVED)), status[i]),
+        )
+        h[i] = torch.where(good, grown, shrunk)
+        u = i[good]
+        theta[u], rate[u], accel[u] = x[good], v[good], a[good]
+        t[u] = torch.where(land[good], target[good], t[u] + hi[good])
+        h_prev[u] = hi[good]
+        landed = i[good & land]
+        if landed.numel():
+            keep(landed)
+        if progress is not None and int(nxt.min()) > reported:
+            reported = int(nxt.min())
+            progress(int(opts.kept_steps()[reported - 1]), opts.steps)
+    for j in (status == MotionStatus.FAILED).nonzero()[:, 0]:  # frozen at the last good state
+        while int(nxt[j]) < n_out:
+            keep(j[None])
+    return out
+
+
+def _assemble(
+    scene: Scene,
+    cols: Sequence[Tensor],
+    opts: SimulationOptions,
+    steps: int | None = None,
+    accepted: Tensor | None = None,
+    rejected: Tensor | None = None,
+) -> Motion:
     """The :class:`Motion` of the kept columns: times ``(T,)``, then per sample and kept time ``(B, T, …)``:
-    θ, θ̇, the kinetic, elastic and load energies, actuation, iterations and status."""
+    θ, θ̇, the kinetic, elastic and load energies, actuation, iterations and status (an adaptive run: its
+    ``steps`` and step counts)."""
     from morphnet.morphology.morse import describe
 
     times = cols[0].to(opts.dtype)
@@ -554,5 +751,7 @@ def _assemble(scene: Scene, cols: Sequence[Tensor], opts: SimulationOptions) -> 
         counts=counts,
         iterations=cols[7],
         status=cols[8],
-        steps=opts.steps,
+        steps=opts.steps if steps is None else steps,
+        accepted=accepted,
+        rejected=rejected,
     )
