@@ -631,10 +631,13 @@ def _adaptive(
     states of :func:`_columns` and, per kept time, the steps ``accepted`` and ``rejected`` since the previous.
 
     Each round tries one step of every sample still running, at its own ``h`` (cut to land on its next kept
-    time). The local error of the midpoint step in ``θ`` is estimated from its distance to the predictor
-    ``θ_n + h θ̇_n + ½h² ā_{n−1}`` (``ā_{n−1}`` the previous step's mean acceleration):
-    ``x − pred = ½h² (ā_n − ā_{n−1}) ≈ ¼h² (h + h_{n−1}) θ⃛``, the midpoint rule's local error being
-    ``h³ θ⃛/12``: ``est = (x − pred)·h / (3 (h + h_{n−1}))``, of order 3 (``p + 1``, ``p = 2``)."""
+    time). The midpoint rule's local error in ``θ`` is ``h³ θ⃛/12 + O(h⁴)``; ``θ⃛`` is estimated from the
+    positions alone, six times the third divided difference of ``θ_{n−2}, θ_{n−1}, θ_n, θ_{n+1}``, from the
+    steps' secant slopes ``s_k = (θ_{k+1} − θ_k)/h_k`` (the midpoint velocities: smooth, where the end
+    velocities ``θ̇_n`` of unresolved stiff modes ring with a factor near −1 per step):
+    ``est = h³/2 · [(s_n − s_{n−1})/(h + h_{n−1}) − (s_{n−1} − s_{n−2})/(h_{n−1} + h_{n−2})]
+    / (h + h_{n−1} + h_{n−2})``, of order 3 (``p + 1``, ``p = 2``). Before the first steps the slopes are
+    the start rate ``θ̇_0`` (a jump of the acceleration at the start then shows as a large error)."""
     opts = stepper.opts
     b = theta.shape[0]
     like = theta
@@ -644,7 +647,8 @@ def _adaptive(
     h_max = float(opts.h_max) if opts.h_max is not None else math.inf
     t = torch.zeros(b, dtype=like.dtype)
     h = torch.full((b,), min(max(float(opts.dt), h_min), h_max), dtype=like.dtype)
-    h_prev = h.clone()
+    back = torch.stack((h, h))  # h_{n−1}, h_{n−2}
+    slopes = torch.stack((rate, rate))  # s_{n−1}, s_{n−2}
     theta, rate, accel = theta.clone(), rate.clone(), torch.zeros_like(theta)
     index = torch.arange(b, device=like.device)
     nxt = torch.zeros(b, dtype=torch.int64)
@@ -682,7 +686,10 @@ def _adaptive(
         th, rt, ac = theta[i], rate[i], accel[i]
         x, v, a, ok, it = attempt(th, rt, ac, t[i], hi, index[i])
         hb = hi[:, None, None]
-        est = (x - (th + hb * rt + 0.5 * hb * hb * ac)) * (hi / (3.0 * (hi + h_prev[i])))[:, None, None]
+        h1, h2 = back[0, i][:, None, None], back[1, i][:, None, None]
+        s0 = (x - th) / hb
+        d3 = ((s0 - slopes[0, i]) / (hb + h1) - (slopes[0, i] - slopes[1, i]) / (h1 + h2)) / (hb + h1 + h2)
+        est = 0.5 * hb**3 * d3
         scale = opts.atol + opts.rtol * torch.maximum(th.abs(), x.abs())
         err = (est.abs() / scale).amax((-1, -2)).nan_to_num(math.inf)
         good = ok & (err <= 1.0)
@@ -704,7 +711,8 @@ def _adaptive(
         u = i[good]
         theta[u], rate[u], accel[u] = x[good], v[good], a[good]
         t[u] = torch.where(land[good], target[good], t[u] + hi[good])
-        h_prev[u] = hi[good]
+        back[1, u], back[0, u] = back[0, u], hi[good]
+        slopes[1, u], slopes[0, u] = slopes[0, u], s0[good]
         landed = i[good & land]
         if landed.numel():
             keep(landed)
