@@ -61,10 +61,23 @@ def test_step_and_path_profiles(tmp_path: Path, monkeypatch: pytest.MonkeyPatch)
     assert step["failed_rate"] == 0 and path["failed_rate"] == 0
 
 
+def test_adaptive_steps(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """``time.adaptive=true``: the kept times of the fixed step, the step counts per kept time in the file."""
+    monkeypatch.chdir(tmp_path)
+    over = [*SMALL, "plot=false", "profile.kind=step", "profile.after=[0.02, 0.0]", "time.adaptive=true"]
+    summary = simulate_app.run(_cfg("simulate", [*over, "time.rtol=1e-4"]))
+    assert summary["failed_rate"] == 0 and summary["mean_steps"] > 0
+    with h5py.File(tmp_path / "motion.h5") as f:
+        assert f["times"].shape == (11,) and f["accepted"].shape == (1, 11) and f["accepted"][0, 0] == 0
+        assert f["accepted"][0].sum() == summary["mean_steps"]
+
+
 @pytest.mark.parametrize(
     ("overrides", "message"),
     [
         (["time.dt=0"], "dt must be a positive"),
+        (["time.adaptive=true", "time.rtol=0"], "rtol must be a positive"),
+        (["time.h_min=1e-3", "time.h_max=1e-4"], "h_min"),
         (["damping.retardation=-1"], r"damping\.retardation must be finite and non-negative"),
         (["damping.fluid=honey"], r"damping\.fluid must be one of"),
         (["profile.kind=step"], r"profile\.after: missing value"),

@@ -68,13 +68,19 @@ FLUIDS = {"none": 0.0, "water": WATER_VISCOSITY, "blood": BLOOD_VISCOSITY}
 
 @dataclass(frozen=True)
 class TimeConfig:
-    """Time step, duration and output thinning (``time``)."""
+    """Time step, duration and output thinning (``time``); ``adaptive`` and its tolerances and step bounds
+    (:class:`~morphnet.dynamics.simulate.SimulationOptions`)."""
 
     dt: float = 2e-3
     duration: float = 2.0
     save_every: int = 5
     tol: float = 1e-9
     max_iter: int = 16
+    adaptive: bool = False
+    rtol: float = 1e-3
+    atol: float = 1e-6
+    h_min: float = 1e-9
+    h_max: float | None = None
 
 
 @dataclass(frozen=True)
@@ -195,6 +201,9 @@ def motion_arrays(motion: Motion) -> dict[str, np.ndarray]:
             "iterations", "status",
         )
     }  # fmt: skip
+    for name in ("accepted", "rejected"):  # adaptive steps only
+        if getattr(motion, name) is not None:
+            out[name] = getattr(motion, name).cpu().numpy()
     for s, c in motion.counts.items():
         out[f"counts/{s}"] = c.numpy().astype(np.int16)
         out[f"changed/{s}"] = motion.changed(s).numpy()
@@ -217,6 +226,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     opts = SimulationOptions(
         dt=t.dt, duration=t.duration, save_every=t.save_every, tol=t.tol, max_iter=t.max_iter,
         strategies=app.strategies, dtype=dtype, device=app.device,
+        adaptive=t.adaptive, rtol=t.rtol, atol=t.atol, h_min=t.h_min, h_max=t.h_max,
     )  # fmt: skip
     damping = Damping(retardation=app.damping.retardation, viscosity=FLUIDS[app.damping.fluid])
     out = run_dir()
@@ -226,7 +236,12 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     check_output(target, inputs=[app.path.file], overwrite=True, what="out")  # not the input
     figures = [f"{app.out}*.png", f"{app.out}.gif"] if app.plot else []
     with claim_run_dir(out, [target.name, *figures], app.overwrite):  # before any work
-        print(f"{scene}\nsimulating {opts.steps} steps of {opts.dt:g} s ({app.profile.kind}) …", flush=True)
+        stepping = (
+            f"adaptive steps (rtol {opts.rtol:g}, atol {opts.atol:g} rad) to {opts.duration:g} s"
+            if opts.adaptive
+            else f"{opts.steps} steps of {opts.dt:g} s"
+        )
+        print(f"{scene}\nsimulating {stepping} ({app.profile.kind}) …", flush=True)
         bar = progress_bar(opts.steps, desc=scene.name, unit="step", enabled=app.progress)
         done = [0]
 
@@ -254,7 +269,8 @@ def run(cfg: DictConfig) -> dict[str, Any]:
             save_arrays(tmp, motion_arrays(motion), attrs)
         changes = motion.change_times(app.strategies[0])[0]
         print(
-            f"simulated in {wall:.2f} s ({summary['mean_iterations_per_step']:.2f} Newton it/step, failed "
+            f"simulated in {wall:.2f} s ({summary['mean_steps']:.0f} steps, "
+            f"{summary['mean_iterations_per_step']:.2f} Newton it/step, failed "
             f"{summary['failed_rate']:.0%}); {app.strategies[0]} count changes at "
             f"{', '.join(f'{x:.3g}' for x in changes[:8]) or 'no time'}{' …' if changes.size > 8 else ''} s\n"
             f"wrote {target}",
@@ -352,6 +368,8 @@ def _step_attrs(
         "retardation": damping.retardation, "viscosity": damping.viscosity, "drag": damping.drag,
         "band": app.steps.band, "hold": app.steps.hold,
     }  # fmt: skip
+    if t.adaptive:  # fixed-step identities unchanged
+        identity["dynamics"].update(adaptive=True, rtol=t.rtol, atol=t.atol, h_min=t.h_min, h_max=t.h_max)
     record = identity_attrs(identity)
     return {
         "format": DATASET_FORMAT,
