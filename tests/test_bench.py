@@ -285,7 +285,8 @@ def test_hybrid_suite_quick(tmp_path: Path) -> None:
 
 def test_dynamics_suite_quick(tmp_path: Path) -> None:
     """The dynamics suite at small sizes (PyElastica skipped): the PRB's tip error against the modal
-    solution shrinks with the step, and throughput rows for both chains."""
+    solution shrinks with the step, throughput rows for both chains, fixed and adaptive steps on a snap, and a
+    rotation map in which some landings differ from the trace."""
     overrides = [
         "suites=[dynamics]",
         "quick=true",
@@ -301,3 +302,7 @@ def test_dynamics_suite_quick(tmp_path: Path) -> None:
     assert all(r["failed_rate"] == 0 for r in data["throughput"])
     assert data["elastica"] is None and "PyElastica rows skipped" in text
     assert (tmp_path / "dynamics_error_time.png").exists()
+    snap = {r["setting"]: r for r in data["adaptive"]}
+    assert snap["T1/80"]["error"] < snap["T1/20"]["error"] and snap["rtol 0.0001"]["error"] < 1e-3
+    assert 0 < data["map"]["changed_fraction"] < 1 and data["map"]["cells"] == 6
+    assert (tmp_path / "dynamics_rotation_map.png").stat().st_size > 1000 and "Dynamic morphology map" in text

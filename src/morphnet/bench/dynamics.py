@@ -16,6 +16,18 @@
   iterations per step: the torch path and the fused kernel (:mod:`morphnet.dynamics.fused` on the planar
   scenes, :mod:`morphnet.dynamics.fused_spatial` on the spatial ones) side by side in the same run, with
   its ratio against the torch path.
+* Adaptive steps: a damped field step through a fold (a tip-magnet rod of ``adaptive_joints`` joints, β = 1.5
+  turned at once from 160° to 200°, past the fold at 195.9°; ζ = 1 on the first mode; ``adaptive_periods``
+  first periods: it creeps to the fold, snaps and settles), kept every T₁/10: the tip's largest deviation
+  from a fixed step of T₁/1280 (in rod lengths) against the steps taken and the CPU time, fixed steps of
+  T₁/(10 k) for ``adaptive_fixed`` k beside error-controlled steps
+  (:attr:`~morphnet.dynamics.simulate.SimulationOptions.adaptive`) at ``adaptive_rtol``, both on the default
+  backend, one sample.
+* Dynamic morphology map: a uniform field on ``map_scene`` (rod density, magnet masses) turned from
+  ``map_start`` to ``map_stop`` (deg) in ``map_turn_periods`` first periods at each of ``map_fields``
+  (fractions of the field bound), then held ``map_settle_periods``; the landing class against the trace of
+  the same rotation (:func:`morphnet.dynamics.snap.rotation_map`), drawn by
+  :func:`morphnet.viz.dynamics.rotation_map_figure`, and the fraction of the map where they differ.
 """
 
 from __future__ import annotations
@@ -35,10 +47,11 @@ from morphnet.bench import report
 from morphnet.bench.report import Echo, SuiteReport, markdown_table, save_figure, style_axes, suite_report
 from morphnet.dynamics.actuation import step
 from morphnet.dynamics.simulate import Damping, SimulationOptions, simulate
-from morphnet.physics.loads import TipForce
-from morphnet.physics.robot import Robot
+from morphnet.physics.loads import TipForce, UniformField
+from morphnet.physics.robot import Magnet, Robot
 from morphnet.physics.scene import Scene
 from morphnet.references.beams import cantilever_roots, cantilever_step_tip
+from morphnet.tracing.paths import field
 
 __all__ = ["DynamicsBenchConfig", "bench_dynamics", "config_from", "run"]
 
@@ -68,6 +81,19 @@ class DynamicsBenchConfig:
     spatial_target: float = 1e4
     planar_scene: str = "mag3_planar"
     spatial_scene: str = "mag3_spatial"
+    adaptive_joints: int = 20
+    adaptive_periods: float = 8.0
+    adaptive_fixed: tuple[int, ...] = (1, 2, 4, 8, 16, 32)
+    adaptive_rtol: tuple[float, ...] = (1e-3, 1e-4, 1e-5, 1e-6)
+    map_scene: str = "mag3_planar"
+    map_joints: int = 10
+    map_start: float = 0.0
+    map_stop: float = 270.0
+    map_turn_periods: tuple[float, ...] = (10.0, 5.0, 2.0, 1.0, 0.5, 0.3, 0.2, 0.1, 0.05, 0.03)
+    map_fields: tuple[float, ...] = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0)
+    map_damping: float = 0.05
+    map_settle_periods: float = 6.0
+    map_steps_per_period: int = 20
 
 
 def config_from(cfg: Mapping[str, Any], quick: bool) -> DynamicsBenchConfig:
@@ -291,12 +317,107 @@ def throughput(conf: DynamicsBenchConfig, echo: Echo) -> list[dict[str, Any]]:
     return rows
 
 
-def bench_dynamics(conf: DynamicsBenchConfig, echo: Echo) -> dict[str, Any]:
-    """Every measurement of the suite (one torch thread is set by the caller)."""
+def _tip_magnet(n: int) -> tuple[Scene, float]:
+    """A 50 mm rod (Ø2 mm) with a Ø1×2 mm tip magnet of 1.8 mA·m² and its mass; the scene and β per tesla."""
+    moment = 1.8e-3
+    robot = Robot(LENGTH, n, youngs_modulus=E, outer_diameter=2e-3, density=RHO, planar=True)
+    scene = Scene(robot, [Magnet(LENGTH, (0.0, 0.0, moment), mass=MAGNET_MASS)], [UniformField()])
+    return scene, moment * LENGTH / robot.nominal_EI
+
+
+def adaptive_accuracy(conf: DynamicsBenchConfig, echo: Echo) -> list[dict[str, Any]]:
+    """Tip error against steps and CPU time of fixed and adaptive steps on a damped snap through a fold."""
+    scene, per_tesla = _tip_magnet(conf.adaptive_joints)
+    w1 = _omega1(scene)
+    period = 2 * math.pi / w1
+    before, after = (
+        torch.as_tensor(field(scene, 1.5 / per_tesla, math.radians(a)))[None] for a in (160, 200)
+    )
+    damping = Damping.from_ratio(1.0, w1 / (2 * math.pi))
+    th0 = scene.solve(before).theta
+    profile = step(before, after, 0.0)
+    out = period / 10
+
+    def run(k: int, **kw: Any) -> tuple[Any, float]:
+        opts = SimulationOptions(
+            dt=out / k, duration=round(conf.adaptive_periods * 10) * out, save_every=k, **kw
+        )
+        cpu = time.process_time()
+        mo = simulate(scene, profile, opts, damping, theta0=th0)
+        return mo, time.process_time() - cpu
+
+    for kw in ({}, {"adaptive": True}):  # compile (or load numba's cache) outside the timing
+        simulate(scene, profile, SimulationOptions(dt=out, duration=out, **kw), damping, theta0=th0)
+    ref, _ = run(128)
+
+    def error(mo: Any) -> float:
+        return float((mo.positions[0, :, -1] - ref.positions[0, :, -1]).norm(dim=-1).max()) / LENGTH
+
+    rows = []
+    for k in conf.adaptive_fixed:
+        mo, cpu = run(k)
+        rows.append({"mode": "fixed", "setting": f"T1/{10 * k}", "steps": mo.steps, "rejected": 0,
+                     "error": error(mo), "cpu_s": cpu})  # fmt: skip
+    for rtol in conf.adaptive_rtol:
+        mo, cpu = run(64, adaptive=True, rtol=rtol, atol=1e-2 * rtol)
+        s = mo.summary()
+        rows.append({"mode": "adaptive", "setting": f"rtol {rtol:g}", "steps": int(s["mean_steps"]),
+                     "rejected": int(s["mean_rejected"]), "error": error(mo), "cpu_s": cpu})  # fmt: skip
+    for r in rows:
+        echo(f"  snap {r['mode']} {r['setting']}: {r['steps']} steps (+{r['rejected']} rejected), "
+             f"error {r['error']:.2e} L, {r['cpu_s']:.3f} CPU-s")  # fmt: skip
+    return rows
+
+
+def morphology_map(conf: DynamicsBenchConfig, out_dir: Path, echo: Echo) -> dict[str, Any] | None:
+    """The landing class over rotation rate × |B| against the trace; its figure and changed fraction."""
+    if not conf.map_scene:
+        return None
+    from morphnet.dynamics.snap import rotation_map
+    from morphnet.viz.dynamics import rotation_map_figure
+
+    scene = _mag3(conf.map_scene).with_robot(n_joints=conf.map_joints)
+    if scene.field_max is None:
+        raise ValueError(f"map_scene: {conf.map_scene!r} has no field bound (a uniform field is turned)")
+    w1 = _omega1(scene)
+    period = 2 * math.pi / w1
+    span = abs(conf.map_stop - conf.map_start)
+    rates = [span / (k * period) for k in conf.map_turn_periods]
+    fields = [f * scene.field_max for f in conf.map_fields]
+    cpu = time.process_time()
+    data = rotation_map(
+        scene, fields, rates, conf.map_start, conf.map_stop,
+        SimulationOptions(dt=period / conf.map_steps_per_period, duration=period, strategies=("initial",)),
+        Damping.from_ratio(conf.map_damping, w1 / (2 * math.pi)), settle=conf.map_settle_periods * period,
+    )  # fmt: skip
+    cpu = time.process_time() - cpu
+    changed = data["changed/initial"]
+    path = rotation_map_figure(data, out_dir / "dynamics_rotation_map.png")
+    by_rate = changed.mean(1)
+    echo(f"  map {conf.map_scene}: {changed.mean():.1%} of {changed.size} cells land in another class than "
+         f"the trace ({cpu:.1f} CPU-s)")  # fmt: skip
+    return {
+        "scene": conf.map_scene,
+        "changed_fraction": float(changed.mean()),
+        "cells": int(changed.size),
+        "changed_by_turn_periods": dict(
+            zip(map(float, conf.map_turn_periods), map(float, by_rate), strict=True)
+        ),
+        "failed": int((data["status"] == 2).sum()),
+        "cpu_s": cpu,
+        "figure": path,
+    }
+
+
+def bench_dynamics(conf: DynamicsBenchConfig, echo: Echo, out_dir: Path) -> dict[str, Any]:
+    """Every measurement of the suite (one torch thread is set by the caller); the map's figure in
+    ``out_dir``."""
     return {
         "accuracy": prb_accuracy(conf, echo),
         "elastica": elastica_accuracy(conf, echo),
         "throughput": throughput(conf, echo),
+        "adaptive": adaptive_accuracy(conf, echo),
+        "map": morphology_map(conf, out_dir, echo),
     }
 
 
@@ -367,11 +488,37 @@ def markdown(result: dict[str, Any], conf: DynamicsBenchConfig) -> str:
             ],
         ),
     ]
+    ad = result["adaptive"]
+    text += [
+        "",
+        "Adaptive steps on a damped snap through a fold (tip-magnet rod, "
+        f"N = {conf.adaptive_joints}, β = 1.5 turned at once from 160° to 200°, ζ = 1, "
+        f"{conf.adaptive_periods:g} first periods, kept every T₁/10; error = max |tip − fixed step "
+        "T₁/1280| / L; one sample, CPU time, default backend):",
+        "",
+        markdown_table(
+            ["steps", "setting", "accepted", "rejected", "error (L)", "CPU s"],
+            [[r["mode"], r["setting"], r["steps"], r["rejected"], r["error"], r["cpu_s"]] for r in ad],
+        ),
+    ]
+    mp = result["map"]
+    if mp is not None:
+        text += [
+            "",
+            f"Dynamic morphology map on `{mp['scene']}` (N = {conf.map_joints}, a uniform field turned "
+            f"{conf.map_start:g}° → {conf.map_stop:g}° in "
+            f"{', '.join(f'{k:g}' for k in conf.map_turn_periods)} first periods, |B| = "
+            f"{', '.join(f'{f:g}' for f in conf.map_fields)} of the bound, ζ = "
+            f"{conf.map_damping:g}): {mp['changed_fraction']:.1%} of {mp['cells']} cells land in another "
+            f"class than the trace; per turn time (periods): "
+            + ", ".join(f"{k:g}: {v:.0%}" for k, v in mp["changed_by_turn_periods"].items())
+            + f"; {mp['failed']} failed, {mp['cpu_s']:.1f} CPU-s.",
+        ]
     return "\n".join(text)
 
 
 def plot(result: dict[str, Any], path: Path) -> Path:
-    fig, (ax, bx) = plt.subplots(1, 2, figsize=(10, 4))
+    fig, (ax, bx, cx) = plt.subplots(1, 3, figsize=(15, 4))
     acc = result["accuracy"]
     for n in sorted({r["n"] for r in acc}):
         rows = [r for r in acc if r["n"] == n]
@@ -389,12 +536,18 @@ def plot(result: dict[str, Any], path: Path) -> Path:
             label=f"{key[0]} {'planar' if key[1] else 'spatial'} {key[2]}",
         )
     style_axes(bx, "batch", "sample-steps / s (one thread)")
+    for mode, marker in (("fixed", "s--"), ("adaptive", "o-")):
+        rows = [r for r in result["adaptive"] if r["mode"] == mode]
+        cx.loglog([r["steps"] + r["rejected"] for r in rows], [r["error"] for r in rows], marker, label=mode)
+    style_axes(cx, "steps (rejected included)", "tip error / L (snap through a fold)")
     return save_figure(fig, path)
 
 
 def run(cfg: Mapping[str, Any], out_dir: Path, quick: bool, echo: Echo) -> SuiteReport:
     """The ``dynamics`` suite of ``morphnet-bench``."""
     conf = config_from(cfg, quick)
-    result = bench_dynamics(conf, echo)
-    figure = plot(result, out_dir / "dynamics_error_time.png")
-    return suite_report("dynamics", conf, result, markdown(result, conf), [figure])
+    result = bench_dynamics(conf, echo, out_dir)
+    figures = [plot(result, out_dir / "dynamics_error_time.png")]
+    if result["map"] is not None:
+        figures.append(result["map"].pop("figure"))
+    return suite_report("dynamics", conf, result, markdown(result, conf), figures)
