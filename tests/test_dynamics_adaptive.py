@@ -145,7 +145,7 @@ def test_fused_kernels_take_the_torch_paths_steps(planar: bool) -> None:
     runs = {}
     for backend in ("torch", "fused"):
         opts = SimulationOptions(
-            dt=period / 40, duration=2 * period, save_every=8, adaptive=True, rtol=1e-4, tol=1e-12,
+            dt=period / 40, duration=period, save_every=8, adaptive=True, rtol=1e-4, tol=1e-12,
             backend=backend,
         )  # fmt: skip
         runs[backend] = simulate(

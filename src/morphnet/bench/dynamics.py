@@ -93,7 +93,7 @@ class DynamicsBenchConfig:
     map_fields: tuple[float, ...] = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0)
     map_damping: float = 0.05
     map_settle_periods: float = 6.0
-    map_steps_per_period: int = 20
+    map_steps_per_period: int = 80
 
 
 def config_from(cfg: Mapping[str, Any], quick: bool) -> DynamicsBenchConfig:

@@ -505,7 +505,7 @@ def simulate(
 
     fused_path = _kernel(scene).selected(scene, opts)
     if opts.adaptive:
-        attempt = _fused_attempt(stepper) if fused_path else stepper.step
+        attempt = (_fused_attempt if fused_path else _torch_attempt)(stepper)
         out = _adaptive(stepper, attempt, theta, rate, progress)
         extra = {
             key: torch.cat((torch.zeros(b, 1, dtype=torch.int64), out[key]), 1)
@@ -587,12 +587,26 @@ def _columns(stepper: _Stepper, theta: Tensor, rate: Tensor, out: dict[str, Tens
     return [times, th, rt, kin, ela, pot, u, iters, status]
 
 
-Attempt = Callable[
-    [Tensor, Tensor, Tensor, Tensor, Tensor, Tensor], tuple[Tensor, Tensor, Tensor, Tensor, Tensor]
-]
+Attempt = Callable[[np.ndarray, ...], tuple[np.ndarray, ...]]
 """One midpoint step of a batch, each sample at its own step: ``(θ, θ̇, θ̈_prev, t, h, index) → (θ_{n+1},
-θ̇_{n+1}, θ̈, converged, iterations)`` (:meth:`_Stepper.step`, :func:`_fused_attempt`); the predictor
-``θ + h θ̇ + ½h² θ̈_prev``."""
+θ̇_{n+1}, θ̈, converged, iterations)``, states ``(b, N·d)`` float64, ``t, h (b,)`` (:func:`_torch_attempt`,
+:func:`_fused_attempt`); the predictor ``θ + h θ̇ + ½h² θ̈_prev``."""
+
+
+def _torch_attempt(stepper: _Stepper) -> Attempt:
+    """:meth:`_Stepper.step` on numpy states."""
+    opts = stepper.opts
+    n, d = stepper.scene.n_joints, stepper.scene.dof
+
+    def attempt(*args: np.ndarray) -> tuple[np.ndarray, ...]:
+        th, v, a, t, h, index = (torch.from_numpy(x).to(opts.device) for x in args)
+        b = th.shape[0]
+        th, v, a = (x.to(opts.dtype).reshape(b, n, d) for x in (th, v, a))
+        x, vo, ao, ok, it = stepper.step(th, v, a, t.to(opts.dtype), h.to(opts.dtype), index)
+        return (*(y.reshape(b, -1).double().cpu().numpy() for y in (x, vo, ao)), ok.cpu().numpy(),
+                it.cpu().numpy())  # fmt: skip
+
+    return attempt
 
 
 def _fused_attempt(stepper: _Stepper) -> Attempt:
@@ -600,22 +614,11 @@ def _fused_attempt(stepper: _Stepper) -> Attempt:
     scene = stepper.scene
     kernel = _kernel(scene).attempt_fused(scene, stepper.opts, stepper.elements, stepper.kv)
 
-    def attempt(
-        theta: Tensor, rate: Tensor, accel: Tensor, t: Tensor, h: Tensor, index: Tensor
-    ) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
-        u = scene.internal_actuation(stepper.actuation(t + 0.5 * h, index))
-        b = theta.shape[0]
-
-        def arr(x: Tensor) -> np.ndarray:
-            return np.ascontiguousarray(x.detach().double().reshape(b, -1).numpy())
-
-        x, v, a, ok, it = kernel(arr(theta), arr(rate), arr(accel), arr(u), h.double().numpy())
-        like = theta
-        return (
-            *(torch.from_numpy(y).to(like).reshape(theta.shape) for y in (x, v, a)),
-            torch.from_numpy(ok),
-            torch.from_numpy(it),
-        )  # type: ignore[return-value]
+    def attempt(*args: np.ndarray) -> tuple[np.ndarray, ...]:
+        th, v, a, t, h, index = args
+        mid = torch.from_numpy(t + 0.5 * h)  # as the torch path rounds it
+        u = scene.internal_actuation(stepper.actuation(mid, torch.from_numpy(index)))
+        return kernel(th, v, a, np.ascontiguousarray(u.double().numpy()), h)
 
     return attempt
 
@@ -637,36 +640,41 @@ def _adaptive(
     velocities ``θ̇_n`` of unresolved stiff modes ring with a factor near −1 per step):
     ``est = h³/2 · [(s_n − s_{n−1})/(h + h_{n−1}) − (s_{n−1} − s_{n−2})/(h_{n−1} + h_{n−2})]
     / (h + h_{n−1} + h_{n−2})``, of order 3 (``p + 1``, ``p = 2``). Before the first steps the slopes are
-    the start rate ``θ̇_0`` (a jump of the acceleration at the start then shows as a large error)."""
+    the start rate ``θ̇_0`` (a jump of the acceleration at the start then shows as a large error). The
+    controller works on numpy copies of the states (float64, CPU)."""
     opts = stepper.opts
     b = theta.shape[0]
-    like = theta
-    kept = torch.as_tensor(opts.kept_steps() * float(opts.dt), dtype=like.dtype)
-    n_out = kept.numel()
+    kept = opts.kept_steps() * float(opts.dt)
+    n_out = kept.size
     h_min = float(opts.h_min)
     h_max = float(opts.h_max) if opts.h_max is not None else math.inf
-    t = torch.zeros(b, dtype=like.dtype)
-    h = torch.full((b,), min(max(float(opts.dt), h_min), h_max), dtype=like.dtype)
-    back = torch.stack((h, h))  # h_{n−1}, h_{n−2}
-    slopes = torch.stack((rate, rate))  # s_{n−1}, s_{n−2}
-    theta, rate, accel = theta.clone(), rate.clone(), torch.zeros_like(theta)
-    index = torch.arange(b, device=like.device)
-    nxt = torch.zeros(b, dtype=torch.int64)
-    status = torch.zeros(b, dtype=torch.int64)
-    counts = torch.zeros(3, b, dtype=torch.int64)  # iterations, accepted, rejected since the last kept time
+
+    def flat(x: Tensor) -> np.ndarray:
+        return x.detach().reshape(b, -1).double().cpu().numpy().copy()
+
+    th_all, v_all = flat(theta), flat(rate)
+    a_all = np.zeros_like(th_all)
+    t = np.zeros(b)
+    h = np.full(b, min(max(float(opts.dt), h_min), h_max))
+    back = np.stack((h, h))  # h_{n−1}, h_{n−2}
+    slopes = np.stack((v_all, v_all))  # s_{n−1}, s_{n−2}
+    index = np.arange(b)
+    nxt = np.zeros(b, dtype=np.int64)
+    status = np.zeros(b, dtype=np.int64)
+    counts = np.zeros((3, b), dtype=np.int64)  # iterations, accepted, rejected since the last kept time
     out = {
-        "theta": torch.empty(b, n_out, *theta.shape[1:], dtype=like.dtype),
-        "rate": torch.empty(b, n_out, *theta.shape[1:], dtype=like.dtype),
-        "time": torch.empty(b, n_out, dtype=like.dtype),
+        "theta": np.empty((b, n_out, th_all.shape[1])),
+        "rate": np.empty((b, n_out, th_all.shape[1])),
+        "time": np.empty((b, n_out)),
         **{
-            key: torch.zeros(b, n_out, dtype=torch.int64)
+            key: np.zeros((b, n_out), dtype=np.int64)
             for key in ("iterations", "status", "accepted", "rejected")
         },
     }
 
-    def keep(j: Tensor) -> None:
+    def keep(j: np.ndarray) -> None:
         k = nxt[j]
-        out["theta"][j, k], out["rate"][j, k], out["time"][j, k] = theta[j], rate[j], t[j]
+        out["theta"][j, k], out["rate"][j, k], out["time"][j, k] = th_all[j], v_all[j], t[j]
         out["status"][j, k] = status[j]
         for row, key in enumerate(("iterations", "accepted", "rejected")):
             out[key][j, k] = counts[row, j]
@@ -675,54 +683,47 @@ def _adaptive(
 
     reported = 0
     while True:
-        i = ((status != MotionStatus.FAILED) & (nxt < n_out)).nonzero()[:, 0]
-        if not i.numel():
+        i = np.flatnonzero((status != MotionStatus.FAILED) & (nxt < n_out))
+        if not i.size:
             break
         target = kept[nxt[i]]
         left = target - t[i]
-        hi = torch.minimum(h[i], left)
+        hi = np.minimum(h[i], left)
         land = left - hi < h_min  # no step shorter than h_min left before the kept time
-        hi = torch.where(land, left, hi)
-        th, rt, ac = theta[i], rate[i], accel[i]
-        x, v, a, ok, it = attempt(th, rt, ac, t[i], hi, index[i])
-        hb = hi[:, None, None]
-        h1, h2 = back[0, i][:, None, None], back[1, i][:, None, None]
+        hi = np.where(land, left, hi)
+        th = th_all[i]
+        x, v, a, ok, it = attempt(th, v_all[i], a_all[i], t[i], hi, index[i])
+        hb, h1, h2 = hi[:, None], back[0, i][:, None], back[1, i][:, None]
         s0 = (x - th) / hb
         d3 = ((s0 - slopes[0, i]) / (hb + h1) - (slopes[0, i] - slopes[1, i]) / (h1 + h2)) / (hb + h1 + h2)
-        est = 0.5 * hb**3 * d3
-        scale = opts.atol + opts.rtol * torch.maximum(th.abs(), x.abs())
-        err = (est.abs() / scale).amax((-1, -2)).nan_to_num(math.inf)
+        scale = opts.atol + opts.rtol * np.maximum(np.abs(th), np.abs(x))
+        with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
+            err = np.nan_to_num(np.max(np.abs(0.5 * hb**3 * d3) / scale, axis=1), nan=math.inf)
+            fac = np.clip(SAFETY * np.maximum(err, 1e-300) ** (-1.0 / 3.0), FAC_MIN, FAC_MAX)
         good = ok & (err <= 1.0)
-        fac = (SAFETY * err.clamp(min=1e-300) ** (-1.0 / 3.0)).clamp(FAC_MIN, FAC_MAX)
-        counts[0, i] += it
-        counts[1, i] += good.long()
-        counts[2, i] += (~good).long()
+        counts[:, i] += np.stack((it, good, ~good))
         # accepted: the next step from the controller, or the uncut one where this one was cut to land
-        cut = hi < h[i]
-        grown = torch.where(cut & good, h[i], hi * fac).clamp(h_min, h_max)
-        shrunk = torch.where(ok, hi * fac.clamp(max=1.0), 0.5 * hi).clamp(min=h_min)
+        grown = np.clip(np.where((hi < h[i]) & good, h[i], hi * fac), h_min, h_max)
+        shrunk = np.maximum(np.where(ok, hi * np.minimum(fac, 1.0), 0.5 * hi), h_min)
         floor = ~good & (hi <= h_min * (1 + 1e-9))
-        status[i] = torch.where(
-            floor,
-            int(MotionStatus.FAILED),
-            torch.where(~good & ~ok, torch.clamp(status[i], min=int(MotionStatus.HALVED)), status[i]),
-        )
-        h[i] = torch.where(good, grown, shrunk)
+        halved = np.where(~good & ~ok, np.maximum(status[i], int(MotionStatus.HALVED)), status[i])
+        status[i] = np.where(floor, int(MotionStatus.FAILED), halved)
+        h[i] = np.where(good, grown, shrunk)
         u = i[good]
-        theta[u], rate[u], accel[u] = x[good], v[good], a[good]
-        t[u] = torch.where(land[good], target[good], t[u] + hi[good])
+        th_all[u], v_all[u], a_all[u] = x[good], v[good], a[good]
+        t[u] = np.where(land[good], target[good], t[u] + hi[good])
         back[1, u], back[0, u] = back[0, u], hi[good]
         slopes[1, u], slopes[0, u] = slopes[0, u], s0[good]
         landed = i[good & land]
-        if landed.numel():
+        if landed.size:
             keep(landed)
         if progress is not None and int(nxt.min()) > reported:
             reported = int(nxt.min())
             progress(int(opts.kept_steps()[reported - 1]), opts.steps)
-    for j in (status == MotionStatus.FAILED).nonzero()[:, 0]:  # frozen at the last good state
-        while int(nxt[j]) < n_out:
-            keep(j[None])
-    return out
+    for j in np.flatnonzero(status == MotionStatus.FAILED):  # frozen at the last good state
+        while nxt[j] < n_out:
+            keep(np.array([j]))
+    return {key: torch.from_numpy(val) for key, val in out.items()}
 
 
 def _assemble(
