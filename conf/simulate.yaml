@@ -25,6 +25,11 @@ time:
   save_every: 5              # keep every this many steps
   tol: 1.0e-9                # Newton tolerance (rad)
   max_iter: 16               # Newton iterations before a step is halved
+  adaptive: false            # error-controlled steps per sample (dt: the first one; kept times every save_every·dt)
+  rtol: 1.0e-3               # adaptive: relative tolerance of a step's local error in the joint angles
+  atol: 1.0e-6               # adaptive: absolute tolerance (rad)
+  h_min: 1.0e-9              # adaptive: smallest step (s); a step that would go below it fails the sample
+  h_max: null                # adaptive: largest step (s); null = the kept times' spacing
 damping:
   retardation: 0.01          # Kelvin–Voigt τ = η/E (s): mode n has damping ratio τ ω_n / 2
   fluid: none                # none | water | blood (viscous drag per length, slender-body theory)

@@ -18,6 +18,20 @@ planar_target: 1.0e+5
 spatial_target: 1.0e+4
 planar_scene: mag3_planar     # field steps on a shipped scene (rod density, magnet masses); "" skips
 spatial_scene: mag3_spatial
+adaptive_joints: 20    # adaptive steps: a damped field step through a fold (tip-magnet rod), fixed against
+adaptive_periods: 8.0  #   error-controlled steps, error against a fixed step of T1/1280
+adaptive_fixed: [1, 2, 4, 8, 16, 32]        # fixed steps T1/(10 k)
+adaptive_rtol: [1.0e-3, 1.0e-4, 1.0e-5, 1.0e-6]   # atol = rtol / 100 (rad)
+adaptive_backends: [auto, torch]   # auto: the fused kernel
+map_scene: mag3_planar # dynamic morphology map (rotation rate × |B| against the trace); "" skips
+map_joints: 10
+map_start: 0.0         # field angle (deg) turned from …
+map_stop: 270.0        # … to
+map_turn_periods: [10.0, 5.0, 2.0, 1.0, 0.5, 0.3, 0.2, 0.1, 0.05, 0.03]   # time of the turn (first periods)
+map_fields: [0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0]          # |B| (fractions of the bound)
+map_damping: 0.05      # Kelvin–Voigt ratio of the first mode
+map_settle_periods: 6.0
+map_steps_per_period: 80   # T1/20 leaves the fast turns at full field FAILED or halved; T1/160 changes one cell of 100
 quick_overrides:
   n_joints: [10, 20]
   steps_per_period: [20, 40]
@@ -25,3 +39,9 @@ quick_overrides:
   batches: [1, 100]
   spatial_batches: [10]
   throughput_steps: 10
+  adaptive_joints: 8
+  adaptive_periods: 4.0
+  adaptive_fixed: [2, 8]
+  adaptive_rtol: [1.0e-4]
+  map_turn_periods: [5.0, 0.3, 0.03]
+  map_fields: [0.4, 1.0]

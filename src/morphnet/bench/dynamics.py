@@ -21,8 +21,8 @@
   first periods: it creeps to the fold, snaps and settles), kept every T₁/10: the tip's largest deviation
   from a fixed step of T₁/1280 (in rod lengths) against the steps taken and the CPU time, fixed steps of
   T₁/(10 k) for ``adaptive_fixed`` k beside error-controlled steps
-  (:attr:`~morphnet.dynamics.simulate.SimulationOptions.adaptive`) at ``adaptive_rtol``, both on the default
-  backend, one sample.
+  (:attr:`~morphnet.dynamics.simulate.SimulationOptions.adaptive`) at ``adaptive_rtol``, both on each of
+  ``adaptive_backends`` (``auto``: the fused kernel), one sample.
 * Dynamic morphology map: a uniform field on ``map_scene`` (rod density, magnet masses) turned from
   ``map_start`` to ``map_stop`` (deg) in ``map_turn_periods`` first periods at each of ``map_fields``
   (fractions of the field bound), then held ``map_settle_periods``; the landing class against the trace of
@@ -85,6 +85,7 @@ class DynamicsBenchConfig:
     adaptive_periods: float = 8.0
     adaptive_fixed: tuple[int, ...] = (1, 2, 4, 8, 16, 32)
     adaptive_rtol: tuple[float, ...] = (1e-3, 1e-4, 1e-5, 1e-6)
+    adaptive_backends: tuple[str, ...] = ("auto", "torch")
     map_scene: str = "mag3_planar"
     map_joints: int = 10
     map_start: float = 0.0
@@ -338,9 +339,9 @@ def adaptive_accuracy(conf: DynamicsBenchConfig, echo: Echo) -> list[dict[str, A
     profile = step(before, after, 0.0)
     out = period / 10
 
-    def run(k: int, **kw: Any) -> tuple[Any, float]:
+    def run(k: int, backend: str = "auto", **kw: Any) -> tuple[Any, float]:
         opts = SimulationOptions(
-            dt=out / k, duration=round(conf.adaptive_periods * 10) * out, save_every=k, **kw
+            backend=backend, dt=out / k, duration=round(conf.adaptive_periods * 10) * out, save_every=k, **kw
         )
         cpu = time.process_time()
         mo = simulate(scene, profile, opts, damping, theta0=th0)
@@ -354,18 +355,20 @@ def adaptive_accuracy(conf: DynamicsBenchConfig, echo: Echo) -> list[dict[str, A
         return float((mo.positions[0, :, -1] - ref.positions[0, :, -1]).norm(dim=-1).max()) / LENGTH
 
     rows = []
-    for k in conf.adaptive_fixed:
-        mo, cpu = run(k)
-        rows.append({"mode": "fixed", "setting": f"T1/{10 * k}", "steps": mo.steps, "rejected": 0,
-                     "error": error(mo), "cpu_s": cpu})  # fmt: skip
-    for rtol in conf.adaptive_rtol:
-        mo, cpu = run(64, adaptive=True, rtol=rtol, atol=1e-2 * rtol)
-        s = mo.summary()
-        rows.append({"mode": "adaptive", "setting": f"rtol {rtol:g}", "steps": int(s["mean_steps"]),
-                     "rejected": int(s["mean_rejected"]), "error": error(mo), "cpu_s": cpu})  # fmt: skip
+    for backend in conf.adaptive_backends:
+        for k in conf.adaptive_fixed:
+            mo, cpu = run(k, backend)
+            rows.append({"backend": backend, "mode": "fixed", "setting": f"T1/{10 * k}", "steps": mo.steps,
+                         "rejected": 0, "error": error(mo), "cpu_s": cpu})  # fmt: skip
+        for rtol in conf.adaptive_rtol:
+            mo, cpu = run(64, backend, adaptive=True, rtol=rtol, atol=1e-2 * rtol)
+            s = mo.summary()
+            rows.append({"backend": backend, "mode": "adaptive", "setting": f"rtol {rtol:g}",
+                         "steps": int(s["mean_steps"]), "rejected": int(s["mean_rejected"]),
+                         "error": error(mo), "cpu_s": cpu})  # fmt: skip
     for r in rows:
-        echo(f"  snap {r['mode']} {r['setting']}: {r['steps']} steps (+{r['rejected']} rejected), "
-             f"error {r['error']:.2e} L, {r['cpu_s']:.3f} CPU-s")  # fmt: skip
+        echo(f"  snap {r['backend']} {r['mode']} {r['setting']}: {r['steps']} steps (+{r['rejected']} "
+             f"rejected), error {r['error']:.2e} L, {r['cpu_s']:.3f} CPU-s")  # fmt: skip
     return rows
 
 
@@ -494,11 +497,14 @@ def markdown(result: dict[str, Any], conf: DynamicsBenchConfig) -> str:
         "Adaptive steps on a damped snap through a fold (tip-magnet rod, "
         f"N = {conf.adaptive_joints}, β = 1.5 turned at once from 160° to 200°, ζ = 1, "
         f"{conf.adaptive_periods:g} first periods, kept every T₁/10; error = max |tip − fixed step "
-        "T₁/1280| / L; one sample, CPU time, default backend):",
+        "T₁/1280| / L; one sample, CPU time; backend auto = the fused kernel):",
         "",
         markdown_table(
-            ["steps", "setting", "accepted", "rejected", "error (L)", "CPU s"],
-            [[r["mode"], r["setting"], r["steps"], r["rejected"], r["error"], r["cpu_s"]] for r in ad],
+            ["backend", "steps", "setting", "accepted", "rejected", "error (L)", "CPU s"],
+            [
+                [r["backend"], r["mode"], r["setting"], r["steps"], r["rejected"], r["error"], r["cpu_s"]]
+                for r in ad
+            ],
         ),
     ]
     mp = result["map"]
@@ -536,10 +542,11 @@ def plot(result: dict[str, Any], path: Path) -> Path:
             label=f"{key[0]} {'planar' if key[1] else 'spatial'} {key[2]}",
         )
     style_axes(bx, "batch", "sample-steps / s (one thread)")
-    for mode, marker in (("fixed", "s--"), ("adaptive", "o-")):
-        rows = [r for r in result["adaptive"] if r["mode"] == mode]
-        cx.loglog([r["steps"] + r["rejected"] for r in rows], [r["error"] for r in rows], marker, label=mode)
-    style_axes(cx, "steps (rejected included)", "tip error / L (snap through a fold)")
+    for key in sorted({(r["backend"], r["mode"]) for r in result["adaptive"]}):
+        rows = [r for r in result["adaptive"] if (r["backend"], r["mode"]) == key]
+        marker = "o-" if key[1] == "adaptive" else "s--"
+        cx.loglog([r["cpu_s"] for r in rows], [r["error"] for r in rows], marker, label=" ".join(key))
+    style_axes(cx, "CPU s (one sample, snap through a fold)", "tip error / L")
     return save_figure(fig, path)
 
 
