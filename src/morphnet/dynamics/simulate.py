@@ -16,6 +16,10 @@ generators (:mod:`morphnet.dynamics.inertia`) stacked onto it, solved by the sam
 does not converge (iterations, an indefinite matrix or a non-finite value) is redone as two half steps; if
 those fail too the sample is flagged :attr:`MotionStatus.FAILED` and frozen while the others go on.
 
+Adaptive steps (:attr:`SimulationOptions.adaptive`): per sample, the local error estimated from the third
+divided difference of the positions, the standard step controller, steps landing on the kept times
+(:func:`_adaptive`; docs/physics.md §8.3).
+
 Planar scenes on the CPU run by default in the fused kernel of :mod:`morphnet.dynamics.fused` (the same
 residual with the exact Newton matrix, one compiled loop per sample), spatial ones in that of
 :mod:`morphnet.dynamics.fused_spatial` (this algorithm, compiled; :attr:`SimulationOptions.backend`). Each
