@@ -54,7 +54,6 @@ def suite_config(cls: type[T], cfg: Mapping[str, Any], quick: bool, name: str) -
     """Dataclass ``cls`` from suite ``name``'s section ``cfg``, its ``quick_overrides`` merged in when
     ``quick`` (key by key, into nested sections too; unknown keys and wrong types are a ``ValueError``
     naming ``name.key``)."""
-
     def merged(base: Mapping[str, Any], changes: Mapping[str, Any]) -> dict[str, Any]:
         out = dict(base)
         for key, value in changes.items():

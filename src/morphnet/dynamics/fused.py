@@ -60,6 +60,7 @@ if TYPE_CHECKING:
 __all__ = [
     "JOINTS_MAX",
     "attempt_fused",
+    "attempts",
     "constants",
     "drive",
     "inertia_fused",
@@ -887,9 +888,16 @@ def attempt_fused(scene: Scene, opts: Any, el: Lumped, kv: Tensor) -> Callable[.
     actuations at the steps' midpoints ``(B, n_int)``, the steps ``(B,)``) → ``(θ_{n+1}, θ̇_{n+1}, θ̈,
     converged, iterations)``."""
     model = statics._model(scene)
-    inert = constants(scene, el)
     kvs = kv.detach().double().numpy().copy()
     damped = bool(np.any(el.drag > 0))
+    return attempts(_attempts, (model.geo, model.dense, constants(scene, el), kvs, damped), opts)
+
+
+def attempts(
+    kernel: Callable[..., None], scene_args: tuple, opts: Any
+) -> Callable[..., tuple[np.ndarray, ...]]:
+    """``attempt(θ, θ̇, θ̈_prev, ui, h)`` calling a kernel's ``_attempts`` (planar or spatial) with its scene's
+    arrays ``scene_args`` and the Newton knobs of ``opts``, into new output arrays."""
     knobs = (float(opts.tol), int(opts.max_iter), int(opts.refresh))
 
     def attempt(
@@ -897,7 +905,7 @@ def attempt_fused(scene: Scene, opts: Any, el: Lumped, kv: Tensor) -> Callable[.
     ) -> tuple[np.ndarray, ...]:
         x, vo, ao = np.empty_like(th), np.empty_like(th), np.empty_like(th)
         conv, iters = np.empty(th.shape[0], dtype=np.bool_), np.empty(th.shape[0], dtype=np.int64)
-        _attempts(model.geo, model.dense, inert, kvs, damped, *knobs, th, v, a, ui, h, x, vo, ao, conv, iters)
+        kernel(*scene_args, *knobs, th, v, a, ui, h, x, vo, ao, conv, iters)
         return x, vo, ao, conv, iters
 
     return attempt

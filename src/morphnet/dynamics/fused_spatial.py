@@ -38,7 +38,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from morphnet.dynamics.fused import drive
+from morphnet.dynamics.fused import attempts, drive
 from morphnet.dynamics.inertia import Lumped
 from morphnet.physics import fused_spatial as statics
 from morphnet.physics.fused import available
@@ -564,21 +564,9 @@ def run_fused(
 def attempt_fused(scene: Scene, opts: Any, el: Lumped, kv: Tensor) -> Callable[..., tuple[np.ndarray, ...]]:
     """The adaptive mode's attempts in the kernel (:func:`morphnet.dynamics.fused.attempt_fused`; states
     ``(B, 3N)``)."""
-    geo = statics.model(scene)
-    elements = _elements(el)
     kvs = np.ascontiguousarray(kv.detach().double().numpy().reshape(-1))
     damped = bool(np.any(el.drag > 0))
-    knobs = (float(opts.tol), int(opts.max_iter), int(opts.refresh))
-
-    def attempt(
-        th: np.ndarray, v: np.ndarray, a: np.ndarray, ui: np.ndarray, h: np.ndarray
-    ) -> tuple[np.ndarray, ...]:
-        x, vo, ao = np.empty_like(th), np.empty_like(th), np.empty_like(th)
-        conv, iters = np.empty(th.shape[0], dtype=np.bool_), np.empty(th.shape[0], dtype=np.int64)
-        _attempts(geo, elements, kvs, damped, *knobs, th, v, a, ui, h, x, vo, ao, conv, iters)
-        return x, vo, ao, conv, iters
-
-    return attempt
+    return attempts(_attempts, (statics.model(scene), _elements(el), kvs, damped), opts)
 
 
 def selected(scene: Scene, opts: Any) -> bool:

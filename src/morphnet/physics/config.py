@@ -151,10 +151,7 @@ def _magnet(where: str, data: Mapping[str, Any], length: float) -> Magnet:
         moment = (mx, my, mz)
     try:
         return Magnet(
-            s=s,
-            moment=moment,
-            length=float(data.get("length", 0.0)),
-            mass=float(data.get("mass", 0.0)),
+            s=s, moment=moment, length=float(data.get("length", 0.0)), mass=float(data.get("mass", 0.0)),
             inertia=None if data.get("inertia") is None else float(data["inertia"]),
         )
     except ValueError as exc:

@@ -724,20 +724,7 @@ def _negative_curvature_step(theta, mu, k, inv_sk, eps, dense, ws, step, tmp):
 
 @_leaf
 def _newton(
-    theta,
-    ui,
-    tol,
-    max_iter,
-    geo,
-    dense,
-    ws,
-    eps,
-    max_step,
-    stab_tol,
-    rhs_mode,
-    target,
-    u_off,
-    tangent,
+    theta, ui, tol, max_iter, geo, dense, ws, eps, max_step, stab_tol, rhs_mode, target, u_off, tangent,
     contract,
 ):
     """Damped Newton from ``theta`` (updated in place) as :func:`morphnet.physics.equilibrium.newton` does
@@ -1139,20 +1126,7 @@ def _solve_batch(
             ui[a] = ua[b, a] + ub[b, a] + uc[a]
         if not converged:
             it, conv, fl = _newton(
-                theta,
-                ui,
-                tol,
-                max_iter,
-                geo,
-                dense,
-                ws,
-                eps,
-                max_step,
-                stab_tol,
-                0,
-                1.0,
-                u_off,
-                new_tangent,
+                theta, ui, tol, max_iter, geo, dense, ws, eps, max_step, stab_tol, 0, 1.0, u_off, new_tangent,
                 False,
             )
             iters += it
@@ -1296,20 +1270,7 @@ def _newton_batch(geo, dense, theta, ui, tol, max_iter, eps, max_step, stab_tol,
     unused = np.empty(n)
     for b in range(theta.shape[0]):
         it, conv, fl = _newton(
-            theta[b],
-            ui[b],
-            tol[b],
-            max_iter,
-            geo,
-            dense,
-            ws,
-            eps,
-            max_step,
-            stab_tol,
-            0,
-            1.0,
-            ui[b],
-            unused,
+            theta[b], ui[b], tol[b], max_iter, geo, dense, ws, eps, max_step, stab_tol, 0, 1.0, ui[b], unused,
             False,
         )
         iters[b] = it

@@ -30,6 +30,7 @@ __all__ = [
 ]
 
 
+
 def adjoint_gradient(scene: Scene, theta: Tensor, u: Tensor, dj_dtheta: Tensor) -> tuple[Tensor, Tensor]:
     """``dJ/du`` ``(P, n_u)`` (SI actuation units) by the adjoint, and whether ``H`` was positive definite.
 
@@ -80,6 +81,7 @@ def output_jacobian(fn: Callable[[Tensor], Tensor], theta: Tensor, sens: Tensor)
             cols.append(torch.zeros_like(r) if col is None else col)
     jac = torch.stack(cols, -1) if cols else r.new_zeros(*r.shape, 0)
     return r.detach(), jac.detach()
+
 
 
 def mixed_derivative(scene: Scene, theta: Tensor, u: Tensor) -> Tensor:
