@@ -187,7 +187,7 @@ def test_a_step_below_h_min_fails_its_sample_only(backend: str) -> None:
         ({"h_min": 0.0}, "h_min"),
         ({"h_max": float("nan")}, "h_max"),
         ({"h_min": 1e-4, "h_max": 1e-5}, "h_min"),
-        ({"h_min": 2e-3}, "h_min"),
+        ({"h_min": 2e-3, "adaptive": True}, "h_min"),
         ({"adaptive": "yes"}, "adaptive"),
     ],
 )

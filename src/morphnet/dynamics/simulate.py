@@ -193,7 +193,7 @@ class SimulationOptions:
             raise ValueError(f"atol must be a non-negative finite number, got {self.atol!r}")
         if self.h_max is not None and self.h_min > self.h_max:
             raise ValueError(f"h_min = {self.h_min!r} s exceeds h_max = {self.h_max!r} s")
-        if self.h_min > self.save_every * self.dt:
+        if self.adaptive and self.h_min > self.save_every * self.dt:
             raise ValueError(
                 f"h_min = {self.h_min!r} s exceeds the kept times' spacing save_every·dt = "
                 f"{self.save_every * self.dt!r} s"
@@ -283,7 +283,7 @@ class Motion:
             "mean_iterations_per_step": self._per_step(self.iterations),
             "mean_steps": float(self.accepted.sum(1).double().mean())
             if self.accepted is not None
-            else self.steps,
+            else float(self.steps),
             "mean_rejected": float(self.rejected.sum(1).double().mean())
             if self.rejected is not None
             else 0.0,
