@@ -302,7 +302,8 @@ def test_dynamics_suite_quick(tmp_path: Path) -> None:
     assert all(r["failed_rate"] == 0 for r in data["throughput"])
     assert data["elastica"] is None and "PyElastica rows skipped" in text
     assert (tmp_path / "dynamics_error_time.png").exists()
-    snap = {r["setting"]: r for r in data["adaptive"] if r["backend"] == "auto"}
+    snap = {r["setting"]: r for r in data["adaptive"] if r["backend"] == "auto" and r["batch"] == 1}
+    assert {(r["backend"], r["batch"]) for r in data["adaptive"]} == {("auto", 1), ("torch", 1), ("auto", 4)}
     assert snap["T1/80"]["error"] < snap["T1/20"]["error"] and snap["rtol 0.0001"]["error"] < 1e-3
     assert 0 < data["map"]["changed_fraction"] < 1 and data["map"]["cells"] == 6
     assert (tmp_path / "dynamics_rotation_map.png").stat().st_size > 1000 and "Dynamic morphology map" in text

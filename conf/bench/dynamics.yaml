@@ -22,7 +22,8 @@ adaptive_joints: 20    # adaptive steps: a damped field step through a fold (tip
 adaptive_periods: 8.0  #   error-controlled steps, error against a fixed step of T1/1280
 adaptive_fixed: [1, 2, 4, 8, 16, 32]        # fixed steps T1/(10 k)
 adaptive_rtol: [1.0e-3, 1.0e-4, 1.0e-5, 1.0e-6]   # atol = rtol / 100 (rad)
-adaptive_backends: [auto, torch]   # auto: the fused kernel
+adaptive_backends: [auto, torch]   # auto: the fused kernel (one sample each)
+adaptive_batch: 100    # and a batch (β from 1.2 to 2) on auto; 1 skips it
 map_scene: mag3_planar # dynamic morphology map (rotation rate × |B| against the trace); "" skips
 map_joints: 10
 map_start: 0.0         # field angle (deg) turned from …
@@ -43,5 +44,6 @@ quick_overrides:
   adaptive_periods: 4.0
   adaptive_fixed: [2, 8]
   adaptive_rtol: [1.0e-4]
+  adaptive_batch: 4
   map_turn_periods: [5.0, 0.3, 0.03]
   map_fields: [0.4, 1.0]

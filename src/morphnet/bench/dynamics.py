@@ -22,7 +22,8 @@
   from a fixed step of T₁/1280 (in rod lengths) against the steps taken and the CPU time, fixed steps of
   T₁/(10 k) for ``adaptive_fixed`` k beside error-controlled steps
   (:attr:`~morphnet.dynamics.simulate.SimulationOptions.adaptive`) at ``adaptive_rtol``, both on each of
-  ``adaptive_backends`` (``auto``: the fused kernel), one sample.
+  ``adaptive_backends`` (``auto``: the fused kernel) for one sample, and on ``auto`` for a batch of
+  ``adaptive_batch`` samples (β from 1.2 to 2; the error of the worst sample).
 * Dynamic morphology map: a uniform field on ``map_scene`` (rod density, magnet masses) turned from
   ``map_start`` to ``map_stop`` (deg) in ``map_turn_periods`` first periods at each of ``map_fields``
   (fractions of the field bound), then held ``map_settle_periods``; the landing class against the trace of
@@ -42,6 +43,7 @@ from typing import Any
 import matplotlib.pyplot as plt
 import numpy as np
 import torch
+from torch import Tensor
 
 from morphnet.bench import report
 from morphnet.bench.report import Echo, SuiteReport, markdown_table, save_figure, style_axes, suite_report
@@ -86,6 +88,7 @@ class DynamicsBenchConfig:
     adaptive_fixed: tuple[int, ...] = (1, 2, 4, 8, 16, 32)
     adaptive_rtol: tuple[float, ...] = (1e-3, 1e-4, 1e-5, 1e-6)
     adaptive_backends: tuple[str, ...] = ("auto", "torch")
+    adaptive_batch: int = 100
     map_scene: str = "mag3_planar"
     map_joints: int = 10
     map_start: float = 0.0
@@ -327,49 +330,59 @@ def _tip_magnet(n: int) -> tuple[Scene, float]:
 
 
 def adaptive_accuracy(conf: DynamicsBenchConfig, echo: Echo) -> list[dict[str, Any]]:
-    """Tip error against steps and CPU time of fixed and adaptive steps on a damped snap through a fold."""
+    """Tip error against steps and CPU time of fixed and adaptive steps on a damped snap through a fold: one
+    sample (β = 1.5) on each backend, and a batch (β from 1.2 to 2) on the default one."""
     scene, per_tesla = _tip_magnet(conf.adaptive_joints)
     w1 = _omega1(scene)
     period = 2 * math.pi / w1
-    before, after = (
-        torch.as_tensor(field(scene, 1.5 / per_tesla, math.radians(a)))[None] for a in (160, 200)
-    )
     damping = Damping.from_ratio(1.0, w1 / (2 * math.pi))
-    th0 = scene.solve(before).theta
-    profile = step(before, after, 0.0)
     out = period / 10
-
-    def run(k: int, backend: str = "auto", **kw: Any) -> tuple[Any, float]:
-        opts = SimulationOptions(
-            backend=backend, dt=out / k, duration=round(conf.adaptive_periods * 10) * out, save_every=k, **kw
-        )
-        cpu = time.process_time()
-        mo = simulate(scene, profile, opts, damping, theta0=th0)
-        return mo, time.process_time() - cpu
-
-    for kw in ({}, {"adaptive": True}):  # compile (or load numba's cache) outside the timing
-        simulate(scene, profile, SimulationOptions(dt=out, duration=out, **kw), damping, theta0=th0)
-    ref, _ = run(128)
-
-    def error(mo: Any) -> float:
-        return float((mo.positions[0, :, -1] - ref.positions[0, :, -1]).norm(dim=-1).max()) / LENGTH
-
+    cases = [(1, backend) for backend in conf.adaptive_backends]
+    cases += [(conf.adaptive_batch, "auto")] if conf.adaptive_batch > 1 else []
     rows = []
-    for backend in conf.adaptive_backends:
+    for b, backend in cases:
+        betas = [1.5] if b == 1 else np.linspace(1.2, 2.0, b)
+        before, after = (
+            torch.as_tensor(np.stack([field(scene, x / per_tesla, math.radians(a)) for x in betas]))
+            for a in (160, 200)
+        )
+        th0 = scene.solve(before).theta
+        profile = step(before, after, 0.0)
+
+        def run(
+            k: int, backend: str = backend, profile: Any = profile, th0: Tensor = th0, **kw: Any
+        ) -> tuple[Any, float]:
+            opts = SimulationOptions(
+                backend=backend, dt=out / k, duration=round(conf.adaptive_periods * 10) * out, save_every=k,
+                **kw,
+            )  # fmt: skip
+            cpu = time.process_time()
+            mo = simulate(scene, profile, opts, damping, theta0=th0)
+            return mo, time.process_time() - cpu
+
+        for kw in ({}, {"adaptive": True}):  # compile (or load numba's cache) outside the timing
+            simulate(scene, profile, SimulationOptions(dt=out, duration=out, **kw), damping, theta0=th0)
+        ref, _ = run(128, "auto")
         for k in conf.adaptive_fixed:
-            mo, cpu = run(k, backend)
-            rows.append({"backend": backend, "mode": "fixed", "setting": f"T1/{10 * k}", "steps": mo.steps,
-                         "rejected": 0, "error": error(mo), "cpu_s": cpu})  # fmt: skip
+            mo, cpu = run(k)
+            rows.append(_snap_row(backend, b, "fixed", f"T1/{10 * k}", b * mo.steps, 0, mo, ref, cpu))
         for rtol in conf.adaptive_rtol:
-            mo, cpu = run(64, backend, adaptive=True, rtol=rtol, atol=1e-2 * rtol)
-            s = mo.summary()
-            rows.append({"backend": backend, "mode": "adaptive", "setting": f"rtol {rtol:g}",
-                         "steps": int(s["mean_steps"]), "rejected": int(s["mean_rejected"]),
-                         "error": error(mo), "cpu_s": cpu})  # fmt: skip
+            mo, cpu = run(64, adaptive=True, rtol=rtol, atol=1e-2 * rtol)
+            steps, rejected = int(mo.accepted.sum()), int(mo.rejected.sum())
+            rows.append(_snap_row(backend, b, "adaptive", f"rtol {rtol:g}", steps, rejected, mo, ref, cpu))
     for r in rows:
-        echo(f"  snap {r['backend']} {r['mode']} {r['setting']}: {r['steps']} steps (+{r['rejected']} "
-             f"rejected), error {r['error']:.2e} L, {r['cpu_s']:.3f} CPU-s")  # fmt: skip
+        echo(f"  snap {r['backend']} B={r['batch']} {r['mode']} {r['setting']}: {r['steps']} sample-steps "
+             f"(+{r['rejected']} rejected), error {r['error']:.2e} L, {r['cpu_s']:.3f} CPU-s")  # fmt: skip
     return rows
+
+
+def _snap_row(
+    backend: str, b: int, mode: str, setting: str, steps: int, rejected: int, mo: Any, ref: Any, cpu: float
+) -> dict[str, Any]:
+    """A row of :func:`adaptive_accuracy`; the error is the worst sample's tip deviation from ``ref``."""
+    error = float((mo.positions[:, :, -1] - ref.positions[:, :, -1]).norm(dim=-1).max()) / LENGTH
+    return {"backend": backend, "batch": b, "mode": mode, "setting": setting, "steps": steps,
+            "rejected": rejected, "error": error, "cpu_s": cpu}  # fmt: skip
 
 
 def morphology_map(conf: DynamicsBenchConfig, out_dir: Path, echo: Echo) -> dict[str, Any] | None:
@@ -497,12 +510,21 @@ def markdown(result: dict[str, Any], conf: DynamicsBenchConfig) -> str:
         "Adaptive steps on a damped snap through a fold (tip-magnet rod, "
         f"N = {conf.adaptive_joints}, β = 1.5 turned at once from 160° to 200°, ζ = 1, "
         f"{conf.adaptive_periods:g} first periods, kept every T₁/10; error = max |tip − fixed step "
-        "T₁/1280| / L; one sample, CPU time; backend auto = the fused kernel):",
+        "T₁/1280| / L, the worst sample of a batch; CPU time; backend auto = the fused kernel):",
         "",
         markdown_table(
-            ["backend", "steps", "setting", "accepted", "rejected", "error (L)", "CPU s"],
+            ["backend", "batch", "steps", "setting", "sample-steps", "rejected", "error (L)", "CPU s"],
             [
-                [r["backend"], r["mode"], r["setting"], r["steps"], r["rejected"], r["error"], r["cpu_s"]]
+                [
+                    r["backend"],
+                    r["batch"],
+                    r["mode"],
+                    r["setting"],
+                    r["steps"],
+                    r["rejected"],
+                    r["error"],
+                    r["cpu_s"],
+                ]
                 for r in ad
             ],
         ),
@@ -542,11 +564,12 @@ def plot(result: dict[str, Any], path: Path) -> Path:
             label=f"{key[0]} {'planar' if key[1] else 'spatial'} {key[2]}",
         )
     style_axes(bx, "batch", "sample-steps / s (one thread)")
-    for key in sorted({(r["backend"], r["mode"]) for r in result["adaptive"]}):
-        rows = [r for r in result["adaptive"] if (r["backend"], r["mode"]) == key]
-        marker = "o-" if key[1] == "adaptive" else "s--"
-        cx.loglog([r["cpu_s"] for r in rows], [r["error"] for r in rows], marker, label=" ".join(key))
-    style_axes(cx, "CPU s (one sample, snap through a fold)", "tip error / L")
+    for key in sorted({(r["backend"], r["batch"], r["mode"]) for r in result["adaptive"]}):
+        rows = [r for r in result["adaptive"] if (r["backend"], r["batch"], r["mode"]) == key]
+        marker = "o-" if key[2] == "adaptive" else "s--"
+        cx.loglog([r["cpu_s"] for r in rows], [r["error"] for r in rows], marker,
+                  label=f"{key[0]} B={key[1]} {key[2]}")  # fmt: skip
+    style_axes(cx, "CPU s (snap through a fold)", "tip error / L (worst sample)")
     return save_figure(fig, path)
 
 
