@@ -38,7 +38,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from morphnet.dynamics.fused import drive
+from morphnet.dynamics.fused import attempts, drive
 from morphnet.dynamics.inertia import Lumped
 from morphnet.physics import fused_spatial as statics
 from morphnet.physics.fused import available
@@ -53,7 +53,7 @@ from morphnet.util.jit import jit as _jit
 if TYPE_CHECKING:
     from morphnet.physics.scene import Scene
 
-__all__ = ["run_fused", "selected", "supports", "system_fused"]
+__all__ = ["attempt_fused", "run_fused", "selected", "supports", "system_fused"]
 
 _FAILED = 2
 _HALVED = 1
@@ -467,6 +467,22 @@ def _run(
 
 
 @_jit
+def _attempts(geo, el, kv, damped, tol, max_iter, refresh, theta, rate, accel, ui, h, x, vo, ao, conv, iters):
+    """One step of each sample ``b`` at its own ``h[b]`` (the adaptive mode's attempts): ``x, vo, ao`` the new
+    states, ``conv``, ``iters`` per sample."""
+    n = theta.shape[1]
+    nj = n // 3
+    ws, nws, iw, sv = _scratch(nj, el[0].shape[0], geo[3].shape[0], geo[5].shape[0], geo[14].shape[0])
+    for b in range(theta.shape[0]):
+        c, it = _step(
+            theta[b], rate[b], accel[b], ui[b], h[b], geo, el, kv, damped, tol, max_iter, refresh,
+            ws, nws, iw, sv, x[b], vo[b], ao[b],
+        )  # fmt: skip
+        conv[b] = c
+        iters[b] = it
+
+
+@_jit
 def _system_batch(geo, el, kv, damped, th, v, x, ui, h, res, jac):
     """Tests: the residual ``R (B, 3N)`` and the dense Newton matrix ``(B, 3N, 3N)`` at iterates ``x``."""
     n = th.shape[1]
@@ -543,6 +559,14 @@ def run_fused(
         )  # fmt: skip
 
     return drive(scene, opts, actuation, b, n, progress, kernel)
+
+
+def attempt_fused(scene: Scene, opts: Any, el: Lumped, kv: Tensor) -> Callable[..., tuple[np.ndarray, ...]]:
+    """The adaptive mode's attempts in the kernel (:func:`morphnet.dynamics.fused.attempt_fused`; states
+    ``(B, 3N)``)."""
+    kvs = np.ascontiguousarray(kv.detach().double().numpy().reshape(-1))
+    damped = bool(np.any(el.drag > 0))
+    return attempts(_attempts, (statics.model(scene), _elements(el), kvs, damped), opts)
 
 
 def selected(scene: Scene, opts: Any) -> bool:

@@ -16,6 +16,10 @@ generators (:mod:`morphnet.dynamics.inertia`) stacked onto it, solved by the sam
 does not converge (iterations, an indefinite matrix or a non-finite value) is redone as two half steps; if
 those fail too the sample is flagged :attr:`MotionStatus.FAILED` and frozen while the others go on.
 
+Adaptive steps (:attr:`SimulationOptions.adaptive`): per sample, the local error estimated from the third
+divided difference of the positions, the standard step controller, steps landing on the kept times
+(:func:`_adaptive`; docs/physics.md §8.3).
+
 Planar scenes on the CPU run by default in the fused kernel of :mod:`morphnet.dynamics.fused` (the same
 residual with the exact Newton matrix, one compiled loop per sample), spatial ones in that of
 :mod:`morphnet.dynamics.fused_spatial` (this algorithm, compiled; :attr:`SimulationOptions.backend`). Each
@@ -25,7 +29,7 @@ sample iterates on its own, so its motion never depends on the batch.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from enum import IntEnum
 from typing import Any
@@ -134,6 +138,14 @@ class SimulationOptions:
             kernels cover, CPU) or ``"auto"``: fused for CPU float64 simulations of a covered scene (planar
             with an EPM: up to :data:`~morphnet.dynamics.fused.JOINTS_MAX` joints) when numba is importable,
             else torch.
+        adaptive: error-controlled time steps (docs/physics.md §8.3): each sample chooses its own steps,
+            ``dt`` the first one tried and the kept times those of the fixed step (every ``save_every·dt``),
+            stepped onto exactly. A step is accepted when its estimated local error in the joint angles is
+            within ``atol + rtol·|θ|`` at every joint, the next one sized by the standard controller; a step
+            that would have to shrink below ``h_min`` fails the sample.
+        rtol, atol: relative and absolute tolerance of a step's local error in the joint angles (rad).
+        h_min, h_max: smallest and largest step (s) of the adaptive mode (``h_max`` None: the kept times'
+            spacing bounds it).
     """
 
     dt: float = 1e-3
@@ -146,6 +158,11 @@ class SimulationOptions:
     dtype: torch.dtype = torch.float64
     device: str | torch.device = "cpu"
     backend: str = "auto"
+    adaptive: bool = False
+    rtol: float = 1e-3
+    atol: float = 1e-6
+    h_min: float = 1e-9
+    h_max: float | None = None
 
     def __post_init__(self) -> None:
         if self.backend not in ("auto", "torch", "fused"):
@@ -164,10 +181,32 @@ class SimulationOptions:
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise ValueError(f"{name} must be an integer >= 1, got {v!r}")
         object.__setattr__(self, "strategies", tuple(self.strategies))
+        if not isinstance(self.adaptive, bool):
+            raise ValueError(f"adaptive must be a bool, got {self.adaptive!r}")
+        for name in ("rtol", "h_min") + (("h_max",) if self.h_max is not None else ()):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be a positive finite number, got {v!r}")
+        if isinstance(self.atol, bool) or not (
+            isinstance(self.atol, int | float) and math.isfinite(self.atol) and self.atol >= 0
+        ):
+            raise ValueError(f"atol must be a non-negative finite number, got {self.atol!r}")
+        if self.h_max is not None and self.h_min > self.h_max:
+            raise ValueError(f"h_min = {self.h_min!r} s exceeds h_max = {self.h_max!r} s")
+        if self.adaptive and self.h_min > self.save_every * self.dt:
+            raise ValueError(
+                f"h_min = {self.h_min!r} s exceeds the kept times' spacing save_every·dt = "
+                f"{self.save_every * self.dt!r} s"
+            )
 
     @property
     def steps(self) -> int:
         return round(self.duration / self.dt)
+
+    def kept_steps(self) -> np.ndarray:
+        """The steps (of ``dt``) after which a state is kept: every ``save_every``-th and the last."""
+        k = np.arange(1, self.steps + 1)
+        return k[(k % self.save_every == 0) | (k == self.steps)]
 
 
 class MotionStatus(IntEnum):
@@ -176,9 +215,11 @@ class MotionStatus(IntEnum):
     OK = 0
     """Every step up to this sample converged at the full step."""
     HALVED = 1
-    """A step up to this sample converged only as two half steps."""
+    """A step up to this sample converged only as two half steps (adaptive: a step's Newton iteration failed
+    and it converged at a shorter step)."""
     FAILED = 2
-    """A step failed at half the step too: the state is frozen at the last good one."""
+    """A step failed at half the step too (adaptive: it would have to be shorter than ``h_min``): the state is
+    frozen at the last good one."""
 
 
 @dataclass
@@ -194,6 +235,8 @@ class Motion:
         counts: Morse count per strategy ``{strategy: (B, T)}``.
         iterations: Newton iterations spent since the previous kept sample ``(B, T)``.
         status: :class:`MotionStatus` ``(B, T)`` (worst so far).
+        accepted, rejected: adaptive steps accepted and rejected since the previous kept sample ``(B, T)``
+            (None at a fixed step).
     """
 
     times: Tensor
@@ -210,7 +253,9 @@ class Motion:
     status: Tensor
 
     steps: int = 0
-    """Time steps integrated."""
+    """Time steps integrated (adaptive: the most accepted steps of a sample)."""
+    accepted: Tensor | None = None
+    rejected: Tensor | None = None
 
     @property
     def energy(self) -> Tensor:
@@ -235,10 +280,20 @@ class Motion:
             "samples": float(last.numel()),
             "failed_rate": float((last == MotionStatus.FAILED).sum()) / n,
             "halved_rate": float((last == MotionStatus.HALVED).sum()) / n,
-            "mean_iterations_per_step": float(self.iterations.double().sum(1).mean()) / self.steps
-            if self.steps
+            "mean_iterations_per_step": self._per_step(self.iterations),
+            "mean_steps": float(self.accepted.sum(1).double().mean())
+            if self.accepted is not None
+            else float(self.steps),
+            "mean_rejected": float(self.rejected.sum(1).double().mean())
+            if self.rejected is not None
             else 0.0,
         }
+
+    def _per_step(self, x: Tensor) -> float:
+        """``x`` summed over the kept times, per step, averaged over the samples."""
+        if self.accepted is not None:
+            return float((x.sum(1).double() / self.accepted.sum(1).clamp(min=1)).mean())
+        return float(x.double().sum(1).mean()) / self.steps if self.steps else 0.0
 
 
 @dataclass
@@ -452,8 +507,23 @@ def simulate(
             )
         )
 
-    if _kernel(scene).selected(scene, opts):
-        return _assemble(scene, _fused_columns(stepper, theta, rate, progress), opts)
+    fused_path = _kernel(scene).selected(scene, opts)
+    if opts.adaptive:
+        attempt = (_fused_attempt if fused_path else _torch_attempt)(stepper)
+        out = _adaptive(stepper, attempt, theta, rate, progress)
+        extra = {
+            key: torch.cat((torch.zeros(b, 1, dtype=torch.int64), out[key]), 1)
+            for key in ("accepted", "rejected")
+        }
+        cols = _columns(stepper, theta, rate, out)
+        return _assemble(scene, cols, opts, steps=int(extra["accepted"].sum(1).max()), **extra)
+    if fused_path:
+        out = _kernel(scene).run_fused(
+            scene, opts, stepper.elements, stepper.kv, stepper.actuation, theta, rate, progress
+        )
+        out = {key: torch.from_numpy(val) for key, val in out.items()}
+        out["time"] = out.pop("done").double() * float(opts.dt)
+        return _assemble(scene, _columns(stepper, theta, rate, out), opts)
     record(0.0)
     h_full = float(opts.dt)
     for k in range(1, opts.steps + 1):
@@ -496,41 +566,181 @@ def _kernel(scene: Scene) -> Any:
     return fused if scene.planar else fused_spatial
 
 
-def _fused_columns(stepper: _Stepper, theta: Tensor, rate: Tensor, progress: Any) -> list[Tensor]:
-    """The kept columns of :func:`_assemble` from the fused kernel's trajectory (energies and actuations of
-    every kept state at once, batched in torch)."""
+def _columns(stepper: _Stepper, theta: Tensor, rate: Tensor, out: dict[str, Tensor]) -> list[Tensor]:
+    """The kept columns of :func:`_assemble` from the start ``theta, rate (B, N, d)`` and the kept states
+    after it ``out``: ``theta``, ``rate`` ``(B, T − 1, …)``, ``iterations``, ``status`` and ``time`` (of the
+    state: frozen at a failure) ``(B, T − 1)``; the energies and actuations of every kept state at once."""
     opts = stepper.opts
-    out = _kernel(stepper.scene).run_fused(
-        stepper.scene, opts, stepper.elements, stepper.kv, stepper.actuation, theta, rate, progress
-    )
     b, n, d = theta.shape
     like = theta
 
     def joined(start: Tensor, key: str) -> Tensor:
-        rest = torch.from_numpy(out[key]).to(like).reshape(b, -1, n, d)
-        return torch.cat((start[:, None], rest), 1)
+        return torch.cat((start[:, None], out[key].to(like).reshape(b, -1, n, d)), 1)
 
     th, rt = joined(theta, "theta"), joined(rate, "rate")
     tt = th.shape[1]
-    h_full = float(opts.dt)
-    steps = np.arange(1, opts.steps + 1)
-    kept = steps[(steps % opts.save_every == 0) | (steps == opts.steps)]
-    times = torch.tensor([0.0] + [float(k * h_full) for k in kept], dtype=torch.float64)
-    done = torch.cat((torch.zeros(b, 1, dtype=torch.int64), torch.from_numpy(out["done"])), 1)
-    t = (done.double() * h_full).to(like).reshape(-1)
+    times = torch.tensor([0.0] + [float(k * float(opts.dt)) for k in opts.kept_steps()], dtype=torch.float64)
+    t = torch.cat((torch.zeros(b, 1, dtype=torch.float64), out["time"].double()), 1).to(like).reshape(-1)
     index = torch.arange(b, device=like.device).repeat_interleave(tt)
     flat_th, flat_rt = th.reshape(b * tt, n, d), rt.reshape(b * tt, n, d)
     kin, ela, pot = (e.reshape(b, tt) for e in stepper.energies(flat_th, flat_rt, t, index))
     u = stepper.actuation(t, index).reshape(b, tt, -1)
     zeros = torch.zeros(b, 1, dtype=torch.int64)
-    iters = torch.cat((zeros, torch.from_numpy(out["iterations"])), 1)
-    status = torch.cat((zeros, torch.from_numpy(out["status"])), 1)
+    iters = torch.cat((zeros, out["iterations"]), 1)
+    status = torch.cat((zeros, out["status"]), 1)
     return [times, th, rt, kin, ela, pot, u, iters, status]
 
 
-def _assemble(scene: Scene, cols: Sequence[Tensor], opts: SimulationOptions) -> Motion:
+Attempt = Callable[[np.ndarray, ...], tuple[np.ndarray, ...]]
+"""One midpoint step of a batch, each sample at its own step: ``(θ, θ̇, θ̈_prev, t, h, index) → (θ_{n+1},
+θ̇_{n+1}, θ̈, converged, iterations)``, states ``(b, N·d)`` float64, ``t, h (b,)`` (:func:`_torch_attempt`,
+:func:`_fused_attempt`); the predictor ``θ + h θ̇ + ½h² θ̈_prev``."""
+
+
+def _torch_attempt(stepper: _Stepper) -> Attempt:
+    """:meth:`_Stepper.step` on numpy states."""
+    opts = stepper.opts
+    n, d = stepper.scene.n_joints, stepper.scene.dof
+
+    def attempt(*args: np.ndarray) -> tuple[np.ndarray, ...]:
+        th, v, a, t, h, index = (torch.from_numpy(x).to(opts.device) for x in args)
+        b = th.shape[0]
+        th, v, a = (x.to(opts.dtype).reshape(b, n, d) for x in (th, v, a))
+        x, vo, ao, ok, it = stepper.step(th, v, a, t.to(opts.dtype), h.to(opts.dtype), index)
+        return (*(y.reshape(b, -1).double().cpu().numpy() for y in (x, vo, ao)), ok.cpu().numpy(),
+                it.cpu().numpy())  # fmt: skip
+
+    return attempt
+
+
+def _fused_attempt(stepper: _Stepper) -> Attempt:
+    """:meth:`_Stepper.step` in the fused kernel of the scene's chain (same residual and stopping rule)."""
+    scene = stepper.scene
+    kernel = _kernel(scene).attempt_fused(scene, stepper.opts, stepper.elements, stepper.kv)
+
+    def attempt(*args: np.ndarray) -> tuple[np.ndarray, ...]:
+        th, v, a, t, h, index = args
+        mid = torch.from_numpy(t + 0.5 * h)  # as the torch path rounds it
+        u = scene.internal_actuation(stepper.actuation(mid, torch.from_numpy(index)))
+        return kernel(th, v, a, np.ascontiguousarray(u.double().numpy()), h)
+
+    return attempt
+
+
+SAFETY, FAC_MIN, FAC_MAX = 0.9, 0.2, 5.0
+"""The step controller: ``h_new = h·min(FAC_MAX, max(FAC_MIN, SAFETY·err^(−1/3)))``."""
+
+
+def _adaptive(
+    stepper: _Stepper, attempt: Attempt, theta: Tensor, rate: Tensor, progress: Any
+) -> dict[str, Tensor]:
+    """Error-controlled steps of every sample from ``theta, rate (B, N, d)`` (docs/physics.md §8.3): the kept
+    states of :func:`_columns` and, per kept time, the steps ``accepted`` and ``rejected`` since the previous.
+
+    Each round tries one step of every sample still running, at its own ``h`` (cut to land on its next kept
+    time). The midpoint rule's local error in ``θ`` is ``h³ θ⃛/12 + O(h⁴)``; ``θ⃛`` is estimated from the
+    positions alone, six times the third divided difference of ``θ_{n−2}, θ_{n−1}, θ_n, θ_{n+1}``, from the
+    steps' secant slopes ``s_k = (θ_{k+1} − θ_k)/h_k`` (the midpoint velocities: smooth, where the end
+    velocities ``θ̇_n`` of unresolved stiff modes ring with a factor near −1 per step):
+    ``est = h³/2 · [(s_n − s_{n−1})/(h + h_{n−1}) − (s_{n−1} − s_{n−2})/(h_{n−1} + h_{n−2})]
+    / (h + h_{n−1} + h_{n−2})``, of order 3 (``p + 1``, ``p = 2``). Before the first steps the slopes are
+    the start rate ``θ̇_0`` (a jump of the acceleration at the start then shows as a large error). The
+    controller works on numpy copies of the states (float64, CPU)."""
+    opts = stepper.opts
+    b = theta.shape[0]
+    kept = opts.kept_steps() * float(opts.dt)
+    n_out = kept.size
+    h_min = float(opts.h_min)
+    h_max = float(opts.h_max) if opts.h_max is not None else math.inf
+
+    def flat(x: Tensor) -> np.ndarray:
+        return x.detach().reshape(b, -1).double().cpu().numpy().copy()
+
+    th_all, v_all = flat(theta), flat(rate)
+    a_all = np.zeros_like(th_all)
+    t = np.zeros(b)
+    h = np.full(b, min(max(float(opts.dt), h_min), h_max))
+    back = np.stack((h, h))  # h_{n−1}, h_{n−2}
+    slopes = np.stack((v_all, v_all))  # s_{n−1}, s_{n−2}
+    index = np.arange(b)
+    nxt = np.zeros(b, dtype=np.int64)
+    status = np.zeros(b, dtype=np.int64)
+    counts = np.zeros((3, b), dtype=np.int64)  # iterations, accepted, rejected since the last kept time
+    out = {
+        "theta": np.empty((b, n_out, th_all.shape[1])),
+        "rate": np.empty((b, n_out, th_all.shape[1])),
+        "time": np.empty((b, n_out)),
+        **{
+            key: np.zeros((b, n_out), dtype=np.int64)
+            for key in ("iterations", "status", "accepted", "rejected")
+        },
+    }
+
+    def keep(j: np.ndarray) -> None:
+        k = nxt[j]
+        out["theta"][j, k], out["rate"][j, k], out["time"][j, k] = th_all[j], v_all[j], t[j]
+        out["status"][j, k] = status[j]
+        for row, key in enumerate(("iterations", "accepted", "rejected")):
+            out[key][j, k] = counts[row, j]
+        counts[:, j] = 0
+        nxt[j] += 1
+
+    reported = 0
+    while True:
+        i = np.flatnonzero((status != MotionStatus.FAILED) & (nxt < n_out))
+        if not i.size:
+            break
+        target = kept[nxt[i]]
+        left = target - t[i]
+        hi = np.minimum(h[i], left)
+        land = left - hi < h_min  # no step shorter than h_min left before the kept time
+        hi = np.where(land, left, hi)
+        th = th_all[i]
+        x, v, a, ok, it = attempt(th, v_all[i], a_all[i], t[i], hi, index[i])
+        hb, h1, h2 = hi[:, None], back[0, i][:, None], back[1, i][:, None]
+        s0 = (x - th) / hb
+        d3 = ((s0 - slopes[0, i]) / (hb + h1) - (slopes[0, i] - slopes[1, i]) / (h1 + h2)) / (hb + h1 + h2)
+        scale = opts.atol + opts.rtol * np.maximum(np.abs(th), np.abs(x))
+        with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
+            err = np.nan_to_num(np.max(np.abs(0.5 * hb**3 * d3) / scale, axis=1), nan=math.inf)
+            fac = np.clip(SAFETY * np.maximum(err, 1e-300) ** (-1.0 / 3.0), FAC_MIN, FAC_MAX)
+        good = ok & (err <= 1.0)
+        counts[:, i] += np.stack((it, good, ~good))
+        # accepted: the next step from the controller, or the uncut one where this one was cut to land
+        grown = np.clip(np.where((hi < h[i]) & good, h[i], hi * fac), h_min, h_max)
+        shrunk = np.maximum(np.where(ok, hi * np.minimum(fac, 1.0), 0.5 * hi), h_min)
+        floor = ~good & (hi <= h_min * (1 + 1e-9))
+        halved = np.where(~good & ~ok, np.maximum(status[i], int(MotionStatus.HALVED)), status[i])
+        status[i] = np.where(floor, int(MotionStatus.FAILED), halved)
+        h[i] = np.where(good, grown, shrunk)
+        u = i[good]
+        th_all[u], v_all[u], a_all[u] = x[good], v[good], a[good]
+        t[u] = np.where(land[good], target[good], t[u] + hi[good])
+        back[1, u], back[0, u] = back[0, u], hi[good]
+        slopes[1, u], slopes[0, u] = slopes[0, u], s0[good]
+        landed = i[good & land]
+        if landed.size:
+            keep(landed)
+        if progress is not None and int(nxt.min()) > reported:
+            reported = int(nxt.min())
+            progress(int(opts.kept_steps()[reported - 1]), opts.steps)
+    for j in np.flatnonzero(status == MotionStatus.FAILED):  # frozen at the last good state
+        while nxt[j] < n_out:
+            keep(np.array([j]))
+    return {key: torch.from_numpy(val) for key, val in out.items()}
+
+
+def _assemble(
+    scene: Scene,
+    cols: Sequence[Tensor],
+    opts: SimulationOptions,
+    steps: int | None = None,
+    accepted: Tensor | None = None,
+    rejected: Tensor | None = None,
+) -> Motion:
     """The :class:`Motion` of the kept columns: times ``(T,)``, then per sample and kept time ``(B, T, …)``:
-    θ, θ̇, the kinetic, elastic and load energies, actuation, iterations and status."""
+    θ, θ̇, the kinetic, elastic and load energies, actuation, iterations and status (an adaptive run: its
+    ``steps`` and step counts)."""
     from morphnet.morphology.morse import describe
 
     times = cols[0].to(opts.dtype)
@@ -554,5 +764,7 @@ def _assemble(scene: Scene, cols: Sequence[Tensor], opts: SimulationOptions) -> 
         counts=counts,
         iterations=cols[7],
         status=cols[8],
-        steps=opts.steps,
+        steps=opts.steps if steps is None else steps,
+        accepted=accepted,
+        rejected=rejected,
     )
