@@ -172,19 +172,23 @@ def test_damped_step_settles_on_the_elastica() -> None:
     w1 = omega(sc)
     dt = 2 * math.pi / w1 / 40
     loads = torch.tensor([[2.0, 0.0], [5.0, 0.0]], dtype=torch.float64) * ei / L**2
+    # the force is switched on after the first step: the motion starts straight, at rest
     mo = simulate(
         sc,
-        step(torch.zeros_like(loads), loads, 0.0),
+        step(torch.zeros_like(loads), loads, 0.5 * dt),
         SimulationOptions(dt=dt, duration=240 * dt, save_every=240),
         Damping.from_ratio(0.7, w1 / (2 * math.pi)),
     )
+    assert float(mo.positions[:, 0, -1, 0].abs().max()) < 1e-12  # the first kept state: straight
     t_end = mo.tangents[:, -1, -1]
     angle = torch.rad2deg(torch.atan2(t_end[:, 0], t_end[:, 2]))
     deflection = mo.positions[:, -1, -1, 0] / L
     # continuum elastica; the PRB at N = 20 is within 0.02° and 1e-3 L of it
     assert torch.allclose(angle, torch.tensor([44.79, 69.63], dtype=angle.dtype), atol=0.1)
     assert torch.allclose(deflection, torch.tensor([0.4935, 0.7138], dtype=angle.dtype), atol=1.5e-3)
-    assert float(mo.kinetic[:, -1].max()) < 1e-9 * float(mo.elastic[:, -1].min())
+    # settled: the midpoint rule is not L-stable, its stiffest (overdamped) modes decay slowly at the step
+    # frequency, so some kinetic energy is left after six periods
+    assert float(mo.kinetic[:, -1].max()) < 1e-6 * float(mo.elastic[:, -1].min())
 
 
 # ------------------------------------------------------------------------------------------ time step
