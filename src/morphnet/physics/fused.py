@@ -646,6 +646,18 @@ def _scaled_min_eigenvalue(k, dense, ws):
 
 
 @_leaf
+def tie_break_sign(gv, pref, first, noise):
+    """:func:`morphnet.physics.equilibrium.tie_break_sign` of one direction ``v`` from its slope ``gv``, its
+    preference ``pref = Σ v_i/√K_i`` and its largest entry ``first``: downhill where ``|gv| > noise``, else
+    the sign of ``pref`` (beyond 1e-12), else of ``first``."""
+    if abs(gv) > noise:
+        return -np.sign(gv)
+    if abs(pref) > 1e-12:
+        return np.sign(pref)
+    return np.sign(first)
+
+
+@_leaf
 def tie_broken_move(theta, grad, vec, inv_sk, eps, step):
     """Near a stationary point (``step`` below 0.1 rad everywhere) add a move of 0.1 rad (largest joint) along
     the lowest scaled eigenvector ``vec``: downhill, unless the slope along it is round-off — then toward the
@@ -669,13 +681,7 @@ def tie_broken_move(theta, grad, vec, inv_sk, eps, step):
         if abs(v) > big_v:
             big_v = abs(v)
             first = v
-    noise = min(64.0 * eps * terms, 1e-12)
-    if abs(gv) > noise:
-        sign = -np.sign(gv)
-    elif abs(pref) > 1e-12:
-        sign = np.sign(pref)
-    else:
-        sign = np.sign(first)
+    sign = tie_break_sign(gv, pref, first, min(64.0 * eps * terms, 1e-12))
     if big < 0.1:
         radius = 0.1 / vmax
         for i in range(n):
@@ -1315,18 +1321,26 @@ def newton_fused(
     return as_t(th).reshape(theta.shape), as_t(iters), as_t(conv), as_t(failed)
 
 
-@_jit
-def _lowest_batch(geo, dense, theta, ui, lam, energy):
+@_leaf
+def _lowest(theta, ui, geo, dense, ws):
+    """``(λ_min(K^-½ H K^-½), energy)`` of the state ``theta (N,)`` at ``ui``, NaN where it is not finite;
+    leaves the order-2 evaluation in ``ws``."""
     k = geo[1]
     n = k.shape[0]
-    ws = _workspace(n, geo[3].shape[0], geo[5].shape[0], geo[9].shape[0])
+    e = _evaluate(theta, ui, 2, geo, dense, ws)
+    ok = _finite(e, n, 2, dense, ws[9], ws[10], ws[11])
+    for i in range(n):
+        ok = ok and math.isfinite(theta[i])
+    if not ok:
+        return math.nan, math.nan
+    return _scaled_min_eigenvalue(k, dense, ws), e
+
+
+@_jit
+def _lowest_batch(geo, dense, theta, ui, lam, energy):
+    ws = _workspace(geo[1].shape[0], geo[3].shape[0], geo[5].shape[0], geo[9].shape[0])
     for b in range(theta.shape[0]):
-        e = _evaluate(theta[b], ui[b], 2, geo, dense, ws)
-        ok = _finite(e, n, 2, dense, ws[9], ws[10], ws[11])
-        for i in range(n):
-            ok = ok and math.isfinite(theta[b, i])
-        lam[b] = _scaled_min_eigenvalue(k, dense, ws) if ok else math.nan
-        energy[b] = e if ok else math.nan
+        lam[b], energy[b] = _lowest(theta[b], ui[b], geo, dense, ws)
 
 
 def lowest_fused(
@@ -1344,13 +1358,15 @@ def lowest_fused(
 
 
 # --------------------------------------------------------------------------------------------- shared
-# The kernels that the fused dynamics (morphnet.dynamics.fused) and the fused fit (morphnet.sensing.fused)
-# build on: the loads' evaluation, its workspace, dense Hessian and structured solve, damped Newton.
+# The kernels that the fused dynamics (morphnet.dynamics.fused), the fused fit (morphnet.sensing.fused) and
+# the fused tracer (morphnet.tracing.fused) build on: the loads' evaluation, its workspace, dense Hessian and
+# structured solve, damped Newton, the stability test.
 workspace = _workspace
 evaluate_loads = _evaluate
 dense_hessian = _dense_hessian
 solve_shifted = _solve_shifted
 newton = _newton
+lowest = _lowest
 
 
 def kernel_arrays(scene: Scene) -> tuple[tuple[Any, ...], np.ndarray]:

@@ -63,6 +63,7 @@ from morphnet.physics.equilibrium import (
     uses_fused_kernel,
 )
 from morphnet.physics.hessian import eigh, eigvalsh
+from morphnet.tracing import fused as fused_trace
 from morphnet.util.options import from_mapping
 
 if TYPE_CHECKING:
@@ -561,6 +562,12 @@ class _Tracer:
             backend=opts.backend,
         )
         self.fused = scene.planar and uses_fused_kernel(scene, self.newton_opts)  # the planar kernel's solves
+        # the whole rule per path in the compiled loop (morphnet.tracing.fused), in float64 on the CPU
+        self.columns = (
+            fused_trace.internal_columns(scene)
+            if self.fused and opts.dtype == torch.float64 and torch.device(opts.device).type == "cpu"
+            else None
+        )
         b, t_len = path.shape[:2]
         n_j, d = scene.n_joints, scene.dof
         self.inv_sk = scene.tensors(path.dtype, path.device).stiffness.rsqrt()
@@ -659,6 +666,9 @@ class _Tracer:
         trial sub-steps run batched over every path not waiting for an event, and the paths whose next
         sub-step would reach an event wait until enough of them (or all the others) do, so that events are
         located in batches too."""
+        if self.columns is not None:
+            self._run_kernel(self.columns)
+            return
         opts, scene = self.opts, self.scene
         assert opts.tol is not None
         n_t = self.path.shape[1]
@@ -734,6 +744,57 @@ class _Tracer:
                 self.rec_jumped[rows, t[jump]] = True
                 self.rec_sub[rows, t[jump]] += 1
             self.gave_up[idx[(small & tried & ~good) | (self.trials[idx] >= opts.max_substeps)]] = True
+
+    def _run_kernel(self, columns: np.ndarray) -> None:
+        """:meth:`run` with each path traced alone by the compiled loop (:func:`morphnet.tracing.fused.advance`,
+        on this tracer's tensors in place); the events it logs are added to the log, those it defers are
+        located here (:meth:`_locate`) before it goes on."""
+        opts, scene = self.opts, self.scene
+        b, n, d = self.theta.shape
+        assert opts.tol is not None and opts.event_tol is not None
+
+        def flat(x: Tensor) -> np.ndarray:
+            return x.reshape(b, -1).numpy()
+
+        def rec(x: Tensor) -> np.ndarray:
+            return x.reshape(b, x.shape[1], -1).numpy() if x.ndim > 2 else x.numpy()
+
+        state = fused_trace.State(
+            path=np.ascontiguousarray(self.path.numpy()),
+            point=tuple(
+                flat(x) if x.ndim > 1 else x.numpy()
+                for x in (self.theta, self.theta_prev, self.lam, self.lam_prev, self.energy, self.ok,
+                          self.has_prev, self.push)
+            ),
+            flags=tuple(x.numpy() for x in (self.tried, self.cleared, self.forced, self.gave_up)),
+            position=tuple(x.numpy() for x in (self.t, self.s, self.h, self.p_prev, self.trials)),
+            records=tuple(
+                rec(x)
+                for x in (self.rec_theta, self.rec_lam, self.rec_energy, self.rec_status, self.rec_jumped,
+                          self.rec_fold, self.rec_sub, self.rec_iter)
+            ),
+        )
+        options = fused_trace.options(opts, self.newton_opts.max_step)
+        rows = np.arange(b)
+        while rows.size:
+            out = fused_trace.advance(scene, columns, state, options, rows, np.array(self.pending) >= 0)
+            for p in out.filled.tolist():
+                self.events[self.pending[p]][6] = torch.from_numpy(out.fill[p].copy()).reshape(n, d)
+                self.pending[p] = -1
+            codes = out.codes[rows]
+            for p in rows[codes == fused_trace.EVENT].tolist():
+                self.events.append([
+                    p, int(out.step[p]), float(out.parameter[p]), int(out.kind[p]),
+                    torch.from_numpy(out.actuation[p].copy()),
+                    torch.from_numpy(out.before[p].copy()).reshape(n, d),
+                    torch.from_numpy(out.after[p].copy()).reshape(n, d),
+                ])
+            deferred = rows[codes == fused_trace.DEFER]
+            if deferred.size:
+                li = torch.from_numpy(deferred)
+                self._locate(self._segments(), li, torch.from_numpy(out.parameter[deferred].copy()))
+                self.forced[li] = False
+            rows = rows[codes != fused_trace.DONE]
 
     def _finish_steps(self) -> None:
         """Record the paths that reached the end of their step (those that gave up the step: at the state a
