@@ -15,6 +15,7 @@ from scipy import integrate, optimize
 
 from morphnet import references as ref
 from morphnet.bench.prb import EI, M_TIP, L, field_for, rod, tip_force_scene, tip_magnet_scene
+from morphnet.bench.trace import rotating_paths
 from morphnet.physics.equilibrium import Status
 from morphnet.physics.loads import UniformField
 from morphnet.physics.robot import Magnet
@@ -246,6 +247,71 @@ def test_batched_chunked_and_single_paths_agree() -> None:
     labels = batched.labels("initial")
     assert labels.count.shape == (3, paths.shape[1]) and labels.critical.shape == (3, paths.shape[1], 8)
     assert batched.positions.shape == (3, paths.shape[1], 10, 3)
+
+
+def _assert_same_trace(out: Trace, ref_tr: Trace) -> None:
+    """States to 1e-10 rad, the same statuses and flags, the same events (parameters to 1e-9)."""
+    assert torch.equal(out.status, ref_tr.status)
+    assert float((out.theta - ref_tr.theta).abs().max()) <= 1e-10
+    for name in ("jumped", "symmetry_breaking", "stable"):
+        assert torch.equal(getattr(out, name), getattr(ref_tr, name)), name
+    for name in ("fold_parameter", "bifurcation_parameter"):
+        a, b = getattr(out, name), getattr(ref_tr, name)
+        assert torch.equal(a.isnan(), b.isnan()) and float(torch.nan_to_num(a - b).abs().max()) <= 1e-9
+    ev, ev_ref = out.events, ref_tr.events
+    assert ev.kind.tolist() == ev_ref.kind.tolist() and torch.equal(ev.step, ev_ref.step)
+    if len(ev):
+        assert float((ev.parameter - ev_ref.parameter).abs().max()) <= 1e-9
+        assert float((ev.theta_before - ev_ref.theta_before).abs().max()) <= 1e-8
+        assert float((ev.theta_after - ev_ref.theta_after).abs().max()) <= 1e-8
+
+
+@pytest.mark.parametrize(
+    ("case", "kinds"),
+    [
+        ({}, {Event.FOLD}),  # snap-throughs located in the compiled loop
+        ({"min_substep": 0.3}, {Event.FOLD, Event.JUMP}),  # unresolved jumps
+        ({"max_substeps": 2}, set()),  # steps given up: MAX_ITER
+        ("pitchfork", {Event.PITCHFORK}),  # handed back to the torch tracer, the loop goes on after it
+    ],
+)
+def test_compiled_tracer_equals_the_torch_tracer(case: dict | str, kinds: set) -> None:
+    if case == "pitchfork":
+        scene = tip_magnet_scene(10)
+        betas = np.r_[np.linspace(0.05, 2.05, 11), np.linspace(2.05, 0.05, 11)[1:]]
+        paths, options = np.stack([field_for(b, math.pi) for b in betas])[None], {}
+    else:
+        scene = Scene.from_config("mag3_planar")
+        paths, options = rotating_paths(scene, 3, 24, 0.08), dict(case)
+    out = trace(scene, paths, **options)
+    ref_tr = trace(scene, paths, backend="torch", **options)
+    assert {Event(int(k)) for k in ref_tr.events.kind} == kinds
+    if case == {"max_substeps": 2}:
+        assert bool((ref_tr.status == int(Status.MAX_ITER)).any())
+    _assert_same_trace(out, ref_tr)
+    if case != "pitchfork":  # there a sub-step ends a rounding error short of the step in one backend
+        assert torch.equal(out.substeps, ref_tr.substeps)
+    # each path is traced alone: the batch does not change a bit of its result
+    single = trace(scene, paths[-1:], **options)
+    assert torch.equal(single.theta[0], out.theta[-1]) and torch.equal(single.status[0], out.status[-1])
+
+
+def test_planar_kernel_scenes_trace_in_the_compiled_loop(monkeypatch: pytest.MonkeyPatch) -> None:
+    from morphnet.tracing import fused as fused_trace
+
+    calls = []
+    advance = fused_trace.advance
+    monkeypatch.setattr(fused_trace, "advance", lambda *a, **k: calls.append(1) or advance(*a, **k))
+    scene = tip_magnet_scene(5)
+    u = np.stack([field_for(2.0, math.radians(a)) for a in range(0, 31, 10)])
+    trace(scene, u)
+    assert calls
+    calls.clear()
+    trace(scene, u, backend="torch")
+    trace(scene, u, dtype=torch.float32)
+    assert not calls
+    for name in ("mag3_planar", "mag3_planar_gravity", "epm_planar", "tip_magnet_planar"):
+        assert fused_trace.internal_columns(Scene.from_config(name)) is not None, name
 
 
 def test_theta0_starts_on_a_chosen_branch() -> None:

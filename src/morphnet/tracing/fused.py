@@ -307,13 +307,20 @@ def _log(p, kind, t, s, u, before, after, ev):
 
 
 @jit
-def _locate(p, guess, ua, ub, cols, geo, dense, ws, inv_sk, fopts, iopts, st, pend, flags, rec, t, s, ev,
-            sc, u, ui):
+def _locate(
+    p, guess, ua, ub, cols, geo, dense, ws, inv_sk, fopts, iopts, st, pend, flags, rec, t, s, ev, sc, u, ui
+):
     """The fold branch of :meth:`morphnet.tracing.trace._Tracer._locate` for path ``p``: returns
     :data:`DONE` (located, nothing or a snap-through without an event), :data:`EVENT` (a snap-through
     logged) or :data:`DEFER` (a symmetric state or a degenerate critical point: nothing changed)."""
     tol, event_tol, sym_tol, snap_push, snap_step, stab_tol, eps = (
-        fopts[0], fopts[5], fopts[6], fopts[7], fopts[8], fopts[9], fopts[11]
+        fopts[0],
+        fopts[5],
+        fopts[6],
+        fopts[7],
+        fopts[8],
+        fopts[9],
+        fopts[11],
     )
     snap_iter, event_iter = iopts[3], iopts[2]
     theta = st[0]
@@ -416,14 +423,24 @@ def _advance(geo, dense, cols, path, rows, fopts, iopts, st, pend, flags, pos, r
     """Run each path of ``rows`` until it reaches its last sample, logs an event or defers one (its code
     in ``codes``): :meth:`morphnet.tracing.trace._Tracer.run` for one path at a time."""
     tol, max_corr, max_drop, min_sub, event_eig, _, _, _, _, stab_tol, max_step, eps = (
-        fopts[0], fopts[1], fopts[2], fopts[3], fopts[4], fopts[5], fopts[6], fopts[7], fopts[8], fopts[9],
-        fopts[10], fopts[11],
+        fopts[0],
+        fopts[1],
+        fopts[2],
+        fopts[3],
+        fopts[4],
+        fopts[5],
+        fopts[6],
+        fopts[7],
+        fopts[8],
+        fopts[9],
+        fopts[10],
+        fopts[11],
     )
     max_iter, max_substeps = iopts[0], iopts[1]
     theta, theta_prev, lam_c, lam_prev, energy_c, ok, has_prev, push = st
     tried, cleared, forced, gave_up = flags
     t_a, s_a, h_a, p_prev, trials = pos
-    rec_theta, rec_lam, rec_energy, rec_status, rec_jumped, rec_fold, rec_sub, rec_iter = rec
+    rec_theta, rec_lam, rec_energy, rec_status, rec_jumped, _, rec_sub, rec_iter = rec
     pending = pend[0]
     k = geo[1]
     n = k.shape[0]
@@ -448,7 +465,20 @@ def _advance(geo, dense, cols, path, rows, fopts, iopts, st, pend, flags, pos, r
                     for i in range(n):
                         work[i] = theta[p, i]
                     fused.newton(
-                        work, ui, tol, max_iter, geo, dense, ws, eps, max_step, stab_tol, 0, 1.0, ui, unused,
+                        work,
+                        ui,
+                        tol,
+                        max_iter,
+                        geo,
+                        dense,
+                        ws,
+                        eps,
+                        max_step,
+                        stab_tol,
+                        0,
+                        1.0,
+                        ui,
+                        unused,
                         False,
                     )
                     lam, energy = fused.lowest(work, ui, geo, dense, ws)
@@ -482,8 +512,27 @@ def _advance(geo, dense, cols, path, rows, fopts, iopts, st, pend, flags, pos, r
             if (predicted and not tried[p] and not cleared[p]) or forced[p]:
                 g = s + hh / 2 if forced[p] else zero
                 code = _locate(
-                    p, g, ua, ub, cols, geo, dense, ws, inv_sk, fopts, iopts, st, pend, flags, rec, t, s_a,
-                    ev, sc, u, ui,
+                    p,
+                    g,
+                    ua,
+                    ub,
+                    cols,
+                    geo,
+                    dense,
+                    ws,
+                    inv_sk,
+                    fopts,
+                    iopts,
+                    st,
+                    pend,
+                    flags,
+                    rec,
+                    t,
+                    s_a,
+                    ev,
+                    sc,
+                    u,
+                    ui,
                 )
                 if code == DEFER:
                     ev[2][p] = g  # the guess
@@ -603,8 +652,17 @@ class Advanced:
 def options(opts: TraceOptions, max_step: float) -> tuple[np.ndarray, np.ndarray]:
     """The loop's float and integer options from the trace's (``max_step``: of the sub-step Newton)."""
     floats = [
-        opts.tol, opts.max_correction, opts.max_drop, opts.min_substep, opts.event_eigenvalue, opts.event_tol,
-        opts.symmetry_tol, opts.snap_push, opts.snap_max_step, opts.stability_tol, max_step,
+        opts.tol,
+        opts.max_correction,
+        opts.max_drop,
+        opts.min_substep,
+        opts.event_eigenvalue,
+        opts.event_tol,
+        opts.symmetry_tol,
+        opts.snap_push,
+        opts.snap_max_step,
+        opts.stability_tol,
+        max_step,
         float(torch.finfo(torch.float64).eps),
     ]
     ints = [opts.max_iter, opts.max_substeps, opts.event_max_iter, opts.snap_max_iter]
@@ -634,7 +692,19 @@ def advance(
     )
     codes = np.zeros(b, dtype=np.int64)
     _advance(
-        geo, fused.dense_form(scene), columns, state.path, rows.astype(np.int64), opts[0], opts[1], state.point,
-        pend, state.flags, state.position, state.records, ev, codes,
+        geo,
+        fused.dense_form(scene),
+        columns,
+        state.path,
+        rows.astype(np.int64),
+        opts[0],
+        opts[1],
+        state.point,
+        pend,
+        state.flags,
+        state.position,
+        state.records,
+        ev,
+        codes,
     )
     return Advanced(codes, *ev, filled=np.nonzero(pend[1])[0], fill=pend[2])

@@ -573,7 +573,7 @@ class _Tracer:
         self.inv_sk = scene.tensors(path.dtype, path.device).stiffness.rsqrt()
         eq = scene.solve(path[:, 0], theta0=theta0, options=start)
         # state of every path at its current point
-        self.theta = eq.theta.clone()
+        self.theta = eq.theta.clone(memory_format=torch.contiguous_format)
         self.lam = eq.min_eigenvalue.clone()
         self.energy = eq.energy / scene.energy_scale
         self.ok = eq.converged.clone()
@@ -746,49 +746,48 @@ class _Tracer:
             self.gave_up[idx[(small & tried & ~good) | (self.trials[idx] >= opts.max_substeps)]] = True
 
     def _run_kernel(self, columns: np.ndarray) -> None:
-        """:meth:`run` with each path traced alone by the compiled loop (:func:`morphnet.tracing.fused.advance`,
-        on this tracer's tensors in place); the events it logs are added to the log, those it defers are
-        located here (:meth:`_locate`) before it goes on."""
-        opts, scene = self.opts, self.scene
+        """:meth:`run` with each path traced alone by the compiled loop
+        (:func:`morphnet.tracing.fused.advance`, on this tracer's tensors in place); the events it logs are
+        added to the log, those it defers are located here (:meth:`_locate`) before it goes on."""
         b, n, d = self.theta.shape
-        assert opts.tol is not None and opts.event_tol is not None
 
-        def flat(x: Tensor) -> np.ndarray:
-            return x.reshape(b, -1).numpy()
-
-        def rec(x: Tensor) -> np.ndarray:
-            return x.reshape(b, x.shape[1], -1).numpy() if x.ndim > 2 else x.numpy()
+        def arrays(names: str) -> tuple[np.ndarray, ...]:
+            """Views of the tensors ``names`` (path axis first, records also the step axis; the rest flat)."""
+            views = []
+            for name in names.split():
+                x = getattr(self, name)
+                assert x.is_contiguous(), name  # the loop writes through these views
+                keep = 2 if name.startswith("rec_") else 1
+                views.append((x.reshape(*x.shape[:keep], -1) if x.ndim > keep else x).numpy())
+            return tuple(views)
 
         state = fused_trace.State(
             path=np.ascontiguousarray(self.path.numpy()),
-            point=tuple(
-                flat(x) if x.ndim > 1 else x.numpy()
-                for x in (self.theta, self.theta_prev, self.lam, self.lam_prev, self.energy, self.ok,
-                          self.has_prev, self.push)
-            ),
-            flags=tuple(x.numpy() for x in (self.tried, self.cleared, self.forced, self.gave_up)),
-            position=tuple(x.numpy() for x in (self.t, self.s, self.h, self.p_prev, self.trials)),
-            records=tuple(
-                rec(x)
-                for x in (self.rec_theta, self.rec_lam, self.rec_energy, self.rec_status, self.rec_jumped,
-                          self.rec_fold, self.rec_sub, self.rec_iter)
-            ),
+            point=arrays("theta theta_prev lam lam_prev energy ok has_prev push"),
+            flags=arrays("tried cleared forced gave_up"),
+            position=arrays("t s h p_prev trials"),
+            records=arrays("rec_theta rec_lam rec_energy rec_status rec_jumped rec_fold rec_sub rec_iter"),
         )
-        options = fused_trace.options(opts, self.newton_opts.max_step)
+        options = fused_trace.options(self.opts, self.newton_opts.max_step)
         rows = np.arange(b)
         while rows.size:
-            out = fused_trace.advance(scene, columns, state, options, rows, np.array(self.pending) >= 0)
+            out = fused_trace.advance(self.scene, columns, state, options, rows, np.array(self.pending) >= 0)
             for p in out.filled.tolist():
                 self.events[self.pending[p]][6] = torch.from_numpy(out.fill[p].copy()).reshape(n, d)
                 self.pending[p] = -1
             codes = out.codes[rows]
             for p in rows[codes == fused_trace.EVENT].tolist():
-                self.events.append([
-                    p, int(out.step[p]), float(out.parameter[p]), int(out.kind[p]),
-                    torch.from_numpy(out.actuation[p].copy()),
-                    torch.from_numpy(out.before[p].copy()).reshape(n, d),
-                    torch.from_numpy(out.after[p].copy()).reshape(n, d),
-                ])
+                self.events.append(
+                    [
+                        p,
+                        int(out.step[p]),
+                        float(out.parameter[p]),
+                        int(out.kind[p]),
+                        torch.from_numpy(out.actuation[p].copy()),
+                        torch.from_numpy(out.before[p].copy()).reshape(n, d),
+                        torch.from_numpy(out.after[p].copy()).reshape(n, d),
+                    ]
+                )
             deferred = rows[codes == fused_trace.DEFER]
             if deferred.size:
                 li = torch.from_numpy(deferred)
