@@ -104,8 +104,19 @@ def test_classify_marks_the_hysteresis_region(tmp_path: Path, monkeypatch: pytes
 def test_bench_trace_suite_reports_throughput_and_fold_error(tmp_path: Path) -> None:
     from morphnet.bench import trace as bench
 
-    cfg = {"n_paths": 4, "steps": 24, "batches": [2], "solve_subset": 20, "betas": [2.0], "fold_steps": 90}
+    cfg = {
+        "n_paths": 4,
+        "steps": 24,
+        "batches": [2],
+        "repeats": 1,
+        "solve_subset": 20,
+        "betas": [2.0],
+        "fold_steps": 90,
+    }
     report = bench.run(cfg, tmp_path, False, lambda _line: None)
     assert [r["paths"] for r in report.data["batches"]] == [2, 4]
+    for row in report.data["batches"]:  # the compiled loop against backend=torch on the same paths
+        assert row["same_status"] and row["same_events"] and row["max_theta_difference"] <= 1e-10
+        assert row["torch_us_per_path_step"] > 0 and row["speedup"] > 0
     assert report.data["folds"][0]["folds"] == 2 and report.data["folds"][0]["max_error_steps"] < 1e-6
     assert report.figures[0].stat().st_size > 5000 and "fold location" in report.markdown.lower()

@@ -3,7 +3,10 @@ error against the tip-magnet formula.
 
 * Throughput: ``n_paths`` rotating-field paths (|B| from ``max_field / n_paths`` to ``max_field``, the
   field angle 0 → 360° in ``steps`` steps) on ``scene``, traced in one call on one thread, also at smaller
-  batches; against the default-rule solve of the same actuations (measured on a subset).
+  batches: the default backend (on a planar kernel scene the compiled per-path loop) against
+  ``backend="torch"`` (the batched torch tracer) on the same paths, interleaved, CPU-time medians of
+  ``repeats`` runs, with the largest state difference and whether statuses and events agree; and the
+  default-rule solve of the same actuations (measured on a subset).
 * Fold location: a tip magnet of strength β in a field rotated 0 → 360° and back in ``fold_steps`` steps
   per turn; where the trace puts the two folds against the exact fold on the chord between the samples
   (``θ = β sin(φ − θ)``, ``1 + β cos(φ − θ) = 0``), in fractions of a step.
@@ -13,6 +16,7 @@ from __future__ import annotations
 
 import math
 import os
+import statistics
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -42,6 +46,7 @@ class TraceBenchConfig:
     steps: int = 360
     max_field: float = 0.08
     batches: tuple[int, ...] = (10, 100)
+    repeats: int = 3
     solve_subset: int = 2000
     betas: tuple[float, ...] = (1.5, 2.0, 3.0)
     fold_steps: int = 360
@@ -110,18 +115,34 @@ def bench_trace(conf: TraceBenchConfig, echo: Echo) -> dict[str, Any]:
     """Every measurement of the suite (one torch thread is set by the caller)."""
     scene = Scene.from_config(conf.scene)
     result: dict[str, Any] = {"batches": []}
+    trace(scene, rotating_paths(scene, 2, 4, conf.max_field))  # the compiled loop loaded (or compiled)
     for n in (*conf.batches, conf.n_paths):
         paths = rotating_paths(scene, n, conf.steps, conf.max_field)
         load0 = _load()
-        start = time.perf_counter()
-        tr = trace(scene, paths)
-        wall = time.perf_counter() - start
+        walls, cpus, base_cpus = [], [], []
+        for _ in range(max(conf.repeats, 1)):
+            start, cpu = time.perf_counter(), time.process_time()
+            tr = trace(scene, paths)
+            walls.append(time.perf_counter() - start)
+            cpus.append(time.process_time() - cpu)
+            cpu = time.process_time()
+            ref = trace(scene, paths, backend="torch")
+            base_cpus.append(time.process_time() - cpu)
+        wall, cpu, base = statistics.median(walls), statistics.median(cpus), statistics.median(base_cpus)
         s = tr.summary()
+        same_events = tr.events.kind.tolist() == ref.events.kind.tolist() and bool(
+            torch.equal(tr.events.step, ref.events.step)
+        )
         row = {
             "paths": n,
             "steps": conf.steps,
             "wall_s": wall,
-            "us_per_path_step": wall / (n * conf.steps) * 1e6,
+            "us_per_path_step": cpu / (n * conf.steps) * 1e6,
+            "torch_us_per_path_step": base / (n * conf.steps) * 1e6,
+            "speedup": base / cpu,
+            "max_theta_difference": float((tr.theta - ref.theta).abs().max()),
+            "same_status": bool(torch.equal(tr.status, ref.status)),
+            "same_events": same_events,
             "load": max(load0, _load()),
             "converged_rate": s["converged_rate"],
             "folds": s["events_fold"],
@@ -132,7 +153,8 @@ def bench_trace(conf: TraceBenchConfig, echo: Echo) -> dict[str, Any]:
         }
         result["batches"].append(row)
         echo(
-            f"  {n} paths × {conf.steps} steps: {wall:.1f} s ({row['us_per_path_step']:.0f} µs/path-step), "
+            f"  {n} paths × {conf.steps} steps: {wall:.2f} s, {row['us_per_path_step']:.1f} CPU µs/path-step "
+            f"(backend torch {row['torch_us_per_path_step']:.0f}, {row['speedup']:.0f}×), "
             f"{int(s['events_fold'])} folds, load {row['load']:.2f}"
         )
     m = min(conf.solve_subset, conf.n_paths * (conf.steps + 1))
@@ -153,6 +175,10 @@ def markdown(result: dict[str, Any], conf: TraceBenchConfig) -> str:
             r["steps"],
             r["wall_s"],
             r["us_per_path_step"],
+            r["torch_us_per_path_step"],
+            f"{r['speedup']:.0f}×",
+            f"{r['max_theta_difference']:.1e}",
+            "yes" if r["same_status"] and r["same_events"] else "no",
             r["folds"],
             r["mean_substeps"],
             r["mean_iterations"],
@@ -165,10 +191,25 @@ def markdown(result: dict[str, Any], conf: TraceBenchConfig) -> str:
     text = [
         f"Rotating-field paths on `{conf.scene}` (|B| up to {conf.max_field * 1e3:.0f} mT, 0 → 360°), one "
         f"torch thread: {conf.n_paths} paths × {conf.steps} steps in {big['wall_s']:.1f} s at load "
-        f"{big['load']:.2f} (target {conf.target_s:.0f} s: {verdict}).",
+        f"{big['load']:.2f} (target {conf.target_s:.0f} s: {verdict}). CPU µs per path-step, medians of "
+        f"{conf.repeats} interleaved runs, against `backend=torch` on the same paths (the batched torch "
+        "tracer); |Δθ| the largest state difference between the two (rad).",
         "",
         markdown_table(
-            ["paths", "steps", "wall s", "µs/path-step", "folds", "sub-steps/step", "Newton it/step", "load"],
+            [
+                "paths",
+                "steps",
+                "wall s",
+                "µs/path-step",
+                "backend torch",
+                "ratio",
+                "max |Δθ|",
+                "same statuses, events",
+                "folds",
+                "sub-steps/step",
+                "Newton it/step",
+                "load",
+            ],
             rows,
         ),
         "",
@@ -191,6 +232,7 @@ def plot(result: dict[str, Any], path: Path) -> Path:
     fig, (ax, bx) = plt.subplots(1, 2, figsize=(10, 4))
     b = result["batches"]
     ax.loglog([r["paths"] for r in b], [r["us_per_path_step"] for r in b], "o-", label="trace")
+    ax.loglog([r["paths"] for r in b], [r["torch_us_per_path_step"] for r in b], "s--", label="backend torch")
     ax.axhline(result["solve_us_per_state"], color="C3", ls="--", label="default-rule solve per state")
     style_axes(ax, "paths traced together", "µs per path-step (one thread)")
     f = result["folds"]
