@@ -193,7 +193,7 @@ def markdown(result: dict[str, Any], conf: TraceBenchConfig) -> str:
         f"torch thread: {conf.n_paths} paths × {conf.steps} steps in {big['wall_s']:.1f} s at load "
         f"{big['load']:.2f} (target {conf.target_s:.0f} s: {verdict}). CPU µs per path-step, medians of "
         f"{conf.repeats} interleaved runs, against `backend=torch` on the same paths (the batched torch "
-        "tracer); |Δθ| the largest state difference between the two (rad).",
+        "tracer); Δθ the largest state difference between the two.",
         "",
         markdown_table(
             [
@@ -203,7 +203,7 @@ def markdown(result: dict[str, Any], conf: TraceBenchConfig) -> str:
                 "µs/path-step",
                 "backend torch",
                 "ratio",
-                "max |Δθ|",
+                "max Δθ (rad)",
                 "same statuses, events",
                 "folds",
                 "sub-steps/step",

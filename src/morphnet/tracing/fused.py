@@ -38,9 +38,6 @@ EVENT = 1
 DEFER = 2
 """The path waits for an event the torch tracer locates (the guess in the event buffer's parameter)."""
 
-_DS = 1e-5  # as morphnet.tracing.trace._DS, _DTHETA and _CONTRACTION_WINDOW
-_DTHETA = 1e-6
-_WINDOW = 4
 _FOLD = 1
 _JUMP = 3
 
@@ -125,10 +122,11 @@ def _fold_point(theta, phi, s, ua, ub, cols, geo, dense, ws, inv_sk, fopts, max_
     """:func:`morphnet.tracing.trace._fold_point` for one path: Newton on ``{ĝ = 0, Ĥφ = 0, φ₀·φ = 1}``
     from ``theta (N,)``, ``phi (N,)`` (both updated in place; ``phi`` normalised) and the guess ``s``.
     ``sc``: scratch (:func:`_fold_scratch`). Returns ``(s, slope, ok, iterations, degenerate)``."""
-    event_tol = fopts[5]
+    event_tol, ds_path, dtheta = fopts[5], fopts[12], fopts[13]
     n = theta.shape[0]
     m = 2 * n + 1
     g, hs, gp, hp, dh, jac, rhs, delta, ref, th, hist, piv, gd = sc
+    window = hist.shape[0]
     g_s, h_s = gp, hp  # the differences overwrite the forward evaluation
     for i in range(n):
         ref[i] = phi[i]
@@ -138,23 +136,23 @@ def _fold_point(theta, phi, s, ua, ub, cols, geo, dense, ws, inv_sk, fopts, max_
     failed = False
     degenerate = False
     it = 0
-    for i in range(_WINDOW):
+    for i in range(window):
         hist[i] = math.inf
     for _ in range(max_iter):
         if converged or failed:
             break
         it += 1
-        _actuation(ua, ub, s + _DS, cols, u, ui)
+        _actuation(ua, ub, s + ds_path, cols, u, ui)
         _scaled(theta, ui, geo, dense, ws, inv_sk, gp, hp)
         _actuation(ua, ub, s, cols, u, ui)
         _scaled(theta, ui, geo, dense, ws, inv_sk, g, hs)
         wmax = 0.0
         for i in range(n):
-            g_s[i] = (gp[i] - g[i]) / _DS
+            g_s[i] = (gp[i] - g[i]) / ds_path
             wmax = max(wmax, abs(phi[i] * inv_sk[i]))
             for j in range(n):
-                h_s[i, j] = (hp[i, j] - hs[i, j]) / _DS
-        eps = _DTHETA / max(wmax, 1e-300)
+                h_s[i, j] = (hp[i, j] - hs[i, j]) / ds_path
+        eps = dtheta / max(wmax, 1e-300)
         for i in range(n):
             th[i] = theta[i] + eps * (phi[i] * inv_sk[i])
         _scaled(th, ui, geo, dense, ws, inv_sk, gd, dh)
@@ -214,12 +212,12 @@ def _fold_point(theta, phi, s, ua, ub, cols, geo, dense, ws, inv_sk, fopts, max_
         if big_res <= 1e-4 and abs(slope) <= 1e-2 * loads:
             degenerate = True
         worst = -math.inf
-        for i in range(_WINDOW):
+        for i in range(window):
             worst = max(worst, hist[i])
         stalled = big_res > 0.5 * worst
-        for i in range(_WINDOW - 1):
+        for i in range(window - 1):
             hist[i] = hist[i + 1]
-        hist[_WINDOW - 1] = big_res
+        hist[window - 1] = big_res
         failed = bad or stalled or abs(s - s_start) > 4
     norm = 0.0
     for i in range(n):
@@ -233,7 +231,7 @@ def _fold_point(theta, phi, s, ua, ub, cols, geo, dense, ws, inv_sk, fopts, max_
 
 
 @jit
-def _fold_scratch(n):
+def _fold_scratch(n, window):
     m = 2 * n + 1
     return (
         np.empty(n),  # g
@@ -246,7 +244,7 @@ def _fold_scratch(n):
         np.empty(m),  # step
         np.empty(n),  # φ₀
         np.empty(n),  # displaced state
-        np.empty(_WINDOW),  # residual history
+        np.empty(window),  # residual history
         np.empty(m, dtype=np.int64),  # pivots
         np.empty(n),  # gradient at the displaced state (unused)
     )
@@ -333,19 +331,19 @@ def _locate(
     _actuation(ua, ub, s0, cols, u, ui)
     _scaled(th0, ui, geo, dense, ws, inv_sk, g, hs)
     phi = np.linalg.eigh(hs)[1][:, 0].copy()
-    _actuation(ua, ub, s0 + _DS, cols, u, ui)
+    _actuation(ua, ub, s0 + fopts[12], cols, u, ui)
     _scaled(th0, ui, geo, dense, ws, inv_sk, gp, hp)
-    _actuation(ua, ub, s0 - _DS, cols, u, ui)
+    _actuation(ua, ub, s0 - fopts[12], cols, u, ui)
     _scaled(th0, ui, geo, dense, ws, inv_sk, g, hs)
     along = 0.0
     gnorm = 0.0
     hnorm = 0.0
     for i in range(n):
-        gs = (gp[i] - g[i]) / (2 * _DS)
+        gs = (gp[i] - g[i]) / (2 * fopts[12])
         along += phi[i] * gs
         gnorm += gs * gs
         for j in range(n):
-            hd = (hp[i, j] - hs[i, j]) / (2 * _DS)
+            hd = (hp[i, j] - hs[i, j]) / (2 * fopts[12])
             hnorm += hd * hd
     if abs(along) <= sym_tol * (math.sqrt(gnorm) + math.sqrt(hnorm)):
         return DEFER
@@ -449,7 +447,7 @@ def _advance(geo, dense, cols, path, rows, fopts, iopts, st, pend, flags, pos, r
     inv_sk = ws[19]
     for i in range(n):
         inv_sk[i] = 1.0 / math.sqrt(k[i])
-    sc = _fold_scratch(n)
+    sc = _fold_scratch(n, iopts[4])
     u = np.empty(path.shape[2])
     ui = np.empty(cols.shape[0])
     start = np.empty(n)
@@ -649,8 +647,12 @@ class Advanced:
     fill: np.ndarray
 
 
-def options(opts: TraceOptions, max_step: float) -> tuple[np.ndarray, np.ndarray]:
-    """The loop's float and integer options from the trace's (``max_step``: of the sub-step Newton)."""
+def options(
+    opts: TraceOptions, max_step: float, ds: float, dtheta: float, window: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """The loop's float and integer options from the trace's; ``max_step``: of the sub-step Newton; ``ds``,
+    ``dtheta``, ``window``: the tracer's difference steps along the path and along the critical mode and
+    the extended-system Newton's contraction window."""
     floats = [
         opts.tol,
         opts.max_correction,
@@ -664,8 +666,10 @@ def options(opts: TraceOptions, max_step: float) -> tuple[np.ndarray, np.ndarray
         opts.stability_tol,
         max_step,
         float(torch.finfo(torch.float64).eps),
+        ds,
+        dtheta,
     ]
-    ints = [opts.max_iter, opts.max_substeps, opts.event_max_iter, opts.snap_max_iter]
+    ints = [opts.max_iter, opts.max_substeps, opts.event_max_iter, opts.snap_max_iter, window]
     return np.array(floats, dtype=np.float64), np.array(ints, dtype=np.int64)
 
 

@@ -4,7 +4,9 @@ A path is a polyline of actuations ``u_0 … u_{T-1}``; along step ``t`` the act
 ``u(s) = u_{t-1} + s (u_t − u_{t-1})``, ``s ∈ [0, 1]`` (the path parameter, in steps). The trace follows
 the stable equilibrium a slowly driven robot follows.
 
-Algorithm (per path, vectorised over the batch; only paths still inside a step iterate):
+Algorithm (per path, vectorised over the batch; only paths still inside a step iterate). On a planar scene
+the fused kernel covers, in float64 on the CPU, the same rule runs per path as a compiled loop
+(:mod:`morphnet.tracing.fused`), which hands pitchforks back to this module's torch code:
 
 * **Start**: the default-rule equilibrium of ``u_0`` (:meth:`Scene.solve`), or a direct solve from
   ``theta0``.
@@ -108,7 +110,9 @@ class TraceOptions:
         chunk_size: paths per chunk.
         dtype, device: working precision and device.
         backend: ``"auto"``, ``"torch"`` or ``"fused"``: the sub-step Newton solves and stability tests
-            (:attr:`morphnet.physics.equilibrium.SolverOptions.backend`).
+            (:attr:`morphnet.physics.equilibrium.SolverOptions.backend`); where they run in the planar
+            kernel in float64, the whole rule runs per path in the compiled loop
+            (:mod:`morphnet.tracing.fused`).
     """
 
     tol: float | None = None
@@ -310,7 +314,8 @@ class Trace:
             offset += len(p)
         for f in fields(cls):
             if f.name != "events":
-                out[f.name] = torch.cat([getattr(p, f.name) for p in parts])
+                values = [getattr(p, f.name) for p in parts]
+                out[f.name] = values[0] if len(values) == 1 else torch.cat(values)  # one chunk: no copy
         return cls(**out, events=Events.concatenate(logs))
 
 
@@ -768,7 +773,7 @@ class _Tracer:
             position=arrays("t s h p_prev trials"),
             records=arrays("rec_theta rec_lam rec_energy rec_status rec_jumped rec_fold rec_sub rec_iter"),
         )
-        options = fused_trace.options(self.opts, self.newton_opts.max_step)
+        options = fused_trace.options(self.opts, self.newton_opts.max_step, _DS, _DTHETA, _CONTRACTION_WINDOW)
         rows = np.arange(b)
         while rows.size:
             out = fused_trace.advance(self.scene, columns, state, options, rows, np.array(self.pending) >= 0)
