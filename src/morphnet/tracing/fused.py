@@ -711,4 +711,7 @@ def advance(
         ev,
         codes,
     )
-    return Advanced(codes, *ev, filled=np.nonzero(pend[1])[0], fill=pend[2])
+    kind, step, parameter, actuation, before, after = ev
+    return Advanced(
+        codes, kind, step, parameter, actuation, before, after, filled=np.nonzero(pend[1])[0], fill=pend[2]
+    )
