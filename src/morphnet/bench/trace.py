@@ -231,7 +231,12 @@ def markdown(result: dict[str, Any], conf: TraceBenchConfig) -> str:
 def plot(result: dict[str, Any], path: Path) -> Path:
     fig, (ax, bx) = plt.subplots(1, 2, figsize=(10, 4))
     b = result["batches"]
-    ax.loglog([r["paths"] for r in b], [r["us_per_path_step"] for r in b], "o-", label="default backend (compiled loop)")
+    ax.loglog(
+        [r["paths"] for r in b],
+        [r["us_per_path_step"] for r in b],
+        "o-",
+        label="default backend (compiled loop)",
+    )
     ax.loglog([r["paths"] for r in b], [r["torch_us_per_path_step"] for r in b], "s--", label="backend torch")
     ax.axhline(result["solve_us_per_state"], color="C3", ls="--", label="default-rule solve per state")
     style_axes(ax, "paths traced together", "µs per path-step (one thread)")
