@@ -4,7 +4,9 @@ A path is a polyline of actuations ``u_0 … u_{T-1}``; along step ``t`` the act
 ``u(s) = u_{t-1} + s (u_t − u_{t-1})``, ``s ∈ [0, 1]`` (the path parameter, in steps). The trace follows
 the stable equilibrium a slowly driven robot follows.
 
-Algorithm (per path, vectorised over the batch; only paths still inside a step iterate):
+Algorithm (per path, vectorised over the batch; only paths still inside a step iterate). On a planar scene
+the fused kernel covers, in float64 on the CPU, the same rule runs per path as a compiled loop
+(:mod:`morphnet.tracing.fused`), which hands pitchforks back to this module's torch code:
 
 * **Start**: the default-rule equilibrium of ``u_0`` (:meth:`Scene.solve`), or a direct solve from
   ``theta0``.
@@ -63,6 +65,7 @@ from morphnet.physics.equilibrium import (
     uses_fused_kernel,
 )
 from morphnet.physics.hessian import eigh, eigvalsh
+from morphnet.tracing import fused as fused_trace
 from morphnet.util.options import from_mapping
 
 if TYPE_CHECKING:
@@ -107,7 +110,9 @@ class TraceOptions:
         chunk_size: paths per chunk.
         dtype, device: working precision and device.
         backend: ``"auto"``, ``"torch"`` or ``"fused"``: the sub-step Newton solves and stability tests
-            (:attr:`morphnet.physics.equilibrium.SolverOptions.backend`).
+            (:attr:`morphnet.physics.equilibrium.SolverOptions.backend`); where they run in the planar
+            kernel in float64, the whole rule runs per path in the compiled loop
+            (:mod:`morphnet.tracing.fused`).
     """
 
     tol: float | None = None
@@ -309,7 +314,8 @@ class Trace:
             offset += len(p)
         for f in fields(cls):
             if f.name != "events":
-                out[f.name] = torch.cat([getattr(p, f.name) for p in parts])
+                values = [getattr(p, f.name) for p in parts]
+                out[f.name] = values[0] if len(values) == 1 else torch.cat(values)  # one chunk: no copy
         return cls(**out, events=Events.concatenate(logs))
 
 
@@ -561,12 +567,18 @@ class _Tracer:
             backend=opts.backend,
         )
         self.fused = scene.planar and uses_fused_kernel(scene, self.newton_opts)  # the planar kernel's solves
+        # the whole rule per path in the compiled loop (morphnet.tracing.fused), in float64 on the CPU
+        self.columns = (
+            fused_trace.internal_columns(scene)
+            if self.fused and opts.dtype == torch.float64 and torch.device(opts.device).type == "cpu"
+            else None
+        )
         b, t_len = path.shape[:2]
         n_j, d = scene.n_joints, scene.dof
         self.inv_sk = scene.tensors(path.dtype, path.device).stiffness.rsqrt()
         eq = scene.solve(path[:, 0], theta0=theta0, options=start)
         # state of every path at its current point
-        self.theta = eq.theta.clone()
+        self.theta = eq.theta.clone(memory_format=torch.contiguous_format)
         self.lam = eq.min_eigenvalue.clone()
         self.energy = eq.energy / scene.energy_scale
         self.ok = eq.converged.clone()
@@ -659,6 +671,9 @@ class _Tracer:
         trial sub-steps run batched over every path not waiting for an event, and the paths whose next
         sub-step would reach an event wait until enough of them (or all the others) do, so that events are
         located in batches too."""
+        if self.columns is not None:
+            self._run_kernel(self.columns)
+            return
         opts, scene = self.opts, self.scene
         assert opts.tol is not None
         n_t = self.path.shape[1]
@@ -734,6 +749,56 @@ class _Tracer:
                 self.rec_jumped[rows, t[jump]] = True
                 self.rec_sub[rows, t[jump]] += 1
             self.gave_up[idx[(small & tried & ~good) | (self.trials[idx] >= opts.max_substeps)]] = True
+
+    def _run_kernel(self, columns: np.ndarray) -> None:
+        """:meth:`run` with each path traced alone by the compiled loop
+        (:func:`morphnet.tracing.fused.advance`, on this tracer's tensors in place); the events it logs are
+        added to the log, those it defers are located here (:meth:`_locate`) before it goes on."""
+        b, n, d = self.theta.shape
+
+        def arrays(names: str) -> tuple[np.ndarray, ...]:
+            """Views of the tensors ``names`` (path axis first, records also the step axis; the rest flat)."""
+            views = []
+            for name in names.split():
+                x = getattr(self, name)
+                assert x.is_contiguous(), name  # the loop writes through these views
+                keep = 2 if name.startswith("rec_") else 1
+                views.append((x.reshape(*x.shape[:keep], -1) if x.ndim > keep else x).numpy())
+            return tuple(views)
+
+        state = fused_trace.State(
+            path=np.ascontiguousarray(self.path.numpy()),
+            point=arrays("theta theta_prev lam lam_prev energy ok has_prev push"),
+            flags=arrays("tried cleared forced gave_up"),
+            position=arrays("t s h p_prev trials"),
+            records=arrays("rec_theta rec_lam rec_energy rec_status rec_jumped rec_fold rec_sub rec_iter"),
+        )
+        options = fused_trace.options(self.opts, self.newton_opts.max_step, _DS, _DTHETA, _CONTRACTION_WINDOW)
+        rows = np.arange(b)
+        while rows.size:
+            out = fused_trace.advance(self.scene, columns, state, options, rows, np.array(self.pending) >= 0)
+            for p in out.filled.tolist():
+                self.events[self.pending[p]][6] = torch.from_numpy(out.fill[p].copy()).reshape(n, d)
+                self.pending[p] = -1
+            codes = out.codes[rows]
+            for p in rows[codes == fused_trace.EVENT].tolist():
+                self.events.append(
+                    [
+                        p,
+                        int(out.step[p]),
+                        float(out.parameter[p]),
+                        int(out.kind[p]),
+                        torch.from_numpy(out.actuation[p].copy()),
+                        torch.from_numpy(out.before[p].copy()).reshape(n, d),
+                        torch.from_numpy(out.after[p].copy()).reshape(n, d),
+                    ]
+                )
+            deferred = rows[codes == fused_trace.DEFER]
+            if deferred.size:
+                li = torch.from_numpy(deferred)
+                self._locate(self._segments(), li, torch.from_numpy(out.parameter[deferred].copy()))
+                self.forced[li] = False
+            rows = rows[codes != fused_trace.DONE]
 
     def _finish_steps(self) -> None:
         """Record the paths that reached the end of their step (those that gave up the step: at the state a
