@@ -982,19 +982,24 @@ def settle(theta, ui, converged, failed, geo, dense, ws, stab_tol):
     lmin = math.nan
     if finite:
         lmin = _scaled_min_eigenvalue(k, dense, ws)
-    stable = finite and lmin > stab_tol
-    for i in range(n):
+    return status_code(theta, converged, failed, finite, lmin, stab_tol), energy, lmin
+
+
+@_leaf
+def status_code(theta, converged, failed, finite, lmin, stab_tol):
+    """:class:`morphnet.physics.equilibrium.Status` of a solve's end state ``theta`` (its evaluation
+    ``finite``, its ``λ_min``): shared by the planar and the spatial kernel."""
+    for i in range(theta.shape[0]):
         if not math.isfinite(theta[i]):
             finite = False
     if failed or not finite:
-        status = 3
-    elif converged and stable:
-        status = 0
-    elif converged:
-        status = 1
-    else:
-        status = 2
-    return status, energy, lmin
+        return 3
+    stable = lmin > stab_tol
+    if converged and stable:
+        return 0
+    if converged:
+        return 1
+    return 2
 
 
 @_jit

@@ -38,7 +38,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import torch
 
-from morphnet.physics.fused import available, tie_broken_move
+from morphnet.physics.fused import available, status_code, tie_broken_move
 from morphnet.physics.robot import MU0
 from morphnet.util.jit import jit as _jit
 
@@ -1392,18 +1392,7 @@ def _solve_batch(
         lmin = math.nan
         if finite:
             lmin = _scaled_min_eigenvalue(k, ws)
-        stable = finite and lmin > stab_tol
-        for i in range(n):
-            if not math.isfinite(theta[i]):
-                finite = False
-        if failed or not finite:
-            status = 3
-        elif converged and stable:
-            status = 0
-        elif converged:
-            status = 1
-        else:
-            status = 2
+        status = status_code(theta, converged, failed, finite, lmin, stab_tol)
         r2 = 0.0
         for i in range(n):
             r2 += ws[11][i] * ws[11][i]
