@@ -232,6 +232,17 @@ def _workspace(n, n_p, n_v, n_d, n_u=0):
 
 
 @_leaf
+def _linear_loads(coef, ui, out):
+    """Element loads linear in the actuation: ``out[e] = coef[e] · ui`` for ``coef (n_e, 2, n_u)``."""
+    for e in range(coef.shape[0]):
+        for d in range(2):
+            acc = 0.0
+            for a in range(ui.shape[0]):
+                acc += coef[e, d, a] * ui[a]
+            out[e, d] = acc
+
+
+@_leaf
 def _cos_sin(x):
     """``(cos x, sin x)``: Taylor polynomials to the rounding level for ``|x| ≤ 0.8`` (a joint's angle;
     several times cheaper than the library's calls), the library beyond."""
@@ -298,38 +309,25 @@ def _evaluation(theta, ui, order, geo, dense, ws):
     while same and a < n_u:
         same = kept[a + 1] == ui[a]
         a += 1
+    if not same:
+        _linear_loads(fc, ui, f)
+        _linear_loads(hc, ui, h)
+        if dip.shape[0] == 0 and kept.shape[0] == n_u + 1:
+            kept[0] = 1.0
+            for a in range(n_u):
+                kept[a + 1] = ui[a]
     for e in range(n_p):
         lk = pl[e]
         ox, oz = po[e, 0], po[e, 1]
         y[e, 0] = px[lk] + (ox * cs[lk] + oz * sn[lk])
         y[e, 1] = pz[lk] + (oz * cs[lk] - ox * sn[lk])
-        if not same:
-            fx = 0.0
-            fz = 0.0
-            for a in range(n_u):
-                fx += fc[e, 0, a] * ui[a]
-                fz += fc[e, 1, a] * ui[a]
-            f[e, 0] = fx
-            f[e, 1] = fz
         energy += f[e, 0] * y[e, 0] + f[e, 1] * y[e, 1]
     for e in range(n_v):
         lk = vl[e]
         bx, bz = vb[e, 0], vb[e, 1]
         m[e, 0] = bx * cs[lk] + bz * sn[lk]
         m[e, 1] = bz * cs[lk] - bx * sn[lk]
-        if not same:
-            hx = 0.0
-            hz = 0.0
-            for a in range(n_u):
-                hx += hc[e, 0, a] * ui[a]
-                hz += hc[e, 1, a] * ui[a]
-            h[e, 0] = hx
-            h[e, 1] = hz
         energy += h[e, 0] * m[e, 0] + h[e, 1] * m[e, 1]
-    if not same and dip.shape[0] == 0 and kept.shape[0] == n_u + 1:
-        kept[0] = 1.0
-        for a in range(n_u):
-            kept[a + 1] = ui[a]
     # point dipoles: U = −m·B(y L − p), B = c (3 r̂ (r̂·s) − s)/|r|³
     length, escale, cmu = consts[0], consts[1], consts[2]
     for d in range(dip.shape[0]):
