@@ -82,6 +82,41 @@ def test_kernel_derivatives_match_the_torch_forms(name: str) -> None:
 
 
 @pytest.mark.parametrize("name", PLANAR + list(VARIANTS))
+def test_ramp_matrices_and_numpy_load_levels_match_the_torch_forms(name: str) -> None:
+    """The kernel reads the ramps as matrices and the load levels from numpy arrays: both exactly as the
+    scene's own torch calls."""
+    scene = _scene(name)
+    model = fused._model(scene)
+    u = scene.check_actuation(_actuation(scene, 32, seed=3))
+    for lam in (0.0, 0.37, 1.0):
+        ref = scene.internal_actuation(u, lam=lam, fixed=0.0).numpy()
+        assert np.array_equal(u.numpy() @ (model.ramp_start + lam * model.ramp_slope), ref)
+    for fixed in (False, True):
+        level = scene.intensity(u.numpy(), fixed=fixed)
+        assert isinstance(level, np.ndarray)
+        np.testing.assert_allclose(level, scene.intensity(u, fixed=fixed).numpy(), rtol=1e-15, atol=0)
+
+
+def test_dipole_load_level_is_the_field_and_gradient_norms_on_the_straight_robot() -> None:
+    """The EPM level's closed forms of |B| and ‖G‖_F against the dipole field functions."""
+    from morphnet.physics.loads.field import dipole_field, dipole_field_gradient
+
+    scene = Scene.from_config("epm_planar")
+    (load,) = (slot.load for slot in scene._slots)
+    u = scene.check_actuation(_actuation(scene, 64, seed=4))
+    pos = torch.stack([u[:, 0], torch.zeros_like(u[:, 0]), u[:, 1]], -1)
+    src = torch.stack([u[:, 2], torch.zeros_like(u[:, 2]), u[:, 3]], -1)
+    expected = torch.zeros(len(u), dtype=torch.float64)
+    for magnet in load.ctx.magnets:
+        r = torch.tensor([0.0, 0.0, magnet.s], dtype=torch.float64) - pos
+        b = torch.linalg.vector_norm(dipole_field(r, src), dim=-1)
+        g = torch.linalg.matrix_norm(dipole_field_gradient(r, src))
+        expected += float(np.linalg.norm(magnet.moment)) * (b * magnet.s + g * magnet.s**2)
+    expected /= scene.energy_scale * scene.length
+    np.testing.assert_allclose(load.intensity(u).numpy(), expected.numpy(), rtol=1e-13)
+
+
+@pytest.mark.parametrize("name", PLANAR + list(VARIANTS))
 def test_equilibria_status_and_eigenvalue_match_the_torch_path(name: str) -> None:
     scene = _scene(name)
     u = _actuation(scene, 48)

@@ -550,7 +550,7 @@ def _run(
     midpoint and at its halves' midpoints); the state arrays are updated in place and the kept steps
     (``keep (S,)``) written to the outputs."""
     n = theta.shape[1]
-    ws = _workspace(n, geo[3].shape[0], geo[5].shape[0], geo[9].shape[0])
+    ws = _workspace(n, geo[3].shape[0], geo[5].shape[0], geo[9].shape[0], ui.shape[3])
     dw = np.empty((10 + n, n))
     jm = np.empty((n, n))
     fac = np.empty((n, 17))
@@ -631,7 +631,7 @@ def _attempts(
     """One step of each sample ``b`` at its own ``h[b]`` (the adaptive mode's attempts) from the predictor
     ``θ + h θ̇ + ½h² accel``; ``x, vo, ao`` the new states, ``conv``, ``iters`` per sample."""
     n = theta.shape[1]
-    ws = _workspace(n, geo[3].shape[0], geo[5].shape[0], geo[9].shape[0])
+    ws = _workspace(n, geo[3].shape[0], geo[5].shape[0], geo[9].shape[0], ui.shape[1])
     dw = np.empty((10 + n, n))
     jm = np.empty((n, n))
     fac = np.empty((n, 17))

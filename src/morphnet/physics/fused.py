@@ -78,7 +78,9 @@ class _Model:
     dead-load coefficients ``fc (n_p, 2, n_int)`` (``f = fc · u_int``); vectors likewise with ``hc``;
     dipole elements (point, vector, first actuation column); tendons (weights and spans ``(n_t, N)``,
     ``r_x``, column, tension scale). ``fixed_columns (n_int,)``: the internal actuation per unit factor of
-    the fixed loads; ``fixed_level`` their load level.
+    the fixed loads; ``fixed_level`` their load level. ``ramp_start``, ``ramp_slope`` ``(n_u, n_int)``: the
+    internal actuation ``u_int(λ, 0) = u (ramp_start + λ ramp_slope)`` (every load's ramp is a selection of
+    its actuation scaled by λ, so these products are exact).
     """
 
     geo: tuple[Any, ...]
@@ -86,6 +88,8 @@ class _Model:
     n_internal: int
     fixed_columns: np.ndarray
     fixed_level: float
+    ramp_start: np.ndarray
+    ramp_slope: np.ndarray
 
 
 def supports(scene: Scene) -> str | None:
@@ -190,8 +194,16 @@ def _model(scene: Scene) -> _Model:
     uc = (scene.internal_actuation(u0, 0.0, 1.0) - scene.internal_actuation(u0, 0.0, 0.0))[0].numpy()
     # the fixed loads' level does not depend on the actuation
     level = float(scene.intensity(u0, fixed=True)[0]) if scene.has_fixed_loads else 0.0
+    eye = torch.eye(scene.actuation_dim, dtype=torch.float64)
+    start = scene.internal_actuation(eye, 0.0, 0.0)
     model = _Model(
-        geo=geo, dense=dip_arr.shape[0] > 0, n_internal=n_int, fixed_columns=uc.copy(), fixed_level=level
+        geo=geo,
+        dense=dip_arr.shape[0] > 0,
+        n_internal=n_int,
+        fixed_columns=uc.copy(),
+        fixed_level=level,
+        ramp_start=start.numpy().copy(),
+        ramp_slope=(scene.internal_actuation(eye, 1.0, 0.0) - start).numpy().copy(),
     )
     scene._fused_model = model  # type: ignore[attr-defined]
     return model
@@ -506,21 +518,46 @@ def _solve_shifted(rhs, shift, k, dense, s, hd, x, tmp):
             tmp[i, 1] = inv_prev
         _substitute(rhs, n, dense, tmp, x)
         return pd
+    if not _cholesky(hd, shift, k, tmp, x):
+        return False
+    _cholesky_substitute(rhs, n, tmp, x)
+    return True
+
+
+@_leaf
+def _cholesky(a, shift, k, c, x):
+    """Cholesky factor of ``a + shift diag(k)`` (``a (n, n)`` symmetric, read below the diagonal) into the
+    lower triangle of ``c``; False, and ``x`` NaN, where it is not positive definite."""
+    n = k.shape[0]
     for i in range(n):
         for j in range(i + 1):
-            v = hd[i, j] + (shift * k[i] if i == j else 0.0)
+            v = a[i, j] + (shift * k[i] if i == j else 0.0)
             for p in range(j):
-                v -= tmp[i, p] * tmp[j, p]
+                v -= c[i, p] * c[j, p]
             if i == j:
                 if not v > 0:
                     for q in range(n):
                         x[q] = math.nan
                     return False
-                tmp[i, i] = math.sqrt(v)
+                c[i, i] = math.sqrt(v)
             else:
-                tmp[i, j] = v / tmp[j, j]
-    _substitute(rhs, n, dense, tmp, x)
+                c[i, j] = v / c[j, j]
     return True
+
+
+@_leaf
+def _cholesky_substitute(rhs, n, c, x):
+    """``x = (c cᵀ)⁻¹ rhs`` for the Cholesky factor ``c`` of :func:`_cholesky`."""
+    for i in range(n):
+        v = rhs[i]
+        for p in range(i):
+            v -= c[i, p] * x[p]
+        x[i] = v / c[i, i]
+    for i in range(n - 1, -1, -1):
+        v = x[i]
+        for p in range(i + 1, n):
+            v -= c[p, i] * x[p]
+        x[i] = v / c[i, i]
 
 
 @_leaf
@@ -541,16 +578,7 @@ def _substitute(rhs, n, dense, tmp, x):
             x[i + 1] = z_next - z
         x[0] = z
         return
-    for i in range(n):
-        v = rhs[i]
-        for p in range(i):
-            v -= tmp[i, p] * x[p]
-        x[i] = v / tmp[i, i]
-    for i in range(n - 1, -1, -1):
-        v = x[i]
-        for p in range(i + 1, n):
-            v -= tmp[p, i] * x[p]
-        x[i] = v / tmp[i, i]
+    _cholesky_substitute(rhs, n, tmp, x)
 
 
 @_leaf
@@ -1219,9 +1247,9 @@ def solve_fused(
     u64 = u.detach().to(device="cpu", dtype=torch.float64)
     b = u64.shape[0]
     # the ramps are linear: u_int(λ, f) = ua + λ ub + f uc (uc: the fixed loads' columns)
-    ua = scene.internal_actuation(u64, 0.0, 0.0)
-    ub = scene.internal_actuation(u64, 1.0, 0.0) - ua
-    level_act = scene.intensity(u64).numpy()
+    ua = u64.numpy() @ model.ramp_start
+    ub = u64.numpy() @ model.ramp_slope
+    level_act = scene.intensity(u64.numpy())
     level_fix = np.full(b, model.fixed_level)
     n = scene.n_joints
     warm = theta0 is not None
@@ -1249,8 +1277,8 @@ def solve_fused(
     _solve_batch(
         model.geo,
         model.dense,
-        np.ascontiguousarray(ua.numpy()),
-        np.ascontiguousarray(ub.numpy()),
+        ua,
+        ub,
         model.fixed_columns,
         level_act,
         level_fix,
@@ -1392,11 +1420,13 @@ def lowest_fused(
 # --------------------------------------------------------------------------------------------- shared
 # The kernels that the fused dynamics (morphnet.dynamics.fused), the fused fit (morphnet.sensing.fused) and
 # the fused tracer (morphnet.tracing.fused) build on: the loads' evaluation, its workspace, dense Hessian and
-# structured solve, damped Newton, the stability test.
+# structured solve, a dense Cholesky solve, damped Newton, the stability test.
 workspace = _workspace
 evaluate_loads = _evaluate
 dense_hessian = _dense_hessian
 solve_shifted = _solve_shifted
+cholesky = _cholesky
+cholesky_substitute = _cholesky_substitute
 newton = _newton
 lowest = _lowest
 

@@ -19,7 +19,7 @@ from torch import Tensor
 
 from morphnet.physics.chain import Chain, Elements, Pose
 from morphnet.physics.hessian import ChainHessian, DenseHessian, HessianOperator
-from morphnet.physics.loads.base import BoundElements, Load, LoadContext
+from morphnet.physics.loads.base import Array, BoundElements, Load, LoadContext
 from morphnet.physics.robot import Discretisation, Magnet, Robot
 
 if TYPE_CHECKING:
@@ -314,13 +314,15 @@ class Scene:
         convex (the elastic part is), so the equilibrium is unique and stable for every actuation."""
         return all(slot.load.convex for slot in self._slots)
 
-    def intensity(self, u: Tensor, fixed: bool = False) -> Tensor:
-        """Dimensionless load level ``(B,)`` of the actuation (``fixed=True``: of the fixed loads); zero for
-        a convex scene (its equilibrium is unique at any load, so no ramp is needed)."""
-        total = u.new_zeros(u.shape[0])
+    def intensity(self, u: Array, fixed: bool = False) -> Array:
+        """Dimensionless load level ``(B,)`` of the actuation ``u`` (a tensor or a float64 numpy array;
+        ``fixed=True``: of the fixed loads); zero for a convex scene (its equilibrium is unique at any load,
+        so no ramp is needed)."""
+        numpy = isinstance(u, np.ndarray)
+        total = np.zeros(u.shape[0]) if numpy else u.new_zeros(u.shape[0])
         if self.convex:
             return total
-        ones = u.new_ones(u.shape[0], 1)
+        ones = np.ones((u.shape[0], 1)) if numpy else u.new_ones(u.shape[0], 1)
         start = 0
         for slot in self._slots:
             if slot.load.fixed:

@@ -37,6 +37,8 @@ from torch import Tensor
 
 from morphnet.physics import fused as statics
 from morphnet.physics.equilibrium import SolverOptions
+from morphnet.physics.fused import cholesky as _cholesky
+from morphnet.physics.fused import cholesky_substitute as _cholesky_substitute
 from morphnet.physics.fused import evaluate_loads as _evaluate
 from morphnet.physics.fused import newton as _newton
 from morphnet.physics.fused import settle as _settle
@@ -187,37 +189,6 @@ def _free_projector(x, g, lower, upper, radius, b0, b1, proj):
 
 
 @_jit
-def _cholesky_solve(a, rhs, out):
-    """``a x = rhs`` for a small symmetric ``a`` (copied); False (``out`` NaN) where not positive definite."""
-    n = a.shape[0]
-    c = np.zeros((n, n))
-    for i in range(n):
-        for j in range(i + 1):
-            v = a[i, j]
-            for p in range(j):
-                v -= c[i, p] * c[j, p]
-            if i == j:
-                if not v > 0:
-                    for q in range(n):
-                        out[q] = math.nan
-                    return False
-                c[i, i] = math.sqrt(v)
-            else:
-                c[i, j] = v / c[j, j]
-    for i in range(n):
-        v = rhs[i]
-        for p in range(i):
-            v -= c[i, p] * out[p]
-        out[i] = v / c[i, i]
-    for i in range(n - 1, -1, -1):
-        v = out[i]
-        for p in range(i + 1, n):
-            v -= c[p, i] * out[p]
-        out[i] = v / c[i, i]
-    return True
-
-
-@_jit
 def _lm_step(x, normal, grad, lm, lower, upper, radius, b0, b1, dx):
     """The Levenberg–Marquardt step on the free subspace (``sensing._step``) into ``dx``, NaN replaced by 0
     (the torch form's ``nan_to_num``)."""
@@ -246,8 +217,9 @@ def _lm_step(x, normal, grad, lm, lower, upper, radius, b0, b1, dx):
                 acc += pa * proj[r, j]
             m[i, j] = acc + (1.0 if i == j else 0.0) - proj[i, j]
             rhs[i] += proj[i, j] * grad[j]
-    step = np.empty(n)
-    _cholesky_solve(m, rhs, step)
+    step, factor = np.empty(n), np.empty((n, n))
+    if _cholesky(m, 0.0, np.zeros(n), factor, step):  # else step is NaN: no step
+        _cholesky_substitute(rhs, n, factor, step)
     for i in range(n):
         acc = 0.0
         for j in range(n):
@@ -432,8 +404,8 @@ def _fit_batch(fit, lower, upper, radius, b0, b1, newton_opts, q, w, owner, x0, 
     max_iter, newton_iter, converged_code, max_iter_code, stalled_code = (
         iopts[0], iopts[1], iopts[2], iopts[3], iopts[4]
     )  # fmt: skip
-    ws = _workspace(n, geo[3].shape[0], geo[5].shape[0], geo[9].shape[0])
-    ws2 = _workspace(n, geo[3].shape[0], geo[5].shape[0], geo[9].shape[0])
+    ws = _workspace(n, geo[3].shape[0], geo[5].shape[0], geo[9].shape[0], n_int)
+    ws2 = _workspace(n, geo[3].shape[0], geo[5].shape[0], geo[9].shape[0], n_int)
     for i in range(n):
         ws[19][i] = 1.0 / math.sqrt(k[i])
     nodes = np.empty((n + 2, 3))
@@ -515,8 +487,8 @@ def _linearise_batch(fit, q, w, x, th, chi2, normal, grad, which, alpha, res, ar
     k = geo[1]
     length = geo[10][0]
     n = k.shape[0]
-    ws = _workspace(n, geo[3].shape[0], geo[5].shape[0], geo[9].shape[0])
-    ws2 = _workspace(n, geo[3].shape[0], geo[5].shape[0], geo[9].shape[0])
+    ws = _workspace(n, geo[3].shape[0], geo[5].shape[0], geo[9].shape[0], fit[2].shape[0])
+    ws2 = _workspace(n, geo[3].shape[0], geo[5].shape[0], geo[9].shape[0], fit[2].shape[0])
     nodes = np.empty((n + 2, 3))
     seg = np.empty((n + 1, 6))
     ui = np.empty(fit[2].shape[0])

@@ -443,7 +443,7 @@ def _advance(geo, dense, cols, path, rows, fopts, iopts, st, pend, flags, pos, r
     k = geo[1]
     n = k.shape[0]
     n_t = path.shape[1]
-    ws = fused.workspace(n, geo[3].shape[0], geo[5].shape[0], geo[9].shape[0])
+    ws = fused.workspace(n, geo[3].shape[0], geo[5].shape[0], geo[9].shape[0], cols.shape[0])
     inv_sk = ws[19]
     for i in range(n):
         inv_sk[i] = 1.0 / math.sqrt(k[i])

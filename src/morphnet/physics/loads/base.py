@@ -20,6 +20,9 @@ from torch import Tensor
 
 from morphnet.physics.robot import Discretisation, Magnet
 
+Array = Tensor | np.ndarray
+"""A tensor or a numpy array: the inputs of the load levels (:meth:`Load.intensity`)."""
+
 __all__ = [
     "BoundElements",
     "BoundedLoad",
@@ -208,16 +211,19 @@ class Load(ABC):
         (then the chain assembles ``JᵀQJ`` in O(N)); None otherwise (the dense :meth:`hessian` is used)."""
         return None
 
-    def intensity(self, u: Tensor) -> Tensor | None:
+    def intensity(self, u: Array) -> Array | None:
         """Dimensionless load level ``(B,)`` (e.g. ``Σ|m||B|s/EI``) that sizes continuation steps.
 
-        A level below 1 is, for the loads that define it, within the known uniqueness bound of the
-        equilibrium. None when the load does not define one.
+        ``u`` is a tensor or a float64 numpy array (the fused kernels' small batches: several times fewer
+        microseconds per operation), so the level is written with operators both support. A level below 1
+        is, for the loads that define it, within the known uniqueness bound of the equilibrium. None when
+        the load does not define one.
         """
         return None
 
     def ramp(self, u: Tensor, lam: Tensor) -> Tensor:
-        """Actuation at ramp parameter ``lam (B, 1)`` in [0, 1] of a quasi-static switch-on."""
+        """Actuation at ramp parameter ``lam (B, 1)`` in [0, 1] of a quasi-static switch-on: a selection of
+        ``u``'s components, some scaled by ``lam`` (the fused kernels read it as a matrix)."""
         return u * lam
 
     def validate(self, u: Tensor, names: Sequence[str]) -> None:  # noqa: B027 - optional hook

@@ -10,6 +10,7 @@ import torch
 from torch import Tensor
 
 from morphnet.physics.loads.base import (
+    Array,
     BoundedLoad,
     BoundElements,
     ElementHessian,
@@ -52,9 +53,9 @@ class UniformField(BoundedLoad):
     def _elements(self, ctx: LoadContext) -> BoundElements:
         return _magnet_elements(ctx, points=False)
 
-    def intensity(self, u: Tensor) -> Tensor:
+    def intensity(self, u: Array) -> Array:
         lever = sum(np.linalg.norm(m.moment) * m.s for m in self.ctx.magnets)
-        return torch.linalg.vector_norm(u, dim=-1) * (lever / (self.ctx.energy_scale * self.ctx.length))
+        return (u * u).sum(-1) ** 0.5 * (lever / (self.ctx.energy_scale * self.ctx.length))
 
     def evaluate(self, y: Tensor, m: Tensor, u: Tensor, order: int) -> LoadTerms:
         field = in_plane(u, self.ctx.planar)[:, None, :] / self.ctx.energy_scale
@@ -149,29 +150,34 @@ class DipoleField(Load):
     def _elements(self, ctx: LoadContext) -> BoundElements:
         return _magnet_elements(ctx, points=True)
 
-    def intensity(self, u: Tensor) -> Tensor:
-        ctx = self.ctx
-        pos, src = self._split(u)
-        s, moment, straight = self._straight_magnets(u.dtype, u.device)
-        r = straight[None] - pos[:, None, :]
-        srcx = src[:, None, :].expand_as(r)
-        b = torch.linalg.vector_norm(dipole_field(r, srcx), dim=-1)
-        gb = torch.linalg.matrix_norm(dipole_field_gradient(r, srcx))  # Frobenius ≥ spectral
-        return (moment * (b * s + gb * s * s)).sum(-1) / (ctx.energy_scale * ctx.length)
+    def intensity(self, u: Array) -> Array:
+        n = u.shape[-1] // 2
+        s, weight, straight = self._straight_magnets(u)
+        src = u[:, None, n:]  # (B, 1, n): the scene's coordinates suffice for norms and dot products
+        r = straight - u[:, None, :n]  # (B, n_m, n)
+        d = (r * r).sum(-1) ** 0.5
+        a = (r * src).sum(-1) / d  # r̂·m_A
+        m2 = (src * src).sum(-1)
+        # |B| = c/|r|³ √(|m_A|² + 3a²), ‖G‖_F = 3c/|r|⁴ √(2|m_A|² + 4a²) (Frobenius ≥ spectral)
+        c = (MU0 / (4 * math.pi)) / (d * d * d)
+        return (weight * c * ((m2 + 3 * a * a) ** 0.5 + 3 * s / d * (2 * m2 + 4 * a * a) ** 0.5)).sum(-1)
 
-    def _straight_magnets(self, dtype: torch.dtype, device: torch.device) -> tuple[Tensor, Tensor, Tensor]:
-        """Arc lengths ``(n_m,)``, moment magnitudes ``(n_m,)`` and positions ``(n_m, 3)`` of the magnets on
-        the straight robot (cached per dtype, device and bound scene)."""
+    def _straight_magnets(self, like: Array) -> tuple[Array, Array, Array]:
+        """Arc lengths ``(n_m,)``, weights ``|m_j| s_j / (E L)`` ``(n_m,)`` and positions ``(n_m, 2 or 3)`` in
+        the scene's coordinates of the magnets on the straight robot, as arrays of ``like``'s kind, dtype and
+        device (cached per kind and bound scene)."""
         cache = self.__dict__.setdefault("_straight_cache", {})
-        key = (dtype, str(device))
-        if key not in cache or cache[key][0] is not self.ctx:
-            s = torch.as_tensor([m.s for m in self.ctx.magnets], dtype=dtype, device=device)
-            moment = torch.as_tensor(
-                [float(np.linalg.norm(m.moment)) for m in self.ctx.magnets], dtype=dtype, device=device
-            )
-            straight = torch.zeros(s.shape[0], 3, dtype=dtype, device=device)
-            straight[:, 2] = s
-            cache[key] = (self.ctx, (s, moment, straight))
+        key = "numpy" if isinstance(like, np.ndarray) else (like.dtype, str(like.device))
+        ctx = self.ctx
+        if key not in cache or cache[key][0] is not ctx:
+            s = np.array([m.s for m in ctx.magnets], dtype=float)
+            moment = np.array([np.linalg.norm(m.moment) for m in ctx.magnets], dtype=float)
+            straight = np.zeros((s.shape[0], 2 if ctx.planar else 3))
+            straight[:, -1] = s
+            arrays = (s, moment * s / (ctx.energy_scale * ctx.length), straight)
+            if key != "numpy":
+                arrays = tuple(torch.as_tensor(x, dtype=like.dtype, device=like.device) for x in arrays)
+            cache[key] = (ctx, arrays)
         return cache[key][1]
 
     def _split(self, u: Tensor) -> tuple[Tensor, Tensor]:

@@ -9,7 +9,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from morphnet.physics.loads.base import BoundElements, Load, LoadContext, LoadTerms
+from morphnet.physics.loads.base import Array, BoundElements, Load, LoadContext, LoadTerms
 
 __all__ = ["Gravity"]
 
@@ -55,11 +55,11 @@ class Gravity(Load):
             point_offsets=np.concatenate(offsets) / ctx.length,
         )
 
-    def intensity(self, u: Tensor) -> Tensor:
+    def intensity(self, u: Array) -> Array:
         disc = self.ctx.chain
         arm = np.r_[disc.link_start + disc.link_lengths / 2, [m.s for m in self.ctx.magnets]]
         level = float((self._mass * arm).sum() * np.linalg.norm(self.g)) / self.ctx.energy_scale
-        return u[:, 0].abs() * level
+        return abs(u[:, 0]) * level
 
     def evaluate(self, y: Tensor, m: Tensor, u: Tensor, order: int) -> LoadTerms:
         ctx = self.ctx

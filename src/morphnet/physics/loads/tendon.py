@@ -23,7 +23,15 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from morphnet.physics.loads.base import BoundElements, Load, LoadContext, LoadTerms, LocalTerms, congruence
+from morphnet.physics.loads.base import (
+    Array,
+    BoundElements,
+    Load,
+    LoadContext,
+    LoadTerms,
+    LocalTerms,
+    congruence,
+)
 from morphnet.physics.so3 import skew
 
 __all__ = ["Tendon"]
@@ -156,8 +164,8 @@ class Tendon(Load):
         if bool((u < 0).any()):
             raise ValueError(f"{names[0]}: tendon tension must be non-negative")
 
-    def intensity(self, u: Tensor) -> Tensor:
-        return u[:, 0].abs() * (self.offset / self.ctx.energy_scale)
+    def intensity(self, u: Array) -> Array:
+        return abs(u[:, 0]) * (self.offset / self.ctx.energy_scale)
 
     def _tension(self, u: Tensor) -> Tensor:
         return u[:, :1] * (self.ctx.length / self.ctx.energy_scale)  # (B, 1), non-dimensional

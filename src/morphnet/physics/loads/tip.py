@@ -3,10 +3,9 @@
 from __future__ import annotations
 
 import numpy as np
-import torch
 from torch import Tensor
 
-from morphnet.physics.loads.base import BoundedLoad, BoundElements, LoadContext, LoadTerms, in_plane
+from morphnet.physics.loads.base import Array, BoundedLoad, BoundElements, LoadContext, LoadTerms, in_plane
 
 __all__ = ["TipForce"]
 
@@ -28,8 +27,8 @@ class TipForce(BoundedLoad):
         offset = np.array([[0.0, 0.0, ctx.chain.link_lengths[last] / ctx.length]])
         return BoundElements(point_links=np.array([last], dtype=np.int64), point_offsets=offset)
 
-    def intensity(self, u: Tensor) -> Tensor:
-        return torch.linalg.vector_norm(u, dim=-1) * (self.ctx.length / self.ctx.energy_scale)
+    def intensity(self, u: Array) -> Array:
+        return (u * u).sum(-1) ** 0.5 * (self.ctx.length / self.ctx.energy_scale)
 
     def evaluate(self, y: Tensor, m: Tensor, u: Tensor, order: int) -> LoadTerms:
         ctx = self.ctx
