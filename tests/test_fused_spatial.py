@@ -74,6 +74,17 @@ def _actuation(scene: Scene, n: int, seed: int = 0) -> np.ndarray:
 
 
 @pytest.mark.parametrize("name", SPATIAL + list(VARIANTS))
+def test_numpy_load_levels_match_the_torch_levels(name: str) -> None:
+    """The kernel's load levels come from numpy arrays: the same as the scene's torch levels."""
+    scene = _scene(name)
+    u = scene.check_actuation(_actuation(scene, 32, seed=3))
+    for fixed in (False, True):
+        level = scene.intensity(u.numpy(), fixed=fixed)
+        assert isinstance(level, np.ndarray)
+        np.testing.assert_allclose(level, scene.intensity(u, fixed=fixed).numpy(), rtol=1e-15, atol=0)
+
+
+@pytest.mark.parametrize("name", SPATIAL + list(VARIANTS))
 def test_kernel_derivatives_match_the_torch_forms(name: str) -> None:
     scene = _scene(name)
     assert fused_spatial.supports(scene) is None
