@@ -1014,41 +1014,44 @@ def scene_index(name: str, scenes: Sequence[str]) -> int:
 
 
 def plot_throughput(results: Sequence[Mapping[str, Any]], path: Path) -> Path:
-    """Bars of equilibria per second (log scale) per scene: torch f64/f32/direct and per-sample scipy."""
+    """Bars of equilibria per second (log scale) per scene: the fused kernel, the torch path (f64, f32) and
+    the per-sample scipy baselines; the fused kernel's ratio to the strongest scipy baseline over its bar."""
 
     import matplotlib.pyplot as plt
 
+    def rate(key: str) -> Callable[[Mapping[str, Any]], float]:
+        return lambda r: r.get(key, {}).get("eq_per_s", float("nan"))
+
     series = [
-        ("torch f64 (continuation)", lambda r: r["torch_f64"]["eq_per_s"]),
-        ("torch f32", lambda r: r["torch_f32"]["eq_per_s"]),
-        ("torch f64 direct", lambda r: r.get("torch_direct", {}).get("eq_per_s", float("nan"))),
-        ("scipy trust-exact per sample, direct", lambda r: r["scipy_direct"]["eq_per_s"]),
-        ("scipy trust-exact per sample, continuation", lambda r: r["scipy"]["eq_per_s"]),
+        ("fused kernel (default rule)", rate("fused")),
+        ("torch f64 (default rule)", rate("torch_f64")),
+        ("torch f32", rate("torch_f32")),
+        ("scipy trust-exact per sample, numpy energy", rate("scipy_numpy")),
+        ("scipy trust-exact per sample, scene energy", rate("scipy_direct")),
     ]
-    fig, ax = plt.subplots(figsize=(7.5, 4.5))
+    fig, ax = plt.subplots(figsize=(10, 4.8))
     width = 0.8 / len(series)
     x = np.arange(len(results))
     for k, (label, get) in enumerate(series):
         vals = np.array([get(r) for r in results], dtype=float)
-        bars = ax.bar(x + (k - (len(series) - 1) / 2) * width, vals, width, label=label, color=f"C{k}")
-        for b, v in zip(bars, vals, strict=True):
-            if np.isfinite(v):
-                ax.annotate(
-                    f"{v:.3g}", (b.get_x() + b.get_width() / 2, v), ha="center", va="bottom", fontsize=7
-                )
+        ax.bar(x + (k - (len(series) - 1) / 2) * width, vals, width, label=label, color=f"C{k}")
+    for i, r in enumerate(results):
+        fused_rate = rate("fused")(r)
+        baseline = rate("scipy_numpy")(r)
+        if not math.isfinite(baseline):
+            baseline = rate("scipy_direct")(r)
+        if math.isfinite(fused_rate):
+            ax.annotate(
+                f"{fused_rate:.2g}/s\n{fused_rate / baseline:.0f}× scipy",
+                (x[i] - 2 * width, fused_rate), ha="center", va="bottom", fontsize=7,
+            )  # fmt: skip
     ax.set_yscale("log")
+    ax.set_ylim(top=ax.get_ylim()[1] * 4)
     ax.set_xticks(x)
-    ax.set_xticklabels(
-        [
-            f"{r['scene']} (N={r['n_joints']}, d={r['dof']})\n"
-            f"{r['comparison_direct']['throughput_ratio_torch_over_scipy_direct']:.0f}× scipy direct, "
-            f"{r['comparison']['throughput_ratio_torch_over_scipy']:.0f}× scipy continuation"
-            for r in results
-        ]
-    )
+    ax.set_xticklabels([f"{r['scene']}\nN={r['n_joints']}, d={r['dof']}" for r in results], fontsize=8)
     threads = results[0]["threads"] if results else 1
-    title = f"batched solver vs per-sample scipy ({threads} thread(s))"
-    style_axes(ax, "", "equilibria per second (one process)", title, grid="y")
+    title = f"equilibria per second, one process, {threads} thread(s)"
+    style_axes(ax, "", "equilibria per second", title, legend=7, grid="y", loc="upper right", ncols=2)
     return save_figure(fig, path)
 
 
