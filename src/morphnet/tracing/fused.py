@@ -569,7 +569,7 @@ def _advance(geo, dense, cols, path, rows, fopts, iopts, st, pend, flags, pos, r
                 p_prev[p] = (t - 1) + s
                 _move(p, work, lam_new, e_new, True, st, pend)
                 s_a[p] = end
-                h_a[p] = min(2 * hh, 1.0)
+                h_a[p] = min(max(2 * hh, h_a[p]), 1.0)  # a sub-step clipped at the step's end keeps h
                 tried[p] = False
                 rec_sub[p, t] += 1
             else:

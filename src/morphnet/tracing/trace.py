@@ -724,7 +724,8 @@ class _Tracer:
                 self.p_prev[acc] = (t[accept] - 1) + s[accept]
                 self._move(acc, res.theta[accept], lam_new[accept], e_new[accept], keep_prev=True)
                 self.s[acc] = end[accept]
-                self.h[acc] = torch.clamp(2 * hh[accept], max=1.0)
+                # doubled, but never below the size tried: a sub-step clipped at the step's end keeps it
+                self.h[acc] = torch.clamp(torch.maximum(2 * hh[accept], self.h[acc]), max=1.0)
                 self.tried[acc] = False
                 self.rec_sub[acc, t[accept]] += 1
             rej = ~accept
