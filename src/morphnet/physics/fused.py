@@ -1249,7 +1249,8 @@ def solve_fused(
     # the ramps are linear: u_int(λ, f) = ua + λ ub + f uc (uc: the fixed loads' columns)
     ua = u64.numpy() @ model.ramp_start
     ub = u64.numpy() @ model.ramp_slope
-    level_act = scene.intensity(u64.numpy())
+    with np.errstate(all="ignore"):  # a degenerate load's level is inf or NaN, as in torch: most increments
+        level_act = scene.intensity(u64.numpy())
     level_fix = np.full(b, model.fixed_level)
     n = scene.n_joints
     warm = theta0 is not None

@@ -1438,8 +1438,9 @@ def solve_fused(
     both = scene.internal_actuation(u64.repeat(3, 1), lam=corner[:, 0], fixed=corner[:, 1])
     ua = both[:b]
     ub, uc = both[b : 2 * b] - ua, both[2 * b :] - ua
-    level_act = scene.intensity(u64.numpy())
-    level_fix = scene.intensity(u64.numpy(), fixed=True) if scene.has_fixed_loads else np.zeros(b)
+    with np.errstate(all="ignore"):  # a degenerate load's level is inf or NaN, as in torch: most increments
+        level_act = scene.intensity(u64.numpy())
+        level_fix = scene.intensity(u64.numpy(), fixed=True) if scene.has_fixed_loads else np.zeros(b)
     nj = scene.n_joints
     n = 3 * nj
     warm = theta0 is not None
