@@ -839,7 +839,8 @@ def sweep_markdown(rows: Sequence[Mapping[str, Any]], reference: float | None) -
 
 
 def plot_scaling(rows: Sequence[Mapping[str, Any]], path: Path) -> Path:
-    """Time per sample-iteration and equilibria per second against N, per scene (log-log)."""
+    """Time per sample-iteration and equilibria per second against N, per scene (log-log): the torch path
+    solid, the fused kernel dashed."""
 
     import matplotlib.pyplot as plt
 
@@ -847,8 +848,11 @@ def plot_scaling(rows: Sequence[Mapping[str, Any]], path: Path) -> Path:
     for k, name in enumerate(dict.fromkeys(r["scene"] for r in rows)):
         sel = sorted((r for r in rows if r["scene"] == name), key=lambda r: r["n_joints"])
         ns = [r["n_joints"] for r in sel]
-        axes[0].loglog(ns, [r["us_per_sample_iteration"] for r in sel], "o-", color=f"C{k}", label=name)
-        axes[1].loglog(ns, [r["eq_per_s"] for r in sel], "o-", color=f"C{k}", label=name)
+        for prefix, style, label in (("", "o-", name), ("fused_", "s--", None)):
+            if all(f"{prefix}eq_per_s" in r for r in sel):
+                cost = [r[f"{prefix}us_per_sample_iteration"] for r in sel]
+                axes[0].loglog(ns, cost, style, color=f"C{k}", label=label)
+                axes[1].loglog(ns, [r[f"{prefix}eq_per_s"] for r in sel], style, color=f"C{k}")
     n_all = np.array(sorted({r["n_joints"] for r in rows}), dtype=float)
     if n_all.size:
         top = max(r["us_per_sample_iteration"] for r in rows if r["n_joints"] == n_all[0])
@@ -858,7 +862,10 @@ def plot_scaling(rows: Sequence[Mapping[str, Any]], path: Path) -> Path:
     for ax in axes:
         ax.set_xlabel("joints N")
         ax.grid(True, which="both", alpha=0.3)
+    axes[1].plot([], [], "k-", label="torch path")
+    axes[1].plot([], [], "k--", label="fused kernel")
     axes[0].legend(fontsize=7)
+    axes[1].legend(fontsize=7)
     axes[0].set_title("cost of a Newton iteration against N")
     axes[1].set_title("throughput against N")
     return save_figure(fig, path)
@@ -1037,12 +1044,12 @@ def plot_throughput(results: Sequence[Mapping[str, Any]], path: Path) -> Path:
         ax.bar(x + (k - (len(series) - 1) / 2) * width, vals, width, label=label, color=f"C{k}")
     for i, r in enumerate(results):
         fused_rate = rate("fused")(r)
-        baseline = rate("scipy_numpy")(r)
+        baseline, against = rate("scipy_numpy")(r), "scipy-numpy"
         if not math.isfinite(baseline):
-            baseline = rate("scipy_direct")(r)
+            baseline, against = rate("scipy_direct")(r), "scipy-scene"
         if math.isfinite(fused_rate):
             ax.annotate(
-                f"{fused_rate:.2g}/s\n{fused_rate / baseline:.0f}× scipy",
+                f"{fused_rate:.2g}/s\n{fused_rate / baseline:.0f}× {against}",
                 (x[i] - 2 * width, fused_rate), ha="center", va="bottom", fontsize=7,
             )  # fmt: skip
     ax.set_yscale("log")
