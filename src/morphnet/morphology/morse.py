@@ -30,7 +30,8 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from morphnet.util.jit import jit, numba
+from morphnet.morphology import fused
+from morphnet.util.jit import numba
 
 __all__ = [
     "CLASS_NAMES",
@@ -1110,6 +1111,20 @@ def _corner_counts(
     return torch.where(exists, _changes(sign).to(nt.dtype), -1.0)
 
 
+def _compiled(t: Tensor) -> bool:
+    """Whether the compiled kernels (:mod:`morphnet.morphology.fused`) take ``t``: CPU float64, numba."""
+    return numba is not None and t.device.type == "cpu" and t.dtype == torch.float64
+
+
+def _plane_angles(t: Tensor, normal: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    """In-plane angles ``(B, K)`` of unit tangents ``t (B, K, 3)`` orthogonal to ``normal (B, 3)``, in the
+    basis ``e1`` (the base tangent's projection), ``e2 = normal × e1`` ``(B, 3)``."""
+    e1 = t[:, 0] - (t[:, 0] * normal).sum(-1, keepdim=True) * normal
+    e1 = e1 / torch.linalg.vector_norm(e1, dim=-1, keepdim=True)
+    e2 = torch.linalg.cross(normal, e1, dim=-1)
+    return torch.atan2((t * e2[:, None]).sum(-1), (t * e1[:, None]).sum(-1)), e1, e2
+
+
 def _planar_maxima(t: Tensor, normal: Tensor, tau: Tensor) -> tuple[Tensor, Tensor]:
     """Largest τ-count over the in-plane directions of planar curves, for several tolerances.
 
@@ -1124,14 +1139,11 @@ def _planar_maxima(t: Tensor, normal: Tensor, tau: Tensor) -> tuple[Tensor, Tens
     Returns:
         ``(B, J)`` maxima (long) and ``(B, J, 3)`` maximising directions.
     """
-    e1 = t[:, 0] - (t[:, 0] * normal).sum(-1, keepdim=True) * normal
-    e1 = e1 / torch.linalg.vector_norm(e1, dim=-1, keepdim=True)
-    e2 = torch.linalg.cross(normal, e1, dim=-1)
-    phi = torch.atan2((t * e2[:, None]).sum(-1), (t * e1[:, None]).sum(-1))  # (B, K)
-    if numba is not None and t.device.type == "cpu" and t.dtype == torch.float64:
+    phi, e1, e2 = _plane_angles(t, normal)
+    if _compiled(t):
         best = torch.empty(tau.shape, dtype=torch.long)
         dirs = t.new_empty(*tau.shape, 3)
-        _planar_sweep(
+        fused.planar_sweep(
             *(x.contiguous().numpy() for x in (phi, e1, e2, t, tau.to(t.dtype))), best.numpy(), dirs.numpy()
         )
         return best, dirs
@@ -1154,46 +1166,6 @@ def _planar_maxima(t: Tensor, normal: Tensor, tau: Tensor) -> tuple[Tensor, Tens
         best[sl], pick = count.max(-1)
         dirs[sl] = u.gather(2, pick[..., None, None].expand(-1, -1, 1, 3))[:, :, 0]
     return best, dirs
-
-
-@jit
-def _planar_sweep(phi, e1, e2, t, tau, best, dirs):
-    """The scan of :func:`_planar_maxima` compiled, one curve and tolerance at a time: the ``2K`` sorted
-    breakpoints, the count at each cell's midpoint in one pass over the links (the last strong sign carried
-    over the weak ones), the first largest. ``phi (B, K)``, ``e1``, ``e2 (B, 3)``, ``t (B, K, 3)``,
-    ``tau (B, J)``; fills ``best (B, J)`` and ``dirs (B, J, 3)``."""
-    n_b, n_k = phi.shape
-    breaks = np.empty(2 * n_k)
-    for b in range(n_b):
-        for j in range(tau.shape[1]):
-            tj = tau[b, j]
-            beta = math.asin(min(tj, 1.0))
-            for k in range(n_k):
-                base = phi[b, k] + math.pi / 2
-                breaks[k] = (base + beta) % math.pi
-                breaks[n_k + k] = (base - beta) % math.pi
-            breaks.sort()
-            top = -1
-            for m in range(2 * n_k):
-                nxt = breaks[m + 1] if m + 1 < 2 * n_k else breaks[0] + math.pi
-                psi = breaks[m] + (nxt - breaks[m]) / 2
-                c, s = math.cos(psi), math.sin(psi)
-                ux = c * e1[b, 0] + s * e2[b, 0]
-                uy = c * e1[b, 1] + s * e2[b, 1]
-                uz = c * e1[b, 2] + s * e2[b, 2]
-                count = 0
-                last = 0
-                for k in range(n_k):
-                    d = ux * t[b, k, 0] + uy * t[b, k, 1] + uz * t[b, k, 2]
-                    sign = 1 if d > tj else (-1 if d < -tj else 0)
-                    if sign != 0:
-                        if sign == -last:
-                            count += 1
-                        last = sign
-                if count > top:
-                    top = count
-                    dirs[b, j, 0], dirs[b, j, 1], dirs[b, j, 2] = ux, uy, uz
-            best[b, j] = top
 
 
 def _fast_wedges(tl: Tensor, n: Tensor, limit: Tensor, valid: Tensor) -> tuple[Tensor, Tensor, Tensor]:
@@ -1305,6 +1277,38 @@ class _General(NamedTuple):
     sampled: tuple[Tensor, Tensor]  # (g, 3, 3) best sampled direction per level and (g, 3) its count
 
 
+def _projected(t: Tensor, normal: Tensor, off_plane: Tensor, levels: Tensor) -> tuple[Tensor, Tensor]:
+    """Projections ``(b, K, 3)`` of nearly planar curves ``t`` on their planes (``normal (b, 3)``, largest
+    distance ``off_plane (b,)``), normalised, and the tolerances ``(b, 6)`` whose in-plane maxima bracket
+    the curves' maxima at ``levels (b, 3)``: the levels widened, then narrowed, by the distance."""
+    tp = t - (t * normal[:, None]).sum(-1, keepdim=True) * normal[:, None]
+    tp = tp / torch.linalg.vector_norm(tp, dim=-1, keepdim=True)
+    delta = (1.0001 * off_plane + 1e-15)[:, None]
+    return tp, torch.cat([levels + delta, (levels - delta).clamp(min=0.0)], 1)
+
+
+def _planar_robust(t: Tensor, levels: Tensor) -> tuple[_Robust, Tensor]:
+    """:func:`_robust_chunk` of the (nearly) planar curves whose in-plane maxima bracket their maxima,
+    compiled (:func:`morphnet.morphology.fused.planar_robust`); ``t (B, K ≥ 2, 3)`` unit CPU float64.
+
+    Returns:
+        the :class:`_Robust` of every curve (meaningful on the curves done) and ``(B,)`` bool: done.
+    """
+    n_curves = t.shape[0]
+    maxima = torch.zeros(n_curves, 3, dtype=torch.long)
+    direction = t.new_zeros(n_curves, 3)
+    found = torch.zeros(n_curves, dtype=torch.bool)
+    done = torch.zeros(n_curves, dtype=torch.bool)
+    fused.planar_robust(
+        t.contiguous().numpy(),
+        levels.contiguous().numpy(),
+        PARALLEL_EPS,
+        _PLANAR_FRACTION,
+        *(x.numpy() for x in (maxima, direction, found, done)),
+    )
+    return _Robust(maxima, direction, ~found), done
+
+
 def _robust_chunk(t: Tensor, levels: Tensor) -> _Robust:
     """:func:`_robust_max` on one chunk of unit float64 tangents ``t (b, K, 3)``, ``levels (b, 3)``."""
     b, n_links = t.shape[:2]
@@ -1326,11 +1330,8 @@ def _robust_chunk(t: Tensor, levels: Tensor) -> _Robust:
     # (nearly) planar curves: the in-plane maxima of the projected curve bracket the maximum
     flat = (general & (off_plane <= _PLANAR_FRACTION * levels[:, 0])).nonzero()[:, 0]
     if flat.numel():
-        tp = t[flat] - (t[flat] * normal[flat, None]).sum(-1, keepdim=True) * normal[flat, None]
-        tp = tp / torch.linalg.vector_norm(tp, dim=-1, keepdim=True)
-        delta = (1.0001 * off_plane[flat] + 1e-15)[:, None]
-        lv = levels[flat]
-        top, dirs = _planar_maxima(tp, normal[flat], torch.cat([lv + delta, (lv - delta).clamp(min=0.0)], 1))
+        tp, taus = _projected(t[flat], normal[flat], off_plane[flat], levels[flat])
+        top, dirs = _planar_maxima(tp, normal[flat], taus)
         done = (top[:, :3] == top[:, 3:]).all(-1)
         rows = flat[done]
         maxima[rows] = torch.maximum(maxima[rows], top[done, :3])
@@ -1641,6 +1642,21 @@ def _robust_max(t: Tensor, levels: Tensor, chunk_size: int) -> _Robust:
     """
     t = t.to(torch.float64)
     t = t / torch.linalg.vector_norm(t, dim=-1, keepdim=True)
+    n_curves, n_links = t.shape[:2]
+    if _compiled(t) and n_links >= 2 and n_curves:
+        out, done = _planar_robust(t, levels)
+        rest = (~done).nonzero()[:, 0]
+        if rest.numel() == n_curves:
+            return _robust_chunks(t, levels, chunk_size)
+        if rest.numel():  # the others by the torch path
+            sub = _robust_chunks(t[rest], levels[rest], chunk_size)
+            out.maxima[rest], out.direction[rest], out.unresolved[rest] = sub
+        return out
+    return _robust_chunks(t, levels, chunk_size)
+
+
+def _robust_chunks(t: Tensor, levels: Tensor, chunk_size: int) -> _Robust:
+    """:func:`_robust_max` of unit float64 tangents ``t`` by :func:`_robust_chunk`, in chunks."""
     n_curves, n_links = t.shape[:2]
     per_curve = n_links * max(n_links * (n_links - 1) // 2, 1)
     step = max(1, min(chunk_size, _TABLE_ELEMENTS // per_curve))

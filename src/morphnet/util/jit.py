@@ -15,7 +15,7 @@ import hashlib
 from pathlib import Path
 from typing import Any
 
-__all__ = ["ERROR", "jit", "leaf", "numba"]
+__all__ = ["ERROR", "fma", "jit", "leaf", "numba"]
 
 numba: Any = None
 ERROR: str | None = None
@@ -84,3 +84,29 @@ def leaf(fn: Any, inline: bool = False) -> Any:
         return fn
     how = "always" if inline else "never"
     return numba.njit(cache=True, fastmath=False, error_model="numpy", nogil=True, _nrt=False, inline=how)(fn)
+
+
+def _fma_python(a: float, b: float, c: float) -> float:
+    """``a·b + c`` (rounded twice: without numba the kernels that call :func:`fma` are not used)."""
+    return a * b + c
+
+
+fma: Any = _fma_python
+"""``a·b + c`` rounded once (LLVM's ``llvm.fma``), callable from compiled kernels: torch's vectorised CPU
+kernels (vector norms, cross products) accumulate with fused multiply-adds, and a kernel that must
+reproduce their bits does the same."""
+
+if numba is not None:
+    from llvmlite import ir
+    from numba.extending import intrinsic
+
+    @intrinsic
+    def fma(typingctx: Any, a: Any, b: Any, c: Any) -> Any:  # noqa: F811 - the compiled form
+        sig = numba.types.float64(numba.types.float64, numba.types.float64, numba.types.float64)
+
+        def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
+            d = ir.DoubleType()
+            fn = builder.module.declare_intrinsic("llvm.fma", [d], fnty=ir.FunctionType(d, [d, d, d]))
+            return builder.call(fn, args)
+
+        return sig, codegen
