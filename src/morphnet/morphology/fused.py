@@ -413,3 +413,58 @@ def planar_robust(t, levels, parallel, fraction, maxima, direction, found, done)
         if found[b]:
             _refine(t, b, v, tau, st, mask, d, w)
         direction[b, 0], direction[b, 1], direction[b, 2] = v[0], v[1], v[2]
+
+
+@jit
+def label_fields(t, v, levels, tau, here, low, critical):
+    """The per-link fields of a robust label along its direction (``morse._robust_result``).
+
+    Args:
+        t: ``(B, K, 3)`` unit float64 tangents; ``v (B, 3)`` the label's directions.
+        levels: ``(B, 3)`` tolerances ``(τ/2, τ, τ + ρ)``; ``tau (B,)`` the label's τ.
+        here, low, critical: outputs — ``(B, 3)`` the τ-counts along ``v`` at the levels, ``(B, 2)`` the
+            smallest ``|v·t_k|`` over the links strong at ``levels[:, 1:]`` (1 if none; the holding radius),
+            ``(B, K − 1)`` bool ``morse._strong_critical`` at ``tau``.
+    """
+    n_b, n_k = t.shape[:2]
+    s = np.empty(n_k)
+    sg = np.empty(n_k, dtype=np.int64)
+    nxt = np.empty(n_k + 1, dtype=np.int64)
+    for b in range(n_b):
+        for k in range(n_k):
+            s[k] = t[b, k, 0] * v[b, 0] + t[b, k, 1] * v[b, 1] + t[b, k, 2] * v[b, 2]
+        for j in range(3):
+            cut = levels[b, j]
+            count = 0
+            last = 0
+            for k in range(n_k):
+                g = 1 if s[k] > cut else (-1 if s[k] < -cut else 0)
+                if g != 0:
+                    if g == -last:
+                        count += 1
+                    last = g
+            here[b, j] = count
+        for j in range(2):
+            cut = levels[b, j + 1]
+            lo = math.inf
+            for k in range(n_k):
+                a = abs(s[k])
+                lo = min(lo, a if a > cut else 1.0)
+            low[b, j] = lo
+        tb = tau[b]
+        for k in range(n_k):
+            sg[k] = 1 if s[k] > tb else (-1 if s[k] < -tb else 0)
+        nxt[n_k] = n_k
+        for k in range(n_k - 1, -1, -1):
+            nxt[k] = k if sg[k] != 0 else nxt[k + 1]
+        prev = -1
+        before = -1
+        for i in range(1, n_k):
+            if sg[i - 1] != 0:
+                prev = i - 1
+            ps = sg[prev] if prev >= 0 else 0
+            ns = sg[nxt[i]] if nxt[i] < n_k else 0
+            off = ps * s[i] <= 0
+            critical[b, i - 1] = ps * ns < 0 and off and before <= prev
+            if off:
+                before = i

@@ -1767,12 +1767,22 @@ def _robust_result(
     found = _robust_max(t, levels, chunk_size)
     t64 = t.to(torch.float64)
     t64 = t64 / torch.linalg.vector_norm(t64, dim=-1, keepdim=True)
-    s = _dots(t64, found.direction)  # (B, K), elementwise: independent of the batch
-    here = _changes(_strong_sign(s[:, None], levels[..., None]))  # (B, 3)
+    if _compiled(t64):
+        here = torch.empty(t.shape[0], 3, dtype=torch.long)
+        low = t64.new_empty(t.shape[0], 2)
+        critical = torch.empty(t.shape[0], t.shape[1] - 1, dtype=torch.bool)
+        fused.label_fields(
+            *(x.contiguous().numpy() for x in (t64, found.direction, levels, tau_t, here, low, critical))
+        )
+    else:
+        s = _dots(t64, found.direction)  # (B, K), elementwise: independent of the batch
+        here = _changes(_strong_sign(s[:, None], levels[..., None]))  # (B, 3)
+        low = _strong_lows(s, levels[:, 1:])
+        critical = _strong_critical(s, tau_t[:, None])
     maxima = torch.maximum(found.maxima, here)
     count = maxima[:, 1]
     unresolved = found.unresolved | (here[:, 1] != count)
-    margin = _holding_radius(s, tau_t, levels[:, 1:], count)
+    margin = _holding_radius(low, here[:, 1:], tau_t, count)
     reason = (
         (margin < tol).to(torch.int8) * AMBIGUOUS_MARGIN
         + (maxima[:, 0] > count).to(torch.int8) * AMBIGUOUS_TOLERANCE
@@ -1782,7 +1792,7 @@ def _robust_result(
     return MorseResult(
         count=count,
         direction=found.direction.to(t.dtype),
-        critical=_strong_critical(s, tau_t[:, None]),
+        critical=critical,
         margin=margin.to(t.dtype),
         ambiguous=reason != 0,
         reason=reason,
@@ -1791,18 +1801,21 @@ def _robust_result(
     )
 
 
-def _holding_radius(s: Tensor, tau: Tensor, cuts: Tensor, count: Tensor) -> Tensor:
-    """``(B,)`` angular radius around ``v`` on which the τ-count stays at ``count``, from ``s = v·t``.
-
-    For a tolerance ``τ' ≥ τ`` (one of ``cuts (B, J)``) whose count at ``v`` is ``count``, a rotation by
-    less than ``asin m − asin τ`` (``m`` the smallest ``|v·t_k| > τ'``) keeps those links strong at ``τ``
-    with their signs, so the τ-count cannot fall (nor rise above a maximum); the best ``τ'`` is taken.
-    0 where none has the count.
-    """
+def _strong_lows(s: Tensor, cuts: Tensor) -> Tensor:
+    """``(B, J)`` smallest ``|s_k|`` over the links strong at each of ``cuts (B, J)`` (``|s_k| > cut``; 1 if
+    none), from ``s = v·t (B, K)``."""
     a = s.abs()[:, None, :]  # (B, 1, K)
-    strong = a > cuts[..., None]  # (B, J, K)
-    changes = _changes(torch.where(strong, s.sign()[:, None, :], torch.zeros_like(a)))
-    low = torch.where(strong, a, 1.0).amin(-1)
+    return torch.where(a > cuts[..., None], a, 1.0).amin(-1)
+
+
+def _holding_radius(low: Tensor, changes: Tensor, tau: Tensor, count: Tensor) -> Tensor:
+    """``(B,)`` angular radius around ``v`` on which the τ-count stays at ``count``.
+
+    For a tolerance ``τ' ≥ τ`` whose count at ``v`` (``changes (B, J)``) is ``count``, a rotation by less
+    than ``asin m − asin τ`` (``m`` the smallest ``|v·t_k| > τ'``, ``low (B, J)``) keeps those links strong
+    at ``τ`` with their signs, so the τ-count cannot fall (nor rise above a maximum); the best ``τ'`` is
+    taken. 0 where none has the count.
+    """
     radius = torch.asin(low.clamp(max=1.0)) - torch.asin(tau.clamp(max=1.0))[:, None]
     ok = changes == count[:, None]
     return torch.where(ok, radius, 0.0).amax(-1).clamp(min=0.0)
