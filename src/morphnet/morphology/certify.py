@@ -52,7 +52,7 @@ from morphnet.morphology import morse
 from morphnet.physics.equilibrium import Equilibrium, SolverOptions
 from morphnet.physics.robot import Discretisation
 from morphnet.physics.scene import Scene
-from morphnet.physics.so3 import exp_map
+from morphnet.physics.so3 import exp_tangent, rotation_coefficients
 
 __all__ = [
     "SAFETY",
@@ -257,7 +257,8 @@ def _companion_tangents(coarse: Scene, eq_c: Equilibrium, m: _Map) -> Tensor:
     hj = h[j][None, :, None]
     w = u[:, j] * x + slope[:, j] * (x * x / 2 - x * hj / 2)
     start = eq_c.frames[:, j]  # frame of the link before companion joint j, (B, K, 3, 3)
-    return (start @ exp_map(w))[..., 2]
+    col = exp_tangent(w, rotation_coefficients(w))[..., None, :]  # the tangent column of Exp(w)
+    return start[..., 0] * col[..., 0] + start[..., 1] * col[..., 1] + start[..., 2] * col[..., 2]
 
 
 def _smooth(diff: Tensor) -> Tensor:

@@ -12,6 +12,7 @@ from torch import Tensor
 
 __all__ = [
     "exp_map",
+    "exp_tangent",
     "exp_trace_derivatives",
     "matvec",
     "mm",
@@ -154,6 +155,20 @@ def exp_map(w: Tensor, radial: Radial | tuple[Tensor, Tensor, Tensor] | None = N
     """
     a0, b0, *_ = radial if radial is not None else radial_coefficients(w)
     return _rodrigues(w, a0, b0)
+
+
+def exp_tangent(w: Tensor, radial: Radial | tuple[Tensor, Tensor, Tensor] | None = None) -> Tensor:
+    """``Exp(w) e3`` ``(..., 3)``, the third column of :func:`exp_map` (the rotated tangent), computed alone
+    (bit for bit that column).
+
+    Args:
+        w: rotation vectors, shape ``(..., 3)``.
+        radial: precomputed :func:`radial_coefficients` (or :func:`rotation_coefficients`) of ``w``.
+    """
+    a, b, *_ = radial if radial is not None else rotation_coefficients(w)
+    x, y, z = w.unbind(-1)
+    bx, by = b * x, b * y
+    return torch.stack((bx * z + a * y, by * z - a * x, 1 - bx * x - by * y), dim=-1)
 
 
 def right_jacobian(w: Tensor, radial: Radial | tuple[Tensor, Tensor, Tensor] | None = None) -> Tensor:
