@@ -398,7 +398,13 @@ def _interval_ends(d: Tensor, inner: Tensor) -> tuple[Tensor, Tensor, Tensor]:
 
 
 def _fixed_check(
-    t: Tensor, v: Tensor, bound: Tensor, inner: Tensor, distal: bool, sigma: Tensor | None = None
+    t: Tensor,
+    v: Tensor,
+    bound: Tensor,
+    inner: Tensor,
+    distal: bool,
+    sigma: Tensor | None = None,
+    d2: Tensor | None = None,
 ) -> Tensor:
     """``(B,)``: the count of ``f(s) = v·t(s)`` is that of the link samples for every admissible curve.
 
@@ -411,16 +417,17 @@ def _fixed_check(
     monotone); an end on a section boundary uses the one-sided difference of the interval's section.
     An interval without a second difference at either end (a section of one joint) needs
     ``min m`` above its turning angle. ``distal``: ``f`` vanishes at the tip by construction; the last
-    interval needs ``m > D/2``.
+    interval needs ``m > D/2``. ``d2``: :func:`_second_difference` of ``t`` if already computed.
     """
     f = (t * v[:, None]).sum(-1)
     a = torch.asin(f.abs().clamp(max=1.0))
     m = torch.sin((a - bound).clamp(0.0, math.pi / 2))
     robust = a > bound
-    d = (_second_difference(t, inner, sigma) * v[:, None]).sum(-1)
+    d2 = _second_difference(t, inner, sigma) if d2 is None else d2
+    d = (d2 * v[:, None]).sum(-1)
     d0, d1, defined = _interval_ends(d, inner)
     scale = torch.maximum(d0.abs(), d1.abs())  # (B, K − 1): h² max|f''| on the interval
-    turn = angle_between(t[:, :-1], t[:, 1:])
+    turn = _turns(t, defined)
     lo, hi = torch.minimum(m[:, :-1], m[:, 1:]), m[:, :-1] + m[:, 1:]
     side = torch.sign(f[:, :-1])
     same = f[:, :-1] * f[:, 1:] > 0
@@ -436,12 +443,22 @@ def _fixed_check(
     return robust.all(-1) & ok.all(-1)
 
 
-def _bands(t: Tensor, bound: Tensor, inner: Tensor, sigma: Tensor | None = None) -> Tensor:
+def _turns(t: Tensor, unread: Tensor) -> Tensor:
+    """Turning angles ``(B, K − 1)`` between consecutive links of ``t (B, K, 3)``; zeros when ``unread`` (a
+    bool tensor) is all True: the caller reads them only where it is False (sections of one joint)."""
+    if bool(unread.all()):
+        return t.new_zeros(t.shape[0], t.shape[1] - 1)
+    return angle_between(t[:, :-1], t[:, 1:])
+
+
+def _bands(
+    t: Tensor, bound: Tensor, inner: Tensor, sigma: Tensor | None = None, d2: Tensor | None = None
+) -> Tensor:
     """Sine half-widths ``c_k`` ``(B, K)`` of the bands ``|w·t_k| < c_k`` where link ``k``'s sign is not
     robust for some direction ``w``: the tangent error plus the excursion between samples,
     ``|w·Δ²t| ≤ |Δ²t_⊥| + |Δ²t·t| |w·t_k|`` over the link and its neighbours (a section of one joint: twice
-    its turning angles)."""
-    d2 = _second_difference(t, inner, sigma)
+    its turning angles). ``d2``: :func:`_second_difference` of ``t`` if already computed."""
+    d2 = _second_difference(t, inner, sigma) if d2 is None else d2
     par = (d2 * t).sum(-1)
     perp = torch.linalg.vector_norm(d2 - par[..., None] * t, dim=-1)
     par = par.abs()
@@ -455,7 +472,7 @@ def _bands(t: Tensor, bound: Tensor, inner: Tensor, sigma: Tensor | None = None)
     perp, par = around(perp), around(par)
     has = around(inner.to(t.dtype)[None].expand_as(perp)) > 0
     turn = torch.zeros_like(perp)
-    turn[:, :-1] = angle_between(t[:, :-1], t[:, 1:])
+    turn[:, :-1] = _turns(t, has)
     perp = torch.where(has, perp, 2 * around(turn))
     denominator = 1 - par / 2
     c = (torch.sin(bound.clamp(max=math.pi / 2)) + perp / 2) / denominator.clamp_min(1e-300)
@@ -863,9 +880,10 @@ def certify_labels(
     bound = safety * error.tangent
     out: dict[str, Tensor] = {}
     bands: Tensor | None = None
+    d2 = _second_difference(t, inner, sigma)
     for s, r in labels.items():
         if s == "max" and r.tau is not None:  # the robust maximum of the τ-count
-            bands = _bands(t, bound, inner, sigma) if bands is None else bands
+            bands = _bands(t, bound, inner, sigma, d2) if bands is None else bands
             out[s] = _robust_max_certified(t, r, bands, torch.sin(bound.clamp(max=math.pi / 2)), planar)
             continue
         v = r.direction.to(t.dtype)
@@ -873,10 +891,10 @@ def certify_labels(
         if s == "distal":
             v_ext = morse.describe(error.extrapolated, "distal").direction
             b = bound + safety * angle_between(v, v_ext)[:, None]
-        ok = _fixed_check(t, v, b, inner, s == "distal", sigma) & ~r.ambiguous
+        ok = _fixed_check(t, v, b, inner, s == "distal", sigma, d2) & ~r.ambiguous
         idx = ok.nonzero()[:, 0]
         if s in ("max", "max_exact", "sampled") and idx.numel():
-            bands = _bands(t, bound, inner, sigma) if bands is None else bands
+            bands = _bands(t, bound, inner, sigma, d2) if bands is None else bands
             ok[idx] = ~_exceeds(
                 t[idx], bands[idx], r.count[idx], planar, n_directions if s == "sampled" else 0
             )
