@@ -19,6 +19,7 @@ from morphnet.datagen.sampling import Sampler, make_sampler
 from morphnet.morphology.certify import certify, label_equilibria
 from morphnet.physics.equilibrium import SolverOptions
 from morphnet.physics.scene import Scene
+from morphnet.physics.so3 import dot
 
 __all__ = ["BlockSolver"]
 
@@ -122,7 +123,7 @@ class BlockSolver:
                 d[bad_np] = np.nan
                 out[f"directions/{s}"] = d
             if s in projections:
-                p = (tangents * v[:, None, :]).sum(-1).numpy().astype(np.float32)
+                p = dot(tangents, v[:, None, :]).numpy().astype(np.float32)
                 p[bad_np] = np.nan
                 out[f"projections/{s}"] = p
         if cfg.store.certify:

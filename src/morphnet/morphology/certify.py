@@ -52,7 +52,7 @@ from morphnet.morphology import morse
 from morphnet.physics.equilibrium import Equilibrium, SolverOptions
 from morphnet.physics.robot import Discretisation
 from morphnet.physics.scene import Scene
-from morphnet.physics.so3 import exp_tangent, rotation_coefficients
+from morphnet.physics.so3 import dot, exp_tangent, rotation_coefficients
 
 __all__ = [
     "SAFETY",
@@ -286,7 +286,7 @@ def _map(scene: Scene, other: Scene) -> _Map:
 
 def angle_between(a: Tensor, b: Tensor) -> Tensor:
     """Angle between unit vectors ``(..., 3)``, accurate for small angles."""
-    return torch.atan2(torch.linalg.vector_norm(torch.linalg.cross(a, b, dim=-1), dim=-1), (a * b).sum(-1))
+    return torch.atan2(torch.linalg.vector_norm(torch.linalg.cross(a, b, dim=-1), dim=-1), dot(a, b))
 
 
 def _transfer(scene: Scene, other: Scene, theta: Tensor, warm: np.ndarray) -> Tensor:
@@ -419,12 +419,12 @@ def _fixed_check(
     ``min m`` above its turning angle. ``distal``: ``f`` vanishes at the tip by construction; the last
     interval needs ``m > D/2``. ``d2``: :func:`_second_difference` of ``t`` if already computed.
     """
-    f = (t * v[:, None]).sum(-1)
+    f = dot(t, v[:, None])
     a = torch.asin(f.abs().clamp(max=1.0))
     m = torch.sin((a - bound).clamp(0.0, math.pi / 2))
     robust = a > bound
     d2 = _second_difference(t, inner, sigma) if d2 is None else d2
-    d = (d2 * v[:, None]).sum(-1)
+    d = dot(d2, v[:, None])
     d0, d1, defined = _interval_ends(d, inner)
     scale = torch.maximum(d0.abs(), d1.abs())  # (B, K − 1): h² max|f''| on the interval
     turn = _turns(t, defined)
@@ -459,7 +459,7 @@ def _bands(
     ``|w·Δ²t| ≤ |Δ²t_⊥| + |Δ²t·t| |w·t_k|`` over the link and its neighbours (a section of one joint: twice
     its turning angles). ``d2``: :func:`_second_difference` of ``t`` if already computed."""
     d2 = _second_difference(t, inner, sigma) if d2 is None else d2
-    par = (d2 * t).sum(-1)
+    par = dot(d2, t)
     perp = torch.linalg.vector_norm(d2 - par[..., None] * t, dim=-1)
     par = par.abs()
 

@@ -212,26 +212,30 @@ def planar_sweep(phi, e1, e2, t, tau, best, dirs):
 
 
 @leaf
-def _spread_normal(t, b, normal, eps):
+def _spread_normal(t, b, normal, eps, sq):
     """Writes into ``normal (3,)`` the normal ``t_a × t_b / max(|t_a × t_b|, eps)`` of curve ``b``'s link pair
     ``a < b`` with the largest ``|t_a × t_b|`` (the first in row-major pair order on ties), and returns that
-    largest norm (the arithmetic of ``morse._robust_chunk``). The square root is taken only where a pair's
-    squared norm may reach the best one."""
+    largest norm (the arithmetic of ``morse._robust_chunk``). The squared norms of a row of pairs are
+    computed in one loop (scratch ``sq (K)``); the square root only where one may reach the best norm."""
     n_k = t.shape[1]
     best = -1.0
     best_sq = -1.0
-    bx = by = bz = 0.0
+    pa = pc = 0
     for a in range(n_k):
+        ax, ay, az = t[b, a, 0], t[b, a, 1], t[b, a, 2]
         for c in range(a + 1, n_k):
-            cx = t[b, a, 1] * t[b, c, 2] - t[b, a, 2] * t[b, c, 1]
-            cy = t[b, a, 2] * t[b, c, 0] - t[b, a, 0] * t[b, c, 2]
-            cz = t[b, a, 0] * t[b, c, 1] - t[b, a, 1] * t[b, c, 0]
-            sq = cx * cx + cy * cy + cz * cz
-            if sq >= best_sq * (1.0 - 1e-12):
-                size = math.sqrt(sq)
+            cx = ay * t[b, c, 2] - az * t[b, c, 1]
+            cy = az * t[b, c, 0] - ax * t[b, c, 2]
+            cz = ax * t[b, c, 1] - ay * t[b, c, 0]
+            sq[c] = cx * cx + cy * cy + cz * cz
+        for c in range(a + 1, n_k):
+            if sq[c] >= best_sq * (1.0 - 1e-12):
+                size = math.sqrt(sq[c])
                 if size > best:
-                    best, bx, by, bz = size, cx, cy, cz
-                    best_sq = sq
+                    best, best_sq, pa, pc = size, sq[c], a, c
+    bx = t[b, pa, 1] * t[b, pc, 2] - t[b, pa, 2] * t[b, pc, 1]
+    by = t[b, pa, 2] * t[b, pc, 0] - t[b, pa, 0] * t[b, pc, 2]
+    bz = t[b, pa, 0] * t[b, pc, 1] - t[b, pa, 1] * t[b, pc, 0]
     scale = max(best, eps)
     normal[0], normal[1], normal[2] = bx / scale, by / scale, bz / scale
     return best
@@ -293,9 +297,10 @@ def _refine(t, b, v, tau, st, mask, d, w):
             dk = st[k, 0] * v[0] + st[k, 1] * v[1] + st[k, 2] * v[2] if mask[k] else math.inf
             d[k] = -min((dk - m) / scale, 30.0)
             top = max(top, d[k])
+        floor = math.exp(-30.0 - top)  # the weight of every link clamped at z = 30
         total = 0.0
         for k in range(n_k):
-            w[k] = math.exp(d[k] - top)
+            w[k] = floor if d[k] == -30.0 else math.exp(d[k] - top)
             total += w[k]
         gx = gy = gz = 0.0
         for k in range(n_k):
@@ -357,7 +362,7 @@ def planar_robust(t, levels, parallel, fraction, maxima, direction, found, done)
     e2 = np.empty((1, 3))
     for b in range(n_b):
         done[b] = False
-        size = _spread_normal(t, b, normal, parallel)
+        size = _spread_normal(t, b, normal, parallel, w)
         nx, ny, nz = normal[0], normal[1], normal[2]
         off = 0.0
         for k in range(n_k):

@@ -26,11 +26,11 @@ from dataclasses import dataclass
 from functools import lru_cache
 from typing import Any, NamedTuple
 
-import numpy as np
 import torch
 from torch import Tensor
 
 from morphnet.morphology import fused
+from morphnet.physics.so3 import dot
 from morphnet.util.jit import numba
 
 __all__ = [
@@ -281,7 +281,7 @@ def distal_direction(t: Tensor) -> Tensor:
         ``(B, 3)`` unit directions.
     """
     tip = t[:, -1]
-    proj = t - (t * tip[:, None]).sum(-1, keepdim=True) * tip[:, None]  # (B, K, 3)
+    proj = t - dot(t, tip[:, None])[..., None] * tip[:, None]  # (B, K, 3)
     size = torch.linalg.vector_norm(proj, dim=-1)  # (B, K)
     k_far = size.argmax(-1)
     u_far = proj[torch.arange(t.shape[0], device=t.device), k_far]

@@ -11,6 +11,7 @@ import torch
 from torch import Tensor
 
 __all__ = [
+    "dot",
     "exp_map",
     "exp_tangent",
     "exp_trace_derivatives",
@@ -25,6 +26,12 @@ __all__ = [
 
 SERIES_BELOW = 0.25
 """Rotation angle (rad) below which the radial coefficients use Taylor series (error < 1e-13)."""
+
+
+def dot(a: Tensor, b: Tensor) -> Tensor:
+    """``a·b`` over the last axis of broadcasting ``(..., 3)`` vectors, written out: the same bits as
+    ``(a * b).sum(-1)`` (a left-to-right sum) without torch's slow reduction over an axis of three."""
+    return a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1] + a[..., 2] * b[..., 2]
 
 
 def matvec(a: Tensor, x: Tensor) -> Tensor:

@@ -86,23 +86,16 @@ def leaf(fn: Any, inline: bool = False) -> Any:
     return numba.njit(cache=True, fastmath=False, error_model="numpy", nogil=True, _nrt=False, inline=how)(fn)
 
 
-def _fma_python(a: float, b: float, c: float) -> float:
-    """``a·b + c`` (rounded twice: without numba the kernels that call :func:`fma` are not used)."""
-    return a * b + c
 
-
-fma: Any = _fma_python
-"""``a·b + c`` rounded once (LLVM's ``llvm.fma``), callable from compiled kernels: torch's vectorised CPU
-kernels (vector norms, cross products) accumulate with fused multiply-adds, and a kernel that must
-reproduce their bits does the same."""
-
-if numba is not None:
+def _fma_intrinsic() -> Any:
+    """``fma(a, b, c)``: ``a·b + c`` rounded once (LLVM's ``llvm.fma``), callable from compiled kernels."""
     from llvmlite import ir
     from numba.extending import intrinsic
 
     @intrinsic
-    def fma(typingctx: Any, a: Any, b: Any, c: Any) -> Any:  # noqa: F811 - the compiled form
-        sig = numba.types.float64(numba.types.float64, numba.types.float64, numba.types.float64)
+    def fma(typingctx: Any, a: Any, b: Any, c: Any) -> Any:
+        f64 = numba.types.float64
+        sig = f64(f64, f64, f64)
 
         def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
             d = ir.DoubleType()
@@ -110,3 +103,15 @@ if numba is not None:
             return builder.call(fn, args)
 
         return sig, codegen
+
+    return fma
+
+
+def _fma_python(a: float, b: float, c: float) -> float:
+    """``a·b + c`` rounded twice: without numba the kernels that call :data:`fma` are not used."""
+    return a * b + c
+
+
+fma: Any = _fma_intrinsic() if numba is not None else _fma_python
+"""``a·b + c`` rounded once, for compiled kernels: torch's vectorised CPU kernels (vector norms, cross
+products) accumulate with fused multiply-adds, and a kernel that reproduces their bits does the same."""
