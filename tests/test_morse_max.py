@@ -21,7 +21,7 @@ import pytest
 import torch
 
 from morphnet import Scene
-from morphnet.morphology import morse
+from morphnet.morphology import fused, morse
 from morphnet.physics.config import list_scenes
 from morphnet.physics.feasible import random_actuations
 
@@ -363,7 +363,7 @@ def test_compiled_planar_sweep_equals_the_torch_scan(monkeypatch: pytest.MonkeyP
     """The in-plane maxima of the compiled sweep and of the torch scan: the same counts everywhere, the same
     cells on generic curves (on straight and exactly orthogonal links cells of zero width tie, and which of
     them comes first is decided by rounding, in both)."""
-    if morse.numba is None:
+    if fused.numba is None:
         pytest.skip("numba is not installed")
     g = torch.Generator().manual_seed(5)
     for k in (2, 21, 64):
@@ -378,7 +378,7 @@ def test_compiled_planar_sweep_equals_the_torch_scan(monkeypatch: pytest.MonkeyP
             tau[:, 0], tau[:, 1] = 0.0, 1.5
             best, dirs = morse._planar_maxima(t, normal.contiguous(), tau)
             with monkeypatch.context() as m:
-                m.setattr(morse, "numba", None)
+                m.setattr(fused, "numba", None)
                 ref_best, ref_dirs = morse._planar_maxima(t, normal.contiguous(), tau)
             assert torch.equal(best, ref_best)
             assert float((dirs - ref_dirs)[8:, 2:].abs().max()) <= 1e-12

@@ -48,11 +48,11 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from morphnet.morphology import morse
+from morphnet.morphology import fused, morse
 from morphnet.physics.equilibrium import Equilibrium, SolverOptions
 from morphnet.physics.robot import Discretisation
 from morphnet.physics.scene import Scene
-from morphnet.physics.so3 import dot, exp_tangent, rotation_coefficients
+from morphnet.physics.so3 import SERIES_BELOW, dot, exp_tangent, rotation_coefficients
 
 __all__ = [
     "SAFETY",
@@ -245,14 +245,39 @@ def _companion_tangents(coarse: Scene, eq_c: Equilibrium, m: _Map) -> Tensor:
 
     From the start of the companion span that holds ``σ_k``, the frame is rotated by ``∫ u ds`` of a body
     curvature linear within the span (its joint's value, the slope from its neighbours in the section).
+    On CPU float64 with numba the arithmetic runs compiled (:mod:`morphnet.morphology.fused`; the sines and
+    cosines stay torch's), bit for bit.
     """
     dtype, device = eq_c.theta.dtype, eq_c.theta.device
     h = torch.as_tensor(_spans(coarse.discretisation) / coarse.length, dtype=dtype, device=device)
+    j = torch.as_tensor(m.joint, device=device)
+    if fused.compiled(eq_c.theta):
+        n_b, n_k = eq_c.theta.shape[0], j.numel()
+        w, size = eq_c.theta.new_empty(n_b, n_k, 3), eq_c.theta.new_empty(n_b, n_k)
+        fused.companion_rotations(
+            _as3(eq_c.theta).contiguous().numpy(),
+            *(np.ascontiguousarray(x) for x in (h.numpy(), m.prev, m.nxt, m.dist, m.joint, m.offset)),
+            w.numpy(),
+            size.numpy(),
+        )
+        small = size < SERIES_BELOW
+        ts = torch.where(small, torch.ones_like(size), size)
+        out = torch.empty_like(w)
+        fused.companion_tangents(
+            w.numpy(),
+            size.numpy(),
+            torch.sin(ts).numpy(),
+            torch.cos(ts).numpy(),
+            SERIES_BELOW,
+            eq_c.frames.contiguous().numpy(),
+            np.ascontiguousarray(m.joint),
+            out.numpy(),
+        )
+        return out
     u = _as3(eq_c.theta) / h[None, :, None]  # (B, N_c, 3) body curvature × L
     dist = torch.as_tensor(m.dist, dtype=dtype, device=device)
     slope = (u[:, m.nxt] - u[:, m.prev]) / torch.where(dist > 0, dist, torch.ones_like(dist))[None, :, None]
     slope = torch.where((dist > 0)[None, :, None], slope, torch.zeros_like(slope))
-    j = torch.as_tensor(m.joint, device=device)
     x = torch.as_tensor(m.offset, dtype=dtype, device=device)[None, :, None]
     hj = h[j][None, :, None]
     w = u[:, j] * x + slope[:, j] * (x * x / 2 - x * hj / 2)

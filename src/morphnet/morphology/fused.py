@@ -19,17 +19,34 @@ numba); these kernels compute the same quantities in the same floating-point ord
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
+import torch
 
-from morphnet.util.jit import fma, jit, leaf
+from morphnet.util.jit import fma, jit, leaf, numba
 
-__all__ = ["GAP_SAFE", "planar_robust", "planar_sweep"]
+__all__ = [
+    "GAP_SAFE",
+    "companion_rotations",
+    "companion_tangents",
+    "compiled",
+    "label_fields",
+    "planar_robust",
+    "planar_sweep",
+]
 
 GAP_SAFE = 1e-9
 """Smallest gap (rad) between consecutive breakpoints for the incremental count: every cell's midpoint is
 then at least ``GAP_SAFE / 2`` from each link's status change, where ``|v·t_k| − τ`` is far above the
 rounding of a dot product (1e-15), so the status rule and the dot product agree."""
+
+
+def compiled(x: Any) -> bool:
+    """Whether the kernels take the tensor ``x``: numba is installed, ``x`` is a CPU float64 tensor."""
+    return numba is not None and x.device.type == "cpu" and x.dtype == torch.float64
+
+
 _BETA_MAX = 1.5  # asin τ above this (τ close to 1): the status change is too flat in ψ to trust the rule
 _REFINE_ITERS = 4  # the ascent steps of morse._refine_margin
 _TINY = 2.2250738585072014e-308  # torch.finfo(float64).tiny
@@ -473,3 +490,61 @@ def label_fields(t, v, levels, tau, here, low, critical):
             critical[b, i - 1] = ps * ns < 0 and off and before <= prev
             if off:
                 before = i
+
+
+_A0 = (1.0, -1 / 6, 1 / 120, -1 / 5040, 1 / 362880)  # so3's Taylor series of sin t / t in t²
+_B0 = (1 / 2, -1 / 24, 1 / 720, -1 / 40320, 1 / 3628800)  # and of (1 − cos t) / t²
+
+
+@jit
+def companion_rotations(u, h, prev, nxt, dist, joint, offset, w, size):
+    """The rotation vectors of ``certify._companion_tangents``: from the companion's joint coordinates
+    ``u (B, N_c, 3)`` (planar ones as ``(0, θ, 0)``), spans ``h (N_c,)``, slope neighbours ``prev``, ``nxt``
+    and distances ``dist (N_c,)``, and per scene link the companion joint ``joint (K,)`` and offset
+    ``offset (K,)``: fills ``w (B, K, 3)`` (``∫ u ds`` over the offset) and ``size (B, K)`` = ``|w|``."""
+    n_b = u.shape[0]
+    n_k = joint.shape[0]
+    for b in range(n_b):
+        for k in range(n_k):
+            jk = joint[k]
+            x = offset[k]
+            quad = x * x / 2 - x * h[jk] / 2
+            pj, nj = prev[jk], nxt[jk]
+            dj = dist[jk]
+            for c in range(3):
+                uj = u[b, jk, c] / h[jk]
+                slope = (u[b, nj, c] / h[nj] - u[b, pj, c] / h[pj]) / dj if dj > 0 else 0.0
+                w[b, k, c] = uj * x + slope * quad
+            size[b, k] = _norm(w[b, k, 0], w[b, k, 1], w[b, k, 2])
+
+
+@leaf
+def _series(t2, c):
+    """``so3._series``: Horner's rule in ``t²``, from the highest coefficient."""
+    out = c[4]
+    for i in range(3, -1, -1):
+        out = out * t2 + c[i]
+    return out
+
+
+@jit
+def companion_tangents(w, size, sin, cos, below, frames, joint, out):
+    """``frames[:, joint] · Exp(w) e3`` ``(B, K, 3)`` into ``out``: the tangent column of ``so3.exp_map``
+    (:func:`so3.exp_tangent` with :func:`so3.rotation_coefficients`) of ``w (B, K, 3)``, with
+    ``size = |w|`` and ``sin``, ``cos (B, K)`` of ``size`` (of 1 where ``size < below``, torch's)."""
+    n_b, n_k = size.shape
+    for b in range(n_b):
+        for k in range(n_k):
+            t = size[b, k]
+            t2 = t * t
+            if t < below:
+                a0, b0 = _series(t2, _A0), _series(t2, _B0)
+            else:
+                inv = 1.0 / t
+                a0, b0 = sin[b, k] * inv, (1 - cos[b, k]) * (inv * inv)
+            x, y, z = w[b, k, 0], w[b, k, 1], w[b, k, 2]
+            bx, by = b0 * x, b0 * y
+            c0, c1, c2 = bx * z + a0 * y, by * z - a0 * x, 1 - bx * x - by * y
+            jk = joint[k]
+            for i in range(3):
+                out[b, k, i] = frames[b, jk, i, 0] * c0 + frames[b, jk, i, 1] * c1 + frames[b, jk, i, 2] * c2

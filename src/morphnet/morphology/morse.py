@@ -31,7 +31,6 @@ from torch import Tensor
 
 from morphnet.morphology import fused
 from morphnet.physics.so3 import dot
-from morphnet.util.jit import numba
 
 __all__ = [
     "CLASS_NAMES",
@@ -1111,11 +1110,6 @@ def _corner_counts(
     return torch.where(exists, _changes(sign).to(nt.dtype), -1.0)
 
 
-def _compiled(t: Tensor) -> bool:
-    """Whether the compiled kernels (:mod:`morphnet.morphology.fused`) take ``t``: CPU float64, numba."""
-    return numba is not None and t.device.type == "cpu" and t.dtype == torch.float64
-
-
 def _plane_angles(t: Tensor, normal: Tensor) -> tuple[Tensor, Tensor, Tensor]:
     """In-plane angles ``(B, K)`` of unit tangents ``t (B, K, 3)`` orthogonal to ``normal (B, 3)``, in the
     basis ``e1`` (the base tangent's projection), ``e2 = normal × e1`` ``(B, 3)``."""
@@ -1140,7 +1134,7 @@ def _planar_maxima(t: Tensor, normal: Tensor, tau: Tensor) -> tuple[Tensor, Tens
         ``(B, J)`` maxima (long) and ``(B, J, 3)`` maximising directions.
     """
     phi, e1, e2 = _plane_angles(t, normal)
-    if _compiled(t):
+    if fused.compiled(t):
         best = torch.empty(tau.shape, dtype=torch.long)
         dirs = t.new_empty(*tau.shape, 3)
         fused.planar_sweep(
@@ -1643,7 +1637,7 @@ def _robust_max(t: Tensor, levels: Tensor, chunk_size: int) -> _Robust:
     t = t.to(torch.float64)
     t = t / torch.linalg.vector_norm(t, dim=-1, keepdim=True)
     n_curves, n_links = t.shape[:2]
-    if _compiled(t) and n_links >= 2 and n_curves:
+    if fused.compiled(t) and n_links >= 2 and n_curves:
         out, done = _planar_robust(t, levels)
         rest = (~done).nonzero()[:, 0]
         if rest.numel() == n_curves:
@@ -1767,7 +1761,7 @@ def _robust_result(
     found = _robust_max(t, levels, chunk_size)
     t64 = t.to(torch.float64)
     t64 = t64 / torch.linalg.vector_norm(t64, dim=-1, keepdim=True)
-    if _compiled(t64):
+    if fused.compiled(t64):
         here = torch.empty(t.shape[0], 3, dtype=torch.long)
         low = t64.new_empty(t.shape[0], 2)
         critical = torch.empty(t.shape[0], t.shape[1] - 1, dtype=torch.bool)

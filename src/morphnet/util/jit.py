@@ -86,7 +86,6 @@ def leaf(fn: Any, inline: bool = False) -> Any:
     return numba.njit(cache=True, fastmath=False, error_model="numpy", nogil=True, _nrt=False, inline=how)(fn)
 
 
-
 def _fma_intrinsic() -> Any:
     """``fma(a, b, c)``: ``a·b + c`` rounded once (LLVM's ``llvm.fma``), callable from compiled kernels."""
     from llvmlite import ir
