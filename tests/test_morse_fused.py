@@ -133,3 +133,17 @@ def test_companion_tangents_are_bit_identical(monkeypatch: pytest.MonkeyPatch, n
     ref = reference(monkeypatch, certify.estimate_error, scene, eq, options=opts)
     for field in ("tangent", "tip", "min_eigenvalue", "extrapolated", "valid"):
         assert torch.equal(getattr(got, field), getattr(ref, field)), field
+
+
+def test_distal_direction_is_bit_identical(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Every rule of the distal direction: t_0's projection, the farthest link where t_0 is parallel to the
+    tip, the least aligned world axis for straight curves (ties between axes included)."""
+    gen = torch.Generator().manual_seed(4)
+    t = unit(torch.randn(400, 21, 3, generator=gen, dtype=DT))
+    t[:50] = t[:50, -1:]  # straight
+    t[50:100, 0] = t[50:100, -1]  # t_0 parallel to the tip
+    t[100:150] = unit(t[100:150] * torch.tensor([1.0, 0.0, 1.0], dtype=DT))  # planar
+    t[150:160] = torch.tensor([0.0, 0.0, 1.0], dtype=DT)  # straight along an axis: tied axes
+    t[160:170] = torch.tensor([1.0, 1.0, 0.0], dtype=DT) / math.sqrt(2)
+    got = morse.distal_direction(t)
+    assert torch.equal(got, reference(monkeypatch, morse.distal_direction, t))

@@ -31,6 +31,7 @@ __all__ = [
     "companion_rotations",
     "companion_tangents",
     "compiled",
+    "distal_directions",
     "label_fields",
     "planar_robust",
     "planar_sweep",
@@ -340,6 +341,26 @@ def _refine(t, b, v, tau, st, mask, d, w):
             step = 0.5 * step
 
 
+@leaf
+def _base_order(phi, order, key, idx):
+    """A starting permutation of the breakpoints for :func:`_sweep`: the links in the order of their zero
+    angles ``φ_k + π/2 (mod π)``, each link's breakpoint below the zero before the one above (nearly sorted:
+    the insertion sort then moves only links within two band widths of each other or of the wrap).
+    Scratch: ``key``, ``idx (K)``."""
+    n_k = phi.shape[1]
+    for k in range(n_k):
+        key[k] = _mod_pi(phi[0, k] + math.pi / 2)
+        idx[k] = k
+        i = k
+        while i > 0 and key[idx[i - 1]] > key[k]:
+            idx[i] = idx[i - 1]
+            i -= 1
+        idx[i] = k
+    for i in range(n_k):
+        order[2 * i] = n_k + idx[i]
+        order[2 * i + 1] = idx[i]
+
+
 @jit
 def planar_robust(t, levels, parallel, fraction, maxima, direction, found, done):
     """The robust maximum of the (nearly) planar curves (``morse._robust_chunk`` on its planar rows): the
@@ -402,8 +423,7 @@ def planar_robust(t, levels, parallel, fraction, maxima, direction, found, done)
             x = tp[0, k, 0] * ax + tp[0, k, 1] * ay + tp[0, k, 2] * az
             phi[0, k] = math.atan2(y, x)
         delta = 1.0001 * off + 1e-15
-        for i in range(2 * n_k):
-            order[i] = i
+        _base_order(phi, order, d, sign)
         for j in range(3):
             wide, narrow = levels[b, j] + delta, max(levels[b, j] - delta, 0.0)
             top[j] = _sweep(phi, e1, e2, tp, 0, wide, breaks, order, sign, pre, dirs, 0, j)
@@ -548,3 +568,37 @@ def companion_tangents(w, size, sin, cos, below, frames, joint, out):
             jk = joint[k]
             for i in range(3):
                 out[b, k, i] = frames[b, jk, i, 0] * c0 + frames[b, jk, i, 1] * c1 + frames[b, jk, i, 2] * c2
+
+
+@jit
+def distal_directions(t, eps, out):
+    """``morse.distal_direction`` of unit tangents ``t (B, K, 3)`` into ``out (B, 3)`` (the same arithmetic,
+    torch's norms included): the projection of ``t_0`` orthogonal to the tip tangent, else of the link with
+    the largest such projection (the first), else of the world axis least aligned with the tip; ``eps``:
+    ``morse.DISTAL_EPS``."""
+    n_b, n_k = t.shape[:2]
+    for b in range(n_b):
+        tx, ty, tz = t[b, n_k - 1, 0], t[b, n_k - 1, 1], t[b, n_k - 1, 2]
+        best = -math.inf
+        first = 0.0
+        ux = uy = uz = fx = fy = fz = 0.0
+        for k in range(n_k):
+            d = t[b, k, 0] * tx + t[b, k, 1] * ty + t[b, k, 2] * tz
+            px, py, pz = t[b, k, 0] - d * tx, t[b, k, 1] - d * ty, t[b, k, 2] - d * tz
+            size = _norm(px, py, pz)
+            if k == 0:
+                first, ux, uy, uz = size, px, py, pz
+            if size > best:
+                best, fx, fy, fz = size, px, py, pz
+        if not first > eps:
+            if best > eps:
+                ux, uy, uz = fx, fy, fz
+            else:
+                ax, ay, az = abs(tx), abs(ty), abs(tz)
+                ex = 1.0 if ax <= ay and ax <= az else 0.0
+                ey = 1.0 if ex == 0.0 and ay <= az else 0.0
+                ez = 1.0 if ex == 0.0 and ey == 0.0 else 0.0
+                d = ex * tx + ey * ty + ez * tz
+                ux, uy, uz = ex - d * tx, ey - d * ty, ez - d * tz
+        r = _norm(ux, uy, uz)
+        out[b, 0], out[b, 1], out[b, 2] = ux / r, uy / r, uz / r

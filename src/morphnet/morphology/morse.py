@@ -279,6 +279,10 @@ def distal_direction(t: Tensor) -> Tensor:
     Returns:
         ``(B, 3)`` unit directions.
     """
+    if fused.compiled(t):
+        out = t.new_empty(t.shape[0], 3)
+        fused.distal_directions(t.contiguous().numpy(), DISTAL_EPS, out.numpy())
+        return out
     tip = t[:, -1]
     proj = t - dot(t, tip[:, None])[..., None] * tip[:, None]  # (B, K, 3)
     size = torch.linalg.vector_norm(proj, dim=-1)  # (B, K)
