@@ -1628,7 +1628,8 @@ def _robust_max(t: Tensor, levels: Tensor, chunk_size: int) -> _Robust:
     curves (and curves within a small fraction of τ of a plane, bracketed by their projection) use the
     in-plane breakpoints (:func:`_planar_maxima`). The label is realised at ``τ + ρ`` where the maximum
     holds there (else at ``τ``) by a walk from the best corners along their bisectors (:func:`_walk`),
-    then centred among its strong links (:func:`_refine_margin`).
+    then centred among its strong links (:func:`_refine_margin`). On the CPU with numba the planar curves
+    take the compiled form of that path (:func:`_planar_robust`), the others the torch chunks.
 
     Args:
         t: ``(B, K, 3)`` tangents (normalised here, in float64).
