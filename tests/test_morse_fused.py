@@ -123,7 +123,8 @@ def test_label_fields_equal_the_torch_forms() -> None:
 @pytest.mark.parametrize("name", ["mag3_planar", "mag3_spatial"])
 def test_companion_tangents_are_bit_identical(monkeypatch: pytest.MonkeyPatch, name: str) -> None:
     """The error estimate (companion tangents compiled) equals the torch form bit for bit, including rest
-    states (small rotation vectors: the series branch)."""
+    states (small rotation vectors: the series branch), where torch's vectorised norms use fused
+    multiply-adds as the kernels do (AVX2 and later); to rounding elsewhere."""
     scene = Scene.from_config(name)
     u = torch.as_tensor(random_actuations(*scene.bounds, scene.field_max, 64, np.random.default_rng(2)))
     u[:4] = 0.0
@@ -131,8 +132,10 @@ def test_companion_tangents_are_bit_identical(monkeypatch: pytest.MonkeyPatch, n
     eq = scene.solve(u, options=opts)
     got = certify.estimate_error(scene, eq, options=opts)
     ref = reference(monkeypatch, certify.estimate_error, scene, eq, options=opts)
+    fused_norms = torch.backends.cpu.get_cpu_capability() in ("AVX2", "AVX512")
     for field in ("tangent", "tip", "min_eigenvalue", "extrapolated", "valid"):
-        assert torch.equal(getattr(got, field), getattr(ref, field)), field
+        a, b = getattr(got, field), getattr(ref, field)
+        assert torch.equal(a, b) if fused_norms else torch.allclose(a, b, rtol=1e-12, atol=1e-14), field
 
 
 def test_distal_direction_is_bit_identical(monkeypatch: pytest.MonkeyPatch) -> None:

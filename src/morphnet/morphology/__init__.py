@@ -1,5 +1,6 @@
 """Shape labels: Morse numbers of chains (``morse``) and of measured points (``points``), persistence of
-extrema (``persistence``), label certificates (``certify``), measured-point helpers (``measurements``).
+extrema (``persistence``), label certificates (``certify``), measured-point helpers (``measurements``),
+the compiled kernels of the labeller and the certificate (``fused``).
 
 The labellers' public names are importable from here (``morphology.describe``,
 ``morphology.describe_points``); the other modules are imported on first access.

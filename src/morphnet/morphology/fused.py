@@ -1,8 +1,12 @@
-"""Compiled kernels of the robust maximum on planar curves (the ``"max"`` strategy of
-:mod:`morphnet.morphology.morse`, docs/physics.md §6.3).
+"""Compiled kernels of the labeller and the certificate (:mod:`morphnet.morphology.morse`,
+:mod:`morphnet.morphology.certify`; docs/physics.md §6): CPU, float64, numba (:func:`compiled`).
 
-The torch forms in :mod:`morphnet.morphology.morse` are the reference (non-CPU devices, other dtypes, no
-numba); these kernels compute the same quantities in the same floating-point order, one curve at a time:
+The torch forms in those modules are the reference (other devices and dtypes, no numba; the tests compare
+the two). These kernels compute the same quantities one curve at a time in the same floating-point order,
+including the fused multiply-adds of torch's vectorised vector norms and cross products on AVX2 and later
+(:func:`_norm`, :func:`_cross`; on other CPUs they agree to rounding); sines and cosines stay torch's. The
+one exception is the margin ascent, whose ``exp`` and softmax round differently from torch's: its
+directions agree to rounding.
 
 - :func:`planar_sweep`: the largest τ-count over the in-plane directions of a planar curve (the cells
   between the ``2K`` breakpoints where a link changes between strong and weak), with the first maximising
@@ -11,9 +15,13 @@ numba); these kernels compute the same quantities in the same floating-point ord
   per tolerance, not ``O(K²)``). Where two breakpoints are closer than :data:`GAP_SAFE` (a cell so thin
   that a midpoint's dot product and the status rule could disagree by rounding) every cell is counted from
   its midpoint's dot products instead, as the torch scan does.
-- :func:`planar_robust`: the whole label of a planar curve: its plane (the most spread link pair), the
-  base tangent's counts, the sweeps at the bracketing tolerances, the choice between the base tangent and
-  the in-plane maximiser, and the margin ascent (``morse._refine_margin``) of the chosen direction.
+- :func:`planar_robust`: the whole robust label of a planar curve: its plane (the most spread link pair),
+  the base tangent's counts, the sweeps at the bracketing tolerances, the choice between the base tangent
+  and the in-plane maximiser, and the margin ascent (``morse._refine_margin``) of the chosen direction.
+- :func:`label_fields`: a robust label's counts along its direction, holding-radius minima and critical
+  joints; :func:`distal_directions`: the ``"distal"`` direction.
+- :func:`companion_rotations`, :func:`companion_tangents`: the companion chain's tangent field at the
+  scene's link arc lengths (``certify._companion_tangents``).
 """
 
 from __future__ import annotations
