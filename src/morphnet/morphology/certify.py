@@ -48,11 +48,11 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from morphnet.morphology import morse
+from morphnet.morphology import fused, morse
 from morphnet.physics.equilibrium import Equilibrium, SolverOptions
 from morphnet.physics.robot import Discretisation
 from morphnet.physics.scene import Scene
-from morphnet.physics.so3 import exp_map
+from morphnet.physics.so3 import SERIES_BELOW, dot, exp_tangent, rotation_coefficients
 
 __all__ = [
     "SAFETY",
@@ -245,19 +245,45 @@ def _companion_tangents(coarse: Scene, eq_c: Equilibrium, m: _Map) -> Tensor:
 
     From the start of the companion span that holds ``σ_k``, the frame is rotated by ``∫ u ds`` of a body
     curvature linear within the span (its joint's value, the slope from its neighbours in the section).
+    On CPU float64 with numba the arithmetic runs compiled (:mod:`morphnet.morphology.fused`; the sines and
+    cosines stay torch's), bit for bit.
     """
     dtype, device = eq_c.theta.dtype, eq_c.theta.device
     h = torch.as_tensor(_spans(coarse.discretisation) / coarse.length, dtype=dtype, device=device)
+    j = torch.as_tensor(m.joint, device=device)
+    if fused.compiled(eq_c.theta):
+        n_b, n_k = eq_c.theta.shape[0], j.numel()
+        w, size = eq_c.theta.new_empty(n_b, n_k, 3), eq_c.theta.new_empty(n_b, n_k)
+        fused.companion_rotations(
+            _as3(eq_c.theta).contiguous().numpy(),
+            *(np.ascontiguousarray(x) for x in (h.numpy(), m.prev, m.nxt, m.dist, m.joint, m.offset)),
+            w.numpy(),
+            size.numpy(),
+        )
+        small = size < SERIES_BELOW
+        ts = torch.where(small, torch.ones_like(size), size)
+        out = torch.empty_like(w)
+        fused.companion_tangents(
+            w.numpy(),
+            size.numpy(),
+            torch.sin(ts).numpy(),
+            torch.cos(ts).numpy(),
+            SERIES_BELOW,
+            eq_c.frames.contiguous().numpy(),
+            np.ascontiguousarray(m.joint),
+            out.numpy(),
+        )
+        return out
     u = _as3(eq_c.theta) / h[None, :, None]  # (B, N_c, 3) body curvature × L
     dist = torch.as_tensor(m.dist, dtype=dtype, device=device)
     slope = (u[:, m.nxt] - u[:, m.prev]) / torch.where(dist > 0, dist, torch.ones_like(dist))[None, :, None]
     slope = torch.where((dist > 0)[None, :, None], slope, torch.zeros_like(slope))
-    j = torch.as_tensor(m.joint, device=device)
     x = torch.as_tensor(m.offset, dtype=dtype, device=device)[None, :, None]
     hj = h[j][None, :, None]
     w = u[:, j] * x + slope[:, j] * (x * x / 2 - x * hj / 2)
     start = eq_c.frames[:, j]  # frame of the link before companion joint j, (B, K, 3, 3)
-    return (start @ exp_map(w))[..., 2]
+    col = exp_tangent(w, rotation_coefficients(w))[..., None, :]  # the tangent column of Exp(w)
+    return start[..., 0] * col[..., 0] + start[..., 1] * col[..., 1] + start[..., 2] * col[..., 2]
 
 
 def _smooth(diff: Tensor) -> Tensor:
@@ -285,7 +311,7 @@ def _map(scene: Scene, other: Scene) -> _Map:
 
 def angle_between(a: Tensor, b: Tensor) -> Tensor:
     """Angle between unit vectors ``(..., 3)``, accurate for small angles."""
-    return torch.atan2(torch.linalg.vector_norm(torch.linalg.cross(a, b, dim=-1), dim=-1), (a * b).sum(-1))
+    return torch.atan2(torch.linalg.vector_norm(torch.linalg.cross(a, b, dim=-1), dim=-1), dot(a, b))
 
 
 def _transfer(scene: Scene, other: Scene, theta: Tensor, warm: np.ndarray) -> Tensor:
@@ -397,7 +423,13 @@ def _interval_ends(d: Tensor, inner: Tensor) -> tuple[Tensor, Tensor, Tensor]:
 
 
 def _fixed_check(
-    t: Tensor, v: Tensor, bound: Tensor, inner: Tensor, distal: bool, sigma: Tensor | None = None
+    t: Tensor,
+    v: Tensor,
+    bound: Tensor,
+    inner: Tensor,
+    distal: bool,
+    sigma: Tensor | None = None,
+    d2: Tensor | None = None,
 ) -> Tensor:
     """``(B,)``: the count of ``f(s) = v·t(s)`` is that of the link samples for every admissible curve.
 
@@ -410,16 +442,17 @@ def _fixed_check(
     monotone); an end on a section boundary uses the one-sided difference of the interval's section.
     An interval without a second difference at either end (a section of one joint) needs
     ``min m`` above its turning angle. ``distal``: ``f`` vanishes at the tip by construction; the last
-    interval needs ``m > D/2``.
+    interval needs ``m > D/2``. ``d2``: :func:`_second_difference` of ``t`` if already computed.
     """
-    f = (t * v[:, None]).sum(-1)
+    f = dot(t, v[:, None])
     a = torch.asin(f.abs().clamp(max=1.0))
     m = torch.sin((a - bound).clamp(0.0, math.pi / 2))
     robust = a > bound
-    d = (_second_difference(t, inner, sigma) * v[:, None]).sum(-1)
+    d2 = _second_difference(t, inner, sigma) if d2 is None else d2
+    d = dot(d2, v[:, None])
     d0, d1, defined = _interval_ends(d, inner)
     scale = torch.maximum(d0.abs(), d1.abs())  # (B, K − 1): h² max|f''| on the interval
-    turn = angle_between(t[:, :-1], t[:, 1:])
+    turn = _turns(t, defined)
     lo, hi = torch.minimum(m[:, :-1], m[:, 1:]), m[:, :-1] + m[:, 1:]
     side = torch.sign(f[:, :-1])
     same = f[:, :-1] * f[:, 1:] > 0
@@ -435,13 +468,23 @@ def _fixed_check(
     return robust.all(-1) & ok.all(-1)
 
 
-def _bands(t: Tensor, bound: Tensor, inner: Tensor, sigma: Tensor | None = None) -> Tensor:
+def _turns(t: Tensor, unread: Tensor) -> Tensor:
+    """Turning angles ``(B, K − 1)`` between consecutive links of ``t (B, K, 3)``; zeros when ``unread`` (a
+    bool tensor) is all True: the caller reads them only where it is False (sections of one joint)."""
+    if bool(unread.all()):
+        return t.new_zeros(t.shape[0], t.shape[1] - 1)
+    return angle_between(t[:, :-1], t[:, 1:])
+
+
+def _bands(
+    t: Tensor, bound: Tensor, inner: Tensor, sigma: Tensor | None = None, d2: Tensor | None = None
+) -> Tensor:
     """Sine half-widths ``c_k`` ``(B, K)`` of the bands ``|w·t_k| < c_k`` where link ``k``'s sign is not
     robust for some direction ``w``: the tangent error plus the excursion between samples,
     ``|w·Δ²t| ≤ |Δ²t_⊥| + |Δ²t·t| |w·t_k|`` over the link and its neighbours (a section of one joint: twice
-    its turning angles)."""
-    d2 = _second_difference(t, inner, sigma)
-    par = (d2 * t).sum(-1)
+    its turning angles). ``d2``: :func:`_second_difference` of ``t`` if already computed."""
+    d2 = _second_difference(t, inner, sigma) if d2 is None else d2
+    par = dot(d2, t)
     perp = torch.linalg.vector_norm(d2 - par[..., None] * t, dim=-1)
     par = par.abs()
 
@@ -454,7 +497,7 @@ def _bands(t: Tensor, bound: Tensor, inner: Tensor, sigma: Tensor | None = None)
     perp, par = around(perp), around(par)
     has = around(inner.to(t.dtype)[None].expand_as(perp)) > 0
     turn = torch.zeros_like(perp)
-    turn[:, :-1] = angle_between(t[:, :-1], t[:, 1:])
+    turn[:, :-1] = _turns(t, has)
     perp = torch.where(has, perp, 2 * around(turn))
     denominator = 1 - par / 2
     c = (torch.sin(bound.clamp(max=math.pi / 2)) + perp / 2) / denominator.clamp_min(1e-300)
@@ -862,9 +905,10 @@ def certify_labels(
     bound = safety * error.tangent
     out: dict[str, Tensor] = {}
     bands: Tensor | None = None
+    d2 = _second_difference(t, inner, sigma)
     for s, r in labels.items():
         if s == "max" and r.tau is not None:  # the robust maximum of the τ-count
-            bands = _bands(t, bound, inner, sigma) if bands is None else bands
+            bands = _bands(t, bound, inner, sigma, d2) if bands is None else bands
             out[s] = _robust_max_certified(t, r, bands, torch.sin(bound.clamp(max=math.pi / 2)), planar)
             continue
         v = r.direction.to(t.dtype)
@@ -872,10 +916,10 @@ def certify_labels(
         if s == "distal":
             v_ext = morse.describe(error.extrapolated, "distal").direction
             b = bound + safety * angle_between(v, v_ext)[:, None]
-        ok = _fixed_check(t, v, b, inner, s == "distal", sigma) & ~r.ambiguous
+        ok = _fixed_check(t, v, b, inner, s == "distal", sigma, d2) & ~r.ambiguous
         idx = ok.nonzero()[:, 0]
         if s in ("max", "max_exact", "sampled") and idx.numel():
-            bands = _bands(t, bound, inner, sigma) if bands is None else bands
+            bands = _bands(t, bound, inner, sigma, d2) if bands is None else bands
             ok[idx] = ~_exceeds(
                 t[idx], bands[idx], r.count[idx], planar, n_directions if s == "sampled" else 0
             )
