@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import torch
@@ -128,6 +129,7 @@ class Kinematics:
         y: element positions ``(B, n_e, 3)``; ``v``, ``a``: their velocities and accelerations.
         omega, alpha: link angular velocities and accelerations ``(B, N + 1, 3)`` (world; planar: the
             y component only, the others 0).
+        base_v, base_a: velocities and accelerations of the link base points ``(B, N + 1, 3)``.
     """
 
     y: Tensor
@@ -135,6 +137,8 @@ class Kinematics:
     a: Tensor
     omega: Tensor
     alpha: Tensor
+    base_v: Tensor
+    base_a: Tensor
 
 
 def _pad(x: Tensor) -> Tensor:
@@ -173,7 +177,8 @@ def motion(chain: Chain, pose: Pose, el: dict[str, Tensor], rate: Tensor, accel:
             (ax[:, links] + dwe * rz - we * we * rx, zero, az[:, links] - dwe * rx - we * we * rz), -1
         )
         zw = torch.zeros_like(w)
-        return Kinematics(y, v, a, torch.stack((zw, w, zw), -1), torch.stack((zw, dw, zw), -1))
+        base_v, base_a = torch.stack((vx, zw, vz), -1), torch.stack((ax, zw, az), -1)
+        return Kinematics(y, v, a, torch.stack((zw, w, zw), -1), torch.stack((zw, dw, zw), -1), base_v, base_a)
     assert pose.axes is not None
     inc = matvec(pose.axes, rate)  # Z_k θ̇_k, (B, N, 3)
     w = _pad(inc.cumsum(1))  # (B, N + 1, 3)
@@ -187,7 +192,7 @@ def motion(chain: Chain, pose: Pose, el: dict[str, Tensor], rate: Tensor, accel:
     we, dwe = w[:, links], dw[:, links]
     v = pv[:, links] + _cross(we, r)
     a = pa[:, links] + _cross(dwe, r) + _cross(we, _cross(we, r))
-    return Kinematics(y, v, a, w, dw)
+    return Kinematics(y, v, a, w, dw, pv, pa)
 
 
 def _right_jacobian_rate(w: Tensor, v: Tensor) -> Tensor:
@@ -359,3 +364,174 @@ def generators(
     right = torch.cat((mm(a + mm(s1x, qx), z), mm(s0[..., None, None] * qx - s1x, z)), dim=-2)
     diag = mm(left.transpose(-1, -2), right)
     return 0.5 * (diag + diag.transpose(-1, -2)), left, right
+
+
+_C2_SERIES = tuple((-1) ** m * (2 * m + 4) * (2 * m + 2) / math.factorial(2 * m + 7) for m in range(7))
+"""Taylor coefficients (in ``t²``) of ``c2 = c1'/t`` below ``t = 1``: ``Σ_{n≥2} (−1)ⁿ 2n(2n − 2) t^{2n−4}
+/ (2n + 3)!`` (the first omitted term is below 10⁻¹⁷ there)."""
+
+
+def right_jacobian_coefficients(w: Tensor) -> tuple[Tensor, ...]:
+    """``(b0, b1, b2, c0, c1, c2)`` of rotation vectors ``w (..., 3)``: ``J_r = I − b0 [w]× + c0 [w]×²``,
+    ``b1 = b0'/t``, ``b2 = b1'/t``, ``c1 = c0'/t = (b0 − 3c0)/t²``, ``c2 = c1'/t = (b1 − 5c1)/t²``
+    (``t = |w|``; Taylor series for small ``t``)."""
+    _, b0, _, _, b1, b2, c0 = radial_coefficients(w)
+    t2 = (w * w).sum(-1)
+    small = t2 < SERIES_BELOW**2
+    series = torch.zeros_like(t2)
+    for coefficient in (1 / 4989600, -1 / 60480, 1 / 1260, -1 / 60):
+        series = series * t2 + coefficient
+    c1 = torch.where(small, series, (b0 - 3 * c0) / torch.where(small, 1.0, t2))
+    near = t2 < 1.0
+    series2 = torch.zeros_like(t2)
+    for coefficient in reversed(_C2_SERIES):
+        series2 = series2 * t2 + coefficient
+    c2 = torch.where(near, series2, (b1 - 5 * c1) / torch.where(near, 1.0, t2))
+    return b0, b1, b2, c0, c1, c2
+
+
+def right_jacobian_derivative(w: Tensor, a: Tensor, b: Tensor, co: tuple[Tensor, ...]) -> Tensor:
+    """``(DJ_r(w)[a]) b`` ``(..., 3)`` (broadcast), ``co`` from :func:`right_jacobian_coefficients`:
+    ``−b1 (w·a) w × b − b0 a × b + c1 (w·a) w × (w × b) + c0 (a × (w × b) + w × (a × b))``."""
+    b0, b1, _, c0, c1, _ = (c[..., None] for c in co)
+    wa = (w * a).sum(-1, keepdim=True)
+    wxb, axb = _cross(w, b), _cross(a, b)
+    return -b1 * wa * wxb - b0 * axb + c1 * wa * _cross(w, wxb) + c0 * (_cross(a, wxb) + _cross(w, axb))
+
+
+def _rate_term_derivative(w: Tensor, v: Tensor, e: Tensor, co: tuple[Tensor, ...]) -> Tensor:
+    """``∂_w [(DJ_r(w)[v]) v] [e]`` ``(..., 3)``: the derivative of :func:`_right_jacobian_rate` in the
+    rotation vector along ``e``."""
+    _, b1, b2, c0, c1, c2 = (c[..., None] for c in co)
+    wv, we, ev = ((x * y).sum(-1, keepdim=True) for x, y in ((w, v), (w, e), (e, v)))
+    wxv = _cross(w, v)
+    wwv = _cross(w, wxv)
+    return (
+        -b2 * we * wv * wxv
+        - b1 * ev * wxv
+        - b1 * wv * _cross(e, v)
+        + c2 * we * wv * wwv
+        + c1 * ev * wwv
+        + c1 * wv * (_cross(e, wxv) + _cross(w, _cross(e, v)))
+        + c1 * we * _cross(v, wxv)
+        + c0 * _cross(v, _cross(e, v))
+    )
+
+
+def _crm(nu: Tensor) -> Tensor:
+    """The motion cross product ``ν ×`` of twists ``ν = (ω, V)`` ``(..., 6)`` as ``(..., 6, 6)`` matrices
+    ``[[ω×, 0], [V×, ω×]]``."""
+    w, v = skew(nu[..., :3]), skew(nu[..., 3:])
+    return torch.cat((torch.cat((w, torch.zeros_like(w)), -1), torch.cat((v, w), -1)), -2)
+
+
+def _crfbar(f: Tensor) -> Tensor:
+    """``ζ ↦ ζ ×* f`` (the force cross product ``[[ζ_ω×, ζ_v×], [0, ζ_ω×]] f``) for wrenches ``f = (n, F)``
+    ``(..., 6)`` as ``(..., 6, 6)`` matrices ``[[−n×, −F×], [−F×, 0]]``."""
+    n, x = skew(f[..., :3]), skew(f[..., 3:])
+    return -torch.cat((torch.cat((n, x), -1), torch.cat((x, torch.zeros_like(x)), -1)), -2)
+
+
+def _spatial(skw: Tensor, first: Tensor, zeroth: Tensor, rotary: Tensor) -> Tensor:
+    """Spatial inertias ``[[A, [s]×], [−[s]×, m 1]]`` ``(..., 6, 6)`` about the world origin from
+    ``A = rotary + Σ w (|y|² 1 − y yᵀ)`` (``skw`` its second part), ``s = Σ w y`` and ``m = Σ w``."""
+    eye = torch.eye(3, dtype=first.dtype, device=first.device)
+    sx = skew(first)
+    top = torch.cat((rotary + skw, sx), -1)
+    return torch.cat((top, torch.cat((-sx, zeroth[..., None, None] * eye), -1)), -2)
+
+
+def newton_generators(
+    chain: Chain, pose: Pose, el: dict[str, Tensor], rate: Tensor, accel: Tensor, h: Tensor, damped: bool
+) -> tuple[Tensor, ...]:
+    """The exact Jacobian ``2 ∂R/∂θ_{n+1}`` of the inertial part ``M θ̈ + c(θ, θ̇) + C_f θ̇`` of the midpoint
+    residual (docs/physics.md §8.7) of a spatial chain at the midpoint ``pose`` with rates ``θ̇_m = rate`` and
+    ``θ̈ = accel`` ``(B, N, 3)``, step ``h (B,)``: ``(D, G, V, P, Q)`` with diagonal blocks ``D (B, N, 3, 3)``,
+    the strictly upper blocks ``(j < i) G_jᵀ V_i`` (``G_j = [Z_j; [q_j]× Z_j]`` and ``V`` ``(B, N, 6, 3)``)
+    and the strictly lower ones ``(j > i) P_jᵀ Q_i`` (``P``, ``Q`` ``(B, N, 12, 3)``).
+
+    In spatial vectors (angular part first, world frame, moments about the origin) link ``k`` moves with the
+    twist ``ν_k``, accelerates with ``a_k`` and exerts the wrench ``w_k = I_k a_k + ν_k ×* I_k ν_k + C_k ν_k``
+    (``I_k``, ``C_k`` its spatial inertia and drag); joint ``j``'s force is ``G_jᵀ W_j``, ``W_j`` the sum over
+    links ``k ≥ j``. A change ``δ`` of ``θ_{n+1, i}`` (``θ_m`` by ``δ/2``, ``θ̇_m`` by ``δ/h``, ``θ̈`` by ``2δ/h²``)
+    turns links ``k ≥ i`` by the twist ``τ_i = ½ G_i δ`` and changes ``ν_k`` by ``τ_i × ν_k + ζ_i δ`` and
+    ``a_k`` by ``τ_i × a_k + (ζ_i δ) × ν_k + η_i δ`` with ``ζ_i``, ``η_i`` (6 × 3) of joint ``i`` alone; so
+    ``δW_j = τ_i ×* W_j + B_j ζ_i δ + I_j η_i δ`` (``I_j``, ``B_j`` suffix sums of ``I_k`` and
+    ``B_k ζ = I_k (ζ × ν_k) + ζ ×* I_k ν_k + ν_k ×* I_k ζ + C_k ζ``), the rotation's part cancelling against
+    that of ``G_j`` for ``j > i``. Hence ``V_i = 2 (½ (G_i ·) ×* W_i + B_i ζ_i + I_i η_i)``,
+    ``P_j = [B_jᵀ G_j; I_j G_j]``, ``Q_i = 2 [ζ_i; η_i]``, and ``D_i = P_iᵀ Q_i`` plus the change of ``Z_i``
+    with ``θ_i`` against the distal moment about ``q_i``."""
+    b, n = pose.theta.shape[0], chain.n_joints
+    assert pose.axes is not None
+    links = el["links"]
+    mo = motion(chain, pose, el, rate, accel)
+    pts = pose.points[:, :-1]  # link bases (B, N + 1, 3)
+    nu = torch.cat((mo.omega, mo.base_v - _cross(mo.omega, pts)), -1)
+    acc = torch.cat((mo.alpha, mo.base_a - _cross(mo.alpha, pts) - _cross(mo.omega, mo.base_v)), -1)
+    eye = torch.eye(3, dtype=pts.dtype, device=pts.device)
+    t = pose.tangents
+    tt = t[..., :, None] * t[..., None, :]
+    yy = mo.y[..., :, None] * mo.y[..., None, :]
+    ysq = (mo.y * mo.y).sum(-1)[..., None, None] * eye - yy
+
+    def per_link(x: Tensor) -> Tensor:
+        return x.new_zeros((b, n + 1, *x.shape[2:])).index_add_(1, links, x)
+
+    def link_inertia(w: Tensor, rotary: Tensor) -> Tensor:
+        return _spatial(per_link(w[:, None, None] * ysq), per_link(w[:, None] * mo.y), per_link(w[None].expand(b, -1)), rotary)
+
+    inertia = link_inertia(el["mass"], el["transverse"][:, None, None] * (eye - tt) + el["axial"][:, None, None] * tt)
+    inu = matvec(inertia, nu)
+    wrench = matvec(inertia, acc) - matvec(_crm(nu).transpose(-1, -2), inu)
+    bk = -mm(inertia, _crm(nu)) + _crfbar(inu) - mm(_crm(nu).transpose(-1, -2), inertia)
+    if damped:
+        drag = link_inertia(el["drag"], el["spin_drag"][:, None, None] * (eye - tt))
+        wrench = wrench + matvec(drag, nu)
+        bk = bk + drag
+
+    def suffix(x: Tensor) -> Tensor:
+        return x.flip(1).cumsum(1).flip(1)[:, 1:]
+
+    ic, bc, wc = suffix(inertia), suffix(bk), suffix(wrench)
+    q = pose.points[:, 1:-1]
+    z = pose.axes
+    qm = torch.cat((eye.expand(b, n, 3, 3), skew(q)), -2)  # v ↦ [v; q × v], (B, N, 6, 3)
+    g = mm(qm, z)
+    frames = pose.frames[:, 1:]
+    w_, v_, a_ = pose.theta, rate, accel
+    raw = right_jacobian_coefficients(w_)
+    co = tuple(c[..., None] for c in raw)  # broadcast over the basis
+    basis = eye.expand(b, n, 3, 3)  # [..., k, :] = e_k
+
+    def columns(fn: Any) -> Tensor:
+        """The matrix ``(B, N, 3, 3)`` whose column ``k`` is ``fn(e_k)`` (``(B, N, 3(k), 3)`` → transposed)."""
+        return fn(basis).transpose(-1, -2)
+
+    def dj(a: Tensor, x: Tensor) -> Tensor:
+        return right_jacobian_derivative(w_[..., None, :], a, x, co)
+
+    vb = v_[..., None, :].expand(b, n, 3, 3)
+    psi = mm(frames, columns(lambda e: dj(e, vb)))  # R_i DJ_r[·] θ̇_i
+    conf_a = mm(frames, columns(lambda e: dj(e, a_[..., None, :].expand(b, n, 3, 3))
+                                + _rate_term_derivative(w_[..., None, :], vb, e, co)))  # fmt: skip
+    rate_a = mm(frames, columns(lambda e: dj(e, vb) + dj(vb, e)))
+    prev, own, prev_a = _crm(nu[:, :-1]), _crm(nu[:, 1:]), _crm(acc[:, :-1])
+    qpsi = mm(qm, psi)
+    zeta_c = mm(prev, g) + qpsi
+    eta_c = mm(prev_a, g) + mm(prev, zeta_c) + mm(own, qpsi) + mm(qm, conf_a)
+    eta_r = mm(prev + own, g) + mm(qm, rate_a)
+    hh = h[:, None, None, None]
+    zeta = 0.5 * zeta_c + g / hh
+    eta = 0.5 * eta_c + eta_r / hh + 2.0 * g / (hh * hh)
+    v = mm(_crfbar(wc), g) + 2.0 * (mm(bc, zeta) + mm(ic, eta))
+    p = torch.cat((mm(bc.transpose(-1, -2), g), mm(ic, g)), -2)
+    qq = 2.0 * torch.cat((zeta, eta), -2)
+    # the change of Z_i = R_i J_r(θ_i) with θ_i (weight ½, twice): E[c, k] = (DJ_r[e_k] e_c)·R_iᵀ Φ_i
+    phi = wc[..., :3] - _cross(q, wc[..., 3:])
+    body = matvec(frames.transpose(-1, -2), phi)
+    co2 = tuple(c[..., None, None] for c in raw)
+    dz = right_jacobian_derivative(w_[..., None, None, :], basis[..., :, None, :], basis[..., None, :, :], co2)
+    # dz (B, N, k, c, 3): DJ_r[e_k] e_c
+    e = (dz * body[:, :, None, None, :]).sum(-1).transpose(-1, -2)
+    diag = mm(p.transpose(-1, -2), qq) + e
+    return diag, g, v, p, qq
