@@ -40,11 +40,21 @@ from torch import Tensor
 
 from morphnet.dynamics import fused, fused_spatial
 from morphnet.dynamics.actuation import Profile
-from morphnet.dynamics.inertia import Lumped, generators, inertial_force, kinetic_energy, lumped, motion
+from morphnet.dynamics.inertia import (
+    Lumped,
+    generators,
+    inertial_force,
+    kinetic_energy,
+    lumped,
+    motion,
+    newton_generators,
+)
 from morphnet.physics.hessian import (
     ChainHessian,
     DenseHessian,
     SemiseparableHessian,
+    UnsymmetricSemiseparable,
+    one_thread,
     scalar_semiseparable_solve,
 )
 from morphnet.physics.scene import Scene
@@ -329,15 +339,34 @@ class _Stepper:
             raise ValueError("actuation profile is not finite")
         return u
 
-    def newton_matrix(self, pose: Any, hess: Any, ca: Tensor, cv: Tensor) -> Any:
-        """``ca M + cv C + H`` (``ca``, ``cv`` per sample ``(b,)``) as one structured operator."""
+    def newton_matrix(self, pose: Any, hess: Any, rate: Tensor, accel: Tensor, h: Tensor) -> Any:
+        """``2 ∂R/∂θ_{n+1}`` at the midpoint ``pose`` with rates ``rate`` and accelerations ``accel``
+        ``(b, N, d)``, steps ``h (b,)``, as one structured operator: for spatial chains the exact Jacobian
+        (:func:`~morphnet.dynamics.inertia.newton_generators` and the loads' Hessian,
+        :class:`~morphnet.physics.hessian.UnsymmetricSemiseparable`; dense where the loads' Hessian is), for
+        planar ones ``4M/h² + (2/h)C + H``."""
         el = self.el
+        ca, cv = 4.0 / (h * h), 2.0 / h
+        b = h.shape[0]
+        kv = (cv[:, None] * self.kv).reshape(rate.shape)
+        if not self.chain.planar:
+            diag, g, v, p, q = newton_generators(self.chain, pose, el, rate, accel, h, self.drag)
+            diag = diag + torch.diag_embed(kv)
+            if isinstance(hess, SemiseparableHessian):
+                hg, hf = hess.left, hess.right
+                r = hg.shape[-2]
+                if torch.equal(hg, g[..., :r, :]):
+                    upper = (g, torch.cat((v[..., :r, :] + hf, v[..., r:, :]), -2))
+                else:
+                    upper = (torch.cat((g, hg), -2), torch.cat((v, hf), -2))
+                lower = (torch.cat((hf, p), -2), torch.cat((hg, q), -2))
+                return UnsymmetricSemiseparable(hess.diag + diag, upper, lower)
+            return UnsymmetricSemiseparable(diag, (g, v), (p, q)).dense() + hess.dense()
         weight = ca[:, None] * el["mass"] + (cv[:, None] * el["drag"] if self.drag else 0.0)
         spin = ca[:, None] * el["transverse"] + (cv[:, None] * el["spin_drag"] if self.drag else 0.0)
         axial = ca[:, None] * el["axial"]
         mdiag, g, f = generators(self.chain, pose, el, weight, spin, axial)
-        b, n, d, _ = mdiag.shape
-        kv = (cv[:, None] * self.kv).reshape(b, n, d)
+        n, d = mdiag.shape[1], mdiag.shape[2]
         mdiag = mdiag + torch.diag_embed(kv)
         if isinstance(hess, ChainHessian):
             hd = (hess.diagonal + hess.s)[..., None, None].expand(b, n, 1, 1)
@@ -347,17 +376,35 @@ class _Stepper:
         return DenseHessian(hess.dense() + SemiseparableHessian(mdiag, g, f).dense())
 
     def step(
-        self, theta: Tensor, rate: Tensor, accel: Tensor, t: Tensor, h: Tensor, index: Tensor
-    ) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
-        """One midpoint step of samples ``index``: ``(θ_{n+1}, θ̇_{n+1}, θ̈, converged, iterations)`` with
-        ``θ̈ = (θ̇_{n+1} − θ̇_n)/h`` the step's mean acceleration."""
+        self,
+        theta: Tensor,
+        rate: Tensor,
+        accel: Tensor,
+        t: Tensor,
+        h: Tensor,
+        index: Tensor,
+        prev: Tensor | None = None,
+        mode: Tensor | None = None,
+    ) -> tuple[Tensor, ...]:
+        """One midpoint step of samples ``index``: ``(θ_{n+1}, θ̇_{n+1}, θ̈, converged, iterations, mode)``
+        with ``θ̈ = (θ̇_{n+1} − θ̇_n)/h`` the step's mean acceleration. The predictor is
+        ``θ_n + hθ̇_n + ½h² accel``, or, given the acceleration of the step before ``prev`` and a per-sample
+        ``mode``, the O(h⁴) Taylor series ``θ_n + hθ̇_n + h²(½a + 5/12 (a − prev))`` (mode 0) or the quadratic
+        extrapolation of the positions ``θ_n + hθ̇_n + ½h² prev`` (mode 1; docs/physics.md §8.3); the
+        returned ``mode`` is the one whose prediction was the closer to the converged step."""
         scene, opts = self.scene, self.opts
         b = theta.shape[0]
         flat = (b, -1)
         hb = h[:, None, None]
         u = scene.internal_actuation(self.actuation(t + 0.5 * h, index))
-        x = theta + hb * rate + 0.5 * hb * hb * accel
-        ca, cv = 4.0 / (h * h), 2.0 / h
+        base = theta + hb * rate
+        if prev is None or mode is None:
+            x = base + 0.5 * hb * hb * accel
+            taylor = extrap = x
+        else:
+            taylor = base + hb * hb * (0.5 * accel + (5.0 / 12.0) * (accel - prev))
+            extrap = base + 0.5 * hb * hb * prev
+            x = torch.where((mode == 0)[:, None, None], taylor, extrap)
         converged = torch.zeros(b, dtype=torch.bool, device=theta.device)
         stopped = converged.clone()  # converged or failed: each sample iterates on its own
         iterations = torch.zeros(b, dtype=torch.int64, device=theta.device)
@@ -374,8 +421,12 @@ class _Stepper:
             residual = inertial_force(self.chain, pose, self.el, vel, acc, self.drag) + grad
             residual = residual + self.kv * vel.reshape(flat)
             if refresh:
-                op = self.newton_matrix(pose, hess, ca, cv)
-            if isinstance(op, SemiseparableHessian) and op.diag.shape[-1] == 1:
+                op = self.newton_matrix(pose, hess, vel, acc, h)
+            if isinstance(op, UnsymmetricSemiseparable):
+                delta, pd = op.solve(-2.0 * residual)
+            elif isinstance(op, Tensor):
+                delta, pd = _dense_solve(op, -2.0 * residual)
+            elif isinstance(op, SemiseparableHessian) and op.diag.shape[-1] == 1:
                 delta, pd = scalar_semiseparable_solve(
                     op.diag[..., 0, 0], op.left[..., 0], op.right[..., 0], -2.0 * residual
                 )
@@ -396,7 +447,9 @@ class _Stepper:
             if bool(stopped.all()):
                 break
         vel = (x - theta) / hb
-        return x, 2.0 * vel - rate, 2.0 * (vel - rate) / hb, converged, iterations
+        closer = (taylor - x).abs().amax((-1, -2)) <= (extrap - x).abs().amax((-1, -2))
+        new_mode = torch.where(closer, 0, 1)
+        return x, 2.0 * vel - rate, 2.0 * (vel - rate) / hb, converged, iterations, new_mode
 
     def energies(
         self, theta: Tensor, rate: Tensor, t: Tensor, index: Tensor
@@ -409,6 +462,15 @@ class _Stepper:
         elastic = 0.5 * (self.stiffness * x * x).sum(-1)
         mo = motion(self.chain, pose, self.el, rate, torch.zeros_like(rate))
         return kinetic_energy(pose, self.el, mo), elastic, total - elastic
+
+
+def _dense_solve(a: Tensor, rhs: Tensor) -> tuple[Tensor, Tensor]:
+    """``a⁻¹ rhs`` ``(b, n)`` of dense unsymmetric matrices ``a (b, n, n)`` (LU) and whether the symmetric
+    part of each is positive definite ``(b,)``."""
+    with one_thread():
+        _, info = torch.linalg.cholesky_ex(0.5 * (a + a.transpose(-1, -2)))
+        lu, piv, _ = torch.linalg.lu_factor_ex(a)
+        return torch.linalg.lu_solve(lu, piv, rhs[..., None])[..., 0], info == 0
 
 
 def _stacked(
@@ -486,6 +548,8 @@ def simulate(
     theta = th0.expand(b, n, d).clone()
     rate = (v0 if v0 is not None else torch.zeros_like(theta)).expand(b, n, d).clone()
     accel = torch.zeros_like(theta)
+    prev = torch.zeros_like(theta)  # the acceleration of the step before (the predictor's)
+    mode = torch.zeros(b, dtype=torch.int64, device=theta.device)  # each sample's next predictor
     status = torch.zeros(b, dtype=torch.int64)
     iters = torch.zeros(b, dtype=torch.int64)
     keep: list[tuple[Tensor, ...]] = []
@@ -531,17 +595,21 @@ def simulate(
         if alive.numel():
             i = alive
             h = torch.full((i.numel(),), h_full, dtype=opts.dtype, device=opts.device)
-            x, v, a, ok, it = stepper.step(theta[i], rate[i], accel[i], t[i], h, index[i])
+            x, v, a, ok, it, mode[i] = stepper.step(
+                theta[i], rate[i], accel[i], t[i], h, index[i], prev[i], mode[i]
+            )
+            halved = torch.zeros_like(ok)
             bad = (~ok).nonzero()[:, 0]
             if bad.numel():
                 j = i[bad]
                 hh = h[bad] * 0.5
-                x1, v1, a1, ok1, it1 = stepper.step(theta[j], rate[j], accel[j], t[j], hh, index[j])
-                x2, v2, a2, ok2, it2 = stepper.step(x1, v1, a1, t[j] + hh, hh, index[j])
+                x1, v1, a1, ok1, it1, _ = stepper.step(theta[j], rate[j], accel[j], t[j], hh, index[j])
+                x2, v2, a2, ok2, it2, _ = stepper.step(x1, v1, a1, t[j] + hh, hh, index[j])
                 good = ok1 & ok2
                 x[bad], v[bad], a[bad] = x2, v2, a2
                 it[bad] += it1 + it2
                 ok[bad] = good
+                halved[bad] = True
                 st = status[j]
                 status[j] = torch.where(
                     good,
@@ -549,6 +617,7 @@ def simulate(
                     torch.tensor(int(MotionStatus.FAILED)),
                 )
             upd = i[ok]
+            prev[upd] = torch.where(halved[ok][:, None, None], a[ok], accel[upd])
             theta[upd], rate[upd], accel[upd] = x[ok], v[ok], a[ok]
             t[upd] = k * h_full
             iters[i] += it
@@ -606,7 +675,7 @@ def _torch_attempt(stepper: _Stepper) -> Attempt:
         th, v, a, t, h, index = (torch.from_numpy(x).to(opts.device) for x in args)
         b = th.shape[0]
         th, v, a = (x.to(opts.dtype).reshape(b, n, d) for x in (th, v, a))
-        x, vo, ao, ok, it = stepper.step(th, v, a, t.to(opts.dtype), h.to(opts.dtype), index)
+        x, vo, ao, ok, it, _ = stepper.step(th, v, a, t.to(opts.dtype), h.to(opts.dtype), index)
         return (*(y.reshape(b, -1).double().cpu().numpy() for y in (x, vo, ao)), ok.cpu().numpy(),
                 it.cpu().numpy())  # fmt: skip
 

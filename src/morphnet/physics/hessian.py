@@ -37,6 +37,7 @@ __all__ = [
     "DenseHessian",
     "HessianOperator",
     "SemiseparableHessian",
+    "UnsymmetricSemiseparable",
     "aligned",
     "eigh",
     "eigvalsh",
@@ -486,6 +487,99 @@ def _semiseparable_sweep(lib: Any, diag: Any, left: Any, right: Any, rhs: Any) -
         x[i] = x_i[..., 0]
         pi = pi + left[i] @ x_i
     return x, pd
+
+
+class UnsymmetricSemiseparable:
+    """``A = blockdiag(D) + Σ_{j<i} U_jᵀ V_i + Σ_{j>i} P_jᵀ Q_i`` (blocks ``(j, i)``) of a chain: the
+    unsymmetric analogue of :class:`SemiseparableHessian` (the dynamics' exact Newton matrix).
+
+    Args:
+        diag: diagonal blocks ``(B, N, d, d)``.
+        upper: generators ``(U, V)`` ``(B, N, r_u, d)`` of the strictly upper blocks.
+        lower: generators ``(P, Q)`` ``(B, N, r_l, d)`` of the strictly lower blocks.
+    """
+
+    def __init__(self, diag: Tensor, upper: tuple[Tensor, Tensor], lower: tuple[Tensor, Tensor]) -> None:
+        self.diag = diag
+        self.upper = upper
+        self.lower = lower
+
+    def solve(self, rhs: Tensor) -> tuple[Tensor, Tensor]:
+        """``A⁻¹ rhs`` ``(B, N·d)`` by the O(N) elimination of :func:`_unsymmetric_sweep` and whether every
+        pivot's symmetric part is positive definite ``(B,)`` (so is that of ``A`` where it is symmetric)."""
+        b, n, d, _ = self.diag.shape
+        arrays = [
+            x.transpose(0, 1).contiguous() for x in (self.diag, *self.upper, *self.lower, rhs.reshape(b, n, d))
+        ]
+        if rhs.device.type != "cpu":
+            x, pd = _unsymmetric_sweep(torch, *arrays)
+            return x.transpose(0, 1).reshape(b, n * d), pd
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            x_np, pd_np = _unsymmetric_sweep(np, *(a.numpy() for a in arrays))
+        return torch.from_numpy(x_np).transpose(0, 1).reshape(b, n * d), torch.from_numpy(pd_np)
+
+    def dense(self) -> Tensor:
+        b, n, d, _ = self.diag.shape
+        (u, v), (p, q) = self.upper, self.lower
+        up = (u.transpose(-1, -2)[:, :, None, :, :, None] * v[:, None, :, None]).sum(-2)  # (B, N, N, d, d)
+        lo = (p.transpose(-1, -2)[:, :, None, :, :, None] * q[:, None, :, None]).sum(-2)
+        ones = torch.ones(n, n, dtype=torch.bool, device=self.diag.device)
+        full = torch.where(torch.triu(ones, 1)[None, :, :, None, None], up, lo)
+        idx = torch.arange(n, device=self.diag.device)
+        full[:, idx, idx] = self.diag
+        return full.permute(0, 1, 3, 2, 4).reshape(b, n * d, n * d)
+
+
+def _unsymmetric_sweep(
+    lib: Any, diag: Any, u: Any, v: Any, p: Any, q: Any, rhs: Any
+) -> tuple[Any, Any]:
+    """Solve ``A x = rhs`` for :class:`UnsymmetricSemiseparable` on joint-major arrays (``diag (N, B, d, d)``,
+    generators ``(N, B, r, d)``, ``rhs (N, B, d)``): from the base, with ``f_j = Σ_{i<j} Q_i x_i = φ_j +
+    Γ_j g_{j−1}`` and ``g_j = Σ_{i>j} V_i x_i``, row ``j`` gives ``x_j = α_j + β_j g_j`` with the pivot
+    ``Π_j = D_j + P_jᵀ Γ_j V_j``, ``α_j = Π_j⁻¹ (b_j − P_jᵀ φ_j)``, ``β_j = −Π_j⁻¹ (P_jᵀ Γ_j + U_jᵀ)``, then
+    ``φ += γ_j α_j``, ``Γ += γ_j β_j`` (``γ_j = Γ_j V_j + Q_j``); from the tip ``x_j = α_j + β_j g_j``,
+    ``g_{j−1} = g_j + V_j x_j``. Returns ``x (N, B, d)`` and whether the symmetric part of every pivot is
+    positive definite ``(B,)``."""
+    n, b, ru, _ = u.shape
+    rl = p.shape[2]
+    phi, gam = _zeros(rhs, (b, rl, 1)), _zeros(rhs, (b, rl, ru))
+    alphas, betas = [], []
+    pd = rhs[0, :, 0] == rhs[0, :, 0]  # all True, NaN aside
+    for j in range(n):
+        p_t = p[j].swapaxes(-1, -2)  # (B, d, r_l)
+        ptg = p_t @ gam
+        piv = diag[j] + ptg @ v[j]
+        _, ok = _small_spd_inverse(lib, 0.5 * (piv + piv.swapaxes(-1, -2)))
+        pd = pd & ok
+        inv = _small_inverse(piv)
+        alpha = inv @ (rhs[j][..., None] - p_t @ phi)
+        beta = -(inv @ (ptg + u[j].swapaxes(-1, -2)))
+        gamma = gam @ v[j] + q[j]
+        phi = phi + gamma @ alpha
+        gam = gam + gamma @ beta
+        alphas.append(alpha)
+        betas.append(beta)
+    x = _zeros(rhs, tuple(rhs.shape))
+    g = _zeros(rhs, (b, ru, 1))
+    for j in range(n - 1, -1, -1):
+        x_j = alphas[j] + betas[j] @ g
+        x[j] = x_j[..., 0]
+        g = g + v[j] @ x_j
+    return x, pd
+
+
+def _small_inverse(a: Any) -> Any:
+    """Inverses ``(B, d, d)`` of ``a (B, d, d)``, d ∈ {1, 3}, by the adjugate written out elementwise."""
+    inv = _zeros(a, tuple(a.shape))
+    if a.shape[-1] == 1:
+        inv[:, 0, 0] = 1.0 / a[:, 0, 0]
+        return inv
+    for r in range(3):
+        for c in range(3):
+            r1, r2, c1, c2 = (c + 1) % 3, (c + 2) % 3, (r + 1) % 3, (r + 2) % 3
+            inv[:, r, c] = a[:, r1, c1] * a[:, r2, c2] - a[:, r1, c2] * a[:, r2, c1]
+    det = a[:, 0, 0] * inv[:, 0, 0] + a[:, 0, 1] * inv[:, 1, 0] + a[:, 0, 2] * inv[:, 2, 0]
+    return inv / det[:, None, None]
 
 
 def scalar_semiseparable_solve(
