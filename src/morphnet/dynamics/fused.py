@@ -64,6 +64,7 @@ __all__ = [
     "constants",
     "drive",
     "inertia_fused",
+    "jit_linear",
     "run_fused",
     "selected",
     "structured_solve_fused",
@@ -81,7 +82,7 @@ _FAILED = 2
 _HALVED = 1
 
 
-def _jit_linear(fn: Any) -> Any:
+def jit_linear(fn: Any) -> Any:
     """:func:`~morphnet.physics.fused._jit` allowing reassociation and fused multiply-adds (the Newton
     matrix and its solves: they set the iteration's path, not its converged state; NaN and infinity keep
     their IEEE meaning)."""
@@ -177,7 +178,7 @@ def _residual(th, v, x, ui, h, geo, dense, inert, kv, damped, order, ws, dw):
     return energy
 
 
-@_jit_linear
+@jit_linear
 def _matrix(h, geo, dense, inert, kv, damped, ws, dw, jm):
     """The Newton matrix in the angles ``φ`` ``jm (N, N)`` at the state of the last :func:`_residual`
     (which evaluated the loads to order 2)."""
@@ -270,7 +271,7 @@ def _lu(a):
     return True
 
 
-@_jit_linear
+@jit_linear
 def _lu_solve(a, b):
     """``b ← (LU)⁻¹ b`` for the factors of :func:`_lu`."""
     n = a.shape[0]
@@ -286,7 +287,7 @@ def _lu_solve(a, b):
         b[r] = acc / a[r, r]
 
 
-@_jit_linear
+@jit_linear
 def _factor(h, geo, inert, kv, damped, ws, dw, fac):
     """The Newton matrix of a chain-form scene in joint coordinates, ``diag(K + (2/h)τK) + Lᵀ X L`` with ``X``
     (the angles' matrix, less the elastic part) a diagonal plus an upper part ``a_l·b_m`` (rank 2) and a lower
@@ -418,7 +419,7 @@ def _factor(h, geo, inert, kv, damped, ws, dw, fac):
     return True
 
 
-@_jit_linear
+@jit_linear
 def _structured_solve(fac, b, damped):
     """``b ← A⁻¹ b`` for the factors of :func:`_factor`: ``α_i = (b_i − p_i·f_i)/π_i``, ``f += g_i α_i``;
     then from the tip ``x_i = α_i + β_i·G_i``, ``G_{i−1} = G_i + v_i x_i``."""

@@ -31,6 +31,7 @@ needs float64. Everything else (tendons between disks) runs the torch path.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
@@ -38,14 +39,11 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from morphnet.dynamics.fused import attempts, drive
-from morphnet.dynamics.inertia import Lumped
+from morphnet.dynamics.fused import attempts, drive, jit_linear
+from morphnet.dynamics.inertia import C2_SERIES, Lumped
 from morphnet.physics import fused_spatial as statics
 from morphnet.physics.fused import available
-from morphnet.physics.fused_spatial import dense_hessian as _dense_hessian
 from morphnet.physics.fused_spatial import evaluate_loads as _evaluate
-from morphnet.physics.fused_spatial import factor_structured as _factor
-from morphnet.physics.fused_spatial import solve_factored as _solve_factored
 from morphnet.physics.fused_spatial import workspace as _workspace
 from morphnet.physics.so3 import SERIES_BELOW
 from morphnet.util.jit import jit as _jit
@@ -58,6 +56,7 @@ __all__ = ["attempt_fused", "run_fused", "selected", "supports", "system_fused"]
 _FAILED = 2
 _HALVED = 1
 _SMALL = SERIES_BELOW * SERIES_BELOW
+_C2 = np.array(C2_SERIES)
 
 
 def supports(scene: Scene) -> str | None:
@@ -79,21 +78,35 @@ def _elements(el: Lumped) -> tuple[np.ndarray, ...]:
 # --------------------------------------------------------------------------------------------- kernels
 @_jit
 def _scratch(nj, n_e, n_p, n_v, n_d):
-    """Scratch arrays of one sample: the loads' workspace, the Newton matrix's (rank-6 generators), the
-    inertia's (per link ``(N + 1, 3)``: ω, α, base velocity and acceleration, moment and force; element
-    positions ``(n_e, 3)``; per link ``S0, S1, A``; 3 × 3 scratch) and the state vectors ``(6, 3N)``."""
+    """Scratch arrays of one sample: the loads' workspace, the inertia's (per link ``(N + 1, 3)``: ω, α, base
+    velocity and acceleration, moment and force; element positions ``(n_e, 3)``), the state vectors
+    ``(6, 3N)`` and the Newton matrix's (:func:`_matrix`, :func:`_factor`)."""
     ws = _workspace(nj, n_p, n_v, n_d)
-    nws = _workspace(nj, 0, 0, 1)
-    iw = (
-        np.empty((6, nj + 1, 3)),
-        np.empty((n_e, 3)),
-        np.empty(nj + 1),
-        np.empty((nj + 1, 3)),
-        np.empty((nj + 1, 3, 3)),
-        np.empty((7, 3, 3)),
-    )
+    iw = (np.empty((6, nj + 1, 3)), np.empty((n_e, 3)))
     sv = np.empty((6, 3 * nj))
-    return ws, nws, iw, sv
+    rl = (6 if n_d > 0 else 3) + 12
+    jw = (
+        np.empty((nj, 3, 3)),  # 0: diagonal blocks
+        np.empty((nj, 6, 3)),  # 1: upper row generators G_j
+        np.empty((nj, 6, 3)),  # 2: upper column generators V_i
+        np.empty((nj, rl, 3)),  # 3: lower row generators P_j
+        np.empty((nj, rl, 3)),  # 4: lower column generators Q_i
+        np.empty((nj + 1, 6)),  # 5: link twists
+        np.empty((nj + 1, 6)),  # 6: link spatial accelerations
+        np.empty((3, 6, 6)),  # 7: suffix sums I, B; 6 × 6 scratch
+        np.empty((nj + 1, 3, 6, 6)),  # 8: per link I_k, B_k, drag C_k
+        np.empty((2, 6)),  # 9: distal wrench, scratch
+        np.empty((6, 6, 3)),  # 10: G, [1; q×], ζ, η, scratch
+        np.empty((4, 3, 3)),  # 11: 3 × 3 scratch
+        np.empty((4, 6)),  # 12: vector scratch
+        np.empty((nj, 3, 3)),  # 13: pivot inverses
+        np.empty((nj, 3, 6)),  # 14: β_j
+        np.empty((nj, rl, 3)),  # 15: γ_j
+        np.empty((rl, 6)),  # 16: Γ
+        np.empty((3, 6)),  # 17: P_jᵀ Γ
+        np.empty((3, rl)),  # 18: solve vectors φ, g, scratch
+    )
+    return ws, iw, sv, jw
 
 
 @_jit
@@ -252,107 +265,411 @@ def _residual(th, v, x, ui, h, order, geo, el, kv, damped, ws, iw, sv):
 
 
 @_jit
-def _matrix(ca, cv, el, damped, kv, geo, ws, iw, nws):
-    """The Newton matrix ``ca M + cv (C_f + τK) + H`` as diagonal blocks and rank-6 generators in
-    ``nws[12..14]`` (:meth:`~morphnet.dynamics.simulate._Stepper.newton_matrix`: the generators of
-    :func:`morphnet.dynamics.inertia.generators` stacked onto the loads' Hessian of the last order-2
-    evaluation, the row generators shared), at the element positions of the last :func:`_inertial`."""
-    ll = geo[0]
-    links, wts, rk = el[0], el[2], el[3]
-    rot, pts, ax, hd, hg, hf = ws[0], ws[1], ws[2], ws[12], ws[13], ws[14]
-    nd, ng, nf = nws[12], nws[13], nws[14]
-    ye, s0, s1, am, tmp = iw[1], iw[2], iw[3], iw[4], iw[5]
-    nj = ll.shape[0] - 1
-    coupled = hg.shape[1] == 6  # the loads' generators already [Z; [q]× Z] (dipoles)
-    for k in range(nj + 1):  # per link: Σ w_e, Σ w_e y_e, Σ w_e (|y|² I − y yᵀ) + I_k
-        tx, ty, tz = rot[k, 0, 2], rot[k, 1, 2], rot[k, 2, 2]
-        spin = ca * rk[0, k] + (cv * rk[2, k] if damped else 0.0)
-        axl = ca * rk[1, k]
-        s0[k] = 0.0
-        tv = (tx, ty, tz)
-        for a in range(3):
-            s1[k, a] = 0.0
-            for b in range(3):
-                tab = tv[a] * tv[b]
-                am[k, a, b] = spin * ((1.0 if a == b else 0.0) - tab) + axl * tab
-    for e in range(links.shape[0]):
-        lk = links[e]
-        we = ca * wts[0, e] + (cv * wts[1, e] if damped else 0.0)
-        y0, y1, y2 = ye[e, 0], ye[e, 1], ye[e, 2]
-        yy = y0 * y0 + y1 * y1 + y2 * y2
-        s0[lk] += we
-        yv = (y0, y1, y2)
-        for a in range(3):
-            s1[lk, a] += we * yv[a]
-            for b in range(3):
-                am[lk, a, b] += we * ((yy if a == b else 0.0) - yv[a] * yv[b])
-    qx, sx, top, bot, wm = tmp[0], tmp[1], tmp[2], tmp[3], tmp[4]
-    big_s0 = 0.0
-    ba, b1 = tmp[5], tmp[6, 0]
-    ba[:] = 0.0
-    b1[:] = 0.0
-    for j in range(nj, 0, -1):
-        big_s0 += s0[j]
-        for a in range(3):
-            b1[a] += s1[j, a]
-            for b in range(3):
-                ba[a, b] += am[j, a, b]
-        q0, q1, q2 = pts[j, 0], pts[j, 1], pts[j, 2]
-        qx[0, 0] = qx[1, 1] = qx[2, 2] = 0.0
-        qx[0, 1], qx[0, 2], qx[1, 2] = -q2, q1, -q0
-        qx[1, 0], qx[2, 0], qx[2, 1] = q2, -q1, q0
-        sx[0, 0] = sx[1, 1] = sx[2, 2] = 0.0
-        sx[0, 1], sx[0, 2], sx[1, 2] = -b1[2], b1[1], -b1[0]
-        sx[1, 0], sx[2, 0], sx[2, 1] = b1[2], -b1[1], b1[0]
-        # wm = A + [S1]× [q]× (top) ; S0 [q]× − [S1]× (bottom)
-        for a in range(3):
-            for b in range(3):
-                acc = ba[a, b]
-                for c in range(3):
-                    acc += sx[a, c] * qx[c, b]
-                wm[a, b] = acc
-        z = ax[j - 1]
-        g = ng[j - 1]
-        fo = nf[j - 1]
-        for a in range(3):
-            for b in range(3):
-                tp = 0.0
-                bt = 0.0
-                qz = 0.0
-                for c in range(3):
-                    tp += wm[a, c] * z[c, b]
-                    bt += (big_s0 * qx[a, c] - sx[a, c]) * z[c, b]
-                    qz += qx[a, c] * z[c, b]
-                top[a, b] = tp
-                bot[a, b] = bt
-                g[a, b] = z[a, b]
-                g[3 + a, b] = qz
-                fo[a, b] = tp + hf[j - 1, a, b]
-                fo[3 + a, b] = bt + (hf[j - 1, 3 + a, b] if coupled else 0.0)
-        blk = nd[j - 1]
-        for a in range(3):
-            for b in range(3):
-                acc = 0.0
-                for c in range(3):
-                    acc += z[c, a] * top[c, b] + g[3 + c, a] * bot[c, b]
-                wm[a, b] = acc
-        i0 = 3 * (j - 1)
-        for a in range(3):
-            for b in range(3):
-                blk[a, b] = hd[j - 1, a, b] + 0.5 * (wm[a, b] + wm[b, a])
-            blk[a, a] += cv * kv[i0 + a]
+def _coefficients(t0, t1, t2, rc):
+    """``(b0, b1, b2, c0, c1, c2)`` of :func:`morphnet.dynamics.inertia.right_jacobian_coefficients` from the
+    radial coefficients ``rc`` of the rotation vector ``(t0, t1, t2)``."""
+    b0, b1, b2, c0 = rc[1], rc[4], rc[5], rc[6]
+    tt = t0 * t0 + t1 * t1 + t2 * t2
+    if tt < _SMALL:
+        c1 = ((1 / 4989600 * tt - 1 / 60480) * tt + 1 / 1260) * tt - 1 / 60
+    else:
+        c1 = (b0 - 3 * c0) / tt
+    if tt < 1.0:
+        c2 = 0.0
+        for m in range(_C2.shape[0] - 1, -1, -1):
+            c2 = c2 * tt + _C2[m]
+    else:
+        c2 = (b1 - 5 * c1) / tt
+    return b0, b1, b2, c0, c1, c2
 
 
 @_jit
-def _step(th, v, a, ui, h, geo, el, kv, damped, tol, max_iter, refresh, ws, nws, iw, sv, x, vo, ao):
-    """One midpoint step from ``(θ, θ̇) = (th, v)`` with the last step's mean acceleration ``a``: ``x, vo``
-    the new state, ``ao = (θ̇_{n+1} − θ̇_n)/h``. Returns ``(converged, iterations)``."""
-    n = th.shape[0]
-    k = geo[1]
-    for i in range(n):
-        x[i] = th[i] + h * v[i] + 0.5 * h * h * a[i]
-    ca = 4.0 / (h * h)
+def _dj(w, a, b, co, out):
+    """``out = (DJ_r(w)[a]) b`` (:func:`morphnet.dynamics.inertia.right_jacobian_derivative`)."""
+    b0, b1, c0, c1 = co[0], co[1], co[3], co[4]
+    wa = w[0] * a[0] + w[1] * a[1] + w[2] * a[2]
+    x0, x1, x2 = _cross(w[0], w[1], w[2], b[0], b[1], b[2])
+    y0, y1, y2 = _cross(a[0], a[1], a[2], b[0], b[1], b[2])
+    u0, u1, u2 = _cross(w[0], w[1], w[2], x0, x1, x2)
+    p0, p1, p2 = _cross(a[0], a[1], a[2], x0, x1, x2)
+    q0, q1, q2 = _cross(w[0], w[1], w[2], y0, y1, y2)
+    out[0] = -b1 * wa * x0 - b0 * y0 + c1 * wa * u0 + c0 * (p0 + q0)
+    out[1] = -b1 * wa * x1 - b0 * y1 + c1 * wa * u1 + c0 * (p1 + q1)
+    out[2] = -b1 * wa * x2 - b0 * y2 + c1 * wa * u2 + c0 * (p2 + q2)
+
+
+@_jit
+def _dd(w, v, e, co, out):
+    """``out += ∂_w[(DJ_r(w)[v]) v][e]`` (:func:`morphnet.dynamics.inertia._rate_term_derivative`)."""
+    b1, b2, c0, c1, c2 = co[1], co[2], co[3], co[4], co[5]
+    wv = w[0] * v[0] + w[1] * v[1] + w[2] * v[2]
+    we = w[0] * e[0] + w[1] * e[1] + w[2] * e[2]
+    ev = e[0] * v[0] + e[1] * v[1] + e[2] * v[2]
+    x0, x1, x2 = _cross(w[0], w[1], w[2], v[0], v[1], v[2])  # w × v
+    y0, y1, y2 = _cross(w[0], w[1], w[2], x0, x1, x2)  # w × (w × v)
+    f0, f1, f2 = _cross(e[0], e[1], e[2], v[0], v[1], v[2])  # e × v
+    g0, g1, g2 = _cross(e[0], e[1], e[2], x0, x1, x2)  # e × (w × v)
+    h0, h1, h2 = _cross(w[0], w[1], w[2], f0, f1, f2)  # w × (e × v)
+    k0, k1, k2 = _cross(v[0], v[1], v[2], x0, x1, x2)  # v × (w × v)
+    m0, m1, m2 = _cross(v[0], v[1], v[2], f0, f1, f2)  # v × (e × v)
+    out[0] += (-b2 * we * wv * x0 - b1 * ev * x0 - b1 * wv * f0 + c2 * we * wv * y0 + c1 * ev * y0
+               + c1 * wv * (g0 + h0) + c1 * we * k0 + c0 * m0)  # fmt: skip
+    out[1] += (-b2 * we * wv * x1 - b1 * ev * x1 - b1 * wv * f1 + c2 * we * wv * y1 + c1 * ev * y1
+               + c1 * wv * (g1 + h1) + c1 * we * k1 + c0 * m1)  # fmt: skip
+    out[2] += (-b2 * we * wv * x2 - b1 * ev * x2 - b1 * wv * f2 + c2 * we * wv * y2 + c1 * ev * y2
+               + c1 * wv * (g2 + h2) + c1 * we * k2 + c0 * m2)  # fmt: skip
+
+
+@_jit
+def _crm(nu, out):
+    """``out (6, 6)`` = the motion cross product ``[[ω×, 0], [V×, ω×]]`` of the twist ``nu = (ω, V)``."""
+    out[:] = 0.0
+    for blk in range(2):
+        o = 3 * blk
+        for r in range(blk, 2):
+            x0, x1, x2 = nu[3 * (r - blk)], nu[3 * (r - blk) + 1], nu[3 * (r - blk) + 2]
+            rr = 3 * r
+            out[rr, o + 1], out[rr, o + 2] = -x2, x1
+            out[rr + 1, o], out[rr + 1, o + 2] = x2, -x0
+            out[rr + 2, o], out[rr + 2, o + 1] = -x1, x0
+
+
+@_jit
+def _crfbar(f, out):
+    """``out (6, 6)`` with ``out ζ = ζ ×* f``: ``[[−n×, −F×], [−F×, 0]]`` of the wrench ``f = (n, F)``."""
+    out[:] = 0.0
+    for rb in range(2):
+        for cb in range(2 - rb):
+            src = 3 * (rb + cb)
+            x0, x1, x2 = f[src], f[src + 1], f[src + 2]
+            r, c = 3 * rb, 3 * cb
+            out[r, c + 1], out[r, c + 2] = x2, -x1
+            out[r + 1, c], out[r + 1, c + 2] = -x2, x0
+            out[r + 2, c], out[r + 2, c + 1] = x1, -x0
+
+
+@jit_linear
+def _mul(a, b, out, scale, add):
+    """``out = scale · a b`` (``add``: ``out += …``) for 2-D arrays."""
+    for i in range(a.shape[0]):
+        for j in range(b.shape[1]):
+            acc = 0.0
+            for k in range(a.shape[1]):
+                acc += a[i, k] * b[k, j]
+            out[i, j] = out[i, j] + scale * acc if add else scale * acc
+
+
+@jit_linear
+def _mul_tn(a, b, out, scale, add):
+    """``out = scale · aᵀ b`` (``add``: ``out += …``) for 2-D arrays."""
+    for i in range(a.shape[1]):
+        for j in range(b.shape[1]):
+            acc = 0.0
+            for k in range(a.shape[0]):
+                acc += a[k, i] * b[k, j]
+            out[i, j] = out[i, j] + scale * acc if add else scale * acc
+
+
+@_jit
+def _add_point(out, m, y0, y1, y2):
+    """Add a point of weight ``m`` at ``y`` to the spatial inertia ``out (6, 6)`` about the origin:
+    ``[[m (|y|² 1 − y yᵀ), m [y]×], [−m [y]×, m 1]]``."""
+    yv = (y0, y1, y2)
+    yy = y0 * y0 + y1 * y1 + y2 * y2
+    for a in range(3):
+        for b in range(3):
+            out[a, b] += m * ((yy if a == b else 0.0) - yv[a] * yv[b])
+        out[3 + a, 3 + a] += m
+    s0, s1, s2 = m * y0, m * y1, m * y2
+    out[0, 4] -= s2
+    out[0, 5] += s1
+    out[1, 3] += s2
+    out[1, 5] -= s0
+    out[2, 3] -= s1
+    out[2, 4] += s0
+    out[4, 0] -= s2
+    out[5, 0] += s1
+    out[3, 1] += s2
+    out[5, 1] -= s0
+    out[3, 2] -= s1
+    out[4, 2] += s0
+
+
+@_jit
+def _inertias(el, damped, rot, ye, bks):
+    """Per link the spatial inertia ``bks[k, 0]`` and (``damped``) drag ``bks[k, 2]`` about the origin: the
+    elements at ``ye`` and the links' rotary terms."""
+    links, wts, rk = el[0], el[2], el[3]
+    for k in range(bks.shape[0]):
+        tv = (rot[k, 0, 2], rot[k, 1, 2], rot[k, 2, 2])
+        bks[k, 0] = 0.0
+        bks[k, 2] = 0.0
+        for a in range(3):
+            for b in range(3):
+                tab = tv[a] * tv[b]
+                perp = (1.0 if a == b else 0.0) - tab
+                bks[k, 0, a, b] = rk[0, k] * perp + rk[1, k] * tab
+                if damped:
+                    bks[k, 2, a, b] = rk[2, k] * perp
+    for e in range(links.shape[0]):
+        lk = links[e]
+        _add_point(bks[lk, 0], wts[0, e], ye[e, 0], ye[e, 1], ye[e, 2])
+        if damped:
+            _add_point(bks[lk, 2], wts[1, e], ye[e, 0], ye[e, 1], ye[e, 2])
+
+
+@_jit
+def _matrix(h, el, damped, kv, geo, sv, ws, iw, jw):
+    """The exact Newton matrix ``2 ∂R/∂θ_{n+1}`` (:meth:`~morphnet.dynamics.simulate._Stepper.newton_matrix`,
+    :func:`morphnet.dynamics.inertia.newton_generators`) at the state of the last :func:`_residual` (loads
+    to order 2): diagonal blocks ``jw[0]``, upper generators ``jw[1], jw[2]`` (``G_j``, ``V_i`` + the loads'),
+    lower ones ``jw[3], jw[4]`` (the loads' ``F_j``, ``[B_jᵀ G_j; I_j G_j]``; ``G_i``, ``2 [ζ_i; η_i]``)."""
+    ll = geo[0]
+    rot, pts, ax, rc, hd, hg, hf = ws[0], ws[1], ws[2], ws[3], ws[12], ws[13], ws[14]
+    kin, ye = iw[0], iw[1]
+    w, dw, pv, pa, mom, frc = kin[0], kin[1], kin[2], kin[3], kin[4], kin[5]
+    mid, vel, acc = sv[0], sv[1], sv[2]
+    ud, ug, uv, lp, lq = jw[0], jw[1], jw[2], jw[3], jw[4]
+    nus, accs, m66, bks = jw[5], jw[6], jw[7], jw[8]
+    ic, bc, t66 = m66[0], m66[1], m66[2]
+    wc, phi = jw[9][0], jw[9][1]
+    m63, m33, vec = jw[10], jw[11], jw[12]
+    g, qm, zeta, eta, tmp, qpsi = m63[0], m63[1], m63[2], m63[3], m63[4], m63[5]
+    psi, conf, rate = m33[0], m33[1], m33[2]
+    nj = ll.shape[0] - 1
+    rh = hg.shape[1]
     cv = 2.0 / h
+    _inertias(el, damped, rot, ye, bks)
+    for k in range(nj + 1):  # per link: the twist, the spatial acceleration, the inertia and B_k
+        nu, sa = nus[k], accs[k]
+        p0, p1, p2 = pts[k, 0], pts[k, 1], pts[k, 2]
+        x0, x1, x2 = _cross(w[k, 0], w[k, 1], w[k, 2], p0, p1, p2)
+        y0, y1, y2 = _cross(dw[k, 0], dw[k, 1], dw[k, 2], p0, p1, p2)
+        u0, u1, u2 = _cross(w[k, 0], w[k, 1], w[k, 2], pv[k, 0], pv[k, 1], pv[k, 2])
+        for a in range(3):
+            nu[a] = w[k, a]
+            sa[a] = dw[k, a]
+        nu[3], nu[4], nu[5] = pv[k, 0] - x0, pv[k, 1] - x1, pv[k, 2] - x2
+        sa[3], sa[4], sa[5] = pa[k, 0] - y0 - u0, pa[k, 1] - y1 - u1, pa[k, 2] - y2 - u2
+        inert = bks[k, 0]
+        bk = bks[k, 1]
+        _crm(nu, t66)
+        _mul(inert, t66, bk, -1.0, False)
+        _mul_tn(t66, inert, bk, -1.0, True)
+        for a in range(6):
+            acc_ = 0.0
+            for b in range(6):
+                acc_ += inert[a, b] * nu[b]
+            vec[0, a] = acc_
+        _crfbar(vec[0], t66)
+        for a in range(6):
+            for b in range(6):
+                bk[a, b] += t66[a, b]
+        if damped:
+            for a in range(6):
+                for b in range(6):
+                    bk[a, b] += bks[k, 2, a, b]
+    ic[:] = 0.0
+    bc[:] = 0.0
+    wc[:] = 0.0
+    basis = vec[1]
+    for j in range(nj, 0, -1):
+        i = j - 1
+        i0 = 3 * i
+        for a in range(6):
+            for b in range(6):
+                ic[a, b] += bks[j, 0, a, b]
+                bc[a, b] += bks[j, 1, a, b]
+        for a in range(3):
+            wc[a] += mom[j, a]
+            wc[3 + a] += frc[j, a]
+        z = ax[i]
+        q0, q1, q2 = pts[j, 0], pts[j, 1], pts[j, 2]
+        qm[:] = 0.0
+        qm[0, 0] = qm[1, 1] = qm[2, 2] = 1.0
+        qm[3, 1], qm[3, 2], qm[4, 0], qm[4, 2], qm[5, 0], qm[5, 1] = -q2, q1, q2, -q0, -q1, q0
+        _mul(qm, z, g, 1.0, False)
+        th_, vl, ac = mid[i0 : i0 + 3], vel[i0 : i0 + 3], acc[i0 : i0 + 3]
+        co = _coefficients(th_[0], th_[1], th_[2], rc[i])
+        fr = rot[j]
+        dv = vec[2]
+        dv2 = vec[3]
+        for c in range(3):  # the columns of R DJ_r[e_c] θ̇, R (DJ_r[e_c] θ̈ + ∂(DJ_r[θ̇]θ̇)[e_c]), R ∂_θ̇(…)[e_c]
+            basis[:] = 0.0
+            basis[c] = 1.0
+            _dj(th_, basis, vl, co, dv)
+            for a in range(3):
+                psi[a, c] = fr[a, 0] * dv[0] + fr[a, 1] * dv[1] + fr[a, 2] * dv[2]
+            _dj(th_, vl, basis, co, dv2)
+            for a in range(3):
+                dv2[a] += dv[a]
+            for a in range(3):
+                rate[a, c] = fr[a, 0] * dv2[0] + fr[a, 1] * dv2[1] + fr[a, 2] * dv2[2]
+            _dj(th_, basis, ac, co, dv)
+            _dd(th_, vl, basis, co, dv)
+            for a in range(3):
+                conf[a, c] = fr[a, 0] * dv[0] + fr[a, 1] * dv[1] + fr[a, 2] * dv[2]
+        _crm(nus[i], t66)  # ν_{j−1} ×
+        _mul(qm, psi, qpsi, 1.0, False)
+        _mul(t66, g, zeta, 1.0, False)  # ζᶜ
+        for a in range(6):
+            for b in range(3):
+                zeta[a, b] += qpsi[a, b]
+        _mul(t66, zeta, eta, 1.0, False)  # ηᶜ
+        _mul(t66, g, tmp, 1.0 / h, False)  # ηʳ / h
+        _crm(nus[j], t66)  # ν_j ×
+        _mul(t66, qpsi, eta, 1.0, True)
+        _mul(t66, g, tmp, 1.0 / h, True)
+        _crm(accs[i], t66)  # a_{j−1} ×
+        _mul(t66, g, eta, 1.0, True)
+        _mul(qm, conf, eta, 1.0, True)
+        _mul(qm, rate, tmp, 1.0 / h, True)
+        for a in range(6):
+            for b in range(3):
+                zeta[a, b] = 0.5 * zeta[a, b] + g[a, b] / h
+                eta[a, b] = 0.5 * eta[a, b] + tmp[a, b] + 2.0 * g[a, b] / (h * h)
+        # upper: G_j and V_j (+ the loads' F_j on their rows); lower: [F_j; Bᵀ G_j; I G_j], [G_j; 2ζ; 2η]
+        up, vv, pp, qq = ug[i], uv[i], lp[i], lq[i]
+        for a in range(6):
+            for b in range(3):
+                up[a, b] = g[a, b]
+        _crfbar(wc, t66)
+        _mul(t66, g, vv, 1.0, False)
+        _mul(bc, zeta, vv, 2.0, True)
+        _mul(ic, eta, vv, 2.0, True)
+        for a in range(rh):
+            for b in range(3):
+                vv[a, b] += hf[i, a, b]
+                pp[a, b] = hf[i, a, b]
+                qq[a, b] = hg[i, a, b]
+        _mul_tn(bc, g, pp[rh : rh + 6], 1.0, False)
+        _mul(ic, g, pp[rh + 6 : rh + 12], 1.0, False)
+        for a in range(6):
+            for b in range(3):
+                qq[rh + a, b] = 2.0 * zeta[a, b]
+                qq[rh + 6 + a, b] = 2.0 * eta[a, b]
+        # diagonal: the inertial part Pᵀ Q, the change of Z_j with θ_j against R_jᵀ Φ_j, the loads', τK
+        d = ud[i]
+        _mul_tn(pp[rh:], qq[rh:], d, 1.0, False)
+        h0, h1, h2 = _cross(q0, q1, q2, wc[3], wc[4], wc[5])
+        phi[0], phi[1], phi[2] = wc[0] - h0, wc[1] - h1, wc[2] - h2
+        for a in range(3):
+            dv2[a] = fr[0, a] * phi[0] + fr[1, a] * phi[1] + fr[2, a] * phi[2]
+        for kk in range(3):
+            basis[:] = 0.0
+            basis[kk] = 1.0
+            for c in range(3):
+                for a in range(3):
+                    dv[a] = 1.0 if a == c else 0.0
+                _dj(th_, basis, dv, co, phi[3:6])
+                d[c, kk] += phi[3] * dv2[0] + phi[4] * dv2[1] + phi[5] * dv2[2]
+        for a in range(3):
+            for b in range(3):
+                d[a, b] += hd[i, a, b]
+            d[a, a] += cv * kv[i0 + a]
+
+
+@_jit
+def _positive3(a):
+    """Whether the symmetric part of ``a (3, 3)`` is positive definite (its Cholesky factorisation)."""
+    s10, s20, s21 = 0.5 * (a[1, 0] + a[0, 1]), 0.5 * (a[2, 0] + a[0, 2]), 0.5 * (a[2, 1] + a[1, 2])
+    if not a[0, 0] > 0:
+        return False
+    l00 = math.sqrt(a[0, 0])
+    l10, l20 = s10 / l00, s20 / l00
+    d1 = a[1, 1] - l10 * l10
+    if not d1 > 0:
+        return False
+    l21 = (s21 - l20 * l10) / math.sqrt(d1)
+    return a[2, 2] - l20 * l20 - l21 * l21 > 0
+
+
+@jit_linear
+def _factor(jw):
+    """The elimination of :func:`morphnet.physics.hessian._unsymmetric_sweep` on the generators of
+    :func:`_matrix`, from the base: per joint the pivot's inverse (``jw[13]``), ``β_j`` (``jw[14]``) and
+    ``γ_j`` (``jw[15]``). False at the first pivot whose symmetric part is not positive definite."""
+    ud, ug, uv, lp, lq = jw[0], jw[1], jw[2], jw[3], jw[4]
+    pinv, beta, gamma = jw[13], jw[14], jw[15]
+    gam, ptg = jw[16], jw[17]
+    piv = jw[11][3]
+    nj, rl = ud.shape[0], lp.shape[1]
+    gam[:] = 0.0
+    for j in range(nj):
+        _mul_tn(lp[j], gam, ptg, 1.0, False)
+        for a in range(3):
+            for b in range(3):
+                acc = ud[j, a, b]
+                for r in range(6):
+                    acc += ptg[a, r] * uv[j, r, b]
+                piv[a, b] = acc
+        if not _positive3(piv):
+            return False
+        pi = pinv[j]
+        for r in range(3):
+            for c in range(3):
+                r1, r2, c1, c2 = (c + 1) % 3, (c + 2) % 3, (r + 1) % 3, (r + 2) % 3
+                pi[r, c] = piv[r1, c1] * piv[r2, c2] - piv[r1, c2] * piv[r2, c1]
+        det = piv[0, 0] * pi[0, 0] + piv[0, 1] * pi[1, 0] + piv[0, 2] * pi[2, 0]
+        for r in range(3):
+            for c in range(3):
+                pi[r, c] /= det
+        for a in range(3):
+            for r in range(6):
+                ptg[a, r] += ug[j, r, a]
+        _mul(pi, ptg, beta[j], -1.0, False)
+        for r in range(rl):
+            for b in range(3):
+                acc = lq[j, r, b]
+                for c in range(6):
+                    acc += gam[r, c] * uv[j, c, b]
+                gamma[j, r, b] = acc
+        _mul(gamma[j], beta[j], gam, 1.0, True)
+    return True
+
+
+@jit_linear
+def _solve(rhs, jw, x):
+    """``x = A⁻¹ rhs`` from the factors of the last :func:`_factor`."""
+    uv, lp = jw[2], jw[3]
+    pinv, beta, gamma = jw[13], jw[14], jw[15]
+    phi, g6, t3 = jw[18][0], jw[18][1], jw[18][2]
+    nj, rl = lp.shape[0], lp.shape[1]
+    phi[:] = 0.0
+    for j in range(nj):
+        for a in range(3):
+            acc = rhs[3 * j + a]
+            for r in range(rl):
+                acc -= lp[j, r, a] * phi[r]
+            t3[a] = acc
+        for a in range(3):
+            x[3 * j + a] = pinv[j, a, 0] * t3[0] + pinv[j, a, 1] * t3[1] + pinv[j, a, 2] * t3[2]
+        for r in range(rl):
+            phi[r] += gamma[j, r, 0] * x[3 * j] + gamma[j, r, 1] * x[3 * j + 1] + gamma[j, r, 2] * x[3 * j + 2]
+    g6[:] = 0.0
+    for j in range(nj - 1, -1, -1):
+        for a in range(3):
+            acc = x[3 * j + a]
+            for r in range(6):
+                acc += beta[j, a, r] * g6[r]
+            x[3 * j + a] = acc
+        for r in range(6):
+            g6[r] += uv[j, r, 0] * x[3 * j] + uv[j, r, 1] * x[3 * j + 1] + uv[j, r, 2] * x[3 * j + 2]
+
+
+@_jit
+def _step(
+    th, v, a, ap, mode, ui, h, geo, el, kv, damped, tol, max_iter, refresh, ws, iw, jw, sv, x, vo, ao
+):  # fmt: skip
+    """One midpoint step from ``(θ, θ̇) = (th, v)`` with the last two steps' accelerations ``a, ap``: ``x, vo``
+    the new state, ``ao = (θ̇_{n+1} − θ̇_n)/h``; the predictor of ``mode`` (that of
+    :func:`morphnet.dynamics.fused._step`). Returns ``(converged, iterations, mode)``."""
+    n = th.shape[0]
+    for i in range(n):
+        if mode == 0:
+            x[i] = th[i] + h * v[i] + h * h * (0.5 * a[i] + (5.0 / 12.0) * (a[i] - ap[i]))
+        else:
+            x[i] = th[i] + h * v[i] + 0.5 * h * h * ap[i]
     rhs, z = sv[4], sv[5]
     converged = False
     it = 0
@@ -362,13 +679,13 @@ def _step(th, v, a, ui, h, geo, el, kv, damped, tol, max_iter, refresh, ws, nws,
         _residual(th, v, x, ui, h, 2 if fresh else 1, geo, el, kv, damped, ws, iw, sv)
         it += 1
         if fresh:
-            _matrix(ca, cv, el, damped, kv, geo, ws, iw, nws)
-            if not _factor(0.0, k, nws):
+            _matrix(h, el, damped, kv, geo, sv, ws, iw, jw)
+            if not _factor(jw):
                 break
         res = sv[3]
         for i in range(n):
             rhs[i] = -2.0 * res[i]
-        _solve_factored(rhs, nws, z)
+        _solve(rhs, jw, z)
         big = 0.0
         ok = True
         for i in range(n):
@@ -384,28 +701,35 @@ def _step(th, v, a, ui, h, geo, el, kv, damped, tol, max_iter, refresh, ws, nws,
         if big < tol or (rho < 1.0 and rho * big < tol * (1.0 - rho)):
             converged = True
             break
+    e_taylor = 0.0
+    e_extrap = 0.0
     for i in range(n):
         vm = (x[i] - th[i]) / h
         vo[i] = 2.0 * vm - v[i]
         ao[i] = 2.0 * (vm - v[i]) / h
-    return converged, it
+        base = th[i] + h * v[i]
+        e_taylor = max(e_taylor, abs(base + h * h * (0.5 * a[i] + (5.0 / 12.0) * (a[i] - ap[i])) - x[i]))
+        e_extrap = max(e_extrap, abs(base + 0.5 * h * h * ap[i] - x[i]))
+    return converged, it, 0 if e_taylor <= e_extrap else 1
 
 
 @_jit
 def _run(
     geo, el, kv, damped, ui, h, keep, tol, max_iter, refresh, step0,
-    theta, rate, accel, status, iters, done,
+    theta, rate, accel, status, modes, iters, done,
     out_theta, out_rate, out_iters, out_status, out_done,
 ):  # fmt: skip
     """Steps ``step0 + 1 …`` of every sample (``ui (B, S, 3, n_int)``: the internal actuation at the step's
-    midpoint and at its halves' midpoints); the state arrays are updated in place and the kept steps
-    (``keep (S,)``) written to the outputs."""
+    midpoint and at its halves' midpoints); the state arrays (``accel (B, 2, 3N)``: the last two steps'
+    accelerations; ``modes``: each sample's predictor) are updated in place and the kept steps (``keep
+    (S,)``) written to the outputs."""
     n = theta.shape[1]
     nj = n // 3
-    ws, nws, iw, sv = _scratch(nj, el[0].shape[0], geo[3].shape[0], geo[5].shape[0], geo[14].shape[0])
+    ws, iw, jw, sv = _scratch_of(nj, el, geo)
     th = np.empty(n)
     v = np.empty(n)
     a = np.empty(n)
+    ap = np.empty(n)
     x = np.empty(n)
     vo = np.empty(n)
     ao = np.empty(n)
@@ -417,33 +741,37 @@ def _run(
         for i in range(n):
             th[i] = theta[b, i]
             v[i] = rate[b, i]
-            a[i] = accel[b, i]
+            a[i] = accel[b, 0, i]
+            ap[i] = accel[b, 1, i]
         st = status[b]
+        md = modes[b]
         itb = iters[b]
         db = done[b]
         kept = 0
         for j in range(ui.shape[1]):
             if st != _FAILED:
-                conv, it = _step(
-                    th, v, a, ui[b, j, 0], h, geo, el, kv, damped, tol, max_iter, refresh,
-                    ws, nws, iw, sv, x, vo, ao,
+                conv, it, md = _step(
+                    th, v, a, ap, md, ui[b, j, 0], h, geo, el, kv, damped, tol, max_iter, refresh,
+                    ws, iw, jw, sv, x, vo, ao,
                 )  # fmt: skip
                 itb += it
-                if not conv:
-                    c1, i1 = _step(
-                        th, v, a, ui[b, j, 1], hh, geo, el, kv, damped, tol, max_iter, refresh,
-                        ws, nws, iw, sv, x1, v1, a1,
+                halved = not conv
+                if halved:
+                    c1, i1, _m = _step(
+                        th, v, a, a, 0, ui[b, j, 1], hh, geo, el, kv, damped, tol, max_iter, refresh,
+                        ws, iw, jw, sv, x1, v1, a1,
                     )  # fmt: skip
                     itb += i1
                     if c1:
-                        conv, i2 = _step(
-                            x1, v1, a1, ui[b, j, 2], hh, geo, el, kv, damped, tol, max_iter, refresh,
-                            ws, nws, iw, sv, x, vo, ao,
+                        conv, i2, _m = _step(
+                            x1, v1, a1, a1, 0, ui[b, j, 2], hh, geo, el, kv, damped, tol, max_iter, refresh,
+                            ws, iw, jw, sv, x, vo, ao,
                         )  # fmt: skip
                         itb += i2
                     st = max(st, _HALVED) if conv else _FAILED
                 if conv:
                     for i in range(n):
+                        ap[i] = ao[i] if halved else a[i]
                         th[i] = x[i]
                         v[i] = vo[i]
                         a[i] = ao[i]
@@ -460,40 +788,59 @@ def _run(
         for i in range(n):
             theta[b, i] = th[i]
             rate[b, i] = v[i]
-            accel[b, i] = a[i]
+            accel[b, 0, i] = a[i]
+            accel[b, 1, i] = ap[i]
         status[b] = st
+        modes[b] = md
         iters[b] = itb
         done[b] = db
 
 
 @_jit
+def _scratch_of(nj, el, geo):
+    ws, iw, sv, jw = _scratch(nj, el[0].shape[0], geo[3].shape[0], geo[5].shape[0], geo[14].shape[0])
+    return ws, iw, jw, sv
+
+
+@_jit
 def _attempts(geo, el, kv, damped, tol, max_iter, refresh, theta, rate, accel, ui, h, x, vo, ao, conv, iters):
-    """One step of each sample ``b`` at its own ``h[b]`` (the adaptive mode's attempts): ``x, vo, ao`` the new
-    states, ``conv``, ``iters`` per sample."""
+    """One step of each sample ``b`` at its own ``h[b]`` (the adaptive mode's attempts) from the predictor
+    ``θ + h θ̇ + ½h² accel``: ``x, vo, ao`` the new states, ``conv``, ``iters`` per sample."""
     n = theta.shape[1]
-    nj = n // 3
-    ws, nws, iw, sv = _scratch(nj, el[0].shape[0], geo[3].shape[0], geo[5].shape[0], geo[14].shape[0])
+    ws, iw, jw, sv = _scratch_of(n // 3, el, geo)
     for b in range(theta.shape[0]):
-        c, it = _step(
-            theta[b], rate[b], accel[b], ui[b], h[b], geo, el, kv, damped, tol, max_iter, refresh,
-            ws, nws, iw, sv, x[b], vo[b], ao[b],
+        c, it, _m = _step(
+            theta[b], rate[b], accel[b], accel[b], 1, ui[b], h[b], geo, el, kv, damped, tol, max_iter, refresh,
+            ws, iw, jw, sv, x[b], vo[b], ao[b],
         )  # fmt: skip
         conv[b] = c
         iters[b] = it
 
 
 @_jit
-def _system_batch(geo, el, kv, damped, th, v, x, ui, h, res, jac):
-    """Tests: the residual ``R (B, 3N)`` and the dense Newton matrix ``(B, 3N, 3N)`` at iterates ``x``."""
+def _system_batch(geo, el, kv, damped, th, v, x, ui, h, res, jac, rhs, sol, ok):
+    """Tests: the residual ``R (B, 3N)``, the dense Newton matrix ``(B, 3N, 3N)`` at iterates ``x`` and the
+    solve of ``rhs (B, 3N)`` with it by the structured elimination (``sol``, ``ok``: whether it factored)."""
     n = th.shape[1]
-    nj = n // 3
-    ws, nws, iw, sv = _scratch(nj, el[0].shape[0], geo[3].shape[0], geo[5].shape[0], geo[14].shape[0])
+    ws, iw, jw, sv = _scratch_of(n // 3, el, geo)
     for b in range(th.shape[0]):
         _residual(th[b], v[b], x[b], ui[b], h, 2, geo, el, kv, damped, ws, iw, sv)
-        _matrix(4.0 / (h * h), 2.0 / h, el, damped, kv, geo, ws, iw, nws)
+        _matrix(h, el, damped, kv, geo, sv, ws, iw, jw)
         for i in range(n):
             res[b, i] = sv[3, i]
-        _dense_hessian(nws, jac[b])
+        ud, ug, uv, lp, lq = jw[0], jw[1], jw[2], jw[3], jw[4]
+        for r in range(n // 3):
+            for c in range(n // 3):
+                blk = jac[b, 3 * r : 3 * r + 3, 3 * c : 3 * c + 3]
+                if r == c:
+                    blk[:] = ud[r]
+                elif r < c:
+                    _mul_tn(ug[r], uv[c], blk, 1.0, False)
+                else:
+                    _mul_tn(lp[r], lq[c], blk, 1.0, False)
+        ok[b] = _factor(jw)
+        if ok[b]:
+            _solve(rhs[b], jw, sol[b])
 
 
 # --------------------------------------------------------------------------------------------- python side
@@ -506,22 +853,28 @@ def system_fused(
     x: Tensor,
     u_internal: Tensor,
     h: float,
-) -> tuple[np.ndarray, np.ndarray]:
+    rhs: np.ndarray | None = None,
+) -> tuple[np.ndarray, ...]:
     """The kernel's midpoint residual ``R (B, 3N)`` of the iterate ``x`` from ``(θ_n, θ̇_n) = (theta, rate)``
-    (all ``(B, N, 3)``) and its Newton matrix ``4M/h² + (2/h)C + H`` ``(B, 3N, 3N)`` (the forms the tests
-    check against :meth:`~morphnet.dynamics.simulate._Stepper.step`)."""
+    (all ``(B, N, 3)``), its exact Newton matrix ``2 ∂R/∂θ_{n+1}`` ``(B, 3N, 3N)``, the solve of ``rhs
+    (B, 3N)`` (default ones) by its structured elimination and whether that factored ``(B,)`` (the forms
+    the tests check against :meth:`~morphnet.dynamics.simulate._Stepper.step` and finite differences)."""
     geo = statics.model(scene)
     b, n = theta.shape[0], 3 * scene.n_joints
 
     def arr(t: Tensor) -> np.ndarray:
         return np.ascontiguousarray(t.detach().double().reshape(b, n).numpy())
 
-    res, jac = np.empty((b, n)), np.empty((b, n, n))
+    res, jac, sol = np.empty((b, n)), np.empty((b, n, n)), np.empty((b, n))
+    ok = np.empty(b, dtype=np.bool_)
+    right = np.ones((b, n)) if rhs is None else np.ascontiguousarray(rhs, dtype=float)
     ui = np.ascontiguousarray(u_internal.detach().double().numpy())
     damped = bool(np.any(el.drag > 0))
     kvs = np.ascontiguousarray(kv, dtype=float).reshape(n)
-    _system_batch(geo, _elements(el), kvs, damped, arr(theta), arr(rate), arr(x), ui, float(h), res, jac)
-    return res, jac
+    _system_batch(
+        geo, _elements(el), kvs, damped, arr(theta), arr(rate), arr(x), ui, float(h), res, jac, right, sol, ok
+    )
+    return res, jac, sol, ok
 
 
 def run_fused(
@@ -546,15 +899,16 @@ def run_fused(
     h = float(opts.dt)
     th = np.ascontiguousarray(theta.detach().double().reshape(b, n).numpy()).copy()
     v = np.ascontiguousarray(rate.detach().double().reshape(b, n).numpy()).copy()
-    acc = np.zeros((b, n))  # the last step's acceleration (the predictor's)
+    acc = np.zeros((b, 2, n))  # the last two steps' accelerations (the predictor's)
     status = np.zeros(b, dtype=np.int64)
+    modes = np.zeros(b, dtype=np.int64)  # the predictor of each sample's next step
     iters = np.zeros(b, dtype=np.int64)
     done = np.zeros(b, dtype=np.int64)
 
     def kernel(ui: np.ndarray, keep: np.ndarray, step0: int, views: dict[str, np.ndarray]) -> None:
         _run(
             geo, elements, kvs, damped, ui, h, keep, float(opts.tol), int(opts.max_iter), int(opts.refresh),
-            step0, th, v, acc, status, iters, done,
+            step0, th, v, acc, status, modes, iters, done,
             views["theta"], views["rate"], views["iterations"], views["status"], views["done"],
         )  # fmt: skip
 

@@ -40,6 +40,7 @@ from morphnet.physics.scene import Scene
 from morphnet.physics.so3 import SERIES_BELOW, matvec, mm, radial_coefficients, skew
 
 __all__ = [
+    "C2_SERIES",
     "Kinematics",
     "Lumped",
     "generalised_force",
@@ -48,6 +49,9 @@ __all__ = [
     "kinetic_energy",
     "lumped",
     "motion",
+    "newton_generators",
+    "right_jacobian_coefficients",
+    "right_jacobian_derivative",
 ]
 
 
@@ -366,7 +370,7 @@ def generators(
     return 0.5 * (diag + diag.transpose(-1, -2)), left, right
 
 
-_C2_SERIES = tuple((-1) ** m * (2 * m + 4) * (2 * m + 2) / math.factorial(2 * m + 7) for m in range(7))
+C2_SERIES = tuple((-1) ** m * (2 * m + 4) * (2 * m + 2) / math.factorial(2 * m + 7) for m in range(7))
 """Taylor coefficients (in ``t²``) of ``c2 = c1'/t`` below ``t = 1``: ``Σ_{n≥2} (−1)ⁿ 2n(2n − 2) t^{2n−4}
 / (2n + 3)!`` (the first omitted term is below 10⁻¹⁷ there)."""
 
@@ -384,7 +388,7 @@ def right_jacobian_coefficients(w: Tensor) -> tuple[Tensor, ...]:
     c1 = torch.where(small, series, (b0 - 3 * c0) / torch.where(small, 1.0, t2))
     near = t2 < 1.0
     series2 = torch.zeros_like(t2)
-    for coefficient in reversed(_C2_SERIES):
+    for coefficient in reversed(C2_SERIES):
         series2 = series2 * t2 + coefficient
     c2 = torch.where(near, series2, (b1 - 5 * c1) / torch.where(near, 1.0, t2))
     return b0, b1, b2, c0, c1, c2
