@@ -83,29 +83,109 @@ def _profile(scene: Scene, w1: float) -> Profile:
     return step(torch.zeros_like(u), u, 0.0)
 
 
-@pytest.mark.parametrize("name", list(SCENES))
-def test_residual_and_newton_matrix_match_the_torch_forms(name: str) -> None:
-    """At a fast state (joint rates of 20 rad/s), with Kelvin–Voigt damping and fluid drag."""
-    sc = SCENES[name]
-    assert fused_spatial.supports(sc) is None
-    st = _Stepper(sc, None, SimulationOptions(), Damping(retardation=1e-3, drag=2e-3))  # type: ignore[arg-type]
+def _fast_state(sc: Scene, h: float) -> tuple[torch.Tensor, ...]:
+    """A fast state (joint rates of 20 rad/s, rotations of 0.3 rad) and an iterate near its step."""
     g = torch.Generator().manual_seed(1)
     shape = (2, sc.n_joints, 3)
     th = 0.3 * torch.randn(shape, generator=g, dtype=torch.float64)
     rate = 20.0 * torch.randn(shape, generator=g, dtype=torch.float64)
-    h = 2e-3
     x = th + h * rate + 1e-3 * torch.randn(shape, generator=g, dtype=torch.float64)
+    return th, rate, x
+
+
+@pytest.mark.parametrize("name", list(SCENES))
+def test_residual_and_newton_matrix_match_the_torch_forms(name: str) -> None:
+    """At a fast state, with Kelvin–Voigt damping and fluid drag: the residual, the exact Newton matrix and
+    the structured solve with it."""
+    sc = SCENES[name]
+    assert fused_spatial.supports(sc) is None
+    st = _Stepper(sc, None, SimulationOptions(), Damping(retardation=1e-3, drag=2e-3))  # type: ignore[arg-type]
+    h = 2e-3
+    th, rate, x = _fast_state(sc, h)
     ui = sc.internal_actuation(_actuation(sc, 2))
-    res, jac = fused_spatial.system_fused(sc, st.elements, st.kv.numpy(), th, rate, x, ui, h)
+    rhs = np.random.default_rng(0).standard_normal((2, 3 * sc.n_joints))
+    res, jac, sol, ok = fused_spatial.system_fused(sc, st.elements, st.kv.numpy(), th, rate, x, ui, h, rhs)
     mid, vel = 0.5 * (th + x), (x - th) / h
     pose = st.chain.pose(mid)
     _, grad, hess = sc.evaluate(mid, ui, order=2, pose=pose)
     ref = inertial_force(st.chain, pose, st.el, vel, 2 * (vel - rate) / h, True)
     ref = ref + grad + st.kv * vel.reshape(2, -1)
     assert np.abs(res - ref.numpy()).max() < 1e-12 * float(ref.abs().max())
-    full = torch.full((2,), 1.0, dtype=torch.float64)
-    dense = st.newton_matrix(pose, hess, full * 4 / h**2, full * 2 / h).dense().numpy()
+    op = st.newton_matrix(pose, hess, vel, 2 * (vel - rate) / h, torch.full((2,), h, dtype=torch.float64))
+    dense = op.dense().numpy()
     assert np.abs(jac - dense).max() < 1e-12 * np.abs(dense).max()
+    x_torch, pd = op.solve(torch.from_numpy(rhs))
+    exact = np.linalg.solve(dense, rhs[..., None])[..., 0]
+    assert ok.all() and bool(pd.all())
+    for got in (sol, x_torch.numpy()):
+        assert np.abs(got - exact).max() < 1e-10 * np.abs(exact).max()
+
+
+def _rigid_magnet() -> Scene:
+    """A rod with a rigid 4 mm magnet segment (finite length: a rigid link) in a uniform field, with gravity."""
+    from morphnet.physics.loads import UniformField
+
+    return Scene(
+        _robot(),
+        [Magnet(0.7 * L, (0, 0, 2e-3), length=4e-3, mass=2e-4)],
+        [UniformField(), Gravity((0, -9.81, 0))],
+        name="rigid_magnet",
+    )
+
+
+@pytest.mark.parametrize("name", [*SCENES, "rigid_magnet"])
+def test_newton_matrix_is_the_jacobian_of_the_step_residual(name: str) -> None:
+    """The Newton matrix of both paths against central differences of twice the midpoint residual in
+    ``θ_{n+1}``: magnets in a field, an EPM with gravity, tendons, tip forces, a rigid magnet segment; a fast
+    state with Kelvin–Voigt damping and fluid drag. The error is measured against the terms the previous
+    matrix ``4M/h² + (2/h)C + H`` left out (the configuration and gyroscopic derivatives)."""
+    sc = _rigid_magnet() if name == "rigid_magnet" else SCENES[name]
+    st = _Stepper(sc, None, SimulationOptions(), Damping(retardation=1e-3, drag=2e-3))  # type: ignore[arg-type]
+    h = 2e-3
+    th, rate, x = _fast_state(sc, h)
+    u = _actuation(sc, 2) if name != "rigid_magnet" else torch.tensor([[0.01, 0.005, -0.01]] * 2)
+    ui = sc.internal_actuation(u.double())
+    _, jac, _, _ = fused_spatial.system_fused(sc, st.elements, st.kv.numpy(), th, rate, x, ui, h)
+
+    def residual(xf: np.ndarray) -> np.ndarray:
+        return fused_spatial.system_fused(
+            sc, st.elements, st.kv.numpy(), th, rate, torch.from_numpy(xf).reshape(x.shape), ui, h
+        )[0]
+
+    n = 3 * sc.n_joints
+    xf = x.reshape(2, n).numpy()
+    eps = 1e-6
+    fd = np.empty_like(jac)
+    for k in range(n):
+        e = np.zeros_like(xf)
+        e[:, k] = eps
+        fd[:, :, k] = (residual(xf + e) - residual(xf - e)) / eps  # 2 ∂R/∂x
+    mid, vel = 0.5 * (th + x), (x - th) / h
+    pose = st.chain.pose(mid)
+    _, _, hess = sc.evaluate(mid, ui, order=2, pose=pose)
+    op = st.newton_matrix(pose, hess, vel, 2 * (vel - rate) / h, torch.full((2,), h, dtype=torch.float64))
+    dense = op.dense().numpy()
+    old = _previous_matrix(st, pose, hess, h)
+    left_out = np.abs(fd - old).max()
+    assert left_out > 1e-3 * np.abs(fd).max()  # the terms matter at this state
+    for got in (jac, dense):
+        assert np.abs(got - fd).max() < 1e-6 * left_out
+
+
+def _previous_matrix(st: _Stepper, pose: object, hess: object, h: float) -> np.ndarray:
+    """``4M/h² + (2/h)(C_f + τK) + H`` dense: the mass, drag and Kelvin–Voigt generators on the loads'
+    Hessian (without the derivatives of ``M``, ``c`` and ``C_f`` along the motion)."""
+    from morphnet.dynamics.inertia import generators
+    from morphnet.physics.hessian import SemiseparableHessian
+
+    el, b = st.el, 2
+    weight = 4 / h**2 * el["mass"] + 2 / h * el["drag"]
+    spin = 4 / h**2 * el["transverse"] + 2 / h * el["spin_drag"]
+    diag, g, f = generators(
+        st.chain, pose, el, weight.expand(b, -1), spin.expand(b, -1), (4 / h**2 * el["axial"]).expand(b, -1)
+    )
+    inertia = SemiseparableHessian(diag, g, f).dense()
+    return (inertia + hess.dense() + torch.diag_embed(2 / h * st.kv.expand(b, -1))).numpy()  # type: ignore[attr-defined]
 
 
 @pytest.mark.parametrize("drag", [0.0, 2e-3])

@@ -454,8 +454,12 @@ def _matrix(h, el, damped, kv, geo, sv, ws, iw, jw):
         inert = bks[k, 0]
         bk = bks[k, 1]
         _crm(nu, t66)
-        _mul(inert, t66, bk, -1.0, False)
-        _mul_tn(t66, inert, bk, -1.0, True)
+        _mul(inert, t66, bk, -1.0, False)  # −I (ν×), then −(ν×)ᵀ I = its transpose (I is symmetric)
+        for a in range(6):
+            for b in range(a + 1):
+                sym = bk[a, b] + bk[b, a]
+                bk[a, b] = sym
+                bk[b, a] = sym
         for a in range(6):
             acc_ = 0.0
             for b in range(6):
@@ -553,16 +557,23 @@ def _matrix(h, el, damped, kv, geo, sv, ws, iw, jw):
         _mul_tn(pp[rh:], qq[rh:], d, 1.0, False)
         h0, h1, h2 = _cross(q0, q1, q2, wc[3], wc[4], wc[5])
         phi[0], phi[1], phi[2] = wc[0] - h0, wc[1] - h1, wc[2] - h2
-        for a in range(3):
-            dv2[a] = fr[0, a] * phi[0] + fr[1, a] * phi[1] + fr[2, a] * phi[2]
-        for kk in range(3):
-            basis[:] = 0.0
-            basis[kk] = 1.0
-            for c in range(3):
-                for a in range(3):
-                    dv[a] = 1.0 if a == c else 0.0
-                _dj(th_, basis, dv, co, phi[3:6])
-                d[c, kk] += phi[3] * dv2[0] + phi[4] * dv2[1] + phi[5] * dv2[2]
+        o0 = fr[0, 0] * phi[0] + fr[1, 0] * phi[1] + fr[2, 0] * phi[2]  # R_jᵀ Φ_j
+        o1 = fr[0, 1] * phi[0] + fr[1, 1] * phi[1] + fr[2, 1] * phi[2]
+        o2 = fr[0, 2] * phi[0] + fr[1, 2] * phi[1] + fr[2, 2] * phi[2]
+        b0, b1, c0, c1 = co[0], co[1], co[3], co[4]
+        w0, w1, w2 = th_[0], th_[1], th_[2]
+        bw0, bw1, bw2 = _cross(o0, o1, o2, w0, w1, w2)  # body × w
+        x0, x1, x2 = _cross(w0, w1, w2, o0, o1, o2)
+        ww0, ww1, ww2 = _cross(w0, w1, w2, x0, x1, x2)  # w × (w × body)
+        for kk in range(3):  # column k: −b1 w_k (o × w) − b0 o × e_k + c1 w_k w × (w × o) + c0 ((o × e_k) × w + (o × w) × e_k)
+            wk = th_[kk]
+            e0, e1, e2 = (1.0 if kk == 0 else 0.0), (1.0 if kk == 1 else 0.0), (1.0 if kk == 2 else 0.0)
+            y0, y1, y2 = _cross(o0, o1, o2, e0, e1, e2)
+            u0, u1, u2 = _cross(y0, y1, y2, w0, w1, w2)
+            p0, p1, p2 = _cross(bw0, bw1, bw2, e0, e1, e2)
+            d[0, kk] += -b1 * wk * bw0 - b0 * y0 + c1 * wk * ww0 + c0 * (u0 + p0)
+            d[1, kk] += -b1 * wk * bw1 - b0 * y1 + c1 * wk * ww1 + c0 * (u1 + p1)
+            d[2, kk] += -b1 * wk * bw2 - b0 * y2 + c1 * wk * ww2 + c0 * (u2 + p2)
         for a in range(3):
             for b in range(3):
                 d[a, b] += hd[i, a, b]
