@@ -122,7 +122,7 @@ def test_residual_and_newton_matrix_match_the_torch_forms(name: str) -> None:
 
 
 def _rigid_magnet() -> Scene:
-    """A rod with a rigid 4 mm magnet segment (finite length: a rigid link) in a uniform field, with gravity."""
+    """A rod with a rigid 4 mm magnet segment (a rigid link) in a uniform field, with gravity."""
     from morphnet.physics.loads import UniformField
 
     return Scene(

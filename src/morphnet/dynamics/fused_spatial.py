@@ -13,16 +13,14 @@ assembled to the joint-space force ``Z_jᵀ Σ_{distal} (moment − q_j × force
 tip, as the statics' gradient is.
 
 Algorithm: exactly the torch path's (:meth:`~morphnet.dynamics.simulate._Stepper.step`): the implicit
-midpoint residual, the predictor ``θ_n + hθ̇_n + ½h²θ̈``, Newton with the matrix ``4M/h² + (2/h)C + H``
-(no derivatives of ``M`` and ``c``) rebuilt every ``refresh`` iterations, the same stopping rule, a failed
-step redone as two half steps and then flagged ``FAILED``. The matrix is semiseparable: the mass and drag
-generators of :func:`~morphnet.dynamics.inertia.generators` (``G_j = [Z_j; [q_j]× Z_j]``, rank 6), whose
-leading rows are the loads' ``G_j = Z_j`` (or, with dipoles, all six), share their row generators with the
-Hessian's, so the column generators add; it is factored by the statics' tip-to-base elimination with 3 × 3
-pivots (:func:`morphnet.physics.fused_spatial.factor_structured`, O(N), whose positive definiteness is the
-matrix's) when it is rebuilt, and each iteration solves with the factors
-(:func:`~morphnet.physics.fused_spatial.solve_factored`). Motions equal the torch path's to the Newton
-tolerance (the same iterates, up to rounding).
+midpoint residual, the per-sample predictor (that of :mod:`morphnet.dynamics.fused`), Newton with the exact
+matrix ``2 ∂R/∂θ_{n+1}`` of :func:`~morphnet.dynamics.inertia.newton_generators` (a diagonal of 3 × 3 blocks,
+upper blocks ``G_jᵀ V_i`` of rank 6 sharing their rows with the loads' Hessian, lower blocks ``P_jᵀ Q_i`` of
+rank 12 plus the loads') rebuilt every ``refresh`` iterations, the same stopping rule, a failed step redone as
+two half steps and then flagged ``FAILED``. It is factored by the O(N) block elimination of
+:func:`morphnet.physics.hessian._unsymmetric_sweep` (:func:`_factor`, whose pivots' symmetric parts must be
+positive definite) when it is rebuilt, and each iteration solves with the factors (:func:`_solve`). Motions
+equal the torch path's to the Newton tolerance (the same iterates, up to rounding).
 
 Scope: the spatial scenes :func:`morphnet.physics.fused_spatial.supports` covers (uniform fields, tip
 forces, gravity, parallel tendons, point dipoles at any ``N``: no dense factorisation), CPU; ``auto`` also
@@ -565,7 +563,9 @@ def _matrix(h, el, damped, kv, geo, sv, ws, iw, jw):
         bw0, bw1, bw2 = _cross(o0, o1, o2, w0, w1, w2)  # body × w
         x0, x1, x2 = _cross(w0, w1, w2, o0, o1, o2)
         ww0, ww1, ww2 = _cross(w0, w1, w2, x0, x1, x2)  # w × (w × body)
-        for kk in range(3):  # column k: −b1 w_k (o × w) − b0 o × e_k + c1 w_k w × (w × o) + c0 ((o × e_k) × w + (o × w) × e_k)
+        for kk in range(
+            3
+        ):  # column k: −b1 w_k (o × w) − b0 o × e_k + c1 w_k w × (w × o) + c0 ((o × e_k) × w + (o × w) × e_k)
             wk = th_[kk]
             e0, e1, e2 = (1.0 if kk == 0 else 0.0), (1.0 if kk == 1 else 0.0), (1.0 if kk == 2 else 0.0)
             y0, y1, y2 = _cross(o0, o1, o2, e0, e1, e2)
@@ -656,7 +656,9 @@ def _solve(rhs, jw, x):
         for a in range(3):
             x[3 * j + a] = pinv[j, a, 0] * t3[0] + pinv[j, a, 1] * t3[1] + pinv[j, a, 2] * t3[2]
         for r in range(rl):
-            phi[r] += gamma[j, r, 0] * x[3 * j] + gamma[j, r, 1] * x[3 * j + 1] + gamma[j, r, 2] * x[3 * j + 2]
+            phi[r] += (
+                gamma[j, r, 0] * x[3 * j] + gamma[j, r, 1] * x[3 * j + 1] + gamma[j, r, 2] * x[3 * j + 2]
+            )
     g6[:] = 0.0
     for j in range(nj - 1, -1, -1):
         for a in range(3):
@@ -821,7 +823,8 @@ def _attempts(geo, el, kv, damped, tol, max_iter, refresh, theta, rate, accel, u
     ws, iw, jw, sv = _scratch_of(n // 3, el, geo)
     for b in range(theta.shape[0]):
         c, it, _m = _step(
-            theta[b], rate[b], accel[b], accel[b], 1, ui[b], h[b], geo, el, kv, damped, tol, max_iter, refresh,
+            theta[b], rate[b], accel[b], accel[b], 1, ui[b], h[b], geo, el, kv, damped, tol, max_iter,
+            refresh,
             ws, iw, jw, sv, x[b], vo[b], ao[b],
         )  # fmt: skip
         conv[b] = c

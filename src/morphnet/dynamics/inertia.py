@@ -182,7 +182,9 @@ def motion(chain: Chain, pose: Pose, el: dict[str, Tensor], rate: Tensor, accel:
         )
         zw = torch.zeros_like(w)
         base_v, base_a = torch.stack((vx, zw, vz), -1), torch.stack((ax, zw, az), -1)
-        return Kinematics(y, v, a, torch.stack((zw, w, zw), -1), torch.stack((zw, dw, zw), -1), base_v, base_a)
+        return Kinematics(
+            y, v, a, torch.stack((zw, w, zw), -1), torch.stack((zw, dw, zw), -1), base_v, base_a
+        )
     assert pose.axes is not None
     inc = matvec(pose.axes, rate)  # Z_k θ̇_k, (B, N, 3)
     w = _pad(inc.cumsum(1))  # (B, N + 1, 3)
@@ -457,7 +459,8 @@ def newton_generators(
     In spatial vectors (angular part first, world frame, moments about the origin) link ``k`` moves with the
     twist ``ν_k``, accelerates with ``a_k`` and exerts the wrench ``w_k = I_k a_k + ν_k ×* I_k ν_k + C_k ν_k``
     (``I_k``, ``C_k`` its spatial inertia and drag); joint ``j``'s force is ``G_jᵀ W_j``, ``W_j`` the sum over
-    links ``k ≥ j``. A change ``δ`` of ``θ_{n+1, i}`` (``θ_m`` by ``δ/2``, ``θ̇_m`` by ``δ/h``, ``θ̈`` by ``2δ/h²``)
+    links ``k ≥ j``. A change ``δ`` of ``θ_{n+1, i}`` (``θ_m`` by ``δ/2``, ``θ̇_m`` by ``δ/h``, ``θ̈`` by
+    ``2δ/h²``)
     turns links ``k ≥ i`` by the twist ``τ_i = ½ G_i δ`` and changes ``ν_k`` by ``τ_i × ν_k + ζ_i δ`` and
     ``a_k`` by ``τ_i × a_k + (ζ_i δ) × ν_k + η_i δ`` with ``ζ_i``, ``η_i`` (6 × 3) of joint ``i`` alone; so
     ``δW_j = τ_i ×* W_j + B_j ζ_i δ + I_j η_i δ`` (``I_j``, ``B_j`` suffix sums of ``I_k`` and
@@ -482,9 +485,16 @@ def newton_generators(
         return x.new_zeros((b, n + 1, *x.shape[2:])).index_add_(1, links, x)
 
     def link_inertia(w: Tensor, rotary: Tensor) -> Tensor:
-        return _spatial(per_link(w[:, None, None] * ysq), per_link(w[:, None] * mo.y), per_link(w[None].expand(b, -1)), rotary)
+        return _spatial(
+            per_link(w[:, None, None] * ysq),
+            per_link(w[:, None] * mo.y),
+            per_link(w[None].expand(b, -1)),
+            rotary,
+        )
 
-    inertia = link_inertia(el["mass"], el["transverse"][:, None, None] * (eye - tt) + el["axial"][:, None, None] * tt)
+    inertia = link_inertia(
+        el["mass"], el["transverse"][:, None, None] * (eye - tt) + el["axial"][:, None, None] * tt
+    )
     inu = matvec(inertia, nu)
     wrench = matvec(inertia, acc) - matvec(_crm(nu).transpose(-1, -2), inu)
     bk = -mm(inertia, _crm(nu)) + _crfbar(inu) - mm(_crm(nu).transpose(-1, -2), inertia)
@@ -508,7 +518,7 @@ def newton_generators(
     basis = eye.expand(b, n, 3, 3)  # [..., k, :] = e_k
 
     def columns(fn: Any) -> Tensor:
-        """The matrix ``(B, N, 3, 3)`` whose column ``k`` is ``fn(e_k)`` (``(B, N, 3(k), 3)`` → transposed)."""
+        """The matrix ``(B, N, 3, 3)`` whose column ``k`` is ``fn(e_k)`` (given as rows, transposed)."""
         return fn(basis).transpose(-1, -2)
 
     def dj(a: Tensor, x: Tensor) -> Tensor:
@@ -534,7 +544,9 @@ def newton_generators(
     phi = wc[..., :3] - _cross(q, wc[..., 3:])
     body = matvec(frames.transpose(-1, -2), phi)
     co2 = tuple(c[..., None, None] for c in raw)
-    dz = right_jacobian_derivative(w_[..., None, None, :], basis[..., :, None, :], basis[..., None, :, :], co2)
+    dz = right_jacobian_derivative(
+        w_[..., None, None, :], basis[..., :, None, :], basis[..., None, :, :], co2
+    )
     # dz (B, N, k, c, 3): DJ_r[e_k] e_c
     e = (dz * body[:, :, None, None, :]).sum(-1).transpose(-1, -2)
     diag = mm(p.transpose(-1, -2), qq) + e

@@ -9,10 +9,12 @@ Integrator: the implicit midpoint rule on ``(θ, θ̇)``: with ``θ_m = (θ_n + 
 ``θ̇_m = (θ_{n+1} − θ_n)/h`` and ``θ̇_{n+1} = 2 θ̇_m − θ̇_n``, the residual
 ``R = M(θ_m)(θ̇_{n+1} − θ̇_n)/h + c(θ_m, θ̇_m) + C θ̇_m + ∇U(θ_m, u(t_n + h/2))`` vanishes. It is A-stable,
 symmetric, second order, and conserves ``½θ̇ᵀMθ̇ + U`` exactly for constant ``M`` and quadratic ``U``
-(undamped). Each step is a Newton solve in ``θ_{n+1}`` from the predictor ``θ_n + h θ̇_n + ½h² θ̈_n`` with
-the matrix ``4M/h² + 2C/h + H`` (``∂R/∂θ_{n+1}`` times 2, without the derivatives of ``M`` and ``c``,
-whose terms are ``O(h²)`` smaller): the statics' O(N) structured Hessian with the mass and drag
-generators (:mod:`morphnet.dynamics.inertia`) stacked onto it, solved by the same O(N) sweep. A step that
+(undamped). Each step is a Newton solve in ``θ_{n+1}`` from a predictor chosen per sample (the Taylor series
+to ``O(h⁴)`` or the quadratic extrapolation of the positions, whichever predicted the last step the better)
+with, for spatial chains, the exact matrix ``2 ∂R/∂θ_{n+1}`` (the gyroscopic and configuration derivatives of
+``M θ̈ + c`` included: :func:`~morphnet.dynamics.inertia.newton_generators`, an unsymmetric semiseparable
+matrix eliminated in O(N)), for planar ones ``4M/h² + 2C/h + H`` (the statics' O(N) structured Hessian with
+the mass and drag generators stacked onto it, solved by the same O(N) sweep). A step that
 does not converge (iterations, an indefinite matrix or a non-finite value) is redone as two half steps; if
 those fail too the sample is flagged :attr:`MotionStatus.FAILED` and frozen while the others go on.
 
@@ -366,7 +368,7 @@ class _Stepper:
         spin = ca[:, None] * el["transverse"] + (cv[:, None] * el["spin_drag"] if self.drag else 0.0)
         axial = ca[:, None] * el["axial"]
         mdiag, g, f = generators(self.chain, pose, el, weight, spin, axial)
-        n, d = mdiag.shape[1], mdiag.shape[2]
+        n = mdiag.shape[1]
         mdiag = mdiag + torch.diag_embed(kv)
         if isinstance(hess, ChainHessian):
             hd = (hess.diagonal + hess.s)[..., None, None].expand(b, n, 1, 1)

@@ -509,7 +509,8 @@ class UnsymmetricSemiseparable:
         pivot's symmetric part is positive definite ``(B,)`` (so is that of ``A`` where it is symmetric)."""
         b, n, d, _ = self.diag.shape
         arrays = [
-            x.transpose(0, 1).contiguous() for x in (self.diag, *self.upper, *self.lower, rhs.reshape(b, n, d))
+            x.transpose(0, 1).contiguous()
+            for x in (self.diag, *self.upper, *self.lower, rhs.reshape(b, n, d))
         ]
         if rhs.device.type != "cpu":
             x, pd = _unsymmetric_sweep(torch, *arrays)
@@ -530,9 +531,7 @@ class UnsymmetricSemiseparable:
         return full.permute(0, 1, 3, 2, 4).reshape(b, n * d, n * d)
 
 
-def _unsymmetric_sweep(
-    lib: Any, diag: Any, u: Any, v: Any, p: Any, q: Any, rhs: Any
-) -> tuple[Any, Any]:
+def _unsymmetric_sweep(lib: Any, diag: Any, u: Any, v: Any, p: Any, q: Any, rhs: Any) -> tuple[Any, Any]:
     """Solve ``A x = rhs`` for :class:`UnsymmetricSemiseparable` on joint-major arrays (``diag (N, B, d, d)``,
     generators ``(N, B, r, d)``, ``rhs (N, B, d)``): from the base, with ``f_j = Σ_{i<j} Q_i x_i = φ_j +
     Γ_j g_{j−1}`` and ``g_j = Σ_{i>j} V_i x_i``, row ``j`` gives ``x_j = α_j + β_j g_j`` with the pivot
