@@ -319,20 +319,6 @@ def _dd(w, v, e, co, out):
 
 
 @_jit
-def _crm(nu, out):
-    """``out (6, 6)`` = the motion cross product ``[[ω×, 0], [V×, ω×]]`` of the twist ``nu = (ω, V)``."""
-    out[:] = 0.0
-    for blk in range(2):
-        o = 3 * blk
-        for r in range(blk, 2):
-            x0, x1, x2 = nu[3 * (r - blk)], nu[3 * (r - blk) + 1], nu[3 * (r - blk) + 2]
-            rr = 3 * r
-            out[rr, o + 1], out[rr, o + 2] = -x2, x1
-            out[rr + 1, o], out[rr + 1, o + 2] = x2, -x0
-            out[rr + 2, o], out[rr + 2, o + 1] = -x1, x0
-
-
-@_jit
 def _crfbar(f, out):
     """``out (6, 6)`` with ``out ζ = ζ ×* f``: ``[[−n×, −F×], [−F×, 0]]`` of the wrench ``f = (n, F)``."""
     out[:] = 0.0
@@ -348,24 +334,73 @@ def _crfbar(f, out):
 
 @jit_linear
 def _mul(a, b, out, scale, add):
-    """``out = scale · a b`` (``add``: ``out += …``) for 2-D arrays."""
+    """``out = scale · a b`` (``add``: ``out += …``) for 2-D arrays (rows of ``b`` in the inner loop)."""
+    if not add:
+        out[:] = 0.0
     for i in range(a.shape[0]):
-        for j in range(b.shape[1]):
-            acc = 0.0
-            for k in range(a.shape[1]):
-                acc += a[i, k] * b[k, j]
-            out[i, j] = out[i, j] + scale * acc if add else scale * acc
+        for k in range(a.shape[1]):
+            f = scale * a[i, k]
+            for j in range(b.shape[1]):
+                out[i, j] += f * b[k, j]
 
 
 @jit_linear
 def _mul_tn(a, b, out, scale, add):
-    """``out = scale · aᵀ b`` (``add``: ``out += …``) for 2-D arrays."""
-    for i in range(a.shape[1]):
-        for j in range(b.shape[1]):
-            acc = 0.0
-            for k in range(a.shape[0]):
-                acc += a[k, i] * b[k, j]
-            out[i, j] = out[i, j] + scale * acc if add else scale * acc
+    """``out = scale · aᵀ b`` (``add``: ``out += …``) for 2-D arrays (rows of ``b`` in the inner loop)."""
+    if not add:
+        out[:] = 0.0
+    for k in range(a.shape[0]):
+        for i in range(a.shape[1]):
+            f = scale * a[k, i]
+            for j in range(b.shape[1]):
+                out[i, j] += f * b[k, j]
+
+
+@jit_linear
+def _crm_mul(nu, x, out, scale, add):
+    """``out = scale · (ν × x)`` (``add``: ``+=``) for the twist ``nu = (ω, V)`` and the columns of
+    ``x (6, k)``: ``(ω × x_ω, V × x_ω + ω × x_v)``."""
+    for c in range(x.shape[1]):
+        a0, a1, a2 = _cross(nu[0], nu[1], nu[2], x[0, c], x[1, c], x[2, c])
+        b0, b1, b2 = _cross(nu[3], nu[4], nu[5], x[0, c], x[1, c], x[2, c])
+        d0, d1, d2 = _cross(nu[0], nu[1], nu[2], x[3, c], x[4, c], x[5, c])
+        r = (a0, a1, a2, b0 + d0, b1 + d1, b2 + d2)
+        for a in range(6):
+            out[a, c] = out[a, c] + scale * r[a] if add else scale * r[a]
+
+
+@jit_linear
+def _crf_mul(nu, x, out):
+    """``out = ν ×* x`` for the twist ``nu = (ω, V)`` and the wrench columns of ``x (6, k)``:
+    ``(ω × x_n + V × x_F, ω × x_F)``."""
+    for c in range(x.shape[1]):
+        a0, a1, a2 = _cross(nu[0], nu[1], nu[2], x[0, c], x[1, c], x[2, c])
+        b0, b1, b2 = _cross(nu[3], nu[4], nu[5], x[3, c], x[4, c], x[5, c])
+        d0, d1, d2 = _cross(nu[0], nu[1], nu[2], x[3, c], x[4, c], x[5, c])
+        out[0, c], out[1, c], out[2, c] = a0 + b0, a1 + b1, a2 + b2
+        out[3, c], out[4, c], out[5, c] = d0, d1, d2
+
+
+@jit_linear
+def _bar_mul(f, x, out):
+    """``out = x ×* f`` for the wrench ``f = (n, F)`` and the twist columns ``x (6, k)``:
+    ``(x_ω × n + x_v × F, x_ω × F)``."""
+    for c in range(x.shape[1]):
+        a0, a1, a2 = _cross(x[0, c], x[1, c], x[2, c], f[0], f[1], f[2])
+        b0, b1, b2 = _cross(x[3, c], x[4, c], x[5, c], f[3], f[4], f[5])
+        d0, d1, d2 = _cross(x[0, c], x[1, c], x[2, c], f[3], f[4], f[5])
+        out[0, c], out[1, c], out[2, c] = a0 + b0, a1 + b1, a2 + b2
+        out[3, c], out[4, c], out[5, c] = d0, d1, d2
+
+
+@jit_linear
+def _q_mul(q, x, out, scale, add):
+    """``out = scale · [x; q × x]`` (``add``: ``+=``) for the columns of ``x (3, k)``."""
+    for c in range(x.shape[1]):
+        b0, b1, b2 = _cross(q[0], q[1], q[2], x[0, c], x[1, c], x[2, c])
+        r = (x[0, c], x[1, c], x[2, c], b0, b1, b2)
+        for a in range(6):
+            out[a, c] = out[a, c] + scale * r[a] if add else scale * r[a]
 
 
 @_jit
@@ -416,7 +451,7 @@ def _inertias(el, damped, rot, ye, bks):
             _add_point(bks[lk, 2], wts[1, e], ye[e, 0], ye[e, 1], ye[e, 2])
 
 
-@_jit
+@jit_linear
 def _matrix(h, el, damped, kv, geo, sv, ws, iw, jw):
     """The exact Newton matrix ``2 ∂R/∂θ_{n+1}`` (:meth:`~morphnet.dynamics.simulate._Stepper.newton_matrix`,
     :func:`morphnet.dynamics.inertia.newton_generators`) at the state of the last :func:`_residual` (loads
@@ -432,7 +467,7 @@ def _matrix(h, el, damped, kv, geo, sv, ws, iw, jw):
     ic, bc, t66 = m66[0], m66[1], m66[2]
     wc, phi = jw[9][0], jw[9][1]
     m63, m33, vec = jw[10], jw[11], jw[12]
-    g, qm, zeta, eta, tmp, qpsi = m63[0], m63[1], m63[2], m63[3], m63[4], m63[5]
+    g, zeta, eta, tmp, qpsi = m63[0], m63[2], m63[3], m63[4], m63[5]
     psi, conf, rate = m33[0], m33[1], m33[2]
     nj = ll.shape[0] - 1
     rh = hg.shape[1]
@@ -451,22 +486,16 @@ def _matrix(h, el, damped, kv, geo, sv, ws, iw, jw):
         sa[3], sa[4], sa[5] = pa[k, 0] - y0 - u0, pa[k, 1] - y1 - u1, pa[k, 2] - y2 - u2
         inert = bks[k, 0]
         bk = bks[k, 1]
-        _crm(nu, t66)
-        _mul(inert, t66, bk, -1.0, False)  # −I (ν×), then −(ν×)ᵀ I = its transpose (I is symmetric)
-        for a in range(6):
-            for b in range(a + 1):
-                sym = bk[a, b] + bk[b, a]
-                bk[a, b] = sym
-                bk[b, a] = sym
+        _crf_mul(nu, inert, t66)  # X = ν ×* I; B_k = X + Xᵀ + (· ×* I ν) (+ C_k)
         for a in range(6):
             acc_ = 0.0
             for b in range(6):
                 acc_ += inert[a, b] * nu[b]
             vec[0, a] = acc_
-        _crfbar(vec[0], t66)
+        _crfbar(vec[0], bk)
         for a in range(6):
             for b in range(6):
-                bk[a, b] += t66[a, b]
+                bk[a, b] += t66[a, b] + t66[b, a]
         if damped:
             for a in range(6):
                 for b in range(6):
@@ -487,10 +516,8 @@ def _matrix(h, el, damped, kv, geo, sv, ws, iw, jw):
             wc[3 + a] += frc[j, a]
         z = ax[i]
         q0, q1, q2 = pts[j, 0], pts[j, 1], pts[j, 2]
-        qm[:] = 0.0
-        qm[0, 0] = qm[1, 1] = qm[2, 2] = 1.0
-        qm[3, 1], qm[3, 2], qm[4, 0], qm[4, 2], qm[5, 0], qm[5, 1] = -q2, q1, q2, -q0, -q1, q0
-        _mul(qm, z, g, 1.0, False)
+        qv = pts[j]
+        _q_mul(qv, z, g, 1.0, False)
         th_, vl, ac = mid[i0 : i0 + 3], vel[i0 : i0 + 3], acc[i0 : i0 + 3]
         co = _coefficients(th_[0], th_[1], th_[2], rc[i])
         fr = rot[j]
@@ -511,21 +538,19 @@ def _matrix(h, el, damped, kv, geo, sv, ws, iw, jw):
             _dd(th_, vl, basis, co, dv)
             for a in range(3):
                 conf[a, c] = fr[a, 0] * dv[0] + fr[a, 1] * dv[1] + fr[a, 2] * dv[2]
-        _crm(nus[i], t66)  # ν_{j−1} ×
-        _mul(qm, psi, qpsi, 1.0, False)
-        _mul(t66, g, zeta, 1.0, False)  # ζᶜ
+        prv, own, pra = nus[i], nus[j], accs[i]  # ν_{j−1}, ν_j, a_{j−1}
+        _q_mul(qv, psi, qpsi, 1.0, False)
+        _crm_mul(prv, g, zeta, 1.0, False)  # ζᶜ
         for a in range(6):
             for b in range(3):
                 zeta[a, b] += qpsi[a, b]
-        _mul(t66, zeta, eta, 1.0, False)  # ηᶜ
-        _mul(t66, g, tmp, 1.0 / h, False)  # ηʳ / h
-        _crm(nus[j], t66)  # ν_j ×
-        _mul(t66, qpsi, eta, 1.0, True)
-        _mul(t66, g, tmp, 1.0 / h, True)
-        _crm(accs[i], t66)  # a_{j−1} ×
-        _mul(t66, g, eta, 1.0, True)
-        _mul(qm, conf, eta, 1.0, True)
-        _mul(qm, rate, tmp, 1.0 / h, True)
+        _crm_mul(prv, zeta, eta, 1.0, False)  # ηᶜ
+        _crm_mul(own, qpsi, eta, 1.0, True)
+        _crm_mul(pra, g, eta, 1.0, True)
+        _q_mul(qv, conf, eta, 1.0, True)
+        _crm_mul(prv, g, tmp, 1.0 / h, False)  # ηʳ / h
+        _crm_mul(own, g, tmp, 1.0 / h, True)
+        _q_mul(qv, rate, tmp, 1.0 / h, True)
         for a in range(6):
             for b in range(3):
                 zeta[a, b] = 0.5 * zeta[a, b] + g[a, b] / h
@@ -535,10 +560,12 @@ def _matrix(h, el, damped, kv, geo, sv, ws, iw, jw):
         for a in range(6):
             for b in range(3):
                 up[a, b] = g[a, b]
-        _crfbar(wc, t66)
-        _mul(t66, g, vv, 1.0, False)
-        _mul(bc, zeta, vv, 2.0, True)
-        _mul(ic, eta, vv, 2.0, True)
+        _mul(bc, zeta, qpsi, 2.0, False)  # 2 (B ζ + I η): the inertial part of V less the rotation's
+        _mul(ic, eta, qpsi, 2.0, True)
+        _bar_mul(wc, g, vv)
+        for a in range(6):
+            for b in range(3):
+                vv[a, b] += qpsi[a, b]
         for a in range(rh):
             for b in range(3):
                 vv[a, b] += hf[i, a, b]
@@ -550,9 +577,10 @@ def _matrix(h, el, damped, kv, geo, sv, ws, iw, jw):
             for b in range(3):
                 qq[rh + a, b] = 2.0 * zeta[a, b]
                 qq[rh + 6 + a, b] = 2.0 * eta[a, b]
-        # diagonal: the inertial part Pᵀ Q, the change of Z_j with θ_j against R_jᵀ Φ_j, the loads', τK
+        # diagonal: the inertial part Pᵀ Q = Gᵀ 2 (B ζ + I η), the change of Z_j with θ_j against R_jᵀ Φ_j,
+        # the loads', τK
         d = ud[i]
-        _mul_tn(pp[rh:], qq[rh:], d, 1.0, False)
+        _mul_tn(g, qpsi, d, 1.0, False)
         h0, h1, h2 = _cross(q0, q1, q2, wc[3], wc[4], wc[5])
         phi[0], phi[1], phi[2] = wc[0] - h0, wc[1] - h1, wc[2] - h2
         o0 = fr[0, 0] * phi[0] + fr[1, 0] * phi[1] + fr[2, 0] * phi[2]  # R_jᵀ Φ_j
