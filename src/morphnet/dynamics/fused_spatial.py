@@ -334,46 +334,63 @@ def _crfbar(f, out):
 
 @jit_linear
 def _mul(a, b, out, scale, add):
-    """``out = scale · a b`` (``add``: ``out += …``) for 2-D arrays (rows of ``b`` in the inner loop)."""
-    if not add:
-        out[:] = 0.0
+    """``out = scale · a b`` (``add``: ``out += …``) for ``a (m, 6)``, ``b (6, 3)``."""
     for i in range(a.shape[0]):
-        for k in range(a.shape[1]):
-            f = scale * a[i, k]
-            for j in range(b.shape[1]):
-                out[i, j] += f * b[k, j]
+        o0 = o1 = o2 = 0.0
+        for k in range(6):
+            f = a[i, k]
+            o0 += f * b[k, 0]
+            o1 += f * b[k, 1]
+            o2 += f * b[k, 2]
+        if add:
+            out[i, 0] += scale * o0
+            out[i, 1] += scale * o1
+            out[i, 2] += scale * o2
+        else:
+            out[i, 0] = scale * o0
+            out[i, 1] = scale * o1
+            out[i, 2] = scale * o2
 
 
 @jit_linear
-def _mul_tn(a, b, out, scale, add):
-    """``out = scale · aᵀ b`` (``add``: ``out += …``) for 2-D arrays (rows of ``b`` in the inner loop)."""
-    if not add:
-        out[:] = 0.0
-    for k in range(a.shape[0]):
-        for i in range(a.shape[1]):
-            f = scale * a[k, i]
-            for j in range(b.shape[1]):
-                out[i, j] += f * b[k, j]
+def _mul_tn(a, b, out):
+    """``out = aᵀ b`` for ``a (m, k)``, ``b (m, 3)`` (``out (k, 3)``)."""
+    for i in range(a.shape[1]):
+        o0 = o1 = o2 = 0.0
+        for r in range(a.shape[0]):
+            f = a[r, i]
+            o0 += f * b[r, 0]
+            o1 += f * b[r, 1]
+            o2 += f * b[r, 2]
+        out[i, 0] = o0
+        out[i, 1] = o1
+        out[i, 2] = o2
 
 
 @jit_linear
 def _crm_mul(nu, x, out, scale, add):
     """``out = scale · (ν × x)`` (``add``: ``+=``) for the twist ``nu = (ω, V)`` and the columns of
     ``x (6, k)``: ``(ω × x_ω, V × x_ω + ω × x_v)``."""
-    for c in range(x.shape[1]):
+    for c in range(3):
         a0, a1, a2 = _cross(nu[0], nu[1], nu[2], x[0, c], x[1, c], x[2, c])
         b0, b1, b2 = _cross(nu[3], nu[4], nu[5], x[0, c], x[1, c], x[2, c])
         d0, d1, d2 = _cross(nu[0], nu[1], nu[2], x[3, c], x[4, c], x[5, c])
-        r = (a0, a1, a2, b0 + d0, b1 + d1, b2 + d2)
-        for a in range(6):
-            out[a, c] = out[a, c] + scale * r[a] if add else scale * r[a]
+        if not add:
+            for a in range(6):
+                out[a, c] = 0.0
+        out[0, c] += scale * a0
+        out[1, c] += scale * a1
+        out[2, c] += scale * a2
+        out[3, c] += scale * (b0 + d0)
+        out[4, c] += scale * (b1 + d1)
+        out[5, c] += scale * (b2 + d2)
 
 
 @jit_linear
 def _crf_mul(nu, x, out):
-    """``out = ν ×* x`` for the twist ``nu = (ω, V)`` and the wrench columns of ``x (6, k)``:
+    """``out = ν ×* x`` for the twist ``nu = (ω, V)`` and the wrench columns of ``x (6, 6)``:
     ``(ω × x_n + V × x_F, ω × x_F)``."""
-    for c in range(x.shape[1]):
+    for c in range(6):
         a0, a1, a2 = _cross(nu[0], nu[1], nu[2], x[0, c], x[1, c], x[2, c])
         b0, b1, b2 = _cross(nu[3], nu[4], nu[5], x[3, c], x[4, c], x[5, c])
         d0, d1, d2 = _cross(nu[0], nu[1], nu[2], x[3, c], x[4, c], x[5, c])
@@ -385,7 +402,7 @@ def _crf_mul(nu, x, out):
 def _bar_mul(f, x, out):
     """``out = x ×* f`` for the wrench ``f = (n, F)`` and the twist columns ``x (6, k)``:
     ``(x_ω × n + x_v × F, x_ω × F)``."""
-    for c in range(x.shape[1]):
+    for c in range(3):
         a0, a1, a2 = _cross(x[0, c], x[1, c], x[2, c], f[0], f[1], f[2])
         b0, b1, b2 = _cross(x[3, c], x[4, c], x[5, c], f[3], f[4], f[5])
         d0, d1, d2 = _cross(x[0, c], x[1, c], x[2, c], f[3], f[4], f[5])
@@ -396,11 +413,17 @@ def _bar_mul(f, x, out):
 @jit_linear
 def _q_mul(q, x, out, scale, add):
     """``out = scale · [x; q × x]`` (``add``: ``+=``) for the columns of ``x (3, k)``."""
-    for c in range(x.shape[1]):
+    for c in range(3):
         b0, b1, b2 = _cross(q[0], q[1], q[2], x[0, c], x[1, c], x[2, c])
-        r = (x[0, c], x[1, c], x[2, c], b0, b1, b2)
-        for a in range(6):
-            out[a, c] = out[a, c] + scale * r[a] if add else scale * r[a]
+        if not add:
+            for a in range(6):
+                out[a, c] = 0.0
+        out[0, c] += scale * x[0, c]
+        out[1, c] += scale * x[1, c]
+        out[2, c] += scale * x[2, c]
+        out[3, c] += scale * b0
+        out[4, c] += scale * b1
+        out[5, c] += scale * b2
 
 
 @_jit
@@ -571,7 +594,7 @@ def _matrix(h, el, damped, kv, geo, sv, ws, iw, jw):
                 vv[a, b] += hf[i, a, b]
                 pp[a, b] = hf[i, a, b]
                 qq[a, b] = hg[i, a, b]
-        _mul_tn(bc, g, pp[rh : rh + 6], 1.0, False)
+        _mul_tn(bc, g, pp[rh : rh + 6])
         _mul(ic, g, pp[rh + 6 : rh + 12], 1.0, False)
         for a in range(6):
             for b in range(3):
@@ -580,7 +603,7 @@ def _matrix(h, el, damped, kv, geo, sv, ws, iw, jw):
         # diagonal: the inertial part Pᵀ Q = Gᵀ 2 (B ζ + I η), the change of Z_j with θ_j against R_jᵀ Φ_j,
         # the loads', τK
         d = ud[i]
-        _mul_tn(g, qpsi, d, 1.0, False)
+        _mul_tn(g, qpsi, d)
         h0, h1, h2 = _cross(q0, q1, q2, wc[3], wc[4], wc[5])
         phi[0], phi[1], phi[2] = wc[0] - h0, wc[1] - h1, wc[2] - h2
         o0 = fr[0, 0] * phi[0] + fr[1, 0] * phi[1] + fr[2, 0] * phi[2]  # R_jᵀ Φ_j
@@ -635,12 +658,20 @@ def _factor(jw):
     nj, rl = ud.shape[0], lp.shape[1]
     gam[:] = 0.0
     for j in range(nj):
-        _mul_tn(lp[j], gam, ptg, 1.0, False)
+        pj, vj, bj, cj = lp[j], uv[j], beta[j], gamma[j]
+        for a in range(3):  # P_jᵀ Γ, then the pivot
+            for c in range(6):
+                ptg[a, c] = 0.0
+        for r in range(rl):
+            for a in range(3):
+                f = pj[r, a]
+                for c in range(6):
+                    ptg[a, c] += f * gam[r, c]
         for a in range(3):
             for b in range(3):
                 acc = ud[j, a, b]
-                for r in range(6):
-                    acc += ptg[a, r] * uv[j, r, b]
+                for c in range(6):
+                    acc += ptg[a, c] * vj[c, b]
                 piv[a, b] = acc
         if not _positive3(piv):
             return False
@@ -654,16 +685,21 @@ def _factor(jw):
             for c in range(3):
                 pi[r, c] /= det
         for a in range(3):
-            for r in range(6):
-                ptg[a, r] += ug[j, r, a]
-        _mul(pi, ptg, beta[j], -1.0, False)
+            for c in range(6):
+                ptg[a, c] += ug[j, c, a]
+        for a in range(3):
+            for c in range(6):
+                bj[a, c] = -(pi[a, 0] * ptg[0, c] + pi[a, 1] * ptg[1, c] + pi[a, 2] * ptg[2, c])
         for r in range(rl):
-            for b in range(3):
-                acc = lq[j, r, b]
-                for c in range(6):
-                    acc += gam[r, c] * uv[j, c, b]
-                gamma[j, r, b] = acc
-        _mul(gamma[j], beta[j], gam, 1.0, True)
+            g0, g1, g2 = lq[j, r, 0], lq[j, r, 1], lq[j, r, 2]
+            for c in range(6):
+                f = gam[r, c]
+                g0 += f * vj[c, 0]
+                g1 += f * vj[c, 1]
+                g2 += f * vj[c, 2]
+            cj[r, 0], cj[r, 1], cj[r, 2] = g0, g1, g2
+            for c in range(6):
+                gam[r, c] += g0 * bj[0, c] + g1 * bj[1, c] + g2 * bj[2, c]
     return True
 
 
@@ -877,9 +913,9 @@ def _system_batch(geo, el, kv, damped, th, v, x, ui, h, res, jac, rhs, sol, ok):
                 if r == c:
                     blk[:] = ud[r]
                 elif r < c:
-                    _mul_tn(ug[r], uv[c], blk, 1.0, False)
+                    _mul_tn(ug[r], uv[c], blk)
                 else:
-                    _mul_tn(lp[r], lq[c], blk, 1.0, False)
+                    _mul_tn(lp[r], lq[c], blk)
         ok[b] = _factor(jw)
         if ok[b]:
             _solve(rhs[b], jw, sol[b])
