@@ -49,7 +49,7 @@ from morphnet.util.jit import jit as _jit
 if TYPE_CHECKING:
     from morphnet.physics.scene import Scene
 
-__all__ = ["attempt_fused", "run_fused", "selected", "supports", "system_fused"]
+__all__ = ["attempt_fused", "energies_fused", "run_fused", "selected", "supports", "system_fused"]
 
 _FAILED = 2
 _HALVED = 1
@@ -921,6 +921,44 @@ def _system_batch(geo, el, kv, damped, th, v, x, ui, h, res, jac, rhs, sol, ok):
             _solve(rhs[b], jw, sol[b])
 
 
+@_jit
+def _energies_batch(geo, el, theta, rate, ui, out):
+    """Kinetic, elastic and load energies ``out (K, 3)`` of the states ``theta, rate (K, 3N)`` at the internal
+    actuations ``ui (K, n_int)`` (:meth:`~morphnet.dynamics.simulate._Stepper.energies`)."""
+    n = theta.shape[1]
+    ws, iw, _jw, sv = _scratch_of(n // 3, el, geo)
+    zero = np.zeros(n)
+    stiff, rest = geo[1], geo[2]
+    links, off, wts, rk = el
+    rot = ws[0]
+    w, pv = iw[0][0], iw[0][2]
+    for b in range(theta.shape[0]):
+        total = _evaluate(theta[b], ui[b], 1, geo, ws)  # order 1: the joint axes too
+        _inertial(theta[b], rate[b], zero, el, False, geo, ws, iw, sv[3])
+        kin = 0.0
+        for e in range(links.shape[0]):
+            lk = links[e]
+            fr = rot[lk]
+            o0, o1, o2 = off[e, 0], off[e, 1], off[e, 2]
+            s0 = fr[0, 0] * o0 + fr[0, 1] * o1 + fr[0, 2] * o2
+            s1 = fr[1, 0] * o0 + fr[1, 1] * o1 + fr[1, 2] * o2
+            s2 = fr[2, 0] * o0 + fr[2, 1] * o1 + fr[2, 2] * o2
+            x0, x1, x2 = _cross(w[lk, 0], w[lk, 1], w[lk, 2], s0, s1, s2)
+            v0, v1, v2 = pv[lk, 0] + x0, pv[lk, 1] + x1, pv[lk, 2] + x2
+            kin += wts[0, e] * (v0 * v0 + v1 * v1 + v2 * v2)
+        for k in range(rot.shape[0]):
+            w0, w1, w2 = w[k, 0], w[k, 1], w[k, 2]
+            tw = rot[k, 0, 2] * w0 + rot[k, 1, 2] * w1 + rot[k, 2, 2] * w2
+            kin += rk[0, k] * (w0 * w0 + w1 * w1 + w2 * w2 - tw * tw) + rk[1, k] * tw * tw
+        ela = 0.0
+        for i in range(n):
+            d = theta[b, i] - rest[i]
+            ela += stiff[i] * d * d
+        out[b, 0] = 0.5 * kin
+        out[b, 1] = 0.5 * ela
+        out[b, 2] = total - 0.5 * ela
+
+
 # --------------------------------------------------------------------------------------------- python side
 def system_fused(
     scene: Scene,
@@ -999,6 +1037,25 @@ def attempt_fused(scene: Scene, opts: Any, el: Lumped, kv: Tensor) -> Callable[.
     kvs = np.ascontiguousarray(kv.detach().double().numpy().reshape(-1))
     damped = bool(np.any(el.drag > 0))
     return attempts(_attempts, (statics.model(scene), _elements(el), kvs, damped), opts)
+
+
+def energies_fused(scene: Scene, el: Lumped) -> Callable[[Tensor, Tensor, Tensor], tuple[Tensor, ...]]:
+    """``energies(θ, θ̇, u_internal)`` → kinetic, elastic and load energies ``(K,)`` of the states
+    ``(K, N, 3)`` in the kernel (those of :meth:`~morphnet.dynamics.simulate._Stepper.energies`, without its
+    per-call torch work: the kept states of a run)."""
+    geo, elements = statics.model(scene), _elements(el)
+
+    def energies(theta: Tensor, rate: Tensor, ui: Tensor) -> tuple[Tensor, ...]:
+        k = theta.shape[0]
+        out = np.empty((k, 3))
+
+        def arr(t: Tensor) -> np.ndarray:
+            return np.ascontiguousarray(t.detach().double().reshape(k, -1).numpy())
+
+        _energies_batch(geo, elements, arr(theta), arr(rate), arr(ui), out)
+        return tuple(torch.from_numpy(out[:, i].copy()).to(theta.dtype) for i in range(3))
+
+    return energies
 
 
 def selected(scene: Scene, opts: Any) -> bool:

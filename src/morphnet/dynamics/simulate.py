@@ -589,7 +589,8 @@ def simulate(
         )
         out = {key: torch.from_numpy(val) for key, val in out.items()}
         out["time"] = out.pop("done").double() * float(opts.dt)
-        return _assemble(scene, _columns(stepper, theta, rate, out), opts)
+        energies = None if scene.planar else fused_spatial.energies_fused(scene, stepper.elements)
+        return _assemble(scene, _columns(stepper, theta, rate, out, energies), opts)
     record(0.0)
     h_full = float(opts.dt)
     for k in range(1, opts.steps + 1):
@@ -637,10 +638,13 @@ def _kernel(scene: Scene) -> Any:
     return fused if scene.planar else fused_spatial
 
 
-def _columns(stepper: _Stepper, theta: Tensor, rate: Tensor, out: dict[str, Tensor]) -> list[Tensor]:
+def _columns(
+    stepper: _Stepper, theta: Tensor, rate: Tensor, out: dict[str, Tensor], energies: Any = None
+) -> list[Tensor]:
     """The kept columns of :func:`_assemble` from the start ``theta, rate (B, N, d)`` and the kept states
     after it ``out``: ``theta``, ``rate`` ``(B, T − 1, …)``, ``iterations``, ``status`` and ``time`` (of the
-    state: frozen at a failure) ``(B, T − 1)``; the energies and actuations of every kept state at once."""
+    state: frozen at a failure) ``(B, T − 1)``; the energies and actuations of every kept state at once
+    (``energies(θ, θ̇, u_internal)``: a kernel's, else :meth:`_Stepper.energies`)."""
     opts = stepper.opts
     b, n, d = theta.shape
     like = theta
@@ -654,8 +658,13 @@ def _columns(stepper: _Stepper, theta: Tensor, rate: Tensor, out: dict[str, Tens
     t = torch.cat((torch.zeros(b, 1, dtype=torch.float64), out["time"].double()), 1).to(like).reshape(-1)
     index = torch.arange(b, device=like.device).repeat_interleave(tt)
     flat_th, flat_rt = th.reshape(b * tt, n, d), rt.reshape(b * tt, n, d)
-    kin, ela, pot = (e.reshape(b, tt) for e in stepper.energies(flat_th, flat_rt, t, index))
-    u = stepper.actuation(t, index).reshape(b, tt, -1)
+    u = stepper.actuation(t, index)
+    if energies is None:
+        parts = stepper.energies(flat_th, flat_rt, t, index)
+    else:
+        parts = energies(flat_th, flat_rt, stepper.scene.internal_actuation(u))
+    kin, ela, pot = (e.reshape(b, tt) for e in parts)
+    u = u.reshape(b, tt, -1)
     zeros = torch.zeros(b, 1, dtype=torch.int64)
     iters = torch.cat((zeros, out["iterations"]), 1)
     status = torch.cat((zeros, out["status"]), 1)
