@@ -9,12 +9,13 @@ Integrator: the implicit midpoint rule on ``(θ, θ̇)``: with ``θ_m = (θ_n + 
 ``θ̇_m = (θ_{n+1} − θ_n)/h`` and ``θ̇_{n+1} = 2 θ̇_m − θ̇_n``, the residual
 ``R = M(θ_m)(θ̇_{n+1} − θ̇_n)/h + c(θ_m, θ̇_m) + C θ̇_m + ∇U(θ_m, u(t_n + h/2))`` vanishes. It is A-stable,
 symmetric, second order, and conserves ``½θ̇ᵀMθ̇ + U`` exactly for constant ``M`` and quadratic ``U``
-(undamped). Each step is a Newton solve in ``θ_{n+1}`` from a predictor chosen per sample (the Taylor series
-to ``O(h⁴)`` or the quadratic extrapolation of the positions, whichever predicted the last step the better)
-with, for spatial chains, the exact matrix ``2 ∂R/∂θ_{n+1}`` (the gyroscopic and configuration derivatives of
-``M θ̈ + c`` included: :func:`~morphnet.dynamics.inertia.newton_generators`, an unsymmetric semiseparable
-matrix eliminated in O(N)), for planar ones ``4M/h² + 2C/h + H`` (the statics' O(N) structured Hessian with
-the mass and drag generators stacked onto it, solved by the same O(N) sweep). A step that
+(undamped). Each step is a Newton solve in ``θ_{n+1}``. Spatial chains: from a predictor chosen per sample
+(the Taylor series to ``O(h⁴)`` or the quadratic extrapolation of the positions, whichever predicted the
+last step the better), with the exact matrix ``2 ∂R/∂θ_{n+1}`` (the gyroscopic and configuration
+derivatives of ``M θ̈ + c`` included: :func:`~morphnet.dynamics.inertia.newton_generators`, an unsymmetric
+semiseparable matrix eliminated in O(N)). Planar chains: from ``θ_n + hθ̇_n + ½h²θ̈_{n−½}``, with
+``4M/h² + 2C/h + H`` (the statics' O(N) structured Hessian with the mass and drag generators stacked onto
+it, solved by the same O(N) sweep; the planar kernel's matrix is exact). A step that
 does not converge (iterations, an indefinite matrix or a non-finite value) is redone as two half steps; if
 those fail too the sample is flagged :attr:`MotionStatus.FAILED` and frozen while the others go on.
 
@@ -550,7 +551,7 @@ def simulate(
     theta = th0.expand(b, n, d).clone()
     rate = (v0 if v0 is not None else torch.zeros_like(theta)).expand(b, n, d).clone()
     accel = torch.zeros_like(theta)
-    prev = torch.zeros_like(theta)  # the acceleration of the step before (the predictor's)
+    prev = torch.zeros_like(theta)  # the acceleration of the step before (spatial chains: the predictor's)
     mode = torch.zeros(b, dtype=torch.int64, device=theta.device)  # each sample's next predictor
     status = torch.zeros(b, dtype=torch.int64)
     iters = torch.zeros(b, dtype=torch.int64)
@@ -598,9 +599,8 @@ def simulate(
         if alive.numel():
             i = alive
             h = torch.full((i.numel(),), h_full, dtype=opts.dtype, device=opts.device)
-            x, v, a, ok, it, mode[i] = stepper.step(
-                theta[i], rate[i], accel[i], t[i], h, index[i], prev[i], mode[i]
-            )
+            choose = (prev[i], mode[i]) if not scene.planar else (None, None)
+            x, v, a, ok, it, mode[i] = stepper.step(theta[i], rate[i], accel[i], t[i], h, index[i], *choose)
             halved = torch.zeros_like(ok)
             bad = (~ok).nonzero()[:, 0]
             if bad.numel():
