@@ -286,3 +286,41 @@ def test_backend_selection() -> None:
     assert not fused_spatial.selected(disks, opts)
     with pytest.raises(ValueError, match="disks"):
         simulate(disks, step([0.0], [0.01], 0.0), SimulationOptions(dt=1e-3, duration=1e-3, backend="fused"))
+
+
+def test_torch_dense_newton_matrix_is_the_jacobian_of_the_step_residual() -> None:
+    """A load whose Hessian is dense (tendons straight between disks, the torch path only): the torch path's
+    dense exact matrix against central differences of its residual; a step solved with it converges."""
+    sc = Scene(_robot(), [], [Tendon(8e-4, 0.3, routing="disks", disks=3, max_tension=0.1)], name="disks")
+    assert fused_spatial.supports(sc) is not None
+    u = torch.full((2, 1), 0.05, dtype=torch.float64)
+    st = _Stepper(sc, step(u, u, 0.0), SimulationOptions(), Damping(retardation=1e-3, drag=2e-3))
+    h = 2e-3
+    th, rate, x = _fast_state(sc, h)
+    ui = sc.internal_actuation(u)
+
+    def residual(xx: torch.Tensor) -> torch.Tensor:
+        mid, vel = 0.5 * (th + xx), (xx - th) / h
+        pose = st.chain.pose(mid)
+        _, grad, _ = sc.evaluate(mid, ui, order=1, pose=pose)
+        acc = 2 * (vel - rate) / h
+        return inertial_force(st.chain, pose, st.el, vel, acc, True) + grad + st.kv * vel.reshape(2, -1)
+
+    n = 3 * sc.n_joints
+    eps = 1e-6
+    fd = torch.empty(2, n, n, dtype=torch.float64)
+    for k in range(n):
+        e = torch.zeros(2, n, dtype=torch.float64)
+        e[:, k] = eps
+        e = e.reshape(x.shape)
+        fd[:, :, k] = (residual(x + e) - residual(x - e)) / eps
+    mid, vel = 0.5 * (th + x), (x - th) / h
+    pose = st.chain.pose(mid)
+    _, _, hess = sc.evaluate(mid, ui, order=2, pose=pose)
+    dense = st.newton_matrix(pose, hess, vel, 2 * (vel - rate) / h, torch.full((2,), h, dtype=torch.float64))
+    old = torch.from_numpy(_previous_matrix(st, pose, hess, h))
+    assert float((dense - fd).abs().max()) < 1e-6 * float((fd - old).abs().max())
+    hs = torch.full((2,), h, dtype=torch.float64)
+    start = (torch.zeros_like(th), 0.05 * rate, torch.zeros_like(th))  # a step from the straight rod, moving
+    *_, ok, _it, _ = st.step(*start, torch.zeros(2, dtype=torch.float64), hs, torch.arange(2))
+    assert bool(ok.all())
