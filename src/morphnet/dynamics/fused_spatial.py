@@ -55,6 +55,10 @@ _FAILED = 2
 _HALVED = 1
 _SMALL = SERIES_BELOW * SERIES_BELOW
 _C2 = np.array(C2_SERIES)
+_HELD = (2, 3, 13, 14, 15)  # the arrays of jw that _solve reads: V_i, P_j and the factors
+CHORD_RHO = 0.1
+"""Spatial steps keep the exact Newton matrix from step to step (chord iterations) while the contraction
+``|δ_k|/|δ_{k−1}|`` of two corrections with it stays at or below this; above it the matrix is rebuilt."""
 
 
 def supports(scene: Scene) -> str | None:
@@ -736,11 +740,14 @@ def _solve(rhs, jw, x):
 
 @_jit
 def _step(
-    th, v, a, ap, mode, ui, h, geo, el, kv, damped, tol, max_iter, refresh, ws, iw, jw, sv, x, vo, ao
+    th, v, a, ap, mode, ui, h, geo, el, kv, damped, tol, max_iter, refresh, held, ws, iw, jw, sv, x, vo, ao
 ):  # fmt: skip
     """One midpoint step from ``(θ, θ̇) = (th, v)`` with the last two steps' accelerations ``a, ap``: ``x, vo``
     the new state, ``ao = (θ̇_{n+1} − θ̇_n)/h``; the predictor of ``mode`` (that of
-    :func:`morphnet.dynamics.fused._step`). Returns ``(converged, iterations, mode)``."""
+    :func:`morphnet.dynamics.fused._step`). ``held``: ``jw`` holds the factors of an earlier step at this
+    ``h``, used until the rule of :attr:`~morphnet.dynamics.simulate.SimulationOptions.refresh` asks for a new
+    matrix. Returns
+    ``(converged, iterations, mode, held)``, ``held`` whether ``jw`` holds factors after the step."""
     n = th.shape[0]
     for i in range(n):
         if mode == 0:
@@ -751,14 +758,19 @@ def _step(
     converged = False
     it = 0
     last = 0.0
+    rho = 0.0
+    since = 0  # iterations of this step with the held matrix
     for kk in range(max_iter):
-        fresh = kk % refresh == 0
+        fresh = not held or refresh == 1 or since >= refresh or (since >= 2 and rho > CHORD_RHO)
         _residual(th, v, x, ui, h, 2 if fresh else 1, geo, el, kv, damped, ws, iw, sv)
         it += 1
         if fresh:
             _matrix(h, el, damped, kv, geo, sv, ws, iw, jw)
-            if not _factor(jw):
+            held = _factor(jw)
+            since = 0
+            if not held:
                 break
+        since += 1
         res = sv[3]
         for i in range(n):
             rhs[i] = -2.0 * res[i]
@@ -778,6 +790,7 @@ def _step(
         if big < tol or (rho < 1.0 and rho * big < tol * (1.0 - rho)):
             converged = True
             break
+    held = held and converged and not (since >= 2 and rho > CHORD_RHO)  # the next step's matrix
     e_taylor = 0.0
     e_extrap = 0.0
     for i in range(n):
@@ -787,19 +800,20 @@ def _step(
         base = th[i] + h * v[i]
         e_taylor = max(e_taylor, abs(base + h * h * (0.5 * a[i] + (5.0 / 12.0) * (a[i] - ap[i])) - x[i]))
         e_extrap = max(e_extrap, abs(base + 0.5 * h * h * ap[i] - x[i]))
-    return converged, it, 0 if e_taylor <= e_extrap else 1
+    return converged, it, 0 if e_taylor <= e_extrap else 1, held
 
 
 @_jit
 def _run(
     geo, el, kv, damped, ui, h, keep, tol, max_iter, refresh, step0,
-    theta, rate, accel, status, modes, iters, done,
+    theta, rate, accel, status, modes, iters, done, held, factors,
     out_theta, out_rate, out_iters, out_status, out_done,
 ):  # fmt: skip
     """Steps ``step0 + 1 …`` of every sample (``ui (B, S, 3, n_int)``: the internal actuation at the step's
     midpoint and at its halves' midpoints); the state arrays (``accel (B, 2, 3N)``: the last two steps'
-    accelerations; ``modes``: each sample's predictor) are updated in place and the kept steps (``keep
-    (S,)``) written to the outputs."""
+    accelerations; ``modes``: each sample's predictor; ``held``: whether ``factors`` (per sample the arrays
+    of :data:`_HELD` in ``jw``) hold the factors of a full step's matrix) are updated in place and the kept
+    steps (``keep (S,)``) written to the outputs."""
     n = theta.shape[1]
     nj = n // 3
     ws, iw, jw, sv = _scratch_of(nj, el, geo)
@@ -824,25 +838,29 @@ def _run(
         md = modes[b]
         itb = iters[b]
         db = done[b]
+        hb = held[b]
+        if hb:
+            _copy_factors(factors, b, jw, True)
         kept = 0
         for j in range(ui.shape[1]):
             if st != _FAILED:
-                conv, it, md = _step(
-                    th, v, a, ap, md, ui[b, j, 0], h, geo, el, kv, damped, tol, max_iter, refresh,
+                conv, it, md, hb = _step(
+                    th, v, a, ap, md, ui[b, j, 0], h, geo, el, kv, damped, tol, max_iter, refresh, hb,
                     ws, iw, jw, sv, x, vo, ao,
                 )  # fmt: skip
                 itb += it
                 halved = not conv
-                if halved:
-                    c1, i1, _m = _step(
-                        th, v, a, a, 0, ui[b, j, 1], hh, geo, el, kv, damped, tol, max_iter, refresh,
+                if halved:  # the halves' matrices (at h/2) replace the held one
+                    hb = False
+                    c1, i1, _m, _h = _step(
+                        th, v, a, a, 0, ui[b, j, 1], hh, geo, el, kv, damped, tol, max_iter, refresh, False,
                         ws, iw, jw, sv, x1, v1, a1,
                     )  # fmt: skip
                     itb += i1
                     if c1:
-                        conv, i2, _m = _step(
+                        conv, i2, _m, _h = _step(
                             x1, v1, a1, a1, 0, ui[b, j, 2], hh, geo, el, kv, damped, tol, max_iter, refresh,
-                            ws, iw, jw, sv, x, vo, ao,
+                            False, ws, iw, jw, sv, x, vo, ao,
                         )  # fmt: skip
                         itb += i2
                     st = max(st, _HALVED) if conv else _FAILED
@@ -871,6 +889,20 @@ def _run(
         modes[b] = md
         iters[b] = itb
         done[b] = db
+        held[b] = hb
+        if hb:
+            _copy_factors(factors, b, jw, False)
+
+
+@_jit
+def _copy_factors(factors, b, jw, load):
+    """Sample ``b``'s held factors (the arrays :data:`_HELD` of ``jw``) into ``jw`` (``load``) or out of it."""
+    if load:
+        jw[2][:], jw[3][:], jw[13][:] = factors[0][b], factors[1][b], factors[2][b]
+        jw[14][:], jw[15][:] = factors[3][b], factors[4][b]
+    else:
+        factors[0][b][:], factors[1][b][:], factors[2][b][:] = jw[2], jw[3], jw[13]
+        factors[3][b][:], factors[4][b][:] = jw[14], jw[15]
 
 
 @_jit
@@ -886,9 +918,9 @@ def _attempts(geo, el, kv, damped, tol, max_iter, refresh, theta, rate, accel, u
     n = theta.shape[1]
     ws, iw, jw, sv = _scratch_of(n // 3, el, geo)
     for b in range(theta.shape[0]):
-        c, it, _m = _step(
+        c, it, _m, _h = _step(
             theta[b], rate[b], accel[b], accel[b], 1, ui[b], h[b], geo, el, kv, damped, tol, max_iter,
-            refresh,
+            refresh, False,
             ws, iw, jw, sv, x[b], vo[b], ao[b],
         )  # fmt: skip
         conv[b] = c
@@ -1020,11 +1052,14 @@ def run_fused(
     modes = np.zeros(b, dtype=np.int64)  # the predictor of each sample's next step
     iters = np.zeros(b, dtype=np.int64)
     done = np.zeros(b, dtype=np.int64)
+    held = np.zeros(b, dtype=np.bool_)  # whether a sample's factors are held from its last step
+    one = _scratch_of(scene.n_joints, elements, geo)[2]
+    factors = tuple(np.empty((b, *one[k].shape)) for k in _HELD)
 
     def kernel(ui: np.ndarray, keep: np.ndarray, step0: int, views: dict[str, np.ndarray]) -> None:
         _run(
             geo, elements, kvs, damped, ui, h, keep, float(opts.tol), int(opts.max_iter), int(opts.refresh),
-            step0, th, v, acc, status, modes, iters, done,
+            step0, th, v, acc, status, modes, iters, done, held, factors,
             views["theta"], views["rate"], views["iterations"], views["status"], views["done"],
         )  # fmt: skip
 

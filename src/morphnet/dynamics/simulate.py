@@ -388,13 +388,18 @@ class _Stepper:
         index: Tensor,
         prev: Tensor | None = None,
         mode: Tensor | None = None,
+        held: _Held | None = None,
     ) -> tuple[Tensor, ...]:
         """One midpoint step of samples ``index``: ``(θ_{n+1}, θ̇_{n+1}, θ̈, converged, iterations, mode)``
         with ``θ̈ = (θ̇_{n+1} − θ̇_n)/h`` the step's mean acceleration. The predictor is
         ``θ_n + hθ̇_n + ½h² accel``, or, given the acceleration of the step before ``prev`` and a per-sample
         ``mode``, the O(h⁴) Taylor series ``θ_n + hθ̇_n + h²(½a + 5/12 (a − prev))`` (mode 0) or the quadratic
         extrapolation of the positions ``θ_n + hθ̇_n + ½h² prev`` (mode 1; docs/physics.md §8.3); the
-        returned ``mode`` is the one whose prediction was the closer to the converged step."""
+        returned ``mode`` is the one whose prediction was the closer to the converged step.
+
+        Spatial chains rebuild the Newton matrix per sample by the rule of
+        :attr:`SimulationOptions.refresh`, starting from the matrices ``held`` of the samples' last steps
+        (updated in place; none: every sample builds one first); planar ones every ``refresh`` iterations."""
         scene, opts = self.scene, self.opts
         b = theta.shape[0]
         flat = (b, -1)
@@ -411,20 +416,32 @@ class _Stepper:
         converged = torch.zeros(b, dtype=torch.bool, device=theta.device)
         stopped = converged.clone()  # converged or failed: each sample iterates on its own
         iterations = torch.zeros(b, dtype=torch.int64, device=theta.device)
-        op: Any = None
+        carry = not self.chain.planar
+        held = (held if held is not None else _Held(None, torch.zeros_like(converged))) if carry else None
+        op: Any = held.op if held is not None else None
+        valid = held.valid.clone() if held is not None else converged.clone()
+        since = iterations.clone()  # iterations of this step with the sample's current matrix
         last = torch.zeros_like(h)  # the previous correction's size
+        rho = torch.zeros_like(h)  # the contraction of the last two corrections
         for k in range(opts.max_iter):
             mid = 0.5 * (theta + x)
             vel = (x - theta) / hb
             acc = 2.0 * (vel - rate) / hb
             pose = self.chain.pose(mid)
-            refresh = k % opts.refresh == 0
+            active = ~stopped
+            if carry:
+                chord = (since < opts.refresh) & ~((since >= 2) & (rho > fused_spatial.CHORD_RHO))
+                fresh = active & ~(valid & chord & (opts.refresh > 1))
+            else:
+                fresh = torch.full_like(active, k % opts.refresh == 0)
+            refresh = bool(fresh.any())
             _, grad, hess = scene.evaluate(mid, u, order=2 if refresh else 1, pose=pose)
             assert grad is not None
             residual = inertial_force(self.chain, pose, self.el, vel, acc, self.drag) + grad
             residual = residual + self.kv * vel.reshape(flat)
             if refresh:
-                op = self.newton_matrix(pose, hess, vel, acc, h)
+                new_op = self.newton_matrix(pose, hess, vel, acc, h)
+                op = new_op if op is None or not carry else _where(fresh, new_op, op)
             if isinstance(op, UnsymmetricSemiseparable):
                 delta, pd = op.solve(-2.0 * residual)
             elif isinstance(op, Tensor):
@@ -438,17 +455,22 @@ class _Stepper:
                 delta, pd = op.solve_shifted(-2.0 * residual, zero, torch.ones_like(self.stiffness))
             delta = delta.reshape(theta.shape)
             ok = pd & torch.isfinite(delta).all(-1).all(-1)
-            active = ~stopped
             x = torch.where((active & ok)[:, None, None], x + delta, x)
             iterations = iterations + active.long()
+            valid = torch.where(fresh, pd, valid)
+            since = torch.where(fresh, 0, since) + active.long()
             size = delta.abs().amax((-1, -2))
-            rho = torch.where(last > 0, size / torch.where(last > 0, last, 1.0), 1.0)
-            small = (size < opts.tol) | ((rho < 1) & (rho * size < opts.tol * (1 - rho)))
-            last = size
+            step_rho = torch.where(last > 0, size / torch.where(last > 0, last, 1.0), 1.0)
+            small = (size < opts.tol) | ((step_rho < 1) & (step_rho * size < opts.tol * (1 - step_rho)))
+            rho = torch.where(active, step_rho, rho)
+            last = torch.where(active, size, last)
             converged = converged | (active & ok & small)
             stopped = stopped | converged | (active & ~ok)
             if bool(stopped.all()):
                 break
+        if held is not None:  # the next step's matrices
+            held.op = op
+            held.valid = valid & converged & ~((since >= 2) & (rho > fused_spatial.CHORD_RHO))
         vel = (x - theta) / hb
         closer = (taylor - x).abs().amax((-1, -2)) <= (extrap - x).abs().amax((-1, -2))
         new_mode = torch.where(closer, 0, 1)
@@ -465,6 +487,52 @@ class _Stepper:
         elastic = 0.5 * (self.stiffness * x * x).sum(-1)
         mo = motion(self.chain, pose, self.el, rate, torch.zeros_like(rate))
         return kinetic_energy(pose, self.el, mo), elastic, total - elastic
+
+
+@dataclass
+class _Held:
+    """The spatial samples' Newton matrices kept from step to step: ``op`` (an
+    :class:`~morphnet.physics.hessian.UnsymmetricSemiseparable` or dense ``(b, n, n)``; None before the
+    first) and whether each sample's is current ``valid (b,)``."""
+
+    op: Any
+    valid: Tensor
+
+    def take(self, i: Tensor) -> _Held:
+        """The samples ``i``' matrices."""
+        return _Held(None if self.op is None else _map(self.op, lambda x: x[i]), self.valid[i].clone())
+
+    def put(self, i: Tensor, sub: _Held) -> None:
+        """Samples ``i`` take ``sub``'s matrices."""
+        if sub.op is not None:
+            b = self.valid.shape[0]
+            if self.op is None:
+                self.op = _map(sub.op, lambda x: x.new_zeros((b, *x.shape[1:])))
+            for whole, part in zip(_fields(self.op), _fields(sub.op), strict=True):
+                whole[i] = part
+        self.valid[i] = sub.valid
+
+
+def _fields(op: Any) -> list[Tensor]:
+    return [op] if isinstance(op, Tensor) else [op.diag, *op.upper, *op.lower]
+
+
+def _map(op: Any, fn: Callable[[Tensor], Tensor]) -> Any:
+    """``op`` with ``fn`` applied to its tensors."""
+    if isinstance(op, Tensor):
+        return fn(op)
+    return UnsymmetricSemiseparable(fn(op.diag), tuple(map(fn, op.upper)), tuple(map(fn, op.lower)))
+
+
+def _where(mask: Tensor, new: Any, old: Any) -> Any:
+    """Per sample ``new``'s matrix where ``mask (b,)``, else ``old``'s."""
+    out = [
+        torch.where(mask.reshape(-1, *([1] * (a.dim() - 1))), a, c)
+        for a, c in zip(_fields(new), _fields(old), strict=True)
+    ]
+    if isinstance(new, Tensor):
+        return out[0]
+    return UnsymmetricSemiseparable(out[0], (out[1], out[2]), (out[3], out[4]))
 
 
 def _dense_solve(a: Tensor, rhs: Tensor) -> tuple[Tensor, Tensor]:
@@ -555,6 +623,7 @@ def simulate(
     mode = torch.zeros(b, dtype=torch.int64, device=theta.device)  # each sample's next predictor
     status = torch.zeros(b, dtype=torch.int64)
     iters = torch.zeros(b, dtype=torch.int64)
+    held = _Held(None, torch.zeros(b, dtype=torch.bool, device=opts.device))  # spatial Newton matrices
     keep: list[tuple[Tensor, ...]] = []
 
     def record(time: float) -> None:
@@ -600,7 +669,11 @@ def simulate(
             i = alive
             h = torch.full((i.numel(),), h_full, dtype=opts.dtype, device=opts.device)
             choose = (prev[i], mode[i]) if not scene.planar else (None, None)
-            x, v, a, ok, it, mode[i] = stepper.step(theta[i], rate[i], accel[i], t[i], h, index[i], *choose)
+            sub = held.take(i)
+            x, v, a, ok, it, mode[i] = stepper.step(
+                theta[i], rate[i], accel[i], t[i], h, index[i], *choose, held=sub
+            )
+            held.put(i, sub)  # a halved step's matrices (at h/2) are not kept
             halved = torch.zeros_like(ok)
             bad = (~ok).nonzero()[:, 0]
             if bad.numel():
