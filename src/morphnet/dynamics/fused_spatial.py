@@ -760,7 +760,7 @@ def _step(
     last = 0.0
     rho = 0.0
     since = 0  # iterations of this step with the held matrix
-    for kk in range(max_iter):
+    for _ in range(max_iter):
         fresh = not held or refresh == 1 or since >= refresh or (since >= 2 and rho > CHORD_RHO)
         _residual(th, v, x, ui, h, 2 if fresh else 1, geo, el, kv, damped, ws, iw, sv)
         it += 1
@@ -896,7 +896,7 @@ def _run(
 
 @_jit
 def _copy_factors(factors, b, jw, load):
-    """Sample ``b``'s held factors (the arrays :data:`_HELD` of ``jw``) into ``jw`` (``load``) or out of it."""
+    """Sample ``b``'s held factors (the arrays :data:`_HELD` of ``jw``) into ``jw`` (``load``) or out."""
     if load:
         jw[2][:], jw[3][:], jw[13][:] = factors[0][b], factors[1][b], factors[2][b]
         jw[14][:], jw[15][:] = factors[3][b], factors[4][b]
