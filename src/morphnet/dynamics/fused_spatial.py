@@ -16,10 +16,12 @@ Algorithm: exactly the torch path's (:meth:`~morphnet.dynamics.simulate._Stepper
 midpoint residual, the per-sample predictor (that of :mod:`morphnet.dynamics.fused`), Newton with the exact
 matrix ``2 ∂R/∂θ_{n+1}`` of :func:`~morphnet.dynamics.inertia.newton_generators` (a diagonal of 3 × 3 blocks,
 upper blocks ``G_jᵀ V_i`` of rank 6 sharing their rows with the loads' Hessian, lower blocks ``P_jᵀ Q_i`` of
-rank 12 plus the loads') rebuilt every ``refresh`` iterations, the same stopping rule, a failed step redone as
+rank 12 plus the loads') kept from step to step per sample and rebuilt by the rule of
+:attr:`~morphnet.dynamics.simulate.SimulationOptions.refresh`, the same stopping rule, a failed step redone as
 two half steps and then flagged ``FAILED``. It is factored by the O(N) block elimination of
 :func:`morphnet.physics.hessian._unsymmetric_sweep` (:func:`_factor`, whose pivots' symmetric parts must be
-positive definite) when it is rebuilt, and each iteration solves with the factors (:func:`_solve`). Motions
+positive definite) when it is rebuilt, and each iteration solves with the factors (:func:`_solve`), which
+a sample keeps between the chunks of steps of :func:`~morphnet.dynamics.fused.drive`. Motions
 equal the torch path's to the Newton tolerance (the same iterates, up to rounding).
 
 Scope: the spatial scenes :func:`morphnet.physics.fused_spatial.supports` covers (uniform fields, tip
@@ -49,7 +51,15 @@ from morphnet.util.jit import jit as _jit
 if TYPE_CHECKING:
     from morphnet.physics.scene import Scene
 
-__all__ = ["attempt_fused", "energies_fused", "run_fused", "selected", "supports", "system_fused"]
+__all__ = [
+    "CHORD_RHO",
+    "attempt_fused",
+    "energies_fused",
+    "run_fused",
+    "selected",
+    "supports",
+    "system_fused",
+]
 
 _FAILED = 2
 _HALVED = 1

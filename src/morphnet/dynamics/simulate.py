@@ -142,8 +142,12 @@ class SimulationOptions:
             the contraction ``ρ`` of the last two corrections as ``ρ/(1 − ρ)`` times the correction), is below
             this (rad).
         max_iter: Newton iterations per step before it is halved.
-        refresh: the Newton matrix is rebuilt every this many iterations (1: full Newton; more: the chord
-            method, each further iteration a gradient and a solve only).
+        refresh: the Newton matrix's reuse (1: full Newton, a new matrix every iteration). Planar chains
+            rebuild it every this many iterations (the chord method: each further iteration a gradient and a
+            solve only). Spatial chains keep each sample's matrix from step to step and rebuild it when none
+            is held (the first step, a halved step's halves, adaptive attempts), after this many iterations
+            of one step with it, and when two corrections with it contracted by more than
+            :data:`~morphnet.dynamics.fused_spatial.CHORD_RHO` (within the step, or at the end of the last).
         strategies: Morse strategies labelled at every kept sample (:func:`morphnet.morphology.describe`).
         dtype, device: working precision and device.
         backend: ``"torch"`` (the batched reference path), ``"fused"`` (the per-sample compiled kernels of
