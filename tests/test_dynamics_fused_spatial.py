@@ -324,3 +324,22 @@ def test_torch_dense_newton_matrix_is_the_jacobian_of_the_step_residual() -> Non
     start = (torch.zeros_like(th), 0.05 * rate, torch.zeros_like(th))  # a step from the straight rod, moving
     *_, ok, _it, _ = st.step(*start, torch.zeros(2, dtype=torch.float64), hs, torch.arange(2))
     assert bool(ok.all())
+
+
+def test_matrix_kept_from_step_to_step_reaches_the_full_newton_steps() -> None:
+    """The chord iterations with each sample's matrix kept from step to step (the default ``refresh``) end at
+    the steps of full Newton (a new matrix every iteration, ``refresh = 1``) to the Newton tolerance."""
+    sc = SCENES[next(iter(SCENES))]
+    w1 = _omega1(sc)
+    dt = 2 * math.pi / w1 / 20
+    prof = _profile(sc, w1)
+    runs = {
+        r: simulate(
+            sc, prof, SimulationOptions(dt=dt, duration=12 * dt, tol=1e-12, refresh=r, backend="fused")
+        )
+        for r in (1, 4)
+    }
+    full, kept = runs[1], runs[4]
+    assert int(kept.status.max()) == 0 and int(full.status.max()) == 0
+    assert float((kept.theta - full.theta).abs().max()) < 1e-9
+    assert float(full.theta.abs().max()) > 0.05
