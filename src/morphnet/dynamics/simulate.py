@@ -9,10 +9,13 @@ Integrator: the implicit midpoint rule on ``(θ, θ̇)``: with ``θ_m = (θ_n + 
 ``θ̇_m = (θ_{n+1} − θ_n)/h`` and ``θ̇_{n+1} = 2 θ̇_m − θ̇_n``, the residual
 ``R = M(θ_m)(θ̇_{n+1} − θ̇_n)/h + c(θ_m, θ̇_m) + C θ̇_m + ∇U(θ_m, u(t_n + h/2))`` vanishes. It is A-stable,
 symmetric, second order, and conserves ``½θ̇ᵀMθ̇ + U`` exactly for constant ``M`` and quadratic ``U``
-(undamped). Each step is a Newton solve in ``θ_{n+1}`` from the predictor ``θ_n + h θ̇_n + ½h² θ̈_n`` with
-the matrix ``4M/h² + 2C/h + H`` (``∂R/∂θ_{n+1}`` times 2, without the derivatives of ``M`` and ``c``,
-whose terms are ``O(h²)`` smaller): the statics' O(N) structured Hessian with the mass and drag
-generators (:mod:`morphnet.dynamics.inertia`) stacked onto it, solved by the same O(N) sweep. A step that
+(undamped). Each step is a Newton solve in ``θ_{n+1}``. Spatial chains: from a predictor chosen per sample
+(the Taylor series to ``O(h⁴)`` or the quadratic extrapolation of the positions, whichever predicted the
+last step the better), with the exact matrix ``2 ∂R/∂θ_{n+1}`` (the gyroscopic and configuration
+derivatives of ``M θ̈ + c`` included: :func:`~morphnet.dynamics.inertia.newton_generators`, an unsymmetric
+semiseparable matrix eliminated in O(N)). Planar chains: from ``θ_n + hθ̇_n + ½h²θ̈_{n−½}``, with
+``4M/h² + 2C/h + H`` (the statics' O(N) structured Hessian with the mass and drag generators stacked onto
+it, solved by the same O(N) sweep; the planar kernel's matrix is exact). A step that
 does not converge (iterations, an indefinite matrix or a non-finite value) is redone as two half steps; if
 those fail too the sample is flagged :attr:`MotionStatus.FAILED` and frozen while the others go on.
 
@@ -40,11 +43,21 @@ from torch import Tensor
 
 from morphnet.dynamics import fused, fused_spatial
 from morphnet.dynamics.actuation import Profile
-from morphnet.dynamics.inertia import Lumped, generators, inertial_force, kinetic_energy, lumped, motion
+from morphnet.dynamics.inertia import (
+    Lumped,
+    generators,
+    inertial_force,
+    kinetic_energy,
+    lumped,
+    motion,
+    newton_generators,
+)
 from morphnet.physics.hessian import (
     ChainHessian,
     DenseHessian,
     SemiseparableHessian,
+    UnsymmetricSemiseparable,
+    one_thread,
     scalar_semiseparable_solve,
 )
 from morphnet.physics.scene import Scene
@@ -129,8 +142,12 @@ class SimulationOptions:
             the contraction ``ρ`` of the last two corrections as ``ρ/(1 − ρ)`` times the correction), is below
             this (rad).
         max_iter: Newton iterations per step before it is halved.
-        refresh: the Newton matrix is rebuilt every this many iterations (1: full Newton; more: the chord
-            method, each further iteration a gradient and a solve only).
+        refresh: the Newton matrix's reuse (1: full Newton, a new matrix every iteration). Planar chains
+            rebuild it every this many iterations (the chord method: each further iteration a gradient and a
+            solve only). Spatial chains keep each sample's matrix from step to step and rebuild it when none
+            is held (the first step, a halved step's halves, adaptive attempts), after this many iterations
+            of one step with it, and when two corrections with it contracted by more than
+            :data:`~morphnet.dynamics.fused_spatial.CHORD_RHO` (within the step, or at the end of the last).
         strategies: Morse strategies labelled at every kept sample (:func:`morphnet.morphology.describe`).
         dtype, device: working precision and device.
         backend: ``"torch"`` (the batched reference path), ``"fused"`` (the per-sample compiled kernels of
@@ -329,15 +346,34 @@ class _Stepper:
             raise ValueError("actuation profile is not finite")
         return u
 
-    def newton_matrix(self, pose: Any, hess: Any, ca: Tensor, cv: Tensor) -> Any:
-        """``ca M + cv C + H`` (``ca``, ``cv`` per sample ``(b,)``) as one structured operator."""
+    def newton_matrix(self, pose: Any, hess: Any, rate: Tensor, accel: Tensor, h: Tensor) -> Any:
+        """``2 ∂R/∂θ_{n+1}`` at the midpoint ``pose`` with rates ``rate`` and accelerations ``accel``
+        ``(b, N, d)``, steps ``h (b,)``, as one structured operator: for spatial chains the exact Jacobian
+        (:func:`~morphnet.dynamics.inertia.newton_generators` and the loads' Hessian,
+        :class:`~morphnet.physics.hessian.UnsymmetricSemiseparable`; dense where the loads' Hessian is), for
+        planar ones ``4M/h² + (2/h)C + H``."""
         el = self.el
+        ca, cv = 4.0 / (h * h), 2.0 / h
+        b = h.shape[0]
+        kv = (cv[:, None] * self.kv).reshape(rate.shape)
+        if not self.chain.planar:
+            diag, g, v, p, q = newton_generators(self.chain, pose, el, rate, accel, h, self.drag)
+            diag = diag + torch.diag_embed(kv)
+            if isinstance(hess, SemiseparableHessian):
+                hg, hf = hess.left, hess.right
+                r = hg.shape[-2]
+                if torch.equal(hg, g[..., :r, :]):
+                    upper = (g, torch.cat((v[..., :r, :] + hf, v[..., r:, :]), -2))
+                else:
+                    upper = (torch.cat((g, hg), -2), torch.cat((v, hf), -2))
+                lower = (torch.cat((hf, p), -2), torch.cat((hg, q), -2))
+                return UnsymmetricSemiseparable(hess.diag + diag, upper, lower)
+            return UnsymmetricSemiseparable(diag, (g, v), (p, q)).dense() + hess.dense()
         weight = ca[:, None] * el["mass"] + (cv[:, None] * el["drag"] if self.drag else 0.0)
         spin = ca[:, None] * el["transverse"] + (cv[:, None] * el["spin_drag"] if self.drag else 0.0)
         axial = ca[:, None] * el["axial"]
         mdiag, g, f = generators(self.chain, pose, el, weight, spin, axial)
-        b, n, d, _ = mdiag.shape
-        kv = (cv[:, None] * self.kv).reshape(b, n, d)
+        n = mdiag.shape[1]
         mdiag = mdiag + torch.diag_embed(kv)
         if isinstance(hess, ChainHessian):
             hd = (hess.diagonal + hess.s)[..., None, None].expand(b, n, 1, 1)
@@ -347,35 +383,74 @@ class _Stepper:
         return DenseHessian(hess.dense() + SemiseparableHessian(mdiag, g, f).dense())
 
     def step(
-        self, theta: Tensor, rate: Tensor, accel: Tensor, t: Tensor, h: Tensor, index: Tensor
-    ) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
-        """One midpoint step of samples ``index``: ``(θ_{n+1}, θ̇_{n+1}, θ̈, converged, iterations)`` with
-        ``θ̈ = (θ̇_{n+1} − θ̇_n)/h`` the step's mean acceleration."""
+        self,
+        theta: Tensor,
+        rate: Tensor,
+        accel: Tensor,
+        t: Tensor,
+        h: Tensor,
+        index: Tensor,
+        prev: Tensor | None = None,
+        mode: Tensor | None = None,
+        held: _Held | None = None,
+    ) -> tuple[Tensor, ...]:
+        """One midpoint step of samples ``index``: ``(θ_{n+1}, θ̇_{n+1}, θ̈, converged, iterations, mode)``
+        with ``θ̈ = (θ̇_{n+1} − θ̇_n)/h`` the step's mean acceleration. The predictor is
+        ``θ_n + hθ̇_n + ½h² accel``, or, given the acceleration of the step before ``prev`` and a per-sample
+        ``mode``, the O(h⁴) Taylor series ``θ_n + hθ̇_n + h²(½a + 5/12 (a − prev))`` (mode 0) or the quadratic
+        extrapolation of the positions ``θ_n + hθ̇_n + ½h² prev`` (mode 1; docs/physics.md §8.3); the
+        returned ``mode`` is the one whose prediction was the closer to the converged step.
+
+        Spatial chains rebuild the Newton matrix per sample by the rule of
+        :attr:`SimulationOptions.refresh`, starting from the matrices ``held`` of the samples' last steps
+        (updated in place; none: every sample builds one first); planar ones every ``refresh`` iterations."""
         scene, opts = self.scene, self.opts
         b = theta.shape[0]
         flat = (b, -1)
         hb = h[:, None, None]
         u = scene.internal_actuation(self.actuation(t + 0.5 * h, index))
-        x = theta + hb * rate + 0.5 * hb * hb * accel
-        ca, cv = 4.0 / (h * h), 2.0 / h
+        base = theta + hb * rate
+        if prev is None or mode is None:
+            x = base + 0.5 * hb * hb * accel
+            taylor = extrap = x
+        else:
+            taylor = base + hb * hb * (0.5 * accel + (5.0 / 12.0) * (accel - prev))
+            extrap = base + 0.5 * hb * hb * prev
+            x = torch.where((mode == 0)[:, None, None], taylor, extrap)
         converged = torch.zeros(b, dtype=torch.bool, device=theta.device)
         stopped = converged.clone()  # converged or failed: each sample iterates on its own
         iterations = torch.zeros(b, dtype=torch.int64, device=theta.device)
-        op: Any = None
+        carry = not self.chain.planar
+        held = (held if held is not None else _Held(None, torch.zeros_like(converged))) if carry else None
+        op: Any = held.op if held is not None else None
+        valid = held.valid.clone() if held is not None else converged.clone()
+        since = iterations.clone()  # iterations of this step with the sample's current matrix
         last = torch.zeros_like(h)  # the previous correction's size
+        rho = torch.zeros_like(h)  # the contraction of the last two corrections
         for k in range(opts.max_iter):
             mid = 0.5 * (theta + x)
             vel = (x - theta) / hb
             acc = 2.0 * (vel - rate) / hb
             pose = self.chain.pose(mid)
-            refresh = k % opts.refresh == 0
+            active = ~stopped
+            if carry:
+                chord = (since < opts.refresh) & ~((since >= 2) & (rho > fused_spatial.CHORD_RHO))
+                fresh = active & ~(valid & chord & (opts.refresh > 1))
+            else:
+                fresh = torch.full_like(active, k % opts.refresh == 0)
+            refresh = bool(fresh.any())
             _, grad, hess = scene.evaluate(mid, u, order=2 if refresh else 1, pose=pose)
             assert grad is not None
             residual = inertial_force(self.chain, pose, self.el, vel, acc, self.drag) + grad
             residual = residual + self.kv * vel.reshape(flat)
             if refresh:
-                op = self.newton_matrix(pose, hess, ca, cv)
-            if isinstance(op, SemiseparableHessian) and op.diag.shape[-1] == 1:
+                new_op = self.newton_matrix(pose, hess, vel, acc, h)
+                op = new_op if op is None or not carry else _where(fresh, new_op, op)
+            if isinstance(op, UnsymmetricSemiseparable):
+                delta, pd = op.solve(-2.0 * residual)
+            elif isinstance(op, Tensor):
+                delta, pd = _dense_solve(op, -2.0 * residual)
+            elif isinstance(op, SemiseparableHessian) and op.diag.shape[-1] == 1:
                 delta, pd = scalar_semiseparable_solve(
                     op.diag[..., 0, 0], op.left[..., 0], op.right[..., 0], -2.0 * residual
                 )
@@ -384,19 +459,26 @@ class _Stepper:
                 delta, pd = op.solve_shifted(-2.0 * residual, zero, torch.ones_like(self.stiffness))
             delta = delta.reshape(theta.shape)
             ok = pd & torch.isfinite(delta).all(-1).all(-1)
-            active = ~stopped
             x = torch.where((active & ok)[:, None, None], x + delta, x)
             iterations = iterations + active.long()
+            valid = torch.where(fresh, pd, valid)
+            since = torch.where(fresh, 0, since) + active.long()
             size = delta.abs().amax((-1, -2))
-            rho = torch.where(last > 0, size / torch.where(last > 0, last, 1.0), 1.0)
-            small = (size < opts.tol) | ((rho < 1) & (rho * size < opts.tol * (1 - rho)))
-            last = size
+            step_rho = torch.where(last > 0, size / torch.where(last > 0, last, 1.0), 1.0)
+            small = (size < opts.tol) | ((step_rho < 1) & (step_rho * size < opts.tol * (1 - step_rho)))
+            rho = torch.where(active, step_rho, rho)
+            last = torch.where(active, size, last)
             converged = converged | (active & ok & small)
             stopped = stopped | converged | (active & ~ok)
             if bool(stopped.all()):
                 break
+        if held is not None:  # the next step's matrices
+            held.op = op
+            held.valid = valid & converged & ~((since >= 2) & (rho > fused_spatial.CHORD_RHO))
         vel = (x - theta) / hb
-        return x, 2.0 * vel - rate, 2.0 * (vel - rate) / hb, converged, iterations
+        closer = (taylor - x).abs().amax((-1, -2)) <= (extrap - x).abs().amax((-1, -2))
+        new_mode = torch.where(closer, 0, 1)
+        return x, 2.0 * vel - rate, 2.0 * (vel - rate) / hb, converged, iterations, new_mode
 
     def energies(
         self, theta: Tensor, rate: Tensor, t: Tensor, index: Tensor
@@ -409,6 +491,61 @@ class _Stepper:
         elastic = 0.5 * (self.stiffness * x * x).sum(-1)
         mo = motion(self.chain, pose, self.el, rate, torch.zeros_like(rate))
         return kinetic_energy(pose, self.el, mo), elastic, total - elastic
+
+
+@dataclass
+class _Held:
+    """The spatial samples' Newton matrices kept from step to step: ``op`` (an
+    :class:`~morphnet.physics.hessian.UnsymmetricSemiseparable` or dense ``(b, n, n)``; None before the
+    first) and whether each sample's is current ``valid (b,)``."""
+
+    op: Any
+    valid: Tensor
+
+    def take(self, i: Tensor) -> _Held:
+        """The samples ``i``' matrices."""
+        return _Held(None if self.op is None else _map(self.op, lambda x: x[i]), self.valid[i].clone())
+
+    def put(self, i: Tensor, sub: _Held) -> None:
+        """Samples ``i`` take ``sub``'s matrices."""
+        if sub.op is not None:
+            b = self.valid.shape[0]
+            if self.op is None:
+                self.op = _map(sub.op, lambda x: x.new_zeros((b, *x.shape[1:])))
+            for whole, part in zip(_fields(self.op), _fields(sub.op), strict=True):
+                whole[i] = part
+        self.valid[i] = sub.valid
+
+
+def _fields(op: Any) -> list[Tensor]:
+    return [op] if isinstance(op, Tensor) else [op.diag, *op.upper, *op.lower]
+
+
+def _map(op: Any, fn: Callable[[Tensor], Tensor]) -> Any:
+    """``op`` with ``fn`` applied to its tensors."""
+    if isinstance(op, Tensor):
+        return fn(op)
+    return UnsymmetricSemiseparable(fn(op.diag), tuple(map(fn, op.upper)), tuple(map(fn, op.lower)))
+
+
+def _where(mask: Tensor, new: Any, old: Any) -> Any:
+    """Per sample ``new``'s matrix where ``mask (b,)``, else ``old``'s."""
+    out = [
+        torch.where(mask.reshape(-1, *([1] * (a.dim() - 1))), a, c)
+        for a, c in zip(_fields(new), _fields(old), strict=True)
+    ]
+    if isinstance(new, Tensor):
+        return out[0]
+    return UnsymmetricSemiseparable(out[0], (out[1], out[2]), (out[3], out[4]))
+
+
+def _dense_solve(a: Tensor, rhs: Tensor) -> tuple[Tensor, Tensor]:
+    """``a⁻¹ rhs`` ``(b, n)`` of dense unsymmetric matrices ``a (b, n, n)`` (LU) and whether the symmetric
+    part of each is positive definite ``(b,)``."""
+    with one_thread():
+        _, info = torch.linalg.cholesky_ex(0.5 * (a + a.transpose(-1, -2)))
+        lu, piv, _ = torch.linalg.lu_factor_ex(a)
+        return torch.linalg.lu_solve(lu, piv, rhs[..., None])[..., 0], info == 0
 
 
 def _stacked(
@@ -486,8 +623,11 @@ def simulate(
     theta = th0.expand(b, n, d).clone()
     rate = (v0 if v0 is not None else torch.zeros_like(theta)).expand(b, n, d).clone()
     accel = torch.zeros_like(theta)
+    prev = torch.zeros_like(theta)  # the acceleration of the step before (spatial chains: the predictor's)
+    mode = torch.zeros(b, dtype=torch.int64, device=theta.device)  # each sample's next predictor
     status = torch.zeros(b, dtype=torch.int64)
     iters = torch.zeros(b, dtype=torch.int64)
+    held = _Held(None, torch.zeros(b, dtype=torch.bool, device=opts.device))  # spatial Newton matrices
     keep: list[tuple[Tensor, ...]] = []
 
     def record(time: float) -> None:
@@ -523,7 +663,8 @@ def simulate(
         )
         out = {key: torch.from_numpy(val) for key, val in out.items()}
         out["time"] = out.pop("done").double() * float(opts.dt)
-        return _assemble(scene, _columns(stepper, theta, rate, out), opts)
+        energies = None if scene.planar else fused_spatial.energies_fused(scene, stepper.elements)
+        return _assemble(scene, _columns(stepper, theta, rate, out, energies), opts)
     record(0.0)
     h_full = float(opts.dt)
     for k in range(1, opts.steps + 1):
@@ -531,17 +672,24 @@ def simulate(
         if alive.numel():
             i = alive
             h = torch.full((i.numel(),), h_full, dtype=opts.dtype, device=opts.device)
-            x, v, a, ok, it = stepper.step(theta[i], rate[i], accel[i], t[i], h, index[i])
+            choose = (prev[i], mode[i]) if not scene.planar else (None, None)
+            sub = held.take(i)
+            x, v, a, ok, it, mode[i] = stepper.step(
+                theta[i], rate[i], accel[i], t[i], h, index[i], *choose, held=sub
+            )
+            held.put(i, sub)  # a halved step's matrices (at h/2) are not kept
+            halved = torch.zeros_like(ok)
             bad = (~ok).nonzero()[:, 0]
             if bad.numel():
                 j = i[bad]
                 hh = h[bad] * 0.5
-                x1, v1, a1, ok1, it1 = stepper.step(theta[j], rate[j], accel[j], t[j], hh, index[j])
-                x2, v2, a2, ok2, it2 = stepper.step(x1, v1, a1, t[j] + hh, hh, index[j])
+                x1, v1, a1, ok1, it1, _ = stepper.step(theta[j], rate[j], accel[j], t[j], hh, index[j])
+                x2, v2, a2, ok2, it2, _ = stepper.step(x1, v1, a1, t[j] + hh, hh, index[j])
                 good = ok1 & ok2
                 x[bad], v[bad], a[bad] = x2, v2, a2
                 it[bad] += it1 + it2
                 ok[bad] = good
+                halved[bad] = True
                 st = status[j]
                 status[j] = torch.where(
                     good,
@@ -549,6 +697,7 @@ def simulate(
                     torch.tensor(int(MotionStatus.FAILED)),
                 )
             upd = i[ok]
+            prev[upd] = torch.where(halved[ok][:, None, None], a[ok], accel[upd])
             theta[upd], rate[upd], accel[upd] = x[ok], v[ok], a[ok]
             t[upd] = k * h_full
             iters[i] += it
@@ -566,10 +715,13 @@ def _kernel(scene: Scene) -> Any:
     return fused if scene.planar else fused_spatial
 
 
-def _columns(stepper: _Stepper, theta: Tensor, rate: Tensor, out: dict[str, Tensor]) -> list[Tensor]:
+def _columns(
+    stepper: _Stepper, theta: Tensor, rate: Tensor, out: dict[str, Tensor], energies: Any = None
+) -> list[Tensor]:
     """The kept columns of :func:`_assemble` from the start ``theta, rate (B, N, d)`` and the kept states
     after it ``out``: ``theta``, ``rate`` ``(B, T − 1, …)``, ``iterations``, ``status`` and ``time`` (of the
-    state: frozen at a failure) ``(B, T − 1)``; the energies and actuations of every kept state at once."""
+    state: frozen at a failure) ``(B, T − 1)``; the energies and actuations of every kept state at once
+    (``energies(θ, θ̇, u_internal)``: a kernel's, else :meth:`_Stepper.energies`)."""
     opts = stepper.opts
     b, n, d = theta.shape
     like = theta
@@ -583,8 +735,13 @@ def _columns(stepper: _Stepper, theta: Tensor, rate: Tensor, out: dict[str, Tens
     t = torch.cat((torch.zeros(b, 1, dtype=torch.float64), out["time"].double()), 1).to(like).reshape(-1)
     index = torch.arange(b, device=like.device).repeat_interleave(tt)
     flat_th, flat_rt = th.reshape(b * tt, n, d), rt.reshape(b * tt, n, d)
-    kin, ela, pot = (e.reshape(b, tt) for e in stepper.energies(flat_th, flat_rt, t, index))
-    u = stepper.actuation(t, index).reshape(b, tt, -1)
+    u = stepper.actuation(t, index)
+    if energies is None:
+        parts = stepper.energies(flat_th, flat_rt, t, index)
+    else:
+        parts = energies(flat_th, flat_rt, stepper.scene.internal_actuation(u))
+    kin, ela, pot = (e.reshape(b, tt) for e in parts)
+    u = u.reshape(b, tt, -1)
     zeros = torch.zeros(b, 1, dtype=torch.int64)
     iters = torch.cat((zeros, out["iterations"]), 1)
     status = torch.cat((zeros, out["status"]), 1)
@@ -606,7 +763,7 @@ def _torch_attempt(stepper: _Stepper) -> Attempt:
         th, v, a, t, h, index = (torch.from_numpy(x).to(opts.device) for x in args)
         b = th.shape[0]
         th, v, a = (x.to(opts.dtype).reshape(b, n, d) for x in (th, v, a))
-        x, vo, ao, ok, it = stepper.step(th, v, a, t.to(opts.dtype), h.to(opts.dtype), index)
+        x, vo, ao, ok, it, _ = stepper.step(th, v, a, t.to(opts.dtype), h.to(opts.dtype), index)
         return (*(y.reshape(b, -1).double().cpu().numpy() for y in (x, vo, ao)), ok.cpu().numpy(),
                 it.cpu().numpy())  # fmt: skip
 
