@@ -202,19 +202,9 @@ def motion(chain: Chain, pose: Pose, el: dict[str, Tensor], rate: Tensor, accel:
 
 
 def _right_jacobian_rate(w: Tensor, v: Tensor) -> Tensor:
-    """``(DJ_r(w)[v]) v`` ``(..., 3)``: with ``J_r = I − b0 [w]× + c0 [w]×²`` and ``[v]× v = 0`` it is
-    ``−b1 (w·v) w × v + c1 (w·v) w × (w × v) + c0 v × (w × v)``, ``b1 = b0'/t``, ``c1 = c0'/t`` (Taylor
-    series below :data:`~morphnet.physics.so3.SERIES_BELOW`)."""
-    _, b0, _, _, b1, _, c0 = radial_coefficients(w)
-    t2 = (w * w).sum(-1)
-    small = t2 < SERIES_BELOW**2
-    series = torch.zeros_like(t2)
-    for coefficient in (1 / 4989600, -1 / 60480, 1 / 1260, -1 / 60):
-        series = series * t2 + coefficient
-    c1 = torch.where(small, series, (b0 - 3 * c0) / torch.where(small, 1.0, t2))
-    wv = (w * v).sum(-1, keepdim=True)
-    wxv = _cross(w, v)
-    return -b1[..., None] * wv * wxv + c1[..., None] * wv * _cross(w, wxv) + c0[..., None] * _cross(v, wxv)
+    """``(DJ_r(w)[v]) v`` ``(..., 3)``: :func:`right_jacobian_derivative` with ``a = b = v`` (whose ``v × v``
+    terms vanish): ``−b1 (w·v) w × v + c1 (w·v) w × (w × v) + c0 v × (w × v)``."""
+    return right_jacobian_derivative(w, v, v, right_jacobian_coefficients(w))
 
 
 def _rotary(pose: Pose, transverse: Tensor, axial: Tensor, x: Tensor) -> Tensor:

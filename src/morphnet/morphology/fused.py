@@ -83,17 +83,21 @@ def _midpoint(breaks, order, m, n2):
 
 
 @leaf
+def _cell_direction(e1, e2, b, breaks, order, m, n2):
+    """The in-plane direction ``cos ψ e1 + sin ψ e2`` at the midpoint ``ψ`` of cell ``m`` of curve ``b``."""
+    psi = _midpoint(breaks, order, m, n2)
+    c, s = math.cos(psi), math.sin(psi)
+    return c * e1[b, 0] + s * e2[b, 0], c * e1[b, 1] + s * e2[b, 1], c * e1[b, 2] + s * e2[b, 2]
+
+
+@leaf
 def _scan(e1, e2, t, b, tj, breaks, order, dirs, db, j):
     """The direct count: every cell's midpoint against every link (the torch scan's order)."""
     n_k = t.shape[1]
     n2 = 2 * n_k
     top = -1
     for m in range(n2):
-        psi = _midpoint(breaks, order, m, n2)
-        c, s = math.cos(psi), math.sin(psi)
-        ux = c * e1[b, 0] + s * e2[b, 0]
-        uy = c * e1[b, 1] + s * e2[b, 1]
-        uz = c * e1[b, 2] + s * e2[b, 2]
+        ux, uy, uz = _cell_direction(e1, e2, b, breaks, order, m, n2)
         count = 0
         last = 0
         for k in range(n_k):
@@ -166,11 +170,7 @@ def _sweep(phi, e1, e2, t, b, tj, breaks, order, sign, pre, dirs, db, j):
         gap = min(gap, breaks[order[m + 1]] - breaks[order[m]])
     if not (gap > GAP_SAFE and beta < _BETA_MAX):
         return _scan(e1, e2, t, b, tj, breaks, order, dirs, db, j)
-    psi = _midpoint(breaks, order, 0, n2)
-    c, s = math.cos(psi), math.sin(psi)
-    ux = c * e1[b, 0] + s * e2[b, 0]
-    uy = c * e1[b, 1] + s * e2[b, 1]
-    uz = c * e1[b, 2] + s * e2[b, 2]
+    ux, uy, uz = _cell_direction(e1, e2, b, breaks, order, 0, n2)
     count = 0
     last = 0
     for k in range(n_k):
@@ -198,13 +198,8 @@ def _sweep(phi, e1, e2, t, b, tj, breaks, order, sign, pre, dirs, db, j):
             if pre[k] != 0:
                 new = -pre[k]
             else:  # weak since the first cell: its sign from this cell's midpoint
-                psi = _midpoint(breaks, order, m, n2)
-                c, s = math.cos(psi), math.sin(psi)
-                d = (
-                    (c * e1[b, 0] + s * e2[b, 0]) * t[b, k, 0]
-                    + (c * e1[b, 1] + s * e2[b, 1]) * t[b, k, 1]
-                    + (c * e1[b, 2] + s * e2[b, 2]) * t[b, k, 2]
-                )
+                ux, uy, uz = _cell_direction(e1, e2, b, breaks, order, m, n2)
+                d = ux * t[b, k, 0] + uy * t[b, k, 1] + uz * t[b, k, 2]
                 if not abs(d) > tj:
                     return _scan(e1, e2, t, b, tj, breaks, order, dirs, db, j)
                 new = 1 if d > 0 else -1
@@ -212,11 +207,7 @@ def _sweep(phi, e1, e2, t, b, tj, breaks, order, sign, pre, dirs, db, j):
         if count > top:
             top = count
             cell = m
-    psi = _midpoint(breaks, order, cell, n2)
-    c, s = math.cos(psi), math.sin(psi)
-    dirs[db, j, 0] = c * e1[b, 0] + s * e2[b, 0]
-    dirs[db, j, 1] = c * e1[b, 1] + s * e2[b, 1]
-    dirs[db, j, 2] = c * e1[b, 2] + s * e2[b, 2]
+    dirs[db, j, 0], dirs[db, j, 1], dirs[db, j, 2] = _cell_direction(e1, e2, b, breaks, order, cell, n2)
     return top
 
 
