@@ -327,12 +327,7 @@ class SemiseparableHessian(HessianOperator):
         eye = torch.eye(d, dtype=rhs.dtype, device=rhs.device)
         diag = self.diag + (shift[:, None, None] * k.reshape(1, n, d))[..., None] * eye  # D_i + μ diag(k_i)
         arrays = [x.transpose(0, 1).contiguous() for x in (diag, self.left, self.right, rhs.reshape(b, n, d))]
-        if rhs.device.type != "cpu":
-            x, pd = _semiseparable_sweep(torch, *arrays)
-            return x.transpose(0, 1).reshape(b, n * d), pd
-        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-            x_np, pd_np = _semiseparable_sweep(np, *(a.numpy() for a in arrays))
-        return torch.from_numpy(x_np).transpose(0, 1).reshape(b, n * d), torch.from_numpy(pd_np)
+        return _run_sweep(_semiseparable_sweep, arrays)
 
     def quadratic(self, v: Tensor) -> Tensor:
         b, n, d, _ = self.diag.shape
@@ -454,6 +449,19 @@ def _zeros(like: Any, shape: tuple[int, ...]) -> Any:
     return np.zeros(shape, dtype=like.dtype)
 
 
+def _run_sweep(sweep: Any, arrays: list[Tensor]) -> tuple[Tensor, Tensor]:
+    """``sweep(lib, *arrays)`` on link-major arrays (the last the right-hand side ``(N, B, d)``): in torch off
+    the CPU, in numpy on it (its small per-link operations cost a fraction of torch's). Returns the solution
+    ``(B, N·d)`` and the sweep's positive-definiteness flags ``(B,)``."""
+    n, b, d = arrays[-1].shape
+    if arrays[-1].device.type != "cpu":
+        x, pd = sweep(torch, *arrays)
+        return x.transpose(0, 1).reshape(b, n * d), pd
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        x_np, pd_np = sweep(np, *(a.numpy() for a in arrays))
+    return torch.from_numpy(x_np).transpose(0, 1).reshape(b, n * d), torch.from_numpy(pd_np)
+
+
 def _semiseparable_sweep(lib: Any, diag: Any, left: Any, right: Any, rhs: Any) -> tuple[Any, Any]:
     """Solve ``H x = rhs`` on joint-major arrays (``diag (N, B, d, d)``, ``left``/``right (N, B, r, d)``,
     ``rhs (N, B, d)``): eliminate joints from the tip (``σ_i = Σ_{j>i} F_j x_j = M_i π_{i+1} + c_i`` with
@@ -512,12 +520,7 @@ class UnsymmetricSemiseparable:
             x.transpose(0, 1).contiguous()
             for x in (self.diag, *self.upper, *self.lower, rhs.reshape(b, n, d))
         ]
-        if rhs.device.type != "cpu":
-            x, pd = _unsymmetric_sweep(torch, *arrays)
-            return x.transpose(0, 1).reshape(b, n * d), pd
-        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-            x_np, pd_np = _unsymmetric_sweep(np, *(a.numpy() for a in arrays))
-        return torch.from_numpy(x_np).transpose(0, 1).reshape(b, n * d), torch.from_numpy(pd_np)
+        return _run_sweep(_unsymmetric_sweep, arrays)
 
     def dense(self) -> Tensor:
         b, n, d, _ = self.diag.shape
