@@ -9,16 +9,18 @@ Newton tolerance; backend selection."""
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
 import torch
 
+from morphnet.bench.dynamics import MAGNET_MASS
 from morphnet.cli.simulate import InertiaConfig, with_inertia
 from morphnet.dynamics import fused_spatial
 from morphnet.dynamics.actuation import Profile, RotatingField, ramp, step
 from morphnet.dynamics.inertia import inertial_force
-from morphnet.dynamics.simulate import Damping, MotionStatus, SimulationOptions, _Stepper, simulate
+from morphnet.dynamics.simulate import Damping, Motion, MotionStatus, SimulationOptions, _Stepper, simulate
 from morphnet.physics import fused as statics
 from morphnet.physics.loads import DipoleField, Gravity, Tendon, TipForce
 from morphnet.physics.robot import Magnet, Robot
@@ -343,3 +345,31 @@ def test_matrix_kept_from_step_to_step_reaches_the_full_newton_steps() -> None:
     assert int(kept.status.max()) == 0 and int(full.status.max()) == 0
     assert float((kept.theta - full.theta).abs().max()) < 1e-9
     assert float(full.theta.abs().max()) > 0.05
+
+
+def test_full_newton_takes_two_to_three_iterations_per_step_within_the_tolerance() -> None:
+    """The dynamics bench's field steps (half the bound, in the x–z plane) from rest on ``mag3_spatial``
+    (N = 20, Ø1×2 mm magnets), damped (ζ₁ = 0.2), 40 steps per first-mode period: full Newton on the exact
+    matrix (``refresh = 1``) takes 2–3 iterations per step, its stop in the quadratic regime
+    (:data:`~morphnet.dynamics.fused.QUADRATIC_RHO`) included, and each step's error below ``tol`` keeps the
+    motion within ``40·tol`` of the one converged to 1e-13 rad."""
+    shipped = Scene.from_config("mag3_spatial")
+    robot = replace(shipped.robot, density=RHO, n_joints=20)
+    magnets = [replace(m, mass=MAGNET_MASS) for m in shipped.magnets]
+    sc = Scene(robot, magnets, shipped.loads, name="mag3_spatial")
+    w1 = _omega1(sc)
+    dt = 2 * math.pi / w1 / 40
+    angle = 1.0 + math.pi * (3 - math.sqrt(5)) * torch.arange(4, dtype=torch.float64)  # golden-angle steps
+    u = 0.5 * sc.field_max * torch.stack((angle.sin(), torch.zeros_like(angle), angle.cos()), 1)
+    rest = torch.zeros(4, sc.n_joints, 3, dtype=torch.float64)
+
+    def run(tol: float) -> Motion:
+        opts = SimulationOptions(dt=dt, duration=40 * dt, tol=tol, refresh=1, backend="fused")
+        damping = Damping.from_ratio(0.2, w1 / (2 * math.pi))
+        return simulate(sc, step(torch.zeros_like(u), u, 0.0), opts, damping, theta0=rest)
+
+    newton, converged = run(1e-9), run(1e-13)
+    assert int(newton.status.max()) == 0
+    assert 2.0 <= float(newton.iterations[:, 1:].double().mean()) <= 3.0
+    assert float((newton.theta - converged.theta).abs().max()) < 40 * 1e-9
+    assert float(newton.theta.abs().max()) > 0.2

@@ -59,12 +59,14 @@ if TYPE_CHECKING:
 
 __all__ = [
     "JOINTS_MAX",
+    "QUADRATIC_RHO",
     "attempt_fused",
     "attempts",
     "constants",
     "drive",
     "inertia_fused",
     "jit_linear",
+    "newton_converged",
     "run_fused",
     "selected",
     "structured_solve_fused",
@@ -116,6 +118,27 @@ def constants(scene: Scene, el: Lumped) -> np.ndarray:
 
 
 # --------------------------------------------------------------------------------------------- kernels
+
+QUADRATIC_RHO = 0.1
+"""Two successive exact-Newton corrections (each with a matrix built at its own iterate) that contract below
+this are taken to be in Newton's quadratic regime: the error left after the last one is estimated as
+``ρ²|δ_k|`` instead of the contracting iteration's ``ρ/(1 − ρ)|δ_k|`` (docs/physics.md §8.2)."""
+
+
+@_jit
+def newton_converged(big, rho, newton, tol):
+    """Whether a step's Newton iteration has converged after a correction of largest entry ``big`` whose
+    contraction against the one before is ``rho``: the correction, or the error left after it, is below
+    ``tol``; ``newton``: both corrections were exact-Newton ones (:data:`QUADRATIC_RHO`)."""
+    if big < tol:
+        return True
+    if rho >= 1.0:
+        return False
+    if newton and rho < QUADRATIC_RHO:
+        return rho * rho * big < tol
+    return rho * big < tol * (1.0 - rho)
+
+
 @_jit
 def _inertial(cs, sn, ll, inert, w, al, damped, out):
     """``Q + Q_f`` in the angles ``φ`` ``out (N,)`` for link rates ``w`` and accelerations ``al`` ``(N,)``."""
@@ -486,6 +509,7 @@ def _step(
     it = 0
     factored = False
     last = 0.0
+    was_fresh = False  # the last correction's matrix was built at its iterate
     for kk in range(max_iter):
         fresh = kk % refresh == 0 or not factored
         _residual(th, v, x, ui, h, geo, dense, inert, kv, damped, 2 if fresh else 1, ws, dw)
@@ -522,11 +546,11 @@ def _step(
             break
         for i in range(n):
             x[i] += z[i]
-        # converged: the correction, or the error left after it, ρ/(1 − ρ)·|δ| with ρ the contraction of
-        # the last two corrections, is below tol
         rho = big / last if last > 0.0 else 1.0
         last = big
-        if big < tol or (rho < 1.0 and rho / (1.0 - rho) * big < tol):
+        newton = fresh and was_fresh
+        was_fresh = fresh
+        if newton_converged(big, rho, newton, tol):
             converged = True
             break
     e_taylor = 0.0

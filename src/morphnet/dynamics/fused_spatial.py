@@ -39,7 +39,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from morphnet.dynamics.fused import attempts, drive, jit_linear
+from morphnet.dynamics.fused import attempts, drive, jit_linear, newton_converged
 from morphnet.dynamics.inertia import C2_SERIES, Lumped
 from morphnet.physics import fused_spatial as statics
 from morphnet.physics.fused import available
@@ -770,6 +770,7 @@ def _step(
     last = 0.0
     rho = 0.0
     since = 0  # iterations of this step with the held matrix
+    was_fresh = False  # the last correction's matrix was built at its iterate
     for _ in range(max_iter):
         fresh = not held or refresh == 1 or since >= refresh or (since >= 2 and rho > CHORD_RHO)
         _residual(th, v, x, ui, h, 2 if fresh else 1, geo, el, kv, damped, ws, iw, sv)
@@ -797,7 +798,9 @@ def _step(
             x[i] += z[i]
         rho = big / last if last > 0.0 else 1.0
         last = big
-        if big < tol or (rho < 1.0 and rho * big < tol * (1.0 - rho)):
+        newton = fresh and was_fresh
+        was_fresh = fresh
+        if newton_converged(big, rho, newton, tol):
             converged = True
             break
     held = held and converged and not (since >= 2 and rho > CHORD_RHO)  # the next step's matrix

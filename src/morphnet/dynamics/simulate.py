@@ -139,8 +139,9 @@ class SimulationOptions:
         duration: simulated time (s), a whole number of steps.
         save_every: keep every this many steps (and the start).
         tol: Newton converged when the largest joint correction, or the error left after it (estimated from
-            the contraction ``ρ`` of the last two corrections as ``ρ/(1 − ρ)`` times the correction), is below
-            this (rad).
+            the contraction ``ρ`` of the last two corrections as ``ρ/(1 − ρ)`` times the correction; ``ρ²``
+            times it for two exact-Newton corrections in the quadratic regime,
+            :data:`~morphnet.dynamics.fused.QUADRATIC_RHO`), is below this (rad).
         max_iter: Newton iterations per step before it is halved.
         refresh: the Newton matrix's reuse (1: full Newton, a new matrix every iteration). Planar chains
             rebuild it every this many iterations (the chord method: each further iteration a gradient and a
@@ -427,6 +428,7 @@ class _Stepper:
         since = iterations.clone()  # iterations of this step with the sample's current matrix
         last = torch.zeros_like(h)  # the previous correction's size
         rho = torch.zeros_like(h)  # the contraction of the last two corrections
+        was_fresh = torch.zeros_like(converged)  # the last correction's matrix was built at its iterate
         for k in range(opts.max_iter):
             mid = 0.5 * (theta + x)
             vel = (x - theta) / hb
@@ -465,7 +467,13 @@ class _Stepper:
             since = torch.where(fresh, 0, since) + active.long()
             size = delta.abs().amax((-1, -2))
             step_rho = torch.where(last > 0, size / torch.where(last > 0, last, 1.0), 1.0)
-            small = (size < opts.tol) | ((step_rho < 1) & (step_rho * size < opts.tol * (1 - step_rho)))
+            # quadratic regime of exact-Newton corrections (exact: the spatial matrix; not this planar one)
+            newton = fresh & was_fresh & (step_rho < fused.QUADRATIC_RHO) & carry
+            was_fresh = torch.where(active, fresh, was_fresh)
+            left_small = torch.where(
+                newton, step_rho * step_rho * size < opts.tol, step_rho * size < opts.tol * (1 - step_rho)
+            )
+            small = (size < opts.tol) | ((step_rho < 1) & left_small)
             rho = torch.where(active, step_rho, rho)
             last = torch.where(active, size, last)
             converged = converged | (active & ok & small)
