@@ -299,6 +299,7 @@ def test_dynamics_suite_quick(tmp_path: Path) -> None:
     acc = {(r["n"], r["steps_per_period"]): r["error"] for r in data["accuracy"]}
     assert acc[20, 40] < acc[20, 20] < 0.1
     assert {r["planar"] for r in data["throughput"]} == {True, False}
+    assert {r["backend"] for r in data["throughput"]} == {"torch", "fused", "fused (full Newton)"}
     assert all(r["failed_rate"] == 0 for r in data["throughput"])
     assert data["elastica"] is None and "PyElastica rows skipped" in text
     assert (tmp_path / "dynamics_error_time.png").exists()

@@ -13,6 +13,7 @@ throughput_joints: 20
 batches: [1, 100, 1000, 4000]
 spatial_batches: [1, 100, 1000]
 throughput_steps: 40
+throughput_sample_steps: 4000   # at least this many sample-steps per row (a batch of one: 4000 steps)
 damping_ratio: 0.2     # Kelvin–Voigt, first mode
 planar_target: 1.0e+5
 spatial_target: 1.0e+4
@@ -40,6 +41,7 @@ quick_overrides:
   batches: [1, 100]
   spatial_batches: [10]
   throughput_steps: 10
+  throughput_sample_steps: 40
   adaptive_joints: 8
   adaptive_periods: 4.0
   adaptive_fixed: [2, 8]

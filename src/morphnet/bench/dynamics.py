@@ -14,8 +14,10 @@
   for a batch of tip-force steps up to ``α = 2`` on the rod and of field steps on ``planar_scene`` and
   ``spatial_scene`` (the shipped three-magnet scenes with masses), Kelvin–Voigt damped, and the Newton
   iterations per step: the torch path and the fused kernel (:mod:`morphnet.dynamics.fused` on the planar
-  scenes, :mod:`morphnet.dynamics.fused_spatial` on the spatial ones) side by side in the same run, with
-  its ratio against the torch path.
+  scenes, :mod:`morphnet.dynamics.fused_spatial` on the spatial ones), by default and in full Newton, side
+  by side in the same run, with their ratios against the torch path; every row integrates at least
+  ``throughput_sample_steps`` (a batch of one as many steps), and the fused rows report the cost of a
+  one-step call.
 * Adaptive steps: a damped field step through a fold (a tip-magnet rod of ``adaptive_joints`` joints, β = 1.5
   turned at once from 160° to 200°, past the fold at 195.9°; ζ = 1 on the first mode; ``adaptive_periods``
   first periods: it creeps to the fold, snaps and settles), kept every T₁/10: the tip's largest deviation
@@ -78,6 +80,7 @@ class DynamicsBenchConfig:
     batches: tuple[int, ...] = (1, 100, 1000, 4000)
     spatial_batches: tuple[int, ...] = (1, 100, 1000)
     throughput_steps: int = 40
+    throughput_sample_steps: int = 4000
     damping_ratio: float = 0.2
     planar_target: float = 1e5
     spatial_target: float = 1e4
@@ -260,52 +263,50 @@ def _steps(scene: Scene, b: int) -> torch.Tensor:
 
 def throughput(conf: DynamicsBenchConfig, echo: Echo) -> list[dict[str, Any]]:
     """Sample-steps per second of damped actuation steps from rest (tip forces up to ``α = 2`` on the rod,
-    field steps on the magnet scenes), per batch: the torch path and the fused kernel in the same run (its
-    ratio against the torch path). Wall time and the process's CPU time (one thread)."""
+    field steps on the magnet scenes), per batch: the torch path, the fused kernel and the fused kernel in
+    full Newton (``refresh = 1``) in the same run (their ratios against the torch path). Each row integrates
+    at least ``throughput_sample_steps`` (a batch of one runs that many steps, as a long simulation does);
+    the fused rows give the cost of a one-step call (the per-call work in torch: start, poses, labels,
+    energies). Wall time and the process's CPU time (one thread)."""
     rows = []
     for label, scene, batches in _cases(conf):
         w1 = _omega1(scene)
         dt = 2 * math.pi / w1 / 40
-        backends = ("torch", "fused")
+        damping = Damping.from_ratio(conf.damping_ratio, w1 / (2 * math.pi))
         for b in batches:
             after = _steps(scene, b)
             rest = torch.zeros(b, scene.n_joints, scene.dof, dtype=torch.float64)
+            steps = max(conf.throughput_steps, -(-conf.throughput_sample_steps // b))
             base = None
-            for backend in backends:
+            for backend, refresh in (("torch", 4), ("fused", 4), ("fused", 1)):
                 opts = SimulationOptions(
-                    dt=dt,
-                    duration=conf.throughput_steps * dt,
-                    save_every=conf.throughput_steps,
-                    backend=backend,
+                    dt=dt, duration=steps * dt, save_every=steps, backend=backend, refresh=refresh
                 )
+                call_ms = None
                 if backend == "fused":  # compile (or load numba's cache) outside the timing
-                    simulate(
-                        scene,
-                        step(after[:1] * 0, after[:1], 0.0),
-                        replace(opts, duration=dt),
-                        theta0=rest[:1],
-                    )
+                    one = replace(opts, duration=dt, save_every=1)
+                    for _ in range(2):
+                        start = time.perf_counter()
+                        simulate(scene, step(after[:1] * 0, after[:1], 0.0), one, damping, theta0=rest[:1])
+                        call_ms = 1e3 * (time.perf_counter() - start)
                 start, cpu = time.perf_counter(), time.process_time()
-                mo = simulate(
-                    scene,
-                    step(torch.zeros_like(after), after, 0.0),
-                    opts,
-                    Damping.from_ratio(conf.damping_ratio, w1 / (2 * math.pi)),
-                    theta0=rest,
-                )
+                mo = simulate(scene, step(torch.zeros_like(after), after, 0.0), opts, damping, theta0=rest)
                 wall, cpu = time.perf_counter() - start, time.process_time() - cpu
                 rate = b * opts.steps / wall
                 base = rate if backend == "torch" else base
                 s = mo.summary()
+                name = backend if refresh > 1 else f"{backend} (full Newton)"
                 rows.append(
                     {
                         "scene": label,
                         "planar": scene.planar,
-                        "backend": backend,
+                        "backend": name,
                         "batch": b,
+                        "steps": opts.steps,
                         "sample_steps_per_s": rate,
                         "sample_steps_per_cpu_s": b * opts.steps / cpu,
                         "vs_torch": rate / base if base else None,
+                        "call_ms": call_ms,
                         "wall_s": wall,
                         "iterations_per_step": s["mean_iterations_per_step"],
                         "failed_rate": s["failed_rate"],
@@ -314,7 +315,7 @@ def throughput(conf: DynamicsBenchConfig, echo: Echo) -> list[dict[str, Any]]:
                 )
                 kind = "planar" if scene.planar else "spatial"
                 echo(
-                    f"  {label} ({kind}, {backend}) B={b}: {rate:.3g} sample-steps/s "
+                    f"  {label} ({kind}, {name}) B={b}×{opts.steps} steps: {rate:.3g} sample-steps/s "
                     f"({b * opts.steps / cpu:.3g} per CPU-s), "
                     f"{s['mean_iterations_per_step']:.2f} Newton it/step"
                 )
@@ -471,18 +472,20 @@ def markdown(result: dict[str, Any], conf: DynamicsBenchConfig) -> str:
         f"Throughput (N = {conf.throughput_joints}, float64, one thread; damped steps from rest: tip forces "
         "α ≤ 2 on the rod, fields up to the bound on the magnet scenes; targets "
         f"{conf.planar_target:.0e} planar, "
-        f"{conf.spatial_target:.0e} spatial sample-steps/s; the fused kernel's ratio against the torch path "
-        "of the same run):",
+        f"{conf.spatial_target:.0e} spatial sample-steps/s; at least {conf.throughput_sample_steps} "
+        "sample-steps per row; the fused kernel's ratio against the torch path of the same run; full "
+        "Newton: a new matrix every iteration, `refresh = 1`):",
         "",
         markdown_table(
             [
                 "scene",
                 "chain",
                 "backend",
-                "batch",
+                "batch × steps",
                 "sample-steps/s",
                 "per CPU-s",
                 "vs torch",
+                "one-step call ms",
                 "Newton it/step",
                 "failed",
                 "load",
@@ -492,10 +495,11 @@ def markdown(result: dict[str, Any], conf: DynamicsBenchConfig) -> str:
                     r["scene"],
                     "planar" if r["planar"] else "spatial",
                     r["backend"],
-                    r["batch"],
+                    f"{r['batch']} × {r['steps']}",
                     r["sample_steps_per_s"],
                     r["sample_steps_per_cpu_s"],
                     "—" if r["backend"] == "torch" else r["vs_torch"],
+                    "—" if r["call_ms"] is None else r["call_ms"],
                     r["iterations_per_step"],
                     r["failed_rate"],
                     r["load"],
@@ -560,7 +564,7 @@ def plot(result: dict[str, Any], path: Path) -> Path:
         bx.loglog(
             [r["batch"] for r in rows],
             [r["sample_steps_per_s"] for r in rows],
-            "o-" if key[2] == "fused" else "s--",
+            "o-" if key[2].startswith("fused") else "s--",
             label=f"{key[0]} {'planar' if key[1] else 'spatial'} {key[2]}",
         )
     style_axes(bx, "batch", "sample-steps / s (one thread)")

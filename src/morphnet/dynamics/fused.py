@@ -49,9 +49,11 @@ from torch import Tensor
 
 from morphnet.dynamics.inertia import Lumped
 from morphnet.physics import fused as statics
+from morphnet.physics.fused import ENERGY, HESSIAN
 from morphnet.physics.fused import dense_hessian as _dense_hessian
 from morphnet.physics.fused import evaluate_loads as _evaluate
 from morphnet.physics.fused import workspace as _workspace
+from morphnet.util.jit import FALSE, TRUE
 from morphnet.util.jit import jit as _jit
 
 if TYPE_CHECKING:
@@ -118,6 +120,10 @@ def constants(scene: Scene, el: Lumped) -> np.ndarray:
 
 
 # --------------------------------------------------------------------------------------------- kernels
+
+TAYLOR, EXTRAPOLATED = np.int64(0), np.int64(1)
+"""The step predictors (``mode`` of :func:`_step`), typed as plain ``int64``
+(:data:`morphnet.util.jit.TRUE`)."""
 
 QUADRATIC_RHO = 0.1
 """Two successive exact-Newton corrections (each with a matrix built at its own iterate) that contract below
@@ -611,14 +617,14 @@ def _run(
                 halved = not conv
                 if halved:
                     c1, i1, _m = _step(
-                        th, v, a, a, 0, ui[b, j, 1], hh, geo, dense, inert, kv, damped, tol, max_iter,
+                        th, v, a, a, TAYLOR, ui[b, j, 1], hh, geo, dense, inert, kv, damped, tol, max_iter,
                         refresh, ws, dw, jm, fac, x1, v1, a1,
                     )  # fmt: skip
                     itb += i1
                     if c1:
                         conv, i2, _m = _step(
-                            x1, v1, a1, a1, 0, ui[b, j, 2], hh, geo, dense, inert, kv, damped, tol, max_iter,
-                            refresh, ws, dw, jm, fac, x, vo, ao,
+                            x1, v1, a1, a1, TAYLOR, ui[b, j, 2], hh, geo, dense, inert, kv, damped, tol,
+                            max_iter, refresh, ws, dw, jm, fac, x, vo, ao,
                         )  # fmt: skip
                         itb += i2
                     st = max(st, _HALVED) if conv else _FAILED
@@ -662,8 +668,8 @@ def _attempts(
     fac = np.empty((n, 17))
     for b in range(theta.shape[0]):
         c, it, _m = _step(
-            theta[b], rate[b], accel[b], accel[b], 1, ui[b], h[b], geo, dense, inert, kv, damped, tol,
-            max_iter, refresh, ws, dw, jm, fac, x[b], vo[b], ao[b],
+            theta[b], rate[b], accel[b], accel[b], EXTRAPOLATED, ui[b], h[b], geo, dense, inert, kv, damped,
+            tol, max_iter, refresh, ws, dw, jm, fac, x[b], vo[b], ao[b],
         )  # fmt: skip
         conv[b] = c
         iters[b] = it
@@ -680,7 +686,7 @@ def _inertia_batch(geo, inert, theta, rate, accel, force, mass):
     ll = geo[0]
     unloaded = np.zeros(geo[7].shape[2])
     for b in range(theta.shape[0]):
-        _evaluate(theta[b], unloaded, 0, geo, False, ws)  # the kinematics
+        _evaluate(theta[b], unloaded, ENERGY, geo, FALSE, ws)  # the kinematics
         cw = 0.0
         ca = 0.0
         for i in range(n):
@@ -688,7 +694,7 @@ def _inertia_batch(geo, inert, theta, rate, accel, force, mass):
             ca += accel[b, i]
             w[i] = cw
             al[i] = ca
-        _inertial(ws[0], ws[1], ll, inert, w, al, True, q)
+        _inertial(ws[0], ws[1], ll, inert, w, al, TRUE, q)
         acc = 0.0
         for i in range(n - 1, -1, -1):
             acc += q[i]
@@ -712,7 +718,7 @@ def _system_batch(geo, dense, inert, kv, damped, th, v, x, ui, h, res, jac):
     ws = _workspace(n, geo[3].shape[0], geo[5].shape[0], geo[9].shape[0])
     dw = np.empty((10 + n, n))
     for b in range(th.shape[0]):
-        _residual(th[b], v[b], x[b], ui[b], h, geo, dense, inert, kv, damped, 2, ws, dw)
+        _residual(th[b], v[b], x[b], ui[b], h, geo, dense, inert, kv, damped, HESSIAN, ws, dw)
         acc = 0.0
         for i in range(n - 1, -1, -1):
             acc += dw[5][i]
@@ -729,7 +735,7 @@ def _structured_batch(geo, inert, kv, damped, th, v, x, ui, h, rhs, pivots):
     dw = np.empty((10 + n, n))
     fac = np.empty((n, 17))
     for b in range(th.shape[0]):
-        _residual(th[b], v[b], x[b], ui[b], h, geo, False, inert, kv, damped, 2, ws, dw)
+        _residual(th[b], v[b], x[b], ui[b], h, geo, FALSE, inert, kv, damped, HESSIAN, ws, dw)
         _factor(h, geo, inert, kv, damped, ws, dw, fac)
         _structured_solve(fac, rhs[b], damped)
         for i in range(n):

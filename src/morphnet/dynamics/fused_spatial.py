@@ -39,13 +39,14 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from morphnet.dynamics.fused import attempts, drive, jit_linear, newton_converged
+from morphnet.dynamics.fused import EXTRAPOLATED, TAYLOR, attempts, drive, jit_linear, newton_converged
 from morphnet.dynamics.inertia import C2_SERIES, Lumped
 from morphnet.physics import fused_spatial as statics
-from morphnet.physics.fused import available
+from morphnet.physics.fused import GRADIENT, HESSIAN, available
 from morphnet.physics.fused_spatial import evaluate_loads as _evaluate
 from morphnet.physics.fused_spatial import workspace as _workspace
 from morphnet.physics.so3 import SERIES_BELOW
+from morphnet.util.jit import FALSE, TRUE
 from morphnet.util.jit import jit as _jit
 
 if TYPE_CHECKING:
@@ -853,7 +854,7 @@ def _run(
         db = done[b]
         hb = held[b]
         if hb:
-            _copy_factors(factors, b, jw, True)
+            _copy_factors(factors, b, jw, TRUE)
         kept = 0
         for j in range(ui.shape[1]):
             if st != _FAILED:
@@ -866,14 +867,14 @@ def _run(
                 if halved:  # the halves' matrices (at h/2) replace the held one
                     hb = False
                     c1, i1, _m, _h = _step(
-                        th, v, a, a, 0, ui[b, j, 1], hh, geo, el, kv, damped, tol, max_iter, refresh, False,
-                        ws, iw, jw, sv, x1, v1, a1,
+                        th, v, a, a, TAYLOR, ui[b, j, 1], hh, geo, el, kv, damped, tol, max_iter, refresh,
+                        FALSE, ws, iw, jw, sv, x1, v1, a1,
                     )  # fmt: skip
                     itb += i1
                     if c1:
                         conv, i2, _m, _h = _step(
-                            x1, v1, a1, a1, 0, ui[b, j, 2], hh, geo, el, kv, damped, tol, max_iter, refresh,
-                            False, ws, iw, jw, sv, x, vo, ao,
+                            x1, v1, a1, a1, TAYLOR, ui[b, j, 2], hh, geo, el, kv, damped, tol, max_iter,
+                            refresh, FALSE, ws, iw, jw, sv, x, vo, ao,
                         )  # fmt: skip
                         itb += i2
                     st = max(st, _HALVED) if conv else _FAILED
@@ -904,7 +905,7 @@ def _run(
         done[b] = db
         held[b] = hb
         if hb:
-            _copy_factors(factors, b, jw, False)
+            _copy_factors(factors, b, jw, FALSE)
 
 
 @_jit
@@ -932,8 +933,8 @@ def _attempts(geo, el, kv, damped, tol, max_iter, refresh, theta, rate, accel, u
     ws, iw, jw, sv = _scratch_of(n // 3, el, geo)
     for b in range(theta.shape[0]):
         c, it, _m, _h = _step(
-            theta[b], rate[b], accel[b], accel[b], 1, ui[b], h[b], geo, el, kv, damped, tol, max_iter,
-            refresh, False,
+            theta[b], rate[b], accel[b], accel[b], EXTRAPOLATED, ui[b], h[b], geo, el, kv, damped, tol,
+            max_iter, refresh, FALSE,
             ws, iw, jw, sv, x[b], vo[b], ao[b],
         )  # fmt: skip
         conv[b] = c
@@ -947,7 +948,7 @@ def _system_batch(geo, el, kv, damped, th, v, x, ui, h, res, jac, rhs, sol, ok):
     n = th.shape[1]
     ws, iw, jw, sv = _scratch_of(n // 3, el, geo)
     for b in range(th.shape[0]):
-        _residual(th[b], v[b], x[b], ui[b], h, 2, geo, el, kv, damped, ws, iw, sv)
+        _residual(th[b], v[b], x[b], ui[b], h, HESSIAN, geo, el, kv, damped, ws, iw, sv)
         _matrix(h, el, damped, kv, geo, sv, ws, iw, jw)
         for i in range(n):
             res[b, i] = sv[3, i]
@@ -978,8 +979,8 @@ def _energies_batch(geo, el, theta, rate, ui, out):
     rot = ws[0]
     w, pv = iw[0][0], iw[0][2]
     for b in range(theta.shape[0]):
-        total = _evaluate(theta[b], ui[b], 1, geo, ws)  # order 1: the joint axes too
-        _inertial(theta[b], rate[b], zero, el, False, geo, ws, iw, sv[3])
+        total = _evaluate(theta[b], ui[b], GRADIENT, geo, ws)  # the joint axes too
+        _inertial(theta[b], rate[b], zero, el, FALSE, geo, ws, iw, sv[3])
         kin = 0.0
         for e in range(links.shape[0]):
             lk = links[e]

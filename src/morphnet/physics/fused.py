@@ -38,6 +38,7 @@ import torch
 
 from morphnet.physics.robot import MU0
 from morphnet.util.jit import ERROR as _NUMBA_ERROR
+from morphnet.util.jit import FALSE
 from morphnet.util.jit import jit as _jit
 from morphnet.util.jit import leaf as _leaf
 from morphnet.util.jit import numba as _numba
@@ -59,6 +60,14 @@ __all__ = [
 ]
 
 _WARNED = {"numba": False}
+
+
+ENERGY, GRADIENT, HESSIAN = np.int64(0), np.int64(1), np.int64(2)
+"""Orders of an evaluation (energy; and gradient with the kinematics; and Hessian), typed as plain
+``int64``: a literal order would make numba compile the evaluation once per value
+(:data:`morphnet.util.jit.TRUE`)."""
+NO_TANGENT = np.int64(0)
+"""The ``rhs_mode`` of a Newton solve without a branch tangent."""
 
 
 def available() -> bool:
@@ -780,7 +789,7 @@ def _negative_curvature_step(theta, mu, k, inv_sk, eps, dense, ws, step, tmp):
 def _newton(
     theta, ui, tol, max_iter, geo, dense, ws, eps, max_step, stab_tol, rhs_mode, target, u_off, tangent,
     contract,
-):
+):  # fmt: skip
     """Damped Newton from ``theta`` (updated in place) as :func:`morphnet.physics.equilibrium.newton` does
     for one sample. ``rhs_mode`` 0: no tangent, 1: elastic rhs ``K(θ − θ̄)/target``, 2: ``g(θ, u_off)/target``.
     ``contract``: also stop on the contraction estimate (see :func:`morphnet.physics.equilibrium.newton`).
@@ -835,7 +844,7 @@ def _newton(
             for _ls in range(30):
                 for i in range(n):
                     trial[i] = theta[i] + alpha * dth[i]
-                e_new = _evaluate(trial, ui, 0, geo, dense, ws)
+                e_new = _evaluate(trial, ui, ENERGY, geo, dense, ws)
                 if e_new <= energy + 1e-4 * (alpha * slope + 0.5 * alpha * alpha * curvature) + noise and (
                     math.isfinite(e_new)
                 ):
@@ -863,7 +872,7 @@ def _newton(
                     s_save = ws[18]
                     for i in range(n):
                         s_save[i] = ws[10][i]
-                    _evaluate(theta, u_off, 1, geo, dense, ws)
+                    _evaluate(theta, u_off, GRADIENT, geo, dense, ws)
                     for i in range(n):
                         rhs[i] = grad[i] / target
                     for i in range(n):
@@ -886,10 +895,10 @@ def _initial_tangent(theta, u0, u1, geo, dense, ws, out):
     k = geo[1]
     n = k.shape[0]
     rhs, tmp, g1 = ws[16], ws[17], ws[18]
-    _evaluate(theta, u1, 1, geo, dense, ws)
+    _evaluate(theta, u1, GRADIENT, geo, dense, ws)
     for i in range(n):
         g1[i] = ws[9][i]
-    _evaluate(theta, u0, 2, geo, dense, ws)
+    _evaluate(theta, u0, HESSIAN, geo, dense, ws)
     for i in range(n):
         rhs[i] = ws[9][i] - g1[i]
     pd = _solve_shifted(rhs, 0.0, k, dense, ws[10], ws[11], out, tmp)
@@ -1003,7 +1012,7 @@ def settle(theta, ui, converged, failed, geo, dense, ws, stab_tol):
     2 not converged, 3 failed or not finite). Leaves the state's order-2 evaluation in ``ws``."""
     k = geo[1]
     n = k.shape[0]
-    energy = _evaluate(theta, ui, 2, geo, dense, ws)
+    energy = _evaluate(theta, ui, HESSIAN, geo, dense, ws)
     finite = _finite(energy, n, 2, dense, ws[9], ws[10], ws[11])
     lmin = math.nan
     if finite:
@@ -1186,9 +1195,9 @@ def _solve_batch(
             ui[a] = ua[b, a] + ub[b, a] + uc[a]
         if not converged:
             it, conv, fl = _newton(
-                theta, ui, tol, max_iter, geo, dense, ws, eps, max_step, stab_tol, 0, 1.0, u_off, new_tangent,
-                False,
-            )
+                theta, ui, tol, max_iter, geo, dense, ws, eps, max_step, stab_tol, NO_TANGENT, 1.0, u_off,
+                new_tangent, FALSE,
+            )  # fmt: skip
             iters += it
             converged = conv
             failed = fl
@@ -1307,7 +1316,7 @@ def _evaluate_batch(geo, dense, theta, ui, energy, grad, hess):
     n = geo[1].shape[0]
     ws = _workspace(n, geo[3].shape[0], geo[5].shape[0], geo[9].shape[0])
     for b in range(theta.shape[0]):
-        energy[b] = _evaluate(theta[b], ui[b], 2, geo, dense, ws)
+        energy[b] = _evaluate(theta[b], ui[b], HESSIAN, geo, dense, ws)
         for i in range(n):
             grad[b, i] = ws[9][i]
         _dense_hessian(geo[1], dense, ws, hess[b])
@@ -1337,9 +1346,9 @@ def _newton_batch(geo, dense, theta, ui, tol, max_iter, eps, max_step, stab_tol,
     unused = np.empty(n)
     for b in range(theta.shape[0]):
         it, conv, fl = _newton(
-            theta[b], ui[b], tol[b], max_iter, geo, dense, ws, eps, max_step, stab_tol, 0, 1.0, ui[b], unused,
-            False,
-        )
+            theta[b], ui[b], tol[b], max_iter, geo, dense, ws, eps, max_step, stab_tol, NO_TANGENT, 1.0,
+            ui[b], unused, FALSE,
+        )  # fmt: skip
         iters[b] = it
         converged[b] = conv
         failed[b] = fl
@@ -1388,7 +1397,7 @@ def _lowest(theta, ui, geo, dense, ws):
     leaves the order-2 evaluation in ``ws``."""
     k = geo[1]
     n = k.shape[0]
-    e = _evaluate(theta, ui, 2, geo, dense, ws)
+    e = _evaluate(theta, ui, HESSIAN, geo, dense, ws)
     ok = _finite(e, n, 2, dense, ws[9], ws[10], ws[11])
     for i in range(n):
         ok = ok and math.isfinite(theta[i])

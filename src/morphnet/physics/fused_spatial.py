@@ -38,8 +38,17 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import torch
 
-from morphnet.physics.fused import available, status_code, tie_broken_move
+from morphnet.physics.fused import (
+    ENERGY,
+    GRADIENT,
+    HESSIAN,
+    NO_TANGENT,
+    available,
+    status_code,
+    tie_broken_move,
+)
 from morphnet.physics.robot import MU0
+from morphnet.util.jit import FALSE, TRUE
 from morphnet.util.jit import jit as _jit
 
 if TYPE_CHECKING:
@@ -1034,7 +1043,7 @@ def _scaled_min_eigenvalue(k, ws):
     width = 1.0
     lo = hi - width
     for _ in range(64):
-        if _solve_shifted(kx, -lo, k, ws, yv, False):
+        if _solve_shifted(kx, -lo, k, ws, yv, FALSE):
             break
         width = 4 * width
         lo = hi - width
@@ -1046,7 +1055,7 @@ def _scaled_min_eigenvalue(k, ws):
             break
         for i in range(n):
             kx[i] = k[i] * xv[i]
-        _solve_shifted(kx, -lo, k, ws, yv, True)
+        _solve_shifted(kx, -lo, k, ws, yv, TRUE)
         norm = 0.0
         for i in range(n):
             norm += k[i] * yv[i] * yv[i]
@@ -1059,7 +1068,7 @@ def _scaled_min_eigenvalue(k, ws):
             for i in range(n):
                 xv[i] = yv[i]
         trial = hi - gamma * (hi - lo)
-        if _solve_shifted(kx, -trial, k, ws, yv, False):
+        if _solve_shifted(kx, -trial, k, ws, yv, FALSE):
             lo = trial
             gamma = max(gamma * 1e-3, 1e-9)
         else:
@@ -1069,7 +1078,7 @@ def _scaled_min_eigenvalue(k, ws):
         if hi - lo <= 1e-13 * max(abs(hi), 1.0):
             break
         mid = 0.5 * (lo + hi)
-        if _solve_shifted(kx, -mid, k, ws, yv, False):
+        if _solve_shifted(kx, -mid, k, ws, yv, FALSE):
             lo = mid
         else:
             hi = mid
@@ -1088,7 +1097,7 @@ def _negative_curvature_step(theta, mu, k, inv_sk, eps, ws, step):
     shift = max(mu, -l0 + max(0.1 * abs(l0), 1e-3))
     for i in range(n):
         rhs[i] = -grad[i]
-    _solve_shifted(rhs, shift, k, ws, step, True)
+    _solve_shifted(rhs, shift, k, ws, step, TRUE)
     delta = 1e-8 * max(1.0, abs(l0))
     for i in range(n):
         vec[i] = 1.0 + 0.01 * i
@@ -1096,7 +1105,7 @@ def _negative_curvature_step(theta, mu, k, inv_sk, eps, ws, step):
     while rounds < 4:
         for i in range(n):
             rhs[i] = vec[i] / inv_sk[i]
-        if not _solve_shifted(rhs, -(l0 - delta), k, ws, y, True):
+        if not _solve_shifted(rhs, -(l0 - delta), k, ws, y, TRUE):
             delta *= 16.0
             if delta > 1.0 + abs(l0):
                 break
@@ -1130,13 +1139,13 @@ def _newton(
     it = 0
     last = 0.0  # the size of the last full Newton step (0: none)
     for _ in range(max_iter):
-        energy = _evaluate(theta, ui, 2, geo, ws)
+        energy = _evaluate(theta, ui, HESSIAN, geo, ws)
         if not _finite(energy, nj, 2, ws):
             return it, False, True
         it += 1
         for i in range(n):
             rhs[i] = -grad[i]
-        pd = _solve_shifted(rhs, mu, k, ws, dth, True)
+        pd = _solve_shifted(rhs, mu, k, ws, dth, TRUE)
         newton = pd and mu == 0.0
         big = 0.0
         gmax = 0.0
@@ -1172,7 +1181,7 @@ def _newton(
             for _ls in range(30):
                 for i in range(n):
                     trial[i] = theta[i] + alpha * dth[i]
-                e_new = _evaluate(trial, ui, 0, geo, ws)
+                e_new = _evaluate(trial, ui, ENERGY, geo, ws)
                 if e_new <= energy + 1e-4 * (alpha * slope + 0.5 * alpha * alpha * curvature) + noise and (
                     math.isfinite(e_new)
                 ):
@@ -1196,10 +1205,10 @@ def _newton(
                     for i in range(n):
                         rhs[i] = k[i] * (theta[i] - rest[i]) / target
                 else:  # the Hessian of this iteration (order 1 keeps it), the gradient at u_off
-                    _evaluate(theta, u_off, 1, geo, ws)
+                    _evaluate(theta, u_off, GRADIENT, geo, ws)
                     for i in range(n):
                         rhs[i] = grad[i] / target
-                if not _solve_shifted(rhs, 0.0, k, ws, tangent, True):
+                if not _solve_shifted(rhs, 0.0, k, ws, tangent, TRUE):
                     for i in range(n):
                         tangent[i] = 0.0
             return it, True, False
@@ -1212,12 +1221,12 @@ def _initial_tangent(theta, u0, u1, geo, ws, out):
     k = geo[1]
     n = k.shape[0]
     rhs, g1 = ws[17], ws[18]
-    _evaluate(theta, u1, 1, geo, ws)
+    _evaluate(theta, u1, GRADIENT, geo, ws)
     g1[:] = ws[11]
-    _evaluate(theta, u0, 2, geo, ws)
+    _evaluate(theta, u0, HESSIAN, geo, ws)
     for i in range(n):
         rhs[i] = ws[11][i] - g1[i]
-    ok = _solve_shifted(rhs, 0.0, k, ws, out, True)
+    ok = _solve_shifted(rhs, 0.0, k, ws, out, TRUE)
     for i in range(n):
         if not math.isfinite(out[i]):
             ok = False
@@ -1382,12 +1391,13 @@ def _solve_batch(
             ui[a] = ua[b, a] + ub[b, a] + uc[b, a]
         if not converged:
             it, conv, fl = _newton(
-                theta, ui, tol, max_iter, geo, ws, eps, max_step, stab_tol, 0, 1.0, u_off, new_tangent, False
-            )
+                theta, ui, tol, max_iter, geo, ws, eps, max_step, stab_tol, NO_TANGENT, 1.0, u_off,
+                new_tangent, FALSE,
+            )  # fmt: skip
             iters += it
             converged = conv
             failed = fl
-        energy = _evaluate(theta, ui, 2, geo, ws)
+        energy = _evaluate(theta, ui, HESSIAN, geo, ws)
         finite = _finite(energy, nj, 2, ws)
         lmin = math.nan
         if finite:
@@ -1494,7 +1504,7 @@ def _evaluate_batch(geo, theta, ui, energy, grad, hess):
     nj = geo[0].shape[0] - 1
     ws = _workspace(nj, geo[3].shape[0], geo[5].shape[0], geo[14].shape[0])
     for b in range(theta.shape[0]):
-        energy[b] = _evaluate(theta[b], ui[b], 2, geo, ws)
+        energy[b] = _evaluate(theta[b], ui[b], HESSIAN, geo, ws)
         for i in range(3 * nj):
             grad[b, i] = ws[11][i]
         _dense_hessian(ws, hess[b])

@@ -37,6 +37,7 @@ from torch import Tensor
 
 from morphnet.physics import fused as statics
 from morphnet.physics.equilibrium import SolverOptions
+from morphnet.physics.fused import GRADIENT, HESSIAN, NO_TANGENT
 from morphnet.physics.fused import cholesky as _cholesky
 from morphnet.physics.fused import cholesky_substitute as _cholesky_substitute
 from morphnet.physics.fused import evaluate_loads as _evaluate
@@ -44,6 +45,7 @@ from morphnet.physics.fused import newton as _newton
 from morphnet.physics.fused import settle as _settle
 from morphnet.physics.fused import solve_shifted as _solve_shifted
 from morphnet.physics.fused import workspace as _workspace
+from morphnet.util.jit import FALSE, TRUE
 from morphnet.util.jit import jit as _jit
 
 if TYPE_CHECKING:
@@ -321,7 +323,7 @@ def _linearise(theta, fit, q, w, ws, ws2, nodes, seg, which, alpha, normal, grad
         if not used:
             continue
         unit[a] = 1.0
-        _evaluate(theta, unit, 1, geo_loads, False, ws2)
+        _evaluate(theta, unit, GRADIENT, geo_loads, FALSE, ws2)
         unit[a] = 0.0
         for j in range(n_x):
             if dmat[a, j] != 0.0:
@@ -334,7 +336,7 @@ def _linearise(theta, fit, q, w, ws, ws2, nodes, seg, which, alpha, normal, grad
     for j in range(n_x):
         for i in range(n):
             rhs[i] = gx[i, j]
-        _solve_shifted(rhs, 0.0, k, False, ws[10], ws[11], col, ws[17])
+        _solve_shifted(rhs, 0.0, k, FALSE, ws[10], ws[11], col, ws[17])
         for i in range(n):
             sens[i, j] = -col[i]
     # node Jacobians (x, z): J_m = Σ_{i ≤ m−2} e_y × (p_m − p_{i+1}) dθ_i/dx
@@ -429,9 +431,9 @@ def _fit_batch(fit, lower, upper, radius, b0, b1, newton_opts, q, w, owner, x0, 
         x[:] = x0[p]
         th[:] = th0[p]
         _internal(x, fit, ui)
-        _evaluate(th, ui, 2, geo, False, ws)
+        _evaluate(th, ui, HESSIAN, geo, FALSE, ws)
         _nodes(ws, length, nodes, seg)
-        chi2 = _project(qb, wb, False, nodes, seg, which, alpha)
+        chi2 = _project(qb, wb, FALSE, nodes, seg, which, alpha)
         _linearise(th, fit, qb, wb, ws, ws2, nodes, seg, which, alpha, normal, grad, tip)
         lm = damping
         status = max_iter_code
@@ -447,14 +449,15 @@ def _fit_batch(fit, lower, upper, radius, b0, b1, newton_opts, q, w, owner, x0, 
             tht[:] = th
             _internal(xt, fit, ui)
             _it, conv, failed = _newton(
-                tht, ui, tol, newton_iter, geo, False, ws, eps, max_step, stab_tol, 0, 1.0, ui, unused, False
-            )
-            code, _e, _l = _settle(tht, ui, conv, failed, geo, False, ws, stab_tol)
+                tht, ui, tol, newton_iter, geo, FALSE, ws, eps, max_step, stab_tol, NO_TANGENT, 1.0, ui,
+                unused, FALSE,
+            )  # fmt: skip
+            code, _e, _l = _settle(tht, ui, conv, failed, geo, FALSE, ws, stab_tol)
             iters += 1
             trial = math.inf
             if code == 0:
                 _nodes(ws, length, nodes, seg)
-                trial = _project(qb, wb, False, nodes, seg, which, alpha)
+                trial = _project(qb, wb, FALSE, nodes, seg, which, alpha)
             tiny = moved <= xtol
             if code == 0 and trial < chi2 and moved > 0:
                 _linearise(tht, fit, qb, wb, ws, ws2, nodes, seg, which, alpha, normal, grad, tip)
@@ -494,9 +497,9 @@ def _linearise_batch(fit, q, w, x, th, chi2, normal, grad, which, alpha, res, ar
     ui = np.empty(fit[2].shape[0])
     for b in range(x.shape[0]):
         _internal(x[b], fit, ui)
-        _evaluate(th[b], ui, 2, geo, False, ws)
+        _evaluate(th[b], ui, HESSIAN, geo, FALSE, ws)
         _nodes(ws, length, nodes, seg)
-        chi2[b] = _project(q[b], w[b], True, nodes, seg, which[b], alpha[b])
+        chi2[b] = _project(q[b], w[b], TRUE, nodes, seg, which[b], alpha[b])
         _linearise(
             th[b], fit, q[b], w[b], ws, ws2, nodes, seg, which[b], alpha[b], normal[b], grad[b], tip[b]
         )

@@ -23,7 +23,7 @@ import numpy as np
 import torch
 
 from morphnet.physics import fused
-from morphnet.util.jit import jit, leaf
+from morphnet.util.jit import FALSE, jit, leaf
 
 if TYPE_CHECKING:
     from morphnet.physics.scene import Scene
@@ -74,7 +74,7 @@ def _actuation(ua, ub, s, cols, u, ui):
 def _scaled(theta, ui, geo, dense, ws, inv_sk, g, hs):
     """The scaled gradient ``K^-½ g`` into ``g`` and Hessian ``Ĥ`` into ``hs``; returns the energy."""
     n = theta.shape[0]
-    energy = fused.evaluate_loads(theta, ui, 2, geo, dense, ws)
+    energy = fused.evaluate_loads(theta, ui, fused.HESSIAN, geo, dense, ws)
     for i in range(n):
         g[i] = ws[9][i] * inv_sk[i]
     fused.dense_hessian(geo[1], dense, ws, hs)
@@ -374,8 +374,9 @@ def _locate(
     unused = np.empty(n)
     _actuation(ua, ub, s0, cols, u, ui)
     it1, conv1, _ = fused.newton(
-        back, ui, tol, snap_iter, geo, dense, ws, eps, snap_step, stab_tol, 0, 1.0, ui, unused, False
-    )
+        back, ui, tol, snap_iter, geo, dense, ws, eps, snap_step, stab_tol, fused.NO_TANGENT, 1.0, ui, unused,
+        FALSE,
+    )  # fmt: skip
     wmax = 0.0
     pref = 0.0
     first = 0.0
@@ -392,8 +393,9 @@ def _locate(
         landed[i] = th_f[i] + sign * snap_push / wmax * (phi_f[i] * inv_sk[i])
     _actuation(ua, ub, s_f, cols, u, ui)
     it2, conv2, fail2 = fused.newton(
-        landed, ui, tol, snap_iter, geo, dense, ws, eps, snap_step, stab_tol, 0, 1.0, ui, unused, False
-    )
+        landed, ui, tol, snap_iter, geo, dense, ws, eps, snap_step, stab_tol, fused.NO_TANGENT, 1.0, ui,
+        unused, FALSE,
+    )  # fmt: skip
     rec_iter[p, t] += it1 + it2
     gap = 0.0
     for i in range(n):
@@ -473,11 +475,11 @@ def _advance(geo, dense, cols, path, rows, fopts, iopts, st, pend, flags, pos, r
                         eps,
                         max_step,
                         stab_tol,
-                        0,
+                        fused.NO_TANGENT,
                         1.0,
                         ui,
                         unused,
-                        False,
+                        FALSE,
                     )
                     lam, energy = fused.lowest(work, ui, geo, dense, ws)
                     _move(p, work, lam, energy, False, st, pend)
@@ -555,8 +557,9 @@ def _advance(geo, dense, cols, path, rows, fopts, iopts, st, pend, flags, pos, r
                 work[i] = start[i]
             _actuation(ua, ub, end, cols, u, ui)
             it, conv, fail = fused.newton(
-                work, ui, tol, max_iter, geo, dense, ws, eps, max_step, stab_tol, 0, 1.0, ui, unused, False
-            )
+                work, ui, tol, max_iter, geo, dense, ws, eps, max_step, stab_tol, fused.NO_TANGENT, 1.0, ui,
+                unused, FALSE,
+            )  # fmt: skip
             rec_iter[p, t] += it
             lam_new, e_new = fused.lowest(work, ui, geo, dense, ws)
             good = conv and not fail and lam_new > stab_tol

@@ -15,7 +15,14 @@ import hashlib
 from pathlib import Path
 from typing import Any
 
-__all__ = ["ERROR", "fma", "jit", "leaf", "numba"]
+import numpy as np
+
+__all__ = ["ERROR", "FALSE", "TRUE", "fma", "jit", "leaf", "numba"]
+
+FALSE, TRUE = np.bool_(False), np.bool_(True)
+"""Flags for calls between compiled functions. numba types a literal ``True`` or ``False`` argument by its
+value and compiles a specialisation of the callee for each (and another for a runtime flag); these are
+typed as plain ``bool``, so every caller shares one compilation."""
 
 numba: Any = None
 ERROR: str | None = None
