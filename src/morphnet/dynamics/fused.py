@@ -128,7 +128,7 @@ TAYLOR, EXTRAPOLATED = np.int64(0), np.int64(1)
 QUADRATIC_RHO = 0.1
 """Two successive exact-Newton corrections (each with a matrix built at its own iterate) that contract below
 this are taken to be in Newton's quadratic regime: the error left after the last one is estimated as
-``ρ²|δ_k|`` instead of the contracting iteration's ``ρ/(1 − ρ)|δ_k|`` (docs/physics.md §8.2)."""
+``ρ²|δ_k|`` instead of the contracting iteration's ``ρ/(1 − ρ)|δ_k|`` (docs/physics.md §8.3)."""
 
 
 @_jit
