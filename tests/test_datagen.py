@@ -211,6 +211,18 @@ def test_spatial_scene_is_deterministic_across_chunks_and_shards(tmp_path: Path)
     assert read_arrays(whole, ["theta"])["theta"].shape == (64, 4, 3)
 
 
+def test_threads_do_not_change_the_file(tmp_path: Path, restore_threads: None) -> None:
+    """threads=2 runs the solve, label and certificate kernels of each block in two chunks (blocks of
+    1024 rows): every stored array equals the threads=1 file's."""
+    over = {"n_samples": 1024, "block_size": 1024, "chunk_size": 1024, "solver.method": "continuation"}
+    one, two = tmp_path / "one.h5", tmp_path / "two.h5"
+    run(one, threads=1, **over)
+    run(two, threads=2, **over)
+    assert torch.get_num_threads() == 2
+    assert_same_arrays(one, two)
+    assert "certified/max" in read_arrays(two)
+
+
 def test_solver_results_do_not_depend_on_the_batch() -> None:
     """The planar solver is per-sample deterministic in float64 (the generator does not rely on it)."""
     scene = Scene.from_config(small_scene())

@@ -5,7 +5,9 @@ Hessian at random states against ``Scene.evaluate``; equilibria (≤ 1e-10 rad),
 
 from __future__ import annotations
 
+import threading
 import warnings
+from typing import Any
 
 import numpy as np
 import pytest
@@ -18,6 +20,7 @@ from morphnet.physics.equilibrium import SolverOptions, Status, solve
 from morphnet.physics.loads import DipoleField, Gravity, Tendon, TipForce, UniformField
 from morphnet.physics.robot import Magnet, Robot
 from morphnet.physics.scene import Scene
+from morphnet.util.jit import MIN_CHUNK_ROWS, _chunks, rowwise
 
 pytestmark = pytest.mark.skipif(not fused.available(), reason="numba is not installed")
 
@@ -196,7 +199,7 @@ def test_kernel_caches_share_one_package_wide_stamp() -> None:
     from morphnet.dynamics import fused as dynamics_fused
     from morphnet.util.jit import _kernel_stamp
 
-    for kernel in (fused._evaluate, fused._solve_batch, dynamics_fused._run, dynamics_fused._factor):
+    for kernel in (fused._evaluate, fused._solve_batch.kernel, dynamics_fused._run, dynamics_fused._factor):
         locator = kernel._cache._impl._locator
         assert type(locator).__name__.startswith("Stamped")
         assert locator.get_source_stamp() == _kernel_stamp()
@@ -299,3 +302,51 @@ def test_trace_through_the_kernel_equals_the_torch_trace() -> None:
     assert len(out.events) == len(ref.events) > 0
     assert torch.equal(out.events.kind, ref.events.kind)
     assert float((out.events.global_parameter() - ref.events.global_parameter()).abs().max()) <= 1e-9
+
+
+EQUILIBRIUM_FIELDS = ("theta", "frames", "positions", "tangents", "energy", "residual", "iterations")
+EQUILIBRIUM_FIELDS += ("converged", "stable", "min_eigenvalue", "status")
+
+
+def _with_threads(threads: int, fn: Any, *args: Any, **kwargs: Any) -> Any:
+    before = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        return fn(*args, **kwargs)
+    finally:
+        torch.set_num_threads(before)
+
+
+@pytest.mark.parametrize("name", ["mag3_planar", "mag3_spatial"])
+def test_kernel_threads_split_the_batch_bit_for_bit(name: str) -> None:
+    """The batch kernels run contiguous chunks on the kernel threads (torch's thread count): every output
+    of the solve equals the one-thread call's exactly, for 2 and 3 chunks."""
+    scene = Scene.from_config(name)
+    u = _actuation(scene, 3 * MIN_CHUNK_ROWS)
+    one = _with_threads(1, solve, scene, u, backend="fused")
+    for threads in (2, 3):
+        assert len(_chunks(len(u), threads)) == threads
+        many = _with_threads(threads, solve, scene, u, backend="fused")
+        for f in EQUILIBRIUM_FIELDS:
+            a, b = getattr(one, f), getattr(many, f)
+            assert torch.equal(a, b) or (a.is_floating_point() and torch.equal(a.isnan(), b.isnan())), f
+
+
+def test_rowwise_driver_cuts_large_batches_only() -> None:
+    """A batch under two chunks' rows runs in the calling thread alone; a larger one on every thread, each
+    chunk a contiguous row range with the shared arguments whole."""
+    seen: list[tuple[int, int, int, int]] = []
+
+    @rowwise("x", "out")
+    def kernel(x: np.ndarray, shared: np.ndarray, out: np.ndarray) -> None:
+        seen.append((threading.get_ident(), int(x[0]), len(x), len(shared)))
+        out[:] = x + shared.sum()
+
+    for n, threads, calls in ((2 * MIN_CHUNK_ROWS - 1, 2, 1), (2 * MIN_CHUNK_ROWS, 2, 2), (4000, 1, 1)):
+        seen.clear()
+        x, out = np.arange(n, dtype=float), np.empty(n)
+        _with_threads(threads, kernel, x, np.ones(3), out)
+        assert np.array_equal(out, x + 3) and len(seen) == calls
+        assert sorted(s[1] for s in seen) == [c.start for c in _chunks(n, threads)]
+        assert all(s[3] == 3 for s in seen)
+        assert (seen[0][0] == threading.get_ident()) and len({s[0] for s in seen}) == calls

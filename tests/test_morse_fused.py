@@ -8,7 +8,9 @@ companion tangents of the error estimate (bit for bit, planar and spatial scenes
 
 from __future__ import annotations
 
+import dataclasses
 import math
+from typing import Any
 
 import numpy as np
 import pytest
@@ -150,3 +152,37 @@ def test_distal_direction_is_bit_identical(monkeypatch: pytest.MonkeyPatch) -> N
     t[160:170] = torch.tensor([1.0, 1.0, 0.0], dtype=DT) / math.sqrt(2)
     got = morse.distal_direction(t)
     assert torch.equal(got, reference(monkeypatch, morse.distal_direction, t))
+
+
+def test_kernel_threads_leave_labels_and_certificates_bit_identical() -> None:
+    """The label and certificate kernels (robust max, label fields, distal direction, companion tangents)
+    run a large batch in chunks on the kernel threads: every label field, flag and error estimate equals
+    the one-thread call's exactly."""
+    scene = Scene.from_config("mag3_planar")
+    u = torch.as_tensor(random_actuations(*scene.bounds, scene.field_max, 600, np.random.default_rng(3)))
+    opts = SolverOptions(dtype=DT)
+    eq = scene.solve(u, options=opts)
+    strategies = ("initial", "distal", "max")
+
+    def run(threads: int) -> tuple[Any, ...]:
+        before = torch.get_num_threads()
+        torch.set_num_threads(threads)
+        try:
+            labels, error = certify.label_equilibria(scene, eq, strategies, options=opts)
+            flags, error = certify.certify(scene, eq, labels, options=opts, error=error)
+            return labels, flags, error
+        finally:
+            torch.set_num_threads(before)
+
+    def same(x: Any, y: Any) -> bool:
+        """Every tensor field of two result dataclasses equal (NaNs in the same places)."""
+        for f in dataclasses.fields(x):
+            a, b = getattr(x, f.name), getattr(y, f.name)
+            if isinstance(a, torch.Tensor) and not torch.equal(a, b):
+                assert a.is_floating_point() and torch.equal(a.nan_to_num(7.0), b.nan_to_num(7.0)), f.name
+        return True
+
+    one, two = run(1), run(2)
+    for s in strategies:
+        assert same(one[0][s], two[0][s]) and torch.equal(one[1][s], two[1][s])
+    assert same(one[2], two[2])

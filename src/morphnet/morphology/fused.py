@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from morphnet.util.jit import fma, jit, leaf, numba
+from morphnet.util.jit import fma, jit, leaf, numba, rowwise
 
 __all__ = [
     "GAP_SAFE",
@@ -211,6 +211,7 @@ def _sweep(phi, e1, e2, t, b, tj, breaks, order, sign, pre, dirs, db, j):
     return top
 
 
+@rowwise("phi", "e1", "e2", "t", "tau", "best", "dirs")
 @jit
 def planar_sweep(phi, e1, e2, t, tau, best, dirs):
     """``morse._planar_maxima`` compiled: ``phi (B, K)`` in-plane angles of the unit tangents ``t (B, K, 3)``
@@ -360,6 +361,7 @@ def _base_order(phi, order, key, idx):
         order[2 * i + 1] = idx[i]
 
 
+@rowwise("t", "levels", "maxima", "direction", "found", "done")
 @jit
 def planar_robust(t, levels, parallel, fraction, maxima, direction, found, done):
     """The robust maximum of the (nearly) planar curves (``morse._robust_chunk`` on its planar rows): the
@@ -456,6 +458,7 @@ def planar_robust(t, levels, parallel, fraction, maxima, direction, found, done)
         direction[b, 0], direction[b, 1], direction[b, 2] = v[0], v[1], v[2]
 
 
+@rowwise("t", "v", "levels", "tau", "here", "low", "critical")
 @jit
 def label_fields(t, v, levels, tau, here, low, critical):
     """The per-link fields of a robust label along its direction (``morse._robust_result``).
@@ -515,6 +518,7 @@ _A0 = (1.0, -1 / 6, 1 / 120, -1 / 5040, 1 / 362880)  # so3's Taylor series of si
 _B0 = (1 / 2, -1 / 24, 1 / 720, -1 / 40320, 1 / 3628800)  # and of (1 − cos t) / t²
 
 
+@rowwise("u", "w", "size")
 @jit
 def companion_rotations(u, h, prev, nxt, dist, joint, offset, w, size):
     """The rotation vectors of ``certify._companion_tangents``: from the companion's joint coordinates
@@ -546,6 +550,7 @@ def _series(t2, c):
     return out
 
 
+@rowwise("w", "size", "sin", "cos", "frames", "out")
 @jit
 def companion_tangents(w, size, sin, cos, below, frames, joint, out):
     """``frames[:, joint] · Exp(w) e3`` ``(B, K, 3)`` into ``out``: the tangent column of ``so3.exp_map``
@@ -569,6 +574,7 @@ def companion_tangents(w, size, sin, cos, below, frames, joint, out):
                 out[b, k, i] = frames[b, jk, i, 0] * c0 + frames[b, jk, i, 1] * c1 + frames[b, jk, i, 2] * c2
 
 
+@rowwise("t", "out")
 @jit
 def distal_directions(t, eps, out):
     """``morse.distal_direction`` of unit tangents ``t (B, K, 3)`` into ``out (B, 3)`` (the same arithmetic,

@@ -41,6 +41,7 @@ from morphnet.util.jit import ERROR as _NUMBA_ERROR
 from morphnet.util.jit import jit as _jit
 from morphnet.util.jit import leaf as _leaf
 from morphnet.util.jit import numba as _numba
+from morphnet.util.jit import rowwise as _rowwise
 
 if TYPE_CHECKING:
     from morphnet.physics.equilibrium import SolverOptions
@@ -1028,6 +1029,10 @@ def status_code(theta, converged, failed, finite, lmin, stab_tol):
     return 2
 
 
+@_rowwise(
+    "ua", "ub", "level_act", "level_fix", "theta0", "theta_out", "iters_out", "status_out", "energy_out",
+    "resid_out", "eig_out", "frames_out", "tangents_out", "points_out",
+)
 @_jit
 def _solve_batch(
     geo,
@@ -1257,7 +1262,7 @@ def solve_fused(
     th0 = (
         theta0.detach().to(device="cpu", dtype=torch.float64).reshape(b, n).numpy()
         if theta0 is not None
-        else np.zeros((1, n))
+        else np.zeros((b, n))  # unread: a row per sample only for the driver's chunks
     )
     eps = float(torch.finfo(opts.dtype).eps)
     fopts = np.array(
@@ -1302,6 +1307,7 @@ def solve_fused(
     return out
 
 
+@_rowwise("theta", "ui", "energy", "grad", "hess")
 @_jit
 def _evaluate_batch(geo, dense, theta, ui, energy, grad, hess):
     n = geo[1].shape[0]
@@ -1326,6 +1332,7 @@ def evaluate_fused(scene: Scene, theta: torch.Tensor, u_internal: torch.Tensor) 
     return energy, grad, hess
 
 
+@_rowwise("theta", "ui", "tol", "iters", "converged", "failed")
 @_jit
 def _newton_batch(geo, dense, theta, ui, tol, max_iter, eps, max_step, stab_tol, iters, converged, failed):
     """:func:`_newton` from each row of ``theta (B, N)`` (updated in place) at ``ui (B, n_int)``."""
@@ -1397,6 +1404,7 @@ def _lowest(theta, ui, geo, dense, ws):
     return _scaled_min_eigenvalue(k, dense, ws), e
 
 
+@_rowwise("theta", "ui", "lam", "energy")
 @_jit
 def _lowest_batch(geo, dense, theta, ui, lam, energy):
     ws = _workspace(geo[1].shape[0], geo[3].shape[0], geo[5].shape[0], geo[9].shape[0])

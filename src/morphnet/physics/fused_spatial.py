@@ -41,6 +41,7 @@ import torch
 from morphnet.physics.fused import available, status_code, tie_broken_move
 from morphnet.physics.robot import MU0
 from morphnet.util.jit import jit as _jit
+from morphnet.util.jit import rowwise as _rowwise
 
 if TYPE_CHECKING:
     from morphnet.physics.equilibrium import SolverOptions
@@ -1226,6 +1227,10 @@ def _initial_tangent(theta, u0, u1, geo, ws, out):
             out[i] = 0.0
 
 
+@_rowwise(
+    "ua", "ub", "uc", "level_act", "level_fix", "theta0", "theta_out", "iters_out", "status_out",
+    "energy_out", "resid_out", "eig_out", "frames_out", "points_out",
+)
 @_jit
 def _solve_batch(
     geo,
@@ -1447,7 +1452,7 @@ def solve_fused(
     th0 = (
         theta0.detach().to(device="cpu", dtype=torch.float64).reshape(b, n).numpy()
         if theta0 is not None
-        else np.zeros((1, n))
+        else np.zeros((b, n))  # unread: a row per sample only for the driver's chunks
     )
     eps = float(torch.finfo(opts.dtype).eps)
     fopts = np.array(
@@ -1489,6 +1494,7 @@ def solve_fused(
     return out
 
 
+@_rowwise("theta", "ui", "energy", "grad", "hess")
 @_jit
 def _evaluate_batch(geo, theta, ui, energy, grad, hess):
     nj = geo[0].shape[0] - 1

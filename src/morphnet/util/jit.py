@@ -6,16 +6,29 @@ numba validates a cached function against its own source file only, while the ke
 across modules (the dynamics kernels call the statics kernels): a change to a callee's module would leave
 its callers' cached machine code stale, a crash when a scratch layout changed. Functions of this package
 are therefore cached under a stamp of every kernel module's source (:func:`_kernel_stamp`): any change to
-one recompiles them all."""
+one recompiles them all.
+
+The compiled batch kernels release the GIL and compute every sample alone, so :func:`rowwise` drivers run a
+large batch as contiguous chunks in a thread pool (``torch.get_num_threads()`` threads: the process's one
+thread setting), each chunk by the same serial kernel: the results are those of one serial call, bit for
+bit, for any thread count."""
 
 from __future__ import annotations
 
 import functools
 import hashlib
+import inspect
+import itertools
+import os
+import threading
+from collections.abc import Callable
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
-__all__ = ["ERROR", "fma", "jit", "leaf", "numba"]
+import torch
+
+__all__ = ["ERROR", "MIN_CHUNK_ROWS", "fma", "jit", "leaf", "numba", "rowwise", "threads"]
 
 numba: Any = None
 ERROR: str | None = None
@@ -84,6 +97,79 @@ def leaf(fn: Any, inline: bool = False) -> Any:
         return fn
     how = "always" if inline else "never"
     return numba.njit(cache=True, fastmath=False, error_model="numpy", nogil=True, _nrt=False, inline=how)(fn)
+
+
+MIN_CHUNK_ROWS = 256
+"""Fewest samples per chunk of a :func:`rowwise` call: a smaller batch (a batch of one, an interactive
+call) runs serially in the calling thread and pays nothing for the pool."""
+
+_POOL: dict[str, Any] = {"pool": None, "size": 0, "pid": 0}
+_POOL_LOCK = threading.Lock()
+
+
+def threads() -> int:
+    """The threads a :func:`rowwise` call runs on: ``torch.get_num_threads()`` (the one thread setting of a
+    process: ``torch.set_num_threads``, generate's ``threads``), 1 without numba (Python kernels hold the
+    GIL)."""
+    return torch.get_num_threads() if numba is not None else 1
+
+
+def _pool(size: int) -> ThreadPoolExecutor:
+    """The module's thread pool with at least ``size`` workers (made again in a forked child, whose copy of
+    the parent's pool has no threads)."""
+    with _POOL_LOCK:
+        if _POOL["pool"] is None or _POOL["size"] < size or _POOL["pid"] != os.getpid():
+            if _POOL["pool"] is not None and _POOL["pid"] == os.getpid():
+                _POOL["pool"].shutdown(wait=False)  # a smaller one: its idle threads end
+            pool = ThreadPoolExecutor(size, thread_name_prefix="morphnet-kernel")
+            _POOL.update(pool=pool, size=size, pid=os.getpid())
+        current: ThreadPoolExecutor = _POOL["pool"]
+        return current
+
+
+def _chunks(n: int, threads: int) -> list[slice]:
+    """Contiguous slices covering ``range(n)``: one per thread, none under :data:`MIN_CHUNK_ROWS` rows
+    (one slice when ``n`` is small or ``threads`` is 1)."""
+    k = max(1, min(threads, n // MIN_CHUNK_ROWS))
+    edges = [n * i // k for i in range(k + 1)]
+    return [slice(a, b) for a, b in itertools.pairwise(edges)]
+
+
+def rowwise(*rows: str) -> Callable[[Any], Any]:
+    """A driver of the compiled batch kernel it decorates (applied above :func:`jit`): the arguments named
+    ``rows`` carry the sample axis first (inputs and the outputs it fills; the kernel returns nothing), the
+    others are shared. The batch is cut by :func:`_chunks` for :func:`threads` threads; the calling thread
+    computes the first chunk, the pool the others. One chunk is exactly the plain call."""
+
+    def wrap(kernel: Any) -> Any:
+        names = list(inspect.signature(getattr(kernel, "py_func", kernel)).parameters)
+        unknown = set(rows) - set(names)
+        if unknown:
+            raise TypeError(f"rowwise: {names} has no argument {sorted(unknown)}")
+        index = {names.index(r) for r in rows}
+        first = min(index)
+
+        @functools.wraps(getattr(kernel, "py_func", kernel))
+        def driver(*args: Any) -> None:
+            parts = _chunks(args[first].shape[0], threads())
+            if len(parts) == 1:
+                kernel(*args)
+                return
+
+            def call(s: slice) -> None:
+                kernel(*(a[s] if i in index else a for i, a in enumerate(args)))
+
+            pending: list[Future[None]] = [_pool(len(parts) - 1).submit(call, s) for s in parts[1:]]
+            try:
+                call(parts[0])
+            finally:
+                for f in pending:
+                    f.result()
+
+        driver.kernel = kernel  # type: ignore[attr-defined]  # the serial kernel (its numba dispatcher)
+        return driver
+
+    return wrap
 
 
 def _fma_intrinsic() -> Any:
