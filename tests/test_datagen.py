@@ -212,9 +212,9 @@ def test_spatial_scene_is_deterministic_across_chunks_and_shards(tmp_path: Path)
 
 
 def test_threads_do_not_change_the_file(tmp_path: Path, restore_threads: None) -> None:
-    """threads=2 runs the solve, label and certificate kernels of each block in two chunks (blocks of
-    1024 rows): every stored array equals the threads=1 file's."""
-    over = {"n_samples": 1024, "block_size": 1024, "chunk_size": 1024, "solver.method": "continuation"}
+    """threads=2 computes two blocks at a time, in threads: every stored array equals the threads=1
+    file's (continuation solves, labels, certificates; five blocks in two parts)."""
+    over = {"n_samples": 1100, "block_size": 256, "chunk_size": 768, "solver.method": "continuation"}
     one, two = tmp_path / "one.h5", tmp_path / "two.h5"
     run(one, threads=1, **over)
     run(two, threads=2, **over)

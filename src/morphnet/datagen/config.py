@@ -179,7 +179,9 @@ class GenerateConfig:
     dtype: str = "float64"
     """Solver precision."""
     threads: int | None = None
-    """``torch.set_num_threads`` (None = torch's default)."""
+    """CPU threads of the job: ``torch.set_num_threads(threads)`` (None = torch's default; in a Slurm job its
+    CPUs per task), then that many solve blocks computed at a time, each on one thread. Not part of the
+    hash: the samples do not depend on it."""
     progress: bool = True
     """Show progress on stderr (a tqdm bar on a terminal, else a few plain lines)."""
 

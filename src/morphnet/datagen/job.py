@@ -19,6 +19,7 @@ a file another process published meanwhile is never replaced either).
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import json
 import logging
@@ -29,6 +30,7 @@ import sys
 import time
 import zipfile
 from collections.abc import Callable, Iterator
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -163,6 +165,42 @@ def _load_part(part: _Part, specs: dict[str, tuple[np.dtype, tuple[int, ...]]]) 
                 f"{part.path.name}: {k} has {a.dtype}{a.shape}, expected {dt}{(part.rows, *tail)}"
             )
     return arrays
+
+@contextlib.contextmanager
+def _torch_threads(n: int) -> Iterator[None]:
+    """torch's intra-op thread count set to ``n`` inside, restored after."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
+
+
+def _blocks_in_threads(
+    compute: Callable[[int], tuple[dict[str, np.ndarray], int]], blocks: list[int], workers: int
+) -> Iterator[tuple[dict[str, np.ndarray], int]]:
+    """``compute(block)`` of each block, yielded in block order; with ``workers > 1``, ``workers`` blocks at
+    a time in threads (at most ``2 × workers`` ahead of the consumer), each on one torch thread (so one
+    kernel thread too): a block is computed alone by the same code whichever thread runs it, so the results
+    are those of the serial loop bit for bit. torch and the compiled kernels release the GIL; the blocks
+    share no state but read-only caches. Threads per block instead of per operation: no barrier between the
+    threads at every torch operation, which on a busy machine stalls each one until all are scheduled."""
+    if workers <= 1:
+        yield from map(compute, blocks)
+        return
+    pending: collections.deque[Future[tuple[dict[str, np.ndarray], int]]] = collections.deque()
+    with _torch_threads(1), ThreadPoolExecutor(workers, thread_name_prefix="morphnet-block") as pool:
+        try:
+            for block in blocks:
+                pending.append(pool.submit(compute, block))
+                if len(pending) > 2 * workers:
+                    yield pending.popleft().result()
+            while pending:
+                yield pending.popleft().result()
+        finally:
+            for f in pending:
+                f.cancel()
 
 
 class _Job:
@@ -304,7 +342,11 @@ class _Job:
         return ranges
 
     # ------------------------------------------------------------------ run
-    def compute(self, ranges: list[tuple[int, int]], done: int) -> tuple[list[_Part], int, float]:
+    def compute(
+        self, ranges: list[tuple[int, int]], done: int, workers: int = 1
+    ) -> tuple[list[_Part], int, float]:
+        """Compute the blocks of ``ranges`` (``workers`` at a time, see :func:`_blocks_in_threads`) and write
+        one part per range; returns the new parts, the samples computed and the time taken."""
         cfg = self.config
         total = self.stop - self.start
         bar = progress_bar(
@@ -323,11 +365,13 @@ class _Job:
         new: list[_Part] = []
         computed = 0
         t0 = time.perf_counter()
+        blocks = [b for b0, b1 in ranges for b in range(b0, b1)]
+        results = _blocks_in_threads(self.solver.compute, blocks, workers)
         try:
             for b0, b1 in ranges:
                 chunks, excluded, requested = [], 0, 0
                 for block in range(b0, b1):
-                    arrays, ex = self.solver.compute(block)
+                    arrays, ex = next(results)
                     chunks.append(arrays)
                     excluded += ex
                     s, e = self.solver.block_range(block)
@@ -347,6 +391,7 @@ class _Job:
                 new.append(_Part((b0, b1), path, rows, requested, excluded))
                 computed += requested
         finally:
+            results.close()
             bar.close()
         return new, computed, time.perf_counter() - t0
 
@@ -553,7 +598,7 @@ def generate(config: GenerateConfig, echo: Callable[[str], None] = print) -> dic
                 per,
                 config.block_size,
             )
-        new, computed, compute_time = job.compute(job.todo(parts), done)
+        new, computed, compute_time = job.compute(job.todo(parts), done, workers=torch.get_num_threads())
         parts = sorted(parts + new, key=lambda p: p.blocks)
         summary = Summary(strategies)
         job.assemble(parts, summary)
