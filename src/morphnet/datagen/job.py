@@ -43,6 +43,7 @@ import yaml
 from morphnet.data.format import DATASET_FORMAT, FORMAT_VERSION
 from morphnet.data.reader import MorphDataset, read_attrs
 from morphnet.datagen.blocks import BlockSolver
+from morphnet.datagen.chunks import ChunkWriter
 from morphnet.datagen.config import (
     NON_CONTENT_KEYS,
     GenerateConfig,
@@ -453,8 +454,9 @@ class _Job:
         record = identity_attrs(identity)
         return {**record, "identity": json.dumps(record["identity"], sort_keys=False)}
 
-    def assemble(self, parts: list[_Part], summary: Summary) -> None:
-        """Write the HDF5 file from the parts under a temp name, then publish it atomically."""
+    def assemble(self, parts: list[_Part], summary: Summary, workers: int = 1) -> None:
+        """Write the HDF5 file from the parts under a temp name (its chunks compressed in ``workers``
+        threads, :class:`morphnet.datagen.chunks.ChunkWriter`), then publish it atomically."""
         st = self.config.store
         rows = sum(p.rows for p in parts)
         requested = sum(p.requested for p in parts)
@@ -473,6 +475,7 @@ class _Job:
         with (
             publish(self.target, overwrite=True, lock=False, tmp_dir=self.workdir) as tmp,
             h5py.File(tmp, "w") as f,
+            ChunkWriter(f, workers) as writer,
         ):
             for name, (dt, tail) in self.specs.items():
                 f.create_dataset(
@@ -484,7 +487,7 @@ class _Job:
                     fletcher32=True,
                     **comp,
                 )
-            pos, last = 0, self.start - 1
+            last = self.start - 1
             for part in parts:
                 try:
                     arrays = _load_part(part, self.specs)
@@ -499,9 +502,9 @@ class _Job:
                     raise RuntimeError(f"internal error: {part.path.name} breaks the sample order")
                 last = int(idx[-1]) if idx.size else last
                 for name in self.specs:
-                    f[name][pos : pos + part.rows] = arrays[name]
+                    writer.append(name, arrays[name])
                 summary.add(arrays)
-                pos += part.rows
+            writer.close()
             f.attrs.update(self.attrs(rows, requested, sum(p.excluded for p in parts)))
 
 
@@ -601,7 +604,7 @@ def generate(config: GenerateConfig, echo: Callable[[str], None] = print) -> dic
         new, computed, compute_time = job.compute(job.todo(parts), done, workers=torch.get_num_threads())
         parts = sorted(parts + new, key=lambda p: p.blocks)
         summary = Summary(strategies)
-        job.assemble(parts, summary)
+        job.assemble(parts, summary, workers=torch.get_num_threads())
         shutil.rmtree(job.workdir, ignore_errors=True)
     wall = time.perf_counter() - t0
     rows = summary.rows
