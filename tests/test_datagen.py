@@ -304,7 +304,7 @@ def test_resume_from_parts_and_torn_writes(tmp_path: Path, reference: Path) -> N
     job.workdir.mkdir()
     with _locked(job.workdir):
         job.prepare_workdir()
-        parts, _, _ = job.compute([(0, 1), (2, 3)], 0)  # two chunks done, as if killed afterwards
+        parts = [p for p, _ in job.parts_in_order([], 0, ranges=[(0, 1), (2, 3)])]  # as if killed afterwards
     wd = work_dir(out)
     (wd / ".part-00000001-00000002.npz.tmp-999").write_bytes(b"PK\x03\x04 torn")  # torn temp file
     good = parts[1].path.read_bytes()
@@ -358,7 +358,7 @@ def test_work_directory_of_another_config_is_refused(tmp_path: Path) -> None:
     job.workdir.mkdir()
     with _locked(job.workdir):
         job.prepare_workdir()
-        job.compute([(0, 1)], 0)
+        list(job.parts_in_order([], 0, ranges=[(0, 1)]))
     with pytest.raises(DatasetExistsError, match=r"parts of a different config \(n_samples: 128 → 192"):
         run(out, n_samples=192)
     run(out, n_samples=192, overwrite=True)
@@ -466,7 +466,7 @@ def test_parts_are_self_describing(tmp_path: Path) -> None:
     job.workdir.mkdir()
     with _locked(job.workdir):
         job.prepare_workdir()
-        (part,), _, _ = job.compute([(1, 2)], 0)
+        ((part, _),) = job.parts_in_order([], 0, ranges=[(1, 2)])
     manifest = json.loads((work_dir(out) / "manifest.json").read_text())
     assert manifest["config_hash"] == job.hash and manifest["blocks"] == [0, 4]
     with zipfile.ZipFile(part.path) as z:

@@ -29,7 +29,7 @@ import shutil
 import sys
 import time
 import zipfile
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -343,15 +343,20 @@ class _Job:
         return ranges
 
     # ------------------------------------------------------------------ run
-    def compute(
-        self, ranges: list[tuple[int, int]], done: int, workers: int = 1
-    ) -> tuple[list[_Part], int, float]:
-        """Compute the blocks of ``ranges`` (``workers`` at a time, see :func:`_blocks_in_threads`) and write
-        one part per range; returns the new parts, the samples computed and the time taken."""
+    def parts_in_order(
+        self,
+        parts: list[_Part],
+        done: int,
+        workers: int = 1,
+        ranges: list[tuple[int, int]] | None = None,
+    ) -> Iterator[tuple[_Part, dict[str, np.ndarray] | None]]:
+        """Every part of the job in block order, with its arrays: the complete ``parts`` found (arrays None:
+        read when written into the file) and the missing ``ranges`` (default :meth:`todo`) computed,
+        ``workers`` blocks at a time (:func:`_blocks_in_threads`), each written as a part before it is
+        yielded; ``done``: the samples of ``parts`` (the progress bar's start)."""
         cfg = self.config
-        total = self.stop - self.start
         bar = progress_bar(
-            total,
+            self.stop - self.start,
             desc=f"{self.solver.scene.name}"
             + (f" shard {cfg.shard}/{cfg.num_shards}" if cfg.num_shards > 1 else ""),
             unit="sample",
@@ -363,13 +368,17 @@ class _Job:
             mininterval=1.0,
             smoothing=0.1,
         )
-        new: list[_Part] = []
-        computed = 0
-        t0 = time.perf_counter()
+        ranges = self.todo(parts) if ranges is None else ranges
+        ends = dict(ranges)
+        slots = sorted([(p.blocks[0], p) for p in parts] + [(b0, None) for b0 in ends], key=lambda x: x[0])
         blocks = [b for b0, b1 in ranges for b in range(b0, b1)]
         results = _blocks_in_threads(self.solver.compute, blocks, workers)
         try:
-            for b0, b1 in ranges:
+            for b0, part in slots:
+                if part is not None:
+                    yield part, None
+                    continue
+                b1 = ends[b0]
                 chunks, excluded, requested = [], 0, 0
                 for block in range(b0, b1):
                     arrays, ex = next(results)
@@ -389,12 +398,10 @@ class _Job:
                     "excluded": excluded,
                 }
                 path = _write_part(self.workdir, (b0, b1), merged, meta)
-                new.append(_Part((b0, b1), path, rows, requested, excluded))
-                computed += requested
+                yield _Part((b0, b1), path, rows, requested, excluded), merged
         finally:
             results.close()
             bar.close()
-        return new, computed, time.perf_counter() - t0
 
     def attrs(self, rows: int, requested: int, excluded: int) -> dict[str, Any]:
         cfg, scene = self.config, self.solver.scene
@@ -454,24 +461,24 @@ class _Job:
         record = identity_attrs(identity)
         return {**record, "identity": json.dumps(record["identity"], sort_keys=False)}
 
-    def assemble(self, parts: list[_Part], summary: Summary, workers: int = 1) -> None:
-        """Write the HDF5 file from the parts under a temp name (its chunks compressed in ``workers``
-        threads, :class:`morphnet.datagen.chunks.ChunkWriter`), then publish it atomically."""
+    def assemble(
+        self,
+        parts: Iterable[tuple[_Part, dict[str, np.ndarray] | None]],
+        rows: int,
+        summary: Summary,
+        workers: int = 1,
+    ) -> list[_Part]:
+        """Write the HDF5 file of ``rows`` rows from ``parts`` in block order (:meth:`parts_in_order`: each
+        part's rows written as it comes, its chunks compressed in ``workers`` threads by
+        :class:`morphnet.datagen.chunks.ChunkWriter`, so that a computing job writes its file as it goes)
+        under a temp name, then publish it atomically; returns the parts."""
         st = self.config.store
-        rows = sum(p.rows for p in parts)
-        requested = sum(p.requested for p in parts)
-        edges = [self.blocks[0]] + [b for p in parts for b in p.blocks] + [self.blocks[1]]
-        if requested != self.stop - self.start or any(
-            a != b for a, b in zip(edges[::2], edges[1::2], strict=True)
-        ):
-            raise RuntimeError(
-                f"internal error: parts {[p.blocks for p in parts]} do not tile blocks {self.blocks}"
-            )
         comp: dict[str, Any] = {}
         if st.compression != "none":
             comp = {"compression": st.compression, "shuffle": True}
             if st.compression == "gzip":
                 comp["compression_opts"] = st.compression_level
+        written: list[_Part] = []
         with (
             publish(self.target, overwrite=True, lock=False, tmp_dir=self.workdir) as tmp,
             h5py.File(tmp, "w") as f,
@@ -487,16 +494,22 @@ class _Job:
                     fletcher32=True,
                     **comp,
                 )
-            last = self.start - 1
-            for part in parts:
-                try:
-                    arrays = _load_part(part, self.specs)
-                except (OSError, ValueError, KeyError, zipfile.BadZipFile) as exc:
-                    part.path.unlink(missing_ok=True)
+            last, edge, pos = self.start - 1, self.blocks[0], 0
+            for part, arrays in parts:
+                if part.blocks[0] != edge or pos + part.rows > rows:
                     raise RuntimeError(
-                        f"{part.path} was corrupt ({exc}) and has been removed; run the same "
-                        "command again to regenerate it"
-                    ) from None
+                        f"internal error: part {part.blocks} does not continue the file at block {edge}"
+                    )
+                edge, pos = part.blocks[1], pos + part.rows
+                if arrays is None:
+                    try:
+                        arrays = _load_part(part, self.specs)
+                    except (OSError, ValueError, KeyError, zipfile.BadZipFile) as exc:
+                        part.path.unlink(missing_ok=True)
+                        raise RuntimeError(
+                            f"{part.path} was corrupt ({exc}) and has been removed; run the same "
+                            "command again to regenerate it"
+                        ) from None
                 idx = arrays["sample_index"]
                 if idx.size and (idx[0] <= last or np.any(np.diff(idx) <= 0)):
                     raise RuntimeError(f"internal error: {part.path.name} breaks the sample order")
@@ -504,8 +517,15 @@ class _Job:
                 for name in self.specs:
                     writer.append(name, arrays[name])
                 summary.add(arrays)
+                written.append(part)
+            requested = sum(p.requested for p in written)
+            if edge != self.blocks[1] or requested != self.stop - self.start or pos != rows:
+                raise RuntimeError(
+                    f"internal error: parts {[p.blocks for p in written]} do not tile blocks {self.blocks}"
+                )
             writer.close()
-            f.attrs.update(self.attrs(rows, requested, sum(p.excluded for p in parts)))
+            f.attrs.update(self.attrs(rows, requested, sum(p.excluded for p in written)))
+        return written
 
 
 def file_summary(path: Path, strategies: tuple[str, ...]) -> Summary:
@@ -601,10 +621,17 @@ def generate(config: GenerateConfig, echo: Callable[[str], None] = print) -> dic
                 per,
                 config.block_size,
             )
-        new, computed, compute_time = job.compute(job.todo(parts), done, workers=torch.get_num_threads())
-        parts = sorted(parts + new, key=lambda p: p.blocks)
+        workers = torch.get_num_threads()
+        t_pass = time.perf_counter()
         summary = Summary(strategies)
-        job.assemble(parts, summary, workers=torch.get_num_threads())
+        with contextlib.closing(job.parts_in_order(parts, done, workers)) as stream:
+            items: Iterable[tuple[_Part, dict[str, np.ndarray] | None]] = stream
+            rows = job.stop - job.start
+            if config.filter.exclude_unconverged:  # the rows are known once every part is
+                items = [(p, None) for p, _ in stream]
+                rows = sum(p.rows for p, _ in items)
+            parts = job.assemble(items, rows, summary, workers)
+        computed, compute_time = job.stop - job.start - done, time.perf_counter() - t_pass
         shutil.rmtree(job.workdir, ignore_errors=True)
     wall = time.perf_counter() - t0
     rows = summary.rows
