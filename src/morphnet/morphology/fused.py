@@ -22,6 +22,9 @@ directions agree to rounding.
   joints; :func:`distal_directions`: the ``"distal"`` direction.
 - :func:`companion_rotations`, :func:`companion_tangents`: the companion chain's tangent field at the
   scene's link arc lengths (``certify._companion_tangents``).
+
+Each is a :func:`morphnet.util.jit.rowwise` driver: a large batch runs in contiguous chunks on torch's thread
+count, every curve computed alone, so the outputs do not depend on the thread count.
 """
 
 from __future__ import annotations

@@ -24,6 +24,10 @@ scratch tuples at each call, about a quarter of an evaluation's time.
 
 Compilation: ``cache=True``, so the first call of a fresh install compiles (tens of seconds, once) and later
 processes load the machine code from numba's cache.
+
+Threads: the batch drivers (``_solve_batch``, ``_newton_batch``, ``_lowest_batch``, ``_evaluate_batch``) are
+:func:`morphnet.util.jit.rowwise`: a batch of at least two chunks' rows runs as contiguous chunks on
+``torch.get_num_threads()`` threads, each chunk by the same serial loop, so the results are the same bits.
 """
 
 from __future__ import annotations

@@ -26,7 +26,8 @@ are read from the loads' own torch ``evaluate`` at unit actuations), parallel-ro
 dipoles (EPM: force and torque; their coupled Hessian terms give generators of rank 6, still O(N)); the
 tendon and dipole formulas are written again below and checked against the torch forms by the tests.
 Tendons between disks (a dense Hessian), planar scenes (:mod:`morphnet.physics.fused`) and CUDA tensors
-are not covered (:func:`supports`).
+are not covered (:func:`supports`). The batch drivers run large batches in chunks on torch's thread count
+(:func:`morphnet.util.jit.rowwise`), as the planar ones do.
 """
 
 from __future__ import annotations
