@@ -19,7 +19,7 @@ num_shards: 1
 overwrite: false        # replace an existing file or work directory of another config
 device: cpu
 dtype: float64
-threads: null           # torch.set_num_threads; null = torch's choice, in a Slurm job its CPUs per task; 1 with joblib
+threads: null           # blocks computed at a time, one thread each (torch.set_num_threads); null = torch's choice, in a Slurm job its CPUs per task; 1 with joblib
 progress: true          # progress on stderr: a tqdm bar on a terminal, else a few plain lines (rate, ETA)
 
 store:
