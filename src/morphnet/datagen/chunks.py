@@ -64,7 +64,7 @@ def _filtered(chunk: np.ndarray, level: int) -> bytes:
     size = chunk.dtype.itemsize
     if size > 1:  # byte shuffle: every element's first bytes, then their second bytes, …
         raw = np.ascontiguousarray(raw.reshape(-1, size).T).reshape(-1)
-    packed = zlib.compress(raw, level)
+    packed = zlib.compress(raw.data, level)
     return packed + np.uint32(fletcher32(packed)).astype("<u4").tobytes()
 
 

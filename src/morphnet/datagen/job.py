@@ -29,7 +29,7 @@ import shutil
 import sys
 import time
 import zipfile
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Generator, Iterable, Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -167,6 +167,7 @@ def _load_part(part: _Part, specs: dict[str, tuple[np.dtype, tuple[int, ...]]]) 
             )
     return arrays
 
+
 @contextlib.contextmanager
 def _torch_threads(n: int) -> Iterator[None]:
     """torch's intra-op thread count set to ``n`` inside, restored after."""
@@ -180,7 +181,7 @@ def _torch_threads(n: int) -> Iterator[None]:
 
 def _blocks_in_threads(
     compute: Callable[[int], tuple[dict[str, np.ndarray], int]], blocks: list[int], workers: int
-) -> Iterator[tuple[dict[str, np.ndarray], int]]:
+) -> Generator[tuple[dict[str, np.ndarray], int], None, None]:
     """``compute(block)`` of each block, yielded in block order; with ``workers > 1``, ``workers`` blocks at
     a time in threads (at most ``2 × workers`` ahead of the consumer), each on one torch thread (so one
     kernel thread too): a block is computed alone by the same code whichever thread runs it, so the results
@@ -349,7 +350,7 @@ class _Job:
         done: int,
         workers: int = 1,
         ranges: list[tuple[int, int]] | None = None,
-    ) -> Iterator[tuple[_Part, dict[str, np.ndarray] | None]]:
+    ) -> Generator[tuple[_Part, dict[str, np.ndarray] | None], None, None]:
         """Every part of the job in block order, with its arrays: the complete ``parts`` found (arrays None:
         read when written into the file) and the missing ``ranges`` (default :meth:`todo`) computed,
         ``workers`` blocks at a time (:func:`_blocks_in_threads`), each written as a part before it is
