@@ -211,6 +211,18 @@ def test_spatial_scene_is_deterministic_across_chunks_and_shards(tmp_path: Path)
     assert read_arrays(whole, ["theta"])["theta"].shape == (64, 4, 3)
 
 
+def test_threads_do_not_change_the_file(tmp_path: Path, restore_threads: None) -> None:
+    """threads=2 computes two blocks at a time, in threads: every stored array equals the threads=1
+    file's (continuation solves, labels, certificates; five blocks in two parts)."""
+    over = {"n_samples": 1100, "block_size": 256, "chunk_size": 768, "solver.method": "continuation"}
+    one, two = tmp_path / "one.h5", tmp_path / "two.h5"
+    run(one, threads=1, **over)
+    run(two, threads=2, **over)
+    assert torch.get_num_threads() == 2
+    assert_same_arrays(one, two)
+    assert "certified/max" in read_arrays(two)
+
+
 def test_solver_results_do_not_depend_on_the_batch() -> None:
     """The planar solver is per-sample deterministic in float64 (the generator does not rely on it)."""
     scene = Scene.from_config(small_scene())
@@ -292,7 +304,7 @@ def test_resume_from_parts_and_torn_writes(tmp_path: Path, reference: Path) -> N
     job.workdir.mkdir()
     with _locked(job.workdir):
         job.prepare_workdir()
-        parts, _, _ = job.compute([(0, 1), (2, 3)], 0)  # two chunks done, as if killed afterwards
+        parts = [p for p, _ in job.parts_in_order([], 0, ranges=[(0, 1), (2, 3)])]  # as if killed afterwards
     wd = work_dir(out)
     (wd / ".part-00000001-00000002.npz.tmp-999").write_bytes(b"PK\x03\x04 torn")  # torn temp file
     good = parts[1].path.read_bytes()
@@ -346,7 +358,7 @@ def test_work_directory_of_another_config_is_refused(tmp_path: Path) -> None:
     job.workdir.mkdir()
     with _locked(job.workdir):
         job.prepare_workdir()
-        job.compute([(0, 1)], 0)
+        list(job.parts_in_order([], 0, ranges=[(0, 1)]))
     with pytest.raises(DatasetExistsError, match=r"parts of a different config \(n_samples: 128 → 192"):
         run(out, n_samples=192)
     run(out, n_samples=192, overwrite=True)
@@ -454,7 +466,7 @@ def test_parts_are_self_describing(tmp_path: Path) -> None:
     job.workdir.mkdir()
     with _locked(job.workdir):
         job.prepare_workdir()
-        (part,), _, _ = job.compute([(1, 2)], 0)
+        ((part, _),) = job.parts_in_order([], 0, ranges=[(1, 2)])
     manifest = json.loads((work_dir(out) / "manifest.json").read_text())
     assert manifest["config_hash"] == job.hash and manifest["blocks"] == [0, 4]
     with zipfile.ZipFile(part.path) as z:

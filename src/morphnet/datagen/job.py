@@ -19,6 +19,7 @@ a file another process published meanwhile is never replaced either).
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import json
 import logging
@@ -28,7 +29,8 @@ import shutil
 import sys
 import time
 import zipfile
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Generator, Iterable, Iterator
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -41,6 +43,7 @@ import yaml
 from morphnet.data.format import DATASET_FORMAT, FORMAT_VERSION
 from morphnet.data.reader import MorphDataset, read_attrs
 from morphnet.datagen.blocks import BlockSolver
+from morphnet.datagen.chunks import ChunkWriter
 from morphnet.datagen.config import (
     NON_CONTENT_KEYS,
     GenerateConfig,
@@ -163,6 +166,43 @@ def _load_part(part: _Part, specs: dict[str, tuple[np.dtype, tuple[int, ...]]]) 
                 f"{part.path.name}: {k} has {a.dtype}{a.shape}, expected {dt}{(part.rows, *tail)}"
             )
     return arrays
+
+
+@contextlib.contextmanager
+def _torch_threads(n: int) -> Iterator[None]:
+    """torch's intra-op thread count set to ``n`` inside, restored after."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
+
+
+def _blocks_in_threads(
+    compute: Callable[[int], tuple[dict[str, np.ndarray], int]], blocks: list[int], workers: int
+) -> Generator[tuple[dict[str, np.ndarray], int], None, None]:
+    """``compute(block)`` of each block, yielded in block order; with ``workers > 1``, ``workers`` blocks at
+    a time in threads (at most ``2 × workers`` ahead of the consumer), each on one torch thread (so one
+    kernel thread too): a block is computed alone by the same code whichever thread runs it, so the results
+    are those of the serial loop bit for bit. torch and the compiled kernels release the GIL; the blocks
+    share no state but read-only caches. Threads per block instead of per operation: no barrier between the
+    threads at every torch operation, which on a busy machine stalls each one until all are scheduled."""
+    if workers <= 1:
+        yield from map(compute, blocks)
+        return
+    pending: collections.deque[Future[tuple[dict[str, np.ndarray], int]]] = collections.deque()
+    with _torch_threads(1), ThreadPoolExecutor(workers, thread_name_prefix="morphnet-block") as pool:
+        try:
+            for block in blocks:
+                pending.append(pool.submit(compute, block))
+                if len(pending) > 2 * workers:
+                    yield pending.popleft().result()
+            while pending:
+                yield pending.popleft().result()
+        finally:
+            for f in pending:
+                f.cancel()
 
 
 class _Job:
@@ -304,11 +344,20 @@ class _Job:
         return ranges
 
     # ------------------------------------------------------------------ run
-    def compute(self, ranges: list[tuple[int, int]], done: int) -> tuple[list[_Part], int, float]:
+    def parts_in_order(
+        self,
+        parts: list[_Part],
+        done: int,
+        workers: int = 1,
+        ranges: list[tuple[int, int]] | None = None,
+    ) -> Generator[tuple[_Part, dict[str, np.ndarray] | None], None, None]:
+        """Every part of the job in block order, with its arrays: the complete ``parts`` found (arrays None:
+        read when written into the file) and the missing ``ranges`` (default :meth:`todo`) computed,
+        ``workers`` blocks at a time (:func:`_blocks_in_threads`), each written as a part before it is
+        yielded; ``done``: the samples of ``parts`` (the progress bar's start)."""
         cfg = self.config
-        total = self.stop - self.start
         bar = progress_bar(
-            total,
+            self.stop - self.start,
             desc=f"{self.solver.scene.name}"
             + (f" shard {cfg.shard}/{cfg.num_shards}" if cfg.num_shards > 1 else ""),
             unit="sample",
@@ -320,14 +369,20 @@ class _Job:
             mininterval=1.0,
             smoothing=0.1,
         )
-        new: list[_Part] = []
-        computed = 0
-        t0 = time.perf_counter()
+        ranges = self.todo(parts) if ranges is None else ranges
+        ends = dict(ranges)
+        slots = sorted([(p.blocks[0], p) for p in parts] + [(b0, None) for b0 in ends], key=lambda x: x[0])
+        blocks = [b for b0, b1 in ranges for b in range(b0, b1)]
+        results = _blocks_in_threads(self.solver.compute, blocks, workers)
         try:
-            for b0, b1 in ranges:
+            for b0, part in slots:
+                if part is not None:
+                    yield part, None
+                    continue
+                b1 = ends[b0]
                 chunks, excluded, requested = [], 0, 0
                 for block in range(b0, b1):
-                    arrays, ex = self.solver.compute(block)
+                    arrays, ex = next(results)
                     chunks.append(arrays)
                     excluded += ex
                     s, e = self.solver.block_range(block)
@@ -344,11 +399,10 @@ class _Job:
                     "excluded": excluded,
                 }
                 path = _write_part(self.workdir, (b0, b1), merged, meta)
-                new.append(_Part((b0, b1), path, rows, requested, excluded))
-                computed += requested
+                yield _Part((b0, b1), path, rows, requested, excluded), merged
         finally:
+            results.close()
             bar.close()
-        return new, computed, time.perf_counter() - t0
 
     def attrs(self, rows: int, requested: int, excluded: int) -> dict[str, Any]:
         cfg, scene = self.config, self.solver.scene
@@ -408,26 +462,28 @@ class _Job:
         record = identity_attrs(identity)
         return {**record, "identity": json.dumps(record["identity"], sort_keys=False)}
 
-    def assemble(self, parts: list[_Part], summary: Summary) -> None:
-        """Write the HDF5 file from the parts under a temp name, then publish it atomically."""
+    def assemble(
+        self,
+        parts: Iterable[tuple[_Part, dict[str, np.ndarray] | None]],
+        rows: int,
+        summary: Summary,
+        workers: int = 1,
+    ) -> list[_Part]:
+        """Write the HDF5 file of ``rows`` rows from ``parts`` in block order (:meth:`parts_in_order`: each
+        part's rows written as it comes, its chunks compressed in ``workers`` threads by
+        :class:`morphnet.datagen.chunks.ChunkWriter`, so that a computing job writes its file as it goes)
+        under a temp name, then publish it atomically; returns the parts."""
         st = self.config.store
-        rows = sum(p.rows for p in parts)
-        requested = sum(p.requested for p in parts)
-        edges = [self.blocks[0]] + [b for p in parts for b in p.blocks] + [self.blocks[1]]
-        if requested != self.stop - self.start or any(
-            a != b for a, b in zip(edges[::2], edges[1::2], strict=True)
-        ):
-            raise RuntimeError(
-                f"internal error: parts {[p.blocks for p in parts]} do not tile blocks {self.blocks}"
-            )
         comp: dict[str, Any] = {}
         if st.compression != "none":
             comp = {"compression": st.compression, "shuffle": True}
             if st.compression == "gzip":
                 comp["compression_opts"] = st.compression_level
+        written: list[_Part] = []
         with (
             publish(self.target, overwrite=True, lock=False, tmp_dir=self.workdir) as tmp,
             h5py.File(tmp, "w") as f,
+            ChunkWriter(f, workers) as writer,
         ):
             for name, (dt, tail) in self.specs.items():
                 f.create_dataset(
@@ -439,25 +495,38 @@ class _Job:
                     fletcher32=True,
                     **comp,
                 )
-            pos, last = 0, self.start - 1
-            for part in parts:
-                try:
-                    arrays = _load_part(part, self.specs)
-                except (OSError, ValueError, KeyError, zipfile.BadZipFile) as exc:
-                    part.path.unlink(missing_ok=True)
+            last, edge, pos = self.start - 1, self.blocks[0], 0
+            for part, arrays in parts:
+                if part.blocks[0] != edge or pos + part.rows > rows:
                     raise RuntimeError(
-                        f"{part.path} was corrupt ({exc}) and has been removed; run the same "
-                        "command again to regenerate it"
-                    ) from None
+                        f"internal error: part {part.blocks} does not continue the file at block {edge}"
+                    )
+                edge, pos = part.blocks[1], pos + part.rows
+                if arrays is None:
+                    try:
+                        arrays = _load_part(part, self.specs)
+                    except (OSError, ValueError, KeyError, zipfile.BadZipFile) as exc:
+                        part.path.unlink(missing_ok=True)
+                        raise RuntimeError(
+                            f"{part.path} was corrupt ({exc}) and has been removed; run the same "
+                            "command again to regenerate it"
+                        ) from None
                 idx = arrays["sample_index"]
                 if idx.size and (idx[0] <= last or np.any(np.diff(idx) <= 0)):
                     raise RuntimeError(f"internal error: {part.path.name} breaks the sample order")
                 last = int(idx[-1]) if idx.size else last
                 for name in self.specs:
-                    f[name][pos : pos + part.rows] = arrays[name]
+                    writer.append(name, arrays[name])
                 summary.add(arrays)
-                pos += part.rows
-            f.attrs.update(self.attrs(rows, requested, sum(p.excluded for p in parts)))
+                written.append(part)
+            requested = sum(p.requested for p in written)
+            if edge != self.blocks[1] or requested != self.stop - self.start or pos != rows:
+                raise RuntimeError(
+                    f"internal error: parts {[p.blocks for p in written]} do not tile blocks {self.blocks}"
+                )
+            writer.close()
+            f.attrs.update(self.attrs(rows, requested, sum(p.excluded for p in written)))
+        return written
 
 
 def file_summary(path: Path, strategies: tuple[str, ...]) -> Summary:
@@ -553,10 +622,17 @@ def generate(config: GenerateConfig, echo: Callable[[str], None] = print) -> dic
                 per,
                 config.block_size,
             )
-        new, computed, compute_time = job.compute(job.todo(parts), done)
-        parts = sorted(parts + new, key=lambda p: p.blocks)
+        workers = torch.get_num_threads()
+        t_pass = time.perf_counter()
         summary = Summary(strategies)
-        job.assemble(parts, summary)
+        with contextlib.closing(job.parts_in_order(parts, done, workers)) as stream:
+            items: Iterable[tuple[_Part, dict[str, np.ndarray] | None]] = stream
+            rows = job.stop - job.start
+            if config.filter.exclude_unconverged:  # the rows are known once every part is
+                items = [(p, None) for p, _ in stream]
+                rows = sum(p.rows for p, _ in items)
+            parts = job.assemble(items, rows, summary, workers)
+        computed, compute_time = job.stop - job.start - done, time.perf_counter() - t_pass
         shutil.rmtree(job.workdir, ignore_errors=True)
     wall = time.perf_counter() - t0
     rows = summary.rows

@@ -26,7 +26,8 @@ are read from the loads' own torch ``evaluate`` at unit actuations), parallel-ro
 dipoles (EPM: force and torque; their coupled Hessian terms give generators of rank 6, still O(N)); the
 tendon and dipole formulas are written again below and checked against the torch forms by the tests.
 Tendons between disks (a dense Hessian), planar scenes (:mod:`morphnet.physics.fused`) and CUDA tensors
-are not covered (:func:`supports`).
+are not covered (:func:`supports`). The batch drivers run large batches in chunks on torch's thread count
+(:func:`morphnet.util.jit.rowwise`), as the planar ones do.
 """
 
 from __future__ import annotations
@@ -50,6 +51,7 @@ from morphnet.physics.fused import (
 from morphnet.physics.robot import MU0
 from morphnet.util.jit import FALSE, TRUE
 from morphnet.util.jit import jit as _jit
+from morphnet.util.jit import rowwise as _rowwise
 
 if TYPE_CHECKING:
     from morphnet.physics.equilibrium import SolverOptions
@@ -1235,6 +1237,10 @@ def _initial_tangent(theta, u0, u1, geo, ws, out):
             out[i] = 0.0
 
 
+@_rowwise(
+    "ua", "ub", "uc", "level_act", "level_fix", "theta0", "theta_out", "iters_out", "status_out",
+    "energy_out", "resid_out", "eig_out", "frames_out", "points_out",
+)
 @_jit
 def _solve_batch(
     geo,
@@ -1457,7 +1463,7 @@ def solve_fused(
     th0 = (
         theta0.detach().to(device="cpu", dtype=torch.float64).reshape(b, n).numpy()
         if theta0 is not None
-        else np.zeros((1, n))
+        else np.zeros((b, n))  # unread: a row per sample only for the driver's chunks
     )
     eps = float(torch.finfo(opts.dtype).eps)
     fopts = np.array(
@@ -1499,6 +1505,7 @@ def solve_fused(
     return out
 
 
+@_rowwise("theta", "ui", "energy", "grad", "hess")
 @_jit
 def _evaluate_batch(geo, theta, ui, energy, grad, hess):
     nj = geo[0].shape[0] - 1
