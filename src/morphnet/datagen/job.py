@@ -54,6 +54,7 @@ from morphnet.datagen.config import (
 )
 from morphnet.datagen.summary import Summary
 from morphnet.morphology import morse
+from morphnet.physics.hessian import one_thread
 from morphnet.physics.scene import PHYSICS_VERSION
 from morphnet.util.files import OutputBusyError, OutputExistsError, locked, publish, write_bytes
 from morphnet.util.progress import progress_bar
@@ -168,17 +169,6 @@ def _load_part(part: _Part, specs: dict[str, tuple[np.dtype, tuple[int, ...]]]) 
     return arrays
 
 
-@contextlib.contextmanager
-def _torch_threads(n: int) -> Iterator[None]:
-    """torch's intra-op thread count set to ``n`` inside, restored after."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(n)
-    try:
-        yield
-    finally:
-        torch.set_num_threads(before)
-
-
 def _blocks_in_threads(
     compute: Callable[[int], tuple[dict[str, np.ndarray], int]], blocks: list[int], workers: int
 ) -> Generator[tuple[dict[str, np.ndarray], int], None, None]:
@@ -192,7 +182,7 @@ def _blocks_in_threads(
         yield from map(compute, blocks)
         return
     pending: collections.deque[Future[tuple[dict[str, np.ndarray], int]]] = collections.deque()
-    with _torch_threads(1), ThreadPoolExecutor(workers, thread_name_prefix="morphnet-block") as pool:
+    with one_thread(), ThreadPoolExecutor(workers, thread_name_prefix="morphnet-block") as pool:
         try:
             for block in blocks:
                 pending.append(pool.submit(compute, block))
