@@ -91,10 +91,12 @@ class _Model:
     ``geo``: link lengths ``(N+1,)``; ``k``, ``rest`` ``(N,)``; points: links, body offsets ``(n_p, 2)`` and
     dead-load coefficients ``fc (n_p, 2, n_int)`` (``f = fc · u_int``); vectors likewise with ``hc``;
     dipole elements (point, vector, first actuation column); tendons (weights and spans ``(n_t, N)``,
-    ``r_x``, column, tension scale). ``fixed_columns (n_int,)``: the internal actuation per unit factor of
-    the fixed loads; ``fixed_level`` their load level. ``ramp_start``, ``ramp_slope`` ``(n_u, n_int)``: the
-    internal actuation ``u_int(λ, 0) = u (ramp_start + λ ramp_slope)`` (every load's ramp is a selection of
-    its actuation scaled by λ, so these products are exact).
+    ``r_x``, column, tension scale); the dead loads summed per link (:func:`_link_loads`: the loaded links,
+    force and moment coefficients ``(n_l, 2, n_int)``), which the kernels evaluate (``fc`` and ``hc`` serve
+    the bench's per-element numpy baseline). ``fixed_columns (n_int,)``: the internal actuation per unit
+    factor of the fixed loads; ``fixed_level`` their load level. ``ramp_start``, ``ramp_slope``
+    ``(n_u, n_int)``: the internal actuation ``u_int(λ, 0) = u (ramp_start + λ ramp_slope)`` (every load's
+    ramp is a selection of its actuation scaled by λ, so these products are exact).
     """
 
     geo: tuple[Any, ...]
@@ -185,6 +187,7 @@ def _model(scene: Scene) -> _Model:
             if terms.h is not None:
                 hc[slot.vectors, :, col] += terms.h[0][:, [0, 2]].numpy()
     dip_arr = np.array(dip, dtype=np.int64).reshape(-1, 3)
+    links, lf, lh = _link_loads(pl, po[:, [0, 2]], fc, vl, vb[:, [0, 2]], hc, n)
     geo = (
         c.chain.link_lengths.numpy().copy(),
         c.stiffness.numpy().copy(),
@@ -202,6 +205,9 @@ def _model(scene: Scene) -> _Model:
         np.array(ten_rx, dtype=float),
         np.array(ten_col, dtype=np.int64),
         np.array(ten_scale, dtype=float),
+        links,
+        lf,
+        lh,
     )
     # the fixed loads' internal columns: their factor ``f`` enters as ``u_int = … + f uc`` for any actuation
     u0 = torch.zeros(1, scene.actuation_dim, dtype=torch.float64)
@@ -223,6 +229,24 @@ def _model(scene: Scene) -> _Model:
     return model
 
 
+def _link_loads(
+    pl: np.ndarray, po: np.ndarray, fc: np.ndarray, vl: np.ndarray, vb: np.ndarray, hc: np.ndarray, n: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The dead loads summed per link: the links that carry any ``(n_l,)``, and per unit actuation their
+    force ``F = Σ f`` and moment coefficients ``(A, B) = Σ (f·o, f_x o_z − f_z o_x)`` over their points (body
+    offsets ``o``) and vectors (body vectors ``o``, no force) ``(n_l, 2, n_int)``."""
+    lf = np.zeros((n + 1, 2, fc.shape[2]))
+    lh = np.zeros((n + 1, 2, fc.shape[2]))
+    for links, offsets, coef, force in ((pl, po, fc, True), (vl, vb, hc, False)):
+        for lk, (ox, oz), (cx, cz) in zip(links, offsets, coef, strict=True):
+            if force:
+                lf[lk] += (cx, cz)
+            lh[lk, 0] += cx * ox + cz * oz
+            lh[lk, 1] += cx * oz - cz * ox
+    used = np.flatnonzero(np.any(lf != 0, axis=(1, 2)) | np.any(lh != 0, axis=(1, 2)))
+    return used.astype(np.int64), np.ascontiguousarray(lf[used]), np.ascontiguousarray(lh[used])
+
+
 # --------------------------------------------------------------------------------------------- kernels
 @_jit
 def _workspace(n, n_p, n_v, n_d, n_u=0):
@@ -234,10 +258,10 @@ def _workspace(n, n_p, n_v, n_d, n_u=0):
         np.empty(n + 1),  # sin φ
         np.empty(n + 2),  # p_x
         np.empty(n + 2),  # p_z
-        np.empty((n_p, 2)),  # y
-        np.empty((n_p, 2)),  # f
-        np.empty((n_v, 2)),  # m
-        np.empty((n_v, 2)),  # h
+        np.empty((n_p, 2)),  # y (dipole points)
+        np.empty((n + 1, 2)),  # f: dead force per loaded link
+        np.empty((n_v, 2)),  # m (dipole vectors)
+        np.empty((n + 1, 2)),  # h: dead moment coefficients (A, B) per loaded link
         np.empty((4, n + 1)),  # per-link sums
         np.empty(n),  # gradient
         np.empty(n),  # s
@@ -253,7 +277,7 @@ def _workspace(n, n_p, n_v, n_d, n_u=0):
         np.empty((3, n)),  # 20: negative-curvature step scratch
         np.empty((n, n)),  # 21: scaled dense Hessian
         np.empty((4, n)),  # 22: tridiagonal reduction scratch
-        np.zeros(n_u + 1),  # 23: the actuation of the element loads in f, h (entry 0: set)
+        np.zeros(n_u + 1),  # 23: the actuation of the link loads in f, h (entry 0: set)
     )
 
 
@@ -269,95 +293,117 @@ def _linear_loads(coef, ui, out):
 
 
 @_leaf
-def _cos_sin(x):
-    """``(cos x, sin x)``: Taylor polynomials to the rounding level for ``|x| ≤ 0.8`` (a joint's angle;
+def _joint_cos_sin(theta, cs, sn):
+    """``cs[j] = cos θ_{j−1}``, ``sn[j] = sin θ_{j−1}`` for ``j = 1…N``: Taylor polynomials to the rounding
+    level for ``|θ| ≤ 0.8`` (a joint's angle; a loop without branches, which the compiler vectorises,
     several times cheaper than the library's calls), the library beyond."""
-    if abs(x) > 0.8:
-        return math.cos(x), math.sin(x)
-    x2 = x * x
-    s = 1.0 / 1307674368000.0
-    s = 1.0 / 6227020800.0 - x2 * s
-    s = 1.0 / 39916800.0 - x2 * s
-    s = 1.0 / 362880.0 - x2 * s
-    s = 1.0 / 5040.0 - x2 * s
-    s = 1.0 / 120.0 - x2 * s
-    s = 1.0 / 6.0 - x2 * s
-    s = x - x * x2 * s
-    c = 1.0 / 20922789888000.0
-    c = 1.0 / 87178291200.0 - x2 * c
-    c = 1.0 / 479001600.0 - x2 * c
-    c = 1.0 / 3628800.0 - x2 * c
-    c = 1.0 / 40320.0 - x2 * c
-    c = 1.0 / 720.0 - x2 * c
-    c = 1.0 / 24.0 - x2 * c
-    c = 0.5 - x2 * c
-    c = 1.0 - x2 * c
-    return c, s
+    n = theta.shape[0]
+    for j in range(n):
+        x = theta[j]
+        x2 = x * x
+        s = 1.0 / 1307674368000.0
+        s = 1.0 / 6227020800.0 - x2 * s
+        s = 1.0 / 39916800.0 - x2 * s
+        s = 1.0 / 362880.0 - x2 * s
+        s = 1.0 / 5040.0 - x2 * s
+        s = 1.0 / 120.0 - x2 * s
+        s = 1.0 / 6.0 - x2 * s
+        s = x - x * x2 * s
+        c = 1.0 / 20922789888000.0
+        c = 1.0 / 87178291200.0 - x2 * c
+        c = 1.0 / 479001600.0 - x2 * c
+        c = 1.0 / 3628800.0 - x2 * c
+        c = 1.0 / 40320.0 - x2 * c
+        c = 1.0 / 720.0 - x2 * c
+        c = 1.0 / 24.0 - x2 * c
+        c = 0.5 - x2 * c
+        c = 1.0 - x2 * c
+        cs[j + 1] = c
+        sn[j + 1] = s
+    for j in range(n):
+        if abs(theta[j]) > 0.8:
+            cs[j + 1] = math.cos(theta[j])
+            sn[j + 1] = math.sin(theta[j])
 
 
 def _evaluation(theta, ui, order, geo, dense, ws):
     """Energy of ``theta (N,)`` at internal actuation ``ui``; ``order ≥ 1`` fills the gradient ``ws[9]``,
     ``order 2`` also ``s`` (``ws[10]``, chain form) or the dense Hessian ``ws[11]``. Returns the energy."""
-    ll, k, rest, pl, po, vl, vb, fc, hc, dip, consts, tw, tspan, trx, tcol, tsc = geo
+    ll, k, rest, pl, po, vl, vb, _fc, _hc, dip, consts, tw, tspan, trx, tcol, tsc, links, lf, lh = geo
     cs, sn, px, pz, y, f, m, h, per, grad, s, hd, qyy, qym = ws[:14]
     n = k.shape[0]
-    n_p = pl.shape[0]
-    n_v = vl.shape[0]
+    n_l = links.shape[0]
     n_u = ui.shape[0]
-    px[0] = 0.0
-    pz[0] = 0.0
+    _joint_cos_sin(theta, cs, sn)
     cs[0] = 1.0
     sn[0] = 0.0
+    px[0] = 0.0
+    pz[0] = 0.0
+    px[1] = 0.0
+    pz[1] = ll[0]
     c_prev = 1.0
     s_prev = 0.0
-    for j in range(1, n + 1):  # φ_j = φ_{j−1} + θ_j by the angle-addition formulas
-        ct, st = _cos_sin(theta[j - 1])
+    accx = 0.0
+    accz = ll[0]
+    energy = 0.0
+    # φ_j = φ_{j−1} + θ_j by the angle-addition formulas; link end points; the elastic energy (three
+    # independent recurrences in one sweep)
+    for j in range(1, n + 1):
+        ct, st = cs[j], sn[j]
         c_prev, s_prev = c_prev * ct - s_prev * st, s_prev * ct + c_prev * st
         cs[j] = c_prev
         sn[j] = s_prev
-    accx = 0.0
-    accz = 0.0
-    for j in range(n + 1):
-        accx += sn[j] * ll[j]
-        accz += cs[j] * ll[j]
+        accx += s_prev * ll[j]
+        accz += c_prev * ll[j]
         px[j + 1] = accx
         pz[j + 1] = accz
-    energy = 0.0
-    for i in range(n):
-        x = theta[i] - rest[i]
-        energy += k[i] * x * x
+        x = theta[j - 1] - rest[j - 1]
+        energy += k[j - 1] * x * x
     energy *= 0.5
-    # the element loads f = fc·u, h = hc·u are kept from the last call at the same actuation (not with
-    # dipoles, which add their state-dependent loads to them)
+    # the dead loads per link, f = lf·u and h = lh·u, are kept from the last call at the same actuation
     kept = ws[23]
-    same = dip.shape[0] == 0 and kept.shape[0] == n_u + 1 and kept[0] == 1.0
+    same = kept.shape[0] == n_u + 1 and kept[0] == 1.0
     a = 0
     while same and a < n_u:
         same = kept[a + 1] == ui[a]
         a += 1
     if not same:
-        _linear_loads(fc, ui, f)
-        _linear_loads(hc, ui, h)
-        if dip.shape[0] == 0 and kept.shape[0] == n_u + 1:
+        _linear_loads(lf, ui, f)
+        _linear_loads(lh, ui, h)
+        if kept.shape[0] == n_u + 1:
             kept[0] = 1.0
             for a in range(n_u):
                 kept[a + 1] = ui[a]
-    for e in range(n_p):
-        lk = pl[e]
-        ox, oz = po[e, 0], po[e, 1]
-        y[e, 0] = px[lk] + (ox * cs[lk] + oz * sn[lk])
-        y[e, 1] = pz[lk] + (oz * cs[lk] - ox * sn[lk])
-        energy += f[e, 0] * y[e, 0] + f[e, 1] * y[e, 1]
-    for e in range(n_v):
-        lk = vl[e]
-        bx, bz = vb[e, 0], vb[e, 1]
-        m[e, 0] = bx * cs[lk] + bz * sn[lk]
-        m[e, 1] = bz * cs[lk] - bx * sn[lk]
-        energy += h[e, 0] * m[e, 0] + h[e, 1] * m[e, 1]
+    # a link's dead loads F (force), A, B (its elements' f·o and f × o, body offsets o) give its energy
+    # F·p + A cos φ + B sin φ, moment about its start B cos φ − A sin φ and the dot product of its loads
+    # with their points: the energy term again (docs/physics.md §1.4)
+    if order > 0:
+        for r in range(4):
+            for j in range(n + 1):
+                per[r, j] = 0.0
+    for e in range(n_l):
+        lk = links[e]
+        fx, fz, la, lb = f[e, 0], f[e, 1], h[e, 0], h[e, 1]
+        c, sj = cs[lk], sn[lk]
+        qx, qz = px[lk], pz[lk]
+        dot = (qx * fx + qz * fz) + (c * la + sj * lb)
+        energy += dot
+        if order > 0:
+            per[0, lk] += (qz * fx - qx * fz) + (c * lb - sj * la)
+            per[1, lk] += fx
+            per[2, lk] += fz
+            per[3, lk] += dot
     # point dipoles: U = −m·B(y L − p), B = c (3 r̂ (r̂·s) − s)/|r|³
     length, escale, cmu = consts[0], consts[1], consts[2]
     for d in range(dip.shape[0]):
         ip, iv, col = dip[d, 0], dip[d, 1], dip[d, 2]
+        lp, lv = pl[ip], vl[iv]
+        ox, oz = po[ip, 0], po[ip, 1]
+        y[ip, 0] = px[lp] + (ox * cs[lp] + oz * sn[lp])
+        y[ip, 1] = pz[lp] + (oz * cs[lp] - ox * sn[lp])
+        ex, ez = vb[iv, 0], vb[iv, 1]
+        m[iv, 0] = ex * cs[lv] + ez * sn[lv]
+        m[iv, 1] = ez * cs[lv] - ex * sn[lv]
         rx = y[ip, 0] * length - ui[col]
         rz = y[ip, 1] * length - ui[col + 1]
         sx, sz = ui[col + 2], ui[col + 3]
@@ -377,10 +423,16 @@ def _evaluation(theta, ui, order, geo, dense, ws):
         gxx = g0 * (2.0 * rx * sx + rs - 5.0 * rs * rx * rx / d2)
         gzz = g0 * (2.0 * rz * sz + rs - 5.0 * rs * rz * rz / d2)
         gxz = g0 * (rx * sz + sx * rz - 5.0 * rs * rx * rz / d2)
-        f[ip, 0] += -(gxx * mx + gxz * mz) * (length / escale)
-        f[ip, 1] += -(gxz * mx + gzz * mz) * (length / escale)
-        h[iv, 0] += -bx / escale
-        h[iv, 1] += -bz / escale
+        fx = -(gxx * mx + gxz * mz) * (length / escale)  # the dipole's force and field on its link
+        fz = -(gxz * mx + gzz * mz) * (length / escale)
+        hx, hz = -bx / escale, -bz / escale
+        yx, yz = y[ip, 0], y[ip, 1]
+        per[0, lp] += yz * fx - yx * fz
+        per[1, lp] += fx
+        per[2, lp] += fz
+        per[3, lp] += yx * fx + yz * fz
+        per[0, lv] += mz * hx - mx * hz
+        per[3, lv] += mx * hx + mz * hz
         if order < 2:
             continue
         inv7 = inv5 / d2
@@ -419,22 +471,7 @@ def _evaluation(theta, ui, order, geo, dense, ws):
             energy += wt * abs(cc)
     if order == 0:
         return energy
-    # per-link sums (moment, f_x, f_z, dot) and their suffix sums along the chain
-    for r in range(4):
-        for j in range(n + 1):
-            per[r, j] = 0.0
-    for e in range(n_p):
-        lk = pl[e]
-        fx, fz, yx, yz = f[e, 0], f[e, 1], y[e, 0], y[e, 1]
-        per[0, lk] += yz * fx - yx * fz
-        per[1, lk] += fx
-        per[2, lk] += fz
-        per[3, lk] += yx * fx + yz * fz
-    for e in range(n_v):
-        lk = vl[e]
-        hx, hz, mx, mz = h[e, 0], h[e, 1], m[e, 0], m[e, 1]
-        per[0, lk] += mz * hx - mx * hz
-        per[3, lk] += mx * hx + mz * hz
+    # the per-link sums (moment, f_x, f_z, dot) summed from the tip
     d0 = 0.0
     d1 = 0.0
     d2s = 0.0
@@ -512,25 +549,42 @@ def _solve_shifted(rhs, shift, k, dense, s, hd, x, tmp):
     n = k.shape[0]
     if not dense:
         # tridiagonal: diag_i = st_i + st_{i+1} + σ_i, off_i = −st_{i+1}, rhs_i − rhs_{i+1}
+        # the leading minors D_i = d_i D_{i−1} − o_i² D_{i−2} carry the recurrence (no division on its
+        # path); pivots D_i/D_{i−1} and multipliers o_i D_{i−2}/D_{i−1} from one reciprocal per joint. The
+        # minors are rescaled by powers of two (exact) to stay in range. H ≻ 0 iff every D_i > 0.
         pd = True
-        inv_prev = 0.0
+        d_prev2 = 1.0
+        d_prev = 1.0
+        q_prev = 1.0  # 1/D_{i−1}
+        y = 0.0
         for i in range(n):
             st = k[i] + shift * k[i]
             nxt = k[i + 1] + shift * k[i + 1] if i + 1 < n else 0.0
             sig = s[i] - (s[i + 1] if i + 1 < n else 0.0)
             dg = st + nxt + sig
+            r = rhs[i] - (rhs[i + 1] if i + 1 < n else 0.0)
             if i == 0:
-                piv = dg
+                d = dg
+                y = r
             else:
                 off = -st
-                ratio = off * inv_prev
+                d = dg * d_prev - (off * off) * d_prev2
+                ratio = off * (d_prev2 * q_prev)
                 tmp[i - 1, 0] = ratio
-                piv = dg - ratio * off
-            if not piv > 0:
+                y = r - ratio * y
+            if not d > 0:
                 pd = False
-            inv_prev = 1.0 / piv  # one division per pivot
-            tmp[i, 1] = inv_prev
-        _substitute(rhs, n, dense, tmp, x)
+            q = 1.0 / d
+            tmp[i, 1] = d_prev * q
+            tmp[i, 2] = y
+            big = abs(d)
+            if big > 1e150 or big < 1e-150:
+                e = 2.0**-500 if big > 1e150 else 2.0**500
+                d *= e
+                d_prev *= e
+                q /= e
+            d_prev2, d_prev, q_prev = d_prev, d, q
+        _back_substitute(n, tmp, x)
         return pd
     if not _cholesky(hd, shift, k, tmp, x):
         return False
@@ -585,14 +639,21 @@ def _substitute(rhs, n, dense, tmp, x):
         for i in range(1, n):
             y = (rhs[i] - (rhs[i + 1] if i + 1 < n else 0.0)) - tmp[i - 1, 0] * y
             tmp[i, 2] = y
-        z = tmp[n - 1, 2] * tmp[n - 1, 1]
-        for i in range(n - 2, -1, -1):
-            z_next = z
-            z = tmp[i, 2] * tmp[i, 1] - tmp[i, 0] * z_next
-            x[i + 1] = z_next - z
-        x[0] = z
+        _back_substitute(n, tmp, x)
         return
     _cholesky_substitute(rhs, n, tmp, x)
+
+
+@_leaf
+def _back_substitute(n, tmp, x):
+    """The chain form's back substitution: ``x`` from the forward-substituted ``tmp[:, 2]`` (column 0: the
+    LDLᵀ multipliers, 1: the inverse pivots) and ``x = L⁻¹ z``."""
+    z = tmp[n - 1, 2] * tmp[n - 1, 1]
+    for i in range(n - 2, -1, -1):
+        z_next = z
+        z = tmp[i, 2] * tmp[i, 1] - tmp[i, 0] * z_next
+        x[i + 1] = z_next - z
+    x[0] = z
 
 
 @_leaf
@@ -817,9 +878,11 @@ def _newton(
         newton = pd and mu == 0.0
         big = 0.0
         gmax = 0.0
+        slope = 0.0
         for i in range(n):
             big = max(big, abs(dth[i]))
             gmax = max(gmax, abs(grad[i]) / k[i])
+            slope += grad[i] * dth[i]
         small_gradient = gmax <= 1e-3 * tol
         polish = newton and big <= tol
         done = polish or (pd and small_gradient)
@@ -830,12 +893,13 @@ def _newton(
             for i in range(n):
                 big = max(big, abs(dth[i]))
         scale = min(max_step / max(big, 1e-300), 1.0)
-        slope = 0.0
-        big = 0.0
-        for i in range(n):
-            dth[i] *= scale
-            slope += grad[i] * dth[i]
-            big = max(big, abs(dth[i]))
+        if scale != 1.0 or not pd:  # else the sweep above computed the slope of the step taken
+            slope = 0.0
+            big = 0.0
+            for i in range(n):
+                dth[i] *= scale
+                slope += grad[i] * dth[i]
+                big = max(big, abs(dth[i]))
         noise = 1e3 * eps * (1.0 + abs(energy))
         alpha = 1.0
         accepted = newton and scale == 1.0 and (-slope <= noise or big <= 1e-2)
