@@ -27,7 +27,10 @@ dipoles (EPM: force and torque; their coupled Hessian terms give generators of r
 tendon and dipole formulas are written again below and checked against the torch forms by the tests.
 Tendons between disks (a dense Hessian), planar scenes (:mod:`morphnet.physics.fused`) and CUDA tensors
 are not covered (:func:`supports`). The batch drivers run large batches in chunks on torch's thread count
-(:func:`morphnet.util.jit.rowwise`), as the planar ones do.
+(:func:`morphnet.util.jit.rowwise`), as the planar ones do. Every function below the workspace and the
+batch drivers neither allocates nor returns arrays and is compiled without reference counting
+(:func:`morphnet.util.jit.leaf`): with the ~45 arrays of the model and scratch tuples counted at every
+call, the kernel ran 1.2–1.3× slower.
 """
 
 from __future__ import annotations
@@ -51,6 +54,7 @@ from morphnet.physics.fused import (
 from morphnet.physics.robot import MU0
 from morphnet.util.jit import FALSE, TRUE
 from morphnet.util.jit import jit as _jit
+from morphnet.util.jit import leaf as _leaf
 from morphnet.util.jit import rowwise as _rowwise
 
 if TYPE_CHECKING:
@@ -203,12 +207,12 @@ def _workspace(nj, n_p, n_v, n_d):
     )
 
 
-@_jit
+@_leaf
 def _series(t2, c0, c1, c2, c3, c4):
     return (((c4 * t2 + c3) * t2 + c2) * t2 + c1) * t2 + c0
 
 
-@_jit
+@_leaf
 def _radial(w0, w1, w2, out):
     """:func:`morphnet.physics.so3.radial_coefficients` of one rotation vector into ``out (7,)``."""
     t2 = w0 * w0 + w1 * w1 + w2 * w2
@@ -236,7 +240,7 @@ def _radial(w0, w1, w2, out):
     out[6] = (t - s) * inv2 * inv
 
 
-@_jit
+@_leaf
 def _evaluate(theta, ui, order, geo, ws):
     """Energy of ``theta (3N,)`` at internal actuation ``ui``; ``order ≥ 1`` fills the gradient ``ws[11]``,
     ``order 2`` also the Hessian's generators (``ws[12..14]``). Returns the energy."""
@@ -581,7 +585,7 @@ def _evaluate(theta, ui, order, geo, ws):
     return energy
 
 
-@_jit
+@_leaf
 def _dipoles(ui, order, dip, consts, ws):
     """Point dipoles ``U = −m·B(yL − p)``, ``B = c (3 r̂ (r̂·s) − s)/|r|³`` on the elements ``dip``: returns
     their energy; ``order ≥ 1`` adds ``∂V/∂y`` to ``f`` and ``∂V/∂m`` to ``h``, ``order 2`` fills the
@@ -634,7 +638,7 @@ def _dipoles(ui, order, dip, consts, ws):
     return energy
 
 
-@_jit
+@_leaf
 def _mat3(a, b, out, ta, tb, scale):
     """``out += scale · op(a) op(b)`` for 3 × 3 ``a``, ``b`` (``op`` the transpose where ``ta``/``tb``)."""
     for i in range(3):
@@ -647,14 +651,14 @@ def _mat3(a, b, out, ta, tb, scale):
             out[i, j] += scale * acc
 
 
-@_jit
+@_leaf
 def _skew(v, out):
     out[0, 0] = out[1, 1] = out[2, 2] = 0.0
     out[0, 1], out[0, 2], out[1, 2] = -v[2], v[1], -v[0]
     out[1, 0], out[2, 0], out[2, 1] = v[2], -v[1], v[0]
 
 
-@_jit
+@_leaf
 def _coupled_per_link(pl, dip, ws):
     """The dipoles' ``JᵀQJ`` terms of :meth:`morphnet.physics.chain.Chain.structured_hessian` per link:
     ``T0 = [y]×ᵀ Qyy [y]× + C + Cᵀ`` (``C = [y]×ᵀ Qym [m]×``), ``T1 = −[y]×ᵀ Qyy − [m]×ᵀ Qymᵀ``,
@@ -683,7 +687,7 @@ def _coupled_per_link(pl, dip, ws):
                 cpl[lk, 3, a, b] += qyy[d, a, b]
 
 
-@_jit
+@_leaf
 def _coupled_joint(j, ws):
     """Joint ``j``'s share of the dipoles' terms: with the distal sums ``T0, T1, U0, U1`` and
     ``q = [q_j]×``, ``top = (T0 + T1 q) Z``, ``bottom = (U0 + U1 q) Z``: ``G_j = [Z; q Z]``,
@@ -701,7 +705,9 @@ def _coupled_joint(j, ws):
     qz[:] = 0.0
     _mat3(qx, z, qz, False, False, 1.0)
     for half in range(2):
-        w[:] = run[2 * half]
+        for a in range(3):
+            for b in range(3):
+                w[a, b] = run[2 * half, a, b]
         _mat3(run[2 * half + 1], qx, w, False, False, 1.0)
         out = top if half == 0 else bottom
         out[:] = 0.0
@@ -717,7 +723,7 @@ def _coupled_joint(j, ws):
             fo[3 + a, b] = bottom[a, b]
 
 
-@_jit
+@_leaf
 def _finite(energy, nj, order, ws):
     if not math.isfinite(energy):
         return False
@@ -735,7 +741,7 @@ def _finite(energy, nj, order, ws):
     return acc == 0.0
 
 
-@_jit
+@_leaf
 def _solve_shifted(rhs, shift, k, ws, x, want):
     """``(H + shift K) x = rhs`` from the last evaluated Hessian by the elimination of
     :func:`morphnet.physics.hessian._semiseparable_sweep`; returns whether every pivot is positive
@@ -745,7 +751,7 @@ def _solve_shifted(rhs, shift, k, ws, x, want):
     return _sweep(rhs, shift, k, ws, x, want)
 
 
-@_jit
+@_leaf
 def _inverse3(s00, s10, s20, s11, s21, s22):
     """``(ok, S⁻¹)`` of a symmetric 3 × 3 through its Cholesky factor (the entries 00, 01, 02, 11, 12, 22)."""
     if not s00 > 0:
@@ -777,7 +783,7 @@ def _inverse3(s00, s10, s20, s11, s21, s22):
     )
 
 
-@_jit
+@_leaf
 def _sweep(rhs, shift, k, ws, x, want):
     """The elimination for generators of any rank ``r`` (the dipoles' ``r = 6``), in loops: the
     factorisation (:func:`_factor`), then, ``want``, the solve (:func:`_solve_factored`)."""
@@ -788,7 +794,7 @@ def _sweep(rhs, shift, k, ws, x, want):
     return True
 
 
-@_jit
+@_leaf
 def _factor(shift, k, ws):
     """The tip-to-base elimination of ``H + shift K`` (generators of any rank ``r``): per joint the pivot
     inverse (ws[37]), ``E_i`` (ws[36]) and ``Q_i`` (ws[21]); False at the first pivot that is not positive
@@ -840,7 +846,7 @@ def _factor(shift, k, ws):
     return True
 
 
-@_jit
+@_leaf
 def _solve_factored(rhs, ws, x):
     """``x = (H + shift K)⁻¹ rhs`` from the factors of the last :func:`_factor`: from the tip
     ``y_i = V_i (rhs_i − G_iᵀ c)``, ``c += E_iᵀ y_i``; then from the base ``x_i = y_i − Q_i π``,
@@ -881,7 +887,7 @@ def _solve_factored(rhs, ws, x):
             pi[a] += g[a, 0] * x[3 * i] + g[a, 1] * x[3 * i + 1] + g[a, 2] * x[3 * i + 2]
 
 
-@_jit
+@_leaf
 def _sweep3(rhs, shift, k, ws, x, want):
     """The elimination for ``r = 3`` (no dipoles), written out in scalars."""
     hd, hg, hf, ys, qs = ws[12], ws[13], ws[14], ws[20], ws[21]
@@ -987,7 +993,7 @@ def _sweep3(rhs, shift, k, ws, x, want):
     return True
 
 
-@_jit
+@_leaf
 def _quadratic(v, ws):
     """``vᵀ H v`` of the last evaluated Hessian (its diagonal blocks include ``K``)."""
     hd, hg, hf = ws[12], ws[13], ws[14]
@@ -1011,7 +1017,7 @@ def _quadratic(v, ws):
     return own + 2.0 * out
 
 
-@_jit
+@_leaf
 def _dense_hessian(ws, out):
     hd, hg, hf = ws[12], ws[13], ws[14]
     nj = hd.shape[0]
@@ -1029,7 +1035,7 @@ def _dense_hessian(ws, out):
                     out[3 * i + a, 3 * j + b] = v
 
 
-@_jit
+@_leaf
 def _scaled_min_eigenvalue(k, ws):
     """``λ_min(K^{-1/2} H K^{-1/2})`` of the last evaluated Hessian: the certified bracket of
     :meth:`morphnet.physics.hessian.SemiseparableHessian.scaled_min_eigenvalue` (pivot tests of
@@ -1087,7 +1093,7 @@ def _scaled_min_eigenvalue(k, ws):
     return 0.5 * (lo + hi)
 
 
-@_jit
+@_leaf
 def _negative_curvature_step(theta, mu, k, inv_sk, eps, ws, step):
     """The step of :func:`morphnet.physics.equilibrium._negative_curvature_step` for an indefinite sample
     (``step`` filled), and ``λ_min(Ĥ)``: the shifted Newton step ``−(H + σK)⁻¹ g`` by one structured solve,
@@ -1124,7 +1130,7 @@ def _negative_curvature_step(theta, mu, k, inv_sk, eps, ws, step):
     return l0
 
 
-@_jit
+@_leaf
 def _newton(
     theta, ui, tol, max_iter, geo, ws, eps, max_step, stab_tol, rhs_mode, target, u_off, tangent, contract
 ):
@@ -1217,14 +1223,15 @@ def _newton(
     return it, False, False
 
 
-@_jit
+@_leaf
 def _initial_tangent(theta, u0, u1, geo, ws, out):
     """``dθ/dλ = −H⁻¹ ∂g/∂λ`` at the start of a ramp stage (zero where ``H`` is not positive definite)."""
     k = geo[1]
     n = k.shape[0]
     rhs, g1 = ws[17], ws[18]
     _evaluate(theta, u1, GRADIENT, geo, ws)
-    g1[:] = ws[11]
+    for i in range(n):
+        g1[i] = ws[11][i]
     _evaluate(theta, u0, HESSIAN, geo, ws)
     for i in range(n):
         rhs[i] = ws[11][i] - g1[i]
