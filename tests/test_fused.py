@@ -192,6 +192,28 @@ def test_chain_eigenvalue_matches_a_dense_eigensolver() -> None:
         assert abs(lam - ref) <= 1e-10 * max(1.0, abs(ref)), (trial, n, lam, ref)
 
 
+def test_chain_solve_matches_a_dense_solve_over_the_range_of_the_minors() -> None:
+    """The chain form's ``(H + μK) x = b`` (the LDLᵀ carried by the tridiagonal's leading minors, rescaled
+    by powers of two) against ``numpy.linalg.solve`` of the dense matrix, and its definiteness against
+    ``eigvalsh``: up to 400 joints with stiffnesses from 1e-4 to 1e4, whose minors would leave float64's
+    range unscaled (1e±1600), shifts, and indefinite matrices."""
+    rng = np.random.default_rng(11)
+    for trial in range(300):
+        n = int(rng.integers(1, 400)) if trial % 4 else 400
+        k = rng.uniform(0.5, 2.0, n) * 10.0 ** rng.choice([-4.0, 0.0, 4.0])
+        sigma = rng.normal(0.0, 0.3, n) * np.mean(k) * rng.choice([0.01, 1.0, 10.0])
+        s = np.cumsum(sigma[::-1])[::-1].copy()
+        shift = float(rng.choice([0.0, 0.0, 1e-3, 0.5]))
+        hess = np.diag(k * (1.0 + shift)) + s[np.maximum.outer(np.arange(n), np.arange(n))]
+        rhs = rng.normal(size=n)
+        x, tmp = np.empty(n), np.empty((n, n + 4))
+        pd = fused._solve_shifted(rhs, shift, k, False, s, np.empty((n, n)), x, tmp)
+        assert pd == (np.linalg.eigvalsh(hess)[0] > 0), (trial, n)
+        if pd:
+            ref = np.linalg.solve(hess, rhs)
+            assert np.allclose(x, ref, rtol=1e-8, atol=1e-10 * np.abs(ref).max()), (trial, n)
+
+
 def test_kernel_caches_share_one_package_wide_stamp() -> None:
     """numba validates a cache against the function's own file; the kernels call each other across modules,
     so their caches carry one stamp of every kernel module's source (a change to the statics kernel must
