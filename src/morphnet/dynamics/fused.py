@@ -55,6 +55,7 @@ from morphnet.physics.fused import evaluate_loads as _evaluate
 from morphnet.physics.fused import workspace as _workspace
 from morphnet.util.jit import FALSE, TRUE
 from morphnet.util.jit import jit as _jit
+from morphnet.util.jit import leaf as _leaf
 
 if TYPE_CHECKING:
     from morphnet.physics.scene import Scene
@@ -86,14 +87,23 @@ _FAILED = 2
 _HALVED = 1
 
 
+LINEAR_FLAGS = {"reassoc", "contract", "nsz", "arcp"}
+"""numba's fast-math flags of the Newton matrices and their solves (:func:`jit_linear`)."""
+
+
 def jit_linear(fn: Any) -> Any:
     """:func:`~morphnet.physics.fused._jit` allowing reassociation and fused multiply-adds (the Newton
     matrix and its solves: they set the iteration's path, not its converged state; NaN and infinity keep
     their IEEE meaning)."""
     if statics._numba is None:
         return fn
-    flags = {"reassoc", "contract", "nsz", "arcp"}
-    return statics._numba.njit(cache=True, fastmath=flags, error_model="numpy", nogil=True)(fn)
+    return statics._numba.njit(cache=True, fastmath=LINEAR_FLAGS, error_model="numpy", nogil=True)(fn)
+
+
+def leaf_linear(fn: Any) -> Any:
+    """:func:`jit_linear` without reference counting (:func:`morphnet.util.jit.leaf`: a function that neither
+    allocates nor returns arrays)."""
+    return _leaf(fn, fastmath=LINEAR_FLAGS)
 
 
 def supports(scene: Scene) -> str | None:

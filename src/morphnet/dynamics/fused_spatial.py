@@ -39,7 +39,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from morphnet.dynamics.fused import EXTRAPOLATED, TAYLOR, attempts, drive, jit_linear, newton_converged
+from morphnet.dynamics.fused import EXTRAPOLATED, TAYLOR, attempts, drive, leaf_linear, newton_converged
 from morphnet.dynamics.inertia import C2_SERIES, Lumped
 from morphnet.physics import fused_spatial as statics
 from morphnet.physics.fused import GRADIENT, HESSIAN, available
@@ -48,6 +48,7 @@ from morphnet.physics.fused_spatial import workspace as _workspace
 from morphnet.physics.so3 import SERIES_BELOW
 from morphnet.util.jit import FALSE, TRUE
 from morphnet.util.jit import jit as _jit
+from morphnet.util.jit import leaf as _leaf
 
 if TYPE_CHECKING:
     from morphnet.physics.scene import Scene
@@ -122,12 +123,12 @@ def _scratch(nj, n_e, n_p, n_v, n_d):
     return ws, iw, sv, jw
 
 
-@_jit
+@_leaf
 def _cross(a0, a1, a2, b0, b1, b2):
     return a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0
 
 
-@_jit
+@_leaf
 def _inertial(mid, vel, acc, el, damped, geo, ws, iw, out):
     """``M θ̈ + c(θ, θ̇)`` (and, ``damped``, ``C_f θ̇``) ``out (3N,)`` at the pose of the last load evaluation
     (``mid``) for joint rates ``vel`` and accelerations ``acc``: the recursion of
@@ -258,7 +259,7 @@ def _inertial(mid, vel, acc, el, damped, geo, ws, iw, out):
         out[i0 + 2] = z[0, 2] * c0 + z[1, 2] * c1 + z[2, 2] * c2
 
 
-@_jit
+@_leaf
 def _residual(th, v, x, ui, h, order, geo, el, kv, damped, ws, iw, sv):
     """The midpoint state of the iterate ``x`` (``sv[0..2]``: ``θ_m``, ``θ̇_m``, ``θ̈``), the loads at
     ``θ_m`` (``order``) and the residual ``sv[3] = M θ̈ + c + C_f θ̇_m + ∇U + τK θ̇_m``. Returns the
@@ -277,7 +278,7 @@ def _residual(th, v, x, ui, h, order, geo, el, kv, damped, ws, iw, sv):
     return energy
 
 
-@_jit
+@_leaf
 def _coefficients(t0, t1, t2, rc):
     """``(b0, b1, b2, c0, c1, c2)`` of :func:`morphnet.dynamics.inertia.right_jacobian_coefficients` from the
     radial coefficients ``rc`` of the rotation vector ``(t0, t1, t2)``."""
@@ -296,7 +297,7 @@ def _coefficients(t0, t1, t2, rc):
     return b0, b1, b2, c0, c1, c2
 
 
-@_jit
+@_leaf
 def _dj(w, a, b, co, out):
     """``out = (DJ_r(w)[a]) b`` (:func:`morphnet.dynamics.inertia.right_jacobian_derivative`)."""
     b0, b1, c0, c1 = co[0], co[1], co[3], co[4]
@@ -311,7 +312,7 @@ def _dj(w, a, b, co, out):
     out[2] = -b1 * wa * x2 - b0 * y2 + c1 * wa * u2 + c0 * (p2 + q2)
 
 
-@_jit
+@_leaf
 def _dd(w, v, e, co, out):
     """``out += ∂_w[(DJ_r(w)[v]) v][e]`` (:func:`morphnet.dynamics.inertia._rate_term_derivative`)."""
     b1, b2, c0, c1, c2 = co[1], co[2], co[3], co[4], co[5]
@@ -333,7 +334,7 @@ def _dd(w, v, e, co, out):
                + c1 * wv * (g2 + h2) + c1 * we * k2 + c0 * m2)  # fmt: skip
 
 
-@_jit
+@_leaf
 def _crfbar(f, out):
     """``out (6, 6)`` with ``out ζ = ζ ×* f``: ``[[−n×, −F×], [−F×, 0]]`` of the wrench ``f = (n, F)``."""
     out[:] = 0.0
@@ -347,7 +348,7 @@ def _crfbar(f, out):
             out[r + 2, c], out[r + 2, c + 1] = x1, -x0
 
 
-@jit_linear
+@leaf_linear
 def _mul(a, b, out, scale, add):
     """``out = scale · a b`` (``add``: ``out += …``) for ``a (m, 6)``, ``b (6, 3)``."""
     for i in range(a.shape[0]):
@@ -367,7 +368,7 @@ def _mul(a, b, out, scale, add):
             out[i, 2] = scale * o2
 
 
-@jit_linear
+@leaf_linear
 def _mul_tn(a, b, out):
     """``out = aᵀ b`` for ``a (m, k)``, ``b (m, 3)`` (``out (k, 3)``)."""
     for i in range(a.shape[1]):
@@ -382,7 +383,7 @@ def _mul_tn(a, b, out):
         out[i, 2] = o2
 
 
-@jit_linear
+@leaf_linear
 def _crm_mul(nu, x, out, scale, add):
     """``out = scale · (ν × x)`` (``add``: ``+=``) for the twist ``nu = (ω, V)`` and the columns of
     ``x (6, k)``: ``(ω × x_ω, V × x_ω + ω × x_v)``."""
@@ -401,7 +402,7 @@ def _crm_mul(nu, x, out, scale, add):
         out[5, c] += scale * (b2 + d2)
 
 
-@jit_linear
+@leaf_linear
 def _crf_mul(nu, x, out):
     """``out = ν ×* x`` for the twist ``nu = (ω, V)`` and the wrench columns of ``x (6, 6)``:
     ``(ω × x_n + V × x_F, ω × x_F)``."""
@@ -413,7 +414,7 @@ def _crf_mul(nu, x, out):
         out[3, c], out[4, c], out[5, c] = d0, d1, d2
 
 
-@jit_linear
+@leaf_linear
 def _bar_mul(f, x, out):
     """``out = x ×* f`` for the wrench ``f = (n, F)`` and the twist columns ``x (6, k)``:
     ``(x_ω × n + x_v × F, x_ω × F)``."""
@@ -425,7 +426,7 @@ def _bar_mul(f, x, out):
         out[3, c], out[4, c], out[5, c] = d0, d1, d2
 
 
-@jit_linear
+@leaf_linear
 def _q_mul(q, x, out, scale, add):
     """``out = scale · [x; q × x]`` (``add``: ``+=``) for the columns of ``x (3, k)``."""
     for c in range(3):
@@ -441,7 +442,7 @@ def _q_mul(q, x, out, scale, add):
         out[5, c] += scale * b2
 
 
-@_jit
+@_leaf
 def _add_point(out, m, y0, y1, y2):
     """Add a point of weight ``m`` at ``y`` to the spatial inertia ``out (6, 6)`` about the origin:
     ``[[m (|y|² 1 − y yᵀ), m [y]×], [−m [y]×, m 1]]``."""
@@ -466,7 +467,7 @@ def _add_point(out, m, y0, y1, y2):
     out[4, 2] += s0
 
 
-@_jit
+@_leaf
 def _inertias(el, damped, rot, ye, bks):
     """Per link the spatial inertia ``bks[k, 0]`` and (``damped``) drag ``bks[k, 2]`` about the origin: the
     elements at ``ye`` and the links' rotary terms."""
@@ -489,7 +490,7 @@ def _inertias(el, damped, rot, ye, bks):
             _add_point(bks[lk, 2], wts[1, e], ye[e, 0], ye[e, 1], ye[e, 2])
 
 
-@jit_linear
+@leaf_linear
 def _matrix(h, el, damped, kv, geo, sv, ws, iw, jw):
     """The exact Newton matrix ``2 ∂R/∂θ_{n+1}`` (:meth:`~morphnet.dynamics.simulate._Stepper.newton_matrix`,
     :func:`morphnet.dynamics.inertia.newton_generators`) at the state of the last :func:`_residual` (loads
@@ -646,7 +647,7 @@ def _matrix(h, el, damped, kv, geo, sv, ws, iw, jw):
             d[a, a] += cv * kv[i0 + a]
 
 
-@_jit
+@_leaf
 def _positive3(a):
     """Whether the symmetric part of ``a (3, 3)`` is positive definite (its Cholesky factorisation)."""
     s10, s20, s21 = 0.5 * (a[1, 0] + a[0, 1]), 0.5 * (a[2, 0] + a[0, 2]), 0.5 * (a[2, 1] + a[1, 2])
@@ -661,7 +662,7 @@ def _positive3(a):
     return a[2, 2] - l20 * l20 - l21 * l21 > 0
 
 
-@jit_linear
+@leaf_linear
 def _factor(jw):
     """The elimination of :func:`morphnet.physics.hessian._unsymmetric_sweep` on the generators of
     :func:`_matrix`, from the base: per joint the pivot's inverse (``jw[13]``), ``β_j`` (``jw[14]``) and
@@ -718,7 +719,7 @@ def _factor(jw):
     return True
 
 
-@jit_linear
+@leaf_linear
 def _solve(rhs, jw, x):
     """``x = A⁻¹ rhs`` from the factors of the last :func:`_factor`."""
     uv, lp = jw[2], jw[3]
@@ -749,7 +750,7 @@ def _solve(rhs, jw, x):
             g6[r] += uv[j, r, 0] * x[3 * j] + uv[j, r, 1] * x[3 * j + 1] + uv[j, r, 2] * x[3 * j + 2]
 
 
-@_jit
+@_leaf
 def _step(
     th, v, a, ap, mode, ui, h, geo, el, kv, damped, tol, max_iter, refresh, held, ws, iw, jw, sv, x, vo, ao
 ):  # fmt: skip

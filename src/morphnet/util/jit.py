@@ -92,17 +92,19 @@ def jit(fn: Any) -> Any:
     return numba.njit(cache=True, fastmath=False, error_model="numpy", nogil=True)(fn)
 
 
-def leaf(fn: Any, inline: bool = False) -> Any:
+def leaf(fn: Any, inline: bool = False, fastmath: bool | set[str] = False) -> Any:
     """:func:`jit` without reference counting, for a function that neither allocates nor returns arrays (its
     array arguments are borrowed from the caller). numba otherwise increments and decrements the count of
     every array it unpacks from a tuple argument at each call: for the kernels' evaluations, which unpack
     some thirty scratch and model arrays, that bookkeeping costs about as much as the arithmetic.
     ``inline``: compiled into each caller (no call, whose tuple arguments numba copies array by array;
-    a longer first compilation)."""
+    a longer first compilation). ``fastmath``: numba's fast-math flags, for the dynamics' Newton matrices
+    (:func:`morphnet.dynamics.fused.jit_linear`)."""
     if numba is None:
         return fn
     how = "always" if inline else "never"
-    return numba.njit(cache=True, fastmath=False, error_model="numpy", nogil=True, _nrt=False, inline=how)(fn)
+    flags = {"cache": True, "fastmath": fastmath, "error_model": "numpy", "nogil": True}
+    return numba.njit(**flags, _nrt=False, inline=how)(fn)
 
 
 MIN_CHUNK_ROWS = 256
