@@ -1157,9 +1157,11 @@ def _newton(
         newton = pd and mu == 0.0
         big = 0.0
         gmax = 0.0
+        slope = 0.0
         for i in range(n):
             big = max(big, abs(dth[i]))
             gmax = max(gmax, abs(grad[i]) / k[i])
+            slope += grad[i] * dth[i]
         small_gradient = gmax <= 1e-3 * tol
         polish = newton and big <= tol
         done = polish or (pd and small_gradient)
@@ -1170,12 +1172,13 @@ def _newton(
             for i in range(n):
                 big = max(big, abs(dth[i]))
         scale = min(max_step / max(big, 1e-300), 1.0)
-        slope = 0.0
-        big = 0.0
-        for i in range(n):
-            dth[i] *= scale
-            slope += grad[i] * dth[i]
-            big = max(big, abs(dth[i]))
+        if scale != 1.0 or not pd:  # else the sweep above computed the slope of the step taken
+            slope = 0.0
+            big = 0.0
+            for i in range(n):
+                dth[i] *= scale
+                slope += grad[i] * dth[i]
+                big = max(big, abs(dth[i]))
         curvature = min(_quadratic(dth, ws), 0.0)
         noise = 1e3 * eps * (1.0 + abs(energy))
         alpha = 1.0
