@@ -781,6 +781,31 @@ def tie_break_sign(gv, pref, first, noise):
 
 
 @_leaf
+def step_sweep(step, grad, k):
+    """``(max |step|, max |grad|/k, grad·step)`` of a Newton step: one sweep (both kernels' iterations)."""
+    big = 0.0
+    gmax = 0.0
+    slope = 0.0
+    for i in range(k.shape[0]):
+        big = max(big, abs(step[i]))
+        gmax = max(gmax, abs(grad[i]) / k[i])
+        slope += grad[i] * step[i]
+    return big, gmax, slope
+
+
+@_leaf
+def clamp_step(step, grad, scale):
+    """``step`` scaled by ``scale`` in place; returns its slope ``grad·step`` and ``max |step|``."""
+    slope = 0.0
+    big = 0.0
+    for i in range(step.shape[0]):
+        step[i] *= scale
+        slope += grad[i] * step[i]
+        big = max(big, abs(step[i]))
+    return slope, big
+
+
+@_leaf
 def tie_broken_move(theta, grad, vec, inv_sk, eps, step):
     """Near a stationary point (``step`` below 0.1 rad everywhere) add a move of 0.1 rad (largest joint) along
     the lowest scaled eigenvector ``vec``: downhill, unless the slope along it is round-off — then toward the
@@ -876,13 +901,7 @@ def _newton(
             rhs[i] = -grad[i]
         pd = _solve_shifted(rhs, mu, k, dense, ws[10], ws[11], dth, tmp)
         newton = pd and mu == 0.0
-        big = 0.0
-        gmax = 0.0
-        slope = 0.0
-        for i in range(n):
-            big = max(big, abs(dth[i]))
-            gmax = max(gmax, abs(grad[i]) / k[i])
-            slope += grad[i] * dth[i]
+        big, gmax, slope = step_sweep(dth, grad, k)
         small_gradient = gmax <= 1e-3 * tol
         polish = newton and big <= tol
         done = polish or (pd and small_gradient)
@@ -894,12 +913,7 @@ def _newton(
                 big = max(big, abs(dth[i]))
         scale = min(max_step / max(big, 1e-300), 1.0)
         if scale != 1.0 or not pd:  # else the sweep above computed the slope of the step taken
-            slope = 0.0
-            big = 0.0
-            for i in range(n):
-                dth[i] *= scale
-                slope += grad[i] * dth[i]
-                big = max(big, abs(dth[i]))
+            slope, big = clamp_step(dth, grad, scale)
         noise = 1e3 * eps * (1.0 + abs(energy))
         alpha = 1.0
         accepted = newton and scale == 1.0 and (-slope <= noise or big <= 1e-2)

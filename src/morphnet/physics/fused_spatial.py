@@ -48,7 +48,9 @@ from morphnet.physics.fused import (
     HESSIAN,
     NO_TANGENT,
     available,
+    clamp_step,
     status_code,
+    step_sweep,
     tie_broken_move,
 )
 from morphnet.physics.robot import MU0
@@ -1155,13 +1157,7 @@ def _newton(
             rhs[i] = -grad[i]
         pd = _solve_shifted(rhs, mu, k, ws, dth, TRUE)
         newton = pd and mu == 0.0
-        big = 0.0
-        gmax = 0.0
-        slope = 0.0
-        for i in range(n):
-            big = max(big, abs(dth[i]))
-            gmax = max(gmax, abs(grad[i]) / k[i])
-            slope += grad[i] * dth[i]
+        big, gmax, slope = step_sweep(dth, grad, k)
         small_gradient = gmax <= 1e-3 * tol
         polish = newton and big <= tol
         done = polish or (pd and small_gradient)
@@ -1173,12 +1169,7 @@ def _newton(
                 big = max(big, abs(dth[i]))
         scale = min(max_step / max(big, 1e-300), 1.0)
         if scale != 1.0 or not pd:  # else the sweep above computed the slope of the step taken
-            slope = 0.0
-            big = 0.0
-            for i in range(n):
-                dth[i] *= scale
-                slope += grad[i] * dth[i]
-                big = max(big, abs(dth[i]))
+            slope, big = clamp_step(dth, grad, scale)
         curvature = min(_quadratic(dth, ws), 0.0)
         noise = 1e3 * eps * (1.0 + abs(energy))
         alpha = 1.0
